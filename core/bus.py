@@ -1,0 +1,337 @@
+"""The Zenoh bus: the only module that imports zenoh.
+
+Sessions are peers with multicast scouting off and explicit loopback endpoints unless a config names
+others. Subscriptions fill inboxes (latest value per key, or a bounded queue) from Zenoh's threads;
+the owning node drains them in its own loop, so stage code never runs on a Zenoh thread.
+
+Puts are reliable, express (no batching delay) and block under congestion instead of dropping:
+Zenoh's default ``put`` drops messages under load, which a wheel-command stream must not do.
+"""
+
+from __future__ import annotations
+
+import collections
+import ipaddress
+import json
+import threading
+import time
+from collections.abc import Iterable
+from typing import Any, Generic, TypeVar
+
+import zenoh
+
+from core.codec import CodecError, decode, encode
+from core.config import Section
+
+T = TypeVar("T")
+
+DEFAULT_PORT = 7447
+
+
+class BusConfig(Section):
+    """How a process joins the bus. Defaults keep all traffic on this machine's loopback."""
+
+    mode: str = "peer"
+    listen: tuple[str, ...] = ("tcp/127.0.0.1:0",)
+    connect: tuple[str, ...] = ()
+    multicast_scouting: bool = False
+    gossip_scouting: bool = True
+
+
+class BusError(RuntimeError):
+    """The bus could not be opened or a request failed."""
+
+
+def endpoint_host(endpoint: str) -> str:
+    """The host part of a ``proto/host:port`` endpoint (brackets of IPv6 removed)."""
+    _, _, rest = endpoint.partition("/")
+    rest = rest.split("#", 1)[0]
+    host, _, _ = rest.rpartition(":")
+    return host.strip("[]")
+
+
+def is_loopback_endpoint(endpoint: str) -> bool:
+    """True when the endpoint's host is a loopback address (127.0.0.0/8 or ::1)."""
+    try:
+        return ipaddress.ip_address(endpoint_host(endpoint)).is_loopback
+    except ValueError:
+        return endpoint_host(endpoint) == "localhost"
+
+
+def zenoh_config(cfg: BusConfig) -> dict[str, Any]:
+    """The Zenoh configuration a ``BusConfig`` stands for, as a JSON-able dict.
+
+    Every key Zenoh would otherwise default to all interfaces or multicast is written out.
+    """
+    if cfg.mode not in ("peer", "client", "router"):
+        raise BusError(f"bus.mode must be 'peer', 'client' or 'router', got {cfg.mode!r}")
+    return {
+        "mode": cfg.mode,
+        "listen": {"endpoints": list(cfg.listen)},
+        "connect": {"endpoints": list(cfg.connect)},
+        "scouting": {
+            "multicast": {"enabled": cfg.multicast_scouting},
+            "gossip": {"enabled": cfg.gossip_scouting},
+        },
+    }
+
+
+class _Inbox:
+    """Common part of inboxes: decoding, counters and the local-delivery count used by settle."""
+
+    def __init__(self, kind: type | None) -> None:
+        self.kind = kind
+        self.received = 0
+        self.decode_errors = 0
+        self.last_error = ""
+        self.expected_local = 0
+        self.delivered_local = 0
+        self._lock = threading.Lock()
+
+    def _decode(self, payload: bytes) -> Any:
+        if self.kind is None:
+            return payload
+        return decode(self.kind, payload)
+
+    def _offer(self, key: str, payload: bytes, local: bool, cond: threading.Condition) -> None:
+        try:
+            value = self._decode(payload)
+        except CodecError as exc:
+            with self._lock:
+                self.decode_errors += 1
+                self.last_error = f"{key}: {exc}"
+            value = None
+        with self._lock:
+            if value is not None:
+                self.received += 1
+                self._store(key, value)
+        if local:
+            with cond:
+                self.delivered_local += 1
+                cond.notify_all()
+
+    def _store(self, key: str, value: Any) -> None:
+        raise NotImplementedError
+
+
+class Latest(_Inbox, Generic[T]):
+    """Keeps the newest value per key; ``take`` returns what changed since the last take."""
+
+    def __init__(self, kind: type | None) -> None:
+        super().__init__(kind)
+        self._values: dict[str, Any] = {}
+        self._fresh: dict[str, Any] = {}
+
+    def _store(self, key: str, value: Any) -> None:
+        self._values[key] = value
+        self._fresh[key] = value
+
+    def take(self) -> dict[str, T]:
+        """Values that arrived since the previous call, newest per key."""
+        with self._lock:
+            fresh, self._fresh = self._fresh, {}
+        return fresh
+
+    def get(self, key: str) -> T | None:
+        """The newest value seen on ``key`` (None if nothing arrived yet)."""
+        with self._lock:
+            return self._values.get(key)
+
+    def values(self) -> dict[str, T]:
+        """The newest value of every key seen so far."""
+        with self._lock:
+            return dict(self._values)
+
+
+class Queue(_Inbox, Generic[T]):
+    """Keeps every value in arrival order, up to ``maxlen`` (oldest dropped and counted)."""
+
+    def __init__(self, kind: type | None, maxlen: int) -> None:
+        super().__init__(kind)
+        self._items: collections.deque[tuple[str, Any]] = collections.deque()
+        self.maxlen = maxlen
+        self.overflowed = 0
+
+    def _store(self, key: str, value: Any) -> None:
+        if len(self._items) >= self.maxlen:
+            self._items.popleft()
+            self.overflowed += 1
+        self._items.append((key, value))
+
+    def drain(self) -> list[tuple[str, T]]:
+        """Everything that arrived since the previous drain, as (key, value) in arrival order."""
+        with self._lock:
+            items = list(self._items)
+            self._items.clear()
+        return items
+
+
+class Request:
+    """A query waiting in a ``Requests`` inbox; answer it once with ``reply``."""
+
+    def __init__(self, query: Any) -> None:
+        self._query = query
+        self.key = str(query.key_expr)
+        raw = query.payload
+        self.payload = raw.to_bytes() if raw is not None else b""
+
+    def reply(self, payload: bytes) -> None:
+        """Send the answer and finish the query."""
+        self._query.reply(self.key, payload)
+        self._query.drop()
+
+
+class Requests:
+    """Queries to a queryable, held until the owner's loop answers them."""
+
+    def __init__(self) -> None:
+        self._items: collections.deque[Request] = collections.deque()
+
+    def _offer(self, query: Any) -> None:
+        self._items.append(Request(query))
+
+    def drain(self) -> list[Request]:
+        items = []
+        while self._items:
+            items.append(self._items.popleft())
+        return items
+
+
+class Bus:
+    """One Zenoh session with publisher caching, inboxes and a local-delivery barrier."""
+
+    def __init__(self, cfg: BusConfig | None = None) -> None:
+        self.config = cfg or BusConfig()
+        self.zenoh_config = zenoh_config(self.config)
+        try:
+            self._session = zenoh.open(zenoh.Config.from_json5(json.dumps(self.zenoh_config)))
+        except zenoh.ZError as exc:
+            raise BusError(f"cannot open the Zenoh session: {exc}") from None
+        self._token = self._session.info.zid().__str__().encode()
+        self._publishers: dict[str, Any] = {}
+        self._inboxes: list[tuple[Any, _Inbox]] = []
+        self._routes: dict[str, list[_Inbox]] = {}
+        self._declared: list[Any] = []
+        self._cond = threading.Condition()
+        self._closed = False
+
+    # --- publishing -------------------------------------------------------------------
+
+    def put(self, key: str, payload: bytes) -> None:
+        """Publish raw bytes on ``key`` (reliable, express, blocking under congestion)."""
+        pub = self._publishers.get(key)
+        if pub is None:
+            pub = self._session.declare_publisher(
+                key, express=True, congestion_control=zenoh.CongestionControl.BLOCK,
+                reliability=zenoh.Reliability.RELIABLE, priority=zenoh.Priority.REAL_TIME)
+            self._publishers[key] = pub
+        for inbox in self._local_route(key):
+            with self._cond:
+                inbox.expected_local += 1
+        pub.put(payload, attachment=self._token)
+
+    def publish(self, key: str, msg: Any) -> None:
+        """Encode a message with ``core.codec`` and publish it."""
+        self.put(key, encode(msg))
+
+    def _local_route(self, key: str) -> list[_Inbox]:
+        route = self._routes.get(key)
+        if route is None:
+            ke = zenoh.KeyExpr(key)
+            route = [inbox for expr, inbox in self._inboxes if expr.intersects(ke)]
+            self._routes[key] = route
+        return route
+
+    # --- subscribing ------------------------------------------------------------------
+
+    def _subscribe(self, key: str, inbox: _Inbox) -> None:
+        token = self._token
+
+        def on_sample(sample: Any) -> None:
+            att = sample.attachment
+            local = att is not None and att.to_bytes() == token
+            inbox._offer(str(sample.key_expr), sample.payload.to_bytes(), local, self._cond)
+
+        self._declared.append(self._session.declare_subscriber(key, on_sample))
+        self._inboxes.append((zenoh.KeyExpr(key), inbox))
+        self._routes.clear()
+
+    def latest(self, key: str, kind: type[T] | None = None) -> Latest[T]:
+        """Subscribe ``key`` (wildcards allowed), keeping the newest value per concrete key."""
+        inbox: Latest[T] = Latest(kind)
+        self._subscribe(key, inbox)
+        return inbox
+
+    def queue(self, key: str, kind: type[T] | None = None, maxlen: int = 10_000) -> Queue[T]:
+        """Subscribe ``key`` keeping every value in order (bounded by ``maxlen``)."""
+        inbox: Queue[T] = Queue(kind, maxlen)
+        self._subscribe(key, inbox)
+        return inbox
+
+    def settle(self, timeout_s: float = 2.0) -> None:
+        """Wait until every message this session published has reached its local inboxes.
+
+        Lock-step simulation uses this after each stage so the next stage sees exactly what was
+        sent, whatever Zenoh's delivery threads do.
+        """
+        deadline = time.monotonic() + timeout_s
+        inboxes = [inbox for _, inbox in self._inboxes]
+        with self._cond:
+            while any(i.delivered_local < i.expected_local for i in inboxes):
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise BusError(f"bus.settle: local delivery did not finish in {timeout_s} s")
+                self._cond.wait(left)
+
+    # --- queries ----------------------------------------------------------------------
+
+    def queryable(self, key: str) -> Requests:
+        """Declare a queryable on ``key``; its queries wait in the returned inbox."""
+        requests = Requests()
+        self._declared.append(self._session.declare_queryable(key, requests._offer))
+        return requests
+
+    def query(self, key: str, payload: bytes, timeout_s: float = 2.0) -> list[bytes]:
+        """Send a query and collect the answers' payloads (raises BusError on none)."""
+        replies = self._session.get(key, payload=payload, timeout=timeout_s)
+        out = []
+        for reply in replies:
+            if reply.ok is None:
+                raise BusError(f"query {key}: error reply {reply.err.payload.to_string()}")
+            out.append(reply.ok.payload.to_bytes())
+        if not out:
+            raise BusError(f"query {key}: no answer within {timeout_s} s")
+        return out
+
+    # --- lifetime ---------------------------------------------------------------------
+
+    def peers(self) -> list[str]:
+        """Zenoh ids of the peers this session is connected to."""
+        return [str(z) for z in self._session.info.peers_zid()]
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        for entity in self._declared:
+            entity.undeclare()
+        for pub in self._publishers.values():
+            pub.undeclare()
+        self._session.close()
+
+    def __enter__(self) -> Bus:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def wait_for_peers(buses: Iterable[Bus], count: int, timeout_s: float = 5.0) -> None:
+    """Block until each bus sees at least ``count`` peers (used when processes start up)."""
+    deadline = time.monotonic() + timeout_s
+    for bus in buses:
+        while len(bus.peers()) < count:
+            if time.monotonic() > deadline:
+                raise BusError(f"bus: fewer than {count} peers after {timeout_s} s")
+            time.sleep(0.01)
+

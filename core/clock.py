@@ -1,0 +1,52 @@
+"""Clocks that give ``t_ns``: the monotonic wall clock and a stepped simulation clock.
+
+Pure stages take time as an argument; only a node's loop reads a clock.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Protocol
+
+NS_PER_S = 1_000_000_000
+NS_PER_MS = 1_000_000
+
+
+class Clock(Protocol):
+    """Anything that tells the current instant in integer nanoseconds."""
+
+    def now_ns(self) -> int: ...
+
+
+class MonotonicClock:
+    """``time.monotonic_ns()``: the clock of real hardware runs."""
+
+    def now_ns(self) -> int:
+        return time.monotonic_ns()
+
+
+class SimClock:
+    """A clock that moves only when the simulation steps it."""
+
+    def __init__(self, start_ns: int = 0) -> None:
+        self._t_ns = int(start_ns)
+
+    def now_ns(self) -> int:
+        return self._t_ns
+
+    def advance(self, dt_ns: int) -> int:
+        """Move forward by ``dt_ns`` (> 0) and return the new time."""
+        if dt_ns <= 0:
+            raise ValueError(f"SimClock.advance: dt_ns must be positive, got {dt_ns}")
+        self._t_ns += int(dt_ns)
+        return self._t_ns
+
+
+def s_to_ns(t_s: float) -> int:
+    """Seconds to integer nanoseconds, rounded."""
+    return round(t_s * NS_PER_S)
+
+
+def ns_to_s(t_ns: int) -> float:
+    """Integer nanoseconds to seconds."""
+    return t_ns / NS_PER_S

@@ -1,0 +1,93 @@
+"""The Zenoh key expressions of DESIGN.md; the only place that builds them.
+
+``{field}`` names one real or simulated field, ``{team}`` one team stack. Prefixes are validated
+once, so a key is never built from a wildcard or an empty chunk.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+DEFAULT_FIELD = "smallsize/field"
+
+
+def default_team_prefix(team: str) -> str:
+    """The default key prefix of a team stack: ``smallsize/blue`` or ``smallsize/yellow``."""
+    return f"smallsize/{team}"
+
+
+def _check_prefix(prefix: str) -> str:
+    chunks = prefix.split("/")
+    if not prefix or any(not c or any(ch in c for ch in "*$?#") for c in chunks):
+        raise ValueError(f"key prefix {prefix!r} must be '/'-separated non-empty chunks "
+                         "without wildcards")
+    return prefix
+
+
+def id_of(key: str) -> int:
+    """The robot id or camera id at the end of a per-robot or per-camera key."""
+    tail = key.rsplit("/", 1)[-1]
+    if not tail.isdigit():
+        raise ValueError(f"key {key!r} does not end in a numeric id")
+    return int(tail)
+
+
+@dataclass(frozen=True)
+class FieldKeys:
+    """Keys of one field (shared by both teams)."""
+
+    prefix: str = DEFAULT_FIELD
+
+    def __post_init__(self) -> None:
+        _check_prefix(self.prefix)
+
+    def camera_frame(self, cam: int | str) -> str:
+        return f"{self.prefix}/camera/{cam}/frame"
+
+    def detection(self, cam: int | str) -> str:
+        return f"{self.prefix}/vision/detection/{cam}"
+
+    @property
+    def referee(self) -> str:
+        return f"{self.prefix}/referee"
+
+    @property
+    def sim_truth(self) -> str:
+        return f"{self.prefix}/sim/truth"
+
+    @property
+    def sim_control(self) -> str:
+        return f"{self.prefix}/sim/control"
+
+
+@dataclass(frozen=True)
+class TeamKeys:
+    """Keys of one team stack; ``team`` is blue or yellow, the prefix defaults from it."""
+
+    team: str
+    prefix: str = ""
+
+    def __post_init__(self) -> None:
+        if self.team not in ("blue", "yellow"):
+            raise ValueError(f"team must be 'blue' or 'yellow', got {self.team!r}")
+        object.__setattr__(self, "prefix", _check_prefix(self.prefix
+                                                         or default_team_prefix(self.team)))
+
+    @property
+    def world(self) -> str:
+        return f"{self.prefix}/world"
+
+    def goal(self, robot_id: int | str) -> str:
+        return f"{self.prefix}/planner/goal/{robot_id}"
+
+    def command(self, robot_id: int | str) -> str:
+        return f"{self.prefix}/planner/command/{robot_id}"
+
+    def wheels(self, robot_id: int | str) -> str:
+        return f"{self.prefix}/radio/wheels/{robot_id}"
+
+    def telemetry(self, robot_id: int | str) -> str:
+        return f"{self.prefix}/radio/telemetry/{robot_id}"
+
+    def status(self, robot_id: int | str) -> str:
+        return f"{self.prefix}/radio/status/{robot_id}"

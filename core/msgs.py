@@ -1,0 +1,314 @@
+"""Every message on the smallsize bus, defined once.
+
+Conventions (see ``core/__init__.py``): SI units, SSL-Vision field frame, angles in (-pi, pi],
+``t_ns`` integer nanoseconds of the monotonic or simulation clock giving the instant the state is
+valid for. Messages are frozen msgspec Structs, msgpack on the bus and JSON to browsers and logs
+(``core.codec``). Decoding validates types, ranges and finiteness, so a bad payload fails at the
+edge with a clear error instead of deeper in a stage.
+"""
+
+from __future__ import annotations
+
+import math
+from enum import IntEnum
+from typing import Annotated, Literal
+
+import msgspec
+from msgspec import Meta
+
+Team = Literal["blue", "yellow"]
+RobotId = Annotated[int, Meta(ge=0, le=15)]
+Confidence = Annotated[float, Meta(ge=0.0, le=1.0)]
+NonNegative = Annotated[float, Meta(ge=0.0)]
+
+
+class Msg(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Base of bus messages: immutable, keyword-only, strict, every float finite."""
+
+    def __post_init__(self) -> None:
+        for name in self.__struct_fields__:
+            value = getattr(self, name)
+            if isinstance(value, float) and not math.isfinite(value):
+                raise ValueError(f"{type(self).__name__}.{name} must be finite, got {value}")
+
+
+class RefCommand(IntEnum):
+    """Game controller commands (SSL ``Referee.Command`` numbers)."""
+
+    HALT = 0
+    STOP = 1
+    NORMAL_START = 2
+    FORCE_START = 3
+    PREPARE_KICKOFF_YELLOW = 4
+    PREPARE_KICKOFF_BLUE = 5
+    PREPARE_PENALTY_YELLOW = 6
+    PREPARE_PENALTY_BLUE = 7
+    DIRECT_FREE_YELLOW = 8
+    DIRECT_FREE_BLUE = 9
+    TIMEOUT_YELLOW = 12
+    TIMEOUT_BLUE = 13
+    BALL_PLACEMENT_YELLOW = 16
+    BALL_PLACEMENT_BLUE = 17
+
+
+class RefStage(IntEnum):
+    """Game controller stages (SSL ``Referee.Stage`` numbers)."""
+
+    NORMAL_FIRST_HALF_PRE = 0
+    NORMAL_FIRST_HALF = 1
+    NORMAL_HALF_TIME = 2
+    NORMAL_SECOND_HALF_PRE = 3
+    NORMAL_SECOND_HALF = 4
+    EXTRA_TIME_BREAK = 5
+    EXTRA_FIRST_HALF_PRE = 6
+    EXTRA_FIRST_HALF = 7
+    EXTRA_HALF_TIME = 8
+    EXTRA_SECOND_HALF_PRE = 9
+    EXTRA_SECOND_HALF = 10
+    PENALTY_SHOOTOUT_BREAK = 11
+    PENALTY_SHOOTOUT = 12
+    POST_GAME = 13
+
+
+# --- vision ---------------------------------------------------------------------------------
+
+
+class DetectedRobot(Msg, frozen=True):
+    """One robot seen in one camera frame (pose in the field frame)."""
+
+    team: Team
+    robot_id: RobotId
+    x_m: float
+    y_m: float
+    theta_rad: float
+    confidence: Confidence = 1.0
+    pixel_x: float = 0.0
+    pixel_y: float = 0.0
+    height_m: NonNegative = 0.15
+
+
+class DetectedBall(Msg, frozen=True):
+    """One ball candidate seen in one camera frame."""
+
+    x_m: float
+    y_m: float
+    z_m: float = 0.0
+    confidence: Confidence = 1.0
+    pixel_x: float = 0.0
+    pixel_y: float = 0.0
+
+
+class DetectionFrame(Msg, frozen=True):
+    """What one camera saw at ``t_capture_ns``; ``t_sent_ns`` is when vision published it."""
+
+    camera_id: Annotated[int, Meta(ge=0)]
+    frame_number: Annotated[int, Meta(ge=0)]
+    t_capture_ns: int
+    t_sent_ns: int
+    robots: tuple[DetectedRobot, ...] = ()
+    balls: tuple[DetectedBall, ...] = ()
+    source: str = "smallsize"
+
+
+# --- tracker -------------------------------------------------------------------------------
+
+
+class RobotState(Msg, frozen=True):
+    """A tracked robot: pose and velocity in the field frame."""
+
+    team: Team
+    robot_id: RobotId
+    x_m: float
+    y_m: float
+    theta_rad: float
+    vx_mps: float = 0.0
+    vy_mps: float = 0.0
+    omega_radps: float = 0.0
+
+
+class BallState(Msg, frozen=True):
+    """The tracked ball in the field frame."""
+
+    x_m: float
+    y_m: float
+    vx_mps: float = 0.0
+    vy_mps: float = 0.0
+    z_m: float = 0.0
+
+
+class WorldState(Msg, frozen=True):
+    """The tracker's estimate of the field at ``t_ns`` (the capture instant it is valid for)."""
+
+    t_ns: int
+    robots: tuple[RobotState, ...] = ()
+    ball: BallState | None = None
+
+
+# --- planner ------------------------------------------------------------------------------
+
+
+class PoseGoal(Msg, frozen=True, tag="pose"):
+    """Drive to a pose and stop there."""
+
+    x_m: float
+    y_m: float
+    theta_rad: float
+
+
+class LineGoal(Msg, frozen=True, tag="line"):
+    """Follow the straight line from (x0, y0) to (x1, y1) at ``speed_mps``, then stop."""
+
+    x0_m: float
+    y0_m: float
+    x1_m: float
+    y1_m: float
+    theta_rad: float
+    speed_mps: Annotated[float, Meta(gt=0.0)]
+
+
+class CircleGoal(Msg, frozen=True, tag="circle"):
+    """Follow a circle at ``speed_mps``; ``ccw`` picks the direction, ``laps`` how often."""
+
+    cx_m: float
+    cy_m: float
+    radius_m: Annotated[float, Meta(gt=0.0)]
+    speed_mps: Annotated[float, Meta(gt=0.0)]
+    theta_rad: float
+    ccw: bool = True
+    laps: Annotated[float, Meta(gt=0.0)] = 1.0
+
+
+class WaypointsGoal(Msg, frozen=True, tag="waypoints"):
+    """Pass through (x, y) waypoints in order at ``speed_mps`` and stop at the last."""
+
+    points_m: tuple[tuple[float, float], ...]
+    theta_rad: float
+    speed_mps: Annotated[float, Meta(gt=0.0)]
+
+
+class StopGoal(Msg, frozen=True, tag="stop"):
+    """Brake to rest where the robot is."""
+
+
+class MotionGoal(Msg, frozen=True):
+    """What a robot is told to do, valid from ``t_ns`` until replaced."""
+
+    t_ns: int
+    robot_id: RobotId
+    target: PoseGoal | LineGoal | CircleGoal | WaypointsGoal | StopGoal
+    avoid_ball: bool = False
+    max_speed_mps: Annotated[float, Meta(gt=0.0)] | None = None
+
+
+class RobotCommand(Msg, frozen=True):
+    """Body velocity in the robot frame that the planner wants from ``t_ns`` on."""
+
+    t_ns: int
+    robot_id: RobotId
+    vx_mps: float
+    vy_mps: float
+    omega_radps: float
+    kick_speed_mps: NonNegative = 0.0
+    chip: bool = False
+    dribbler_pct: Annotated[float, Meta(ge=0.0, le=100.0)] = 0.0
+
+
+# --- referee ------------------------------------------------------------------------------
+
+
+class GameState(Msg, frozen=True):
+    """The referee's current command and stage as the team software needs them."""
+
+    t_ns: int
+    command: RefCommand
+    command_counter: Annotated[int, Meta(ge=0)] = 0
+    stage: RefStage = RefStage.NORMAL_FIRST_HALF
+    designated_x_m: float | None = None
+    designated_y_m: float | None = None
+    blue_on_positive_half: bool = False
+    goalkeeper_blue: RobotId = 0
+    goalkeeper_yellow: RobotId = 0
+
+
+# --- sim ----------------------------------------------------------------------------------
+
+
+class TruthRobot(Msg, frozen=True):
+    """Ground truth of one simulated robot, including its wheel speeds."""
+
+    team: Team
+    robot_id: RobotId
+    x_m: float
+    y_m: float
+    theta_rad: float
+    vx_mps: float
+    vy_mps: float
+    omega_radps: float
+    wheel_speeds_radps: tuple[float, ...] = ()
+
+
+class TruthBall(Msg, frozen=True):
+    """Ground truth of the simulated ball."""
+
+    x_m: float
+    y_m: float
+    z_m: float
+    vx_mps: float
+    vy_mps: float
+
+
+class SimTruth(Msg, frozen=True):
+    """The simulator's exact state at ``t_ns`` (sim clock)."""
+
+    t_ns: int
+    robots: tuple[TruthRobot, ...]
+    ball: TruthBall
+    collisions: Annotated[int, Meta(ge=0)] = 0
+
+
+class SimControl(Msg, frozen=True):
+    """A request to the ``{field}/sim/control`` queryable.
+
+    ``op``: pause, resume, step (``steps`` physics steps), speed (``speed`` × real time, 0 = as fast
+    as possible), teleport_robot (team, robot_id, x, y, theta), teleport_ball (x, y, vx, vy), state.
+    """
+
+    op: Literal["pause", "resume", "step", "speed", "teleport_robot", "teleport_ball", "state"]
+    steps: Annotated[int, Meta(ge=1)] = 1
+    speed: NonNegative = 1.0
+    team: Team = "blue"
+    robot_id: RobotId = 0
+    x_m: float = 0.0
+    y_m: float = 0.0
+    theta_rad: float = 0.0
+    vx_mps: float = 0.0
+    vy_mps: float = 0.0
+
+
+class SimControlReply(Msg, frozen=True):
+    """The simulator's answer: whether it did it, and its clock and run state afterwards."""
+
+    ok: bool
+    t_ns: int
+    paused: bool
+    speed: NonNegative
+    error: str = ""
+
+
+# --- radio --------------------------------------------------------------------------------
+
+
+class RobotStatus(Msg, frozen=True):
+    """What the radio node knows of a robot from its telemetry and the link statistics."""
+
+    t_ns: int
+    team: Team
+    robot_id: RobotId
+    battery_v: NonNegative
+    wheel_speeds_radps: tuple[float, ...]
+    ball_in_dribbler: bool
+    kicker_charged: bool
+    watchdog_tripped: bool
+    halted: bool
+    packet_loss: Annotated[float, Meta(ge=0.0, le=1.0)]
+    last_seq: Annotated[int, Meta(ge=0, le=0xFFFF)]

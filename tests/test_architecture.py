@@ -1,0 +1,78 @@
+"""DESIGN.md's import table, enforced from the source: who may import whom, and where zenoh lives."""
+
+from __future__ import annotations
+
+import ast
+import importlib
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+PACKAGES = ("core", "control", "vision", "planner", "radio", "sim", "ui", "host")
+ALLOWED = {
+    "core": set(),
+    "control": {"core"},
+    "vision": {"core"},
+    "planner": {"core", "control"},
+    "radio": {"core", "control"},
+    "sim": {"core", "control"},
+    "ui": {"core"},
+    "host": set(PACKAGES),
+}
+
+
+def imported_modules(path: Path) -> set[str]:
+    """Absolute module names imported by one source file."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    names: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module)
+    return names
+
+
+def sources(package: str) -> list[Path]:
+    return sorted((REPO / package).rglob("*.py"))
+
+
+def test_every_package_exists_and_resolves_inside_the_repo():
+    for package in PACKAGES:
+        module = importlib.import_module(package)
+        location = Path(module.__file__).resolve()
+        assert location.is_relative_to(REPO), f"{package} resolves to {location}, outside the repo"
+
+
+@pytest.mark.parametrize("package", PACKAGES)
+def test_imports_follow_the_design_table(package):
+    bad = []
+    for path in sources(package):
+        for name in imported_modules(path):
+            top = name.split(".")[0]
+            if top in PACKAGES and top != package and top not in ALLOWED[package]:
+                bad.append(f"{path.relative_to(REPO)} imports {name}")
+    assert not bad, "imports against DESIGN.md's table:\n" + "\n".join(bad)
+
+
+def test_only_core_bus_imports_zenoh():
+    offenders = []
+    for path in [*REPO.glob("*/**/*.py")]:
+        if ".venv" in path.parts or path.parts[-2:] == ("core", "bus.py"):
+            continue
+        if any(n.split(".")[0] == "zenoh" for n in imported_modules(path)):
+            offenders.append(str(path.relative_to(REPO)))
+    assert not offenders, f"zenoh imported outside core/bus.py: {offenders}"
+    assert "zenoh" in imported_modules(REPO / "core" / "bus.py")
+
+
+def test_tests_folder_is_not_a_package():
+    assert not (REPO / "tests" / "__init__.py").exists()
+
+
+def test_the_checker_sees_a_forbidden_import(tmp_path):
+    """The scan itself must catch a violation, or the table test could never fail."""
+    bad = tmp_path / "x.py"
+    bad.write_text("from sim.world import SimWorld\nimport zenoh.handlers\n")
+    assert imported_modules(bad) == {"sim.world", "zenoh.handlers"}

@@ -1,0 +1,127 @@
+"""Two Zenoh sessions talk over loopback only: no multicast scouting, no other interface."""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from core.bus import Bus, BusConfig, BusError, is_loopback_endpoint, wait_for_peers, zenoh_config
+from core.msgs import RobotCommand
+
+
+def own_sockets() -> tuple[list[str], list[str]]:
+    """Local addresses (hex, as /proc/net shows them) of this process's listening TCP and UDP."""
+    inodes = set()
+    for fd in Path("/proc/self/fd").iterdir():
+        try:
+            target = os.readlink(fd)
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+    tcp, udp = [], []
+    for table, out, listen_only in (("tcp", tcp, True), ("tcp6", tcp, True),
+                                    ("udp", udp, False), ("udp6", udp, False)):
+        path = Path("/proc/net") / table
+        if not path.exists():
+            continue
+        for line in path.read_text().splitlines()[1:]:
+            cols = line.split()
+            if cols[9] in inodes and (not listen_only or cols[3] == "0A"):
+                out.append(cols[1])
+    return tcp, udp
+
+
+def is_loopback_hex(addr: str) -> bool:
+    host = addr.split(":")[0]
+    if len(host) == 8:
+        return host.endswith("7F")  # little-endian 127.x.x.x
+    return host == "00000000000000000000000001000000"
+
+
+def test_default_config_is_loopback_without_multicast():
+    cfg = zenoh_config(BusConfig())
+    assert cfg["scouting"]["multicast"]["enabled"] is False
+    endpoints = cfg["listen"]["endpoints"] + cfg["connect"]["endpoints"]
+    assert endpoints, "an empty listen list would let Zenoh fall back to all interfaces"
+    assert all(is_loopback_endpoint(e) for e in endpoints)
+
+
+@pytest.mark.parametrize(("endpoint", "loopback"), [
+    ("tcp/127.0.0.1:7447", True), ("tcp/127.3.2.1:1", True), ("tcp/[::1]:7447", True),
+    ("tcp/0.0.0.0:7447", False), ("tcp/[::]:7447", False), ("tcp/10.0.0.5:7447", False),
+    ("udp/224.5.23.2:10006", False)])
+def test_loopback_classifier(endpoint, loopback):
+    assert is_loopback_endpoint(endpoint) is loopback
+
+
+def test_two_sessions_exchange_messages_over_loopback_only(loopback_port):
+    listen = f"tcp/127.0.0.1:{loopback_port}"
+    a = Bus(BusConfig(listen=(listen,)))
+    b = Bus(BusConfig(listen=("tcp/127.0.0.1:0",), connect=(listen,)))
+    try:
+        for bus in (a, b):
+            assert bus.zenoh_config["scouting"]["multicast"]["enabled"] is False
+            eps = bus.zenoh_config["listen"]["endpoints"] + bus.zenoh_config["connect"]["endpoints"]
+            assert all(is_loopback_endpoint(e) for e in eps)
+        wait_for_peers([a, b], 1)
+        inbox = b.queue("test/cmd/*", RobotCommand)
+        time.sleep(0.3)  # let the subscription reach the other peer
+        sent = [RobotCommand(t_ns=i, robot_id=i % 4, vx_mps=0.1 * i, vy_mps=0.0, omega_radps=0.0)
+                for i in range(50)]
+        for msg in sent:
+            a.publish(f"test/cmd/{msg.robot_id}", msg)
+        deadline = time.monotonic() + 3
+        got: list = []
+        while len(got) < len(sent) and time.monotonic() < deadline:
+            got += [m for _, m in inbox.drain()]
+            time.sleep(0.01)
+        assert got == sent
+        tcp, udp = own_sockets()
+        assert tcp and all(is_loopback_hex(x) for x in tcp), tcp
+        assert not udp, f"UDP sockets open (multicast scouting?): {udp}"
+    finally:
+        a.close()
+        b.close()
+
+
+def test_settle_waits_for_local_delivery_and_decode_errors_are_counted():
+    with Bus() as bus:
+        latest = bus.latest("t/**", RobotCommand)
+        for i in range(200):
+            bus.publish(f"t/{i % 5}", RobotCommand(t_ns=i, robot_id=0, vx_mps=0.0, vy_mps=0.0,
+                                                   omega_radps=0.0))
+        bus.put("t/x", b"not msgpack \xc1")
+        bus.settle()
+        fresh = latest.take()
+        assert {k: v.t_ns for k, v in fresh.items()} == {f"t/{j}": 195 + j for j in range(5)}
+        assert latest.decode_errors == 1 and "t/x" in latest.last_error
+        assert latest.take() == {}
+
+
+def test_query_round_trip_and_timeout():
+    with Bus() as bus:
+        requests = bus.queryable("svc/echo")
+        def serve():
+            deadline = time.monotonic() + 2
+            while time.monotonic() < deadline:
+                for req in requests.drain():
+                    req.reply(req.payload[::-1])
+                    return
+                time.sleep(0.005)
+
+        t = threading.Thread(target=serve)
+        t.start()
+        assert bus.query("svc/echo", b"abc", timeout_s=2) == [b"cba"]
+        t.join()
+        with pytest.raises(BusError, match="no answer"):
+            bus.query("svc/nobody", b"", timeout_s=0.2)
+
+
+def test_bad_mode_is_a_clear_error():
+    with pytest.raises(BusError, match="bus.mode"):
+        Bus(BusConfig(mode="broker"))

@@ -1,0 +1,41 @@
+"""Key expressions come out exactly as DESIGN.md's table writes them."""
+
+from __future__ import annotations
+
+import pytest
+
+from core.keys import FieldKeys, TeamKeys, id_of
+
+
+def test_field_keys():
+    f = FieldKeys()
+    assert f.camera_frame(0) == "smallsize/field/camera/0/frame"
+    assert f.detection(3) == "smallsize/field/vision/detection/3"
+    assert f.detection("*") == "smallsize/field/vision/detection/*"
+    assert f.referee == "smallsize/field/referee"
+    assert f.sim_truth == "smallsize/field/sim/truth"
+    assert f.sim_control == "smallsize/field/sim/control"
+
+
+@pytest.mark.parametrize("team", ["blue", "yellow"])
+def test_team_keys(team):
+    k = TeamKeys(team)
+    assert k.world == f"smallsize/{team}/world"
+    assert k.goal(4) == f"smallsize/{team}/planner/goal/4"
+    assert k.command(4) == f"smallsize/{team}/planner/command/4"
+    assert k.wheels(11) == f"smallsize/{team}/radio/wheels/11"
+    assert k.telemetry(0) == f"smallsize/{team}/radio/telemetry/0"
+    assert id_of(k.wheels(11)) == 11
+
+
+@pytest.mark.parametrize("prefix", ["", "a//b", "a/*/b", "a/**", "x/$y"])
+def test_bad_prefixes_rejected(prefix):
+    with pytest.raises(ValueError, match="prefix"):
+        FieldKeys(prefix) if prefix else TeamKeys("blue", prefix="a//")
+
+
+def test_bad_team_rejected():
+    with pytest.raises(ValueError, match="team"):
+        TeamKeys("red")
+    with pytest.raises(ValueError, match="numeric id"):
+        id_of("smallsize/blue/world")

@@ -77,9 +77,10 @@ def _error_key(exc: msgspec.ValidationError) -> str:
     msg = str(exc)
     path = msg.rsplit(" - at `", 1)[1].rstrip("`") if " - at `" in msg else "$"
     key = path.removeprefix("$").lstrip(".").replace("[", ".").replace("]", "")
-    if msg.startswith("Object contains unknown field `"):
-        field = msg.split("`", 2)[1]
-        key = f"{key}.{field}" if key else field
+    for lead in ("Object contains unknown field `", "Object missing required field `"):
+        if msg.startswith(lead):
+            field = msg.split("`", 2)[1]
+            key = f"{key}.{field}" if key else field
     return key
 
 

@@ -1,0 +1,126 @@
+"""The ``smallsize`` command: parses arguments, loads config, hands off to the parts.
+
+Every command takes ``--config PROFILE`` (repeatable TOML overrides) and ``--set KEY=VALUE``.
+User errors (bad config, scenario, file or payload) end in one ``smallsize: error: …`` line and exit
+status 2; a failed scenario check exits 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable, Sequence
+
+from core.bus import BusError
+from core.codec import CodecError
+from core.config import ConfigError
+
+USER_ERRORS = (ConfigError, CodecError, BusError, FileNotFoundError)
+
+NOT_BUILT = {
+    "replay": "recorded footage and logs → tracker (comes with the vision issue)",
+    "record": "bus traffic → log file (comes with the vision/replay issue)",
+    "vision": "the camera vision process (comes with the vision issue)",
+    "ui": "the web viewer (comes with the UI issue)",
+    "calibrate": "camera and colour calibration (comes with the vision issue)",
+    "planner": "the planner as its own process (comes with the planner issue)",
+    "radio": "the radio link as its own process (comes with the radio issue)",
+    "bridge": "the serial radio bridge (comes with the radio issue)",
+    "router": "a Zenoh router for multi-machine setups (comes with the radio issue)",
+}
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", action="append", default=[], metavar="PROFILE",
+                   help="TOML profile with overrides (repeatable, applied in order)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
+                   help="override one config key, e.g. --set planner.max_speed_mps=2.0")
+
+
+def _not_built(name: str) -> Callable[[argparse.Namespace], int]:
+    def run(_: argparse.Namespace) -> int:
+        print(f"smallsize {name}: not built yet — {NOT_BUILT[name]}.", file=sys.stderr)
+        return 3
+    return run
+
+
+def _match(args: argparse.Namespace) -> int:
+    from host.match import run_match
+    return run_match(args)
+
+
+def _sim_run(args: argparse.Namespace) -> int:
+    from host.scenario_cmd import run_scenarios
+    return run_scenarios(args)
+
+
+def _sim_serve(args: argparse.Namespace) -> int:
+    from host.sim_cmd import serve_sim
+    return serve_sim(args)
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from host.bench import run_bench
+    return run_bench(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="smallsize",
+        description="RoboCup SSL team stack: vision, Ruckig planner, radio over Zenoh, pymunk sim.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    p = sub.add_parser("match", help="the match host process (default: on the embedded simulator)")
+    _common(p)
+    p.add_argument("--headless", action="store_true", help="do not serve the UI")
+    p.add_argument("--duration", type=float, default=None, metavar="SECONDS",
+                   help="stop after this much match time (default: run until Ctrl-C)")
+    p.add_argument("--realtime", action="store_true",
+                   help="pace the embedded simulator to the wall clock (default with the UI)")
+    p.set_defaults(func=_match)
+
+    p = sub.add_parser("sim", help="the simulator: run scenarios, or serve as a process")
+    sim_sub = p.add_subparsers(dest="sim_command", metavar="SIMCOMMAND", required=True)
+    q = sim_sub.add_parser("run", help="run scenario TOML files headless; exit 1 if a check fails")
+    _common(q)
+    q.add_argument("scenarios", nargs="+", metavar="SCENARIO",
+                   help="scenario file or name in sim/scenarios (e.g. paper_step)")
+    q.add_argument("--report", metavar="DIR", default=None,
+                   help="write a report folder (JSON + PNG plots) per scenario into DIR")
+    q.set_defaults(func=_sim_run)
+    q = sim_sub.add_parser("serve", help="run the simulator as its own process on the bus")
+    _common(q)
+    q.add_argument("--duration", type=float, default=None, metavar="SECONDS")
+    q.add_argument("--speed", type=float, default=1.0,
+                   help="× real time; 0 runs as fast as possible")
+    q.set_defaults(func=_sim_serve)
+
+    p = sub.add_parser("bench", help="benchmarks; one JSON object on stdout")
+    _common(p)
+    p.add_argument("name", choices=["control", "sim", "planner", "radio"])
+    p.add_argument("--json", action="store_true", help="print only the JSON object")
+    p.add_argument("--quick", action="store_true", help="fewer repeats (for smoke tests)")
+    p.set_defaults(func=_bench)
+
+    for name in NOT_BUILT:
+        p = sub.add_parser(name, help=f"[not built yet] {NOT_BUILT[name]}")
+        _common(p)
+        p.add_argument("rest", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
+        p.set_defaults(func=_not_built(name))
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except USER_ERRORS as exc:
+        print(f"smallsize: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("smallsize: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

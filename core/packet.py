@@ -175,26 +175,29 @@ def _quantise(value: float, scale: int, lo: int, hi: int, name: str) -> int:
     """round(value * scale) clamped to [lo, hi]; infinities clamp, NaN is an error."""
     try:
         x = value * scale
-    except TypeError:
-        raise PacketError("value", f"{name}: expected a number, got {value!r}") from None
-    if x != x:  # NaN
+        if x >= hi:
+            return hi
+        if x <= lo:
+            return lo
+        return round(x)
+    except (TypeError, ValueError):  # not a number; NaN fails both comparisons and round()
+        pass
+    if value != value:
         raise PacketError("value", f"{name}: NaN cannot be sent")
-    if x >= hi:
-        return hi
-    if x <= lo:
-        return lo
-    return round(x)
+    raise PacketError("value", f"{name}: expected a number, got {value!r}")
 
 
-def _wheels(speeds: tuple[float, float, float, float] | list[float], name: str) -> tuple[int, ...]:
-    if len(speeds) != 4:
-        raise PacketError("value", f"{name}: expected 4 wheel speeds, got {len(speeds)}")
-    w0, w1, w2, w3 = speeds
+def _wheels(speeds: tuple[float, float, float, float]) -> tuple[int, int, int, int]:
+    try:
+        w0, w1, w2, w3 = speeds
+    except (TypeError, ValueError):
+        raise PacketError("value", f"wheel_speeds_radps: expected 4 numbers, got {speeds!r}"
+                          ) from None
     s = WHEEL_SPEED_UNITS_PER_RADPS
-    return (_quantise(w0, s, I16_MIN, I16_MAX, f"{name}[0]"),
-            _quantise(w1, s, I16_MIN, I16_MAX, f"{name}[1]"),
-            _quantise(w2, s, I16_MIN, I16_MAX, f"{name}[2]"),
-            _quantise(w3, s, I16_MIN, I16_MAX, f"{name}[3]"))
+    return (_quantise(w0, s, I16_MIN, I16_MAX, "wheel_speeds_radps[0]"),
+            _quantise(w1, s, I16_MIN, I16_MAX, "wheel_speeds_radps[1]"),
+            _quantise(w2, s, I16_MIN, I16_MAX, "wheel_speeds_radps[2]"),
+            _quantise(w3, s, I16_MIN, I16_MAX, "wheel_speeds_radps[3]"))
 
 
 def encode_wheels(pkt: WheelPacket, key: bytes | None = None) -> bytes:
@@ -204,7 +207,7 @@ def encode_wheels(pkt: WheelPacket, key: bytes | None = None) -> bytes:
     if key is not None:
         _check_key(key)
         flags |= FLAG_AUTH_TAG
-    w = _wheels(pkt.wheel_speeds_radps, "wheel_speeds_radps")
+    w = _wheels(pkt.wheel_speeds_radps)
     body = _WHEEL_BODY.pack(
         WHEEL_MAGIC, VERSION, _team_id_byte(pkt.team, pkt.robot_id), flags,
         pkt.seq % U16_MOD, pkt.host_time_ms % U32_MOD, w[0], w[1], w[2], w[3],
@@ -279,7 +282,7 @@ def encode_telemetry(t: Telemetry) -> bytes:
              | (STATUS_KICKER_CHARGED if t.kicker_charged else 0)
              | (STATUS_WATCHDOG_TRIPPED if t.watchdog_tripped else 0)
              | (STATUS_HALTED if t.halted else 0))
-    w = _wheels(t.wheel_speeds_radps, "wheel_speeds_radps")
+    w = _wheels(t.wheel_speeds_radps)
     body = _TELEMETRY_BODY.pack(
         TELEMETRY_MAGIC, VERSION, _team_id_byte(t.team, t.robot_id), flags,
         t.last_seq % U16_MOD, t.robot_time_ms % U32_MOD, w[0], w[1], w[2], w[3],

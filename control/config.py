@@ -8,14 +8,21 @@ from core.config import Section
 
 
 class PidConfig(Section):
-    """Gains of eq. 9, u = k_p (e + 1/T_i ∫e dt + T_d de/dt), on wheel speed in rad/s to PWM."""
+    """Gains of eq. 9, u = k_p (e + 1/T_i ∫e dt + T_d de/dt), on wheel speed in rad/s to PWM.
 
-    kp: float = 0.05
-    ti_s: float = 0.02
+    Defaults are SIMC gains (control.sysid.simc_pid, τ_c = 10 ms) for the nominal wheel drive of
+    docs/control.md: K = 180 rad/s per unit PWM, τ = 30 ms, dead time 1 ms (one sample).
+    ``tracking_time_s`` is the back-calculation anti-windup time T_t; None means √(T_i·T_d) with
+    derivative action, else T_i.
+    """
+
+    kp: float = 0.015
+    ti_s: float = 0.03
     td_s: float = 0.0
     derivative_filter_s: float = 0.002
     sample_time_s: float = 0.001
     output_limit: float = 1.0
+    tracking_time_s: float | None = None
 
 
 class RobotConfig(Section):

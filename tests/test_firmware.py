@@ -1,0 +1,258 @@
+"""Robot firmware: packet validation, sequence rules, counters, watchdog, halt, PID drive."""
+
+import msgspec
+import numpy as np
+import pytest
+
+from control.config import RobotConfig
+from control.firmware import Firmware
+from core import packet
+
+MS = 1_000_000
+KEY = b"0123456789abcdef"
+SPEEDS = (40.0, -30.0, 20.0, -10.0)
+
+
+def wheel_packet(seq, robot_id=3, team="blue", speeds=SPEEDS, key=None, **flags) -> bytes:
+    return packet.encode_wheels(packet.WheelPacket(
+        team=team, robot_id=robot_id, seq=seq, host_time_ms=seq, wheel_speeds_radps=speeds,
+        **flags), key)
+
+
+def recrc(data: bytearray) -> bytes:
+    data[20:22] = packet.crc16_ccitt_false(data[:20]).to_bytes(2, "little")
+    return bytes(data)
+
+
+class Motor:
+    """First-order DC wheel: ω' = (K·pwm − ω)/τ, K = 180 rad/s per unit PWM, τ = 30 ms."""
+
+    def __init__(self, shape):
+        self.omega = np.zeros(shape)
+
+    def apply(self, pwm, dt_s=1e-3):
+        self.omega += dt_s / 0.03 * (180.0 * pwm - self.omega)
+
+
+def run(fw, motor, t0_ns, steps, stream=None):
+    """Step firmware and motor at 1 kHz from t0_ns; ``stream(k, t_ns)`` may send packets."""
+    trace = []
+    for k in range(steps):
+        t = t0_ns + k * MS
+        if stream:
+            stream(k, t)
+        motor.apply(fw.step(t, motor.omega))
+        trace.append(motor.omega.copy())
+    return np.array(trace)
+
+
+@pytest.fixture
+def fw():
+    return Firmware(2, "blue", [3, 5])
+
+
+def corrupted(kind: str) -> bytes:
+    data = bytearray(wheel_packet(10))
+    if kind == "magic":
+        data[0] = 0x5B
+        return recrc(data)
+    if kind == "version":
+        data[1] = 2
+        return recrc(data)
+    if kind == "crc":
+        data[12] ^= 0x01
+        return bytes(data)
+    if kind == "length":
+        return bytes(data[:21])
+    if kind == "tag":
+        return wheel_packet(10, key=b"fedcba9876543210")
+    raise AssertionError(kind)
+
+
+@pytest.mark.parametrize("kind", ["magic", "version", "crc", "length", "tag"])
+def test_bad_packets_are_rejected_and_counted(kind):
+    keyed = kind == "tag"
+    fw = Firmware(2, "blue", [3, 5], key=KEY if keyed else None)
+    assert fw.receive(0, corrupted(kind), 0) == (False, kind)
+    assert fw.receive(0, corrupted(kind), MS) == (False, kind)
+    assert fw.counts(0)[kind] == 2
+    assert fw.counts(0)["accepted"] == 0
+    np.testing.assert_array_equal(fw.setpoint_radps, 0.0)
+    good = wheel_packet(11, key=KEY if keyed else None)
+    assert fw.receive(0, good, 2 * MS) == (True, "accepted")
+    np.testing.assert_allclose(fw.setpoint_radps[0], SPEEDS)
+
+
+def test_untagged_packet_is_refused_by_a_keyed_robot():
+    fw = Firmware(1, "blue", [3], key=KEY)
+    assert fw.receive(0, wheel_packet(1), 0) == (False, "tag")
+    assert fw.receive(0, wheel_packet(1, key=KEY), 0) == (True, "accepted")
+
+
+def test_packets_for_another_robot_are_rejected(fw):
+    assert fw.receive(0, wheel_packet(1, robot_id=5), 0) == (False, "address")
+    assert fw.receive(0, wheel_packet(1, team="yellow"), 0) == (False, "address")
+    assert fw.receive(1, wheel_packet(1, robot_id=5), 0) == (True, "accepted")
+    assert fw.counts(0)["address"] == 2 and fw.counts(1)["accepted"] == 1
+    np.testing.assert_array_equal(fw.setpoint_radps[0], 0.0)
+
+
+def test_replayed_and_stale_sequence_numbers_are_rejected(fw):
+    assert fw.receive(0, wheel_packet(100), 0)[0]
+    assert fw.receive(0, wheel_packet(100, speeds=(1, 1, 1, 1)), MS) == (False, "replay")
+    assert fw.receive(0, wheel_packet(99, speeds=(1, 1, 1, 1)), 2 * MS) == (False, "stale")
+    assert fw.receive(0, wheel_packet(100 - 32768 + 65536, speeds=(1, 1, 1, 1)),
+                      3 * MS) == (False, "stale")  # exactly half the circle: not newer
+    np.testing.assert_allclose(fw.setpoint_radps[0], SPEEDS)  # the last good set point holds
+    assert fw.receive(0, wheel_packet(101, speeds=(1, 2, 3, 4)), 4 * MS)[0]
+    np.testing.assert_allclose(fw.setpoint_radps[0], (1, 2, 3, 4))
+    c = fw.counts(0)
+    assert (c["accepted"], c["replay"], c["stale"]) == (2, 1, 2)
+
+
+def test_sequence_numbers_wrap_around(fw):
+    assert fw.receive(0, wheel_packet(65534), 0)[0]
+    assert fw.receive(0, wheel_packet(65535), MS)[0]
+    assert fw.receive(0, wheel_packet(0), 2 * MS)[0]
+    assert fw.receive(0, wheel_packet(1), 3 * MS)[0]
+    assert fw.receive(0, wheel_packet(65535), 4 * MS) == (False, "stale")
+    assert fw.last_seq[0] == 1
+
+
+def test_resync_after_watchdog_only_without_key():
+    plain = Firmware(1, "blue", [3])
+    keyed = Firmware(1, "blue", [3], key=KEY)
+    for f, key in ((plain, None), (keyed, KEY)):
+        assert f.receive(0, wheel_packet(5000, key=key), 0)[0]
+        assert f.receive(0, wheel_packet(10, key=key), 50 * MS) == (False, "stale")
+    # after 100 ms of silence the host may have restarted its counter
+    assert plain.receive(0, wheel_packet(10), 100 * MS) == (True, "accepted")
+    assert keyed.receive(0, wheel_packet(10, key=KEY), 100 * MS) == (False, "stale")
+    keyed.reboot(0)
+    assert keyed.receive(0, wheel_packet(10, key=KEY), 101 * MS) == (True, "accepted")
+
+
+@pytest.mark.parametrize("arithmetic", ["fixed", "float"])
+def test_good_stream_drives_the_wheels_to_the_set_point(arithmetic):
+    fw = Firmware(2, "blue", [3, 5], arithmetic=arithmetic)
+    motor = Motor((2, 4))
+
+    def stream(k, t):
+        if k % 10 == 0:  # 100 Hz commands
+            fw.receive(0, wheel_packet(k // 10 + 1), t)
+            fw.receive(1, wheel_packet(k // 10 + 1, robot_id=5, speeds=(-5.0, 5.0, 0.0, 80.0)),
+                       t)
+
+    trace = run(fw, motor, 0, 300, stream)
+    np.testing.assert_allclose(trace[-1, 0], SPEEDS, atol=0.2)
+    np.testing.assert_allclose(trace[-1, 1], (-5.0, 5.0, 0.0, 80.0), atol=0.2)
+    assert not fw.watchdog_tripped.any()
+    assert np.abs(trace[:40, 0] - SPEEDS).max() > 10  # it starts from rest
+
+
+def test_watchdog_trips_exactly_100ms_after_the_last_good_packet():
+    fw = Firmware(1, "blue", [3])
+    fw.receive(0, wheel_packet(1), 190 * MS)
+    fw.step(190 * MS + 100 * MS - 1, np.zeros((1, 4)))
+    assert not fw.watchdog_tripped[0]
+    fw.step(190 * MS + 100 * MS, np.zeros((1, 4)))
+    assert fw.watchdog_tripped[0]
+
+
+def test_watchdog_stops_the_wheels_after_the_last_good_packet():
+    fw = Firmware(2, "blue", [3, 5])
+    motor = Motor((2, 4))
+
+    kick_before = []
+
+    def stream(k, t):
+        if k % 10 == 0:
+            if k <= 190:  # robot 0 hears its last packet at 190 ms
+                fw.receive(0, wheel_packet(k + 1, kick_speed_mps=2.0), t)
+            fw.receive(1, wheel_packet(k + 1, robot_id=5), t)
+        if k == 289:
+            kick_before.append(float(fw.kick_speed_mps[0]))
+
+    trace = run(fw, motor, 0, 500, stream)
+    last_ms = 190
+    # robot 0 keeps its set point until the watchdog, then brakes to a stop
+    np.testing.assert_allclose(trace[last_ms + 99, 0], SPEEDS, atol=0.2)
+    assert np.abs(trace[last_ms + 100 + 60, 0]).max() < 0.5
+    assert np.abs(trace[-1, 0]).max() < 0.01
+    assert fw.watchdog_tripped.tolist() == [True, False]
+    assert kick_before == [2.0] and fw.kick_speed_mps[0] == 0.0  # kicker disarmed too
+    # robot 1 kept receiving and kept driving
+    np.testing.assert_allclose(trace[-1, 1], SPEEDS, atol=0.2)
+    tele = packet.decode_telemetry(fw.telemetry(0, 500 * MS, battery_mv=15_800))
+    assert tele.watchdog_tripped and not tele.halted
+
+
+def test_watchdog_holds_at_boot():
+    fw = Firmware(1, "blue", [3])
+    motor = Motor((1, 4))
+    motor.omega[:] = 50.0  # pushed by hand before any command arrived
+    trace = run(fw, motor, 0, 200)
+    assert fw.watchdog_tripped[0]
+    assert np.abs(trace[-1]).max() < 0.1
+
+
+@pytest.mark.parametrize("arithmetic", ["fixed", "float"])
+def test_halt_brakes_to_zero(arithmetic):
+    fw = Firmware(1, "blue", [3], arithmetic=arithmetic)
+    motor = Motor((1, 4))
+    seq = iter(range(1, 10_000))
+
+    def stream(k, t):
+        if k % 10 == 0:
+            halt = k >= 200
+            fw.receive(0, wheel_packet(next(seq), kick_speed_mps=3.0, dribbler_pct=50.0,
+                                       kick_armed=True, halt=halt), t)
+
+    trace = run(fw, motor, 0, 400, stream)
+    np.testing.assert_allclose(trace[199, 0], SPEEDS, atol=0.2)
+    assert np.abs(trace[-1, 0]).max() < 0.05
+    assert np.abs(trace[300, 0]).max() < 1.0  # braked within 100 ms
+    assert fw.halted[0] and not fw.watchdog_tripped[0]
+    assert fw.kick_speed_mps[0] == 0.0 and fw.dribbler_pct[0] == 0.0 and not fw.kick_armed[0]
+    np.testing.assert_allclose(fw.setpoint_radps[0], SPEEDS)  # held for when halt lifts
+    tele = packet.decode_telemetry(fw.telemetry(0, 400 * MS, battery_mv=16_000))
+    assert tele.halted and not tele.watchdog_tripped
+
+
+def test_telemetry_reports_state(fw):
+    fw.receive(1, wheel_packet(77, robot_id=5), 3 * MS)
+    fw.step(4 * MS, np.array([[0.0] * 4, [1.5, -2.25, 3.0, 4.0]]))
+    tele = packet.decode_telemetry(fw.telemetry(1, 123_456 * MS, battery_mv=15_432,
+                                                kicker_charged=True))
+    assert (tele.team, tele.robot_id, tele.last_seq) == ("blue", 5, 77)
+    assert tele.robot_time_ms == 123_456 and tele.battery_mv == 15_432
+    assert tele.kicker_charged and not tele.watchdog_tripped and not tele.halted
+    assert tele.wheel_speeds_radps == pytest.approx((1.5, -2.25, 3.0, 4.0))
+
+
+def test_three_wheel_robot_uses_three_set_points():
+    cfg = msgspec.structs.replace(RobotConfig(), wheel_angles_deg=(60.0, 180.0, 300.0))
+    fw = Firmware(1, "yellow", [0], cfg)
+    assert fw.receive(0, wheel_packet(1, robot_id=0, team="yellow"), 0)[0]
+    np.testing.assert_allclose(fw.setpoint_radps[0], SPEEDS[:3])
+    assert fw.step(MS, np.zeros((1, 3))).shape == (1, 3)
+    with pytest.raises(ValueError, match="shape"):
+        fw.step(2 * MS, np.zeros((1, 4)))
+
+
+def test_set_points_are_limited_to_the_wheel_limit(fw):
+    fw.receive(0, wheel_packet(1, speeds=(300.0, -300.0, 0.0, 1.0)), 0)
+    limit = RobotConfig().max_wheel_speed_radps
+    np.testing.assert_allclose(fw.setpoint_radps[0], (limit, -limit, 0.0, 1.0))
+
+
+@pytest.mark.parametrize(("kwargs", "words"), [
+    ({"robot_ids": [1, 1]}, "distinct"),
+    ({"robot_ids": [1]}, "n_robots"),
+    ({"team": "red"}, "team"),
+    ({"key": b"short"}, "key"),
+])
+def test_bad_construction_is_named(kwargs, words):
+    args = {"n_robots": 2, "team": "blue", "robot_ids": [1, 2]} | kwargs
+    with pytest.raises(ValueError, match=words):
+        Firmware(**args)

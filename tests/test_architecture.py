@@ -58,8 +58,8 @@ def test_imports_follow_the_design_table(package):
 
 def test_only_core_bus_imports_zenoh():
     offenders = []
-    for path in [*REPO.glob("*/**/*.py")]:
-        if ".venv" in path.parts or path.parts[-2:] == ("core", "bus.py"):
+    for path in [p for folder in (*PACKAGES, "tests") for p in sources(folder)]:
+        if path.parts[-2:] == ("core", "bus.py"):
             continue
         if any(n.split(".")[0] == "zenoh" for n in imported_modules(path)):
             offenders.append(str(path.relative_to(REPO)))

@@ -1,0 +1,91 @@
+"""Wiring of one team stack and the embedded simulator on one bus, in lock-step.
+
+sim (1 ms) → tracker (each step; publishes when frames arrived) → planner (``planner.tick_hz``) →
+radio (``radio.rate_hz``), all through Zenoh with ``Bus.settle`` between them, on one SimClock.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from control.kinematics import WheelLayout
+from core.bus import Bus
+from core.clock import SimClock
+from core.geometry import field
+from core.keys import FieldKeys, TeamKeys
+from core.msgs import BallState
+from host.config import StackConfig
+from host.runtime import Lockstep, Task
+from planner.node import PlannerNode
+from radio.node import RadioNode
+from radio.packet import team_key
+from sim.node import SimNode
+from sim.realism import RealismConfig, load_preset
+from sim.world import SimWorld
+from vision.node import TrackerNode
+
+NS_PER_S = 1_000_000_000
+
+
+@dataclass
+class Embedded:
+    """Everything of an embedded run; ``loop`` drives it."""
+
+    cfg: StackConfig
+    bus: Bus
+    clock: SimClock
+    world: SimWorld
+    sim: SimNode
+    tracker: TrackerNode
+    planner: PlannerNode
+    radio: RadioNode
+    loop: Lockstep
+    field_keys: FieldKeys
+    team_keys: TeamKeys
+
+
+def _period_ns(rate_hz: float, step_ns: int, name: str) -> int:
+    period = round(NS_PER_S / rate_hz / step_ns) * step_ns
+    if period <= 0 or not math.isclose(period, NS_PER_S / rate_hz, rel_tol=0.02):
+        raise ValueError(f"{name}: {rate_hz} Hz is not a whole number of {step_ns} ns sim steps")
+    return period
+
+
+def build_embedded(cfg: StackConfig, spawns: Sequence[tuple[str, int, float, float, float]],
+                   ball: BallState | None = None, realism: RealismConfig | None = None,
+                   seed: int = 0, bus: Bus | None = None,
+                   extra_tasks: Sequence[Task] = ()) -> Embedded:
+    """The embedded simulator plus our team's tracker, planner and radio on one lock-step loop.
+
+    ``spawns``: (team, robot_id, x_m, y_m, theta_rad). Our team's robots are ``spawns`` of
+    ``cfg.team.color``; the radio serves exactly those.
+    """
+    bus = bus or Bus(cfg.bus)
+    geometry = field(cfg.field.division)
+    field_keys = FieldKeys(cfg.field.prefix)
+    team = cfg.team.color
+    team_keys = TeamKeys(team, cfg.team.prefix)
+    others = "yellow" if team == "blue" else "blue"
+    all_keys = {team: team_keys, others: TeamKeys(others)}
+    layout = WheelLayout.from_config(cfg.robot)
+    realism = realism or load_preset(cfg.realism)
+    ours = sorted(rid for t, rid, *_ in spawns if t == team)
+    key = team_key(cfg.radio.key_hex, cfg.radio.key_env.replace("{TEAM}", team.upper()))
+    world = SimWorld(cfg.sim, geometry, cfg.robot, spawns, ball=ball, seed=seed,
+                     team_keys={team: key} if key else None)
+    sim = SimNode(bus, world, realism, cfg.sim_io, field_keys, all_keys, seed=seed)
+    tracker = TrackerNode(bus, team_keys, cfg.tracker, field_keys)
+    planner = PlannerNode(bus, cfg.planner, team, ours, geometry, layout, field_keys, team_keys)
+    radio = RadioNode(bus, team, ours, layout, cfg.radio, field_keys, team_keys)
+    step_ns = world.dt_ns
+    clock = SimClock(world.t_ns)
+    tasks = [Task("sim", step_ns, sim.tick), *extra_tasks,
+             Task("tracker", step_ns, tracker.tick),
+             Task("planner", _period_ns(cfg.planner.tick_hz, step_ns, "planner.tick_hz"),
+                  planner.tick),
+             Task("radio", _period_ns(cfg.radio.rate_hz, step_ns, "radio.rate_hz"), radio.tick)]
+    loop = Lockstep(bus, clock, step_ns, tasks)
+    return Embedded(cfg, bus, clock, world, sim, tracker, planner, radio, loop, field_keys,
+                    team_keys)

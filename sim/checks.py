@@ -1,0 +1,166 @@
+"""Scenario checks on a Recording: each gives a measured value, its limit and a verdict."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from control.sysid import fit_step
+from core.geometry import angle_diff, world_to_robot
+from sim import scenario as sc
+from sim.recording import Recording
+
+
+@dataclass(frozen=True)
+class CheckResult:
+    name: str
+    passed: bool
+    value: float
+    limit: float
+    detail: str
+
+    def line(self) -> str:
+        mark = "PASS" if self.passed else "FAIL"
+        return f"{mark}  {self.name}: {self.detail}"
+
+
+def _last_order(orders, team: str, robot_id: int, kinds: tuple[type, ...]):
+    hits = [o for _, o in orders if (o.team, o.id) == (team, robot_id) and isinstance(o, kinds)]
+    return hits[-1] if hits else None
+
+
+def final_pose(rec: Recording, c: sc.FinalPoseCheck) -> CheckResult:
+    _, s = rec.truth_of(c.team, c.id)
+    pos_err = math.hypot(s[-1, 0] - c.x_m, s[-1, 1] - c.y_m)
+    th_err = abs(math.degrees(angle_diff(s[-1, 2], math.radians(c.theta_deg))))
+    ok = pos_err <= c.max_pos_err_m and th_err <= c.max_theta_err_deg
+    return CheckResult(f"final_pose {c.team} {c.id}", ok, pos_err, c.max_pos_err_m,
+                       f"end error {pos_err * 1000:.1f} mm (≤ {c.max_pos_err_m * 1000:.0f}), "
+                       f"{th_err:.2f}° (≤ {c.max_theta_err_deg:g})")
+
+
+def arrival(rec: Recording, c: sc.ArrivalCheck) -> CheckResult:
+    goal = _last_order(rec.orders, c.team, c.id, (sc.PoseOrder,))
+    if goal is None:
+        return CheckResult(f"arrival {c.team} {c.id}", False, math.inf, c.max_s,
+                           "no pose order for this robot")
+    t, s = rec.truth_of(c.team, c.id)
+    order_t = next(at for at, o in rec.orders if o is goal)
+    pos_err = np.hypot(s[:, 0] - goal.x_m, s[:, 1] - goal.y_m)
+    th_err = np.abs(np.degrees(angle_diff(s[:, 2], math.radians(goal.theta_deg))))
+    inside = (pos_err <= c.max_pos_err_m) & (th_err <= c.max_theta_err_deg) & (t >= order_t)
+    # arrival = from when on it stays inside until the end
+    outside_after = np.flatnonzero(~inside)
+    first = outside_after[-1] + 1 if outside_after.size else 0
+    took = t[first] - order_t if first < len(t) else math.inf
+    return CheckResult(f"arrival {c.team} {c.id}", took <= c.max_s, took, c.max_s,
+                       f"arrived and stayed after {took:.3f} s (≤ {c.max_s:g} s)")
+
+
+def no_collisions(rec: Recording, c: sc.NoCollisionCheck) -> CheckResult:
+    n = rec.collisions[-1] if rec.collisions else 0
+    return CheckResult("no_collisions", n == 0, n, 0, f"{n} robot contacts with robots or walls")
+
+
+def _distance_to_reference(order, xy: np.ndarray) -> np.ndarray:
+    if isinstance(order, sc.LineOrder):
+        a = np.array([order.x0_m, order.y0_m])
+        b = np.array([order.x1_m, order.y1_m])
+        ab = b - a
+        u = np.clip(((xy - a) @ ab) / (ab @ ab), 0.0, 1.0)
+        return np.linalg.norm(xy - (a + u[:, None] * ab), axis=1)
+    centre = np.array([order.cx_m, order.cy_m])
+    return np.abs(np.linalg.norm(xy - centre, axis=1) - order.radius_m)
+
+
+def cross_track(rec: Recording, c: sc.CrossTrackCheck) -> CheckResult:
+    order = _last_order(rec.orders, c.team, c.id, (sc.LineOrder, sc.CircleOrder))
+    if order is None:
+        return CheckResult(f"cross_track {c.team} {c.id}", False, math.inf, c.max_rms_m,
+                           "no line or circle order for this robot")
+    t, s = rec.truth_of(c.team, c.id)
+    keep = t >= c.from_s
+    d = _distance_to_reference(order, s[keep, :2])
+    rms = float(np.sqrt(np.mean(d**2))) if d.size else math.inf
+    return CheckResult(f"cross_track {c.team} {c.id}", rms <= c.max_rms_m, rms, c.max_rms_m,
+                       f"RMS {rms * 1000:.2f} mm (≤ {c.max_rms_m * 1000:.1f}), "
+                       f"max {float(d.max()) * 1000 if d.size else math.inf:.2f} mm")
+
+
+@dataclass(frozen=True)
+class StepIdentification:
+    """τ identified from vision-rate data and from the simulated truth, and the host's view."""
+
+    command_mps: float
+    t_step_s: float
+    tau_vision_s: float
+    dead_time_vision_s: float
+    gain_vision: float
+    r2_vision: float
+    tau_truth_s: float
+    dead_time_truth_s: float
+    overall_t63_s: float
+    vision_t_s: np.ndarray
+    vision_vx_mps: np.ndarray
+    truth_t_s: np.ndarray
+    truth_vx_mps: np.ndarray
+
+
+def identify_step(rec: Recording, team: str, robot_id: int) -> StepIdentification:
+    """Fit FOPDT models to the v_x step seen by vision (camera rate) and in the truth (1 kHz).
+
+    Vision velocity is the finite difference of detected positions over capture times, rotated
+    into the robot frame. ``overall_t63_s``: time from the command to the host *receiving* a
+    detection showing 63 % of the final speed (robot + radio + vision, the paper's ~90 ms).
+    """
+    order = _last_order(rec.orders, team, robot_id, (sc.VelocityOrder,))
+    if order is None:
+        raise ValueError(f"step_response: no velocity order for {team} {robot_id}")
+    t_step = next(at for at, o in rec.orders if o is order)
+    det = rec.detections_of(team, robot_id)
+    if len(det) < 10:
+        raise ValueError(f"step_response: only {len(det)} detections of {team} {robot_id}")
+    tc, ts = det[:, 0], det[:, 1]
+    dt = np.diff(tc)
+    vxw, vyw = np.diff(det[:, 2]) / dt, np.diff(det[:, 3]) / dt
+    th_mid = det[:-1, 4] + angle_diff(det[1:, 4], det[:-1, 4]) / 2
+    vx_body, _ = world_to_robot(vxw, vyw, th_mid)
+    t_mid = (tc[:-1] + tc[1:]) / 2
+    fit_v = fit_step(t_mid, vx_body, order.vx_mps, "fopdt", t_step)
+    t, s = rec.truth_of(team, robot_id)
+    vx_truth, _ = world_to_robot(s[:, 3], s[:, 4], s[:, 2])
+    fit_t = fit_step(t, vx_truth, order.vx_mps, "fopdt", t_step)
+    final = fit_v.baseline + fit_v.gain * order.vx_mps
+    reached = np.flatnonzero((vx_body >= 0.632 * final) & (t_mid >= t_step))
+    t_sent_mid = ts[1:]
+    t63 = float(t_sent_mid[reached[0]] - t_step) if reached.size else math.inf
+    return StepIdentification(order.vx_mps, t_step, fit_v.time_constant_s, fit_v.dead_time_s,
+                              fit_v.gain, fit_v.r2, fit_t.time_constant_s, fit_t.dead_time_s,
+                              t63, t_mid, vx_body, t, vx_truth)
+
+
+def step_response(rec: Recording, c: sc.StepResponseCheck) -> CheckResult:
+    ident = identify_step(rec, c.team, c.id)
+    rel = abs(ident.tau_vision_s - ident.tau_truth_s) / ident.tau_truth_s
+    return CheckResult(
+        f"step_response {c.team} {c.id}", rel <= c.max_tau_rel_err, rel, c.max_tau_rel_err,
+        f"τ from vision {ident.tau_vision_s * 1000:.1f} ms vs truth "
+        f"{ident.tau_truth_s * 1000:.1f} ms ({rel * 100:.1f} % ≤ {c.max_tau_rel_err * 100:g} %); "
+        f"dead time {ident.dead_time_vision_s * 1000:.1f} ms; host sees 63 % after "
+        f"{ident.overall_t63_s * 1000:.0f} ms")
+
+
+EVALUATORS = {
+    sc.FinalPoseCheck: final_pose,
+    sc.ArrivalCheck: arrival,
+    sc.NoCollisionCheck: no_collisions,
+    sc.CrossTrackCheck: cross_track,
+    sc.StepResponseCheck: step_response,
+}
+
+
+def evaluate(rec: Recording, checks) -> list[CheckResult]:
+    """Every check of a scenario on its recording."""
+    return [EVALUATORS[type(c)](rec, c) for c in checks]

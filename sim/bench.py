@@ -1,0 +1,223 @@
+"""Real-time factor of the physics: 11 v 11 + ball at 1 ms with wheel dynamics and firmware PID.
+
+Robots drive to random targets straight through each other (no avoidance): a proportional pose
+controller per robot → inverse kinematics → wheel packets (``core.packet``) delivered at
+``radio_hz``, as the radio would. Rendering is off. In the same run the time spent inside
+``Space.step`` is measured (the library floor: pymunk alone on the same bodies and contacts),
+and, when ``.peer-rsim`` exists at the repo root (docs/sim.md, ../shared/peers.md), the same
+scene runs on rSim in a subprocess for the peer ratio.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import time
+from pathlib import Path
+
+import msgspec
+import numpy as np
+
+from control.config import RobotConfig
+from control.kinematics import WheelLayout
+from core.geometry import field
+from core.packet import WheelPacket, encode_wheels
+from sim.config import SimConfig
+from sim.world import SimWorld
+
+REPO = Path(__file__).resolve().parents[1]
+PEER_PYTHON = REPO / ".peer-rsim" / "bin" / "python"
+GAIN_PER_S = 3.0
+MAX_SPEED_MPS = 2.5
+MAX_TURN_RADPS = 4.0
+MAX_ACCEL_MPS2 = 3.0       # the planner's default limits (planner/config.py LimitsConfig)
+MAX_ALPHA_RADPS2 = 50.0
+RETARGET_S = 2.0
+
+# Runs under the peer's Python 3.10 with only robosim and numpy: the same scene on rSim.
+_RSIM_SCRIPT = r"""
+import json, math, sys, time
+import numpy as np
+import robosim
+a = json.loads(sys.argv[1])
+n = a["n"]
+spawn = a["spawn"]
+blue = [[p[0], p[1], math.degrees(p[2])] for p in spawn[:n]]
+yellow = [[p[0], p[1], math.degrees(p[2])] for p in spawn[n:]]
+sim = robosim.SSL(0 if a["division"] == "A" else 1, n, n, a["dt_ms"], [0.0, 0.0, 0.0, 0.0],
+                  blue, yellow)
+steps, every, retarget = a["steps"], a["every"], a["retarget"]
+targets, headings = np.asarray(a["targets"]), np.asarray(a["headings"])
+cmd = np.zeros((2 * n, 3))
+acts = np.zeros((2 * n, 8))
+t0 = time.perf_counter()
+for k in range(steps):
+    if k % every == 0:
+        target, heading = targets[k // retarget], headings[k // retarget]
+        st = np.asarray(sim.get_state())[5:].reshape(2 * n, 11)
+        th = np.radians(st[:, 2])
+        e = (target - st[:, :2]) * a["gain"]
+        sp = np.hypot(e[:, 0], e[:, 1])
+        e *= np.minimum(1.0, a["vmax"] / np.maximum(sp, 1e-9))[:, None]
+        dth = (heading - th + math.pi) % (2 * math.pi) - math.pi
+        turn = np.clip(a["gain"] * dth, -a["wmax"], a["wmax"])
+        dv = e - cmd[:, :2]
+        dn = np.hypot(dv[:, 0], dv[:, 1])
+        cmd[:, :2] += dv * np.minimum(1.0, a["dv"] / np.maximum(dn, 1e-12))[:, None]
+        cmd[:, 2] += np.clip(turn - cmd[:, 2], -a["dw"], a["dw"])
+        c, s = np.cos(th), np.sin(th)
+        acts[:, 1] = c * cmd[:, 0] + s * cmd[:, 1]
+        acts[:, 2] = c * cmd[:, 1] - s * cmd[:, 0]
+        acts[:, 3] = cmd[:, 2]
+        actions = acts.tolist()
+    sim.step(actions)
+wall = time.perf_counter() - t0
+print(json.dumps({"wall_s": wall, "sim_s": steps * a["dt_ms"] / 1000}))
+"""
+
+
+class Scene:
+    """Spawns and the target schedule of one bench run, shared by our sim and the peer."""
+
+    def __init__(self, seconds: float, n: int, division: str, radio_hz: float, seed: int,
+                 dt_s: float) -> None:
+        geo = field(division)
+        rng = np.random.default_rng(seed)
+        self.n, self.division, self.dt_s, self.seed = n, division, dt_s, seed
+        self.steps = round(seconds / dt_s)
+        self.every = max(1, round(1.0 / (radio_hz * dt_s)))
+        self.retarget = round(RETARGET_S / dt_s)
+        hx, hy = geo.half_length_m, geo.half_width_m
+        cols = math.ceil(math.sqrt(n))
+        rows = math.ceil(n / cols)
+        self.spawns = []
+        for team, side in (("blue", -1), ("yellow", 1)):       # jittered grid, no overlaps
+            for i in range(n):
+                x = side * (0.3 + (i % cols + 0.5) / cols * (hx - 0.6))
+                y = ((i // cols + 0.5) / rows - 0.5) * 2 * (hy - 0.3)
+                self.spawns.append((team, i, x + rng.uniform(-0.05, 0.05),
+                                    y + rng.uniform(-0.05, 0.05),
+                                    float(rng.uniform(-math.pi, math.pi))))
+        periods = self.steps // self.retarget + 1
+        self.targets = rng.uniform((-hx, -hy), (hx, hy), (periods, 2 * n, 2))
+        self.headings = rng.uniform(-math.pi, math.pi, (periods, 2 * n))
+
+
+def _commands(poses: np.ndarray, target: np.ndarray, heading: np.ndarray, cmd: np.ndarray,
+              dt_s: float) -> np.ndarray:
+    """Proportional pose control toward the targets, acceleration-limited like the planner:
+    updates the field-frame command ``cmd`` (n, 3) in place, returns it in the robot frame."""
+    th = poses[:, 2]
+    e = (target - poses[:, :2]) * GAIN_PER_S
+    sp = np.hypot(e[:, 0], e[:, 1])
+    e *= np.minimum(1.0, MAX_SPEED_MPS / np.maximum(sp, 1e-9))[:, None]
+    dth = (heading - th + math.pi) % (2 * math.pi) - math.pi
+    turn = np.clip(GAIN_PER_S * dth, -MAX_TURN_RADPS, MAX_TURN_RADPS)
+    dv = e - cmd[:, :2]
+    dn = np.hypot(dv[:, 0], dv[:, 1])
+    cmd[:, :2] += dv * np.minimum(1.0, MAX_ACCEL_MPS2 * dt_s / np.maximum(dn, 1e-12))[:, None]
+    cmd[:, 2] += np.clip(turn - cmd[:, 2], -MAX_ALPHA_RADPS2 * dt_s, MAX_ALPHA_RADPS2 * dt_s)
+    c, s = np.cos(th), np.sin(th)
+    return np.column_stack([c * cmd[:, 0] + s * cmd[:, 1], c * cmd[:, 1] - s * cmd[:, 0],
+                            cmd[:, 2]])
+
+
+def _ours(scene: Scene, config: SimConfig) -> dict:
+    rc = RobotConfig()
+    layout = WheelLayout.from_config(rc)
+    world = SimWorld(config, field(scene.division), rc, scene.spawns, seed=scene.seed)
+    bare_step = world.space.step
+    floor = [0.0]
+
+    def timed_step(dt: float) -> None:
+        t0 = time.perf_counter()
+        bare_step(dt)
+        floor[0] += time.perf_counter() - t0
+
+    world.space.step = timed_step
+    keys = world.robot_keys()
+    cmd = np.zeros((2 * scene.n, 3))
+    host = radio = 0.0
+    seq = 0
+    t0 = time.perf_counter()
+    for k in range(scene.steps):
+        if k % scene.every == 0:
+            h0 = time.perf_counter()
+            period = k // scene.retarget
+            body = _commands(world.robot_poses(), scene.targets[period], scene.headings[period],
+                             cmd, scene.every * scene.dt_s)
+            wheels = layout.wheel_speeds(body)
+            seq += 1
+            ms = world.t_ns // 1_000_000
+            packets = [encode_wheels(WheelPacket(team=t, robot_id=i, seq=seq, host_time_ms=ms,
+                                                 wheel_speeds_radps=tuple(wheels[j].tolist())))
+                       for j, (t, i) in enumerate(keys)]
+            h1 = time.perf_counter()
+            for (t, i), data in zip(keys, packets, strict=True):
+                world.deliver_packet(t, i, data)
+            radio += time.perf_counter() - h1
+            host += h1 - h0
+        world.step()
+    wall = time.perf_counter() - t0 - host
+    sim_s = scene.steps * scene.dt_s
+    return {"sim_s": sim_s, "wall_s": wall, "real_time_factor": sim_s / wall,
+            "step_us": (wall - radio) / scene.steps * 1e6,
+            "packet_delivery_us_per_step": radio / scene.steps * 1e6,
+            "space_step_us": floor[0] / scene.steps * 1e6,
+            "ratio_to_bare_space_step": wall / floor[0],
+            "robot_robot_contacts": world.robot_robot_contacts,
+            "robot_wall_contacts": world.robot_wall_contacts}
+
+
+def _rsim(scene: Scene) -> dict:
+    if not PEER_PYTHON.exists():
+        return {"absent": f"{PEER_PYTHON.parent.parent} not found"}
+    if round(scene.dt_s * 1000) != scene.dt_s * 1000:
+        return {"absent": f"rSim takes whole-millisecond steps, not {scene.dt_s} s"}
+    dt = scene.every * scene.dt_s
+    args = {"n": scene.n, "division": scene.division, "dt_ms": round(scene.dt_s * 1000),
+            "spawn": [sp[2:] for sp in scene.spawns], "steps": scene.steps,
+            "every": scene.every, "retarget": scene.retarget,
+            "targets": scene.targets.tolist(), "headings": scene.headings.tolist(),
+            "gain": GAIN_PER_S, "vmax": MAX_SPEED_MPS, "wmax": MAX_TURN_RADPS,
+            "dv": MAX_ACCEL_MPS2 * dt, "dw": MAX_ALPHA_RADPS2 * dt}
+    try:
+        out = subprocess.run([str(PEER_PYTHON), "-c", _RSIM_SCRIPT, json.dumps(args)],
+                             capture_output=True, text=True, timeout=600, check=True)
+    except (subprocess.CalledProcessError, subprocess.TimeoutExpired, OSError) as exc:
+        detail = getattr(exc, "stderr", "") or str(exc)
+        return {"absent": f"rSim run failed: {detail.strip()[-300:]}"}
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    return {"sim_s": r["sim_s"], "wall_s": r["wall_s"],
+            "real_time_factor": r["sim_s"] / r["wall_s"]}
+
+
+def run(seconds: float = 5.0, *, robots_per_team: int = 11, division: str = "A",
+        radio_hz: float = 100.0, seed: int = 0, config: SimConfig | None = None,
+        peer: bool = True) -> dict:
+    """Run the scene for ``seconds`` of sim time with the configured firmware arithmetic and
+    with the other one, then on the rSim peer; one JSON-ready dict with real-time factors and
+    ratios."""
+    if not (math.isfinite(seconds) and seconds > 0):
+        raise ValueError(f"sim bench: seconds must be a finite value > 0, got {seconds}")
+    if not 1 <= robots_per_team <= 16:
+        raise ValueError(f"sim bench: robots_per_team must be 1..16, got {robots_per_team}")
+    if not (math.isfinite(radio_hz) and radio_hz > 0):
+        raise ValueError(f"sim bench: radio_hz must be a finite value > 0, got {radio_hz}")
+    cfg = config or SimConfig()
+    scene = Scene(seconds, robots_per_team, division, radio_hz, seed, cfg.physics.dt_s)
+    other = "fixed" if cfg.firmware_arithmetic == "float" else "float"
+    out = {"scene": f"{robots_per_team} v {robots_per_team} + ball, division {division}, "
+                    f"dt {cfg.physics.dt_s * 1000:g} ms, wheel packets at {radio_hz:g} Hz",
+           "firmware_arithmetic": cfg.firmware_arithmetic, **_ours(scene, cfg),
+           f"with_{other}_firmware": _ours(
+               scene, msgspec.structs.replace(cfg, firmware_arithmetic=other))}
+    out["rsim"] = _rsim(scene) if peer else {"absent": "not requested"}
+    if "real_time_factor" in out["rsim"]:
+        out["ratio_to_rsim"] = out["real_time_factor"] / out["rsim"]["real_time_factor"]
+    return out
+
+
+if __name__ == "__main__":
+    print(json.dumps(run(), indent=2))

@@ -1,0 +1,527 @@
+"""The simulated field: pymunk walls, goals, wheel-level robots running the firmware, and the ball.
+
+One ``step()`` is one physics step (``sim.physics.dt_s``, default 1 ms): every robot's firmware
+runs its wheel PID on the encoder readings (``control.firmware.Firmware``, one per team, all robots
+in one vectorised call), the PWM drives the motor and traction model (``sim.drive.WheelDrive``),
+the resulting wrenches, the ball's ground friction and the dribbler forces are written to pymunk
+with ``pymunk.batch`` and the space steps. Kicks change the ball's velocity directly.
+
+Lengths in metres, field frame of ``core.geometry``; time is the integer ``t_ns`` of the sim clock,
+starting at 0. The same construction arguments and the same inputs give the same trajectory.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+import pymunk
+import pymunk.batch as pb
+
+from control.config import RobotConfig
+from control.firmware import Firmware
+from core.geometry import FieldGeometry, wrap_angle
+from core.msgs import BallState, SimTruth, TruthBall, TruthRobot
+from sim.config import SimConfig
+from sim.drive import WheelDrive
+
+TEAMS = ("blue", "yellow")
+ROBOT, BALL, WALL, GOAL = 1, 2, 3, 4
+_BALL_INERTIA_RATIO = 0.4          # I / (m R²) of a solid sphere: rolling starts at 5/7 v0
+_SLIP_EPS_MPS = 1e-4
+_MIN_BOUNCE_MPS = 0.1          # a chipped ball bouncing slower than this stays down
+_ARC_VERTICES = 24
+_READ = (pb.BodyFields.ANGLE | pb.BodyFields.POSITION | pb.BodyFields.VELOCITY
+         | pb.BodyFields.ANGULAR_VELOCITY)
+_WRITE = pb.BodyFields.FORCE | pb.BodyFields.TORQUE
+
+
+class SimWorld:
+    """The field, ``len(spawns)`` robots and one ball; see the module docstring.
+
+    ``spawns``: (team, robot_id, x_m, y_m, theta_rad) per robot. ``ball``: initial ball state
+    (default at rest on the centre spot). ``seed`` overrides ``config.seed``. ``team_keys``: the
+    auth key each team's robots require (None: packets without tag).
+    """
+
+    def __init__(self, config: SimConfig, geometry: FieldGeometry, robot: RobotConfig,
+                 spawns: Sequence[Sequence], ball: BallState | None = None,
+                 seed: int | None = None, team_keys: Mapping[str, bytes] | None = None) -> None:
+        self.config = config
+        self.geometry = geometry
+        self.robot_config = robot
+        self.seed = config.seed if seed is None else int(seed)
+        ph = config.physics
+        _validate(config)
+        self.dt_ns = round(ph.dt_s * 1e9)
+        self._t_ns = 0
+        robots = _parse_spawns(spawns)
+        self._keys: tuple[tuple[str, int], ...] = tuple((t, i) for t, i, *_ in robots)
+        self._index = {key: k for k, key in enumerate(self._keys)}
+        n = len(robots)
+        self.n_robots = n
+        rng = np.random.default_rng(self.seed)
+        self.drive = WheelDrive(config, robot, n, rng)
+        self._team_slices: list[tuple[Firmware, slice]] = []
+        self._firmware: dict[str, Firmware] = {}
+        start = 0
+        for team in TEAMS:
+            ids = [i for t, i, *_ in robots if t == team]
+            if not ids:
+                continue
+            fw = Firmware(len(ids), team, ids, robot, (team_keys or {}).get(team),
+                          arithmetic=config.firmware_arithmetic)
+            self._firmware[team] = fw
+            self._team_slices.append((fw, slice(start, start + len(ids))))
+            start += len(ids)
+
+        self.space = space = pymunk.Space()
+        space.iterations = ph.iterations
+        space.collision_slop = ph.collision_slop_m
+        self._add_walls()
+        self._bodies: list[pymunk.Body] = []
+        verts = robot_outline(robot.radius_m, robot.front_cut_m)
+        mu_r = math.sqrt(config.body.contact_friction)
+        for _, _, x, y, th in robots:
+            body = pymunk.Body(config.body.mass_kg, self.drive.inertia_kgm2)
+            body.position = (x, y)
+            body.angle = th
+            shape = pymunk.Poly(body, verts)
+            shape.elasticity = config.ball.robot_restitution
+            shape.friction = mu_r
+            shape.collision_type = ROBOT
+            shape.filter = pymunk.ShapeFilter(categories=1 << ROBOT)
+            space.add(body, shape)
+            self._bodies.append(body)
+        bc = config.ball
+        inertia = _BALL_INERTIA_RATIO * bc.mass_kg * bc.radius_m ** 2
+        self.ball_body = pymunk.Body(bc.mass_kg, inertia)
+        self._ball_shape = pymunk.Circle(self.ball_body, bc.radius_m)
+        self._ball_shape.elasticity = 1.0
+        self._ball_shape.friction = bc.contact_friction / mu_r
+        self._ball_shape.collision_type = BALL
+        space.add(self.ball_body, self._ball_shape)
+        self._ball_on_ground = pymunk.ShapeFilter()
+        self._ball_in_air = pymunk.ShapeFilter(categories=1 << BALL,
+                                               mask=pymunk.ShapeFilter.ALL_MASKS() ^ (1 << ROBOT))
+
+        self.robot_robot_contacts = 0
+        self.robot_wall_contacts = 0
+        space.on_collision(ROBOT, ROBOT, begin=self._count_robot_robot)
+        space.on_collision(ROBOT, WALL, begin=self._count_robot_wall)
+        space.on_collision(ROBOT, GOAL, begin=self._count_robot_wall)
+
+        ids = pb.Buffer()
+        pb.get_space_bodies(space, pb.BodyFields.BODY_ID, ids)
+        order = list(memoryview(ids.int_buf()).cast("P"))
+        if order[: n + 1] != [b.id for b in (*self._bodies, self.ball_body)]:
+            raise RuntimeError("pymunk.batch does not list bodies in insertion order; the sim's "
+                               "row layout (robots, then ball) would be wrong")
+        self._read = pb.Buffer()
+        n_records = len(order)
+        self._wrench = np.zeros((n_records, 3))
+        self._wrench_xy = self._wrench[:n, 0:2].view(np.complex128)[:, 0]
+        self._q_xy = self.drive.q_body[:, 0:2].view(np.complex128)[:, 0]
+        self._write = pb.Buffer()
+        self._write.set_float_buf(self._wrench)
+        self._pwm_override = np.zeros((n, self.drive.n_wheels))
+        self._override_mask = np.zeros(n, dtype=bool)
+        self._overriding = False
+        self._ready_ns = np.zeros(n, dtype=np.int64)
+        self._spin = [0.0, 0.0]          # ball rolling velocity ω×R at the contact, m/s
+        self._z_m = 0.0                  # ball height and vertical speed while chipped
+        self._vz_mps = 0.0
+        self._front_half_width_m = math.sqrt(robot.radius_m ** 2 - robot.front_cut_m ** 2)
+        reach = robot.front_cut_m + config.ball.radius_m + max(config.dribbler.capture_depth_m,
+                                                               config.kicker.touch_tolerance_m)
+        self._reach_m = math.hypot(reach, self._front_half_width_m)
+        b0 = ball or BallState(x_m=0.0, y_m=0.0)
+        self.teleport_ball(b0.x_m, b0.y_m, b0.vx_mps, b0.vy_mps)
+
+    # --- construction ---------------------------------------------------------------------
+
+    def _add_walls(self) -> None:
+        g, space = self.geometry, self.space
+        static = space.static_body
+        t_out = self.config.physics.wall_thickness_m
+        xo, yo = g.outer_extent_m()
+        boxes = [((-xo - t_out, -yo - t_out), (xo + t_out, -yo), WALL),
+                 ((-xo - t_out, yo), (xo + t_out, yo + t_out), WALL),
+                 ((-xo - t_out, -yo), (-xo, yo), WALL),
+                 ((xo, -yo), (xo + t_out, yo), WALL)]
+        t = g.goal_wall_thickness_m
+        hw, x0, x1 = g.goal_width_m / 2, g.half_length_m, g.half_length_m + g.goal_depth_m
+        for s in (-1.0, 1.0):
+            boxes += [((s * x1, -hw - t), (s * (x1 + t), hw + t), GOAL),
+                      ((s * x0, hw), (s * (x1 + t), hw + t), GOAL),
+                      ((s * x0, -hw - t), (s * (x1 + t), -hw), GOAL)]
+        for (ax, ay), (bx, by), kind in boxes:
+            lo_x, hi_x, lo_y, hi_y = min(ax, bx), max(ax, bx), min(ay, by), max(ay, by)
+            shape = pymunk.Poly(static, [(lo_x, lo_y), (hi_x, lo_y), (hi_x, hi_y), (lo_x, hi_y)])
+            shape.elasticity = (self.config.ball.wall_restitution if kind == WALL
+                                else self.config.ball.goal_restitution)
+            shape.friction = math.sqrt(self.config.body.contact_friction)
+            shape.collision_type = kind
+            space.add(shape)
+
+    def _count_robot_robot(self, arbiter, space, data) -> None:
+        self.robot_robot_contacts += 1
+
+    def _count_robot_wall(self, arbiter, space, data) -> None:
+        self.robot_wall_contacts += 1
+
+    # --- lookup ---------------------------------------------------------------------------
+
+    def index(self, team: str, robot_id: int) -> int:
+        """Row of robot (team, robot_id) in every per-robot array; KeyError names it if absent."""
+        try:
+            return self._index[(team, robot_id)]
+        except KeyError:
+            raise KeyError(f"sim: no robot {team} {robot_id} on the field") from None
+
+    def firmware(self, team: str) -> Firmware:
+        """The firmware bank of ``team``'s robots (its counters, set points, flags)."""
+        try:
+            return self._firmware[team]
+        except KeyError:
+            raise KeyError(f"sim: no {team} robots on the field") from None
+
+    def _fw_of(self, team: str, robot_id: int) -> tuple[Firmware, int]:
+        k = self.index(team, robot_id)
+        for fw, sl in self._team_slices:
+            if sl.start <= k < sl.stop:
+                return fw, k - sl.start
+        raise AssertionError("unreachable: every robot belongs to a team slice")
+
+    def robot_keys(self) -> tuple[tuple[str, int], ...]:
+        """(team, robot_id) of every robot, in the row order of all per-robot arrays."""
+        return self._keys
+
+    @property
+    def t_ns(self) -> int:
+        """Sim time, integer ns since construction."""
+        return self._t_ns
+
+    @property
+    def contacts(self) -> int:
+        """Robot–robot plus robot–wall contacts begun so far."""
+        return self.robot_robot_contacts + self.robot_wall_contacts
+
+    # --- inputs ---------------------------------------------------------------------------
+
+    def deliver_packet(self, team: str, robot_id: int, data: bytes) -> tuple[bool, str]:
+        """Hand a radio payload to robot (team, robot_id)'s firmware now: (accepted, reason)."""
+        fw, k = self._fw_of(team, robot_id)
+        return fw.receive(k, data, self._t_ns)
+
+    def override_pwm(self, team: str, robot_id: int, pwm: Sequence[float] | None) -> None:
+        """Drive one robot's motors with fixed PWM in [-1, 1] instead of its firmware (None ends
+        the override). For testing the motor model on its own."""
+        k = self.index(team, robot_id)
+        if pwm is None:
+            self._override_mask[k] = False
+            self._overriding = bool(self._override_mask.any())
+            return
+        u = np.asarray(pwm, dtype=float)
+        if u.shape != (self.drive.n_wheels,) or not np.all(np.abs(u) <= 1.0):
+            raise ValueError(f"override_pwm: need {self.drive.n_wheels} values in [-1, 1], "
+                             f"got {pwm!r}")
+        self._pwm_override[k] = u
+        self._override_mask[k] = True
+        self._overriding = True
+
+    def teleport_robot(self, team: str, robot_id: int, x_m: float, y_m: float,
+                       theta_rad: float) -> None:
+        """Put a robot at a pose, at rest, wheels stopped."""
+        k = self.index(team, robot_id)
+        _check_finite("teleport_robot", x_m=x_m, y_m=y_m, theta_rad=theta_rad)
+        body = self._bodies[k]
+        body.position = (x_m, y_m)
+        body.angle = theta_rad
+        body.velocity = (0.0, 0.0)
+        body.angular_velocity = 0.0
+        self.drive.reset(k)
+
+    def teleport_ball(self, x_m: float, y_m: float, vx_mps: float = 0.0,
+                      vy_mps: float = 0.0) -> None:
+        """Put the ball on the ground at (x, y) with velocity (vx, vy) and no spin, i.e. sliding
+        as after a flat kick (it then rolls from 5/7 of the speed on)."""
+        _check_finite("teleport_ball", x_m=x_m, y_m=y_m, vx_mps=vx_mps, vy_mps=vy_mps)
+        self.ball_body.position = (x_m, y_m)
+        self.ball_body.velocity = (vx_mps, vy_mps)
+        self.ball_body.angular_velocity = 0.0
+        self._spin = [0.0, 0.0]
+        self._land()
+
+    # --- stepping -------------------------------------------------------------------------
+
+    def _state(self) -> np.ndarray:
+        buf = self._read
+        buf.clear()
+        pb.get_space_bodies(self.space, _READ, buf)
+        return np.frombuffer(buf.float_buf()).reshape(-1, 6)
+
+    def step(self, steps: int = 1) -> None:
+        """Advance ``steps`` physics steps."""
+        for _ in range(steps):
+            self._step()
+
+    def _step(self) -> None:
+        # Planar vectors as complex numbers: one multiply by e^{∓iθ} rotates all robots at once.
+        n, drive, wrench = self.n_robots, self.drive, self._wrench
+        st = self._state()
+        to_body = np.exp(-1j * st[:n, 0])
+        np.multiply(st[:n, 3:5].view(np.complex128)[:, 0], to_body, out=self._q_xy)
+        drive.q_body[:, 2] = st[:n, 5]
+        meas, pwm, t_ns = drive.measured_radps, drive.pwm, self._t_ns
+        for fw, sl in self._team_slices:
+            pwm[sl] = fw.step(t_ns, meas[sl])
+        if self._overriding:
+            pwm[self._override_mask] = self._pwm_override[self._override_mask]
+        wb = drive.step()
+        to_world = np.conj(to_body)
+        np.multiply(wb[:, 0:2].view(np.complex128)[:, 0], to_world, out=self._wrench_xy)
+        wrench[:n, 2] = wb[:, 2]
+        _, bx, by, bvx, bvy, _ = st[n].tolist()
+        wrench[n, 0], wrench[n, 1] = self._ball_ground_force(bvx, bvy)
+        if not self.ball_airborne:
+            rel = complex(bx, by) - st[:n, 1:3].view(np.complex128)[:, 0]
+            if np.count_nonzero(np.abs(rel) <= self._reach_m):
+                self._ball_actions(st[:n], to_world.real, to_world.imag, rel.real, rel.imag,
+                                   bvx, bvy, t_ns)
+        pb.set_space_bodies(self.space, _WRITE, self._write)
+        self.space.step(self.config.physics.dt_s)
+        self._t_ns = t_ns + self.dt_ns
+
+    def _ball_ground_force(self, vx: float, vy: float) -> tuple[float, float]:
+        """Two-phase ground friction for this step (and the spin update), or flight while chipped.
+
+        Sliding: friction μ_slide·m·g against the slip v − ω×R, which also spins the ball up
+        (solid sphere: slip shrinks 7/2 times faster than v); once the slip is gone, rolling
+        resistance μ_roll·m·g against v. Both are capped so they stop, never reverse, in one step.
+        """
+        bc, h = self.config.ball, self.config.physics.dt_s
+        g = self.config.body.gravity_mps2
+        if self.ball_airborne:
+            self._vz_mps -= g * h
+            self._z_m += self._vz_mps * h
+            if self._z_m <= 0.0:
+                self._z_m = 0.0
+                self._vz_mps *= -bc.ground_restitution
+                if self._vz_mps < _MIN_BOUNCE_MPS:
+                    self._land()
+            return 0.0, 0.0
+        m = bc.mass_kg
+        sx, sy = vx - self._spin[0], vy - self._spin[1]
+        slip = math.hypot(sx, sy)
+        if slip > _SLIP_EPS_MPS:
+            gain = 1.0 + 1.0 / _BALL_INERTIA_RATIO
+            a = min(bc.slide_friction * g, slip / (gain * h))
+            ux, uy = sx / slip, sy / slip
+            self._spin[0] += a / _BALL_INERTIA_RATIO * ux * h
+            self._spin[1] += a / _BALL_INERTIA_RATIO * uy * h
+            return -m * a * ux, -m * a * uy
+        speed = math.hypot(vx, vy)
+        if speed == 0.0:
+            self._spin = [0.0, 0.0]
+            return 0.0, 0.0
+        a = min(bc.roll_friction * g, speed / h)
+        ux, uy = vx / speed, vy / speed
+        self._spin = [vx - a * ux * h, vy - a * uy * h]
+        return -m * a * ux, -m * a * uy
+
+    def _ball_actions(self, rob, c, s, dx, dy, bvx, bvy, t_ns: int) -> None:
+        """Dribbler pull and kicks of every robot whose dribbler face the ball touches; (dx, dy)
+        is the ball relative to each robot centre."""
+        fws = self._team_slices
+        dribble = np.concatenate([fw.dribbler & (fw.dribbler_pct > 0) for fw, _ in fws])
+        armed = np.concatenate([fw.kick_armed & (fw.kick_speed_mps > 0) for fw, _ in fws])
+        if not (dribble.any() or armed.any()):
+            return
+        rc, bc, kc = self.robot_config, self.config.ball, self.config.kicker
+        xr, yr = c * dx + s * dy, c * dy - s * dx
+        face = rc.front_cut_m + bc.radius_m
+        lateral = np.abs(yr) <= self._front_half_width_m
+        touching = lateral & (np.abs(xr - face) <= kc.touch_tolerance_m)
+        kick = armed & touching & (self._ready_ns <= t_ns)
+        if kick.any():
+            k = int(np.flatnonzero(kick)[0])
+            fw, sl = next((f, sl) for f, sl in fws if sl.start <= k < sl.stop)
+            speed = min(float(fw.kick_speed_mps[k - sl.start]), kc.max_speed_mps)
+            chip = bool(fw.chip[k - sl.start])
+            horizontal = speed * math.cos(math.radians(kc.chip_angle_deg)) if chip else speed
+            wz = rob[k, 5]
+            px, py = face * c[k], face * s[k]
+            vrx, vry = rob[k, 3] - wz * py, rob[k, 4] + wz * px
+            self.ball_body.velocity = (vrx + horizontal * c[k], vry + horizontal * s[k])
+            self._wrench[self.n_robots] = 0.0
+            self._ready_ns[k] = t_ns + round(kc.recharge_s * 1e9)
+            if chip:
+                self._vz_mps = speed * math.sin(math.radians(kc.chip_angle_deg))
+                self._ball_shape.filter = self._ball_in_air
+            return
+        held = dribble & lateral & (xr >= face - kc.touch_tolerance_m) & (
+            xr <= face + self.config.dribbler.capture_depth_m)
+        if not held.any():
+            return
+        dc = self.config.dribbler
+        scale = np.concatenate([fw.dribbler_pct for fw, _ in fws]) * (held / 100.0)
+        px, py = face * c, face * s
+        wz = rob[:, 5]
+        tvx, tvy = rob[:, 3] - wz * py, rob[:, 4] + wz * px
+        fx = dc.stiffness_n_per_m * (px - dx) + dc.damping_ns_per_m * (tvx - bvx)
+        fy = dc.stiffness_n_per_m * (py - dy) + dc.damping_ns_per_m * (tvy - bvy)
+        mag = np.hypot(fx, fy)
+        limit = np.where(mag > dc.max_force_n, dc.max_force_n / np.maximum(mag, 1e-12), 1.0)
+        fx, fy = fx * limit * scale, fy * limit * scale
+        n = self.n_robots
+        w = self._wrench
+        w[n, 0] += fx.sum()
+        w[n, 1] += fy.sum()
+        w[:n, 0] -= fx
+        w[:n, 1] -= fy
+        w[:n, 2] -= px * fy - py * fx
+
+    def _land(self) -> None:
+        self._z_m = self._vz_mps = 0.0
+        self._ball_shape.filter = self._ball_on_ground
+
+    @property
+    def ball_airborne(self) -> bool:
+        """True while a chipped ball flies (it then passes over robots, not over walls)."""
+        return self._z_m > 0.0 or self._vz_mps > 0.0
+
+    # --- outputs --------------------------------------------------------------------------
+
+    def robot_poses(self) -> np.ndarray:
+        """(n, 3) field-frame poses (x m, y m, θ rad unwrapped) in ``robot_keys()`` order."""
+        rob = self._state()[: self.n_robots]
+        return np.column_stack((rob[:, 1], rob[:, 2], rob[:, 0]))
+
+    def body_velocities(self) -> np.ndarray:
+        """(n, 3) robot-frame velocities (v_x m/s, v_y m/s, ω rad/s) in ``robot_keys()`` order."""
+        rob = self._state()[: self.n_robots]
+        c, s = np.cos(rob[:, 0]), np.sin(rob[:, 0])
+        return np.column_stack((c * rob[:, 3] + s * rob[:, 4], c * rob[:, 4] - s * rob[:, 3],
+                                rob[:, 5]))
+
+    def body_velocity(self, team: str, robot_id: int) -> np.ndarray:
+        """Robot-frame (v_x, v_y, ω) of one robot."""
+        return self.body_velocities()[self.index(team, robot_id)]
+
+    def wheel_speeds(self, team: str, robot_id: int) -> np.ndarray:
+        """True wheel speeds (rad/s) of one robot."""
+        return self.drive.omega_radps[self.index(team, robot_id)].copy()
+
+    def ball_in_dribbler(self, team: str, robot_id: int) -> bool:
+        """Whether the ball lies against this robot's dribbler face (its ball sensor)."""
+        k = self.index(team, robot_id)
+        body = self._bodies[k]
+        rel = self.ball_body.position - body.position
+        c, s = math.cos(body.angle), math.sin(body.angle)
+        xr, yr = c * rel.x + s * rel.y, c * rel.y - s * rel.x
+        face = self.robot_config.front_cut_m + self.config.ball.radius_m
+        return (not self.ball_airborne and abs(yr) <= self._front_half_width_m
+                and face - self.config.kicker.touch_tolerance_m <= xr
+                <= face + self.config.dribbler.capture_depth_m)
+
+    def telemetry(self, team: str, robot_id: int) -> bytes:
+        """Telemetry packet v1 of one robot at the current sim time (from its firmware)."""
+        fw, k = self._fw_of(team, robot_id)
+        return fw.telemetry(k, self._t_ns,
+                            battery_mv=round(self.config.motor.supply_voltage_v * 1000),
+                            ball_in_dribbler=self.ball_in_dribbler(team, robot_id),
+                            kicker_charged=bool(self._ready_ns[self.index(team, robot_id)]
+                                                <= self._t_ns))
+
+    def truth(self) -> SimTruth:
+        """Exact state now: poses and field-frame velocities, wheel speeds, ball, contacts."""
+        st = self._state()
+        omega = self.drive.omega_radps
+        theta = wrap_angle(st[: self.n_robots, 0])
+        robots = tuple(
+            TruthRobot(team=team, robot_id=rid, x_m=float(st[k, 1]), y_m=float(st[k, 2]),
+                       theta_rad=float(theta[k]),
+                       vx_mps=float(st[k, 3]), vy_mps=float(st[k, 4]),
+                       omega_radps=float(st[k, 5]),
+                       wheel_speeds_radps=tuple(float(w) for w in omega[k]))
+            for k, (team, rid) in enumerate(self._keys))
+        b = st[self.n_robots]
+        ball = TruthBall(x_m=float(b[1]), y_m=float(b[2]), z_m=self._z_m,
+                         vx_mps=float(b[3]), vy_mps=float(b[4]))
+        return SimTruth(t_ns=self._t_ns, robots=robots, ball=ball, collisions=self.contacts)
+
+
+def robot_outline(radius_m: float, front_cut_m: float) -> list[tuple[float, float]]:
+    """Convex polygon of the robot body: the circle cut flat at x = ``front_cut_m``."""
+    if not 0 < front_cut_m < radius_m:
+        raise ValueError(f"robot.front_cut_m must lie in (0, radius_m={radius_m}), got "
+                         f"{front_cut_m}")
+    phi = math.acos(front_cut_m / radius_m)
+    arc = np.linspace(phi, 2 * math.pi - phi, _ARC_VERTICES)
+    return [(radius_m * math.cos(a), radius_m * math.sin(a)) for a in arc]
+
+
+def _parse_spawns(spawns: Sequence[Sequence]) -> list[tuple[str, int, float, float, float]]:
+    """Validate spawns and order them blue first, then yellow (spawn order within a team)."""
+    out = []
+    seen = set()
+    for n, sp in enumerate(spawns):
+        try:
+            team, rid, x, y, th = sp
+        except (TypeError, ValueError):
+            raise ValueError(f"spawns[{n}]: expected (team, robot_id, x_m, y_m, theta_rad), got "
+                             f"{sp!r}") from None
+        if team not in TEAMS:
+            raise ValueError(f"spawns[{n}]: team must be 'blue' or 'yellow', got {team!r}")
+        if not isinstance(rid, int) or not 0 <= rid <= 15:
+            raise ValueError(f"spawns[{n}]: robot_id must be an integer 0..15, got {rid!r}")
+        if (team, rid) in seen:
+            raise ValueError(f"spawns[{n}]: robot {team} {rid} spawned twice")
+        seen.add((team, rid))
+        _check_finite(f"spawns[{n}]", x_m=x, y_m=y, theta_rad=th)
+        out.append((team, rid, float(x), float(y), float(th)))
+    return sorted(out, key=lambda r: TEAMS.index(r[0]))
+
+
+def _validate(config: SimConfig) -> None:
+    """Reject physically meaningless settings with the offending ``sim.`` key in the message."""
+    positive = {"physics.dt_s": config.physics.dt_s,
+                "physics.collision_slop_m": config.physics.collision_slop_m,
+                "physics.wall_thickness_m": config.physics.wall_thickness_m,
+                "body.gravity_mps2": config.body.gravity_mps2,
+                "ball.radius_m": config.ball.radius_m, "ball.mass_kg": config.ball.mass_kg,
+                "kicker.max_speed_mps": config.kicker.max_speed_mps}
+    nonneg = {"body.contact_friction": config.body.contact_friction,
+              "ball.slide_friction": config.ball.slide_friction,
+              "ball.roll_friction": config.ball.roll_friction,
+              "ball.contact_friction": config.ball.contact_friction,
+              "kicker.recharge_s": config.kicker.recharge_s,
+              "kicker.touch_tolerance_m": config.kicker.touch_tolerance_m,
+              "dribbler.stiffness_n_per_m": config.dribbler.stiffness_n_per_m,
+              "dribbler.damping_ns_per_m": config.dribbler.damping_ns_per_m,
+              "dribbler.max_force_n": config.dribbler.max_force_n,
+              "dribbler.capture_depth_m": config.dribbler.capture_depth_m}
+    unit = {f"ball.{k}_restitution": getattr(config.ball, f"{k}_restitution")
+            for k in ("wall", "robot", "goal", "ground")}
+    for key, v in positive.items():
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError(f"sim.{key} must be a finite value > 0, got {v}")
+    for key, v in nonneg.items():
+        if not (math.isfinite(v) and v >= 0):
+            raise ValueError(f"sim.{key} must be a finite value >= 0, got {v}")
+    for key, v in unit.items():
+        if not 0.0 <= v <= 1.0:
+            raise ValueError(f"sim.{key} must lie in [0, 1], got {v}")
+    if not 0.0 < config.kicker.chip_angle_deg < 90.0:
+        raise ValueError(f"sim.kicker.chip_angle_deg must lie in (0, 90), got "
+                         f"{config.kicker.chip_angle_deg}")
+    if config.physics.iterations < 1:
+        raise ValueError(f"sim.physics.iterations must be >= 1, got {config.physics.iterations}")
+
+
+def _check_finite(where: str, **values: float) -> None:
+    for name, v in values.items():
+        if not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ValueError(f"{where}: {name} must be a finite number, got {v!r}")

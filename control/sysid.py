@@ -34,6 +34,15 @@ def _shape(model: Model, s: np.ndarray, tau_s: float) -> np.ndarray:
     return 1.0 - (1.0 + x) * np.exp(-x)
 
 
+def _integral_shape(model: Model, s: np.ndarray, tau_s: float) -> np.ndarray:
+    """Time integral of ``_shape`` from 0 to ``s``: the position a unit velocity step covers."""
+    t = np.maximum(s, 0.0)
+    x = t / tau_s
+    if model == "fopdt":
+        return t + tau_s * np.expm1(-x)
+    return t - 2 * tau_s + (2 * tau_s + t) * np.exp(-x)
+
+
 @dataclass(frozen=True, slots=True)
 class StepFit:
     """An identified step-response model with its fit quality on the data it came from."""
@@ -123,9 +132,15 @@ def _check(t_s, v, command: float) -> tuple[np.ndarray, np.ndarray]:
     return t, y
 
 
-def fit_step(t_s, v, command: float, model: Model = "fopdt", t_step_s: float = 0.0) -> StepFit:
+def fit_step(t_s, v, command: float, model: Model = "fopdt", t_step_s: float = 0.0, *,
+             signal: Literal["velocity", "position"] = "velocity") -> StepFit:
     """Fit ``model`` to a step response ``v`` sampled at ``t_s`` (step of ``command`` at
-    ``t_step_s``) by least squares; K, L, τ, y0 with R² and RMS residual."""
+    ``t_step_s``) by least squares; K, L, τ, y0 with R² and RMS residual.
+
+    With ``signal="position"`` ``v`` is the position whose velocity responds to the step (what a
+    camera measures): the integrated model x0 + y0·s + K·command·∫shape is fitted, which averages
+    the measurement noise instead of differentiating it. K, L, τ and y0 keep their velocity
+    meaning; R² and RMS refer to the positions."""
     if model not in MODELS:
         raise ValueError(f"step response: model must be one of {MODELS}, got {model!r}")
     t, y = _check(t_s, v, command)
@@ -141,19 +156,32 @@ def fit_step(t_s, v, command: float, model: Model = "fopdt", t_step_s: float = 0
         return (min(max(float(p[0]), 0.0), span),
                 math.exp(min(max(float(p[1]), log_tau_lo), log_tau_hi)))
 
+    if signal not in ("velocity", "position"):
+        raise ValueError(f"step response: signal must be 'velocity' or 'position', got {signal!r}")
+    integrated = signal == "position"
+
     def solve(p: np.ndarray) -> tuple[float, np.ndarray]:
         dead, tau = params(p)
-        basis = np.column_stack([np.ones_like(s), command * _shape(model, s - dead, tau)])
+        if integrated:
+            basis = np.column_stack([np.ones_like(s), s,
+                                     command * _integral_shape(model, s - dead, tau)])
+        else:
+            basis = np.column_stack([np.ones_like(s), command * _shape(model, s - dead, tau)])
         coef, *_ = np.linalg.lstsq(basis, y, rcond=None)
         resid = y - basis @ coef
         return float(resid @ resid), coef
 
-    dead0, tau0 = _two_point(s, y)
+    if integrated:
+        mid = (t[1:] + t[:-1]) / 2 - t_step_s
+        dead0, tau0 = _two_point(mid, np.diff(y) / np.diff(t))
+    else:
+        dead0, tau0 = _two_point(s, y)
     if model == "sopdt":
         tau0 /= 2.0
     x0 = np.array([dead0, math.log(tau0)])
     best = _nelder_mead(lambda p: solve(p)[0], x0, np.array([max(tau0 * 0.2, span / 200), 0.2]))
-    sse, (y0, gain) = solve(best)
+    sse, coef = solve(best)
+    y0, gain = (coef[1], coef[2]) if integrated else (coef[0], coef[1])
     dead, tau = params(best)
     sst = float(np.sum((y - y.mean()) ** 2))
     return StepFit(model=model, gain=float(gain), dead_time_s=dead,

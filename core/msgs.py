@@ -110,6 +110,18 @@ class DetectionFrame(Msg, frozen=True):
     source: str = "smallsize"
 
 
+class CameraFrame(Msg, frozen=True):
+    """One camera image as it travels on the bus: encoded bytes and the mid-exposure instant."""
+
+    camera_id: Annotated[int, Meta(ge=0)]
+    frame_number: Annotated[int, Meta(ge=0)]
+    t_capture_ns: int
+    width_px: Annotated[int, Meta(gt=0)]
+    height_px: Annotated[int, Meta(gt=0)]
+    encoding: Literal["jpeg", "png", "bgr8"]
+    data: bytes
+
+
 # --- tracker -------------------------------------------------------------------------------
 
 

@@ -17,6 +17,7 @@ from core.keys import DEFAULT_FIELD
 from core.msgs import Team
 from planner.config import PlannerConfig
 from radio.config import RadioConfig
+from sim.camera import SimCameraConfig
 from sim.config import SimConfig
 from sim.node import SimIoConfig
 from vision.tracker import TrackerConfig
@@ -46,7 +47,8 @@ class StackConfig(Section, kw_only=True):
     robot: RobotConfig = msgspec.field(default_factory=RobotConfig)
     sim: SimConfig = msgspec.field(default_factory=SimConfig)
     sim_io: SimIoConfig = msgspec.field(default_factory=SimIoConfig)
-    realism: str = "none"
+    sim_camera: SimCameraConfig = msgspec.field(default_factory=SimCameraConfig)
+    realism: str = "realistic"
     tracker: TrackerConfig = msgspec.field(default_factory=TrackerConfig)
     planner: PlannerConfig = msgspec.field(default_factory=PlannerConfig)
     radio: RadioConfig = msgspec.field(default_factory=RadioConfig)

@@ -54,6 +54,7 @@ class Director:
         self.counter = 0
         self.velocity: dict[tuple[str, int], sc.VelocityOrder] = {}
         self.repeat_ns = repeat_ns
+        self._awaiting_plan: dict[int, tuple[int, int]] = {}
         self._truth = emb.bus.queue(emb.field_keys.sim_truth, SimTruth, maxlen=100_000)
         self._detections = emb.bus.queue(emb.field_keys.detection("*"), DetectionFrame,
                                          maxlen=100_000)
@@ -70,6 +71,8 @@ class Director:
                 msg = sc.order_to_message(order, t_ns)
                 assert isinstance(msg, MotionGoal)
                 bus.publish(keys.goal(order.id), msg)
+                if order.team == self.emb.planner.team:
+                    self._awaiting_plan[len(self.rec.orders) - 1] = (t_ns, order.id)
         while self.referee and self.referee[0][0] <= t_ns:
             _, event = self.referee.pop(0)
             self.counter += 1
@@ -81,9 +84,21 @@ class Director:
                 cmd = sc.order_to_message(order, t_ns)
                 assert isinstance(cmd, RobotCommand)
                 bus.publish(keys.command(rid), cmd)
+        self._note_planned()
         self.rec.add_truth(self.emb.world.truth())
         for _, frame in self._detections.drain():
             self.rec.add_detection(frame)
+
+
+    def _note_planned(self) -> None:
+        """Record the planner's predicted duration of each new order at its first plan."""
+        last = self.emb.planner.last
+        if last is None:
+            return
+        for index, (t_order, rid) in list(self._awaiting_plan.items()):
+            if last.t_eff_ns > t_order:
+                self.rec.planned_s[index] = float(last.eta_s[self.emb.planner.row[rid]])
+                del self._awaiting_plan[index]
 
 
 def scenario_config(scenario: sc.Scenario, base: StackConfig) -> StackConfig:

@@ -75,9 +75,11 @@ def build_embedded(cfg: StackConfig, spawns: Sequence[tuple[str, int, float, flo
     key = team_key(cfg.radio.key_hex, cfg.radio.key_env.replace("{TEAM}", team.upper()))
     world = SimWorld(cfg.sim, geometry, cfg.robot, spawns, ball=ball, seed=seed,
                      team_keys={team: key} if key else None)
-    sim = SimNode(bus, world, realism, cfg.sim_io, field_keys, all_keys, seed=seed)
+    sim = SimNode(bus, world, realism, cfg.sim_io, field_keys, all_keys, seed=seed,
+                  cameras=cfg.sim_camera)
     tracker = TrackerNode(bus, team_keys, cfg.tracker, field_keys)
-    planner = PlannerNode(bus, cfg.planner, team, ours, geometry, layout, field_keys, team_keys)
+    planner = PlannerNode(bus, cfg.planner, cfg.robot, team, ours, geometry, field_keys,
+                          team_keys)
     radio = RadioNode(bus, team, ours, layout, cfg.radio, field_keys, team_keys)
     step_ns = world.dt_ns
     clock = SimClock(world.t_ns)

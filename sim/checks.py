@@ -55,8 +55,16 @@ def arrival(rec: Recording, c: sc.ArrivalCheck) -> CheckResult:
     outside_after = np.flatnonzero(~inside)
     first = outside_after[-1] + 1 if outside_after.size else 0
     took = t[first] - order_t if first < len(t) else math.inf
-    return CheckResult(f"arrival {c.team} {c.id}", took <= c.max_s, took, c.max_s,
-                       f"arrived and stayed after {took:.3f} s (≤ {c.max_s:g} s)")
+    ok = took <= c.max_s
+    detail = f"arrived and stayed after {took:.3f} s (≤ {c.max_s:g} s)"
+    if c.max_plan_factor is not None:
+        index = next(k for k, (_, o) in enumerate(rec.orders) if o is goal)
+        planned = rec.planned_s.get(index, math.nan)
+        factor = took / planned if planned > 0 else math.inf
+        ok = ok and factor <= c.max_plan_factor
+        detail += (f"; Ruckig predicted {planned:.3f} s, ratio {factor:.3f} "
+                   f"(≤ {c.max_plan_factor:g})")
+    return CheckResult(f"arrival {c.team} {c.id}", ok, took, c.max_s, detail)
 
 
 def no_collisions(rec: Recording, c: sc.NoCollisionCheck) -> CheckResult:
@@ -108,12 +116,28 @@ class StepIdentification:
     truth_vx_mps: np.ndarray
 
 
-def identify_step(rec: Recording, team: str, robot_id: int) -> StepIdentification:
-    """Fit FOPDT models to the v_x step seen by vision (camera rate) and in the truth (1 kHz).
+def _merge_cameras(det: np.ndarray) -> np.ndarray:
+    """One row per capture instant: overlapping cameras' detections averaged (θ via its vector)."""
+    tc, inverse, counts = np.unique(det[:, 0], return_inverse=True, return_counts=True)
+    mean = np.zeros((len(tc), 5))
+    for col in (1, 2, 3):
+        mean[:, col] = np.bincount(inverse, det[:, col]) / counts
+    mean[:, 0] = tc
+    mean[:, 4] = np.arctan2(np.bincount(inverse, np.sin(det[:, 4])),
+                            np.bincount(inverse, np.cos(det[:, 4])))
+    return mean
 
-    Vision velocity is the finite difference of detected positions over capture times, rotated
-    into the robot frame. ``overall_t63_s``: time from the command to the host *receiving* a
-    detection showing 63 % of the final speed (robot + radio + vision, the paper's ~90 ms).
+
+def identify_step(rec: Recording, team: str, robot_id: int) -> StepIdentification:
+    """Fit FOPDT models to the v_x step seen by vision (camera rate) and in the truth (1 kHz),
+    with the same estimator, so the difference is what the camera path costs.
+
+    The vision fit uses the detected positions along the robot's initial heading at their capture
+    times (the integrated model, which averages the camera noise); the plotted vision velocity is
+    their finite difference, rotated into the robot frame. L + τ of the vision fit is the
+    first-order reading of the paper's Fig. 5 (robot and radio, as seen on camera timestamps);
+    ``overall_t63_s`` adds the mean detection delay: when the host *receives* evidence of 63 %
+    of the final speed.
     """
     order = _last_order(rec.orders, team, robot_id, (sc.VelocityOrder,))
     if order is None:
@@ -122,20 +146,22 @@ def identify_step(rec: Recording, team: str, robot_id: int) -> StepIdentificatio
     det = rec.detections_of(team, robot_id)
     if len(det) < 10:
         raise ValueError(f"step_response: only {len(det)} detections of {team} {robot_id}")
+    det = _merge_cameras(det)
     tc, ts = det[:, 0], det[:, 1]
     dt = np.diff(tc)
     vxw, vyw = np.diff(det[:, 2]) / dt, np.diff(det[:, 3]) / dt
     th_mid = det[:-1, 4] + angle_diff(det[1:, 4], det[:-1, 4]) / 2
     vx_body, _ = world_to_robot(vxw, vyw, th_mid)
     t_mid = (tc[:-1] + tc[1:]) / 2
-    fit_v = fit_step(t_mid, vx_body, order.vx_mps, "fopdt", t_step)
+    heading = det[0, 4]
+    along = (det[:, 2] - det[0, 2]) * np.cos(heading) + (det[:, 3] - det[0, 3]) * np.sin(heading)
+    fit_v = fit_step(tc, along, order.vx_mps, "fopdt", t_step, signal="position")
     t, s = rec.truth_of(team, robot_id)
     vx_truth, _ = world_to_robot(s[:, 3], s[:, 4], s[:, 2])
-    fit_t = fit_step(t, vx_truth, order.vx_mps, "fopdt", t_step)
-    final = fit_v.baseline + fit_v.gain * order.vx_mps
-    reached = np.flatnonzero((vx_body >= 0.632 * final) & (t_mid >= t_step))
-    t_sent_mid = ts[1:]
-    t63 = float(t_sent_mid[reached[0]] - t_step) if reached.size else math.inf
+    th0 = s[0, 2]
+    along_truth = (s[:, 0] - s[0, 0]) * np.cos(th0) + (s[:, 1] - s[0, 1]) * np.sin(th0)
+    fit_t = fit_step(t, along_truth, order.vx_mps, "fopdt", t_step, signal="position")
+    t63 = fit_v.dead_time_s + fit_v.time_constant_s + float(np.mean(ts - tc))
     return StepIdentification(order.vx_mps, t_step, fit_v.time_constant_s, fit_v.dead_time_s,
                               fit_v.gain, fit_v.r2, fit_t.time_constant_s, fit_t.dead_time_s,
                               t63, t_mid, vx_body, t, vx_truth)
@@ -148,8 +174,9 @@ def step_response(rec: Recording, c: sc.StepResponseCheck) -> CheckResult:
         f"step_response {c.team} {c.id}", rel <= c.max_tau_rel_err, rel, c.max_tau_rel_err,
         f"τ from vision {ident.tau_vision_s * 1000:.1f} ms vs truth "
         f"{ident.tau_truth_s * 1000:.1f} ms ({rel * 100:.1f} % ≤ {c.max_tau_rel_err * 100:g} %); "
-        f"dead time {ident.dead_time_vision_s * 1000:.1f} ms; host sees 63 % after "
-        f"{ident.overall_t63_s * 1000:.0f} ms")
+        f"dead time L {ident.dead_time_vision_s * 1000:.1f} ms, L + τ "
+        f"{(ident.dead_time_vision_s + ident.tau_vision_s) * 1000:.0f} ms; the host receives "
+        f"63 % after {ident.overall_t63_s * 1000:.0f} ms")
 
 
 EVALUATORS = {

@@ -63,7 +63,7 @@ class MotorConfig(Section):
 class TractionConfig(Section):
     """Wheel–carpet contact: traction from slip, limited by μ·N with N = m·g / n_wheels."""
 
-    carpet_friction: float = 0.8
+    carpet_friction: float = 0.7  # with the realistic preset paper_step shows L + τ ≈ 86 ms
     slip_stiffness_n_per_mps: float = 1000.0
     roller_drag_n_per_mps: float = 0.5
 

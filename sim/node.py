@@ -1,35 +1,45 @@
 """The simulator on the bus: wheel packets in, detections, truth and telemetry out.
 
 ``SimNode.tick(t_ns)`` is one physics step. Around the pure ``SimWorld`` it models what lies
-between the stack and real robots: radio latency and command loss on the way in, camera frame
-rate, detection noise, misses and delay on the way out (``sim.realism``). The ``{field}/sim/control``
-queryable (pause, step, speed, teleport, state) is answered from the owning loop.
+between the stack and real robots: radio latency and command loss on the way in; the camera rig's
+frame times, per-camera visibility, detection noise, misses and delay on the way out
+(``sim.realism``), and optionally the rendered images. The ``{field}/sim/control`` queryable
+(pause, step, speed, teleport, state) is answered from the owning loop.
 """
 
 from __future__ import annotations
 
 import collections
+from typing import Annotated, Literal
 
+import cv2
 import numpy as np
+from msgspec import Meta
 
 from core import codec
 from core.bus import Bus
 from core.config import Section
 from core.keys import FieldKeys, TeamKeys, id_of
-from core.msgs import DetectionFrame, SimControl, SimControlReply
-from sim.realism import RealismConfig, drop_command, noisy_detections
+from core.msgs import CameraFrame, SimControl, SimControlReply
+from sim.camera import CameraRenderer, SimCameraConfig, overhead_rig
+from sim.realism import RealismConfig, drop_command, frame_delay_ns, noisy_detections
 from sim.world import SimWorld
 
 NS_PER_S = 1_000_000_000
 
 
 class SimIoConfig(Section, kw_only=True):
-    """Rates of what the simulator publishes."""
+    """What the simulator publishes and how often (camera timing is ``sim_camera``'s).
 
-    camera_rate_hz: float = 60.0
+    ``render_frames``: also render every camera's image and publish it on
+    ``{field}/camera/{cam}/frame`` (for a vision process); detections go out either way.
+    """
+
     truth_rate_hz: float = 100.0
     telemetry_rate_hz: float = 100.0
-    camera_id: int = 0
+    render_frames: bool = False
+    frame_encoding: Literal["jpeg", "png", "bgr8"] = "jpeg"
+    jpeg_quality: Annotated[int, Meta(ge=1, le=100)] = 90
 
 
 class SimNode:
@@ -37,11 +47,19 @@ class SimNode:
 
     def __init__(self, bus: Bus, world: SimWorld, realism: RealismConfig,
                  io: SimIoConfig | None = None, field_keys: FieldKeys | None = None,
-                 team_keys: dict[str, TeamKeys] | None = None, seed: int = 0) -> None:
+                 team_keys: dict[str, TeamKeys] | None = None, seed: int = 0,
+                 cameras: SimCameraConfig | None = None) -> None:
         self.bus = bus
         self.world = world
         self.realism = realism
         self.io = io or SimIoConfig()
+        self.camera_config = cameras or SimCameraConfig()
+        self.cameras = overhead_rig(world.geometry, self.camera_config)
+        height = world.robot_config.height_m
+        self.renderers = ([CameraRenderer(cam, world.geometry, self.camera_config, height,
+                                          world.robot_config, seed=seed + cam.camera_id)
+                           for cam in self.cameras] if self.io.render_frames else [])
+        self._robot_height_m = height
         self.field_keys = field_keys or FieldKeys()
         self.team_keys = team_keys or {t: TeamKeys(t) for t in ("blue", "yellow")}
         self.rng = np.random.default_rng(seed)
@@ -49,8 +67,7 @@ class SimNode:
                         for team, keys in self.team_keys.items()}
         self._control = bus.queryable(self.field_keys.sim_control)
         self._radio_line: collections.deque[tuple[int, str, int, bytes]] = collections.deque()
-        self._camera_line: collections.deque[tuple[int, DetectionFrame]] = collections.deque()
-        self._next_camera_ns = 0
+        self._camera_line: collections.deque[tuple[int, str, object]] = collections.deque()
         self._next_truth_ns = 0
         self._next_telemetry_ns = 0
         self.frame_number = 0
@@ -58,7 +75,10 @@ class SimNode:
         self.paused = False
         self.speed = 1.0
         self.pending_steps = 0
-        self._detection_key = self.field_keys.detection(self.io.camera_id)
+        self._detection_keys = {c.camera_id: self.field_keys.detection(c.camera_id)
+                                for c in self.cameras}
+        self._frame_keys = {c.camera_id: self.field_keys.camera_frame(c.camera_id)
+                            for c in self.cameras}
         self._telemetry_keys = {(team, rid): keys.telemetry(rid)
                                 for team, keys in self.team_keys.items() for rid in range(16)}
 
@@ -89,15 +109,12 @@ class SimNode:
 
     def _publish_due(self) -> None:
         now = self.world.t_ns
-        if now >= self._next_camera_ns:
-            self._next_camera_ns += round(NS_PER_S / self.io.camera_rate_hz)
-            frame = noisy_detections(self.world.truth(), self.io.camera_id, self.frame_number,
-                                     now, self.realism, self.rng)
-            self.frame_number += 1
-            if frame is not None:
-                self._camera_line.append((frame.t_sent_ns, frame))
+        captures = self.camera_config.capture_times_ns(now - self.world.dt_ns + 1, now + 1)
+        if len(captures):
+            self._capture(int(captures[-1]))
         while self._camera_line and self._camera_line[0][0] <= now:
-            self.bus.publish(self._detection_key, self._camera_line.popleft()[1])
+            _, key, msg = self._camera_line.popleft()
+            self.bus.publish(key, msg)
         if now >= self._next_truth_ns:
             self._next_truth_ns += round(NS_PER_S / self.io.truth_rate_hz)
             self.bus.publish(self.field_keys.sim_truth, self.world.truth())
@@ -106,6 +123,40 @@ class SimNode:
             for team, robot_id in self.world.robot_keys():
                 self.bus.put(self._telemetry_keys[(team, robot_id)],
                              self.world.telemetry(team, robot_id))
+
+    def _capture(self, t_capture_ns: int) -> None:
+        """Every camera's detections (and images) of the frame captured at ``t_capture_ns``."""
+        truth = self.world.truth()
+        for cam in self.cameras:
+            frame = noisy_detections(truth, cam.camera_id, self.frame_number, t_capture_ns,
+                                     self.realism, self.rng, camera=cam,
+                                     robot_height_m=self._robot_height_m)
+            if frame is not None:
+                self._camera_line.append((frame.t_sent_ns, self._detection_keys[cam.camera_id],
+                                          frame))
+        for renderer in self.renderers:
+            image = renderer.render(truth, t_capture_ns, self.rng).image
+            self._camera_line.append((t_capture_ns + frame_delay_ns(self.realism),
+                                      self._frame_keys[renderer.camera.camera_id],
+                                      self._encode(renderer.camera.camera_id, t_capture_ns,
+                                                   image)))
+        self.frame_number += 1
+        self._camera_line = collections.deque(sorted(self._camera_line, key=lambda e: e[0]))
+
+    def _encode(self, camera_id: int, t_capture_ns: int, image: np.ndarray) -> CameraFrame:
+        enc = self.io.frame_encoding
+        if enc == "bgr8":
+            data = image.tobytes()
+        else:
+            params = [cv2.IMWRITE_JPEG_QUALITY, self.io.jpeg_quality] if enc == "jpeg" else []
+            ok, buf = cv2.imencode(f".{enc}", image, params)
+            if not ok:
+                raise RuntimeError(f"sim: OpenCV could not encode a {enc} frame")
+            data = buf.tobytes()
+        h, w = image.shape[:2]
+        return CameraFrame(camera_id=camera_id, frame_number=self.frame_number,
+                           t_capture_ns=t_capture_ns, width_px=w, height_px=h, encoding=enc,
+                           data=data)
 
     def serve_control(self) -> None:
         """Answer pending ``sim/control`` queries (call from the owning loop)."""

@@ -13,7 +13,8 @@ NS_PER_S = 1e9
 
 @dataclass
 class Recording:
-    """Truth at every physics step, detections as published, orders as given."""
+    """Truth at every physics step, detections as published, orders as given, and per order
+    (by index in ``orders``) the duration the planner predicted when it first planned it."""
 
     t_s: list[float] = field(default_factory=list)
     robots: dict[tuple[str, int], list[tuple[float, ...]]] = field(default_factory=dict)
@@ -21,6 +22,7 @@ class Recording:
     collisions: list[int] = field(default_factory=list)
     detections: dict[tuple[str, int], list[tuple[float, ...]]] = field(default_factory=dict)
     orders: list[tuple[float, object]] = field(default_factory=list)
+    planned_s: dict[int, float] = field(default_factory=dict)
 
     def add_truth(self, truth: SimTruth) -> None:
         self.t_s.append(truth.t_ns / NS_PER_S)

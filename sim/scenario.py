@@ -125,11 +125,13 @@ class FinalPoseCheck(_Check, frozen=True, kw_only=True, tag="final_pose"):
 
 
 class ArrivalCheck(_Check, frozen=True, kw_only=True, tag="arrival"):
-    """Robot (team, id) comes within the tolerances of its last pose goal by ``max_s``."""
+    """Robot (team, id) settles within the tolerances of its last pose goal by ``max_s``, and
+    (when given) within ``max_plan_factor`` × the duration the planner predicted for it."""
 
     team: msgs.Team = "blue"
     id: msgs.RobotId
     max_s: float
+    max_plan_factor: float | None = None
     max_pos_err_m: float = 0.02
     max_theta_err_deg: float = 2.0
 

@@ -1,4 +1,4 @@
-"""DESIGN.md's import table, enforced from the source: who may import whom, and where zenoh lives."""
+"""DESIGN.md's import table, enforced from the source: who imports whom, where zenoh lives."""
 
 from __future__ import annotations
 

@@ -123,5 +123,5 @@ def test_query_round_trip_and_timeout():
 
 
 def test_bad_mode_is_a_clear_error():
-    with pytest.raises(BusError, match="bus.mode"):
+    with pytest.raises(BusError, match=r"bus\.mode"):
         Bus(BusConfig(mode="broker"))

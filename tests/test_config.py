@@ -1,4 +1,4 @@
-"""Strict config loading: defaults from code, profiles and --set on top, errors name key and file."""
+"""Strict config loading: defaults in code, profiles and --set on top, errors name key and file."""
 
 from __future__ import annotations
 
@@ -47,19 +47,19 @@ def test_wrong_type_names_key_and_file(tmp_path):
 def test_set_errors_name_the_override():
     with pytest.raises(ConfigError, match=r"--set pid\.kp.*pid\.kp"):
         load(RobotConfig, overrides=["pid.kp=loud"])
-    with pytest.raises(ConfigError, match="KEY.PATH=VALUE"):
+    with pytest.raises(ConfigError, match=r"KEY\.PATH=VALUE"):
         load(RobotConfig, overrides=["pid.kp"])
 
 
 def test_toml_syntax_error_names_file(tmp_path):
     broken = tmp_path / "broken.toml"
     broken.write_text("[pid\nkp = 1\n")
-    with pytest.raises(ConfigError, match="broken.toml: invalid TOML"):
+    with pytest.raises(ConfigError, match=r"broken\.toml: invalid TOML"):
         load(RobotConfig, [broken])
 
 
 def test_missing_profile_names_file(tmp_path):
-    with pytest.raises(ConfigError, match="nope.toml: no such file"):
+    with pytest.raises(ConfigError, match=r"nope\.toml: no such file"):
         load(RobotConfig, [tmp_path / "nope.toml"])
 
 

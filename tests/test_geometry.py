@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from core.geometry import (angle_diff, field, robot_to_world, world_to_robot, wrap_angle)
+from core.geometry import angle_diff, field, robot_to_world, world_to_robot, wrap_angle
 
 
 def test_rule_dimensions():

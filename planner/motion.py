@@ -1,0 +1,403 @@
+"""One planner tick for a team: rules → goals → latency prediction → plans (with avoidance) →
+body-velocity commands. Pure: time comes in as arguments, nothing reads a clock or the bus.
+
+Per robot the planner keeps a *reference*: the plan made last tick. Each tick it replans from the
+reference state at the instant the new command takes effect (position, velocity and acceleration
+continuous, so replanning at 100 Hz does not restart the jerk ramp), unless the predicted robot is
+further than ``reseed_error_m`` / ``reseed_error_rad`` from it; then it replans from the predicted
+state. The command is the new plan's feed-forward plus feedback on (reference − predicted pose).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+
+import numpy as np
+
+from control.config import RobotConfig
+from control.kinematics import WheelLayout
+from core.geometry import FieldGeometry, wrap_angle
+from planner.avoid import Avoider, Limits2D, Obstacles, field_boxes, push_out
+from planner.config import PlannerConfig
+from planner.follow import Reference
+from planner.rules import RobotRules
+from planner.trajectory import (
+    LatencyPredictor,
+    Plan,
+    RuckigSolver,
+    Segments,
+    brake_limits,
+    clamp_speed,
+    command_law,
+    concat_plans,
+    feed_forward,
+    rotation_budget,
+    to_body,
+    translation_cap,
+    unwrap_target,
+)
+
+
+class Mode(IntEnum):
+    """What a robot is doing: drive to a pose, follow a path reference, or brake to rest."""
+
+    POSE = 0
+    PATH = 1
+    BRAKE = 2
+
+
+@dataclass(frozen=True)
+class Goals:
+    """Per robot (N): the mode, the target pose (N, 3) for POSE, the reference for PATH (a new
+    reference object restarts following), whether to avoid obstacles, and an optional speed
+    limit (N,) of the goal (inf: none)."""
+
+    mode: np.ndarray
+    pose: np.ndarray
+    refs: tuple[Reference | None, ...] = ()
+    avoid: np.ndarray | None = None
+    max_speed_mps: np.ndarray | None = None
+
+    @staticmethod
+    def poses(pose, avoid: bool = True) -> Goals:
+        """Every robot drives to its row of ``pose`` (N, 3)."""
+        p = np.asarray(pose, dtype=float)
+        return Goals(np.zeros(len(p), int), p, (None,) * len(p), np.full(len(p), avoid))
+
+
+@dataclass(frozen=True)
+class TickResult:
+    """Output of one tick, all (N, ·): robot-frame command (wheel-saturated), the same in the field
+    frame, the reference and predicted pose at the effective instant, time left to the goal,
+    whether a detour was taken, first predicted collision (inf: none), candidates tried."""
+
+    body: np.ndarray
+    field: np.ndarray
+    ref_pose: np.ndarray
+    pred_pose: np.ndarray
+    eta_s: np.ndarray
+    detour: np.ndarray
+    t_hit_s: np.ndarray
+    candidates: int
+    t_eff_ns: int
+
+
+@dataclass
+class _Follow:
+    ref: Reference | None = None
+    t0_ns: int = 0
+    started: bool = False
+    arrived_ns: int | None = None
+
+
+@dataclass(frozen=True)
+class _Reference:
+    """Last tick's plan per robot (N): translation ``xy``, rotation ``theta``, from ``t0_ns``,
+    with its state (pose, velocity, acceleration (N, 3)) already sampled at ``next_ns``."""
+
+    xy: Plan
+    theta: Segments
+    t0_ns: int
+    valid: np.ndarray
+    next_ns: int
+    next_state: tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
+def build_obstacles(cfg: PlannerConfig, geometry: FieldGeometry, own_side: int, rules: RobotRules,
+                    own_pose, own_vel, own_visible, opp_xy, opp_vel, ball_xy=None,
+                    ball_vel=None) -> Obstacles:
+    """The obstacle set of one tick for our N robots.
+
+    Circles: our other robots (first, ``team`` = N of them; ``MotionPlanner`` replaces them by
+    their plans) and the opponents, moving at their velocity, and the ball when a robot must keep
+    clear of it (one circle per distinct clearance). Boxes: our defense area (robots the
+    rules keep out), the opponent's (everyone, with the rule margin), both goals. A capsule for
+    an opponent ball placement. Keep-in: inside the boundary walls.
+    """
+    a = cfg.avoid
+    own = np.asarray(own_pose, float)[:, :2]
+    n = len(own)
+    opp = np.asarray(opp_xy, float).reshape(-1, 2)
+    centres = [own, opp]
+    vels = [np.asarray(own_vel, float)[:, :2], np.asarray(opp_vel, float).reshape(-1, 2)]
+    radius = [np.full(n, a.robot_radius_m), np.full(len(opp), a.robot_radius_m)]
+    own_mask = ~np.eye(n, dtype=bool) & np.asarray(own_visible, bool)[None, :]
+    masks = [own_mask, np.ones((n, len(opp)), bool)]
+    clear = rules.ball_clearance_m
+    if ball_xy is not None:
+        bv = np.zeros(2) if ball_vel is None else np.asarray(ball_vel, float)
+        for c in np.unique(clear[clear > 0]):
+            centres.append(np.asarray(ball_xy, float).reshape(1, 2))
+            vels.append(bv.reshape(1, 2))
+            radius.append(np.array([c]))
+            masks.append((clear == c)[:, None])
+    boxes, keep_in = field_boxes(geometry, own_side, a.goal_margin_m)
+    rects = np.array([boxes["own_defense"], boxes["opp_defense"], boxes["own_goal"],
+                      boxes["opp_goal"]])
+    rect_margin = np.array([a.defense_margin_m, rules.opp_defense_margin_m, a.goal_margin_m,
+                            a.goal_margin_m])
+    rect_mask = np.column_stack([rules.own_defense, np.ones(n, bool), np.ones(n, bool),
+                                 np.ones(n, bool)])
+    caps = np.zeros((0, 5))
+    cap_mask = np.zeros((n, 0), bool)
+    if rules.placement is not None:
+        caps = np.array([[*rules.placement, rules.placement_distance_m]])
+        cap_mask = np.ones((n, 1), bool)
+    return Obstacles(a.robot_radius_m, a.margin_m, a.margin_growth_mps, a.obstacle_predict_s,
+                     np.concatenate(centres), np.concatenate(vels), np.concatenate(radius),
+                     np.concatenate(masks, axis=1), rects, rect_margin, rect_mask, caps,
+                     cap_mask, keep_in, a.boundary_margin_m, team=n)
+
+
+class MotionPlanner:
+    """The per-tick motion pipeline for N robots of one team (see module docstring)."""
+
+    def __init__(self, cfg: PlannerConfig, robot: RobotConfig, n_robots: int) -> None:
+        self.cfg = cfg
+        self.n = n_robots
+        self.layout = WheelLayout.from_config(robot)
+        lim, fb = cfg.limits, cfg.feedback
+        self.predictor = LatencyPredictor(n_robots, fb.actuator_tau_s, fb.history_len,
+                                          fb.model_reset_mps, fb.model_reset_radps)
+        self.avoider = Avoider(n_robots, cfg.avoid)
+        self._theta_solver = RuckigSolver(1)
+        self._theta_brake = RuckigSolver(1, brake=True)
+        self._xy_brake = RuckigSolver(2, brake=True)
+        self.speed_max_mps = min(lim.max_speed_mps,
+                                 translation_cap(self.layout, lim.wheel_headroom_frac,
+                                                 lim.min_omega_radps))
+        self._ref: _Reference | None = None
+        self._samples: tuple[int, np.ndarray] | None = None
+        self.last_start: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._follow = [_Follow() for _ in range(n_robots)]
+
+    @property
+    def plans(self) -> tuple[Plan, Segments, int] | None:
+        """Last tick's translation plans (N), rotation plans (N) and the instant (t_ns) they
+        start at, or None before the first tick."""
+        return None if self._ref is None else (self._ref.xy, self._ref.theta, self._ref.t0_ns)
+
+    def reset(self) -> None:
+        """Forget every reference, kept detour and command history."""
+        self._ref = None
+        self._samples = None
+        self._follow = [_Follow() for _ in range(self.n)]
+        self.predictor.reset(slice(None))
+        self.avoider.forget(slice(None))
+
+    def _reference_state(self, t_eff_ns: int):
+        """Reference pose, velocity, acceleration (N, 3) at ``t_eff_ns`` and which are valid
+        (taken from last tick's samples when the ticks are regular)."""
+        ref = self._ref
+        if ref is None:
+            z = np.zeros((self.n, 3))
+            return z, z, z, np.zeros(self.n, bool)
+        if ref.next_ns == t_eff_ns:
+            return (*ref.next_state, ref.valid)
+        tau = np.array([max((t_eff_ns - ref.t0_ns) / 1e9, 0.0)])
+        p, v, a = (x[:, 0, :] for x in ref.xy.at(tau))
+        tp, tv, ta = (x[:, 0, 0] for x in ref.theta.at(tau))
+        return (np.column_stack([p, tp]), np.column_stack([v, tv]), np.column_stack([a, ta]),
+                ref.valid)
+
+    def tick(self, t_now_ns: int, t_state_ns: int, pose, vel, visible, goals: Goals,
+             rules: RobotRules, obstacles: Obstacles | None = None) -> TickResult:
+        """Commands for the instant ``t_now_ns`` + radio latency from the state (N, 3) valid at
+        ``t_state_ns`` (field frame: pose x, y, θ; velocity vx, vy, ω)."""
+        cfg, lim, fb = self.cfg, self.cfg.limits, self.cfg.feedback
+        n = self.n
+        pose = np.asarray(pose, dtype=float)
+        vel = np.asarray(vel, dtype=float)
+        visible = np.asarray(visible, bool)
+        if pose.shape != (n, 3) or vel.shape != (n, 3):
+            raise ValueError(f"tick: pose and vel must be ({n}, 3), got {pose.shape}, "
+                             f"{vel.shape}")
+        if not (np.all(np.isfinite(pose[visible])) and np.all(np.isfinite(vel[visible]))):
+            raise ValueError("tick: pose and vel of visible robots must be finite")
+        mode = np.asarray(goals.mode, int)
+        target = np.asarray(goals.pose, dtype=float)
+        if rules.halt:
+            mode = np.full(n, int(Mode.BRAKE))
+        hold_s = cfg.tick_s
+        t_eff = int(t_now_ns + round(cfg.latency.radio_latency_s * 1e9))
+        t_state = int(t_state_ns - round(cfg.latency.vision_delay_s * 1e9))
+        pred, pred_vel, pred_body = self.predictor.predict(
+            t_state, np.where(visible[:, None], pose, 0.0), np.where(visible[:, None], vel, 0.0),
+            t_eff)
+
+        # start state: continue the reference unless the robot is too far from it
+        rp, rv, ra, valid = self._reference_state(t_eff)
+        err_xy = np.hypot(rp[:, 0] - pred[:, 0], rp[:, 1] - pred[:, 1])
+        err_th = np.abs(wrap_angle(rp[:, 2] - pred[:, 2]))
+        keep = valid & visible & (err_xy <= fb.reseed_error_m) & (err_th <= fb.reseed_error_rad)
+        p0 = np.where(keep[:, None], rp, pred)
+        p0[:, 2] = wrap_angle(p0[:, 2])
+        v0 = np.where(keep[:, None], rv, pred_vel)
+        a0 = np.where(keep[:, None], ra, 0.0)
+        self.last_start = (p0, v0, a0)
+
+        # path references: approach the start first, then run the reference
+        follow_ref = np.zeros((n, 3, 3))
+        following = np.zeros(n, bool)
+        for i in np.flatnonzero(mode == Mode.PATH):
+            f = self._follow[i]
+            ref = goals.refs[i] if i < len(goals.refs) else None
+            if ref is None:
+                raise ValueError(f"tick: robot {i} is in PATH mode without a reference")
+            if ref is not f.ref:
+                self._follow[i] = f = _Follow(ref=ref)
+            if not f.started:
+                f.started = self._approach_done(f, ref.start_pose, p0[i], v0[i], pred[i], t_eff)
+                f.t0_ns = t_eff
+            if f.started:
+                t_ref = (t_eff - f.t0_ns) / 1e9
+                pr, vr, ar = ref.at([t_ref, t_ref + hold_s / 2])
+                follow_ref[i] = [pr[0], vr[1], ar[1]]
+                following[i] = True
+            else:
+                target[i] = ref.start_pose
+        drive = (mode == Mode.POSE) | ((mode == Mode.PATH) & ~following)
+        brake = mode == Mode.BRAKE
+
+        # limits: rule speed, goal speed, wheel budget, braking
+        speed = np.minimum(self.speed_max_mps, rules.plan_speed_mps)
+        if goals.max_speed_mps is not None:
+            speed = np.minimum(speed, goals.max_speed_mps)
+        lim2d = Limits2D(speed, np.full(n, lim.max_accel_mps2),
+                         np.full(n, lim.max_brake_mps2), np.full(n, lim.max_jerk_mps3))
+        goal_xy = target[:, :2].copy()
+        if obstacles is None:
+            obstacles = Obstacles.empty(n, cfg.avoid)
+        else:
+            if obstacles.team:
+                obstacles = obstacles.with_team_paths(self._team_paths(t_eff, pred, pred_vel),
+                                                      visible)
+            goal_xy[drive] = push_out(goal_xy, np.arange(n), obstacles, extra_m=0.01)[drive]
+        avoid = drive & visible & (np.ones(n, bool) if goals.avoid is None else goals.avoid)
+        res = self.avoider.plan(t_eff, p0[:, :2], v0[:, :2], a0[:, :2], goal_xy, lim2d,
+                                obstacles, avoid)
+        xy = res.plan
+        self._samples = (t_eff, res.positions)
+        if np.any(brake):
+            xy = self._brake_plans(xy, brake, p0, v0, a0, rules)
+
+        # rotation: short way round, spread over the drive, within the wheel budget
+        peak = np.minimum(xy.peak_speed(), speed)
+        omega_max = rotation_budget(self.layout, peak, lim.wheel_headroom_frac,
+                                    lim.max_omega_radps, lim.min_omega_radps)
+        theta = self._theta_plans(p0, v0, a0, target[:, 2], omega_max, xy.duration, brake,
+                                  rules)
+
+        tick_ns = round(hold_s * 1e9)
+        t_samples = np.array([0.0, hold_s / 2, tick_ns / 1e9])
+        px, vx, ax = xy.at(t_samples)
+        pt, vt, at = theta.at(t_samples)
+        pose_s = np.concatenate([px, pt], axis=2)
+        vel_s = np.concatenate([vx, vt], axis=2)
+        acc_s = np.concatenate([ax, at], axis=2)
+        ref_eff = pose_s[:, 0].copy()
+        ref_vel = vel_s[:, 1].copy()
+        ref_acc = acc_s[:, 1].copy()
+        ref_eff[following] = follow_ref[following, 0]
+        ref_vel[following] = follow_ref[following, 1]
+        ref_acc[following] = follow_ref[following, 2]
+
+        u = command_law(ref_eff, ref_vel, ref_acc, pred, kp_pos=fb.kp_pos_per_s,
+                        kp_theta=fb.kp_theta_per_s, lead_s=fb.actuator_tau_s,
+                        max_corr_mps=fb.max_correction_mps,
+                        max_corr_radps=fb.max_correction_radps)
+        ff = feed_forward(ref_vel, ref_acc, fb.actuator_tau_s)
+        cap = np.maximum(rules.speed_cap_mps, np.hypot(ff[:, 0], ff[:, 1]))
+        u = clamp_speed(u, cap)
+        if rules.halt:
+            at_rest = (xy.duration <= hold_s) & (theta.duration <= hold_s)
+            u[at_rest] = 0.0
+        u[~visible] = 0.0
+        theta_mid = pred[:, 2] + ref_vel[:, 2] * hold_s / 2
+        body = to_body(u, theta_mid)
+        factor = self.layout.saturation_factor(body)
+        body = body * factor[:, None]
+        u_sent = u * factor[:, None]
+        self.predictor.record(t_eff, body, pred_body)
+        self.predictor.reset(~visible)
+
+        self._ref = _Reference(xy, theta, t_eff, visible & ~following, t_eff + tick_ns,
+                               (pose_s[:, 2], vel_s[:, 2], acc_s[:, 2]))
+        eta = np.maximum(xy.duration, theta.duration)
+        for i in np.flatnonzero(following):
+            f = self._follow[i]
+            eta[i] = max(0.0, goals.refs[i].duration_s - (t_eff - f.t0_ns) / 1e9)
+        return TickResult(body, u_sent, ref_eff, pred, eta, res.detour, res.t_hit_s,
+                          res.candidates, t_eff)
+
+    def _team_paths(self, t_eff_ns: int, pred, pred_vel) -> np.ndarray:
+        """Where each of our robots will be at the avoider's sample times (N, K, 2): last tick's
+        sampled plan, shifted in time (linear between samples, held after the last), or at its
+        predicted velocity where there is none (first tick, robots not planned with avoidance)."""
+        t = self.avoider.t_s[:self.avoider.k_moving]
+        paths = pred[:, None, :2] + pred_vel[:, None, :2] * np.minimum(
+            t, self.cfg.avoid.obstacle_predict_s)[None, :, None]
+        last = self._samples
+        if last is not None:
+            grid = self.avoider.t_s
+            when = np.clip((t_eff_ns - last[0]) / 1e9 + t, 0.0, grid[-1])
+            k = np.clip(np.searchsorted(grid, when, side="right") - 1, 0, len(grid) - 2)
+            w = ((when - grid[k]) / (grid[k + 1] - grid[k]))[None, :, None]
+            shifted = last[1][:, k] * (1.0 - w) + last[1][:, k + 1] * w
+            known = ~np.isnan(shifted[:, 0, 0]) & self._ref.valid
+            paths[known] = shifted[known]
+        return paths
+
+    def _approach_done(self, f: _Follow, start, ref_pose, ref_vel, pred, t_eff_ns: int) -> bool:
+        """Whether the drive to a path's start is over: the reference rests at the start and the
+        robot is within tolerance, or has rested there for ``follow_settle_s``."""
+        fb = self.cfg.feedback
+        resting = (np.hypot(*(ref_pose[:2] - start[:2])) < 1e-3
+                   and abs(wrap_angle(ref_pose[2] - start[2])) < 1e-3
+                   and np.hypot(*ref_vel[:2]) < 1e-3 and abs(ref_vel[2]) < 1e-3)
+        if not resting:
+            f.arrived_ns = None
+            return False
+        if f.arrived_ns is None:
+            f.arrived_ns = t_eff_ns
+        close = (np.hypot(*(pred[:2] - start[:2])) <= fb.follow_start_tol_m
+                 and abs(wrap_angle(pred[2] - start[2])) <= fb.follow_start_tol_rad)
+        return bool(close or t_eff_ns - f.arrived_ns >= fb.follow_settle_s * 1e9)
+
+    def _brake_plans(self, xy: Plan, brake, p0, v0, a0, rules: RobotRules) -> Plan:
+        """Replace the plans of robots ``brake`` with a straight-line stop at the braking limit."""
+        lim = self.cfg.limits
+        idx = np.flatnonzero(brake)
+        decel = self.cfg.rules.halt_brake_mps2 if rules.halt else lim.max_brake_mps2
+        # a box aligned with the velocity keeps the stop on a straight line with |a| ≤ decel
+        amax, jmax, a_fit = brake_limits(v0[idx, :2], a0[idx, :2], decel, lim.max_jerk_mps3)
+        seg = self._xy_brake.solve(p0[idx, :2], v0[idx, :2], a_fit, p0[idx, :2],
+                                   np.full((len(idx), 2), 1e3), amax, -amax, jmax)
+        pick = np.arange(self.n)
+        pick[idx] = self.n + np.arange(len(idx))
+        return concat_plans([xy, Plan.direct(seg)]).take(pick)
+
+    def _theta_plans(self, p0, v0, a0, goal_theta, omega_max, min_duration, brake,
+                     rules: RobotRules) -> Segments:
+        """Rotation plans (N, 1 DoF): short way to the goal heading, or a stop when braking."""
+        lim = self.cfg.limits
+        n = self.n
+        one = np.ones((n, 1))
+        th0 = p0[:, 2:3]
+        tgt = unwrap_target(th0, goal_theta[:, None])
+        w0 = v0[:, 2:3]
+        seg = self._theta_solver.solve(th0, w0, a0[:, 2:3], tgt, omega_max[:, None],
+                                       lim.max_alpha_radps2 * one, -lim.max_alpha_radps2 * one,
+                                       lim.max_angular_jerk_radps3 * one,
+                                       min_duration=np.where(brake, 0.0, min_duration))
+        if not np.any(brake):
+            return seg
+        idx = np.flatnonzero(brake)
+        stop = self._theta_brake.solve(th0[idx], w0[idx], a0[idx, 2:3], th0[idx],
+                                       omega_max[idx, None], lim.max_alpha_radps2 * one[idx],
+                                       -lim.max_alpha_radps2 * one[idx],
+                                       lim.max_angular_jerk_radps3 * one[idx])
+        coef, dur = seg.coef.copy(), seg.duration.copy()
+        coef[:, idx], dur[idx] = stop.coef, stop.duration
+        return Segments(coef, dur)

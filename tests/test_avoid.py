@@ -1,0 +1,254 @@
+"""Obstacle avoidance: the time-aware collision check, goal push-out, escape, a wall of robots,
+defense areas, and 100 crowded random fields without a single contact."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from control.config import RobotConfig
+from core.geometry import field
+from core.msgs import RefCommand
+from planner.avoid import clearance, first_collision, push_out
+from planner.config import PlannerConfig
+from planner.motion import Goals, MotionPlanner, build_obstacles
+from planner.plant import KinematicPlant, simulate
+from planner.rules import robot_rules
+
+CFG = PlannerConfig()
+ROBOT = RobotConfig()
+GEO = field("B")
+CONTACT_M = 2 * CFG.avoid.robot_radius_m
+TAU = CFG.feedback.actuator_tau_s
+
+
+def _rules(n=1, command=RefCommand.FORCE_START, keeper=9, **kw):
+    return robot_rules(command, "blue", range(n), keeper, rules=CFG.rules, limits=CFG.limits,
+                       **kw)
+
+
+def _brute_first_collision(pos, t, owner, obs):
+    """The escape-aware first collision, one sample and one obstacle at a time."""
+    r = obs.robot_radius_m
+    out = []
+    for m in range(len(pos)):
+        gaps = []
+        for k, tk in enumerate(t):
+            x, y = pos[m, k]
+            g = []
+            for o in range(len(obs.circle_pos)):
+                c = obs.circle_pos[o] + obs.circle_vel[o] * min(tk, obs.predict_s)
+                moving = np.hypot(*obs.circle_vel[o]) >= 0.3
+                need = r + obs.margin_m + obs.circle_radius[o] + obs.growth_mps * tk * moving
+                g.append(math.hypot(x - c[0], y - c[1]) - need if obs.circle_mask[owner[m], o]
+                         else np.inf)
+            for q, (x0, x1, y0, y1) in enumerate(obs.rects):
+                dx, dy = max(x0 - x, 0.0, x - x1), max(y0 - y, 0.0, y - y1)
+                sd = math.hypot(dx, dy) if dx > 0 or dy > 0 else -min(x - x0, x1 - x, y - y0,
+                                                                      y1 - y)
+                g.append(sd - r - obs.rect_margin[q] if obs.rect_mask[owner[m], q] else np.inf)
+            for s, (ax, ay, bx, by, rad) in enumerate(obs.capsules):
+                ex, ey = bx - ax, by - ay
+                u = min(max(((x - ax) * ex + (y - ay) * ey) / max(ex * ex + ey * ey, 1e-12), 0), 1)
+                d = math.hypot(x - ax - u * ex, y - ay - u * ey) - r - obs.margin_m - rad
+                g.append(d if obs.capsule_mask[owner[m], s] else np.inf)
+            k_in = obs.keep_in
+            g.append(min(x - k_in[0], k_in[1] - x, y - k_in[2], k_in[3] - y)
+                     - r - obs.keep_in_margin_m)
+            gaps.append(g)
+        gap = np.array(gaps)
+        n_c = len(obs.circle_pos)
+        dist = gap.copy()
+        moving = np.hypot(obs.circle_vel[:, 0], obs.circle_vel[:, 1]) >= 0.3
+        dist[:, :n_c] += obs.growth_mps * np.asarray(t)[:, None] * moving  # growth: not approach
+        clear = gap[0] >= 0
+        first = np.inf
+        for k in range(len(t)):
+            viol = gap[k] < 0
+            deeper = dist[k] < dist[k - 1] - 1e-4 if k else np.zeros_like(viol)
+            clear |= ~viol
+            if np.any(viol & (clear | deeper)):
+                first = t[k]
+                break
+        out.append(first)
+    return np.array(out)
+
+
+def _random_obstacles(rng, n, command):
+    own = np.column_stack([rng.uniform(-4.5, 4.5, (n, 2)), np.zeros(n)])
+    rules = _rules(n, command, keeper=0, placement_target=(1.0, 1.0), ball_xy=(0.0, 0.0),
+                   avoid_ball=rng.random(n) < 0.5)
+    own_vel = np.column_stack([rng.uniform(-1, 1, (n, 2)), np.zeros(n)])
+    return build_obstacles(CFG, GEO, -1, rules, own, own_vel, np.ones(n, bool),
+                           rng.uniform(-4, 4, (6, 2)), rng.uniform(-1, 1, (6, 2)),
+                           ball_xy=(0.2, -0.3), ball_vel=(0.5, 0.0))
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_collision_check_matches_a_brute_force_one(seed):
+    rng = np.random.default_rng(seed)
+    command = (RefCommand.STOP, RefCommand.FORCE_START, RefCommand.BALL_PLACEMENT_YELLOW)[seed % 3]
+    obs = _random_obstacles(rng, 4, command)
+    t = np.arange(0.0, 2.0, 0.05)
+    owner = rng.integers(0, 4, 16)
+    pos = rng.uniform(-5, 5, (16, 1, 2)) + rng.uniform(-3, 3, (16, 1, 2)) * t[None, :, None]
+    expected = _brute_first_collision(pos, t, owner, obs)
+    assert np.array_equal(first_collision(pos, t, owner, obs), expected)
+    assert np.isfinite(expected).any() and np.isinf(expected).any()
+
+
+def test_goals_inside_obstacles_are_moved_out_to_the_nearest_free_place():
+    """Goals in boxes, circles (standing robots, the ball in STOP), the placement corridor or
+    outside the walls end up clear of all of them; free goals are left alone."""
+    rng = np.random.default_rng(4)
+    moved = 0
+    for trial in range(200):
+        command = (RefCommand.STOP, RefCommand.FORCE_START,
+                   RefCommand.BALL_PLACEMENT_YELLOW)[trial % 3]
+        rules = _rules(5, command, keeper=0, placement_target=(1.0, 1.0), ball_xy=(0.0, 0.0))
+        own = np.column_stack([rng.uniform(-4.5, 4.5, (5, 2)), np.zeros(5)])
+        obs = build_obstacles(CFG, GEO, -1, rules, own, np.zeros((5, 3)), np.ones(5, bool),
+                              rng.uniform(-4, 4, (6, 2)), np.zeros((6, 2)), ball_xy=(0.0, 0.0))
+        goals = rng.uniform(-5.5, 5.5, (5, 2))
+        out = push_out(goals, np.arange(5), obs, extra_m=0.01)
+        before = clearance(goals, np.arange(5), obs)
+        after = clearance(out, np.arange(5), obs)
+        assert np.all(after >= 0.005)
+        free = before >= 0.01
+        assert np.allclose(out[free], goals[free])                    # free goals untouched
+        moved += int(np.sum(~free))
+    assert moved > 300
+
+
+def _drive(start, goal, obstacles_xy, obstacles_vel, ticks, keeper=9, command=None,
+           robot_ids=(1,)):
+    """Closed loop of one robot among moving circles; returns the log and the obstacle paths."""
+    n = len(robot_ids)
+    planner = MotionPlanner(CFG, ROBOT, n)
+    plant = KinematicPlant(np.atleast_2d(start), tau_s=TAU, dt_s=0.005)
+    rules = robot_rules(command or RefCommand.FORCE_START, "blue", robot_ids, keeper,
+                        rules=CFG.rules, limits=CFG.limits)
+    o0 = np.asarray(obstacles_xy, float).reshape(-1, 2)
+    ov = np.asarray(obstacles_vel, float).reshape(-1, 2)
+
+    def obstacles(t_ns, pose, vel):
+        seen = plant.t_ns - plant.vision_delay_ns
+        return build_obstacles(CFG, GEO, -1, rules, pose, vel, np.ones(n, bool),
+                               o0 + ov * (seen / 1e9), ov)
+
+    log = simulate(planner, plant, ticks, Goals.poses(np.atleast_2d(goal)), rules, obstacles)
+    t = log["t_ns"] / 1e9
+    obs_path = o0[None] + ov[None] * t[:, None, None]
+    return log, obs_path
+
+
+def _min_distance(log, obs_path):
+    d = log["pose"][:, :, None, :2] - obs_path[:, None, :, :]
+    return float(np.min(np.hypot(d[..., 0], d[..., 1])))
+
+
+def test_a_wall_of_robots_is_driven_around_without_contact():
+    wall = np.column_stack([np.zeros(11), np.linspace(-0.9, 0.9, 11)])
+    log, path = _drive([-2.0, 0.0, 0.0], [2.0, 0.0, 0.0], wall, np.zeros_like(wall), 450)
+    assert _min_distance(log, path) >= CONTACT_M + CFG.avoid.margin_m * 0.5
+    pos = log["pose"][:, 0, :2]
+    assert np.hypot(*(pos[-1] - [2.0, 0.0])) < 0.01
+    assert np.abs(pos[np.argmin(np.abs(pos[:, 0])), 1]) > 0.9 + CONTACT_M   # went round an end
+
+
+def test_an_oncoming_robot_is_dodged():
+    log, path = _drive([-2.0, 0.0, 0.0], [2.0, 0.0, 0.0], [[2.0, 0.0]], [[-1.5, 0.0]], 400)
+    assert _min_distance(log, path) >= CONTACT_M
+    assert np.hypot(*(log["pose"][-1, 0, :2] - [2.0, 0.0])) < 0.02
+
+
+def test_escape_from_inside_an_obstacle_and_never_deeper():
+    # starts overlapping a standing robot and inside our own defense area (not the keeper)
+    start = np.array([-4.2, 0.3, 0.0])
+    other = np.array([[-4.1, 0.3]])
+    log, _ = _drive(start, [-1.0, 0.3, 0.0], other, [[0.0, 0.0]], 400)
+    pos = log["pose"][:, 0, :2]
+    d = np.hypot(*(pos - other[0]).T)
+    first_clear = int(np.argmax(d >= CONTACT_M))
+    assert np.all(np.diff(d[:first_clear]) >= -1e-6)             # only ever moved away
+    assert np.all(d[first_clear:] >= CONTACT_M)
+    assert np.hypot(*(pos[-1] - [-1.0, 0.3])) < 0.01
+
+
+def _box_distance(p, box):
+    """Euclidean distance of points (K, 2) to a box (x0, x1, y0, y1); 0 inside."""
+    x0, x1, y0, y1 = box
+    dx = np.maximum(np.maximum(x0 - p[:, 0], p[:, 0] - x1), 0.0)
+    dy = np.maximum(np.maximum(y0 - p[:, 1], p[:, 1] - y1), 0.0)
+    return np.hypot(dx, dy)
+
+
+def test_only_the_keeper_enters_our_defense_area():
+    # our goal is at -x: from below our defense area to above it, next to the goal line
+    x0, _, y0, y1 = GEO.defense_area(-1)
+    start, goal = [x0 + 0.3, y0 - 0.4, 0.0], [x0 + 0.3, y1 + 0.4, 0.0]
+    field_log, _ = _drive(start, goal, np.zeros((0, 2)), np.zeros((0, 2)), 350, keeper=9)
+    p = field_log["pose"][:, 0, :2]
+    assert _box_distance(p, GEO.defense_area(-1)).min() >= CFG.avoid.robot_radius_m
+    assert np.hypot(*(p[-1] - goal[:2])) < 0.01
+    keeper_log, _ = _drive(start, goal, np.zeros((0, 2)), np.zeros((0, 2)), 300, keeper=1)
+    pk = keeper_log["pose"][:, 0, :2]
+    assert GEO.in_defense_area(pk[:, 0], pk[:, 1], -1).any()      # the keeper cuts through
+    assert np.hypot(*(pk[-1] - goal[:2])) < 0.01
+
+
+def test_the_opponent_defense_area_is_kept_0_2_m_clear_in_stop():
+    x0, _, y0, _ = GEO.defense_area(1)
+    start, goal = [x0 - 0.5, y0 - 0.4, 0.0], [x0 + 0.3, 0.0, 0.0]     # goal inside it
+    log, _ = _drive(start, goal, np.zeros((0, 2)), np.zeros((0, 2)), 300,
+                    command=RefCommand.STOP)
+    p = log["pose"][:, 0, :2]
+    body = CFG.avoid.robot_radius_m + CFG.rules.opponent_defense_distance_m
+    assert _box_distance(p, GEO.defense_area(1)).min() >= body
+    assert x0 - p[-1, 0] < body + 0.05                                 # parked close in front
+
+
+def test_same_seed_same_commands():
+    wall = np.column_stack([np.zeros(7), np.linspace(-0.6, 0.6, 7)])
+    a, _ = _drive([-2.0, 0.1, 0.0], [2.0, 0.0, 0.0], wall, np.zeros_like(wall), 120)
+    b, _ = _drive([-2.0, 0.1, 0.0], [2.0, 0.0, 0.0], wall, np.zeros_like(wall), 120)
+    assert np.array_equal(a["body"], b["body"])
+
+
+def _crowded(seed, n_obs=8, speed_mps=1.0):
+    rng = np.random.default_rng(seed)
+    hl, hw = GEO.half_length_m - 0.6, GEO.half_width_m - 0.3
+
+    def free(p):
+        return not (GEO.in_defense_area(p[0], p[1], 1, 0.15)
+                    or GEO.in_defense_area(p[0], p[1], -1, 0.15))
+
+    while True:
+        start, goal = rng.uniform([-hl, -hw], [hl, hw], (2, 2))
+        if 1.5 < np.hypot(*(goal - start)) < 3.0 and free(start) and free(goal):
+            break
+    pos: list[np.ndarray] = []
+    while len(pos) < n_obs:
+        p = rng.uniform([-hl, -hw], [hl, hw])
+        if (np.hypot(*(p - start)) > 1.0 and np.hypot(*(p - goal)) > 0.5
+                and all(np.hypot(*(p - q)) > 0.4 for q in pos)):
+            pos.append(p)
+    heading = rng.uniform(-math.pi, math.pi, n_obs)
+    vel = rng.uniform(0.0, speed_mps, n_obs)[:, None] * np.column_stack(
+        [np.cos(heading), np.sin(heading)])
+    return np.array([*start, 0.0]), np.array([*goal, 0.0]), np.array(pos), vel
+
+
+@pytest.mark.slow
+def test_crowded_random_fields_have_no_contact():
+    """100 fields of 8 robots crossing at up to 1 m/s (they keep their predicted motion): our
+    robot, sent 1.5–3 m across, never touches one, and most runs arrive within 2 s."""
+    arrived = 0
+    for seed in range(100):
+        start, goal, o0, ov = _crowded(seed)
+        log, path = _drive(start, goal, o0, ov, 200)
+        assert _min_distance(log, path) >= CONTACT_M, f"contact in field {seed}"
+        arrived += np.hypot(*(log["pose"][-1, 0, :2] - goal[:2])) < 0.02
+    assert arrived >= 85

@@ -1,0 +1,94 @@
+"""The loop closes with the real parts: planner → radio packets over Zenoh → firmware → pymunk."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import msgspec
+import pytest
+
+from host.scenario_cmd import run_scenario
+from sim import scenario as sc
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def smallsize(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "host.cli", *args], cwd=REPO,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def test_robot_reaches_pose_within_2cm_2deg_through_bus_and_packets():
+    scenario = sc.load_scenario("goto_pose")
+    result = run_scenario(scenario)
+    goal = scenario.orders[0]
+    _, s = result.recording.truth_of("blue", 0)
+    assert math.hypot(s[0, 0] - goal.x_m, s[0, 1] - goal.y_m) > 1.5, "robot must start far away"
+    err = math.hypot(s[-1, 0] - goal.x_m, s[-1, 1] - goal.y_m)
+    err_deg = abs(math.degrees(math.remainder(s[-1, 2] - math.radians(goal.theta_deg),
+                                              2 * math.pi)))
+    assert err <= 0.02 and err_deg <= 2.0, (err, err_deg)
+    assert result.passed
+    # the motion came through wheel packets the firmware accepted, not a shortcut
+    world = result.embedded.world
+    counts = world.firmware().counts(world.index("blue", 0))
+    assert counts["accepted"] >= 0.9 * scenario.duration_s * 100
+    assert sum(v for k, v in counts.items() if k != "accepted") == 0
+    in_flight = result.embedded.radio.writer.next_seq(0) - counts["accepted"]
+    assert in_flight in (0, 1), "every packet sent arrives, bar the one sent on the last step"
+
+
+def test_failing_check_fails_the_run(tmp_path):
+    base = (sc.SCENARIO_DIR / "goto_pose.toml").read_text()
+    harsh = base.replace("max_pos_err_m = 0.02", "max_pos_err_m = 0.02\n").replace(
+        "duration_s = 4.0", "duration_s = 0.6")
+    path = tmp_path / "too_short.toml"
+    path.write_text(harsh)
+    scenario = sc.load_scenario(str(path))
+    result = run_scenario(scenario)
+    assert not result.passed
+    failing = [c for c in result.checks if not c.passed]
+    assert [c.name for c in failing] == ["final_pose blue 0"]
+    assert failing[0].value > 0.5
+
+
+@pytest.mark.slow
+def test_cli_sim_run_exit_codes(tmp_path):
+    ok = smallsize("sim", "run", "goto_pose", "--report", str(tmp_path))
+    assert ok.returncode == 0, ok.stderr
+    assert "PASS  final_pose blue 0" in ok.stdout
+    assert (tmp_path / "goto_pose" / "paths.png").stat().st_size > 10_000
+    info = msgspec.json.decode((tmp_path / "goto_pose" / "result.json").read_bytes())
+    assert info["passed"] is True
+    bad = tmp_path / "typo.toml"
+    bad.write_text((sc.SCENARIO_DIR / "goto_pose.toml").read_text().replace("x_m = 1.0",
+                                                                             "x_mm = 1.0"))
+    err = smallsize("sim", "run", str(bad))
+    assert err.returncode == 2
+    assert err.stderr.count("\n") == 1 and "Traceback" not in err.stderr
+    assert str(bad) in err.stderr and "x_mm" in err.stderr
+    missing = smallsize("sim", "run", "no_such_scenario")
+    assert missing.returncode == 2 and "unknown scenario 'no_such_scenario'" in missing.stderr
+
+
+@pytest.mark.slow
+def test_match_command_prints_robots_reaching_goals():
+    out = smallsize("match", "--headless", "--duration", "6")
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "6/6 robots reached their goals" in out.stdout
+    assert out.stdout.count("arrived") == 6
+
+
+def test_help_lists_every_design_command_and_unbuilt_ones_say_so():
+    out = smallsize("--help")
+    assert out.returncode == 0
+    for name in ("match", "sim", "replay", "record", "bench", "vision", "planner", "radio",
+                 "bridge", "ui", "router", "calibrate"):
+        assert f"    {name}" in out.stdout, name
+    from host.cli import NOT_BUILT
+    for name in NOT_BUILT:
+        res = smallsize(name)
+        assert res.returncode == 3 and "not built yet" in res.stderr, name

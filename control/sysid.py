@@ -172,8 +172,11 @@ def fit_step(t_s, v, command: float, model: Model = "fopdt", t_step_s: float = 0
         return float(resid @ resid), coef
 
     if integrated:
-        mid = (t[1:] + t[:-1]) / 2 - t_step_s
-        dead0, tau0 = _two_point(mid, np.diff(y) / np.diff(t))
+        # differentiated positions are too noisy for the two-point start: take the best point of a
+        # coarse (L, log τ) grid instead, so the search cannot settle in the L–τ trade-off valley
+        grid = [(d, tau) for d in np.linspace(0.0, span / 4, 16)
+                for tau in np.geomspace(span / 400, span, 24)]
+        dead0, tau0 = min(grid, key=lambda p: solve(np.array([p[0], math.log(p[1])]))[0])
     else:
         dead0, tau0 = _two_point(s, y)
     if model == "sopdt":

@@ -39,6 +39,41 @@ def test_fopdt_recovers_time_constant_and_dead_time_from_noisy_data(
     assert fit.r2 > 0.99
 
 
+def fopdt_position(t, gain, dead_s, tau_s, command):
+    s = np.maximum(t - dead_s, 0.0)
+    return gain * command * (s + tau_s * np.expm1(-s / tau_s))
+
+
+@pytest.mark.parametrize("tau_s", [0.04, 0.06, 0.09])
+@pytest.mark.parametrize("dead_s", [0.0, 0.03])
+def test_position_fit_recovers_the_velocity_model_from_camera_positions(dead_s, tau_s):
+    """60 Hz positions with SSL-Vision's 1.3 mm noise, what the paper's Fig. 5 was read from:
+    over 30 noise draws τ is within 5 % in the median and 13 % in 9 of 10, L within a frame."""
+    t = np.arange(-0.2, 1.0, 1 / 60)
+    tau_err, dead_err, rms = [], [], []
+    for seed in range(30):
+        rng = np.random.default_rng(seed)
+        x = 0.3 + fopdt_position(t, 1.0, dead_s, tau_s, 0.85) + rng.normal(0.0, 0.0013, t.size)
+        fit = fit_step(t, x, 0.85, signal="position")
+        tau_err.append(abs(fit.time_constant_s / tau_s - 1))
+        dead_err.append(abs(fit.dead_time_s - dead_s))
+        rms.append(fit.rms)
+        assert fit.gain == pytest.approx(1.0, rel=0.03)
+    assert np.median(tau_err) <= 0.05
+    assert np.quantile(tau_err, 0.9) <= 0.13
+    assert max(dead_err) <= 1 / 60
+    assert np.median(rms) == pytest.approx(0.0013, rel=0.2)  # residual = the camera noise
+    # the same data differentiated is far noisier
+    v_fit = fit_step((t[1:] + t[:-1]) / 2, np.diff(x) / np.diff(t), 0.85)
+    assert v_fit.rms > 20 * fit.rms
+
+
+def test_unknown_signal_is_named():
+    t = np.linspace(0, 1, 50)
+    with pytest.raises(ValueError, match="signal"):
+        fit_step(t, t, 1.0, signal="acceleration")
+
+
 @settings(derandomize=True, max_examples=20, deadline=None)
 @given(dead_s=st.floats(0.0, 0.04), tau_s=st.floats(0.02, 0.1), seed=st.integers(0, 2**32 - 1))
 def test_critically_damped_model_is_recovered_and_preferred(dead_s, tau_s, seed):

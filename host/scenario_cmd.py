@@ -76,6 +76,7 @@ class Director:
         while self.referee and self.referee[0][0] <= t_ns:
             _, event = self.referee.pop(0)
             self.counter += 1
+            self.rec.referee.append((t_ns / NS_PER_S, event.command))
             bus.publish(self.emb.field_keys.referee,
                         GameState(t_ns=t_ns, command=event.ref_command(),
                                   command_counter=self.counter))

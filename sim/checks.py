@@ -179,7 +179,60 @@ def step_response(rec: Recording, c: sc.StepResponseCheck) -> CheckResult:
         f"63 % after {ident.overall_t63_s * 1000:.0f} ms")
 
 
+def _command_window(rec: Recording, command: str) -> tuple[float, float] | None:
+    """[start, end) of the first period the referee's command was ``command``."""
+    for k, (t, name) in enumerate(rec.referee):
+        if name == command:
+            end = rec.referee[k + 1][0] if k + 1 < len(rec.referee) else math.inf
+            return t, end
+    return None
+
+
+def _team_speeds(rec: Recording, team: str) -> tuple[np.ndarray, np.ndarray, list[int]]:
+    """(t_s (T,), speed (T, R), ids) of every robot of ``team``."""
+    ids = sorted(rid for t, rid in rec.robots if t == team)
+    t = np.asarray(rec.t_s)
+    speed = np.column_stack([np.hypot(*np.asarray(rec.robots[(team, i)])[:, 3:5].T)
+                             for i in ids])
+    return t, speed, ids
+
+
+def halted(rec: Recording, c: sc.HaltCheck) -> CheckResult:
+    window = _command_window(rec, "HALT")
+    name = f"halted {c.team}"
+    if window is None:
+        return CheckResult(name, False, math.inf, c.within_s, "the scenario never sends HALT")
+    t, speed, _ = _team_speeds(rec, c.team)
+    inside = (t >= window[0]) & (t < window[1])
+    moving = inside & (speed.max(axis=1) > c.max_speed_mps)
+    last = t[moving].max() - window[0] if moving.any() else 0.0
+    return CheckResult(name, last <= c.within_s, last, c.within_s,
+                       f"all robots below {c.max_speed_mps} m/s {last:.2f} s after HALT "
+                       f"(≤ {c.within_s:g} s)")
+
+
+def stop_rules(rec: Recording, c: sc.StopRulesCheck) -> CheckResult:
+    window = _command_window(rec, "STOP")
+    name = f"stop_rules {c.team}"
+    if window is None:
+        return CheckResult(name, False, math.inf, c.max_speed_mps, "the scenario never sends STOP")
+    t, speed, ids = _team_speeds(rec, c.team)
+    keep = (t >= window[0] + c.grace_s) & (t < window[1])
+    ball = np.asarray(rec.ball)[:, :2]
+    dist = np.column_stack([np.hypot(*(np.asarray(rec.robots[(c.team, i)])[:, :2] - ball).T)
+                            for i in ids])
+    fastest = float(speed[keep].max()) if keep.any() else 0.0
+    closest = float(dist[keep].min()) if keep.any() else math.inf
+    ok = keep.any() and fastest <= c.max_speed_mps and closest >= c.min_ball_distance_m
+    return CheckResult(name, bool(ok), fastest, c.max_speed_mps,
+                       f"during STOP (after {c.grace_s:g} s grace) fastest {fastest:.2f} m/s "
+                       f"(≤ {c.max_speed_mps:g}), closest to the ball {closest:.3f} m "
+                       f"(≥ {c.min_ball_distance_m:g})")
+
+
 EVALUATORS = {
+    sc.HaltCheck: halted,
+    sc.StopRulesCheck: stop_rules,
     sc.FinalPoseCheck: final_pose,
     sc.ArrivalCheck: arrival,
     sc.NoCollisionCheck: no_collisions,

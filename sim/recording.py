@@ -22,6 +22,7 @@ class Recording:
     collisions: list[int] = field(default_factory=list)
     detections: dict[tuple[str, int], list[tuple[float, ...]]] = field(default_factory=dict)
     orders: list[tuple[float, object]] = field(default_factory=list)
+    referee: list[tuple[float, str]] = field(default_factory=list)
     planned_s: dict[int, float] = field(default_factory=dict)
 
     def add_truth(self, truth: SimTruth) -> None:

@@ -157,7 +157,27 @@ class StepResponseCheck(_Check, frozen=True, kw_only=True, tag="step_response"):
     max_tau_rel_err: float = 0.10
 
 
-Check = FinalPoseCheck | ArrivalCheck | NoCollisionCheck | CrossTrackCheck | StepResponseCheck
+class HaltCheck(_Check, frozen=True, kw_only=True, tag="halted"):
+    """After the first HALT, every robot of ``team`` is below ``max_speed_mps`` within
+    ``within_s`` and stays so while HALT lasts (the rules give 2 s)."""
+
+    team: msgs.Team = "blue"
+    within_s: float = 2.0
+    max_speed_mps: float = 0.01
+
+
+class StopRulesCheck(_Check, frozen=True, kw_only=True, tag="stop_rules"):
+    """From ``grace_s`` after the first STOP until the next command, every robot of ``team``
+    is at most ``max_speed_mps`` fast and at least ``min_ball_distance_m`` from the ball."""
+
+    team: msgs.Team = "blue"
+    grace_s: float = 1.0
+    max_speed_mps: float = 1.5
+    min_ball_distance_m: float = 0.5
+
+
+Check = (FinalPoseCheck | ArrivalCheck | NoCollisionCheck | CrossTrackCheck | StepResponseCheck
+         | HaltCheck | StopRulesCheck)
 
 
 class Scenario(Section, frozen=True, kw_only=True):

@@ -15,9 +15,11 @@ import ipaddress
 import json
 import threading
 import time
-from collections.abc import Iterable
-from typing import Any, Generic, TypeVar
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import Any, Generic, Literal, TypeVar
 
+import msgspec
 import zenoh
 
 from core.codec import CodecError, decode, encode
@@ -26,6 +28,9 @@ from core.config import Section
 T = TypeVar("T")
 
 DEFAULT_PORT = 7447
+#: Where the match host (``smallsize match``) or ``smallsize router`` listens, and so where part
+#: processes connect when their config names no endpoint: the one home of that address.
+HOST_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_PORT}"
 
 
 class BusConfig(Section):
@@ -40,6 +45,28 @@ class BusConfig(Section):
 
 class BusError(RuntimeError):
     """The bus could not be opened or a request failed."""
+
+
+Priority = Literal["real_time", "interactive_high", "interactive_low", "data_high", "data",
+                   "data_low", "background"]
+
+
+@dataclass(frozen=True)
+class Qos:
+    """How a put travels. ``express``: sent at once, never held back to batch with others;
+    ``congestion``: "block" waits for room in the transmit queue, "drop" discards the sample;
+    ``priority``: Zenoh's lane (one queue per lane; higher lanes are served first).
+    The default is the bus's choice for every put (measured in docs/radio.md)."""
+
+    express: bool = True
+    congestion: Literal["block", "drop"] = "block"
+    priority: Priority = "real_time"
+
+    def __post_init__(self) -> None:
+        if self.congestion not in ("block", "drop"):
+            raise BusError(f"qos.congestion must be 'block' or 'drop', got {self.congestion!r}")
+        if not hasattr(zenoh.Priority, self.priority.upper()):
+            raise BusError(f"qos.priority {self.priority!r} is not a Zenoh priority")
 
 
 def endpoint_host(endpoint: str) -> str:
@@ -74,6 +101,31 @@ def zenoh_config(cfg: BusConfig) -> dict[str, Any]:
             "gossip": {"enabled": cfg.gossip_scouting},
         },
     }
+
+
+def _ephemeral_only(endpoints: Iterable[str]) -> bool:
+    """True when every endpoint listens on port 0 (an ephemeral port nobody can know)."""
+    return all(ep.split("#", 1)[0].rpartition(":")[2] == "0" for ep in endpoints)
+
+
+def part_config(cfg: BusConfig) -> BusConfig:
+    """The bus of a part process (``smallsize radio``, ``bridge``, ``sim serve``).
+
+    A peer that connects nowhere and listens only on an ephemeral port can never be reached
+    (multicast scouting is off), so such a config, the default one included, is completed with a
+    connection to the match host or router at ``HOST_ENDPOINT``. A config naming any endpoint
+    (a ``connect``, or a fixed ``listen`` port) is used exactly as given.
+    """
+    if cfg.connect or not _ephemeral_only(cfg.listen):
+        return cfg
+    return msgspec.structs.replace(cfg, connect=(HOST_ENDPOINT,))
+
+
+def router_config(cfg: BusConfig) -> BusConfig:
+    """The bus of ``smallsize router``: router mode, listening on ``HOST_ENDPOINT`` unless ``cfg``
+    names a fixed listen endpoint; scouting stays as configured (multicast off by default)."""
+    listen = (HOST_ENDPOINT,) if _ephemeral_only(cfg.listen) else cfg.listen
+    return msgspec.structs.replace(cfg, mode="router", listen=listen)
 
 
 class _Inbox:
@@ -198,37 +250,57 @@ class Requests:
 
 
 class Bus:
-    """One Zenoh session with publisher caching, inboxes and a local-delivery barrier."""
+    """One Zenoh session with publisher caching, inboxes and a local-delivery barrier.
 
-    def __init__(self, cfg: BusConfig | None = None) -> None:
+    ``qos`` is how every put travels unless a put names its own; it may be reassigned (later puts
+    declare publishers with the new setting).
+    """
+
+    def __init__(self, cfg: BusConfig | None = None, qos: Qos | None = None) -> None:
         self.config = cfg or BusConfig()
+        self.qos = qos or Qos()
+        self.callback_errors = 0
+        self.last_callback_error = ""
         self.zenoh_config = zenoh_config(self.config)
         try:
             self._session = zenoh.open(zenoh.Config.from_json5(json.dumps(self.zenoh_config)))
         except zenoh.ZError as exc:
             raise BusError(f"cannot open the Zenoh session: {exc}") from None
         self._token = self._session.info.zid().__str__().encode()
-        self._publishers: dict[str, Any] = {}
+        self._publishers: dict[tuple[str, Qos], Any] = {}
         self._inboxes: list[tuple[Any, _Inbox]] = []
         self._routes: dict[str, list[_Inbox]] = {}
+        self._direct: list[tuple[Any, Callable[[str, bytes], None]]] = []
+        self._direct_routes: dict[str, list[Callable[[str, bytes], None]]] = {}
         self._declared: list[Any] = []
         self._cond = threading.Condition()
         self._closed = False
 
     # --- publishing -------------------------------------------------------------------
 
-    def put(self, key: str, payload: bytes) -> None:
-        """Publish raw bytes on ``key`` (reliable, express, blocking under congestion)."""
-        pub = self._publishers.get(key)
+    def put(self, key: str, payload: bytes, qos: Qos | None = None) -> None:
+        """Publish raw bytes on ``key``, reliable, with ``qos`` (default: the bus's ``qos``)."""
+        q = qos or self.qos
+        pub = self._publishers.get((key, q))
         if pub is None:
             pub = self._session.declare_publisher(
-                key, express=True, congestion_control=zenoh.CongestionControl.BLOCK,
-                reliability=zenoh.Reliability.RELIABLE, priority=zenoh.Priority.REAL_TIME)
-            self._publishers[key] = pub
+                key, express=q.express,
+                congestion_control=(zenoh.CongestionControl.BLOCK if q.congestion == "block"
+                                    else zenoh.CongestionControl.DROP),
+                reliability=zenoh.Reliability.RELIABLE,
+                priority=getattr(zenoh.Priority, q.priority.upper()))
+            self._publishers[(key, q)] = pub
         for inbox in self._local_route(key):
             with self._cond:
                 inbox.expected_local += 1
         pub.put(payload, attachment=self._token)
+        direct = self._direct_routes.get(key)
+        if direct is None:
+            ke = zenoh.KeyExpr(key)
+            direct = self._direct_routes[key] = [cb for expr, cb in self._direct
+                                                 if expr.intersects(ke)]
+        for callback in direct:
+            self._dispatch(callback, key, payload)
 
     def publish(self, key: str, msg: Any) -> None:
         """Encode a message with ``core.codec`` and publish it."""
@@ -267,6 +339,33 @@ class Bus:
         inbox: Queue[T] = Queue(kind, maxlen)
         self._subscribe(key, inbox)
         return inbox
+
+    def subscribe(self, key: str, callback: Callable[[str, bytes], None]) -> None:
+        """Call ``callback(key, payload)`` for every sample on ``key``, as soon as it arrives.
+
+        For forwarding and latency-critical paths (serial bridge, radio forwarding, benchmarks).
+        Samples from other sessions arrive on a Zenoh thread. Samples this session puts are handed
+        over synchronously inside ``put``, in the publisher's thread, once they have left for
+        remote subscribers: no thread hand-off, so a process that publishes and forwards (planner
+        and radio in one match host) adds no scheduling delay. So the callback must be short and
+        thread-safe, must not wait for a lock its own publishers may hold, and ``settle`` does not
+        wait for it. An exception it raises is counted in ``callback_errors`` (message in
+        ``last_callback_error``), never printed.
+        """
+        def on_sample(sample: Any) -> None:
+            self._dispatch(callback, str(sample.key_expr), sample.payload.to_bytes())
+
+        self._declared.append(self._session.declare_subscriber(
+            key, on_sample, allowed_origin=zenoh.Locality.REMOTE))
+        self._direct.append((zenoh.KeyExpr(key), callback))
+        self._direct_routes.clear()
+
+    def _dispatch(self, callback: Callable[[str, bytes], None], key: str, payload: bytes) -> None:
+        try:
+            callback(key, payload)
+        except Exception as exc:  # neither a Zenoh thread nor a publisher may see it
+            self.callback_errors += 1
+            self.last_callback_error = f"{key}: {type(exc).__name__}: {exc}"
 
     def settle(self, timeout_s: float = 2.0) -> None:
         """Wait until every message this session published has reached its local inboxes.

@@ -24,9 +24,6 @@ NOT_BUILT = {
     "ui": "the web viewer (comes with the UI issue)",
     "calibrate": "camera and colour calibration (comes with the vision issue)",
     "planner": "the planner as its own process (comes with the planner issue)",
-    "radio": "the radio link as its own process (comes with the radio issue)",
-    "bridge": "the serial radio bridge (comes with the radio issue)",
-    "router": "a Zenoh router for multi-machine setups (comes with the radio issue)",
 }
 
 
@@ -57,6 +54,21 @@ def _sim_run(args: argparse.Namespace) -> int:
 def _sim_serve(args: argparse.Namespace) -> int:
     from host.sim_cmd import serve_sim
     return serve_sim(args)
+
+
+def _radio(args: argparse.Namespace) -> int:
+    from host.radio_cmd import run_radio
+    return run_radio(args)
+
+
+def _bridge(args: argparse.Namespace) -> int:
+    from host.radio_cmd import run_bridge
+    return run_bridge(args)
+
+
+def _router(args: argparse.Namespace) -> int:
+    from host.radio_cmd import run_router
+    return run_router(args)
 
 
 def _bench(args: argparse.Namespace) -> int:
@@ -101,6 +113,31 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print only the JSON object")
     p.add_argument("--quick", action="store_true", help="fewer repeats (for smoke tests)")
     p.set_defaults(func=_bench)
+
+    p = sub.add_parser("radio", help="the radio link as its own process: planner commands → "
+                                     "wheel packets, telemetry → robot status")
+    _common(p)
+    p.add_argument("--duration", type=float, default=None, metavar="SECONDS",
+                   help="stop after this long (default: run until Ctrl-C or SIGTERM)")
+    p.set_defaults(func=_radio)
+
+    p = sub.add_parser("bridge", help="Zenoh ↔ serial radio modem (COBS frames)")
+    _common(p)
+    p.add_argument("--serial", required=True, metavar="PORT",
+                   help="serial device of the modem, e.g. /dev/serial/by-id/... (reopened by "
+                        "name when it vanishes and returns)")
+    p.add_argument("--baudrate", type=int, default=None,
+                   help="baud rate (default: radio.bridge.DEFAULT_BAUDRATE, 115200)")
+    p.add_argument("--duration", type=float, default=None, metavar="SECONDS",
+                   help="stop after this long (default: run until Ctrl-C or SIGTERM)")
+    p.set_defaults(func=_bridge)
+
+    p = sub.add_parser("router", help="a Zenoh router for multi-machine setups (loopback unless "
+                                      "bus.listen names other endpoints)")
+    _common(p)
+    p.add_argument("--duration", type=float, default=None, metavar="SECONDS",
+                   help="stop after this long (default: run until Ctrl-C or SIGTERM)")
+    p.set_defaults(func=_router)
 
     for name in NOT_BUILT:
         p = sub.add_parser(name, help=f"[not built yet] {NOT_BUILT[name]}")

@@ -4,6 +4,9 @@ In lock-step every node ticks at its period on one ``SimClock``; after each node
 so the next node sees exactly what was published. Delivery goes through real Zenoh sessions, yet the
 run is reproducible, and as fast as the CPU allows. With ``speed`` > 0 the same loop sleeps so that
 simulated time runs at ``speed`` × real time.
+
+A part process on its own (``smallsize radio``, ``sim serve``) runs one tick function on the
+monotonic clock with ``run_paced``.
 """
 
 from __future__ import annotations
@@ -13,7 +16,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from core.bus import Bus
-from core.clock import SimClock
+from core.clock import Clock, SimClock
 
 
 @dataclass
@@ -62,3 +65,41 @@ class Lockstep:
                 ahead_ns = (t - sim0) / speed - (time.monotonic_ns() - wall0)
                 if ahead_ns > 2_000_000:
                     time.sleep(ahead_ns / 1e9)
+
+
+@dataclass
+class PacedStats:
+    """What a ``run_paced`` loop did: ticks run, and deadlines skipped because it ran late."""
+
+    ticks: int = 0
+    skipped: int = 0
+
+
+def run_paced(tick: Callable[[int], None], period_ns: int, clock: Clock,
+              should_stop: Callable[[], bool],
+              sleep: Callable[[float], None] = time.sleep) -> PacedStats:
+    """Call ``tick(t_ns)`` every ``period_ns`` of ``clock`` until ``should_stop()`` is true.
+
+    ``t_ns`` is the clock reading as the tick starts. Deadlines are absolute (start + k·period), so
+    jitter does not accumulate; after a tick that ends more than a period late, the missed
+    deadlines are skipped (counted) instead of run back to back, since a burst of stale ticks helps
+    nobody. ``should_stop`` is checked before every tick and after every sleep.
+    """
+    if period_ns <= 0:
+        raise ValueError(f"run_paced: period_ns must be > 0, got {period_ns}")
+    stats = PacedStats()
+    next_ns = clock.now_ns()
+    while not should_stop():
+        now = clock.now_ns()
+        if now < next_ns:
+            sleep((next_ns - now) / 1e9)
+            continue
+        tick(now)
+        stats.ticks += 1
+        next_ns += period_ns
+        behind = clock.now_ns() - next_ns
+        if behind >= period_ns:
+            missed = behind // period_ns
+            next_ns += missed * period_ns
+            stats.skipped += missed
+    return stats

@@ -28,7 +28,8 @@ WRONG_KEY = bytes(range(0x41, 0x61))
 ROBOT_IDS = (0, 3, 7, 15)
 FIRST_SEQ = 65536 - 700          # host counters wrap within the first thousand packets per robot
 STEP_NS = 20_000                 # time between candidates: 50 kHz of radio traffic
-PAUSE_NS = 150_000_000           # longer than the watchdog: exercises the keyless resync rule
+PAUSE_NS = 150_000_000           # longer than the watchdog: exercises the resync rules
+RESTART_PROB = 0.5               # a pause is a host restart (counters jump) this often
 WATCHDOG_NS = round(RobotConfig().watchdog_s * 1e9)
 
 KINDS = ("valid", "flip", "truncate", "extend", "wrong_key", "tag_mismatch", "replay",
@@ -61,6 +62,10 @@ def _newer(a: int, b: int) -> bool:
     return 0 < (a - b) % 65536 < 32768
 
 
+def _host_ms(data: bytes) -> int:
+    return int.from_bytes(data[6:10], "little")
+
+
 @dataclass
 class _Robot:
     """The oracle's model of one robot's acceptance state and of its host's counter."""
@@ -68,6 +73,7 @@ class _Robot:
     host_seq: int = FIRST_SEQ
     have_seq: bool = False
     last_seq: int = 0
+    last_host_ms: int = 0
     have_good: bool = False
     last_good_ns: int = 0
     history: collections.deque = field(default_factory=lambda: collections.deque(maxlen=32))
@@ -87,9 +93,16 @@ class _Side:
         r = self.robots[k]
         return not r.have_good or t_ns - r.last_good_ns >= WATCHDOG_NS
 
-    def seq_outcome(self, k: int, seq: int, t_ns: int) -> str:
+    def seq_outcome(self, k: int, seq: int, host_ms: int, t_ns: int) -> str:
+        """Spec: with a key the host time never goes back; a silent robot resynchronises (with a
+        key only on a strictly newer host time); otherwise the sequence number must be newer."""
         r = self.robots[k]
-        if not r.have_seq or (self.key is None and self.tripped(k, t_ns)):
+        if not r.have_seq:
+            return "accepted"
+        later = (host_ms - r.last_host_ms) % 2**32
+        if self.key is not None and later >= 2**31:
+            return "stale"
+        if self.tripped(k, t_ns) and (self.key is None or later > 0):
             return "accepted"
         if seq == r.last_seq:
             return "replay"
@@ -137,11 +150,11 @@ class _Side:
         if (data[2] & 0x10) != (0x10 if self.team == "yellow" else 0) or \
                 data[2] & 0x0F != ROBOT_IDS[k]:
             return "address"
-        return self.seq_outcome(k, data[4] | data[5] << 8, t_ns)
+        return self.seq_outcome(k, data[4] | data[5] << 8, _host_ms(data), t_ns)
 
     def accept(self, k: int, data: bytes, seq: int, t_ns: int) -> None:
         r = self.robots[k]
-        r.have_seq, r.last_seq = True, seq
+        r.have_seq, r.last_seq, r.last_host_ms = True, seq, _host_ms(data)
         r.have_good, r.last_good_ns = True, t_ns
         r.history.append(data)
 
@@ -188,7 +201,14 @@ def run_fuzz(n: int, seed: int = 1) -> FuzzReport:
     t0 = time.perf_counter()
     kinds = rng.choices(KINDS, _WEIGHTS, k=n)
     for i in range(n):
-        t_ns += PAUSE_NS if rng.random() < 2e-4 else STEP_NS
+        if rng.random() < 2e-4:
+            t_ns += PAUSE_NS
+            if rng.random() < RESTART_PROB:          # the host restarted: counters start anew
+                for s in sides:
+                    for r in s.robots:
+                        r.host_seq = rng.randrange(65536)
+        else:
+            t_ns += STEP_NS
         side = sides[i & 1]
         k = rng.randrange(len(ROBOT_IDS))
         kind = kinds[i]
@@ -199,7 +219,7 @@ def run_fuzz(n: int, seed: int = 1) -> FuzzReport:
             kind = "valid"
         if kind == "valid":
             data, seq = side.packet(rng, k, t_ns, key=key)
-            want = side.seq_outcome(k, seq, t_ns)
+            want = side.seq_outcome(k, seq, _host_ms(data), t_ns)
             legit = True
         elif kind == "flip":
             data, _ = side.packet(rng, k, t_ns, key=key)
@@ -224,7 +244,7 @@ def run_fuzz(n: int, seed: int = 1) -> FuzzReport:
             r = side.robots[k]
             data = rng.choice(r.history)
             seq = data[4] | data[5] << 8
-            want = side.seq_outcome(k, seq, t_ns)
+            want = side.seq_outcome(k, seq, _host_ms(data), t_ns)
         elif kind == "misaddressed":
             other = rng.choice([i for i in range(16) if i != ROBOT_IDS[k]])
             wrong_team = rng.random() < 0.3

@@ -24,12 +24,10 @@ def _check_prefix(prefix: str) -> str:
     return prefix
 
 
-def id_of(key: str) -> int:
-    """The robot id or camera id at the end of a per-robot or per-camera key."""
+def key_id(key: str) -> int | None:
+    """The robot or camera id at the end of a per-robot or per-camera key (None if not numeric)."""
     tail = key.rsplit("/", 1)[-1]
-    if not tail.isdigit():
-        raise ValueError(f"key {key!r} does not end in a numeric id")
-    return int(tail)
+    return int(tail) if tail.isdigit() else None
 
 
 @dataclass(frozen=True)

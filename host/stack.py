@@ -19,8 +19,7 @@ from core.msgs import BallState
 from host.config import StackConfig
 from host.runtime import Lockstep, Task
 from planner.node import PlannerNode
-from radio.node import RadioNode
-from radio.packet import team_key
+from radio.node import RadioNode, load_key
 from sim.node import SimNode
 from sim.realism import RealismConfig, load_preset
 from sim.world import SimWorld
@@ -72,7 +71,7 @@ def build_embedded(cfg: StackConfig, spawns: Sequence[tuple[str, int, float, flo
     layout = WheelLayout.from_config(cfg.robot)
     realism = realism or load_preset(cfg.realism)
     ours = sorted(rid for t, rid, *_ in spawns if t == team)
-    key = team_key(cfg.radio.key_hex, cfg.radio.key_env.replace("{TEAM}", team.upper()))
+    key = load_key(cfg.radio, team)
     world = SimWorld(cfg.sim, geometry, cfg.robot, spawns, ball=ball, seed=seed,
                      team_keys={team: key} if key else None)
     sim = SimNode(bus, world, realism, cfg.sim_io, field_keys, all_keys, seed=seed,

@@ -13,7 +13,7 @@ import numpy as np
 from control.config import RobotConfig
 from core.bus import Bus
 from core.geometry import FieldGeometry
-from core.keys import FieldKeys, TeamKeys, id_of
+from core.keys import FieldKeys, TeamKeys, key_id
 from core.msgs import (
     GameState,
     MotionGoal,
@@ -64,7 +64,7 @@ class PlannerNode:
 
     def tick(self, t_ns: int) -> None:
         for key, goal in self._goals.take().items():
-            rid = id_of(key)
+            rid = key_id(key)
             if rid in self.row:
                 self.goals[rid] = goal
         world = self._world.get(self.keys.world)

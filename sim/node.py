@@ -19,7 +19,7 @@ from msgspec import Meta
 from core import codec
 from core.bus import Bus
 from core.config import Section
-from core.keys import FieldKeys, TeamKeys, id_of
+from core.keys import FieldKeys, TeamKeys, key_id
 from core.msgs import CameraFrame, SimControl, SimControlReply
 from sim.camera import CameraRenderer, SimCameraConfig, overhead_rig
 from sim.realism import RealismConfig, drop_command, frame_delay_ns, noisy_detections
@@ -72,6 +72,8 @@ class SimNode:
         self._next_telemetry_ns = 0
         self.frame_number = 0
         self.commands_dropped = 0
+        self.packets_unaddressed = 0
+        self._on_field = set(world.robot_keys())
         self.paused = False
         self.speed = 1.0
         self.pending_steps = 0
@@ -99,10 +101,14 @@ class SimNode:
         latency_ns = round(self.realism.command_latency_s * NS_PER_S)
         for team, inbox in self._wheels.items():
             for key, data in inbox.drain():
+                robot_id = key_id(key)
+                if (team, robot_id) not in self._on_field:
+                    self.packets_unaddressed += 1  # no such robot: the air carries it nowhere
+                    continue
                 if drop_command(self.realism, self.rng):
                     self.commands_dropped += 1
                     continue
-                self._radio_line.append((now + latency_ns, team, id_of(key), data))
+                self._radio_line.append((now + latency_ns, team, robot_id, data))
         while self._radio_line and self._radio_line[0][0] <= now:
             _, team, robot_id, data = self._radio_line.popleft()
             self.world.deliver_packet(team, robot_id, data)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from core.keys import FieldKeys, TeamKeys, id_of
+from core.keys import FieldKeys, TeamKeys, key_id
 
 
 def test_field_keys():
@@ -25,7 +25,7 @@ def test_team_keys(team):
     assert k.command(4) == f"smallsize/{team}/planner/command/4"
     assert k.wheels(11) == f"smallsize/{team}/radio/wheels/11"
     assert k.telemetry(0) == f"smallsize/{team}/radio/telemetry/0"
-    assert id_of(k.wheels(11)) == 11
+    assert key_id(k.wheels(11)) == 11
 
 
 @pytest.mark.parametrize("prefix", ["", "a//b", "a/*/b", "a/**", "x/$y"])
@@ -37,5 +37,4 @@ def test_bad_prefixes_rejected(prefix):
 def test_bad_team_rejected():
     with pytest.raises(ValueError, match="team"):
         TeamKeys("red")
-    with pytest.raises(ValueError, match="numeric id"):
-        id_of("smallsize/blue/world")
+    assert key_id("smallsize/blue/world") is None

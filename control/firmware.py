@@ -7,17 +7,20 @@ reject by reason. Every sample (1 kHz) ``step`` runs the wheel PID of every robo
 call; the set point is forced to zero (active braking) while the robot is halted by its last packet
 or its watchdog has tripped (no good packet for ``RobotConfig.watchdog_s``, and at boot).
 Time is given by the caller (``t_ns``); nothing here reads a clock. See docs/control.md.
+
+One instance may serve the robots of both teams (the simulator runs all 22 in one bank: the cost
+of a step is mostly per call, not per robot); each robot then has its own team and key.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Literal
 
 import numpy as np
 
 from control.config import RobotConfig
-from control.pid import FixedPid, Pid, from_q, to_q
+from control.pid import SIGNAL_FRAC_BITS, FixedPid, Pid, to_q
 from core import packet
 
 Arithmetic = Literal["fixed", "float"]
@@ -26,30 +29,44 @@ Arithmetic = Literal["fixed", "float"]
 REASONS: tuple[str, ...] = ("type", "length", "magic", "version", "crc", "reserved", "tag",
                             "range", "address", "stale", "replay")
 PACKET_WHEELS = 4
+TEAMS = ("blue", "yellow")
+_Q_LSB = 2.0 ** -SIGNAL_FRAC_BITS   # Q16.16 → float, exactly (power of two)
+_NEVER_NS = np.iinfo(np.int64).min  # watchdog deadline of a robot without a good packet
+
+
+_HALF_U32 = packet.U32_MOD // 2     # host times this far apart or more count as going back
 
 
 class Firmware:
-    """Firmware state of ``n_robots`` robots of one ``team`` sharing one ``RobotConfig``.
+    """Firmware state of ``n_robots`` robots sharing one ``RobotConfig``.
 
-    Robot k answers to ``robot_ids[k]``; arrays are indexed by k. ``arithmetic`` picks the
-    fixed-point PID (the paper's, default) or the float one.
+    Robot k is robot ``robot_ids[k]`` of ``team`` (one team for all, or a sequence of one team per
+    robot); arrays are indexed by k. ``key``: the auth key of every robot, or a mapping team →
+    key (a team missing from it: no key). ``arithmetic`` picks the fixed-point PID (the paper's,
+    default) or the float one.
     """
 
-    def __init__(self, n_robots: int, team: str, robot_ids: Sequence[int],
-                 config: RobotConfig | None = None, key: bytes | None = None,
+    def __init__(self, n_robots: int, team: str | Sequence[str], robot_ids: Sequence[int],
+                 config: RobotConfig | None = None,
+                 key: bytes | Mapping[str, bytes | None] | None = None,
                  arithmetic: Arithmetic = "fixed") -> None:
         self.config = config or RobotConfig()
         ids = [int(i) for i in robot_ids]
         if n_robots < 1 or len(ids) != n_robots:
             raise ValueError(f"firmware: robot_ids must list n_robots={n_robots} ids, got {ids}")
-        if team not in ("blue", "yellow"):
-            raise ValueError(f"firmware: team must be 'blue' or 'yellow', got {team!r}")
-        if any(not 0 <= i <= packet.MAX_ROBOT_ID for i in ids) or len(set(ids)) != len(ids):
+        teams = (team,) * n_robots if isinstance(team, str) else tuple(team)
+        if len(teams) != n_robots or any(t not in TEAMS for t in teams):
+            raise ValueError(f"firmware: team must be 'blue' or 'yellow' or one of them per "
+                             f"robot, got {team!r}")
+        robots = list(zip(teams, ids, strict=True))
+        if any(not 0 <= i <= packet.MAX_ROBOT_ID for i in ids) or len(set(robots)) != len(ids):
             raise ValueError(f"firmware: robot_ids must be distinct integers 0..."
-                             f"{packet.MAX_ROBOT_ID}, got {ids}")
-        if key is not None and len(key) < packet.MIN_KEY_BYTES:
-            raise ValueError(f"firmware: key must be at least {packet.MIN_KEY_BYTES} bytes, got "
-                             f"{len(key)}")
+                             f"{packet.MAX_ROBOT_ID} within a team, got {ids}")
+        keys = tuple(key.get(t) for t in teams) if isinstance(key, Mapping) else (key,) * n_robots
+        for k in keys:
+            if k is not None and len(k) < packet.MIN_KEY_BYTES:
+                raise ValueError(f"firmware: key must be at least {packet.MIN_KEY_BYTES} bytes, "
+                                 f"got {len(k)}")
         n_wheels = len(self.config.wheel_angles_deg)
         if not 3 <= n_wheels <= PACKET_WHEELS:
             raise ValueError(f"firmware: wheel_angles_deg must name 3 or 4 wheels (the packet "
@@ -60,18 +77,21 @@ class Firmware:
             raise ValueError(f"firmware: arithmetic must be 'fixed' or 'float', got {arithmetic!r}")
         self.n_robots = n_robots
         self.n_wheels = n_wheels
-        self.team = team
+        self.teams = teams
         self.robot_ids = tuple(ids)
-        self.key = key
+        self.keys = keys
         self.arithmetic = arithmetic
+        self._fixed = arithmetic == "fixed"
         self.watchdog_ns = round(self.config.watchdog_s * 1e9)
         shape = (n_robots, n_wheels)
         pid_cls = FixedPid if arithmetic == "fixed" else Pid
         self.pid: Pid | FixedPid = pid_cls(shape, self.config.pid)
         self.counters: dict[str, np.ndarray] = {r: np.zeros(n_robots, dtype=np.int64)
                                                 for r in ("accepted", *REASONS)}
+        self._accepted = self.counters["accepted"]
+        self._wheel_limit_radps = float(self.config.max_wheel_speed_radps)
         self.setpoint_radps = np.zeros(shape)
-        self.measured_radps = np.zeros(shape)
+        self._measured_radps = np.zeros(shape)     # kept here by the fixed-point path only
         self.halted = np.zeros(n_robots, dtype=bool)
         self.watchdog_tripped = np.ones(n_robots, dtype=bool)
         self.kick_speed_mps = np.zeros(n_robots)
@@ -80,20 +100,29 @@ class Firmware:
         self.chip = np.zeros(n_robots, dtype=bool)
         self.dribbler = np.zeros(n_robots, dtype=bool)
         self.last_seq = np.zeros(n_robots, dtype=np.int64)
+        self.last_host_ms = np.zeros(n_robots, dtype=np.int64)
         self._have_seq = np.zeros(n_robots, dtype=bool)
-        self._last_good_ns = np.zeros(n_robots, dtype=np.int64)
-        self._have_good = np.zeros(n_robots, dtype=bool)
+        self._deadline_ns = np.full(n_robots, _NEVER_NS)   # last good packet + watchdog_s
+        # What the PID tracks (the set point, or 0 while tripped or halted) and the time window in
+        # which it stays valid: from the last evaluation to the earliest watchdog deadline, unless
+        # a packet is accepted or a robot rebooted (``_changed``).
+        self._tracked_radps = np.zeros(shape)
+        self._tracked_q = np.zeros(shape, dtype=np.int64)
+        self._changed = True
+        self._valid_from_ns = 0
+        self._valid_until_ns = 0
 
     def reboot(self, robot_index: int) -> None:
         """Power-cycle one robot: forget its sequence number, set point and controller state."""
         k = robot_index
         self._have_seq[k] = False
-        self._have_good[k] = False
+        self._deadline_ns[k] = _NEVER_NS
         self.watchdog_tripped[k] = True
         self.halted[k] = False
         self.setpoint_radps[k] = 0.0
         self._set_actuators(k, 0.0, 0.0, False, False, False)
         self.pid.reset(np.arange(self.n_robots)[:, None] == k)
+        self._changed = True
 
     def _set_actuators(self, k: int, kick: float, dribbler_pct: float, kick_armed: bool,
                        chip: bool, dribbler: bool) -> None:
@@ -110,34 +139,47 @@ class Firmware:
         ``counters[reason][robot_index]``.
         """
         k = robot_index
+        key = self.keys[k]
         try:
-            pkt = packet.decode_wheels(packet_bytes, self.key)
+            pkt = packet.decode_wheels(packet_bytes, key)
         except packet.PacketError as exc:
             return self._count(k, exc.reason)
-        if pkt.team != self.team or pkt.robot_id != self.robot_ids[k]:
+        if pkt.team != self.teams[k] or pkt.robot_id != self.robot_ids[k]:
             return self._count(k, "address")
-        # Sequence numbers restart with the host; without a key a silent robot (watchdog tripped)
-        # resynchronises on the next good packet. With a key, ordering is strict: replay defence.
-        resync = not self._have_seq[k] or (self.key is None and self._tripped(k, t_ns))
-        if not resync:
-            last = int(self.last_seq[k])
-            if pkt.seq == last:
-                return self._count(k, "replay")
-            if not packet.seq_is_newer(pkt.seq, last):
+        if self._have_seq[k]:
+            # Without a key a silent robot (watchdog tripped) resynchronises on any good packet:
+            # the host may have restarted its counter. With a key the host time (monotonic on
+            # the host) must never go back, which rejects recordings whatever their sequence
+            # number, and a silent robot resynchronises only on a strictly newer host time.
+            later_ms = (pkt.host_time_ms - int(self.last_host_ms[k])) % packet.U32_MOD
+            if key is not None and later_ms >= _HALF_U32:
                 return self._count(k, "stale")
+            resync = self._tripped(k, t_ns) and (key is None or later_ms > 0)
+            if not resync:
+                last = int(self.last_seq[k])
+                if pkt.seq == last:
+                    return self._count(k, "replay")
+                if not packet.seq_is_newer(pkt.seq, last):
+                    return self._count(k, "stale")
         self.last_seq[k] = pkt.seq
+        self.last_host_ms[k] = pkt.host_time_ms
         self._have_seq[k] = True
-        self._last_good_ns[k] = t_ns
-        self._have_good[k] = True
-        limit = self.config.max_wheel_speed_radps
-        self.setpoint_radps[k] = np.clip(pkt.wheel_speeds_radps[: self.n_wheels], -limit, limit)
-        self.halted[k] = pkt.halt
-        if pkt.halt:
+        self._deadline_ns[k] = t_ns + self.watchdog_ns
+        hi = self._wheel_limit_radps
+        lo = -hi
+        w = pkt.wheel_speeds_radps[: self.n_wheels]
+        self.setpoint_radps[k] = (w if lo <= min(w) and max(w) <= hi
+                                  else [lo if x < lo else hi if x > hi else x for x in w])
+        self._changed = True
+        halt = pkt.halt
+        self.halted[k] = halt
+        if halt:
             self._set_actuators(k, 0.0, 0.0, False, False, False)
         else:
             self._set_actuators(k, pkt.kick_speed_mps, pkt.dribbler_pct, pkt.kick_armed,
                                 pkt.chip, pkt.dribbler)
-        return self._count(k, "accepted")
+        self._accepted[k] += 1
+        return True, "accepted"
 
     def _count(self, k: int, reason: str) -> tuple[bool, str]:
         if reason not in self.counters:
@@ -146,7 +188,7 @@ class Firmware:
         return reason == "accepted", reason
 
     def _tripped(self, k: int, t_ns: int) -> bool:
-        return not self._have_good[k] or t_ns - int(self._last_good_ns[k]) >= self.watchdog_ns
+        return t_ns >= self._deadline_ns[k]
 
     def counts(self, robot_index: int | None = None) -> dict[str, int]:
         """Counter values of one robot, or summed over all robots."""
@@ -154,26 +196,57 @@ class Firmware:
             return {r: int(c.sum()) for r, c in self.counters.items()}
         return {r: int(c[robot_index]) for r, c in self.counters.items()}
 
-    def step(self, t_ns: int, measured_wheel_speeds) -> np.ndarray:
+    def step(self, t_ns: int, measured_wheel_speeds, out: np.ndarray | None = None) -> np.ndarray:
         """One 1 ms sample: measured wheel speeds (n_robots, n_wheels) rad/s → PWM in
-        [−output_limit, output_limit] of the same shape."""
-        y = np.asarray(measured_wheel_speeds, dtype=float)
+        [−output_limit, output_limit] of the same shape (written into ``out`` when given)."""
+        y = measured_wheel_speeds
+        if type(y) is not np.ndarray or y.dtype != np.float64:
+            y = np.asarray(y, dtype=float)
         if y.shape != self.setpoint_radps.shape:
             raise ValueError(f"firmware.step: measured_wheel_speeds must have shape "
                              f"{self.setpoint_radps.shape}, got {y.shape}")
-        self.measured_radps = y.copy()
-        self.watchdog_tripped = ~self._have_good | (t_ns - self._last_good_ns >= self.watchdog_ns)
-        tripped = self.watchdog_tripped
-        if tripped.any():
+        if self._changed or not self._valid_from_ns <= t_ns < self._valid_until_ns:
+            self._evaluate(t_ns)
+        if self._fixed:
+            np.copyto(self._measured_radps, y)
+            return np.multiply(self.pid.step_q_in_range(self._tracked_q, to_q(y)), _Q_LSB,
+                               out=out)
+        return self.pid.step(self._tracked_radps, y, out=out)
+
+    @property
+    def measured_radps(self) -> np.ndarray:
+        """The wheel speeds (n_robots, n_wheels) last given to ``step``, in rad/s (the float
+        PID's own copy of them)."""
+        return self._measured_radps if self._fixed else self.pid.measurement
+
+    def _evaluate(self, t_ns: int) -> None:
+        """Watchdog and halt at ``t_ns``: trip flags, kicker and dribbler off where tripped, the
+        set point the PID tracks, and until when all of it holds (the next watchdog deadline)."""
+        deadline_ns = self._deadline_ns
+        tripped = t_ns >= deadline_ns
+        self.watchdog_tripped = tripped
+        if np.count_nonzero(tripped):
             self.kick_speed_mps[tripped] = 0.0
             self.dribbler_pct[tripped] = 0.0
             self.kick_armed[tripped] = False
             self.chip[tripped] = False
             self.dribbler[tripped] = False
-        sp = np.where((tripped | self.halted)[:, None], 0.0, self.setpoint_radps)
-        if isinstance(self.pid, FixedPid):
-            return from_q(self.pid.step_q(to_q(sp), to_q(y)))
-        return self.pid.step(sp, y)
+            np.copyto(self._tracked_radps, np.where((tripped | self.halted)[:, None], 0.0,
+                                                    self.setpoint_radps))
+            running = deadline_ns[~tripped]
+            until = int(running.min()) if running.size else float("inf")
+        else:
+            if np.count_nonzero(self.halted):
+                np.copyto(self._tracked_radps, np.where(self.halted[:, None], 0.0,
+                                                        self.setpoint_radps))
+            else:
+                np.copyto(self._tracked_radps, self.setpoint_radps)
+            until = int(deadline_ns.min())
+        if self._fixed:
+            self._tracked_q = to_q(self._tracked_radps)
+        self._valid_from_ns = t_ns
+        self._valid_until_ns = until
+        self._changed = False
 
     def telemetry(self, robot_index: int, t_ns: int, *, battery_mv: int,
                   ball_in_dribbler: bool = False, kicker_charged: bool = False) -> bytes:
@@ -183,7 +256,7 @@ class Firmware:
         w = [0.0] * PACKET_WHEELS
         w[: self.n_wheels] = (float(x) for x in self.measured_radps[k])
         return packet.encode_telemetry(packet.Telemetry(
-            team=self.team, robot_id=self.robot_ids[k], last_seq=int(self.last_seq[k]),
+            team=self.teams[k], robot_id=self.robot_ids[k], last_seq=int(self.last_seq[k]),
             robot_time_ms=t_ns // 1_000_000, wheel_speeds_radps=tuple(w),
             battery_mv=battery_mv, ball_in_dribbler=ball_in_dribbler,
             kicker_charged=kicker_charged, watchdog_tripped=bool(self.watchdog_tripped[k]),

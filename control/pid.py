@@ -93,61 +93,141 @@ def _mask(mask, shape) -> np.ndarray:
     return np.broadcast_to(np.asarray(mask, dtype=bool), shape)
 
 
+def _gain_array(value, shape, dtype=float) -> np.ndarray:
+    """A gain broadcast to ``shape`` as a contiguous read-only array (fast elementwise loops)."""
+    out = np.array(np.broadcast_to(np.asarray(value, dtype=dtype), shape))
+    out.flags.writeable = False
+    return out
+
+
 class Pid:
-    """Floating-point eq. 9 for an array of wheels; gains may be scalars or arrays per wheel."""
+    """Floating-point eq. 9 for an array of wheels; gains may be scalars or arrays per wheel.
+
+    State is updated in place, so a step allocates only its output. With the same gains for
+    every wheel (the usual case) the linear part of a step, f⁺, v and I + k_i·e, is one small
+    matrix product over the stacked state [set point, measurement, previous measurement, f, I]:
+    a third of the numpy calls of the elementwise form, which per-wheel gain arrays use.
+    The two forms differ by rounding only.
+    """
 
     def __init__(self, shape, config: PidConfig | None = None, *, anti_windup: bool = True) -> None:
         self.config = config or PidConfig()
         self.shape = (int(shape),) if np.ndim(shape) == 0 else tuple(int(n) for n in shape)
         self.anti_windup = anti_windup
-        self._set(self.config.kp, self.config.ti_s, self.config.td_s)
-        self.integral = np.zeros(self.shape)
-        self._f = np.zeros(self.shape)
-        self._y_prev = np.zeros(self.shape)
+        size = math.prod(self.shape)
+        # Rows: set point, two measurement rows that take turns (the newest is row ``_cur``, the
+        # other one the previous sample), filtered measurement change f, integral I.
+        self._z = np.zeros((5, size))
+        self._rows = [row.reshape(self.shape) for row in self._z]
+        self._cur = 1
+        self._lin = np.zeros((3, size))             # f⁺, v, I + k_i·e of the current sample
+        self._lin_rows = [row.reshape(self.shape) for row in self._lin]
+        self._tmp = np.zeros(self.shape)
+        self._tmp2 = np.zeros(self.shape)
+        self.integral = self._rows[4]
+        self._f = self._rows[3]
         self._primed = np.zeros(self.shape, dtype=bool)
         self._all_primed = False
-        self._e = np.zeros(self.shape)
+        self._set(self.config.kp, self.config.ti_s, self.config.td_s)
 
     def _set(self, kp, ti_s, td_s) -> None:
         g = discrete_gains(self.config, kp, ti_s, td_s, self.anti_windup)
         g["b"] = 1.0 - g["a"]
         g["lo"] = -g["umax"]
-        self._g = {k: np.broadcast_to(v, self.shape) for k, v in g.items()}
+        self._g = {k: _gain_array(v, self.shape) for k, v in g.items()}
+        self._gains = tuple(self._g[k] for k in ("a", "b", "kp", "kd", "ki", "kt", "lo", "umax"))
         self.kp = self._g["kp"]
         self.ti_s = np.broadcast_to(np.asarray(ti_s, dtype=float), self.shape)
         self.td_s = np.broadcast_to(np.asarray(td_s, dtype=float), self.shape)
+        uniform = all(np.all(v == v.flat[0]) for v in self._g.values())
+        self._maps = self._linear_maps({k: float(v.flat[0]) for k, v in g.items()}) if uniform \
+            else None
+        self._scalars = tuple(float(self._g[k].flat[0]) for k in ("lo", "umax", "kt"))
 
-    def step(self, setpoint, measurement) -> np.ndarray:
-        """One sample: set points and measurements (shape) → outputs u (shape), limited."""
-        g = self._g
-        y = np.array(np.broadcast_to(np.asarray(measurement, dtype=float), self.shape))
-        e = np.asarray(setpoint, dtype=float) - y
-        y_prev = self._y_prev if self._all_primed else np.where(self._primed, self._y_prev, y)
-        self._f = g["a"] * self._f + g["b"] * (y - y_prev)
-        v = g["kp"] * e + self.integral - g["kd"] * self._f
-        u = _clip(v, g["lo"], g["umax"])
-        self.integral = self.integral + g["ki"] * e + g["kt"] * (u - v)
-        self._y_prev = y
+    @staticmethod
+    def _linear_maps(g: dict[str, float]) -> tuple[np.ndarray, ...]:
+        """A (3, 5) with [f⁺, v, I + k_i·e] = A @ z for either row holding the new measurement
+        (index 1 or 2; the other is the previous one):
+        f⁺ = a·f + b·(y − y_prev), v = k_p·(r − y) + I − k_d·f⁺."""
+        a, b, kp, kd, ki = g["a"], g["b"], g["kp"], g["kd"], g["ki"]
+        maps = [np.zeros((3, 5))]
+        for y, y_prev in ((1, 2), (2, 1)):
+            m = np.zeros((3, 5))
+            m[0, [y, y_prev, 3]] = b, -b, a
+            m[1, [0, y, y_prev, 3, 4]] = kp, -kp - kd * b, kd * b, -kd * a, 1.0
+            m[2, [0, y, 4]] = ki, -ki, 1.0
+            maps.append(m)
+        return tuple(maps)
+
+    @property
+    def measurement(self) -> np.ndarray:
+        """The measurements of the last sample (a view, updated by ``step``)."""
+        return self._rows[self._cur]
+
+    def step(self, setpoint, measurement, out: np.ndarray | None = None) -> np.ndarray:
+        """One sample: set points and measurements (broadcast to shape) → outputs u (shape),
+        limited; written into ``out`` when given, else into a new array."""
+        rows, prev = self._rows, self._cur
+        new = 3 - prev
+        y, y_prev, f, integral, tmp = rows[new], rows[prev], self._f, self.integral, self._tmp
+        np.copyto(rows[0], setpoint)
+        np.copyto(y, measurement)
         if not self._all_primed:
+            np.copyto(y_prev, y, where=~self._primed)
             self._primed[...] = True
             self._all_primed = True
-        self._e = e
+        self._cur = new
+        if self._maps is not None:
+            lo, hi, kt = self._scalars
+            np.matmul(self._maps[new], self._z, out=self._lin)
+            f_new, v, integral_e = self._lin_rows
+            u = np.maximum(v, lo, out=out)
+            np.minimum(u, hi, out=u)
+            np.subtract(u, v, out=tmp)                   # I = (I + k_i·e) + k_t·(u − v)
+            np.multiply(kt, tmp, out=tmp)
+            np.add(integral_e, tmp, out=integral)
+            np.copyto(f, f_new)
+            return u
+        a, b, kp, kd, ki, kt, lo, hi = self._gains
+        e, v = tmp, self._tmp2
+        np.subtract(rows[0], y, out=e)
+        np.subtract(y, y_prev, out=v)
+        np.multiply(a, f, out=f)                         # f = a·f + b·Δy
+        np.multiply(b, v, out=v)
+        np.add(f, v, out=f)
+        np.multiply(kp, e, out=v)                        # v = k_p·e + I − k_d·f
+        np.add(v, integral, out=v)
+        np.multiply(kd, f, out=e)
+        np.subtract(v, e, out=v)
+        u = np.maximum(v, lo, out=out)
+        np.minimum(u, hi, out=u)
+        np.subtract(rows[0], y, out=e)                   # I = (I + k_i·e) + k_t·(u − v)
+        np.multiply(ki, e, out=e)
+        np.add(integral, e, out=integral)
+        np.subtract(u, v, out=e)
+        np.multiply(kt, e, out=e)
+        np.add(integral, e, out=integral)
         return u
+
+    def _error(self) -> np.ndarray:
+        """The last sample's error r − y (zero where reset since)."""
+        return self._rows[0] - self._rows[self._cur]
 
     def set_gains(self, kp, ti_s, td_s) -> None:
         """New eq. 9 gains (broadcast to shape) without an output jump (bumpless)."""
-        old_pd = self._g["kp"] * self._e - self._g["kd"] * self._f
+        e = self._error()
+        old_pd = self._g["kp"] * e - self._g["kd"] * self._f
         self._set(kp, ti_s, td_s)
-        self.integral = self.integral + old_pd - (self._g["kp"] * self._e
-                                                  - self._g["kd"] * self._f)
+        self.integral += old_pd
+        self.integral -= self._g["kp"] * e - self._g["kd"] * self._f
 
     def reset(self, mask=None) -> None:
         """Clear integral, derivative filter and error where ``mask`` (broadcast to shape) holds."""
         m = _mask(mask, self.shape)
-        self.integral = np.where(m, 0.0, self.integral)
-        self._f = np.where(m, 0.0, self._f)
-        self._e = np.where(m, 0.0, self._e)
-        self._primed = self._primed & ~m
+        np.copyto(self.integral, 0.0, where=m)
+        np.copyto(self._f, 0.0, where=m)
+        np.copyto(self._rows[0], self._rows[self._cur], where=m)     # error r − y = 0
+        self._primed &= ~m
         self._all_primed = bool(self._primed.all())
 
 
@@ -188,7 +268,7 @@ class FixedPid:
     Signals are Q16.16 (1 rad/s = 65536), the output Q16.16 PWM. Every product is a Q16.16 signal
     times a Q7.24 gain, below 2^62 by construction, so int64 never overflows; every stored value
     is saturated to its range instead of wrapping. ``step_q`` is the firmware's integer core;
-    ``step`` converts floats at the edge.
+    ``step`` converts floats at the edge. State is updated in place.
     """
 
     def __init__(self, shape, config: PidConfig | None = None, *, anti_windup: bool = True) -> None:
@@ -199,20 +279,24 @@ class FixedPid:
         z = np.zeros(self.shape, dtype=np.int64)
         self.integral_q40 = z.copy()
         self._f = z.copy()
+        self._y = z.copy()
         self._y_prev = z.copy()
         self._e = z.copy()
+        self._v = z.copy()
+        self._tmp = z.copy()
         self._primed = np.zeros(self.shape, dtype=bool)
         self._all_primed = False
 
     def _set(self, kp, ti_s, td_s) -> None:
         g = discrete_gains(self.config, kp, ti_s, td_s, self.anti_windup)
-        q = {k: np.broadcast_to(gain_q(k, g[k]), self.shape) for k in ("kp", "ki", "kd", "kt")}
-        a = gain_q("a", g["a"])
-        q["a"] = np.broadcast_to(a, self.shape)
-        q["b"] = np.broadcast_to((1 << GAIN_FRAC_BITS) - a, self.shape)
-        q["umax"] = np.broadcast_to(to_q(g["umax"]), self.shape)
+        q = {k: gain_q(k, g[k]) for k in ("kp", "ki", "kd", "kt")}
+        q["a"] = gain_q("a", g["a"])
+        q["b"] = (1 << GAIN_FRAC_BITS) - q["a"]
+        q["umax"] = to_q(g["umax"])
         q["lo"] = -q["umax"]
-        self._q = q
+        self._q = {k: _gain_array(v, self.shape, np.int64) for k, v in q.items()}
+        self._gains = tuple(self._q[k] for k in ("kp", "kd", "ki", "kt", "a", "b", "lo", "umax"))
+        self._has_d = bool(np.any(self._q["kd"]))    # (0·f + ½) >> 24 = 0: D is skipped exactly
         self.kp = np.broadcast_to(g["kp"], self.shape)
         self.ti_s = np.broadcast_to(np.asarray(ti_s, dtype=float), self.shape)
         self.td_s = np.broadcast_to(np.asarray(td_s, dtype=float), self.shape)
@@ -228,38 +312,87 @@ class FixedPid:
 
     def step_q(self, setpoint_q, measurement_q) -> np.ndarray:
         """One sample on Q16.16 int64 set points and measurements → Q16.16 output (int64)."""
-        q = self._q
-        y = sat32(np.broadcast_to(np.asarray(measurement_q, dtype=np.int64), self.shape))
-        e = sat32(sat32(np.asarray(setpoint_q, dtype=np.int64)) - y)
-        y_prev = self._y_prev if self._all_primed else np.where(self._primed, self._y_prev, y)
-        self._f = sat32(_rshift_round(q["a"] * self._f + q["b"] * sat32(y - y_prev)))
-        v = sat32(self._pd(e, self._f) + _rshift_round(self.integral_q40))
-        u = _clip(v, q["lo"], q["umax"])
-        self.integral_q40 = _clip(self.integral_q40 + q["ki"] * e + q["kt"] * (u - v),
-                                  _LO40, _HI40)
-        self._y_prev = y
-        if not self._all_primed:
+        y, e = self._y, self._e
+        np.maximum(_int64(measurement_q), _LO32, out=y)
+        np.minimum(y, _HI32, out=y)
+        np.maximum(_int64(setpoint_q), _LO32, out=e)
+        np.minimum(e, _HI32, out=e)
+        return self._step(e, y)
+
+    def step_q_in_range(self, setpoint_q, measurement_q) -> np.ndarray:
+        """``step_q`` for inputs already in the int32 range, as ``to_q`` makes them (their
+        saturation is then a no-op and skipped)."""
+        np.copyto(self._y, measurement_q)
+        return self._step(setpoint_q, self._y)
+
+    def _step(self, r, y: np.ndarray) -> np.ndarray:
+        """The integer core on saturated set points ``r`` and measurements ``y`` (``self._y``,
+        which becomes the next sample's y_prev)."""
+        kp, kd, ki, kt, a, b, lo, hi = self._gains
+        e, f, v, t, integral = self._e, self._f, self._v, self._tmp, self.integral_q40
+        np.subtract(r, y, out=e)                               # e = sat32(r − y)
+        np.maximum(e, _LO32, out=e)
+        np.minimum(e, _HI32, out=e)
+        if self._all_primed:
+            np.subtract(y, self._y_prev, out=t)
+        else:
+            np.subtract(y, np.where(self._primed, self._y_prev, y), out=t)
             self._primed[...] = True
             self._all_primed = True
-        self._e = e
+        np.maximum(t, _LO32, out=t)                            # Δy = sat32(y − y_prev)
+        np.minimum(t, _HI32, out=t)
+        np.multiply(a, f, out=f)                               # f = (a·f + b·Δy + ½) >> 24;
+        np.multiply(b, t, out=t)                               # a, b ≥ 0 and a + b = 2^24, so
+        np.add(f, t, out=f)                                    # the weighted mean of two int32
+        np.add(f, _HALF, out=f)                                # values stays int32: its sat32
+        np.right_shift(f, GAIN_FRAC_BITS, out=f)               # is the identity
+        np.multiply(kp, e, out=v)                              # v = sat32(P + D + I)
+        np.add(v, _HALF, out=v)
+        np.right_shift(v, GAIN_FRAC_BITS, out=v)
+        if self._has_d:
+            np.multiply(kd, f, out=t)
+            np.add(t, _HALF, out=t)
+            np.right_shift(t, GAIN_FRAC_BITS, out=t)
+            np.subtract(v, t, out=v)
+        np.add(integral, _HALF, out=t)
+        np.right_shift(t, GAIN_FRAC_BITS, out=t)
+        np.add(v, t, out=v)
+        np.maximum(v, _LO32, out=v)
+        np.minimum(v, _HI32, out=v)
+        u = np.maximum(v, lo)
+        np.minimum(u, hi, out=u)
+        np.multiply(ki, e, out=t)                              # I = clip40(I + k_i·e + k_t·(u − v))
+        np.add(integral, t, out=integral)
+        np.subtract(u, v, out=t)
+        np.multiply(kt, t, out=t)
+        np.add(integral, t, out=integral)
+        np.maximum(integral, _LO40, out=integral)
+        np.minimum(integral, _HI40, out=integral)
+        self._y, self._y_prev = self._y_prev, y
         return u
 
     def step(self, setpoint, measurement) -> np.ndarray:
         """``step_q`` with float set points and measurements in, float output out."""
-        return from_q(self.step_q(to_q(setpoint), to_q(measurement)))
+        return from_q(self.step_q_in_range(to_q(setpoint), to_q(measurement)))
 
     def set_gains(self, kp, ti_s, td_s) -> None:
         """New eq. 9 gains without an output jump (bumpless), as in ``Pid.set_gains``."""
         old_pd = self._pd(self._e, self._f)
         self._set(kp, ti_s, td_s)
         shift = sat32(old_pd - self._pd(self._e, self._f)) << GAIN_FRAC_BITS
-        self.integral_q40 = _clip(self.integral_q40 + shift, _LO40, _HI40)
+        integral = self.integral_q40
+        np.add(integral, shift, out=integral)
+        np.maximum(integral, _LO40, out=integral)
+        np.minimum(integral, _HI40, out=integral)
 
     def reset(self, mask=None) -> None:
         """Clear integral, derivative filter and error where ``mask`` (broadcast to shape) holds."""
         m = _mask(mask, self.shape)
-        self.integral_q40 = np.where(m, 0, self.integral_q40)
-        self._f = np.where(m, 0, self._f)
-        self._e = np.where(m, 0, self._e)
-        self._primed = self._primed & ~m
+        for state in (self.integral_q40, self._f, self._e):
+            np.copyto(state, 0, where=m)
+        self._primed &= ~m
         self._all_primed = bool(self._primed.all())
+
+
+def _int64(x) -> np.ndarray:
+    return x if type(x) is np.ndarray and x.dtype == np.int64 else np.asarray(x, dtype=np.int64)

@@ -5,13 +5,17 @@ controller per robot → inverse kinematics → wheel packets (``core.packet``) 
 ``radio_hz``, as the radio would. Rendering is off. In the same run the time spent inside
 ``Space.step`` is measured (the library floor: pymunk alone on the same bodies and contacts),
 and, when ``.peer-rsim`` exists at the repo root (docs/sim.md, ../shared/peers.md), the same
-scene runs on rSim in a subprocess for the peer ratio.
+scene runs on rSim in a subprocess for the peer ratio. Every figure is the median of
+``repeats`` runs of the identical scene (ours with both firmware arithmetics and rSim,
+interleaved, so background load hits all alike); one more run with timers around the firmware
+and drive steps says where a step's time goes.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import statistics
 import subprocess
 import time
 from pathlib import Path
@@ -123,19 +127,28 @@ def _commands(poses: np.ndarray, target: np.ndarray, heading: np.ndarray, cmd: n
                             cmd[:, 2]])
 
 
-def _ours(scene: Scene, config: SimConfig) -> dict:
+def _timed(fn, total: list[float]):
+    """``fn`` adding its wall time to ``total[0]``."""
+    def timed(*args, **kwargs):
+        t0 = time.perf_counter()
+        result = fn(*args, **kwargs)
+        total[0] += time.perf_counter() - t0
+        return result
+    return timed
+
+
+def _ours(scene: Scene, config: SimConfig, parts: bool = False) -> dict:
+    """One run of the scene on our sim; with ``parts`` the firmware and drive steps are timed
+    too (their timers then add to the wall time)."""
     rc = RobotConfig()
     layout = WheelLayout.from_config(rc)
     world = SimWorld(config, field(scene.division), rc, scene.spawns, seed=scene.seed)
-    bare_step = world.space.step
-    floor = [0.0]
-
-    def timed_step(dt: float) -> None:
-        t0 = time.perf_counter()
-        bare_step(dt)
-        floor[0] += time.perf_counter() - t0
-
-    world.space.step = timed_step
+    floor, firmware, drive = [0.0], [0.0], [0.0]
+    world.space.step = _timed(world.space.step, floor)
+    if parts:
+        fw = world.firmware()
+        fw.step = _timed(fw.step, firmware)
+        world.drive.step = _timed(world.drive.step, drive)
     keys = world.robot_keys()
     cmd = np.zeros((2 * scene.n, 3))
     host = radio = 0.0
@@ -161,13 +174,33 @@ def _ours(scene: Scene, config: SimConfig) -> dict:
         world.step()
     wall = time.perf_counter() - t0 - host
     sim_s = scene.steps * scene.dt_s
+    us = 1e6 / scene.steps
+    if parts:
+        return {"total": wall * us, "packet_delivery": radio * us,
+                "firmware_step": firmware[0] * us, "drive_step": drive[0] * us,
+                "space_step": floor[0] * us,
+                "rest_of_world_step": (wall - radio - firmware[0] - drive[0] - floor[0]) * us}
     return {"sim_s": sim_s, "wall_s": wall, "real_time_factor": sim_s / wall,
-            "step_us": (wall - radio) / scene.steps * 1e6,
-            "packet_delivery_us_per_step": radio / scene.steps * 1e6,
-            "space_step_us": floor[0] / scene.steps * 1e6,
-            "ratio_to_bare_space_step": wall / floor[0],
+            "step_us": (wall - radio) * us, "packet_delivery_us_per_step": radio * us,
+            "space_step_us": floor[0] * us, "ratio_to_bare_space_step": wall / floor[0],
             "robot_robot_contacts": world.robot_robot_contacts,
             "robot_wall_contacts": world.robot_wall_contacts}
+
+
+def _median(runs: list[dict]) -> dict:
+    """Median of each timing over repeated runs of the same scene; the factors and ratios from
+    the median times. Contacts are the same in every run (the sim is deterministic)."""
+    med = {k: statistics.median(r[k] for r in runs)
+           for k in ("wall_s", "step_us", "packet_delivery_us_per_step", "space_step_us")}
+    sim_s = runs[0]["sim_s"]
+    return {"sim_s": sim_s, "wall_s": med["wall_s"], "real_time_factor": sim_s / med["wall_s"],
+            "real_time_factor_runs": [r["real_time_factor"] for r in runs],
+            "step_us": med["step_us"], "packet_delivery_us_per_step":
+            med["packet_delivery_us_per_step"], "space_step_us": med["space_step_us"],
+            "ratio_to_bare_space_step": statistics.median(r["ratio_to_bare_space_step"]
+                                                          for r in runs),
+            "robot_robot_contacts": runs[0]["robot_robot_contacts"],
+            "robot_wall_contacts": runs[0]["robot_wall_contacts"]}
 
 
 def _rsim(scene: Scene) -> dict:
@@ -195,26 +228,42 @@ def _rsim(scene: Scene) -> dict:
 
 def run(seconds: float = 5.0, *, robots_per_team: int = 11, division: str = "A",
         radio_hz: float = 100.0, seed: int = 0, config: SimConfig | None = None,
-        peer: bool = True) -> dict:
-    """Run the scene for ``seconds`` of sim time with the configured firmware arithmetic and
-    with the other one, then on the rSim peer; one JSON-ready dict with real-time factors and
-    ratios."""
+        peer: bool = True, repeats: int = 3) -> dict:
+    """Run the scene ``repeats`` times for ``seconds`` of sim time with the configured firmware
+    arithmetic, with the other one and on the rSim peer, plus once with part timers; one
+    JSON-ready dict of medians, real-time factors and ratios."""
     if not (math.isfinite(seconds) and seconds > 0):
         raise ValueError(f"sim bench: seconds must be a finite value > 0, got {seconds}")
     if not 1 <= robots_per_team <= 16:
         raise ValueError(f"sim bench: robots_per_team must be 1..16, got {robots_per_team}")
     if not (math.isfinite(radio_hz) and radio_hz > 0):
         raise ValueError(f"sim bench: radio_hz must be a finite value > 0, got {radio_hz}")
+    if not (isinstance(repeats, int) and repeats >= 1):
+        raise ValueError(f"sim bench: repeats must be an integer >= 1, got {repeats!r}")
     cfg = config or SimConfig()
     scene = Scene(seconds, robots_per_team, division, radio_hz, seed, cfg.physics.dt_s)
     other = "fixed" if cfg.firmware_arithmetic == "float" else "float"
+    other_cfg = msgspec.structs.replace(cfg, firmware_arithmetic=other)
+    ours, theirs, peers = [], [], []
+    for _ in range(repeats):
+        ours.append(_ours(scene, cfg))
+        theirs.append(_ours(scene, other_cfg))
+        if peer:
+            peers.append(_rsim(scene))
     out = {"scene": f"{robots_per_team} v {robots_per_team} + ball, division {division}, "
                     f"dt {cfg.physics.dt_s * 1000:g} ms, wheel packets at {radio_hz:g} Hz",
-           "firmware_arithmetic": cfg.firmware_arithmetic, **_ours(scene, cfg),
-           f"with_{other}_firmware": _ours(
-               scene, msgspec.structs.replace(cfg, firmware_arithmetic=other))}
-    out["rsim"] = _rsim(scene) if peer else {"absent": "not requested"}
-    if "real_time_factor" in out["rsim"]:
+           "repeats": repeats, "firmware_arithmetic": cfg.firmware_arithmetic, **_median(ours),
+           f"with_{other}_firmware": _median(theirs),
+           "parts_us_per_step": _ours(scene, cfg, parts=True)}
+    if not peer:
+        out["rsim"] = {"absent": "not requested"}
+    elif any("absent" in r for r in peers):
+        out["rsim"] = next(r for r in peers if "absent" in r)
+    else:
+        wall = statistics.median(r["wall_s"] for r in peers)
+        out["rsim"] = {"sim_s": peers[0]["sim_s"], "wall_s": wall,
+                       "real_time_factor": peers[0]["sim_s"] / wall,
+                       "real_time_factor_runs": [r["real_time_factor"] for r in peers]}
         out["ratio_to_rsim"] = out["real_time_factor"] / out["rsim"]["real_time_factor"]
     return out
 

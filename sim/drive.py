@@ -81,17 +81,33 @@ class WheelDrive:
         free_kappa = self._kappa[:, None, :] * ~masks[None]                       # (n, 2^k, k)
         a = (np.diag(mdiag) + self.C)[None, None] + np.einsum(
             "nsi,ia,ib->nsab", free_kappa, self.W, self.W)
-        self._maps = self._linear_maps(np.linalg.inv(a), masks)
-        self._map0 = np.ascontiguousarray(self._maps[:, 0, :, :2 * k + 3])
-        self._bits = 1 << np.arange(k)
-        self._rows = np.arange(n_robots)
+        # Stored transposed, (inputs, outputs): ``np.vecmat(z, T)`` is the fastest batched
+        # product for these small matrices.
+        maps = self._linear_maps(np.linalg.inv(a), masks).swapaxes(-1, -2)
+        self._map0 = np.ascontiguousarray(maps[:, 0])        # its F_clamped rows are zero
+        self._maps = np.ascontiguousarray(maps.reshape(-1, *maps.shape[2:]))
+        # Slipping flags of the current step, one byte per wheel, then the robot's row j: the
+        # table row of robot j and set s, j·2^k + s, is this times ``_set_weights``.
+        self._slip_code = np.zeros((n_robots, k + 1), dtype=np.uint8)
+        self._slip_code[:, k] = np.arange(n_robots)
+        self._slipping = self._slip_code[:, :k]
+        self._set_weights = 1 << np.arange(k + 1)
+        # The step's input vector per robot, [ω, PWM, q, F_clamped]. PWM also lives in a
+        # contiguous (n, k) array of its own: the firmware's PID writes and reads it several
+        # times per step, and numpy is much faster on contiguous arrays than on strided views.
         self._z = np.zeros((n_robots, 3 * k + 3))
-        self._x = self._z[:, :2 * k + 3]
-        self.omega_radps = self._x[:, :k]
-        self.pwm = self._x[:, k:2 * k]
-        self.q_body = self._x[:, 2 * k:]
+        self.omega_radps = self._z[:, :k]
+        self._z_pwm = self._z[:, k:2 * k]
+        self.q_body = self._z[:, 2 * k:2 * k + 3]
         self._clamped = self._z[:, 2 * k + 3:]
-        self.traction_n = np.zeros((n_robots, k))
+        self.pwm = np.zeros((n_robots, k))
+        # The step's outputs [wrench, traction, new ω] per robot; ``step`` returns the wrench
+        # columns and ``traction_n`` views the traction columns (both valid until the next step).
+        self._y = np.zeros((n_robots, 3 + 2 * k))
+        self._y_force = self._y[:, 3:3 + k]
+        self._y_omega = self._y[:, 3 + k:]
+        self.wrench_body = self._y[:, :3]
+        self.traction_n = self._y_force
         self._no_slip = np.zeros((n_robots, k), dtype=bool)
         self._no_slip.flags.writeable = False
         self.slipping = self._no_slip
@@ -130,36 +146,36 @@ class WheelDrive:
     def step(self) -> np.ndarray:
         """Advance the wheels one step under ``pwm`` (n, k) from the body velocity ``q_body``
         (n, 3, robot frame), both set by the caller; returns the chassis wrench (n, 3): body-frame
-        force x, y (N) and torque (N·m)."""
-        k, f_max = self.n_wheels, self.f_max_n
-        y = np.matmul(self._map0, self._x[:, :, None])[:, :, 0]
-        force = y[:, 3:3 + k]
+        force x, y (N) and torque (N·m), a view valid until the next step."""
+        k, f_max, z, y, force = self.n_wheels, self.f_max_n, self._z, self._y, self._y_force
+        np.copyto(self._z_pwm, self.pwm)
+        np.vecmat(z, self._map0, out=y)
         over = np.abs(force) > f_max
         if np.count_nonzero(over):
-            slipping = over
-            clamped = self._clamped
-            clamped[...] = 0.0
+            slipping = self._slipping
+            np.copyto(slipping, over)
             for _ in range(k):
-                np.copyto(clamped, np.copysign(f_max, force), where=over)
-                maps = self._maps[self._rows, slipping @ self._bits]
-                y = np.matmul(maps, self._z[:, :, None])[:, :, 0]
-                force = y[:, 3:3 + k]
-                over = np.abs(force) > f_max          # clamped wheels come back as exactly ±μN
+                # Wheels newly over the limit are clamped with the sign they went over with; the
+                # slipping ones come back as exactly ±μN, so their clamp is unchanged; the clamp of
+                # a wheel that does not slip has a zero column in its set's map.
+                np.copysign(f_max, force, out=self._clamped)
+                rows = self._slip_code @ self._set_weights
+                np.vecmat(z, self._maps.take(rows, axis=0), out=y)
+                over = np.abs(force) > f_max
                 if not np.count_nonzero(over):
                     break
-                slipping = slipping | over
-            self.slipping = slipping
+                np.bitwise_or(slipping, over, out=slipping)
+            self.slipping = slipping.view(np.bool_)
         else:
             self.slipping = self._no_slip
-        omega = y[:, 3 + k:]
-        self.omega_radps[...] = omega
-        self.traction_n = force
+        omega = self.omega_radps
+        np.copyto(omega, self._y_omega)
         if self._rad_per_count:
             self._angle_rad = self._angle_rad + omega * self.dt_s
             counts = np.floor(self._angle_rad / self._rad_per_count)
             self._measured = (counts - self._counts) * (self._rad_per_count / self.dt_s)
             self._counts = counts
-        return y[:, :3]
+        return self.wrench_body
 
     def reset(self, robot_index: int) -> None:
         """Stop the wheels of one robot (teleport): speeds, traction and encoder reading to 0."""

@@ -1,10 +1,11 @@
 """The simulated field: pymunk walls, goals, wheel-level robots running the firmware, and the ball.
 
 One ``step()`` is one physics step (``sim.physics.dt_s``, default 1 ms): every robot's firmware
-runs its wheel PID on the encoder readings (``control.firmware.Firmware``, one per team, all robots
-in one vectorised call), the PWM drives the motor and traction model (``sim.drive.WheelDrive``),
-the resulting wrenches, the ball's ground friction and the dribbler forces are written to pymunk
-with ``pymunk.batch`` and the space steps. Kicks change the ball's velocity directly.
+runs its wheel PID on the encoder readings (``control.firmware.Firmware``, one bank for the robots
+of both teams, one vectorised call), the PWM drives the motor and traction model
+(``sim.drive.WheelDrive``), the resulting wrenches, the ball's ground friction and the dribbler
+forces are written to pymunk with ``pymunk.batch`` and the space steps. Kicks change the ball's
+velocity directly.
 
 Lengths in metres, field frame of ``core.geometry``; time is the integer ``t_ns`` of the sim clock,
 starting at 0. The same construction arguments and the same inputs give the same trajectory.
@@ -27,7 +28,7 @@ from sim.config import SimConfig
 from sim.drive import WheelDrive
 
 TEAMS = ("blue", "yellow")
-ROBOT, BALL, WALL, GOAL = 1, 2, 3, 4
+ROBOT, BALL, WALL, GOAL, REACH = 1, 2, 3, 4, 5
 _BALL_INERTIA_RATIO = 0.4          # I / (m R²) of a solid sphere: rolling starts at 5/7 v0
 _SLIP_EPS_MPS = 1e-4
 _MIN_BOUNCE_MPS = 0.1          # a chipped ball bouncing slower than this stays down
@@ -63,18 +64,9 @@ class SimWorld:
         self.n_robots = n
         rng = np.random.default_rng(self.seed)
         self.drive = WheelDrive(config, robot, n, rng)
-        self._team_slices: list[tuple[Firmware, slice]] = []
-        self._firmware: dict[str, Firmware] = {}
-        start = 0
-        for team in TEAMS:
-            ids = [i for t, i, *_ in robots if t == team]
-            if not ids:
-                continue
-            fw = Firmware(len(ids), team, ids, robot, (team_keys or {}).get(team),
-                          arithmetic=config.firmware_arithmetic)
-            self._firmware[team] = fw
-            self._team_slices.append((fw, slice(start, start + len(ids))))
-            start += len(ids)
+        self._fw = (Firmware(n, [t for t, *_ in robots], [i for _, i, *_ in robots], robot,
+                             dict(team_keys or {}), arithmetic=config.firmware_arithmetic)
+                    if n else None)
 
         self.space = space = pymunk.Space()
         space.iterations = ph.iterations
@@ -83,6 +75,10 @@ class SimWorld:
         self._bodies: list[pymunk.Body] = []
         verts = robot_outline(robot.radius_m, robot.front_cut_m)
         mu_r = math.sqrt(config.body.contact_friction)
+        self._front_half_width_m = math.sqrt(robot.radius_m ** 2 - robot.front_cut_m ** 2)
+        reach = robot.front_cut_m + config.ball.radius_m + max(config.dribbler.capture_depth_m,
+                                                               config.kicker.touch_tolerance_m)
+        self._reach_m = math.hypot(reach, self._front_half_width_m)
         for _, _, x, y, th in robots:
             body = pymunk.Body(config.body.mass_kg, self.drive.inertia_kgm2)
             body.position = (x, y)
@@ -101,7 +97,15 @@ class SimWorld:
         self._ball_shape.elasticity = 1.0
         self._ball_shape.friction = bc.contact_friction / mu_r
         self._ball_shape.collision_type = BALL
-        space.add(self.ball_body, self._ball_shape)
+        # A sensor disc on the ball tells when a robot comes within the dribbler's reach: pymunk
+        # finds the overlaps inside Space.step, so the exact per-robot test runs only then. A
+        # robot centre within reach puts its body (which holds the disc of radius front_cut_m
+        # around the centre) within reach − front_cut_m of the ball.
+        reach_sensor = pymunk.Circle(self.ball_body, self._reach_m - robot.front_cut_m)
+        reach_sensor.sensor = True
+        reach_sensor.collision_type = REACH
+        reach_sensor.filter = pymunk.ShapeFilter(categories=1 << REACH, mask=1 << ROBOT)
+        space.add(self.ball_body, self._ball_shape, reach_sensor)
         self._ball_on_ground = pymunk.ShapeFilter()
         self._ball_in_air = pymunk.ShapeFilter(categories=1 << BALL,
                                                mask=pymunk.ShapeFilter.ALL_MASKS() ^ (1 << ROBOT))
@@ -111,6 +115,9 @@ class SimWorld:
         space.on_collision(ROBOT, ROBOT, begin=self._count_robot_robot)
         space.on_collision(ROBOT, WALL, begin=self._count_robot_wall)
         space.on_collision(ROBOT, GOAL, begin=self._count_robot_wall)
+        self._ball_near = 0              # robots overlapping the ball's reach sensor
+        self._near_unknown = True        # no Space.step since construction or a teleport
+        space.on_collision(REACH, ROBOT, begin=self._robot_enters, separate=self._robot_leaves)
 
         ids = pb.Buffer()
         pb.get_space_bodies(space, pb.BodyFields.BODY_ID, ids)
@@ -123,6 +130,19 @@ class SimWorld:
         self._wrench = np.zeros((n_records, 3))
         self._wrench_xy = self._wrench[:n, 0:2].view(np.complex128)[:, 0]
         self._q_xy = self.drive.q_body[:, 0:2].view(np.complex128)[:, 0]
+        self._st = np.zeros((n_records, 6))                 # angle, x, y, vx, vy, ω per body
+        self._st_flat = self._st.reshape(-1)
+        self._theta = self._st[:n, 0]
+        self._pos_xy = self._st[:n, 1:3].view(np.complex128)[:, 0]
+        self._vel_xy = self._st[:n, 3:5].view(np.complex128)[:, 0]
+        self._omega = self._st[:n, 5]
+        self._q_omega = self.drive.q_body[:, 2]
+        self._rot = np.zeros(n, dtype=np.complex128)        # e^{iθ}: robot → field frame
+        self._cos, self._sin = self._rot.real, self._rot.imag
+        wb = self.drive.wrench_body
+        self._wb_xy = wb[:, 0:2].view(np.complex128)[:, 0]
+        self._wb_torque = wb[:, 2]
+        self._wrench_torque = self._wrench[:n, 2]
         self._write = pb.Buffer()
         self._write.set_float_buf(self._wrench)
         self._pwm_override = np.zeros((n, self.drive.n_wheels))
@@ -130,12 +150,13 @@ class SimWorld:
         self._overriding = False
         self._ready_ns = np.zeros(n, dtype=np.int64)
         self._spin = [0.0, 0.0]          # ball rolling velocity ω×R at the contact, m/s
+        self._h_s = ph.dt_s
+        self._g_mps2 = config.body.gravity_mps2
+        self._ball_mass_kg = config.ball.mass_kg
+        self._slide_mps2 = config.ball.slide_friction * self._g_mps2
+        self._roll_mps2 = config.ball.roll_friction * self._g_mps2
         self._z_m = 0.0                  # ball height and vertical speed while chipped
         self._vz_mps = 0.0
-        self._front_half_width_m = math.sqrt(robot.radius_m ** 2 - robot.front_cut_m ** 2)
-        reach = robot.front_cut_m + config.ball.radius_m + max(config.dribbler.capture_depth_m,
-                                                               config.kicker.touch_tolerance_m)
-        self._reach_m = math.hypot(reach, self._front_half_width_m)
         b0 = ball or BallState(x_m=0.0, y_m=0.0)
         self.teleport_ball(b0.x_m, b0.y_m, b0.vx_mps, b0.vy_mps)
 
@@ -163,6 +184,7 @@ class SimWorld:
                                 else self.config.ball.goal_restitution)
             shape.friction = math.sqrt(self.config.body.contact_friction)
             shape.collision_type = kind
+            shape.filter = pymunk.ShapeFilter(categories=1 << kind)
             space.add(shape)
 
     def _count_robot_robot(self, arbiter, space, data) -> None:
@@ -170,6 +192,12 @@ class SimWorld:
 
     def _count_robot_wall(self, arbiter, space, data) -> None:
         self.robot_wall_contacts += 1
+
+    def _robot_enters(self, arbiter, space, data) -> None:
+        self._ball_near += 1
+
+    def _robot_leaves(self, arbiter, space, data) -> None:
+        self._ball_near -= 1
 
     # --- lookup ---------------------------------------------------------------------------
 
@@ -180,19 +208,12 @@ class SimWorld:
         except KeyError:
             raise KeyError(f"sim: no robot {team} {robot_id} on the field") from None
 
-    def firmware(self, team: str) -> Firmware:
-        """The firmware bank of ``team``'s robots (its counters, set points, flags)."""
-        try:
-            return self._firmware[team]
-        except KeyError:
-            raise KeyError(f"sim: no {team} robots on the field") from None
-
-    def _fw_of(self, team: str, robot_id: int) -> tuple[Firmware, int]:
-        k = self.index(team, robot_id)
-        for fw, sl in self._team_slices:
-            if sl.start <= k < sl.stop:
-                return fw, k - sl.start
-        raise AssertionError("unreachable: every robot belongs to a team slice")
+    def firmware(self) -> Firmware:
+        """The firmware bank of all robots (counters, set points, flags), rows in
+        ``robot_keys()`` order (``index(team, robot_id)``)."""
+        if self._fw is None:
+            raise KeyError("sim: no robots on the field")
+        return self._fw
 
     def robot_keys(self) -> tuple[tuple[str, int], ...]:
         """(team, robot_id) of every robot, in the row order of all per-robot arrays."""
@@ -212,8 +233,7 @@ class SimWorld:
 
     def deliver_packet(self, team: str, robot_id: int, data: bytes) -> tuple[bool, str]:
         """Hand a radio payload to robot (team, robot_id)'s firmware now: (accepted, reason)."""
-        fw, k = self._fw_of(team, robot_id)
-        return fw.receive(k, data, self._t_ns)
+        return self._fw.receive(self.index(team, robot_id), data, self._t_ns)
 
     def override_pwm(self, team: str, robot_id: int, pwm: Sequence[float] | None) -> None:
         """Drive one robot's motors with fixed PWM in [-1, 1] instead of its firmware (None ends
@@ -242,6 +262,7 @@ class SimWorld:
         body.velocity = (0.0, 0.0)
         body.angular_velocity = 0.0
         self.drive.reset(k)
+        self._near_unknown = True
 
     def teleport_ball(self, x_m: float, y_m: float, vx_mps: float = 0.0,
                       vy_mps: float = 0.0) -> None:
@@ -253,14 +274,17 @@ class SimWorld:
         self.ball_body.angular_velocity = 0.0
         self._spin = [0.0, 0.0]
         self._land()
+        self._near_unknown = True
 
     # --- stepping -------------------------------------------------------------------------
 
     def _state(self) -> np.ndarray:
+        """All bodies (robots, then the ball) read with ``pymunk.batch`` into ``self._st``."""
         buf = self._read
         buf.clear()
         pb.get_space_bodies(self.space, _READ, buf)
-        return np.frombuffer(buf.float_buf()).reshape(-1, 6)
+        self._st_flat[...] = np.frombuffer(buf.float_buf())
+        return self._st
 
     def step(self, steps: int = 1) -> None:
         """Advance ``steps`` physics steps."""
@@ -268,30 +292,32 @@ class SimWorld:
             self._step()
 
     def _step(self) -> None:
-        # Planar vectors as complex numbers: one multiply by e^{∓iθ} rotates all robots at once.
-        n, drive, wrench = self.n_robots, self.drive, self._wrench
+        # Planar vectors as complex numbers: one division (multiplication) by e^{iθ} rotates
+        # all robots' vectors into (out of) their frames at once.
+        n, drive, wrench, rot = self.n_robots, self.drive, self._wrench, self._rot
         st = self._state()
-        to_body = np.exp(-1j * st[:n, 0])
-        np.multiply(st[:n, 3:5].view(np.complex128)[:, 0], to_body, out=self._q_xy)
-        drive.q_body[:, 2] = st[:n, 5]
-        meas, pwm, t_ns = drive.measured_radps, drive.pwm, self._t_ns
-        for fw, sl in self._team_slices:
-            pwm[sl] = fw.step(t_ns, meas[sl])
+        np.cos(self._theta, out=self._cos)
+        np.sin(self._theta, out=self._sin)
+        np.divide(self._vel_xy, rot, out=self._q_xy)
+        np.copyto(self._q_omega, self._omega)
+        t_ns = self._t_ns
+        if n:
+            self._fw.step(t_ns, drive.measured_radps, out=drive.pwm)
         if self._overriding:
-            pwm[self._override_mask] = self._pwm_override[self._override_mask]
-        wb = drive.step()
-        to_world = np.conj(to_body)
-        np.multiply(wb[:, 0:2].view(np.complex128)[:, 0], to_world, out=self._wrench_xy)
-        wrench[:n, 2] = wb[:, 2]
+            drive.pwm[self._override_mask] = self._pwm_override[self._override_mask]
+        drive.step()
+        np.multiply(self._wb_xy, rot, out=self._wrench_xy)
+        np.copyto(self._wrench_torque, self._wb_torque)
         _, bx, by, bvx, bvy, _ = st[n].tolist()
         wrench[n, 0], wrench[n, 1] = self._ball_ground_force(bvx, bvy)
-        if not self.ball_airborne:
-            rel = complex(bx, by) - st[:n, 1:3].view(np.complex128)[:, 0]
+        if (self._ball_near or self._near_unknown) and not self.ball_airborne:
+            rel = complex(bx, by) - self._pos_xy
             if np.count_nonzero(np.abs(rel) <= self._reach_m):
-                self._ball_actions(st[:n], to_world.real, to_world.imag, rel.real, rel.imag,
-                                   bvx, bvy, t_ns)
+                self._ball_actions(st[:n], self._cos, self._sin, rel.real, rel.imag, bvx, bvy,
+                                   t_ns)
         pb.set_space_bodies(self.space, _WRITE, self._write)
         self.space.step(self.config.physics.dt_s)
+        self._near_unknown = False
         self._t_ns = t_ns + self.dt_ns
 
     def _ball_ground_force(self, vx: float, vy: float) -> tuple[float, float]:
@@ -301,32 +327,31 @@ class SimWorld:
         (solid sphere: slip shrinks 7/2 times faster than v); once the slip is gone, rolling
         resistance μ_roll·m·g against v. Both are capped so they stop, never reverse, in one step.
         """
-        bc, h = self.config.ball, self.config.physics.dt_s
-        g = self.config.body.gravity_mps2
+        h = self._h_s
         if self.ball_airborne:
-            self._vz_mps -= g * h
+            self._vz_mps -= self._g_mps2 * h
             self._z_m += self._vz_mps * h
             if self._z_m <= 0.0:
                 self._z_m = 0.0
-                self._vz_mps *= -bc.ground_restitution
+                self._vz_mps *= -self.config.ball.ground_restitution
                 if self._vz_mps < _MIN_BOUNCE_MPS:
                     self._land()
             return 0.0, 0.0
-        m = bc.mass_kg
-        sx, sy = vx - self._spin[0], vy - self._spin[1]
+        m = self._ball_mass_kg
+        spin = self._spin
+        sx, sy = vx - spin[0], vy - spin[1]
         slip = math.hypot(sx, sy)
         if slip > _SLIP_EPS_MPS:
-            gain = 1.0 + 1.0 / _BALL_INERTIA_RATIO
-            a = min(bc.slide_friction * g, slip / (gain * h))
+            a = min(self._slide_mps2, slip / ((1.0 + 1.0 / _BALL_INERTIA_RATIO) * h))
             ux, uy = sx / slip, sy / slip
-            self._spin[0] += a / _BALL_INERTIA_RATIO * ux * h
-            self._spin[1] += a / _BALL_INERTIA_RATIO * uy * h
+            spin[0] += a / _BALL_INERTIA_RATIO * ux * h
+            spin[1] += a / _BALL_INERTIA_RATIO * uy * h
             return -m * a * ux, -m * a * uy
         speed = math.hypot(vx, vy)
         if speed == 0.0:
             self._spin = [0.0, 0.0]
             return 0.0, 0.0
-        a = min(bc.roll_friction * g, speed / h)
+        a = min(self._roll_mps2, speed / h)
         ux, uy = vx / speed, vy / speed
         self._spin = [vx - a * ux * h, vy - a * uy * h]
         return -m * a * ux, -m * a * uy
@@ -334,9 +359,9 @@ class SimWorld:
     def _ball_actions(self, rob, c, s, dx, dy, bvx, bvy, t_ns: int) -> None:
         """Dribbler pull and kicks of every robot whose dribbler face the ball touches; (dx, dy)
         is the ball relative to each robot centre."""
-        fws = self._team_slices
-        dribble = np.concatenate([fw.dribbler & (fw.dribbler_pct > 0) for fw, _ in fws])
-        armed = np.concatenate([fw.kick_armed & (fw.kick_speed_mps > 0) for fw, _ in fws])
+        fw = self._fw
+        dribble = fw.dribbler & (fw.dribbler_pct > 0)
+        armed = fw.kick_armed & (fw.kick_speed_mps > 0)
         if not (dribble.any() or armed.any()):
             return
         rc, bc, kc = self.robot_config, self.config.ball, self.config.kicker
@@ -347,9 +372,8 @@ class SimWorld:
         kick = armed & touching & (self._ready_ns <= t_ns)
         if kick.any():
             k = int(np.flatnonzero(kick)[0])
-            fw, sl = next((f, sl) for f, sl in fws if sl.start <= k < sl.stop)
-            speed = min(float(fw.kick_speed_mps[k - sl.start]), kc.max_speed_mps)
-            chip = bool(fw.chip[k - sl.start])
+            speed = min(float(fw.kick_speed_mps[k]), kc.max_speed_mps)
+            chip = bool(fw.chip[k])
             horizontal = speed * math.cos(math.radians(kc.chip_angle_deg)) if chip else speed
             wz = rob[k, 5]
             px, py = face * c[k], face * s[k]
@@ -366,7 +390,7 @@ class SimWorld:
         if not held.any():
             return
         dc = self.config.dribbler
-        scale = np.concatenate([fw.dribbler_pct for fw, _ in fws]) * (held / 100.0)
+        scale = fw.dribbler_pct * (held / 100.0)
         px, py = face * c, face * s
         wz = rob[:, 5]
         tvx, tvy = rob[:, 3] - wz * py, rob[:, 4] + wz * px
@@ -428,12 +452,11 @@ class SimWorld:
 
     def telemetry(self, team: str, robot_id: int) -> bytes:
         """Telemetry packet v1 of one robot at the current sim time (from its firmware)."""
-        fw, k = self._fw_of(team, robot_id)
-        return fw.telemetry(k, self._t_ns,
-                            battery_mv=round(self.config.motor.supply_voltage_v * 1000),
-                            ball_in_dribbler=self.ball_in_dribbler(team, robot_id),
-                            kicker_charged=bool(self._ready_ns[self.index(team, robot_id)]
-                                                <= self._t_ns))
+        k = self.index(team, robot_id)
+        return self._fw.telemetry(k, self._t_ns,
+                                  battery_mv=round(self.config.motor.supply_voltage_v * 1000),
+                                  ball_in_dribbler=self.ball_in_dribbler(team, robot_id),
+                                  kicker_charged=bool(self._ready_ns[k] <= self._t_ns))
 
     def truth(self) -> SimTruth:
         """Exact state now: poses and field-frame velocities, wheel speeds, ball, contacts."""

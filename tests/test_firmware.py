@@ -6,6 +6,7 @@ import pytest
 
 from control.config import RobotConfig
 from control.firmware import Firmware
+from control.pid import Pid
 from core import packet
 
 MS = 1_000_000
@@ -256,3 +257,60 @@ def test_bad_construction_is_named(kwargs, words):
     args = {"n_robots": 2, "team": "blue", "robot_ids": [1, 2]} | kwargs
     with pytest.raises(ValueError, match=words):
         Firmware(**args)
+
+
+def test_one_bank_serves_both_teams_with_their_own_keys():
+    yellow_key = b"fedcba9876543210"
+    fw = Firmware(3, ["blue", "yellow", "yellow"], [3, 3, 4], key={"yellow": yellow_key})
+    assert fw.receive(0, wheel_packet(1), 0) == (True, "accepted")               # blue: no key
+    assert fw.receive(1, wheel_packet(1, team="yellow"), 0) == (False, "tag")
+    assert fw.receive(1, wheel_packet(1, team="yellow", key=yellow_key), 0) == (True, "accepted")
+    assert fw.receive(2, wheel_packet(1, team="yellow", robot_id=3, key=yellow_key),
+                      0) == (False, "address")                                   # not yellow 4
+    assert fw.receive(0, wheel_packet(2, team="yellow", key=yellow_key), MS) == (False, "tag")
+    motor = Motor((3, 4))
+    trace = run(fw, motor, MS, 95)
+    np.testing.assert_allclose(trace[-1, :2], [SPEEDS, SPEEDS], atol=1.0)
+    np.testing.assert_array_equal(trace[:, 2], 0.0)               # yellow 4 never heard a packet
+    assert fw.watchdog_tripped.tolist() == [False, False, True]
+    trace = run(fw, motor, 96 * MS, 200)
+    assert fw.watchdog_tripped.tolist() == [True, True, True]     # 100 ms without a packet
+    assert np.abs(trace[-1]).max() < 0.05
+    tele = packet.decode_telemetry(fw.telemetry(1, 0, battery_mv=16_000))
+    assert (tele.team, tele.robot_id) == ("yellow", 3)
+    with pytest.raises(ValueError, match="distinct"):
+        Firmware(2, ["blue", "blue"], [1, 1])
+    with pytest.raises(ValueError, match="key"):
+        Firmware(2, ["blue", "yellow"], [1, 1], key={"blue": b"short"})
+
+
+def test_watchdog_is_evaluated_for_the_time_of_each_step():
+    """The firmware caches its watchdog evaluation until the next deadline; steps at any times,
+    in any order, must still track 0 exactly where t_ns − t_last_good ≥ watchdog_s."""
+    fw = Firmware(2, "blue", [3, 5], arithmetic="float")
+    ref = Pid((2, 4), fw.config.pid)
+    fw.receive(0, wheel_packet(1), 10 * MS)
+    fw.receive(1, wheel_packet(1, robot_id=5), 60 * MS)
+    y = np.full((2, 4), 5.0)
+    for t_ms, tripped in ((70, [False, False]), (109, [False, False]), (110, [True, False]),
+                          (80, [False, False]), (300, [True, True]), (65, [False, False]),
+                          (159, [True, False]), (160, [True, True])):
+        u = fw.step(t_ms * MS, y)
+        assert fw.watchdog_tripped.tolist() == tripped, t_ms
+        want = ref.step(np.where(np.array(tripped)[:, None], 0.0, SPEEDS), y)
+        np.testing.assert_array_equal(u, want)
+
+
+@pytest.mark.parametrize("arithmetic", ["fixed", "float"])
+def test_each_accepted_packet_acts_at_the_next_step(arithmetic):
+    fw = Firmware(1, "blue", [3], arithmetic=arithmetic)
+    ref = Firmware(1, "blue", [3], arithmetic=arithmetic).pid   # a PID fed what must be tracked
+    orders = [(SPEEDS, {}), ((5.0, 6.0, 7.0, 8.0), {}), ((5.0, 6.0, 7.0, 8.0), {"halt": True}),
+              ((-9.0, 0.0, 9.0, 1.0), {})]
+    y = np.full((1, 4), 2.0)
+    for seq, (speeds, flags) in enumerate(orders, start=1):
+        t = seq * 2 * MS
+        assert fw.receive(0, wheel_packet(seq, speeds=speeds, **flags), t)[0]
+        want = np.zeros((1, 4)) if flags.get("halt") else np.array([speeds])
+        u = fw.step(t + MS, y)
+        np.testing.assert_array_equal(u, ref.step(want, y))

@@ -208,3 +208,41 @@ def test_bench_run_reports_both_forms():
         assert row["numpy_us"] > 0 and row["python_us"] > 0
         assert row["python_over_numpy"] == pytest.approx(row["python_us"] / row["numpy_us"],
                                                          rel=0.02)
+
+
+@settings(derandomize=True, max_examples=10, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_per_wheel_gains_match_separate_controllers(seed):
+    """Gains given per wheel run the elementwise form; each wheel must compute what a controller
+    with that wheel's gains as scalars (the fused matrix form) computes, on the same inputs."""
+    rng = np.random.default_rng(seed)
+    kp = rng.uniform(0.005, 0.05, 3)
+    ti = rng.uniform(0.01, 0.1, 3)
+    td = rng.uniform(0.0, 0.005, 3)
+    mixed = Pid((2, 3), DERIVATIVE)
+    mixed.set_gains(kp, ti, td)
+    single = [Pid((2, 1), DERIVATIVE) for _ in range(3)]
+    for j, p in enumerate(single):
+        p.set_gains(kp[j], ti[j], td[j])
+    for _ in range(300):
+        sp = rng.uniform(-200.0, 200.0, (2, 3))
+        y = rng.uniform(-200.0, 200.0, (2, 3))
+        u = mixed.step(sp, y)
+        for j, p in enumerate(single):
+            np.testing.assert_allclose(u[:, j:j + 1], p.step(sp[:, j:j + 1], y[:, j:j + 1]),
+                                       rtol=1e-12, atol=1e-12)
+    assert np.abs(u).max() == pytest.approx(1.0)          # saturation (anti-windup) exercised
+    for j, p in enumerate(single):
+        np.testing.assert_allclose(mixed.integral[:, j:j + 1], p.integral, rtol=1e-9, atol=1e-12)
+
+
+def test_step_writes_into_out_and_keeps_no_reference_to_inputs():
+    pid, ref = Pid((2, 4)), Pid((2, 4))
+    sp, y = np.full((2, 4), 30.0), np.zeros((2, 4))
+    out = np.empty((2, 4))
+    for _ in range(5):
+        assert pid.step(sp, y, out=out) is out
+        np.testing.assert_array_equal(out, ref.step(sp, y))
+        y += 1.0                                  # the caller reuses its arrays
+        sp -= 2.0
+    np.testing.assert_array_equal(pid.measurement, y - 1.0)

@@ -315,6 +315,38 @@ def test_chip_flies_over_a_robot_and_lands_at_the_ballistic_distance():
     assert land_x > 0.6 + RC.radius_m                     # passed over the yellow robot
 
 
+def test_teleport_onto_an_armed_dribbler_kicks_at_the_next_step():
+    for moved in ("ball", "robot"):
+        w = SimWorld(CFG, GEO, RC, [("blue", 0, 0.0, 0.0, 0.0)],
+                     ball=BallState(x_m=-3.0, y_m=-3.0))
+        cmd = Commander(w)
+        cmd.hold({("blue", 0): ((0, 0, 0), {"kick_armed": True, "kick_speed_mps": 3.0})}, 5)
+        face = ball_at_face(0.0)
+        if moved == "ball":
+            w.teleport_ball(face.x_m, face.y_m)
+        else:
+            w.teleport_robot("blue", 0, -3.0 - face.x_m, -3.0, 0.0)
+        w.step()
+        assert math.hypot(*w.ball_body.velocity) == pytest.approx(3.0, abs=1e-6), moved
+
+
+def test_robot_driving_onto_a_resting_ball_kicks_it():
+    """The armed robot starts out of reach and drives at the ball: the kick fires when the
+    dribbler face arrives (the ball's reach sensor must notice the approach)."""
+    w = SimWorld(CFG, GEO, RC, [("blue", 0, -0.6, 0.0, 0.0), ("yellow", 1, 2.0, 2.0, 0.0)],
+                 ball=BallState(x_m=0.0, y_m=0.0))
+    cmd = Commander(w)
+    speeds = cmd.hold({("blue", 0): ((0.8, 0.0, 0.0), {"kick_armed": True,
+                                                        "kick_speed_mps": 4.0})}, 1500,
+                      lambda w: math.hypot(*w.ball_body.velocity))
+    kicked = int(np.argmax(np.asarray(speeds) > 3.0))
+    assert kicked > 300                                   # it had to drive there first
+    assert max(speeds[:kicked]) < 1e-9                    # untouched before the kick
+    x_robot = w.robot_poses()[0, 0]
+    assert speeds[kicked] == pytest.approx(4.0 + 0.8, abs=0.15)    # kick plus the robot's speed
+    assert w.ball_body.position.x > x_robot + 0.5         # and it left the robot behind
+
+
 def test_dribbler_holds_the_ball_while_driving_backwards_and_turning():
     w = one_robot(ball=ball_at_face(0.0))
     cmd = Commander(w)
@@ -334,11 +366,16 @@ def test_dribbler_holds_the_ball_while_driving_backwards_and_turning():
 
 
 def max_penetration_m(w: SimWorld) -> float:
-    """Deepest overlap of any robot with any other shape in the space right now (0 if none)."""
+    """Deepest overlap of any robot with any other solid shape in the space right now (0 if
+    none); sensors (the ball's reach disc) are not solid."""
     deepest = 0.0
     for body in w.space.bodies:
         for shape in body.shapes:
+            if shape.sensor:
+                continue
             for hit in w.space.shape_query(shape):
+                if hit.shape.sensor:
+                    continue
                 for p in hit.contact_point_set.points:
                     deepest = max(deepest, -p.distance)
     return deepest
@@ -401,6 +438,8 @@ def test_interface_time_teleport_telemetry_and_errors():
                                      wheel_speeds_radps=(1.0, 1.0, 1.0, 1.0)))
     ok, reason = w.deliver_packet("blue", 5, good[:-1] + bytes([good[-1] ^ 1]))
     assert (ok, reason) == (False, "crc")
+    assert w.firmware().counts(w.index("blue", 5))["crc"] == 1
+    assert w.firmware().teams == ("blue", "yellow")       # one bank, rows as robot_keys()
     ok, reason = Commander(w).send("yellow", 2, (0.5, 0, 0))
     assert ok
     w.step(50)
@@ -430,8 +469,16 @@ def test_interface_time_teleport_telemetry_and_errors():
 
 
 def test_bench_reports_a_real_time_factor_above_its_own_floor():
-    r = bench_run(0.05, robots_per_team=2, peer=False)
+    r = bench_run(0.05, robots_per_team=2, peer=False, repeats=3)
     assert r["sim_s"] == pytest.approx(0.05)
     assert r["real_time_factor"] == pytest.approx(r["sim_s"] / r["wall_s"])
     assert r["ratio_to_bare_space_step"] > 1.0
     assert r["rsim"] == {"absent": "not requested"}
+    runs = r["real_time_factor_runs"]
+    assert len(runs) == 3 and r["real_time_factor"] == pytest.approx(sorted(runs)[1])
+    parts = r["parts_us_per_step"]
+    assert all(parts[k] > 0 for k in ("packet_delivery", "firmware_step", "drive_step",
+                                       "space_step", "rest_of_world_step"))
+    assert sum(v for k, v in parts.items() if k != "total") == pytest.approx(parts["total"])
+    with pytest.raises(ValueError, match="repeats"):
+        bench_run(0.05, repeats=0)

@@ -121,6 +121,14 @@ def part_config(cfg: BusConfig) -> BusConfig:
     return msgspec.structs.replace(cfg, connect=(HOST_ENDPOINT,))
 
 
+def host_config(cfg: BusConfig) -> BusConfig:
+    """The bus of the match host: it listens on ``HOST_ENDPOINT`` so part processes and the UI
+    can join, unless ``cfg`` names a fixed listen endpoint or connects elsewhere."""
+    if cfg.connect or not _ephemeral_only(cfg.listen):
+        return cfg
+    return msgspec.structs.replace(cfg, listen=(HOST_ENDPOINT,))
+
+
 def router_config(cfg: BusConfig) -> BusConfig:
     """The bus of ``smallsize router``: router mode, listening on ``HOST_ENDPOINT`` unless ``cfg``
     names a fixed listen endpoint; scouting stays as configured (multicast off by default)."""

@@ -11,6 +11,8 @@ import argparse
 import math
 import sys
 
+from core.bus import Bus, host_config
+from core.config import ConfigError
 from core.geometry import FieldGeometry, angle_diff, field
 from core.keys import TeamKeys
 from core.msgs import MotionGoal, PoseGoal
@@ -21,7 +23,6 @@ from host.stack import build_embedded
 NS_PER_S = 1_000_000_000
 ARRIVED_M = 0.02
 ARRIVED_DEG = 2.0
-MATCH_LISTEN = "tcp/127.0.0.1:7447"
 
 
 def line_up(geometry: FieldGeometry, n: int, side: int, x_frac: float) -> list[tuple[float, float]]:
@@ -53,10 +54,8 @@ def run_match(args: argparse.Namespace) -> int:
     other = "yellow" if team == "blue" else "blue"
     ours = list(cfg.team.robot_ids)
     if len(ours) > geometry.max_robots_per_team:
-        raise_config = f"team.robot_ids: {len(ours)} robots, division {geometry.division} " \
-                       f"allows {geometry.max_robots_per_team}"
-        print(f"smallsize: error: {raise_config}", file=sys.stderr)
-        return 2
+        raise ConfigError(f"team.robot_ids: {len(ours)} robots, division {geometry.division} "
+                          f"allows {geometry.max_robots_per_team}")
     side = -1
     start = line_up(geometry, len(ours), side, 0.15)
     opp = line_up(geometry, len(ours), -side, 0.4)
@@ -75,11 +74,13 @@ def run_match(args: argparse.Namespace) -> int:
                 t_ns=t_ns, robot_id=rid, target=PoseGoal(x_m=x, y_m=y, theta_rad=th)))
 
     step_ns = round(cfg.sim.physics.dt_s * NS_PER_S)
-    emb = build_embedded(cfg, spawns, extra_tasks=[Task("goals", 100 * step_ns, send_goals)])
+    bus = Bus(host_config(cfg.bus))
+    emb = build_embedded(cfg, spawns, bus=bus,
+                         extra_tasks=[Task("goals", 100 * step_ns, send_goals)])
     duration_s = args.duration if args.duration is not None else math.inf
     realtime = args.realtime or args.duration is None
     print(f"smallsize match: division {geometry.division}, {len(ours)} {team} robots vs "
-          f"{len(ours)} {other} on the embedded simulator, "
+          f"{len(ours)} {other} on the embedded simulator, bus on {', '.join(bus.config.listen)}, "
           f"{'real time' if realtime else 'as fast as possible'}, "
           f"{'until Ctrl-C' if math.isinf(duration_s) else f'{duration_s:g} s'}")
     try:

@@ -75,11 +75,14 @@ def test_cli_sim_run_exit_codes(tmp_path):
 
 
 @pytest.mark.slow
-def test_match_command_prints_robots_reaching_goals():
-    out = smallsize("match", "--headless", "--duration", "6")
+def test_match_command_prints_robots_reaching_goals(loopback_port):
+    port = loopback_port
+    out = smallsize("match", "--headless", "--duration", "6",
+                    "--set", f'bus.listen=["tcp/127.0.0.1:{port}"]')
     assert out.returncode == 0, out.stdout + out.stderr
     assert "6/6 robots reached their goals" in out.stdout
     assert out.stdout.count("arrived") == 6
+    assert f"bus on tcp/127.0.0.1:{port}" in out.stdout
 
 
 def test_help_lists_every_design_command_and_unbuilt_ones_say_so():

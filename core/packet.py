@@ -157,10 +157,8 @@ def _check_key(key: bytes) -> None:
         raise PacketError("key", f"team key: too short ({len(key)} bytes, need >= {MIN_KEY_BYTES})")
 
 
-def _team_id_byte(team: str, robot_id: int) -> int:
-    bits = _TEAM_BITS.get(team)
-    if bits is None:
-        raise PacketError("team", f"team: expected 'blue' or 'yellow', got {team!r}")
+def check_robot_id(robot_id: int) -> int:
+    """``robot_id`` as an int in 0..MAX_ROBOT_ID, or PacketError("robot_id")."""
     try:
         rid = operator.index(robot_id)
     except TypeError:
@@ -168,7 +166,14 @@ def _team_id_byte(team: str, robot_id: int) -> int:
     if not 0 <= rid <= MAX_ROBOT_ID:
         raise PacketError("robot_id", f"robot_id: expected an integer 0..{MAX_ROBOT_ID}, "
                                       f"got {robot_id!r}")
-    return bits | rid
+    return rid
+
+
+def _team_id_byte(team: str, robot_id: int) -> int:
+    bits = _TEAM_BITS.get(team)
+    if bits is None:
+        raise PacketError("team", f"team: expected 'blue' or 'yellow', got {team!r}")
+    return bits | check_robot_id(robot_id)
 
 
 def _quantise(value: float, scale: int, lo: int, hi: int, name: str) -> int:

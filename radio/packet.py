@@ -6,7 +6,6 @@ it is held in a ``TeamKey`` whose ``repr``/``str`` are redacted, and no message 
 
 from __future__ import annotations
 
-import operator
 import os
 from collections.abc import Sequence
 
@@ -18,6 +17,7 @@ from core.packet import (
     PacketError,
     Team,
     WheelPacket,
+    check_robot_id,
     encode_wheels,
 )
 
@@ -88,13 +88,13 @@ class PacketWriter:
 
     def next_seq(self, robot_id: int) -> int:
         """The sequence number the next packet to ``robot_id`` will carry."""
-        return self._seq[self._index(robot_id)]
+        return self._seq[check_robot_id(robot_id)]
 
     def pack(self, robot_id: int, wheel_speeds_radps: Sequence[float], t_ns: int, *,
              kick_speed_mps: float = 0.0, dribbler_pct: float = 0.0, dribbler: bool = False,
              kick_armed: bool = False, chip: bool = False, halt: bool = False) -> bytes:
         """Encode one wheel packet for ``robot_id`` valid at ``t_ns`` and advance its counter."""
-        i = self._index(robot_id)
+        i = check_robot_id(robot_id)
         seq = self._seq[i]
         data = encode_wheels(WheelPacket(
             team=self.team, robot_id=i, seq=seq, host_time_ms=t_ns // NS_PER_MS,
@@ -103,14 +103,3 @@ class PacketWriter:
             halt=halt), self._key)
         self._seq[i] = (seq + 1) % U16_MOD
         return data
-
-    @staticmethod
-    def _index(robot_id: int) -> int:
-        try:
-            i = operator.index(robot_id)
-        except TypeError:
-            i = -1
-        if not 0 <= i <= MAX_ROBOT_ID:
-            raise PacketError("robot_id", f"robot_id: expected an integer 0..{MAX_ROBOT_ID}, "
-                                          f"got {robot_id!r}")
-        return i

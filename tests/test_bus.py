@@ -2,45 +2,14 @@
 
 from __future__ import annotations
 
-import os
 import threading
 import time
-from pathlib import Path
 
 import pytest
+from support import is_loopback_hex, process_sockets
 
 from core.bus import Bus, BusConfig, BusError, is_loopback_endpoint, wait_for_peers, zenoh_config
 from core.msgs import RobotCommand
-
-
-def own_sockets() -> tuple[list[str], list[str]]:
-    """Local addresses (hex, as /proc/net shows them) of this process's listening TCP and UDP."""
-    inodes = set()
-    for fd in Path("/proc/self/fd").iterdir():
-        try:
-            target = os.readlink(fd)
-        except OSError:
-            continue
-        if target.startswith("socket:["):
-            inodes.add(target[8:-1])
-    tcp, udp = [], []
-    for table, out, listen_only in (("tcp", tcp, True), ("tcp6", tcp, True),
-                                    ("udp", udp, False), ("udp6", udp, False)):
-        path = Path("/proc/net") / table
-        if not path.exists():
-            continue
-        for line in path.read_text().splitlines()[1:]:
-            cols = line.split()
-            if cols[9] in inodes and (not listen_only or cols[3] == "0A"):
-                out.append(cols[1])
-    return tcp, udp
-
-
-def is_loopback_hex(addr: str) -> bool:
-    host = addr.split(":")[0]
-    if len(host) == 8:
-        return host.endswith("7F")  # little-endian 127.x.x.x
-    return host == "00000000000000000000000001000000"
 
 
 def test_default_config_is_loopback_without_multicast():
@@ -81,7 +50,7 @@ def test_two_sessions_exchange_messages_over_loopback_only(loopback_port):
             got += [m for _, m in inbox.drain()]
             time.sleep(0.01)
         assert got == sent
-        tcp, udp = own_sockets()
+        tcp, udp = process_sockets()
         assert tcp and all(is_loopback_hex(x) for x in tcp), tcp
         assert not udp, f"UDP sockets open (multicast scouting?): {udp}"
     finally:

@@ -11,10 +11,11 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from support import REFERENCE
 
 from core import camera as cm
 
-REF = Path(__file__).resolve().parents[2] / "shared" / "reference"
+REF = REFERENCE
 SSL_KEYS = ("focal_length", "principal_point_x", "principal_point_y", "distortion",
             "q0", "q1", "q2", "q3", "tx", "ty", "tz")
 

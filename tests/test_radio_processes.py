@@ -9,7 +9,6 @@ over a pseudo-terminal survives the device vanishing; the router routes and stay
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import select
@@ -23,6 +22,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from support import free_port, process_sockets
 
 from control.config import RobotConfig
 from control.firmware import Firmware
@@ -37,16 +37,6 @@ from radio.packet import PacketWriter
 pytestmark = pytest.mark.timeout(120)
 
 
-def _load_free_port() -> Callable[[], int]:
-    """``free_port`` of tests/conftest.py (not importable by name under importlib mode)."""
-    spec = importlib.util.spec_from_file_location("_radio_conftest",
-                                                  Path(__file__).with_name("conftest.py"))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module.free_port
-
-
-free_port = _load_free_port()
 
 SMALLSIZE = [sys.executable, "-m", "host.cli"]
 KEY_HEX = "c0ffee00112233445566778899aabbccddeeff0123456789abcdef0011223344"
@@ -393,30 +383,6 @@ def accepts(port: int) -> bool:
         return s.connect_ex(("127.0.0.1", port)) == 0
 
 
-def listening_sockets(pid: int) -> tuple[list[str], int]:
-    """(local addresses of the TCP listening sockets, number of UDP sockets) of process ``pid``."""
-    inodes = set()
-    for fd in Path(f"/proc/{pid}/fd").iterdir():
-        try:
-            target = os.readlink(fd)
-        except OSError:
-            continue
-        if target.startswith("socket:["):
-            inodes.add(target[8:-1])
-    tcp, udp = [], 0
-    for table in ("tcp", "tcp6", "udp", "udp6"):
-        path = Path(f"/proc/{pid}/net/{table}")
-        for line in path.read_text().splitlines()[1:]:
-            cols = line.split()
-            if cols[9] not in inodes:
-                continue
-            if table.startswith("udp"):
-                udp += 1
-            elif cols[3] == "0A":
-                tcp.append(cols[1])
-    return tcp, udp
-
-
 @pytest.mark.slow
 def test_router_process_routes_between_clients_and_stays_on_loopback(procs):
     port = free_port()
@@ -436,10 +402,10 @@ def test_router_process_routes_between_clients_and_stays_on_loopback(procs):
 
         wait_for(arrived, 20, "a sample through the router", every_s=0.1)
         assert got[0] == ("t/router/x", b"hello")
-        tcp, udp = listening_sockets(router.p.pid)
+        tcp, udp = process_sockets(router.p.pid)
     assert tcp and all(addr.split(":")[0] in ("0100007F", "00000000000000000000000001000000")
                        for addr in tcp), tcp
-    assert udp == 0                                            # no scouting sockets
+    assert udp == []                                           # no scouting sockets
     assert router.stop(signal.SIGINT) == 0
     assert "stopped (SIGINT)" in router.output()
 

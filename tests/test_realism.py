@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import math
 import tomllib
-from pathlib import Path
 
 import numpy as np
 import pytest
+from support import REFERENCE
 
 from core.config import ConfigError
 from core.geometry import field
@@ -15,7 +15,7 @@ from core.msgs import SimTruth, TruthBall, TruthRobot
 from sim import realism
 from sim.camera import SimCameraConfig, overhead_rig
 
-REF = Path(__file__).resolve().parents[2] / "shared" / "reference"
+REF = REFERENCE
 
 
 def truth(n_robots: int = 10, t_ns: int = 2_000_000_000) -> SimTruth:

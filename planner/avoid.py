@@ -23,7 +23,7 @@ import numpy as np
 
 from core.geometry import FieldGeometry
 from planner.config import AvoidConfig
-from planner.trajectory import Plan, RuckigSolver, concat_plans, split_limits
+from planner.trajectory import Plan, RuckigSolver, Segments, concat_plans, split_limits
 
 _BIG = 1e9
 _DEEPER_TOL_M = 1e-4
@@ -71,10 +71,14 @@ class Obstacles:
         n = len(paths)
         mask = self.circle_mask.copy()
         mask[:, :self.team] = False
-        return dataclasses.replace(
-            self, circle_mask=mask, paths=np.asarray(paths, float),
-            path_radius=np.full(n, self.robot_radius_m),
-            path_mask=~np.eye(n, dtype=bool) & np.asarray(visible, bool)[None, :])
+        visible = np.asarray(visible, bool)
+        others = ~np.eye(n, dtype=bool)
+        return Obstacles(self.robot_radius_m, self.margin_m, self.growth_mps, self.predict_s,
+                         self.circle_pos, self.circle_vel, self.circle_radius, mask, self.rects,
+                         self.rect_margin, self.rect_mask, self.capsules, self.capsule_mask,
+                         self.keep_in, self.keep_in_margin_m, self.team,
+                         np.asarray(paths, float), np.full(n, self.robot_radius_m),
+                         others if visible.all() else others & visible[None, :])
 
     @staticmethod
     def empty(n_robots: int, cfg: AvoidConfig, keep_in=(-1e6, 1e6, -1e6, 1e6)) -> Obstacles:
@@ -147,104 +151,149 @@ def clearance(points, owner, obs: Obstacles, t_s: float = 0.0,
     x, y = p[:, 0:1], p[:, 1:2]
     r = obs.robot_radius_m
     k = obs.keep_in
-    gaps = [np.minimum(np.minimum(x - k[0], k[1] - x), np.minimum(y - k[2], k[3] - y))
-            - (r + obs.keep_in_margin_m)]
-    tk = min(t_s, obs.predict_s)
-    c = obs.circle_pos + obs.circle_vel * tk
-    d = np.sqrt((x - c[:, 0]) ** 2 + (y - c[:, 1]) ** 2)
-    speed = np.hypot(obs.circle_vel[:, 0], obs.circle_vel[:, 1])
-    need = r + obs.margin_m + obs.circle_radius + obs.growth_mps * t_s * (speed >= _STATIC_MPS)
-    slow = speed < circle_max_mps
-    gaps.append(np.where(obs.circle_mask[owner] & slow, d - need, np.inf))
+    gap = (np.minimum(np.minimum(x[:, 0] - k[0], k[1] - x[:, 0]),
+                      np.minimum(y[:, 0] - k[2], k[3] - y[:, 0])) - (r + obs.keep_in_margin_m))
+    if obs.circle_pos.shape[0]:
+        c = obs.circle_pos + obs.circle_vel * min(t_s, obs.predict_s)
+        d = np.sqrt((x - c[:, 0]) ** 2 + (y - c[:, 1]) ** 2)
+        speed = np.hypot(obs.circle_vel[:, 0], obs.circle_vel[:, 1])
+        need = (r + obs.margin_m + obs.circle_radius
+                + obs.growth_mps * t_s * (speed >= _STATIC_MPS))
+        mask = obs.circle_mask[owner] & (speed < circle_max_mps)
+        np.minimum(gap, np.where(mask, d - need, np.inf).min(axis=1), out=gap)
     if obs.paths.shape[0]:
         q = obs.paths[:, 0]
         dq = np.sqrt((x - q[:, 0]) ** 2 + (y - q[:, 1]) ** 2)
-        gaps.append(np.where(obs.path_mask[owner], dq - (r + obs.margin_m + obs.path_radius),
-                             np.inf))
-    sd = _box_distance(x, y, *obs.rects.T) - (r + obs.rect_margin)
-    gaps.append(np.where(obs.rect_mask[owner], sd, np.inf))
-    near = _capsule_nearest(p, obs.capsules)
-    dc = np.sqrt((x - near[..., 0]) ** 2 + (y - near[..., 1]) ** 2)
-    gaps.append(np.where(obs.capsule_mask[owner], dc - (r + obs.margin_m + obs.capsules[:, 4]),
-                         np.inf))
-    return np.min(np.concatenate(gaps, axis=1), axis=1, initial=np.inf)
+        np.minimum(gap, np.where(obs.path_mask[owner],
+                                 dq - (r + obs.margin_m + obs.path_radius), np.inf).min(axis=1),
+                   out=gap)
+    if obs.rects.shape[0]:
+        sd = _box_distance(x, y, *obs.rects.T) - (r + obs.rect_margin)
+        np.minimum(gap, np.where(obs.rect_mask[owner], sd, np.inf).min(axis=1), out=gap)
+    if obs.capsules.shape[0]:
+        near = _capsule_nearest(p, obs.capsules)
+        dc = np.sqrt((x - near[..., 0]) ** 2 + (y - near[..., 1]) ** 2)
+        np.minimum(gap, np.where(obs.capsule_mask[owner],
+                                 dc - (r + obs.margin_m + obs.capsules[:, 4]), np.inf).min(axis=1),
+                   out=gap)
+    return gap
 
 
-def first_collision(pos, t_s, owner, obs: Obstacles, k_moving: int | None = None) -> np.ndarray:
+def _first_hits(gap: np.ndarray, none: int, grow=None):
+    """Index (P,) of the first collision along the last axis of gaps (P, K) (``none`` if there is
+    none), with the escape rule of ``_hits`` (only pairs violated at the first sample need it),
+    and the rows violated at the first sample (None if there are none)."""
+    viol = gap < 0.0
+    start = viol[:, 0]
+    rows = None
+    if start.any():
+        rows = np.flatnonzero(start)
+        viol[rows] = _hits(gap[rows], None if grow is None else grow[rows])
+    first = viol.argmax(axis=1)
+    first[~viol[np.arange(len(first)), first]] = none
+    return first, rows
+
+
+def first_collision(pos, t_s, owner, obs: Obstacles, k_moving: int | None = None,
+                    with_start: bool = False):
     """Time (M,) of each plan's first collision among sample times ``t_s`` (K,); inf if none.
+    With ``with_start`` also whether each plan starts inside an obstacle (M,) (its first sample
+    violates one: ``clearance`` < 0 there).
 
     ``pos`` (M, K, 2) are the plans' positions, ``owner`` (M,) the robot each plan is for.
     Moving circles are checked on the first ``k_moving`` samples only (their prediction horizon),
-    boxes, capsules and walls on all. Circles and boxes are only checked for plan/obstacle pairs
-    whose bounding boxes meet.
+    boxes, capsules and walls on all. Circles, team paths and boxes are only checked for
+    plan/obstacle pairs whose bounding boxes meet; the walls only for plans that come near them.
     """
     t_s = np.asarray(t_s, dtype=float)
-    m = pos.shape[0]
-    x, y = pos[..., 0], pos[..., 1]                                      # (M, K)
+    xy = np.asarray(pos, dtype=float).transpose(0, 2, 1)                  # (M, 2, K)
+    m, _, k = xy.shape
+    x, y = xy[:, 0], xy[:, 1]                                             # (M, K)
     r = obs.robot_radius_m
-    hit = np.zeros(x.shape, bool)
-    lo, hi = pos.min(axis=1), pos.max(axis=1)                              # (M, 2)
+    first = np.full(m, k)
+    inside = np.zeros(m, bool)
+    km = k if k_moving is None else k_moving
+    # moving obstacles as tracks: positions (Q, 2, Kq), clearance (Q,), its growth (Q, Kq) (not
+    # the robot closing in, for the escape rule), bounding-box reach (Q,), mask (N, Q)
+    tracks = []
     if obs.circle_pos.shape[0]:
-        km = x.shape[1] if k_moving is None else k_moving
         tc = t_s[:km]
-        lo_c, hi_c = pos[:, :km].min(axis=1), pos[:, :km].max(axis=1)
         tk = np.minimum(tc, obs.predict_s)
-        cx = obs.circle_pos[:, 0:1] + obs.circle_vel[:, 0:1] * tk          # (O, Kc)
-        cy = obs.circle_pos[:, 1:2] + obs.circle_vel[:, 1:2] * tk
-        need = r + obs.margin_m + obs.circle_radius                        # (O,)
-        moving = np.hypot(obs.circle_vel[:, 0], obs.circle_vel[:, 1]) >= _STATIC_MPS
-        reach = need + obs.growth_mps * tc[-1]
-        near = (obs.circle_mask[owner]
-                & (lo_c[:, None, 0] <= cx.max(axis=1) + reach)
-                & (hi_c[:, None, 0] >= cx.min(axis=1) - reach)
-                & (lo_c[:, None, 1] <= cy.max(axis=1) + reach)
-                & (hi_c[:, None, 1] >= cy.min(axis=1) - reach))
-        pm, po = np.nonzero(near)
-        if len(pm):
-            dx, dy = x[pm, :km] - cx[po], y[pm, :km] - cy[po]              # (P, Kc)
-            grow = obs.growth_mps * tc * moving[po][:, None]
-            gap = np.sqrt(dx * dx + dy * dy) - need[po][:, None] - grow
-            h = _hits(gap, grow)
-            starts = np.flatnonzero(np.r_[True, pm[1:] != pm[:-1]])
-            hit[pm[starts], :km] |= np.logical_or.reduceat(h, starts, axis=0)
+        cxy = obs.circle_pos[:, :, None] + obs.circle_vel[:, :, None] * tk      # (O, 2, Kc)
+        need = r + obs.margin_m + obs.circle_radius                            # (O,)
+        cv = obs.circle_vel
+        moving = np.hypot(cv[:, 0], cv[:, 1]) >= _STATIC_MPS
+        grow = obs.growth_mps * tc * moving[:, None]                           # (O, Kc)
+        tracks.append((cxy, need, grow, need + obs.growth_mps * tc[-1], obs.circle_mask))
     if obs.paths.shape[0]:
         # our robots along their own plans: known, so no growing margin
-        km = obs.paths.shape[1]
-        need = r + obs.margin_m + obs.path_radius                            # (P,)
-        p_lo, p_hi = obs.paths.min(axis=1) - need[:, None], obs.paths.max(axis=1) + need[:, None]
-        lo_c, hi_c = pos[:, :km].min(axis=1), pos[:, :km].max(axis=1)
-        near = (obs.path_mask[owner] & np.all(lo_c[:, None] <= p_hi[None], axis=2)
-                & np.all(hi_c[:, None] >= p_lo[None], axis=2))
-        pm, pq = np.nonzero(near)
-        if len(pm):
-            dx = x[pm, :km] - obs.paths[pq, :, 0]
-            dy = y[pm, :km] - obs.paths[pq, :, 1]
-            h = _hits(np.sqrt(dx * dx + dy * dy) - need[pq][:, None])
-            starts = np.flatnonzero(np.r_[True, pm[1:] != pm[:-1]])
-            hit[pm[starts], :km] |= np.logical_or.reduceat(h, starts, axis=0)
+        need = r + obs.margin_m + obs.path_radius
+        txy = obs.paths.transpose(0, 2, 1)
+        if tracks and txy.shape[2] == km:
+            cxy, c_need, grow, reach, mask = tracks[0]
+            tracks[0] = (np.concatenate([cxy, txy]), np.concatenate([c_need, need]),
+                         np.concatenate([grow, np.zeros((len(need), km))]),
+                         np.concatenate([reach, need]),
+                         np.concatenate([mask, obs.path_mask], axis=1))
+        else:
+            tracks.append((txy, need, np.zeros((len(need), txy.shape[2])), need,
+                           obs.path_mask))
+    for txy, need, grow, reach, mask in tracks:
+        kq = txy.shape[2]
+        seen = xy[:, :, :kq]
+        lo, hi = seen.min(axis=2), seen.max(axis=2)                           # (M, 2)
+        t_lo = txy.min(axis=2) - reach[:, None]                                # (Q, 2)
+        t_hi = txy.max(axis=2) + reach[:, None]
+        meet = (lo[:, None, :] <= t_hi) & (hi[:, None, :] >= t_lo)              # (M, Q, 2)
+        pm, pq = np.nonzero(mask[owner] & meet[..., 0] & meet[..., 1])
+        if not len(pm):
+            continue
+        d = seen[pm] - txy[pq]                                                  # (P, 2, Kq)
+        d *= d
+        g = grow[pq]
+        gap = np.sqrt(d[:, 0] + d[:, 1]) - need[pq][:, None] - g
+        hit, start = _first_hits(gap, k, g)
+        np.minimum.at(first, pm, hit)
+        if start is not None:
+            inside[pm[start]] = True
+    lo, hi = xy.min(axis=2), xy.max(axis=2)                                    # (M, 2)
     if obs.rects.shape[0]:
-        grow = (r + obs.rect_margin)[:, None]
+        grow = r + obs.rect_margin                                             # (R,)
         rc = obs.rects
-        near = (obs.rect_mask[owner] & (lo[:, None, 0] <= rc[:, 1] + grow[:, 0])
-                & (hi[:, None, 0] >= rc[:, 0] - grow[:, 0])
-                & (lo[:, None, 1] <= rc[:, 3] + grow[:, 0])
-                & (hi[:, None, 1] >= rc[:, 2] - grow[:, 0]))
+        near = (obs.rect_mask[owner] & (lo[:, None, 0] <= rc[:, 1] + grow)
+                & (hi[:, None, 0] >= rc[:, 0] - grow) & (lo[:, None, 1] <= rc[:, 3] + grow)
+                & (hi[:, None, 1] >= rc[:, 2] - grow))
         pm, pr = np.nonzero(near)
         if len(pm):
-            box = [rc[pr, q][:, None] for q in range(4)]
-            gap = _box_distance(x[pm], y[pm], *box) - grow[pr]             # (P, K)
-            h = _hits(gap)
-            starts = np.flatnonzero(np.r_[True, pm[1:] != pm[:-1]])
-            hit[pm[starts]] |= np.logical_or.reduceat(h, starts, axis=0)
+            box = rc[pr]
+            gap = (_box_distance(x[pm], y[pm], box[:, 0:1], box[:, 1:2], box[:, 2:3], box[:, 3:4])
+                   - grow[pr][:, None])                                          # (P, K)
+            hit, start = _first_hits(gap, k)
+            np.minimum.at(first, pm, hit)
+            if start is not None:
+                inside[pm[start]] = True
     if obs.capsules.shape[0]:
         gap = (_capsule_distance(x, y, obs.capsules)
                - (r + obs.margin_m + obs.capsules[:, 4])[:, None, None])   # (S, M, K)
-        hit |= np.any(_hits(gap) & obs.capsule_mask[owner].T[:, :, None], axis=0)
-    k = obs.keep_in
-    inside = np.minimum(np.minimum(x - k[0], k[1] - x), np.minimum(y - k[2], k[3] - y))
-    hit |= _hits(inside - (r + obs.keep_in_margin_m))
-    first = np.argmax(hit, axis=1)
-    return np.where(hit[np.arange(m), first], t_s[first], np.inf)
+        mask = obs.capsule_mask[owner].T[:, :, None]
+        hit = np.any(_hits(gap) & mask, axis=0)
+        idx = hit.argmax(axis=1)
+        np.minimum(first, np.where(hit[np.arange(m), idx], idx, k), out=first)
+        inside |= np.any((gap[..., 0:1] < 0.0) & mask, axis=0)[:, 0]
+    kb = obs.keep_in
+    lim = r + obs.keep_in_margin_m
+    near = ((lo[:, 0] - kb[0] < lim) | (kb[1] - hi[:, 0] < lim) | (lo[:, 1] - kb[2] < lim)
+            | (kb[3] - hi[:, 1] < lim))
+    if near.any():
+        rows = np.flatnonzero(near)
+        xr, yr = x[rows], y[rows]
+        wall = np.minimum(np.minimum(xr - kb[0], kb[1] - xr), np.minimum(yr - kb[2], kb[3] - yr))
+        hit, start = _first_hits(wall - lim, k)
+        np.minimum.at(first, rows, hit)
+        if start is not None:
+            inside[rows[start]] = True
+    t_hit = np.append(t_s, np.inf)[first]
+    return (t_hit, inside) if with_start else t_hit
 
 
 def push_out(points, owner, obs: Obstacles, extra_m: float, static_mps: float = _STATIC_MPS,
@@ -264,23 +313,26 @@ def push_out(points, owner, obs: Obstacles, extra_m: float, static_mps: float = 
     rect_mask = obs.rect_mask[owner]
     centres, radius, circle_mask = _resting_circles(obs, owner, static_mps)
     circle_need = r + obs.margin_m + radius + extra_m                            # (O,)
+    has_caps = obs.capsules.shape[0] > 0
     cap_mask = obs.capsule_mask[owner]
     cap_need = r + obs.margin_m + obs.capsules[:, 4] + extra_m
     for _ in range(passes):
-        inside = np.clip(p, lo, hi)
+        inside = np.minimum(np.maximum(p, lo), hi)
         rect_depth = np.where(rect_mask, rect_need - _box_distance(
             p[:, :1], p[:, 1:], *obs.rects.T), -1.0)                            # (N, R)
         cx = p[:, :1] - centres[:, 0]
         cy = p[:, 1:] - centres[:, 1]
         circ_d = np.sqrt(cx * cx + cy * cy)                                      # (N, O)
         circ_depth = np.where(circle_mask, circle_need - circ_d, -1.0)
-        near = _capsule_nearest(p, obs.capsules)                                 # (N, S, 2)
-        qx, qy = p[:, None, 0] - near[..., 0], p[:, None, 1] - near[..., 1]
-        cap_d = np.sqrt(qx * qx + qy * qy)
-        cap_depth = np.where(cap_mask, cap_need - cap_d, -1.0)
-        moved = np.any(inside != p)
+        leave = [(circ_depth, cx, cy, circ_d, None)]
+        if has_caps:
+            near = _capsule_nearest(p, obs.capsules)                             # (N, S, 2)
+            qx, qy = p[:, None, 0] - near[..., 0], p[:, None, 1] - near[..., 1]
+            cap_d = np.sqrt(qx * qx + qy * qy)
+            leave.append((np.where(cap_mask, cap_need - cap_d, -1.0), qx, qy, cap_d, near))
+        moved = bool((inside != p).any())
         p = inside
-        if np.any(rect_depth > 0):
+        if (rect_depth > 0).any():
             j = np.argmax(rect_depth, axis=1)
             move = rect_depth[rows, j] > 0
             box = obs.rects[j] + np.array([-1.0, 1.0, -1.0, 1.0]) * rect_need[j][:, None]
@@ -295,9 +347,8 @@ def push_out(points, owner, obs: Obstacles, extra_m: float, static_mps: float = 
             target[:, 1] = np.where(side >= 2, box[rows, np.maximum(side, 2)], p[:, 1])
             p = np.where(move[:, None], target, p)
             moved = True
-        for depth, ox, oy, d, centre in ((circ_depth, cx, cy, circ_d, None),
-                                         (cap_depth, qx, qy, cap_d, near)):
-            if not np.any(depth > 0):
+        for depth, ox, oy, d, centre in leave:
+            if not (depth > 0).any():
                 continue
             j = np.argmax(depth, axis=1)
             move = depth[rows, j] > 0
@@ -387,10 +438,10 @@ class Limits2D:
         return Limits2D(self.speed[index], self.accel[index], self.brake[index], self.jerk[index])
 
 
-def solve_direct(solver: RuckigSolver, p0, v0, a0, goal, lim: Limits2D) -> Plan:
-    """Time-optimal direct translation plans (N) from (p0, v0, a0) to rest at ``goal``."""
+def solve_segments(solver: RuckigSolver, p0, v0, a0, goal, lim: Limits2D) -> Segments:
+    """Time-optimal direct translations (M) from (p0, v0, a0) to rest at ``goal``, split limits."""
     ax = split_limits(goal - p0, v0, a0, lim.speed, lim.accel, lim.brake, lim.jerk)
-    return Plan.direct(solver.solve(p0, ax.v0, ax.a0, goal, ax.vmax, ax.amax, ax.amin, ax.jmax))
+    return solver.solve(p0, ax.v0, ax.a0, goal, ax.vmax, ax.amax, ax.amin, ax.jmax)
 
 
 @dataclass(frozen=True)
@@ -442,7 +493,9 @@ class Avoider:
         One batch per tick: the direct plans of all robots and the candidates of the robots whose
         direct plan collided last tick are solved and checked together. A robot whose direct plan
         now collides within ``urgent_s`` without having had candidates gets them in a second
-        round; one that collides later gets them from the next tick on.
+        round; one that collides later gets them from the next tick on. Robots with candidates
+        whose start lies inside an obstacle (the first check tells) get their escape points in
+        that second round too.
         """
         p0, v0, a0, goal = (np.asarray(x, dtype=float) for x in (p0, v0, a0, goal))
         n = self.n
@@ -450,71 +503,89 @@ class Avoider:
         idx = np.flatnonzero(self._need & active)
         self._kept &= self._need & active
         cand = self._candidates(t_eff_ns, idx, p0, goal, obs)
-        rows = np.concatenate([np.arange(n), cand[0]])
-        first = solve_direct(self.solver, p0[rows], v0[rows], a0[rows],
-                             np.concatenate([goal, cand[1]]), lim.take(rows)).leg1
-        direct = Plan.direct(first.take(slice(0, n)))
+        n_c = len(cand[0])
+        if n_c:
+            rows = np.concatenate([np.arange(n), cand[0]])
+            first = solve_segments(self.solver, p0[rows], v0[rows], a0[rows],
+                                   np.concatenate([goal, cand[1]]), lim.take(rows))
+            plans, switch = self._two_legs(cand, first, n, goal, lim)
+        else:
+            plans, switch = Plan.direct(solve_segments(self.solver, p0, v0, a0, goal, lim)), None
         checked = np.flatnonzero(active)
-        plans, switch = self._second_legs(cand, first.take(slice(n, None)), goal, lim)
-        every = direct.take(checked) if plans is None else concat_plans(
-            [direct.take(checked), plans])
+        n_checked = len(checked)
+        every = plans if n_checked == n else plans.take(
+            np.concatenate([checked, np.arange(n, n + n_c)]))
         owners = np.concatenate([checked, cand[0]])
         pos_all = every.positions(self.t_s)
-        hit_all = first_collision(pos_all, self.t_s, owners, obs, self.k_moving)
-        pos_robot = np.full((n, len(self.t_s), 2), np.nan)
-        pos_robot[checked] = pos_all[:len(checked)]
+        hit_all, inside = first_collision(pos_all, self.t_s, owners, obs, self.k_moving,
+                                          with_start=True)
+        xy_all = pos_all.transpose(0, 2, 1)               # (M, 2, K), contiguous: sampled so
+        xy_robot = np.full((n, 2, len(self.t_s)), np.nan)
+        xy_robot[checked] = xy_all[:n_checked]
         t_hit = np.full(n, np.inf)
-        t_hit[checked] = hit_all[:len(checked)]
-        c_hit = hit_all[len(checked):]
+        t_hit[checked] = hit_all[:n_checked]
+        c_hit = hit_all[n_checked:]
+        stuck = np.zeros(n, bool)
+        stuck[checked] = inside[:n_checked]
 
         urgent = np.flatnonzero(active & (t_hit <= self.cfg.urgent_s) & ~self._need)
+        more = []
+        if len(idx) and stuck[idx].any():
+            more.append(self._escapes(idx[stuck[idx]], p0, obs))
         if len(urgent):
-            more = self._candidates(t_eff_ns, urgent, p0, goal, obs)
-            leg1 = solve_direct(self.solver, p0[more[0]], v0[more[0]], a0[more[0]], more[1],
-                                lim.take(more[0])).leg1
-            plans2, switch2 = self._second_legs(more, leg1, goal, lim)
+            more.append(self._candidates(t_eff_ns, urgent, p0, goal, obs))
+            if stuck[urgent].any():
+                more.append(self._escapes(urgent[stuck[urgent]], p0, obs))
+        if more:
+            more = _join(more)
+            leg1 = solve_segments(self.solver, p0[more[0]], v0[more[0]], a0[more[0]], more[1],
+                                  lim.take(more[0]))
+            plans2, switch2 = self._two_legs(more, leg1, 0, goal, lim)
             pos2 = plans2.positions(self.t_s)
             hit2 = first_collision(pos2, self.t_s, more[0], obs, self.k_moving)
-            pos_all = np.concatenate([pos_all, pos2])
-            cand = tuple(np.concatenate([x, y]) for x, y in zip(cand, more, strict=True))
-            plans = plans2 if plans is None else concat_plans([plans, plans2])
-            switch = np.concatenate([switch, switch2])
+            xy_all = np.concatenate([xy_all, pos2.transpose(0, 2, 1)])
+            cand = _join([cand, more])
+            plans = concat_plans([plans, plans2])
+            switch = switch2 if switch is None else np.concatenate([switch, switch2])
             c_hit = np.concatenate([c_hit, hit2])
             idx = np.union1d(idx, urgent)
         self._need = active & np.isfinite(t_hit)
-        detour = np.zeros(n, bool)
-        if plans is None:
-            return AvoidResult(direct, t_hit, detour, 0, pos_robot)
-        c_pos = pos_all[len(checked):]
-        return self._choose(t_eff_ns, idx, direct, t_hit, cand, plans, switch, c_hit, pos_robot,
-                            c_pos)
+        if switch is None:
+            return AvoidResult(plans, t_hit, np.zeros(n, bool), 0, xy_robot.transpose(0, 2, 1))
+        return self._choose(t_eff_ns, idx, plans, t_hit, cand, switch, c_hit, xy_robot,
+                            xy_all[n_checked:])
 
-    def _second_legs(self, cand, leg1, goal, lim: Limits2D):
-        """Two-leg plans for candidates ``cand`` from their first legs, and the switch times."""
+    def _two_legs(self, cand, first: Segments, n_direct: int, goal, lim: Limits2D):
+        """Plans from a solved batch ``first``: its first ``n_direct`` rows as direct plans, the
+        rest as the first legs of candidates ``cand``, completed by a second leg from the state
+        at the switch to the goal; and the switch times (C,)."""
         c_owner, _, c_frac, c_abs, _ = cand
-        if not len(c_owner):
-            return None, np.zeros(0)
+        leg1 = first.take(slice(n_direct, None))
         switch = np.where(np.isnan(c_frac), np.minimum(c_abs, leg1.duration),
-                          np.nan_to_num(c_frac) * leg1.duration)
-        ps, vs, as_ = (x[:, 0, :] for x in leg1.at(switch[:, None]))
-        leg2 = solve_direct(self.solver, ps, vs, as_, goal[c_owner], lim.take(c_owner)).leg1
-        return Plan(leg1, switch, leg2), switch
+                          c_frac * leg1.duration)
+        ps, vs, as_ = leg1.state_at(switch)
+        leg2 = solve_segments(self.solver, ps, vs, as_, goal[c_owner], lim.take(c_owner))
+        peak = first.peak_speed()
+        peak[n_direct:] = np.maximum(peak[n_direct:], leg2.peak_speed())
+        return Plan.two_leg(first, n_direct, switch, leg2, peak), switch
 
-    def _choose(self, t_eff_ns, idx, direct: Plan, t_hit, cand, plans: Plan, switch,
-                c_hit, pos_robot, c_pos) -> AvoidResult:
-        """Per robot in ``idx`` the fastest free plan among its direct plan and candidates, or
-        the one colliding latest; keeps the winning sub-destinations for the next tick."""
+    def _choose(self, t_eff_ns, idx, plans: Plan, t_hit, cand, switch, c_hit, xy_robot,
+                c_xy) -> AvoidResult:
+        """Per robot in ``idx`` the fastest free plan among its direct plan (``plans`` row i) and
+        candidates (rows N + c), or the one colliding latest; keeps the winning
+        sub-destinations for the next tick. ``xy_robot`` (N, 2, K) and ``c_xy`` (C, 2, K) are
+        the sampled positions of the direct plans and the candidates."""
         n = self.n
         c_owner, c_point, _, _, c_slot = cand
         width = 2 + _ESCAPES + self.cfg.candidates_per_tick
         row = np.searchsorted(idx, c_owner)
         dur = np.full((len(idx), width), np.inf)
         hit = np.full((len(idx), width), -np.inf)
-        dur[:, 0] = direct.duration[idx]
+        dur[:, 0] = plans.duration[idx]
         hit[:, 0] = t_hit[idx]
-        dur[row, c_slot] = plans.duration - np.where(c_slot == 1, self.cfg.hysteresis_s, 0.0)
+        dur[row, c_slot] = plans.duration[n:] - np.where(c_slot == 1, self.cfg.hysteresis_s, 0.0)
         hit[row, c_slot] = c_hit
-        free = np.isposinf(hit)
+        free = hit == np.inf
         late = np.where(np.isfinite(hit), hit, -_BIG)
         score = np.where(free, dur, _BIG - late + 1e-3 * np.minimum(dur, _BIG))
         best = np.argmin(score, axis=1)
@@ -525,46 +596,49 @@ class Avoider:
         won = chosen >= 0
         pick = np.arange(n)
         pick[idx[won]] = n + chosen[won]
-        out = concat_plans([direct, plans]).take(pick)
+        out = plans.take(pick)
         hits = np.concatenate([t_hit, c_hit])[pick]
 
         rob, sel = idx[won], chosen[won]
         self._kept[idx] = False
         self._kept[rob] = True
         self._kept_point[rob] = c_point[sel]
-        self._kept_switch_ns[rob] = t_eff_ns + np.round(switch[sel] * 1e9).astype(np.int64)
+        self._kept_switch_ns[rob] = t_eff_ns + np.rint(switch[sel] * 1e9).astype(np.int64)
         detour = np.zeros(n, bool)
         detour[rob] = True
-        pos_robot[rob] = c_pos[sel]
-        return AvoidResult(out, hits, detour, len(c_owner), pos_robot)
+        xy_robot[rob] = c_xy[sel]
+        return AvoidResult(out, hits, detour, len(c_owner), xy_robot.transpose(0, 2, 1))
 
     def _candidates(self, t_eff_ns, idx, p0, goal, obs: Obstacles):
         """Candidate sub-destinations for robots ``idx``: arrays (C,) of owner, point (C, 2),
         switch fraction (nan: absolute switch time in ``abs``), absolute switch s, score slot.
 
         New candidates share ``candidate_budget`` among the robots (at least one each, at most
-        ``candidates_per_tick``); each robot also keeps last tick's winner and, if its start
-        violates an obstacle, gets an escape point (the nearest free point).
+        ``candidates_per_tick``); each robot also keeps last tick's winner.
         """
         cfg = self.cfg
         if not len(idx):
             return (np.zeros(0, int), np.zeros((0, 2)), np.zeros(0), np.zeros(0),
                     np.zeros(0, int))
-        n_new = int(np.clip(cfg.candidate_budget // len(idx), 1, cfg.candidates_per_tick))
+        n_new = min(max(cfg.candidate_budget // len(idx), 1), cfg.candidates_per_tick)
         first_new = 2 + _ESCAPES
         order = np.argsort(self.rng.random((len(idx), len(self._grid))), axis=1)[:, :n_new]
         g = self._grid[order]                                             # (n, c, 3)
-        d = goal[idx] - p0[idx]
+        start = p0[idx]
+        d = goal[idx] - start
         length = np.hypot(d[:, 0], d[:, 1])
         base = np.where(length > 1e-6, np.arctan2(d[:, 1], d[:, 0]), 0.0)
         reach = np.maximum(length, cfg.min_length_m)[:, None] * g[..., 1]
         ang = base[:, None] + g[..., 0]
-        pts = p0[idx][:, None, :] + np.stack([np.cos(ang), np.sin(ang)], -1) * reach[..., None]
+        pts = np.empty((len(idx), n_new, 2))
+        pts[..., 0] = start[:, 0:1] + np.cos(ang) * reach
+        pts[..., 1] = start[:, 1:2] + np.sin(ang) * reach
+        count = len(idx) * n_new
         owners = [np.repeat(idx, n_new)]
         points = [pts.reshape(-1, 2)]
         fracs = [g[..., 2].reshape(-1)]
-        abss = [np.zeros(len(idx) * n_new)]
-        slots = [np.tile(np.arange(first_new, first_new + n_new), len(idx))]
+        abss = [np.zeros(count)]
+        slots = [np.arange(count) % n_new + first_new]
         kept = idx[self._kept[idx] & (self._kept_switch_ns[idx] > t_eff_ns)]
         if len(kept):
             owners.append(kept)
@@ -572,20 +646,27 @@ class Avoider:
             fracs.append(np.full(len(kept), np.nan))
             abss.append((self._kept_switch_ns[kept] - t_eff_ns) / 1e9)
             slots.append(np.ones(len(kept), int))
-        stuck = idx[clearance(p0[idx], idx, obs) < 0.0]
-        if len(stuck):
-            ways = escape_points(p0[stuck], stuck, obs, extra_m=0.05, dirs=_ESCAPES)
-            ok = np.all(np.isfinite(ways), axis=2)                         # (V, E)
-            sv, se = np.nonzero(ok)
-            owners.append(stuck[sv])
-            points.append(ways[sv, se])
-            fracs.append(np.ones(len(sv)))
-            abss.append(np.zeros(len(sv)))
-            slots.append(2 + se)
-        point = np.concatenate(points)
-        k = obs.keep_in
-        lim = obs.robot_radius_m + obs.keep_in_margin_m + 1e-3
-        point[:, 0] = np.clip(point[:, 0], k[0] + lim, k[1] - lim)
-        point[:, 1] = np.clip(point[:, 1], k[2] + lim, k[3] - lim)
+        point = _keep_in(np.concatenate(points), obs)
         return (np.concatenate(owners), point, np.concatenate(fracs), np.concatenate(abss),
                 np.concatenate(slots))
+
+    def _escapes(self, stuck, p0, obs: Obstacles):
+        """Escape candidates (``_candidates``' layout) for robots ``stuck`` whose start violates
+        an obstacle: the nearest free point on each of ``_ESCAPES`` rays, reached at rest."""
+        ways = escape_points(p0[stuck], stuck, obs, extra_m=0.05, dirs=_ESCAPES)
+        sv, se = np.nonzero(np.all(np.isfinite(ways), axis=2))               # (V, E)
+        return (stuck[sv], _keep_in(ways[sv, se], obs), np.ones(len(sv)), np.zeros(len(sv)),
+                2 + se)
+
+
+def _keep_in(points, obs: Obstacles) -> np.ndarray:
+    """Sub-destinations (C, 2) moved inside the keep-in box, where a robot may rest."""
+    k = obs.keep_in
+    lim = obs.robot_radius_m + obs.keep_in_margin_m + 1e-3
+    return np.minimum(np.maximum(points, (k[0] + lim, k[2] + lim)), (k[1] - lim, k[3] - lim),
+                      out=points)
+
+
+def _join(parts):
+    """Candidate tuples (``Avoider._candidates``' layout) concatenated field by field."""
+    return tuple(np.concatenate(f) for f in zip(*parts, strict=True))

@@ -29,9 +29,9 @@ from planner.trajectory import (
     Segments,
     brake_limits,
     clamp_speed,
-    command_law,
     concat_plans,
     feed_forward,
+    feedback,
     rotation_budget,
     to_body,
     translation_cap,
@@ -45,6 +45,9 @@ class Mode(IntEnum):
     POSE = 0
     PATH = 1
     BRAKE = 2
+
+
+_POSE, _PATH, _BRAKE = int(Mode.POSE), int(Mode.PATH), int(Mode.BRAKE)  # plain ints compare faster
 
 
 @dataclass(frozen=True)
@@ -171,6 +174,19 @@ class MotionPlanner:
         self._samples: tuple[int, np.ndarray] | None = None
         self.last_start: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._follow = [_Follow() for _ in range(n_robots)]
+        # per-config constants of the tick
+        self._radio_ns = round(cfg.latency.radio_latency_s * 1e9)
+        self._vision_ns = round(cfg.latency.vision_delay_s * 1e9)
+        self._tick_ns = round(cfg.tick_s * 1e9)
+        self._t_samples = np.array([0.0, cfg.tick_s / 2, self._tick_ns / 1e9])
+        self._accel = np.full(n_robots, lim.max_accel_mps2)
+        self._brake = np.full(n_robots, lim.max_brake_mps2)
+        self._jerk = np.full(n_robots, lim.max_jerk_mps3)
+        self._theta_limits = [np.full((n_robots, 1), x) for x in
+                              (lim.max_alpha_radps2, -lim.max_alpha_radps2,
+                               lim.max_angular_jerk_radps3)]
+        self._no_obstacles = Obstacles.empty(n_robots, cfg.avoid)
+        self._all = np.arange(n_robots)
 
     @property
     def plans(self) -> tuple[Plan, Segments, int] | None:
@@ -196,10 +212,8 @@ class MotionPlanner:
         if ref.next_ns == t_eff_ns:
             return (*ref.next_state, ref.valid)
         tau = np.array([max((t_eff_ns - ref.t0_ns) / 1e9, 0.0)])
-        p, v, a = (x[:, 0, :] for x in ref.xy.at(tau))
-        tp, tv, ta = (x[:, 0, 0] for x in ref.theta.at(tau))
-        return (np.column_stack([p, tp]), np.column_stack([v, tv]), np.column_stack([a, ta]),
-                ref.valid)
+        p, v, a = (x[:, 0, :] for x in _pose_segments(ref.xy, ref.theta).at(tau))
+        return p, v, a, ref.valid
 
     def tick(self, t_now_ns: int, t_state_ns: int, pose, vel, visible, goals: Goals,
              rules: RobotRules, obstacles: Obstacles | None = None) -> TickResult:
@@ -213,34 +227,126 @@ class MotionPlanner:
         if pose.shape != (n, 3) or vel.shape != (n, 3):
             raise ValueError(f"tick: pose and vel must be ({n}, 3), got {pose.shape}, "
                              f"{vel.shape}")
-        if not (np.all(np.isfinite(pose[visible])) and np.all(np.isfinite(vel[visible]))):
+        all_visible = bool(visible.all())
+        if all_visible:
+            finite = np.isfinite(pose).all() and np.isfinite(vel).all()
+        else:
+            finite = np.isfinite(pose[visible]).all() and np.isfinite(vel[visible]).all()
+            pose = np.where(visible[:, None], pose, 0.0)
+            vel = np.where(visible[:, None], vel, 0.0)
+        if not finite:
             raise ValueError("tick: pose and vel of visible robots must be finite")
         mode = np.asarray(goals.mode, int)
         target = np.asarray(goals.pose, dtype=float)
         if rules.halt:
-            mode = np.full(n, int(Mode.BRAKE))
+            mode = np.full(n, _BRAKE)
         hold_s = cfg.tick_s
-        t_eff = int(t_now_ns + round(cfg.latency.radio_latency_s * 1e9))
-        t_state = int(t_state_ns - round(cfg.latency.vision_delay_s * 1e9))
-        pred, pred_vel, pred_body = self.predictor.predict(
-            t_state, np.where(visible[:, None], pose, 0.0), np.where(visible[:, None], vel, 0.0),
-            t_eff)
+        t_eff = int(t_now_ns + self._radio_ns)
+        t_state = int(t_state_ns - self._vision_ns)
+        pred, pred_vel, pred_body = self.predictor.predict(t_state, pose, vel, t_eff)
 
         # start state: continue the reference unless the robot is too far from it
         rp, rv, ra, valid = self._reference_state(t_eff)
-        err_xy = np.hypot(rp[:, 0] - pred[:, 0], rp[:, 1] - pred[:, 1])
-        err_th = np.abs(wrap_angle(rp[:, 2] - pred[:, 2]))
-        keep = valid & visible & (err_xy <= fb.reseed_error_m) & (err_th <= fb.reseed_error_rad)
-        p0 = np.where(keep[:, None], rp, pred)
+        d = rp - pred
+        err_xy = np.hypot(d[:, 0], d[:, 1])
+        keep = valid & (err_xy <= fb.reseed_error_m) & (np.abs(wrap_angle(d[:, 2]))
+                                                         <= fb.reseed_error_rad)
+        if not all_visible:
+            keep &= visible
+        keep_c = keep[:, None]
+        p0 = np.where(keep_c, rp, pred)
         p0[:, 2] = wrap_angle(p0[:, 2])
-        v0 = np.where(keep[:, None], rv, pred_vel)
-        a0 = np.where(keep[:, None], ra, 0.0)
+        v0 = np.where(keep_c, rv, pred_vel)
+        a0 = np.where(keep_c, ra, 0.0)
         self.last_start = (p0, v0, a0)
 
         # path references: approach the start first, then run the reference
-        follow_ref = np.zeros((n, 3, 3))
         following = np.zeros(n, bool)
-        for i in np.flatnonzero(mode == Mode.PATH):
+        path = np.flatnonzero(mode == _PATH)
+        follow_ref = self._path_references(path, goals, target, following, p0, v0, pred, t_eff)
+        drive = mode == _POSE
+        if len(path):
+            drive |= (mode == _PATH) & ~following
+        brake = mode == _BRAKE
+        any_brake = bool(brake.any())
+
+        # limits: rule speed, goal speed, wheel budget, braking
+        speed = np.minimum(self.speed_max_mps, rules.plan_speed_mps)
+        if goals.max_speed_mps is not None:
+            speed = np.minimum(speed, goals.max_speed_mps)
+        lim2d = Limits2D(speed, self._accel, self._brake, self._jerk)
+        goal_xy = target[:, :2].copy()
+        if obstacles is None:
+            obstacles = self._no_obstacles
+        else:
+            if obstacles.team:
+                obstacles = obstacles.with_team_paths(self._team_paths(t_eff, pred, pred_vel),
+                                                      visible)
+            moved = push_out(goal_xy, self._all, obstacles, extra_m=0.01)
+            goal_xy = moved if drive.all() else np.where(drive[:, None], moved, goal_xy)
+        avoid = drive if all_visible else drive & visible
+        if goals.avoid is not None:
+            avoid = avoid & goals.avoid
+        res = self.avoider.plan(t_eff, p0[:, :2], v0[:, :2], a0[:, :2], goal_xy, lim2d,
+                                obstacles, avoid)
+        xy = res.plan
+        self._samples = (t_eff, res.positions)
+        if any_brake:
+            xy = self._brake_plans(xy, brake, p0, v0, a0, rules)
+
+        # rotation: short way round, spread over the drive, within the wheel budget
+        peak = np.minimum(xy.peak_speed(), speed)
+        omega_max = rotation_budget(self.layout, peak, lim.wheel_headroom_frac,
+                                    lim.max_omega_radps, lim.min_omega_radps)
+        theta = self._theta_plans(p0, v0, a0, target[:, 2], omega_max, xy.duration, brake,
+                                  any_brake)
+
+        pose_s, vel_s, acc_s = _pose_segments(xy, theta).at(self._t_samples)   # (N, 3, 3)
+        ref_eff = pose_s[:, 0].copy()
+        ref_vel = vel_s[:, 1]
+        ref_acc = acc_s[:, 1]
+        if len(path) and following.any():
+            ref_vel, ref_acc = ref_vel.copy(), ref_acc.copy()
+            ref_eff[following] = follow_ref[following, 0]
+            ref_vel[following] = follow_ref[following, 1]
+            ref_acc[following] = follow_ref[following, 2]
+
+        ff = feed_forward(ref_vel, ref_acc, fb.actuator_tau_s)
+        u = ff + feedback(ref_eff, pred, kp_pos=fb.kp_pos_per_s, kp_theta=fb.kp_theta_per_s,
+                          max_corr_mps=fb.max_correction_mps,
+                          max_corr_radps=fb.max_correction_radps)
+        u = clamp_speed(u, np.maximum(rules.speed_cap_mps, np.hypot(ff[:, 0], ff[:, 1])))
+        if rules.halt:
+            at_rest = (xy.duration <= hold_s) & (theta.duration <= hold_s)
+            u[at_rest] = 0.0
+        if not all_visible:
+            u[~visible] = 0.0
+        theta_mid = pred[:, 2] + ref_vel[:, 2] * hold_s / 2
+        body = to_body(u, theta_mid)
+        factor = self.layout.saturation_factor(body)[:, None]
+        body *= factor
+        u *= factor
+        self.predictor.record(t_eff, body, pred_body)
+        if not all_visible:
+            self.predictor.reset(~visible)
+
+        self._ref = _Reference(xy, theta, t_eff, visible & ~following, t_eff + self._tick_ns,
+                               (pose_s[:, 2], vel_s[:, 2], acc_s[:, 2]))
+        eta = np.maximum(xy.duration, theta.duration)
+        for i in np.flatnonzero(following):
+            f = self._follow[i]
+            eta[i] = max(0.0, goals.refs[i].duration_s - (t_eff - f.t0_ns) / 1e9)
+        return TickResult(body, u, ref_eff, pred, eta, res.detour, res.t_hit_s,
+                          res.candidates, t_eff)
+
+    def _path_references(self, path, goals: Goals, target, following, p0, v0, pred,
+                         t_eff: int) -> np.ndarray:
+        """Reference (pose, velocity, acceleration) (N, 3, 3) of the PATH robots ``path`` that
+        follow their path (marked in ``following``); the others get the path's start pose as
+        their ``target``."""
+        follow_ref = np.zeros((self.n, 3, 3))
+        hold_s = self.cfg.tick_s
+        for i in path:
             f = self._follow[i]
             ref = goals.refs[i] if i < len(goals.refs) else None
             if ref is None:
@@ -257,97 +363,32 @@ class MotionPlanner:
                 following[i] = True
             else:
                 target[i] = ref.start_pose
-        drive = (mode == Mode.POSE) | ((mode == Mode.PATH) & ~following)
-        brake = mode == Mode.BRAKE
-
-        # limits: rule speed, goal speed, wheel budget, braking
-        speed = np.minimum(self.speed_max_mps, rules.plan_speed_mps)
-        if goals.max_speed_mps is not None:
-            speed = np.minimum(speed, goals.max_speed_mps)
-        lim2d = Limits2D(speed, np.full(n, lim.max_accel_mps2),
-                         np.full(n, lim.max_brake_mps2), np.full(n, lim.max_jerk_mps3))
-        goal_xy = target[:, :2].copy()
-        if obstacles is None:
-            obstacles = Obstacles.empty(n, cfg.avoid)
-        else:
-            if obstacles.team:
-                obstacles = obstacles.with_team_paths(self._team_paths(t_eff, pred, pred_vel),
-                                                      visible)
-            goal_xy[drive] = push_out(goal_xy, np.arange(n), obstacles, extra_m=0.01)[drive]
-        avoid = drive & visible & (np.ones(n, bool) if goals.avoid is None else goals.avoid)
-        res = self.avoider.plan(t_eff, p0[:, :2], v0[:, :2], a0[:, :2], goal_xy, lim2d,
-                                obstacles, avoid)
-        xy = res.plan
-        self._samples = (t_eff, res.positions)
-        if np.any(brake):
-            xy = self._brake_plans(xy, brake, p0, v0, a0, rules)
-
-        # rotation: short way round, spread over the drive, within the wheel budget
-        peak = np.minimum(xy.peak_speed(), speed)
-        omega_max = rotation_budget(self.layout, peak, lim.wheel_headroom_frac,
-                                    lim.max_omega_radps, lim.min_omega_radps)
-        theta = self._theta_plans(p0, v0, a0, target[:, 2], omega_max, xy.duration, brake,
-                                  rules)
-
-        tick_ns = round(hold_s * 1e9)
-        t_samples = np.array([0.0, hold_s / 2, tick_ns / 1e9])
-        px, vx, ax = xy.at(t_samples)
-        pt, vt, at = theta.at(t_samples)
-        pose_s = np.concatenate([px, pt], axis=2)
-        vel_s = np.concatenate([vx, vt], axis=2)
-        acc_s = np.concatenate([ax, at], axis=2)
-        ref_eff = pose_s[:, 0].copy()
-        ref_vel = vel_s[:, 1].copy()
-        ref_acc = acc_s[:, 1].copy()
-        ref_eff[following] = follow_ref[following, 0]
-        ref_vel[following] = follow_ref[following, 1]
-        ref_acc[following] = follow_ref[following, 2]
-
-        u = command_law(ref_eff, ref_vel, ref_acc, pred, kp_pos=fb.kp_pos_per_s,
-                        kp_theta=fb.kp_theta_per_s, lead_s=fb.actuator_tau_s,
-                        max_corr_mps=fb.max_correction_mps,
-                        max_corr_radps=fb.max_correction_radps)
-        ff = feed_forward(ref_vel, ref_acc, fb.actuator_tau_s)
-        cap = np.maximum(rules.speed_cap_mps, np.hypot(ff[:, 0], ff[:, 1]))
-        u = clamp_speed(u, cap)
-        if rules.halt:
-            at_rest = (xy.duration <= hold_s) & (theta.duration <= hold_s)
-            u[at_rest] = 0.0
-        u[~visible] = 0.0
-        theta_mid = pred[:, 2] + ref_vel[:, 2] * hold_s / 2
-        body = to_body(u, theta_mid)
-        factor = self.layout.saturation_factor(body)
-        body = body * factor[:, None]
-        u_sent = u * factor[:, None]
-        self.predictor.record(t_eff, body, pred_body)
-        self.predictor.reset(~visible)
-
-        self._ref = _Reference(xy, theta, t_eff, visible & ~following, t_eff + tick_ns,
-                               (pose_s[:, 2], vel_s[:, 2], acc_s[:, 2]))
-        eta = np.maximum(xy.duration, theta.duration)
-        for i in np.flatnonzero(following):
-            f = self._follow[i]
-            eta[i] = max(0.0, goals.refs[i].duration_s - (t_eff - f.t0_ns) / 1e9)
-        return TickResult(body, u_sent, ref_eff, pred, eta, res.detour, res.t_hit_s,
-                          res.candidates, t_eff)
+        return follow_ref
 
     def _team_paths(self, t_eff_ns: int, pred, pred_vel) -> np.ndarray:
         """Where each of our robots will be at the avoider's sample times (N, K, 2): last tick's
         sampled plan, shifted in time (linear between samples, held after the last), or at its
-        predicted velocity where there is none (first tick, robots not planned with avoidance)."""
-        t = self.avoider.t_s[:self.avoider.k_moving]
-        paths = pred[:, None, :2] + pred_vel[:, None, :2] * np.minimum(
-            t, self.cfg.avoid.obstacle_predict_s)[None, :, None]
+        predicted velocity where there is none (first tick, robots not planned with avoidance).
+        Laid out (N, 2, K) in memory, as ``first_collision`` reads it."""
+        av = self.avoider
+        t = av.t_s[:av.k_moving]
+        paths = pred[:, :2, None] + pred_vel[:, :2, None] * np.minimum(
+            t, self.cfg.avoid.obstacle_predict_s)                                # (N, 2, K)
         last = self._samples
         if last is not None:
-            grid = self.avoider.t_s
-            when = np.clip((t_eff_ns - last[0]) / 1e9 + t, 0.0, grid[-1])
-            k = np.clip(np.searchsorted(grid, when, side="right") - 1, 0, len(grid) - 2)
-            w = ((when - grid[k]) / (grid[k + 1] - grid[k]))[None, :, None]
-            shifted = last[1][:, k] * (1.0 - w) + last[1][:, k + 1] * w
+            grid = av.t_s
+            when = np.minimum(np.maximum((t_eff_ns - last[0]) / 1e9 + t, 0.0), grid[-1])
+            k = np.minimum(np.maximum(np.searchsorted(grid, when, side="right") - 1, 0),
+                           len(grid) - 2)
+            w = (when - grid[k]) / (grid[k + 1] - grid[k])
+            sampled = last[1].transpose(0, 2, 1)                                 # (N, 2, K)
+            shifted = sampled[:, :, k] * (1.0 - w) + sampled[:, :, k + 1] * w
             known = ~np.isnan(shifted[:, 0, 0]) & self._ref.valid
-            paths[known] = shifted[known]
-        return paths
+            if known.all():
+                paths = shifted
+            else:
+                paths[known] = shifted[known]
+        return paths.transpose(0, 2, 1)
 
     def _approach_done(self, f: _Follow, start, ref_pose, ref_vel, pred, t_eff_ns: int) -> bool:
         """Whether the drive to a path's start is over: the reference rests at the start and the
@@ -379,25 +420,28 @@ class MotionPlanner:
         return concat_plans([xy, Plan.direct(seg)]).take(pick)
 
     def _theta_plans(self, p0, v0, a0, goal_theta, omega_max, min_duration, brake,
-                     rules: RobotRules) -> Segments:
+                     any_brake: bool) -> Segments:
         """Rotation plans (N, 1 DoF): short way to the goal heading, or a stop when braking."""
-        lim = self.cfg.limits
-        n = self.n
-        one = np.ones((n, 1))
+        alpha, alpha_min, jerk = self._theta_limits
         th0 = p0[:, 2:3]
         tgt = unwrap_target(th0, goal_theta[:, None])
         w0 = v0[:, 2:3]
-        seg = self._theta_solver.solve(th0, w0, a0[:, 2:3], tgt, omega_max[:, None],
-                                       lim.max_alpha_radps2 * one, -lim.max_alpha_radps2 * one,
-                                       lim.max_angular_jerk_radps3 * one,
-                                       min_duration=np.where(brake, 0.0, min_duration))
-        if not np.any(brake):
+        seg = self._theta_solver.solve(th0, w0, a0[:, 2:3], tgt, omega_max[:, None], alpha,
+                                       alpha_min, jerk,
+                                       min_duration=np.where(brake, 0.0, min_duration)
+                                       if any_brake else min_duration)
+        if not any_brake:
             return seg
         idx = np.flatnonzero(brake)
         stop = self._theta_brake.solve(th0[idx], w0[idx], a0[idx, 2:3], th0[idx],
-                                       omega_max[idx, None], lim.max_alpha_radps2 * one[idx],
-                                       -lim.max_alpha_radps2 * one[idx],
-                                       lim.max_angular_jerk_radps3 * one[idx])
+                                       omega_max[idx, None], alpha[idx], alpha_min[idx],
+                                       jerk[idx])
         coef, dur = seg.coef.copy(), seg.duration.copy()
         coef[:, idx], dur[idx] = stop.coef, stop.duration
         return Segments(coef, dur)
+
+
+def _pose_segments(xy: Plan, theta: Segments) -> Segments:
+    """x, y and θ plans (N) as one 3-DoF ``Segments``, so they are sampled in one call."""
+    s = xy.seg.coef.shape[3]
+    return Segments(np.concatenate([xy.seg.coef, theta.padded(s).coef], axis=2), xy.duration)

@@ -44,6 +44,12 @@ def _brute_first_collision(pos, t, owner, obs):
                 need = r + obs.margin_m + obs.circle_radius[o] + obs.growth_mps * tk * moving
                 g.append(math.hypot(x - c[0], y - c[1]) - need if obs.circle_mask[owner[m], o]
                          else np.inf)
+            for q in range(obs.paths.shape[0]):
+                if k >= obs.paths.shape[1] or not obs.path_mask[owner[m], q]:
+                    g.append(np.inf)
+                    continue
+                need = r + obs.margin_m + obs.path_radius[q]
+                g.append(math.hypot(x - obs.paths[q, k, 0], y - obs.paths[q, k, 1]) - need)
             for q, (x0, x1, y0, y1) in enumerate(obs.rects):
                 dx, dy = max(x0 - x, 0.0, x - x1), max(y0 - y, 0.0, y - y1)
                 sd = math.hypot(dx, dy) if dx > 0 or dy > 0 else -min(x - x0, x1 - x, y - y0,
@@ -86,17 +92,49 @@ def _random_obstacles(rng, n, command):
                            ball_xy=(0.2, -0.3), ball_vel=(0.5, 0.0))
 
 
-@pytest.mark.parametrize("seed", range(12))
+def _random_plans(rng, t, n_plans=16, n_robots=4):
+    owner = rng.integers(0, n_robots, n_plans)
+    pos = (rng.uniform(-5, 5, (n_plans, 1, 2))
+           + rng.uniform(-3, 3, (n_plans, 1, 2)) * t[None, :, None])
+    return owner, pos
+
+
+def _with_team(rng, obs, t, n=4):
+    """``obs`` with our n robots along random straight paths sampled at ``t``."""
+    paths = rng.uniform(-4, 4, (n, 1, 2)) + rng.uniform(-1, 1, (n, 1, 2)) * t[None, :, None]
+    return obs.with_team_paths(paths, np.arange(n) != 3)
+
+
+@pytest.mark.parametrize("seed", range(18))
 def test_collision_check_matches_a_brute_force_one(seed):
     rng = np.random.default_rng(seed)
     command = (RefCommand.STOP, RefCommand.FORCE_START, RefCommand.BALL_PLACEMENT_YELLOW)[seed % 3]
     obs = _random_obstacles(rng, 4, command)
     t = np.arange(0.0, 2.0, 0.05)
-    owner = rng.integers(0, 4, 16)
-    pos = rng.uniform(-5, 5, (16, 1, 2)) + rng.uniform(-3, 3, (16, 1, 2)) * t[None, :, None]
+    if seed >= 12:
+        obs = _with_team(rng, obs, t)                        # our robots along their plans
+    owner, pos = _random_plans(rng, t)
     expected = _brute_first_collision(pos, t, owner, obs)
     assert np.array_equal(first_collision(pos, t, owner, obs), expected)
     assert np.isfinite(expected).any() and np.isinf(expected).any()
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_collision_check_tells_which_plans_start_inside_an_obstacle(seed):
+    """The flag the avoider uses instead of a separate clearance check: a plan starts inside
+    exactly when ``clearance`` is negative at its first sample."""
+    rng = np.random.default_rng(100 + seed)
+    command = (RefCommand.STOP, RefCommand.FORCE_START, RefCommand.BALL_PLACEMENT_YELLOW)[seed % 3]
+    t = np.arange(0.0, 2.0, 0.05)
+    obs = _random_obstacles(rng, 4, command)
+    if seed % 2:
+        obs = _with_team(rng, obs, t)
+    owner, pos = _random_plans(rng, t, n_plans=40)
+    hit, inside = first_collision(pos, t, owner, obs, with_start=True)
+    assert np.array_equal(hit, first_collision(pos, t, owner, obs))
+    expected = clearance(pos[:, 0], owner, obs) < 0.0
+    assert np.array_equal(inside, expected)
+    assert inside.any() and not inside.all()
 
 
 def test_goals_inside_obstacles_are_moved_out_to_the_nearest_free_place():

@@ -22,6 +22,7 @@ from planner.plant import KinematicPlant, simulate
 from planner.rules import robot_rules
 from planner.trajectory import (
     LatencyPredictor,
+    Plan,
     RuckigSolver,
     feed_forward,
     rotation_budget,
@@ -82,6 +83,52 @@ def test_sampled_states_match_ruckig_at_time():
             ref = np.array(traj.at_time(t[i, k]))
             worst = max(worst, np.max(np.abs(ref - np.stack([pos[i, k], vel[i, k], acc[i, k]]))))
     assert worst < 1e-9
+
+
+def test_shared_time_grids_per_row_times_and_state_at_sample_the_same_states():
+    """Sorted times shared by all plans (binned once per segment start), per-row times (compared
+    pair by pair) and one time per row give identical states, on segment boundaries and after
+    the end too."""
+    rng = np.random.default_rng(12)
+    p0, v0, a0, goal = _random_states(rng, 40)
+    v0[:8] *= 1.6                                      # with brake pre-phases
+    _, seg = _solve(p0, v0, a0, goal)
+    starts = seg.coef[0][np.isfinite(seg.coef[0])]
+    t = np.sort(np.concatenate([np.linspace(0.0, seg.duration.max() + 0.5, 60),
+                                rng.choice(starts, 30)]))
+    shared = seg.at(t)
+    per_row = seg.at(np.broadcast_to(t, (seg.count, len(t))))
+    for a, b in zip(shared, per_row, strict=True):
+        assert np.array_equal(a, b)
+    assert np.array_equal(seg.positions(t), per_row[0])
+    k = rng.integers(0, len(t), seg.count)
+    for a, b in zip(seg.state_at(t[k]), per_row, strict=True):
+        assert np.array_equal(a, b[np.arange(seg.count), k])
+
+
+def test_two_leg_plans_run_leg_one_then_leg_two_from_its_state_at_the_switch():
+    rng = np.random.default_rng(13)
+    p0, v0, a0, goal = _random_states(rng, 30)
+    _, first = _solve(p0, v0, a0, goal)
+    n_direct = 10                                      # rows 0–9 direct, 10–29 first legs
+    leg1 = first.take(slice(n_direct, None))
+    switch = rng.uniform(0.1, 1.0, 20) * leg1.duration
+    ps, vs, as_ = leg1.state_at(switch)
+    _, leg2 = _solve(ps, vs, as_, rng.uniform(-4, 4, (20, 2)))
+    plan = Plan.two_leg(first, n_direct, switch, leg2, np.zeros(30))
+    assert np.array_equal(plan.duration[:n_direct], first.duration[:n_direct])
+    assert np.allclose(plan.duration[n_direct:], switch + leg2.duration)
+    t = np.linspace(0.0, float(plan.duration.max()) + 0.2, 300)
+    got = plan.at(t)
+    for g, d in zip(got, first.at(t), strict=True):
+        assert np.array_equal(g[:n_direct], d[:n_direct])
+    after = t[None, :] >= switch[:, None]
+    one = leg1.at(t)
+    two = leg2.at(np.maximum(t[None, :] - switch[:, None], 0.0))
+    for g, a, b in zip(got, one, two, strict=True):
+        want = np.where(after[..., None], b, a)
+        assert np.max(np.abs(g[n_direct:] - want)) < 1e-9
+    assert after.any() and (~after).any()
 
 
 def test_limits_hold_in_every_direction_for_many_random_states():

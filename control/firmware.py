@@ -103,10 +103,11 @@ class Firmware:
         self.last_host_ms = np.zeros(n_robots, dtype=np.int64)
         self._have_seq = np.zeros(n_robots, dtype=bool)
         self._deadline_ns = np.full(n_robots, _NEVER_NS)   # last good packet + watchdog_s
-        # What the PID tracks (the set point, or 0 while tripped or halted) and the time window in
-        # which it stays valid: from the last evaluation to the earliest watchdog deadline, unless
-        # a packet is accepted or a robot rebooted (``_changed``).
-        self._tracked_radps = np.zeros(shape)
+        # What the PID tracks (the set point, or 0 while tripped or halted; for the float PID kept
+        # in its own set-point row, so its step copies nothing) and the time window in which it
+        # stays valid: from the last evaluation to the earliest watchdog deadline, unless a packet
+        # is accepted or a robot rebooted (``_changed``: the PID's reset also writes that row).
+        self._tracked_radps = np.zeros(shape) if self._fixed else self.pid.setpoint
         self._tracked_q = np.zeros(shape, dtype=np.int64)
         self._changed = True
         self._valid_from_ns = 0
@@ -176,8 +177,11 @@ class Firmware:
         if halt:
             self._set_actuators(k, 0.0, 0.0, False, False, False)
         else:
-            self._set_actuators(k, pkt.kick_speed_mps, pkt.dribbler_pct, pkt.kick_armed,
-                                pkt.chip, pkt.dribbler)
+            self.kick_speed_mps[k] = pkt.kick_speed_mps
+            self.dribbler_pct[k] = pkt.dribbler_pct
+            self.kick_armed[k] = pkt.kick_armed
+            self.chip[k] = pkt.chip
+            self.dribbler[k] = pkt.dribbler
         self._accepted[k] += 1
         return True, "accepted"
 

@@ -103,31 +103,36 @@ def _gain_array(value, shape, dtype=float) -> np.ndarray:
 class Pid:
     """Floating-point eq. 9 for an array of wheels; gains may be scalars or arrays per wheel.
 
-    State is updated in place, so a step allocates only its output. With the same gains for
-    every wheel (the usual case) the linear part of a step, f⁺, v and I + k_i·e, is one small
-    matrix product over the stacked state [set point, measurement, previous measurement, f, I]:
-    a third of the numpy calls of the elementwise form, which per-wheel gain arrays use.
-    The two forms differ by rounding only.
+    State is updated in place, so a step allocates only its output. The integral is kept as
+    I = J + k_t·w, w = u − v of the last sample: the anti-windup term is added in the next sample's
+    linear part. With the same gains for every wheel (the usual case) that linear part,
+    [f⁺, v, J⁺] from [f, r, y, y_prev, J, w], is one small matrix product, and its output rows
+    alternate between two blocks of the state array so that nothing is copied back: six numpy
+    calls per step. Per-wheel gain arrays use the elementwise form; the two differ by rounding.
     """
+
+    # Rows of the state array: output block A (f, v, J), set point r, measurements yA, yB, w,
+    # output block B (f, v, J). At parity 0 the state is in block A, the new measurement goes to
+    # yA and the step writes block B; at parity 1 the other way round.
+    _R, _YA, _YB, _W = 3, 4, 5, 6
+    _BLOCK = (0, 7)               # first row of the current output block at parity 0, 1
+    _INPUT = (slice(0, 7), slice(3, 10))
 
     def __init__(self, shape, config: PidConfig | None = None, *, anti_windup: bool = True) -> None:
         self.config = config or PidConfig()
         self.shape = (int(shape),) if np.ndim(shape) == 0 else tuple(int(n) for n in shape)
         self.anti_windup = anti_windup
-        size = math.prod(self.shape)
-        # Rows: set point, two measurement rows that take turns (the newest is row ``_cur``, the
-        # other one the previous sample), filtered measurement change f, integral I.
-        self._z = np.zeros((5, size))
+        self._z = np.zeros((10, math.prod(self.shape)))
         self._rows = [row.reshape(self.shape) for row in self._z]
-        self._cur = 1
-        self._lin = np.zeros((3, size))             # f⁺, v, I + k_i·e of the current sample
-        self._lin_rows = [row.reshape(self.shape) for row in self._lin]
+        self._parity = 0
         self._tmp = np.zeros(self.shape)
         self._tmp2 = np.zeros(self.shape)
-        self.integral = self._rows[4]
-        self._f = self._rows[3]
         self._primed = np.zeros(self.shape, dtype=bool)
         self._all_primed = False
+        # Per parity: the matrix input rows, the output block and the views of _views.
+        self._io = tuple((self._z[self._INPUT[p]],
+                          self._z[self._BLOCK[1 - p]:self._BLOCK[1 - p] + 3], *self._views(p))
+                         for p in (0, 1))
         self._set(self.config.kp, self.config.ti_s, self.config.td_s)
 
     def _set(self, kp, ti_s, td_s) -> None:
@@ -142,91 +147,108 @@ class Pid:
         uniform = all(np.all(v == v.flat[0]) for v in self._g.values())
         self._maps = self._linear_maps({k: float(v.flat[0]) for k, v in g.items()}) if uniform \
             else None
-        self._scalars = tuple(float(self._g[k].flat[0]) for k in ("lo", "umax", "kt"))
+        self._limits = (float(g["lo"]), float(g["umax"])) if uniform else None
 
-    @staticmethod
-    def _linear_maps(g: dict[str, float]) -> tuple[np.ndarray, ...]:
-        """A (3, 5) with [f⁺, v, I + k_i·e] = A @ z for either row holding the new measurement
-        (index 1 or 2; the other is the previous one):
-        f⁺ = a·f + b·(y − y_prev), v = k_p·(r − y) + I − k_d·f⁺."""
-        a, b, kp, kd, ki = g["a"], g["b"], g["kp"], g["kd"], g["ki"]
-        maps = [np.zeros((3, 5))]
-        for y, y_prev in ((1, 2), (2, 1)):
-            m = np.zeros((3, 5))
-            m[0, [y, y_prev, 3]] = b, -b, a
-            m[1, [0, y, y_prev, 3, 4]] = kp, -kp - kd * b, kd * b, -kd * a, 1.0
-            m[2, [0, y, 4]] = ki, -ki, 1.0
+    def _linear_maps(self, g: dict[str, float]) -> tuple[np.ndarray, np.ndarray]:
+        """Per parity, A (3, 7) with [f⁺, v, J⁺] = A @ (input rows):
+        f⁺ = a·f + b·(y − y_prev),  v = k_p·(r − y) + J + k_t·w − k_d·f⁺,
+        J⁺ = J + k_t·w + k_i·(r − y)."""
+        a, b, kp, kd, ki, kt = (g[k] for k in ("a", "b", "kp", "kd", "ki", "kt"))
+        maps = []
+        for parity in (0, 1):
+            first = self._INPUT[parity].start
+            f, j = self._BLOCK[parity] - first, self._BLOCK[parity] + 2 - first
+            r, w = self._R - first, self._W - first
+            y, y_prev = ((self._YA, self._YB) if parity == 0 else (self._YB, self._YA))
+            y, y_prev = y - first, y_prev - first
+            m = np.zeros((3, 7))
+            m[0, [f, y, y_prev]] = a, b, -b
+            m[1, [f, r, y, y_prev, j, w]] = -kd * a, kp, -kp - kd * b, kd * b, 1.0, kt
+            m[2, [r, y, j, w]] = ki, -ki, 1.0, kt
             maps.append(m)
-        return tuple(maps)
+        return maps[0], maps[1]
+
+    def _views(self, parity: int) -> tuple:
+        """(f, J, y_new, y_prev, output rows f⁺, v, J⁺) of a step at ``parity``."""
+        rows, cur, nxt = self._rows, self._BLOCK[parity], self._BLOCK[1 - parity]
+        y, y_prev = (self._YA, self._YB) if parity == 0 else (self._YB, self._YA)
+        return rows[cur], rows[cur + 2], rows[y], rows[y_prev], rows[nxt], rows[nxt + 1], \
+            rows[nxt + 2]
+
+    @property
+    def integral(self) -> np.ndarray:
+        """Integral term I in output units (a new array)."""
+        return self._rows[self._BLOCK[self._parity] + 2] + self._g["kt"] * self._rows[self._W]
 
     @property
     def measurement(self) -> np.ndarray:
         """The measurements of the last sample (a view, updated by ``step``)."""
-        return self._rows[self._cur]
+        return self._rows[self._YB if self._parity == 0 else self._YA]
+
+    @property
+    def setpoint(self) -> np.ndarray:
+        """The set points of the last sample (a view). A caller may keep its next set points
+        here and pass this array to ``step``, which then does not copy them."""
+        return self._rows[self._R]
 
     def step(self, setpoint, measurement, out: np.ndarray | None = None) -> np.ndarray:
         """One sample: set points and measurements (broadcast to shape) → outputs u (shape),
         limited; written into ``out`` when given, else into a new array."""
-        rows, prev = self._rows, self._cur
-        new = 3 - prev
-        y, y_prev, f, integral, tmp = rows[new], rows[prev], self._f, self.integral, self._tmp
-        np.copyto(rows[0], setpoint)
+        parity = self._parity
+        rows = self._rows
+        z_in, z_out, f, j, y, y_prev, f_new, v, j_new = self._io[parity]
+        if setpoint is not rows[self._R]:
+            np.copyto(rows[self._R], setpoint)
         np.copyto(y, measurement)
         if not self._all_primed:
             np.copyto(y_prev, y, where=~self._primed)
             self._primed[...] = True
             self._all_primed = True
-        self._cur = new
+        self._parity = 1 - parity
+        w = rows[self._W]
         if self._maps is not None:
-            lo, hi, kt = self._scalars
-            np.matmul(self._maps[new], self._z, out=self._lin)
-            f_new, v, integral_e = self._lin_rows
+            lo, hi = self._limits
+            np.matmul(self._maps[parity], z_in, out=z_out)
             u = np.maximum(v, lo, out=out)
             np.minimum(u, hi, out=u)
-            np.subtract(u, v, out=tmp)                   # I = (I + k_i·e) + k_t·(u − v)
-            np.multiply(kt, tmp, out=tmp)
-            np.add(integral_e, tmp, out=integral)
-            np.copyto(f, f_new)
+            np.subtract(u, v, out=w)
             return u
         a, b, kp, kd, ki, kt, lo, hi = self._gains
-        e, v = tmp, self._tmp2
-        np.subtract(rows[0], y, out=e)
-        np.subtract(y, y_prev, out=v)
-        np.multiply(a, f, out=f)                         # f = a·f + b·Δy
-        np.multiply(b, v, out=v)
-        np.add(f, v, out=f)
-        np.multiply(kp, e, out=v)                        # v = k_p·e + I − k_d·f
+        e, integral = self._tmp, self._tmp2
+        np.subtract(rows[self._R], y, out=e)
+        np.multiply(kt, w, out=integral)                 # I = J + k_t·w
+        np.add(j, integral, out=integral)
+        np.subtract(y, y_prev, out=f_new)                # f⁺ = a·f + b·Δy
+        np.multiply(b, f_new, out=f_new)
+        np.multiply(a, f, out=v)
+        np.add(v, f_new, out=f_new)
+        np.multiply(kp, e, out=v)                        # v = k_p·e + I − k_d·f⁺
         np.add(v, integral, out=v)
-        np.multiply(kd, f, out=e)
-        np.subtract(v, e, out=v)
+        np.multiply(kd, f_new, out=j_new)
+        np.subtract(v, j_new, out=v)
         u = np.maximum(v, lo, out=out)
         np.minimum(u, hi, out=u)
-        np.subtract(rows[0], y, out=e)                   # I = (I + k_i·e) + k_t·(u − v)
-        np.multiply(ki, e, out=e)
-        np.add(integral, e, out=integral)
-        np.subtract(u, v, out=e)
-        np.multiply(kt, e, out=e)
-        np.add(integral, e, out=integral)
+        np.multiply(ki, e, out=j_new)                    # J⁺ = I + k_i·e, w = u − v
+        np.add(integral, j_new, out=j_new)
+        np.subtract(u, v, out=w)
         return u
-
-    def _error(self) -> np.ndarray:
-        """The last sample's error r − y (zero where reset since)."""
-        return self._rows[0] - self._rows[self._cur]
 
     def set_gains(self, kp, ti_s, td_s) -> None:
         """New eq. 9 gains (broadcast to shape) without an output jump (bumpless)."""
-        e = self._error()
-        old_pd = self._g["kp"] * e - self._g["kd"] * self._f
+        f, j = self._rows[self._BLOCK[self._parity]], self._rows[self._BLOCK[self._parity] + 2]
+        e = self._rows[self._R] - self.measurement       # the last sample's error (0 after reset)
+        integral = self.integral + (self._g["kp"] * e - self._g["kd"] * f)
         self._set(kp, ti_s, td_s)
-        self.integral += old_pd
-        self.integral -= self._g["kp"] * e - self._g["kd"] * self._f
+        integral -= self._g["kp"] * e - self._g["kd"] * f
+        np.subtract(integral, self._g["kt"] * self._rows[self._W], out=j)
 
     def reset(self, mask=None) -> None:
         """Clear integral, derivative filter and error where ``mask`` (broadcast to shape) holds."""
         m = _mask(mask, self.shape)
-        np.copyto(self.integral, 0.0, where=m)
-        np.copyto(self._f, 0.0, where=m)
-        np.copyto(self._rows[0], self._rows[self._cur], where=m)     # error r − y = 0
+        cur = self._BLOCK[self._parity]
+        for row in (cur, cur + 2, self._W):
+            np.copyto(self._rows[row], 0.0, where=m)
+        np.copyto(self._rows[self._R], self.measurement, where=m)     # error r − y = 0
         self._primed &= ~m
         self._all_primed = bool(self._primed.all())
 

@@ -7,8 +7,8 @@ controller per robot → inverse kinematics → wheel packets (``core.packet``) 
 and, when ``.peer-rsim`` exists at the repo root (docs/sim.md, ../shared/peers.md), the same
 scene runs on rSim in a subprocess for the peer ratio. Every figure is the median of
 ``repeats`` runs of the identical scene (ours with both firmware arithmetics and rSim,
-interleaved, so background load hits all alike); one more run with timers around the firmware
-and drive steps says where a step's time goes.
+interleaved, so background load hits all alike); as many more runs with timers around the
+firmware and drive steps say where a step's time goes (the one with the median total).
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ from control.config import RobotConfig
 from control.kinematics import WheelLayout
 from core.geometry import field
 from core.packet import WheelPacket, encode_wheels
+from sim.camera import bench_render
 from sim.config import SimConfig
 from sim.world import SimWorld
 
@@ -228,10 +229,12 @@ def _rsim(scene: Scene) -> dict:
 
 def run(seconds: float = 5.0, *, robots_per_team: int = 11, division: str = "A",
         radio_hz: float = 100.0, seed: int = 0, config: SimConfig | None = None,
-        peer: bool = True, repeats: int = 3) -> dict:
+        peer: bool = True, repeats: int = 3, render: bool = True,
+        render_frames: int = 30) -> dict:
     """Run the scene ``repeats`` times for ``seconds`` of sim time with the configured firmware
-    arithmetic, with the other one and on the rSim peer, plus once with part timers; one
-    JSON-ready dict of medians, real-time factors and ratios."""
+    arithmetic, with the other one, with part timers and on the rSim peer; one JSON-ready dict of
+    medians, real-time factors and ratios, plus the camera renderer's cost per frame at 780×580
+    and 1920×1200 (``render``)."""
     if not (math.isfinite(seconds) and seconds > 0):
         raise ValueError(f"sim bench: seconds must be a finite value > 0, got {seconds}")
     if not 1 <= robots_per_team <= 16:
@@ -244,17 +247,18 @@ def run(seconds: float = 5.0, *, robots_per_team: int = 11, division: str = "A",
     scene = Scene(seconds, robots_per_team, division, radio_hz, seed, cfg.physics.dt_s)
     other = "fixed" if cfg.firmware_arithmetic == "float" else "float"
     other_cfg = msgspec.structs.replace(cfg, firmware_arithmetic=other)
-    ours, theirs, peers = [], [], []
+    ours, theirs, parts, peers = [], [], [], []
     for _ in range(repeats):
         ours.append(_ours(scene, cfg))
         theirs.append(_ours(scene, other_cfg))
+        parts.append(_ours(scene, cfg, parts=True))
         if peer:
             peers.append(_rsim(scene))
     out = {"scene": f"{robots_per_team} v {robots_per_team} + ball, division {division}, "
                     f"dt {cfg.physics.dt_s * 1000:g} ms, wheel packets at {radio_hz:g} Hz",
            "repeats": repeats, "firmware_arithmetic": cfg.firmware_arithmetic, **_median(ours),
            f"with_{other}_firmware": _median(theirs),
-           "parts_us_per_step": _ours(scene, cfg, parts=True)}
+           "parts_us_per_step": sorted(parts, key=lambda p: p["total"])[len(parts) // 2]}
     if not peer:
         out["rsim"] = {"absent": "not requested"}
     elif any("absent" in r for r in peers):
@@ -265,6 +269,8 @@ def run(seconds: float = 5.0, *, robots_per_team: int = 11, division: str = "A",
                        "real_time_factor": peers[0]["sim_s"] / wall,
                        "real_time_factor_runs": [r["real_time_factor"] for r in peers]}
         out["ratio_to_rsim"] = out["real_time_factor"] / out["rsim"]["real_time_factor"]
+    if render:
+        out["render_ms_per_frame"] = bench_render(frames=render_frames)
     return out
 
 

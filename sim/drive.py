@@ -91,6 +91,7 @@ class WheelDrive:
         self._slip_code = np.zeros((n_robots, k + 1), dtype=np.uint8)
         self._slip_code[:, k] = np.arange(n_robots)
         self._slipping = self._slip_code[:, :k]
+        self._slipping_bool = self._slipping.view(np.bool_)
         self._set_weights = 1 << np.arange(k + 1)
         # The step's input vector per robot, [ω, PWM, q, F_clamped]. PWM also lives in a
         # contiguous (n, k) array of its own: the firmware's PID writes and reads it several
@@ -165,7 +166,7 @@ class WheelDrive:
                 if not np.count_nonzero(over):
                     break
                 np.bitwise_or(slipping, over, out=slipping)
-            self.slipping = slipping.view(np.bool_)
+            self.slipping = self._slipping_bool
         else:
             self.slipping = self._no_slip
         omega = self.omega_radps

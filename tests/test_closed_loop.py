@@ -95,3 +95,17 @@ def test_help_lists_every_design_command_and_unbuilt_ones_say_so():
     for name in NOT_BUILT:
         res = smallsize(name)
         assert res.returncode == 3 and "not built yet" in res.stderr, name
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("name", "keys"), [
+    ("control", {"pid_float", "pid_fixed", "kinematics"}),
+    ("sim", {"real_time_factor", "space_step_us", "rsim", "render_ms_per_frame"}),
+    ("planner", {"avoid_tick_us_median", "free_tick_us_median", "raw_ruckig_tick_us_median"}),
+])
+def test_bench_commands_print_one_json_object(name, keys):
+    out = smallsize("bench", name, "--json", "--quick", timeout=600)
+    assert out.returncode == 0, out.stderr
+    result = msgspec.json.decode(out.stdout.strip())
+    assert isinstance(result, dict) and result
+    assert keys <= set(result), set(result)

@@ -6,6 +6,9 @@ import os
 import socket
 from pathlib import Path
 
+import cv2
+import numpy as np
+
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
 REFERENCE = SHARED / "reference"
@@ -51,3 +54,16 @@ def is_loopback_hex(addr: str) -> bool:
     if len(host) == 8:
         return host.endswith("7F")  # little-endian 127.x.x.x
     return host == "00000000000000000000000001000000"
+
+
+def blob_centres(mask, min_area: float):
+    """Centroids (N, 2) in pixels of the outer blobs of a binary mask with at least ``min_area``
+    (findContours + moments, the fast way measured here)."""
+    contours, _ = cv2.findContours(np.asarray(mask, np.uint8), cv2.RETR_EXTERNAL,
+                                   cv2.CHAIN_APPROX_NONE)
+    out = []
+    for c in contours:
+        m = cv2.moments(c)
+        if m["m00"] >= min_area:
+            out.append((m["m10"] / m["m00"], m["m01"] / m["m00"]))
+    return np.array(out).reshape(-1, 2)

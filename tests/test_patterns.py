@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from support import REFERENCE
+from support import REFERENCE, blob_centres
 
 from core import patterns
 
@@ -91,17 +91,6 @@ def classify_nearest(image_bgr: np.ndarray) -> tuple[np.ndarray, list[str]]:
     return d.argmin(axis=1).reshape(image_bgr.shape[:2]), names
 
 
-def blobs(mask: np.ndarray, min_area: float) -> np.ndarray:
-    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL,
-                                   cv2.CHAIN_APPROX_SIMPLE)
-    out = []
-    for c in contours:
-        m = cv2.moments(c)
-        if m["m00"] >= min_area:
-            out.append((m["m10"] / m["m00"], m["m01"] / m["m00"]))
-    return np.array(out).reshape(-1, 2)
-
-
 def test_official_sheet_decodes_cell_k_as_id_k():
     sheet = cv2.imread(str(REF / "patterns" / "sslvision_standard2010_16.png"), cv2.IMREAD_COLOR)
     assert sheet is not None
@@ -110,9 +99,10 @@ def test_official_sheet_decodes_cell_k_as_id_k():
     for k in range(16):
         r, c = divmod(k, 4)
         cell = labels[r * cell_h:(r + 1) * cell_h, c * cell_w:(c + 1) * cell_w]
-        centre = blobs(cell == names.index("blue"), 200)
+        centre = blob_centres(cell == names.index("blue"), 200)
         assert len(centre) == 1, f"cell {k}: {len(centre)} blue centre blobs"
-        found = {colour: blobs(cell == names.index(colour), 200) for colour in ("pink", "green")}
+        found = {colour: blob_centres(cell == names.index(colour), 200)
+                 for colour in ("pink", "green")}
         dots = np.concatenate([found["pink"], found["green"]])
         colours = ["pink"] * len(found["pink"]) + ["green"] * len(found["green"])
         assert len(dots) == 4, f"cell {k}: {len(dots)} id dots"

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import math
 
-import cv2
 import numpy as np
 import pytest
+from support import blob_centres
 
 from core import patterns
 from core.config import ConfigError, load
@@ -50,15 +50,8 @@ def classify(image: np.ndarray, gain: np.ndarray) -> np.ndarray:
     return LUT[idx]
 
 
-def blob_centres(labels: np.ndarray, name: str, min_area: float = 3.0) -> np.ndarray:
-    mask = (labels == CLASSES.index(name) + 1).astype(np.uint8)
-    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-    out = []
-    for c in contours:
-        m = cv2.moments(c)
-        if m["m00"] >= min_area:
-            out.append((m["m10"] / m["m00"], m["m01"] / m["m00"]))
-    return np.array(out).reshape(-1, 2)
+def class_blobs(labels: np.ndarray, name: str, min_area: float = 3.0) -> np.ndarray:
+    return blob_centres(labels == CLASSES.index(name) + 1, min_area)
 
 
 def nearest(blobs: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, float]:
@@ -115,14 +108,14 @@ def test_ball_blob_at_its_projection(rendered):
     renderer, truth, _, labels = rendered
     b = truth.ball
     expected = renderer.camera.field_to_image([[b.x_m, b.y_m, patterns.BALL_RADIUS_M]])[0]
-    _, err = nearest(blob_centres(labels, "orange"), expected)
+    _, err = nearest(class_blobs(labels, "orange"), expected)
     assert err < 1.0
 
 
 def test_every_dot_blob_at_its_projection_at_robot_height(rendered):
     renderer, truth, _, labels = rendered
     cam = renderer.camera
-    blobs = {name: blob_centres(labels, name) for name in CLASSES[:4]}
+    blobs = {name: class_blobs(labels, name) for name in CLASSES[:4]}
     worst = 0.0
     height_matters = 0.0
     for r in truth.robots:
@@ -143,8 +136,8 @@ def test_patterns_decode_to_their_ids(rendered):
     """Read each robot's four id-dot colours from the image alone (slots from the blob layout)."""
     renderer, truth, _, labels = rendered
     cam = renderer.camera
-    centres = {t: blob_centres(labels, t, min_area=8) for t in ("blue", "yellow")}
-    id_blobs = [(c, p) for c in ("pink", "green") for p in blob_centres(labels, c)]
+    centres = {t: class_blobs(labels, t, min_area=8) for t in ("blue", "yellow")}
+    id_blobs = [(c, p) for c in ("pink", "green") for p in class_blobs(labels, c)]
     decoded = {}
     for team, found in centres.items():
         h = renderer.robot_height_m[team]
@@ -194,7 +187,7 @@ def test_motion_blur_streaks_around_the_mid_exposure_position():
     start = cam.field_to_image([[2.4 + 6.5 * 0.016, 1.65, patterns.BALL_RADIUS_M]])[0]
     streak_px = 2 * float(np.hypot(*(mid - start)))
     assert streak_px > 5.0
-    _, err = nearest(blob_centres(moving, "orange"), mid)
+    _, err = nearest(class_blobs(moving, "orange"), mid)
     assert err < 0.5
 
     def extent(image):

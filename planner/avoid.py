@@ -447,14 +447,15 @@ def solve_segments(solver: RuckigSolver, p0, v0, a0, goal, lim: Limits2D) -> Seg
 @dataclass(frozen=True)
 class AvoidResult:
     """The chosen plan per robot, its first collision time (inf: free), whether it is a detour,
-    the candidates tried, and the chosen plans' positions (N, K, 2) at the avoider's sample
-    times (NaN for robots not checked)."""
+    the candidates tried, the chosen plans' positions (N, K, 2) at the avoider's sample
+    times (NaN for robots not checked), and which robots kept last tick's plan (N,)."""
 
     plan: Plan
     t_hit_s: np.ndarray
     detour: np.ndarray
     candidates: int
     positions: np.ndarray
+    held: np.ndarray
 
 
 class Avoider:
@@ -480,15 +481,23 @@ class Avoider:
         self._kept_switch_ns = np.zeros(n_robots, np.int64)
         self._kept = np.zeros(n_robots, bool)
         self._need = np.zeros(n_robots, bool)
+        self._detour = np.zeros(n_robots, bool)
 
     def forget(self, which) -> None:
         """Drop the kept winner and pending detour search of robots ``which``."""
         self._kept[which] = False
         self._need[which] = False
+        self._detour[which] = False
 
     def plan(self, t_eff_ns: int, p0, v0, a0, goal, lim: Limits2D, obs: Obstacles,
-             active) -> AvoidResult:
+             active, reuse=None, kept: Plan | None = None) -> AvoidResult:
         """Plans (N) from start states (N, 2) to goals (N, 2); ``active`` (N,) robots avoid.
+
+        Robots in ``reuse`` (N,) keep ``kept`` (one row per such robot, last tick's plan
+        already shifted to start now) in place of their direct plan: no solve, no candidates,
+        detour flag and pending search unchanged. A kept plan is checked with the direct plans;
+        if it collides, its robot gets a fresh direct plan and, if that collides too, its
+        candidates (kept winner included) in the second round.
 
         One batch per tick: the direct plans of all robots and the candidates of the robots whose
         direct plan collided last tick are solved and checked together. A robot whose direct plan
@@ -500,17 +509,28 @@ class Avoider:
         p0, v0, a0, goal = (np.asarray(x, dtype=float) for x in (p0, v0, a0, goal))
         n = self.n
         active = np.asarray(active, bool)
-        idx = np.flatnonzero(self._need & active)
+        held = np.zeros(n, bool) if reuse is None else np.asarray(reuse, bool).copy()
+        r = np.flatnonzero(held)
+        idx = np.flatnonzero(self._need & active & ~held)
         self._kept &= self._need & active
         cand = self._candidates(t_eff_ns, idx, p0, goal, obs)
         n_c = len(cand[0])
+        fresh = np.flatnonzero(~held) if len(r) else np.arange(n)
+        n_f = len(fresh)
+        switch = None
         if n_c:
-            rows = np.concatenate([np.arange(n), cand[0]])
+            rows = np.concatenate([fresh, cand[0]])
             first = solve_segments(self.solver, p0[rows], v0[rows], a0[rows],
-                                   np.concatenate([goal, cand[1]]), lim.take(rows))
-            plans, switch = self._two_legs(cand, first, n, goal, lim)
-        else:
-            plans, switch = Plan.direct(solve_segments(self.solver, p0, v0, a0, goal, lim)), None
+                                   np.concatenate([goal[fresh], cand[1]]), lim.take(rows))
+            plans, switch = self._two_legs(cand, first, n_f, goal, lim)
+        elif n_f:
+            plans = Plan.direct(solve_segments(self.solver, p0[fresh], v0[fresh], a0[fresh],
+                                               goal[fresh], lim.take(fresh)))
+        if not n_f and not n_c:
+            plans = kept
+        elif len(r):
+            # back to the layout N direct rows (kept ones in place), then the candidates
+            plans = _place(concat_plans([plans, kept]), n, fresh, n_c, r)
         checked = np.flatnonzero(active)
         n_checked = len(checked)
         every = plans if n_checked == n else plans.take(
@@ -520,15 +540,35 @@ class Avoider:
         hit_all, inside = first_collision(pos_all, self.t_s, owners, obs, self.k_moving,
                                           with_start=True)
         xy_all = pos_all.transpose(0, 2, 1)               # (M, 2, K), contiguous: sampled so
-        xy_robot = np.full((n, 2, len(self.t_s)), np.nan)
-        xy_robot[checked] = xy_all[:n_checked]
         t_hit = np.full(n, np.inf)
         t_hit[checked] = hit_all[:n_checked]
         c_hit = hit_all[n_checked:]
         stuck = np.zeros(n, bool)
         stuck[checked] = inside[:n_checked]
+        replan = np.zeros(0, int)
+        if len(r):
+            bad = r[np.isfinite(t_hit[r])]
+            if len(bad):
+                # a kept plan collides: its robot is planned afresh, direct plan and candidates
+                direct = Plan.direct(solve_segments(self.solver, p0[bad], v0[bad], a0[bad],
+                                                    goal[bad], lim.take(bad)))
+                pos_b = direct.positions(self.t_s)
+                hit_b, in_b = first_collision(pos_b, self.t_s, bad, obs, self.k_moving,
+                                              with_start=True)
+                pick = np.arange(n + n_c)
+                pick[bad] = n + n_c + np.arange(len(bad))
+                plans = concat_plans([plans, direct]).take(pick)
+                xy_all[np.searchsorted(checked, bad)] = pos_b.transpose(0, 2, 1)
+                t_hit[bad], stuck[bad] = hit_b, in_b
+                held[bad] = False
+                r = np.flatnonzero(held)
+                replan = bad[np.isfinite(hit_b)]
+        xy_robot = np.full((n, 2, len(self.t_s)), np.nan)
+        xy_robot[checked] = xy_all[:n_checked]
 
         urgent = np.flatnonzero(active & (t_hit <= self.cfg.urgent_s) & ~self._need)
+        if len(replan):
+            urgent = np.union1d(urgent, replan)
         more = []
         if len(idx) and stuck[idx].any():
             more.append(self._escapes(idx[stuck[idx]], p0, obs))
@@ -549,11 +589,18 @@ class Avoider:
             switch = switch2 if switch is None else np.concatenate([switch, switch2])
             c_hit = np.concatenate([c_hit, hit2])
             idx = np.union1d(idx, urgent)
-        self._need = active & np.isfinite(t_hit)
+        need = active & np.isfinite(t_hit)
+        need[r] = self._need[r]
+        self._need = need
         if switch is None:
-            return AvoidResult(plans, t_hit, np.zeros(n, bool), 0, xy_robot.transpose(0, 2, 1))
-        return self._choose(t_eff_ns, idx, plans, t_hit, cand, switch, c_hit, xy_robot,
-                            xy_all[n_checked:])
+            res = AvoidResult(plans, t_hit, np.zeros(n, bool), 0, xy_robot.transpose(0, 2, 1),
+                              held)
+        else:
+            res = self._choose(t_eff_ns, idx, plans, t_hit, cand, switch, c_hit, xy_robot,
+                               xy_all[n_checked:], held)
+        res.detour[r] = self._detour[r]
+        self._detour = res.detour.copy()
+        return res
 
     def _two_legs(self, cand, first: Segments, n_direct: int, goal, lim: Limits2D):
         """Plans from a solved batch ``first``: its first ``n_direct`` rows as direct plans, the
@@ -570,7 +617,7 @@ class Avoider:
         return Plan.two_leg(first, n_direct, switch, leg2, peak), switch
 
     def _choose(self, t_eff_ns, idx, plans: Plan, t_hit, cand, switch, c_hit, xy_robot,
-                c_xy) -> AvoidResult:
+                c_xy, held) -> AvoidResult:
         """Per robot in ``idx`` the fastest free plan among its direct plan (``plans`` row i) and
         candidates (rows N + c), or the one colliding latest; keeps the winning
         sub-destinations for the next tick. ``xy_robot`` (N, 2, K) and ``c_xy`` (C, 2, K) are
@@ -607,7 +654,7 @@ class Avoider:
         detour = np.zeros(n, bool)
         detour[rob] = True
         xy_robot[rob] = c_xy[sel]
-        return AvoidResult(out, hits, detour, len(c_owner), xy_robot.transpose(0, 2, 1))
+        return AvoidResult(out, hits, detour, len(c_owner), xy_robot.transpose(0, 2, 1), held)
 
     def _candidates(self, t_eff_ns, idx, p0, goal, obs: Obstacles):
         """Candidate sub-destinations for robots ``idx``: arrays (C,) of owner, point (C, 2),
@@ -665,6 +712,16 @@ def _keep_in(points, obs: Obstacles) -> np.ndarray:
     lim = obs.robot_radius_m + obs.keep_in_margin_m + 1e-3
     return np.minimum(np.maximum(points, (k[0] + lim, k[2] + lim)), (k[1] - lim, k[3] - lim),
                       out=points)
+
+
+def _place(plans: Plan, n: int, fresh, n_c: int, kept) -> Plan:
+    """``plans`` laid out as solved (direct rows of robots ``fresh``, ``n_c`` candidates, then
+    the kept plans of robots ``kept``) reordered to N direct rows followed by the candidates."""
+    order = np.empty(n + n_c, int)
+    order[fresh] = np.arange(len(fresh))
+    order[kept] = len(fresh) + n_c + np.arange(len(kept))
+    order[n:] = len(fresh) + np.arange(n_c)
+    return plans.take(order)
 
 
 def _join(parts):

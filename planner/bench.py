@@ -1,8 +1,9 @@
 """Planner benchmark: time per tick for 11 robots among 22 on a crowded field.
 
-Three figures from one run (closed loop with the kinematic plant; only the planner is timed):
-ticks with avoidance on among 11 moving opponents, ticks with no obstacles, and the raw Ruckig
-``calculate`` cost of the same direct problems (x–y and θ) the avoidance ticks solved.
+Figures from one run (closed loop with the kinematic plant; only the planner is timed): ticks
+with avoidance on among 11 moving opponents, ticks with no obstacles, both also with plan reuse
+off (``replan_ticks`` = 1, every robot replanned every tick: ``*_replan_every_tick``), and the raw
+Ruckig ``calculate`` cost of the same direct problems (x–y and θ) the avoidance ticks solved.
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ from __future__ import annotations
 import math
 import time
 
+import msgspec
 import numpy as np
 from ruckig import InputParameter, Ruckig, Synchronization, Trajectory
 
@@ -71,14 +73,17 @@ def run(ticks: int = 200, seed: int = 7, division: str = "A", n_ours: int = 11,
     tick_ns = round(cfg.tick_s * 1e9)
     result: dict = {"robots_planned": n_ours, "robots_on_field": n_ours + n_opponents,
                     "ticks": ticks, "division": division, "seed": seed}
-    for label, avoid in (("avoid", True), ("free", False)):
-        planner = MotionPlanner(cfg, robot, n_ours)
+    every_tick = msgspec.structs.replace(cfg, replan_ticks=1)
+    for label, avoid, pcfg in (("avoid", True, cfg), ("free", False, cfg),
+                               ("avoid_replan_every_tick", True, every_tick),
+                               ("free_replan_every_tick", False, every_tick)):
+        planner = MotionPlanner(pcfg, robot, n_ours)
         plant = KinematicPlant(np.column_stack([start, np.zeros(n_ours)]),
                                tau_s=cfg.feedback.actuator_tau_s,
                                cmd_delay_s=cfg.latency.radio_latency_s, vision_delay_s=0.04,
                                dt_s=0.002)
         goals = Goals.poses(goal_pose, avoid=avoid)
-        times, problems, detours, calls = [], [], 0, 0
+        times, problems, detours, calls, held = [], [], 0, 0, 0
         t = 0
         for _ in range(ticks):
             t_state, pose, vel = plant.observe()
@@ -93,7 +98,8 @@ def run(ticks: int = 200, seed: int = 7, division: str = "A", n_ours: int = 11,
             times.append(time.perf_counter() - tic)
             detours += int(np.sum(out.detour))
             calls += out.candidates
-            if avoid:
+            held += int(np.sum(out.held))
+            if label == "avoid":
                 problems.append(_tick_problems(planner, cfg, goal_pose))
             plant.send(t, out.body)
             t += tick_ns
@@ -101,7 +107,8 @@ def run(ticks: int = 200, seed: int = 7, division: str = "A", n_ours: int = 11,
         med = float(np.median(times)) * 1e6
         result[f"{label}_tick_us_median"] = med
         result[f"{label}_tick_us_p95"] = float(np.percentile(times, 95)) * 1e6
-        if avoid:
+        result[f"{label}_plans_kept_frac"] = held / (ticks * n_ours)
+        if label == "avoid":
             raw = [_raw_ruckig_s(p) for p in problems]
             result["raw_ruckig_tick_us_median"] = float(np.median(raw)) * 1e6
             result["detour_robot_ticks"] = detours

@@ -124,9 +124,15 @@ class RulesConfig(Section):
 
 
 class PlannerConfig(Section):
-    """Everything the planner stage reads from the configuration."""
+    """Everything the planner stage reads from the configuration.
+
+    ``replan_ticks``: a robot whose goal, limits and avoid flag are unchanged keeps its
+    (collision-free) translation plan and is replanned from scratch every ``replan_ticks``
+    ticks (1: every tick).
+    """
 
     tick_hz: Positive = 100.0
+    replan_ticks: Annotated[int, Meta(ge=1)] = 10
     limits: LimitsConfig = msgspec.field(default_factory=LimitsConfig)
     latency: LatencyConfig = msgspec.field(default_factory=LatencyConfig)
     feedback: FeedbackConfig = msgspec.field(default_factory=FeedbackConfig)

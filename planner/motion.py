@@ -6,6 +6,12 @@ reference state at the instant the new command takes effect (position, velocity 
 continuous, so replanning at 100 Hz does not restart the jerk ramp), unless the predicted robot is
 further than ``reseed_error_m`` / ``reseed_error_rad`` from it; then it replans from the predicted
 state. The command is the new plan's feed-forward plus feedback on (reference − predicted pose).
+
+A robot that continues its reference towards the same goal with the same limits and avoid flag
+keeps its translation plan, shifted in time (what a time-optimal replan from a state on it would
+give), as long as it stays collision-free against this tick's obstacles; every ``replan_ticks``
+ticks all robots are replanned anyway. Rotations are kept when every translation is kept and
+the goal headings are unchanged.
 """
 
 from __future__ import annotations
@@ -73,7 +79,8 @@ class Goals:
 class TickResult:
     """Output of one tick, all (N, ·): robot-frame command (wheel-saturated), the same in the field
     frame, the reference and predicted pose at the effective instant, time left to the goal,
-    whether a detour was taken, first predicted collision (inf: none), candidates tried."""
+    whether a detour was taken, first predicted collision (inf: none), candidates tried, the
+    effective instant, and which robots kept last tick's translation plan."""
 
     body: np.ndarray
     field: np.ndarray
@@ -84,6 +91,7 @@ class TickResult:
     t_hit_s: np.ndarray
     candidates: int
     t_eff_ns: int
+    held: np.ndarray
 
 
 @dataclass
@@ -187,6 +195,12 @@ class MotionPlanner:
                                lim.max_angular_jerk_radps3)]
         self._no_obstacles = Obstacles.empty(n_robots, cfg.avoid)
         self._all = np.arange(n_robots)
+        self._ticks = 0
+        self._last_goal: np.ndarray | None = None
+        self._last_speed = np.zeros(n_robots)
+        self._last_avoid = np.zeros(n_robots, bool)
+        self._last_planned = np.zeros(n_robots, bool)
+        self._last_theta = np.full(n_robots, np.nan)
 
     @property
     def plans(self) -> tuple[Plan, Segments, int] | None:
@@ -198,6 +212,7 @@ class MotionPlanner:
         """Forget every reference, kept detour and command history."""
         self._ref = None
         self._samples = None
+        self._last_goal = None
         self._follow = [_Follow() for _ in range(self.n)]
         self.predictor.reset(slice(None))
         self.avoider.forget(slice(None))
@@ -287,8 +302,15 @@ class MotionPlanner:
         avoid = drive if all_visible else drive & visible
         if goals.avoid is not None:
             avoid = avoid & goals.avoid
+        reuse = self._reusable(keep, drive & ~brake, goal_xy, speed, avoid)
+        kept = None
+        if reuse is not None:
+            kept = self._ref.xy.take(reuse).shifted((t_eff - self._ref.t0_ns) / 1e9)
         res = self.avoider.plan(t_eff, p0[:, :2], v0[:, :2], a0[:, :2], goal_xy, lim2d,
-                                obstacles, avoid)
+                                obstacles, avoid, reuse, kept)
+        self._ticks += 1
+        self._last_goal, self._last_speed, self._last_avoid = goal_xy, speed, avoid
+        self._last_planned = drive & ~brake
         xy = res.plan
         self._samples = (t_eff, res.positions)
         if any_brake:
@@ -298,8 +320,15 @@ class MotionPlanner:
         peak = np.minimum(xy.peak_speed(), speed)
         omega_max = rotation_budget(self.layout, peak, lim.wheel_headroom_frac,
                                     lim.max_omega_radps, lim.min_omega_radps)
-        theta = self._theta_plans(p0, v0, a0, target[:, 2], omega_max, xy.duration, brake,
-                                  any_brake)
+        if (res.held.all() and not any_brake and (target[:, 2] == self._last_theta).all()
+                and (np.abs(p0[:, 2] - rp[:, 2]) < 1e-9).all()):       # not wrapped round
+            # every translation kept, same headings: the rotations are kept too (same
+            # problems, the wheel budget unchanged as the kept plans keep their peak speed)
+            theta = self._ref.theta.shifted((t_eff - self._ref.t0_ns) / 1e9)
+        else:
+            theta = self._theta_plans(p0, v0, a0, target[:, 2], omega_max, xy.duration, brake,
+                                      any_brake)
+        self._last_theta = target[:, 2].copy()
 
         pose_s, vel_s, acc_s = _pose_segments(xy, theta).at(self._t_samples)   # (N, 3, 3)
         ref_eff = pose_s[:, 0].copy()
@@ -337,7 +366,19 @@ class MotionPlanner:
             f = self._follow[i]
             eta[i] = max(0.0, goals.refs[i].duration_s - (t_eff - f.t0_ns) / 1e9)
         return TickResult(body, u, ref_eff, pred, eta, res.detour, res.t_hit_s,
-                          res.candidates, t_eff)
+                          res.candidates, t_eff, res.held)
+
+    def _reusable(self, keep, planned, goal_xy, speed, avoid) -> np.ndarray | None:
+        """Robots (N,) whose translation plan of last tick may be kept (None if none): they
+        continue their reference (``keep``), were and are planned towards the same goal with
+        the same speed limit and avoid flag, and this is not a periodic replan tick."""
+        if self._last_goal is None or self.cfg.replan_ticks <= 1:
+            return None
+        reuse = (keep & planned & self._last_planned & (speed == self._last_speed)
+                 & (avoid == self._last_avoid)
+                 & (goal_xy == self._last_goal).all(axis=1)
+                 & (self._ticks % self.cfg.replan_ticks != 0))
+        return reuse if reuse.any() else None
 
     def _path_references(self, path, goals: Goals, target, following, p0, v0, pred,
                          t_eff: int) -> np.ndarray:

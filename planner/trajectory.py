@@ -107,6 +107,14 @@ class Segments:
         """The trajectories at ``index`` (array of indices, mask or slice)."""
         return Segments(self.coef[:, index], self.duration[index])
 
+    def shifted(self, dt_s: float) -> Segments:
+        """The same trajectories started ``dt_s`` ≥ 0 later into them: evaluating the result at
+        t equals evaluating these at t + ``dt_s`` (segment starts moved back, duration left
+        over, never below 0)."""
+        coef = self.coef.copy()
+        coef[0] -= dt_s
+        return Segments(coef, np.maximum(self.duration - dt_s, 0.0))
+
     def padded(self, s: int) -> Segments:
         """The same trajectories with ``s`` ≥ S segments (the extra ones start at +inf)."""
         have = self.coef.shape[3]
@@ -625,6 +633,11 @@ class Plan:
 
     def take(self, index) -> Plan:
         return Plan(self.seg.take(index), self.peak[index])
+
+    def shifted(self, dt_s: float) -> Plan:
+        """The remainder of each plan from ``dt_s`` on (``Segments.shifted``); ``peak`` is kept
+        (still a bound)."""
+        return Plan(self.seg.shifted(dt_s), self.peak)
 
     def peak_speed(self) -> np.ndarray:
         """Upper bound (M,) of the speed over the plan."""

@@ -20,10 +20,12 @@ def test_default_config_is_loopback_without_multicast():
     assert all(is_loopback_endpoint(e) for e in endpoints)
 
 
+# Classifier inputs only: nothing is opened on them. The wildcard ones are Zenoh's own peer
+# default, which the classifier must refuse; 224.0.0.224 is Zenoh's multicast scouting group.
 @pytest.mark.parametrize(("endpoint", "loopback"), [
     ("tcp/127.0.0.1:7447", True), ("tcp/127.3.2.1:1", True), ("tcp/[::1]:7447", True),
-    ("tcp/0.0.0.0:7447", False), ("tcp/[::]:7447", False), ("tcp/10.0.0.5:7447", False),
-    ("udp/224.5.23.2:10006", False)])
+    ("tcp/0.0.0.0:7447", False), ("tcp/[::]:7447", False), ("tcp/192.0.2.5:7447", False),
+    ("udp/224.0.0.224:7446", False), ("tcp/localhost:7447", True)])
 def test_loopback_classifier(endpoint, loopback):
     assert is_loopback_endpoint(endpoint) is loopback
 

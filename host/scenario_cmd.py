@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -150,24 +150,22 @@ def run_scenarios(args: argparse.Namespace) -> int:
     base = load_stack(args.config, args.overrides)
     scenarios = [sc.load_scenario(name) for name in args.scenarios]
     failed = 0
-    bar = tqdm(scenarios, unit="scenario", disable=len(scenarios) < 2, leave=False)
+    say = tqdm.write  # prints above the progress bar instead of through it
+    bar = tqdm(scenarios, unit="scenario", leave=False,
+               disable=len(scenarios) < 2 or not sys.stderr.isatty())
     for scenario in bar:
         bar.set_description(scenario.name)
         result = run_scenario(scenario, base)
         info = summary(result)
-        print(f"{scenario.name}: {'PASS' if result.passed else 'FAIL'} "
+        say(f"{scenario.name}: {'PASS' if result.passed else 'FAIL'} "
               f"({scenario.duration_s:g} s simulated in {result.wall_s:.2f} s, "
               f"{info['realtime_factor']}× real time)")
         for check in result.checks:
-            print(f"  {check.line()}")
+            say(f"  {check.line()}")
         if args.report:
             from sim.report import write_report
             folder = Path(args.report) / scenario.name
             write_report(folder, result.recording, scenario, result.checks, info)
-            print(f"  report: {folder}")
+            say(f"  report: {folder}")
         failed += not result.passed
     return 1 if failed else 0
-
-
-def to_json(info: dict) -> str:
-    return json.dumps(info, indent=2, default=float)

@@ -41,12 +41,3 @@ class SimClock:
         self._t_ns += int(dt_ns)
         return self._t_ns
 
-
-def s_to_ns(t_s: float) -> int:
-    """Seconds to integer nanoseconds, rounded."""
-    return round(t_s * NS_PER_S)
-
-
-def ns_to_s(t_ns: int) -> float:
-    """Integer nanoseconds to seconds."""
-    return t_ns / NS_PER_S

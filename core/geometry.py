@@ -61,12 +61,6 @@ class FieldGeometry(msgspec.Struct, frozen=True, kw_only=True):
         return ((x >= x0 - margin_m) & (x <= x1 + margin_m)
                 & (y >= y0 - margin_m) & (y <= y1 + margin_m))
 
-    def in_field(self, x_m, y_m, margin_m: float = 0.0):
-        """True where (x, y) lies inside the playing area shrunk by ``margin_m``."""
-        x = np.abs(np.asarray(x_m))
-        y = np.abs(np.asarray(y_m))
-        return (x <= self.half_length_m - margin_m) & (y <= self.half_width_m - margin_m)
-
     def line_segments(self) -> list[tuple[str, tuple[float, float], tuple[float, float]]]:
         """Named field markings as (name, p1, p2), centre lines of the painted lines.
 
@@ -91,13 +85,6 @@ class FieldGeometry(msgspec.Struct, frozen=True, kw_only=True):
                 (f"{name}FieldRightPenaltyStretch", (x_goal, y0), (x_in, y0)),
             ]
         return segs
-
-    def goal_posts(self, side: int) -> tuple[tuple[float, float], tuple[float, float]]:
-        """Inner post positions (x, y) of goal ``side`` on the goal line."""
-        x = side * self.half_length_m
-        hw = self.goal_width_m / 2
-        return ((x, -hw), (x, hw))
-
 
 FIELDS: dict[str, FieldGeometry] = {
     "A": FieldGeometry(division="A", length_m=12.0, width_m=9.0, boundary_m=0.3,

@@ -12,7 +12,7 @@ from pathlib import Path
 import msgspec
 from tqdm import tqdm
 
-from core.msgs import BallState, DetectionFrame, GameState, MotionGoal, RobotCommand, SimTruth
+from core.msgs import BallState, DetectionFrame, GameState, MotionGoal, RobotCommand
 from host.config import StackConfig, load_stack
 from host.runtime import Task
 from host.stack import Embedded, build_embedded
@@ -55,7 +55,6 @@ class Director:
         self.velocity: dict[tuple[str, int], sc.VelocityOrder] = {}
         self.repeat_ns = repeat_ns
         self._awaiting_plan: dict[int, tuple[int, int]] = {}
-        self._truth = emb.bus.queue(emb.field_keys.sim_truth, SimTruth, maxlen=100_000)
         self._detections = emb.bus.queue(emb.field_keys.detection("*"), DetectionFrame,
                                          maxlen=100_000)
 

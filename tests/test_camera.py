@@ -247,3 +247,16 @@ def test_calibration_errors_name_file_and_key(tmp_path, mutate, key):
 def test_missing_calibration_file(tmp_path):
     with pytest.raises(cm.CalibrationError, match="no such file"):
         cm.load_calibration(tmp_path / "nope.toml")
+
+
+def test_camera_from_an_ssl_vision_geometry_packet():
+    """The calibration in the official geometry vector builds a camera that hits camera 0's
+    hand-clicked control points like the extracted calibration does; a bad key is named."""
+    vector = json.loads((REF / "vectors" / "vision_geometry.json").read_text())
+    calib = vector["fields"]["geometry"]["calib"][0]
+    camera = cm.camera_from_mapping(calib, "vision_geometry.bin")
+    field, pixels = control_points(reference_cameras()[0])
+    err = np.hypot(*(camera.field_to_image(field) - pixels).T)
+    assert err.max() < 35.0, f"control point errors {err} px"
+    with pytest.raises(cm.CalibrationError, match=r"vision_geometry\.bin: key 'focal_length'"):
+        cm.camera_from_mapping(calib | {"focal_length": "long"}, "vision_geometry.bin")

@@ -267,14 +267,21 @@ def from_q(q, frac_bits: int = SIGNAL_FRAC_BITS) -> np.ndarray:
     return np.asarray(q, dtype=np.int64) / float(1 << frac_bits)
 
 
-def sat32(x) -> np.ndarray:
-    """Saturate int64 values to the int32 range (overflow sticks at the limit, never wraps)."""
-    return np.minimum(np.maximum(x, _LO32), _HI32)
+def sat32(x, out: np.ndarray | None = None) -> np.ndarray:
+    """Saturate int64 values to the int32 range (overflow sticks at the limit, never wraps);
+    into ``out`` when given (the hot path allocates nothing)."""
+    if out is None:
+        return np.minimum(np.maximum(x, _LO32), _HI32)
+    np.maximum(x, _LO32, out=out)
+    return np.minimum(out, _HI32, out=out)
 
 
-def _rshift_round(x) -> np.ndarray:
+def _rshift_round(x, out: np.ndarray | None = None) -> np.ndarray:
     """Arithmetic right shift by GAIN_FRAC_BITS with round-half-up: (x + 2^23) >> 24."""
-    return (x + _HALF) >> GAIN_FRAC_BITS
+    if out is None:
+        return (x + _HALF) >> GAIN_FRAC_BITS
+    np.add(x, _HALF, out=out)
+    return np.right_shift(out, GAIN_FRAC_BITS, out=out)
 
 
 def gain_q(name: str, value) -> np.ndarray:
@@ -335,10 +342,8 @@ class FixedPid:
     def step_q(self, setpoint_q, measurement_q) -> np.ndarray:
         """One sample on Q16.16 int64 set points and measurements → Q16.16 output (int64)."""
         y, e = self._y, self._e
-        np.maximum(_int64(measurement_q), _LO32, out=y)
-        np.minimum(y, _HI32, out=y)
-        np.maximum(_int64(setpoint_q), _LO32, out=e)
-        np.minimum(e, _HI32, out=e)
+        sat32(_int64(measurement_q), out=y)
+        sat32(_int64(setpoint_q), out=e)
         return self._step(e, y)
 
     def step_q_in_range(self, setpoint_q, measurement_q) -> np.ndarray:
@@ -352,35 +357,24 @@ class FixedPid:
         which becomes the next sample's y_prev)."""
         kp, kd, ki, kt, a, b, lo, hi = self._gains
         e, f, v, t, integral = self._e, self._f, self._v, self._tmp, self.integral_q40
-        np.subtract(r, y, out=e)                               # e = sat32(r − y)
-        np.maximum(e, _LO32, out=e)
-        np.minimum(e, _HI32, out=e)
+        sat32(np.subtract(r, y, out=e), out=e)                 # e = sat32(r − y)
         if self._all_primed:
             np.subtract(y, self._y_prev, out=t)
         else:
             np.subtract(y, np.where(self._primed, self._y_prev, y), out=t)
             self._primed[...] = True
             self._all_primed = True
-        np.maximum(t, _LO32, out=t)                            # Δy = sat32(y − y_prev)
-        np.minimum(t, _HI32, out=t)
+        sat32(t, out=t)                                        # Δy = sat32(y − y_prev)
         np.multiply(a, f, out=f)                               # f = (a·f + b·Δy + ½) >> 24;
         np.multiply(b, t, out=t)                               # a, b ≥ 0 and a + b = 2^24, so
         np.add(f, t, out=f)                                    # the weighted mean of two int32
-        np.add(f, _HALF, out=f)                                # values stays int32: its sat32
-        np.right_shift(f, GAIN_FRAC_BITS, out=f)               # is the identity
-        np.multiply(kp, e, out=v)                              # v = sat32(P + D + I)
-        np.add(v, _HALF, out=v)
-        np.right_shift(v, GAIN_FRAC_BITS, out=v)
+        _rshift_round(f, out=f)                                # values stays int32: its sat32
+        #                                                        is the identity
+        _rshift_round(np.multiply(kp, e, out=v), out=v)        # v = sat32(P + D + I)
         if self._has_d:
-            np.multiply(kd, f, out=t)
-            np.add(t, _HALF, out=t)
-            np.right_shift(t, GAIN_FRAC_BITS, out=t)
-            np.subtract(v, t, out=v)
-        np.add(integral, _HALF, out=t)
-        np.right_shift(t, GAIN_FRAC_BITS, out=t)
-        np.add(v, t, out=v)
-        np.maximum(v, _LO32, out=v)
-        np.minimum(v, _HI32, out=v)
+            np.subtract(v, _rshift_round(np.multiply(kd, f, out=t), out=t), out=v)
+        np.add(v, _rshift_round(integral, out=t), out=v)
+        sat32(v, out=v)
         u = np.maximum(v, lo)
         np.minimum(u, hi, out=u)
         np.multiply(ki, e, out=t)                              # I = clip40(I + k_i·e + k_t·(u − v))

@@ -67,7 +67,10 @@ class SimNode:
                         for team, keys in self.team_keys.items()}
         self._control = bus.queryable(self.field_keys.sim_control)
         self._radio_line: collections.deque[tuple[int, str, int, bytes]] = collections.deque()
-        self._camera_line: collections.deque[tuple[int, str, object]] = collections.deque()
+        # detections and rendered frames each have a constant delay, so each line stays in
+        # publication order as it is appended
+        self._detection_line: collections.deque[tuple[int, str, object]] = collections.deque()
+        self._frame_line: collections.deque[tuple[int, str, object]] = collections.deque()
         self._next_truth_ns = 0
         self._next_telemetry_ns = 0
         self.frame_number = 0
@@ -118,9 +121,10 @@ class SimNode:
         captures = self.camera_config.capture_times_ns(now - self.world.dt_ns + 1, now + 1)
         if len(captures):
             self._capture(int(captures[-1]))
-        while self._camera_line and self._camera_line[0][0] <= now:
-            _, key, msg = self._camera_line.popleft()
-            self.bus.publish(key, msg)
+        for line in (self._frame_line, self._detection_line):
+            while line and line[0][0] <= now:
+                _, key, msg = line.popleft()
+                self.bus.publish(key, msg)
         if now >= self._next_truth_ns:
             self._next_truth_ns += round(NS_PER_S / self.io.truth_rate_hz)
             self.bus.publish(self.field_keys.sim_truth, self.world.truth())
@@ -138,16 +142,15 @@ class SimNode:
                                      self.realism, self.rng, camera=cam,
                                      robot_height_m=self._robot_height_m)
             if frame is not None:
-                self._camera_line.append((frame.t_sent_ns, self._detection_keys[cam.camera_id],
-                                          frame))
+                self._detection_line.append(
+                    (frame.t_sent_ns, self._detection_keys[cam.camera_id], frame))
         for renderer in self.renderers:
             image = renderer.render(truth, t_capture_ns, self.rng).image
-            self._camera_line.append((t_capture_ns + frame_delay_ns(self.realism),
-                                      self._frame_keys[renderer.camera.camera_id],
-                                      self._encode(renderer.camera.camera_id, t_capture_ns,
-                                                   image)))
+            cam_id = renderer.camera.camera_id
+            self._frame_line.append((t_capture_ns + frame_delay_ns(self.realism),
+                                     self._frame_keys[cam_id],
+                                     self._encode(cam_id, t_capture_ns, image)))
         self.frame_number += 1
-        self._camera_line = collections.deque(sorted(self._camera_line, key=lambda e: e[0]))
 
     def _encode(self, camera_id: int, t_capture_ns: int, image: np.ndarray) -> CameraFrame:
         enc = self.io.frame_encoding

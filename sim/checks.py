@@ -197,11 +197,15 @@ def _team_speeds(rec: Recording, team: str) -> tuple[np.ndarray, np.ndarray, lis
     return t, speed, ids
 
 
+def _never_sent(name: str, command: str, limit: float) -> CheckResult:
+    return CheckResult(name, False, math.inf, limit, f"the scenario never sends {command}")
+
+
 def halted(rec: Recording, c: sc.HaltCheck) -> CheckResult:
     window = _command_window(rec, "HALT")
     name = f"halted {c.team}"
     if window is None:
-        return CheckResult(name, False, math.inf, c.within_s, "the scenario never sends HALT")
+        return _never_sent(name, "HALT", c.within_s)
     t, speed, _ = _team_speeds(rec, c.team)
     inside = (t >= window[0]) & (t < window[1])
     moving = inside & (speed.max(axis=1) > c.max_speed_mps)
@@ -215,7 +219,7 @@ def stop_rules(rec: Recording, c: sc.StopRulesCheck) -> CheckResult:
     window = _command_window(rec, "STOP")
     name = f"stop_rules {c.team}"
     if window is None:
-        return CheckResult(name, False, math.inf, c.max_speed_mps, "the scenario never sends STOP")
+        return _never_sent(name, "STOP", c.max_speed_mps)
     t, speed, ids = _team_speeds(rec, c.team)
     keep = (t >= window[0] + c.grace_s) & (t < window[1])
     ball = np.asarray(rec.ball)[:, :2]

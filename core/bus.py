@@ -24,6 +24,7 @@ import zenoh
 
 from core.codec import CodecError, decode, encode
 from core.config import Section
+from core.errors import UserError
 
 T = TypeVar("T")
 
@@ -43,7 +44,7 @@ class BusConfig(Section):
     gossip_scouting: bool = True
 
 
-class BusError(RuntimeError):
+class BusError(UserError):
     """The bus could not be opened or a request failed."""
 
 

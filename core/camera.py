@@ -34,6 +34,8 @@ import cv2
 import msgspec
 import numpy as np
 
+from core.errors import UserError
+
 _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
 
 
@@ -340,7 +342,7 @@ class Calibration:
     ball_height_m: float
 
 
-class CalibrationError(ValueError):
+class CalibrationError(UserError):
     """A calibration file problem, naming the file and the key."""
 
 

@@ -11,13 +11,15 @@ from typing import Any, TypeVar
 
 import msgspec
 
+from core.errors import UserError
+
 T = TypeVar("T")
 
 _msgpack_encoder = msgspec.msgpack.Encoder()
 _json_encoder = msgspec.json.Encoder()
 
 
-class CodecError(ValueError):
+class CodecError(UserError):
     """A payload that does not decode to the expected message."""
 
 

@@ -14,6 +14,8 @@ from typing import Any, TypeVar
 
 import msgspec
 
+from core.errors import UserError
+
 T = TypeVar("T")
 
 
@@ -21,7 +23,7 @@ class Section(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=T
     """Base of every config section: immutable, keyword-only, unknown keys rejected."""
 
 
-class ConfigError(ValueError):
+class ConfigError(UserError):
     """A configuration problem, with the offending key and its source in the message."""
 
 

@@ -50,12 +50,22 @@ class FieldKeys:
         return f"{self.prefix}/referee"
 
     @property
+    def geometry(self) -> str:
+        """The field geometry and camera calibrations in use (e.g. from SSL-Vision)."""
+        return f"{self.prefix}/vision/geometry"
+
+    @property
     def sim_truth(self) -> str:
         return f"{self.prefix}/sim/truth"
 
     @property
     def sim_control(self) -> str:
         return f"{self.prefix}/sim/control"
+
+    @property
+    def replay_control(self) -> str:
+        """Queryable of a running replay: pause, resume, seek, speed."""
+        return f"{self.prefix}/replay/control"
 
 
 @dataclass(frozen=True)
@@ -89,3 +99,17 @@ class TeamKeys:
 
     def status(self, robot_id: int | str) -> str:
         return f"{self.prefix}/radio/status/{robot_id}"
+
+    def plan(self, robot_id: int | str) -> str:
+        """The robot's planned trajectory, sampled (planner → ui)."""
+        return f"{self.prefix}/planner/plan/{robot_id}"
+
+    @property
+    def latency(self) -> str:
+        """The radio's measured command latency estimate (radio → planner, ui)."""
+        return f"{self.prefix}/radio/latency"
+
+    @property
+    def operator(self) -> str:
+        """Operator stop / resume of this team only (ui → planner, radio)."""
+        return f"{self.prefix}/operator"

@@ -12,11 +12,9 @@ import os
 import sys
 from collections.abc import Callable, Sequence
 
-from core.bus import BusError
-from core.codec import CodecError
-from core.config import ConfigError
+from core.errors import UserError
 
-USER_ERRORS = (ConfigError, CodecError, BusError, FileNotFoundError)
+USER_ERRORS = (UserError, FileNotFoundError)
 
 NOT_BUILT = {
     "replay": "recorded footage and logs → tracker (comes with the vision issue)",

@@ -225,6 +225,30 @@ class RobotCommand(Msg, frozen=True):
     dribbler_pct: Annotated[float, Meta(ge=0.0, le=100.0)] = 0.0
 
 
+class PlanSample(Msg, frozen=True):
+    """One point of a planned trajectory, ``dt_s`` after the plan's ``t_ns``."""
+
+    dt_s: NonNegative
+    x_m: float
+    y_m: float
+    theta_rad: float
+
+
+class RobotPlan(Msg, frozen=True):
+    """The trajectory the planner intends for one robot from ``t_ns`` on (for viewers)."""
+
+    t_ns: int
+    robot_id: RobotId
+    samples: tuple[PlanSample, ...] = ()
+
+
+class OperatorCommand(Msg, frozen=True):
+    """An operator's stop or resume for one team's robots (``TeamKeys.operator``)."""
+
+    t_ns: int
+    stop: bool
+
+
 # --- referee ------------------------------------------------------------------------------
 
 

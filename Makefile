@@ -5,7 +5,7 @@ VENV := .venv
 STAMP := $(VENV)/.installed
 RUN_ARGS ?= --duration 20
 
-.PHONY: run test lint bench-all clean
+.PHONY: run test lint proto bench-all clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
@@ -22,6 +22,9 @@ test: $(STAMP)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
+
+proto: $(STAMP)
+	$(VENV)/bin/python -c 'from core.proto import compile_protos; compile_protos(".")'
 
 bench-all: $(STAMP)
 	for b in control sim planner radio; do $(VENV)/bin/smallsize bench $$b --json; done

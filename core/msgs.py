@@ -122,6 +122,81 @@ class CameraFrame(Msg, frozen=True):
     data: bytes
 
 
+class FieldLine(Msg, frozen=True):
+    """One painted field line, centre line from (x1, y1) to (x2, y2); SSL-Vision's name."""
+
+    name: str
+    x1_m: float
+    y1_m: float
+    x2_m: float
+    y2_m: float
+    thickness_m: NonNegative
+
+
+class FieldArc(Msg, frozen=True):
+    """One painted arc around (cx, cy) from ``a1_rad`` to ``a2_rad`` counter-clockwise."""
+
+    name: str
+    cx_m: float
+    cy_m: float
+    radius_m: NonNegative
+    a1_rad: float
+    a2_rad: float
+    thickness_m: NonNegative
+
+
+class FieldSize(Msg, frozen=True):
+    """The field as a vision system measured it (venue fields differ from the rule book).
+
+    ``None``: the sender did not give that dimension (older SSL-Vision versions omit several).
+    """
+
+    length_m: Annotated[float, Meta(gt=0.0)]
+    width_m: Annotated[float, Meta(gt=0.0)]
+    goal_width_m: NonNegative
+    goal_depth_m: NonNegative
+    boundary_m: NonNegative
+    penalty_area_depth_m: NonNegative | None = None
+    penalty_area_width_m: NonNegative | None = None
+    center_circle_radius_m: NonNegative | None = None
+    line_thickness_m: NonNegative | None = None
+    goal_center_to_penalty_mark_m: NonNegative | None = None
+    goal_height_m: NonNegative | None = None
+    ball_radius_m: NonNegative | None = None
+    max_robot_radius_m: NonNegative | None = None
+    lines: tuple[FieldLine, ...] = ()
+    arcs: tuple[FieldArc, ...] = ()
+
+
+class CameraCalibration(Msg, frozen=True):
+    """One camera in SSL-Vision's model, under the SSL_GeometryCameraCalibration names and units
+    (mm) that a calibration file uses too (``core.camera.camera_from_mapping`` reads it)."""
+
+    camera_id: Annotated[int, Meta(ge=0)]
+    focal_length: Annotated[float, Meta(gt=0.0)]
+    principal_point_x: float
+    principal_point_y: float
+    distortion: float
+    q0: float
+    q1: float
+    q2: float
+    q3: float
+    tx: float
+    ty: float
+    tz: float
+    pixel_image_width: Annotated[int, Meta(gt=0)] | None = None
+    pixel_image_height: Annotated[int, Meta(gt=0)] | None = None
+
+
+class VisionGeometry(Msg, frozen=True):
+    """The field geometry and camera calibrations a vision system uses, received at ``t_ns``."""
+
+    t_ns: int
+    field: FieldSize
+    cameras: tuple[CameraCalibration, ...] = ()
+    source: str = "smallsize"
+
+
 # --- tracker -------------------------------------------------------------------------------
 
 
@@ -252,8 +327,32 @@ class OperatorCommand(Msg, frozen=True):
 # --- referee ------------------------------------------------------------------------------
 
 
+class TeamInfo(Msg, frozen=True):
+    """One team as the game controller reports it (``Referee.TeamInfo``), times in seconds."""
+
+    name: str = ""
+    score: Annotated[int, Meta(ge=0)] = 0
+    red_cards: Annotated[int, Meta(ge=0)] = 0
+    yellow_cards: Annotated[int, Meta(ge=0)] = 0
+    yellow_card_times_s: tuple[NonNegative, ...] = ()
+    timeouts: Annotated[int, Meta(ge=0)] = 0
+    timeout_time_s: NonNegative = 0.0
+    goalkeeper: Annotated[int, Meta(ge=0)] = 0
+    foul_counter: Annotated[int, Meta(ge=0)] | None = None
+    ball_placement_failures: Annotated[int, Meta(ge=0)] | None = None
+    can_place_ball: bool | None = None
+    max_allowed_bots: Annotated[int, Meta(ge=0)] | None = None
+
+
 class GameState(Msg, frozen=True):
-    """The referee's current command and stage as the team software needs them."""
+    """The referee's current command and stage as the team software needs them.
+
+    ``t_ns`` is the instant of the game controller's packet on our clock. ``command_counter``
+    tells commands apart: a packet with the counter of the previous one repeats that command and
+    is no new command. ``command_t_ns``: when the command was issued, on our clock.
+    ``stage_time_left_s`` is negative in overtime. ``blue``/``yellow`` carry each team's info
+    when the game controller sent it; ``goalkeeper_blue``/``goalkeeper_yellow`` are theirs too.
+    """
 
     t_ns: int
     command: RefCommand
@@ -264,6 +363,13 @@ class GameState(Msg, frozen=True):
     blue_on_positive_half: bool = False
     goalkeeper_blue: RobotId = 0
     goalkeeper_yellow: RobotId = 0
+    command_t_ns: int | None = None
+    stage_time_left_s: float | None = None
+    next_command: RefCommand | None = None
+    blue: TeamInfo | None = None
+    yellow: TeamInfo | None = None
+    source: str = ""
+    status_message: str = ""
 
 
 # --- sim ----------------------------------------------------------------------------------

@@ -20,6 +20,7 @@ from radio.config import RadioConfig
 from sim.camera import SimCameraConfig
 from sim.config import SimConfig
 from sim.node import SimIoConfig
+from sim.sim_protocol import SimProtocolConfig
 from vision.tracker import TrackerConfig
 
 
@@ -48,6 +49,7 @@ class StackConfig(Section, kw_only=True):
     sim: SimConfig = msgspec.field(default_factory=SimConfig)
     sim_io: SimIoConfig = msgspec.field(default_factory=SimIoConfig)
     sim_camera: SimCameraConfig = msgspec.field(default_factory=SimCameraConfig)
+    sim_protocol: SimProtocolConfig = msgspec.field(default_factory=SimProtocolConfig)
     realism: str = "realistic"
     tracker: TrackerConfig = msgspec.field(default_factory=TrackerConfig)
     planner: PlannerConfig = msgspec.field(default_factory=PlannerConfig)

@@ -11,17 +11,20 @@ from __future__ import annotations
 
 import argparse
 import math
+from contextlib import ExitStack
 
 from core.bus import Bus, part_config
 from core.clock import Clock, MonotonicClock
 from core.config import ConfigError
 from core.geometry import FieldGeometry, field
+from core.keys import TeamKeys
 from host.config import load_stack
 from host.process import StopFlag, say, stack_keys
 from host.runtime import run_paced
 from radio.node import load_key
 from sim.node import SimNode
 from sim.realism import load_preset
+from sim.sim_protocol import SimProtocolServer
 from sim.world import SimWorld
 
 PACE_NS = 1_000_000          # the serving loop's wall period: control queries answered this often
@@ -113,25 +116,42 @@ def serve_sim(args: argparse.Namespace) -> int:
         raise ConfigError(f"field.division: {exc}") from None
     realism = load_preset(cfg.realism)
     key = load_key(cfg.radio, color)
+    protocol = cfg.sim_protocol.enabled
+    teams = ("blue", "yellow") if protocol else (color,)
+    spawns = [s for team in teams for s in formation(team, cfg.team.robot_ids, geometry)]
     try:
-        world = SimWorld(cfg.sim, geometry, cfg.robot, formation(color, cfg.team.robot_ids,
-                                                                  geometry),
+        world = SimWorld(cfg.sim, geometry, cfg.robot, spawns,
                          team_keys={color: key} if key is not None else None)
     except ValueError as exc:
         raise ConfigError(f"sim: {exc}") from None
     bus_cfg = part_config(cfg.bus)
     clock = MonotonicClock()
-    with StopFlag(args.duration) as stop, Bus(bus_cfg) as bus:
-        node = SimNode(bus, world, realism, cfg.sim_io, field_keys, {color: team_keys},
-                       seed=world.seed, cameras=cfg.sim_camera)
+    with StopFlag(args.duration) as stop, Bus(bus_cfg) as bus, ExitStack() as stack:
+        keys = {t: team_keys if t == color else TeamKeys(t) for t in teams}
+        node = SimNode(bus, world, realism, cfg.sim_io, field_keys, keys, seed=world.seed,
+                       cameras=cfg.sim_camera)
         node.speed = args.speed
         pacer = SimPacer(node, clock, budget_ns=PACE_NS * 8 // 10)
-        say("sim serve", f"{len(cfg.team.robot_ids)} {color} robots, division "
+        tick = pacer.tick
+        if protocol:
+            server = stack.enter_context(SimProtocolServer(
+                node, bus, cfg.sim_protocol, cfg.robot, {color: key}, field_keys,
+                cfg.sim.ball.radius_m))
+
+            def tick(wall_ns: int) -> None:
+                pacer.tick(wall_ns)
+                server.poll(node.t_ns)
+
+            say("sim serve", f"ssl-simulation-protocol on {cfg.sim_protocol.host} (control "
+                             f"{cfg.sim_protocol.control_port}, blue {cfg.sim_protocol.blue_port}, "
+                             f"yellow {cfg.sim_protocol.yellow_port}), vision to "
+                             f"{cfg.sim_protocol.vision_address}")
+        say("sim serve", f"{len(spawns)} robots ({', '.join(teams)}), division "
                          f"{cfg.field.division}, speed {args.speed:g}, realism {cfg.realism}, "
                          f"robots {'require' if key is not None else 'take packets without'} the "
                          f"auth tag; bus {bus_cfg.mode}, listen {', '.join(bus_cfg.listen)}, "
                          f"connect {', '.join(bus_cfg.connect) or '-'}")
-        run_paced(pacer.tick, PACE_NS, clock, stop)
+        run_paced(tick, PACE_NS, clock, stop)
         fw = {k: v for k, v in world.firmware().counts().items() if v} if world.n_robots else {}
     say("sim serve", f"stopped ({stop.signal_name or 'duration'}) at sim time "
                      f"{world.t_ns / 1e9:.3f} s after {pacer.steps} steps, {pacer.lag_resets} lag "

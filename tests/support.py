@@ -67,3 +67,10 @@ def blob_centres(mask, min_area: float):
         if m["m00"] >= min_area:
             out.append((m["m10"] / m["m00"], m["m01"] / m["m00"]))
     return np.array(out).reshape(-1, 2)
+
+
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that nobody has bound right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]

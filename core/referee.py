@@ -27,9 +27,6 @@ MAX_ROBOT_ID = 15
 _DEPRECATED = {10: RefCommand.STOP, 11: RefCommand.STOP,
                14: RefCommand.DIRECT_FREE_YELLOW, 15: RefCommand.DIRECT_FREE_BLUE}
 
-#: Command names as a user types them (``force-start``) → command.
-COMMAND_NAMES = {c.name.lower().replace("_", "-"): c for c in RefCommand}
-
 
 def decode_referee(data: bytes) -> referee_pb.Referee:
     """Parse one datagram; CodecError when it is not a complete Referee message."""

@@ -21,6 +21,10 @@ from dataclasses import dataclass, field
 from core.errors import UserError
 
 MAX_DATAGRAM = 65_535
+#: The league's addresses on a real field (ssl-protocols.md); tests and defaults that send use
+#: loopback instead.
+SSL_VISION_ADDRESS = "224.5.23.2:10006"
+REFEREE_ADDRESS = "224.5.23.1:10003"
 log = logging.getLogger(__name__)
 
 

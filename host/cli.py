@@ -19,7 +19,6 @@ USER_ERRORS = (UserError, FileNotFoundError)
 NOT_BUILT = {
     "replay": "recorded footage and logs → tracker (comes with the vision issue)",
     "record": "bus traffic → log file (comes with the vision/replay issue)",
-    "vision": "the camera vision process (comes with the vision issue)",
     "ui": "the web viewer (comes with the UI issue)",
     "calibrate": "camera and colour calibration (comes with the vision issue)",
     "planner": "the planner as its own process (comes with the planner issue)",
@@ -68,6 +67,15 @@ def _bridge(args: argparse.Namespace) -> int:
 def _router(args: argparse.Namespace) -> int:
     from host.radio_cmd import run_router
     return run_router(args)
+
+
+def _vision(args: argparse.Namespace) -> int:
+    if not (args.ssl_vision or args.ssl_vision_out):
+        print("smallsize vision: own camera sources are not built yet (vision issue); "
+              "--ssl-vision [ADDR] takes the league's SSL-Vision.", file=sys.stderr)
+        return 3
+    from host.ssl_vision_cmd import run_ssl_vision
+    return run_ssl_vision(args)
 
 
 def _bench(args: argparse.Namespace) -> int:
@@ -137,6 +145,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=None, metavar="SECONDS",
                    help="stop after this long (default: run until Ctrl-C or SIGTERM)")
     p.set_defaults(func=_router)
+
+    p = sub.add_parser("vision", help="vision as its own process: the league's SSL-Vision in, "
+                                      "our detections out as SSL-Vision packets")
+    _common(p)
+    from host.ssl_vision_cmd import add_arguments
+    add_arguments(p)
+    p.set_defaults(func=_vision)
+
+    from host.referee_cmd import add_parsers as add_referee
+    add_referee(sub, _common)
+    from host.ssl_log_cmd import add_parsers as add_ssl_log
+    add_ssl_log(sub, _common)
 
     for name in NOT_BUILT:
         p = sub.add_parser(name, help=f"[not built yet] {NOT_BUILT[name]}")

@@ -33,8 +33,8 @@ from core.ssl_vision import (
 )
 from core.udp import Rejects, drain
 
-LEAGUE_ADDRESS = "224.5.23.2:10006"
 MAX_ABS_TIME_S = 1e11        # ~3000 years: anything beyond is not a clock reading
+MAX_CAMERAS = 64             # camera ids tracked at once (SSL-Vision fields use up to 8 or so)
 
 
 class SslVisionReceiver:
@@ -86,6 +86,10 @@ class SslVisionReceiver:
             return
         clock = self.clocks.get(det.camera_id)
         if clock is None:
+            if len(self.clocks) >= MAX_CAMERAS:
+                self.rejects("camera", f"camera {det.camera_id}: more than {MAX_CAMERAS} camera "
+                                       "ids seen; ignored")
+                return
             clock = self.clocks[det.camera_id] = RemoteClock()
         t_sent = seconds_to_ns(det.t_sent)
         clock.observe(t_sent, received_ns)

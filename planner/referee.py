@@ -1,0 +1,71 @@
+"""The game controller as our referee: UDP Referee packets in, GameState on ``{field}/referee``.
+
+Every packet that parses is published (the planner and radio read the newest), valid at its
+``packet_timestamp`` mapped onto our ``t_ns`` by a ``RemoteClock`` (the game controller runs on
+another computer). The command counter decides what is a new command (``core.referee
+.CommandTracker``): a repeated packet, or one that reuses the counter with another command, leaves
+the command in force as it was. Anything else that arrives is counted and logged, never raised.
+"""
+
+from __future__ import annotations
+
+import logging
+import socket
+import time
+from collections.abc import Callable
+
+from core.bus import Bus
+from core.clocksync import RemoteClock
+from core.codec import CodecError
+from core.keys import FieldKeys
+from core.msgs import GameState
+from core.referee import CommandTracker, decode_referee, game_state
+from core.udp import Rejects, drain
+
+NS_PER_US = 1000
+log = logging.getLogger(__name__)
+
+
+class RefereeReceiver:
+    """Turns game-controller datagrams into GameState on the bus; ``poll`` drains the socket."""
+
+    def __init__(self, bus: Bus, sock: socket.socket | None = None,
+                 field_keys: FieldKeys | None = None,
+                 now_ns: Callable[[], int] = time.monotonic_ns) -> None:
+        self.bus = bus
+        self.sock = sock
+        self.key = (field_keys or FieldKeys()).referee
+        self.now_ns = now_ns
+        self.clock = RemoteClock()
+        self.tracker = CommandTracker()
+        self.rejects = Rejects("referee in")
+        self.packets = 0
+
+    @property
+    def state(self) -> GameState | None:
+        """The last GameState published."""
+        return self.tracker.state
+
+    def poll(self) -> int:
+        """Handle every datagram waiting on the socket; returns how many there were."""
+        batch = drain(self.sock, self.now_ns)
+        for data, _, t_ns in batch:
+            self.handle(data, t_ns)
+        return len(batch)
+
+    def handle(self, data: bytes, received_ns: int) -> None:
+        """One datagram received at our ``received_ns``."""
+        try:
+            ref = decode_referee(data)
+            packet_ns = ref.packet_timestamp * NS_PER_US
+            self.clock.observe(packet_ns, received_ns)
+            new = game_state(ref, self.clock.to_local(packet_ns),
+                             self.clock.to_local(ref.command_timestamp * NS_PER_US))
+        except CodecError as exc:
+            self.rejects("malformed", str(exc))
+            return
+        state, fresh = self.tracker.update(new)
+        if fresh:
+            log.info("referee: %s (counter %d)", state.command.name, state.command_counter)
+        self.bus.publish(self.key, state)
+        self.packets += 1

@@ -13,12 +13,12 @@ import time
 from pathlib import Path
 
 import numpy as np
+import protowire as pw
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from support import REFERENCE, free_port, free_udp_port
 
-import protowire as pw
 from core.bus import Bus, BusConfig
 from core.camera import SslCamera
 from core.clocksync import EpochMap

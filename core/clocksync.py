@@ -17,7 +17,9 @@ The one-way delay floor (propagation, the sender's socket after stamping) cannot
 one direction; mapped times are late by it, typically tens of µs on a switched LAN.
 ``uncertainty_ns`` is the RMS distance of the bin minima from the envelope: how well the floor is
 pinned down, which is what varies. A remote clock that jumps (NTP step, restart) by more than
-``jump_s`` restarts the estimate.
+``jump_s`` restarts the estimate: a jump ahead once three readings agree on it (one wrong
+timestamp never moves the map), a jump back once every packet for ``jump_confirm_s`` of our time
+came late by more than ``jump_s``.
 """
 
 from __future__ import annotations
@@ -28,6 +30,8 @@ import time
 import numpy as np
 
 from core.clock import NS_PER_S
+
+JUMP_CONFIRM = 3      # readings that must agree before the map follows a jump ahead
 
 
 class RemoteClock:
@@ -62,7 +66,8 @@ class RemoteClock:
         self._a_ns = 0.0                              # envelope at the origin, relative to d0
         self._rate = 0.0                              # d(offset)/d(remote): the drift
         self._spread_ns = math.inf
-        self._above_since: int | None = None          # remote time a run of late samples began
+        self._late_since: int | None = None           # local time a run of late samples began
+        self._early: list[tuple[int, int]] = []       # readings agreeing on a jump ahead
 
     @property
     def ready(self) -> bool:
@@ -101,16 +106,31 @@ class RemoteClock:
         if self._origin_ns is not None:
             excess = self._excess_ns(remote_ns, d)
             if excess < -self._jump_ns:
+                # earlier than any delay allows: the remote clock jumped ahead, or this one
+                # reading is wrong; restart once ``JUMP_CONFIRM`` readings agree on the jump
+                if self._early and abs(d - self._early[0][1]) > self._jump_ns:
+                    self._early.clear()
+                self._early.append((remote_ns, d))
+                if len(self._early) < JUMP_CONFIRM:
+                    return
+                early = self._early
                 self._restart()
+                for r, dd in early[:-1]:
+                    self._add(r, dd)
             elif excess > self._jump_ns:
-                # late packets are normal; late ones for ``jump_confirm_s`` mean the clock went back
-                if self._above_since is None:
-                    self._above_since = remote_ns
-                if remote_ns - self._above_since < self._confirm_ns:
+                # late packets are normal; only late ones for ``jump_confirm_s`` of our time
+                # mean the remote clock went back
+                if self._late_since is None:
+                    self._late_since = local_ns
+                if local_ns - self._late_since < self._confirm_ns:
                     return
                 self._restart()
             else:
-                self._above_since = None
+                self._late_since = None
+                self._early.clear()
+        self._add(remote_ns, d)
+
+    def _add(self, remote_ns: int, d: int) -> None:
         if self._origin_ns is None:
             self._origin_ns, self._d0_ns = remote_ns, d
         key = remote_ns // self._bin_ns
@@ -170,6 +190,14 @@ class EpochMap:
 
     def epoch_us(self, t_ns: int) -> int:
         return self.epoch_ns(t_ns) // 1000
+
+
+INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
+
+
+def fits_t_ns(*t_ns: int) -> bool:
+    """True when every time fits the int64 a ``t_ns`` travels as on the bus."""
+    return all(INT64_MIN <= t <= INT64_MAX for t in t_ns)
 
 
 def seconds_to_ns(t_s: float) -> int:

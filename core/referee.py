@@ -14,10 +14,10 @@ them). Times: stage and card times in µs on the wire, seconds in GameState.
 from __future__ import annotations
 
 import msgspec
-from google.protobuf.message import DecodeError
 
 from core.codec import CodecError
 from core.msgs import GameState, RefCommand, RefStage, TeamInfo
+from core.proto import parse
 from core.proto import ssl_gc_referee_pb2 as referee_pb
 
 Referee = referee_pb.Referee
@@ -30,12 +30,7 @@ _DEPRECATED = {10: RefCommand.STOP, 11: RefCommand.STOP,
 
 def decode_referee(data: bytes) -> referee_pb.Referee:
     """Parse one datagram; CodecError when it is not a complete Referee message."""
-    ref = referee_pb.Referee()
-    try:
-        ref.ParseFromString(bytes(data))
-    except (DecodeError, ValueError, RuntimeError) as exc:
-        raise CodecError(f"not a Referee message ({len(data)} bytes): {exc}") from None
-    return ref
+    return parse(referee_pb.Referee, data)
 
 
 def command_of(number: int) -> RefCommand:

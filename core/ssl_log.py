@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import gzip
 import logging
+import math
 import struct
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -33,6 +34,7 @@ from core.errors import UserError
 from core.msgs import DetectionFrame, GameState, VisionGeometry
 from core.referee import CommandTracker, decode_referee, game_state, referee_proto
 from core.ssl_vision import (
+    MAX_ABS_TIME_S,
     decode_wrapper,
     detection_frame,
     detection_proto,
@@ -219,6 +221,10 @@ def league_messages(records, rejected: dict[str, int] | None = None
         source = source_name(msg)
         if msg.HasField("detection"):
             det = msg.detection
+            times = (det.t_capture, det.t_sent)
+            if not all(math.isfinite(t) and abs(t) < MAX_ABS_TIME_S for t in times):
+                reject("time")
+                continue
             clock = clocks.setdefault(det.camera_id, RemoteClock())
             clock.observe(seconds_to_ns(det.t_sent), rec.timestamp_ns)
             frame, _ = detection_frame(det, clock.to_local(seconds_to_ns(det.t_capture)),

@@ -15,7 +15,6 @@ import math
 from collections.abc import Iterable, Mapping
 
 import msgspec
-from google.protobuf.message import DecodeError
 
 from core.camera import CameraModel, SslCamera, camera_from_mapping
 from core.codec import CodecError
@@ -30,12 +29,14 @@ from core.msgs import (
     FieldSize,
     VisionGeometry,
 )
+from core.proto import parse
 from core.proto import ssl_vision_detection_pb2 as det_pb
 from core.proto import ssl_vision_geometry_pb2 as geo_pb
 from core.proto import ssl_vision_wrapper_pb2 as wrapper_pb
 
 MM_PER_M = 1000.0
 MAX_ROBOT_ID = 15
+MAX_ABS_TIME_S = 4e9           # the year 2096: a vision time beyond it is not a clock reading
 SSL_Source = wrapper_pb.SSL_Source
 SSL_WrapperPacket = wrapper_pb.SSL_WrapperPacket
 _SOURCE_PREFIX = "SSL_SOURCE_"
@@ -45,12 +46,7 @@ _CALIB_FLOATS = ("focal_length", "principal_point_x", "principal_point_y", "dist
 
 def decode_wrapper(data: bytes) -> wrapper_pb.SSL_WrapperPacket:
     """Parse one datagram; CodecError when it is not a complete SSL_WrapperPacket."""
-    pkt = wrapper_pb.SSL_WrapperPacket()
-    try:
-        pkt.ParseFromString(bytes(data))
-    except (DecodeError, ValueError, RuntimeError) as exc:
-        raise CodecError(f"not an SSL_WrapperPacket ({len(data)} bytes): {exc}") from None
-    return pkt
+    return parse(wrapper_pb.SSL_WrapperPacket, data)
 
 
 def source_name(pkt: wrapper_pb.SSL_WrapperPacket) -> str:

@@ -15,7 +15,7 @@ import time
 from collections.abc import Callable
 
 from core.bus import Bus
-from core.clocksync import RemoteClock
+from core.clocksync import RemoteClock, fits_t_ns
 from core.codec import CodecError
 from core.keys import FieldKeys
 from core.msgs import GameState
@@ -58,9 +58,16 @@ class RefereeReceiver:
         try:
             ref = decode_referee(data)
             packet_ns = ref.packet_timestamp * NS_PER_US
+            if not fits_t_ns(packet_ns, ref.command_timestamp * NS_PER_US):
+                raise CodecError(f"Referee: timestamps {ref.packet_timestamp} / "
+                                 f"{ref.command_timestamp} µs are not clock readings")
             self.clock.observe(packet_ns, received_ns)
-            new = game_state(ref, self.clock.to_local(packet_ns),
-                             self.clock.to_local(ref.command_timestamp * NS_PER_US))
+            t_ns = self.clock.to_local(packet_ns)
+            command_t_ns = self.clock.to_local(ref.command_timestamp * NS_PER_US)
+            if not fits_t_ns(t_ns, command_t_ns):
+                raise CodecError(f"Referee: timestamps {ref.packet_timestamp} / "
+                                 f"{ref.command_timestamp} µs do not map onto our clock")
+            new = game_state(ref, t_ns, command_t_ns)
         except CodecError as exc:
             self.rejects("malformed", str(exc))
             return

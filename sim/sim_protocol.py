@@ -29,7 +29,6 @@ from collections.abc import Callable
 from typing import Annotated
 
 import numpy as np
-from google.protobuf.message import DecodeError
 from msgspec import Meta
 
 from control.config import RobotConfig
@@ -37,9 +36,11 @@ from control.kinematics import WheelLayout, world_to_body
 from core.bus import Bus
 from core.clock import NS_PER_MS
 from core.clocksync import EpochMap
+from core.codec import CodecError
 from core.config import Section
 from core.keys import FieldKeys
 from core.packet import U16_MOD, WheelPacket, encode_wheels
+from core.proto import parse
 from core.proto import ssl_sim_common_pb2 as common_pb
 from core.proto import ssl_sim_control_pb2 as control_pb
 from core.proto import ssl_sim_robot_control_pb2 as robot_pb
@@ -163,12 +164,11 @@ class SimProtocolServer:
     def robot_control(self, team: str, data: bytes, t_ns: int) -> bytes:
         """Apply one RobotControl datagram for ``team``; the serialized RobotControlResponse."""
         response = robot_pb.RobotControlResponse()
-        msg = robot_pb.RobotControl()
         try:
-            msg.ParseFromString(bytes(data))
-        except (DecodeError, ValueError, RuntimeError) as exc:
-            self.rejects("malformed", f"{team} robot control: not a RobotControl ({exc})")
-            _error(response, "MALFORMED", f"not a RobotControl message: {exc}")
+            msg = parse(robot_pb.RobotControl, data)
+        except CodecError as exc:
+            self.rejects("malformed", f"{team} robot control: {exc}")
+            _error(response, "MALFORMED", str(exc))
             return response.SerializeToString()
         on_field = set(self.world.robot_keys())
         for cmd in msg.robot_commands:
@@ -241,12 +241,11 @@ class SimProtocolServer:
     def simulator_command(self, data: bytes) -> bytes:
         """Apply one SimulatorCommand datagram; the serialized SimulatorResponse."""
         response = control_pb.SimulatorResponse()
-        msg = control_pb.SimulatorCommand()
         try:
-            msg.ParseFromString(bytes(data))
-        except (DecodeError, ValueError, RuntimeError) as exc:
-            self.rejects("malformed", f"simulator control: not a SimulatorCommand ({exc})")
-            _error(response, "MALFORMED", f"not a SimulatorCommand message: {exc}")
+            msg = parse(control_pb.SimulatorCommand, data)
+        except CodecError as exc:
+            self.rejects("malformed", f"simulator control: {exc}")
+            _error(response, "MALFORMED", str(exc))
             return response.SerializeToString()
         if msg.HasField("config"):
             self.rejects("unsupported", "simulator control: config is not supported")

@@ -20,11 +20,12 @@ from collections.abc import Callable
 
 from core.bus import Bus
 from core.camera import CalibrationError, CameraModel
-from core.clocksync import RemoteClock, seconds_to_ns
+from core.clocksync import RemoteClock, fits_t_ns, seconds_to_ns
 from core.codec import CodecError
 from core.keys import FieldKeys
 from core.msgs import VisionGeometry
 from core.ssl_vision import (
+    MAX_ABS_TIME_S,
     cameras_of,
     decode_wrapper,
     detection_frame,
@@ -33,7 +34,6 @@ from core.ssl_vision import (
 )
 from core.udp import Rejects, drain
 
-MAX_ABS_TIME_S = 1e11        # ~3000 years: anything beyond is not a clock reading
 MAX_CAMERAS = 64             # camera ids tracked at once (SSL-Vision fields use up to 8 or so)
 
 
@@ -93,8 +93,12 @@ class SslVisionReceiver:
             clock = self.clocks[det.camera_id] = RemoteClock()
         t_sent = seconds_to_ns(det.t_sent)
         clock.observe(t_sent, received_ns)
-        frame, dropped = detection_frame(det, clock.to_local(seconds_to_ns(det.t_capture)),
-                                         clock.to_local(t_sent), source)
+        t_capture_ns = clock.to_local(seconds_to_ns(det.t_capture))
+        t_sent_ns = clock.to_local(t_sent)
+        if not fits_t_ns(t_capture_ns, t_sent_ns):
+            self.rejects("time", f"camera {det.camera_id}: times do not map onto our clock")
+            return
+        frame, dropped = detection_frame(det, t_capture_ns, t_sent_ns, source)
         if dropped:
             self.objects_dropped += dropped
             self.rejects("object", f"camera {det.camera_id} frame {det.frame_number}: {dropped} "

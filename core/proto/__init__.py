@@ -12,7 +12,13 @@ Only the protocol edges import them.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TypeVar
 
+from google.protobuf.message import DecodeError, Message
+
+from core.codec import CodecError
+
+M = TypeVar("M", bound=Message)
 PROTO_DIR = Path(__file__).resolve().parent
 REPO_ROOT = PROTO_DIR.parents[1]
 
@@ -32,3 +38,18 @@ def compile_protos(out_dir: str | Path) -> None:
             *(str(p) for p in proto_files())]
     if protoc.main(args) != 0:
         raise RuntimeError(f"protoc failed on {', '.join(p.name for p in proto_files())}")
+
+
+def parse(kind: type[M], data: bytes | bytearray | memoryview) -> M:
+    """One message of type ``kind`` from ``data``, complete (every required field present, which
+    protobuf's parser itself does not check); CodecError names what is wrong."""
+    msg = kind()
+    name = kind.DESCRIPTOR.name
+    try:
+        msg.ParseFromString(bytes(data))
+    except (DecodeError, ValueError, RuntimeError) as exc:
+        raise CodecError(f"not a {name} ({len(data)} bytes): {exc}") from None
+    if not msg.IsInitialized():
+        missing = ", ".join(msg.FindInitializationErrors()[:4])
+        raise CodecError(f"not a complete {name} ({len(data)} bytes): missing {missing}")
+    return msg

@@ -149,17 +149,21 @@ class RemoteClock:
         self._reset()
 
     def _fit(self) -> None:
-        pts = np.array(list(self._bins.values()), dtype=np.float64)
+        """The rate from the closed bins (the newest one's minimum may still be a late packet),
+        then the line lowered until no bin minimum, the newest included, lies below it."""
+        keys = sorted(self._bins)
+        pts = np.array([self._bins[k] for k in keys], dtype=np.float64)
         r, d = pts[:, 0], pts[:, 1]
-        if len(pts) >= 3 and r.max() - r.min() >= self._min_span_ns:
-            rate, a = np.polyfit(r, d, 1)
+        closed_r, closed_d = r[:-1], d[:-1]
+        if len(closed_r) >= 3 and closed_r.max() - closed_r.min() >= self._min_span_ns:
+            rate, a = np.polyfit(closed_r, closed_d, 1)
         else:
             rate, a = 0.0, 0.0
         residual = d - (a + rate * r)
         low = float(residual.min())
         self._a_ns, self._rate = float(a) + low, float(rate)
-        above = residual - low
-        self._spread_ns = (float(np.sqrt(np.mean(above * above))) if len(pts) >= 2
+        above = (residual - low)[:-1]
+        self._spread_ns = (float(np.sqrt(np.mean(above * above))) if len(above) >= 1
                            else math.inf)
 
 

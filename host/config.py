@@ -16,6 +16,7 @@ from core.config import Section, load
 from core.keys import DEFAULT_FIELD
 from core.msgs import Team
 from planner.config import PlannerConfig
+from planner.referee import RefereeConfig
 from radio.config import RadioConfig
 from sim.camera import SimCameraConfig
 from sim.config import SimConfig
@@ -53,6 +54,7 @@ class StackConfig(Section, kw_only=True):
     realism: str = "realistic"
     tracker: TrackerConfig = msgspec.field(default_factory=TrackerConfig)
     planner: PlannerConfig = msgspec.field(default_factory=PlannerConfig)
+    referee: RefereeConfig = msgspec.field(default_factory=RefereeConfig)
     radio: RadioConfig = msgspec.field(default_factory=RadioConfig)
 
 

@@ -19,6 +19,7 @@ from core.msgs import MotionGoal, PoseGoal
 from host.config import StackConfig, load_stack
 from host.runtime import Task
 from host.stack import build_embedded
+from planner.referee import RefereeReceiver
 
 NS_PER_S = 1_000_000_000
 ARRIVED_M = 0.02
@@ -75,8 +76,18 @@ def run_match(args: argparse.Namespace) -> int:
 
     step_ns = round(cfg.sim.physics.dt_s * NS_PER_S)
     bus = Bus(host_config(cfg.bus))
+    referee: list[RefereeReceiver] = []
     emb = build_embedded(cfg, spawns, bus=bus,
-                         extra_tasks=[Task("goals", 100 * step_ns, send_goals)])
+                         extra_tasks=[Task("goals", 100 * step_ns, send_goals),
+                                      Task("referee", step_ns, lambda t: referee and
+                                           referee[0].poll())])
+    if cfg.referee.listen:
+        try:
+            referee.append(RefereeReceiver.listen(cfg.referee.listen, bus, emb.field_keys,
+                                                  emb.clock.now_ns))
+        except Exception:
+            bus.close()
+            raise
     duration_s = args.duration if args.duration is not None else math.inf
     realtime = args.realtime or args.duration is None
     print(f"smallsize match: division {geometry.division}, {len(ours)} {team} robots vs "
@@ -88,6 +99,9 @@ def run_match(args: argparse.Namespace) -> int:
                      speed=1.0 if realtime else 0.0)
     except KeyboardInterrupt:
         print("smallsize match: stopped", file=sys.stderr)
+    finally:
+        for receiver in referee:
+            receiver.close()
     truth = emb.world.truth()
     emb.bus.close()
     return report(truth, team, goals, emb.clock.now_ns() / NS_PER_S)

@@ -17,13 +17,24 @@ from collections.abc import Callable
 from core.bus import Bus
 from core.clocksync import RemoteClock, fits_t_ns
 from core.codec import CodecError
+from core.config import Section
 from core.keys import FieldKeys
 from core.msgs import GameState
 from core.referee import CommandTracker, decode_referee, game_state
-from core.udp import Rejects, drain
+from core.udp import Rejects, drain, open_receiver, parse_address
 
 NS_PER_US = 1000
 log = logging.getLogger(__name__)
+
+
+class RefereeConfig(Section):
+    """``[referee]``: where ``smallsize match`` takes the game controller's packets from.
+
+    ``listen``: HOST:PORT (the league's 224.5.23.1:10003 on a real field, 127.0.0.1:10003 for
+    ``smallsize referee send``); empty: no game controller, the planner plays as under FORCE_START.
+    """
+
+    listen: str = ""
 
 
 class RefereeReceiver:
@@ -40,6 +51,18 @@ class RefereeReceiver:
         self.tracker = CommandTracker()
         self.rejects = Rejects("referee in")
         self.packets = 0
+
+    @classmethod
+    def listen(cls, address: str, bus: Bus, field_keys: FieldKeys | None = None,
+               now_ns: Callable[[], int] = time.monotonic_ns,
+               what: str = "referee.listen") -> RefereeReceiver:
+        """A receiver on its own socket at ``address`` (HOST:PORT); ``close`` releases it."""
+        sock = open_receiver(parse_address(address, what, default_port=10003), what)
+        return cls(bus, sock, field_keys, now_ns)
+
+    def close(self) -> None:
+        if self.sock is not None:
+            self.sock.close()
 
     @property
     def state(self) -> GameState | None:

@@ -156,3 +156,28 @@ class Rejects:
     @property
     def total(self) -> int:
         return sum(self.counts.values())
+
+
+class DatagramReceiver:
+    """Base of the receiving edges: ``poll`` drains the socket, stamping each datagram with
+    ``now_ns`` as it is read, and hands it to ``handle``, which must never raise (it counts what
+    it refuses in ``rejects``)."""
+
+    def __init__(self, sock: socket.socket | None, now_ns: Callable[[], int], name: str) -> None:
+        self.sock = sock
+        self.now_ns = now_ns
+        self.rejects = Rejects(name)
+
+    def poll(self) -> int:
+        """Handle every datagram waiting on the socket; returns how many there were."""
+        batch = drain(self.sock, self.now_ns)
+        for data, _, t_ns in batch:
+            self.handle(data, t_ns)
+        return len(batch)
+
+    def handle(self, data: bytes, received_ns: int) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        if self.sock is not None:
+            self.sock.close()

@@ -21,7 +21,7 @@ from core.config import Section
 from core.keys import FieldKeys
 from core.msgs import GameState
 from core.referee import CommandTracker, decode_referee, game_state
-from core.udp import Rejects, drain, open_receiver, parse_address
+from core.udp import DatagramReceiver, open_receiver, parse_address
 
 NS_PER_US = 1000
 log = logging.getLogger(__name__)
@@ -37,19 +37,17 @@ class RefereeConfig(Section):
     listen: str = ""
 
 
-class RefereeReceiver:
+class RefereeReceiver(DatagramReceiver):
     """Turns game-controller datagrams into GameState on the bus; ``poll`` drains the socket."""
 
     def __init__(self, bus: Bus, sock: socket.socket | None = None,
                  field_keys: FieldKeys | None = None,
                  now_ns: Callable[[], int] = time.monotonic_ns) -> None:
         self.bus = bus
-        self.sock = sock
         self.key = (field_keys or FieldKeys()).referee
-        self.now_ns = now_ns
+        super().__init__(sock, now_ns, "referee in")
         self.clock = RemoteClock()
         self.tracker = CommandTracker()
-        self.rejects = Rejects("referee in")
         self.packets = 0
 
     @classmethod
@@ -60,21 +58,10 @@ class RefereeReceiver:
         sock = open_receiver(parse_address(address, what, default_port=10003), what)
         return cls(bus, sock, field_keys, now_ns)
 
-    def close(self) -> None:
-        if self.sock is not None:
-            self.sock.close()
-
     @property
     def state(self) -> GameState | None:
         """The last GameState published."""
         return self.tracker.state
-
-    def poll(self) -> int:
-        """Handle every datagram waiting on the socket; returns how many there were."""
-        batch = drain(self.sock, self.now_ns)
-        for data, _, t_ns in batch:
-            self.handle(data, t_ns)
-        return len(batch)
 
     def handle(self, data: bytes, received_ns: int) -> None:
         """One datagram received at our ``received_ns``."""

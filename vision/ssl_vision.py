@@ -32,36 +32,27 @@ from core.ssl_vision import (
     source_name,
     vision_geometry,
 )
-from core.udp import Rejects, drain
+from core.udp import DatagramReceiver
 
 MAX_CAMERAS = 64             # camera ids tracked at once (SSL-Vision fields use up to 8 or so)
 
 
-class SslVisionReceiver:
+class SslVisionReceiver(DatagramReceiver):
     """Turns SSL-Vision datagrams into bus messages; ``poll`` drains the socket."""
 
     def __init__(self, bus: Bus, sock: socket.socket | None = None,
                  field_keys: FieldKeys | None = None,
                  now_ns: Callable[[], int] = time.monotonic_ns) -> None:
         self.bus = bus
-        self.sock = sock
         self.keys = field_keys or FieldKeys()
-        self.now_ns = now_ns
+        super().__init__(sock, now_ns, "ssl-vision in")
         self.clocks: dict[int, RemoteClock] = {}
-        self.rejects = Rejects("ssl-vision in")
         self.frames = 0
         self.geometries = 0
         self.objects_dropped = 0
         self.geometry: VisionGeometry | None = None
         self.cameras: dict[int, CameraModel] = {}
         self._detection_keys: dict[int, str] = {}
-
-    def poll(self) -> int:
-        """Handle every datagram waiting on the socket; returns how many there were."""
-        batch = drain(self.sock, self.now_ns)
-        for data, _, t_ns in batch:
-            self.handle(data, t_ns)
-        return len(batch)
 
     def handle(self, data: bytes, received_ns: int) -> None:
         """One datagram received at our ``received_ns``."""

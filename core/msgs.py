@@ -10,8 +10,11 @@ edge with a clear error instead of deeper in a stage.
 from __future__ import annotations
 
 import math
+import re
+from collections.abc import Callable
 from enum import IntEnum
-from typing import Annotated, Literal
+from functools import cache
+from typing import Annotated, Literal, TypeVar
 
 import msgspec
 from msgspec import Meta
@@ -30,6 +33,28 @@ class Msg(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True)
             value = getattr(self, name)
             if isinstance(value, float) and not math.isfinite(value):
                 raise ValueError(f"{type(self).__name__}.{name} must be finite, got {value}")
+
+
+M = TypeVar("M", bound=Msg)
+#: Field names that hold an instant (``t_ns``, ``t_capture_ns``, ``command_t_ns``): the ones a
+#: change of clock moves. Durations are named for what they are (``delay_ns``, ``period_ns``).
+_INSTANT = re.compile(r"^(t_ns|t_\w+_ns|\w+_t_ns)$")
+
+
+@cache
+def instant_fields(kind: type[Msg]) -> tuple[str, ...]:
+    """The top-level fields of ``kind`` that hold an instant on some clock."""
+    return tuple(f for f in kind.__struct_fields__ if _INSTANT.match(f))
+
+
+def restamp(msg: M, to_clock: Callable[[int], int]) -> M:
+    """``msg`` with every instant field mapped through ``to_clock`` (None stays None): how a
+    replay or a wall-clock simulator puts a message on another clock."""
+    fields = instant_fields(type(msg))
+    if not fields:
+        return msg
+    changes = {f: to_clock(v) for f in fields if (v := getattr(msg, f)) is not None}
+    return msgspec.structs.replace(msg, **changes)
 
 
 class RefCommand(IntEnum):
@@ -434,6 +459,39 @@ class SimControlReply(Msg, frozen=True):
     t_ns: int
     paused: bool
     speed: NonNegative
+    error: str = ""
+
+
+# --- replay -------------------------------------------------------------------------------
+
+
+class ReplayControl(Msg, frozen=True):
+    """A request to a running replay's ``{field}/replay/control`` queryable.
+
+    ``op``: pause, resume, seek (to ``position_s`` seconds after the recording's first message),
+    speed (``speed`` × the recording's pace), state (only the reply).
+    """
+
+    op: Literal["pause", "resume", "seek", "speed", "state"]
+    position_s: NonNegative = 0.0
+    speed: Annotated[float, Meta(gt=0.0, le=1000.0)] = 1.0
+
+
+class ReplayState(Msg, frozen=True):
+    """A replay's answer to every ``ReplayControl``: whether it did it and where it is now.
+
+    ``position_s`` and ``duration_s`` count from the recording's first message; ``t_ns`` is the
+    replay's clock when it answered (the clock republished messages are stamped on).
+    """
+
+    ok: bool
+    t_ns: int
+    position_s: NonNegative
+    duration_s: NonNegative
+    paused: bool
+    speed: Annotated[float, Meta(gt=0.0)]
+    finished: bool = False
+    source: str = ""
     error: str = ""
 
 

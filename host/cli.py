@@ -17,11 +17,8 @@ from core.errors import UserError
 USER_ERRORS = (UserError, FileNotFoundError)
 
 NOT_BUILT = {
-    "replay": "recorded footage and logs → tracker (comes with the vision issue)",
-    "record": "bus traffic → log file (comes with the vision/replay issue)",
     "ui": "the web viewer (comes with the UI issue)",
     "calibrate": "camera and colour calibration (comes with the vision issue)",
-    "planner": "the planner as its own process (comes with the planner issue)",
 }
 
 
@@ -83,6 +80,12 @@ def _bench(args: argparse.Namespace) -> int:
     return run_bench(args)
 
 
+def add_record_option(p: argparse.ArgumentParser) -> None:
+    """``--record FILE`` of a command that runs a bus (``host/record_cmd.py`` does the work)."""
+    p.add_argument("--record", metavar="FILE", default=None,
+                   help="record every bus message into this MCAP file (docs/recording.md)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="smallsize",
@@ -96,6 +99,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="stop after this much match time (default: run until Ctrl-C)")
     p.add_argument("--realtime", action="store_true",
                    help="pace the embedded simulator to the wall clock (default with the UI)")
+    add_record_option(p)
     p.set_defaults(func=_match)
 
     p = sub.add_parser("sim", help="the simulator: run scenarios, or serve as a process")
@@ -106,12 +110,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help="scenario file or name in sim/scenarios (e.g. paper_step)")
     q.add_argument("--report", metavar="DIR", default=None,
                    help="write a report folder (JSON + PNG plots) per scenario into DIR")
+    add_record_option(q)
     q.set_defaults(func=_sim_run)
     q = sim_sub.add_parser("serve", help="run the simulator as its own process on the bus")
     _common(q)
     q.add_argument("--duration", type=float, default=None, metavar="SECONDS")
     q.add_argument("--speed", type=float, default=1.0,
                    help="× real time; 0 runs as fast as possible")
+    q.add_argument("--wall-clock", action="store_true", dest="wall_clock",
+                   help="stamp published messages on this machine's monotonic clock (for "
+                        "tracker, planner and radio processes; docs/deployment.md)")
+    add_record_option(q)
     q.set_defaults(func=_sim_serve)
 
     p = sub.add_parser("bench", help="benchmarks; one JSON object on stdout")
@@ -157,6 +166,14 @@ def build_parser() -> argparse.ArgumentParser:
     add_referee(sub, _common)
     from host.ssl_log_cmd import add_parsers as add_ssl_log
     add_ssl_log(sub, _common)
+    from host.record_cmd import add_parser as add_record
+    add_record(sub, _common)
+    from host.replay_cmd import add_parser as add_replay
+    add_replay(sub, _common)
+    from host.planner_cmd import add_parser as add_planner
+    add_planner(sub, _common)
+    from host.tracker_cmd import add_parser as add_tracker
+    add_tracker(sub, _common)
 
     for name in NOT_BUILT:
         p = sub.add_parser(name, help=f"[not built yet] {NOT_BUILT[name]}")

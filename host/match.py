@@ -17,6 +17,7 @@ from core.geometry import FieldGeometry, angle_diff, field
 from core.keys import TeamKeys
 from core.msgs import MotionGoal, PoseGoal
 from host.config import StackConfig, load_stack
+from host.record_cmd import recording
 from host.runtime import Task
 from host.stack import build_embedded
 from planner.referee import RefereeReceiver
@@ -95,8 +96,9 @@ def run_match(args: argparse.Namespace) -> int:
           f"{'real time' if realtime else 'as fast as possible'}, "
           f"{'until Ctrl-C' if math.isinf(duration_s) else f'{duration_s:g} s'}")
     try:
-        emb.loop.run(round(duration_s * NS_PER_S) if math.isfinite(duration_s) else 2**62,
-                     speed=1.0 if realtime else 0.0)
+        with recording(args.record, bus, cfg, emb.clock, "sim", "match"):
+            emb.loop.run(round(duration_s * NS_PER_S) if math.isfinite(duration_s) else 2**62,
+                         speed=1.0 if realtime else 0.0)
     except KeyboardInterrupt:
         print("smallsize match: stopped", file=sys.stderr)
     finally:

@@ -9,6 +9,7 @@ import threading
 import time
 from types import FrameType
 
+from core.bus import BusConfig
 from core.config import ConfigError
 from core.keys import FieldKeys, TeamKeys
 from host.config import StackConfig
@@ -75,3 +76,9 @@ def stack_keys(cfg: StackConfig) -> tuple[FieldKeys, TeamKeys]:
 def say(name: str, text: str) -> None:
     """One status line on stderr (stdout stays for machine-readable output)."""
     print(f"smallsize {name}: {text}", file=sys.stderr, flush=True)
+
+
+def bus_line(cfg: BusConfig) -> str:
+    """How a process joined the bus (mode and endpoints), for its start-up line."""
+    return (f"{cfg.mode}, listen {', '.join(cfg.listen) or '-'}, "
+            f"connect {', '.join(cfg.connect) or '-'}")

@@ -12,21 +12,17 @@ import json
 import time
 
 from control.kinematics import WheelLayout
-from core.bus import Bus, BusConfig, part_config, router_config
+from core.bus import Bus, part_config, router_config
 from core.clock import MonotonicClock
 from core.config import ConfigError
 from host.config import load_stack
 from host.process import StopFlag, say, stack_keys
+from host.process import bus_line as _endpoints
 from host.runtime import run_paced
 from radio.node import RadioNode
 
 #: After the final halt packets, how long the session stays open so they leave the machine.
 FLUSH_S = 0.05
-
-
-def _endpoints(cfg: BusConfig) -> str:
-    return (f"{cfg.mode}, listen {', '.join(cfg.listen) or '-'}, "
-            f"connect {', '.join(cfg.connect) or '-'}")
 
 
 def run_radio(args: argparse.Namespace) -> int:

@@ -14,6 +14,7 @@ from tqdm import tqdm
 
 from core.msgs import BallState, DetectionFrame, GameState, MotionGoal, RobotCommand
 from host.config import StackConfig, load_stack
+from host.record_cmd import recording
 from host.runtime import Task
 from host.stack import Embedded, build_embedded
 from sim import scenario as sc
@@ -107,8 +108,10 @@ def scenario_config(scenario: sc.Scenario, base: StackConfig) -> StackConfig:
     return msgspec.structs.replace(base, field=fields, realism=scenario.realism)
 
 
-def run_scenario(scenario: sc.Scenario, base: StackConfig | None = None) -> ScenarioResult:
-    """Run one scenario to its end in lock-step and evaluate its checks."""
+def run_scenario(scenario: sc.Scenario, base: StackConfig | None = None,
+                 record: str | Path | None = None) -> ScenarioResult:
+    """Run one scenario to its end in lock-step and evaluate its checks; ``record``: an MCAP
+    file that gets every bus message, stamped on the simulation clock."""
     cfg = scenario_config(scenario, base or StackConfig())
     spawns = [(r.team, r.id, r.x_m, r.y_m, math.radians(r.theta_deg)) for r in scenario.robots]
     ball = BallState(x_m=scenario.ball.x_m, y_m=scenario.ball.y_m, vx_mps=scenario.ball.vx_mps,
@@ -123,7 +126,9 @@ def run_scenario(scenario: sc.Scenario, base: StackConfig | None = None) -> Scen
     holder.append(Director(emb, scenario, rec, repeat_ns))
     wall0 = time.perf_counter()
     try:
-        emb.loop.run(round(scenario.duration_s * NS_PER_S))
+        with recording(record, emb.bus, cfg, emb.clock, "sim", "sim run",
+                       scenario=scenario.name, seed=str(scenario.seed)):
+            emb.loop.run(round(scenario.duration_s * NS_PER_S))
     finally:
         emb.bus.close()
     wall = time.perf_counter() - wall0
@@ -145,6 +150,14 @@ def summary(result: ScenarioResult) -> dict:
     }
 
 
+def record_path(record: str | None, name: str, count: int) -> Path | None:
+    """``--record FILE`` of one scenario is FILE; of several, FILE's stem + ``-{name}`` each."""
+    if record is None:
+        return None
+    path = Path(record)
+    return path if count == 1 else path.with_name(f"{path.stem}-{name}{path.suffix or '.mcap'}")
+
+
 def run_scenarios(args: argparse.Namespace) -> int:
     base = load_stack(args.config, args.overrides)
     scenarios = [sc.load_scenario(name) for name in args.scenarios]
@@ -154,7 +167,8 @@ def run_scenarios(args: argparse.Namespace) -> int:
                disable=len(scenarios) < 2 or not sys.stderr.isatty())
     for scenario in bar:
         bar.set_description(scenario.name)
-        result = run_scenario(scenario, base)
+        result = run_scenario(scenario, base, record_path(args.record, scenario.name,
+                                                          len(scenarios)))
         info = summary(result)
         say(f"{scenario.name}: {'PASS' if result.passed else 'FAIL'} "
               f"({scenario.duration_s:g} s simulated in {result.wall_s:.2f} s, "

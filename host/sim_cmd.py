@@ -20,7 +20,9 @@ from core.geometry import FieldGeometry, field
 from core.keys import TeamKeys
 from host.config import load_stack
 from host.process import StopFlag, say, stack_keys
+from host.record_cmd import recording
 from host.runtime import run_paced
+from host.wall_clock import WallStampedBus
 from radio.node import load_key
 from sim.node import SimNode
 from sim.realism import load_preset
@@ -104,10 +106,23 @@ class SimPacer:
             self._anchor = None
 
 
+class _SimTime:
+    """The served world's clock, for a recording stamped in sim time."""
+
+    def __init__(self, world: SimWorld) -> None:
+        self.world = world
+
+    def now_ns(self) -> int:
+        return self.world.t_ns
+
+
 def serve_sim(args: argparse.Namespace) -> int:
     cfg = load_stack(args.config, args.overrides)
     if not args.speed >= 0:
         raise ConfigError(f"--speed: must be >= 0, got {args.speed}")
+    if args.wall_clock and args.speed == 0:
+        raise ConfigError("--wall-clock: needs a --speed > 0 (sim time as fast as possible "
+                          "maps onto no wall clock)")
     field_keys, team_keys = stack_keys(cfg)
     color = cfg.team.color
     try:
@@ -128,9 +143,14 @@ def serve_sim(args: argparse.Namespace) -> int:
     clock = MonotonicClock()
     with StopFlag(args.duration) as stop, Bus(bus_cfg) as bus, ExitStack() as stack:
         keys = {t: team_keys if t == color else TeamKeys(t) for t in teams}
-        node = SimNode(bus, world, realism, cfg.sim_io, field_keys, keys, seed=world.seed,
+        node_bus = (WallStampedBus(bus, clock, lambda: world.t_ns, lambda: node.speed)
+                    if args.wall_clock else bus)
+        node = SimNode(node_bus, world, realism, cfg.sim_io, field_keys, keys, seed=world.seed,
                        cameras=cfg.sim_camera)
         node.speed = args.speed
+        stack.enter_context(recording(args.record, bus, cfg, clock if args.wall_clock else
+                                      _SimTime(world), "monotonic" if args.wall_clock else "sim",
+                                      "sim serve"))
         pacer = SimPacer(node, clock, budget_ns=PACE_NS * 8 // 10)
         tick = pacer.tick
         if protocol:

@@ -483,9 +483,12 @@ class RecordedMessage:
 
 @dataclass(frozen=True)
 class ChunkInfo:
+    """Where a readable chunk starts in the file, its log-time range and message count."""
+
     offset: int
     start_ns: int
     end_ns: int
+    count: int
 
 
 _HEAD = struct.Struct("<BQ")
@@ -579,7 +582,7 @@ class RecordingReader:
                             self._define(rec)
                     if n:
                         self.chunks.append(ChunkInfo(offset, chunk.message_start_time,
-                                                     chunk.message_end_time))
+                                                     chunk.message_end_time, n))
                         self.message_count += n
                         self.start_ns = (chunk.message_start_time if self.start_ns is None
                                          else min(self.start_ns, chunk.message_start_time))

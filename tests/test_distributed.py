@@ -1,0 +1,211 @@
+"""The stack as separate processes through one ``smallsize router`` on loopback.
+
+``sim serve --wall-clock`` (the simulator publishes the detections: no ``smallsize vision`` of
+our own cameras exists on main yet), ``tracker``, ``planner`` and ``radio`` run as subprocesses;
+each and this test's observer are Zenoh clients of the router, so all traffic goes through it
+and nobody listens or scouts (asserted from /proc). ``goto_3m``'s order goes out, its checks are
+evaluated on the simulator's truth; then a second goal, the planner is killed mid-way (every
+robot stops), restarted, and the robot reaches the goal without anything else restarted.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import time
+
+import msgspec
+import pytest
+from support import endpoint, free_port, process_sockets, wait_for
+
+from core import codec
+from core.bus import Bus, BusConfig
+from core.keys import FieldKeys, TeamKeys
+from core.msgs import (
+    MotionGoal,
+    PoseGoal,
+    RobotPlan,
+    SimControl,
+    SimControlReply,
+    SimTruth,
+    WorldState,
+)
+from radio.config import RadioConfig
+from sim import scenario as sc
+from sim.checks import evaluate
+from sim.recording import Recording
+
+pytestmark = pytest.mark.timeout(180)
+
+TEAM = TeamKeys("blue")
+FIELD = FieldKeys()
+NS_PER_S = 1_000_000_000
+
+
+class Observer:
+    """This test on the bus: scenario driver (goals, teleport) and recorder of the truth."""
+
+    def __init__(self, router: str) -> None:
+        self.bus = Bus(BusConfig(mode="client", listen=(), connect=(router,)))
+        self._truth = self.bus.queue(FIELD.sim_truth, SimTruth, maxlen=200_000)
+        self._world = self.bus.latest(TEAM.world, WorldState)
+        self._plans = self.bus.queue(TEAM.plan("*"), RobotPlan, maxlen=10_000)
+        self.truth: list[SimTruth] = []
+        self.plans: list[RobotPlan] = []
+
+    def collect(self) -> None:
+        self.truth += [t for _, t in self._truth.drain()]
+        self.plans += [p for _, p in self._plans.drain()]
+
+    def world(self) -> WorldState | None:
+        return self._world.get(TEAM.world)
+
+    def sim(self, **kw) -> SimControlReply:
+        return codec.decode(SimControlReply, self.bus.query(
+            FIELD.sim_control, codec.encode(SimControl(**kw)), timeout_s=5)[0])
+
+    def goal(self, x: float, y: float, theta: float) -> int:
+        t = time.monotonic_ns()
+        self.bus.publish(TEAM.goal(0), MotionGoal(t_ns=t, robot_id=0, target=PoseGoal(
+            x_m=x, y_m=y, theta_rad=theta)))
+        return t
+
+    def speed(self) -> float:
+        r = self.truth[-1].robots[0]
+        return math.hypot(r.vx_mps, r.vy_mps)
+
+
+def recording_of(truth: list[SimTruth], t0_ns: int, order: sc.PoseOrder,
+                 planned_s: float | None) -> Recording:
+    """The scenario ``Recording`` the checks read: truth from ``t0_ns`` (scenario time 0 on
+    the shared clock) on, the order at its scenario time, the planner's predicted duration."""
+    rec = Recording()
+    for t in truth:
+        if t.t_ns >= t0_ns:
+            rec.add_truth(msgspec.structs.replace(t, t_ns=t.t_ns - t0_ns))
+    rec.orders.append((order.at_s, order))
+    if planned_s is not None:
+        rec.planned_s[0] = planned_s
+    return rec
+
+
+@pytest.mark.slow
+def test_stack_as_processes_through_a_router_runs_goto_3m_and_survives_a_planner_restart(procs):
+    scenario = sc.load_scenario("goto_3m")
+    robot = scenario.robots[0]
+    order = scenario.orders[0]
+    port = free_port()
+    router = endpoint(port)
+    client = ["--set", 'bus.mode="client"', "--set", "bus.listen=[]",
+              "--set", f'bus.connect=["{router}"]', "--set", "team.robot_ids=[0]"]
+    timings: dict[str, float] = {}
+    t_start = time.monotonic()
+    procs(["router", "--duration", "170", "--set", f'bus.listen=["{router}"]'], "router")
+    wait_for(lambda: router_up(port), 30, "the router")   # a client fails if it is not up
+    sim = procs(["sim", "serve", "--wall-clock", "--duration", "170", *client,
+                 "--set", f'realism="{scenario.realism}"', "--set", f"sim.seed={scenario.seed}",
+                 "--set", "sim_io.truth_rate_hz=1000"], "sim")
+    tracker = procs(["tracker", "--duration", "170", *client], "tracker")
+    planner_args = ["planner", "--duration", "170", *client]
+    planner = procs(planner_args, "planner")
+    radio = procs(["radio", "--duration", "170", *client], "radio")
+    obs = None
+    try:
+        obs = Observer(router)
+        wait_for(lambda: obs.world() is not None, 60, "world states from the tracker process")
+        timings["start_s"] = time.monotonic() - t_start
+
+        # no multicast anywhere, nobody but the router listens, every connection is to it
+        for proc in (sim, tracker, planner, radio):
+            tcp, udp = process_sockets(proc.p.pid)
+            assert udp == [], (proc.out, udp)
+            assert tcp == [], (proc.out, tcp)
+            wait_for(lambda p=proc: remote_ports(p.p.pid), 30, f"{proc.out.stem} to connect")
+            assert set(remote_ports(proc.p.pid)) == {port}, proc.out
+
+        reply = obs.sim(op="teleport_robot", team="blue", robot_id=0, x_m=robot.x_m,
+                        y_m=robot.y_m, theta_rad=math.radians(robot.theta_deg))
+        assert reply.ok, reply.error
+        time.sleep(order.at_s)
+        obs.collect()
+        t_goal = obs.goal(order.x_m, order.y_m, math.radians(order.theta_deg))
+        time.sleep(scenario.duration_s - order.at_s)
+        obs.collect()
+        plans = [p for p in obs.plans if p.t_ns >= t_goal and p.samples]
+        planned_s = plans[0].samples[-1].dt_s if plans else None
+        rec = recording_of(obs.truth, t_goal - round(order.at_s * NS_PER_S), order, planned_s)
+        # without the planner's published plan (RobotPlan) the arrival check keeps its time
+        # bar and drops only the comparison with Ruckig's prediction
+        checks = [c if planned_s is not None or not isinstance(c, sc.ArrivalCheck)
+                  else msgspec.structs.replace(c, max_plan_factor=None) for c in scenario.checks]
+        results = evaluate(rec, checks)
+        for r in results:
+            print(r.line())
+        assert all(r.passed for r in results), [r.line() for r in results]
+        timings["goto_3m_s"] = scenario.duration_s
+
+        # the planner dies mid-way to a second goal: every robot stops ...
+        obs.goal(-1.5, -0.5, 0.0)
+        wait_for(lambda: obs.collect() or obs.speed() > 1.0, 10, "the robot to be under way")
+        planner.stop(signal.SIGKILL)
+        killed_ns = time.monotonic_ns()
+        wait_for(lambda: obs.collect() or (obs.truth[-1].t_ns > killed_ns + 600_000_000), 10,
+                 "time to pass after the kill")
+        stop_ns = next(t.t_ns for t in obs.truth if t.t_ns > killed_ns
+                       and math.hypot(t.robots[0].vx_mps, t.robots[0].vy_mps) < 0.05)
+        timeout_s = RadioConfig().command_timeout_s
+        timings["stopped_after_kill_ms"] = (stop_ns - killed_ns) / 1e6
+        assert obs.speed() < 0.01
+        assert (stop_ns - killed_ns) / NS_PER_S < timeout_s + 0.5
+        held = obs.truth[-1].robots[0]
+
+        # ... and a restarted planner resumes the run; nothing else was restarted
+        t_restart = time.monotonic()
+        restarted = procs(planner_args, "planner")
+        wait_for(lambda: remote_ports(restarted.p.pid), 30, "the restarted planner")
+        time.sleep(0.5)             # its subscriptions reach the router
+        obs.goal(-1.5, -0.5, 0.0)   # goals are not retained on the bus: the driver repeats it
+        wait_for(lambda: obs.collect() or at(obs.truth[-1], -1.5, -0.5, 0.0), 30,
+                 "the robot at the second goal")
+        timings["restart_to_goal_s"] = time.monotonic() - t_restart
+        assert math.hypot(held.x_m + 1.5, held.y_m + 0.5) > 0.3   # it had stopped short of it
+        for proc in (sim, tracker, radio):
+            assert proc.p.poll() is None, proc.output()
+    finally:
+        if obs is not None:
+            obs.bus.close()
+    assert radio.stop() == 0 and tracker.stop() == 0 and sim.stop() == 0
+    timings["total_s"] = time.monotonic() - t_start
+    print("\ndistributed timings:", {k: round(v, 2) for k, v in timings.items()})
+
+
+def at(truth: SimTruth, x: float, y: float, theta: float) -> bool:
+    r = truth.robots[0]
+    return (math.hypot(r.x_m - x, r.y_m - y) < 0.01 and abs(r.theta_rad - theta) < 0.02
+            and math.hypot(r.vx_mps, r.vy_mps) < 0.01)
+
+
+def router_up(port: int) -> bool:
+    import socket
+    with socket.socket() as s:
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+def remote_ports(pid: int) -> list[int]:
+    """The remote ports of the established TCP connections of ``pid``."""
+    from pathlib import Path
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        try:
+            target = fd.readlink().as_posix()
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+    remotes = []
+    for table in ("tcp", "tcp6"):
+        for line in Path(f"/proc/{pid}/net/{table}").read_text().splitlines()[1:]:
+            cols = line.split()
+            if cols[9] in inodes and cols[3] == "01":       # ESTABLISHED
+                remotes.append(cols[2])
+    return [int(r.rsplit(":", 1)[1], 16) for r in remotes]

@@ -27,7 +27,6 @@ from __future__ import annotations
 import collections
 import io
 import json
-import logging
 import struct
 import threading
 import time
@@ -51,8 +50,6 @@ from core.clock import NS_PER_S, Clock
 from core.codec import CodecError, decode, encode
 from core.errors import UserError
 from core.keys import FieldKeys, TeamKeys
-
-log = logging.getLogger(__name__)
 
 MAGIC = b"\x89MCAP0\r\n"
 PROFILE = ""                     # no ROS profile: our own JSON schemas
@@ -498,10 +495,11 @@ class RecordingReader:
     """Reads an MCAP recording, complete or cut short, chunk by chunk.
 
     Opening scans the file once: every chunk's position and time range, the channels and
-    schemas, the metadata; damage is noted as it is met (``warnings``; ``truncated`` when the
-    file ends inside a record, ``skipped_chunks`` for chunks that fail their CRC or do not
-    decompress). ``messages(from_ns)`` then reads the chunks that hold messages from that log
-    time on, so a seek does not decode what comes before it.
+    schemas, the metadata; damage is noted as it is met, one line each in ``warnings`` for the
+    caller to show (``truncated`` when the file ends inside a record, ``skipped_chunks`` for
+    chunks that fail their CRC or do not decompress). ``messages(from_ns)`` then reads the
+    chunks that hold messages from that log time on, so a seek does not decode what comes
+    before it.
     """
 
     def __init__(self, path: str | Path) -> None:
@@ -530,7 +528,6 @@ class RecordingReader:
 
     def _warn(self, text: str) -> None:
         self.warnings.append(text)
-        log.warning("%s: %s", self.path, text)
 
     def _records(self, start: int) -> Iterator[tuple[int, int, bytes]]:
         """(offset, opcode, body) of each top-level record from ``start`` to the end or the

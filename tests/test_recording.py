@@ -139,8 +139,7 @@ def chunk_end(data: bytes, chunk) -> int:
 
 
 @pytest.mark.slow
-def test_a_corrupted_chunk_is_skipped_with_a_warning_and_the_rest_is_read(run30, tmp_path,
-                                                                          caplog):
+def test_a_corrupted_chunk_is_skipped_with_a_warning_and_the_rest_is_read(run30, tmp_path):
     path, _ = run30
     data = bytearray(path.read_bytes())
     full, reader = read_all(path)
@@ -154,9 +153,9 @@ def test_a_corrupted_chunk_is_skipped_with_a_warning_and_the_rest_is_read(run30,
         data[k] ^= 0xA5
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(bytes(data))
-    with caplog.at_level("WARNING"):
-        got, bad_reader = read_all(bad)
-    assert bad_reader.skipped_chunks == 1 and "damaged" in caplog.text
+    got, bad_reader = read_all(bad)
+    assert bad_reader.skipped_chunks == 1 and len(bad_reader.warnings) == 1
+    assert "crc validation failed" in bad_reader.warnings[0]
     kept = full[:first] + full[first + victim.count:]
     assert len(got) == len(full) - victim.count and victim.count > 0
     assert [(m.key, m.data) for m in got] == [(m.key, m.data) for m in kept]

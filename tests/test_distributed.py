@@ -209,3 +209,23 @@ def remote_ports(pid: int) -> list[int]:
             if cols[9] in inodes and cols[3] == "01":       # ESTABLISHED
                 remotes.append(cols[2])
     return [int(r.rsplit(":", 1)[1], 16) for r in remotes]
+
+
+@pytest.mark.slow
+def test_planner_and_tracker_processes_fail_in_set_up_in_one_line_within_5_s(capsys):
+    from support import SMALLSIZE, base_env
+
+    from host.cli import main
+    assert main(["planner", "--set", 'field.division="Z"']) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("smallsize: error: field.division")
+    nowhere = endpoint(free_port())
+    for stage in ("planner", "tracker"):
+        t0 = time.monotonic()
+        import subprocess
+        r = subprocess.run([*SMALLSIZE, stage, "--set", 'bus.mode="client"', "--set",
+                            "bus.listen=[]", "--set", f'bus.connect=["{nowhere}"]'],
+                           env=base_env(), capture_output=True, text=True, timeout=30)
+        assert r.returncode == 2 and time.monotonic() - t0 < 5 + 3   # + interpreter start-up
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and "cannot open the Zenoh session" in lines[0], r.stderr

@@ -9,7 +9,10 @@ import subprocess
 import threading
 import time
 
+import msgspec
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from support import SMALLSIZE, base_env, endpoint, free_port, wait_for
 
 from core import codec, msgs
@@ -231,3 +234,60 @@ def test_replay_command_republishes_on_a_live_bus(recording, loopback_port):
     now = time.monotonic_ns()
     assert all(0 < now - f.t_capture_ns < 30 * NS_PER_S for _, f in got)
     assert "leaving out command, goal, operator, telemetry, wheels" in r.stderr
+
+
+class _Requests:
+    """Stands in for the bus's queryable: queued payloads, replies kept."""
+
+    def __init__(self) -> None:
+        self.items: list = []
+        self.replies: list[bytes] = []
+
+    def drain(self):
+        items, self.items = self.items, []
+        return items
+
+
+class _Request:
+    def __init__(self, payload: bytes, replies: list[bytes]) -> None:
+        self.payload = payload
+        self._replies = replies
+
+    def reply(self, payload: bytes) -> None:
+        self._replies.append(payload)
+
+
+control_payloads = st.one_of(
+    st.binary(max_size=64),
+    st.builds(msgs.ReplayControl, op=st.sampled_from(["pause", "resume", "seek", "speed",
+                                                      "state"]),
+              position_s=st.floats(0, 1e12), speed=st.floats(1e-9, 1000)).map(codec.encode),
+    st.dictionaries(st.text(max_size=8), st.one_of(st.floats(allow_nan=False), st.text(),
+                                                   st.integers(-2**70, 2**70)),
+                    max_size=4).map(lambda d: msgspec.msgpack.encode(d)))
+
+
+@settings(max_examples=60, derandomize=True, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(payloads=st.lists(control_payloads, min_size=1, max_size=8))
+def test_control_fuzz_never_breaks_the_replay(recording, payloads):
+    requests = _Requests()
+    fake_bus = type("FakeBus", (), {"queryable": lambda self, key: requests,
+                                    "put": lambda self, k, p: None,
+                                    "publish": lambda self, k, m: None})()
+    clock = SimClock(0)
+    player = Replayer(fake_bus, McapSource(recording), FIELD, clock, topic_selection(None, None))
+    for payload in payloads:
+        requests.items.append(_Request(payload, requests.replies))
+        clock.advance(7 * MS)
+        player.turn()
+    assert len(requests.replies) == len(payloads)
+    for reply in requests.replies:
+        state = codec.decode(msgs.ReplayState, reply)
+        assert 0 <= state.position_s <= state.duration_s
+    player.apply(msgs.ReplayControl(op="resume"))
+    player.apply(msgs.ReplayControl(op="speed", speed=1000.0))
+    for _ in range(100):                        # still plays to the end afterwards
+        clock.advance(100 * MS)
+        player.turn()
+    assert player.finished

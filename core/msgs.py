@@ -10,6 +10,7 @@ edge with a clear error instead of deeper in a stage.
 from __future__ import annotations
 
 import math
+import operator
 import re
 from collections.abc import Callable
 from enum import IntEnum
@@ -29,10 +30,29 @@ class Msg(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True)
     """Base of bus messages: immutable, keyword-only, strict, every float finite."""
 
     def __post_init__(self) -> None:
-        for name in self.__struct_fields__:
-            value = getattr(self, name)
-            if isinstance(value, float) and not math.isfinite(value):
+        names, get = _float_fields(type(self))
+        if get is None:
+            return
+        values = get(self) if len(names) > 1 else (get(self),)
+        for name, value in zip(names, values, strict=True):
+            # NaN fails both comparisons; None (an optional field left out) is skipped
+            if value is not None and not -math.inf < value < math.inf:
                 raise ValueError(f"{type(self).__name__}.{name} must be finite, got {value}")
+
+
+def _holds_float(t: msgspec.inspect.Type) -> bool:
+    if isinstance(t, msgspec.inspect.FloatType):
+        return True
+    return isinstance(t, msgspec.inspect.UnionType) and any(_holds_float(u) for u in t.types)
+
+
+@cache
+def _float_fields(kind: type) -> tuple[tuple[str, ...], Callable | None]:
+    """The top-level fields of ``kind`` typed float (or optional float) and a getter of them
+    all: the finiteness check of every message construction and decode reads only these."""
+    info = msgspec.inspect.type_info(kind)
+    names = tuple(f.name for f in info.fields if _holds_float(f.type))
+    return names, operator.attrgetter(*names) if names else None
 
 
 M = TypeVar("M", bound=Msg)
@@ -303,13 +323,21 @@ class StopGoal(Msg, frozen=True, tag="stop"):
 
 
 class MotionGoal(Msg, frozen=True):
-    """What a robot is told to do, valid from ``t_ns`` until replaced."""
+    """What a robot is told to do, valid from ``t_ns`` until replaced.
+
+    ``kick_speed_mps`` > 0 arms the kicker (``chip`` for a chip kick): it fires when the ball
+    touches the robot's front. ``dribbler_pct`` spins the dribbler. The planner passes the three
+    on in the robot's commands, except while the referee forbids kicking (HALT, STOP).
+    """
 
     t_ns: int
     robot_id: RobotId
     target: PoseGoal | LineGoal | CircleGoal | WaypointsGoal | StopGoal
     avoid_ball: bool = False
     max_speed_mps: Annotated[float, Meta(gt=0.0)] | None = None
+    kick_speed_mps: Annotated[float, Meta(ge=0.0, le=25.0)] = 0.0
+    chip: bool = False
+    dribbler_pct: Annotated[float, Meta(ge=0.0, le=100.0)] = 0.0
 
 
 class RobotCommand(Msg, frozen=True):
@@ -401,7 +429,8 @@ class GameState(Msg, frozen=True):
 
 
 class TruthRobot(Msg, frozen=True):
-    """Ground truth of one simulated robot, including its wheel speeds."""
+    """Ground truth of one simulated robot, including its wheel speeds; ``ball_touches`` counts
+    the ball contacts it began and the kicks it made since the start (for a simulated referee)."""
 
     team: Team
     robot_id: RobotId
@@ -412,6 +441,7 @@ class TruthRobot(Msg, frozen=True):
     vy_mps: float
     omega_radps: float
     wheel_speeds_radps: tuple[float, ...] = ()
+    ball_touches: Annotated[int, Meta(ge=0)] = 0
 
 
 class TruthBall(Msg, frozen=True):

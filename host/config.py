@@ -16,11 +16,13 @@ from core.config import Section, load
 from core.keys import DEFAULT_FIELD
 from core.msgs import Team
 from planner.config import PlannerConfig
+from planner.play import PlayConfig
 from planner.referee import RefereeConfig
 from radio.config import RadioConfig
 from sim.camera import SimCameraConfig
 from sim.config import SimConfig
 from sim.node import SimIoConfig
+from sim.referee import GameConfig
 from sim.sim_protocol import SimProtocolConfig
 from vision.tracker import TrackerConfig
 
@@ -54,7 +56,9 @@ class StackConfig(Section, kw_only=True):
     realism: str = "realistic"
     tracker: TrackerConfig = msgspec.field(default_factory=TrackerConfig)
     planner: PlannerConfig = msgspec.field(default_factory=PlannerConfig)
+    play: PlayConfig = msgspec.field(default_factory=PlayConfig)
     referee: RefereeConfig = msgspec.field(default_factory=RefereeConfig)
+    game: GameConfig = msgspec.field(default_factory=GameConfig)
     radio: RadioConfig = msgspec.field(default_factory=RadioConfig)
 
 

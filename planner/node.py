@@ -102,11 +102,15 @@ class PlannerNode:
                                     np.asarray(opp_vel).reshape(-1, 2), ball_xy, ball_vel)
         res = self.motion.tick(t_ns, world.t_ns, pose, vel, seen, goals, rules, obstacles)
         self.last = res
+        may_kick = command not in (RefCommand.HALT, RefCommand.STOP)
         for rid in commanded:
             vx, vy, om = res.body[self.row[rid]]
+            goal = self.goals[rid]
             self.bus.publish(self._command_keys[rid], RobotCommand(
                 t_ns=res.t_eff_ns, robot_id=rid, vx_mps=float(vx), vy_mps=float(vy),
-                omega_radps=float(om)))
+                omega_radps=float(om),
+                kick_speed_mps=goal.kick_speed_mps if may_kick else 0.0,
+                chip=goal.chip and may_kick, dribbler_pct=goal.dribbler_pct if may_kick else 0.0))
 
     @staticmethod
     def _placement(game: GameState | None) -> tuple[float, float] | None:

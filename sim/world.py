@@ -79,6 +79,7 @@ class SimWorld:
         reach = robot.front_cut_m + config.ball.radius_m + max(config.dribbler.capture_depth_m,
                                                                config.kicker.touch_tolerance_m)
         self._reach_m = math.hypot(reach, self._front_half_width_m)
+        self._robot_row: dict[pymunk.Shape, int] = {}
         for _, _, x, y, th in robots:
             body = pymunk.Body(config.body.mass_kg, self.drive.inertia_kgm2)
             body.position = (x, y)
@@ -89,6 +90,7 @@ class SimWorld:
             shape.collision_type = ROBOT
             shape.filter = pymunk.ShapeFilter(categories=1 << ROBOT)
             space.add(body, shape)
+            self._robot_row[shape] = len(self._bodies)
             self._bodies.append(body)
         bc = config.ball
         inertia = _BALL_INERTIA_RATIO * bc.mass_kg * bc.radius_m ** 2
@@ -118,6 +120,8 @@ class SimWorld:
         self._ball_near = 0              # robots overlapping the ball's reach sensor
         self._near_unknown = True        # no Space.step since construction or a teleport
         space.on_collision(REACH, ROBOT, begin=self._robot_enters, separate=self._robot_leaves)
+        self.ball_touches = np.zeros(n, dtype=np.int64)     # contacts begun + kicks, per robot
+        space.on_collision(ROBOT, BALL, begin=self._robot_touches_ball)
 
         ids = pb.Buffer()
         pb.get_space_bodies(space, pb.BodyFields.BODY_ID, ids)
@@ -192,6 +196,12 @@ class SimWorld:
 
     def _count_robot_wall(self, arbiter, space, data) -> None:
         self.robot_wall_contacts += 1
+
+    def _robot_touches_ball(self, arbiter, space, data) -> None:
+        for shape in arbiter.shapes:
+            k = self._robot_row.get(shape)
+            if k is not None:
+                self.ball_touches[k] += 1
 
     def _robot_enters(self, arbiter, space, data) -> None:
         self._ball_near += 1
@@ -381,6 +391,7 @@ class SimWorld:
             self.ball_body.velocity = (vrx + horizontal * c[k], vry + horizontal * s[k])
             self._wrench[self.n_robots] = 0.0
             self._ready_ns[k] = t_ns + round(kc.recharge_s * 1e9)
+            self.ball_touches[k] += 1
             if chip:
                 self._vz_mps = speed * math.sin(math.radians(kc.chip_angle_deg))
                 self._ball_shape.filter = self._ball_in_air
@@ -468,7 +479,8 @@ class SimWorld:
                        theta_rad=float(theta[k]),
                        vx_mps=float(st[k, 3]), vy_mps=float(st[k, 4]),
                        omega_radps=float(st[k, 5]),
-                       wheel_speeds_radps=tuple(float(w) for w in omega[k]))
+                       wheel_speeds_radps=tuple(float(w) for w in omega[k]),
+                       ball_touches=int(self.ball_touches[k]))
             for k, (team, rid) in enumerate(self._keys))
         b = st[self.n_robots]
         ball = TruthBall(x_m=float(b[1]), y_m=float(b[2]), z_m=self._z_m,

@@ -1,0 +1,149 @@
+"""Wiring of a game on the embedded simulator: the sim, the internal referee and one complete stack
+per playing team (tracker, play, planner, radio, each team on its own keys), in lock-step.
+
+Order of one step: sim (1 ms) → referee (at the sim's truth rate) → for each team: tracker (each
+step) → play and planner (``planner.tick_hz``) → radio (``radio.rate_hz``); ``Bus.settle`` after
+each, so every stage sees exactly what the one before published. A team without a stack stands
+still (its robots get no packets; their firmware watchdogs keep them braked).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import msgspec
+
+from control.config import RobotConfig
+from control.kinematics import WheelLayout
+from core.bus import Bus
+from core.clock import NS_PER_S, SimClock
+from core.geometry import FieldGeometry, field as division_field
+from core.keys import FieldKeys, TeamKeys
+from core.msgs import BallState, Team
+from host.config import StackConfig
+from host.runtime import Lockstep, Task
+from host.stack import _period_ns
+from planner.node import PlannerNode
+from planner.play_node import PlayNode
+from planner.roles import kickoff_positions
+from radio.node import RadioNode, load_key
+from sim.node import SimNode
+from sim.realism import RealismConfig, load_preset
+from sim.referee import GameReferee
+from sim.referee_node import RefereeNode
+from sim.world import SimWorld
+from vision.node import TrackerNode
+
+TEAMS: tuple[Team, Team] = ("blue", "yellow")
+Spawn = tuple[str, int, float, float, float]
+
+
+def other(team: Team) -> Team:
+    return "yellow" if team == "blue" else "blue"
+
+
+def team_config(cfg: StackConfig, team: Team) -> StackConfig:
+    """``cfg`` as team ``team``'s stack sees it: its colour, and its own key prefix (the
+    configured one for our team, the default ``smallsize/{team}`` for the other)."""
+    if team == cfg.team.color:
+        return cfg
+    return msgspec.structs.replace(cfg, team=msgspec.structs.replace(cfg.team, color=team,
+                                                                     prefix=""))
+
+
+@dataclass
+class TeamStack:
+    """One team's stages on the bus."""
+
+    team: Team
+    keys: TeamKeys
+    tracker: TrackerNode
+    play: PlayNode | None
+    planner: PlannerNode
+    radio: RadioNode
+
+
+@dataclass
+class Match:
+    """Everything of an embedded game; ``loop`` drives it."""
+
+    cfg: StackConfig
+    bus: Bus
+    clock: SimClock
+    world: SimWorld
+    sim: SimNode
+    referee: RefereeNode | None
+    teams: dict[Team, TeamStack]
+    loop: Lockstep
+    field_keys: FieldKeys
+    geometry: FieldGeometry
+    spawns: list[Spawn] = field(default_factory=list)
+
+
+def kickoff_spawns(geometry: FieldGeometry, team: Team, ids: Sequence[int], own_side: int,
+                   radius_m: float) -> list[Spawn]:
+    """Team ``team``'s robots in their kick-off formation (the first id in goal)."""
+    poses = kickoff_positions(geometry, own_side, len(ids), radius_m)
+    return [(team, rid, x, y, th) for rid, (x, y, th) in zip(ids, poses, strict=True)]
+
+
+def team_stack(bus: Bus, cfg: StackConfig, geometry: FieldGeometry, field_keys: FieldKeys,
+               robot_ids: Sequence[int], play: bool = True) -> TeamStack:
+    """``cfg.team.color``'s tracker, play layer (unless ``play`` is False: goals come from
+    elsewhere), planner and radio for ``robot_ids``."""
+    team = cfg.team.color
+    keys = TeamKeys(team, cfg.team.prefix)
+    robots: dict[int, RobotConfig] = {rid: cfg.robot for rid in robot_ids}
+    ids = sorted(robots)
+    tracker = TrackerNode(bus, keys, cfg.tracker, field_keys)
+    play_node = (PlayNode(bus, cfg.play, team, robots, geometry, field_keys, keys)
+                 if play else None)
+    planner = PlannerNode(bus, cfg.planner, cfg.robot, team, ids, geometry, field_keys, keys)
+    radio = RadioNode(bus, team, ids, WheelLayout.from_config(cfg.robot), cfg.radio, field_keys,
+                      keys)
+    return TeamStack(team, keys, tracker, play_node, planner, radio)
+
+
+def build_match(cfg: StackConfig, spawns: Sequence[Spawn], bus: Bus, playing: Sequence[Team],
+                ball: BallState | None = None, realism: RealismConfig | None = None,
+                seed: int = 0, referee: GameReferee | None = None,
+                extra_tasks: Sequence[Task] = ()) -> Match:
+    """The simulator, ``referee`` (None: no internal referee) and a stack for each team in
+    ``playing`` (their robots are the ``spawns`` of that colour) on one lock-step loop."""
+    geometry = division_field(cfg.field.division)
+    field_keys = FieldKeys(cfg.field.prefix)
+    configs = {t: team_config(cfg, t) for t in TEAMS}
+    all_keys = {t: TeamKeys(t, configs[t].team.prefix) for t in TEAMS}
+    realism = realism or load_preset(cfg.realism)
+    keys = {t: k for t in TEAMS if (k := load_key(configs[t].radio, t)) is not None}
+    world = SimWorld(cfg.sim, geometry, cfg.robot, spawns, ball=ball, seed=seed,
+                     team_keys=keys or None)
+    sim = SimNode(bus, world, realism, cfg.sim_io, field_keys, all_keys, seed=seed,
+                  cameras=cfg.sim_camera)
+    step_ns = world.dt_ns
+    clock = SimClock(world.t_ns)
+    tasks = [Task("sim", step_ns, sim.tick), *extra_tasks]
+    ref_node = None
+    if referee is not None:
+        ref_node = RefereeNode(bus, referee, field_keys, world.teleport_ball)
+        tasks.append(Task("referee", _period_ns(cfg.sim_io.truth_rate_hz, step_ns,
+                                                "sim_io.truth_rate_hz"), ref_node.tick))
+    teams: dict[Team, TeamStack] = {}
+    planner_ns = _period_ns(cfg.planner.tick_hz, step_ns, "planner.tick_hz")
+    radio_ns = _period_ns(cfg.radio.rate_hz, step_ns, "radio.rate_hz")
+    for team in playing:
+        ids = sorted(rid for t, rid, *_ in spawns if t == team)
+        stack = teams[team] = team_stack(bus, configs[team], geometry, field_keys, ids)
+        tasks.append(Task(f"{team}.tracker", step_ns, stack.tracker.tick))
+        if stack.play is not None:
+            tasks.append(Task(f"{team}.play", planner_ns, stack.play.tick))
+        tasks += [Task(f"{team}.planner", planner_ns, stack.planner.tick),
+                  Task(f"{team}.radio", radio_ns, stack.radio.tick)]
+    loop = Lockstep(bus, clock, step_ns, tasks)
+    return Match(cfg, bus, clock, world, sim, ref_node, teams, loop, field_keys, geometry,
+                 list(spawns))
+
+
+def seconds(ns: int) -> float:
+    return ns / NS_PER_S

@@ -1,0 +1,76 @@
+"""The internal referee on the bus: the simulator's truth in, GameState out on ``{field}/referee``.
+
+Each tick rules on the newest ``SimTruth`` (``sim.referee.GameReferee``), publishes the state at
+once when it changed and every ``game.repeat_s`` otherwise (as a game controller repeats its
+packet), and puts the ball down by hand through ``place_ball`` when the referee asks (in the
+embedded simulator a teleport; ``sim_control_placer`` does it through the sim-control queryable
+for a simulator in another process). Operator commands (``command``) come from the UI or tests.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+
+from core import codec
+from core.bus import Bus, BusError
+from core.clock import NS_PER_S
+from core.keys import FieldKeys
+from core.msgs import GameState, RefCommand, SimControl, SimTruth
+from sim.referee import GameReferee
+
+log = logging.getLogger(__name__)
+
+
+def sim_control_placer(bus: Bus, field_keys: FieldKeys) -> Callable[[float, float], None]:
+    """Put the ball down through a simulator's ``sim/control`` queryable (its own process)."""
+    def place(x_m: float, y_m: float) -> None:
+        try:
+            bus.query(field_keys.sim_control, codec.encode(SimControl(
+                op="teleport_ball", x_m=x_m, y_m=y_m)), timeout_s=1.0)
+        except BusError as exc:
+            log.warning("referee: could not place the ball: %s", exc)
+    return place
+
+
+class RefereeNode:
+    """Owns the internal referee's bus traffic; ``tick(t_ns)`` at the sim's truth rate."""
+
+    def __init__(self, bus: Bus, referee: GameReferee, field_keys: FieldKeys,
+                 place_ball: Callable[[float, float], None]) -> None:
+        self.bus = bus
+        self.referee = referee
+        self.key = field_keys.referee
+        self.place_ball = place_ball
+        self._truth = bus.latest(field_keys.sim_truth, SimTruth)
+        self._truth_key = field_keys.sim_truth
+        self._last_truth: SimTruth | None = None
+        self._repeat_ns = round(referee.cfg.repeat_s * NS_PER_S)
+        self._sent_ns = -(2**62)
+        self.state: GameState | None = None
+        self.tick_s = 0.0
+
+    def command(self, command: RefCommand, t_ns: int) -> None:
+        """An operator's command, published at once."""
+        self.referee.command(command, t_ns)
+        self._publish(self.referee.state(t_ns), t_ns)
+
+    def tick(self, t_ns: int) -> None:
+        start = time.perf_counter()
+        truth = self._truth.get(self._truth_key)
+        if truth is not None and truth is not self._last_truth:
+            self._last_truth = truth
+            decision = self.referee.update(t_ns, truth)
+            if decision.place is not None:
+                self.place_ball(*decision.place)
+            if decision.changed or t_ns - self._sent_ns >= self._repeat_ns:
+                self._publish(decision.state, t_ns)
+        elif self.state is not None and t_ns - self._sent_ns >= self._repeat_ns:
+            self._publish(self.referee.state(t_ns), t_ns)
+        self.tick_s = time.perf_counter() - start
+
+    def _publish(self, state: GameState, t_ns: int) -> None:
+        self.state = state
+        self._sent_ns = t_ns
+        self.bus.publish(self.key, state)

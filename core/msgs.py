@@ -306,10 +306,12 @@ class SimControl(Msg, frozen=True):
     """A request to the ``{field}/sim/control`` queryable.
 
     ``op``: pause, resume, step (``steps`` physics steps), speed (``speed`` × real time, 0 = as fast
-    as possible), teleport_robot (team, robot_id, x, y, theta), teleport_ball (x, y, vx, vy), state.
+    as possible), teleport_robot (team, robot_id, x, y, theta), teleport_ball (x, y, vx, vy), reset
+    (every robot and the ball back to where the run started them, at rest), state.
     """
 
-    op: Literal["pause", "resume", "step", "speed", "teleport_robot", "teleport_ball", "state"]
+    op: Literal["pause", "resume", "step", "speed", "teleport_robot", "teleport_ball", "reset",
+                "state"]
     steps: Annotated[int, Meta(ge=1)] = 1
     speed: NonNegative = 1.0
     team: Team = "blue"
@@ -322,12 +324,41 @@ class SimControl(Msg, frozen=True):
 
 
 class SimControlReply(Msg, frozen=True):
-    """The simulator's answer: whether it did it, and its clock and run state afterwards."""
+    """The simulator's answer: whether it did it, and its clock and run state afterwards
+    (``dt_ns``: its physics step; 0 from a simulator that does not say)."""
 
     ok: bool
     t_ns: int
     paused: bool
     speed: NonNegative
+    error: str = ""
+    dt_ns: Annotated[int, Meta(ge=0)] = 0
+
+
+# --- replay -------------------------------------------------------------------------------
+
+
+class ReplayControl(Msg, frozen=True):
+    """A request to the ``{field}/replay/control`` queryable of a running replay.
+
+    ``op``: pause, resume, seek (to ``t_ns`` on the recording's clock), speed (``speed`` × real
+    time), state.
+    """
+
+    op: Literal["pause", "resume", "seek", "speed", "state"]
+    t_ns: int = 0
+    speed: Annotated[float, Meta(gt=0.0)] = 1.0
+
+
+class ReplayControlReply(Msg, frozen=True):
+    """The replay's answer: whether it did it, where it is and the recording's time span."""
+
+    ok: bool
+    t_ns: int
+    start_ns: int
+    end_ns: int
+    paused: bool
+    speed: Annotated[float, Meta(gt=0.0)]
     error: str = ""
 
 

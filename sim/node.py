@@ -4,7 +4,7 @@
 between the stack and real robots: radio latency and command loss on the way in; the camera rig's
 frame times, per-camera visibility, detection noise, misses and delay on the way out
 (``sim.realism``), and optionally the rendered images. The ``{field}/sim/control`` queryable
-(pause, step, speed, teleport, state) is answered from the owning loop.
+(pause, step, speed, teleport, reset, state) is answered from the owning loop.
 """
 
 from __future__ import annotations
@@ -177,7 +177,7 @@ class SimNode:
                 error = str(exc)
             request.reply(codec.encode(SimControlReply(
                 ok=not error, t_ns=self.world.t_ns, paused=self.paused, speed=self.speed,
-                error=error)))
+                error=error, dt_ns=self.world.dt_ns)))
 
     def _apply(self, cmd: SimControl) -> str:
         match cmd.op:
@@ -193,6 +193,8 @@ class SimNode:
                 self.world.teleport_robot(cmd.team, cmd.robot_id, cmd.x_m, cmd.y_m, cmd.theta_rad)
             case "teleport_ball":
                 self.world.teleport_ball(cmd.x_m, cmd.y_m, cmd.vx_mps, cmd.vy_mps)
+            case "reset":
+                self.world.reset()
             case "state":
                 pass
         return ""

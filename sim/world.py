@@ -58,6 +58,7 @@ class SimWorld:
         self.dt_ns = round(ph.dt_s * 1e9)
         self._t_ns = 0
         robots = _parse_spawns(spawns)
+        self._start = robots
         self._keys: tuple[tuple[str, int], ...] = tuple((t, i) for t, i, *_ in robots)
         self._index = {key: k for k, key in enumerate(self._keys)}
         n = len(robots)
@@ -157,7 +158,7 @@ class SimWorld:
         self._roll_mps2 = config.ball.roll_friction * self._g_mps2
         self._z_m = 0.0                  # ball height and vertical speed while chipped
         self._vz_mps = 0.0
-        b0 = ball or BallState(x_m=0.0, y_m=0.0)
+        self._ball_start = b0 = ball or BallState(x_m=0.0, y_m=0.0)
         self.teleport_ball(b0.x_m, b0.y_m, b0.vx_mps, b0.vy_mps)
 
     # --- construction ---------------------------------------------------------------------
@@ -275,6 +276,13 @@ class SimWorld:
         self._spin = [0.0, 0.0]
         self._land()
         self._near_unknown = True
+
+    def reset(self) -> None:
+        """Every robot back to its spawn pose and the ball to its initial state (clock runs on)."""
+        for team, rid, x, y, th in self._start:
+            self.teleport_robot(team, rid, x, y, th)
+        b0 = self._ball_start
+        self.teleport_ball(b0.x_m, b0.y_m, b0.vx_mps, b0.vy_mps)
 
     # --- stepping -------------------------------------------------------------------------
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 import collections
 import ipaddress
 import json
+import socket
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -68,6 +69,15 @@ class Qos:
             raise BusError(f"qos.congestion must be 'block' or 'drop', got {self.congestion!r}")
         if not hasattr(zenoh.Priority, self.priority.upper()):
             raise BusError(f"qos.priority {self.priority!r} is not a Zenoh priority")
+
+
+def free_tcp_port(host: str = "127.0.0.1") -> int:
+    """A TCP port on ``host`` that nobody listens on right now (for a listen endpoint that other
+    processes must be told; it could be taken before it is used)."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
 
 
 def endpoint_host(endpoint: str) -> str:

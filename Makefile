@@ -5,7 +5,9 @@ VENV := .venv
 STAMP := $(VENV)/.installed
 RUN_ARGS ?= --duration 20
 
-.PHONY: run test lint bench-all clean
+CHROMIUM := /usr/bin/chromium
+
+.PHONY: run test lint bench-all clean chromium
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
@@ -16,15 +18,27 @@ $(STAMP): pyproject.toml constraints.txt
 run: $(STAMP)
 	$(VENV)/bin/smallsize match $(RUN_ARGS)
 
-test: $(STAMP)
+test: $(STAMP) chromium
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/python -m pytest
+
+# The browser tests drive Debian's Chromium (Playwright cannot download a browser of its own here).
+chromium:
+	@test -x $(CHROMIUM) || { \
+	  if ! command -v apt-get >/dev/null; then \
+	    echo "make: $(CHROMIUM) is missing and there is no apt-get: install Chromium there" \
+	         "(the browser tests fail without it in CI)" >&2; \
+	  elif [ "$$(id -u)" = 0 ]; then \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium; \
+	  else \
+	    sudo apt-get update -qq && sudo DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium; \
+	  fi; }
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 
 bench-all: $(STAMP)
-	for b in control sim planner radio; do $(VENV)/bin/smallsize bench $$b --json; done
+	for b in control sim planner radio ui; do $(VENV)/bin/smallsize bench $$b --json; done
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache

@@ -20,7 +20,6 @@ NOT_BUILT = {
     "replay": "recorded footage and logs → tracker (comes with the vision issue)",
     "record": "bus traffic → log file (comes with the vision/replay issue)",
     "vision": "the camera vision process (comes with the vision issue)",
-    "ui": "the web viewer (comes with the UI issue)",
     "calibrate": "camera and colour calibration (comes with the vision issue)",
     "planner": "the planner as its own process (comes with the planner issue)",
 }
@@ -70,6 +69,11 @@ def _router(args: argparse.Namespace) -> int:
     return run_router(args)
 
 
+def _ui(args: argparse.Namespace) -> int:
+    from host.ui_cmd import run_ui
+    return run_ui(args)
+
+
 def _bench(args: argparse.Namespace) -> int:
     from host.bench import run_bench
     return run_bench(args)
@@ -83,7 +87,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("match", help="the match host process (default: on the embedded simulator)")
     _common(p)
-    p.add_argument("--headless", action="store_true", help="do not serve the UI")
+    p.add_argument("--headless", action="store_true",
+                   help="do not serve the UI (default: serve it on ui.host:ui.port)")
     p.add_argument("--duration", type=float, default=None, metavar="SECONDS",
                    help="stop after this much match time (default: run until Ctrl-C)")
     p.add_argument("--realtime", action="store_true",
@@ -104,11 +109,13 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--duration", type=float, default=None, metavar="SECONDS")
     q.add_argument("--speed", type=float, default=1.0,
                    help="× real time; 0 runs as fast as possible")
+    q.add_argument("--headless", action="store_true",
+                   help="do not serve the UI (default: serve it on ui.host:ui.port)")
     q.set_defaults(func=_sim_serve)
 
     p = sub.add_parser("bench", help="benchmarks; one JSON object on stdout")
     _common(p)
-    p.add_argument("name", choices=["control", "sim", "planner", "radio"])
+    p.add_argument("name", choices=["control", "sim", "planner", "radio", "ui"])
     p.add_argument("--json", action="store_true", help="print only the JSON object")
     p.add_argument("--quick", action="store_true", help="fewer repeats (for smoke tests)")
     p.set_defaults(func=_bench)
@@ -130,6 +137,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=None, metavar="SECONDS",
                    help="stop after this long (default: run until Ctrl-C or SIGTERM)")
     p.set_defaults(func=_bridge)
+
+    p = sub.add_parser("ui", help="the web view as its own process (127.0.0.1:8090 unless ui.host "
+                                  "/ ui.port say otherwise)")
+    _common(p)
+    p.add_argument("--duration", type=float, default=None, metavar="SECONDS",
+                   help="stop after this long (default: run until Ctrl-C or SIGTERM)")
+    p.add_argument("--internal-referee", action="store_true",
+                   help="the referee panel drives a referee of its own (no game controller)")
+    p.add_argument("--print-url", action="store_true",
+                   help="print the URL alone on stdout once serving (for a parent process)")
+    p.add_argument("--parent-pid", type=int, default=None, metavar="PID",
+                   help="stop when process PID is no longer the parent")
+    p.set_defaults(func=_ui)
 
     p = sub.add_parser("router", help="a Zenoh router for multi-machine setups (loopback unless "
                                       "bus.listen names other endpoints)")

@@ -20,6 +20,7 @@ from radio.config import RadioConfig
 from sim.camera import SimCameraConfig
 from sim.config import SimConfig
 from sim.node import SimIoConfig
+from ui.config import UiConfig
 from vision.tracker import TrackerConfig
 
 
@@ -52,6 +53,7 @@ class StackConfig(Section, kw_only=True):
     tracker: TrackerConfig = msgspec.field(default_factory=TrackerConfig)
     planner: PlannerConfig = msgspec.field(default_factory=PlannerConfig)
     radio: RadioConfig = msgspec.field(default_factory=RadioConfig)
+    ui: UiConfig = msgspec.field(default_factory=UiConfig)
 
 
 def load_stack(profiles: Iterable[str] = (), overrides: Iterable[str] = ()) -> StackConfig:

@@ -17,12 +17,16 @@ from core.geometry import FieldGeometry, angle_diff, field
 from core.keys import TeamKeys
 from core.msgs import MotionGoal, PoseGoal
 from host.config import StackConfig, load_stack
+from host.process import StopFlag
 from host.runtime import Task
+from host.sim_cmd import run_controlled
 from host.stack import build_embedded
+from host.ui_cmd import UiProcess
 
 NS_PER_S = 1_000_000_000
 ARRIVED_M = 0.02
 ARRIVED_DEG = 2.0
+UI_PACE_NS = 5_000_000   # with the UI, sim control is answered (and pacing checked) this often
 
 
 def line_up(geometry: FieldGeometry, n: int, side: int, x_frac: float) -> list[tuple[float, float]]:
@@ -46,9 +50,6 @@ def formation(geometry: FieldGeometry, n: int, side: int) -> list[tuple[float, f
 
 def run_match(args: argparse.Namespace) -> int:
     cfg: StackConfig = load_stack(args.config, args.overrides)
-    if not args.headless:
-        print("smallsize match: the UI is not built yet (comes with the UI issue); "
-              "running headless.", file=sys.stderr)
     geometry = field(cfg.field.division)
     team = cfg.team.color
     other = "yellow" if team == "blue" else "blue"
@@ -83,13 +84,20 @@ def run_match(args: argparse.Namespace) -> int:
           f"{len(ours)} {other} on the embedded simulator, bus on {', '.join(bus.config.listen)}, "
           f"{'real time' if realtime else 'as fast as possible'}, "
           f"{'until Ctrl-C' if math.isinf(duration_s) else f'{duration_s:g} s'}")
+    end_ns = round(duration_s * NS_PER_S) if math.isfinite(duration_s) else 2**62
     try:
-        emb.loop.run(round(duration_s * NS_PER_S) if math.isfinite(duration_s) else 2**62,
-                     speed=1.0 if realtime else 0.0)
+        if args.headless:
+            emb.loop.run(end_ns, speed=1.0 if realtime else 0.0)
+        else:   # with the UI: the sim's control queryable pauses, steps, resets the whole loop
+            with StopFlag() as stop, UiProcess(args, bus.config, "match"):
+                run_controlled(emb.sim, 1.0 if realtime else 0.0,
+                               lambda: stop() or emb.clock.now_ns() >= end_ns, emb.loop.step,
+                               pace_ns=UI_PACE_NS)
     except KeyboardInterrupt:
         print("smallsize match: stopped", file=sys.stderr)
+    finally:
+        emb.bus.close()
     truth = emb.world.truth()
-    emb.bus.close()
     return report(truth, team, goals, emb.clock.now_ns() / NS_PER_S)
 
 

@@ -10,7 +10,9 @@ stepped, sped up and teleported through ``{field}/sim/control``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
+from collections.abc import Callable
 
 from core.bus import Bus, part_config
 from core.clock import Clock, MonotonicClock
@@ -19,6 +21,7 @@ from core.geometry import FieldGeometry, field
 from host.config import load_stack
 from host.process import StopFlag, say, stack_keys
 from host.runtime import run_paced
+from host.ui_cmd import UiProcess, with_fixed_listen
 from radio.node import load_key
 from sim.node import SimNode
 from sim.realism import load_preset
@@ -56,19 +59,23 @@ class SimPacer:
     Each call answers the pending ``sim/control`` queries, runs requested single steps, and then
     (unless paused) steps the world until sim time has caught up with the wall clock. Sim time that
     falls more than ``MAX_CATCH_UP_STEPS`` behind is given up (``lag_resets``) rather than run in
-    a burst. Speed 0 steps for ``budget_ns`` of wall time per call.
+    a burst. Speed 0 steps for ``budget_ns`` of wall time per call. ``step`` is one physics step
+    of whatever the sim drives (default: the node alone; ``smallsize match``: its whole lock-step
+    loop, so pausing the sim pauses every stage with it).
     """
 
-    def __init__(self, node: SimNode, clock: Clock, budget_ns: int) -> None:
+    def __init__(self, node: SimNode, clock: Clock, budget_ns: int,
+                 step: Callable[[], object] | None = None) -> None:
         self.node = node
         self.clock = clock
         self.budget_ns = budget_ns
         self.steps = 0
         self.lag_resets = 0
         self._anchor: tuple[int, int, float] | None = None   # (wall ns, sim ns, speed)
+        self._step_once = step or (lambda: node.tick(node.t_ns + node.world.dt_ns))
 
     def _step(self) -> None:
-        self.node.tick(self.node.t_ns + self.node.world.dt_ns)
+        self._step_once()
         self.steps += 1
 
     def tick(self, wall_ns: int) -> None:
@@ -101,6 +108,17 @@ class SimPacer:
             self._anchor = None
 
 
+def run_controlled(node: SimNode, speed: float, should_stop: Callable[[], bool],
+                   step: Callable[[], object] | None = None, pace_ns: int = PACE_NS) -> SimPacer:
+    """Run the sim at ``speed`` × wall time under its control queryable until ``should_stop``,
+    one ``SimPacer`` call per ``pace_ns`` of wall time."""
+    clock = MonotonicClock()
+    node.speed = speed
+    pacer = SimPacer(node, clock, budget_ns=pace_ns * 8 // 10, step=step)
+    run_paced(pacer.tick, pace_ns, clock, should_stop)
+    return pacer
+
+
 def serve_sim(args: argparse.Namespace) -> int:
     cfg = load_stack(args.config, args.overrides)
     if not args.speed >= 0:
@@ -119,19 +137,18 @@ def serve_sim(args: argparse.Namespace) -> int:
                          team_keys={color: key} if key is not None else None)
     except ValueError as exc:
         raise ConfigError(f"sim: {exc}") from None
-    bus_cfg = part_config(cfg.bus)
-    clock = MonotonicClock()
-    with StopFlag(args.duration) as stop, Bus(bus_cfg) as bus:
+    bus_cfg = part_config(cfg.bus) if args.headless else with_fixed_listen(part_config(cfg.bus))
+    with StopFlag(args.duration) as stop, Bus(bus_cfg) as bus, contextlib.ExitStack() as ui:
         node = SimNode(bus, world, realism, cfg.sim_io, field_keys, {color: team_keys},
                        seed=world.seed, cameras=cfg.sim_camera)
-        node.speed = args.speed
-        pacer = SimPacer(node, clock, budget_ns=PACE_NS * 8 // 10)
         say("sim serve", f"{len(cfg.team.robot_ids)} {color} robots, division "
                          f"{cfg.field.division}, speed {args.speed:g}, realism {cfg.realism}, "
                          f"robots {'require' if key is not None else 'take packets without'} the "
                          f"auth tag; bus {bus_cfg.mode}, listen {', '.join(bus_cfg.listen)}, "
                          f"connect {', '.join(bus_cfg.connect) or '-'}")
-        run_paced(pacer.tick, PACE_NS, clock, stop)
+        if not args.headless:
+            ui.enter_context(UiProcess(args, bus_cfg, "sim serve"))
+        pacer = run_controlled(node, args.speed, stop)
         fw = {k: v for k, v in world.firmware().counts().items() if v} if world.n_robots else {}
     say("sim serve", f"stopped ({stop.signal_name or 'duration'}) at sim time "
                      f"{world.t_ns / 1e9:.3f} s after {pacer.steps} steps, {pacer.lag_resets} lag "

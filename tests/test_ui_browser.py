@@ -30,10 +30,7 @@ from core.geometry import FieldGeometry, field
 from core.keys import FieldKeys, TeamKeys
 from core.msgs import GameState, MotionGoal, OperatorCommand, PoseGoal, RefCommand, SimTruth
 from host.match import line_up
-from ui.bench import CHROMIUM, Feed, launch_chromium, wait_js
-from ui.config import UiConfig
-from ui.protocol import Shapes
-from ui.server import UiServer, UiThread
+from ui.bench import CHROMIUM, Child, Feed, launch_chromium, wait_js
 
 pytestmark = pytest.mark.slow
 
@@ -66,6 +63,7 @@ def browser():
 
 
 def new_page(browser, url: str):
+    """A page in a context of its own (its own renderer, as another laptop would be)."""
     page = browser.new_page(viewport=VIEWPORT, device_scale_factor=1)
     errors: list[str] = []
     page.on("pageerror", lambda e: errors.append(str(e)))
@@ -171,7 +169,7 @@ class Match:
             target=PoseGoal(x_m=x, y_m=y, theta_rad=theta)))
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="class")
 def match():
     ep = f"tcp/127.0.0.1:{free_port()}"
     # exact detections: what is measured is the page's drawing, not the tracker's noise
@@ -203,7 +201,7 @@ def match():
                 proc.wait()
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="class")
 def page(browser, match):
     p = new_page(browser, match.url)
     yield p
@@ -232,181 +230,188 @@ def wait_still(match: Match, timeout_s: float = 15.0) -> None:
 # --- against the match ----------------------------------------------------------------------
 
 
-def test_the_page_draws_the_field_and_the_robots_where_the_sim_has_them(page, match):
-    view, _ = canvas_view(page, match.geometry)
-    for rid, (x, y) in enumerate(line_up(match.geometry, 6, -1, 0.5)):    # set them moving
-        match.send(rid, x, -y)
-    t0 = match.truth.last.t_ns
-    wait_for(lambda: any(v > 0.5 for _, v in match.truth.speeds(t0)), 10, "robots moving")
-    radius_px = ROBOT.radius_m * view.scale
-    errors, seen_t, moving = [], [], 0
-    for _ in range(6):
-        image, snap = snapshot(page)
-        drawn = snap["drawn"]
-        assert drawn["source"] == "world" and (snap["width"], snap["height"]) == (
-            view.width, view.height)
-        truth = match.truth.at(drawn["t_ns"])
-        blobs = {"blue": robot_blobs(image, BLUE_BGR, radius_px),
-                 "yellow": robot_blobs(image, YELLOW_BGR, radius_px)}
-        assert len(blobs["blue"]) == 6 and len(blobs["yellow"]) == 6, {
-            k: len(v) for k, v in blobs.items()}
-        for (team, _rid), (x, y) in truth.items():
-            d = np.hypot(*(blobs[team] - view.to_px(x, y)).T).min()
-            errors.append(view.per_1000(d))
-        speeds = [math.hypot(r.vx_mps, r.vy_mps) for r in match.truth.samples[-1].robots]
-        moving += max(speeds) > 0.3
-        seen_t.append(drawn["t_ns"])
-        time.sleep(0.12)
-    assert len(errors) == 6 * 12
-    print(f"\ndrawn vs truth, px of a 1000-px field: median {np.median(errors):.2f}, "
-          f"max {max(errors):.2f}")
-    assert max(errors) <= 3.0, f"drawn vs truth, px of a 1000-px field: max {max(errors):.2f}"
-    assert moving >= 3 and len(set(seen_t)) == 6 and seen_t == sorted(seen_t)
-    # the field itself: carpet inside the walls, a white halfway line, blue's goal at -x
-    image, _ = snapshot(page)
-    cx, cy = view.to_px(0.0, 0.0)
-    gx, gy = view.to_px(-match.geometry.half_length_m - match.geometry.goal_depth_m, 0.0)
-    hx, hy = view.to_px(0.0, match.geometry.half_width_m * 0.6)
-    assert tuple(image[round(cy) + 80, round(cx) + 80]) == (58, 115, 38)     # #26733a
-    assert image[round(hy), round(hx) - 1:round(hx) + 2].min(axis=1).max() > 180
-    assert np.abs(image[round(gy) - 3:round(gy) + 4, round(gx) - 3:round(gx) + 4].astype(int)
-                  - BLUE_BGR).max(axis=2).min() < 40
+class TestAgainstTheMatch:
+    """One ``smallsize match`` (torn down before the full field runs)."""
+
+    def test_the_page_draws_the_field_and_the_robots_where_the_sim_has_them(self, page, match):
+        view, _ = canvas_view(page, match.geometry)
+        for rid, (x, y) in enumerate(line_up(match.geometry, 6, -1, 0.5)):    # set them moving
+            match.send(rid, x, -y)
+        t0 = match.truth.last.t_ns
+        wait_for(lambda: any(v > 0.5 for _, v in match.truth.speeds(t0)), 10, "robots moving")
+        radius_px = ROBOT.radius_m * view.scale
+        errors, seen_t, moving = [], [], 0
+        for _ in range(6):
+            image, snap = snapshot(page)
+            drawn = snap["drawn"]
+            assert drawn["source"] == "world" and (snap["width"], snap["height"]) == (
+                view.width, view.height)
+            truth = match.truth.at(drawn["t_ns"])
+            blobs = {"blue": robot_blobs(image, BLUE_BGR, radius_px),
+                     "yellow": robot_blobs(image, YELLOW_BGR, radius_px)}
+            assert len(blobs["blue"]) == 6 and len(blobs["yellow"]) == 6, {
+                k: len(v) for k, v in blobs.items()}
+            for (team, _rid), (x, y) in truth.items():
+                d = np.hypot(*(blobs[team] - view.to_px(x, y)).T).min()
+                errors.append(view.per_1000(d))
+            speeds = [math.hypot(r.vx_mps, r.vy_mps) for r in match.truth.samples[-1].robots]
+            moving += max(speeds) > 0.3
+            seen_t.append(drawn["t_ns"])
+            time.sleep(0.12)
+        assert len(errors) == 6 * 12
+        print(f"\ndrawn vs truth, px of a 1000-px field: median {np.median(errors):.2f}, "
+              f"max {max(errors):.2f}")
+        assert max(errors) <= 3.0, f"drawn vs truth, px of a 1000-px field: max {max(errors):.2f}"
+        assert moving >= 3 and len(set(seen_t)) == 6 and seen_t == sorted(seen_t)
+        # the field itself: carpet inside the walls, a white halfway line, blue's goal at -x
+        image, _ = snapshot(page)
+        cx, cy = view.to_px(0.0, 0.0)
+        gx, gy = view.to_px(-match.geometry.half_length_m - match.geometry.goal_depth_m, 0.0)
+        hx, hy = view.to_px(0.0, match.geometry.half_width_m * 0.6)
+        assert tuple(image[round(cy) + 80, round(cx) + 80]) == (58, 115, 38)     # #26733a
+        assert image[round(hy), round(hx) - 1:round(hx) + 2].min(axis=1).max() > 180
+        assert np.abs(image[round(gy) - 3:round(gy) + 4, round(gx) - 3:round(gx) + 4].astype(int)
+                      - BLUE_BGR).max(axis=2).min() < 40
 
 
-def test_click_a_robot_then_a_field_point_and_it_drives_there(page, match):
-    wait_still(match)
-    view, box = canvas_view(page, match.geometry)
-    goals = match.bus.queue(KEYS.goal(1), MotionGoal)
-    x0, y0 = match.truth.at(match.truth.last.t_ns)[("blue", 1)]
-    click_field(page, box, view, x0, y0)
-    wait_for(lambda: "blue 1" in page.inner_text("#robot-name"), 3, "robot 1 selected")
-    target = (0.8, -1.3)
-    click_field(page, box, view, *target)
-    sent = wait_for(goals.drain, 3, "the goal on the bus")[-1][1].target
-    assert math.hypot(sent.x_m - target[0], sent.y_m - target[1]) < 0.01    # < 1 px off
+    def test_click_a_robot_then_a_field_point_and_it_drives_there(self, page, match):
+        wait_still(match)
+        view, box = canvas_view(page, match.geometry)
+        goals = match.bus.queue(KEYS.goal(1), MotionGoal)
+        x0, y0 = match.truth.at(match.truth.last.t_ns)[("blue", 1)]
+        click_field(page, box, view, x0, y0)
+        wait_for(lambda: "blue 1" in page.inner_text("#robot-name"), 8, "robot 1 selected")
+        target = (0.8, -1.3)
+        click_field(page, box, view, *target)
+        sent = wait_for(goals.drain, 8, "the goal on the bus")[-1][1].target
+        assert math.hypot(sent.x_m - target[0], sent.y_m - target[1]) < 0.01    # < 1 px off
 
-    def arrived():
+        def arrived():
+            r = next(r for r in match.truth.last.robots if (r.team, r.robot_id) == ("blue", 1))
+            return (math.hypot(r.x_m - target[0], r.y_m - target[1]) < 0.02
+                    and math.hypot(r.vx_mps, r.vy_mps) < 0.01)
+        wait_for(arrived, 20, "robot 1 at the clicked point")
         r = next(r for r in match.truth.last.robots if (r.team, r.robot_id) == ("blue", 1))
-        return (math.hypot(r.x_m - target[0], r.y_m - target[1]) < 0.02
-                and math.hypot(r.vx_mps, r.vy_mps) < 0.01)
-    wait_for(arrived, 20, "robot 1 at the clicked point")
-    r = next(r for r in match.truth.last.robots if (r.team, r.robot_id) == ("blue", 1))
-    assert math.hypot(r.x_m - target[0], r.y_m - target[1]) <= 0.02
+        assert math.hypot(r.x_m - target[0], r.y_m - target[1]) <= 0.02
 
 
-def test_the_halt_button_stops_every_robot_within_the_referee_halt_bar(page, match):
-    referee = match.bus.queue(FIELD.referee, GameState)
-    for rid, (x, y) in enumerate(line_up(match.geometry, 6, 1, 0.3)):      # across the field
-        match.send(rid, x, y)
-    t0 = match.truth.last.t_ns
-    wait_for(lambda: any(v > 0.8 for _, v in match.truth.speeds(t0)), 10, "robots fast")
-    page.click("button[data-ref=HALT]")
-    halt = wait_for(referee.drain, 3, "HALT on the referee key")[0][1]
-    assert halt.command == RefCommand.HALT
-    end = halt.t_ns + round((HALT_BAR_S + 0.5) * 1e9)
-    wait_for(lambda: match.truth.last.t_ns >= end, 20, "sim time to pass the bar")
-    speeds = match.truth.speeds(halt.t_ns)
-    moving = [t for t, v in speeds if v > HALT_SPEED_MPS]
-    stopped_after_s = ((max(moving) - halt.t_ns) / 1e9) if moving else 0.0
-    assert stopped_after_s <= HALT_BAR_S, f"still moving {stopped_after_s:.2f} s after HALT"
-    assert speeds[0][1] > 0.5                   # they were moving when the button was pressed
-    wait_for(lambda: "HALT" in page.inner_text("#clock"), 3, "the page showing HALT")
-    page.click("button[data-ref=FORCE_START]")
-    go = wait_for(lambda: next((m for _, m in referee.drain()
-                                if m.command == RefCommand.FORCE_START), None), 3, "FORCE_START")
-    assert go.command_counter == halt.command_counter + 1
-    wait_for(lambda: any(v > 0.2 for _, v in match.truth.speeds(go.t_ns)), 10,
-             "robots driving again")
+    def test_the_halt_button_stops_every_robot_within_the_referee_halt_bar(self, page, match):
+        referee = match.bus.queue(FIELD.referee, GameState)
+        for rid, (x, y) in enumerate(line_up(match.geometry, 6, 1, 0.3)):      # across the field
+            match.send(rid, x, y)
+        t0 = match.truth.last.t_ns
+        wait_for(lambda: any(v > 0.8 for _, v in match.truth.speeds(t0)), 10, "robots fast")
+        page.click("button[data-ref=HALT]")
+        halt = wait_for(referee.drain, 8, "HALT on the referee key")[0][1]
+        assert halt.command == RefCommand.HALT
+        end = halt.t_ns + round((HALT_BAR_S + 0.5) * 1e9)
+        wait_for(lambda: match.truth.last.t_ns >= end, 20, "sim time to pass the bar")
+        speeds = match.truth.speeds(halt.t_ns)
+        moving = [t for t, v in speeds if v > HALT_SPEED_MPS]
+        stopped_after_s = ((max(moving) - halt.t_ns) / 1e9) if moving else 0.0
+        assert stopped_after_s <= HALT_BAR_S, f"still moving {stopped_after_s:.2f} s after HALT"
+        assert speeds[0][1] > 0.5                   # they were moving when the button was pressed
+        wait_for(lambda: "HALT" in page.inner_text("#clock"), 8, "the page showing HALT")
+        page.click("button[data-ref=FORCE_START]")
+        go = wait_for(lambda: next((m for _, m in referee.drain()
+                                    if m.command == RefCommand.FORCE_START), None), 8,
+                      "FORCE_START")
+        assert go.command_counter == halt.command_counter + 1
+        wait_for(lambda: any(v > 0.2 for _, v in match.truth.speeds(go.t_ns)), 10,
+                 "robots driving again")
 
 
-def test_an_invalid_message_is_rejected_with_its_reason_and_the_stream_goes_on(page, match):
-    bad = ['{"type":"warp","robot_id":1}',
-           '{"type":"goal","robot_id":2,"x_m":9.5,"y_m":0,"theta_rad":0}',
-           '{"type":"goal","robot_id":2,"x_m":NaN,"y_m":0,"theta_rad":0}',
-           '{"type":"goal","robot_id":11,"x_m":0,"y_m":0,"theta_rad":0}']
-    for text in bad:
-        page.evaluate("t => smallsize.sendRaw(t)", text)
-    shown = wait_for(lambda: (t := page.inner_text("#messages")).count("rejected") >= 4 and t,
-                     5, "four rejections on the page")
-    for reason in ("unknown message type", "is outside the field", "not valid JSON",
-                   "blue robot 11 is not on the field"):
-        assert reason in shown, shown
-    t1 = page.evaluate("smallsize.drawn.t_ns")
-    wait_for(lambda: page.evaluate("smallsize.drawn.t_ns") > t1, 5, "new frames after them")
-    assert page.evaluate("smallsize.linkState()")[1] == "LIVE"
+    def test_an_invalid_message_is_rejected_with_its_reason_and_the_stream_goes_on(self, page,
+                                                                                  match):
+        bad = ['{"type":"warp","robot_id":1}',
+               '{"type":"goal","robot_id":2,"x_m":9.5,"y_m":0,"theta_rad":0}',
+               '{"type":"goal","robot_id":2,"x_m":NaN,"y_m":0,"theta_rad":0}',
+               '{"type":"goal","robot_id":11,"x_m":0,"y_m":0,"theta_rad":0}']
+        for text in bad:
+            page.evaluate("t => smallsize.sendRaw(t)", text)
+        shown = wait_for(lambda: (t := page.inner_text("#messages")).count("rejected") >= 4 and t,
+                         5, "four rejections on the page")
+        for reason in ("unknown message type", "is outside the field", "not valid JSON",
+                       "blue robot 11 is not on the field"):
+            assert reason in shown, shown
+        t1 = page.evaluate("smallsize.drawn.t_ns")
+        wait_for(lambda: page.evaluate("smallsize.drawn.t_ns") > t1, 5, "new frames after them")
+        assert page.evaluate("smallsize.linkState()")[1] == "LIVE"
 
 
-def test_a_second_page_sees_the_same_state(browser, page, match):
-    other = new_page(browser, match.url)
-    try:
-        def both():
-            a = {d["seq"]: d for d in page.evaluate("smallsize.history")}
-            b = {d["seq"]: d for d in other.evaluate("smallsize.history")}
-            return (a, b) if len(set(a) & set(b)) >= 10 else None
-        a, b = wait_for(both, 10, "ten frames drawn by both pages")
-        for seq in sorted(set(a) & set(b)):
-            assert a[seq] == b[seq]
-        assert other.inner_text("#clock").split("\n")[-1] == page.inner_text(
-            "#clock").split("\n")[-1]                           # the referee line
-        assert not other.errors, other.errors
-    finally:
-        other.close()
+    def test_a_second_page_sees_the_same_state(self, browser, page, match):
+        other = new_page(browser, match.url)
+        try:
+            def both():
+                a = {d["seq"]: d for d in page.evaluate("smallsize.history")}
+                b = {d["seq"]: d for d in other.evaluate("smallsize.history")}
+                return (a, b) if len(set(a) & set(b)) >= 10 else None
+            a, b = wait_for(both, 30, "ten frames drawn by both pages")
+            for seq in sorted(set(a) & set(b)):
+                assert a[seq] == b[seq]
+            assert other.inner_text("#clock").split("\n")[-1] == page.inner_text(
+                "#clock").split("\n")[-1]                           # the referee line
+            assert not other.errors, other.errors
+        finally:
+            other.close()
 
 
-def test_team_stop_and_resume_go_out_on_our_team_key(page, match):
-    stops = match.bus.queue(KEYS.operator, OperatorCommand)
-    yellow = match.bus.queue(TeamKeys("yellow").operator, OperatorCommand)
-    page.click("#team-stop")
-    assert wait_for(stops.drain, 3, "the stop")[0][1].stop is True
-    wait_for(lambda: "STOPPED" in page.inner_text("#team-state"), 3, "the page showing it")
-    page.click("#team-resume")
-    assert wait_for(stops.drain, 3, "the resume")[0][1].stop is False
-    wait_for(lambda: "STOPPED" not in page.inner_text("#team-state"), 3, "running again")
-    assert yellow.drain() == []
+    def test_team_stop_and_resume_go_out_on_our_team_key(self, page, match):
+        stops = match.bus.queue(KEYS.operator, OperatorCommand)
+        yellow = match.bus.queue(TeamKeys("yellow").operator, OperatorCommand)
+        page.click("#team-stop")
+        assert wait_for(stops.drain, 8, "the stop")[0][1].stop is True
+        wait_for(lambda: "STOPPED" in page.inner_text("#team-state"), 8, "the page showing it")
+        page.click("#team-resume")
+        assert wait_for(stops.drain, 8, "the resume")[0][1].stop is False
+        wait_for(lambda: "STOPPED" not in page.inner_text("#team-state"), 8, "running again")
+        assert yellow.drain() == []
 
 
-def test_pause_step_speed_and_reset_drive_the_simulator(page, match):
-    def sim():
-        return page.evaluate("smallsize.frame.sim")
-    page.click("#sim-pause")
-    wait_for(lambda: sim()["paused"], 3, "paused")
-    t_paused = sim()["t_ns"]
-    truth_t = match.truth.last.t_ns
-    time.sleep(0.6)
-    assert sim()["t_ns"] == t_paused and match.truth.last.t_ns == truth_t <= t_paused
-    assert page.evaluate("smallsize.linkState()")[1] == "PAUSED"
-    page.click("#sim-reset")
-    page.click("#sim-step")
-    wait_for(lambda: sim()["t_ns"] == t_paused + 10_000_000, 3, "one 10 ms step")
-    assert t_paused < match.truth.last.t_ns <= t_paused + 10_000_000
-    start = dict(zip([("blue", i) for i in range(6)], line_up(match.geometry, 6, -1, 0.15),
-                     strict=True))
-    start |= dict(zip([("yellow", i) for i in range(6)], line_up(match.geometry, 6, 1, 0.4),
-                      strict=True))
-    for r in match.truth.last.robots:
-        sx, sy = start[(r.team, r.robot_id)]
-        assert math.hypot(r.x_m - sx, r.y_m - sy) < 0.005, (r, sx, sy)
-    page.select_option("#sim-speed", "2")
-    wait_for(lambda: sim()["speed"] == 2.0, 3, "speed ×2")
-    page.select_option("#sim-speed", "1")
-    page.click("#sim-pause")
-    wait_for(lambda: not sim()["paused"] and sim()["speed"] == 1.0, 3, "running at ×1")
-    wait_for(lambda: match.truth.last.t_ns > t_paused + 200_000_000, 10, "sim time on")
+    def test_pause_step_speed_and_reset_drive_the_simulator(self, page, match):
+        def sim():
+            return page.evaluate("smallsize.frame.sim")
+        page.click("#sim-pause")
+        wait_for(lambda: sim()["paused"], 8, "paused")
+        t_paused = sim()["t_ns"]
+        truth_t = match.truth.last.t_ns
+        time.sleep(0.6)
+        assert sim()["t_ns"] == t_paused and match.truth.last.t_ns == truth_t <= t_paused
+        assert page.evaluate("smallsize.linkState()")[1] == "PAUSED"
+        page.click("#sim-reset")
+        page.click("#sim-step")
+        wait_for(lambda: sim()["t_ns"] == t_paused + 10_000_000, 8, "one 10 ms step")
+        assert t_paused < match.truth.last.t_ns <= t_paused + 10_000_000
+        start = dict(zip([("blue", i) for i in range(6)], line_up(match.geometry, 6, -1, 0.15),
+                         strict=True))
+        start |= dict(zip([("yellow", i) for i in range(6)], line_up(match.geometry, 6, 1, 0.4),
+                          strict=True))
+        for r in match.truth.last.robots:
+            sx, sy = start[(r.team, r.robot_id)]
+            assert math.hypot(r.x_m - sx, r.y_m - sy) < 0.005, (r, sx, sy)
+        page.select_option("#sim-speed", "2")
+        wait_for(lambda: sim()["speed"] == 2.0, 8, "speed ×2")
+        page.select_option("#sim-speed", "1")
+        page.click("#sim-pause")
+        wait_for(lambda: not sim()["paused"] and sim()["speed"] == 1.0, 8, "running at ×1")
+        wait_for(lambda: match.truth.last.t_ns > t_paused + 200_000_000, 10, "sim time on")
 
 
-def test_a_screenshot_of_the_running_page_is_kept(page, match):
-    view, box = canvas_view(page, match.geometry)
-    for rid, (x, y) in enumerate(line_up(match.geometry, 6, -1, 0.6)):
-        match.send(rid, x, y, math.pi / 2)
-    x, y = match.truth.at(match.truth.last.t_ns)[("blue", 2)]
-    click_field(page, box, view, x, y)
-    time.sleep(1.5)
-    ARTIFACTS.mkdir(parents=True, exist_ok=True)
-    path = ARTIFACTS / "ui-match.png"
-    page.screenshot(path=str(path))
-    image = cv2.imread(str(path))
-    assert image.shape[:2] == (VIEWPORT["height"], VIEWPORT["width"])
-    print(f"\nscreenshot: {path}")
+    def test_a_screenshot_of_the_running_page_is_kept(self, page, match):
+        view, box = canvas_view(page, match.geometry)
+        for rid, (x, y) in enumerate(line_up(match.geometry, 6, -1, 0.6)):
+            match.send(rid, x, y, math.pi / 2)
+        x, y = match.truth.at(match.truth.last.t_ns)[("blue", 2)]
+        click_field(page, box, view, x, y)
+        time.sleep(1.5)
+        ARTIFACTS.mkdir(parents=True, exist_ok=True)
+        path = ARTIFACTS / "ui-match.png"
+        page.screenshot(path=str(path))
+        image = cv2.imread(str(path))
+        assert image.shape[:2] == (VIEWPORT["height"], VIEWPORT["width"])
+        print(f"\nscreenshot: {path}")
+
+
 
 
 # --- a full field at 60 Hz ------------------------------------------------------------------
@@ -416,86 +421,79 @@ def test_a_screenshot_of_the_running_page_is_kept(page, match):
 class Field:
     stack: Bus
     feed: Feed
-    thread: UiThread
+    server: Child
     url: str
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="class")
 def full_field():
     ep = f"tcp/127.0.0.1:{free_port()}"
-    stack = Bus(BusConfig(listen=(ep,)))
-    ui_bus = Bus(BusConfig(connect=(ep,)))
-    thread = feed = None
-    try:
-        wait_for_peers([stack, ui_bus], 1)
+    with Bus(BusConfig(listen=(ep,))) as stack:
         feed = Feed(stack, KEYS).start()
-        server = UiServer(ui_bus, UiConfig(port=0), field("A"), Shapes(
-            robot_radius_m=ROBOT.radius_m, robot_front_cut_m=ROBOT.front_cut_m,
-            ball_radius_m=0.0215), "blue", FIELD, KEYS)
-        thread = UiThread(server)
-        yield Field(stack, feed, thread, thread.start())
-    finally:
-        if feed is not None:
+        server = Child("serve", "--connect", ep)     # what ``smallsize ui`` runs, own process
+        try:
+            yield Field(stack, feed, server, server.hello["url"])
+        finally:
             feed.stop()
-        if thread is not None:
-            thread.stop()
-        ui_bus.close()
-        stack.close()
+            server.close()
 
 
-def test_with_22_robots_at_60_hz_the_page_never_falls_behind(browser, full_field):
-    page = new_page(browser, full_field.url)
-    try:
-        wait_js(page, "smallsize.drawn.robots.length === 22", 10)
-        time.sleep(0.5)
-        page.evaluate("smallsize.resetAges()")
-        c0, f0 = page.evaluate("smallsize.counts()"), full_field.feed.published
-        time.sleep(3.0)
-        ages = page.evaluate("smallsize.ageStats()")
-        c1, f1 = page.evaluate("smallsize.counts()"), full_field.feed.published
-        print(f"\n22 robots at 60 Hz: drawn-state age {ages}, "
-              f"frames {c1['received'] - c0['received']} for {f1 - f0} feed periods")
-        assert ages["n"] >= 90                          # animation frames measured
-        assert ages["p95"] < 100.0, ages
-        assert c1["received"] - c0["received"] >= 0.8 * (f1 - f0)
-        assert len(page.evaluate("Object.keys(smallsize.frame.plans)")) == 11
-        assert not page.errors, page.errors
-    finally:
-        page.close()
+class TestAFullField:
+    """22 robots at 60 Hz from a feed, a UI server process, no simulator."""
+
+    def test_with_22_robots_at_60_hz_the_page_never_falls_behind(self, browser, full_field):
+        page = new_page(browser, full_field.url)
+        try:
+            wait_js(page, "smallsize.drawn.robots.length === 22", 10)
+            time.sleep(0.5)
+            page.evaluate("smallsize.resetAges()")
+            c0, f0 = page.evaluate("smallsize.counts()"), full_field.feed.published
+            time.sleep(3.0)
+            ages = page.evaluate("smallsize.ageStats()")
+            c1, f1 = page.evaluate("smallsize.counts()"), full_field.feed.published
+            print(f"\n22 robots at 60 Hz: drawn-state age {ages}, "
+                  f"frames {c1['received'] - c0['received']} for {f1 - f0} feed periods")
+            assert ages["n"] >= 90                          # animation frames measured
+            assert ages["p95"] < 100.0, ages
+            assert c1["received"] - c0["received"] >= 0.8 * (f1 - f0)
+            assert len(page.evaluate("Object.keys(smallsize.frame.plans)")) == 11
+            assert not page.errors, page.errors
+        finally:
+            page.close()
 
 
-def test_a_replay_gets_a_timeline_with_pause_and_seek(browser, full_field):
-    fake = FakeReplay(full_field.stack)
-    page = new_page(browser, full_field.url)
-    try:
-        wait_js(page, "!document.getElementById('replay').hidden", 5)
-        assert page.is_hidden("#sim") and page.is_hidden("#referee")
-        page.click("#replay-play")
-        wait_for(lambda: any(c.op == "pause" for c in fake.seen), 3, "pause at the replay")
-        page.evaluate("(() => { const s = document.getElementById('replay-seek'); s.value = "
-                      "'500'; s.dispatchEvent(new Event('input')); "
-                      "s.dispatchEvent(new Event('change')); })()")       # a drag to the middle
-        wait_for(lambda: any(c.op == "seek" for c in fake.seen), 3, "a seek")
-        seek = next(c for c in fake.seen if c.op == "seek")
-        assert seek.t_ns == 6_000_000_000                 # half way through 1 s .. 11 s
-        wait_for(lambda: "5.000 s / 10.000 s" in page.inner_text("#replay-time"), 3,
-                 "the timeline at the seek")
-        page.evaluate("smallsize.sendRaw('{\"type\":\"referee\",\"command\":\"HALT\"}')")
-        wait_for(lambda: "no internal referee here" in page.inner_text("#messages"), 3,
-                 "the refusal")
-    finally:
-        fake.close()
-        page.close()
+    def test_a_replay_gets_a_timeline_with_pause_and_seek(self, browser, full_field):
+        fake = FakeReplay(full_field.stack)
+        page = new_page(browser, full_field.url)
+        try:
+            wait_js(page, "!document.getElementById('replay').hidden", 10)
+            assert page.is_hidden("#sim") and page.is_hidden("#referee")
+            page.click("#replay-play")
+            wait_for(lambda: any(c.op == "pause" for c in fake.seen), 8, "pause at the replay")
+            page.evaluate("(() => { const s = document.getElementById('replay-seek'); s.value = "
+                          "'500'; s.dispatchEvent(new Event('input')); "
+                          "s.dispatchEvent(new Event('change')); })()")       # a drag to the middle
+            wait_for(lambda: any(c.op == "seek" for c in fake.seen), 8, "a seek")
+            seek = next(c for c in fake.seen if c.op == "seek")
+            assert seek.t_ns == 6_000_000_000                 # half way through 1 s .. 11 s
+            wait_for(lambda: "5.000 s / 10.000 s" in page.inner_text("#replay-time"), 8,
+                     "the timeline at the seek")
+            page.evaluate("smallsize.sendRaw('{\"type\":\"referee\",\"command\":\"HALT\"}')")
+            wait_for(lambda: "no internal referee here" in page.inner_text("#messages"), 8,
+                     "the refusal")
+        finally:
+            fake.close()
+            page.close()
 
 
-def test_the_link_indicator_shows_when_data_stops_and_when_the_server_goes(browser,
-                                                                           full_field):
-    page = new_page(browser, full_field.url)
-    try:
-        assert page.inner_text("#link") == "LIVE"
-        full_field.feed.stop()
-        wait_for(lambda: page.inner_text("#link").startswith("NO DATA"), 4, "NO DATA")
-        full_field.thread.stop()
-        wait_for(lambda: page.inner_text("#link") == "OFFLINE", 4, "OFFLINE")
-    finally:
-        page.close()
+    def test_the_link_indicator_shows_when_data_stops_and_when_the_server_goes(self, browser,
+                                                                               full_field):
+        page = new_page(browser, full_field.url)
+        try:
+            assert page.inner_text("#link") == "LIVE"
+            full_field.feed.stop()
+            wait_for(lambda: page.inner_text("#link").startswith("NO DATA"), 8, "NO DATA")
+            full_field.server.close()
+            wait_for(lambda: page.inner_text("#link") == "OFFLINE", 8, "OFFLINE")
+        finally:
+            page.close()

@@ -401,3 +401,14 @@ def test_sim_serve_prints_the_url_of_its_ui_and_stops_it_with_itself():
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+@pytest.mark.slow
+def test_the_ui_benchmark_measures_the_server_beside_its_floor():
+    from ui.bench import run
+    result = run(seconds=1.0, browser=False)
+    assert result["robots"] == 22 and result["page"] == "websocket client"
+    assert result["page_age_ms_p95"] is None
+    assert 0 < result["floor_cpu_us_per_message"] < result["server_cpu_us_per_message"]
+    assert result["ratio_to_floor"] > 1.0 and result["frames_streamed_per_s"] > 10
+    assert 5_000 < result["frame_bytes"] < 40_000

@@ -257,7 +257,9 @@ def _answer(hello: dict, frames, build_us) -> None:
             return
 
 
-class _Child:
+class Child:
+    """``python -m ui.bench ROLE ...`` as a child process: its hello, then marks on request."""
+
     def __init__(self, *args: str) -> None:
         self.p = subprocess.Popen([sys.executable, "-m", "ui.bench", *args],
                                   stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
@@ -294,11 +296,11 @@ def _per_message_us(a: dict, b: dict) -> tuple[float, int]:
 # --- the two measurements ------------------------------------------------------------------
 
 
-async def _client_window(url: str, seconds: float) -> dict:
-    """A plain websocket client on ``url`` for ``seconds``: frames and their size."""
+async def _client_window(url: str, seconds: float, box: dict) -> None:
+    """A plain websocket client on ``url`` for ``seconds``, counting frames into ``box``."""
     import aiohttp
 
-    got, size = 0, 0
+    box.update(frames_received=0, frame_bytes=0)
     async with aiohttp.ClientSession() as session, session.ws_connect(url + "ws") as ws:
         end = time.monotonic() + seconds
         while time.monotonic() < end:
@@ -308,9 +310,8 @@ async def _client_window(url: str, seconds: float) -> dict:
                 continue
             if msg.type.name != "TEXT":
                 break
-            got += 1
-            size = len(msg.data)
-    return {"frames_received": got, "frame_bytes": size}
+            box["frames_received"] += 1
+            box["frame_bytes"] = len(msg.data)
 
 
 def _browser():
@@ -325,20 +326,25 @@ def _browser():
     return pw, launch_chromium(pw)
 
 
-def run(seconds: float = 5.0, quick: bool = False) -> dict:
+def run(seconds: float = 5.0, quick: bool = False, browser: bool = True) -> dict:
+    """One JSON-able result: the page's view and the server's cost, beside the floor's.
+
+    ``browser`` False (or no Chromium / Playwright) puts a plain websocket client in the page's
+    place: the cost figures stand, the page-age figures are None.
+    """
     if quick:
         seconds = 1.5
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     result: dict = {"robots": 2 * PER_TEAM, "rate_hz": RATE_HZ, "seconds": seconds,
                     "plan_samples": PLAN_SAMPLES}
-    pw, browser = _browser()
+    pw, browser = _browser() if browser else (None, "not asked for")
     if pw is None:
         print(f"bench ui: no browser ({browser}); a plain websocket client stands in for the "
               "page, so there is no page-age figure", file=sys.stderr)
     try:
         with Bus(BusConfig(listen=(endpoint,))) as bus:
             feed = Feed(bus, TeamKeys(TEAM)).start()
-            child = _Child("serve", "--connect", endpoint)
+            child = Child("serve", "--connect", endpoint)
             try:
                 url = child.hello["url"]
                 if pw is not None:
@@ -349,7 +355,7 @@ def run(seconds: float = 5.0, quick: bool = False) -> dict:
                 child.ask("stop")
             finally:
                 child.close()
-            floor = _Child("floor", "--connect", endpoint, "--bytes", str(seen["frame_bytes"]),
+            floor = Child("floor", "--connect", endpoint, "--bytes", str(seen["frame_bytes"]),
                            "--rate", str(RATE_HZ))
             try:
                 fa, fb, _ = _client_measured(floor.hello["url"], seconds, floor)
@@ -383,14 +389,14 @@ def _r(v: float | None) -> float | None:
     return None if v is None else round(v, 1)
 
 
-def _page_window_measured(url: str, seconds: float, browser, child: _Child, seen: dict):
+def _page_window_measured(url: str, seconds: float, browser, child: Child, seen: dict):
     """A Chromium page on ``url``: the child's CPU marks around the measured window."""
     page = browser.new_page(viewport={"width": 1366, "height": 768})
     try:
         page.goto(url)
         wait_js(page, "window.smallsize && smallsize.drawn && smallsize.drawn.robots.length > 0",
                 15.0)
-        time.sleep(WARMUP_S)
+        time.sleep(min(WARMUP_S, seconds))
         page.evaluate("smallsize.resetAges()")
         c0 = page.evaluate("smallsize.counts()")
         a = child.ask("start")
@@ -405,19 +411,19 @@ def _page_window_measured(url: str, seconds: float, browser, child: _Child, seen
         page.close()
 
 
-def _client_measured(url: str, seconds: float, child: _Child):
+def _client_measured(url: str, seconds: float, child: Child):
     """A websocket client on ``url`` (in a thread): the child's CPU marks around the window."""
     box: dict = {}
-    thread = threading.Thread(target=lambda: box.update(asyncio.run(
-        _client_window(url, seconds + WARMUP_S))), daemon=True)
+    warmup = min(WARMUP_S, seconds)
+    thread = threading.Thread(target=lambda: asyncio.run(
+        _client_window(url, seconds + warmup + 0.5, box)), daemon=True)
     thread.start()
-    time.sleep(WARMUP_S)
-    a = child.ask("start")
+    time.sleep(warmup)
+    a, n0 = child.ask("start"), box.get("frames_received", 0)
     time.sleep(seconds)
-    b = child.ask("mark")
+    b, n1 = child.ask("mark"), box.get("frames_received", 0)
     thread.join(seconds + 10)
-    box["frames_received"] = box.get("frames_received", 0) * seconds / (seconds + WARMUP_S)
-    return a, b, box
+    return a, b, {"frames_received": n1 - n0, "frame_bytes": box.get("frame_bytes", 0)}
 
 
 def main(argv: list[str] | None = None) -> None:

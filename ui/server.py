@@ -183,6 +183,7 @@ class UiServer:
         self.frames_sent = 0
         self.build_samples: collections.deque[float] = collections.deque(maxlen=2000)
         self.reject_log = _RateLog("rejected page action")
+        self.bad_payload_log = _RateLog("dropped bus payload")
         self.pages: set[_Page] = set()
         self._hello = encode(Hello(
             team=team, geometry=geometry,
@@ -233,7 +234,8 @@ class UiServer:
         with self._lock:
             incoming, self._incoming = self._incoming, {}
         for key, (name, payload, wall, mono) in incoming.items():
-            self.state.offer(name, key, payload, wall, mono)
+            if not self.state.offer(name, key, payload, wall, mono):
+                self.bad_payload_log(self.state.last_error)
 
     # --- the stream -----------------------------------------------------------------------
 

@@ -90,6 +90,13 @@ function describe(a) {
 }
 
 function say(text, cls) {
+  if (cls === 'rejected') {               // where the operator is looking, for a few seconds
+    const toast = $('toast');
+    toast.textContent = text;
+    toast.hidden = false;
+    clearTimeout(S.toastTimer);
+    S.toastTimer = setTimeout(() => { toast.hidden = true; }, 6000);
+  }
   S.messages.unshift({ text, cls, at: new Date().toLocaleTimeString() });
   S.messages.length = Math.min(S.messages.length, 30);
   const ul = $('messages');
@@ -425,7 +432,7 @@ function drawPlot(id, title, series, colors, labels, unit) {
   c.fillStyle = '#95a1ac';
   c.textBaseline = 'top';
   c.textAlign = 'left';
-  c.fillText(`${title}  — measured, ┄ commanded`, 6 * d, 4 * d);
+  c.fillText(title, 6 * d, 4 * d);
   const pts = S.plot;
   if (pts.length < 2) return;
   let peak = 0.1;
@@ -458,7 +465,10 @@ function drawPlot(id, title, series, colors, labels, unit) {
   c.setLineDash([]);
   c.textAlign = 'left';
   c.textBaseline = 'bottom';
-  labels.forEach((l, k) => { c.fillStyle = colors[k]; c.fillText(l, (6 + 44 * k) * d, H - 3 * d); });
+  labels.forEach((l, k) => { c.fillStyle = colors[k]; c.fillText(l, (6 + 50 * k) * d, H - 3 * d); });
+  c.fillStyle = '#95a1ac';
+  c.textAlign = 'right';
+  c.fillText('— measured  ┄ commanded', W - 4 * d, H - 3 * d);
 }
 
 // --- side panel ---------------------------------------------------------------------------
@@ -701,7 +711,7 @@ function loop() {
   if (now - S.lastPanelMs > 100) {
     S.lastPanelMs = now;
     panel(now);
-    drawPlot('plot-wheels', 'wheel speeds ω1–ω4', [['wm', false], ['wc', true]], WHEEL_COLORS,
+    drawPlot('plot-wheels', 'wheel speeds', [['wm', false], ['wc', true]], WHEEL_COLORS,
              ['ω1', 'ω2', 'ω3', 'ω4'], 'rad/s');
     drawPlot('plot-body', 'body velocity', [['bm', false], ['bc', true]], BODY_COLORS,
              ['vx m/s', 'vy m/s', 'ω rad/s'], '');

@@ -22,7 +22,6 @@ from ui.protocol import Shapes
 from ui.referee import InternalReferee
 from ui.server import UiServer, UiThread, resolve_token
 
-START_TIMEOUT_S = 20.0
 STOP_TIMEOUT_S = 5.0
 
 
@@ -80,7 +79,9 @@ class UiProcess:
 
     The child connects to every endpoint the parent listens on or connects to, takes the same
     profiles and ``--set`` overrides, runs the internal referee, and stops when the parent does
-    (SIGTERM on exit; on its own if the parent vanishes).
+    (SIGTERM on exit; on its own if the parent vanishes). The parent's loop does not wait for it:
+    its URL is printed as soon as it serves, and a UI that cannot start is said once while the
+    parent goes on without it.
     """
 
     def __init__(self, args: argparse.Namespace, bus_cfg: BusConfig, name: str) -> None:
@@ -97,24 +98,25 @@ class UiProcess:
                      "--set", f"bus.connect={json.dumps(endpoints)}"]
         self.proc: subprocess.Popen | None = None
         self.url = ""
+        self.served = threading.Event()
+        self._stopping = False
+
+    def _announce(self) -> None:
+        self.url = self.proc.stdout.readline().strip()
+        if self.url:
+            say(self.name, f"UI at {self.url}")
+        elif not self._stopping:
+            say(self.name, "the UI did not start (its error is above); going on without it")
+        self.served.set()
 
     def __enter__(self) -> UiProcess:
         self.proc = subprocess.Popen(self.argv, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL,
                                      text=True)
-        got: list[str] = []
-        reader = threading.Thread(target=lambda: got.append(self.proc.stdout.readline()),
-                                  daemon=True)
-        reader.start()
-        reader.join(START_TIMEOUT_S)
-        self.url = got[0].strip() if got else ""
-        if not self.url:
-            self.__exit__()
-            raise ConfigError(f"ui: the UI process did not start within {START_TIMEOUT_S:g} s "
-                              "(its error, if any, is above)")
-        say(self.name, f"UI at {self.url}")
+        threading.Thread(target=self._announce, name="ui-url", daemon=True).start()
         return self
 
     def __exit__(self, *exc: object) -> None:
+        self._stopping = True
         proc = self.proc
         if proc is None or proc.poll() is not None:
             return

@@ -359,7 +359,7 @@ function selectedRobot() {
 
 function draw() {
   const f = S.frame;
-  const c = $('field').getContext('2d');
+  const c = $('field').getContext('2d', { alpha: false });   // opaque: no blending
   if (!S.base) return;
   c.drawImage(S.base, 0, 0);
   drawGoals(c, f);

@@ -7,7 +7,7 @@ RUN_ARGS ?= --duration 20
 
 CHROMIUM := /usr/bin/chromium
 
-.PHONY: run test lint bench-all clean chromium
+.PHONY: run test lint proto bench-all clean chromium
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
@@ -36,6 +36,9 @@ chromium:
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
+
+proto: $(STAMP)
+	$(VENV)/bin/python -c 'from core.proto import compile_protos; compile_protos(".")'
 
 bench-all: $(STAMP)
 	for b in control sim planner radio ui; do $(VENV)/bin/smallsize bench $$b --json; done

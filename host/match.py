@@ -22,6 +22,7 @@ from host.runtime import Task
 from host.sim_cmd import run_controlled
 from host.stack import build_embedded
 from host.ui_cmd import UiProcess
+from planner.referee import RefereeReceiver
 
 NS_PER_S = 1_000_000_000
 ARRIVED_M = 0.02
@@ -76,8 +77,18 @@ def run_match(args: argparse.Namespace) -> int:
 
     step_ns = round(cfg.sim.physics.dt_s * NS_PER_S)
     bus = Bus(host_config(cfg.bus))
+    referee: list[RefereeReceiver] = []
     emb = build_embedded(cfg, spawns, bus=bus,
-                         extra_tasks=[Task("goals", 100 * step_ns, send_goals)])
+                         extra_tasks=[Task("goals", 100 * step_ns, send_goals),
+                                      Task("referee", step_ns, lambda t: referee and
+                                           referee[0].poll())])
+    if cfg.referee.listen:
+        try:
+            referee.append(RefereeReceiver.listen(cfg.referee.listen, bus, emb.field_keys,
+                                                  emb.clock.now_ns))
+        except Exception:
+            bus.close()
+            raise
     duration_s = args.duration if args.duration is not None else math.inf
     realtime = args.realtime or args.duration is None
     print(f"smallsize match: division {geometry.division}, {len(ours)} {team} robots vs "
@@ -89,13 +100,17 @@ def run_match(args: argparse.Namespace) -> int:
         if args.headless:
             emb.loop.run(end_ns, speed=1.0 if realtime else 0.0)
         else:   # with the UI: the sim's control queryable pauses, steps, resets the whole loop
-            with StopFlag() as stop, UiProcess(args, bus.config, "match"):
+            # the UI's referee panel drives an internal referee unless a game controller does
+            with StopFlag() as stop, UiProcess(args, bus.config, "match",
+                                               internal_referee=not cfg.referee.listen):
                 run_controlled(emb.sim, 1.0 if realtime else 0.0,
                                lambda: stop() or emb.clock.now_ns() >= end_ns, emb.loop.step,
                                pace_ns=UI_PACE_NS)
     except KeyboardInterrupt:
         print("smallsize match: stopped", file=sys.stderr)
     finally:
+        for receiver in referee:
+            receiver.close()
         emb.bus.close()
     truth = emb.world.truth()
     return report(truth, team, goals, emb.clock.now_ns() / NS_PER_S)

@@ -78,19 +78,22 @@ class UiProcess:
     """``smallsize ui`` as a child of a match or sim process, joined to the parent's bus.
 
     The child connects to every endpoint the parent listens on or connects to, takes the same
-    profiles and ``--set`` overrides, runs the internal referee, and stops when the parent does
+    profiles and ``--set`` overrides, runs the internal referee hook when asked (no game
+    controller referees), and stops when the parent does
     (SIGTERM on exit; on its own if the parent vanishes). The parent's loop does not wait for it:
     its URL is printed as soon as it serves, and a UI that cannot start is said once while the
     parent goes on without it.
     """
 
-    def __init__(self, args: argparse.Namespace, bus_cfg: BusConfig, name: str) -> None:
+    def __init__(self, args: argparse.Namespace, bus_cfg: BusConfig, name: str,
+                 internal_referee: bool = True) -> None:
         endpoints = [*bus_cfg.connect, *(ep for ep in bus_cfg.listen
                                          if ep.split("#", 1)[0].rpartition(":")[2] != "0")]
         if not endpoints:
             raise ConfigError("ui: the bus has no fixed endpoint for the UI process to join")
         self.name = name
-        self.argv = [sys.executable, "-m", "host.cli", "ui", "--internal-referee", "--print-url",
+        self.argv = [sys.executable, "-m", "host.cli", "ui", "--print-url",
+                     *(["--internal-referee"] if internal_referee else []),
                      "--parent-pid", str(os.getpid()),
                      *(a for p in args.config for a in ("--config", p)),
                      *(a for o in args.overrides for a in ("--set", o)),

@@ -96,7 +96,8 @@ class FakeReplay:
 
 
 class Rig:
-    """A stack bus, a UI server joined to it on its own session, and its URL."""
+    """A stack bus, a UI server joined to it on its own session, and its URL; a tracker stand-in
+    publishes ``world`` every 20 ms (the server subscribes only once a page opens)."""
 
     def __init__(self, token: str | None = None) -> None:
         ep = endpoint(free_port())
@@ -109,15 +110,25 @@ class Rig:
         self.thread = UiThread(self.server)
         self.url = self.thread.start()
         self.base = f"http://127.0.0.1:{self.server.port}"
+        self.world = self.publish_world()
+        self._stop = threading.Event()
+        self._tracker = threading.Thread(target=self._track, daemon=True)
+        self._tracker.start()
+
+    def _track(self) -> None:
+        while not self._stop.wait(0.02):
+            self.stack.publish(KEYS.world, self.world)
 
     def publish_world(self, ids=(0, 1, 2), t_ns: int = 1_000_000) -> WorldState:
-        w = WorldState(t_ns=t_ns, robots=tuple(
+        """The world the stand-in publishes from now on."""
+        self.world = WorldState(t_ns=t_ns, robots=tuple(
             RobotState(team="blue", robot_id=i, x_m=-1.0 + i, y_m=0.5, theta_rad=0.0)
             for i in ids))
-        self.stack.publish(KEYS.world, w)
-        return w
+        return self.world
 
     def close(self) -> None:
+        self._stop.set()
+        self._tracker.join(2)
         self.thread.stop()
         self.ui_bus.close()
         self.stack.close()

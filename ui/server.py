@@ -1,12 +1,12 @@
 """The web view's server (aiohttp): one static page, and a websocket per open page.
 
-The server subscribes to what an operator looks at (``ui.stream.subscriptions``), keeps the newest
-payload of each key as it arrives (arrival times kept, nothing decoded on Zenoh's threads) and, at
-up to ``ui.rate_hz``, folds them into ``ui.stream.StreamState`` and sends one JSON ``Frame`` to
-every page: the same bytes to all, built once. A page that cannot keep up gets the newest frame
-when it is ready again (older ones are dropped and counted), so no page slows another or the
-stack. When nothing changed a frame still goes out every ``HEARTBEAT_NS`` so a page can tell a
-quiet stack from a dead link.
+From the first page on, the server subscribes to what an operator looks at
+(``ui.stream.subscriptions``), keeps the newest payload of each key as it arrives (arrival times
+kept, nothing decoded on Zenoh's threads) and, at up to ``ui.rate_hz``, folds them into
+``ui.stream.StreamState`` and sends one JSON ``Frame`` to every page: the same bytes to all, built
+once. A page that cannot keep up gets the newest frame when it is ready again (older ones are
+dropped and counted), so no page slows another or the stack. When nothing changed a frame still
+goes out every ``HEARTBEAT_NS`` so a page can tell a quiet stack from a dead link.
 
 Actions from the page are checked by ``ui.protocol.parse_action`` and carried out on the bus:
 goals on ``{team}/planner/goal/{id}``, our team's stop on ``{team}/operator``, referee commands
@@ -195,8 +195,7 @@ class UiServer:
         self._world_rx_mono_ns = -WORLD_FRESH_NS - 1
         self._loop: asyncio.AbstractEventLoop | None = None
         self._new_state: asyncio.Event | None = None
-        for name, key in subscriptions(field_keys, team_keys).items():
-            bus.subscribe(key, self._receiver(name))
+        self._subscribed = False
         self._queries = concurrent.futures.ThreadPoolExecutor(2, thread_name_prefix="ui-query")
 
     @property
@@ -208,6 +207,13 @@ class UiServer:
         return f"http://{shown}:{self.port}/{query}"
 
     # --- bus in ---------------------------------------------------------------------------
+
+    def _subscribe(self) -> None:
+        """Subscribe when the first page opens: a view nobody watches costs the stack nothing."""
+        if not self._subscribed:
+            self._subscribed = True
+            for name, key in subscriptions(self.field_keys, self.team_keys).items():
+                self.bus.subscribe(key, self._receiver(name))
 
     def _receiver(self, name: str):
         def receive(key: str, payload: bytes) -> None:
@@ -386,6 +392,7 @@ class UiServer:
         ws = web.WebSocketResponse(heartbeat=5.0, max_msg_size=MAX_ACTION_BYTES * 4,
                                    compress=False)
         await ws.prepare(request)
+        self._subscribe()
         await ws.send_str(self._hello)
         page = _Page(ws)
         sender = asyncio.create_task(self._send_loop(page))

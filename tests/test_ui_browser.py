@@ -286,13 +286,26 @@ class TestAgainstTheMatch:
         sent = wait_for(goals.drain, 8, "the goal on the bus")[-1][1].target
         assert math.hypot(sent.x_m - target[0], sent.y_m - target[1]) < 0.01    # < 1 px off
 
-        def arrived():
-            r = next(r for r in match.truth.last.robots if (r.team, r.robot_id) == ("blue", 1))
-            return (math.hypot(r.x_m - target[0], r.y_m - target[1]) < 0.02
-                    and math.hypot(r.vx_mps, r.vy_mps) < 0.01)
-        wait_for(arrived, 20, "robot 1 at the clicked point")
-        r = next(r for r in match.truth.last.robots if (r.team, r.robot_id) == ("blue", 1))
-        assert math.hypot(r.x_m - target[0], r.y_m - target[1]) <= 0.02
+        def robot_1():
+            return next(r for r in match.truth.last.robots if (r.team, r.robot_id) == ("blue", 1))
+
+        wait_for(lambda: math.hypot(robot_1().x_m - x0, robot_1().y_m - y0) > 0.5, 20,
+                 "robot 1 on its way")
+        wait_for(lambda: math.hypot(robot_1().vx_mps, robot_1().vy_mps) < 0.005, 20,
+                 "robot 1 at rest")
+        r = robot_1()
+        error_m = math.hypot(r.x_m - target[0], r.y_m - target[1])
+        print(f"\nrobot 1 at rest {error_m * 1000:.1f} mm from the clicked point")
+        assert error_m <= 0.02
+        # press, drag up and release: the heading points along the drag
+        px, py = view.to_px(0.8, 0.0)
+        page.mouse.move(box["left"] + px, box["top"] + py)
+        page.mouse.down()
+        page.mouse.move(box["left"] + px, box["top"] + py - 60, steps=4)
+        page.mouse.up()
+        dragged = wait_for(goals.drain, 8, "the dragged goal")[-1][1].target
+        assert math.hypot(dragged.x_m - 0.8, dragged.y_m) < 0.01
+        assert dragged.theta_rad == pytest.approx(math.pi / 2, abs=1e-6)
 
 
     def test_the_halt_button_stops_every_robot_within_the_referee_halt_bar(self, page, match):
@@ -458,6 +471,8 @@ class TestAFullField:
             assert c1["received"] - c0["received"] >= 0.8 * (f1 - f0)
             assert len(page.evaluate("Object.keys(smallsize.frame.plans)")) == 11
             assert not page.errors, page.errors
+            ARTIFACTS.mkdir(parents=True, exist_ok=True)
+            page.screenshot(path=str(ARTIFACTS / "ui-full-field.png"))
         finally:
             page.close()
 

@@ -39,6 +39,7 @@ from ui.server import UiServer, is_loopback_host, resolve_token
 from ui.stream import (
     KINDS,
     STALE_NS,
+    WORLD_FRESH_NS,
     PlanPath,
     PlanPoint,
     StreamState,
@@ -221,10 +222,11 @@ def test_without_a_fresh_world_the_page_draws_the_simulator_truth():
     assert f.source == "truth" and f.world.robots[0].robot_id == 4 and f.world.ball.x_m == 0.5
     offer(s, "world", KEYS.world, world(5, ("blue", 4, 1.0, 2.0, 0.1)), t=30)
     assert s.frame(0, 40, 1).source == "world"
-    assert s.frame(0, 30 + 2_000_000_000, 1).source == "world"   # stale, but truth is older
-    offer(s, "truth", FieldKeys().sim_truth, truth, t=31 + 2_000_000_000)
-    assert s.frame(0, 40 + 2_000_000_000, 1).source == "truth"
-    assert s.frame(0, 40 + 2_000_000_000, 1).timings.tracker_lag_ms == pytest.approx(2e-6)
+    assert s.frame(0, 40, 1).timings.tracker_lag_ms == pytest.approx(2e-6)
+    assert s.frame(0, 40 + 5_000_000_000, 1).source == "world"    # a pause changes nothing
+    late = msgspec.structs.replace(truth, t_ns=5 + WORLD_FRESH_NS + 1)   # no tracker keeps up
+    offer(s, "truth", FieldKeys().sim_truth, late, t=50)
+    assert s.frame(0, 60, 1).source == "truth"
 
 
 def test_the_plan_view_decodes_robot_plans_by_the_same_field_names():

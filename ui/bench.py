@@ -183,7 +183,6 @@ class Feed:
 
 def _serve(connect: str) -> None:
     """Child: a UI server on its own bus joined to ``connect``; answers start/stop on stdin."""
-    from core.bus import BusConfig
     from ui.config import UiConfig
     from ui.protocol import Shapes
     from ui.server import UiServer, UiThread
@@ -217,7 +216,7 @@ def _floor(connect: str, size: int, rate_hz: float) -> None:
     port = [0]
 
     async def ws_handler(request):
-        ws = web.WebSocketResponse()
+        ws = web.WebSocketResponse(compress=False)
         await ws.prepare(request)
         period = 1.0 / rate_hz
         next_t = time.monotonic()

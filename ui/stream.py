@@ -50,7 +50,7 @@ from core.packet import (
 from ui.protocol import Frame, ReplayState, SimState, Timings
 
 STALE_NS = NS_PER_S // 2
-#: A world state older than this (wall clock) gives way to the simulator's truth, if that runs.
+#: A world state this far behind the simulator's clock gives way to the simulator's truth.
 WORLD_FRESH_NS = NS_PER_S
 RATE_WINDOW_NS = NS_PER_S
 
@@ -238,12 +238,12 @@ class StreamState:
         else:
             self.operator = value
 
-    def _drawn(self, now_mono_ns: int) -> tuple[str, WorldState | None, int | None]:
-        """(source, state, arrival wall ns) of what the page should draw."""
-        world_fresh = (self.world is not None
-                       and now_mono_ns - self.world_rx_mono_ns <= WORLD_FRESH_NS)
-        if self.truth is not None and not world_fresh and (
-                self.world is None or self.truth_rx_mono_ns > self.world_rx_mono_ns):
+    def _drawn(self) -> tuple[str, WorldState | None, int | None]:
+        """(source, state, arrival wall ns) of what the page should draw: the world state, or
+        the truth when there is none or it lags the simulator's clock by ``WORLD_FRESH_NS`` (no
+        tracker runs); a paused simulator stops both clocks and changes nothing."""
+        if self.truth is not None and (self.world is None
+                                       or self.truth.t_ns - self.world.t_ns > WORLD_FRESH_NS):
             cached, converted = self._truth_world
             if cached is not self.truth:
                 converted = truth_as_world(self.truth)
@@ -276,7 +276,7 @@ class StreamState:
         self.seq += 1
         self.changed = False
         self._update_rates(now_mono_ns)
-        source, world, rx_wall = self._drawn(now_mono_ns)
+        source, world, rx_wall = self._drawn()
         if world is not None and self._body[0] is not world:
             self._body = (world, body_velocities(world))
         commands = self._fresh("command")

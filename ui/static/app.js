@@ -465,7 +465,8 @@ function drawPlot(id, title, series, colors, labels, unit) {
   c.setLineDash([]);
   c.textAlign = 'left';
   c.textBaseline = 'bottom';
-  labels.forEach((l, k) => { c.fillStyle = colors[k]; c.fillText(l, (6 + 50 * k) * d, H - 3 * d); });
+  let x = 6 * d;
+  labels.forEach((l, k) => { c.fillStyle = colors[k]; c.fillText(l, x, H - 3 * d); x += c.measureText(l).width + 8 * d; });
   c.fillStyle = '#95a1ac';
   c.textAlign = 'right';
   c.fillText('— measured  ┄ commanded', W - 4 * d, H - 3 * d);

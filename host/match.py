@@ -18,6 +18,7 @@ from core.keys import TeamKeys
 from core.msgs import MotionGoal, PoseGoal
 from host.config import StackConfig, load_stack
 from host.process import StopFlag
+from host.record_cmd import recording
 from host.runtime import Task
 from host.sim_cmd import run_controlled
 from host.stack import build_embedded
@@ -97,15 +98,16 @@ def run_match(args: argparse.Namespace) -> int:
           f"{'until Ctrl-C' if math.isinf(duration_s) else f'{duration_s:g} s'}")
     end_ns = round(duration_s * NS_PER_S) if math.isfinite(duration_s) else 2**62
     try:
-        if args.headless:
-            emb.loop.run(end_ns, speed=1.0 if realtime else 0.0)
-        else:   # with the UI: the sim's control queryable pauses, steps, resets the whole loop
-            # the UI's referee panel drives an internal referee unless a game controller does
-            with StopFlag() as stop, UiProcess(args, bus.config, "match",
-                                               internal_referee=not cfg.referee.listen):
-                run_controlled(emb.sim, 1.0 if realtime else 0.0,
-                               lambda: stop() or emb.clock.now_ns() >= end_ns, emb.loop.step,
-                               pace_ns=UI_PACE_NS)
+        with recording(args.record, bus, cfg, emb.clock, "sim", "match"):
+            if args.headless:
+                emb.loop.run(end_ns, speed=1.0 if realtime else 0.0)
+            else:   # with the UI: the sim's control queryable pauses, steps, resets the loop;
+                # its referee panel drives an internal referee unless a game controller does
+                with StopFlag() as stop, UiProcess(args, bus.config, "match",
+                                                   internal_referee=not cfg.referee.listen):
+                    run_controlled(emb.sim, 1.0 if realtime else 0.0,
+                                   lambda: stop() or emb.clock.now_ns() >= end_ns,
+                                   emb.loop.step, pace_ns=UI_PACE_NS)
     except KeyboardInterrupt:
         print("smallsize match: stopped", file=sys.stderr)
     finally:

@@ -490,7 +490,7 @@ class TestAFullField:
                           "s.dispatchEvent(new Event('change')); })()")       # a drag to the middle
             wait_for(lambda: any(c.op == "seek" for c in fake.seen), 8, "a seek")
             seek = next(c for c in fake.seen if c.op == "seek")
-            assert seek.t_ns == 6_000_000_000                 # half way through 1 s .. 11 s
+            assert seek.position_s == 5.0                     # half way through its 10 s
             wait_for(lambda: "5.000 s / 10.000 s" in page.inner_text("#replay-time"), 8,
                      "the timeline at the seek")
             page.evaluate("smallsize.sendRaw('{\"type\":\"referee\",\"command\":\"HALT\"}')")

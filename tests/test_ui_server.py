@@ -32,7 +32,7 @@ from core.msgs import (
     OperatorCommand,
     RefCommand,
     ReplayControl,
-    ReplayControlReply,
+    ReplayState,
     RobotState,
     WorldState,
 )
@@ -63,13 +63,13 @@ def wait_for(cond: Callable[[], object], timeout_s: float, what: str):
 
 
 class FakeReplay:
-    """A replay-control queryable standing in for the replay (which comes later)."""
+    """A replay-control queryable answering as ``smallsize replay`` does (docs/recording.md)."""
 
     def __init__(self, bus: Bus) -> None:
         self.requests = bus.queryable(FIELD.replay_control)
         self.seen: list[ReplayControl] = []
-        self.state = ReplayControlReply(ok=True, t_ns=2_000_000_000, start_ns=1_000_000_000,
-                                        end_ns=11_000_000_000, paused=False, speed=1.0)
+        self.state = ReplayState(ok=True, t_ns=2_000_000_000, position_s=1.0, duration_s=10.0,
+                                 paused=False, speed=1.0, source="fake.mcap")
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._serve, daemon=True)
         self._thread.start()
@@ -84,7 +84,7 @@ class FakeReplay:
                 if cmd.op in ("pause", "resume"):
                     s = msgspec.structs.replace(s, paused=cmd.op == "pause")
                 elif cmd.op == "seek":
-                    s = msgspec.structs.replace(s, t_ns=cmd.t_ns)
+                    s = msgspec.structs.replace(s, position_s=cmd.position_s)
                 elif cmd.op == "speed":
                     s = msgspec.structs.replace(s, speed=cmd.speed)
                 self.state = s
@@ -239,18 +239,18 @@ def test_replay_controls_go_to_the_replay_queryable_and_its_state_to_the_page(ri
         async def script(page: Page, _hello):
             first = await page.frame_where(lambda f: f["replay"] is not None)
             pause = await page.act({"type": "replay", "op": "pause"})
-            seek = await page.act({"type": "replay", "op": "seek", "t_ns": 6_000_000_000})
+            seek = await page.act({"type": "replay", "op": "seek", "position_s": 6.5})
             later = await page.frame_where(lambda f: f["replay"]["paused"])
             return first, pause, seek, later
         first, pause, seek, later = on_page(ws_url(rig), script)
     finally:
         fake.close()
-    assert first["replay"]["start_ns"] == 1_000_000_000
-    assert first["replay"]["end_ns"] == 11_000_000_000
+    assert first["replay"]["duration_s"] == 10.0 and first["replay"]["source"] == "fake.mcap"
+    assert 1.0 <= first["replay"]["position_s"] <= 10.0           # moving on while it plays
     assert pause["ok"] and seek["ok"]
-    assert [(c.op, c.t_ns) for c in fake.seen if c.op != "state"] == [
-        ("pause", 0), ("seek", 6_000_000_000)]
-    assert later["replay"]["t_ns"] == 6_000_000_000
+    assert [(c.op, c.position_s) for c in fake.seen if c.op != "state"] == [
+        ("pause", 0.0), ("seek", 6.5)]
+    assert later["replay"]["position_s"] == 6.5                     # paused: where it was put
 
 
 def test_a_token_is_demanded_and_pages_of_other_origins_are_refused():

@@ -76,11 +76,12 @@ class RefereeAction(Action, frozen=True, kw_only=True, tag="referee"):
 
 
 class ReplayAction(Action, frozen=True, kw_only=True, tag="replay"):
-    """Pause, resume, seek (to ``t_ns``) or set the speed of a running replay."""
+    """Pause, resume, seek (to ``position_s`` after the recording's start) or set the speed of
+    a running replay (``core.msgs.ReplayControl``'s fields)."""
 
     op: Literal["pause", "resume", "seek", "speed"]
-    t_ns: int = 0
-    speed: Annotated[float, Meta(gt=0.0, le=100.0)] = 1.0
+    position_s: Annotated[float, Meta(ge=0.0)] = 0.0
+    speed: Annotated[float, Meta(gt=0.0, le=1000.0)] = 1.0
 
 
 AnyAction = GoalAction | OperatorAction | SimAction | RefereeAction | ReplayAction
@@ -163,14 +164,16 @@ class SimState(msgspec.Struct, frozen=True, kw_only=True):
     dt_ns: int
 
 
-class ReplayState(msgspec.Struct, frozen=True, kw_only=True):
-    """Where a running replay is in its recording."""
+class ReplayView(msgspec.Struct, frozen=True, kw_only=True):
+    """Where a running replay is in its recording (``core.msgs.ReplayState``, its position
+    moved on since the last answer while it plays)."""
 
-    t_ns: int
-    start_ns: int
-    end_ns: int
+    position_s: float
+    duration_s: float
     paused: bool
     speed: float
+    finished: bool
+    source: str
 
 
 class Timings(msgspec.Struct, frozen=True, kw_only=True):
@@ -218,7 +221,7 @@ class Frame(msgspec.Struct, frozen=True, kw_only=True, tag="frame", tag_field="t
     game: GameState | None
     operator: OperatorCommand | None
     sim: SimState | None
-    replay: ReplayState | None
+    replay: ReplayView | None
     timings: Timings
 
 

@@ -50,7 +50,7 @@ from core.msgs import (
     PoseGoal,
     RefCommand,
     ReplayControl,
-    ReplayControlReply,
+    ReplayState,
     SimControl,
     SimControlReply,
     Team,
@@ -306,8 +306,8 @@ class UiServer:
     def _ask_sim(self, request: SimControl) -> SimControlReply | None:
         return self._ask(self.field_keys.sim_control, request, SimControlReply)
 
-    def _ask_replay(self, request: ReplayControl) -> ReplayControlReply | None:
-        return self._ask(self.field_keys.replay_control, request, ReplayControlReply)
+    def _ask_replay(self, request: ReplayControl) -> ReplayState | None:
+        return self._ask(self.field_keys.replay_control, request, ReplayState)
 
     # --- actions --------------------------------------------------------------------------
 
@@ -354,7 +354,8 @@ class UiServer:
             self.state.sim = reply
             self.state.changed = True
         elif isinstance(action, ReplayAction):
-            request = ReplayControl(op=action.op, t_ns=action.t_ns, speed=action.speed)
+            request = ReplayControl(op=action.op, position_s=action.position_s,
+                                    speed=action.speed)
             reply = await self._query(self._ask_replay, request,
                                       self.field_keys.replay_control, "replay")
             self.state.set_replay(reply, time.monotonic_ns())

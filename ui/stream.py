@@ -31,7 +31,7 @@ from core.msgs import (
     GameState,
     MotionGoal,
     OperatorCommand,
-    ReplayControlReply,
+    ReplayState,
     RobotCommand,
     RobotState,
     RobotStatus,
@@ -47,7 +47,7 @@ from core.packet import (
     WHEEL_SPEED_UNITS_PER_RADPS,
     crc16_ccitt_false,
 )
-from ui.protocol import Frame, ReplayState, SimState, Timings
+from ui.protocol import Frame, ReplayView, SimState, Timings
 
 STALE_NS = NS_PER_S // 2
 #: A world state this far behind the simulator's clock gives way to the simulator's truth.
@@ -169,7 +169,7 @@ class StreamState:
     game: GameState | None = None
     operator: OperatorCommand | None = None
     sim: SimControlReply | None = None
-    replay: ReplayControlReply | None = None
+    replay: ReplayState | None = None
     replay_polled_mono_ns: int = 0
     goals: dict[int, MotionGoal] = field(default_factory=dict)
     robots: dict[str, dict[int, _Entry]] = field(
@@ -306,18 +306,19 @@ class StreamState:
         t = max(s.t_ns, self.truth.t_ns if self.truth is not None else 0)
         return SimState(t_ns=t, paused=s.paused, speed=s.speed, dt_ns=s.dt_ns)
 
-    def set_replay(self, reply: ReplayControlReply | None, polled_mono_ns: int) -> None:
+    def set_replay(self, reply: ReplayState | None, polled_mono_ns: int) -> None:
         """The replay's answer to a poll (None: no replay answers)."""
         self.replay, self.replay_polled_mono_ns = reply, polled_mono_ns
         self.changed = True
 
-    def _replay_state(self, now_mono_ns: int) -> ReplayState | None:
+    def _replay_state(self, now_mono_ns: int) -> ReplayView | None:
         """The replay's position now: the polled one, moved on at its speed while it plays."""
         r = self.replay
         if r is None:
             return None
-        t = r.t_ns
-        if not r.paused:
-            t = min(r.end_ns, t + round((now_mono_ns - self.replay_polled_mono_ns) * r.speed))
-        return ReplayState(t_ns=t, start_ns=r.start_ns, end_ns=r.end_ns, paused=r.paused,
-                           speed=r.speed)
+        position = r.position_s
+        if not (r.paused or r.finished):
+            position = min(r.duration_s, position + (now_mono_ns - self.replay_polled_mono_ns)
+                           / NS_PER_S * r.speed)
+        return ReplayView(position_s=position, duration_s=r.duration_s, paused=r.paused,
+                          speed=r.speed, finished=r.finished, source=r.source)

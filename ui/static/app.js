@@ -84,7 +84,7 @@ function describe(a) {
     case 'operator': return a.stop ? 'team stopped' : 'team resumed';
     case 'referee': return `referee: ${a.command}`;
     case 'sim': return `sim: ${a.op}${a.op === 'speed' ? ' ×' + a.speed : ''}`;
-    case 'replay': return `replay: ${a.op}`;
+    case 'replay': return `replay: ${a.op}${a.op === 'seek' ? ' to ' + a.position_s.toFixed(1) + ' s' : ''}`;
     default: return a.type;
   }
 }
@@ -581,10 +581,10 @@ function replayPanel(f) {
   bar.hidden = !f.replay;
   if (!f.replay) return;
   const r = f.replay;
-  const span = Math.max(1, r.end_ns - r.start_ns);
-  if (!S.seeking) $('replay-seek').value = String(Math.round((r.t_ns - r.start_ns) / span * 1000));
-  $('replay-play').textContent = r.paused ? '▶' : '⏸';
-  $('replay-time').textContent = `${sec(r.t_ns - r.start_ns)} / ${sec(span)}`;
+  const span = Math.max(1e-3, r.duration_s);
+  if (!S.seeking) $('replay-seek').value = String(Math.round(r.position_s / span * 1000));
+  $('replay-play').textContent = r.paused || r.finished ? '▶' : '⏸';
+  $('replay-time').textContent = `${r.position_s.toFixed(3)} s / ${r.duration_s.toFixed(3)} s`;
 }
 
 // --- operator input ---------------------------------------------------------------------
@@ -674,8 +674,7 @@ function bind() {
     S.seeking = false;
     const r = S.frame && S.frame.replay;
     if (!r) return;
-    const t = r.start_ns + Math.round(Number(seek.value) / 1000 * (r.end_ns - r.start_ns));
-    send({ type: 'replay', op: 'seek', t_ns: t });
+    send({ type: 'replay', op: 'seek', position_s: Number(seek.value) / 1000 * r.duration_s });
   });
   new ResizeObserver(resize).observe(canvas);
 }

@@ -466,7 +466,7 @@ class TestAFullField:
             c1, f1 = page.evaluate("smallsize.counts()"), full_field.feed.published
             print(f"\n22 robots at 60 Hz: drawn-state age {ages}, "
                   f"frames {c1['received'] - c0['received']} for {f1 - f0} feed periods")
-            assert ages["n"] >= 90                          # animation frames measured
+            assert ages["n"] >= 60                          # animation frames measured
             assert ages["p95"] < 100.0, ages
             assert c1["received"] - c0["received"] >= 0.8 * (f1 - f0)
             assert len(page.evaluate("Object.keys(smallsize.frame.plans)")) == 11

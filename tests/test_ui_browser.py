@@ -464,6 +464,8 @@ class TestAFullField:
             time.sleep(3.0)
             ages = page.evaluate("smallsize.ageStats()")
             c1, f1 = page.evaluate("smallsize.counts()"), full_field.feed.published
+            ARTIFACTS.mkdir(parents=True, exist_ok=True)
+            page.screenshot(path=str(ARTIFACTS / "ui-full-field.png"))
             print(f"\n22 robots at 60 Hz: drawn-state age {ages}, "
                   f"frames {c1['received'] - c0['received']} for {f1 - f0} feed periods")
             assert ages["n"] >= 60                          # animation frames measured
@@ -471,8 +473,6 @@ class TestAFullField:
             assert c1["received"] - c0["received"] >= 0.8 * (f1 - f0)
             assert len(page.evaluate("Object.keys(smallsize.frame.plans)")) == 11
             assert not page.errors, page.errors
-            ARTIFACTS.mkdir(parents=True, exist_ok=True)
-            page.screenshot(path=str(ARTIFACTS / "ui-full-field.png"))
         finally:
             page.close()
 

@@ -1,0 +1,360 @@
+"""Colour classes as per-channel lookup tables, a per-frame lighting normaliser, and learning.
+
+A colour profile (TOML, ``vision/colours/default.toml``) gives each class one or more boxes
+``min_bgr``..``max_bgr`` in *normalised* BGR: the frame's own lighting is divided out first, so
+that the field's green channel reads ``normalise.field_level`` everywhere in the image and white
+is neutral. The normaliser measures that lighting on a sparse sample of the frame, per tile of a
+``normalise.tiles`` grid (uneven light, vignetting), as the median green of the field-coloured
+pixels, plus one white balance from the bright neutral pixels (the lines), when there are enough.
+
+The lighting is never applied to the pixels. It is folded into the tables instead: for each tile
+and channel, ``table[v]`` holds the bits of the boxes whose range contains ``v * gain``, so the
+per-pixel work is one ``cv2.LUT`` per channel and two ``bitwise_and`` (a box is the AND of its
+three channel ranges), whatever the lighting. Bit k of the result is box k; a class is the OR of
+its boxes' bits. Up to 8 boxes give a uint8 image, up to 16 a uint16 one.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated
+
+import cv2
+import msgspec
+import numpy as np
+from msgspec import Meta
+
+from core.errors import UserError
+
+#: Every colour class a profile may define (``green`` is the light green of the id dots).
+CLASSES = ("field", "white", "orange", "blue", "yellow", "pink", "green", "black")
+#: The classes the detector finds blobs of.
+BLOB_CLASSES = ("orange", "blue", "yellow", "pink", "green")
+PROFILES_DIR = Path(__file__).resolve().parent / "colours"
+DEFAULT_PROFILE = PROFILES_DIR / "default.toml"
+
+Level = Annotated[int, Meta(ge=0, le=255)]
+
+
+class ColourProfileError(UserError):
+    """A colour profile or sample file problem, naming the file and the key."""
+
+
+class ColourBox(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """One box of a class in normalised BGR, bounds included."""
+
+    min_bgr: tuple[Level, Level, Level]
+    max_bgr: tuple[Level, Level, Level]
+
+    def __post_init__(self) -> None:
+        if any(lo > hi for lo, hi in zip(self.min_bgr, self.max_bgr, strict=True)):
+            raise ValueError(f"min_bgr {self.min_bgr} exceeds max_bgr {self.max_bgr}")
+
+
+class NormaliseSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """How the frame's lighting is measured (see the module docstring)."""
+
+    field_level: Annotated[float, Meta(gt=0, le=255)] = 90.0
+    tiles: tuple[Annotated[int, Meta(ge=1, le=16)], Annotated[int, Meta(ge=1, le=16)]] = (4, 3)
+    white_balance: bool = True
+    sample_step_px: Annotated[int, Meta(ge=1, le=32)] = 4
+    min_gain: Annotated[float, Meta(gt=0)] = 0.25
+    max_gain: Annotated[float, Meta(gt=0)] = 4.0
+
+
+class ColourProfile(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Colour classes as boxes in normalised BGR, and the normaliser's settings."""
+
+    normalise: NormaliseSettings = msgspec.field(default_factory=NormaliseSettings)
+    classes: dict[str, tuple[ColourBox, ...]]
+
+    def __post_init__(self) -> None:
+        unknown = [name for name in self.classes if name not in CLASSES]
+        if unknown:
+            raise ValueError(f"unknown colour class {unknown[0]!r} (known: {', '.join(CLASSES)})")
+        empty = [name for name, boxes in self.classes.items() if not boxes]
+        if empty:
+            raise ValueError(f"colour class {empty[0]!r} has no box")
+
+    def to_toml(self) -> dict:
+        """The profile as a TOML-ready document (``tomli_w.dumps``)."""
+        return msgspec.to_builtins(self)
+
+
+def _profile_error(source: str, exc: Exception) -> ColourProfileError:
+    msg = str(exc)
+    reason, _, where = msg.partition(" - at `")
+    key = where.rstrip("`").removeprefix("$").lstrip(".")
+    for lead in ("Object contains unknown field `", "Object missing required field `"):
+        if reason.startswith(lead):
+            name = reason.split("`", 2)[1]
+            key = f"{key}.{name}" if key else name
+            reason = "unknown key" if "unknown" in lead else "missing required key"
+    return ColourProfileError(f"{source}: key '{key or '(top level)'}': {reason}")
+
+
+def parse_profile(data: Mapping, source: str) -> ColourProfile:
+    """Validate a parsed profile document; errors name ``source`` and the key."""
+    try:
+        return msgspec.convert(dict(data), ColourProfile, strict=False)
+    except msgspec.ValidationError as exc:
+        raise _profile_error(source, exc) from None
+
+
+def load_profile(path: str | Path | None = None) -> ColourProfile:
+    """A colour profile by file path or by name in ``vision/colours`` (default: ``default``)."""
+    if path is None:
+        path = DEFAULT_PROFILE
+    path = Path(path)
+    if not path.is_file() and (PROFILES_DIR / f"{path}.toml").is_file():
+        path = PROFILES_DIR / f"{path}.toml"
+    try:
+        with open(path, "rb") as fh:
+            data = tomllib.load(fh)
+    except (FileNotFoundError, IsADirectoryError):
+        raise ColourProfileError(f"{path}: no such colour profile") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ColourProfileError(f"{path}: invalid TOML: {exc}") from None
+    return parse_profile(data, str(path))
+
+
+# --- lighting -------------------------------------------------------------------------------
+
+
+def tile_edges(size: int, n: int) -> np.ndarray:
+    """Pixel edges (n + 1,) of ``n`` near-equal tiles over ``size`` pixels."""
+    return np.round(np.linspace(0, size, n + 1)).astype(int)
+
+
+def field_pixels(sample: np.ndarray) -> np.ndarray:
+    """True where a pixel (BGR, int) looks like field carpet: green clearly dominant, unclipped."""
+    b, g, r = sample[..., 0], sample[..., 1], sample[..., 2]
+    return (g * 5 > r * 6) & (g * 5 > b * 6) & (g >= 12) & (g <= 245)
+
+
+def measure_lighting(image_bgr: np.ndarray, settings: NormaliseSettings) -> np.ndarray:
+    """Per-tile, per-channel gains (ty, tx, 3) that map this frame to the profile's lighting.
+
+    Gain = ``field_level`` / the tile's median field green (tiles with too little field take the
+    frame's median), times one white balance from bright, neutral, unclipped pixels.
+    """
+    step = settings.sample_step_px
+    sample = image_bgr[step // 2::step, step // 2::step].astype(np.int32)
+    nx, ny = settings.tiles
+    fmask = field_pixels(sample)
+    green = sample[..., 1]
+    overall = float(np.median(green[fmask])) if fmask.sum() >= 16 else float(np.median(green))
+    overall = max(overall, 1.0)
+    ys = tile_edges(sample.shape[0], ny)
+    xs = tile_edges(sample.shape[1], nx)
+    level = np.full((ny, nx), overall)
+    for iy in range(ny):
+        for ix in range(nx):
+            m = fmask[ys[iy]:ys[iy + 1], xs[ix]:xs[ix + 1]]
+            if m.sum() >= max(8, m.size // 8):
+                level[iy, ix] = max(float(np.median(green[ys[iy]:ys[iy + 1],
+                                                          xs[ix]:xs[ix + 1]][m])), 1.0)
+    scalar = np.clip(settings.field_level / level, settings.min_gain, settings.max_gain)
+    balance = np.ones(3)
+    if settings.white_balance:
+        iy = np.minimum(np.searchsorted(ys, np.arange(sample.shape[0]), "right") - 1, ny - 1)
+        ix = np.minimum(np.searchsorted(xs, np.arange(sample.shape[1]), "right") - 1, nx - 1)
+        lit = sample * scalar[iy][:, ix][..., None]
+        lo, hi = lit.min(axis=2), lit.max(axis=2)
+        white = (lo >= 2.2 * settings.field_level) & (lo >= 0.8 * hi) & (sample.max(axis=2) < 250)
+        if white.sum() >= 20:
+            mean = lit[white].mean(axis=0)
+            balance = np.clip(mean.mean() / mean, 0.75, 1.33)
+    return (scalar[..., None] * balance[None, None, :]).astype(np.float32)
+
+
+# --- tables ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ColourTable:
+    """Compiled lookup tables of some classes of a profile, under one lighting measurement.
+
+    ``tables[ty, tx, c]`` is channel c's 256-entry table for tile (tx, ty); ``class_bits[name]``
+    the bits of that class's boxes in the classified image.
+    """
+
+    class_bits: dict[str, int]
+    tables: np.ndarray
+    x_edges: np.ndarray
+    y_edges: np.ndarray
+    dtype: type
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return int(self.y_edges[-1]), int(self.x_edges[-1])
+
+    def tile_of(self, u: float, v: float) -> tuple[int, int]:
+        """(ty, tx) of the tile holding pixel (u, v)."""
+        tx = int(np.clip(np.searchsorted(self.x_edges, u, "right") - 1, 0, len(self.x_edges) - 2))
+        ty = int(np.clip(np.searchsorted(self.y_edges, v, "right") - 1, 0, len(self.y_edges) - 2))
+        return ty, tx
+
+    def classify(self, image_bgr: np.ndarray) -> np.ndarray:
+        """Box bits of every pixel of a full frame (uint8 or uint16, H x W)."""
+        h, w = image_bgr.shape[:2]
+        chans = cv2.split(image_bgr)
+        ny, nx = self.tables.shape[:2]
+        if ny == nx == 1:
+            outs = [cv2.LUT(ch, self.tables[0, 0, c]) for c, ch in enumerate(chans)]
+        else:
+            outs = [np.empty((h, w), self.dtype) for _ in range(3)]
+            ys, xs = self.y_edges, self.x_edges
+            for iy in range(ny):
+                for ix in range(nx):
+                    sl = np.s_[ys[iy]:ys[iy + 1], xs[ix]:xs[ix + 1]]
+                    for c in range(3):
+                        cv2.LUT(chans[c][sl], self.tables[iy, ix, c], dst=outs[c][sl])
+        bits = cv2.bitwise_and(outs[0], outs[1])
+        return cv2.bitwise_and(bits, outs[2], dst=bits)
+
+    def classify_into(self, patch_bgr: np.ndarray, tile: tuple[int, int],
+                      out: np.ndarray) -> None:
+        """Box bits of an image patch lit as ``tile`` is, written into ``out`` (same H x W)."""
+        table = self.tables[tile[0], tile[1]]
+        b, g, r = cv2.split(patch_bgr)
+        tmp = cv2.LUT(g, table[1])
+        cv2.LUT(b, table[0], dst=out)
+        cv2.bitwise_and(out, tmp, dst=out)
+        cv2.LUT(r, table[2], dst=tmp)
+        cv2.bitwise_and(out, tmp, dst=out)
+
+    def mask(self, bits: np.ndarray, name: str) -> np.ndarray:
+        """uint8 mask (non-zero = in class ``name``) of a classified image."""
+        m = cv2.bitwise_and(bits, self.class_bits[name])
+        if m.dtype != np.uint8:
+            m = cv2.compare(m, 0, cv2.CMP_NE)
+        return m
+
+
+def compile_table(profile: ColourProfile, gains: np.ndarray, size_hw: tuple[int, int],
+                  classes: Sequence[str] = BLOB_CLASSES) -> ColourTable:
+    """Lookup tables for ``classes`` of ``profile`` under per-tile ``gains`` (ty, tx, 3)."""
+    boxes: list[tuple[str, ColourBox]] = []
+    for name in classes:
+        if name not in profile.classes:
+            raise ColourProfileError(f"colour profile has no class {name!r}")
+        boxes += [(name, box) for box in profile.classes[name]]
+    if len(boxes) > 16:
+        raise ColourProfileError(f"colour profile: {len(boxes)} boxes in classes "
+                                 f"{', '.join(classes)}; at most 16 fit one table")
+    dtype = np.uint8 if len(boxes) <= 8 else np.uint16
+    lo = np.array([b.min_bgr for _, b in boxes], np.float32)  # (K, 3)
+    hi = np.array([b.max_bgr for _, b in boxes], np.float32)
+    values = np.arange(256, dtype=np.float32)
+    lit = np.minimum(gains[..., None] * values, 255.0)  # (ty, tx, 3, 256)
+    inside = ((lit[..., None] >= lo.T[:, None, :]) & (lit[..., None] <= hi.T[:, None, :]))
+    weights = (1 << np.arange(len(boxes))).astype(np.int64)
+    tables = (inside.astype(np.int64) * weights).sum(axis=-1).astype(dtype)
+    class_bits: dict[str, int] = {}
+    for k, (name, _) in enumerate(boxes):
+        class_bits[name] = class_bits.get(name, 0) | (1 << k)
+    ny, nx = gains.shape[:2]
+    h, w = size_hw
+    return ColourTable(class_bits=class_bits, tables=np.ascontiguousarray(tables),
+                       x_edges=tile_edges(w, nx), y_edges=tile_edges(h, ny), dtype=dtype)
+
+
+def normalised(image_bgr: np.ndarray, gains: np.ndarray) -> np.ndarray:
+    """The frame with its lighting divided out (float32), for learning and inspection only."""
+    h, w = image_bgr.shape[:2]
+    ny, nx = gains.shape[:2]
+    iy = np.minimum(np.searchsorted(tile_edges(h, ny), np.arange(h), "right") - 1, ny - 1)
+    ix = np.minimum(np.searchsorted(tile_edges(w, nx), np.arange(w), "right") - 1, nx - 1)
+    return np.minimum(image_bgr.astype(np.float32) * gains[iy][:, ix], 255.0)
+
+
+# --- learning from labelled samples -----------------------------------------------------------
+
+
+def read_label_mask(path: str | Path, size_hw: tuple[int, int]) -> dict[str, np.ndarray]:
+    """Labelled pixels of a mask PNG: grey level k + 1 marks class ``CLASSES[k]``, 0 unlabelled.
+
+    Returns ``{class: (N, 2) pixel (u, v)}``.
+    """
+    mask = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if mask is None:
+        raise ColourProfileError(f"{path}: not a readable image")
+    if mask.ndim == 3:
+        mask = mask[..., 0]
+    if mask.shape != tuple(size_hw):
+        raise ColourProfileError(f"{path}: mask is {mask.shape[1]}x{mask.shape[0]}, the frame "
+                                 f"{size_hw[1]}x{size_hw[0]}")
+    if mask.max() > len(CLASSES):
+        raise ColourProfileError(f"{path}: label {int(mask.max())} is not a class "
+                                 f"(1..{len(CLASSES)} = {', '.join(CLASSES)})")
+    out = {}
+    for k, name in enumerate(CLASSES):
+        v, u = np.nonzero(mask == k + 1)
+        if len(u):
+            out[name] = np.stack([u, v], axis=1)
+    return out
+
+
+def read_clicked_pixels(path: str | Path) -> dict[str, np.ndarray]:
+    """Clicked pixels from a text file of lines ``u, v, class`` (``#`` comments, blank lines)."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except (FileNotFoundError, IsADirectoryError):
+        raise ColourProfileError(f"{path}: no such sample file") from None
+    out: dict[str, list] = {}
+    for n, line in enumerate(text.splitlines(), 1):
+        line = line.split("#", 1)[0].strip()
+        if not line:
+            continue
+        parts = [p.strip() for p in line.replace(",", " ").split()]
+        if len(parts) != 3 or parts[2] not in CLASSES:
+            raise ColourProfileError(f"{path}: line {n}: expected 'u, v, class' with class one "
+                                     f"of {', '.join(CLASSES)}, got {line!r}")
+        try:
+            out.setdefault(parts[2], []).append((float(parts[0]), float(parts[1])))
+        except ValueError:
+            raise ColourProfileError(f"{path}: line {n}: u and v must be numbers") from None
+    return {k: np.array(v) for k, v in out.items()}
+
+
+def learn_profile(samples: Iterable[tuple[np.ndarray, Mapping[str, np.ndarray]]],
+                  base: ColourProfile | None = None, margin: int = 12,
+                  radius_px: int = 0) -> ColourProfile:
+    """A profile whose boxes cover the labelled samples of each class, lighting divided out.
+
+    ``samples`` yields (frame, {class: (N, 2) pixels}); each pixel (and its neighbours within
+    ``radius_px``) contributes its normalised colour. A learned class gets one box from the 1st
+    to the 99th percentile per channel, widened by ``margin``; classes without samples keep
+    ``base``'s boxes.
+    """
+    base = base or load_profile()
+    values: dict[str, list[np.ndarray]] = {}
+    for image, labelled in samples:
+        norm = normalised(image, measure_lighting(image, base.normalise))
+        h, w = image.shape[:2]
+        for name, pix in labelled.items():
+            if name not in CLASSES:
+                raise ColourProfileError(f"samples: unknown colour class {name!r}")
+            pix = np.round(np.asarray(pix, float)).astype(int).reshape(-1, 2)
+            offs = np.arange(-radius_px, radius_px + 1)
+            du, dv = (a.ravel() for a in np.meshgrid(offs, offs))
+            u = (pix[:, 0:1] + du[None]).ravel()
+            v = (pix[:, 1:2] + dv[None]).ravel()
+            ok = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+            if not ok.all() and radius_px == 0:
+                raise ColourProfileError(f"samples: pixel of class {name!r} outside the "
+                                         f"{w}x{h} frame")
+            values.setdefault(name, []).append(norm[v[ok], u[ok]])
+    classes = dict(base.classes)
+    for name, chunks in values.items():
+        px = np.concatenate(chunks)
+        lo = np.clip(np.floor(np.percentile(px, 1, axis=0)) - margin, 0, 255).astype(int)
+        hi = np.clip(np.ceil(np.percentile(px, 99, axis=0)) + margin, 0, 255).astype(int)
+        classes[name] = (ColourBox(min_bgr=tuple(int(x) for x in lo),
+                                   max_bgr=tuple(int(x) for x in hi)),)
+    return ColourProfile(normalise=base.normalise, classes=classes)

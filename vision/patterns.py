@@ -1,0 +1,124 @@
+"""The standard pattern from blobs: which id dots belong to a centre dot, heading, id, fit quality.
+
+Works on dot positions relative to their centre dot, in metres on the plane of the pattern (the
+caller projects pixels there, or scales them in pixel mode), vectorised over all centres of a team
+at once:
+
+1. Candidates: id dots whose distance to the centre is within ``ring_tol`` of 65 mm.
+2. Hypotheses: every (candidate dot, slot) pair gives a heading, the one putting that dot in that
+   slot. Each hypothesis places the four slots; a slot is filled by the nearest candidate within
+   ``slot_tol_m``. The hypothesis filling the most slots, then with the least total distance, wins.
+   One missing dot (or one that bled into its neighbour's colour) still leaves three slots that fix
+   the heading.
+3. Refinement: a weighted rigid fit (2-D Procrustes, closed form) of the pattern model (centre +
+   filled slots) to the measured dots; dots cut by the image border keep their colour but take no
+   part in the fit. The fit's origin is the robot's position, its rotation the heading.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from core import patterns
+
+MODEL_M = np.asarray(patterns.ID_DOT_OFFSETS_M)  # (4, 2): FL, FR, BL, BR
+SLOT_ANGLES = np.arctan2(MODEL_M[:, 1], MODEL_M[:, 0])
+
+
+@dataclass(frozen=True)
+class PatternFit:
+    """Per centre: heading, origin offset from the centre blob (m), dot index per slot (-1: none),
+    number of filled slots and the fit's RMS residual (m)."""
+
+    theta_rad: np.ndarray
+    offset_m: np.ndarray
+    slot_dot: np.ndarray
+    n_filled: np.ndarray
+    rms_m: np.ndarray
+
+
+def fit_patterns(rel_m: np.ndarray, valid: np.ndarray, reliable: np.ndarray,
+                 ring_tol_m: float, slot_tol_m: float, centre_weight: float = 1.0) -> PatternFit:
+    """Fit the pattern to C centres with K candidate dots each.
+
+    ``rel_m`` (C, K, 2): dot positions relative to the centre blob; ``valid`` (C, K): which are
+    dots at all; ``reliable`` (C, K): which may enter the position/heading fit.
+    """
+    rel_m = np.asarray(rel_m, float)
+    c_n = valid.shape[0]
+    if c_n == 0:
+        z = np.zeros(0)
+        return PatternFit(z, np.zeros((0, 2)), np.zeros((0, 4), int), np.zeros(0, int), z)
+    dist = np.hypot(rel_m[..., 0], rel_m[..., 1])
+    cand = valid & (np.abs(dist - patterns.ID_DOT_DISTANCE_M) <= ring_tol_m)
+    phi = np.arctan2(rel_m[..., 1], rel_m[..., 0])
+    theta = phi[:, :, None] - SLOT_ANGLES[None, None, :]  # (C, K, 4)
+    c, s = np.cos(theta), np.sin(theta)
+    # slots of every hypothesis: (C, K, 4 hyp-slot, 4 slot, 2)
+    sx = c[..., None] * MODEL_M[:, 0] - s[..., None] * MODEL_M[:, 1]
+    sy = s[..., None] * MODEL_M[:, 0] + c[..., None] * MODEL_M[:, 1]
+    dx = sx[..., None] - rel_m[:, None, None, None, :, 0]
+    dy = sy[..., None] - rel_m[:, None, None, None, :, 1]
+    d = np.hypot(dx, dy)  # (C, K, 4, 4, K')
+    d = np.where(cand[:, None, None, None, :], d, np.inf)
+    nearest = d.argmin(axis=-1)
+    dmin = np.take_along_axis(d, nearest[..., None], axis=-1)[..., 0]
+    filled = dmin <= slot_tol_m
+    score = filled.sum(-1) * 10.0 - np.where(filled, dmin, 0.0).sum(-1) / slot_tol_m
+    score = np.where(cand[:, :, None], score, -np.inf).reshape(c_n, -1)
+    best = score.argmax(axis=1)
+    rows = np.arange(c_n)
+    bk, bj = np.divmod(best, 4)
+    slot_filled = filled[rows, bk, bj]  # (C, 4)
+    slot_dot = np.where(slot_filled, nearest[rows, bk, bj], -1)
+    slot_dot[~np.isfinite(score[rows, best])] = -1
+    n_filled = (slot_dot >= 0).sum(axis=1)
+    # weighted rigid fit: model points (centre + 4 slots) onto measured (0 + dots)
+    model = np.concatenate([np.zeros((1, 2)), MODEL_M])  # (5, 2)
+    meas = np.zeros((c_n, 5, 2))
+    w = np.zeros((c_n, 5))
+    w[:, 0] = centre_weight
+    idx = np.maximum(slot_dot, 0)
+    meas[:, 1:] = rel_m[rows[:, None], idx]
+    w[:, 1:] = (slot_dot >= 0) & reliable[rows[:, None], idx]
+    wsum = w.sum(axis=1, keepdims=True)
+    m_bar = (w[..., None] * model[None]).sum(1) / wsum
+    p_bar = (w[..., None] * meas).sum(1) / wsum
+    mc = model[None] - m_bar[:, None]
+    pc = meas - p_bar[:, None]
+    dot = (w * (mc[..., 0] * pc[..., 0] + mc[..., 1] * pc[..., 1])).sum(1)
+    crs = (w * (mc[..., 0] * pc[..., 1] - mc[..., 1] * pc[..., 0])).sum(1)
+    th = np.where(w[:, 1:].sum(1) > 0, np.arctan2(crs, dot), theta[rows, bk, bj])
+    cth, sth = np.cos(th), np.sin(th)
+    offset = p_bar - np.stack([cth * m_bar[:, 0] - sth * m_bar[:, 1],
+                               sth * m_bar[:, 0] + cth * m_bar[:, 1]], axis=1)
+    px = cth[:, None] * model[None, :, 0] - sth[:, None] * model[None, :, 1] + offset[:, 0:1]
+    py = sth[:, None] * model[None, :, 0] + cth[:, None] * model[None, :, 1] + offset[:, 1:2]
+    res2 = (px - meas[..., 0]) ** 2 + (py - meas[..., 1]) ** 2
+    rms = np.sqrt((w * res2).sum(1) / wsum[:, 0])
+    return PatternFit(theta_rad=th, offset_m=offset, slot_dot=slot_dot, n_filled=n_filled,
+                      rms_m=rms)
+
+
+def slot_positions(theta_rad: np.ndarray, origin_m: np.ndarray) -> np.ndarray:
+    """Plane positions (C, 4, 2) of the four id-dot slots of patterns at ``origin_m`` (C, 2)."""
+    c, s = np.cos(theta_rad)[:, None], np.sin(theta_rad)[:, None]
+    x = origin_m[:, 0:1] + c * MODEL_M[None, :, 0] - s * MODEL_M[None, :, 1]
+    y = origin_m[:, 1:2] + s * MODEL_M[None, :, 0] + c * MODEL_M[None, :, 1]
+    return np.stack([x, y], axis=-1)
+
+
+def read_ids(slot_colour: np.ndarray) -> np.ndarray:
+    """Robot ids (C,) from slot colours (C, 4) coded 0 pink, 1 green (-1 unknown gives -1).
+
+    The 16 patterns are all 16 pink/green combinations, so every complete reading is an id.
+    """
+    table = np.full(16, -1)
+    for robot_id, colours in enumerate(patterns.PATTERNS):
+        code = sum((1 << j) for j, col in enumerate(colours) if col == "green")
+        table[code] = robot_id
+    known = (slot_colour >= 0).all(axis=1)
+    code = (np.clip(slot_colour, 0, 1) << np.arange(4)).sum(axis=1)
+    return np.where(known, table[code], -1)

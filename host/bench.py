@@ -16,7 +16,7 @@ import json
 from host.config import load_stack
 
 MODULES = {"control": "control.bench", "sim": "sim.bench", "planner": "planner.bench",
-           "radio": "radio.bench"}
+           "radio": "radio.bench", "vision": "host.vision_bench"}
 #: ``--quick`` arguments for benchmarks whose ``run`` has no ``quick`` parameter.
 QUICK_ARGS = {"control": {"repeats": 3, "inner": 20},
               "sim": {"seconds": 1.0, "repeats": 1, "render_frames": 3}, "planner": {"ticks": 20}}

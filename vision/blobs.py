@@ -55,14 +55,18 @@ class Blobs:
 EMPTY = Blobs(*(np.zeros(0) for _ in range(8)))
 
 
-def blobs_from_contours(contours, min_area_px: float = 1.0) -> Blobs:
+def blobs_from_contours(contours, min_area_px: float = 1.0, labels=None,
+                        label_min_area_px: float = 0.0):
     """Moments of outer contours (as ``findContours`` returns them); blobs under the area dropped.
 
-    Contours of fewer than 3 pixels are dropped first (they cannot reach a useful area).
+    Contours of fewer than 3 pixels are dropped first (they cannot reach a useful area). With
+    ``labels`` (one per contour), returns (blobs, labels) of the blobs of at least
+    ``label_min_area_px``.
     """
-    contours = [c for c in contours if len(c) >= 3 or min_area_px <= 2]
+    if labels is None:
+        contours = [c for c in contours if len(c) >= 3 or min_area_px <= 2]
     if not contours:
-        return EMPTY
+        return EMPTY if labels is None else (EMPTY, np.zeros(0, np.int64))
     lengths = np.fromiter((len(c) for c in contours), np.int64, len(contours))
     pts = np.concatenate(contours).reshape(-1, 2).astype(np.float64)
     starts = np.zeros(len(lengths), np.int64)
@@ -103,6 +107,9 @@ def blobs_from_contours(contours, min_area_px: float = 1.0) -> Blobs:
     y0 = np.minimum.reduceat(y, starts)
     y1 = np.maximum.reduceat(y, starts)
     blobs = Blobs(cu, cv, count, elong, x0, y0, x1, y1)
+    if labels is not None:
+        keep = count >= label_min_area_px
+        return (blobs, labels) if keep.all() else (blobs.select(keep), labels[keep])
     keep = count >= min_area_px
     return blobs if keep.all() else blobs.select(keep)
 
@@ -111,3 +118,17 @@ def find_blobs(mask: np.ndarray, min_area_px: float = 1.0) -> Blobs:
     """Blobs of a uint8 mask (non-zero = in class) with at least ``min_area_px`` pixels."""
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     return blobs_from_contours(contours, min_area_px)
+
+
+def find_class_blobs(masks, min_area_px: float = 1.0) -> tuple[Blobs, np.ndarray]:
+    """Blobs of several class masks in one moments pass: (blobs, class index per blob)."""
+    contours: list = []
+    labels: list[np.ndarray] = []
+    for k, mask in enumerate(masks):
+        found, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        found = [c for c in found if len(c) >= 3] if min_area_px > 2 else list(found)
+        contours += found
+        labels.append(np.full(len(found), k, np.int64))
+    if not contours:
+        return EMPTY, np.zeros(0, np.int64)
+    return blobs_from_contours(contours, 0.0, np.concatenate(labels), min_area_px)

@@ -16,6 +16,7 @@ its boxes' bits. Up to 8 boxes give a uint8 image, up to 16 a uint16 one.
 
 from __future__ import annotations
 
+import math
 import tomllib
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -60,7 +61,7 @@ class NormaliseSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknow
     field_level: Annotated[float, Meta(gt=0, le=255)] = 90.0
     tiles: tuple[Annotated[int, Meta(ge=1, le=16)], Annotated[int, Meta(ge=1, le=16)]] = (4, 3)
     white_balance: bool = True
-    sample_step_px: Annotated[int, Meta(ge=1, le=32)] = 4
+    sample_px: Annotated[int, Meta(ge=1000)] = 20000
     min_gain: Annotated[float, Meta(gt=0)] = 0.25
     max_gain: Annotated[float, Meta(gt=0)] = 4.0
 
@@ -141,7 +142,8 @@ def measure_lighting(image_bgr: np.ndarray, settings: NormaliseSettings) -> np.n
     Gain = ``field_level`` / the tile's median field green (tiles with too little field take the
     frame's median), times one white balance from bright, neutral, unclipped pixels.
     """
-    step = settings.sample_step_px
+    h, w = image_bgr.shape[:2]
+    step = max(1, round(math.sqrt(h * w / settings.sample_px)))
     sample = image_bgr[step // 2::step, step // 2::step].astype(np.int32)
     nx, ny = settings.tiles
     fmask = field_pixels(sample)

@@ -41,7 +41,7 @@ from core.errors import UserError
 from core.geometry import FieldGeometry, wrap_angle
 from core.msgs import DetectedBall, DetectedRobot, DetectionFrame
 from vision import ball as ballmod
-from vision.blobs import EMPTY, Blobs, find_blobs
+from vision.blobs import Blobs, find_class_blobs
 from vision.colour import (
     BLOB_CLASSES,
     ColourProfile,
@@ -52,6 +52,8 @@ from vision.colour import (
 from vision.patterns import fit_patterns, read_ids, slot_positions
 
 TEAMS = ("blue", "yellow")
+_ORANGE, _BLUE, _YELLOW, _PINK, _GREEN = (BLOB_CLASSES.index(c) for c in (
+    "orange", "blue", "yellow", "pink", "green"))
 Fraction = Annotated[float, Meta(gt=0.0)]
 
 
@@ -72,7 +74,7 @@ class DetectorConfig(Section):
     ring_tol_m: Annotated[float, Meta(gt=0, le=0.05)] = 0.022
     slot_tol_m: Annotated[float, Meta(gt=0, le=0.05)] = 0.02
     max_rms_m: Annotated[float, Meta(gt=0)] = 0.015
-    max_candidates: Annotated[int, Meta(ge=4, le=16)] = 8
+    max_candidates: Annotated[int, Meta(ge=4, le=16)] = 6
     duplicate_distance_m: Annotated[float, Meta(ge=0)] = 0.12
     ball_area_range: tuple[Fraction, Fraction] = (0.3, 4.0)
     ball_max_elongation: Annotated[float, Meta(ge=1)] = 3.5
@@ -143,6 +145,12 @@ class Detector:
         self._frames_since_light = 0
         self._frames_since_full = 0
         self._tracks: dict[tuple, _Track] = {}
+        self._scale_maps: dict[float, tuple] = {}
+        robot_h = self.heights.robot_height_m
+        self._heights_list = sorted({float(robot_h[t]) for t in TEAMS}
+                                    | {float(self.heights.ball_height_m)})
+        self._team_plane = np.array([self._heights_list.index(float(robot_h[t])) for t in TEAMS])
+        self._ball_plane = self._heights_list.index(float(self.heights.ball_height_m))
         self.full_scans = 0
         self.window_scans = 0
 
@@ -186,9 +194,13 @@ class Detector:
         result = None
         if (self.cfg.windows and self._tracks
                 and self._frames_since_full + 1 < self.cfg.full_scan_every):
-            result = self._window_scan(image_bgr, t_capture_ns)
+            windows = self._windows(image_bgr.shape[:2], t_capture_ns)
+            if windows:
+                result = self._interpret(*self._window_blobs(image_bgr, windows), image_bgr)
+                if any(key not in result[2] for key in self._tracks):
+                    result = None  # something tracked was lost: scan the whole frame now
         if result is None:
-            result = self._interpret(self._full_blobs(image_bgr), image_bgr, t_capture_ns)
+            result = self._interpret(*self._full_blobs(image_bgr), image_bgr)
             self._frames_since_full = 0
             self.full_scans += 1
         else:
@@ -203,18 +215,18 @@ class Detector:
 
     # --- blobs -------------------------------------------------------------------------------
 
-    def _full_blobs(self, image: np.ndarray) -> dict[str, tuple[Blobs, np.ndarray]]:
+    def _full_blobs(self, image: np.ndarray) -> tuple[Blobs, np.ndarray, np.ndarray]:
+        """Blobs of every blob class in the whole frame: (blobs, class, cut by the border)."""
         table = self._table
         bits = table.classify(image)
+        b, cls = find_class_blobs([table.mask(bits, n) for n in BLOB_CLASSES],
+                                  self.cfg.min_blob_px)
         h, w = image.shape[:2]
-        out = {}
-        for name in BLOB_CLASSES:
-            b = find_blobs(table.mask(bits, name), self.cfg.min_blob_px)
-            edge = (b.x0 <= 0) | (b.y0 <= 0) | (b.x1 >= w - 1) | (b.y1 >= h - 1)
-            out[name] = (b, edge)
-        return out
+        edge = (b.x0 <= 0) | (b.y0 <= 0) | (b.x1 >= w - 1) | (b.y1 >= h - 1)
+        return b, cls, edge
 
     def _windows(self, shape: tuple[int, int], t_ns: int) -> list[_Window]:
+        """Search windows around the predicted pixels of the tracked objects, packed in rows."""
         h, w = shape
         rects = []
         for key, tr in self._tracks.items():
@@ -239,315 +251,276 @@ class Detector:
             row_h = max(row_h, rh)
         return windows
 
-    def _window_scan(self, image: np.ndarray, t_ns: int):
-        windows = self._windows(image.shape[:2], t_ns)
-        if not windows:
-            return None
+    def _window_blobs(self, image: np.ndarray, windows: list[_Window]):
+        """Blobs inside the windows only: each window classified into one mosaic, then one
+        contour pass per class over the mosaic; blobs cut by a window side are dropped, blobs
+        seen by two overlapping windows kept once."""
         table = self._table
         mh = max(win.my + win.y1 - win.y0 for win in windows) + 1
         mw = max(win.mx + win.x1 - win.x0 for win in windows) + 1
         bits = np.zeros((mh, mw), table.dtype)
         for win in windows:
-            patch = image[win.y0:win.y1, win.x0:win.x1]
             out = bits[win.my:win.my + win.y1 - win.y0, win.mx:win.mx + win.x1 - win.x0]
-            table.classify_into(patch, table.tile_of((win.x0 + win.x1) / 2,
-                                                     (win.y0 + win.y1) / 2), out)
-        wx0 = np.array([win.mx for win in windows])
-        wy0 = np.array([win.my for win in windows])
-        wx1 = wx0 + np.array([win.x1 - win.x0 for win in windows]) - 1
-        wy1 = wy0 + np.array([win.y1 - win.y0 for win in windows]) - 1
-        dx = np.array([win.x0 for win in windows]) - wx0
-        dy = np.array([win.y0 for win in windows]) - wy0
+            table.classify_into(image[win.y0:win.y1, win.x0:win.x1],
+                                table.tile_of((win.x0 + win.x1) / 2, (win.y0 + win.y1) / 2), out)
+        b, cls = find_class_blobs([table.mask(bits, n) for n in BLOB_CLASSES],
+                                  self.cfg.min_blob_px)
+        if len(b) == 0:
+            return b, cls, np.zeros(0, bool)
         h, w = image.shape[:2]
-        # which window sides are the image border (a blob touching those is cut by the image)
-        img_left = np.array([win.x0 == 0 for win in windows])
-        img_top = np.array([win.y0 == 0 for win in windows])
-        img_right = np.array([win.x1 == w for win in windows])
-        img_bottom = np.array([win.y1 == h for win in windows])
-        out = {}
-        for name in BLOB_CLASSES:
-            b = find_blobs(table.mask(bits, name), self.cfg.min_blob_px)
-            if len(b) == 0:
-                out[name] = (EMPTY, np.zeros(0, bool))
-                continue
-            k = ((b.u[:, None] >= wx0) & (b.u[:, None] <= wx1) & (b.v[:, None] >= wy0)
-                 & (b.v[:, None] <= wy1)).argmax(axis=1)
-            left, top = b.x0 <= wx0[k], b.y0 <= wy0[k]
-            right, bottom = b.x1 >= wx1[k], b.y1 >= wy1[k]
-            cut_by_window = ((left & ~img_left[k]) | (top & ~img_top[k])
-                             | (right & ~img_right[k]) | (bottom & ~img_bottom[k]))
-            edge = (left & img_left[k]) | (top & img_top[k]) | (right & img_right[k]) \
-                | (bottom & img_bottom[k])
-            b = b.shifted(dx[k], dy[k])
-            keep = ~cut_by_window
-            b, edge = b.select(keep), edge[keep]
-            # a blob inside two overlapping windows appears twice
-            key = np.round(b.u * 64) * 1e6 + np.round(b.v * 64)
-            _, first = np.unique(key, return_index=True)
-            out[name] = (b.select(np.sort(first)), edge[np.sort(first)])
-        robots, balls, found = self._interpret(out, image, t_ns)
-        if any(key not in found for key in self._tracks):
-            return None  # something tracked was lost: scan the whole frame now
-        return robots, balls, found
+        r = np.array([(win.mx, win.my, win.x1 - win.x0, win.y1 - win.y0, win.x0, win.y0)
+                      for win in windows])
+        wx0, wy0 = r[:, 0], r[:, 1]
+        wx1, wy1 = wx0 + r[:, 2] - 1, wy0 + r[:, 3] - 1
+        k = ((b.u[:, None] >= wx0) & (b.u[:, None] <= wx1) & (b.v[:, None] >= wy0)
+             & (b.v[:, None] <= wy1)).argmax(axis=1)
+        sides = np.stack([b.x0 <= wx0[k], b.y0 <= wy0[k], b.x1 >= wx1[k], b.y1 >= wy1[k]], 1)
+        on_image = np.stack([r[k, 4] == 0, r[k, 5] == 0, r[k, 4] + r[k, 2] == w,
+                             r[k, 5] + r[k, 3] == h], 1)
+        keep = ~(sides & ~on_image).any(axis=1)
+        edge = (sides & on_image).any(axis=1)
+        b = b.shifted(r[k, 4] - wx0[k], r[k, 5] - wy0[k])
+        key = np.round(b.u * 64) * 1e6 + np.round(b.v * 64) + cls * 1e12
+        key = np.where(keep, key, np.nan)
+        _, first = np.unique(key, return_index=True)
+        first = np.sort(first[keep[first]])
+        return b.select(first), cls[first], edge[first]
 
     # --- geometry helpers --------------------------------------------------------------------
 
-    def _to_plane(self, px: np.ndarray, height_m: float, scale: np.ndarray | float | None = None,
-                  centre: tuple[float, float] | None = None) -> np.ndarray:
-        """Pixels (N, 2) to plane coordinates (m): camera at ``height_m``, or a top view."""
-        if self.camera is not None:
-            return self.camera.image_to_field(px, height_m)
-        cu, cv = centre
-        s = np.asarray(scale, float).reshape(-1)
-        return np.stack([(px[:, 0] - cu) / s, -(px[:, 1] - cv) / s], axis=1)
-
-    def _px_per_m(self, xy_m: np.ndarray, height_m: float) -> np.ndarray:
-        """Local image scale (px per m, geometric mean of the two axes) at plane points."""
-        n = len(xy_m)
-        if n == 0:
-            return np.zeros(0)
-        d = 0.01
-        pts = np.concatenate([xy_m, xy_m + np.array([d, 0.0]), xy_m + np.array([0.0, d])])
-        px = self.camera.field_to_image(np.column_stack([pts, np.full(3 * n, height_m)]))
-        p0, px_, py_ = px[:n], px[n:2 * n], px[2 * n:]
-        jx, jy = (px_ - p0) / d, (py_ - p0) / d
-        det = np.abs(jx[:, 0] * jy[:, 1] - jx[:, 1] * jy[:, 0])
-        return np.sqrt(det)
-
-    def _to_pixels(self, xy_m: np.ndarray, height_m: np.ndarray) -> np.ndarray:
-        return self.camera.field_to_image(np.column_stack([xy_m, height_m]))
-
-    # --- interpretation ----------------------------------------------------------------------
+    def _scale_at(self, px: np.ndarray, height_m: float) -> np.ndarray:
+        """Local image scale (px per m, geometric mean of both axes) at pixels, from a coarse
+        map of the camera at that height (built once)."""
+        grid = self._scale_maps.get(height_m)
+        if grid is None:
+            w, h = self.camera.size_px if self.camera.width_px else (2000, 2000)
+            gu, gv = np.meshgrid(np.linspace(0, w - 1, 33), np.linspace(0, h - 1, 25))
+            xy = self.camera.image_to_field(np.stack([gu.ravel(), gv.ravel()], 1), height_m)
+            d = 0.01
+            n = len(xy)
+            pts = np.concatenate([xy, xy + np.array([d, 0.0]), xy + np.array([0.0, d])])
+            pix = self.camera.field_to_image(np.column_stack([pts, np.full(3 * n, height_m)]))
+            jx, jy = (pix[n:2 * n] - pix[:n]) / d, (pix[2 * n:] - pix[:n]) / d
+            scale = np.sqrt(np.abs(jx[:, 0] * jy[:, 1] - jx[:, 1] * jy[:, 0]))
+            grid = (np.nan_to_num(scale, nan=0.0).reshape(25, 33), (w - 1) / 32, (h - 1) / 24)
+            self._scale_maps[height_m] = grid
+        table, su, sv = grid
+        iu = np.clip(px[:, 0] / su + 0.5, 0, 32).astype(int)  # NaN pixels come in finite
+        iv = np.clip(px[:, 1] / sv + 0.5, 0, 24).astype(int)
+        return table[iv, iu]
 
     def _sample_id_colour(self, image: np.ndarray, px: np.ndarray) -> np.ndarray:
         """Pink (0) / green (1) / unknown (-1) read at pixels (N, 2) where a dot was not found."""
-        if len(px) == 0:
-            return np.zeros(0, int)
         h, w = image.shape[:2]
         ok = np.isfinite(px).all(axis=1)
-        u = np.clip(np.round(np.nan_to_num(px[:, 0])).astype(int), 1, w - 2)
-        v = np.clip(np.round(np.nan_to_num(px[:, 1])).astype(int), 1, h - 2)
+        px = np.nan_to_num(px, nan=-10.0)
         ok &= (px[:, 0] >= 1) & (px[:, 0] <= w - 2) & (px[:, 1] >= 1) & (px[:, 1] <= h - 2)
+        u = np.clip(np.round(px[:, 0]).astype(int), 1, w - 2)
+        v = np.clip(np.round(px[:, 1]).astype(int), 1, h - 2)
         offs = np.array([-1, 0, 1])
-        vv = v[:, None, None] + offs[None, :, None]
-        uu = u[:, None, None] + offs[None, None, :]
-        patch = image[vv, uu].reshape(len(px), -1, 3).astype(np.float32).mean(axis=1)
-        ty = np.clip(np.searchsorted(self._table.y_edges, v, "right") - 1, 0,
-                     self._gains.shape[0] - 1)
-        tx = np.clip(np.searchsorted(self._table.x_edges, u, "right") - 1, 0,
-                     self._gains.shape[1] - 1)
-        col = patch * self._gains[ty, tx]
+        patch = image[v[:, None, None] + offs[None, :, None],
+                      u[:, None, None] + offs[None, None, :]]
+        mean = patch.reshape(len(px), -1, 3).astype(np.float32).mean(axis=1)
+        table = self._table
+        ty = np.clip(np.searchsorted(table.y_edges, v, "right") - 1, 0, self._gains.shape[0] - 1)
+        tx = np.clip(np.searchsorted(table.x_edges, u, "right") - 1, 0, self._gains.shape[1] - 1)
+        col = mean * self._gains[ty, tx]
         g, r = col[:, 1], col[:, 2]
         level = self.profile.normalise.field_level
-        pink = (r > 1.3 * g) & (r > 1.2 * level)
-        green = (g > 1.3 * r) & (g > 1.4 * level)
-        return np.where(ok & pink, 0, np.where(ok & green, 1, -1))
+        pink = ok & (r > 1.3 * g) & (r > 1.2 * level)
+        green = ok & (g > 1.3 * r) & (g > 1.4 * level)
+        return np.where(pink, 0, np.where(green, 1, -1))
 
-    def _interpret(self, blobs: dict[str, tuple[Blobs, np.ndarray]], image: np.ndarray,
-                   t_ns: int):
-        cfg = self.cfg
+    # --- interpretation ----------------------------------------------------------------------
+
+    def _interpret(self, blobs: Blobs, cls: np.ndarray, edge: np.ndarray, image: np.ndarray):
+        """Robots and balls from the blobs of one frame (or of its windows)."""
         h, w = image.shape[:2]
         centre_px = ((w - 1) / 2, (h - 1) / 2)
-        heights = self.heights.robot_height_m
-        # id dots: pink then green
-        dot_parts = [(blobs[c][0], blobs[c][1], code) for code, c in enumerate(("pink", "green"))]
-        dots = Blobs.concat([p[0] for p in dot_parts])
-        dot_edge = np.concatenate([p[1] for p in dot_parts]) if dots else np.zeros(0, bool)
-        dot_colour = np.concatenate([np.full(len(p[0]), p[2]) for p in dot_parts]) \
-            if dots else np.zeros(0, int)
-        round_dot = dots.elongation <= cfg.max_elongation
-        dots, dot_edge, dot_colour = dots.select(round_dot), dot_edge[round_dot], \
-            dot_colour[round_dot]
-        cand: list[dict] = []
-        for team in TEAMS:
-            cb, cedge = blobs[team]
-            keep = (cb.elongation <= cfg.max_elongation) & ~cedge
-            cb = cb.select(keep)
-            if len(cb) == 0:
-                continue
-            hgt = float(heights[team])
-            cpx = cb.centres
-            if self.camera is not None:
-                cxy = self._to_plane(cpx, hgt)
-                finite = np.isfinite(cxy).all(axis=1)
-                cb, cpx, cxy = cb.select(finite), cpx[finite], cxy[finite]
-                scale = self._px_per_m(cxy, hgt)
-                expected = math.pi * (patterns.CENTER_DOT_DIAMETER_M / 2) ** 2 * scale**2
-                ratio = cb.area_px / np.maximum(expected, 1e-9)
-                ok = (ratio >= cfg.centre_area_range[0]) & (ratio <= cfg.centre_area_range[1])
-                cb, cpx, cxy, scale = cb.select(ok), cpx[ok], cxy[ok], scale[ok]
-            else:
-                scale = np.sqrt(cb.area_px / math.pi) / (patterns.CENTER_DOT_DIAMETER_M / 2)
-                cxy = self._to_plane(cpx, hgt, scale, centre_px)
-            if len(cb) == 0 or len(dots) == 0:
-                continue
-            # dots relative to each centre, in metres on this team's top plane
-            if self.camera is not None:
-                dxy = self._to_plane(dots.centres, hgt)
-                rel = dxy[None, :, :] - cxy[:, None, :]
-            else:
-                dpx = dots.centres[None, :, :] - cpx[:, None, :]
-                rel = np.stack([dpx[..., 0], -dpx[..., 1]], axis=-1) / scale[:, None, None]
-            rel = np.nan_to_num(rel, nan=1e3)
-            exp_dot = math.pi * (patterns.ID_DOT_DIAMETER_M / 2) ** 2 * scale**2
-            dratio = dots.area_px[None, :] / exp_dot[:, None]
-            plausible = (dratio >= cfg.dot_area_range[0]) & (dratio <= cfg.dot_area_range[1])
-            ring = np.abs(np.hypot(rel[..., 0], rel[..., 1]) - patterns.ID_DOT_DISTANCE_M)
-            ring = np.where(plausible, ring, np.inf)
-            k = min(cfg.max_candidates, len(dots))
-            order = np.argsort(ring, axis=1)[:, :k]
-            rows = np.arange(len(cb))[:, None]
-            sel_rel = rel[rows, order]
-            valid = np.isfinite(ring[rows, order])
-            fit = fit_patterns(sel_rel, valid, ~dot_edge[order], cfg.ring_tol_m, cfg.slot_tol_m)
-            ok = (fit.n_filled >= 3) & (fit.rms_m <= cfg.max_rms_m)
-            for i in np.nonzero(ok)[0]:
-                slots = fit.slot_dot[i]
-                colours = np.where(slots >= 0, dot_colour[order[i, np.maximum(slots, 0)]], -1)
-                reliable = (slots >= 0) & ~dot_edge[order[i, np.maximum(slots, 0)]]
-                if self.camera is None:
-                    s_fit = scale[i]
-                    used = sel_rel[i, slots[reliable]]
-                    if len(used):
-                        s_fit = scale[i] * np.hypot(used[:, 0], used[:, 1]).mean() / \
-                            patterns.ID_DOT_DISTANCE_M
-                    origin_px = cpx[i] + scale[i] * np.array([fit.offset_m[i, 0],
-                                                              -fit.offset_m[i, 1]])
-                    xy = None
-                else:
-                    s_fit = scale[i]
-                    origin_px = None
-                    xy = cxy[i] + fit.offset_m[i]
-                cand.append(dict(team=team, height=hgt, theta=float(fit.theta_rad[i]), xy=xy,
-                                 origin_px=origin_px, scale=float(s_fit), colours=colours,
-                                 n=int(fit.n_filled[i]), rms=float(fit.rms_m[i]),
-                                 offset=fit.offset_m[i], centre_xy=cxy[i], centre_px=cpx[i],
-                                 ratio=float(cb.area_px[i] / (math.pi * (
-                                     patterns.CENTER_DOT_DIAMETER_M / 2 * scale[i]) ** 2))))
-        robots = self._finish_robots(cand, image, centre_px)
-        balls = self._balls(blobs["orange"], robots, blobs, centre_px)
-        found = {("robot", r.team, r.robot_id): (r.pixel_x, r.pixel_y, s) for r, s in robots}
+        planes = self._heights_list
+        plane_xy = None
+        if self.camera is not None and len(blobs):
+            plane_xy = np.stack([self.camera.image_to_field(blobs.centres, z) for z in planes])
+            plane_xy[~np.isfinite(plane_xy)] = 1e6  # rays that miss a plane: far off
+        centres = blobs.centres
+        robots, scales = self._robots(blobs, centres, cls, edge, image, plane_xy, centre_px)
+        balls = self._balls(blobs, centres, cls, edge, robots, scales, plane_xy, centre_px)
+        found = {("robot", r.team, r.robot_id): (r.pixel_x, r.pixel_y, s)
+                 for r, s in zip(robots, scales, strict=True)}
         if balls:
             found[("ball",)] = (balls[0][0].pixel_x, balls[0][0].pixel_y, balls[0][1])
-        return [r for r, _ in robots], [b for b, _ in balls], found
+        return robots, [b for b, _ in balls], found
 
-    def _finish_robots(self, cand: list[dict], image: np.ndarray, centre_px):
-        if not cand:
-            return []
-        global_scale = None
-        if self.camera is None:
-            global_scale = float(np.median([c["scale"] for c in cand]))
-        # slots without a dot: read their colour in the image
-        missing = [(i, j) for i, c in enumerate(cand) for j in range(4) if c["colours"][j] < 0]
-        if missing:
-            pts = []
-            for i, j in missing:
-                c = cand[i]
-                origin = c["centre_xy"] + c["offset"]
-                slot = slot_positions(np.array([c["theta"]]), origin[None])[0, j]
-                if self.camera is not None:
-                    pts.append(self._to_pixels(slot[None], np.array([c["height"]]))[0])
-                else:
-                    rel = slot - c["centre_xy"]
-                    pts.append(c["centre_px"] + c["scale"] * np.array([rel[0], -rel[1]]))
-            sampled = self._sample_id_colour(image, np.array(pts))
-            for (i, j), col in zip(missing, sampled, strict=True):
-                cand[i]["colours"][j] = col
-        ids = read_ids(np.array([c["colours"] for c in cand]))
-        out = []
-        for c, rid in zip(cand, ids, strict=True):
-            if rid < 0:
-                continue
-            if self.camera is None:
-                upx = c["origin_px"]
-                xy = np.array([(upx[0] - centre_px[0]) / global_scale,
-                               -(upx[1] - centre_px[1]) / global_scale])
-            else:
-                xy = c["xy"]
-            conf = (1.0 if c["n"] == 4 else 0.7) * math.exp(-0.5 * (c["rms"] / 0.008) ** 2)
-            conf *= float(ballmod.size_confidence(np.array([c["ratio"]]), np.array([1.0]))[0]) \
-                ** 0.25
-            out.append((conf, c, int(rid), xy))
-        out.sort(key=lambda item: -item[0])
-        kept: list = []
-        taken: set = set()
-        for conf, c, rid, xy in out:
-            if (c["team"], rid) in taken:
-                continue
-            if any(np.hypot(*(xy - k[3])) < self.cfg.duplicate_distance_m for k in kept):
-                continue
-            taken.add((c["team"], rid))
-            kept.append((conf, c, rid, xy))
-        if not kept:
-            return []
-        if self.camera is not None:
-            pix = self._to_pixels(np.array([k[3] for k in kept]),
-                                  np.array([k[1]["height"] for k in kept]))
-        else:
-            pix = np.array([k[1]["origin_px"] for k in kept])
-        robots = []
-        for (conf, c, rid, xy), p in zip(kept, pix, strict=True):
-            robots.append((DetectedRobot(
-                team=c["team"], robot_id=rid, x_m=float(xy[0]), y_m=float(xy[1]),
-                theta_rad=float(wrap_angle(c["theta"])), confidence=float(np.clip(conf, 0, 1)),
-                pixel_x=float(p[0]), pixel_y=float(p[1]), height_m=float(c["height"])),
-                c["scale"] if self.camera is not None else global_scale))
-        return robots
-
-    def _balls(self, orange: tuple[Blobs, np.ndarray], robots, blobs, centre_px):
+    def _robots(self, blobs: Blobs, centres, cls, edge, image, plane_xy, centre_px):
         cfg = self.cfg
-        b = orange[0]
-        keep = b.elongation <= cfg.ball_max_elongation
-        b = b.select(keep)
-        if len(b) == 0 or cfg.max_balls == 0:
-            return []
-        radius = patterns.BALL_RADIUS_M
-        hb = self.heights.ball_height_m
-        px = b.centres
-        if self.camera is not None:
-            xy = self._to_plane(px, hb)
-            finite = np.isfinite(xy).all(axis=1)
-            b, px, xy = b.select(finite), px[finite], xy[finite]
-            scale = self._px_per_m(xy, hb)
+        round_ = blobs.elongation <= cfg.max_elongation
+        ci = np.nonzero(((cls == _BLUE) | (cls == _YELLOW)) & round_ & ~edge)[0]
+        di = np.nonzero(((cls == _PINK) | (cls == _GREEN)) & round_)[0]
+        if len(ci) == 0 or len(di) < 3:
+            return [], []
+        team = cls[ci] - _BLUE  # 0 blue, 1 yellow
+        hidx = self._team_plane[team]
+        cpx = centres[ci]
+        dpx = centres[di]
+        r_centre = patterns.CENTER_DOT_DIAMETER_M / 2
+        if plane_xy is not None:
+            cxy = plane_xy[hidx, ci]
+            scale = np.zeros(len(ci))
+            for k in np.unique(hidx):
+                sel = hidx == k
+                scale[sel] = self._scale_at(cpx[sel], self._heights_list[k])
+            ratio = blobs.area_px[ci] / np.maximum(math.pi * (r_centre * scale) ** 2, 1e-9)
+            ok = (ratio >= cfg.centre_area_range[0]) & (ratio <= cfg.centre_area_range[1])
+            ci, team, hidx, cpx, cxy, scale, ratio = (a[ok] for a in (ci, team, hidx, cpx, cxy,
+                                                                      scale, ratio))
+            if len(ci) == 0:
+                return [], []
+            rel = plane_xy[hidx[:, None], di[None, :]] - cxy[:, None, :]
         else:
-            scales = [s for _, s in robots]
-            if scales:
-                scale = np.full(len(b), float(np.median(scales)))
-            else:
-                team_blobs = [blobs[t][0] for t in TEAMS if len(blobs[t][0])]
-                areas = np.concatenate([t.area_px for t in team_blobs]) if team_blobs else []
-                s0 = (math.sqrt(float(np.median(areas)) / math.pi)
-                      / (patterns.CENTER_DOT_DIAMETER_M / 2)) if len(areas) else 0.0
-                scale = np.full(len(b), s0)
-            xy = self._to_plane(px, hb, np.where(scale > 0, scale, 1.0), centre_px)
-        expected = math.pi * (radius * scale) ** 2
-        ratio = b.area_px / np.maximum(expected, 1e-9)
-        ok = (scale <= 0) | ((ratio >= cfg.ball_area_range[0]) & (ratio <= cfg.ball_area_range[1]))
-        if self.camera is not None and self.geometry is not None:
-            ok &= ballmod.inside_field(xy, self.geometry.outer_extent_m(), cfg.ball_field_margin_m)
-        # off every robot top: project the ball pixel onto each team's top plane
-        for team in TEAMS:
-            mine = [r for r, _ in robots if r.team == team]
-            if not mine:
-                continue
-            rxy = np.array([[r.x_m, r.y_m] for r in mine])
-            rth = np.array([r.theta_rad for r in mine])
+            scale = np.sqrt(blobs.area_px[ci] / math.pi) / r_centre
+            ratio = np.ones(len(ci))
+            cxy = np.stack([(cpx[:, 0] - centre_px[0]), -(cpx[:, 1] - centre_px[1])], 1) \
+                / scale[:, None]
+            d = dpx[None, :, :] - cpx[:, None, :]
+            rel = np.stack([d[..., 0], -d[..., 1]], axis=-1) / scale[:, None, None]
+        exp_dot = math.pi * (patterns.ID_DOT_DIAMETER_M / 2) ** 2 * scale**2
+        dratio = blobs.area_px[di][None, :] / np.maximum(exp_dot[:, None], 1e-9)
+        ring = np.abs(np.hypot(rel[..., 0], rel[..., 1]) - patterns.ID_DOT_DISTANCE_M)
+        ring = np.where((dratio >= cfg.dot_area_range[0]) & (dratio <= cfg.dot_area_range[1]),
+                        ring, np.inf)
+        # only centres with three dots on their ring can make a robot
+        ring = np.where(ring <= cfg.ring_tol_m, ring, np.inf)
+        enough = np.isfinite(ring).sum(axis=1) >= 3
+        if not enough.any():
+            return [], []
+        if not enough.all():
+            ci, team, hidx, cpx, cxy, scale, ratio, rel, ring = (
+                a[enough] for a in (ci, team, hidx, cpx, cxy, scale, ratio, rel, ring))
+        k = min(cfg.max_candidates, len(di))
+        order = np.argsort(ring, axis=1)[:, :k]  # (C, k) indices into di
+        rows = np.arange(len(ci))[:, None]
+        sel_rel = rel[rows, order]
+        dot_edge = edge[di][order]
+        fit = fit_patterns(sel_rel, np.isfinite(ring[rows, order]), ~dot_edge, cfg.ring_tol_m,
+                           cfg.slot_tol_m)
+        good = (fit.n_filled >= 3) & (fit.rms_m <= cfg.max_rms_m)
+        if not good.any():
+            return [], []
+        g = np.nonzero(good)[0]
+        slots = fit.slot_dot[g]  # (G, 4) into order columns
+        has = slots >= 0
+        picked = order[g[:, None], np.maximum(slots, 0)]  # into di
+        colours = np.where(has, cls[di][picked] - _PINK, -1)
+        theta, offset = fit.theta_rad[g], fit.offset_m[g]
+        origin = cxy[g] + offset
+        if self.camera is None:
+            # refine each robot's scale from its own dot ring
+            used = has & ~dot_edge[g[:, None], np.maximum(slots, 0)]
+            dist = np.hypot(sel_rel[g[:, None], np.maximum(slots, 0), 0],
+                            sel_rel[g[:, None], np.maximum(slots, 0), 1])
+            mean_ring = (dist * used).sum(1) / np.maximum(used.sum(1), 1)
+            fit_scale = scale[g] * np.where(used.any(1), mean_ring / patterns.ID_DOT_DISTANCE_M,
+                                            1.0)
+        else:
+            fit_scale = scale[g]
+        miss = colours < 0
+        if miss.any():
+            mi, mj = np.nonzero(miss)
+            slot_xy = slot_positions(theta[mi], origin[mi])[np.arange(len(mi)), mj]
             if self.camera is not None:
-                on_top = self._to_plane(px, float(self.heights.robot_height_m[team]))
+                hts = np.asarray(self._heights_list)[hidx[g][mi]]
+                spx = self.camera.field_to_image(np.column_stack([slot_xy, hts]))
             else:
-                on_top = xy
-            ok &= ~ballmod.on_robot_top(np.nan_to_num(on_top, nan=1e6), rxy, rth)
-        # not on a team-colour dot that made no robot (the dot's blended rim reads as orange)
-        for team in TEAMS:
-            cb = blobs[team][0]
-            if len(cb):
-                r_px = np.sqrt(cb.area_px / math.pi) * (
-                    patterns.PATTERN_RADIUS_M / (patterns.CENTER_DOT_DIAMETER_M / 2))
-                d = np.hypot(px[:, None, 0] - cb.u[None], px[:, None, 1] - cb.v[None])
-                ok &= ~((d < r_px[None]) & (cb.area_px[None] >= 0.5 * b.area_px[:, None])).any(1)
-        conf = np.where(scale > 0, ballmod.size_confidence(b.area_px, expected), 0.5)
+                d = slot_xy - cxy[g][mi]
+                spx = cpx[g][mi] + scale[g][mi, None] * np.stack([d[:, 0], -d[:, 1]], 1)
+            colours[mi, mj] = self._sample_id_colour(image, spx)
+        ids = read_ids(colours)
+        conf = np.where(fit.n_filled[g] == 4, 1.0, 0.7) * np.exp(
+            -0.5 * (fit.rms_m[g] / 0.008) ** 2) * ballmod.size_confidence(
+                ratio[g], np.ones(len(g))) ** 0.25
+        if self.camera is None:
+            s_all = float(np.median(fit_scale[ids >= 0])) if (ids >= 0).any() else 1.0
+            origin_px = cpx[g] + scale[g][:, None] * np.stack([offset[:, 0], -offset[:, 1]], 1)
+            xy = np.stack([(origin_px[:, 0] - centre_px[0]) / s_all,
+                           -(origin_px[:, 1] - centre_px[1]) / s_all], 1)
+            fit_scale = np.full(len(g), s_all)
+        else:
+            xy = origin
+        # duplicates: best first; one robot per team and id, none overlapping another
+        cand = np.nonzero(ids >= 0)[0]
+        cand = cand[np.argsort(-conf[cand], kind="stable")]
+        tg = team[g]
+        pts = xy[cand]
+        close = np.hypot(pts[:, None, 0] - pts[None, :, 0], pts[:, None, 1] - pts[None, :, 1]) \
+            < cfg.duplicate_distance_m
+        same = (tg[cand, None] == tg[None, cand]) & (ids[cand, None] == ids[None, cand])
+        clash = (close | same).tolist()
+        kept: list[int] = []
+        blocked = [False] * len(cand)
+        for a in range(len(cand)):
+            if not blocked[a]:
+                kept.append(a)
+                blocked = [x or y for x, y in zip(blocked, clash[a], strict=True)]
+        keep = cand[kept]
+        if len(keep) == 0:
+            return [], []
+        hts = np.asarray(self._heights_list)[hidx[g][keep]]
+        if self.camera is not None:
+            pix = self.camera.field_to_image(np.column_stack([xy[keep], hts]))
+        else:
+            pix = origin_px[keep]
+        rows_out = zip(tg[keep].tolist(), ids[keep].tolist(), xy[keep].tolist(),
+                       wrap_angle(theta[keep]).reshape(-1).tolist(),
+                       np.clip(conf[keep], 0.0, 1.0).tolist(), pix.tolist(), hts.tolist(),
+                       strict=True)
+        robots = [DetectedRobot(team=TEAMS[t], robot_id=i, x_m=p[0], y_m=p[1], theta_rad=th,
+                                confidence=c, pixel_x=q[0], pixel_y=q[1], height_m=z)
+                  for t, i, p, th, c, q, z in rows_out]
+        return robots, fit_scale[keep].tolist()
+
+    def _balls(self, blobs: Blobs, centres, cls, edge, robots, scales, plane_xy, centre_px):
+        cfg = self.cfg
+        oi = np.nonzero((cls == _ORANGE) & (blobs.elongation <= cfg.ball_max_elongation)
+                        & ~edge)[0]
+        if len(oi) == 0 or cfg.max_balls == 0:
+            return []
+        px = centres[oi]
+        area = blobs.area_px[oi]
+        if plane_xy is not None:
+            xy = plane_xy[self._ball_plane, oi]
+            scale = self._scale_at(px, self.heights.ball_height_m)
+        else:
+            # pixel mode: the scale of the robots found, else no size prior at all
+            scale = np.full(len(oi), float(np.median(scales)) if scales else 0.0)
+            s = np.where(scale > 0, scale, 1.0)
+            xy = np.stack([(px[:, 0] - centre_px[0]) / s, -(px[:, 1] - centre_px[1]) / s], 1)
+        expected = math.pi * (patterns.BALL_RADIUS_M * scale) ** 2
+        ratio = area / np.maximum(expected, 1e-9)
+        ok = (scale <= 0) | ((ratio >= cfg.ball_area_range[0]) & (ratio <= cfg.ball_area_range[1]))
+        if plane_xy is not None and self.geometry is not None:
+            ok &= ballmod.inside_field(np.where(ok[:, None], xy, 1e6),
+                                       self.geometry.outer_extent_m(), cfg.ball_field_margin_m)
+        # off every robot top: the ball pixel seen on each team's top plane
+        for t, name in enumerate(TEAMS):
+            mine = [r for r in robots if r.team == name]
+            if mine and ok.any():
+                on_top = plane_xy[self._team_plane[t], oi] if plane_xy is not None else xy
+                ok &= ~ballmod.on_robot_top(on_top,
+                                            np.array([[r.x_m, r.y_m] for r in mine]),
+                                            np.array([r.theta_rad for r in mine]))
+        # not on a team-colour dot that made no robot (its blended rim reads as orange)
+        ti = np.nonzero((cls == _BLUE) | (cls == _YELLOW))[0]
+        if len(ti) and ok.any():
+            reach = np.sqrt(blobs.area_px[ti] / math.pi) * (
+                patterns.PATTERN_RADIUS_M / (patterns.CENTER_DOT_DIAMETER_M / 2))
+            d = np.hypot(px[:, None, 0] - blobs.u[ti][None], px[:, None, 1] - blobs.v[ti][None])
+            ok &= ~((d < reach[None]) & (blobs.area_px[ti][None] >= 0.5 * area[:, None])).any(1)
+        # no size prior: larger and rounder blobs first
+        conf = np.where(scale > 0, ballmod.size_confidence(area, expected),
+                        0.5 * (1 - np.exp(-area / 20)) / blobs.elongation[oi])
         idx = np.nonzero(ok)[0]
-        idx = idx[np.argsort(-conf[idx], kind="stable")][:cfg.max_balls]
+        if len(idx) > 1:
+            idx = idx[np.argsort(-conf[idx], kind="stable")][:cfg.max_balls]
         return [(DetectedBall(x_m=float(xy[i, 0]), y_m=float(xy[i, 1]), z_m=0.0,
                               confidence=float(conf[i]), pixel_x=float(px[i, 0]),
                               pixel_y=float(px[i, 1])), float(scale[i])) for i in idx]

@@ -24,7 +24,9 @@ import numpy as np
 from core import patterns
 
 MODEL_M = np.asarray(patterns.ID_DOT_OFFSETS_M)  # (4, 2): FL, FR, BL, BR
-SLOT_ANGLES = np.arctan2(MODEL_M[:, 1], MODEL_M[:, 0])
+_MODEL_Z = MODEL_M[:, 0] + 1j * MODEL_M[:, 1]
+_SLOT_UNIT = _MODEL_Z / np.abs(_MODEL_Z)
+_MODEL5_Z = np.concatenate([[0.0], _MODEL_Z])
 
 
 @dataclass(frozen=True)
@@ -44,62 +46,52 @@ def fit_patterns(rel_m: np.ndarray, valid: np.ndarray, reliable: np.ndarray,
     """Fit the pattern to C centres with K candidate dots each.
 
     ``rel_m`` (C, K, 2): dot positions relative to the centre blob; ``valid`` (C, K): which are
-    dots at all; ``reliable`` (C, K): which may enter the position/heading fit.
+    dots at all; ``reliable`` (C, K): which may enter the position/heading fit. Points are
+    handled as complex numbers x + iy, rotations as unit complex factors.
     """
-    rel_m = np.asarray(rel_m, float)
     c_n = valid.shape[0]
     if c_n == 0:
         z = np.zeros(0)
         return PatternFit(z, np.zeros((0, 2)), np.zeros((0, 4), int), np.zeros(0, int), z)
-    dist = np.hypot(rel_m[..., 0], rel_m[..., 1])
-    cand = valid & (np.abs(dist - patterns.ID_DOT_DISTANCE_M) <= ring_tol_m)
-    phi = np.arctan2(rel_m[..., 1], rel_m[..., 0])
-    theta = phi[:, :, None] - SLOT_ANGLES[None, None, :]  # (C, K, 4)
-    c, s = np.cos(theta), np.sin(theta)
-    # slots of every hypothesis: (C, K, 4 hyp-slot, 4 slot, 2)
-    sx = c[..., None] * MODEL_M[:, 0] - s[..., None] * MODEL_M[:, 1]
-    sy = s[..., None] * MODEL_M[:, 0] + c[..., None] * MODEL_M[:, 1]
-    dx = sx[..., None] - rel_m[:, None, None, None, :, 0]
-    dy = sy[..., None] - rel_m[:, None, None, None, :, 1]
-    d = np.hypot(dx, dy)  # (C, K, 4, 4, K')
-    d = np.where(cand[:, None, None, None, :], d, np.inf)
+    z = rel_m[..., 0] + 1j * rel_m[..., 1]  # (C, K)
+    r = np.abs(z)
+    cand = valid & (np.abs(r - patterns.ID_DOT_DISTANCE_M) <= ring_tol_m)
+    # hypothesis (k, j): dot k sits in slot j -> rotation z_k / |z_k| / slot_j
+    rot = (z / np.where(r > 0, r, 1.0))[:, :, None] / _SLOT_UNIT[None, None, :]  # (C, K, 4)
+    slots = rot[..., None] * _MODEL_Z  # (C, K, 4, 4 slots)
+    d = np.abs(slots[..., None] - z[:, None, None, None, :])  # (C, K, 4, 4, K')
+    d[~np.broadcast_to(cand[:, None, None, None, :], d.shape)] = np.inf
     nearest = d.argmin(axis=-1)
     dmin = np.take_along_axis(d, nearest[..., None], axis=-1)[..., 0]
     filled = dmin <= slot_tol_m
     score = filled.sum(-1) * 10.0 - np.where(filled, dmin, 0.0).sum(-1) / slot_tol_m
-    score = np.where(cand[:, :, None], score, -np.inf).reshape(c_n, -1)
+    score[~cand] = -np.inf
+    score = score.reshape(c_n, -1)
     best = score.argmax(axis=1)
     rows = np.arange(c_n)
     bk, bj = np.divmod(best, 4)
-    slot_filled = filled[rows, bk, bj]  # (C, 4)
-    slot_dot = np.where(slot_filled, nearest[rows, bk, bj], -1)
+    slot_dot = np.where(filled[rows, bk, bj], nearest[rows, bk, bj], -1)
     slot_dot[~np.isfinite(score[rows, best])] = -1
     n_filled = (slot_dot >= 0).sum(axis=1)
-    # weighted rigid fit: model points (centre + 4 slots) onto measured (0 + dots)
-    model = np.concatenate([np.zeros((1, 2)), MODEL_M])  # (5, 2)
-    meas = np.zeros((c_n, 5, 2))
-    w = np.zeros((c_n, 5))
-    w[:, 0] = centre_weight
+    # weighted rigid fit of the model (centre + slots) to the measured points (0 + dots)
     idx = np.maximum(slot_dot, 0)
-    meas[:, 1:] = rel_m[rows[:, None], idx]
+    meas = np.zeros((c_n, 5), complex)
+    meas[:, 1:] = z[rows[:, None], idx]
+    w = np.empty((c_n, 5))
+    w[:, 0] = centre_weight
     w[:, 1:] = (slot_dot >= 0) & reliable[rows[:, None], idx]
-    wsum = w.sum(axis=1, keepdims=True)
-    m_bar = (w[..., None] * model[None]).sum(1) / wsum
-    p_bar = (w[..., None] * meas).sum(1) / wsum
-    mc = model[None] - m_bar[:, None]
-    pc = meas - p_bar[:, None]
-    dot = (w * (mc[..., 0] * pc[..., 0] + mc[..., 1] * pc[..., 1])).sum(1)
-    crs = (w * (mc[..., 0] * pc[..., 1] - mc[..., 1] * pc[..., 0])).sum(1)
-    th = np.where(w[:, 1:].sum(1) > 0, np.arctan2(crs, dot), theta[rows, bk, bj])
-    cth, sth = np.cos(th), np.sin(th)
-    offset = p_bar - np.stack([cth * m_bar[:, 0] - sth * m_bar[:, 1],
-                               sth * m_bar[:, 0] + cth * m_bar[:, 1]], axis=1)
-    px = cth[:, None] * model[None, :, 0] - sth[:, None] * model[None, :, 1] + offset[:, 0:1]
-    py = sth[:, None] * model[None, :, 0] + cth[:, None] * model[None, :, 1] + offset[:, 1:2]
-    res2 = (px - meas[..., 0]) ** 2 + (py - meas[..., 1]) ** 2
-    rms = np.sqrt((w * res2).sum(1) / wsum[:, 0])
-    return PatternFit(theta_rad=th, offset_m=offset, slot_dot=slot_dot, n_filled=n_filled,
-                      rms_m=rms)
+    wsum = w.sum(axis=1)
+    m_bar = (w * _MODEL5_Z).sum(1) / wsum
+    p_bar = (w * meas).sum(1) / wsum
+    corr = (w * np.conj(_MODEL5_Z[None] - m_bar[:, None]) * (meas - p_bar[:, None])).sum(1)
+    fitted = w[:, 1:].sum(1) > 0
+    unit = np.where(fitted, corr / np.where(np.abs(corr) > 0, np.abs(corr), 1.0),
+                    rot[rows, bk, bj])
+    offset = p_bar - unit * m_bar
+    res = np.abs(unit[:, None] * _MODEL5_Z[None] + offset[:, None] - meas) ** 2
+    rms = np.sqrt((w * res).sum(1) / wsum)
+    return PatternFit(theta_rad=np.angle(unit), offset_m=np.stack([offset.real, offset.imag], 1),
+                      slot_dot=slot_dot, n_filled=n_filled, rms_m=rms)
 
 
 def slot_positions(theta_rad: np.ndarray, origin_m: np.ndarray) -> np.ndarray:

@@ -1,0 +1,137 @@
+"""``smallsize bench vision``: ms per frame of the detector against its library floor.
+
+Frames come from the sim renderer (``sim.camera``, default realistic image settings): one camera
+of the default rig 4 m above division B (about 7 mm per pixel at 780x580), 11 v 11 robots and the
+ball spread over its view and moving at match speeds, rendered before any timing. In the same run
+and on the same frames, interleaved frame by frame so background load hits all alike:
+
+- ``floor``: the primitives alone — per-channel ``cv2.LUT`` bitmasks and ``bitwise_and`` with the
+  detector's own tables, then ``findContours(RETR_EXTERNAL)`` on each blob class's mask;
+- ``full``: ``Detector.detect`` scanning every frame whole;
+- ``windows``: ``Detector.detect`` with tracking windows (a full scan every
+  ``full_scan_every`` frames and whenever an object is lost).
+
+This lives in ``host`` because it joins the sim renderer and vision, which may not import each
+other.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import cv2
+import numpy as np
+
+from core.geometry import field
+from core.msgs import SimTruth, TruthBall, TruthRobot
+from sim.camera import CameraRenderer, SimCameraConfig, overhead_rig
+from vision.colour import BLOB_CLASSES
+from vision.detector import Detector, DetectorConfig, ObjectHeights
+
+SIZES = ((780, 580), (1920, 1200))
+
+
+def moving_scene(camera, n_per_team: int, seed: int, height_m: float) -> SimTruth:
+    """Robots spread over the camera's view without overlap, moving and turning; a rolling ball."""
+    rng = np.random.default_rng(seed)
+    w, h = camera.size_px
+    placed: list[np.ndarray] = []
+    robots = []
+    for team in ("blue", "yellow"):
+        for rid in range(n_per_team):
+            while True:
+                uv = rng.uniform([0.08 * w, 0.08 * h], [0.92 * w, 0.92 * h])
+                xy = camera.image_to_field(uv[None], height_m)[0]
+                if all(np.hypot(*(xy - q)) > 0.35 for q in placed):
+                    break
+            placed.append(xy)
+            speed, heading = rng.uniform(0.3, 2.0), rng.uniform(-math.pi, math.pi)
+            robots.append(TruthRobot(
+                team=team, robot_id=rid, x_m=float(xy[0]), y_m=float(xy[1]),
+                theta_rad=float(rng.uniform(-math.pi, math.pi)),
+                vx_mps=float(speed * math.cos(heading)), vy_mps=float(speed * math.sin(heading)),
+                omega_radps=float(rng.uniform(-3, 3))))
+    while True:
+        uv = rng.uniform([0.3 * w, 0.3 * h], [0.7 * w, 0.7 * h])
+        bxy = camera.image_to_field(uv[None], 0.0215)[0]
+        if all(np.hypot(*(bxy - q)) > 0.2 for q in placed):
+            break
+    ball = TruthBall(x_m=float(bxy[0]), y_m=float(bxy[1]), z_m=0.0, vx_mps=1.5, vy_mps=-0.8)
+    return SimTruth(t_ns=0, robots=tuple(robots), ball=ball)
+
+
+def _floor(table, image: np.ndarray) -> int:
+    """The primitives alone: LUT bitmasks, AND, and outer contours of every blob class."""
+    b, g, r = cv2.split(image)
+    t = table.tables[0, 0]
+    bits = cv2.bitwise_and(cv2.LUT(b, t[0]), cv2.LUT(g, t[1]))
+    cv2.bitwise_and(bits, cv2.LUT(r, t[2]), dst=bits)
+    n = 0
+    for name in BLOB_CLASSES:
+        contours, _ = cv2.findContours(table.mask(bits, name), cv2.RETR_EXTERNAL,
+                                       cv2.CHAIN_APPROX_SIMPLE)
+        n += len(contours)
+    return n
+
+
+def _median_ms(times: list[float]) -> float:
+    return float(np.median(times) * 1e3)
+
+
+def bench_size(width_px: int, height_px: int, frames: int, full_scan_every: int,
+               seed: int = 0) -> dict:
+    geometry = field("B")
+    cfg = SimCameraConfig(width_px=width_px, height_px=height_px)
+    camera = overhead_rig(geometry, cfg)[0]
+    height = 0.15
+    renderer = CameraRenderer(camera, geometry, cfg, robot_height_m=height, seed=seed)
+    truth = moving_scene(camera, 11, seed, height)
+    period = cfg.frame_period_ns()
+    rng = np.random.default_rng(seed)
+    images = [renderer.render(truth, k * period, rng).image for k in range(frames)]
+    heights = ObjectHeights({"blue": height, "yellow": height}, 0.0215)
+    full = Detector(DetectorConfig(windows=False), camera, heights, geometry=geometry)
+    win = Detector(DetectorConfig(windows=True, full_scan_every=full_scan_every), camera,
+                   heights, geometry=geometry)
+    full.detect(images[0], 0)  # lighting and tables built before timing
+    floor_t, full_t, win_t, found_full, found_win, balls = [], [], [], [], [], []
+    for k, img in enumerate(images):
+        t0 = time.perf_counter()
+        _floor(full._table, img)
+        t1 = time.perf_counter()
+        out_full = full.detect(img, k * period, k)
+        t2 = time.perf_counter()
+        out_win = win.detect(img, k * period, k)
+        t3 = time.perf_counter()
+        floor_t.append(t1 - t0)
+        full_t.append(t2 - t1)
+        win_t.append(t3 - t2)
+        found_full.append(len(out_full.robots))
+        found_win.append(len(out_win.robots))
+        balls.append(len(out_win.balls))
+    floor_ms, full_ms, win_ms = _median_ms(floor_t), _median_ms(full_t), _median_ms(win_t)
+    return {
+        "frames": frames, "robots": len(truth.robots),
+        "floor_ms": floor_ms, "full_ms": full_ms, "windows_ms": win_ms,
+        "full_over_floor": full_ms / floor_ms, "full_over_windows": full_ms / win_ms,
+        "full_p90_ms": float(np.percentile(full_t, 90) * 1e3),
+        "windows_p90_ms": float(np.percentile(win_t, 90) * 1e3),
+        "robots_found_full": float(np.mean(found_full)),
+        "robots_found_windows": float(np.mean(found_win)),
+        "balls_found_windows": float(np.mean(balls)),
+        "full_scans_in_windows_mode": win.full_scans,
+    }
+
+
+def run(frames: int = 60, full_scan_every: int = 10, quick: bool = False) -> dict:
+    """ms per frame at both sizes: floor, full-frame and tracking windows, and their ratios."""
+    if quick:
+        frames = 6
+    cv2.setNumThreads(1)
+    out: dict = {"bench": "vision", "full_scan_every": full_scan_every,
+                 "opencv_threads": 1, "goal": {"full_over_floor_max": 1.3,
+                                               "full_over_windows_min_1920x1200": 3.0}}
+    for w, h in SIZES:
+        out[f"{w}x{h}"] = bench_size(w, h, frames, full_scan_every)
+    return out

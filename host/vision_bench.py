@@ -32,33 +32,44 @@ from vision.detector import Detector, DetectorConfig, ObjectHeights
 SIZES = ((780, 580), (1920, 1200))
 
 
-def moving_scene(camera, n_per_team: int, seed: int, height_m: float) -> SimTruth:
-    """Robots spread over the camera's view without overlap, moving and turning; a rolling ball."""
+def moving_scene(camera, n_per_team: int, seed: int, height_m: float):
+    """A function of time: robots spread over the camera's view without overlap, each driving
+    a circle at up to 2 m/s while turning; the ball rolling to and fro. Everything stays in view.
+    """
     rng = np.random.default_rng(seed)
     w, h = camera.size_px
     placed: list[np.ndarray] = []
-    robots = []
-    for team in ("blue", "yellow"):
-        for rid in range(n_per_team):
-            while True:
-                uv = rng.uniform([0.08 * w, 0.08 * h], [0.92 * w, 0.92 * h])
-                xy = camera.image_to_field(uv[None], height_m)[0]
-                if all(np.hypot(*(xy - q)) > 0.35 for q in placed):
-                    break
-            placed.append(xy)
-            speed, heading = rng.uniform(0.3, 2.0), rng.uniform(-math.pi, math.pi)
+    for _ in range(2 * n_per_team + 1):
+        while True:
+            uv = rng.uniform([0.15 * w, 0.15 * h], [0.85 * w, 0.85 * h])
+            xy = camera.image_to_field(uv[None], height_m)[0]
+            if all(np.hypot(*(xy - q)) > 0.55 for q in placed):
+                break
+        placed.append(xy)
+    radius = rng.uniform(0.1, 0.25, len(placed))
+    speed = rng.uniform(0.5, 2.0, len(placed))
+    phase = rng.uniform(-math.pi, math.pi, len(placed))
+    heading = rng.uniform(-math.pi, math.pi, len(placed))
+    turn = rng.uniform(-3.0, 3.0, len(placed))
+    teams = ["blue"] * n_per_team + ["yellow"] * n_per_team
+
+    def at(t_ns: int) -> SimTruth:
+        t = t_ns / 1e9
+        robots = []
+        for i, team in enumerate(teams):
+            a = phase[i] + speed[i] / radius[i] * t
             robots.append(TruthRobot(
-                team=team, robot_id=rid, x_m=float(xy[0]), y_m=float(xy[1]),
-                theta_rad=float(rng.uniform(-math.pi, math.pi)),
-                vx_mps=float(speed * math.cos(heading)), vy_mps=float(speed * math.sin(heading)),
-                omega_radps=float(rng.uniform(-3, 3))))
-    while True:
-        uv = rng.uniform([0.3 * w, 0.3 * h], [0.7 * w, 0.7 * h])
-        bxy = camera.image_to_field(uv[None], 0.0215)[0]
-        if all(np.hypot(*(bxy - q)) > 0.2 for q in placed):
-            break
-    ball = TruthBall(x_m=float(bxy[0]), y_m=float(bxy[1]), z_m=0.0, vx_mps=1.5, vy_mps=-0.8)
-    return SimTruth(t_ns=0, robots=tuple(robots), ball=ball)
+                team=team, robot_id=i % n_per_team,
+                x_m=float(placed[i][0] + radius[i] * math.cos(a)),
+                y_m=float(placed[i][1] + radius[i] * math.sin(a)),
+                theta_rad=float(heading[i] + turn[i] * t),
+                vx_mps=float(-speed[i] * math.sin(a)), vy_mps=float(speed[i] * math.cos(a)),
+                omega_radps=float(turn[i])))
+        s = 0.3 * math.sin(2.0 * t)
+        ball = TruthBall(x_m=float(placed[-1][0] + s), y_m=float(placed[-1][1]), z_m=0.0,
+                         vx_mps=float(0.6 * math.cos(2.0 * t)), vy_mps=0.0)
+        return SimTruth(t_ns=t_ns, robots=tuple(robots), ball=ball)
+    return at
 
 
 def _floor(table, image: np.ndarray) -> int:
@@ -86,10 +97,10 @@ def bench_size(width_px: int, height_px: int, frames: int, full_scan_every: int,
     camera = overhead_rig(geometry, cfg)[0]
     height = 0.15
     renderer = CameraRenderer(camera, geometry, cfg, robot_height_m=height, seed=seed)
-    truth = moving_scene(camera, 11, seed, height)
+    scene = moving_scene(camera, 11, seed, height)
     period = cfg.frame_period_ns()
     rng = np.random.default_rng(seed)
-    images = [renderer.render(truth, k * period, rng).image for k in range(frames)]
+    images = [renderer.render(scene(k * period), rng=rng).image for k in range(frames)]
     heights = ObjectHeights({"blue": height, "yellow": height}, 0.0215)
     full = Detector(DetectorConfig(windows=False), camera, heights, geometry=geometry)
     win = Detector(DetectorConfig(windows=True, full_scan_every=full_scan_every), camera,
@@ -112,7 +123,7 @@ def bench_size(width_px: int, height_px: int, frames: int, full_scan_every: int,
         balls.append(len(out_win.balls))
     floor_ms, full_ms, win_ms = _median_ms(floor_t), _median_ms(full_t), _median_ms(win_t)
     return {
-        "frames": frames, "robots": len(truth.robots),
+        "frames": frames, "robots": 22,
         "floor_ms": floor_ms, "full_ms": full_ms, "windows_ms": win_ms,
         "full_over_floor": full_ms / floor_ms, "full_over_windows": full_ms / win_ms,
         "full_p90_ms": float(np.percentile(full_t, 90) * 1e3),

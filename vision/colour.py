@@ -16,6 +16,7 @@ its boxes' bits. Up to 8 boxes give a uint8 image, up to 16 a uint16 one.
 
 from __future__ import annotations
 
+import bisect
 import math
 import tomllib
 from collections.abc import Iterable, Mapping, Sequence
@@ -196,8 +197,8 @@ class ColourTable:
 
     def tile_of(self, u: float, v: float) -> tuple[int, int]:
         """(ty, tx) of the tile holding pixel (u, v)."""
-        tx = int(np.clip(np.searchsorted(self.x_edges, u, "right") - 1, 0, len(self.x_edges) - 2))
-        ty = int(np.clip(np.searchsorted(self.y_edges, v, "right") - 1, 0, len(self.y_edges) - 2))
+        tx = min(max(bisect.bisect_right(self.x_edges.tolist(), u) - 1, 0), len(self.x_edges) - 2)
+        ty = min(max(bisect.bisect_right(self.y_edges.tolist(), v) - 1, 0), len(self.y_edges) - 2)
         return ty, tx
 
     def classify(self, image_bgr: np.ndarray) -> np.ndarray:
@@ -218,16 +219,18 @@ class ColourTable:
         bits = cv2.bitwise_and(outs[0], outs[1])
         return cv2.bitwise_and(bits, outs[2], dst=bits)
 
-    def classify_into(self, patch_bgr: np.ndarray, tile: tuple[int, int],
-                      out: np.ndarray) -> None:
-        """Box bits of an image patch lit as ``tile`` is, written into ``out`` (same H x W)."""
-        table = self.tables[tile[0], tile[1]]
-        b, g, r = cv2.split(patch_bgr)
-        tmp = cv2.LUT(g, table[1])
-        cv2.LUT(b, table[0], dst=out)
-        cv2.bitwise_and(out, tmp, dst=out)
-        cv2.LUT(r, table[2], dst=tmp)
-        cv2.bitwise_and(out, tmp, dst=out)
+    def classify_mosaic(self, mosaic_bgr: np.ndarray,
+                        rects: Sequence[tuple[int, int, int, int, tuple[int, int]]]) -> np.ndarray:
+        """Box bits of a mosaic of image patches: ``rects`` are (x, y, w, h, tile) of each patch
+        in the mosaic and the tile whose lighting it has; pixels outside every patch get 0."""
+        chans = cv2.split(mosaic_bgr)
+        outs = [np.zeros(mosaic_bgr.shape[:2], self.dtype) for _ in range(3)]
+        for x, y, w, h, tile in rects:
+            table = self.tables[tile[0], tile[1]]
+            for c in range(3):
+                cv2.LUT(chans[c][y:y + h, x:x + w], table[c], dst=outs[c][y:y + h, x:x + w])
+        bits = cv2.bitwise_and(outs[0], outs[1])
+        return cv2.bitwise_and(bits, outs[2], dst=bits)
 
     def mask(self, bits: np.ndarray, name: str) -> np.ndarray:
         """uint8 mask (non-zero = in class ``name``) of a classified image."""

@@ -258,11 +258,14 @@ class Detector:
         table = self._table
         mh = max(win.my + win.y1 - win.y0 for win in windows) + 1
         mw = max(win.mx + win.x1 - win.x0 for win in windows) + 1
-        bits = np.zeros((mh, mw), table.dtype)
+        mosaic = np.zeros((mh, mw, 3), np.uint8)
+        rects = []
         for win in windows:
-            out = bits[win.my:win.my + win.y1 - win.y0, win.mx:win.mx + win.x1 - win.x0]
-            table.classify_into(image[win.y0:win.y1, win.x0:win.x1],
-                                table.tile_of((win.x0 + win.x1) / 2, (win.y0 + win.y1) / 2), out)
+            ww, wh = win.x1 - win.x0, win.y1 - win.y0
+            mosaic[win.my:win.my + wh, win.mx:win.mx + ww] = image[win.y0:win.y1, win.x0:win.x1]
+            rects.append((win.mx, win.my, ww, wh,
+                          table.tile_of((win.x0 + win.x1) / 2, (win.y0 + win.y1) / 2)))
+        bits = table.classify_mosaic(mosaic, rects)
         b, cls = find_class_blobs([table.mask(bits, n) for n in BLOB_CLASSES],
                                   self.cfg.min_blob_px)
         if len(b) == 0:

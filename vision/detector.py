@@ -67,7 +67,7 @@ class DetectorConfig(Section):
     Sizes are relative to what the camera model (or, in pixel mode, the centre dot) predicts.
     """
 
-    min_blob_px: Annotated[float, Meta(ge=1)] = 3.0
+    min_blob_px: Annotated[float, Meta(ge=1)] = 2.0
     max_elongation: Annotated[float, Meta(ge=1)] = 2.2
     centre_area_range: tuple[Fraction, Fraction] = (0.3, 3.0)
     dot_area_range: tuple[Fraction, Fraction] = (0.2, 3.0)
@@ -517,7 +517,7 @@ class Detector:
             reach = np.sqrt(blobs.area_px[ti] / math.pi) * (
                 patterns.PATTERN_RADIUS_M / (patterns.CENTER_DOT_DIAMETER_M / 2))
             d = np.hypot(px[:, None, 0] - blobs.u[ti][None], px[:, None, 1] - blobs.v[ti][None])
-            ok &= ~((d < reach[None]) & (blobs.area_px[ti][None] >= 0.5 * area[:, None])).any(1)
+            ok &= ~((d < reach[None]) & (blobs.area_px[ti][None] >= 0.25 * area[:, None])).any(1)
         # no size prior: larger and rounder blobs first
         conf = np.where(scale > 0, ballmod.size_confidence(area, expected),
                         0.5 * (1 - np.exp(-area / 20)) / blobs.elongation[oi])

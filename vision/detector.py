@@ -334,6 +334,25 @@ class Detector:
         green = ok & (g > 1.3 * r) & (g > 1.4 * level)
         return np.where(pink, 0, np.where(green, 1, -1))
 
+    def _remembered_ids(self, colours: np.ndarray, team: np.ndarray, px: np.ndarray,
+                        px_per_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Ids of patterns with one slot unreadable (two ids fit), from the robot of that team
+        tracked at that place with one of those ids; -1 where no track settles it."""
+        out = np.full(len(colours), -1)
+        for n in range(len(colours)):
+            options = set()
+            for fill in (0, 1):
+                c = colours[n].copy()
+                c[c < 0] = fill
+                options.add(int(read_ids(c[None])[0]))
+            reach = patterns.PATTERN_RADIUS_M * px_per_m[n]
+            for key, tr in self._tracks.items():
+                if (key[0] == "robot" and key[1] == TEAMS[int(team[n])] and key[2] in options
+                        and math.hypot(tr.u - px[n, 0], tr.v - px[n, 1]) < reach):
+                    out[n] = key[2]
+                    break
+        return out, out >= 0
+
     # --- interpretation ----------------------------------------------------------------------
 
     def _interpret(self, blobs: Blobs, cls: np.ndarray, edge: np.ndarray, image: np.ndarray):
@@ -441,6 +460,11 @@ class Detector:
         conf = np.where(fit.n_filled[g] == 4, 1.0, 0.7) * np.exp(
             -0.5 * (fit.rms_m[g] / 0.008) ** 2) * ballmod.size_confidence(
                 ratio[g], np.ones(len(g))) ** 0.25
+        unread = np.nonzero((ids < 0) & ((colours < 0).sum(axis=1) == 1))[0]
+        if len(unread) and self._tracks:
+            ids[unread], known = self._remembered_ids(colours[unread], team[g][unread],
+                                                      cpx[g][unread], fit_scale[unread])
+            conf[unread] *= np.where(known, 0.5, 1.0)
         if self.camera is None:
             s_all = float(np.median(fit_scale[ids >= 0])) if (ids >= 0).any() else 1.0
             origin_px = cpx[g] + scale[g][:, None] * np.stack([offset[:, 0], -offset[:, 1]], 1)

@@ -21,7 +21,6 @@ NOT_BUILT = {
     "record": "bus traffic → log file (comes with the vision/replay issue)",
     "vision": "the camera vision process (comes with the vision issue)",
     "ui": "the web viewer (comes with the UI issue)",
-    "calibrate": "camera and colour calibration (comes with the vision issue)",
     "planner": "the planner as its own process (comes with the planner issue)",
 }
 
@@ -137,6 +136,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=None, metavar="SECONDS",
                    help="stop after this long (default: run until Ctrl-C or SIGTERM)")
     p.set_defaults(func=_router)
+
+    from host.calibrate_cmd import add_parser as add_calibrate
+    add_calibrate(sub, _common)
 
     for name in NOT_BUILT:
         p = sub.add_parser(name, help=f"[not built yet] {NOT_BUILT[name]}")

@@ -70,8 +70,9 @@ class OtherRenderer:
 
     def __init__(self, camera: OpenCvCamera, robot_height_m: dict[str, float],
                  robot_radius_m: float = 0.09, front_cut_m: float = 0.055,
-                 field_half_m=(4.5, 3.0), seed: int = 0) -> None:
+                 field_half_m=(4.5, 3.0), seed: int = 0, colours=None) -> None:
         self.camera = camera
+        self.colours = {**COLOURS, **(colours or {})}
         self.heights = robot_height_m
         self.robot_radius_m = robot_radius_m
         self.front_cut_m = front_cut_m
@@ -118,7 +119,7 @@ class OtherRenderer:
                                  np.stack([np.full_like(t, fx), t * fy], 1),
                                  np.stack([-t * fx, np.full_like(t, fy)], 1),
                                  np.stack([np.full_like(t, -fx), -t * fy], 1)])
-        self._fill(img, np.column_stack([border, np.zeros(len(border))]), COLOURS["carpet"])
+        self._fill(img, np.column_stack([border, np.zeros(len(border))]), self.colours["carpet"])
         hx, hy = self.field_half_m
         for p0, p1 in (((-hx, -hy), (hx, -hy)), ((hx, -hy), (hx, hy)), ((hx, hy), (-hx, hy)),
                        ((-hx, hy), (-hx, -hy)), ((0, -hy), (0, hy))):
@@ -128,10 +129,10 @@ class OtherRenderer:
             k = np.linspace(0, 1, 60)[:, None]
             a = p0 + k * (p1 - p0)
             poly = np.concatenate([a + n, (a - n)[::-1]])
-            self._fill(img, np.column_stack([poly, np.zeros(len(poly))]), COLOURS["white"])
+            self._fill(img, np.column_stack([poly, np.zeros(len(poly))]), self.colours["white"])
         b = truth.ball
         self._disc(img, (b.x_m, b.y_m), patterns.BALL_RADIUS_M + b.z_m, patterns.BALL_RADIUS_M,
-                   COLOURS["orange"])
+                   self.colours["orange"])
         half = math.acos(self.front_cut_m / self.robot_radius_m)
         a = np.linspace(half, 2 * math.pi - half, 60)
         body = np.stack([self.robot_radius_m * np.cos(a), self.robot_radius_m * np.sin(a)], 1)
@@ -143,12 +144,12 @@ class OtherRenderer:
             high = self._project(np.column_stack([world, np.full(len(world), z)]))
             hull = cv2.convexHull(np.round(np.concatenate([low, high]) * s * 16).astype(
                 np.int32))
-            cv2.fillPoly(img, [hull], COLOURS["side"], cv2.LINE_8, 4)
-            self._fill(img, np.column_stack([world, np.full(len(world), z)]), COLOURS["top"])
+            cv2.fillPoly(img, [hull], self.colours["side"], cv2.LINE_8, 4)
+            self._fill(img, np.column_stack([world, np.full(len(world), z)]), self.colours["top"])
             dots = patterns.dot_positions(r.x_m, r.y_m, r.theta_rad)[0]
-            self._disc(img, dots[0], z, patterns.CENTER_DOT_DIAMETER_M / 2, COLOURS[r.team])
+            self._disc(img, dots[0], z, patterns.CENTER_DOT_DIAMETER_M / 2, self.colours[r.team])
             for colour, p in zip(patterns.pattern(r.robot_id), dots[1:], strict=True):
-                self._disc(img, p, z, patterns.ID_DOT_DIAMETER_M / 2, COLOURS[colour])
+                self._disc(img, p, z, patterns.ID_DOT_DIAMETER_M / 2, self.colours[colour])
         small = cv2.resize(img, (self.w, self.h), interpolation=cv2.INTER_AREA)
         lit = small.astype(np.float32) * self.light
         lit = cv2.GaussianBlur(lit, (0, 0), 0.7)

@@ -292,12 +292,15 @@ def _line_residuals(camera: CameraModel, pts, tangents, found) -> np.ndarray:
 
 def refine_on_lines(camera: CameraModel, image_bgr: np.ndarray, geometry: FieldGeometry,
                     model: str = "ssl", points=None, iterations: int = 8,
-                    reaches_px: Sequence[float] = (14.0, 6.0, 3.0), step_m: float = 0.08
-                    ) -> tuple[CameraModel, FitReport]:
+                    reaches_px: Sequence[float] = (14.0, 6.0, 3.0), step_m: float = 0.08,
+                    height_m: float | None = None) -> tuple[CameraModel, FitReport]:
     """Every parameter of ``model`` ("ssl" or "opencv") refined on the field lines in the image.
 
     ``points`` = (field (N, 3), pixels (N, 2)) keeps the given points in the fit as well
-    (weighted like 10 line samples each). Returns the camera and the line fit's report.
+    (weighted like 10 line samples each). Lines on the floor alone hardly tell the focal length
+    from the distance of a camera looking straight down (only their ratio shows), but objects
+    above the floor need both: ``height_m``, the camera's measured height above the field (as
+    SSL-Vision asks for), pins it. Returns the camera and the line fit's report.
     """
     if model not in ("ssl", "opencv"):
         raise CalibrationError(f"camera {camera.camera_id}: model must be 'ssl' or 'opencv', "
@@ -327,6 +330,8 @@ def refine_on_lines(camera: CameraModel, image_bgr: np.ndarray, geometry: FieldG
             r = _line_residuals(c, sp, st, found)
             if points is not None:
                 r = np.concatenate([r, 3.0 * (c.field_to_image(fpts) - fpx).ravel()])
+            if height_m is not None:  # 1 mm off the measured height weighs like 1 px
+                r = np.append(r, 1000.0 * (c.position_m[2] - height_m))
             return r
         lam = 1e-3
         r = residuals(p)

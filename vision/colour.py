@@ -86,24 +86,44 @@ class ColourProfile(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
         return msgspec.to_builtins(self)
 
 
-def _profile_error(source: str, exc: Exception) -> ColourProfileError:
+def _profile_error(source: str, exc: Exception, prefix: str = "") -> ColourProfileError:
     msg = str(exc)
     reason, _, where = msg.partition(" - at `")
-    key = where.rstrip("`").removeprefix("$").lstrip(".")
+    key = where.rstrip("`").removeprefix("$")
     for lead in ("Object contains unknown field `", "Object missing required field `"):
         if reason.startswith(lead):
             name = reason.split("`", 2)[1]
-            key = f"{key}.{name}" if key else name
+            key = f"{key}.{name}"
             reason = "unknown key" if "unknown" in lead else "missing required key"
-    return ColourProfileError(f"{source}: key '{key or '(top level)'}': {reason}")
+    key = (prefix + key).lstrip(".") or "(top level)"
+    return ColourProfileError(f"{source}: key '{key}': {reason}")
 
 
 def parse_profile(data: Mapping, source: str) -> ColourProfile:
     """Validate a parsed profile document; errors name ``source`` and the key."""
+    raw = dict(data)
+    unknown = [k for k in raw if k not in ("normalise", "classes")]
+    if unknown:
+        raise ColourProfileError(f"{source}: key '{unknown[0]}': unknown key")
+    classes = raw.get("classes")
+    if not isinstance(classes, Mapping):
+        raise ColourProfileError(f"{source}: key 'classes': missing required table")
+    boxes: dict[str, tuple[ColourBox, ...]] = {}
+    for name, entry in classes.items():
+        if name not in CLASSES:
+            raise ColourProfileError(f"{source}: key 'classes.{name}': unknown colour class "
+                                     f"'{name}' (known: {', '.join(CLASSES)})")
+        try:
+            boxes[name] = msgspec.convert(entry, tuple[ColourBox, ...], strict=False)
+        except msgspec.ValidationError as exc:
+            raise _profile_error(source, exc, f"classes.{name}") from None
+        if not boxes[name]:
+            raise ColourProfileError(f"{source}: key 'classes.{name}': no box")
     try:
-        return msgspec.convert(dict(data), ColourProfile, strict=False)
+        normalise = msgspec.convert(raw.get("normalise", {}), NormaliseSettings, strict=False)
     except msgspec.ValidationError as exc:
-        raise _profile_error(source, exc) from None
+        raise _profile_error(source, exc, "normalise") from None
+    return ColourProfile(normalise=normalise, classes=boxes)
 
 
 def load_profile(path: str | Path | None = None) -> ColourProfile:

@@ -70,7 +70,7 @@ class DetectorConfig(Section):
     min_blob_px: Annotated[float, Meta(ge=1)] = 2.0
     max_elongation: Annotated[float, Meta(ge=1)] = 2.2
     centre_area_range: tuple[Fraction, Fraction] = (0.3, 3.0)
-    dot_area_range: tuple[Fraction, Fraction] = (0.2, 3.0)
+    dot_area_range: tuple[Fraction, Fraction] = (0.12, 3.0)
     ring_tol_m: Annotated[float, Meta(gt=0, le=0.05)] = 0.022
     slot_tol_m: Annotated[float, Meta(gt=0, le=0.05)] = 0.02
     max_rms_m: Annotated[float, Meta(gt=0)] = 0.015

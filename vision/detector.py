@@ -31,6 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
 
+import cv2
 import numpy as np
 from msgspec import Meta
 
@@ -81,9 +82,10 @@ class DetectorConfig(Section):
     ball_field_margin_m: Annotated[float, Meta(ge=0)] = 0.1
     max_balls: Annotated[int, Meta(ge=0)] = 4
     relight_every: Annotated[int, Meta(ge=1)] = 30
+    scan_step_px: Annotated[int, Meta(ge=1, le=4)] = 1
     windows: bool = True
     full_scan_every: Annotated[int, Meta(ge=1)] = 10
-    window_margin_m: Annotated[float, Meta(ge=0)] = 0.06
+    window_margin_m: Annotated[float, Meta(ge=0)] = 0.03
     ball_window_m: Annotated[float, Meta(gt=0)] = 0.15
     track_timeout_s: Annotated[float, Meta(gt=0)] = 0.1
 
@@ -146,6 +148,7 @@ class Detector:
         self._frames_since_full = 0
         self._tracks: dict[tuple, _Track] = {}
         self._scale_maps: dict[float, tuple] = {}
+        self._coarse_table = None
         robot_h = self.heights.robot_height_m
         self._heights_list = sorted({float(robot_h[t]) for t in TEAMS}
                                     | {float(self.heights.ball_height_m)})
@@ -180,6 +183,7 @@ class Detector:
                 or self._frames_since_light >= self.cfg.relight_every):
             self._gains = measure_lighting(image, self.profile.normalise)
             self._table = compile_table(self.profile, self._gains, shape)
+            self._coarse_table = None
             self._frames_since_light = 0
         self._frames_since_light += 1
 
@@ -192,15 +196,22 @@ class Detector:
         self._check(image_bgr)
         self._lighting(image_bgr)
         result = None
+        shape = image_bgr.shape[:2]
         if (self.cfg.windows and self._tracks
                 and self._frames_since_full + 1 < self.cfg.full_scan_every):
-            windows = self._windows(image_bgr.shape[:2], t_capture_ns)
+            windows = self._windows(shape, self._track_reaches(t_capture_ns))
             if windows:
                 result = self._interpret(*self._window_blobs(image_bgr, windows), image_bgr)
                 if any(key not in result[2] for key in self._tracks):
                     result = None  # something tracked was lost: scan the whole frame now
         if result is None:
-            result = self._interpret(*self._full_blobs(image_bgr), image_bgr)
+            step = self.cfg.scan_step_px
+            if step == 1:
+                result = self._interpret(*self._full_blobs(image_bgr), image_bgr)
+            else:
+                windows = self._windows(shape, self._coarse_reaches(image_bgr, step))
+                result = (self._interpret(*self._window_blobs(image_bgr, windows), image_bgr)
+                          if windows else ([], [], {}))
             self._frames_since_full = 0
             self.full_scans += 1
         else:
@@ -225,22 +236,60 @@ class Detector:
         edge = (b.x0 <= 0) | (b.y0 <= 0) | (b.x1 >= w - 1) | (b.y1 >= h - 1)
         return b, cls, edge
 
-    def _windows(self, shape: tuple[int, int], t_ns: int) -> list[_Window]:
-        """Search windows around the predicted pixels of the tracked objects, packed in rows."""
-        h, w = shape
-        rects = []
+    def _track_reaches(self, t_ns: int) -> list[tuple[float, float, float]]:
+        """(u, v, reach px) around the predicted pixel of every tracked object."""
+        out = []
         for key, tr in self._tracks.items():
             dt = (t_ns - tr.t_ns) / 1e9
-            u, v = tr.u + tr.vu * dt, tr.v + tr.vv * dt
             reach = (patterns.PATTERN_RADIUS_M + self.cfg.window_margin_m if key[0] == "robot"
                      else self.cfg.ball_window_m) * tr.px_per_m
             reach += 0.5 * math.hypot(tr.vu, tr.vv) * abs(dt) + 3
+            out.append((tr.u + tr.vu * dt, tr.v + tr.vv * dt, reach))
+        return out
+
+    def _coarse_reaches(self, image: np.ndarray, step: int) -> list[tuple[float, float, float]]:
+        """(u, v, reach px) around every team-colour and orange blob of the frame subsampled by
+        ``step`` (nearest pixels: colours are not blended, small dots keep their hue)."""
+        h, w = image.shape[:2]
+        small = cv2.resize(image, (w // step, h // step), interpolation=cv2.INTER_NEAREST)
+        key = small.shape[:2]
+        if self._coarse_table is None or self._coarse_table.shape != key:
+            # half the lighting grid each way: it only has to find candidates
+            g = self._gains
+            ty, tx = (g.shape[0] + 1) // 2, (g.shape[1] + 1) // 2
+            coarse = cv2.resize(g, (tx, ty), interpolation=cv2.INTER_AREA).reshape(ty, tx, 3)
+            self._coarse_table = compile_table(self.profile, coarse, key)
+        table = self._coarse_table
+        bits = table.classify(small)
+        b, cls = find_class_blobs([table.mask(bits, n) for n in ("blue", "yellow", "orange")],
+                                  1.0)
+        if len(b) == 0:
+            return []
+        u, v = b.u * step + (step - 1) / 2, b.v * step + (step - 1) / 2
+        px = np.stack([u, v], 1)
+        robot = np.full(len(b), patterns.PATTERN_RADIUS_M + self.cfg.window_margin_m)
+        robot[cls == 2] = self.cfg.ball_window_m
+        if self.camera is not None:
+            scale = self._scale_at(px, self.heights.ball_height_m)
+        else:  # a blob this big is a centre dot at most
+            scale = np.sqrt(b.area_px * step * step / math.pi) / (
+                patterns.CENTER_DOT_DIAMETER_M / 2) * 1.5
+        reach = robot * scale + 2 * step + 2
+        return list(zip(u.tolist(), v.tolist(), reach.tolist(), strict=True))
+
+    def _windows(self, shape: tuple[int, int], reaches) -> list[_Window]:
+        """Windows around (u, v, reach) clipped to the image, packed in rows of a mosaic."""
+        h, w = shape
+        rects = []
+        for u, v, reach in reaches:
             x0, x1 = max(0, int(u - reach)), min(w, int(u + reach) + 2)
             y0, y1 = max(0, int(v - reach)), min(h, int(v + reach) + 2)
             if x1 - x0 >= 3 and y1 - y0 >= 3:
                 rects.append((x0, y0, x1, y1))
         rects.sort(key=lambda r: r[3] - r[1], reverse=True)
-        width = max(w, max((r[2] - r[0] for r in rects), default=0) + 2)
+        # a near-square mosaic: the contour passes scan its whole area
+        area = sum((r[2] - r[0] + 1) * (r[3] - r[1] + 1) for r in rects)
+        width = max(int(1.2 * math.sqrt(area)), max((r[2] - r[0] for r in rects), default=0)) + 2
         windows, x, y, row_h = [], 1, 1, 0
         for x0, y0, x1, y1 in rects:
             rw, rh = x1 - x0, y1 - y0
@@ -283,10 +332,11 @@ class Detector:
         keep = ~(sides & ~on_image).any(axis=1)
         edge = (sides & on_image).any(axis=1)
         b = b.shifted(r[k, 4] - wx0[k], r[k, 5] - wy0[k])
-        key = np.round(b.u * 64) * 1e6 + np.round(b.v * 64) + cls * 1e12
-        key = np.where(keep, key, np.nan)
-        _, first = np.unique(key, return_index=True)
-        first = np.sort(first[keep[first]])
+        # a blob inside two overlapping windows appears twice (lit by either window's tile)
+        b, cls, edge = b.select(keep), cls[keep], edge[keep]
+        same = (cls[:, None] == cls[None, :]) & (np.hypot(b.u[:, None] - b.u[None, :],
+                                                          b.v[:, None] - b.v[None, :]) < 1.0)
+        first = np.nonzero(~np.triu(same, 1).any(axis=0))[0]
         return b.select(first), cls[first], edge[first]
 
     # --- geometry helpers --------------------------------------------------------------------
@@ -535,13 +585,18 @@ class Detector:
                 ok &= ~ballmod.on_robot_top(on_top,
                                             np.array([[r.x_m, r.y_m] for r in mine]),
                                             np.array([r.theta_rad for r in mine]))
-        # not on a team-colour dot that made no robot (its blended rim reads as orange)
-        ti = np.nonzero((cls == _BLUE) | (cls == _YELLOW))[0]
+        # not on a team-colour dot that made no robot (its blended rim reads as orange): no
+        # ball is seen that close to a robot's centre
+        ti = np.nonzero(((cls == _BLUE) | (cls == _YELLOW)) & (blobs.area_px >= 3))[0]
         if len(ti) and ok.any():
-            reach = np.sqrt(blobs.area_px[ti] / math.pi) * (
-                patterns.PATTERN_RADIUS_M / (patterns.CENTER_DOT_DIAMETER_M / 2))
+            if plane_xy is not None:
+                reach = np.broadcast_to((patterns.PATTERN_RADIUS_M * scale)[:, None],
+                                        (len(oi), len(ti)))
+            else:
+                reach = np.sqrt(blobs.area_px[ti] / math.pi)[None, :] * (
+                    patterns.PATTERN_RADIUS_M / (patterns.CENTER_DOT_DIAMETER_M / 2))
             d = np.hypot(px[:, None, 0] - blobs.u[ti][None], px[:, None, 1] - blobs.v[ti][None])
-            ok &= ~((d < reach[None]) & (blobs.area_px[ti][None] >= 0.25 * area[:, None])).any(1)
+            ok &= ~(d < reach).any(axis=1)
         # no size prior: larger and rounder blobs first
         conf = np.where(scale > 0, ballmod.size_confidence(area, expected),
                         0.5 * (1 - np.exp(-area / 20)) / blobs.elongation[oi])

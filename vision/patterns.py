@@ -59,10 +59,10 @@ def fit_patterns(rel_m: np.ndarray, valid: np.ndarray, reliable: np.ndarray,
     # hypothesis (k, j): dot k sits in slot j -> rotation z_k / |z_k| / slot_j
     rot = (z / np.where(r > 0, r, 1.0))[:, :, None] / _SLOT_UNIT[None, None, :]  # (C, K, 4)
     slots = rot[..., None] * _MODEL_Z  # (C, K, 4, 4 slots)
-    d = np.abs(slots[..., None] - z[:, None, None, None, :])  # (C, K, 4, 4, K')
-    d[~np.broadcast_to(cand[:, None, None, None, :], d.shape)] = np.inf
+    far = np.where(cand, 0.0, np.inf)[:, None, None, None, :]
+    d = np.abs(slots[..., None] - z[:, None, None, None, :]) + far  # (C, K, 4, 4, K')
     nearest = d.argmin(axis=-1)
-    dmin = np.take_along_axis(d, nearest[..., None], axis=-1)[..., 0]
+    dmin = d.min(axis=-1)
     filled = dmin <= slot_tol_m
     score = filled.sum(-1) * 10.0 - np.where(filled, dmin, 0.0).sum(-1) / slot_tol_m
     score[~cand] = -np.inf

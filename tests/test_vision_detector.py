@@ -345,3 +345,19 @@ def test_any_image_gives_a_valid_frame(w, h, seed, kind):
     frame = Detector().detect(image, 5, 3)
     assert isinstance(frame, DetectionFrame)
     assert (frame.t_capture_ns, frame.frame_number, frame.camera_id) == (5, 3, 0)
+
+
+def test_coarse_full_scan_finds_what_the_full_resolution_scan_finds():
+    cam, truth, image = next(sim_frames(1920, 1200, 1))
+    fine = Detector(FULL, camera=cam, heights=OBJECTS, geometry=GEOMETRY).detect(image, 0)
+    coarse = Detector(DetectorConfig(windows=False, scan_step_px=2), camera=cam,
+                      heights=OBJECTS, geometry=GEOMETRY).detect(image, 0)
+    assert len(fine.robots) >= 20
+    assert sorted((r.team, r.robot_id) for r in coarse.robots) == sorted(
+        (r.team, r.robot_id) for r in fine.robots)
+    by_id = {(r.team, r.robot_id): r for r in fine.robots}
+    for r in coarse.robots:
+        f = by_id[(r.team, r.robot_id)]
+        assert math.hypot(r.x_m - f.x_m, r.y_m - f.y_m) < 1e-3
+    assert [(round(b.pixel_x), round(b.pixel_y)) for b in coarse.balls] == [
+        (round(b.pixel_x), round(b.pixel_y)) for b in fine.balls]

@@ -348,7 +348,7 @@ def test_any_image_gives_a_valid_frame(w, h, seed, kind):
 
 
 def test_coarse_full_scan_finds_what_the_full_resolution_scan_finds():
-    cam, truth, image = next(sim_frames(1920, 1200, 1))
+    cam, _, image = next(sim_frames(1920, 1200, 1))
     fine = Detector(FULL, camera=cam, heights=OBJECTS, geometry=GEOMETRY).detect(image, 0)
     coarse = Detector(DetectorConfig(windows=False, scan_step_px=2), camera=cam,
                       heights=OBJECTS, geometry=GEOMETRY).detect(image, 0)

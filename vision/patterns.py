@@ -27,6 +27,7 @@ MODEL_M = np.asarray(patterns.ID_DOT_OFFSETS_M)  # (4, 2): FL, FR, BL, BR
 _MODEL_Z = MODEL_M[:, 0] + 1j * MODEL_M[:, 1]
 _SLOT_UNIT = _MODEL_Z / np.abs(_MODEL_Z)
 _MODEL5_Z = np.concatenate([[0.0], _MODEL_Z])
+_ANCHORS = 3
 
 
 @dataclass(frozen=True)
@@ -56,16 +57,23 @@ def fit_patterns(rel_m: np.ndarray, valid: np.ndarray, reliable: np.ndarray,
     z = rel_m[..., 0] + 1j * rel_m[..., 1]  # (C, K)
     r = np.abs(z)
     cand = valid & (np.abs(r - patterns.ID_DOT_DISTANCE_M) <= ring_tol_m)
-    # hypothesis (k, j): dot k sits in slot j -> rotation z_k / |z_k| / slot_j
-    rot = (z / np.where(r > 0, r, 1.0))[:, :, None] / _SLOT_UNIT[None, None, :]  # (C, K, 4)
-    slots = rot[..., None] * _MODEL_Z  # (C, K, 4, 4 slots)
-    far = np.where(cand, 0.0, np.inf)[:, None, None, None, :]
-    d = np.abs(slots[..., None] - z[:, None, None, None, :]) + far  # (C, K, 4, 4, K')
-    nearest = d.argmin(axis=-1)
-    dmin = d.min(axis=-1)
+    # hypothesis (k, j): anchor dot k sits in slot j -> rotation z_k / |z_k| / slot_j. The
+    # anchors are the candidates nearest the ring: of four real dots, one is enough.
+    n_anchor = min(_ANCHORS, z.shape[1])
+    anchor = np.argsort(np.where(cand, np.abs(r - patterns.ID_DOT_DISTANCE_M), np.inf),
+                        axis=1)[:, :n_anchor]
+    rows = np.arange(c_n)[:, None]
+    za, ra = z[rows, anchor], r[rows, anchor]
+    rot = (za / np.where(ra > 0, ra, 1.0))[:, :, None] / _SLOT_UNIT[None, None, :]  # (C, A, 4)
+    slots = rot[..., None] * _MODEL_Z  # (C, A, 4, 4 slots)
+    dx = slots.real[..., None] - rel_m[:, None, None, None, :, 0]
+    dy = slots.imag[..., None] - rel_m[:, None, None, None, :, 1]
+    d2 = dx * dx + dy * dy + np.where(cand, 0.0, np.inf)[:, None, None, None, :]
+    nearest = d2.argmin(axis=-1)
+    dmin = np.sqrt(d2.min(axis=-1))
     filled = dmin <= slot_tol_m
     score = filled.sum(-1) * 10.0 - np.where(filled, dmin, 0.0).sum(-1) / slot_tol_m
-    score[~cand] = -np.inf
+    score[~cand[rows, anchor]] = -np.inf
     score = score.reshape(c_n, -1)
     best = score.argmax(axis=1)
     rows = np.arange(c_n)

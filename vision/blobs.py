@@ -3,9 +3,11 @@
 ``cv2.findContours(RETR_EXTERNAL, CHAIN_APPROX_SIMPLE)`` on the class mask (measured here 9-25x
 faster than ``connectedComponentsWithStats``), then every blob's moments at once from its contour
 polygon (Green's theorem, one ``np.add.reduceat`` per moment for all blobs together, instead of a
-``cv2.moments`` call per blob). The polygon runs through the centres of the boundary pixels, so
-its centroid is the blob's, and Pick's theorem gives the pixel count from its area and the
-number of boundary pixels.
+``cv2.moments`` call per blob). The polygon runs through the centres of the boundary pixels;
+Pick's theorem gives the blob's pixel count from its area and boundary, and the same correction
+on the first moments gives the centroid of the blob's pixels (within 0.05 px of
+``connectedComponentsWithStats``', where the polygon's own centroid is up to 0.3 px off for
+thin blobs).
 """
 
 from __future__ import annotations
@@ -44,29 +46,16 @@ class Blobs:
         return Blobs(self.u + du, self.v + dv, self.area_px, self.elongation, self.x0 + du,
                      self.y0 + dv, self.x1 + du, self.y1 + dv)
 
-    @staticmethod
-    def concat(parts: list[Blobs]) -> Blobs:
-        if not parts:
-            return EMPTY
-        return Blobs(*(np.concatenate([getattr(p, f) for p in parts])
-                       for f in Blobs.__dataclass_fields__))
-
 
 EMPTY = Blobs(*(np.zeros(0) for _ in range(8)))
 
 
-def blobs_from_contours(contours, min_area_px: float = 1.0, labels=None,
-                        label_min_area_px: float = 0.0):
-    """Moments of outer contours (as ``findContours`` returns them); blobs under the area dropped.
-
-    Contours of fewer than 3 pixels are dropped first (they cannot reach a useful area). With
-    ``labels`` (one per contour), returns (blobs, labels) of the blobs of at least
-    ``label_min_area_px``.
-    """
-    if labels is None:
-        contours = [c for c in contours if len(c) >= 3 or min_area_px <= 2]
+def blobs_from_contours(contours, labels: np.ndarray,
+                        min_area_px: float = 1.0) -> tuple[Blobs, np.ndarray]:
+    """Moments of outer contours (as ``findContours`` returns them) and their labels (one per
+    contour), for the blobs of at least ``min_area_px`` pixels."""
     if not contours:
-        return EMPTY if labels is None else (EMPTY, np.zeros(0, np.int64))
+        return EMPTY, np.zeros(0, np.int64)
     lengths = np.fromiter((len(c) for c in contours), np.int64, len(contours))
     pts = np.concatenate(contours).reshape(-1, 2).astype(np.float64)
     starts = np.zeros(len(lengths), np.int64)
@@ -91,12 +80,21 @@ def blobs_from_contours(contours, min_area_px: float = 1.0, labels=None,
     mean_y = red(y, starts) / lengths
     flat = np.abs(a2) < 1e-9
     safe = np.where(flat, 1.0, a2)
-    cu = np.where(flat, mean_x, sx / (3 * safe))
-    cv = np.where(flat, mean_y, sy / (3 * safe))
+    # centroid of the blob's pixels: the polygon's first moments, plus half of the boundary
+    # pixels' (and their mean once), the first-moment analogue of Pick's theorem
+    bx = red(steps * (x + xn), starts) / 2
+    by = red(steps * (y + yn), starts) / 2
+    sign = np.sign(a2)
+    nb = np.maximum(boundary, 1.0)
+    single = boundary == 0
+    cu = np.where(single, mean_x, (sign * sx / 6 + bx / 2 + bx / nb) / count)
+    cv = np.where(single, mean_y, (sign * sy / 6 + by / 2 + by / nb) / count)
+    pu = np.where(flat, mean_x, sx / (3 * safe))  # the polygon's own centroid
+    pv = np.where(flat, mean_y, sy / (3 * safe))
     # central second moments of the polygon, per unit area
-    mu20 = np.where(flat, 0.0, sxx / (6 * safe) - cu * cu)
-    mu02 = np.where(flat, 0.0, syy / (6 * safe) - cv * cv)
-    mu11 = np.where(flat, 0.0, sxy / (12 * safe) - cu * cv)
+    mu20 = np.where(flat, 0.0, sxx / (6 * safe) - pu * pu)
+    mu02 = np.where(flat, 0.0, syy / (6 * safe) - pv * pv)
+    mu11 = np.where(flat, 0.0, sxy / (12 * safe) - pu * pv)
     half_tr = (mu20 + mu02) / 2
     disc = np.sqrt(np.maximum(half_tr**2 - (mu20 * mu02 - mu11**2), 0.0))
     major, minor = half_tr + disc, np.maximum(half_tr - disc, 0.0)
@@ -107,17 +105,8 @@ def blobs_from_contours(contours, min_area_px: float = 1.0, labels=None,
     y0 = np.minimum.reduceat(y, starts)
     y1 = np.maximum.reduceat(y, starts)
     blobs = Blobs(cu, cv, count, elong, x0, y0, x1, y1)
-    if labels is not None:
-        keep = count >= label_min_area_px
-        return (blobs, labels) if keep.all() else (blobs.select(keep), labels[keep])
     keep = count >= min_area_px
-    return blobs if keep.all() else blobs.select(keep)
-
-
-def find_blobs(mask: np.ndarray, min_area_px: float = 1.0) -> Blobs:
-    """Blobs of a uint8 mask (non-zero = in class) with at least ``min_area_px`` pixels."""
-    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-    return blobs_from_contours(contours, min_area_px)
+    return (blobs, labels) if keep.all() else (blobs.select(keep), labels[keep])
 
 
 def find_class_blobs(masks, min_area_px: float = 1.0) -> tuple[Blobs, np.ndarray]:
@@ -131,4 +120,4 @@ def find_class_blobs(masks, min_area_px: float = 1.0) -> tuple[Blobs, np.ndarray
         labels.append(np.full(len(found), k, np.int64))
     if not contours:
         return EMPTY, np.zeros(0, np.int64)
-    return blobs_from_contours(contours, 0.0, np.concatenate(labels), min_area_px)
+    return blobs_from_contours(contours, np.concatenate(labels), min_area_px)

@@ -218,7 +218,7 @@ class Detector:
             self._frames_since_full += 1
             self.window_scans += 1
         robots, balls, found = result
-        self._update_tracks(found, t_capture_ns, full=self._frames_since_full == 0)
+        self._update_tracks(found, t_capture_ns)
         return DetectionFrame(camera_id=self.camera_id, frame_number=int(frame_number),
                               t_capture_ns=int(t_capture_ns),
                               t_sent_ns=int(t_capture_ns if t_sent_ns is None else t_sent_ns),
@@ -609,7 +609,7 @@ class Detector:
 
     # --- tracking ----------------------------------------------------------------------------
 
-    def _update_tracks(self, found: dict, t_ns: int, full: bool) -> None:
+    def _update_tracks(self, found: dict, t_ns: int) -> None:
         timeout_ns = self.cfg.track_timeout_s * 1e9
         new: dict[tuple, _Track] = {}
         for key, (u, v, s) in found.items():

@@ -302,10 +302,10 @@ def test_tracking_windows_give_the_full_scans_answer(camera_and_renderer):
     for k in range(10):
         image = renderer.render(truth, k * period, rng).image
         a, b = full.detect(image, k * period, k), windowed.detect(image, k * period, k)
-        assert [(r.team, r.robot_id) for r in a.robots] == [(r.team, r.robot_id)
-                                                             for r in b.robots]
+        ra_, rb_ = (sorted(f.robots, key=lambda r: (r.team, r.robot_id)) for f in (a, b))
+        assert [(r.team, r.robot_id) for r in ra_] == [(r.team, r.robot_id) for r in rb_]
         # a window is lit as the tile of its centre: the same blobs up to a pixel at tile seams
-        for ra, rb in zip(a.robots, b.robots, strict=True):
+        for ra, rb in zip(ra_, rb_, strict=True):
             assert math.hypot(ra.x_m - rb.x_m, ra.y_m - rb.y_m) < 1e-3
         assert len(a.balls) == len(b.balls) == 1
     assert windowed.full_scans == 2 and windowed.window_scans == 8

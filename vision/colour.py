@@ -17,6 +17,7 @@ its boxes' bits. Up to 8 boxes give a uint8 image, up to 16 a uint16 one.
 from __future__ import annotations
 
 import bisect
+import functools
 import math
 import tomllib
 from collections.abc import Iterable, Mapping, Sequence
@@ -211,14 +212,19 @@ class ColourTable:
     y_edges: np.ndarray
     dtype: type
 
+    @functools.cached_property
+    def edges_lists(self) -> tuple[list[int], list[int]]:
+        return self.x_edges.tolist(), self.y_edges.tolist()
+
     @property
     def shape(self) -> tuple[int, int]:
         return int(self.y_edges[-1]), int(self.x_edges[-1])
 
     def tile_of(self, u: float, v: float) -> tuple[int, int]:
         """(ty, tx) of the tile holding pixel (u, v)."""
-        tx = min(max(bisect.bisect_right(self.x_edges.tolist(), u) - 1, 0), len(self.x_edges) - 2)
-        ty = min(max(bisect.bisect_right(self.y_edges.tolist(), v) - 1, 0), len(self.y_edges) - 2)
+        xs, ys = self.edges_lists
+        tx = min(max(bisect.bisect_right(xs, u) - 1, 0), len(xs) - 2)
+        ty = min(max(bisect.bisect_right(ys, v) - 1, 0), len(ys) - 2)
         return ty, tx
 
     def classify(self, image_bgr: np.ndarray) -> np.ndarray:
@@ -239,16 +245,15 @@ class ColourTable:
         bits = cv2.bitwise_and(outs[0], outs[1])
         return cv2.bitwise_and(bits, outs[2], dst=bits)
 
-    def classify_mosaic(self, mosaic_bgr: np.ndarray,
-                        rects: Sequence[tuple[int, int, int, int, tuple[int, int]]]) -> np.ndarray:
-        """Box bits of a mosaic of image patches: ``rects`` are (x, y, w, h, tile) of each patch
-        in the mosaic and the tile whose lighting it has; pixels outside every patch get 0."""
+    def classify_bands(self, mosaic_bgr: np.ndarray, bands) -> np.ndarray:
+        """Box bits of a mosaic whose row bands (first row, end row, channel tables) are each
+        lit alike; rows outside every band get 0. Full-width bands keep ``cv2.LUT`` on
+        contiguous memory."""
         chans = cv2.split(mosaic_bgr)
         outs = [np.zeros(mosaic_bgr.shape[:2], self.dtype) for _ in range(3)]
-        for x, y, w, h, tile in rects:
-            table = self.tables[tile[0], tile[1]]
+        for y0, y1, tables in bands:
             for c in range(3):
-                cv2.LUT(chans[c][y:y + h, x:x + w], table[c], dst=outs[c][y:y + h, x:x + w])
+                cv2.LUT(chans[c][y0:y1], tables[c], dst=outs[c][y0:y1])
         bits = cv2.bitwise_and(outs[0], outs[1])
         return cv2.bitwise_and(bits, outs[2], dst=bits)
 

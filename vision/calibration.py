@@ -163,12 +163,14 @@ def point_report(camera: CameraModel, field_m, pixels) -> FitReport:
     pts = _as_field(field_m)
     px = np.asarray(pixels, float).reshape(-1, 2)
     err = np.hypot(*(camera.field_to_image(pts) - px).T)
-    scale = _px_per_m(camera, pts)
+    scale = px_per_m(camera, pts)
     return FitReport(rms_px=float(np.sqrt(np.mean(err**2))),
                      rms_mm=float(np.sqrt(np.mean((err / scale * 1000) ** 2))), count=len(pts))
 
 
-def _px_per_m(camera: CameraModel, pts: np.ndarray) -> np.ndarray:
+def px_per_m(camera: CameraModel, pts: np.ndarray) -> np.ndarray:
+    """The camera's local image scale at field points (N, 3): px per m, the geometric mean of
+    both floor axes (square root of the projection's Jacobian determinant)."""
     d = 0.01
     p0 = camera.field_to_image(pts)
     px = camera.field_to_image(pts + np.array([d, 0.0, 0.0]))
@@ -365,7 +367,7 @@ def refine_on_lines(camera: CameraModel, image_bgr: np.ndarray, geometry: FieldG
     final = _line_residuals(cam, samples[idx], tangents[idx], found)
     inl = np.abs(final) <= 3 * 1.4826 * np.median(np.abs(final)) + 1e-9
     pts3 = np.column_stack([samples[idx], np.zeros(len(idx))])
-    mm = final / _px_per_m(cam, pts3) * 1000
+    mm = final / px_per_m(cam, pts3) * 1000
     return cam, FitReport(rms_px=float(np.sqrt(np.mean(final[inl] ** 2))),
                           rms_mm=float(np.sqrt(np.mean(mm[inl] ** 2))), count=int(inl.sum()))
 

@@ -43,6 +43,7 @@ from core.geometry import FieldGeometry, wrap_angle
 from core.msgs import DetectedBall, DetectedRobot, DetectionFrame
 from vision import ball as ballmod
 from vision.blobs import Blobs, find_class_blobs
+from vision.calibration import px_per_m
 from vision.colour import (
     BLOB_CLASSES,
     ColourProfile,
@@ -148,7 +149,8 @@ class Detector:
         self._frames_since_light = 0
         self._frames_since_full = 0
         self._tracks: dict[tuple, _Track] = {}
-        self._scale_maps: dict[float, tuple] = {}
+        self._scale_maps: dict[tuple, tuple] = {}
+        self._shape: tuple[int, int] = (0, 0)
         self._coarse_table = None
         self._band_tables: dict[tuple, np.ndarray] = {}
         robot_h = self.heights.robot_height_m
@@ -172,6 +174,7 @@ class Detector:
             shape = getattr(image, "shape", None)
             raise FrameError(f"camera {self.camera_id}: expected an 8-bit BGR frame (H, W, 3), "
                              f"got {getattr(image, 'dtype', type(image).__name__)} {shape}")
+        self._shape = image.shape[:2]
         cam = self.camera
         if cam is not None and cam.width_px is not None and cam.height_px is not None:
             h, w = image.shape[:2]
@@ -368,19 +371,14 @@ class Detector:
     def _scale_at(self, px: np.ndarray, height_m: float) -> np.ndarray:
         """Local image scale (px per m, geometric mean of both axes) at pixels, from a coarse
         map of the camera at that height (built once)."""
-        grid = self._scale_maps.get(height_m)
+        grid = self._scale_maps.get((height_m, self._shape))
         if grid is None:
-            w, h = self.camera.size_px if self.camera.width_px else (2000, 2000)
+            h, w = self._shape
             gu, gv = np.meshgrid(np.linspace(0, w - 1, 33), np.linspace(0, h - 1, 25))
             xy = self.camera.image_to_field(np.stack([gu.ravel(), gv.ravel()], 1), height_m)
-            d = 0.01
-            n = len(xy)
-            pts = np.concatenate([xy, xy + np.array([d, 0.0]), xy + np.array([0.0, d])])
-            pix = self.camera.field_to_image(np.column_stack([pts, np.full(3 * n, height_m)]))
-            jx, jy = (pix[n:2 * n] - pix[:n]) / d, (pix[2 * n:] - pix[:n]) / d
-            scale = np.sqrt(np.abs(jx[:, 0] * jy[:, 1] - jx[:, 1] * jy[:, 0]))
+            scale = px_per_m(self.camera, np.column_stack([xy, np.full(len(xy), height_m)]))
             grid = (np.nan_to_num(scale, nan=0.0).reshape(25, 33), (w - 1) / 32, (h - 1) / 24)
-            self._scale_maps[height_m] = grid
+            self._scale_maps[(height_m, self._shape)] = grid
         table, su, sv = grid
         iu = np.clip(px[:, 0] / su + 0.5, 0, 32).astype(int)  # NaN pixels come in finite
         iv = np.clip(px[:, 1] / sv + 0.5, 0, 24).astype(int)

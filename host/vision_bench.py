@@ -11,6 +11,9 @@ and on the same frames, interleaved frame by frame so background load hits all a
 - ``windows``: ``Detector.detect`` with tracking windows (a full scan every
   ``full_scan_every`` frames and whenever an object is lost).
 
+Wall-clock medians (``*_ms``) and, because this machine is shared, the medians of the thread's
+CPU time too (``cpu_ms``: less disturbed by other processes; both ratios are given).
+
 This lives in ``host`` because it joins the sim renderer and vision, which may not import each
 other.
 """
@@ -107,17 +110,20 @@ def bench_size(width_px: int, height_px: int, frames: int, full_scan_every: int,
                    heights, geometry=geometry)
     full.detect(images[0], 0)  # lighting and tables built before timing
     floor_t, full_t, win_t, found_full, found_win, balls = [], [], [], [], [], []
+    cpu = {"floor": [], "full": [], "windows": []}
     for k, img in enumerate(images):
-        t0 = time.perf_counter()
+        c0, t0 = time.thread_time(), time.perf_counter()
         _floor(full._table, img)
-        t1 = time.perf_counter()
+        c1, t1 = time.thread_time(), time.perf_counter()
         out_full = full.detect(img, k * period, k)
-        t2 = time.perf_counter()
+        c2, t2 = time.thread_time(), time.perf_counter()
         out_win = win.detect(img, k * period, k)
-        t3 = time.perf_counter()
+        c3, t3 = time.thread_time(), time.perf_counter()
         floor_t.append(t1 - t0)
         full_t.append(t2 - t1)
         win_t.append(t3 - t2)
+        for key, dt in (("floor", c1 - c0), ("full", c2 - c1), ("windows", c3 - c2)):
+            cpu[key].append(dt)
         found_full.append(len(out_full.robots))
         found_win.append(len(out_win.robots))
         balls.append(len(out_win.balls))
@@ -126,6 +132,9 @@ def bench_size(width_px: int, height_px: int, frames: int, full_scan_every: int,
         "frames": frames, "robots": 22,
         "floor_ms": floor_ms, "full_ms": full_ms, "windows_ms": win_ms,
         "full_over_floor": full_ms / floor_ms, "full_over_windows": full_ms / win_ms,
+        "cpu_ms": {key: _median_ms(v) for key, v in cpu.items()},
+        "cpu_full_over_floor": _median_ms(cpu["full"]) / _median_ms(cpu["floor"]),
+        "cpu_full_over_windows": _median_ms(cpu["full"]) / _median_ms(cpu["windows"]),
         "full_p90_ms": float(np.percentile(full_t, 90) * 1e3),
         "windows_p90_ms": float(np.percentile(win_t, 90) * 1e3),
         "robots_found_full": float(np.mean(found_full)),

@@ -78,7 +78,7 @@ def moving_scene(camera, n_per_team: int, seed: int, height_m: float):
 def _floor(table, image: np.ndarray) -> int:
     """The primitives alone: LUT bitmasks, AND, and outer contours of every blob class."""
     b, g, r = cv2.split(image)
-    t = table.tables[0, 0]
+    t = table.tables
     bits = cv2.bitwise_and(cv2.LUT(b, t[0]), cv2.LUT(g, t[1]))
     cv2.bitwise_and(bits, cv2.LUT(r, t[2]), dst=bits)
     n = 0

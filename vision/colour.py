@@ -202,12 +202,16 @@ def measure_lighting(image_bgr: np.ndarray, settings: NormaliseSettings) -> np.n
 class ColourTable:
     """Compiled lookup tables of some classes of a profile, under one lighting measurement.
 
-    ``tables[ty, tx, c]`` is channel c's 256-entry table for tile (tx, ty); ``class_bits[name]``
-    the bits of that class's boxes in the classified image.
+    ``tables[c]`` is channel c's 256-entry table; ``class_bits[name]`` the bits of that class's
+    boxes in the classified image. Lighting measured on one tile is folded into the tables; on a
+    grid of tiles it varies over the frame, so the tables are for gain 1 and ``gain_map`` (the
+    tile gains interpolated to every pixel, fixed point x ``GAIN_ONE``) scales the frame first:
+    one ``cv2.multiply``, then the tables on whole channels (tile-by-tile lookups cost per row).
     """
 
     class_bits: dict[str, int]
     tables: np.ndarray
+    gain_map: np.ndarray | None
     x_edges: np.ndarray
     y_edges: np.ndarray
     dtype: type
@@ -221,7 +225,7 @@ class ColourTable:
         return int(self.y_edges[-1]), int(self.x_edges[-1])
 
     def tile_of(self, u: float, v: float) -> tuple[int, int]:
-        """(ty, tx) of the tile holding pixel (u, v)."""
+        """(ty, tx) of the lighting tile holding pixel (u, v)."""
         xs, ys = self.edges_lists
         tx = min(max(bisect.bisect_right(xs, u) - 1, 0), len(xs) - 2)
         ty = min(max(bisect.bisect_right(ys, v) - 1, 0), len(ys) - 2)
@@ -229,21 +233,11 @@ class ColourTable:
 
     def classify(self, image_bgr: np.ndarray) -> np.ndarray:
         """Box bits of every pixel of a full frame (uint8 or uint16, H x W)."""
-        h, w = image_bgr.shape[:2]
-        chans = cv2.split(image_bgr)
-        ny, nx = self.tables.shape[:2]
-        if ny == nx == 1:
-            outs = [cv2.LUT(ch, self.tables[0, 0, c]) for c, ch in enumerate(chans)]
-        else:
-            outs = [np.empty((h, w), self.dtype) for _ in range(3)]
-            ys, xs = self.y_edges, self.x_edges
-            for iy in range(ny):
-                for ix in range(nx):
-                    sl = np.s_[ys[iy]:ys[iy + 1], xs[ix]:xs[ix + 1]]
-                    for c in range(3):
-                        cv2.LUT(chans[c][sl], self.tables[iy, ix, c], dst=outs[c][sl])
-        bits = cv2.bitwise_and(outs[0], outs[1])
-        return cv2.bitwise_and(bits, outs[2], dst=bits)
+        if self.gain_map is not None:
+            image_bgr = cv2.multiply(image_bgr, self.gain_map, scale=1.0 / GAIN_ONE)
+        b, g, r = cv2.split(image_bgr)
+        bits = cv2.bitwise_and(cv2.LUT(b, self.tables[0]), cv2.LUT(g, self.tables[1]))
+        return cv2.bitwise_and(bits, cv2.LUT(r, self.tables[2]), dst=bits)
 
     def classify_bands(self, mosaic_bgr: np.ndarray, bands) -> np.ndarray:
         """Box bits of a mosaic whose row bands (first row, end row, channel tables) are each
@@ -265,9 +259,9 @@ class ColourTable:
         return m
 
 
-def compile_table(profile: ColourProfile, gains: np.ndarray, size_hw: tuple[int, int],
-                  classes: Sequence[str] = BLOB_CLASSES) -> ColourTable:
-    """Lookup tables for ``classes`` of ``profile`` under per-tile ``gains`` (ty, tx, 3)."""
+def box_tables(profile: ColourProfile, gain_bgr, classes: Sequence[str] = BLOB_CLASSES):
+    """Per-channel tables (3, 256) of ``classes``' boxes under one gain per channel, the bits
+    of each class, and the table dtype."""
     boxes: list[tuple[str, ColourBox]] = []
     for name in classes:
         if name not in profile.classes:
@@ -279,17 +273,35 @@ def compile_table(profile: ColourProfile, gains: np.ndarray, size_hw: tuple[int,
     dtype = np.uint8 if len(boxes) <= 8 else np.uint16
     lo = np.array([b.min_bgr for _, b in boxes], np.float32)  # (K, 3)
     hi = np.array([b.max_bgr for _, b in boxes], np.float32)
-    values = np.arange(256, dtype=np.float32)
-    lit = np.minimum(gains[..., None] * values, 255.0)  # (ty, tx, 3, 256)
-    inside = ((lit[..., None] >= lo.T[:, None, :]) & (lit[..., None] <= hi.T[:, None, :]))
+    lit = np.minimum(np.asarray(gain_bgr, np.float32).reshape(3, 1)
+                     * np.arange(256, dtype=np.float32), 255.0)  # (3, 256)
+    inside = (lit[..., None] >= lo.T[:, None, :]) & (lit[..., None] <= hi.T[:, None, :])
     weights = (1 << np.arange(len(boxes))).astype(np.int64)
     tables = (inside.astype(np.int64) * weights).sum(axis=-1).astype(dtype)
     class_bits: dict[str, int] = {}
     for k, (name, _) in enumerate(boxes):
         class_bits[name] = class_bits.get(name, 0) | (1 << k)
+    return np.ascontiguousarray(tables), class_bits, dtype
+
+
+#: fixed-point one of ``ColourTable.gain_map`` (gains up to 255 / 64, about 4)
+GAIN_ONE = 64
+
+
+def compile_table(profile: ColourProfile, gains: np.ndarray, size_hw: tuple[int, int],
+                  classes: Sequence[str] = BLOB_CLASSES) -> ColourTable:
+    """Lookup tables for ``classes`` of ``profile`` under per-tile ``gains`` (ty, tx, 3)."""
     ny, nx = gains.shape[:2]
     h, w = size_hw
-    return ColourTable(class_bits=class_bits, tables=np.ascontiguousarray(tables),
+    if ny == nx == 1:
+        tables, bits, dtype = box_tables(profile, gains[0, 0], classes)
+        gain_map = None
+    else:
+        tables, bits, dtype = box_tables(profile, np.ones(3), classes)
+        # tile gains hold at tile centres; bilinear in between, constant beyond the outer ones
+        smooth = cv2.resize(gains.astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR)
+        gain_map = np.clip(np.round(smooth * GAIN_ONE), 0, 255).astype(np.uint8)
+    return ColourTable(class_bits=bits, tables=tables, gain_map=gain_map,
                        x_edges=tile_edges(w, nx), y_edges=tile_edges(h, ny), dtype=dtype)
 
 

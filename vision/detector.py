@@ -47,6 +47,7 @@ from vision.calibration import px_per_m
 from vision.colour import (
     BLOB_CLASSES,
     ColourProfile,
+    box_tables,
     compile_table,
     load_profile,
     measure_lighting,
@@ -260,11 +261,7 @@ class Detector:
         small = cv2.resize(image, (w // step, h // step), interpolation=cv2.INTER_NEAREST)
         key = small.shape[:2]
         if self._coarse_table is None or self._coarse_table.shape != key:
-            # half the lighting grid each way: it only has to find candidates
-            g = self._gains
-            ty, tx = (g.shape[0] + 1) // 2, (g.shape[1] + 1) // 2
-            coarse = cv2.resize(g, (tx, ty), interpolation=cv2.INTER_AREA).reshape(ty, tx, 3)
-            self._coarse_table = compile_table(self.profile, coarse, key)
+            self._coarse_table = compile_table(self.profile, self._gains, key)
         table = self._coarse_table
         bits = table.classify(small)
         b, cls = find_class_blobs([table.mask(bits, n) for n in ("blue", "yellow", "orange")],
@@ -324,8 +321,7 @@ class Detector:
         """The three channel tables for a lighting key (cached until the next relight)."""
         tables = self._band_tables.get(key)
         if tables is None:
-            gain = np.exp(np.array(key) * _GAIN_STEP).reshape(1, 1, 3).astype(np.float32)
-            tables = compile_table(self.profile, gain, (1, 1)).tables[0, 0]
+            tables = box_tables(self.profile, np.exp(np.array(key) * _GAIN_STEP))[0]
             self._band_tables[key] = tables
         return tables
 
@@ -384,11 +380,11 @@ class Detector:
         iv = np.clip(px[:, 1] / sv + 0.5, 0, 24).astype(int)
         return table[iv, iu]
 
-    def _sample_id_colour(self, image: np.ndarray, px: np.ndarray) -> np.ndarray:
-        """Pink (0) / green (1) / unknown (-1) read at pixels (N, 2) where a dot was not found."""
+    def _colour_at(self, image: np.ndarray, px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Normalised BGR (N, 3), the 3 x 3 mean at pixels (N, 2), and which lie inside."""
         h, w = image.shape[:2]
         ok = np.isfinite(px).all(axis=1)
-        px = np.nan_to_num(px, nan=-10.0)
+        px = np.where(np.isfinite(px), px, -10.0)
         ok &= (px[:, 0] >= 1) & (px[:, 0] <= w - 2) & (px[:, 1] >= 1) & (px[:, 1] <= h - 2)
         u = np.clip(np.round(px[:, 0]).astype(int), 1, w - 2)
         v = np.clip(np.round(px[:, 1]).astype(int), 1, h - 2)
@@ -399,12 +395,21 @@ class Detector:
         table = self._table
         ty = np.clip(np.searchsorted(table.y_edges, v, "right") - 1, 0, self._gains.shape[0] - 1)
         tx = np.clip(np.searchsorted(table.x_edges, u, "right") - 1, 0, self._gains.shape[1] - 1)
-        col = mean * self._gains[ty, tx]
+        return mean * self._gains[ty, tx], ok
+
+    def _sample_id_colour(self, image: np.ndarray, px: np.ndarray) -> np.ndarray:
+        """Pink (0) / green (1) / unknown (-1) read at pixels (N, 2) where a dot was not found."""
+        col, ok = self._colour_at(image, px)
         g, r = col[:, 1], col[:, 2]
         level = self.profile.normalise.field_level
         pink = ok & (r > 1.3 * g) & (r > 1.2 * level)
         green = ok & (g > 1.3 * r) & (g > 1.4 * level)
         return np.where(pink, 0, np.where(green, 1, -1))
+
+    def _redness(self, image: np.ndarray, px: np.ndarray) -> np.ndarray:
+        """(R - max(G, B)) / R at pixels: about 0.4-0.6 on a ball, little on smeared edges."""
+        col, _ = self._colour_at(image, px)
+        return (col[:, 2] - col[:, :2].max(axis=1)) / np.maximum(col[:, 2], 1.0)
 
     def _remembered_ids(self, colours: np.ndarray, team: np.ndarray, px: np.ndarray,
                         px_per_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -438,7 +443,8 @@ class Detector:
             plane_xy[~np.isfinite(plane_xy)] = 1e6  # rays that miss a plane: far off
         centres = blobs.centres
         robots, scales = self._robots(blobs, centres, cls, edge, image, plane_xy, centre_px)
-        balls = self._balls(blobs, centres, cls, edge, robots, scales, plane_xy, centre_px)
+        balls = self._balls(blobs, centres, cls, edge, robots, scales, plane_xy, centre_px,
+                            image)
         found = {("robot", r.team, r.robot_id): (r.pixel_x, r.pixel_y, s)
                  for r, s in zip(robots, scales, strict=True)}
         if balls:
@@ -577,7 +583,8 @@ class Detector:
                   for t, i, p, th, c, q, z in rows_out]
         return robots, fit_scale[keep].tolist()
 
-    def _balls(self, blobs: Blobs, centres, cls, edge, robots, scales, plane_xy, centre_px):
+    def _balls(self, blobs: Blobs, centres, cls, edge, robots, scales, plane_xy, centre_px,
+               image):
         cfg = self.cfg
         oi = np.nonzero((cls == _ORANGE) & (blobs.elongation <= cfg.ball_max_elongation)
                         & ~edge)[0]
@@ -618,10 +625,21 @@ class Detector:
                 reach = np.sqrt(blobs.area_px[ti] / math.pi)[None, :] * (
                     patterns.PATTERN_RADIUS_M / (patterns.CENTER_DOT_DIAMETER_M / 2))
             d = np.hypot(px[:, None, 0] - blobs.u[ti][None], px[:, None, 1] - blobs.v[ti][None])
-            ok &= ~(d < reach).any(axis=1)
-        # no size prior: larger and rounder blobs first
+            # a speck of team colour inside a pale ball is no robot
+            big = blobs.area_px[ti][None, :] >= 0.25 * area[:, None]
+            ok &= ~((d < reach) & big).any(axis=1)
+        # no size prior: larger and rounder blobs first, and lone ones (a coloured marking has
+        # other colours around it, a ball on the carpet has not)
         conf = np.where(scale > 0, ballmod.size_confidence(area, expected),
                         0.5 * (1 - np.exp(-area / 20)) / blobs.elongation[oi])
+        conf = conf * np.clip(self._redness(image, px) / 0.25, 0.0, 1.0)
+        if not (scale > 0).all():
+            others = np.nonzero((cls != _ORANGE) & (blobs.area_px >= 3))[0]
+            r = np.sqrt(area / math.pi)
+            d = np.hypot(px[:, None, 0] - blobs.u[others][None], px[:, None, 1]
+                         - blobs.v[others][None])
+            near = ((d > r[:, None]) & (d <= 4 * r[:, None])).sum(axis=1)
+            conf = np.where(scale > 0, conf, conf * 0.5 ** near)
         idx = np.nonzero(ok)[0]
         if len(idx) > 1:
             idx = idx[np.argsort(-conf[idx], kind="stable")][:cfg.max_balls]

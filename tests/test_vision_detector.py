@@ -361,3 +361,13 @@ def test_coarse_full_scan_finds_what_the_full_resolution_scan_finds():
         assert math.hypot(r.x_m - f.x_m, r.y_m - f.y_m) < 1e-3
     assert [(round(b.pixel_x), round(b.pixel_y)) for b in coarse.balls] == [
         (round(b.pixel_x), round(b.pixel_y)) for b in fine.balls]
+
+
+@pytest.mark.parametrize(("item", "text"), [("full_scan_every=0", "full_scan_every"),
+                                            ("ball_area_range=[3.0, 1.0]", "ball_area_range"),
+                                            ("scan_step_px=9", "scan_step_px"),
+                                            ("min_blob_px=-1", "min_blob_px")])
+def test_detector_config_bounds_name_the_key(item, text):
+    from core.config import ConfigError, load
+    with pytest.raises(ConfigError, match=text):
+        load(DetectorConfig, [], [item])

@@ -92,6 +92,12 @@ class DetectorConfig(Section):
     ball_window_m: Annotated[float, Meta(gt=0)] = 0.15
     track_timeout_s: Annotated[float, Meta(gt=0)] = 0.1
 
+    def __post_init__(self) -> None:
+        for name in ("centre_area_range", "dot_area_range", "ball_area_range"):
+            lo, hi = getattr(self, name)
+            if lo >= hi:
+                raise ValueError(f"detector.{name}: {lo} is not below {hi}")
+
 
 @dataclass(frozen=True)
 class ObjectHeights:

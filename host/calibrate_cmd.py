@@ -16,25 +16,14 @@ import argparse
 import sys
 from pathlib import Path
 
-import cv2
-import numpy as np
-import tomli_w
-
-from core.camera import CalibrationError
-from core.geometry import field
-from host.config import load_stack
-from vision import calibration as cal
-from vision.colour import (
-    ColourProfileError,
-    learn_profile,
-    load_profile,
-    read_clicked_pixels,
-    read_label_mask,
-)
-from vision.detector import default_heights
+# The command's work imports OpenCV and vision when it runs: ``build_parser`` imports this
+# module for every ``smallsize`` command, and part processes should start fast.
 
 
-def _read_image(path: str) -> np.ndarray:
+def _read_image(path: str):
+    import cv2
+
+    from core.camera import CalibrationError
     image = cv2.imread(path, cv2.IMREAD_COLOR)
     if image is None:
         raise CalibrationError(f"{path}: not a readable image")
@@ -42,6 +31,7 @@ def _read_image(path: str) -> np.ndarray:
 
 
 def _write(path: str, text: str) -> None:
+    from core.camera import CalibrationError
     try:
         Path(path).write_text(text)
     except OSError as exc:
@@ -49,6 +39,13 @@ def _write(path: str, text: str) -> None:
 
 
 def run_calibrate_camera(args: argparse.Namespace) -> int:
+    import tomli_w
+
+    from core.camera import CalibrationError
+    from core.geometry import field
+    from host.config import load_stack
+    from vision import calibration as cal
+    from vision.detector import default_heights
     cfg = load_stack(args.config, args.overrides)
     geometry = field(args.division or cfg.field.division)
     images = [_read_image(p) for p in args.images]
@@ -85,7 +82,12 @@ def run_calibrate_camera(args: argparse.Namespace) -> int:
     return 0
 
 
-def _write_overlay(path: str, image: np.ndarray, camera, geometry) -> None:
+def _write_overlay(path: str, image, camera, geometry) -> None:
+    import cv2
+    import numpy as np
+
+    from core.camera import CalibrationError
+    from vision import calibration as cal
     out = image.copy()
     pts, _ = cal.line_samples(geometry, 0.02)
     px = camera.field_to_image(np.column_stack([pts, np.zeros(len(pts))]))
@@ -98,6 +100,15 @@ def _write_overlay(path: str, image: np.ndarray, camera, geometry) -> None:
 
 
 def run_calibrate_colours(args: argparse.Namespace) -> int:
+    import tomli_w
+
+    from vision.colour import (
+        ColourProfileError,
+        learn_profile,
+        load_profile,
+        read_clicked_pixels,
+        read_label_mask,
+    )
     images = [_read_image(p) for p in args.images]
     labels = args.mask or args.clicks
     if len(labels) != len(images):

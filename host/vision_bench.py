@@ -36,8 +36,9 @@ SIZES = ((780, 580), (1920, 1200))
 
 
 def moving_scene(camera, n_per_team: int, seed: int, height_m: float):
-    """A function of time: robots spread over the camera's view without overlap, each driving
-    a circle at up to 2 m/s while turning; the ball rolling to and fro. Everything stays in view.
+    """A function of time: robots spread over the camera's view, each driving its own circle at
+    up to 1.5 m/s while turning (circles 0.55 m apart, at most 0.13 m in radius: robots never
+    touch); the ball rolling to and fro. Everything stays in view.
     """
     rng = np.random.default_rng(seed)
     w, h = camera.size_px
@@ -49,8 +50,8 @@ def moving_scene(camera, n_per_team: int, seed: int, height_m: float):
             if all(np.hypot(*(xy - q)) > 0.55 for q in placed):
                 break
         placed.append(xy)
-    radius = rng.uniform(0.1, 0.25, len(placed))
-    speed = rng.uniform(0.5, 2.0, len(placed))
+    radius = rng.uniform(0.08, 0.13, len(placed))
+    speed = rng.uniform(0.5, 1.5, len(placed))
     phase = rng.uniform(-math.pi, math.pi, len(placed))
     heading = rng.uniform(-math.pi, math.pi, len(placed))
     turn = rng.uniform(-3.0, 3.0, len(placed))
@@ -68,9 +69,9 @@ def moving_scene(camera, n_per_team: int, seed: int, height_m: float):
                 theta_rad=float(heading[i] + turn[i] * t),
                 vx_mps=float(-speed[i] * math.sin(a)), vy_mps=float(speed[i] * math.cos(a)),
                 omega_radps=float(turn[i])))
-        s = 0.3 * math.sin(2.0 * t)
+        s = 0.15 * math.sin(4.0 * t)
         ball = TruthBall(x_m=float(placed[-1][0] + s), y_m=float(placed[-1][1]), z_m=0.0,
-                         vx_mps=float(0.6 * math.cos(2.0 * t)), vy_mps=0.0)
+                         vx_mps=float(0.6 * math.cos(4.0 * t)), vy_mps=0.0)
         return SimTruth(t_ns=t_ns, robots=tuple(robots), ball=ball)
     return at
 

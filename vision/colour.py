@@ -239,15 +239,14 @@ class ColourTable:
         bits = cv2.bitwise_and(cv2.LUT(b, self.tables[0]), cv2.LUT(g, self.tables[1]))
         return cv2.bitwise_and(bits, cv2.LUT(r, self.tables[2]), dst=bits)
 
-    def classify_bands(self, mosaic_bgr: np.ndarray, bands) -> np.ndarray:
-        """Box bits of a mosaic whose row bands (first row, end row, channel tables) are each
-        lit alike; rows outside every band get 0. Full-width bands keep ``cv2.LUT`` on
-        contiguous memory."""
+    def classify_mosaic(self, mosaic_bgr: np.ndarray, rects) -> np.ndarray:
+        """Box bits of a mosaic of image patches: ``rects`` are (x, y, w, h, channel tables) of
+        each patch; pixels outside every patch get 0."""
         chans = cv2.split(mosaic_bgr)
         outs = [np.zeros(mosaic_bgr.shape[:2], self.dtype) for _ in range(3)]
-        for y0, y1, tables in bands:
+        for x, y, w, h, tables in rects:
             for c in range(3):
-                cv2.LUT(chans[c][y0:y1], tables[c], dst=outs[c][y0:y1])
+                cv2.LUT(chans[c][y:y + h, x:x + w], tables[c], dst=outs[c][y:y + h, x:x + w])
         bits = cv2.bitwise_and(outs[0], outs[1])
         return cv2.bitwise_and(bits, outs[2], dst=bits)
 

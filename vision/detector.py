@@ -55,7 +55,7 @@ from vision.colour import (
 from vision.patterns import fit_patterns, read_ids, slot_positions
 
 TEAMS = ("blue", "yellow")
-_GAIN_STEP = math.log(1.05)  # windows lit within 5 % share a table
+_GAIN_STEP = math.log(1.05)  # windows lit within 5 % share tables
 _ORANGE, _BLUE, _YELLOW, _PINK, _GREEN = (BLOB_CLASSES.index(c) for c in (
     "orange", "blue", "yellow", "pink", "green"))
 Fraction = Annotated[float, Meta(gt=0.0)]
@@ -136,6 +136,7 @@ class _Window:
     y1: int
     mx: int  # where it sits in the mosaic
     my: int
+    tables: np.ndarray  # (3, 256) channel tables of its light
 
 
 class Detector:
@@ -212,9 +213,9 @@ class Detector:
         shape = image_bgr.shape[:2]
         if (self.cfg.windows and self._tracks
                 and self._frames_since_full + 1 < self.cfg.full_scan_every):
-            packed = self._windows(shape, self._track_reaches(t_capture_ns))
-            if packed[0]:
-                result = self._interpret(*self._window_blobs(image_bgr, packed), image_bgr)
+            windows = self._windows(shape, self._track_reaches(t_capture_ns))
+            if windows:
+                result = self._interpret(*self._window_blobs(image_bgr, windows), image_bgr)
                 if any(key not in result[2] for key in self._tracks):
                     result = None  # something tracked was lost: scan the whole frame now
         if result is None:
@@ -222,9 +223,9 @@ class Detector:
             if step == 1:
                 result = self._interpret(*self._full_blobs(image_bgr), image_bgr)
             else:
-                packed = self._windows(shape, self._coarse_reaches(image_bgr, step))
-                result = (self._interpret(*self._window_blobs(image_bgr, packed), image_bgr)
-                          if packed[0] else ([], [], {}))
+                windows = self._windows(shape, self._coarse_reaches(image_bgr, step))
+                result = (self._interpret(*self._window_blobs(image_bgr, windows), image_bgr)
+                          if windows else ([], [], {}))
             self._frames_since_full = 0
             self.full_scans += 1
         else:
@@ -286,64 +287,55 @@ class Detector:
         reach = robot * scale + 2 * step + 2
         return list(zip(u.tolist(), v.tolist(), reach.tolist(), strict=True))
 
-    def _windows(self, shape: tuple[int, int], reaches) -> tuple[list[_Window], list]:
-        """Windows around (u, v, reach) clipped to the image, packed into a mosaic.
-
-        Windows lit alike (tile gains equal to 5 %) share bands of full mosaic rows, so each
-        band is classified with one table in contiguous ``cv2.LUT`` calls. Returns the windows
-        and the bands (first row, end row, table).
-        """
+    def _windows(self, shape: tuple[int, int], reaches) -> list[_Window]:
+        """Windows around (u, v, reach) clipped to the image, packed in rows of a near-square
+        mosaic (the contour passes scan its whole area), each with the tables of its light."""
         h, w = shape
         table = self._table
-        groups: dict[tuple, list] = {}
+        rects = []
         for u, v, reach in reaches:
             x0, x1 = max(0, int(u - reach)), min(w, int(u + reach) + 2)
             y0, y1 = max(0, int(v - reach)), min(h, int(v + reach) + 2)
             if x1 - x0 >= 3 and y1 - y0 >= 3:
-                ty, tx = table.tile_of((x0 + x1) / 2, (y0 + y1) / 2)
-                key = tuple(np.round(np.log(self._gains[ty, tx]) / _GAIN_STEP).astype(int))
-                groups.setdefault(key, []).append((x0, y0, x1, y1))
-        if not groups:
-            return [], []
-        rects = [r for g in groups.values() for r in g]
-        # a near-square mosaic: the contour passes scan its whole area
+                rects.append((x0, y0, x1, y1))
+        if not rects:
+            return []
+        rects.sort(key=lambda r: r[3] - r[1], reverse=True)
         area = sum((r[2] - r[0] + 1) * (r[3] - r[1] + 1) for r in rects)
         width = max(int(1.2 * math.sqrt(area)), max(r[2] - r[0] for r in rects)) + 2
-        windows, bands, y = [], [], 1
-        for key, members in groups.items():
-            members.sort(key=lambda r: r[3] - r[1], reverse=True)
-            top, x, row_h = y, 1, 0
-            for x0, y0, x1, y1 in members:
-                if x + (x1 - x0) + 1 > width:
-                    x, y, row_h = 1, y + row_h + 1, 0
-                windows.append(_Window(x0, y0, x1, y1, x, y))
-                x += x1 - x0 + 1
-                row_h = max(row_h, y1 - y0)
-            y += row_h + 1
-            bands.append((top, y, self._band_table(key)))
-        return windows, bands
+        windows, x, y, row_h = [], 1, 1, 0
+        for x0, y0, x1, y1 in rects:
+            if x + (x1 - x0) + 1 > width:
+                x, y, row_h = 1, y + row_h + 1, 0
+            ty, tx = table.tile_of((x0 + x1) / 2, (y0 + y1) / 2)
+            key = tuple(np.round(np.log(self._gains[ty, tx]) / _GAIN_STEP).astype(int))
+            windows.append(_Window(x0, y0, x1, y1, x, y, self._band_table(key)))
+            x += x1 - x0 + 1
+            row_h = max(row_h, y1 - y0)
+        return windows
 
     def _band_table(self, key: tuple) -> np.ndarray:
-        """The three channel tables for a lighting key (cached until the next relight)."""
+        """The three channel tables for gains quantised to 5 % (cached until the next relight:
+        the windows of a frame need a few)."""
         tables = self._band_tables.get(key)
         if tables is None:
             tables = box_tables(self.profile, np.exp(np.array(key) * _GAIN_STEP))[0]
             self._band_tables[key] = tables
         return tables
 
-    def _window_blobs(self, image: np.ndarray, packed):
-        """Blobs inside the windows only: the windows copied into one mosaic, classified band
-        by band, then one contour pass per class over the mosaic; blobs cut by a window side are
-        dropped, blobs seen by two overlapping windows kept once."""
-        windows, bands = packed
+    def _window_blobs(self, image: np.ndarray, windows: list[_Window]):
+        """Blobs inside the windows only: the windows copied into one mosaic, each classified
+        with its tables, then one contour pass per class over the mosaic; blobs cut by a window
+        side are dropped, blobs seen by two overlapping windows kept once."""
         table = self._table
-        mh = bands[-1][1] + 1
+        mh = max(win.my + win.y1 - win.y0 for win in windows) + 1
         mw = max(win.mx + win.x1 - win.x0 for win in windows) + 1
         mosaic = np.zeros((mh, mw, 3), np.uint8)
         for win in windows:
             mosaic[win.my:win.my + win.y1 - win.y0, win.mx:win.mx + win.x1 - win.x0] = \
                 image[win.y0:win.y1, win.x0:win.x1]
-        bits = table.classify_bands(mosaic, bands)
+        bits = table.classify_mosaic(mosaic, [(win.mx, win.my, win.x1 - win.x0, win.y1 - win.y0,
+                                               win.tables) for win in windows])
         b, cls = find_class_blobs([table.mask(bits, n) for n in BLOB_CLASSES],
                                   self.cfg.min_blob_px)
         if len(b) == 0:

@@ -110,15 +110,21 @@ def slot_positions(theta_rad: np.ndarray, origin_m: np.ndarray) -> np.ndarray:
     return np.stack([x, y], axis=-1)
 
 
+def _id_table() -> np.ndarray:
+    table = np.full(16, -1)
+    for robot_id, colours in enumerate(patterns.PATTERNS):
+        table[sum(1 << j for j, col in enumerate(colours) if col == "green")] = robot_id
+    return table
+
+
+_ID_OF_CODE = _id_table()
+
+
 def read_ids(slot_colour: np.ndarray) -> np.ndarray:
     """Robot ids (C,) from slot colours (C, 4) coded 0 pink, 1 green (-1 unknown gives -1).
 
     The 16 patterns are all 16 pink/green combinations, so every complete reading is an id.
     """
-    table = np.full(16, -1)
-    for robot_id, colours in enumerate(patterns.PATTERNS):
-        code = sum((1 << j) for j, col in enumerate(colours) if col == "green")
-        table[code] = robot_id
     known = (slot_colour >= 0).all(axis=1)
     code = (np.clip(slot_colour, 0, 1) << np.arange(4)).sum(axis=1)
-    return np.where(known, table[code], -1)
+    return np.where(known, _ID_OF_CODE[code], -1)

@@ -17,7 +17,6 @@ from core.errors import UserError
 USER_ERRORS = (UserError, FileNotFoundError)
 
 NOT_BUILT = {
-    "calibrate": "camera and colour calibration (comes with the vision issue)",
 }
 
 
@@ -132,7 +131,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="benchmarks; one JSON object on stdout")
     _common(p)
-    p.add_argument("name", choices=["control", "sim", "planner", "radio", "record", "ui"])
+    p.add_argument("name", choices=["control", "sim", "planner", "radio", "record", "ui",
+                                    "vision"])
     p.add_argument("--json", action="store_true", help="print only the JSON object")
     p.add_argument("--quick", action="store_true", help="fewer repeats (for smoke tests)")
     p.set_defaults(func=_bench)
@@ -174,6 +174,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=None, metavar="SECONDS",
                    help="stop after this long (default: run until Ctrl-C or SIGTERM)")
     p.set_defaults(func=_router)
+
+    from host.calibrate_cmd import add_parser as add_calibrate
+    add_calibrate(sub, _common)
 
     p = sub.add_parser("vision", help="vision as its own process: the league's SSL-Vision in, "
                                       "our detections out as SSL-Vision packets")

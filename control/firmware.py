@@ -1,7 +1,9 @@
 """The robot-side program (DESIGN.md "Robot side"), for many robots at once.
 
 Per robot: validate each wheel packet (``core.packet.decode_wheels``: length, magic, version, CRC,
-reserved bits, auth tag), check it is addressed to this robot, reject stale and replayed sequence
+reserved bits, auth tag — for a keyed robot over its boot nonce, drawn at every boot and reported in
+its telemetry v2, so nothing recorded before a reboot is accepted), check it is addressed to this
+robot, reject stale and replayed sequence
 numbers (u16 serial-number arithmetic), hold the last good set point and flags, and count every
 reject by reason. Every sample (1 kHz) ``step`` runs the wheel PID of every robot in one vectorised
 call; the set point is forced to zero (active braking) while the robot is halted by its last packet
@@ -14,7 +16,8 @@ of a step is mostly per call, not per robot); each robot then has its own team a
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+import secrets
+from collections.abc import Callable, Mapping, Sequence
 from typing import Literal
 
 import numpy as np
@@ -27,7 +30,7 @@ Arithmetic = Literal["fixed", "float"]
 
 #: Reject reasons counted per robot: the codec's PacketError reasons, then the firmware's own.
 REASONS: tuple[str, ...] = ("type", "length", "magic", "version", "crc", "reserved", "tag",
-                            "range", "address", "stale", "replay")
+                            "unbound", "range", "address", "stale", "replay")
 PACKET_WHEELS = 4
 TEAMS = ("blue", "yellow")
 _Q_LSB = 2.0 ** -SIGNAL_FRAC_BITS   # Q16.16 → float, exactly (power of two)
@@ -35,6 +38,11 @@ _NEVER_NS = np.iinfo(np.int64).min  # watchdog deadline of a robot without a goo
 
 
 _HALF_U32 = packet.U32_MOD // 2     # host times this far apart or more count as going back
+
+
+def draw_boot_nonce() -> int:
+    """A boot nonce from the OS's random source: 1..2^32-1 (0 means "unbound" on the wire)."""
+    return 1 + secrets.randbelow(packet.U32_MOD - 1)
 
 
 class Firmware:
@@ -49,7 +57,8 @@ class Firmware:
     def __init__(self, n_robots: int, team: str | Sequence[str], robot_ids: Sequence[int],
                  config: RobotConfig | None = None,
                  key: bytes | Mapping[str, bytes | None] | None = None,
-                 arithmetic: Arithmetic = "fixed") -> None:
+                 arithmetic: Arithmetic = "fixed",
+                 nonce_source: Callable[[], int] = draw_boot_nonce) -> None:
         self.config = config or RobotConfig()
         ids = [int(i) for i in robot_ids]
         if n_robots < 1 or len(ids) != n_robots:
@@ -102,6 +111,8 @@ class Firmware:
         self.last_seq = np.zeros(n_robots, dtype=np.int64)
         self.last_host_ms = np.zeros(n_robots, dtype=np.int64)
         self._have_seq = np.zeros(n_robots, dtype=bool)
+        self._nonce_source = nonce_source
+        self.boot_nonce = [self._draw_nonce(k) for k in range(n_robots)]
         self._deadline_ns = np.full(n_robots, _NEVER_NS)   # last good packet + watchdog_s
         # What the PID tracks (the set point, or 0 while tripped or halted; for the float PID kept
         # in its own set-point row, so its step copies nothing) and the time window in which it
@@ -113,9 +124,20 @@ class Firmware:
         self._valid_from_ns = 0
         self._valid_until_ns = 0
 
+    def _draw_nonce(self, k: int) -> int:
+        """A new boot nonce for robot k if it is keyed (``NONCE_UNBOUND`` for an unkeyed one)."""
+        if self.keys[k] is None:
+            return packet.NONCE_UNBOUND
+        nonce = int(self._nonce_source())
+        if not 0 < nonce < packet.U32_MOD:
+            raise ValueError(f"firmware: a boot nonce must be 1..{packet.U32_MOD - 1}, got {nonce}")
+        return nonce
+
     def reboot(self, robot_index: int) -> None:
-        """Power-cycle one robot: forget its sequence number, set point and controller state."""
+        """Power-cycle one robot: forget its sequence number, set point and controller state, and
+        (keyed) draw a new boot nonce, so no packet tagged for the previous boot is accepted."""
         k = robot_index
+        self.boot_nonce[k] = self._draw_nonce(k)
         self._have_seq[k] = False
         self._deadline_ns[k] = _NEVER_NS
         self.watchdog_tripped[k] = True
@@ -142,7 +164,7 @@ class Firmware:
         k = robot_index
         key = self.keys[k]
         try:
-            pkt = packet.decode_wheels(packet_bytes, key)
+            pkt = packet.decode_wheels(packet_bytes, key, self.boot_nonce[k])
         except packet.PacketError as exc:
             return self._count(k, exc.reason)
         if pkt.team != self.teams[k] or pkt.robot_id != self.robot_ids[k]:
@@ -254,8 +276,9 @@ class Firmware:
 
     def telemetry(self, robot_index: int, t_ns: int, *, battery_mv: int,
                   ball_in_dribbler: bool = False, kicker_charged: bool = False) -> bytes:
-        """Telemetry packet v1 of robot ``robot_index``: status, last sequence number, robot time
-        (ms of ``t_ns``), the wheel speeds last given to ``step``, battery."""
+        """Telemetry packet of robot ``robot_index``: status, last sequence number, robot time
+        (ms of ``t_ns``), the wheel speeds last given to ``step``, battery; a keyed robot's is
+        version 2, with its boot nonce and tagged."""
         k = robot_index
         w = [0.0] * PACKET_WHEELS
         w[: self.n_wheels] = (float(x) for x in self.measured_radps[k])
@@ -264,4 +287,4 @@ class Firmware:
             robot_time_ms=t_ns // 1_000_000, wheel_speeds_radps=tuple(w),
             battery_mv=battery_mv, ball_in_dribbler=ball_in_dribbler,
             kicker_charged=kicker_charged, watchdog_tripped=bool(self.watchdog_tripped[k]),
-            halted=bool(self.halted[k])))
+            halted=bool(self.halted[k]), boot_nonce=self.boot_nonce[k]), self.keys[k])

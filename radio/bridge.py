@@ -320,7 +320,7 @@ class RadioBridge:
         out = []
         for frame in self.link.read_frames():
             try:
-                t = decode_telemetry(frame)
+                t = decode_telemetry(frame, authenticate=False)
             except PacketError as exc:
                 self.rx_rejected[exc.reason] += 1
                 continue

@@ -1,8 +1,9 @@
 """Bounded fuzzing of the robot-side decoder (``control.firmware.Firmware.receive``).
 
 ``run_fuzz(n, seed)`` offers ``n`` random and mutated wheel packets (bit flips, truncation,
-extension, wrong key, missing or unexpected tag, replay, mis-addressing, re-checksummed content
-mutations, random bytes) to two firmware instances, one with a team key and one without, and
+extension, wrong key, missing or unexpected tag, replay, replay of a packet from before the robot's
+last reboot, unbound polls, mis-addressing, re-checksummed content mutations, random bytes) to two
+firmware instances, one with a team key and one without, and
 predicts every outcome with an oracle that is independent of ``core.packet``'s decoder: outcomes of
 constructed mutations follow from how they were built, and arbitrary bytes are judged against
 the protocol spec (docs/radio-protocol.md) with this module's own table CRC and ``hmac``.
@@ -32,9 +33,11 @@ PAUSE_NS = 150_000_000           # longer than the watchdog: exercises the resyn
 RESTART_PROB = 0.5               # a pause is a host restart (counters jump) this often
 WATCHDOG_NS = round(RobotConfig().watchdog_s * 1e9)
 
+REBOOT_PROB = 2e-4               # per candidate: one robot of the side power-cycles
+
 KINDS = ("valid", "flip", "truncate", "extend", "wrong_key", "tag_mismatch", "replay",
-         "misaddressed", "recrc", "random")
-_WEIGHTS = (30, 15, 6, 6, 5, 5, 10, 5, 10, 8)
+         "old_boot", "unbound", "misaddressed", "recrc", "random")
+_WEIGHTS = (30, 15, 6, 6, 5, 5, 10, 4, 3, 5, 10, 8)
 
 
 def _crc_table() -> tuple[int, ...]:
@@ -76,18 +79,37 @@ class _Robot:
     last_host_ms: int = 0
     have_good: bool = False
     last_good_ns: int = 0
+    nonce: int = 0                 # the boot nonce the oracle expects (keyed side)
     history: collections.deque = field(default_factory=lambda: collections.deque(maxlen=32))
+    old_boots: collections.deque = field(default_factory=lambda: collections.deque(maxlen=32))
 
 
 class _Side:
     """One firmware instance (one team, keyed or not) with its oracle model and tallies."""
 
-    def __init__(self, team: str, key: bytes | None) -> None:
+    def __init__(self, team: str, key: bytes | None, rng: random.Random) -> None:
         self.team = team
         self.key = key
-        self.fw = Firmware(len(ROBOT_IDS), team, ROBOT_IDS, key=key)
-        self.robots = [_Robot() for _ in ROBOT_IDS]
+        self._drawn: list[int] = []
+
+        def nonce_source() -> int:         # the oracle sees every nonce the firmware draws
+            self._drawn.append(rng.randrange(1, 2**32))
+            return self._drawn[-1]
+
+        self.fw = Firmware(len(ROBOT_IDS), team, ROBOT_IDS, key=key, nonce_source=nonce_source)
+        self.robots = [_Robot(nonce=self._drawn[k] if key else 0) for k in range(len(ROBOT_IDS))]
         self.expected = [collections.Counter() for _ in ROBOT_IDS]
+
+    def reboot(self, k: int) -> None:
+        """Power-cycle robot k: a new boot nonce, no sequence state; its accepted packets so far
+        become a recording from an earlier boot."""
+        self.fw.reboot(k)
+        r = self.robots[k]
+        if self.key is not None:
+            r.nonce = self._drawn[-1]
+        r.old_boots.extend(r.history)
+        r.history.clear()
+        r.have_seq = r.have_good = False
 
     def tripped(self, k: int, t_ns: int) -> bool:
         r = self.robots[k]
@@ -109,8 +131,10 @@ class _Side:
         return "accepted" if _newer(seq, r.last_seq) else "stale"
 
     def packet(self, rng: random.Random, k: int, t_ns: int, *, key: bytes | None,
-               robot_id: int | None = None, team: str | None = None) -> tuple[bytes, int]:
-        """A fresh well-formed packet for robot k (its host counter advances); (bytes, seq)."""
+               robot_id: int | None = None, team: str | None = None,
+               nonce: int | None = None) -> tuple[bytes, int]:
+        """A fresh well-formed packet for robot k (its host counter advances), tagged over the
+        robot's boot nonce unless ``nonce`` says otherwise; (bytes, seq)."""
         r = self.robots[k]
         seq = r.host_seq
         r.host_seq = (seq + rng.randint(1, 3)) % 65536     # the host skips some: lost packets
@@ -122,7 +146,7 @@ class _Side:
                                 u() * 400 - 200),
             kick_speed_mps=u() * 8, dribbler_pct=u() * 120, dribbler=u() < 0.5,
             kick_armed=u() < 0.5, chip=u() < 0.5, halt=u() < 0.1)
-        return encode_wheels(pkt, key), seq
+        return encode_wheels(pkt, key, r.nonce if nonce is None else nonce), seq
 
     def spec_outcome(self, data: bytes, k: int, t_ns: int) -> str:
         """The protocol spec's verdict on arbitrary bytes offered to robot k."""
@@ -131,7 +155,7 @@ class _Side:
             return "length"
         if data[0] != 0x5A:
             return "magic"
-        if data[1] != 1:
+        if data[1] not in (1, 2):
             return "version"
         if crc16_reference(data[:20]) != data[20] | data[21] << 8:
             return "crc"
@@ -141,16 +165,22 @@ class _Side:
         if tagged != (n == 30):
             return "length"
         if self.key is None:
-            if tagged:
+            if tagged or data[1] != 1:
                 return "tag"
-        elif not tagged or hmac.new(self.key, data[:22], hashlib.sha256).digest()[:8] != data[22:]:
+        elif not tagged or data[1] != 2:
             return "tag"
+        elif self._tag(self.robots[k].nonce, data) != data[22:]:
+            return "unbound" if self._tag(0, data) == data[22:] else "tag"
         if data[19] > 100:
             return "range"
         if (data[2] & 0x10) != (0x10 if self.team == "yellow" else 0) or \
                 data[2] & 0x0F != ROBOT_IDS[k]:
             return "address"
         return self.seq_outcome(k, data[4] | data[5] << 8, _host_ms(data), t_ns)
+
+    def _tag(self, nonce: int, data: bytes) -> bytes:
+        return hmac.new(self.key, nonce.to_bytes(4, "little") + data[:22],
+                        hashlib.sha256).digest()[:8]
 
     def accept(self, k: int, data: bytes, seq: int, t_ns: int) -> None:
         r = self.robots[k]
@@ -193,7 +223,7 @@ class FuzzReport:
 def run_fuzz(n: int, seed: int = 1) -> FuzzReport:
     """Offer ``n`` fuzzed packets to a keyed and a keyless firmware; see the module docstring."""
     rng = random.Random(seed)
-    sides = (_Side("yellow", KEY), _Side("blue", None))
+    sides = (_Side("yellow", KEY, rng), _Side("blue", None, rng))
     by_kind: collections.Counter[str] = collections.Counter()
     exceptions = mismatches = bad_accepted = 0
     first_exception = first_mismatch = ""
@@ -211,11 +241,15 @@ def run_fuzz(n: int, seed: int = 1) -> FuzzReport:
             t_ns += STEP_NS
         side = sides[i & 1]
         k = rng.randrange(len(ROBOT_IDS))
+        if rng.random() < REBOOT_PROB:
+            side.reboot(k)
         kind = kinds[i]
         key = side.key
         legit = False
         seq = -1
-        if kind == "replay" and not side.robots[k].history:
+        if ((kind == "replay" and not side.robots[k].history)
+                or (kind == "old_boot" and not side.robots[k].old_boots)
+                or (kind == "unbound" and key is None)):
             kind = "valid"
         if kind == "valid":
             data, seq = side.packet(rng, k, t_ns, key=key)
@@ -245,6 +279,14 @@ def run_fuzz(n: int, seed: int = 1) -> FuzzReport:
             data = rng.choice(r.history)
             seq = data[4] | data[5] << 8
             want = side.seq_outcome(k, seq, _host_ms(data), t_ns)
+        elif kind == "old_boot":           # recorded before the robot's last reboot
+            data = rng.choice(side.robots[k].old_boots)
+            want = "tag" if key is not None else side.seq_outcome(
+                k, data[4] | data[5] << 8, _host_ms(data), t_ns)
+            seq = data[4] | data[5] << 8
+        elif kind == "unbound":            # a host that has not learnt the nonce yet polls
+            data, _ = side.packet(rng, k, t_ns, key=key, nonce=0)
+            want = "unbound"
         elif kind == "misaddressed":
             other = rng.choice([i for i in range(16) if i != ROBOT_IDS[k]])
             wrong_team = rng.random() < 0.3

@@ -65,7 +65,8 @@ class RadioNode:
         if any(not 0 <= i <= MAX_ROBOT_ID for i in self.robot_ids):
             raise ConfigError(f"team.robot_ids: ids must be 0..{MAX_ROBOT_ID}, got "
                               f"{self.robot_ids}")
-        self.writer = PacketWriter(team, load_key(self.cfg, team))
+        self._key = load_key(self.cfg, team)
+        self.writer = PacketWriter(team, self._key)
         self.period_ns = round(NS_PER_S / self.cfg.rate_hz)
         self._timeout_ns = round(self.cfg.command_timeout_s * NS_PER_S)
         self._clock = clock
@@ -86,6 +87,7 @@ class RadioNode:
         self.packets_sent = 0
         self.rejected_commands = 0
         self.telemetry_errors = 0
+        self.rebinds = 0         # keyed: boot nonces learnt from verified telemetry (boots seen)
         if clock is None:
             self._commands = bus.latest(self.keys.command("*"), RobotCommand)
         else:
@@ -204,7 +206,7 @@ class RadioNode:
         latest = {}
         for key, data in self._telemetry.drain():
             try:
-                tel = decode_telemetry(data)
+                tel = decode_telemetry(data, self._key)
             except PacketError:
                 self.telemetry_errors += 1
                 continue
@@ -221,6 +223,9 @@ class RadioNode:
                     while window and window[0][0] < window_start:
                         window.popleft()
             sent_counts = {i: len(self._sent[i]) for i in latest}
+            if self._key is not None:     # the tag verified: this is the robot's nonce now
+                self.rebinds += sum(self.writer.bind(i, tel.boot_nonce)
+                                    for i, tel in latest.items())
         for robot_id, tel in latest.items():
             sent, acked = sent_counts[robot_id], len(self._acked[robot_id])
             loss = 1.0 - min(1.0, acked / sent) if sent else 0.0

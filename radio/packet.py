@@ -1,4 +1,4 @@
-"""Host side of radio packet v1: per-robot sequence counters and team-key loading.
+"""Host side of the radio packets: per-robot sequence counters and boot nonces, team-key loading.
 
 The byte codec itself is ``core.packet`` (shared with the robot firmware). The team key is secret:
 it is held in a ``TeamKey`` whose ``repr``/``str`` are redacted, and no message here contains it.
@@ -13,7 +13,9 @@ from core.config import ConfigError
 from core.packet import (
     MAX_ROBOT_ID,
     MIN_KEY_BYTES,
+    NONCE_UNBOUND,
     U16_MOD,
+    U32_MOD,
     PacketError,
     Team,
     WheelPacket,
@@ -62,14 +64,16 @@ def team_key(config_value: str | None, env_var: str) -> TeamKey | None:
 
 
 class PacketWriter:
-    """Builds one team's wheel packets, holding each robot's sequence counter.
+    """Builds one team's wheel packets, holding each robot's sequence counter and boot nonce.
 
     Each robot's counter starts at ``first_seq`` and advances by one per packet (wrapping at
     2^16), so the robot can reject stale and replayed packets. Host time is ``t_ns`` in ms,
-    wrapping at 2^32.
+    wrapping at 2^32. With a key, packets are version 2, tagged over the robot's boot nonce as
+    last learnt from its verified telemetry (``bind``); until then over ``NONCE_UNBOUND``, which
+    the robot refuses (such a packet only polls it for its telemetry).
     """
 
-    __slots__ = ("_key", "_seq", "team")
+    __slots__ = ("_key", "_nonce", "_seq", "team")
 
     def __init__(self, team: Team, key: bytes | None = None, first_seq: int = 0) -> None:
         if team not in ("blue", "yellow"):
@@ -77,6 +81,7 @@ class PacketWriter:
         self.team: Team = team
         self._key = TeamKey(key) if key is not None else None
         self._seq = [first_seq % U16_MOD] * (MAX_ROBOT_ID + 1)
+        self._nonce = [NONCE_UNBOUND] * (MAX_ROBOT_ID + 1)
 
     def __repr__(self) -> str:
         return f"PacketWriter(team={self.team!r}, authenticated={self.authenticated})"
@@ -85,6 +90,22 @@ class PacketWriter:
     def authenticated(self) -> bool:
         """True when packets carry the HMAC tag."""
         return self._key is not None
+
+    def bind(self, robot_id: int, nonce: int) -> bool:
+        """Tag ``robot_id``'s packets over ``nonce`` from now on (a keyed writer only; the nonce
+        must come from telemetry whose tag verified). True when it changed (a boot)."""
+        i = check_robot_id(robot_id)
+        if self._key is None or not 0 < nonce < U32_MOD:
+            raise PacketError("value", f"bind: robot {i}: a keyed writer and a nonce "
+                                       f"1..2^32-1 are needed, got {nonce!r}")
+        changed = self._nonce[i] != nonce
+        self._nonce[i] = nonce
+        return changed
+
+    def bound(self, robot_id: int) -> bool:
+        """True when packets to ``robot_id`` will be accepted as far as the nonce goes: no key,
+        or its boot nonce is known."""
+        return self._key is None or self._nonce[check_robot_id(robot_id)] != NONCE_UNBOUND
 
     def next_seq(self, robot_id: int) -> int:
         """The sequence number the next packet to ``robot_id`` will carry."""
@@ -100,6 +121,6 @@ class PacketWriter:
             team=self.team, robot_id=i, seq=seq, host_time_ms=t_ns // NS_PER_MS,
             wheel_speeds_radps=tuple(wheel_speeds_radps), kick_speed_mps=kick_speed_mps,
             dribbler_pct=dribbler_pct, dribbler=dribbler, kick_armed=kick_armed, chip=chip,
-            halt=halt), self._key)
+            halt=halt), self._key, self._nonce[i])
         self._seq[i] = (seq + 1) % U16_MOD
         return data

@@ -11,13 +11,22 @@ from core import packet
 
 MS = 1_000_000
 KEY = b"0123456789abcdef"
+NONCE = 0x5EED_0001         # the boot nonce of keyed robots built with ``keyed()``
 SPEEDS = (40.0, -30.0, 20.0, -10.0)
 
 
-def wheel_packet(seq, robot_id=3, team="blue", speeds=SPEEDS, key=None, **flags) -> bytes:
+def wheel_packet(seq, robot_id=3, team="blue", speeds=SPEEDS, key=None, nonce=NONCE,
+                 **flags) -> bytes:
     return packet.encode_wheels(packet.WheelPacket(
         team=team, robot_id=robot_id, seq=seq, host_time_ms=seq, wheel_speeds_radps=speeds,
-        **flags), key)
+        **flags), key, nonce if key is not None else 0)
+
+
+def keyed(n_robots=1, team="blue", robot_ids=(3,), key=KEY, nonces=None, **kw) -> Firmware:
+    """Firmware whose keyed robots boot with ``NONCE``, or with the nonces of ``nonces`` in turn."""
+    source = iter(nonces) if nonces is not None else None
+    return Firmware(n_robots, team, list(robot_ids), key=key,
+                    nonce_source=(lambda: next(source)) if source else (lambda: NONCE), **kw)
 
 
 def recrc(data: bytearray) -> bytes:
@@ -58,7 +67,7 @@ def corrupted(kind: str) -> bytes:
         data[0] = 0x5B
         return recrc(data)
     if kind == "version":
-        data[1] = 2
+        data[1] = 3
         return recrc(data)
     if kind == "crc":
         data[12] ^= 0x01
@@ -72,22 +81,62 @@ def corrupted(kind: str) -> bytes:
 
 @pytest.mark.parametrize("kind", ["magic", "version", "crc", "length", "tag"])
 def test_bad_packets_are_rejected_and_counted(kind):
-    keyed = kind == "tag"
-    fw = Firmware(2, "blue", [3, 5], key=KEY if keyed else None)
+    is_keyed = kind == "tag"
+    fw = keyed(2, robot_ids=[3, 5]) if is_keyed else Firmware(2, "blue", [3, 5])
     assert fw.receive(0, corrupted(kind), 0) == (False, kind)
     assert fw.receive(0, corrupted(kind), MS) == (False, kind)
     assert fw.counts(0)[kind] == 2
     assert fw.counts(0)["accepted"] == 0
     np.testing.assert_array_equal(fw.setpoint_radps, 0.0)
-    good = wheel_packet(11, key=KEY if keyed else None)
+    good = wheel_packet(11, key=KEY if is_keyed else None)
     assert fw.receive(0, good, 2 * MS) == (True, "accepted")
     np.testing.assert_allclose(fw.setpoint_radps[0], SPEEDS)
 
 
 def test_untagged_packet_is_refused_by_a_keyed_robot():
-    fw = Firmware(1, "blue", [3], key=KEY)
+    fw = keyed()
     assert fw.receive(0, wheel_packet(1), 0) == (False, "tag")
     assert fw.receive(0, wheel_packet(1, key=KEY), 0) == (True, "accepted")
+
+
+def test_a_keyed_robot_takes_only_packets_bound_to_this_boot():
+    fw = keyed(nonces=[0x1111_1111, 0x2222_2222])
+    assert fw.boot_nonce == [0x1111_1111]
+    tele = packet.decode_telemetry(fw.telemetry(0, 5 * MS, battery_mv=16_000), KEY)
+    assert tele.boot_nonce == 0x1111_1111                 # what the host learns and echoes
+    assert fw.receive(0, wheel_packet(1, key=KEY, nonce=0), 0) == (False, "unbound")  # a poll
+    recording = [wheel_packet(s, key=KEY, nonce=0x1111_1111) for s in range(2, 150)]
+    assert all(fw.receive(0, d, s * MS)[0] for s, d in enumerate(recording, start=2))
+    fw.reboot(0)
+    assert fw.boot_nonce == [0x2222_2222]
+    assert packet.decode_telemetry(fw.telemetry(0, 0, battery_mv=1), KEY).boot_nonce == \
+        0x2222_2222
+    # the whole recording, replayed after the reboot at any pace: nothing is accepted
+    results = [fw.receive(0, d, (200 + k) * MS) for k, d in enumerate(recording)]
+    assert results == [(False, "tag")] * len(recording)
+    assert fw.counts(0)["accepted"] == len(recording)     # only the ones before the reboot
+    # the host, having read the new nonce from the telemetry, is followed at once
+    assert fw.receive(0, wheel_packet(3, key=KEY, nonce=0x2222_2222), 400 * MS) == \
+        (True, "accepted")
+
+
+def test_unkeyed_robots_keep_version_1_and_refuse_version_2():
+    fw = Firmware(1, "blue", [3], nonce_source=lambda: 7)
+    assert fw.boot_nonce == [packet.NONCE_UNBOUND]        # no key: no nonce is drawn
+    assert len(fw.telemetry(0, 0, battery_mv=1)) == packet.TELEMETRY_SIZE
+    assert fw.receive(0, wheel_packet(1, key=KEY), 0) == (False, "tag")
+    assert fw.receive(0, wheel_packet(1), 0) == (True, "accepted")
+
+
+def test_default_boot_nonces_are_random_and_never_zero():
+    fw = Firmware(32, ["blue"] * 16 + ["yellow"] * 16, list(range(16)) * 2, key=KEY)
+    assert all(0 < n < 2**32 for n in fw.boot_nonce) and len(set(fw.boot_nonce)) == 32
+    before = list(fw.boot_nonce)
+    for k in range(32):
+        fw.reboot(k)
+    assert all(a != b for a, b in zip(before, fw.boot_nonce, strict=True))
+    with pytest.raises(ValueError, match="nonce"):
+        Firmware(1, "blue", [1], key=KEY, nonce_source=lambda: 0)
 
 
 def test_packets_for_another_robot_are_rejected(fw):
@@ -122,15 +171,17 @@ def test_sequence_numbers_wrap_around(fw):
 
 def test_resync_after_watchdog_only_without_key():
     plain = Firmware(1, "blue", [3])
-    keyed = Firmware(1, "blue", [3], key=KEY)
-    for f, key in ((plain, None), (keyed, KEY)):
+    bound = keyed(nonces=[NONCE, NONCE + 1])
+    for f, key in ((plain, None), (bound, KEY)):
         assert f.receive(0, wheel_packet(5000, key=key), 0)[0]
         assert f.receive(0, wheel_packet(10, key=key), 50 * MS) == (False, "stale")
     # after 100 ms of silence the host may have restarted its counter
     assert plain.receive(0, wheel_packet(10), 100 * MS) == (True, "accepted")
-    assert keyed.receive(0, wheel_packet(10, key=KEY), 100 * MS) == (False, "stale")
-    keyed.reboot(0)
-    assert keyed.receive(0, wheel_packet(10, key=KEY), 101 * MS) == (True, "accepted")
+    assert bound.receive(0, wheel_packet(10, key=KEY), 100 * MS) == (False, "stale")
+    bound.reboot(0)                   # a new boot nonce: the old binding is gone too
+    assert bound.receive(0, wheel_packet(10, key=KEY), 101 * MS) == (False, "tag")
+    assert bound.receive(0, wheel_packet(10, key=KEY, nonce=NONCE + 1), 102 * MS) == \
+        (True, "accepted")
 
 
 @pytest.mark.parametrize("arithmetic", ["fixed", "float"])
@@ -261,7 +312,9 @@ def test_bad_construction_is_named(kwargs, words):
 
 def test_one_bank_serves_both_teams_with_their_own_keys():
     yellow_key = b"fedcba9876543210"
-    fw = Firmware(3, ["blue", "yellow", "yellow"], [3, 3, 4], key={"yellow": yellow_key})
+    fw = Firmware(3, ["blue", "yellow", "yellow"], [3, 3, 4], key={"yellow": yellow_key},
+                  nonce_source=lambda: NONCE)
+    assert fw.boot_nonce == [packet.NONCE_UNBOUND, NONCE, NONCE]
     assert fw.receive(0, wheel_packet(1), 0) == (True, "accepted")               # blue: no key
     assert fw.receive(1, wheel_packet(1, team="yellow"), 0) == (False, "tag")
     assert fw.receive(1, wheel_packet(1, team="yellow", key=yellow_key), 0) == (True, "accepted")
@@ -276,8 +329,8 @@ def test_one_bank_serves_both_teams_with_their_own_keys():
     trace = run(fw, motor, 96 * MS, 200)
     assert fw.watchdog_tripped.tolist() == [True, True, True]     # 100 ms without a packet
     assert np.abs(trace[-1]).max() < 0.05
-    tele = packet.decode_telemetry(fw.telemetry(1, 0, battery_mv=16_000))
-    assert (tele.team, tele.robot_id) == ("yellow", 3)
+    tele = packet.decode_telemetry(fw.telemetry(1, 0, battery_mv=16_000), yellow_key)
+    assert (tele.team, tele.robot_id, tele.boot_nonce) == ("yellow", 3, NONCE)
     with pytest.raises(ValueError, match="distinct"):
         Firmware(2, ["blue", "blue"], [1, 1])
     with pytest.raises(ValueError, match="key"):

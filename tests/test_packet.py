@@ -1,4 +1,4 @@
-"""Radio packet v1 codec (core.packet), host helpers (radio.packet) and the documented vectors."""
+"""Radio packet v1/v2 codec (core.packet), host helpers (radio.packet), the documented vectors."""
 
 from __future__ import annotations
 
@@ -59,9 +59,9 @@ def telemetries(draw):
         halted=draw(st.booleans()))
 
 
-def _reason(data, key=None, decode=P.decode_wheels) -> str:
+def _reason(data, key=None, decode=P.decode_wheels, **kw) -> str:
     with pytest.raises(P.PacketError) as info:
-        decode(data, key) if decode is P.decode_wheels else decode(data)
+        decode(data, key, **kw)
     return info.value.reason
 
 
@@ -104,7 +104,7 @@ def test_doc_wheel_vectors_reproduce_byte_for_byte():
     key = _doc_key()
     untagged_flags = set()
     tagged = 0
-    for name, team, rid, seq, ms, wheels, kick, drib, flags, keycol, hexcell in rows:
+    for name, team, rid, seq, ms, wheels, kick, drib, flags, keycol, noncecol, hexcell in rows:
         bits = int(flags, 16)
         pkt = P.WheelPacket(
             team=team, robot_id=int(rid), seq=int(seq), host_time_ms=int(ms),
@@ -112,33 +112,58 @@ def test_doc_wheel_vectors_reproduce_byte_for_byte():
             kick_speed_mps=float(kick), dribbler_pct=float(drib), dribbler=bool(bits & 1),
             kick_armed=bool(bits & 2), chip=bool(bits & 4), halt=bool(bits & 8))
         k = key if keycol == "test" else None
+        nonce = int(noncecol, 16) if k is not None else P.NONCE_UNBOUND
         want = bytes.fromhex(hexcell.strip("`"))
-        assert P.encode_wheels(pkt, k) == want, name
-        assert P.encode_wheels(P.decode_wheels(want, k), k) == want, name
+        assert P.encode_wheels(pkt, k, nonce) == want, name
+        assert P.encode_wheels(P.decode_wheels(want, k, nonce), k, nonce) == want, name
         if k is None:
             untagged_flags.add(bits)
+            assert want[1] == P.VERSION and len(want) == P.WHEEL_SIZE
         else:
             tagged += 1
+            assert want[1] == P.VERSION_BOUND
             assert want[3] & P.FLAG_AUTH_TAG and len(want) == P.WHEEL_TAGGED_SIZE
+            # the tag is over the nonce: the same bytes under any other nonce are refused
+            with pytest.raises(P.PacketError) as err:
+                P.decode_wheels(want, k, nonce ^ 0x8000_0000)
+            assert err.value.reason == ("unbound" if nonce == P.NONCE_UNBOUND else "tag"), name
     assert untagged_flags == set(range(16))
-    assert tagged >= 3
+    assert tagged >= 5
 
 
 def test_doc_telemetry_vectors_reproduce_byte_for_byte():
     rows = _doc_rows("T")
+    key = _doc_key()
     status = set()
-    for name, team, rid, last_seq, ms, wheels, battery, bits, hexcell in rows:
+    keyed = 0
+    for name, team, rid, last_seq, ms, wheels, battery, bits, keycol, noncecol, hexcell in rows:
         b = int(bits, 16)
+        k = key if keycol == "test" else None
         t = P.Telemetry(
             team=team, robot_id=int(rid), last_seq=int(last_seq), robot_time_ms=int(ms),
             wheel_speeds_radps=tuple(float(w) for w in wheels.split()), battery_mv=int(battery),
             ball_in_dribbler=bool(b & 1), kicker_charged=bool(b & 2),
-            watchdog_tripped=bool(b & 4), halted=bool(b & 8))
+            watchdog_tripped=bool(b & 4), halted=bool(b & 8),
+            boot_nonce=int(noncecol, 16) if k is not None else P.NONCE_UNBOUND)
         want = bytes.fromhex(hexcell.strip("`"))
-        assert P.encode_telemetry(t) == want, name
-        assert P.encode_telemetry(P.decode_telemetry(want)) == want, name
-        status.add(b)
+        assert P.encode_telemetry(t, k) == want, name
+        decoded = P.decode_telemetry(want, k)
+        assert decoded.boot_nonce == t.boot_nonce
+        assert P.encode_telemetry(decoded, k) == want, name
+        if k is None:
+            status.add(b)
+            assert want[1] == P.VERSION and len(want) == P.TELEMETRY_SIZE
+        else:
+            keyed += 1
+            assert want[1] == P.VERSION_BOUND and len(want) == P.TELEMETRY_BOUND_SIZE
+            assert int.from_bytes(want[20:24], "little") == t.boot_nonce
+            assert P.decode_telemetry(want, authenticate=False) == decoded   # the bridge's view
+            for other in (None, bytes(16)):                                # no key, wrong key
+                with pytest.raises(P.PacketError) as err:
+                    P.decode_telemetry(want, other)
+                assert err.value.reason == "tag"
     assert status == set(range(16))
+    assert keyed >= 3
 
 
 # --- round trip, clamping, wrapping ------------------------------------------------------------
@@ -249,14 +274,19 @@ def test_every_single_bit_flip_is_rejected(pkt, keyed):
 
 
 @settings(derandomize=True, max_examples=40, deadline=None)
-@given(telemetries())
-def test_every_single_bit_flip_of_telemetry_is_rejected(t):
-    data = P.encode_telemetry(t)
+@given(telemetries(), st.integers(1, 2**32 - 1), st.booleans())
+def test_every_single_bit_flip_of_telemetry_is_rejected(t, nonce, keyed):
+    key = KEY if keyed else None
+    if keyed:
+        t = msgspec.structs.replace(t, boot_nonce=nonce)
+    data = P.encode_telemetry(t, key)
     for bit in range(len(data) * 8):
         bad = bytearray(data)
         bad[bit // 8] ^= 1 << (bit % 8)
-        want = {0: "magic", 1: "version"}.get(bit // 8, "crc")
-        assert _reason(bytes(bad), decode=P.decode_telemetry) == want, bit
+        byte = bit // 8
+        want = {0: "magic", 1: "version"}.get(
+            byte, "tag" if byte >= P.TELEMETRY_BOUND_BODY_SIZE else "crc")
+        assert _reason(bytes(bad), key, decode=P.decode_telemetry) == want, bit
 
 
 @settings(derandomize=True, max_examples=50, deadline=None)
@@ -267,11 +297,12 @@ def test_truncation_and_extension_are_rejected(pkt, keyed, extra):
     for n in range(len(data)):
         assert _reason(data[:n], key) == "length"
     assert _reason(data + extra, key) == "length"
-    tele = P.encode_telemetry(P.Telemetry(team=pkt.team, robot_id=pkt.robot_id, last_seq=0,
-                                          robot_time_ms=0, wheel_speeds_radps=(0, 0, 0, 0),
-                                          battery_mv=0))
-    assert _reason(tele[:-1], decode=P.decode_telemetry) == "length"
-    assert _reason(tele + extra, decode=P.decode_telemetry) == "length"
+    tele = P.Telemetry(team=pkt.team, robot_id=pkt.robot_id, last_seq=0, robot_time_ms=0,
+                       wheel_speeds_radps=(0, 0, 0, 0), battery_mv=0, boot_nonce=7 if keyed else 0)
+    data = P.encode_telemetry(tele, key)
+    for n in range(len(data)):
+        assert _reason(data[:n], key, decode=P.decode_telemetry) == "length"
+    assert _reason(data + extra, key, decode=P.decode_telemetry) == "length"
 
 
 @SETTINGS
@@ -285,13 +316,48 @@ def test_wrong_missing_or_unexpected_tag_is_rejected(pkt, other):
     assert _reason(tagged, None) == "tag"           # keyless robot, tagged packet
     stripped = _recrc(bytes([*tagged[:3], tagged[3] & ~P.FLAG_AUTH_TAG, *tagged[4:20]]))
     assert _reason(stripped, KEY) == "tag"          # tag removed, flag cleared, CRC fixed
+    # the retired v1-with-tag form (HMAC over bytes 0-21 only) is refused by a keyed robot
+    v1 = _recrc(bytes([*tagged[:1], P.VERSION, *tagged[2:20]]))
+    assert _reason(v1 + P.tag8(KEY, v1), KEY) == "tag"
+
+
+@SETTINGS
+@given(wheel_packets(), st.integers(1, 2**32 - 1), st.integers(1, 2**32 - 1))
+def test_a_wheel_packet_verifies_only_under_its_boot_nonce(pkt, nonce, other):
+    data = P.encode_wheels(pkt, KEY, nonce)
+    assert P.decode_wheels(data, KEY, nonce) == P.decode_wheels(P.encode_wheels(pkt, KEY), KEY)
+    if other != nonce:
+        assert _reason(data, KEY, nonce=other) == "tag"          # e.g. recorded before a reboot
+    assert _reason(P.encode_wheels(pkt, KEY), KEY, nonce=nonce) == "unbound"   # a poll
+    assert data[:P.WHEEL_SIZE] == P.encode_wheels(pkt, KEY, other)[:P.WHEEL_SIZE]  # tag only
+
+
+@pytest.mark.parametrize("nonce", [-1, 2**32, 1.5, "1"])
+def test_out_of_range_nonces_are_refused(nonce):
+    pkt = P.WheelPacket(team="blue", robot_id=1, seq=0, host_time_ms=0, wheel_speeds_radps=(0,) * 4)
+    with pytest.raises(P.PacketError) as info:
+        P.encode_wheels(pkt, KEY, nonce)
+    assert info.value.reason == "value"
+    tel = P.Telemetry(team="blue", robot_id=1, last_seq=0, robot_time_ms=0,
+                      wheel_speeds_radps=(0,) * 4, battery_mv=0, boot_nonce=nonce)
+    with pytest.raises(P.PacketError) as info:
+        P.encode_telemetry(tel, KEY)
+    assert info.value.reason == "value" and "boot_nonce" in str(info.value)
+    with pytest.raises(P.PacketError):                  # a nonce needs a key (version 2)
+        P.encode_telemetry(msgspec.structs.replace(tel, boot_nonce=5))
+    # a version-2 telemetry claiming nonce 0 (forged or broken: no robot draws it) is refused
+    good = P.encode_telemetry(msgspec.structs.replace(tel, boot_nonce=5), KEY)
+    zero = good[:20] + bytes(4)
+    zero += P.crc16_ccitt_false(zero).to_bytes(2, "little")
+    assert _reason(zero + P.tag8(KEY, zero), KEY, decode=P.decode_telemetry) == "range"
 
 
 def test_header_checks_name_their_reason():
     good = P.encode_wheels(P.WheelPacket(team="blue", robot_id=3, seq=1, host_time_ms=2,
                                          wheel_speeds_radps=(1, 2, 3, 4)))
     assert _reason(b"\x5b" + good[1:]) == "magic"
-    assert _reason(_recrc(good[:1] + b"\x02" + good[2:])) == "version"
+    assert _reason(_recrc(good[:1] + b"\x03" + good[2:])) == "version"
+    assert _reason(_recrc(good[:1] + b"\x02" + good[2:])) == "tag"   # v2 needs the key and tag
     assert _reason(_recrc(good[:2] + b"\x23" + good[3:])) == "reserved"
     assert _reason(_recrc(good[:3] + b"\x20" + good[4:])) == "reserved"
     assert _reason(_recrc(good[:19] + bytes([101]))) == "range"
@@ -389,7 +455,7 @@ def test_key_never_appears_in_repr_str_logs_or_errors(monkeypatch, caplog):
         with pytest.raises(P.PacketError) as info:
             P.decode_wheels(bad, key)
         shown.append(str(info.value))
-    expected_tag = P.tag8(key, data[:22]).hex()
+    expected_tag = P.tag8(key, bytes(4) + data[:22]).hex()   # over the unbound nonce
     for text in shown:
         low = text.lower()
         assert secret not in low and key.hex() not in low and expected_tag not in low, text

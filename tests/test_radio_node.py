@@ -88,6 +88,11 @@ class Rig:
         self.bus.settle()
         return [(key_id(k), d) for k, d in self.wheels.drain()]
 
+    def report(self, fw: Firmware, t_ns: int, k: int = 0) -> None:
+        """Publish robot k's telemetry as the robot (or the sim) would."""
+        self.bus.put(self.keys.telemetry(fw.robot_ids[k]), fw.telemetry(k, t_ns, battery_mv=16_000))
+        self.bus.settle()
+
 
 @pytest.fixture
 def rig():
@@ -267,14 +272,22 @@ def test_keyed_packets_verify_and_every_bad_one_is_rejected(monkeypatch):
     monkeypatch.setenv("SMALLSIZE_BLUE_KEY", KEY_HEX)
     r = Rig(robot_ids=(0,))
     plain_env = None
+    keyed = Firmware(1, "blue", [0], key=KEY)
     try:
+        r.tick(0)                        # the radio does not know the robot's boot nonce yet
+        (_, poll), = r.raw_packets()
+        assert keyed.receive(0, poll, 0) == (False, "unbound")
+        r.report(keyed, MS)              # its telemetry tells it; the next packets are bound
+        r.tick(5 * MS)
+        assert r.node.writer.bound(0) and r.node.rebinds == 1
+        r.raw_packets()
         recorded = []
         for k in range(1, 21):
             r.command(0, 0.3, 0.0, 0.0)
             r.tick(10 * k * MS)
             recorded += [d for _, d in r.raw_packets()]
-        assert all(len(d) == packet.WHEEL_TAGGED_SIZE for d in recorded)
-        keyed = Firmware(1, "blue", [0], key=KEY)
+        assert all(len(d) == packet.WHEEL_TAGGED_SIZE and d[1] == packet.VERSION_BOUND
+                   for d in recorded)
         for k, data in enumerate(recorded, start=1):
             assert keyed.receive(0, data, 10 * k * MS) == (True, "accepted")
         # the same packets at a robot without the key, or with another key: all rejected
@@ -299,6 +312,7 @@ def test_keyed_packets_verify_and_every_bad_one_is_rejected(monkeypatch):
         c = keyed.counts(0)
         assert c["accepted"] == len(recorded)
         assert c["replay"] + c["stale"] == 2 * len(recorded) and c["tag"] == 1
+        assert c["unbound"] == 1
     finally:
         r.bus.close()
         if plain_env is not None:
@@ -311,9 +325,13 @@ def test_restarted_keyed_radio_is_followed_and_old_recordings_stay_rejected(monk
     recorded from the first radio (their sequence numbers now look newer)."""
     monkeypatch.setenv("SMALLSIZE_BLUE_KEY", KEY_HEX)
     fw = Firmware(1, "blue", [0], key=KEY)
+    nonce = fw.boot_nonce[0]
     first = Rig(robot_ids=(0,))
     recorded = []
     try:
+        first.report(fw, 0)
+        first.tick(0)                            # an unbound poll, then bound from here on
+        first.raw_packets()
         for k in range(1, 301):
             first.tick(10 * k * MS)
             for _, data in first.raw_packets():
@@ -321,20 +339,25 @@ def test_restarted_keyed_radio_is_followed_and_old_recordings_stay_rejected(monk
                 assert fw.receive(0, data, 10 * k * MS)[0]
     finally:
         first.bus.close()
-    assert packet.decode_wheels(recorded[-1], KEY).seq == 299
+    assert packet.decode_wheels(recorded[-1], KEY, nonce).seq == 300
     second = Rig(robot_ids=(0,))
     try:
-        t = 3000 * MS + 50 * MS                  # 50 ms after the last packet: not yet tripped
+        t = 3000 * MS + 40 * MS                  # 40 ms after the last packet: not yet tripped
+        second.report(fw, t)
+        second.tick(t)                           # a new radio learns the nonce again
+        (_, poll), = second.raw_packets()
+        assert fw.receive(0, poll, t) == (False, "unbound")
+        t += 10 * MS
         second.tick(t)
         (_, early), = second.raw_packets()
         assert fw.receive(0, early, t) == (False, "stale")
         t += 100 * MS                            # watchdog tripped
         second.tick(t)
         (_, data), = second.raw_packets()
-        assert packet.decode_wheels(data, KEY).seq == 1
+        assert packet.decode_wheels(data, KEY, nonce).seq == 2
         assert fw.receive(0, data, t) == (True, "accepted")
         outcomes = {fw.receive(0, old, t + MS)[1] for old in recorded[2:]}
-        assert outcomes == {"stale"}             # seqs 2..299 are "newer" than 1, yet refused
+        assert outcomes == {"stale"}             # seqs 3..300 are "newer" than 2, yet refused
         t += 500 * MS                            # and after another silence too
         assert {fw.receive(0, old, t)[1] for old in recorded} == {"stale"}
     finally:

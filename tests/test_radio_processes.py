@@ -243,21 +243,36 @@ def test_team_key_tags_packets_and_never_shows_in_output():
     texts.append(r.stdout + r.stderr)
 
     port = free_port()
+    robot = Firmware(1, "blue", [0], key=bytes.fromhex(KEY_HEX))
     with Bus(BusConfig(listen=(endpoint(port),))) as bus:
         wheels = bus.queue(TEAM.wheels("*"))
-        r = run_cli(["radio", "--duration", "1.5", "--set", "team.robot_ids=[0]",
-                     "--set", f'bus.connect=["{endpoint(port)}"]'], env)
+        done = threading.Event()
+
+        def report() -> None:             # the robot's telemetry: the radio learns its nonce
+            while not done.wait(0.01):
+                bus.put(TEAM.telemetry(0), robot.telemetry(0, 0, battery_mv=16_000))
+
+        reporter = threading.Thread(target=report, daemon=True)
+        reporter.start()
+        try:
+            r = run_cli(["radio", "--duration", "1.5", "--set", "team.robot_ids=[0]",
+                         "--set", f'bus.connect=["{endpoint(port)}"]'], env)
+        finally:
+            done.set()
+            reporter.join()
         assert r.returncode == 0, r.stderr
         assert "with auth tag" in r.stderr
         texts.append(r.stdout + r.stderr)
         time.sleep(0.2)
         sent = [d for _, d in wheels.drain()]
     assert len(sent) > 50 and all(len(d) == packet.WHEEL_TAGGED_SIZE for d in sent)
-    robot = Firmware(1, "blue", [0], key=bytes.fromhex(KEY_HEX))
-    results = [robot.receive(0, d, k * 1_000_000) for k, d in enumerate(sent, start=1)]
-    assert all(ok for ok, _ in results)
-    assert sum(packet.decode_wheels(d, bytes.fromhex(KEY_HEX)).halt for d in sent) == HALT_REPEATS
-
+    results = [robot.receive(0, d, k * 1_000_000)[1] for k, d in enumerate(sent, start=1)]
+    polls = results.count("unbound")        # before the first telemetry reached the radio
+    assert results == ["unbound"] * polls + ["accepted"] * (len(sent) - polls), results
+    assert len(sent) - polls > 50
+    nonce = robot.boot_nonce[0]
+    assert sum(packet.decode_wheels(d, bytes.fromhex(KEY_HEX), nonce).halt
+               for d in sent[polls:]) == HALT_REPEATS
     for bad in (KEY_HEX + "z", KEY_HEX[:-1], KEY_HEX[:24]):   # not hex, odd length, too short
         r = run_cli(["radio", "--duration", "1", "--set", "team.robot_ids=[0]",
                      "--set", f'bus.connect=["{endpoint(free_port())}"]'],

@@ -11,7 +11,7 @@ import pytest
 
 from control.config import RobotConfig
 from core import codec
-from core.bus import Bus, BusConfig
+from core.bus import Bus, BusConfig, BusError
 from core.geometry import field
 from core.keys import FieldKeys
 from core.msgs import CameraFrame, DetectionFrame, SimControl, SimControlReply
@@ -29,13 +29,22 @@ def make_node(bus: Bus, render: bool = False) -> SimNode:
 
 
 def ask(node: SimNode, client: Bus, request: SimControl) -> SimControlReply:
-    """Send ``request`` from another session while the node's loop answers queries."""
+    """Send ``request`` from another session while the node's loop answers queries (asking again
+    while the queryable's declaration has not yet reached the client)."""
     answers: list[bytes] = []
-    t = threading.Thread(target=lambda: answers.extend(
-        client.query(FieldKeys().sim_control, codec.encode(request), timeout_s=3.0)))
+
+    def query() -> None:
+        deadline = time.monotonic() + 5
+        while not answers and time.monotonic() < deadline:
+            try:
+                answers.extend(client.query(FieldKeys().sim_control, codec.encode(request),
+                                            timeout_s=1.0))
+            except BusError:
+                pass
+
+    t = threading.Thread(target=query)
     t.start()
-    deadline = time.monotonic() + 3
-    while t.is_alive() and time.monotonic() < deadline:
+    while t.is_alive():
         node.serve_control()
         time.sleep(0.002)
     t.join()

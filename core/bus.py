@@ -25,6 +25,7 @@ import zenoh
 from core.codec import CodecError, decode, encode
 from core.config import Section
 from core.errors import UserError
+from core.rejects import Rejects
 
 T = TypeVar("T")
 
@@ -137,6 +138,10 @@ def router_config(cfg: BusConfig) -> BusConfig:
     return msgspec.structs.replace(cfg, mode="router", listen=listen)
 
 
+#: Payloads that no inbox could decode, in every session of this process (logged at a bounded rate).
+decode_rejects = Rejects("smallsize.bus")
+
+
 class _Inbox:
     """Common part of inboxes: decoding, counters and the local-delivery count used by settle."""
 
@@ -161,6 +166,7 @@ class _Inbox:
             with self._lock:
                 self.decode_errors += 1
                 self.last_error = f"{key}: {exc}"
+            decode_rejects("decode", self.last_error)
             value = None
         with self._lock:
             if value is not None:

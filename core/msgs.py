@@ -302,6 +302,10 @@ class SimTruth(Msg, frozen=True):
     collisions: Annotated[int, Meta(ge=0)] = 0
 
 
+MAX_SIM_STEPS = 600_000     # one request steps at most 10 simulated minutes at 1 ms
+MAX_SIM_SPEED = 1000.0      # × real time; 0 (flat out) is the way to ask for more
+
+
 class SimControl(Msg, frozen=True):
     """A request to the ``{field}/sim/control`` queryable.
 
@@ -310,8 +314,8 @@ class SimControl(Msg, frozen=True):
     """
 
     op: Literal["pause", "resume", "step", "speed", "teleport_robot", "teleport_ball", "state"]
-    steps: Annotated[int, Meta(ge=1)] = 1
-    speed: NonNegative = 1.0
+    steps: Annotated[int, Meta(ge=1, le=MAX_SIM_STEPS)] = 1
+    speed: Annotated[float, Meta(ge=0.0, le=MAX_SIM_SPEED)] = 1.0
     team: Team = "blue"
     robot_id: RobotId = 0
     x_m: float = 0.0

@@ -26,6 +26,8 @@ from sim.world import SimWorld
 
 PACE_NS = 1_000_000          # the serving loop's wall period: control queries answered this often
 MAX_CATCH_UP_STEPS = 50      # behind by more physics steps than this: drop the lag (re-anchor)
+STEP_SLICE = 200             # requested single steps run per wall period at most, so a large
+                             # request never keeps the loop from seeing SIGTERM
 ROW_SIZE = 6
 FIRST_ROW_M = 1.0            # distance of the first row from the half-way line
 ROW_SPACING_M = 0.6
@@ -53,8 +55,10 @@ def formation(team: str, robot_ids: tuple[int, ...] | list[int],
 class SimPacer:
     """Keeps sim time at ``node.speed`` × wall time, one call per wall period.
 
-    Each call answers the pending ``sim/control`` queries, runs requested single steps, and then
-    (unless paused) steps the world until sim time has caught up with the wall clock. Sim time that
+    Each call answers the pending ``sim/control`` queries, runs requested single steps (at most
+    ``STEP_SLICE`` and ``budget_ns`` of wall time per call; the rest in the next calls, so the
+    process can stop in between), and then (unless paused and once no requested step is left)
+    steps the world until sim time has caught up with the wall clock. Sim time that
     falls more than ``MAX_CATCH_UP_STEPS`` behind is given up (``lag_resets``) rather than run in
     a burst. Speed 0 steps for ``budget_ns`` of wall time per call.
     """
@@ -74,11 +78,16 @@ class SimPacer:
     def tick(self, wall_ns: int) -> None:
         node = self.node
         node.serve_control()
-        for _ in range(node.pending_steps):
-            self._step()
         if node.pending_steps:
-            node.pending_steps = 0
             self._anchor = None
+            deadline = self.clock.now_ns() + self.budget_ns
+            for _ in range(min(node.pending_steps, STEP_SLICE)):
+                self._step()
+                node.pending_steps -= 1
+                if self.clock.now_ns() >= deadline:
+                    break
+            if node.pending_steps:
+                return
         if node.paused:
             self._anchor = None
             return

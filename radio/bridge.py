@@ -22,8 +22,10 @@ from typing import NamedTuple
 
 import serial
 
+from core.keys import key_id
 from core.packet import (
     CRC_OFFSET,
+    ROBOT_ID_MASK,
     TEAM_BIT,
     WHEEL_MAGIC,
     WHEEL_SIZE,
@@ -34,6 +36,7 @@ from core.packet import (
     crc16_ccitt_false,
     decode_telemetry,
 )
+from core.rejects import Rejects
 
 log = logging.getLogger(__name__)
 
@@ -280,8 +283,11 @@ class RadioBridge:
     """One team's wheel packets out to the modem and telemetry back, over a SerialLink.
 
     Outgoing packets are checked only for what the bridge can check without the team key
-    (length, magic, CRC, team bit); the robots do the full check. Incoming frames that are not
-    valid telemetry of this team are counted in ``rx_rejected`` by reason and dropped.
+    (length, magic, CRC, team bit, and that the bus key names the robot the packet is for); the
+    robots do the full check. Incoming frames that are not valid telemetry of this team are
+    dropped; keyed telemetry (version 2) is passed on with its tag unchecked — the radio checks
+    it. Rejects are counted by reason in ``tx_rejected`` / ``rx_rejected`` and logged at a
+    bounded rate.
     """
 
     def __init__(self, link: SerialLink, team: Team) -> None:
@@ -290,14 +296,19 @@ class RadioBridge:
         self.link = link
         self.team: Team = team
         self._team_bit = TEAM_BIT if team == "yellow" else 0
-        self.tx_rejected: Counter[str] = Counter()
-        self.rx_rejected: Counter[str] = Counter()
+        self._tx = Rejects("smallsize.bridge.tx")
+        self._rx = Rejects("smallsize.bridge.rx")
+        self.tx_rejected: Counter[str] = self._tx.counts
+        self.rx_rejected: Counter[str] = self._rx.counts
 
-    def send_wheels(self, data: bytes) -> bool:
-        """Forward one wheel packet (bytes from the bus); False if rejected or not sent."""
+    def send_wheels(self, data: bytes, key: str | None = None) -> bool:
+        """Forward one wheel packet (bytes from the bus, published on ``key`` when given: its id
+        must be the packet's); False if rejected or not sent."""
         reason = self._outgoing_fault(data)
+        if reason is None and key is not None and key_id(key) != data[2] & ROBOT_ID_MASK:
+            reason = "address"
         if reason is not None:
-            self.tx_rejected[reason] += 1
+            self._tx(reason, key or "")
             return False
         return self.link.write_frame(data)
 
@@ -322,10 +333,10 @@ class RadioBridge:
             try:
                 t = decode_telemetry(frame, authenticate=False)
             except PacketError as exc:
-                self.rx_rejected[exc.reason] += 1
+                self._rx(exc.reason, frame.hex())
                 continue
             if t.team != self.team:
-                self.rx_rejected["team"] += 1
+                self._rx("team", frame.hex())
                 continue
             out.append(TelemetryFrame(t, frame))
         return out

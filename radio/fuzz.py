@@ -258,7 +258,7 @@ def run_fuzz(n: int, seed: int = 1) -> FuzzReport:
         elif kind == "flip":
             data, _ = side.packet(rng, k, t_ns, key=key)
             data, touched = _flip(rng, data, 0, len(data))
-            want = ("magic" if 0 in touched else "version" if 1 in touched
+            want = ("magic" if 0 in touched else "version" if 1 in touched and data[1] not in (1, 2)
                     else "crc" if min(touched) < 22 else "tag")
         elif kind == "truncate":
             data, _ = side.packet(rng, k, t_ns, key=key)

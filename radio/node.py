@@ -32,6 +32,7 @@ from core.config import ConfigError
 from core.keys import FieldKeys, TeamKeys, key_id
 from core.msgs import GameState, RefCommand, RobotCommand, RobotStatus
 from core.packet import MAX_ROBOT_ID, PacketError, decode_telemetry
+from core.rejects import Rejects
 from radio.config import RadioConfig
 from radio.packet import PacketWriter, TeamKey, team_key
 
@@ -87,6 +88,7 @@ class RadioNode:
         self.packets_sent = 0
         self.rejected_commands = 0
         self.telemetry_errors = 0
+        self.rejects = Rejects("smallsize.radio")   # by reason; logged at a bounded rate
         self.rebinds = 0         # keyed: boot nonces learnt from verified telemetry (boots seen)
         if clock is None:
             self._commands = bus.latest(self.keys.command("*"), RobotCommand)
@@ -107,6 +109,7 @@ class RadioNode:
         robot_id = key_id(key)
         if robot_id is None or robot_id != cmd.robot_id:
             self.rejected_commands += 1
+            self.rejects("command key", f"{key} for robot {cmd.robot_id}")
             return None
         self._latest[robot_id] = (t_ns, cmd)
         return robot_id
@@ -159,8 +162,9 @@ class RadioNode:
         """Real-time mode: convert and send one arriving command at once (bus delivery thread)."""
         try:
             cmd = decode(RobotCommand, payload)
-        except CodecError:
+        except CodecError as exc:
             self.rejected_commands += 1
+            self.rejects("command payload", f"{key}: {exc}")
             return
         with self._lock:
             t_ns = self._clock.now_ns()
@@ -207,11 +211,13 @@ class RadioNode:
         for key, data in self._telemetry.drain():
             try:
                 tel = decode_telemetry(data, self._key)
-            except PacketError:
+            except PacketError as exc:
                 self.telemetry_errors += 1
+                self.rejects(f"telemetry {exc.reason}", key)
                 continue
             if tel.robot_id not in self._acked or key_id(key) != tel.robot_id:
                 self.telemetry_errors += 1
+                self.rejects("telemetry key", f"{key} from robot {tel.robot_id}")
                 continue
             acked = self._acked[tel.robot_id]
             if not acked or acked[-1][1] != tel.last_seq:

@@ -21,6 +21,7 @@ from core.bus import Bus
 from core.config import Section
 from core.keys import FieldKeys, TeamKeys, key_id
 from core.msgs import CameraFrame, SimControl, SimControlReply
+from core.rejects import Rejects
 from sim.camera import CameraRenderer, SimCameraConfig, overhead_rig
 from sim.realism import RealismConfig, drop_command, frame_delay_ns, noisy_detections
 from sim.world import SimWorld
@@ -76,6 +77,7 @@ class SimNode:
         self.frame_number = 0
         self.commands_dropped = 0
         self.packets_unaddressed = 0
+        self.rejects = Rejects("smallsize.sim")   # bus input refused: wheel keys, control queries
         self._on_field = set(world.robot_keys())
         self.paused = False
         self.speed = 1.0
@@ -107,6 +109,7 @@ class SimNode:
                 robot_id = key_id(key)
                 if (team, robot_id) not in self._on_field:
                     self.packets_unaddressed += 1  # no such robot: the air carries it nowhere
+                    self.rejects("wheels key", key)
                     continue
                 if drop_command(self.realism, self.rng):
                     self.commands_dropped += 1
@@ -175,6 +178,7 @@ class SimNode:
                 error = self._apply(cmd)
             except (codec.CodecError, KeyError, ValueError) as exc:
                 error = str(exc)
+                self.rejects("sim control", error)
             request.reply(codec.encode(SimControlReply(
                 ok=not error, t_ns=self.world.t_ns, paused=self.paused, speed=self.speed,
                 error=error)))

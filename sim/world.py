@@ -33,6 +33,7 @@ _BALL_INERTIA_RATIO = 0.4          # I / (m R²) of a solid sphere: rolling star
 _SLIP_EPS_MPS = 1e-4
 _MIN_BOUNCE_MPS = 0.1          # a chipped ball bouncing slower than this stays down
 _ARC_VERTICES = 24
+MAX_TELEPORT_SPEED_MPS = 20.0  # a teleported ball moves at most this fast (a kick is <= 6.5 m/s)
 _READ = (pb.BodyFields.ANGLE | pb.BodyFields.POSITION | pb.BodyFields.VELOCITY
          | pb.BodyFields.ANGULAR_VELOCITY)
 _WRITE = pb.BodyFields.FORCE | pb.BodyFields.TORQUE
@@ -256,9 +257,10 @@ class SimWorld:
         """Put a robot at a pose, at rest, wheels stopped."""
         k = self.index(team, robot_id)
         _check_finite("teleport_robot", x_m=x_m, y_m=y_m, theta_rad=theta_rad)
+        self._check_inside("teleport_robot", x_m, y_m)
         body = self._bodies[k]
         body.position = (x_m, y_m)
-        body.angle = theta_rad
+        body.angle = math.remainder(theta_rad, math.tau)
         body.velocity = (0.0, 0.0)
         body.angular_velocity = 0.0
         self.drive.reset(k)
@@ -269,12 +271,23 @@ class SimWorld:
         """Put the ball on the ground at (x, y) with velocity (vx, vy) and no spin, i.e. sliding
         as after a flat kick (it then rolls from 5/7 of the speed on)."""
         _check_finite("teleport_ball", x_m=x_m, y_m=y_m, vx_mps=vx_mps, vy_mps=vy_mps)
+        self._check_inside("teleport_ball", x_m, y_m)
+        if math.hypot(vx_mps, vy_mps) > MAX_TELEPORT_SPEED_MPS:
+            raise ValueError(f"teleport_ball: speed {math.hypot(vx_mps, vy_mps):.3g} m/s, at most "
+                             f"{MAX_TELEPORT_SPEED_MPS:g} m/s")
         self.ball_body.position = (x_m, y_m)
         self.ball_body.velocity = (vx_mps, vy_mps)
         self.ball_body.angular_velocity = 0.0
         self._spin = [0.0, 0.0]
         self._land()
         self._near_unknown = True
+
+    def _check_inside(self, where: str, x_m: float, y_m: float) -> None:
+        """Refuse a position outside the boundary walls (pymunk would take 1e308 and overflow)."""
+        hx, hy = self.geometry.outer_extent_m()
+        if not (abs(x_m) <= hx and abs(y_m) <= hy):
+            raise ValueError(f"{where}: ({x_m:.6g}, {y_m:.6g}) m is outside the field's walls "
+                             f"(|x| <= {hx:g}, |y| <= {hy:g})")
 
     # --- stepping -------------------------------------------------------------------------
 

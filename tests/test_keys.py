@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from core.keys import FieldKeys, TeamKeys, key_id
 
@@ -38,3 +40,19 @@ def test_bad_team_rejected():
     with pytest.raises(ValueError, match="team"):
         TeamKeys("red")
     assert key_id("smallsize/blue/world") is None
+
+
+@pytest.mark.parametrize("tail", ["²", "٣", "３", "0x3", "+3", "-3", "03", "3 ", " 3", "3.0", "",
+                                  "1" * 10, "*", "**", "3a", "\u0663\u0663"])
+def test_key_id_takes_only_the_spelling_keys_builds(tail):
+    """Non-ASCII digits (``str.isdigit`` accepts ``²``, on which ``int`` raises, and ``٣``,
+    which ``int`` reads as 3) and other spellings name no id."""
+    assert key_id(f"smallsize/blue/radio/wheels/{tail}") is None
+
+
+@settings(derandomize=True, max_examples=300, deadline=None)
+@given(st.text(), st.integers(0, 999_999_999))
+def test_key_id_never_raises_and_round_trips(text, n):
+    got = key_id(f"smallsize/blue/planner/goal/{text}")
+    assert got is None or (isinstance(got, int) and str(got) == text)
+    assert key_id(TeamKeys("yellow").goal(n)) == n

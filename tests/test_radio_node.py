@@ -29,7 +29,7 @@ from core.geometry import field
 from core.keys import FieldKeys, TeamKeys, key_id
 from core.msgs import GameState, RefCommand, RobotCommand, RobotStatus
 from host.runtime import run_paced
-from host.sim_cmd import MAX_CATCH_UP_STEPS, SimPacer, formation
+from host.sim_cmd import MAX_CATCH_UP_STEPS, STEP_SLICE, SimPacer, formation
 from radio.config import RadioConfig
 from radio.node import HALT_REPEATS, RadioNode
 
@@ -466,11 +466,16 @@ def test_sim_pacer_follows_speed_pause_steps_and_drops_lag():
     node.paused, node.pending_steps = True, 3
     pacer.tick(100 * MS)
     assert node.t_ns == 23 * MS and node.pending_steps == 0
+    node.pending_steps = 2 * STEP_SLICE + 1      # a large request runs in slices, one per tick
+    for left in (STEP_SLICE + 1, 1, 0):
+        pacer.tick(100 * MS)
+        assert node.pending_steps == left
+    node.t_ns = 23 * MS
     node.paused = False
     pacer.tick(100 * MS)
     pacer.tick(1000 * MS)                        # far behind: at most MAX_CATCH_UP steps, lag reset
     assert node.t_ns == 23 * MS + MAX_CATCH_UP_STEPS * MS and pacer.lag_resets == 1
-    assert node.controls == 7
+    assert node.controls == 10
 
 
 def test_formation_puts_each_team_on_its_own_half_facing_the_other_goal():

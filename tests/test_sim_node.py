@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 
@@ -36,11 +37,9 @@ def ask(node: SimNode, client: Bus, request: SimControl) -> SimControlReply:
     def query() -> None:
         deadline = time.monotonic() + 5
         while not answers and time.monotonic() < deadline:
-            try:
+            with contextlib.suppress(BusError):
                 answers.extend(client.query(FieldKeys().sim_control, codec.encode(request),
                                             timeout_s=1.0))
-            except BusError:
-                pass
 
     t = threading.Thread(target=query)
     t.start()

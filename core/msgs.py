@@ -302,7 +302,7 @@ class SimTruth(Msg, frozen=True):
     collisions: Annotated[int, Meta(ge=0)] = 0
 
 
-MAX_SIM_STEPS = 600_000     # one request steps at most 10 simulated minutes at 1 ms
+MAX_SIM_STEPS = 600_000     # steps pending at most: 10 simulated minutes at 1 ms
 MAX_SIM_SPEED = 1000.0      # × real time; 0 (flat out) is the way to ask for more
 
 
@@ -333,6 +333,7 @@ class SimControlReply(Msg, frozen=True):
     paused: bool
     speed: NonNegative
     error: str = ""
+    pending_steps: Annotated[int, Meta(ge=0)] = 0
 
 
 # --- radio --------------------------------------------------------------------------------

@@ -20,7 +20,7 @@ from core import codec
 from core.bus import Bus
 from core.config import Section
 from core.keys import FieldKeys, TeamKeys, key_id
-from core.msgs import CameraFrame, SimControl, SimControlReply
+from core.msgs import MAX_SIM_STEPS, CameraFrame, SimControl, SimControlReply
 from core.rejects import Rejects
 from sim.camera import CameraRenderer, SimCameraConfig, overhead_rig
 from sim.realism import RealismConfig, drop_command, frame_delay_ns, noisy_detections
@@ -178,10 +178,11 @@ class SimNode:
                 error = self._apply(cmd)
             except (codec.CodecError, KeyError, ValueError) as exc:
                 error = str(exc)
+            if error:
                 self.rejects("sim control", error)
             request.reply(codec.encode(SimControlReply(
                 ok=not error, t_ns=self.world.t_ns, paused=self.paused, speed=self.speed,
-                error=error)))
+                error=error, pending_steps=self.pending_steps)))
 
     def _apply(self, cmd: SimControl) -> str:
         match cmd.op:
@@ -190,6 +191,9 @@ class SimNode:
             case "resume":
                 self.paused = False
             case "step":
+                if self.pending_steps + cmd.steps > MAX_SIM_STEPS:
+                    return (f"step: {self.pending_steps} steps already pending, at most "
+                            f"{MAX_SIM_STEPS} may be")
                 self.pending_steps += cmd.steps
             case "speed":
                 self.speed = cmd.speed

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from support import REFERENCE, free_port
+from support import REFERENCE, Proc, base_env, free_port
 
 
 @pytest.fixture
@@ -18,3 +18,20 @@ def reference() -> Path:
     if not REFERENCE.is_dir():
         pytest.fail(f"shared reference material missing at {REFERENCE}")
     return REFERENCE
+
+
+@pytest.fixture
+def procs(tmp_path):
+    """Start ``smallsize`` subprocesses (``procs(args, name, env)``); killed at teardown."""
+    started: list[Proc] = []
+
+    def start(args: list[str], name: str, env: dict[str, str] | None = None) -> Proc:
+        proc = Proc(args, tmp_path, f"{name}{len(started)}", env or base_env())
+        started.append(proc)
+        return proc
+
+    yield start
+    for proc in started:
+        if proc.p.poll() is None:
+            proc.p.kill()
+            proc.p.wait()

@@ -3,7 +3,12 @@
 from __future__ import annotations
 
 import os
+import signal
 import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 import cv2
@@ -12,6 +17,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
 REFERENCE = SHARED / "reference"
+SMALLSIZE = [sys.executable, "-m", "host.cli"]
 
 
 def free_port() -> int:
@@ -67,3 +73,42 @@ def blob_centres(mask, min_area: float):
         if m["m00"] >= min_area:
             out.append((m["m10"] / m["m00"], m["m01"] / m["m00"]))
     return np.array(out).reshape(-1, 2)
+
+
+def endpoint(port: int) -> str:
+    """The loopback TCP endpoint of ``port``."""
+    return f"tcp/127.0.0.1:{port}"
+
+
+def base_env(**extra: str) -> dict[str, str]:
+    """This environment without any team key or bus credentials a developer may have set, plus
+    ``extra``."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("SMALLSIZE_")}
+    env.update(extra)
+    return env
+
+
+def wait_for(cond: Callable[[], bool], timeout_s: float, what: str, every_s: float = 0.02):
+    """Poll ``cond`` until it is true; AssertionError naming ``what`` after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+        time.sleep(every_s)
+
+
+class Proc:
+    """One ``smallsize`` subprocess with its output in files."""
+
+    def __init__(self, args: list[str], tmp_path: Path, name: str, env: dict[str, str]) -> None:
+        self.out, self.err = tmp_path / f"{name}.out", tmp_path / f"{name}.err"
+        with open(self.out, "wb") as out, open(self.err, "wb") as err:
+            self.p = subprocess.Popen([*SMALLSIZE, *args], stdout=out, stderr=err, env=env)
+
+    def stop(self, sig: int = signal.SIGTERM, timeout_s: float = 15.0) -> int:
+        if self.p.poll() is None:
+            self.p.send_signal(sig)
+        return self.p.wait(timeout=timeout_s)
+
+    def output(self) -> str:
+        return self.out.read_text() + self.err.read_text()

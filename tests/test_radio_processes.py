@@ -15,14 +15,11 @@ import select
 import signal
 import socket
 import subprocess
-import sys
 import threading
 import time
-from collections.abc import Callable
-from pathlib import Path
 
 import pytest
-from support import free_port, process_sockets
+from support import SMALLSIZE, base_env, endpoint, free_port, process_sockets, wait_for
 
 from control.config import RobotConfig
 from control.firmware import Firmware
@@ -38,7 +35,6 @@ pytestmark = pytest.mark.timeout(120)
 
 
 
-SMALLSIZE = [sys.executable, "-m", "host.cli"]
 KEY_HEX = "c0ffee00112233445566778899aabbccddeeff0123456789abcdef0011223344"
 OTHER_HEX = "0badc0de0badc0de0badc0de0badc0de0badc0de0badc0de0badc0de0badc0de"
 TEAM = TeamKeys("blue")
@@ -47,58 +43,6 @@ OMEGA_RADPS = 6.0
 CFG = RobotConfig()
 WHEEL_RADPS = CFG.wheel_distance_m * OMEGA_RADPS / CFG.wheel_radius_m   # every wheel, pure spin
 WATCHDOG_MS = CFG.watchdog_s * 1000
-
-
-def base_env(**extra: str) -> dict[str, str]:
-    """This environment without any team key a developer may have set, plus ``extra``."""
-    env = {k: v for k, v in os.environ.items() if not k.startswith("SMALLSIZE_")}
-    env.update(extra)
-    return env
-
-
-def endpoint(port: int) -> str:
-    return f"tcp/127.0.0.1:{port}"
-
-
-class Proc:
-    """One ``smallsize`` subprocess with its output in files."""
-
-    def __init__(self, args: list[str], tmp_path: Path, name: str, env: dict[str, str]) -> None:
-        self.out, self.err = tmp_path / f"{name}.out", tmp_path / f"{name}.err"
-        with open(self.out, "wb") as out, open(self.err, "wb") as err:
-            self.p = subprocess.Popen([*SMALLSIZE, *args], stdout=out, stderr=err, env=env)
-
-    def stop(self, sig: int = signal.SIGTERM, timeout_s: float = 15.0) -> int:
-        if self.p.poll() is None:
-            self.p.send_signal(sig)
-        return self.p.wait(timeout=timeout_s)
-
-    def output(self) -> str:
-        return self.out.read_text() + self.err.read_text()
-
-
-@pytest.fixture
-def procs(tmp_path):
-    started: list[Proc] = []
-
-    def start(args: list[str], name: str, env: dict[str, str] | None = None) -> Proc:
-        proc = Proc(args, tmp_path, f"{name}{len(started)}", env or base_env())
-        started.append(proc)
-        return proc
-
-    yield start
-    for proc in started:
-        if proc.p.poll() is None:
-            proc.p.kill()
-            proc.p.wait()
-
-
-def wait_for(cond: Callable[[], bool], timeout_s: float, what: str, every_s: float = 0.02):
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        time.sleep(every_s)
 
 
 def leaked(texts: list[str], *hexes: str, window: int = 12) -> list[str]:

@@ -13,18 +13,24 @@ from __future__ import annotations
 import collections
 import ipaddress
 import json
+import os
+import re
+import stat
 import threading
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from typing import Any, Generic, Literal, TypeVar
+from pathlib import Path
+from typing import Annotated, Any, Generic, Literal, TypeVar
 
 import msgspec
 import zenoh
+from msgspec import Meta
 
 from core.codec import CodecError, decode, encode
 from core.config import Section
 from core.errors import UserError
+from core.keys import writer_patterns
 from core.rejects import Rejects
 
 T = TypeVar("T")
@@ -35,6 +41,39 @@ DEFAULT_PORT = 7447
 HOST_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_PORT}"
 
 
+CREDENTIALS_ENV = "SMALLSIZE_BUS_CREDENTIALS"
+_IDENTITY = r"[a-z][a-z0-9_-]{0,31}"
+#: Who a session is on an authenticated bus: a Zenoh user name (lower case, digits, ``_``, ``-``).
+Identity = Annotated[str, Meta(pattern=f"^{_IDENTITY}$")]
+
+
+class BusAuthConfig(Section, kw_only=True):
+    """Zenoh user/password authentication (``transport/auth/usrpwd``); see docs/bus-auth.md.
+
+    ``credentials_file``: the team's ``user:password`` file, one line per identity (Zenoh's own
+    dictionary format), mode 600; empty: the path in ``$SMALLSIZE_BUS_CREDENTIALS``. A session
+    presents the line of its identity (``user``; empty: the command's role, e.g. ``radio``); a
+    session that accepts connections (router, listening peer) takes the whole file as the
+    dictionary of who may connect, and enforces ``bus.access``.
+    """
+
+    enabled: bool = False
+    user: Annotated[str, Meta(pattern=f"^({_IDENTITY})?$")] = ""
+    credentials_file: str = ""
+
+
+class BusAccessConfig(Section, kw_only=True):
+    """Which identities may write what on an authenticated bus (Zenoh access control, enforced
+    on ingress by every session that accepts connections). Any other authenticated identity may
+    publish and subscribe everything else; an unauthenticated session cannot connect at all."""
+
+    commands: tuple[Identity, ...] = ("planner", "host")
+    wheels: tuple[Identity, ...] = ("radio", "host")
+    telemetry: tuple[Identity, ...] = ("sim", "bridge", "host")
+    referee: tuple[Identity, ...] = ("referee", "host")
+    sim_control: tuple[Identity, ...] = ("operator", "ui", "host")
+
+
 class BusConfig(Section):
     """How a process joins the bus. Defaults keep all traffic on this machine's loopback."""
 
@@ -43,6 +82,8 @@ class BusConfig(Section):
     connect: tuple[str, ...] = ()
     multicast_scouting: bool = False
     gossip_scouting: bool = True
+    auth: BusAuthConfig = msgspec.field(default_factory=BusAuthConfig)
+    access: BusAccessConfig = msgspec.field(default_factory=BusAccessConfig)
 
 
 class BusError(UserError):
@@ -87,14 +128,17 @@ def is_loopback_endpoint(endpoint: str) -> bool:
         return endpoint_host(endpoint) == "localhost"
 
 
-def zenoh_config(cfg: BusConfig) -> dict[str, Any]:
+def zenoh_config(cfg: BusConfig, identity: str = "") -> dict[str, Any]:
     """The Zenoh configuration a ``BusConfig`` stands for, as a JSON-able dict.
 
-    Every key Zenoh would otherwise default to all interfaces or multicast is written out.
+    Every key Zenoh would otherwise default to all interfaces or multicast is written out. With
+    ``bus.auth.enabled`` the session authenticates as ``bus.auth.user`` (or ``identity``, the
+    command's role) and, unless it is a client, requires the same of every session that connects
+    to it and enforces ``bus.access``.
     """
     if cfg.mode not in ("peer", "client", "router"):
         raise BusError(f"bus.mode must be 'peer', 'client' or 'router', got {cfg.mode!r}")
-    return {
+    out: dict[str, Any] = {
         "mode": cfg.mode,
         "listen": {"endpoints": list(cfg.listen)},
         "connect": {"endpoints": list(cfg.connect)},
@@ -103,6 +147,89 @@ def zenoh_config(cfg: BusConfig) -> dict[str, Any]:
             "gossip": {"enabled": cfg.gossip_scouting},
         },
     }
+    if cfg.auth.enabled:
+        path, users = read_credentials(credentials_path(cfg.auth))
+        user = cfg.auth.user or identity
+        if not user:
+            raise BusError("bus.auth.user: empty, and this command has no role to take the name "
+                           "of; set bus.auth.user")
+        if user not in users:
+            raise BusError(f"bus.auth: {path} has no line for user {user!r}")
+        usrpwd = {"user": user, "password": users[user]}
+        if cfg.mode != "client":
+            usrpwd["dictionary_file"] = str(path)
+            out["access_control"] = access_control(cfg.access, sorted(users))
+        out["transport"] = {"auth": {"usrpwd": usrpwd}}
+    return out
+
+
+def credentials_path(auth: BusAuthConfig) -> Path:
+    """The credentials file ``auth`` names (``~`` expanded), else ``$SMALLSIZE_BUS_CREDENTIALS``."""
+    text = auth.credentials_file or os.environ.get(CREDENTIALS_ENV, "")
+    if not text:
+        raise BusError(f"bus.auth.credentials_file: not set and ${CREDENTIALS_ENV} is empty; "
+                       "name the user:password file (docs/bus-auth.md)")
+    return Path(text).expanduser()
+
+
+_CREDENTIAL_LINE = re.compile(rf"({_IDENTITY})\s*:\s*(\S+)")
+
+
+def read_credentials(path: Path) -> tuple[Path, dict[str, str]]:
+    """(absolute path, {user: password}) of a credentials file, checked as strictly as Zenoh
+    reads it (``user:password`` per line, blank lines allowed) and readable only by its owner.
+    Errors name the file and line, never a password."""
+    try:
+        info = path.stat()
+        if not stat.S_ISREG(info.st_mode):
+            raise BusError(f"bus.auth: {path}: not a regular file")
+        if info.st_mode & 0o077:
+            raise BusError(f"bus.auth: {path}: readable by others (mode "
+                           f"{stat.S_IMODE(info.st_mode):o}); chmod 600 it")
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except OSError as exc:
+        raise BusError(f"bus.auth: cannot read {path}: {exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise BusError(f"bus.auth: {path}: not UTF-8 text") from None
+    users: dict[str, str] = {}
+    for number, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        m = _CREDENTIAL_LINE.fullmatch(line.strip())
+        if m is None:
+            raise BusError(f"bus.auth: {path} line {number}: expected user:password (user: "
+                           f"{_IDENTITY}, password without spaces)")
+        if m.group(1) in users:
+            raise BusError(f"bus.auth: {path} line {number}: user {m.group(1)!r} twice")
+        users[m.group(1)] = m.group(2)
+    if not users:
+        raise BusError(f"bus.auth: {path}: no user:password line")
+    return path.resolve(), users
+
+
+#: What each class of restricted key may not receive from identities outside its writers.
+_RESTRICTED_MESSAGES = {"commands": ["put", "delete"], "wheels": ["put", "delete"],
+                        "telemetry": ["put", "delete"], "referee": ["put", "delete"],
+                        "sim_control": ["query"]}
+
+
+def access_control(access: BusAccessConfig, users: list[str]) -> dict[str, Any]:
+    """Zenoh ``access_control`` for ``access``: for each restricted key class, a deny rule on
+    ingress for every known user that is not one of its writers (an explicit deny beats the
+    default allow). Users unknown to the credentials file cannot connect at all."""
+    rules, subjects, policies = [], [], []
+    patterns = writer_patterns()
+    for what, messages in _RESTRICTED_MESSAGES.items():
+        denied = [u for u in users if u not in getattr(access, what)]
+        if not denied:
+            continue
+        rules.append({"id": f"no-{what}", "permission": "deny", "flows": ["ingress"],
+                      "messages": messages, "key_exprs": [patterns[what]]})
+        subjects.append({"id": f"not-{what}-writers", "usernames": denied})
+        policies.append({"id": f"deny-{what}", "rules": [f"no-{what}"],
+                         "subjects": [f"not-{what}-writers"]})
+    return {"enabled": bool(policies), "default_permission": "allow", "rules": rules,
+            "subjects": subjects, "policies": policies}
 
 
 def _ephemeral_only(endpoints: Iterable[str]) -> bool:
@@ -133,9 +260,12 @@ def host_config(cfg: BusConfig) -> BusConfig:
 
 def router_config(cfg: BusConfig) -> BusConfig:
     """The bus of ``smallsize router``: router mode, listening on ``HOST_ENDPOINT`` unless ``cfg``
-    names a fixed listen endpoint; scouting stays as configured (multicast off by default)."""
+    names a fixed listen endpoint, and not connecting to its own endpoints (a profile shared with
+    the clients names them in ``connect``); scouting stays as configured (multicast off by
+    default)."""
     listen = (HOST_ENDPOINT,) if _ephemeral_only(cfg.listen) else cfg.listen
-    return msgspec.structs.replace(cfg, mode="router", listen=listen)
+    connect = tuple(ep for ep in cfg.connect if ep not in listen)   # a shared profile's clients
+    return msgspec.structs.replace(cfg, mode="router", listen=listen, connect=connect)
 
 
 #: Payloads that no inbox could decode, in every session of this process (logged at a bounded rate).
@@ -271,16 +401,22 @@ class Bus:
     declare publishers with the new setting).
     """
 
-    def __init__(self, cfg: BusConfig | None = None, qos: Qos | None = None) -> None:
+    def __init__(self, cfg: BusConfig | None = None, qos: Qos | None = None,
+                 identity: str = "") -> None:
         self.config = cfg or BusConfig()
         self.qos = qos or Qos()
         self.callback_errors = 0
         self.last_callback_error = ""
-        self.zenoh_config = zenoh_config(self.config)
+        config = zenoh_config(self.config, identity)
         try:
-            self._session = zenoh.open(zenoh.Config.from_json5(json.dumps(self.zenoh_config)))
+            self._session = zenoh.open(zenoh.Config.from_json5(json.dumps(config)))
         except zenoh.ZError as exc:
             raise BusError(f"cannot open the Zenoh session: {exc}") from None
+        # what was asked of Zenoh, for inspection, without the password
+        auth = config.get("transport", {}).get("auth", {}).get("usrpwd")
+        if auth is not None:
+            auth["password"] = "<redacted>"
+        self.zenoh_config = config
         self._token = self._session.info.zid().__str__().encode()
         self._publishers: dict[tuple[str, Qos], Any] = {}
         self._inboxes: list[tuple[Any, _Inbox]] = []

@@ -11,6 +11,14 @@ from dataclasses import dataclass
 
 DEFAULT_FIELD = "smallsize/field"
 
+# The chunks after a team's or field's prefix, for the keys whose writers the bus's access rules
+# restrict (``writer_patterns``): one spelling shared with the key builders below.
+_COMMAND = "planner/command"
+_WHEELS = "radio/wheels"
+_TELEMETRY = "radio/telemetry"
+_REFEREE = "referee"
+_SIM_CONTROL = "sim/control"
+
 
 def default_team_prefix(team: str) -> str:
     """The default key prefix of a team stack: ``smallsize/blue`` or ``smallsize/yellow``."""
@@ -53,7 +61,7 @@ class FieldKeys:
 
     @property
     def referee(self) -> str:
-        return f"{self.prefix}/referee"
+        return f"{self.prefix}/{_REFEREE}"
 
     @property
     def geometry(self) -> str:
@@ -66,7 +74,7 @@ class FieldKeys:
 
     @property
     def sim_control(self) -> str:
-        return f"{self.prefix}/sim/control"
+        return f"{self.prefix}/{_SIM_CONTROL}"
 
     @property
     def replay_control(self) -> str:
@@ -95,13 +103,13 @@ class TeamKeys:
         return f"{self.prefix}/planner/goal/{robot_id}"
 
     def command(self, robot_id: int | str) -> str:
-        return f"{self.prefix}/planner/command/{robot_id}"
+        return f"{self.prefix}/{_COMMAND}/{robot_id}"
 
     def wheels(self, robot_id: int | str) -> str:
-        return f"{self.prefix}/radio/wheels/{robot_id}"
+        return f"{self.prefix}/{_WHEELS}/{robot_id}"
 
     def telemetry(self, robot_id: int | str) -> str:
-        return f"{self.prefix}/radio/telemetry/{robot_id}"
+        return f"{self.prefix}/{_TELEMETRY}/{robot_id}"
 
     def status(self, robot_id: int | str) -> str:
         return f"{self.prefix}/radio/status/{robot_id}"
@@ -119,3 +127,11 @@ class TeamKeys:
     def operator(self) -> str:
         """Operator stop / resume of this team only (ui → planner, radio)."""
         return f"{self.prefix}/operator"
+
+
+def writer_patterns() -> dict[str, str]:
+    """Key expressions, under any field or team prefix, of what only some identities may write:
+    commands, wheel packets and telemetry (puts), the referee (put) and sim control (query)."""
+    return {"commands": f"**/{_COMMAND}/*", "wheels": f"**/{_WHEELS}/*",
+            "telemetry": f"**/{_TELEMETRY}/*", "referee": f"**/{_REFEREE}",
+            "sim_control": f"**/{_SIM_CONTROL}"}

@@ -74,7 +74,7 @@ def run_match(args: argparse.Namespace) -> int:
                 t_ns=t_ns, robot_id=rid, target=PoseGoal(x_m=x, y_m=y, theta_rad=th)))
 
     step_ns = round(cfg.sim.physics.dt_s * NS_PER_S)
-    bus = Bus(host_config(cfg.bus))
+    bus = Bus(host_config(cfg.bus), identity="host")
     emb = build_embedded(cfg, spawns, bus=bus,
                          extra_tasks=[Task("goals", 100 * step_ns, send_goals)])
     duration_s = args.duration if args.duration is not None else math.inf

@@ -40,7 +40,7 @@ def run_radio(args: argparse.Namespace) -> int:
         raise ConfigError(f"robot: {exc}") from None
     bus_cfg = part_config(cfg.bus)
     clock = MonotonicClock()
-    with StopFlag(args.duration) as stop, Bus(bus_cfg) as bus:
+    with StopFlag(args.duration) as stop, Bus(bus_cfg, identity="radio") as bus:
         node = RadioNode(bus, cfg.team.color, list(cfg.team.robot_ids), layout, cfg.radio,
                          field_keys, team_keys, clock=clock)
         auth = "with auth tag" if node.writer.authenticated else "without auth tag"
@@ -73,7 +73,7 @@ def run_bridge(args: argparse.Namespace) -> int:
     bus_cfg = part_config(cfg.bus)
     published = 0
     try:
-        with StopFlag(args.duration) as stop, Bus(bus_cfg) as bus:
+        with StopFlag(args.duration) as stop, Bus(bus_cfg, identity="bridge") as bus:
             bus.subscribe(team_keys.wheels("*"), lambda key, data: bridge.send_wheels(data, key))
             state = "open" if link.connected else "absent, retrying"
             say("bridge", f"{args.serial} at {baudrate} Bd ({state}), team {cfg.team.color}; "
@@ -99,7 +99,7 @@ def run_router(args: argparse.Namespace) -> int:
     """A Zenoh router (``core.bus.router_config``: loopback ``HOST_ENDPOINT``, no multicast)."""
     cfg = load_stack(args.config, args.overrides)
     bus_cfg = router_config(cfg.bus)
-    with StopFlag(args.duration) as stop, Bus(bus_cfg) as bus:
+    with StopFlag(args.duration) as stop, Bus(bus_cfg, identity="router") as bus:
         say("router", f"bus {_endpoints(bus_cfg)}")
         while not stop.wait(0.2):
             pass

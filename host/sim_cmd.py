@@ -130,7 +130,7 @@ def serve_sim(args: argparse.Namespace) -> int:
         raise ConfigError(f"sim: {exc}") from None
     bus_cfg = part_config(cfg.bus)
     clock = MonotonicClock()
-    with StopFlag(args.duration) as stop, Bus(bus_cfg) as bus:
+    with StopFlag(args.duration) as stop, Bus(bus_cfg, identity="sim") as bus:
         node = SimNode(bus, world, realism, cfg.sim_io, field_keys, {color: team_keys},
                        seed=world.seed, cameras=cfg.sim_camera)
         node.speed = args.speed

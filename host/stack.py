@@ -61,7 +61,7 @@ def build_embedded(cfg: StackConfig, spawns: Sequence[tuple[str, int, float, flo
     ``spawns``: (team, robot_id, x_m, y_m, theta_rad). Our team's robots are ``spawns`` of
     ``cfg.team.color``; the radio serves exactly those.
     """
-    bus = bus or Bus(cfg.bus)
+    bus = bus or Bus(cfg.bus, identity="host")
     geometry = field(cfg.field.division)
     field_keys = FieldKeys(cfg.field.prefix)
     team = cfg.team.color

@@ -174,6 +174,11 @@ class SimNode:
         """Answer pending ``sim/control`` queries (call from the owning loop)."""
         for request in self._control.drain():
             try:
+                if request.key != self.field_keys.sim_control:
+                    # a wildcard query reaches this queryable too, but is not the key access
+                    # rules name: only the exact key controls the sim
+                    raise ValueError(f"sim control is queried on {self.field_keys.sim_control} "
+                                     f"exactly, not {request.key!r}")
                 cmd = codec.decode(SimControl, request.payload)
                 error = self._apply(cmd)
             except (codec.CodecError, KeyError, ValueError) as exc:

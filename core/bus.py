@@ -67,9 +67,11 @@ class BusAccessConfig(Section, kw_only=True):
     on ingress by every session that accepts connections). Any other authenticated identity may
     publish and subscribe everything else; an unauthenticated session cannot connect at all."""
 
+    goals: tuple[Identity, ...] = ("ui", "operator", "planner", "host")
     commands: tuple[Identity, ...] = ("planner", "host")
     wheels: tuple[Identity, ...] = ("radio", "host")
     telemetry: tuple[Identity, ...] = ("sim", "bridge", "host")
+    operator: tuple[Identity, ...] = ("ui", "operator", "host")
     referee: tuple[Identity, ...] = ("referee", "host")
     sim_control: tuple[Identity, ...] = ("operator", "ui", "host")
 
@@ -208,9 +210,9 @@ def read_credentials(path: Path) -> tuple[Path, dict[str, str]]:
 
 
 #: What each class of restricted key may not receive from identities outside its writers.
-_RESTRICTED_MESSAGES = {"commands": ["put", "delete"], "wheels": ["put", "delete"],
-                        "telemetry": ["put", "delete"], "referee": ["put", "delete"],
-                        "sim_control": ["query"]}
+_PUTS = ["put", "delete"]
+_RESTRICTED_MESSAGES = {"goals": _PUTS, "commands": _PUTS, "wheels": _PUTS, "telemetry": _PUTS,
+                        "operator": _PUTS, "referee": _PUTS, "sim_control": ["query"]}
 
 
 def access_control(access: BusAccessConfig, users: list[str]) -> dict[str, Any]:

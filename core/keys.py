@@ -13,11 +13,13 @@ DEFAULT_FIELD = "smallsize/field"
 
 # The chunks after a team's or field's prefix, for the keys whose writers the bus's access rules
 # restrict (``writer_patterns``): one spelling shared with the key builders below.
+_GOAL = "planner/goal"
 _COMMAND = "planner/command"
 _WHEELS = "radio/wheels"
 _TELEMETRY = "radio/telemetry"
 _REFEREE = "referee"
 _SIM_CONTROL = "sim/control"
+_OPERATOR = "operator"
 
 
 def default_team_prefix(team: str) -> str:
@@ -100,7 +102,7 @@ class TeamKeys:
         return f"{self.prefix}/world"
 
     def goal(self, robot_id: int | str) -> str:
-        return f"{self.prefix}/planner/goal/{robot_id}"
+        return f"{self.prefix}/{_GOAL}/{robot_id}"
 
     def command(self, robot_id: int | str) -> str:
         return f"{self.prefix}/{_COMMAND}/{robot_id}"
@@ -126,12 +128,14 @@ class TeamKeys:
     @property
     def operator(self) -> str:
         """Operator stop / resume of this team only (ui → planner, radio)."""
-        return f"{self.prefix}/operator"
+        return f"{self.prefix}/{_OPERATOR}"
 
 
 def writer_patterns() -> dict[str, str]:
     """Key expressions, under any field or team prefix, of what only some identities may write:
-    commands, wheel packets and telemetry (puts), the referee (put) and sim control (query)."""
-    return {"commands": f"**/{_COMMAND}/*", "wheels": f"**/{_WHEELS}/*",
-            "telemetry": f"**/{_TELEMETRY}/*", "referee": f"**/{_REFEREE}",
+    goals, commands, wheel packets, telemetry, operator stops and the referee (puts) and sim
+    control (queries)."""
+    return {"goals": f"**/{_GOAL}/*", "commands": f"**/{_COMMAND}/*",
+            "wheels": f"**/{_WHEELS}/*", "telemetry": f"**/{_TELEMETRY}/*",
+            "operator": f"**/{_OPERATOR}", "referee": f"**/{_REFEREE}",
             "sim_control": f"**/{_SIM_CONTROL}"}

@@ -18,13 +18,16 @@ MAX_DETAIL_CHARS = 160      # a hostile key or payload must not make a log line 
 
 
 class Rejects:
-    """Reject counters of one node (``counts[reason]``), logged on ``logging.getLogger(name)``."""
+    """Reject counters of one node or protocol edge (``counts[reason]``, ``last_error``), logged
+    on ``logging.getLogger(name)`` with the name in each line."""
 
     def __init__(self, name: str, every_s: float = DEFAULT_EVERY_S,
                  clock: Callable[[], float] = time.monotonic) -> None:
         self.log = logging.getLogger(name)
         self.every_s = every_s
+        self.name = name
         self.counts: Counter[str] = Counter()
+        self.last_error = ""
         self._clock = clock
         self._next_s: dict[str, float] = {}
         self._unlogged: Counter[str] = Counter()
@@ -39,6 +42,7 @@ class Rejects:
         now = self._clock()
         with self._lock:
             self.counts[reason] += 1
+            self.last_error = detail
             if now < self._next_s.get(reason, -float("inf")):
                 self._unlogged[reason] += 1
                 return
@@ -46,4 +50,4 @@ class Rejects:
             skipped = self._unlogged.pop(reason, 0)
         text = detail if len(detail) <= MAX_DETAIL_CHARS else detail[:MAX_DETAIL_CHARS] + "…"
         more = f" (+{skipped} more since the last report)" if skipped else ""
-        self.log.warning("rejected (%s): %r%s", reason, text, more)
+        self.log.warning("%s: rejected (%s): %r%s", self.name, reason, text, more)

@@ -112,3 +112,10 @@ class Proc:
 
     def output(self) -> str:
         return self.out.read_text() + self.err.read_text()
+
+
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that nobody has bound right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]

@@ -215,7 +215,8 @@ class RadioNode:
                 self.telemetry_errors += 1
                 self.rejects(f"telemetry {exc.reason}", key)
                 continue
-            if tel.robot_id not in self._acked or key_id(key) != tel.robot_id:
+            if (tel.team != self.writer.team or tel.robot_id not in self._acked
+                    or key_id(key) != tel.robot_id):
                 self.telemetry_errors += 1
                 self.rejects("telemetry key", f"{key} from robot {tel.robot_id}")
                 continue

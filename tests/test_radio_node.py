@@ -247,10 +247,18 @@ def test_bad_commands_and_telemetry_are_counted_not_fatal(rig):
     rig.command(1, 1.0, 0.0, 0.0, key_id=2)            # key and message disagree
     rig.bus.put(rig.keys.telemetry(0), b"\x5b\x01garbage")
     rig.bus.put(rig.keys.telemetry("x"), bytes(22))
+    rig.bus.put(rig.keys.telemetry("²"), packet.encode_telemetry(packet.Telemetry(
+        team="blue", robot_id=2, last_seq=0, robot_time_ms=0, battery_mv=1,
+        wheel_speeds_radps=(0.0, 0.0, 0.0, 0.0))))      # int("²") raises: once a crash
+    rig.bus.put(rig.keys.telemetry(1), packet.encode_telemetry(packet.Telemetry(
+        team="yellow", robot_id=1, last_seq=0, robot_time_ms=0, battery_mv=1,
+        wheel_speeds_radps=(0.0, 0.0, 0.0, 0.0))))      # the other team's robot 1
     rig.bus.settle()
     rig.tick(10 * MS)
     assert rig.node.rejected_commands == 2
-    assert rig.node.telemetry_errors == 2
+    assert rig.node.telemetry_errors == 4
+    assert rig.status.get(rig.keys.status(1)) is None
+    assert rig.node.rejects.counts["telemetry key"] == 2
     for pkts in rig.packets().values():                # nobody moves on a rejected command
         assert pkts[0].wheel_speeds_radps == (0.0, 0.0, 0.0, 0.0)
 

@@ -78,7 +78,9 @@ class Observer:
                 omega_radps=OMEGA_RADPS))
 
     def collect(self) -> None:
-        self.telemetry += [packet.decode_telemetry(d) for _, d in self._tel.drain()]
+        # this observer holds no key: it reads keyed (v2) telemetry without checking the tag
+        self.telemetry += [packet.decode_telemetry(d, authenticate=False)
+                           for _, d in self._tel.drain()]
         self.truth += [(t.t_ns, max(abs(w) for w in t.robots[0].wheel_speeds_radps))
                        for _, t in self._truth.drain()]
 

@@ -73,6 +73,7 @@ def test_a_recording_replayed_across_a_reboot_is_never_accepted():
         assert emb.radio.rebinds == 2 and spinning(emb)
         assert fw.counts(0)["accepted"] > after["accepted"]
         assert emb.radio.telemetry_errors == 0
+        print(f"\nreplayed across a reboot: {len(recording)} packets, 0 accepted")
     finally:
         emb.bus.close()
 

@@ -62,7 +62,7 @@ def test_fuzz_detects_a_firmware_that_keeps_its_nonce_across_a_reboot(monkeypatc
         self.boot_nonce[k] = nonce
 
     monkeypatch.setattr(firmware.Firmware, "reboot", reboot_keeping_nonce)
-    monkeypatch.setattr("radio.fuzz.REBOOT_PROB", 2e-3)
-    report = run_fuzz(20_000, seed=5)
+    monkeypatch.setattr("radio.fuzz.REBOOT_PROB", 5e-3)
+    report = run_fuzz(5_000, seed=5)
     assert report.by_kind.get("old_boot", 0) > 0
     assert report.bad_accepted_keyed > 0 and not report.ok

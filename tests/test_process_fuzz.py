@@ -95,15 +95,19 @@ def payloads(valid: st.SearchStrategy[bytes], fields: dict) -> st.SearchStrategy
     return st.one_of(valid, junk_bytes, msgpack_of(fields))
 
 
+def _robot(draw) -> dict:
+    """Team, id and four wheel speeds of any robot (extreme finite speeds clamp on encoding)."""
+    return dict(team=draw(st.sampled_from(["blue", "yellow"])), robot_id=draw(st.integers(0, 15)),
+                wheel_speeds_radps=tuple(draw(st.lists(finite, min_size=4, max_size=4))))
+
+
 @st.composite
 def wheel_bytes(draw) -> bytes:
     """Wheel packets: well-formed (either team, any id, keyed or not, any nonce), mutated, junk."""
     pkt = packet.WheelPacket(
-        team=draw(st.sampled_from(["blue", "yellow"])), robot_id=draw(st.integers(0, 15)),
-        seq=draw(st.integers(0, 2**16 - 1)), host_time_ms=draw(st.integers(0, 2**32 - 1)),
-        wheel_speeds_radps=tuple(draw(st.lists(finite, min_size=4, max_size=4))),
-        kick_speed_mps=draw(st.floats(0, 1e308)), dribbler_pct=draw(st.floats(0, 100)),
-        halt=draw(st.booleans()))
+        **_robot(draw), seq=draw(st.integers(0, 2**16 - 1)),
+        host_time_ms=draw(st.integers(0, 2**32 - 1)), kick_speed_mps=draw(st.floats(0, 1e308)),
+        dribbler_pct=draw(st.floats(0, 100)), halt=draw(st.booleans()))
     data = packet.encode_wheels(pkt, *draw(st.sampled_from([(), (KEY, 7)])))
     how = draw(st.sampled_from(["as is", "flip", "truncate", "junk"]))
     if how == "flip":
@@ -137,9 +141,8 @@ def referee_bytes() -> st.SearchStrategy[bytes]:
 @st.composite
 def telemetry_bytes(draw) -> bytes:
     tel = packet.Telemetry(
-        team=draw(st.sampled_from(["blue", "yellow"])), robot_id=draw(st.integers(0, 15)),
-        last_seq=draw(st.integers(0, 2**16 - 1)), robot_time_ms=draw(st.integers(0, 2**32 - 1)),
-        wheel_speeds_radps=tuple(draw(st.lists(finite, min_size=4, max_size=4))),
+        **_robot(draw), last_seq=draw(st.integers(0, 2**16 - 1)),
+        robot_time_ms=draw(st.integers(0, 2**32 - 1)),
         battery_mv=draw(st.integers(-(2**40), 2**40)))
     keyed = draw(st.booleans())
     if keyed:

@@ -22,11 +22,14 @@ from control.kinematics import WheelLayout
 from core import codec, packet
 from core.bus import (
     CREDENTIALS_ENV,
+    HOST_ENDPOINT,
     Bus,
     BusAuthConfig,
     BusConfig,
     BusError,
     access_control,
+    part_config,
+    router_config,
     zenoh_config,
 )
 from core.config import ConfigError
@@ -87,6 +90,15 @@ def test_auth_config_becomes_zenoh_usrpwd_and_acl(tmp_path):
     assert named["transport"]["auth"]["usrpwd"]["user"] == "ui"
     # every user a writer of everything: no rule, and no ACL switched on
     assert not access_control(BusConfig().access, ["host"])["enabled"]
+
+
+def test_the_profile_makes_clients_of_one_router():
+    bus = load_stack([str(PROFILE)]).bus
+    assert bus.auth.enabled and not bus.auth.credentials_file     # the secret is not in git
+    assert bus.mode == "client" and bus.listen == () and bus.connect == (HOST_ENDPOINT,)
+    assert part_config(bus) == bus
+    router = router_config(bus)               # the same profile: the router does not dial itself
+    assert router.mode == "router" and router.listen == (HOST_ENDPOINT,) and router.connect == ()
 
 
 def test_auth_errors_name_the_problem_never_a_password(tmp_path, monkeypatch):

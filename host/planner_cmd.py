@@ -31,7 +31,7 @@ def run_planner(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise ConfigError(f"field.division: {exc}") from None
     clock = MonotonicClock()
-    with StopFlag(args.duration) as stop, Bus(part_config(cfg.bus)) as bus:
+    with StopFlag(args.duration) as stop, Bus(part_config(cfg.bus), identity="planner") as bus:
         node = PlannerNode(bus, cfg.planner, cfg.robot, cfg.team.color,
                            list(cfg.team.robot_ids), geometry, field_keys, team_keys)
         say("planner", f"team {cfg.team.color} robots {node.ids}, {cfg.planner.tick_hz:g} Hz, "

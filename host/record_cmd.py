@@ -75,7 +75,7 @@ def run_record(args: argparse.Namespace) -> int:
     stack_keys(cfg)
     bus_cfg = part_config(cfg.bus)
     clock = MonotonicClock()
-    with StopFlag(args.duration) as stop, Bus(bus_cfg) as bus:
+    with StopFlag(args.duration) as stop, Bus(bus_cfg, identity="operator") as bus:
         recorder = recorder_for(args.out, cfg, clock, "monotonic", "record")
         try:
             recorder.attach(bus)

@@ -478,7 +478,7 @@ def _republish(source: McapSource | SslLogSource, path: Path, field_keys: FieldK
 
     bus_cfg = part_config(cfg.bus)
     clock = MonotonicClock()
-    with StopFlag(args.duration) as stop, Bus(bus_cfg) as bus:
+    with StopFlag(args.duration) as stop, Bus(bus_cfg, identity="replay") as bus:
         player = Replayer(bus, source, field_keys, clock, selected, args.speed, args.start,
                           args.paused)
         left = sorted(set(TOPIC_NAMES) - selected)

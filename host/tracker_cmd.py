@@ -24,7 +24,7 @@ def run_tracker(args: argparse.Namespace) -> int:
     cfg = load_stack(args.config, args.overrides)
     field_keys, team_keys = stack_keys(cfg)
     clock = MonotonicClock()
-    with StopFlag(args.duration) as stop, Bus(part_config(cfg.bus)) as bus:
+    with StopFlag(args.duration) as stop, Bus(part_config(cfg.bus), identity="tracker") as bus:
         node = TrackerNode(bus, team_keys, cfg.tracker, field_keys)
         say("tracker", f"detections {field_keys.detection('*')} → {team_keys.world}; "
                        f"bus {bus_line(bus.config)}")

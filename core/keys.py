@@ -6,9 +6,20 @@ once, so a key is never built from a wildcard or an empty chunk.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 DEFAULT_FIELD = "smallsize/field"
+
+# The chunks after a team's or field's prefix, for the keys whose writers the bus's access rules
+# restrict (``writer_patterns``): one spelling shared with the key builders below.
+_GOAL = "planner/goal"
+_COMMAND = "planner/command"
+_WHEELS = "radio/wheels"
+_TELEMETRY = "radio/telemetry"
+_REFEREE = "referee"
+_SIM_CONTROL = "sim/control"
+_OPERATOR = "operator"
 
 
 def default_team_prefix(team: str) -> str:
@@ -24,10 +35,15 @@ def _check_prefix(prefix: str) -> str:
     return prefix
 
 
+_ID = re.compile(r"0|[1-9][0-9]{0,8}")   # ASCII decimal, canonical (no sign, no leading zero)
+
+
 def key_id(key: str) -> int | None:
-    """The robot or camera id at the end of a per-robot or per-camera key (None if not numeric)."""
+    """The robot or camera id at the end of a per-robot or per-camera key, or None unless the last
+    chunk is a canonical ASCII decimal (``3``, not ``03``, ``+3``, ``٣`` or ``²``): only the
+    spelling ``core.keys`` builds names an id, so no other key aliases a robot."""
     tail = key.rsplit("/", 1)[-1]
-    return int(tail) if tail.isdigit() else None
+    return int(tail) if _ID.fullmatch(tail) else None
 
 
 @dataclass(frozen=True)
@@ -47,7 +63,7 @@ class FieldKeys:
 
     @property
     def referee(self) -> str:
-        return f"{self.prefix}/referee"
+        return f"{self.prefix}/{_REFEREE}"
 
     @property
     def geometry(self) -> str:
@@ -60,7 +76,7 @@ class FieldKeys:
 
     @property
     def sim_control(self) -> str:
-        return f"{self.prefix}/sim/control"
+        return f"{self.prefix}/{_SIM_CONTROL}"
 
     @property
     def replay_control(self) -> str:
@@ -86,16 +102,16 @@ class TeamKeys:
         return f"{self.prefix}/world"
 
     def goal(self, robot_id: int | str) -> str:
-        return f"{self.prefix}/planner/goal/{robot_id}"
+        return f"{self.prefix}/{_GOAL}/{robot_id}"
 
     def command(self, robot_id: int | str) -> str:
-        return f"{self.prefix}/planner/command/{robot_id}"
+        return f"{self.prefix}/{_COMMAND}/{robot_id}"
 
     def wheels(self, robot_id: int | str) -> str:
-        return f"{self.prefix}/radio/wheels/{robot_id}"
+        return f"{self.prefix}/{_WHEELS}/{robot_id}"
 
     def telemetry(self, robot_id: int | str) -> str:
-        return f"{self.prefix}/radio/telemetry/{robot_id}"
+        return f"{self.prefix}/{_TELEMETRY}/{robot_id}"
 
     def status(self, robot_id: int | str) -> str:
         return f"{self.prefix}/radio/status/{robot_id}"
@@ -112,4 +128,14 @@ class TeamKeys:
     @property
     def operator(self) -> str:
         """Operator stop / resume of this team only (ui → planner, radio)."""
-        return f"{self.prefix}/operator"
+        return f"{self.prefix}/{_OPERATOR}"
+
+
+def writer_patterns() -> dict[str, str]:
+    """Key expressions, under any field or team prefix, of what only some identities may write:
+    goals, commands, wheel packets, telemetry, operator stops and the referee (puts) and sim
+    control (queries)."""
+    return {"goals": f"**/{_GOAL}/*", "commands": f"**/{_COMMAND}/*",
+            "wheels": f"**/{_WHEELS}/*", "telemetry": f"**/{_TELEMETRY}/*",
+            "operator": f"**/{_OPERATOR}", "referee": f"**/{_REFEREE}",
+            "sim_control": f"**/{_SIM_CONTROL}"}

@@ -33,6 +33,8 @@ from sim.world import SimWorld
 
 PACE_NS = 1_000_000          # the serving loop's wall period: control queries answered this often
 MAX_CATCH_UP_STEPS = 50      # behind by more physics steps than this: drop the lag (re-anchor)
+STEP_SLICE = 200             # requested single steps run per wall period at most, so a large
+                             # request never keeps the loop from seeing SIGTERM
 ROW_SIZE = 6
 FIRST_ROW_M = 1.0            # distance of the first row from the half-way line
 ROW_SPACING_M = 0.6
@@ -60,8 +62,10 @@ def formation(team: str, robot_ids: tuple[int, ...] | list[int],
 class SimPacer:
     """Keeps sim time at ``node.speed`` × wall time, one call per wall period.
 
-    Each call answers the pending ``sim/control`` queries, runs requested single steps, and then
-    (unless paused) steps the world until sim time has caught up with the wall clock. Sim time that
+    Each call answers the pending ``sim/control`` queries, runs requested single steps (at most
+    ``STEP_SLICE`` and ``budget_ns`` of wall time per call; the rest in the next calls, so the
+    process can stop in between), and then (unless paused and once no requested step is left)
+    steps the world until sim time has caught up with the wall clock. Sim time that
     falls more than ``MAX_CATCH_UP_STEPS`` behind is given up (``lag_resets``) rather than run in
     a burst. Speed 0 steps for ``budget_ns`` of wall time per call. ``step`` is one physics step
     of whatever the sim drives (default: the node alone; ``smallsize match``: its whole lock-step
@@ -85,11 +89,16 @@ class SimPacer:
     def tick(self, wall_ns: int) -> None:
         node = self.node
         node.serve_control()
-        for _ in range(node.pending_steps):
-            self._step()
         if node.pending_steps:
-            node.pending_steps = 0
             self._anchor = None
+            deadline = self.clock.now_ns() + self.budget_ns
+            for _ in range(min(node.pending_steps, STEP_SLICE)):
+                self._step()
+                node.pending_steps -= 1
+                if self.clock.now_ns() >= deadline:
+                    break
+            if node.pending_steps:
+                return
         if node.paused:
             self._anchor = None
             return
@@ -158,7 +167,7 @@ def serve_sim(args: argparse.Namespace) -> int:
         raise ConfigError(f"sim: {exc}") from None
     bus_cfg = part_config(cfg.bus) if args.headless else with_fixed_listen(part_config(cfg.bus))
     clock = MonotonicClock()
-    with StopFlag(args.duration) as stop, Bus(bus_cfg) as bus, ExitStack() as stack:
+    with StopFlag(args.duration) as stop, Bus(bus_cfg, identity="sim") as bus, ExitStack() as stack:
         keys = {t: team_keys if t == color else TeamKeys(t) for t in teams}
         node_bus = (WallStampedBus(bus, clock, lambda: world.t_ns, lambda: node.speed)
                     if args.wall_clock else bus)

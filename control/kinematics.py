@@ -164,11 +164,15 @@ def world_to_body(vel_world, theta_rad) -> np.ndarray:
     frame."""
     v = np.asarray(vel_world, dtype=float)
     vx, vy = world_to_robot(v[..., 0], v[..., 1], theta_rad)
-    return np.stack(np.broadcast_arrays(vx, vy, v[..., 2]), axis=-1)
+    out = np.empty((*np.broadcast_shapes(np.shape(vx), v.shape[:-1]), 3))
+    out[..., 0], out[..., 1], out[..., 2] = vx, vy, v[..., 2]
+    return out
 
 
 def body_to_world(body_vel, theta_rad) -> np.ndarray:
     """Robot-frame velocity (…, 3) of robots facing ``theta_rad`` (…) → field frame."""
     v = np.asarray(body_vel, dtype=float)
     vx, vy = robot_to_world(v[..., 0], v[..., 1], theta_rad)
-    return np.stack(np.broadcast_arrays(vx, vy, v[..., 2]), axis=-1)
+    out = np.empty((*np.broadcast_shapes(np.shape(vx), v.shape[:-1]), 3))
+    out[..., 0], out[..., 1], out[..., 2] = vx, vy, v[..., 2]
+    return out

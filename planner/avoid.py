@@ -23,7 +23,9 @@ import numpy as np
 
 from core.geometry import FieldGeometry
 from planner.config import AvoidConfig
-from planner.trajectory import Plan, RuckigSolver, Segments, concat_plans, split_limits
+from planner.limits import Limits2D, solve_segments
+from planner.segments import Plan, Segments, concat_plans
+from planner.solver import RuckigSolver
 
 _BIG = 1e9
 _DEEPER_TOL_M = 1e-4
@@ -423,25 +425,6 @@ def _capsule_nearest(p, caps):
     den = np.maximum(ex * ex + ey * ey, 1e-12)
     s = np.clip(((p[:, :1] - ax) * ex + (p[:, 1:] - ay) * ey) / den, 0.0, 1.0)
     return np.stack([ax + s * ex, ay + s * ey], axis=-1)
-
-
-@dataclass(frozen=True)
-class Limits2D:
-    """2-D translation limits per robot (N,): speed, accelerating, braking, jerk."""
-
-    speed: np.ndarray
-    accel: np.ndarray
-    brake: np.ndarray
-    jerk: np.ndarray
-
-    def take(self, index) -> Limits2D:
-        return Limits2D(self.speed[index], self.accel[index], self.brake[index], self.jerk[index])
-
-
-def solve_segments(solver: RuckigSolver, p0, v0, a0, goal, lim: Limits2D) -> Segments:
-    """Time-optimal direct translations (M) from (p0, v0, a0) to rest at ``goal``, split limits."""
-    ax = split_limits(goal - p0, v0, a0, lim.speed, lim.accel, lim.brake, lim.jerk)
-    return solver.solve(p0, ax.v0, ax.a0, goal, ax.vmax, ax.amax, ax.amin, ax.jmax)
 
 
 @dataclass(frozen=True)

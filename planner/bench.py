@@ -19,10 +19,10 @@ from control.config import RobotConfig
 from core.geometry import field
 from core.msgs import RefCommand
 from planner.config import PlannerConfig
+from planner.limits import split_limits, unwrap_target
 from planner.motion import Goals, MotionPlanner, build_obstacles
 from planner.plant import KinematicPlant
 from planner.rules import robot_rules
-from planner.trajectory import split_limits, unwrap_target
 
 
 def _crowd(rng, geometry, n: int, clearance_m: float):

@@ -9,7 +9,7 @@ length s, rest to rest, so the acceleration limits hold at start and end):
   that tangential and centripetal acceleration together stay within the 2-D limit.
 
 Heading is held at the goal's θ. ``MotionPlanner`` closes the loop around a reference with the same
-latency prediction and feedback as for trajectories (``planner.trajectory.command_law``).
+latency prediction and feedback as for trajectories (``planner.command``).
 """
 
 from __future__ import annotations
@@ -20,7 +20,8 @@ import numpy as np
 
 from core.msgs import CircleGoal, LineGoal, WaypointsGoal
 from planner.config import LimitsConfig
-from planner.trajectory import RuckigSolver, Segments
+from planner.segments import Segments
+from planner.solver import RuckigSolver
 
 _SOLVER = RuckigSolver(1)
 

@@ -22,27 +22,18 @@ from enum import IntEnum
 import numpy as np
 
 from control.config import RobotConfig
-from control.kinematics import WheelLayout
+from control.kinematics import WheelLayout, world_to_body
 from core.geometry import FieldGeometry, wrap_angle
-from planner.avoid import Avoider, Limits2D, Obstacles, field_boxes, push_out
+from planner.avoid import Avoider, Obstacles, field_boxes, push_out
+from planner.command import clamp_speed, feed_forward, feedback
 from planner.config import PlannerConfig
 from planner.follow import Reference
+from planner.limits import Limits2D, brake_limits, unwrap_target
+from planner.predict import LatencyPredictor
 from planner.rules import RobotRules
-from planner.trajectory import (
-    LatencyPredictor,
-    Plan,
-    RuckigSolver,
-    Segments,
-    brake_limits,
-    clamp_speed,
-    concat_plans,
-    feed_forward,
-    feedback,
-    rotation_budget,
-    to_body,
-    translation_cap,
-    unwrap_target,
-)
+from planner.segments import Plan, Segments, concat_plans
+from planner.solver import RuckigSolver
+from planner.wheels import rotation_budget, translation_cap
 
 
 class Mode(IntEnum):
@@ -351,7 +342,7 @@ class MotionPlanner:
         if not all_visible:
             u[~visible] = 0.0
         theta_mid = pred[:, 2] + ref_vel[:, 2] * hold_s / 2
-        body = to_body(u, theta_mid)
+        body = world_to_body(u, theta_mid)
         factor = self.layout.saturation_factor(body)[:, None]
         body *= factor
         u *= factor

@@ -8,12 +8,13 @@ import numpy as np
 from control.config import RobotConfig
 from core.geometry import field
 from core.msgs import RefCommand
-from planner.avoid import Limits2D, solve_segments
 from planner.config import PlannerConfig
+from planner.limits import Limits2D, solve_segments
 from planner.motion import Goals, MotionPlanner, build_obstacles
 from planner.plant import KinematicPlant
 from planner.rules import robot_rules
-from planner.trajectory import RuckigSolver, Segments
+from planner.segments import Segments
+from planner.solver import RuckigSolver
 
 CFG = PlannerConfig()
 ROBOT = RobotConfig()

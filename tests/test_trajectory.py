@@ -13,23 +13,19 @@ from hypothesis import strategies as st
 from ruckig import InputParameter, Ruckig, Synchronization, Trajectory
 
 from control.config import RobotConfig
-from control.kinematics import WheelLayout
+from control.kinematics import WheelLayout, world_to_body
 from core.config import ConfigError, load
 from core.msgs import RefCommand
+from planner.command import feed_forward
 from planner.config import PlannerConfig
+from planner.limits import split_limits, unwrap_target
 from planner.motion import Goals, MotionPlanner
 from planner.plant import KinematicPlant, simulate
+from planner.predict import LatencyPredictor
 from planner.rules import robot_rules
-from planner.trajectory import (
-    LatencyPredictor,
-    Plan,
-    RuckigSolver,
-    feed_forward,
-    rotation_budget,
-    split_limits,
-    unwrap_target,
-    wheel_demand,
-)
+from planner.segments import Plan
+from planner.solver import RuckigSolver
+from planner.wheels import rotation_budget
 
 V, A, B, J = 3.0, 3.0, 6.0, 50.0
 TOL = 1e-9
@@ -242,7 +238,8 @@ def test_planned_motion_fits_the_wheel_budget(seed):
     t = np.linspace(0.0, float(np.max(xy.duration)) + 0.1, 300)
     _, vxy, _ = xy.at(t)
     pth, vth, _ = theta.at(t)
-    demand = wheel_demand(layout, np.concatenate([vxy, vth], axis=2), pth[..., 0])
+    body = world_to_body(np.concatenate([vxy, vth], axis=2), pth[..., 0])
+    demand = np.abs(layout.wheel_speeds(body)).max(axis=-1)
     limit = (1 - CFG.limits.wheel_headroom_frac) * layout.max_wheel_speed_radps
     assert demand.max() <= limit * (1 + 1e-9)
     assert np.linalg.norm(vxy, axis=-1).max() > 0.9 * planner.speed_max_mps

@@ -1,0 +1,201 @@
+"""Piecewise constant-jerk trajectories sampled with numpy: ``Segments`` (any number of
+trajectories and DoFs at any number of times in one call) and ``Plan`` (translation plans, direct
+or two legs end to end).
+
+Each trajectory is read once from Ruckig's profile (``planner.solver``); sampling never calls
+``Trajectory.at_time`` (equal to it to 1e-14, tested).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+_BIN_MIN = 8  # sorted sample times from which Segments bins segment starts instead of comparing
+
+
+@dataclass(frozen=True)
+class Segments:
+    """M piecewise constant-jerk trajectories with D DoFs, evaluable at many times at once.
+
+    ``coef`` (5, M, D, S) holds per segment its start time (s), and position, velocity and
+    acceleration at that start and the jerk within it, start times non-decreasing along S. A
+    solved problem has S = 10: 2 brake segments, Ruckig's 7 profile segments and a tail that holds
+    the end state's acceleration; a two-leg plan lays its legs end to end (S = 20, ``Plan``);
+    padding segments start at +inf. ``duration`` (M,) is Ruckig's (or the plan's).
+    """
+
+    coef: np.ndarray
+    duration: np.ndarray
+
+    @property
+    def count(self) -> int:
+        return self.coef.shape[1]
+
+    def _index(self, t):
+        """Flat index (M, D, K) into ``coef[q].reshape(-1)`` of the segment each time is in: the
+        last one starting at or before it. Times (K,) sorted ascending are binned once per
+        segment start (``searchsorted`` + ``bincount``) instead of comparing every pair."""
+        _, m, d, s = self.coef.shape
+        rows = m * d
+        if t.ndim == 1 and len(t) >= _BIN_MIN and rows and (t[1:] >= t[:-1]).all():
+            k = len(t)
+            pos = np.searchsorted(t, self.coef[0].reshape(rows, s))
+            pos += np.arange(0, rows * (k + 1), k + 1)[:, None]
+            idx = np.bincount(pos.reshape(-1), minlength=rows * (k + 1)).reshape(rows, k + 1)
+            idx = np.cumsum(idx[:, :k], axis=1)
+            idx += np.arange(-1, rows * s - 1, s)[:, None]
+            return idx.reshape(m, d, k)
+        tk = t if t.ndim == 1 else t[:, None, None, :]
+        idx = np.count_nonzero(self.coef[0][..., None] <= tk, axis=2)          # (M, D, K)
+        idx += np.arange(-1, rows * s - 1, s).reshape(m, d, 1)
+        return idx
+
+    def _gather(self, t_s):
+        """(times since segment start, p, v, a, j), each (M, D, K), for times (K,) or (M, K)."""
+        t = np.asarray(t_s, dtype=float)
+        seg = np.take(self.coef.reshape(5, -1), self._index(t), axis=1)      # (5, M, D, K)
+        tt = t if t.ndim == 1 else t[:, None, :]
+        return tt - seg[0], seg[1], seg[2], seg[3], seg[4]
+
+    def at(self, t_s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Position, velocity, acceleration (M, K, D) at times ``t_s`` ≥ 0 of shape (K,) or
+        (M, K). After the end the final acceleration is held (0 for our targets), exactly like
+        ``Trajectory.at_time``."""
+        dt, p0, v0, a0, j = self._gather(t_s)
+        acc = a0 + dt * j
+        vel = v0 + dt * (a0 + acc) * 0.5
+        pos = p0 + dt * (v0 + dt * (a0 * 0.5 + dt * j * (1.0 / 6.0)))
+        return pos.transpose(0, 2, 1), vel.transpose(0, 2, 1), acc.transpose(0, 2, 1)
+
+    def positions(self, t_s) -> np.ndarray:
+        """Positions only (M, K, D) (see ``at``)."""
+        dt, p0, v0, a0, j = self._gather(t_s)
+        pos = p0 + dt * (v0 + dt * (a0 * 0.5 + dt * j * (1.0 / 6.0)))
+        return pos.transpose(0, 2, 1)
+
+    def take(self, index) -> Segments:
+        """The trajectories at ``index`` (array of indices, mask or slice)."""
+        return Segments(self.coef[:, index], self.duration[index])
+
+    def shifted(self, dt_s: float) -> Segments:
+        """The same trajectories started ``dt_s`` ≥ 0 later into them: evaluating the result at
+        t equals evaluating these at t + ``dt_s`` (segment starts moved back, duration left
+        over, never below 0)."""
+        coef = self.coef.copy()
+        coef[0] -= dt_s
+        return Segments(coef, np.maximum(self.duration - dt_s, 0.0))
+
+    def padded(self, s: int) -> Segments:
+        """The same trajectories with ``s`` ≥ S segments (the extra ones start at +inf)."""
+        have = self.coef.shape[3]
+        if have == s:
+            return self
+        coef = np.zeros((*self.coef.shape[:3], s))
+        coef[..., :have] = self.coef
+        coef[0, ..., have:] = np.inf
+        return Segments(coef, self.duration)
+
+    def state_at(self, t_s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Position, velocity, acceleration (M, D) of each trajectory at its own time ``t_s``
+        (M,) ≥ 0 (see ``at``)."""
+        t = np.asarray(t_s, dtype=float)
+        _, m, d, s = self.coef.shape
+        idx = np.count_nonzero(self.coef[0] <= t[:, None, None], axis=2)            # (M, D)
+        idx += np.arange(-1, m * d * s - 1, s).reshape(m, d)
+        _, p0, v0, a0, j = seg = np.take(self.coef.reshape(5, -1), idx, axis=1)
+        dt = t[:, None] - seg[0]
+        acc = a0 + dt * j
+        vel = v0 + dt * (a0 + acc) * 0.5
+        pos = p0 + dt * (v0 + dt * (a0 * 0.5 + dt * j * (1.0 / 6.0)))
+        return pos, vel, acc
+
+    def peak_speed(self) -> np.ndarray:
+        """Upper bound (M,) of the speed |v| over each trajectory (per-axis peaks combined)."""
+        t0, _, v, a, j = self.coef
+        seg_len = np.empty_like(t0)
+        np.subtract(t0[..., 1:], t0[..., :-1], out=seg_len[..., :-1])
+        seg_len[..., -1] = 0.0
+        jerky = j != 0.0
+        tau = -a / np.where(jerky, j, 1.0)
+        tau = np.where(jerky & (tau > 0.0) & (tau < seg_len), tau, 0.0)
+        v_int = v + tau * (a + tau * j * 0.5)
+        peak = np.maximum(np.abs(v), np.abs(v_int)).max(axis=-1)
+        return np.sqrt((peak * peak).sum(axis=-1))
+
+
+def concat(parts: list[Segments]) -> Segments:
+    """One ``Segments`` holding all trajectories of ``parts`` in order (padded to the most
+    segments)."""
+    s = max(p.coef.shape[3] for p in parts)
+    return Segments(np.concatenate([p.padded(s).coef for p in parts], axis=1),
+                    np.concatenate([p.duration for p in parts]))
+
+
+@dataclass(frozen=True)
+class Plan:
+    """M translation plans, each one piecewise constant-jerk trajectory (``seg``, D = 2): a
+    direct plan, or two legs laid end to end (``two_leg``), so every plan is sampled in one
+    call. ``peak`` (M,) bounds each plan's speed: ``Segments.peak_speed`` of each whole leg, the
+    larger of the two."""
+
+    seg: Segments
+    peak: np.ndarray
+
+    @staticmethod
+    def direct(seg: Segments) -> Plan:
+        return Plan(seg, seg.peak_speed())
+
+    @staticmethod
+    def two_leg(first: Segments, n_direct: int, switch_s, leg2: Segments, peak) -> Plan:
+        """Plans from a solved batch ``first`` (M): its first ``n_direct`` rows direct, the
+        others first legs followed until ``switch_s`` (M − n_direct,), then ``leg2`` (which
+        starts from leg 1's state there); speed bounds ``peak`` (M,). Direct rows get padding
+        segments that never start."""
+        switch = np.asarray(switch_s, dtype=float)
+        s1, s2 = first.coef.shape[3], leg2.coef.shape[3]
+        coef = np.zeros((5, first.count, first.coef.shape[2], s1 + s2))
+        coef[..., :s1] = first.coef
+        coef[0, :n_direct, :, s1:] = np.inf
+        coef[:, n_direct:, :, s1:] = leg2.coef
+        sw = switch[:, None, None]
+        starts = coef[0, n_direct:]
+        np.minimum(starts[..., :s1], sw, out=starts[..., :s1])
+        starts[..., s1:] += sw
+        duration = first.duration.copy()
+        duration[n_direct:] = switch + leg2.duration
+        return Plan(Segments(coef, duration), peak)
+
+    @property
+    def count(self) -> int:
+        return self.seg.coef.shape[1]
+
+    @property
+    def duration(self) -> np.ndarray:
+        return self.seg.duration
+
+    def at(self, t_s):
+        """Position, velocity, acceleration (M, K, 2) at times (K,) or (M, K), all ≥ 0."""
+        return self.seg.at(t_s)
+
+    def positions(self, t_s) -> np.ndarray:
+        """Positions only (M, K, 2) (see ``at``)."""
+        return self.seg.positions(t_s)
+
+    def take(self, index) -> Plan:
+        return Plan(self.seg.take(index), self.peak[index])
+
+    def shifted(self, dt_s: float) -> Plan:
+        """The remainder of each plan from ``dt_s`` on (``Segments.shifted``); ``peak`` is kept
+        (still a bound)."""
+        return Plan(self.seg.shifted(dt_s), self.peak)
+
+    def peak_speed(self) -> np.ndarray:
+        """Upper bound (M,) of the speed over the plan."""
+        return self.peak
+
+
+def concat_plans(parts: list[Plan]) -> Plan:
+    """One ``Plan`` holding all plans of ``parts`` in order."""
+    return Plan(concat([p.seg for p in parts]), np.concatenate([p.peak for p in parts]))

@@ -1,0 +1,123 @@
+"""Offline Ruckig problems solved one after another and read out as ``Segments``."""
+
+from __future__ import annotations
+
+import numpy as np
+from ruckig import (
+    ControlInterface,
+    InputParameter,
+    Result,
+    Ruckig,
+    RuckigError,
+    Synchronization,
+    Trajectory,
+)
+
+from planner.segments import Segments
+
+
+def _segments(raw: np.ndarray, brakes, duration) -> Segments:
+    """``Segments`` (S = 10) from Ruckig's profiles (M, D, 38) (``RuckigSolver.solve``'s layout)
+    and the brake pre-phases ``brakes`` [(flat DoF row, brake profile)]. Without a brake its two
+    segments last 0 s and are never evaluated; a one-phase brake leaves Ruckig's second brake
+    state unset, so that segment gets the state it ends in."""
+    m, d, _ = raw.shape
+    coef = np.zeros((5, m, d, 10))
+    flat = coef.reshape(5, m * d, 10)
+    np.cumsum(raw[..., 0:7], axis=-1, out=coef[0, ..., 3:])
+    coef[1:4, ..., 2:] = raw[..., 7:31].reshape(m, d, 3, 8).transpose(2, 0, 1, 3)
+    coef[4, ..., 2:9] = raw[..., 31:38]
+    for row, b in brakes:
+        bt = b.t
+        second = bt[1] > 0.0
+        flat[0, row, 1] = bt[0]
+        flat[0, row, 2:] += bt[0] + bt[1]
+        for q, vals in ((1, b.p), (2, b.v), (3, b.a)):
+            flat[q, row, 0] = vals[0]
+            flat[q, row, 1] = vals[1] if second else flat[q, row, 2]
+        flat[4, row, :2] = b.j
+    return Segments(coef, duration)
+
+
+class RuckigSolver:
+    """Offline Ruckig problems of a fixed number of DoFs, solved one after another, returned as
+    ``Segments``. Holds one Ruckig instance and one scratch trajectory (no state between calls).
+
+    With ``brake=True`` the problems use Ruckig's velocity interface with target velocity 0: a
+    time-optimal stop (``target`` and ``vmax`` are then ignored).
+    """
+
+    def __init__(self, dofs: int, brake: bool = False) -> None:
+        self.dofs = dofs
+        self._otg = Ruckig(dofs)
+        self._traj = Trajectory(dofs)
+        self._inp = InputParameter(dofs)
+        self._inp.synchronization = Synchronization.Phase
+        if brake:
+            self._inp.control_interface = ControlInterface.Velocity
+            self._inp.target_velocity = [0.0] * dofs
+        self.brake = brake
+        self.calls = 0
+        self.fallbacks = 0
+
+    def _fallback(self, inp, traj, row: int) -> None:
+        """Retry a problem Ruckig could not synchronise in phase with Time synchronisation, then
+        with none (numerical corner cases; the per-axis limits still hold)."""
+        error = "no synchronisation found"
+        for sync in (Synchronization.Time, Synchronization.No):
+            inp.synchronization = sync
+            try:
+                result = self._otg.calculate(inp, traj)
+            except RuckigError as exc:
+                error = str(exc).strip().splitlines()[0]
+                continue
+            if result == Result.Working:
+                inp.synchronization = Synchronization.Phase
+                self.fallbacks += 1
+                return
+            error = str(result)
+        inp.synchronization = Synchronization.Phase
+        raise ValueError(f"trajectory problem {row} rejected by Ruckig: {error}")
+
+    def solve(self, p0, v0, a0, target, vmax, amax, amin, jmax,
+              min_duration=None) -> Segments:
+        """Rest-to-target problems, one per row: every argument (M, D) (``min_duration`` (M,)).
+
+        Each DoF's profile is read once, with the states Ruckig integrated at its phase starts
+        (what ``Trajectory.at_time`` evaluates from). Raises ``ValueError`` naming the row when
+        Ruckig rejects an input.
+        """
+        rows = [np.asarray(x, dtype=float).tolist() for x in
+                (p0, v0, a0, target, vmax, amax, amin, jmax)]
+        m = len(rows[0])
+        mins = None if min_duration is None else np.asarray(min_duration, float).tolist()
+        inp, traj, otg = self._inp, self._traj, self._otg
+        working = Result.Working
+        buf: list[float] = []        # per DoF: Ruckig's 7 phase durations, p, v, a (8), jerk (7)
+        brakes = []                  # (DoF row, brake profile) of profiles with a brake pre-phase
+        dur: list[float] = []
+        for i, args in enumerate(zip(*rows, strict=True)):
+            (inp.current_position, inp.current_velocity, inp.current_acceleration,
+             inp.target_position, inp.max_velocity, inp.max_acceleration, inp.min_acceleration,
+             inp.max_jerk) = args
+            if mins is not None:
+                inp.minimum_duration = mins[i]
+            try:
+                ok = otg.calculate(inp, traj) == working
+            except RuckigError:
+                ok = False
+            if not ok:
+                self._fallback(inp, traj, i)
+            dur.append(traj.duration)
+            for pr in traj.profiles[0]:
+                b = pr.brake
+                if b.duration > 0.0:
+                    brakes.append((len(buf) // 38, b))
+                buf += pr.t
+                buf += pr.p
+                buf += pr.v
+                buf += pr.a
+                buf += pr.j
+        self.calls += m
+        return _segments(np.fromiter(buf, float, len(buf)).reshape(m, self.dofs, 38), brakes,
+                         np.array(dur))

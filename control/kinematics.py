@@ -143,20 +143,62 @@ class WheelLayout:
         residual = np.linalg.norm(w - body @ self._jac.T, axis=-1)
         return body, residual
 
-    def saturation_factor(self, body_vel) -> np.ndarray:
-        """Factor in (0, 1] per robot (…,) that brings the fastest wheel down to the limit."""
-        peak = np.max(np.abs(self.wheel_speeds(body_vel)), axis=-1)
-        with np.errstate(divide="ignore"):
-            return np.minimum(1.0, self._max / peak)
+    def saturate(self, body_vel) -> np.ndarray:
+        """``saturate`` with this layout's Jacobian and limit."""
+        return saturate(self._last_dim(body_vel, 3, "body_vel"), self._jac, self._max)
+
+
+_HUGE = 1e150  # body velocities are scaled down to this first, so J·v cannot overflow
+
+
+def saturate(body_vel, jacobian, max_wheel_speed_radps) -> np.ndarray:
+    """Scale each robot's body velocity (…, 3) by one factor so that no wheel of its Jacobian
+    ((n, 3), or (…, n, 3) per robot) exceeds its limit (scalar or (…,)).
+
+    The direction of motion (and the ratio of turning to driving) is kept; a velocity within
+    the limits is returned unchanged. Any finite input gives a finite result (a velocity near
+    the float maximum is scaled before the Jacobian is applied).
+    """
+    v = np.asarray(body_vel, dtype=float)
+    big = np.abs(v).max(axis=-1, keepdims=True)
+    if (big > _HUGE).any():
+        v = v * np.minimum(1.0, _HUGE / big)
+    jac = np.asarray(jacobian, dtype=float)
+    wheels = v @ jac.T if jac.ndim == 2 else np.einsum("...ij,...j->...i", jac, v)
+    peak = np.abs(wheels).max(axis=-1)
+    limit = np.asarray(max_wheel_speed_radps, dtype=float)
+    with np.errstate(divide="ignore"):
+        factor = np.minimum(1.0, limit / peak)
+    return v * factor[..., None]
+
+
+class TeamWheels:
+    """The wheel layouts of N robots stacked for one vectorised call: Jacobians (N, n, 3) with n
+    the most wheels of any robot (a robot with fewer gets zero rows, which need no speed) and
+    limits (N,). ``wheels`` (N, n) marks each robot's real wheels."""
+
+    __slots__ = ("jacobian", "layouts", "max_wheel_speed_radps", "wheels")
+
+    def __init__(self, layouts: Sequence[WheelLayout]) -> None:
+        self.layouts = tuple(layouts)
+        n = max((lay.n_wheels for lay in self.layouts), default=0)
+        self.jacobian = np.zeros((len(self.layouts), n, 3))
+        self.wheels = np.zeros((len(self.layouts), n), bool)
+        for i, lay in enumerate(self.layouts):
+            self.jacobian[i, :lay.n_wheels] = lay.jacobian
+            self.wheels[i, :lay.n_wheels] = True
+        self.max_wheel_speed_radps = np.array([lay.max_wheel_speed_radps
+                                               for lay in self.layouts])
+        for arr in (self.jacobian, self.wheels, self.max_wheel_speed_radps):
+            arr.flags.writeable = False
+
+    def wheel_speeds(self, body_vel) -> np.ndarray:
+        """Wheel speeds (N, n) rad/s of body velocities (N, 3); 0 for wheels a robot lacks."""
+        return np.einsum("nij,nj->ni", self.jacobian, np.asarray(body_vel, dtype=float))
 
     def saturate(self, body_vel) -> np.ndarray:
-        """Scale each robot's (v_x, v_y, ω) by one factor so no wheel exceeds the limit.
-
-        The direction of motion (and the ratio of turning to driving) is kept; a velocity within
-        the limits is returned unchanged.
-        """
-        v = self._last_dim(body_vel, 3, "body_vel")
-        return v * self.saturation_factor(v)[..., None]
+        """``saturate`` per robot with its own layout."""
+        return saturate(body_vel, self.jacobian, self.max_wheel_speed_radps)
 
 
 def world_to_body(vel_world, theta_rad) -> np.ndarray:

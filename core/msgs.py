@@ -348,3 +348,19 @@ class RobotStatus(Msg, frozen=True):
     halted: bool
     packet_loss: Annotated[float, Meta(ge=0.0, le=1.0)]
     last_seq: Annotated[int, Meta(ge=0, le=0xFFFF)]
+
+
+class CommandLatency(Msg, frozen=True):
+    """The radio's measured command latency (``TeamKeys.latency``, see docs/radio.md).
+
+    ``round_trip_s``: wheel packet out to telemetry back, bracketed by telemetry's echo of the last
+    sequence number received; ``spread_s``: half the bracket, the estimate's uncertainty;
+    ``one_way_s``: the radio sending a command to the robot receiving it, the round trip less the
+    uplink's share. ``samples``: echoes in the estimate's window.
+    """
+
+    t_ns: int
+    one_way_s: NonNegative
+    round_trip_s: NonNegative
+    spread_s: NonNegative = 0.0
+    samples: Annotated[int, Meta(ge=0)] = 0

@@ -11,7 +11,6 @@ import argparse
 import json
 import time
 
-from control.kinematics import WheelLayout
 from core.bus import Bus, BusConfig, part_config, router_config
 from core.clock import MonotonicClock
 from core.config import ConfigError
@@ -34,15 +33,12 @@ def run_radio(args: argparse.Namespace) -> int:
     clock; on exit every robot gets a halt packet."""
     cfg = load_stack(args.config, args.overrides)
     field_keys, team_keys = stack_keys(cfg)
-    try:
-        layout = WheelLayout.from_config(cfg.robot)
-    except ValueError as exc:
-        raise ConfigError(f"robot: {exc}") from None
+    robots = dict.fromkeys(cfg.team.robot_ids, cfg.robot)
     bus_cfg = part_config(cfg.bus)
     clock = MonotonicClock()
     with StopFlag(args.duration) as stop, Bus(bus_cfg) as bus:
-        node = RadioNode(bus, cfg.team.color, list(cfg.team.robot_ids), layout, cfg.radio,
-                         field_keys, team_keys, clock=clock)
+        node = RadioNode(bus, cfg.team.color, robots, cfg.radio, field_keys, team_keys,
+                         clock=clock)
         auth = "with auth tag" if node.writer.authenticated else "without auth tag"
         say("radio", f"team {cfg.team.color} robots {node.robot_ids}, keep-alive "
                      f"{cfg.radio.rate_hz:g} Hz, packets {auth}; bus {_endpoints(bus_cfg)}")

@@ -10,7 +10,8 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from control.kinematics import WheelLayout
+import msgspec
+
 from core.bus import Bus
 from core.clock import SimClock
 from core.geometry import field
@@ -68,7 +69,6 @@ def build_embedded(cfg: StackConfig, spawns: Sequence[tuple[str, int, float, flo
     team_keys = TeamKeys(team, cfg.team.prefix)
     others = "yellow" if team == "blue" else "blue"
     all_keys = {team: team_keys, others: TeamKeys(others)}
-    layout = WheelLayout.from_config(cfg.robot)
     realism = realism or load_preset(cfg.realism)
     ours = sorted(rid for t, rid, *_ in spawns if t == team)
     key = load_key(cfg.radio, team)
@@ -77,9 +77,15 @@ def build_embedded(cfg: StackConfig, spawns: Sequence[tuple[str, int, float, flo
     sim = SimNode(bus, world, realism, cfg.sim_io, field_keys, all_keys, seed=seed,
                   cameras=cfg.sim_camera)
     tracker = TrackerNode(bus, team_keys, cfg.tracker, field_keys)
-    planner = PlannerNode(bus, cfg.planner, cfg.robot, team, ours, geometry, field_keys,
-                          team_keys)
-    radio = RadioNode(bus, team, ours, layout, cfg.radio, field_keys, team_keys)
+    robots = {rid: cfg.robot for rid in ours}
+    # the sim's radio latency is the planner's prior until the radio has measured it; the sim
+    # returns telemetry without delay, so the whole round trip is the command's
+    prior = msgspec.structs.replace(cfg.planner.latency,
+                                    radio_latency_s=realism.command_latency_s)
+    planner = PlannerNode(bus, msgspec.structs.replace(cfg.planner, latency=prior), robots, team,
+                          geometry, field_keys, team_keys)
+    radio = RadioNode(bus, team, robots, msgspec.structs.replace(cfg.radio, uplink_share_frac=0.0),
+                      field_keys, team_keys)
     step_ns = world.dt_ns
     clock = SimClock(world.t_ns)
     tasks = [Task("sim", step_ns, sim.tick), *extra_tasks,

@@ -77,7 +77,7 @@ def run(ticks: int = 200, seed: int = 7, division: str = "A", n_ours: int = 11,
     for label, avoid, pcfg in (("avoid", True, cfg), ("free", False, cfg),
                                ("avoid_replan_every_tick", True, every_tick),
                                ("free_replan_every_tick", False, every_tick)):
-        planner = MotionPlanner(pcfg, robot, n_ours)
+        planner = MotionPlanner(pcfg, dict.fromkeys(range(n_ours), robot))
         plant = KinematicPlant(np.column_stack([start, np.zeros(n_ours)]),
                                tau_s=cfg.feedback.actuator_tau_s,
                                cmd_delay_s=cfg.latency.radio_latency_s, vision_delay_s=0.04,

@@ -45,11 +45,15 @@ class LatencyConfig(Section):
 
     ``vision_delay_s`` is how much older the world state is than its ``t_ns`` stamp (0 for a
     tracker that stamps the capture instant, as ours does; set it for sources that stamp on
-    arrival). ``radio_latency_s`` is from computing a command to the robot applying it.
+    arrival). The command latency (from computing a command to the robot applying it) is the
+    radio's measurement (``CommandLatency``); ``radio_latency_s`` is only the prior until the
+    first one arrives (the embedded simulator's own figure there), and measurements above
+    ``max_radio_latency_s`` are clamped to it.
     """
 
     vision_delay_s: NonNegative = 0.0
     radio_latency_s: NonNegative = 0.01
+    max_radio_latency_s: Annotated[float, Meta(ge=0.0, le=1.0)] = 0.1
 
 
 class FeedbackConfig(Section):
@@ -61,7 +65,7 @@ class FeedbackConfig(Section):
 
     kp_pos_per_s: Positive = 6.0
     kp_theta_per_s: Positive = 6.0
-    actuator_tau_s: NonNegative = 0.015
+    actuator_tau_s: NonNegative = 0.012
     max_correction_mps: Positive = 0.5
     max_correction_radps: Positive = 4.0
     reseed_error_m: Positive = 0.15
@@ -128,11 +132,15 @@ class PlannerConfig(Section):
 
     ``replan_ticks``: a robot whose goal, limits and avoid flag are unchanged keeps its
     (collision-free) translation plan and is replanned from scratch every ``replan_ticks``
-    ticks (1: every tick).
+    ticks (1: every tick). Each robot's plan is published at ``plan_rate_hz`` as
+    ``plan_samples`` poses ``plan_sample_dt_s`` apart (for viewers).
     """
 
     tick_hz: Positive = 100.0
     replan_ticks: Annotated[int, Meta(ge=1)] = 10
+    plan_rate_hz: Positive = 10.0
+    plan_samples: Annotated[int, Meta(ge=1, le=100)] = 16
+    plan_sample_dt_s: Positive = 0.1
     limits: LimitsConfig = msgspec.field(default_factory=LimitsConfig)
     latency: LatencyConfig = msgspec.field(default_factory=LatencyConfig)
     feedback: FeedbackConfig = msgspec.field(default_factory=FeedbackConfig)

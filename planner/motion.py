@@ -16,13 +16,14 @@ the goal headings are unchanged.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from enum import IntEnum
 
 import numpy as np
 
 from control.config import RobotConfig
-from control.kinematics import WheelLayout, world_to_body
+from control.kinematics import TeamWheels, WheelLayout, body_to_world, world_to_body
 from core.geometry import FieldGeometry, wrap_angle
 from planner.avoid import Avoider, Obstacles, field_boxes, push_out
 from planner.command import clamp_speed, feed_forward, feedback
@@ -155,10 +156,12 @@ def build_obstacles(cfg: PlannerConfig, geometry: FieldGeometry, own_side: int, 
 class MotionPlanner:
     """The per-tick motion pipeline for N robots of one team (see module docstring)."""
 
-    def __init__(self, cfg: PlannerConfig, robot: RobotConfig, n_robots: int) -> None:
+    def __init__(self, cfg: PlannerConfig, robots: Mapping[int, RobotConfig]) -> None:
         self.cfg = cfg
-        self.n = n_robots
-        self.layout = WheelLayout.from_config(robot)
+        self.ids = sorted(robots)
+        n_robots = self.n = len(self.ids)
+        self.robots = tuple(robots[i] for i in self.ids)
+        self.wheels = TeamWheels([WheelLayout.from_config(r) for r in self.robots])
         lim, fb = cfg.limits, cfg.feedback
         self.predictor = LatencyPredictor(n_robots, fb.actuator_tau_s, fb.history_len,
                                           fb.model_reset_mps, fb.model_reset_radps)
@@ -166,15 +169,15 @@ class MotionPlanner:
         self._theta_solver = RuckigSolver(1)
         self._theta_brake = RuckigSolver(1, brake=True)
         self._xy_brake = RuckigSolver(2, brake=True)
-        self.speed_max_mps = min(lim.max_speed_mps,
-                                 translation_cap(self.layout, lim.wheel_headroom_frac,
-                                                 lim.min_omega_radps))
+        self.speed_max_mps = np.minimum(lim.max_speed_mps,
+                                        translation_cap(self.wheels, lim.wheel_headroom_frac,
+                                                        lim.min_omega_radps))
         self._ref: _Reference | None = None
         self._samples: tuple[int, np.ndarray] | None = None
         self.last_start: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._follow = [_Follow() for _ in range(n_robots)]
         # per-config constants of the tick
-        self._radio_ns = round(cfg.latency.radio_latency_s * 1e9)
+        self.command_latency_s = cfg.latency.radio_latency_s
         self._vision_ns = round(cfg.latency.vision_delay_s * 1e9)
         self._tick_ns = round(cfg.tick_s * 1e9)
         self._t_samples = np.array([0.0, cfg.tick_s / 2, self._tick_ns / 1e9])
@@ -194,7 +197,29 @@ class MotionPlanner:
         self._last_theta = np.full(n_robots, np.nan)
 
     @property
-    def plans(self) -> tuple[Plan, Segments, int] | None:
+    def command_latency_s(self) -> float:
+        """From a tick to its command taking effect on the robot (s): the radio's measurement
+        once the node has one, ``latency.radio_latency_s`` before."""
+        return self._radio_ns / 1e9
+
+    @command_latency_s.setter
+    def command_latency_s(self, value_s: float) -> None:
+        self._radio_ns = round(min(max(float(value_s), 0.0), 1.0) * 1e9)
+
+    def planned_poses(self, t_ns: int, dt_s) -> np.ndarray | None:
+        """Each robot's planned pose (N, K, 3) ``dt_s`` (K,) after ``t_ns``: last tick's plan,
+        or its path reference while it follows one (None before the first tick)."""
+        ref = self._ref
+        if ref is None:
+            return None
+        dt = np.asarray(dt_s, dtype=float)
+        tau = np.maximum((t_ns - ref.t0_ns) / 1e9 + dt, 0.0)
+        out = _pose_segments(ref.xy, ref.theta).positions(tau)
+        for i, f in enumerate(self._follow):
+            if f.ref is not None and f.started:
+                out[i] = f.ref.at(np.maximum((t_ns - f.t0_ns) / 1e9 + dt, 0.0))[0]
+        return out
+
         """Last tick's translation plans (N), rotation plans (N) and the instant (t_ns) they
         start at, or None before the first tick."""
         return None if self._ref is None else (self._ref.xy, self._ref.theta, self._ref.t0_ns)
@@ -309,7 +334,7 @@ class MotionPlanner:
 
         # rotation: short way round, spread over the drive, within the wheel budget
         peak = np.minimum(xy.peak_speed(), speed)
-        omega_max = rotation_budget(self.layout, peak, lim.wheel_headroom_frac,
+        omega_max = rotation_budget(self.wheels, peak, lim.wheel_headroom_frac,
                                     lim.max_omega_radps, lim.min_omega_radps)
         if (res.held.all() and not any_brake and (target[:, 2] == self._last_theta).all()
                 and (np.abs(p0[:, 2] - rp[:, 2]) < 1e-9).all()):       # not wrapped round
@@ -342,10 +367,8 @@ class MotionPlanner:
         if not all_visible:
             u[~visible] = 0.0
         theta_mid = pred[:, 2] + ref_vel[:, 2] * hold_s / 2
-        body = world_to_body(u, theta_mid)
-        factor = self.layout.saturation_factor(body)[:, None]
-        body *= factor
-        u *= factor
+        body = self.wheels.saturate(world_to_body(u, theta_mid))
+        u = body_to_world(body, theta_mid)
         self.predictor.record(t_eff, body, pred_body)
         if not all_visible:
             self.predictor.reset(~visible)

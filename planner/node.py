@@ -1,26 +1,49 @@
-"""The planner on the bus: WorldState, goals and the referee in, RobotCommands out.
+"""The planner on the bus: WorldState, goals, the referee, the radio's latency and the operator in,
+RobotCommands and plans out.
 
 Each tick (``planner.tick_hz``) the newest WorldState, the goals of ``{team}/planner/goal/*`` and
 the referee's GameState go through ``MotionPlanner``; every robot that has a goal and has been
 seen gets a body-velocity command on ``{team}/planner/command/{id}``. Robots without a goal are left
-alone (a scenario or a skill may command them directly).
+alone (a scenario or a skill may command them directly), except while the operator has stopped
+the team: then every seen robot of ours brakes to rest and stands. The command latency is the
+radio's measurement (``{team}/radio/latency``) once one arrived, ``planner.latency.radio_latency_s``
+before. Each robot's plan goes out on ``{team}/planner/plan/{id}`` at ``planner.plan_rate_hz``.
+
+Nothing a message holds may stop the node: goals that cannot be planned (a circle too tight for
+the limits, coordinates far off the field) are counted and the robot brakes instead; robots,
+balls and referee points far outside any field are ignored; a degenerate path (a line whose
+ends coincide, one waypoint) is a pose goal at its point.
 """
 
 from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import time
+from collections.abc import Mapping
 
 import numpy as np
 
 from control.config import RobotConfig
 from core.bus import Bus
+from core.clock import NS_PER_S
 from core.geometry import FieldGeometry
 from core.keys import FieldKeys, TeamKeys, key_id
 from core.msgs import (
+    CircleGoal,
+    CommandLatency,
     GameState,
+    LineGoal,
     MotionGoal,
+    OperatorCommand,
+    PlanSample,
     PoseGoal,
     RefCommand,
     RobotCommand,
+    RobotPlan,
     StopGoal,
+    WaypointsGoal,
     WorldState,
 )
 from planner.config import PlannerConfig
@@ -28,33 +51,115 @@ from planner.follow import Reference, reference_from_goal
 from planner.motion import Goals, Mode, MotionPlanner, TickResult, build_obstacles
 from planner.rules import robot_rules
 
-NS_PER_S = 1_000_000_000
+log = logging.getLogger(__name__)
+
+#: Coordinates (m), speeds (m/s) and turn rates (rad/s) beyond these are no real robot's: the
+#: robot, ball or goal that has them is ignored or refused.
+MAX_COORD_M = 100.0
+MAX_SPEED_MPS = 100.0
+MAX_OMEGA_RADPS = 1000.0
+#: The slowest speed limit planned with: a goal's smaller limit means standing nearly still.
+MIN_SPEED_MPS = 1e-3
+#: The longest path reference accepted (s): longer ones are refused, not planned for days.
+MAX_REFERENCE_S = 3600.0
+
+
+class _Rejects:
+    """Counts of rejected inputs by kind, logged at most once per second per kind."""
+
+    def __init__(self) -> None:
+        self.counts: dict[str, int] = {}
+        self._logged: dict[str, float] = {}
+
+    def note(self, kind: str, detail: str) -> None:
+        self.counts[kind] = self.counts.get(kind, 0) + 1
+        now = time.monotonic()
+        if now - self._logged.get(kind, -math.inf) >= 1.0:
+            self._logged[kind] = now
+            log.warning("planner: %s rejected (%d so far): %s", kind, self.counts[kind], detail)
+
+    @property
+    def total(self) -> int:
+        return sum(self.counts.values())
+
+
+def _finite_within(limit: float, *values: float) -> bool:
+    return all(math.isfinite(v) and abs(v) <= limit for v in values)
+
+
+def _degenerate_point(target: LineGoal | WaypointsGoal) -> tuple[float, float] | None:
+    """The single point of a path whose points all coincide (None for a real path)."""
+    if isinstance(target, LineGoal):
+        pts = [(target.x0_m, target.y0_m), (target.x1_m, target.y1_m)]
+    else:
+        pts = list(target.points_m)
+    if not pts:
+        return None
+    x0, y0 = pts[0]
+    if all(math.hypot(x - x0, y - y0) <= 1e-9 for x, y in pts):
+        return (x0, y0)
+    return None
+
+
+def _goal_coords(target) -> tuple[float, ...]:
+    """Every coordinate of a goal target (m)."""
+    if isinstance(target, PoseGoal):
+        return (target.x_m, target.y_m)
+    if isinstance(target, LineGoal):
+        return (target.x0_m, target.y0_m, target.x1_m, target.y1_m)
+    if isinstance(target, CircleGoal):
+        return (target.cx_m, target.cy_m, target.radius_m)
+    if isinstance(target, WaypointsGoal):
+        return tuple(c for p in target.points_m for c in p)
+    return ()
 
 
 class PlannerNode:
-    """Owns the planner's bus traffic; ``tick(t_ns)`` is called at ``cfg.tick_hz``."""
+    """Owns the planner's bus traffic; ``tick(t_ns)`` is called at ``cfg.tick_hz``.
 
-    def __init__(self, bus: Bus, cfg: PlannerConfig, robot: RobotConfig, team: str,
-                 robot_ids: list[int], geometry: FieldGeometry,
-                 field_keys: FieldKeys | None = None, team_keys: TeamKeys | None = None) -> None:
+    ``robots``: one robot config per robot id of our team (wheel layout, radius and limits may
+    differ per robot).
+    """
+
+    def __init__(self, bus: Bus, cfg: PlannerConfig, robots: Mapping[int, RobotConfig], team: str,
+                 geometry: FieldGeometry, field_keys: FieldKeys | None = None,
+                 team_keys: TeamKeys | None = None) -> None:
         self.bus = bus
         self.cfg = cfg
         self.team = team
-        self.ids = sorted(robot_ids)
+        self.ids = sorted(robots)
         self.row = {rid: k for k, rid in enumerate(self.ids)}
         self.geometry = geometry
         self.keys = team_keys or TeamKeys(team)
-        self.motion = MotionPlanner(cfg, robot, len(self.ids))
+        self.motion = MotionPlanner(cfg, robots)
         self.period_ns = round(NS_PER_S / cfg.tick_hz)
         self._world = bus.latest(self.keys.world, WorldState)
         self._goals = bus.latest(self.keys.goal("*"), MotionGoal)
         referee_key = (field_keys or FieldKeys()).referee
         self._referee = bus.latest(referee_key, GameState)
         self._referee_key = referee_key
+        self._latency = bus.latest(self.keys.latency, CommandLatency)
+        self._operator = bus.latest(self.keys.operator, OperatorCommand)
         self._command_keys = {rid: self.keys.command(rid) for rid in self.ids}
+        self._plan_keys = {rid: self.keys.plan(rid) for rid in self.ids}
+        self._plan_period_ns = round(NS_PER_S / cfg.plan_rate_hz)
+        self._next_plan_ns: int | None = None
         self.goals: dict[int, MotionGoal] = {}
-        self._refs: dict[int, tuple[MotionGoal, Reference]] = {}
+        self._refs: dict[int, tuple[MotionGoal, Reference | PoseGoal | StopGoal]] = {}
+        self.rejects = _Rejects()
+        self.tick_errors = 0
         self.last: TickResult | None = None
+
+    @property
+    def command_latency_s(self) -> float:
+        """The command latency the planner leads by now (measured, or the configured prior)."""
+        return self.motion.command_latency_s
+
+    @property
+    def stopped(self) -> bool:
+        """True while the operator's last word for our team is stop."""
+        op = self._operator.get(self.keys.operator)
+        return op is not None and op.stop
 
     def _own_side(self, game: GameState | None) -> int:
         """−1 when our goal is at −x. Without a referee, blue defends −x and yellow +x."""
@@ -63,12 +168,41 @@ class PlannerNode:
         return 1 if ours_positive else -1
 
     def tick(self, t_ns: int) -> None:
+        """One planning tick at ``t_ns``; an unexpected failure is counted and logged, every
+        robot is sent a stop, and the planner starts afresh next tick."""
+        try:
+            self._tick(t_ns)
+        except Exception:
+            self.tick_errors += 1
+            log.exception("planner: tick at %d ns failed (%d so far); robots stopped",
+                          t_ns, self.tick_errors)
+            self.motion.reset()
+            self._refs.clear()
+            for rid in self.goals:
+                self.bus.publish(self._command_keys[rid], RobotCommand(
+                    t_ns=t_ns, robot_id=rid, vx_mps=0.0, vy_mps=0.0, omega_radps=0.0))
+
+    def _take_inputs(self) -> None:
         for key, goal in self._goals.take().items():
             rid = key_id(key)
-            if rid in self.row:
-                self.goals[rid] = goal
+            if rid not in self.row or rid != goal.robot_id:
+                self.rejects.note("goal key", f"{key!r} carries a goal for robot {goal.robot_id}")
+                continue
+            self.goals[rid] = goal
+        est = self._latency.get(self.keys.latency)
+        if est is not None:
+            latency = est.one_way_s
+            if latency > self.cfg.latency.max_radio_latency_s:
+                self.rejects.note("latency", f"{latency} s is above "
+                                             f"{self.cfg.latency.max_radio_latency_s} s")
+                latency = self.cfg.latency.max_radio_latency_s
+            self.motion.command_latency_s = latency
+
+    def _tick(self, t_ns: int) -> None:
+        self._take_inputs()
+        stopped = self.stopped
         world = self._world.get(self.keys.world)
-        if world is None or not self.goals:
+        if world is None or not (self.goals or stopped):
             return
         n = len(self.ids)
         pose = np.zeros((n, 3))
@@ -76,12 +210,18 @@ class PlannerNode:
         seen = np.zeros(n, bool)
         opp_xy, opp_vel = [], []
         for r in world.robots:
-            if r.team == self.team and r.robot_id in self.row:
+            ours = r.team == self.team
+            if not (_finite_within(MAX_COORD_M, r.x_m, r.y_m)
+                    and _finite_within(MAX_SPEED_MPS, r.vx_mps, r.vy_mps)
+                    and _finite_within(MAX_OMEGA_RADPS, r.omega_radps)):
+                self.rejects.note("robot state", f"{r.team} {r.robot_id} at ({r.x_m}, {r.y_m})")
+                continue
+            if ours and r.robot_id in self.row:
                 k = self.row[r.robot_id]
-                pose[k] = (r.x_m, r.y_m, r.theta_rad)
+                pose[k] = (r.x_m, r.y_m, math.remainder(r.theta_rad, 2 * math.pi))
                 vel[k] = (r.vx_mps, r.vy_mps, r.omega_radps)
                 seen[k] = True
-            elif r.team != self.team:
+            elif not ours:
                 opp_xy.append((r.x_m, r.y_m))
                 opp_vel.append((r.vx_mps, r.vy_mps))
         game = self._referee.get(self._referee_key)
@@ -89,14 +229,20 @@ class PlannerNode:
         keeper = (0 if game is None else
                   game.goalkeeper_blue if self.team == "blue" else game.goalkeeper_yellow)
         ball = world.ball
+        if ball is not None and not (_finite_within(MAX_COORD_M, ball.x_m, ball.y_m)
+                                     and _finite_within(MAX_SPEED_MPS, ball.vx_mps, ball.vy_mps)):
+            self.rejects.note("ball state", f"ball at ({ball.x_m}, {ball.y_m})")
+            ball = None
         ball_xy = None if ball is None else (ball.x_m, ball.y_m)
         ball_vel = None if ball is None else (ball.vx_mps, ball.vy_mps)
-        goals, avoid_ball, commanded = self._goal_arrays(pose, seen)
+        goals, avoid_ball, commanded = self._goal_arrays(pose, seen, stopped)
         rules = robot_rules(command, self.team, self.ids, keeper, rules=self.cfg.rules,
                             limits=self.cfg.limits,
                             defense_margin_m=self.cfg.avoid.defense_margin_m,
                             ball_xy=ball_xy, avoid_ball=avoid_ball,
-                            placement_target=self._placement(game))
+                            placement_target=self._placement(game, ball_xy))
+        if stopped:
+            rules = dataclasses.replace(rules, halt=True)
         obstacles = build_obstacles(self.cfg, self.geometry, self._own_side(game), rules, pose,
                                     vel, seen, np.asarray(opp_xy).reshape(-1, 2),
                                     np.asarray(opp_vel).reshape(-1, 2), ball_xy, ball_vel)
@@ -107,15 +253,62 @@ class PlannerNode:
             self.bus.publish(self._command_keys[rid], RobotCommand(
                 t_ns=res.t_eff_ns, robot_id=rid, vx_mps=float(vx), vy_mps=float(vy),
                 omega_radps=float(om)))
+        self._publish_plans(t_ns, res.t_eff_ns, commanded)
 
-    @staticmethod
-    def _placement(game: GameState | None) -> tuple[float, float] | None:
+    def _publish_plans(self, t_ns: int, t_eff_ns: int, commanded: list[int]) -> None:
+        """Each commanded robot's planned poses (``RobotPlan``), at ``plan_rate_hz``."""
+        if self._next_plan_ns is not None and t_ns < self._next_plan_ns:
+            return
+        self._next_plan_ns = t_ns + self._plan_period_ns
+        cfg = self.cfg
+        dt = np.arange(cfg.plan_samples) * cfg.plan_sample_dt_s
+        poses = self.motion.planned_poses(t_eff_ns, dt)
+        if poses is None:
+            return
+        for rid in commanded:
+            p = poses[self.row[rid]]
+            self.bus.publish(self._plan_keys[rid], RobotPlan(
+                t_ns=t_eff_ns, robot_id=rid,
+                samples=tuple(PlanSample(dt_s=float(d), x_m=float(x), y_m=float(y),
+                                         theta_rad=float(th))
+                              for d, (x, y, th) in zip(dt, p.tolist(), strict=True))))
+
+    def _placement(self, game: GameState | None, ball_xy) -> tuple[float, float] | None:
         if game is None or game.designated_x_m is None or game.designated_y_m is None:
+            return None
+        if not _finite_within(MAX_COORD_M, game.designated_x_m, game.designated_y_m):
+            self.rejects.note("placement", f"({game.designated_x_m}, {game.designated_y_m})")
             return None
         return (game.designated_x_m, game.designated_y_m)
 
-    def _goal_arrays(self, pose: np.ndarray, seen: np.ndarray):
-        """MotionPlanner goals, ball-avoid flags and the ids to command, from the goal messages."""
+    def _target(self, rid: int, goal: MotionGoal, robot_xy) -> Reference | PoseGoal | StopGoal:
+        """What robot ``rid`` is to do for ``goal``: a path reference, a pose or a stop (a goal
+        that cannot be planned is counted and becomes a stop)."""
+        t = goal.target
+        if not _finite_within(MAX_COORD_M, *_goal_coords(t)):
+            self.rejects.note("goal", f"robot {rid}: coordinates beyond {MAX_COORD_M} m")
+            return StopGoal()
+        if isinstance(t, PoseGoal | StopGoal):
+            return t
+        if isinstance(t, LineGoal | WaypointsGoal):
+            point = _degenerate_point(t)
+            if point is not None:
+                return PoseGoal(x_m=point[0], y_m=point[1], theta_rad=t.theta_rad)
+        cap = goal.max_speed_mps
+        try:
+            ref = reference_from_goal(t, robot_xy, self.cfg.limits,
+                                      None if cap is None else max(cap, MIN_SPEED_MPS))
+            if not ref.duration_s <= MAX_REFERENCE_S:
+                raise ValueError(f"the path takes {ref.duration_s:.3g} s, more than "
+                                 f"{MAX_REFERENCE_S:g} s")
+        except ValueError as exc:
+            self.rejects.note("goal", f"robot {rid}: {exc}")
+            return StopGoal()
+        return ref
+
+    def _goal_arrays(self, pose: np.ndarray, seen: np.ndarray, stopped: bool):
+        """MotionPlanner goals, ball-avoid flags and the ids to command, from the goal messages
+        (every seen robot brakes while the operator has stopped the team)."""
         n = len(self.ids)
         mode = np.full(n, int(Mode.BRAKE))
         target = pose.copy()
@@ -124,26 +317,27 @@ class PlannerNode:
         avoid_ball = np.zeros(n, bool)
         max_speed = np.full(n, np.inf)
         commanded = []
-        for rid, goal in self.goals.items():
+        ids = self.ids if stopped else self.goals
+        for rid in ids:
             k = self.row[rid]
             if not seen[k]:
                 continue
             commanded.append(rid)
+            goal = self.goals.get(rid)
+            if goal is None or stopped:
+                continue
             avoid_ball[k] = goal.avoid_ball
             if goal.max_speed_mps is not None:
-                max_speed[k] = goal.max_speed_mps
-            t = goal.target
+                max_speed[k] = max(goal.max_speed_mps, MIN_SPEED_MPS)
+            cached = self._refs.get(rid)
+            if cached is None or cached[0] is not goal:
+                cached = (goal, self._target(rid, goal, pose[k, :2]))
+                self._refs[rid] = cached
+            t = cached[1]
             if isinstance(t, PoseGoal):
                 mode[k] = Mode.POSE
-                target[k] = (t.x_m, t.y_m, t.theta_rad)
-            elif isinstance(t, StopGoal):
-                mode[k] = Mode.BRAKE
-            else:
-                cached = self._refs.get(rid)
-                if cached is None or cached[0] is not goal:
-                    cached = (goal, reference_from_goal(t, pose[k, :2], self.cfg.limits,
-                                                        goal.max_speed_mps))
-                    self._refs[rid] = cached
+                target[k] = (t.x_m, t.y_m, math.remainder(t.theta_rad, 2 * math.pi))
+            elif not isinstance(t, StopGoal):
                 mode[k] = Mode.PATH
-                refs[k] = cached[1]
-        return Goals(mode, target, tuple(refs), avoid, max_speed), avoid_ball, commanded
+                refs[k] = t
+        return Goals(mode, target, tuple(refs), avoid, max_speed), avoid_ball, sorted(commanded)

@@ -1,4 +1,8 @@
-"""The wheel-speed budget of planned motion: how fast a robot may turn while it drives."""
+"""The wheel-speed budget of planned motion: how fast a robot may turn while it drives.
+
+Both functions take one ``WheelLayout`` or a ``TeamWheels`` (one layout per robot; the results
+are then per robot, N leading).
+"""
 
 from __future__ import annotations
 
@@ -6,34 +10,40 @@ from functools import lru_cache
 
 import numpy as np
 
-from control.kinematics import WheelLayout
+from control.kinematics import TeamWheels, WheelLayout
 
 
-@lru_cache(maxsize=8)
-def _wheel_rows(layout: WheelLayout) -> tuple[np.ndarray, np.ndarray]:
-    """‖J_i,xy‖ and |J_i,ω| (n,) of a layout's wheels (layouts are immutable: computed once)."""
-    jac = layout.jacobian
-    return np.hypot(jac[:, 0], jac[:, 1]), np.abs(jac[:, 2])
+@lru_cache(maxsize=32)
+def _wheel_rows(wheels: WheelLayout | TeamWheels):
+    """‖J_i,xy‖, |J_i,ω| ((n,) or (N, n)) and the limit (scalar or (N, 1)) of each wheel (the
+    layouts are immutable: computed once). A wheel a robot lacks has zero rows."""
+    jac = wheels.jacobian
+    limit = np.asarray(wheels.max_wheel_speed_radps, dtype=float)
+    if jac.ndim == 3:
+        limit = limit[:, None]
+    return np.hypot(jac[..., 0], jac[..., 1]), np.abs(jac[..., 2]), limit
 
 
-def rotation_budget(layout: WheelLayout, speed_mps, headroom_frac: float, omega_cap_radps,
-                    omega_floor_radps) -> np.ndarray:
+def rotation_budget(wheels: WheelLayout | TeamWheels, speed_mps, headroom_frac: float,
+                    omega_cap_radps, omega_floor_radps) -> np.ndarray:
     """Largest |ω| (rad/s) that, added to translation at ``speed_mps``, needs no wheel speed above
     (1 − headroom)·limit, whatever the direction of travel.
 
     Wheel i needs |J_i·(v, ω)| ≤ ‖J_i,xy‖·|v| + |J_i,ω|·|ω|, tight for the worst direction, so the
     budget is min_i ((1 − h)·ω_max − ‖J_i,xy‖·|v|) / |J_i,ω|, clipped to [floor, cap].
     """
-    row_xy, row_w = _wheel_rows(layout)
-    limit = (1.0 - headroom_frac) * layout.max_wheel_speed_radps
+    row_xy, row_w, limit = _wheel_rows(wheels)
     v = np.asarray(speed_mps, dtype=float)[..., None]
-    w = ((limit - row_xy * v) / row_w).min(axis=-1)
+    with np.errstate(divide="ignore"):
+        w = (((1.0 - headroom_frac) * limit - row_xy * v) / row_w).min(axis=-1)
     return np.minimum(np.maximum(w, omega_floor_radps), omega_cap_radps)
 
 
-def translation_cap(layout: WheelLayout, headroom_frac: float, omega_floor_radps: float) -> float:
-    """Largest translational speed that still leaves ``omega_floor`` of rotation on the wheels."""
-    jac = layout.jacobian
-    row_xy = np.hypot(jac[:, 0], jac[:, 1])
-    limit = (1.0 - headroom_frac) * layout.max_wheel_speed_radps
-    return float(np.min((limit - np.abs(jac[:, 2]) * omega_floor_radps) / row_xy))
+def translation_cap(wheels: WheelLayout | TeamWheels, headroom_frac: float,
+                    omega_floor_radps: float):
+    """Largest translational speed that still leaves ``omega_floor`` of rotation on the wheels
+    (float for a layout, (N,) for a team)."""
+    row_xy, row_w, limit = _wheel_rows(wheels)
+    with np.errstate(divide="ignore"):
+        cap = (((1.0 - headroom_frac) * limit - row_w * omega_floor_radps) / row_xy).min(axis=-1)
+    return float(cap) if cap.ndim == 0 else cap

@@ -277,8 +277,8 @@ def _radio_path(bus: Bus, robot: _Robot, n: int, rate_hz: float, seconds: float,
     for t, team in enumerate(TEAMS[: -(-n // TEAM_SIZE)]):
         ids = list(range(min(TEAM_SIZE, n - t * TEAM_SIZE)))
         team_keys = TeamKeys(team, f"bench/p{phase}/{team}")
-        nodes.append(RadioNode(bus, team, ids, layout, cfg, FieldKeys("bench/field"), team_keys,
-                               clock=MonotonicClock()))
+        nodes.append(RadioNode(bus, team, dict.fromkeys(ids, robot_cfg), cfg,
+                               FieldKeys("bench/field"), team_keys, clock=MonotonicClock()))
         targets += [(t * 16 + i, i, team_keys.command(i)) for i in ids]
     omega_per_k = robot_cfg.wheel_radius_m / robot_cfg.wheel_distance_m / \
         WHEEL_SPEED_UNITS_PER_RADPS

@@ -1,8 +1,14 @@
-"""The radio process: planner commands in, wheel packets out, telemetry back as robot status.
+"""The radio process: planner commands in, wheel packets out, telemetry back as robot status and
+the measured command latency.
 
-Every robot of the team gets its latest command converted by the wheel Jacobian and saturated
-keeping the direction; a zero command once no command arrived for ``command_timeout_s`` (planner
-gone); the halt flag while the referee says HALT.
+Every robot of the team gets its latest command saturated keeping the direction
+(``control.kinematics.saturate``, the planner's own function, with the robot's own wheel layout)
+and converted by its wheel Jacobian; a zero command once no command arrived for
+``command_timeout_s`` (planner gone) or when the command's ``t_ns`` is more than
+``max_command_age_s`` old (a stale or replayed command is never sent); the halt flag while the
+referee says HALT or the operator has stopped the team. Telemetry's echo of the last sequence
+number received gives the command round trip; the one-way estimate goes out on
+``{team}/radio/latency`` at ``latency_rate_hz`` (``radio.latency``, docs/radio.md).
 
 Two ways to run it:
 
@@ -21,21 +27,30 @@ from __future__ import annotations
 
 import collections
 import threading
+from collections.abc import Mapping
 
 import numpy as np
 
-from control.kinematics import WheelLayout
+from control.config import RobotConfig
+from control.kinematics import TeamWheels, WheelLayout, saturate
 from core.bus import Bus
-from core.clock import Clock
+from core.clock import NS_PER_S, Clock
 from core.codec import CodecError, decode
 from core.config import ConfigError
 from core.keys import FieldKeys, TeamKeys, key_id
-from core.msgs import GameState, RefCommand, RobotCommand, RobotStatus
+from core.msgs import (
+    CommandLatency,
+    GameState,
+    OperatorCommand,
+    RefCommand,
+    RobotCommand,
+    RobotStatus,
+)
 from core.packet import MAX_ROBOT_ID, PacketError, decode_telemetry
 from radio.config import RadioConfig
+from radio.latency import LatencyEstimator
 from radio.packet import PacketWriter, TeamKey, team_key
 
-NS_PER_S = 1_000_000_000
 PACKET_WHEELS = 4
 HALT_REPEATS = 3     # copies of the final halt packet: at 3 % loss, 1 in 37 000 robots misses all
 
@@ -47,32 +62,57 @@ def load_key(cfg: RadioConfig, team: str) -> TeamKey | None:
 
 
 class RadioNode:
-    """Owns the radio's bus traffic; see the module docstring for the two ways to drive it."""
+    """Owns the radio's bus traffic; see the module docstring for the two ways to drive it.
 
-    def __init__(self, bus: Bus, team: str, robot_ids: list[int], layout: WheelLayout,
+    ``robots``: one robot config per robot id (each robot's own wheel layout and limit).
+    """
+
+    def __init__(self, bus: Bus, team: str, robots: Mapping[int, RobotConfig],
                  cfg: RadioConfig | None = None, field_keys: FieldKeys | None = None,
                  team_keys: TeamKeys | None = None, clock: Clock | None = None) -> None:
         self.cfg = cfg or RadioConfig()
-        for name in ("rate_hz", "command_timeout_s", "loss_window_s"):
+        for name in ("rate_hz", "command_timeout_s", "loss_window_s", "max_command_age_s",
+                     "latency_window_s", "latency_rate_hz"):
             if not getattr(self.cfg, name) > 0:
                 raise ConfigError(f"radio.{name}: must be > 0, got {getattr(self.cfg, name)!r}")
+        if not 0.0 <= self.cfg.uplink_share_frac <= 1.0:
+            raise ConfigError(f"radio.uplink_share_frac: must be in 0..1, got "
+                              f"{self.cfg.uplink_share_frac!r}")
         self.bus = bus
         self.keys = team_keys or TeamKeys(team)
-        self.layout = layout
-        self._jac_t = layout.jacobian.T
-        self._limit = layout.max_wheel_speed_radps
-        self.robot_ids = sorted(robot_ids)
+        self.robot_ids = sorted(robots)
         if any(not 0 <= i <= MAX_ROBOT_ID for i in self.robot_ids):
             raise ConfigError(f"team.robot_ids: ids must be 0..{MAX_ROBOT_ID}, got "
                               f"{self.robot_ids}")
+        try:
+            self.wheels = TeamWheels([WheelLayout.from_config(robots[i])
+                                      for i in self.robot_ids])
+        except ValueError as exc:
+            raise ConfigError(f"robot: {exc}") from None
+        self._row = {rid: k for k, rid in enumerate(self.robot_ids)}
         self.writer = PacketWriter(team, load_key(self.cfg, team))
         self.period_ns = round(NS_PER_S / self.cfg.rate_hz)
         self._timeout_ns = round(self.cfg.command_timeout_s * NS_PER_S)
+        self._max_age_ns = round(self.cfg.max_command_age_s * NS_PER_S)
+        self.latency = LatencyEstimator(self.cfg.latency_window_s, self.cfg.uplink_share_frac,
+                                        self.cfg.max_round_trip_s)
+        self._latency_period_ns = round(NS_PER_S / self.cfg.latency_rate_hz)
+        self._next_latency_ns: int | None = None
+        self.last_latency: CommandLatency | None = None
         self._clock = clock
         self._lock = threading.Lock()
         self._referee_key = (field_keys or FieldKeys()).referee
         self._referee = bus.latest(self._referee_key, GameState)
-        self._telemetry = bus.queue(self.keys.telemetry("*"), None, maxlen=4096)
+        self._operator = bus.latest(self.keys.operator, OperatorCommand)
+        # telemetry with its arrival instant: the tick's time in lock-step, the clock's on arrival
+        # in real time (the round trip must not include the wait for the next tick)
+        self._telemetry: collections.deque[tuple[int, str, bytes]] = collections.deque(
+            maxlen=4096)
+        if clock is None:
+            self._telemetry_queue = bus.queue(self.keys.telemetry("*"), None, maxlen=4096)
+        else:
+            self._telemetry_queue = None
+            bus.subscribe(self.keys.telemetry("*"), self._on_telemetry)
         self._wheel_keys = {i: self.keys.wheels(i) for i in self.robot_ids}
         self._status_keys = {i: self.keys.status(i) for i in self.robot_ids}
         self._latest: dict[int, tuple[int, RobotCommand]] = {}   # id → (arrival t_ns, command)
@@ -85,6 +125,7 @@ class RadioNode:
         self._stopped = False
         self.packets_sent = 0
         self.rejected_commands = 0
+        self.stale_commands = 0
         self.telemetry_errors = 0
         if clock is None:
             self._commands = bus.latest(self.keys.command("*"), RobotCommand)
@@ -93,9 +134,12 @@ class RadioNode:
             bus.subscribe(self.keys.command("*"), self._on_command)
 
     def halted(self) -> bool:
-        """True while the referee's last command is HALT."""
+        """True while the referee's last command is HALT or the operator has stopped the team."""
         state = self._referee.get(self._referee_key)
-        return state is not None and state.command == RefCommand.HALT
+        if state is not None and state.command == RefCommand.HALT:
+            return True
+        op = self._operator.get(self.keys.operator)
+        return op is not None and op.stop
 
     # --- sending ----------------------------------------------------------------------
 
@@ -106,31 +150,31 @@ class RadioNode:
         if robot_id is None or robot_id != cmd.robot_id:
             self.rejected_commands += 1
             return None
+        if t_ns - cmd.t_ns > self._max_age_ns:
+            self.stale_commands += 1
+            return None
         self._latest[robot_id] = (t_ns, cmd)
         return robot_id
 
     def _live(self, robot_id: int, t_ns: int, halt: bool) -> RobotCommand | None:
-        """The command robot ``robot_id`` should follow at ``t_ns`` (None: send zero)."""
+        """The command robot ``robot_id`` should follow at ``t_ns`` (None: send zero): not while
+        halted, not after the command timeout, never one older than ``max_command_age_s``."""
         entry = self._latest.get(robot_id)
-        if halt or entry is None or t_ns - entry[0] > self._timeout_ns:
+        if (halt or entry is None or t_ns - entry[0] > self._timeout_ns
+                or t_ns - entry[1].t_ns > self._max_age_ns):
             return None
         return entry[1]
 
-    def _wheels(self, cmds: list[RobotCommand | None]) -> np.ndarray:
-        """(len(cmds), 4) wheel set points, rad/s, zero for None: inverse kinematics, each robot
-        scaled by one factor so no wheel exceeds the limit (direction kept).
-
-        The wheel speeds are linear in the body velocity, so scaling them equals
-        ``layout.wheel_speeds(layout.saturate(body))``; done in wheel space it takes one matrix
-        product instead of two, which is most of the per-command cost of real-time forwarding.
-        """
+    def _wheels(self, robot_ids: list[int], cmds: list[RobotCommand | None]) -> np.ndarray:
+        """(len(cmds), 4) wheel set points, rad/s, zero for None: each robot's body velocity
+        saturated with ``control.kinematics.saturate`` (one factor, direction kept; a finite
+        velocity of any size gives finite wheel speeds) through its own wheel layout."""
+        rows = [self._row[i] for i in robot_ids]
         body = np.array([(c.vx_mps, c.vy_mps, c.omega_radps) if c is not None else (0.0, 0.0, 0.0)
                          for c in cmds], dtype=float).reshape(-1, 3)
-        wheels = body @ self._jac_t
-        peak = np.abs(wheels).max(axis=1)
-        if peak.max(initial=0.0) > self._limit:
-            over = peak > self._limit
-            wheels[over] *= (self._limit / peak[over])[:, None]
+        jac = self.wheels.jacobian[rows]
+        body = saturate(body, jac, self.wheels.max_wheel_speed_radps[rows])
+        wheels = np.einsum("nij,nj->ni", jac, body)
         if wheels.shape[1] == PACKET_WHEELS:
             return wheels
         out = np.zeros((len(cmds), PACKET_WHEELS))
@@ -150,6 +194,7 @@ class RadioNode:
                                   kick_armed=kick > 0, chip=bool(cmd is not None and cmd.chip),
                                   dribbler_pct=dribble, dribbler=dribble > 0, halt=halt)
         self._sent[robot_id].append((t_ns, seq))
+        self.latency.sent(robot_id, seq, t_ns)
         self.bus.put(self._wheel_keys[robot_id], packet)
         self.packets_sent += 1
 
@@ -167,7 +212,7 @@ class RadioNode:
                 return
             halt = self.halted()
             live = None if halt else cmd
-            self._send(robot_id, self._wheels([live])[0], live, halt, t_ns)
+            self._send(robot_id, self._wheels([robot_id], [live])[0], live, halt, t_ns)
             self._last_event_ns[robot_id] = t_ns
 
     def tick(self, t_ns: int) -> None:
@@ -181,7 +226,7 @@ class RadioNode:
             due = [i for i in self.robot_ids
                    if i not in events or t_ns - events[i] >= self.period_ns]
             cmds = [self._live(i, t_ns, halt) for i in due]
-            wheels = self._wheels(cmds)
+            wheels = self._wheels(due, cmds)
             for row, robot_id in enumerate(due):
                 self._send(robot_id, wheels[row], cmds[row], halt, t_ns)
         self._fold_telemetry(t_ns)
@@ -191,7 +236,7 @@ class RadioNode:
         links lose packets), then nothing more: a radio shutting down cleanly lets the robots
         brake now instead of when their watchdog trips."""
         with self._lock:
-            wheels = self._wheels([None] * len(self.robot_ids))
+            wheels = self._wheels(self.robot_ids, [None] * len(self.robot_ids))
             for _ in range(HALT_REPEATS):
                 for row, robot_id in enumerate(self.robot_ids):
                     self._send(robot_id, wheels[row], None, True, t_ns)
@@ -199,10 +244,20 @@ class RadioNode:
 
     # --- telemetry --------------------------------------------------------------------
 
+    def _on_telemetry(self, key: str, data: bytes) -> None:
+        """Real-time mode: note an arriving telemetry packet with its arrival instant."""
+        self._telemetry.append((self._clock.now_ns(), key, data))
+
     def _fold_telemetry(self, t_ns: int) -> None:
         window_start = t_ns - round(self.cfg.loss_window_s * NS_PER_S)
         latest = {}
-        for key, data in self._telemetry.drain():
+        if self._telemetry_queue is not None:
+            arrived = [(t_ns, key, data) for key, data in self._telemetry_queue.drain()]
+        else:
+            arrived = []
+            while self._telemetry:
+                arrived.append(self._telemetry.popleft())
+        for t_arrival, key, data in arrived:
             try:
                 tel = decode_telemetry(data)
             except PacketError:
@@ -214,7 +269,10 @@ class RadioNode:
             acked = self._acked[tel.robot_id]
             if not acked or acked[-1][1] != tel.last_seq:
                 acked.append((t_ns, tel.last_seq))
+            with self._lock:
+                self.latency.echoed(tel.robot_id, tel.last_seq, t_arrival)
             latest[tel.robot_id] = tel
+        self._publish_latency(t_ns)
         with self._lock:
             for robot_id in self.robot_ids:
                 for window in (self._sent[robot_id], self._acked[robot_id]):
@@ -230,3 +288,17 @@ class RadioNode:
                 ball_in_dribbler=tel.ball_in_dribbler, kicker_charged=tel.kicker_charged,
                 watchdog_tripped=tel.watchdog_tripped, halted=tel.halted, packet_loss=loss,
                 last_seq=tel.last_seq))
+
+    def _publish_latency(self, t_ns: int) -> None:
+        """The latency estimate on ``{team}/radio/latency``, at ``latency_rate_hz``."""
+        if self._next_latency_ns is not None and t_ns < self._next_latency_ns:
+            return
+        with self._lock:
+            est = self.latency.estimate(t_ns)
+        if est is None:
+            return
+        self._next_latency_ns = t_ns + self._latency_period_ns
+        self.last_latency = CommandLatency(t_ns=t_ns, one_way_s=est.one_way_s,
+                                           round_trip_s=est.round_trip_s, spread_s=est.spread_s,
+                                           samples=est.samples)
+        self.bus.publish(self.keys.latency, self.last_latency)

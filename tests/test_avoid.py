@@ -164,7 +164,7 @@ def _drive(start, goal, obstacles_xy, obstacles_vel, ticks, keeper=9, command=No
            robot_ids=(1,)):
     """Closed loop of one robot among moving circles; returns the log and the obstacle paths."""
     n = len(robot_ids)
-    planner = MotionPlanner(CFG, ROBOT, n)
+    planner = MotionPlanner(CFG, dict.fromkeys(range(n), ROBOT))
     plant = KinematicPlant(np.atleast_2d(start), tau_s=TAU, dt_s=0.005)
     rules = robot_rules(command or RefCommand.FORCE_START, "blue", robot_ids, keeper,
                         rules=CFG.rules, limits=CFG.limits)

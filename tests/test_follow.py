@@ -44,7 +44,7 @@ def _noisy(seed, pos_sigma=0.0013, heading_sigma=0.01, vel_sigma=0.02):
 def _follow(ref, start_pose, ticks, tau_s=None, delay_s=0.045, sense=None):
     cfg = CFG if tau_s is None else msgspec.structs.replace(
         CFG, feedback=msgspec.structs.replace(CFG.feedback, actuator_tau_s=tau_s))
-    planner = MotionPlanner(cfg, ROBOT, 1)
+    planner = MotionPlanner(cfg, dict.fromkeys(range(1), ROBOT))
     plant = KinematicPlant([start_pose], tau_s=cfg.feedback.actuator_tau_s, cmd_delay_s=0.01,
                            vision_delay_s=delay_s)
     goals = Goals(np.array([Mode.PATH]), np.zeros((1, 3)), (ref,))

@@ -45,7 +45,7 @@ def _run(planner, plant, goals, rules, ticks, t0=0, obstacles=lambda pose, vel: 
 
 
 def _setup():
-    planner = MotionPlanner(CFG, ROBOT, 3)
+    planner = MotionPlanner(CFG, dict.fromkeys(range(3), ROBOT))
     plant = KinematicPlant(START, tau_s=CFG.feedback.actuator_tau_s,
                            cmd_delay_s=CFG.latency.radio_latency_s, vision_delay_s=0.04,
                            dt_s=0.002)
@@ -84,7 +84,7 @@ def test_kept_plan_equals_a_fresh_solve():
         p0, v0, a0 = planner.last_start
         n = len(held)
         fresh = solve_segments(solver, p0[held, :2], v0[held, :2], a0[held, :2],
-                               GOAL[held, :2], Limits2D(np.full(n, planner.speed_max_mps),
+                               GOAL[held, :2], Limits2D(planner.speed_max_mps[held],
                                                         np.full(n, lim.max_accel_mps2),
                                                         np.full(n, lim.max_brake_mps2),
                                                         np.full(n, lim.max_jerk_mps3)))

@@ -58,13 +58,18 @@ class Rig:
         self.keys = TeamKeys("blue")
         self.field = FieldKeys()
         self.wheels = self.bus.queue(self.keys.wheels("*"))
+        self.clock = clock
         self.status = self.bus.latest(self.keys.status("*"), RobotStatus)
-        self.node = RadioNode(self.bus, "blue", list(robot_ids), LAYOUT, cfg, self.field,
-                              self.keys, clock=clock)
+        self.node = RadioNode(self.bus, "blue", dict.fromkeys(robot_ids, RobotConfig()), cfg,
+                              self.field, self.keys, clock=clock)
 
-    def command(self, robot_id, vx=0.0, vy=0.0, omega=0.0, key_id=None, **kw) -> None:
+    def command(self, robot_id, vx=0.0, vy=0.0, omega=0.0, key_id=None, t_ns=None,
+                **kw) -> None:
+        """A command stamped ``t_ns`` (default: the clock's now, 0 in lock-step)."""
+        if t_ns is None:
+            t_ns = self.clock.now_ns() if self.clock is not None else 0
         self.bus.publish(self.keys.command(robot_id if key_id is None else key_id),
-                         RobotCommand(t_ns=0, robot_id=robot_id, vx_mps=vx, vy_mps=vy,
+                         RobotCommand(t_ns=t_ns, robot_id=robot_id, vx_mps=vx, vy_mps=vy,
                                       omega_radps=omega, **kw))
         self.bus.settle()
 
@@ -146,7 +151,7 @@ def test_saturation_keeps_the_direction(rig):
 # --- keep-alive, timeout, halt -------------------------------------------------------------------
 
 def test_keep_alive_then_zero_after_the_command_timeout(rig):
-    rig.command(2, 0.4, 0.0, 1.0)
+    rig.command(2, 0.4, 0.0, 1.0, t_ns=10 * MS)
     want = expected_wheels(0.4, 0.0, 1.0)
     seqs = []
     for k in range(1, 16):                       # ticks at 10 .. 150 ms; command arrived at 10
@@ -254,9 +259,9 @@ def test_bad_config_is_a_config_error():
     bus = Bus()
     try:
         with pytest.raises(ConfigError, match=r"radio\.rate_hz"):
-            RadioNode(bus, "blue", [0], LAYOUT, RadioConfig(rate_hz=0.0))
+            RadioNode(bus, "blue", {0: RobotConfig()}, RadioConfig(rate_hz=0.0))
         with pytest.raises(ConfigError, match=r"team\.robot_ids"):
-            RadioNode(bus, "blue", [16], LAYOUT)
+            RadioNode(bus, "blue", {16: RobotConfig()})
     finally:
         bus.close()
 

@@ -30,7 +30,7 @@ def _rules(command, n=3, keeper=0, **kw):
 
 def _run(pose, goals, ticks, rules_at, body=None, ball=None):
     n = len(pose)
-    planner = MotionPlanner(CFG, ROBOT, n)
+    planner = MotionPlanner(CFG, dict.fromkeys(range(n), ROBOT))
     plant = KinematicPlant(pose, tau_s=TAU, dt_s=0.002, body=body)
 
     def obstacles(t_ns, seen_pose, seen_vel):

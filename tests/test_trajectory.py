@@ -186,7 +186,7 @@ def test_theta_takes_the_short_way_through_180_degrees():
     th0, goal = math.radians(170), math.radians(-170)
     target = float(unwrap_target(th0, goal))
     assert target == pytest.approx(math.radians(190))
-    planner = MotionPlanner(CFG, ROBOT, 1)
+    planner = MotionPlanner(CFG, dict.fromkeys(range(1), ROBOT))
     plant = KinematicPlant([[0.0, 0.0, th0]], tau_s=CFG.feedback.actuator_tau_s)
     rules = robot_rules(RefCommand.FORCE_START, "blue", [1], 0, rules=CFG.rules, limits=CFG.limits)
     log = simulate(planner, plant, 100, Goals.poses([[0.0, 0.0, goal]], avoid=False), rules)
@@ -203,7 +203,7 @@ def test_commands_never_need_a_wheel_above_the_motor_limit(seed):
     rng = np.random.default_rng(seed)
     n = 4
     layout = WheelLayout.from_config(ROBOT)
-    planner = MotionPlanner(CFG, ROBOT, n)
+    planner = MotionPlanner(CFG, dict.fromkeys(range(n), ROBOT))
     pose = np.column_stack([rng.uniform(-3, 3, (n, 2)), rng.uniform(-np.pi, np.pi, n)])
     goal = np.column_stack([rng.uniform(-3, 3, (n, 2)), rng.uniform(-np.pi, np.pi, n)])
     rules = robot_rules(RefCommand.FORCE_START, "blue", range(n), 9, rules=CFG.rules,
@@ -227,7 +227,7 @@ def test_planned_motion_fits_the_wheel_budget(seed):
     rng = np.random.default_rng(seed)
     n = 6
     layout = WheelLayout.from_config(ROBOT)
-    planner = MotionPlanner(CFG, ROBOT, n)
+    planner = MotionPlanner(CFG, dict.fromkeys(range(n), ROBOT))
     pose = np.column_stack([rng.uniform(-4, 4, (n, 2)), rng.uniform(-np.pi, np.pi, n)])
     goal = np.column_stack([rng.uniform(-4, 4, (n, 2)), rng.uniform(-np.pi, np.pi, n)])
     rules = robot_rules(RefCommand.FORCE_START, "blue", range(n), 9, rules=CFG.rules,
@@ -242,7 +242,7 @@ def test_planned_motion_fits_the_wheel_budget(seed):
     demand = np.abs(layout.wheel_speeds(body)).max(axis=-1)
     limit = (1 - CFG.limits.wheel_headroom_frac) * layout.max_wheel_speed_radps
     assert demand.max() <= limit * (1 + 1e-9)
-    assert np.linalg.norm(vxy, axis=-1).max() > 0.9 * planner.speed_max_mps
+    assert np.linalg.norm(vxy, axis=-1).max() > 0.9 * planner.speed_max_mps.min()
 
 
 def test_rotation_budget_is_the_wheel_limit_in_the_worst_heading():
@@ -281,7 +281,7 @@ def test_feed_forward_inverts_a_turning_first_order_drive():
 
 
 def test_latency_prediction_matches_the_plant():
-    planner = MotionPlanner(CFG, ROBOT, 1)
+    planner = MotionPlanner(CFG, dict.fromkeys(range(1), ROBOT))
     plant = KinematicPlant([[0.0, 0.0, 0.0]], tau_s=CFG.feedback.actuator_tau_s,
                            cmd_delay_s=CFG.latency.radio_latency_s, vision_delay_s=0.045)
     rules = robot_rules(RefCommand.FORCE_START, "blue", [1], 0, rules=CFG.rules, limits=CFG.limits)
@@ -321,7 +321,7 @@ def test_closed_loop_go_to_pose_is_stable_and_arrives(tau_s, model_tau_s, delay_
     """3 m go-to-pose with a first-order drive and vision delay: with the drive's time constant
     configured it arrives within 1.2× the Ruckig time and 1 cm / 1° and stays; a drive that is
     off the configured time constant still settles, a little later."""
-    planner = MotionPlanner(_with_tau(model_tau_s), ROBOT, 1)
+    planner = MotionPlanner(_with_tau(model_tau_s), dict.fromkeys(range(1), ROBOT))
     plant = KinematicPlant([[-1.5, 0.0, 0.0]], tau_s=tau_s, cmd_delay_s=0.01,
                            vision_delay_s=delay_s)
     rules = robot_rules(RefCommand.FORCE_START, "blue", [1], 0, rules=CFG.rules, limits=CFG.limits)
@@ -340,7 +340,7 @@ def test_closed_loop_go_to_pose_is_stable_and_arrives(tau_s, model_tau_s, delay_
 
 
 def test_a_goal_speed_limit_is_kept():
-    planner = MotionPlanner(CFG, ROBOT, 1)
+    planner = MotionPlanner(CFG, dict.fromkeys(range(1), ROBOT))
     plant = KinematicPlant([[-1.5, 0.0, 0.0]], tau_s=CFG.feedback.actuator_tau_s)
     rules = robot_rules(RefCommand.FORCE_START, "blue", [1], 0, rules=CFG.rules, limits=CFG.limits)
     base = Goals.poses([[1.5, 0.0, 0.0]], avoid=False)

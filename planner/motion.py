@@ -220,6 +220,8 @@ class MotionPlanner:
                 out[i] = f.ref.at(np.maximum((t_ns - f.t0_ns) / 1e9 + dt, 0.0))[0]
         return out
 
+    @property
+    def plans(self) -> tuple[Plan, Segments, int] | None:
         """Last tick's translation plans (N), rotation plans (N) and the instant (t_ns) they
         start at, or None before the first tick."""
         return None if self._ref is None else (self._ref.xy, self._ref.theta, self._ref.t0_ns)

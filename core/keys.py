@@ -25,9 +25,10 @@ def _check_prefix(prefix: str) -> str:
 
 
 def key_id(key: str) -> int | None:
-    """The robot or camera id at the end of a per-robot or per-camera key (None if not numeric)."""
+    """The robot or camera id at the end of a per-robot or per-camera key (None unless it is
+    ASCII digits: ``str.isdigit`` also accepts '²', which ``int`` refuses)."""
     tail = key.rsplit("/", 1)[-1]
-    return int(tail) if tail.isdigit() else None
+    return int(tail) if tail.isascii() and tail.isdigit() else None
 
 
 @dataclass(frozen=True)

@@ -62,6 +62,8 @@ MAX_OMEGA_RADPS = 1000.0
 MIN_SPEED_MPS = 1e-3
 #: The longest path reference accepted (s): longer ones are refused, not planned for days.
 MAX_REFERENCE_S = 3600.0
+#: A world state stamped further than this from the tick (either way) is not planned from.
+MAX_STATE_AGE_S = 1.0
 
 
 class _Rejects:
@@ -203,6 +205,10 @@ class PlannerNode:
         stopped = self.stopped
         world = self._world.get(self.keys.world)
         if world is None or not (self.goals or stopped):
+            return
+        if abs(t_ns - world.t_ns) > MAX_STATE_AGE_S * NS_PER_S:
+            self.rejects.note("world state", f"stamped {(world.t_ns - t_ns) / NS_PER_S:.3g} s "
+                                             "from now")
             return
         n = len(self.ids)
         pose = np.zeros((n, 3))

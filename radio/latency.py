@@ -6,8 +6,10 @@ packet k when it sent the telemetry and not yet packet k + 1, so
 
     arrival − sent(k + 1)  <  D  ≤  arrival − sent(k)
 
-(the lower bound is 0 while k + 1 has not been sent). How long the robot waited before sending its
-telemetry only widens the bracket, it does not bias it. Over a window the bounds are combined
+(the lower bound is 0 while k + 1 has not been sent). The upper bound is taken from the first
+telemetry that reports k (later ones only add their wait), the lower bound from every one (the
+last before k + 1 arrives is the tightest). How long the robot waits before sending telemetry
+only widens the brackets, it does not bias them. Over a window the bounds are combined
 robustly: the 90th percentile of the lower bounds (a lost packet k + 1 makes its lower bound too
 high) and the 10th percentile of the upper bounds; their midpoint is the round trip, half their
 distance its uncertainty. The one-way command latency is the round trip minus the uplink's share
@@ -52,7 +54,8 @@ class LatencyEstimator:
         self._history = history
         self._sent: dict[int, collections.deque[tuple[int, int]]] = {}
         self._last_echo: dict[int, int] = {}
-        self._brackets: collections.deque[tuple[int, int, int]] = collections.deque()
+        self._low: collections.deque[tuple[int, int]] = collections.deque()
+        self._high: collections.deque[tuple[int, int]] = collections.deque()
         self.echoes_unmatched = 0
 
     def sent(self, robot_id: int, seq: int, t_ns: int) -> None:
@@ -64,21 +67,20 @@ class LatencyEstimator:
 
     def echoed(self, robot_id: int, last_seq: int, t_ns: int) -> bool:
         """Telemetry of robot ``robot_id`` arrived at ``t_ns`` reporting ``last_seq``; True when
-        it gave a new bracket (a sequence number not echoed before and sent recently)."""
-        if self._last_echo.get(robot_id) == last_seq:
-            return False
+        it bounded the round trip (``last_seq`` was sent recently)."""
+        new = self._last_echo.get(robot_id) != last_seq
         self._last_echo[robot_id] = last_seq
-        line = self._sent.get(robot_id, ())
         after = None
-        for t_sent, seq in reversed(line):
+        for t_sent, seq in reversed(self._sent.get(robot_id, ())):
             if t_sent > t_ns:
                 continue
             if seq == last_seq:
                 high = t_ns - t_sent
                 if high > self.max_round_trip_ns:
                     break
-                low = 0 if after is None else t_ns - after
-                self._brackets.append((t_ns, low, high))
+                self._low.append((t_ns, 0 if after is None else t_ns - after))
+                if new:
+                    self._high.append((t_ns, high))
                 return True
             after = t_sent
         self.echoes_unmatched += 1      # from before a restart, or older than the history
@@ -87,19 +89,20 @@ class LatencyEstimator:
     def estimate(self, t_ns: int) -> LatencyEstimate | None:
         """The estimate from the brackets of the last ``window_s`` (None: too few yet)."""
         start = t_ns - self.window_ns
-        brackets = self._brackets
-        while brackets and brackets[0][0] < start:
-            brackets.popleft()
-        if len(brackets) < self.min_samples:
+        for bounds in (self._low, self._high):
+            while bounds and bounds[0][0] < start:
+                bounds.popleft()
+        if len(self._high) < self.min_samples:
             return None
-        b = np.array(brackets, dtype=float)[:, 1:] / NS_PER_S
-        low = float(np.percentile(b[:, 0], _LOW_Q))
-        high = float(np.percentile(b[:, 1], _HIGH_Q))
-        if low > high:            # jitter larger than the bracket: the midpoints' median
-            low = high = float(np.median(b.mean(axis=1)))
+        lows = np.array([b for _, b in self._low], dtype=float) / NS_PER_S
+        highs = np.array([b for _, b in self._high], dtype=float) / NS_PER_S
+        low = float(np.percentile(lows, _LOW_Q))
+        high = float(np.percentile(highs, _HIGH_Q))
+        if low > high:            # jitter wider than the brackets: meet in the middle
+            low = high = 0.5 * (low + high)
         round_trip = 0.5 * (low + high)
         return LatencyEstimate(round_trip, 0.5 * (high - low),
-                               (1.0 - self.uplink_share) * round_trip, len(b))
+                               (1.0 - self.uplink_share) * round_trip, len(highs))
 
     def forget(self, robot_id: int) -> None:
         """Drop robot ``robot_id``'s send times (its sequence numbers restart)."""

@@ -9,6 +9,7 @@ import math
 import msgspec
 import numpy as np
 import pytest
+from support import free_port
 
 from core.bus import BusConfig
 from core.msgs import CircleGoal, LineGoal, MotionGoal
@@ -17,7 +18,6 @@ from host.runtime import Task
 from host.stack import build_embedded
 from radio.latency import LatencyEstimator
 from sim.realism import load_preset
-from support import free_port
 
 MS = 1_000_000
 
@@ -124,7 +124,8 @@ def _circle_rms(diameter_m, accel_mps2, **kw):
 def _line_rms(speed_mps, direction_deg, length_m=1.2, theta_rad=0.0, **kw):
     d = math.radians(direction_deg)
     a = np.array([-math.cos(d), -math.sin(d)]) * length_m / 2
-    goal = LineGoal(x0_m=a[0], y0_m=a[1], x1_m=-a[0], y1_m=-a[1], theta_rad=theta_rad,
+    goal = LineGoal(x0_m=float(a[0]), y0_m=float(a[1]), x1_m=float(-a[0]), y1_m=float(-a[1]),
+                    theta_rad=theta_rad,
                     speed_mps=speed_mps)
     t, xy, used, est = _track(goal, tuple(a), 0.8 + length_m / speed_mps, **kw)
     u = -2 * a / length_m

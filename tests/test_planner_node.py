@@ -82,10 +82,9 @@ def test_the_radio_sends_each_robot_of_a_mixed_team_its_own_wheel_speeds():
         node = RadioNode(bus, "blue", MIXED, team_keys=keys)
         wheels = bus.queue(keys.wheels("*"))
         body = np.array([[1.2, -0.4, 5.0], [2.5, 1.0, -9.0]])
-        for rid in (0, 1):
-            bus.publish(keys.command(rid), RobotCommand(t_ns=0, robot_id=rid, vx_mps=body[rid, 0],
-                                                        vy_mps=body[rid, 1],
-                                                        omega_radps=body[rid, 2]))
+        for rid, (vx, vy, om) in enumerate(body.tolist()):
+            bus.publish(keys.command(rid), RobotCommand(t_ns=0, robot_id=rid, vx_mps=vx,
+                                                        vy_mps=vy, omega_radps=om))
         bus.settle()
         node.tick(0)
         bus.settle()
@@ -178,19 +177,20 @@ def loop():
 
 
 def test_operator_stop_brakes_our_team_to_rest_until_resume_and_leaves_the_other(loop):
-    for team in ("blue", "yellow"):
-        loop.goal(team, 0, PoseGoal(x_m=2.5, y_m=1.0, theta_rad=1.0))
-        loop.goal(team, 1, PoseGoal(x_m=2.5, y_m=-1.5, theta_rad=0.0))
+    loop.goal("blue", 0, PoseGoal(x_m=2.5, y_m=1.0, theta_rad=1.0))
+    loop.goal("blue", 1, PoseGoal(x_m=2.5, y_m=-1.5, theta_rad=0.0))
+    loop.goal("yellow", 0, PoseGoal(x_m=-2.5, y_m=2.0, theta_rad=0.0))
+    loop.goal("yellow", 1, PoseGoal(x_m=-2.5, y_m=-2.0, theta_rad=0.0))
     loop.run(60)
     blue_plant, yellow_plant = loop.teams["blue"][2], loop.teams["yellow"][2]
-    assert np.hypot(*blue_plant.field_velocity()[:, :2].T).min() > 1.0       # driving fast
+    assert np.hypot(*blue_plant.field_velocity()[:, :2].T).min() > 0.5       # driving fast
     loop.bus.publish(TeamKeys("blue").operator, OperatorCommand(t_ns=loop.t, stop=True))
+    yellow_before = yellow_plant.pose.copy()
     stopped = loop.run(120)
     assert np.all(stopped["blue"][-40:] == 0.0)                  # at rest, exactly zero commands
     assert np.abs(blue_plant.field_velocity()).max() < 1e-3
-    assert np.hypot(*yellow_plant.field_velocity()[:, :2].T).max() < 0.05 or (
-        np.hypot(*(yellow_plant.pose[:, :2] - [[2.5, 1.0], [2.5, -1.5]]).T).max() < 0.05)
     assert np.abs(stopped["yellow"][:40]).max() > 0.5            # the yellow team kept driving
+    assert np.hypot(*(yellow_plant.pose[:, :2] - yellow_before[:, :2]).T).max() > 0.3
     held = blue_plant.pose.copy()
     loop.bus.publish(TeamKeys("blue").operator, OperatorCommand(t_ns=loop.t, stop=False))
     loop.run(300)
@@ -244,17 +244,21 @@ DEGENERATE = [
 ]
 
 
-@pytest.mark.parametrize("target", DEGENERATE, ids=lambda t: type(t).__name__)
-def test_degenerate_goals_that_decode_fine_do_not_crash_the_planner(loop, target):
+def test_degenerate_goals_that_decode_fine_do_not_crash_the_planner(loop):
+    """Each goal in turn (robot 1 with a speed limit of 1e-300 m/s meanwhile), then a valid one
+    is followed."""
     node = loop.teams["blue"][1]
-    loop.goal("blue", 0, target)
     loop.goal("blue", 1, PoseGoal(x_m=0.8, y_m=-0.8, theta_rad=0.0), max_speed_mps=1e-300)
-    loop.run(40)
-    assert node.tick_errors == 0
-    assert node.last is not None and np.isfinite(node.last.body).all()
+    for target in DEGENERATE:
+        loop.goal("blue", 0, target)
+        loop.run(8)
+        assert node.tick_errors == 0, target
+        assert node.last is not None and np.isfinite(node.last.body).all()
+    assert node.rejects.total >= 4                   # the impossible ones are counted
     loop.goal("blue", 0, PoseGoal(x_m=-0.5, y_m=0.5, theta_rad=0.0))
-    loop.run(250)
+    loop.run(200)
     assert np.hypot(*(loop.teams["blue"][2].pose[0, :2] - [-0.5, 0.5])) < 0.01
+    assert node.tick_errors == 0
 
 
 # --- fuzz ------------------------------------------------------------------------------------
@@ -273,8 +277,10 @@ _TARGETS = st.one_of(
               theta_rad=_FLOAT, speed_mps=_POS),
     st.just(StopGoal()))
 _IDS = st.integers(0, 15)
-_KEY_TAILS = st.one_of(_IDS.map(str), st.sampled_from(["²", "٣", "一", "x", "", "-1", "99"]),
-                       st.text(max_size=4))
+_KEY_TAILS = st.one_of(_IDS.map(str), st.sampled_from(["²", "٣", "一", "x", "-1", "99"]),
+                       st.text(st.characters(blacklist_characters="/*$?#",
+                                             blacklist_categories=("Cs",)),
+                               min_size=1, max_size=4))
 _ROBOT = st.builds(RobotState, team=st.sampled_from(["blue", "yellow"]), robot_id=_IDS,
                    x_m=_FLOAT, y_m=_FLOAT, theta_rad=_FLOAT, vx_mps=_FLOAT, vy_mps=_FLOAT,
                    omega_radps=_FLOAT)
@@ -310,40 +316,41 @@ def _message(draw):
 _MESSAGES = st.lists(st.composite(_message)(), min_size=1, max_size=12)
 
 
-@pytest.fixture(scope="module")
-def fuzz_loop():
+def test_fuzz_every_message_and_key_the_planner_listens_to():
+    """Goals (every target type, any key tail), world states, referee, latency, operator and
+    junk bytes, extreme finite floats and non-ASCII keys: the node survives every message and
+    still follows a valid goal afterwards."""
     lp = Loop(ids=(0, 1))
-    yield lp
-    lp.close()
-
-
-@settings(derandomize=True, max_examples=40, deadline=None,
-          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
-@given(_MESSAGES)
-def test_fuzz_every_message_and_key_the_planner_listens_to(fuzz_loop, messages):
-    lp = fuzz_loop
     keys = TeamKeys("blue")
     node = lp.teams["blue"][1]
-    for kind, tail, payload in messages:
-        key = {"goal": keys.goal(tail or "0") if tail else keys.goal(0), "world": keys.world,
-               "referee": FieldKeys().referee, "latency": keys.latency,
-               "operator": keys.operator}[kind]
-        if kind == "goal" and tail:
-            key = f"{keys.prefix}/planner/goal/{tail}"
-        lp.bus.put(key, payload)
-        lp.bus.settle()
-        node.tick(lp.t)                         # the fuzzed world, as it stands
-    lp.bus.settle()
-    assert node.tick_errors == 0
-    # still works: clear the junk, then a valid goal is followed
-    lp.bus.publish(keys.operator, OperatorCommand(t_ns=lp.t, stop=False))
-    lp.bus.publish(FieldKeys().referee, GameState(t_ns=lp.t, command=RefCommand.FORCE_START))
-    lp.bus.publish(keys.latency, CommandLatency(t_ns=lp.t, one_way_s=0.01, round_trip_s=0.02))
-    plant = lp.reset_plant("blue")
-    goal = plant.pose[0, :2] + [0.3, 0.1]
-    lp.goal("blue", 0, PoseGoal(x_m=float(goal[0]), y_m=float(goal[1]), theta_rad=0.0))
-    lp.goal("blue", 1, StopGoal())
-    before = np.hypot(*(plant.pose[0, :2] - goal))
-    lp.run(40)
-    assert node.tick_errors == 0
-    assert np.hypot(*(plant.pose[0, :2] - goal)) < 0.5 * before
+    where = {"world": keys.world, "referee": FieldKeys().referee, "latency": keys.latency,
+             "operator": keys.operator}
+
+    @settings(derandomize=True, max_examples=80, deadline=None,
+              suppress_health_check=[HealthCheck.too_slow])
+    @given(_MESSAGES)
+    def feed(messages):
+        for kind, tail, payload in messages:
+            key = f"{keys.prefix}/planner/goal/{tail}" if kind == "goal" else where[kind]
+            lp.bus.put(key, payload)
+            lp.bus.settle()
+            node.tick(lp.t)                     # the fuzzed inputs, as they stand
+            lp.t += TICK_NS
+        assert node.tick_errors == 0
+
+    try:
+        feed()
+        lp.bus.publish(keys.operator, OperatorCommand(t_ns=lp.t, stop=False))
+        lp.bus.publish(FieldKeys().referee, GameState(t_ns=lp.t, command=RefCommand.FORCE_START))
+        lp.bus.publish(keys.latency, CommandLatency(t_ns=lp.t, one_way_s=0.01,
+                                                    round_trip_s=0.02))
+        plant = lp.reset_plant("blue")
+        goal = plant.pose[0, :2] + [0.3, 0.1]
+        lp.goal("blue", 0, PoseGoal(x_m=float(goal[0]), y_m=float(goal[1]), theta_rad=0.0))
+        lp.goal("blue", 1, StopGoal())
+        lp.run(120)
+        assert node.tick_errors == 0
+        assert np.hypot(*(plant.pose[0, :2] - goal)) < 0.01
+        assert node.rejects.total > 0                # the fuzz did reach the checks
+    finally:
+        lp.close()

@@ -162,7 +162,7 @@ def saturate(body_vel, jacobian, max_wheel_speed_radps) -> np.ndarray:
     v = np.asarray(body_vel, dtype=float)
     big = np.abs(v).max(axis=-1, keepdims=True)
     if (big > _HUGE).any():
-        v = v * np.minimum(1.0, _HUGE / big)
+        v = v * (_HUGE / np.maximum(big, _HUGE))
     jac = np.asarray(jacobian, dtype=float)
     wheels = v @ jac.T if jac.ndim == 2 else np.einsum("...ij,...j->...i", jac, v)
     peak = np.abs(wheels).max(axis=-1)

@@ -27,7 +27,7 @@ from core.bus import (
 from core.config import ConfigError
 from core.geometry import field
 from core.keys import FieldKeys, TeamKeys, key_id
-from core.msgs import GameState, RefCommand, RobotCommand, RobotStatus
+from core.msgs import CommandLatency, GameState, RefCommand, RobotCommand, RobotStatus
 from host.runtime import run_paced
 from host.sim_cmd import MAX_CATCH_UP_STEPS, SimPacer, formation
 from radio.config import RadioConfig
@@ -465,3 +465,55 @@ def test_formation_puts_each_team_on_its_own_half_facing_the_other_goal():
         gaps = np.linalg.norm(xy[:, None] - xy[None], axis=-1) + np.eye(16)
         assert gaps.min() > 2 * RobotConfig().radius_m
         assert {th for *_, th in spawns} == {theta} and [s[1] for s in spawns] == list(range(16))
+
+
+# --- stale and huge commands, latency --------------------------------------------------------
+
+def test_a_command_older_than_the_max_age_is_never_sent(rig):
+    age_ns = round(RadioConfig().max_command_age_s * 1e9)
+    rig.command(0, 1.0, 0.0, 0.0, t_ns=0)
+    rig.tick(age_ns + 10 * MS)                       # arrived now, but stamped too long ago
+    assert rig.packets()[0][0].wheel_speeds_radps == (0.0, 0.0, 0.0, 0.0)
+    assert rig.node.stale_commands == 1
+    rig.command(0, 1.0, 0.0, 0.0, t_ns=age_ns + 15 * MS)
+    rig.tick(age_ns + 20 * MS)
+    np.testing.assert_allclose(rig.packets()[0][0].wheel_speeds_radps,
+                               expected_wheels(1.0, 0.0, 0.0), atol=HALF_STEP)
+
+
+@pytest.mark.parametrize("body", [(1.7e308, 0.0, 0.0), (-1.7e308, 1.7e308, -1.7e308),
+                                  (1e-300, 0.0, 1.7e308)])
+def test_a_huge_finite_command_saturates_instead_of_overflowing(rig, body):
+    rig.command(1, *body)
+    rig.tick(10 * MS)
+    (pkt,) = rig.packets()[1]
+    wheels = np.asarray(pkt.wheel_speeds_radps)
+    assert np.isfinite(wheels).all()
+    assert np.abs(wheels).max() == pytest.approx(LAYOUT.max_wheel_speed_radps, abs=HALF_STEP)
+    direction = np.asarray(body) / np.abs(body).max()
+    np.testing.assert_allclose(wheels, expected_wheels(*(1e6 * direction)), atol=HALF_STEP)
+    rig.command(1, 0.5, 0.0, 0.0)                    # and it goes on working
+    rig.tick(20 * MS)
+    np.testing.assert_allclose(rig.packets()[1][0].wheel_speeds_radps,
+                               expected_wheels(0.5, 0.0, 0.0), atol=HALF_STEP)
+
+
+def test_telemetry_echoes_become_the_published_latency(rig):
+    """A stand-in robot applies packets 4 ms after they are sent and reports every 10 ms."""
+    latency = rig.bus.latest(rig.keys.latency, CommandLatency)
+    delivered = []
+    for k in range(1, 40):
+        t = 10 * k * MS
+        for packets in rig.packets().values():
+            delivered += [(t - 10 * MS + 4 * MS, p.seq) for p in packets if p.robot_id == 0]
+        last = max(seq for ts, seq in delivered if ts <= t) if delivered else 0
+        rig.bus.put(rig.keys.telemetry(0), packet.encode_telemetry(packet.Telemetry(
+            team="blue", robot_id=0, last_seq=last, robot_time_ms=k * 10,
+            wheel_speeds_radps=(0.0,) * 4, battery_mv=16000)))
+        rig.bus.settle()
+        rig.tick(t)
+    rig.bus.settle()
+    got = latency.get(rig.keys.latency)
+    assert got is not None and got.samples >= 10
+    assert got.round_trip_s == pytest.approx(0.005) and got.spread_s == pytest.approx(0.005)
+    assert got.one_way_s == pytest.approx(0.5 * got.round_trip_s)

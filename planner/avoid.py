@@ -16,7 +16,6 @@ must beat the kept winner by ``hysteresis_s``), or, if none is free, the one col
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,73 +23,22 @@ import numpy as np
 from core.geometry import FieldGeometry
 from planner.config import AvoidConfig
 from planner.limits import Limits2D, solve_segments
+from planner.obstacles import KeepIn, ObstacleKind, Obstacles
 from planner.segments import Plan, Segments, concat_plans
 from planner.solver import RuckigSolver
 
 _BIG = 1e9
 _DEEPER_TOL_M = 1e-4
 _ESCAPES = 8  # escape directions tried when a robot starts inside an obstacle
-_STATIC_MPS = 0.3  # circles slower than this are standing: no growing margin, goals pushed off
 
 
-@dataclass(frozen=True)
-class Obstacles:
-    """Everything N planned robots must keep clear of during one tick.
-
-    Circles (O): centre ``circle_pos`` moving at ``circle_vel`` (held after ``predict_s``), radius
-    ``circle_radius`` (the obstacle's own size plus any rule distance); ``circle_mask`` (N, O) says
-    which robot avoids which. Boxes (R, 4) are (x_min, x_max, y_min, y_max) with extra clearance
-    ``rect_margin`` (R,) and mask (N, R). Capsules (S, 5) are (x0, y0, x1, y1, radius), mask (N, S).
-    ``keep_in`` (x_min, x_max, y_min, y_max) is the area inside the boundary walls. The first
-    ``team`` circles are our own robots (``with_team_paths`` replaces them by their plans):
-    ``paths`` (P, K, 2) are positions at the planner's sample times, radius ``path_radius``,
-    mask (N, P).
-    """
-
-    robot_radius_m: float
-    margin_m: float
-    growth_mps: float
-    predict_s: float
-    circle_pos: np.ndarray
-    circle_vel: np.ndarray
-    circle_radius: np.ndarray
-    circle_mask: np.ndarray
-    rects: np.ndarray
-    rect_margin: np.ndarray
-    rect_mask: np.ndarray
-    capsules: np.ndarray
-    capsule_mask: np.ndarray
-    keep_in: np.ndarray
-    keep_in_margin_m: float
-    team: int = 0
-    paths: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 1, 2)))
-    path_radius: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
-    path_mask: np.ndarray | None = None
-
-    def with_team_paths(self, paths, visible) -> Obstacles:
-        """Our robots as the paths (N, K, 2) of their plans instead of constant-velocity circles:
-        robot i avoids every other visible robot j along j's plan."""
-        n = len(paths)
-        mask = self.circle_mask.copy()
-        mask[:, :self.team] = False
-        visible = np.asarray(visible, bool)
-        others = ~np.eye(n, dtype=bool)
-        return Obstacles(self.robot_radius_m, self.margin_m, self.growth_mps, self.predict_s,
-                         self.circle_pos, self.circle_vel, self.circle_radius, mask, self.rects,
-                         self.rect_margin, self.rect_mask, self.capsules, self.capsule_mask,
-                         self.keep_in, self.keep_in_margin_m, self.team,
-                         np.asarray(paths, float), np.full(n, self.robot_radius_m),
-                         others if visible.all() else others & visible[None, :])
-
-    @staticmethod
-    def empty(n_robots: int, cfg: AvoidConfig, keep_in=(-1e6, 1e6, -1e6, 1e6)) -> Obstacles:
-        """No obstacles but the ``keep_in`` box (default: unbounded)."""
-        return Obstacles(cfg.robot_radius_m, cfg.margin_m, cfg.margin_growth_mps,
-                         cfg.obstacle_predict_s, np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0),
-                         np.zeros((n_robots, 0), bool), np.zeros((0, 4)), np.zeros(0),
-                         np.zeros((n_robots, 0), bool), np.zeros((0, 5)),
-                         np.zeros((n_robots, 0), bool), np.asarray(keep_in, float),
-                         cfg.boundary_margin_m)
+def no_obstacles(robot_radius_m, cfg: AvoidConfig,
+                 keep_in=(-1e6, 1e6, -1e6, 1e6)) -> Obstacles:
+    """Nothing to avoid but the ``keep_in`` box (default: unbounded), for robots of radii
+    ``robot_radius_m`` (N,)."""
+    r = np.asarray(robot_radius_m, dtype=float)
+    return Obstacles(r, (KeepIn(np.asarray(keep_in, float), cfg.boundary_margin_m,
+                                np.ones((len(r), 1), bool)),))
 
 
 def field_boxes(field: FieldGeometry, own_side: int, goal_margin_m: float):
@@ -110,27 +58,6 @@ def field_boxes(field: FieldGeometry, own_side: int, goal_margin_m: float):
     return boxes, np.array([-ex, ex, -ey, ey])
 
 
-def _box_distance(x, y, x0, x1, y0, y1):
-    """Signed distance of points (x, y) to boxes [x0, x1] × [y0, y1], elementwise with
-    broadcasting: positive outside, negative inside."""
-    lx, hx, ly, hy = x0 - x, x - x1, y0 - y, y - y1
-    ex, ey = np.maximum(lx, hx), np.maximum(ly, hy)
-    dx, dy = np.maximum(ex, 0.0), np.maximum(ey, 0.0)
-    outside = np.sqrt(dx * dx + dy * dy)
-    return np.where(outside > 0.0, outside, np.maximum(ex, ey))
-
-
-def _capsule_distance(x, y, caps):
-    """Distance (S, …) of points x, y (…) to capsule axes (segments) of ``caps`` (S, 5)."""
-    shape = (-1,) + (1,) * np.ndim(x)
-    ax, ay, bx, by = (caps[:, k].reshape(shape) for k in range(4))
-    ex, ey = bx - ax, by - ay
-    den = np.maximum(ex * ex + ey * ey, 1e-12)
-    s = np.clip(((x - ax) * ex + (y - ay) * ey) / den, 0.0, 1.0)
-    qx, qy = x - (ax + s * ex), y - (ay + s * ey)
-    return np.sqrt(qx * qx + qy * qy)
-
-
 def _hits(gap: np.ndarray, grow=None) -> np.ndarray:
     """Collisions from clearance gaps (…, K) along the last axis (time), with the escape rule:
     an obstacle violated from the start counts only where the robot gets closer to it or after
@@ -144,40 +71,42 @@ def _hits(gap: np.ndarray, grow=None) -> np.ndarray:
     return viol & (ever_clear | deeper)
 
 
+def _pairs(kind: ObstacleKind, lo, hi, owner_mask, reach, t_s):
+    """(plan, obstacle) pairs (P,), (P,) whose bounding boxes meet: plans spanning ``lo``..``hi``
+    (M, 2), widened by their robots' radii ``reach`` (M,); for the keep-in box, the plans that
+    come within reach of a wall."""
+    olo, ohi = kind.bounds(t_s)
+    rr = reach[:, None, None]
+    if isinstance(kind, KeepIn):
+        near = ((lo[:, None, :] < olo + rr) | (hi[:, None, :] > ohi - rr)).any(axis=2)
+        return np.nonzero(owner_mask & near)
+    meet = (lo[:, None, :] <= ohi + rr) & (hi[:, None, :] >= olo - rr)
+    return np.nonzero(owner_mask & meet[..., 0] & meet[..., 1])
+
+
 def clearance(points, owner, obs: Obstacles, t_s: float = 0.0,
-              circle_max_mps: float = np.inf) -> np.ndarray:
-    """Smallest gap (N,) between robots at ``points`` (N, 2) and what they must avoid at time
-    ``t_s`` (negative: violated), over circles (those slower than ``circle_max_mps``), boxes,
-    capsules and the keep-in box."""
+              resting_only: bool = False) -> np.ndarray:
+    """Smallest gap (N,) between robots ``owner`` at ``points`` (N, 2) and what they must avoid
+    at time ``t_s`` (negative: violated); with ``resting_only`` only what stands still, where it
+    rests (the obstacles a goal is moved off)."""
     p = np.asarray(points, dtype=float)
-    x, y = p[:, 0:1], p[:, 1:2]
-    r = obs.robot_radius_m
-    k = obs.keep_in
-    gap = (np.minimum(np.minimum(x[:, 0] - k[0], k[1] - x[:, 0]),
-                      np.minimum(y[:, 0] - k[2], k[3] - y[:, 0])) - (r + obs.keep_in_margin_m))
-    if obs.circle_pos.shape[0]:
-        c = obs.circle_pos + obs.circle_vel * min(t_s, obs.predict_s)
-        d = np.sqrt((x - c[:, 0]) ** 2 + (y - c[:, 1]) ** 2)
-        speed = np.hypot(obs.circle_vel[:, 0], obs.circle_vel[:, 1])
-        need = (r + obs.margin_m + obs.circle_radius
-                + obs.growth_mps * t_s * (speed >= _STATIC_MPS))
-        mask = obs.circle_mask[owner] & (speed < circle_max_mps)
-        np.minimum(gap, np.where(mask, d - need, np.inf).min(axis=1), out=gap)
-    if obs.paths.shape[0]:
-        q = obs.paths[:, 0]
-        dq = np.sqrt((x - q[:, 0]) ** 2 + (y - q[:, 1]) ** 2)
-        np.minimum(gap, np.where(obs.path_mask[owner],
-                                 dq - (r + obs.margin_m + obs.path_radius), np.inf).min(axis=1),
-                   out=gap)
-    if obs.rects.shape[0]:
-        sd = _box_distance(x, y, *obs.rects.T) - (r + obs.rect_margin)
-        np.minimum(gap, np.where(obs.rect_mask[owner], sd, np.inf).min(axis=1), out=gap)
-    if obs.capsules.shape[0]:
-        near = _capsule_nearest(p, obs.capsules)
-        dc = np.sqrt((x - near[..., 0]) ** 2 + (y - near[..., 1]) ** 2)
-        np.minimum(gap, np.where(obs.capsule_mask[owner],
-                                 dc - (r + obs.margin_m + obs.capsules[:, 4]), np.inf).min(axis=1),
-                   out=gap)
+    owner = np.asarray(owner)
+    r = obs.robot_radius_m[owner]
+    gap = np.full(len(p), np.inf)
+    t = np.array([t_s], dtype=float)
+    for kind in obs.kinds:
+        if not kind.count:
+            continue
+        mask = kind.mask[owner]
+        if resting_only:
+            mask = mask & kind.resting()[None, :]
+        pm, pq = np.nonzero(mask)
+        if not len(pm):
+            continue
+        xs, ys = p[pm, 0:1], p[pm, 1:2]
+        d = kind.rest_distance(xs, ys, pq)[0] if resting_only else kind.distance(xs, ys, pq, t)
+        g = d[:, 0] - r[pm] - kind.need(pq, t)[:, 0]
+        np.minimum.at(gap, pm, g)
     return gap
 
 
@@ -203,189 +132,87 @@ def first_collision(pos, t_s, owner, obs: Obstacles, k_moving: int | None = None
     violates one: ``clearance`` < 0 there).
 
     ``pos`` (M, K, 2) are the plans' positions, ``owner`` (M,) the robot each plan is for.
-    Moving circles are checked on the first ``k_moving`` samples only (their prediction horizon),
-    boxes, capsules and walls on all. Circles, team paths and boxes are only checked for
-    plan/obstacle pairs whose bounding boxes meet; the walls only for plans that come near them.
+    Moving kinds (circles, team paths) are checked on the first ``k_moving`` samples only (their
+    prediction horizon), the others on all. Distances are computed only for plan/obstacle pairs
+    whose bounding boxes meet (the walls only for plans that come near them).
     """
     t_s = np.asarray(t_s, dtype=float)
     xy = np.asarray(pos, dtype=float).transpose(0, 2, 1)                  # (M, 2, K)
     m, _, k = xy.shape
     x, y = xy[:, 0], xy[:, 1]                                             # (M, K)
-    r = obs.robot_radius_m
+    owner = np.asarray(owner)
+    r = obs.robot_radius_m[owner]
     first = np.full(m, k)
     inside = np.zeros(m, bool)
     km = k if k_moving is None else k_moving
-    # moving obstacles as tracks: positions (Q, 2, Kq), clearance (Q,), its growth (Q, Kq) (not
-    # the robot closing in, for the escape rule), bounding-box reach (Q,), mask (N, Q)
-    tracks = []
-    if obs.circle_pos.shape[0]:
-        tc = t_s[:km]
-        tk = np.minimum(tc, obs.predict_s)
-        cxy = obs.circle_pos[:, :, None] + obs.circle_vel[:, :, None] * tk      # (O, 2, Kc)
-        need = r + obs.margin_m + obs.circle_radius                            # (O,)
-        cv = obs.circle_vel
-        moving = np.hypot(cv[:, 0], cv[:, 1]) >= _STATIC_MPS
-        grow = obs.growth_mps * tc * moving[:, None]                           # (O, Kc)
-        tracks.append((cxy, need, grow, need + obs.growth_mps * tc[-1], obs.circle_mask))
-    if obs.paths.shape[0]:
-        # our robots along their own plans: known, so no growing margin
-        need = r + obs.margin_m + obs.path_radius
-        txy = obs.paths.transpose(0, 2, 1)
-        if tracks and txy.shape[2] == km:
-            cxy, c_need, grow, reach, mask = tracks[0]
-            tracks[0] = (np.concatenate([cxy, txy]), np.concatenate([c_need, need]),
-                         np.concatenate([grow, np.zeros((len(need), km))]),
-                         np.concatenate([reach, need]),
-                         np.concatenate([mask, obs.path_mask], axis=1))
-        else:
-            tracks.append((txy, need, np.zeros((len(need), txy.shape[2])), need,
-                           obs.path_mask))
-    for txy, need, grow, reach, mask in tracks:
-        kq = txy.shape[2]
-        seen = xy[:, :, :kq]
-        lo, hi = seen.min(axis=2), seen.max(axis=2)                           # (M, 2)
-        t_lo = txy.min(axis=2) - reach[:, None]                                # (Q, 2)
-        t_hi = txy.max(axis=2) + reach[:, None]
-        meet = (lo[:, None, :] <= t_hi) & (hi[:, None, :] >= t_lo)              # (M, Q, 2)
-        pm, pq = np.nonzero(mask[owner] & meet[..., 0] & meet[..., 1])
+    spans = {}
+    for kind in obs.kinds:
+        if not kind.count:
+            continue
+        kq = km if kind.moving else k
+        if kq not in spans:
+            seen = xy[:, :, :kq]
+            spans[kq] = (seen.min(axis=2), seen.max(axis=2))
+        t = t_s[:kq]
+        pm, pq = _pairs(kind, *spans[kq], kind.mask[owner], r, t)
         if not len(pm):
             continue
-        d = seen[pm] - txy[pq]                                                  # (P, 2, Kq)
-        d *= d
-        g = grow[pq]
-        gap = np.sqrt(d[:, 0] + d[:, 1]) - need[pq][:, None] - g
+        g = kind.grow(pq, t)
+        gap = kind.distance(x[pm, :kq], y[pm, :kq], pq, t) - r[pm][:, None] - kind.need(pq, t)
         hit, start = _first_hits(gap, k, g)
         np.minimum.at(first, pm, hit)
         if start is not None:
             inside[pm[start]] = True
-    lo, hi = xy.min(axis=2), xy.max(axis=2)                                    # (M, 2)
-    if obs.rects.shape[0]:
-        grow = r + obs.rect_margin                                             # (R,)
-        rc = obs.rects
-        near = (obs.rect_mask[owner] & (lo[:, None, 0] <= rc[:, 1] + grow)
-                & (hi[:, None, 0] >= rc[:, 0] - grow) & (lo[:, None, 1] <= rc[:, 3] + grow)
-                & (hi[:, None, 1] >= rc[:, 2] - grow))
-        pm, pr = np.nonzero(near)
-        if len(pm):
-            box = rc[pr]
-            gap = (_box_distance(x[pm], y[pm], box[:, 0:1], box[:, 1:2], box[:, 2:3], box[:, 3:4])
-                   - grow[pr][:, None])                                          # (P, K)
-            hit, start = _first_hits(gap, k)
-            np.minimum.at(first, pm, hit)
-            if start is not None:
-                inside[pm[start]] = True
-    if obs.capsules.shape[0]:
-        gap = (_capsule_distance(x, y, obs.capsules)
-               - (r + obs.margin_m + obs.capsules[:, 4])[:, None, None])   # (S, M, K)
-        mask = obs.capsule_mask[owner].T[:, :, None]
-        hit = np.any(_hits(gap) & mask, axis=0)
-        idx = hit.argmax(axis=1)
-        np.minimum(first, np.where(hit[np.arange(m), idx], idx, k), out=first)
-        inside |= np.any((gap[..., 0:1] < 0.0) & mask, axis=0)[:, 0]
-    kb = obs.keep_in
-    lim = r + obs.keep_in_margin_m
-    near = ((lo[:, 0] - kb[0] < lim) | (kb[1] - hi[:, 0] < lim) | (lo[:, 1] - kb[2] < lim)
-            | (kb[3] - hi[:, 1] < lim))
-    if near.any():
-        rows = np.flatnonzero(near)
-        xr, yr = x[rows], y[rows]
-        wall = np.minimum(np.minimum(xr - kb[0], kb[1] - xr), np.minimum(yr - kb[2], kb[3] - yr))
-        hit, start = _first_hits(wall - lim, k)
-        np.minimum.at(first, rows, hit)
-        if start is not None:
-            inside[rows[start]] = True
     t_hit = np.append(t_s, np.inf)[first]
     return (t_hit, inside) if with_start else t_hit
 
 
-def push_out(points, owner, obs: Obstacles, extra_m: float, static_mps: float = _STATIC_MPS,
-             passes: int = 4) -> np.ndarray:
-    """Move points (N, 2) of robots ``owner`` out of the obstacles they lie in, by ``extra_m``
-    more than the clearance: into the keep-in box, off boxes through the nearest side, radially
-    off capsules and off circles slower than ``static_mps`` (a moving one will not stay there).
-    Each pass leaves the deepest violated obstacle; ``passes`` handles overlapping ones."""
+def push_out(points, owner, obs: Obstacles, extra_m: float, passes: int = 4) -> np.ndarray:
+    """Move points (N, 2) of robots ``owner`` out of what stands still and they lie in, by
+    ``extra_m`` more than the clearance: into the keep-in box, off boxes through the nearest
+    side, along the gradient off circles slower than 0.3 m/s (a moving one will not stay
+    there), capsules and where teammates come to rest. Each pass leaves, kind by kind, the
+    deepest violated obstacle; ``passes`` handles overlapping ones."""
     p = np.array(points, dtype=float)
-    r = obs.robot_radius_m
-    rows = np.arange(len(p))
-    k = obs.keep_in
-    lim = r + obs.keep_in_margin_m + extra_m
-    lo = np.array([k[0] + lim, k[2] + lim])
-    hi = np.array([k[1] - lim, k[3] - lim])
-    rect_need = r + obs.rect_margin + extra_m                                    # (R,)
-    rect_mask = obs.rect_mask[owner]
-    centres, radius, circle_mask = _resting_circles(obs, owner, static_mps)
-    circle_need = r + obs.margin_m + radius + extra_m                            # (O,)
-    has_caps = obs.capsules.shape[0] > 0
-    cap_mask = obs.capsule_mask[owner]
-    cap_need = r + obs.margin_m + obs.capsules[:, 4] + extra_m
+    owner = np.asarray(owner)
+    r = obs.robot_radius_m[owner]
+    keep = obs.keep_in
+    lim = (r + keep.margin_m + extra_m)[:, None]
+    lo = keep.box[[0, 2]] + lim
+    hi = keep.box[[1, 3]] - lim
+    zero = np.zeros(1)
+    kinds = [(kind, kind.mask[owner] & kind.resting()[None, :]) for kind in obs.kinds
+             if kind.count and not isinstance(kind, KeepIn)]
     for _ in range(passes):
         inside = np.minimum(np.maximum(p, lo), hi)
-        rect_depth = np.where(rect_mask, rect_need - _box_distance(
-            p[:, :1], p[:, 1:], *obs.rects.T), -1.0)                            # (N, R)
-        cx = p[:, :1] - centres[:, 0]
-        cy = p[:, 1:] - centres[:, 1]
-        circ_d = np.sqrt(cx * cx + cy * cy)                                      # (N, O)
-        circ_depth = np.where(circle_mask, circle_need - circ_d, -1.0)
-        leave = [(circ_depth, cx, cy, circ_d, None)]
-        if has_caps:
-            near = _capsule_nearest(p, obs.capsules)                             # (N, S, 2)
-            qx, qy = p[:, None, 0] - near[..., 0], p[:, None, 1] - near[..., 1]
-            cap_d = np.sqrt(qx * qx + qy * qy)
-            leave.append((np.where(cap_mask, cap_need - cap_d, -1.0), qx, qy, cap_d, near))
         moved = bool((inside != p).any())
         p = inside
-        if (rect_depth > 0).any():
-            j = np.argmax(rect_depth, axis=1)
-            move = rect_depth[rows, j] > 0
-            box = obs.rects[j] + np.array([-1.0, 1.0, -1.0, 1.0]) * rect_need[j][:, None]
-            exits = np.abs(np.column_stack([p[:, 0] - box[:, 0], box[:, 1] - p[:, 0],
-                                            p[:, 1] - box[:, 2], box[:, 3] - p[:, 1]]))
-            # a side whose exit lies beyond the walls (a defense area's goal line) is no exit
-            blocked = np.column_stack([box[:, 0] < lo[0], box[:, 1] > hi[0],
-                                       box[:, 2] < lo[1], box[:, 3] > hi[1]])
-            side = np.argmin(np.where(blocked, np.inf, exits), axis=1)
-            target = p.copy()
-            target[:, 0] = np.where(side < 2, box[rows, np.minimum(side, 1)], p[:, 0])
-            target[:, 1] = np.where(side >= 2, box[rows, np.maximum(side, 2)], p[:, 1])
-            p = np.where(move[:, None], target, p)
-            moved = True
-        for depth, ox, oy, d, centre in leave:
-            if not (depth > 0).any():
+        for kind, mask in kinds:
+            pm, pq = np.nonzero(mask)
+            if not len(pm):
                 continue
+            d = kind.rest_distance(p[pm, 0:1], p[pm, 1:2], pq)[0][:, 0]
+            need = r[pm] + kind.need(pq, zero)[:, 0] + extra_m
+            depth = np.full(mask.shape, -np.inf)
+            depth[pm, pq] = need - d
             j = np.argmax(depth, axis=1)
-            move = depth[rows, j] > 0
-            dd = d[rows, j]
-            unit = np.column_stack([ox[rows, j], oy[rows, j]])
-            unit = np.where(dd[:, None] > 1e-9, unit / np.maximum(dd, 1e-12)[:, None],
-                            np.array([1.0, 0.0]))
-            base = centres[j] if centre is None else centre[rows, j]
-            need = (circle_need if centre is None else cap_need)[j]
-            p = np.where(move[:, None], base + unit * need[:, None], p)
+            rows = np.flatnonzero(depth[np.arange(len(p)), j] > 0)
+            if not len(rows):
+                continue
+            q = j[rows]
+            p[rows] = kind.exit(p[rows], q, r[rows] + kind.need(q, zero)[:, 0] + extra_m,
+                                lo[rows], hi[rows])
             moved = True
         if not moved:
             return p
-    stuck = np.flatnonzero(clearance(p, owner, obs, circle_max_mps=static_mps) < 0.5 * extra_m)
+    stuck = np.flatnonzero(clearance(p, owner, obs, resting_only=True) < 0.5 * extra_m)
     if len(stuck):
-        p[stuck] = _ring_search(p[stuck], owner[stuck], obs, extra_m, static_mps)
+        p[stuck] = _ring_search(p[stuck], owner[stuck], obs, extra_m)
     return p
 
 
-def _resting_circles(obs: Obstacles, owner, static_mps: float):
-    """(centres (Q, 2), radius (Q,), mask (N, Q)) of what stands still: circles slower than
-    ``static_mps`` and the end points of team paths that come to rest within the horizon."""
-    slow = obs.circle_vel[:, 0] ** 2 + obs.circle_vel[:, 1] ** 2 < static_mps**2
-    centres, radius, mask = [obs.circle_pos], [obs.circle_radius], [obs.circle_mask[owner] & slow]
-    if obs.paths.shape[0]:
-        end = obs.paths[:, -1]
-        rests = np.hypot(*(end - obs.paths[:, -2]).T) < 1e-3
-        centres.append(end)
-        radius.append(obs.path_radius)
-        mask.append(obs.path_mask[owner] & rests)
-    return np.concatenate(centres), np.concatenate(radius), np.concatenate(mask, axis=1)
-
-
-def _ring_search(points, owner, obs: Obstacles, extra_m: float, static_mps: float,
-                 rings: int = 10, dirs: int = 16) -> np.ndarray:
+def _ring_search(points, owner, obs: Obstacles, extra_m: float, rings: int = 10,
+                 dirs: int = 16) -> np.ndarray:
     """For points the analytic push-out left inside (squeezed between obstacles or against a
     wall): the nearest free point on rings of growing radius around each, else the point."""
     ang = np.linspace(0.0, 2 * np.pi, dirs, endpoint=False)
@@ -393,7 +220,7 @@ def _ring_search(points, owner, obs: Obstacles, extra_m: float, static_mps: floa
     ring = (rad[:, None, None] * np.stack([np.cos(ang), np.sin(ang)], -1)[None]).reshape(-1, 2)
     cand = points[:, None, :] + ring[None]                                       # (V, C, 2)
     gap = clearance(cand.reshape(-1, 2), np.repeat(owner, len(ring)), obs,
-                    circle_max_mps=static_mps).reshape(len(points), -1)
+                    resting_only=True).reshape(len(points), -1)
     ok = gap >= extra_m
     first = np.argmax(ok, axis=1)
     found = ok[np.arange(len(points)), first]
@@ -416,15 +243,6 @@ def escape_points(points, owner, obs: Obstacles, extra_m: float, dirs: int = 8,
     found = np.take_along_axis(ok, first[..., None], axis=2)[..., 0]
     best = np.take_along_axis(cand, first[..., None, None].repeat(2, -1), axis=2)[..., 0, :]
     return np.where(found[..., None], best, np.nan)
-
-
-def _capsule_nearest(p, caps):
-    """Nearest points (N, S, 2) on the capsule axes (S, 5) to points p (N, 2)."""
-    ax, ay = caps[:, 0], caps[:, 1]
-    ex, ey = caps[:, 2] - ax, caps[:, 3] - ay
-    den = np.maximum(ex * ex + ey * ey, 1e-12)
-    s = np.clip(((p[:, :1] - ax) * ex + (p[:, 1:] - ay) * ey) / den, 0.0, 1.0)
-    return np.stack([ax + s * ex, ay + s * ey], axis=-1)
 
 
 @dataclass(frozen=True)
@@ -676,8 +494,9 @@ class Avoider:
             fracs.append(np.full(len(kept), np.nan))
             abss.append((self._kept_switch_ns[kept] - t_eff_ns) / 1e9)
             slots.append(np.ones(len(kept), int))
-        point = _keep_in(np.concatenate(points), obs)
-        return (np.concatenate(owners), point, np.concatenate(fracs), np.concatenate(abss),
+        owner = np.concatenate(owners)
+        point = _keep_in(np.concatenate(points), owner, obs)
+        return (owner, point, np.concatenate(fracs), np.concatenate(abss),
                 np.concatenate(slots))
 
     def _escapes(self, stuck, p0, obs: Obstacles):
@@ -685,15 +504,17 @@ class Avoider:
         an obstacle: the nearest free point on each of ``_ESCAPES`` rays, reached at rest."""
         ways = escape_points(p0[stuck], stuck, obs, extra_m=0.05, dirs=_ESCAPES)
         sv, se = np.nonzero(np.all(np.isfinite(ways), axis=2))               # (V, E)
-        return (stuck[sv], _keep_in(ways[sv, se], obs), np.ones(len(sv)), np.zeros(len(sv)),
+        return (stuck[sv], _keep_in(ways[sv, se], stuck[sv], obs), np.ones(len(sv)),
+                np.zeros(len(sv)),
                 2 + se)
 
 
-def _keep_in(points, obs: Obstacles) -> np.ndarray:
-    """Sub-destinations (C, 2) moved inside the keep-in box, where a robot may rest."""
-    k = obs.keep_in
-    lim = obs.robot_radius_m + obs.keep_in_margin_m + 1e-3
-    return np.minimum(np.maximum(points, (k[0] + lim, k[2] + lim)), (k[1] - lim, k[3] - lim),
+def _keep_in(points, owner, obs: Obstacles) -> np.ndarray:
+    """Sub-destinations (C, 2) of robots ``owner`` (C,) moved inside the keep-in box, where a
+    robot may rest."""
+    keep = obs.keep_in
+    lim = (obs.robot_radius_m[owner] + keep.margin_m + 1e-3)[:, None]
+    return np.minimum(np.maximum(points, keep.box[[0, 2]] + lim), keep.box[[1, 3]] - lim,
                       out=points)
 
 

@@ -92,8 +92,6 @@ class AvoidConfig(Section):
     here) and three times that up to ``static_horizon_s`` (boxes, capsules, walls).
     """
 
-    robot_radius_m: Positive = 0.09
-    ball_radius_m: Positive = 0.0215
     margin_m: NonNegative = 0.03
     margin_growth_mps: NonNegative = 0.05
     boundary_margin_m: NonNegative = 0.05

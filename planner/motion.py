@@ -25,11 +25,12 @@ import numpy as np
 from control.config import RobotConfig
 from control.kinematics import TeamWheels, WheelLayout, body_to_world, world_to_body
 from core.geometry import FieldGeometry, wrap_angle
-from planner.avoid import Avoider, Obstacles, field_boxes, push_out
+from planner.avoid import Avoider, field_boxes, no_obstacles, push_out
 from planner.command import clamp_speed, feed_forward, feedback
 from planner.config import PlannerConfig
 from planner.follow import Reference
 from planner.limits import Limits2D, brake_limits, unwrap_target
+from planner.obstacles import Boxes, Capsules, Circles, KeepIn, Obstacles
 from planner.predict import LatencyPredictor
 from planner.rules import RobotRules
 from planner.segments import Plan, Segments, concat_plans
@@ -109,8 +110,9 @@ class _Reference:
 
 def build_obstacles(cfg: PlannerConfig, geometry: FieldGeometry, own_side: int, rules: RobotRules,
                     own_pose, own_vel, own_visible, opp_xy, opp_vel, ball_xy=None,
-                    ball_vel=None) -> Obstacles:
-    """The obstacle set of one tick for our N robots.
+                    ball_vel=None, own_radius_m=None, opp_radius_m=None) -> Obstacles:
+    """The obstacle set of one tick for our N robots (radii ``own_radius_m`` (N,); default, and
+    the opponents' ``opp_radius_m``: ``RobotConfig``'s).
 
     Circles: our other robots (first, ``team`` = N of them; ``MotionPlanner`` replaces them by
     their plans) and the opponents, moving at their velocity, and the ball when a robot must keep
@@ -121,10 +123,12 @@ def build_obstacles(cfg: PlannerConfig, geometry: FieldGeometry, own_side: int, 
     a = cfg.avoid
     own = np.asarray(own_pose, float)[:, :2]
     n = len(own)
+    default_r = RobotConfig().radius_m
+    own_r = np.full(n, default_r) if own_radius_m is None else np.asarray(own_radius_m, float)
     opp = np.asarray(opp_xy, float).reshape(-1, 2)
     centres = [own, opp]
     vels = [np.asarray(own_vel, float)[:, :2], np.asarray(opp_vel, float).reshape(-1, 2)]
-    radius = [np.full(n, a.robot_radius_m), np.full(len(opp), a.robot_radius_m)]
+    radius = [own_r, np.full(len(opp), default_r if opp_radius_m is None else opp_radius_m)]
     own_mask = ~np.eye(n, dtype=bool) & np.asarray(own_visible, bool)[None, :]
     masks = [own_mask, np.ones((n, len(opp)), bool)]
     clear = rules.ball_clearance_m
@@ -142,15 +146,15 @@ def build_obstacles(cfg: PlannerConfig, geometry: FieldGeometry, own_side: int, 
                             a.goal_margin_m])
     rect_mask = np.column_stack([rules.own_defense, np.ones(n, bool), np.ones(n, bool),
                                  np.ones(n, bool)])
-    caps = np.zeros((0, 5))
-    cap_mask = np.zeros((n, 0), bool)
+    kinds = [Circles(np.concatenate(centres), np.concatenate(vels), np.concatenate(radius),
+                     a.margin_m, a.margin_growth_mps, a.obstacle_predict_s,
+                     np.concatenate(masks, axis=1)),
+             Boxes(rects, rect_margin, rect_mask)]
     if rules.placement is not None:
-        caps = np.array([[*rules.placement, rules.placement_distance_m]])
-        cap_mask = np.ones((n, 1), bool)
-    return Obstacles(a.robot_radius_m, a.margin_m, a.margin_growth_mps, a.obstacle_predict_s,
-                     np.concatenate(centres), np.concatenate(vels), np.concatenate(radius),
-                     np.concatenate(masks, axis=1), rects, rect_margin, rect_mask, caps,
-                     cap_mask, keep_in, a.boundary_margin_m, team=n)
+        kinds.append(Capsules(np.array([[*rules.placement, rules.placement_distance_m]]),
+                              a.margin_m, np.ones((n, 1), bool)))
+    kinds.append(KeepIn(keep_in, a.boundary_margin_m, np.ones((n, 1), bool)))
+    return Obstacles(own_r, tuple(kinds), team=n)
 
 
 class MotionPlanner:
@@ -187,7 +191,8 @@ class MotionPlanner:
         self._theta_limits = [np.full((n_robots, 1), x) for x in
                               (lim.max_alpha_radps2, -lim.max_alpha_radps2,
                                lim.max_angular_jerk_radps3)]
-        self._no_obstacles = Obstacles.empty(n_robots, cfg.avoid)
+        self.radius_m = np.array([r.radius_m for r in self.robots])
+        self._no_obstacles = no_obstacles(self.radius_m, cfg.avoid)
         self._all = np.arange(n_robots)
         self._ticks = 0
         self._last_goal: np.ndarray | None = None
@@ -313,8 +318,9 @@ class MotionPlanner:
             obstacles = self._no_obstacles
         else:
             if obstacles.team:
-                obstacles = obstacles.with_team_paths(self._team_paths(t_eff, pred, pred_vel),
-                                                      visible)
+                obstacles = obstacles.with_team_paths(
+                    self._team_paths(t_eff, pred, pred_vel),
+                    self.avoider.t_s[:self.avoider.k_moving], visible, cfg.avoid.margin_m)
             moved = push_out(goal_xy, self._all, obstacles, extra_m=0.01)
             goal_xy = moved if drive.all() else np.where(drive[:, None], moved, goal_xy)
         avoid = drive if all_visible else drive & visible

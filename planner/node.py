@@ -251,7 +251,8 @@ class PlannerNode:
             rules = dataclasses.replace(rules, halt=True)
         obstacles = build_obstacles(self.cfg, self.geometry, self._own_side(game), rules, pose,
                                     vel, seen, np.asarray(opp_xy).reshape(-1, 2),
-                                    np.asarray(opp_vel).reshape(-1, 2), ball_xy, ball_vel)
+                                    np.asarray(opp_vel).reshape(-1, 2), ball_xy, ball_vel,
+                                    own_radius_m=self.motion.radius_m)
         res = self.motion.tick(t_ns, world.t_ns, pose, vel, seen, goals, rules, obstacles)
         self.last = res
         for rid in commanded:

@@ -14,13 +14,14 @@ from core.msgs import RefCommand
 from planner.avoid import clearance, first_collision, push_out
 from planner.config import PlannerConfig
 from planner.motion import Goals, MotionPlanner, build_obstacles
+from planner.obstacles import Boxes, Capsules, Circles, Paths
 from planner.plant import KinematicPlant, simulate
 from planner.rules import robot_rules
 
 CFG = PlannerConfig()
 ROBOT = RobotConfig()
 GEO = field("B")
-CONTACT_M = 2 * CFG.avoid.robot_radius_m
+CONTACT_M = 2 * ROBOT.radius_m
 TAU = CFG.feedback.actuator_tau_s
 
 
@@ -30,45 +31,56 @@ def _rules(n=1, command=RefCommand.FORCE_START, keeper=9, **kw):
 
 
 def _brute_first_collision(pos, t, owner, obs):
-    """The escape-aware first collision, one sample and one obstacle at a time."""
-    r = obs.robot_radius_m
+    """The escape-aware first collision, one sample and one obstacle at a time, from the
+    obstacles' raw data (not their ``distance`` methods)."""
+    (circles,) = obs.of(Circles)
+    paths = obs.of(Paths)
     out = []
     for m in range(len(pos)):
-        gaps = []
+        r = obs.robot_radius_m[owner[m]]
+        gaps, grows = [], []
         for k, tk in enumerate(t):
             x, y = pos[m, k]
-            g = []
-            for o in range(len(obs.circle_pos)):
-                c = obs.circle_pos[o] + obs.circle_vel[o] * min(tk, obs.predict_s)
-                moving = np.hypot(*obs.circle_vel[o]) >= 0.3
-                need = r + obs.margin_m + obs.circle_radius[o] + obs.growth_mps * tk * moving
-                g.append(math.hypot(x - c[0], y - c[1]) - need if obs.circle_mask[owner[m], o]
-                         else np.inf)
-            for q in range(obs.paths.shape[0]):
-                if k >= obs.paths.shape[1] or not obs.path_mask[owner[m], q]:
-                    g.append(np.inf)
-                    continue
-                need = r + obs.margin_m + obs.path_radius[q]
-                g.append(math.hypot(x - obs.paths[q, k, 0], y - obs.paths[q, k, 1]) - need)
-            for q, (x0, x1, y0, y1) in enumerate(obs.rects):
-                dx, dy = max(x0 - x, 0.0, x - x1), max(y0 - y, 0.0, y - y1)
-                sd = math.hypot(dx, dy) if dx > 0 or dy > 0 else -min(x - x0, x1 - x, y - y0,
-                                                                      y1 - y)
-                g.append(sd - r - obs.rect_margin[q] if obs.rect_mask[owner[m], q] else np.inf)
-            for s, (ax, ay, bx, by, rad) in enumerate(obs.capsules):
-                ex, ey = bx - ax, by - ay
-                u = min(max(((x - ax) * ex + (y - ay) * ey) / max(ex * ex + ey * ey, 1e-12), 0), 1)
-                d = math.hypot(x - ax - u * ex, y - ay - u * ey) - r - obs.margin_m - rad
-                g.append(d if obs.capsule_mask[owner[m], s] else np.inf)
-            k_in = obs.keep_in
-            g.append(min(x - k_in[0], k_in[1] - x, y - k_in[2], k_in[3] - y)
-                     - r - obs.keep_in_margin_m)
+            g, grow = [], []
+            for o in range(len(circles.pos)):
+                c = circles.pos[o] + circles.vel[o] * min(tk, circles.predict_s)
+                moving = np.hypot(*circles.vel[o]) >= 0.3
+                gr = circles.growth_mps * tk * moving
+                need = r + circles.margin_m + circles.radius[o] + gr
+                ok = circles.mask[owner[m], o]
+                g.append(math.hypot(x - c[0], y - c[1]) - need if ok else np.inf)
+                grow.append(gr)
+            for pth in paths:
+                for q in range(pth.pos.shape[0]):
+                    grow.append(0.0)
+                    if k >= pth.pos.shape[1] or not pth.mask[owner[m], q]:
+                        g.append(np.inf)
+                        continue
+                    need = r + pth.margin_m + pth.radius[q]
+                    g.append(math.hypot(x - pth.pos[q, k, 0], y - pth.pos[q, k, 1]) - need)
+            for boxes in obs.of(Boxes):
+                for q, (x0, x1, y0, y1) in enumerate(boxes.rects):
+                    dx, dy = max(x0 - x, 0.0, x - x1), max(y0 - y, 0.0, y - y1)
+                    sd = math.hypot(dx, dy) if dx > 0 or dy > 0 else -min(x - x0, x1 - x,
+                                                                          y - y0, y1 - y)
+                    g.append(sd - r - boxes.margin[q] if boxes.mask[owner[m], q] else np.inf)
+                    grow.append(0.0)
+            for caps in obs.of(Capsules):
+                for s, (ax, ay, bx, by, rad) in enumerate(caps.caps):
+                    ex, ey = bx - ax, by - ay
+                    u = min(max(((x - ax) * ex + (y - ay) * ey) / max(ex * ex + ey * ey, 1e-12),
+                                0), 1)
+                    d = math.hypot(x - ax - u * ex, y - ay - u * ey) - r - caps.margin_m - rad
+                    g.append(d if caps.mask[owner[m], s] else np.inf)
+                    grow.append(0.0)
+            keep = obs.keep_in
+            k_in = keep.box
+            g.append(min(x - k_in[0], k_in[1] - x, y - k_in[2], k_in[3] - y) - r - keep.margin_m)
+            grow.append(0.0)
             gaps.append(g)
+            grows.append(grow)
         gap = np.array(gaps)
-        n_c = len(obs.circle_pos)
-        dist = gap.copy()
-        moving = np.hypot(obs.circle_vel[:, 0], obs.circle_vel[:, 1]) >= 0.3
-        dist[:, :n_c] += obs.growth_mps * np.asarray(t)[:, None] * moving  # growth: not approach
+        dist = gap + np.array(grows)                    # growth: not the robot closing in
         clear = gap[0] >= 0
         first = np.inf
         for k in range(len(t)):
@@ -102,7 +114,7 @@ def _random_plans(rng, t, n_plans=16, n_robots=4):
 def _with_team(rng, obs, t, n=4):
     """``obs`` with our n robots along random straight paths sampled at ``t``."""
     paths = rng.uniform(-4, 4, (n, 1, 2)) + rng.uniform(-1, 1, (n, 1, 2)) * t[None, :, None]
-    return obs.with_team_paths(paths, np.arange(n) != 3)
+    return obs.with_team_paths(paths, t, np.arange(n) != 3, CFG.avoid.margin_m)
 
 
 @pytest.mark.parametrize("seed", range(18))
@@ -229,7 +241,7 @@ def test_only_the_keeper_enters_our_defense_area():
     start, goal = [x0 + 0.3, y0 - 0.4, 0.0], [x0 + 0.3, y1 + 0.4, 0.0]
     field_log, _ = _drive(start, goal, np.zeros((0, 2)), np.zeros((0, 2)), 350, keeper=9)
     p = field_log["pose"][:, 0, :2]
-    assert _box_distance(p, GEO.defense_area(-1)).min() >= CFG.avoid.robot_radius_m
+    assert _box_distance(p, GEO.defense_area(-1)).min() >= ROBOT.radius_m
     assert np.hypot(*(p[-1] - goal[:2])) < 0.01
     keeper_log, _ = _drive(start, goal, np.zeros((0, 2)), np.zeros((0, 2)), 300, keeper=1)
     pk = keeper_log["pose"][:, 0, :2]
@@ -243,7 +255,7 @@ def test_the_opponent_defense_area_is_kept_0_2_m_clear_in_stop():
     log, _ = _drive(start, goal, np.zeros((0, 2)), np.zeros((0, 2)), 300,
                     command=RefCommand.STOP)
     p = log["pose"][:, 0, :2]
-    body = CFG.avoid.robot_radius_m + CFG.rules.opponent_defense_distance_m
+    body = ROBOT.radius_m + CFG.rules.opponent_defense_distance_m
     assert _box_distance(p, GEO.defense_area(1)).min() >= body
     assert x0 - p[-1, 0] < body + 0.05                                 # parked close in front
 

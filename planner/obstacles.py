@@ -1,0 +1,311 @@
+"""What our robots must keep clear of: one class per obstacle kind, each with one signed distance
+(and its gradient) that the clearance, the time-aware collision check and the goal push-out
+(``planner.avoid``) all use.
+
+A kind holds Q obstacles and a mask (N, Q) of which of our N robots avoids which. Its
+``distance(x, y, q, t_s)`` is the signed distance (m; negative inside) from points (P, K) to
+obstacle ``q`` (P,) at times ``t_s`` (K,) after now, with the unit gradient when asked; ``need(q,
+t_s)`` is the clearance it demands beyond the robot's own radius (its size, margin and, for
+predictions, a margin growing with time). A robot at p violates obstacle q at t when
+distance < robot radius + need. ``bounds`` give each obstacle's reach for the pair prefilter,
+``resting`` which ones a goal must be moved off and ``exit`` where a point inside leaves.
+
+Adding a kind is one class here (and one line in ``planner.motion.build_obstacles``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+_STATIC_MPS = 0.3  # circles slower than this are standing: no growing margin, goals pushed off
+
+
+class ObstacleKind:
+    """Base of the kinds (see the module docstring). ``moving`` kinds are checked only up to
+    the moving-obstacle horizon; ``grows`` kinds have a margin that widens with time."""
+
+    moving = False
+    mask: np.ndarray
+
+    @property
+    def count(self) -> int:
+        return self.mask.shape[1]
+
+    def distance(self, x, y, q, t_s, grad: bool = False):
+        raise NotImplementedError
+
+    def need(self, q, t_s) -> np.ndarray:
+        """Clearance beyond the robot radius (P, 1) or (P, K)."""
+        raise NotImplementedError
+
+    def grow(self, q, t_s) -> np.ndarray | None:
+        """The part of ``need`` that grows with time (P, K), not the robot closing in (for the
+        escape rule); None when nothing grows."""
+        return None
+
+    def bounds(self, t_s) -> tuple[np.ndarray, np.ndarray]:
+        """Lowest and highest (x, y) (Q, 2) each obstacle reaches over ``t_s``, ``need``
+        included."""
+        raise NotImplementedError
+
+    def resting(self) -> np.ndarray:
+        """Which obstacles (Q,) stand still, so a goal inside one must be moved off it."""
+        return np.ones(self.count, bool)
+
+    def rest_distance(self, x, y, q):
+        """(distance, gradient x, gradient y) of points (P, 1) to where obstacle q rests."""
+        return self.distance(x, y, q, np.zeros(1), grad=True)
+
+    def exit(self, p, q, need, lo, hi):
+        """Points (P, 2) inside obstacles q (P,) moved out to clearance ``need`` (P,) (robot
+        radius + extra included); ``lo``/``hi`` (P, 2) bound where each robot may stand. Default:
+        along the gradient of the distance to where the obstacle rests."""
+        d, gx, gy = self.rest_distance(p[:, :1], p[:, 1:], q)
+        step = (need - d[:, 0])[:, None]
+        return p + step * np.column_stack([gx[:, 0], gy[:, 0]])
+
+    def take(self, mask: np.ndarray) -> ObstacleKind:
+        """The same obstacles with another mask."""
+        return dataclasses.replace(self, mask=mask)
+
+
+def _unit(dx, dy, d):
+    """(dx, dy) / d, (1, 0) where d is zero."""
+    safe = d > 1e-12
+    inv = np.where(safe, 1.0 / np.where(safe, d, 1.0), 0.0)
+    return np.where(safe, dx * inv, 1.0), dy * inv
+
+
+@dataclass(frozen=True)
+class Circles(ObstacleKind):
+    """Circles moving at constant velocity (held after ``predict_s``): robots and the ball.
+    ``radius`` (Q,) is the obstacle's size plus any rule distance; the clearance grows by
+    ``growth_mps`` × t for circles at ≥ 0.3 m/s (their prediction gets less certain)."""
+
+    pos: np.ndarray
+    vel: np.ndarray
+    radius: np.ndarray
+    margin_m: float
+    growth_mps: float
+    predict_s: float
+    mask: np.ndarray
+    moving = True
+
+    def _centres(self, q, t_s):
+        tk = np.minimum(np.asarray(t_s, float), self.predict_s)
+        return (self.pos[q][..., None] + self.vel[q][..., None] * tk)      # (P, 2, K)
+
+    def _fast(self, q) -> np.ndarray:
+        v = self.vel[q]
+        return (v[:, 0] ** 2 + v[:, 1] ** 2) >= _STATIC_MPS**2
+
+    def distance(self, x, y, q, t_s, grad=False):
+        c = self._centres(q, t_s)
+        dx, dy = x - c[:, 0], y - c[:, 1]
+        d = np.sqrt(dx * dx + dy * dy)
+        return (d, *_unit(dx, dy, d)) if grad else d
+
+    def need(self, q, t_s):
+        base = (self.margin_m + self.radius[q])[:, None]
+        return base if self.growth_mps == 0 else base + self.grow(q, t_s)
+
+    def grow(self, q, t_s):
+        return self.growth_mps * np.asarray(t_s, float) * self._fast(q)[:, None]
+
+    def bounds(self, t_s):
+        q = np.arange(self.count)
+        c = self._centres(q, t_s)
+        reach = (self.margin_m + self.radius + self.growth_mps * np.max(t_s))[:, None]
+        return c.min(axis=2) - reach, c.max(axis=2) + reach
+
+    def resting(self):
+        return ~self._fast(np.arange(self.count))
+
+
+@dataclass(frozen=True)
+class Paths(ObstacleKind):
+    """Our own robots along their plans: positions ``pos`` (Q, K, 2) at the avoider's sample
+    times ``t_s`` (K,); known, so no growing margin."""
+
+    pos: np.ndarray
+    t_s: np.ndarray
+    radius: np.ndarray
+    margin_m: float
+    mask: np.ndarray
+    moving = True
+
+    def _centres(self, q, t_s):
+        k = np.minimum(np.searchsorted(self.t_s, np.asarray(t_s, float) - 1e-9), len(self.t_s) - 1)
+        return self.pos[q][:, k].transpose(0, 2, 1)                        # (P, 2, K)
+
+    def distance(self, x, y, q, t_s, grad=False):
+        c = self._centres(q, t_s)
+        dx, dy = x - c[:, 0], y - c[:, 1]
+        d = np.sqrt(dx * dx + dy * dy)
+        return (d, *_unit(dx, dy, d)) if grad else d
+
+    def need(self, q, t_s):
+        return (self.margin_m + self.radius[q])[:, None]
+
+    def bounds(self, t_s):
+        c = self._centres(np.arange(self.count), t_s)
+        reach = (self.margin_m + self.radius)[:, None]
+        return c.min(axis=2) - reach, c.max(axis=2) + reach
+
+    def resting(self):
+        """Paths whose robot comes to rest within the horizon (goals keep off where it stops)."""
+        end = self.pos[:, -1]
+        return np.hypot(*(end - self.pos[:, -2]).T) < 1e-3
+
+    def rest_distance(self, x, y, q):
+        end = self.pos[q, -1]
+        dx, dy = x - end[:, :1], y - end[:, 1:]
+        d = np.sqrt(dx * dx + dy * dy)
+        return (d, *_unit(dx, dy, d))
+
+
+@dataclass(frozen=True)
+class Boxes(ObstacleKind):
+    """Keep-out boxes (Q, 4) (x_min, x_max, y_min, y_max) with extra clearance ``margin`` (Q,):
+    defense areas and goals."""
+
+    rects: np.ndarray
+    margin: np.ndarray
+    mask: np.ndarray
+
+    def distance(self, x, y, q, t_s, grad=False):
+        x0, x1, y0, y1 = (self.rects[q, i][:, None] for i in range(4))
+        lx, hx, ly, hy = x0 - x, x - x1, y0 - y, y - y1
+        ex, ey = np.maximum(lx, hx), np.maximum(ly, hy)
+        dx, dy = np.maximum(ex, 0.0), np.maximum(ey, 0.0)
+        outside = np.sqrt(dx * dx + dy * dy)
+        d = np.where(outside > 0.0, outside, np.maximum(ex, ey))
+        if not grad:
+            return d
+        # outside: from the nearest point; inside: the normal of the nearest side
+        ox, oy = _unit(np.where(lx > 0, -dx, dx), np.where(ly > 0, -dy, dy), outside)
+        inside_x = ex >= ey
+        gx = np.where(outside > 0, ox, np.where(inside_x, np.where(lx > hx, -1.0, 1.0), 0.0))
+        gy = np.where(outside > 0, oy, np.where(inside_x, 0.0, np.where(ly > hy, -1.0, 1.0)))
+        return d, gx, gy
+
+    def need(self, q, t_s):
+        return self.margin[q][:, None]
+
+    def bounds(self, t_s):
+        m = self.margin[:, None]
+        return self.rects[:, [0, 2]] - m, self.rects[:, [1, 3]] + m
+
+    def exit(self, p, q, need, lo, hi):
+        """Out through the nearest side whose exit lies inside the walls (a defense area's goal
+        line is no exit)."""
+        box = self.rects[q] + np.array([-1.0, 1.0, -1.0, 1.0]) * need[:, None]
+        exits = np.abs(np.column_stack([p[:, 0] - box[:, 0], box[:, 1] - p[:, 0],
+                                        p[:, 1] - box[:, 2], box[:, 3] - p[:, 1]]))
+        blocked = np.column_stack([box[:, 0] < lo[:, 0], box[:, 1] > hi[:, 0],
+                                   box[:, 2] < lo[:, 1], box[:, 3] > hi[:, 1]])
+        side = np.argmin(np.where(blocked, np.inf, exits), axis=1)
+        rows = np.arange(len(p))
+        out = p.copy()
+        out[:, 0] = np.where(side < 2, box[rows, np.minimum(side, 1)], p[:, 0])
+        out[:, 1] = np.where(side >= 2, box[rows, np.maximum(side, 2)], p[:, 1])
+        return out
+
+
+@dataclass(frozen=True)
+class Capsules(ObstacleKind):
+    """Keep-out capsules (Q, 5) (x0, y0, x1, y1, radius): the ball placement corridor."""
+
+    caps: np.ndarray
+    margin_m: float
+    mask: np.ndarray
+
+    def distance(self, x, y, q, t_s, grad=False):
+        ax, ay, bx, by = (self.caps[q, i][:, None] for i in range(4))
+        ex, ey = bx - ax, by - ay
+        den = np.maximum(ex * ex + ey * ey, 1e-12)
+        s = np.clip(((x - ax) * ex + (y - ay) * ey) / den, 0.0, 1.0)
+        dx, dy = x - (ax + s * ex), y - (ay + s * ey)
+        d = np.sqrt(dx * dx + dy * dy)
+        return (d, *_unit(dx, dy, d)) if grad else d
+
+    def need(self, q, t_s):
+        return (self.margin_m + self.caps[q, 4])[:, None]
+
+    def bounds(self, t_s):
+        reach = (self.margin_m + self.caps[:, 4])[:, None]
+        lo = np.minimum(self.caps[:, 0:2], self.caps[:, 2:4])
+        hi = np.maximum(self.caps[:, 0:2], self.caps[:, 2:4])
+        return lo - reach, hi + reach
+
+
+@dataclass(frozen=True)
+class KeepIn(ObstacleKind):
+    """The area inside the boundary walls, ``box`` (x_min, x_max, y_min, y_max), with
+    ``margin_m``: its distance is positive inside (one obstacle everyone avoids)."""
+
+    box: np.ndarray
+    margin_m: float
+    mask: np.ndarray
+
+    def distance(self, x, y, q, t_s, grad=False):
+        k = self.box
+        sides = (x - k[0], k[1] - x, y - k[2], k[3] - y)
+        d = np.minimum(np.minimum(sides[0], sides[1]), np.minimum(sides[2], sides[3]))
+        if not grad:
+            return d
+        gx = np.where(d == sides[0], 1.0, np.where(d == sides[1], -1.0, 0.0))
+        gy = np.where(gx != 0, 0.0, np.where(d == sides[2], 1.0, -1.0))
+        return d, gx, gy
+
+    def need(self, q, t_s):
+        return np.full((len(q), 1), self.margin_m)
+
+    def bounds(self, t_s):
+        """Inverted (the obstacle is outside): lo/hi of the free area less the margin."""
+        m = self.margin_m
+        k = self.box
+        return np.array([[k[0] + m, k[2] + m]]), np.array([[k[1] - m, k[3] - m]])
+
+    def exit(self, p, q, need, lo, hi):
+        return np.minimum(np.maximum(p, lo), hi)
+
+
+@dataclass(frozen=True)
+class Obstacles:
+    """Everything N planned robots must keep clear of during one tick: our robots' radii (N,)
+    and the obstacle kinds. The first ``team`` circles of ``circles`` are our own robots
+    (``with_team_paths`` replaces them by the paths of their plans)."""
+
+    robot_radius_m: np.ndarray
+    kinds: tuple[ObstacleKind, ...]
+    team: int = 0
+
+    @property
+    def keep_in(self) -> KeepIn:
+        return next(k for k in self.kinds if isinstance(k, KeepIn))
+
+    def of(self, kind: type) -> list[ObstacleKind]:
+        """The kinds of one class."""
+        return [k for k in self.kinds if isinstance(k, kind)]
+
+    def with_team_paths(self, paths, t_s, visible, margin_m: float) -> Obstacles:
+        """Our robots as the paths (N, K, 2) of their plans at times ``t_s`` (K,) instead of
+        constant-velocity circles: robot i avoids every other visible robot j along j's plan."""
+        n = len(paths)
+        visible = np.asarray(visible, bool)
+        others = ~np.eye(n, dtype=bool)
+        kinds = []
+        for k in self.kinds:
+            if isinstance(k, Circles) and self.team:
+                mask = k.mask.copy()
+                mask[:, :self.team] = False
+                k = k.take(mask)
+            kinds.append(k)
+        kinds.append(Paths(np.asarray(paths, float), np.asarray(t_s, float),
+                           np.asarray(self.robot_radius_m, float), margin_m,
+                           others if visible.all() else others & visible[None, :]))
+        return Obstacles(self.robot_radius_m, tuple(kinds), self.team)

@@ -246,6 +246,34 @@ def escape_points(points, owner, obs: Obstacles, extra_m: float, dirs: int = 8,
 
 
 @dataclass(frozen=True)
+class Candidates:
+    """Sub-destination candidates (C,): the robot each is for, the sub-destination (C, 2), when
+    to switch back to the goal (a fraction of leg 1's duration, or NaN and an absolute time
+    from now in ``switch_s``), and the score slot (0 direct, 1 kept winner, 2.. escapes, then
+    new draws) it competes in."""
+
+    owner: np.ndarray
+    point: np.ndarray
+    switch_frac: np.ndarray
+    switch_s: np.ndarray
+    slot: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.owner)
+
+    @staticmethod
+    def none() -> Candidates:
+        return Candidates(np.zeros(0, int), np.zeros((0, 2)), np.zeros(0), np.zeros(0),
+                          np.zeros(0, int))
+
+    @staticmethod
+    def join(parts: list[Candidates]) -> Candidates:
+        """All candidates of ``parts`` in order."""
+        return Candidates(*(np.concatenate([getattr(c, f) for c in parts]) for f in
+                            ("owner", "point", "switch_frac", "switch_s", "slot")))
+
+
+@dataclass(frozen=True)
 class AvoidResult:
     """The chosen plan per robot, its first collision time (inf: free), whether it is a detour,
     the candidates tried, the chosen plans' positions (N, K, 2) at the avoider's sample
@@ -315,14 +343,14 @@ class Avoider:
         idx = np.flatnonzero(self._need & active & ~held)
         self._kept &= self._need & active
         cand = self._candidates(t_eff_ns, idx, p0, goal, obs)
-        n_c = len(cand[0])
+        n_c = len(cand)
         fresh = np.flatnonzero(~held) if len(r) else np.arange(n)
         n_f = len(fresh)
         switch = None
         if n_c:
-            rows = np.concatenate([fresh, cand[0]])
+            rows = np.concatenate([fresh, cand.owner])
             first = solve_segments(self.solver, p0[rows], v0[rows], a0[rows],
-                                   np.concatenate([goal[fresh], cand[1]]), lim.take(rows))
+                                   np.concatenate([goal[fresh], cand.point]), lim.take(rows))
             plans, switch = self._two_legs(cand, first, n_f, goal, lim)
         elif n_f:
             plans = Plan.direct(solve_segments(self.solver, p0[fresh], v0[fresh], a0[fresh],
@@ -336,7 +364,7 @@ class Avoider:
         n_checked = len(checked)
         every = plans if n_checked == n else plans.take(
             np.concatenate([checked, np.arange(n, n + n_c)]))
-        owners = np.concatenate([checked, cand[0]])
+        owners = np.concatenate([checked, cand.owner])
         pos_all = every.positions(self.t_s)
         hit_all, inside = first_collision(pos_all, self.t_s, owners, obs, self.k_moving,
                                           with_start=True)
@@ -378,14 +406,14 @@ class Avoider:
             if stuck[urgent].any():
                 more.append(self._escapes(urgent[stuck[urgent]], p0, obs))
         if more:
-            more = _join(more)
-            leg1 = solve_segments(self.solver, p0[more[0]], v0[more[0]], a0[more[0]], more[1],
-                                  lim.take(more[0]))
+            more = Candidates.join(more)
+            leg1 = solve_segments(self.solver, p0[more.owner], v0[more.owner], a0[more.owner],
+                                  more.point, lim.take(more.owner))
             plans2, switch2 = self._two_legs(more, leg1, 0, goal, lim)
             pos2 = plans2.positions(self.t_s)
-            hit2 = first_collision(pos2, self.t_s, more[0], obs, self.k_moving)
+            hit2 = first_collision(pos2, self.t_s, more.owner, obs, self.k_moving)
             xy_all = np.concatenate([xy_all, pos2.transpose(0, 2, 1)])
-            cand = _join([cand, more])
+            cand = Candidates.join([cand, more])
             plans = concat_plans([plans, plans2])
             switch = switch2 if switch is None else np.concatenate([switch, switch2])
             c_hit = np.concatenate([c_hit, hit2])
@@ -403,28 +431,29 @@ class Avoider:
         self._detour = res.detour.copy()
         return res
 
-    def _two_legs(self, cand, first: Segments, n_direct: int, goal, lim: Limits2D):
+    def _two_legs(self, cand: Candidates, first: Segments, n_direct: int, goal,
+                  lim: Limits2D):
         """Plans from a solved batch ``first``: its first ``n_direct`` rows as direct plans, the
         rest as the first legs of candidates ``cand``, completed by a second leg from the state
         at the switch to the goal; and the switch times (C,)."""
-        c_owner, _, c_frac, c_abs, _ = cand
         leg1 = first.take(slice(n_direct, None))
-        switch = np.where(np.isnan(c_frac), np.minimum(c_abs, leg1.duration),
-                          c_frac * leg1.duration)
+        switch = np.where(np.isnan(cand.switch_frac), np.minimum(cand.switch_s, leg1.duration),
+                          cand.switch_frac * leg1.duration)
         ps, vs, as_ = leg1.state_at(switch)
-        leg2 = solve_segments(self.solver, ps, vs, as_, goal[c_owner], lim.take(c_owner))
+        leg2 = solve_segments(self.solver, ps, vs, as_, goal[cand.owner], lim.take(cand.owner))
         peak = first.peak_speed()
         peak[n_direct:] = np.maximum(peak[n_direct:], leg2.peak_speed())
         return Plan.two_leg(first, n_direct, switch, leg2, peak), switch
 
-    def _choose(self, t_eff_ns, idx, plans: Plan, t_hit, cand, switch, c_hit, xy_robot,
+    def _choose(self, t_eff_ns, idx, plans: Plan, t_hit, cand: Candidates, switch, c_hit,
+                xy_robot,
                 c_xy, held) -> AvoidResult:
         """Per robot in ``idx`` the fastest free plan among its direct plan (``plans`` row i) and
         candidates (rows N + c), or the one colliding latest; keeps the winning
         sub-destinations for the next tick. ``xy_robot`` (N, 2, K) and ``c_xy`` (C, 2, K) are
         the sampled positions of the direct plans and the candidates."""
         n = self.n
-        c_owner, c_point, _, _, c_slot = cand
+        c_owner, c_point, c_slot = cand.owner, cand.point, cand.slot
         width = 2 + _ESCAPES + self.cfg.candidates_per_tick
         row = np.searchsorted(idx, c_owner)
         dur = np.full((len(idx), width), np.inf)
@@ -457,17 +486,15 @@ class Avoider:
         xy_robot[rob] = c_xy[sel]
         return AvoidResult(out, hits, detour, len(c_owner), xy_robot.transpose(0, 2, 1), held)
 
-    def _candidates(self, t_eff_ns, idx, p0, goal, obs: Obstacles):
-        """Candidate sub-destinations for robots ``idx``: arrays (C,) of owner, point (C, 2),
-        switch fraction (nan: absolute switch time in ``abs``), absolute switch s, score slot.
+    def _candidates(self, t_eff_ns, idx, p0, goal, obs: Obstacles) -> Candidates:
+        """Candidate sub-destinations for robots ``idx``.
 
         New candidates share ``candidate_budget`` among the robots (at least one each, at most
         ``candidates_per_tick``); each robot also keeps last tick's winner.
         """
         cfg = self.cfg
         if not len(idx):
-            return (np.zeros(0, int), np.zeros((0, 2)), np.zeros(0), np.zeros(0),
-                    np.zeros(0, int))
+            return Candidates.none()
         n_new = min(max(cfg.candidate_budget // len(idx), 1), cfg.candidates_per_tick)
         first_new = 2 + _ESCAPES
         order = np.argsort(self.rng.random((len(idx), len(self._grid))), axis=1)[:, :n_new]
@@ -496,17 +523,16 @@ class Avoider:
             slots.append(np.ones(len(kept), int))
         owner = np.concatenate(owners)
         point = _keep_in(np.concatenate(points), owner, obs)
-        return (owner, point, np.concatenate(fracs), np.concatenate(abss),
-                np.concatenate(slots))
+        return Candidates(owner, point, np.concatenate(fracs), np.concatenate(abss),
+                          np.concatenate(slots))
 
-    def _escapes(self, stuck, p0, obs: Obstacles):
-        """Escape candidates (``_candidates``' layout) for robots ``stuck`` whose start violates
-        an obstacle: the nearest free point on each of ``_ESCAPES`` rays, reached at rest."""
+    def _escapes(self, stuck, p0, obs: Obstacles) -> Candidates:
+        """Escape candidates for robots ``stuck`` whose start violates an obstacle: the nearest
+        free point on each of ``_ESCAPES`` rays, reached at rest."""
         ways = escape_points(p0[stuck], stuck, obs, extra_m=0.05, dirs=_ESCAPES)
         sv, se = np.nonzero(np.all(np.isfinite(ways), axis=2))               # (V, E)
-        return (stuck[sv], _keep_in(ways[sv, se], stuck[sv], obs), np.ones(len(sv)),
-                np.zeros(len(sv)),
-                2 + se)
+        return Candidates(stuck[sv], _keep_in(ways[sv, se], stuck[sv], obs), np.ones(len(sv)),
+                          np.zeros(len(sv)), 2 + se)
 
 
 def _keep_in(points, owner, obs: Obstacles) -> np.ndarray:
@@ -526,8 +552,3 @@ def _place(plans: Plan, n: int, fresh, n_c: int, kept) -> Plan:
     order[kept] = len(fresh) + n_c + np.arange(len(kept))
     order[n:] = len(fresh) + np.arange(n_c)
     return plans.take(order)
-
-
-def _join(parts):
-    """Candidate tuples (``Avoider._candidates``' layout) concatenated field by field."""
-    return tuple(np.concatenate(f) for f in zip(*parts, strict=True))

@@ -9,9 +9,9 @@ state. The command is the new plan's feed-forward plus feedback on (reference âˆ
 
 A robot that continues its reference towards the same goal with the same limits and avoid flag
 keeps its translation plan, shifted in time (what a time-optimal replan from a state on it would
-give), as long as it stays collision-free against this tick's obstacles; every ``replan_ticks``
-ticks all robots are replanned anyway. Rotations are kept when every translation is kept and
-the goal headings are unchanged.
+give), as long as it stays collision-free against this tick's obstacles; each robot is
+replanned anyway every ``replan_ticks`` ticks, the robots in turn. A robot's rotation is kept
+with its translation when its goal heading is unchanged.
 """
 
 from __future__ import annotations
@@ -344,14 +344,26 @@ class MotionPlanner:
         peak = np.minimum(xy.peak_speed(), speed)
         omega_max = rotation_budget(self.wheels, peak, lim.wheel_headroom_frac,
                                     lim.max_omega_radps, lim.min_omega_radps)
-        if (res.held.all() and not any_brake and (target[:, 2] == self._last_theta).all()
-                and (np.abs(p0[:, 2] - rp[:, 2]) < 1e-9).all()):       # not wrapped round
-            # every translation kept, same headings: the rotations are kept too (same
-            # problems, the wheel budget unchanged as the kept plans keep their peak speed)
+        # a robot keeping its translation, goal heading and unwrapped heading keeps its
+        # rotation (same problem; the wheel budget is unchanged as a kept plan keeps its peak
+        # speed); the others' rotations are solved
+        keep_th = res.held & (target[:, 2] == self._last_theta) & (np.abs(p0[:, 2] - rp[:, 2])
+                                                                    < 1e-9)
+        if any_brake:
+            keep_th &= ~brake
+        if keep_th.all():
             theta = self._ref.theta.shifted((t_eff - self._ref.t0_ns) / 1e9)
+        elif not keep_th.any():
+            theta = self._theta_plans(self._all, p0, v0, a0, target[:, 2], omega_max,
+                                      xy.duration, brake, any_brake)
         else:
-            theta = self._theta_plans(p0, v0, a0, target[:, 2], omega_max, xy.duration, brake,
-                                      any_brake)
+            solve = np.flatnonzero(~keep_th)
+            fresh = self._theta_plans(solve, p0, v0, a0, target[:, 2], omega_max, xy.duration,
+                                      brake, any_brake and bool(brake[solve].any()))
+            old = self._ref.theta.shifted((t_eff - self._ref.t0_ns) / 1e9)
+            coef, dur = old.coef.copy(), old.duration.copy()
+            coef[:, solve], dur[solve] = fresh.coef, fresh.duration
+            theta = Segments(coef, dur)
         self._last_theta = target[:, 2].copy()
 
         pose_s, vel_s, acc_s = _pose_segments(xy, theta).at(self._t_samples)   # (N, 3, 3)
@@ -393,13 +405,15 @@ class MotionPlanner:
     def _reusable(self, keep, planned, goal_xy, speed, avoid) -> np.ndarray | None:
         """Robots (N,) whose translation plan of last tick may be kept (None if none): they
         continue their reference (``keep``), were and are planned towards the same goal with
-        the same speed limit and avoid flag, and this is not a periodic replan tick."""
+        the same speed limit and avoid flag, and this is not their periodic replan tick (robot
+        i is replanned when (tick + i) is a multiple of ``replan_ticks``: the full replans are
+        spread over the ticks, so no tick replans the whole team)."""
         if self._last_goal is None or self.cfg.replan_ticks <= 1:
             return None
         reuse = (keep & planned & self._last_planned & (speed == self._last_speed)
                  & (avoid == self._last_avoid)
                  & (goal_xy == self._last_goal).all(axis=1)
-                 & (self._ticks % self.cfg.replan_ticks != 0))
+                 & ((self._ticks + self._all) % self.cfg.replan_ticks != 0))
         return reuse if reuse.any() else None
 
     def _path_references(self, path, goals: Goals, target, following, p0, v0, pred,
@@ -482,23 +496,26 @@ class MotionPlanner:
         pick[idx] = self.n + np.arange(len(idx))
         return concat_plans([xy, Plan.direct(seg)]).take(pick)
 
-    def _theta_plans(self, p0, v0, a0, goal_theta, omega_max, min_duration, brake,
+    def _theta_plans(self, rows, p0, v0, a0, goal_theta, omega_max, min_duration, brake,
                      any_brake: bool) -> Segments:
-        """Rotation plans (N, 1 DoF): short way to the goal heading, or a stop when braking."""
-        alpha, alpha_min, jerk = self._theta_limits
-        th0 = p0[:, 2:3]
-        tgt = unwrap_target(th0, goal_theta[:, None])
-        w0 = v0[:, 2:3]
-        seg = self._theta_solver.solve(th0, w0, a0[:, 2:3], tgt, omega_max[:, None], alpha,
-                                       alpha_min, jerk,
-                                       min_duration=np.where(brake, 0.0, min_duration)
-                                       if any_brake else min_duration)
+        """Rotation plans of robots ``rows`` (1 DoF): short way to the goal heading, or a stop
+        when braking."""
+        alpha, alpha_min, jerk = (x[rows] for x in self._theta_limits)
+        th0 = p0[rows, 2:3]
+        tgt = unwrap_target(th0, goal_theta[rows, None])
+        w0 = v0[rows, 2:3]
+        a0 = a0[rows, 2:3]
+        omega = omega_max[rows, None]
+        brake = brake[rows]
+        mins = min_duration[rows]
+        seg = self._theta_solver.solve(th0, w0, a0, tgt, omega, alpha, alpha_min, jerk,
+                                       min_duration=np.where(brake, 0.0, mins)
+                                       if any_brake else mins)
         if not any_brake:
             return seg
         idx = np.flatnonzero(brake)
-        stop = self._theta_brake.solve(th0[idx], w0[idx], a0[idx, 2:3], th0[idx],
-                                       omega_max[idx, None], alpha[idx], alpha_min[idx],
-                                       jerk[idx])
+        stop = self._theta_brake.solve(th0[idx], w0[idx], a0[idx], th0[idx], omega[idx],
+                                       alpha[idx], alpha_min[idx], jerk[idx])
         coef, dur = seg.coef.copy(), seg.duration.copy()
         coef[:, idx], dur[idx] = stop.coef, stop.duration
         return Segments(coef, dur)

@@ -77,8 +77,8 @@ def test_kept_plan_equals_a_fresh_solve():
 
     def check(t, out):
         held = np.flatnonzero(out.held)
-        if (t // TICK_NS) % CFG.replan_ticks == 0:
-            assert not len(held)                        # the periodic replan
+        for i in held:                                  # robot i's periodic replan tick
+            assert (t // TICK_NS + i) % CFG.replan_ticks != 0
         if not len(held):
             return
         p0, v0, a0 = planner.last_start

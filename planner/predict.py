@@ -32,9 +32,30 @@ class LatencyPredictor:
         self._u = np.zeros((history_len, n_robots, 3))          # time-major: pieces are rows
         self._b = np.zeros((history_len, n_robots, 3))
         self._valid = np.zeros((history_len, n_robots), bool)
+        self._cache: dict[tuple[float, ...], tuple[np.ndarray, np.ndarray]] = {}
 
     def _decay(self, dt_s: float) -> float:
         return math.exp(-max(dt_s, 0.0) / self.tau_s) if self.tau_s > 0.0 else 0.0
+
+    def _weights(self, durs: tuple[float, ...]):
+        """For pieces of durations ``durs`` (s): the weights (L + 1, L + 1) of the body velocity
+        at each piece start and at the end on (b_0, u_0, …, u_{L−1}), from
+        b_{i+1} = e_i·b_i + (1 − e_i)·u_i (one product instead of a loop), and each piece's lag
+        τ·(1 − e_i) (L, 1, 1). Cached: with regular ticks the durations repeat."""
+        hit = self._cache.get(durs)
+        if hit is not None:
+            return hit
+        decay = [self._decay(d) for d in durs]
+        rows = [[1.0] + [0.0] * len(durs)]
+        for i, e in enumerate(decay):
+            row = [x * e for x in rows[-1]]
+            row[i + 1] = 1.0 - e
+            rows.append(row)
+        lag = self.tau_s * -np.expm1(-np.array(durs)[:, None, None] / max(self.tau_s, 1e-12))
+        if len(self._cache) > 64:
+            self._cache.clear()
+        self._cache[durs] = out = (np.array(rows), lag)
+        return out
 
     def predict(self, t_state_ns: int, pose, vel, t_eff_ns: int):
         """(pose (N, 3), field velocity (N, 3), body velocity (N, 3)) at ``t_eff_ns`` from the
@@ -78,27 +99,20 @@ class LatencyPredictor:
         if ks:
             u = self._u[ks]                                                    # (L, N, 3)
             valid = self._valid[ks]
-            decay = [self._decay(d) for d in durs]
             if valid.all():
-                # b at each piece start and at the end, b_{i+1} = e_i·b_i + (1 − e_i)·u_i, as
-                # weights on (b_0, u_0, …, u_{L−1}): one product instead of a loop
-                rows = [[1.0] + [0.0] * len(ks)]
-                for i, e in enumerate(decay):
-                    row = [x * e for x in rows[-1]]
-                    row[i + 1] = 1.0 - e
-                    rows.append(row)
-                x = np.concatenate([b[None], u]).reshape(len(rows), -1)
-                b_all = (np.array(rows) @ x).reshape(len(rows), n, 3)
+                weights, lag = self._weights(tuple(durs))
+                x = np.concatenate([b[None], u]).reshape(len(weights), -1)
+                b_all = (weights @ x).reshape(len(weights), n, 3)
                 b_k, b = b_all[:-1], b_all[-1]
             else:
+                _, lag = self._weights(tuple(durs))
                 u = u.copy()
                 b_k = np.empty_like(u)
-                for i, e in enumerate(decay):
+                for i, d in enumerate(durs):
                     u[i] = np.where(valid[i, :, None], u[i], b)
                     b_k[i] = b
-                    b = u[i] + (b - u[i]) * e
+                    b = u[i] + (b - u[i]) * self._decay(d)
             dur_a = np.array(durs)[:, None, None]
-            lag = self.tau_s * -np.expm1(-dur_a / max(self.tau_s, 1e-12))
             disp = u * dur_a + (b_k - u) * lag                                     # (L, N, 3)
             turn = disp[..., 2]
             heading = p[:, 2] + np.cumsum(turn, axis=0) - turn / 2

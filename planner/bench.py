@@ -1,5 +1,9 @@
 """Planner benchmark: time per tick for 11 robots among 22 on a crowded field.
 
+Goals (issue 10): a tick with avoidance ≤ 10 × the raw Ruckig cost of the same problems
+(``goal_10x_raw_ruckig_met``), and its p95 ≤ 2 × its median (``goal_p95_le_2x_median_met``);
+ratios from one run.
+
 Figures from one run (closed loop with the kinematic plant; only the planner is timed): ticks
 with avoidance on among 11 moving opponents, ticks with no obstacles, both also with plan reuse
 off (``replan_ticks`` = 1, every robot replanned every tick: ``*_replan_every_tick``), and the raw
@@ -118,7 +122,11 @@ def run(ticks: int = 200, seed: int = 7, division: str = "A", n_ours: int = 11,
                                       / result["raw_ruckig_tick_us_median"])
     result["avoid_over_raw_ruckig"] = (result["avoid_tick_us_median"]
                                        / result["raw_ruckig_tick_us_median"])
+    result["avoid_p95_over_median"] = (result["avoid_tick_us_p95"]
+                                       / result["avoid_tick_us_median"])
     result["goal_1ms_per_tick_met"] = result["avoid_tick_us_median"] <= 1000.0
+    result["goal_10x_raw_ruckig_met"] = result["avoid_over_raw_ruckig"] <= 10.0
+    result["goal_p95_le_2x_median_met"] = result["avoid_p95_over_median"] <= 2.0
     return result
 
 

@@ -397,7 +397,7 @@ class Avoider:
 
         urgent = np.flatnonzero(active & (t_hit <= self.cfg.urgent_s) & ~self._need)
         if len(replan):
-            urgent = np.union1d(urgent, replan)
+            urgent = _union(urgent, replan, n)
         more = []
         if len(idx) and stuck[idx].any():
             more.append(self._escapes(idx[stuck[idx]], p0, obs))
@@ -417,7 +417,7 @@ class Avoider:
             plans = concat_plans([plans, plans2])
             switch = switch2 if switch is None else np.concatenate([switch, switch2])
             c_hit = np.concatenate([c_hit, hit2])
-            idx = np.union1d(idx, urgent)
+            idx = _union(idx, urgent, n)
         need = active & np.isfinite(t_hit)
         need[r] = self._need[r]
         self._need = need
@@ -552,3 +552,12 @@ def _place(plans: Plan, n: int, fresh, n_c: int, kept) -> Plan:
     order[kept] = len(fresh) + n_c + np.arange(len(kept))
     order[n:] = len(fresh) + np.arange(n_c)
     return plans.take(order)
+
+
+def _union(a, b, n: int) -> np.ndarray:
+    """Sorted union of robot indices ``a`` and ``b`` (< ``n``) (``np.union1d`` sorts and costs
+    several times more)."""
+    mask = np.zeros(n, bool)
+    mask[a] = True
+    mask[b] = True
+    return np.flatnonzero(mask)

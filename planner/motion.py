@@ -134,7 +134,7 @@ def build_obstacles(cfg: PlannerConfig, geometry: FieldGeometry, own_side: int, 
     clear = rules.ball_clearance_m
     if ball_xy is not None:
         bv = np.zeros(2) if ball_vel is None else np.asarray(ball_vel, float)
-        for c in np.unique(clear[clear > 0]):
+        for c in sorted(set(clear[clear > 0].tolist())):
             centres.append(np.asarray(ball_xy, float).reshape(1, 2))
             vels.append(bv.reshape(1, 2))
             radius.append(np.array([c]))

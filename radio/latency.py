@@ -29,6 +29,7 @@ import numpy as np
 from core.clock import NS_PER_S
 
 _LOW_Q, _HIGH_Q = 90.0, 10.0
+_SEQ_MOD = 1 << 16
 
 
 @dataclass(frozen=True)
@@ -52,7 +53,9 @@ class LatencyEstimator:
         self.max_round_trip_ns = round(max_round_trip_s * NS_PER_S)
         self.min_samples = min_samples
         self._history = history
-        self._sent: dict[int, collections.deque[tuple[int, int]]] = {}
+        # per robot: sequence number → send time, and the numbers in sending order (to evict)
+        self._sent: dict[int, dict[int, int]] = {}
+        self._order: dict[int, collections.deque[tuple[int, int]]] = {}
         self._last_echo: dict[int, int] = {}
         self._low: collections.deque[tuple[int, int]] = collections.deque()
         self._high: collections.deque[tuple[int, int]] = collections.deque()
@@ -60,31 +63,34 @@ class LatencyEstimator:
 
     def sent(self, robot_id: int, seq: int, t_ns: int) -> None:
         """Wheel packet ``seq`` went to robot ``robot_id`` at ``t_ns``."""
-        line = self._sent.get(robot_id)
-        if line is None:
-            line = self._sent[robot_id] = collections.deque(maxlen=self._history)
-        line.append((t_ns, seq))
+        sent = self._sent.get(robot_id)
+        if sent is None:
+            sent = self._sent[robot_id] = {}
+            self._order[robot_id] = collections.deque()
+        order = self._order[robot_id]
+        sent[seq] = t_ns
+        order.append((seq, t_ns))
+        if len(order) > self._history:
+            old, t_old = order.popleft()
+            if sent.get(old) == t_old:        # not sent again since (a restart, a wrap)
+                del sent[old]
 
     def echoed(self, robot_id: int, last_seq: int, t_ns: int) -> bool:
         """Telemetry of robot ``robot_id`` arrived at ``t_ns`` reporting ``last_seq``; True when
         it bounded the round trip (``last_seq`` was sent recently)."""
         new = self._last_echo.get(robot_id) != last_seq
         self._last_echo[robot_id] = last_seq
-        after = None
-        for t_sent, seq in reversed(self._sent.get(robot_id, ())):
-            if t_sent > t_ns:
-                continue
-            if seq == last_seq:
-                high = t_ns - t_sent
-                if high > self.max_round_trip_ns:
-                    break
-                self._low.append((t_ns, 0 if after is None else t_ns - after))
-                if new:
-                    self._high.append((t_ns, high))
-                return True
-            after = t_sent
-        self.echoes_unmatched += 1      # from before a restart, or older than the history
-        return False
+        sent = self._sent.get(robot_id, {})
+        t_sent = sent.get(last_seq)
+        if t_sent is None or not 0 <= t_ns - t_sent <= self.max_round_trip_ns:
+            self.echoes_unmatched += 1  # from before a restart, or older than the history
+            return False
+        after = sent.get((last_seq + 1) % _SEQ_MOD)
+        low = t_ns - after if after is not None and t_sent < after <= t_ns else 0
+        self._low.append((t_ns, low))
+        if new:
+            self._high.append((t_ns, t_ns - t_sent))
+        return True
 
     def estimate(self, t_ns: int) -> LatencyEstimate | None:
         """The estimate from the brackets of the last ``window_s`` (None: too few yet)."""
@@ -107,4 +113,5 @@ class LatencyEstimator:
     def forget(self, robot_id: int) -> None:
         """Drop robot ``robot_id``'s send times (its sequence numbers restart)."""
         self._sent.pop(robot_id, None)
+        self._order.pop(robot_id, None)
         self._last_echo.pop(robot_id, None)

@@ -205,16 +205,19 @@ def world_to_body(vel_world, theta_rad) -> np.ndarray:
     """Field-frame velocity (…, 3) = (v_x, v_y, ω) of robots facing ``theta_rad`` (…) → robot
     frame."""
     v = np.asarray(vel_world, dtype=float)
-    vx, vy = world_to_robot(v[..., 0], v[..., 1], theta_rad)
-    out = np.empty((*np.broadcast_shapes(np.shape(vx), v.shape[:-1]), 3))
-    out[..., 0], out[..., 1], out[..., 2] = vx, vy, v[..., 2]
-    return out
+    return _stack3(*world_to_robot(v[..., 0], v[..., 1], theta_rad), v)
 
 
 def body_to_world(body_vel, theta_rad) -> np.ndarray:
     """Robot-frame velocity (…, 3) of robots facing ``theta_rad`` (…) → field frame."""
     v = np.asarray(body_vel, dtype=float)
-    vx, vy = robot_to_world(v[..., 0], v[..., 1], theta_rad)
-    out = np.empty((*np.broadcast_shapes(np.shape(vx), v.shape[:-1]), 3))
-    out[..., 0], out[..., 1], out[..., 2] = vx, vy, v[..., 2]
+    return _stack3(*robot_to_world(v[..., 0], v[..., 1], theta_rad), v)
+
+
+def _stack3(vx, vy, v) -> np.ndarray:
+    """(vx, vy, v's ω) stacked on a last axis of 3 (broadcast where θ had more dimensions)."""
+    out = np.empty((*np.shape(vx), 3))
+    out[..., 0] = vx
+    out[..., 1] = vy
+    out[..., 2] = v[..., 2]
     return out

@@ -104,7 +104,8 @@ def clearance(points, owner, obs: Obstacles, t_s: float = 0.0,
         if not len(pm):
             continue
         xs, ys = p[pm, 0:1], p[pm, 1:2]
-        d = kind.rest_distance(xs, ys, pq)[0] if resting_only else kind.distance(xs, ys, pq, t)
+        d = (kind.rest_distance(xs, ys, pq, grad=False) if resting_only
+             else kind.distance(xs, ys, pq, t))
         g = d[:, 0] - r[pm] - kind.need(pq, t)[:, 0]
         np.minimum.at(gap, pm, g)
     return gap
@@ -146,9 +147,40 @@ def first_collision(pos, t_s, owner, obs: Obstacles, k_moving: int | None = None
     inside = np.zeros(m, bool)
     km = k if k_moving is None else k_moving
     spans = {}
+    others = []
+    tracks = []
     for kind in obs.kinds:
         if not kind.count:
             continue
+        tr = kind.track(t_s[:km]) if kind.moving else None
+        if tr is None:
+            others.append(kind)
+        else:
+            tracks.append((*tr, kind.mask))
+    if tracks:
+        # every moving point (circles, teammates' paths) in one batch
+        cxy = np.concatenate([c for c, _, _, _ in tracks])                   # (Q, 2, Kq)
+        need = np.concatenate([nd for _, nd, _, _ in tracks])                # (Q, Kq)
+        grow = (None if all(g is None for _, _, g, _ in tracks) else np.concatenate(
+            [np.zeros(nd.shape) if g is None else g for _, nd, g, _ in tracks]))
+        mask = np.concatenate([mk for _, _, _, mk in tracks], axis=1)[owner]
+        kq = cxy.shape[2]
+        seen = xy[:, :, :kq]
+        lo, hi = seen.min(axis=2), seen.max(axis=2)
+        reach = need.max(axis=1)[:, None] + r.max()
+        meet = ((lo[:, None, :] <= cxy.max(axis=2) + reach)
+                & (hi[:, None, :] >= cxy.min(axis=2) - reach))
+        pm, pq = np.nonzero(mask & meet[..., 0] & meet[..., 1])
+        if len(pm):
+            d = seen[pm] - cxy[pq]
+            d *= d
+            g = None if grow is None else grow[pq]
+            gap = np.sqrt(d[:, 0] + d[:, 1]) - r[pm][:, None] - need[pq]
+            hit, start = _first_hits(gap, k, g)
+            np.minimum.at(first, pm, hit)
+            if start is not None:
+                inside[pm[start]] = True
+    for kind in others:
         kq = km if kind.moving else k
         if kq not in spans:
             seen = xy[:, :, :kq]
@@ -191,14 +223,14 @@ def push_out(points, owner, obs: Obstacles, extra_m: float, passes: int = 4) -> 
             pm, pq = np.nonzero(mask)
             if not len(pm):
                 continue
-            d = kind.rest_distance(p[pm, 0:1], p[pm, 1:2], pq)[0][:, 0]
-            need = r[pm] + kind.need(pq, zero)[:, 0] + extra_m
+            d = kind.rest_distance(p[pm, 0:1], p[pm, 1:2], pq, grad=False)[:, 0]
+            over = r[pm] + kind.need(pq, zero)[:, 0] + extra_m - d
+            if not (over > 0).any():
+                continue
             depth = np.full(mask.shape, -np.inf)
-            depth[pm, pq] = need - d
+            depth[pm, pq] = over
             j = np.argmax(depth, axis=1)
             rows = np.flatnonzero(depth[np.arange(len(p)), j] > 0)
-            if not len(rows):
-                continue
             q = j[rows]
             p[rows] = kind.exit(p[rows], q, r[rows] + kind.need(q, zero)[:, 0] + extra_m,
                                 lo[rows], hi[rows])
@@ -495,6 +527,7 @@ class Avoider:
         cfg = self.cfg
         if not len(idx):
             return Candidates.none()
+        kept = idx[self._kept[idx] & (self._kept_switch_ns[idx] > t_eff_ns)]
         n_new = min(max(cfg.candidate_budget // len(idx), 1), cfg.candidates_per_tick)
         first_new = 2 + _ESCAPES
         order = np.argsort(self.rng.random((len(idx), len(self._grid))), axis=1)[:, :n_new]
@@ -514,7 +547,6 @@ class Avoider:
         fracs = [g[..., 2].reshape(-1)]
         abss = [np.zeros(count)]
         slots = [np.arange(count) % n_new + first_new]
-        kept = idx[self._kept[idx] & (self._kept_switch_ns[idx] > t_eff_ns)]
         if len(kept):
             owners.append(kept)
             points.append(self._kept_point[kept])

@@ -405,9 +405,11 @@ class MotionPlanner:
     def _reusable(self, keep, planned, goal_xy, speed, avoid) -> np.ndarray | None:
         """Robots (N,) whose translation plan of last tick may be kept (None if none): they
         continue their reference (``keep``), were and are planned towards the same goal with
-        the same speed limit and avoid flag, and this is not their periodic replan tick (robot
-        i is replanned when (tick + i) is a multiple of ``replan_ticks``: the full replans are
-        spread over the ticks, so no tick replans the whole team)."""
+        the same speed limit and avoid flag, and this is not its periodic replan tick: robot i
+        is replanned from scratch (a detour's candidate search may find a faster way; a plan
+        begun across its displacement gets the current limit split) on the ticks where
+        (tick + i) is a multiple of ``replan_ticks``, so the replans are spread over the
+        ticks."""
         if self._last_goal is None or self.cfg.replan_ticks <= 1:
             return None
         reuse = (keep & planned & self._last_planned & (speed == self._last_speed)

@@ -15,12 +15,12 @@ Adding a kind is one class here (and one line in ``planner.motion.build_obstacle
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 
 _STATIC_MPS = 0.3  # circles slower than this are standing: no growing margin, goals pushed off
+_NOW = np.zeros(1)
 
 
 class ObstacleKind:
@@ -55,9 +55,16 @@ class ObstacleKind:
         """Which obstacles (Q,) stand still, so a goal inside one must be moved off it."""
         return np.ones(self.count, bool)
 
-    def rest_distance(self, x, y, q):
-        """(distance, gradient x, gradient y) of points (P, 1) to where obstacle q rests."""
-        return self.distance(x, y, q, np.zeros(1), grad=True)
+    def track(self, t_s):
+        """For kinds whose obstacles are moving points (distance = |p − centre(t)|): centres
+        (Q, 2, K), ``need`` (Q, K) and its growing part (Q, K) at ``t_s`` (K,), so the collision
+        check takes every such kind in one batch; None for other kinds."""
+        return None
+
+    def rest_distance(self, x, y, q, grad: bool = True):
+        """Distance (and with ``grad`` its gradient x, y) of points (P, 1) to where obstacle q
+        rests."""
+        return self.distance(x, y, q, _NOW, grad=grad)
 
     def exit(self, p, q, need, lo, hi):
         """Points (P, 2) inside obstacles q (P,) moved out to clearance ``need`` (P,) (robot
@@ -69,7 +76,9 @@ class ObstacleKind:
 
     def take(self, mask: np.ndarray) -> ObstacleKind:
         """The same obstacles with another mask."""
-        return dataclasses.replace(self, mask=mask)
+        out = object.__new__(type(self))
+        out.__dict__.update(self.__dict__, mask=mask)
+        return out
 
 
 def _unit(dx, dy, d):
@@ -94,13 +103,22 @@ class Circles(ObstacleKind):
     mask: np.ndarray
     moving = True
 
+    def __post_init__(self) -> None:
+        v = self.vel
+        object.__setattr__(self, "fast", (v[:, 0] ** 2 + v[:, 1] ** 2) >= _STATIC_MPS**2)
+
     def _centres(self, q, t_s):
         tk = np.minimum(np.asarray(t_s, float), self.predict_s)
         return (self.pos[q][..., None] + self.vel[q][..., None] * tk)      # (P, 2, K)
 
     def _fast(self, q) -> np.ndarray:
-        v = self.vel[q]
-        return (v[:, 0] ** 2 + v[:, 1] ** 2) >= _STATIC_MPS**2
+        return self.fast[q]
+
+    def track(self, t_s):
+        tk = np.minimum(t_s, self.predict_s)
+        centres = self.pos[:, :, None] + self.vel[:, :, None] * tk
+        grow = self.growth_mps * t_s * self.fast[:, None]
+        return centres, (self.margin_m + self.radius)[:, None] + grow, grow
 
     def distance(self, x, y, q, t_s, grad=False):
         c = self._centres(q, t_s)
@@ -122,7 +140,7 @@ class Circles(ObstacleKind):
         return c.min(axis=2) - reach, c.max(axis=2) + reach
 
     def resting(self):
-        return ~self._fast(np.arange(self.count))
+        return ~self.fast
 
 
 @dataclass(frozen=True)
@@ -150,6 +168,14 @@ class Paths(ObstacleKind):
     def need(self, q, t_s):
         return (self.margin_m + self.radius[q])[:, None]
 
+    def track(self, t_s):
+        kq = len(t_s)
+        if kq > self.pos.shape[1] or (kq and self.t_s[kq - 1] != t_s[-1]):
+            c = self._centres(np.arange(self.count), t_s)
+        else:
+            c = self.pos[:, :kq].transpose(0, 2, 1)
+        return c, np.broadcast_to((self.margin_m + self.radius)[:, None], (self.count, kq)), None
+
     def bounds(self, t_s):
         c = self._centres(np.arange(self.count), t_s)
         reach = (self.margin_m + self.radius)[:, None]
@@ -160,11 +186,11 @@ class Paths(ObstacleKind):
         end = self.pos[:, -1]
         return np.hypot(*(end - self.pos[:, -2]).T) < 1e-3
 
-    def rest_distance(self, x, y, q):
+    def rest_distance(self, x, y, q, grad: bool = True):
         end = self.pos[q, -1]
         dx, dy = x - end[:, :1], y - end[:, 1:]
         d = np.sqrt(dx * dx + dy * dy)
-        return (d, *_unit(dx, dy, d))
+        return (d, *_unit(dx, dy, d)) if grad else d
 
 
 @dataclass(frozen=True)

@@ -157,7 +157,7 @@ def first_collision(pos, t_s, owner, obs: Obstacles, k_moving: int | None = None
             others.append(kind)
         else:
             tracks.append((*tr, kind.mask))
-    if tracks:
+    if tracks and m:
         # every moving point (circles, teammates' paths) in one batch
         cxy = np.concatenate([c for c, _, _, _ in tracks])                   # (Q, 2, Kq)
         need = np.concatenate([nd for _, nd, _, _ in tracks])                # (Q, Kq)

@@ -88,8 +88,29 @@ def _unit(dx, dy, d):
     return np.where(safe, dx * inv, 1.0), dy * inv
 
 
+def _point_distance(x, y, cx, cy, grad: bool):
+    """Distance (and with ``grad`` its gradient) of points (x, y) to centres (cx, cy)."""
+    dx, dy = x - cx, y - cy
+    d = np.sqrt(dx * dx + dy * dy)
+    return (d, *_unit(dx, dy, d)) if grad else d
+
+
+class _MovingPoints(ObstacleKind):
+    """Kinds whose obstacles are points moving over time: distance = |p − centre(t)|."""
+
+    moving = True
+
+    def _centres(self, q, t_s) -> np.ndarray:
+        """Centres (P, 2, K) of obstacles q at times t_s."""
+        raise NotImplementedError
+
+    def distance(self, x, y, q, t_s, grad=False):
+        c = self._centres(q, t_s)
+        return _point_distance(x, y, c[:, 0], c[:, 1], grad)
+
+
 @dataclass(frozen=True)
-class Circles(ObstacleKind):
+class Circles(_MovingPoints):
     """Circles moving at constant velocity (held after ``predict_s``): robots and the ball.
     ``radius`` (Q,) is the obstacle's size plus any rule distance; the clearance grows by
     ``growth_mps`` × t for circles at ≥ 0.3 m/s (their prediction gets less certain)."""
@@ -101,7 +122,6 @@ class Circles(ObstacleKind):
     growth_mps: float
     predict_s: float
     mask: np.ndarray
-    moving = True
 
     def __post_init__(self) -> None:
         v = self.vel
@@ -119,12 +139,6 @@ class Circles(ObstacleKind):
         centres = self.pos[:, :, None] + self.vel[:, :, None] * tk
         grow = self.growth_mps * t_s * self.fast[:, None]
         return centres, (self.margin_m + self.radius)[:, None] + grow, grow
-
-    def distance(self, x, y, q, t_s, grad=False):
-        c = self._centres(q, t_s)
-        dx, dy = x - c[:, 0], y - c[:, 1]
-        d = np.sqrt(dx * dx + dy * dy)
-        return (d, *_unit(dx, dy, d)) if grad else d
 
     def need(self, q, t_s):
         base = (self.margin_m + self.radius[q])[:, None]
@@ -144,7 +158,7 @@ class Circles(ObstacleKind):
 
 
 @dataclass(frozen=True)
-class Paths(ObstacleKind):
+class Paths(_MovingPoints):
     """Our own robots along their plans: positions ``pos`` (Q, K, 2) at the avoider's sample
     times ``t_s`` (K,); known, so no growing margin."""
 
@@ -153,17 +167,10 @@ class Paths(ObstacleKind):
     radius: np.ndarray
     margin_m: float
     mask: np.ndarray
-    moving = True
 
     def _centres(self, q, t_s):
         k = np.minimum(np.searchsorted(self.t_s, np.asarray(t_s, float) - 1e-9), len(self.t_s) - 1)
         return self.pos[q][:, k].transpose(0, 2, 1)                        # (P, 2, K)
-
-    def distance(self, x, y, q, t_s, grad=False):
-        c = self._centres(q, t_s)
-        dx, dy = x - c[:, 0], y - c[:, 1]
-        d = np.sqrt(dx * dx + dy * dy)
-        return (d, *_unit(dx, dy, d)) if grad else d
 
     def need(self, q, t_s):
         return (self.margin_m + self.radius[q])[:, None]
@@ -188,9 +195,7 @@ class Paths(ObstacleKind):
 
     def rest_distance(self, x, y, q, grad: bool = True):
         end = self.pos[q, -1]
-        dx, dy = x - end[:, :1], y - end[:, 1:]
-        d = np.sqrt(dx * dx + dy * dy)
-        return (d, *_unit(dx, dy, d)) if grad else d
+        return _point_distance(x, y, end[:, :1], end[:, 1:], grad)
 
 
 @dataclass(frozen=True)

@@ -131,14 +131,13 @@ class PlannerConfig(Section):
     ``replan_ticks``: a robot whose goal, limits and avoid flag are unchanged keeps its
     (collision-free) translation plan and is replanned from scratch every ``replan_ticks``
     ticks (1: every tick). Each robot's plan is published at ``plan_rate_hz`` as
-    ``plan_samples`` poses ``plan_sample_dt_s`` apart (for viewers).
+    ``plan_samples`` poses evenly spaced from now to the plan's end (for viewers).
     """
 
     tick_hz: Positive = 100.0
     replan_ticks: Annotated[int, Meta(ge=1)] = 10
     plan_rate_hz: Positive = 10.0
-    plan_samples: Annotated[int, Meta(ge=1, le=100)] = 16
-    plan_sample_dt_s: Positive = 0.1
+    plan_samples: Annotated[int, Meta(ge=2, le=100)] = 16
     limits: LimitsConfig = msgspec.field(default_factory=LimitsConfig)
     latency: LatencyConfig = msgspec.field(default_factory=LatencyConfig)
     feedback: FeedbackConfig = msgspec.field(default_factory=FeedbackConfig)

@@ -211,19 +211,24 @@ class MotionPlanner:
     def command_latency_s(self, value_s: float) -> None:
         self._radio_ns = round(min(max(float(value_s), 0.0), 1.0) * 1e9)
 
-    def planned_poses(self, t_ns: int, dt_s) -> np.ndarray | None:
-        """Each robot's planned pose (N, K, 3) ``dt_s`` (K,) after ``t_ns``: last tick's plan,
-        or its path reference while it follows one (None before the first tick)."""
+    def planned_poses(self, t_ns: int, samples: int):
+        """Each robot's plan from ``t_ns`` to its end as ``samples`` evenly spaced poses: times
+        (N, K) s after ``t_ns`` and poses (N, K, 3); last tick's plan, or the path reference
+        while a robot follows one (None before the first tick)."""
         ref = self._ref
         if ref is None:
             return None
-        dt = np.asarray(dt_s, dtype=float)
-        tau = np.maximum((t_ns - ref.t0_ns) / 1e9 + dt, 0.0)
-        out = _pose_segments(ref.xy, ref.theta).positions(tau)
+        since = (t_ns - ref.t0_ns) / 1e9
+        left = np.maximum(np.maximum(ref.xy.duration, ref.theta.duration) - since, 0.0)
         for i, f in enumerate(self._follow):
             if f.ref is not None and f.started:
-                out[i] = f.ref.at(np.maximum((t_ns - f.t0_ns) / 1e9 + dt, 0.0))[0]
-        return out
+                left[i] = max(f.ref.duration_s - (t_ns - f.t0_ns) / 1e9, 0.0)
+        dt = left[:, None] * np.linspace(0.0, 1.0, samples)
+        out = _pose_segments(ref.xy, ref.theta).positions(np.maximum(since + dt, 0.0))
+        for i, f in enumerate(self._follow):
+            if f.ref is not None and f.started:
+                out[i] = f.ref.at((t_ns - f.t0_ns) / 1e9 + dt[i])[0]
+        return dt, out
 
     @property
     def plans(self) -> tuple[Plan, Segments, int] | None:

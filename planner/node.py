@@ -263,22 +263,22 @@ class PlannerNode:
         self._publish_plans(t_ns, res.t_eff_ns, commanded)
 
     def _publish_plans(self, t_ns: int, t_eff_ns: int, commanded: list[int]) -> None:
-        """Each commanded robot's planned poses (``RobotPlan``), at ``plan_rate_hz``."""
+        """Each commanded robot's plan to its end (``RobotPlan``: ``plan_samples`` poses, the
+        last at the plan's end, so its ``dt_s`` is the time left), at ``plan_rate_hz``."""
         if self._next_plan_ns is not None and t_ns < self._next_plan_ns:
             return
         self._next_plan_ns = t_ns + self._plan_period_ns
-        cfg = self.cfg
-        dt = np.arange(cfg.plan_samples) * cfg.plan_sample_dt_s
-        poses = self.motion.planned_poses(t_eff_ns, dt)
-        if poses is None:
+        planned = self.motion.planned_poses(t_eff_ns, self.cfg.plan_samples)
+        if planned is None:
             return
+        dt, poses = planned
         for rid in commanded:
-            p = poses[self.row[rid]]
+            k = self.row[rid]
             self.bus.publish(self._plan_keys[rid], RobotPlan(
                 t_ns=t_eff_ns, robot_id=rid,
-                samples=tuple(PlanSample(dt_s=float(d), x_m=float(x), y_m=float(y),
-                                         theta_rad=float(th))
-                              for d, (x, y, th) in zip(dt, p.tolist(), strict=True))))
+                samples=tuple(PlanSample(dt_s=d, x_m=x, y_m=y, theta_rad=th)
+                              for d, (x, y, th) in zip(dt[k].tolist(), poses[k].tolist(),
+                                                       strict=True))))
 
     def _placement(self, game: GameState | None, ball_xy) -> tuple[float, float] | None:
         if game is None or game.designated_x_m is None or game.designated_y_m is None:

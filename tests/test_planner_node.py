@@ -209,8 +209,11 @@ def test_plans_are_published_at_the_plan_rate_and_end_at_the_goal(loop):
     assert len(last.samples) == CFG.plan_samples
     end = last.samples[-1]
     assert math.hypot(end.x_m - 0.5, end.y_m - 0.2) < 0.01 and abs(end.theta_rad - 0.5) < 0.01
-    assert [s.dt_s for s in last.samples] == pytest.approx(
-        np.arange(CFG.plan_samples) * CFG.plan_sample_dt_s)
+    dts = [s.dt_s for s in last.samples]
+    assert dts[0] == 0.0 and np.all(np.diff(dts) > 0)           # from now to the plan's end
+    node = loop.teams["blue"][1]
+    since_s = (node.last.t_eff_ns - last.t_ns) / 1e9
+    assert dts[-1] - since_s == pytest.approx(float(node.last.eta_s[0]), abs=0.02)
 
 
 def test_the_measured_latency_replaces_the_prior_and_absurd_ones_are_clamped(loop):

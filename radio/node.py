@@ -47,6 +47,7 @@ from core.msgs import (
     RobotStatus,
 )
 from core.packet import MAX_ROBOT_ID, PacketError, decode_telemetry
+from core.rejects import Rejects
 from radio.config import RadioConfig
 from radio.latency import LatencyEstimator
 from radio.packet import PacketWriter, TeamKey, team_key
@@ -90,7 +91,8 @@ class RadioNode:
         except ValueError as exc:
             raise ConfigError(f"robot: {exc}") from None
         self._row = {rid: k for k, rid in enumerate(self.robot_ids)}
-        self.writer = PacketWriter(team, load_key(self.cfg, team))
+        self._key = load_key(self.cfg, team)
+        self.writer = PacketWriter(team, self._key)
         self.period_ns = round(NS_PER_S / self.cfg.rate_hz)
         self._timeout_ns = round(self.cfg.command_timeout_s * NS_PER_S)
         self._max_age_ns = round(self.cfg.max_command_age_s * NS_PER_S)
@@ -127,6 +129,8 @@ class RadioNode:
         self.rejected_commands = 0
         self.stale_commands = 0
         self.telemetry_errors = 0
+        self.rejects = Rejects("smallsize.radio")   # by reason; logged at a bounded rate
+        self.rebinds = 0         # keyed: boot nonces learnt from verified telemetry (boots seen)
         if clock is None:
             self._commands = bus.latest(self.keys.command("*"), RobotCommand)
         else:
@@ -149,6 +153,7 @@ class RadioNode:
         robot_id = key_id(key)
         if robot_id is None or robot_id != cmd.robot_id:
             self.rejected_commands += 1
+            self.rejects("command key", f"{key} for robot {cmd.robot_id}")
             return None
         if t_ns - cmd.t_ns > self._max_age_ns:
             self.stale_commands += 1
@@ -202,8 +207,9 @@ class RadioNode:
         """Real-time mode: convert and send one arriving command at once (bus delivery thread)."""
         try:
             cmd = decode(RobotCommand, payload)
-        except CodecError:
+        except CodecError as exc:
             self.rejected_commands += 1
+            self.rejects("command payload", f"{key}: {exc}")
             return
         with self._lock:
             t_ns = self._clock.now_ns()
@@ -259,12 +265,15 @@ class RadioNode:
                 arrived.append(self._telemetry.popleft())
         for t_arrival, key, data in arrived:
             try:
-                tel = decode_telemetry(data)
-            except PacketError:
+                tel = decode_telemetry(data, self._key)
+            except PacketError as exc:
                 self.telemetry_errors += 1
+                self.rejects(f"telemetry {exc.reason}", key)
                 continue
-            if tel.robot_id not in self._acked or key_id(key) != tel.robot_id:
+            if (tel.team != self.writer.team or tel.robot_id not in self._acked
+                    or key_id(key) != tel.robot_id):
                 self.telemetry_errors += 1
+                self.rejects("telemetry key", f"{key} from robot {tel.robot_id}")
                 continue
             acked = self._acked[tel.robot_id]
             if not acked or acked[-1][1] != tel.last_seq:
@@ -279,6 +288,9 @@ class RadioNode:
                     while window and window[0][0] < window_start:
                         window.popleft()
             sent_counts = {i: len(self._sent[i]) for i in latest}
+            if self._key is not None:     # the tag verified: this is the robot's nonce now
+                self.rebinds += sum(self.writer.bind(i, tel.boot_nonce)
+                                    for i, tel in latest.items())
         for robot_id, tel in latest.items():
             sent, acked = sent_counts[robot_id], len(self._acked[robot_id])
             loss = 1.0 - min(1.0, acked / sent) if sent else 0.0

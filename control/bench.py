@@ -27,6 +27,7 @@ from control.pid import (
     FixedPid,
     Pid,
     discrete_gains,
+    eq9,
     gain_q,
     to_q,
 )
@@ -36,25 +37,21 @@ N_WHEELS = 4
 
 
 class ScalarPid:
-    """One wheel's float PID in plain Python, the same law as ``Pid``."""
+    """One wheel's float PID in plain Python: ``eq9`` on floats, as ``Pid`` runs it."""
 
     def __init__(self, config: PidConfig) -> None:
-        g = {k: float(v) for k, v in discrete_gains(config, config.kp, config.ti_s, config.td_s,
-                                            True).items()}
-        self.kp, self.ki, self.kd, self.kt = g["kp"], g["ki"], g["kd"], g["kt"]
-        self.a, self.umax = g["a"], g["umax"]
-        self.integral = 0.0
-        self.f = 0.0
+        self.g = {k: float(v) for k, v in discrete_gains(config, config.kp, config.ti_s,
+                                                           config.td_s, True).items()}
+        self.f = self.j = self.w = 0.0
         self.y_prev: float | None = None
 
     def step(self, setpoint: float, measurement: float) -> float:
-        e = setpoint - measurement
         y_prev = measurement if self.y_prev is None else self.y_prev
-        self.f = self.a * self.f + (1.0 - self.a) * (measurement - y_prev)
-        v = self.kp * e + self.integral - self.kd * self.f
-        u = min(max(v, -self.umax), self.umax)
-        self.integral += self.ki * e + self.kt * (u - v)
-        self.y_prev = measurement
+        self.f, self.j, self.y_prev, v = eq9(self.g, self.f, self.j, y_prev, self.w, setpoint,
+                                             measurement)
+        umax = self.g["umax"]
+        u = min(max(v, -umax), umax)
+        self.w = u - v
         return u
 
 

@@ -19,6 +19,9 @@ conditional integration), so the fixed-point twin cannot branch differently from
 T_t defaults to √(T_i·T_d) when there is derivative action, else T_i (Åström & Hägglund).
 Changing gains shifts I so that P + I + D is unchanged for the last error and measurement
 (bumpless).
+
+The float law is written once, in ``eq9``; ``Pid`` evaluates it for all wheels as one matrix
+product built from ``eq9`` itself. ``FixedPid`` is its integer twin.
 """
 
 from __future__ import annotations
@@ -78,8 +81,25 @@ def discrete_gains(config: PidConfig, kp, ti_s, td_s, anti_windup: bool) -> dict
         if not np.all(tt >= h):
             raise ValueError(f"pid.tracking_time_s must be >= sample_time_s ({h} s), got {tt}")
         kt = np.where(np.isinf(ti), 0.0, h / tt)
-    return {"kp": kp, "ki": ki, "kd": kd, "kt": kt, "a": np.asarray(tf / (tf + h)),
+    a = np.asarray(tf / (tf + h))
+    return {"kp": kp, "ki": ki, "kd": kd, "kt": kt, "a": a, "b": 1.0 - a,
             "umax": np.asarray(umax)}
+
+
+def eq9(g, f, j, y_prev, w, r, y):
+    """One sample of eq. 9 up to the output limit, for floats or arrays of any shape.
+
+    State: ``f`` the filtered measurement change, ``j`` the integral without the last sample's
+    anti-windup term, which waits in ``w`` = u − v of the last sample (so I = j + k_t·w), ``y_prev``
+    the last measurement; ``r``, ``y`` the set point and measurement now; ``g`` the gains of
+    ``discrete_gains``. Returns (f⁺, j⁺, y_prev⁺, v); the caller limits u = clip(v, ±u_max) and
+    keeps w⁺ = u − v. Linear in the state and inputs, which ``Pid`` relies on.
+    """
+    e = r - y                                      # error
+    f = g["a"] * f + g["b"] * (y - y_prev)         # filtered measurement change (D's input)
+    i = j + g["kt"] * w                            # I, with the last sample's back-calculation
+    v = g["kp"] * e + i - g["kd"] * f              # P + I + D, derivative on the measurement
+    return f, i + g["ki"] * e, y, v                # I grows by k_i·e; y becomes y_prev
 
 
 def _clip(x, lo, hi):
@@ -103,152 +123,102 @@ def _gain_array(value, shape, dtype=float) -> np.ndarray:
 class Pid:
     """Floating-point eq. 9 for an array of wheels; gains may be scalars or arrays per wheel.
 
-    State is updated in place, so a step allocates only its output. The integral is kept as
-    I = J + k_t·w, w = u − v of the last sample: the anti-windup term is added in the next sample's
-    linear part. With the same gains for every wheel (the usual case) that linear part,
-    [f⁺, v, J⁺] from [f, r, y, y_prev, J, w], is one small matrix product, and its output rows
-    alternate between two blocks of the state array so that nothing is copied back: six numpy
-    calls per step. Per-wheel gain arrays use the elementwise form; the two differ by rounding.
+    The state of every wheel is one column of ``_z``, rows (f, j, y_prev, w, r, y) as in ``eq9``.
+    ``eq9`` is linear in them, so a sample is one product ``_z[:4] = A @ _z`` giving
+    (f⁺, j⁺, y_prev⁺, v), then u = clip(v) and w = u − v in place: five numpy calls for every
+    wheel of every robot. Column c of A is ``eq9`` applied to the unit vector c, so the product
+    computes eq. 9 and nothing else (to rounding). With gains per wheel A has one (4, 6) block
+    per wheel. State is updated in place, so a step allocates only its output.
     """
 
-    # Rows of the state array: output block A (f, v, J), set point r, measurements yA, yB, w,
-    # output block B (f, v, J). At parity 0 the state is in block A, the new measurement goes to
-    # yA and the step writes block B; at parity 1 the other way round.
-    _R, _YA, _YB, _W = 3, 4, 5, 6
-    _BLOCK = (0, 7)               # first row of the current output block at parity 0, 1
-    _INPUT = (slice(0, 7), slice(3, 10))
+    _ROWS = ("f", "j", "y_prev", "w", "r", "y")
 
     def __init__(self, shape, config: PidConfig | None = None, *, anti_windup: bool = True) -> None:
         self.config = config or PidConfig()
         self.shape = (int(shape),) if np.ndim(shape) == 0 else tuple(int(n) for n in shape)
         self.anti_windup = anti_windup
-        self._z = np.zeros((10, math.prod(self.shape)))
-        self._rows = [row.reshape(self.shape) for row in self._z]
-        self._parity = 0
-        self._tmp = np.zeros(self.shape)
-        self._tmp2 = np.zeros(self.shape)
+        self._z = np.zeros((len(self._ROWS), math.prod(self.shape)))
+        self._f, self._j, self._y_prev, self._w, self._r, self._y = (
+            row.reshape(self.shape) for row in self._z)
+        self._out = self._z[:4]
+        self._v = self._w                 # the product leaves v where w is kept
+        self._per_wheel_out = np.zeros_like(self._out)
         self._primed = np.zeros(self.shape, dtype=bool)
         self._all_primed = False
-        # Per parity: the matrix input rows, the output block and the views of _views.
-        self._io = tuple((self._z[self._INPUT[p]],
-                          self._z[self._BLOCK[1 - p]:self._BLOCK[1 - p] + 3], *self._views(p))
-                         for p in (0, 1))
         self._set(self.config.kp, self.config.ti_s, self.config.td_s)
 
     def _set(self, kp, ti_s, td_s) -> None:
         g = discrete_gains(self.config, kp, ti_s, td_s, self.anti_windup)
-        g["b"] = 1.0 - g["a"]
-        g["lo"] = -g["umax"]
         self._g = {k: _gain_array(v, self.shape) for k, v in g.items()}
-        self._gains = tuple(self._g[k] for k in ("a", "b", "kp", "kd", "ki", "kt", "lo", "umax"))
         self.kp = self._g["kp"]
         self.ti_s = np.broadcast_to(np.asarray(ti_s, dtype=float), self.shape)
         self.td_s = np.broadcast_to(np.asarray(td_s, dtype=float), self.shape)
         uniform = all(np.all(v == v.flat[0]) for v in self._g.values())
-        self._maps = self._linear_maps({k: float(v.flat[0]) for k, v in g.items()}) if uniform \
-            else None
-        self._limits = (float(g["lo"]), float(g["umax"])) if uniform else None
-
-    def _linear_maps(self, g: dict[str, float]) -> tuple[np.ndarray, np.ndarray]:
-        """Per parity, A (3, 7) with [f⁺, v, J⁺] = A @ (input rows):
-        f⁺ = a·f + b·(y − y_prev),  v = k_p·(r − y) + J + k_t·w − k_d·f⁺,
-        J⁺ = J + k_t·w + k_i·(r − y)."""
-        a, b, kp, kd, ki, kt = (g[k] for k in ("a", "b", "kp", "kd", "ki", "kt"))
-        maps = []
-        for parity in (0, 1):
-            first = self._INPUT[parity].start
-            f, j = self._BLOCK[parity] - first, self._BLOCK[parity] + 2 - first
-            r, w = self._R - first, self._W - first
-            y, y_prev = ((self._YA, self._YB) if parity == 0 else (self._YB, self._YA))
-            y, y_prev = y - first, y_prev - first
-            m = np.zeros((3, 7))
-            m[0, [f, y, y_prev]] = a, b, -b
-            m[1, [f, r, y, y_prev, j, w]] = -kd * a, kp, -kp - kd * b, kd * b, 1.0, kt
-            m[2, [r, y, j, w]] = ki, -ki, 1.0, kt
-            maps.append(m)
-        return maps[0], maps[1]
-
-    def _views(self, parity: int) -> tuple:
-        """(f, J, y_new, y_prev, output rows f⁺, v, J⁺) of a step at ``parity``."""
-        rows, cur, nxt = self._rows, self._BLOCK[parity], self._BLOCK[1 - parity]
-        y, y_prev = (self._YA, self._YB) if parity == 0 else (self._YB, self._YA)
-        return rows[cur], rows[cur + 2], rows[y], rows[y_prev], rows[nxt], rows[nxt + 1], \
-            rows[nxt + 2]
+        gains = ({k: float(v.flat[0]) for k, v in self._g.items()} if uniform
+                 else {k: v.reshape(-1) for k, v in self._g.items()})
+        unit = np.eye(len(self._ROWS))
+        # A[o, c] (uniform) or A[o, c, wheel]: output o of eq9 for the unit vector c.
+        self._a = np.array([np.broadcast_arrays(*eq9(gains, *col)) if not uniform
+                            else eq9(gains, *col) for col in unit]).swapaxes(0, 1)
+        self._a = np.ascontiguousarray(self._a)
+        self._a.flags.writeable = False
+        self._uniform = uniform
+        umax = gains["umax"]
+        self._lo = np.asarray(-umax) if uniform else -self._g["umax"]
+        self._hi = np.asarray(umax) if uniform else self._g["umax"]
 
     @property
     def integral(self) -> np.ndarray:
-        """Integral term I in output units (a new array)."""
-        return self._rows[self._BLOCK[self._parity] + 2] + self._g["kt"] * self._rows[self._W]
+        """Integral term I = j + k_t·w in output units (a new array)."""
+        return self._j + self._g["kt"] * self._w
 
     @property
     def measurement(self) -> np.ndarray:
         """The measurements of the last sample (a view, updated by ``step``)."""
-        return self._rows[self._YB if self._parity == 0 else self._YA]
+        return self._y
 
     @property
     def setpoint(self) -> np.ndarray:
         """The set points of the last sample (a view). A caller may keep its next set points
         here and pass this array to ``step``, which then does not copy them."""
-        return self._rows[self._R]
+        return self._r
 
     def step(self, setpoint, measurement, out: np.ndarray | None = None) -> np.ndarray:
         """One sample: set points and measurements (broadcast to shape) → outputs u (shape),
         limited; written into ``out`` when given, else into a new array."""
-        parity = self._parity
-        rows = self._rows
-        z_in, z_out, f, j, y, y_prev, f_new, v, j_new = self._io[parity]
-        if setpoint is not rows[self._R]:
-            np.copyto(rows[self._R], setpoint)
-        np.copyto(y, measurement)
-        if not self._all_primed:
-            np.copyto(y_prev, y, where=~self._primed)
+        if setpoint is not self._r:
+            np.copyto(self._r, setpoint)
+        np.copyto(self._y, measurement)
+        if not self._all_primed:                   # a wheel's first sample: no change yet
+            np.copyto(self._y_prev, self._y, where=~self._primed)
             self._primed[...] = True
             self._all_primed = True
-        self._parity = 1 - parity
-        w = rows[self._W]
-        if self._maps is not None:
-            lo, hi = self._limits
-            np.matmul(self._maps[parity], z_in, out=z_out)
-            u = np.maximum(v, lo, out=out)
-            np.minimum(u, hi, out=u)
-            np.subtract(u, v, out=w)
-            return u
-        a, b, kp, kd, ki, kt, lo, hi = self._gains
-        e, integral = self._tmp, self._tmp2
-        np.subtract(rows[self._R], y, out=e)
-        np.multiply(kt, w, out=integral)                 # I = J + k_t·w
-        np.add(j, integral, out=integral)
-        np.subtract(y, y_prev, out=f_new)                # f⁺ = a·f + b·Δy
-        np.multiply(b, f_new, out=f_new)
-        np.multiply(a, f, out=v)
-        np.add(v, f_new, out=f_new)
-        np.multiply(kp, e, out=v)                        # v = k_p·e + I − k_d·f⁺
-        np.add(v, integral, out=v)
-        np.multiply(kd, f_new, out=j_new)
-        np.subtract(v, j_new, out=v)
-        u = np.maximum(v, lo, out=out)
-        np.minimum(u, hi, out=u)
-        np.multiply(ki, e, out=j_new)                    # J⁺ = I + k_i·e, w = u − v
-        np.add(integral, j_new, out=j_new)
-        np.subtract(u, v, out=w)
+        if self._uniform:
+            np.matmul(self._a, self._z, out=self._out)   # numpy buffers the overlap
+        else:
+            np.einsum("ocn,cn->on", self._a, self._z, out=self._per_wheel_out)
+            np.copyto(self._out, self._per_wheel_out)
+        v = self._v
+        u = np.maximum(v, self._lo, out=out)
+        np.minimum(u, self._hi, out=u)
+        np.subtract(u, v, out=self._w)
         return u
 
     def set_gains(self, kp, ti_s, td_s) -> None:
-        """New eq. 9 gains (broadcast to shape) without an output jump (bumpless)."""
-        f, j = self._rows[self._BLOCK[self._parity]], self._rows[self._BLOCK[self._parity] + 2]
-        e = self._rows[self._R] - self.measurement       # the last sample's error (0 after reset)
-        integral = self.integral + (self._g["kp"] * e - self._g["kd"] * f)
+        """New eq. 9 gains (broadcast to shape) without an output jump (bumpless): I moves by the
+        change of P + D at the last error and filter state."""
+        e = self._r - self._y                      # the last sample's error (0 after reset)
+        integral = self.integral + (self._g["kp"] * e - self._g["kd"] * self._f)
         self._set(kp, ti_s, td_s)
-        integral -= self._g["kp"] * e - self._g["kd"] * f
-        np.subtract(integral, self._g["kt"] * self._rows[self._W], out=j)
+        integral -= self._g["kp"] * e - self._g["kd"] * self._f
+        np.subtract(integral, self._g["kt"] * self._w, out=self._j)
 
     def reset(self, mask=None) -> None:
         """Clear integral, derivative filter and error where ``mask`` (broadcast to shape) holds."""
         m = _mask(mask, self.shape)
-        cur = self._BLOCK[self._parity]
-        for row in (cur, cur + 2, self._W):
-            np.copyto(self._rows[row], 0.0, where=m)
-        np.copyto(self._rows[self._R], self.measurement, where=m)     # error r − y = 0
+        for row in (self._f, self._j, self._w):
+            np.copyto(row, 0.0, where=m)
+        np.copyto(self._r, self._y, where=m)     # error r − y = 0
         self._primed &= ~m
         self._all_primed = bool(self._primed.all())
 

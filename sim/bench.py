@@ -145,7 +145,7 @@ def _ours(scene: Scene, config: SimConfig, parts: bool = False) -> dict:
     layout = WheelLayout.from_config(rc)
     world = SimWorld(config, field(scene.division), rc, scene.spawns, seed=scene.seed)
     floor, firmware, drive = [0.0], [0.0], [0.0]
-    world.space.step = _timed(world.space.step, floor)
+    world._batch.step = _timed(world._batch.step, floor)
     if parts:
         fw = world.firmware()
         fw.step = _timed(fw.step, firmware)

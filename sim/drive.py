@@ -73,6 +73,7 @@ class WheelDrive:
         self._r_over_d = r / d
         self._j_over_h = self.j_wheel / h
         self.f_max_n = t.carpet_friction * sim.body.mass_kg * sim.body.gravity_mps2 / k
+        self._f_max = np.asarray(self.f_max_n)        # 0-d: numpy converts no Python float
         mdiag = np.array([self.mass_kg, self.mass_kg, self.inertia_kgm2]) / h
         self._m_over_h = mdiag
         lat = np.column_stack([np.cos(alpha), np.sin(alpha), np.zeros(k)])
@@ -109,6 +110,7 @@ class WheelDrive:
         self._y_omega = self._y[:, 3 + k:]
         self.wrench_body = self._y[:, :3]
         self.traction_n = self._y_force
+        self._abs_force = np.zeros((n_robots, k))
         self._no_slip = np.zeros((n_robots, k), dtype=bool)
         self._no_slip.flags.writeable = False
         self.slipping = self._no_slip
@@ -148,25 +150,27 @@ class WheelDrive:
         """Advance the wheels one step under ``pwm`` (n, k) from the body velocity ``q_body``
         (n, 3, robot frame), both set by the caller; returns the chassis wrench (n, 3): body-frame
         force x, y (N) and torque (N·m), a view valid until the next step."""
-        k, f_max, z, y, force = self.n_wheels, self.f_max_n, self._z, self._y, self._y_force
+        f_max, z, y, force, size = self._f_max, self._z, self._y, self._y_force, self._abs_force
+        slipping = self._slipping_bool
         np.copyto(self._z_pwm, self.pwm)
         np.vecmat(z, self._map0, out=y)
-        over = np.abs(force) > f_max
-        if np.count_nonzero(over):
-            slipping = self._slipping
-            np.copyto(slipping, over)
-            for _ in range(k):
-                # Wheels newly over the limit are clamped with the sign they went over with; the
-                # slipping ones come back as exactly ±μN, so their clamp is unchanged; the clamp of
-                # a wheel that does not slip has a zero column in its set's map.
+        np.greater(np.abs(force, out=size), f_max, out=slipping)
+        n_slipping = np.count_nonzero(slipping)
+        if n_slipping:
+            for _ in range(self.n_wheels):
+                # Wheels over the limit are clamped with the sign they went over with; those
+                # already clamped come back as exactly ±μN, so their clamp is unchanged and they
+                # stay in the set (≥); the clamp of a wheel that does not slip has a zero column
+                # in its set's map. The set only grows: it is complete when its count stays.
                 np.copysign(f_max, force, out=self._clamped)
                 rows = self._slip_code @ self._set_weights
                 np.vecmat(z, self._maps.take(rows, axis=0), out=y)
-                over = np.abs(force) > f_max
-                if not np.count_nonzero(over):
+                np.greater_equal(np.abs(force, out=size), f_max, out=slipping)
+                grown = np.count_nonzero(slipping)
+                if grown == n_slipping:
                     break
-                np.bitwise_or(slipping, over, out=slipping)
-            self.slipping = self._slipping_bool
+                n_slipping = grown
+            self.slipping = slipping
         else:
             self.slipping = self._no_slip
         omega = self.omega_radps

@@ -24,6 +24,7 @@ from control.config import RobotConfig
 from control.firmware import Firmware
 from core.geometry import FieldGeometry, wrap_angle
 from core.msgs import BallState, SimTruth, TruthBall, TruthRobot
+from sim.batch import BodyBatch
 from sim.config import SimConfig
 from sim.drive import WheelDrive
 
@@ -33,9 +34,6 @@ _BALL_INERTIA_RATIO = 0.4          # I / (m R²) of a solid sphere: rolling star
 _SLIP_EPS_MPS = 1e-4
 _MIN_BOUNCE_MPS = 0.1          # a chipped ball bouncing slower than this stays down
 _ARC_VERTICES = 24
-_READ = (pb.BodyFields.ANGLE | pb.BodyFields.POSITION | pb.BodyFields.VELOCITY
-         | pb.BodyFields.ANGULAR_VELOCITY)
-_WRITE = pb.BodyFields.FORCE | pb.BodyFields.TORQUE
 
 
 class SimWorld:
@@ -125,13 +123,11 @@ class SimWorld:
         if order[: n + 1] != [b.id for b in (*self._bodies, self.ball_body)]:
             raise RuntimeError("pymunk.batch does not list bodies in insertion order; the sim's "
                                "row layout (robots, then ball) would be wrong")
-        self._read = pb.Buffer()
-        n_records = len(order)
-        self._wrench = np.zeros((n_records, 3))
+        self._batch = BodyBatch(space)
+        self._wrench = self._batch.wrench
         self._wrench_xy = self._wrench[:n, 0:2].view(np.complex128)[:, 0]
         self._q_xy = self.drive.q_body[:, 0:2].view(np.complex128)[:, 0]
-        self._st = np.zeros((n_records, 6))                 # angle, x, y, vx, vy, ω per body
-        self._st_flat = self._st.reshape(-1)
+        self._st = self._batch.state                        # angle, x, y, vx, vy, ω per body
         self._theta = self._st[:n, 0]
         self._pos_xy = self._st[:n, 1:3].view(np.complex128)[:, 0]
         self._vel_xy = self._st[:n, 3:5].view(np.complex128)[:, 0]
@@ -143,8 +139,6 @@ class SimWorld:
         self._wb_xy = wb[:, 0:2].view(np.complex128)[:, 0]
         self._wb_torque = wb[:, 2]
         self._wrench_torque = self._wrench[:n, 2]
-        self._write = pb.Buffer()
-        self._write.set_float_buf(self._wrench)
         self._pwm_override = np.zeros((n, self.drive.n_wheels))
         self._override_mask = np.zeros(n, dtype=bool)
         self._overriding = False
@@ -279,11 +273,8 @@ class SimWorld:
     # --- stepping -------------------------------------------------------------------------
 
     def _state(self) -> np.ndarray:
-        """All bodies (robots, then the ball) read with ``pymunk.batch`` into ``self._st``."""
-        buf = self._read
-        buf.clear()
-        pb.get_space_bodies(self.space, _READ, buf)
-        self._st_flat[...] = np.frombuffer(buf.float_buf())
+        """All bodies (robots, then the ball) read into ``self._st`` (``sim.batch``)."""
+        self._batch.read()
         return self._st
 
     def step(self, steps: int = 1) -> None:
@@ -315,8 +306,8 @@ class SimWorld:
             if np.count_nonzero(np.abs(rel) <= self._reach_m):
                 self._ball_actions(st[:n], self._cos, self._sin, rel.real, rel.imag, bvx, bvy,
                                    t_ns)
-        pb.set_space_bodies(self.space, _WRITE, self._write)
-        self.space.step(self.config.physics.dt_s)
+        self._batch.write()
+        self._batch.step(self._h_s)
         self._near_unknown = False
         self._t_ns = t_ns + self.dt_ns
 

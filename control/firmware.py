@@ -37,6 +37,20 @@ _NEVER_NS = np.iinfo(np.int64).min  # watchdog deadline of a robot without a goo
 _HALF_U32 = packet.U32_MOD // 2     # host times this far apart or more count as going back
 
 
+def safety_clamp(wheels_radps: Sequence[float], limit_radps: float) -> Sequence[float]:
+    """Each wheel set point limited to ±``limit_radps`` on its own: the robot's last line of
+    defence, not a feasibility step. The host already sends feasible commands (the planner and
+    the radio scale each robot's velocity with ``control.kinematics.WheelLayout.saturate``, which
+    keeps the direction), so for them this is the identity; it acts only on a packet from a host
+    that skipped that step, and then protects the motors rather than the direction of motion.
+    Plain Python: ``np.clip`` on four values costs more than the rest of ``receive``."""
+    hi = limit_radps
+    lo = -hi
+    if lo <= min(wheels_radps) and max(wheels_radps) <= hi:
+        return wheels_radps
+    return [lo if x < lo else hi if x > hi else x for x in wheels_radps]
+
+
 class Firmware:
     """Firmware state of ``n_robots`` robots sharing one ``RobotConfig``.
 
@@ -166,11 +180,8 @@ class Firmware:
         self.last_host_ms[k] = pkt.host_time_ms
         self._have_seq[k] = True
         self._deadline_ns[k] = t_ns + self.watchdog_ns
-        hi = self._wheel_limit_radps
-        lo = -hi
-        w = pkt.wheel_speeds_radps[: self.n_wheels]
-        self.setpoint_radps[k] = (w if lo <= min(w) and max(w) <= hi
-                                  else [lo if x < lo else hi if x > hi else x for x in w])
+        self.setpoint_radps[k] = safety_clamp(pkt.wheel_speeds_radps[: self.n_wheels],
+                                              self._wheel_limit_radps)
         self._changed = True
         halt = pkt.halt
         self.halted[k] = halt

@@ -3,9 +3,12 @@
 import msgspec
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from control.config import RobotConfig
 from control.firmware import Firmware
+from control.kinematics import WheelLayout
 from control.pid import Pid
 from core import packet
 
@@ -245,6 +248,26 @@ def test_set_points_are_limited_to_the_wheel_limit(fw):
     fw.receive(0, wheel_packet(1, speeds=(300.0, -300.0, 0.0, 1.0)), 0)
     limit = RobotConfig().max_wheel_speed_radps
     np.testing.assert_allclose(fw.setpoint_radps[0], (limit, -limit, 0.0, 1.0))
+
+
+@settings(derandomize=True, max_examples=60, deadline=None)
+@given(body=st.tuples(*[st.floats(-1e3, 1e3, allow_subnormal=False)] * 3))
+def test_safety_clamp_leaves_saturated_commands_alone(body):
+    """The host's commands, scaled by ``WheelLayout.saturate``, reach the PID exactly as sent:
+    the firmware's per-wheel clamp acts only on packets no host of ours sends."""
+    layout = WheelLayout.from_config(RobotConfig())
+    wheels = layout.wheel_speeds(layout.saturate(np.array(body)))
+    fw = Firmware(1, "blue", [3])
+    data = wheel_packet(1, speeds=tuple(wheels.tolist()))
+    assert fw.receive(0, data, 0)[0]
+    sent = packet.decode_wheels(data).wheel_speeds_radps
+    assert fw.setpoint_radps[0].tolist() == list(sent)
+    raw = tuple((3.0 * wheels).tolist())        # the same direction, 3× too fast
+    fw.receive(0, wheel_packet(2, speeds=raw), MS)
+    limit = layout.max_wheel_speed_radps
+    clipped = np.clip(packet.decode_wheels(wheel_packet(2, speeds=raw)).wheel_speeds_radps,
+                      -limit, limit)
+    np.testing.assert_array_equal(fw.setpoint_radps[0], clipped)
 
 
 @pytest.mark.parametrize(("kwargs", "words"), [

@@ -1,14 +1,19 @@
 """Real-time factor of the physics: 11 v 11 + ball at 1 ms with wheel dynamics and firmware PID.
 
-Robots drive to random targets straight through each other (no avoidance): a proportional pose
-controller per robot → inverse kinematics → wheel packets (``core.packet``) delivered at
-``radio_hz``, as the radio would. Rendering is off. In the same run the time spent inside
-``Space.step`` is measured (the library floor: pymunk alone on the same bodies and contacts),
-and, when ``.peer-rsim`` exists at the repo root (docs/sim.md, ../shared/peers.md), the same
-scene runs on rSim in a subprocess for the peer ratio. Every figure is the median of
-``repeats`` runs of the identical scene (ours with both firmware arithmetics and rSim,
-interleaved, so background load hits all alike); as many more runs with timers around the
-firmware and drive steps say where a step's time goes (the one with the median total).
+Two scenes, each run on our sim and, when ``.peer-rsim`` exists at the repo root (docs/sim.md,
+../shared/peers.md), on rSim in a subprocess for the peer ratio:
+
+- ``field``: robots drive to random targets straight through each other (no avoidance);
+- ``pileup``: four scrums of 5–6 robots, each chasing one point circling its centre, in which
+  every robot pushes against others all run long.
+
+Robots follow a proportional pose controller → inverse kinematics → wheel packets
+(``core.packet``) delivered at ``radio_hz``, as the radio would. Rendering is off. In the same run
+the time spent inside ``Space.step`` is measured (the library floor: pymunk alone on the same
+bodies and contacts). Every figure is the median of ``repeats`` runs of the identical scene (ours
+with both firmware arithmetics and rSim, interleaved, so background load hits all alike); as many
+more runs with timers around the firmware and drive steps say where a step's time goes (the one
+with the median total).
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ import numpy as np
 from control.config import RobotConfig
 from control.kinematics import WheelLayout
 from core.geometry import field
+from core.msgs import BallState
 from core.packet import WheelPacket, encode_wheels
 from sim.camera import bench_render
 from sim.config import SimConfig
@@ -39,6 +45,12 @@ MAX_TURN_RADPS = 4.0
 MAX_ACCEL_MPS2 = 3.0       # the planner's default limits (planner/config.py LimitsConfig)
 MAX_ALPHA_RADPS2 = 50.0
 RETARGET_S = 2.0
+SCENES = ("field", "pileup")
+PILEUP_SPACING_M = 0.2     # four scrums, robots packed 2 cm apart around each centre, facing it,
+PILEUP_ORBIT_M = 0.15      # chase their scrum's point circling the centre at this radius
+PILEUP_ORBIT_RADPS = 1.0
+PILEUP_RETARGET_S = 0.1
+TOUCH_MARGIN_M = 0.01
 
 # Runs under the peer's Python 3.10 with only robosim and numpy: the same scene on rSim.
 _RSIM_SCRIPT = r"""
@@ -50,7 +62,7 @@ n = a["n"]
 spawn = a["spawn"]
 blue = [[p[0], p[1], math.degrees(p[2])] for p in spawn[:n]]
 yellow = [[p[0], p[1], math.degrees(p[2])] for p in spawn[n:]]
-sim = robosim.SSL(0 if a["division"] == "A" else 1, n, n, a["dt_ms"], [0.0, 0.0, 0.0, 0.0],
+sim = robosim.SSL(0 if a["division"] == "A" else 1, n, n, a["dt_ms"], [*a["ball"], 0.0, 0.0],
                   blue, yellow)
 steps, every, retarget = a["steps"], a["every"], a["retarget"]
 targets, headings = np.asarray(a["targets"]), np.asarray(a["headings"])
@@ -83,20 +95,59 @@ print(json.dumps({"wall_s": wall, "sim_s": steps * a["dt_ms"] / 1000}))
 
 
 class Scene:
-    """Spawns and the target schedule of one bench run, shared by our sim and the peer."""
+    """Spawns and the target schedule of one bench run, shared by our sim and the peer.
+
+    ``kind`` "field": a jittered grid per half, random targets and headings every
+    ``RETARGET_S``. "pileup": four scrums (one per quarter of the field, 5–6 robots of both
+    teams each, packed 2 cm apart), every robot driving at its scrum's point, which circles the
+    scrum's centre (new target every ``PILEUP_RETARGET_S``), each keeping its heading to the
+    centre: they push each other from the start. Four scrums rather than one of 22: a match's
+    pile-ups are a few robots at the ball or in front of a goal.
+    """
 
     def __init__(self, seconds: float, n: int, division: str, radio_hz: float, seed: int,
-                 dt_s: float) -> None:
+                 dt_s: float, kind: str = "field") -> None:
+        if kind not in SCENES:
+            raise ValueError(f"sim bench: scene must be one of {SCENES}, got {kind!r}")
         geo = field(division)
         rng = np.random.default_rng(seed)
+        self.kind = kind
         self.n, self.division, self.dt_s, self.seed = n, division, dt_s, seed
         self.steps = round(seconds / dt_s)
         self.every = max(1, round(1.0 / (radio_hz * dt_s)))
         self.retarget = round(RETARGET_S / dt_s)
+        periods = self.steps // self.retarget + 1
         hx, hy = geo.half_length_m, geo.half_width_m
+        self.spawns = []
+        self.ball_xy = (0.0, 0.0)
+        if kind == "pileup":
+            self.ball_xy = (0.0, 0.0)                          # between the scrums
+            self.retarget = round(PILEUP_RETARGET_S / dt_s)
+            periods = self.steps // self.retarget + 1
+            centres = [(sx * hx / 2, sy * hy / 2) for sx in (-1, 1) for sy in (-1, 1)]
+            size = math.ceil(2 * n / len(centres))
+            side = math.ceil(math.sqrt(size))                  # each scrum a packed square
+            cells = sorted(((i - (side - 1) / 2, j - (side - 1) / 2) for i in range(side)
+                            for j in range(side)), key=lambda c: (math.hypot(*c), c))
+            scrum = [j % len(centres) for j in range(2 * n)]   # blue first, teams mixed
+            t = np.arange(periods) * PILEUP_RETARGET_S
+            self.targets = np.zeros((periods, 2 * n, 2))
+            for j in range(2 * n):
+                team, i = ("blue", j) if j < n else ("yellow", j - n)
+                cx, cy = cells[scrum[:j].count(scrum[j])]
+                (x0, y0), phase = centres[scrum[j]], scrum[j] * math.pi / 2
+                self.spawns.append((team, i, x0 + cx * PILEUP_SPACING_M,
+                                    y0 + cy * PILEUP_SPACING_M,
+                                    math.atan2(-cy, -cx) if cx or cy else 0.0))
+                self.targets[:, j, 0] = x0 + PILEUP_ORBIT_M * np.cos(PILEUP_ORBIT_RADPS * t
+                                                                      + phase)
+                self.targets[:, j, 1] = y0 + PILEUP_ORBIT_M * np.sin(PILEUP_ORBIT_RADPS * t
+                                                                      + phase)
+            self.headings = np.broadcast_to([sp[4] for sp in self.spawns],
+                                            (periods, 2 * n)).copy()
+            return
         cols = math.ceil(math.sqrt(n))
         rows = math.ceil(n / cols)
-        self.spawns = []
         for team, side in (("blue", -1), ("yellow", 1)):       # jittered grid, no overlaps
             for i in range(n):
                 x = side * (0.3 + (i % cols + 0.5) / cols * (hx - 0.6))
@@ -104,7 +155,6 @@ class Scene:
                 self.spawns.append((team, i, x + rng.uniform(-0.05, 0.05),
                                     y + rng.uniform(-0.05, 0.05),
                                     float(rng.uniform(-math.pi, math.pi))))
-        periods = self.steps // self.retarget + 1
         self.targets = rng.uniform((-hx, -hy), (hx, hy), (periods, 2 * n, 2))
         self.headings = rng.uniform(-math.pi, math.pi, (periods, 2 * n))
 
@@ -143,7 +193,8 @@ def _ours(scene: Scene, config: SimConfig, parts: bool = False) -> dict:
     too (their timers then add to the wall time)."""
     rc = RobotConfig()
     layout = WheelLayout.from_config(rc)
-    world = SimWorld(config, field(scene.division), rc, scene.spawns, seed=scene.seed)
+    world = SimWorld(config, field(scene.division), rc, scene.spawns,
+                     ball=BallState(x_m=scene.ball_xy[0], y_m=scene.ball_xy[1]), seed=scene.seed)
     floor, firmware, drive = [0.0], [0.0], [0.0]
     world._batch.step = _timed(world._batch.step, floor)
     if parts:
@@ -185,7 +236,17 @@ def _ours(scene: Scene, config: SimConfig, parts: bool = False) -> dict:
             "step_us": (wall - radio) * us, "packet_delivery_us_per_step": radio * us,
             "space_step_us": floor[0] * us, "ratio_to_bare_space_step": wall / floor[0],
             "robot_robot_contacts": world.robot_robot_contacts,
-            "robot_wall_contacts": world.robot_wall_contacts}
+            "robot_wall_contacts": world.robot_wall_contacts,
+            "robots_touching_at_end": _touching(world.robot_poses(), rc.radius_m)}
+
+
+def _touching(poses: np.ndarray, radius_m: float) -> int:
+    """Robots whose centre lies within two radii + 1 cm of another robot's (bodies touching or
+    nearly: the flat fronts make some pressed pairs a little farther apart)."""
+    xy = poses[:, :2]
+    d = np.hypot(*(xy[:, None, :] - xy[None, :, :]).transpose(2, 0, 1))
+    np.fill_diagonal(d, np.inf)
+    return int(np.count_nonzero(d.min(axis=1) <= 2 * radius_m + TOUCH_MARGIN_M))
 
 
 def _median(runs: list[dict]) -> dict:
@@ -201,7 +262,8 @@ def _median(runs: list[dict]) -> dict:
             "ratio_to_bare_space_step": statistics.median(r["ratio_to_bare_space_step"]
                                                           for r in runs),
             "robot_robot_contacts": runs[0]["robot_robot_contacts"],
-            "robot_wall_contacts": runs[0]["robot_wall_contacts"]}
+            "robot_wall_contacts": runs[0]["robot_wall_contacts"],
+            "robots_touching_at_end": runs[0]["robots_touching_at_end"]}
 
 
 def _rsim(scene: Scene) -> dict:
@@ -211,7 +273,8 @@ def _rsim(scene: Scene) -> dict:
         return {"absent": f"rSim takes whole-millisecond steps, not {scene.dt_s} s"}
     dt = scene.every * scene.dt_s
     args = {"n": scene.n, "division": scene.division, "dt_ms": round(scene.dt_s * 1000),
-            "spawn": [sp[2:] for sp in scene.spawns], "steps": scene.steps,
+            "spawn": [sp[2:] for sp in scene.spawns], "ball": list(scene.ball_xy),
+            "steps": scene.steps,
             "every": scene.every, "retarget": scene.retarget,
             "targets": scene.targets.tolist(), "headings": scene.headings.tolist(),
             "gain": GAIN_PER_S, "vmax": MAX_SPEED_MPS, "wmax": MAX_TURN_RADPS,
@@ -227,16 +290,36 @@ def _rsim(scene: Scene) -> dict:
             "real_time_factor": r["sim_s"] / r["wall_s"]}
 
 
+def _peer(runs: list[dict], ours: dict) -> dict:
+    """rSim's medians over ``runs`` and our ratio to it, merged into ``ours``."""
+    if not runs:
+        return {**ours, "rsim": {"absent": "not requested"}}
+    absent = next((r for r in runs if "absent" in r), None)
+    if absent:
+        return {**ours, "rsim": absent}
+    wall = statistics.median(r["wall_s"] for r in runs)
+    rsim = {"sim_s": runs[0]["sim_s"], "wall_s": wall,
+            "real_time_factor": runs[0]["sim_s"] / wall,
+            "real_time_factor_runs": [r["real_time_factor"] for r in runs]}
+    return {**ours, "rsim": rsim, "ratio_to_rsim": ours["real_time_factor"] /
+            rsim["real_time_factor"]}
+
+
 def run(seconds: float = 5.0, *, robots_per_team: int = 11, division: str = "A",
         radio_hz: float = 100.0, seed: int = 0, config: SimConfig | None = None,
         peer: bool = True, repeats: int = 3, render: bool = True,
-        render_frames: int = 30) -> dict:
-    """Run the scene ``repeats`` times for ``seconds`` of sim time with the configured firmware
-    arithmetic, with the other one, with part timers and on the rSim peer; one JSON-ready dict of
-    medians, real-time factors and ratios, plus the camera renderer's cost per frame at 780×580
-    and 1920×1200 (``render``)."""
+        render_frames: int = 30, pileup_seconds: float | None = None) -> dict:
+    """Run the field scene ``repeats`` times for ``seconds`` of sim time with the configured
+    firmware arithmetic, with the other one, with part timers and on the rSim peer, and the
+    pile-up scene for ``pileup_seconds`` (default ``seconds`` / 10: rSim is 20× slower there)
+    on ours and on rSim; one JSON-ready dict of medians, real-time factors and ratios (the pile-up
+    under ``"pileup"``), plus the camera renderer's cost per frame at 780×580 and 1920×1200
+    (``render``)."""
     if not (math.isfinite(seconds) and seconds > 0):
         raise ValueError(f"sim bench: seconds must be a finite value > 0, got {seconds}")
+    pileup_s = seconds / 10 if pileup_seconds is None else pileup_seconds
+    if not (math.isfinite(pileup_s) and pileup_s > 0):
+        raise ValueError(f"sim bench: pileup_seconds must be a finite value > 0, got {pileup_s}")
     if not 1 <= robots_per_team <= 16:
         raise ValueError(f"sim bench: robots_per_team must be 1..16, got {robots_per_team}")
     if not (math.isfinite(radio_hz) and radio_hz > 0):
@@ -245,30 +328,30 @@ def run(seconds: float = 5.0, *, robots_per_team: int = 11, division: str = "A",
         raise ValueError(f"sim bench: repeats must be an integer >= 1, got {repeats!r}")
     cfg = config or SimConfig()
     scene = Scene(seconds, robots_per_team, division, radio_hz, seed, cfg.physics.dt_s)
+    pile = Scene(pileup_s, robots_per_team, division, radio_hz, seed, cfg.physics.dt_s,
+                 kind="pileup")
     other = "fixed" if cfg.firmware_arithmetic == "float" else "float"
     other_cfg = msgspec.structs.replace(cfg, firmware_arithmetic=other)
-    ours, theirs, parts, peers = [], [], [], []
+    ours, theirs, parts, peers, pile_ours, pile_peers = [], [], [], [], [], []
     for _ in range(repeats):
         ours.append(_ours(scene, cfg))
         theirs.append(_ours(scene, other_cfg))
         parts.append(_ours(scene, cfg, parts=True))
+        pile_ours.append(_ours(pile, cfg))
         if peer:
             peers.append(_rsim(scene))
-    out = {"scene": f"{robots_per_team} v {robots_per_team} + ball, division {division}, "
-                    f"dt {cfg.physics.dt_s * 1000:g} ms, wheel packets at {radio_hz:g} Hz",
-           "repeats": repeats, "firmware_arithmetic": cfg.firmware_arithmetic, **_median(ours),
-           f"with_{other}_firmware": _median(theirs),
-           "parts_us_per_step": sorted(parts, key=lambda p: p["total"])[len(parts) // 2]}
-    if not peer:
-        out["rsim"] = {"absent": "not requested"}
-    elif any("absent" in r for r in peers):
-        out["rsim"] = next(r for r in peers if "absent" in r)
-    else:
-        wall = statistics.median(r["wall_s"] for r in peers)
-        out["rsim"] = {"sim_s": peers[0]["sim_s"], "wall_s": wall,
-                       "real_time_factor": peers[0]["sim_s"] / wall,
-                       "real_time_factor_runs": [r["real_time_factor"] for r in peers]}
-        out["ratio_to_rsim"] = out["real_time_factor"] / out["rsim"]["real_time_factor"]
+            pile_peers.append(_rsim(pile))
+    head = f"{robots_per_team} v {robots_per_team}"
+    tail = f"division {division}, dt {cfg.physics.dt_s * 1000:g} ms, wheel packets at " \
+           f"{radio_hz:g} Hz"
+    out = _peer(peers, {
+        "scene": f"{head} + ball, {tail}", "repeats": repeats,
+        "firmware_arithmetic": cfg.firmware_arithmetic, **_median(ours),
+        f"with_{other}_firmware": _median(theirs),
+        "parts_us_per_step": sorted(parts, key=lambda p: p["total"])[len(parts) // 2]})
+    out["pileup"] = _peer(pile_peers, {
+        "scene": f"{head} pile-up: four scrums pushing, {tail}",
+        **_median(pile_ours)})
     if render:
         out["render_ms_per_frame"] = bench_render(frames=render_frames)
     return out

@@ -21,6 +21,7 @@ from control.sysid import fit_step
 from core.geometry import field
 from core.msgs import BallState
 from core.packet import WheelPacket, decode_telemetry, encode_wheels
+from sim import bench
 from sim.bench import run as bench_run
 from sim.config import MotorConfig, SimConfig
 from sim.drive import WheelDrive, wheel_inertia_kgm2
@@ -480,5 +481,19 @@ def test_bench_reports_a_real_time_factor_above_its_own_floor():
     assert all(parts[k] > 0 for k in ("packet_delivery", "firmware_step", "drive_step",
                                        "space_step", "rest_of_world_step"))
     assert sum(v for k, v in parts.items() if k != "total") == pytest.approx(parts["total"])
+    pile = r["pileup"]
+    assert pile["sim_s"] == pytest.approx(0.005) and pile["real_time_factor"] > 0
+    assert pile["rsim"] == {"absent": "not requested"}
     with pytest.raises(ValueError, match="repeats"):
         bench_run(0.05, repeats=0)
+
+
+def test_bench_pileup_scene_is_robots_pushing_each_other():
+    """The pile-up scene: every robot presses against another while they chase their points
+    (the field scene for comparison has robots mostly apart)."""
+    def run(kind):
+        return bench._ours(bench.Scene(0.4, 11, "A", 100.0, 0, H, kind=kind), CFG)
+
+    pile, spread = run("pileup"), run("field")
+    assert pile["robots_touching_at_end"] >= 20 > 4 >= spread["robots_touching_at_end"]
+    assert pile["robot_robot_contacts"] >= 22

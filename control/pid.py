@@ -125,8 +125,9 @@ class Pid:
 
     The state of every wheel is one column of ``_z``, rows (f, j, y_prev, w, r, y) as in ``eq9``.
     ``eq9`` is linear in them, so a sample is one product ``_z[:4] = A @ _z`` giving
-    (f⁺, j⁺, y_prev⁺, v), then u = clip(v) and w = u − v in place: five numpy calls for every
-    wheel of every robot. Column c of A is ``eq9`` applied to the unit vector c, so the product
+    (f⁺, j⁺, y_prev⁺, v), then u = clip(v) and w = u − v in place: six numpy calls for every
+    wheel of every robot (``np.dot`` into a buffer and a copy back beat ``matmul`` writing over
+    its own input). Column c of A is ``eq9`` applied to the unit vector c, so the product
     computes eq. 9 and nothing else (to rounding). With gains per wheel A has one (4, 6) block
     per wheel. State is updated in place, so a step allocates only its output.
     """
@@ -142,7 +143,7 @@ class Pid:
             row.reshape(self.shape) for row in self._z)
         self._out = self._z[:4]
         self._v = self._w                 # the product leaves v where w is kept
-        self._per_wheel_out = np.zeros_like(self._out)
+        self._product = np.zeros_like(self._out)     # the product, then copied over the state
         self._primed = np.zeros(self.shape, dtype=bool)
         self._all_primed = False
         self._set(self.config.kp, self.config.ti_s, self.config.td_s)
@@ -194,10 +195,10 @@ class Pid:
             self._primed[...] = True
             self._all_primed = True
         if self._uniform:
-            np.matmul(self._a, self._z, out=self._out)   # numpy buffers the overlap
+            np.dot(self._a, self._z, out=self._product)
         else:
-            np.einsum("ocn,cn->on", self._a, self._z, out=self._per_wheel_out)
-            np.copyto(self._out, self._per_wheel_out)
+            np.einsum("ocn,cn->on", self._a, self._z, out=self._product)
+        np.copyto(self._out, self._product)
         v = self._v
         u = np.maximum(v, self._lo, out=out)
         np.minimum(u, self._hi, out=u)

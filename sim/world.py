@@ -286,7 +286,8 @@ class SimWorld:
         # Planar vectors as complex numbers: one division (multiplication) by e^{iθ} rotates
         # all robots' vectors into (out of) their frames at once.
         n, drive, wrench, rot = self.n_robots, self.drive, self._wrench, self._rot
-        st = self._state()
+        self._batch.read()
+        st = self._st
         np.cos(self._theta, out=self._cos)
         np.sin(self._theta, out=self._sin)
         np.divide(self._vel_xy, rot, out=self._q_xy)
@@ -319,7 +320,10 @@ class SimWorld:
         resistance μ_roll·m·g against v. Both are capped so they stop, never reverse, in one step.
         """
         h = self._h_s
-        if self.ball_airborne:
+        spin = self._spin
+        if vx == 0.0 == vy == spin[0] == spin[1] and not (self._z_m or self._vz_mps):
+            return 0.0, 0.0                                      # at rest on the ground
+        if self._z_m > 0.0 or self._vz_mps > 0.0:                # ball_airborne
             self._vz_mps -= self._g_mps2 * h
             self._z_m += self._vz_mps * h
             if self._z_m <= 0.0:
@@ -329,7 +333,6 @@ class SimWorld:
                     self._land()
             return 0.0, 0.0
         m = self._ball_mass_kg
-        spin = self._spin
         sx, sy = vx - spin[0], vy - spin[1]
         slip = math.hypot(sx, sy)
         if slip > _SLIP_EPS_MPS:

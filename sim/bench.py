@@ -68,7 +68,7 @@ steps, every, retarget = a["steps"], a["every"], a["retarget"]
 targets, headings = np.asarray(a["targets"]), np.asarray(a["headings"])
 cmd = np.zeros((2 * n, 3))
 acts = np.zeros((2 * n, 8))
-t0 = time.perf_counter()
+t0, c0 = time.perf_counter(), time.process_time()
 for k in range(steps):
     if k % every == 0:
         target, heading = targets[k // retarget], headings[k // retarget]
@@ -89,8 +89,8 @@ for k in range(steps):
         acts[:, 3] = cmd[:, 2]
         actions = acts.tolist()
     sim.step(actions)
-wall = time.perf_counter() - t0
-print(json.dumps({"wall_s": wall, "sim_s": steps * a["dt_ms"] / 1000}))
+wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+print(json.dumps({"wall_s": wall, "cpu_s": cpu, "sim_s": steps * a["dt_ms"] / 1000}))
 """
 
 
@@ -203,12 +203,12 @@ def _ours(scene: Scene, config: SimConfig, parts: bool = False) -> dict:
         world.drive.step = _timed(world.drive.step, drive)
     keys = world.robot_keys()
     cmd = np.zeros((2 * scene.n, 3))
-    host = radio = 0.0
+    host = radio = host_cpu = 0.0
     seq = 0
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.thread_time()
     for k in range(scene.steps):
         if k % scene.every == 0:
-            h0 = time.perf_counter()
+            h0, hc0 = time.perf_counter(), time.thread_time()
             period = k // scene.retarget
             body = _commands(world.robot_poses(), scene.targets[period], scene.headings[period],
                              cmd, scene.every * scene.dt_s)
@@ -219,12 +219,14 @@ def _ours(scene: Scene, config: SimConfig, parts: bool = False) -> dict:
                                                  wheel_speeds_radps=tuple(wheels[j].tolist())))
                        for j, (t, i) in enumerate(keys)]
             h1 = time.perf_counter()
+            host_cpu += time.thread_time() - hc0
             for (t, i), data in zip(keys, packets, strict=True):
                 world.deliver_packet(t, i, data)
             radio += time.perf_counter() - h1
             host += h1 - h0
         world.step()
     wall = time.perf_counter() - t0 - host
+    cpu = time.thread_time() - c0 - host_cpu
     sim_s = scene.steps * scene.dt_s
     us = 1e6 / scene.steps
     if parts:
@@ -232,7 +234,7 @@ def _ours(scene: Scene, config: SimConfig, parts: bool = False) -> dict:
                 "firmware_step": firmware[0] * us, "drive_step": drive[0] * us,
                 "space_step": floor[0] * us,
                 "rest_of_world_step": (wall - radio - firmware[0] - drive[0] - floor[0]) * us}
-    return {"sim_s": sim_s, "wall_s": wall, "real_time_factor": sim_s / wall,
+    return {"sim_s": sim_s, "wall_s": wall, "real_time_factor": sim_s / wall, "cpu_s": cpu,
             "step_us": (wall - radio) * us, "packet_delivery_us_per_step": radio * us,
             "space_step_us": floor[0] * us, "ratio_to_bare_space_step": wall / floor[0],
             "robot_robot_contacts": world.robot_robot_contacts,
@@ -253,9 +255,11 @@ def _median(runs: list[dict]) -> dict:
     """Median of each timing over repeated runs of the same scene; the factors and ratios from
     the median times. Contacts are the same in every run (the sim is deterministic)."""
     med = {k: statistics.median(r[k] for r in runs)
-           for k in ("wall_s", "step_us", "packet_delivery_us_per_step", "space_step_us")}
+           for k in ("wall_s", "cpu_s", "step_us", "packet_delivery_us_per_step",
+                     "space_step_us")}
     sim_s = runs[0]["sim_s"]
     return {"sim_s": sim_s, "wall_s": med["wall_s"], "real_time_factor": sim_s / med["wall_s"],
+            "cpu_s": med["cpu_s"],
             "real_time_factor_runs": [r["real_time_factor"] for r in runs],
             "step_us": med["step_us"], "packet_delivery_us_per_step":
             med["packet_delivery_us_per_step"], "space_step_us": med["space_step_us"],
@@ -286,7 +290,7 @@ def _rsim(scene: Scene) -> dict:
         detail = getattr(exc, "stderr", "") or str(exc)
         return {"absent": f"rSim run failed: {detail.strip()[-300:]}"}
     r = json.loads(out.stdout.strip().splitlines()[-1])
-    return {"sim_s": r["sim_s"], "wall_s": r["wall_s"],
+    return {"sim_s": r["sim_s"], "wall_s": r["wall_s"], "cpu_s": r["cpu_s"],
             "real_time_factor": r["sim_s"] / r["wall_s"]}
 
 
@@ -298,11 +302,13 @@ def _peer(runs: list[dict], ours: dict) -> dict:
     if absent:
         return {**ours, "rsim": absent}
     wall = statistics.median(r["wall_s"] for r in runs)
-    rsim = {"sim_s": runs[0]["sim_s"], "wall_s": wall,
+    cpu = statistics.median(r["cpu_s"] for r in runs)
+    rsim = {"sim_s": runs[0]["sim_s"], "wall_s": wall, "cpu_s": cpu,
             "real_time_factor": runs[0]["sim_s"] / wall,
             "real_time_factor_runs": [r["real_time_factor"] for r in runs]}
-    return {**ours, "rsim": rsim, "ratio_to_rsim": ours["real_time_factor"] /
-            rsim["real_time_factor"]}
+    return {**ours, "rsim": rsim,
+            "ratio_to_rsim": ours["real_time_factor"] / rsim["real_time_factor"],
+            "ratio_to_rsim_cpu": cpu / ours["cpu_s"]}
 
 
 def run(seconds: float = 5.0, *, robots_per_team: int = 11, division: str = "A",

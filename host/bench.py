@@ -19,7 +19,8 @@ MODULES = {"control": "control.bench", "sim": "sim.bench", "planner": "planner.b
            "radio": "radio.bench"}
 #: ``--quick`` arguments for benchmarks whose ``run`` has no ``quick`` parameter.
 QUICK_ARGS = {"control": {"repeats": 3, "inner": 20},
-              "sim": {"seconds": 1.0, "repeats": 1, "render_frames": 3}, "planner": {"ticks": 20}}
+              "sim": {"seconds": 1.0, "repeats": 1, "render_frames": 3, "pileup_seconds": 0.02},
+              "planner": {"ticks": 20}}
 
 
 def run_bench(args: argparse.Namespace) -> int:

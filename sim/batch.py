@@ -43,7 +43,7 @@ class BodyBatch:
             self._bind_direct()
             self._direct_read()
             self.direct = np.array_equal(self._view(), reference)
-        except (AttributeError, ImportError, TypeError):
+        except (AttributeError, ImportError, KeyError, TypeError):
             pass
         if not self.direct:
             self._public_read()

@@ -11,6 +11,7 @@ import math
 
 import msgspec
 import numpy as np
+import pymunk.batch as pb
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -22,6 +23,7 @@ from core.geometry import field
 from core.msgs import BallState
 from core.packet import WheelPacket, decode_telemetry, encode_wheels
 from sim import bench
+from sim.batch import READ, BodyBatch
 from sim.bench import run as bench_run
 from sim.config import MotorConfig, SimConfig
 from sim.drive import WheelDrive, wheel_inertia_kgm2
@@ -497,3 +499,25 @@ def test_bench_pileup_scene_is_robots_pushing_each_other():
     pile, spread = run("pileup"), run("field")
     assert pile["robots_touching_at_end"] >= 20 > 4 >= spread["robots_touching_at_end"]
     assert pile["robot_robot_contacts"] >= 22
+
+
+def test_direct_batch_calls_match_pymunk_batch(monkeypatch):
+    """``BodyBatch`` calls pymunk's internals directly; a world on the public ``pymunk.batch``
+    functions instead (its fallback) steps a pile-up to the identical state, and the direct view
+    of the read buffer holds what ``pymunk.batch`` reads."""
+    spawns = bench.Scene(0.1, 11, "A", 100.0, 0, H, kind="pileup").spawns
+    direct = SimWorld(CFG, GEO, RC, spawns)
+    with monkeypatch.context() as m:
+        m.setattr(BodyBatch, "_bind_direct", lambda self: {}["no pymunk internals"])
+        public = SimWorld(CFG, GEO, RC, spawns)
+    assert direct._batch.direct and not public._batch.direct
+    for w in (direct, public):
+        for team, rid, *_ in spawns:
+            w.override_pwm(team, rid, [-0.5, -0.4, 0.4, 0.5])   # forward, to the centre
+        w.step(200)
+    assert direct.robot_robot_contacts == public.robot_robot_contacts > 0
+    np.testing.assert_array_equal(direct.robot_poses(), public.robot_poses())
+    buf = pb.Buffer()
+    pb.get_space_bodies(direct.space, READ, buf)
+    direct._batch.read()
+    np.testing.assert_array_equal(direct._batch.state.reshape(-1), np.frombuffer(buf.float_buf()))

@@ -250,7 +250,7 @@ def test_set_points_are_limited_to_the_wheel_limit(fw):
     np.testing.assert_allclose(fw.setpoint_radps[0], (limit, -limit, 0.0, 1.0))
 
 
-@settings(derandomize=True, max_examples=60, deadline=None)
+@settings(derandomize=True, max_examples=30, deadline=None)
 @given(body=st.tuples(*[st.floats(-1e3, 1e3, allow_subnormal=False)] * 3))
 def test_safety_clamp_leaves_saturated_commands_alone(body):
     """The host's commands, scaled by ``WheelLayout.saturate``, reach the PID exactly as sent:

@@ -34,6 +34,7 @@ _BALL_INERTIA_RATIO = 0.4          # I / (m R²) of a solid sphere: rolling star
 _SLIP_EPS_MPS = 1e-4
 _MIN_BOUNCE_MPS = 0.1          # a chipped ball bouncing slower than this stays down
 _ARC_VERTICES = 24
+MAX_TELEPORT_SPEED_MPS = 20.0  # a teleported ball moves at most this fast (a kick is <= 6.5 m/s)
 
 
 class SimWorld:
@@ -56,6 +57,7 @@ class SimWorld:
         self.dt_ns = round(ph.dt_s * 1e9)
         self._t_ns = 0
         robots = _parse_spawns(spawns)
+        self._start = robots
         self._keys: tuple[tuple[str, int], ...] = tuple((t, i) for t, i, *_ in robots)
         self._index = {key: k for k, key in enumerate(self._keys)}
         n = len(robots)
@@ -151,7 +153,7 @@ class SimWorld:
         self._roll_mps2 = config.ball.roll_friction * self._g_mps2
         self._z_m = 0.0                  # ball height and vertical speed while chipped
         self._vz_mps = 0.0
-        b0 = ball or BallState(x_m=0.0, y_m=0.0)
+        self._ball_start = b0 = ball or BallState(x_m=0.0, y_m=0.0)
         self.teleport_ball(b0.x_m, b0.y_m, b0.vx_mps, b0.vy_mps)
 
     # --- construction ---------------------------------------------------------------------
@@ -250,9 +252,10 @@ class SimWorld:
         """Put a robot at a pose, at rest, wheels stopped."""
         k = self.index(team, robot_id)
         _check_finite("teleport_robot", x_m=x_m, y_m=y_m, theta_rad=theta_rad)
+        self._check_inside("teleport_robot", x_m, y_m)
         body = self._bodies[k]
         body.position = (x_m, y_m)
-        body.angle = theta_rad
+        body.angle = math.remainder(theta_rad, math.tau)
         body.velocity = (0.0, 0.0)
         body.angular_velocity = 0.0
         self.drive.reset(k)
@@ -263,12 +266,30 @@ class SimWorld:
         """Put the ball on the ground at (x, y) with velocity (vx, vy) and no spin, i.e. sliding
         as after a flat kick (it then rolls from 5/7 of the speed on)."""
         _check_finite("teleport_ball", x_m=x_m, y_m=y_m, vx_mps=vx_mps, vy_mps=vy_mps)
+        self._check_inside("teleport_ball", x_m, y_m)
+        if math.hypot(vx_mps, vy_mps) > MAX_TELEPORT_SPEED_MPS:
+            raise ValueError(f"teleport_ball: speed {math.hypot(vx_mps, vy_mps):.3g} m/s, at most "
+                             f"{MAX_TELEPORT_SPEED_MPS:g} m/s")
         self.ball_body.position = (x_m, y_m)
         self.ball_body.velocity = (vx_mps, vy_mps)
         self.ball_body.angular_velocity = 0.0
         self._spin = [0.0, 0.0]
         self._land()
         self._near_unknown = True
+
+    def _check_inside(self, where: str, x_m: float, y_m: float) -> None:
+        """Refuse a position outside the boundary walls (pymunk would take 1e308 and overflow)."""
+        hx, hy = self.geometry.outer_extent_m()
+        if not (abs(x_m) <= hx and abs(y_m) <= hy):
+            raise ValueError(f"{where}: ({x_m:.6g}, {y_m:.6g}) m is outside the field's walls "
+                             f"(|x| <= {hx:g}, |y| <= {hy:g})")
+
+    def reset(self) -> None:
+        """Every robot back to its spawn pose and the ball to its initial state (clock runs on)."""
+        for team, rid, x, y, th in self._start:
+            self.teleport_robot(team, rid, x, y, th)
+        b0 = self._ball_start
+        self.teleport_ball(b0.x_m, b0.y_m, b0.vx_mps, b0.vy_mps)
 
     # --- stepping -------------------------------------------------------------------------
 

@@ -26,13 +26,58 @@ NonNegative = Annotated[float, Meta(ge=0.0)]
 
 
 class Msg(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """Base of bus messages: immutable, keyword-only, strict, every float finite."""
+    """Base of bus messages: immutable, keyword-only, strict, every float finite (nested tuples
+    of floats included), checked on construction and on decoding."""
 
     def __post_init__(self) -> None:
+        kind = type(self)
+        check = _FINITE_CHECKS.get(kind) or _finite_check(kind)
+        if check(self):
+            return
         for name in self.__struct_fields__:
             value = getattr(self, name)
-            if isinstance(value, float) and not math.isfinite(value):
-                raise ValueError(f"{type(self).__name__}.{name} must be finite, got {value}")
+            if not _all_finite(value):
+                raise ValueError(f"{kind.__name__}.{name} must be finite, got {value}")
+
+
+def _all_finite(value: object) -> bool:
+    """True unless ``value`` is, or a tuple/list (at any depth) holds, a non-finite float."""
+    if isinstance(value, float):
+        return math.isfinite(value)
+    if isinstance(value, tuple | list):
+        return all(map(_all_finite, value))
+    return True
+
+
+def _may_hold_float(t: msgspec.inspect.Type) -> bool:
+    if isinstance(t, msgspec.inspect.FloatType):
+        return True
+    if isinstance(t, msgspec.inspect.UnionType):
+        return any(map(_may_hold_float, t.types))
+    if isinstance(t, msgspec.inspect.VarTupleType | msgspec.inspect.ListType):
+        return _may_hold_float(t.item_type)
+    if isinstance(t, msgspec.inspect.TupleType):
+        return any(map(_may_hold_float, t.item_types))
+    return False  # ints, strings, enums, nested Msgs (which check themselves)
+
+
+_FINITE_CHECKS: dict[type, Callable[[object], bool]] = {}
+
+
+def _finite_check(kind: type) -> Callable[[object], bool]:
+    """The finiteness test of one message type, made once: ``isfinite`` on each plain float field
+    and ``_all_finite`` on fields that may hold floats inside, as one ``and`` chain (a generated
+    expression: this runs for every message built or decoded, so it must cost next to nothing)."""
+    terms = []
+    for f in msgspec.inspect.type_info(kind).fields:
+        if isinstance(f.type, msgspec.inspect.FloatType):
+            terms.append(f"_isfinite(m.{f.name})")
+        elif _may_hold_float(f.type):
+            terms.append(f"_all_finite(m.{f.name})")
+    check = eval(f"lambda m: {' and '.join(terms) or 'True'}",
+                 {"_isfinite": math.isfinite, "_all_finite": _all_finite})
+    _FINITE_CHECKS[kind] = check
+    return check
 
 
 M = TypeVar("M", bound=Msg)

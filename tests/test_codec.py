@@ -88,3 +88,31 @@ def test_json_rejects_wrong_team():
     bad = b'{"team":"red","robot_id":1,"x_m":0,"y_m":0,"theta_rad":0}'
     with pytest.raises(codec.CodecError, match="team"):
         codec.from_json(msgs.DetectedRobot, bad)
+
+
+def _non_finite_variants():
+    """Every message type with a float reachable only inside a tuple or an optional field."""
+    nan, inf = float("nan"), float("inf")
+    yield msgs.WaypointsGoal, {"points_m": [[0.0, 0.0], [1.0, nan]], "theta_rad": 0.0,
+                               "speed_mps": 1.0}, "points_m"
+    yield msgs.GameState, {"t_ns": 0, "command": 0, "designated_x_m": inf}, "designated_x_m"
+    yield msgs.MotionGoal, {"t_ns": 0, "robot_id": 1, "max_speed_mps": nan,
+                            "target": {"type": "stop"}}, "max_speed_mps"
+    yield msgs.TruthRobot, {"team": "blue", "robot_id": 1, "x_m": 0.0, "y_m": 0.0,
+                            "theta_rad": 0.0, "vx_mps": 0.0, "vy_mps": 0.0,
+                            "omega_radps": 0.0, "wheel_speeds_radps": [1.0, -inf]},\
+        "wheel_speeds_radps"
+
+
+@pytest.mark.parametrize(("kind", "fields", "name"), list(_non_finite_variants()))
+def test_non_finite_floats_nested_or_optional_are_rejected(kind, fields, name):
+    with pytest.raises(codec.CodecError, match=name):
+        codec.decode(kind, msgspec.msgpack.encode(fields))
+
+
+def test_finite_nested_and_absent_optional_floats_pass():
+    goal = codec.decode(msgs.WaypointsGoal, msgspec.msgpack.encode(
+        {"points_m": [[0.0, 0.0], [1.0, 2.0]], "theta_rad": 0.0, "speed_mps": 1.0}))
+    assert goal.points_m == ((0.0, 0.0), (1.0, 2.0))
+    assert codec.decode(msgs.GameState, msgspec.msgpack.encode(
+        {"t_ns": 0, "command": 0})).designated_x_m is None

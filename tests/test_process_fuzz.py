@@ -323,8 +323,8 @@ def test_radio_survives_fuzzed_commands_telemetry_and_referee_and_still_converts
         wheels.drain()
 
         def converted() -> bool:
-            client.bus.publish(TEAM.command(1), RobotCommand(
-                t_ns=0, robot_id=1, vx_mps=0.5, vy_mps=-0.25, omega_radps=1.0))
+            client.bus.publish(TEAM.command(1), RobotCommand(   # stamped now: not stale
+                t_ns=time.monotonic_ns(), robot_id=1, vx_mps=0.5, vy_mps=-0.25, omega_radps=1.0))
             time.sleep(0.02)
             got = [packet.decode_wheels(d) for k, d in wheels.drain() if k == TEAM.wheels(1)]
             return any(not p.halt and all(abs(a - b) <= 0.006 for a, b in

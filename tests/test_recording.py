@@ -155,7 +155,9 @@ def test_a_corrupted_chunk_is_skipped_with_a_warning_and_the_rest_is_read(run30,
     bad.write_bytes(bytes(data))
     got, bad_reader = read_all(bad)
     assert bad_reader.skipped_chunks == 1 and len(bad_reader.warnings) == 1
-    assert "crc validation failed" in bad_reader.warnings[0]
+    # zstd's own check or mcap's CRC catches it, depending on which bytes were hit
+    assert f"chunk at byte {victim.offset} " in bad_reader.warnings[0]
+    assert "damaged" in bad_reader.warnings[0] and "skipped" in bad_reader.warnings[0]
     kept = full[:first] + full[first + victim.count:]
     assert len(got) == len(full) - victim.count and victim.count > 0
     assert [(m.key, m.data) for m in got] == [(m.key, m.data) for m in kept]

@@ -1,29 +1,120 @@
-"""The tracker on the bus: DetectionFrames from every camera in, the team's WorldState out."""
+"""The tracker on the bus: DetectionFrames of every camera and our sent commands in, the team's
+WorldState out.
+
+``tick(t_ns)`` checks what arrived, hands it to the ``Tracker``, processes, and, when a frame
+arrived, publishes the world predicted to ``t_ns`` (the WorldState's ``t_ns`` says so). Every
+message is checked before the tracker sees it: a payload that does not decode, a key whose id
+disagrees with the message, a time or value no camera or planner could produce; each reject is
+counted by reason and logged at most every ``LOG_EVERY_S``.
+"""
 
 from __future__ import annotations
 
+import collections
+import logging
+import math
+import time
+
 from core.bus import Bus
-from core.keys import FieldKeys, TeamKeys
-from core.msgs import DetectionFrame
+from core.clock import NS_PER_S
+from core.keys import FieldKeys, TeamKeys, key_id
+from core.msgs import DetectionFrame, RobotCommand
 from vision.tracker import Tracker, TrackerConfig
+
+LOG = logging.getLogger("smallsize.tracker")
+LOG_EVERY_S = 5.0
+#: Body speeds beyond these are no command a robot could follow (m/s, rad/s).
+MAX_COMMAND_SPEED_MPS = 10.0
+MAX_COMMAND_OMEGA_RADPS = 100.0
+#: How far a command's ``t_ns`` may lie from the tick instant (either way).
+MAX_COMMAND_SKEW_NS = NS_PER_S
+
+
+class RateLimitedLog:
+    """Counts events by reason and logs a summary line at most every ``every_s`` (wall clock,
+    which only paces the log; no decision depends on it)."""
+
+    def __init__(self, logger: logging.Logger, what: str, every_s: float = LOG_EVERY_S) -> None:
+        self.logger = logger
+        self.what = what
+        self.every_s = every_s
+        self.counts: collections.Counter[str] = collections.Counter()
+        self._logged: collections.Counter[str] = collections.Counter()
+        self._last = -math.inf
+
+    def add(self, reason: str, detail: str = "") -> None:
+        self.counts[reason] += 1
+        now = time.monotonic()
+        if now - self._last >= self.every_s:
+            self._last = now
+            new = self.counts - self._logged
+            self._logged = collections.Counter(self.counts)
+            summary = ", ".join(f"{k} {v}" for k, v in sorted(new.items()))
+            self.logger.warning("%s rejected: %s%s", self.what, summary,
+                                f" (last: {detail})" if detail else "")
 
 
 class TrackerNode:
-    """``tick`` fuses the frames that arrived and publishes a WorldState when anything did."""
+    """``tick`` fuses what arrived and publishes a WorldState when a frame did."""
 
     def __init__(self, bus: Bus, team_keys: TeamKeys, cfg: TrackerConfig | None = None,
                  field_keys: FieldKeys | None = None) -> None:
         self.bus = bus
-        self.tracker = Tracker(cfg)
+        self.cfg = cfg or TrackerConfig()
+        self.tracker = Tracker(self.cfg)
+        self.team = team_keys.team
         self._frames = bus.queue((field_keys or FieldKeys()).detection("*"), DetectionFrame,
                                  maxlen=256)
+        self._commands = (bus.queue(team_keys.command("*"), RobotCommand, maxlen=1024)
+                          if self.cfg.use_commands else None)
         self._world_key = team_keys.world
-        self.frames_fused = 0
+        self.rejects = RateLimitedLog(LOG, "tracker input")
+        self.frames_in = 0
+        self.published = 0
 
     def tick(self, t_ns: int) -> None:
         frames = self._frames.drain()
-        for _, frame in sorted(frames, key=lambda kv: kv[1].t_capture_ns):
-            self.tracker.update(frame)
+        for key, frame in frames:
+            if key_id(key) != frame.camera_id:
+                self.rejects.add("frame_key", f"{key} carries camera {frame.camera_id}")
+            elif frame.t_capture_ns < 0 or frame.t_sent_ns < frame.t_capture_ns:
+                self.rejects.add("frame_time", f"{key}: capture {frame.t_capture_ns} ns, "
+                                               f"sent {frame.t_sent_ns} ns")
+            else:
+                self.tracker.queue_frame(frame)
+                self.frames_in += 1
+        if self._commands is not None:
+            for key, cmd in self._commands.drain():
+                reason = self._bad_command(key, cmd, t_ns)
+                if reason:
+                    self.rejects.add(reason, f"{key}")
+                else:
+                    self.tracker.queue_command(self.team, cmd)
+        self.tracker.process(t_ns)
         if frames:
-            self.frames_fused += len(frames)
-            self.bus.publish(self._world_key, self.tracker.world())
+            self.bus.publish(self._world_key, self.tracker.world(t_ns))
+            self.published += 1
+
+    @staticmethod
+    def _bad_command(key: str, cmd: RobotCommand, t_ns: int) -> str:
+        if key_id(key) != cmd.robot_id:
+            return "command_key"
+        if abs(cmd.t_ns - t_ns) > MAX_COMMAND_SKEW_NS:
+            return "command_time"
+        if (math.hypot(cmd.vx_mps, cmd.vy_mps) > MAX_COMMAND_SPEED_MPS
+                or abs(cmd.omega_radps) > MAX_COMMAND_OMEGA_RADPS):
+            return "command_range"
+        return ""
+
+    def counts(self) -> dict[str, int]:
+        """Rejects of this node by reason, bus decode errors and overflows, and the tracker's
+        own counts (``vision.tracker.COUNTS``)."""
+        out = dict(self.rejects.counts)
+        inboxes = [("frame", self._frames)]
+        if self._commands is not None:
+            inboxes.append(("command", self._commands))
+        for name, inbox in inboxes:
+            out[f"{name}_undecodable"] = inbox.decode_errors
+            out[f"{name}_overflow"] = inbox.overflowed
+        out.update(self.tracker.counts)
+        return out

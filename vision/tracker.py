@@ -1,148 +1,636 @@
-"""Turns DetectionFrames from one or more cameras into a WorldState.
+"""Detections from several cameras (and the commands sent) → the tracked robots and ball.
 
-Each robot axis (x, y, θ) and each ball axis (x, y) runs a constant-velocity Kalman filter
-(state: position, velocity). All tracked objects are updated in one numpy step per frame. θ is
-filtered on the unwrapped innovation so a heading crossing ±π does not jump. Objects not seen for
-``lost_after_s`` are dropped.
+ER-Force's shape: ``queue_frame`` and ``queue_command`` as they arrive, ``process(now_ns)``, then
+``world(t_ns)`` for any instant. Time is always an argument; nothing here reads a clock.
+
+Filter: per object and axis (robots x, y, θ; ball x, y) a Kalman filter on (position, velocity).
+Without a known command the velocity is constant between frames; with the robot's sent body
+velocity as control input it follows the command as a first-order lag (``command_tau_s``), so the
+prediction leads the camera instead of lagging it. All objects of a frame are predicted and
+updated in one numpy step.
+
+Time order: frames from several cameras arrive late by different amounts, so they wait in capture
+order for ``reorder_window_s`` behind the newest capture. The **committed** state has fused every
+frame older than that and never changes again; a snapshot after each waiting frame gives the
+**head** state, and a frame that arrives out of order is fused at its own instant by re-fusing
+the waiting frames from the snapshot before it. ``world(t)`` predicts a copy of the head to ``t``
+(latency compensation) and never disturbs the filter.
+
+Cameras are merged by uncertainty: every detection is one Kalman update with its own R (the
+detection sigma over the detector's confidence), so overlapping cameras at one instant give the
+inverse-variance weighted mean. A detection whose Mahalanobis distance from the prediction is
+beyond the gate is rejected as an outlier; ``reset_after_outliers`` in a row restart the track
+there (a robot that really moved, e.g. was carried). An object not seen is predicted for
+``lost_after_s`` and then dropped.
 """
 
 from __future__ import annotations
 
-import numpy as np
+import bisect
+import collections
+import itertools
+from dataclasses import dataclass, field
+from typing import Annotated
 
+import numpy as np
+from msgspec import Meta
+
+from core.clock import NS_PER_S
 from core.config import Section
 from core.geometry import wrap_angle
-from core.msgs import BallState, DetectionFrame, RobotState, WorldState
+from core.msgs import BallState, DetectionFrame, RobotCommand, RobotState, Team, WorldState
 
-NS_PER_S = 1e9
-
-
-class TrackerConfig(Section):
-    """Noise model of the filters (SI units; defaults fit SSL-Vision's typical noise)."""
-
-    robot_pos_sigma_m: float = 0.002
-    robot_theta_sigma_rad: float = 0.02
-    robot_accel_sigma_mps2: float = 8.0
-    robot_alpha_sigma_radps2: float = 60.0
-    ball_pos_sigma_m: float = 0.003
-    ball_accel_sigma_mps2: float = 20.0
-    lost_after_s: float = 0.5
+Positive = Annotated[float, Meta(gt=0.0)]
+#: One sigma of a new track's velocity (m/s, rad/s) and acceleration (m/s², rad/s²).
+UNKNOWN_SPEED = 2.0
+UNKNOWN_ACCEL = 4.0
+#: Headings come in (−π, π]; beyond this a detection is garbage, not a wrapped angle.
+MAX_ABS_ANGLE_RAD = 10.0
+NonNegative = Annotated[float, Meta(ge=0.0)]
 
 
-class _CvBank:
-    """Constant-velocity Kalman filters for many objects with ``axes`` independent axes each."""
+class TrackerConfig(Section, kw_only=True):
+    """Noise model, gating, timing and the command model of the tracker (SI units).
 
-    def __init__(self, axes: int, meas_sigma: np.ndarray, accel_sigma: np.ndarray) -> None:
+    Detection sigmas fit SSL-Vision's typical noise. The process noise is a white jerk (how
+    fast an object may change its acceleration unannounced); an acceleration nothing explains
+    decays with ``*_accel_decay_s`` (so a lost object does not accelerate away). A sent command
+    acts ``command_delay_s`` after its ``t_ns`` (the instant it was meant to take effect) and the
+    velocity follows it as a first-order lag of ``command_tau_s``; it counts for
+    ``command_hold_s`` (the robots' watchdog), after which the robot brakes to rest.
+    ``max_position_m`` bounds believable coordinates.
+    """
+
+    robot_pos_sigma_m: Positive = 0.002
+    robot_theta_sigma_rad: Positive = 0.02
+    robot_jerk_sigma_mps3: Positive = 40.0
+    robot_angular_jerk_sigma_radps3: Positive = 400.0
+    robot_accel_decay_s: NonNegative = 0.3
+    ball_pos_sigma_m: Positive = 0.003
+    ball_jerk_sigma_mps3: Positive = 200.0
+    ball_accel_decay_s: NonNegative = 0.2
+    lost_after_s: Positive = 1.5
+    reorder_window_s: NonNegative = 0.1
+    gate_chi2_robot: Positive = 30.0
+    gate_chi2_ball: Positive = 25.0
+    reset_after_outliers: Annotated[int, Meta(ge=1)] = 3
+    min_confidence: Annotated[float, Meta(ge=0.0, le=1.0)] = 0.05
+    use_commands: bool = True
+    command_tau_s: NonNegative = 0.01
+    command_delay_s: NonNegative = 0.0
+    command_hold_s: Positive = 0.1
+    max_position_m: Positive = 20.0
+
+
+class _Bank:
+    """Kalman filters of many objects with ``axes`` axes each.
+
+    ``x`` (N, A, 3) state (position, velocity, acceleration) and ``P`` (N, A, 3, 3) its
+    covariance, both valid at ``t_ns`` (N,);
+    ``seen_ns`` the instant of the last fused detection and ``confidence`` its confidence;
+    ``outliers`` rejected detections in a row, the newest at ``alt_z`` / ``alt_ns``.
+    """
+
+    _ARRAYS = ("x", "P", "t_ns", "seen_ns", "confidence", "outliers", "alt_z", "alt_ns")
+
+    def __init__(self, axes: int) -> None:
         self.axes = axes
-        self.r = np.asarray(meas_sigma, float) ** 2
-        self.q = np.asarray(accel_sigma, float) ** 2
         self.keys: list[tuple] = []
         self.index: dict[tuple, int] = {}
-        self.x = np.zeros((0, axes, 2))
-        self.p = np.zeros((0, axes, 2, 2))
-        self.t_ns = np.zeros(0, dtype=np.int64)
+        self.x = np.zeros((0, axes, 3))
+        self.P = np.zeros((0, axes, 3, 3))
+        self.t_ns = np.zeros(0, np.int64)
+        self.seen_ns = np.zeros(0, np.int64)
+        self.confidence = np.zeros(0)
+        self.outliers = np.zeros(0, np.int64)
+        self.alt_z = np.zeros((0, axes))
+        self.alt_ns = np.zeros(0, np.int64)
 
-    def _add(self, key: tuple, z: np.ndarray, t_ns: int) -> None:
+    def copy(self) -> _Bank:
+        new = _Bank(self.axes)
+        new.keys = list(self.keys)
+        new.index = dict(self.index)
+        for name in self._ARRAYS:
+            setattr(new, name, getattr(self, name).copy())
+        return new
+
+    def add(self, key: tuple, z: np.ndarray, R: np.ndarray, t_ns: int,
+            confidence: float) -> None:
+        """A new track at measurement ``z`` (A,) of variance ``R`` (A,), velocity unknown."""
         self.index[key] = len(self.keys)
         self.keys.append(key)
-        x = np.zeros((1, self.axes, 2))
-        x[0, :, 0] = z
-        p = np.zeros((1, self.axes, 2, 2))
-        p[0, :, 0, 0] = self.r
-        p[0, :, 1, 1] = 10.0
-        self.x = np.concatenate([self.x, x])
-        self.p = np.concatenate([self.p, p])
-        self.t_ns = np.append(self.t_ns, t_ns)
+        self.x = np.concatenate([self.x, np.zeros((1, self.axes, 3))])
+        self.P = np.concatenate([self.P, np.zeros((1, self.axes, 3, 3))])
+        self.t_ns = np.append(self.t_ns, np.int64(t_ns))
+        self.seen_ns = np.append(self.seen_ns, np.int64(t_ns))
+        self.confidence = np.append(self.confidence, confidence)
+        self.outliers = np.append(self.outliers, np.int64(0))
+        self.alt_z = np.concatenate([self.alt_z, z[None]])
+        self.alt_ns = np.append(self.alt_ns, np.int64(t_ns))
+        self.restart(len(self.keys) - 1, z, R, t_ns, confidence, None)
 
-    def update(self, keys: list[tuple], z: np.ndarray, t_ns: int, wrap_axes: tuple = ()) -> None:
-        """Fuse measurements ``z`` (len(keys), axes) taken at ``t_ns``."""
-        idx = []
-        rows = []
-        for k, key in enumerate(keys):
-            if key in self.index:
-                idx.append(self.index[key])
-                rows.append(k)
-            else:
-                self._add(key, z[k], t_ns)
-        if not idx:
-            return
-        i = np.asarray(idx)
-        zz = z[np.asarray(rows)]
-        dt = np.maximum((t_ns - self.t_ns[i]) / NS_PER_S, 0.0)[:, None]
-        x = self.x[i]
-        p = self.p[i]
-        # predict: x' = F x, P' = F P Fᵀ + Q (white-noise acceleration)
-        pos = x[..., 0] + dt * x[..., 1]
-        vel = x[..., 1]
-        p00, p01, p11 = p[..., 0, 0], p[..., 0, 1], p[..., 1, 1]
-        q = self.q
-        n00 = p00 + 2 * dt * p01 + dt * dt * p11 + q * dt**4 / 4
-        n01 = p01 + dt * p11 + q * dt**3 / 2
-        n11 = p11 + q * dt * dt
-        innov = zz - pos
-        for a in wrap_axes:
-            innov[:, a] = wrap_angle(innov[:, a])
-        s = n00 + self.r
-        k0, k1 = n00 / s, n01 / s
-        x[..., 0] = pos + k0 * innov
-        x[..., 1] = vel + k1 * innov
-        for a in wrap_axes:
-            x[:, a, 0] = wrap_angle(x[:, a, 0])
-        p[..., 0, 0] = (1 - k0) * n00
-        p[..., 0, 1] = p[..., 1, 0] = (1 - k0) * n01
-        p[..., 1, 1] = n11 - k1 * n01
-        self.x[i] = x
-        self.p[i] = p
-        self.t_ns[i] = t_ns
+    def restart(self, i: int, z: np.ndarray, R: np.ndarray, t_ns: int, confidence: float,
+                v: np.ndarray | None) -> None:
+        """(Re)start track ``i`` at measurement ``z``, with velocity ``v`` if known."""
+        self.x[i] = 0.0
+        self.x[i, :, 0] = z
+        self.P[i] = 0.0
+        self.P[i, :, 0, 0] = R
+        self.P[i, :, 1, 1] = UNKNOWN_SPEED**2 if v is None else UNKNOWN_SPEED**2 / 4
+        if v is not None:
+            self.x[i, :, 1] = v
+        self.P[i, :, 2, 2] = UNKNOWN_ACCEL**2
+        self.t_ns[i] = self.seen_ns[i] = t_ns
+        self.confidence[i] = confidence
+        self.outliers[i] = 0
 
-    def drop_older_than(self, t_ns: int) -> None:
-        keep = self.t_ns >= t_ns
-        if keep.all():
-            return
-        self.keys = [k for k, kk in zip(self.keys, keep, strict=True) if kk]
-        self.index = {k: j for j, k in enumerate(self.keys)}
-        self.x, self.p, self.t_ns = self.x[keep], self.p[keep], self.t_ns[keep]
+    def keep(self, mask: np.ndarray) -> None:
+        """Drop the tracks where ``mask`` is False."""
+        self.keys = [k for k, m in zip(self.keys, mask, strict=True) if m]
+        self.index = {k: i for i, k in enumerate(self.keys)}
+        for name in self._ARRAYS:
+            setattr(self, name, getattr(self, name)[mask])
+
+
+def _turn(xy: np.ndarray, theta_rad: np.ndarray) -> np.ndarray:
+    """Vectors (N, 2, …) (x, y on axis 1) turned counter-clockwise by ``theta_rad`` (N,)."""
+    shape = (-1,) + (1,) * (xy.ndim - 2)
+    c, s = np.cos(theta_rad).reshape(shape), np.sin(theta_rad).reshape(shape)
+    out = np.empty_like(xy)
+    out[:, 0] = c * xy[:, 0] - s * xy[:, 1]
+    out[:, 1] = s * xy[:, 0] + c * xy[:, 1]
+    return out
+
+
+@dataclass
+class _State:
+    """Everything the filter knows after fusing frames up to ``t_ns``; ``counts``: what the
+    frame that made this state did (fused, outliers, ...), added to the totals once."""
+
+    robots: _Bank
+    ball: _Bank
+    t_ns: int
+    counts: collections.Counter = field(default_factory=collections.Counter)
+
+    def copy(self) -> _State:
+        return _State(self.robots.copy(), self.ball.copy(), self.t_ns)
+
+
+def _int_exp(c: float, h: np.ndarray) -> np.ndarray:
+    """∫₀ʰ e^(−c·s) ds = (1 − e^(−c·h)) / c (h where c = 0)."""
+    return h.copy() if c == 0 else -np.expm1(-c * h) / c
+
+
+def _int_s_exp(c: float, h: np.ndarray) -> np.ndarray:
+    """∫₀ʰ s·e^(−c·s) ds = (1 − e^(−c·h)(1 + c·h)) / c², by its series where c·h is small."""
+    ch = c * h
+    series = h * h * (0.5 - ch / 3 + ch * ch / 8)
+    if c == 0:
+        return series
+    return np.where(np.abs(ch) < 1e-3, series, (1 - np.exp(-ch) * (1 + ch)) / (c * c))
+
+
+def transition(h_s: np.ndarray, alpha: float, beta: float) -> tuple[np.ndarray, np.ndarray]:
+    """F (N, 3, 3) and B (N, 3) of the exact discretisation over ``h_s`` (N,) of
+
+    p' = v,  v' = a + α·(u − v),  a' = −β·a
+
+    (position, velocity, acceleration; u the commanded velocity, α = 1/τ of the drive when a
+    command is known and 0 otherwise, β = 1/τ of the unexplained acceleration's decay).
+    """
+    h = np.asarray(h_s, float)
+    e_a, e_b = np.exp(-alpha * h), np.exp(-beta * h)
+    i_a = _int_exp(alpha, h)
+    if alpha == beta:
+        f_va = h * e_a  # ∫₀ʰ e^(−α(h−s)) e^(−βs) ds
+        f_pa = _int_s_exp(alpha, h)  # ∫₀ʰ f_va ds
+    else:
+        f_va = (e_b - e_a) / (alpha - beta)
+        f_pa = (_int_exp(beta, h) - i_a) / (alpha - beta)
+    F = np.zeros((len(h), 3, 3))
+    F[:, 0, 0] = 1.0
+    F[:, 0, 1] = i_a
+    F[:, 0, 2] = f_pa
+    F[:, 1, 1] = e_a
+    F[:, 1, 2] = f_va
+    F[:, 2, 2] = e_b
+    B = np.zeros((len(h), 3))
+    B[:, 0] = h - i_a
+    B[:, 1] = 1.0 - e_a
+    return F, B
+
+
+def predict(x: np.ndarray, P: np.ndarray | None, dt_s, q: np.ndarray, decay_s: float,
+            u: np.ndarray | None = None, has_u: np.ndarray | None = None,
+            tau_s: float = 0.0) -> tuple[np.ndarray, np.ndarray | None]:
+    """One Kalman prediction of (N, A, 3) states and (N, A, 3, 3) covariances over ``dt_s`` (N,).
+
+    Where ``has_u`` (N,) the velocity follows the control ``u`` (N, A) as a first-order lag of
+    ``tau_s``; elsewhere it changes only by the acceleration state, which decays with
+    ``decay_s`` (0: never). ``q`` (A,) is the variance of the white jerk noise. With ``P`` None
+    only the state is predicted.
+    """
+    dt = np.asarray(dt_s, float).reshape(-1)
+    beta = 1.0 / decay_s if decay_s > 0 else 0.0
+    F, B = transition(dt, 0.0, beta)  # F: state transition, B: how u enters the state
+    if has_u is not None and np.any(has_u):
+        F_u, B_u = transition(dt, 1.0 / tau_s if tau_s > 0 else 1e6, beta)
+        F = np.where(has_u[:, None, None], F_u, F)
+        B = np.where(has_u[:, None], B_u, 0.0)
+    F = F[:, None]
+    x_new = (F @ x[..., None])[..., 0]
+    if u is not None:
+        x_new += B[:, None, :] * u[..., None]  # u: commanded velocity (field frame), (N, A)
+    if P is None:
+        return x_new, None
+    G = np.stack([dt**3 / 6, dt * dt / 2, np.abs(dt)], axis=-1)  # G: how a jerk enters
+    Q = (G[:, :, None] * G[:, None, :])[:, None] * q[None, :, None, None]  # Q: process noise
+    return x_new, F @ P @ F.swapaxes(-1, -2) + Q
+
+
+def update(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray,
+           wrap_axes: tuple[int, ...] = ()) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One Kalman update of (N, A, 3) states with position measurements ``z`` (N, A) of
+    variance ``R`` (N, A); returns (x, P, d²) with d² the Mahalanobis distance² (N,) of the
+    innovation. Angles on ``wrap_axes`` use the short way round."""
+    # H = [1, 0, 0]: the camera measures position only
+    innovation = z - x[..., 0]
+    for axis in wrap_axes:
+        innovation[:, axis] = wrap_angle(innovation[:, axis])
+    S = P[..., 0, 0] + R  # S: innovation variance H P Hᵀ + R
+    K = P[..., :, 0] / S[..., None]  # K: Kalman gain P Hᵀ S⁻¹, (N, A, 3)
+    x_new = x + K * innovation[..., None]
+    P_new = P - K[..., :, None] * K[..., None, :] * S[..., None, None]  # P − K S Kᵀ
+    for axis in wrap_axes:
+        x_new[:, axis, 0] = wrap_angle(x_new[:, axis, 0])
+    return x_new, P_new, np.sum(innovation**2 / S, axis=1)
+
+
+def mahalanobis2(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray,
+                 wrap_axes: tuple[int, ...] = ()) -> np.ndarray:
+    """d² (N,) of measurements ``z`` (N, A) against predicted states (N, A, 3)."""
+    innovation = z - x[..., 0]
+    for axis in wrap_axes:
+        innovation[:, axis] = wrap_angle(innovation[:, axis])
+    return np.sum(innovation**2 / (P[..., 0, 0] + R), axis=1)
+
+
+#: What the tracker counts (``Tracker.counts``): input refused, and what became of detections.
+COUNTS = ("frames", "frames_late", "frames_future", "detections", "outliers", "restarts",
+          "low_confidence", "duplicates", "out_of_range", "tracks_dropped", "commands",
+          "commands_late")
 
 
 class Tracker:
-    """Fuses detection frames into tracked robots and the ball."""
+    """Fuses detection frames (and optionally sent commands) into tracked robots and the ball."""
 
     def __init__(self, cfg: TrackerConfig | None = None) -> None:
-        self.cfg = cfg or TrackerConfig()
-        c = self.cfg
-        self.robots = _CvBank(3, np.array([c.robot_pos_sigma_m, c.robot_pos_sigma_m,
-                                           c.robot_theta_sigma_rad]),
-                              np.array([c.robot_accel_sigma_mps2, c.robot_accel_sigma_mps2,
-                                        c.robot_alpha_sigma_radps2]))
-        self.ball = _CvBank(2, np.full(2, c.ball_pos_sigma_m), np.full(2, c.ball_accel_sigma_mps2))
-        self.t_ns = 0
+        self.cfg = c = cfg or TrackerConfig()
+        self._r_robot = np.array([c.robot_pos_sigma_m, c.robot_pos_sigma_m,
+                                  c.robot_theta_sigma_rad]) ** 2
+        self._q_robot = np.array([c.robot_jerk_sigma_mps3, c.robot_jerk_sigma_mps3,
+                                  c.robot_angular_jerk_sigma_radps3]) ** 2
+        self._r_ball = np.full(2, c.ball_pos_sigma_m) ** 2
+        self._q_ball = np.full(2, c.ball_jerk_sigma_mps3) ** 2
+        self._window_ns = round(c.reorder_window_s * NS_PER_S)
+        self._lost_ns = round(c.lost_after_s * NS_PER_S)
+        self._hold_ns = round(c.command_hold_s * NS_PER_S)
+        self._cmd_delay_ns = round(c.command_delay_s * NS_PER_S)
+        self.committed = _State(_Bank(3), _Bank(2), -(2**62))
+        self._inbox: list[DetectionFrame] = []
+        self._pending: list[tuple[int, int, int, DetectionFrame]] = []  # (t, cam, seq, frame)
+        self._snapshots: list[_State] = []
+        self._dirty = 0  # first pending frame whose snapshot must be recomputed
+        self._seq = 0
+        self._newest_ns = -(2**62)
+        # per robot: effect instants (sorted) and body-frame commands (vx, vy, ω)
+        self._cmd_t: dict[tuple, list[int]] = {}
+        self._cmd_u: dict[tuple, list[tuple[float, float, float]]] = {}
+        self._counts: collections.Counter = collections.Counter()
+        self._coast_cache: dict[int, tuple] = {}  # per bank: (head, t_ns, x, t0_ns)
 
-    def update(self, frame: DetectionFrame) -> None:
-        """Fuse one camera frame."""
+    @property
+    def counts(self) -> dict[str, int]:
+        """Every name of ``COUNTS``: frames fused (committed or waiting), frames refused as too
+        late or from the future, detections fused, rejected and why, commands queued."""
+        total = collections.Counter(self._counts)
+        for snap in self._snapshots:
+            total.update(snap.counts)
+        return {name: total[name] for name in COUNTS}
+
+    # --- input ------------------------------------------------------------------------
+
+    def queue_frame(self, frame: DetectionFrame) -> None:
+        """Hold one camera frame for the next ``process``."""
+        self._inbox.append(frame)
+
+    def queue_command(self, team: Team, cmd: RobotCommand) -> None:
+        """Hold one sent command (robot-frame body velocity, meant to act from ``cmd.t_ns``)."""
+        if not self.cfg.use_commands:
+            return
+        key = (team, cmd.robot_id)
+        t = cmd.t_ns + self._cmd_delay_ns
+        if t < self.committed.t_ns:
+            self._counts["commands_late"] += 1  # kept, but committed frames stay as fused
+        times = self._cmd_t.setdefault(key, [])
+        us = self._cmd_u.setdefault(key, [])
+        k = bisect.bisect_right(times, t)
+        times.insert(k, t)
+        us.insert(k, (cmd.vx_mps, cmd.vy_mps, cmd.omega_radps))
+        self._counts["commands"] += 1
+        if any(t < cached[1] for cached in self._coast_cache.values()):
+            self._coast_cache.clear()  # it changes a prediction already made
+        # waiting frames after the effect instant were fused without it: fuse them again
+        first = bisect.bisect_right(self._pending, t, key=lambda p: p[0])
+        self._dirty = min(self._dirty, first)
+
+    # --- processing -------------------------------------------------------------------
+
+    def process(self, now_ns: int) -> None:
+        """Fuse the queued frames in capture order; commit what left the reorder window.
+
+        ``now_ns`` is the instant of this call; a frame captured after it is refused.
+        """
+        for frame in self._inbox:
+            t = frame.t_capture_ns
+            if t > now_ns:
+                self._counts["frames_future"] += 1
+                continue
+            if t <= self.committed.t_ns or t < self._newest_ns - self._window_ns:
+                self._counts["frames_late"] += 1
+                continue
+            item = (t, frame.camera_id, self._seq, frame)
+            self._seq += 1
+            k = bisect.bisect_right(self._pending, item[:3], key=lambda p: p[:3])
+            self._pending.insert(k, item)
+            self._snapshots.insert(k, self.committed)  # placeholder, recomputed below
+            self._dirty = min(self._dirty, k)
+            self._newest_ns = max(self._newest_ns, t)
+        self._inbox.clear()
+        for k in range(self._dirty, len(self._pending)):
+            base = self._snapshots[k - 1] if k else self.committed
+            self._snapshots[k] = self._fuse(base.copy(), self._pending[k][3])
+        self._dirty = len(self._pending)
+        horizon = self._newest_ns - self._window_ns
+        while self._pending and self._pending[0][0] < horizon:
+            self._pending.pop(0)
+            self.committed = self._snapshots.pop(0)
+            self._counts.update(self.committed.counts)
+            self.committed.counts = collections.Counter()
+            self._dirty -= 1
+        self._forget(self.committed.t_ns)
+
+    def _forget(self, t_commit_ns: int) -> None:
+        """Drop tracks lost before the committed instant and commands nobody needs any more."""
+        for bank in (self.committed.robots, self.committed.ball):
+            alive = bank.seen_ns >= t_commit_ns - self._lost_ns
+            if not alive.all():
+                self._counts["tracks_dropped"] += int((~alive).sum())
+                bank.keep(alive)
+        robots = self.committed.robots
+        for key in list(self._cmd_t):
+            times = self._cmd_t[key]
+            # keep what acts after the robot's committed instant (its last update, which lies
+            # back when it was last seen): the command in effect then and everything after
+            since = t_commit_ns
+            if key in robots.index:
+                since = min(since, int(robots.t_ns[robots.index[key]]))
+            k = bisect.bisect_right(times, since) - 1
+            if k > 0:
+                del times[:k]
+                del self._cmd_u[key][:k]
+            if times[-1] + self._hold_ns + self._lost_ns < t_commit_ns:
+                del self._cmd_t[key], self._cmd_u[key]
+
+    @property
+    def head(self) -> _State:
+        """The state after every frame fused so far (committed plus the reorder window)."""
+        return self._snapshots[-1] if self._snapshots else self.committed
+
+    # --- the filter steps -------------------------------------------------------------
+
+    def _fuse(self, state: _State, frame: DetectionFrame) -> _State:
+        """``state`` (a copy) with ``frame`` fused; its ``counts`` say what the frame did."""
         t = frame.t_capture_ns
-        if frame.robots:
-            keys = [(r.team, r.robot_id) for r in frame.robots]
-            z = np.array([[r.x_m, r.y_m, r.theta_rad] for r in frame.robots])
-            self.robots.update(keys, z, t, wrap_axes=(2,))
-        if frame.balls:
-            best = max(frame.balls, key=lambda b: b.confidence)
-            self.ball.update([("ball",)], np.array([[best.x_m, best.y_m]]), t)
-        self.t_ns = max(self.t_ns, t)
-        lost = self.t_ns - int(self.cfg.lost_after_s * NS_PER_S)
-        self.robots.drop_older_than(lost)
-        self.ball.drop_older_than(lost)
+        c = self.cfg
+        n = state.counts
+        n["frames"] += 1
+        robots: dict[tuple, tuple[tuple[float, float, float], float]] = {}
+        for r in frame.robots:
+            if self._refused(r.confidence, r.x_m, r.y_m, n, r.theta_rad):
+                continue
+            key = (r.team, r.robot_id)
+            if key in robots:
+                n["duplicates"] += 1
+                if robots[key][1] >= r.confidence:
+                    continue
+            robots[key] = ((r.x_m, r.y_m, r.theta_rad), r.confidence)
+        if robots:
+            keys = list(robots)
+            z = np.array([robots[k][0] for k in keys])
+            conf = np.array([robots[k][1] for k in keys])
+            self._measure(state.robots, keys, z, conf, t, self._r_robot, c.gate_chi2_robot,
+                          (2,), n)
+        balls = [b for b in frame.balls if not self._refused(b.confidence, b.x_m, b.y_m, n)]
+        if balls:
+            z = np.array([(b.x_m, b.y_m) for b in balls])
+            conf = np.array([b.confidence for b in balls])
+            bank = state.ball
+            best = int(np.argmax(conf))
+            if bank.keys:
+                # the candidate nearest the prediction in Mahalanobis distance
+                x, P = self._predicted(bank, [0], t)
+                d2 = mahalanobis2(np.repeat(x, len(z), 0), np.repeat(P, len(z), 0), z,
+                                  self._r_ball / conf[:, None])
+                best = int(np.argmin(d2))
+            self._measure(bank, [("ball",)], z[best:best + 1], conf[best:best + 1], t,
+                          self._r_ball, c.gate_chi2_ball, (), n)
+        state.t_ns = t
+        return state
 
-    def world(self) -> WorldState:
-        """The current estimate, valid at the newest capture instant fused."""
-        bank = self.robots
-        robots = tuple(
-            RobotState(team=key[0], robot_id=key[1], x_m=float(x[0, 0]), y_m=float(x[1, 0]),
-                       theta_rad=float(x[2, 0]), vx_mps=float(x[0, 1]), vy_mps=float(x[1, 1]),
-                       omega_radps=float(x[2, 1]))
-            for key, x in zip(bank.keys, bank.x, strict=True))
+    def _refused(self, confidence: float, x_m: float, y_m: float, n: collections.Counter,
+                 theta_rad: float = 0.0) -> bool:
+        """True (and counted) for a detection too unsure or too far out to believe."""
+        if confidence < self.cfg.min_confidence:
+            n["low_confidence"] += 1
+            return True
+        lim = self.cfg.max_position_m
+        if abs(x_m) > lim or abs(y_m) > lim or abs(theta_rad) > MAX_ABS_ANGLE_RAD:
+            n["out_of_range"] += 1
+            return True
+        return False
+
+    def _controls(self, keys: list[tuple], t0_ns: np.ndarray, t1_ns: int):
+        """The command pieces between each track's ``t0_ns`` and ``t1_ns``.
+
+        Yields (duration_s (N,), body command (N, 3), has command (N,)) per piece: a robot
+        obeys its last command for ``command_hold_s`` and then brakes (command 0); before any
+        command it is modelled at constant velocity.
+        """
+        n = len(keys)
+        t0 = np.asarray(t0_ns, np.int64)
+        lo = int(t0.min())
+        cuts = {t1_ns}
+        for key in keys:
+            times = self._cmd_t.get(key, ())
+            for k, t in enumerate(times):
+                if lo < t < t1_ns:
+                    cuts.add(t)
+                expiry = t + self._hold_ns  # the watchdog, unless the next command came first
+                if lo < expiry < t1_ns and (k + 1 == len(times) or times[k + 1] > expiry):
+                    cuts.add(expiry)
+        edges = [lo, *sorted(cuts)]
+        for a, b in itertools.pairwise(edges):
+            start = np.maximum(t0, a)
+            dur = (np.maximum(t0, b) - start) / NS_PER_S
+            if not dur.any():
+                continue
+            u = np.zeros((n, 3))
+            has = np.zeros(n, bool)
+            for j, key in enumerate(keys):
+                times = self._cmd_t.get(key)
+                k = bisect.bisect_right(times, int(start[j])) - 1 if times else -1
+                if k < 0:
+                    continue
+                has[j] = True
+                if int(start[j]) < times[k] + self._hold_ns:
+                    u[j] = self._cmd_u[key][k]
+            yield dur, u, has
+
+    def _predicted(self, bank: _Bank, rows, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
+        """States and covariances of tracks ``rows`` predicted to ``t_ns`` (bank unchanged)."""
+        rows = np.asarray(rows, int)
+        return self._propagate(bank.axes, [bank.keys[i] for i in rows], bank.x[rows],
+                               bank.P[rows], bank.t_ns[rows], t_ns)
+
+    def _propagate(self, axes: int, keys: list[tuple], x: np.ndarray, P: np.ndarray | None,
+                   t0_ns: np.ndarray, t_ns: int) -> tuple[np.ndarray, np.ndarray | None]:
+        """States ``x`` (and ``P`` unless None) valid at ``t0_ns`` (N,) predicted to ``t_ns``."""
+        dt_s = (t_ns - t0_ns) / NS_PER_S
+        if axes == 2:
+            return predict(x, P, dt_s, self._q_ball, self.cfg.ball_accel_decay_s)
+        if not any(k in self._cmd_t for k in keys) or (dt_s < 0).any():
+            x, P = predict(x, P, dt_s, self._q_robot, self.cfg.robot_accel_decay_s)
+        else:
+            for dur, u, has in self._controls(keys, t0_ns, t_ns):
+                x, P = self._predict_commanded(x, P, dur, u, has)
+        x[:, 2, 0] = wrap_angle(x[:, 2, 0])
+        return x, P
+
+    def _predict_commanded(self, x: np.ndarray, P: np.ndarray | None, dur_s: np.ndarray,
+                           u: np.ndarray, has: np.ndarray):
+        """One command piece: robots ``has`` follow their body command ``u`` (N, 3).
+
+        A drive holds the *body* velocity, so while the robot turns its field velocity turns
+        with it: for those robots the translation is predicted in the robot frame (velocity
+        and acceleration turned by −θ at the start, the displacement back by θ mid-piece, the
+        velocity by θ at the end); the heading axis and everyone else stay in the field frame.
+        The covariance uses the per-axis model (the turn mixes x and y of about equal
+        variance, so it changes little).
+        """
+        if not has.any():
+            return predict(x, P, dur_s, self._q_robot, self.cfg.robot_accel_decay_s)
+        th0 = x[has, 2, 0]
+        xb = x.copy()
+        xb[has, :2, 1:] = _turn(x[has, :2, 1:], -th0)
+        xb[has, :2, 0] = 0.0
+        out, P = predict(xb, P, dur_s, self._q_robot, self.cfg.robot_accel_decay_s, u, has,
+                         self.cfg.command_tau_s)
+        th1 = out[has, 2, 0]
+        out[has, :2, 0] = x[has, :2, 0] + _turn(out[has, :2, 0], (th0 + th1) / 2)
+        out[has, :2, 1:] = _turn(out[has, :2, 1:], th1)
+        return out, P
+
+    def _measure(self, bank: _Bank, keys: list[tuple], z: np.ndarray, conf: np.ndarray,
+                 t_ns: int, r: np.ndarray, gate: float, wrap_axes: tuple[int, ...],
+                 n: collections.Counter) -> None:
+        """Predict the tracks of ``keys`` to ``t_ns``, gate and fuse ``z``; start new tracks."""
+        R = r[None, :] / conf[:, None]  # R: measurement variance, larger when less confident
+        known = [(j, bank.index[k]) for j, k in enumerate(keys) if k in bank.index]
+        if known:
+            js = np.array([j for j, _ in known])
+            rows = np.array([i for _, i in known])
+            x, P = self._predicted(bank, rows, t_ns)
+            x_upd, P_upd, d2 = update(x, P, z[js], R[js], wrap_axes)
+            inlier = d2 <= gate
+            x_upd[~inlier] = x[~inlier]
+            P_upd[~inlier] = P[~inlier]
+            bank.x[rows], bank.P[rows] = x_upd, P_upd
+            bank.t_ns[rows] = t_ns
+            bank.seen_ns[rows[inlier]] = t_ns
+            bank.confidence[rows[inlier]] = conf[js[inlier]]
+            bank.outliers[rows[inlier]] = 0
+            n["detections"] += int(inlier.sum())
+            for j, i in zip(js[~inlier], rows[~inlier], strict=True):
+                n["outliers"] += 1
+                bank.outliers[i] += 1
+                if bank.outliers[i] < self.cfg.reset_after_outliers:
+                    bank.alt_z[i] = z[j]
+                    bank.alt_ns[i] = t_ns
+                    continue
+                # the object really is elsewhere: restart there, moving as the outliers did
+                dt_s = (t_ns - bank.alt_ns[i]) / NS_PER_S
+                v = None
+                if bank.outliers[i] > 1 and dt_s > 0:
+                    step = z[j] - bank.alt_z[i]
+                    for axis in wrap_axes:
+                        step[axis] = wrap_angle(step[axis])
+                    v = step / dt_s
+                bank.restart(i, z[j], R[j], t_ns, float(conf[j]), v)
+                n["restarts"] += 1
+        for j, k in enumerate(keys):
+            if k not in bank.index:
+                bank.add(k, z[j].copy(), R[j], t_ns, float(conf[j]))
+                n["detections"] += 1
+
+    # --- output -----------------------------------------------------------------------
+
+    def world(self, t_ns: int | None = None) -> WorldState:
+        """The field predicted to ``t_ns`` (default: the newest capture fused).
+
+        Objects not seen for ``lost_after_s`` before ``t_ns`` are left out; the filter itself
+        is not changed.
+        """
+        head = self.head
+        t = head.t_ns if t_ns is None else int(t_ns)
+        robots: tuple[RobotState, ...] = ()
+        x = self._coasted(head, head.robots, t)
+        alive = head.robots.seen_ns >= t - self._lost_ns
+        if alive.any():
+            robots = tuple(
+                RobotState(team=key[0], robot_id=key[1], x_m=float(s[0, 0]), y_m=float(s[1, 0]),
+                           theta_rad=float(s[2, 0]), vx_mps=float(s[0, 1]),
+                           vy_mps=float(s[1, 1]), omega_radps=float(s[2, 1]))
+                for key, s, ok in zip(head.robots.keys, x, alive, strict=True) if ok)
         ball = None
-        if self.ball.keys:
-            b = self.ball.x[0]
+        if head.ball.keys and head.ball.seen_ns[0] >= t - self._lost_ns:
+            b = self._coasted(head, head.ball, t)[0]
             ball = BallState(x_m=float(b[0, 0]), y_m=float(b[1, 0]), vx_mps=float(b[0, 1]),
                              vy_mps=float(b[1, 1]))
-        return WorldState(t_ns=self.t_ns, robots=robots, ball=ball)
+        return WorldState(t_ns=t, robots=robots, ball=ball)
+
+    def _coasted(self, head: _State, bank: _Bank, t_ns: int) -> np.ndarray:
+        """Every track's state (mean only) predicted to ``t_ns``.
+
+        Asked again for a later instant with the same head, the prediction continues from the
+        previous answer, so an object hidden for a while costs one step per call, not the
+        whole way from where it was last seen.
+        """
+        key = id(bank)
+        cached = self._coast_cache.get(key)
+        if cached is not None and cached[0] is head and cached[1] <= t_ns:
+            _, _, x0, t0 = cached
+        else:
+            x0, t0 = bank.x, bank.t_ns
+        x, _ = self._propagate(bank.axes, bank.keys, x0.copy(), None, t0, t_ns)
+        self._coast_cache[key] = (head, t_ns, x, np.maximum(t0, t_ns))
+        return x
+
+    def last_seen(self) -> dict[tuple, tuple[int, float]]:
+        """(instant of the last fused detection, its confidence) per tracked robot ((team, id))
+        and for the ball (``("ball",)``)."""
+        out = {}
+        for bank in (self.head.robots, self.head.ball):
+            for i, key in enumerate(bank.keys):
+                out[key] = (int(bank.seen_ns[i]), float(bank.confidence[i]))
+        return out

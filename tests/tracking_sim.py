@@ -45,6 +45,7 @@ class CommandedRobot:
     pose: np.ndarray = field(default=None)  # type: ignore[assignment]
     body: np.ndarray = field(default_factory=lambda: np.zeros(3))
     sent: list[tuple[int, np.ndarray]] = field(default_factory=list)
+    _acting: int = -1
 
     def __post_init__(self) -> None:
         if self.pose is None:
@@ -69,8 +70,10 @@ class CommandedRobot:
 
     def step(self, t_ns: int, dt_s: float = 0.001) -> None:
         """Integrate one step ending at ``t_ns``."""
-        active = [u for t, u in self.sent if t + self.dead_s * NS_PER_S <= t_ns]
-        u = active[-1] if active else self.body
+        while (self._acting + 1 < len(self.sent)
+               and self.sent[self._acting + 1][0] + self.dead_s * NS_PER_S <= t_ns):
+            self._acting += 1
+        u = self.sent[self._acting][1] if self._acting >= 0 else self.body
         self.body = self.body + (u - self.body) * (1 - math.exp(-dt_s / self.tau_s))
         th = self.pose[2] + self.body[2] * dt_s / 2
         c, s = math.cos(th), math.sin(th)

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import bisect
 import collections
+import functools
 import itertools
 from dataclasses import dataclass, field
 from typing import Annotated
@@ -191,14 +192,19 @@ def _int_s_exp(c: float, h: np.ndarray) -> np.ndarray:
 
 
 def transition(h_s: np.ndarray, alpha: float, beta: float) -> tuple[np.ndarray, np.ndarray]:
-    """F (N, 3, 3) and B (N, 3) of the exact discretisation over ``h_s`` (N,) of
+    """F (N, 3, 3) and B (N, 3) of the exact discretisation over ``h_s`` (N,) of (first axis 1
+    when all durations are equal)
 
     p' = v,  v' = a + α·(u − v),  a' = −β·a
 
     (position, velocity, acceleration; u the commanded velocity, α = 1/τ of the drive when a
     command is known and 0 otherwise, β = 1/τ of the unexplained acceleration's decay).
     """
-    h = np.asarray(h_s, float)
+    h = np.asarray(h_s, float).reshape(-1)
+    if len(h) and (h == h[0]).all():
+        # one duration for all (the usual case: a frame, a command piece): cached
+        F1, B1 = _transition_one(float(h[0]), float(alpha), float(beta))
+        return F1[None], B1[None]
     e_a, e_b = np.exp(-alpha * h), np.exp(-beta * h)
     i_a = _int_exp(alpha, h)
     if alpha == beta:
@@ -217,6 +223,15 @@ def transition(h_s: np.ndarray, alpha: float, beta: float) -> tuple[np.ndarray, 
     B = np.zeros((len(h), 3))
     B[:, 0] = h - i_a
     B[:, 1] = 1.0 - e_a
+    return F, B
+
+
+@functools.lru_cache(maxsize=4096)
+def _transition_one(h_s: float, alpha: float, beta: float) -> tuple[np.ndarray, np.ndarray]:
+    """``transition`` for one duration, as read-only arrays (3, 3) and (3,)."""
+    F, B = transition(np.array([h_s, h_s + 1.0]), alpha, beta)  # two values: the array path
+    F, B = F[0].copy(), B[0].copy()
+    F.flags.writeable = B.flags.writeable = False
     return F, B
 
 
@@ -382,11 +397,16 @@ class Tracker:
 
     def _forget(self, t_commit_ns: int) -> None:
         """Drop tracks lost before the committed instant and commands nobody needs any more."""
-        for bank in (self.committed.robots, self.committed.ball):
-            alive = bank.seen_ns >= t_commit_ns - self._lost_ns
-            if not alive.all():
-                self._counts["tracks_dropped"] += int((~alive).sum())
-                bank.keep(alive)
+        for name in ("robots", "ball"):
+            head = getattr(self.head, name)
+            lost = {k for k, i in head.index.items()
+                    if head.seen_ns[i] < t_commit_ns - self._lost_ns}
+            if not lost:
+                continue
+            self._counts["tracks_dropped"] += len(lost)
+            for state in (self.committed, *self._snapshots):
+                bank = getattr(state, name)
+                bank.keep(np.array([k not in lost for k in bank.keys], bool))
         robots = self.committed.robots
         for key in list(self._cmd_t):
             times = self._cmd_t[key]
@@ -530,15 +550,16 @@ class Tracker:
         """
         if not has.any():
             return predict(x, P, dur_s, self._q_robot, self.cfg.robot_accel_decay_s)
-        th0 = x[has, 2, 0]
+        sel = slice(None) if has.all() else has
+        th0 = x[sel, 2, 0]
         xb = x.copy()
-        xb[has, :2, 1:] = _turn(x[has, :2, 1:], -th0)
-        xb[has, :2, 0] = 0.0
+        xb[sel, :2, 1:] = _turn(x[sel, :2, 1:], -th0)
+        xb[sel, :2, 0] = 0.0
         out, P = predict(xb, P, dur_s, self._q_robot, self.cfg.robot_accel_decay_s, u, has,
                          self.cfg.command_tau_s)
-        th1 = out[has, 2, 0]
-        out[has, :2, 0] = x[has, :2, 0] + _turn(out[has, :2, 0], (th0 + th1) / 2)
-        out[has, :2, 1:] = _turn(out[has, :2, 1:], th1)
+        th1 = out[sel, 2, 0]
+        out[sel, :2, 0] = x[sel, :2, 0] + _turn(out[sel, :2, 0], (th0 + th1) / 2)
+        out[sel, :2, 1:] = _turn(out[sel, :2, 1:], th1)
         return out, P
 
     def _measure(self, bank: _Bank, keys: list[tuple], z: np.ndarray, conf: np.ndarray,

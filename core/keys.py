@@ -30,6 +30,13 @@ def key_id(key: str) -> int | None:
     return int(tail) if tail.isdigit() else None
 
 
+def camera_frame_id(key: str) -> int | None:
+    """The camera id of a ``{field}/camera/{cam}/frame`` key (None if it is not one)."""
+    head, _, last = key.rpartition("/")
+    cam = head.rsplit("/", 1)[-1]
+    return int(cam) if last == "frame" and cam.isdigit() else None
+
+
 @dataclass(frozen=True)
 class FieldKeys:
     """Keys of one field (shared by both teams)."""

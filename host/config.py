@@ -20,6 +20,7 @@ from radio.config import RadioConfig
 from sim.camera import SimCameraConfig
 from sim.config import SimConfig
 from sim.node import SimIoConfig
+from vision.config import VisionConfig
 from vision.tracker import TrackerConfig
 
 
@@ -49,6 +50,7 @@ class StackConfig(Section, kw_only=True):
     sim_io: SimIoConfig = msgspec.field(default_factory=SimIoConfig)
     sim_camera: SimCameraConfig = msgspec.field(default_factory=SimCameraConfig)
     realism: str = "realistic"
+    vision: VisionConfig = msgspec.field(default_factory=VisionConfig)
     tracker: TrackerConfig = msgspec.field(default_factory=TrackerConfig)
     planner: PlannerConfig = msgspec.field(default_factory=PlannerConfig)
     radio: RadioConfig = msgspec.field(default_factory=RadioConfig)

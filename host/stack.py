@@ -1,7 +1,10 @@
 """Wiring of one team stack and the embedded simulator on one bus, in lock-step.
 
-sim (1 ms) → tracker (each step; publishes when frames arrived) → planner (``planner.tick_hz``) →
-radio (``radio.rate_hz``), all through Zenoh with ``Bus.settle`` between them, on one SimClock.
+sim (1 ms) → [vision] → tracker (each step; publishes when frames arrived) → planner
+(``planner.tick_hz``) → radio (``radio.rate_hz``), all through Zenoh with ``Bus.settle`` between
+them, on one SimClock. With ``sim_io.camera_path = "frames"`` the sim publishes rendered images and
+the vision node (the real detector, the rig's exact calibration) turns them into the detections
+the sim otherwise publishes itself; the rest of the stack is the same code either way.
 """
 
 from __future__ import annotations
@@ -23,7 +26,9 @@ from radio.node import RadioNode, load_key
 from sim.node import SimNode
 from sim.realism import RealismConfig, load_preset
 from sim.world import SimWorld
-from vision.node import TrackerNode
+from vision.detector import ObjectHeights
+from vision.node import TrackerNode, VisionNode
+from vision.sources import BusFrameSource
 
 NS_PER_S = 1_000_000_000
 
@@ -38,6 +43,7 @@ class Embedded:
     world: SimWorld
     sim: SimNode
     tracker: TrackerNode
+    vision: VisionNode | None
     planner: PlannerNode
     radio: RadioNode
     loop: Lockstep
@@ -76,6 +82,13 @@ def build_embedded(cfg: StackConfig, spawns: Sequence[tuple[str, int, float, flo
                      team_keys={team: key} if key else None)
     sim = SimNode(bus, world, realism, cfg.sim_io, field_keys, all_keys, seed=seed,
                   cameras=cfg.sim_camera)
+    vision = None
+    if cfg.sim_io.camera_path == "frames":
+        cameras = {cam.camera_id: cam for cam in sim.cameras}
+        heights = ObjectHeights(robot_height_m={t: cfg.robot.height_m for t in ("blue", "yellow")},
+                                ball_height_m=cfg.sim.ball.radius_m)
+        vision = VisionNode(bus, BusFrameSource(bus, field_keys, sorted(cameras)), cameras, heights,
+                            cfg.vision.detector, cfg.vision.colours, geometry, field_keys)
     tracker = TrackerNode(bus, team_keys, cfg.tracker, field_keys)
     planner = PlannerNode(bus, cfg.planner, cfg.robot, team, ours, geometry, field_keys,
                           team_keys)
@@ -83,10 +96,11 @@ def build_embedded(cfg: StackConfig, spawns: Sequence[tuple[str, int, float, flo
     step_ns = world.dt_ns
     clock = SimClock(world.t_ns)
     tasks = [Task("sim", step_ns, sim.tick), *extra_tasks,
+             *([Task("vision", step_ns, vision.tick)] if vision else []),
              Task("tracker", step_ns, tracker.tick),
              Task("planner", _period_ns(cfg.planner.tick_hz, step_ns, "planner.tick_hz"),
                   planner.tick),
              Task("radio", _period_ns(cfg.radio.rate_hz, step_ns, "radio.rate_hz"), radio.tick)]
     loop = Lockstep(bus, clock, step_ns, tasks)
-    return Embedded(cfg, bus, clock, world, sim, tracker, planner, radio, loop, field_keys,
-                    team_keys)
+    return Embedded(cfg, bus, clock, world, sim, tracker, vision, planner, radio, loop,
+                    field_keys, team_keys)

@@ -31,13 +31,16 @@ NS_PER_S = 1_000_000_000
 class SimIoConfig(Section, kw_only=True):
     """What the simulator publishes and how often (camera timing is ``sim_camera``'s).
 
-    ``render_frames``: also render every camera's image and publish it on
-    ``{field}/camera/{cam}/frame`` (for a vision process); detections go out either way.
+    ``camera_path`` is what the cameras give the stack: ``detections``, the realism preset's
+    noisy DetectionFrames on ``{field}/vision/detection/{cam}``; ``frames``, every camera's
+    rendered image on ``{field}/camera/{cam}/frame`` for the real detector (embedded runs add a
+    vision node; otherwise run ``smallsize vision``); ``both``, the two (the detections feed the
+    tracker, the images are for viewers or a vision process under test).
     """
 
     truth_rate_hz: float = 100.0
     telemetry_rate_hz: float = 100.0
-    render_frames: bool = False
+    camera_path: Literal["detections", "frames", "both"] = "detections"
     frame_encoding: Literal["jpeg", "png", "bgr8"] = "jpeg"
     jpeg_quality: Annotated[int, Meta(ge=1, le=100)] = 90
 
@@ -58,7 +61,9 @@ class SimNode:
         height = world.robot_config.height_m
         self.renderers = ([CameraRenderer(cam, world.geometry, self.camera_config, height,
                                           world.robot_config, seed=seed + cam.camera_id)
-                           for cam in self.cameras] if self.io.render_frames else [])
+                           for cam in self.cameras] if self.io.camera_path != "detections"
+                          else [])
+        self._detect = self.io.camera_path != "frames"
         self._robot_height_m = height
         self.field_keys = field_keys or FieldKeys()
         self.team_keys = team_keys or {t: TeamKeys(t) for t in ("blue", "yellow")}
@@ -137,7 +142,7 @@ class SimNode:
     def _capture(self, t_capture_ns: int) -> None:
         """Every camera's detections (and images) of the frame captured at ``t_capture_ns``."""
         truth = self.world.truth()
-        for cam in self.cameras:
+        for cam in self.cameras if self._detect else ():
             frame = noisy_detections(truth, cam.camera_id, self.frame_number, t_capture_ns,
                                      self.realism, self.rng, camera=cam,
                                      robot_height_m=self._robot_height_m)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from core.keys import FieldKeys, TeamKeys, key_id
+from core.keys import FieldKeys, TeamKeys, camera_frame_id, key_id
 
 
 def test_field_keys():
@@ -15,6 +15,9 @@ def test_field_keys():
     assert f.referee == "smallsize/field/referee"
     assert f.sim_truth == "smallsize/field/sim/truth"
     assert f.sim_control == "smallsize/field/sim/control"
+    assert camera_frame_id(FieldKeys("lab/f2").camera_frame(12)) == 12
+    assert camera_frame_id(f.detection(3)) is None
+    assert camera_frame_id("smallsize/field/camera/x/frame") is None
 
 
 @pytest.mark.parametrize("team", ["blue", "yellow"])

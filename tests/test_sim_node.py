@@ -25,7 +25,8 @@ def make_node(bus: Bus, render: bool = False) -> SimNode:
     spawns = [("blue", 0, -1.0, 0.0, 0.0), ("blue", 1, 1.0, 1.0, 0.0),
               ("yellow", 3, 2.0, -1.0, 3.0)]
     world = SimWorld(SimConfig(), field("B"), RobotConfig(), spawns, seed=1)
-    return SimNode(bus, world, load_preset("none"), SimIoConfig(render_frames=render))
+    io = SimIoConfig(camera_path="both" if render else "detections")
+    return SimNode(bus, world, load_preset("none"), io)
 
 
 def ask(node: SimNode, client: Bus, request: SimControl) -> SimControlReply:

@@ -1,9 +1,14 @@
-"""The tracker on the bus: DetectionFrames of every camera and our sent commands in, the team's
-WorldState out.
+"""Vision on the bus: the detector node (frames in, DetectionFrames out) and the tracker node
+(DetectionFrames of every camera and our sent commands in, the team's WorldState out).
 
-``tick(t_ns)`` checks what arrived, hands it to the ``Tracker``, processes, and, when a frame
-arrived, publishes the world predicted to ``t_ns`` (the WorldState's ``t_ns`` says so). Every
-message is checked before the tracker sees it: a payload that does not decode, a key whose id
+``VisionNode.tick(t_ns)`` reads what its source has, runs the detector of each frame's camera
+and publishes ``{field}/vision/detection/{cam}`` stamped ``t_sent_ns = t_ns``; sources that
+deliver ready detections (SSL-Vision) pass through. A frame of a camera without a calibration,
+or of the wrong size for it, is rejected and counted.
+
+``TrackerNode.tick(t_ns)`` checks what arrived, hands it to the ``Tracker``, processes, and, when
+a frame arrived, publishes the world predicted to ``t_ns`` (the WorldState's ``t_ns`` says so).
+Every message is checked before the tracker sees it: a payload that does not decode, a key whose id
 disagrees with the message, a time or value no camera or planner could produce; each reject is
 counted by reason and logged at most every ``LOG_EVERY_S``.
 """
@@ -14,14 +19,20 @@ import collections
 import logging
 import math
 import time
+from collections.abc import Mapping
 
 from core.bus import Bus
+from core.camera import CameraModel
 from core.clock import NS_PER_S
+from core.geometry import FieldGeometry
 from core.keys import FieldKeys, TeamKeys, key_id
 from core.msgs import DetectionFrame, RobotCommand
+from vision.colour import ColourProfile, load_profile
+from vision.detector import Detector, DetectorConfig, FrameError, ObjectHeights
+from vision.sources import Frame, FrameSource
 from vision.tracker import Tracker, TrackerConfig
 
-LOG = logging.getLogger("smallsize.tracker")
+LOG = logging.getLogger("smallsize.vision")
 LOG_EVERY_S = 5.0
 #: Body speeds beyond these are no command a robot could follow (m/s, rad/s).
 MAX_COMMAND_SPEED_MPS = 10.0
@@ -52,6 +63,73 @@ class RateLimitedLog:
             summary = ", ".join(f"{k} {v}" for k, v in sorted(new.items()))
             self.logger.warning("%s rejected: %s%s", self.what, summary,
                                 f" (last: {detail})" if detail else "")
+
+
+class VisionNode:
+    """Detects in the frames of ``source`` and publishes one DetectionFrame per frame.
+
+    ``cameras`` are the calibrated cameras by id (None: pixel mode, any camera id); each camera
+    gets its own ``Detector`` (its tracking windows follow that camera's objects).
+    """
+
+    def __init__(self, bus: Bus, source: FrameSource,
+                 cameras: Mapping[int, CameraModel] | None = None,
+                 heights: ObjectHeights | None = None, cfg: DetectorConfig | None = None,
+                 profile: ColourProfile | str | None = None,
+                 geometry: FieldGeometry | None = None,
+                 field_keys: FieldKeys | None = None, read_timeout_s: float = 0.0) -> None:
+        self.bus = bus
+        self.source = source
+        self.cameras = None if cameras is None else dict(cameras)
+        self.heights = heights
+        self.cfg = cfg or DetectorConfig()
+        self.profile = profile if isinstance(profile, ColourProfile) else load_profile(profile)
+        self.geometry = geometry
+        self.keys = field_keys or FieldKeys()
+        self.read_timeout_s = read_timeout_s
+        self.detectors: dict[int, Detector] = {}
+        self._detection_keys: dict[int, str] = {}
+        self.rejects = RateLimitedLog(LOG, "vision frames")
+        self.frames_detected = 0
+
+    def detector(self, camera_id: int) -> Detector | None:
+        """The detector of ``camera_id`` (made on first use; None for an unknown camera)."""
+        det = self.detectors.get(camera_id)
+        if det is None:
+            if self.cameras is not None and camera_id not in self.cameras:
+                return None
+            camera = None if self.cameras is None else self.cameras[camera_id]
+            det = Detector(self.cfg, camera, self.heights, self.profile, self.geometry)
+            det.camera_id = camera_id
+            self.detectors[camera_id] = det
+        return det
+
+    def tick(self, t_ns: int) -> None:
+        for item in self.source.read(self.read_timeout_s):
+            frame = item if isinstance(item, DetectionFrame) else self.detect(item, t_ns)
+            if frame is None:
+                continue
+            key = self._detection_keys.get(frame.camera_id)
+            if key is None:
+                key = self._detection_keys[frame.camera_id] = self.keys.detection(
+                    frame.camera_id)
+            self.bus.publish(key, frame)
+
+    def detect(self, frame: Frame, t_ns: int) -> DetectionFrame | None:
+        """The detections of one frame stamped sent at ``t_ns`` (None, counted, if refused)."""
+        det = self.detector(frame.camera_id)
+        if det is None:
+            self.rejects.add("camera", f"{frame.name}: camera {frame.camera_id} has no "
+                                       "calibration")
+            return None
+        try:
+            out = det.detect(frame.image, frame.t_capture_ns, frame.frame_number,
+                             t_sent_ns=max(t_ns, frame.t_capture_ns))
+        except FrameError as exc:
+            self.rejects.add("frame_size", str(exc))
+            return None
+        self.frames_detected += 1
+        return out
 
 
 class TrackerNode:

@@ -607,13 +607,13 @@ class Tracker:
     # --- output -----------------------------------------------------------------------
 
     def world(self, t_ns: int | None = None) -> WorldState:
-        """The field predicted to ``t_ns`` (default: the newest capture fused).
+        """The field predicted to ``t_ns`` (default: the newest capture fused, 0 before any).
 
         Objects not seen for ``lost_after_s`` before ``t_ns`` are left out; the filter itself
         is not changed.
         """
         head = self.head
-        t = head.t_ns if t_ns is None else int(t_ns)
+        t = (max(head.t_ns, 0) if t_ns is None else int(t_ns))
         robots: tuple[RobotState, ...] = ()
         x = self._coasted(head, head.robots, t)
         alive = head.robots.seen_ns >= t - self._lost_ns

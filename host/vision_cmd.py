@@ -1,0 +1,104 @@
+"""``smallsize vision``: the camera vision process, publishing ``{field}/vision/detection/{cam}``.
+
+The source comes from ``[vision]`` (``vision.config.VisionConfig``); ``--source``, ``--path``,
+``--calib``, ``--colours``, ``--fps`` and ``--camera-id`` are sugar for its keys. Footage (video,
+folder) is played at its frame rate like a live camera and stamped on the monotonic clock. Runs
+until SIGINT, SIGTERM, ``--duration`` or the end of the footage; the source and the bus are
+closed on every way out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from core.bus import Bus, part_config
+from core.camera import Calibration, load_calibration
+from core.clock import MonotonicClock
+from core.config import ConfigError
+from core.geometry import field
+from core.keys import FieldKeys
+from host.config import StackConfig, load_stack
+from host.process import StopFlag, say, stack_keys
+from vision.detector import ObjectHeights, default_heights
+from vision.node import VisionNode
+from vision.sources import BusFrameSource, FrameSource, PacedSource, VideoSource, footage_source
+
+#: How long one read waits for a frame before the loop checks for a stop again.
+READ_TIMEOUT_S = 0.05
+
+#: command-line options that stand for ``vision.*`` keys
+SUGAR = {"source": "source", "path": "path", "calib": "calibration", "colours": "colours",
+         "fps": "fps", "camera_id": "camera_id"}
+
+
+def vision_overrides(args: argparse.Namespace) -> list[str]:
+    """``--set`` items for the options given (they override profiles and earlier ``--set``)."""
+    out = []
+    for option, key in SUGAR.items():
+        value = getattr(args, option, None)
+        if value is not None:
+            out.append(f"vision.{key}={json.dumps(value)}")
+    return out
+
+
+def open_source(cfg: StackConfig, bus: Bus, field_keys: FieldKeys,
+                cameras: dict | None) -> tuple[FrameSource, dict | None]:
+    """The configured source and the cameras it is calibrated with (None: pixel mode)."""
+    vc = cfg.vision
+    if vc.source == "bus":
+        return BusFrameSource(bus, field_keys, None if cameras is None else sorted(cameras)), \
+            cameras
+    if vc.source == "sim":
+        from sim.frames import RenderedSource
+
+        src = RenderedSource(bus, field(cfg.field.division), cfg.sim_camera, cfg.robot,
+                             field_keys, seed=cfg.sim.seed)
+        return src, cameras if cameras is not None else src.cameras
+    if not vc.path:
+        raise ConfigError(f"vision.path: the {vc.source} source needs a path (--path)")
+    if vc.source == "camera":
+        try:
+            device = int(vc.path)
+        except ValueError:
+            raise ConfigError(f"vision.path: camera device {vc.path!r} must be an index "
+                              "(0, 1, ...)") from None
+        return VideoSource(camera_id=vc.camera_id, device=device), cameras
+    return PacedSource(footage_source(vc.path, vc.camera_id, vc.fps)), cameras
+
+
+def heights_of(calibration: Calibration | None) -> ObjectHeights:
+    """Object heights from the calibration file, else the file format's defaults."""
+    if calibration is None:
+        return default_heights()
+    return ObjectHeights(robot_height_m=calibration.robot_height_m,
+                         ball_height_m=calibration.ball_height_m)
+
+
+def run_vision(args: argparse.Namespace) -> int:
+    cfg = load_stack(args.config, [*args.overrides, *vision_overrides(args)])
+    field_keys, _ = stack_keys(cfg)
+    vc = cfg.vision
+    calibration = load_calibration(vc.calibration) if vc.calibration else None
+    cameras = None if calibration is None else dict(calibration.cameras)
+    geometry = field(cfg.field.division)
+    clock = MonotonicClock()
+    with StopFlag(args.duration) as stop, Bus(part_config(cfg.bus)) as bus:
+        source, cameras = open_source(cfg, bus, field_keys, cameras)
+        try:
+            node = VisionNode(bus, source, cameras, heights_of(calibration), vc.detector,
+                              vc.colours, geometry, field_keys, read_timeout_s=READ_TIMEOUT_S)
+            mode = (f"cameras {sorted(cameras)}" if cameras is not None
+                    else "pixel mode (no calibration)")
+            say("vision", f"source {vc.source}{' ' + vc.path if vc.path else ''}, {mode}, "
+                          f"publishing {field_keys.detection('*')}")
+            while not stop() and not source.finished:
+                node.tick(clock.now_ns())
+        finally:
+            source.close()
+        why = stop.signal_name or ("end of footage" if source.finished else "duration")
+        rejects = dict(node.rejects.counts)
+        rejects.update({f"source_{k}": v for k, v in getattr(source, "rejected", {}).items()})
+        say("vision", f"stopped ({why}): {node.frames_detected} frames detected, rejected "
+                      f"{rejects or 'none'}, {bus.callback_errors} callback errors")
+    return 0

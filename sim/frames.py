@@ -1,0 +1,83 @@
+"""The simulator's cameras as a vision frame source, rendered in the reading process.
+
+``RenderedSource`` implements the source interface of ``vision.sources`` (``read``,
+``finished``, ``close``; the sim never imports vision): it follows ``{field}/sim/truth`` and
+renders every camera of the rig at each capture instant the truth has passed, from the newest
+truth (the renderer extrapolates it to the capture instant). So a separate ``smallsize vision``
+process can run the real detector on simulated images without images crossing the bus.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from control.config import RobotConfig
+from core.bus import Bus
+from core.geometry import FieldGeometry
+from core.keys import FieldKeys
+from core.msgs import SimTruth
+from sim.camera import CameraRenderer, SimCameraConfig, overhead_rig
+
+
+class RenderedFrame:
+    """One rendered image with what a vision source reports about it."""
+
+    __slots__ = ("camera_id", "frame_number", "image", "name", "t_capture_ns")
+
+    def __init__(self, camera_id: int, frame_number: int, t_capture_ns: int,
+                 image: np.ndarray, name: str) -> None:
+        self.camera_id = camera_id
+        self.frame_number = frame_number
+        self.t_capture_ns = t_capture_ns
+        self.image = image
+        self.name = name
+
+
+class RenderedSource:
+    """Frames of the sim's camera rig rendered here from the sim's published truth."""
+
+    def __init__(self, bus: Bus, geometry: FieldGeometry, cameras: SimCameraConfig,
+                 robot: RobotConfig, field_keys: FieldKeys | None = None, seed: int = 0) -> None:
+        self.config = cameras
+        self.rig = overhead_rig(geometry, cameras)
+        self.renderers = [CameraRenderer(cam, geometry, cameras, robot.height_m, robot,
+                                         seed=seed + cam.camera_id) for cam in self.rig]
+        self.rng = np.random.default_rng(seed)
+        self._truth = bus.latest((field_keys or FieldKeys()).sim_truth, SimTruth)
+        self._last_ns: int | None = None
+        self.frame_number = 0
+
+    @property
+    def cameras(self) -> dict:
+        """The rig's camera models by id (the exact calibration of the simulated cameras)."""
+        return {cam.camera_id: cam for cam in self.rig}
+
+    @property
+    def finished(self) -> bool:
+        return False
+
+    def read(self, timeout_s: float = 0.0) -> list[RenderedFrame]:
+        fresh = self._truth.take()
+        if not fresh and timeout_s > 0:
+            time.sleep(timeout_s)
+            fresh = self._truth.take()
+        if not fresh:
+            return []
+        truth = max(fresh.values(), key=lambda t: t.t_ns)
+        if self._last_ns is None:
+            self._last_ns = truth.t_ns
+            return []
+        out = []
+        for t in self.config.capture_times_ns(self._last_ns + 1, truth.t_ns + 1):
+            for r in self.renderers:
+                image = r.render(truth, int(t), self.rng).image
+                out.append(RenderedFrame(r.camera.camera_id, self.frame_number, int(t), image,
+                                         f"sim camera {r.camera.camera_id}"))
+            self.frame_number += 1
+        self._last_ns = max(self._last_ns, truth.t_ns)
+        return out
+
+    def close(self) -> None:
+        pass

@@ -102,3 +102,19 @@ def run_vision(args: argparse.Namespace) -> int:
         say("vision", f"stopped ({why}): {node.frames_detected} frames detected, rejected "
                       f"{rejects or 'none'}, {bus.callback_errors} callback errors")
     return 0
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Our own vision's options of ``smallsize vision`` (sugar for ``vision.*`` keys)."""
+    p.add_argument("--source", choices=["bus", "camera", "video", "folder", "sim"],
+                   default=None, help="where frames come from (vision.source, default bus)")
+    p.add_argument("--path", default=None, metavar="PATH",
+                   help="video file, image folder or camera device index (vision.path)")
+    p.add_argument("--calib", default=None, metavar="CAL",
+                   help="calibration TOML (vision.calibration; none: pixel mode)")
+    p.add_argument("--colours", default=None, metavar="PROFILE",
+                   help="colour profile name or file (vision.colours)")
+    p.add_argument("--fps", type=float, default=None,
+                   help="frame rate of the footage (vision.fps; default: the video's)")
+    p.add_argument("--camera-id", type=int, default=None, dest="camera_id",
+                   help="camera id of a one-camera source (vision.camera_id)")

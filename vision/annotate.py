@@ -25,6 +25,12 @@ BALL_BGR = (0, 120, 255)
 HEADING_M = 0.12
 
 
+def _pt(xy: np.ndarray) -> tuple[int, int]:
+    """A pixel position as OpenCV's integer point (kept on a drawable range)."""
+    u, v = np.clip(np.rint(xy), -1e5, 1e5)
+    return int(u), int(v)
+
+
 class AnnotateError(UserError):
     """The annotated output cannot be written."""
 
@@ -73,9 +79,9 @@ class Annotator:
             colour = TEAM_BGR[r.team]
             tip = self._heading_px(r.x_m, r.y_m, r.theta_rad, self.robot_height_m[r.team], px,
                                    scale)
-            c = tuple(int(round(v)) for v in px)
+            c = _pt(px)
             cv2.circle(out, c, int(scale * 0.9), colour, 2, cv2.LINE_AA)
-            cv2.line(out, c, tuple(int(round(v)) for v in tip), colour, 2, cv2.LINE_AA)
+            cv2.line(out, c, _pt(tip), colour, 2, cv2.LINE_AA)
             cv2.putText(out, f"{r.team[0].upper()}{r.robot_id}", (c[0] + int(scale), c[1]),
                         cv2.FONT_HERSHEY_SIMPLEX, max(scale / 25, 0.4), colour, 1, cv2.LINE_AA)
         if frame.balls:
@@ -83,8 +89,7 @@ class Annotator:
             px = np.array([best.pixel_x, best.pixel_y])
             self._trail(("ball",)).append(px)
             seen.add(("ball",))
-            cv2.circle(out, tuple(int(round(v)) for v in px), int(scale * 0.5), BALL_BGR, 2,
-                       cv2.LINE_AA)
+            cv2.circle(out, _pt(px), int(scale * 0.5), BALL_BGR, 2, cv2.LINE_AA)
         for key, points in self.trails.items():
             if len(points) > 1:
                 colour = BALL_BGR if key == ("ball",) else TEAM_BGR[key[0]]

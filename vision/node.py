@@ -10,15 +10,12 @@ or of the wrong size for it, is rejected and counted.
 a frame arrived, publishes the world predicted to ``t_ns`` (the WorldState's ``t_ns`` says so).
 Every message is checked before the tracker sees it: a payload that does not decode, a key whose id
 disagrees with the message, a time or value no camera or planner could produce; each reject is
-counted by reason and logged at most every ``LOG_EVERY_S``.
+counted by reason and logged rate-limited (``core.udp.Rejects``).
 """
 
 from __future__ import annotations
 
-import collections
-import logging
 import math
-import time
 from collections.abc import Mapping
 
 from core.bus import Bus
@@ -27,42 +24,17 @@ from core.clock import NS_PER_S
 from core.geometry import FieldGeometry
 from core.keys import FieldKeys, TeamKeys, key_id
 from core.msgs import DetectionFrame, RobotCommand
+from core.udp import Rejects
 from vision.colour import ColourProfile, load_profile
 from vision.detector import Detector, DetectorConfig, FrameError, ObjectHeights
 from vision.sources import Frame, FrameSource
 from vision.tracker import Tracker, TrackerConfig
 
-LOG = logging.getLogger("smallsize.vision")
-LOG_EVERY_S = 5.0
 #: Body speeds beyond these are no command a robot could follow (m/s, rad/s).
 MAX_COMMAND_SPEED_MPS = 10.0
 MAX_COMMAND_OMEGA_RADPS = 100.0
 #: How far a command's ``t_ns`` may lie from the tick instant (either way).
 MAX_COMMAND_SKEW_NS = NS_PER_S
-
-
-class RateLimitedLog:
-    """Counts events by reason and logs a summary line at most every ``every_s`` (wall clock,
-    which only paces the log; no decision depends on it)."""
-
-    def __init__(self, logger: logging.Logger, what: str, every_s: float = LOG_EVERY_S) -> None:
-        self.logger = logger
-        self.what = what
-        self.every_s = every_s
-        self.counts: collections.Counter[str] = collections.Counter()
-        self._logged: collections.Counter[str] = collections.Counter()
-        self._last = -math.inf
-
-    def add(self, reason: str, detail: str = "") -> None:
-        self.counts[reason] += 1
-        now = time.monotonic()
-        if now - self._last >= self.every_s:
-            self._last = now
-            new = self.counts - self._logged
-            self._logged = collections.Counter(self.counts)
-            summary = ", ".join(f"{k} {v}" for k, v in sorted(new.items()))
-            self.logger.warning("%s rejected: %s%s", self.what, summary,
-                                f" (last: {detail})" if detail else "")
 
 
 class VisionNode:
@@ -89,7 +61,7 @@ class VisionNode:
         self.read_timeout_s = read_timeout_s
         self.detectors: dict[int, Detector] = {}
         self._detection_keys: dict[int, str] = {}
-        self.rejects = RateLimitedLog(LOG, "vision frames")
+        self.rejects = Rejects("vision frames")
         self.frames_detected = 0
 
     def detector(self, camera_id: int) -> Detector | None:
@@ -119,14 +91,14 @@ class VisionNode:
         """The detections of one frame stamped sent at ``t_ns`` (None, counted, if refused)."""
         det = self.detector(frame.camera_id)
         if det is None:
-            self.rejects.add("camera", f"{frame.name}: camera {frame.camera_id} has no "
+            self.rejects("camera", f"{frame.name}: camera {frame.camera_id} has no "
                                        "calibration")
             return None
         try:
             out = det.detect(frame.image, frame.t_capture_ns, frame.frame_number,
                              t_sent_ns=max(t_ns, frame.t_capture_ns))
         except FrameError as exc:
-            self.rejects.add("frame_size", str(exc))
+            self.rejects("frame_size", str(exc))
             return None
         self.frames_detected += 1
         return out
@@ -146,7 +118,7 @@ class TrackerNode:
         self._commands = (bus.queue(team_keys.command("*"), RobotCommand, maxlen=1024)
                           if self.cfg.use_commands else None)
         self._world_key = team_keys.world
-        self.rejects = RateLimitedLog(LOG, "tracker input")
+        self.rejects = Rejects("tracker input")
         self.frames_in = 0
         self.published = 0
 
@@ -154,9 +126,9 @@ class TrackerNode:
         frames = self._frames.drain()
         for key, frame in frames:
             if key_id(key) != frame.camera_id:
-                self.rejects.add("frame_key", f"{key} carries camera {frame.camera_id}")
+                self.rejects("frame_key", f"{key} carries camera {frame.camera_id}")
             elif frame.t_capture_ns < 0 or frame.t_sent_ns < frame.t_capture_ns:
-                self.rejects.add("frame_time", f"{key}: capture {frame.t_capture_ns} ns, "
+                self.rejects("frame_time", f"{key}: capture {frame.t_capture_ns} ns, "
                                                f"sent {frame.t_sent_ns} ns")
             else:
                 self.tracker.queue_frame(frame)
@@ -165,7 +137,7 @@ class TrackerNode:
             for key, cmd in self._commands.drain():
                 reason = self._bad_command(key, cmd, t_ns)
                 if reason:
-                    self.rejects.add(reason, f"{key}")
+                    self.rejects(reason, f"{key}: {reason}")
                 else:
                     self.tracker.queue_command(self.team, cmd)
         self.tracker.process(t_ns)

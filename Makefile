@@ -4,6 +4,9 @@ PYTHON ?= python3
 VENV := .venv
 STAMP := $(VENV)/.installed
 RUN_ARGS ?= --duration 20
+# what the simulated cameras give the stack: detections (the sim's noise model) or frames
+# (rendered images through the real detector): make run CAMERA_PATH=frames
+CAMERA_PATH ?= detections
 
 .PHONY: run test lint proto bench-all clean
 
@@ -14,7 +17,7 @@ $(STAMP): pyproject.toml constraints.txt
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(VENV)/bin/smallsize match $(RUN_ARGS)
+	$(VENV)/bin/smallsize match $(RUN_ARGS) --camera-path $(CAMERA_PATH)
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check .

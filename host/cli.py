@@ -30,6 +30,13 @@ def _common(p: argparse.ArgumentParser) -> None:
                    help="override one config key, e.g. --set planner.max_speed_mps=2.0")
 
 
+def _camera_path(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--camera-path", choices=["detections", "frames", "both"], default=None,
+                   dest="camera_path",
+                   help="what the simulated cameras give the stack: the sim's detections, or "
+                        "rendered frames for the real detector (sugar for sim_io.camera_path)")
+
+
 def _not_built(name: str) -> Callable[[argparse.Namespace], int]:
     def run(_: argparse.Namespace) -> int:
         print(f"smallsize {name}: not built yet — {NOT_BUILT[name]}.", file=sys.stderr)
@@ -93,6 +100,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="stop after this much match time (default: run until Ctrl-C)")
     p.add_argument("--realtime", action="store_true",
                    help="pace the embedded simulator to the wall clock (default with the UI)")
+    _camera_path(p)
     p.set_defaults(func=_match)
 
     p = sub.add_parser("sim", help="the simulator: run scenarios, or serve as a process")
@@ -103,12 +111,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="scenario file or name in sim/scenarios (e.g. paper_step)")
     q.add_argument("--report", metavar="DIR", default=None,
                    help="write a report folder (JSON + PNG plots) per scenario into DIR")
+    _camera_path(q)
     q.set_defaults(func=_sim_run)
     q = sim_sub.add_parser("serve", help="run the simulator as its own process on the bus")
     _common(q)
     q.add_argument("--duration", type=float, default=None, metavar="SECONDS")
     q.add_argument("--speed", type=float, default=1.0,
                    help="× real time; 0 runs as fast as possible")
+    _camera_path(q)
     q.set_defaults(func=_sim_serve)
 
     p = sub.add_parser("bench", help="benchmarks; one JSON object on stdout")
@@ -174,6 +184,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if getattr(args, "camera_path", None):
+        args.overrides.append(f"sim_io.camera_path={args.camera_path}")
     try:
         return int(args.func(args) or 0)
     except USER_ERRORS as exc:

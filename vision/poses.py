@@ -91,7 +91,7 @@ def write_poses(path: Path, records: Iterable[PoseRecord]) -> int:
     rows = list(records)
     try:
         if path.suffix.lower() == ".json":
-            path.write_text(json.dumps([asdict(r) for r in rows], indent=0) + "\n")
+            path.write_text(json.dumps([asdict(r) for r in rows], indent=1) + "\n")
         else:
             with open(path, "w", newline="") as fh:
                 w = csv.writer(fh)

@@ -4,7 +4,8 @@ sim (1 ms) → [vision] → tracker (each step; publishes when frames arrived) �
 (``planner.tick_hz``) → radio (``radio.rate_hz``), all through Zenoh with ``Bus.settle`` between
 them, on one SimClock. With ``sim_io.camera_path = "frames"`` the sim publishes rendered images and
 the vision node (the real detector, the rig's exact calibration) turns them into the detections
-the sim otherwise publishes itself; the rest of the stack is the same code either way.
+the sim otherwise publishes itself (the images pass in-process, ``sim.frames.LocalFrames``); the
+rest of the stack is the same code either way.
 """
 
 from __future__ import annotations
@@ -23,12 +24,12 @@ from host.config import StackConfig
 from host.runtime import Lockstep, Task
 from planner.node import PlannerNode
 from radio.node import RadioNode, load_key
+from sim.frames import LocalFrames
 from sim.node import SimNode
 from sim.realism import RealismConfig, load_preset
 from sim.world import SimWorld
 from vision.detector import ObjectHeights
 from vision.node import TrackerNode, VisionNode
-from vision.sources import BusFrameSource
 
 NS_PER_S = 1_000_000_000
 
@@ -87,8 +88,10 @@ def build_embedded(cfg: StackConfig, spawns: Sequence[tuple[str, int, float, flo
         cameras = {cam.camera_id: cam for cam in sim.cameras}
         heights = ObjectHeights(robot_height_m={t: cfg.robot.height_m for t in ("blue", "yellow")},
                                 ball_height_m=cfg.sim.ball.radius_m)
-        vision = VisionNode(bus, BusFrameSource(bus, field_keys, sorted(cameras)), cameras, heights,
-                            cfg.vision.detector, cfg.vision.colours, geometry, field_keys)
+        frames = LocalFrames()
+        sim.frame_sink = frames.push
+        vision = VisionNode(bus, frames, cameras, heights, cfg.vision.detector,
+                            cfg.vision.colours, geometry, field_keys)
     tracker = TrackerNode(bus, team_keys, cfg.tracker, field_keys)
     planner = PlannerNode(bus, cfg.planner, cfg.robot, team, ours, geometry, field_keys,
                           team_keys)

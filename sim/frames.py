@@ -1,10 +1,12 @@
-"""The simulator's cameras as a vision frame source, rendered in the reading process.
+"""The simulator's cameras as vision frame sources. The sim never imports vision; these
+implement the source interface of ``vision.sources`` (``read``, ``finished``, ``close``).
 
-``RenderedSource`` implements the source interface of ``vision.sources`` (``read``,
-``finished``, ``close``; the sim never imports vision): it follows ``{field}/sim/truth`` and
-renders every camera of the rig at each capture instant the truth has passed, from the newest
-truth (the renderer extrapolates it to the capture instant). So a separate ``smallsize vision``
-process can run the real detector on simulated images without images crossing the bus.
+``LocalFrames`` hands the frames a ``SimNode`` renders to a vision node in the same process (the
+embedded stack's frames mode): no encoding, no bus. ``RenderedSource`` follows
+``{field}/sim/truth`` and renders every camera of the rig at each capture instant the truth has
+passed, from the newest truth (the renderer extrapolates it to the capture instant), so a
+separate ``smallsize vision`` process can run the real detector on simulated images without
+images crossing the bus.
 """
 
 from __future__ import annotations
@@ -33,6 +35,27 @@ class RenderedFrame:
         self.t_capture_ns = t_capture_ns
         self.image = image
         self.name = name
+
+
+class LocalFrames:
+    """Frames pushed by the sim (``SimNode.frame_sink``) as their delay passes, read by vision."""
+
+    def __init__(self) -> None:
+        self._frames: list[RenderedFrame] = []
+
+    def push(self, frame: RenderedFrame) -> None:
+        self._frames.append(frame)
+
+    @property
+    def finished(self) -> bool:
+        return False
+
+    def read(self, timeout_s: float = 0.0) -> list[RenderedFrame]:
+        out, self._frames = self._frames, []
+        return out
+
+    def close(self) -> None:
+        pass
 
 
 class RenderedSource:

@@ -10,6 +10,7 @@ frame times, per-camera visibility, detection noise, misses and delay on the way
 from __future__ import annotations
 
 import collections
+from collections.abc import Callable
 from typing import Annotated, Literal
 
 import cv2
@@ -22,6 +23,7 @@ from core.config import Section
 from core.keys import FieldKeys, TeamKeys, key_id
 from core.msgs import CameraFrame, SimControl, SimControlReply
 from sim.camera import CameraRenderer, SimCameraConfig, overhead_rig
+from sim.frames import RenderedFrame
 from sim.realism import RealismConfig, drop_command, frame_delay_ns, noisy_detections
 from sim.world import SimWorld
 
@@ -33,9 +35,10 @@ class SimIoConfig(Section, kw_only=True):
 
     ``camera_path`` is what the cameras give the stack: ``detections``, the realism preset's
     noisy DetectionFrames on ``{field}/vision/detection/{cam}``; ``frames``, every camera's
-    rendered image on ``{field}/camera/{cam}/frame`` for the real detector (embedded runs add a
-    vision node; otherwise run ``smallsize vision``); ``both``, the two (the detections feed the
-    tracker, the images are for viewers or a vision process under test).
+    rendered image on ``{field}/camera/{cam}/frame`` for the real detector (run ``smallsize
+    vision``; an embedded run hands the images to its vision node in-process through
+    ``SimNode.frame_sink`` instead); ``both``, the two (the detections feed the tracker, the
+    images are for viewers or a vision process under test).
     """
 
     truth_rate_hz: float = 100.0
@@ -75,7 +78,9 @@ class SimNode:
         # detections and rendered frames each have a constant delay, so each line stays in
         # publication order as it is appended
         self._detection_line: collections.deque[tuple[int, str, object]] = collections.deque()
-        self._frame_line: collections.deque[tuple[int, str, object]] = collections.deque()
+        self._frame_line: collections.deque[tuple[int, RenderedFrame]] = collections.deque()
+        #: where due frames go instead of the bus (an in-process vision source's ``push``)
+        self.frame_sink: Callable[[RenderedFrame], None] | None = None
         self._next_truth_ns = 0
         self._next_telemetry_ns = 0
         self.frame_number = 0
@@ -126,10 +131,15 @@ class SimNode:
         captures = self.camera_config.capture_times_ns(now - self.world.dt_ns + 1, now + 1)
         if len(captures):
             self._capture(int(captures[-1]))
-        for line in (self._frame_line, self._detection_line):
-            while line and line[0][0] <= now:
-                _, key, msg = line.popleft()
-                self.bus.publish(key, msg)
+        while self._frame_line and self._frame_line[0][0] <= now:
+            frame = self._frame_line.popleft()[1]
+            if self.frame_sink is not None:
+                self.frame_sink(frame)
+            else:
+                self.bus.publish(self._frame_keys[frame.camera_id], self._encode(frame))
+        while self._detection_line and self._detection_line[0][0] <= now:
+            _, key, msg = self._detection_line.popleft()
+            self.bus.publish(key, msg)
         if now >= self._next_truth_ns:
             self._next_truth_ns += round(NS_PER_S / self.io.truth_rate_hz)
             self.bus.publish(self.field_keys.sim_truth, self.world.truth())
@@ -152,13 +162,13 @@ class SimNode:
         for renderer in self.renderers:
             image = renderer.render(truth, t_capture_ns, self.rng).image
             cam_id = renderer.camera.camera_id
-            self._frame_line.append((t_capture_ns + frame_delay_ns(self.realism),
-                                     self._frame_keys[cam_id],
-                                     self._encode(cam_id, t_capture_ns, image)))
+            self._frame_line.append((t_capture_ns + frame_delay_ns(self.realism), RenderedFrame(
+                cam_id, self.frame_number, t_capture_ns, image, f"sim camera {cam_id}")))
         self.frame_number += 1
 
-    def _encode(self, camera_id: int, t_capture_ns: int, image: np.ndarray) -> CameraFrame:
+    def _encode(self, frame: RenderedFrame) -> CameraFrame:
         enc = self.io.frame_encoding
+        image = frame.image
         if enc == "bgr8":
             data = image.tobytes()
         else:
@@ -168,9 +178,9 @@ class SimNode:
                 raise RuntimeError(f"sim: OpenCV could not encode a {enc} frame")
             data = buf.tobytes()
         h, w = image.shape[:2]
-        return CameraFrame(camera_id=camera_id, frame_number=self.frame_number,
-                           t_capture_ns=t_capture_ns, width_px=w, height_px=h, encoding=enc,
-                           data=data)
+        return CameraFrame(camera_id=frame.camera_id, frame_number=frame.frame_number,
+                           t_capture_ns=frame.t_capture_ns, width_px=w, height_px=h,
+                           encoding=enc, data=data)
 
     def serve_control(self) -> None:
         """Answer pending ``sim/control`` queries (call from the owning loop)."""

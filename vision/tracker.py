@@ -3,10 +3,13 @@
 ER-Force's shape: ``queue_frame`` and ``queue_command`` as they arrive, ``process(now_ns)``, then
 ``world(t_ns)`` for any instant. Time is always an argument; nothing here reads a clock.
 
-Filter: per object and axis (robots x, y, θ; ball x, y) a Kalman filter on (position, velocity).
-Without a known command the velocity is constant between frames; with the robot's sent body
-velocity as control input it follows the command as a first-order lag (``command_tau_s``), so the
-prediction leads the camera instead of lagging it. All objects of a frame are predicted and
+Filter: per object and axis (robots x, y, θ; ball x, y) a Kalman filter on (position,
+velocity, acceleration), discretised exactly (``transition``). Without a known command the
+acceleration is a slowly fading random walk (white jerk), so curved and accelerating motion is
+predicted without lag. With the robot's sent body velocity as control input the velocity follows
+the command as a first-order lag in the robot's own frame (a drive holds the body velocity while
+the robot turns), and the acceleration state only carries what the command does not explain, so
+the prediction leads the camera instead of lagging it. All objects of a frame are predicted and
 updated in one numpy step.
 
 Time order: frames from several cameras arrive late by different amounts, so they wait in capture
@@ -42,12 +45,12 @@ from core.geometry import wrap_angle
 from core.msgs import BallState, DetectionFrame, RobotCommand, RobotState, Team, WorldState
 
 Positive = Annotated[float, Meta(gt=0.0)]
+NonNegative = Annotated[float, Meta(ge=0.0)]
 #: One sigma of a new track's velocity (m/s, rad/s) and acceleration (m/s², rad/s²).
 UNKNOWN_SPEED = 2.0
 UNKNOWN_ACCEL = 4.0
 #: Headings come in (−π, π]; beyond this a detection is garbage, not a wrapped angle.
 MAX_ABS_ANGLE_RAD = 10.0
-NonNegative = Annotated[float, Meta(ge=0.0)]
 
 
 class TrackerConfig(Section, kw_only=True):
@@ -57,9 +60,12 @@ class TrackerConfig(Section, kw_only=True):
     fast an object may change its acceleration unannounced); an acceleration nothing explains
     decays with ``*_accel_decay_s`` (so a lost object does not accelerate away). A sent command
     acts ``command_delay_s`` after its ``t_ns`` (the instant it was meant to take effect) and the
-    velocity follows it as a first-order lag of ``command_tau_s``; it counts for
-    ``command_hold_s`` (the robots' watchdog), after which the robot brakes to rest.
-    ``max_position_m`` bounds believable coordinates.
+    velocity follows it as a first-order lag of ``command_tau_s`` (defaults fitted to our
+    planner's commands on the simulated drive, docs/tracker.md; calibrate them for a real robot
+    from its logged commands and vision); a command counts for ``command_hold_s`` (the robots'
+    watchdog), after which the robot brakes to rest. ``reorder_window_s`` is how late a frame
+    may be behind the newest capture and still be fused in order. ``max_position_m`` bounds
+    believable coordinates.
     """
 
     robot_pos_sigma_m: Positive = 0.002

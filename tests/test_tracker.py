@@ -165,16 +165,13 @@ def test_frames_out_of_order_are_fused_as_if_they_had_come_in_order():
 
 
 def test_without_a_reorder_window_frames_arriving_late_are_refused():
-    """The window is what lets the frames above in: with none, the late ones are refused."""
+    """The window is what lets the late frames above in: with none, they are refused."""
     frames = _frames_of_two_robots(60, seed=1)
-    in_order, arrival_order = Tracker(), Tracker(TrackerConfig(reorder_window_s=0.0))
-    for f in frames:
-        in_order.queue_frame(f)
-        in_order.process(f.t_capture_ns)
+    no_window = Tracker(TrackerConfig(reorder_window_s=0.0))
     for k in [*range(0, 60, 2), *range(1, 60, 2)]:
-        arrival_order.queue_frame(frames[k])
-        arrival_order.process(frames[-1].t_capture_ns)
-    assert arrival_order.counts["frames_late"] > 0  # no window: late frames are refused
+        no_window.queue_frame(frames[k])
+        no_window.process(frames[-1].t_capture_ns)
+    assert no_window.counts["frames_late"] == 29  # every odd frame but the newest
 
 
 def test_frames_later_than_the_window_are_refused_and_counted():
@@ -306,6 +303,36 @@ def test_a_heading_through_pi_stays_continuous():
     for (t, th) in out[10:]:
         assert abs(math.remainder(th - (3.0 + t), math.tau)) < 0.01
     assert tracker.world().robots[0].omega_radps == pytest.approx(1.0, abs=0.05)
+
+
+def test_a_command_arriving_after_frames_it_acts_on_is_fused_as_if_it_had_come_first():
+    def run(command_first: bool) -> Tracker:
+        tracker = Tracker()
+        cmd = RobotCommand(t_ns=round(0.55 * NS_PER_S), robot_id=4, vx_mps=1.0, vy_mps=0.0,
+                           omega_radps=0.0)
+        if command_first:
+            tracker.queue_command("blue", cmd)
+        t = 0.0
+        while t <= 0.6:
+            tracker.queue_frame(_frame(0, t, [("blue", 4, 0.0, 0.2, 0.0)]))
+            t += 1 / 60
+        tracker.process(round(0.62 * NS_PER_S))  # everything after 0.52 s still waits
+        if not command_first:
+            tracker.queue_command("blue", cmd)
+            tracker.process(round(0.62 * NS_PER_S))
+        return tracker
+
+    first, late = run(True), run(False)
+    np.testing.assert_allclose(_state(late)[0][("blue", 4)], _state(first)[0][("blue", 4)],
+                               rtol=1e-12, atol=1e-15)
+    # and the command did change the fused state
+    plain = Tracker()
+    t = 0.0
+    while t <= 0.6:
+        plain.queue_frame(_frame(0, t, [("blue", 4, 0.0, 0.2, 0.0)]))
+        t += 1 / 60
+    plain.process(round(0.62 * NS_PER_S))
+    assert not np.allclose(_state(plain)[0][("blue", 4)], _state(first)[0][("blue", 4)])
 
 
 def test_the_ball_candidate_nearest_the_prediction_is_taken():

@@ -302,10 +302,10 @@ def test_tracking_windows_give_the_full_scans_answer(camera_and_renderer):
     for k in range(10):
         image = renderer.render(truth, k * period, rng).image
         a, b = full.detect(image, k * period, k), windowed.detect(image, k * period, k)
-        assert [(r.team, r.robot_id) for r in a.robots] == [(r.team, r.robot_id)
-                                                             for r in b.robots]
+        ra_, rb_ = (sorted(f.robots, key=lambda r: (r.team, r.robot_id)) for f in (a, b))
+        assert [(r.team, r.robot_id) for r in ra_] == [(r.team, r.robot_id) for r in rb_]
         # a window is lit as the tile of its centre: the same blobs up to a pixel at tile seams
-        for ra, rb in zip(a.robots, b.robots, strict=True):
+        for ra, rb in zip(ra_, rb_, strict=True):
             assert math.hypot(ra.x_m - rb.x_m, ra.y_m - rb.y_m) < 1e-3
         assert len(a.balls) == len(b.balls) == 1
     assert windowed.full_scans == 2 and windowed.window_scans == 8
@@ -345,3 +345,19 @@ def test_any_image_gives_a_valid_frame(w, h, seed, kind):
     frame = Detector().detect(image, 5, 3)
     assert isinstance(frame, DetectionFrame)
     assert (frame.t_capture_ns, frame.frame_number, frame.camera_id) == (5, 3, 0)
+
+
+def test_coarse_full_scan_finds_what_the_full_resolution_scan_finds():
+    cam, _, image = next(sim_frames(1920, 1200, 1))
+    fine = Detector(FULL, camera=cam, heights=OBJECTS, geometry=GEOMETRY).detect(image, 0)
+    coarse = Detector(DetectorConfig(windows=False, scan_step_px=2), camera=cam,
+                      heights=OBJECTS, geometry=GEOMETRY).detect(image, 0)
+    assert len(fine.robots) >= 20
+    assert sorted((r.team, r.robot_id) for r in coarse.robots) == sorted(
+        (r.team, r.robot_id) for r in fine.robots)
+    by_id = {(r.team, r.robot_id): r for r in fine.robots}
+    for r in coarse.robots:
+        f = by_id[(r.team, r.robot_id)]
+        assert math.hypot(r.x_m - f.x_m, r.y_m - f.y_m) < 1e-3
+    assert [(round(b.pixel_x), round(b.pixel_y)) for b in coarse.balls] == [
+        (round(b.pixel_x), round(b.pixel_y)) for b in fine.balls]

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
 
+import cv2
 import numpy as np
 from msgspec import Meta
 
@@ -42,9 +43,11 @@ from core.geometry import FieldGeometry, wrap_angle
 from core.msgs import DetectedBall, DetectedRobot, DetectionFrame
 from vision import ball as ballmod
 from vision.blobs import Blobs, find_class_blobs
+from vision.calibration import px_per_m
 from vision.colour import (
     BLOB_CLASSES,
     ColourProfile,
+    box_tables,
     compile_table,
     load_profile,
     measure_lighting,
@@ -52,6 +55,7 @@ from vision.colour import (
 from vision.patterns import fit_patterns, read_ids, slot_positions
 
 TEAMS = ("blue", "yellow")
+_GAIN_STEP = math.log(1.05)  # windows lit within 5 % share a table
 _ORANGE, _BLUE, _YELLOW, _PINK, _GREEN = (BLOB_CLASSES.index(c) for c in (
     "orange", "blue", "yellow", "pink", "green"))
 Fraction = Annotated[float, Meta(gt=0.0)]
@@ -81,9 +85,10 @@ class DetectorConfig(Section):
     ball_field_margin_m: Annotated[float, Meta(ge=0)] = 0.1
     max_balls: Annotated[int, Meta(ge=0)] = 4
     relight_every: Annotated[int, Meta(ge=1)] = 30
+    scan_step_px: Annotated[int, Meta(ge=1, le=4)] = 1
     windows: bool = True
     full_scan_every: Annotated[int, Meta(ge=1)] = 10
-    window_margin_m: Annotated[float, Meta(ge=0)] = 0.06
+    window_margin_m: Annotated[float, Meta(ge=0)] = 0.03
     ball_window_m: Annotated[float, Meta(gt=0)] = 0.15
     track_timeout_s: Annotated[float, Meta(gt=0)] = 0.1
 
@@ -145,7 +150,10 @@ class Detector:
         self._frames_since_light = 0
         self._frames_since_full = 0
         self._tracks: dict[tuple, _Track] = {}
-        self._scale_maps: dict[float, tuple] = {}
+        self._scale_maps: dict[tuple, tuple] = {}
+        self._shape: tuple[int, int] = (0, 0)
+        self._coarse_table = None
+        self._band_tables: dict[tuple, np.ndarray] = {}
         robot_h = self.heights.robot_height_m
         self._heights_list = sorted({float(robot_h[t]) for t in TEAMS}
                                     | {float(self.heights.ball_height_m)})
@@ -167,6 +175,7 @@ class Detector:
             shape = getattr(image, "shape", None)
             raise FrameError(f"camera {self.camera_id}: expected an 8-bit BGR frame (H, W, 3), "
                              f"got {getattr(image, 'dtype', type(image).__name__)} {shape}")
+        self._shape = image.shape[:2]
         cam = self.camera
         if cam is not None and cam.width_px is not None and cam.height_px is not None:
             h, w = image.shape[:2]
@@ -180,6 +189,8 @@ class Detector:
                 or self._frames_since_light >= self.cfg.relight_every):
             self._gains = measure_lighting(image, self.profile.normalise)
             self._table = compile_table(self.profile, self._gains, shape)
+            self._coarse_table = None
+            self._band_tables.clear()
             self._frames_since_light = 0
         self._frames_since_light += 1
 
@@ -192,22 +203,29 @@ class Detector:
         self._check(image_bgr)
         self._lighting(image_bgr)
         result = None
+        shape = image_bgr.shape[:2]
         if (self.cfg.windows and self._tracks
                 and self._frames_since_full + 1 < self.cfg.full_scan_every):
-            windows = self._windows(image_bgr.shape[:2], t_capture_ns)
-            if windows:
-                result = self._interpret(*self._window_blobs(image_bgr, windows), image_bgr)
+            packed = self._windows(shape, self._track_reaches(t_capture_ns))
+            if packed[0]:
+                result = self._interpret(*self._window_blobs(image_bgr, packed), image_bgr)
                 if any(key not in result[2] for key in self._tracks):
                     result = None  # something tracked was lost: scan the whole frame now
         if result is None:
-            result = self._interpret(*self._full_blobs(image_bgr), image_bgr)
+            step = self.cfg.scan_step_px
+            if step == 1:
+                result = self._interpret(*self._full_blobs(image_bgr), image_bgr)
+            else:
+                packed = self._windows(shape, self._coarse_reaches(image_bgr, step))
+                result = (self._interpret(*self._window_blobs(image_bgr, packed), image_bgr)
+                          if packed[0] else ([], [], {}))
             self._frames_since_full = 0
             self.full_scans += 1
         else:
             self._frames_since_full += 1
             self.window_scans += 1
         robots, balls, found = result
-        self._update_tracks(found, t_capture_ns, full=self._frames_since_full == 0)
+        self._update_tracks(found, t_capture_ns)
         return DetectionFrame(camera_id=self.camera_id, frame_number=int(frame_number),
                               t_capture_ns=int(t_capture_ns),
                               t_sent_ns=int(t_capture_ns if t_sent_ns is None else t_sent_ns),
@@ -225,47 +243,101 @@ class Detector:
         edge = (b.x0 <= 0) | (b.y0 <= 0) | (b.x1 >= w - 1) | (b.y1 >= h - 1)
         return b, cls, edge
 
-    def _windows(self, shape: tuple[int, int], t_ns: int) -> list[_Window]:
-        """Search windows around the predicted pixels of the tracked objects, packed in rows."""
-        h, w = shape
-        rects = []
+    def _track_reaches(self, t_ns: int) -> list[tuple[float, float, float]]:
+        """(u, v, reach px) around the predicted pixel of every tracked object."""
+        out = []
         for key, tr in self._tracks.items():
             dt = (t_ns - tr.t_ns) / 1e9
-            u, v = tr.u + tr.vu * dt, tr.v + tr.vv * dt
             reach = (patterns.PATTERN_RADIUS_M + self.cfg.window_margin_m if key[0] == "robot"
                      else self.cfg.ball_window_m) * tr.px_per_m
             reach += 0.5 * math.hypot(tr.vu, tr.vv) * abs(dt) + 3
+            out.append((tr.u + tr.vu * dt, tr.v + tr.vv * dt, reach))
+        return out
+
+    def _coarse_reaches(self, image: np.ndarray, step: int) -> list[tuple[float, float, float]]:
+        """(u, v, reach px) around every team-colour and orange blob of the frame subsampled by
+        ``step`` (nearest pixels: colours are not blended, small dots keep their hue)."""
+        h, w = image.shape[:2]
+        small = cv2.resize(image, (w // step, h // step), interpolation=cv2.INTER_NEAREST)
+        key = small.shape[:2]
+        if self._coarse_table is None or self._coarse_table.shape != key:
+            self._coarse_table = compile_table(self.profile, self._gains, key)
+        table = self._coarse_table
+        bits = table.classify(small)
+        b, cls = find_class_blobs([table.mask(bits, n) for n in ("blue", "yellow", "orange")],
+                                  1.0)
+        if len(b) == 0:
+            return []
+        u, v = b.u * step + (step - 1) / 2, b.v * step + (step - 1) / 2
+        px = np.stack([u, v], 1)
+        robot = np.full(len(b), patterns.PATTERN_RADIUS_M + self.cfg.window_margin_m)
+        robot[cls == 2] = self.cfg.ball_window_m
+        if self.camera is not None:
+            scale = self._scale_at(px, self.heights.ball_height_m)
+        else:  # a blob this big is a centre dot at most
+            scale = np.sqrt(b.area_px * step * step / math.pi) / (
+                patterns.CENTER_DOT_DIAMETER_M / 2) * 1.5
+        reach = robot * scale + 2 * step + 2
+        return list(zip(u.tolist(), v.tolist(), reach.tolist(), strict=True))
+
+    def _windows(self, shape: tuple[int, int], reaches) -> tuple[list[_Window], list]:
+        """Windows around (u, v, reach) clipped to the image, packed into a mosaic.
+
+        Windows lit alike (tile gains equal to 5 %) share bands of full mosaic rows, so each
+        band is classified with one table in contiguous ``cv2.LUT`` calls. Returns the windows
+        and the bands (first row, end row, table).
+        """
+        h, w = shape
+        table = self._table
+        groups: dict[tuple, list] = {}
+        for u, v, reach in reaches:
             x0, x1 = max(0, int(u - reach)), min(w, int(u + reach) + 2)
             y0, y1 = max(0, int(v - reach)), min(h, int(v + reach) + 2)
             if x1 - x0 >= 3 and y1 - y0 >= 3:
-                rects.append((x0, y0, x1, y1))
-        rects.sort(key=lambda r: r[3] - r[1], reverse=True)
-        width = max(w, max((r[2] - r[0] for r in rects), default=0) + 2)
-        windows, x, y, row_h = [], 1, 1, 0
-        for x0, y0, x1, y1 in rects:
-            rw, rh = x1 - x0, y1 - y0
-            if x + rw + 1 > width:
-                x, y, row_h = 1, y + row_h + 1, 0
-            windows.append(_Window(x0, y0, x1, y1, x, y))
-            x += rw + 1
-            row_h = max(row_h, rh)
-        return windows
+                ty, tx = table.tile_of((x0 + x1) / 2, (y0 + y1) / 2)
+                key = tuple(np.round(np.log(self._gains[ty, tx]) / _GAIN_STEP).astype(int))
+                groups.setdefault(key, []).append((x0, y0, x1, y1))
+        if not groups:
+            return [], []
+        rects = [r for g in groups.values() for r in g]
+        # a near-square mosaic: the contour passes scan its whole area
+        area = sum((r[2] - r[0] + 1) * (r[3] - r[1] + 1) for r in rects)
+        width = max(int(1.2 * math.sqrt(area)), max(r[2] - r[0] for r in rects)) + 2
+        windows, bands, y = [], [], 1
+        for key, members in groups.items():
+            members.sort(key=lambda r: r[3] - r[1], reverse=True)
+            top, x, row_h = y, 1, 0
+            for x0, y0, x1, y1 in members:
+                if x + (x1 - x0) + 1 > width:
+                    x, y, row_h = 1, y + row_h + 1, 0
+                windows.append(_Window(x0, y0, x1, y1, x, y))
+                x += x1 - x0 + 1
+                row_h = max(row_h, y1 - y0)
+            y += row_h + 1
+            bands.append((top, y, self._band_table(key)))
+        return windows, bands
 
-    def _window_blobs(self, image: np.ndarray, windows: list[_Window]):
-        """Blobs inside the windows only: each window classified into one mosaic, then one
-        contour pass per class over the mosaic; blobs cut by a window side are dropped, blobs
-        seen by two overlapping windows kept once."""
+    def _band_table(self, key: tuple) -> np.ndarray:
+        """The three channel tables for a lighting key (cached until the next relight)."""
+        tables = self._band_tables.get(key)
+        if tables is None:
+            tables = box_tables(self.profile, np.exp(np.array(key) * _GAIN_STEP))[0]
+            self._band_tables[key] = tables
+        return tables
+
+    def _window_blobs(self, image: np.ndarray, packed):
+        """Blobs inside the windows only: the windows copied into one mosaic, classified band
+        by band, then one contour pass per class over the mosaic; blobs cut by a window side are
+        dropped, blobs seen by two overlapping windows kept once."""
+        windows, bands = packed
         table = self._table
-        mh = max(win.my + win.y1 - win.y0 for win in windows) + 1
+        mh = bands[-1][1] + 1
         mw = max(win.mx + win.x1 - win.x0 for win in windows) + 1
         mosaic = np.zeros((mh, mw, 3), np.uint8)
-        rects = []
         for win in windows:
-            ww, wh = win.x1 - win.x0, win.y1 - win.y0
-            mosaic[win.my:win.my + wh, win.mx:win.mx + ww] = image[win.y0:win.y1, win.x0:win.x1]
-            rects.append((win.mx, win.my, ww, wh,
-                          table.tile_of((win.x0 + win.x1) / 2, (win.y0 + win.y1) / 2)))
-        bits = table.classify_mosaic(mosaic, rects)
+            mosaic[win.my:win.my + win.y1 - win.y0, win.mx:win.mx + win.x1 - win.x0] = \
+                image[win.y0:win.y1, win.x0:win.x1]
+        bits = table.classify_bands(mosaic, bands)
         b, cls = find_class_blobs([table.mask(bits, n) for n in BLOB_CLASSES],
                                   self.cfg.min_blob_px)
         if len(b) == 0:
@@ -283,10 +355,11 @@ class Detector:
         keep = ~(sides & ~on_image).any(axis=1)
         edge = (sides & on_image).any(axis=1)
         b = b.shifted(r[k, 4] - wx0[k], r[k, 5] - wy0[k])
-        key = np.round(b.u * 64) * 1e6 + np.round(b.v * 64) + cls * 1e12
-        key = np.where(keep, key, np.nan)
-        _, first = np.unique(key, return_index=True)
-        first = np.sort(first[keep[first]])
+        # a blob inside two overlapping windows appears twice (lit by either window's tile)
+        b, cls, edge = b.select(keep), cls[keep], edge[keep]
+        same = (cls[:, None] == cls[None, :]) & (np.hypot(b.u[:, None] - b.u[None, :],
+                                                          b.v[:, None] - b.v[None, :]) < 1.0)
+        first = np.nonzero(~np.triu(same, 1).any(axis=0))[0]
         return b.select(first), cls[first], edge[first]
 
     # --- geometry helpers --------------------------------------------------------------------
@@ -294,29 +367,24 @@ class Detector:
     def _scale_at(self, px: np.ndarray, height_m: float) -> np.ndarray:
         """Local image scale (px per m, geometric mean of both axes) at pixels, from a coarse
         map of the camera at that height (built once)."""
-        grid = self._scale_maps.get(height_m)
+        grid = self._scale_maps.get((height_m, self._shape))
         if grid is None:
-            w, h = self.camera.size_px if self.camera.width_px else (2000, 2000)
+            h, w = self._shape
             gu, gv = np.meshgrid(np.linspace(0, w - 1, 33), np.linspace(0, h - 1, 25))
             xy = self.camera.image_to_field(np.stack([gu.ravel(), gv.ravel()], 1), height_m)
-            d = 0.01
-            n = len(xy)
-            pts = np.concatenate([xy, xy + np.array([d, 0.0]), xy + np.array([0.0, d])])
-            pix = self.camera.field_to_image(np.column_stack([pts, np.full(3 * n, height_m)]))
-            jx, jy = (pix[n:2 * n] - pix[:n]) / d, (pix[2 * n:] - pix[:n]) / d
-            scale = np.sqrt(np.abs(jx[:, 0] * jy[:, 1] - jx[:, 1] * jy[:, 0]))
+            scale = px_per_m(self.camera, np.column_stack([xy, np.full(len(xy), height_m)]))
             grid = (np.nan_to_num(scale, nan=0.0).reshape(25, 33), (w - 1) / 32, (h - 1) / 24)
-            self._scale_maps[height_m] = grid
+            self._scale_maps[(height_m, self._shape)] = grid
         table, su, sv = grid
         iu = np.clip(px[:, 0] / su + 0.5, 0, 32).astype(int)  # NaN pixels come in finite
         iv = np.clip(px[:, 1] / sv + 0.5, 0, 24).astype(int)
         return table[iv, iu]
 
-    def _sample_id_colour(self, image: np.ndarray, px: np.ndarray) -> np.ndarray:
-        """Pink (0) / green (1) / unknown (-1) read at pixels (N, 2) where a dot was not found."""
+    def _colour_at(self, image: np.ndarray, px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Normalised BGR (N, 3), the 3 x 3 mean at pixels (N, 2), and which lie inside."""
         h, w = image.shape[:2]
         ok = np.isfinite(px).all(axis=1)
-        px = np.nan_to_num(px, nan=-10.0)
+        px = np.where(np.isfinite(px), px, -10.0)
         ok &= (px[:, 0] >= 1) & (px[:, 0] <= w - 2) & (px[:, 1] >= 1) & (px[:, 1] <= h - 2)
         u = np.clip(np.round(px[:, 0]).astype(int), 1, w - 2)
         v = np.clip(np.round(px[:, 1]).astype(int), 1, h - 2)
@@ -327,12 +395,21 @@ class Detector:
         table = self._table
         ty = np.clip(np.searchsorted(table.y_edges, v, "right") - 1, 0, self._gains.shape[0] - 1)
         tx = np.clip(np.searchsorted(table.x_edges, u, "right") - 1, 0, self._gains.shape[1] - 1)
-        col = mean * self._gains[ty, tx]
+        return mean * self._gains[ty, tx], ok
+
+    def _sample_id_colour(self, image: np.ndarray, px: np.ndarray) -> np.ndarray:
+        """Pink (0) / green (1) / unknown (-1) read at pixels (N, 2) where a dot was not found."""
+        col, ok = self._colour_at(image, px)
         g, r = col[:, 1], col[:, 2]
         level = self.profile.normalise.field_level
         pink = ok & (r > 1.3 * g) & (r > 1.2 * level)
         green = ok & (g > 1.3 * r) & (g > 1.4 * level)
         return np.where(pink, 0, np.where(green, 1, -1))
+
+    def _redness(self, image: np.ndarray, px: np.ndarray) -> np.ndarray:
+        """(R - max(G, B)) / R at pixels: about 0.4-0.6 on a ball, little on smeared edges."""
+        col, _ = self._colour_at(image, px)
+        return (col[:, 2] - col[:, :2].max(axis=1)) / np.maximum(col[:, 2], 1.0)
 
     def _remembered_ids(self, colours: np.ndarray, team: np.ndarray, px: np.ndarray,
                         px_per_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -366,7 +443,8 @@ class Detector:
             plane_xy[~np.isfinite(plane_xy)] = 1e6  # rays that miss a plane: far off
         centres = blobs.centres
         robots, scales = self._robots(blobs, centres, cls, edge, image, plane_xy, centre_px)
-        balls = self._balls(blobs, centres, cls, edge, robots, scales, plane_xy, centre_px)
+        balls = self._balls(blobs, centres, cls, edge, robots, scales, plane_xy, centre_px,
+                            image)
         found = {("robot", r.team, r.robot_id): (r.pixel_x, r.pixel_y, s)
                  for r, s in zip(robots, scales, strict=True)}
         if balls:
@@ -505,7 +583,8 @@ class Detector:
                   for t, i, p, th, c, q, z in rows_out]
         return robots, fit_scale[keep].tolist()
 
-    def _balls(self, blobs: Blobs, centres, cls, edge, robots, scales, plane_xy, centre_px):
+    def _balls(self, blobs: Blobs, centres, cls, edge, robots, scales, plane_xy, centre_px,
+               image):
         cfg = self.cfg
         oi = np.nonzero((cls == _ORANGE) & (blobs.elongation <= cfg.ball_max_elongation)
                         & ~edge)[0]
@@ -535,16 +614,32 @@ class Detector:
                 ok &= ~ballmod.on_robot_top(on_top,
                                             np.array([[r.x_m, r.y_m] for r in mine]),
                                             np.array([r.theta_rad for r in mine]))
-        # not on a team-colour dot that made no robot (its blended rim reads as orange)
-        ti = np.nonzero((cls == _BLUE) | (cls == _YELLOW))[0]
+        # not on a team-colour dot that made no robot (its blended rim reads as orange): no
+        # ball is seen that close to a robot's centre
+        ti = np.nonzero(((cls == _BLUE) | (cls == _YELLOW)) & (blobs.area_px >= 3))[0]
         if len(ti) and ok.any():
-            reach = np.sqrt(blobs.area_px[ti] / math.pi) * (
-                patterns.PATTERN_RADIUS_M / (patterns.CENTER_DOT_DIAMETER_M / 2))
+            if plane_xy is not None:
+                reach = np.broadcast_to((patterns.PATTERN_RADIUS_M * scale)[:, None],
+                                        (len(oi), len(ti)))
+            else:
+                reach = np.sqrt(blobs.area_px[ti] / math.pi)[None, :] * (
+                    patterns.PATTERN_RADIUS_M / (patterns.CENTER_DOT_DIAMETER_M / 2))
             d = np.hypot(px[:, None, 0] - blobs.u[ti][None], px[:, None, 1] - blobs.v[ti][None])
-            ok &= ~((d < reach[None]) & (blobs.area_px[ti][None] >= 0.25 * area[:, None])).any(1)
-        # no size prior: larger and rounder blobs first
+            # a speck of team colour inside a pale ball is no robot
+            big = blobs.area_px[ti][None, :] >= 0.25 * area[:, None]
+            ok &= ~((d < reach) & big).any(axis=1)
+        # no size prior: larger and rounder blobs first, and lone ones (a coloured marking has
+        # other colours around it, a ball on the carpet has not)
         conf = np.where(scale > 0, ballmod.size_confidence(area, expected),
                         0.5 * (1 - np.exp(-area / 20)) / blobs.elongation[oi])
+        conf = conf * np.clip(self._redness(image, px) / 0.25, 0.0, 1.0)
+        if not (scale > 0).all():
+            others = np.nonzero((cls != _ORANGE) & (blobs.area_px >= 3))[0]
+            r = np.sqrt(area / math.pi)
+            d = np.hypot(px[:, None, 0] - blobs.u[others][None], px[:, None, 1]
+                         - blobs.v[others][None])
+            near = ((d > r[:, None]) & (d <= 4 * r[:, None])).sum(axis=1)
+            conf = np.where(scale > 0, conf, conf * 0.5 ** near)
         idx = np.nonzero(ok)[0]
         if len(idx) > 1:
             idx = idx[np.argsort(-conf[idx], kind="stable")][:cfg.max_balls]
@@ -554,7 +649,7 @@ class Detector:
 
     # --- tracking ----------------------------------------------------------------------------
 
-    def _update_tracks(self, found: dict, t_ns: int, full: bool) -> None:
+    def _update_tracks(self, found: dict, t_ns: int) -> None:
         timeout_ns = self.cfg.track_timeout_s * 1e9
         new: dict[tuple, _Track] = {}
         for key, (u, v, s) in found.items():

@@ -20,6 +20,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from core.camera import Calibration, CalibrationError, load_calibration
+from core.clock import NS_PER_S
 from core.errors import UserError
 from core.geometry import field
 from host.config import StackConfig, load_stack
@@ -97,7 +98,7 @@ def replay_footage(path: Path, args: argparse.Namespace, cfg: StackConfig) -> in
                                               frame.frame_number)
                     except FrameError as exc:
                         raise FrameError(f"{frame.name}: {exc}") from None
-                    t_s = frame.t_capture_ns / 1e9
+                    t_s = frame.t_capture_ns / NS_PER_S
                     if args.detections:
                         records += detection_records(det)
                     else:

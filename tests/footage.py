@@ -13,6 +13,7 @@ import numpy as np
 
 from control.config import RobotConfig
 from core.camera import Calibration, calibration_toml, overhead_camera
+from core.clock import NS_PER_S
 from core.geometry import field
 from core.msgs import SimTruth, TruthBall, TruthRobot
 from sim.camera import CameraRenderer, SimCameraConfig
@@ -51,7 +52,7 @@ class Footage:
 def truth_at(t_s: float) -> SimTruth:
     """The scene at ``t_s``: blue 3 drives +x at 0.8 m/s turning slowly, the ball rolls."""
     return SimTruth(
-        t_ns=round(t_s * 1e9),
+        t_ns=round(t_s * NS_PER_S),
         robots=(TruthRobot(team="blue", robot_id=BLUE_ID, x_m=-2.2 + 0.8 * t_s, y_m=-1.2,
                            theta_rad=math.remainder(0.4 + 0.5 * t_s, math.tau), vx_mps=0.8,
                            vy_mps=0.0, omega_radps=0.5),

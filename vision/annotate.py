@@ -18,6 +18,7 @@ import numpy as np
 from core.camera import CameraModel
 from core.errors import UserError
 from core.msgs import DetectionFrame
+from vision.detector import default_heights
 
 VIDEO_SUFFIXES = {".mp4": "mp4v", ".avi": "MJPG", ".mkv": "mp4v", ".mov": "mp4v"}
 TEAM_BGR = {"blue": (255, 140, 0), "yellow": (0, 215, 255)}
@@ -43,7 +44,7 @@ class Annotator:
         self.out = Path(out)
         self.fps = fps
         self.camera = camera
-        self.robot_height_m = robot_height_m or {"blue": 0.15, "yellow": 0.15}
+        self.robot_height_m = robot_height_m or dict(default_heights().robot_height_m)
         self.trails: dict[tuple, collections.deque] = {}
         self.trail = trail
         self._writer: cv2.VideoWriter | None = None

@@ -3,10 +3,11 @@ implement the source interface of ``vision.sources`` (``read``, ``finished``, ``
 
 ``LocalFrames`` hands the frames a ``SimNode`` renders to a vision node in the same process (the
 embedded stack's frames mode): no encoding, no bus. ``RenderedSource`` follows
-``{field}/sim/truth`` and renders every camera of the rig at each capture instant the truth has
-passed, from the newest truth (the renderer extrapolates it to the capture instant), so a
-separate ``smallsize vision`` process can run the real detector on simulated images without
-images crossing the bus.
+``{field}/sim/truth`` and renders every camera of the rig at the newest capture instant the
+truth has passed, from the newest truth (the renderer extrapolates it to the capture instant);
+a reader slower than the cameras skips the older instants (counted), as a real pipeline drops
+frames. So a separate ``smallsize vision`` process can run the real detector on simulated
+images without images crossing the bus.
 """
 
 from __future__ import annotations
@@ -71,6 +72,7 @@ class RenderedSource:
         self._truth = bus.latest((field_keys or FieldKeys()).sim_truth, SimTruth)
         self._last_ns: int | None = None
         self.frame_number = 0
+        self.frames_skipped = 0
 
     @property
     def cameras(self) -> dict:
@@ -93,10 +95,15 @@ class RenderedSource:
             self._last_ns = truth.t_ns
             return []
         out = []
-        for t in self.config.capture_times_ns(self._last_ns + 1, truth.t_ns + 1):
+        captures = self.config.capture_times_ns(self._last_ns + 1, truth.t_ns + 1)
+        if len(captures):
+            # a reader slower than the cameras gets the newest frame, like a real pipeline
+            self.frames_skipped += len(captures) - 1
+            self.frame_number += len(captures) - 1
+            t = int(captures[-1])
             for r in self.renderers:
-                image = r.render(truth, int(t), self.rng).image
-                out.append(RenderedFrame(r.camera.camera_id, self.frame_number, int(t), image,
+                image = r.render(truth, t, self.rng).image
+                out.append(RenderedFrame(r.camera.camera_id, self.frame_number, t, image,
                                          f"sim camera {r.camera.camera_id}"))
             self.frame_number += 1
         self._last_ns = max(self._last_ns, truth.t_ns)

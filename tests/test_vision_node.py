@@ -165,6 +165,12 @@ def test_the_sims_renderer_in_process_gives_the_rigs_frames(bus):
     # 60 fps: captures at 0 (before the first truth), 16.7 and 33.3 ms, then nothing until 50
     assert [round(f.t_capture_ns / NS_PER_MS, 1) for f in frames] == [33.3]
     assert frames[0].image.shape == (290, 390, 3) and set(src.cameras) == {0}
+    # a reader that fell behind gets the newest capture only: 50, 66.7 and 83.3 ms are skipped
+    bus.publish(FIELD.sim_truth, msgspec.structs.replace(truth, t_ns=100 * NS_PER_MS))
+    bus.settle()
+    frames = src.read()
+    assert [f.t_capture_ns for f in frames] == [100 * NS_PER_MS]
+    assert src.frames_skipped == 3 and frames[0].frame_number == 5
 
 
 def _ball():

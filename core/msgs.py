@@ -224,7 +224,7 @@ class BallState(Msg, frozen=True):
 
 
 class WorldState(Msg, frozen=True):
-    """The tracker's estimate of the field at ``t_ns`` (the capture instant it is valid for)."""
+    """The tracker's estimate of the field predicted to ``t_ns`` (the instant it is valid for)."""
 
     t_ns: int
     robots: tuple[RobotState, ...] = ()

@@ -73,16 +73,15 @@ def test_latency_compensation_is_as_accurate_as_with_our_own_clock():
         errors = []
         for k, t in enumerate(captures):
             x, y = pose(t_true[k])
-            tracker.update(DetectionFrame(camera_id=0, frame_number=k, t_capture_ns=int(t),
-                                          t_sent_ns=int(t) + PROCESSING_NS, robots=(
+            tracker.queue_frame(DetectionFrame(camera_id=0, frame_number=k, t_capture_ns=int(t),
+                                               t_sent_ns=int(t) + PROCESSING_NS, robots=(
                 DetectedRobot(team="blue", robot_id=1, x_m=float(x + noise[k, 0]),
                               y_m=float(y + noise[k, 1]), theta_rad=0.0),)))
-            world = tracker.world()
-            (r,) = world.robots
-            dt = (received[k] - world.t_ns) / 1e9          # latency compensation: to "now"
-            px, py = r.x_m + r.vx_mps * dt, r.y_m + r.vy_mps * dt
-            tx, ty = pose(received[k])
-            errors.append(math.hypot(px - tx, py - ty))
+            now = int(received[k])
+            tracker.process(now)
+            (r,) = tracker.world(now).robots               # latency compensation: to "now"
+            tx, ty = pose(now)
+            errors.append(math.hypot(r.x_m - tx, r.y_m - ty))
         return np.array(errors[60:])
 
     own, league = run(t_true), run(t_mapped)

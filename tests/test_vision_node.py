@@ -135,6 +135,8 @@ def test_sources_read_footage_in_order_and_stamp_it(footage, tmp_path):
                                                     for k in range(4)]
     with pytest.raises(FootageError, match="no such"):
         VideoSource(tmp_path / "missing.avi")
+    with pytest.raises(FootageError, match="camera device 97: cannot be opened"):
+        VideoSource(device=97)
 
 
 def test_a_paced_source_plays_footage_at_its_rate_on_the_given_clock(footage, tmp_path):

@@ -1,13 +1,15 @@
 """``smallsize replay FILE``: recorded material through the stack, chosen by what FILE is.
 
-Footage (a video file, or a folder of images sorted by name) → detector → tracker → poses
+A bus recording (MCAP) or a league log (SSL_LOG_FILE), recognised by their first bytes, goes
+back onto the bus or into CSV tables (``host/replay_recording_cmd.py``). Anything else is
+footage: a video file or a folder of images sorted by name → detector → tracker → poses
 (``--out`` CSV or JSON by suffix, ``vision.poses``), with ``--annotate`` a video or PNG folder of
 what was seen (``vision.annotate``). Frame k is at k / fps (the video's rate, or ``--fps``).
-Recordings of the bus (MCAP) and SSL log files will be further branches of ``replay_kind``.
 
-Bad input (unreadable or truncated footage, an empty folder, a missing or malformed calibration,
-a frame whose size differs from it, a camera id it lacks) is one ``smallsize: error:`` line and
-exit status 2; the poses of every frame read before the problem are written all the same.
+Bad footage input (unreadable or truncated footage, an empty folder, a missing or malformed
+calibration, a frame whose size differs from it, a camera id it lacks) is one ``smallsize:
+error:`` line and exit status 2; the poses of every frame read before the problem are written
+all the same.
 """
 
 from __future__ import annotations
@@ -17,34 +19,21 @@ import json
 import sys
 from pathlib import Path
 
-from tqdm import tqdm
-
-from core.camera import Calibration, CalibrationError, load_calibration
-from core.clock import NS_PER_S
 from core.errors import UserError
-from core.geometry import field
-from host.config import StackConfig, load_stack
-from host.process import say
-from host.vision_cmd import heights_of
-from vision.annotate import Annotator
-from vision.detector import Detector, FrameError
-from vision.poses import (
-    PoseRecord,
-    check_poses_path,
-    detection_records,
-    tracked_records,
-    write_poses,
-)
-from vision.sources import footage_source
-from vision.tracker import Tracker
 
 
 def replay_kind(path: Path) -> str:
-    """What ``smallsize replay`` does with ``path``: ``footage`` for a folder or a video file."""
-    return "footage"
+    """``mcap`` or ``ssl_log`` for a recording, ``footage`` for anything else that exists."""
+    from host.replay_recording_cmd import recording_kind
+
+    if not path.exists():
+        raise UserError(f"{path}: no such file or folder")
+    return recording_kind(path) or "footage"
 
 
 def run_replay(args: argparse.Namespace) -> int:
+    from host.config import load_stack
+
     path = Path(args.file)
     kind = replay_kind(path)
     overrides = list(args.overrides)
@@ -53,11 +42,17 @@ def run_replay(args: argparse.Namespace) -> int:
     cfg = load_stack(args.config, overrides)
     if kind == "footage":
         return replay_footage(path, args, cfg)
-    raise UserError(f"{path}: cannot replay a {kind}")
+    from host.replay_recording_cmd import replay_recording
+    return replay_recording(path, kind, args, cfg)
 
 
-def _camera(calibration: Calibration | None, camera_id: int | None, calib: str | None):
+VIDEO_SUFFIXES = (".mp4", ".avi", ".mkv", ".mov", ".webm")
+
+
+def _camera(calibration, camera_id: int | None, calib: str | None):
     """(camera id, camera model or None) of the footage, checked against the calibration."""
+    from core.camera import CalibrationError
+
     if calibration is None:
         return (camera_id or 0), None
     ids = sorted(calibration.cameras)
@@ -71,13 +66,30 @@ def _camera(calibration: Calibration | None, camera_id: int | None, calib: str |
     return camera_id, calibration.cameras[camera_id]
 
 
-def replay_footage(path: Path, args: argparse.Namespace, cfg: StackConfig) -> int:
+def replay_footage(path: Path, args: argparse.Namespace, cfg) -> int:
+    """Footage → detector → tracker → poses (and the annotated frames)."""
+    from tqdm import tqdm
+
+    from core.camera import load_calibration
+    from core.clock import NS_PER_S
+    from core.geometry import field
+    from host.process import say
+    from host.vision_cmd import heights_of
+    from vision.annotate import Annotator
+    from vision.detector import Detector, FrameError
+    from vision.poses import check_poses_path, detection_records, tracked_records, write_poses
+    from vision.sources import footage_source
+    from vision.tracker import Tracker
+
+    if path.is_file() and path.suffix.lower() not in VIDEO_SUFFIXES:
+        raise UserError(f"{path}: neither a recording (MCAP or SSL log) nor footage (a video "
+                        f"file {', '.join(VIDEO_SUFFIXES)} or a folder of images)")
     out = check_poses_path(args.out) if args.out else None
     calibration = load_calibration(args.calib) if args.calib else None
     camera_id, camera = _camera(calibration, args.camera_id, args.calib)
     heights = heights_of(calibration)
     source = footage_source(path, camera_id, args.fps)
-    records: list[PoseRecord] = []
+    records = []
     annotator = None
     frames = 0
     try:
@@ -127,24 +139,31 @@ def replay_footage(path: Path, args: argparse.Namespace, cfg: StackConfig) -> in
 
 def add_parser(sub: argparse._SubParsersAction, common) -> None:
     """The ``replay`` command's parser."""
-    p = sub.add_parser("replay", help="recorded footage (video or image folder) → detector → "
-                                      "tracker → poses (CSV or JSON), optional annotated video")
+    from host.replay_recording_cmd import add_recording_arguments
+
+    p = sub.add_parser("replay", help="a bus recording (MCAP) or league log (SSL_LOG_FILE) back "
+                                      "onto the bus or into CSV tables; footage (video or "
+                                      "image folder) → detector → tracker → poses")
     common(p)
-    p.add_argument("file", metavar="FOOTAGE", help="video file or folder of images (by name)")
-    p.add_argument("--calib", default=None, metavar="CAL",
+    p.add_argument("file", metavar="FILE", help="MCAP recording, SSL log (.log, .log.gz), "
+                                                "video file or folder of images (by name)")
+    p.add_argument("--out", default=None, metavar="DIR|POSES",
+                   help="recordings: write one CSV per message type into DIR instead of "
+                        "republishing; footage: the poses file, .csv or .json "
+                        "(frame,t_s,kind,team,id,x_m,y_m,theta_rad,confidence)")
+    add_recording_arguments(p)
+    g = p.add_argument_group("footage (video, image folder)")
+    g.add_argument("--calib", default=None, metavar="CAL",
                    help="calibration TOML (none: pixel mode, positions in the image's top view)")
-    p.add_argument("--out", default=None, metavar="POSES",
-                   help="poses file: .csv or .json (frame,t_s,kind,team,id,x_m,y_m,theta_rad,"
-                        "confidence)")
-    p.add_argument("--fps", type=float, default=None,
+    g.add_argument("--fps", type=float, default=None,
                    help="frame rate (default: the video's; needed for an image folder)")
-    p.add_argument("--annotate", default=None, metavar="OUT",
+    g.add_argument("--annotate", default=None, metavar="OUT",
                    help="draw ids, headings, the ball and trails: a video (.mp4, .avi) or a "
                         "folder of PNGs")
-    p.add_argument("--colours", default=None, metavar="PROFILE",
+    g.add_argument("--colours", default=None, metavar="PROFILE",
                    help="colour profile name or file (vision.colours)")
-    p.add_argument("--camera-id", type=int, default=None, dest="camera_id",
+    g.add_argument("--camera-id", type=int, default=None, dest="camera_id",
                    help="which camera of the calibration filmed the footage")
-    p.add_argument("--detections", action="store_true",
+    g.add_argument("--detections", action="store_true",
                    help="write every frame's raw detections instead of the tracked poses")
     p.set_defaults(func=run_replay)

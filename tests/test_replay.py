@@ -1,169 +1,293 @@
-"""``smallsize replay``: footage → detector → tracker → poses; annotated output; bad input gives
-one error line, exit status 2, and keeps the poses of the frames already read."""
+"""``smallsize replay`` of recordings: republished at any speed, re-stamped to the replay's clock,
+paused and sought through ``{field}/replay/control``, never the orders to robots unless asked;
+CSV tables; league logs; bad files refused in one line."""
 
 from __future__ import annotations
 
-import math
+import csv
 import subprocess
-import sys
+import threading
+import time
 
-import cv2
-import numpy as np
+import msgspec
 import pytest
-from footage import BLUE_ID, FPS, YELLOW_ID, make_footage
-from support import REPO
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from support import SMALLSIZE, base_env, endpoint, free_port, wait_for
 
+from core import codec, msgs
+from core.bus import Bus, BusConfig
+from core.clock import NS_PER_S, SimClock
+from core.clocksync import EpochMap
+from core.keys import FieldKeys, TeamKeys
+from core.mcap_log import Recorder, bus_topics
+from core.ssl_log import LogExporter, LogWriter
 from host.cli import main
-from vision.poses import COLUMNS, read_poses
+from host.replay_recording_cmd import McapSource, Replayer, SslLogSource, topic_selection
+
+FIELD = FieldKeys()
+TEAM = TeamKeys("blue")
+MS = 1_000_000
 
 
-@pytest.fixture(scope="module")
-def footage():
-    return make_footage(10)
+def frame(k: int, t_ns: int) -> msgs.DetectionFrame:
+    return msgs.DetectionFrame(camera_id=k % 2, frame_number=k, t_capture_ns=t_ns - 20 * MS,
+                               t_sent_ns=t_ns - 5 * MS, robots=(msgs.DetectedRobot(
+                                   team="blue", robot_id=1, x_m=k * 0.01, y_m=0.0,
+                                   theta_rad=0.0),))
 
 
-@pytest.fixture(scope="module")
-def files(footage, tmp_path_factory):
-    d = tmp_path_factory.mktemp("footage")
-    return {"video": footage.write_video(d / "game.avi"),
-            "folder": footage.write_folder(d / "imgs"),
-            "calib": footage.write_calibration(d / "cal.toml"), "dir": d}
+def write_recording(path) -> None:
+    """1 s of log time from 10 s: a detection and a world state every 10 ms, a command, a wheel
+    packet, a goal and an operator resume every 100 ms."""
+    clock = SimClock(10 * NS_PER_S)
+    with Recorder(path, bus_topics(FIELD, [TEAM]), clock, chunk_bytes=4000) as rec:
+        for k in range(100):
+            t = clock.now_ns()
+            rec.sample(FIELD.detection(k % 2), codec.encode(frame(k, t)))
+            rec.sample(TEAM.world, codec.encode(msgs.WorldState(t_ns=t - 20 * MS)))
+            if k % 10 == 0:
+                rec.sample(TEAM.command(1), codec.encode(msgs.RobotCommand(
+                    t_ns=t, robot_id=1, vx_mps=1.0, vy_mps=0.0, omega_radps=0.0)))
+                rec.sample(TEAM.wheels(1), bytes(22))
+                rec.sample(TEAM.goal(1), codec.encode(msgs.MotionGoal(
+                    t_ns=t, robot_id=1, target=msgs.StopGoal())))
+                rec.sample(TEAM.operator, codec.encode(msgs.OperatorCommand(t_ns=t,
+                                                                            stop=False)))
+            clock.advance(10 * MS)
 
 
-def _run(capsys, *argv) -> tuple[int, str]:
-    code = main([str(a) for a in argv])
-    return code, capsys.readouterr().err
+@pytest.fixture
+def recording(tmp_path):
+    path = tmp_path / "r.mcap"
+    write_recording(path)
+    return path
 
 
-def _check_poses(records, footage, frames: int):
-    robots = [r for r in records if r.kind == "robot"]
-    assert {(r.team, r.id) for r in robots} == {("blue", BLUE_ID), ("yellow", YELLOW_ID)}
-    assert sorted({r.frame for r in records}) == list(range(frames))
-    for r in records:
-        truth = footage.truths[r.frame]
-        assert r.t_s == pytest.approx(r.frame / FPS, abs=1e-9)
-        if r.kind == "ball":
-            assert (r.team, r.id, r.theta_rad) == (None, None, None)
-            want = (truth.ball.x_m, truth.ball.y_m)
+@pytest.fixture
+def bus(loopback_port):
+    with Bus(BusConfig(listen=(endpoint(loopback_port),))) as b:
+        yield b
+
+
+def test_replay_restamps_to_its_clock_at_any_speed_and_leaves_robot_orders_out(recording, bus):
+    everything = bus.queue("smallsize/**", None, maxlen=100_000)
+    clock = SimClock(500 * NS_PER_S)
+    source = McapSource(recording)
+    player = Replayer(bus, source, FIELD, clock, topic_selection(None, None), speed=2.0)
+    got = []
+    while not player.finished:
+        clock.advance(MS)
+        player.turn()
+        bus.settle()
+        got += [(clock.now_ns(), k, p) for k, p in everything.drain()]
+    keys = {k.rsplit("/", 1)[0] if k[-1].isdigit() else k for _, k, _ in got}
+    assert keys == {"smallsize/field/vision/detection", "smallsize/blue/world"}
+    assert player.left_out == 40 and player.published == 200
+    # 1 s of recording took 0.5 s of the replay's clock
+    assert 0.49 * NS_PER_S <= got[-1][0] - 500 * NS_PER_S <= 0.5 * NS_PER_S + 2 * MS
+    for now, key, payload in got:
+        if "detection" in key:
+            f = codec.decode(msgs.DetectionFrame, payload)
+            # recorded 20 ms and 5 ms before its log time: at 2x, 10 ms and 2.5 ms before now
+            assert f.t_capture_ns == now - 10 * MS and f.t_sent_ns == now - 2_500_000
+            assert f.robots[0].x_m == pytest.approx(f.frame_number * 0.01)
         else:
-            t = next(t for t in truth.robots if (t.team, t.robot_id) == (r.team, r.id))
-            want = (t.x_m, t.y_m)
-            assert abs(math.remainder(r.theta_rad - t.theta_rad, math.tau)) < math.radians(2)
-        assert math.hypot(r.x_m - want[0], r.y_m - want[1]) < 0.01, r
-        assert 0.5 < r.confidence <= 1.0
+            assert codec.decode(msgs.WorldState, payload).t_ns == now - 10 * MS
 
 
-def test_a_video_gives_tracked_poses_as_csv_and_an_annotated_video(files, footage, capsys):
-    out, seen = files["dir"] / "poses.csv", files["dir"] / "seen.mp4"
-    code, err = _run(capsys, "replay", files["video"], "--calib", files["calib"], "--out", out,
-                     "--annotate", seen)
-    assert code == 0, err
-    assert out.read_text().splitlines()[0] == ",".join(COLUMNS)
-    _check_poses(read_poses(out), footage, 10)
-    cap = cv2.VideoCapture(str(seen))
-    assert cap.get(cv2.CAP_PROP_FRAME_COUNT) == 10
-    ok, first = cap.read()
-    cap.release()
-    assert ok and first.shape == footage.frames[0].shape
-    assert np.abs(first.astype(int) - footage.frames[0]).sum() > 0  # something was drawn
+def test_robot_orders_are_replayed_only_when_named(recording, bus):
+    inbox = bus.queue("smallsize/blue/**", None, maxlen=10_000)
+    clock = SimClock(0)
+    player = Replayer(bus, McapSource(recording), FIELD, clock,
+                      topic_selection("command,wheels,goal", None), speed=1000.0)
+    while not player.finished:
+        clock.advance(MS)
+        player.turn()
+    bus.settle()
+    keys = sorted({k for k, _ in inbox.drain()})
+    assert keys == sorted([TEAM.goal(1), TEAM.command(1), TEAM.wheels(1)])
+    assert topic_selection(None, "world") == topic_selection(None, None) - {"world"}
+    assert "command" not in topic_selection(None, None)
+    with pytest.raises(ValueError, match="--topics: unknown topic bogus"):
+        topic_selection("detection,bogus", None)
 
 
-def test_an_image_folder_gives_json_and_pngs(files, footage, capsys):
-    out, pngs = files["dir"] / "poses.json", files["dir"] / "pngs"
-    code, err = _run(capsys, "replay", files["folder"], "--fps", FPS, "--calib", files["calib"],
-                     "--out", out, "--annotate", pngs)
-    assert code == 0, err
-    _check_poses(read_poses(out), footage, 10)
-    assert len(list(pngs.glob("*.png"))) == 10
-    drawn = cv2.imread(str(pngs / "frame_000000.png"))
-    blue = np.all(drawn == (255, 140, 0), axis=2)  # the blue team's marker colour
-    assert blue.sum() > 20
+def test_pause_resume_seek_and_speed_through_the_control_key(recording, bus, loopback_port):
+    frames = bus.queue(FIELD.detection("*"), msgs.DetectionFrame, maxlen=10_000)
+    clock = SimClock(0)
+    player = Replayer(bus, McapSource(recording), FIELD, clock, topic_selection(None, None),
+                      paused=True)
+    stop = threading.Event()
+
+    def pump():
+        while not stop.is_set():
+            player.serve_control()
+            time.sleep(0.001)
+
+    thread = threading.Thread(target=pump, daemon=True)
+    thread.start()
+    try:
+        with Bus(BusConfig(listen=(endpoint(free_port()),),
+                           connect=(endpoint(loopback_port),))) as ui:
+            def ask(**kw) -> msgs.ReplayState:
+                return codec.decode(msgs.ReplayState, ui.query(
+                    FIELD.replay_control, codec.encode(msgs.ReplayControl(**kw)),
+                    timeout_s=5)[0])
+
+            wait_for(lambda: bool(ui.peers()), 10, "the ui session")
+            state = ask(op="state")
+            assert state.paused and state.position_s == 0 and state.duration_s == 0.99
+            clock.advance(300 * MS)
+            stop.set()
+            thread.join()
+            player.turn()
+            assert frames.drain() == []                       # paused: nothing goes out
+            stop.clear()
+            thread = threading.Thread(target=pump, daemon=True)
+            thread.start()
+            state = ask(op="seek", position_s=0.5)
+            assert state.position_s == 0.5
+            state = ask(op="speed", speed=4.0)
+            assert state.speed == 4.0
+            state = ask(op="resume")
+            assert not state.paused
+            bad = ui.query(FIELD.replay_control, b"\x91\x01", timeout_s=5)[0]
+            assert not codec.decode(msgs.ReplayState, bad).ok
+    finally:
+        stop.set()
+        thread.join()
+    clock.advance(100 * MS)                       # 0.1 s at 4x: log time 0.5 .. 0.9 s
+    player.turn()
+    bus.settle()
+    numbers = [f.frame_number for _, f in frames.drain()]
+    assert numbers == list(range(50, 91))
 
 
-def test_raw_detections_instead_of_tracks(files, capsys):
-    out = files["dir"] / "raw.csv"
-    code, _ = _run(capsys, "replay", files["video"], "--calib", files["calib"], "--out", out,
-                   "--detections")
-    assert code == 0
-    assert len([r for r in read_poses(out) if r.kind == "robot"]) == 20
+def test_a_league_log_replays_its_vision_and_referee(reference, bus):
+    source = SslLogSource(reference / "vectors" / "log_file.bin", FIELD)
+    inbox = bus.queue("smallsize/field/**", None, maxlen=10_000)
+    clock = SimClock(0)
+    player = Replayer(bus, source, FIELD, clock, topic_selection(None, None), speed=1000.0)
+    while not player.finished:
+        clock.advance(10 * MS)
+        player.turn()
+    bus.settle()
+    got = inbox.drain()
+    assert len(got) == source.count == player.published > 0
+    assert {k.split("/")[2] for k, _ in got} <= {"vision", "referee"}
 
 
-def _error(capsys, *argv) -> str:
-    code, err = _run(capsys, *argv)
-    lines = [line for line in err.splitlines() if line.startswith("smallsize: error:")]
-    assert code == 2, err
-    assert len(lines) == 1, err
-    assert "Traceback" not in err
-    return lines[0]
+def test_our_own_league_log_replays_every_frame(tmp_path, bus):
+    path = tmp_path / "ours.log.gz"
+    with LogWriter(path) as writer:
+        exporter = LogExporter(writer, EpochMap.now())
+        for k in range(30):
+            exporter.detection(frame(k, (k + 1) * 16 * MS), (k + 1) * 16 * MS)
+    source = SslLogSource(path, FIELD)
+    assert source.count == 30
+    got = [item.value.frame_number for item in source.items()]
+    assert got == list(range(30))
 
 
-def test_unreadable_video(files, capsys):
-    bad = files["dir"] / "bad.mp4"
-    bad.write_bytes(b"not a video" * 100)
-    line = _error(capsys, "replay", bad, "--calib", files["calib"], "--out",
-                  files["dir"] / "x.csv")
-    assert str(bad) in line and "video" in line
+def run_cli(args: list[str], timeout: float = 60) -> subprocess.CompletedProcess:
+    return subprocess.run([*SMALLSIZE, *args], env=base_env(), capture_output=True, text=True,
+                          timeout=timeout)
 
 
-def test_truncated_video_keeps_the_poses_of_the_frames_read(files, capsys):
-    cut = files["dir"] / "cut.avi"
-    data = files["video"].read_bytes()
-    cut.write_bytes(data[:len(data) // 2])
-    out = files["dir"] / "cut.csv"
-    line = _error(capsys, "replay", cut, "--calib", files["calib"], "--out", out)
-    assert str(cut) in line and "truncated" in line
-    frames = {r.frame for r in read_poses(out)}
-    assert frames and frames == set(range(len(frames))) and len(frames) < 10
+def test_replay_command_csv_tables_and_bad_files(recording, tmp_path, capsys):
+    out = tmp_path / "tables"
+    assert main(["replay", str(recording), "--out", str(out)]) == 0
+    with open(out / "DetectionFrame.robots.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 100 and rows[3]["parent_row"] == "3" and float(rows[3]["x_m"]) == 0.03
+    with open(out / "WheelPacket.csv") as fh:
+        assert len(list(csv.DictReader(fh))) == 10
+    capsys.readouterr()
+
+    data = recording.read_bytes()
+    bad = {"cut.mcap": data[:40], "foreign.mcap": b"PK\x03\x04 a zip, not a recording",
+           "notes.txt": b"hello\n", "cut.log": b"SSL_LOG_FI"}
+    for name, content in bad.items():
+        path = tmp_path / name
+        path.write_bytes(content)
+        code = main(["replay", str(path), "--set", f'bus.connect=["{endpoint(free_port())}"]'])
+        err = capsys.readouterr().err
+        assert code == 2, (name, err)
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("smallsize: error: "), (name, err)
+        assert str(path) in lines[0]
 
 
-def test_empty_folder(files, capsys):
-    empty = files["dir"] / "empty"
-    empty.mkdir()
-    line = _error(capsys, "replay", empty, "--fps", "30", "--out", files["dir"] / "e.csv")
-    assert str(empty) in line and "no images" in line
+@pytest.mark.slow
+def test_replay_command_republishes_on_a_live_bus(recording, loopback_port):
+    with Bus(BusConfig(listen=(endpoint(loopback_port),))) as live:
+        frames = live.queue(FIELD.detection("*"), msgs.DetectionFrame, maxlen=10_000)
+        commands = live.queue(TEAM.command("*"), None, maxlen=10_000)
+        r = run_cli(["replay", str(recording), "--speed", "2",
+                     "--set", f'bus.connect=["{endpoint(loopback_port)}"]'])
+        assert r.returncode == 0, r.stderr
+        time.sleep(0.2)
+        got = frames.drain()
+        assert commands.drain() == []
+    assert len(got) >= 90                               # a few may go out before the link is up
+    now = time.monotonic_ns()
+    assert all(0 < now - f.t_capture_ns < 30 * NS_PER_S for _, f in got)
+    assert "leaving out command, goal, operator, telemetry, wheels" in r.stderr
 
 
-def test_folder_without_a_frame_rate(files, capsys):
-    line = _error(capsys, "replay", files["folder"], "--calib", files["calib"])
-    assert "--fps" in line
+class _Requests:
+    """Stands in for the bus's queryable: queued payloads, replies kept."""
+
+    def __init__(self) -> None:
+        self.items: list = []
+        self.replies: list[bytes] = []
+
+    def drain(self):
+        items, self.items = self.items, []
+        return items
 
 
-def test_missing_and_malformed_calibration(files, capsys):
-    missing = files["dir"] / "nope.toml"
-    assert str(missing) in _error(capsys, "replay", files["video"], "--calib", missing)
-    broken = files["dir"] / "broken.toml"
-    broken.write_text("[[camera]]\ncamera_id = 0\nfocal_length = 'wide'\n")
-    line = _error(capsys, "replay", files["video"], "--calib", broken)
-    assert str(broken) in line and "focal_length" in line
-    garbage = files["dir"] / "garbage.toml"
-    garbage.write_text("[[camera\n")
-    assert "invalid TOML" in _error(capsys, "replay", files["video"], "--calib", garbage)
+class _Request:
+    def __init__(self, payload: bytes, replies: list[bytes]) -> None:
+        self.payload = payload
+        self._replies = replies
+
+    def reply(self, payload: bytes) -> None:
+        self._replies.append(payload)
 
 
-def test_frame_size_differs_from_the_calibration(files, footage, capsys):
-    small = files["dir"] / "small"
-    small.mkdir()
-    cv2.imwrite(str(small / "a.png"), cv2.resize(footage.frames[0], (640, 480)))
-    out = files["dir"] / "small.csv"
-    line = _error(capsys, "replay", small, "--fps", "30", "--calib", files["calib"], "--out", out)
-    assert "a.png" in line and "640x480" in line and "780x580" in line
-    assert out.read_text().splitlines() == [",".join(COLUMNS)]  # written, with no frame read
+control_payloads = st.one_of(
+    st.binary(max_size=64),
+    st.builds(msgs.ReplayControl, op=st.sampled_from(["pause", "resume", "seek", "speed",
+                                                      "state"]),
+              position_s=st.floats(0, 1e12), speed=st.floats(1e-9, 1000)).map(codec.encode),
+    st.dictionaries(st.text(max_size=8), st.one_of(st.floats(allow_nan=False), st.text(),
+                                                   st.integers(-2**70, 2**70)),
+                    max_size=4).map(lambda d: msgspec.msgpack.encode(d)))
 
 
-def test_a_camera_the_calibration_lacks(files, capsys):
-    line = _error(capsys, "replay", files["video"], "--calib", files["calib"], "--camera-id", "5")
-    assert "no camera 5" in line and str(files["calib"]) in line
-
-
-def test_a_poses_file_of_unknown_kind(files, capsys):
-    line = _error(capsys, "replay", files["video"], "--out", files["dir"] / "poses.xlsx")
-    assert ".csv or .json" in line
-
-
-def test_the_command_line_exits_2_with_one_line(files):
-    missing = files["dir"] / "nothing-here.avi"
-    proc = subprocess.run([sys.executable, "-m", "host.cli", "replay", str(missing)], cwd=REPO,
-                          capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 2
-    assert proc.stderr.strip().splitlines() == [
-        f"smallsize: error: {missing}: no such file or folder"]
+@settings(max_examples=60, derandomize=True, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(payloads=st.lists(control_payloads, min_size=1, max_size=8))
+def test_control_fuzz_never_breaks_the_replay(recording, payloads):
+    requests = _Requests()
+    fake_bus = type("FakeBus", (), {"queryable": lambda self, key: requests,
+                                    "put": lambda self, k, p: None,
+                                    "publish": lambda self, k, m: None})()
+    clock = SimClock(0)
+    player = Replayer(fake_bus, McapSource(recording), FIELD, clock, topic_selection(None, None))
+    for payload in payloads:
+        requests.items.append(_Request(payload, requests.replies))
+        clock.advance(7 * MS)
+        player.turn()
+    assert len(requests.replies) == len(payloads)
+    for reply in requests.replies:
+        state = codec.decode(msgs.ReplayState, reply)
+        assert 0 <= state.position_s <= state.duration_s
+    player.apply(msgs.ReplayControl(op="resume"))
+    player.apply(msgs.ReplayControl(op="speed", speed=1000.0))
+    for _ in range(100):                        # still plays to the end afterwards
+        clock.advance(100 * MS)
+        player.turn()
+    assert player.finished

@@ -176,9 +176,6 @@ def build_parser() -> argparse.ArgumentParser:
     add_vision_arguments(p)
     p.set_defaults(func=_vision)
 
-    from host.replay_cmd import add_parser as add_replay
-    add_replay(sub, _common)
-
     from host.referee_cmd import add_parsers as add_referee
     add_referee(sub, _common)
     from host.ssl_log_cmd import add_parsers as add_ssl_log

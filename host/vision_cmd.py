@@ -11,18 +11,15 @@ from __future__ import annotations
 
 import argparse
 import json
+from typing import TYPE_CHECKING
 
-from core.bus import Bus, part_config
-from core.camera import Calibration, load_calibration
-from core.clock import MonotonicClock
-from core.config import ConfigError
-from core.geometry import field
-from core.keys import FieldKeys
-from host.config import StackConfig, load_stack
-from host.process import StopFlag, say, stack_keys
-from vision.detector import ObjectHeights, default_heights
-from vision.node import VisionNode
-from vision.sources import BusFrameSource, FrameSource, PacedSource, VideoSource, footage_source
+if TYPE_CHECKING:  # the parser is built without importing OpenCV, Zenoh or the detector
+    from core.bus import Bus
+    from core.camera import Calibration
+    from core.keys import FieldKeys
+    from host.config import StackConfig
+    from vision.detector import ObjectHeights
+    from vision.sources import FrameSource
 
 #: How long one read waits for a frame before the loop checks for a stop again.
 READ_TIMEOUT_S = 0.05
@@ -45,6 +42,10 @@ def vision_overrides(args: argparse.Namespace) -> list[str]:
 def open_source(cfg: StackConfig, bus: Bus, field_keys: FieldKeys,
                 cameras: dict | None) -> tuple[FrameSource, dict | None]:
     """The configured source and the cameras it is calibrated with (None: pixel mode)."""
+    from core.config import ConfigError
+    from core.geometry import field
+    from vision.sources import BusFrameSource, PacedSource, VideoSource, footage_source
+
     vc = cfg.vision
     if vc.source == "bus":
         return BusFrameSource(bus, field_keys, None if cameras is None else sorted(cameras)), \
@@ -69,6 +70,8 @@ def open_source(cfg: StackConfig, bus: Bus, field_keys: FieldKeys,
 
 def heights_of(calibration: Calibration | None) -> ObjectHeights:
     """Object heights from the calibration file, else the file format's defaults."""
+    from vision.detector import ObjectHeights, default_heights
+
     if calibration is None:
         return default_heights()
     return ObjectHeights(robot_height_m=calibration.robot_height_m,
@@ -76,6 +79,14 @@ def heights_of(calibration: Calibration | None) -> ObjectHeights:
 
 
 def run_vision(args: argparse.Namespace) -> int:
+    from core.bus import Bus, part_config
+    from core.camera import load_calibration
+    from core.clock import MonotonicClock
+    from core.geometry import field
+    from host.config import load_stack
+    from host.process import StopFlag, say, stack_keys
+    from vision.node import VisionNode
+
     cfg = load_stack(args.config, [*args.overrides, *vision_overrides(args)])
     field_keys, _ = stack_keys(cfg)
     vc = cfg.vision

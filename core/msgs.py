@@ -433,16 +433,22 @@ class SimTruth(Msg, frozen=True):
     collisions: Annotated[int, Meta(ge=0)] = 0
 
 
+MAX_SIM_STEPS = 600_000     # steps pending at most: 10 simulated minutes at 1 ms
+MAX_SIM_SPEED = 1000.0      # × real time; 0 (flat out) is the way to ask for more
+
+
 class SimControl(Msg, frozen=True):
     """A request to the ``{field}/sim/control`` queryable.
 
     ``op``: pause, resume, step (``steps`` physics steps), speed (``speed`` × real time, 0 = as fast
-    as possible), teleport_robot (team, robot_id, x, y, theta), teleport_ball (x, y, vx, vy), state.
+    as possible), teleport_robot (team, robot_id, x, y, theta), teleport_ball (x, y, vx, vy), reset
+    (every robot and the ball back to where the run started them, at rest), state.
     """
 
-    op: Literal["pause", "resume", "step", "speed", "teleport_robot", "teleport_ball", "state"]
-    steps: Annotated[int, Meta(ge=1)] = 1
-    speed: NonNegative = 1.0
+    op: Literal["pause", "resume", "step", "speed", "teleport_robot", "teleport_ball", "reset",
+                "state"]
+    steps: Annotated[int, Meta(ge=1, le=MAX_SIM_STEPS)] = 1
+    speed: Annotated[float, Meta(ge=0.0, le=MAX_SIM_SPEED)] = 1.0
     team: Team = "blue"
     robot_id: RobotId = 0
     x_m: float = 0.0
@@ -453,13 +459,16 @@ class SimControl(Msg, frozen=True):
 
 
 class SimControlReply(Msg, frozen=True):
-    """The simulator's answer: whether it did it, and its clock and run state afterwards."""
+    """The simulator's answer: whether it did it, and its clock and run state afterwards
+    (``dt_ns``: its physics step; 0 from a simulator that does not say)."""
 
     ok: bool
     t_ns: int
     paused: bool
     speed: NonNegative
     error: str = ""
+    pending_steps: Annotated[int, Meta(ge=0)] = 0
+    dt_ns: Annotated[int, Meta(ge=0)] = 0
 
 
 # --- replay -------------------------------------------------------------------------------
@@ -512,3 +521,19 @@ class RobotStatus(Msg, frozen=True):
     halted: bool
     packet_loss: Annotated[float, Meta(ge=0.0, le=1.0)]
     last_seq: Annotated[int, Meta(ge=0, le=0xFFFF)]
+
+
+class CommandLatency(Msg, frozen=True):
+    """The radio's measured command latency (``TeamKeys.latency``, see docs/radio.md).
+
+    ``round_trip_s``: wheel packet out to telemetry back, bracketed by telemetry's echo of the last
+    sequence number received; ``spread_s``: half the bracket, the estimate's uncertainty;
+    ``one_way_s``: the radio sending a command to the robot receiving it, the round trip less the
+    uplink's share. ``samples``: echoes in the estimate's window.
+    """
+
+    t_ns: int
+    one_way_s: NonNegative
+    round_trip_s: NonNegative
+    spread_s: NonNegative = 0.0
+    samples: Annotated[int, Meta(ge=0)] = 0

@@ -5,8 +5,8 @@ a real field (SSL-Vision 224.5.23.2:10006, the game controller 224.5.23.1:10003)
 bound as given, so tests use unicast loopback. Sockets are non-blocking: a node drains them from
 its own loop, stamping each datagram with its clock as it is read.
 
-``Rejects`` counts what an edge refuses, by reason, and logs each reason at most once per
-``interval_s``, so a flood of bad packets costs a counter increment, not a log line each.
+Each edge counts what it refuses in a ``core.rejects.Rejects`` (by reason, each reason logged at
+most once per 5 s), so a flood of bad packets costs a counter increment, not a log line each.
 """
 
 from __future__ import annotations
@@ -14,11 +14,11 @@ from __future__ import annotations
 import ipaddress
 import logging
 import socket
-import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from core.errors import UserError
+from core.rejects import Rejects
 
 MAX_DATAGRAM = 65_535
 #: The league's addresses on a real field (ssl-protocols.md); tests and defaults that send use
@@ -133,29 +133,6 @@ def send(sock: socket.socket, data: bytes, addr: Address | tuple[str, int]) -> b
         log.warning("udp: cannot send to %s:%s: %s", target[0], target[1], exc)
         return False
     return True
-
-
-@dataclass
-class Rejects:
-    """What a protocol edge refused, counted by reason, logged rate-limited."""
-
-    name: str
-    interval_s: float = 5.0
-    counts: dict[str, int] = field(default_factory=dict)
-    last_error: str = ""
-    _logged_at: dict[str, float] = field(default_factory=dict)
-
-    def __call__(self, reason: str, message: str) -> None:
-        self.counts[reason] = self.counts.get(reason, 0) + 1
-        self.last_error = message
-        now = time.monotonic()
-        if now - self._logged_at.get(reason, -1e18) >= self.interval_s:
-            self._logged_at[reason] = now
-            log.warning("%s: %s (%d so far)", self.name, message, self.counts[reason])
-
-    @property
-    def total(self) -> int:
-        return sum(self.counts.values())
 
 
 class DatagramReceiver:

@@ -22,6 +22,7 @@ from sim.camera import SimCameraConfig
 from sim.config import SimConfig
 from sim.node import SimIoConfig
 from sim.sim_protocol import SimProtocolConfig
+from ui.config import UiConfig
 from vision.config import VisionConfig
 from vision.tracker import TrackerConfig
 
@@ -58,6 +59,7 @@ class StackConfig(Section, kw_only=True):
     planner: PlannerConfig = msgspec.field(default_factory=PlannerConfig)
     referee: RefereeConfig = msgspec.field(default_factory=RefereeConfig)
     radio: RadioConfig = msgspec.field(default_factory=RadioConfig)
+    ui: UiConfig = msgspec.field(default_factory=UiConfig)
 
 
 def load_stack(profiles: Iterable[str] = (), overrides: Iterable[str] = ()) -> StackConfig:

@@ -11,7 +11,6 @@ import argparse
 import json
 import time
 
-from control.kinematics import WheelLayout
 from core.bus import Bus, part_config, router_config
 from core.clock import MonotonicClock
 from core.config import ConfigError
@@ -30,15 +29,12 @@ def run_radio(args: argparse.Namespace) -> int:
     clock; on exit every robot gets a halt packet."""
     cfg = load_stack(args.config, args.overrides)
     field_keys, team_keys = stack_keys(cfg)
-    try:
-        layout = WheelLayout.from_config(cfg.robot)
-    except ValueError as exc:
-        raise ConfigError(f"robot: {exc}") from None
+    robots = dict.fromkeys(cfg.team.robot_ids, cfg.robot)
     bus_cfg = part_config(cfg.bus)
     clock = MonotonicClock()
-    with StopFlag(args.duration) as stop, Bus(bus_cfg) as bus:
-        node = RadioNode(bus, cfg.team.color, list(cfg.team.robot_ids), layout, cfg.radio,
-                         field_keys, team_keys, clock=clock)
+    with StopFlag(args.duration) as stop, Bus(bus_cfg, identity="radio") as bus:
+        node = RadioNode(bus, cfg.team.color, robots, cfg.radio, field_keys, team_keys,
+                         clock=clock)
         auth = "with auth tag" if node.writer.authenticated else "without auth tag"
         say("radio", f"team {cfg.team.color} robots {node.robot_ids}, keep-alive "
                      f"{cfg.radio.rate_hz:g} Hz, packets {auth}; bus {_endpoints(bus_cfg)}")
@@ -69,8 +65,8 @@ def run_bridge(args: argparse.Namespace) -> int:
     bus_cfg = part_config(cfg.bus)
     published = 0
     try:
-        with StopFlag(args.duration) as stop, Bus(bus_cfg) as bus:
-            bus.subscribe(team_keys.wheels("*"), lambda _key, data: bridge.send_wheels(data))
+        with StopFlag(args.duration) as stop, Bus(bus_cfg, identity="bridge") as bus:
+            bus.subscribe(team_keys.wheels("*"), lambda key, data: bridge.send_wheels(data, key))
             state = "open" if link.connected else "absent, retrying"
             say("bridge", f"{args.serial} at {baudrate} Bd ({state}), team {cfg.team.color}; "
                           f"bus {_endpoints(bus_cfg)}")
@@ -95,7 +91,7 @@ def run_router(args: argparse.Namespace) -> int:
     """A Zenoh router (``core.bus.router_config``: loopback ``HOST_ENDPOINT``, no multicast)."""
     cfg = load_stack(args.config, args.overrides)
     bus_cfg = router_config(cfg.bus)
-    with StopFlag(args.duration) as stop, Bus(bus_cfg) as bus:
+    with StopFlag(args.duration) as stop, Bus(bus_cfg, identity="router") as bus:
         say("router", f"bus {_endpoints(bus_cfg)}")
         while not stop.wait(0.2):
             pass

@@ -21,7 +21,7 @@ def run_record(args: argparse.Namespace) -> int:
 
     cfg = load_stack(args.config, args.overrides)
     field_keys, _ = stack_keys(cfg)
-    with StopFlag(args.duration) as stop, Bus(part_config(cfg.bus)) as bus, \
+    with StopFlag(args.duration) as stop, Bus(part_config(cfg.bus), identity="operator") as bus, \
             LogWriter(args.out) as writer:
         frames = bus.queue(field_keys.detection("*"), DetectionFrame, maxlen=100_000)
         geometry = bus.queue(field_keys.geometry, VisionGeometry, maxlen=1000)

@@ -14,7 +14,8 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from control.kinematics import WheelLayout
+import msgspec
+
 from core.bus import Bus
 from core.clock import SimClock
 from core.geometry import field
@@ -68,14 +69,13 @@ def build_embedded(cfg: StackConfig, spawns: Sequence[tuple[str, int, float, flo
     ``spawns``: (team, robot_id, x_m, y_m, theta_rad). Our team's robots are ``spawns`` of
     ``cfg.team.color``; the radio serves exactly those.
     """
-    bus = bus or Bus(cfg.bus)
+    bus = bus or Bus(cfg.bus, identity="host")
     geometry = field(cfg.field.division)
     field_keys = FieldKeys(cfg.field.prefix)
     team = cfg.team.color
     team_keys = TeamKeys(team, cfg.team.prefix)
     others = "yellow" if team == "blue" else "blue"
     all_keys = {team: team_keys, others: TeamKeys(others)}
-    layout = WheelLayout.from_config(cfg.robot)
     realism = realism or load_preset(cfg.realism)
     ours = sorted(rid for t, rid, *_ in spawns if t == team)
     key = load_key(cfg.radio, team)
@@ -93,9 +93,15 @@ def build_embedded(cfg: StackConfig, spawns: Sequence[tuple[str, int, float, flo
         vision = VisionNode(bus, frames, cameras, heights, cfg.vision.detector,
                             cfg.vision.colours, geometry, field_keys)
     tracker = TrackerNode(bus, team_keys, cfg.tracker, field_keys)
-    planner = PlannerNode(bus, cfg.planner, cfg.robot, team, ours, geometry, field_keys,
-                          team_keys)
-    radio = RadioNode(bus, team, ours, layout, cfg.radio, field_keys, team_keys)
+    robots = {rid: cfg.robot for rid in ours}
+    # the sim's radio latency is the planner's prior until the radio has measured it; the sim
+    # returns telemetry without delay, so the whole round trip is the command's
+    prior = msgspec.structs.replace(cfg.planner.latency,
+                                    radio_latency_s=realism.command_latency_s)
+    planner = PlannerNode(bus, msgspec.structs.replace(cfg.planner, latency=prior), robots, team,
+                          geometry, field_keys, team_keys)
+    radio = RadioNode(bus, team, robots, msgspec.structs.replace(cfg.radio, uplink_share_frac=0.0),
+                      field_keys, team_keys)
     step_ns = world.dt_ns
     clock = SimClock(world.t_ns)
     tasks = [Task("sim", step_ns, sim.tick), *extra_tasks,

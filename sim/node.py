@@ -4,7 +4,7 @@
 between the stack and real robots: radio latency and command loss on the way in; the camera rig's
 frame times, per-camera visibility, detection noise, misses and delay on the way out
 (``sim.realism``), and optionally the rendered images. The ``{field}/sim/control`` queryable
-(pause, step, speed, teleport, state) is answered from the owning loop.
+(pause, step, speed, teleport, reset, state) is answered from the owning loop.
 """
 
 from __future__ import annotations
@@ -21,7 +21,8 @@ from core import codec
 from core.bus import Bus
 from core.config import Section
 from core.keys import FieldKeys, TeamKeys, key_id
-from core.msgs import CameraFrame, SimControl, SimControlReply
+from core.msgs import MAX_SIM_STEPS, CameraFrame, SimControl, SimControlReply
+from core.rejects import Rejects
 from sim.camera import CameraRenderer, SimCameraConfig, overhead_rig
 from sim.frames import RenderedFrame
 from sim.realism import RealismConfig, drop_command, frame_delay_ns, noisy_detections
@@ -86,6 +87,7 @@ class SimNode:
         self.frame_number = 0
         self.commands_dropped = 0
         self.packets_unaddressed = 0
+        self.rejects = Rejects("smallsize.sim")   # bus input refused: wheel keys, control queries
         self._on_field = set(world.robot_keys())
         self.paused = False
         self.speed = 1.0
@@ -117,6 +119,7 @@ class SimNode:
                 robot_id = key_id(key)
                 if (team, robot_id) not in self._on_field:
                     self.packets_unaddressed += 1  # no such robot: the air carries it nowhere
+                    self.rejects("wheels key", key)
                     continue
                 if drop_command(self.realism, self.rng):
                     self.commands_dropped += 1
@@ -186,13 +189,20 @@ class SimNode:
         """Answer pending ``sim/control`` queries (call from the owning loop)."""
         for request in self._control.drain():
             try:
+                if request.key != self.field_keys.sim_control:
+                    # a wildcard query reaches this queryable too, but is not the key access
+                    # rules name: only the exact key controls the sim
+                    raise ValueError(f"sim control is queried on {self.field_keys.sim_control} "
+                                     f"exactly, not {request.key!r}")
                 cmd = codec.decode(SimControl, request.payload)
                 error = self._apply(cmd)
             except (codec.CodecError, KeyError, ValueError) as exc:
                 error = str(exc)
+            if error:
+                self.rejects("sim control", error)
             request.reply(codec.encode(SimControlReply(
                 ok=not error, t_ns=self.world.t_ns, paused=self.paused, speed=self.speed,
-                error=error)))
+                error=error, pending_steps=self.pending_steps, dt_ns=self.world.dt_ns)))
 
     def _apply(self, cmd: SimControl) -> str:
         match cmd.op:
@@ -201,6 +211,9 @@ class SimNode:
             case "resume":
                 self.paused = False
             case "step":
+                if self.pending_steps + cmd.steps > MAX_SIM_STEPS:
+                    return (f"step: {self.pending_steps} steps already pending, at most "
+                            f"{MAX_SIM_STEPS} may be")
                 self.pending_steps += cmd.steps
             case "speed":
                 self.speed = cmd.speed
@@ -208,6 +221,8 @@ class SimNode:
                 self.world.teleport_robot(cmd.team, cmd.robot_id, cmd.x_m, cmd.y_m, cmd.theta_rad)
             case "teleport_ball":
                 self.world.teleport_ball(cmd.x_m, cmd.y_m, cmd.vx_mps, cmd.vy_mps)
+            case "reset":
+                self.world.reset()
             case "state":
                 pass
         return ""

@@ -214,7 +214,7 @@ def test_the_tracker_node_publishes_the_world_at_the_tick_and_counts_what_it_ref
     assert [(r.team, r.robot_id) for r in world.robots] == [("blue", 2)]
     counts = node.counts()
     assert counts["frame_key"] == counts["frame_time"] == 1
-    assert counts["command_key"] == counts["command_range"] == counts["command_time"] == 1
+    assert counts["command_key"] == counts["commands_refused"] == counts["command_time"] == 1
     assert counts["frame_undecodable"] == 1
     assert counts["commands"] == 1 and counts["frames"] == 1
 

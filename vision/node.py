@@ -15,7 +15,6 @@ counted by reason and logged rate-limited (``core.udp.Rejects``).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 
 from core.bus import Bus
@@ -30,9 +29,6 @@ from vision.detector import Detector, DetectorConfig, FrameError, ObjectHeights
 from vision.sources import Frame, FrameSource
 from vision.tracker import Tracker, TrackerConfig
 
-#: Body speeds beyond these are no command a robot could follow (m/s, rad/s).
-MAX_COMMAND_SPEED_MPS = 10.0
-MAX_COMMAND_OMEGA_RADPS = 100.0
 #: How far a command's ``t_ns`` may lie from the tick instant (either way).
 MAX_COMMAND_SKEW_NS = NS_PER_S
 
@@ -151,10 +147,7 @@ class TrackerNode:
             return "command_key"
         if abs(cmd.t_ns - t_ns) > MAX_COMMAND_SKEW_NS:
             return "command_time"
-        if (math.hypot(cmd.vx_mps, cmd.vy_mps) > MAX_COMMAND_SPEED_MPS
-                or abs(cmd.omega_radps) > MAX_COMMAND_OMEGA_RADPS):
-            return "command_range"
-        return ""
+        return ""  # speeds no robot could follow the tracker refuses itself
 
     def counts(self) -> dict[str, int]:
         """Rejects of this node by reason, bus decode errors and overflows, and the tracker's

@@ -33,6 +33,7 @@ import bisect
 import collections
 import functools
 import itertools
+import math
 from dataclasses import dataclass, field
 from typing import Annotated
 
@@ -51,6 +52,9 @@ UNKNOWN_SPEED = 2.0
 UNKNOWN_ACCEL = 4.0
 #: Headings come in (−π, π]; beyond this a detection is garbage, not a wrapped angle.
 MAX_ABS_ANGLE_RAD = 10.0
+#: Body speeds beyond these are no command a robot could follow (m/s, rad/s): refused.
+MAX_COMMAND_SPEED_MPS = 10.0
+MAX_COMMAND_OMEGA_RADPS = 100.0
 
 
 class TrackerConfig(Section, kw_only=True):
@@ -299,7 +303,7 @@ def mahalanobis2(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray,
 #: What the tracker counts (``Tracker.counts``): input refused, and what became of detections.
 COUNTS = ("frames", "frames_late", "frames_future", "detections", "outliers", "restarts",
           "low_confidence", "duplicates", "out_of_range", "tracks_dropped", "commands",
-          "commands_late")
+          "commands_late", "commands_refused")
 
 
 class Tracker:
@@ -348,6 +352,10 @@ class Tracker:
     def queue_command(self, team: Team, cmd: RobotCommand) -> None:
         """Hold one sent command (robot-frame body velocity, meant to act from ``cmd.t_ns``)."""
         if not self.cfg.use_commands:
+            return
+        if (math.hypot(cmd.vx_mps, cmd.vy_mps) > MAX_COMMAND_SPEED_MPS
+                or abs(cmd.omega_radps) > MAX_COMMAND_OMEGA_RADPS):
+            self._counts["commands_refused"] += 1
             return
         key = (team, cmd.robot_id)
         t = cmd.t_ns + self._cmd_delay_ns

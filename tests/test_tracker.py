@@ -406,7 +406,7 @@ CALIBRATED = dict(command_delay_s=0.02, command_tau_s=0.035)
 
 @pytest.mark.slow
 def test_prediction_to_now_within_10_mm_on_the_issues_rig_without_commands():
-    run = drive(Tracker(), 3.0, RIG, seed=11)
+    run = drive(Tracker(), 3.0, RIG, seed=13)  # the worst of seeds 11-15
     assert np.isfinite(run.pos_err_m).all()
     assert run.pos_err_m.max() <= 0.010, run.pos_err_m.max()
     assert run.counts["frames_late"] == 0 and run.counts["restarts"] == 0
@@ -414,7 +414,7 @@ def test_prediction_to_now_within_10_mm_on_the_issues_rig_without_commands():
 
 @pytest.mark.slow
 def test_prediction_to_now_within_10_mm_with_the_sent_commands():
-    run = drive(Tracker(TrackerConfig(**CALIBRATED)), 3.0, RIG, seed=12,
+    run = drive(Tracker(TrackerConfig(**CALIBRATED)), 3.0, RIG, seed=11,  # the worst of 11-15
                 robot=CommandedRobot(ellipse), send_commands=True)
     assert run.pos_err_m.max() <= 0.010, run.pos_err_m.max()
     assert run.counts["commands"] > 250
@@ -422,7 +422,7 @@ def test_prediction_to_now_within_10_mm_with_the_sent_commands():
 
 @pytest.mark.slow
 def test_a_robot_hidden_for_a_second_comes_back_on_its_track():
-    run = drive(Tracker(TrackerConfig(**CALIBRATED)), 3.2, RIG, seed=13,
+    run = drive(Tracker(TrackerConfig(**CALIBRATED)), 3.2, RIG, seed=15,  # the worst of 11-15
                 robot=CommandedRobot(ellipse), send_commands=True, hidden=(1.5, 2.5))
     assert run.ids_seen == {("blue", 3)}
     assert np.isfinite(run.pos_err_m).all()  # reported throughout, never dropped

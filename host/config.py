@@ -23,6 +23,7 @@ from sim.config import SimConfig
 from sim.node import SimIoConfig
 from sim.sim_protocol import SimProtocolConfig
 from ui.config import UiConfig
+from vision.config import VisionConfig
 from vision.tracker import TrackerConfig
 
 
@@ -53,6 +54,7 @@ class StackConfig(Section, kw_only=True):
     sim_camera: SimCameraConfig = msgspec.field(default_factory=SimCameraConfig)
     sim_protocol: SimProtocolConfig = msgspec.field(default_factory=SimProtocolConfig)
     realism: str = "realistic"
+    vision: VisionConfig = msgspec.field(default_factory=VisionConfig)
     tracker: TrackerConfig = msgspec.field(default_factory=TrackerConfig)
     planner: PlannerConfig = msgspec.field(default_factory=PlannerConfig)
     referee: RefereeConfig = msgspec.field(default_factory=RefereeConfig)

@@ -24,6 +24,8 @@ from sim.config import SimConfig
 from sim.node import SimIoConfig
 from sim.referee import GameConfig
 from sim.sim_protocol import SimProtocolConfig
+from ui.config import UiConfig
+from vision.config import VisionConfig
 from vision.tracker import TrackerConfig
 
 
@@ -54,12 +56,14 @@ class StackConfig(Section, kw_only=True):
     sim_camera: SimCameraConfig = msgspec.field(default_factory=SimCameraConfig)
     sim_protocol: SimProtocolConfig = msgspec.field(default_factory=SimProtocolConfig)
     realism: str = "realistic"
+    vision: VisionConfig = msgspec.field(default_factory=VisionConfig)
     tracker: TrackerConfig = msgspec.field(default_factory=TrackerConfig)
     planner: PlannerConfig = msgspec.field(default_factory=PlannerConfig)
     play: PlayConfig = msgspec.field(default_factory=PlayConfig)
     referee: RefereeConfig = msgspec.field(default_factory=RefereeConfig)
     game: GameConfig = msgspec.field(default_factory=GameConfig)
     radio: RadioConfig = msgspec.field(default_factory=RadioConfig)
+    ui: UiConfig = msgspec.field(default_factory=UiConfig)
 
 
 def load_stack(profiles: Iterable[str] = (), overrides: Iterable[str] = ()) -> StackConfig:

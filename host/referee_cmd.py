@@ -29,7 +29,7 @@ def run_listen(args: argparse.Namespace) -> int:
     addr = parse_address(args.address, "referee listen ADDR", default_port=10003)
     bus_cfg = part_config(cfg.bus)
     sock = open_receiver(addr, "referee listen")
-    with sock, StopFlag(args.duration) as stop, Bus(bus_cfg) as bus:
+    with sock, StopFlag(args.duration) as stop, Bus(bus_cfg, identity="referee") as bus:
         receiver = RefereeReceiver(bus, sock, field_keys)
         say("referee", f"listening on {addr}, publishing GameState on {field_keys.referee}")
         while not stop():

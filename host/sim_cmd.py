@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from collections.abc import Callable
 from contextlib import ExitStack
 
 from core.bus import Bus, part_config
@@ -22,6 +23,7 @@ from host.config import load_stack
 from host.process import StopFlag, say, stack_keys
 from host.record_cmd import recording
 from host.runtime import run_paced
+from host.ui_cmd import UiProcess, with_fixed_listen
 from host.wall_clock import WallStampedBus
 from radio.node import load_key
 from sim.node import SimNode
@@ -31,6 +33,8 @@ from sim.world import SimWorld
 
 PACE_NS = 1_000_000          # the serving loop's wall period: control queries answered this often
 MAX_CATCH_UP_STEPS = 50      # behind by more physics steps than this: drop the lag (re-anchor)
+STEP_SLICE = 200             # requested single steps run per wall period at most, so a large
+                             # request never keeps the loop from seeing SIGTERM
 ROW_SIZE = 6
 FIRST_ROW_M = 1.0            # distance of the first row from the half-way line
 ROW_SPACING_M = 0.6
@@ -58,32 +62,43 @@ def formation(team: str, robot_ids: tuple[int, ...] | list[int],
 class SimPacer:
     """Keeps sim time at ``node.speed`` × wall time, one call per wall period.
 
-    Each call answers the pending ``sim/control`` queries, runs requested single steps, and then
-    (unless paused) steps the world until sim time has caught up with the wall clock. Sim time that
+    Each call answers the pending ``sim/control`` queries, runs requested single steps (at most
+    ``STEP_SLICE`` and ``budget_ns`` of wall time per call; the rest in the next calls, so the
+    process can stop in between), and then (unless paused and once no requested step is left)
+    steps the world until sim time has caught up with the wall clock. Sim time that
     falls more than ``MAX_CATCH_UP_STEPS`` behind is given up (``lag_resets``) rather than run in
-    a burst. Speed 0 steps for ``budget_ns`` of wall time per call.
+    a burst. Speed 0 steps for ``budget_ns`` of wall time per call. ``step`` is one physics step
+    of whatever the sim drives (default: the node alone; ``smallsize match``: its whole lock-step
+    loop, so pausing the sim pauses every stage with it).
     """
 
-    def __init__(self, node: SimNode, clock: Clock, budget_ns: int) -> None:
+    def __init__(self, node: SimNode, clock: Clock, budget_ns: int,
+                 step: Callable[[], object] | None = None) -> None:
         self.node = node
         self.clock = clock
         self.budget_ns = budget_ns
         self.steps = 0
         self.lag_resets = 0
         self._anchor: tuple[int, int, float] | None = None   # (wall ns, sim ns, speed)
+        self._step_once = step or (lambda: node.tick(node.t_ns + node.world.dt_ns))
 
     def _step(self) -> None:
-        self.node.tick(self.node.t_ns + self.node.world.dt_ns)
+        self._step_once()
         self.steps += 1
 
     def tick(self, wall_ns: int) -> None:
         node = self.node
         node.serve_control()
-        for _ in range(node.pending_steps):
-            self._step()
         if node.pending_steps:
-            node.pending_steps = 0
             self._anchor = None
+            deadline = self.clock.now_ns() + self.budget_ns
+            for _ in range(min(node.pending_steps, STEP_SLICE)):
+                self._step()
+                node.pending_steps -= 1
+                if self.clock.now_ns() >= deadline:
+                    break
+            if node.pending_steps:
+                return
         if node.paused:
             self._anchor = None
             return
@@ -116,6 +131,17 @@ class _SimTime:
         return self.world.t_ns
 
 
+def run_controlled(node: SimNode, speed: float, should_stop: Callable[[], bool],
+                   step: Callable[[], object] | None = None, pace_ns: int = PACE_NS) -> SimPacer:
+    """Run the sim at ``speed`` × wall time under its control queryable until ``should_stop``,
+    one ``SimPacer`` call per ``pace_ns`` of wall time."""
+    clock = MonotonicClock()
+    node.speed = speed
+    pacer = SimPacer(node, clock, budget_ns=pace_ns * 8 // 10, step=step)
+    run_paced(pacer.tick, pace_ns, clock, should_stop)
+    return pacer
+
+
 def serve_sim(args: argparse.Namespace) -> int:
     cfg = load_stack(args.config, args.overrides)
     if not args.speed >= 0:
@@ -139,9 +165,9 @@ def serve_sim(args: argparse.Namespace) -> int:
                          team_keys={color: key} if key is not None else None)
     except ValueError as exc:
         raise ConfigError(f"sim: {exc}") from None
-    bus_cfg = part_config(cfg.bus)
+    bus_cfg = part_config(cfg.bus) if args.headless else with_fixed_listen(part_config(cfg.bus))
     clock = MonotonicClock()
-    with StopFlag(args.duration) as stop, Bus(bus_cfg) as bus, ExitStack() as stack:
+    with StopFlag(args.duration) as stop, Bus(bus_cfg, identity="sim") as bus, ExitStack() as stack:
         keys = {t: team_keys if t == color else TeamKeys(t) for t in teams}
         node_bus = (WallStampedBus(bus, clock, lambda: world.t_ns, lambda: node.speed)
                     if args.wall_clock else bus)
@@ -171,6 +197,8 @@ def serve_sim(args: argparse.Namespace) -> int:
                          f"robots {'require' if key is not None else 'take packets without'} the "
                          f"auth tag; bus {bus_cfg.mode}, listen {', '.join(bus_cfg.listen)}, "
                          f"connect {', '.join(bus_cfg.connect) or '-'}")
+        if not args.headless:
+            stack.enter_context(UiProcess(args, bus_cfg, "sim serve"))
         run_paced(tick, PACE_NS, clock, stop)
         fw = {k: v for k, v in world.firmware().counts().items() if v} if world.n_robots else {}
     say("sim serve", f"stopped ({stop.signal_name or 'duration'}) at sim time "

@@ -9,40 +9,33 @@ state. The command is the new plan's feed-forward plus feedback on (reference âˆ
 
 A robot that continues its reference towards the same goal with the same limits and avoid flag
 keeps its translation plan, shifted in time (what a time-optimal replan from a state on it would
-give), as long as it stays collision-free against this tick's obstacles; every ``replan_ticks``
-ticks all robots are replanned anyway. Rotations are kept when every translation is kept and
-the goal headings are unchanged.
+give), as long as it stays collision-free against this tick's obstacles; each robot is
+replanned anyway every ``replan_ticks`` ticks, the robots in turn. A robot's rotation is kept
+with its translation when its goal heading is unchanged.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from enum import IntEnum
 
 import numpy as np
 
 from control.config import RobotConfig
-from control.kinematics import WheelLayout
+from control.kinematics import TeamWheels, WheelLayout, body_to_world, world_to_body
 from core.geometry import FieldGeometry, wrap_angle
-from planner.avoid import Avoider, Limits2D, Obstacles, field_boxes, push_out
+from planner.avoid import Avoider, field_boxes, no_obstacles, push_out
+from planner.command import clamp_speed, feed_forward, feedback
 from planner.config import PlannerConfig
 from planner.follow import Reference
+from planner.limits import Limits2D, brake_limits, unwrap_target
+from planner.obstacles import Boxes, Capsules, Circles, KeepIn, Obstacles
+from planner.predict import LatencyPredictor
 from planner.rules import RobotRules
-from planner.trajectory import (
-    LatencyPredictor,
-    Plan,
-    RuckigSolver,
-    Segments,
-    brake_limits,
-    clamp_speed,
-    concat_plans,
-    feed_forward,
-    feedback,
-    rotation_budget,
-    to_body,
-    translation_cap,
-    unwrap_target,
-)
+from planner.segments import Plan, Segments, concat_plans
+from planner.solver import RuckigSolver
+from planner.wheels import rotation_budget, translation_cap
 
 
 class Mode(IntEnum):
@@ -117,8 +110,9 @@ class _Reference:
 
 def build_obstacles(cfg: PlannerConfig, geometry: FieldGeometry, own_side: int, rules: RobotRules,
                     own_pose, own_vel, own_visible, opp_xy, opp_vel, ball_xy=None,
-                    ball_vel=None) -> Obstacles:
-    """The obstacle set of one tick for our N robots.
+                    ball_vel=None, own_radius_m=None, opp_radius_m=None) -> Obstacles:
+    """The obstacle set of one tick for our N robots (radii ``own_radius_m`` (N,); default, and
+    the opponents' ``opp_radius_m``: ``RobotConfig``'s).
 
     Circles: our other robots (first, ``team`` = N of them; ``MotionPlanner`` replaces them by
     their plans) and the opponents, moving at their velocity, and the ball when a robot must keep
@@ -129,16 +123,18 @@ def build_obstacles(cfg: PlannerConfig, geometry: FieldGeometry, own_side: int, 
     a = cfg.avoid
     own = np.asarray(own_pose, float)[:, :2]
     n = len(own)
+    default_r = RobotConfig().radius_m
+    own_r = np.full(n, default_r) if own_radius_m is None else np.asarray(own_radius_m, float)
     opp = np.asarray(opp_xy, float).reshape(-1, 2)
     centres = [own, opp]
     vels = [np.asarray(own_vel, float)[:, :2], np.asarray(opp_vel, float).reshape(-1, 2)]
-    radius = [np.full(n, a.robot_radius_m), np.full(len(opp), a.robot_radius_m)]
+    radius = [own_r, np.full(len(opp), default_r if opp_radius_m is None else opp_radius_m)]
     own_mask = ~np.eye(n, dtype=bool) & np.asarray(own_visible, bool)[None, :]
     masks = [own_mask, np.ones((n, len(opp)), bool)]
     clear = rules.ball_clearance_m
     if ball_xy is not None:
         bv = np.zeros(2) if ball_vel is None else np.asarray(ball_vel, float)
-        for c in np.unique(clear[clear > 0]):
+        for c in sorted(set(clear[clear > 0].tolist())):
             centres.append(np.asarray(ball_xy, float).reshape(1, 2))
             vels.append(bv.reshape(1, 2))
             radius.append(np.array([c]))
@@ -150,24 +146,26 @@ def build_obstacles(cfg: PlannerConfig, geometry: FieldGeometry, own_side: int, 
                             a.goal_margin_m])
     rect_mask = np.column_stack([rules.own_defense, np.ones(n, bool), np.ones(n, bool),
                                  np.ones(n, bool)])
-    caps = np.zeros((0, 5))
-    cap_mask = np.zeros((n, 0), bool)
+    kinds = [Circles(np.concatenate(centres), np.concatenate(vels), np.concatenate(radius),
+                     a.margin_m, a.margin_growth_mps, a.obstacle_predict_s,
+                     np.concatenate(masks, axis=1)),
+             Boxes(rects, rect_margin, rect_mask)]
     if rules.placement is not None:
-        caps = np.array([[*rules.placement, rules.placement_distance_m]])
-        cap_mask = np.ones((n, 1), bool)
-    return Obstacles(a.robot_radius_m, a.margin_m, a.margin_growth_mps, a.obstacle_predict_s,
-                     np.concatenate(centres), np.concatenate(vels), np.concatenate(radius),
-                     np.concatenate(masks, axis=1), rects, rect_margin, rect_mask, caps,
-                     cap_mask, keep_in, a.boundary_margin_m, team=n)
+        kinds.append(Capsules(np.array([[*rules.placement, rules.placement_distance_m]]),
+                              a.margin_m, np.ones((n, 1), bool)))
+    kinds.append(KeepIn(keep_in, a.boundary_margin_m, np.ones((n, 1), bool)))
+    return Obstacles(own_r, tuple(kinds), team=n)
 
 
 class MotionPlanner:
     """The per-tick motion pipeline for N robots of one team (see module docstring)."""
 
-    def __init__(self, cfg: PlannerConfig, robot: RobotConfig, n_robots: int) -> None:
+    def __init__(self, cfg: PlannerConfig, robots: Mapping[int, RobotConfig]) -> None:
         self.cfg = cfg
-        self.n = n_robots
-        self.layout = WheelLayout.from_config(robot)
+        self.ids = sorted(robots)
+        n_robots = self.n = len(self.ids)
+        self.robots = tuple(robots[i] for i in self.ids)
+        self.wheels = TeamWheels([WheelLayout.from_config(r) for r in self.robots])
         lim, fb = cfg.limits, cfg.feedback
         self.predictor = LatencyPredictor(n_robots, fb.actuator_tau_s, fb.history_len,
                                           fb.model_reset_mps, fb.model_reset_radps)
@@ -175,15 +173,15 @@ class MotionPlanner:
         self._theta_solver = RuckigSolver(1)
         self._theta_brake = RuckigSolver(1, brake=True)
         self._xy_brake = RuckigSolver(2, brake=True)
-        self.speed_max_mps = min(lim.max_speed_mps,
-                                 translation_cap(self.layout, lim.wheel_headroom_frac,
-                                                 lim.min_omega_radps))
+        self.speed_max_mps = np.minimum(lim.max_speed_mps,
+                                        translation_cap(self.wheels, lim.wheel_headroom_frac,
+                                                        lim.min_omega_radps))
         self._ref: _Reference | None = None
         self._samples: tuple[int, np.ndarray] | None = None
         self.last_start: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._follow = [_Follow() for _ in range(n_robots)]
         # per-config constants of the tick
-        self._radio_ns = round(cfg.latency.radio_latency_s * 1e9)
+        self.command_latency_s = cfg.latency.radio_latency_s
         self._vision_ns = round(cfg.latency.vision_delay_s * 1e9)
         self._tick_ns = round(cfg.tick_s * 1e9)
         self._t_samples = np.array([0.0, cfg.tick_s / 2, self._tick_ns / 1e9])
@@ -193,7 +191,8 @@ class MotionPlanner:
         self._theta_limits = [np.full((n_robots, 1), x) for x in
                               (lim.max_alpha_radps2, -lim.max_alpha_radps2,
                                lim.max_angular_jerk_radps3)]
-        self._no_obstacles = Obstacles.empty(n_robots, cfg.avoid)
+        self.radius_m = np.array([r.radius_m for r in self.robots])
+        self._no_obstacles = no_obstacles(self.radius_m, cfg.avoid)
         self._all = np.arange(n_robots)
         self._ticks = 0
         self._last_goal: np.ndarray | None = None
@@ -201,6 +200,35 @@ class MotionPlanner:
         self._last_avoid = np.zeros(n_robots, bool)
         self._last_planned = np.zeros(n_robots, bool)
         self._last_theta = np.full(n_robots, np.nan)
+
+    @property
+    def command_latency_s(self) -> float:
+        """From a tick to its command taking effect on the robot (s): the radio's measurement
+        once the node has one, ``latency.radio_latency_s`` before."""
+        return self._radio_ns / 1e9
+
+    @command_latency_s.setter
+    def command_latency_s(self, value_s: float) -> None:
+        self._radio_ns = round(min(max(float(value_s), 0.0), 1.0) * 1e9)
+
+    def planned_poses(self, t_ns: int, samples: int):
+        """Each robot's plan from ``t_ns`` to its end as ``samples`` evenly spaced poses: times
+        (N, K) s after ``t_ns`` and poses (N, K, 3); last tick's plan, or the path reference
+        while a robot follows one (None before the first tick)."""
+        ref = self._ref
+        if ref is None:
+            return None
+        since = (t_ns - ref.t0_ns) / 1e9
+        left = np.maximum(np.maximum(ref.xy.duration, ref.theta.duration) - since, 0.0)
+        for i, f in enumerate(self._follow):
+            if f.ref is not None and f.started:
+                left[i] = max(f.ref.duration_s - (t_ns - f.t0_ns) / 1e9, 0.0)
+        dt = left[:, None] * np.linspace(0.0, 1.0, samples)
+        out = _pose_segments(ref.xy, ref.theta).positions(np.maximum(since + dt, 0.0))
+        for i, f in enumerate(self._follow):
+            if f.ref is not None and f.started:
+                out[i] = f.ref.at((t_ns - f.t0_ns) / 1e9 + dt[i])[0]
+        return dt, out
 
     @property
     def plans(self) -> tuple[Plan, Segments, int] | None:
@@ -295,8 +323,9 @@ class MotionPlanner:
             obstacles = self._no_obstacles
         else:
             if obstacles.team:
-                obstacles = obstacles.with_team_paths(self._team_paths(t_eff, pred, pred_vel),
-                                                      visible)
+                obstacles = obstacles.with_team_paths(
+                    self._team_paths(t_eff, pred, pred_vel),
+                    self.avoider.t_s[:self.avoider.k_moving], visible, cfg.avoid.margin_m)
             moved = push_out(goal_xy, self._all, obstacles, extra_m=0.01)
             goal_xy = moved if drive.all() else np.where(drive[:, None], moved, goal_xy)
         avoid = drive if all_visible else drive & visible
@@ -318,16 +347,28 @@ class MotionPlanner:
 
         # rotation: short way round, spread over the drive, within the wheel budget
         peak = np.minimum(xy.peak_speed(), speed)
-        omega_max = rotation_budget(self.layout, peak, lim.wheel_headroom_frac,
+        omega_max = rotation_budget(self.wheels, peak, lim.wheel_headroom_frac,
                                     lim.max_omega_radps, lim.min_omega_radps)
-        if (res.held.all() and not any_brake and (target[:, 2] == self._last_theta).all()
-                and (np.abs(p0[:, 2] - rp[:, 2]) < 1e-9).all()):       # not wrapped round
-            # every translation kept, same headings: the rotations are kept too (same
-            # problems, the wheel budget unchanged as the kept plans keep their peak speed)
+        # a robot keeping its translation, goal heading and unwrapped heading keeps its
+        # rotation (same problem; the wheel budget is unchanged as a kept plan keeps its peak
+        # speed); the others' rotations are solved
+        keep_th = res.held & (target[:, 2] == self._last_theta) & (np.abs(p0[:, 2] - rp[:, 2])
+                                                                    < 1e-9)
+        if any_brake:
+            keep_th &= ~brake
+        if keep_th.all():
             theta = self._ref.theta.shifted((t_eff - self._ref.t0_ns) / 1e9)
+        elif not keep_th.any():
+            theta = self._theta_plans(self._all, p0, v0, a0, target[:, 2], omega_max,
+                                      xy.duration, brake, any_brake)
         else:
-            theta = self._theta_plans(p0, v0, a0, target[:, 2], omega_max, xy.duration, brake,
-                                      any_brake)
+            solve = np.flatnonzero(~keep_th)
+            fresh = self._theta_plans(solve, p0, v0, a0, target[:, 2], omega_max, xy.duration,
+                                      brake, any_brake and bool(brake[solve].any()))
+            old = self._ref.theta.shifted((t_eff - self._ref.t0_ns) / 1e9)
+            coef, dur = old.coef.copy(), old.duration.copy()
+            coef[:, solve], dur[solve] = fresh.coef, fresh.duration
+            theta = Segments(coef, dur)
         self._last_theta = target[:, 2].copy()
 
         pose_s, vel_s, acc_s = _pose_segments(xy, theta).at(self._t_samples)   # (N, 3, 3)
@@ -351,10 +392,8 @@ class MotionPlanner:
         if not all_visible:
             u[~visible] = 0.0
         theta_mid = pred[:, 2] + ref_vel[:, 2] * hold_s / 2
-        body = to_body(u, theta_mid)
-        factor = self.layout.saturation_factor(body)[:, None]
-        body *= factor
-        u *= factor
+        body = self.wheels.saturate(world_to_body(u, theta_mid))
+        u = body_to_world(body, theta_mid)
         self.predictor.record(t_eff, body, pred_body)
         if not all_visible:
             self.predictor.reset(~visible)
@@ -371,13 +410,17 @@ class MotionPlanner:
     def _reusable(self, keep, planned, goal_xy, speed, avoid) -> np.ndarray | None:
         """Robots (N,) whose translation plan of last tick may be kept (None if none): they
         continue their reference (``keep``), were and are planned towards the same goal with
-        the same speed limit and avoid flag, and this is not a periodic replan tick."""
+        the same speed limit and avoid flag, and this is not its periodic replan tick: robot i
+        is replanned from scratch (a detour's candidate search may find a faster way; a plan
+        begun across its displacement gets the current limit split) on the ticks where
+        (tick + i) is a multiple of ``replan_ticks``, so the replans are spread over the
+        ticks."""
         if self._last_goal is None or self.cfg.replan_ticks <= 1:
             return None
         reuse = (keep & planned & self._last_planned & (speed == self._last_speed)
                  & (avoid == self._last_avoid)
                  & (goal_xy == self._last_goal).all(axis=1)
-                 & (self._ticks % self.cfg.replan_ticks != 0))
+                 & ((self._ticks + self._all) % self.cfg.replan_ticks != 0))
         return reuse if reuse.any() else None
 
     def _path_references(self, path, goals: Goals, target, following, p0, v0, pred,
@@ -460,23 +503,26 @@ class MotionPlanner:
         pick[idx] = self.n + np.arange(len(idx))
         return concat_plans([xy, Plan.direct(seg)]).take(pick)
 
-    def _theta_plans(self, p0, v0, a0, goal_theta, omega_max, min_duration, brake,
+    def _theta_plans(self, rows, p0, v0, a0, goal_theta, omega_max, min_duration, brake,
                      any_brake: bool) -> Segments:
-        """Rotation plans (N, 1 DoF): short way to the goal heading, or a stop when braking."""
-        alpha, alpha_min, jerk = self._theta_limits
-        th0 = p0[:, 2:3]
-        tgt = unwrap_target(th0, goal_theta[:, None])
-        w0 = v0[:, 2:3]
-        seg = self._theta_solver.solve(th0, w0, a0[:, 2:3], tgt, omega_max[:, None], alpha,
-                                       alpha_min, jerk,
-                                       min_duration=np.where(brake, 0.0, min_duration)
-                                       if any_brake else min_duration)
+        """Rotation plans of robots ``rows`` (1 DoF): short way to the goal heading, or a stop
+        when braking."""
+        alpha, alpha_min, jerk = (x[rows] for x in self._theta_limits)
+        th0 = p0[rows, 2:3]
+        tgt = unwrap_target(th0, goal_theta[rows, None])
+        w0 = v0[rows, 2:3]
+        a0 = a0[rows, 2:3]
+        omega = omega_max[rows, None]
+        brake = brake[rows]
+        mins = min_duration[rows]
+        seg = self._theta_solver.solve(th0, w0, a0, tgt, omega, alpha, alpha_min, jerk,
+                                       min_duration=np.where(brake, 0.0, mins)
+                                       if any_brake else mins)
         if not any_brake:
             return seg
         idx = np.flatnonzero(brake)
-        stop = self._theta_brake.solve(th0[idx], w0[idx], a0[idx, 2:3], th0[idx],
-                                       omega_max[idx, None], alpha[idx], alpha_min[idx],
-                                       jerk[idx])
+        stop = self._theta_brake.solve(th0[idx], w0[idx], a0[idx], th0[idx], omega[idx],
+                                       alpha[idx], alpha_min[idx], jerk[idx])
         coef, dur = seg.coef.copy(), seg.duration.copy()
         coef[:, idx], dur[idx] = stop.coef, stop.duration
         return Segments(coef, dur)

@@ -94,6 +94,23 @@ def test_local_velocity_sets_the_firmware_wheels_and_moves_the_robot(server):
     assert math.hypot(vx - 1.0, vy + 0.4) < 0.05 * math.hypot(1.0, 0.4)
 
 
+def test_keyed_robots_are_driven_once_the_server_has_their_boot_nonce():
+    key = bytes(range(16))
+    world = SimWorld(SimConfig(), field("B"), ROBOT, [("blue", 0, -1.0, 0.0, 0.0)], seed=1,
+                     team_keys={"blue": key})
+    cfg = SimProtocolConfig(enabled=True, control_port=free_udp_port(),
+                            blue_port=free_udp_port(), yellow_port=free_udp_port(),
+                            vision_address=f"127.0.0.1:{free_udp_port()}")
+    with Bus() as bus, SimProtocolServer(SimNode(bus, world, load_preset("none")), bus, cfg,
+                                         ROBOT, {"blue": key}) as srv:
+        drive(srv, "blue", local(0, 0.5, 0.0, 0.0), 0.3)
+        fw = world.firmware()
+        assert fw.counts(0)["accepted"] == 30 and fw.counts(0)["unbound"] == 1
+        fw.reboot(0)                               # a new boot nonce: learnt again at once
+        drive(srv, "blue", local(0, 0.5, 0.0, 0.0), 0.1)
+        assert fw.counts(0)["accepted"] == 40 and fw.counts(0)["tag"] == 1
+
+
 def test_global_velocity_is_turned_into_the_robot_frame(server):
     fw = server.world.firmware()
     k = server.world.index("blue", 1)        # facing 0.5 rad

@@ -11,6 +11,7 @@ import math
 
 import msgspec
 import numpy as np
+import pymunk.batch as pb
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -21,6 +22,8 @@ from control.sysid import fit_step
 from core.geometry import field
 from core.msgs import BallState
 from core.packet import WheelPacket, decode_telemetry, encode_wheels
+from sim import bench
+from sim.batch import READ, BodyBatch
 from sim.bench import run as bench_run
 from sim.config import MotorConfig, SimConfig
 from sim.drive import WheelDrive, wheel_inertia_kgm2
@@ -480,5 +483,41 @@ def test_bench_reports_a_real_time_factor_above_its_own_floor():
     assert all(parts[k] > 0 for k in ("packet_delivery", "firmware_step", "drive_step",
                                        "space_step", "rest_of_world_step"))
     assert sum(v for k, v in parts.items() if k != "total") == pytest.approx(parts["total"])
+    pile = r["pileup"]
+    assert pile["sim_s"] == pytest.approx(0.005) and pile["real_time_factor"] > 0
+    assert pile["rsim"] == {"absent": "not requested"}
     with pytest.raises(ValueError, match="repeats"):
         bench_run(0.05, repeats=0)
+
+
+def test_bench_pileup_scene_is_robots_pushing_each_other():
+    """The pile-up scene: every robot presses against another while they chase their points
+    (the field scene for comparison has robots mostly apart)."""
+    def run(kind):
+        return bench._ours(bench.Scene(0.4, 11, "A", 100.0, 0, H, kind=kind), CFG)
+
+    pile, spread = run("pileup"), run("field")
+    assert pile["robots_touching_at_end"] >= 20 > 4 >= spread["robots_touching_at_end"]
+    assert pile["robot_robot_contacts"] >= 22
+
+
+def test_direct_batch_calls_match_pymunk_batch(monkeypatch):
+    """``BodyBatch`` calls pymunk's internals directly; a world on the public ``pymunk.batch``
+    functions instead (its fallback) steps a pile-up to the identical state, and the direct view
+    of the read buffer holds what ``pymunk.batch`` reads."""
+    spawns = bench.Scene(0.1, 11, "A", 100.0, 0, H, kind="pileup").spawns
+    direct = SimWorld(CFG, GEO, RC, spawns)
+    with monkeypatch.context() as m:
+        m.setattr(BodyBatch, "_bind_direct", lambda self: {}["no pymunk internals"])
+        public = SimWorld(CFG, GEO, RC, spawns)
+    assert direct._batch.direct and not public._batch.direct
+    for w in (direct, public):
+        for team, rid, *_ in spawns:
+            w.override_pwm(team, rid, [-0.5, -0.4, 0.4, 0.5])   # forward, to the centre
+        w.step(200)
+    assert direct.robot_robot_contacts == public.robot_robot_contacts > 0
+    np.testing.assert_array_equal(direct.robot_poses(), public.robot_poses())
+    buf = pb.Buffer()
+    pb.get_space_bodies(direct.space, READ, buf)
+    direct._batch.read()
+    np.testing.assert_array_equal(direct._batch.state.reshape(-1), np.frombuffer(buf.float_buf()))

@@ -34,6 +34,15 @@ def _camera_path(p: argparse.ArgumentParser) -> None:
                         "rendered frames for the real detector (sugar for sim_io.camera_path)")
 
 
+def _match_game(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--both-teams", action="store_true", dest="both_teams",
+                   help="a complete stack for each team, blue against yellow on one simulated "
+                        "field (refereed by the internal referee unless a game controller is set)")
+    p.add_argument("--referee", default=None, metavar="internal|HOST:PORT",
+                   help="who referees: the internal referee of simulated games, or a game "
+                        "controller's address (sugar for referee.source / referee.listen)")
+
+
 def _not_built(name: str) -> Callable[[argparse.Namespace], int]:
     def run(_: argparse.Namespace) -> int:
         print(f"smallsize {name}: not built yet — {NOT_BUILT[name]}.", file=sys.stderr)
@@ -111,6 +120,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="pace the embedded simulator to the wall clock (default with the UI)")
     _camera_path(p)
     add_record_option(p)
+    _match_game(p)
     p.set_defaults(func=_match)
 
     p = sub.add_parser("sim", help="the simulator: run scenarios, or serve as a process")

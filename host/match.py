@@ -8,8 +8,11 @@ each robot ended up against its goal.
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import sys
+
+import msgspec
 
 from core.bus import Bus, host_config
 from core.config import ConfigError
@@ -50,8 +53,31 @@ def formation(geometry: FieldGeometry, n: int, side: int) -> list[tuple[float, f
     return out[:n]
 
 
+def referee_overrides(args: argparse.Namespace) -> list[str]:
+    """``--referee internal|HOST:PORT`` as the config keys it is sugar for."""
+    choice = getattr(args, "referee", None)
+    if choice is None:
+        return []
+    if choice == "internal":
+        return ['referee.source="internal"']
+    return ['referee.source="game-controller"', f"referee.listen={json.dumps(choice)}"]
+
+
+def plays(args: argparse.Namespace, cfg: StackConfig) -> bool:
+    """Whether the match plays a game (play layer and a referee) rather than driving our robots
+    to a formation: with ``--both-teams`` or any referee."""
+    return getattr(args, "both_teams", False) or cfg.referee.source == "internal" or bool(
+        cfg.referee.listen)
+
+
 def run_match(args: argparse.Namespace) -> int:
-    cfg: StackConfig = load_stack(args.config, args.overrides)
+    cfg: StackConfig = load_stack(args.config, [*args.overrides, *referee_overrides(args)])
+    if getattr(args, "both_teams", False) and not cfg.referee.listen:
+        cfg = msgspec.structs.replace(cfg, referee=msgspec.structs.replace(cfg.referee,
+                                                                           source="internal"))
+    if plays(args, cfg):
+        from host.match_game import run_game
+        return run_game(args, cfg)
     geometry = field(cfg.field.division)
     team = cfg.team.color
     other = "yellow" if team == "blue" else "blue"

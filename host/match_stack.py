@@ -15,15 +15,15 @@ from dataclasses import dataclass, field
 import msgspec
 
 from control.config import RobotConfig
-from control.kinematics import WheelLayout
 from core.bus import Bus
 from core.clock import NS_PER_S, SimClock
-from core.geometry import FieldGeometry, field as division_field
+from core.geometry import FieldGeometry
+from core.geometry import field as division_field
 from core.keys import FieldKeys, TeamKeys
 from core.msgs import BallState, Team
 from host.config import StackConfig
 from host.runtime import Lockstep, Task
-from host.stack import _period_ns
+from host.stack import _period_ns, team_stages
 from planner.node import PlannerNode
 from planner.play_node import PlayNode
 from planner.roles import kickoff_positions
@@ -59,7 +59,7 @@ class TeamStack:
     team: Team
     keys: TeamKeys
     tracker: TrackerNode
-    play: PlayNode | None
+    play: PlayNode
     planner: PlannerNode
     radio: RadioNode
 
@@ -88,21 +88,23 @@ def kickoff_spawns(geometry: FieldGeometry, team: Team, ids: Sequence[int], own_
     return [(team, rid, x, y, th) for rid, (x, y, th) in zip(ids, poses, strict=True)]
 
 
+def game_spawns(cfg: StackConfig, geometry: FieldGeometry, ids: Sequence[int]) -> list[Spawn]:
+    """Both teams' robots ``ids`` in their kick-off formations, on the sides ``[game]`` gives."""
+    blue_side = 1 if cfg.game.blue_on_positive_half else -1
+    return (kickoff_spawns(geometry, "blue", ids, blue_side, cfg.robot.radius_m)
+            + kickoff_spawns(geometry, "yellow", ids, -blue_side, cfg.robot.radius_m))
+
+
 def team_stack(bus: Bus, cfg: StackConfig, geometry: FieldGeometry, field_keys: FieldKeys,
-               robot_ids: Sequence[int], play: bool = True) -> TeamStack:
-    """``cfg.team.color``'s tracker, play layer (unless ``play`` is False: goals come from
-    elsewhere), planner and radio for ``robot_ids``."""
+               robot_ids: Sequence[int], realism: RealismConfig) -> TeamStack:
+    """``cfg.team.color``'s tracker, play layer, planner and radio for ``robot_ids``."""
     team = cfg.team.color
     keys = TeamKeys(team, cfg.team.prefix)
+    tracker, planner, radio = team_stages(bus, cfg, robot_ids, realism, field_keys)
     robots: dict[int, RobotConfig] = {rid: cfg.robot for rid in robot_ids}
-    ids = sorted(robots)
-    tracker = TrackerNode(bus, keys, cfg.tracker, field_keys)
-    play_node = (PlayNode(bus, cfg.play, team, robots, geometry, field_keys, keys)
-                 if play else None)
-    planner = PlannerNode(bus, cfg.planner, cfg.robot, team, ids, geometry, field_keys, keys)
-    radio = RadioNode(bus, team, ids, WheelLayout.from_config(cfg.robot), cfg.radio, field_keys,
-                      keys)
-    return TeamStack(team, keys, tracker, play_node, planner, radio)
+    play = PlayNode(bus, cfg.play, team, robots, geometry, field_keys, keys,
+                    ball_radius_m=cfg.sim.ball.radius_m)
+    return TeamStack(team, keys, tracker, play, planner, radio)
 
 
 def build_match(cfg: StackConfig, spawns: Sequence[Spawn], bus: Bus, playing: Sequence[Team],
@@ -134,11 +136,11 @@ def build_match(cfg: StackConfig, spawns: Sequence[Spawn], bus: Bus, playing: Se
     radio_ns = _period_ns(cfg.radio.rate_hz, step_ns, "radio.rate_hz")
     for team in playing:
         ids = sorted(rid for t, rid, *_ in spawns if t == team)
-        stack = teams[team] = team_stack(bus, configs[team], geometry, field_keys, ids)
-        tasks.append(Task(f"{team}.tracker", step_ns, stack.tracker.tick))
-        if stack.play is not None:
-            tasks.append(Task(f"{team}.play", planner_ns, stack.play.tick))
-        tasks += [Task(f"{team}.planner", planner_ns, stack.planner.tick),
+        stack = teams[team] = team_stack(bus, configs[team], geometry, field_keys, ids,
+                                          realism)
+        tasks.append(Task(f"{team}.tracker", planner_ns, stack.tracker.tick))
+        tasks += [Task(f"{team}.play", planner_ns, stack.play.tick),
+                  Task(f"{team}.planner", planner_ns, stack.planner.tick),
                   Task(f"{team}.radio", radio_ns, stack.radio.tick)]
     loop = Lockstep(bus, clock, step_ns, tasks)
     return Match(cfg, bus, clock, world, sim, ref_node, teams, loop, field_keys, geometry,

@@ -60,6 +60,26 @@ def _period_ns(rate_hz: float, step_ns: int, name: str) -> int:
     return period
 
 
+def team_stages(bus: Bus, cfg: StackConfig, robot_ids: Sequence[int], realism: RealismConfig,
+                field_keys: FieldKeys) -> tuple[TrackerNode, PlannerNode, RadioNode]:
+    """Team ``cfg.team.color``'s tracker, planner and radio for ``robot_ids`` on the embedded
+    simulator, on the team's keys (``cfg.team.prefix``)."""
+    team = cfg.team.color
+    team_keys = TeamKeys(team, cfg.team.prefix)
+    geometry = field(cfg.field.division)
+    tracker = TrackerNode(bus, team_keys, cfg.tracker, field_keys)
+    robots = {rid: cfg.robot for rid in robot_ids}
+    # the sim's radio latency is the planner's prior until the radio has measured it; the sim
+    # returns telemetry without delay, so the whole round trip is the command's
+    prior = msgspec.structs.replace(cfg.planner.latency,
+                                    radio_latency_s=realism.command_latency_s)
+    planner = PlannerNode(bus, msgspec.structs.replace(cfg.planner, latency=prior), robots, team,
+                          geometry, field_keys, team_keys)
+    radio = RadioNode(bus, team, robots, msgspec.structs.replace(cfg.radio, uplink_share_frac=0.0),
+                      field_keys, team_keys)
+    return tracker, planner, radio
+
+
 def build_embedded(cfg: StackConfig, spawns: Sequence[tuple[str, int, float, float, float]],
                    ball: BallState | None = None, realism: RealismConfig | None = None,
                    seed: int = 0, bus: Bus | None = None,
@@ -92,16 +112,7 @@ def build_embedded(cfg: StackConfig, spawns: Sequence[tuple[str, int, float, flo
         sim.frame_sink = frames.push
         vision = VisionNode(bus, frames, cameras, heights, cfg.vision.detector,
                             cfg.vision.colours, geometry, field_keys)
-    tracker = TrackerNode(bus, team_keys, cfg.tracker, field_keys)
-    robots = {rid: cfg.robot for rid in ours}
-    # the sim's radio latency is the planner's prior until the radio has measured it; the sim
-    # returns telemetry without delay, so the whole round trip is the command's
-    prior = msgspec.structs.replace(cfg.planner.latency,
-                                    radio_latency_s=realism.command_latency_s)
-    planner = PlannerNode(bus, msgspec.structs.replace(cfg.planner, latency=prior), robots, team,
-                          geometry, field_keys, team_keys)
-    radio = RadioNode(bus, team, robots, msgspec.structs.replace(cfg.radio, uplink_share_frac=0.0),
-                      field_keys, team_keys)
+    tracker, planner, radio = team_stages(bus, cfg, ours, realism, field_keys)
     step_ns = world.dt_ns
     clock = SimClock(world.t_ns)
     tasks = [Task("sim", step_ns, sim.tick), *extra_tasks,

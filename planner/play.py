@@ -26,7 +26,6 @@ import numpy as np
 from msgspec import Meta
 
 from control.config import RobotConfig
-from core import patterns
 from core.clock import NS_PER_S
 from core.config import Section
 from core.geometry import FieldGeometry
@@ -111,18 +110,19 @@ class _Seen:
 class Play:
     """The whole team's decisions, tick by tick (see the module docstring).
 
-    ``robots``: our robot ids and their configs (radius and front of each robot).
+    ``robots``: our robot ids and their configs (radius and front of each robot);
+    ``ball_radius_m``: the ball's (the sim's ball config, or the league's ball).
     """
 
     def __init__(self, cfg: PlayConfig, team: Team, robots: Mapping[int, RobotConfig],
-                 geometry: FieldGeometry) -> None:
+                 geometry: FieldGeometry, ball_radius_m: float) -> None:
         self.cfg = cfg
         self.team = team
         self.ids = sorted(robots)
         self.geometry = geometry
-        radius = max(r.radius_m for r in robots.values()) if robots else 0.09
-        front = min(r.front_cut_m for r in robots.values()) if robots else 0.055
-        self.body = Body(radius_m=radius, front_m=front, ball_radius_m=patterns.BALL_RADIUS_M)
+        shapes = list(robots.values()) or [RobotConfig()]
+        self.body = Body(radius_m=max(r.radius_m for r in shapes),
+                         front_m=min(r.front_cut_m for r in shapes), ball_radius_m=ball_radius_m)
         self.motion = Motion(cfg.estimate_speed_mps, cfg.estimate_accel_mps2, cfg.ball_decel_mps2)
         self.tune = KickTuning(gap_m=cfg.kick_gap_m, lateral_tol_m=cfg.kick_lateral_tol_m,
                                heading_tol_rad=cfg.kick_heading_tol_rad,

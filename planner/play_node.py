@@ -71,13 +71,13 @@ class PlayNode:
 
     def __init__(self, bus: Bus, cfg: PlayConfig, team: Team, robots: Mapping[int, RobotConfig],
                  geometry: FieldGeometry, field_keys: FieldKeys | None = None,
-                 team_keys: TeamKeys | None = None) -> None:
+                 team_keys: TeamKeys | None = None, *, ball_radius_m: float) -> None:
         self.bus = bus
         self.team = team
         self.keys = team_keys or TeamKeys(team)
         fk = field_keys or FieldKeys()
         self.base_geometry = geometry
-        self.play = Play(cfg, team, robots, geometry)
+        self.play = Play(cfg, team, robots, geometry, ball_radius_m)
         self._world = bus.latest(self.keys.world, WorldState)
         self._referee = bus.latest(fk.referee, GameState)
         self._geometry = bus.latest(fk.geometry, VisionGeometry)

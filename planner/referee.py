@@ -13,6 +13,7 @@ import logging
 import socket
 import time
 from collections.abc import Callable
+from typing import Literal
 
 from core.bus import Bus
 from core.clocksync import RemoteClock, fits_t_ns
@@ -28,12 +29,16 @@ log = logging.getLogger(__name__)
 
 
 class RefereeConfig(Section):
-    """``[referee]``: where ``smallsize match`` takes the game controller's packets from.
+    """``[referee]``: who referees ``smallsize match``.
 
-    ``listen``: HOST:PORT (the league's 224.5.23.1:10003 on a real field, 127.0.0.1:10003 for
-    ``smallsize referee send``); empty: no game controller, the planner plays as under FORCE_START.
+    ``source``: ``game-controller`` takes the game controller's packets from ``listen``;
+    ``internal`` runs the internal referee of simulated games (``sim/referee.py``, rules in
+    ``[game]``) on the embedded simulator's truth. ``listen``: HOST:PORT (the league's
+    224.5.23.1:10003 on a real field, 127.0.0.1:10003 for ``smallsize referee send``); empty with
+    ``game-controller``: no referee, the planner plays as under FORCE_START.
     """
 
+    source: Literal["game-controller", "internal"] = "game-controller"
     listen: str = ""
 
 

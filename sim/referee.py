@@ -50,15 +50,14 @@ TEAMS: tuple[Team, Team] = ("blue", "yellow")
 
 
 class GameConfig(Section, kw_only=True):
-    """``[game]``: the internal referee of simulated games (used when no game controller is
-    configured, ``referee.listen`` empty).
+    """``[game]``: the rules of the internal referee of simulated games (``referee.source =
+    "internal"``).
 
     ``half_s``: length of the half being played (``match --duration`` sets it). Keepers are robot
     ids. ``min_stop_s``: the least time a STOP lasts before the game goes on. ``touch_merge_s``:
     touches of one robot this close together are one touch (a kick follows the contact).
     """
 
-    internal_referee: bool = True
     half_s: Positive = 300.0
     first_kickoff: Team = "blue"
     blue_on_positive_half: bool = False

@@ -228,6 +228,12 @@ class GameReferee:
         self._issue(command, t_ns)
         self._started = True
 
+    def award(self, kind: Kind, team: Team | None, spot: tuple[float, float], t_ns: int) -> None:
+        """An operator's restart (a free kick, kick-off or penalty for ``team``, or a forced
+        start) from ``spot``: STOP, then the automatic flow takes it (placement included)."""
+        self._frozen = False
+        self._stop_then(Restart(kind, team, spot), t_ns, f"{kind} awarded to {team}")
+
     def _stage_running(self) -> None:
         if self.stage == RefStage.NORMAL_FIRST_HALF_PRE:
             self.stage = RefStage.NORMAL_FIRST_HALF

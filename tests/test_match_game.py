@@ -1,0 +1,179 @@
+"""Games on the embedded simulator, refereed by the internal referee: the referee's commands obeyed
+(HALT, STOP, kick-off and free-kick positions), and whole games — blue against yellow over three
+seeds, and our stack against a team that stands still.
+
+Every run is the detections path (the sim's cameras' detections with the realistic preset's
+noise, the tracker, the play layer, the planner, the radio packets, the simulated firmware) in
+lock-step as fast as the machine goes. The planner and the radio run at 50 Hz and one camera
+sees the whole field, which halves the cost of a simulated second; the play is the same.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+
+import msgspec
+import pytest
+from support import free_port
+
+from core.bus import Bus, host_config
+from core.clock import NS_PER_S
+from core.geometry import field
+from core.msgs import RefCommand, SimTruth
+from host.config import load_stack
+from host.match_game import internal_referee
+from host.match_stack import Match, build_match, game_spawns
+from host.runtime import Task
+
+FAST = ["planner.tick_hz=50", "radio.rate_hz=50", "sim_camera.grid=[1,1]"]
+WATCH_NS = 10_000_000
+GAME_S = 120.0
+SEEDS = (0, 1, 2)
+
+
+@contextmanager
+def game(seed: int = 0, playing: Sequence[str] = ("blue", "yellow"), overrides=(),
+         half_s: float = GAME_S) -> Iterator[Match]:
+    cfg = load_stack([], [f'bus.listen=["tcp/127.0.0.1:{free_port()}"]', *FAST, *overrides])
+    geometry = field(cfg.field.division)
+    ids = list(cfg.team.robot_ids)
+    referee = internal_referee(cfg, {"blue": ids, "yellow": ids}, half_s)
+    bus = Bus(host_config(cfg.bus), identity="host")
+    try:
+        yield build_match(cfg, game_spawns(cfg, geometry, ids), bus, playing, seed=seed,
+                          referee=referee)
+    finally:
+        bus.close()
+
+
+def watch(match: Match, each: Callable[[int, SimTruth], None]) -> None:
+    """Call ``each(t_ns, truth)`` every 10 ms of the game."""
+    match.loop.tasks.append(Task("watch", WATCH_NS, lambda t: each(t, match.world.truth())))
+
+
+def run_until(match: Match, done: Callable[[], bool], max_s: float) -> bool:
+    end = match.clock.now_ns() + round(max_s * NS_PER_S)
+    while match.clock.now_ns() < end:
+        match.loop.step()
+        if match.clock.now_ns() % WATCH_NS == 0 and done():
+            return True
+    return False
+
+
+def command(match: Match) -> RefCommand:
+    return match.referee.referee.command_value
+
+
+def speed(r) -> float:
+    return math.hypot(r.vx_mps, r.vy_mps)
+
+
+def running_play(match: Match, after_s: float = 1.5) -> None:
+    """Run through the first kick-off into open play, ``after_s`` beyond its start."""
+    assert run_until(match, lambda: command(match) == RefCommand.NORMAL_START, 10.0)
+    match.loop.run(round(after_s * NS_PER_S))
+
+
+# --- the referee's commands ------------------------------------------------------------------
+
+
+def test_halt_stops_every_robot_within_2_s():
+    with game() as match:
+        running_play(match)
+        truth = match.world.truth()
+        assert max(speed(r) for r in truth.robots) > 0.5, "nobody was moving: nothing to stop"
+        t_halt = match.clock.now_ns()
+        match.referee.command(RefCommand.HALT, t_halt)
+        moving_until = [t_halt]
+
+        def each(t: int, truth: SimTruth) -> None:
+            if max(speed(r) for r in truth.robots) > 0.02:
+                moving_until[0] = t
+        watch(match, each)
+        match.loop.run(3 * NS_PER_S)
+    stop_s = (moving_until[0] - t_halt) / NS_PER_S
+    print(f"\nHALT: every robot below 0.02 m/s {stop_s:.2f} s after the command")
+    assert stop_s <= 2.0
+
+
+def test_stop_keeps_robots_slow_and_away_from_the_ball():
+    with game() as match:
+        running_play(match)
+        ref = match.referee.referee
+        ref.cfg = msgspec.structs.replace(ref.cfg, min_stop_s=30.0)    # this STOP lasts
+        radius = match.cfg.robot.radius_m
+        match.referee.command(RefCommand.STOP, match.clock.now_ns())
+        match.loop.run(2 * NS_PER_S)        # the rules' grace to slow down and clear the ball
+        fastest, nearest = [0.0], [math.inf]
+
+        def each(t: int, truth: SimTruth) -> None:
+            b = truth.ball
+            fastest[0] = max(fastest[0], *(speed(r) for r in truth.robots))
+            nearest[0] = min(nearest[0], *(math.hypot(r.x_m - b.x_m, r.y_m - b.y_m) - radius
+                                           for r in truth.robots))
+        watch(match, each)
+        match.loop.run(4 * NS_PER_S)
+        assert command(match) == RefCommand.STOP
+    print(f"\nSTOP: fastest robot {fastest[0]:.2f} m/s, nearest to the ball {nearest[0]:.2f} m")
+    assert fastest[0] <= 1.5
+    assert nearest[0] >= 0.5
+
+
+def kickoff_legal(truth: SimTruth, kicker_team: str, side_of, circle_m: float,
+                  radius_m: float) -> list[str]:
+    """What breaks the kick-off positions: a robot over the half-way line, a robot of the
+    defending team (or a second of the kicking team) inside the centre circle."""
+    wrong = []
+    inside = []
+    for r in truth.robots:
+        if r.x_m * side_of(r.team) < -radius_m * 0.5:
+            wrong.append(f"{r.team} {r.robot_id} in the other half at x {r.x_m:.2f}")
+        if math.hypot(r.x_m, r.y_m) < circle_m + radius_m:
+            inside.append(r)
+    for r in inside:
+        if r.team != kicker_team:
+            wrong.append(f"{r.team} {r.robot_id} inside the centre circle")
+    if sum(r.team == kicker_team for r in inside) > 1:
+        wrong.append(f"{len(inside)} {kicker_team} robots inside the centre circle")
+    return wrong
+
+
+@pytest.mark.parametrize("first, blue_positive", [("blue", False), ("yellow", True)])
+def test_kickoff_positions_are_legal_before_the_start(first, blue_positive):
+    with game(overrides=[f'game.first_kickoff="{first}"',
+                         f"game.blue_on_positive_half={str(blue_positive).lower()}"]) as match:
+        ref = match.referee.referee
+        assert run_until(match, lambda: command(match) == RefCommand.NORMAL_START, 10.0)
+        truth = match.world.truth()
+        wrong = kickoff_legal(truth, first, ref.side_of, match.geometry.center_circle_radius_m,
+                              match.cfg.robot.radius_m)
+        assert not wrong, wrong
+        assert ref.counts["not_ready_at_start"] == 0
+        assert run_until(match, lambda: ref.counts["kickoffs"] and ref._restart_in_play, 10.0), \
+            "the kick-off was not taken"
+        assert ref.counts["restart_timeouts"] == 0
+
+
+def test_free_kick_positions_are_legal_and_the_kick_is_taken():
+    with game() as match:
+        ref = match.referee.referee
+        running_play(match)
+        spot = (1.0, -1.2)
+        ref.award("free_kick", "yellow", spot, match.clock.now_ns())
+        assert run_until(match, lambda: command(match) == RefCommand.DIRECT_FREE_YELLOW, 30.0)
+        truth = match.world.truth()
+        ball, radius = truth.ball, match.cfg.robot.radius_m
+        assert math.dist((ball.x_m, ball.y_m), spot) <= ref.cfg.placement_tolerance_m
+        near = [(r.robot_id, round(math.hypot(r.x_m - ball.x_m, r.y_m - ball.y_m) - radius, 2))
+                for r in truth.robots if r.team == "blue"
+                and math.hypot(r.x_m - ball.x_m, r.y_m - ball.y_m) - radius < 0.5]
+        assert not near, f"blue robots nearer than 0.5 m to yellow's free kick: {near}"
+        placed_by_yellow = ref.counts["placements"] - ref.counts["placements_failed"]
+        assert run_until(match, lambda: ref._restart_in_play, 10.0), "the free kick was not taken"
+        match.loop.run(2 * NS_PER_S)
+        assert ref.counts["double_touch"] == 0
+        assert ref.counts["restart_timeouts"] == 0
+    print(f"\nfree kick: ball placed by yellow {placed_by_yellow} time(s), by hand "
+          f"{ref.counts['placements_by_hand']}")

@@ -177,3 +177,64 @@ def test_free_kick_positions_are_legal_and_the_kick_is_taken():
         assert ref.counts["restart_timeouts"] == 0
     print(f"\nfree kick: ball placed by yellow {placed_by_yellow} time(s), by hand "
           f"{ref.counts['placements_by_hand']}")
+
+
+# --- whole games -----------------------------------------------------------------------------
+
+#: The referee's counts that must stay 0 in a clean game.
+FOULS = ("double_touch", "attacker_touch_in_defense_area", "defender_touch_in_defense_area",
+         "defense_area_entries", "off_field")
+
+
+def play_game(seed: int, playing: Sequence[str]) -> dict:
+    """A 2-minute game: the referee's report, and each robot seen wholly off the field while the
+    ball was in play (sampled every 10 ms from the sim's truth, apart from the referee)."""
+    with game(seed, playing) as match:
+        g, radius = match.geometry, match.cfg.robot.radius_m
+        off: set[tuple[str, int]] = set()
+
+        def each(t: int, truth: SimTruth) -> None:
+            if not match.referee.referee._running():
+                return
+            for r in truth.robots:
+                if abs(r.x_m) > g.half_length_m + radius or abs(r.y_m) > g.half_width_m + radius:
+                    off.add((r.team, r.robot_id))
+        watch(match, each)
+        match.loop.run(round(GAME_S * NS_PER_S))
+        report = match.referee.referee.report()
+    report["off_field_seen"] = sorted(off)
+    print(f"\nseed {seed}, {'+'.join(playing)} playing: {report['score']}, "
+          f"{ {k: v for k, v in report['counts'].items() if v} }")
+    return report
+
+
+@pytest.fixture(scope="module")
+def self_play() -> list[dict]:
+    return [play_game(seed, ("blue", "yellow")) for seed in SEEDS]
+
+
+@pytest.mark.slow
+def test_blue_against_yellow_both_score_and_neither_wins_every_seed(self_play):
+    goals = {t: sum(r["score"][t] for r in self_play) for t in ("blue", "yellow")}
+    assert goals["blue"] > 0 and goals["yellow"] > 0, goals
+    winners = {("blue" if r["score"]["blue"] > r["score"]["yellow"] else
+                "yellow" if r["score"]["yellow"] > r["score"]["blue"] else "draw")
+               for r in self_play}
+    assert winners != {"blue"} and winners != {"yellow"}, [r["score"] for r in self_play]
+
+
+@pytest.mark.slow
+def test_blue_against_yellow_no_robot_leaves_the_field_and_no_area_or_double_touch_foul(
+        self_play):
+    for seed, report in zip(SEEDS, self_play, strict=True):
+        fouls = {k: report["counts"][k] for k in FOULS if report["counts"][k]}
+        assert not fouls, f"seed {seed}: {fouls}"
+        assert not report["off_field_seen"], f"seed {seed}: {report['off_field_seen']}"
+
+
+@pytest.mark.slow
+def test_our_stack_beats_a_team_standing_still_by_5_goals_in_2_minutes():
+    report = play_game(0, ("blue",))
+    assert report["score"]["blue"] - report["score"]["yellow"] >= 5, report["score"]
+    fouls = {k: report["counts"][k] for k in FOULS if report["counts"][k]}
+    assert not fouls, fouls

@@ -1,0 +1,317 @@
+"""The play layer and the internal referee as pure code: the game phase from referee commands,
+roles and their stability, the keeper's place, HALT, robots sent off when ``max_allowed_bots``
+drops, sides from ``blue_on_positive_half``, a field that is not the rule book's; the referee's
+goals, ball out, fouls and restarts; both nodes fuzzed on the bus."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import msgspec
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from support import free_port
+
+from control.config import RobotConfig
+from core import codec
+from core.bus import Bus, BusConfig
+from core.geometry import field
+from core.keys import FieldKeys, TeamKeys
+from core.msgs import (
+    BallState,
+    GameState,
+    MotionGoal,
+    RefCommand,
+    RobotState,
+    SimTruth,
+    StopGoal,
+    TeamInfo,
+    TruthBall,
+    TruthRobot,
+    WorldState,
+)
+from planner import roles
+from planner.game import GameTracker, Situation
+from planner.play import Play, PlayConfig
+from planner.play_node import PlayNode
+from sim.config import BallConfig
+from sim.referee import GameConfig, GameReferee
+from sim.referee_node import RefereeNode
+
+G = field("B")
+ROBOT = RobotConfig()
+BALL_R = BallConfig().radius_m
+IDS = (0, 1, 2, 3, 4, 5)
+S = 1_000_000_000
+
+
+def world(ball=(0.0, 0.0), ours=None, theirs=(), team="blue", t_ns=0) -> WorldState:
+    ours = ours if ours is not None else [(-1.0 - 0.4 * k, 0.5 * k - 1.2) for k in IDS]
+    other = "yellow" if team == "blue" else "blue"
+    robots = [RobotState(team=team, robot_id=k, x_m=x, y_m=y, theta_rad=0.0)
+              for k, (x, y) in enumerate(ours)]
+    robots += [RobotState(team=other, robot_id=k, x_m=x, y_m=y, theta_rad=math.pi)
+               for k, (x, y) in enumerate(theirs)]
+    return WorldState(t_ns=t_ns, robots=tuple(robots), ball=BallState(x_m=ball[0], y_m=ball[1]))
+
+
+def state(command: RefCommand, counter: int, t_ns: int = 0, **kw) -> GameState:
+    return GameState(t_ns=t_ns, command=command, command_counter=counter, **kw)
+
+
+def play(team="blue", geometry=G) -> Play:
+    return Play(PlayConfig(), team, dict.fromkeys(IDS, ROBOT), geometry, BALL_R)
+
+
+# --- the game phase ----------------------------------------------------------------------------
+
+
+def test_kickoff_phase_runs_from_prepare_through_start_until_the_ball_moves():
+    gt = GameTracker("blue")
+    assert gt.update(0, state(RefCommand.PREPARE_KICKOFF_BLUE, 1), (0, 0)).situation \
+        is Situation.KICKOFF_PREP
+    gt.update(S, state(RefCommand.HALT, 2), (0, 0))           # a HALT in between keeps it
+    p = gt.update(2 * S, state(RefCommand.NORMAL_START, 3), (0, 0))
+    assert (p.situation, p.ours) == (Situation.KICKOFF, True)
+    assert gt.update(3 * S, state(RefCommand.NORMAL_START, 3), (0.03, 0)).situation \
+        is Situation.KICKOFF
+    p = gt.update(3 * S, state(RefCommand.NORMAL_START, 3), (0.06, 0))
+    assert p.situation is Situation.RUNNING and p.rules_command == RefCommand.FORCE_START
+    other = GameTracker("yellow")
+    other.update(0, state(RefCommand.PREPARE_KICKOFF_BLUE, 1), (0, 0))
+    p = other.update(S, state(RefCommand.NORMAL_START, 2), (0, 0))
+    assert (p.situation, p.ours) == (Situation.KICKOFF, False)
+    assert other.update(12 * S, state(RefCommand.NORMAL_START, 2), (0, 0)).situation \
+        is Situation.RUNNING                                  # not taken in 10 s: it runs
+
+
+def test_sides_keeper_and_allowed_robots_come_from_the_referee():
+    gt = GameTracker("yellow")
+    p = gt.update(0, state(RefCommand.STOP, 1, blue_on_positive_half=True, goalkeeper_yellow=3,
+                           yellow=TeamInfo(max_allowed_bots=4)))
+    assert (p.own_side, p.keeper, p.max_robots) == (-1, 3, 4)
+    p = GameTracker("yellow").update(0, None)
+    assert (p.own_side, p.situation) == (1, Situation.RUNNING)
+
+
+# --- the team ----------------------------------------------------------------------------------
+
+
+def test_halt_stops_every_robot_and_stop_keeps_them_away_from_the_ball():
+    p = play()
+    out = p.tick(0, world(ball=(-1.5, 0.0)), state(RefCommand.HALT, 1))
+    assert set(out) == set(IDS) and all(a.stop for a in out.values())
+    out = p.tick(S, world(ball=(-1.5, 0.0)), state(RefCommand.STOP, 2))
+    for rid, a in out.items():
+        assert math.dist((a.x_m, a.y_m), (-1.5, 0.0)) >= 0.5 + ROBOT.radius_m, rid
+        assert a.kick_speed_mps == 0.0
+
+
+def test_the_keeper_is_the_referees_and_stands_between_ball_and_goal_in_its_area():
+    for keeper, side, blue_positive in ((2, -1, False), (4, 1, True)):
+        p = play()
+        ours = [(side * (G.half_length_m - 0.5), 0.6 * k - 1.5) for k in IDS]
+        game = state(RefCommand.FORCE_START, 1, goalkeeper_blue=keeper,
+                     blue_on_positive_half=blue_positive)
+        ball = (side * 2.0, 1.0)
+        out = p.tick(0, world(ball=ball, ours=ours), game)
+        assert p.roles[keeper] == "keeper"
+        a = out[keeper]
+        assert G.in_defense_area(a.x_m, a.y_m, side)
+        goal = np.array([side * G.half_length_m, 0.0])
+        to_ball = np.subtract(ball, goal)
+        to_keeper = np.subtract((a.x_m, a.y_m), goal)
+        assert abs(to_ball[0] * to_keeper[1] - to_ball[1] * to_keeper[0]) / np.hypot(*to_ball) \
+            < 0.05                                           # on the ball's line to the goal
+
+
+def test_fewer_allowed_robots_send_the_highest_field_players_off_at_the_half_way_line():
+    p = play()
+    game = state(RefCommand.FORCE_START, 1, goalkeeper_blue=5, blue=TeamInfo(max_allowed_bots=4))
+    out = p.tick(0, world(ball=(1.0, 0.0)), game)
+    parked = sorted(rid for rid, role in p.roles.items() if role == "parked")
+    assert parked == [3, 4] and p.roles[5] == "keeper"
+    for rid in parked:
+        assert abs(out[rid].y_m) > G.half_width_m and abs(out[rid].x_m) < 1.0
+
+
+def test_the_field_is_the_one_given_not_the_rule_books():
+    small = msgspec.structs.replace(G, length_m=6.0, width_m=4.0, goal_width_m=0.8,
+                                    defense_depth_m=0.6, defense_width_m=1.4)
+    p = play(geometry=small)
+    ours = [(-2.0, 0.5 * k - 1.2) for k in IDS]
+    out = p.tick(0, world(ball=(1.0, 1.5), ours=ours), state(RefCommand.FORCE_START, 1))
+    keeper = out[0]
+    assert small.in_defense_area(keeper.x_m, keeper.y_m, -1)
+    for a in out.values():
+        assert abs(a.x_m) <= small.half_length_m and abs(a.y_m) <= small.half_width_m + 0.2
+
+
+def test_roles_stay_put_when_the_ball_jitters():
+    p = play()
+    rng = np.random.default_rng(3)
+    seen = []
+    for k in range(40):
+        ball = (0.5 + rng.normal(0, 0.02), 0.3 + rng.normal(0, 0.02))
+        p.tick(k * 10_000_000, world(ball=ball), state(RefCommand.FORCE_START, 1))
+        seen.append(dict(p.roles))
+    assert all(r == seen[0] for r in seen), "roles flickered with 2 cm of ball noise"
+
+
+@settings(max_examples=60, derandomize=True, deadline=None)
+@given(st.lists(st.tuples(st.floats(-4, 4), st.floats(-3, 3)), min_size=1, max_size=6),
+       st.lists(st.tuples(st.floats(-4, 4), st.floats(-3, 3)), min_size=1, max_size=6))
+def test_assignment_is_the_least_total_travel_over_distinct_spots(robots, spots):
+    ids = {k: p for k, p in enumerate(robots)}
+    out = roles.assign(ids, spots, hysteresis_m=0.0)
+    assert len(set(out.values())) == len(out) == min(len(robots), len(spots))
+    cost = sum(math.dist(robots[r], spots[s]) for r, s in out.items())
+    best = min(sum(math.dist(robots[r], spots[s]) for s, r in enumerate(perm))
+               for perm in roles._perms(len(robots), len(out)))
+    assert cost <= best + 1e-9
+
+
+# --- the internal referee ----------------------------------------------------------------------
+
+
+def truth(ball=(0.0, 0.0), robots=(), z=0.0, t_ns=0) -> SimTruth:
+    return SimTruth(t_ns=t_ns, ball=TruthBall(x_m=ball[0], y_m=ball[1], z_m=z, vx_mps=0.0,
+                                              vy_mps=0.0),
+                    robots=tuple(TruthRobot(team=t, robot_id=i, x_m=x, y_m=y, theta_rad=0.0,
+                                            vx_mps=0.0, vy_mps=0.0, omega_radps=0.0,
+                                            ball_touches=n) for t, i, x, y, n in robots))
+
+
+def formation(touches=None):
+    touches = touches or {}
+    return [(t, i, side * (1.0 + 0.4 * i), 0.5 * i - 1.0, touches.get((t, i), 0))
+            for t, side in (("blue", -1), ("yellow", 1)) for i in range(3)]
+
+
+def referee(**kw) -> GameReferee:
+    return GameReferee(GameConfig(**kw), G, {"blue": [0, 1, 2], "yellow": [0, 1, 2]},
+                       ROBOT.radius_m, BALL_R)
+
+
+def running(ref: GameReferee, t_ns: int = 0) -> int:
+    ref.update(t_ns, truth(robots=formation()))
+    ref.command(RefCommand.FORCE_START, t_ns)
+    return t_ns
+
+
+def test_a_goal_scores_and_the_conceding_team_kicks_off_from_the_centre():
+    ref = referee()
+    running(ref)
+    d = ref.update(S, truth(ball=(G.half_length_m + 0.05, 0.1), robots=formation()))
+    assert d.changed and d.state.command == RefCommand.STOP and d.state.yellow.score == 0
+    assert ref.teams["blue"].score == 1
+    d = ref.update(3 * S, truth(ball=(G.half_length_m + 0.05, 0.1), robots=formation()))
+    assert d.place == (0.0, 0.0)                       # the ball back to the centre spot
+    d = ref.update(4 * S, truth(ball=(0.0, 0.0), robots=formation()))
+    assert d.state.command == RefCommand.PREPARE_KICKOFF_YELLOW
+
+
+def test_ball_out_is_a_free_kick_for_the_team_that_did_not_touch_it_inside_the_field():
+    ref = referee()
+    running(ref)
+    ref.update(S, truth(ball=(1.0, 1.0), robots=formation({("yellow", 1): 1})))
+    d = ref.update(2 * S, truth(ball=(1.5, G.half_width_m + 0.1), robots=formation(
+        {("yellow", 1): 1})))
+    assert d.state.command == RefCommand.STOP and ref.counts["ball_out"] == 1
+    assert ref._restart.kind == "free_kick" and ref._restart.team == "blue"
+    _, y = ref._restart.spot
+    assert abs(y) <= G.half_width_m - ref.cfg.restart_inset_m + 1e-9
+
+
+def test_double_touch_and_touching_in_the_opponents_area_are_fouls():
+    ref = referee()
+    running(ref)
+    ref.award("free_kick", "blue", (1.0, 0.0), 0)
+    ref.update(2 * S, truth(ball=(1.0, 0.0), robots=formation()))       # STOP → free kick
+    assert ref.command_value == RefCommand.DIRECT_FREE_BLUE
+    kicked = formation({("blue", 0): 1})
+    ref.update(3 * S, truth(ball=(1.0, 0.0), robots=kicked))
+    ref.update(3 * S + 10**7, truth(ball=(1.2, 0.0), robots=kicked))     # in play
+    again = formation({("blue", 0): 2})
+    ref.update(4 * S, truth(ball=(1.6, 0.0), robots=again))
+    assert ref.counts["double_touch"] == 1 and ref._restart.team == "yellow"
+    ref = referee()
+    running(ref)
+    inside = [("blue", 0, G.half_length_m - 0.3, 0.0, 1), *formation()[1:]]
+    ref.update(S, truth(ball=(G.half_length_m - 0.2, 0.0), robots=inside))
+    assert ref.counts["defense_area_entries"] + ref.counts["attacker_touch_in_defense_area"] >= 1
+    assert ref.counts["fouls_blue"] == 1 and ref._restart.team == "yellow"
+
+
+# --- the nodes on the bus, fuzzed --------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def bus():
+    """One session for every example (a node per example, on keys of its own)."""
+    b = Bus(BusConfig(mode="peer", listen=(f"tcp/127.0.0.1:{free_port()}",)), identity="fuzz")
+    yield b
+    b.close()
+
+
+_examples = itertools.count()
+
+
+floats = st.floats(allow_nan=False, allow_infinity=False, width=64)
+payloads = st.one_of(
+    st.binary(max_size=64),
+    st.builds(lambda x, y: codec.encode(world(ball=(x, y))), floats, floats),
+    st.builds(lambda c, n: codec.encode(state(RefCommand(c), n)),
+              st.sampled_from([int(c) for c in RefCommand]), st.integers(0, 2**31)),
+    st.text(max_size=20).map(str.encode))
+
+
+@settings(max_examples=60, derandomize=True, deadline=None,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(st.tuples(st.sampled_from(["world", "referee", "geometry", "status/0",
+                                            "status/é"]), payloads), max_size=6))
+def test_play_node_survives_any_message_and_still_plays(bus, messages):
+    n = next(_examples)
+    keys, fk = TeamKeys("blue", f"fuzz{n}/blue"), FieldKeys(f"fuzz{n}/field")
+    node = PlayNode(bus, PlayConfig(), "blue", dict.fromkeys(IDS, ROBOT), G, fk, keys,
+                    ball_radius_m=BALL_R)
+    goals = bus.latest(keys.goal("*"), MotionGoal)
+    where = {"world": keys.world, "referee": fk.referee, "geometry": fk.geometry,
+             "status/0": keys.status(0), "status/é": keys.status(0) + "é"}
+    for t, (name, payload) in enumerate(messages):
+        bus.put(where[name], payload)
+        bus.settle()
+        node.tick(t * 10_000_000)
+        bus.settle()
+    bus.publish(keys.world, world(ball=(1.0, 0.0), t_ns=S))
+    bus.publish(fk.referee, state(RefCommand.FORCE_START, 10**9))
+    bus.settle()
+    node.tick(S)
+    bus.settle()
+    got = goals.values()
+    assert {g.robot_id for g in got.values()} == set(IDS)
+    assert any(not isinstance(g.target, StopGoal) for g in got.values())
+
+
+@settings(max_examples=40, derandomize=True, deadline=None)
+@given(st.lists(st.one_of(st.binary(max_size=64), st.builds(
+    lambda x, y, z: codec.encode(truth(ball=(x, y), z=z, robots=formation())),
+    floats, floats, floats)), max_size=6))
+def test_referee_node_survives_any_truth_and_still_referees(bus, payloads):
+    fk = FieldKeys(f"fuzz{next(_examples)}/field")
+    placed = []
+    node = RefereeNode(bus, referee(), fk, lambda x, y: placed.append((x, y)))
+    states = bus.latest(fk.referee, GameState)
+    for t, payload in enumerate(payloads):
+        bus.put(fk.sim_truth, payload)
+        bus.settle()
+        node.tick(t * 10_000_000)
+    bus.publish(fk.sim_truth, truth(robots=formation(), t_ns=S))
+    bus.settle()
+    node.tick(10 * S)
+    bus.settle()
+    assert states.get(fk.referee) is not None
+    assert all(math.isfinite(x) and math.isfinite(y) for x, y in placed)

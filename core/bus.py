@@ -453,9 +453,10 @@ class Bus:
                 reliability=zenoh.Reliability.RELIABLE,
                 priority=getattr(zenoh.Priority, q.priority.upper()))
             self._publishers[(key, q)] = pub
-        pub.put(payload, attachment=self._token)
         for inbox in self._local_route(key):
-            inbox._offer(key, payload, False, self._cond)
+            with self._cond:
+                inbox.expected_local += 1
+        pub.put(payload, attachment=self._token)
         direct = self._direct_routes.get(key)
         if direct is None:
             ke = zenoh.KeyExpr(key)
@@ -479,13 +480,14 @@ class Bus:
     # --- subscribing ------------------------------------------------------------------
 
     def _subscribe(self, key: str, inbox: _Inbox) -> None:
-        # Samples this session puts reach its own inboxes inside ``put`` (see there); Zenoh
-        # delivers only the other sessions' samples, on its threads.
-        def on_sample(sample: Any) -> None:
-            inbox._offer(str(sample.key_expr), sample.payload.to_bytes(), False, self._cond)
+        token = self._token
 
-        self._declared.append(self._session.declare_subscriber(
-            key, on_sample, allowed_origin=zenoh.Locality.REMOTE))
+        def on_sample(sample: Any) -> None:
+            att = sample.attachment
+            local = att is not None and att.to_bytes() == token
+            inbox._offer(str(sample.key_expr), sample.payload.to_bytes(), local, self._cond)
+
+        self._declared.append(self._session.declare_subscriber(key, on_sample))
         self._inboxes.append((zenoh.KeyExpr(key), inbox))
         self._routes.clear()
 

@@ -13,6 +13,7 @@ import argparse
 import json
 import math
 import sys
+from collections.abc import Sequence
 
 from core.bus import Bus, host_config
 from core.clock import NS_PER_S
@@ -30,6 +31,7 @@ from planner.referee import RefereeReceiver
 from sim.referee import GameReferee, config_with_half
 
 UI_PACE_NS = 5_000_000   # with the UI, sim control is answered (and pacing checked) this often
+WATCH_NS = 10_000_000    # how often ``play_game`` looks for robots off the field
 
 
 def internal_referee(cfg: StackConfig, match_robots: dict[Team, list[int]],
@@ -98,6 +100,33 @@ def run_game(args: argparse.Namespace, cfg: StackConfig) -> int:
         bus.close()
     print_report(match)
     return 0
+
+
+def play_game(cfg: StackConfig, playing: Sequence[Team], duration_s: float, seed: int = 0) -> dict:
+    """A headless game as fast as possible: ``playing`` teams' stacks, the internal referee,
+    ``duration_s`` of simulated time from the kick-off formations; ``game_summary`` of it plus
+    ``left_field``: robots the sim's truth (sampled every 10 ms, apart from the referee) showed
+    wholly outside the field lines while the ball was in play."""
+    geometry = field(cfg.field.division)
+    ids = list(cfg.team.robot_ids)
+    referee = internal_referee(cfg, {t: ids for t in ("blue", "yellow")}, duration_s)
+    bus = Bus(host_config(cfg.bus), identity="game")
+    left: set[tuple[str, int]] = set()
+    hx, hy = geometry.half_length_m + cfg.robot.radius_m, geometry.half_width_m + cfg.robot.radius_m
+
+    def watch(t_ns: int) -> None:
+        if not referee.in_play():
+            return
+        for r in match.world.truth().robots:
+            if abs(r.x_m) > hx or abs(r.y_m) > hy:
+                left.add((r.team, r.robot_id))
+    try:
+        match = build_match(cfg, game_spawns(cfg, geometry, ids), bus, playing, seed=seed,
+                            referee=referee, extra_tasks=[Task("watch", WATCH_NS, watch)])
+        match.loop.run(round(duration_s * NS_PER_S))
+    finally:
+        bus.close()
+    return {**game_summary(match), "seed": seed, "left_field": sorted(left)}
 
 
 def game_summary(match: Match) -> dict:

@@ -342,7 +342,8 @@ class GameReferee:
             out.append(key)
         return out
 
-    def _running(self) -> bool:
+    def in_play(self) -> bool:
+        """Whether the ball is in play (FORCE_START, or a restart taken)."""
         c = self.command_value
         if c == RefCommand.FORCE_START:
             return True
@@ -352,7 +353,7 @@ class GameReferee:
     def _positions(self, truth: SimTruth, t_ns: int, ball) -> None:
         """Count area entries and robots off the field (fouls while the ball is in play)."""
         g = self.g
-        running = self._running()
+        running = self.in_play()
         for r in truth.robots:
             key = (r.team, r.robot_id)
             own = self.side_of(r.team)

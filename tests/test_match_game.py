@@ -11,7 +11,10 @@ sees the whole field, which halves the cost of a simulated second; the play is t
 from __future__ import annotations
 
 import math
+import multiprocessing
+import os
 from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
 
 import msgspec
@@ -23,10 +26,12 @@ from core.clock import NS_PER_S
 from core.geometry import field
 from core.msgs import RefCommand, SimTruth
 from host.config import load_stack
-from host.match_game import internal_referee
+from host.match_game import internal_referee, play_game
 from host.match_stack import Match, build_match, game_spawns
 from host.runtime import Task
 
+#: A game costs minutes of CPU (see docs/play.md): the module's tests get 30 minutes each.
+pytestmark = pytest.mark.timeout(1800)
 FAST = ["planner.tick_hz=50", "radio.rate_hz=50", "sim_camera.grid=[1,1]"]
 WATCH_NS = 10_000_000
 GAME_S = 120.0
@@ -186,31 +191,26 @@ FOULS = ("double_touch", "attacker_touch_in_defense_area", "defender_touch_in_de
          "defense_area_entries", "off_field")
 
 
-def play_game(seed: int, playing: Sequence[str]) -> dict:
-    """A 2-minute game: the referee's report, and each robot seen wholly off the field while the
-    ball was in play (sampled every 10 ms from the sim's truth, apart from the referee)."""
-    with game(seed, playing) as match:
-        g, radius = match.geometry, match.cfg.robot.radius_m
-        off: set[tuple[str, int]] = set()
+def game_config():
+    """The test profile on a port of its own."""
+    return load_stack([], [f'bus.listen=["tcp/127.0.0.1:{free_port()}"]', *FAST])
 
-        def each(t: int, truth: SimTruth) -> None:
-            if not match.referee.referee._running():
-                return
-            for r in truth.robots:
-                if abs(r.x_m) > g.half_length_m + radius or abs(r.y_m) > g.half_width_m + radius:
-                    off.add((r.team, r.robot_id))
-        watch(match, each)
-        match.loop.run(round(GAME_S * NS_PER_S))
-        report = match.referee.referee.report()
-    report["off_field_seen"] = sorted(off)
-    print(f"\nseed {seed}, {'+'.join(playing)} playing: {report['score']}, "
-          f"{ {k: v for k, v in report['counts'].items() if v} }")
-    return report
+
+def games(playing: Sequence[str], seeds: Sequence[int]) -> list[dict]:
+    """2-minute games, one process per seed (as many at once as there are cores)."""
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=min(len(seeds), os.cpu_count() or 1),
+                             mp_context=ctx) as pool:
+        out = list(pool.map(play_game, [game_config() for _ in seeds], [playing] * len(seeds),
+                            [GAME_S] * len(seeds), seeds))
+    for r in out:
+        print(f"\nseed {r['seed']}, {'+'.join(playing)} playing: {r['score']}, {r['counts']}")
+    return out
 
 
 @pytest.fixture(scope="module")
 def self_play() -> list[dict]:
-    return [play_game(seed, ("blue", "yellow")) for seed in SEEDS]
+    return games(("blue", "yellow"), SEEDS)
 
 
 @pytest.mark.slow
@@ -227,14 +227,15 @@ def test_blue_against_yellow_both_score_and_neither_wins_every_seed(self_play):
 def test_blue_against_yellow_no_robot_leaves_the_field_and_no_area_or_double_touch_foul(
         self_play):
     for seed, report in zip(SEEDS, self_play, strict=True):
-        fouls = {k: report["counts"][k] for k in FOULS if report["counts"][k]}
+        fouls = {k: report["counts"].get(k) for k in FOULS if report["counts"].get(k)}
         assert not fouls, f"seed {seed}: {fouls}"
-        assert not report["off_field_seen"], f"seed {seed}: {report['off_field_seen']}"
+        assert not report["left_field"], f"seed {seed}: {report['left_field']}"
 
 
 @pytest.mark.slow
 def test_our_stack_beats_a_team_standing_still_by_5_goals_in_2_minutes():
-    report = play_game(0, ("blue",))
+    report, = games(("blue",), (0,))
     assert report["score"]["blue"] - report["score"]["yellow"] >= 5, report["score"]
-    fouls = {k: report["counts"][k] for k in FOULS if report["counts"][k]}
+    fouls = {k: report["counts"].get(k) for k in FOULS if report["counts"].get(k)}
     assert not fouls, fouls
+    assert not report["left_field"], report["left_field"]

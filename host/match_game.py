@@ -21,6 +21,7 @@ from core.config import ConfigError
 from core.geometry import field
 from core.msgs import Team
 from host.config import StackConfig
+from host.match import UI_PACE_NS
 from host.match_stack import Match, build_match, game_spawns, other
 from host.process import StopFlag
 from host.record_cmd import recording
@@ -30,7 +31,6 @@ from host.ui_cmd import UiProcess
 from planner.referee import RefereeReceiver
 from sim.referee import GameReferee, config_with_half
 
-UI_PACE_NS = 5_000_000   # with the UI, sim control is answered (and pacing checked) this often
 WATCH_NS = 10_000_000    # how often ``play_game`` looks for robots off the field
 
 

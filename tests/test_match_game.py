@@ -10,16 +10,18 @@ sees the whole field, which halves the cost of a simulated second; the play is t
 
 from __future__ import annotations
 
+import json
 import math
 import multiprocessing
 import os
+import subprocess
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
 
 import msgspec
 import pytest
-from support import free_port
+from support import REPO, SMALLSIZE, free_port
 
 from core.bus import Bus, host_config
 from core.clock import NS_PER_S
@@ -239,3 +241,24 @@ def test_our_stack_beats_a_team_standing_still_by_5_goals_in_2_minutes():
     fouls = {k: report["counts"].get(k) for k in FOULS if report["counts"].get(k)}
     assert not fouls, fouls
     assert not report["left_field"], report["left_field"]
+
+
+# --- the command ---------------------------------------------------------------------------------
+
+
+def test_match_both_teams_plays_a_refereed_game_and_reports_it_in_json():
+    port = free_port()
+    out = subprocess.run([*SMALLSIZE, "match", "--both-teams", "--headless", "--duration", "2",
+                          "--set", f'bus.listen=["tcp/127.0.0.1:{port}"]', *(
+                              a for o in FAST for a in ("--set", o))],
+                         capture_output=True, text=True, timeout=600, cwd=REPO)
+    assert out.returncode == 0, out.stderr
+    summary = json.loads(out.stdout.strip().splitlines()[-1])
+    assert summary["playing"] == ["blue", "yellow"] and summary["t_s"] == 2.0
+    assert summary["counts"]["kickoffs"] == 1 and summary["score"] == {"blue": 0, "yellow": 0}
+    bad = subprocess.run([*SMALLSIZE, "match", "--referee", "nowhere", "--headless",
+                          "--duration", "1", "--set", f'bus.listen=["tcp/127.0.0.1:{port}"]'],
+                         capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert bad.returncode == 2
+    assert bad.stderr.strip().splitlines() == [
+        "smallsize: error: referee.listen: host 'nowhere' of 'nowhere' is not an IPv4 address"]

@@ -186,6 +186,24 @@ def test_free_kick_positions_are_legal_and_the_kick_is_taken():
           f"{ref.counts['placements_by_hand']}")
 
 
+
+def test_our_team_places_the_ball_for_its_free_kick():
+    with game() as match:
+        ref = match.referee.referee
+        running_play(match)
+        match.world.teleport_ball(-1.0, 1.0)
+        spot = (1.0, -1.0)
+        ref.award("free_kick", "blue", spot, match.clock.now_ns())
+        assert run_until(match, lambda: command(match) == RefCommand.BALL_PLACEMENT_BLUE, 5.0)
+        t0 = match.clock.now_ns()
+        assert run_until(match, lambda: command(match) != RefCommand.BALL_PLACEMENT_BLUE,
+                         ref.cfg.placement_timeout_s + 1.0)
+        took_s = (match.clock.now_ns() - t0) / NS_PER_S
+        ball = match.world.truth().ball
+        assert ref.counts["placements_failed"] == 0 and ref.counts["placements_by_hand"] == 0
+        assert math.dist((ball.x_m, ball.y_m), spot) <= ref.cfg.placement_tolerance_m
+    print(f"\nball placement by blue over {math.dist((-1.0, 1.0), spot):.1f} m: {took_s:.1f} s")
+
 # --- whole games -----------------------------------------------------------------------------
 
 #: The referee's counts that must stay 0 in a clean game.

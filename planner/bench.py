@@ -13,6 +13,7 @@ Ruckig ``calculate`` cost of the same direct problems (x–y and θ) the avoidan
 from __future__ import annotations
 
 import math
+import sys
 import time
 
 import msgspec
@@ -44,25 +45,63 @@ def _crowd(rng, geometry, n: int, clearance_m: float):
     return np.array(pts)
 
 
-def _raw_ruckig_s(problems) -> float:
-    """Seconds to solve ``problems`` (x–y and θ inputs of one tick) with plain Ruckig calls."""
-    otg2, otg1 = Ruckig(2), Ruckig(1)
-    tr2, tr1 = Trajectory(2), Trajectory(1)
-    inp2, inp1 = InputParameter(2), InputParameter(1)
-    inp2.synchronization = Synchronization.Phase
-    start = time.perf_counter()
-    for xy, th in problems:
-        for inp, otg, tr, prob in ((inp2, otg2, tr2, xy), (inp1, otg1, tr1, th)):
-            (inp.current_position, inp.current_velocity, inp.current_acceleration,
-             inp.target_position, inp.max_velocity, inp.max_acceleration, inp.min_acceleration,
-             inp.max_jerk) = prob
-            otg.calculate(inp, tr)
-    return time.perf_counter() - start
+class RawRuckig:
+    """Bare ``Ruckig.calculate`` of a tick's problems: the inputs are set beforehand, only the
+    ``calculate`` calls are timed (the floor the planner's tick is compared with)."""
+
+    def __init__(self, n: int) -> None:
+        self._otg = {2: Ruckig(2), 1: Ruckig(1)}
+        self._traj = {2: Trajectory(2), 1: Trajectory(1)}
+        self._inputs = []
+        for _ in range(n):
+            xy = InputParameter(2)
+            xy.synchronization = Synchronization.Phase
+            self._inputs.append((xy, InputParameter(1)))
+
+    def time_ns(self, problems) -> tuple[int, int]:
+        """(wall, thread CPU) ns of one ``calculate`` per problem of ``problems`` (x–y and θ
+        inputs of each robot)."""
+        for (xy, th), (pxy, pth) in zip(self._inputs, problems, strict=True):
+            for inp, prob in ((xy, pxy), (th, pth)):
+                (inp.current_position, inp.current_velocity, inp.current_acceleration,
+                 inp.target_position, inp.max_velocity, inp.max_acceleration,
+                 inp.min_acceleration, inp.max_jerk) = prob
+        calc2, calc1 = self._otg[2].calculate, self._otg[1].calculate
+        tr2, tr1 = self._traj[2], self._traj[1]
+        pairs = self._inputs[:len(problems)]
+        w0, c0 = time.perf_counter_ns(), time.thread_time_ns()
+        for xy, th in pairs:
+            calc2(xy, tr2)
+            calc1(th, tr1)
+        return time.perf_counter_ns() - w0, time.thread_time_ns() - c0
+
+
+def _count_calls(fn, *args):
+    """(Python and C function calls made by ``fn(*args)`` (``sys.setprofile``), its result): a
+    load-independent measure of a tick's work."""
+    count = 0
+
+    def hook(frame, event, arg):
+        nonlocal count
+        if event in ("call", "c_call"):
+            count += 1
+
+    sys.setprofile(hook)
+    try:
+        out = fn(*args)
+    finally:
+        sys.setprofile(None)
+    return count - 1, out                                  # less the setprofile(None) call
 
 
 def run(ticks: int = 200, seed: int = 7, division: str = "A", n_ours: int = 11,
         n_opponents: int = 11, opponent_speed_mps: float = 1.0) -> dict:
-    """Benchmark figures (medians in µs per tick and their ratios) as one JSON-ready dict."""
+    """Benchmark figures (medians in µs per tick and their ratios) as one JSON-ready dict.
+
+    Each avoidance tick is followed at once by the bare Ruckig ``calculate`` of its problems
+    (side by side, so machine load hits both alike); ratios use wall-clock medians and, load
+    proof, thread CPU time; a second pass counts the calls per tick.
+    """
     cfg = PlannerConfig()
     robot = RobotConfig()
     geometry = field(division)
@@ -78,16 +117,19 @@ def run(ticks: int = 200, seed: int = 7, division: str = "A", n_ours: int = 11,
     result: dict = {"robots_planned": n_ours, "robots_on_field": n_ours + n_opponents,
                     "ticks": ticks, "division": division, "seed": seed}
     every_tick = msgspec.structs.replace(cfg, replan_ticks=1)
-    for label, avoid, pcfg in (("avoid", True, cfg), ("free", False, cfg),
-                               ("avoid_replan_every_tick", True, every_tick),
-                               ("free_replan_every_tick", False, every_tick)):
+    raw = RawRuckig(n_ours)
+    for label, avoid, pcfg, count in (("avoid", True, cfg, False), ("avoid", True, cfg, True),
+                                      ("free", False, cfg, False),
+                                      ("avoid_replan_every_tick", True, every_tick, False),
+                                      ("free_replan_every_tick", False, every_tick, False)):
         planner = MotionPlanner(pcfg, dict.fromkeys(range(n_ours), robot))
         plant = KinematicPlant(np.column_stack([start, np.zeros(n_ours)]),
                                tau_s=cfg.feedback.actuator_tau_s,
                                cmd_delay_s=cfg.latency.radio_latency_s, vision_delay_s=0.04,
                                dt_s=0.002)
         goals = Goals.poses(goal_pose, avoid=avoid)
-        times, problems, detours, calls, held = [], [], 0, 0, 0
+        wall, cpu, raw_wall, raw_cpu, calls = [], [], [], [], []
+        detours = candidates = held = 0
         t = 0
         for _ in range(ticks):
             t_state, pose, vel = plant.observe()
@@ -97,36 +139,52 @@ def run(ticks: int = 200, seed: int = 7, division: str = "A", n_ours: int = 11,
                 opp = opp0 + opp_vel * (t / 1e9)
                 obstacles = build_obstacles(cfg, geometry, -1, rules, pose, vel, visible, opp,
                                             opp_vel)
-            tic = time.perf_counter()
-            out = planner.tick(t, t_state, pose, vel, visible, goals, rules, obstacles)
-            times.append(time.perf_counter() - tic)
+            args = (t, t_state, pose, vel, visible, goals, rules, obstacles)
+            if count:
+                n_calls, out = _count_calls(planner.tick, *args)
+                calls.append(n_calls)
+            else:
+                w0, c0 = time.perf_counter_ns(), time.thread_time_ns()
+                out = planner.tick(*args)
+                cpu.append(time.thread_time_ns() - c0)
+                wall.append(time.perf_counter_ns() - w0)
+                if label == "avoid":
+                    w, c = raw.time_ns(_tick_problems(planner, cfg, goal_pose))
+                    raw_wall.append(w)
+                    raw_cpu.append(c)
             detours += int(np.sum(out.detour))
-            calls += out.candidates
+            candidates += out.candidates
             held += int(np.sum(out.held))
-            if label == "avoid":
-                problems.append(_tick_problems(planner, cfg, goal_pose))
             plant.send(t, out.body)
             t += tick_ns
             plant.run_until(t)
-        med = float(np.median(times)) * 1e6
-        result[f"{label}_tick_us_median"] = med
-        result[f"{label}_tick_us_p95"] = float(np.percentile(times, 95)) * 1e6
+        if count:
+            result["avoid_calls_per_tick_median"] = float(np.median(calls))
+            result["avoid_calls_per_tick_p95"] = float(np.percentile(calls, 95))
+            continue
+        result[f"{label}_tick_us_median"] = float(np.median(wall)) / 1e3
+        result[f"{label}_tick_us_p95"] = float(np.percentile(wall, 95)) / 1e3
         result[f"{label}_plans_kept_frac"] = held / (ticks * n_ours)
         if label == "avoid":
-            raw = [_raw_ruckig_s(p) for p in problems]
-            result["raw_ruckig_tick_us_median"] = float(np.median(raw)) * 1e6
+            result["avoid_tick_cpu_us_median"] = float(np.median(cpu)) / 1e3
+            result["avoid_tick_cpu_us_p95"] = float(np.percentile(cpu, 95)) / 1e3
+            result["raw_ruckig_tick_us_median"] = float(np.median(raw_wall)) / 1e3
+            result["raw_ruckig_tick_cpu_us_median"] = float(np.median(raw_cpu)) / 1e3
             result["detour_robot_ticks"] = detours
-            result["candidates_per_tick_mean"] = calls / ticks
-    result["avoid_over_free"] = result["avoid_tick_us_median"] / result["free_tick_us_median"]
-    result["free_over_raw_ruckig"] = (result["free_tick_us_median"]
-                                      / result["raw_ruckig_tick_us_median"])
-    result["avoid_over_raw_ruckig"] = (result["avoid_tick_us_median"]
-                                       / result["raw_ruckig_tick_us_median"])
-    result["avoid_p95_over_median"] = (result["avoid_tick_us_p95"]
-                                       / result["avoid_tick_us_median"])
-    result["goal_1ms_per_tick_met"] = result["avoid_tick_us_median"] <= 1000.0
-    result["goal_10x_raw_ruckig_met"] = result["avoid_over_raw_ruckig"] <= 10.0
-    result["goal_p95_le_2x_median_met"] = result["avoid_p95_over_median"] <= 2.0
+            result["candidates_per_tick_mean"] = candidates / ticks
+    r = result
+    r["avoid_over_free"] = r["avoid_tick_us_median"] / r["free_tick_us_median"]
+    r["free_over_raw_ruckig"] = r["free_tick_us_median"] / r["raw_ruckig_tick_us_median"]
+    r["avoid_over_raw_ruckig"] = r["avoid_tick_us_median"] / r["raw_ruckig_tick_us_median"]
+    r["avoid_over_raw_ruckig_cpu"] = (r["avoid_tick_cpu_us_median"]
+                                      / r["raw_ruckig_tick_cpu_us_median"])
+    r["avoid_p95_over_median"] = r["avoid_tick_us_p95"] / r["avoid_tick_us_median"]
+    r["avoid_p95_over_median_cpu"] = r["avoid_tick_cpu_us_p95"] / r["avoid_tick_cpu_us_median"]
+    r["avoid_calls_p95_over_median"] = (r["avoid_calls_per_tick_p95"]
+                                        / r["avoid_calls_per_tick_median"])
+    r["goal_1ms_per_tick_met"] = r["avoid_tick_us_median"] <= 1000.0
+    r["goal_10x_raw_ruckig_met"] = r["avoid_over_raw_ruckig"] <= 10.0
+    r["goal_p95_le_2x_median_met"] = r["avoid_p95_over_median"] <= 2.0
     return result
 
 

@@ -133,9 +133,10 @@ def first_collision(pos, t_s, owner, obs: Obstacles, k_moving: int | None = None
     violates one: ``clearance`` < 0 there).
 
     ``pos`` (M, K, 2) are the plans' positions, ``owner`` (M,) the robot each plan is for.
-    Moving kinds (circles, team paths) are checked on the first ``k_moving`` samples only (their
-    prediction horizon), the others on all. Distances are computed only for plan/obstacle pairs
-    whose bounding boxes meet (the walls only for plans that come near them).
+    Moving kinds (circles, team paths: ``Obstacles.tracks``) are checked on the first
+    ``k_moving`` samples only (their prediction horizon), the others on all. Distances are
+    computed only for plan/obstacle pairs whose bounding boxes meet (the walls only for plans
+    that come near them).
     """
     t_s = np.asarray(t_s, dtype=float)
     xy = np.asarray(pos, dtype=float).transpose(0, 2, 1)                  # (M, 2, K)
@@ -146,51 +147,31 @@ def first_collision(pos, t_s, owner, obs: Obstacles, k_moving: int | None = None
     first = np.full(m, k)
     inside = np.zeros(m, bool)
     km = k if k_moving is None else k_moving
-    spans = {}
-    others = []
-    tracks = []
-    for kind in obs.kinds:
-        if not kind.count:
-            continue
-        tr = kind.track(t_s[:km]) if kind.moving else None
-        if tr is None:
-            others.append(kind)
-        else:
-            tracks.append((*tr, kind.mask))
-    if tracks and m:
+    others = [kind for kind in obs.kinds if kind.count and not kind.moving]
+    tracks = obs.tracks(t_s[:km]) if m else None
+    if tracks is not None:
         # every moving point (circles, teammates' paths) in one batch
-        cxy = np.concatenate([c for c, _, _, _ in tracks])                   # (Q, 2, Kq)
-        need = np.concatenate([nd for _, nd, _, _ in tracks])                # (Q, Kq)
-        grow = (None if all(g is None for _, _, g, _ in tracks) else np.concatenate(
-            [np.zeros(nd.shape) if g is None else g for _, nd, g, _ in tracks]))
-        mask = np.concatenate([mk for _, _, _, mk in tracks], axis=1)[owner]
-        kq = cxy.shape[2]
+        kq = tracks.centres.shape[2]
         seen = xy[:, :, :kq]
         lo, hi = seen.min(axis=2), seen.max(axis=2)
-        reach = need.max(axis=1)[:, None] + r.max()
-        meet = ((lo[:, None, :] <= cxy.max(axis=2) + reach)
-                & (hi[:, None, :] >= cxy.min(axis=2) - reach))
-        pm, pq = np.nonzero(mask & meet[..., 0] & meet[..., 1])
+        meet = (lo[:, None, :] <= tracks.hi) & (hi[:, None, :] >= tracks.lo)
+        pm, pq = np.nonzero(tracks.mask[owner] & meet[..., 0] & meet[..., 1])
         if len(pm):
-            d = seen[pm] - cxy[pq]
+            d = seen[pm] - tracks.centres[pq]
             d *= d
-            g = None if grow is None else grow[pq]
-            gap = np.sqrt(d[:, 0] + d[:, 1]) - r[pm][:, None] - need[pq]
+            g = None if tracks.grow is None else tracks.grow[pq]
+            gap = np.sqrt(d[:, 0] + d[:, 1]) - r[pm][:, None] - tracks.need[pq]
             hit, start = _first_hits(gap, k, g)
             np.minimum.at(first, pm, hit)
             if start is not None:
                 inside[pm[start]] = True
+    span = (xy.min(axis=2), xy.max(axis=2)) if others else None
     for kind in others:
-        kq = km if kind.moving else k
-        if kq not in spans:
-            seen = xy[:, :, :kq]
-            spans[kq] = (seen.min(axis=2), seen.max(axis=2))
-        t = t_s[:kq]
-        pm, pq = _pairs(kind, *spans[kq], kind.mask[owner], r, t)
+        pm, pq = _pairs(kind, *span, kind.mask[owner], r, t_s)
         if not len(pm):
             continue
-        g = kind.grow(pq, t)
-        gap = kind.distance(x[pm, :kq], y[pm, :kq], pq, t) - r[pm][:, None] - kind.need(pq, t)
+        g = kind.grow(pq, t_s)
+        gap = kind.distance(x[pm], y[pm], pq, t_s) - r[pm][:, None] - kind.need(pq, t_s)
         hit, start = _first_hits(gap, k, g)
         np.minimum.at(first, pm, hit)
         if start is not None:
@@ -354,8 +335,8 @@ class Avoider:
              active, reuse=None, kept: Plan | None = None) -> AvoidResult:
         """Plans (N) from start states (N, 2) to goals (N, 2); ``active`` (N,) robots avoid.
 
-        Robots in ``reuse`` (N,) keep ``kept`` (one row per such robot, last tick's plan
-        already shifted to start now) in place of their direct plan: no solve, no candidates,
+        Robots in ``reuse`` (N,) keep their row of ``kept`` (N: last tick's plans, already
+        shifted to start now) in place of their direct plan: no solve, no candidates,
         detour flag and pending search unchanged. A kept plan is checked with the direct plans;
         if it collides, its robot gets a fresh direct plan and, if that collides too, its
         candidates (kept winner included) in the second round.
@@ -390,8 +371,9 @@ class Avoider:
         if not n_f and not n_c:
             plans = kept
         elif len(r):
-            # back to the layout N direct rows (kept ones in place), then the candidates
-            plans = _place(concat_plans([plans, kept]), n, fresh, n_c, r)
+            # the layout N direct rows (kept ones in place), then the candidates
+            plans = (kept.replaced(fresh, plans.take(slice(0, n_f)), plans.take(slice(n_f, None)))
+                     if n_c else kept.replaced(fresh, plans))
         checked = np.flatnonzero(active)
         n_checked = len(checked)
         every = plans if n_checked == n else plans.take(
@@ -416,9 +398,7 @@ class Avoider:
                 pos_b = direct.positions(self.t_s)
                 hit_b, in_b = first_collision(pos_b, self.t_s, bad, obs, self.k_moving,
                                               with_start=True)
-                pick = np.arange(n + n_c)
-                pick[bad] = n + n_c + np.arange(len(bad))
-                plans = concat_plans([plans, direct]).take(pick)
+                plans = plans.replaced(bad, direct)
                 xy_all[np.searchsorted(checked, bad)] = pos_b.transpose(0, 2, 1)
                 t_hit[bad], stuck[bad] = hit_b, in_b
                 held[bad] = False
@@ -574,16 +554,6 @@ def _keep_in(points, owner, obs: Obstacles) -> np.ndarray:
     lim = (obs.robot_radius_m[owner] + keep.margin_m + 1e-3)[:, None]
     return np.minimum(np.maximum(points, keep.box[[0, 2]] + lim), keep.box[[1, 3]] - lim,
                       out=points)
-
-
-def _place(plans: Plan, n: int, fresh, n_c: int, kept) -> Plan:
-    """``plans`` laid out as solved (direct rows of robots ``fresh``, ``n_c`` candidates, then
-    the kept plans of robots ``kept``) reordered to N direct rows followed by the candidates."""
-    order = np.empty(n + n_c, int)
-    order[fresh] = np.arange(len(fresh))
-    order[kept] = len(fresh) + n_c + np.arange(len(kept))
-    order[n:] = len(fresh) + np.arange(n_c)
-    return plans.take(order)
 
 
 def _union(a, b, n: int) -> np.ndarray:

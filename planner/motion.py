@@ -334,7 +334,7 @@ class MotionPlanner:
         reuse = self._reusable(keep, drive & ~brake, goal_xy, speed, avoid)
         kept = None
         if reuse is not None:
-            kept = self._ref.xy.take(reuse).shifted((t_eff - self._ref.t0_ns) / 1e9)
+            kept = self._ref.xy.shifted((t_eff - self._ref.t0_ns) / 1e9)
         res = self.avoider.plan(t_eff, p0[:, :2], v0[:, :2], a0[:, :2], goal_xy, lim2d,
                                 obstacles, avoid, reuse, kept)
         self._ticks += 1

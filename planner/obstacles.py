@@ -56,10 +56,10 @@ class ObstacleKind:
         return np.ones(self.count, bool)
 
     def track(self, t_s):
-        """For kinds whose obstacles are moving points (distance = |p − centre(t)|): centres
-        (Q, 2, K), ``need`` (Q, K) and its growing part (Q, K) at ``t_s`` (K,), so the collision
-        check takes every such kind in one batch; None for other kinds."""
-        return None
+        """For the ``moving`` kinds (moving points: distance = |p − centre(t)|): centres
+        (Q, 2, K), ``need`` (Q, K) and its growing part (Q, K) or None at ``t_s`` (K,), so the
+        collision check takes every such kind in one batch (``Obstacles.tracks``)."""
+        raise NotImplementedError
 
     def rest_distance(self, x, y, q, grad: bool = True):
         """Distance (and with ``grad`` its gradient x, y) of points (P, 1) to where obstacle q
@@ -306,6 +306,21 @@ class KeepIn(ObstacleKind):
 
 
 @dataclass(frozen=True)
+class Tracks:
+    """Every moving point of an obstacle set (circles, teammates' paths) stacked at the sample
+    times of a check: centres (Q, 2, K), ``need`` (Q, K) and its growing part (Q, K) or None,
+    the mask (N, Q), and each track's reach ``lo``/``hi`` (Q, 2), need and the largest robot
+    radius included (for the pair prefilter)."""
+
+    centres: np.ndarray
+    need: np.ndarray
+    grow: np.ndarray | None
+    mask: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+
+
+@dataclass(frozen=True)
 class Obstacles:
     """Everything N planned robots must keep clear of during one tick: our robots' radii (N,)
     and the obstacle kinds. The first ``team`` circles of ``circles`` are our own robots
@@ -318,6 +333,16 @@ class Obstacles:
     @property
     def keep_in(self) -> KeepIn:
         return next(k for k in self.kinds if isinstance(k, KeepIn))
+
+    def tracks(self, t_s: np.ndarray) -> Tracks | None:
+        """The moving kinds at times ``t_s`` (K,) as one ``Tracks`` (None if there are none);
+        built once per obstacle set and sample times, as every collision check of a tick
+        reuses them."""
+        key = t_s.tobytes()
+        cache = self.__dict__.setdefault("_tracks", {})
+        if key not in cache:
+            cache[key] = _stack_tracks(self, t_s)
+        return cache[key]
 
     def of(self, kind: type) -> list[ObstacleKind]:
         """The kinds of one class."""
@@ -340,3 +365,17 @@ class Obstacles:
                            np.asarray(self.robot_radius_m, float), margin_m,
                            others if visible.all() else others & visible[None, :]))
         return Obstacles(self.robot_radius_m, tuple(kinds), self.team)
+
+
+def _stack_tracks(obs: Obstacles, t_s) -> Tracks | None:
+    """``Obstacles.tracks`` computed."""
+    parts = [(*k.track(t_s), k.mask) for k in obs.kinds if k.count and k.moving]
+    if not parts:
+        return None
+    centres = np.concatenate([c for c, _, _, _ in parts])                   # (Q, 2, K)
+    need = np.concatenate([nd for _, nd, _, _ in parts])                    # (Q, K)
+    grow = (None if all(g is None for _, _, g, _ in parts) else np.concatenate(
+        [np.zeros(nd.shape) if g is None else g for _, nd, g, _ in parts]))
+    reach = need.max(axis=1)[:, None] + obs.robot_radius_m.max()
+    return Tracks(centres, need, grow, np.concatenate([mk for _, _, _, mk in parts], axis=1),
+                  centres.min(axis=2) - reach, centres.max(axis=2) + reach)

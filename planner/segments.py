@@ -195,6 +195,34 @@ class Plan:
         """Upper bound (M,) of the speed over the plan."""
         return self.peak
 
+    def replaced(self, rows, other: Plan, extra: Plan | None = None) -> Plan:
+        """These plans with rows ``rows`` replaced by ``other``'s (one row each), followed by
+        ``extra``'s plans (if any): one copy into a buffer of the most segments."""
+        parts = [self.seg.coef, other.seg.coef] + ([] if extra is None else [extra.seg.coef])
+        s = max(c.shape[3] for c in parts)
+        m, n_x = self.count, 0 if extra is None else extra.count
+        coef = np.empty((5, m + n_x, 2, s))
+        peak = np.empty(m + n_x)
+        duration = np.empty(m + n_x)
+        _put(coef, slice(0, m), self.seg.coef)
+        _put(coef, rows, other.seg.coef)
+        peak[:m], duration[:m] = self.peak, self.seg.duration
+        peak[rows], duration[rows] = other.peak, other.seg.duration
+        if extra is not None:
+            _put(coef, slice(m, None), extra.seg.coef)
+            peak[m:], duration[m:] = extra.peak, extra.seg.duration
+        return Plan(Segments(coef, duration), peak)
+
+
+def _put(coef: np.ndarray, rows, part: np.ndarray) -> None:
+    """Write segment data ``part`` (5, R, D, S') into rows ``rows`` of ``coef`` (5, M, D, S ≥
+    S'), the missing segments as padding (starting at +inf)."""
+    have = part.shape[3]
+    coef[:, rows, :, :have] = part
+    if have < coef.shape[3]:
+        coef[1:, rows, :, have:] = 0.0
+        coef[0, rows, :, have:] = np.inf
+
 
 def concat_plans(parts: list[Plan]) -> Plan:
     """One ``Plan`` holding all plans of ``parts`` in order."""

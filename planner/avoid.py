@@ -79,9 +79,9 @@ def _pairs(kind: ObstacleKind, lo, hi, owner_mask, reach, t_s):
     rr = reach[:, None, None]
     if isinstance(kind, KeepIn):
         near = ((lo[:, None, :] < olo + rr) | (hi[:, None, :] > ohi - rr)).any(axis=2)
-        return np.nonzero(owner_mask & near)
+        return (owner_mask & near).nonzero()
     meet = (lo[:, None, :] <= ohi + rr) & (hi[:, None, :] >= olo - rr)
-    return np.nonzero(owner_mask & meet[..., 0] & meet[..., 1])
+    return (owner_mask & meet[..., 0] & meet[..., 1]).nonzero()
 
 
 def clearance(points, owner, obs: Obstacles, t_s: float = 0.0,
@@ -119,7 +119,7 @@ def _first_hits(gap: np.ndarray, none: int, grow=None):
     start = viol[:, 0]
     rows = None
     if start.any():
-        rows = np.flatnonzero(start)
+        rows = start.nonzero()[0]
         viol[rows] = _hits(gap[rows], None if grow is None else grow[rows])
     first = viol.argmax(axis=1)
     first[~viol[np.arange(len(first)), first]] = none
@@ -144,7 +144,8 @@ def first_collision(pos, t_s, owner, obs: Obstacles, k_moving: int | None = None
     x, y = xy[:, 0], xy[:, 1]                                             # (M, K)
     owner = np.asarray(owner)
     r = obs.robot_radius_m[owner]
-    first = np.full(m, k)
+    first = np.empty(m, int)
+    first.fill(k)
     inside = np.zeros(m, bool)
     km = k if k_moving is None else k_moving
     others = [kind for kind in obs.kinds if kind.count and not kind.moving]
@@ -153,9 +154,9 @@ def first_collision(pos, t_s, owner, obs: Obstacles, k_moving: int | None = None
         # every moving point (circles, teammates' paths) in one batch
         kq = tracks.centres.shape[2]
         seen = xy[:, :, :kq]
-        lo, hi = seen.min(axis=2), seen.max(axis=2)
+        lo, hi = np.minimum.reduce(seen, axis=2), np.maximum.reduce(seen, axis=2)
         meet = (lo[:, None, :] <= tracks.hi) & (hi[:, None, :] >= tracks.lo)
-        pm, pq = np.nonzero(tracks.mask[owner] & meet[..., 0] & meet[..., 1])
+        pm, pq = (tracks.mask[owner] & meet[..., 0] & meet[..., 1]).nonzero()
         if len(pm):
             d = seen[pm] - tracks.centres[pq]
             d *= d
@@ -165,7 +166,7 @@ def first_collision(pos, t_s, owner, obs: Obstacles, k_moving: int | None = None
             np.minimum.at(first, pm, hit)
             if start is not None:
                 inside[pm[start]] = True
-    span = (xy.min(axis=2), xy.max(axis=2)) if others else None
+    span = (np.minimum.reduce(xy, axis=2), np.maximum.reduce(xy, axis=2)) if others else None
     for kind in others:
         pm, pq = _pairs(kind, *span, kind.mask[owner], r, t_s)
         if not len(pm):
@@ -352,12 +353,12 @@ class Avoider:
         n = self.n
         active = np.asarray(active, bool)
         held = np.zeros(n, bool) if reuse is None else np.asarray(reuse, bool).copy()
-        r = np.flatnonzero(held)
-        idx = np.flatnonzero(self._need & active & ~held)
+        r = held.nonzero()[0]
+        idx = (self._need & active & ~held).nonzero()[0]
         self._kept &= self._need & active
         cand = self._candidates(t_eff_ns, idx, p0, goal, obs)
         n_c = len(cand)
-        fresh = np.flatnonzero(~held) if len(r) else np.arange(n)
+        fresh = (~held).nonzero()[0] if len(r) else np.arange(n)
         n_f = len(fresh)
         switch = None
         if n_c:
@@ -374,7 +375,7 @@ class Avoider:
             # the layout N direct rows (kept ones in place), then the candidates
             plans = (kept.replaced(fresh, plans.take(slice(0, n_f)), plans.take(slice(n_f, None)))
                      if n_c else kept.replaced(fresh, plans))
-        checked = np.flatnonzero(active)
+        checked = active.nonzero()[0]
         n_checked = len(checked)
         every = plans if n_checked == n else plans.take(
             np.concatenate([checked, np.arange(n, n + n_c)]))
@@ -402,12 +403,12 @@ class Avoider:
                 xy_all[np.searchsorted(checked, bad)] = pos_b.transpose(0, 2, 1)
                 t_hit[bad], stuck[bad] = hit_b, in_b
                 held[bad] = False
-                r = np.flatnonzero(held)
+                r = held.nonzero()[0]
                 replan = bad[np.isfinite(hit_b)]
         xy_robot = np.full((n, 2, len(self.t_s)), np.nan)
         xy_robot[checked] = xy_all[:n_checked]
 
-        urgent = np.flatnonzero(active & (t_hit <= self.cfg.urgent_s) & ~self._need)
+        urgent = (active & (t_hit <= self.cfg.urgent_s) & ~self._need).nonzero()[0]
         if len(replan):
             urgent = _union(urgent, replan, n)
         more = []
@@ -562,4 +563,4 @@ def _union(a, b, n: int) -> np.ndarray:
     mask = np.zeros(n, bool)
     mask[a] = True
     mask[b] = True
-    return np.flatnonzero(mask)
+    return mask.nonzero()[0]

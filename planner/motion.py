@@ -305,7 +305,7 @@ class MotionPlanner:
 
         # path references: approach the start first, then run the reference
         following = np.zeros(n, bool)
-        path = np.flatnonzero(mode == _PATH)
+        path = (mode == _PATH).nonzero()[0]
         follow_ref = self._path_references(path, goals, target, following, p0, v0, pred, t_eff)
         drive = mode == _POSE
         if len(path):
@@ -362,7 +362,7 @@ class MotionPlanner:
             theta = self._theta_plans(self._all, p0, v0, a0, target[:, 2], omega_max,
                                       xy.duration, brake, any_brake)
         else:
-            solve = np.flatnonzero(~keep_th)
+            solve = (~keep_th).nonzero()[0]
             fresh = self._theta_plans(solve, p0, v0, a0, target[:, 2], omega_max, xy.duration,
                                       brake, any_brake and bool(brake[solve].any()))
             old = self._ref.theta.shifted((t_eff - self._ref.t0_ns) / 1e9)
@@ -401,7 +401,7 @@ class MotionPlanner:
         self._ref = _Reference(xy, theta, t_eff, visible & ~following, t_eff + self._tick_ns,
                                (pose_s[:, 2], vel_s[:, 2], acc_s[:, 2]))
         eta = np.maximum(xy.duration, theta.duration)
-        for i in np.flatnonzero(following):
+        for i in following.nonzero()[0]:
             f = self._follow[i]
             eta[i] = max(0.0, goals.refs[i].duration_s - (t_eff - f.t0_ns) / 1e9)
         return TickResult(body, u, ref_eff, pred, eta, res.detour, res.t_hit_s,

@@ -376,6 +376,7 @@ def _stack_tracks(obs: Obstacles, t_s) -> Tracks | None:
     need = np.concatenate([nd for _, nd, _, _ in parts])                    # (Q, K)
     grow = (None if all(g is None for _, _, g, _ in parts) else np.concatenate(
         [np.zeros(nd.shape) if g is None else g for _, nd, g, _ in parts]))
-    reach = need.max(axis=1)[:, None] + obs.robot_radius_m.max()
+    reach = np.maximum.reduce(need, axis=1)[:, None] + np.maximum.reduce(obs.robot_radius_m)
     return Tracks(centres, need, grow, np.concatenate([mk for _, _, _, mk in parts], axis=1),
-                  centres.min(axis=2) - reach, centres.max(axis=2) + reach)
+                  np.minimum.reduce(centres, axis=2) - reach,
+                  np.maximum.reduce(centres, axis=2) + reach)

@@ -115,7 +115,7 @@ class LatencyPredictor:
             dur_a = np.array(durs)[:, None, None]
             disp = u * dur_a + (b_k - u) * lag                                     # (L, N, 3)
             turn = disp[..., 2]
-            heading = p[:, 2] + np.cumsum(turn, axis=0) - turn / 2
+            heading = p[:, 2] + np.add.accumulate(turn, axis=0) - turn / 2
             p += body_to_world(disp, heading).sum(axis=0)
         p[:, 2] = wrap_angle(p[:, 2])
         return p, body_to_world(b, p[:, 2]), b

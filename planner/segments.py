@@ -41,10 +41,10 @@ class Segments:
         rows = m * d
         if t.ndim == 1 and len(t) >= _BIN_MIN and rows and (t[1:] >= t[:-1]).all():
             k = len(t)
-            pos = np.searchsorted(t, self.coef[0].reshape(rows, s))
+            pos = t.searchsorted(self.coef[0].reshape(rows, s))
             pos += np.arange(0, rows * (k + 1), k + 1)[:, None]
             idx = np.bincount(pos.reshape(-1), minlength=rows * (k + 1)).reshape(rows, k + 1)
-            idx = np.cumsum(idx[:, :k], axis=1)
+            idx = np.add.accumulate(idx[:, :k], axis=1)
             idx += np.arange(-1, rows * s - 1, s)[:, None]
             return idx.reshape(m, d, k)
         tk = t if t.ndim == 1 else t[:, None, None, :]
@@ -55,7 +55,7 @@ class Segments:
     def _gather(self, t_s):
         """(times since segment start, p, v, a, j), each (M, D, K), for times (K,) or (M, K)."""
         t = np.asarray(t_s, dtype=float)
-        seg = np.take(self.coef.reshape(5, -1), self._index(t), axis=1)      # (5, M, D, K)
+        seg = self.coef.reshape(5, -1).take(self._index(t), axis=1)          # (5, M, D, K)
         tt = t if t.ndim == 1 else t[:, None, :]
         return tt - seg[0], seg[1], seg[2], seg[3], seg[4]
 
@@ -104,7 +104,7 @@ class Segments:
         _, m, d, s = self.coef.shape
         idx = np.count_nonzero(self.coef[0] <= t[:, None, None], axis=2)            # (M, D)
         idx += np.arange(-1, m * d * s - 1, s).reshape(m, d)
-        _, p0, v0, a0, j = seg = np.take(self.coef.reshape(5, -1), idx, axis=1)
+        _, p0, v0, a0, j = seg = self.coef.reshape(5, -1).take(idx, axis=1)
         dt = t[:, None] - seg[0]
         acc = a0 + dt * j
         vel = v0 + dt * (a0 + acc) * 0.5
@@ -121,7 +121,7 @@ class Segments:
         tau = -a / np.where(jerky, j, 1.0)
         tau = np.where(jerky & (tau > 0.0) & (tau < seg_len), tau, 0.0)
         v_int = v + tau * (a + tau * j * 0.5)
-        peak = np.maximum(np.abs(v), np.abs(v_int)).max(axis=-1)
+        peak = np.maximum.reduce(np.maximum(np.abs(v), np.abs(v_int)), axis=-1)
         return np.sqrt((peak * peak).sum(axis=-1))
 
 

@@ -24,7 +24,7 @@ def _segments(raw: np.ndarray, brakes, duration) -> Segments:
     m, d, _ = raw.shape
     coef = np.zeros((5, m, d, 10))
     flat = coef.reshape(5, m * d, 10)
-    np.cumsum(raw[..., 0:7], axis=-1, out=coef[0, ..., 3:])
+    np.add.accumulate(raw[..., 0:7], axis=-1, out=coef[0, ..., 3:])
     coef[1:4, ..., 2:] = raw[..., 7:31].reshape(m, d, 3, 8).transpose(2, 0, 1, 3)
     coef[4, ..., 2:9] = raw[..., 31:38]
     for row, b in brakes:

@@ -35,7 +35,7 @@ def rotation_budget(wheels: WheelLayout | TeamWheels, speed_mps, headroom_frac: 
     row_xy, row_w, limit = _wheel_rows(wheels)
     v = np.asarray(speed_mps, dtype=float)[..., None]
     with np.errstate(divide="ignore"):
-        w = (((1.0 - headroom_frac) * limit - row_xy * v) / row_w).min(axis=-1)
+        w = np.minimum.reduce(((1.0 - headroom_frac) * limit - row_xy * v) / row_w, axis=-1)
     return np.minimum(np.maximum(w, omega_floor_radps), omega_cap_radps)
 
 

@@ -181,7 +181,7 @@ class Paths(_MovingPoints):
             c = self._centres(np.arange(self.count), t_s)
         else:
             c = self.pos[:, :kq].transpose(0, 2, 1)
-        return c, np.broadcast_to((self.margin_m + self.radius)[:, None], (self.count, kq)), None
+        return c, np.repeat((self.margin_m + self.radius)[:, None], kq, axis=1), None
 
     def bounds(self, t_s):
         c = self._centres(np.arange(self.count), t_s)

@@ -91,11 +91,11 @@ class LatencyPredictor:
             p += vel * (max(t_from - t_state_ns, 0) / 1e9)
         ks, durs = [], []
         for k in range(k0, h):
-            end = times[k + 1] if k + 1 < h else t_eff_ns
-            dur = (min(end, t_eff_ns) - max(t_from, times[k])) / 1e9
-            if dur > 0:
+            end = times[k + 1] if k + 1 < h and times[k + 1] < t_eff_ns else t_eff_ns
+            begin = times[k] if times[k] > t_from else t_from
+            if end > begin:
                 ks.append(k)
-                durs.append(dur)
+                durs.append((end - begin) / 1e9)
         if ks:
             u = self._u[ks]                                                    # (L, N, 3)
             valid = self._valid[ks]
@@ -116,7 +116,7 @@ class LatencyPredictor:
             disp = u * dur_a + (b_k - u) * lag                                     # (L, N, 3)
             turn = disp[..., 2]
             heading = p[:, 2] + np.add.accumulate(turn, axis=0) - turn / 2
-            p += body_to_world(disp, heading).sum(axis=0)
+            p += np.add.reduce(body_to_world(disp, heading), axis=0)
         p[:, 2] = wrap_angle(p[:, 2])
         return p, body_to_world(b, p[:, 2]), b
 

@@ -87,9 +87,10 @@ class RuckigSolver:
         (what ``Trajectory.at_time`` evaluates from). Raises ``ValueError`` naming the row when
         Ruckig rejects an input.
         """
-        rows = [np.asarray(x, dtype=float).tolist() for x in
-                (p0, v0, a0, target, vmax, amax, amin, jmax)]
-        m = len(rows[0])
+        p0 = np.asarray(p0, dtype=float)
+        m = len(p0)
+        rows = np.concatenate((p0, v0, a0, target, vmax, amax, amin, jmax),
+                              dtype=float).reshape(8, m, self.dofs).tolist()
         mins = None if min_duration is None else np.asarray(min_duration, float).tolist()
         inp, traj, otg = self._inp, self._traj, self._otg
         working = Result.Working

@@ -199,20 +199,20 @@ def push_out(points, owner, obs: Obstacles, extra_m: float, passes: int = 4) -> 
              if kind.count and not isinstance(kind, KeepIn)]
     for _ in range(passes):
         inside = np.minimum(np.maximum(p, lo), hi)
-        moved = bool((inside != p).any())
+        moved = bool(np.logical_or.reduce(inside != p, axis=None))
         p = inside
         for kind, mask in kinds:
-            pm, pq = np.nonzero(mask)
+            pm, pq = mask.nonzero()
             if not len(pm):
                 continue
             d = kind.rest_distance(p[pm, 0:1], p[pm, 1:2], pq, grad=False)[:, 0]
             over = r[pm] + kind.need(pq, zero)[:, 0] + extra_m - d
-            if not (over > 0).any():
+            if not np.maximum.reduce(over) > 0:
                 continue
             depth = np.full(mask.shape, -np.inf)
             depth[pm, pq] = over
             j = np.argmax(depth, axis=1)
-            rows = np.flatnonzero(depth[np.arange(len(p)), j] > 0)
+            rows = (depth[np.arange(len(p)), j] > 0).nonzero()[0]
             q = j[rows]
             p[rows] = kind.exit(p[rows], q, r[rows] + kind.need(q, zero)[:, 0] + extra_m,
                                 lo[rows], hi[rows])

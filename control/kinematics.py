@@ -216,7 +216,7 @@ def body_to_world(body_vel, theta_rad) -> np.ndarray:
 
 def _stack3(vx, vy, v) -> np.ndarray:
     """(vx, vy, v's ω) stacked on a last axis of 3 (broadcast where θ had more dimensions)."""
-    out = np.empty((*np.shape(vx), 3))
+    out = np.empty((*vx.shape, 3))
     out[..., 0] = vx
     out[..., 1] = vy
     out[..., 2] = v[..., 2]

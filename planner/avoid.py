@@ -339,8 +339,8 @@ class Avoider:
         Robots in ``reuse`` (N,) keep their row of ``kept`` (N: last tick's plans, already
         shifted to start now) in place of their direct plan: no solve, no candidates,
         detour flag and pending search unchanged. A kept plan is checked with the direct plans;
-        if it collides, its robot gets a fresh direct plan and, if that collides too, its
-        candidates (kept winner included) in the second round.
+        if it collides, its robot gets a fresh direct plan and its candidates (kept winner
+        included) together in the second round.
 
         One batch per tick: the direct plans of all robots and the candidates of the robots whose
         direct plan collided last tick are solved and checked together. A robot whose direct plan
@@ -389,28 +389,15 @@ class Avoider:
         c_hit = hit_all[n_checked:]
         stuck = np.zeros(n, bool)
         stuck[checked] = inside[:n_checked]
-        replan = np.zeros(0, int)
-        if len(r):
-            bad = r[np.isfinite(t_hit[r])]
-            if len(bad):
-                # a kept plan collides: its robot is planned afresh, direct plan and candidates
-                direct = Plan.direct(solve_segments(self.solver, p0[bad], v0[bad], a0[bad],
-                                                    goal[bad], lim.take(bad)))
-                pos_b = direct.positions(self.t_s)
-                hit_b, in_b = first_collision(pos_b, self.t_s, bad, obs, self.k_moving,
-                                              with_start=True)
-                plans = plans.replaced(bad, direct)
-                xy_all[np.searchsorted(checked, bad)] = pos_b.transpose(0, 2, 1)
-                t_hit[bad], stuck[bad] = hit_b, in_b
-                held[bad] = False
-                r = held.nonzero()[0]
-                replan = bad[np.isfinite(hit_b)]
-        xy_robot = np.full((n, 2, len(self.t_s)), np.nan)
-        xy_robot[checked] = xy_all[:n_checked]
-
+        # a kept plan that collides: its robot is planned afresh at once, direct plan and
+        # candidates in one batch (as on its periodic replan tick)
+        bad = r[np.isfinite(t_hit[r])] if len(r) else r
+        if len(bad):
+            held[bad] = False
+            r = held.nonzero()[0]
         urgent = (active & (t_hit <= self.cfg.urgent_s) & ~self._need).nonzero()[0]
-        if len(replan):
-            urgent = _union(urgent, replan, n)
+        if len(bad):
+            urgent = _union(urgent, bad, n)
         more = []
         if len(idx) and stuck[idx].any():
             more.append(self._escapes(idx[stuck[idx]], p0, obs))
@@ -420,17 +407,28 @@ class Avoider:
                 more.append(self._escapes(urgent[stuck[urgent]], p0, obs))
         if more:
             more = Candidates.join(more)
-            leg1 = solve_segments(self.solver, p0[more.owner], v0[more.owner], a0[more.owner],
-                                  more.point, lim.take(more.owner))
-            plans2, switch2 = self._two_legs(more, leg1, 0, goal, lim)
+            nb = len(bad)
+            rows = np.concatenate([bad, more.owner])
+            first2 = solve_segments(self.solver, p0[rows], v0[rows], a0[rows],
+                                    np.concatenate([goal[bad], more.point]), lim.take(rows))
+            plans2, switch2 = self._two_legs(more, first2, nb, goal, lim)
             pos2 = plans2.positions(self.t_s)
-            hit2 = first_collision(pos2, self.t_s, more.owner, obs, self.k_moving)
-            xy_all = np.concatenate([xy_all, pos2.transpose(0, 2, 1)])
+            hit2 = first_collision(pos2, self.t_s, rows, obs, self.k_moving)
+            xy2 = pos2.transpose(0, 2, 1)
+            if nb:
+                t_hit[bad] = hit2[:nb]
+                xy_all[checked.searchsorted(bad)] = xy2[:nb]
+                plans = plans.replaced(bad, plans2.take(slice(0, nb)),
+                                       plans2.take(slice(nb, None)))
+            else:
+                plans = concat_plans([plans, plans2])
+            xy_all = np.concatenate([xy_all, xy2[nb:]])
             cand = Candidates.join([cand, more])
-            plans = concat_plans([plans, plans2])
             switch = switch2 if switch is None else np.concatenate([switch, switch2])
-            c_hit = np.concatenate([c_hit, hit2])
+            c_hit = np.concatenate([c_hit, hit2[nb:]])
             idx = _union(idx, urgent, n)
+        xy_robot = np.full((n, 2, len(self.t_s)), np.nan)
+        xy_robot[checked] = xy_all[:n_checked]
         need = active & np.isfinite(t_hit)
         need[r] = self._need[r]
         self._need = need

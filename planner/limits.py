@@ -49,9 +49,16 @@ def split_limits(disp, v0, a0, speed, accel, brake, jerk) -> AxisLimits:
     clipped into the box (velocity stays continuous); if |v0| exceeds ``speed``, ψ follows v0 so
     Ruckig brakes along a straight line.
     """
-    disp, v0, a0 = (np.asarray(x, dtype=float) for x in (disp, v0, a0))
     spd, acc, brk, jrk = (np.asarray(x, dtype=float).reshape(-1, 1)
                           for x in (speed, accel, brake, jerk))
+    return _split(disp, v0, a0, spd, acc, brk, jrk)
+
+
+def _split(disp, v0, a0, spd, acc, brk, jrk) -> AxisLimits:
+    """``split_limits`` with the limits as columns (M, 1) or (1, 1)."""
+    disp = np.asarray(disp, dtype=float)
+    v0 = np.asarray(v0, dtype=float)
+    a0 = np.asarray(a0, dtype=float)
     toward_pos = disp >= 0.0
     up_lim = np.where(toward_pos, acc, brk)                          # toward +axis
     down_lim = np.where(toward_pos, brk, acc)                        # toward -axis
@@ -112,20 +119,27 @@ def unwrap_target(theta0_rad, goal_rad):
     return np.asarray(theta0_rad) + angle_diff(goal_rad, theta0_rad)
 
 
-@dataclass(frozen=True)
 class Limits2D:
-    """2-D translation limits per robot (N,): speed, accelerating, braking, jerk."""
+    """2-D translation limits per robot (N,): speed, accelerating, braking, jerk, held as
+    ``columns`` (4, N, 1), the form ``split_limits`` computes with."""
 
-    speed: np.ndarray
-    accel: np.ndarray
-    brake: np.ndarray
-    jerk: np.ndarray
+    __slots__ = ("columns",)
+
+    def __init__(self, speed, accel, brake, jerk) -> None:
+        self.columns = np.array((speed, accel, brake, jerk), dtype=float)[..., None]
+
+    speed = property(lambda self: self.columns[0, :, 0])
+    accel = property(lambda self: self.columns[1, :, 0])
+    brake = property(lambda self: self.columns[2, :, 0])
+    jerk = property(lambda self: self.columns[3, :, 0])
 
     def take(self, index) -> Limits2D:
-        return Limits2D(self.speed[index], self.accel[index], self.brake[index], self.jerk[index])
+        out = object.__new__(Limits2D)
+        out.columns = self.columns[:, index]
+        return out
 
 
 def solve_segments(solver: RuckigSolver, p0, v0, a0, goal, lim: Limits2D) -> Segments:
     """Time-optimal direct translations (M) from (p0, v0, a0) to rest at ``goal``, split limits."""
-    ax = split_limits(goal - p0, v0, a0, lim.speed, lim.accel, lim.brake, lim.jerk)
+    ax = _split(goal - p0, v0, a0, *lim.columns)
     return solver.solve(p0, ax.v0, ax.a0, goal, ax.vmax, ax.amax, ax.amin, ax.jmax)

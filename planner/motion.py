@@ -199,6 +199,7 @@ class MotionPlanner:
         self._last_speed = np.zeros(n_robots)
         self._last_avoid = np.zeros(n_robots, bool)
         self._last_planned = np.zeros(n_robots, bool)
+        self._last_free = np.zeros(n_robots, bool)
         self._last_theta = np.full(n_robots, np.nan)
 
     @property
@@ -339,6 +340,7 @@ class MotionPlanner:
                                 obstacles, avoid, reuse, kept)
         self._ticks += 1
         self._last_goal, self._last_speed, self._last_avoid = goal_xy, speed, avoid
+        self._last_free = res.t_hit_s == np.inf
         self._last_planned = drive & ~brake
         xy = res.plan
         self._samples = (t_eff, res.positions)
@@ -417,8 +419,8 @@ class MotionPlanner:
         ticks."""
         if self._last_goal is None or self.cfg.replan_ticks <= 1:
             return None
-        reuse = (keep & planned & self._last_planned & (speed == self._last_speed)
-                 & (avoid == self._last_avoid)
+        reuse = (keep & planned & self._last_planned & self._last_free
+                 & (speed == self._last_speed) & (avoid == self._last_avoid)
                  & (goal_xy == self._last_goal).all(axis=1)
                  & ((self._ticks + self._all) % self.cfg.replan_ticks != 0))
         return reuse if reuse.any() else None

@@ -28,6 +28,7 @@ from planner.segments import Plan, Segments, concat_plans
 from planner.solver import RuckigSolver
 
 _BIG = 1e9
+_INF = np.array([np.inf])
 _DEEPER_TOL_M = 1e-4
 _ESCAPES = 8  # escape directions tried when a robot starts inside an obstacle
 
@@ -71,11 +72,10 @@ def _hits(gap: np.ndarray, grow=None) -> np.ndarray:
     return viol & (ever_clear | deeper)
 
 
-def _pairs(kind: ObstacleKind, lo, hi, owner_mask, reach, t_s):
+def _pairs(kind: ObstacleKind, olo, ohi, lo, hi, owner_mask, reach):
     """(plan, obstacle) pairs (P,), (P,) whose bounding boxes meet: plans spanning ``lo``..``hi``
-    (M, 2), widened by their robots' radii ``reach`` (M,); for the keep-in box, the plans that
-    come within reach of a wall."""
-    olo, ohi = kind.bounds(t_s)
+    (M, 2), widened by their robots' radii ``reach`` (M,), and obstacles' ``bounds`` ``olo``..
+    ``ohi``; for the keep-in box, the plans that come within reach of a wall."""
     rr = reach[:, None, None]
     if isinstance(kind, KeepIn):
         near = ((lo[:, None, :] < olo + rr) | (hi[:, None, :] > ohi - rr)).any(axis=2)
@@ -148,7 +148,7 @@ def first_collision(pos, t_s, owner, obs: Obstacles, k_moving: int | None = None
     first.fill(k)
     inside = np.zeros(m, bool)
     km = k if k_moving is None else k_moving
-    others = [kind for kind in obs.kinds if kind.count and not kind.moving]
+    others = obs.statics
     tracks = obs.tracks(t_s[:km]) if m else None
     if tracks is not None:
         # every moving point (circles, teammates' paths) in one batch
@@ -167,8 +167,8 @@ def first_collision(pos, t_s, owner, obs: Obstacles, k_moving: int | None = None
             if start is not None:
                 inside[pm[start]] = True
     span = (np.minimum.reduce(xy, axis=2), np.maximum.reduce(xy, axis=2)) if others else None
-    for kind in others:
-        pm, pq = _pairs(kind, *span, kind.mask[owner], r, t_s)
+    for kind, olo, ohi in others:
+        pm, pq = _pairs(kind, olo, ohi, *span, kind.mask[owner], r)
         if not len(pm):
             continue
         g = kind.grow(pq, t_s)
@@ -177,7 +177,7 @@ def first_collision(pos, t_s, owner, obs: Obstacles, k_moving: int | None = None
         np.minimum.at(first, pm, hit)
         if start is not None:
             inside[pm[start]] = True
-    t_hit = np.append(t_s, np.inf)[first]
+    t_hit = np.concatenate((t_s, _INF))[first]
     return (t_hit, inside) if with_start else t_hit
 
 

@@ -16,6 +16,7 @@ Adding a kind is one class here (and one line in ``planner.motion.build_obstacle
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -330,9 +331,14 @@ class Obstacles:
     kinds: tuple[ObstacleKind, ...]
     team: int = 0
 
-    @property
+    @cached_property
     def keep_in(self) -> KeepIn:
         return next(k for k in self.kinds if isinstance(k, KeepIn))
+
+    @cached_property
+    def statics(self) -> tuple[tuple[ObstacleKind, np.ndarray, np.ndarray], ...]:
+        """The kinds that do not move, each with its ``bounds`` (the same at every time)."""
+        return tuple((k, *k.bounds(_NOW)) for k in self.kinds if k.count and not k.moving)
 
     def tracks(self, t_s: np.ndarray) -> Tracks | None:
         """The moving kinds at times ``t_s`` (K,) as one ``Tracks`` (None if there are none);

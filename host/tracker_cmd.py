@@ -29,8 +29,10 @@ def run_tracker(args: argparse.Namespace) -> int:
         say("tracker", f"detections {field_keys.detection('*')} → {team_keys.world}; "
                        f"bus {bus_line(bus.config)}")
         stats = run_paced(node.tick, TRACKER_PERIOD_NS, clock, stop)
+    rejects = dict(node.rejects.counts)
     say("tracker", f"stopped ({stop.signal_name or 'duration'}): {stats.ticks} ticks, "
-                   f"{stats.skipped} late ticks skipped")
+                   f"{stats.skipped} late ticks skipped, {node.frames_in} frames, "
+                   f"{node.published} world states, rejected {rejects or 'none'}")
     return 0
 
 

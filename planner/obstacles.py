@@ -75,12 +75,6 @@ class ObstacleKind:
         step = (need - d[:, 0])[:, None]
         return p + step * np.column_stack([gx[:, 0], gy[:, 0]])
 
-    def take(self, mask: np.ndarray) -> ObstacleKind:
-        """The same obstacles with another mask."""
-        out = object.__new__(type(self))
-        out.__dict__.update(self.__dict__, mask=mask)
-        return out
-
 
 def _unit(dx, dy, d):
     """(dx, dy) / d, (1, 0) where d is zero."""
@@ -156,6 +150,14 @@ class Circles(_MovingPoints):
 
     def resting(self):
         return ~self.fast
+
+    def without_first(self, count: int) -> Circles:
+        """These circles less the first ``count`` (our own robots, when their plans replace
+        them)."""
+        if not count:
+            return self
+        return Circles(self.pos[count:], self.vel[count:], self.radius[count:], self.margin_m,
+                       self.growth_mps, self.predict_s, self.mask[:, count:])
 
 
 @dataclass(frozen=True)
@@ -325,7 +327,7 @@ class Tracks:
 class Obstacles:
     """Everything N planned robots must keep clear of during one tick: our robots' radii (N,)
     and the obstacle kinds. The first ``team`` circles of ``circles`` are our own robots
-    (``with_team_paths`` replaces them by the paths of their plans)."""
+    (``with_team_paths`` replaces them by the paths of their plans; its result has ``team`` 0)."""
 
     robot_radius_m: np.ndarray
     kinds: tuple[ObstacleKind, ...]
@@ -356,21 +358,17 @@ class Obstacles:
 
     def with_team_paths(self, paths, t_s, visible, margin_m: float) -> Obstacles:
         """Our robots as the paths (N, K, 2) of their plans at times ``t_s`` (K,) instead of
-        constant-velocity circles: robot i avoids every other visible robot j along j's plan."""
+        constant-velocity circles (their circles are dropped): robot i avoids every other
+        visible robot j along j's plan."""
         n = len(paths)
         visible = np.asarray(visible, bool)
         others = ~np.eye(n, dtype=bool)
-        kinds = []
-        for k in self.kinds:
-            if isinstance(k, Circles) and self.team:
-                mask = k.mask.copy()
-                mask[:, :self.team] = False
-                k = k.take(mask)
-            kinds.append(k)
+        kinds = [k.without_first(self.team) if isinstance(k, Circles) else k
+                 for k in self.kinds]
         kinds.append(Paths(np.asarray(paths, float), np.asarray(t_s, float),
                            np.asarray(self.robot_radius_m, float), margin_m,
                            others if visible.all() else others & visible[None, :]))
-        return Obstacles(self.robot_radius_m, tuple(kinds), self.team)
+        return Obstacles(self.robot_radius_m, tuple(kinds))
 
 
 def _stack_tracks(obs: Obstacles, t_s) -> Tracks | None:

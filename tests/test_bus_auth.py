@@ -151,7 +151,8 @@ def accepts(port: int) -> bool:
 
 def spin() -> RobotCommand:
     """A spin command stamped now on the monotonic clock the radio judges its age by."""
-    return RobotCommand(t_ns=time.monotonic_ns(), robot_id=0, vx_mps=0.0, vy_mps=0.0, omega_radps=OMEGA_RADPS)
+    return RobotCommand(t_ns=time.monotonic_ns(), robot_id=0, vx_mps=0.0, vy_mps=0.0,
+                        omega_radps=OMEGA_RADPS)
 
 
 def wheels_packet(seq: int, omega: float) -> bytes:

@@ -144,8 +144,7 @@ def first_collision(pos, t_s, owner, obs: Obstacles, k_moving: int | None = None
     x, y = xy[:, 0], xy[:, 1]                                             # (M, K)
     owner = np.asarray(owner)
     r = obs.robot_radius_m[owner]
-    first = np.empty(m, int)
-    first.fill(k)
+    first = np.full(m, k)
     inside = np.zeros(m, bool)
     km = k if k_moving is None else k_moving
     others = obs.statics
@@ -199,7 +198,7 @@ def push_out(points, owner, obs: Obstacles, extra_m: float, passes: int = 4) -> 
              if kind.count and not isinstance(kind, KeepIn)]
     for _ in range(passes):
         inside = np.minimum(np.maximum(p, lo), hi)
-        moved = bool(np.logical_or.reduce(inside != p, axis=None))
+        moved = bool((inside != p).any())
         p = inside
         for kind, mask in kinds:
             pm, pq = mask.nonzero()
@@ -207,7 +206,7 @@ def push_out(points, owner, obs: Obstacles, extra_m: float, passes: int = 4) -> 
                 continue
             d = kind.rest_distance(p[pm, 0:1], p[pm, 1:2], pq, grad=False)[:, 0]
             over = r[pm] + kind.need(pq, zero)[:, 0] + extra_m - d
-            if not np.maximum.reduce(over) > 0:
+            if not (over > 0).any():
                 continue
             depth = np.full(mask.shape, -np.inf)
             depth[pm, pq] = over

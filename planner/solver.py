@@ -24,7 +24,7 @@ def _segments(raw: np.ndarray, brakes, duration) -> Segments:
     m, d, _ = raw.shape
     coef = np.zeros((5, m, d, 10))
     flat = coef.reshape(5, m * d, 10)
-    np.cumsum(raw[..., 0:7], axis=-1, out=coef[0, ..., 3:])
+    np.add.accumulate(raw[..., 0:7], axis=-1, out=coef[0, ..., 3:])
     coef[1:4, ..., 2:] = raw[..., 7:31].reshape(m, d, 3, 8).transpose(2, 0, 1, 3)
     coef[4, ..., 2:9] = raw[..., 31:38]
     for row, b in brakes:
@@ -87,9 +87,10 @@ class RuckigSolver:
         (what ``Trajectory.at_time`` evaluates from). Raises ``ValueError`` naming the row when
         Ruckig rejects an input.
         """
-        rows = [np.asarray(x, dtype=float).tolist() for x in
-                (p0, v0, a0, target, vmax, amax, amin, jmax)]
-        m = len(rows[0])
+        p0 = np.asarray(p0, dtype=float)
+        m = len(p0)
+        rows = np.concatenate((p0, v0, a0, target, vmax, amax, amin, jmax),
+                              dtype=float).reshape(8, m, self.dofs).tolist()
         mins = None if min_duration is None else np.asarray(min_duration, float).tolist()
         inp, traj, otg = self._inp, self._traj, self._otg
         working = Result.Working

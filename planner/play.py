@@ -128,7 +128,7 @@ class Play:
                                heading_tol_rad=cfg.kick_heading_tol_rad,
                                push_speed_mps=cfg.kick_push_speed_mps)
         self._inset = self.body.radius_m + 0.02      # targets keep the body on the field
-        self._ball_inset = -self.body.radius_m * 0.5  # at the ball, at most half of it off
+        self._ball_inset = 0.0    # at the ball, the centre on the field (half the body may be off)
         self.tracker = GameTracker(team, cfg.in_play_distance_m, cfg.kickoff_timeout_s,
                                    cfg.free_kick_timeout_s)
         self.mem = _Memory()
@@ -564,12 +564,14 @@ class Play:
         return skills.go_to(x, y, 0.0)
 
     def _inside(self, rid: int, a: Action) -> Action:
-        """Keep every target's robot body on the field, the ball's robots at least half on it
-        (parked robots and the placer excepted)."""
+        """Keep every target's robot body on the field, the ball's robots (kicking too) with
+        their centre on it (parked robots and the placer excepted): a robot wholly off the field
+        while the ball is in play is a foul, and collisions and overshoot need the margin."""
         role = self.roles.get(rid)
-        if a.stop or role in ("parked", "placer") or a.kick_speed_mps > 0:
+        if a.stop or role in ("parked", "placer"):
             return a                      # the placer fetches the ball from wherever it is
-        inset = self._ball_inset if role in ("attacker", "keeper") else self._inset
+        inset = (self._ball_inset if role in ("attacker", "keeper") or a.kick_speed_mps > 0
+                 else self._inset)
         x, y = skills.clamp_to_field(a.x_m, a.y_m, self.geometry, inset)
         return a if (x, y) == (a.x_m, a.y_m) else replace(a, x_m=x, y_m=y)
 

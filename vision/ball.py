@@ -14,18 +14,17 @@ from core import patterns
 
 def on_robot_top(points_m: np.ndarray, robots_xy_m: np.ndarray,
                  robots_theta_rad: np.ndarray) -> np.ndarray:
-    """True for points (N, 2) inside any robot's top outline (pattern circle cut at the front).
-
-    Points and robots are on the same plane (the robots' top plane).
+    """True for points (N,) inside any of R robots' top outline (pattern circle cut at the
+    front). ``points_m`` is (N, 2), or (R, N, 2): the points seen on each robot's own top plane.
     """
-    if len(points_m) == 0 or len(robots_xy_m) == 0:
-        return np.zeros(len(points_m), bool)
-    d = points_m[:, None, :] - robots_xy_m[None, :, :]
-    c, s = np.cos(robots_theta_rad)[None], np.sin(robots_theta_rad)[None]
-    fwd = c * d[..., 0] + s * d[..., 1]
-    inside = (np.hypot(d[..., 0], d[..., 1]) < patterns.PATTERN_RADIUS_M) & (
-        fwd < patterns.PATTERN_FRONT_CUT_M)
-    return inside.any(axis=1)
+    pts = np.asarray(points_m, float)
+    if pts.shape[-2] == 0 or len(robots_xy_m) == 0:
+        return np.zeros(pts.shape[-2], bool)
+    d = pts - robots_xy_m[:, None, :]  # (R, N, 2)
+    c, s = np.cos(robots_theta_rad)[:, None], np.sin(robots_theta_rad)[:, None]
+    inside = (d[..., 0] ** 2 + d[..., 1] ** 2 < patterns.PATTERN_RADIUS_M**2) & (
+        c * d[..., 0] + s * d[..., 1] < patterns.PATTERN_FRONT_CUT_M)
+    return inside.any(axis=0)
 
 
 def size_confidence(area_px: np.ndarray, expected_px: np.ndarray) -> np.ndarray:

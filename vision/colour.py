@@ -16,8 +16,6 @@ its boxes' bits. Up to 8 boxes give a uint8 image, up to 16 a uint16 one.
 
 from __future__ import annotations
 
-import bisect
-import functools
 import math
 import tomllib
 from collections.abc import Iterable, Mapping, Sequence
@@ -198,6 +196,28 @@ def measure_lighting(image_bgr: np.ndarray, settings: NormaliseSettings) -> np.n
 # --- tables ---------------------------------------------------------------------------------
 
 
+class Scratch:
+    """Buffers reused from frame to frame, by name: a real-time loop allocates once (fresh
+    frame-sized arrays cost page faults on every frame). An array got for a name is valid until
+    that name is asked for again."""
+
+    def __init__(self) -> None:
+        self._views: dict[str, np.ndarray] = {}
+        self._flat: dict[str, np.ndarray] = {}
+
+    def get(self, name: str, shape: tuple[int, ...], dtype) -> np.ndarray:
+        """A C-contiguous array (contents undefined) of ``shape`` and ``dtype``."""
+        view = self._views.get(name)
+        if view is not None and view.shape == shape and view.dtype == dtype:
+            return view
+        size = math.prod(shape) * np.dtype(dtype).itemsize
+        flat = self._flat.get(name)
+        if flat is None or flat.size < size:
+            flat = self._flat[name] = np.empty(max(size, 1), np.uint8)
+        view = self._views[name] = flat[:size].view(dtype).reshape(shape)
+        return view
+
+
 @dataclass(frozen=True)
 class ColourTable:
     """Compiled lookup tables of some classes of a profile, under one lighting measurement.
@@ -206,7 +226,8 @@ class ColourTable:
     boxes in the classified image. Lighting measured on one tile is folded into the tables; on a
     grid of tiles it varies over the frame, so the tables are for gain 1 and ``gain_map`` (the
     tile gains interpolated to every pixel, fixed point x ``GAIN_ONE``) scales the frame first:
-    one ``cv2.multiply``, then the tables on whole channels (tile-by-tile lookups cost per row).
+    one ``cv2.multiply``, then the tables on whole channels. (Per-tile tables on tile views were
+    measured slower at 780 x 580: 144 ``cv2.LUT`` calls cost more than the multiply.)
     """
 
     class_bits: dict[str, int]
@@ -216,46 +237,59 @@ class ColourTable:
     y_edges: np.ndarray
     dtype: type
 
-    @functools.cached_property
-    def edges_lists(self) -> tuple[list[int], list[int]]:
-        return self.x_edges.tolist(), self.y_edges.tolist()
-
     @property
     def shape(self) -> tuple[int, int]:
         return int(self.y_edges[-1]), int(self.x_edges[-1])
 
-    def tile_of(self, u: float, v: float) -> tuple[int, int]:
-        """(ty, tx) of the lighting tile holding pixel (u, v)."""
-        xs, ys = self.edges_lists
-        tx = min(max(bisect.bisect_right(xs, u) - 1, 0), len(xs) - 2)
-        ty = min(max(bisect.bisect_right(ys, v) - 1, 0), len(ys) - 2)
-        return ty, tx
-
-    def classify(self, image_bgr: np.ndarray) -> np.ndarray:
-        """Box bits of every pixel of a full frame (uint8 or uint16, H x W)."""
+    def classify(self, image_bgr: np.ndarray, scratch: Scratch | None = None) -> np.ndarray:
+        """Box bits of every pixel of a full frame (uint8 or uint16, H x W), computed in
+        ``scratch``'s buffers when given."""
+        scratch = scratch or Scratch()
         if self.gain_map is not None:
-            image_bgr = cv2.multiply(image_bgr, self.gain_map, scale=1.0 / GAIN_ONE)
-        b, g, r = cv2.split(image_bgr)
-        bits = cv2.bitwise_and(cv2.LUT(b, self.tables[0]), cv2.LUT(g, self.tables[1]))
-        return cv2.bitwise_and(bits, cv2.LUT(r, self.tables[2]), dst=bits)
+            image_bgr = cv2.multiply(image_bgr, self.gain_map, scale=1.0 / GAIN_ONE,
+                                     dst=scratch.get("lit", image_bgr.shape, np.uint8))
+        return self._lookup(image_bgr, scratch)
 
-    def classify_mosaic(self, mosaic_bgr: np.ndarray, rects) -> np.ndarray:
-        """Box bits of a mosaic of image patches: ``rects`` are (x, y, w, h, channel tables) of
-        each patch; pixels outside every patch get 0."""
-        chans = cv2.split(mosaic_bgr)
-        outs = [np.zeros(mosaic_bgr.shape[:2], self.dtype) for _ in range(3)]
-        for x, y, w, h, tables in rects:
-            for c in range(3):
-                cv2.LUT(chans[c][y:y + h, x:x + w], tables[c], dst=outs[c][y:y + h, x:x + w])
-        bits = cv2.bitwise_and(outs[0], outs[1])
+    def classify_windows(self, image_bgr: np.ndarray, windows: np.ndarray, rows: np.ndarray,
+                         scratch: Scratch) -> np.ndarray:
+        """Box bits of a mosaic of image windows: window k (x0, y0, x1, y1, ends excluded) of
+        ``windows`` (n, 4) is lit like the full frame and placed at column 0, row ``rows[k]``;
+        the rest of the mosaic is 0 (rows between windows keep their blobs apart)."""
+        x0, y0, x1, y1 = windows.T
+        height = int((rows + y1 - y0).max()) + 1
+        mosaic = scratch.get("mosaic", (height, int((x1 - x0).max()), 3), np.uint8)
+        mosaic.fill(0)
+        gain = self.gain_map
+        for (a, b, c, d), r in zip(windows.tolist(), rows.tolist(), strict=True):
+            dst = mosaic[r:r + d - b, :c - a]
+            if gain is None:
+                dst[...] = image_bgr[b:d, a:c]
+            else:
+                cv2.multiply(image_bgr[b:d, a:c], gain[b:d, a:c], scale=1.0 / GAIN_ONE, dst=dst)
+        return self._lookup(mosaic, scratch)
+
+    def _lookup(self, image_bgr: np.ndarray, scratch: Scratch) -> np.ndarray:
+        shape = image_bgr.shape[:2]
+        planes = cv2.split(image_bgr, [scratch.get(n, shape, np.uint8) for n in "bgr"])
+        outs = planes if self.dtype == np.uint8 else [
+            scratch.get(f"lut{n}", shape, self.dtype) for n in "bgr"]
+        for c in range(3):
+            cv2.LUT(planes[c], self.tables[c], dst=outs[c])
+        bits = cv2.bitwise_and(outs[0], outs[1], dst=outs[0])
         return cv2.bitwise_and(bits, outs[2], dst=bits)
 
-    def mask(self, bits: np.ndarray, name: str) -> np.ndarray:
-        """uint8 mask (non-zero = in class ``name``) of a classified image."""
-        m = cv2.bitwise_and(bits, self.class_bits[name])
-        if m.dtype != np.uint8:
-            m = cv2.compare(m, 0, cv2.CMP_NE)
-        return m
+    def mask(self, bits: np.ndarray, name: str, out: np.ndarray | None = None) -> np.ndarray:
+        """uint8 mask (non-zero = in class ``name``) of a classified image (into ``out``)."""
+        if bits.dtype == np.uint8:
+            return cv2.bitwise_and(bits, self.class_bits[name], dst=out)
+        return cv2.compare(cv2.bitwise_and(bits, self.class_bits[name]), 0, cv2.CMP_NE, dst=out)
+
+    def masks(self, bits: np.ndarray, scratch: Scratch, classes=BLOB_CLASSES):
+        """The masks of ``classes`` one after the other, in one reused buffer (each is valid
+        until the next is made: ``findContours`` reads it and keeps nothing)."""
+        out = scratch.get("mask", bits.shape, np.uint8)
+        for name in classes:
+            yield self.mask(bits, name, out)
 
 
 def box_tables(profile: ColourProfile, gain_bgr, classes: Sequence[str] = BLOB_CLASSES):

@@ -62,62 +62,57 @@ EMPTY = Blobs(np.zeros((0, 8)))
 
 def blobs_from_contours(contours, labels: np.ndarray,
                         min_area_px: float = 1.0) -> tuple[Blobs, np.ndarray]:
-    """Moments of outer contours (as ``findContours`` returns them) and their labels (one per
-    contour), for the blobs of at least ``min_area_px`` pixels."""
+    """Moments of outer contours (as ``findContours`` returns them: int32 (k, 1, 2) arrays) and
+    their labels (one per contour), for the blobs of at least ``min_area_px`` pixels."""
     if not contours:
         return EMPTY, np.zeros(0, np.int64)
     n = len(contours)
     lengths = np.fromiter(map(len, contours), np.int64, n)
-    p = np.concatenate(contours).reshape(-1, 2).astype(np.float64)  # vertices (M, 2)
+    # one buffer of all vertices (faster than np.concatenate over many small arrays)
+    xy = np.frombuffer(b"".join(contours), np.int32).astype(np.float64)
+    x, y = xy[0::2], xy[1::2]
     starts = np.zeros(n, np.int64)
     np.cumsum(lengths[:-1], out=starts[1:])
-    nxt = np.arange(1, len(p) + 1)
+    nxt = np.arange(1, len(x) + 1)
     nxt[starts + lengths - 1] = starts
-    q = p[nxt]  # each vertex's successor
-    x, y, xn, yn = p[:, 0], p[:, 1], q[:, 0], q[:, 1]
-    s = p + q
-    # per vertex: 2 x signed area, boundary steps, the polygon's first and second moments
-    # (times 6, 6, 12), the boundary pixels' first moments (x 2), the vertices' sum
-    t = np.empty((len(p), 11))
-    cross = t[:, 0]
-    np.subtract(x * yn, xn * y, out=cross)
-    steps = np.abs(q - p).max(axis=1)
-    t[:, 1] = steps
-    t[:, 2:4] = s * cross[:, None]
-    t[:, 4:6] = (s * s - p * q) * cross[:, None]
-    t[:, 6] = (s[:, 0] * s[:, 1] + x * y + xn * yn) * cross
-    t[:, 7:9] = s * steps[:, None]
-    t[:, 9:11] = p
-    m = np.add.reduceat(t, starts, axis=0)
-    lo = np.minimum.reduceat(p, starts, axis=0)
-    hi = np.maximum.reduceat(p, starts, axis=0)
-    a2, boundary = m[:, 0], m[:, 1]
+    xn, yn = x[nxt], y[nxt]  # each vertex's successor
+    sx, sy = x + xn, y + yn
+    cross = x * yn - xn * y
+    steps = np.maximum(np.abs(xn - x), np.abs(yn - y))
+    red = np.add.reduceat
+    a2 = red(cross, starts)  # twice the signed area
+    boundary = red(steps, starts)
     count = np.abs(a2) / 2 + boundary / 2 + 1  # Pick: interior + boundary lattice points
-    mean = m[:, 9:11] / lengths[:, None]
+    # the polygon's moments (Green's theorem) times 6, 6, 6, 6, 12
+    mx, my = red(sx * cross, starts), red(sy * cross, starts)
+    mxx = red((sx * sx - x * xn) * cross, starts)
+    myy = red((sy * sy - y * yn) * cross, starts)
+    mxy = red((sx * sy + x * y + xn * yn) * cross, starts)
     flat = np.abs(a2) < 1e-9
-    safe = np.where(flat, 1.0, a2)[:, None]
+    safe = np.where(flat, 1.0, a2)
     # centroid of the blob's pixels: the polygon's first moments, plus half of the boundary
-    # pixels' (and their mean once), the first-moment analogue of Pick's theorem
-    b = m[:, 7:9] / 2
-    centre = (np.sign(a2)[:, None] * m[:, 2:4] / 6 + b / 2
-              + b / np.maximum(boundary, 1.0)[:, None]) / count[:, None]
-    single = boundary == 0
-    polygon = m[:, 2:4] / (3 * safe)  # the polygon's own centroid
-    # central second moments of the polygon, per unit area (none for a flat polygon)
-    mu = np.empty((n, 3))
-    mu[:, :2] = m[:, 4:6] / (6 * safe) - polygon * polygon
-    mu[:, 2] = m[:, 6] / (12 * safe[:, 0]) - polygon[:, 0] * polygon[:, 1]
-    mu[flat] = 0.0
-    half_tr = (mu[:, 0] + mu[:, 1]) / 2
-    disc = np.sqrt(np.maximum(half_tr**2 - (mu[:, 0] * mu[:, 1] - mu[:, 2] ** 2), 0.0))
-    # a pixel-centre polygon is half a pixel thinner than the blob each side
+    # pixels' (and their mean once), the first-moment analogue of Pick's theorem; a single
+    # pixel (no boundary) is its own vertex
+    bx, by = red(steps * sx, starts) / 2, red(steps * sy, starts) / 2
+    sign, nb = np.sign(a2), np.maximum(boundary, 1.0)
     out = np.empty((n, 8))
-    out[:, U:V + 1] = np.where(single[:, None], mean, centre)
+    out[:, U] = (sign * mx / 6 + bx / 2 + bx / nb) / count
+    out[:, V] = (sign * my / 6 + by / 2 + by / nb) / count
+    single = np.flatnonzero(boundary == 0)
+    out[single, U], out[single, V] = x[starts[single]], y[starts[single]]
     out[:, AREA] = count
+    # central second moments of the polygon, per unit area (none for a flat polygon)
+    pu, pv = mx / (3 * safe), my / (3 * safe)  # the polygon's own centroid
+    mu20 = np.where(flat, 0.0, mxx / (6 * safe) - pu * pu)
+    mu02 = np.where(flat, 0.0, myy / (6 * safe) - pv * pv)
+    mu11 = np.where(flat, 0.0, mxy / (12 * safe) - pu * pv)
+    half_tr = (mu20 + mu02) / 2
+    disc = np.sqrt(np.maximum(half_tr**2 - (mu20 * mu02 - mu11**2), 0.0))
+    # a pixel-centre polygon is half a pixel thinner than the blob each side
     out[:, ELONGATION] = np.sqrt((half_tr + disc + 1 / 12 + 0.25)
                                  / (np.maximum(half_tr - disc, 0.0) + 1 / 12 + 0.25))
-    out[:, X0:Y0 + 1] = lo
-    out[:, X1:Y1 + 1] = hi
+    out[:, X0], out[:, X1] = np.minimum.reduceat(x, starts), np.maximum.reduceat(x, starts)
+    out[:, Y0], out[:, Y1] = np.minimum.reduceat(y, starts), np.maximum.reduceat(y, starts)
     keep = count >= min_area_px
     return (Blobs(out), labels) if keep.all() else (Blobs(out[keep]), labels[keep])
 

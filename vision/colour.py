@@ -253,19 +253,22 @@ class ColourTable:
     def classify_windows(self, image_bgr: np.ndarray, windows: np.ndarray, rows: np.ndarray,
                          scratch: Scratch) -> np.ndarray:
         """Box bits of a mosaic of image windows: window k (x0, y0, x1, y1, ends excluded) of
-        ``windows`` (n, 4) is lit like the full frame and placed at column 0, row ``rows[k]``;
+        ``windows`` (n, 4) is copied to column 0, row ``rows[k]`` of the mosaic and lit like
+        the full frame (its part of the gain map copied alike, one multiply for the mosaic);
         the rest of the mosaic is 0 (rows between windows keep their blobs apart)."""
         x0, y0, x1, y1 = windows.T
-        height = int((rows + y1 - y0).max()) + 1
-        mosaic = scratch.get("mosaic", (height, int((x1 - x0).max()), 3), np.uint8)
+        shape = (int((rows + y1 - y0).max()) + 1, int((x1 - x0).max()), 3)
+        mosaic = scratch.get("mosaic", shape, np.uint8)
         mosaic.fill(0)
         gain = self.gain_map
+        if gain is not None:
+            gain_mosaic = scratch.get("mosaic_gain", shape, np.uint8)
         for (a, b, c, d), r in zip(windows.tolist(), rows.tolist(), strict=True):
-            dst = mosaic[r:r + d - b, :c - a]
-            if gain is None:
-                dst[...] = image_bgr[b:d, a:c]
-            else:
-                cv2.multiply(image_bgr[b:d, a:c], gain[b:d, a:c], scale=1.0 / GAIN_ONE, dst=dst)
+            mosaic[r:r + d - b, :c - a] = image_bgr[b:d, a:c]
+            if gain is not None:
+                gain_mosaic[r:r + d - b, :c - a] = gain[b:d, a:c]
+        if gain is not None:
+            mosaic = cv2.multiply(mosaic, gain_mosaic, scale=1.0 / GAIN_ONE, dst=mosaic)
         return self._lookup(mosaic, scratch)
 
     def _lookup(self, image_bgr: np.ndarray, scratch: Scratch) -> np.ndarray:

@@ -39,11 +39,10 @@ from core import patterns
 from core.camera import CameraModel, parse_calibration
 from core.config import Section
 from core.errors import UserError
-from core.geometry import FieldGeometry, wrap_angle
+from core.geometry import FieldGeometry
 from core.msgs import DetectedBall, DetectedRobot, DetectionFrame
 from vision import ball as ballmod
 from vision.blobs import AREA, ELONGATION, EMPTY, X0, X1, Y0, Y1, Blobs, U, V, find_class_blobs
-from vision.calibration import px_per_m
 from vision.colour import (
     BLOB_CLASSES,
     ColourProfile,
@@ -53,7 +52,7 @@ from vision.colour import (
     load_profile,
     measure_lighting,
 )
-from vision.patterns import fit_patterns, read_ids, slot_positions
+from vision.patterns import MODEL_M, fit_sorted, read_ids
 
 TEAMS = ("blue", "yellow")
 _ORANGE, _BLUE, _YELLOW, _PINK, _GREEN = (BLOB_CLASSES.index(c) for c in (
@@ -65,7 +64,11 @@ _KIND[[_PINK, _GREEN]] = 2
 _R_CENTRE = patterns.CENTER_DOT_DIAMETER_M / 2
 _CENTRE_AREA = math.pi * _R_CENTRE**2  # m^2: times (px per m)^2 gives the pixel area
 _DOT_AREA = math.pi * (patterns.ID_DOT_DIAMETER_M / 2) ** 2
-_FLIP_V = np.array([1.0, -1.0])  # pixel mode: v grows along -y
+_BALL_AREA = math.pi * patterns.BALL_RADIUS_M**2
+_MODEL_Z = MODEL_M[:, 0] + 1j * MODEL_M[:, 1]  # the id-dot slots, complex x + iy
+_CLASS_INDEX = np.arange(len(BLOB_CLASSES) + 1)
+_NEIGHBOURS = np.array([-1, 0, 1])
+_GRID_LAST = np.array([32, 24])  # the last node of the 33 x 25 grids of ``Detector._local_maps``
 Fraction = Annotated[float, Meta(gt=0.0)]
 
 
@@ -146,10 +149,11 @@ class Detector:
         self._frames_since_light = 0
         self._frames_since_full = 0
         self._tracks = _Tracks.empty()
-        self._scale_grid: tuple | None = None
+        self._maps: tuple | None = None
         robot_h = self.heights.robot_height_m
         self._planes = sorted({float(robot_h[t]) for t in TEAMS}
                               | {float(self.heights.ball_height_m)})
+        self._planes_arr = np.array(self._planes)
         team_plane = [self._planes.index(float(robot_h[t])) for t in TEAMS]
         self._team_plane = np.array(team_plane)
         self._ball_plane = self._planes.index(float(self.heights.ball_height_m))
@@ -321,40 +325,50 @@ class Detector:
 
     # --- geometry helpers --------------------------------------------------------------------
 
-    def _scales(self, px: np.ndarray, planes) -> np.ndarray:
-        """Local image scale (px per m, geometric mean of both axes) at pixels ``px`` (..., 2)
-        on the plane(s) of index ``planes`` (broadcast), from a coarse map of the camera over
-        the image at each plane's height (built once per image size)."""
+    def _local_maps(self) -> tuple:
+        """Per plane, on a 33 x 25 grid of the image: the image scale (px per m, geometric mean
+        of both axes) and the pixel's derivatives along field x and y (complex u + iv); built
+        once per image size."""
         h, w = self._table.shape
-        if self._scale_grid is None or self._scale_grid[0] != (h, w):
+        if self._maps is None or self._maps[0] != (h, w):
             gu, gv = np.meshgrid(np.linspace(0, w - 1, 33), np.linspace(0, h - 1, 25))
             grid = np.stack([gu.ravel(), gv.ravel()], 1)
-            maps = []
+            scales, jacobians = [], []
             for z in self._planes:
                 xy = self.camera.image_to_field(grid, z)
-                scale = px_per_m(self.camera, np.column_stack([xy, np.full(len(xy), z)]))
-                maps.append(np.nan_to_num(scale, nan=0.0).reshape(25, 33))
-            self._scale_grid = ((h, w), np.stack(maps), np.array([32 / (w - 1), 24 / (h - 1)]))
-        _, maps, per_px = self._scale_grid
-        # NaN pixels come in finite
-        i = np.clip(px * per_px + 0.5, 0, (32, 24)).astype(int)
-        return maps[planes, i[..., 1], i[..., 0]]
+                pts = np.column_stack([xy, np.full(len(xy), z)])
+                p0, dx, dy = (self.camera.field_to_image(pts + e) for e in (
+                    0.0, np.array([0.01, 0.0, 0.0]), np.array([0.0, 0.01, 0.0])))
+                jx, jy = (dx - p0) / 0.01, (dy - p0) / 0.01
+                scale = np.sqrt(np.abs(jx[:, 0] * jy[:, 1] - jx[:, 1] * jy[:, 0]))
+                scales.append(np.nan_to_num(scale, nan=0.0).reshape(25, 33))
+                jac = np.stack([jx[:, 0] + 1j * jx[:, 1], jy[:, 0] + 1j * jy[:, 1]], -1)
+                jacobians.append(np.nan_to_num(jac).reshape(25, 33, 2))
+            self._maps = ((h, w), np.stack(scales), np.stack(jacobians),
+                          np.array([32 / (w - 1), 24 / (h - 1)]))
+        return self._maps
+
+    def _grid_index(self, px: np.ndarray, per_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest grid node (row, column) of pixels (N, 2) (NaN pixels come in finite)."""
+        i = np.minimum(np.maximum(px * per_px + 0.5, 0), _GRID_LAST).astype(int)
+        return i[:, 1], i[:, 0]
+
+    def _scales(self, px: np.ndarray, planes) -> np.ndarray:
+        """Local image scale (px per m) at pixels (N, 2) on the planes of index ``planes``."""
+        _, scales, _, per_px = self._local_maps()
+        return scales[(planes, *self._grid_index(px, per_px))]
 
     def _colour_at(self, image: np.ndarray, px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Normalised BGR (N, 3), the 3 x 3 mean at pixels (N, 2), and which lie inside."""
+        """Normalised BGR (N, 3), the 3 x 3 mean at finite pixels (N, 2), and which lie inside."""
         h, w = image.shape[:2]
-        ok = np.isfinite(px).all(axis=1)
-        px = np.where(np.isfinite(px), px, -10.0)
-        ok &= (px[:, 0] >= 1) & (px[:, 0] <= w - 2) & (px[:, 1] >= 1) & (px[:, 1] <= h - 2)
-        u = np.clip(np.round(px[:, 0]).astype(int), 1, w - 2)
-        v = np.clip(np.round(px[:, 1]).astype(int), 1, h - 2)
-        offs = np.array([-1, 0, 1])
-        patch = image[v[:, None, None] + offs[None, :, None],
-                      u[:, None, None] + offs[None, None, :]]
-        mean = patch.reshape(len(px), -1, 3).astype(np.float32).mean(axis=1)
+        ok = (px[:, 0] >= 1) & (px[:, 0] <= w - 2) & (px[:, 1] >= 1) & (px[:, 1] <= h - 2)
+        uv = np.minimum(np.maximum(np.rint(px), 1), (w - 2, h - 2)).astype(int)
+        u, v = uv[:, 0], uv[:, 1]
+        patch = image[v[:, None, None] + _NEIGHBOURS[:, None], u[:, None, None] + _NEIGHBOURS]
+        mean = patch.reshape(len(px), 9, 3).sum(axis=1, dtype=np.float32) / 9
         table = self._table
-        ty = np.clip(np.searchsorted(table.y_edges, v, "right") - 1, 0, self._gains.shape[0] - 1)
-        tx = np.clip(np.searchsorted(table.x_edges, u, "right") - 1, 0, self._gains.shape[1] - 1)
+        ty = np.minimum(np.searchsorted(table.y_edges, v, "right") - 1, self._gains.shape[0] - 1)
+        tx = np.minimum(np.searchsorted(table.x_edges, u, "right") - 1, self._gains.shape[1] - 1)
         return mean * self._gains[ty, tx], ok
 
     def _sample_id_colour(self, image: np.ndarray, px: np.ndarray) -> np.ndarray:
@@ -369,7 +383,7 @@ class Detector:
     def _redness(self, image: np.ndarray, px: np.ndarray) -> np.ndarray:
         """(R - max(G, B)) / R at pixels: about 0.4-0.6 on a ball, little on smeared edges."""
         col, _ = self._colour_at(image, px)
-        return (col[:, 2] - col[:, :2].max(axis=1)) / np.maximum(col[:, 2], 1.0)
+        return (col[:, 2] - np.maximum(col[:, 0], col[:, 1])) / np.maximum(col[:, 2], 1.0)
 
     def _remembered_ids(self, colours: np.ndarray, team: np.ndarray, px: np.ndarray,
                         px_per_m: np.ndarray) -> np.ndarray:
@@ -386,7 +400,7 @@ class Detector:
             reach = patterns.PATTERN_RADIUS_M * px_per_m[n]
             for key, (u, v) in zip(tr.keys, tr.state[:, _U:_V + 1].tolist(), strict=True):
                 if (key[0] == "robot" and key[1] == TEAMS[int(team[n])] and key[2] in options
-                        and math.hypot(u - px[n, 0], v - px[n, 1]) < reach):
+                        and math.hypot(u - px[n].real, v - px[n].imag) < reach):
                     out[n] = key[2]
                     break
         return out
@@ -394,197 +408,209 @@ class Detector:
     # --- interpretation ----------------------------------------------------------------------
 
     def _interpret(self, blobs_cls_edge, image: np.ndarray) -> _Found:
-        """Robots and balls from the blobs of one frame (or of its windows)."""
+        """Robots and balls from the blobs of one frame (or of its windows), grouped by class
+        (``find_class_blobs`` order): positions as complex numbers x + iy."""
         blobs, cls, edge = blobs_cls_edge
-        h, w = image.shape[:2]
         d = blobs.data
-        plane_xy = scale = None
-        if self.camera is not None and len(d):
-            # every blob on every plane: one projection, one scale lookup
-            n_planes, n = len(self._planes), len(d)
-            pts = np.broadcast_to(d[:, U:V + 1], (n_planes, n, 2)).reshape(-1, 2)
-            plane_xy = self.camera.image_to_field(pts, np.repeat(self._planes, n))
-            plane_xy[~np.isfinite(plane_xy)] = 1e6  # rays that miss a plane: far off
-            plane_xy = plane_xy.reshape(n_planes, n, 2)
+        n = len(d)
+        if n == 0:
+            return _Found.of(_NO_ROBOTS, None, None, None, None)
+        starts = np.searchsorted(cls, _CLASS_INDEX).tolist()  # class k: [starts[k], starts[k+1])
+        pix = d[:, U:V + 1].view(complex)[:, 0]  # u + iv
+        if self.camera is not None:
+            # every blob on every plane: one projection (a ray that misses a plane: far off)
+            k = len(self._planes)
+            xy = self.camera.image_to_field(np.concatenate([d[:, U:V + 1]] * k) if k > 1
+                                            else d[:, U:V + 1], np.repeat(self._planes, n))
+            xy[xy != xy] = 1e6
+            plane = xy.view(complex).reshape(k, n)
             scale = self._scales(d[:, U:V + 1], self._class_plane[cls])
-        robots = self._robots(d, cls, edge, image, plane_xy, scale, ((w - 1) / 2, (h - 1) / 2))
-        return self._balls(d, cls, edge, robots, plane_xy, scale, ((w - 1) / 2, (h - 1) / 2),
-                           image)
+        else:
+            # pixel mode: a top view, +x along u, +y against v, origin at the image centre
+            h, w = image.shape[:2]
+            plane = np.conj(pix - complex((w - 1) / 2, (h - 1) / 2))
+            scale = None
+        robots = self._robots(d, cls, edge, starts, pix, plane, scale, image)
+        return self._balls(d, edge, starts, pix, plane, scale, robots, image)
 
-    def _robots(self, d, cls, edge, image, plane_xy, scale, centre_px) -> _Robots:
+    def _robots(self, d, cls, edge, starts, pix, plane, scale, image) -> _Robots:
         cfg = self.cfg
-        round_ = d[:, ELONGATION] <= cfg.max_elongation
-        kind = _KIND[cls]
-        centre_ok = (kind == 1) & round_ & ~edge
-        if plane_xy is not None:
-            ratio_all = d[:, AREA] / np.maximum(_CENTRE_AREA * scale**2, 1e-9)
-            centre_ok &= (ratio_all >= cfg.centre_area_range[0]) & (
-                ratio_all <= cfg.centre_area_range[1])
-        ci = np.flatnonzero(centre_ok)
-        di = np.flatnonzero((kind == 2) & round_)
+        t0, t1 = starts[_BLUE], starts[_PINK]  # team colours, then id dots to the end
+        el, area = d[:, ELONGATION], d[:, AREA]
+        ok = (el[t0:t1] <= cfg.max_elongation) & ~edge[t0:t1]
+        if scale is not None:  # a centre dot's size at that place
+            ratio_all = area[t0:t1] / np.maximum(_CENTRE_AREA * scale[t0:t1] ** 2, 1e-9)
+            ok &= (ratio_all >= cfg.centre_area_range[0]) & (ratio_all <= cfg.centre_area_range[1])
+        ci = np.flatnonzero(ok) + t0
+        di = np.flatnonzero(el[t1:] <= cfg.max_elongation) + t1
         if len(ci) == 0 or len(di) < 3:
             return _NO_ROBOTS
         team = cls[ci] - _BLUE  # 0 blue, 1 yellow
-        hidx = self._team_plane[team]
-        cpx = d[ci, U:V + 1]
-        if plane_xy is not None:
+        hp = self._team_plane[team]
+        if scale is not None:
             s = scale[ci]
-            ratio = ratio_all[ci]
-            cxy = plane_xy[hidx, ci]
-            rel = plane_xy[hidx[:, None], di[None, :]] - cxy[:, None, :]
-        else:
-            s = np.sqrt(d[ci, AREA] / math.pi) / _R_CENTRE
-            ratio = np.ones(len(ci))
-            cxy = (cpx - centre_px) * _FLIP_V / s[:, None]
-            rel = (d[None, di, U:V + 1] - cpx[:, None, :]) * _FLIP_V / s[:, None, None]
-        dratio = d[di, AREA] / np.maximum(_DOT_AREA * s**2, 1e-9)[:, None]
-        ring = np.abs(np.sqrt(rel[..., 0] ** 2 + rel[..., 1] ** 2) - patterns.ID_DOT_DISTANCE_M)
-        valid = (ring <= cfg.ring_tol_m) & (dratio >= cfg.dot_area_range[0]) & (
+            ratio = ratio_all[ci - t0]
+            zc = plane[hp, ci]
+            rel = plane[hp[:, None], di] - zc[:, None]
+        else:  # the scale from the centre dot's own size
+            s = np.sqrt(area[ci] / math.pi) / _R_CENTRE
+            ratio = None
+            zc = plane[ci] / s
+            rel = (plane[di] - plane[ci, None]) / s[:, None]
+        dev = np.abs(np.abs(rel) - patterns.ID_DOT_DISTANCE_M)
+        dratio = area[di] / (_DOT_AREA * s * s)[:, None]
+        valid = (dev <= cfg.ring_tol_m) & (dratio >= cfg.dot_area_range[0]) & (
             dratio <= cfg.dot_area_range[1])
         # only centres with three dots on their ring can make a robot
-        enough = valid.sum(axis=1) >= 3
-        if not enough.any():
+        if not (valid.sum(axis=1) >= 3).any():
             return _NO_ROBOTS
-        if not enough.all():
-            ci, team, hidx, cpx, cxy, s, ratio, rel, ring, valid = (
-                a[enough] for a in (ci, team, hidx, cpx, cxy, s, ratio, rel, ring, valid))
-        k = min(cfg.max_candidates, len(di))
-        order = np.argsort(np.where(valid, ring, np.inf), axis=1)[:, :k]  # into di
+        # candidates nearest the ring first (as many columns as the most any centre has)
+        k = min(cfg.max_candidates, int(valid.sum(axis=1).max()))
+        order = np.where(valid, dev, np.inf).argsort(axis=1)[:, :k]  # into di
         rows = np.arange(len(ci))[:, None]
-        sel_rel = rel[rows, order]
         dot_edge = edge[di[order]]
-        fit = fit_patterns(sel_rel, valid[rows, order], ~dot_edge, cfg.ring_tol_m,
-                           cfg.slot_tol_m)
+        fit = fit_sorted(rel[rows, order], valid[rows, order], ~dot_edge, cfg.slot_tol_m)
         g = np.flatnonzero((fit.n_filled >= 3) & (fit.rms_m <= cfg.max_rms_m))
         if len(g) == 0:
             return _NO_ROBOTS
-        slots = fit.slot_dot[g]  # (G, 4) into order columns
+        slots = fit.slot_dot[g]  # (G, 4) into order's columns
         has = slots >= 0
-        slot_col = np.maximum(slots, 0)
-        picked = order[g[:, None], slot_col]  # into di
-        colours = np.where(has, cls[di[picked]] - _PINK, -1)
-        theta, offset = fit.theta_rad[g], fit.offset_m[g]
-        team, hidx, cpx, s, cxy = team[g], hidx[g], cpx[g], s[g], cxy[g]
-        origin = cxy + offset
-        if plane_xy is None:
-            # refine each robot's scale from its own dot ring
-            used = has & ~dot_edge[g[:, None], slot_col]
-            ring_rel = sel_rel[g[:, None], slot_col]
-            dist = np.sqrt(ring_rel[..., 0] ** 2 + ring_rel[..., 1] ** 2)
+        col = np.maximum(slots, 0)
+        colours = np.where(has, cls[di[order[g[:, None], col]]] - _PINK, -1)
+        unit, origin = fit.unit[g], zc[g] + fit.offset[g]
+        team, hp, ci, s = team[g], hp[g], ci[g], s[g]
+        if not has.all():
+            colours = self._read_missing(image, colours, unit, origin, zc[g], hp, pix[ci], s)
+        ids = read_ids(colours)
+        # confidence: 4 dots or 3, the fit residual, and the centre's size
+        conf = np.where(fit.n_filled[g] == 4, 1.0, 0.7) * np.exp(
+            -0.5 * (fit.rms_m[g] / 0.008) ** 2
+            - (0.0 if ratio is None else 0.25 / math.log(2) * np.log(ratio[g]) ** 2))
+        fit_scale = s
+        if scale is None:  # refine each robot's scale from its own dot ring
+            used = has & ~dot_edge[g[:, None], col]
+            dist = np.abs(rel[rows[g], order[g[:, None], col]])
             mean_ring = (dist * used).sum(1) / np.maximum(used.sum(1), 1)
             fit_scale = s * np.where(used.any(1), mean_ring / patterns.ID_DOT_DISTANCE_M, 1.0)
-        else:
-            fit_scale = s
-        miss = colours < 0
-        if miss.any():
-            mi, mj = np.nonzero(miss)
-            slot_xy = slot_positions(theta[mi], origin[mi])[np.arange(len(mi)), mj]
-            if plane_xy is not None:
-                spx = self.camera.field_to_image(
-                    np.column_stack([slot_xy, np.asarray(self._planes)[hidx[mi]]]))
-            else:
-                spx = cpx[mi] + s[mi, None] * (slot_xy - cxy[mi]) * _FLIP_V
-            colours[mi, mj] = self._sample_id_colour(image, spx)
-        ids = read_ids(colours)
-        n_filled, rms = fit.n_filled[g], fit.rms_m[g]
-        conf = np.where(n_filled == 4, 1.0, 0.7) * np.exp(-0.5 * (rms / 0.008) ** 2) \
-            * ballmod.size_confidence(ratio[g], 1.0) ** 0.25
         if len(self._tracks):
             unread = np.flatnonzero((ids < 0) & ((colours < 0).sum(axis=1) == 1))
             if len(unread):
-                ids[unread] = self._remembered_ids(colours[unread], team[unread], cpx[unread],
+                ids[unread] = self._remembered_ids(colours[unread], team[unread], pix[ci[unread]],
                                                    fit_scale[unread])
                 conf[unread] *= np.where(ids[unread] >= 0, 0.5, 1.0)
-        if plane_xy is None:
+        if scale is None:
             s_all = float(np.median(fit_scale[ids >= 0])) if (ids >= 0).any() else 1.0
-            origin_px = cpx + s[:, None] * offset * _FLIP_V
-            xy = (origin_px - centre_px) * _FLIP_V / s_all
+            origin_px = pix[ci] + s * np.conj(fit.offset[g])
+            h, w = image.shape[:2]
+            origin = np.conj(origin_px - complex((w - 1) / 2, (h - 1) / 2)) / s_all
             fit_scale = np.full(len(g), s_all)
-        else:
-            xy = origin
-        keep = _strongest_apart(xy, np.where(ids >= 0, team * 16 + ids, -1), conf,
+        keep = _strongest_apart(origin, np.where(ids >= 0, team * 16 + ids, -1), conf,
                                 cfg.duplicate_distance_m)
         if len(keep) == 0:
             return _NO_ROBOTS
-        z = np.asarray(self._planes)[hidx[keep]]
-        if plane_xy is not None:
-            pix = self.camera.field_to_image(np.column_stack([xy[keep], z]))
+        ci, hp, offset = ci[keep], hp[keep], fit.offset[g[keep]]
+        if scale is not None:  # the origin's pixel: the centre's, moved by the fit offset
+            _, _, jac, per_px = self._local_maps()
+            j = jac[(hp, *self._grid_index(d[ci, U:V + 1], per_px))]
+            origin_px = pix[ci] + j[:, 0] * offset.real + j[:, 1] * offset.imag
         else:
-            pix = origin_px[keep]
-        return _Robots(team[keep], ids[keep], xy[keep], wrap_angle(theta[keep]).reshape(-1),
-                       np.clip(conf[keep], 0.0, 1.0), pix, z, fit_scale[keep])
+            origin_px = origin_px[keep]
+        theta = np.angle(unit[keep])
+        return _Robots(team[keep], ids[keep], origin[keep], unit[keep],
+                       np.where(theta > -math.pi, theta, math.pi), np.minimum(conf[keep], 1.0),
+                       origin_px, self._planes_arr[hp], fit_scale[keep])
 
-    def _balls(self, d, cls, edge, robots: _Robots, plane_xy, scale, centre_px,
-               image) -> _Found:
-        cfg = self.cfg
-        oi = np.flatnonzero((cls == _ORANGE) & (d[:, ELONGATION] <= cfg.ball_max_elongation)
-                            & ~edge)
-        if len(oi) == 0 or cfg.max_balls == 0:
-            return _Found.of(robots, None, None, None)
-        px = d[oi, U:V + 1]
-        area = d[oi, AREA]
-        if plane_xy is not None:
-            xy = plane_xy[self._ball_plane, oi]
-            s = scale[oi]
+    def _read_missing(self, image, colours, unit, origin, zc, hp, centre_px, s) -> np.ndarray:
+        """Slot colours with the slots that had no dot read from the image at their pixel."""
+        mi, mj = np.nonzero(colours < 0)
+        slot = origin[mi] + unit[mi] * _MODEL_Z[mj]
+        if self.camera is not None:
+            spx = self.camera.field_to_image(np.column_stack(
+                [slot.real, slot.imag, self._planes_arr[hp[mi]]]))
         else:
-            # pixel mode: the scale of the robots found, else no size prior at all
-            s = np.full(len(oi), float(np.median(robots.scale)) if len(robots.scale) else 0.0)
-            xy = (px - centre_px) * _FLIP_V / np.where(s > 0, s, 1.0)[:, None]
-        expected = math.pi * (patterns.BALL_RADIUS_M * s) ** 2
+            spx = centre_px[mi] + s[mi] * np.conj(slot - zc[mi])
+            spx = np.column_stack([spx.real, spx.imag])
+        spx[~np.isfinite(spx)] = -10.0  # behind the camera: outside the image
+        colours = colours.copy()
+        colours[mi, mj] = self._sample_id_colour(image, spx)
+        return colours
+
+    def _balls(self, d, edge, starts, pix, plane, scale, robots: _Robots, image) -> _Found:
+        cfg = self.cfg
+        o1 = starts[_BLUE]  # orange blobs come first
+        area = d[:o1, AREA]
+        ok = (d[:o1, ELONGATION] <= cfg.ball_max_elongation) & ~edge[:o1]
+        if scale is not None:
+            s = scale[:o1]
+        else:  # pixel mode: the scale of the robots found, else no size prior at all
+            s = np.full(o1, float(np.median(robots.scale)) if len(robots.scale) else 0.0)
+        expected = _BALL_AREA * s * s
         ratio = area / np.maximum(expected, 1e-9)
-        ok = (s <= 0) | ((ratio >= cfg.ball_area_range[0]) & (ratio <= cfg.ball_area_range[1]))
-        if plane_xy is not None and self.geometry is not None:
-            ok &= ballmod.inside_field(xy, self.geometry.outer_extent_m(), cfg.ball_field_margin_m)
-        if len(robots.team) and ok.any():
+        ok &= (s <= 0) | ((ratio >= cfg.ball_area_range[0]) & (ratio <= cfg.ball_area_range[1]))
+        oi = np.flatnonzero(ok)
+        if len(oi) == 0 or cfg.max_balls == 0:
+            return _Found.of(robots, None, None, None, None)
+        if scale is not None:
+            xy = plane[self._ball_plane, oi]
+            if self.geometry is not None:  # on the carpet
+                ex, ey = self.geometry.outer_extent_m()
+                m = cfg.ball_field_margin_m
+                inside = (np.abs(xy.real) <= ex + m) & (np.abs(xy.imag) <= ey + m)
+                oi, xy = oi[inside], xy[inside]
+        else:
+            xy = plane[oi] / np.where(s[oi] > 0, s[oi], 1.0)
+        if len(robots.ids) and len(oi):
             # off every robot top: the ball pixel seen on each robot's top plane
-            on_top = (plane_xy[self._team_plane[robots.team][:, None], oi[None, :]]
-                      if plane_xy is not None else xy[None])
-            ok &= ~ballmod.on_robot_top(on_top, robots.xy, robots.theta)
+            top = (plane[self._team_plane[robots.team][:, None], oi] if scale is not None
+                   else xy[None, :]) - robots.xy[:, None]
+            on = (np.abs(top) < patterns.PATTERN_RADIUS_M) & (
+                (top * np.conj(robots.unit)[:, None]).real < patterns.PATTERN_FRONT_CUT_M)
+            off = ~on.any(axis=0)
+            oi, xy = oi[off], xy[off]
         # not on a team-colour dot that made no robot (its blended rim reads as orange): no
         # ball is seen that close to a robot's centre
-        ti = np.flatnonzero((_KIND[cls] == 1) & (d[:, AREA] >= 3))
-        if len(ti) and ok.any():
-            if plane_xy is not None:
-                reach = (patterns.PATTERN_RADIUS_M * s)[:, None]
+        t0, t1 = starts[_BLUE], starts[_PINK]
+        ti = np.flatnonzero(d[t0:t1, AREA] >= 3) + t0
+        if len(ti) and len(oi):
+            if scale is not None:
+                reach = (patterns.PATTERN_RADIUS_M * s[oi])[:, None]
             else:
-                reach = np.sqrt(d[ti, AREA] / math.pi)[None, :] * (
-                    patterns.PATTERN_RADIUS_M / _R_CENTRE)
-            dd = px[:, None, :] - d[None, ti, U:V + 1]
-            near = dd[..., 0] ** 2 + dd[..., 1] ** 2 < reach**2
+                reach = np.sqrt(d[ti, AREA] / math.pi) * (patterns.PATTERN_RADIUS_M / _R_CENTRE)
             # a speck of team colour inside a pale ball is no robot
-            big = d[ti, AREA][None, :] >= 0.25 * area[:, None]
-            ok &= ~(near & big).any(axis=1)
-        idx = np.flatnonzero(ok)
-        if len(idx) == 0:
-            return _Found.of(robots, None, None, None)
-        px, area, s, xy, expected = px[idx], area[idx], s[idx], xy[idx], expected[idx]
-        elong = d[oi[idx], ELONGATION]
+            near = (np.abs(pix[oi, None] - pix[ti]) < reach) & (
+                d[ti, AREA] >= 0.25 * area[oi, None])
+            off = ~near.any(axis=1)
+            oi, xy = oi[off], xy[off]
+        if len(oi) == 0:
+            return _Found.of(robots, None, None, None, None)
+        a, e, so = area[oi], expected[oi], s[oi]
         # no size prior: larger and rounder blobs first, and lone ones (a coloured marking has
         # other colours around it, a ball on the carpet has not)
-        conf = np.where(s > 0, ballmod.size_confidence(area, expected),
-                        0.5 * (1 - np.exp(-area / 20)) / elong)
-        conf = conf * np.clip(self._redness(image, px) / 0.25, 0.0, 1.0)
-        if not (s > 0).all():
-            others = np.flatnonzero((cls != _ORANGE) & (d[:, AREA] >= 3))
-            r = np.sqrt(area / math.pi)
-            dist = np.hypot(px[:, None, 0] - d[None, others, U],
-                            px[:, None, 1] - d[None, others, V])
-            near = ((dist > r[:, None]) & (dist <= 4 * r[:, None])).sum(axis=1)
-            conf = np.where(s > 0, conf, conf * 0.5 ** near)
+        conf = np.where(so > 0, ballmod.size_confidence(a, e),
+                        0.5 * (1 - np.exp(-a / 20)) / d[oi, ELONGATION])
+        conf *= np.minimum(np.maximum(self._redness(image, d[oi, U:V + 1]) / 0.25, 0.0), 1.0)
+        if not (so > 0).all():
+            others = np.flatnonzero(d[o1:, AREA] >= 3) + o1
+            r = np.sqrt(a / math.pi)[:, None]
+            dist = np.abs(pix[oi, None] - pix[others])
+            lone = 0.5 ** ((dist > r) & (dist <= 4 * r)).sum(axis=1)
+            conf = np.where(so > 0, conf, conf * lone)
         best = np.argsort(-conf, kind="stable")[:cfg.max_balls]
-        return _Found.of(robots, xy[best], conf[best], px[best], s[best])
+        return _Found.of(robots, xy[best], conf[best], pix[oi[best]], so[best])
 
 
 # --- what one frame found -------------------------------------------------------------------
 
 
 class _Robots(NamedTuple):
-    """The robots of one frame, as arrays: team index, id, field (x, y), heading, confidence,
-    pattern-origin pixel (u, v), height and image scale (px per m)."""
+    """The robots of one frame, as arrays: team index, id, field position and heading (complex
+    x + iy and unit e^(i theta)), heading (rad), confidence, pattern-origin pixel (u + iv),
+    height and image scale (px per m)."""
 
     team: np.ndarray
     ids: np.ndarray
     xy: np.ndarray
+    unit: np.ndarray
     theta: np.ndarray
     conf: np.ndarray
     pixel: np.ndarray
@@ -592,8 +618,9 @@ class _Robots(NamedTuple):
     scale: np.ndarray
 
 
-_NO_ROBOTS = _Robots(*(np.zeros(0, int) for _ in range(2)), np.zeros((0, 2)), np.zeros(0),
-                     np.zeros(0), np.zeros((0, 2)), np.zeros(0), np.zeros(0))
+_NO_ROBOTS = _Robots(np.zeros(0, int), np.zeros(0, int), np.zeros(0, complex),
+                     np.zeros(0, complex), np.zeros(0), np.zeros(0), np.zeros(0, complex),
+                     np.zeros(0), np.zeros(0))
 _NO_BLOBS = (EMPTY, np.zeros(0, np.int64), np.zeros(0, bool))
 
 
@@ -608,37 +635,41 @@ class _Found:
     state: np.ndarray  # (n, 3): u, v, px per m
 
     @staticmethod
-    def of(robots: _Robots, ball_xy, ball_conf, ball_px, ball_scale=None) -> _Found:
-        """Messages built in one pass over plain lists (values checked finite at once)."""
-        rows = np.column_stack([robots.xy, robots.theta, robots.conf, robots.pixel, robots.z])
-        teams = [TEAMS[t] for t in robots.team.tolist()]
-        ids = robots.ids.tolist()
+    def of(robots: _Robots, ball_xy, ball_conf, ball_px, ball_scale) -> _Found:
+        """The messages, built in one pass over plain lists."""
+        r = robots
+        n = len(r.ids)
+        table = np.empty((n + (ball_xy is not None), 8))
+        for k, column in enumerate((r.xy.real, r.xy.imag, r.theta, r.conf, r.pixel.real,
+                                    r.pixel.imag, r.z, r.scale)):
+            table[:n, k] = column
+        teams = [TEAMS[t] for t in r.team.tolist()]
+        ids = r.ids.tolist()
         msgs = tuple(DetectedRobot(team=t, robot_id=i, x_m=x, y_m=y, theta_rad=th, confidence=c,
                                    pixel_x=u, pixel_y=v, height_m=z)
-                     for t, i, (x, y, th, c, u, v, z) in zip(teams, ids, rows.tolist(),
-                                                             strict=True))
+                     for t, i, (x, y, th, c, u, v, z, _) in zip(teams, ids, table[:n].tolist(),
+                                                                strict=True))
         keys = [("robot", t, i) for t, i in zip(teams, ids, strict=True)]
-        state = [np.column_stack([robots.pixel, robots.scale])]
         balls: tuple[DetectedBall, ...] = ()
         if ball_xy is not None:
-            balls = tuple(DetectedBall(x_m=x, y_m=y, z_m=0.0, confidence=c, pixel_x=u,
-                                       pixel_y=v)
-                          for (x, y), c, (u, v) in zip(ball_xy.tolist(), ball_conf.tolist(),
-                                                       ball_px.tolist(), strict=True))
+            balls = tuple(DetectedBall(x_m=b.real, y_m=b.imag, z_m=0.0, confidence=c,
+                                       pixel_x=p.real, pixel_y=p.imag)
+                          for b, c, p in zip(ball_xy.tolist(), ball_conf.tolist(),
+                                             ball_px.tolist(), strict=True))
             keys.append(("ball",))
-            state.append(np.array([[*ball_px[0], ball_scale[0]]]))
-        return _Found(msgs, balls, keys, np.concatenate(state))
+            table[n, [4, 5, 7]] = ball_px[0].real, ball_px[0].imag, ball_scale[0]
+        return _Found(msgs, balls, keys, table[:, [4, 5, 7]])
 
 
 def _strongest_apart(xy: np.ndarray, identity: np.ndarray, conf: np.ndarray,
                      distance_m: float) -> np.ndarray:
-    """Indices of the candidates kept, best first: a candidate with a valid identity (>= 0) is
-    dropped when a better one kept has the same identity or lies within ``distance_m``."""
+    """Indices of the candidates (positions complex x + iy) kept, best first: a candidate with
+    a valid identity (>= 0) is dropped when a better one kept has the same identity or lies
+    within ``distance_m``."""
     cand = np.flatnonzero(identity >= 0)
     cand = cand[np.argsort(-conf[cand], kind="stable")]
     p = xy[cand]
-    dx, dy = p[:, None, 0] - p[None, :, 0], p[:, None, 1] - p[None, :, 1]
-    clash = (dx * dx + dy * dy < distance_m**2) | (identity[cand, None] == identity[None, cand])
+    clash = (np.abs(p[:, None] - p) < distance_m) | (identity[cand, None] == identity[cand])
     np.fill_diagonal(clash, False)
     if not clash.any():
         return cand

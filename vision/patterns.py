@@ -9,7 +9,8 @@ at once:
    slot. Each hypothesis places the four slots; a slot is filled by the nearest candidate within
    ``slot_tol_m``. The hypothesis filling the most slots, then with the least total distance, wins.
    One missing dot (or one that bled into its neighbour's colour) still leaves three slots that fix
-   the heading.
+   the heading. The anchors are the three candidates nearest the ring: of four real dots, one
+   is enough.
 3. Refinement: a weighted rigid fit (2-D Procrustes, closed form) of the pattern model (centre +
    filled slots) to the measured dots; dots cut by the image border keep their colour but take no
    part in the fit. The fit's origin is the robot's position, its rotation the heading.
@@ -26,20 +27,30 @@ from core import patterns
 MODEL_M = np.asarray(patterns.ID_DOT_OFFSETS_M)  # (4, 2): FL, FR, BL, BR
 _MODEL_Z = MODEL_M[:, 0] + 1j * MODEL_M[:, 1]
 _SLOT_UNIT = _MODEL_Z / np.abs(_MODEL_Z)
-_MODEL5_Z = np.concatenate([[0.0], _MODEL_Z])
+_INV_SLOT_UNIT = 1 / _SLOT_UNIT
 _ANCHORS = 3
 
 
 @dataclass(frozen=True)
 class PatternFit:
-    """Per centre: heading, origin offset from the centre blob (m), dot index per slot (-1: none),
-    number of filled slots and the fit's RMS residual (m)."""
+    """Per centre: the heading as a unit complex factor, the origin's offset from the centre
+    blob (complex, m), the dot index per slot (-1: none), the number of filled slots and the
+    fit's RMS residual (m)."""
 
-    theta_rad: np.ndarray
-    offset_m: np.ndarray
+    unit: np.ndarray
+    offset: np.ndarray
     slot_dot: np.ndarray
     n_filled: np.ndarray
     rms_m: np.ndarray
+
+    @property
+    def theta_rad(self) -> np.ndarray:
+        return np.angle(self.unit)
+
+    @property
+    def offset_m(self) -> np.ndarray:
+        """The offsets as (C, 2) x, y."""
+        return np.stack([self.offset.real, self.offset.imag], 1)
 
 
 def fit_patterns(rel_m: np.ndarray, valid: np.ndarray, reliable: np.ndarray,
@@ -50,56 +61,59 @@ def fit_patterns(rel_m: np.ndarray, valid: np.ndarray, reliable: np.ndarray,
     dots at all; ``reliable`` (C, K): which may enter the position/heading fit. Points are
     handled as complex numbers x + iy, rotations as unit complex factors.
     """
-    c_n = valid.shape[0]
+    z = rel_m[..., 0] + 1j * rel_m[..., 1]
+    dev = np.abs(np.abs(z) - patterns.ID_DOT_DISTANCE_M)
+    cand = valid & (dev <= ring_tol_m)
+    order = np.argsort(np.where(cand, dev, np.inf), axis=1, kind="stable")
+    rows = np.arange(len(z))[:, None]
+    fit = fit_sorted(z[rows, order], cand[rows, order], reliable[rows, order], slot_tol_m,
+                     centre_weight)
+    dots = np.where(fit.slot_dot >= 0, order[rows, np.maximum(fit.slot_dot, 0)], -1)
+    return PatternFit(fit.unit, fit.offset, dots, fit.n_filled, fit.rms_m)
+
+
+def fit_sorted(z: np.ndarray, valid: np.ndarray, reliable: np.ndarray, slot_tol_m: float,
+               centre_weight: float = 1.0) -> PatternFit:
+    """``fit_patterns`` for candidates already on the ring and sorted nearest the ring first
+    (complex ``z`` (C, K) relative to the centre, the valid ones first in each row): the first
+    three are the anchors, of four real dots one is enough."""
+    c_n = len(z)
     if c_n == 0:
-        z = np.zeros(0)
-        return PatternFit(z, np.zeros((0, 2)), np.zeros((0, 4), int), np.zeros(0, int), z)
-    z = rel_m[..., 0] + 1j * rel_m[..., 1]  # (C, K)
-    r = np.abs(z)
-    cand = valid & (np.abs(r - patterns.ID_DOT_DISTANCE_M) <= ring_tol_m)
-    # hypothesis (k, j): anchor dot k sits in slot j -> rotation z_k / |z_k| / slot_j. The
-    # anchors are the candidates nearest the ring: of four real dots, one is enough.
-    n_anchor = min(_ANCHORS, z.shape[1])
-    anchor = np.argsort(np.where(cand, np.abs(r - patterns.ID_DOT_DISTANCE_M), np.inf),
-                        axis=1)[:, :n_anchor]
-    rows = np.arange(c_n)[:, None]
-    za, ra = z[rows, anchor], r[rows, anchor]
-    rot = (za / np.where(ra > 0, ra, 1.0))[:, :, None] / _SLOT_UNIT[None, None, :]  # (C, A, 4)
-    slots = rot[..., None] * _MODEL_Z  # (C, A, 4, 4 slots)
-    dx = slots.real[..., None] - rel_m[:, None, None, None, :, 0]
-    dy = slots.imag[..., None] - rel_m[:, None, None, None, :, 1]
-    d2 = dx * dx + dy * dy + np.where(cand, 0.0, np.inf)[:, None, None, None, :]
-    nearest = d2.argmin(axis=-1)
-    dmin = np.sqrt(d2.min(axis=-1))
+        e = np.zeros(0, complex)
+        return PatternFit(e, e, np.zeros((0, 4), int), np.zeros(0, int), np.zeros(0))
+    # hypothesis (a, j): anchor dot a sits in slot j -> rotation z_a / |z_a| / slot_j
+    za = z[:, :_ANCHORS]
+    ra = np.abs(za)
+    rot = (za / np.where(ra > 0, ra, 1.0))[:, :, None] * _INV_SLOT_UNIT  # (C, A, 4)
+    # distance of every dot to every slot of every hypothesis; a slot takes its nearest dot
+    dist = np.abs((rot[..., None] * _MODEL_Z)[..., None] - z[:, None, None, None, :])
+    dist += np.where(valid, 0.0, np.inf)[:, None, None, None, :]
+    nearest = dist.argmin(axis=-1)  # (C, A, 4 hypotheses, 4 slots)
+    dmin = dist.min(axis=-1)
     filled = dmin <= slot_tol_m
-    score = filled.sum(-1) * 10.0 - np.where(filled, dmin, 0.0).sum(-1) / slot_tol_m
-    score[~cand[rows, anchor]] = -np.inf
-    score = score.reshape(c_n, -1)
-    best = score.argmax(axis=1)
+    # the most slots filled, then the closest; hypotheses of invalid anchors never win
+    score = np.where(filled, 10.0 - dmin / slot_tol_m, 0.0).sum(axis=-1)
+    score[~valid[:, :_ANCHORS]] = -np.inf
+    best = score.reshape(c_n, -1).argmax(axis=1)
     rows = np.arange(c_n)
-    bk, bj = np.divmod(best, 4)
-    slot_dot = np.where(filled[rows, bk, bj], nearest[rows, bk, bj], -1)
-    slot_dot[~np.isfinite(score[rows, best])] = -1
-    n_filled = (slot_dot >= 0).sum(axis=1)
+    slot_dot = np.where(filled.reshape(c_n, -1, 4)[rows, best] & valid[:, :1],
+                        nearest.reshape(c_n, -1, 4)[rows, best], -1)
+    has = slot_dot >= 0
     # weighted rigid fit of the model (centre + slots) to the measured points (0 + dots)
-    idx = np.maximum(slot_dot, 0)
-    meas = np.zeros((c_n, 5), complex)
-    meas[:, 1:] = z[rows[:, None], idx]
-    w = np.empty((c_n, 5))
-    w[:, 0] = centre_weight
-    w[:, 1:] = (slot_dot >= 0) & reliable[rows[:, None], idx]
-    wsum = w.sum(axis=1)
-    m_bar = (w * _MODEL5_Z).sum(1) / wsum
-    p_bar = (w * meas).sum(1) / wsum
-    corr = (w * np.conj(_MODEL5_Z[None] - m_bar[:, None]) * (meas - p_bar[:, None])).sum(1)
-    fitted = w[:, 1:].sum(1) > 0
-    unit = np.where(fitted, corr / np.where(np.abs(corr) > 0, np.abs(corr), 1.0),
-                    rot[rows, bk, bj])
+    meas = z[rows[:, None], np.maximum(slot_dot, 0)]
+    w = (has & reliable[rows[:, None], np.maximum(slot_dot, 0)]).astype(float)
+    wsum = w.sum(axis=1) + centre_weight
+    m_bar = (w @ _MODEL_Z) / wsum
+    p_bar = (w * meas).sum(axis=1) / wsum
+    corr = (w * np.conj(_MODEL_Z - m_bar[:, None]) * (meas - p_bar[:, None])).sum(axis=1) \
+        + centre_weight * np.conj(m_bar) * p_bar
+    size = np.abs(corr)
+    unit = np.where(wsum > centre_weight, corr / np.where(size > 0, size, 1.0),
+                    rot.reshape(c_n, -1)[rows, best])
     offset = p_bar - unit * m_bar
-    res = np.abs(unit[:, None] * _MODEL5_Z[None] + offset[:, None] - meas) ** 2
-    rms = np.sqrt((w * res).sum(1) / wsum)
-    return PatternFit(theta_rad=np.angle(unit), offset_m=np.stack([offset.real, offset.imag], 1),
-                      slot_dot=slot_dot, n_filled=n_filled, rms_m=rms)
+    res = np.abs(unit[:, None] * _MODEL_Z + (offset[:, None] - meas)) ** 2
+    rms = np.sqrt(((w * res).sum(axis=1) + centre_weight * np.abs(offset) ** 2) / wsum)
+    return PatternFit(unit, offset, slot_dot, has.sum(axis=1), rms)
 
 
 def slot_positions(theta_rad: np.ndarray, origin_m: np.ndarray) -> np.ndarray:
@@ -118,6 +132,7 @@ def _id_table() -> np.ndarray:
 
 
 _ID_OF_CODE = _id_table()
+_SLOT_BITS = 1 << np.arange(4)
 
 
 def read_ids(slot_colour: np.ndarray) -> np.ndarray:
@@ -125,6 +140,5 @@ def read_ids(slot_colour: np.ndarray) -> np.ndarray:
 
     The 16 patterns are all 16 pink/green combinations, so every complete reading is an id.
     """
-    known = (slot_colour >= 0).all(axis=1)
-    code = (np.clip(slot_colour, 0, 1) << np.arange(4)).sum(axis=1)
-    return np.where(known, _ID_OF_CODE[code], -1)
+    code = np.maximum(slot_colour, 0) @ _SLOT_BITS
+    return np.where((slot_colour >= 0).all(axis=1), _ID_OF_CODE[code], -1)

@@ -16,6 +16,7 @@ its boxes' bits. Up to 8 boxes give a uint8 image, up to 16 a uint16 one.
 
 from __future__ import annotations
 
+import functools
 import math
 import tomllib
 from collections.abc import Iterable, Mapping, Sequence
@@ -240,6 +241,12 @@ class ColourTable:
     @property
     def shape(self) -> tuple[int, int]:
         return int(self.y_edges[-1]), int(self.x_edges[-1])
+
+    @functools.cached_property
+    def tile_index(self) -> tuple[np.ndarray, np.ndarray]:
+        """The lighting tile row of every image row and tile column of every image column."""
+        return tuple(np.repeat(np.arange(len(e) - 1), np.diff(e))
+                     for e in (self.y_edges, self.x_edges))
 
     def classify(self, image_bgr: np.ndarray, scratch: Scratch | None = None) -> np.ndarray:
         """Box bits of every pixel of a full frame (uint8 or uint16, H x W), computed in

@@ -69,6 +69,7 @@ _MODEL_Z = MODEL_M[:, 0] + 1j * MODEL_M[:, 1]  # the id-dot slots, complex x + i
 _CLASS_INDEX = np.arange(len(BLOB_CLASSES) + 1)
 _NEIGHBOURS = np.array([-1, 0, 1])
 _GRID_LAST = np.array([32, 24])  # the last node of the 33 x 25 grids of ``Detector._local_maps``
+_GRID_STRIDE = np.array([1, 33])
 Fraction = Annotated[float, Meta(gt=0.0)]
 
 
@@ -238,10 +239,7 @@ class Detector:
         table, scratch = self._table, self._scratch
         bits = table.classify(image, scratch)
         b, cls = find_class_blobs(table.masks(bits, scratch), self.cfg.min_blob_px)
-        h, w = image.shape[:2]
-        d = b.data
-        edge = (d[:, X0] <= 0) | (d[:, Y0] <= 0) | (d[:, X1] >= w - 1) | (d[:, Y1] >= h - 1)
-        return b, cls, edge
+        return b, cls, _on_border(b.data, image.shape[1], image.shape[0])
 
     def _track_reaches(self, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
         """Predicted pixels (n, 2) of the tracked objects and the reach (px) around each."""
@@ -291,37 +289,37 @@ class Detector:
     def _window_blobs(self, image: np.ndarray, windows: np.ndarray):
         """Blobs inside the windows only: the windows stacked in one mosaic (one column, a zero
         row between two), lit and classified like the full frame, one contour pass per class;
-        blobs cut by a window side are dropped, blobs seen by two overlapping windows kept
-        once."""
+        blobs cut by a window side (not the image's) are dropped, blobs seen by two overlapping
+        windows kept once."""
         table, scratch = self._table, self._scratch
-        size = windows[:, 2:] - windows[:, :2]  # (w, h)
+        h, w = image.shape[:2]
+        x0, y0, x1, y1 = windows.T
         rows = np.zeros(len(windows), int)
-        np.cumsum(size[:-1, 1] + 1, out=rows[1:])
+        np.cumsum(y1[:-1] - y0[:-1] + 1, out=rows[1:])
         bits = table.classify_windows(image, windows, rows, scratch)
         b, cls = find_class_blobs(table.masks(bits, scratch), self.cfg.min_blob_px)
         if len(b) == 0:
             return b, cls, np.zeros(0, bool)
+        # per window, in mosaic pixels: the sides that cut blobs (none where the image ends),
+        # and the shift of its blobs back to the image
+        info = np.zeros((len(windows), 12))
+        info[:, 0] = np.where(x0 > 0, 0, -np.inf)
+        info[:, 1] = np.where(y0 > 0, rows, -np.inf)
+        info[:, 2] = np.where(x1 < w, x1 - x0 - 1, np.inf)
+        info[:, 3] = np.where(y1 < h, rows + y1 - y0 - 1, np.inf)
+        info[:, 4 + np.array([U, X0, X1])] = x0[:, None]
+        info[:, 4 + np.array([V, Y0, Y1])] = (y0 - rows)[:, None]
         d = b.data
-        k = np.searchsorted(rows, d[:, V], "right") - 1
-        top = rows[k]
-        right, bottom = size[k, 0] - 1, top + size[k, 1] - 1
-        sides = np.stack([d[:, X0] <= 0, d[:, Y0] <= top, d[:, X1] >= right,
-                          d[:, Y1] >= bottom], 1)
-        h, w = image.shape[:2]
-        win = windows[k]
-        on_image = np.stack([win[:, 0] == 0, win[:, 1] == 0, win[:, 2] == w, win[:, 3] == h], 1)
-        keep = ~(sides & ~on_image).any(axis=1)
-        edge = (sides & on_image).any(axis=1)[keep]
-        b = b.select(keep).shifted(win[keep, 0], win[keep, 1] - top[keep])
-        cls = cls[keep]
-        # a blob inside two overlapping windows appears twice
-        d = b.data
-        same = (cls[:, None] == cls[None, :]) & (
-            (d[:, None, U] - d[None, :, U]) ** 2 + (d[:, None, V] - d[None, :, V]) ** 2 < 1.0)
-        first = ~np.triu(same, 1).any(axis=0)
-        if first.all():
-            return b, cls, edge
-        return b.select(first), cls[first], edge[first]
+        wk = info[np.searchsorted(rows, d[:, V], "right") - 1]
+        keep = np.flatnonzero(~((d[:, X0:Y0 + 1] <= wk[:, 0:2])
+                                | (d[:, X1:Y1 + 1] >= wk[:, 2:4])).any(axis=1))
+        d, cls = d[keep] + wk[keep, 4:], cls[keep]
+        if _overlap(windows):  # a blob inside two overlapping windows appears twice
+            same = (cls[:, None] == cls) & (np.abs(d[:, None, U] - d[:, U]) < 1.0) & (
+                np.abs(d[:, None, V] - d[:, V]) < 1.0)
+            first = np.flatnonzero(~np.triu(same, 1).any(axis=0))
+            d, cls = d[first], cls[first]
+        return Blobs(d), cls, _on_border(d, w, h)
 
     # --- geometry helpers --------------------------------------------------------------------
 
@@ -348,15 +346,15 @@ class Detector:
                           np.array([32 / (w - 1), 24 / (h - 1)]))
         return self._maps
 
-    def _grid_index(self, px: np.ndarray, per_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Nearest grid node (row, column) of pixels (N, 2) (NaN pixels come in finite)."""
-        i = np.minimum(np.maximum(px * per_px + 0.5, 0), _GRID_LAST).astype(int)
-        return i[:, 1], i[:, 0]
+    def _grid_index(self, px: np.ndarray) -> np.ndarray:
+        """Flat index of the nearest node of the ``_local_maps`` grids of pixels (N, 2) (NaN
+        pixels come in finite)."""
+        i = np.minimum(np.maximum(px * self._local_maps()[3] + 0.5, 0), _GRID_LAST).astype(int)
+        return i @ _GRID_STRIDE
 
-    def _scales(self, px: np.ndarray, planes) -> np.ndarray:
-        """Local image scale (px per m) at pixels (N, 2) on the planes of index ``planes``."""
-        _, scales, _, per_px = self._local_maps()
-        return scales[(planes, *self._grid_index(px, per_px))]
+    def _scales(self, px: np.ndarray, plane) -> np.ndarray:
+        """Local image scale (px per m) at pixels (N, 2) on the plane of index ``plane``."""
+        return self._local_maps()[1][plane].ravel()[self._grid_index(px)]
 
     def _colour_at(self, image: np.ndarray, px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Normalised BGR (N, 3), the 3 x 3 mean at finite pixels (N, 2), and which lie inside."""
@@ -366,10 +364,8 @@ class Detector:
         u, v = uv[:, 0], uv[:, 1]
         patch = image[v[:, None, None] + _NEIGHBOURS[:, None], u[:, None, None] + _NEIGHBOURS]
         mean = patch.reshape(len(px), 9, 3).sum(axis=1, dtype=np.float32) / 9
-        table = self._table
-        ty = np.minimum(np.searchsorted(table.y_edges, v, "right") - 1, self._gains.shape[0] - 1)
-        tx = np.minimum(np.searchsorted(table.x_edges, u, "right") - 1, self._gains.shape[1] - 1)
-        return mean * self._gains[ty, tx], ok
+        ty, tx = self._table.tile_index
+        return mean * self._gains[ty[v], tx[u]], ok
 
     def _sample_id_colour(self, image: np.ndarray, px: np.ndarray) -> np.ndarray:
         """Pink (0) / green (1) / unknown (-1) read at pixels (N, 2) where a dot was not found."""
@@ -424,16 +420,18 @@ class Detector:
                                             else d[:, U:V + 1], np.repeat(self._planes, n))
             xy[xy != xy] = 1e6
             plane = xy.view(complex).reshape(k, n)
-            scale = self._scales(d[:, U:V + 1], self._class_plane[cls])
+            node = self._grid_index(d[:, U:V + 1])
+            scale = self._local_maps()[1].reshape(len(self._planes), -1)[
+                self._class_plane[cls], node]
         else:
             # pixel mode: a top view, +x along u, +y against v, origin at the image centre
             h, w = image.shape[:2]
             plane = np.conj(pix - complex((w - 1) / 2, (h - 1) / 2))
-            scale = None
-        robots = self._robots(d, cls, edge, starts, pix, plane, scale, image)
+            scale = node = None
+        robots = self._robots(d, cls, edge, starts, pix, plane, scale, node, image)
         return self._balls(d, edge, starts, pix, plane, scale, robots, image)
 
-    def _robots(self, d, cls, edge, starts, pix, plane, scale, image) -> _Robots:
+    def _robots(self, d, cls, edge, starts, pix, plane, scale, node, image) -> _Robots:
         cfg = self.cfg
         t0, t1 = starts[_BLUE], starts[_PINK]  # team colours, then id dots to the end
         el, area = d[:, ELONGATION], d[:, AREA]
@@ -441,8 +439,8 @@ class Detector:
         if scale is not None:  # a centre dot's size at that place
             ratio_all = area[t0:t1] / np.maximum(_CENTRE_AREA * scale[t0:t1] ** 2, 1e-9)
             ok &= (ratio_all >= cfg.centre_area_range[0]) & (ratio_all <= cfg.centre_area_range[1])
-        ci = np.flatnonzero(ok) + t0
-        di = np.flatnonzero(el[t1:] <= cfg.max_elongation) + t1
+        ci = ok.nonzero()[0] + t0
+        di = (el[t1:] <= cfg.max_elongation).nonzero()[0] + t1
         if len(ci) == 0 or len(di) < 3:
             return _NO_ROBOTS
         team = cls[ci] - _BLUE  # 0 blue, 1 yellow
@@ -462,15 +460,16 @@ class Detector:
         valid = (dev <= cfg.ring_tol_m) & (dratio >= cfg.dot_area_range[0]) & (
             dratio <= cfg.dot_area_range[1])
         # only centres with three dots on their ring can make a robot
-        if not (valid.sum(axis=1) >= 3).any():
+        n_valid = np.add.reduce(valid, axis=1)
+        if not (n_valid >= 3).any():
             return _NO_ROBOTS
         # candidates nearest the ring first (as many columns as the most any centre has)
-        k = min(cfg.max_candidates, int(valid.sum(axis=1).max()))
+        k = min(cfg.max_candidates, int(n_valid.max()))
         order = np.where(valid, dev, np.inf).argsort(axis=1)[:, :k]  # into di
         rows = np.arange(len(ci))[:, None]
         dot_edge = edge[di[order]]
         fit = fit_sorted(rel[rows, order], valid[rows, order], ~dot_edge, cfg.slot_tol_m)
-        g = np.flatnonzero((fit.n_filled >= 3) & (fit.rms_m <= cfg.max_rms_m))
+        g = ((fit.n_filled >= 3) & (fit.rms_m <= cfg.max_rms_m)).nonzero()[0]
         if len(g) == 0:
             return _NO_ROBOTS
         slots = fit.slot_dot[g]  # (G, 4) into order's columns
@@ -510,8 +509,7 @@ class Detector:
             return _NO_ROBOTS
         ci, hp, offset = ci[keep], hp[keep], fit.offset[g[keep]]
         if scale is not None:  # the origin's pixel: the centre's, moved by the fit offset
-            _, _, jac, per_px = self._local_maps()
-            j = jac[(hp, *self._grid_index(d[ci, U:V + 1], per_px))]
+            j = self._local_maps()[2].reshape(len(self._planes), -1, 2)[hp, node[ci]]
             origin_px = pix[ci] + j[:, 0] * offset.real + j[:, 1] * offset.imag
         else:
             origin_px = origin_px[keep]
@@ -547,7 +545,7 @@ class Detector:
         expected = _BALL_AREA * s * s
         ratio = area / np.maximum(expected, 1e-9)
         ok &= (s <= 0) | ((ratio >= cfg.ball_area_range[0]) & (ratio <= cfg.ball_area_range[1]))
-        oi = np.flatnonzero(ok)
+        oi = ok.nonzero()[0]
         if len(oi) == 0 or cfg.max_balls == 0:
             return _Found.of(robots, None, None, None, None)
         if scale is not None:
@@ -570,7 +568,7 @@ class Detector:
         # not on a team-colour dot that made no robot (its blended rim reads as orange): no
         # ball is seen that close to a robot's centre
         t0, t1 = starts[_BLUE], starts[_PINK]
-        ti = np.flatnonzero(d[t0:t1, AREA] >= 3) + t0
+        ti = (d[t0:t1, AREA] >= 3).nonzero()[0] + t0
         if len(ti) and len(oi):
             if scale is not None:
                 reach = (patterns.PATTERN_RADIUS_M * s[oi])[:, None]
@@ -666,8 +664,8 @@ def _strongest_apart(xy: np.ndarray, identity: np.ndarray, conf: np.ndarray,
     """Indices of the candidates (positions complex x + iy) kept, best first: a candidate with
     a valid identity (>= 0) is dropped when a better one kept has the same identity or lies
     within ``distance_m``."""
-    cand = np.flatnonzero(identity >= 0)
-    cand = cand[np.argsort(-conf[cand], kind="stable")]
+    cand = (identity >= 0).nonzero()[0]
+    cand = cand[(-conf[cand]).argsort(kind="stable")]
     p = xy[cand]
     clash = (np.abs(p[:, None] - p) < distance_m) | (identity[cand, None] == identity[cand])
     np.fill_diagonal(clash, False)
@@ -680,6 +678,18 @@ def _strongest_apart(xy: np.ndarray, identity: np.ndarray, conf: np.ndarray,
             kept.append(a)
             blocked |= clash[a]
     return cand[kept]
+
+
+def _on_border(d: np.ndarray, w: int, h: int) -> np.ndarray:
+    """Which blobs (rows of ``Blobs.data``) touch the border of a w x h image."""
+    return ((d[:, X0:Y0 + 1] <= 0) | (d[:, X1:Y1 + 1] >= (w - 1, h - 1))).any(axis=1)
+
+
+def _overlap(windows: np.ndarray) -> bool:
+    """Whether any two windows (n, 4: x0, y0, x1, y1, ends excluded) overlap."""
+    lo, hi = windows[:, None, :2], windows[None, :, 2:]
+    apart = ((lo >= hi) | (windows[None, :, :2] >= windows[:, None, 2:])).any(axis=2)
+    return apart.sum() != len(windows) * (len(windows) - 1)
 
 
 # --- tracks ---------------------------------------------------------------------------------

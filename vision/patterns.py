@@ -89,10 +89,10 @@ def fit_sorted(z: np.ndarray, valid: np.ndarray, reliable: np.ndarray, slot_tol_
     dist = np.abs((rot[..., None] * _MODEL_Z)[..., None] - z[:, None, None, None, :])
     dist += np.where(valid, 0.0, np.inf)[:, None, None, None, :]
     nearest = dist.argmin(axis=-1)  # (C, A, 4 hypotheses, 4 slots)
-    dmin = dist.min(axis=-1)
+    dmin = np.minimum.reduce(dist, axis=-1)
     filled = dmin <= slot_tol_m
     # the most slots filled, then the closest; hypotheses of invalid anchors never win
-    score = np.where(filled, 10.0 - dmin / slot_tol_m, 0.0).sum(axis=-1)
+    score = np.add.reduce(np.where(filled, 10.0 - dmin / slot_tol_m, 0.0), axis=-1)
     score[~valid[:, :_ANCHORS]] = -np.inf
     best = score.reshape(c_n, -1).argmax(axis=1)
     rows = np.arange(c_n)
@@ -102,18 +102,18 @@ def fit_sorted(z: np.ndarray, valid: np.ndarray, reliable: np.ndarray, slot_tol_
     # weighted rigid fit of the model (centre + slots) to the measured points (0 + dots)
     meas = z[rows[:, None], np.maximum(slot_dot, 0)]
     w = (has & reliable[rows[:, None], np.maximum(slot_dot, 0)]).astype(float)
-    wsum = w.sum(axis=1) + centre_weight
+    wsum = np.add.reduce(w, axis=1) + centre_weight
     m_bar = (w @ _MODEL_Z) / wsum
-    p_bar = (w * meas).sum(axis=1) / wsum
-    corr = (w * np.conj(_MODEL_Z - m_bar[:, None]) * (meas - p_bar[:, None])).sum(axis=1) \
+    p_bar = np.add.reduce(w * meas, axis=1) / wsum
+    corr = np.add.reduce(w * np.conj(_MODEL_Z - m_bar[:, None]) * (meas - p_bar[:, None]), axis=1) \
         + centre_weight * np.conj(m_bar) * p_bar
     size = np.abs(corr)
     unit = np.where(wsum > centre_weight, corr / np.where(size > 0, size, 1.0),
                     rot.reshape(c_n, -1)[rows, best])
     offset = p_bar - unit * m_bar
     res = np.abs(unit[:, None] * _MODEL_Z + (offset[:, None] - meas)) ** 2
-    rms = np.sqrt(((w * res).sum(axis=1) + centre_weight * np.abs(offset) ** 2) / wsum)
-    return PatternFit(unit, offset, slot_dot, has.sum(axis=1), rms)
+    rms = np.sqrt((np.add.reduce(w * res, axis=1) + centre_weight * np.abs(offset) ** 2) / wsum)
+    return PatternFit(unit, offset, slot_dot, np.add.reduce(has, axis=1), rms)
 
 
 def slot_positions(theta_rad: np.ndarray, origin_m: np.ndarray) -> np.ndarray:

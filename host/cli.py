@@ -17,7 +17,6 @@ from core.errors import UserError
 USER_ERRORS = (UserError, FileNotFoundError)
 
 NOT_BUILT = {
-    "ui": "the web viewer (comes with the UI issue)",
 }
 
 
@@ -26,6 +25,13 @@ def _common(p: argparse.ArgumentParser) -> None:
                    help="TOML profile with overrides (repeatable, applied in order)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
                    help="override one config key, e.g. --set planner.max_speed_mps=2.0")
+
+
+def _camera_path(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--camera-path", choices=["detections", "frames", "both"], default=None,
+                   dest="camera_path",
+                   help="what the simulated cameras give the stack: the sim's detections, or "
+                        "rendered frames for the real detector (sugar for sim_io.camera_path)")
 
 
 def _not_built(name: str) -> Callable[[argparse.Namespace], int]:
@@ -65,13 +71,17 @@ def _router(args: argparse.Namespace) -> int:
     return run_router(args)
 
 
+def _ui(args: argparse.Namespace) -> int:
+    from host.ui_cmd import run_ui
+    return run_ui(args)
+
+
 def _vision(args: argparse.Namespace) -> int:
-    if not (args.ssl_vision or args.ssl_vision_out):
-        print("smallsize vision: own camera sources are not built yet (vision issue); "
-              "--ssl-vision [ADDR] takes the league's SSL-Vision.", file=sys.stderr)
-        return 3
-    from host.ssl_vision_cmd import run_ssl_vision
-    return run_ssl_vision(args)
+    if args.ssl_vision or args.ssl_vision_out:
+        from host.ssl_vision_cmd import run_ssl_vision
+        return run_ssl_vision(args)
+    from host.vision_cmd import run_vision
+    return run_vision(args)
 
 
 def _bench(args: argparse.Namespace) -> int:
@@ -93,11 +103,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("match", help="the match host process (default: on the embedded simulator)")
     _common(p)
-    p.add_argument("--headless", action="store_true", help="do not serve the UI")
+    p.add_argument("--headless", action="store_true",
+                   help="do not serve the UI (default: serve it on ui.host:ui.port)")
     p.add_argument("--duration", type=float, default=None, metavar="SECONDS",
                    help="stop after this much match time (default: run until Ctrl-C)")
     p.add_argument("--realtime", action="store_true",
                    help="pace the embedded simulator to the wall clock (default with the UI)")
+    _camera_path(p)
     add_record_option(p)
     p.set_defaults(func=_match)
 
@@ -109,6 +121,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="scenario file or name in sim/scenarios (e.g. paper_step)")
     q.add_argument("--report", metavar="DIR", default=None,
                    help="write a report folder (JSON + PNG plots) per scenario into DIR")
+    _camera_path(q)
     add_record_option(q)
     q.set_defaults(func=_sim_run)
     q = sim_sub.add_parser("serve", help="run the simulator as its own process on the bus")
@@ -116,6 +129,9 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--duration", type=float, default=None, metavar="SECONDS")
     q.add_argument("--speed", type=float, default=1.0,
                    help="× real time; 0 runs as fast as possible")
+    q.add_argument("--headless", action="store_true",
+                   help="do not serve the UI (default: serve it on ui.host:ui.port)")
+    _camera_path(q)
     q.add_argument("--wall-clock", action="store_true", dest="wall_clock",
                    help="stamp published messages on this machine's monotonic clock (for "
                         "tracker, planner and radio processes; docs/deployment.md)")
@@ -124,7 +140,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="benchmarks; one JSON object on stdout")
     _common(p)
-    p.add_argument("name", choices=["control", "sim", "planner", "radio", "record", "vision"])
+    p.add_argument("name", choices=["control", "sim", "planner", "radio", "record", "ui",
+                                    "vision"])
     p.add_argument("--json", action="store_true", help="print only the JSON object")
     p.add_argument("--quick", action="store_true", help="fewer repeats (for smoke tests)")
     p.set_defaults(func=_bench)
@@ -147,6 +164,19 @@ def build_parser() -> argparse.ArgumentParser:
                    help="stop after this long (default: run until Ctrl-C or SIGTERM)")
     p.set_defaults(func=_bridge)
 
+    p = sub.add_parser("ui", help="the web view as its own process (127.0.0.1:8090 unless ui.host "
+                                  "/ ui.port say otherwise)")
+    _common(p)
+    p.add_argument("--duration", type=float, default=None, metavar="SECONDS",
+                   help="stop after this long (default: run until Ctrl-C or SIGTERM)")
+    p.add_argument("--internal-referee", action="store_true",
+                   help="the referee panel drives a referee of its own (no game controller)")
+    p.add_argument("--print-url", action="store_true",
+                   help="print the URL alone on stdout once serving (for a parent process)")
+    p.add_argument("--parent-pid", type=int, default=None, metavar="PID",
+                   help="stop when process PID is no longer the parent")
+    p.set_defaults(func=_ui)
+
     p = sub.add_parser("router", help="a Zenoh router for multi-machine setups (loopback unless "
                                       "bus.listen names other endpoints)")
     _common(p)
@@ -157,11 +187,14 @@ def build_parser() -> argparse.ArgumentParser:
     from host.calibrate_cmd import add_parser as add_calibrate
     add_calibrate(sub, _common)
 
-    p = sub.add_parser("vision", help="vision as its own process: the league's SSL-Vision in, "
-                                      "our detections out as SSL-Vision packets")
+    p = sub.add_parser("vision", help="vision as its own process: our detector on a camera, "
+                                      "footage, bus or sim frames; or the league's SSL-Vision "
+                                      "in, our detections out as SSL-Vision packets")
     _common(p)
     from host.ssl_vision_cmd import add_arguments
     add_arguments(p)
+    from host.vision_cmd import add_arguments as add_vision_arguments
+    add_vision_arguments(p)
     p.set_defaults(func=_vision)
 
     from host.referee_cmd import add_parsers as add_referee
@@ -187,6 +220,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if getattr(args, "camera_path", None):
+        args.overrides.append(f"sim_io.camera_path={args.camera_path}")
     try:
         return int(args.func(args) or 0)
     except USER_ERRORS as exc:

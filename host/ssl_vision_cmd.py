@@ -38,7 +38,7 @@ def run_ssl_vision(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise ConfigError(f"field.division: {exc}") from None
     with ExitStack() as stack, StopFlag(args.duration) as stop:
-        bus = stack.enter_context(Bus(part_config(cfg.bus)))
+        bus = stack.enter_context(Bus(part_config(cfg.bus), identity="vision"))
         receiver = sender = None
         waits = []
         if source is not None:

@@ -1,7 +1,11 @@
 """Wiring of one team stack and the embedded simulator on one bus, in lock-step.
 
-sim (1 ms) → tracker (each step; publishes when frames arrived) → planner (``planner.tick_hz``) →
-radio (``radio.rate_hz``), all through Zenoh with ``Bus.settle`` between them, on one SimClock.
+sim (1 ms) → [vision] → tracker (each step; publishes when frames arrived) → planner
+(``planner.tick_hz``) → radio (``radio.rate_hz``), all through Zenoh with ``Bus.settle`` between
+them, on one SimClock. With ``sim_io.camera_path = "frames"`` the sim publishes rendered images and
+the vision node (the real detector, the rig's exact calibration) turns them into the detections
+the sim otherwise publishes itself (the images pass in-process, ``sim.frames.LocalFrames``); the
+rest of the stack is the same code either way.
 """
 
 from __future__ import annotations
@@ -10,7 +14,8 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from control.kinematics import WheelLayout
+import msgspec
+
 from core.bus import Bus
 from core.clock import SimClock
 from core.geometry import field
@@ -20,10 +25,12 @@ from host.config import StackConfig
 from host.runtime import Lockstep, Task
 from planner.node import PlannerNode
 from radio.node import RadioNode, load_key
+from sim.frames import LocalFrames
 from sim.node import SimNode
 from sim.realism import RealismConfig, load_preset
 from sim.world import SimWorld
-from vision.node import TrackerNode
+from vision.detector import ObjectHeights
+from vision.node import TrackerNode, VisionNode
 
 NS_PER_S = 1_000_000_000
 
@@ -38,6 +45,7 @@ class Embedded:
     world: SimWorld
     sim: SimNode
     tracker: TrackerNode
+    vision: VisionNode | None
     planner: PlannerNode
     radio: RadioNode
     loop: Lockstep
@@ -61,14 +69,13 @@ def build_embedded(cfg: StackConfig, spawns: Sequence[tuple[str, int, float, flo
     ``spawns``: (team, robot_id, x_m, y_m, theta_rad). Our team's robots are ``spawns`` of
     ``cfg.team.color``; the radio serves exactly those.
     """
-    bus = bus or Bus(cfg.bus)
+    bus = bus or Bus(cfg.bus, identity="host")
     geometry = field(cfg.field.division)
     field_keys = FieldKeys(cfg.field.prefix)
     team = cfg.team.color
     team_keys = TeamKeys(team, cfg.team.prefix)
     others = "yellow" if team == "blue" else "blue"
     all_keys = {team: team_keys, others: TeamKeys(others)}
-    layout = WheelLayout.from_config(cfg.robot)
     realism = realism or load_preset(cfg.realism)
     ours = sorted(rid for t, rid, *_ in spawns if t == team)
     key = load_key(cfg.radio, team)
@@ -76,17 +83,33 @@ def build_embedded(cfg: StackConfig, spawns: Sequence[tuple[str, int, float, flo
                      team_keys={team: key} if key else None)
     sim = SimNode(bus, world, realism, cfg.sim_io, field_keys, all_keys, seed=seed,
                   cameras=cfg.sim_camera)
+    vision = None
+    if cfg.sim_io.camera_path == "frames":
+        cameras = {cam.camera_id: cam for cam in sim.cameras}
+        heights = ObjectHeights(robot_height_m={t: cfg.robot.height_m for t in ("blue", "yellow")},
+                                ball_height_m=cfg.sim.ball.radius_m)
+        frames = LocalFrames()
+        sim.frame_sink = frames.push
+        vision = VisionNode(bus, frames, cameras, heights, cfg.vision.detector,
+                            cfg.vision.colours, geometry, field_keys)
     tracker = TrackerNode(bus, team_keys, cfg.tracker, field_keys)
-    planner = PlannerNode(bus, cfg.planner, cfg.robot, team, ours, geometry, field_keys,
-                          team_keys)
-    radio = RadioNode(bus, team, ours, layout, cfg.radio, field_keys, team_keys)
+    robots = {rid: cfg.robot for rid in ours}
+    # the sim's radio latency is the planner's prior until the radio has measured it; the sim
+    # returns telemetry without delay, so the whole round trip is the command's
+    prior = msgspec.structs.replace(cfg.planner.latency,
+                                    radio_latency_s=realism.command_latency_s)
+    planner = PlannerNode(bus, msgspec.structs.replace(cfg.planner, latency=prior), robots, team,
+                          geometry, field_keys, team_keys)
+    radio = RadioNode(bus, team, robots, msgspec.structs.replace(cfg.radio, uplink_share_frac=0.0),
+                      field_keys, team_keys)
     step_ns = world.dt_ns
     clock = SimClock(world.t_ns)
     tasks = [Task("sim", step_ns, sim.tick), *extra_tasks,
+             *([Task("vision", step_ns, vision.tick)] if vision else []),
              Task("tracker", step_ns, tracker.tick),
              Task("planner", _period_ns(cfg.planner.tick_hz, step_ns, "planner.tick_hz"),
                   planner.tick),
              Task("radio", _period_ns(cfg.radio.rate_hz, step_ns, "radio.rate_hz"), radio.tick)]
     loop = Lockstep(bus, clock, step_ns, tasks)
-    return Embedded(cfg, bus, clock, world, sim, tracker, planner, radio, loop, field_keys,
-                    team_keys)
+    return Embedded(cfg, bus, clock, world, sim, tracker, vision, planner, radio, loop,
+                    field_keys, team_keys)

@@ -24,6 +24,7 @@ from control.config import RobotConfig
 from control.firmware import Firmware
 from core.geometry import FieldGeometry, wrap_angle
 from core.msgs import BallState, SimTruth, TruthBall, TruthRobot
+from sim.batch import BodyBatch
 from sim.config import SimConfig
 from sim.drive import WheelDrive
 
@@ -33,9 +34,7 @@ _BALL_INERTIA_RATIO = 0.4          # I / (m R²) of a solid sphere: rolling star
 _SLIP_EPS_MPS = 1e-4
 _MIN_BOUNCE_MPS = 0.1          # a chipped ball bouncing slower than this stays down
 _ARC_VERTICES = 24
-_READ = (pb.BodyFields.ANGLE | pb.BodyFields.POSITION | pb.BodyFields.VELOCITY
-         | pb.BodyFields.ANGULAR_VELOCITY)
-_WRITE = pb.BodyFields.FORCE | pb.BodyFields.TORQUE
+MAX_TELEPORT_SPEED_MPS = 20.0  # a teleported ball moves at most this fast (a kick is <= 6.5 m/s)
 
 
 class SimWorld:
@@ -58,6 +57,7 @@ class SimWorld:
         self.dt_ns = round(ph.dt_s * 1e9)
         self._t_ns = 0
         robots = _parse_spawns(spawns)
+        self._start = robots
         self._keys: tuple[tuple[str, int], ...] = tuple((t, i) for t, i, *_ in robots)
         self._index = {key: k for k, key in enumerate(self._keys)}
         n = len(robots)
@@ -125,13 +125,11 @@ class SimWorld:
         if order[: n + 1] != [b.id for b in (*self._bodies, self.ball_body)]:
             raise RuntimeError("pymunk.batch does not list bodies in insertion order; the sim's "
                                "row layout (robots, then ball) would be wrong")
-        self._read = pb.Buffer()
-        n_records = len(order)
-        self._wrench = np.zeros((n_records, 3))
+        self._batch = BodyBatch(space)
+        self._wrench = self._batch.wrench
         self._wrench_xy = self._wrench[:n, 0:2].view(np.complex128)[:, 0]
         self._q_xy = self.drive.q_body[:, 0:2].view(np.complex128)[:, 0]
-        self._st = np.zeros((n_records, 6))                 # angle, x, y, vx, vy, ω per body
-        self._st_flat = self._st.reshape(-1)
+        self._st = self._batch.state                        # angle, x, y, vx, vy, ω per body
         self._theta = self._st[:n, 0]
         self._pos_xy = self._st[:n, 1:3].view(np.complex128)[:, 0]
         self._vel_xy = self._st[:n, 3:5].view(np.complex128)[:, 0]
@@ -143,8 +141,6 @@ class SimWorld:
         self._wb_xy = wb[:, 0:2].view(np.complex128)[:, 0]
         self._wb_torque = wb[:, 2]
         self._wrench_torque = self._wrench[:n, 2]
-        self._write = pb.Buffer()
-        self._write.set_float_buf(self._wrench)
         self._pwm_override = np.zeros((n, self.drive.n_wheels))
         self._override_mask = np.zeros(n, dtype=bool)
         self._overriding = False
@@ -157,7 +153,7 @@ class SimWorld:
         self._roll_mps2 = config.ball.roll_friction * self._g_mps2
         self._z_m = 0.0                  # ball height and vertical speed while chipped
         self._vz_mps = 0.0
-        b0 = ball or BallState(x_m=0.0, y_m=0.0)
+        self._ball_start = b0 = ball or BallState(x_m=0.0, y_m=0.0)
         self.teleport_ball(b0.x_m, b0.y_m, b0.vx_mps, b0.vy_mps)
 
     # --- construction ---------------------------------------------------------------------
@@ -256,9 +252,10 @@ class SimWorld:
         """Put a robot at a pose, at rest, wheels stopped."""
         k = self.index(team, robot_id)
         _check_finite("teleport_robot", x_m=x_m, y_m=y_m, theta_rad=theta_rad)
+        self._check_inside("teleport_robot", x_m, y_m)
         body = self._bodies[k]
         body.position = (x_m, y_m)
-        body.angle = theta_rad
+        body.angle = math.remainder(theta_rad, math.tau)
         body.velocity = (0.0, 0.0)
         body.angular_velocity = 0.0
         self.drive.reset(k)
@@ -269,6 +266,10 @@ class SimWorld:
         """Put the ball on the ground at (x, y) with velocity (vx, vy) and no spin, i.e. sliding
         as after a flat kick (it then rolls from 5/7 of the speed on)."""
         _check_finite("teleport_ball", x_m=x_m, y_m=y_m, vx_mps=vx_mps, vy_mps=vy_mps)
+        self._check_inside("teleport_ball", x_m, y_m)
+        if math.hypot(vx_mps, vy_mps) > MAX_TELEPORT_SPEED_MPS:
+            raise ValueError(f"teleport_ball: speed {math.hypot(vx_mps, vy_mps):.3g} m/s, at most "
+                             f"{MAX_TELEPORT_SPEED_MPS:g} m/s")
         self.ball_body.position = (x_m, y_m)
         self.ball_body.velocity = (vx_mps, vy_mps)
         self.ball_body.angular_velocity = 0.0
@@ -276,14 +277,25 @@ class SimWorld:
         self._land()
         self._near_unknown = True
 
+    def _check_inside(self, where: str, x_m: float, y_m: float) -> None:
+        """Refuse a position outside the boundary walls (pymunk would take 1e308 and overflow)."""
+        hx, hy = self.geometry.outer_extent_m()
+        if not (abs(x_m) <= hx and abs(y_m) <= hy):
+            raise ValueError(f"{where}: ({x_m:.6g}, {y_m:.6g}) m is outside the field's walls "
+                             f"(|x| <= {hx:g}, |y| <= {hy:g})")
+
+    def reset(self) -> None:
+        """Every robot back to its spawn pose and the ball to its initial state (clock runs on)."""
+        for team, rid, x, y, th in self._start:
+            self.teleport_robot(team, rid, x, y, th)
+        b0 = self._ball_start
+        self.teleport_ball(b0.x_m, b0.y_m, b0.vx_mps, b0.vy_mps)
+
     # --- stepping -------------------------------------------------------------------------
 
     def _state(self) -> np.ndarray:
-        """All bodies (robots, then the ball) read with ``pymunk.batch`` into ``self._st``."""
-        buf = self._read
-        buf.clear()
-        pb.get_space_bodies(self.space, _READ, buf)
-        self._st_flat[...] = np.frombuffer(buf.float_buf())
+        """All bodies (robots, then the ball) read into ``self._st`` (``sim.batch``)."""
+        self._batch.read()
         return self._st
 
     def step(self, steps: int = 1) -> None:
@@ -295,7 +307,8 @@ class SimWorld:
         # Planar vectors as complex numbers: one division (multiplication) by e^{iθ} rotates
         # all robots' vectors into (out of) their frames at once.
         n, drive, wrench, rot = self.n_robots, self.drive, self._wrench, self._rot
-        st = self._state()
+        self._batch.read()
+        st = self._st
         np.cos(self._theta, out=self._cos)
         np.sin(self._theta, out=self._sin)
         np.divide(self._vel_xy, rot, out=self._q_xy)
@@ -315,8 +328,8 @@ class SimWorld:
             if np.count_nonzero(np.abs(rel) <= self._reach_m):
                 self._ball_actions(st[:n], self._cos, self._sin, rel.real, rel.imag, bvx, bvy,
                                    t_ns)
-        pb.set_space_bodies(self.space, _WRITE, self._write)
-        self.space.step(self.config.physics.dt_s)
+        self._batch.write()
+        self._batch.step(self._h_s)
         self._near_unknown = False
         self._t_ns = t_ns + self.dt_ns
 
@@ -328,7 +341,10 @@ class SimWorld:
         resistance μ_roll·m·g against v. Both are capped so they stop, never reverse, in one step.
         """
         h = self._h_s
-        if self.ball_airborne:
+        spin = self._spin
+        if vx == 0.0 == vy == spin[0] == spin[1] and not (self._z_m or self._vz_mps):
+            return 0.0, 0.0                                      # at rest on the ground
+        if self._z_m > 0.0 or self._vz_mps > 0.0:                # ball_airborne
             self._vz_mps -= self._g_mps2 * h
             self._z_m += self._vz_mps * h
             if self._z_m <= 0.0:
@@ -338,7 +354,6 @@ class SimWorld:
                     self._land()
             return 0.0, 0.0
         m = self._ball_mass_kg
-        spin = self._spin
         sx, sy = vx - spin[0], vy - spin[1]
         slip = math.hypot(sx, sy)
         if slip > _SLIP_EPS_MPS:

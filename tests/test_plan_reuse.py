@@ -8,12 +8,13 @@ import numpy as np
 from control.config import RobotConfig
 from core.geometry import field
 from core.msgs import RefCommand
-from planner.avoid import Limits2D, solve_segments
 from planner.config import PlannerConfig
+from planner.limits import Limits2D, solve_segments
 from planner.motion import Goals, MotionPlanner, build_obstacles
 from planner.plant import KinematicPlant
 from planner.rules import robot_rules
-from planner.trajectory import RuckigSolver, Segments
+from planner.segments import Segments
+from planner.solver import RuckigSolver
 
 CFG = PlannerConfig()
 ROBOT = RobotConfig()
@@ -44,7 +45,7 @@ def _run(planner, plant, goals, rules, ticks, t0=0, obstacles=lambda pose, vel: 
 
 
 def _setup():
-    planner = MotionPlanner(CFG, ROBOT, 3)
+    planner = MotionPlanner(CFG, dict.fromkeys(range(3), ROBOT))
     plant = KinematicPlant(START, tau_s=CFG.feedback.actuator_tau_s,
                            cmd_delay_s=CFG.latency.radio_latency_s, vision_delay_s=0.04,
                            dt_s=0.002)
@@ -76,14 +77,14 @@ def test_kept_plan_equals_a_fresh_solve():
 
     def check(t, out):
         held = np.flatnonzero(out.held)
-        if (t // TICK_NS) % CFG.replan_ticks == 0:
-            assert not len(held)                        # the periodic replan
+        for i in held:                                  # robot i's periodic replan tick
+            assert (t // TICK_NS + i) % CFG.replan_ticks != 0
         if not len(held):
             return
         p0, v0, a0 = planner.last_start
         n = len(held)
         fresh = solve_segments(solver, p0[held, :2], v0[held, :2], a0[held, :2],
-                               GOAL[held, :2], Limits2D(np.full(n, planner.speed_max_mps),
+                               GOAL[held, :2], Limits2D(planner.speed_max_mps[held],
                                                         np.full(n, lim.max_accel_mps2),
                                                         np.full(n, lim.max_brake_mps2),
                                                         np.full(n, lim.max_jerk_mps3)))

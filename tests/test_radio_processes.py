@@ -15,14 +15,11 @@ import select
 import signal
 import socket
 import subprocess
-import sys
 import threading
 import time
-from collections.abc import Callable
-from pathlib import Path
 
 import pytest
-from support import free_port, process_sockets
+from support import SMALLSIZE, base_env, endpoint, free_port, process_sockets, wait_for
 
 from control.config import RobotConfig
 from control.firmware import Firmware
@@ -38,7 +35,6 @@ pytestmark = pytest.mark.timeout(120)
 
 
 
-SMALLSIZE = [sys.executable, "-m", "host.cli"]
 KEY_HEX = "c0ffee00112233445566778899aabbccddeeff0123456789abcdef0011223344"
 OTHER_HEX = "0badc0de0badc0de0badc0de0badc0de0badc0de0badc0de0badc0de0badc0de"
 TEAM = TeamKeys("blue")
@@ -47,58 +43,6 @@ OMEGA_RADPS = 6.0
 CFG = RobotConfig()
 WHEEL_RADPS = CFG.wheel_distance_m * OMEGA_RADPS / CFG.wheel_radius_m   # every wheel, pure spin
 WATCHDOG_MS = CFG.watchdog_s * 1000
-
-
-def base_env(**extra: str) -> dict[str, str]:
-    """This environment without any team key a developer may have set, plus ``extra``."""
-    env = {k: v for k, v in os.environ.items() if not k.startswith("SMALLSIZE_")}
-    env.update(extra)
-    return env
-
-
-def endpoint(port: int) -> str:
-    return f"tcp/127.0.0.1:{port}"
-
-
-class Proc:
-    """One ``smallsize`` subprocess with its output in files."""
-
-    def __init__(self, args: list[str], tmp_path: Path, name: str, env: dict[str, str]) -> None:
-        self.out, self.err = tmp_path / f"{name}.out", tmp_path / f"{name}.err"
-        with open(self.out, "wb") as out, open(self.err, "wb") as err:
-            self.p = subprocess.Popen([*SMALLSIZE, *args], stdout=out, stderr=err, env=env)
-
-    def stop(self, sig: int = signal.SIGTERM, timeout_s: float = 15.0) -> int:
-        if self.p.poll() is None:
-            self.p.send_signal(sig)
-        return self.p.wait(timeout=timeout_s)
-
-    def output(self) -> str:
-        return self.out.read_text() + self.err.read_text()
-
-
-@pytest.fixture
-def procs(tmp_path):
-    started: list[Proc] = []
-
-    def start(args: list[str], name: str, env: dict[str, str] | None = None) -> Proc:
-        proc = Proc(args, tmp_path, f"{name}{len(started)}", env or base_env())
-        started.append(proc)
-        return proc
-
-    yield start
-    for proc in started:
-        if proc.p.poll() is None:
-            proc.p.kill()
-            proc.p.wait()
-
-
-def wait_for(cond: Callable[[], bool], timeout_s: float, what: str, every_s: float = 0.02):
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        time.sleep(every_s)
 
 
 def leaked(texts: list[str], *hexes: str, window: int = 12) -> list[str]:
@@ -134,7 +78,9 @@ class Observer:
                 omega_radps=OMEGA_RADPS))
 
     def collect(self) -> None:
-        self.telemetry += [packet.decode_telemetry(d) for _, d in self._tel.drain()]
+        # this observer holds no key: it reads keyed (v2) telemetry without checking the tag
+        self.telemetry += [packet.decode_telemetry(d, authenticate=False)
+                           for _, d in self._tel.drain()]
         self.truth += [(t.t_ns, max(abs(w) for w in t.robots[0].wheel_speeds_radps))
                        for _, t in self._truth.drain()]
 
@@ -243,21 +189,36 @@ def test_team_key_tags_packets_and_never_shows_in_output():
     texts.append(r.stdout + r.stderr)
 
     port = free_port()
+    robot = Firmware(1, "blue", [0], key=bytes.fromhex(KEY_HEX))
     with Bus(BusConfig(listen=(endpoint(port),))) as bus:
         wheels = bus.queue(TEAM.wheels("*"))
-        r = run_cli(["radio", "--duration", "1.5", "--set", "team.robot_ids=[0]",
-                     "--set", f'bus.connect=["{endpoint(port)}"]'], env)
+        done = threading.Event()
+
+        def report() -> None:             # the robot's telemetry: the radio learns its nonce
+            while not done.wait(0.01):
+                bus.put(TEAM.telemetry(0), robot.telemetry(0, 0, battery_mv=16_000))
+
+        reporter = threading.Thread(target=report, daemon=True)
+        reporter.start()
+        try:
+            r = run_cli(["radio", "--duration", "1.5", "--set", "team.robot_ids=[0]",
+                         "--set", f'bus.connect=["{endpoint(port)}"]'], env)
+        finally:
+            done.set()
+            reporter.join()
         assert r.returncode == 0, r.stderr
         assert "with auth tag" in r.stderr
         texts.append(r.stdout + r.stderr)
         time.sleep(0.2)
         sent = [d for _, d in wheels.drain()]
     assert len(sent) > 50 and all(len(d) == packet.WHEEL_TAGGED_SIZE for d in sent)
-    robot = Firmware(1, "blue", [0], key=bytes.fromhex(KEY_HEX))
-    results = [robot.receive(0, d, k * 1_000_000) for k, d in enumerate(sent, start=1)]
-    assert all(ok for ok, _ in results)
-    assert sum(packet.decode_wheels(d, bytes.fromhex(KEY_HEX)).halt for d in sent) == HALT_REPEATS
-
+    results = [robot.receive(0, d, k * 1_000_000)[1] for k, d in enumerate(sent, start=1)]
+    polls = results.count("unbound")        # before the first telemetry reached the radio
+    assert results == ["unbound"] * polls + ["accepted"] * (len(sent) - polls), results
+    assert len(sent) - polls > 50
+    nonce = robot.boot_nonce[0]
+    assert sum(packet.decode_wheels(d, bytes.fromhex(KEY_HEX), nonce).halt
+               for d in sent[polls:]) == HALT_REPEATS
     for bad in (KEY_HEX + "z", KEY_HEX[:-1], KEY_HEX[:24]):   # not hex, odd length, too short
         r = run_cli(["radio", "--duration", "1", "--set", "team.robot_ids=[0]",
                      "--set", f'bus.connect=["{endpoint(free_port())}"]'],

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from core import patterns
-from vision.blobs import find_class_blobs
+from vision.blobs import find_bits_blobs, find_class_blobs
 from vision.patterns import fit_patterns, read_ids
 
 
@@ -38,6 +38,43 @@ def test_blob_areas_and_centroids_match_opencv(seed):
             assert d.min() < 0.05  # the centroid of the blob's pixels (the polygon's: 0.3 px)
             assert blobs.x0[i] == stats[j, cv2.CC_STAT_LEFT]
             assert blobs.x1[i] == stats[j, cv2.CC_STAT_LEFT] + stats[j, cv2.CC_STAT_WIDTH] - 1
+
+
+def _class_of(class_bits, shared) -> np.ndarray:
+    values = np.arange(256)
+    hits = np.array([(values & b) != 0 if sh else np.zeros(256, bool)
+                     for b, sh in zip(class_bits, shared, strict=True)])
+    return np.where(hits.sum(axis=0) == 1, hits.argmax(axis=0), -1)
+
+
+@settings(derandomize=True, max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_classes_traced_together_give_each_class_masks_blobs(seed):
+    """Shared classes traced in one mask give the blobs of one mask per class, also where
+    blobs of different classes touch or overlap, or pixels have two classes' bits (bits 2 and
+    16: one class of two boxes; 8 with 4: a pixel in two classes). Only a blob wholly inside an
+    outline of another class's pixels is not reported (it is part of that blob)."""
+    rng = np.random.default_rng(seed)
+    class_bits, shared = [1, 2 | 16, 4, 8], [False, True, True, True]
+    bits = np.zeros((90, 120), np.uint8)
+    for _ in range(14):
+        value = int(rng.choice([1, 2, 16, 2 | 16, 4, 8, 8 | 4, 8 | 1]))
+        c = (int(rng.uniform(0, 120) * 16), int(rng.uniform(0, 90) * 16))
+        axes = (int(rng.uniform(0.5, 9) * 16), int(rng.uniform(0.5, 9) * 16))
+        layer = np.zeros_like(bits)
+        cv2.ellipse(layer, c, axes, float(rng.uniform(0, 180)), 0, 360, value, -1,
+                    cv2.LINE_8, 4)
+        bits = bits | layer if rng.uniform() < 0.5 else np.where(layer > 0, layer, bits)
+    want, want_cls = find_class_blobs([((bits & b) != 0).astype(np.uint8) for b in class_bits])
+    got, got_cls = find_bits_blobs(bits, class_bits, shared, _class_of(class_bits, shared))
+    assert got_cls.tolist() == sorted(got_cls.tolist())
+    rows = {(k, *np.round(r, 9)) for k, r in zip(want_cls.tolist(), want.data, strict=True)}
+    mine = {(k, *np.round(r, 9)) for k, r in zip(got_cls.tolist(), got.data, strict=True)}
+    assert mine <= rows
+    for k, *row in rows - mine:  # enclosed: inside the box of a bigger blob of another class
+        inside = ((got_cls != k) & (got.x0 <= row[4]) & (got.y0 <= row[5]) & (got.x1 >= row[6])
+                  & (got.y1 >= row[7]) & (got.area_px > row[2]))
+        assert shared[k] and inside.any()
 
 
 def test_elongation_tells_dots_from_lines():

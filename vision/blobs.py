@@ -129,3 +129,93 @@ def find_class_blobs(masks, min_area_px: float = 1.0) -> tuple[Blobs, np.ndarray
     if not contours:
         return EMPTY, np.zeros(0, np.int64)
     return blobs_from_contours(contours, np.repeat(np.arange(len(counts)), counts), min_area_px)
+
+
+def _offsets(lengths: np.ndarray) -> np.ndarray:
+    starts = np.zeros(len(lengths), np.int64)
+    np.cumsum(lengths[:-1], out=starts[1:])
+    return starts
+
+
+def find_bits_blobs(bits: np.ndarray, class_bits, shared, class_of: np.ndarray,
+                    min_area_px: float = 1.0, out: np.ndarray | None = None
+                    ) -> tuple[Blobs, np.ndarray]:
+    """Blobs of every class of a classified image (class k: the pixels with ``bits &
+    class_bits[k]``), ordered by class like ``find_class_blobs`` over the class masks.
+
+    The classes flagged in ``shared`` are traced in one mask (their union) rather than one each:
+    a contour pass costs a scan of the whole image, most of it empty. ``class_of[value]`` is the
+    shared class of a bits value (-1: several). A traced outline whose every pixel (all of them:
+    ``CHAIN_APPROX_NONE``) is of one class k is exactly the outline that class k's own mask gives
+    (border following reads only the outline's pixels and the background around them); an
+    outline mixing classes (colours touching) is traced again per class inside it. The one
+    difference from a mask per class: a blob lying wholly inside an outline of another class
+    (a speck of one colour in a dot of another) is part of that dot, not a blob of its own.
+    ``out`` is a buffer for the masks (the image's shape, uint8).
+    """
+    contours: list = []
+    labels = []
+    shared_bits = 0
+    for k, (cb, sh) in enumerate(zip(class_bits, shared, strict=True)):
+        if sh:
+            shared_bits |= cb
+            continue
+        found, _ = cv2.findContours(_mask(bits, cb, out), cv2.RETR_EXTERNAL,
+                                    cv2.CHAIN_APPROX_SIMPLE)
+        contours += found
+        labels.append(np.full(len(found), k, np.int64))
+    found, _ = cv2.findContours(_mask(bits, shared_bits, out), cv2.RETR_EXTERNAL,
+                                cv2.CHAIN_APPROX_NONE)
+    if found:
+        lengths = np.fromiter(map(len, found), np.int64, len(found))
+        xy = np.frombuffer(b"".join(found), np.int32)
+        cls = class_of[bits[xy[1::2], xy[0::2]]]
+        starts = _offsets(lengths)
+        lo, hi = np.minimum.reduceat(cls, starts), np.maximum.reduceat(cls, starts)
+        pure = (lo == hi) & (lo >= 0)
+        if pure.all():
+            contours += found
+            labels.append(lo)
+        else:
+            keep = np.flatnonzero(pure)
+            contours += [found[i] for i in keep.tolist()]
+            labels.append(lo[keep])
+            for i in np.flatnonzero(~pure).tolist():
+                more, more_labels = _split_outline(bits, found[i], class_bits, shared)
+                contours += more
+                labels.append(more_labels)
+    if not contours:
+        return EMPTY, np.zeros(0, np.int64)
+    label = np.concatenate(labels)
+    order = np.argsort(label, kind="stable")
+    if (np.diff(order) != 1).any():
+        contours = [contours[i] for i in order.tolist()]
+        label = label[order]
+    return blobs_from_contours(contours, label, min_area_px)
+
+
+def _mask(bits: np.ndarray, class_bits: int, out: np.ndarray | None) -> np.ndarray:
+    if bits.dtype == np.uint8:
+        return cv2.bitwise_and(bits, class_bits, dst=out)
+    return cv2.compare(cv2.bitwise_and(bits, class_bits), 0, cv2.CMP_NE, dst=out)
+
+
+def _split_outline(bits: np.ndarray, outline: np.ndarray, class_bits, shared):
+    """The per-class outer contours (image coordinates) of the shared classes inside one traced
+    outline whose pixels mix classes."""
+    h, w = bits.shape
+    x0, y0 = np.maximum(outline.min(axis=(0, 1)) - 1, 0)
+    x1, y1 = np.minimum(outline.max(axis=(0, 1)) + 2, (w, h))
+    inside = np.zeros((y1 - y0, x1 - x0), np.uint8)
+    cv2.drawContours(inside, [outline], 0, 255, cv2.FILLED, offset=(-int(x0), -int(y0)))
+    crop = bits[y0:y1, x0:x1]
+    found, labels = [], []
+    for k, (cb, sh) in enumerate(zip(class_bits, shared, strict=True)):
+        if not sh:
+            continue
+        mask = cv2.bitwise_and(_mask(crop, cb, None), inside)
+        more, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE,
+                                   offset=(int(x0), int(y0)))
+        found += more
+        labels += [k] * len(more)
+    return found, np.array(labels, np.int64)

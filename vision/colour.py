@@ -35,6 +35,10 @@ from core.errors import UserError
 CLASSES = ("field", "white", "orange", "blue", "yellow", "pink", "green", "black")
 #: The classes the detector finds blobs of.
 BLOB_CLASSES = ("orange", "blue", "yellow", "pink", "green")
+#: Which blob classes are traced in one mask (``vision.blobs.find_bits_blobs``): all but orange,
+#: whose boxes overlap yellow's by design (a dim yellow is orange by hue), so a yellow dot's
+#: outline would mix the two on every frame.
+SHARED = tuple(c != "orange" for c in BLOB_CLASSES)
 PROFILES_DIR = Path(__file__).resolve().parent / "colours"
 DEFAULT_PROFILE = PROFILES_DIR / "default.toml"
 
@@ -294,12 +298,23 @@ class ColourTable:
             return cv2.bitwise_and(bits, self.class_bits[name], dst=out)
         return cv2.compare(cv2.bitwise_and(bits, self.class_bits[name]), 0, cv2.CMP_NE, dst=out)
 
-    def masks(self, bits: np.ndarray, scratch: Scratch, classes=BLOB_CLASSES):
-        """The masks of ``classes`` one after the other, in one reused buffer (each is valid
-        until the next is made: ``findContours`` reads it and keeps nothing)."""
-        out = scratch.get("mask", bits.shape, np.uint8)
-        for name in classes:
-            yield self.mask(bits, name, out)
+    @functools.cached_property
+    def shared_class_of(self) -> np.ndarray:
+        """For every bits value, the blob class (index into ``BLOB_CLASSES``) it belongs to among
+        those traced together (``SHARED``); -1 for values in several of them."""
+        values = np.arange(1 << (8 * np.dtype(self.dtype).itemsize))
+        hits = [(values & self.class_bits[c]) != 0 for c, sh in zip(BLOB_CLASSES, SHARED,
+                                                                    strict=True) if sh]
+        index = [k for k, sh in enumerate(SHARED) if sh]
+        out = np.full(len(values), -1, np.int64)
+        for k, hit in zip(index, hits, strict=True):
+            out[hit] = k
+        out[np.sum(hits, axis=0) > 1] = -1
+        return out
+
+    def blob_bits(self) -> list[int]:
+        """The bits of each of ``BLOB_CLASSES``."""
+        return [self.class_bits[c] for c in BLOB_CLASSES]
 
 
 def box_tables(profile: ColourProfile, gain_bgr, classes: Sequence[str] = BLOB_CLASSES):

@@ -42,9 +42,23 @@ from core.errors import UserError
 from core.geometry import FieldGeometry
 from core.msgs import DetectedBall, DetectedRobot, DetectionFrame
 from vision import ball as ballmod
-from vision.blobs import AREA, ELONGATION, EMPTY, X0, X1, Y0, Y1, Blobs, U, V, find_class_blobs
+from vision.blobs import (
+    AREA,
+    ELONGATION,
+    EMPTY,
+    X0,
+    X1,
+    Y0,
+    Y1,
+    Blobs,
+    U,
+    V,
+    find_bits_blobs,
+    find_class_blobs,
+)
 from vision.colour import (
     BLOB_CLASSES,
+    SHARED,
     ColourProfile,
     ColourTable,
     Scratch,
@@ -237,9 +251,15 @@ class Detector:
     def _full_blobs(self, image: np.ndarray) -> tuple[Blobs, np.ndarray, np.ndarray]:
         """Blobs of every blob class in the whole frame: (blobs, class, cut by the border)."""
         table, scratch = self._table, self._scratch
-        bits = table.classify(image, scratch)
-        b, cls = find_class_blobs(table.masks(bits, scratch), self.cfg.min_blob_px)
+        b, cls = self._class_blobs(table.classify(image, scratch))
         return b, cls, _on_border(b.data, image.shape[1], image.shape[0])
+
+    def _class_blobs(self, bits: np.ndarray) -> tuple[Blobs, np.ndarray]:
+        """Blobs of every blob class of a classified image, grouped by class."""
+        table = self._table
+        return find_bits_blobs(bits, table.blob_bits(), SHARED, table.shared_class_of,
+                               self.cfg.min_blob_px,
+                               self._scratch.get("mask", bits.shape, np.uint8))
 
     def _track_reaches(self, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
         """Predicted pixels (n, 2) of the tracked objects and the reach (px) around each."""
@@ -296,8 +316,7 @@ class Detector:
         x0, y0, x1, y1 = windows.T
         rows = np.zeros(len(windows), int)
         np.cumsum(y1[:-1] - y0[:-1] + 1, out=rows[1:])
-        bits = table.classify_windows(image, windows, rows, scratch)
-        b, cls = find_class_blobs(table.masks(bits, scratch), self.cfg.min_blob_px)
+        b, cls = self._class_blobs(table.classify_windows(image, windows, rows, scratch))
         if len(b) == 0:
             return b, cls, np.zeros(0, bool)
         # per window, in mosaic pixels: the sides that cut blobs (none where the image ends),

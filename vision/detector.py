@@ -114,8 +114,8 @@ class DetectorConfig(Section):
     scan_step_px: Annotated[int, Meta(ge=1, le=4)] = 1
     windows: bool = True
     full_scan_every: Annotated[int, Meta(ge=1)] = 10
-    window_margin_m: Annotated[float, Meta(ge=0)] = 0.03
-    ball_window_m: Annotated[float, Meta(gt=0)] = 0.15
+    window_margin_m: Annotated[float, Meta(ge=0)] = 0.015
+    ball_window_m: Annotated[float, Meta(gt=0)] = 0.1
     track_timeout_s: Annotated[float, Meta(gt=0)] = 0.1
 
     def __post_init__(self) -> None:
@@ -156,6 +156,7 @@ class Detector:
         self.heights = heights or default_heights()
         self.profile = profile if isinstance(profile, ColourProfile) else load_profile(profile)
         self.geometry = geometry
+        self._extent_m = geometry.outer_extent_m() if geometry is not None else None
         self.camera_id = camera.camera_id if camera is not None else 0
         self._table: ColourTable | None = None
         self._coarse_table: ColourTable | None = None
@@ -569,8 +570,8 @@ class Detector:
             return _Found.of(robots, None, None, None, None)
         if scale is not None:
             xy = plane[self._ball_plane, oi]
-            if self.geometry is not None:  # on the carpet
-                ex, ey = self.geometry.outer_extent_m()
+            if self._extent_m is not None:  # on the carpet
+                ex, ey = self._extent_m
                 m = cfg.ball_field_margin_m
                 inside = (np.abs(xy.real) <= ex + m) & (np.abs(xy.imag) <= ey + m)
                 oi, xy = oi[inside], xy[inside]

@@ -77,6 +77,19 @@ def test_classes_traced_together_give_each_class_masks_blobs(seed):
         assert shared[k] and inside.any()
 
 
+def test_classes_traced_alone_only_in_their_bands_of_rows():
+    class_bits, shared = [1, 2, 4], [False, True, True]
+    bits = np.zeros((60, 40), np.uint8)
+    for (u, v), value in [((10, 10), 1), ((10, 45), 1), ((30, 10), 2), ((30, 45), 4)]:
+        cv2.circle(bits, (u, v), 4, value, -1)
+    everywhere, cls = find_bits_blobs(bits, class_bits, shared, _class_of(class_bits, shared))
+    banded, cls_b = find_bits_blobs(bits, class_bits, shared, _class_of(class_bits, shared),
+                                    alone_rows=[(30, 60)])
+    assert cls.tolist() == [0, 0, 1, 2] and cls_b.tolist() == [0, 1, 2]
+    np.testing.assert_allclose(banded.data[0], everywhere.data[cls == 0][everywhere.v[:2] > 30][0])
+    np.testing.assert_allclose(banded.data[1:], everywhere.data[2:])
+
+
 def test_elongation_tells_dots_from_lines():
     mask = np.zeros((100, 200), np.uint8)
     cv2.circle(mask, (40, 50), 6, 1, -1)

@@ -138,8 +138,8 @@ def _offsets(lengths: np.ndarray) -> np.ndarray:
 
 
 def find_bits_blobs(bits: np.ndarray, class_bits, shared, class_of: np.ndarray,
-                    min_area_px: float = 1.0, out: np.ndarray | None = None
-                    ) -> tuple[Blobs, np.ndarray]:
+                    min_area_px: float = 1.0, out: np.ndarray | None = None,
+                    alone_rows=None) -> tuple[Blobs, np.ndarray]:
     """Blobs of every class of a classified image (class k: the pixels with ``bits &
     class_bits[k]``), ordered by class like ``find_class_blobs`` over the class masks.
 
@@ -151,7 +151,8 @@ def find_bits_blobs(bits: np.ndarray, class_bits, shared, class_of: np.ndarray,
     outline mixing classes (colours touching) is traced again per class inside it. The one
     difference from a mask per class: a blob lying wholly inside an outline of another class
     (a speck of one colour in a dot of another) is part of that dot, not a blob of its own.
-    ``out`` is a buffer for the masks (the image's shape, uint8).
+    ``out`` is a buffer for the masks (the image's shape, uint8). ``alone_rows``: the bands of
+    rows ``(start, end)`` where the classes not shared are traced (None: the whole image).
     """
     contours: list = []
     labels = []
@@ -160,10 +161,12 @@ def find_bits_blobs(bits: np.ndarray, class_bits, shared, class_of: np.ndarray,
         if sh:
             shared_bits |= cb
             continue
-        found, _ = cv2.findContours(_mask(bits, cb, out), cv2.RETR_EXTERNAL,
-                                    cv2.CHAIN_APPROX_SIMPLE)
-        contours += found
-        labels.append(np.full(len(found), k, np.int64))
+        for r0, r1 in [(0, len(bits))] if alone_rows is None else alone_rows:
+            band = None if out is None else out[r0:r1]
+            found, _ = cv2.findContours(_mask(bits[r0:r1], cb, band), cv2.RETR_EXTERNAL,
+                                        cv2.CHAIN_APPROX_SIMPLE, offset=(0, int(r0)))
+            contours += found
+            labels.append(np.full(len(found), k, np.int64))
     found, _ = cv2.findContours(_mask(bits, shared_bits, out), cv2.RETR_EXTERNAL,
                                 cv2.CHAIN_APPROX_NONE)
     if found:

@@ -222,9 +222,10 @@ class Detector:
         tracks = self._tracks
         if (self.cfg.windows and len(tracks)
                 and self._frames_since_full + 1 < self.cfg.full_scan_every):
-            windows = self._windows(image_bgr.shape[:2], *self._track_reaches(t_capture_ns))
+            windows, ball = self._windows(image_bgr.shape[:2], *self._track_reaches(t_capture_ns),
+                                          ~tracks.is_robot)
             if len(windows):
-                found = self._interpret(self._window_blobs(image_bgr, windows), image_bgr)
+                found = self._interpret(self._window_blobs(image_bgr, windows, ball), image_bgr)
                 if not set(tracks.keys) <= set(found.keys):
                     found = None  # something tracked was lost: scan the whole frame now
         if found is None:
@@ -232,9 +233,9 @@ class Detector:
             if step == 1:
                 found = self._interpret(self._full_blobs(image_bgr), image_bgr)
             else:
-                windows = self._windows(image_bgr.shape[:2],
-                                        *self._coarse_reaches(image_bgr, step))
-                found = self._interpret(self._window_blobs(image_bgr, windows)
+                windows, ball = self._windows(image_bgr.shape[:2],
+                                              *self._coarse_reaches(image_bgr, step))
+                found = self._interpret(self._window_blobs(image_bgr, windows, ball)
                                         if len(windows) else _NO_BLOBS, image_bgr)
             self._frames_since_full = 0
             self.full_scans += 1
@@ -255,15 +256,17 @@ class Detector:
         b, cls = self._class_blobs(table.classify(image, scratch))
         return b, cls, _on_border(b.data, image.shape[1], image.shape[0])
 
-    def _class_blobs(self, bits: np.ndarray) -> tuple[Blobs, np.ndarray]:
-        """Blobs of every blob class of a classified image, grouped by class."""
+    def _class_blobs(self, bits: np.ndarray, orange_rows=None) -> tuple[Blobs, np.ndarray]:
+        """Blobs of every blob class of a classified image, grouped by class; orange only in
+        the bands of rows ``orange_rows`` when given."""
         table = self._table
         return find_bits_blobs(bits, table.blob_bits(), SHARED, table.shared_class_of,
                                self.cfg.min_blob_px,
-                               self._scratch.get("mask", bits.shape, np.uint8))
+                               self._scratch.get("mask", bits.shape, np.uint8), orange_rows)
 
     def _track_reaches(self, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
-        """Predicted pixels (n, 2) of the tracked objects and the reach (px) around each."""
+        """Predicted pixels (n, 2) of the tracked objects and the reach (px) around each (the
+        ball's windows: ``~self._tracks.is_robot``)."""
         tr = self._tracks
         dt = (t_ns - tr.t_ns) / 1e9
         reach = tr.state[:, _SCALE] * np.where(tr.is_robot,
@@ -274,10 +277,11 @@ class Detector:
         return (tr.state[:, _U:_V + 1] + tr.state[:, _VU:_VV + 1] * dt,
                 reach + 0.5 * speed * abs(dt) + 3)
 
-    def _coarse_reaches(self, image: np.ndarray, step: int) -> tuple[np.ndarray, np.ndarray]:
+    def _coarse_reaches(self, image: np.ndarray, step: int
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Pixels (n, 2) of every team-colour and orange blob of the frame subsampled by
-        ``step`` (nearest pixels: colours are not blended, small dots keep their hue) and the
-        reach (px) around each."""
+        ``step`` (nearest pixels: colours are not blended, small dots keep their hue), the
+        reach (px) around each, and which are orange (ball windows)."""
         h, w = image.shape[:2]
         small = cv2.resize(image, (w // step, h // step), interpolation=cv2.INTER_NEAREST)
         key = small.shape[:2]
@@ -294,30 +298,34 @@ class Detector:
             scale = self._scales(px, self._ball_plane)
         else:  # a blob this big is a centre dot at most
             scale = np.sqrt(b.area_px * step * step / math.pi) / _R_CENTRE * 1.5
-        return px, robot * scale + 2 * step + 2
+        return px, robot * scale + 2 * step + 2, cls == 2
 
-    def _windows(self, shape: tuple[int, int], px: np.ndarray, reach: np.ndarray) -> np.ndarray:
+    def _windows(self, shape: tuple[int, int], px: np.ndarray, reach: np.ndarray,
+                 ball: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Windows (n, 4: x0, y0, x1, y1, ends excluded) around pixels ``px`` (n, 2) by
-        ``reach`` (n,), clipped to the image; those under 3 px a side are dropped."""
+        ``reach`` (n,), clipped to the image, and which are the ball's (of ``ball``); those
+        under 3 px a side are dropped."""
         h, w = shape
         ok = np.isfinite(px).all(axis=1)
-        px, reach = px[ok], reach[ok]
+        px, reach, ball = px[ok], reach[ok], ball[ok]
         lo = np.maximum((px - reach[:, None]).astype(int), 0)
         hi = np.minimum((px + reach[:, None]).astype(int) + 2, (w, h))
-        win = np.concatenate([lo, hi], axis=1)
-        return win[((hi - lo) >= 3).all(axis=1)]
+        keep = ((hi - lo) >= 3).all(axis=1)
+        return np.concatenate([lo, hi], axis=1)[keep], ball[keep]
 
-    def _window_blobs(self, image: np.ndarray, windows: np.ndarray):
+    def _window_blobs(self, image: np.ndarray, windows: np.ndarray, ball: np.ndarray):
         """Blobs inside the windows only: the windows stacked in one mosaic (one column, a zero
-        row between two), lit and classified like the full frame, one contour pass per class;
-        blobs cut by a window side (not the image's) are dropped, blobs seen by two overlapping
-        windows kept once."""
+        row between two), lit and classified like the full frame, traced like it; orange only
+        in the ball's windows (``ball``: in a robot's, it is the rim of a yellow dot, or the
+        ball, which has a window of its own). Blobs cut by a window side (not the image's) are
+        dropped, blobs seen by two overlapping windows kept once."""
         table, scratch = self._table, self._scratch
         h, w = image.shape[:2]
         x0, y0, x1, y1 = windows.T
         rows = np.zeros(len(windows), int)
         np.cumsum(y1[:-1] - y0[:-1] + 1, out=rows[1:])
-        b, cls = self._class_blobs(table.classify_windows(image, windows, rows, scratch))
+        bands = np.column_stack([rows, rows + y1 - y0])[ball].tolist()
+        b, cls = self._class_blobs(table.classify_windows(image, windows, rows, scratch), bands)
         if len(b) == 0:
             return b, cls, np.zeros(0, bool)
         # per window, in mosaic pixels: the sides that cut blobs (none where the image ends),

@@ -189,12 +189,11 @@ def find_bits_blobs(bits: np.ndarray, class_bits, shared, class_of: np.ndarray,
                 labels.append(more_labels)
     if not contours:
         return EMPTY, np.zeros(0, np.int64)
-    label = np.concatenate(labels)
-    order = np.argsort(label, kind="stable")
-    if (np.diff(order) != 1).any():
-        contours = [contours[i] for i in order.tolist()]
-        label = label[order]
-    return blobs_from_contours(contours, label, min_area_px)
+    blobs, label = blobs_from_contours(contours, np.concatenate(labels), min_area_px)
+    if (label[1:] < label[:-1]).any():  # rows grouped by class (a stable sort of the rows)
+        order = np.argsort(label, kind="stable")
+        blobs, label = Blobs(blobs.data[order]), label[order]
+    return blobs, label
 
 
 def _mask(bits: np.ndarray, class_bits: int, out: np.ndarray | None) -> np.ndarray:

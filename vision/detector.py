@@ -715,9 +715,10 @@ def _on_border(d: np.ndarray, w: int, h: int) -> np.ndarray:
 
 def _overlap(windows: np.ndarray) -> bool:
     """Whether any two windows (n, 4: x0, y0, x1, y1, ends excluded) overlap."""
-    lo, hi = windows[:, None, :2], windows[None, :, 2:]
-    apart = ((lo >= hi) | (windows[None, :, :2] >= windows[:, None, 2:])).any(axis=2)
-    return apart.sum() != len(windows) * (len(windows) - 1)
+    x0, y0, x1, y1 = windows.T
+    meet = (x0[:, None] < x1) & (x0 < x1[:, None])
+    meet &= (y0[:, None] < y1) & (y0 < y1[:, None])
+    return int(np.count_nonzero(meet)) > len(windows)
 
 
 # --- tracks ---------------------------------------------------------------------------------

@@ -22,6 +22,7 @@ import numpy as np
 from control.config import RobotConfig
 from control.pid import SIGNAL_FRAC_BITS, FixedPid, Pid, to_q
 from core import packet
+from core.clock import NS_PER_MS, NS_PER_S
 
 Arithmetic = Literal["fixed", "float"]
 
@@ -82,7 +83,7 @@ class Firmware:
         self.keys = keys
         self.arithmetic = arithmetic
         self._fixed = arithmetic == "fixed"
-        self.watchdog_ns = round(self.config.watchdog_s * 1e9)
+        self.watchdog_ns = round(self.config.watchdog_s * NS_PER_S)
         shape = (n_robots, n_wheels)
         pid_cls = FixedPid if arithmetic == "fixed" else Pid
         self.pid: Pid | FixedPid = pid_cls(shape, self.config.pid)
@@ -261,7 +262,7 @@ class Firmware:
         w[: self.n_wheels] = (float(x) for x in self.measured_radps[k])
         return packet.encode_telemetry(packet.Telemetry(
             team=self.teams[k], robot_id=self.robot_ids[k], last_seq=int(self.last_seq[k]),
-            robot_time_ms=t_ns // 1_000_000, wheel_speeds_radps=tuple(w),
+            robot_time_ms=t_ns // NS_PER_MS, wheel_speeds_radps=tuple(w),
             battery_mv=battery_mv, ball_in_dribbler=ball_in_dribbler,
             kicker_charged=kicker_charged, watchdog_tripped=bool(self.watchdog_tripped[k]),
             halted=bool(self.halted[k])))

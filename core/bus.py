@@ -37,7 +37,7 @@ HOST_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_PORT}"
 class BusConfig(Section):
     """How a process joins the bus. Defaults keep all traffic on this machine's loopback."""
 
-    mode: str = "peer"
+    mode: Literal["peer", "client", "router"] = "peer"
     listen: tuple[str, ...] = ("tcp/127.0.0.1:0",)
     connect: tuple[str, ...] = ()
     multicast_scouting: bool = False
@@ -91,8 +91,6 @@ def zenoh_config(cfg: BusConfig) -> dict[str, Any]:
 
     Every key Zenoh would otherwise default to all interfaces or multicast is written out.
     """
-    if cfg.mode not in ("peer", "client", "router"):
-        raise BusError(f"bus.mode must be 'peer', 'client' or 'router', got {cfg.mode!r}")
     return {
         "mode": cfg.mode,
         "listen": {"endpoints": list(cfg.listen)},
@@ -175,15 +173,47 @@ class _Inbox:
         raise NotImplementedError
 
 
-class Latest(_Inbox, Generic[T]):
-    """Keeps the newest value per key; ``take`` returns what changed since the last take."""
+#: Distinct keys a wildcard ``Latest`` without a key set keeps at most; samples on further new
+#: keys are dropped (counted in ``rejected_keys``), so junk on made-up keys cannot grow memory.
+MAX_LATEST_KEYS = 256
 
-    def __init__(self, kind: type | None) -> None:
+
+class Latest(_Inbox, Generic[T]):
+    """Keeps the newest value per key; ``take`` returns what changed since the last take.
+
+    ``keys``: the only concrete keys kept (say, the goal keys of the robots on the field);
+    samples on any other key are dropped and counted in ``rejected_keys``. Without ``keys`` at
+    most ``MAX_LATEST_KEYS`` distinct keys are kept, the first ones seen. Either way the store is
+    bounded whatever arrives.
+    """
+
+    def __init__(self, kind: type | None, keys: Iterable[str] | None = None) -> None:
         super().__init__(kind)
         self._values: dict[str, Any] = {}
         self._fresh: dict[str, Any] = {}
+        self._keys = frozenset(keys) if keys is not None else None
+        self.rejected_keys = 0
+
+    def _accepts(self, key: str) -> bool:
+        if self._keys is not None:
+            return key in self._keys
+        return key in self._values or len(self._values) < MAX_LATEST_KEYS
+
+    def _offer(self, key: str, payload: bytes, local: bool, cond: threading.Condition) -> None:
+        if self._accepts(key):
+            super()._offer(key, payload, local, cond)
+            return
+        with self._lock:
+            self.rejected_keys += 1
+        if local:
+            with cond:
+                self.delivered_local += 1
+                cond.notify_all()
 
     def _store(self, key: str, value: Any) -> None:
+        if not self._accepts(key):          # the cap filled up while this one was decoded
+            self.rejected_keys += 1
+            return
         self._values[key] = value
         self._fresh[key] = value
 
@@ -258,11 +288,39 @@ class Requests:
         return items
 
 
+_OPEN: set[Bus] = set()
+_OPEN_LOCK = threading.Lock()
+
+
+def close_open_buses() -> int:
+    """Close every bus still open; returns how many were. Runs when the main thread ends."""
+    with _OPEN_LOCK:
+        buses = list(_OPEN)
+    for bus in buses:
+        bus.close()
+    return len(buses)
+
+
+def open_buses() -> int:
+    """How many buses of this process are open."""
+    with _OPEN_LOCK:
+        return len(_OPEN)
+
+
+# Zenoh delivers to Python callbacks on non-daemon threads that live as long as their session:
+# a session left open keeps the interpreter waiting for them forever after the main thread ends
+# (an error the code did not catch, a forgotten close). Closing every session as the main thread
+# ends, before the interpreter joins its threads, lets such a process exit. Commands close their
+# buses themselves; this is the backstop.
+threading._register_atexit(close_open_buses)
+
+
 class Bus:
     """One Zenoh session with publisher caching, inboxes and a local-delivery barrier.
 
     ``qos`` is how every put travels unless a put names its own; it may be reassigned (later puts
-    declare publishers with the new setting).
+    declare publishers with the new setting). Use it as a context manager (or ``close`` it in a
+    ``finally``): an open session's delivery threads keep a process alive.
     """
 
     def __init__(self, cfg: BusConfig | None = None, qos: Qos | None = None) -> None:
@@ -284,6 +342,8 @@ class Bus:
         self._declared: list[Any] = []
         self._cond = threading.Condition()
         self._closed = False
+        with _OPEN_LOCK:
+            _OPEN.add(self)
 
     # --- publishing -------------------------------------------------------------------
 
@@ -337,9 +397,11 @@ class Bus:
         self._inboxes.append((zenoh.KeyExpr(key), inbox))
         self._routes.clear()
 
-    def latest(self, key: str, kind: type[T] | None = None) -> Latest[T]:
-        """Subscribe ``key`` (wildcards allowed), keeping the newest value per concrete key."""
-        inbox: Latest[T] = Latest(kind)
+    def latest(self, key: str, kind: type[T] | None = None,
+               keys: Iterable[str] | None = None) -> Latest[T]:
+        """Subscribe ``key`` (wildcards allowed), keeping the newest value per concrete key;
+        with ``keys``, only those concrete keys (see ``Latest``)."""
+        inbox: Latest[T] = Latest(kind, keys)
         self._subscribe(key, inbox)
         return inbox
 
@@ -418,14 +480,19 @@ class Bus:
         return [str(z) for z in self._session.info.peers_zid()]
 
     def close(self) -> None:
+        """Undeclare everything and close the session (its delivery threads end); idempotent."""
         if self._closed:
             return
         self._closed = True
-        for entity in self._declared:
-            entity.undeclare()
-        for pub in self._publishers.values():
-            pub.undeclare()
-        self._session.close()
+        try:
+            for entity in self._declared:
+                entity.undeclare()
+            for pub in self._publishers.values():
+                pub.undeclare()
+        finally:
+            self._session.close()
+            with _OPEN_LOCK:
+                _OPEN.discard(self)
 
     def __enter__(self) -> Bus:
         return self

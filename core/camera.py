@@ -34,7 +34,9 @@ import cv2
 import msgspec
 import numpy as np
 
+from core.config import read_toml, validation_key
 from core.errors import UserError
+from core.patterns import BALL_RADIUS_M, ROBOT_HEIGHT_M
 
 _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
 
@@ -323,14 +325,14 @@ class _CameraEntry(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
 
 
 class _RobotHeights(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
-    blue: Annotated[float, msgspec.Meta(ge=0)] = 150.0
-    yellow: Annotated[float, msgspec.Meta(ge=0)] = 150.0
+    blue: Annotated[float, msgspec.Meta(ge=0)] = ROBOT_HEIGHT_M * 1000.0
+    yellow: Annotated[float, msgspec.Meta(ge=0)] = ROBOT_HEIGHT_M * 1000.0
 
 
 class _CalibrationFile(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     camera: list[_CameraEntry]
     robot_height_mm: _RobotHeights = msgspec.field(default_factory=_RobotHeights)
-    ball_height_mm: Annotated[float, msgspec.Meta(ge=0)] = 21.5
+    ball_height_mm: Annotated[float, msgspec.Meta(ge=0)] = BALL_RADIUS_M * 1000.0
 
 
 @dataclass(frozen=True)
@@ -347,17 +349,7 @@ class CalibrationError(UserError):
 
 
 def _validation_message(exc: msgspec.ValidationError) -> tuple[str, str]:
-    msg = str(exc)
-    reason, _, where = msg.partition(" - at `")
-    key = where.rstrip("`").removeprefix("$").lstrip(".")
-    if reason.startswith("Object contains unknown field `"):
-        field = reason.split("`", 2)[1]
-        key = f"{key}.{field}" if key else field
-        reason = "unknown key"
-    elif reason.startswith("Object missing required field `"):
-        field = reason.split("`", 2)[1]
-        key = f"{key}.{field}" if key else field
-        reason = "missing required key"
+    key, reason = validation_key(exc)
     return key or "(top level)", reason
 
 
@@ -427,17 +419,8 @@ def parse_calibration(data: Mapping[str, Any], source: str) -> Calibration:
 
 def load_calibration(path: str | Path) -> Calibration:
     """Read a calibration TOML (``[[camera]]`` tables, object heights) strictly."""
-    import tomllib
-
     path = Path(path)
-    try:
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError:
-        raise CalibrationError(f"{path}: no such file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise CalibrationError(f"{path}: invalid TOML: {exc}") from None
-    return parse_calibration(data, str(path))
+    return parse_calibration(read_toml(path, CalibrationError), str(path))
 
 
 def _toml_value(value: Any) -> str:

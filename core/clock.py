@@ -8,8 +8,9 @@ from __future__ import annotations
 import time
 from typing import Protocol
 
+#: The one home of the nanoseconds in a second; every other time unit is derived from it.
 NS_PER_S = 1_000_000_000
-NS_PER_MS = 1_000_000
+NS_PER_MS = NS_PER_S // 1000
 
 
 class Clock(Protocol):

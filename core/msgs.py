@@ -16,6 +16,8 @@ from typing import Annotated, Literal
 import msgspec
 from msgspec import Meta
 
+from core.patterns import ROBOT_HEIGHT_M
+
 Team = Literal["blue", "yellow"]
 RobotId = Annotated[int, Meta(ge=0, le=15)]
 Confidence = Annotated[float, Meta(ge=0.0, le=1.0)]
@@ -84,7 +86,7 @@ class DetectedRobot(Msg, frozen=True):
     confidence: Confidence = 1.0
     pixel_x: float = 0.0
     pixel_y: float = 0.0
-    height_m: NonNegative = 0.15
+    height_m: NonNegative = ROBOT_HEIGHT_M
 
 
 class DetectedBall(Msg, frozen=True):

@@ -17,11 +17,10 @@ import binascii
 import hmac
 import operator
 import struct
-from typing import Literal
 
 import msgspec
 
-Team = Literal["blue", "yellow"]
+from core.msgs import Team
 
 WHEEL_MAGIC = 0x5A
 TELEMETRY_MAGIC = 0x5B

@@ -19,14 +19,18 @@ from typing import Literal
 import numpy as np
 
 IdColour = Literal["pink", "green"]
-TeamColour = Literal["blue", "yellow"]
 
 CENTER_DOT_DIAMETER_M = 0.050
 ID_DOT_DIAMETER_M = 0.040
 ID_DOT_DISTANCE_M = 0.065
 PATTERN_RADIUS_M = 0.085
 PATTERN_FRONT_CUT_M = 0.055
+#: The league's ball (a golf ball, 43 mm across) and its largest robot (a 180 mm cylinder at most
+#: 150 mm high, SSL rules): the one home of these sizes. ``RobotConfig`` takes its defaults from
+#: them, and anything that meets a robot it has no config of (an opponent) uses them.
 BALL_RADIUS_M = 0.0215
+ROBOT_RADIUS_M = 0.09
+ROBOT_HEIGHT_M = 0.15
 
 # Dot order everywhere: front-left, front-right, back-left, back-right.
 DOT_NAMES = ("FL", "FR", "BL", "BR")

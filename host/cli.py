@@ -1,20 +1,29 @@
 """The ``smallsize`` command: parses arguments, loads config, hands off to the parts.
 
 Every command takes ``--config PROFILE`` (repeatable TOML overrides) and ``--set KEY=VALUE``.
-User errors (bad config, scenario, file or payload) end in one ``smallsize: error: …`` line and exit
-status 2; a failed scenario check exits 1.
+User errors (a bad option, config, scenario, file or payload: ``core.errors.UserError``, raised
+where the user's input is read, file and key named) end in one ``smallsize: error: …`` line and
+exit status 2; a failed scenario check exits 1. Anything else is a fault of the stack and keeps
+its traceback.
+
+At start-up the command checks that each of the project's eight top-level packages resolves
+inside the project: their names are generic (``control`` is also the python-control
+distribution's), and a stranger's package of the same name would otherwise run instead.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import os
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 from core.errors import UserError
 
-USER_ERRORS = (UserError, FileNotFoundError)
+PROJECT = Path(__file__).resolve().parents[1]
+PACKAGES = ("core", "control", "vision", "planner", "radio", "sim", "ui", "host")
 
 NOT_BUILT = {
     "replay": "recorded footage and logs → tracker (comes with the vision issue)",
@@ -26,11 +35,43 @@ NOT_BUILT = {
 }
 
 
+class PackageClash(UserError):
+    """A project package name resolves to something outside the project."""
+
+
+def check_packages(project: Path = PROJECT, packages: Sequence[str] = PACKAGES) -> None:
+    """Raise ``PackageClash`` naming the first package of ``packages`` that does not resolve to
+    ``project/NAME`` (found without importing it, so nothing foreign runs)."""
+    for name in packages:
+        spec = importlib.util.find_spec(name)
+        origin = Path(spec.origin).resolve() if spec is not None and spec.origin else None
+        if origin is None or origin.parent != project / name:
+            where = origin or "nowhere"
+            raise PackageClash(
+                f"package '{name}' resolves to {where}, not to this project's {project / name}: "
+                f"another installed package named '{name}' shadows it (uninstall it, or run "
+                f"smallsize from its own virtual environment)")
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with the stack's error form (one ``smallsize: error:`` line, exit status 2) and
+    no abbreviated options (a prefix that works today would break when an option is added)."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
+
+    def error(self, message: str) -> None:
+        where = self.prog.removeprefix("smallsize").strip()
+        self.exit(2, f"smallsize: error: {where + ': ' if where else ''}{message} "
+                     f"(see {self.prog} --help)\n")
+
+
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", action="append", default=[], metavar="PROFILE",
                    help="TOML profile with overrides (repeatable, applied in order)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
-                   help="override one config key, e.g. --set planner.max_speed_mps=2.0")
+                   help="override one config key, e.g. --set planner.limits.max_speed_mps=2.0")
 
 
 def _not_built(name: str) -> Callable[[argparse.Namespace], int]:
@@ -76,10 +117,11 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="smallsize",
         description="RoboCup SSL team stack: vision, Ruckig planner, radio over Zenoh, pymunk sim.")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True,
+                                parser_class=Parser)
 
     p = sub.add_parser("match", help="the match host process (default: on the embedded simulator)")
     _common(p)
@@ -91,7 +133,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_match)
 
     p = sub.add_parser("sim", help="the simulator: run scenarios, or serve as a process")
-    sim_sub = p.add_subparsers(dest="sim_command", metavar="SIMCOMMAND", required=True)
+    sim_sub = p.add_subparsers(dest="sim_command", metavar="SIMCOMMAND", required=True,
+                               parser_class=Parser)
     q = sim_sub.add_parser("run", help="run scenario TOML files headless; exit 1 if a check fails")
     _common(q)
     q.add_argument("scenarios", nargs="+", metavar="SCENARIO",
@@ -147,11 +190,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
     try:
+        check_packages()
+        args = build_parser().parse_args(argv)
         return int(args.func(args) or 0)
-    except USER_ERRORS as exc:
-        print(f"smallsize: error: {exc}", file=sys.stderr)
+    except UserError as exc:
+        print(f"smallsize: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("smallsize: interrupted", file=sys.stderr)

@@ -2,7 +2,8 @@
 
 Our team's robots start on our half and are sent to a formation; the other team stands on its half
 (its robots receive no packets, so their firmware watchdogs keep them braked). The run prints where
-each robot ended up against its goal.
+each robot ended up against its goal. It stops after ``--duration`` of match time, or at Ctrl-C /
+SIGTERM, and reports either way.
 """
 
 from __future__ import annotations
@@ -12,88 +13,69 @@ import math
 import sys
 
 from core.bus import Bus, host_config
-from core.config import ConfigError
-from core.geometry import FieldGeometry, angle_diff, field
-from core.keys import TeamKeys
-from core.msgs import MotionGoal, PoseGoal
+from core.clock import NS_PER_S
+from core.geometry import angle_diff, field
+from core.msgs import MotionGoal, PoseGoal, SimTruth
 from host.config import StackConfig, load_stack
+from host.process import StopFlag, check_duration
 from host.runtime import Task
-from host.stack import build_embedded
+from host.stack import build_embedded, stack_robots
+from planner.formation import formation
+from sim.formation import line_up
+from sim.realism import load_preset
 
-NS_PER_S = 1_000_000_000
 ARRIVED_M = 0.02
 ARRIVED_DEG = 2.0
-
-
-def line_up(geometry: FieldGeometry, n: int, side: int, x_frac: float) -> list[tuple[float, float]]:
-    """``n`` positions in a line across the field at ``x_frac`` of our half (side −1 or +1)."""
-    x = side * x_frac * geometry.half_length_m
-    span = geometry.width_m * 0.7
-    return [(x, -span / 2 + span * (k + 0.5) / n) for k in range(n)]
-
-
-def formation(geometry: FieldGeometry, n: int, side: int) -> list[tuple[float, float, float]]:
-    """Goals: a keeper on the goal line centre, the rest in a wedge facing the opponent."""
-    out = [(side * (geometry.half_length_m - 0.25), 0.0, 0.0 if side < 0 else math.pi)]
-    rest = n - 1
-    for k in range(rest):
-        row, col = divmod(k, 3)
-        x = side * (geometry.half_length_m * 0.55 - 0.6 * row)
-        y = (col - 1) * geometry.width_m * 0.22
-        out.append((x, y, 0.0 if side < 0 else math.pi))
-    return out[:n]
+#: Lock-step runs without ``--duration`` go on until stopped (this many ns of match time).
+FOREVER_NS = 2**62
 
 
 def run_match(args: argparse.Namespace) -> int:
     cfg: StackConfig = load_stack(args.config, args.overrides)
-    if not args.headless:
-        print("smallsize match: the UI is not built yet (comes with the UI issue); "
-              "running headless.", file=sys.stderr)
+    duration_s = check_duration(args.duration)
     geometry = field(cfg.field.division)
     team = cfg.team.color
     other = "yellow" if team == "blue" else "blue"
+    side = -1 if team == "blue" else 1          # no referee: blue defends −x
     ours = list(cfg.team.robot_ids)
-    if len(ours) > geometry.max_robots_per_team:
-        raise ConfigError(f"team.robot_ids: {len(ours)} robots, division {geometry.division} "
-                          f"allows {geometry.max_robots_per_team}")
-    side = -1
-    start = line_up(geometry, len(ours), side, 0.15)
-    opp = line_up(geometry, len(ours), -side, 0.4)
-    spawns = [(team, rid, x, y, 0.0) for rid, (x, y) in zip(ours, start, strict=True)]
-    spawns += [(other, rid, x, y, math.pi) for rid, (x, y) in zip(ours, opp, strict=True)]
+    spawns = line_up(team, ours, geometry, 0.15) + line_up(other, ours, geometry, 0.4)
     goals = dict(zip(ours, formation(geometry, len(ours), side), strict=True))
-    keys = TeamKeys(team, cfg.team.prefix)
-    holder = []
+    realism = load_preset(cfg.realism)
+    robots = stack_robots(cfg, spawns)
+    bus_cfg = host_config(cfg.bus)
+    realtime = args.realtime or duration_s is None
+    if not args.headless:
+        print("smallsize match: the UI is not built yet (comes with the UI issue); "
+              "running headless.", file=sys.stderr)
+    with StopFlag() as stop, Bus(bus_cfg) as bus:
+        sent: list[int] = []
 
-    def send_goals(t_ns: int) -> None:
-        if holder:
-            return
-        holder.append(t_ns)
-        for rid, (x, y, th) in goals.items():
-            emb.bus.publish(keys.goal(rid), MotionGoal(
-                t_ns=t_ns, robot_id=rid, target=PoseGoal(x_m=x, y_m=y, theta_rad=th)))
+        def send_goals(t_ns: int) -> None:
+            if sent:
+                return
+            sent.append(t_ns)
+            for rid, (x, y, th) in goals.items():
+                bus.publish(emb.team_keys.goal(rid), MotionGoal(
+                    t_ns=t_ns, robot_id=rid, target=PoseGoal(x_m=x, y_m=y, theta_rad=th)))
 
-    step_ns = round(cfg.sim.physics.dt_s * NS_PER_S)
-    bus = Bus(host_config(cfg.bus))
-    emb = build_embedded(cfg, spawns, bus=bus,
-                         extra_tasks=[Task("goals", 100 * step_ns, send_goals)])
-    duration_s = args.duration if args.duration is not None else math.inf
-    realtime = args.realtime or args.duration is None
-    print(f"smallsize match: division {geometry.division}, {len(ours)} {team} robots vs "
-          f"{len(ours)} {other} on the embedded simulator, bus on {', '.join(bus.config.listen)}, "
-          f"{'real time' if realtime else 'as fast as possible'}, "
-          f"{'until Ctrl-C' if math.isinf(duration_s) else f'{duration_s:g} s'}")
-    try:
-        emb.loop.run(round(duration_s * NS_PER_S) if math.isfinite(duration_s) else 2**62,
-                     speed=1.0 if realtime else 0.0)
-    except KeyboardInterrupt:
-        print("smallsize match: stopped", file=sys.stderr)
-    truth = emb.world.truth()
-    emb.bus.close()
+        step_ns = round(cfg.sim.physics.dt_s * NS_PER_S)
+        emb = build_embedded(cfg, spawns, bus, robots, realism=realism,
+                             extra_tasks=[Task("goals", 100 * step_ns, send_goals)])
+        print(f"smallsize match: division {geometry.division}, {len(ours)} {team} robots vs "
+              f"{len(ours)} {other} on the embedded simulator, bus on "
+              f"{', '.join(bus.config.listen)}, "
+              f"{'real time' if realtime else 'as fast as possible'}, "
+              f"{'until Ctrl-C' if duration_s is None else f'{duration_s:g} s'}", flush=True)
+        emb.loop.run(FOREVER_NS if duration_s is None else round(duration_s * NS_PER_S),
+                     speed=1.0 if realtime else 0.0, should_stop=stop)
+        if stop():
+            print(f"smallsize match: stopped ({stop.signal_name or 'interrupted'})",
+                  file=sys.stderr)
+        truth = emb.world.truth()
     return report(truth, team, goals, emb.clock.now_ns() / NS_PER_S)
 
 
-def report(truth, team: str, goals: dict, t_s: float) -> int:
+def report(truth: SimTruth, team: str, goals: dict, t_s: float) -> int:
     """Print each robot's end pose against its goal; 0 when all arrived."""
     print(f"after {t_s:.1f} s simulated:")
     print(f"{'robot':>8} {'goal (m, deg)':>24} {'final (m, deg)':>24} {'error':>16}")

@@ -3,6 +3,7 @@ stopping cleanly on SIGINT / SIGTERM or after ``--duration``, and checked keys f
 
 from __future__ import annotations
 
+import math
 import signal
 import sys
 import threading
@@ -24,8 +25,7 @@ class StopFlag:
     """
 
     def __init__(self, duration_s: float | None = None) -> None:
-        if duration_s is not None and not duration_s > 0:
-            raise ConfigError(f"--duration: must be > 0 seconds, got {duration_s}")
+        duration_s = check_duration(duration_s)
         self._event = threading.Event()
         self._deadline = None if duration_s is None else time.monotonic() + duration_s
         self._previous: dict[int, object] = {}
@@ -59,17 +59,19 @@ class StopFlag:
         return self()
 
 
+def check_duration(duration_s: float | None, option: str = "--duration") -> float | None:
+    """A run length in seconds: None (or infinity) runs until stopped; anything else must be a
+    number > 0 (0, negative and NaN are refused)."""
+    if duration_s is None or duration_s == math.inf:
+        return None
+    if not (math.isfinite(duration_s) and duration_s > 0):
+        raise ConfigError(f"{option}: must be a number of seconds > 0, got {duration_s}")
+    return duration_s
+
+
 def stack_keys(cfg: StackConfig) -> tuple[FieldKeys, TeamKeys]:
-    """The field's and our team's key builders; a bad prefix is a ConfigError naming it."""
-    try:
-        field_keys = FieldKeys(cfg.field.prefix)
-    except ValueError as exc:
-        raise ConfigError(f"field.prefix: {exc}") from None
-    try:
-        team_keys = TeamKeys(cfg.team.color, cfg.team.prefix)
-    except ValueError as exc:
-        raise ConfigError(f"team.prefix: {exc}") from None
-    return field_keys, team_keys
+    """The field's and our team's key builders (the prefixes were checked when loading)."""
+    return FieldKeys(cfg.field.prefix), TeamKeys(cfg.team.color, cfg.team.prefix)
 
 
 def say(name: str, text: str) -> None:

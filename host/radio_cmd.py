@@ -11,14 +11,13 @@ import argparse
 import json
 import time
 
-from control.kinematics import WheelLayout
 from core.bus import Bus, BusConfig, part_config, router_config
 from core.clock import MonotonicClock
 from core.config import ConfigError
 from host.config import load_stack
 from host.process import StopFlag, say, stack_keys
 from host.runtime import run_paced
-from radio.node import RadioNode
+from host.stack import radio_node
 
 #: After the final halt packets, how long the session stays open so they leave the machine.
 FLUSH_S = 0.05
@@ -34,21 +33,19 @@ def run_radio(args: argparse.Namespace) -> int:
     clock; on exit every robot gets a halt packet."""
     cfg = load_stack(args.config, args.overrides)
     field_keys, team_keys = stack_keys(cfg)
-    try:
-        layout = WheelLayout.from_config(cfg.robot)
-    except ValueError as exc:
-        raise ConfigError(f"robot: {exc}") from None
+    robots = cfg.robot_configs()
     bus_cfg = part_config(cfg.bus)
     clock = MonotonicClock()
     with StopFlag(args.duration) as stop, Bus(bus_cfg) as bus:
-        node = RadioNode(bus, cfg.team.color, list(cfg.team.robot_ids), layout, cfg.radio,
-                         field_keys, team_keys, clock=clock)
+        node = radio_node(bus, cfg, robots, field_keys, team_keys, clock=clock)
         auth = "with auth tag" if node.writer.authenticated else "without auth tag"
         say("radio", f"team {cfg.team.color} robots {node.robot_ids}, keep-alive "
                      f"{cfg.radio.rate_hz:g} Hz, packets {auth}; bus {_endpoints(bus_cfg)}")
-        stats = run_paced(node.tick, node.period_ns, clock, stop)
-        node.stop_all(clock.now_ns())
-        time.sleep(FLUSH_S)
+        try:
+            stats = run_paced(node.tick, node.period_ns, clock, stop)
+        finally:                 # on an error too: the robots brake now, not at their watchdog
+            node.stop_all(clock.now_ns())
+            time.sleep(FLUSH_S)
         say("radio", f"stopped ({stop.signal_name or 'duration'}): {node.packets_sent} packets "
                      f"sent, {stats.ticks} ticks, {stats.skipped} late ticks skipped, "
                      f"{node.rejected_commands} commands rejected, {node.telemetry_errors} bad "

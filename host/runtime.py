@@ -16,7 +16,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from core.bus import Bus
-from core.clock import Clock, SimClock
+from core.clock import NS_PER_S, Clock, SimClock
 
 
 @dataclass
@@ -64,7 +64,7 @@ class Lockstep:
             if speed > 0:
                 ahead_ns = (t - sim0) / speed - (time.monotonic_ns() - wall0)
                 if ahead_ns > 2_000_000:
-                    time.sleep(ahead_ns / 1e9)
+                    time.sleep(ahead_ns / NS_PER_S)
 
 
 @dataclass
@@ -92,7 +92,7 @@ def run_paced(tick: Callable[[int], None], period_ns: int, clock: Clock,
     while not should_stop():
         now = clock.now_ns()
         if now < next_ns:
-            sleep((next_ns - now) / 1e9)
+            sleep((next_ns - now) / NS_PER_S)
             continue
         tick(now)
         stats.ticks += 1

@@ -1,10 +1,15 @@
-"""``smallsize sim run``: scenarios headless in lock-step, checks, metrics and report folders."""
+"""``smallsize sim run``: scenarios headless in lock-step, checks, metrics and report folders.
+
+Everything a run needs is checked before the first scenario runs: every scenario file, the robot
+configs and placements it gives with this stack config, and the report folder (writable, one
+sub-folder per scenario name, inside it).
+"""
 
 from __future__ import annotations
 
 import argparse
-import math
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -12,16 +17,19 @@ from pathlib import Path
 import msgspec
 from tqdm import tqdm
 
-from core.msgs import BallState, DetectionFrame, GameState, MotionGoal, RobotCommand
+from control.config import RobotConfig
+from core.bus import Bus
+from core.clock import NS_PER_S
+from core.config import ConfigError
+from core.msgs import BallState
 from host.config import StackConfig, load_stack
 from host.runtime import Task
-from host.stack import Embedded, build_embedded
+from host.stack import Embedded, build_embedded, stack_robots
 from sim import scenario as sc
 from sim.checks import CheckResult, evaluate
+from sim.director import Director
 from sim.realism import load_preset
 from sim.recording import Recording
-
-NS_PER_S = 1_000_000_000
 
 
 @dataclass
@@ -37,101 +45,78 @@ class ScenarioResult:
         return all(c.passed for c in self.checks)
 
 
-class Director:
-    """Publishes a scenario's orders and referee commands when their time comes.
+@dataclass(frozen=True)
+class Prepared:
+    """A scenario with the stack config and robot configs it runs with, checked."""
 
-    Velocity orders stand in for the planner: they are re-published every ``repeat_ns`` so the
-    radio keeps them fresh.
-    """
-
-    def __init__(self, emb: Embedded, scenario: sc.Scenario, rec: Recording,
-                 repeat_ns: int) -> None:
-        self.emb = emb
-        self.rec = rec
-        self.pending = sorted(((round(o.at_s * NS_PER_S), i, o)
-                               for i, o in enumerate(scenario.orders)), key=lambda x: x[:2])
-        self.referee = sorted((round(e.at_s * NS_PER_S), e) for e in scenario.referee)
-        self.counter = 0
-        self.velocity: dict[tuple[str, int], sc.VelocityOrder] = {}
-        self.repeat_ns = repeat_ns
-        self._awaiting_plan: dict[int, tuple[int, int]] = {}
-        self._detections = emb.bus.queue(emb.field_keys.detection("*"), DetectionFrame,
-                                         maxlen=100_000)
-
-    def tick(self, t_ns: int) -> None:
-        bus, keys = self.emb.bus, self.emb.team_keys
-        while self.pending and self.pending[0][0] <= t_ns:
-            _, _, order = self.pending.pop(0)
-            self.rec.orders.append((t_ns / NS_PER_S, order))
-            if isinstance(order, sc.VelocityOrder):
-                self.velocity[(order.team, order.id)] = order
-            else:
-                self.velocity.pop((order.team, order.id), None)
-                msg = sc.order_to_message(order, t_ns)
-                assert isinstance(msg, MotionGoal)
-                bus.publish(keys.goal(order.id), msg)
-                if order.team == self.emb.planner.team:
-                    self._awaiting_plan[len(self.rec.orders) - 1] = (t_ns, order.id)
-        while self.referee and self.referee[0][0] <= t_ns:
-            _, event = self.referee.pop(0)
-            self.counter += 1
-            self.rec.referee.append((t_ns / NS_PER_S, event.command))
-            bus.publish(self.emb.field_keys.referee,
-                        GameState(t_ns=t_ns, command=event.ref_command(),
-                                  command_counter=self.counter))
-        if t_ns % self.repeat_ns == 0:
-            for (_, rid), order in self.velocity.items():
-                cmd = sc.order_to_message(order, t_ns)
-                assert isinstance(cmd, RobotCommand)
-                bus.publish(keys.command(rid), cmd)
-        self._note_planned()
-        self.rec.add_truth(self.emb.world.truth())
-        for _, frame in self._detections.drain():
-            self.rec.add_detection(frame)
+    scenario: sc.Scenario
+    cfg: StackConfig
+    robots: dict[tuple[str, int], RobotConfig]
 
 
-    def _note_planned(self) -> None:
-        """Record the planner's predicted duration of each new order at its first plan."""
-        last = self.emb.planner.last
-        if last is None:
-            return
-        for index, (t_order, rid) in list(self._awaiting_plan.items()):
-            if last.t_eff_ns > t_order:
-                self.rec.planned_s[index] = float(last.eta_s[self.emb.planner.row[rid]])
-                del self._awaiting_plan[index]
-
-
-def scenario_config(scenario: sc.Scenario, base: StackConfig) -> StackConfig:
-    """The stack config a scenario runs with: its division and realism on top of ``base``."""
-    fields = msgspec.structs.replace(base.field, division=scenario.division)
-    return msgspec.structs.replace(base, field=fields, realism=scenario.realism)
-
-
-def run_scenario(scenario: sc.Scenario, base: StackConfig | None = None) -> ScenarioResult:
-    """Run one scenario to its end in lock-step and evaluate its checks."""
-    cfg = scenario_config(scenario, base or StackConfig())
-    spawns = [(r.team, r.id, r.x_m, r.y_m, math.radians(r.theta_deg)) for r in scenario.robots]
-    ball = BallState(x_m=scenario.ball.x_m, y_m=scenario.ball.y_m, vx_mps=scenario.ball.vx_mps,
-                     vy_mps=scenario.ball.vy_mps)
-    rec = Recording()
-    holder: list[Director] = []
-    director_task = Task("director", round(cfg.sim.physics.dt_s * NS_PER_S),
-                         lambda t: holder[0].tick(t))
-    emb = build_embedded(cfg, spawns, ball, load_preset(cfg.realism), scenario.seed,
-                         extra_tasks=[director_task])
-    repeat_ns = emb.radio.period_ns
-    holder.append(Director(emb, scenario, rec, repeat_ns))
-    wall0 = time.perf_counter()
+def prepare(scenario: sc.Scenario, base: StackConfig) -> Prepared:
+    """The stack config a scenario runs with (its division, realism and our team's robots on top
+    of ``base``) and each robot's config (the stack's, then the scenario's ``robot`` table);
+    orders to a team whose stack does not run, or placements these configs make impossible, are
+    a ConfigError naming the scenario."""
+    team = base.team.color
+    where = f"scenario {scenario.name}"
+    ours = tuple(r.id for r in scenario.robots if r.team == team)
+    if not ours:
+        raise ConfigError(f"{where}: no {team} robots on the field for the {team} team stack "
+                          f"(team.color)")
+    for i, order in enumerate(scenario.orders):
+        if order.team != team:
+            raise ConfigError(f"{where}: orders[{i}]: the {order.team} robots have no team stack "
+                              f"in this run (team.color is {team!r})")
     try:
+        cfg = msgspec.structs.replace(
+            base, realism=scenario.realism,
+            field=msgspec.structs.replace(base.field, division=scenario.division),
+            team=msgspec.structs.replace(base.team, robot_ids=ours))
+        robots = scenario.robot_configs(stack_robots(cfg, scenario.spawns()))
+    except ConfigError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+    problems = sc.placement_problems(scenario, robots, cfg.sim.ball.radius_m)
+    if problems:
+        raise ConfigError(f"{where}: " + "; ".join(problems))
+    return Prepared(scenario, cfg, robots)
+
+
+def run_scenario(scenario: sc.Scenario | Prepared, base: StackConfig | None = None
+                 ) -> ScenarioResult:
+    """Run one scenario to its end in lock-step and evaluate its checks."""
+    run = scenario if isinstance(scenario, Prepared) else prepare(scenario, base or StackConfig())
+    scenario, cfg = run.scenario, run.cfg
+    b = scenario.ball
+    ball = BallState(x_m=b.x_m, y_m=b.y_m, vx_mps=b.vx_mps, vy_mps=b.vy_mps)
+    rec = Recording()
+    director: Director | None = None
+
+    def direct(t_ns: int) -> None:
+        director.tick(t_ns)
+
+    def planned(robot_id: int) -> tuple[int, float] | None:
+        last = emb.planner.last
+        if last is None:
+            return None
+        return last.t_eff_ns, float(last.eta_s[emb.planner.row[robot_id]])
+
+    with Bus(cfg.bus) as bus:
+        emb = build_embedded(cfg, scenario.spawns(), bus, run.robots, ball,
+                             load_preset(cfg.realism), scenario.seed,
+                             extra_tasks=[Task("director", round(cfg.sim.physics.dt_s * NS_PER_S),
+                                               direct)])
+        director = Director(bus, scenario, emb.world, emb.team_keys, emb.field_keys,
+                            emb.radio.period_ns, planned, rec)
+        wall0 = time.perf_counter()
         emb.loop.run(round(scenario.duration_s * NS_PER_S))
-    finally:
-        emb.bus.close()
-    wall = time.perf_counter() - wall0
+        wall = time.perf_counter() - wall0
     return ScenarioResult(scenario, evaluate(rec, scenario.checks), rec, wall, emb)
 
 
 def summary(result: ScenarioResult) -> dict:
-    """Metrics of a run as a JSON-able dict."""
+    """Metrics of a run as a JSON-able dict; every check with all its figures as numbers."""
     sim_s = result.scenario.duration_s
     return {
         "scenario": result.scenario.name,
@@ -141,30 +126,59 @@ def summary(result: ScenarioResult) -> dict:
         "realtime_factor": round(sim_s / result.wall_s, 2) if result.wall_s > 0 else None,
         "commands_dropped": result.embedded.sim.commands_dropped,
         "checks": [{"name": c.name, "passed": c.passed, "value": c.value, "limit": c.limit,
-                    "detail": c.detail} for c in result.checks],
+                    "figures": c.figures, "detail": c.detail} for c in result.checks],
     }
+
+
+def report_folders(root: str, names: list[str]) -> list[Path]:
+    """One report folder per scenario inside ``root``, which must be (or become) a writable
+    folder; names that would share a folder or leave ``root`` are a ConfigError."""
+    base = Path(root)
+    try:
+        base.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=base):
+            pass
+    except OSError as exc:
+        raise ConfigError(f"--report {root}: cannot write there: "
+                          f"{exc.strerror or exc}") from None
+    folders = []
+    for name in names:
+        folder = base / name
+        if folder.resolve().parent != base.resolve():
+            raise ConfigError(f"--report {root}: scenario name {name!r} is not a folder name")
+        if folder in folders:
+            raise ConfigError(f"--report {root}: two scenarios are named {name!r}; their "
+                              f"reports would overwrite each other")
+        folders.append(folder)
+    return folders
 
 
 def run_scenarios(args: argparse.Namespace) -> int:
     base = load_stack(args.config, args.overrides)
-    scenarios = [sc.load_scenario(name) for name in args.scenarios]
+    prepared = [prepare(sc.load_scenario(name), base) for name in args.scenarios]
+    folders = (report_folders(args.report, [p.scenario.name for p in prepared]) if args.report
+               else [None] * len(prepared))
     failed = 0
     say = tqdm.write  # prints above the progress bar instead of through it
-    bar = tqdm(scenarios, unit="scenario", leave=False,
-               disable=len(scenarios) < 2 or not sys.stderr.isatty())
-    for scenario in bar:
+    bar = tqdm(list(zip(prepared, folders, strict=True)), unit="scenario", leave=False,
+               disable=len(prepared) < 2 or not sys.stderr.isatty())
+    for run, folder in bar:
+        scenario = run.scenario
         bar.set_description(scenario.name)
-        result = run_scenario(scenario, base)
+        result = run_scenario(run)
         info = summary(result)
         say(f"{scenario.name}: {'PASS' if result.passed else 'FAIL'} "
-              f"({scenario.duration_s:g} s simulated in {result.wall_s:.2f} s, "
-              f"{info['realtime_factor']}× real time)")
+            f"({scenario.duration_s:g} s simulated in {result.wall_s:.2f} s, "
+            f"{info['realtime_factor']}× real time)")
         for check in result.checks:
             say(f"  {check.line()}")
-        if args.report:
+        if folder is not None:
             from sim.report import write_report
-            folder = Path(args.report) / scenario.name
-            write_report(folder, result.recording, scenario, result.checks, info)
+            try:
+                write_report(folder, result.recording, scenario, result.checks, info)
+            except OSError as exc:
+                raise ConfigError(f"--report {folder}: cannot write the report: "
+                                  f"{exc.strerror or exc}") from None
             say(f"  report: {folder}")
         failed += not result.passed
     return 1 if failed else 0

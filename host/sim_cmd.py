@@ -1,10 +1,10 @@
 """``smallsize sim serve``: the simulator as its own process on the bus, paced to the wall clock.
 
-The team's robots (``team.robot_ids``) start in a formation on their own half; their firmware
-takes wheel packets from ``{team}/radio/wheels/*`` (with the team key, if one is configured, the
-same way ``smallsize radio`` loads it), and the node publishes detections, truth and telemetry.
-Sim time runs at ``--speed`` × wall time (0: as fast as the CPU allows) and can be paused,
-stepped, sped up and teleported through ``{field}/sim/control``.
+The team's robots (``team.robot_ids``, each with its robot config) start in rows on their own half
+(``sim.formation.rows``); their firmware takes wheel packets from ``{team}/radio/wheels/*`` (with
+the team key, if one is configured, the same way ``smallsize radio`` loads it), and the node
+publishes detections, truth and telemetry. Sim time runs at ``--speed`` × wall time (0: as fast as
+the CPU allows) and can be paused, stepped, sped up and teleported through ``{field}/sim/control``.
 """
 
 from __future__ import annotations
@@ -13,109 +13,36 @@ import argparse
 import math
 
 from core.bus import Bus, part_config
-from core.clock import Clock, MonotonicClock
+from core.clock import NS_PER_S, MonotonicClock
 from core.config import ConfigError
-from core.geometry import FieldGeometry, field
+from core.geometry import field
 from host.config import load_stack
-from host.process import StopFlag, say, stack_keys
+from host.process import StopFlag, check_duration, say, stack_keys
 from host.runtime import run_paced
 from radio.node import load_key
+from sim.formation import rows
 from sim.node import SimNode
+from sim.pacer import SimPacer
 from sim.realism import load_preset
 from sim.world import SimWorld
 
 PACE_NS = 1_000_000          # the serving loop's wall period: control queries answered this often
-MAX_CATCH_UP_STEPS = 50      # behind by more physics steps than this: drop the lag (re-anchor)
-ROW_SIZE = 6
-FIRST_ROW_M = 1.0            # distance of the first row from the half-way line
-ROW_SPACING_M = 0.6
-COLUMN_SPACING_M = 0.5
-
-
-def formation(team: str, robot_ids: tuple[int, ...] | list[int],
-              geometry: FieldGeometry) -> list[tuple[str, int, float, float, float]]:
-    """Spawns (team, id, x, y, θ): rows of up to six robots across the team's own half (blue on
-    −x, as with the referee's default ``blue_on_positive_half`` False), facing the other goal."""
-    side = -1.0 if team == "blue" else 1.0
-    ids = list(robot_ids)
-    spawns = []
-    for n, robot_id in enumerate(ids):
-        row, col = divmod(n, ROW_SIZE)
-        in_row = min(ROW_SIZE, len(ids) - row * ROW_SIZE)
-        x = side * (FIRST_ROW_M + row * ROW_SPACING_M)
-        y = (col - (in_row - 1) / 2) * COLUMN_SPACING_M
-        if abs(x) > geometry.half_length_m:
-            raise ConfigError(f"team.robot_ids: {len(ids)} robots do not fit the formation")
-        spawns.append((team, robot_id, x, y, 0.0 if team == "blue" else math.pi))
-    return spawns
-
-
-class SimPacer:
-    """Keeps sim time at ``node.speed`` × wall time, one call per wall period.
-
-    Each call answers the pending ``sim/control`` queries, runs requested single steps, and then
-    (unless paused) steps the world until sim time has caught up with the wall clock. Sim time that
-    falls more than ``MAX_CATCH_UP_STEPS`` behind is given up (``lag_resets``) rather than run in
-    a burst. Speed 0 steps for ``budget_ns`` of wall time per call.
-    """
-
-    def __init__(self, node: SimNode, clock: Clock, budget_ns: int) -> None:
-        self.node = node
-        self.clock = clock
-        self.budget_ns = budget_ns
-        self.steps = 0
-        self.lag_resets = 0
-        self._anchor: tuple[int, int, float] | None = None   # (wall ns, sim ns, speed)
-
-    def _step(self) -> None:
-        self.node.tick(self.node.t_ns + self.node.world.dt_ns)
-        self.steps += 1
-
-    def tick(self, wall_ns: int) -> None:
-        node = self.node
-        node.serve_control()
-        for _ in range(node.pending_steps):
-            self._step()
-        if node.pending_steps:
-            node.pending_steps = 0
-            self._anchor = None
-        if node.paused:
-            self._anchor = None
-            return
-        if node.speed == 0:
-            deadline = wall_ns + self.budget_ns
-            while self.clock.now_ns() < deadline:
-                self._step()
-            self._anchor = None
-            return
-        if self._anchor is None or self._anchor[2] != node.speed:
-            self._anchor = (wall_ns, node.t_ns, node.speed)
-        wall0, sim0, speed = self._anchor
-        target = sim0 + (wall_ns - wall0) * speed
-        for _ in range(MAX_CATCH_UP_STEPS):
-            if node.t_ns >= target:
-                return
-            self._step()
-        if node.t_ns < target:
-            self.lag_resets += 1
-            self._anchor = None
 
 
 def serve_sim(args: argparse.Namespace) -> int:
     cfg = load_stack(args.config, args.overrides)
-    if not args.speed >= 0:
-        raise ConfigError(f"--speed: must be >= 0, got {args.speed}")
+    check_duration(args.duration)
+    if not (math.isfinite(args.speed) and args.speed >= 0):
+        raise ConfigError(f"--speed: must be a number >= 0, got {args.speed}")
     field_keys, team_keys = stack_keys(cfg)
     color = cfg.team.color
-    try:
-        geometry = field(cfg.field.division)
-    except ValueError as exc:
-        raise ConfigError(f"field.division: {exc}") from None
+    geometry = field(cfg.field.division)
     realism = load_preset(cfg.realism)
     key = load_key(cfg.radio, color)
+    robots = cfg.robot_configs()
     try:
-        world = SimWorld(cfg.sim, geometry, cfg.robot, formation(color, cfg.team.robot_ids,
-                                                                  geometry),
+        world = SimWorld(cfg.sim, geometry, {(color, i): c for i, c in robots.items()},
+                         rows(color, cfg.team.robot_ids, geometry),
                          team_keys={color: key} if key is not None else None)
     except ValueError as exc:
         raise ConfigError(f"sim: {exc}") from None
@@ -132,8 +59,8 @@ def serve_sim(args: argparse.Namespace) -> int:
                          f"auth tag; bus {bus_cfg.mode}, listen {', '.join(bus_cfg.listen)}, "
                          f"connect {', '.join(bus_cfg.connect) or '-'}")
         run_paced(pacer.tick, PACE_NS, clock, stop)
-        fw = {k: v for k, v in world.firmware().counts().items() if v} if world.n_robots else {}
+        fw = {k: v for k, v in world.packet_counts().items() if v}
     say("sim serve", f"stopped ({stop.signal_name or 'duration'}) at sim time "
-                     f"{world.t_ns / 1e9:.3f} s after {pacer.steps} steps, {pacer.lag_resets} lag "
-                     f"resets; packets {fw}")
+                     f"{world.t_ns / NS_PER_S:.3f} s after {pacer.steps} steps, {pacer.lag_resets} "
+                     f"lag resets; packets {fw}")
     return 0

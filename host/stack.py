@@ -2,17 +2,21 @@
 
 sim (1 ms) → tracker (each step; publishes when frames arrived) → planner (``planner.tick_hz``) →
 radio (``radio.rate_hz``), all through Zenoh with ``Bus.settle`` between them, on one SimClock.
+The caller owns the bus (``with Bus(...) as bus: build_embedded(..., bus)``): nothing here opens
+or closes one.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
+from control.config import RobotConfig
 from control.kinematics import WheelLayout
 from core.bus import Bus
-from core.clock import SimClock
+from core.clock import NS_PER_S, Clock, SimClock
+from core.config import ConfigError
 from core.geometry import field
 from core.keys import FieldKeys, TeamKeys
 from core.msgs import BallState
@@ -25,7 +29,7 @@ from sim.realism import RealismConfig, load_preset
 from sim.world import SimWorld
 from vision.node import TrackerNode
 
-NS_PER_S = 1_000_000_000
+Spawn = tuple[str, int, float, float, float]
 
 
 @dataclass
@@ -43,50 +47,89 @@ class Embedded:
     loop: Lockstep
     field_keys: FieldKeys
     team_keys: TeamKeys
+    robots: dict[tuple[str, int], RobotConfig]
 
 
-def _period_ns(rate_hz: float, step_ns: int, name: str) -> int:
+def period_ns(rate_hz: float, step_ns: int, name: str) -> int:
+    """The period of a task at ``rate_hz`` on a loop of ``step_ns`` steps; a rate that is no
+    whole number of steps is a ConfigError naming the key ``name``."""
     period = round(NS_PER_S / rate_hz / step_ns) * step_ns
     if period <= 0 or not math.isclose(period, NS_PER_S / rate_hz, rel_tol=0.02):
-        raise ValueError(f"{name}: {rate_hz} Hz is not a whole number of {step_ns} ns sim steps")
+        raise ConfigError(f"key '{name}': {rate_hz:g} Hz is not a whole number of "
+                          f"{step_ns} ns sim steps (sim.physics.dt_s)")
     return period
 
 
-def build_embedded(cfg: StackConfig, spawns: Sequence[tuple[str, int, float, float, float]],
+def stack_robots(cfg: StackConfig, spawns: Sequence[Spawn]) -> dict[tuple[str, int], RobotConfig]:
+    """Each spawned robot's config: our team's with its ``[robots.N]`` table, the other team's
+    the plain ``robot`` config."""
+    team = cfg.team.color
+    ours = cfg.robot_configs([rid for t, rid, *_ in spawns if t == team])
+    return {(t, rid): ours[rid] if t == team else cfg.robot for t, rid, *_ in spawns}
+
+
+def _one_config(robots: Mapping[int, RobotConfig]) -> RobotConfig:
+    configs = set(robots.values())
+    if len(configs) != 1:
+        raise ConfigError("robots: our robots have different robot configs, and this planner "
+                          "and radio take one config for the whole team")
+    return configs.pop()
+
+
+def planner_node(bus: Bus, cfg: StackConfig, robots: Mapping[int, RobotConfig],
+                 field_keys: FieldKeys, team_keys: TeamKeys) -> PlannerNode:
+    """Our team's planner for these robots (robot id → its config)."""
+    return PlannerNode(bus, cfg.planner, _one_config(robots), cfg.team.color, sorted(robots),
+                       field(cfg.field.division), field_keys, team_keys)
+
+
+def radio_node(bus: Bus, cfg: StackConfig, robots: Mapping[int, RobotConfig],
+               field_keys: FieldKeys, team_keys: TeamKeys, clock: Clock | None = None
+               ) -> RadioNode:
+    """Our team's radio for these robots (robot id → its config); ``clock``: real-time mode."""
+    return RadioNode(bus, cfg.team.color, sorted(robots),
+                     WheelLayout.from_config(_one_config(robots)), cfg.radio, field_keys,
+                     team_keys, clock=clock)
+
+
+def build_embedded(cfg: StackConfig, spawns: Sequence[Spawn], bus: Bus,
+                   robots: Mapping[tuple[str, int], RobotConfig] | None = None,
                    ball: BallState | None = None, realism: RealismConfig | None = None,
-                   seed: int = 0, bus: Bus | None = None,
-                   extra_tasks: Sequence[Task] = ()) -> Embedded:
+                   seed: int = 0, extra_tasks: Sequence[Task] = ()) -> Embedded:
     """The embedded simulator plus our team's tracker, planner and radio on one lock-step loop.
 
     ``spawns``: (team, robot_id, x_m, y_m, theta_rad). Our team's robots are ``spawns`` of
-    ``cfg.team.color``; the radio serves exactly those.
+    ``cfg.team.color``; the radio serves exactly those. ``robots``: each spawned robot's config
+    (default ``stack_robots``).
     """
-    bus = bus or Bus(cfg.bus)
     geometry = field(cfg.field.division)
     field_keys = FieldKeys(cfg.field.prefix)
     team = cfg.team.color
     team_keys = TeamKeys(team, cfg.team.prefix)
     others = "yellow" if team == "blue" else "blue"
     all_keys = {team: team_keys, others: TeamKeys(others)}
-    layout = WheelLayout.from_config(cfg.robot)
     realism = realism or load_preset(cfg.realism)
-    ours = sorted(rid for t, rid, *_ in spawns if t == team)
+    robots = dict(robots) if robots is not None else stack_robots(cfg, spawns)
+    step_ns = round(cfg.sim.physics.dt_s * NS_PER_S)
+    periods = (period_ns(cfg.planner.tick_hz, step_ns, "planner.tick_hz"),
+               period_ns(cfg.radio.rate_hz, step_ns, "radio.rate_hz"))
     key = load_key(cfg.radio, team)
-    world = SimWorld(cfg.sim, geometry, cfg.robot, spawns, ball=ball, seed=seed,
-                     team_keys={team: key} if key else None)
+    try:
+        world = SimWorld(cfg.sim, geometry, robots, spawns, ball=ball, seed=seed,
+                         team_keys={team: key} if key else None)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
     sim = SimNode(bus, world, realism, cfg.sim_io, field_keys, all_keys, seed=seed,
                   cameras=cfg.sim_camera)
     tracker = TrackerNode(bus, team_keys, cfg.tracker, field_keys)
-    planner = PlannerNode(bus, cfg.planner, cfg.robot, team, ours, geometry, field_keys,
-                          team_keys)
-    radio = RadioNode(bus, team, ours, layout, cfg.radio, field_keys, team_keys)
-    step_ns = world.dt_ns
+    ours = {rid: c for (t, rid), c in robots.items() if t == team}
+    planner = planner_node(bus, cfg, ours, field_keys, team_keys)
+    radio = radio_node(bus, cfg, ours, field_keys, team_keys)
     clock = SimClock(world.t_ns)
     tasks = [Task("sim", step_ns, sim.tick), *extra_tasks,
              Task("tracker", step_ns, tracker.tick),
-             Task("planner", _period_ns(cfg.planner.tick_hz, step_ns, "planner.tick_hz"),
-                  planner.tick),
-             Task("radio", _period_ns(cfg.radio.rate_hz, step_ns, "radio.rate_hz"), radio.tick)]
+             Task("planner", periods[0], planner.tick),
+             Task("radio", periods[1], radio.tick)]
     loop = Lockstep(bus, clock, step_ns, tasks)
     return Embedded(cfg, bus, clock, world, sim, tracker, planner, radio, loop, field_keys,
-                    team_keys)
+                    team_keys, robots)

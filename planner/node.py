@@ -12,6 +12,7 @@ import numpy as np
 
 from control.config import RobotConfig
 from core.bus import Bus
+from core.clock import NS_PER_S
 from core.geometry import FieldGeometry
 from core.keys import FieldKeys, TeamKeys, key_id
 from core.msgs import (
@@ -27,8 +28,6 @@ from planner.config import PlannerConfig
 from planner.follow import Reference, reference_from_goal
 from planner.motion import Goals, Mode, MotionPlanner, TickResult, build_obstacles
 from planner.rules import robot_rules
-
-NS_PER_S = 1_000_000_000
 
 
 class PlannerNode:

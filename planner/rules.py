@@ -21,14 +21,11 @@ Implemented (SSL rules; see docs/planner.md for the exact choices):
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 
-from core.msgs import RefCommand
+from core.msgs import RefCommand, Team
 from planner.config import LimitsConfig, RulesConfig
-
-Team = Literal["blue", "yellow"]
 
 _FOR_TEAM = {
     RefCommand.PREPARE_KICKOFF_YELLOW: ("kickoff", "yellow"),

@@ -22,6 +22,7 @@ from typing import NamedTuple
 
 import serial
 
+from core.msgs import Team
 from core.packet import (
     CRC_OFFSET,
     TEAM_BIT,
@@ -29,7 +30,6 @@ from core.packet import (
     WHEEL_SIZE,
     WHEEL_TAGGED_SIZE,
     PacketError,
-    Team,
     Telemetry,
     crc16_ccitt_false,
     decode_telemetry,

@@ -26,7 +26,7 @@ import numpy as np
 
 from control.kinematics import WheelLayout
 from core.bus import Bus
-from core.clock import Clock
+from core.clock import NS_PER_S, Clock
 from core.codec import CodecError, decode
 from core.config import ConfigError
 from core.keys import FieldKeys, TeamKeys, key_id
@@ -35,7 +35,6 @@ from core.packet import MAX_ROBOT_ID, PacketError, decode_telemetry
 from radio.config import RadioConfig
 from radio.packet import PacketWriter, TeamKey, team_key
 
-NS_PER_S = 1_000_000_000
 PACKET_WHEELS = 4
 HALT_REPEATS = 3     # copies of the final halt packet: at 3 % loss, 1 in 37 000 robots misses all
 
@@ -53,9 +52,6 @@ class RadioNode:
                  cfg: RadioConfig | None = None, field_keys: FieldKeys | None = None,
                  team_keys: TeamKeys | None = None, clock: Clock | None = None) -> None:
         self.cfg = cfg or RadioConfig()
-        for name in ("rate_hz", "command_timeout_s", "loss_window_s"):
-            if not getattr(self.cfg, name) > 0:
-                raise ConfigError(f"radio.{name}: must be > 0, got {getattr(self.cfg, name)!r}")
         self.bus = bus
         self.keys = team_keys or TeamKeys(team)
         self.layout = layout

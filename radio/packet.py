@@ -9,19 +9,18 @@ from __future__ import annotations
 import os
 from collections.abc import Sequence
 
+from core.clock import NS_PER_MS
 from core.config import ConfigError
+from core.msgs import Team
 from core.packet import (
     MAX_ROBOT_ID,
     MIN_KEY_BYTES,
     U16_MOD,
     PacketError,
-    Team,
     WheelPacket,
     check_robot_id,
     encode_wheels,
 )
-
-NS_PER_MS = 1_000_000
 
 
 class TeamKey(bytes):

@@ -33,11 +33,11 @@ from msgspec import Meta
 from control.config import RobotConfig
 from core import patterns
 from core.camera import CameraModel, SslCamera, overhead_camera
-from core.config import Section
+from core.clock import NS_PER_S
+from core.config import KeyedError, Section
 from core.geometry import FieldGeometry, field
 from core.msgs import DetectedBall, DetectedRobot, DetectionFrame, SimTruth, TruthBall, TruthRobot
 
-NS_PER_S = 1_000_000_000
 _SHIFT = 4  # fractional bits of polygon vertices handed to cv2.fillPoly
 _SCALE = float(1 << _SHIFT)
 _FLOOR_BGR = (95, 95, 100)
@@ -74,10 +74,10 @@ class SimCameraConfig(Section):
     optics_blur_px: Annotated[float, Meta(ge=0)] = 0.6
     noise_sigma: Annotated[float, Meta(ge=0)] = 2.0
 
-    def __post_init__(self) -> None:
+    def check(self) -> None:
         if self.exposure_s * self.fps >= 1:
-            raise ValueError(f"sim_camera.exposure_s: {self.exposure_s} s does not fit in one "
-                             f"frame at fps {self.fps}")
+            raise KeyedError("exposure_s", f"{self.exposure_s} s does not fit in one frame at "
+                                           f"fps {self.fps}")
 
     def frame_period_ns(self) -> int:
         return round(NS_PER_S / self.fps)
@@ -162,7 +162,7 @@ class CameraRenderer:
 
     def __init__(self, camera: CameraModel, geometry: FieldGeometry,
                  config: SimCameraConfig | None = None,
-                 robot_height_m: float | Mapping[str, float] = 0.15,
+                 robot_height_m: float | Mapping[str, float] = patterns.ROBOT_HEIGHT_M,
                  robot: RobotConfig | None = None, ball_radius_m: float = patterns.BALL_RADIUS_M,
                  seed: int = 0) -> None:
         self.camera = camera
@@ -423,9 +423,9 @@ class CameraRenderer:
 
 def ground_truth_detections(truth: SimTruth, camera: CameraModel, frame_number: int = 0,
                             t_sent_ns: int | None = None,
-                            robot_height_m: float | Mapping[str, float] = 0.15,
+                            robot_height_m: float | Mapping[str, float] = patterns.ROBOT_HEIGHT_M,
                             ball_radius_m: float = patterns.BALL_RADIUS_M,
-                            robot_radius_m: float = 0.09) -> DetectionFrame:
+                            robot_radius_m: float = patterns.ROBOT_RADIUS_M) -> DetectionFrame:
     """What ``camera`` sees of ``truth``, exactly: true poses and their true pixel positions.
 
     A robot is seen when its centre and all four id dots project inside the image (at its

@@ -10,20 +10,26 @@ motion, the nominal wheel drive that ``control.config.PidConfig``'s default gain
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
 import msgspec
+from msgspec import Meta
 
+from core import patterns
 from core.config import Section
+
+Positive = Annotated[float, Meta(gt=0.0)]
+NonNegative = Annotated[float, Meta(ge=0.0)]
+Unit = Annotated[float, Meta(ge=0.0, le=1.0)]
 
 
 class PhysicsConfig(Section):
     """The pymunk space: fixed step and solver settings scaled for metres."""
 
-    dt_s: float = 0.001
-    iterations: int = 10
-    collision_slop_m: float = 0.0005
-    wall_thickness_m: float = 0.1
+    dt_s: Annotated[float, Meta(gt=0.0, le=0.01)] = 0.001
+    iterations: Annotated[int, Meta(ge=1, le=1000)] = 10
+    collision_slop_m: Positive = 0.0005
+    wall_thickness_m: Positive = 0.1
 
 
 class BodyConfig(Section):
@@ -32,10 +38,10 @@ class BodyConfig(Section):
     ``contact_friction`` is the Coulomb coefficient robot–robot and robot–wall.
     """
 
-    mass_kg: float = 2.3
-    inertia_kgm2: float | None = None
-    contact_friction: float = 0.4
-    gravity_mps2: float = 9.81
+    mass_kg: Positive = 2.3
+    inertia_kgm2: Positive | None = None
+    contact_friction: NonNegative = 0.4
+    gravity_mps2: Positive = 9.81
 
 
 class MotorConfig(Section):
@@ -48,24 +54,24 @@ class MotorConfig(Section):
     speed measurement); the firmware sees the count difference over one step.
     """
 
-    supply_voltage_v: float = 24.0
-    winding_resistance_ohm: float = 0.62
-    torque_constant_nm_per_a: float = 0.0369
-    back_emf_v_per_radps: float = 0.0369
-    gear_ratio: float = 3.6
-    rotor_inertia_kgm2: float = 1.35e-5
-    wheel_inertia_kgm2: float = 1.8e-5
-    viscous_friction_nms: float = 0.0005
-    constant_spread: float = 0.01
-    encoder_counts_per_rev: int = 0
+    supply_voltage_v: Positive = 24.0
+    winding_resistance_ohm: Positive = 0.62
+    torque_constant_nm_per_a: Positive = 0.0369
+    back_emf_v_per_radps: Positive = 0.0369
+    gear_ratio: Positive = 3.6
+    rotor_inertia_kgm2: NonNegative = 1.35e-5
+    wheel_inertia_kgm2: NonNegative = 1.8e-5
+    viscous_friction_nms: NonNegative = 0.0005
+    constant_spread: Annotated[float, Meta(ge=0.0, le=0.2)] = 0.01
+    encoder_counts_per_rev: Annotated[int, Meta(ge=0)] = 0
 
 
 class TractionConfig(Section):
     """Wheel–carpet contact: traction from slip, limited by μ·N with N = m·g / n_wheels."""
 
-    carpet_friction: float = 0.7  # with the realistic preset paper_step shows L + τ ≈ 86 ms
-    slip_stiffness_n_per_mps: float = 1000.0
-    roller_drag_n_per_mps: float = 0.5
+    carpet_friction: Positive = 0.7  # with the realistic preset paper_step shows L + τ ≈ 86 ms
+    slip_stiffness_n_per_mps: Positive = 1000.0
+    roller_drag_n_per_mps: NonNegative = 0.5
 
 
 class BallConfig(Section):
@@ -78,33 +84,33 @@ class BallConfig(Section):
     is ball–robot and ball–wall.
     """
 
-    radius_m: float = 0.0215
-    mass_kg: float = 0.046
-    slide_friction: float = 0.35
-    roll_friction: float = 0.035
-    wall_restitution: float = 0.6
-    robot_restitution: float = 0.4
-    goal_restitution: float = 0.0
-    ground_restitution: float = 0.5
-    contact_friction: float = 0.3
+    radius_m: Positive = patterns.BALL_RADIUS_M
+    mass_kg: Positive = 0.046
+    slide_friction: NonNegative = 0.35
+    roll_friction: NonNegative = 0.035
+    wall_restitution: Unit = 0.6
+    robot_restitution: Unit = 0.4
+    goal_restitution: Unit = 0.0
+    ground_restitution: Unit = 0.5
+    contact_friction: NonNegative = 0.3
 
 
 class KickerConfig(Section):
     """Flat and chip kicker: fires when armed, charged and the ball touches the dribbler face."""
 
-    max_speed_mps: float = 6.5
-    recharge_s: float = 0.5
-    chip_angle_deg: float = 45.0
-    touch_tolerance_m: float = 0.004
+    max_speed_mps: Positive = 6.5
+    recharge_s: NonNegative = 0.5
+    chip_angle_deg: Annotated[float, Meta(gt=0.0, lt=90.0)] = 45.0
+    touch_tolerance_m: NonNegative = 0.004
 
 
 class DribblerConfig(Section):
     """Spring-damper pull of the ball to the dribbler contact point, scaled by dribbler percent."""
 
-    stiffness_n_per_m: float = 300.0
-    damping_ns_per_m: float = 3.0
-    max_force_n: float = 2.0
-    capture_depth_m: float = 0.015
+    stiffness_n_per_m: NonNegative = 300.0
+    damping_ns_per_m: NonNegative = 3.0
+    max_force_n: NonNegative = 2.0
+    capture_depth_m: NonNegative = 0.015
 
 
 class SimConfig(Section):
@@ -118,4 +124,4 @@ class SimConfig(Section):
     kicker: KickerConfig = msgspec.field(default_factory=KickerConfig)
     dribbler: DribblerConfig = msgspec.field(default_factory=DribblerConfig)
     firmware_arithmetic: Literal["fixed", "float"] = "float"
-    seed: int = 0
+    seed: Annotated[int, Meta(ge=0)] = 0

@@ -36,20 +36,6 @@ class WheelDrive:
     def __init__(self, sim: SimConfig, robot: RobotConfig, n_robots: int,
                  rng: np.random.Generator) -> None:
         m, t = sim.motor, sim.traction
-        _check_positive("sim.physics.dt_s", sim.physics.dt_s)
-        for name in ("supply_voltage_v", "winding_resistance_ohm", "torque_constant_nm_per_a",
-                     "back_emf_v_per_radps", "gear_ratio"):
-            _check_positive(f"sim.motor.{name}", getattr(m, name))
-        for name in ("rotor_inertia_kgm2", "wheel_inertia_kgm2", "viscous_friction_nms",
-                     "constant_spread"):
-            _check_nonneg(f"sim.motor.{name}", getattr(m, name))
-        if m.encoder_counts_per_rev < 0:
-            raise ValueError(f"sim.motor.encoder_counts_per_rev must be >= 0, got "
-                             f"{m.encoder_counts_per_rev}")
-        _check_positive("sim.traction.carpet_friction", t.carpet_friction)
-        _check_positive("sim.traction.slip_stiffness_n_per_mps", t.slip_stiffness_n_per_mps)
-        _check_nonneg("sim.traction.roller_drag_n_per_mps", t.roller_drag_n_per_mps)
-        _check_positive("sim.body.mass_kg", sim.body.mass_kg)
         h = sim.physics.dt_s
         alpha = np.radians(np.asarray(robot.wheel_angles_deg, dtype=float))
         k = alpha.size
@@ -188,7 +174,6 @@ class WheelDrive:
 def body_inertia_kgm2(sim: SimConfig, robot: RobotConfig) -> float:
     """Chassis moment of inertia: the configured value, else a uniform disk of the robot radius."""
     if sim.body.inertia_kgm2 is not None:
-        _check_positive("sim.body.inertia_kgm2", sim.body.inertia_kgm2)
         return sim.body.inertia_kgm2
     return 0.5 * sim.body.mass_kg * robot.radius_m ** 2
 
@@ -197,13 +182,3 @@ def wheel_inertia_kgm2(sim: SimConfig) -> float:
     """Inertia on the wheel axle: rotor reflected through the gear (× G²) plus the wheel's own."""
     m = sim.motor
     return m.rotor_inertia_kgm2 * m.gear_ratio ** 2 + m.wheel_inertia_kgm2
-
-
-def _check_positive(name: str, value: float) -> None:
-    if not (math.isfinite(value) and value > 0):
-        raise ValueError(f"{name} must be a finite value > 0, got {value}")
-
-
-def _check_nonneg(name: str, value: float) -> None:
-    if not (math.isfinite(value) and value >= 0):
-        raise ValueError(f"{name} must be a finite value >= 0, got {value}")

@@ -18,14 +18,13 @@ from msgspec import Meta
 
 from core import codec
 from core.bus import Bus
+from core.clock import NS_PER_S
 from core.config import Section
 from core.keys import FieldKeys, TeamKeys, key_id
 from core.msgs import CameraFrame, SimControl, SimControlReply
 from sim.camera import CameraRenderer, SimCameraConfig, overhead_rig
 from sim.realism import RealismConfig, drop_command, frame_delay_ns, noisy_detections
 from sim.world import SimWorld
-
-NS_PER_S = 1_000_000_000
 
 
 class SimIoConfig(Section, kw_only=True):
@@ -35,8 +34,8 @@ class SimIoConfig(Section, kw_only=True):
     ``{field}/camera/{cam}/frame`` (for a vision process); detections go out either way.
     """
 
-    truth_rate_hz: float = 100.0
-    telemetry_rate_hz: float = 100.0
+    truth_rate_hz: Annotated[float, Meta(gt=0.0, le=10_000.0)] = 100.0
+    telemetry_rate_hz: Annotated[float, Meta(gt=0.0, le=10_000.0)] = 100.0
     render_frames: bool = False
     frame_encoding: Literal["jpeg", "png", "bgr8"] = "jpeg"
     jpeg_quality: Annotated[int, Meta(ge=1, le=100)] = 90
@@ -55,7 +54,7 @@ class SimNode:
         self.io = io or SimIoConfig()
         self.camera_config = cameras or SimCameraConfig()
         self.cameras = overhead_rig(world.geometry, self.camera_config)
-        height = world.robot_config.height_m
+        height = {team: world.team_height_m(team) for team in ("blue", "yellow")}
         self.renderers = ([CameraRenderer(cam, world.geometry, self.camera_config, height,
                                           world.robot_config, seed=seed + cam.camera_id)
                            for cam in self.cameras] if self.io.render_frames else [])

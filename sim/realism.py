@@ -25,13 +25,13 @@ import numpy as np
 
 from core import patterns
 from core.camera import CameraModel
+from core.clock import NS_PER_S
 from core.config import ConfigError, Section, load
 from core.geometry import wrap_angle
 from core.msgs import DetectedBall, DetectedRobot, DetectionFrame, SimTruth
 from sim.camera import ground_truth_detections
 
 PRESETS_DIR = Path(__file__).resolve().parent / "presets"
-NS_PER_S = 1_000_000_000
 
 Probability = Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
 NonNegative = Annotated[float, msgspec.Meta(ge=0.0)]
@@ -103,7 +103,8 @@ def _all_seen(truth: SimTruth, camera_id: int, frame_number: int,
 def noisy_detections(truth: SimTruth, camera_id: int, frame_number: int, t_ns: int,
                      config: RealismConfig, rng: np.random.Generator, *,
                      camera: CameraModel | None = None,
-                     robot_height_m: float | Mapping[str, float] = 0.15) -> DetectionFrame | None:
+                     robot_height_m: float | Mapping[str, float] = patterns.ROBOT_HEIGHT_M
+                     ) -> DetectionFrame | None:
     """The DetectionFrame camera ``camera_id`` publishes for the frame captured at ``t_ns``.
 
     ``truth`` is the state at the capture instant. With ``camera`` only what it sees is reported

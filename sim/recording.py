@@ -6,9 +6,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from core.clock import NS_PER_S
 from core.msgs import DetectionFrame, SimTruth
-
-NS_PER_S = 1e9
 
 
 @dataclass

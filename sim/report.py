@@ -12,23 +12,38 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from core import msgs
 from sim import scenario as sc
 from sim.checks import CheckResult, identify_step
 from sim.recording import Recording
 
 
-def _reference_xy(order) -> np.ndarray | None:
-    if isinstance(order, sc.LineOrder):
-        return np.array([[order.x0_m, order.y0_m], [order.x1_m, order.y1_m]])
-    if isinstance(order, sc.CircleOrder):
+def _reference_xy(goal) -> np.ndarray | None:
+    """Points of a goal's reference path (one point for a pose; None: nothing to draw)."""
+    if isinstance(goal, msgs.LineGoal):
+        return np.array([[goal.x0_m, goal.y0_m], [goal.x1_m, goal.y1_m]])
+    if isinstance(goal, msgs.CircleGoal):
         a = np.linspace(0, 2 * math.pi, 361)
-        return np.column_stack([order.cx_m + order.radius_m * np.cos(a),
-                                order.cy_m + order.radius_m * np.sin(a)])
-    if isinstance(order, sc.WaypointsOrder):
-        return np.asarray(order.points_m)
-    if isinstance(order, sc.PoseOrder):
-        return np.array([[order.x_m, order.y_m]])
+        return np.column_stack([goal.cx_m + goal.radius_m * np.cos(a),
+                                goal.cy_m + goal.radius_m * np.sin(a)])
+    if isinstance(goal, msgs.WaypointsGoal):
+        return np.asarray(goal.points_m)
+    if isinstance(goal, msgs.PoseGoal):
+        return np.array([[goal.x_m, goal.y_m]])
     return None
+
+
+def json_numbers(value):
+    """``value`` with every non-finite float replaced by None, so the JSON has no bare NaN."""
+    if isinstance(value, float | np.floating):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, dict):
+        return {k: json_numbers(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_numbers(v) for v in value]
+    return value
 
 
 def plot_paths(rec: Recording, path: Path, title: str) -> None:
@@ -40,12 +55,12 @@ def plot_paths(rec: Recording, path: Path, title: str) -> None:
         for _, order in rec.orders:
             if (order.team, order.id) != (team, rid):
                 continue
-            ref = _reference_xy(order)
+            ref = _reference_xy(order.target)
             if ref is None:
                 continue
             style = "x" if len(ref) == 1 else "--"
             ax.plot(ref[:, 0] * 1000, ref[:, 1] * 1000, style, color="k", lw=0.8,
-                    label=f"{team} {rid} {type(order).__name__.removesuffix('Order').lower()}")
+                    label=f"{team} {rid} {type(order.target).__struct_config__.tag}")
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm)")
     ax.set_aspect("equal", adjustable="datalim")
@@ -97,4 +112,5 @@ def write_report(folder: Path, rec: Recording, scenario: sc.Scenario,
         if isinstance(c, sc.StepResponseCheck):
             info["step_response"] = plot_step(rec, c.team, c.id,
                                               folder / f"step_{c.team}_{c.id}.png")
-    (folder / "result.json").write_text(json.dumps(info, indent=2, default=float) + "\n")
+    text = json.dumps(json_numbers(info), indent=2, allow_nan=False)
+    (folder / "result.json").write_text(text + "\n")

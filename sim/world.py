@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import pymunk
@@ -22,6 +24,7 @@ import pymunk.batch as pb
 
 from control.config import RobotConfig
 from control.firmware import Firmware
+from core.clock import NS_PER_S
 from core.geometry import FieldGeometry, wrap_angle
 from core.msgs import BallState, SimTruth, TruthBall, TruthRobot
 from sim.config import SimConfig
@@ -38,52 +41,90 @@ _READ = (pb.BodyFields.ANGLE | pb.BodyFields.POSITION | pb.BodyFields.VELOCITY
 _WRITE = pb.BodyFields.FORCE | pb.BodyFields.TORQUE
 
 
+@dataclass
+class _Group:
+    """Robots that share one ``RobotConfig``: rows ``rows`` of every per-robot array, one
+    vectorised drive and one firmware bank."""
+
+    rows: slice
+    config: RobotConfig
+    drive: WheelDrive
+    fw: Firmware
+
+
 class SimWorld:
     """The field, ``len(spawns)`` robots and one ball; see the module docstring.
 
-    ``spawns``: (team, robot_id, x_m, y_m, theta_rad) per robot. ``ball``: initial ball state
-    (default at rest on the centre spot). ``seed`` overrides ``config.seed``. ``team_keys``: the
-    auth key each team's robots require (None: packets without tag).
+    ``spawns``: (team, robot_id, x_m, y_m, theta_rad) per robot. ``robot``: every robot's
+    config, or one per (team, robot_id) (robots of one team must share ``height_m``: vision
+    projects a team at one height). ``ball``: initial ball state (default at rest on the centre
+    spot). ``seed`` overrides ``config.seed``. ``team_keys``: the auth key each team's robots
+    require (None: packets without tag).
+
+    Robots with equal configs form one group (one drive, one firmware bank, one vectorised call
+    each); rows of the per-robot arrays run group by group, in each blue first, then yellow.
     """
 
-    def __init__(self, config: SimConfig, geometry: FieldGeometry, robot: RobotConfig,
+    def __init__(self, config: SimConfig, geometry: FieldGeometry,
+                 robot: RobotConfig | Mapping[tuple[str, int], RobotConfig],
                  spawns: Sequence[Sequence], ball: BallState | None = None,
                  seed: int | None = None, team_keys: Mapping[str, bytes] | None = None) -> None:
         self.config = config
         self.geometry = geometry
-        self.robot_config = robot
         self.seed = config.seed if seed is None else int(seed)
         ph = config.physics
-        _validate(config)
-        self.dt_ns = round(ph.dt_s * 1e9)
+        self.dt_ns = round(ph.dt_s * NS_PER_S)
         self._t_ns = 0
-        robots = _parse_spawns(spawns)
+        robots, configs = _group_rows(_parse_spawns(spawns), robot)
         self._keys: tuple[tuple[str, int], ...] = tuple((t, i) for t, i, *_ in robots)
         self._index = {key: k for k, key in enumerate(self._keys)}
         n = len(robots)
         self.n_robots = n
+        self.robot_configs: tuple[RobotConfig, ...] = tuple(configs)
+        #: The config of the first robot (all of them when they share one): what the camera
+        #: renderer draws every robot with.
+        self.robot_config = configs[0] if configs else (
+            robot if isinstance(robot, RobotConfig) else RobotConfig())
+        self._team_height_m = _team_heights(self._keys, configs, self.robot_config)
         rng = np.random.default_rng(self.seed)
-        self.drive = WheelDrive(config, robot, n, rng)
-        self._fw = (Firmware(n, [t for t, *_ in robots], [i for _, i, *_ in robots], robot,
-                             dict(team_keys or {}), arithmetic=config.firmware_arithmetic)
-                    if n else None)
+        self._groups: list[_Group] = []
+        start = 0
+        while start < n:
+            stop = start
+            while stop < n and configs[stop] == configs[start]:
+                stop += 1
+            rows = robots[start:stop]
+            self._groups.append(_Group(
+                slice(start, stop), configs[start],
+                WheelDrive(config, configs[start], stop - start, rng),
+                Firmware(stop - start, [t for t, *_ in rows], [i for _, i, *_ in rows],
+                         configs[start], dict(team_keys or {}),
+                         arithmetic=config.firmware_arithmetic)))
+            start = stop
+        self._row_group = [(g, k - g.rows.start) for g in self._groups
+                           for k in range(g.rows.start, g.rows.stop)]
+        self._single = len(self._groups) <= 1
+        self._max_wheels = max((g.drive.n_wheels for g in self._groups), default=0)
 
         self.space = space = pymunk.Space()
         space.iterations = ph.iterations
         space.collision_slop = ph.collision_slop_m
         self._add_walls()
         self._bodies: list[pymunk.Body] = []
-        verts = robot_outline(robot.radius_m, robot.front_cut_m)
         mu_r = math.sqrt(config.body.contact_friction)
-        self._front_half_width_m = math.sqrt(robot.radius_m ** 2 - robot.front_cut_m ** 2)
-        reach = robot.front_cut_m + config.ball.radius_m + max(config.dribbler.capture_depth_m,
-                                                               config.kicker.touch_tolerance_m)
-        self._reach_m = math.hypot(reach, self._front_half_width_m)
-        for _, _, x, y, th in robots:
-            body = pymunk.Body(config.body.mass_kg, self.drive.inertia_kgm2)
+        front_cut = np.array([c.front_cut_m for c in configs])
+        radius = np.array([c.radius_m for c in configs])
+        self._front_half_width_m = np.sqrt(radius ** 2 - front_cut ** 2)
+        self._face_m = front_cut + config.ball.radius_m      # dribbler face to ball centre
+        reach = self._face_m + max(config.dribbler.capture_depth_m,
+                                   config.kicker.touch_tolerance_m)
+        self._reach_m = np.hypot(reach, self._front_half_width_m)
+        for k, (_, _, x, y, th) in enumerate(robots):
+            group, _ = self._row_group[k]
+            body = pymunk.Body(config.body.mass_kg, group.drive.inertia_kgm2)
             body.position = (x, y)
             body.angle = th
-            shape = pymunk.Poly(body, verts)
+            shape = pymunk.Poly(body, robot_outline(configs[k].radius_m, configs[k].front_cut_m))
             shape.elasticity = config.ball.robot_restitution
             shape.friction = mu_r
             shape.collision_type = ROBOT
@@ -101,7 +142,8 @@ class SimWorld:
         # finds the overlaps inside Space.step, so the exact per-robot test runs only then. A
         # robot centre within reach puts its body (which holds the disc of radius front_cut_m
         # around the centre) within reach − front_cut_m of the ball.
-        reach_sensor = pymunk.Circle(self.ball_body, self._reach_m - robot.front_cut_m)
+        reach_sensor = pymunk.Circle(self.ball_body, float(max(self._reach_m - front_cut,
+                                                               default=0.0)))
         reach_sensor.sensor = True
         reach_sensor.collision_type = REACH
         reach_sensor.filter = pymunk.ShapeFilter(categories=1 << REACH, mask=1 << ROBOT)
@@ -129,23 +171,29 @@ class SimWorld:
         n_records = len(order)
         self._wrench = np.zeros((n_records, 3))
         self._wrench_xy = self._wrench[:n, 0:2].view(np.complex128)[:, 0]
-        self._q_xy = self.drive.q_body[:, 0:2].view(np.complex128)[:, 0]
+        # Body velocities in, body wrenches out: the drive's own arrays when all robots share
+        # one config, else arrays of the world copied to and from each group's drive.
+        if self._single and self._groups:
+            self._q_body, self._wrench_body = self.drive.q_body, self.drive.wrench_body
+        else:
+            self._q_body, self._wrench_body = np.zeros((n, 3)), np.zeros((n, 3))
+        self._q_xy = self._q_body[:, 0:2].view(np.complex128)[:, 0]
         self._st = np.zeros((n_records, 6))                 # angle, x, y, vx, vy, ω per body
         self._st_flat = self._st.reshape(-1)
         self._theta = self._st[:n, 0]
         self._pos_xy = self._st[:n, 1:3].view(np.complex128)[:, 0]
         self._vel_xy = self._st[:n, 3:5].view(np.complex128)[:, 0]
         self._omega = self._st[:n, 5]
-        self._q_omega = self.drive.q_body[:, 2]
+        self._q_omega = self._q_body[:, 2]
         self._rot = np.zeros(n, dtype=np.complex128)        # e^{iθ}: robot → field frame
         self._cos, self._sin = self._rot.real, self._rot.imag
-        wb = self.drive.wrench_body
+        wb = self._wrench_body
         self._wb_xy = wb[:, 0:2].view(np.complex128)[:, 0]
         self._wb_torque = wb[:, 2]
         self._wrench_torque = self._wrench[:n, 2]
         self._write = pb.Buffer()
         self._write.set_float_buf(self._wrench)
-        self._pwm_override = np.zeros((n, self.drive.n_wheels))
+        self._pwm_override = np.zeros((n, self._max_wheels))
         self._override_mask = np.zeros(n, dtype=bool)
         self._overriding = False
         self._ready_ns = np.zeros(n, dtype=np.int64)
@@ -210,10 +258,38 @@ class SimWorld:
 
     def firmware(self) -> Firmware:
         """The firmware bank of all robots (counters, set points, flags), rows in
-        ``robot_keys()`` order (``index(team, robot_id)``)."""
-        if self._fw is None:
+        ``robot_keys()`` order (``index(team, robot_id)``), when they share one config."""
+        return self._only_group().fw
+
+    @property
+    def drive(self) -> WheelDrive:
+        """The drive of all robots (wheel speeds, traction), when they share one config."""
+        return self._only_group().drive
+
+    def _only_group(self) -> _Group:
+        if not self._groups:
             raise KeyError("sim: no robots on the field")
-        return self._fw
+        if not self._single:
+            raise KeyError("sim: the robots have different configs, so no single firmware "
+                           "bank or drive serves them all (use packet_counts)")
+        return self._groups[0]
+
+    def packet_counts(self, team: str | None = None, robot_id: int | None = None
+                      ) -> dict[str, int]:
+        """The firmware's packet counters (accepted and each reject reason) of one robot, or
+        summed over all robots."""
+        if team is not None and robot_id is not None:
+            group, k = self._row_group[self.index(team, robot_id)]
+            return group.fw.counts(k)
+        total: dict[str, int] = {}
+        for group in self._groups:
+            for reason, count in group.fw.counts().items():
+                total[reason] = total.get(reason, 0) + count
+        return total
+
+    def team_height_m(self, team: str) -> float:
+        """The height vision sees the robots of ``team`` at."""
+        return self._team_height_m[team]
 
     def robot_keys(self) -> tuple[tuple[str, int], ...]:
         """(team, robot_id) of every robot, in the row order of all per-robot arrays."""
@@ -233,7 +309,8 @@ class SimWorld:
 
     def deliver_packet(self, team: str, robot_id: int, data: bytes) -> tuple[bool, str]:
         """Hand a radio payload to robot (team, robot_id)'s firmware now: (accepted, reason)."""
-        return self._fw.receive(self.index(team, robot_id), data, self._t_ns)
+        group, k = self._row_group[self.index(team, robot_id)]
+        return group.fw.receive(k, data, self._t_ns)
 
     def override_pwm(self, team: str, robot_id: int, pwm: Sequence[float] | None) -> None:
         """Drive one robot's motors with fixed PWM in [-1, 1] instead of its firmware (None ends
@@ -244,10 +321,11 @@ class SimWorld:
             self._overriding = bool(self._override_mask.any())
             return
         u = np.asarray(pwm, dtype=float)
-        if u.shape != (self.drive.n_wheels,) or not np.all(np.abs(u) <= 1.0):
-            raise ValueError(f"override_pwm: need {self.drive.n_wheels} values in [-1, 1], "
+        n_wheels = self._row_group[k][0].drive.n_wheels
+        if u.shape != (n_wheels,) or not np.all(np.abs(u) <= 1.0):
+            raise ValueError(f"override_pwm: need {n_wheels} values in [-1, 1], "
                              f"got {pwm!r}")
-        self._pwm_override[k] = u
+        self._pwm_override[k, :n_wheels] = u
         self._override_mask[k] = True
         self._overriding = True
 
@@ -261,7 +339,8 @@ class SimWorld:
         body.angle = theta_rad
         body.velocity = (0.0, 0.0)
         body.angular_velocity = 0.0
-        self.drive.reset(k)
+        group, local = self._row_group[k]
+        group.drive.reset(local)
         self._near_unknown = True
 
     def teleport_ball(self, x_m: float, y_m: float, vx_mps: float = 0.0,
@@ -294,25 +373,31 @@ class SimWorld:
     def _step(self) -> None:
         # Planar vectors as complex numbers: one division (multiplication) by e^{iθ} rotates
         # all robots' vectors into (out of) their frames at once.
-        n, drive, wrench, rot = self.n_robots, self.drive, self._wrench, self._rot
+        n, wrench, rot = self.n_robots, self._wrench, self._rot
         st = self._state()
         np.cos(self._theta, out=self._cos)
         np.sin(self._theta, out=self._sin)
         np.divide(self._vel_xy, rot, out=self._q_xy)
         np.copyto(self._q_omega, self._omega)
         t_ns = self._t_ns
-        if n:
-            self._fw.step(t_ns, drive.measured_radps, out=drive.pwm)
-        if self._overriding:
-            drive.pwm[self._override_mask] = self._pwm_override[self._override_mask]
-        drive.step()
+        for group in self._groups:
+            drive, rows = group.drive, group.rows
+            if not self._single:
+                np.copyto(drive.q_body, self._q_body[rows])
+            group.fw.step(t_ns, drive.measured_radps, out=drive.pwm)
+            if self._overriding:
+                mask = self._override_mask[rows]
+                drive.pwm[mask] = self._pwm_override[rows][mask, :drive.n_wheels]
+            drive.step()
+            if not self._single:
+                np.copyto(self._wrench_body[rows], drive.wrench_body)
         np.multiply(self._wb_xy, rot, out=self._wrench_xy)
         np.copyto(self._wrench_torque, self._wb_torque)
         _, bx, by, bvx, bvy, _ = st[n].tolist()
         wrench[n, 0], wrench[n, 1] = self._ball_ground_force(bvx, bvy)
         if (self._ball_near or self._near_unknown) and not self.ball_airborne:
             rel = complex(bx, by) - self._pos_xy
-            if np.count_nonzero(np.abs(rel) <= self._reach_m):
+            if np.count_nonzero(np.abs(rel) <= self._reach_m):   # a robot's dribbler reach
                 self._ball_actions(st[:n], self._cos, self._sin, rel.real, rel.imag, bvx, bvy,
                                    t_ns)
         pb.set_space_bodies(self.space, _WRITE, self._write)
@@ -359,14 +444,14 @@ class SimWorld:
     def _ball_actions(self, rob, c, s, dx, dy, bvx, bvy, t_ns: int) -> None:
         """Dribbler pull and kicks of every robot whose dribbler face the ball touches; (dx, dy)
         is the ball relative to each robot centre."""
-        fw = self._fw
+        fw = self._actuators()
         dribble = fw.dribbler & (fw.dribbler_pct > 0)
         armed = fw.kick_armed & (fw.kick_speed_mps > 0)
         if not (dribble.any() or armed.any()):
             return
-        rc, bc, kc = self.robot_config, self.config.ball, self.config.kicker
+        kc = self.config.kicker
         xr, yr = c * dx + s * dy, c * dy - s * dx
-        face = rc.front_cut_m + bc.radius_m
+        face = self._face_m
         lateral = np.abs(yr) <= self._front_half_width_m
         touching = lateral & (np.abs(xr - face) <= kc.touch_tolerance_m)
         kick = armed & touching & (self._ready_ns <= t_ns)
@@ -376,11 +461,11 @@ class SimWorld:
             chip = bool(fw.chip[k])
             horizontal = speed * math.cos(math.radians(kc.chip_angle_deg)) if chip else speed
             wz = rob[k, 5]
-            px, py = face * c[k], face * s[k]
+            px, py = face[k] * c[k], face[k] * s[k]
             vrx, vry = rob[k, 3] - wz * py, rob[k, 4] + wz * px
             self.ball_body.velocity = (vrx + horizontal * c[k], vry + horizontal * s[k])
             self._wrench[self.n_robots] = 0.0
-            self._ready_ns[k] = t_ns + round(kc.recharge_s * 1e9)
+            self._ready_ns[k] = t_ns + round(kc.recharge_s * NS_PER_S)
             if chip:
                 self._vz_mps = speed * math.sin(math.radians(kc.chip_angle_deg))
                 self._ball_shape.filter = self._ball_in_air
@@ -406,6 +491,14 @@ class SimWorld:
         w[:n, 0] -= fx
         w[:n, 1] -= fy
         w[:n, 2] -= px * fy - py * fx
+
+    def _actuators(self) -> _Actuators | Firmware:
+        """Every robot's kicker and dribbler state in row order (the firmware bank itself when
+        there is one)."""
+        if self._single:
+            return self._groups[0].fw
+        return _Actuators(*(np.concatenate([getattr(g.fw, name) for g in self._groups])
+                            for name in _Actuators._fields))
 
     def _land(self) -> None:
         self._z_m = self._vz_mps = 0.0
@@ -436,7 +529,8 @@ class SimWorld:
 
     def wheel_speeds(self, team: str, robot_id: int) -> np.ndarray:
         """True wheel speeds (rad/s) of one robot."""
-        return self.drive.omega_radps[self.index(team, robot_id)].copy()
+        group, k = self._row_group[self.index(team, robot_id)]
+        return group.drive.omega_radps[k].copy()
 
     def ball_in_dribbler(self, team: str, robot_id: int) -> bool:
         """Whether the ball lies against this robot's dribbler face (its ball sensor)."""
@@ -445,15 +539,16 @@ class SimWorld:
         rel = self.ball_body.position - body.position
         c, s = math.cos(body.angle), math.sin(body.angle)
         xr, yr = c * rel.x + s * rel.y, c * rel.y - s * rel.x
-        face = self.robot_config.front_cut_m + self.config.ball.radius_m
-        return (not self.ball_airborne and abs(yr) <= self._front_half_width_m
+        face = self._face_m[k]
+        return (not self.ball_airborne and abs(yr) <= self._front_half_width_m[k]
                 and face - self.config.kicker.touch_tolerance_m <= xr
                 <= face + self.config.dribbler.capture_depth_m)
 
     def telemetry(self, team: str, robot_id: int) -> bytes:
         """Telemetry packet v1 of one robot at the current sim time (from its firmware)."""
         k = self.index(team, robot_id)
-        return self._fw.telemetry(k, self._t_ns,
+        group, local = self._row_group[k]
+        return group.fw.telemetry(local, self._t_ns,
                                   battery_mv=round(self.config.motor.supply_voltage_v * 1000),
                                   ball_in_dribbler=self.ball_in_dribbler(team, robot_id),
                                   kicker_charged=bool(self._ready_ns[k] <= self._t_ns))
@@ -461,19 +556,64 @@ class SimWorld:
     def truth(self) -> SimTruth:
         """Exact state now: poses and field-frame velocities, wheel speeds, ball, contacts."""
         st = self._state()
-        omega = self.drive.omega_radps
         theta = wrap_angle(st[: self.n_robots, 0])
         robots = tuple(
             TruthRobot(team=team, robot_id=rid, x_m=float(st[k, 1]), y_m=float(st[k, 2]),
                        theta_rad=float(theta[k]),
                        vx_mps=float(st[k, 3]), vy_mps=float(st[k, 4]),
                        omega_radps=float(st[k, 5]),
-                       wheel_speeds_radps=tuple(float(w) for w in omega[k]))
+                       wheel_speeds_radps=tuple(
+                           float(w) for w in self._row_group[k][0].drive.omega_radps[
+                               self._row_group[k][1]]))
             for k, (team, rid) in enumerate(self._keys))
         b = st[self.n_robots]
         ball = TruthBall(x_m=float(b[1]), y_m=float(b[2]), z_m=self._z_m,
                          vx_mps=float(b[3]), vy_mps=float(b[4]))
         return SimTruth(t_ns=self._t_ns, robots=robots, ball=ball, collisions=self.contacts)
+
+
+class _Actuators(NamedTuple):
+    """Kicker and dribbler state of every robot, gathered from the firmware banks."""
+
+    dribbler: np.ndarray
+    dribbler_pct: np.ndarray
+    kick_armed: np.ndarray
+    kick_speed_mps: np.ndarray
+    chip: np.ndarray
+
+
+def _group_rows(robots: list[tuple[str, int, float, float, float]],
+                robot: RobotConfig | Mapping[tuple[str, int], RobotConfig]
+                ) -> tuple[list[tuple[str, int, float, float, float]], list[RobotConfig]]:
+    """Spawns reordered so robots with equal configs are adjacent (groups in order of first
+    appearance, spawn order kept within), and each row's config."""
+    if isinstance(robot, RobotConfig):
+        return robots, [robot] * len(robots)
+    configs = []
+    for team, rid, *_ in robots:
+        if (team, rid) not in robot:
+            raise ValueError(f"sim: no robot config for {team} {rid}")
+        configs.append(robot[(team, rid)])
+    first: list[RobotConfig] = []
+    for c in configs:
+        if c not in first:
+            first.append(c)
+    order = sorted(range(len(robots)), key=lambda k: first.index(configs[k]))
+    return [robots[k] for k in order], [configs[k] for k in order]
+
+
+def _team_heights(keys: Sequence[tuple[str, int]], configs: Sequence[RobotConfig],
+                  fallback: RobotConfig) -> dict[str, float]:
+    """One height per team (as vision's calibration holds it); robots of a team that differ
+    in height raise ValueError."""
+    out = {}
+    for team in TEAMS:
+        heights = {c.height_m for (t, _), c in zip(keys, configs, strict=True) if t == team}
+        if len(heights) > 1:
+            raise ValueError(f"sim: the {team} robots have different height_m "
+                             f"({sorted(heights)}); vision sees a team at one height")
+        out[team] = heights.pop() if heights else fallback.height_m
+    return out
 
 
 def robot_outline(radius_m: float, front_cut_m: float) -> list[tuple[float, float]]:
@@ -506,42 +646,6 @@ def _parse_spawns(spawns: Sequence[Sequence]) -> list[tuple[str, int, float, flo
         _check_finite(f"spawns[{n}]", x_m=x, y_m=y, theta_rad=th)
         out.append((team, rid, float(x), float(y), float(th)))
     return sorted(out, key=lambda r: TEAMS.index(r[0]))
-
-
-def _validate(config: SimConfig) -> None:
-    """Reject physically meaningless settings with the offending ``sim.`` key in the message."""
-    positive = {"physics.dt_s": config.physics.dt_s,
-                "physics.collision_slop_m": config.physics.collision_slop_m,
-                "physics.wall_thickness_m": config.physics.wall_thickness_m,
-                "body.gravity_mps2": config.body.gravity_mps2,
-                "ball.radius_m": config.ball.radius_m, "ball.mass_kg": config.ball.mass_kg,
-                "kicker.max_speed_mps": config.kicker.max_speed_mps}
-    nonneg = {"body.contact_friction": config.body.contact_friction,
-              "ball.slide_friction": config.ball.slide_friction,
-              "ball.roll_friction": config.ball.roll_friction,
-              "ball.contact_friction": config.ball.contact_friction,
-              "kicker.recharge_s": config.kicker.recharge_s,
-              "kicker.touch_tolerance_m": config.kicker.touch_tolerance_m,
-              "dribbler.stiffness_n_per_m": config.dribbler.stiffness_n_per_m,
-              "dribbler.damping_ns_per_m": config.dribbler.damping_ns_per_m,
-              "dribbler.max_force_n": config.dribbler.max_force_n,
-              "dribbler.capture_depth_m": config.dribbler.capture_depth_m}
-    unit = {f"ball.{k}_restitution": getattr(config.ball, f"{k}_restitution")
-            for k in ("wall", "robot", "goal", "ground")}
-    for key, v in positive.items():
-        if not (math.isfinite(v) and v > 0):
-            raise ValueError(f"sim.{key} must be a finite value > 0, got {v}")
-    for key, v in nonneg.items():
-        if not (math.isfinite(v) and v >= 0):
-            raise ValueError(f"sim.{key} must be a finite value >= 0, got {v}")
-    for key, v in unit.items():
-        if not 0.0 <= v <= 1.0:
-            raise ValueError(f"sim.{key} must lie in [0, 1], got {v}")
-    if not 0.0 < config.kicker.chip_angle_deg < 90.0:
-        raise ValueError(f"sim.kicker.chip_angle_deg must lie in (0, 90), got "
-                         f"{config.kicker.chip_angle_deg}")
-    if config.physics.iterations < 1:
-        raise ValueError(f"sim.physics.iterations must be >= 1, got {config.physics.iterations}")
 
 
 def _check_finite(where: str, **values: float) -> None:

@@ -9,6 +9,7 @@ import pytest
 from support import is_loopback_hex, process_sockets
 
 from core.bus import Bus, BusConfig, BusError, is_loopback_endpoint, wait_for_peers, zenoh_config
+from core.config import ConfigError, load
 from core.msgs import RobotCommand
 
 
@@ -94,5 +95,7 @@ def test_query_round_trip_and_timeout():
 
 
 def test_bad_mode_is_a_clear_error():
-    with pytest.raises(BusError, match=r"bus\.mode"):
-        Bus(BusConfig(mode="broker"))
+    with pytest.raises(ConfigError, match=r"'mode'.*'peer', 'client', 'router'"):
+        load(BusConfig, overrides=["mode=broker"])
+    with pytest.raises(ConfigError, match=r"'mode'"):       # built in code: the same rule
+        BusConfig(mode="broker")

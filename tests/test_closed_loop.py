@@ -24,12 +24,11 @@ def smallsize(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
 def test_robot_reaches_pose_within_2cm_2deg_through_bus_and_packets():
     scenario = sc.load_scenario("goto_pose")
     result = run_scenario(scenario)
-    goal = scenario.orders[0]
+    goal = scenario.orders[0].target
     _, s = result.recording.truth_of("blue", 0)
     assert math.hypot(s[0, 0] - goal.x_m, s[0, 1] - goal.y_m) > 1.5, "robot must start far away"
     err = math.hypot(s[-1, 0] - goal.x_m, s[-1, 1] - goal.y_m)
-    err_deg = abs(math.degrees(math.remainder(s[-1, 2] - math.radians(goal.theta_deg),
-                                              2 * math.pi)))
+    err_deg = abs(math.degrees(math.remainder(s[-1, 2] - goal.theta_rad, 2 * math.pi)))
     assert err <= 0.02 and err_deg <= 2.0, (err, err_deg)
     assert result.passed
     # the motion came through wheel packets the firmware accepted, not a shortcut

@@ -172,7 +172,7 @@ def test_gains_outside_the_fixed_point_format_are_refused():
                                               ("sample_time_s", 0.0), ("output_limit", -1.0),
                                               ("tracking_time_s", 1e-5)])
 def test_bad_config_names_the_field(field, value):
-    with pytest.raises(ValueError, match=rf"pid\.{field}"):
+    with pytest.raises(ValueError, match=rf"'{field}'"):       # refused by PidConfig itself
         Pid((1,), msgspec.structs.replace(PidConfig(), **{field: value}))
 
 

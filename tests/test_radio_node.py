@@ -1,10 +1,9 @@
 """RadioNode in-process on one bus: conversion, keep-alive, timeout, halt, saturation, status,
 authentication against the robot firmware; and the plumbing of the radio processes (bus helpers,
-paced loop, sim-serve pacing and formation)."""
+paced loop)."""
 
 from __future__ import annotations
 
-import math
 import threading
 
 import numpy as np
@@ -25,11 +24,9 @@ from core.bus import (
     router_config,
 )
 from core.config import ConfigError
-from core.geometry import field
 from core.keys import FieldKeys, TeamKeys, key_id
 from core.msgs import GameState, RefCommand, RobotCommand, RobotStatus
 from host.runtime import run_paced
-from host.sim_cmd import MAX_CATCH_UP_STEPS, SimPacer, formation
 from radio.config import RadioConfig
 from radio.node import HALT_REPEATS, RadioNode
 
@@ -253,7 +250,7 @@ def test_bad_commands_and_telemetry_are_counted_not_fatal(rig):
 def test_bad_config_is_a_config_error():
     bus = Bus()
     try:
-        with pytest.raises(ConfigError, match=r"radio\.rate_hz"):
+        with pytest.raises(ConfigError, match=r"'rate_hz'"):      # refused by RadioConfig itself
             RadioNode(bus, "blue", [0], LAYOUT, RadioConfig(rate_hz=0.0))
         with pytest.raises(ConfigError, match=r"team\.robot_ids"):
             RadioNode(bus, "blue", [16], LAYOUT)
@@ -382,7 +379,7 @@ def test_qos_names_are_checked():
         Qos(priority="urgent")
 
 
-# --- paced loop, sim pacing, formation -----------------------------------------------------------
+# --- paced loop ----------------------------------------------------------------------------------
 
 class SleepClock(FakeClock):
     """A clock whose sleep advances it, with a hook that makes some ticks slow."""
@@ -411,52 +408,3 @@ def test_run_paced_keeps_absolute_deadlines_and_skips_when_late():
     assert (stats.ticks, stats.skipped) == (10, 2)
     with pytest.raises(ValueError, match="period_ns"):
         run_paced(tick, 0, clock, lambda: True)
-
-
-class FakeSimNode:
-    def __init__(self) -> None:
-        self.t_ns = 0
-        self.world = type("W", (), {"dt_ns": MS})()
-        self.paused = False
-        self.speed = 1.0
-        self.pending_steps = 0
-        self.controls = 0
-
-    def serve_control(self) -> None:
-        self.controls += 1
-
-    def tick(self, t_ns: int) -> None:
-        assert t_ns == self.t_ns + MS
-        self.t_ns = t_ns
-
-
-def test_sim_pacer_follows_speed_pause_steps_and_drops_lag():
-    node, clock = FakeSimNode(), FakeClock(0)
-    pacer = SimPacer(node, clock, budget_ns=MS)
-    pacer.tick(0)
-    pacer.tick(10 * MS)
-    assert node.t_ns == 10 * MS                  # speed 1: sim time = wall time
-    node.speed = 2.0
-    pacer.tick(10 * MS)
-    pacer.tick(15 * MS)
-    assert node.t_ns == 20 * MS                  # re-anchored at the speed change
-    node.paused, node.pending_steps = True, 3
-    pacer.tick(100 * MS)
-    assert node.t_ns == 23 * MS and node.pending_steps == 0
-    node.paused = False
-    pacer.tick(100 * MS)
-    pacer.tick(1000 * MS)                        # far behind: at most MAX_CATCH_UP steps, lag reset
-    assert node.t_ns == 23 * MS + MAX_CATCH_UP_STEPS * MS and pacer.lag_resets == 1
-    assert node.controls == 7
-
-
-def test_formation_puts_each_team_on_its_own_half_facing_the_other_goal():
-    g = field("B")
-    for team, sign, theta in (("blue", -1, 0.0), ("yellow", 1, math.pi)):
-        spawns = formation(team, list(range(16)), g)
-        xy = np.array([(x, y) for _, _, x, y, _ in spawns])
-        assert np.all(np.sign(xy[:, 0]) == sign) and np.all(np.abs(xy[:, 0]) < g.half_length_m)
-        assert np.all(np.abs(xy[:, 1]) < g.width_m / 2)
-        gaps = np.linalg.norm(xy[:, None] - xy[None], axis=-1) + np.eye(16)
-        assert gaps.min() > 2 * RobotConfig().radius_m
-        assert {th for *_, th in spawns} == {theta} and [s[1] for s in spawns] == list(range(16))

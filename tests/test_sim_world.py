@@ -458,12 +458,11 @@ def test_interface_time_teleport_telemetry_and_errors():
         SimWorld(CFG, GEO, RC, [("red", 1, 0, 0, 0)])
     with pytest.raises(ValueError, match="teleport_ball: x_m"):
         w.teleport_ball(float("nan"), 0.0)
-    with pytest.raises(ValueError, match="winding_resistance_ohm"):
-        SimWorld(msgspec.structs.replace(CFG, motor=MotorConfig(winding_resistance_ohm=0.0)),
-                 GEO, RC, [])
-    with pytest.raises(ValueError, match=r"sim\.ball\.wall_restitution"):
-        SimWorld(msgspec.structs.replace(CFG, ball=msgspec.structs.replace(
-            CFG.ball, wall_restitution=1.5)), GEO, RC, [])
+    # bad settings are refused by the config schema itself, before a world exists
+    with pytest.raises(ValueError, match="'winding_resistance_ohm'"):
+        MotorConfig(winding_resistance_ohm=0.0)
+    with pytest.raises(ValueError, match="'wall_restitution'"):
+        msgspec.structs.replace(CFG.ball, wall_restitution=1.5)
     with pytest.raises(ValueError, match="override_pwm"):
         w.override_pwm("blue", 5, [2.0, 0, 0, 0])
 

@@ -8,25 +8,29 @@ filtered on the unwrapped innovation so a heading crossing ±π does not jump. O
 
 from __future__ import annotations
 
-import numpy as np
+from typing import Annotated
 
+import numpy as np
+from msgspec import Meta
+
+from core.clock import NS_PER_S
 from core.config import Section
 from core.geometry import wrap_angle
 from core.msgs import BallState, DetectionFrame, RobotState, WorldState
 
-NS_PER_S = 1e9
+Positive = Annotated[float, Meta(gt=0.0)]
 
 
 class TrackerConfig(Section):
     """Noise model of the filters (SI units; defaults fit SSL-Vision's typical noise)."""
 
-    robot_pos_sigma_m: float = 0.002
-    robot_theta_sigma_rad: float = 0.02
-    robot_accel_sigma_mps2: float = 8.0
-    robot_alpha_sigma_radps2: float = 60.0
-    ball_pos_sigma_m: float = 0.003
-    ball_accel_sigma_mps2: float = 20.0
-    lost_after_s: float = 0.5
+    robot_pos_sigma_m: Positive = 0.002
+    robot_theta_sigma_rad: Positive = 0.02
+    robot_accel_sigma_mps2: Positive = 8.0
+    robot_alpha_sigma_radps2: Positive = 60.0
+    ball_pos_sigma_m: Positive = 0.003
+    ball_accel_sigma_mps2: Positive = 20.0
+    lost_after_s: Positive = 0.5
 
 
 class _CvBank:

@@ -1,0 +1,64 @@
+"""Pacing a simulator that serves the bus on its own (``smallsize sim serve``) to the wall clock."""
+
+from __future__ import annotations
+
+from core.clock import Clock
+from sim.node import SimNode
+
+MAX_CATCH_UP_STEPS = 50      # behind by more physics steps than this: drop the lag (re-anchor)
+
+
+class SimPacer:
+    """Keeps sim time at ``node.speed`` × wall time, one call per wall period.
+
+    Each call answers the pending ``sim/control`` queries, runs requested single steps (for at
+    most ``budget_ns`` of wall time; the rest wait for the next calls, so a request for millions
+    of steps never stops the loop from seeing a signal), and then (unless paused) steps the world
+    until sim time has caught up with the wall clock. Sim time that falls more than
+    ``MAX_CATCH_UP_STEPS`` behind is given up (``lag_resets``) rather than run in a burst. Speed 0
+    steps for ``budget_ns`` of wall time per call.
+    """
+
+    def __init__(self, node: SimNode, clock: Clock, budget_ns: int) -> None:
+        self.node = node
+        self.clock = clock
+        self.budget_ns = budget_ns
+        self.steps = 0
+        self.lag_resets = 0
+        self._anchor: tuple[int, int, float] | None = None   # (wall ns, sim ns, speed)
+
+    def _step(self) -> None:
+        self.node.tick(self.node.t_ns + self.node.world.dt_ns)
+        self.steps += 1
+
+    def tick(self, wall_ns: int) -> None:
+        node = self.node
+        node.serve_control()
+        if node.pending_steps:
+            deadline = wall_ns + self.budget_ns
+            while node.pending_steps and self.clock.now_ns() < deadline:
+                self._step()
+                node.pending_steps -= 1
+            self._anchor = None
+            if node.pending_steps:
+                return
+        if node.paused:
+            self._anchor = None
+            return
+        if node.speed == 0:
+            deadline = wall_ns + self.budget_ns
+            while self.clock.now_ns() < deadline:
+                self._step()
+            self._anchor = None
+            return
+        if self._anchor is None or self._anchor[2] != node.speed:
+            self._anchor = (wall_ns, node.t_ns, node.speed)
+        wall0, sim0, speed = self._anchor
+        target = sim0 + (wall_ns - wall0) * speed
+        for _ in range(MAX_CATCH_UP_STEPS):
+            if node.t_ns >= target:
+                return
+            self._step()
+        if node.t_ns < target:
+            self.lag_resets += 1
+            self._anchor = None

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from core.geometry import FieldGeometry
+from core.patterns import ROBOT_RADIUS_M
 from planner.config import AvoidConfig
 from planner.trajectory import Plan, RuckigSolver, Segments, concat_plans, split_limits
 
@@ -83,7 +84,7 @@ class Obstacles:
     @staticmethod
     def empty(n_robots: int, cfg: AvoidConfig, keep_in=(-1e6, 1e6, -1e6, 1e6)) -> Obstacles:
         """No obstacles but the ``keep_in`` box (default: unbounded)."""
-        return Obstacles(cfg.robot_radius_m, cfg.margin_m, cfg.margin_growth_mps,
+        return Obstacles(ROBOT_RADIUS_M, cfg.margin_m, cfg.margin_growth_mps,
                          cfg.obstacle_predict_s, np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0),
                          np.zeros((n_robots, 0), bool), np.zeros((0, 4)), np.zeros(0),
                          np.zeros((n_robots, 0), bool), np.zeros((0, 5)),

@@ -85,11 +85,10 @@ class AvoidConfig(Section):
     faster than the kept one. A robot whose direct plan collides within ``urgent_s`` gets its
     candidates in the same tick, others from the next tick on. Samples are ``sample_dt_s`` apart
     up to ``coarse_after_s``, twice that up to ``horizon_s`` (moving obstacles are checked up to
-    here) and three times that up to ``static_horizon_s`` (boxes, capsules, walls).
+    here) and three times that up to ``static_horizon_s`` (boxes, capsules, walls). Every robot,
+    ours and theirs, counts as the league's largest (``core.patterns.ROBOT_RADIUS_M``).
     """
 
-    robot_radius_m: Positive = 0.09
-    ball_radius_m: Positive = 0.0215
     margin_m: NonNegative = 0.03
     margin_growth_mps: NonNegative = 0.05
     boundary_margin_m: NonNegative = 0.05

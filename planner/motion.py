@@ -24,6 +24,7 @@ import numpy as np
 from control.config import RobotConfig
 from control.kinematics import WheelLayout
 from core.geometry import FieldGeometry, wrap_angle
+from core.patterns import ROBOT_RADIUS_M
 from planner.avoid import Avoider, Limits2D, Obstacles, field_boxes, push_out
 from planner.config import PlannerConfig
 from planner.follow import Reference
@@ -132,7 +133,7 @@ def build_obstacles(cfg: PlannerConfig, geometry: FieldGeometry, own_side: int, 
     opp = np.asarray(opp_xy, float).reshape(-1, 2)
     centres = [own, opp]
     vels = [np.asarray(own_vel, float)[:, :2], np.asarray(opp_vel, float).reshape(-1, 2)]
-    radius = [np.full(n, a.robot_radius_m), np.full(len(opp), a.robot_radius_m)]
+    radius = [np.full(n, ROBOT_RADIUS_M), np.full(len(opp), ROBOT_RADIUS_M)]
     own_mask = ~np.eye(n, dtype=bool) & np.asarray(own_visible, bool)[None, :]
     masks = [own_mask, np.ones((n, len(opp)), bool)]
     clear = rules.ball_clearance_m
@@ -155,7 +156,7 @@ def build_obstacles(cfg: PlannerConfig, geometry: FieldGeometry, own_side: int, 
     if rules.placement is not None:
         caps = np.array([[*rules.placement, rules.placement_distance_m]])
         cap_mask = np.ones((n, 1), bool)
-    return Obstacles(a.robot_radius_m, a.margin_m, a.margin_growth_mps, a.obstacle_predict_s,
+    return Obstacles(ROBOT_RADIUS_M, a.margin_m, a.margin_growth_mps, a.obstacle_predict_s,
                      np.concatenate(centres), np.concatenate(vels), np.concatenate(radius),
                      np.concatenate(masks, axis=1), rects, rect_margin, rect_mask, caps,
                      cap_mask, keep_in, a.boundary_margin_m, team=n)

@@ -46,7 +46,8 @@ class PlannerNode:
         self.motion = MotionPlanner(cfg, robot, len(self.ids))
         self.period_ns = round(NS_PER_S / cfg.tick_hz)
         self._world = bus.latest(self.keys.world, WorldState)
-        self._goals = bus.latest(self.keys.goal("*"), MotionGoal)
+        self._goals = bus.latest(self.keys.goal("*"), MotionGoal,
+                                 keys=[self.keys.goal(i) for i in self.ids])
         referee_key = (field_keys or FieldKeys()).referee
         self._referee = bus.latest(referee_key, GameState)
         self._referee_key = referee_key

@@ -81,9 +81,11 @@ class RadioNode:
         self._stopped = False
         self.packets_sent = 0
         self.rejected_commands = 0
+        self._key_rejects = 0
         self.telemetry_errors = 0
         if clock is None:
-            self._commands = bus.latest(self.keys.command("*"), RobotCommand)
+            self._commands = bus.latest(self.keys.command("*"), RobotCommand,
+                                        keys=[self.keys.command(i) for i in self.robot_ids])
         else:
             self._commands = None
             bus.subscribe(self.keys.command("*"), self._on_command)
@@ -170,6 +172,9 @@ class RadioNode:
         """Send the period's packets (see the module docstring) and fold in the telemetry."""
         with self._lock:
             if self._commands is not None:
+                # commands on keys of robots not on the field never reach the inbox: count them
+                self.rejected_commands += self._commands.rejected_keys - self._key_rejects
+                self._key_rejects = self._commands.rejected_keys
                 for key, cmd in self._commands.take().items():
                     self._accept(key, cmd, t_ns)
             halt = self.halted()

@@ -11,6 +11,7 @@ import pytest
 from control.config import RobotConfig
 from core.geometry import field
 from core.msgs import RefCommand
+from core.patterns import ROBOT_RADIUS_M
 from planner.avoid import clearance, first_collision, push_out
 from planner.config import PlannerConfig
 from planner.motion import Goals, MotionPlanner, build_obstacles
@@ -20,7 +21,7 @@ from planner.rules import robot_rules
 CFG = PlannerConfig()
 ROBOT = RobotConfig()
 GEO = field("B")
-CONTACT_M = 2 * CFG.avoid.robot_radius_m
+CONTACT_M = 2 * ROBOT_RADIUS_M
 TAU = CFG.feedback.actuator_tau_s
 
 
@@ -229,7 +230,7 @@ def test_only_the_keeper_enters_our_defense_area():
     start, goal = [x0 + 0.3, y0 - 0.4, 0.0], [x0 + 0.3, y1 + 0.4, 0.0]
     field_log, _ = _drive(start, goal, np.zeros((0, 2)), np.zeros((0, 2)), 350, keeper=9)
     p = field_log["pose"][:, 0, :2]
-    assert _box_distance(p, GEO.defense_area(-1)).min() >= CFG.avoid.robot_radius_m
+    assert _box_distance(p, GEO.defense_area(-1)).min() >= ROBOT_RADIUS_M
     assert np.hypot(*(p[-1] - goal[:2])) < 0.01
     keeper_log, _ = _drive(start, goal, np.zeros((0, 2)), np.zeros((0, 2)), 300, keeper=1)
     pk = keeper_log["pose"][:, 0, :2]
@@ -243,7 +244,7 @@ def test_the_opponent_defense_area_is_kept_0_2_m_clear_in_stop():
     log, _ = _drive(start, goal, np.zeros((0, 2)), np.zeros((0, 2)), 300,
                     command=RefCommand.STOP)
     p = log["pose"][:, 0, :2]
-    body = CFG.avoid.robot_radius_m + CFG.rules.opponent_defense_distance_m
+    body = ROBOT_RADIUS_M + CFG.rules.opponent_defense_distance_m
     assert _box_distance(p, GEO.defense_area(1)).min() >= body
     assert x0 - p[-1, 0] < body + 0.05                                 # parked close in front
 

@@ -23,7 +23,7 @@ import msgspec
 import zenoh
 
 from core.codec import CodecError, decode, encode
-from core.config import Section
+from core.config import KeyedError, Section
 from core.errors import UserError
 
 T = TypeVar("T")
@@ -42,6 +42,11 @@ class BusConfig(Section):
     connect: tuple[str, ...] = ()
     multicast_scouting: bool = False
     gossip_scouting: bool = True
+
+    def check(self) -> None:
+        if self.mode != "client" and not self.listen:
+            raise KeyedError("listen", f"a {self.mode} needs a listen endpoint (with none Zenoh "
+                                       f"would listen on every interface)")
 
 
 class BusError(UserError):

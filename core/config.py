@@ -246,9 +246,9 @@ def build(schema: type[T], data: Mapping[str, Any], origin: Mapping[str, str] | 
             choices = _choices_at(schema, key)
             if choices:
                 reason = f"must be one of {', '.join(map(repr, choices))}"
-        if (found and reason.startswith(("Expected", "must be one of")) and "got" not in reason
+        if (found and reason.startswith(("Expected", "must be one of"))
                 and not isinstance(value, Mapping | list)):
-            reason = f"{reason}, got {value!r}"
+            reason = f"{re.sub(r', got `[^`]*`$', '', reason)}, got {value!r}"
         full = ".".join(p for p in (where, key) if p)
         if origin is None:
             raise KeyedError(full, reason) from None

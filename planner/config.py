@@ -1,7 +1,7 @@
 """Planner configuration: tick rate, motion limits, latency, feedback, avoidance and rule distances.
 
-Defaults are a strong SSL team's (3 m/s, 3 m/s² accelerating) except braking: 4.5 m/s², below the
-simulated carpet's weakest-direction friction limit (4.7 m/s² sideways, docs/sim.md), because the
+Defaults are a strong SSL team's (3 m/s, 3 m/s² accelerating) except braking: 3.5 m/s², below the
+simulated carpet's weakest-direction friction limit (4.1 m/s² sideways, docs/sim.md), because the
 2-D limits hold in every direction and a harder brake slips and overshoots. Every default lives
 here once; derivations and reasons are in ``docs/planner.md``.
 """

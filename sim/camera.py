@@ -57,9 +57,9 @@ class SimCameraConfig(Section):
     along ``gradient_angle_deg``. ``noise_sigma`` is the sensor noise in 8-bit counts.
     """
 
-    width_px: Annotated[int, Meta(gt=0)] = 780
-    height_px: Annotated[int, Meta(gt=0)] = 580
-    grid: tuple[Annotated[int, Meta(ge=1)], Annotated[int, Meta(ge=1)]] = (2, 2)
+    width_px: Annotated[int, Meta(gt=0, le=8192)] = 780
+    height_px: Annotated[int, Meta(gt=0, le=8192)] = 580
+    grid: tuple[Annotated[int, Meta(ge=1, le=8)], Annotated[int, Meta(ge=1, le=8)]] = (2, 2)
     overlap_m: Annotated[float, Meta(ge=0)] = 0.4
     mount_height_m: Annotated[float, Meta(gt=0)] = 4.0
     distortion: float = 0.15

@@ -86,6 +86,11 @@ class SimWorld:
         self.robot_config = configs[0] if configs else (
             robot if isinstance(robot, RobotConfig) else RobotConfig())
         self._team_height_m = _team_heights(self._keys, configs, self.robot_config)
+        for c in set(configs):
+            if not math.isclose(c.pid.sample_time_s, ph.dt_s, rel_tol=1e-9):
+                raise ValueError(f"sim: the firmware runs its PID once per physics step, so "
+                                 f"robot.pid.sample_time_s ({c.pid.sample_time_s} s) must equal "
+                                 f"sim.physics.dt_s ({ph.dt_s} s)")
         rng = np.random.default_rng(self.seed)
         self._groups: list[_Group] = []
         start = 0

@@ -119,7 +119,7 @@ class RulesConfig(Section):
     stop_ball_margin_m: NonNegative = 0.05
     opponent_defense_distance_m: NonNegative = 0.2
     placement_distance_m: Positive = 0.5
-    halt_brake_mps2: Positive = 4.5
+    halt_brake_mps2: Positive = 3.5
 
 
 class PlannerConfig(Section):

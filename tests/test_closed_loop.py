@@ -10,6 +10,7 @@ from pathlib import Path
 import msgspec
 import pytest
 
+from host.cli import main
 from host.scenario_cmd import run_scenario
 from sim import scenario as sc
 
@@ -40,37 +41,23 @@ def test_robot_reaches_pose_within_2cm_2deg_through_bus_and_packets():
     assert in_flight in (0, 1), "every packet sent arrives, bar the one sent on the last step"
 
 
-def test_failing_check_fails_the_run(tmp_path):
+def test_failing_check_fails_the_run(tmp_path, capsys):
+    """A check that fails is exit status 1 and a FAIL line; the report still gets written.
+    (Passing runs through the CLI: tests/test_docs.py runs the README's; bad files:
+    tests/test_cli_errors.py.)"""
     base = (sc.SCENARIO_DIR / "goto_pose.toml").read_text()
-    harsh = base.replace("max_pos_err_m = 0.02", "max_pos_err_m = 0.02\n").replace(
+    harsh = base.replace('name = "goto_pose"', 'name = "too_short"').replace(
         "duration_s = 4.0", "duration_s = 0.6")
     path = tmp_path / "too_short.toml"
     path.write_text(harsh)
-    scenario = sc.load_scenario(str(path))
-    result = run_scenario(scenario)
-    assert not result.passed
-    failing = [c for c in result.checks if not c.passed]
-    assert [c.name for c in failing] == ["final_pose blue 0"]
-    assert failing[0].value > 0.5
-
-
-@pytest.mark.slow
-def test_cli_sim_run_exit_codes(tmp_path):
-    ok = smallsize("sim", "run", "goto_pose", "--report", str(tmp_path))
-    assert ok.returncode == 0, ok.stderr
-    assert "PASS  final_pose blue 0" in ok.stdout
-    assert (tmp_path / "goto_pose" / "paths.png").stat().st_size > 10_000
-    info = msgspec.json.decode((tmp_path / "goto_pose" / "result.json").read_bytes())
-    assert info["passed"] is True
-    bad = tmp_path / "typo.toml"
-    bad.write_text((sc.SCENARIO_DIR / "goto_pose.toml").read_text().replace("x_m = 1.0",
-                                                                             "x_mm = 1.0"))
-    err = smallsize("sim", "run", str(bad))
-    assert err.returncode == 2
-    assert err.stderr.count("\n") == 1 and "Traceback" not in err.stderr
-    assert str(bad) in err.stderr and "x_mm" in err.stderr
-    missing = smallsize("sim", "run", "no_such_scenario")
-    assert missing.returncode == 2 and "unknown scenario 'no_such_scenario'" in missing.stderr
+    assert main(["sim", "run", str(path), "--report", str(tmp_path / "r")]) == 1
+    out = capsys.readouterr().out
+    assert "too_short: FAIL" in out and "FAIL  final_pose blue 0" in out
+    info = msgspec.json.decode((tmp_path / "r" / "too_short" / "result.json").read_bytes())
+    failing = [c for c in info["checks"] if not c["passed"]]
+    assert [c["name"] for c in failing] == ["final_pose blue 0"]
+    assert failing[0]["value"] > 0.5 and failing[0]["figures"]["pos_err_m"] > 0.5
+    assert (tmp_path / "r" / "too_short" / "paths.png").stat().st_size > 10_000
 
 
 @pytest.mark.slow

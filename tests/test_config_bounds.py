@@ -59,7 +59,7 @@ def test_no_float_anywhere_takes_a_non_finite_value(value):
     """The law over every float of the stack config: NaN and ±inf are refused, naming the key,
     except where the schema says infinity means "none" (``pid.ti_s``)."""
     accepted = []
-    for key, kind in FLOATS:
+    for key, _ in FLOATS:
         try:
             load_stack(overrides=[f"{key}={value}"])
         except ConfigError as exc:
@@ -133,8 +133,8 @@ def test_sixteen_robots_fit_division_a_only_as_eleven():
     ids = ", ".join(str(i) for i in range(16))
     with pytest.raises(ConfigError, match="16 robots, division A allows 11"):
         load_stack(overrides=["field.division=A", f"team.robot_ids=[{ids}]"])
-    assert len(load_stack(overrides=["field.division=A",
-                                     "team.robot_ids=[0,1,2,3,4,5,6,7,8,9,10]"]).team.robot_ids) == 11
+    eleven = load_stack(overrides=["field.division=A", "team.robot_ids=[0,1,2,3,4,5,6,7,8,9,10]"])
+    assert len(eleven.team.robot_ids) == 11
 
 
 def test_code_built_sections_meet_the_same_rules():

@@ -20,10 +20,12 @@ from core.geometry import Division, field
 from core.keys import DEFAULT_FIELD, FieldKeys, TeamKeys
 from core.msgs import RobotId, Team
 from planner.config import PlannerConfig
+from planner.referee import RefereeConfig
 from radio.config import RadioConfig
 from sim.camera import SimCameraConfig
 from sim.config import SimConfig
 from sim.node import SimIoConfig
+from sim.sim_protocol import SimProtocolConfig
 from vision.tracker import TrackerConfig
 
 
@@ -72,9 +74,11 @@ class StackConfig(Section, kw_only=True):
     sim: SimConfig = msgspec.field(default_factory=SimConfig)
     sim_io: SimIoConfig = msgspec.field(default_factory=SimIoConfig)
     sim_camera: SimCameraConfig = msgspec.field(default_factory=SimCameraConfig)
+    sim_protocol: SimProtocolConfig = msgspec.field(default_factory=SimProtocolConfig)
     realism: str = "realistic"
     tracker: TrackerConfig = msgspec.field(default_factory=TrackerConfig)
     planner: PlannerConfig = msgspec.field(default_factory=PlannerConfig)
+    referee: RefereeConfig = msgspec.field(default_factory=RefereeConfig)
     radio: RadioConfig = msgspec.field(default_factory=RadioConfig)
 
     def check(self) -> None:

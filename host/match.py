@@ -3,7 +3,8 @@
 Our team's robots start on our half and are sent to a formation; the other team stands on its half
 (its robots receive no packets, so their firmware watchdogs keep them braked). The run prints where
 each robot ended up against its goal. It stops after ``--duration`` of match time, or at Ctrl-C /
-SIGTERM, and reports either way.
+SIGTERM, and reports either way. With ``referee.listen`` set, a game controller's packets become
+the GameState on the bus.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from contextlib import ExitStack
 
 from core.bus import Bus, host_config
 from core.clock import NS_PER_S
@@ -21,6 +23,7 @@ from host.process import StopFlag, check_duration
 from host.runtime import Task
 from host.stack import build_embedded, stack_robots
 from planner.formation import formation
+from planner.referee import RefereeReceiver
 from sim.formation import line_up
 from sim.realism import load_preset
 
@@ -47,8 +50,9 @@ def run_match(args: argparse.Namespace) -> int:
     if not args.headless:
         print("smallsize match: the UI is not built yet (comes with the UI issue); "
               "running headless.", file=sys.stderr)
-    with StopFlag() as stop, Bus(bus_cfg) as bus:
+    with StopFlag() as stop, Bus(bus_cfg) as bus, ExitStack() as owned:
         sent: list[int] = []
+        referee: list[RefereeReceiver] = []
 
         def send_goals(t_ns: int) -> None:
             if sent:
@@ -60,7 +64,13 @@ def run_match(args: argparse.Namespace) -> int:
 
         step_ns = round(cfg.sim.physics.dt_s * NS_PER_S)
         emb = build_embedded(cfg, spawns, bus, robots, realism=realism,
-                             extra_tasks=[Task("goals", 100 * step_ns, send_goals)])
+                             extra_tasks=[Task("goals", 100 * step_ns, send_goals),
+                                          Task("referee", step_ns,
+                                               lambda t: referee and referee[0].poll())])
+        if cfg.referee.listen:
+            referee.append(RefereeReceiver.listen(cfg.referee.listen, bus, emb.field_keys,
+                                                  emb.clock.now_ns))
+            owned.callback(referee[0].close)
         print(f"smallsize match: division {geometry.division}, {len(ours)} {team} robots vs "
               f"{len(ours)} {other} on the embedded simulator, bus on "
               f"{', '.join(bus.config.listen)}, "

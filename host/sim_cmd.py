@@ -11,11 +11,13 @@ from __future__ import annotations
 
 import argparse
 import math
+from contextlib import ExitStack
 
 from core.bus import Bus, part_config
 from core.clock import NS_PER_S, MonotonicClock
 from core.config import ConfigError
 from core.geometry import field
+from core.keys import TeamKeys
 from host.config import load_stack
 from host.process import StopFlag, check_duration, say, stack_keys
 from host.runtime import run_paced
@@ -24,6 +26,7 @@ from sim.formation import rows
 from sim.node import SimNode
 from sim.pacer import SimPacer
 from sim.realism import load_preset
+from sim.sim_protocol import SimProtocolServer
 from sim.world import SimWorld
 
 PACE_NS = 1_000_000          # the serving loop's wall period: control queries answered this often
@@ -39,26 +42,44 @@ def serve_sim(args: argparse.Namespace) -> int:
     geometry = field(cfg.field.division)
     realism = load_preset(cfg.realism)
     key = load_key(cfg.radio, color)
-    robots = cfg.robot_configs()
+    protocol = cfg.sim_protocol.enabled
+    teams = ("blue", "yellow") if protocol else (color,)
+    spawns = [s for team in teams for s in rows(team, cfg.team.robot_ids, geometry)]
+    ours = cfg.robot_configs()
+    robots = {(t, i): ours[i] if t == color else cfg.robot for t, i, *_ in spawns}
     try:
-        world = SimWorld(cfg.sim, geometry, {(color, i): c for i, c in robots.items()},
-                         rows(color, cfg.team.robot_ids, geometry),
+        world = SimWorld(cfg.sim, geometry, robots, spawns,
                          team_keys={color: key} if key is not None else None)
     except ValueError as exc:
         raise ConfigError(f"sim: {exc}") from None
     bus_cfg = part_config(cfg.bus)
     clock = MonotonicClock()
-    with StopFlag(args.duration) as stop, Bus(bus_cfg) as bus:
-        node = SimNode(bus, world, realism, cfg.sim_io, field_keys, {color: team_keys},
-                       seed=world.seed, cameras=cfg.sim_camera)
+    with StopFlag(args.duration) as stop, Bus(bus_cfg) as bus, ExitStack() as owned:
+        keys = {t: team_keys if t == color else TeamKeys(t) for t in teams}
+        node = SimNode(bus, world, realism, cfg.sim_io, field_keys, keys, seed=world.seed,
+                       cameras=cfg.sim_camera)
         node.speed = args.speed
         pacer = SimPacer(node, clock, budget_ns=PACE_NS * 8 // 10)
-        say("sim serve", f"{len(cfg.team.robot_ids)} {color} robots, division "
+        tick = pacer.tick
+        if protocol:
+            server = owned.enter_context(SimProtocolServer(
+                node, bus, cfg.sim_protocol, cfg.robot, {color: key}, field_keys,
+                cfg.sim.ball.radius_m))
+
+            def tick(wall_ns: int) -> None:
+                pacer.tick(wall_ns)
+                server.poll(node.t_ns)
+
+            say("sim serve", f"ssl-simulation-protocol on {cfg.sim_protocol.host} (control "
+                             f"{cfg.sim_protocol.control_port}, blue {cfg.sim_protocol.blue_port}, "
+                             f"yellow {cfg.sim_protocol.yellow_port}), vision to "
+                             f"{cfg.sim_protocol.vision_address}")
+        say("sim serve", f"{len(spawns)} robots ({', '.join(teams)}), division "
                          f"{cfg.field.division}, speed {args.speed:g}, realism {cfg.realism}, "
                          f"robots {'require' if key is not None else 'take packets without'} the "
                          f"auth tag; bus {bus_cfg.mode}, listen {', '.join(bus_cfg.listen)}, "
                          f"connect {', '.join(bus_cfg.connect) or '-'}")
-        run_paced(pacer.tick, PACE_NS, clock, stop)
+        run_paced(tick, PACE_NS, clock, stop)
         fw = {k: v for k, v in world.packet_counts().items() if v}
     say("sim serve", f"stopped ({stop.signal_name or 'duration'}) at sim time "
                      f"{world.t_ns / NS_PER_S:.3f} s after {pacer.steps} steps, {pacer.lag_resets} "

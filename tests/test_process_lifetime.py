@@ -130,7 +130,7 @@ def test_real_processes_exit_within_5_s_after_an_error_and_free_their_port():
                                 f'bus.listen=["tcp/127.0.0.1:{port}"]']))
     for command, (module, cls, method, after) in {
             "match": ("sim.node", "SimNode", "tick", 200),
-            "sim serve": ("sim.pacer", "SimPacer", "tick", 50),
+            "sim serve": ("sim.pacer", "SimPacer", "tick", 5),
             "radio": ("radio.node", "RadioNode", "tick", 5)}.items():
         port = free_port()
         code = INJECT.format(module=module, cls=cls, method=method, after=after)

@@ -112,11 +112,33 @@ def test_a_physics_step_the_firmware_or_the_tasks_do_not_fit_is_refused(capsys):
     ["bridge", "--serial", "/dev/nonexistent-modem", "--baudrate", "-9600", "--duration", "1"],
     ["bridge", "--duration", "1"], ["bench", "nope"], ["sim", "run"], ["sim"], [],
     ["sim", "run", "no_such_scenario"], ["sim", "run", "missing.toml"],
+    ["vision", "--ssl-vision", "nonsense", "--duration", "1"],
+    ["vision", "--ssl-vision", "127.0.0.1:99999", "--duration", "1"],
+    ["referee", "listen", "127.0.0.1:0", "--duration", "1"],
+    ["referee", "listen", "--duration", "-1"],
 ])
 def test_bad_options_are_one_line(capsys, argv):
     iso = ["--set", f'bus.listen=["tcp/127.0.0.1:{free_port()}"]'] if len(argv) > 1 else []
     _one_error_line(capsys, [*argv, *iso] if argv[:1] != ["bridge"] or "--serial" in argv
                     else argv)
+
+
+@pytest.mark.parametrize("argv", [
+    ["referee", "send", "NOPE"], ["referee", "send", "halt", "--to", "nonsense"],
+    ["referee", "send", "halt", "--repeat", "-1"], ["referee", "send", "halt", "--interval", "nan"],
+    ["ssl-log", "show", "/nonexistent.log"], ["ssl-log", "show", "/tmp"],
+    ["ssl-log", "show", "/etc/hostname"],
+])
+def test_bad_options_of_commands_without_a_bus_are_one_line(capsys, argv):
+    _one_error_line(capsys, argv)
+
+
+def test_robots_of_our_team_with_different_configs_are_one_line_until_the_planner_takes_them(
+        capsys):
+    """The planner and the radio take one config per team for now: say so, do not crash."""
+    line = _one_error_line(capsys, [*_commands(f"tcp/127.0.0.1:{free_port()}")["match"],
+                                    "--set", "robots.1.wheel_radius_m=0.025"])
+    assert "different robot configs" in line, line
 
 
 @pytest.fixture

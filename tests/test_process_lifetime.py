@@ -53,15 +53,15 @@ def _live_threads() -> list[threading.Thread]:
     return [t for t in threading.enumerate() if not t.daemon and t is not threading.main_thread()]
 
 
-def _argv(command: str, port: int) -> list[str]:
+def _argv(command: str, port: int, duration: str = "2") -> list[str]:
     iso = ["--set", f'bus.listen=["tcp/127.0.0.1:{port}"]']
     return {
-        "match": ["match", "--headless", "--duration", "2"],
+        "match": ["match", "--headless", "--duration", duration],
         "sim run": ["sim", "run", "goto_pose"],
-        "sim serve": ["sim", "serve", "--duration", "2"],
-        "radio": ["radio", "--duration", "2"],
-        "bridge": ["bridge", "--serial", "/dev/nonexistent-modem", "--duration", "2"],
-        "router": ["router", "--duration", "2"],
+        "sim serve": ["sim", "serve", "--duration", duration],
+        "radio": ["radio", "--duration", duration],
+        "bridge": ["bridge", "--serial", "/dev/nonexistent-modem", "--duration", duration],
+        "router": ["router", "--duration", duration],
     }[command] + iso
 
 
@@ -130,11 +130,12 @@ def test_real_processes_exit_within_5_s_after_an_error_and_free_their_port():
                                 f'bus.listen=["tcp/127.0.0.1:{port}"]']))
     for command, (module, cls, method, after) in {
             "match": ("sim.node", "SimNode", "tick", 200),
-            "sim serve": ("sim.pacer", "SimPacer", "tick", 5),
+            "sim serve": ("sim.pacer", "SimPacer", "tick", 3),
             "radio": ("radio.node", "RadioNode", "tick", 5)}.items():
         port = free_port()
         code = INJECT.format(module=module, cls=cls, method=method, after=after)
-        cases.append((port, 1, [sys.executable, "-c", code, *_argv(command, port)]))
+        cases.append((port, 1, [sys.executable, "-c", code,
+                                *_argv(command, port, duration="60")]))   # ends by the fault
     runs = [_Run(port, rc, cmd, env) for port, rc, cmd in cases]
     for run in runs:
         run.join()

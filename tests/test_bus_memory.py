@@ -79,11 +79,17 @@ def test_junk_goals_over_loopback_grow_no_memory_and_the_planner_still_follows_i
         junk.publish(KEYS.goal(0), MotionGoal(t_ns=0, robot_id=0,
                                               target=PoseGoal(x_m=1.0, y_m=0.0, theta_rad=0.0)))
         inbox = planner._goals
-        while (inbox.rejected_keys < n or inbox.received < 1) and time.monotonic() < deadline + 50:
+        last, quiet_since = -1, time.monotonic()
+        while time.monotonic() < deadline + 50:     # until the flood has drained (Zenoh's plain
+            if inbox.rejected_keys != last:        # put may drop some under load)
+                last, quiet_since = inbox.rejected_keys, time.monotonic()
+            elif inbox.received and (last == n or time.monotonic() - quiet_since > 1.0):
+                break
             time.sleep(0.02)
         grown = tracemalloc.get_traced_memory()[0] - before
         tracemalloc.stop()
-        assert inbox.rejected_keys == n and inbox.received == 1
+        assert inbox.received == 1 and list(inbox.values()) == [KEYS.goal(0)]
+        assert 0.9 * n <= inbox.rejected_keys <= n
         assert grown < 1024 * 1024, f"{grown / 2**20:.1f} MiB kept for junk keys"
         host.publish(KEYS.world, WorldState(t_ns=0, robots=(
             RobotState(team="blue", robot_id=0, x_m=0.0, y_m=0.0, theta_rad=0.0),)))

@@ -20,6 +20,7 @@ from core.geometry import angle_diff, field
 from core.msgs import MotionGoal, PoseGoal, SimTruth
 from host.config import StackConfig, load_stack
 from host.process import StopFlag, check_duration
+from host.record_cmd import recording
 from host.runtime import Task
 from host.stack import build_embedded, stack_robots
 from planner.formation import formation
@@ -76,6 +77,7 @@ def run_match(args: argparse.Namespace) -> int:
               f"{', '.join(bus.config.listen)}, "
               f"{'real time' if realtime else 'as fast as possible'}, "
               f"{'until Ctrl-C' if duration_s is None else f'{duration_s:g} s'}", flush=True)
+        owned.enter_context(recording(args.record, bus, cfg, emb.clock, "sim", "match"))
         emb.loop.run(FOREVER_NS if duration_s is None else round(duration_s * NS_PER_S),
                      speed=1.0 if realtime else 0.0, should_stop=stop)
         if stop():

@@ -23,6 +23,7 @@ from core.clock import NS_PER_S
 from core.config import ConfigError
 from core.msgs import BallState
 from host.config import StackConfig, load_stack
+from host.record_cmd import recording
 from host.runtime import Task
 from host.stack import Embedded, build_embedded, stack_robots
 from sim import scenario as sc
@@ -83,9 +84,10 @@ def prepare(scenario: sc.Scenario, base: StackConfig) -> Prepared:
     return Prepared(scenario, cfg, robots)
 
 
-def run_scenario(scenario: sc.Scenario | Prepared, base: StackConfig | None = None
-                 ) -> ScenarioResult:
-    """Run one scenario to its end in lock-step and evaluate its checks."""
+def run_scenario(scenario: sc.Scenario | Prepared, base: StackConfig | None = None,
+                 record: str | Path | None = None) -> ScenarioResult:
+    """Run one scenario to its end in lock-step and evaluate its checks; ``record``: an MCAP
+    file that gets every bus message, stamped on the simulation clock."""
     run = scenario if isinstance(scenario, Prepared) else prepare(scenario, base or StackConfig())
     scenario, cfg = run.scenario, run.cfg
     b = scenario.ball
@@ -109,9 +111,11 @@ def run_scenario(scenario: sc.Scenario | Prepared, base: StackConfig | None = No
                                                direct)])
         director = Director(bus, scenario, emb.world, emb.team_keys, emb.field_keys,
                             emb.radio.period_ns, planned, rec)
-        wall0 = time.perf_counter()
-        emb.loop.run(round(scenario.duration_s * NS_PER_S))
-        wall = time.perf_counter() - wall0
+        with recording(record, bus, cfg, emb.clock, "sim", "sim run", scenario=scenario.name,
+                       seed=str(scenario.seed)):
+            wall0 = time.perf_counter()
+            emb.loop.run(round(scenario.duration_s * NS_PER_S))
+            wall = time.perf_counter() - wall0
     return ScenarioResult(scenario, evaluate(rec, scenario.checks), rec, wall, emb)
 
 
@@ -153,6 +157,14 @@ def report_folders(root: str, names: list[str]) -> list[Path]:
     return folders
 
 
+def record_path(record: str | None, name: str, count: int) -> Path | None:
+    """``--record FILE`` of one scenario is FILE; of several, FILE's stem + ``-{name}`` each."""
+    if record is None:
+        return None
+    path = Path(record)
+    return path if count == 1 else path.with_name(f"{path.stem}-{name}{path.suffix or '.mcap'}")
+
+
 def run_scenarios(args: argparse.Namespace) -> int:
     base = load_stack(args.config, args.overrides)
     prepared = [prepare(sc.load_scenario(name), base) for name in args.scenarios]
@@ -165,7 +177,8 @@ def run_scenarios(args: argparse.Namespace) -> int:
     for run, folder in bar:
         scenario = run.scenario
         bar.set_description(scenario.name)
-        result = run_scenario(run)
+        result = run_scenario(run, record=record_path(args.record, scenario.name,
+                                                      len(prepared)))
         info = summary(result)
         say(f"{scenario.name}: {'PASS' if result.passed else 'FAIL'} "
             f"({scenario.duration_s:g} s simulated in {result.wall_s:.2f} s, "

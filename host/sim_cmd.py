@@ -20,7 +20,9 @@ from core.geometry import field
 from core.keys import TeamKeys
 from host.config import load_stack
 from host.process import StopFlag, check_duration, say, stack_keys
+from host.record_cmd import recording
 from host.runtime import run_paced
+from host.wall_clock import WallStampedBus
 from radio.node import load_key
 from sim.formation import rows
 from sim.node import SimNode
@@ -32,11 +34,24 @@ from sim.world import SimWorld
 PACE_NS = 1_000_000          # the serving loop's wall period: control queries answered this often
 
 
+class _SimTime:
+    """The served world's clock, for a recording stamped in sim time."""
+
+    def __init__(self, world: SimWorld) -> None:
+        self.world = world
+
+    def now_ns(self) -> int:
+        return self.world.t_ns
+
+
 def serve_sim(args: argparse.Namespace) -> int:
     cfg = load_stack(args.config, args.overrides)
     check_duration(args.duration)
     if not (math.isfinite(args.speed) and args.speed >= 0):
         raise ConfigError(f"--speed: must be a number >= 0, got {args.speed}")
+    if args.wall_clock and args.speed == 0:
+        raise ConfigError("--wall-clock: needs a --speed > 0 (sim time as fast as possible "
+                          "maps onto no wall clock)")
     field_keys, team_keys = stack_keys(cfg)
     color = cfg.team.color
     geometry = field(cfg.field.division)
@@ -56,9 +71,14 @@ def serve_sim(args: argparse.Namespace) -> int:
     clock = MonotonicClock()
     with StopFlag(args.duration) as stop, Bus(bus_cfg) as bus, ExitStack() as owned:
         keys = {t: team_keys if t == color else TeamKeys(t) for t in teams}
-        node = SimNode(bus, world, realism, cfg.sim_io, field_keys, keys, seed=world.seed,
+        node_bus = (WallStampedBus(bus, clock, lambda: world.t_ns, lambda: node.speed)
+                    if args.wall_clock else bus)
+        node = SimNode(node_bus, world, realism, cfg.sim_io, field_keys, keys, seed=world.seed,
                        cameras=cfg.sim_camera)
         node.speed = args.speed
+        owned.enter_context(recording(args.record, bus, cfg, clock if args.wall_clock else
+                                      _SimTime(world), "monotonic" if args.wall_clock else "sim",
+                                      "sim serve"))
         pacer = SimPacer(node, clock, budget_ns=PACE_NS * 8 // 10)
         tick = pacer.tick
         if protocol:

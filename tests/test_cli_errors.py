@@ -28,6 +28,9 @@ def _commands(listen: str) -> dict[str, list[str]]:
         "radio": ["radio", "--duration", "0.05", *iso],
         "bridge": ["bridge", "--serial", "/dev/nonexistent-modem", "--duration", "0.05", *iso],
         "router": ["router", "--duration", "0.05", *iso],
+        "planner": ["planner", "--duration", "0.05", *iso],
+        "tracker": ["tracker", "--duration", "0.05", *iso],
+        "record": ["record", "/nonexistent-dir/never-written.mcap", "--duration", "0.05", *iso],
         "bench": ["bench", "control", "--quick", "--json"],
     }
 

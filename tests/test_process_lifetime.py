@@ -8,22 +8,27 @@ import os
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
 
 import pytest
-from support import free_port
+from support import free_port, free_udp_port
 
+import host.process
 import host.radio_cmd
 import host.stack
 from core.bus import Bus, open_buses
 from host.cli import main
 from host.process import StopFlag
+from planner.node import PlannerNode
+from planner.referee import RefereeReceiver
 from radio.bridge import RadioBridge
 from radio.node import RadioNode
 from sim.node import SimNode
 from sim.pacer import SimPacer
+from vision.node import TrackerNode
 
 REPO = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.timeout(120)
@@ -53,8 +58,9 @@ def _live_threads() -> list[threading.Thread]:
     return [t for t in threading.enumerate() if not t.daemon and t is not threading.main_thread()]
 
 
-def _argv(command: str, port: int, duration: str = "2") -> list[str]:
+def _argv(command: str, port: int, duration: str = "2", out: Path | None = None) -> list[str]:
     iso = ["--set", f'bus.listen=["tcp/127.0.0.1:{port}"]']
+    out = out or Path(tempfile.gettempdir()) / f"smallsize-lifetime-{port}"
     return {
         "match": ["match", "--headless", "--duration", duration],
         "sim run": ["sim", "run", "goto_pose"],
@@ -62,6 +68,13 @@ def _argv(command: str, port: int, duration: str = "2") -> list[str]:
         "radio": ["radio", "--duration", duration],
         "bridge": ["bridge", "--serial", "/dev/nonexistent-modem", "--duration", duration],
         "router": ["router", "--duration", duration],
+        "planner": ["planner", "--duration", duration],
+        "tracker": ["tracker", "--duration", duration],
+        "record": ["record", str(out.with_suffix(".mcap")), "--duration", duration],
+        "ssl-log record": ["ssl-log", "record", str(out.with_suffix(".log")),
+                           "--duration", duration],
+        "referee listen": ["referee", "listen", f"127.0.0.1:{free_udp_port()}",
+                           "--duration", duration],
     }[command] + iso
 
 
@@ -73,19 +86,25 @@ FAULTS = {
     "radio": ((host.radio_cmd, "radio_node", _fail), (RadioNode, "tick", 3)),
     "bridge": ((Bus, "subscribe", _fail), (RadioBridge, "poll", 5)),
     "router": ((host.radio_cmd, "_endpoints", _fail), (StopFlag, "wait", 1)),
+    "planner": ((host.process, "bus_line", _fail), (PlannerNode, "tick", 3)),
+    "tracker": ((host.process, "bus_line", _fail), (TrackerNode, "tick", 3)),
+    "record": ((host.process, "say", _fail), (StopFlag, "wait", 1)),
+    "ssl-log record": ((host.process, "say", _fail), (StopFlag, "wait", 1)),
+    "referee listen": ((host.process, "say", _fail), (RefereeReceiver, "poll", 3)),
 }
 
 
 @pytest.mark.parametrize("phase", ["set-up", "loop"])
 @pytest.mark.parametrize("command", sorted(FAULTS))
-def test_a_failing_command_closes_its_bus_and_leaves_no_thread(monkeypatch, command, phase):
+def test_a_failing_command_closes_its_bus_and_leaves_no_thread(monkeypatch, tmp_path, command,
+                                                               phase):
     owner, name, fault = FAULTS[command][0 if phase == "set-up" else 1]
     if not callable(fault):
         fault = _fail_after(fault, getattr(owner, name))
     monkeypatch.setattr(owner, name, fault)
     before = _live_threads()
     with pytest.raises(Injected):              # a fault of the stack keeps its traceback
-        main(_argv(command, free_port()))
+        main(_argv(command, free_port(), out=tmp_path / "out"))
     assert open_buses() == 0
     deadline = time.monotonic() + 5.0
     while len(_live_threads()) > len(before) and time.monotonic() < deadline:

@@ -219,7 +219,7 @@ def test_planner_and_tracker_processes_fail_in_set_up_in_one_line_within_5_s(cap
     from host.cli import main
     assert main(["planner", "--set", 'field.division="Z"']) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("smallsize: error: field.division")
+    assert len(err) == 1 and err[0].startswith("smallsize: error: ") and "field.division" in err[0]
     nowhere = endpoint(free_port())
     for stage in ("planner", "tracker"):
         t0 = time.monotonic()

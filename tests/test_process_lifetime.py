@@ -155,9 +155,12 @@ def test_real_processes_exit_within_5_s_after_an_error_and_free_their_port():
         code = INJECT.format(module=module, cls=cls, method=method, after=after)
         cases.append((port, 1, [sys.executable, "-c", code,
                                 *_argv(command, port, duration="60")]))   # ends by the fault
-    runs = [_Run(port, rc, cmd, env) for port, rc, cmd in cases]
-    for run in runs:
-        run.join()
+    runs = []
+    for batch in (cases[3:], cases[:3]):     # fewer at once: start-up is CPU-bound
+        started = [_Run(port, rc, cmd, env) for port, rc, cmd in batch]
+        for run in started:
+            run.join()
+        runs += started
     for run in runs:
         assert run.error_at is not None, (run.cmd, run.stderr)
         assert run.exit_after_error_s < 5.0, (run.cmd, run.exit_after_error_s, run.stderr)

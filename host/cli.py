@@ -27,7 +27,6 @@ PACKAGES = ("core", "control", "vision", "planner", "radio", "sim", "ui", "host"
 
 NOT_BUILT = {
     "ui": "the web viewer (comes with the UI issue)",
-    "calibrate": "camera and colour calibration (comes with the vision issue)",
 }
 
 
@@ -168,7 +167,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="benchmarks; one JSON object on stdout")
     _common(p)
-    p.add_argument("name", choices=["control", "sim", "planner", "radio", "record"])
+    p.add_argument("name", choices=["control", "sim", "planner", "radio", "record", "vision"])
     p.add_argument("--json", action="store_true", help="print only the JSON object")
     p.add_argument("--quick", action="store_true", help="fewer repeats (for smoke tests)")
     p.set_defaults(func=_bench)
@@ -197,6 +196,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=None, metavar="SECONDS",
                    help="stop after this long (default: run until Ctrl-C or SIGTERM)")
     p.set_defaults(func=_router)
+
+    from host.calibrate_cmd import add_parser as add_calibrate
+    add_calibrate(sub, _common)
 
     p = sub.add_parser("vision", help="vision as its own process: the league's SSL-Vision in, "
                                       "our detections out as SSL-Vision packets")

@@ -51,7 +51,7 @@ def run_match(args: argparse.Namespace) -> int:
     if not args.headless:
         print("smallsize match: the UI is not built yet (comes with the UI issue); "
               "running headless.", file=sys.stderr)
-    with StopFlag() as stop, Bus(bus_cfg) as bus, ExitStack() as owned:
+    with StopFlag() as stop, Bus(bus_cfg, identity="host") as bus, ExitStack() as owned:
         sent: list[int] = []
         referee: list[RefereeReceiver] = []
 

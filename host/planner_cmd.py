@@ -28,7 +28,7 @@ def run_planner(args: argparse.Namespace) -> int:
     geometry = field(cfg.field.division)
     robots = cfg.robot_configs()
     clock = MonotonicClock()
-    with StopFlag(args.duration) as stop, Bus(part_config(cfg.bus)) as bus:
+    with StopFlag(args.duration) as stop, Bus(part_config(cfg.bus), identity="planner") as bus:
         node = planner_node(bus, cfg, robots, field_keys, team_keys)
         say("planner", f"team {cfg.team.color} robots {node.ids}, {cfg.planner.tick_hz:g} Hz, "
                        f"division {geometry.division}; bus {bus_line(bus.config)}")

@@ -104,7 +104,7 @@ def run_scenario(scenario: sc.Scenario | Prepared, base: StackConfig | None = No
             return None
         return last.t_eff_ns, float(last.eta_s[emb.planner.row[robot_id]])
 
-    with Bus(cfg.bus) as bus:
+    with Bus(cfg.bus, identity="host") as bus:
         emb = build_embedded(cfg, scenario.spawns(), bus, run.robots, ball,
                              load_preset(cfg.realism), scenario.seed,
                              extra_tasks=[Task("director", round(cfg.sim.physics.dt_s * NS_PER_S),

@@ -69,7 +69,7 @@ def serve_sim(args: argparse.Namespace) -> int:
         raise ConfigError(f"sim: {exc}") from None
     bus_cfg = part_config(cfg.bus)
     clock = MonotonicClock()
-    with StopFlag(args.duration) as stop, Bus(bus_cfg) as bus, ExitStack() as owned:
+    with StopFlag(args.duration) as stop, Bus(bus_cfg, identity="sim") as bus, ExitStack() as owned:
         keys = {t: team_keys if t == color else TeamKeys(t) for t in teams}
         node_bus = (WallStampedBus(bus, clock, lambda: world.t_ns, lambda: node.speed)
                     if args.wall_clock else bus)

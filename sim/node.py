@@ -21,7 +21,8 @@ from core.bus import Bus
 from core.clock import NS_PER_S
 from core.config import Section
 from core.keys import FieldKeys, TeamKeys, key_id
-from core.msgs import CameraFrame, SimControl, SimControlReply
+from core.msgs import MAX_SIM_STEPS, CameraFrame, SimControl, SimControlReply
+from core.rejects import Rejects
 from sim.camera import CameraRenderer, SimCameraConfig, overhead_rig
 from sim.realism import RealismConfig, drop_command, frame_delay_ns, noisy_detections
 from sim.world import SimWorld
@@ -75,6 +76,7 @@ class SimNode:
         self.frame_number = 0
         self.commands_dropped = 0
         self.packets_unaddressed = 0
+        self.rejects = Rejects("smallsize.sim")   # bus input refused: wheel keys, control queries
         self._on_field = set(world.robot_keys())
         self.paused = False
         self.speed = 1.0
@@ -106,6 +108,7 @@ class SimNode:
                 robot_id = key_id(key)
                 if (team, robot_id) not in self._on_field:
                     self.packets_unaddressed += 1  # no such robot: the air carries it nowhere
+                    self.rejects("wheels key", key)
                     continue
                 if drop_command(self.realism, self.rng):
                     self.commands_dropped += 1
@@ -170,13 +173,20 @@ class SimNode:
         """Answer pending ``sim/control`` queries (call from the owning loop)."""
         for request in self._control.drain():
             try:
+                if request.key != self.field_keys.sim_control:
+                    # a wildcard query reaches this queryable too, but is not the key access
+                    # rules name: only the exact key controls the sim
+                    raise ValueError(f"sim control is queried on {self.field_keys.sim_control} "
+                                     f"exactly, not {request.key!r}")
                 cmd = codec.decode(SimControl, request.payload)
                 error = self._apply(cmd)
             except (codec.CodecError, KeyError, ValueError) as exc:
                 error = str(exc)
+            if error:
+                self.rejects("sim control", error)
             request.reply(codec.encode(SimControlReply(
                 ok=not error, t_ns=self.world.t_ns, paused=self.paused, speed=self.speed,
-                error=error)))
+                error=error, pending_steps=self.pending_steps)))
 
     def _apply(self, cmd: SimControl) -> str:
         match cmd.op:
@@ -185,6 +195,9 @@ class SimNode:
             case "resume":
                 self.paused = False
             case "step":
+                if self.pending_steps + cmd.steps > MAX_SIM_STEPS:
+                    return (f"step: {self.pending_steps} steps already pending, at most "
+                            f"{MAX_SIM_STEPS} may be")
                 self.pending_steps += cmd.steps
             case "speed":
                 self.speed = cmd.speed

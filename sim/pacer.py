@@ -6,15 +6,17 @@ from core.clock import Clock
 from sim.node import SimNode
 
 MAX_CATCH_UP_STEPS = 50      # behind by more physics steps than this: drop the lag (re-anchor)
+STEP_SLICE = 200             # requested single steps run per wall period at most, so a large
+                             # request never keeps the loop from seeing SIGTERM
 
 
 class SimPacer:
     """Keeps sim time at ``node.speed`` × wall time, one call per wall period.
 
-    Each call answers the pending ``sim/control`` queries, runs requested single steps (for at
-    most ``budget_ns`` of wall time; the rest wait for the next calls, so a request for millions
-    of steps never stops the loop from seeing a signal), and then (unless paused) steps the world
-    until sim time has caught up with the wall clock. Sim time that falls more than
+    Each call answers the pending ``sim/control`` queries, runs requested single steps (at most
+    ``STEP_SLICE`` and ``budget_ns`` of wall time per call; the rest in the next calls, so the
+    process can stop in between), and then (unless paused and once no requested step is left)
+    steps the world until sim time has caught up with the wall clock. Sim time that falls more than
     ``MAX_CATCH_UP_STEPS`` behind is given up (``lag_resets``) rather than run in a burst. Speed 0
     steps for ``budget_ns`` of wall time per call.
     """
@@ -35,11 +37,13 @@ class SimPacer:
         node = self.node
         node.serve_control()
         if node.pending_steps:
-            deadline = wall_ns + self.budget_ns
-            while node.pending_steps and self.clock.now_ns() < deadline:
+            self._anchor = None
+            deadline = self.clock.now_ns() + self.budget_ns
+            for _ in range(min(node.pending_steps, STEP_SLICE)):
                 self._step()
                 node.pending_steps -= 1
-            self._anchor = None
+                if self.clock.now_ns() >= deadline:
+                    break
             if node.pending_steps:
                 return
         if node.paused:

@@ -39,14 +39,15 @@ from core.clocksync import EpochMap
 from core.codec import CodecError
 from core.config import Section
 from core.keys import FieldKeys
-from core.packet import U16_MOD, WheelPacket, encode_wheels
+from core.packet import NONCE_UNBOUND, U16_MOD, WheelPacket, decode_telemetry, encode_wheels
 from core.proto import parse
 from core.proto import ssl_sim_common_pb2 as common_pb
 from core.proto import ssl_sim_control_pb2 as control_pb
 from core.proto import ssl_sim_robot_control_pb2 as robot_pb
+from core.rejects import Rejects
 from core.ssl_vision import geometry_of
 from core.ssl_vision_out import SslVisionSender
-from core.udp import Address, Rejects, drain, open_receiver, open_sender, parse_address, send
+from core.udp import Address, drain, open_receiver, open_sender, parse_address, send
 
 Port = Annotated[int, Meta(gt=0, lt=65_536)]
 TEAM_OF = {common_pb.BLUE: "blue", common_pb.YELLOW: "yellow"}
@@ -111,6 +112,7 @@ class SimProtocolServer:
         self._limit = robot.max_wheel_speed_radps
         self._n_wheels = len(robot.wheel_angles_deg)
         self._keys = dict(keys or {})
+        self._nonce: dict[tuple[str, int], int] = {}   # keyed robots' boot nonces, as learnt
         self._seq: dict[tuple[str, int], int] = {}
         self.rejects = Rejects("sim protocol")
         self.commands = 0
@@ -228,14 +230,24 @@ class SimProtocolServer:
         kick = max(0.0, kick)
         dribbler_pct = min(100.0, max(0.0, rpm) / self.cfg.dribbler_full_rpm * 100.0)
         self._last[(team, cmd.id)] = wheels
-        seq = self._seq.get((team, cmd.id), 0)
-        self._seq[(team, cmd.id)] = (seq + 1) % U16_MOD
-        data = encode_wheels(WheelPacket(
-            team=team, robot_id=cmd.id, seq=seq, host_time_ms=t_ns // NS_PER_MS,
-            wheel_speeds_radps=tuple(wheels.tolist() + [0.0] * (4 - len(wheels))),
-            kick_speed_mps=kick, kick_armed=kick > 0, chip=cmd.kick_angle > 0,
-            dribbler_pct=dribbler_pct, dribbler=dribbler_pct > 0), self._keys.get(team))
-        accepted, reason = self.world.deliver_packet(team, cmd.id, data)
+        robot = (team, cmd.id)
+        key = self._keys.get(team)
+        for attempt in range(2):
+            seq = self._seq.get(robot, 0)
+            self._seq[robot] = (seq + 1) % U16_MOD
+            data = encode_wheels(WheelPacket(
+                team=team, robot_id=cmd.id, seq=seq, host_time_ms=t_ns // NS_PER_MS,
+                wheel_speeds_radps=tuple(wheels.tolist() + [0.0] * (4 - len(wheels))),
+                kick_speed_mps=kick, kick_armed=kick > 0, chip=cmd.kick_angle > 0,
+                dribbler_pct=dribbler_pct, dribbler=dribbler_pct > 0), key,
+                self._nonce.get(robot, NONCE_UNBOUND))
+            accepted, reason = self.world.deliver_packet(team, cmd.id, data)
+            if accepted or key is None or reason not in ("unbound", "tag") or attempt:
+                break
+            # a keyed robot binds its packets to its boot nonce: learn it the way the radio
+            # does, from the robot's tagged telemetry, and send again
+            self._nonce[robot] = decode_telemetry(self.world.telemetry(team, cmd.id),
+                                                  key).boot_nonce
         return "" if accepted else f"FIRMWARE_REJECTED: the robot's firmware refused it ({reason})"
 
     def simulator_command(self, data: bytes) -> bytes:

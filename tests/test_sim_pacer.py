@@ -9,7 +9,7 @@ import numpy as np
 from control.config import RobotConfig
 from core.geometry import field
 from sim.formation import rows
-from sim.pacer import MAX_CATCH_UP_STEPS, SimPacer
+from sim.pacer import MAX_CATCH_UP_STEPS, STEP_SLICE, SimPacer
 
 MS = 1_000_000
 
@@ -52,11 +52,16 @@ def test_sim_pacer_follows_speed_pause_steps_and_drops_lag():
     node.paused, node.pending_steps = True, 3
     pacer.tick(100 * MS)
     assert node.t_ns == 23 * MS and node.pending_steps == 0
+    node.pending_steps = 2 * STEP_SLICE + 1      # a large request runs in slices, one per tick
+    for left in (STEP_SLICE + 1, 1, 0):
+        pacer.tick(100 * MS)
+        assert node.pending_steps == left
+    node.t_ns = 23 * MS
     node.paused = False
     pacer.tick(100 * MS)
     pacer.tick(1000 * MS)                        # far behind: at most MAX_CATCH_UP steps, lag reset
     assert node.t_ns == 23 * MS + MAX_CATCH_UP_STEPS * MS and pacer.lag_resets == 1
-    assert node.controls == 7
+    assert node.controls == 10
 
 
 def test_rows_put_each_team_on_its_own_half_facing_the_other_goal():

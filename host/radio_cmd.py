@@ -67,7 +67,7 @@ def run_bridge(args: argparse.Namespace) -> int:
     published = 0
     try:
         with StopFlag(args.duration) as stop, Bus(bus_cfg, identity="bridge") as bus:
-            bus.subscribe(team_keys.wheels("*"), lambda _key, data: bridge.send_wheels(data))
+            bus.subscribe(team_keys.wheels("*"), lambda key, data: bridge.send_wheels(data, key))
             state = "open" if link.connected else "absent, retrying"
             say("bridge", f"{args.serial} at {baudrate} Bd ({state}), team {cfg.team.color}; "
                           f"bus {_endpoints(bus_cfg)}")

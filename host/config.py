@@ -26,6 +26,7 @@ from sim.camera import SimCameraConfig
 from sim.config import SimConfig
 from sim.node import SimIoConfig
 from sim.sim_protocol import SimProtocolConfig
+from ui.config import UiConfig
 from vision.tracker import TrackerConfig
 
 
@@ -80,6 +81,7 @@ class StackConfig(Section, kw_only=True):
     planner: PlannerConfig = msgspec.field(default_factory=PlannerConfig)
     referee: RefereeConfig = msgspec.field(default_factory=RefereeConfig)
     radio: RadioConfig = msgspec.field(default_factory=RadioConfig)
+    ui: UiConfig = msgspec.field(default_factory=UiConfig)
 
     def check(self) -> None:
         allowed = field(self.field.division).max_robots_per_team

@@ -22,7 +22,9 @@ from host.config import StackConfig, load_stack
 from host.process import StopFlag, check_duration
 from host.record_cmd import recording
 from host.runtime import Task
+from host.sim_cmd import run_controlled
 from host.stack import build_embedded, stack_robots
+from host.ui_cmd import UiProcess
 from planner.formation import formation
 from planner.referee import RefereeReceiver
 from sim.formation import line_up
@@ -30,6 +32,7 @@ from sim.realism import load_preset
 
 ARRIVED_M = 0.02
 ARRIVED_DEG = 2.0
+UI_PACE_NS = 5_000_000   # with the UI, sim control is answered (and pacing checked) this often
 #: Lock-step runs without ``--duration`` go on until stopped (this many ns of match time).
 FOREVER_NS = 2**62
 
@@ -48,9 +51,6 @@ def run_match(args: argparse.Namespace) -> int:
     robots = stack_robots(cfg, spawns)
     bus_cfg = host_config(cfg.bus)
     realtime = args.realtime or duration_s is None
-    if not args.headless:
-        print("smallsize match: the UI is not built yet (comes with the UI issue); "
-              "running headless.", file=sys.stderr)
     with StopFlag() as stop, Bus(bus_cfg, identity="host") as bus, ExitStack() as owned:
         sent: list[int] = []
         referee: list[RefereeReceiver] = []
@@ -78,8 +78,16 @@ def run_match(args: argparse.Namespace) -> int:
               f"{'real time' if realtime else 'as fast as possible'}, "
               f"{'until Ctrl-C' if duration_s is None else f'{duration_s:g} s'}", flush=True)
         owned.enter_context(recording(args.record, bus, cfg, emb.clock, "sim", "match"))
-        emb.loop.run(FOREVER_NS if duration_s is None else round(duration_s * NS_PER_S),
-                     speed=1.0 if realtime else 0.0, should_stop=stop)
+        end_ns = FOREVER_NS if duration_s is None else round(duration_s * NS_PER_S)
+        if args.headless:
+            emb.loop.run(end_ns, speed=1.0 if realtime else 0.0, should_stop=stop)
+        else:   # with the UI: the sim's control queryable pauses, steps, resets the loop; its
+            # referee panel drives an internal referee unless a game controller does
+            owned.enter_context(UiProcess(args, bus.config, "match",
+                                          internal_referee=not cfg.referee.listen))
+            run_controlled(emb.sim, 1.0 if realtime else 0.0,
+                           lambda: stop() or emb.clock.now_ns() >= end_ns, emb.loop.step,
+                           pace_ns=UI_PACE_NS)
         if stop():
             print(f"smallsize match: stopped ({stop.signal_name or 'interrupted'})",
                   file=sys.stderr)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from collections.abc import Callable
 from contextlib import ExitStack
 
 from core.bus import Bus, part_config
@@ -22,6 +23,7 @@ from host.config import load_stack
 from host.process import StopFlag, check_duration, say, stack_keys
 from host.record_cmd import recording
 from host.runtime import run_paced
+from host.ui_cmd import UiProcess, with_fixed_listen
 from host.wall_clock import WallStampedBus
 from radio.node import load_key
 from sim.formation import rows
@@ -42,6 +44,17 @@ class _SimTime:
 
     def now_ns(self) -> int:
         return self.world.t_ns
+
+
+def run_controlled(node: SimNode, speed: float, should_stop: Callable[[], bool],
+                   step: Callable[[], object] | None = None, pace_ns: int = PACE_NS) -> SimPacer:
+    """Run the sim at ``speed`` × wall time under its control queryable until ``should_stop``,
+    one ``SimPacer`` call per ``pace_ns`` of wall time."""
+    clock = MonotonicClock()
+    node.speed = speed
+    pacer = SimPacer(node, clock, budget_ns=pace_ns * 8 // 10, step=step)
+    run_paced(pacer.tick, pace_ns, clock, should_stop)
+    return pacer
 
 
 def serve_sim(args: argparse.Namespace) -> int:
@@ -67,7 +80,7 @@ def serve_sim(args: argparse.Namespace) -> int:
                          team_keys={color: key} if key is not None else None)
     except ValueError as exc:
         raise ConfigError(f"sim: {exc}") from None
-    bus_cfg = part_config(cfg.bus)
+    bus_cfg = part_config(cfg.bus) if args.headless else with_fixed_listen(part_config(cfg.bus))
     clock = MonotonicClock()
     with StopFlag(args.duration) as stop, Bus(bus_cfg, identity="sim") as bus, ExitStack() as owned:
         keys = {t: team_keys if t == color else TeamKeys(t) for t in teams}
@@ -99,6 +112,8 @@ def serve_sim(args: argparse.Namespace) -> int:
                          f"robots {'require' if key is not None else 'take packets without'} the "
                          f"auth tag; bus {bus_cfg.mode}, listen {', '.join(bus_cfg.listen)}, "
                          f"connect {', '.join(bus_cfg.connect) or '-'}")
+        if not args.headless:
+            owned.enter_context(UiProcess(args, bus_cfg, "sim serve"))
         run_paced(tick, PACE_NS, clock, stop)
         fw = {k: v for k, v in world.packet_counts().items() if v}
     say("sim serve", f"stopped ({stop.signal_name or 'duration'}) at sim time "

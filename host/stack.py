@@ -12,8 +12,9 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
+import msgspec
+
 from control.config import RobotConfig
-from control.kinematics import WheelLayout
 from core.bus import Bus
 from core.clock import NS_PER_S, Clock, SimClock
 from core.config import ConfigError
@@ -68,18 +69,10 @@ def stack_robots(cfg: StackConfig, spawns: Sequence[Spawn]) -> dict[tuple[str, i
     return {(t, rid): ours[rid] if t == team else cfg.robot for t, rid, *_ in spawns}
 
 
-def _one_config(robots: Mapping[int, RobotConfig]) -> RobotConfig:
-    configs = set(robots.values())
-    if len(configs) != 1:
-        raise ConfigError("robots: our robots have different robot configs, and this planner "
-                          "and radio take one config for the whole team")
-    return configs.pop()
-
-
 def planner_node(bus: Bus, cfg: StackConfig, robots: Mapping[int, RobotConfig],
                  field_keys: FieldKeys, team_keys: TeamKeys) -> PlannerNode:
     """Our team's planner for these robots (robot id → its config)."""
-    return PlannerNode(bus, cfg.planner, _one_config(robots), cfg.team.color, sorted(robots),
+    return PlannerNode(bus, cfg.planner, dict(robots), cfg.team.color,
                        field(cfg.field.division), field_keys, team_keys)
 
 
@@ -87,9 +80,8 @@ def radio_node(bus: Bus, cfg: StackConfig, robots: Mapping[int, RobotConfig],
                field_keys: FieldKeys, team_keys: TeamKeys, clock: Clock | None = None
                ) -> RadioNode:
     """Our team's radio for these robots (robot id → its config); ``clock``: real-time mode."""
-    return RadioNode(bus, cfg.team.color, sorted(robots),
-                     WheelLayout.from_config(_one_config(robots)), cfg.radio, field_keys,
-                     team_keys, clock=clock)
+    return RadioNode(bus, cfg.team.color, dict(robots), cfg.radio, field_keys, team_keys,
+                     clock=clock)
 
 
 def build_embedded(cfg: StackConfig, spawns: Sequence[Spawn], bus: Bus,
@@ -123,8 +115,15 @@ def build_embedded(cfg: StackConfig, spawns: Sequence[Spawn], bus: Bus,
                   cameras=cfg.sim_camera)
     tracker = TrackerNode(bus, team_keys, cfg.tracker, field_keys)
     ours = {rid: c for (t, rid), c in robots.items() if t == team}
-    planner = planner_node(bus, cfg, ours, field_keys, team_keys)
-    radio = radio_node(bus, cfg, ours, field_keys, team_keys)
+    # the sim's radio latency is the planner's prior until the radio has measured it; the sim
+    # returns telemetry without delay, so the whole round trip is the command's
+    prior = msgspec.structs.replace(cfg.planner.latency,
+                                    radio_latency_s=realism.command_latency_s)
+    embedded = msgspec.structs.replace(
+        cfg, planner=msgspec.structs.replace(cfg.planner, latency=prior),
+        radio=msgspec.structs.replace(cfg.radio, uplink_share_frac=0.0))
+    planner = planner_node(bus, embedded, ours, field_keys, team_keys)
+    radio = radio_node(bus, embedded, ours, field_keys, team_keys)
     clock = SimClock(world.t_ns)
     tasks = [Task("sim", step_ns, sim.tick), *extra_tasks,
              Task("tracker", step_ns, tracker.tick),

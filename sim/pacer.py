@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from core.clock import Clock
 from sim.node import SimNode
 
@@ -18,19 +20,23 @@ class SimPacer:
     process can stop in between), and then (unless paused and once no requested step is left)
     steps the world until sim time has caught up with the wall clock. Sim time that falls more than
     ``MAX_CATCH_UP_STEPS`` behind is given up (``lag_resets``) rather than run in a burst. Speed 0
-    steps for ``budget_ns`` of wall time per call.
+    steps for ``budget_ns`` of wall time per call. ``step`` is one physics step of whatever the
+    sim drives (default: the node alone; ``smallsize match``: its whole lock-step loop, so pausing
+    the sim pauses every stage with it).
     """
 
-    def __init__(self, node: SimNode, clock: Clock, budget_ns: int) -> None:
+    def __init__(self, node: SimNode, clock: Clock, budget_ns: int,
+                 step: Callable[[], object] | None = None) -> None:
         self.node = node
         self.clock = clock
         self.budget_ns = budget_ns
         self.steps = 0
         self.lag_resets = 0
         self._anchor: tuple[int, int, float] | None = None   # (wall ns, sim ns, speed)
+        self._step_once = step or (lambda: node.tick(node.t_ns + node.world.dt_ns))
 
     def _step(self) -> None:
-        self.node.tick(self.node.t_ns + self.node.world.dt_ns)
+        self._step_once()
         self.steps += 1
 
     def tick(self, wall_ns: int) -> None:

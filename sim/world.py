@@ -77,6 +77,7 @@ class SimWorld:
         self.dt_ns = round(ph.dt_s * NS_PER_S)
         self._t_ns = 0
         robots, configs = _group_rows(_parse_spawns(spawns), robot)
+        self._start = robots
         self._keys: tuple[tuple[str, int], ...] = tuple((t, i) for t, i, *_ in robots)
         self._index = {key: k for k, key in enumerate(self._keys)}
         n = len(robots)
@@ -211,7 +212,7 @@ class SimWorld:
         self._roll_mps2 = config.ball.roll_friction * self._g_mps2
         self._z_m = 0.0                  # ball height and vertical speed while chipped
         self._vz_mps = 0.0
-        b0 = ball or BallState(x_m=0.0, y_m=0.0)
+        self._ball_start = b0 = ball or BallState(x_m=0.0, y_m=0.0)
         self.teleport_ball(b0.x_m, b0.y_m, b0.vx_mps, b0.vy_mps)
 
     # --- construction ---------------------------------------------------------------------
@@ -372,6 +373,13 @@ class SimWorld:
         if not (abs(x_m) <= hx and abs(y_m) <= hy):
             raise ValueError(f"{where}: ({x_m:.6g}, {y_m:.6g}) m is outside the field's walls "
                              f"(|x| <= {hx:g}, |y| <= {hy:g})")
+
+    def reset(self) -> None:
+        """Every robot back to its spawn pose and the ball to its initial state (clock runs on)."""
+        for team, rid, x, y, th in self._start:
+            self.teleport_robot(team, rid, x, y, th)
+        b0 = self._ball_start
+        self.teleport_ball(b0.x_m, b0.y_m, b0.vx_mps, b0.vy_mps)
 
     # --- stepping -------------------------------------------------------------------------
 

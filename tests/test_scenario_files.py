@@ -173,3 +173,54 @@ def test_every_check_reports_its_figures_as_numbers():
     loaded = json.loads(text, parse_constant=lambda c: pytest.fail(f"bare {c} in the JSON"))
     assert loaded["checks"][1]["planned_s"] is None
     assert all(isinstance(v, int | float) for v in loaded["checks"][0].values())
+
+
+def test_our_robots_each_with_their_own_config_drive_through_planner_radio_and_firmware(tmp_path):
+    """A four-wheel and a three-wheel robot of our team: the planner, the radio and each firmware
+    use each robot's own config, and both reach their poses."""
+    path = tmp_path / "mixed_team.toml"
+    path.write_text("""name = "mixed_team"
+duration_s = 3.0
+[[robots]]
+id = 0
+x_m = -1.0
+y_m = -0.5
+[[robots]]
+id = 1
+x_m = -1.0
+y_m = 0.5
+robot = { wheel_angles_deg = [60.0, 180.0, 300.0], radius_m = 0.085 }
+[[orders]]
+kind = "pose"
+id = 0
+at_s = 0.1
+x_m = 0.0
+y_m = -0.5
+[[orders]]
+kind = "pose"
+id = 1
+at_s = 0.1
+x_m = 0.0
+y_m = 0.5
+theta_deg = 45.0
+[[checks]]
+kind = "final_pose"
+id = 0
+x_m = 0.0
+y_m = -0.5
+[[checks]]
+kind = "final_pose"
+id = 1
+x_m = 0.0
+y_m = 0.5
+theta_deg = 45.0
+""")
+    result = run_scenario(sc.load_scenario(str(path)))
+    emb = result.embedded
+    three = (60.0, 180.0, 300.0)
+    assert emb.robots[("blue", 1)].wheel_angles_deg == three
+    assert emb.world.robot_configs[emb.world.index("blue", 1)].wheel_angles_deg == three
+    assert [r.wheel_angles_deg for r in emb.planner.motion.robots] == [
+        RobotConfig().wheel_angles_deg, three]
+    assert len(emb.world.wheel_speeds("blue", 1)) == 3
+    assert result.passed, [c.line() for c in result.checks if not c.passed]

@@ -27,7 +27,7 @@ from host.stack import build_embedded, stack_robots
 from host.ui_cmd import UiProcess
 from planner.formation import formation
 from planner.referee import RefereeReceiver
-from sim.formation import line_up
+from sim.formation import lined_up
 from sim.realism import load_preset
 
 ARRIVED_M = 0.02
@@ -45,7 +45,7 @@ def run_match(args: argparse.Namespace) -> int:
     other = "yellow" if team == "blue" else "blue"
     side = -1 if team == "blue" else 1          # no referee: blue defends −x
     ours = list(cfg.team.robot_ids)
-    spawns = line_up(team, ours, geometry, 0.15) + line_up(other, ours, geometry, 0.4)
+    spawns = lined_up(team, ours, geometry, 0.15) + lined_up(other, ours, geometry, 0.4)
     goals = dict(zip(ours, formation(geometry, len(ours), side), strict=True))
     realism = load_preset(cfg.realism)
     robots = stack_robots(cfg, spawns)

@@ -40,13 +40,18 @@ def rows(team: Team, robot_ids: Sequence[int],
     return spawns
 
 
-def line_up(team: Team, robot_ids: Sequence[int], geometry: FieldGeometry,
-            x_frac: float) -> list[tuple[str, int, float, float, float]]:
-    """One line across 70 % of the field's width at ``x_frac`` of the team's own half, facing
-    the other goal."""
-    side = _side(team)
-    n = len(robot_ids)
+def line_up(geometry: FieldGeometry, n: int, side: int, x_frac: float) -> list[tuple[float, float]]:
+    """``n`` positions (x_m, y_m) in a line across 70 % of the field's width at ``x_frac`` of the
+    half on side ``side`` (−1 or +1)."""
     x = side * x_frac * geometry.half_length_m
     span = geometry.width_m * 0.7
-    return [(team, rid, x, -span / 2 + span * (k + 0.5) / n, 0.0 if team == "blue" else math.pi)
-            for k, rid in enumerate(robot_ids)]
+    return [(x, -span / 2 + span * (k + 0.5) / n) for k in range(n)]
+
+
+def lined_up(team: Team, robot_ids: Sequence[int], geometry: FieldGeometry,
+             x_frac: float) -> list[tuple[str, int, float, float, float]]:
+    """Spawns of ``team`` on a ``line_up`` across its own half, facing the other goal."""
+    side = _side(team)
+    points = line_up(geometry, len(robot_ids), int(side), x_frac)
+    return [(team, rid, x, y, 0.0 if team == "blue" else math.pi)
+            for rid, (x, y) in zip(robot_ids, points, strict=True)]

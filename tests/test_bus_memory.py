@@ -64,8 +64,8 @@ def test_junk_goals_over_loopback_grow_no_memory_and_the_planner_still_follows_i
     host = Bus(BusConfig(listen=(f"tcp/127.0.0.1:{port}",)))
     junk = Bus(BusConfig(listen=("tcp/127.0.0.1:0",), connect=(f"tcp/127.0.0.1:{port}",)))
     try:
-        planner = PlannerNode(host, PlannerConfig(), RobotConfig(), "blue", [0, 1], field("B"),
-                              team_keys=KEYS)
+        planner = PlannerNode(host, PlannerConfig(), dict.fromkeys([0, 1], RobotConfig()), "blue",
+                              field("B"), team_keys=KEYS)
         commands = host.latest(KEYS.command(0), RobotCommand)
         deadline = time.monotonic() + 10
         while not host.peers() and time.monotonic() < deadline:

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from support import free_port
 
-from core.bus import BusConfig
+from core.bus import Bus, BusConfig
 from core.msgs import CircleGoal, LineGoal, MotionGoal
 from host.config import StackConfig
 from host.runtime import Task
@@ -95,18 +95,16 @@ def _track(target, start_xy, duration_s, *, sim_latency_s=None, seed=7):
     cfg = msgspec.structs.replace(cfg, bus=BusConfig(listen=[f"tcp/127.0.0.1:{free_port()}"]),
                                   team=msgspec.structs.replace(cfg.team, robot_ids=(0,)))
     realism = load_preset("realistic")
-    emb = build_embedded(cfg, [("blue", 0, *start_xy, target.theta_rad)], realism=realism,
-                         seed=seed)
-    if sim_latency_s is not None:
-        emb.sim.realism = msgspec.structs.replace(realism, command_latency_s=sim_latency_s)
     log = []
-    emb.loop.tasks.append(Task("truth", emb.world.dt_ns,
-                               lambda t: log.append((t, *emb.world.robot_poses()[0, :2]))))
-    emb.bus.publish(emb.team_keys.goal(0), MotionGoal(t_ns=0, robot_id=0, target=target))
-    try:
+    with Bus(cfg.bus) as bus:
+        emb = build_embedded(cfg, [("blue", 0, *start_xy, target.theta_rad)], bus,
+                             realism=realism, seed=seed)
+        if sim_latency_s is not None:
+            emb.sim.realism = msgspec.structs.replace(realism, command_latency_s=sim_latency_s)
+        emb.loop.tasks.append(Task("truth", emb.world.dt_ns,
+                                   lambda t: log.append((t, *emb.world.robot_poses()[0, :2]))))
+        emb.bus.publish(emb.team_keys.goal(0), MotionGoal(t_ns=0, robot_id=0, target=target))
         emb.loop.run(round(duration_s * 1e9))
-    finally:
-        emb.bus.close()
     a = np.array(log)
     return a[:, 0] / 1e9, a[:, 1:], emb.planner.command_latency_s, emb.radio.last_latency
 

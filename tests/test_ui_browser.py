@@ -29,7 +29,7 @@ from core.bus import Bus, BusConfig, wait_for_peers
 from core.geometry import FieldGeometry, field
 from core.keys import FieldKeys, TeamKeys
 from core.msgs import GameState, MotionGoal, OperatorCommand, PoseGoal, RefCommand, SimTruth
-from host.match import line_up
+from sim.formation import line_up
 from ui.bench import CHROMIUM, Child, Feed, launch_chromium, wait_js
 
 pytestmark = pytest.mark.slow

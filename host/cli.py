@@ -68,6 +68,13 @@ def _common(p: argparse.ArgumentParser) -> None:
                    help="override one config key, e.g. --set planner.limits.max_speed_mps=2.0")
 
 
+def _camera_path(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--camera-path", choices=["detections", "frames", "both"], default=None,
+                   dest="camera_path",
+                   help="what the simulated cameras give the stack: the sim's detections, or "
+                        "rendered frames for the real detector (sugar for sim_io.camera_path)")
+
+
 def _not_built(name: str) -> Callable[[argparse.Namespace], int]:
     def run(_: argparse.Namespace) -> int:
         print(f"smallsize {name}: not built yet — {NOT_BUILT[name]}.", file=sys.stderr)
@@ -111,12 +118,11 @@ def _ui(args: argparse.Namespace) -> int:
 
 
 def _vision(args: argparse.Namespace) -> int:
-    if not (args.ssl_vision or args.ssl_vision_out):
-        print("smallsize vision: own camera sources are not built yet (vision issue); "
-              "--ssl-vision [ADDR] takes the league's SSL-Vision.", file=sys.stderr)
-        return 3
-    from host.ssl_vision_cmd import run_ssl_vision
-    return run_ssl_vision(args)
+    if args.ssl_vision or args.ssl_vision_out:
+        from host.ssl_vision_cmd import run_ssl_vision
+        return run_ssl_vision(args)
+    from host.vision_cmd import run_vision
+    return run_vision(args)
 
 
 def _bench(args: argparse.Namespace) -> int:
@@ -145,6 +151,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="stop after this much match time (default: run until Ctrl-C)")
     p.add_argument("--realtime", action="store_true",
                    help="pace the embedded simulator to the wall clock (default with the UI)")
+    _camera_path(p)
     add_record_option(p)
     p.set_defaults(func=_match)
 
@@ -157,6 +164,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="scenario file or name in sim/scenarios (e.g. paper_step)")
     q.add_argument("--report", metavar="DIR", default=None,
                    help="write a report folder (JSON + PNG plots) per scenario into DIR")
+    _camera_path(q)
     add_record_option(q)
     q.set_defaults(func=_sim_run)
     q = sim_sub.add_parser("serve", help="run the simulator as its own process on the bus")
@@ -166,6 +174,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="× real time; 0 runs as fast as possible")
     q.add_argument("--headless", action="store_true",
                    help="do not serve the UI (default: serve it on ui.host:ui.port)")
+    _camera_path(q)
     q.add_argument("--wall-clock", action="store_true", dest="wall_clock",
                    help="stamp published messages on this machine's monotonic clock (for "
                         "tracker, planner and radio processes; docs/deployment.md)")
@@ -221,11 +230,14 @@ def build_parser() -> argparse.ArgumentParser:
     from host.calibrate_cmd import add_parser as add_calibrate
     add_calibrate(sub, _common)
 
-    p = sub.add_parser("vision", help="vision as its own process: the league's SSL-Vision in, "
-                                      "our detections out as SSL-Vision packets")
+    p = sub.add_parser("vision", help="vision as its own process: our detector on a camera, "
+                                      "footage, bus or sim frames; or the league's SSL-Vision "
+                                      "in, our detections out as SSL-Vision packets")
     _common(p)
     from host.ssl_vision_cmd import add_arguments
     add_arguments(p)
+    from host.vision_cmd import add_arguments as add_vision_arguments
+    add_vision_arguments(p)
     p.set_defaults(func=_vision)
 
     from host.referee_cmd import add_parsers as add_referee
@@ -253,6 +265,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         check_packages()
         args = build_parser().parse_args(argv)
+        if getattr(args, "camera_path", None):
+            args.overrides.append(f"sim_io.camera_path={args.camera_path}")
         return int(args.func(args) or 0)
     except UserError as exc:
         print(f"smallsize: error: {' '.join(str(exc).split())}", file=sys.stderr)

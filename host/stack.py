@@ -1,9 +1,12 @@
 """Wiring of one team stack and the embedded simulator on one bus, in lock-step.
 
-sim (1 ms) → tracker (each step; publishes when frames arrived) → planner (``planner.tick_hz``) →
-radio (``radio.rate_hz``), all through Zenoh with ``Bus.settle`` between them, on one SimClock.
-The caller owns the bus (``with Bus(...) as bus: build_embedded(..., bus)``): nothing here opens
-or closes one.
+sim (1 ms) → [vision] → tracker (each step; publishes when frames arrived) → planner
+(``planner.tick_hz``) → radio (``radio.rate_hz``), all through Zenoh with ``Bus.settle`` between
+them, on one SimClock. With ``sim_io.camera_path = "frames"`` the sim publishes rendered images and
+the vision node (the real detector, the rig's exact calibration) turns them into the detections
+the sim otherwise publishes itself (the images pass in-process, ``sim.frames.LocalFrames``); the
+rest of the stack is the same code either way. The caller owns the bus (``with Bus(...) as bus:
+build_embedded(..., bus)``): nothing here opens or closes one.
 """
 
 from __future__ import annotations
@@ -25,10 +28,12 @@ from host.config import StackConfig
 from host.runtime import Lockstep, Task
 from planner.node import PlannerNode
 from radio.node import RadioNode, load_key
+from sim.frames import LocalFrames
 from sim.node import SimNode
 from sim.realism import RealismConfig, load_preset
 from sim.world import SimWorld
-from vision.node import TrackerNode
+from vision.detector import ObjectHeights
+from vision.node import TrackerNode, VisionNode
 
 Spawn = tuple[str, int, float, float, float]
 
@@ -43,6 +48,7 @@ class Embedded:
     world: SimWorld
     sim: SimNode
     tracker: TrackerNode
+    vision: VisionNode | None
     planner: PlannerNode
     radio: RadioNode
     loop: Lockstep
@@ -113,6 +119,16 @@ def build_embedded(cfg: StackConfig, spawns: Sequence[Spawn], bus: Bus,
         raise ConfigError(str(exc)) from None
     sim = SimNode(bus, world, realism, cfg.sim_io, field_keys, all_keys, seed=seed,
                   cameras=cfg.sim_camera)
+    vision = None
+    if cfg.sim_io.camera_path == "frames":
+        cameras = {cam.camera_id: cam for cam in sim.cameras}
+        heights = ObjectHeights(
+            robot_height_m={t: world.team_height_m(t) for t in ("blue", "yellow")},
+            ball_height_m=cfg.sim.ball.radius_m)
+        frames = LocalFrames()
+        sim.frame_sink = frames.push
+        vision = VisionNode(bus, frames, cameras, heights, cfg.vision.detector,
+                            cfg.vision.colours, geometry, field_keys)
     tracker = TrackerNode(bus, team_keys, cfg.tracker, field_keys)
     ours = {rid: c for (t, rid), c in robots.items() if t == team}
     # the sim's radio latency is the planner's prior until the radio has measured it; the sim
@@ -126,9 +142,10 @@ def build_embedded(cfg: StackConfig, spawns: Sequence[Spawn], bus: Bus,
     radio = radio_node(bus, embedded, ours, field_keys, team_keys)
     clock = SimClock(world.t_ns)
     tasks = [Task("sim", step_ns, sim.tick), *extra_tasks,
+             *([Task("vision", step_ns, vision.tick)] if vision else []),
              Task("tracker", step_ns, tracker.tick),
              Task("planner", periods[0], planner.tick),
              Task("radio", periods[1], radio.tick)]
     loop = Lockstep(bus, clock, step_ns, tasks)
-    return Embedded(cfg, bus, clock, world, sim, tracker, planner, radio, loop, field_keys,
-                    team_keys, robots)
+    return Embedded(cfg, bus, clock, world, sim, tracker, vision, planner, radio, loop,
+                    field_keys, team_keys, robots)

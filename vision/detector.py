@@ -37,7 +37,7 @@ from msgspec import Meta
 
 from core import patterns
 from core.camera import CameraModel, parse_calibration
-from core.config import Section
+from core.config import KeyedError, Section
 from core.errors import UserError
 from core.geometry import FieldGeometry, wrap_angle
 from core.msgs import DetectedBall, DetectedRobot, DetectionFrame
@@ -92,11 +92,11 @@ class DetectorConfig(Section):
     ball_window_m: Annotated[float, Meta(gt=0)] = 0.15
     track_timeout_s: Annotated[float, Meta(gt=0)] = 0.1
 
-    def __post_init__(self) -> None:
+    def check(self) -> None:
         for name in ("centre_area_range", "dot_area_range", "ball_area_range"):
             lo, hi = getattr(self, name)
             if lo >= hi:
-                raise ValueError(f"detector.{name}: {lo} is not below {hi}")
+                raise KeyedError(name, f"{lo} is not below {hi}")
 
 
 @dataclass(frozen=True)

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from footage import make_footage
 from support import free_port
 
 from host.cli import PackageClash, build_parser, check_packages
@@ -25,8 +26,8 @@ from host.config import StackConfig, load_stack
 REPO = Path(__file__).resolve().parents[1]
 README = (REPO / "README.md").read_text()
 #: Commands that run until stopped: the example runs until its start line, then gets Ctrl-C.
-LONG_RUNNING = ("sim serve", "radio", "bridge", "router")
-OPENS_BUS = ("match", *LONG_RUNNING)
+LONG_RUNNING = ("sim serve", "radio", "bridge", "router", "ui")
+OPENS_BUS = ("match", "vision", *LONG_RUNNING)
 
 
 def readme_commands() -> list[list[str]]:
@@ -76,8 +77,12 @@ def test_every_help_set_example_names_an_existing_key():
 @pytest.mark.slow
 def test_every_readme_command_example_runs(tmp_path):
     """Each example as a process, side by side; bus commands on a free loopback port (never the
-    default 7447), the long-running ones stopped with Ctrl-C once they have started."""
+    default 7447), the long-running ones stopped with Ctrl-C once they have started; the footage
+    examples read a short rendered video and its calibration."""
     (tmp_path / "config").symlink_to(REPO / "config")
+    footage = make_footage(n=6)                  # the files the footage examples name
+    footage.write_video(tmp_path / "game.mp4")
+    footage.write_calibration(tmp_path / "cal.toml")
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     runs = []
     for argv in readme_commands():
@@ -85,43 +90,58 @@ def test_every_readme_command_example_runs(tmp_path):
         extra = []
         if name in OPENS_BUS:
             extra = ["--set", f'bus.listen=["tcp/127.0.0.1:{free_port()}"]']
+        if name == "ui":
+            extra += ["--set", f"ui.port={free_port()}"]
         proc = subprocess.Popen([sys.executable, "-m", "host.cli", *argv, *extra], cwd=tmp_path,
                                 env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                 text=True)
         runs.append((name, argv, proc))
     runs.sort(key=lambda run: run[0] not in LONG_RUNNING)   # stop those first: sim serve spins
-    for name, argv, proc in runs:
-        if name in LONG_RUNNING:
-            seen = []
-            while not (seen and seen[-1].startswith(f"smallsize {name}:")) and len(seen) < 20:
-                seen.append(proc.stderr.readline())
-            assert seen[-1].startswith(f"smallsize {name}:"), (argv, seen)
-            time.sleep(0.3)
-            proc.send_signal(signal.SIGINT)
-        try:
-            out, err = proc.communicate(timeout=240)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            pytest.fail(f"{argv} did not finish")
-        assert "Traceback" not in err, (argv, err)
-        if name in LONG_RUNNING:
-            assert proc.returncode == 0 and "stopped (SIGINT)" in err, (argv, err)
-        elif name == "match":
-            assert proc.returncode in (0, 1) and "robots reached their goals" in out, (argv, err)
-        else:
-            assert proc.returncode == 0, (argv, out, err)
-        if name == "bench":
-            assert isinstance(json.loads(out), dict)
-        if name == "match" and "division-a" in " ".join(argv):
-            assert "division A, 11 blue robots vs 11 yellow" in out
-        if name == "sim run":
-            for scenario in ("paper_step", "paper_line", "paper_circle"):
-                text = (tmp_path / "reports" / scenario / "result.json").read_text()
-                info = json.loads(text, parse_constant=lambda c: pytest.fail(f"bare {c}"))
-                assert info["passed"] is True
-                for check in info["checks"]:
-                    assert check["figures"] and all(
-                        v is None or isinstance(v, int | float) for v in check["figures"].values())
+    try:
+        for name, argv, proc in runs:
+            if name in LONG_RUNNING:
+                seen = []
+                while not (seen and seen[-1].startswith(f"smallsize {name}:")) and len(seen) < 20:
+                    seen.append(proc.stderr.readline())
+                assert seen[-1].startswith(f"smallsize {name}:"), (argv, seen)
+                time.sleep(0.3)
+                proc.send_signal(signal.SIGINT)
+            try:
+                out, err = proc.communicate(timeout=240)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                pytest.fail(f"{argv} did not finish")
+            assert "Traceback" not in err, (argv, err)
+            if name in LONG_RUNNING:
+                assert proc.returncode == 0 and "stopped (SIGINT)" in err, (argv, err)
+            elif name == "match":
+                assert proc.returncode in (0, 1), (argv, err)
+                assert "robots reached their goals" in out, (argv, err)
+            else:
+                assert proc.returncode == 0, (argv, out, err)
+            if name == "bench":
+                assert isinstance(json.loads(out), dict)
+            if name == "match" and "division-a" in " ".join(argv):
+                assert "division A, 11 blue robots vs 11 yellow" in out
+            if name == "vision":
+                assert "stopped (end of footage): 6 frames detected" in err, (argv, err)
+            if name == "replay":
+                assert len((tmp_path / "poses.csv").read_text().splitlines()) > 6
+                assert (tmp_path / "seen.mp4").stat().st_size > 0
+            if name == "sim run":
+                for scenario in ("paper_step", "paper_line", "paper_circle"):
+                    text = (tmp_path / "reports" / scenario / "result.json").read_text()
+                    info = json.loads(text, parse_constant=lambda c: pytest.fail(f"bare {c}"))
+                    assert info["passed"] is True
+                    for check in info["checks"]:
+                        figures = check["figures"].values()
+                        assert figures and all(v is None or isinstance(v, int | float)
+                                               for v in figures)
+    finally:                                 # a failed check leaves no process behind
+        for _, _, proc in runs:
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate()
 
 
 def test_the_braking_limit_is_one_number_below_the_carpets_grip():

@@ -39,6 +39,8 @@ def run_replay(args: argparse.Namespace) -> int:
     overrides = list(args.overrides)
     if args.colours is not None:
         overrides.append(f"vision.colours={json.dumps(args.colours)}")
+    if args.fps is not None:            # checked by the schema like every vision.fps
+        overrides.append(f"vision.fps={json.dumps(args.fps)}")
     cfg = load_stack(args.config, overrides)
     if kind == "footage":
         return replay_footage(path, args, cfg)
@@ -88,7 +90,7 @@ def replay_footage(path: Path, args: argparse.Namespace, cfg) -> int:
     calibration = load_calibration(args.calib) if args.calib else None
     camera_id, camera = _camera(calibration, args.camera_id, args.calib)
     heights = heights_of(calibration)
-    source = footage_source(path, camera_id, args.fps)
+    source = footage_source(path, camera_id, cfg.vision.fps)
     records = []
     annotator = None
     frames = 0
@@ -156,7 +158,8 @@ def add_parser(sub: argparse._SubParsersAction, common) -> None:
     g.add_argument("--calib", default=None, metavar="CAL",
                    help="calibration TOML (none: pixel mode, positions in the image's top view)")
     g.add_argument("--fps", type=float, default=None,
-                   help="frame rate (default: the video's; needed for an image folder)")
+                   help="frame rate (vision.fps; default: the video's; needed for an image "
+                        "folder)")
     g.add_argument("--annotate", default=None, metavar="OUT",
                    help="draw ids, headings, the ball and trails: a video (.mp4, .avi) or a "
                         "folder of PNGs")

@@ -134,3 +134,47 @@ def test_bad_options_are_one_line(capsys, argv):
 ])
 def test_bad_options_of_commands_without_a_bus_are_one_line(capsys, argv):
     _one_error_line(capsys, argv)
+
+
+@pytest.fixture(scope="module")
+def footage_files(tmp_path_factory):
+    """A short rendered video, its image folder, its calibration and an empty folder."""
+    from footage import make_footage
+
+    root = tmp_path_factory.mktemp("footage")
+    footage = make_footage(n=3)
+    (root / "empty").mkdir()
+    return {"video": str(footage.write_video(root / "game.avi")),
+            "folder": str(footage.write_folder(root / "frames")),
+            "calib": str(footage.write_calibration(root / "cal.toml")),
+            "empty": str(root / "empty"), "missing": str(root / "missing.mp4")}
+
+
+#: (argv with {placeholders} of ``footage_files``, text the error line must contain)
+BAD_FOOTAGE = [
+    (["vision", "--source", "video"], "vision.path"),
+    (["vision", "--source", "camera", "--path", "abc"], "vision.path"),
+    (["vision", "--source", "video", "--path", "{missing}"], "missing.mp4"),
+    (["vision", "--source", "folder", "--path", "{empty}"], "no images"),
+    (["vision", "--source", "video", "--path", "{video}", "--calib", "{missing}"],
+     "missing.mp4"),
+    (["vision", "--source", "video", "--path", "{video}", "--colours", "nosuch"], "nosuch"),
+    (["vision", "--source", "folder", "--path", "{folder}", "--fps", "-3"], "vision.fps"),
+    (["vision", "--source", "folder", "--path", "{folder}", "--fps", "nan"], "vision.fps"),
+    (["vision", "--camera-id", "-1"], "vision.camera_id"),
+    (["replay", "{missing}"], "missing.mp4"),
+    (["replay", "{video}", "--fps", "0"], "vision.fps"),
+    (["replay", "{folder}", "--fps", "inf"], "vision.fps"),
+    (["replay", "{video}", "--calib", "{missing}"], "missing.mp4"),
+    (["replay", "{video}", "--calib", "{calib}", "--camera-id", "7"], "camera_id"),
+    (["replay", "{video}", "--out", "poses.txt"], "--out"),
+    (["replay", "{empty}"], "no images"),
+]
+
+
+@pytest.mark.parametrize(("argv", "text"), BAD_FOOTAGE)
+def test_bad_footage_options_are_one_line(capsys, footage_files, argv, text):
+    argv = [a.format(**footage_files) for a in argv]
+    iso = ["--set", f'bus.listen=["tcp/127.0.0.1:{free_port()}"]', "--duration", "5"]
+    line = _one_error_line(capsys, [*argv, *iso] if argv[0] == "vision" else argv)
+    assert text in line, line

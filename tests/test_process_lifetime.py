@@ -19,6 +19,7 @@ from support import free_port, free_udp_port
 import host.process
 import host.radio_cmd
 import host.stack
+import host.vision_cmd
 from core.bus import Bus, open_buses
 from host.cli import main
 from host.process import StopFlag
@@ -28,7 +29,7 @@ from radio.bridge import RadioBridge
 from radio.node import RadioNode
 from sim.node import SimNode
 from sim.pacer import SimPacer
-from vision.node import TrackerNode
+from vision.node import TrackerNode, VisionNode
 
 REPO = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.timeout(120)
@@ -75,6 +76,7 @@ def _argv(command: str, port: int, duration: str = "2", out: Path | None = None)
                            "--duration", duration],
         "referee listen": ["referee", "listen", f"127.0.0.1:{free_udp_port()}",
                            "--duration", duration],
+        "vision": ["vision", "--source", "bus", "--duration", duration],
     }[command] + iso
 
 
@@ -91,6 +93,7 @@ FAULTS = {
     "record": ((host.process, "say", _fail), (StopFlag, "wait", 1)),
     "ssl-log record": ((host.process, "say", _fail), (StopFlag, "wait", 1)),
     "referee listen": ((host.process, "say", _fail), (RefereeReceiver, "poll", 3)),
+    "vision": ((host.vision_cmd, "open_source", _fail), (VisionNode, "tick", 3)),
 }
 
 

@@ -224,3 +224,71 @@ theta_deg = 45.0
         RobotConfig().wheel_angles_deg, three]
     assert len(emb.world.wheel_speeds("blue", 1)) == 3
     assert result.passed, [c.line() for c in result.checks if not c.passed]
+
+
+def _sim_run_error(capsys, argv: list[str]) -> tuple[str, str]:
+    """(the one error line, stdout) of a ``smallsize sim run`` that must refuse ``argv``."""
+    from host.cli import main
+
+    code = main(["sim", "run", *argv])
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and lines[0].startswith("smallsize: error: "), \
+        (argv, code, captured.err)
+    return lines[0], captured.out
+
+
+def _scenario_file(folder, name: str, body: str = "") -> str:
+    path = folder / f"{len(list(folder.iterdir()))}.toml"
+    path.write_text(BASE.replace('name = "t"', f"name = {json.dumps(name)}") + body)
+    return str(path)
+
+
+@pytest.mark.parametrize("name", ["../../x", "/tmp/smallsize-absolute-report", "a/b", "..", ".",
+                                  ""])
+def test_a_scenario_name_never_puts_its_report_outside_the_report_folder(tmp_path, capsys, name):
+    """The first scenario is fine, the second's name would leave --report: its file is refused
+    (a name is one folder name, by the schema) before the first runs, and nothing is written."""
+    (tmp_path / "s").mkdir()
+    good = _scenario_file(tmp_path / "s", "fine")
+    bad = _scenario_file(tmp_path / "s", name)
+    report = tmp_path / "deep" / "er" / "reports"
+    line, out = _sim_run_error(capsys, [good, bad, "--report", str(report)])
+    assert f"{bad}: key 'name'" in line, line
+    assert "PASS" not in out and "FAIL" not in out                 # nothing ran
+    assert not (tmp_path / "deep").exists() and not (tmp_path / "x").exists()
+    assert not (tmp_path / "smallsize-absolute-report").exists()
+
+
+def test_two_scenarios_of_one_name_would_share_a_report_folder(tmp_path, capsys):
+    (tmp_path / "s").mkdir()
+    first, second = (_scenario_file(tmp_path / "s", "same") for _ in range(2))
+    line, out = _sim_run_error(capsys, [first, second, "--report", str(tmp_path / "r")])
+    assert "two scenarios are named 'same'" in line and "PASS" not in out
+
+
+def test_a_report_folder_that_cannot_be_written_is_refused_before_running(tmp_path, capsys):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    line, out = _sim_run_error(capsys, ["goto_pose", "--report", str(blocker / "reports")])
+    assert f"--report {blocker / 'reports'}: cannot write there" in line and "PASS" not in out
+
+
+@pytest.mark.parametrize(("body", "text"), [
+    ("[[robots]]\nid = 1\nx_m = -1.0\ny_m = -0.45\n", "robots[1]: overlaps robots[0]"),
+    ('[[robots]]\nteam = "yellow"\nid = 0\nx_m = -1.05\ny_m = -0.5\n',
+     "robots[1]: overlaps robots[0]"),
+    ("[[robots]]\nid = 1\nx_m = 9.0\ny_m = 0.0\n", "robots[1]: (9.0, 0.0) puts the robot outside"),
+    ("[ball]\nx_m = 0.0\ny_m = 4.0\n", "ball: (0.0, 4.0) is outside"),
+    ("[ball]\nx_m = -1.02\ny_m = -0.5\n", "ball: (-1.02, -0.5) lies inside robots[0]"),
+    ("[[robots]]\nid = 1\nx_m = 0.0\ny_m = 0.0\n[robots.robot]\nradius_m = 1.2\n",
+     "robots[1]: overlaps robots[0]"),
+])
+def test_placements_no_field_could_hold_are_one_error_naming_the_file(tmp_path, capsys, body,
+                                                                       text):
+    """Overlapping robots (their own radii counted), a robot or the ball outside the walls, the
+    ball inside a robot: the scenario is refused with its file and the robots' indices."""
+    (tmp_path / "s").mkdir()
+    path = _scenario_file(tmp_path / "s", "placed", body)
+    line, _ = _sim_run_error(capsys, [path])
+    assert path in line and text in line, line

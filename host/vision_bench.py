@@ -26,9 +26,11 @@ import time
 import cv2
 import numpy as np
 
+from control.config import RobotConfig
 from core.geometry import field
 from core.msgs import SimTruth, TruthBall, TruthRobot
 from sim.camera import CameraRenderer, SimCameraConfig, overhead_rig
+from sim.config import BallConfig
 from vision.colour import BLOB_CLASSES
 from vision.detector import Detector, DetectorConfig, ObjectHeights
 
@@ -99,13 +101,13 @@ def bench_size(width_px: int, height_px: int, frames: int, full_scan_every: int,
     geometry = field("B")
     cfg = SimCameraConfig(width_px=width_px, height_px=height_px)
     camera = overhead_rig(geometry, cfg)[0]
-    height = 0.15
+    height = RobotConfig().height_m
     renderer = CameraRenderer(camera, geometry, cfg, robot_height_m=height, seed=seed)
     scene = moving_scene(camera, 11, seed, height)
     period = cfg.frame_period_ns()
     rng = np.random.default_rng(seed)
     images = [renderer.render(scene(k * period), rng=rng).image for k in range(frames)]
-    heights = ObjectHeights({"blue": height, "yellow": height}, 0.0215)
+    heights = ObjectHeights({"blue": height, "yellow": height}, BallConfig().radius_m)
     full = Detector(DetectorConfig(windows=False), camera, heights, geometry=geometry)
     win = Detector(DetectorConfig(windows=True, full_scan_every=full_scan_every), camera,
                    heights, geometry=geometry)

@@ -76,3 +76,38 @@ def test_the_checker_sees_a_forbidden_import(tmp_path):
     bad = tmp_path / "x.py"
     bad.write_text("from sim.world import SimWorld\nimport zenoh.handlers\n")
     assert imported_modules(bad) == {"sim.world", "zenoh.handlers"}
+
+
+def _homes_broken() -> list[str]:
+    """Definitions made outside their one home (issue 10): ``NS_PER_S`` (core.clock), the
+    ``Team`` literal (core.msgs), the league's robot radius, robot height and ball radius
+    (core.patterns, read through RobotConfig / BallConfig)."""
+    clock, msgs, patterns = REPO / "core/clock.py", REPO / "core/msgs.py", REPO / "core/patterns.py"
+    found = []
+    for path in (p for package in PACKAGES for p in sources(package)):
+        tree = ast.parse(path.read_text(), filename=str(path))
+        where = path.relative_to(REPO)
+        for node in ast.walk(tree):
+            targets = (node.targets if isinstance(node, ast.Assign)
+                       else [node.target] if isinstance(node, ast.AnnAssign) else [])
+            names = [t.id for t in targets if isinstance(t, ast.Name)]
+            if "NS_PER_S" in names and path != clock:
+                found.append(f"{where}:{node.lineno}: NS_PER_S")
+            if (isinstance(node, ast.Subscript) and isinstance(node.value, ast.Name)
+                    and node.value.id == "Literal" and path != msgs
+                    and {"blue", "yellow"} <= {c.value for c in ast.walk(node.slice)
+                                               if isinstance(c, ast.Constant)}):
+                found.append(f"{where}:{node.lineno}: Literal of the teams")
+            if path == patterns:
+                continue
+            if isinstance(node, ast.Constant) and node.value in (0.0215, 0.09):
+                found.append(f"{where}:{node.lineno}: {node.value}")
+            value = getattr(node, "value", None)
+            if (names and any("height" in n for n in names) and isinstance(value, ast.Constant)
+                    and value.value == 0.15):
+                found.append(f"{where}:{node.lineno}: robot height 0.15")
+    return found
+
+
+def test_each_shared_definition_has_one_home():
+    assert _homes_broken() == []

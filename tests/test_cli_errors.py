@@ -144,10 +144,12 @@ def footage_files(tmp_path_factory):
     root = tmp_path_factory.mktemp("footage")
     footage = make_footage(n=3)
     (root / "empty").mkdir()
+    (root / "binary.toml").write_bytes(b"\x00\xff\xfe binary")
     return {"video": str(footage.write_video(root / "game.avi")),
             "folder": str(footage.write_folder(root / "frames")),
             "calib": str(footage.write_calibration(root / "cal.toml")),
-            "empty": str(root / "empty"), "missing": str(root / "missing.mp4")}
+            "empty": str(root / "empty"), "missing": str(root / "missing.mp4"),
+            "binary": str(root / "binary.toml"), "out": str(root / "never-written.toml")}
 
 
 #: (argv with {placeholders} of ``footage_files``, text the error line must contain)
@@ -169,6 +171,13 @@ BAD_FOOTAGE = [
     (["replay", "{video}", "--calib", "{calib}", "--camera-id", "7"], "camera_id"),
     (["replay", "{video}", "--out", "poses.txt"], "--out"),
     (["replay", "{empty}"], "no images"),
+    (["replay", "{video}", "--colours", "{binary}"], "binary.toml: not a TOML file"),
+    (["replay", "{video}", "--colours", "{empty}"], "empty: is a directory"),
+    (["replay", "{video}", "--calib", "{binary}"], "binary.toml: not a TOML file"),
+    (["calibrate", "colours", "{folder}/img_0000.png", "--clicks", "{binary}", "--out", "{out}"],
+     "binary.toml: not a sample file"),
+    (["calibrate", "colours", "{folder}/img_0000.png", "--clicks", "{empty}", "--out", "{out}"],
+     "empty: no such sample file"),
 ]
 
 

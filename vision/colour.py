@@ -19,7 +19,6 @@ from __future__ import annotations
 import bisect
 import functools
 import math
-import tomllib
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +29,7 @@ import msgspec
 import numpy as np
 from msgspec import Meta
 
+from core.config import read_toml
 from core.errors import UserError
 
 #: Every colour class a profile may define (``green`` is the light green of the id dots).
@@ -134,14 +134,9 @@ def load_profile(path: str | Path | None = None) -> ColourProfile:
     path = Path(path)
     if not path.is_file() and (PROFILES_DIR / f"{path}.toml").is_file():
         path = PROFILES_DIR / f"{path}.toml"
-    try:
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
-    except (FileNotFoundError, IsADirectoryError):
-        raise ColourProfileError(f"{path}: no such colour profile") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ColourProfileError(f"{path}: invalid TOML: {exc}") from None
-    return parse_profile(data, str(path))
+    if not path.exists():
+        raise ColourProfileError(f"{path}: no such colour profile")
+    return parse_profile(read_toml(path, ColourProfileError), str(path))
 
 
 # --- lighting -------------------------------------------------------------------------------
@@ -347,6 +342,10 @@ def read_clicked_pixels(path: str | Path) -> dict[str, np.ndarray]:
         text = path.read_text()
     except (FileNotFoundError, IsADirectoryError):
         raise ColourProfileError(f"{path}: no such sample file") from None
+    except OSError as exc:
+        raise ColourProfileError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise ColourProfileError(f"{path}: not a sample file (not UTF-8 text)") from None
     out: dict[str, list] = {}
     for n, line in enumerate(text.splitlines(), 1):
         line = line.split("#", 1)[0].strip()

@@ -21,7 +21,7 @@ def run_planner(args: argparse.Namespace) -> int:
     from host.config import load_stack
     from host.process import StopFlag, bus_line, say, stack_keys
     from host.runtime import run_paced
-    from host.stack import planner_node
+    from planner.node import PlannerNode
 
     cfg = load_stack(args.config, args.overrides)
     field_keys, team_keys = stack_keys(cfg)
@@ -29,7 +29,8 @@ def run_planner(args: argparse.Namespace) -> int:
     robots = cfg.robot_configs()
     clock = MonotonicClock()
     with StopFlag(args.duration) as stop, Bus(part_config(cfg.bus), identity="planner") as bus:
-        node = planner_node(bus, cfg, robots, field_keys, team_keys)
+        node = PlannerNode(bus, cfg.planner, robots, cfg.team.color, geometry, field_keys,
+                           team_keys)
         say("planner", f"team {cfg.team.color} robots {node.ids}, {cfg.planner.tick_hz:g} Hz, "
                        f"division {geometry.division}; bus {bus_line(bus.config)}")
         stats = run_paced(node.tick, node.period_ns, clock, stop)

@@ -18,7 +18,7 @@ from host.config import load_stack
 from host.process import StopFlag, say, stack_keys
 from host.process import bus_line as _endpoints
 from host.runtime import run_paced
-from host.stack import radio_node
+from radio.node import RadioNode
 
 #: After the final halt packets, how long the session stays open so they leave the machine.
 FLUSH_S = 0.05
@@ -33,7 +33,8 @@ def run_radio(args: argparse.Namespace) -> int:
     bus_cfg = part_config(cfg.bus)
     clock = MonotonicClock()
     with StopFlag(args.duration) as stop, Bus(bus_cfg, identity="radio") as bus:
-        node = radio_node(bus, cfg, robots, field_keys, team_keys, clock=clock)
+        node = RadioNode(bus, cfg.team.color, robots, cfg.radio, field_keys, team_keys,
+                         clock=clock)
         auth = "with auth tag" if node.writer.authenticated else "without auth tag"
         say("radio", f"team {cfg.team.color} robots {node.robot_ids}, keep-alive "
                      f"{cfg.radio.rate_hz:g} Hz, packets {auth}; bus {_endpoints(bus_cfg)}")

@@ -19,7 +19,7 @@ import msgspec
 
 from control.config import RobotConfig
 from core.bus import Bus
-from core.clock import NS_PER_S, Clock, SimClock
+from core.clock import NS_PER_S, SimClock
 from core.config import ConfigError
 from core.geometry import field
 from core.keys import FieldKeys, TeamKeys
@@ -75,21 +75,6 @@ def stack_robots(cfg: StackConfig, spawns: Sequence[Spawn]) -> dict[tuple[str, i
     return {(t, rid): ours[rid] if t == team else cfg.robot for t, rid, *_ in spawns}
 
 
-def planner_node(bus: Bus, cfg: StackConfig, robots: Mapping[int, RobotConfig],
-                 field_keys: FieldKeys, team_keys: TeamKeys) -> PlannerNode:
-    """Our team's planner for these robots (robot id → its config)."""
-    return PlannerNode(bus, cfg.planner, dict(robots), cfg.team.color,
-                       field(cfg.field.division), field_keys, team_keys)
-
-
-def radio_node(bus: Bus, cfg: StackConfig, robots: Mapping[int, RobotConfig],
-               field_keys: FieldKeys, team_keys: TeamKeys, clock: Clock | None = None
-               ) -> RadioNode:
-    """Our team's radio for these robots (robot id → its config); ``clock``: real-time mode."""
-    return RadioNode(bus, cfg.team.color, dict(robots), cfg.radio, field_keys, team_keys,
-                     clock=clock)
-
-
 def build_embedded(cfg: StackConfig, spawns: Sequence[Spawn], bus: Bus,
                    robots: Mapping[tuple[str, int], RobotConfig] | None = None,
                    ball: BallState | None = None, realism: RealismConfig | None = None,
@@ -135,11 +120,10 @@ def build_embedded(cfg: StackConfig, spawns: Sequence[Spawn], bus: Bus,
     # returns telemetry without delay, so the whole round trip is the command's
     prior = msgspec.structs.replace(cfg.planner.latency,
                                     radio_latency_s=realism.command_latency_s)
-    embedded = msgspec.structs.replace(
-        cfg, planner=msgspec.structs.replace(cfg.planner, latency=prior),
-        radio=msgspec.structs.replace(cfg.radio, uplink_share_frac=0.0))
-    planner = planner_node(bus, embedded, ours, field_keys, team_keys)
-    radio = radio_node(bus, embedded, ours, field_keys, team_keys)
+    planner = PlannerNode(bus, msgspec.structs.replace(cfg.planner, latency=prior), ours, team,
+                          geometry, field_keys, team_keys)
+    radio = RadioNode(bus, team, ours, msgspec.structs.replace(cfg.radio, uplink_share_frac=0.0),
+                      field_keys, team_keys)
     clock = SimClock(world.t_ns)
     tasks = [Task("sim", step_ns, sim.tick), *extra_tasks,
              *([Task("vision", step_ns, vision.tick)] if vision else []),

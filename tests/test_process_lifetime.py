@@ -85,7 +85,7 @@ FAULTS = {
     "match": ((host.stack, "TrackerNode", _fail), (SimNode, "tick", 20)),
     "sim run": ((host.stack, "TrackerNode", _fail), (SimNode, "tick", 20)),
     "sim serve": ((SimNode, "__init__", _fail), (SimPacer, "tick", 5)),
-    "radio": ((host.radio_cmd, "radio_node", _fail), (RadioNode, "tick", 3)),
+    "radio": ((host.radio_cmd, "RadioNode", _fail), (RadioNode, "tick", 3)),
     "bridge": ((Bus, "subscribe", _fail), (RadioBridge, "poll", 5)),
     "router": ((host.radio_cmd, "_endpoints", _fail), (StopFlag, "wait", 1)),
     "planner": ((host.process, "bus_line", _fail), (PlannerNode, "tick", 3)),

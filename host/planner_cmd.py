@@ -16,7 +16,6 @@ import argparse
 def run_planner(args: argparse.Namespace) -> int:
     from core.bus import Bus, part_config
     from core.clock import MonotonicClock
-    from core.config import ConfigError
     from core.geometry import field
     from core.msgs import RobotCommand
     from host.config import load_stack
@@ -26,14 +25,12 @@ def run_planner(args: argparse.Namespace) -> int:
 
     cfg = load_stack(args.config, args.overrides)
     field_keys, team_keys = stack_keys(cfg)
-    try:
-        geometry = field(cfg.field.division)
-    except ValueError as exc:
-        raise ConfigError(f"field.division: {exc}") from None
+    geometry = field(cfg.field.division)
+    robots = cfg.robot_configs()
     clock = MonotonicClock()
     with StopFlag(args.duration) as stop, Bus(part_config(cfg.bus), identity="planner") as bus:
-        node = PlannerNode(bus, cfg.planner, dict.fromkeys(cfg.team.robot_ids, cfg.robot),
-                           cfg.team.color, geometry, field_keys, team_keys)
+        node = PlannerNode(bus, cfg.planner, robots, cfg.team.color, geometry, field_keys,
+                           team_keys)
         say("planner", f"team {cfg.team.color} robots {node.ids}, {cfg.planner.tick_hz:g} Hz, "
                        f"division {geometry.division}; bus {bus_line(bus.config)}")
         stats = run_paced(node.tick, node.period_ns, clock, stop)

@@ -29,7 +29,7 @@ def run_radio(args: argparse.Namespace) -> int:
     clock; on exit every robot gets a halt packet."""
     cfg = load_stack(args.config, args.overrides)
     field_keys, team_keys = stack_keys(cfg)
-    robots = dict.fromkeys(cfg.team.robot_ids, cfg.robot)
+    robots = cfg.robot_configs()
     bus_cfg = part_config(cfg.bus)
     clock = MonotonicClock()
     with StopFlag(args.duration) as stop, Bus(bus_cfg, identity="radio") as bus:
@@ -38,9 +38,11 @@ def run_radio(args: argparse.Namespace) -> int:
         auth = "with auth tag" if node.writer.authenticated else "without auth tag"
         say("radio", f"team {cfg.team.color} robots {node.robot_ids}, keep-alive "
                      f"{cfg.radio.rate_hz:g} Hz, packets {auth}; bus {_endpoints(bus_cfg)}")
-        stats = run_paced(node.tick, node.period_ns, clock, stop)
-        node.stop_all(clock.now_ns())
-        time.sleep(FLUSH_S)
+        try:
+            stats = run_paced(node.tick, node.period_ns, clock, stop)
+        finally:                 # on an error too: the robots brake now, not at their watchdog
+            node.stop_all(clock.now_ns())
+            time.sleep(FLUSH_S)
         say("radio", f"stopped ({stop.signal_name or 'duration'}): {node.packets_sent} packets "
                      f"sent, {stats.ticks} ticks, {stats.skipped} late ticks skipped, "
                      f"{node.rejected_commands} commands rejected, {node.telemetry_errors} bad "

@@ -23,6 +23,7 @@ from typing import NamedTuple
 import serial
 
 from core.keys import key_id
+from core.msgs import Team
 from core.packet import (
     CRC_OFFSET,
     ROBOT_ID_MASK,
@@ -31,7 +32,6 @@ from core.packet import (
     WHEEL_SIZE,
     WHEEL_TAGGED_SIZE,
     PacketError,
-    Team,
     Telemetry,
     crc16_ccitt_false,
     decode_telemetry,

@@ -6,6 +6,7 @@ from __future__ import annotations
 import pytest
 
 from control.firmware import Firmware
+from core.bus import Bus
 from core.msgs import RobotCommand
 from host.config import load_stack
 from host.runtime import Task
@@ -38,10 +39,10 @@ def test_a_recording_replayed_across_a_reboot_is_never_accepted():
         holder[0].bus.publish(holder[0].team_keys.command(0), RobotCommand(
             t_ns=t_ns, robot_id=0, vx_mps=0.0, vy_mps=0.0, omega_radps=OMEGA_RADPS))
 
-    emb = build_embedded(cfg, [("blue", 0, -1.0, 0.0, 0.0)], realism=load_preset("none"),
-                         extra_tasks=[Task("planner", 10 * MS, planner)])
-    holder.append(emb)
-    try:
+    with Bus(cfg.bus) as bus:
+        emb = build_embedded(cfg, [("blue", 0, -1.0, 0.0, 0.0)], bus, realism=load_preset("none"),
+                             extra_tasks=[Task("planner", 10 * MS, planner)])
+        holder.append(emb)
         wheels = emb.bus.queue(emb.team_keys.wheels("*"), maxlen=100_000)
         fw = emb.world.firmware()
         emb.loop.run(600 * MS)
@@ -74,8 +75,6 @@ def test_a_recording_replayed_across_a_reboot_is_never_accepted():
         assert fw.counts(0)["accepted"] > after["accepted"]
         assert emb.radio.telemetry_errors == 0
         print(f"\nreplayed across a reboot: {len(recording)} packets, 0 accepted")
-    finally:
-        emb.bus.close()
 
 
 @pytest.mark.slow
@@ -91,14 +90,13 @@ def test_keyed_goto_pose_still_passes():
 def test_keyed_and_unkeyed_sims_report_their_telemetry_version():
     """The sim's robots speak v2 exactly when keyed; the radio of either set-up reads it."""
     for overrides, size, binds in (([f'radio.key_hex="{KEY_HEX}"'], 34, 1), ([], 22, 0)):
-        emb = build_embedded(load_stack((), overrides), [("blue", 0, 0.0, 0.0, 0.0)],
-                             realism=load_preset("none"))
-        try:
+        cfg = load_stack((), overrides)
+        with Bus(cfg.bus) as bus:
+            emb = build_embedded(cfg, [("blue", 0, 0.0, 0.0, 0.0)], bus,
+                                 realism=load_preset("none"))
             telemetry = emb.bus.queue(emb.team_keys.telemetry("*"))
             emb.loop.run(50 * MS)
             sizes = {len(d) for _, d in telemetry.drain()}
             assert sizes == {size}
             assert emb.radio.telemetry_errors == 0 and emb.radio.rebinds == binds
             assert not emb.world.firmware().watchdog_tripped[0]      # driven (zero command)
-        finally:
-            emb.bus.close()

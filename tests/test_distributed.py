@@ -75,7 +75,7 @@ class Observer:
         return math.hypot(r.vx_mps, r.vy_mps)
 
 
-def recording_of(truth: list[SimTruth], t0_ns: int, order: sc.PoseOrder,
+def recording_of(truth: list[SimTruth], t0_ns: int, order: sc.Order,
                  planned_s: float | None) -> Recording:
     """The scenario ``Recording`` the checks read: truth from ``t0_ns`` (scenario time 0 on
     the shared clock) on, the order at its scenario time, the planner's predicted duration."""
@@ -128,7 +128,8 @@ def test_stack_as_processes_through_a_router_runs_goto_3m_and_survives_a_planner
         assert reply.ok, reply.error
         time.sleep(order.at_s)
         obs.collect()
-        t_goal = obs.goal(order.x_m, order.y_m, math.radians(order.theta_deg))
+        goal = order.target
+        t_goal = obs.goal(goal.x_m, goal.y_m, goal.theta_rad)
         time.sleep(scenario.duration_s - order.at_s)
         obs.collect()
         plans = [p for p in obs.plans if p.t_ns >= t_goal and p.samples]
@@ -218,7 +219,7 @@ def test_planner_and_tracker_processes_fail_in_set_up_in_one_line_within_5_s(cap
     from host.cli import main
     assert main(["planner", "--set", 'field.division="Z"']) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("smallsize: error: field.division")
+    assert len(err) == 1 and err[0].startswith("smallsize: error: ") and "field.division" in err[0]
     nowhere = endpoint(free_port())
     for stage in ("planner", "tracker"):
         t0 = time.monotonic()

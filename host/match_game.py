@@ -23,7 +23,7 @@ from core.msgs import Team
 from host.config import StackConfig
 from host.match import UI_PACE_NS
 from host.match_stack import Match, build_match, game_spawns, other
-from host.process import StopFlag
+from host.process import StopFlag, check_duration
 from host.record_cmd import recording
 from host.runtime import Task
 from host.sim_cmd import run_controlled
@@ -53,10 +53,9 @@ def run_game(args: argparse.Namespace, cfg: StackConfig) -> int:
                           f"allows {geometry.max_robots_per_team}")
     playing: list[Team] = [team, other(team)] if args.both_teams else [team]
     internal = cfg.referee.source == "internal"
-    if internal and args.duration is not None and not args.duration > 0:
-        raise ConfigError(f"--duration: must be > 0, got {args.duration}")
     spawns = game_spawns(cfg, geometry, ids)
-    referee = (internal_referee(cfg, {t: ids for t in ("blue", "yellow")}, args.duration)
+    duration = check_duration(args.duration)
+    referee = (internal_referee(cfg, {t: ids for t in ("blue", "yellow")}, duration)
                if internal else None)
     bus = Bus(host_config(cfg.bus), identity="host")
     receivers: list[RefereeReceiver] = []
@@ -72,7 +71,7 @@ def run_game(args: argparse.Namespace, cfg: StackConfig) -> int:
     except Exception:
         bus.close()
         raise
-    duration_s = args.duration if args.duration is not None else math.inf
+    duration_s = duration if duration is not None else math.inf
     realtime = args.realtime or args.duration is None
     who = ("no referee" if referee is None and not receivers else
            "the internal referee" if referee is not None else f"the game controller on "

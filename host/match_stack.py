@@ -23,7 +23,7 @@ from core.keys import FieldKeys, TeamKeys
 from core.msgs import BallState, Team
 from host.config import StackConfig
 from host.runtime import Lockstep, Task
-from host.stack import _period_ns, team_stages
+from host.stack import period_ns, team_stages
 from planner.node import PlannerNode
 from planner.play_node import PlayNode
 from planner.roles import kickoff_positions
@@ -100,8 +100,8 @@ def team_stack(bus: Bus, cfg: StackConfig, geometry: FieldGeometry, field_keys: 
     """``cfg.team.color``'s tracker, play layer, planner and radio for ``robot_ids``."""
     team = cfg.team.color
     keys = TeamKeys(team, cfg.team.prefix)
-    tracker, planner, radio = team_stages(bus, cfg, robot_ids, realism, field_keys)
-    robots: dict[int, RobotConfig] = {rid: cfg.robot for rid in robot_ids}
+    robots: dict[int, RobotConfig] = cfg.robot_configs(robot_ids)
+    tracker, planner, radio = team_stages(bus, cfg, robots, realism, field_keys)
     play = PlayNode(bus, cfg.play, team, robots, geometry, field_keys, keys,
                     ball_radius_m=cfg.sim.ball.radius_m)
     return TeamStack(team, keys, tracker, play, planner, radio)
@@ -119,7 +119,8 @@ def build_match(cfg: StackConfig, spawns: Sequence[Spawn], bus: Bus, playing: Se
     all_keys = {t: TeamKeys(t, configs[t].team.prefix) for t in TEAMS}
     realism = realism or load_preset(cfg.realism)
     keys = {t: k for t in TEAMS if (k := load_key(configs[t].radio, t)) is not None}
-    world = SimWorld(cfg.sim, geometry, cfg.robot, spawns, ball=ball, seed=seed,
+    robots = {(t, rid): configs[t].robot_configs([rid])[rid] for t, rid, *_ in spawns}
+    world = SimWorld(cfg.sim, geometry, robots, spawns, ball=ball, seed=seed,
                      team_keys=keys or None)
     sim = SimNode(bus, world, realism, cfg.sim_io, field_keys, all_keys, seed=seed,
                   cameras=cfg.sim_camera)
@@ -129,11 +130,11 @@ def build_match(cfg: StackConfig, spawns: Sequence[Spawn], bus: Bus, playing: Se
     ref_node = None
     if referee is not None:
         ref_node = RefereeNode(bus, referee, field_keys, world.teleport_ball)
-        tasks.append(Task("referee", _period_ns(cfg.sim_io.truth_rate_hz, step_ns,
-                                                "sim_io.truth_rate_hz"), ref_node.tick))
+        tasks.append(Task("referee", period_ns(cfg.sim_io.truth_rate_hz, step_ns,
+                                               "sim_io.truth_rate_hz"), ref_node.tick))
     teams: dict[Team, TeamStack] = {}
-    planner_ns = _period_ns(cfg.planner.tick_hz, step_ns, "planner.tick_hz")
-    radio_ns = _period_ns(cfg.radio.rate_hz, step_ns, "radio.rate_hz")
+    planner_ns = period_ns(cfg.planner.tick_hz, step_ns, "planner.tick_hz")
+    radio_ns = period_ns(cfg.radio.rate_hz, step_ns, "radio.rate_hz")
     for team in playing:
         ids = sorted(rid for t, rid, *_ in spawns if t == team)
         stack = teams[team] = team_stack(bus, configs[team], geometry, field_keys, ids,

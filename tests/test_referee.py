@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import math
 import socket
 import subprocess
 import sys
@@ -17,6 +16,7 @@ from hypothesis import strategies as st
 from support import REFERENCE, free_udp_port
 
 from core.bus import Bus
+from core.clock import NS_PER_S
 from core.codec import CodecError
 from core.keys import FieldKeys
 from core.msgs import GameState, RefCommand, RefStage, TeamInfo
@@ -24,11 +24,12 @@ from core.referee import CommandTracker, decode_referee, game_state, referee_pro
 from core.udp import Address, open_receiver
 from host.config import StackConfig
 from host.runtime import Task
-from host.scenario_cmd import Director, scenario_config
+from host.scenario_cmd import prepare
 from host.stack import build_embedded
 from planner.referee import RefereeReceiver
 from sim import scenario as sc
 from sim.checks import evaluate
+from sim.director import Director
 from sim.realism import load_preset
 from sim.recording import Recording
 
@@ -209,30 +210,31 @@ class GameController:
 def test_halt_on_loopback_stops_every_robot_within_the_referee_halt_bar():
     scenario = sc.load_scenario("referee_halt")
     quiet = msgspec.structs.replace(scenario, referee=())        # commands come over UDP instead
-    cfg = scenario_config(quiet, StackConfig())
-    spawns = [(r.team, r.id, r.x_m, r.y_m, math.radians(r.theta_deg)) for r in quiet.robots]
+    run = prepare(quiet, StackConfig())
+    cfg = run.cfg
     rec = Recording()
     port = free_udp_port()
-    step_ns = round(cfg.sim.physics.dt_s * 1e9)
+    step_ns = round(cfg.sim.physics.dt_s * NS_PER_S)
     parts: dict[str, object] = {}
 
     def referee_task(t_ns: int) -> None:
         parts["gc"].tick(t_ns)
         parts["rx"].poll()
 
-    with open_receiver(Address("127.0.0.1", port), "test") as sock:
-        emb = build_embedded(cfg, spawns, realism=load_preset(cfg.realism), seed=quiet.seed,
+    with open_receiver(Address("127.0.0.1", port), "test") as sock, Bus(cfg.bus) as bus:
+        emb = build_embedded(cfg, quiet.spawns(), bus, run.robots,
+                             realism=load_preset(cfg.realism), seed=quiet.seed,
                              extra_tasks=[Task("referee", step_ns, referee_task),
                                           Task("director", step_ns,
                                                lambda t: parts["director"].tick(t))])
         parts["gc"] = GameController(scenario.referee, port, rec)
         parts["rx"] = RefereeReceiver(emb.bus, sock, emb.field_keys, now_ns=emb.clock.now_ns)
-        parts["director"] = Director(emb, quiet, rec, emb.radio.period_ns)
+        parts["director"] = Director(bus, quiet, emb.world, emb.team_keys, emb.field_keys,
+                                     emb.radio.period_ns, lambda _: None, rec)
         try:
-            emb.loop.run(round(quiet.duration_s * 1e9))
+            emb.loop.run(round(quiet.duration_s * NS_PER_S))
             planner_view = emb.planner._referee.get(emb.field_keys.referee)
         finally:
-            emb.bus.close()
             parts["gc"].out.close()
     results = evaluate(rec, quiet.checks)
     for r in results:

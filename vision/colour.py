@@ -16,10 +16,8 @@ its boxes' bits. Up to 8 boxes give a uint8 image, up to 16 a uint16 one.
 
 from __future__ import annotations
 
-import bisect
 import functools
 import math
-import tomllib
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,12 +28,17 @@ import msgspec
 import numpy as np
 from msgspec import Meta
 
+from core.config import read_toml
 from core.errors import UserError
 
 #: Every colour class a profile may define (``green`` is the light green of the id dots).
 CLASSES = ("field", "white", "orange", "blue", "yellow", "pink", "green", "black")
 #: The classes the detector finds blobs of.
 BLOB_CLASSES = ("orange", "blue", "yellow", "pink", "green")
+#: Which blob classes are traced in one mask (``vision.blobs.find_bits_blobs``): all but orange,
+#: whose boxes overlap yellow's by design (a dim yellow is orange by hue), so a yellow dot's
+#: outline would mix the two on every frame.
+SHARED = tuple(c != "orange" for c in BLOB_CLASSES)
 PROFILES_DIR = Path(__file__).resolve().parent / "colours"
 DEFAULT_PROFILE = PROFILES_DIR / "default.toml"
 
@@ -134,14 +137,9 @@ def load_profile(path: str | Path | None = None) -> ColourProfile:
     path = Path(path)
     if not path.is_file() and (PROFILES_DIR / f"{path}.toml").is_file():
         path = PROFILES_DIR / f"{path}.toml"
-    try:
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
-    except (FileNotFoundError, IsADirectoryError):
-        raise ColourProfileError(f"{path}: no such colour profile") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ColourProfileError(f"{path}: invalid TOML: {exc}") from None
-    return parse_profile(data, str(path))
+    if not path.exists():
+        raise ColourProfileError(f"{path}: no such colour profile")
+    return parse_profile(read_toml(path, ColourProfileError), str(path))
 
 
 # --- lighting -------------------------------------------------------------------------------
@@ -198,6 +196,28 @@ def measure_lighting(image_bgr: np.ndarray, settings: NormaliseSettings) -> np.n
 # --- tables ---------------------------------------------------------------------------------
 
 
+class Scratch:
+    """Buffers reused from frame to frame, by name: a real-time loop allocates once (fresh
+    frame-sized arrays cost page faults on every frame). An array got for a name is valid until
+    that name is asked for again."""
+
+    def __init__(self) -> None:
+        self._views: dict[str, np.ndarray] = {}
+        self._flat: dict[str, np.ndarray] = {}
+
+    def get(self, name: str, shape: tuple[int, ...], dtype) -> np.ndarray:
+        """A C-contiguous array (contents undefined) of ``shape`` and ``dtype``."""
+        view = self._views.get(name)
+        if view is not None and view.shape == shape and view.dtype == dtype:
+            return view
+        size = math.prod(shape) * np.dtype(dtype).itemsize
+        flat = self._flat.get(name)
+        if flat is None or flat.size < size:
+            flat = self._flat[name] = np.empty(max(size, 1), np.uint8)
+        view = self._views[name] = flat[:size].view(dtype).reshape(shape)
+        return view
+
+
 @dataclass(frozen=True)
 class ColourTable:
     """Compiled lookup tables of some classes of a profile, under one lighting measurement.
@@ -206,7 +226,8 @@ class ColourTable:
     boxes in the classified image. Lighting measured on one tile is folded into the tables; on a
     grid of tiles it varies over the frame, so the tables are for gain 1 and ``gain_map`` (the
     tile gains interpolated to every pixel, fixed point x ``GAIN_ONE``) scales the frame first:
-    one ``cv2.multiply``, then the tables on whole channels (tile-by-tile lookups cost per row).
+    one ``cv2.multiply``, then the tables on whole channels. (Per-tile tables on tile views were
+    measured slower at 780 x 580: 144 ``cv2.LUT`` calls cost more than the multiply.)
     """
 
     class_bits: dict[str, int]
@@ -216,46 +237,79 @@ class ColourTable:
     y_edges: np.ndarray
     dtype: type
 
-    @functools.cached_property
-    def edges_lists(self) -> tuple[list[int], list[int]]:
-        return self.x_edges.tolist(), self.y_edges.tolist()
-
     @property
     def shape(self) -> tuple[int, int]:
         return int(self.y_edges[-1]), int(self.x_edges[-1])
 
-    def tile_of(self, u: float, v: float) -> tuple[int, int]:
-        """(ty, tx) of the lighting tile holding pixel (u, v)."""
-        xs, ys = self.edges_lists
-        tx = min(max(bisect.bisect_right(xs, u) - 1, 0), len(xs) - 2)
-        ty = min(max(bisect.bisect_right(ys, v) - 1, 0), len(ys) - 2)
-        return ty, tx
+    @functools.cached_property
+    def tile_index(self) -> tuple[np.ndarray, np.ndarray]:
+        """The lighting tile row of every image row and tile column of every image column."""
+        return tuple(np.repeat(np.arange(len(e) - 1), np.diff(e))
+                     for e in (self.y_edges, self.x_edges))
 
-    def classify(self, image_bgr: np.ndarray) -> np.ndarray:
-        """Box bits of every pixel of a full frame (uint8 or uint16, H x W)."""
+    def classify(self, image_bgr: np.ndarray, scratch: Scratch | None = None) -> np.ndarray:
+        """Box bits of every pixel of a full frame (uint8 or uint16, H x W), computed in
+        ``scratch``'s buffers when given."""
+        scratch = scratch or Scratch()
         if self.gain_map is not None:
-            image_bgr = cv2.multiply(image_bgr, self.gain_map, scale=1.0 / GAIN_ONE)
-        b, g, r = cv2.split(image_bgr)
-        bits = cv2.bitwise_and(cv2.LUT(b, self.tables[0]), cv2.LUT(g, self.tables[1]))
-        return cv2.bitwise_and(bits, cv2.LUT(r, self.tables[2]), dst=bits)
+            image_bgr = cv2.multiply(image_bgr, self.gain_map, scale=1.0 / GAIN_ONE,
+                                     dst=scratch.get("lit", image_bgr.shape, np.uint8))
+        return self._lookup(image_bgr, scratch)
 
-    def classify_mosaic(self, mosaic_bgr: np.ndarray, rects) -> np.ndarray:
-        """Box bits of a mosaic of image patches: ``rects`` are (x, y, w, h, channel tables) of
-        each patch; pixels outside every patch get 0."""
-        chans = cv2.split(mosaic_bgr)
-        outs = [np.zeros(mosaic_bgr.shape[:2], self.dtype) for _ in range(3)]
-        for x, y, w, h, tables in rects:
-            for c in range(3):
-                cv2.LUT(chans[c][y:y + h, x:x + w], tables[c], dst=outs[c][y:y + h, x:x + w])
-        bits = cv2.bitwise_and(outs[0], outs[1])
+    def classify_windows(self, image_bgr: np.ndarray, windows: np.ndarray, rows: np.ndarray,
+                         scratch: Scratch) -> np.ndarray:
+        """Box bits of a mosaic of image windows: window k (x0, y0, x1, y1, ends excluded) of
+        ``windows`` (n, 4) is copied to column 0, row ``rows[k]`` of the mosaic and lit like
+        the full frame (its part of the gain map copied alike, one multiply for the mosaic);
+        the rest of the mosaic is 0 (rows between windows keep their blobs apart)."""
+        x0, y0, x1, y1 = windows.T
+        shape = (int((rows + y1 - y0).max()) + 1, int((x1 - x0).max()), 3)
+        mosaic = scratch.get("mosaic", shape, np.uint8)
+        mosaic.fill(0)
+        gain = self.gain_map
+        if gain is not None:
+            gain_mosaic = scratch.get("mosaic_gain", shape, np.uint8)
+        for (a, b, c, d), r in zip(windows.tolist(), rows.tolist(), strict=True):
+            mosaic[r:r + d - b, :c - a] = image_bgr[b:d, a:c]
+            if gain is not None:
+                gain_mosaic[r:r + d - b, :c - a] = gain[b:d, a:c]
+        if gain is not None:
+            mosaic = cv2.multiply(mosaic, gain_mosaic, scale=1.0 / GAIN_ONE, dst=mosaic)
+        return self._lookup(mosaic, scratch)
+
+    def _lookup(self, image_bgr: np.ndarray, scratch: Scratch) -> np.ndarray:
+        shape = image_bgr.shape[:2]
+        planes = cv2.split(image_bgr, [scratch.get(n, shape, np.uint8) for n in "bgr"])
+        outs = planes if self.dtype == np.uint8 else [
+            scratch.get(f"lut{n}", shape, self.dtype) for n in "bgr"]
+        for c in range(3):
+            cv2.LUT(planes[c], self.tables[c], dst=outs[c])
+        bits = cv2.bitwise_and(outs[0], outs[1], dst=outs[0])
         return cv2.bitwise_and(bits, outs[2], dst=bits)
 
-    def mask(self, bits: np.ndarray, name: str) -> np.ndarray:
-        """uint8 mask (non-zero = in class ``name``) of a classified image."""
-        m = cv2.bitwise_and(bits, self.class_bits[name])
-        if m.dtype != np.uint8:
-            m = cv2.compare(m, 0, cv2.CMP_NE)
-        return m
+    def mask(self, bits: np.ndarray, name: str, out: np.ndarray | None = None) -> np.ndarray:
+        """uint8 mask (non-zero = in class ``name``) of a classified image (into ``out``)."""
+        if bits.dtype == np.uint8:
+            return cv2.bitwise_and(bits, self.class_bits[name], dst=out)
+        return cv2.compare(cv2.bitwise_and(bits, self.class_bits[name]), 0, cv2.CMP_NE, dst=out)
+
+    @functools.cached_property
+    def shared_class_of(self) -> np.ndarray:
+        """For every bits value, the blob class (index into ``BLOB_CLASSES``) it belongs to among
+        those traced together (``SHARED``); -1 for values in several of them."""
+        values = np.arange(1 << (8 * np.dtype(self.dtype).itemsize))
+        hits = [(values & self.class_bits[c]) != 0 for c, sh in zip(BLOB_CLASSES, SHARED,
+                                                                    strict=True) if sh]
+        index = [k for k, sh in enumerate(SHARED) if sh]
+        out = np.full(len(values), -1, np.int64)
+        for k, hit in zip(index, hits, strict=True):
+            out[hit] = k
+        out[np.sum(hits, axis=0) > 1] = -1
+        return out
+
+    def blob_bits(self) -> list[int]:
+        """The bits of each of ``BLOB_CLASSES``."""
+        return [self.class_bits[c] for c in BLOB_CLASSES]
 
 
 def box_tables(profile: ColourProfile, gain_bgr, classes: Sequence[str] = BLOB_CLASSES):
@@ -299,7 +353,8 @@ def compile_table(profile: ColourProfile, gains: np.ndarray, size_hw: tuple[int,
         tables, bits, dtype = box_tables(profile, np.ones(3), classes)
         # tile gains hold at tile centres; bilinear in between, constant beyond the outer ones
         smooth = cv2.resize(gains.astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR)
-        gain_map = np.clip(np.round(smooth * GAIN_ONE), 0, 255).astype(np.uint8)
+        # rounded and saturated to uint8 in one pass (np.round, clip, astype: 4x slower)
+        gain_map = cv2.convertScaleAbs(smooth, alpha=GAIN_ONE)
     return ColourTable(class_bits=bits, tables=tables, gain_map=gain_map,
                        x_edges=tile_edges(w, nx), y_edges=tile_edges(h, ny), dtype=dtype)
 
@@ -347,6 +402,10 @@ def read_clicked_pixels(path: str | Path) -> dict[str, np.ndarray]:
         text = path.read_text()
     except (FileNotFoundError, IsADirectoryError):
         raise ColourProfileError(f"{path}: no such sample file") from None
+    except OSError as exc:
+        raise ColourProfileError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise ColourProfileError(f"{path}: not a sample file (not UTF-8 text)") from None
     out: dict[str, list] = {}
     for n, line in enumerate(text.splitlines(), 1):
         line = line.split("#", 1)[0].strip()

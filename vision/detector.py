@@ -29,7 +29,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, NamedTuple
 
 import cv2
 import numpy as np
@@ -37,27 +37,53 @@ from msgspec import Meta
 
 from core import patterns
 from core.camera import CameraModel, parse_calibration
-from core.config import Section
+from core.config import KeyedError, Section
 from core.errors import UserError
-from core.geometry import FieldGeometry, wrap_angle
+from core.geometry import FieldGeometry
 from core.msgs import DetectedBall, DetectedRobot, DetectionFrame
 from vision import ball as ballmod
-from vision.blobs import Blobs, find_class_blobs
-from vision.calibration import px_per_m
+from vision.blobs import (
+    AREA,
+    ELONGATION,
+    EMPTY,
+    X0,
+    X1,
+    Y0,
+    Y1,
+    Blobs,
+    U,
+    V,
+    find_bits_blobs,
+    find_class_blobs,
+)
 from vision.colour import (
     BLOB_CLASSES,
+    SHARED,
     ColourProfile,
-    box_tables,
+    ColourTable,
+    Scratch,
     compile_table,
     load_profile,
     measure_lighting,
 )
-from vision.patterns import fit_patterns, read_ids, slot_positions
+from vision.patterns import MODEL_M, fit_sorted, read_ids
 
 TEAMS = ("blue", "yellow")
-_GAIN_STEP = math.log(1.05)  # windows lit within 5 % share tables
 _ORANGE, _BLUE, _YELLOW, _PINK, _GREEN = (BLOB_CLASSES.index(c) for c in (
     "orange", "blue", "yellow", "pink", "green"))
+#: per blob class: 0 ball, 1 team colour (pattern centre), 2 id dot
+_KIND = np.zeros(len(BLOB_CLASSES), int)
+_KIND[[_BLUE, _YELLOW]] = 1
+_KIND[[_PINK, _GREEN]] = 2
+_R_CENTRE = patterns.CENTER_DOT_DIAMETER_M / 2
+_CENTRE_AREA = math.pi * _R_CENTRE**2  # m^2: times (px per m)^2 gives the pixel area
+_DOT_AREA = math.pi * (patterns.ID_DOT_DIAMETER_M / 2) ** 2
+_BALL_AREA = math.pi * patterns.BALL_RADIUS_M**2
+_MODEL_Z = MODEL_M[:, 0] + 1j * MODEL_M[:, 1]  # the id-dot slots, complex x + iy
+_CLASS_INDEX = np.arange(len(BLOB_CLASSES) + 1)
+_NEIGHBOURS = np.array([-1, 0, 1])
+_GRID_LAST = np.array([32, 24])  # the last node of the 33 x 25 grids of ``Detector._local_maps``
+_GRID_STRIDE = np.array([1, 33])
 Fraction = Annotated[float, Meta(gt=0.0)]
 
 
@@ -88,15 +114,15 @@ class DetectorConfig(Section):
     scan_step_px: Annotated[int, Meta(ge=1, le=4)] = 1
     windows: bool = True
     full_scan_every: Annotated[int, Meta(ge=1)] = 10
-    window_margin_m: Annotated[float, Meta(ge=0)] = 0.03
-    ball_window_m: Annotated[float, Meta(gt=0)] = 0.15
+    window_margin_m: Annotated[float, Meta(ge=0)] = 0.015
+    ball_window_m: Annotated[float, Meta(gt=0)] = 0.1
     track_timeout_s: Annotated[float, Meta(gt=0)] = 0.1
 
-    def __post_init__(self) -> None:
+    def check(self) -> None:
         for name in ("centre_area_range", "dot_area_range", "ball_area_range"):
             lo, hi = getattr(self, name)
             if lo >= hi:
-                raise ValueError(f"detector.{name}: {lo} is not below {hi}")
+                raise KeyedError(name, f"{lo} is not below {hi}")
 
 
 @dataclass(frozen=True)
@@ -118,27 +144,6 @@ def default_heights() -> ObjectHeights:
     return ObjectHeights(robot_height_m=dict(doc.robot_height_m), ball_height_m=doc.ball_height_m)
 
 
-@dataclass
-class _Track:
-    u: float
-    v: float
-    vu: float
-    vv: float
-    t_ns: int
-    px_per_m: float
-
-
-@dataclass(frozen=True)
-class _Window:
-    x0: int
-    y0: int
-    x1: int
-    y1: int
-    mx: int  # where it sits in the mosaic
-    my: int
-    tables: np.ndarray  # (3, 256) channel tables of its light
-
-
 class Detector:
     """Finds the robots and the ball in frames of one camera (see the module docstring)."""
 
@@ -151,28 +156,34 @@ class Detector:
         self.heights = heights or default_heights()
         self.profile = profile if isinstance(profile, ColourProfile) else load_profile(profile)
         self.geometry = geometry
+        self._extent_m = geometry.outer_extent_m() if geometry is not None else None
         self.camera_id = camera.camera_id if camera is not None else 0
-        self._table = None
+        self._table: ColourTable | None = None
+        self._coarse_table: ColourTable | None = None
         self._gains: np.ndarray | None = None
+        self._scratch = Scratch()
         self._frames_since_light = 0
         self._frames_since_full = 0
-        self._tracks: dict[tuple, _Track] = {}
-        self._scale_maps: dict[tuple, tuple] = {}
-        self._shape: tuple[int, int] = (0, 0)
-        self._coarse_table = None
-        self._band_tables: dict[tuple, np.ndarray] = {}
+        self._tracks = _Tracks.empty()
+        self._maps: tuple | None = None
         robot_h = self.heights.robot_height_m
-        self._heights_list = sorted({float(robot_h[t]) for t in TEAMS}
-                                    | {float(self.heights.ball_height_m)})
-        self._team_plane = np.array([self._heights_list.index(float(robot_h[t])) for t in TEAMS])
-        self._ball_plane = self._heights_list.index(float(self.heights.ball_height_m))
+        self._planes = sorted({float(robot_h[t]) for t in TEAMS}
+                              | {float(self.heights.ball_height_m)})
+        self._planes_arr = np.array(self._planes)
+        team_plane = [self._planes.index(float(robot_h[t])) for t in TEAMS]
+        self._team_plane = np.array(team_plane)
+        self._ball_plane = self._planes.index(float(self.heights.ball_height_m))
+        # the plane each blob class is measured on: the ball's for orange, the team's for the
+        # team colours (id dots are measured on their centre's plane, pair by pair)
+        self._class_plane = np.array([self._ball_plane, *team_plane, self._ball_plane,
+                                      self._ball_plane])
         self.full_scans = 0
         self.window_scans = 0
 
     def reset(self) -> None:
         """Forget the lighting and the tracked objects (next frame is a full scan)."""
         self._table = None
-        self._tracks.clear()
+        self._tracks = _Tracks.empty()
 
     # --- the frame ---------------------------------------------------------------------------
 
@@ -182,7 +193,6 @@ class Detector:
             shape = getattr(image, "shape", None)
             raise FrameError(f"camera {self.camera_id}: expected an 8-bit BGR frame (H, W, 3), "
                              f"got {getattr(image, 'dtype', type(image).__name__)} {shape}")
-        self._shape = image.shape[:2]
         cam = self.camera
         if cam is not None and cam.width_px is not None and cam.height_px is not None:
             h, w = image.shape[:2]
@@ -197,7 +207,6 @@ class Detector:
             self._gains = measure_lighting(image, self.profile.normalise)
             self._table = compile_table(self.profile, self._gains, shape)
             self._coarse_table = None
-            self._band_tables.clear()
             self._frames_since_light = 0
         self._frames_since_light += 1
 
@@ -209,61 +218,70 @@ class Detector:
         """
         self._check(image_bgr)
         self._lighting(image_bgr)
-        result = None
-        shape = image_bgr.shape[:2]
-        if (self.cfg.windows and self._tracks
+        found = None
+        tracks = self._tracks
+        if (self.cfg.windows and len(tracks)
                 and self._frames_since_full + 1 < self.cfg.full_scan_every):
-            windows = self._windows(shape, self._track_reaches(t_capture_ns))
-            if windows:
-                result = self._interpret(*self._window_blobs(image_bgr, windows), image_bgr)
-                if any(key not in result[2] for key in self._tracks):
-                    result = None  # something tracked was lost: scan the whole frame now
-        if result is None:
+            windows, ball = self._windows(image_bgr.shape[:2], *self._track_reaches(t_capture_ns),
+                                          ~tracks.is_robot)
+            if len(windows):
+                found = self._interpret(self._window_blobs(image_bgr, windows, ball), image_bgr)
+                if not set(tracks.keys) <= set(found.keys):
+                    found = None  # something tracked was lost: scan the whole frame now
+        if found is None:
             step = self.cfg.scan_step_px
             if step == 1:
-                result = self._interpret(*self._full_blobs(image_bgr), image_bgr)
+                found = self._interpret(self._full_blobs(image_bgr), image_bgr)
             else:
-                windows = self._windows(shape, self._coarse_reaches(image_bgr, step))
-                result = (self._interpret(*self._window_blobs(image_bgr, windows), image_bgr)
-                          if windows else ([], [], {}))
+                windows, ball = self._windows(image_bgr.shape[:2],
+                                              *self._coarse_reaches(image_bgr, step))
+                found = self._interpret(self._window_blobs(image_bgr, windows, ball)
+                                        if len(windows) else _NO_BLOBS, image_bgr)
             self._frames_since_full = 0
             self.full_scans += 1
         else:
             self._frames_since_full += 1
             self.window_scans += 1
-        robots, balls, found = result
-        self._update_tracks(found, t_capture_ns)
+        self._tracks = tracks.updated(found, t_capture_ns, self.cfg.track_timeout_s)
         return DetectionFrame(camera_id=self.camera_id, frame_number=int(frame_number),
                               t_capture_ns=int(t_capture_ns),
                               t_sent_ns=int(t_capture_ns if t_sent_ns is None else t_sent_ns),
-                              robots=tuple(robots), balls=tuple(balls))
+                              robots=found.robots, balls=found.balls)
 
     # --- blobs -------------------------------------------------------------------------------
 
     def _full_blobs(self, image: np.ndarray) -> tuple[Blobs, np.ndarray, np.ndarray]:
         """Blobs of every blob class in the whole frame: (blobs, class, cut by the border)."""
+        table, scratch = self._table, self._scratch
+        b, cls = self._class_blobs(table.classify(image, scratch))
+        return b, cls, _on_border(b.data, image.shape[1], image.shape[0])
+
+    def _class_blobs(self, bits: np.ndarray, orange_rows=None) -> tuple[Blobs, np.ndarray]:
+        """Blobs of every blob class of a classified image, grouped by class; orange only in
+        the bands of rows ``orange_rows`` when given."""
         table = self._table
-        bits = table.classify(image)
-        b, cls = find_class_blobs([table.mask(bits, n) for n in BLOB_CLASSES],
-                                  self.cfg.min_blob_px)
-        h, w = image.shape[:2]
-        edge = (b.x0 <= 0) | (b.y0 <= 0) | (b.x1 >= w - 1) | (b.y1 >= h - 1)
-        return b, cls, edge
+        return find_bits_blobs(bits, table.blob_bits(), SHARED, table.shared_class_of,
+                               self.cfg.min_blob_px,
+                               self._scratch.get("mask", bits.shape, np.uint8), orange_rows)
 
-    def _track_reaches(self, t_ns: int) -> list[tuple[float, float, float]]:
-        """(u, v, reach px) around the predicted pixel of every tracked object."""
-        out = []
-        for key, tr in self._tracks.items():
-            dt = (t_ns - tr.t_ns) / 1e9
-            reach = (patterns.PATTERN_RADIUS_M + self.cfg.window_margin_m if key[0] == "robot"
-                     else self.cfg.ball_window_m) * tr.px_per_m
-            reach += 0.5 * math.hypot(tr.vu, tr.vv) * abs(dt) + 3
-            out.append((tr.u + tr.vu * dt, tr.v + tr.vv * dt, reach))
-        return out
+    def _track_reaches(self, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
+        """Predicted pixels (n, 2) of the tracked objects and the reach (px) around each (the
+        ball's windows: ``~self._tracks.is_robot``)."""
+        tr = self._tracks
+        dt = (t_ns - tr.t_ns) / 1e9
+        reach = tr.state[:, _SCALE] * np.where(tr.is_robot,
+                                               patterns.PATTERN_RADIUS_M
+                                               + self.cfg.window_margin_m,
+                                               self.cfg.ball_window_m)
+        speed = np.hypot(tr.state[:, _VU], tr.state[:, _VV])
+        return (tr.state[:, _U:_V + 1] + tr.state[:, _VU:_VV + 1] * dt,
+                reach + 0.5 * speed * abs(dt) + 3)
 
-    def _coarse_reaches(self, image: np.ndarray, step: int) -> list[tuple[float, float, float]]:
-        """(u, v, reach px) around every team-colour and orange blob of the frame subsampled by
-        ``step`` (nearest pixels: colours are not blended, small dots keep their hue)."""
+    def _coarse_reaches(self, image: np.ndarray, step: int
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Pixels (n, 2) of every team-colour and orange blob of the frame subsampled by
+        ``step`` (nearest pixels: colours are not blended, small dots keep their hue), the
+        reach (px) around each, and which are orange (ball windows)."""
         h, w = image.shape[:2]
         small = cv2.resize(image, (w // step, h // step), interpolation=cv2.INTER_NEAREST)
         key = small.shape[:2]
@@ -273,127 +291,109 @@ class Detector:
         bits = table.classify(small)
         b, cls = find_class_blobs([table.mask(bits, n) for n in ("blue", "yellow", "orange")],
                                   1.0)
-        if len(b) == 0:
-            return []
-        u, v = b.u * step + (step - 1) / 2, b.v * step + (step - 1) / 2
-        px = np.stack([u, v], 1)
-        robot = np.full(len(b), patterns.PATTERN_RADIUS_M + self.cfg.window_margin_m)
-        robot[cls == 2] = self.cfg.ball_window_m
+        px = b.centres * step + (step - 1) / 2
+        robot = np.where(cls == 2, self.cfg.ball_window_m,
+                         patterns.PATTERN_RADIUS_M + self.cfg.window_margin_m)
         if self.camera is not None:
-            scale = self._scale_at(px, self.heights.ball_height_m)
+            scale = self._scales(px, self._ball_plane)
         else:  # a blob this big is a centre dot at most
-            scale = np.sqrt(b.area_px * step * step / math.pi) / (
-                patterns.CENTER_DOT_DIAMETER_M / 2) * 1.5
-        reach = robot * scale + 2 * step + 2
-        return list(zip(u.tolist(), v.tolist(), reach.tolist(), strict=True))
+            scale = np.sqrt(b.area_px * step * step / math.pi) / _R_CENTRE * 1.5
+        return px, robot * scale + 2 * step + 2, cls == 2
 
-    def _windows(self, shape: tuple[int, int], reaches) -> list[_Window]:
-        """Windows around (u, v, reach) clipped to the image, packed in rows of a near-square
-        mosaic (the contour passes scan its whole area), each with the tables of its light."""
+    def _windows(self, shape: tuple[int, int], px: np.ndarray, reach: np.ndarray,
+                 ball: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Windows (n, 4: x0, y0, x1, y1, ends excluded) around pixels ``px`` (n, 2) by
+        ``reach`` (n,), clipped to the image, and which are the ball's (of ``ball``); those
+        under 3 px a side are dropped."""
         h, w = shape
-        table = self._table
-        rects = []
-        for u, v, reach in reaches:
-            x0, x1 = max(0, int(u - reach)), min(w, int(u + reach) + 2)
-            y0, y1 = max(0, int(v - reach)), min(h, int(v + reach) + 2)
-            if x1 - x0 >= 3 and y1 - y0 >= 3:
-                rects.append((x0, y0, x1, y1))
-        if not rects:
-            return []
-        rects.sort(key=lambda r: r[3] - r[1], reverse=True)
-        area = sum((r[2] - r[0] + 1) * (r[3] - r[1] + 1) for r in rects)
-        width = max(int(1.2 * math.sqrt(area)), max(r[2] - r[0] for r in rects)) + 2
-        windows, x, y, row_h = [], 1, 1, 0
-        for x0, y0, x1, y1 in rects:
-            if x + (x1 - x0) + 1 > width:
-                x, y, row_h = 1, y + row_h + 1, 0
-            ty, tx = table.tile_of((x0 + x1) / 2, (y0 + y1) / 2)
-            key = tuple(np.round(np.log(self._gains[ty, tx]) / _GAIN_STEP).astype(int))
-            windows.append(_Window(x0, y0, x1, y1, x, y, self._band_table(key)))
-            x += x1 - x0 + 1
-            row_h = max(row_h, y1 - y0)
-        return windows
+        ok = np.isfinite(px).all(axis=1)
+        px, reach, ball = px[ok], reach[ok], ball[ok]
+        lo = np.maximum((px - reach[:, None]).astype(int), 0)
+        hi = np.minimum((px + reach[:, None]).astype(int) + 2, (w, h))
+        keep = ((hi - lo) >= 3).all(axis=1)
+        return np.concatenate([lo, hi], axis=1)[keep], ball[keep]
 
-    def _band_table(self, key: tuple) -> np.ndarray:
-        """The three channel tables for gains quantised to 5 % (cached until the next relight:
-        the windows of a frame need a few)."""
-        tables = self._band_tables.get(key)
-        if tables is None:
-            tables = box_tables(self.profile, np.exp(np.array(key) * _GAIN_STEP))[0]
-            self._band_tables[key] = tables
-        return tables
-
-    def _window_blobs(self, image: np.ndarray, windows: list[_Window]):
-        """Blobs inside the windows only: the windows copied into one mosaic, each classified
-        with its tables, then one contour pass per class over the mosaic; blobs cut by a window
-        side are dropped, blobs seen by two overlapping windows kept once."""
-        table = self._table
-        mh = max(win.my + win.y1 - win.y0 for win in windows) + 1
-        mw = max(win.mx + win.x1 - win.x0 for win in windows) + 1
-        mosaic = np.zeros((mh, mw, 3), np.uint8)
-        for win in windows:
-            mosaic[win.my:win.my + win.y1 - win.y0, win.mx:win.mx + win.x1 - win.x0] = \
-                image[win.y0:win.y1, win.x0:win.x1]
-        bits = table.classify_mosaic(mosaic, [(win.mx, win.my, win.x1 - win.x0, win.y1 - win.y0,
-                                               win.tables) for win in windows])
-        b, cls = find_class_blobs([table.mask(bits, n) for n in BLOB_CLASSES],
-                                  self.cfg.min_blob_px)
+    def _window_blobs(self, image: np.ndarray, windows: np.ndarray, ball: np.ndarray):
+        """Blobs inside the windows only: the windows stacked in one mosaic (one column, a zero
+        row between two), lit and classified like the full frame, traced like it; orange only
+        in the ball's windows (``ball``: in a robot's, it is the rim of a yellow dot, or the
+        ball, which has a window of its own). Blobs cut by a window side (not the image's) are
+        dropped, blobs seen by two overlapping windows kept once."""
+        table, scratch = self._table, self._scratch
+        h, w = image.shape[:2]
+        x0, y0, x1, y1 = windows.T
+        rows = np.zeros(len(windows), int)
+        np.cumsum(y1[:-1] - y0[:-1] + 1, out=rows[1:])
+        bands = np.column_stack([rows, rows + y1 - y0])[ball].tolist()
+        b, cls = self._class_blobs(table.classify_windows(image, windows, rows, scratch), bands)
         if len(b) == 0:
             return b, cls, np.zeros(0, bool)
-        h, w = image.shape[:2]
-        r = np.array([(win.mx, win.my, win.x1 - win.x0, win.y1 - win.y0, win.x0, win.y0)
-                      for win in windows])
-        wx0, wy0 = r[:, 0], r[:, 1]
-        wx1, wy1 = wx0 + r[:, 2] - 1, wy0 + r[:, 3] - 1
-        k = ((b.u[:, None] >= wx0) & (b.u[:, None] <= wx1) & (b.v[:, None] >= wy0)
-             & (b.v[:, None] <= wy1)).argmax(axis=1)
-        sides = np.stack([b.x0 <= wx0[k], b.y0 <= wy0[k], b.x1 >= wx1[k], b.y1 >= wy1[k]], 1)
-        on_image = np.stack([r[k, 4] == 0, r[k, 5] == 0, r[k, 4] + r[k, 2] == w,
-                             r[k, 5] + r[k, 3] == h], 1)
-        keep = ~(sides & ~on_image).any(axis=1)
-        edge = (sides & on_image).any(axis=1)
-        b = b.shifted(r[k, 4] - wx0[k], r[k, 5] - wy0[k])
-        # a blob inside two overlapping windows appears twice (lit by either window's tile)
-        b, cls, edge = b.select(keep), cls[keep], edge[keep]
-        same = (cls[:, None] == cls[None, :]) & (np.hypot(b.u[:, None] - b.u[None, :],
-                                                          b.v[:, None] - b.v[None, :]) < 1.0)
-        first = np.nonzero(~np.triu(same, 1).any(axis=0))[0]
-        return b.select(first), cls[first], edge[first]
+        # per window, in mosaic pixels: the sides that cut blobs (none where the image ends),
+        # and the shift of its blobs back to the image
+        info = np.zeros((len(windows), 12))
+        info[:, 0] = np.where(x0 > 0, 0, -np.inf)
+        info[:, 1] = np.where(y0 > 0, rows, -np.inf)
+        info[:, 2] = np.where(x1 < w, x1 - x0 - 1, np.inf)
+        info[:, 3] = np.where(y1 < h, rows + y1 - y0 - 1, np.inf)
+        info[:, 4 + np.array([U, X0, X1])] = x0[:, None]
+        info[:, 4 + np.array([V, Y0, Y1])] = (y0 - rows)[:, None]
+        d = b.data
+        wk = info[np.searchsorted(rows, d[:, V], "right") - 1]
+        keep = np.flatnonzero(~((d[:, X0:Y0 + 1] <= wk[:, 0:2])
+                                | (d[:, X1:Y1 + 1] >= wk[:, 2:4])).any(axis=1))
+        d, cls = d[keep] + wk[keep, 4:], cls[keep]
+        if _overlap(windows):  # a blob inside two overlapping windows appears twice
+            same = (cls[:, None] == cls) & (np.abs(d[:, None, U] - d[:, U]) < 1.0) & (
+                np.abs(d[:, None, V] - d[:, V]) < 1.0)
+            first = np.flatnonzero(~np.triu(same, 1).any(axis=0))
+            d, cls = d[first], cls[first]
+        return Blobs(d), cls, _on_border(d, w, h)
 
     # --- geometry helpers --------------------------------------------------------------------
 
-    def _scale_at(self, px: np.ndarray, height_m: float) -> np.ndarray:
-        """Local image scale (px per m, geometric mean of both axes) at pixels, from a coarse
-        map of the camera at that height (built once)."""
-        grid = self._scale_maps.get((height_m, self._shape))
-        if grid is None:
-            h, w = self._shape
+    def _local_maps(self) -> tuple:
+        """Per plane, on a 33 x 25 grid of the image: the image scale (px per m, geometric mean
+        of both axes) and the pixel's derivatives along field x and y (complex u + iv); built
+        once per image size."""
+        h, w = self._table.shape
+        if self._maps is None or self._maps[0] != (h, w):
             gu, gv = np.meshgrid(np.linspace(0, w - 1, 33), np.linspace(0, h - 1, 25))
-            xy = self.camera.image_to_field(np.stack([gu.ravel(), gv.ravel()], 1), height_m)
-            scale = px_per_m(self.camera, np.column_stack([xy, np.full(len(xy), height_m)]))
-            grid = (np.nan_to_num(scale, nan=0.0).reshape(25, 33), (w - 1) / 32, (h - 1) / 24)
-            self._scale_maps[(height_m, self._shape)] = grid
-        table, su, sv = grid
-        iu = np.clip(px[:, 0] / su + 0.5, 0, 32).astype(int)  # NaN pixels come in finite
-        iv = np.clip(px[:, 1] / sv + 0.5, 0, 24).astype(int)
-        return table[iv, iu]
+            grid = np.stack([gu.ravel(), gv.ravel()], 1)
+            scales, jacobians = [], []
+            for z in self._planes:
+                xy = self.camera.image_to_field(grid, z)
+                pts = np.column_stack([xy, np.full(len(xy), z)])
+                p0, dx, dy = (self.camera.field_to_image(pts + e) for e in (
+                    0.0, np.array([0.01, 0.0, 0.0]), np.array([0.0, 0.01, 0.0])))
+                jx, jy = (dx - p0) / 0.01, (dy - p0) / 0.01
+                scale = np.sqrt(np.abs(jx[:, 0] * jy[:, 1] - jx[:, 1] * jy[:, 0]))
+                scales.append(np.nan_to_num(scale, nan=0.0).reshape(25, 33))
+                jac = np.stack([jx[:, 0] + 1j * jx[:, 1], jy[:, 0] + 1j * jy[:, 1]], -1)
+                jacobians.append(np.nan_to_num(jac).reshape(25, 33, 2))
+            self._maps = ((h, w), np.stack(scales), np.stack(jacobians),
+                          np.array([32 / (w - 1), 24 / (h - 1)]))
+        return self._maps
+
+    def _grid_index(self, px: np.ndarray) -> np.ndarray:
+        """Flat index of the nearest node of the ``_local_maps`` grids of pixels (N, 2) (NaN
+        pixels come in finite)."""
+        i = np.minimum(np.maximum(px * self._local_maps()[3] + 0.5, 0), _GRID_LAST).astype(int)
+        return i @ _GRID_STRIDE
+
+    def _scales(self, px: np.ndarray, plane) -> np.ndarray:
+        """Local image scale (px per m) at pixels (N, 2) on the plane of index ``plane``."""
+        return self._local_maps()[1][plane].ravel()[self._grid_index(px)]
 
     def _colour_at(self, image: np.ndarray, px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Normalised BGR (N, 3), the 3 x 3 mean at pixels (N, 2), and which lie inside."""
+        """Normalised BGR (N, 3), the 3 x 3 mean at finite pixels (N, 2), and which lie inside."""
         h, w = image.shape[:2]
-        ok = np.isfinite(px).all(axis=1)
-        px = np.where(np.isfinite(px), px, -10.0)
-        ok &= (px[:, 0] >= 1) & (px[:, 0] <= w - 2) & (px[:, 1] >= 1) & (px[:, 1] <= h - 2)
-        u = np.clip(np.round(px[:, 0]).astype(int), 1, w - 2)
-        v = np.clip(np.round(px[:, 1]).astype(int), 1, h - 2)
-        offs = np.array([-1, 0, 1])
-        patch = image[v[:, None, None] + offs[None, :, None],
-                      u[:, None, None] + offs[None, None, :]]
-        mean = patch.reshape(len(px), -1, 3).astype(np.float32).mean(axis=1)
-        table = self._table
-        ty = np.clip(np.searchsorted(table.y_edges, v, "right") - 1, 0, self._gains.shape[0] - 1)
-        tx = np.clip(np.searchsorted(table.x_edges, u, "right") - 1, 0, self._gains.shape[1] - 1)
-        return mean * self._gains[ty, tx], ok
+        ok = (px[:, 0] >= 1) & (px[:, 0] <= w - 2) & (px[:, 1] >= 1) & (px[:, 1] <= h - 2)
+        uv = np.minimum(np.maximum(np.rint(px), 1), (w - 2, h - 2)).astype(int)
+        u, v = uv[:, 0], uv[:, 1]
+        patch = image[v[:, None, None] + _NEIGHBOURS[:, None], u[:, None, None] + _NEIGHBOURS]
+        mean = patch.reshape(len(px), 9, 3).sum(axis=1, dtype=np.float32) / 9
+        ty, tx = self._table.tile_index
+        return mean * self._gains[ty[v], tx[u]], ok
 
     def _sample_id_colour(self, image: np.ndarray, px: np.ndarray) -> np.ndarray:
         """Pink (0) / green (1) / unknown (-1) read at pixels (N, 2) where a dot was not found."""
@@ -407,13 +407,14 @@ class Detector:
     def _redness(self, image: np.ndarray, px: np.ndarray) -> np.ndarray:
         """(R - max(G, B)) / R at pixels: about 0.4-0.6 on a ball, little on smeared edges."""
         col, _ = self._colour_at(image, px)
-        return (col[:, 2] - col[:, :2].max(axis=1)) / np.maximum(col[:, 2], 1.0)
+        return (col[:, 2] - np.maximum(col[:, 0], col[:, 1])) / np.maximum(col[:, 2], 1.0)
 
     def _remembered_ids(self, colours: np.ndarray, team: np.ndarray, px: np.ndarray,
-                        px_per_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                        px_per_m: np.ndarray) -> np.ndarray:
         """Ids of patterns with one slot unreadable (two ids fit), from the robot of that team
         tracked at that place with one of those ids; -1 where no track settles it."""
         out = np.full(len(colours), -1)
+        tr = self._tracks
         for n in range(len(colours)):
             options = set()
             for fill in (0, 1):
@@ -421,240 +422,341 @@ class Detector:
                 c[c < 0] = fill
                 options.add(int(read_ids(c[None])[0]))
             reach = patterns.PATTERN_RADIUS_M * px_per_m[n]
-            for key, tr in self._tracks.items():
+            for key, (u, v) in zip(tr.keys, tr.state[:, _U:_V + 1].tolist(), strict=True):
                 if (key[0] == "robot" and key[1] == TEAMS[int(team[n])] and key[2] in options
-                        and math.hypot(tr.u - px[n, 0], tr.v - px[n, 1]) < reach):
+                        and math.hypot(u - px[n].real, v - px[n].imag) < reach):
                     out[n] = key[2]
                     break
-        return out, out >= 0
+        return out
 
     # --- interpretation ----------------------------------------------------------------------
 
-    def _interpret(self, blobs: Blobs, cls: np.ndarray, edge: np.ndarray, image: np.ndarray):
-        """Robots and balls from the blobs of one frame (or of its windows)."""
-        h, w = image.shape[:2]
-        centre_px = ((w - 1) / 2, (h - 1) / 2)
-        planes = self._heights_list
-        plane_xy = None
-        if self.camera is not None and len(blobs):
-            plane_xy = np.stack([self.camera.image_to_field(blobs.centres, z) for z in planes])
-            plane_xy[~np.isfinite(plane_xy)] = 1e6  # rays that miss a plane: far off
-        centres = blobs.centres
-        robots, scales = self._robots(blobs, centres, cls, edge, image, plane_xy, centre_px)
-        balls = self._balls(blobs, centres, cls, edge, robots, scales, plane_xy, centre_px,
-                            image)
-        found = {("robot", r.team, r.robot_id): (r.pixel_x, r.pixel_y, s)
-                 for r, s in zip(robots, scales, strict=True)}
-        if balls:
-            found[("ball",)] = (balls[0][0].pixel_x, balls[0][0].pixel_y, balls[0][1])
-        return robots, [b for b, _ in balls], found
-
-    def _robots(self, blobs: Blobs, centres, cls, edge, image, plane_xy, centre_px):
-        cfg = self.cfg
-        round_ = blobs.elongation <= cfg.max_elongation
-        ci = np.nonzero(((cls == _BLUE) | (cls == _YELLOW)) & round_ & ~edge)[0]
-        di = np.nonzero(((cls == _PINK) | (cls == _GREEN)) & round_)[0]
-        if len(ci) == 0 or len(di) < 3:
-            return [], []
-        team = cls[ci] - _BLUE  # 0 blue, 1 yellow
-        hidx = self._team_plane[team]
-        cpx = centres[ci]
-        dpx = centres[di]
-        r_centre = patterns.CENTER_DOT_DIAMETER_M / 2
-        if plane_xy is not None:
-            cxy = plane_xy[hidx, ci]
-            scale = np.zeros(len(ci))
-            for k in np.unique(hidx):
-                sel = hidx == k
-                scale[sel] = self._scale_at(cpx[sel], self._heights_list[k])
-            ratio = blobs.area_px[ci] / np.maximum(math.pi * (r_centre * scale) ** 2, 1e-9)
-            ok = (ratio >= cfg.centre_area_range[0]) & (ratio <= cfg.centre_area_range[1])
-            ci, team, hidx, cpx, cxy, scale, ratio = (a[ok] for a in (ci, team, hidx, cpx, cxy,
-                                                                      scale, ratio))
-            if len(ci) == 0:
-                return [], []
-            rel = plane_xy[hidx[:, None], di[None, :]] - cxy[:, None, :]
-        else:
-            scale = np.sqrt(blobs.area_px[ci] / math.pi) / r_centre
-            ratio = np.ones(len(ci))
-            cxy = np.stack([(cpx[:, 0] - centre_px[0]), -(cpx[:, 1] - centre_px[1])], 1) \
-                / scale[:, None]
-            d = dpx[None, :, :] - cpx[:, None, :]
-            rel = np.stack([d[..., 0], -d[..., 1]], axis=-1) / scale[:, None, None]
-        exp_dot = math.pi * (patterns.ID_DOT_DIAMETER_M / 2) ** 2 * scale**2
-        dratio = blobs.area_px[di][None, :] / np.maximum(exp_dot[:, None], 1e-9)
-        ring = np.abs(np.hypot(rel[..., 0], rel[..., 1]) - patterns.ID_DOT_DISTANCE_M)
-        ring = np.where((dratio >= cfg.dot_area_range[0]) & (dratio <= cfg.dot_area_range[1]),
-                        ring, np.inf)
-        # only centres with three dots on their ring can make a robot
-        ring = np.where(ring <= cfg.ring_tol_m, ring, np.inf)
-        enough = np.isfinite(ring).sum(axis=1) >= 3
-        if not enough.any():
-            return [], []
-        if not enough.all():
-            ci, team, hidx, cpx, cxy, scale, ratio, rel, ring = (
-                a[enough] for a in (ci, team, hidx, cpx, cxy, scale, ratio, rel, ring))
-        k = min(cfg.max_candidates, len(di))
-        order = np.argsort(ring, axis=1)[:, :k]  # (C, k) indices into di
-        rows = np.arange(len(ci))[:, None]
-        sel_rel = rel[rows, order]
-        dot_edge = edge[di][order]
-        fit = fit_patterns(sel_rel, np.isfinite(ring[rows, order]), ~dot_edge, cfg.ring_tol_m,
-                           cfg.slot_tol_m)
-        good = (fit.n_filled >= 3) & (fit.rms_m <= cfg.max_rms_m)
-        if not good.any():
-            return [], []
-        g = np.nonzero(good)[0]
-        slots = fit.slot_dot[g]  # (G, 4) into order columns
-        has = slots >= 0
-        picked = order[g[:, None], np.maximum(slots, 0)]  # into di
-        colours = np.where(has, cls[di][picked] - _PINK, -1)
-        theta, offset = fit.theta_rad[g], fit.offset_m[g]
-        origin = cxy[g] + offset
-        if self.camera is None:
-            # refine each robot's scale from its own dot ring
-            used = has & ~dot_edge[g[:, None], np.maximum(slots, 0)]
-            dist = np.hypot(sel_rel[g[:, None], np.maximum(slots, 0), 0],
-                            sel_rel[g[:, None], np.maximum(slots, 0), 1])
-            mean_ring = (dist * used).sum(1) / np.maximum(used.sum(1), 1)
-            fit_scale = scale[g] * np.where(used.any(1), mean_ring / patterns.ID_DOT_DISTANCE_M,
-                                            1.0)
-        else:
-            fit_scale = scale[g]
-        miss = colours < 0
-        if miss.any():
-            mi, mj = np.nonzero(miss)
-            slot_xy = slot_positions(theta[mi], origin[mi])[np.arange(len(mi)), mj]
-            if self.camera is not None:
-                hts = np.asarray(self._heights_list)[hidx[g][mi]]
-                spx = self.camera.field_to_image(np.column_stack([slot_xy, hts]))
-            else:
-                d = slot_xy - cxy[g][mi]
-                spx = cpx[g][mi] + scale[g][mi, None] * np.stack([d[:, 0], -d[:, 1]], 1)
-            colours[mi, mj] = self._sample_id_colour(image, spx)
-        ids = read_ids(colours)
-        conf = np.where(fit.n_filled[g] == 4, 1.0, 0.7) * np.exp(
-            -0.5 * (fit.rms_m[g] / 0.008) ** 2) * ballmod.size_confidence(
-                ratio[g], np.ones(len(g))) ** 0.25
-        unread = np.nonzero((ids < 0) & ((colours < 0).sum(axis=1) == 1))[0]
-        if len(unread) and self._tracks:
-            ids[unread], known = self._remembered_ids(colours[unread], team[g][unread],
-                                                      cpx[g][unread], fit_scale[unread])
-            conf[unread] *= np.where(known, 0.5, 1.0)
-        if self.camera is None:
-            s_all = float(np.median(fit_scale[ids >= 0])) if (ids >= 0).any() else 1.0
-            origin_px = cpx[g] + scale[g][:, None] * np.stack([offset[:, 0], -offset[:, 1]], 1)
-            xy = np.stack([(origin_px[:, 0] - centre_px[0]) / s_all,
-                           -(origin_px[:, 1] - centre_px[1]) / s_all], 1)
-            fit_scale = np.full(len(g), s_all)
-        else:
-            xy = origin
-        # duplicates: best first; one robot per team and id, none overlapping another
-        cand = np.nonzero(ids >= 0)[0]
-        cand = cand[np.argsort(-conf[cand], kind="stable")]
-        tg = team[g]
-        pts = xy[cand]
-        close = np.hypot(pts[:, None, 0] - pts[None, :, 0], pts[:, None, 1] - pts[None, :, 1]) \
-            < cfg.duplicate_distance_m
-        same = (tg[cand, None] == tg[None, cand]) & (ids[cand, None] == ids[None, cand])
-        clash = (close | same).tolist()
-        kept: list[int] = []
-        blocked = [False] * len(cand)
-        for a in range(len(cand)):
-            if not blocked[a]:
-                kept.append(a)
-                blocked = [x or y for x, y in zip(blocked, clash[a], strict=True)]
-        keep = cand[kept]
-        if len(keep) == 0:
-            return [], []
-        hts = np.asarray(self._heights_list)[hidx[g][keep]]
+    def _interpret(self, blobs_cls_edge, image: np.ndarray) -> _Found:
+        """Robots and balls from the blobs of one frame (or of its windows), grouped by class
+        (``find_class_blobs`` order): positions as complex numbers x + iy."""
+        blobs, cls, edge = blobs_cls_edge
+        d = blobs.data
+        n = len(d)
+        if n == 0:
+            return _Found.of(_NO_ROBOTS, None, None, None, None)
+        starts = np.searchsorted(cls, _CLASS_INDEX).tolist()  # class k: [starts[k], starts[k+1])
+        pix = d[:, U:V + 1].view(complex)[:, 0]  # u + iv
         if self.camera is not None:
-            pix = self.camera.field_to_image(np.column_stack([xy[keep], hts]))
+            # every blob on every plane: one projection (a ray that misses a plane: far off)
+            k = len(self._planes)
+            xy = self.camera.image_to_field(np.concatenate([d[:, U:V + 1]] * k) if k > 1
+                                            else d[:, U:V + 1], np.repeat(self._planes, n))
+            xy[xy != xy] = 1e6
+            plane = xy.view(complex).reshape(k, n)
+            node = self._grid_index(d[:, U:V + 1])
+            scale = self._local_maps()[1].reshape(len(self._planes), -1)[
+                self._class_plane[cls], node]
         else:
-            pix = origin_px[keep]
-        rows_out = zip(tg[keep].tolist(), ids[keep].tolist(), xy[keep].tolist(),
-                       wrap_angle(theta[keep]).reshape(-1).tolist(),
-                       np.clip(conf[keep], 0.0, 1.0).tolist(), pix.tolist(), hts.tolist(),
-                       strict=True)
-        robots = [DetectedRobot(team=TEAMS[t], robot_id=i, x_m=p[0], y_m=p[1], theta_rad=th,
-                                confidence=c, pixel_x=q[0], pixel_y=q[1], height_m=z)
-                  for t, i, p, th, c, q, z in rows_out]
-        return robots, fit_scale[keep].tolist()
+            # pixel mode: a top view, +x along u, +y against v, origin at the image centre
+            h, w = image.shape[:2]
+            plane = np.conj(pix - complex((w - 1) / 2, (h - 1) / 2))
+            scale = node = None
+        robots = self._robots(d, cls, edge, starts, pix, plane, scale, node, image)
+        return self._balls(d, edge, starts, pix, plane, scale, robots, image)
 
-    def _balls(self, blobs: Blobs, centres, cls, edge, robots, scales, plane_xy, centre_px,
-               image):
+    def _robots(self, d, cls, edge, starts, pix, plane, scale, node, image) -> _Robots:
         cfg = self.cfg
-        oi = np.nonzero((cls == _ORANGE) & (blobs.elongation <= cfg.ball_max_elongation)
-                        & ~edge)[0]
-        if len(oi) == 0 or cfg.max_balls == 0:
-            return []
-        px = centres[oi]
-        area = blobs.area_px[oi]
-        if plane_xy is not None:
-            xy = plane_xy[self._ball_plane, oi]
-            scale = self._scale_at(px, self.heights.ball_height_m)
+        t0, t1 = starts[_BLUE], starts[_PINK]  # team colours, then id dots to the end
+        el, area = d[:, ELONGATION], d[:, AREA]
+        ok = (el[t0:t1] <= cfg.max_elongation) & ~edge[t0:t1]
+        if scale is not None:  # a centre dot's size at that place
+            ratio_all = area[t0:t1] / np.maximum(_CENTRE_AREA * scale[t0:t1] ** 2, 1e-9)
+            ok &= (ratio_all >= cfg.centre_area_range[0]) & (ratio_all <= cfg.centre_area_range[1])
+        ci = ok.nonzero()[0] + t0
+        di = (el[t1:] <= cfg.max_elongation).nonzero()[0] + t1
+        if len(ci) == 0 or len(di) < 3:
+            return _NO_ROBOTS
+        team = cls[ci] - _BLUE  # 0 blue, 1 yellow
+        hp = self._team_plane[team]
+        if scale is not None:
+            s = scale[ci]
+            ratio = ratio_all[ci - t0]
+            zc = plane[hp, ci]
+            rel = plane[hp[:, None], di] - zc[:, None]
+        else:  # the scale from the centre dot's own size
+            s = np.sqrt(area[ci] / math.pi) / _R_CENTRE
+            ratio = None
+            zc = plane[ci] / s
+            rel = (plane[di] - plane[ci, None]) / s[:, None]
+        dev = np.abs(np.abs(rel) - patterns.ID_DOT_DISTANCE_M)
+        dratio = area[di] / (_DOT_AREA * s * s)[:, None]
+        valid = (dev <= cfg.ring_tol_m) & (dratio >= cfg.dot_area_range[0]) & (
+            dratio <= cfg.dot_area_range[1])
+        # only centres with three dots on their ring can make a robot
+        n_valid = np.add.reduce(valid, axis=1)
+        if not (n_valid >= 3).any():
+            return _NO_ROBOTS
+        # candidates nearest the ring first (as many columns as the most any centre has)
+        k = min(cfg.max_candidates, int(n_valid.max()))
+        order = np.where(valid, dev, np.inf).argsort(axis=1)[:, :k]  # into di
+        rows = np.arange(len(ci))[:, None]
+        dot_edge = edge[di[order]]
+        fit = fit_sorted(rel[rows, order], valid[rows, order], ~dot_edge, cfg.slot_tol_m)
+        g = ((fit.n_filled >= 3) & (fit.rms_m <= cfg.max_rms_m)).nonzero()[0]
+        if len(g) == 0:
+            return _NO_ROBOTS
+        slots = fit.slot_dot[g]  # (G, 4) into order's columns
+        has = slots >= 0
+        col = np.maximum(slots, 0)
+        colours = np.where(has, cls[di[order[g[:, None], col]]] - _PINK, -1)
+        unit, origin = fit.unit[g], zc[g] + fit.offset[g]
+        team, hp, ci, s = team[g], hp[g], ci[g], s[g]
+        if not has.all():
+            colours = self._read_missing(image, colours, unit, origin, zc[g], hp, pix[ci], s)
+        ids = read_ids(colours)
+        # confidence: 4 dots or 3, the fit residual, and the centre's size
+        conf = np.where(fit.n_filled[g] == 4, 1.0, 0.7) * np.exp(
+            -0.5 * (fit.rms_m[g] / 0.008) ** 2
+            - (0.0 if ratio is None else 0.25 / math.log(2) * np.log(ratio[g]) ** 2))
+        fit_scale = s
+        if scale is None:  # refine each robot's scale from its own dot ring
+            used = has & ~dot_edge[g[:, None], col]
+            dist = np.abs(rel[rows[g], order[g[:, None], col]])
+            mean_ring = (dist * used).sum(1) / np.maximum(used.sum(1), 1)
+            fit_scale = s * np.where(used.any(1), mean_ring / patterns.ID_DOT_DISTANCE_M, 1.0)
+        if len(self._tracks):
+            unread = np.flatnonzero((ids < 0) & ((colours < 0).sum(axis=1) == 1))
+            if len(unread):
+                ids[unread] = self._remembered_ids(colours[unread], team[unread], pix[ci[unread]],
+                                                   fit_scale[unread])
+                conf[unread] *= np.where(ids[unread] >= 0, 0.5, 1.0)
+        if scale is None:
+            s_all = float(np.median(fit_scale[ids >= 0])) if (ids >= 0).any() else 1.0
+            origin_px = pix[ci] + s * np.conj(fit.offset[g])
+            h, w = image.shape[:2]
+            origin = np.conj(origin_px - complex((w - 1) / 2, (h - 1) / 2)) / s_all
+            fit_scale = np.full(len(g), s_all)
+        keep = _strongest_apart(origin, np.where(ids >= 0, team * 16 + ids, -1), conf,
+                                cfg.duplicate_distance_m)
+        if len(keep) == 0:
+            return _NO_ROBOTS
+        ci, hp, offset = ci[keep], hp[keep], fit.offset[g[keep]]
+        if scale is not None:  # the origin's pixel: the centre's, moved by the fit offset
+            j = self._local_maps()[2].reshape(len(self._planes), -1, 2)[hp, node[ci]]
+            origin_px = pix[ci] + j[:, 0] * offset.real + j[:, 1] * offset.imag
         else:
-            # pixel mode: the scale of the robots found, else no size prior at all
-            scale = np.full(len(oi), float(np.median(scales)) if scales else 0.0)
-            s = np.where(scale > 0, scale, 1.0)
-            xy = np.stack([(px[:, 0] - centre_px[0]) / s, -(px[:, 1] - centre_px[1]) / s], 1)
-        expected = math.pi * (patterns.BALL_RADIUS_M * scale) ** 2
+            origin_px = origin_px[keep]
+        theta = np.angle(unit[keep])
+        return _Robots(team[keep], ids[keep], origin[keep], unit[keep],
+                       np.where(theta > -math.pi, theta, math.pi), np.minimum(conf[keep], 1.0),
+                       origin_px, self._planes_arr[hp], fit_scale[keep])
+
+    def _read_missing(self, image, colours, unit, origin, zc, hp, centre_px, s) -> np.ndarray:
+        """Slot colours with the slots that had no dot read from the image at their pixel."""
+        mi, mj = np.nonzero(colours < 0)
+        slot = origin[mi] + unit[mi] * _MODEL_Z[mj]
+        if self.camera is not None:
+            spx = self.camera.field_to_image(np.column_stack(
+                [slot.real, slot.imag, self._planes_arr[hp[mi]]]))
+        else:
+            spx = centre_px[mi] + s[mi] * np.conj(slot - zc[mi])
+            spx = np.column_stack([spx.real, spx.imag])
+        spx[~np.isfinite(spx)] = -10.0  # behind the camera: outside the image
+        colours = colours.copy()
+        colours[mi, mj] = self._sample_id_colour(image, spx)
+        return colours
+
+    def _balls(self, d, edge, starts, pix, plane, scale, robots: _Robots, image) -> _Found:
+        cfg = self.cfg
+        o1 = starts[_BLUE]  # orange blobs come first
+        area = d[:o1, AREA]
+        ok = (d[:o1, ELONGATION] <= cfg.ball_max_elongation) & ~edge[:o1]
+        if scale is not None:
+            s = scale[:o1]
+        else:  # pixel mode: the scale of the robots found, else no size prior at all
+            s = np.full(o1, float(np.median(robots.scale)) if len(robots.scale) else 0.0)
+        expected = _BALL_AREA * s * s
         ratio = area / np.maximum(expected, 1e-9)
-        ok = (scale <= 0) | ((ratio >= cfg.ball_area_range[0]) & (ratio <= cfg.ball_area_range[1]))
-        if plane_xy is not None and self.geometry is not None:
-            ok &= ballmod.inside_field(np.where(ok[:, None], xy, 1e6),
-                                       self.geometry.outer_extent_m(), cfg.ball_field_margin_m)
-        # off every robot top: the ball pixel seen on each team's top plane
-        for t, name in enumerate(TEAMS):
-            mine = [r for r in robots if r.team == name]
-            if mine and ok.any():
-                on_top = plane_xy[self._team_plane[t], oi] if plane_xy is not None else xy
-                ok &= ~ballmod.on_robot_top(on_top,
-                                            np.array([[r.x_m, r.y_m] for r in mine]),
-                                            np.array([r.theta_rad for r in mine]))
+        ok &= (s <= 0) | ((ratio >= cfg.ball_area_range[0]) & (ratio <= cfg.ball_area_range[1]))
+        oi = ok.nonzero()[0]
+        if len(oi) == 0 or cfg.max_balls == 0:
+            return _Found.of(robots, None, None, None, None)
+        if scale is not None:
+            xy = plane[self._ball_plane, oi]
+            if self._extent_m is not None:  # on the carpet
+                ex, ey = self._extent_m
+                m = cfg.ball_field_margin_m
+                inside = (np.abs(xy.real) <= ex + m) & (np.abs(xy.imag) <= ey + m)
+                oi, xy = oi[inside], xy[inside]
+        else:
+            xy = plane[oi] / np.where(s[oi] > 0, s[oi], 1.0)
+        if len(robots.ids) and len(oi):
+            # off every robot top: the ball pixel seen on each robot's top plane
+            top = (plane[self._team_plane[robots.team][:, None], oi] if scale is not None
+                   else xy[None, :]) - robots.xy[:, None]
+            on = (np.abs(top) < patterns.PATTERN_RADIUS_M) & (
+                (top * np.conj(robots.unit)[:, None]).real < patterns.PATTERN_FRONT_CUT_M)
+            off = ~on.any(axis=0)
+            oi, xy = oi[off], xy[off]
         # not on a team-colour dot that made no robot (its blended rim reads as orange): no
         # ball is seen that close to a robot's centre
-        ti = np.nonzero(((cls == _BLUE) | (cls == _YELLOW)) & (blobs.area_px >= 3))[0]
-        if len(ti) and ok.any():
-            if plane_xy is not None:
-                reach = np.broadcast_to((patterns.PATTERN_RADIUS_M * scale)[:, None],
-                                        (len(oi), len(ti)))
+        t0, t1 = starts[_BLUE], starts[_PINK]
+        ti = (d[t0:t1, AREA] >= 3).nonzero()[0] + t0
+        if len(ti) and len(oi):
+            if scale is not None:
+                reach = (patterns.PATTERN_RADIUS_M * s[oi])[:, None]
             else:
-                reach = np.sqrt(blobs.area_px[ti] / math.pi)[None, :] * (
-                    patterns.PATTERN_RADIUS_M / (patterns.CENTER_DOT_DIAMETER_M / 2))
-            d = np.hypot(px[:, None, 0] - blobs.u[ti][None], px[:, None, 1] - blobs.v[ti][None])
+                reach = np.sqrt(d[ti, AREA] / math.pi) * (patterns.PATTERN_RADIUS_M / _R_CENTRE)
             # a speck of team colour inside a pale ball is no robot
-            big = blobs.area_px[ti][None, :] >= 0.25 * area[:, None]
-            ok &= ~((d < reach) & big).any(axis=1)
+            near = (np.abs(pix[oi, None] - pix[ti]) < reach) & (
+                d[ti, AREA] >= 0.25 * area[oi, None])
+            off = ~near.any(axis=1)
+            oi, xy = oi[off], xy[off]
+        if len(oi) == 0:
+            return _Found.of(robots, None, None, None, None)
+        a, e, so = area[oi], expected[oi], s[oi]
         # no size prior: larger and rounder blobs first, and lone ones (a coloured marking has
         # other colours around it, a ball on the carpet has not)
-        conf = np.where(scale > 0, ballmod.size_confidence(area, expected),
-                        0.5 * (1 - np.exp(-area / 20)) / blobs.elongation[oi])
-        conf = conf * np.clip(self._redness(image, px) / 0.25, 0.0, 1.0)
-        if not (scale > 0).all():
-            others = np.nonzero((cls != _ORANGE) & (blobs.area_px >= 3))[0]
-            r = np.sqrt(area / math.pi)
-            d = np.hypot(px[:, None, 0] - blobs.u[others][None], px[:, None, 1]
-                         - blobs.v[others][None])
-            near = ((d > r[:, None]) & (d <= 4 * r[:, None])).sum(axis=1)
-            conf = np.where(scale > 0, conf, conf * 0.5 ** near)
-        idx = np.nonzero(ok)[0]
-        if len(idx) > 1:
-            idx = idx[np.argsort(-conf[idx], kind="stable")][:cfg.max_balls]
-        return [(DetectedBall(x_m=float(xy[i, 0]), y_m=float(xy[i, 1]), z_m=0.0,
-                              confidence=float(conf[i]), pixel_x=float(px[i, 0]),
-                              pixel_y=float(px[i, 1])), float(scale[i])) for i in idx]
+        conf = np.where(so > 0, ballmod.size_confidence(a, e),
+                        0.5 * (1 - np.exp(-a / 20)) / d[oi, ELONGATION])
+        conf *= np.minimum(np.maximum(self._redness(image, d[oi, U:V + 1]) / 0.25, 0.0), 1.0)
+        if not (so > 0).all():
+            others = np.flatnonzero(d[o1:, AREA] >= 3) + o1
+            r = np.sqrt(a / math.pi)[:, None]
+            dist = np.abs(pix[oi, None] - pix[others])
+            lone = 0.5 ** ((dist > r) & (dist <= 4 * r)).sum(axis=1)
+            conf = np.where(so > 0, conf, conf * lone)
+        best = np.argsort(-conf, kind="stable")[:cfg.max_balls]
+        return _Found.of(robots, xy[best], conf[best], pix[oi[best]], so[best])
 
-    # --- tracking ----------------------------------------------------------------------------
 
-    def _update_tracks(self, found: dict, t_ns: int) -> None:
-        timeout_ns = self.cfg.track_timeout_s * 1e9
-        new: dict[tuple, _Track] = {}
-        for key, (u, v, s) in found.items():
-            old = self._tracks.get(key)
-            vu = vv = 0.0
-            if old is not None and 0 < t_ns - old.t_ns <= timeout_ns:
-                dt = (t_ns - old.t_ns) / 1e9
-                vu, vv = (u - old.u) / dt, (v - old.v) / dt
-            new[key] = _Track(u, v, vu, vv, t_ns, s if s and s > 0 else 100.0)
-        self._tracks = new
+# --- what one frame found -------------------------------------------------------------------
+
+
+class _Robots(NamedTuple):
+    """The robots of one frame, as arrays: team index, id, field position and heading (complex
+    x + iy and unit e^(i theta)), heading (rad), confidence, pattern-origin pixel (u + iv),
+    height and image scale (px per m)."""
+
+    team: np.ndarray
+    ids: np.ndarray
+    xy: np.ndarray
+    unit: np.ndarray
+    theta: np.ndarray
+    conf: np.ndarray
+    pixel: np.ndarray
+    z: np.ndarray
+    scale: np.ndarray
+
+
+_NO_ROBOTS = _Robots(np.zeros(0, int), np.zeros(0, int), np.zeros(0, complex),
+                     np.zeros(0, complex), np.zeros(0), np.zeros(0), np.zeros(0, complex),
+                     np.zeros(0), np.zeros(0))
+_NO_BLOBS = (EMPTY, np.zeros(0, np.int64), np.zeros(0, bool))
+
+
+@dataclass(frozen=True)
+class _Found:
+    """One frame's messages and, per found object (``("robot", team, id)`` or ``("ball",)``,
+    the best ball only), its pixel (u, v) and image scale for the tracks."""
+
+    robots: tuple[DetectedRobot, ...]
+    balls: tuple[DetectedBall, ...]
+    keys: list[tuple]
+    state: np.ndarray  # (n, 3): u, v, px per m
+
+    @staticmethod
+    def of(robots: _Robots, ball_xy, ball_conf, ball_px, ball_scale) -> _Found:
+        """The messages, built in one pass over plain lists."""
+        r = robots
+        n = len(r.ids)
+        table = np.empty((n + (ball_xy is not None), 8))
+        for k, column in enumerate((r.xy.real, r.xy.imag, r.theta, r.conf, r.pixel.real,
+                                    r.pixel.imag, r.z, r.scale)):
+            table[:n, k] = column
+        teams = [TEAMS[t] for t in r.team.tolist()]
+        ids = r.ids.tolist()
+        msgs = tuple(DetectedRobot(team=t, robot_id=i, x_m=x, y_m=y, theta_rad=th, confidence=c,
+                                   pixel_x=u, pixel_y=v, height_m=z)
+                     for t, i, (x, y, th, c, u, v, z, _) in zip(teams, ids, table[:n].tolist(),
+                                                                strict=True))
+        keys = [("robot", t, i) for t, i in zip(teams, ids, strict=True)]
+        balls: tuple[DetectedBall, ...] = ()
+        if ball_xy is not None:
+            balls = tuple(DetectedBall(x_m=b.real, y_m=b.imag, z_m=0.0, confidence=c,
+                                       pixel_x=p.real, pixel_y=p.imag)
+                          for b, c, p in zip(ball_xy.tolist(), ball_conf.tolist(),
+                                             ball_px.tolist(), strict=True))
+            keys.append(("ball",))
+            table[n, [4, 5, 7]] = ball_px[0].real, ball_px[0].imag, ball_scale[0]
+        return _Found(msgs, balls, keys, table[:, [4, 5, 7]])
+
+
+def _strongest_apart(xy: np.ndarray, identity: np.ndarray, conf: np.ndarray,
+                     distance_m: float) -> np.ndarray:
+    """Indices of the candidates (positions complex x + iy) kept, best first: a candidate with
+    a valid identity (>= 0) is dropped when a better one kept has the same identity or lies
+    within ``distance_m``."""
+    cand = (identity >= 0).nonzero()[0]
+    cand = cand[(-conf[cand]).argsort(kind="stable")]
+    p = xy[cand]
+    clash = (np.abs(p[:, None] - p) < distance_m) | (identity[cand, None] == identity[cand])
+    np.fill_diagonal(clash, False)
+    if not clash.any():
+        return cand
+    blocked = np.zeros(len(cand), bool)
+    kept = []
+    for a in range(len(cand)):  # greedy, best first; only where some pair clashes
+        if not blocked[a]:
+            kept.append(a)
+            blocked |= clash[a]
+    return cand[kept]
+
+
+def _on_border(d: np.ndarray, w: int, h: int) -> np.ndarray:
+    """Which blobs (rows of ``Blobs.data``) touch the border of a w x h image."""
+    return ((d[:, X0:Y0 + 1] <= 0) | (d[:, X1:Y1 + 1] >= (w - 1, h - 1))).any(axis=1)
+
+
+def _overlap(windows: np.ndarray) -> bool:
+    """Whether any two windows (n, 4: x0, y0, x1, y1, ends excluded) overlap."""
+    x0, y0, x1, y1 = windows.T
+    meet = (x0[:, None] < x1) & (x0 < x1[:, None])
+    meet &= (y0[:, None] < y1) & (y0 < y1[:, None])
+    return int(np.count_nonzero(meet)) > len(windows)
+
+
+# --- tracks ---------------------------------------------------------------------------------
+
+_U, _V, _VU, _VV, _SCALE = range(5)
+
+
+@dataclass(frozen=True)
+class _Tracks:
+    """Objects found in the last frame (at ``t_ns``): key, and per key u, v (px), pixel
+    velocity (px/s) and image scale (px per m) as rows of ``state`` (n, 5)."""
+
+    keys: list[tuple]
+    state: np.ndarray
+    t_ns: int
+    is_robot: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.keys)
+
+    @staticmethod
+    def empty() -> _Tracks:
+        return _Tracks([], np.zeros((0, 5)), 0, np.zeros(0, bool))
+
+    def updated(self, found: _Found, t_ns: int, timeout_s: float) -> _Tracks:
+        """The tracks of ``found``; a key also found in this frame within ``timeout_s`` gets
+        the pixel velocity between the two."""
+        n = len(found.keys)
+        state = np.zeros((n, 5))
+        state[:, [_U, _V, _SCALE]] = found.state
+        bad = ~(state[:, _SCALE] > 0)
+        state[bad, _SCALE] = 100.0
+        dt_s = (t_ns - self.t_ns) / 1e9
+        if len(self.keys) and 0 < dt_s <= timeout_s:
+            index = {k: i for i, k in enumerate(self.keys)}
+            old = np.array([index.get(k, -1) for k in found.keys], int)
+            seen = old >= 0
+            state[seen, _VU:_VV + 1] = (state[seen, _U:_V + 1]
+                                        - self.state[old[seen], _U:_V + 1]) / dt_s
+        return _Tracks(found.keys, state, t_ns,
+                       np.array([k[0] == "robot" for k in found.keys], bool))

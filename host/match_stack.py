@@ -23,7 +23,7 @@ from core.keys import FieldKeys, TeamKeys
 from core.msgs import BallState, Team
 from host.config import StackConfig
 from host.runtime import Lockstep, Task
-from host.stack import period_ns, team_stages
+from host.stack import Spawn, period_ns, team_stages
 from planner.node import PlannerNode
 from planner.play_node import PlayNode
 from planner.roles import kickoff_positions
@@ -36,7 +36,7 @@ from sim.world import SimWorld
 from vision.node import TrackerNode
 
 TEAMS: tuple[Team, Team] = ("blue", "yellow")
-Spawn = tuple[str, int, float, float, float]
+GAME_SETTLE_S = 30.0
 
 
 def other(team: Team) -> Team:
@@ -143,7 +143,9 @@ def build_match(cfg: StackConfig, spawns: Sequence[Spawn], bus: Bus, playing: Se
         tasks += [Task(f"{team}.play", planner_ns, stack.play.tick),
                   Task(f"{team}.planner", planner_ns, stack.planner.tick),
                   Task(f"{team}.radio", radio_ns, stack.radio.tick)]
-    loop = Lockstep(bus, clock, step_ns, tasks)
+    # a game runs for minutes as fast as it can: on a loaded machine Zenoh's delivery threads
+    # may wait seconds for a core (a 2 s settle failed a self-play game under load 13)
+    loop = Lockstep(bus, clock, step_ns, tasks, settle_timeout_s=GAME_SETTLE_S)
     return Match(cfg, bus, clock, world, sim, ref_node, teams, loop, field_keys, geometry,
                  list(spawns))
 

@@ -31,7 +31,8 @@ class Task:
 class Lockstep:
     """Runs tasks in order at each multiple of their period on a stepped clock."""
 
-    def __init__(self, bus: Bus, clock: SimClock, step_ns: int, tasks: list[Task]) -> None:
+    def __init__(self, bus: Bus, clock: SimClock, step_ns: int, tasks: list[Task],
+                 settle_timeout_s: float = 2.0) -> None:
         for task in tasks:
             if task.period_ns % step_ns:
                 raise ValueError(f"task {task.name}: period {task.period_ns} ns is not a multiple "
@@ -40,6 +41,7 @@ class Lockstep:
         self.clock = clock
         self.step_ns = step_ns
         self.tasks = tasks
+        self.settle_timeout_s = settle_timeout_s   # how long a stage's delivery may take
 
     def step(self) -> int:
         """Advance one step and tick every task that is due; returns the new time."""
@@ -47,7 +49,7 @@ class Lockstep:
         for task in self.tasks:
             if t % task.period_ns == 0:
                 task.tick(t)
-                self.bus.settle()
+                self.bus.settle(self.settle_timeout_s)
         return t
 
     def run(self, duration_ns: int, speed: float = 0.0,

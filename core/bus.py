@@ -115,6 +115,13 @@ class Qos:
             raise BusError(f"qos.priority {self.priority!r} is not a Zenoh priority")
 
 
+#: Camera images: a lower lane than control traffic (a wheel packet waits behind at most one
+#: 64 KB batch of a frame, not the whole frame) and dropped rather than waited for when the link
+#: is full: a late image is worth nothing and must never stall its publisher (the simulator's
+#: physics loop). Measured delivering every frame of 47 KB and 1.4 MB on loopback (docs/sim.md).
+IMAGE_QOS = Qos(express=False, congestion="drop", priority="data")
+
+
 def free_tcp_port(host: str = "127.0.0.1") -> int:
     """A TCP port on ``host`` that nobody listens on right now (for a listen endpoint that other
     processes must be told; it could be taken before it is used)."""
@@ -358,6 +365,7 @@ class Queue(_Inbox, Generic[T]):
     def __init__(self, kind: type | None, maxlen: int) -> None:
         super().__init__(kind)
         self._items: collections.deque[tuple[str, Any]] = collections.deque()
+        self._arrived = threading.Condition(self._lock)
         self.maxlen = maxlen
         self.overflowed = 0
 
@@ -366,6 +374,12 @@ class Queue(_Inbox, Generic[T]):
             self._items.popleft()
             self.overflowed += 1
         self._items.append((key, value))
+        self._arrived.notify_all()
+
+    def wait(self, timeout_s: float) -> bool:
+        """Block until something is waiting to be drained or ``timeout_s`` passed; whether it is."""
+        with self._arrived:
+            return self._arrived.wait_for(lambda: bool(self._items), timeout_s)
 
     def drain(self) -> list[tuple[str, T]]:
         """Everything that arrived since the previous drain, as (key, value) in arrival order."""
@@ -465,9 +479,9 @@ class Bus:
         for callback in direct:
             self._dispatch(callback, key, payload)
 
-    def publish(self, key: str, msg: Any) -> None:
-        """Encode a message with ``core.codec`` and publish it."""
-        self.put(key, encode(msg))
+    def publish(self, key: str, msg: Any, qos: Qos | None = None) -> None:
+        """Encode a message with ``core.codec`` and publish it (``qos`` as for ``put``)."""
+        self.put(key, encode(msg), qos)
 
     def _local_route(self, key: str) -> list[_Inbox]:
         route = self._routes.get(key)

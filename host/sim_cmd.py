@@ -181,8 +181,7 @@ def serve_sim(args: argparse.Namespace) -> int:
         tick = pacer.tick
         if protocol:
             server = stack.enter_context(SimProtocolServer(
-                node, bus, cfg.sim_protocol, cfg.robot, {color: key}, field_keys,
-                cfg.sim.ball.radius_m))
+                node, bus, cfg.sim_protocol, cfg.robot, {color: key}, field_keys))
 
             def tick(wall_ns: int) -> None:
                 pacer.tick(wall_ns)

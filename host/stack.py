@@ -23,13 +23,13 @@ from core.keys import FieldKeys, TeamKeys
 from core.msgs import BallState
 from host.config import StackConfig
 from host.runtime import Lockstep, Task
+from host.vision_cmd import stack_heights
 from planner.node import PlannerNode
 from radio.node import RadioNode, load_key
 from sim.frames import LocalFrames
 from sim.node import SimNode
 from sim.realism import RealismConfig, load_preset
 from sim.world import SimWorld
-from vision.detector import ObjectHeights
 from vision.node import TrackerNode, VisionNode
 
 NS_PER_S = 1_000_000_000
@@ -86,8 +86,7 @@ def build_embedded(cfg: StackConfig, spawns: Sequence[tuple[str, int, float, flo
     vision = None
     if cfg.sim_io.camera_path == "frames":
         cameras = {cam.camera_id: cam for cam in sim.cameras}
-        heights = ObjectHeights(robot_height_m={t: cfg.robot.height_m for t in ("blue", "yellow")},
-                                ball_height_m=cfg.sim.ball.radius_m)
+        heights = stack_heights(cfg)
         frames = LocalFrames()
         sim.frame_sink = frames.push
         vision = VisionNode(bus, frames, cameras, heights, cfg.vision.detector,

@@ -5,6 +5,11 @@ The source comes from ``[vision]`` (``vision.config.VisionConfig``); ``--source`
 folder) is played at its frame rate like a live camera and stamped on the monotonic clock. Runs
 until SIGINT, SIGTERM, ``--duration`` or the end of the footage; the source and the bus are
 closed on every way out.
+
+``--calib bus`` takes the camera models from the VisionGeometry on ``{field}/vision/geometry``
+instead of a file (``smallsize sim serve`` repeats its rig's there): the process waits for the
+first one before it reads frames and follows later changes; objects are projected at the
+profile's robot height and ball radius, as the simulator draws them.
 """
 
 from __future__ import annotations
@@ -23,6 +28,9 @@ if TYPE_CHECKING:  # the parser is built without importing OpenCV, Zenoh or the 
 
 #: How long one read waits for a frame before the loop checks for a stop again.
 READ_TIMEOUT_S = 0.05
+
+#: the ``vision.calibration`` value that takes the camera models from the bus's geometry
+BUS_CALIBRATION = "bus"
 
 #: command-line options that stand for ``vision.*`` keys
 SUGAR = {"source": "source", "path": "path", "calib": "calibration", "colours": "colours",
@@ -78,6 +86,15 @@ def heights_of(calibration: Calibration | None) -> ObjectHeights:
                          ball_height_m=calibration.ball_height_m)
 
 
+def stack_heights(cfg: StackConfig) -> ObjectHeights:
+    """The profile's robot height (both teams) and ball radius: where the simulator draws the
+    patterns and the ball's centre."""
+    from vision.detector import ObjectHeights
+
+    return ObjectHeights(robot_height_m={t: cfg.robot.height_m for t in ("blue", "yellow")},
+                         ball_height_m=cfg.sim.ball.radius_m)
+
+
 def run_vision(args: argparse.Namespace) -> int:
     from core.bus import Bus, part_config
     from core.camera import load_calibration
@@ -85,32 +102,57 @@ def run_vision(args: argparse.Namespace) -> int:
     from core.geometry import field
     from host.config import load_stack
     from host.process import StopFlag, say, stack_keys
-    from vision.node import VisionNode
+    from vision.node import BusCameras, VisionNode
+    from vision.sources import BusFrameSource
 
     cfg = load_stack(args.config, [*args.overrides, *vision_overrides(args)])
     field_keys, _ = stack_keys(cfg)
     vc = cfg.vision
-    calibration = load_calibration(vc.calibration) if vc.calibration else None
+    from_bus = vc.calibration == BUS_CALIBRATION
+    calibration = load_calibration(vc.calibration) if vc.calibration and not from_bus else None
     cameras = None if calibration is None else dict(calibration.cameras)
+    heights = stack_heights(cfg) if from_bus else heights_of(calibration)
     geometry = field(cfg.field.division)
     clock = MonotonicClock()
+    node = source = None
+    rejects: dict[str, int] = {}
     with StopFlag(args.duration) as stop, Bus(part_config(cfg.bus)) as bus:
-        source, cameras = open_source(cfg, bus, field_keys, cameras)
-        try:
-            node = VisionNode(bus, source, cameras, heights_of(calibration), vc.detector,
-                              vc.colours, geometry, field_keys, read_timeout_s=READ_TIMEOUT_S)
-            mode = (f"cameras {sorted(cameras)}" if cameras is not None
-                    else "pixel mode (no calibration)")
-            say("vision", f"source {vc.source}{' ' + vc.path if vc.path else ''}, {mode}, "
-                          f"publishing {field_keys.detection('*')}")
-            while not stop() and not source.finished:
-                node.tick(clock.now_ns())
-        finally:
-            source.close()
-        why = stop.signal_name or ("end of footage" if source.finished else "duration")
-        rejects = dict(node.rejects.counts)
-        rejects.update({f"source_{k}": v for k, v in getattr(source, "rejected", {}).items()})
-        say("vision", f"stopped ({why}): {node.frames_detected} frames detected, rejected "
+        follow = BusCameras(bus, field_keys) if from_bus else None
+        if follow is not None:
+            say("vision", f"waiting for the cameras' calibrations on {follow.key}")
+            while not follow.poll() and not stop.wait(READ_TIMEOUT_S):
+                pass
+            cameras = follow.cameras
+        if not stop():
+            source, cameras = open_source(cfg, bus, field_keys, cameras)
+            try:
+                node = VisionNode(bus, source, cameras, heights, vc.detector, vc.colours,
+                                  geometry, field_keys, read_timeout_s=READ_TIMEOUT_S,
+                                  clock=clock)
+                mode = (f"cameras {sorted(cameras)}" if cameras is not None
+                        else "pixel mode (no calibration)")
+                say("vision", f"source {vc.source}{' ' + vc.path if vc.path else ''}, {mode}"
+                              f"{' from ' + follow.key if follow else ''}, publishing "
+                              f"{field_keys.detection('*')}")
+                while not stop() and not source.finished:
+                    if follow is not None and follow.poll():
+                        node.set_cameras(follow.cameras)
+                        if isinstance(source, BusFrameSource):
+                            source.cameras = set(follow.cameras)
+                        say("vision", f"new calibrations from {follow.key}: cameras "
+                                      f"{sorted(follow.cameras)}")
+                    node.tick(clock.now_ns())
+            finally:
+                source.close()
+            rejects.update(node.rejects.counts)
+            rejects.update({f"source_{k}": v
+                            for k, v in getattr(source, "rejected", {}).items()})
+        if follow is not None:
+            rejects.update({f"geometry_{k}": v for k, v in follow.rejects.counts.items()})
+        finished = source is not None and source.finished
+        why = stop.signal_name or ("end of footage" if finished else "duration")
+        detected = node.frames_detected if node is not None else 0
+        say("vision", f"stopped ({why}): {detected} frames detected, rejected "
                       f"{rejects or 'none'}, {bus.callback_errors} callback errors")
     return 0
 
@@ -122,7 +164,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--path", default=None, metavar="PATH",
                    help="video file, image folder or camera device index (vision.path)")
     p.add_argument("--calib", default=None, metavar="CAL",
-                   help="calibration TOML (vision.calibration; none: pixel mode)")
+                   help="calibration TOML, or 'bus' for the cameras of the geometry on "
+                        "{field}/vision/geometry (vision.calibration; none: pixel mode)")
     p.add_argument("--colours", default=None, metavar="PROFILE",
                    help="colour profile name or file (vision.colours)")
     p.add_argument("--fps", type=float, default=None,

@@ -14,6 +14,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
+from core.bus import Qos
 from core.clock import Clock
 from core.msgs import restamp
 
@@ -29,11 +30,11 @@ class WallStampedBus:
         self._sim_now = sim_now
         self._speed = speed
 
-    def publish(self, key: str, msg: Any) -> None:
+    def publish(self, key: str, msg: Any, qos: Qos | None = None) -> None:
         wall = self._clock.now_ns()
         sim = self._sim_now()
         speed = self._speed() or 1.0
-        self._bus.publish(key, restamp(msg, lambda t: wall - round((sim - t) / speed)))
+        self._bus.publish(key, restamp(msg, lambda t: wall - round((sim - t) / speed)), qos)
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._bus, name)

@@ -3,7 +3,9 @@
 ``SimNode.tick(t_ns)`` is one physics step. Around the pure ``SimWorld`` it models what lies
 between the stack and real robots: radio latency and command loss on the way in; the camera rig's
 frame times, per-camera visibility, detection noise, misses and delay on the way out
-(``sim.realism``), and optionally the rendered images. The ``{field}/sim/control`` queryable
+(``sim.realism``), and optionally the rendered images. Like SSL-Vision it repeats the field
+geometry with its cameras' calibrations on ``{field}/vision/geometry`` (a vision process run on
+the rendered images takes its camera models from there). The ``{field}/sim/control`` queryable
 (pause, step, speed, teleport, reset, state) is answered from the owning loop.
 """
 
@@ -14,15 +16,17 @@ from collections.abc import Callable
 from typing import Annotated, Literal
 
 import cv2
+import msgspec
 import numpy as np
 from msgspec import Meta
 
 from core import codec
-from core.bus import Bus
+from core.bus import IMAGE_QOS, Bus
 from core.config import Section
 from core.keys import FieldKeys, TeamKeys, key_id
 from core.msgs import MAX_SIM_STEPS, CameraFrame, SimControl, SimControlReply
 from core.rejects import Rejects
+from core.ssl_vision import geometry_of
 from sim.camera import CameraRenderer, SimCameraConfig, overhead_rig
 from sim.frames import RenderedFrame
 from sim.realism import RealismConfig, drop_command, frame_delay_ns, noisy_detections
@@ -40,6 +44,10 @@ class SimIoConfig(Section, kw_only=True):
     vision``; an embedded run hands the images to its vision node in-process through
     ``SimNode.frame_sink`` instead); ``both``, the two (the detections feed the tracker, the
     images are for viewers or a vision process under test).
+
+    ``geometry_period_s``: the field and the rig's calibrations (``VisionGeometry``) go out at
+    the first step and again this often, so a vision process or league tool started later gets
+    them (SSL-Vision repeats its geometry every 3 s).
     """
 
     truth_rate_hz: float = 100.0
@@ -47,6 +55,7 @@ class SimIoConfig(Section, kw_only=True):
     camera_path: Literal["detections", "frames", "both"] = "detections"
     frame_encoding: Literal["jpeg", "png", "bgr8"] = "jpeg"
     jpeg_quality: Annotated[int, Meta(ge=1, le=100)] = 90
+    geometry_period_s: Annotated[float, Meta(gt=0)] = 1.0
 
 
 class SimNode:
@@ -62,6 +71,11 @@ class SimNode:
         self.io = io or SimIoConfig()
         self.camera_config = cameras or SimCameraConfig()
         self.cameras = overhead_rig(world.geometry, self.camera_config)
+        #: the field and the rig's calibrations, as an SSL-Vision of these cameras sends them
+        self.geometry = geometry_of(world.geometry, self.cameras,
+                                    ball_radius_m=world.config.ball.radius_m,
+                                    max_robot_radius_m=world.robot_config.radius_m,
+                                    source="smallsize-sim")
         height = world.robot_config.height_m
         self.renderers = ([CameraRenderer(cam, world.geometry, self.camera_config, height,
                                           world.robot_config, seed=seed + cam.camera_id)
@@ -84,6 +98,7 @@ class SimNode:
         self.frame_sink: Callable[[RenderedFrame], None] | None = None
         self._next_truth_ns = 0
         self._next_telemetry_ns = 0
+        self._next_geometry_ns = 0
         self.frame_number = 0
         self.commands_dropped = 0
         self.packets_unaddressed = 0
@@ -139,10 +154,15 @@ class SimNode:
             if self.frame_sink is not None:
                 self.frame_sink(frame)
             else:
-                self.bus.publish(self._frame_keys[frame.camera_id], self._encode(frame))
+                self.bus.publish(self._frame_keys[frame.camera_id], self._encode(frame),
+                                 IMAGE_QOS)
         while self._detection_line and self._detection_line[0][0] <= now:
             _, key, msg = self._detection_line.popleft()
             self.bus.publish(key, msg)
+        if now >= self._next_geometry_ns:
+            self._next_geometry_ns = now + round(NS_PER_S * self.io.geometry_period_s)
+            self.bus.publish(self.field_keys.geometry,
+                             msgspec.structs.replace(self.geometry, t_ns=now))
         if now >= self._next_truth_ns:
             self._next_truth_ns += round(NS_PER_S / self.io.truth_rate_hz)
             self.bus.publish(self.field_keys.sim_truth, self.world.truth())

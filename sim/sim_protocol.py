@@ -45,7 +45,6 @@ from core.proto import ssl_sim_common_pb2 as common_pb
 from core.proto import ssl_sim_control_pb2 as control_pb
 from core.proto import ssl_sim_robot_control_pb2 as robot_pb
 from core.rejects import Rejects
-from core.ssl_vision import geometry_of
 from core.ssl_vision_out import SslVisionSender
 from core.udp import Address, drain, open_receiver, open_sender, parse_address, send
 
@@ -101,7 +100,7 @@ class SimProtocolServer:
 
     def __init__(self, node, bus: Bus, cfg: SimProtocolConfig, robot: RobotConfig,
                  keys: dict[str, bytes | None] | None = None,
-                 field_keys: FieldKeys | None = None, ball_radius_m: float | None = None,
+                 field_keys: FieldKeys | None = None,
                  now_ns: Callable[[], int] = time.monotonic_ns) -> None:
         self.node = node
         self.world = node.world
@@ -131,10 +130,8 @@ class SimProtocolServer:
         except Exception:
             self.close()
             raise
-        geometry = geometry_of(self.world.geometry, node.cameras, ball_radius_m=ball_radius_m,
-                               max_robot_radius_m=robot.radius_m, source="smallsize-sim")
         self.vision = SslVisionSender(bus, vision_sock, vision_to, EpochMap.now(node.t_ns),
-                                      field_keys, geometry)
+                                      field_keys, node.geometry)
 
     def _listen(self, addr: Address, name: str) -> socket.socket:
         sock = open_receiver(addr, f"sim_protocol.{name}")

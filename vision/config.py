@@ -5,7 +5,9 @@
 or device file), ``video`` (a file), ``folder`` (images sorted by name), ``sim`` (the
 simulator's renderer run in this process on the sim's truth). ``camera_id`` names the camera of a
 one-camera source; ``fps`` overrides the video's rate (and gives the folder's). ``calibration`` is
-a calibration TOML (empty: pixel mode), ``colours`` a colour profile (name or file).
+a calibration TOML, ``"bus"`` for the camera models of the VisionGeometry on
+``{field}/vision/geometry`` (what ``smallsize sim serve`` repeats for its rig; a file named
+``bus`` is ``./bus``), or empty (pixel mode); ``colours`` a colour profile (name or file).
 """
 
 from __future__ import annotations

@@ -2,9 +2,15 @@
 (DetectionFrames of every camera and our sent commands in, the team's WorldState out).
 
 ``VisionNode.tick(t_ns)`` reads what its source has, runs the detector of each frame's camera
-and publishes ``{field}/vision/detection/{cam}`` stamped ``t_sent_ns = t_ns``; sources that
-deliver ready detections (SSL-Vision) pass through. A frame of a camera without a calibration,
+and publishes ``{field}/vision/detection/{cam}`` stamped ``t_sent_ns = t_ns`` (lock-step), or,
+given a clock (a process), with the clock's time as each frame goes out: the read may wait for a
+frame and the detection takes its time, both after the tick began. Sources that deliver ready
+detections (SSL-Vision) pass through. A frame of a camera without a calibration,
 or of the wrong size for it, is rejected and counted.
+
+``BusCameras`` follows the camera models of the VisionGeometry on ``{field}/vision/geometry``
+(``smallsize sim serve`` repeats its rig's there; SSL-Vision's arrives through ``smallsize
+vision --ssl-vision``), for a vision process that has no calibration file of its own.
 
 ``TrackerNode.tick(t_ns)`` checks what arrived, hands it to the ``Tracker``, processes, and, when
 a frame arrived, publishes the world predicted to ``t_ns`` (the WorldState's ``t_ns`` says so).
@@ -17,12 +23,15 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
+import msgspec
+
 from core.bus import Bus
-from core.camera import CameraModel
-from core.clock import NS_PER_S
+from core.camera import CalibrationError, CameraModel
+from core.clock import NS_PER_S, Clock
 from core.geometry import FieldGeometry
 from core.keys import FieldKeys, TeamKeys, key_id
-from core.msgs import DetectionFrame, RobotCommand
+from core.msgs import CameraCalibration, DetectionFrame, RobotCommand, VisionGeometry
+from core.ssl_vision import cameras_of
 from core.udp import Rejects
 from vision.colour import ColourProfile, load_profile
 from vision.detector import Detector, DetectorConfig, FrameError, ObjectHeights
@@ -45,8 +54,10 @@ class VisionNode:
                  heights: ObjectHeights | None = None, cfg: DetectorConfig | None = None,
                  profile: ColourProfile | str | None = None,
                  geometry: FieldGeometry | None = None,
-                 field_keys: FieldKeys | None = None, read_timeout_s: float = 0.0) -> None:
+                 field_keys: FieldKeys | None = None, read_timeout_s: float = 0.0,
+                 clock: Clock | None = None) -> None:
         self.bus = bus
+        self.clock = clock
         self.source = source
         self.cameras = None if cameras is None else dict(cameras)
         self.heights = heights
@@ -72,9 +83,20 @@ class VisionNode:
             self.detectors[camera_id] = det
         return det
 
+    def set_cameras(self, cameras: Mapping[int, CameraModel]) -> None:
+        """Detect with these camera models from now on (each camera's detector starts afresh)."""
+        self.cameras = dict(cameras)
+        self.detectors.clear()
+
     def tick(self, t_ns: int) -> None:
         for item in self.source.read(self.read_timeout_s):
-            frame = item if isinstance(item, DetectionFrame) else self.detect(item, t_ns)
+            if isinstance(item, DetectionFrame):
+                frame = item
+            else:
+                frame = self.detect(item, t_ns)
+                if frame is not None and self.clock is not None:
+                    frame = msgspec.structs.replace(frame, t_sent_ns=max(
+                        self.clock.now_ns(), frame.t_capture_ns))
             if frame is None:
                 continue
             key = self._detection_keys.get(frame.camera_id)
@@ -98,6 +120,47 @@ class VisionNode:
             return None
         self.frames_detected += 1
         return out
+
+
+class BusCameras:
+    """The camera models of the newest VisionGeometry on ``{field}/vision/geometry``.
+
+    ``poll`` takes what arrived; a geometry without cameras or with one that does not make a
+    camera model is rejected (counted, logged) and the models in use stay.
+    """
+
+    def __init__(self, bus: Bus, field_keys: FieldKeys | None = None) -> None:
+        self.key = (field_keys or FieldKeys()).geometry
+        self._latest = bus.latest(self.key, VisionGeometry)
+        self.cameras: dict[int, CameraModel] | None = None
+        self._calibrations: tuple[CameraCalibration, ...] | None = None
+        self.rejects = Rejects("vision geometry")
+        self.updates = 0
+
+    @property
+    def decode_errors(self) -> int:
+        return self._latest.decode_errors
+
+    def poll(self) -> bool:
+        """Take a geometry that arrived; True when it changed the camera models."""
+        geom = self._latest.take().get(self.key)
+        if geom is None or geom.cameras == self._calibrations:
+            return False
+        if not geom.cameras:
+            self.rejects("no_cameras", f"{geom.source} geometry has no camera calibration")
+            return False
+        ids = [c.camera_id for c in geom.cameras]
+        if len(set(ids)) != len(ids):
+            self.rejects("camera_ids", f"{geom.source} geometry repeats camera ids {ids}")
+            return False
+        try:
+            cameras = cameras_of(geom)
+        except CalibrationError as exc:
+            self.rejects("camera", str(exc))
+            return False
+        self.cameras, self._calibrations = cameras, geom.cameras
+        self.updates += 1
+        return True
 
 
 class TrackerNode:

@@ -237,9 +237,8 @@ class BusFrameSource:
 
     def read(self, timeout_s: float = 0.0) -> list[Frame]:
         items = self._inbox.drain()
-        if not items and timeout_s > 0:
-            time.sleep(timeout_s)
-            items = self._inbox.drain()
+        if not items and timeout_s > 0 and self._inbox.wait(timeout_s):
+            items = self._inbox.drain()   # returns as a frame arrives, not after the timeout
         out = []
         for key, msg in items:
             if camera_frame_id(key) != msg.camera_id:

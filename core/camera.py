@@ -61,7 +61,8 @@ def undistort_radius(r_d, k: float):
 
 def quaternion_to_matrix(q0: float, q1: float, q2: float, q3: float) -> np.ndarray:
     """Rotation matrix of the quaternion (x, y, z, w) = (q0, q1, q2, q3), normalised first."""
-    x, y, z, w = np.array([q0, q1, q2, q3], dtype=float) / math.sqrt(q0**2 + q1**2 + q2**2 + q3**2)
+    # hypot: no overflow for components near the float limit (q0**2 would raise)
+    x, y, z, w = np.array([q0, q1, q2, q3], dtype=float) / math.hypot(q0, q1, q2, q3)
     return np.array([
         [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
         [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
@@ -179,7 +180,7 @@ class SslCamera(CameraModel):
                  pixel_image_height: int | None = None) -> None:
         if not focal_length > 0:
             raise ValueError(f"camera {camera_id}: focal_length must be > 0, got {focal_length}")
-        if q0 == q1 == q2 == q3 == 0:
+        if not math.hypot(q0, q1, q2, q3) > 0:
             raise ValueError(f"camera {camera_id}: quaternion q0..q3 is all zero")
         super().__init__(camera_id, quaternion_to_matrix(q0, q1, q2, q3),
                          np.array([tx, ty, tz]) / 1000.0, pixel_image_width, pixel_image_height)

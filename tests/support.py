@@ -75,6 +75,25 @@ def blob_centres(mask, min_area: float):
     return np.array(out).reshape(-1, 2)
 
 
+def remote_ports(pid: int) -> list[int]:
+    """The remote ports of the established TCP connections of ``pid``."""
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        try:
+            target = fd.readlink().as_posix()
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+    remotes = []
+    for table in ("tcp", "tcp6"):
+        for line in Path(f"/proc/{pid}/net/{table}").read_text().splitlines()[1:]:
+            cols = line.split()
+            if cols[9] in inodes and cols[3] == "01":       # ESTABLISHED
+                remotes.append(cols[2])
+    return [int(r.rsplit(":", 1)[1], 16) for r in remotes]
+
+
 def endpoint(port: int) -> str:
     """The loopback TCP endpoint of ``port``."""
     return f"tcp/127.0.0.1:{port}"

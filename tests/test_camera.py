@@ -118,6 +118,13 @@ def test_quaternion_matrix_round_trip(a, b, c, d):
     assert min(np.abs(back - q).max(), np.abs(back + q).max()) < 1e-9
 
 
+@pytest.mark.parametrize("scale", [1.7976931348623157e308, 1e-300, 2.0**-1070])
+def test_quaternions_at_the_float_limits_are_normalised_not_an_overflow(scale):
+    # a geometry packet may carry any float: q**2 overflowed (OverflowError) or underflowed
+    rot = cm.quaternion_to_matrix(0.5 * scale, -0.5 * scale, 0.5 * scale, 0.5 * scale)
+    np.testing.assert_allclose(rot, cm.quaternion_to_matrix(0.5, -0.5, 0.5, 0.5), atol=1e-12)
+
+
 @settings(derandomize=True, max_examples=60, deadline=None)
 @given(st.floats(-2, 2), st.floats(-1.5, 1.5), st.floats(3.0, 5.0), st.floats(0.0, 0.4),
        st.floats(-3.2, 3.2), st.floats(0.0, 0.2))

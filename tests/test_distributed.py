@@ -1,27 +1,32 @@
 """The stack as separate processes through one ``smallsize router`` on loopback.
 
-``sim serve --wall-clock`` (the simulator publishes the detections: no ``smallsize vision`` of
-our own cameras exists on main yet), ``tracker``, ``planner`` and ``radio`` run as subprocesses;
-each and this test's observer are Zenoh clients of the router, so all traffic goes through it
-and nobody listens or scouts (asserted from /proc). ``goto_3m``'s order goes out, its checks are
-evaluated on the simulator's truth; then a second goal, the planner is killed mid-way (every
-robot stops), restarted, and the robot reaches the goal without anything else restarted.
+``sim serve --wall-clock``, ``tracker``, ``planner`` and ``radio`` run as subprocesses, and with
+the ``frames`` camera path ``smallsize vision`` too: the simulator then publishes rendered images
+only (and its rig's calibrations on the geometry key), the vision process detects in them with
+the calibrations it took from the bus, and the tracker tracks what it publishes. Each process and
+this test's observer are Zenoh clients of the router, so all traffic goes through it and nobody
+listens or scouts (asserted from /proc). ``goto_3m``'s order goes out, its checks are evaluated
+on the simulator's truth; then a second goal, the planner is killed mid-way (every robot stops),
+restarted, and the robot reaches the goal without anything else restarted.
 """
 
 from __future__ import annotations
 
 import math
+import re
 import signal
 import time
 
 import msgspec
+import numpy as np
 import pytest
-from support import endpoint, free_port, process_sockets, wait_for
+from support import endpoint, free_port, process_sockets, remote_ports, wait_for
 
 from core import codec
 from core.bus import Bus, BusConfig
 from core.keys import FieldKeys, TeamKeys
 from core.msgs import (
+    DetectionFrame,
     MotionGoal,
     PoseGoal,
     RobotPlan,
@@ -41,6 +46,11 @@ TEAM = TeamKeys("blue")
 FIELD = FieldKeys()
 NS_PER_S = 1_000_000_000
 
+#: The rendered-frames rig this 2-core machine keeps at real time (docs/deployment.md, "The
+#: simulator's cameras as images"): two cameras at 15 Hz, raw BGR on the bus.
+FRAMES_RIG = ["--set", 'sim_io.camera_path="frames"', "--set", 'sim_io.frame_encoding="bgr8"',
+              "--set", "sim_camera.grid=[2, 1]", "--set", "sim_camera.fps=15"]
+
 
 class Observer:
     """This test on the bus: scenario driver (goals, teleport) and recorder of the truth."""
@@ -50,12 +60,15 @@ class Observer:
         self._truth = self.bus.queue(FIELD.sim_truth, SimTruth, maxlen=200_000)
         self._world = self.bus.latest(TEAM.world, WorldState)
         self._plans = self.bus.queue(TEAM.plan("*"), RobotPlan, maxlen=10_000)
+        self._detections = self.bus.queue(FIELD.detection("*"), DetectionFrame, maxlen=100_000)
         self.truth: list[SimTruth] = []
         self.plans: list[RobotPlan] = []
+        self.detections: list[DetectionFrame] = []
 
     def collect(self) -> None:
         self.truth += [t for _, t in self._truth.drain()]
         self.plans += [p for _, p in self._plans.drain()]
+        self.detections += [d for _, d in self._detections.drain()]
 
     def world(self) -> WorldState | None:
         return self._world.get(TEAM.world)
@@ -89,8 +102,21 @@ def recording_of(truth: list[SimTruth], t0_ns: int, order: sc.PoseOrder,
     return rec
 
 
+def detection_error_m(truth: list[SimTruth], detections: list[DetectionFrame]) -> np.ndarray:
+    """Distance of each detection of robot 0 from the truth interpolated to its capture time."""
+    t = np.array([x.t_ns for x in truth], dtype=float)
+    xy = np.array([(x.robots[0].x_m, x.robots[0].y_m) for x in truth])
+    det = np.array([(d.t_capture_ns, r.x_m, r.y_m) for d in detections for r in d.robots
+                    if r.robot_id == 0 and t[0] <= d.t_capture_ns <= t[-1]])
+    return np.hypot(det[:, 1] - np.interp(det[:, 0], t, xy[:, 0]),
+                    det[:, 2] - np.interp(det[:, 0], t, xy[:, 1]))
+
+
 @pytest.mark.slow
-def test_stack_as_processes_through_a_router_runs_goto_3m_and_survives_a_planner_restart(procs):
+@pytest.mark.parametrize("camera_path", ["detections", "frames"])
+def test_stack_as_processes_through_a_router_runs_goto_3m_and_survives_a_planner_restart(
+        procs, camera_path):
+    frames = camera_path == "frames"
     scenario = sc.load_scenario("goto_3m")
     robot = scenario.robots[0]
     order = scenario.orders[0]
@@ -102,9 +128,11 @@ def test_stack_as_processes_through_a_router_runs_goto_3m_and_survives_a_planner
     t_start = time.monotonic()
     procs(["router", "--duration", "170", "--set", f'bus.listen=["{router}"]'], "router")
     wait_for(lambda: router_up(port), 30, "the router")   # a client fails if it is not up
-    sim = procs(["sim", "serve", "--wall-clock", "--duration", "170", *client,
+    sim = procs(["sim", "serve", "--wall-clock", "--headless", "--duration", "170", *client,
                  "--set", f'realism="{scenario.realism}"', "--set", f"sim.seed={scenario.seed}",
-                 "--set", "sim_io.truth_rate_hz=1000"], "sim")
+                 "--set", "sim_io.truth_rate_hz=1000", *(FRAMES_RIG if frames else [])], "sim")
+    vision = (procs(["vision", "--calib", "bus", "--duration", "170", *client], "vision")
+              if frames else None)
     tracker = procs(["tracker", "--duration", "170", *client], "tracker")
     planner_args = ["planner", "--duration", "170", *client]
     planner = procs(planner_args, "planner")
@@ -116,7 +144,8 @@ def test_stack_as_processes_through_a_router_runs_goto_3m_and_survives_a_planner
         timings["start_s"] = time.monotonic() - t_start
 
         # no multicast anywhere, nobody but the router listens, every connection is to it
-        for proc in (sim, tracker, planner, radio):
+        others = [sim, tracker, radio, *([vision] if vision else [])]
+        for proc in (*others, planner):
             tcp, udp = process_sockets(proc.p.pid)
             assert udp == [], (proc.out, udp)
             assert tcp == [], (proc.out, tcp)
@@ -126,6 +155,10 @@ def test_stack_as_processes_through_a_router_runs_goto_3m_and_survives_a_planner
         reply = obs.sim(op="teleport_robot", team="blue", robot_id=0, x_m=robot.x_m,
                         y_m=robot.y_m, theta_rad=math.radians(robot.theta_deg))
         assert reply.ok, reply.error
+        # scenario time 0 is the robot standing at its start, known to the stack: the tracker
+        # (a camera frame period and the vision delay behind) has seen the teleport
+        wait_for(lambda: tracked_at(obs.world(), robot.x_m, robot.y_m), 10,
+                 "the tracker to see the teleported robot")
         time.sleep(order.at_s)
         obs.collect()
         t_goal = obs.goal(order.x_m, order.y_m, math.radians(order.theta_deg))
@@ -141,8 +174,25 @@ def test_stack_as_processes_through_a_router_runs_goto_3m_and_survives_a_planner
         results = evaluate(rec, checks)
         for r in results:
             print(r.line())
-        assert all(r.passed for r in results), [r.line() for r in results]
+        # the simulator's pace over the run (truth at 1 kHz of sim time, stamped on the wall):
+        # below 1 the machine could not give it the CPU it needs, and wall-clock control
+        # loops and physics no longer agree
+        window = [t for t in obs.truth if t.t_ns >= t_goal]
+        timings["sim_real_time_factor"] = len(window) / 1000 / max(
+            (window[-1].t_ns - t_goal) / NS_PER_S, 1e-9) if window else 0.0
+        assert all(r.passed for r in results), ([r.line() for r in results], timings)
         timings["goto_3m_s"] = scenario.duration_s
+        if frames:
+            # what the tracker tracked came from the vision process: the simulator publishes
+            # no detections on this path, so every one is our detector's, in both cameras, on
+            # the calibrations it took from the bus (a wrong model puts the robot elsewhere)
+            seen = [d for d in obs.detections if d.t_capture_ns >= t_goal]
+            assert {d.camera_id for d in seen if d.robots} == {0, 1}
+            assert all(d.t_sent_ns >= d.t_capture_ns for d in seen)
+            err = detection_error_m(obs.truth, seen)
+            timings["detection_rms_mm"] = float(np.sqrt(np.mean(err**2))) * 1e3
+            assert len(err) > 15 * (scenario.duration_s - order.at_s) and \
+                timings["detection_rms_mm"] < 5, timings
 
         # the planner dies mid-way to a second goal: every robot stops ...
         obs.goal(-1.5, -0.5, 0.0)
@@ -169,12 +219,16 @@ def test_stack_as_processes_through_a_router_runs_goto_3m_and_survives_a_planner
                  "the robot at the second goal")
         timings["restart_to_goal_s"] = time.monotonic() - t_restart
         assert math.hypot(held.x_m + 1.5, held.y_m + 0.5) > 0.3   # it had stopped short of it
-        for proc in (sim, tracker, radio):
+        for proc in others:
             assert proc.p.poll() is None, proc.output()
     finally:
         if obs is not None:
             obs.bus.close()
-    assert radio.stop() == 0 and tracker.stop() == 0 and sim.stop() == 0
+    assert all(proc.stop() == 0 for proc in others)
+    if vision is not None:
+        assert "rejected none" in vision.output(), vision.output()
+    lag = re.search(r"(\d+) lag resets", sim.output())
+    timings["sim_lag_resets"] = int(lag.group(1)) if lag else -1
     timings["total_s"] = time.monotonic() - t_start
     print("\ndistributed timings:", {k: round(v, 2) for k, v in timings.items()})
 
@@ -185,30 +239,16 @@ def at(truth: SimTruth, x: float, y: float, theta: float) -> bool:
             and math.hypot(r.vx_mps, r.vy_mps) < 0.01)
 
 
+def tracked_at(world: WorldState | None, x: float, y: float) -> bool:
+    r = next((r for r in world.robots if r.robot_id == 0), None) if world else None
+    return r is not None and math.hypot(r.x_m - x, r.y_m - y) < 0.005 and \
+        math.hypot(r.vx_mps, r.vy_mps) < 0.05
+
+
 def router_up(port: int) -> bool:
     import socket
     with socket.socket() as s:
         return s.connect_ex(("127.0.0.1", port)) == 0
-
-
-def remote_ports(pid: int) -> list[int]:
-    """The remote ports of the established TCP connections of ``pid``."""
-    from pathlib import Path
-    inodes = set()
-    for fd in Path(f"/proc/{pid}/fd").iterdir():
-        try:
-            target = fd.readlink().as_posix()
-        except OSError:
-            continue
-        if target.startswith("socket:["):
-            inodes.add(target[8:-1])
-    remotes = []
-    for table in ("tcp", "tcp6"):
-        for line in Path(f"/proc/{pid}/net/{table}").read_text().splitlines()[1:]:
-            cols = line.split()
-            if cols[9] in inodes and cols[3] == "01":       # ESTABLISHED
-                remotes.append(cols[2])
-    return [int(r.rsplit(":", 1)[1], 16) for r in remotes]
 
 
 @pytest.mark.slow

@@ -120,3 +120,48 @@ def test_each_camera_reports_what_it_sees_and_renders_frames():
         img = cv2.imdecode(np.frombuffer(images[0].data, np.uint8), cv2.IMREAD_COLOR)
         assert img.shape == (images[0].height_px, images[0].width_px, 3) == (580, 780, 3)
         assert img.std() > 10  # a real picture, not a blank
+
+
+class _QosBus:
+    """A bus that records the QoS each key was published with."""
+
+    def __init__(self, bus: Bus) -> None:
+        self._bus = bus
+        self.qos: dict[str, object] = {}
+
+    def publish(self, key: str, msg, qos=None) -> None:
+        self.qos[key] = qos
+        self._bus.publish(key, msg, qos)
+
+    def __getattr__(self, name: str):
+        return getattr(self._bus, name)
+
+
+def test_the_sim_repeats_its_rigs_geometry_and_sends_images_in_the_droppable_data_lane():
+    from core.bus import IMAGE_QOS
+    from core.msgs import VisionGeometry
+    from core.ssl_vision import cameras_of
+
+    keys = FieldKeys()
+    with Bus() as bus:
+        spy = _QosBus(bus)
+        world = SimWorld(SimConfig(), field("B"), RobotConfig(), [("blue", 0, -1.0, 0.0, 0.0)])
+        node = SimNode(spy, world, load_preset("none"),
+                       SimIoConfig(camera_path="frames", geometry_period_s=0.02))
+        geometries = bus.queue(keys.geometry, VisionGeometry)
+        for _ in range(45):
+            node.tick(node.t_ns + node.world.dt_ns)
+        bus.settle()
+        got = [g for _, g in geometries.drain()]
+    # at the first step, then every 20 ms of sim time
+    assert [g.t_ns for g in got] == [1_000_000, 21_000_000, 41_000_000]
+    cams = cameras_of(got[0])
+    assert sorted(cams) == [c.camera_id for c in node.cameras]
+    pts = np.array([[-4.0, -2.5, 0.0], [0.3, 0.2, 0.15], [4.1, 2.9, 0.0]])
+    for rig in node.cameras:   # the very camera models the renderer draws with
+        assert cams[rig.camera_id].size_px == rig.size_px
+        assert np.allclose(cams[rig.camera_id].field_to_image(pts), rig.field_to_image(pts),
+                           equal_nan=True)
+    assert got[0].field.length_m == field("B").length_m
+    assert spy.qos[keys.camera_frame(0)] == IMAGE_QOS
+    assert spy.qos[keys.geometry] is None and spy.qos[keys.sim_truth] is None

@@ -8,6 +8,7 @@ import math
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import cv2
@@ -17,7 +18,7 @@ import pytest
 from footage import BLUE_ID, FPS, YELLOW_ID, make_footage
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from support import REPO, free_port
+from support import REPO, free_port, remote_ports
 
 from control.config import RobotConfig
 from core import codec
@@ -337,3 +338,188 @@ def test_smallsize_vision_bad_options_are_one_error_line(tmp_path):
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines()[-1] == (
         "smallsize: error: vision.path: the video source needs a path (--path)")
+
+
+# --- camera models from the bus, frame timing ------------------------------------------------
+
+
+def _rig_geometry(grid=(2, 1)):
+    from core.ssl_vision import geometry_of
+    from sim.camera import overhead_rig
+    rig = overhead_rig(field("B"), SimCameraConfig(grid=grid))
+    return rig, geometry_of(field("B"), rig, source="test rig")
+
+
+def test_bus_cameras_follow_the_geometry_and_keep_theirs_when_one_makes_no_camera(bus):
+    from core.msgs import CameraCalibration
+    from vision.node import BusCameras
+    follow = BusCameras(bus, FIELD)
+    assert not follow.poll() and follow.cameras is None
+    rig, geom = _rig_geometry()
+
+    def send(g) -> bool:
+        bus.publish(FIELD.geometry, g)
+        bus.settle()
+        return follow.poll()
+
+    assert send(geom)
+    pts = np.array([[-2.0, -1.0, 0.15], [2.5, 1.0, 0.0]])
+    assert sorted(follow.cameras) == [0, 1]
+    for cam in rig:
+        assert np.allclose(follow.cameras[cam.camera_id].field_to_image(pts),
+                           cam.field_to_image(pts))
+    assert not send(msgspec.structs.replace(geom, t_ns=5))      # the same rig again
+    flat = msgspec.structs.replace(geom.cameras[0], q0=0.0, q1=0.0, q2=0.0, q3=0.0)
+    twice = (geom.cameras[0], msgspec.structs.replace(geom.cameras[1], camera_id=0))
+    for bad in ((), (flat,), twice):
+        assert not send(msgspec.structs.replace(geom, cameras=bad))
+    bus.put(FIELD.geometry, b"\x93not msgpack")
+    bus.settle()
+    assert not follow.poll()
+    assert follow.rejects.counts == {"no_cameras": 1, "camera": 1, "camera_ids": 1}
+    assert follow.decode_errors == 1 and sorted(follow.cameras) == [0, 1]
+    _, four = _rig_geometry((2, 2))
+    assert send(four) and sorted(follow.cameras) == [0, 1, 2, 3] and follow.updates == 2
+    assert isinstance(four.cameras[0], CameraCalibration)
+
+
+def test_a_bus_frame_source_returns_as_soon_as_a_frame_arrives(footage, bus):
+    source = BusFrameSource(bus, FIELD)
+    frame = _camera_frame(0, footage.frames[0], "bgr8")
+    timer = threading.Timer(0.1, bus.publish, (FIELD.camera_frame(0), frame))
+    t0 = time.monotonic()
+    timer.start()
+    try:
+        got = source.read(timeout_s=3.0)
+    finally:
+        timer.join()
+    assert len(got) == 1 and time.monotonic() - t0 < 1.5    # not the whole timeout
+    t0 = time.monotonic()
+    assert source.read(timeout_s=0.2) == [] and time.monotonic() - t0 >= 0.2
+
+
+def test_a_vision_process_stamps_each_frame_sent_when_it_goes_out(footage, bus):
+    cams = footage.calibration.cameras
+    heights = ObjectHeights(robot_height_m=footage.calibration.robot_height_m,
+                            ball_height_m=footage.calibration.ball_height_m)
+    out = bus.queue(FIELD.detection("*"), DetectionFrame)
+    sent = {}
+    for name, clock in (("lock-step", None), ("clock", _StepClock(70 * NS_PER_MS))):
+        node = VisionNode(bus, BusFrameSource(bus, FIELD), cams, heights, geometry=field("B"),
+                          clock=clock)
+        bus.publish(FIELD.camera_frame(0), _camera_frame(0, footage.frames[0], "bgr8",
+                                                         t_ns=5 * NS_PER_MS))
+        bus.settle()
+        node.tick(40 * NS_PER_MS)     # the tick began at 40 ms; the clock reads 70 ms by then
+        bus.settle()
+        sent[name] = [f.t_sent_ns for _, f in out.drain()]
+    assert sent == {"lock-step": [40 * NS_PER_MS], "clock": [70 * NS_PER_MS]}
+
+
+class _StepClock:
+    def __init__(self, t_ns: int) -> None:
+        self.t_ns = t_ns
+
+    def now_ns(self) -> int:
+        return self.t_ns
+
+
+def test_smallsize_vision_takes_its_cameras_from_the_bus_and_detects_frames_from_it(footage):
+    from core.ssl_vision import geometry_of
+    port = free_port()
+    geom = geometry_of(field("B"), footage.calibration.cameras.values())
+    frame = _camera_frame(0, footage.frames[0], "bgr8", t_ns=time.monotonic_ns())
+    with Bus(BusConfig(listen=(f"tcp/127.0.0.1:{port}",))) as bus:
+        got = bus.queue(FIELD.detection("*"), DetectionFrame)
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "host.cli", "vision", "--calib", "bus", "--set",
+             f'bus.connect=["tcp/127.0.0.1:{port}"]'],
+            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            deadline = time.monotonic() + 30
+            frames = []
+            while not frames and time.monotonic() < deadline and proc.poll() is None:
+                bus.publish(FIELD.geometry, geom)
+                bus.publish(FIELD.camera_frame(0), frame)
+                time.sleep(0.1)
+                frames = [f for _, f in got.drain()]
+            assert frames, proc.stderr.read() if proc.poll() is not None else "no detections"
+            proc.send_signal(signal.SIGTERM)
+            _, err = proc.communicate(timeout=5)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    assert proc.returncode == 0, err
+    assert "waiting for the cameras' calibrations" in err and "cameras [0] from" in err
+    assert {(r.team, r.robot_id) for r in frames[0].robots} == {("blue", BLUE_ID),
+                                                                ("yellow", YELLOW_ID)}
+    truth = footage.truths[0].robots
+    for r in frames[0].robots:
+        t = next(x for x in truth if (x.team, x.robot_id) == (r.team, r.robot_id))
+        assert math.hypot(r.x_m - t.x_m, r.y_m - t.y_m) < 0.01
+
+
+def test_smallsize_vision_waiting_for_the_bus_cameras_stops_on_sigterm():
+    port = free_port()
+    with Bus(BusConfig(listen=(f"tcp/127.0.0.1:{port}",))):
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "host.cli", "vision", "--calib", "bus", "--set",
+             f'bus.connect=["tcp/127.0.0.1:{port}"]'],
+            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            deadline = time.monotonic() + 30
+            while proc.poll() is None and time.monotonic() < deadline:
+                time.sleep(0.2)
+                if port in remote_ports(proc.pid):
+                    break
+            time.sleep(0.3)
+            t0 = time.monotonic()
+            proc.send_signal(signal.SIGTERM)
+            _, err = proc.communicate(timeout=5)
+            assert time.monotonic() - t0 < 5
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    assert proc.returncode == 0, err
+    assert err.strip().splitlines()[-1] == (
+        "smallsize vision: stopped (SIGTERM): 0 frames detected, rejected none, "
+        "0 callback errors")
+
+
+_finite = st.floats(allow_nan=False, allow_infinity=False)
+_calibrations = st.builds(
+    lambda cam_id, f, vals, size: __import__("core.msgs", fromlist=["CameraCalibration"])
+    .CameraCalibration(camera_id=cam_id, focal_length=f, **dict(zip(
+        ("principal_point_x", "principal_point_y", "distortion", "q0", "q1", "q2", "q3", "tx",
+         "ty", "tz"), vals, strict=True)), pixel_image_width=size, pixel_image_height=size),
+    st.integers(0, 3), st.floats(min_value=1e-300, max_value=1e300),
+    st.lists(_finite, min_size=10, max_size=10), st.sampled_from([None, 48]))
+
+
+@settings(max_examples=40, derandomize=True, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(cameras=st.lists(_calibrations, min_size=0, max_size=3))
+def test_fuzz_bus_cameras_and_the_detector_on_them_then_the_rig_still_works(bus, cameras):
+    from core.msgs import VisionGeometry
+    from vision.node import BusCameras
+    follow = BusCameras(bus, FIELD)
+    _, good = _rig_geometry((1, 1))
+    node = VisionNode(bus, BusFrameSource(bus, FIELD), {}, geometry=field("B"))
+    bus.publish(FIELD.geometry, VisionGeometry(t_ns=1, field=good.field, cameras=tuple(cameras),
+                                               source="fuzz ünïcode"))
+    bus.settle()
+    if follow.poll():            # a model that made a camera: detecting with it must not crash
+        node.set_cameras(follow.cameras)
+        for cam_id in follow.cameras:
+            frame = _frame_of(cam_id, np.full((48, 48, 3), 90, np.uint8))
+            node.detect(frame, 10)
+    bus.publish(FIELD.geometry, good)
+    bus.settle()
+    assert follow.poll() and sorted(follow.cameras) == [0]
+
+
+def _frame_of(cam: int, image: np.ndarray):
+    from vision.sources import Frame
+    return Frame(cam, 0, 5, image, "fuzz")

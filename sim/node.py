@@ -99,6 +99,7 @@ class SimNode:
         self._next_truth_ns = 0
         self._next_telemetry_ns = 0
         self._next_geometry_ns = 0
+        self._next_capture_ns = 0
         self.frame_number = 0
         self.commands_dropped = 0
         self.packets_unaddressed = 0
@@ -146,9 +147,13 @@ class SimNode:
 
     def _publish_due(self) -> None:
         now = self.world.t_ns
-        captures = self.camera_config.capture_times_ns(now - self.world.dt_ns + 1, now + 1)
-        if len(captures):
-            self._capture(int(captures[-1]))
+        if now >= self._next_capture_ns:   # the frame times are computed once per frame
+            cams = self.camera_config
+            captures = cams.capture_times_ns(now - self.world.dt_ns + 1, now + 1)
+            if len(captures):
+                self._capture(int(captures[-1]))
+            self._next_capture_ns = int(cams.capture_times_ns(
+                now + 1, now + 2 + cams.frame_period_ns())[0])
         while self._frame_line and self._frame_line[0][0] <= now:
             frame = self._frame_line.popleft()[1]
             if self.frame_sink is not None:

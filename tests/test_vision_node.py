@@ -4,6 +4,7 @@ rejects, a hypothesis fuzz of the real node), the sim's in-process renderer sour
 
 from __future__ import annotations
 
+import contextlib
 import math
 import signal
 import subprocess
@@ -27,6 +28,7 @@ from core.clock import NS_PER_MS, NS_PER_S
 from core.geometry import field
 from core.keys import FieldKeys, TeamKeys
 from core.msgs import (
+    CameraCalibration,
     CameraFrame,
     DetectedBall,
     DetectedRobot,
@@ -296,32 +298,44 @@ def test_fuzz_the_tracker_node_then_it_still_tracks(fuzz_node, events, now_ns):
 # --- smallsize vision as a process -----------------------------------------------------------
 
 
+@contextlib.contextmanager
+def _vision_process(port: int, *args: str):
+    """``smallsize vision ARGS`` connected to the test's bus on ``port``; killed if still up."""
+    proc = subprocess.Popen([sys.executable, "-m", "host.cli", "vision", *args, "--set",
+                             f'bus.connect=["tcp/127.0.0.1:{port}"]'],
+                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        yield proc
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def _sigterm(proc: subprocess.Popen) -> str:
+    """Stop with SIGTERM (within 5 s); its stderr."""
+    t0 = time.monotonic()
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=5)
+    assert time.monotonic() - t0 < 5
+    return err
+
+
 def test_smallsize_vision_reads_a_folder_publishes_and_stops_on_sigterm(footage, tmp_path):
     folder = footage.write_folder(tmp_path / "imgs")
     calib = footage.write_calibration(tmp_path / "cal.toml")
     port = free_port()
     with Bus(BusConfig(listen=(f"tcp/127.0.0.1:{port}",))) as bus:
         got = bus.queue(FIELD.detection("*"), DetectionFrame)
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "host.cli", "vision", "--source", "folder", "--path",
-             str(folder), "--fps", "2", "--calib", str(calib), "--set",
-             f'bus.connect=["tcp/127.0.0.1:{port}"]'],
-            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        try:
+        with _vision_process(port, "--source", "folder", "--path", str(folder), "--fps", "2",
+                             "--calib", str(calib)) as proc:
             deadline = time.monotonic() + 30
             frames = []
             while len(frames) < 2 and time.monotonic() < deadline:
                 frames += [f for _, f in got.drain()]
                 time.sleep(0.05)
             assert len(frames) >= 2, proc.stderr.read() if proc.poll() is not None else ""
-            t0 = time.monotonic()
-            proc.send_signal(signal.SIGTERM)
-            _, err = proc.communicate(timeout=5)
-            assert time.monotonic() - t0 < 5
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
+            err = _sigterm(proc)
     assert proc.returncode == 0, err
     assert "stopped (SIGTERM)" in err and "Traceback" not in err
     assert {(r.team, r.robot_id) for r in frames[0].robots} == {("blue", BLUE_ID),
@@ -351,7 +365,6 @@ def _rig_geometry(grid=(2, 1)):
 
 
 def test_bus_cameras_follow_the_geometry_and_keep_theirs_when_one_makes_no_camera(bus):
-    from core.msgs import CameraCalibration
     from vision.node import BusCameras
     follow = BusCameras(bus, FIELD)
     assert not follow.poll() and follow.cameras is None
@@ -431,11 +444,7 @@ def test_smallsize_vision_takes_its_cameras_from_the_bus_and_detects_frames_from
     frame = _camera_frame(0, footage.frames[0], "bgr8", t_ns=time.monotonic_ns())
     with Bus(BusConfig(listen=(f"tcp/127.0.0.1:{port}",))) as bus:
         got = bus.queue(FIELD.detection("*"), DetectionFrame)
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "host.cli", "vision", "--calib", "bus", "--set",
-             f'bus.connect=["tcp/127.0.0.1:{port}"]'],
-            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        try:
+        with _vision_process(port, "--calib", "bus") as proc:
             deadline = time.monotonic() + 30
             frames = []
             while not frames and time.monotonic() < deadline and proc.poll() is None:
@@ -444,12 +453,7 @@ def test_smallsize_vision_takes_its_cameras_from_the_bus_and_detects_frames_from
                 time.sleep(0.1)
                 frames = [f for _, f in got.drain()]
             assert frames, proc.stderr.read() if proc.poll() is not None else "no detections"
-            proc.send_signal(signal.SIGTERM)
-            _, err = proc.communicate(timeout=5)
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
+            err = _sigterm(proc)
     assert proc.returncode == 0, err
     assert "waiting for the cameras' calibrations" in err and "cameras [0] from" in err
     assert {(r.team, r.robot_id) for r in frames[0].robots} == {("blue", BLUE_ID),
@@ -462,26 +466,15 @@ def test_smallsize_vision_takes_its_cameras_from_the_bus_and_detects_frames_from
 
 def test_smallsize_vision_waiting_for_the_bus_cameras_stops_on_sigterm():
     port = free_port()
-    with Bus(BusConfig(listen=(f"tcp/127.0.0.1:{port}",))):
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "host.cli", "vision", "--calib", "bus", "--set",
-             f'bus.connect=["tcp/127.0.0.1:{port}"]'],
-            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        try:
-            deadline = time.monotonic() + 30
-            while proc.poll() is None and time.monotonic() < deadline:
-                time.sleep(0.2)
-                if port in remote_ports(proc.pid):
-                    break
-            time.sleep(0.3)
-            t0 = time.monotonic()
-            proc.send_signal(signal.SIGTERM)
-            _, err = proc.communicate(timeout=5)
-            assert time.monotonic() - t0 < 5
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
+    with Bus(BusConfig(listen=(f"tcp/127.0.0.1:{port}",))), \
+            _vision_process(port, "--calib", "bus") as proc:
+        deadline = time.monotonic() + 30
+        while proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.2)
+            if port in remote_ports(proc.pid):
+                break
+        time.sleep(0.3)
+        err = _sigterm(proc)
     assert proc.returncode == 0, err
     assert err.strip().splitlines()[-1] == (
         "smallsize vision: stopped (SIGTERM): 0 frames detected, rejected none, "
@@ -490,8 +483,7 @@ def test_smallsize_vision_waiting_for_the_bus_cameras_stops_on_sigterm():
 
 _finite = st.floats(allow_nan=False, allow_infinity=False)
 _calibrations = st.builds(
-    lambda cam_id, f, vals, size: __import__("core.msgs", fromlist=["CameraCalibration"])
-    .CameraCalibration(camera_id=cam_id, focal_length=f, **dict(zip(
+    lambda cam_id, f, vals, size: CameraCalibration(camera_id=cam_id, focal_length=f, **dict(zip(
         ("principal_point_x", "principal_point_y", "distortion", "q0", "q1", "q2", "q3", "tx",
          "ty", "tz"), vals, strict=True)), pixel_image_width=size, pixel_image_height=size),
     st.integers(0, 3), st.floats(min_value=1e-300, max_value=1e300),

@@ -504,3 +504,83 @@ def test_match_host_goal_path_survives_fuzzed_goals_and_still_follows_a_goal(pro
         client.close()
     match.stop(signal.SIGINT)
     print(f"\nmatch host: {sent[0]} fuzzed goals, survived and followed a goal")
+
+
+# --- smallsize vision --calib bus ----------------------------------------------------------------
+
+_CALIBRATION_FIELDS = ("focal_length", "principal_point_x", "principal_point_y", "distortion",
+                       "q0", "q1", "q2", "q3", "tx", "ty", "tz")
+
+
+def camera_frame_bytes() -> st.SearchStrategy[bytes]:
+    """CameraFrames of any camera, size and encoding whose bytes may or may not fit; junk."""
+    size = st.integers(1, 6)
+    frames = st.builds(
+        lambda cam, w, h, enc, fill, n, t: msgspec.msgpack.encode({
+            "camera_id": cam, "frame_number": n, "t_capture_ns": t, "width_px": w,
+            "height_px": h, "encoding": enc,
+            "data": bytes([fill]) * (w * h * 3 if enc == "bgr8" else 7)}),
+        st.one_of(st.integers(0, 3), huge_ints), size, size,
+        st.sampled_from(["bgr8", "jpeg", "png", "gif"]), st.integers(0, 255), huge_ints,
+        huge_ints)
+    fields = {"camera_id": huge_ints, "width_px": huge_ints, "encoding": st.text(max_size=5)}
+    return st.one_of(frames, junk_bytes, msgpack_of(fields))
+
+
+def geometry_bytes(good: dict) -> st.SearchStrategy[bytes]:
+    """The good rig's geometry with its cameras replaced by any finite calibrations; junk."""
+    camera = st.fixed_dictionaries({"camera_id": st.one_of(st.integers(0, 3), huge_ints),
+                                    **{k: finite for k in _CALIBRATION_FIELDS}},
+                                   optional={"pixel_image_width": st.integers(1, 8),
+                                             "pixel_image_height": st.integers(1, 8)})
+    geometries = st.lists(camera, max_size=3).map(
+        lambda cams: msgspec.msgpack.encode({**good, "cameras": cams}))
+    return st.one_of(geometries, junk_bytes, msgpack_of({"t_ns": huge_ints, "cameras": finite}))
+
+
+def test_vision_survives_fuzzed_geometry_and_frames_and_still_detects(procs):
+    from footage import make_footage
+
+    from core.geometry import field
+    from core.msgs import CameraFrame, DetectionFrame
+    from core.ssl_vision import geometry_of
+    foot = make_footage(1)
+    geom = geometry_of(field("B"), foot.calibration.cameras.values())
+    image = foot.frames[0]
+    frame = CameraFrame(camera_id=0, frame_number=1, t_capture_ns=time.monotonic_ns(),
+                        width_px=image.shape[1], height_px=image.shape[0], encoding="bgr8",
+                        data=image.tobytes())
+    port = free_port()
+    sent = [0]
+    with Bus(BusConfig(listen=(endpoint(port),), connect=())) as bus:
+        vision = procs(["vision", "--calib", "bus", "--set", f'bus.connect=["{endpoint(port)}"]'],
+                       "vision")
+        got = bus.queue(FIELD.detection("*"), DetectionFrame)
+
+        def detects() -> bool:
+            bus.publish(FIELD.geometry, geom)
+            bus.publish(FIELD.camera_frame(0), frame)
+            return any(f.robots for _, f in got.drain())
+
+        wait_for(detects, 30, "detections of the good rig", every_s=0.1)
+
+        @fuzz(80)
+        @given(st.lists(st.tuples(tails, camera_frame_bytes()), max_size=4),
+               st.lists(geometry_bytes(msgspec.to_builtins(geom)), max_size=2))
+        def attack(frames, geometries):
+            sent[0] += len(frames) + len(geometries)
+            for tail, data in frames:
+                bus.put(f"{FIELD.prefix}/camera/{tail}/frame", data)
+            for data in geometries:
+                bus.put(FIELD.geometry, data)
+            assert vision.p.poll() is None
+
+        attack()
+        assert vision.p.poll() is None, vision.output()
+        got.drain()
+        wait_for(detects, 30, "detections after the fuzz", every_s=0.1)
+    assert vision.stop() == 0
+    out = vision.output()
+    assert "Traceback" not in out and "rejected (" in out, out[-2000:]
+    assert out.count("rejected (") < 40, out[-2000:]
+    print(f"\nvision: {sent[0]} fuzzed frames and geometries, survived")

@@ -51,9 +51,10 @@ NS_PER_S = 1_000_000_000
 TRUTH_RATE_HZ = 250
 
 #: The rendered-frames rig this 2-core machine keeps at real time (docs/deployment.md, "The
-#: simulator's cameras as images"): two cameras at 15 Hz, raw BGR on the bus.
+#: simulator's cameras as images"): the default four cameras at 10 Hz, raw BGR on the bus.
+FRAMES_FPS = 10
 FRAMES_RIG = ["--set", 'sim_io.camera_path="frames"', "--set", 'sim_io.frame_encoding="bgr8"',
-              "--set", "sim_camera.grid=[2, 1]", "--set", "sim_camera.fps=15"]
+              "--set", "sim_camera.grid=[2, 2]", "--set", f"sim_camera.fps={FRAMES_FPS}"]
 
 
 class Observer:
@@ -192,7 +193,7 @@ def test_stack_as_processes_through_a_router_runs_goto_3m_and_survives_a_planner
             # no detections on this path, so every one is our detector's, in both cameras, on
             # the calibrations it took from the bus (a wrong model puts the robot elsewhere)
             seen = [d for d in obs.detections if d.t_capture_ns >= t_goal]
-            assert {d.camera_id for d in seen if d.robots} == {0, 1}
+            assert {d.camera_id for d in seen if d.robots} >= {0, 1}   # y < 0: cameras 0, 1
             assert all(d.t_sent_ns >= d.t_capture_ns for d in seen)
             # (median: a lag reset of the loaded sim between a capture and its publication
             # shifts that frame's wall stamp against the truth's, an outlier of centimetres)
@@ -200,7 +201,7 @@ def test_stack_as_processes_through_a_router_runs_goto_3m_and_survives_a_planner
             timings["detections_of_robot"] = len(err)
             timings["detection_median_mm"] = float(np.median(err)) * 1e3
             timings["detection_rms_mm"] = float(np.sqrt(np.mean(err**2))) * 1e3
-            assert len(err) > 0.5 * 15 * (scenario.duration_s - order.at_s), timings
+            assert len(err) > 0.5 * FRAMES_FPS * (scenario.duration_s - order.at_s), timings
             assert timings["detection_median_mm"] < 2, timings
 
         # the planner dies mid-way to a second goal: every robot stops ...

@@ -24,7 +24,7 @@ from core import codec
 from core.bus import IMAGE_QOS, Bus
 from core.config import Section
 from core.keys import FieldKeys, TeamKeys, key_id
-from core.msgs import MAX_SIM_STEPS, CameraFrame, SimControl, SimControlReply, SimTruth
+from core.msgs import MAX_SIM_STEPS, CameraFrame, SimControl, SimControlReply
 from core.rejects import Rejects
 from core.ssl_vision import geometry_of
 from sim.camera import CameraRenderer, SimCameraConfig, overhead_rig
@@ -94,9 +94,6 @@ class SimNode:
         # publication order as it is appended
         self._detection_line: collections.deque[tuple[int, str, object]] = collections.deque()
         self._frame_line: collections.deque[tuple[int, RenderedFrame]] = collections.deque()
-        #: (truth, capture instant, frame number, renderer) of images not drawn yet
-        self._render_queue: collections.deque[tuple[SimTruth, int, int, CameraRenderer]] = \
-            collections.deque()
         #: where due frames go instead of the bus (an in-process vision source's ``push``)
         self.frame_sink: Callable[[RenderedFrame], None] | None = None
         self._next_truth_ns = 0
@@ -157,7 +154,6 @@ class SimNode:
                 self._capture(int(captures[-1]))
             self._next_capture_ns = int(cams.capture_times_ns(
                 now + 1, now + 2 + cams.frame_period_ns())[0])
-        self._render_due()
         while self._frame_line and self._frame_line[0][0] <= now:
             frame = self._frame_line.popleft()[1]
             if self.frame_sink is not None:
@@ -192,26 +188,11 @@ class SimNode:
                 self._detection_line.append(
                     (frame.t_sent_ns, self._detection_keys[cam.camera_id], frame))
         for renderer in self.renderers:
-            self._render_queue.append((truth, t_capture_ns, self.frame_number, renderer))
-        self.frame_number += 1
-
-    def _render_due(self) -> None:
-        """Render queued camera images: one per physics step, and every one whose delivery is
-        due. A whole rig rendered in the capture step would stall the loop for every camera's
-        render time at once (a wall-clock sim then gives the lag up); each image shows the truth
-        of its capture instant whenever it is drawn, and none is late while the vision delay is
-        at least one step per camera."""
-        now = self.world.t_ns
-        delay = frame_delay_ns(self.realism)
-        queue = self._render_queue
-        first = True
-        while queue and (first or queue[0][1] + delay <= now):
-            first = False
-            truth, t_capture_ns, number, renderer = queue.popleft()
             image = renderer.render(truth, t_capture_ns, self.rng).image
             cam_id = renderer.camera.camera_id
-            self._frame_line.append((t_capture_ns + delay, RenderedFrame(
-                cam_id, number, t_capture_ns, image, f"sim camera {cam_id}")))
+            self._frame_line.append((t_capture_ns + frame_delay_ns(self.realism), RenderedFrame(
+                cam_id, self.frame_number, t_capture_ns, image, f"sim camera {cam_id}")))
+        self.frame_number += 1
 
     def _encode(self, frame: RenderedFrame) -> CameraFrame:
         enc = self.io.frame_encoding

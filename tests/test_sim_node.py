@@ -165,39 +165,3 @@ def test_the_sim_repeats_its_rigs_geometry_and_sends_images_in_the_droppable_dat
     assert got[0].field.length_m == field("B").length_m
     assert spy.qos[keys.camera_frame(0)] == IMAGE_QOS
     assert spy.qos[keys.geometry] is None and spy.qos[keys.sim_truth] is None
-
-
-@pytest.mark.parametrize("delay_ms", [5, 0])
-def test_the_rig_is_drawn_one_camera_per_step_and_no_image_is_late(delay_ms):
-    import msgspec
-
-    keys = FieldKeys()
-    world = SimWorld(SimConfig(), field("B"), RobotConfig(), [("blue", 0, -1.0, 0.0, 0.0)])
-    realism = msgspec.structs.replace(load_preset("none"), vision_delay_s=delay_ms / 1000)
-    with Bus() as bus:
-        node = SimNode(bus, world, realism, SimIoConfig(camera_path="frames"))
-        drawn: list[tuple[int, int]] = []     # (physics step instant, camera)
-        shown: set[tuple[int, int]] = set()   # (truth instant, capture instant) drawn
-        for r in node.renderers:
-            def render(truth, t_ns, rng, r=r, inner=r.render):
-                drawn.append((node.t_ns, r.camera.camera_id))
-                shown.add((truth.t_ns, t_ns))
-                return inner(truth, t_ns, rng)
-            r.render = render
-        frames = bus.queue(keys.camera_frame("*"), CameraFrame)
-        published: dict[int, int] = {}
-        for _ in range(30):
-            node.tick(node.t_ns + node.world.dt_ns)
-            bus.settle()
-            for _, f in frames.drain():
-                published.setdefault(f.camera_id, node.t_ns)
-        capture = 16_666_667                     # the first frame at 60 Hz after t = 0
-        step = node.world.dt_ns
-    first = -(-capture // step) * step           # the physics step that passes it
-    assert shown == {(first, capture)}           # every camera: the truth of that step
-    if delay_ms:
-        assert drawn[:4] == [(first + k * step, k) for k in range(4)]
-    else:                                        # due at once: the whole rig in that step
-        assert drawn[:4] == [(first, k) for k in range(4)]
-    due = -(-(capture + delay_ms * 1_000_000) // step) * step
-    assert published == {k: due for k in range(4)}

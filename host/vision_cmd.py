@@ -87,11 +87,19 @@ def heights_of(calibration: Calibration | None) -> ObjectHeights:
 
 
 def stack_heights(cfg: StackConfig) -> ObjectHeights:
-    """The profile's robot height (both teams) and ball radius: where the simulator draws the
-    patterns and the ball's centre."""
+    """Where the simulator of this profile draws the patterns and the ball's centre: our robots
+    at their (per-robot) configs' height, the other team's at ``robot``'s, the ball at its
+    radius (as ``smallsize sim serve`` builds its robots)."""
+    from core.config import ConfigError
     from vision.detector import ObjectHeights
 
-    return ObjectHeights(robot_height_m={t: cfg.robot.height_m for t in ("blue", "yellow")},
+    ours = {c.height_m for c in cfg.robot_configs(cfg.team.robot_ids).values()}
+    if len(ours) > 1:
+        raise ConfigError(f"robots: our robots' height_m differ ({sorted(ours)}); vision sees "
+                          "a team at one height")
+    other = "yellow" if cfg.team.color == "blue" else "blue"
+    return ObjectHeights(robot_height_m={cfg.team.color: ours.pop() if ours else
+                                         cfg.robot.height_m, other: cfg.robot.height_m},
                          ball_height_m=cfg.sim.ball.radius_m)
 
 

@@ -28,6 +28,7 @@ from planner.segments import Plan, Segments, concat_plans
 from planner.solver import RuckigSolver
 
 _BIG = 1e9
+_INF = np.array([np.inf])
 _DEEPER_TOL_M = 1e-4
 _ESCAPES = 8  # escape directions tried when a robot starts inside an obstacle
 
@@ -71,17 +72,16 @@ def _hits(gap: np.ndarray, grow=None) -> np.ndarray:
     return viol & (ever_clear | deeper)
 
 
-def _pairs(kind: ObstacleKind, lo, hi, owner_mask, reach, t_s):
+def _pairs(kind: ObstacleKind, olo, ohi, lo, hi, owner_mask, reach):
     """(plan, obstacle) pairs (P,), (P,) whose bounding boxes meet: plans spanning ``lo``..``hi``
-    (M, 2), widened by their robots' radii ``reach`` (M,); for the keep-in box, the plans that
-    come within reach of a wall."""
-    olo, ohi = kind.bounds(t_s)
+    (M, 2), widened by their robots' radii ``reach`` (M,), and obstacles' ``bounds`` ``olo``..
+    ``ohi``; for the keep-in box, the plans that come within reach of a wall."""
     rr = reach[:, None, None]
     if isinstance(kind, KeepIn):
         near = ((lo[:, None, :] < olo + rr) | (hi[:, None, :] > ohi - rr)).any(axis=2)
-        return np.nonzero(owner_mask & near)
+        return (owner_mask & near).nonzero()
     meet = (lo[:, None, :] <= ohi + rr) & (hi[:, None, :] >= olo - rr)
-    return np.nonzero(owner_mask & meet[..., 0] & meet[..., 1])
+    return (owner_mask & meet[..., 0] & meet[..., 1]).nonzero()
 
 
 def clearance(points, owner, obs: Obstacles, t_s: float = 0.0,
@@ -119,7 +119,7 @@ def _first_hits(gap: np.ndarray, none: int, grow=None):
     start = viol[:, 0]
     rows = None
     if start.any():
-        rows = np.flatnonzero(start)
+        rows = start.nonzero()[0]
         viol[rows] = _hits(gap[rows], None if grow is None else grow[rows])
     first = viol.argmax(axis=1)
     first[~viol[np.arange(len(first)), first]] = none
@@ -133,9 +133,10 @@ def first_collision(pos, t_s, owner, obs: Obstacles, k_moving: int | None = None
     violates one: ``clearance`` < 0 there).
 
     ``pos`` (M, K, 2) are the plans' positions, ``owner`` (M,) the robot each plan is for.
-    Moving kinds (circles, team paths) are checked on the first ``k_moving`` samples only (their
-    prediction horizon), the others on all. Distances are computed only for plan/obstacle pairs
-    whose bounding boxes meet (the walls only for plans that come near them).
+    Moving kinds (circles, team paths: ``Obstacles.tracks``) are checked on the first
+    ``k_moving`` samples only (their prediction horizon), the others on all. Distances are
+    computed only for plan/obstacle pairs whose bounding boxes meet (the walls only for plans
+    that come near them).
     """
     t_s = np.asarray(t_s, dtype=float)
     xy = np.asarray(pos, dtype=float).transpose(0, 2, 1)                  # (M, 2, K)
@@ -146,56 +147,36 @@ def first_collision(pos, t_s, owner, obs: Obstacles, k_moving: int | None = None
     first = np.full(m, k)
     inside = np.zeros(m, bool)
     km = k if k_moving is None else k_moving
-    spans = {}
-    others = []
-    tracks = []
-    for kind in obs.kinds:
-        if not kind.count:
-            continue
-        tr = kind.track(t_s[:km]) if kind.moving else None
-        if tr is None:
-            others.append(kind)
-        else:
-            tracks.append((*tr, kind.mask))
-    if tracks and m:
+    others = obs.statics
+    tracks = obs.tracks(t_s[:km]) if m else None
+    if tracks is not None:
         # every moving point (circles, teammates' paths) in one batch
-        cxy = np.concatenate([c for c, _, _, _ in tracks])                   # (Q, 2, Kq)
-        need = np.concatenate([nd for _, nd, _, _ in tracks])                # (Q, Kq)
-        grow = (None if all(g is None for _, _, g, _ in tracks) else np.concatenate(
-            [np.zeros(nd.shape) if g is None else g for _, nd, g, _ in tracks]))
-        mask = np.concatenate([mk for _, _, _, mk in tracks], axis=1)[owner]
-        kq = cxy.shape[2]
+        kq = tracks.centres.shape[2]
         seen = xy[:, :, :kq]
-        lo, hi = seen.min(axis=2), seen.max(axis=2)
-        reach = need.max(axis=1)[:, None] + r.max()
-        meet = ((lo[:, None, :] <= cxy.max(axis=2) + reach)
-                & (hi[:, None, :] >= cxy.min(axis=2) - reach))
-        pm, pq = np.nonzero(mask & meet[..., 0] & meet[..., 1])
+        lo, hi = np.minimum.reduce(seen, axis=2), np.maximum.reduce(seen, axis=2)
+        meet = (lo[:, None, :] <= tracks.hi) & (hi[:, None, :] >= tracks.lo)
+        pm, pq = (tracks.mask[owner] & meet[..., 0] & meet[..., 1]).nonzero()
         if len(pm):
-            d = seen[pm] - cxy[pq]
+            d = seen[pm] - tracks.centres[pq]
             d *= d
-            g = None if grow is None else grow[pq]
-            gap = np.sqrt(d[:, 0] + d[:, 1]) - r[pm][:, None] - need[pq]
+            g = None if tracks.grow is None else tracks.grow[pq]
+            gap = np.sqrt(d[:, 0] + d[:, 1]) - r[pm][:, None] - tracks.need[pq]
             hit, start = _first_hits(gap, k, g)
             np.minimum.at(first, pm, hit)
             if start is not None:
                 inside[pm[start]] = True
-    for kind in others:
-        kq = km if kind.moving else k
-        if kq not in spans:
-            seen = xy[:, :, :kq]
-            spans[kq] = (seen.min(axis=2), seen.max(axis=2))
-        t = t_s[:kq]
-        pm, pq = _pairs(kind, *spans[kq], kind.mask[owner], r, t)
+    span = (np.minimum.reduce(xy, axis=2), np.maximum.reduce(xy, axis=2)) if others else None
+    for kind, olo, ohi in others:
+        pm, pq = _pairs(kind, olo, ohi, *span, kind.mask[owner], r)
         if not len(pm):
             continue
-        g = kind.grow(pq, t)
-        gap = kind.distance(x[pm, :kq], y[pm, :kq], pq, t) - r[pm][:, None] - kind.need(pq, t)
+        g = kind.grow(pq, t_s)
+        gap = kind.distance(x[pm], y[pm], pq, t_s) - r[pm][:, None] - kind.need(pq, t_s)
         hit, start = _first_hits(gap, k, g)
         np.minimum.at(first, pm, hit)
         if start is not None:
             inside[pm[start]] = True
-    t_hit = np.append(t_s, np.inf)[first]
+    t_hit = np.concatenate((t_s, _INF))[first]
     return (t_hit, inside) if with_start else t_hit
 
 
@@ -220,7 +201,7 @@ def push_out(points, owner, obs: Obstacles, extra_m: float, passes: int = 4) -> 
         moved = bool((inside != p).any())
         p = inside
         for kind, mask in kinds:
-            pm, pq = np.nonzero(mask)
+            pm, pq = mask.nonzero()
             if not len(pm):
                 continue
             d = kind.rest_distance(p[pm, 0:1], p[pm, 1:2], pq, grad=False)[:, 0]
@@ -230,7 +211,7 @@ def push_out(points, owner, obs: Obstacles, extra_m: float, passes: int = 4) -> 
             depth = np.full(mask.shape, -np.inf)
             depth[pm, pq] = over
             j = np.argmax(depth, axis=1)
-            rows = np.flatnonzero(depth[np.arange(len(p)), j] > 0)
+            rows = (depth[np.arange(len(p)), j] > 0).nonzero()[0]
             q = j[rows]
             p[rows] = kind.exit(p[rows], q, r[rows] + kind.need(q, zero)[:, 0] + extra_m,
                                 lo[rows], hi[rows])
@@ -354,11 +335,11 @@ class Avoider:
              active, reuse=None, kept: Plan | None = None) -> AvoidResult:
         """Plans (N) from start states (N, 2) to goals (N, 2); ``active`` (N,) robots avoid.
 
-        Robots in ``reuse`` (N,) keep ``kept`` (one row per such robot, last tick's plan
-        already shifted to start now) in place of their direct plan: no solve, no candidates,
+        Robots in ``reuse`` (N,) keep their row of ``kept`` (N: last tick's plans, already
+        shifted to start now) in place of their direct plan: no solve, no candidates,
         detour flag and pending search unchanged. A kept plan is checked with the direct plans;
-        if it collides, its robot gets a fresh direct plan and, if that collides too, its
-        candidates (kept winner included) in the second round.
+        if it collides, its robot gets a fresh direct plan and its candidates (kept winner
+        included) together in the second round.
 
         One batch per tick: the direct plans of all robots and the candidates of the robots whose
         direct plan collided last tick are solved and checked together. A robot whose direct plan
@@ -371,12 +352,12 @@ class Avoider:
         n = self.n
         active = np.asarray(active, bool)
         held = np.zeros(n, bool) if reuse is None else np.asarray(reuse, bool).copy()
-        r = np.flatnonzero(held)
-        idx = np.flatnonzero(self._need & active & ~held)
+        r = held.nonzero()[0]
+        idx = (self._need & active & ~held).nonzero()[0]
         self._kept &= self._need & active
         cand = self._candidates(t_eff_ns, idx, p0, goal, obs)
         n_c = len(cand)
-        fresh = np.flatnonzero(~held) if len(r) else np.arange(n)
+        fresh = (~held).nonzero()[0] if len(r) else np.arange(n)
         n_f = len(fresh)
         switch = None
         if n_c:
@@ -390,9 +371,10 @@ class Avoider:
         if not n_f and not n_c:
             plans = kept
         elif len(r):
-            # back to the layout N direct rows (kept ones in place), then the candidates
-            plans = _place(concat_plans([plans, kept]), n, fresh, n_c, r)
-        checked = np.flatnonzero(active)
+            # the layout N direct rows (kept ones in place), then the candidates
+            plans = (kept.replaced(fresh, plans.take(slice(0, n_f)), plans.take(slice(n_f, None)))
+                     if n_c else kept.replaced(fresh, plans))
+        checked = active.nonzero()[0]
         n_checked = len(checked)
         every = plans if n_checked == n else plans.take(
             np.concatenate([checked, np.arange(n, n + n_c)]))
@@ -406,30 +388,15 @@ class Avoider:
         c_hit = hit_all[n_checked:]
         stuck = np.zeros(n, bool)
         stuck[checked] = inside[:n_checked]
-        replan = np.zeros(0, int)
-        if len(r):
-            bad = r[np.isfinite(t_hit[r])]
-            if len(bad):
-                # a kept plan collides: its robot is planned afresh, direct plan and candidates
-                direct = Plan.direct(solve_segments(self.solver, p0[bad], v0[bad], a0[bad],
-                                                    goal[bad], lim.take(bad)))
-                pos_b = direct.positions(self.t_s)
-                hit_b, in_b = first_collision(pos_b, self.t_s, bad, obs, self.k_moving,
-                                              with_start=True)
-                pick = np.arange(n + n_c)
-                pick[bad] = n + n_c + np.arange(len(bad))
-                plans = concat_plans([plans, direct]).take(pick)
-                xy_all[np.searchsorted(checked, bad)] = pos_b.transpose(0, 2, 1)
-                t_hit[bad], stuck[bad] = hit_b, in_b
-                held[bad] = False
-                r = np.flatnonzero(held)
-                replan = bad[np.isfinite(hit_b)]
-        xy_robot = np.full((n, 2, len(self.t_s)), np.nan)
-        xy_robot[checked] = xy_all[:n_checked]
-
-        urgent = np.flatnonzero(active & (t_hit <= self.cfg.urgent_s) & ~self._need)
-        if len(replan):
-            urgent = _union(urgent, replan, n)
+        # a kept plan that collides: its robot is planned afresh at once, direct plan and
+        # candidates in one batch (as on its periodic replan tick)
+        bad = r[np.isfinite(t_hit[r])] if len(r) else r
+        if len(bad):
+            held[bad] = False
+            r = held.nonzero()[0]
+        urgent = (active & (t_hit <= self.cfg.urgent_s) & ~self._need).nonzero()[0]
+        if len(bad):
+            urgent = _union(urgent, bad, n)
         more = []
         if len(idx) and stuck[idx].any():
             more.append(self._escapes(idx[stuck[idx]], p0, obs))
@@ -439,17 +406,28 @@ class Avoider:
                 more.append(self._escapes(urgent[stuck[urgent]], p0, obs))
         if more:
             more = Candidates.join(more)
-            leg1 = solve_segments(self.solver, p0[more.owner], v0[more.owner], a0[more.owner],
-                                  more.point, lim.take(more.owner))
-            plans2, switch2 = self._two_legs(more, leg1, 0, goal, lim)
+            nb = len(bad)
+            rows = np.concatenate([bad, more.owner])
+            first2 = solve_segments(self.solver, p0[rows], v0[rows], a0[rows],
+                                    np.concatenate([goal[bad], more.point]), lim.take(rows))
+            plans2, switch2 = self._two_legs(more, first2, nb, goal, lim)
             pos2 = plans2.positions(self.t_s)
-            hit2 = first_collision(pos2, self.t_s, more.owner, obs, self.k_moving)
-            xy_all = np.concatenate([xy_all, pos2.transpose(0, 2, 1)])
+            hit2 = first_collision(pos2, self.t_s, rows, obs, self.k_moving)
+            xy2 = pos2.transpose(0, 2, 1)
+            if nb:
+                t_hit[bad] = hit2[:nb]
+                xy_all[checked.searchsorted(bad)] = xy2[:nb]
+                plans = plans.replaced(bad, plans2.take(slice(0, nb)),
+                                       plans2.take(slice(nb, None)))
+            else:
+                plans = concat_plans([plans, plans2])
+            xy_all = np.concatenate([xy_all, xy2[nb:]])
             cand = Candidates.join([cand, more])
-            plans = concat_plans([plans, plans2])
             switch = switch2 if switch is None else np.concatenate([switch, switch2])
-            c_hit = np.concatenate([c_hit, hit2])
+            c_hit = np.concatenate([c_hit, hit2[nb:]])
             idx = _union(idx, urgent, n)
+        xy_robot = np.full((n, 2, len(self.t_s)), np.nan)
+        xy_robot[checked] = xy_all[:n_checked]
         need = active & np.isfinite(t_hit)
         need[r] = self._need[r]
         self._need = need
@@ -576,20 +554,10 @@ def _keep_in(points, owner, obs: Obstacles) -> np.ndarray:
                       out=points)
 
 
-def _place(plans: Plan, n: int, fresh, n_c: int, kept) -> Plan:
-    """``plans`` laid out as solved (direct rows of robots ``fresh``, ``n_c`` candidates, then
-    the kept plans of robots ``kept``) reordered to N direct rows followed by the candidates."""
-    order = np.empty(n + n_c, int)
-    order[fresh] = np.arange(len(fresh))
-    order[kept] = len(fresh) + n_c + np.arange(len(kept))
-    order[n:] = len(fresh) + np.arange(n_c)
-    return plans.take(order)
-
-
 def _union(a, b, n: int) -> np.ndarray:
     """Sorted union of robot indices ``a`` and ``b`` (< ``n``) (``np.union1d`` sorts and costs
     several times more)."""
     mask = np.zeros(n, bool)
     mask[a] = True
     mask[b] = True
-    return np.flatnonzero(mask)
+    return mask.nonzero()[0]

@@ -199,6 +199,7 @@ class MotionPlanner:
         self._last_speed = np.zeros(n_robots)
         self._last_avoid = np.zeros(n_robots, bool)
         self._last_planned = np.zeros(n_robots, bool)
+        self._last_free = np.zeros(n_robots, bool)
         self._last_theta = np.full(n_robots, np.nan)
 
     @property
@@ -305,7 +306,7 @@ class MotionPlanner:
 
         # path references: approach the start first, then run the reference
         following = np.zeros(n, bool)
-        path = np.flatnonzero(mode == _PATH)
+        path = (mode == _PATH).nonzero()[0]
         follow_ref = self._path_references(path, goals, target, following, p0, v0, pred, t_eff)
         drive = mode == _POSE
         if len(path):
@@ -334,11 +335,12 @@ class MotionPlanner:
         reuse = self._reusable(keep, drive & ~brake, goal_xy, speed, avoid)
         kept = None
         if reuse is not None:
-            kept = self._ref.xy.take(reuse).shifted((t_eff - self._ref.t0_ns) / 1e9)
+            kept = self._ref.xy.shifted((t_eff - self._ref.t0_ns) / 1e9)
         res = self.avoider.plan(t_eff, p0[:, :2], v0[:, :2], a0[:, :2], goal_xy, lim2d,
                                 obstacles, avoid, reuse, kept)
         self._ticks += 1
         self._last_goal, self._last_speed, self._last_avoid = goal_xy, speed, avoid
+        self._last_free = res.t_hit_s == np.inf
         self._last_planned = drive & ~brake
         xy = res.plan
         self._samples = (t_eff, res.positions)
@@ -362,7 +364,7 @@ class MotionPlanner:
             theta = self._theta_plans(self._all, p0, v0, a0, target[:, 2], omega_max,
                                       xy.duration, brake, any_brake)
         else:
-            solve = np.flatnonzero(~keep_th)
+            solve = (~keep_th).nonzero()[0]
             fresh = self._theta_plans(solve, p0, v0, a0, target[:, 2], omega_max, xy.duration,
                                       brake, any_brake and bool(brake[solve].any()))
             old = self._ref.theta.shifted((t_eff - self._ref.t0_ns) / 1e9)
@@ -401,7 +403,7 @@ class MotionPlanner:
         self._ref = _Reference(xy, theta, t_eff, visible & ~following, t_eff + self._tick_ns,
                                (pose_s[:, 2], vel_s[:, 2], acc_s[:, 2]))
         eta = np.maximum(xy.duration, theta.duration)
-        for i in np.flatnonzero(following):
+        for i in following.nonzero()[0]:
             f = self._follow[i]
             eta[i] = max(0.0, goals.refs[i].duration_s - (t_eff - f.t0_ns) / 1e9)
         return TickResult(body, u, ref_eff, pred, eta, res.detour, res.t_hit_s,
@@ -417,8 +419,8 @@ class MotionPlanner:
         ticks."""
         if self._last_goal is None or self.cfg.replan_ticks <= 1:
             return None
-        reuse = (keep & planned & self._last_planned & (speed == self._last_speed)
-                 & (avoid == self._last_avoid)
+        reuse = (keep & planned & self._last_planned & self._last_free
+                 & (speed == self._last_speed) & (avoid == self._last_avoid)
                  & (goal_xy == self._last_goal).all(axis=1)
                  & ((self._ticks + self._all) % self.cfg.replan_ticks != 0))
         return reuse if reuse.any() else None

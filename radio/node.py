@@ -72,13 +72,6 @@ class RadioNode:
                  cfg: RadioConfig | None = None, field_keys: FieldKeys | None = None,
                  team_keys: TeamKeys | None = None, clock: Clock | None = None) -> None:
         self.cfg = cfg or RadioConfig()
-        for name in ("rate_hz", "command_timeout_s", "loss_window_s", "max_command_age_s",
-                     "latency_window_s", "latency_rate_hz"):
-            if not getattr(self.cfg, name) > 0:
-                raise ConfigError(f"radio.{name}: must be > 0, got {getattr(self.cfg, name)!r}")
-        if not 0.0 <= self.cfg.uplink_share_frac <= 1.0:
-            raise ConfigError(f"radio.uplink_share_frac: must be in 0..1, got "
-                              f"{self.cfg.uplink_share_frac!r}")
         self.bus = bus
         self.keys = team_keys or TeamKeys(team)
         self.robot_ids = sorted(robots)
@@ -131,8 +124,10 @@ class RadioNode:
         self.telemetry_errors = 0
         self.rejects = Rejects("smallsize.radio")   # by reason; logged at a bounded rate
         self.rebinds = 0         # keyed: boot nonces learnt from verified telemetry (boots seen)
+        self._key_rejects = 0
         if clock is None:
-            self._commands = bus.latest(self.keys.command("*"), RobotCommand)
+            self._commands = bus.latest(self.keys.command("*"), RobotCommand,
+                                        keys=[self.keys.command(i) for i in self.robot_ids])
         else:
             self._commands = None
             bus.subscribe(self.keys.command("*"), self._on_command)
@@ -225,6 +220,9 @@ class RadioNode:
         """Send the period's packets (see the module docstring) and fold in the telemetry."""
         with self._lock:
             if self._commands is not None:
+                # commands on keys of robots not on the field never reach the inbox: count them
+                self.rejected_commands += self._commands.rejected_keys - self._key_rejects
+                self._key_rejects = self._commands.rejected_keys
                 for key, cmd in self._commands.take().items():
                     self._accept(key, cmd, t_ns)
             halt = self.halted()

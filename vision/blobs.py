@@ -2,12 +2,12 @@
 
 ``cv2.findContours(RETR_EXTERNAL, CHAIN_APPROX_SIMPLE)`` on the class mask (measured here 9-25x
 faster than ``connectedComponentsWithStats``), then every blob's moments at once from its contour
-polygon (Green's theorem, one ``np.add.reduceat`` per moment for all blobs together, instead of a
-``cv2.moments`` call per blob). The polygon runs through the centres of the boundary pixels;
-Pick's theorem gives the blob's pixel count from its area and boundary, and the same correction
-on the first moments gives the centroid of the blob's pixels (within 0.05 px of
-``connectedComponentsWithStats``', where the polygon's own centroid is up to 0.3 px off for
-thin blobs).
+polygon (Green's theorem: the per-vertex terms of all moments in one array, summed per contour by
+a single ``np.add.reduceat``, instead of a ``cv2.moments`` call per blob). The polygon runs
+through the centres of the boundary pixels; Pick's theorem gives the blob's pixel count from its
+area and boundary, and the same correction on the first moments gives the centroid of the blob's
+pixels (within 0.05 px of ``connectedComponentsWithStats``', where the polygon's own centroid is
+up to 0.3 px off for thin blobs).
 """
 
 from __future__ import annotations
@@ -17,107 +17,207 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+#: Columns of ``Blobs.data``.
+U, V, AREA, ELONGATION, X0, Y0, X1, Y1 = range(8)
+
 
 @dataclass(frozen=True)
 class Blobs:
-    """N blobs: centroid (u, v) px, pixel count, elongation (major/minor axis) and bounding box."""
+    """N blobs as the rows of one array (N, 8): centroid (u, v) px, pixel count, elongation
+    (major/minor axis) and bounding box (x0, y0, x1, y1, inclusive); one row per blob so that a
+    selection or a shift is one array operation."""
 
-    u: np.ndarray
-    v: np.ndarray
-    area_px: np.ndarray
-    elongation: np.ndarray
-    x0: np.ndarray
-    y0: np.ndarray
-    x1: np.ndarray
-    y1: np.ndarray
+    data: np.ndarray
 
     def __len__(self) -> int:
-        return len(self.u)
+        return len(self.data)
+
+    u = property(lambda self: self.data[:, U])
+    v = property(lambda self: self.data[:, V])
+    area_px = property(lambda self: self.data[:, AREA])
+    elongation = property(lambda self: self.data[:, ELONGATION])
+    x0 = property(lambda self: self.data[:, X0])
+    y0 = property(lambda self: self.data[:, Y0])
+    x1 = property(lambda self: self.data[:, X1])
+    y1 = property(lambda self: self.data[:, Y1])
 
     @property
     def centres(self) -> np.ndarray:
-        return np.stack([self.u, self.v], axis=1)
+        """(N, 2) centroids (u, v)."""
+        return self.data[:, U:V + 1]
 
     def select(self, keep) -> Blobs:
-        return Blobs(*(getattr(self, f)[keep] for f in self.__dataclass_fields__))
+        return Blobs(self.data[keep])
 
     def shifted(self, du, dv) -> Blobs:
         """The same blobs with coordinates moved by (du, dv) (scalars or per blob)."""
-        return Blobs(self.u + du, self.v + dv, self.area_px, self.elongation, self.x0 + du,
-                     self.y0 + dv, self.x1 + du, self.y1 + dv)
+        shift = np.zeros_like(self.data)
+        shift[:, [U, X0, X1]] = np.asarray(du, float).reshape(-1, 1)
+        shift[:, [V, Y0, Y1]] = np.asarray(dv, float).reshape(-1, 1)
+        return Blobs(self.data + shift)
 
 
-EMPTY = Blobs(*(np.zeros(0) for _ in range(8)))
+EMPTY = Blobs(np.zeros((0, 8)))
 
 
 def blobs_from_contours(contours, labels: np.ndarray,
                         min_area_px: float = 1.0) -> tuple[Blobs, np.ndarray]:
-    """Moments of outer contours (as ``findContours`` returns them) and their labels (one per
-    contour), for the blobs of at least ``min_area_px`` pixels."""
+    """Moments of outer contours (as ``findContours`` returns them: int32 (k, 1, 2) arrays) and
+    their labels (one per contour), for the blobs of at least ``min_area_px`` pixels."""
     if not contours:
         return EMPTY, np.zeros(0, np.int64)
-    lengths = np.fromiter((len(c) for c in contours), np.int64, len(contours))
-    pts = np.concatenate(contours).reshape(-1, 2).astype(np.float64)
-    starts = np.zeros(len(lengths), np.int64)
+    n = len(contours)
+    lengths = np.fromiter(map(len, contours), np.int64, n)
+    # one buffer of all vertices (faster than np.concatenate over many small arrays)
+    xy = np.frombuffer(b"".join(contours), np.int32).astype(np.float64)
+    x, y = xy[0::2], xy[1::2]
+    starts = np.zeros(n, np.int64)
     np.cumsum(lengths[:-1], out=starts[1:])
-    nxt = np.arange(1, len(pts) + 1)
+    nxt = np.arange(1, len(x) + 1)
     nxt[starts + lengths - 1] = starts
-    x, y = pts[:, 0], pts[:, 1]
-    xn, yn = x[nxt], y[nxt]
+    xn, yn = x[nxt], y[nxt]  # each vertex's successor
+    sx, sy = x + xn, y + yn
     cross = x * yn - xn * y
     steps = np.maximum(np.abs(xn - x), np.abs(yn - y))
     red = np.add.reduceat
     a2 = red(cross, starts)  # twice the signed area
     boundary = red(steps, starts)
-    area = np.abs(a2) / 2
-    count = area + boundary / 2 + 1  # Pick: interior + boundary lattice points
-    sx = red((x + xn) * cross, starts)
-    sy = red((y + yn) * cross, starts)
-    sxx = red((x * x + x * xn + xn * xn) * cross, starts)
-    syy = red((y * y + y * yn + yn * yn) * cross, starts)
-    sxy = red((x * yn + 2 * x * y + 2 * xn * yn + xn * y) * cross, starts)
-    mean_x = red(x, starts) / lengths
-    mean_y = red(y, starts) / lengths
+    count = np.abs(a2) / 2 + boundary / 2 + 1  # Pick: interior + boundary lattice points
+    # the polygon's moments (Green's theorem) times 6, 6, 6, 6, 12
+    mx, my = red(sx * cross, starts), red(sy * cross, starts)
+    mxx = red((sx * sx - x * xn) * cross, starts)
+    myy = red((sy * sy - y * yn) * cross, starts)
+    mxy = red((sx * sy + x * y + xn * yn) * cross, starts)
     flat = np.abs(a2) < 1e-9
     safe = np.where(flat, 1.0, a2)
     # centroid of the blob's pixels: the polygon's first moments, plus half of the boundary
-    # pixels' (and their mean once), the first-moment analogue of Pick's theorem
-    bx = red(steps * (x + xn), starts) / 2
-    by = red(steps * (y + yn), starts) / 2
-    sign = np.sign(a2)
-    nb = np.maximum(boundary, 1.0)
-    single = boundary == 0
-    cu = np.where(single, mean_x, (sign * sx / 6 + bx / 2 + bx / nb) / count)
-    cv = np.where(single, mean_y, (sign * sy / 6 + by / 2 + by / nb) / count)
-    pu = np.where(flat, mean_x, sx / (3 * safe))  # the polygon's own centroid
-    pv = np.where(flat, mean_y, sy / (3 * safe))
-    # central second moments of the polygon, per unit area
-    mu20 = np.where(flat, 0.0, sxx / (6 * safe) - pu * pu)
-    mu02 = np.where(flat, 0.0, syy / (6 * safe) - pv * pv)
-    mu11 = np.where(flat, 0.0, sxy / (12 * safe) - pu * pv)
+    # pixels' (and their mean once), the first-moment analogue of Pick's theorem; a single
+    # pixel (no boundary) is its own vertex
+    bx, by = red(steps * sx, starts) / 2, red(steps * sy, starts) / 2
+    sign, nb = np.sign(a2), np.maximum(boundary, 1.0)
+    out = np.empty((n, 8))
+    out[:, U] = (sign * mx / 6 + bx / 2 + bx / nb) / count
+    out[:, V] = (sign * my / 6 + by / 2 + by / nb) / count
+    single = np.flatnonzero(boundary == 0)
+    out[single, U], out[single, V] = x[starts[single]], y[starts[single]]
+    out[:, AREA] = count
+    # central second moments of the polygon, per unit area (none for a flat polygon)
+    pu, pv = mx / (3 * safe), my / (3 * safe)  # the polygon's own centroid
+    mu20 = np.where(flat, 0.0, mxx / (6 * safe) - pu * pu)
+    mu02 = np.where(flat, 0.0, myy / (6 * safe) - pv * pv)
+    mu11 = np.where(flat, 0.0, mxy / (12 * safe) - pu * pv)
     half_tr = (mu20 + mu02) / 2
     disc = np.sqrt(np.maximum(half_tr**2 - (mu20 * mu02 - mu11**2), 0.0))
-    major, minor = half_tr + disc, np.maximum(half_tr - disc, 0.0)
     # a pixel-centre polygon is half a pixel thinner than the blob each side
-    elong = np.sqrt((major + 1 / 12 + 0.25) / (minor + 1 / 12 + 0.25))
-    x0 = np.minimum.reduceat(x, starts)
-    x1 = np.maximum.reduceat(x, starts)
-    y0 = np.minimum.reduceat(y, starts)
-    y1 = np.maximum.reduceat(y, starts)
-    blobs = Blobs(cu, cv, count, elong, x0, y0, x1, y1)
+    out[:, ELONGATION] = np.sqrt((half_tr + disc + 1 / 12 + 0.25)
+                                 / (np.maximum(half_tr - disc, 0.0) + 1 / 12 + 0.25))
+    out[:, X0], out[:, X1] = np.minimum.reduceat(x, starts), np.maximum.reduceat(x, starts)
+    out[:, Y0], out[:, Y1] = np.minimum.reduceat(y, starts), np.maximum.reduceat(y, starts)
     keep = count >= min_area_px
-    return (blobs, labels) if keep.all() else (blobs.select(keep), labels[keep])
+    return (Blobs(out), labels) if keep.all() else (Blobs(out[keep]), labels[keep])
 
 
 def find_class_blobs(masks, min_area_px: float = 1.0) -> tuple[Blobs, np.ndarray]:
-    """Blobs of several class masks in one moments pass: (blobs, class index per blob)."""
+    """Blobs of several class masks (any iterable: a mask may be overwritten once the next is
+    asked for) in one moments pass: (blobs, class index per blob)."""
     contours: list = []
-    labels: list[np.ndarray] = []
-    for k, mask in enumerate(masks):
+    counts = []
+    for mask in masks:
         found, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-        found = [c for c in found if len(c) >= 3] if min_area_px > 2 else list(found)
         contours += found
-        labels.append(np.full(len(found), k, np.int64))
+        counts.append(len(found))
     if not contours:
         return EMPTY, np.zeros(0, np.int64)
-    return blobs_from_contours(contours, np.concatenate(labels), min_area_px)
+    return blobs_from_contours(contours, np.repeat(np.arange(len(counts)), counts), min_area_px)
+
+
+def _offsets(lengths: np.ndarray) -> np.ndarray:
+    starts = np.zeros(len(lengths), np.int64)
+    np.cumsum(lengths[:-1], out=starts[1:])
+    return starts
+
+
+def find_bits_blobs(bits: np.ndarray, class_bits, shared, class_of: np.ndarray,
+                    min_area_px: float = 1.0, out: np.ndarray | None = None,
+                    alone_rows=None) -> tuple[Blobs, np.ndarray]:
+    """Blobs of every class of a classified image (class k: the pixels with ``bits &
+    class_bits[k]``), ordered by class like ``find_class_blobs`` over the class masks.
+
+    The classes flagged in ``shared`` are traced in one mask (their union) rather than one each:
+    a contour pass costs a scan of the whole image, most of it empty. ``class_of[value]`` is the
+    shared class of a bits value (-1: several). A traced outline whose every pixel (all of them:
+    ``CHAIN_APPROX_NONE``) is of one class k is exactly the outline that class k's own mask gives
+    (border following reads only the outline's pixels and the background around them); an
+    outline mixing classes (colours touching) is traced again per class inside it. The one
+    difference from a mask per class: a blob lying wholly inside an outline of another class
+    (a speck of one colour in a dot of another) is part of that dot, not a blob of its own.
+    ``out`` is a buffer for the masks (the image's shape, uint8). ``alone_rows``: the bands of
+    rows ``(start, end)`` where the classes not shared are traced (None: the whole image).
+    """
+    contours: list = []
+    labels = []
+    shared_bits = 0
+    for k, (cb, sh) in enumerate(zip(class_bits, shared, strict=True)):
+        if sh:
+            shared_bits |= cb
+            continue
+        for r0, r1 in [(0, len(bits))] if alone_rows is None else alone_rows:
+            band = None if out is None else out[r0:r1]
+            found, _ = cv2.findContours(_mask(bits[r0:r1], cb, band), cv2.RETR_EXTERNAL,
+                                        cv2.CHAIN_APPROX_SIMPLE, offset=(0, int(r0)))
+            contours += found
+            labels.append(np.full(len(found), k, np.int64))
+    found, _ = cv2.findContours(_mask(bits, shared_bits, out), cv2.RETR_EXTERNAL,
+                                cv2.CHAIN_APPROX_NONE)
+    if found:
+        lengths = np.fromiter(map(len, found), np.int64, len(found))
+        xy = np.frombuffer(b"".join(found), np.int32)
+        cls = class_of[bits[xy[1::2], xy[0::2]]]
+        starts = _offsets(lengths)
+        lo, hi = np.minimum.reduceat(cls, starts), np.maximum.reduceat(cls, starts)
+        pure = (lo == hi) & (lo >= 0)
+        if pure.all():
+            contours += found
+            labels.append(lo)
+        else:
+            keep = np.flatnonzero(pure)
+            contours += [found[i] for i in keep.tolist()]
+            labels.append(lo[keep])
+            for i in np.flatnonzero(~pure).tolist():
+                more, more_labels = _split_outline(bits, found[i], class_bits, shared)
+                contours += more
+                labels.append(more_labels)
+    if not contours:
+        return EMPTY, np.zeros(0, np.int64)
+    blobs, label = blobs_from_contours(contours, np.concatenate(labels), min_area_px)
+    if (label[1:] < label[:-1]).any():  # rows grouped by class (a stable sort of the rows)
+        order = np.argsort(label, kind="stable")
+        blobs, label = Blobs(blobs.data[order]), label[order]
+    return blobs, label
+
+
+def _mask(bits: np.ndarray, class_bits: int, out: np.ndarray | None) -> np.ndarray:
+    if bits.dtype == np.uint8:
+        return cv2.bitwise_and(bits, class_bits, dst=out)
+    return cv2.compare(cv2.bitwise_and(bits, class_bits), 0, cv2.CMP_NE, dst=out)
+
+
+def _split_outline(bits: np.ndarray, outline: np.ndarray, class_bits, shared):
+    """The per-class outer contours (image coordinates) of the shared classes inside one traced
+    outline whose pixels mix classes."""
+    h, w = bits.shape
+    x0, y0 = np.maximum(outline.min(axis=(0, 1)) - 1, 0)
+    x1, y1 = np.minimum(outline.max(axis=(0, 1)) + 2, (w, h))
+    inside = np.zeros((y1 - y0, x1 - x0), np.uint8)
+    cv2.drawContours(inside, [outline], 0, 255, cv2.FILLED, offset=(-int(x0), -int(y0)))
+    crop = bits[y0:y1, x0:x1]
+    found, labels = [], []
+    for k, (cb, sh) in enumerate(zip(class_bits, shared, strict=True)):
+        if not sh:
+            continue
+        mask = cv2.bitwise_and(_mask(crop, cb, None), inside)
+        more, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE,
+                                   offset=(int(x0), int(y0)))
+        found += more
+        labels += [k] * len(more)
+    return found, np.array(labels, np.int64)

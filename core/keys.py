@@ -133,6 +133,11 @@ class TeamKeys:
         return f"{self.prefix}/radio/latency"
 
     @property
+    def loop(self) -> str:
+        """The team loop's stage timings and end-to-end latency (``core.msgs.LoopStats``)."""
+        return f"{self.prefix}/loop/stats"
+
+    @property
     def operator(self) -> str:
         """Operator stop / resume of this team only (ui → planner, radio)."""
         return f"{self.prefix}/{_OPERATOR}"

@@ -549,6 +549,45 @@ class ReplayState(Msg, frozen=True):
     error: str = ""
 
 
+# --- loop -------------------------------------------------------------------------------
+
+
+class StageTiming(Msg, frozen=True):
+    """One stage's wall-clock cost per run over a ``LoopStats`` window."""
+
+    stage: str
+    runs: Annotated[int, Meta(ge=0)]
+    mean_ms: NonNegative
+    p50_ms: NonNegative
+    p99_ms: NonNegative
+    max_ms: NonNegative
+
+
+class LoopStats(Msg, frozen=True):
+    """How a team's loop is doing over the last ``window_s`` of the stack's clock
+    (``TeamKeys.loop``, made by ``host.loopwatch``).
+
+    ``frames``: camera frames whose wheel packets all went out in the window, ``frames_hz`` per
+    second of the stack's clock; ``speed``: stack time per wall time (1 in real time, more in a
+    lock-step run flat out). ``latency_*``: frame captured → the last wheel packet of that frame
+    sent, on the stack's clock (in lock-step: the waits for the next tick, not the compute);
+    ``compute_*``: the wall-clock cost of the stages that frame went through. None: no frame
+    went all the way in the window. ``robots_seen``: robots in the newest world state.
+    """
+
+    t_ns: int
+    window_s: NonNegative
+    frames: Annotated[int, Meta(ge=0)] = 0
+    frames_hz: NonNegative = 0.0
+    speed: NonNegative | None = None
+    latency_p50_ms: float | None = None
+    latency_p99_ms: float | None = None
+    compute_p50_ms: NonNegative | None = None
+    compute_p99_ms: NonNegative | None = None
+    robots_seen: Annotated[int, Meta(ge=0)] = 0
+    stages: tuple[StageTiming, ...] = ()
+
+
 # --- radio --------------------------------------------------------------------------------
 
 

@@ -17,6 +17,7 @@ from core.geometry import FieldGeometry, angle_diff, field
 from core.keys import TeamKeys
 from core.msgs import MotionGoal, PoseGoal
 from host.config import StackConfig, load_stack
+from host.loop_status import watch_embedded
 from host.process import StopFlag
 from host.record_cmd import recording
 from host.runtime import Task
@@ -83,6 +84,7 @@ def run_match(args: argparse.Namespace) -> int:
                          extra_tasks=[Task("goals", 100 * step_ns, send_goals),
                                       Task("referee", step_ns, lambda t: referee and
                                            referee[0].poll())])
+    status = watch_embedded(emb)
     if cfg.referee.listen:
         try:
             referee.append(RefereeReceiver.listen(cfg.referee.listen, bus, emb.field_keys,
@@ -111,6 +113,7 @@ def run_match(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         print("smallsize match: stopped", file=sys.stderr)
     finally:
+        status.close()
         for receiver in referee:
             receiver.close()
         emb.bus.close()

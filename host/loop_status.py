@@ -1,0 +1,159 @@
+"""The loop watch on a running lock-step stack: times every task, follows each camera frame to
+its wheel packets (``host.loopwatch``), publishes ``LoopStats`` on ``{team}/loop/stats`` and
+prints the one-line live status of ``smallsize match``.
+
+``watch_lockstep`` wraps the loop's tasks in place (the nodes are not changed): the tracker's
+task learns the capture instants of the detections that reached it from its own queue on
+``{field}/vision/detection/*``, and each node's counters tell whether it passed its output on
+(the tracker published a world, the planner planned, the radio sent every robot a packet).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable
+from typing import TextIO
+
+from core.bus import Bus
+from core.clock import NS_PER_S
+from core.keys import FieldKeys, TeamKeys
+from core.msgs import DetectionFrame, GameState, LoopStats, WorldState
+from host.loopwatch import LoopWatch, status_line
+from host.runtime import Lockstep, Task
+from planner.node import PlannerNode
+from radio.node import RadioNode
+from vision.node import TrackerNode, VisionNode
+
+PUBLISH_NS = NS_PER_S // 2     # stack time between LoopStats
+PRINT_S = 1.0                  # wall time between status lines on a terminal
+PRINT_PIPE_S = 5.0             # ... and into a pipe or file
+
+
+class LoopWatcher:
+    """What ``watch_lockstep`` installed: the watch, the newest stats, and the status line."""
+
+    def __init__(self, bus: Bus, field_keys: FieldKeys, team_keys: TeamKeys,
+                 watch: LoopWatch) -> None:
+        self.bus = bus
+        self.watch = watch
+        self.key = team_keys.loop
+        self._world = bus.latest(team_keys.world, WorldState)
+        self._world_key = team_keys.world
+        self._game = bus.latest(field_keys.referee, GameState)
+        self._game_key = field_keys.referee
+        self.last: LoopStats | None = None
+
+    def publish(self, t_ns: int) -> None:
+        world = self._world.get(self._world_key)
+        self.last = self.watch.stats(t_ns, time.monotonic_ns(),
+                                     robots_seen=0 if world is None else len(world.robots))
+        self.bus.publish(self.key, self.last)
+
+    def line(self, t_ns: int) -> str:
+        return status_line(self.last, self._game.get(self._game_key), t_ns / NS_PER_S)
+
+
+def _timed(tick: Callable[[int], None], done: Callable[[int, int], None]) -> Callable[[int], None]:
+    def run(t_ns: int) -> None:
+        t0 = time.perf_counter_ns()
+        tick(t_ns)
+        done(t_ns, time.perf_counter_ns() - t0)
+    return run
+
+
+def watch_lockstep(loop: Lockstep, bus: Bus, field_keys: FieldKeys, team_keys: TeamKeys,
+                   tracker: TrackerNode, planner: PlannerNode, radio: RadioNode,
+                   vision: VisionNode | None = None,
+                   publish_ns: int = PUBLISH_NS) -> LoopWatcher:
+    """Time every task of ``loop`` and follow frames through tracker → planner → radio (the
+    detector's cost carried in with the frame when ``vision`` runs); a task publishing the
+    stats every ``publish_ns`` of stack time is appended."""
+    watch = LoopWatch()
+    watcher = LoopWatcher(bus, field_keys, team_keys, watch)
+    detections = bus.queue(field_keys.detection("*"), DetectionFrame, maxlen=256)
+    vision_cost = [0]
+    counts = {"vision": 0, "tracker": 0, "radio": 0, "plan": None}
+
+    def on_vision(t_ns: int, cost_ns: int) -> None:
+        watch.ran("vision", t_ns, cost_ns, passed=False)
+        if vision is not None and vision.frames_detected != counts["vision"]:
+            counts["vision"] = vision.frames_detected
+            vision_cost[0] += cost_ns
+
+    def before_tracker() -> None:
+        frames = detections.drain()
+        if frames:
+            watch.frame(max(f.t_capture_ns for _, f in frames), vision_cost[0])
+            vision_cost[0] = 0
+
+    def on_tracker(t_ns: int, cost_ns: int) -> None:
+        passed = tracker.published != counts["tracker"]
+        counts["tracker"] = tracker.published
+        watch.ran("tracker", t_ns, cost_ns, passed)
+
+    def on_planner(t_ns: int, cost_ns: int) -> None:
+        passed = planner.last is not None and planner.last is not counts["plan"]
+        counts["plan"] = planner.last
+        watch.ran("planner", t_ns, cost_ns, passed)
+
+    def on_radio(t_ns: int, cost_ns: int) -> None:
+        passed = radio.packets_sent - counts["radio"] >= len(radio.robot_ids)
+        counts["radio"] = radio.packets_sent
+        watch.ran("radio", t_ns, cost_ns, passed)
+
+    hooks = {"vision": on_vision, "tracker": on_tracker, "planner": on_planner,
+             "radio": on_radio}
+    for task in loop.tasks:
+        done = hooks.get(task.name) or (lambda t, c, name=task.name: watch.ran(name, t, c, False))
+        timed = _timed(task.tick, done)
+        if task.name == "tracker":
+            def tick(t_ns: int, timed: Callable[[int], None] = timed) -> None:
+                before_tracker()
+                timed(t_ns)
+            task.tick = tick
+        else:
+            task.tick = timed
+    loop.tasks.append(Task("loopwatch", publish_ns, watcher.publish))
+    return watcher
+
+
+class StatusPrinter:
+    """Prints the status line at most every ``PRINT_S`` on a terminal (redrawn in place) or
+    ``PRINT_PIPE_S`` into a pipe or file (one line each)."""
+
+    def __init__(self, watcher: LoopWatcher, out: TextIO = sys.stdout,
+                 every_s: float | None = None) -> None:
+        self.watcher = watcher
+        self.out = out
+        self.tty = out.isatty()
+        self.every_s = every_s if every_s is not None else PRINT_S if self.tty else PRINT_PIPE_S
+        self._next = time.monotonic() + self.every_s
+
+    def __call__(self, t_ns: int) -> None:
+        now = time.monotonic()
+        if now < self._next:
+            return
+        self._next = now + self.every_s
+        line = "smallsize match: " + self.watcher.line(t_ns)
+        if self.tty:
+            self.out.write("\r\x1b[2K" + line)
+        else:
+            self.out.write(line + "\n")
+        self.out.flush()
+
+    def close(self) -> None:
+        """End the redrawn line so what follows starts on its own."""
+        if self.tty:
+            self.out.write("\n")
+            self.out.flush()
+
+
+def watch_embedded(emb, out: TextIO = sys.stdout, status_ns: int = 10_000_000) -> StatusPrinter:
+    """The loop watch on an embedded stack (``host.stack.Embedded``) with its status line
+    checked every ``status_ns`` of stack time (printed at the printer's wall-clock pace)."""
+    watcher = watch_lockstep(emb.loop, emb.bus, emb.field_keys, emb.team_keys, emb.tracker,
+                             emb.planner, emb.radio, emb.vision)
+    printer = StatusPrinter(watcher, out)
+    emb.loop.tasks.append(Task("status", status_ns, printer))
+    return printer

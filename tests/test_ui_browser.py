@@ -352,6 +352,19 @@ class TestAgainstTheMatch:
         assert page.evaluate("smallsize.linkState()")[1] == "LIVE"
 
 
+    def test_the_loop_panel_shows_robots_seen_and_the_frame_to_packets_latency(self, page,
+                                                                                  match):
+        shown = wait_for(lambda: (t := page.inner_text("#loopstats")) and "latency" in t
+                         and " ms /" in t and t, 10, "the loop watch's figures on the page")
+        assert re.search(r"robots seen\s+12", shown), shown
+        p50, p99 = map(float, re.search(r"latency p50 / p99\s+([\d.]+) ms / ([\d.]+) ms",
+                                        shown).groups())
+        # exact, undelayed detections (realism none): what is left is the wait for the next
+        # planner and radio ticks, 10 ms each at most
+        assert 0.0 <= p50 <= p99 <= 20.0, shown
+        for stage in ("tracker", "planner", "radio"):
+            assert re.search(rf"{stage}\s+[\d.]+ ms p50", shown), shown
+
     def test_a_second_page_sees_the_same_state(self, browser, page, match):
         other = new_page(browser, match.url)
         try:

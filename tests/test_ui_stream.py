@@ -18,6 +18,7 @@ from core.geometry import field, world_to_robot
 from core.keys import FieldKeys, TeamKeys
 from core.msgs import (
     GameState,
+    LoopStats,
     MotionGoal,
     PlanSample,
     PoseGoal,
@@ -165,6 +166,11 @@ def test_a_frame_carries_what_arrived_in_the_page_s_json_shape():
     assert f["goals"]["1"]["target"]["type"] == "pose"
     assert f["game"]["command"] == 0
     assert f["timings"]["command_lead_ms"] == 1.0
+    assert f["loop"] is None
+    assert offer(s, "loop", KEYS.loop, LoopStats(t_ns=0, window_s=1.0, frames=3,
+                                                 latency_p50_ms=12.0, robots_seen=2))
+    f = msgspec.json.decode(encode(s.frame(1_700_000_000_020_000_000, 20, clients=1)))
+    assert f["loop"]["latency_p50_ms"] == 12.0 and f["loop"]["robots_seen"] == 2
     bx, by = world_to_robot(1.0, 0.5, 0.5)
     assert f["body"][0] == pytest.approx([bx, by, 0.0])
 

@@ -19,6 +19,7 @@ from msgspec import Meta
 from core.geometry import FieldGeometry
 from core.msgs import (
     GameState,
+    LoopStats,
     MotionGoal,
     Msg,
     OperatorCommand,
@@ -202,7 +203,8 @@ class Frame(msgspec.Struct, frozen=True, kw_only=True, tag="frame", tag_field="t
     (robot frame, from the tracked field velocity), in the order of ``world.robots``.
     ``plans``: each planned path as a flat x, y polyline in mm (``ui.stream.plan_polyline_mm``).
     ``wheels``: wheel set points in the last packet sent. Per-robot dicts are keyed by the robot
-    id of our team.
+    id of our team. ``loop``: the team loop's newest stage timings and frame-to-packets latency
+    (``host.loopwatch``; None where no loop watch runs).
     """
 
     seq: int
@@ -223,6 +225,7 @@ class Frame(msgspec.Struct, frozen=True, kw_only=True, tag="frame", tag_field="t
     sim: SimState | None
     replay: ReplayView | None
     timings: Timings
+    loop: LoopStats | None = None
 
 
 class Reply(msgspec.Struct, frozen=True, kw_only=True, tag="reply", tag_field="type"):

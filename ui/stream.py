@@ -29,6 +29,7 @@ from core.keys import FieldKeys, TeamKeys, key_id
 from core.msgs import (
     BallState,
     GameState,
+    LoopStats,
     MotionGoal,
     OperatorCommand,
     ReplayState,
@@ -87,7 +88,7 @@ class PlanPath(msgspec.Struct, frozen=True):
 KINDS: dict[str, type | None] = {
     "world": WorldState, "truth": SimTruth, "referee": GameState, "operator": OperatorCommand,
     "goal": MotionGoal, "plan": PlanPath, "command": RobotCommand, "wheels": None,
-    "status": RobotStatus,
+    "status": RobotStatus, "loop": LoopStats,
 }
 PER_ROBOT = ("goal", "plan", "command", "wheels", "status")
 
@@ -98,7 +99,7 @@ def subscriptions(field_keys: FieldKeys, team_keys: TeamKeys) -> dict[str, str]:
             "referee": field_keys.referee, "operator": team_keys.operator,
             "goal": team_keys.goal("*"), "plan": team_keys.plan("*"),
             "command": team_keys.command("*"), "wheels": team_keys.wheels("*"),
-            "status": team_keys.status("*")}
+            "status": team_keys.status("*"), "loop": team_keys.loop}
 
 
 def wheel_setpoints(packet: bytes) -> tuple[float, float, float, float]:
@@ -168,6 +169,7 @@ class StreamState:
     truth_rx_mono_ns: int | None = None
     game: GameState | None = None
     operator: OperatorCommand | None = None
+    loop: LoopStats | None = None
     sim: SimControlReply | None = None
     replay: ReplayState | None = None
     replay_polled_mono_ns: int = 0
@@ -235,6 +237,8 @@ class StreamState:
                                                                         rx_mono_ns)
         elif name == "referee":
             self.game = value
+        elif name == "loop":
+            self.loop = value
         else:
             self.operator = value
 
@@ -297,7 +301,8 @@ class StreamState:
             wheels=self._fresh("wheels"), status=self._fresh("status"), game=self.game,
             operator=self.operator, sim=self._sim_state(), replay=self._replay_state(now_mono_ns),
             timings=Timings(rates_hz=self._rates, tracker_lag_ms=lag, command_lead_ms=lead,
-                            build_us=self.build_us, clients=clients, rejected=self.rejected))
+                            build_us=self.build_us, clients=clients, rejected=self.rejected),
+            loop=self.loop)
 
     def _sim_state(self) -> SimState | None:
         s = self.sim

@@ -538,7 +538,26 @@ function panel(nowMs) {
     ['drawn age p95', ages.n ? `${ages.p95.toFixed(1)} ms (${ages.n} frames)` : '–'],
     ['bad payloads', String(t.rejected), t.rejected ? 'bad' : ''],
   ]);
+  loopPanel(f.loop);
   replayPanel(f);
+}
+
+const ms = (v, digits = 1) => (v === null || v === undefined ? '–' : `${v.toFixed(digits)} ms`);
+
+// the stack's own loop watch (LoopStats): frame-to-packets latency and what each stage costs
+function loopPanel(l) {
+  const el = $('loopstats');
+  el.hidden = !l;
+  if (!l) return;
+  const rows = [
+    ['robots seen', String(l.robots_seen)],
+    ['frames to radio', `${l.frames_hz.toFixed(0)} /s${l.speed === null ? '' : `, ×${l.speed.toFixed(2)} real time`}`],
+    ['latency p50 / p99', l.latency_p50_ms === null ? '–' : `${ms(l.latency_p50_ms)} / ${ms(l.latency_p99_ms)}`,
+      l.latency_p99_ms > 100 ? 'bad' : ''],
+    ['compute p50 / p99', l.compute_p50_ms === null ? '–' : `${ms(l.compute_p50_ms, 2)} / ${ms(l.compute_p99_ms, 2)}`],
+  ];
+  for (const s of l.stages) rows.push([`  ${s.stage}`, `${ms(s.p50_ms, 2)} p50, ${ms(s.p99_ms, 2)} p99`]);
+  kv(el, rows);
 }
 
 function robotPanel(f) {

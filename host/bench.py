@@ -17,7 +17,7 @@ from host.config import load_stack
 
 MODULES = {"control": "control.bench", "sim": "sim.bench", "planner": "planner.bench",
            "radio": "radio.bench", "record": "host.record_bench", "ui": "ui.bench",
-           "vision": "host.vision_bench"}
+           "vision": "host.vision_bench", "loop": "host.loop_bench"}
 #: ``--quick`` arguments for benchmarks whose ``run`` has no ``quick`` parameter.
 QUICK_ARGS = {"control": {"repeats": 3, "inner": 20},
               "sim": {"seconds": 1.0, "repeats": 1, "render_frames": 3, "pileup_seconds": 0.02},

@@ -141,7 +141,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("bench", help="benchmarks; one JSON object on stdout")
     _common(p)
     p.add_argument("name", choices=["control", "sim", "planner", "radio", "record", "ui",
-                                    "vision"])
+                                    "vision", "loop"])
     p.add_argument("--json", action="store_true", help="print only the JSON object")
     p.add_argument("--quick", action="store_true", help="fewer repeats (for smoke tests)")
     p.set_defaults(func=_bench)

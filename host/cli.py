@@ -42,8 +42,8 @@ def _not_built(name: str) -> Callable[[argparse.Namespace], int]:
 
 
 def _match(args: argparse.Namespace) -> int:
-    from host.match import run_match
-    return run_match(args)
+    from host.match_options import run
+    return run(args)
 
 
 def _sim_run(args: argparse.Namespace) -> int:
@@ -110,6 +110,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--realtime", action="store_true",
                    help="pace the embedded simulator to the wall clock (default with the UI)")
     _camera_path(p)
+    from host.match_options import add_arguments as add_match_arguments
+    add_match_arguments(p)
     add_record_option(p)
     p.set_defaults(func=_match)
 

@@ -15,6 +15,7 @@ from core.bus import BusConfig
 from core.config import Section, load
 from core.keys import DEFAULT_FIELD
 from core.msgs import Team
+from host.match_options import MatchConfig
 from planner.config import PlannerConfig
 from planner.referee import RefereeConfig
 from radio.config import RadioConfig
@@ -60,6 +61,7 @@ class StackConfig(Section, kw_only=True):
     referee: RefereeConfig = msgspec.field(default_factory=RefereeConfig)
     radio: RadioConfig = msgspec.field(default_factory=RadioConfig)
     ui: UiConfig = msgspec.field(default_factory=UiConfig)
+    match: MatchConfig = msgspec.field(default_factory=MatchConfig)
 
 
 def load_stack(profiles: Iterable[str] = (), overrides: Iterable[str] = ()) -> StackConfig:

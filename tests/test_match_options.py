@@ -53,7 +53,7 @@ def test_each_vision_form_sets_its_keys(value, keys):
 @pytest.mark.parametrize("bad", ["", "camera", "camera:x", "video:", "frames:1", "sim",
                                  "ssl-vision:nohost:1", "ssl-vision:1.2.3.4:99999", "ü"])
 def test_a_bad_vision_value_is_one_error_naming_the_option(bad):
-    with pytest.raises(UserError, match="^--vision"):
+    with pytest.raises(UserError, match=r"^--vision"):
         vision_items(bad)
 
 
@@ -63,9 +63,9 @@ def test_radio_and_team_forms():
         "serial", "/dev/ttyACM3", "yellow")
     assert _load(radio_items("sim")).match.radio == "sim"
     for bad in ("serial", "serial:", "sim:1", "usb:/dev/x"):
-        with pytest.raises(ConfigError, match="^--radio"):
+        with pytest.raises(ConfigError, match=r"^--radio"):
             radio_items(bad)
-    with pytest.raises(ConfigError, match="^--team"):
+    with pytest.raises(ConfigError, match=r"^--team"):
         team_items("red")
 
 
@@ -109,7 +109,7 @@ def _strings(value):
 
 
 def test_the_three_set_ups_are_shipped():
-    assert SHIPPED <= {p.stem for p in PROFILES}
+    assert {p.stem for p in PROFILES} >= SHIPPED
 
 
 @pytest.mark.parametrize("path", PROFILES, ids=lambda p: p.stem)

@@ -120,7 +120,7 @@ def watch_lockstep(loop: Lockstep, bus: Bus, field_keys: FieldKeys, team_keys: T
 
 class StatusPrinter:
     """Prints the status line at most every ``PRINT_S`` on a terminal (redrawn in place) or
-    ``PRINT_PIPE_S`` into a pipe or file (one line each)."""
+    ``PRINT_PIPE_S`` into a pipe or file (one line each), and once more on ``close``."""
 
     def __init__(self, watcher: LoopWatcher, out: TextIO = sys.stdout,
                  every_s: float | None = None) -> None:
@@ -129,21 +129,25 @@ class StatusPrinter:
         self.tty = out.isatty()
         self.every_s = every_s if every_s is not None else PRINT_S if self.tty else PRINT_PIPE_S
         self._next = time.monotonic() + self.every_s
+        self._t_ns: int | None = None
 
     def __call__(self, t_ns: int) -> None:
         now = time.monotonic()
+        self._t_ns = t_ns
         if now < self._next:
             return
         self._next = now + self.every_s
+        self._write(t_ns)
+
+    def _write(self, t_ns: int) -> None:
         line = "smallsize match: " + self.watcher.line(t_ns)
-        if self.tty:
-            self.out.write("\r\x1b[2K" + line)
-        else:
-            self.out.write(line + "\n")
+        self.out.write("\r\x1b[2K" + line if self.tty else line + "\n")
         self.out.flush()
 
     def close(self) -> None:
-        """End the redrawn line so what follows starts on its own."""
+        """The last status (what the loop did up to its end), on a line of its own."""
+        if self._t_ns is not None:
+            self._write(self._t_ns)
         if self.tty:
             self.out.write("\n")
             self.out.flush()

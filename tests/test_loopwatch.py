@@ -135,7 +135,12 @@ def test_status_printer_writes_one_line_per_period_into_a_pipe():
         printer._next = 0.0
         printer(emb.clock.now_ns())
         printer(emb.clock.now_ns())       # due again only in an hour
+        assert len(out.getvalue().splitlines()) == 1
+        emb.loop.run(100 * MS)
+        printer(emb.clock.now_ns())       # not due
+        printer.close()                   # the last figures, once more
     finally:
         emb.bus.close()
     lines = out.getvalue().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("smallsize match:     0.6 s | 2 robots seen |")
+    assert len(lines) == 2 and lines[1].startswith("smallsize match:     0.7 s | 2 robots seen")
+    assert lines[0].startswith("smallsize match:     0.6 s | 2 robots seen |")

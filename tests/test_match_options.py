@@ -8,6 +8,7 @@ import json
 import os
 import re
 import select
+import socket
 import subprocess
 import sys
 import time
@@ -16,11 +17,15 @@ from pathlib import Path
 
 import pytest
 from footage import BLUE_ID, make_footage
-from support import REPO, free_port
+from support import REPO, free_port, free_udp_port
 
+from core.bus import Bus, BusConfig
 from core.config import ConfigError
 from core.errors import UserError
+from core.keys import TeamKeys
+from core.msgs import DetectedRobot, DetectionFrame, LoopStats
 from core.packet import decode_wheels
+from core.ssl_vision import detection_proto, wrapper_bytes
 from host.config import load_stack
 from host.match_options import apply, profile_path, radio_items, team_items, vision_items
 from radio.bridge import cobs_decode
@@ -217,3 +222,51 @@ def test_a_match_on_footage_sends_wheel_packets_to_the_serial_modem(tmp_path: Pa
     assert all(p.halt for p in packets[-3:])
     frames = int(re.search(r"(\d+) frames tracked", err).group(1))
     assert frames >= 30, err
+
+
+@pytest.mark.slow
+def test_a_match_on_ssl_vision_plans_from_league_packets_and_watches_its_loop():
+    udp = free_udp_port()
+    bus_ep = f"tcp/127.0.0.1:{free_port()}"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "host.cli", "match", "--headless", "--duration", "4",
+         "--vision", f"ssl-vision:127.0.0.1:{udp}", "--team", "yellow",
+         "--set", "team.robot_ids=[0,1]", "--set", f'bus.listen=["{bus_ep}"]'],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    keys = TeamKeys("yellow")
+    try:
+        with Bus(BusConfig(listen=(), connect=(bus_ep,))) as bus, \
+                socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as out:
+            wheels = bus.queue(keys.wheels("*"), None, maxlen=100_000)
+            stats = bus.queue(keys.loop, LoopStats)
+            k = 0
+            while proc.poll() is None and k < 600:
+                now = time.time()
+                frame = DetectionFrame(camera_id=0, frame_number=k, t_capture_ns=0,
+                                       t_sent_ns=0, robots=tuple(
+                                           DetectedRobot(team="yellow", robot_id=i, x_m=1.0 + i,
+                                                         y_m=0.5, theta_rad=0.0)
+                                           for i in (0, 1)))
+                out.sendto(wrapper_bytes(detection_proto(frame, now - 0.005, now)),
+                           ("127.0.0.1", udp))
+                k += 1
+                time.sleep(1 / 60)
+            stdout, stderr = proc.communicate(timeout=30)
+            bus.settle()
+            packets = [decode_wheels(data) for _, data in wheels.drain()]
+            watched = [s for _, s in stats.drain()]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, stdout + stderr
+    assert "seen by SSL-Vision at 127.0.0.1" in stdout
+    assert {p.robot_id for p in packets} == {0, 1} and {p.team for p in packets} == {"yellow"}
+    assert any(any(abs(w) > 0.1 for w in p.wheel_speeds_radps) for p in packets)
+    done = [s for s in watched if s.frames]
+    assert done, watched[-3:]
+    # on the wall clock now: a league frame's 5 ms before sending, then our loop's own waits
+    assert all(0 < s.latency_p50_ms < 200 for s in done), done[-1]
+    assert max(s.robots_seen for s in done) == 2
+    assert re.search(r"smallsize match: .* 2 robots seen \| \d+ frames/s", stdout), stdout

@@ -28,6 +28,7 @@ from vision.node import TrackerNode, VisionNode
 PUBLISH_NS = NS_PER_S // 2     # stack time between LoopStats
 PRINT_S = 1.0                  # wall time between status lines on a terminal
 PRINT_PIPE_S = 5.0             # ... and into a pipe or file
+MAX_CAPTURE_AGE_NS = NS_PER_S  # older detections are not followed to the radio
 
 
 class LoopWatcher:
@@ -81,10 +82,13 @@ def watch_lockstep(loop: Lockstep, bus: Bus, field_keys: FieldKeys, team_keys: T
             counts["vision"] = vision.frames_detected
             vision_cost[0] += cost_ns
 
-    def before_tracker() -> None:
-        frames = detections.drain()
-        if frames:
-            watch.frame(max(f.t_capture_ns for _, f in frames), vision_cost[0])
+    def before_tracker(t_ns: int) -> None:
+        # only captures a camera could have made by now (a frame stamped ahead, or a second
+        # old, would follow no real frame; the tracker counts such frames itself)
+        captures = [f.t_capture_ns for _, f in detections.drain()
+                    if t_ns - MAX_CAPTURE_AGE_NS <= f.t_capture_ns <= t_ns]
+        if captures:
+            watch.frame(max(captures), vision_cost[0])
             vision_cost[0] = 0
 
     def on_tracker(t_ns: int, cost_ns: int) -> None:
@@ -109,7 +113,7 @@ def watch_lockstep(loop: Lockstep, bus: Bus, field_keys: FieldKeys, team_keys: T
         timed = _timed(task.tick, done)
         if task.name == "tracker":
             def tick(t_ns: int, timed: Callable[[int], None] = timed) -> None:
-                before_tracker()
+                before_tracker(t_ns)
                 timed(t_ns)
             task.tick = tick
         else:

@@ -7,10 +7,24 @@ import io
 
 import msgspec
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from support import free_port
 
+from core import codec
 from core.bus import Bus, BusConfig
-from core.msgs import GameState, LoopStats, MotionGoal, PoseGoal, RefCommand, TeamInfo
+from core.msgs import (
+    DetectedRobot,
+    DetectionFrame,
+    GameState,
+    LoopStats,
+    MotionGoal,
+    PoseGoal,
+    RefCommand,
+    RobotState,
+    TeamInfo,
+    WorldState,
+)
 from host.config import StackConfig
 from host.loop_status import StatusPrinter, watch_lockstep
 from host.loopwatch import LoopWatch, status_line
@@ -144,3 +158,46 @@ def test_status_printer_writes_one_line_per_period_into_a_pipe():
     lines = out.getvalue().splitlines()
     assert len(lines) == 2 and lines[1].startswith("smallsize match:     0.7 s | 2 robots seen")
     assert lines[0].startswith("smallsize match:     0.6 s | 2 robots seen |")
+
+
+@pytest.fixture(scope="module")
+def watched():
+    _, emb = _embedded("none")
+    watcher = watch_lockstep(emb.loop, emb.bus, emb.field_keys, emb.team_keys, emb.tracker,
+                             emb.planner, emb.radio)
+    emb.loop.run(600 * MS)           # past the first LoopStats (every 500 ms)
+    yield emb, watcher
+    emb.bus.close()
+
+
+finite = st.floats(allow_nan=False, allow_infinity=False)
+
+
+@settings(max_examples=25, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.lists(st.tuples(
+    st.sampled_from(["detection", "world", "referee", "loop"]),
+    st.sampled_from(["0", "7", "ü", "カメラ", "-1", "00"]),
+    st.one_of(st.binary(max_size=48),
+              st.builds(lambda t, x: codec.encode(DetectionFrame(
+                  camera_id=0, frame_number=1, t_capture_ns=t, t_sent_ns=t,
+                  robots=(DetectedRobot(team="blue", robot_id=0, x_m=x, y_m=-x,
+                                        theta_rad=0.0),))),
+                        st.integers(-2**62, 2**62), finite),
+              st.builds(lambda x: codec.encode(WorldState(t_ns=0, robots=(RobotState(
+                  team="blue", robot_id=1, x_m=x, y_m=x, theta_rad=0.0),))), finite))),
+    max_size=8))
+def test_anything_on_the_watched_keys_leaves_the_watch_following_frames(watched, items):
+    emb, watcher = watched
+    keys = {"detection": lambda tail: emb.field_keys.detection(tail),
+            "world": lambda tail: emb.team_keys.world,
+            "referee": lambda tail: emb.field_keys.referee,
+            "loop": lambda tail: emb.team_keys.loop}
+    for name, tail, payload in items:
+        emb.bus.put(keys[name](tail), payload)
+    emb.bus.settle()
+    done = watcher.watch.frames_done
+    emb.loop.run(60 * MS)
+    assert watcher.watch.frames_done > done, (     # real frames still reach the radio
+        items, emb.planner.tick_errors, emb.tracker.counts(), watcher.watch.superseded)
+    assert watcher.last is not None and watcher.line(emb.clock.now_ns())

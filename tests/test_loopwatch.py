@@ -201,3 +201,31 @@ def test_anything_on_the_watched_keys_leaves_the_watch_following_frames(watched,
     assert watcher.watch.frames_done > done, (     # real frames still reach the radio
         items, emb.planner.tick_errors, emb.tracker.counts(), watcher.watch.superseded)
     assert watcher.last is not None and watcher.line(emb.clock.now_ns())
+
+
+@pytest.mark.slow
+def test_in_frames_mode_the_detector_is_watched_and_its_frames_reach_the_radio():
+    cfg = StackConfig()
+    cfg = msgspec.structs.replace(
+        cfg, bus=BusConfig(listen=[f"tcp/127.0.0.1:{free_port()}"]),
+        team=msgspec.structs.replace(cfg.team, robot_ids=(0,)),
+        sim_io=msgspec.structs.replace(cfg.sim_io, camera_path="frames"))
+    emb = build_embedded(cfg, [("blue", 0, -1.0, 0.0, 0.0), ("yellow", 0, 1.0, 0.0, 0.0)],
+                         realism=load_preset("none"))
+    try:
+        emb.bus.publish(emb.team_keys.goal(0), MotionGoal(
+            t_ns=0, robot_id=0, target=PoseGoal(x_m=-0.5, y_m=0.0, theta_rad=0.0)))
+        watcher = watch_lockstep(emb.loop, emb.bus, emb.field_keys, emb.team_keys,
+                                 emb.tracker, emb.planner, emb.radio, emb.vision)
+        emb.loop.run(600 * MS)
+    finally:
+        emb.bus.close()
+    last = watcher.last
+    assert emb.vision is not None and emb.vision.frames_detected > 0
+    assert last.frames > 0 and last.robots_seen == 2
+    stages = {s.stage: s for s in last.stages}
+    assert "vision" in stages
+    # a frame carries the detector's run on it (a 780x580 frame costs it milliseconds): its
+    # compute is well above what the tracker, planner and radio runs alone cost
+    rest_ms = sum(stages[name].p50_ms for name in ("tracker", "planner", "radio"))
+    assert last.compute_p50_ms >= rest_ms + 1.0, (last.compute_p50_ms, stages)

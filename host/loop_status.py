@@ -5,7 +5,10 @@ prints the one-line live status of ``smallsize match``.
 ``watch_lockstep`` wraps the loop's tasks in place (the nodes are not changed): the tracker's
 task learns the capture instants of the detections that reached it from its own queue on
 ``{field}/vision/detection/*``, and each node's counters tell whether it passed its output on
-(the tracker published a world, the planner planned, the radio sent every robot a packet).
+(the tracker published a world, the planner planned, the radio sent every robot a packet). A
+stage's cost samples are its runs that did that work (the detector's runs that detected); the
+polls in between that found nothing are not (the tracker runs every step, but what it costs is
+what fusing a frame costs). Tasks outside the chain (the sim, goals, the referee) count every run.
 """
 
 from __future__ import annotations
@@ -77,8 +80,9 @@ def watch_lockstep(loop: Lockstep, bus: Bus, field_keys: FieldKeys, team_keys: T
     counts = {"vision": 0, "tracker": 0, "radio": 0, "plan": None}
 
     def on_vision(t_ns: int, cost_ns: int) -> None:
-        watch.ran("vision", t_ns, cost_ns, passed=False)
-        if vision is not None and vision.frames_detected != counts["vision"]:
+        detected = vision is not None and vision.frames_detected != counts["vision"]
+        watch.ran("vision", t_ns, cost_ns, passed=False, idle=not detected)
+        if detected:
             counts["vision"] = vision.frames_detected
             vision_cost[0] += cost_ns
 
@@ -94,17 +98,17 @@ def watch_lockstep(loop: Lockstep, bus: Bus, field_keys: FieldKeys, team_keys: T
     def on_tracker(t_ns: int, cost_ns: int) -> None:
         passed = tracker.published != counts["tracker"]
         counts["tracker"] = tracker.published
-        watch.ran("tracker", t_ns, cost_ns, passed)
+        watch.ran("tracker", t_ns, cost_ns, passed, idle=not passed)
 
     def on_planner(t_ns: int, cost_ns: int) -> None:
         passed = planner.last is not None and planner.last is not counts["plan"]
         counts["plan"] = planner.last
-        watch.ran("planner", t_ns, cost_ns, passed)
+        watch.ran("planner", t_ns, cost_ns, passed, idle=not passed)
 
     def on_radio(t_ns: int, cost_ns: int) -> None:
         passed = radio.packets_sent - counts["radio"] >= len(radio.robot_ids)
         counts["radio"] = radio.packets_sent
-        watch.ran("radio", t_ns, cost_ns, passed)
+        watch.ran("radio", t_ns, cost_ns, passed, idle=not passed)
 
     hooks = {"vision": on_vision, "tracker": on_tracker, "planner": on_planner,
              "radio": on_radio}

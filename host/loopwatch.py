@@ -64,13 +64,16 @@ class LoopWatch:
         self.frames_in += 1
         self._wait(0, _Token(t_capture_ns, cost_ns))
 
-    def ran(self, stage: str, t_ns: int, cost_ns: int, passed: bool = True) -> None:
+    def ran(self, stage: str, t_ns: int, cost_ns: int, passed: bool = True,
+            idle: bool = False) -> None:
         """Stage ``stage`` ran at ``t_ns`` for ``cost_ns`` of wall time; ``passed``: it passed
-        its output on (what waited at its input goes on with it)."""
-        samples = self._costs.get(stage)
-        if samples is None:
-            samples = self._costs[stage] = deque(maxlen=MAX_SAMPLES)
-        samples.append((t_ns, cost_ns))
+        its output on (what waited at its input goes on with it); ``idle``: it had nothing to
+        do (a poll that found nothing), so the run is not one of the stage's cost samples."""
+        if not idle:
+            samples = self._costs.get(stage)
+            if samples is None:
+                samples = self._costs[stage] = deque(maxlen=MAX_SAMPLES)
+            samples.append((t_ns, cost_ns))
         k = self._index.get(stage)
         if k is None or not passed or self._waiting[k] is None:
             return

@@ -40,6 +40,7 @@ def test_a_frame_carried_through_the_chain_gives_latency_and_compute():
     w.ran("sim", 100 * MS, 9 * MS, passed=False)     # not in the chain: cost only
     w.ran("tracker", 101 * MS, 1 * MS)
     w.ran("planner", 105 * MS, 3 * MS, passed=False)  # planned nothing: the frame waits
+    w.ran("planner", 107 * MS, 5 * MS, passed=False, idle=True)   # not a cost sample
     w.ran("planner", 110 * MS, 4 * MS)
     w.ran("radio", 120 * MS, 1 * MS)
     s = w.stats(200 * MS, 0)
@@ -225,7 +226,7 @@ def test_in_frames_mode_the_detector_is_watched_and_its_frames_reach_the_radio()
     assert last.frames > 0 and last.robots_seen == 2
     stages = {s.stage: s for s in last.stages}
     assert "vision" in stages
-    # a frame carries the detector's run on it (a 780x580 frame costs it milliseconds): its
-    # compute is well above what the tracker, planner and radio runs alone cost
-    rest_ms = sum(stages[name].p50_ms for name in ("tracker", "planner", "radio"))
-    assert last.compute_p50_ms >= rest_ms + 1.0, (last.compute_p50_ms, stages)
+    # a frame carries the detector's run on it (milliseconds per 780x580 frame set, more than
+    # the tracker, planner and radio runs that follow): its compute is at least that run's
+    assert last.compute_p50_ms >= stages["vision"].p50_ms, (last.compute_p50_ms, stages)
+    assert stages["vision"].p50_ms > stages["tracker"].p50_ms + stages["radio"].p50_ms

@@ -57,6 +57,7 @@ class LoopWatch:
         self.frames_in = 0
         self.frames_done = 0
         self.superseded = 0
+        self._first_ns: int | None = None     # the first run seen: the window starts no earlier
 
     def frame(self, t_capture_ns: int, cost_ns: int = 0) -> None:
         """A frame captured at ``t_capture_ns`` reached the chain's first stage, having cost
@@ -69,6 +70,8 @@ class LoopWatch:
         """Stage ``stage`` ran at ``t_ns`` for ``cost_ns`` of wall time; ``passed``: it passed
         its output on (what waited at its input goes on with it); ``idle``: it had nothing to
         do (a poll that found nothing), so the run is not one of the stage's cost samples."""
+        if self._first_ns is None:
+            self._first_ns = t_ns
         if not idle:
             samples = self._costs.get(stage)
             if samples is None:
@@ -123,9 +126,10 @@ class LoopWatch:
                    "compute_p50_ms": max(0.0, _ms(done[:, 2], 50)),
                    "compute_p99_ms": max(0.0, _ms(done[:, 2], 99))}
         frames = len(self._done)
-        span_ns = min(self.window_ns, max(0, t_ns - self._marks[0][0])) or self.window_ns
+        span_ns = t_ns - max(start, self._first_ns if self._first_ns is not None else start)
         return LoopStats(t_ns=t_ns, window_s=self.window_ns / NS_PER_S, frames=frames,
-                         frames_hz=frames * NS_PER_S / span_ns, speed=speed,
+                         frames_hz=frames * NS_PER_S / span_ns if span_ns > 0 else 0.0,
+                         speed=speed,
                          robots_seen=robots_seen, stages=tuple(stages), **out)
 
 

@@ -45,6 +45,7 @@ def test_a_frame_carried_through_the_chain_gives_latency_and_compute():
     w.ran("radio", 120 * MS, 1 * MS)
     s = w.stats(200 * MS, 0)
     assert s.frames == 1 and w.frames_done == 1
+    assert s.frames_hz == pytest.approx(10.0)    # one frame in the 100 ms the watch has run
     assert s.latency_p50_ms == pytest.approx(20.0)
     assert s.compute_p50_ms == pytest.approx(2 + 1 + 4 + 1)
     costs = {t.stage: t for t in s.stages}

@@ -179,7 +179,8 @@ def run_field_match(args: argparse.Namespace, cfg: StackConfig) -> int:
         stack.callback(printer.close)
         stack.callback(time.sleep, FLUSH_S)       # the halt packets leave before the port closes
         stack.callback(lambda: radio.stop_all(time.monotonic_ns()))
-        radio_to = f"serial modem {mc.serial_port}" if link else "the bus"
+        radio_to = (f"serial modem {mc.serial_port} "
+                    f"({'open' if link.connected else 'absent, retrying'})" if link else "the bus")
         print(f"smallsize match: {len(robots)} {team} robots on a real field, seen by {seen_by}, "
               f"packets to {radio_to}; bus {bus_line(bus.config)}; "
               f"{'until Ctrl-C' if duration_s is None else f'{duration_s:g} s'}", flush=True)

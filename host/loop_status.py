@@ -47,6 +47,7 @@ class LoopWatcher:
         self._game = bus.latest(field_keys.referee, GameState)
         self._game_key = field_keys.referee
         self.last: LoopStats | None = None
+        self.t0_ns = 0
 
     def publish(self, t_ns: int) -> None:
         world = self._world.get(self._world_key)
@@ -55,7 +56,10 @@ class LoopWatcher:
         self.bus.publish(self.key, self.last)
 
     def line(self, t_ns: int) -> str:
-        return status_line(self.last, self._game.get(self._game_key), t_ns / NS_PER_S)
+        """The status line at ``t_ns``, its time counted from ``t0_ns``, the loop's start (on a
+        real field the stack's clock is the monotonic clock since boot)."""
+        return status_line(self.last, self._game.get(self._game_key),
+                           (t_ns - self.t0_ns) / NS_PER_S)
 
 
 def _timed(tick: Callable[[int], None], done: Callable[[int, int], None]) -> Callable[[int], None]:
@@ -75,6 +79,7 @@ def watch_lockstep(loop: Lockstep, bus: Bus, field_keys: FieldKeys, team_keys: T
     stats every ``publish_ns`` of stack time is appended."""
     watch = LoopWatch()
     watcher = LoopWatcher(bus, field_keys, team_keys, watch)
+    watcher.t0_ns = loop.clock.now_ns()
     detections = bus.queue(field_keys.detection("*"), DetectionFrame, maxlen=256)
     vision_cost = [0]
     counts = {"vision": 0, "tracker": 0, "radio": 0, "plan": None}

@@ -33,10 +33,10 @@ from core.geometry import field
 from core.msgs import MotionGoal, PoseGoal
 from host.config import StackConfig
 from host.loop_status import StatusPrinter, watch_lockstep
-from host.match import formation
-from host.process import StopFlag, bus_line, stack_keys
+from host.process import StopFlag, bus_line, check_duration, stack_keys
 from host.runtime import Lockstep, Task
-from host.stack import _period_ns
+from host.stack import period_ns
+from planner.formation import formation
 from planner.node import PlannerNode
 from planner.referee import RefereeReceiver
 from radio.node import RadioNode
@@ -110,10 +110,10 @@ def run_field_match(args: argparse.Namespace, cfg: StackConfig) -> int:
     geometry = field(cfg.field.division)
     field_keys, team_keys = stack_keys(cfg)
     team = cfg.team.color
-    robots = dict.fromkeys(cfg.team.robot_ids, cfg.robot)
+    robots = cfg.robot_configs()
     side = -1 if team == "blue" else 1
     goals = dict(zip(robots, formation(geometry, len(robots), side), strict=True))
-    duration_s = args.duration
+    duration_s = check_duration(args.duration)
     with ExitStack() as stack, StopFlag(duration_s) as stop:
         bus = stack.enter_context(Bus(host_config(cfg.bus), identity="host"))
         tasks: list[Task] = []
@@ -152,9 +152,9 @@ def run_field_match(args: argparse.Namespace, cfg: StackConfig) -> int:
 
         tasks += [Task("goals", 100 * STEP_NS, send_goals),
                   Task("tracker", STEP_NS, tracker.tick),
-                  Task("planner", _period_ns(cfg.planner.tick_hz, STEP_NS, "planner.tick_hz"),
+                  Task("planner", period_ns(cfg.planner.tick_hz, STEP_NS, "planner.tick_hz"),
                        planner.tick),
-                  Task("radio", _period_ns(cfg.radio.rate_hz, STEP_NS, "radio.rate_hz"),
+                  Task("radio", period_ns(cfg.radio.rate_hz, STEP_NS, "radio.rate_hz"),
                        radio.tick)]
         link = None
         if mc.radio == "serial":

@@ -24,7 +24,8 @@ from typing import Annotated, Literal
 
 from msgspec import Meta
 
-from core.config import ConfigError, Section
+from core.config import ConfigError, KeyedError, Section
+from core.errors import UserError
 from core.udp import SSL_VISION_ADDRESS, parse_address
 from radio.bridge import DEFAULT_BAUDRATE
 
@@ -49,20 +50,23 @@ class MatchConfig(Section, kw_only=True):
     serial_port: str = ""
     serial_baudrate: Annotated[int, Meta(gt=0)] = DEFAULT_BAUDRATE
 
-    def validate(self) -> None:
-        """The rules between the keys (ConfigError naming the key)."""
+    def check(self) -> None:
+        """The rules between the keys (``core.config.Section`` calls it on every build)."""
         if self.vision == "ssl-vision":
             if not self.ssl_vision:
-                raise ConfigError("match.ssl_vision: match.vision = 'ssl-vision' needs the "
-                                  "HOST:PORT SSL-Vision sends to")
-            parse_address(self.ssl_vision, "match.ssl_vision", 10006)
+                raise KeyedError("ssl_vision", "match.vision = 'ssl-vision' needs the HOST:PORT "
+                                               "SSL-Vision sends to")
+            try:
+                parse_address(self.ssl_vision, "HOST:PORT", 10006)
+            except UserError as exc:
+                raise KeyedError("ssl_vision", str(exc)) from None
         if self.radio == "serial":
             if not self.serial_port:
-                raise ConfigError("match.serial_port: match.radio = 'serial' needs the modem's "
-                                  "serial device")
+                raise KeyedError("serial_port", "match.radio = 'serial' needs the modem's "
+                                                "serial device")
             if self.vision == "sim":
-                raise ConfigError("match.radio: 'serial' drives real robots, so match.vision "
-                                  "must be 'camera' or 'ssl-vision', not the simulator's")
+                raise KeyedError("radio", "'serial' drives real robots, so match.vision must "
+                                          "be 'camera' or 'ssl-vision', not the simulator's")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -148,7 +152,6 @@ def run(args: argparse.Namespace) -> int:
 
     apply(args)
     cfg = load_stack(args.config, args.overrides)
-    cfg.match.validate()
     if cfg.match.vision == "sim":
         from host.match import run_match
         return run_match(args)

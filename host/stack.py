@@ -5,19 +5,22 @@ sim (1 ms) → [vision] → tracker (each step; publishes when frames arrived) �
 them, on one SimClock. With ``sim_io.camera_path = "frames"`` the sim publishes rendered images and
 the vision node (the real detector, the rig's exact calibration) turns them into the detections
 the sim otherwise publishes itself (the images pass in-process, ``sim.frames.LocalFrames``); the
-rest of the stack is the same code either way.
+rest of the stack is the same code either way. The caller owns the bus (``with Bus(...) as bus:
+build_embedded(..., bus)``): nothing here opens or closes one.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import msgspec
 
+from control.config import RobotConfig
 from core.bus import Bus
-from core.clock import SimClock
+from core.clock import NS_PER_S, SimClock
+from core.config import ConfigError
 from core.geometry import field
 from core.keys import FieldKeys, TeamKeys
 from core.msgs import BallState
@@ -32,7 +35,7 @@ from sim.world import SimWorld
 from vision.detector import ObjectHeights
 from vision.node import TrackerNode, VisionNode
 
-NS_PER_S = 1_000_000_000
+Spawn = tuple[str, int, float, float, float]
 
 
 @dataclass
@@ -51,25 +54,37 @@ class Embedded:
     loop: Lockstep
     field_keys: FieldKeys
     team_keys: TeamKeys
+    robots: dict[tuple[str, int], RobotConfig]
 
 
-def _period_ns(rate_hz: float, step_ns: int, name: str) -> int:
+def period_ns(rate_hz: float, step_ns: int, name: str) -> int:
+    """The period of a task at ``rate_hz`` on a loop of ``step_ns`` steps; a rate that is no
+    whole number of steps is a ConfigError naming the key ``name``."""
     period = round(NS_PER_S / rate_hz / step_ns) * step_ns
     if period <= 0 or not math.isclose(period, NS_PER_S / rate_hz, rel_tol=0.02):
-        raise ValueError(f"{name}: {rate_hz} Hz is not a whole number of {step_ns} ns sim steps")
+        raise ConfigError(f"key '{name}': {rate_hz:g} Hz is not a whole number of "
+                          f"{step_ns} ns sim steps (sim.physics.dt_s)")
     return period
 
 
-def build_embedded(cfg: StackConfig, spawns: Sequence[tuple[str, int, float, float, float]],
+def stack_robots(cfg: StackConfig, spawns: Sequence[Spawn]) -> dict[tuple[str, int], RobotConfig]:
+    """Each spawned robot's config: our team's with its ``[robots.N]`` table, the other team's
+    the plain ``robot`` config."""
+    team = cfg.team.color
+    ours = cfg.robot_configs([rid for t, rid, *_ in spawns if t == team])
+    return {(t, rid): ours[rid] if t == team else cfg.robot for t, rid, *_ in spawns}
+
+
+def build_embedded(cfg: StackConfig, spawns: Sequence[Spawn], bus: Bus,
+                   robots: Mapping[tuple[str, int], RobotConfig] | None = None,
                    ball: BallState | None = None, realism: RealismConfig | None = None,
-                   seed: int = 0, bus: Bus | None = None,
-                   extra_tasks: Sequence[Task] = ()) -> Embedded:
+                   seed: int = 0, extra_tasks: Sequence[Task] = ()) -> Embedded:
     """The embedded simulator plus our team's tracker, planner and radio on one lock-step loop.
 
     ``spawns``: (team, robot_id, x_m, y_m, theta_rad). Our team's robots are ``spawns`` of
-    ``cfg.team.color``; the radio serves exactly those.
+    ``cfg.team.color``; the radio serves exactly those. ``robots``: each spawned robot's config
+    (default ``stack_robots``).
     """
-    bus = bus or Bus(cfg.bus, identity="host")
     geometry = field(cfg.field.division)
     field_keys = FieldKeys(cfg.field.prefix)
     team = cfg.team.color
@@ -77,39 +92,44 @@ def build_embedded(cfg: StackConfig, spawns: Sequence[tuple[str, int, float, flo
     others = "yellow" if team == "blue" else "blue"
     all_keys = {team: team_keys, others: TeamKeys(others)}
     realism = realism or load_preset(cfg.realism)
-    ours = sorted(rid for t, rid, *_ in spawns if t == team)
+    robots = dict(robots) if robots is not None else stack_robots(cfg, spawns)
+    step_ns = round(cfg.sim.physics.dt_s * NS_PER_S)
+    periods = (period_ns(cfg.planner.tick_hz, step_ns, "planner.tick_hz"),
+               period_ns(cfg.radio.rate_hz, step_ns, "radio.rate_hz"))
     key = load_key(cfg.radio, team)
-    world = SimWorld(cfg.sim, geometry, cfg.robot, spawns, ball=ball, seed=seed,
-                     team_keys={team: key} if key else None)
+    try:
+        world = SimWorld(cfg.sim, geometry, robots, spawns, ball=ball, seed=seed,
+                         team_keys={team: key} if key else None)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
     sim = SimNode(bus, world, realism, cfg.sim_io, field_keys, all_keys, seed=seed,
                   cameras=cfg.sim_camera)
     vision = None
     if cfg.sim_io.camera_path == "frames":
         cameras = {cam.camera_id: cam for cam in sim.cameras}
-        heights = ObjectHeights(robot_height_m={t: cfg.robot.height_m for t in ("blue", "yellow")},
-                                ball_height_m=cfg.sim.ball.radius_m)
+        heights = ObjectHeights(
+            robot_height_m={t: world.team_height_m(t) for t in ("blue", "yellow")},
+            ball_height_m=cfg.sim.ball.radius_m)
         frames = LocalFrames()
         sim.frame_sink = frames.push
         vision = VisionNode(bus, frames, cameras, heights, cfg.vision.detector,
                             cfg.vision.colours, geometry, field_keys)
     tracker = TrackerNode(bus, team_keys, cfg.tracker, field_keys)
-    robots = {rid: cfg.robot for rid in ours}
+    ours = {rid: c for (t, rid), c in robots.items() if t == team}
     # the sim's radio latency is the planner's prior until the radio has measured it; the sim
     # returns telemetry without delay, so the whole round trip is the command's
     prior = msgspec.structs.replace(cfg.planner.latency,
                                     radio_latency_s=realism.command_latency_s)
-    planner = PlannerNode(bus, msgspec.structs.replace(cfg.planner, latency=prior), robots, team,
+    planner = PlannerNode(bus, msgspec.structs.replace(cfg.planner, latency=prior), ours, team,
                           geometry, field_keys, team_keys)
-    radio = RadioNode(bus, team, robots, msgspec.structs.replace(cfg.radio, uplink_share_frac=0.0),
+    radio = RadioNode(bus, team, ours, msgspec.structs.replace(cfg.radio, uplink_share_frac=0.0),
                       field_keys, team_keys)
-    step_ns = world.dt_ns
     clock = SimClock(world.t_ns)
     tasks = [Task("sim", step_ns, sim.tick), *extra_tasks,
              *([Task("vision", step_ns, vision.tick)] if vision else []),
              Task("tracker", step_ns, tracker.tick),
-             Task("planner", _period_ns(cfg.planner.tick_hz, step_ns, "planner.tick_hz"),
-                  planner.tick),
-             Task("radio", _period_ns(cfg.radio.rate_hz, step_ns, "radio.rate_hz"), radio.tick)]
+             Task("planner", periods[0], planner.tick),
+             Task("radio", periods[1], radio.tick)]
     loop = Lockstep(bus, clock, step_ns, tasks)
     return Embedded(cfg, bus, clock, world, sim, tracker, vision, planner, radio, loop,
-                    field_keys, team_keys)
+                    field_keys, team_keys, robots)

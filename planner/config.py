@@ -1,7 +1,7 @@
 """Planner configuration: tick rate, motion limits, latency, feedback, avoidance and rule distances.
 
-Defaults are a strong SSL team's (3 m/s, 3 m/s² accelerating) except braking: 4.5 m/s², below the
-simulated carpet's weakest-direction friction limit (4.7 m/s² sideways, docs/sim.md), because the
+Defaults are a strong SSL team's (3 m/s, 3 m/s² accelerating) except braking: 3.5 m/s², below the
+simulated carpet's weakest-direction friction limit (4.1 m/s² sideways, docs/sim.md), because the
 2-D limits hold in every direction and a harder brake slips and overshoots. Every default lives
 here once; derivations and reasons are in ``docs/planner.md``.
 """
@@ -89,7 +89,9 @@ class AvoidConfig(Section):
     faster than the kept one. A robot whose direct plan collides within ``urgent_s`` gets its
     candidates in the same tick, others from the next tick on. Samples are ``sample_dt_s`` apart
     up to ``coarse_after_s``, twice that up to ``horizon_s`` (moving obstacles are checked up to
-    here) and three times that up to ``static_horizon_s`` (boxes, capsules, walls).
+    here) and three times that up to ``static_horizon_s`` (boxes, capsules, walls). Our robots
+    count with their own ``RobotConfig.radius_m``, opponents as the league's largest
+    (``core.patterns.ROBOT_RADIUS_M``, ``RobotConfig``'s default).
     """
 
     margin_m: NonNegative = 0.03
@@ -122,7 +124,7 @@ class RulesConfig(Section):
     stop_ball_margin_m: NonNegative = 0.05
     opponent_defense_distance_m: NonNegative = 0.2
     placement_distance_m: Positive = 0.5
-    halt_brake_mps2: Positive = 4.5
+    halt_brake_mps2: Positive = 3.5
 
 
 class PlannerConfig(Section):

@@ -16,6 +16,7 @@ Adding a kind is one class here (and one line in ``planner.motion.build_obstacle
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -56,10 +57,10 @@ class ObstacleKind:
         return np.ones(self.count, bool)
 
     def track(self, t_s):
-        """For kinds whose obstacles are moving points (distance = |p − centre(t)|): centres
-        (Q, 2, K), ``need`` (Q, K) and its growing part (Q, K) at ``t_s`` (K,), so the collision
-        check takes every such kind in one batch; None for other kinds."""
-        return None
+        """For the ``moving`` kinds (moving points: distance = |p − centre(t)|): centres
+        (Q, 2, K), ``need`` (Q, K) and its growing part (Q, K) or None at ``t_s`` (K,), so the
+        collision check takes every such kind in one batch (``Obstacles.tracks``)."""
+        raise NotImplementedError
 
     def rest_distance(self, x, y, q, grad: bool = True):
         """Distance (and with ``grad`` its gradient x, y) of points (P, 1) to where obstacle q
@@ -73,12 +74,6 @@ class ObstacleKind:
         d, gx, gy = self.rest_distance(p[:, :1], p[:, 1:], q)
         step = (need - d[:, 0])[:, None]
         return p + step * np.column_stack([gx[:, 0], gy[:, 0]])
-
-    def take(self, mask: np.ndarray) -> ObstacleKind:
-        """The same obstacles with another mask."""
-        out = object.__new__(type(self))
-        out.__dict__.update(self.__dict__, mask=mask)
-        return out
 
 
 def _unit(dx, dy, d):
@@ -156,6 +151,14 @@ class Circles(_MovingPoints):
     def resting(self):
         return ~self.fast
 
+    def without_first(self, count: int) -> Circles:
+        """These circles less the first ``count`` (our own robots, when their plans replace
+        them)."""
+        if not count:
+            return self
+        return Circles(self.pos[count:], self.vel[count:], self.radius[count:], self.margin_m,
+                       self.growth_mps, self.predict_s, self.mask[:, count:])
+
 
 @dataclass(frozen=True)
 class Paths(_MovingPoints):
@@ -181,7 +184,7 @@ class Paths(_MovingPoints):
             c = self._centres(np.arange(self.count), t_s)
         else:
             c = self.pos[:, :kq].transpose(0, 2, 1)
-        return c, np.broadcast_to((self.margin_m + self.radius)[:, None], (self.count, kq)), None
+        return c, np.repeat((self.margin_m + self.radius)[:, None], kq, axis=1), None
 
     def bounds(self, t_s):
         c = self._centres(np.arange(self.count), t_s)
@@ -306,18 +309,48 @@ class KeepIn(ObstacleKind):
 
 
 @dataclass(frozen=True)
+class Tracks:
+    """Every moving point of an obstacle set (circles, teammates' paths) stacked at the sample
+    times of a check: centres (Q, 2, K), ``need`` (Q, K) and its growing part (Q, K) or None,
+    the mask (N, Q), and each track's reach ``lo``/``hi`` (Q, 2), need and the largest robot
+    radius included (for the pair prefilter)."""
+
+    centres: np.ndarray
+    need: np.ndarray
+    grow: np.ndarray | None
+    mask: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+
+
+@dataclass(frozen=True)
 class Obstacles:
     """Everything N planned robots must keep clear of during one tick: our robots' radii (N,)
     and the obstacle kinds. The first ``team`` circles of ``circles`` are our own robots
-    (``with_team_paths`` replaces them by the paths of their plans)."""
+    (``with_team_paths`` replaces them by the paths of their plans; its result has ``team`` 0)."""
 
     robot_radius_m: np.ndarray
     kinds: tuple[ObstacleKind, ...]
     team: int = 0
 
-    @property
+    @cached_property
     def keep_in(self) -> KeepIn:
         return next(k for k in self.kinds if isinstance(k, KeepIn))
+
+    @cached_property
+    def statics(self) -> tuple[tuple[ObstacleKind, np.ndarray, np.ndarray], ...]:
+        """The kinds that do not move, each with its ``bounds`` (the same at every time)."""
+        return tuple((k, *k.bounds(_NOW)) for k in self.kinds if k.count and not k.moving)
+
+    def tracks(self, t_s: np.ndarray) -> Tracks | None:
+        """The moving kinds at times ``t_s`` (K,) as one ``Tracks`` (None if there are none);
+        built once per obstacle set and sample times, as every collision check of a tick
+        reuses them."""
+        key = t_s.tobytes()
+        cache = self.__dict__.setdefault("_tracks", {})
+        if key not in cache:
+            cache[key] = _stack_tracks(self, t_s)
+        return cache[key]
 
     def of(self, kind: type) -> list[ObstacleKind]:
         """The kinds of one class."""
@@ -325,18 +358,29 @@ class Obstacles:
 
     def with_team_paths(self, paths, t_s, visible, margin_m: float) -> Obstacles:
         """Our robots as the paths (N, K, 2) of their plans at times ``t_s`` (K,) instead of
-        constant-velocity circles: robot i avoids every other visible robot j along j's plan."""
+        constant-velocity circles (their circles are dropped): robot i avoids every other
+        visible robot j along j's plan."""
         n = len(paths)
         visible = np.asarray(visible, bool)
         others = ~np.eye(n, dtype=bool)
-        kinds = []
-        for k in self.kinds:
-            if isinstance(k, Circles) and self.team:
-                mask = k.mask.copy()
-                mask[:, :self.team] = False
-                k = k.take(mask)
-            kinds.append(k)
+        kinds = [k.without_first(self.team) if isinstance(k, Circles) else k
+                 for k in self.kinds]
         kinds.append(Paths(np.asarray(paths, float), np.asarray(t_s, float),
                            np.asarray(self.robot_radius_m, float), margin_m,
                            others if visible.all() else others & visible[None, :]))
-        return Obstacles(self.robot_radius_m, tuple(kinds), self.team)
+        return Obstacles(self.robot_radius_m, tuple(kinds))
+
+
+def _stack_tracks(obs: Obstacles, t_s) -> Tracks | None:
+    """``Obstacles.tracks`` computed."""
+    parts = [(*k.track(t_s), k.mask) for k in obs.kinds if k.count and k.moving]
+    if not parts:
+        return None
+    centres = np.concatenate([c for c, _, _, _ in parts])                   # (Q, 2, K)
+    need = np.concatenate([nd for _, nd, _, _ in parts])                    # (Q, K)
+    grow = (None if all(g is None for _, _, g, _ in parts) else np.concatenate(
+        [np.zeros(nd.shape) if g is None else g for _, nd, g, _ in parts]))
+    reach = np.maximum.reduce(need, axis=1)[:, None] + np.maximum.reduce(obs.robot_radius_m)
+    return Tracks(centres, need, grow, np.concatenate([mk for _, _, _, mk in parts], axis=1),
+                  np.minimum.reduce(centres, axis=2) - reach,
+                  np.maximum.reduce(centres, axis=2) + reach)

@@ -41,10 +41,10 @@ class Segments:
         rows = m * d
         if t.ndim == 1 and len(t) >= _BIN_MIN and rows and (t[1:] >= t[:-1]).all():
             k = len(t)
-            pos = np.searchsorted(t, self.coef[0].reshape(rows, s))
+            pos = t.searchsorted(self.coef[0].reshape(rows, s))
             pos += np.arange(0, rows * (k + 1), k + 1)[:, None]
             idx = np.bincount(pos.reshape(-1), minlength=rows * (k + 1)).reshape(rows, k + 1)
-            idx = np.cumsum(idx[:, :k], axis=1)
+            idx = np.add.accumulate(idx[:, :k], axis=1)
             idx += np.arange(-1, rows * s - 1, s)[:, None]
             return idx.reshape(m, d, k)
         tk = t if t.ndim == 1 else t[:, None, None, :]
@@ -55,7 +55,7 @@ class Segments:
     def _gather(self, t_s):
         """(times since segment start, p, v, a, j), each (M, D, K), for times (K,) or (M, K)."""
         t = np.asarray(t_s, dtype=float)
-        seg = np.take(self.coef.reshape(5, -1), self._index(t), axis=1)      # (5, M, D, K)
+        seg = self.coef.reshape(5, -1).take(self._index(t), axis=1)          # (5, M, D, K)
         tt = t if t.ndim == 1 else t[:, None, :]
         return tt - seg[0], seg[1], seg[2], seg[3], seg[4]
 
@@ -104,7 +104,7 @@ class Segments:
         _, m, d, s = self.coef.shape
         idx = np.count_nonzero(self.coef[0] <= t[:, None, None], axis=2)            # (M, D)
         idx += np.arange(-1, m * d * s - 1, s).reshape(m, d)
-        _, p0, v0, a0, j = seg = np.take(self.coef.reshape(5, -1), idx, axis=1)
+        _, p0, v0, a0, j = seg = self.coef.reshape(5, -1).take(idx, axis=1)
         dt = t[:, None] - seg[0]
         acc = a0 + dt * j
         vel = v0 + dt * (a0 + acc) * 0.5
@@ -121,7 +121,7 @@ class Segments:
         tau = -a / np.where(jerky, j, 1.0)
         tau = np.where(jerky & (tau > 0.0) & (tau < seg_len), tau, 0.0)
         v_int = v + tau * (a + tau * j * 0.5)
-        peak = np.maximum(np.abs(v), np.abs(v_int)).max(axis=-1)
+        peak = np.maximum.reduce(np.maximum(np.abs(v), np.abs(v_int)), axis=-1)
         return np.sqrt((peak * peak).sum(axis=-1))
 
 
@@ -194,6 +194,34 @@ class Plan:
     def peak_speed(self) -> np.ndarray:
         """Upper bound (M,) of the speed over the plan."""
         return self.peak
+
+    def replaced(self, rows, other: Plan, extra: Plan | None = None) -> Plan:
+        """These plans with rows ``rows`` replaced by ``other``'s (one row each), followed by
+        ``extra``'s plans (if any): one copy into a buffer of the most segments."""
+        parts = [self.seg.coef, other.seg.coef] + ([] if extra is None else [extra.seg.coef])
+        s = max(c.shape[3] for c in parts)
+        m, n_x = self.count, 0 if extra is None else extra.count
+        coef = np.empty((5, m + n_x, 2, s))
+        peak = np.empty(m + n_x)
+        duration = np.empty(m + n_x)
+        _put(coef, slice(0, m), self.seg.coef)
+        _put(coef, rows, other.seg.coef)
+        peak[:m], duration[:m] = self.peak, self.seg.duration
+        peak[rows], duration[rows] = other.peak, other.seg.duration
+        if extra is not None:
+            _put(coef, slice(m, None), extra.seg.coef)
+            peak[m:], duration[m:] = extra.peak, extra.seg.duration
+        return Plan(Segments(coef, duration), peak)
+
+
+def _put(coef: np.ndarray, rows, part: np.ndarray) -> None:
+    """Write segment data ``part`` (5, R, D, S') into rows ``rows`` of ``coef`` (5, M, D, S ≥
+    S'), the missing segments as padding (starting at +inf)."""
+    have = part.shape[3]
+    coef[:, rows, :, :have] = part
+    if have < coef.shape[3]:
+        coef[1:, rows, :, have:] = 0.0
+        coef[0, rows, :, have:] = np.inf
 
 
 def concat_plans(parts: list[Plan]) -> Plan:

@@ -19,6 +19,7 @@ from msgspec import Meta
 
 from core import codec
 from core.bus import Bus
+from core.clock import NS_PER_S
 from core.config import Section
 from core.keys import FieldKeys, TeamKeys, key_id
 from core.msgs import MAX_SIM_STEPS, CameraFrame, SimControl, SimControlReply
@@ -27,8 +28,6 @@ from sim.camera import CameraRenderer, SimCameraConfig, overhead_rig
 from sim.frames import RenderedFrame
 from sim.realism import RealismConfig, drop_command, frame_delay_ns, noisy_detections
 from sim.world import SimWorld
-
-NS_PER_S = 1_000_000_000
 
 
 class SimIoConfig(Section, kw_only=True):
@@ -42,8 +41,8 @@ class SimIoConfig(Section, kw_only=True):
     images are for viewers or a vision process under test).
     """
 
-    truth_rate_hz: float = 100.0
-    telemetry_rate_hz: float = 100.0
+    truth_rate_hz: Annotated[float, Meta(gt=0.0, le=10_000.0)] = 100.0
+    telemetry_rate_hz: Annotated[float, Meta(gt=0.0, le=10_000.0)] = 100.0
     camera_path: Literal["detections", "frames", "both"] = "detections"
     frame_encoding: Literal["jpeg", "png", "bgr8"] = "jpeg"
     jpeg_quality: Annotated[int, Meta(ge=1, le=100)] = 90
@@ -62,7 +61,7 @@ class SimNode:
         self.io = io or SimIoConfig()
         self.camera_config = cameras or SimCameraConfig()
         self.cameras = overhead_rig(world.geometry, self.camera_config)
-        height = world.robot_config.height_m
+        height = {team: world.team_height_m(team) for team in ("blue", "yellow")}
         self.renderers = ([CameraRenderer(cam, world.geometry, self.camera_config, height,
                                           world.robot_config, seed=seed + cam.camera_id)
                            for cam in self.cameras] if self.io.camera_path != "detections"

@@ -104,7 +104,7 @@ def _embedded(preset: str, robots: int = 2):
         team=msgspec.structs.replace(cfg.team, robot_ids=tuple(range(robots))))
     spawns = [("blue", k, -1.0, 0.4 * k, 0.0) for k in range(robots)]
     spawns += [("yellow", k, 1.0, 0.4 * k, 0.0) for k in range(robots)]
-    emb = build_embedded(cfg, spawns, realism=load_preset(preset))
+    emb = build_embedded(cfg, spawns, Bus(cfg.bus), realism=load_preset(preset))
     for k in range(robots):       # the planner plans (and a frame goes on) only for robots told
         emb.bus.publish(emb.team_keys.goal(k), MotionGoal(
             t_ns=0, robot_id=k, target=PoseGoal(x_m=-0.5, y_m=0.4 * k, theta_rad=0.0)))
@@ -122,7 +122,7 @@ def test_the_watched_embedded_loop_publishes_its_stats(preset, low_ms, high_ms):
     try:
         watcher = watch_lockstep(emb.loop, emb.bus, emb.field_keys, emb.team_keys,
                                  emb.tracker, emb.planner, emb.radio, emb.vision)
-        with Bus(BusConfig(listen=(), connect=tuple(cfg.bus.listen))) as observer:
+        with Bus(BusConfig(mode="client", listen=(), connect=tuple(cfg.bus.listen))) as observer:
             got = observer.queue(emb.team_keys.loop, LoopStats)
             emb.loop.run(1_500 * MS)
             emb.bus.settle()
@@ -213,7 +213,7 @@ def test_in_frames_mode_the_detector_is_watched_and_its_frames_reach_the_radio()
         team=msgspec.structs.replace(cfg.team, robot_ids=(0,)),
         sim_io=msgspec.structs.replace(cfg.sim_io, camera_path="frames"))
     emb = build_embedded(cfg, [("blue", 0, -1.0, 0.0, 0.0), ("yellow", 0, 1.0, 0.0, 0.0)],
-                         realism=load_preset("none"))
+                         Bus(cfg.bus), realism=load_preset("none"))
     try:
         emb.bus.publish(emb.team_keys.goal(0), MotionGoal(
             t_ns=0, robot_id=0, target=PoseGoal(x_m=-0.5, y_m=0.0, theta_rad=0.0)))

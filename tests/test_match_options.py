@@ -63,7 +63,8 @@ def test_a_bad_vision_value_is_one_error_naming_the_option(bad):
 
 
 def test_radio_and_team_forms():
-    cfg = _load(radio_items("serial:/dev/ttyACM3") + team_items("yellow"))
+    cfg = _load(vision_items("camera:0") + radio_items("serial:/dev/ttyACM3")
+                + team_items("yellow"))
     assert (cfg.match.radio, cfg.match.serial_port, cfg.team.color) == (
         "serial", "/dev/ttyACM3", "yellow")
     assert _load(radio_items("sim")).match.radio == "sim"
@@ -76,11 +77,11 @@ def test_radio_and_team_forms():
 
 def test_options_go_before_the_command_line_set_which_wins():
     args = argparse.Namespace(config=["real-field"], overrides=["team.color=\"blue\""],
-                              vision="frames", radio=None, team="yellow")
+                              vision="ssl-vision:127.0.0.1:10020", radio=None, team="yellow")
     apply(args)
     assert args.config == [str(REPO / "config" / "real-field.toml")]
     cfg = load_stack(args.config, args.overrides)
-    assert cfg.team.color == "blue" and cfg.sim_io.camera_path == "frames"
+    assert cfg.team.color == "blue" and cfg.match.ssl_vision == "127.0.0.1:10020"
 
 
 def test_profile_names_resolve_only_to_existing_files(tmp_path):
@@ -93,10 +94,12 @@ def test_profile_names_resolve_only_to_existing_files(tmp_path):
 
 def test_the_rules_between_match_keys():
     for items, key in ((['match.vision="ssl-vision"'], "match.ssl_vision"),
+                       (['match.vision="ssl-vision"', 'match.ssl_vision="x:1"'],
+                        "match.ssl_vision"),
                        (['match.vision="camera"', 'match.radio="serial"'], "match.serial_port"),
                        (['match.radio="serial"', 'match.serial_port="/dev/x"'], "match.radio")):
-        with pytest.raises(ConfigError, match=f"^{re.escape(key)}"):
-            _load(items).match.validate()
+        with pytest.raises(ConfigError, match=re.escape(f"key '{key}'")):
+            _load(items)
 
 
 # --- the shipped profiles ---------------------------------------------------------------------
@@ -120,7 +123,6 @@ def test_the_three_set_ups_are_shipped():
 @pytest.mark.parametrize("path", PROFILES, ids=lambda p: p.stem)
 def test_each_profile_loads_and_keeps_the_network_rule(path):
     cfg = load_stack([str(path)])
-    cfg.match.validate()
     assert not cfg.bus.multicast_scouting
     for ep in (*cfg.bus.listen, *cfg.bus.connect):
         assert ep.startswith(("tcp/127.0.0.1:", "tcp/[::1]:")), (path.name, ep)
@@ -236,7 +238,8 @@ def test_a_match_on_ssl_vision_plans_from_league_packets_and_watches_its_loop():
         env={**os.environ, "PYTHONUNBUFFERED": "1"})
     keys = TeamKeys("yellow")
     try:
-        with Bus(BusConfig(listen=(), connect=(bus_ep,))) as bus, \
+        first = proc.stdout.readline()         # the start line: the match's bus listens now
+        with Bus(BusConfig(mode="client", listen=(), connect=(bus_ep,))) as bus, \
                 socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as out:
             wheels = bus.queue(keys.wheels("*"), None, maxlen=100_000)
             stats = bus.queue(keys.loop, LoopStats)
@@ -253,6 +256,7 @@ def test_a_match_on_ssl_vision_plans_from_league_packets_and_watches_its_loop():
                 k += 1
                 time.sleep(1 / 60)
             stdout, stderr = proc.communicate(timeout=30)
+            stdout = first + stdout
             bus.settle()
             packets = [decode_wheels(data) for _, data in wheels.drain()]
             watched = [s for _, s in stats.drain()]

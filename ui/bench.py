@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from core import patterns
 from core.bus import Bus, BusConfig, free_tcp_port
 from core.clock import NS_PER_S
 from core.geometry import field
@@ -189,9 +190,9 @@ def _serve(connect: str) -> None:
 
     cfg = UiConfig(port=0)
     with Bus(BusConfig(connect=(connect,))) as bus:
-        server = UiServer(bus, cfg, field("A"), Shapes(robot_radius_m=0.09,
+        server = UiServer(bus, cfg, field("A"), Shapes(robot_radius_m=patterns.ROBOT_RADIUS_M,
                                                        robot_front_cut_m=0.055,
-                                                       ball_radius_m=0.0215),
+                                                       ball_radius_m=patterns.BALL_RADIUS_M),
                           TEAM, FieldKeys(), TeamKeys(TEAM))
         with UiThread(server) as thread:
             url = thread.start()

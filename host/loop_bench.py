@@ -58,6 +58,7 @@ from planner.node import PlannerNode
 from radio.config import RadioConfig
 from radio.node import RadioNode
 from sim.camera import CameraRenderer, SimCameraConfig, overhead_rig
+from sim.config import BallConfig
 from sim.frames import LocalFrames, RenderedFrame
 from vision.detector import DetectorConfig, ObjectHeights
 from vision.node import TrackerNode, VisionNode
@@ -66,7 +67,7 @@ from vision.tracker import TrackerConfig
 ROBOTS = 11
 TEAM = "blue"
 ROBOT_HEIGHT_M = RobotConfig().height_m
-BALL_HEIGHT_M = 0.0215       # the vision bench's (and the rule book's) ball centre height
+BALL_HEIGHT_M = BallConfig().radius_m     # the ball's centre, one radius above the carpet
 GOAL = {"780x580": {"p99_ms": 5.0}, "1920x1200": {"p99_ms": 12.0}, "over_floor_max": 1.5}
 REPO = Path(__file__).resolve().parents[1]
 

@@ -158,9 +158,9 @@ def run_field_match(args: argparse.Namespace, cfg: StackConfig) -> int:
                        radio.tick)]
         link = None
         if mc.radio == "serial":
-            from radio.bridge import RadioBridge, SerialLink
+            from radio.bridge import DEFAULT_BAUDRATE, RadioBridge, SerialLink
 
-            link = SerialLink(mc.serial_port, baudrate=mc.serial_baudrate)
+            link = SerialLink(mc.serial_port, baudrate=mc.serial_baudrate or DEFAULT_BAUDRATE)
             stack.callback(link.close)
             bridge = RadioBridge(link, team)
             bus.subscribe(team_keys.wheels("*"), lambda key, data: bridge.send_wheels(data, key))

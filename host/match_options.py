@@ -27,7 +27,6 @@ from msgspec import Meta
 from core.config import ConfigError, KeyedError, Section
 from core.errors import UserError
 from core.udp import SSL_VISION_ADDRESS, parse_address
-from radio.bridge import DEFAULT_BAUDRATE
 
 PROFILES = Path(__file__).resolve().parents[1] / "config"
 VISION_FORMS = "detections, frames, camera:N, video:FILE, ssl-vision[:HOST:PORT]"
@@ -41,14 +40,15 @@ class MatchConfig(Section, kw_only=True):
     footage, calibrated by ``vision.calibration``); ``ssl-vision``, the league's SSL-Vision
     packets received at ``ssl_vision`` (HOST:PORT). ``radio``: ``sim``, wheel packets on the bus
     only (the embedded or a served simulator takes them); ``serial``, also to the radio modem at
-    ``serial_port`` (``radio.bridge``, COBS frames at ``serial_baudrate``).
+    ``serial_port`` (``radio.bridge``, COBS frames at ``serial_baudrate``; None: the bridge's
+    ``DEFAULT_BAUDRATE``).
     """
 
     vision: Literal["sim", "camera", "ssl-vision"] = "sim"
     ssl_vision: str = ""
     radio: Literal["sim", "serial"] = "sim"
     serial_port: str = ""
-    serial_baudrate: Annotated[int, Meta(gt=0)] = DEFAULT_BAUDRATE
+    serial_baudrate: Annotated[int, Meta(gt=0)] | None = None
 
     def check(self) -> None:
         """The rules between the keys (``core.config.Section`` calls it on every build)."""

@@ -274,3 +274,4 @@ def test_a_match_on_ssl_vision_plans_from_league_packets_and_watches_its_loop():
     assert all(0 < s.latency_p50_ms < 200 for s in done), done[-1]
     assert max(s.robots_seen for s in done) == 2
     assert re.search(r"smallsize match: .* 2 robots seen \| \d+ frames/s", stdout), stdout
+

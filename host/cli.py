@@ -92,8 +92,8 @@ def _not_built(name: str) -> Callable[[argparse.Namespace], int]:
 
 
 def _match(args: argparse.Namespace) -> int:
-    from host.match import run_match
-    return run_match(args)
+    from host.match_options import run
+    return run(args)
 
 
 def _sim_run(args: argparse.Namespace) -> int:
@@ -161,6 +161,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--realtime", action="store_true",
                    help="pace the embedded simulator to the wall clock (default with the UI)")
     _camera_path(p)
+    from host.match_options import add_arguments as add_match_arguments
+    add_match_arguments(p)
     add_record_option(p)
     _match_game(p)
     p.set_defaults(func=_match)
@@ -194,7 +196,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("bench", help="benchmarks; one JSON object on stdout")
     _common(p)
     p.add_argument("name", choices=["control", "sim", "planner", "radio", "record", "ui",
-                                    "vision"])
+                                    "vision", "loop"])
     p.add_argument("--json", action="store_true", help="print only the JSON object")
     p.add_argument("--quick", action="store_true", help="fewer repeats (for smoke tests)")
     p.set_defaults(func=_bench)

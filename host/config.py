@@ -19,6 +19,7 @@ from core.config import KeyedError, Section, load
 from core.geometry import Division, field
 from core.keys import DEFAULT_FIELD, FieldKeys, TeamKeys
 from core.msgs import RobotId, Team
+from host.match_options import MatchConfig
 from planner.config import PlannerConfig
 from planner.play import PlayConfig
 from planner.referee import RefereeConfig
@@ -88,6 +89,7 @@ class StackConfig(Section, kw_only=True):
     game: GameConfig = msgspec.field(default_factory=GameConfig)
     radio: RadioConfig = msgspec.field(default_factory=RadioConfig)
     ui: UiConfig = msgspec.field(default_factory=UiConfig)
+    match: MatchConfig = msgspec.field(default_factory=MatchConfig)
 
     def check(self) -> None:
         allowed = field(self.field.division).max_robots_per_team

@@ -22,6 +22,7 @@ from core.clock import NS_PER_S
 from core.geometry import angle_diff, field
 from core.msgs import MotionGoal, PoseGoal, SimTruth
 from host.config import StackConfig, load_stack
+from host.loop_status import watch_embedded
 from host.process import StopFlag, check_duration
 from host.record_cmd import recording
 from host.runtime import Task
@@ -98,6 +99,7 @@ def run_match(args: argparse.Namespace) -> int:
             referee.append(RefereeReceiver.listen(cfg.referee.listen, bus, emb.field_keys,
                                                   emb.clock.now_ns))
             owned.callback(referee[0].close)
+        owned.callback(watch_embedded(emb).close)    # the status line, its last one at the end
         print(f"smallsize match: division {geometry.division}, {len(ours)} {team} robots vs "
               f"{len(ours)} {other} on the embedded simulator, bus on "
               f"{', '.join(bus.config.listen)}, "

@@ -5,10 +5,12 @@ prints the one-line live status of ``smallsize match``.
 ``watch_lockstep`` wraps the loop's tasks in place (the nodes are not changed): the tracker's
 task learns the capture instants of the detections that reached it from its own queue on
 ``{field}/vision/detection/*``, and each node's counters tell whether it passed its output on
-(the tracker published a world, the planner planned, the radio sent every robot a packet). A
+(the tracker published a world, the planner planned, the radio sent every robot a packet; in a
+game the play layer passes the frame on each run, as it decides from the newest world). A
 stage's cost samples are its runs that did that work (the detector's runs that detected); the
 polls in between that found nothing are not (the tracker runs every step, but what it costs is
-what fusing a frame costs). Tasks outside the chain (the sim, goals, the referee) count every run.
+what fusing a frame costs). Tasks outside the chain (the sim, goals, the referee, the other
+team's stack in a game) count every run.
 """
 
 from __future__ import annotations
@@ -22,9 +24,12 @@ from core.bus import Bus
 from core.clock import NS_PER_S
 from core.keys import FieldKeys, TeamKeys
 from core.msgs import DetectionFrame, GameState, LoopStats, WorldState
-from host.loopwatch import LoopWatch, status_line
+from host.loopwatch import CHAIN, LoopWatch, status_line
+from host.match_stack import Match
 from host.runtime import Lockstep, Task
+from host.stack import Embedded
 from planner.node import PlannerNode
+from planner.play_node import PlayNode
 from radio.node import RadioNode
 from vision.node import TrackerNode, VisionNode
 
@@ -72,12 +77,14 @@ def _timed(tick: Callable[[int], None], done: Callable[[int, int], None]) -> Cal
 
 def watch_lockstep(loop: Lockstep, bus: Bus, field_keys: FieldKeys, team_keys: TeamKeys,
                    tracker: TrackerNode, planner: PlannerNode, radio: RadioNode,
-                   vision: VisionNode | None = None,
-                   publish_ns: int = PUBLISH_NS) -> LoopWatcher:
-    """Time every task of ``loop`` and follow frames through tracker → planner → radio (the
-    detector's cost carried in with the frame when ``vision`` runs); a task publishing the
-    stats every ``publish_ns`` of stack time is appended."""
-    watch = LoopWatch()
+                   vision: VisionNode | None = None, play: PlayNode | None = None,
+                   tasks: str = "", publish_ns: int = PUBLISH_NS) -> LoopWatcher:
+    """Time every task of ``loop`` and follow frames through tracker → [play →] planner → radio
+    (the detector's cost carried in with the frame when ``vision`` runs); a task publishing the
+    stats every ``publish_ns`` of stack time is appended. ``tasks``: the prefix of the watched
+    team's task names (``"blue."`` in a game, where each team has its own); their stages are
+    reported by their plain names, every other task by its own name."""
+    watch = LoopWatch(CHAIN if play is None else ("tracker", "play", *CHAIN[1:]))
     watcher = LoopWatcher(bus, field_keys, team_keys, watch)
     watcher.t0_ns = loop.clock.now_ns()
     detections = bus.queue(field_keys.detection("*"), DetectionFrame, maxlen=256)
@@ -105,6 +112,9 @@ def watch_lockstep(loop: Lockstep, bus: Bus, field_keys: FieldKeys, team_keys: T
         counts["tracker"] = tracker.published
         watch.ran("tracker", t_ns, cost_ns, passed, idle=not passed)
 
+    def on_play(t_ns: int, cost_ns: int) -> None:    # it decides from the newest world each run
+        watch.ran("play", t_ns, cost_ns)
+
     def on_planner(t_ns: int, cost_ns: int) -> None:
         passed = planner.last is not None and planner.last is not counts["plan"]
         counts["plan"] = planner.last
@@ -115,12 +125,12 @@ def watch_lockstep(loop: Lockstep, bus: Bus, field_keys: FieldKeys, team_keys: T
         counts["radio"] = radio.packets_sent
         watch.ran("radio", t_ns, cost_ns, passed, idle=not passed)
 
-    hooks = {"vision": on_vision, "tracker": on_tracker, "planner": on_planner,
-             "radio": on_radio}
+    hooks = {"vision": on_vision, f"{tasks}tracker": on_tracker, f"{tasks}play": on_play,
+             f"{tasks}planner": on_planner, f"{tasks}radio": on_radio}
     for task in loop.tasks:
         done = hooks.get(task.name) or (lambda t, c, name=task.name: watch.ran(name, t, c, False))
         timed = _timed(task.tick, done)
-        if task.name == "tracker":
+        if task.name == f"{tasks}tracker":
             def tick(t_ns: int, timed: Callable[[int], None] = timed) -> None:
                 before_tracker(t_ns)
                 timed(t_ns)
@@ -166,11 +176,19 @@ class StatusPrinter:
             self.out.flush()
 
 
-def watch_embedded(emb, out: TextIO = sys.stdout, status_ns: int = 10_000_000) -> StatusPrinter:
-    """The loop watch on an embedded stack (``host.stack.Embedded``) with its status line
+def watch_embedded(emb: Embedded | Match, out: TextIO = sys.stdout,
+                   status_ns: int = 10_000_000) -> StatusPrinter:
+    """The loop watch on an embedded stack (``host.stack.Embedded``) or game
+    (``host.match_stack.Match``: our team's stack, ``cfg.team.color``), with its status line
     checked every ``status_ns`` of stack time (printed at the printer's wall-clock pace)."""
-    watcher = watch_lockstep(emb.loop, emb.bus, emb.field_keys, emb.team_keys, emb.tracker,
-                             emb.planner, emb.radio, emb.vision)
+    if isinstance(emb, Match):
+        ours = emb.teams[emb.cfg.team.color]
+        watcher = watch_lockstep(emb.loop, emb.bus, emb.field_keys, ours.keys, ours.tracker,
+                                 ours.planner, ours.radio, emb.vision, ours.play,
+                                 tasks=f"{ours.team}.")
+    else:
+        watcher = watch_lockstep(emb.loop, emb.bus, emb.field_keys, emb.team_keys, emb.tracker,
+                                 emb.planner, emb.radio, emb.vision)
     printer = StatusPrinter(watcher, out)
     emb.loop.tasks.append(Task("status", status_ns, printer))
     return printer

@@ -134,7 +134,7 @@ class LoopWatch:
 
 
 def status_line(stats: LoopStats | None, game: GameState | None, t_s: float,
-                stages: Iterable[str] = ("vision", "tracker", "planner", "radio")) -> str:
+                stages: Iterable[str] = ("vision", "tracker", "play", "planner", "radio")) -> str:
     """The one-line live status: time, robots seen, loop rate, latency, score, referee state."""
     parts = [f"{t_s:7.1f} s"]
     if stats is None:

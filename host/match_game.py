@@ -3,8 +3,10 @@ layer included), or both teams' (``--both-teams``), refereed by the internal ref
 (``referee.source = "internal"``) or by a game controller (``referee.listen``).
 
 Both teams start in their kick-off formation; a team without a stack stands there (its robots
-get no packets). At the end the scoreboard and the referee's counts (goals, fouls by kind, restarts)
-are printed, with the game's one-line JSON summary last.
+get no packets). While it runs, our team's loop status line is printed (robots seen, loop rate,
+latency, score, referee command; ``host.loop_status``), its last one at the end; then the
+scoreboard and the referee's counts (goals, fouls by kind, restarts), with the game's one-line
+JSON summary last.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from core.config import ConfigError
 from core.geometry import field
 from core.msgs import Team
 from host.config import StackConfig
+from host.loop_status import watch_embedded
 from host.match import UI_PACE_NS
 from host.match_stack import Match, build_match, game_spawns, other
 from host.process import StopFlag, check_duration
@@ -81,6 +84,7 @@ def run_game(args: argparse.Namespace, cfg: StackConfig) -> int:
           f"{'real time' if realtime else 'as fast as possible'}, "
           f"{'until Ctrl-C' if math.isinf(duration_s) else f'{duration_s:g} s'}", flush=True)
     end_ns = round(duration_s * NS_PER_S) if math.isfinite(duration_s) else 2**62
+    status = watch_embedded(match)       # our team's loop and the game's score, line by line
     try:
         with recording(args.record, bus, cfg, match.clock, "sim", "match"):
             if args.headless:
@@ -94,6 +98,7 @@ def run_game(args: argparse.Namespace, cfg: StackConfig) -> int:
     except KeyboardInterrupt:
         print("smallsize match: stopped", file=sys.stderr)
     finally:
+        status.close()                   # the last status line, what the loop did to its end
         for receiver in receivers:
             receiver.close()
         bus.close()

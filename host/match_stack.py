@@ -1,7 +1,8 @@
 """Wiring of a game on the embedded simulator: the sim, the internal referee and one complete stack
 per playing team (tracker, play, planner, radio, each team on its own keys), in lock-step.
 
-Order of one step: sim (1 ms) → referee (at the sim's truth rate) → for each team: tracker (each
+Order of one step: sim (1 ms) → referee (at the sim's truth rate) → [vision, in frames mode: one
+detector for both teams, as on a real field] → for each team: tracker (each
 step) → play and planner (``planner.tick_hz``) → radio (``radio.rate_hz``); ``Bus.settle`` after
 each, so every stage sees exactly what the one before published. A team without a stack stands
 still (its robots get no packets; their firmware watchdogs keep them braked).
@@ -23,7 +24,7 @@ from core.keys import FieldKeys, TeamKeys
 from core.msgs import BallState, Team
 from host.config import StackConfig
 from host.runtime import Lockstep, Task
-from host.stack import Spawn, period_ns, team_stages
+from host.stack import Spawn, frames_vision, period_ns, team_stages
 from planner.node import PlannerNode
 from planner.play_node import PlayNode
 from planner.roles import kickoff_positions
@@ -33,7 +34,7 @@ from sim.realism import RealismConfig, load_preset
 from sim.referee import GameReferee
 from sim.referee_node import RefereeNode
 from sim.world import SimWorld
-from vision.node import TrackerNode
+from vision.node import TrackerNode, VisionNode
 
 TEAMS: tuple[Team, Team] = ("blue", "yellow")
 GAME_SETTLE_S = 30.0
@@ -79,6 +80,7 @@ class Match:
     field_keys: FieldKeys
     geometry: FieldGeometry
     spawns: list[Spawn] = field(default_factory=list)
+    vision: VisionNode | None = None
 
 
 def kickoff_spawns(geometry: FieldGeometry, team: Team, ids: Sequence[int], own_side: int,
@@ -132,6 +134,9 @@ def build_match(cfg: StackConfig, spawns: Sequence[Spawn], bus: Bus, playing: Se
         ref_node = RefereeNode(bus, referee, field_keys, world.teleport_ball)
         tasks.append(Task("referee", period_ns(cfg.sim_io.truth_rate_hz, step_ns,
                                                "sim_io.truth_rate_hz"), ref_node.tick))
+    vision = frames_vision(bus, cfg, sim, world, field_keys)
+    if vision is not None:
+        tasks.append(Task("vision", step_ns, vision.tick))
     teams: dict[Team, TeamStack] = {}
     planner_ns = period_ns(cfg.planner.tick_hz, step_ns, "planner.tick_hz")
     radio_ns = period_ns(cfg.radio.rate_hz, step_ns, "radio.rate_hz")
@@ -147,7 +152,7 @@ def build_match(cfg: StackConfig, spawns: Sequence[Spawn], bus: Bus, playing: Se
     # may wait seconds for a core (a 2 s settle failed a self-play game under load 13)
     loop = Lockstep(bus, clock, step_ns, tasks, settle_timeout_s=GAME_SETTLE_S)
     return Match(cfg, bus, clock, world, sim, ref_node, teams, loop, field_keys, geometry,
-                 list(spawns))
+                 list(spawns), vision)
 
 
 def seconds(ns: int) -> float:

@@ -95,6 +95,23 @@ def team_stages(bus: Bus, cfg: StackConfig, robots: Mapping[int, RobotConfig],
     return tracker, planner, radio
 
 
+def frames_vision(bus: Bus, cfg: StackConfig, sim: SimNode, world: SimWorld,
+                  field_keys: FieldKeys) -> VisionNode | None:
+    """With ``sim_io.camera_path = "frames"``: the vision node that reads ``sim``'s rendered
+    images in-process (the rig's exact calibration, both teams' heights) and publishes the
+    detections for every stack on the field; None otherwise (the sim publishes them itself)."""
+    if cfg.sim_io.camera_path != "frames":
+        return None
+    cameras = {cam.camera_id: cam for cam in sim.cameras}
+    heights = ObjectHeights(
+        robot_height_m={t: world.team_height_m(t) for t in ("blue", "yellow")},
+        ball_height_m=cfg.sim.ball.radius_m)
+    frames = LocalFrames()
+    sim.frame_sink = frames.push
+    return VisionNode(bus, frames, cameras, heights, cfg.vision.detector, cfg.vision.colours,
+                      world.geometry, field_keys)
+
+
 def build_embedded(cfg: StackConfig, spawns: Sequence[Spawn], bus: Bus,
                    robots: Mapping[tuple[str, int], RobotConfig] | None = None,
                    ball: BallState | None = None, realism: RealismConfig | None = None,
@@ -124,16 +141,7 @@ def build_embedded(cfg: StackConfig, spawns: Sequence[Spawn], bus: Bus,
         raise ConfigError(str(exc)) from None
     sim = SimNode(bus, world, realism, cfg.sim_io, field_keys, all_keys, seed=seed,
                   cameras=cfg.sim_camera)
-    vision = None
-    if cfg.sim_io.camera_path == "frames":
-        cameras = {cam.camera_id: cam for cam in sim.cameras}
-        heights = ObjectHeights(
-            robot_height_m={t: world.team_height_m(t) for t in ("blue", "yellow")},
-            ball_height_m=cfg.sim.ball.radius_m)
-        frames = LocalFrames()
-        sim.frame_sink = frames.push
-        vision = VisionNode(bus, frames, cameras, heights, cfg.vision.detector,
-                            cfg.vision.colours, geometry, field_keys)
+    vision = frames_vision(bus, cfg, sim, world, field_keys)
     ours = {rid: c for (t, rid), c in robots.items() if t == team}
     tracker, planner, radio = team_stages(bus, cfg, ours, realism, field_keys)
     clock = SimClock(world.t_ns)

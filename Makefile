@@ -3,7 +3,8 @@
 PYTHON ?= python3
 VENV := .venv
 STAMP := $(VENV)/.installed
-RUN_ARGS ?= --duration 20
+# a 20 s game: both teams' complete stacks against each other, the internal referee, the UI
+RUN_ARGS ?= --both-teams --duration 20
 # what the simulated cameras give the stack: detections (the sim's noise model) or frames
 # (rendered images through the real detector): make run CAMERA_PATH=frames
 CAMERA_PATH ?= detections

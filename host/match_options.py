@@ -12,6 +12,9 @@ Each option only adds ``--set`` items, after the profiles and before the command
 - ``--radio sim`` / ``serial:PORT``: ``match.radio``, ``match.serial_port``;
 - ``--team blue`` / ``yellow``: ``team.color``.
 
+``--camera-path detections|frames|both`` (``host.cli``, also on ``sim run`` / ``sim serve``) sets
+``sim_io.camera_path`` too; given with ``--vision``, the two must agree.
+
 ``--config NAME`` also finds ``config/NAME.toml`` of the project when NAME is no file.
 """
 
@@ -135,6 +138,10 @@ def apply(args: argparse.Namespace) -> None:
     """Rewrite ``args``: profiles found by name, the options as ``--set`` items placed before
     the command line's own ``--set`` items."""
     args.config = [profile_path(p) for p in args.config]
+    camera_path = getattr(args, "camera_path", None)
+    if camera_path is not None and args.vision not in (None, camera_path):
+        raise ConfigError(f"--camera-path {camera_path} and --vision {args.vision} disagree "
+                          "(--vision detections|frames is the same as --camera-path)")
     items: list[str] = []
     if args.vision is not None:
         items += vision_items(args.vision)

@@ -39,7 +39,7 @@ def readme_commands() -> list[list[str]]:
             if line.startswith(".venv/bin/smallsize"):
                 commands.append(shlex.split(line.split("#", 1)[0])[1:])
     makefile = (REPO / "Makefile").read_text()
-    assert "$(VENV)/bin/smallsize match $(RUN_ARGS)" in makefile
+    assert "$(VENV)/bin/smallsize match $(RUN_ARGS) --camera-path $(CAMERA_PATH)" in makefile
     for args in re.findall(r'make run RUN_ARGS="([^"]*)"', README):
         commands.append(["match", *shlex.split(args)])
     return commands
@@ -59,6 +59,17 @@ def help_set_examples() -> list[str]:
     """The ``--set`` examples of every command's ``--help``."""
     text = " ".join(" ".join(_helps(build_parser())).split())
     return sorted(set(re.findall(r"--set\s+([a-z_]+(?:\.[a-z_0-9]+)+=[^\s)]+)", text)))
+
+
+def test_make_run_plays_both_teams_refereed_with_the_ui_and_the_readme_says_so():
+    makefile = (REPO / "Makefile").read_text()
+    defaults = dict(re.findall(r"^(RUN_ARGS|CAMERA_PATH) \?= (.*)$", makefile, flags=re.M))
+    argv = ["match", *shlex.split(defaults["RUN_ARGS"]), "--camera-path",
+            defaults["CAMERA_PATH"]]
+    args = build_parser().parse_args(argv)
+    assert args.both_teams and not args.headless and args.duration == 20
+    assert "`smallsize match --both-teams --duration 20`" in README
+    assert "--both-teams" in re.findall(r'make run RUN_ARGS="([^"]*)"', README)[0]
 
 
 def test_the_readme_lists_every_built_command():
@@ -90,7 +101,7 @@ def test_every_readme_command_example_runs(tmp_path):
         extra = []
         if name in OPENS_BUS:
             extra = ["--set", f'bus.listen=["tcp/127.0.0.1:{free_port()}"]']
-        if name == "ui":
+        if name in ("ui", "match"):
             extra += ["--set", f"ui.port={free_port()}"]
         proc = subprocess.Popen([sys.executable, "-m", "host.cli", *argv, *extra], cwd=tmp_path,
                                 env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -114,6 +125,13 @@ def test_every_readme_command_example_runs(tmp_path):
             assert "Traceback" not in err, (argv, err)
             if name in LONG_RUNNING:
                 assert proc.returncode == 0 and "stopped (SIGINT)" in err, (argv, err)
+            elif name == "match" and "--both-teams" in argv:     # a game: score and status
+                assert proc.returncode == 0, (argv, err)
+                assert re.search(r"^smallsize match: .* robots seen .* \| blue \d+:\d+ yellow "
+                                 r"\| [A-Z_]+$", out, flags=re.M), (argv, out)
+                assert "score: blue" in out, (argv, out)
+                if "--headless" not in argv:
+                    assert "smallsize match: UI at http://127.0.0.1:" in err, (argv, out, err)
             elif name == "match":
                 assert proc.returncode in (0, 1), (argv, err)
                 assert "robots reached their goals" in out, (argv, err)

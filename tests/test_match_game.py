@@ -26,7 +26,7 @@ from support import REPO, SMALLSIZE, free_port
 from core.bus import Bus, host_config
 from core.clock import NS_PER_S
 from core.geometry import field
-from core.msgs import RefCommand, SimTruth
+from core.msgs import RefCommand, SimTruth, WorldState
 from host.config import load_stack
 from host.match_game import internal_referee, play_game
 from host.match_stack import Match, build_match, game_spawns
@@ -273,12 +273,33 @@ def test_match_both_teams_plays_a_refereed_game_and_reports_it_in_json():
                               a for o in FAST for a in ("--set", o))],
                          capture_output=True, text=True, timeout=600, cwd=REPO)
     assert out.returncode == 0, out.stderr
-    summary = json.loads(out.stdout.strip().splitlines()[-1])
+    lines = out.stdout.strip().splitlines()
+    summary = json.loads(lines[-1])
     assert summary["playing"] == ["blue", "yellow"] and summary["t_s"] == 2.0
     assert summary["counts"]["kickoffs"] == 1 and summary["score"] == {"blue": 0, "yellow": 0}
+    # the last status line, at the end of the loop: our tracker sees all twelve robots, frames
+    # reach our radio, the play layer is one of the stages, the game's score and command
+    status = [line for line in lines if line.startswith("smallsize match: ") and "|" in line]
+    assert status, out.stdout
+    parts = status[-1].removeprefix("smallsize match: ").split(" | ")
+    assert parts[0].strip() == "2.0 s" and parts[1] == "12 robots seen", status[-1]
+    assert parts[3].startswith("latency ") and parts[3] != "latency -", status[-1]
+    assert " play " in parts[4] and " radio " in parts[4], status[-1]
+    assert parts[-2] == "blue 0:0 yellow" and parts[-1] in RefCommand.__members__, status[-1]
     bad = subprocess.run([*SMALLSIZE, "match", "--referee", "nowhere", "--headless",
                           "--duration", "1", "--set", f'bus.listen=["tcp/127.0.0.1:{port}"]'],
                          capture_output=True, text=True, timeout=120, cwd=REPO)
     assert bad.returncode == 2
     assert bad.stderr.strip().splitlines() == [
         "smallsize: error: referee.listen: host 'nowhere' of 'nowhere' is not an IPv4 address"]
+
+
+def test_a_game_in_frames_mode_sees_both_teams_through_one_detector():
+    with game(overrides=['sim_io.camera_path="frames"']) as match:
+        assert match.vision is not None and "vision" in [t.name for t in match.loop.tasks]
+        worlds = {t: match.bus.latest(s.keys.world, WorldState) for t, s in match.teams.items()}
+        match.loop.run(300 * NS_PER_S // 1000)
+        assert match.vision.frames_detected > 0
+        for team, stack in match.teams.items():   # each team's tracker fuses the one detector's
+            world = worlds[team].get(stack.keys.world)
+            assert world is not None and len(world.robots) == 12, stack.tracker.counts()

@@ -84,6 +84,19 @@ def test_options_go_before_the_command_line_set_which_wins():
     assert cfg.team.color == "blue" and cfg.match.ssl_vision == "127.0.0.1:10020"
 
 
+def test_camera_path_and_vision_must_agree():
+    def args(vision, camera_path):
+        return argparse.Namespace(config=[], overrides=[], vision=vision, radio=None, team=None,
+                                  camera_path=camera_path)
+    agreeing = args("frames", "frames")
+    apply(agreeing)
+    assert load_stack((), agreeing.overrides).sim_io.camera_path == "frames"
+    apply(args(None, "both"))                      # --camera-path alone: its own key
+    for vision in ("detections", "camera:0"):
+        with pytest.raises(ConfigError, match="--camera-path frames and --vision"):
+            apply(args(vision, "frames"))
+
+
 def test_profile_names_resolve_only_to_existing_files(tmp_path):
     mine = tmp_path / "mine.toml"
     mine.write_text("")
@@ -159,6 +172,7 @@ def _smallsize(*args, timeout=120):
     ["--vision", "camera:0"],                          # no calibration
     ["--radio", "serial:/dev/ttyS9"],                  # real robots, simulated vision
     ["--config", "no-such-profile"],
+    ["--vision", "frames", "--camera-path", "detections"],   # the same key, two answers
 ])
 def test_bad_match_options_are_one_error_line_and_exit_2(argv):
     out = _smallsize("match", "--headless", "--duration", "1", *argv)

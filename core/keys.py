@@ -73,6 +73,11 @@ class FieldKeys:
         return f"{self.prefix}/{_REFEREE}"
 
     @property
+    def referee_request(self) -> str:
+        """Operator commands for a simulated game's internal referee (ui → ``sim.referee_node``)."""
+        return f"{self.prefix}/{_REFEREE}/{_OPERATOR}"
+
+    @property
     def geometry(self) -> str:
         """The field geometry and camera calibrations in use (e.g. from SSL-Vision)."""
         return f"{self.prefix}/vision/geometry"

@@ -452,6 +452,15 @@ class GameState(Msg, frozen=True):
     status_message: str = ""
 
 
+class RefereeRequest(Msg, frozen=True):
+    """An operator's command for the internal referee of a simulated game
+    (``FieldKeys.referee_request``, the UI's referee panel): the referee rules on it and
+    publishes the resulting ``GameState`` itself, so the game has one referee."""
+
+    t_ns: int
+    command: RefCommand
+
+
 # --- sim ----------------------------------------------------------------------------------
 
 

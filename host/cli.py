@@ -226,6 +226,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="stop after this long (default: run until Ctrl-C or SIGTERM)")
     p.add_argument("--internal-referee", action="store_true",
                    help="the referee panel drives a referee of its own (no game controller)")
+    p.add_argument("--game-referee", action="store_true",
+                   help="the referee panel asks a simulated game's internal referee "
+                        "(smallsize match --referee internal)")
     p.add_argument("--print-url", action="store_true",
                    help="print the URL alone on stdout once serving (for a parent process)")
     p.add_argument("--parent-pid", type=int, default=None, metavar="PID",

@@ -91,7 +91,7 @@ def run_game(args: argparse.Namespace, cfg: StackConfig) -> int:
                 match.loop.run(end_ns, speed=1.0 if realtime else 0.0)
             else:
                 with StopFlag() as stop, UiProcess(args, bus.config, "match",
-                                                   internal_referee=False):
+                                                   internal_referee=False, game_referee=internal):
                     run_controlled(match.sim, 1.0 if realtime else 0.0,
                                    lambda: stop() or match.clock.now_ns() >= end_ns,
                                    match.loop.step, pace_ns=UI_PACE_NS)

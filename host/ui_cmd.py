@@ -19,15 +19,17 @@ from core.geometry import field
 from host.config import StackConfig, load_stack
 from host.process import StopFlag, say, stack_keys
 from ui.protocol import Shapes
-from ui.referee import InternalReferee
+from ui.referee import GameRefereeLink, InternalReferee
 from ui.server import UiServer, UiThread, resolve_token
 
 STOP_TIMEOUT_S = 5.0
 
 
-def ui_server(cfg: StackConfig, bus: Bus, internal_referee: bool) -> UiServer:
-    """The UI server of ``cfg``'s team and field on ``bus``; with the internal referee hook when
-    no game controller referees (simulation)."""
+def ui_server(cfg: StackConfig, bus: Bus, internal_referee: bool,
+              game_referee: bool = False) -> UiServer:
+    """The UI server of ``cfg``'s team and field on ``bus``; its referee panel drives the internal
+    referee hook when no game controller referees (simulation), or asks a simulated game's own
+    referee (``game_referee``)."""
     field_keys, team_keys = stack_keys(cfg)
     try:
         geometry = field(cfg.field.division)
@@ -35,7 +37,8 @@ def ui_server(cfg: StackConfig, bus: Bus, internal_referee: bool) -> UiServer:
         raise ConfigError(f"field.division: {exc}") from None
     shapes = Shapes(robot_radius_m=cfg.robot.radius_m, robot_front_cut_m=cfg.robot.front_cut_m,
                     ball_radius_m=cfg.sim.ball.radius_m)
-    referee = InternalReferee(bus, field_keys) if internal_referee else None
+    referee = (GameRefereeLink(bus, field_keys) if game_referee else
+               InternalReferee(bus, field_keys) if internal_referee else None)
     return UiServer(bus, cfg.ui, geometry, shapes, cfg.team.color, field_keys, team_keys,
                     referee=referee, token=resolve_token(cfg.ui))
 
@@ -44,7 +47,7 @@ def run_ui(args: argparse.Namespace) -> int:
     cfg = load_stack(args.config, args.overrides)
     parent = args.parent_pid
     with StopFlag(args.duration) as stop, Bus(part_config(cfg.bus)) as bus, \
-            UiThread(ui_server(cfg, bus, args.internal_referee)) as ui:
+            UiThread(ui_server(cfg, bus, args.internal_referee, args.game_referee)) as ui:
         url = ui.start()
         if args.print_url:      # the parent says where
             print(url, flush=True)
@@ -79,21 +82,23 @@ class UiProcess:
 
     The child connects to every endpoint the parent listens on or connects to, takes the same
     profiles and ``--set`` overrides, runs the internal referee hook when asked (no game
-    controller referees), and stops when the parent does
+    controller referees) or sends its referee panel's commands to a game's internal referee
+    (``game_referee``), and stops when the parent does
     (SIGTERM on exit; on its own if the parent vanishes). The parent's loop does not wait for it:
     its URL is printed as soon as it serves, and a UI that cannot start is said once while the
     parent goes on without it.
     """
 
     def __init__(self, args: argparse.Namespace, bus_cfg: BusConfig, name: str,
-                 internal_referee: bool = True) -> None:
+                 internal_referee: bool = True, game_referee: bool = False) -> None:
         endpoints = [*bus_cfg.connect, *(ep for ep in bus_cfg.listen
                                          if ep.split("#", 1)[0].rpartition(":")[2] != "0")]
         if not endpoints:
             raise ConfigError("ui: the bus has no fixed endpoint for the UI process to join")
         self.name = name
         self.argv = [sys.executable, "-m", "host.cli", "ui", "--print-url",
-                     *(["--internal-referee"] if internal_referee else []),
+                     *(["--game-referee"] if game_referee else
+                       ["--internal-referee"] if internal_referee else []),
                      "--parent-pid", str(os.getpid()),
                      *(a for p in args.config for a in ("--config", p)),
                      *(a for o in args.overrides for a in ("--set", o)),

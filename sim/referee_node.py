@@ -4,7 +4,9 @@ Each tick rules on the newest ``SimTruth`` (``sim.referee.GameReferee``), publis
 once when it changed and every ``game.repeat_s`` otherwise (as a game controller repeats its
 packet), and puts the ball down by hand through ``place_ball`` when the referee asks (in the
 embedded simulator a teleport; ``sim_control_placer`` does it through the sim-control queryable
-for a simulator in another process). Operator commands (``command``) come from the UI or tests.
+for a simulator in another process). Operator commands (``command``) come from tests, or from
+the UI as ``RefereeRequest`` on ``{field}/referee/operator`` (HALT, STOP, FORCE_START; anything
+else is counted in ``rejected`` and logged).
 """
 
 from __future__ import annotations
@@ -17,10 +19,12 @@ from core import codec
 from core.bus import Bus, BusError
 from core.clock import NS_PER_S
 from core.keys import FieldKeys
-from core.msgs import GameState, RefCommand, SimControl, SimTruth
+from core.msgs import GameState, RefCommand, RefereeRequest, SimControl, SimTruth
 from sim.referee import GameReferee
 
 log = logging.getLogger(__name__)
+#: What an operator may command the internal referee (the UI's referee panel).
+OPERATOR_COMMANDS = frozenset({RefCommand.HALT, RefCommand.STOP, RefCommand.FORCE_START})
 
 
 def sim_control_placer(bus: Bus, field_keys: FieldKeys) -> Callable[[float, float], None]:
@@ -45,6 +49,8 @@ class RefereeNode:
         self.place_ball = place_ball
         self._truth = bus.latest(field_keys.sim_truth, SimTruth)
         self._truth_key = field_keys.sim_truth
+        self._requests = bus.queue(field_keys.referee_request, RefereeRequest, maxlen=16)
+        self.rejected = 0
         self._last_truth: SimTruth | None = None
         self._repeat_ns = round(referee.cfg.repeat_s * NS_PER_S)
         self._sent_ns = -(2**62)
@@ -58,6 +64,14 @@ class RefereeNode:
 
     def tick(self, t_ns: int) -> None:
         start = time.perf_counter()
+        for _, request in self._requests.drain():
+            if request.command in OPERATOR_COMMANDS:
+                self.command(request.command, t_ns)
+            else:
+                self.rejected += 1
+                if self.rejected == 1 or self.rejected % 100 == 0:
+                    log.warning("referee: %d operator requests refused (last %s: only HALT, "
+                                "STOP, FORCE_START)", self.rejected, request.command.name)
         truth = self._truth.get(self._truth_key)
         if truth is not None and truth is not self._last_truth:
             self._last_truth = truth

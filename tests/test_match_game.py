@@ -26,11 +26,12 @@ from support import REPO, SMALLSIZE, free_port
 from core.bus import Bus, host_config
 from core.clock import NS_PER_S
 from core.geometry import field
-from core.msgs import RefCommand, SimTruth, WorldState
+from core.msgs import GameState, RefCommand, SimTruth, WorldState
 from host.config import load_stack
 from host.match_game import internal_referee, play_game
 from host.match_stack import Match, build_match, game_spawns
 from host.runtime import Task
+from ui.referee import GameRefereeLink
 
 #: A game costs minutes of CPU (see docs/play.md): the module's tests get 30 minutes each.
 pytestmark = pytest.mark.timeout(1800)
@@ -261,6 +262,24 @@ def test_our_stack_beats_a_team_standing_still_by_5_goals_in_2_minutes():
     fouls = {k: report["counts"].get(k) for k in FOULS if report["counts"].get(k)}
     assert not fouls, fouls
     assert not report["left_field"], report["left_field"]
+
+
+def test_the_uis_referee_panel_reaches_the_games_referee_and_only_with_operator_commands():
+    with game() as match:
+        link = GameRefereeLink(match.bus, match.field_keys)   # what the UI runs in a game
+        states = match.bus.latest(match.field_keys.referee, GameState)
+        match.loop.run(200 * NS_PER_S // 1000)
+        assert command(match) != RefCommand.HALT
+        link.command(RefCommand.HALT, match.clock.now_ns(), 0)
+        match.bus.put(match.field_keys.referee_request, b"\xffnot a request")
+        link.command(RefCommand.NORMAL_START, match.clock.now_ns(), 0)   # not an operator's
+        match.loop.run(50 * NS_PER_S // 1000)
+        assert command(match) == RefCommand.HALT
+        assert states.get(match.field_keys.referee).command == RefCommand.HALT
+        assert match.referee.rejected == 1
+        link.command(RefCommand.FORCE_START, match.clock.now_ns(), 0)
+        match.loop.run(50 * NS_PER_S // 1000)
+        assert states.get(match.field_keys.referee).command == RefCommand.FORCE_START
 
 
 # --- the command ---------------------------------------------------------------------------------

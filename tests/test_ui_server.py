@@ -31,6 +31,7 @@ from core.msgs import (
     MotionGoal,
     OperatorCommand,
     RefCommand,
+    RefereeRequest,
     ReplayControl,
     ReplayState,
     RobotState,
@@ -38,7 +39,7 @@ from core.msgs import (
 )
 from ui.config import UiConfig
 from ui.protocol import Shapes
-from ui.referee import InternalReferee
+from ui.referee import GameRefereeLink, InternalReferee
 from ui.server import UiServer, UiThread
 from ui.stream import subscriptions
 
@@ -182,6 +183,27 @@ def on_page(url: str, fn, **kw):
 
 def ws_url(rig: Rig, token: str = "") -> str:
     return f"{rig.base}/ws" + (f"?token={token}" if token else "")
+
+
+def test_in_a_game_the_referee_panel_asks_the_games_referee(rig):
+    requests = rig.stack.queue(FIELD.referee_request, RefereeRequest)
+    published = rig.stack.queue(FIELD.referee, GameState)
+    hook = rig.server.referee
+    rig.server.referee = GameRefereeLink(rig.ui_bus, FIELD)
+    time.sleep(0.3)                             # what the hook repeated before has arrived
+    published.drain()
+    try:
+        async def script(page: Page, hello: dict):
+            assert hello["internal_referee"] is True             # the panel is shown
+            return [await page.act({"type": "referee", "command": c}) for c in ("STOP", "HALT")]
+        replies = on_page(ws_url(rig), script)
+        assert [r["ok"] for r in replies] == [True, True]
+        got: list = []
+        wait_for(lambda: got.extend(requests.drain()) or len(got) >= 2, 2, "the requests")
+        assert [r.command for _, r in got] == [RefCommand.STOP, RefCommand.HALT]
+        assert not published.drain()           # the game's referee rules, the UI publishes none
+    finally:
+        rig.server.referee = hook
 
 
 def test_page_actions_reach_the_bus_and_bad_ones_come_back_with_the_reason(rig):

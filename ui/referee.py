@@ -3,7 +3,9 @@
 It holds the current ``GameState`` and publishes it on ``{field}/referee`` when the operator gives a
 command and again every ``repeat_ns`` (as a game controller repeats its message), so a stage that
 joins late learns the command too. The command counter counts commands, as the game controller's
-does. The later match work replaces this with a full internal referee behind the same two calls.
+does. In a simulated game the game's own internal referee (``sim.referee_node``) runs the game;
+``GameRefereeLink`` then stands in for the hook behind the same two calls, sending the operator's
+command to that referee, which publishes the state.
 """
 
 from __future__ import annotations
@@ -11,7 +13,7 @@ from __future__ import annotations
 from core.bus import Bus
 from core.clock import NS_PER_S
 from core.keys import FieldKeys
-from core.msgs import GameState, RefCommand
+from core.msgs import GameState, RefCommand, RefereeRequest
 
 REPEAT_NS = NS_PER_S // 10
 
@@ -41,3 +43,19 @@ class InternalReferee:
     def _publish(self, wall_ns: int) -> None:
         self.bus.publish(self.key, self.state)
         self._last_wall_ns = wall_ns
+
+
+class GameRefereeLink:
+    """The referee panel of a game refereed by ``sim.referee_node``: ``command`` asks that referee
+    (``{field}/referee/operator``); the state it then publishes reaches the page as any referee's
+    does, so ``command`` returns None (nothing to show before the referee has ruled)."""
+
+    def __init__(self, bus: Bus, field_keys: FieldKeys) -> None:
+        self.bus = bus
+        self.key = field_keys.referee_request
+
+    def command(self, command: RefCommand, t_ns: int, wall_ns: int) -> None:
+        self.bus.publish(self.key, RefereeRequest(t_ns=t_ns, command=command))
+
+    def tick(self, wall_ns: int) -> None:
+        """Nothing to repeat: the game's referee repeats its own state."""

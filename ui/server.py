@@ -10,8 +10,9 @@ goes out every ``HEARTBEAT_NS`` so a page can tell a quiet stack from a dead lin
 
 Actions from the page are checked by ``ui.protocol.parse_action`` and carried out on the bus:
 goals on ``{team}/planner/goal/{id}``, our team's stop on ``{team}/operator``, referee commands
-through the internal referee hook (when there is one), simulator and replay control as queries to
-their queryables. Every action gets a ``Reply``; a rejected one carries the reason.
+through the internal referee hook or to a game's internal referee (when there is one), simulator
+and replay control as queries to their queryables. Every action gets a ``Reply``; a rejected one
+carries the reason.
 
 Security: the server listens on 127.0.0.1 unless configured otherwise; with a token (always when
 listening elsewhere) the websocket needs ``?token=``; a websocket opened by a page of another
@@ -72,7 +73,7 @@ from ui.protocol import (
     encode,
     parse_action,
 )
-from ui.referee import InternalReferee
+from ui.referee import GameRefereeLink, InternalReferee
 from ui.stream import WORLD_FRESH_NS, StreamState, subscriptions
 
 log = logging.getLogger(__name__)
@@ -164,7 +165,8 @@ class UiServer:
 
     def __init__(self, bus: Bus, cfg: UiConfig, geometry: FieldGeometry, shapes: Shapes,
                  team: Team, field_keys: FieldKeys, team_keys: TeamKeys,
-                 referee: InternalReferee | None = None, token: str | None = None) -> None:
+                 referee: InternalReferee | GameRefereeLink | None = None,
+                 token: str | None = None) -> None:
         if not is_loopback_host(cfg.host) and not token:
             raise ConfigError(f"ui.host {cfg.host!r} is not a loopback address: serving the "
                               f"field's network needs a token (set {cfg.token_env or 'a token'})")
@@ -344,9 +346,10 @@ class UiServer:
             if self.referee is None:
                 raise Rejected("no internal referee here: the game controller referees this "
                                "field")
-            self.state.game = self.referee.command(RefCommand[action.command], t_ns,
-                                                   time.time_ns())
-            self.state.changed = True
+            game = self.referee.command(RefCommand[action.command], t_ns, time.time_ns())
+            if game is not None:         # a game's referee publishes its ruling itself
+                self.state.game = game
+                self.state.changed = True
         elif isinstance(action, SimAction):
             request = SimControl(op=action.op, steps=action.steps, speed=action.speed)
             reply = await self._query(self._ask_sim, request, self.field_keys.sim_control,

@@ -26,6 +26,7 @@ from core.keys import TeamKeys
 from core.msgs import DetectedRobot, DetectionFrame, LoopStats
 from core.packet import decode_wheels
 from core.ssl_vision import detection_proto, wrapper_bytes
+from core.udp import REFEREE_ADDRESS, SSL_VISION_ADDRESS
 from host.config import load_stack
 from host.match_options import apply, profile_path, radio_items, team_items, vision_items
 from radio.bridge import cobs_decode
@@ -44,7 +45,7 @@ def _load(items):
     ("camera:2", {"match.vision": "camera", "vision.source": "camera", "vision.path": "2"}),
     ("video:/tmp/a b:c.mp4", {"match.vision": "camera", "vision.source": "video",
                               "vision.path": "/tmp/a b:c.mp4"}),
-    ("ssl-vision", {"match.vision": "ssl-vision", "match.ssl_vision": "224.5.23.2:10006"}),
+    ("ssl-vision", {"match.vision": "ssl-vision", "match.ssl_vision": SSL_VISION_ADDRESS}),
     ("ssl-vision:127.0.0.1:10020", {"match.vision": "ssl-vision",
                                     "match.ssl_vision": "127.0.0.1:10020"}),
 ])
@@ -148,7 +149,7 @@ def test_each_profile_loads_and_keeps_the_network_rule(path):
 def test_the_profiles_say_what_their_set_up_is():
     field = load_stack([str(REPO / "config" / "real-field.toml")])
     assert (field.match.vision, field.match.radio) == ("ssl-vision", "serial")
-    assert field.match.ssl_vision == "224.5.23.2:10006" and field.referee.listen
+    assert field.match.ssl_vision == SSL_VISION_ADDRESS and field.referee.listen == REFEREE_ADDRESS
     assert len(field.team.robot_ids) == 11 and field.field.division == "A"
     lab = load_stack([str(REPO / "config" / "lab-camera.toml")])
     assert (lab.match.vision, lab.vision.source, lab.match.radio) == ("camera", "camera",

@@ -110,8 +110,7 @@ class Firmware:
         shape = (n_robots, n_wheels)
         pid_cls = FixedPid if arithmetic == "fixed" else Pid
         self.pid: Pid | FixedPid = pid_cls(shape, self.config.pid)
-        self.counters: dict[str, np.ndarray] = {r: np.zeros(n_robots, dtype=np.int64)
-                                                for r in ("accepted", *REASONS)}
+        self.counters: dict[str, list[int]] = {r: [0] * n_robots for r in ("accepted", *REASONS)}
         self._accepted = self.counters["accepted"]
         self._wheel_limit_radps = float(self.config.max_wheel_speed_radps)
         self.setpoint_radps = np.zeros(shape)
@@ -123,12 +122,14 @@ class Firmware:
         self.kick_armed = np.zeros(n_robots, dtype=bool)
         self.chip = np.zeros(n_robots, dtype=bool)
         self.dribbler = np.zeros(n_robots, dtype=bool)
-        self.last_seq = np.zeros(n_robots, dtype=np.int64)
-        self.last_host_ms = np.zeros(n_robots, dtype=np.int64)
-        self._have_seq = np.zeros(n_robots, dtype=bool)
+        # Per-robot scalars that ``receive`` reads and writes on every packet are Python lists:
+        # a numpy scalar read or write costs several times a list's.
+        self.last_seq: list[int] = [0] * n_robots
+        self.last_host_ms: list[int] = [0] * n_robots
+        self._have_seq = [False] * n_robots
         self._nonce_source = nonce_source
         self.boot_nonce = [self._draw_nonce(k) for k in range(n_robots)]
-        self._deadline_ns = np.full(n_robots, _NEVER_NS)   # last good packet + watchdog_s
+        self._deadline_ns = [_NEVER_NS] * n_robots    # last good packet + watchdog_s
         # What the PID tracks (the set point, or 0 while tripped or halted; for the float PID kept
         # in its own set-point row, so its step copies nothing) and the time window in which it
         # stays valid: from the last evaluation to the earliest watchdog deadline, unless a packet
@@ -184,23 +185,24 @@ class Firmware:
             return self._count(k, exc.reason)
         if pkt.team != self.teams[k] or pkt.robot_id != self.robot_ids[k]:
             return self._count(k, "address")
+        seq, host_ms = pkt.seq, pkt.host_time_ms
         if self._have_seq[k]:
             # Without a key a silent robot (watchdog tripped) resynchronises on any good packet:
             # the host may have restarted its counter. With a key the host time (monotonic on
             # the host) must never go back, which rejects recordings whatever their sequence
             # number, and a silent robot resynchronises only on a strictly newer host time.
-            later_ms = (pkt.host_time_ms - int(self.last_host_ms[k])) % packet.U32_MOD
+            later_ms = (host_ms - self.last_host_ms[k]) % packet.U32_MOD
             if key is not None and later_ms >= _HALF_U32:
                 return self._count(k, "stale")
-            resync = self._tripped(k, t_ns) and (key is None or later_ms > 0)
+            resync = t_ns >= self._deadline_ns[k] and (key is None or later_ms > 0)
             if not resync:
-                last = int(self.last_seq[k])
-                if pkt.seq == last:
+                last = self.last_seq[k]
+                if seq == last:
                     return self._count(k, "replay")
-                if not packet.seq_is_newer(pkt.seq, last):
+                if not packet.seq_is_newer(seq, last):
                     return self._count(k, "stale")
-        self.last_seq[k] = pkt.seq
-        self.last_host_ms[k] = pkt.host_time_ms
+        self.last_seq[k] = seq
+        self.last_host_ms[k] = host_ms
         self._have_seq[k] = True
         self._deadline_ns[k] = t_ns + self.watchdog_ns
         self.setpoint_radps[k] = safety_clamp(pkt.wheel_speeds_radps[: self.n_wheels],
@@ -221,18 +223,15 @@ class Firmware:
 
     def _count(self, k: int, reason: str) -> tuple[bool, str]:
         if reason not in self.counters:
-            self.counters[reason] = np.zeros(self.n_robots, dtype=np.int64)
+            self.counters[reason] = [0] * self.n_robots
         self.counters[reason][k] += 1
         return reason == "accepted", reason
-
-    def _tripped(self, k: int, t_ns: int) -> bool:
-        return t_ns >= self._deadline_ns[k]
 
     def counts(self, robot_index: int | None = None) -> dict[str, int]:
         """Counter values of one robot, or summed over all robots."""
         if robot_index is None:
-            return {r: int(c.sum()) for r, c in self.counters.items()}
-        return {r: int(c[robot_index]) for r, c in self.counters.items()}
+            return {r: sum(c) for r, c in self.counters.items()}
+        return {r: c[robot_index] for r, c in self.counters.items()}
 
     def step(self, t_ns: int, measured_wheel_speeds, out: np.ndarray | None = None) -> np.ndarray:
         """One 1 ms sample: measured wheel speeds (n_robots, n_wheels) rad/s → PWM in
@@ -260,7 +259,7 @@ class Firmware:
     def _evaluate(self, t_ns: int) -> None:
         """Watchdog and halt at ``t_ns``: trip flags, kicker and dribbler off where tripped, the
         set point the PID tracks, and until when all of it holds (the next watchdog deadline)."""
-        deadline_ns = self._deadline_ns
+        deadline_ns = np.array(self._deadline_ns)
         tripped = t_ns >= deadline_ns
         self.watchdog_tripped = tripped
         if np.count_nonzero(tripped):
@@ -295,7 +294,7 @@ class Firmware:
         w = [0.0] * PACKET_WHEELS
         w[: self.n_wheels] = (float(x) for x in self.measured_radps[k])
         return packet.encode_telemetry(packet.Telemetry(
-            team=self.teams[k], robot_id=self.robot_ids[k], last_seq=int(self.last_seq[k]),
+            team=self.teams[k], robot_id=self.robot_ids[k], last_seq=self.last_seq[k],
             robot_time_ms=t_ns // NS_PER_MS, wheel_speeds_radps=tuple(w),
             battery_mv=battery_mv, ball_in_dribbler=ball_in_dribbler,
             kicker_charged=kicker_charged, watchdog_tripped=bool(self.watchdog_tripped[k]),

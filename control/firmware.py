@@ -137,6 +137,7 @@ class Firmware:
         self._tracked_radps = np.zeros(shape) if self._fixed else self.pid.setpoint
         self._tracked_q = np.zeros(shape, dtype=np.int64)
         self._changed = True
+        self._checked_input: np.ndarray | None = None    # float64 input of the right shape
         self._valid_from_ns = 0
         self._valid_until_ns = 0
 
@@ -237,11 +238,14 @@ class Firmware:
         """One 1 ms sample: measured wheel speeds (n_robots, n_wheels) rad/s → PWM in
         [−output_limit, output_limit] of the same shape (written into ``out`` when given)."""
         y = measured_wheel_speeds
-        if type(y) is not np.ndarray or y.dtype != np.float64:
-            y = np.asarray(y, dtype=float)
-        if y.shape != self.setpoint_radps.shape:
-            raise ValueError(f"firmware.step: measured_wheel_speeds must have shape "
-                             f"{self.setpoint_radps.shape}, got {y.shape}")
+        if y is not self._checked_input:       # the simulator passes one array every sample
+            if type(y) is not np.ndarray or y.dtype != np.float64:
+                y = np.asarray(y, dtype=float)
+            if y.shape != self.setpoint_radps.shape:
+                raise ValueError(f"firmware.step: measured_wheel_speeds must have shape "
+                                 f"{self.setpoint_radps.shape}, got {y.shape}")
+            if y is measured_wheel_speeds:
+                self._checked_input = y
         if self._changed or not self._valid_from_ns <= t_ns < self._valid_until_ns:
             self._evaluate(t_ns)
         if self._fixed:
@@ -291,11 +295,12 @@ class Firmware:
         (ms of ``t_ns``), the wheel speeds last given to ``step``, battery; a keyed robot's is
         version 2, with its boot nonce and tagged."""
         k = robot_index
-        w = [0.0] * PACKET_WHEELS
-        w[: self.n_wheels] = (float(x) for x in self.measured_radps[k])
+        w = self.measured_radps[k].tolist()
+        if len(w) < PACKET_WHEELS:
+            w += [0.0] * (PACKET_WHEELS - len(w))
         return packet.encode_telemetry(packet.Telemetry(
             team=self.teams[k], robot_id=self.robot_ids[k], last_seq=self.last_seq[k],
             robot_time_ms=t_ns // NS_PER_MS, wheel_speeds_radps=tuple(w),
             battery_mv=battery_mv, ball_in_dribbler=ball_in_dribbler,
-            kicker_charged=kicker_charged, watchdog_tripped=bool(self.watchdog_tripped[k]),
-            halted=bool(self.halted[k]), boot_nonce=self.boot_nonce[k]), self.keys[k])
+            kicker_charged=kicker_charged, watchdog_tripped=self.watchdog_tripped[k].item(),
+            halted=self.halted[k].item(), boot_nonce=self.boot_nonce[k]), self.keys[k])

@@ -109,6 +109,8 @@ class SimWorld:
         self._row_group = [(g, k - g.rows.start) for g in self._groups
                            for k in range(g.rows.start, g.rows.stop)]
         self._single = len(self._groups) <= 1
+        self._receivers = {key: (self._row_group[k][0].fw.receive, self._row_group[k][1])
+                           for k, key in enumerate(self._keys)}
         self._max_wheels = max((g.drive.n_wheels for g in self._groups), default=0)
 
         self.space = space = pymunk.Space()
@@ -187,6 +189,13 @@ class SimWorld:
             self._q_body, self._wrench_body = np.zeros((n, 3)), np.zeros((n, 3))
         self._q_xy = self._q_body[:, 0:2].view(np.complex128)[:, 0]
         self._st = self._batch.state                        # angle, x, y, vx, vy, ω per body
+        # ``_st`` holds pymunk's state as read at generation ``_read_gen``; every change of a
+        # body (a space step, a teleport) starts a new generation, so all reads between two
+        # changes (the step's own, poses, telemetry, truth) share one batch read.
+        self._gen = 0
+        self._read_gen = -1
+        self._dribbler_gen = -1
+        self._in_dribbler: list[bool] = [False] * n
         self._theta = self._st[:n, 0]
         self._pos_xy = self._st[:n, 1:3].view(np.complex128)[:, 0]
         self._vel_xy = self._st[:n, 3:5].view(np.complex128)[:, 0]
@@ -202,6 +211,7 @@ class SimWorld:
         self._override_mask = np.zeros(n, dtype=bool)
         self._overriding = False
         self._ready_ns = np.zeros(n, dtype=np.int64)
+        self._battery_mv = round(config.motor.supply_voltage_v * 1000)
         self._spin = [0.0, 0.0]          # ball rolling velocity ω×R at the contact, m/s
         self._h_s = ph.dt_s
         self._g_mps2 = config.body.gravity_mps2
@@ -320,8 +330,11 @@ class SimWorld:
 
     def deliver_packet(self, team: str, robot_id: int, data: bytes) -> tuple[bool, str]:
         """Hand a radio payload to robot (team, robot_id)'s firmware now: (accepted, reason)."""
-        group, k = self._row_group[self.index(team, robot_id)]
-        return group.fw.receive(k, data, self._t_ns)
+        try:
+            receive, k = self._receivers[(team, robot_id)]
+        except KeyError:
+            raise KeyError(f"sim: no robot {team} {robot_id} on the field") from None
+        return receive(k, data, self._t_ns)
 
     def override_pwm(self, team: str, robot_id: int, pwm: Sequence[float] | None) -> None:
         """Drive one robot's motors with fixed PWM in [-1, 1] instead of its firmware (None ends
@@ -354,6 +367,7 @@ class SimWorld:
         group, local = self._row_group[k]
         group.drive.reset(local)
         self._near_unknown = True
+        self._gen += 1
 
     def teleport_ball(self, x_m: float, y_m: float, vx_mps: float = 0.0,
                       vy_mps: float = 0.0) -> None:
@@ -370,6 +384,7 @@ class SimWorld:
         self._spin = [0.0, 0.0]
         self._land()
         self._near_unknown = True
+        self._gen += 1
 
     def _check_inside(self, where: str, x_m: float, y_m: float) -> None:
         """Refuse a position outside the boundary walls (pymunk would take 1e308 and overflow)."""
@@ -388,8 +403,11 @@ class SimWorld:
     # --- stepping -------------------------------------------------------------------------
 
     def _state(self) -> np.ndarray:
-        """All bodies (robots, then the ball) read into ``self._st`` (``sim.batch``)."""
-        self._batch.read()
+        """All bodies (robots, then the ball) read into ``self._st`` (``sim.batch``), unless
+        nothing moved since the last read."""
+        if self._read_gen != self._gen:
+            self._batch.read()
+            self._read_gen = self._gen
         return self._st
 
     def step(self, steps: int = 1) -> None:
@@ -429,6 +447,7 @@ class SimWorld:
                                    t_ns)
         self._batch.write()
         self._batch.step(self._h_s)
+        self._gen += 1
         self._near_unknown = False
         self._t_ns = t_ns + self.dt_ns
 
@@ -564,42 +583,53 @@ class SimWorld:
 
     def ball_in_dribbler(self, team: str, robot_id: int) -> bool:
         """Whether the ball lies against this robot's dribbler face (its ball sensor)."""
-        k = self.index(team, robot_id)
-        body = self._bodies[k]
-        rel = self.ball_body.position - body.position
-        c, s = math.cos(body.angle), math.sin(body.angle)
-        xr, yr = c * rel.x + s * rel.y, c * rel.y - s * rel.x
-        face = self._face_m[k]
-        return (not self.ball_airborne and abs(yr) <= self._front_half_width_m[k]
-                and face - self.config.kicker.touch_tolerance_m <= xr
-                <= face + self.config.dribbler.capture_depth_m)
+        return self._dribbler_flags()[self.index(team, robot_id)]
+
+    def _dribbler_flags(self) -> list[bool]:
+        """Every robot's ball sensor, computed for all robots at once and kept until a body
+        moves (telemetry asks robot by robot, all at one sim time)."""
+        if self._dribbler_gen != self._gen:
+            st = self._state()
+            n = self.n_robots
+            if self.ball_airborne:
+                self._in_dribbler = [False] * n
+            else:
+                rob = st[:n]
+                dx, dy = st[n, 1] - rob[:, 1], st[n, 2] - rob[:, 2]
+                c, s = np.cos(rob[:, 0]), np.sin(rob[:, 0])
+                xr, yr = c * dx + s * dy, c * dy - s * dx
+                face = self._face_m
+                self._in_dribbler = ((np.abs(yr) <= self._front_half_width_m)
+                                     & (face - self.config.kicker.touch_tolerance_m <= xr)
+                                     & (xr <= face + self.config.dribbler.capture_depth_m)
+                                     ).tolist()
+            self._dribbler_gen = self._gen
+        return self._in_dribbler
 
     def telemetry(self, team: str, robot_id: int) -> bytes:
         """Telemetry packet v1 of one robot at the current sim time (from its firmware)."""
         k = self.index(team, robot_id)
         group, local = self._row_group[k]
-        return group.fw.telemetry(local, self._t_ns,
-                                  battery_mv=round(self.config.motor.supply_voltage_v * 1000),
-                                  ball_in_dribbler=self.ball_in_dribbler(team, robot_id),
+        return group.fw.telemetry(local, self._t_ns, battery_mv=self._battery_mv,
+                                  ball_in_dribbler=self._dribbler_flags()[k],
                                   kicker_charged=bool(self._ready_ns[k] <= self._t_ns))
 
     def truth(self) -> SimTruth:
         """Exact state now: poses and field-frame velocities, wheel speeds, ball, contacts."""
         st = self._state()
-        theta = wrap_angle(st[: self.n_robots, 0])
+        n = self.n_robots
+        rows = st[:n].tolist()
+        theta = wrap_angle(st[:n, 0]).tolist()
+        wheels = [w for g in self._groups for w in map(tuple, g.drive.omega_radps.tolist())]
+        touches = self.ball_touches.tolist()
         robots = tuple(
-            TruthRobot(team=team, robot_id=rid, x_m=float(st[k, 1]), y_m=float(st[k, 2]),
-                       theta_rad=float(theta[k]),
-                       vx_mps=float(st[k, 3]), vy_mps=float(st[k, 4]),
-                       omega_radps=float(st[k, 5]),
-                       wheel_speeds_radps=tuple(
-                           float(w) for w in self._row_group[k][0].drive.omega_radps[
-                               self._row_group[k][1]]),
-                       ball_touches=int(self.ball_touches[k]))
-            for k, (team, rid) in enumerate(self._keys))
-        b = st[self.n_robots]
-        ball = TruthBall(x_m=float(b[1]), y_m=float(b[2]), z_m=self._z_m,
-                         vx_mps=float(b[3]), vy_mps=float(b[4]))
+            TruthRobot(team=team, robot_id=rid, x_m=r[1], y_m=r[2], theta_rad=th,
+                       vx_mps=r[3], vy_mps=r[4], omega_radps=r[5], wheel_speeds_radps=w,
+                       ball_touches=touch)
+            for (team, rid), r, th, w, touch in zip(self._keys, rows, theta, wheels, touches,
+                                                    strict=True))
+        _, bx, by, bvx, bvy, _ = st[n].tolist()
+        ball = TruthBall(x_m=bx, y_m=by, z_m=self._z_m, vx_mps=bvx, vy_mps=bvy)
         return SimTruth(t_ns=self._t_ns, robots=robots, ball=ball, collisions=self.contacts)
 
 

@@ -113,15 +113,17 @@ class Firmware:
         self.counters: dict[str, list[int]] = {r: [0] * n_robots for r in ("accepted", *REASONS)}
         self._accepted = self.counters["accepted"]
         self._wheel_limit_radps = float(self.config.max_wheel_speed_radps)
-        self.setpoint_radps = np.zeros(shape)
+        # What each robot's last good packet commands, one row per robot: the wheel set points,
+        # kick speed, dribbler percent, then the kick_armed, chip, dribbler and halt flags as
+        # 0/1, so that ``receive`` stores a packet with one assignment.
+        self._command = np.zeros((n_robots, n_wheels + 6))
+        self._actuators = slice(n_wheels, n_wheels + 5)
+        self._halt_col = n_wheels + 5
+        self.setpoint_radps = self._command[:, :n_wheels]
+        self.kick_speed_mps = self._command[:, n_wheels]
+        self.dribbler_pct = self._command[:, n_wheels + 1]
         self._measured_radps = np.zeros(shape)     # kept here by the fixed-point path only
-        self.halted = np.zeros(n_robots, dtype=bool)
         self.watchdog_tripped = np.ones(n_robots, dtype=bool)
-        self.kick_speed_mps = np.zeros(n_robots)
-        self.dribbler_pct = np.zeros(n_robots)
-        self.kick_armed = np.zeros(n_robots, dtype=bool)
-        self.chip = np.zeros(n_robots, dtype=bool)
-        self.dribbler = np.zeros(n_robots, dtype=bool)
         # Per-robot scalars that ``receive`` reads and writes on every packet are Python lists:
         # a numpy scalar read or write costs several times a list's.
         self.last_seq: list[int] = [0] * n_robots
@@ -158,19 +160,29 @@ class Firmware:
         self._have_seq[k] = False
         self._deadline_ns[k] = _NEVER_NS
         self.watchdog_tripped[k] = True
-        self.halted[k] = False
-        self.setpoint_radps[k] = 0.0
-        self._set_actuators(k, 0.0, 0.0, False, False, False)
+        self._command[k] = 0.0                 # no set point, actuators off, not halted
         self.pid.reset(np.arange(self.n_robots)[:, None] == k)
         self._changed = True
 
-    def _set_actuators(self, k: int, kick: float, dribbler_pct: float, kick_armed: bool,
-                       chip: bool, dribbler: bool) -> None:
-        self.kick_speed_mps[k] = kick
-        self.dribbler_pct[k] = dribbler_pct
-        self.kick_armed[k] = kick_armed
-        self.chip[k] = chip
-        self.dribbler[k] = dribbler
+    @property
+    def kick_armed(self) -> np.ndarray:
+        """Per robot: the kicker is armed (a new array)."""
+        return self._command[:, self._halt_col - 3] != 0.0
+
+    @property
+    def chip(self) -> np.ndarray:
+        """Per robot: the armed kick is a chip (a new array)."""
+        return self._command[:, self._halt_col - 2] != 0.0
+
+    @property
+    def dribbler(self) -> np.ndarray:
+        """Per robot: the dribbler is on (a new array)."""
+        return self._command[:, self._halt_col - 1] != 0.0
+
+    @property
+    def halted(self) -> np.ndarray:
+        """Per robot: its last good packet halts it (a new array)."""
+        return self._command[:, self._halt_col] != 0.0
 
     def receive(self, robot_index: int, packet_bytes: bytes, t_ns: int) -> tuple[bool, str]:
         """Offer one radio payload to robot ``robot_index`` at ``t_ns``.
@@ -206,19 +218,13 @@ class Firmware:
         self.last_host_ms[k] = host_ms
         self._have_seq[k] = True
         self._deadline_ns[k] = t_ns + self.watchdog_ns
-        self.setpoint_radps[k] = safety_clamp(pkt.wheel_speeds_radps[: self.n_wheels],
-                                              self._wheel_limit_radps)
+        wheels = safety_clamp(pkt.wheel_speeds_radps[: self.n_wheels], self._wheel_limit_radps)
         self._changed = True
-        halt = pkt.halt
-        self.halted[k] = halt
-        if halt:
-            self._set_actuators(k, 0.0, 0.0, False, False, False)
+        if pkt.halt:                           # halted: actuators off
+            self._command[k] = (*wheels, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
         else:
-            self.kick_speed_mps[k] = pkt.kick_speed_mps
-            self.dribbler_pct[k] = pkt.dribbler_pct
-            self.kick_armed[k] = pkt.kick_armed
-            self.chip[k] = pkt.chip
-            self.dribbler[k] = pkt.dribbler
+            self._command[k] = (*wheels, pkt.kick_speed_mps, pkt.dribbler_pct, pkt.kick_armed,
+                                pkt.chip, pkt.dribbler, 0.0)
         self._accepted[k] += 1
         return True, "accepted"
 
@@ -267,11 +273,7 @@ class Firmware:
         tripped = t_ns >= deadline_ns
         self.watchdog_tripped = tripped
         if np.count_nonzero(tripped):
-            self.kick_speed_mps[tripped] = 0.0
-            self.dribbler_pct[tripped] = 0.0
-            self.kick_armed[tripped] = False
-            self.chip[tripped] = False
-            self.dribbler[tripped] = False
+            self._command[tripped, self._actuators] = 0.0
             np.copyto(self._tracked_radps, np.where((tripped | self.halted)[:, None], 0.0,
                                                     self.setpoint_radps))
             running = deadline_ns[~tripped]
@@ -303,4 +305,5 @@ class Firmware:
             robot_time_ms=t_ns // NS_PER_MS, wheel_speeds_radps=tuple(w),
             battery_mv=battery_mv, ball_in_dribbler=ball_in_dribbler,
             kicker_charged=kicker_charged, watchdog_tripped=self.watchdog_tripped[k].item(),
-            halted=self.halted[k].item(), boot_nonce=self.boot_nonce[k]), self.keys[k])
+            halted=bool(self._command[k, self._halt_col]), boot_nonce=self.boot_nonce[k]),
+            self.keys[k])

@@ -165,5 +165,5 @@ def run(repeats: int = 15, inner: int = 100) -> dict:
         numpy_us = _median_us(vec, inner, repeats)
         python_us = _median_us(py, inner, repeats)
         result[name] = {"numpy_us": round(numpy_us, 3), "python_us": round(python_us, 3),
-                        "python_over_numpy": round(python_us / numpy_us, 2)}
+                        "python_over_numpy": float(f"{python_us / numpy_us:.3g}")}
     return result

@@ -365,6 +365,58 @@ def test_dribbler_holds_the_ball_while_driving_backwards_and_turning():
     assert not w2.ball_in_dribbler("blue", 0)
 
 
+
+def test_outputs_see_every_change_of_the_bodies_at_once():
+    """Poses, truth and the ball sensors share one batch read until a body changes: a teleport
+    or a step must show in all of them without anything else in between."""
+    w = one_robot(ball=ball_at_face(0.0))
+    assert w.ball_in_dribbler("blue", 0)
+    w.teleport_ball(1.0, 1.0)
+    assert not w.ball_in_dribbler("blue", 0)
+    assert (w.truth().ball.x_m, w.truth().ball.y_m) == (1.0, 1.0)
+    d = ball_at_face(0.0).x_m
+    w.teleport_robot("blue", 0, 1.0 - d, 1.0, 0.0)
+    assert w.robot_poses()[0].tolist() == [1.0 - d, 1.0, 0.0]
+    assert w.ball_in_dribbler("blue", 0)
+    assert decode_telemetry(w.telemetry("blue", 0)).ball_in_dribbler
+    w.teleport_ball(1.0, 1.0, 2.0, 0.0)                    # rolls off the face
+    assert w.ball_in_dribbler("blue", 0)
+    w.step(20)
+    assert not w.ball_in_dribbler("blue", 0)
+    assert w.truth().ball.x_m == pytest.approx(w.ball_body.position.x, abs=0.0)
+
+
+def test_truth_and_sensors_match_the_bodies_robot_by_robot():
+    """The whole-field outputs (one read, vectorised) equal pymunk's per-body values and the
+    per-robot dribbler test in the robot frame, for every robot of a running 11 v 11 scene."""
+    scene = bench.Scene(0.3, 11, "A", 100.0, 0, CFG.physics.dt_s, kind="pileup")
+    w = SimWorld(CFG, GEO, RC, scene.spawns, ball=BallState(x_m=0.0, y_m=0.0))
+    w.step(100)
+    truth = w.truth()
+    bx, by = w.ball_body.position
+    face = RC.front_cut_m + CFG.ball.radius_m
+    half = math.sqrt(RC.radius_m ** 2 - RC.front_cut_m ** 2)
+    for k, ((team, rid), robot) in enumerate(zip(w.robot_keys(), truth.robots, strict=True)):
+        body = w._bodies[k]
+        assert (robot.team, robot.robot_id) == (team, rid)
+        assert (robot.x_m, robot.y_m) == tuple(body.position)
+        assert (robot.vx_mps, robot.vy_mps, robot.omega_radps) == (*body.velocity,
+                                                                    body.angular_velocity)
+        assert robot.wheel_speeds_radps == tuple(w.wheel_speeds(team, rid).tolist())
+        c, s = math.cos(body.angle), math.sin(body.angle)
+        dx, dy = bx - body.position.x, by - body.position.y
+        xr, yr = c * dx + s * dy, c * dy - s * dx
+        want = abs(yr) <= half and face - CFG.kicker.touch_tolerance_m <= xr <= face + \
+            CFG.dribbler.capture_depth_m
+        assert w.ball_in_dribbler(team, rid) == want
+    # the scene puts no robot at the ball: place one there so both answers are exercised
+    x0, y0 = w.robot_poses()[0, :2].tolist()
+    w.teleport_ball(x0 + face + 0.001, y0)
+    w.teleport_robot(*w.robot_keys()[0], x0, y0, 0.0)
+    assert w.ball_in_dribbler(*w.robot_keys()[0])
+    assert sum(w.ball_in_dribbler(t, i) for t, i in w.robot_keys()) >= 1
+
+
 # --- contacts ---------------------------------------------------------------------------------
 
 

@@ -29,6 +29,7 @@ _MODEL_Z = MODEL_M[:, 0] + 1j * MODEL_M[:, 1]
 _SLOT_UNIT = _MODEL_Z / np.abs(_MODEL_Z)
 _INV_SLOT_UNIT = 1 / _SLOT_UNIT
 _ANCHORS = 3
+_FAR = 1e3 + 0j  # m: where invalid dots are put, beyond any slot tolerance
 
 
 @dataclass(frozen=True)
@@ -81,23 +82,32 @@ def fit_sorted(z: np.ndarray, valid: np.ndarray, reliable: np.ndarray, slot_tol_
     if c_n == 0:
         e = np.zeros(0, complex)
         return PatternFit(e, e, np.zeros((0, 4), int), np.zeros(0, int), np.zeros(0))
-    # hypothesis (a, j): anchor dot a sits in slot j -> rotation z_a / |z_a| / slot_j
+    # hypothesis (a, j): anchor dot a sits in slot j -> rotation z_a / |z_a| / slot_j. Arrays
+    # are laid out dot-first and slot-first ((K, 4 slots, C, A, 4 hypotheses)) so that the
+    # reductions over dots and slots run over whole contiguous blocks (numpy's reductions over
+    # a short last axis cost several times more).
     za = z[:, :_ANCHORS]
     ra = np.abs(za)
-    rot = (za / np.where(ra > 0, ra, 1.0))[:, :, None] * _INV_SLOT_UNIT  # (C, A, 4)
-    # distance of every dot to every slot of every hypothesis; a slot takes its nearest dot
-    dist = np.abs((rot[..., None] * _MODEL_Z)[..., None] - z[:, None, None, None, :])
-    dist += np.where(valid, 0.0, np.inf)[:, None, None, None, :]
-    nearest = dist.argmin(axis=-1)  # (C, A, 4 hypotheses, 4 slots)
-    dmin = np.minimum.reduce(dist, axis=-1)
+    unit_a = za / np.where(ra > 0, ra, 1.0)  # (C, A)
+    rot = unit_a[:, :, None] * _INV_SLOT_UNIT  # (C, A, 4)
+    # the slots of every hypothesis (4 slots, C, A, 4); a slot takes its nearest dot
+    slots = rot * _MODEL_Z[:, None, None, None]
+    # invalid dots far off: never within a slot's tolerance
+    far = np.where(valid, z, _FAR).T[:, None, :, None, None]  # (K, 1, C, 1, 1)
+    dist = np.abs(slots - far)  # (K, 4, C, A, 4)
+    dmin, nearest = dist[0], np.zeros(dist.shape[1:], np.intp)
+    for k in range(1, z.shape[1]):
+        closer = dist[k] < dmin
+        dmin = np.where(closer, dist[k], dmin)
+        nearest[closer] = k
     filled = dmin <= slot_tol_m
     # the most slots filled, then the closest; hypotheses of invalid anchors never win
-    score = np.add.reduce(np.where(filled, 10.0 - dmin / slot_tol_m, 0.0), axis=-1)
+    score = np.add.reduce(np.where(filled, 10.0 - dmin / slot_tol_m, 0.0), axis=0)  # (C, A, 4)
     score[~valid[:, :_ANCHORS]] = -np.inf
     best = score.reshape(c_n, -1).argmax(axis=1)
     rows = np.arange(c_n)
-    slot_dot = np.where(filled.reshape(c_n, -1, 4)[rows, best] & valid[:, :1],
-                        nearest.reshape(c_n, -1, 4)[rows, best], -1)
+    slot_dot = np.where(filled.reshape(4, c_n, -1)[:, rows, best].T & valid[:, :1],
+                        nearest.reshape(4, c_n, -1)[:, rows, best].T, -1)
     has = slot_dot >= 0
     # weighted rigid fit of the model (centre + slots) to the measured points (0 + dots)
     meas = z[rows[:, None], np.maximum(slot_dot, 0)]

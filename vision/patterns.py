@@ -95,19 +95,17 @@ def fit_sorted(z: np.ndarray, valid: np.ndarray, reliable: np.ndarray, slot_tol_
     # invalid dots far off: never within a slot's tolerance
     far = np.where(valid, z, _FAR).T[:, None, :, None, None]  # (K, 1, C, 1, 1)
     dist = np.abs(slots - far)  # (K, 4, C, A, 4)
-    dmin, nearest = dist[0], np.zeros(dist.shape[1:], np.intp)
-    for k in range(1, z.shape[1]):
-        closer = dist[k] < dmin
-        dmin = np.where(closer, dist[k], dmin)
-        nearest[closer] = k
+    dmin = np.minimum.reduce(dist, axis=0)
     filled = dmin <= slot_tol_m
     # the most slots filled, then the closest; hypotheses of invalid anchors never win
     score = np.add.reduce(np.where(filled, 10.0 - dmin / slot_tol_m, 0.0), axis=0)  # (C, A, 4)
     score[~valid[:, :_ANCHORS]] = -np.inf
     best = score.reshape(c_n, -1).argmax(axis=1)
     rows = np.arange(c_n)
+    # the winning hypothesis' dots: the nearest to each of its slots (the first of equals)
+    win = dist.reshape(len(dist), 4, c_n, -1)[:, :, rows, best]  # (K, 4, C)
     slot_dot = np.where(filled.reshape(4, c_n, -1)[:, rows, best].T & valid[:, :1],
-                        nearest.reshape(4, c_n, -1)[:, rows, best].T, -1)
+                        win.argmin(axis=0).T, -1)
     has = slot_dot >= 0
     # weighted rigid fit of the model (centre + slots) to the measured points (0 + dots)
     meas = z[rows[:, None], np.maximum(slot_dot, 0)]

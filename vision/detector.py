@@ -170,6 +170,11 @@ class Detector:
         self._planes = sorted({float(robot_h[t]) for t in TEAMS}
                               | {float(self.heights.ball_height_m)})
         self._planes_arr = np.array(self._planes)
+        if camera is not None:  # a ray's point on plane k: origin + (its point on plane 0 -
+            # origin) * ratio[k], with the camera centre's (x, y) as origin
+            centre = camera.position_m
+            self._ray_origin = complex(centre[0], centre[1])
+            self._plane_ratio = (self._planes_arr - centre[2]) / (self._planes[0] - centre[2])
         team_plane = [self._planes.index(float(robot_h[t])) for t in TEAMS]
         self._team_plane = np.array(team_plane)
         self._ball_plane = self._planes.index(float(self.heights.ball_height_m))
@@ -442,12 +447,12 @@ class Detector:
         starts = np.searchsorted(cls, _CLASS_INDEX).tolist()  # class k: [starts[k], starts[k+1])
         pix = d[:, U:V + 1].view(complex)[:, 0]  # u + iv
         if self.camera is not None:
-            # every blob on every plane: one projection (a ray that misses a plane: far off)
-            k = len(self._planes)
-            xy = self.camera.image_to_field(np.concatenate([d[:, U:V + 1]] * k) if k > 1
-                                            else d[:, U:V + 1], np.repeat(self._planes, n))
+            # every blob on every plane: one projection onto the lowest plane, then along each
+            # ray to the others (a ray that misses the planes: far off)
+            xy = self.camera.image_to_field(d[:, U:V + 1], self._planes[0])
             xy[xy != xy] = 1e6
-            plane = xy.view(complex).reshape(k, n)
+            origin = self._ray_origin
+            plane = origin + (xy.view(complex)[:, 0] - origin) * self._plane_ratio[:, None]
             node = self._grid_index(d[:, U:V + 1])
             scale = self._local_maps()[1].reshape(len(self._planes), -1)[
                 self._class_plane[cls], node]

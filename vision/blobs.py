@@ -172,7 +172,8 @@ def find_bits_blobs(bits: np.ndarray, class_bits, shared, class_of: np.ndarray,
     if found:
         lengths = np.fromiter(map(len, found), np.int64, len(found))
         xy = np.frombuffer(b"".join(found), np.int32)
-        cls = class_of[bits[xy[1::2], xy[0::2]]]
+        # every outline point's class (flat ``take``s: half the cost of 2-D fancy indexing)
+        cls = class_of.take(bits.ravel().take(xy[1::2] * bits.shape[1] + xy[0::2]))
         starts = _offsets(lengths)
         lo, hi = np.minimum.reduceat(cls, starts), np.maximum.reduceat(cls, starts)
         pure = (lo == hi) & (lo >= 0)

@@ -29,6 +29,8 @@ _MODEL_Z = MODEL_M[:, 0] + 1j * MODEL_M[:, 1]
 _SLOT_UNIT = _MODEL_Z / np.abs(_MODEL_Z)
 _INV_SLOT_UNIT = 1 / _SLOT_UNIT
 _ANCHORS = 3
+#: slot s of hypothesis j (4, 1, 1, 4): where slot s lies when slot j is at angle 0
+_HYPOTHESIS_SLOTS = (_MODEL_Z[:, None] * _INV_SLOT_UNIT[None, :])[:, None, None, :]
 _FAR = 1e3 + 0j  # m: where invalid dots are put, beyond any slot tolerance
 
 
@@ -89,9 +91,8 @@ def fit_sorted(z: np.ndarray, valid: np.ndarray, reliable: np.ndarray, slot_tol_
     za = z[:, :_ANCHORS]
     ra = np.abs(za)
     unit_a = za / np.where(ra > 0, ra, 1.0)  # (C, A)
-    rot = unit_a[:, :, None] * _INV_SLOT_UNIT  # (C, A, 4)
     # the slots of every hypothesis (4 slots, C, A, 4); a slot takes its nearest dot
-    slots = rot * _MODEL_Z[:, None, None, None]
+    slots = unit_a[:, :, None] * _HYPOTHESIS_SLOTS
     # invalid dots far off: never within a slot's tolerance
     far = np.where(valid, z, _FAR).T[:, None, :, None, None]  # (K, 1, C, 1, 1)
     dist = np.abs(slots - far)  # (K, 4, C, A, 4)
@@ -104,24 +105,26 @@ def fit_sorted(z: np.ndarray, valid: np.ndarray, reliable: np.ndarray, slot_tol_
     rows = np.arange(c_n)
     # the winning hypothesis' dots: the nearest to each of its slots (the first of equals)
     win = dist.reshape(len(dist), 4, c_n, -1)[:, :, rows, best]  # (K, 4, C)
-    slot_dot = np.where(filled.reshape(4, c_n, -1)[:, rows, best].T & valid[:, :1],
-                        win.argmin(axis=0).T, -1)
+    slot_dot = np.where(filled.reshape(4, c_n, -1)[:, rows, best] & valid[:, 0],
+                        win.argmin(axis=0), -1)  # (4, C), slot-first like what follows
     has = slot_dot >= 0
     # weighted rigid fit of the model (centre + slots) to the measured points (0 + dots)
-    meas = z[rows[:, None], np.maximum(slot_dot, 0)]
-    w = (has & reliable[rows[:, None], np.maximum(slot_dot, 0)]).astype(float)
-    wsum = np.add.reduce(w, axis=1) + centre_weight
-    m_bar = (w @ _MODEL_Z) / wsum
-    p_bar = np.add.reduce(w * meas, axis=1) / wsum
-    corr = np.add.reduce(w * np.conj(_MODEL_Z - m_bar[:, None]) * (meas - p_bar[:, None]), axis=1) \
+    col = np.maximum(slot_dot, 0)
+    meas = z[rows, col]
+    w = (has & reliable[rows, col]).astype(float)
+    wsum = np.add.reduce(w, axis=0) + centre_weight
+    m_bar = (_MODEL_Z @ w) / wsum
+    p_bar = np.add.reduce(w * meas, axis=0) / wsum
+    corr = np.add.reduce(w * np.conj(_MODEL_Z[:, None] - m_bar) * (meas - p_bar), axis=0) \
         + centre_weight * np.conj(m_bar) * p_bar
     size = np.abs(corr)
+    # no reliable dot: the winning hypothesis' rotation
     unit = np.where(wsum > centre_weight, corr / np.where(size > 0, size, 1.0),
-                    rot.reshape(c_n, -1)[rows, best])
+                    unit_a[rows, best // 4] * _INV_SLOT_UNIT[best % 4])
     offset = p_bar - unit * m_bar
-    res = np.abs(unit[:, None] * _MODEL_Z + (offset[:, None] - meas)) ** 2
-    rms = np.sqrt((np.add.reduce(w * res, axis=1) + centre_weight * np.abs(offset) ** 2) / wsum)
-    return PatternFit(unit, offset, slot_dot, np.add.reduce(has, axis=1), rms)
+    res = np.abs(unit * _MODEL_Z[:, None] + (offset - meas)) ** 2
+    rms = np.sqrt((np.add.reduce(w * res, axis=0) + centre_weight * np.abs(offset) ** 2) / wsum)
+    return PatternFit(unit, offset, slot_dot.T, np.add.reduce(has, axis=0), rms)
 
 
 def slot_positions(theta_rad: np.ndarray, origin_m: np.ndarray) -> np.ndarray:

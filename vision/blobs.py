@@ -66,13 +66,22 @@ def blobs_from_contours(contours, labels: np.ndarray,
     their labels (one per contour), for the blobs of at least ``min_area_px`` pixels."""
     if not contours:
         return EMPTY, np.zeros(0, np.int64)
-    n = len(contours)
-    lengths = np.fromiter(map(len, contours), np.int64, n)
     # one buffer of all vertices (faster than np.concatenate over many small arrays)
-    xy = np.frombuffer(b"".join(contours), np.int32).astype(np.float64)
+    return blobs_from_vertices(np.frombuffer(b"".join(contours), np.int32),
+                               np.fromiter(map(len, contours), np.int64, len(contours)),
+                               labels, min_area_px)
+
+
+def blobs_from_vertices(vertices: np.ndarray, lengths: np.ndarray, labels: np.ndarray,
+                        min_area_px: float = 1.0) -> tuple[Blobs, np.ndarray]:
+    """``blobs_from_contours`` for contours given as one flat int32 buffer of their vertices
+    (x0, y0, x1, y1, ...; contour after contour) and the vertex count of each."""
+    n = len(lengths)
+    if n == 0:
+        return EMPTY, np.zeros(0, np.int64)
+    xy = vertices.astype(np.float64)
     x, y = xy[0::2], xy[1::2]
-    starts = np.zeros(n, np.int64)
-    np.cumsum(lengths[:-1], out=starts[1:])
+    starts = _offsets(lengths)
     nxt = np.arange(1, len(x) + 1)
     nxt[starts + lengths - 1] = starts
     xn, yn = x[nxt], y[nxt]  # each vertex's successor
@@ -154,7 +163,7 @@ def find_bits_blobs(bits: np.ndarray, class_bits, shared, class_of: np.ndarray,
     ``out`` is a buffer for the masks (the image's shape, uint8). ``alone_rows``: the bands of
     rows ``(start, end)`` where the classes not shared are traced (None: the whole image).
     """
-    contours: list = []
+    contours: list = []  # the classes traced alone, then the impure outlines' parts
     labels = []
     shared_bits = 0
     for k, (cb, sh) in enumerate(zip(class_bits, shared, strict=True)):
@@ -169,32 +178,54 @@ def find_bits_blobs(bits: np.ndarray, class_bits, shared, class_of: np.ndarray,
             labels.append(np.full(len(found), k, np.int64))
     found, _ = cv2.findContours(_mask(bits, shared_bits, out), cv2.RETR_EXTERNAL,
                                 cv2.CHAIN_APPROX_NONE)
+    vertices = [np.frombuffer(b"".join(contours), np.int32)]
+    lengths = [np.fromiter(map(len, contours), np.int64, len(contours))]
     if found:
-        lengths = np.fromiter(map(len, found), np.int64, len(found))
+        n_pts = np.fromiter(map(len, found), np.int64, len(found))
         xy = np.frombuffer(b"".join(found), np.int32)
         # every outline point's class (flat ``take``s: half the cost of 2-D fancy indexing)
         cls = class_of.take(bits.ravel().take(xy[1::2] * bits.shape[1] + xy[0::2]))
-        starts = _offsets(lengths)
+        starts = _offsets(n_pts)
         lo, hi = np.minimum.reduceat(cls, starts), np.maximum.reduceat(cls, starts)
         pure = (lo == hi) & (lo >= 0)
-        if pure.all():
-            contours += found
-            labels.append(lo)
-        else:
-            keep = np.flatnonzero(pure)
-            contours += [found[i] for i in keep.tolist()]
-            labels.append(lo[keep])
+        more, more_labels = [], []  # the impure outlines, per class inside them
+        if not pure.all():
             for i in np.flatnonzero(~pure).tolist():
-                more, more_labels = _split_outline(bits, found[i], class_bits, shared)
-                contours += more
-                labels.append(more_labels)
-    if not contours:
+                parts, part_labels = _split_outline(bits, found[i], class_bits, shared)
+                more += parts
+                more_labels.append(part_labels)
+            keep = np.flatnonzero(pure)
+            found = [found[i] for i in keep.tolist()]
+            n_pts, lo = n_pts[keep], lo[keep]
+            xy = np.frombuffer(b"".join(found), np.int32)
+        corners, n_corners = _corners(xy, n_pts)
+        vertices += [corners, np.frombuffer(b"".join(more), np.int32)]
+        lengths += [n_corners, np.fromiter(map(len, more), np.int64, len(more))]
+        labels += [lo, *more_labels]
+    if not labels:
         return EMPTY, np.zeros(0, np.int64)
-    blobs, label = blobs_from_contours(contours, np.concatenate(labels), min_area_px)
+    blobs, label = blobs_from_vertices(np.concatenate(vertices), np.concatenate(lengths),
+                                       np.concatenate(labels), min_area_px)
     if (label[1:] < label[:-1]).any():  # rows grouped by class (a stable sort of the rows)
         order = np.argsort(label, kind="stable")
         blobs, label = Blobs(blobs.data[order]), label[order]
     return blobs, label
+
+
+def _corners(xy: np.ndarray, lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The vertices of ``CHAIN_APPROX_NONE`` outlines (flat x, y buffer, points per outline)
+    where the chain turns, which is what ``CHAIN_APPROX_SIMPLE`` keeps: the same polygons with
+    about half the points for the moments. A single point is kept."""
+    x, y = xy[0::2], xy[1::2]
+    starts = _offsets(lengths)
+    ends = starts + lengths - 1
+    nxt = np.arange(1, len(x) + 1)
+    nxt[ends] = starts
+    prv = np.arange(-1, len(x) - 1)
+    prv[starts] = ends
+    turn = (x[nxt] - x != x - x[prv]) | (y[nxt] - y != y - y[prv])
+    turn[starts[lengths == 1]] = True
+    return xy.reshape(-1, 2)[turn].ravel(), np.add.reduceat(turn, starts).astype(np.int64)
 
 
 def _mask(bits: np.ndarray, class_bits: int, out: np.ndarray | None) -> np.ndarray:

@@ -10,13 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from core import patterns
-from vision.blobs import (
-    _corners,
-    blobs_from_contours,
-    blobs_from_vertices,
-    find_bits_blobs,
-    find_class_blobs,
-)
+from vision.blobs import find_bits_blobs, find_class_blobs
 from vision.patterns import fit_patterns, read_ids
 
 
@@ -44,25 +38,6 @@ def test_blob_areas_and_centroids_match_opencv(seed):
             assert d.min() < 0.05  # the centroid of the blob's pixels (the polygon's: 0.3 px)
             assert blobs.x0[i] == stats[j, cv2.CC_STAT_LEFT]
             assert blobs.x1[i] == stats[j, cv2.CC_STAT_LEFT] + stats[j, cv2.CC_STAT_WIDTH] - 1
-
-
-@settings(derandomize=True, max_examples=40, deadline=None)
-@given(st.integers(0, 2**32 - 1))
-def test_corners_of_full_outlines_are_simple_outlines(seed):
-    """The turning points of CHAIN_APPROX_NONE outlines give the blobs CHAIN_APPROX_SIMPLE's
-    give (single pixels, one-pixel lines, concave shapes included), with as many points."""
-    rng = np.random.default_rng(seed)
-    mask = (rng.uniform(size=(40, 50)) < rng.uniform(0.05, 0.6)).astype(np.uint8)
-    cv2.line(mask, (2, 37), (45, 30), 1, 1)
-    full, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-    simple, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-    labels = np.zeros(len(full), np.int64)
-    corners, lengths = _corners(np.frombuffer(b"".join(full), np.int32),
-                                np.fromiter(map(len, full), np.int64, len(full)))
-    assert lengths.tolist() == [len(c) for c in simple]
-    got, _ = blobs_from_vertices(corners, lengths, labels)
-    want, _ = blobs_from_contours(simple, labels)
-    np.testing.assert_allclose(got.data, want.data, rtol=1e-12, atol=1e-9)
 
 
 def _class_of(class_bits, shared) -> np.ndarray:

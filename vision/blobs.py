@@ -198,9 +198,8 @@ def find_bits_blobs(bits: np.ndarray, class_bits, shared, class_of: np.ndarray,
             found = [found[i] for i in keep.tolist()]
             n_pts, lo = n_pts[keep], lo[keep]
             xy = np.frombuffer(b"".join(found), np.int32)
-        corners, n_corners = _corners(xy, n_pts)
-        vertices += [corners, np.frombuffer(b"".join(more), np.int32)]
-        lengths += [n_corners, np.fromiter(map(len, more), np.int64, len(more))]
+        vertices += [xy, np.frombuffer(b"".join(more), np.int32)]
+        lengths += [n_pts, np.fromiter(map(len, more), np.int64, len(more))]
         labels += [lo, *more_labels]
     if not labels:
         return EMPTY, np.zeros(0, np.int64)
@@ -210,22 +209,6 @@ def find_bits_blobs(bits: np.ndarray, class_bits, shared, class_of: np.ndarray,
         order = np.argsort(label, kind="stable")
         blobs, label = Blobs(blobs.data[order]), label[order]
     return blobs, label
-
-
-def _corners(xy: np.ndarray, lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The vertices of ``CHAIN_APPROX_NONE`` outlines (flat x, y buffer, points per outline)
-    where the chain turns, which is what ``CHAIN_APPROX_SIMPLE`` keeps: the same polygons with
-    about half the points for the moments. A single point is kept."""
-    x, y = xy[0::2], xy[1::2]
-    starts = _offsets(lengths)
-    ends = starts + lengths - 1
-    nxt = np.arange(1, len(x) + 1)
-    nxt[ends] = starts
-    prv = np.arange(-1, len(x) - 1)
-    prv[starts] = ends
-    turn = (x[nxt] - x != x - x[prv]) | (y[nxt] - y != y - y[prv])
-    turn[starts[lengths == 1]] = True
-    return xy.reshape(-1, 2)[turn].ravel(), np.add.reduceat(turn, starts).astype(np.int64)
 
 
 def _mask(bits: np.ndarray, class_bits: int, out: np.ndarray | None) -> np.ndarray:

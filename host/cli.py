@@ -187,6 +187,9 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--headless", action="store_true",
                    help="do not serve the UI (default: serve it on ui.host:ui.port)")
     _camera_path(q)
+    q.add_argument("--game", action="store_true",
+                   help="both teams' robots in their kick-off formations, as a refereed game "
+                        "starts (run smallsize referee internal beside it; docs/deployment.md)")
     q.add_argument("--wall-clock", action="store_true", dest="wall_clock",
                    help="stamp published messages on this machine's monotonic clock (for "
                         "tracker, planner and radio processes; docs/deployment.md)")

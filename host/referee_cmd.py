@@ -1,9 +1,12 @@
-"""``smallsize referee listen`` (game controller → bus) and ``smallsize referee send`` (a small
-game controller for tests and for driving our own sim games)."""
+"""``smallsize referee listen`` (game controller → bus), ``smallsize referee send`` (a small
+game controller for tests and for driving our own sim games) and ``smallsize referee internal``
+(the internal referee of a simulated game as its own process, where a real field's game
+controller runs: beside ``sim serve --game``, ruling on its truth)."""
 
 from __future__ import annotations
 
 import argparse
+import json
 import select
 import time
 
@@ -37,6 +40,46 @@ def run_listen(args: argparse.Namespace) -> int:
             receiver.poll()
     say("referee", f"stopped ({stop.signal_name or 'duration'}) after {receiver.packets} packets, "
                    f"{receiver.tracker.commands} commands; rejected {receiver.rejects.counts or 0}")
+    return 0
+
+
+def run_internal(args: argparse.Namespace) -> int:
+    """``sim.referee_node.RefereeNode`` on the served simulator's truth, ticked at
+    ``sim_io.truth_rate_hz`` on the monotonic clock (the ``sim serve --wall-clock`` stamps); the
+    ball goes down by hand through the simulator's control queryable. On exit the scoreboard,
+    then the game's one-line JSON summary (score, the referee's non-zero counts) on stdout."""
+    from core.bus import Bus, part_config
+    from core.clock import NS_PER_S, MonotonicClock
+    from host.config import load_stack
+    from host.match_game import internal_referee
+    from host.process import StopFlag, bus_line, check_duration, say, stack_keys
+    from host.runtime import run_paced
+    from sim.referee_node import RefereeNode, sim_control_placer
+
+    cfg = load_stack(args.config, args.overrides)
+    duration = check_duration(args.duration)
+    half_s = check_duration(args.half, "--half") if args.half is not None else duration
+    field_keys, _ = stack_keys(cfg)
+    ids = list(cfg.team.robot_ids)
+    referee = internal_referee(cfg, {"blue": ids, "yellow": ids}, half_s)
+    clock = MonotonicClock()
+    with StopFlag(duration) as stop, Bus(part_config(cfg.bus), identity="referee") as bus:
+        node = RefereeNode(bus, referee, field_keys, sim_control_placer(bus, field_keys))
+        say("referee internal", f"{len(ids)} blue vs {len(ids)} yellow, half "
+                                f"{referee.cfg.half_s:g} s, truth {field_keys.sim_truth} → "
+                                f"GameState {field_keys.referee}; bus {bus_line(bus.config)}")
+        t0 = clock.now_ns()
+        stats = run_paced(node.tick, round(NS_PER_S / cfg.sim_io.truth_rate_hz), clock, stop)
+        t_s = (clock.now_ns() - t0) / NS_PER_S
+    report = referee.report()
+    summary = {"t_s": round(t_s, 3), "score": report["score"],
+               "command": referee.command_value.name,
+               "counts": {k: v for k, v in report["counts"].items() if v}}
+    print(f"score: blue {summary['score']['blue']} : {summary['score']['yellow']} yellow")
+    print(json.dumps(summary, sort_keys=True), flush=True)
+    say("referee internal", f"stopped ({stop.signal_name or 'duration'}) after {t_s:.1f} s: "
+                            f"{stats.ticks} ticks, {stats.skipped} late ticks skipped, "
+                            f"{node.rejected} operator requests refused")
     return 0
 
 
@@ -100,6 +143,15 @@ def add_parsers(sub, common) -> None:
                    help=f"HOST:PORT to receive (default: the league's {REFEREE_ADDRESS})")
     q.add_argument("--duration", type=float, default=None, metavar="SECONDS")
     q.set_defaults(func=run_listen)
+    q = ref_sub.add_parser("internal", help="the internal referee of a simulated game (sim "
+                                            "serve --game) as its own process")
+    common(q)
+    q.add_argument("--duration", type=float, default=None, metavar="SECONDS",
+                   help="stop after this long (default: run until Ctrl-C or SIGTERM)")
+    q.add_argument("--half", type=float, default=None, metavar="SECONDS",
+                   help="length of the half (default: --duration, else game.half_s); HALT at "
+                        "its end")
+    q.set_defaults(func=run_internal)
     q = ref_sub.add_parser("send", help="send one Referee command (like the game controller)")
     q.add_argument("command", metavar="COMMAND",
                    help=f"one of: {', '.join(COMMAND_NAMES)}")

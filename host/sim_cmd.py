@@ -1,8 +1,11 @@
 """``smallsize sim serve``: the simulator as its own process on the bus, paced to the wall clock.
 
 The team's robots (``team.robot_ids``, each with its robot config) start in rows on their own half
-(``sim.formation.rows``); their firmware takes wheel packets from ``{team}/radio/wheels/*`` (with
-the team key, if one is configured, the same way ``smallsize radio`` loads it), and the node
+(``sim.formation.rows``); with ``--game`` both teams' robots (``team.robot_ids`` each) stand in
+their kick-off formations on the sides ``[game]`` gives, as a refereed game starts (its referee
+is ``smallsize referee internal``, a process of its own). Their firmware takes wheel packets from
+``{team}/radio/wheels/*`` (with each team's key, if one is configured, the same way ``smallsize
+radio`` loads it), and the node
 publishes detections, truth and telemetry. Sim time runs at ``--speed`` × wall time (0: as fast as
 the CPU allows) and can be paused, stepped, sped up and teleported through ``{field}/sim/control``.
 """
@@ -20,7 +23,7 @@ from core.config import ConfigError
 from core.geometry import field
 from core.keys import TeamKeys
 from host.config import load_stack
-from host.process import StopFlag, check_duration, say, stack_keys
+from host.process import StopFlag, bus_line, check_duration, say, stack_keys
 from host.record_cmd import recording
 from host.runtime import run_paced
 from host.ui_cmd import UiProcess, with_fixed_listen
@@ -69,15 +72,22 @@ def serve_sim(args: argparse.Namespace) -> int:
     color = cfg.team.color
     geometry = field(cfg.field.division)
     realism = load_preset(cfg.realism)
-    key = load_key(cfg.radio, color)
     protocol = cfg.sim_protocol.enabled
-    teams = ("blue", "yellow") if protocol else (color,)
-    spawns = [s for team in teams for s in rows(team, cfg.team.robot_ids, geometry)]
-    ours = cfg.robot_configs()
-    robots = {(t, i): ours[i] if t == color else cfg.robot for t, i, *_ in spawns}
+    teams = ("blue", "yellow") if protocol or args.game else (color,)
+    if args.game:       # as a refereed game starts: each team in its kick-off formation
+        from host.match_stack import game_spawns
+        spawns = game_spawns(cfg, geometry, cfg.team.robot_ids)
+        ours = cfg.robot_configs()
+        robots = {(t, i): ours[i] for t, i, *_ in spawns}
+        auth = {t: k for t in teams if (k := load_key(cfg.radio, t)) is not None}
+    else:
+        spawns = [s for team in teams for s in rows(team, cfg.team.robot_ids, geometry)]
+        ours = cfg.robot_configs()
+        robots = {(t, i): ours[i] if t == color else cfg.robot for t, i, *_ in spawns}
+        auth = {color: k} if (k := load_key(cfg.radio, color)) is not None else {}
+    key = auth.get(color)
     try:
-        world = SimWorld(cfg.sim, geometry, robots, spawns,
-                         team_keys={color: key} if key is not None else None)
+        world = SimWorld(cfg.sim, geometry, robots, spawns, team_keys=auth or None)
     except ValueError as exc:
         raise ConfigError(f"sim: {exc}") from None
     bus_cfg = part_config(cfg.bus) if args.headless else with_fixed_listen(part_config(cfg.bus))
@@ -106,11 +116,11 @@ def serve_sim(args: argparse.Namespace) -> int:
                              f"{cfg.sim_protocol.control_port}, blue {cfg.sim_protocol.blue_port}, "
                              f"yellow {cfg.sim_protocol.yellow_port}), vision to "
                              f"{cfg.sim_protocol.vision_address}")
-        say("sim serve", f"{len(spawns)} robots ({', '.join(teams)}), division "
+        formation = "kick-off formations" if args.game else "rows"
+        signed = ", ".join(auth) or "no team"
+        say("sim serve", f"{len(spawns)} robots ({', '.join(teams)}) in {formation}, division "
                          f"{cfg.field.division}, speed {args.speed:g}, realism {cfg.realism}, "
-                         f"robots {'require' if key is not None else 'take packets without'} the "
-                         f"auth tag; bus {bus_cfg.mode}, listen {', '.join(bus_cfg.listen)}, "
-                         f"connect {', '.join(bus_cfg.connect) or '-'}")
+                         f"auth tag required by {signed}; bus {bus_line(bus_cfg)}")
         if not args.headless:
             owned.enter_context(UiProcess(args, bus_cfg, "sim serve"))
         run_paced(tick, PACE_NS, clock, stop)

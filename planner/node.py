@@ -154,6 +154,11 @@ class PlannerNode:
         self.last: TickResult | None = None
 
     @property
+    def game(self) -> GameState | None:
+        """The referee's last GameState (None before one arrived)."""
+        return self._referee.get(self._referee_key)
+
+    @property
     def command_latency_s(self) -> float:
         """The command latency the planner leads by now (measured, or the configured prior)."""
         return self.motion.command_latency_s

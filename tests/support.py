@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import socket
@@ -138,3 +139,23 @@ def free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def kickoff_legal(truth, kicker_team: str, side_of, circle_m: float,
+                  radius_m: float) -> list[str]:
+    """What breaks the kick-off positions in ``truth`` (a ``SimTruth``): a robot over the
+    half-way line, a robot of the defending team (or a second of the kicking team) inside the
+    centre circle. ``side_of(team)``: −1 when the team's goal is at −x."""
+    wrong = []
+    inside = []
+    for r in truth.robots:
+        if r.x_m * side_of(r.team) < -radius_m * 0.5:
+            wrong.append(f"{r.team} {r.robot_id} in the other half at x {r.x_m:.2f}")
+        if math.hypot(r.x_m, r.y_m) < circle_m + radius_m:
+            inside.append(r)
+    for r in inside:
+        if r.team != kicker_team:
+            wrong.append(f"{r.team} {r.robot_id} inside the centre circle")
+    if sum(r.team == kicker_team for r in inside) > 1:
+        wrong.append(f"{len(inside)} {kicker_team} robots inside the centre circle")
+    return wrong

@@ -21,7 +21,7 @@ from contextlib import contextmanager
 
 import msgspec
 import pytest
-from support import REPO, SMALLSIZE, free_port
+from support import REPO, SMALLSIZE, free_port, kickoff_legal
 
 from core.bus import Bus, host_config
 from core.clock import NS_PER_S
@@ -127,25 +127,6 @@ def test_stop_keeps_robots_slow_and_away_from_the_ball():
     print(f"\nSTOP: fastest robot {fastest[0]:.2f} m/s, nearest to the ball {nearest[0]:.2f} m")
     assert fastest[0] <= 1.5
     assert nearest[0] >= 0.5
-
-
-def kickoff_legal(truth: SimTruth, kicker_team: str, side_of, circle_m: float,
-                  radius_m: float) -> list[str]:
-    """What breaks the kick-off positions: a robot over the half-way line, a robot of the
-    defending team (or a second of the kicking team) inside the centre circle."""
-    wrong = []
-    inside = []
-    for r in truth.robots:
-        if r.x_m * side_of(r.team) < -radius_m * 0.5:
-            wrong.append(f"{r.team} {r.robot_id} in the other half at x {r.x_m:.2f}")
-        if math.hypot(r.x_m, r.y_m) < circle_m + radius_m:
-            inside.append(r)
-    for r in inside:
-        if r.team != kicker_team:
-            wrong.append(f"{r.team} {r.robot_id} inside the centre circle")
-    if sum(r.team == kicker_team for r in inside) > 1:
-        wrong.append(f"{len(inside)} {kicker_team} robots inside the centre circle")
-    return wrong
 
 
 @pytest.mark.parametrize("first, blue_positive", [("blue", False), ("yellow", True)])

@@ -190,9 +190,7 @@ def test_a_refereed_game_with_one_process_per_stage(procs):
     planner = stack[2].output()
     seen = planner.rsplit("referee commands seen: ", 1)[1].splitlines()[0]
     names = [item.split("×")[0] for item in seen.split(", ")]
-    expected = ["STOP", "PREPARE_KICKOFF_BLUE", "NORMAL_START"]
-    assert [n for n in names if n in expected][:3] == expected, planner
-    assert "HALT" in names, planner
+    assert names[:4] == ["HALT", "STOP", "PREPARE_KICKOFF_BLUE", "NORMAL_START"], planner
     timings["total_s"] = time.monotonic() - t_start
     print("\nmulti-process game:", {k: round(v, 2) for k, v in timings.items()}, report)
 

@@ -24,11 +24,13 @@ from core.bus import Bus, open_buses
 from host.cli import main
 from host.process import StopFlag
 from planner.node import PlannerNode
+from planner.play_node import PlayNode
 from planner.referee import RefereeReceiver
 from radio.bridge import RadioBridge
 from radio.node import RadioNode
 from sim.node import SimNode
 from sim.pacer import SimPacer
+from sim.referee_node import RefereeNode
 from vision.node import TrackerNode, VisionNode
 
 REPO = Path(__file__).resolve().parents[1]
@@ -70,12 +72,14 @@ def _argv(command: str, port: int, duration: str = "2", out: Path | None = None)
         "bridge": ["bridge", "--serial", "/dev/nonexistent-modem", "--duration", duration],
         "router": ["router", "--duration", duration],
         "planner": ["planner", "--duration", duration],
+        "planner --play": ["planner", "--play", "--duration", duration],
         "tracker": ["tracker", "--duration", duration],
         "record": ["record", str(out.with_suffix(".mcap")), "--duration", duration],
         "ssl-log record": ["ssl-log", "record", str(out.with_suffix(".log")),
                            "--duration", duration],
         "referee listen": ["referee", "listen", f"127.0.0.1:{free_udp_port()}",
                            "--duration", duration],
+        "referee internal": ["referee", "internal", "--duration", duration],
         "vision": ["vision", "--source", "bus", "--duration", duration],
     }[command] + iso
 
@@ -89,10 +93,12 @@ FAULTS = {
     "bridge": ((Bus, "subscribe", _fail), (RadioBridge, "poll", 5)),
     "router": ((host.radio_cmd, "_endpoints", _fail), (StopFlag, "wait", 1)),
     "planner": ((host.process, "bus_line", _fail), (PlannerNode, "tick", 3)),
+    "planner --play": ((PlayNode, "__init__", _fail), (PlayNode, "tick", 3)),
     "tracker": ((host.process, "bus_line", _fail), (TrackerNode, "tick", 3)),
     "record": ((host.process, "say", _fail), (StopFlag, "wait", 1)),
     "ssl-log record": ((host.process, "say", _fail), (StopFlag, "wait", 1)),
     "referee listen": ((host.process, "say", _fail), (RefereeReceiver, "poll", 3)),
+    "referee internal": ((host.process, "say", _fail), (RefereeNode, "tick", 3)),
     "vision": ((host.vision_cmd, "open_source", _fail), (VisionNode, "tick", 3)),
 }
 

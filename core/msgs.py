@@ -455,10 +455,15 @@ class GameState(Msg, frozen=True):
 class RefereeRequest(Msg, frozen=True):
     """An operator's command for the internal referee of a simulated game
     (``FieldKeys.referee_request``, the UI's referee panel): the referee rules on it and
-    publishes the resulting ``GameState`` itself, so the game has one referee."""
+    publishes the resulting ``GameState`` itself, so the game has one referee.
+
+    ``restart``: start the game over instead of ``command`` (the UI's reset put the simulator
+    back to the start): scores, cards and counts cleared, the stage before the first half, the
+    first kick-off again; the command counter goes on counting."""
 
     t_ns: int
     command: RefCommand
+    restart: bool = False
 
 
 # --- sim ----------------------------------------------------------------------------------

@@ -6,7 +6,8 @@ packet), and puts the ball down by hand through ``place_ball`` when the referee 
 embedded simulator a teleport; ``sim_control_placer`` does it through the sim-control queryable
 for a simulator in another process). Operator commands (``command``) come from tests, or from
 the UI as ``RefereeRequest`` on ``{field}/referee/operator`` (HALT, STOP, FORCE_START; anything
-else is counted in ``rejected`` and logged).
+else is counted in ``rejected`` and logged). A request with ``restart`` starts the game over
+(the UI sends it with its reset of the simulator).
 """
 
 from __future__ import annotations
@@ -51,6 +52,7 @@ class RefereeNode:
         self._truth_key = field_keys.sim_truth
         self._requests = bus.queue(field_keys.referee_request, RefereeRequest, maxlen=16)
         self.rejected = 0
+        self.restarts = 0
         self._last_truth: SimTruth | None = None
         self._repeat_ns = round(referee.cfg.repeat_s * NS_PER_S)
         self._sent_ns = -(2**62)
@@ -62,10 +64,24 @@ class RefereeNode:
         self.referee.command(command, t_ns)
         self._publish(self.referee.state(t_ns), t_ns)
 
+    def restart(self, t_ns: int) -> None:
+        """Start the game over at ``t_ns`` (the simulator was reset): a fresh referee of the same
+        rules, field and teams, whose command counter goes on from the old one's, so no stage
+        takes its first command for one it saw; it starts the game on the next truth."""
+        old = self.referee
+        self.referee = GameReferee(old.cfg, old.g, old.robots, old.r, old.ball_r,
+                                   old.goal_height_m, t0_ns=t_ns)
+        self.referee.counter = old.counter
+        self._last_truth = None
+        self.restarts += 1
+        log.info("referee: the game starts over (restart %d)", self.restarts)
+
     def tick(self, t_ns: int) -> None:
         start = time.perf_counter()
         for _, request in self._requests.drain():
-            if request.command in OPERATOR_COMMANDS:
+            if request.restart:
+                self.restart(t_ns)
+            elif request.command in OPERATOR_COMMANDS:
                 self.command(request.command, t_ns)
             else:
                 self.rejected += 1

@@ -32,11 +32,19 @@ from core.msgs import (
     OperatorCommand,
     RefCommand,
     RefereeRequest,
+    RefStage,
     ReplayControl,
     ReplayState,
     RobotState,
+    SimControl,
+    SimControlReply,
+    SimTruth,
+    TruthBall,
+    TruthRobot,
     WorldState,
 )
+from sim.referee import GameConfig, GameReferee
+from sim.referee_node import RefereeNode
 from ui.config import UiConfig
 from ui.protocol import Shapes
 from ui.referee import GameRefereeLink, InternalReferee
@@ -204,6 +212,75 @@ def test_in_a_game_the_referee_panel_asks_the_games_referee(rig):
         assert not published.drain()           # the game's referee rules, the UI publishes none
     finally:
         rig.server.referee = hook
+
+
+class FakeSim:
+    """A sim-control queryable that does every operation it is asked and says so."""
+
+    def __init__(self, bus: Bus) -> None:
+        self.requests = bus.queryable(FIELD.sim_control)
+        self.seen: list[str] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._serve, daemon=True)
+        self._thread.start()
+
+    def _serve(self) -> None:
+        while not self._stop.wait(0.005):
+            for request in self.requests.drain():
+                self.seen.append(codec.decode(SimControl, request.payload).op)
+                request.reply(codec.encode(SimControlReply(ok=True, t_ns=0, paused=False,
+                                                           speed=1.0)))
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2)
+
+
+def test_in_a_game_the_uis_reset_starts_the_games_referee_over(rig):
+    """The UI's reset puts the simulator back to the start; the game's referee (a
+    ``RefereeNode`` on the stack's bus) starts the game over with it: score, stage, kick-off."""
+    ids = [0, 1, 2]
+    geometry = field("B")
+    node = RefereeNode(rig.stack, GameReferee(GameConfig(), geometry, {"blue": ids,
+                                                                       "yellow": ids},
+                                              SHAPES.robot_radius_m, SHAPES.ball_radius_m),
+                       FIELD, lambda x, y: None)
+    states = rig.stack.latest(FIELD.referee, GameState)
+
+    def rule(t_s: float, ball_x_m: float = 0.0) -> GameState:
+        robots = tuple(TruthRobot(team=t, robot_id=i, x_m=side * (1.0 + 0.5 * i), y_m=1.0,
+                                  theta_rad=0.0, vx_mps=0.0, vy_mps=0.0, omega_radps=0.0)
+                       for t, side in (("blue", -1), ("yellow", 1)) for i in ids)
+        t_ns = round(t_s * 1e9)
+        rig.stack.publish(FIELD.sim_truth, SimTruth(t_ns=t_ns, robots=robots, ball=TruthBall(
+            x_m=ball_x_m, y_m=0.0, z_m=0.0, vx_mps=0.0, vy_mps=0.0)))
+        rig.stack.settle()
+        node.tick(t_ns)
+        rig.stack.settle()
+        return states.get(FIELD.referee)
+
+    assert rule(0.0).command == RefCommand.STOP                    # the game starts
+    node.command(RefCommand.FORCE_START, 100_000_000)
+    scored = rule(0.2, ball_x_m=geometry.half_length_m + 0.1)      # into yellow's goal
+    assert scored.blue.score == 1 and scored.stage == RefStage.NORMAL_FIRST_HALF
+    sim = FakeSim(rig.stack)
+    hook = rig.server.referee
+    rig.server.referee = GameRefereeLink(rig.ui_bus, FIELD)
+    try:
+        async def script(page: Page, _hello):
+            return await page.act({"type": "sim", "op": "reset"})
+        reply = on_page(ws_url(rig), script)
+    finally:
+        rig.server.referee = hook
+        sim.close()
+    assert reply["ok"] and "reset" in sim.seen
+    wait_for(lambda: rule(0.3) is not None and node.restarts == 1, 2, "the referee's restart")
+    again = rule(0.4)
+    assert again.blue.score == 0 and again.yellow.score == 0
+    assert again.stage == RefStage.NORMAL_FIRST_HALF_PRE
+    assert again.command == RefCommand.STOP and again.command_counter > scored.command_counter
+    assert node.referee.counts["goals_blue"] == 0
+    assert rule(2.0).command == RefCommand.PREPARE_KICKOFF_BLUE    # the first kick-off again
 
 
 def test_page_actions_reach_the_bus_and_bad_ones_come_back_with_the_reason(rig):

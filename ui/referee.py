@@ -35,6 +35,10 @@ class InternalReferee:
         self._publish(wall_ns)
         return self.state
 
+    def restart(self, t_ns: int) -> None:
+        """The simulator was reset: nothing to start over (the hook holds only the operator's
+        last command, which stands)."""
+
     def tick(self, wall_ns: int) -> None:
         """Repeat the current state when ``repeat_ns`` has passed since it was last sent."""
         if self.state is not None and wall_ns - self._last_wall_ns >= self.repeat_ns:
@@ -56,6 +60,12 @@ class GameRefereeLink:
 
     def command(self, command: RefCommand, t_ns: int, wall_ns: int) -> None:
         self.bus.publish(self.key, RefereeRequest(t_ns=t_ns, command=command))
+
+    def restart(self, t_ns: int) -> None:
+        """The simulator was reset: the game's referee starts the game over (score, stage,
+        kick-off)."""
+        self.bus.publish(self.key, RefereeRequest(t_ns=t_ns, command=RefCommand.STOP,
+                                                  restart=True))
 
     def tick(self, wall_ns: int) -> None:
         """Nothing to repeat: the game's referee repeats its own state."""

@@ -354,6 +354,8 @@ class UiServer:
             request = SimControl(op=action.op, steps=action.steps, speed=action.speed)
             reply = await self._query(self._ask_sim, request, self.field_keys.sim_control,
                                       "simulator")
+            if action.op == "reset" and self.referee is not None:
+                self.referee.restart(t_ns)      # a game's referee starts it over too
             self.state.sim = reply
             self.state.changed = True
         elif isinstance(action, ReplayAction):

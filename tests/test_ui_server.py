@@ -108,14 +108,15 @@ class Rig:
     """A stack bus, a UI server joined to it on its own session, and its URL; a tracker stand-in
     publishes ``world`` every 20 ms (the server subscribes only once a page opens)."""
 
-    def __init__(self, token: str | None = None) -> None:
+    def __init__(self, token: str | None = None, referee: str = "hook") -> None:
         ep = endpoint(free_port())
         self.stack = Bus(BusConfig(listen=(ep,)))
         self.ui_bus = Bus(BusConfig(connect=(ep,)))
         wait_for_peers([self.stack, self.ui_bus], 1)
+        link = (InternalReferee(self.ui_bus, FIELD) if referee == "hook" else
+                GameRefereeLink(self.ui_bus, FIELD))
         self.server = UiServer(self.ui_bus, UiConfig(port=0), field("B"), SHAPES, "blue",
-                               FIELD, KEYS, referee=InternalReferee(self.ui_bus, FIELD),
-                               token=token)
+                               FIELD, KEYS, referee=link, token=token)
         self.thread = UiThread(self.server)
         self.url = self.thread.start()
         self.base = f"http://127.0.0.1:{self.server.port}"
@@ -236,9 +237,18 @@ class FakeSim:
         self._thread.join(2)
 
 
-def test_in_a_game_the_uis_reset_starts_the_games_referee_over(rig):
+def test_in_a_game_the_uis_reset_starts_the_games_referee_over():
     """The UI's reset puts the simulator back to the start; the game's referee (a
-    ``RefereeNode`` on the stack's bus) starts the game over with it: score, stage, kick-off."""
+    ``RefereeNode`` on the stack's bus) starts the game over with it: score, stage, kick-off.
+    A rig of its own: the referee and the sim stand-in stay off the shared rig's bus."""
+    rig = Rig(referee="game")
+    try:
+        check_reset_restarts_the_referee(rig)
+    finally:
+        rig.close()
+
+
+def check_reset_restarts_the_referee(rig: Rig) -> None:
     ids = [0, 1, 2]
     geometry = field("B")
     node = RefereeNode(rig.stack, GameReferee(GameConfig(), geometry, {"blue": ids,
@@ -264,14 +274,11 @@ def test_in_a_game_the_uis_reset_starts_the_games_referee_over(rig):
     scored = rule(0.2, ball_x_m=geometry.half_length_m + 0.1)      # into yellow's goal
     assert scored.blue.score == 1 and scored.stage == RefStage.NORMAL_FIRST_HALF
     sim = FakeSim(rig.stack)
-    hook = rig.server.referee
-    rig.server.referee = GameRefereeLink(rig.ui_bus, FIELD)
     try:
         async def script(page: Page, _hello):
             return await page.act({"type": "sim", "op": "reset"})
         reply = on_page(ws_url(rig), script)
     finally:
-        rig.server.referee = hook
         sim.close()
     assert reply["ok"] and "reset" in sim.seen
     wait_for(lambda: rule(0.3) is not None and node.restarts == 1, 2, "the referee's restart")

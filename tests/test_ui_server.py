@@ -71,37 +71,50 @@ def wait_for(cond: Callable[[], object], timeout_s: float, what: str):
     raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
-class FakeReplay:
-    """A replay-control queryable answering as ``smallsize replay`` does (docs/recording.md)."""
+class FakeQueryable:
+    """A control queryable on ``key``: each ``kind`` request is kept in ``seen`` and answered
+    with ``answer(request)``."""
 
-    def __init__(self, bus: Bus) -> None:
-        self.requests = bus.queryable(FIELD.replay_control)
-        self.seen: list[ReplayControl] = []
-        self.state = ReplayState(ok=True, t_ns=2_000_000_000, position_s=1.0, duration_s=10.0,
-                                 paused=False, speed=1.0, source="fake.mcap")
+    def __init__(self, bus: Bus, key: str, kind, answer) -> None:
+        self.requests = bus.queryable(key)
+        self.kind = kind
+        self.answer = answer
+        self.seen: list = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._serve, daemon=True)
         self._thread.start()
 
     def _serve(self) -> None:
-        import msgspec
         while not self._stop.wait(0.005):
             for request in self.requests.drain():
-                cmd = codec.decode(ReplayControl, request.payload)
+                cmd = codec.decode(self.kind, request.payload)
                 self.seen.append(cmd)
-                s = self.state
-                if cmd.op in ("pause", "resume"):
-                    s = msgspec.structs.replace(s, paused=cmd.op == "pause")
-                elif cmd.op == "seek":
-                    s = msgspec.structs.replace(s, position_s=cmd.position_s)
-                elif cmd.op == "speed":
-                    s = msgspec.structs.replace(s, speed=cmd.speed)
-                self.state = s
-                request.reply(codec.encode(s))
+                request.reply(codec.encode(self.answer(cmd)))
 
     def close(self) -> None:
         self._stop.set()
         self._thread.join(2)
+
+
+class FakeReplay(FakeQueryable):
+    """A replay-control queryable answering as ``smallsize replay`` does (docs/recording.md)."""
+
+    def __init__(self, bus: Bus) -> None:
+        self.state = ReplayState(ok=True, t_ns=2_000_000_000, position_s=1.0, duration_s=10.0,
+                                 paused=False, speed=1.0, source="fake.mcap")
+        super().__init__(bus, FIELD.replay_control, ReplayControl, self._answer)
+
+    def _answer(self, cmd: ReplayControl) -> ReplayState:
+        import msgspec
+        s = self.state
+        if cmd.op in ("pause", "resume"):
+            s = msgspec.structs.replace(s, paused=cmd.op == "pause")
+        elif cmd.op == "seek":
+            s = msgspec.structs.replace(s, position_s=cmd.position_s)
+        elif cmd.op == "speed":
+            s = msgspec.structs.replace(s, speed=cmd.speed)
+        self.state = s
+        return s
 
 
 class Rig:
@@ -215,28 +228,6 @@ def test_in_a_game_the_referee_panel_asks_the_games_referee(rig):
         rig.server.referee = hook
 
 
-class FakeSim:
-    """A sim-control queryable that does every operation it is asked and says so."""
-
-    def __init__(self, bus: Bus) -> None:
-        self.requests = bus.queryable(FIELD.sim_control)
-        self.seen: list[str] = []
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._serve, daemon=True)
-        self._thread.start()
-
-    def _serve(self) -> None:
-        while not self._stop.wait(0.005):
-            for request in self.requests.drain():
-                self.seen.append(codec.decode(SimControl, request.payload).op)
-                request.reply(codec.encode(SimControlReply(ok=True, t_ns=0, paused=False,
-                                                           speed=1.0)))
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(2)
-
-
 def test_in_a_game_the_uis_reset_starts_the_games_referee_over():
     """The UI's reset puts the simulator back to the start; the game's referee (a
     ``RefereeNode`` on the stack's bus) starts the game over with it: score, stage, kick-off.
@@ -273,14 +264,15 @@ def check_reset_restarts_the_referee(rig: Rig) -> None:
     node.command(RefCommand.FORCE_START, 100_000_000)
     scored = rule(0.2, ball_x_m=geometry.half_length_m + 0.1)      # into yellow's goal
     assert scored.blue.score == 1 and scored.stage == RefStage.NORMAL_FIRST_HALF
-    sim = FakeSim(rig.stack)
+    sim = FakeQueryable(rig.stack, FIELD.sim_control, SimControl, lambda _: SimControlReply(
+        ok=True, t_ns=0, paused=False, speed=1.0))      # does every operation it is asked
     try:
         async def script(page: Page, _hello):
             return await page.act({"type": "sim", "op": "reset"})
         reply = on_page(ws_url(rig), script)
     finally:
         sim.close()
-    assert reply["ok"] and "reset" in sim.seen
+    assert reply["ok"] and "reset" in [c.op for c in sim.seen]
     wait_for(lambda: rule(0.3) is not None and node.restarts == 1, 2, "the referee's restart")
     again = rule(0.4)
     assert again.blue.score == 0 and again.yellow.score == 0

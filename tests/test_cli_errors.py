@@ -119,6 +119,8 @@ def test_a_physics_step_the_firmware_or_the_tasks_do_not_fit_is_refused(capsys):
     ["vision", "--ssl-vision", "127.0.0.1:99999", "--duration", "1"],
     ["referee", "listen", "127.0.0.1:0", "--duration", "1"],
     ["referee", "listen", "--duration", "-1"],
+    ["referee", "internal", "--half", "0"], ["referee", "internal", "--duration", "nan"],
+    ["sim", "serve", "--game", "--set", "team.robot_ids=[0, 1, 2, 3, 4, 5, 6]"],
 ])
 def test_bad_options_are_one_line(capsys, argv):
     iso = ["--set", f'bus.listen=["tcp/127.0.0.1:{free_port()}"]'] if len(argv) > 1 else []

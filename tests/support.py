@@ -134,6 +134,12 @@ class Proc:
         return self.out.read_text() + self.err.read_text()
 
 
+def port_open(port: int) -> bool:
+    """Whether something accepts TCP connections on 127.0.0.1:``port`` (a router is up)."""
+    with socket.socket() as s:
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
 def free_udp_port() -> int:
     """A UDP port on 127.0.0.1 that nobody has bound right now."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:

@@ -20,7 +20,7 @@ import time
 import msgspec
 import numpy as np
 import pytest
-from support import endpoint, free_port, process_sockets, remote_ports, wait_for
+from support import endpoint, free_port, port_open, process_sockets, remote_ports, wait_for
 
 from core import codec
 from core.bus import Bus, BusConfig
@@ -132,7 +132,7 @@ def test_stack_as_processes_through_a_router_runs_goto_3m_and_survives_a_planner
     timings: dict[str, float] = {}
     t_start = time.monotonic()
     procs(["router", "--duration", "170", "--set", f'bus.listen=["{router}"]'], "router")
-    wait_for(lambda: router_up(port), 30, "the router")   # a client fails if it is not up
+    wait_for(lambda: port_open(port), 30, "the router")   # a client fails if it is not up
     sim = procs(["sim", "serve", "--wall-clock", "--headless", "--duration", "170", *client,
                  "--set", f'realism="{scenario.realism}"', "--set", f"sim.seed={scenario.seed}",
                  "--set", f"sim_io.truth_rate_hz={TRUTH_RATE_HZ}",
@@ -254,12 +254,6 @@ def tracked_at(world: WorldState | None, x: float, y: float) -> bool:
     r = next((r for r in world.robots if r.robot_id == 0), None) if world else None
     return r is not None and math.hypot(r.x_m - x, r.y_m - y) < 0.005 and \
         math.hypot(r.vx_mps, r.vy_mps) < 0.05
-
-
-def router_up(port: int) -> bool:
-    import socket
-    with socket.socket() as s:
-        return s.connect_ex(("127.0.0.1", port)) == 0
 
 
 @pytest.mark.slow

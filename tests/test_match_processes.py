@@ -19,11 +19,10 @@ from __future__ import annotations
 
 import json
 import math
-import socket
 import time
 
 import pytest
-from support import endpoint, free_port, kickoff_legal, wait_for
+from support import endpoint, free_port, kickoff_legal, port_open, wait_for
 
 from core import codec
 from core.bus import Bus, BusConfig
@@ -99,11 +98,6 @@ class Observer:
         return [t for t in self.truth if t.t_ns <= t_ns][-1]
 
 
-def router_up(port: int) -> bool:
-    with socket.socket() as s:
-        return s.connect_ex(("127.0.0.1", port)) == 0
-
-
 def blue_touches(truth: SimTruth) -> int:
     return sum(r.ball_touches for r in truth.robots if r.team == "blue")
 
@@ -119,8 +113,8 @@ def test_a_refereed_game_with_one_process_per_stage(procs):
     life = ["--duration", str(LIFETIME_S)]
     t_start = time.monotonic()
     timings: dict[str, float] = {}
-    procs(["router", *life, "--set", f'bus.listen=["{router}"]'], "router")
-    wait_for(lambda: router_up(port), 30, "the router")
+    hub = procs(["router", *life, "--set", f'bus.listen=["{router}"]'], "router")
+    wait_for(lambda: port_open(port), 30, "the router")
     sim = procs(["sim", "serve", "--game", "--wall-clock", "--headless", *life, *client], "sim")
     referee = procs(["referee", "internal", *life, "--half", "100", *client], "referee")
     obs = Observer(router)
@@ -179,7 +173,7 @@ def test_a_refereed_game_with_one_process_per_stage(procs):
             assert proc.p.poll() is None, proc.output()
     finally:
         obs.bus.close()
-    ended = (*stack, referee, sim)
+    ended = (*stack, referee, sim, hub)
     codes = {p.out.stem: p.stop() for p in ended}
     assert all(rc == 0 for rc in codes.values()), (codes, [p.output() for p in ended])
     report = json.loads(referee.out.read_text().strip().splitlines()[-1])

@@ -6,10 +6,10 @@ truth, placing the ball through the sim-control queryable), and for blue ``track
 --play`` and ``radio``; yellow has no stack and stands in its formation (both stacks at real time
 need about 1.9 of this machine's 2 cores, our team's alone about 1.2: docs/deployment.md).
 
-The game is run as at a real field: the referee starts the game (STOP), the operator halts it
-until the team's processes are up (the UI's referee panel on ``{field}/referee/operator``), three
-of our robots are carried into the other half, the operator's STOP resumes the referee's own
-flow. The test then checks the game on the simulator's truth and the processes' own words: the
+The game is run as at a real field: three of our robots are carried into the other half (sim
+control), the referee starts the game (STOP), the operator halts it until our team's processes
+are up (the UI's referee panel on ``{field}/referee/operator``), and the operator's STOP resumes
+the referee's own flow. The test then checks the game on the simulator's truth and the processes' own words: the
 referee's kick-off comes, our robots stand legally when it starts, the kick-off is taken (no
 FORCE_START for a restart not taken), our robots touch and move the ball, every referee command
 the game went through reached our planner process, and every process exits cleanly.
@@ -114,22 +114,25 @@ def test_a_refereed_game_with_one_process_per_stage(procs):
     t_start = time.monotonic()
     timings: dict[str, float] = {}
     hub = procs(["router", *life, "--set", f'bus.listen=["{router}"]'], "router")
-    wait_for(lambda: port_open(port), 30, "the router")
+    wait_for(lambda: port_open(port), 60, "the router")
     sim = procs(["sim", "serve", "--game", "--wall-clock", "--headless", *life, *client], "sim")
-    referee = procs(["referee", "internal", *life, "--half", "100", *client], "referee")
     obs = Observer(router)
     stack = []
     try:
-        # the referee starts the game on the sim's first truth; the operator halts it while our
-        # team's processes come up (robots stand still in HALT)
+        # three of our robots are carried into the other half before the game starts, so the
+        # kick-off cannot start before they are back (or the referee's prepare_max_s is over)
+        wait_for(lambda: obs.collect() or obs.truth, 60, "the simulator's truth")
+        for rid, (x, y) in OFFSIDE.items():
+            obs.teleport(rid, x, y, math.pi)
+        referee = procs(["referee", "internal", *life, "--half", "100", *client], "referee")
+        # the referee starts the game on the first truth it sees; the operator halts it while
+        # our team's processes come up (robots stand still in HALT)
         wait_for(lambda: obs.command() is not None, 60, "the referee's first GameState")
         timings["referee_up_s"] = time.monotonic() - t_start
         assert obs.states[0].command == RefCommand.STOP, obs.states[0]
         obs.order(RefCommand.HALT)
         wait_for(lambda: obs.command() == RefCommand.HALT, 10, "the operator's HALT")
         assert obs.first(RefCommand.NORMAL_START) is None, "the game started before HALT"
-        for rid, (x, y) in OFFSIDE.items():
-            obs.teleport(rid, x, y, math.pi)
         for stage in ("tracker", "radio", "planner"):
             stack.append(procs([stage, *(["--play"] if stage == "planner" else []), *life,
                                 *client], stage))

@@ -9,10 +9,11 @@ need about 1.9 of this machine's 2 cores, our team's alone about 1.2: docs/deplo
 The game is run as at a real field: three of our robots are carried into the other half (sim
 control), the referee starts the game (STOP), the operator halts it until our team's processes
 are up (the UI's referee panel on ``{field}/referee/operator``), and the operator's STOP resumes
-the referee's own flow. The test then checks the game on the simulator's truth and the processes' own words: the
-referee's kick-off comes, our robots stand legally when it starts, the kick-off is taken (no
-FORCE_START for a restart not taken), our robots touch and move the ball, every referee command
-the game went through reached our planner process, and every process exits cleanly.
+the referee's own flow. The test then checks the game on the simulator's truth and the
+processes' own words: the referee's kick-off comes, our robots stand legally when it starts, the
+kick-off is taken (no FORCE_START for a restart not taken), our robots touch and move the ball,
+every referee command the game went through reached our planner process, and every process
+exits cleanly.
 """
 
 from __future__ import annotations

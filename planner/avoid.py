@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from core.clock import NS_PER_S
 from core.geometry import FieldGeometry
 from planner.config import AvoidConfig
 from planner.limits import Limits2D, solve_segments
@@ -490,7 +491,7 @@ class Avoider:
         self._kept[idx] = False
         self._kept[rob] = True
         self._kept_point[rob] = c_point[sel]
-        self._kept_switch_ns[rob] = t_eff_ns + np.rint(switch[sel] * 1e9).astype(np.int64)
+        self._kept_switch_ns[rob] = t_eff_ns + np.rint(switch[sel] * NS_PER_S).astype(np.int64)
         detour = np.zeros(n, bool)
         detour[rob] = True
         xy_robot[rob] = c_xy[sel]
@@ -529,7 +530,7 @@ class Avoider:
             owners.append(kept)
             points.append(self._kept_point[kept])
             fracs.append(np.full(len(kept), np.nan))
-            abss.append((self._kept_switch_ns[kept] - t_eff_ns) / 1e9)
+            abss.append((self._kept_switch_ns[kept] - t_eff_ns) / NS_PER_S)
             slots.append(np.ones(len(kept), int))
         owner = np.concatenate(owners)
         point = _keep_in(np.concatenate(points), owner, obs)

@@ -21,6 +21,7 @@ import numpy as np
 from ruckig import InputParameter, Ruckig, Synchronization, Trajectory
 
 from control.config import RobotConfig
+from core.clock import NS_PER_S
 from core.geometry import field
 from core.msgs import RefCommand
 from planner.config import PlannerConfig
@@ -113,7 +114,7 @@ def run(ticks: int = 200, seed: int = 7, division: str = "A", n_ours: int = 11,
     goal_pose = np.column_stack([goals_xy, rng.uniform(-math.pi, math.pi, n_ours)])
     rules = robot_rules(RefCommand.FORCE_START, "blue", np.arange(n_ours), 0, rules=cfg.rules,
                         limits=cfg.limits)
-    tick_ns = round(cfg.tick_s * 1e9)
+    tick_ns = round(cfg.tick_s * NS_PER_S)
     result: dict = {"robots_planned": n_ours, "robots_on_field": n_ours + n_opponents,
                     "ticks": ticks, "division": division, "seed": seed}
     every_tick = msgspec.structs.replace(cfg, replan_ticks=1)
@@ -136,7 +137,7 @@ def run(ticks: int = 200, seed: int = 7, division: str = "A", n_ours: int = 11,
             visible = np.ones(n_ours, bool)
             obstacles = None
             if avoid:
-                opp = opp0 + opp_vel * (t / 1e9)
+                opp = opp0 + opp_vel * (t / NS_PER_S)
                 obstacles = build_obstacles(cfg, geometry, -1, rules, pose, vel, visible, opp,
                                             opp_vel)
             args = (t, t_state, pose, vel, visible, goals, rules, obstacles)

@@ -24,6 +24,7 @@ import numpy as np
 
 from control.config import RobotConfig
 from control.kinematics import TeamWheels, WheelLayout, body_to_world, world_to_body
+from core.clock import NS_PER_S
 from core.geometry import FieldGeometry, wrap_angle
 from planner.avoid import Avoider, field_boxes, no_obstacles, push_out
 from planner.command import clamp_speed, feed_forward, feedback
@@ -182,9 +183,9 @@ class MotionPlanner:
         self._follow = [_Follow() for _ in range(n_robots)]
         # per-config constants of the tick
         self.command_latency_s = cfg.latency.radio_latency_s
-        self._vision_ns = round(cfg.latency.vision_delay_s * 1e9)
-        self._tick_ns = round(cfg.tick_s * 1e9)
-        self._t_samples = np.array([0.0, cfg.tick_s / 2, self._tick_ns / 1e9])
+        self._vision_ns = round(cfg.latency.vision_delay_s * NS_PER_S)
+        self._tick_ns = round(cfg.tick_s * NS_PER_S)
+        self._t_samples = np.array([0.0, cfg.tick_s / 2, self._tick_ns / NS_PER_S])
         self._accel = np.full(n_robots, lim.max_accel_mps2)
         self._brake = np.full(n_robots, lim.max_brake_mps2)
         self._jerk = np.full(n_robots, lim.max_jerk_mps3)
@@ -206,11 +207,11 @@ class MotionPlanner:
     def command_latency_s(self) -> float:
         """From a tick to its command taking effect on the robot (s): the radio's measurement
         once the node has one, ``latency.radio_latency_s`` before."""
-        return self._radio_ns / 1e9
+        return self._radio_ns / NS_PER_S
 
     @command_latency_s.setter
     def command_latency_s(self, value_s: float) -> None:
-        self._radio_ns = round(min(max(float(value_s), 0.0), 1.0) * 1e9)
+        self._radio_ns = round(min(max(float(value_s), 0.0), 1.0) * NS_PER_S)
 
     def planned_poses(self, t_ns: int, samples: int):
         """Each robot's plan from ``t_ns`` to its end as ``samples`` evenly spaced poses: times
@@ -219,16 +220,16 @@ class MotionPlanner:
         ref = self._ref
         if ref is None:
             return None
-        since = (t_ns - ref.t0_ns) / 1e9
+        since = (t_ns - ref.t0_ns) / NS_PER_S
         left = np.maximum(np.maximum(ref.xy.duration, ref.theta.duration) - since, 0.0)
         for i, f in enumerate(self._follow):
             if f.ref is not None and f.started:
-                left[i] = max(f.ref.duration_s - (t_ns - f.t0_ns) / 1e9, 0.0)
+                left[i] = max(f.ref.duration_s - (t_ns - f.t0_ns) / NS_PER_S, 0.0)
         dt = left[:, None] * np.linspace(0.0, 1.0, samples)
         out = _pose_segments(ref.xy, ref.theta).positions(np.maximum(since + dt, 0.0))
         for i, f in enumerate(self._follow):
             if f.ref is not None and f.started:
-                out[i] = f.ref.at((t_ns - f.t0_ns) / 1e9 + dt[i])[0]
+                out[i] = f.ref.at((t_ns - f.t0_ns) / NS_PER_S + dt[i])[0]
         return dt, out
 
     @property
@@ -255,7 +256,7 @@ class MotionPlanner:
             return z, z, z, np.zeros(self.n, bool)
         if ref.next_ns == t_eff_ns:
             return (*ref.next_state, ref.valid)
-        tau = np.array([max((t_eff_ns - ref.t0_ns) / 1e9, 0.0)])
+        tau = np.array([max((t_eff_ns - ref.t0_ns) / NS_PER_S, 0.0)])
         p, v, a = (x[:, 0, :] for x in _pose_segments(ref.xy, ref.theta).at(tau))
         return p, v, a, ref.valid
 
@@ -335,7 +336,7 @@ class MotionPlanner:
         reuse = self._reusable(keep, drive & ~brake, goal_xy, speed, avoid)
         kept = None
         if reuse is not None:
-            kept = self._ref.xy.shifted((t_eff - self._ref.t0_ns) / 1e9)
+            kept = self._ref.xy.shifted((t_eff - self._ref.t0_ns) / NS_PER_S)
         res = self.avoider.plan(t_eff, p0[:, :2], v0[:, :2], a0[:, :2], goal_xy, lim2d,
                                 obstacles, avoid, reuse, kept)
         self._ticks += 1
@@ -359,7 +360,7 @@ class MotionPlanner:
         if any_brake:
             keep_th &= ~brake
         if keep_th.all():
-            theta = self._ref.theta.shifted((t_eff - self._ref.t0_ns) / 1e9)
+            theta = self._ref.theta.shifted((t_eff - self._ref.t0_ns) / NS_PER_S)
         elif not keep_th.any():
             theta = self._theta_plans(self._all, p0, v0, a0, target[:, 2], omega_max,
                                       xy.duration, brake, any_brake)
@@ -367,7 +368,7 @@ class MotionPlanner:
             solve = (~keep_th).nonzero()[0]
             fresh = self._theta_plans(solve, p0, v0, a0, target[:, 2], omega_max, xy.duration,
                                       brake, any_brake and bool(brake[solve].any()))
-            old = self._ref.theta.shifted((t_eff - self._ref.t0_ns) / 1e9)
+            old = self._ref.theta.shifted((t_eff - self._ref.t0_ns) / NS_PER_S)
             coef, dur = old.coef.copy(), old.duration.copy()
             coef[:, solve], dur[solve] = fresh.coef, fresh.duration
             theta = Segments(coef, dur)
@@ -405,7 +406,7 @@ class MotionPlanner:
         eta = np.maximum(xy.duration, theta.duration)
         for i in following.nonzero()[0]:
             f = self._follow[i]
-            eta[i] = max(0.0, goals.refs[i].duration_s - (t_eff - f.t0_ns) / 1e9)
+            eta[i] = max(0.0, goals.refs[i].duration_s - (t_eff - f.t0_ns) / NS_PER_S)
         return TickResult(body, u, ref_eff, pred, eta, res.detour, res.t_hit_s,
                           res.candidates, t_eff, res.held)
 
@@ -443,7 +444,7 @@ class MotionPlanner:
                 f.started = self._approach_done(f, ref.start_pose, p0[i], v0[i], pred[i], t_eff)
                 f.t0_ns = t_eff
             if f.started:
-                t_ref = (t_eff - f.t0_ns) / 1e9
+                t_ref = (t_eff - f.t0_ns) / NS_PER_S
                 pr, vr, ar = ref.at([t_ref, t_ref + hold_s / 2])
                 follow_ref[i] = [pr[0], vr[1], ar[1]]
                 following[i] = True
@@ -463,7 +464,7 @@ class MotionPlanner:
         last = self._samples
         if last is not None:
             grid = av.t_s
-            when = np.minimum(np.maximum((t_eff_ns - last[0]) / 1e9 + t, 0.0), grid[-1])
+            when = np.minimum(np.maximum((t_eff_ns - last[0]) / NS_PER_S + t, 0.0), grid[-1])
             k = np.minimum(np.maximum(np.searchsorted(grid, when, side="right") - 1, 0),
                            len(grid) - 2)
             w = (when - grid[k]) / (grid[k + 1] - grid[k])
@@ -490,7 +491,7 @@ class MotionPlanner:
             f.arrived_ns = t_eff_ns
         close = (np.hypot(*(pred[:2] - start[:2])) <= fb.follow_start_tol_m
                  and abs(wrap_angle(pred[2] - start[2])) <= fb.follow_start_tol_rad)
-        return bool(close or t_eff_ns - f.arrived_ns >= fb.follow_settle_s * 1e9)
+        return bool(close or t_eff_ns - f.arrived_ns >= fb.follow_settle_s * NS_PER_S)
 
     def _brake_plans(self, xy: Plan, brake, p0, v0, a0, rules: RobotRules) -> Plan:
         """Replace the plans of robots ``brake`` with a straight-line stop at the braking limit."""

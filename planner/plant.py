@@ -13,6 +13,7 @@ from collections import deque
 
 import numpy as np
 
+from core.clock import NS_PER_S
 from core.geometry import wrap_angle
 
 
@@ -27,9 +28,9 @@ class KinematicPlant:
         self.n = len(self.pose)
         self.body = np.zeros((self.n, 3)) if body is None else np.array(body, float).reshape(-1, 3)
         self.tau_s = tau_s
-        self.cmd_delay_ns = round(cmd_delay_s * 1e9)
-        self.vision_delay_ns = round(vision_delay_s * 1e9)
-        self.dt_ns = round(dt_s * 1e9)
+        self.cmd_delay_ns = round(cmd_delay_s * NS_PER_S)
+        self.vision_delay_ns = round(vision_delay_s * NS_PER_S)
+        self.dt_ns = round(dt_s * NS_PER_S)
         self.t_ns = int(t0_ns)
         self._cmds: deque[tuple[int, np.ndarray]] = deque([(self.t_ns, self.body.copy())])
         keep = self.vision_delay_ns // self.dt_ns + 4
@@ -48,8 +49,8 @@ class KinematicPlant:
 
     def run_until(self, t_ns: int) -> None:
         """Integrate up to ``t_ns``."""
-        alpha = 1.0 if self.tau_s <= 0 else -np.expm1(-self.dt_ns / 1e9 / self.tau_s)
-        dt = self.dt_ns / 1e9
+        alpha = 1.0 if self.tau_s <= 0 else -np.expm1(-self.dt_ns / NS_PER_S / self.tau_s)
+        dt = self.dt_ns / NS_PER_S
         while self.t_ns + self.dt_ns <= t_ns:
             while len(self._cmds) > 1 and self._cmds[1][0] <= self.t_ns:
                 self._cmds.popleft()
@@ -81,7 +82,7 @@ def simulate(planner, plant: KinematicPlant, ticks: int, goals, rules, obstacles
     the true state after every tick: ``t_ns`` (T,), ``pose`` (T, N, 3), ``vel`` (T, N, 3) field
     frame, the commands ``body`` (T, N, 3) and the planner's ``eta_s`` (T, N).
     """
-    step = tick_ns if tick_ns is not None else round(planner.cfg.tick_s * 1e9)
+    step = tick_ns if tick_ns is not None else round(planner.cfg.tick_s * NS_PER_S)
     visible = np.ones(plant.n, bool)
     log: dict[str, list] = {"t_ns": [], "pose": [], "vel": [], "body": [], "eta_s": []}
     for _ in range(ticks):

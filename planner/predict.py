@@ -7,6 +7,7 @@ import math
 import numpy as np
 
 from control.kinematics import body_to_world, world_to_body
+from core.clock import NS_PER_S
 from core.geometry import wrap_angle
 
 
@@ -77,7 +78,7 @@ class LatencyPredictor:
             # the model's velocity at t_state, unless the measurement disagrees
             k0 = before[-1]
             u0 = self._u[k0]
-            b_model = u0 + (self._b[k0] - u0) * self._decay((t_state_ns - times[k0]) / 1e9)
+            b_model = u0 + (self._b[k0] - u0) * self._decay((t_state_ns - times[k0]) / NS_PER_S)
             err = b_model - b_meas
             agree = (self._valid[k0] & (np.hypot(err[:, 0], err[:, 1]) <= self.reset_mps)
                      & (np.abs(err[:, 2]) <= self.reset_radps))
@@ -88,14 +89,14 @@ class LatencyPredictor:
             b = b_meas
             k0 = known[0] if known else h
             t_from = min(t_eff_ns, times[k0]) if known else t_eff_ns
-            p += vel * (max(t_from - t_state_ns, 0) / 1e9)
+            p += vel * (max(t_from - t_state_ns, 0) / NS_PER_S)
         ks, durs = [], []
         for k in range(k0, h):
             end = times[k + 1] if k + 1 < h and times[k + 1] < t_eff_ns else t_eff_ns
             begin = times[k] if times[k] > t_from else t_from
             if end > begin:
                 ks.append(k)
-                durs.append((end - begin) / 1e9)
+                durs.append((end - begin) / NS_PER_S)
         if ks:
             u = self._u[ks]                                                    # (L, N, 3)
             valid = self._valid[ks]

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from control.config import RobotConfig
+from core.clock import NS_PER_S
 from core.geometry import field
 from core.msgs import RefCommand
 from planner.avoid import clearance, first_collision, push_out
@@ -186,10 +187,10 @@ def _drive(start, goal, obstacles_xy, obstacles_vel, ticks, keeper=9, command=No
     def obstacles(t_ns, pose, vel):
         seen = plant.t_ns - plant.vision_delay_ns
         return build_obstacles(CFG, GEO, -1, rules, pose, vel, np.ones(n, bool),
-                               o0 + ov * (seen / 1e9), ov)
+                               o0 + ov * (seen / NS_PER_S), ov)
 
     log = simulate(planner, plant, ticks, Goals.poses(np.atleast_2d(goal)), rules, obstacles)
-    t = log["t_ns"] / 1e9
+    t = log["t_ns"] / NS_PER_S
     obs_path = o0[None] + ov[None] * t[:, None, None]
     return log, obs_path
 

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from control.config import RobotConfig
+from core.clock import NS_PER_S
 from core.msgs import (
     CircleGoal,
     LineGoal,
@@ -125,7 +126,7 @@ def test_paper_line_with_the_papers_90_ms_drive_and_40_ms_delay():
     cross = (pos[:, :2] - P0) @ np.array([-u[1], u[0]])
     assert np.abs(cross).max() < 1e-4
     along = (pos[:, :2] - P0) @ u
-    t = log["t_ns"] / 1e9
+    t = log["t_ns"] / NS_PER_S
     ref_along = (ref.at(t - t[0])[0][:, :2] - P0) @ u
     assert np.abs(along - ref_along).max() < 0.02                      # on schedule too
     assert np.hypot(*(pos[-1, :2] - P1)) < 1e-3

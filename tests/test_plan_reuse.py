@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from control.config import RobotConfig
+from core.clock import NS_PER_S
 from core.geometry import field
 from core.msgs import RefCommand
 from planner.config import PlannerConfig
@@ -19,7 +20,7 @@ from planner.solver import RuckigSolver
 CFG = PlannerConfig()
 ROBOT = RobotConfig()
 GEO = field("B")
-TICK_NS = round(CFG.tick_s * 1e9)
+TICK_NS = round(CFG.tick_s * NS_PER_S)
 START = np.array([[-2.0, -1.0, 0.0], [0.0, -1.5, 0.5], [1.5, 1.0, -1.0]])
 GOAL = np.array([[1.0, -1.0, 0.3], [0.0, 1.2, 0.5], [-0.5, 0.2, 2.0]])
 

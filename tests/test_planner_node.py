@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 from control.config import RobotConfig
 from control.kinematics import WheelLayout, saturate
 from core.bus import Bus
+from core.clock import NS_PER_S
 from core.codec import encode
 from core.geometry import field
 from core.keys import FieldKeys, TeamKeys, key_id
@@ -42,7 +43,7 @@ from radio.node import RadioNode
 
 CFG = PlannerConfig()
 GEO = field("B")
-TICK_NS = round(CFG.tick_s * 1e9)
+TICK_NS = round(CFG.tick_s * NS_PER_S)
 #: a three-wheeled robot with smaller, slower wheels beside the default four-wheeled one
 TRIKE = RobotConfig(wheel_angles_deg=(0.0, 120.0, 240.0), wheel_distance_m=0.07,
                     wheel_radius_m=0.025, max_wheel_speed_radps=90.0)
@@ -212,7 +213,7 @@ def test_plans_are_published_at_the_plan_rate_and_end_at_the_goal(loop):
     dts = [s.dt_s for s in last.samples]
     assert dts[0] == 0.0 and np.all(np.diff(dts) > 0)           # from now to the plan's end
     node = loop.teams["blue"][1]
-    since_s = (node.last.t_eff_ns - last.t_ns) / 1e9
+    since_s = (node.last.t_eff_ns - last.t_ns) / NS_PER_S
     assert dts[-1] - since_s == pytest.approx(float(node.last.eta_s[0]), abs=0.02)
 
 
@@ -226,7 +227,7 @@ def test_the_measured_latency_replaces_the_prior_and_absurd_ones_are_clamped(loo
                                                   round_trip_s=0.034))
     loop.run(2)
     assert node.command_latency_s == pytest.approx(0.017)
-    assert node.last.t_eff_ns == loop.t - TICK_NS + round(0.017 * 1e9)
+    assert node.last.t_eff_ns == loop.t - TICK_NS + round(0.017 * NS_PER_S)
     loop.bus.publish(keys.latency, CommandLatency(t_ns=loop.t, one_way_s=1.7e308,
                                                   round_trip_s=1.7e308))
     loop.run(2)

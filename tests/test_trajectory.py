@@ -14,6 +14,7 @@ from ruckig import InputParameter, Ruckig, Synchronization, Trajectory
 
 from control.config import RobotConfig
 from control.kinematics import WheelLayout, world_to_body
+from core.clock import NS_PER_S
 from core.config import ConfigError, load
 from core.msgs import RefCommand
 from planner.command import feed_forward
@@ -328,7 +329,7 @@ def test_closed_loop_go_to_pose_is_stable_and_arrives(tau_s, model_tau_s, delay_
     goal = np.array([1.5, 0.0, math.radians(90)])
     log = simulate(planner, plant, 300, Goals.poses([goal], avoid=False), rules)
     eta = log["eta_s"][0, 0]
-    t = log["t_ns"] / 1e9
+    t = log["t_ns"] / NS_PER_S
     err = np.hypot(*(log["pose"][:, 0, :2] - goal[:2]).T)
     ang = np.abs(np.angle(np.exp(1j * (log["pose"][:, 0, 2] - goal[2]))))
     inside = (err < 0.01) & (ang < math.radians(1))

@@ -23,14 +23,14 @@ import numpy as np
 from core.clock import NS_PER_S
 from core.geometry import FieldGeometry
 from planner.config import AvoidConfig
+from planner.jit import kernels
 from planner.limits import Limits2D, solve_segments
-from planner.obstacles import KeepIn, ObstacleKind, Obstacles
+from planner.obstacles import _DEEPER_TOL_M, KeepIn, ObstacleKind, Obstacles
 from planner.segments import Plan, Segments, concat_plans
 from planner.solver import RuckigSolver
 
 _BIG = 1e9
 _INF = np.array([np.inf])
-_DEEPER_TOL_M = 1e-4
 _ESCAPES = 8  # escape directions tried when a robot starts inside an obstacle
 
 
@@ -143,31 +143,27 @@ def first_collision(pos, t_s, owner, obs: Obstacles, k_moving: int | None = None
     xy = np.asarray(pos, dtype=float).transpose(0, 2, 1)                  # (M, 2, K)
     m, _, k = xy.shape
     x, y = xy[:, 0], xy[:, 1]                                             # (M, K)
-    owner = np.asarray(owner)
+    owner = np.asarray(owner, dtype=np.int64)
     r = obs.robot_radius_m[owner]
-    first = np.full(m, k)
-    inside = np.zeros(m, bool)
     km = k if k_moving is None else k_moving
     others = obs.statics
     tracks = obs.tracks(t_s[:km]) if m else None
     if tracks is not None:
-        # every moving point (circles, teammates' paths) in one batch
-        kq = tracks.centres.shape[2]
-        seen = xy[:, :, :kq]
-        lo, hi = np.minimum.reduce(seen, axis=2), np.maximum.reduce(seen, axis=2)
-        meet = (lo[:, None, :] <= tracks.hi) & (hi[:, None, :] >= tracks.lo)
-        pm, pq = (tracks.mask[owner] & meet[..., 0] & meet[..., 1]).nonzero()
-        if len(pm):
-            d = seen[pm] - tracks.centres[pq]
-            d *= d
-            g = None if tracks.grow is None else tracks.grow[pq]
-            gap = np.sqrt(d[:, 0] + d[:, 1]) - r[pm][:, None] - tracks.need[pq]
-            hit, start = _first_hits(gap, k, g)
-            np.minimum.at(first, pm, hit)
-            if start is not None:
-                inside[pm[start]] = True
-    span = (np.minimum.reduce(xy, axis=2), np.maximum.reduce(xy, axis=2)) if others else None
+        # every moving point (circles, teammates' paths) in one compiled pass
+        grow = tracks.grow
+        first, inside = kernels().track_hits(
+            xy, owner, r, tracks.centres, tracks.need,
+            tracks.need if grow is None else grow, grow is not None, tracks.mask, tracks.lo,
+            tracks.hi, k, _DEEPER_TOL_M)
+    else:
+        first = np.full(m, k)
+        inside = np.zeros(m, bool)
+    span = None
     for kind, olo, ohi in others:
+        if kind.check(xy, owner, r, first, inside):
+            continue
+        if span is None:
+            span = np.minimum.reduce(xy, axis=2), np.maximum.reduce(xy, axis=2)
         pm, pq = _pairs(kind, olo, ohi, *span, kind.mask[owner], r)
         if not len(pm):
             continue

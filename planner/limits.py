@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from core.geometry import angle_diff
+from planner.jit import kernels
 from planner.segments import Segments
 from planner.solver import RuckigSolver
 
@@ -49,58 +50,14 @@ def split_limits(disp, v0, a0, speed, accel, brake, jerk) -> AxisLimits:
     clipped into the box (velocity stays continuous); if |v0| exceeds ``speed``, ψ follows v0 so
     Ruckig brakes along a straight line.
     """
-    spd, acc, brk, jrk = (np.asarray(x, dtype=float).reshape(-1, 1)
-                          for x in (speed, accel, brake, jerk))
-    return _split(disp, v0, a0, spd, acc, brk, jrk)
-
-
-def _split(disp, v0, a0, spd, acc, brk, jrk) -> AxisLimits:
-    """``split_limits`` with the limits as columns (M, 1) or (1, 1)."""
+    spd, acc, brk, jrk = (np.asarray(x, dtype=float).reshape(-1) for x in (speed, accel,
+                                                                          brake, jerk))
     disp = np.asarray(disp, dtype=float)
-    v0 = np.asarray(v0, dtype=float)
-    a0 = np.asarray(a0, dtype=float)
-    toward_pos = disp >= 0.0
-    up_lim = np.where(toward_pos, acc, brk)                          # toward +axis
-    down_lim = np.where(toward_pos, brk, acc)                        # toward -axis
-    av, aa = np.abs(v0), np.abs(a0)
-    nv = av / spd
-    side = np.where(a0 >= 0.0, up_lim, down_lim)
-    root = np.sqrt(v0 * v0 + 2.0 * spd * a0 * a0 / jrk)
-    need = np.maximum(np.maximum(aa / side, nv),
-                      (np.where(a0 * v0 > 0.0, av, -av) + root) / (2.0 * spd))
-    c_lo = need[:, 0]
-    c_hi = np.sqrt(np.maximum(1.0 - need[:, 1] ** 2, 0.0))
-    ok = (need[:, 1] <= 1.0) & (c_lo <= c_hi)
-    all_ok = bool(ok.all())
-    if not all_ok:
-        vel_ok = nv[:, 0] ** 2 + nv[:, 1] ** 2 <= 1.0
-        c_lo = np.where(ok, c_lo, nv[:, 0])
-        c_hi = np.where(ok, c_hi, np.sqrt(np.maximum(1.0 - nv[:, 1] ** 2, 0.0)))
-    dist = np.hypot(disp[:, 0], disp[:, 1])
-    v_abs = np.hypot(v0[:, 0], v0[:, 1])
-    c_vel = np.where(v_abs > 1e-9, av[:, 0] / np.maximum(v_abs, 1e-12), math.sqrt(0.5))
-    c_des = np.where(dist > 1e-9, np.abs(disp[:, 0]) / np.maximum(dist, 1e-12), c_vel)
-    c = np.minimum(np.maximum(c_des, c_lo), np.maximum(c_lo, c_hi))
-    if not all_ok:
-        over = ~ok & ~vel_ok
-        c = np.where(over, c_vel, c)
-    share = np.empty_like(disp)
-    share[:, 0] = np.minimum(np.maximum(c, _C_MIN), _C_MAX)
-    share[:, 1] = np.sqrt(1.0 - share[:, 0] * share[:, 0])
-    vmax = spd * share
-    jmax = jrk * share
-    up = up_lim * share
-    down = down_lim * share
-    a_fit = np.minimum(np.maximum(a0, -down), up)
-    cut = a_fit * v0 > 0.0
-    if not all_ok:
-        cut &= ~over[:, None]
-    if cut.any():
-        a_cap = np.sqrt(2.0 * jmax * np.maximum(vmax - av, 0.0))
-        a_fit = np.where(cut, np.minimum(np.maximum(a_fit, -a_cap), a_cap), a_fit)
-    v_fit = np.where(av <= vmax * (1.0 + 1e-9), np.minimum(np.maximum(v0, -vmax), vmax), v0)
-    return AxisLimits(v0=v_fit, vmax=vmax, amax=up, amin=-down, jmax=jmax, a0=a_fit,
-                      share=share)
+    rows, share = kernels().split_rows(np.zeros_like(disp), np.asarray(v0, dtype=float),
+                                       np.asarray(a0, dtype=float), disp, spd, acc, brk, jrk,
+                                       _C_MIN, _C_MAX)
+    return AxisLimits(v0=rows[1], vmax=rows[4], amax=rows[5], amin=rows[6], jmax=rows[7],
+                      a0=rows[2], share=share)
 
 
 def brake_limits(v0, a0, decel, jerk):
@@ -140,6 +97,9 @@ class Limits2D:
 
 
 def solve_segments(solver: RuckigSolver, p0, v0, a0, goal, lim: Limits2D) -> Segments:
-    """Time-optimal direct translations (M) from (p0, v0, a0) to rest at ``goal``, split limits."""
-    ax = _split(goal - p0, v0, a0, *lim.columns)
-    return solver.solve(p0, ax.v0, ax.a0, goal, ax.vmax, ax.amax, ax.amin, ax.jmax)
+    """Time-optimal direct translations (M) from (p0, v0, a0) to rest at ``goal``, split limits
+    (the split and the Ruckig inputs in one compiled call)."""
+    c = lim.columns
+    rows, _ = kernels().split_rows(p0, v0, a0, goal, c[0, :, 0], c[1, :, 0], c[2, :, 0],
+                                   c[3, :, 0], _C_MIN, _C_MAX)
+    return solver.solve_rows(rows)

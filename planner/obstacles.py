@@ -20,6 +20,9 @@ from functools import cached_property
 
 import numpy as np
 
+from planner.jit import kernels
+
+_DEEPER_TOL_M = 1e-4  # escape rule: a robot inside gets closer when its gap shrinks by more
 _STATIC_MPS = 0.3  # circles slower than this are standing: no growing margin, goals pushed off
 _NOW = np.zeros(1)
 
@@ -66,6 +69,14 @@ class ObstacleKind:
         """Distance (and with ``grad`` its gradient x, y) of points (P, 1) to where obstacle q
         rests."""
         return self.distance(x, y, q, _NOW, grad=grad)
+
+    def check(self, xy, owner, radius, first, inside) -> bool:
+        """For a static kind with a compiled collision check: lower ``first`` (M,) to the first
+        sample of plans ``xy`` (M, 2, K) of robots ``owner`` (M,), radii ``radius`` (M,), that
+        collides with one of these obstacles (escape rule included), mark ``inside`` (M,) where
+        the first sample violates one, and return True. False (the default): the collision
+        check uses ``distance`` (numpy), which gives the same result."""
+        return False
 
     def exit(self, p, q, need, lo, hi):
         """Points (P, 2) inside obstacles q (P,) moved out to clearance ``need`` (P,) (robot
@@ -229,6 +240,11 @@ class Boxes(ObstacleKind):
     def need(self, q, t_s):
         return self.margin[q][:, None]
 
+    def check(self, xy, owner, radius, first, inside) -> bool:
+        kernels().box_hits(xy, owner, radius, self.rects, self.margin, self.mask, first,
+                           inside, _DEEPER_TOL_M)
+        return True
+
     def bounds(self, t_s):
         m = self.margin[:, None]
         return self.rects[:, [0, 2]] - m, self.rects[:, [1, 3]] + m
@@ -297,6 +313,11 @@ class KeepIn(ObstacleKind):
 
     def need(self, q, t_s):
         return np.full((len(q), 1), self.margin_m)
+
+    def check(self, xy, owner, radius, first, inside) -> bool:
+        kernels().keep_in_hits(xy, owner, radius, self.box, self.margin_m, self.mask, first,
+                               inside, _DEEPER_TOL_M)
+        return True
 
     def bounds(self, t_s):
         """Inverted (the obstacle is outside): lo/hi of the free area less the margin."""

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-_BIN_MIN = 8  # sorted sample times from which Segments bins segment starts instead of comparing
+from planner.jit import kernels
 
 
 @dataclass(frozen=True)
@@ -34,22 +34,12 @@ class Segments:
         return self.coef.shape[1]
 
     def _index(self, t):
-        """Flat index (M, D, K) into ``coef[q].reshape(-1)`` of the segment each time is in: the
-        last one starting at or before it. Times (K,) sorted ascending are binned once per
-        segment start (``searchsorted`` + ``bincount``) instead of comparing every pair."""
+        """Flat index (M, D, K) into ``coef[q].reshape(-1)`` of the segment each time (K,) or
+        (M, K) is in: the last one starting at or before it."""
         _, m, d, s = self.coef.shape
-        rows = m * d
-        if t.ndim == 1 and len(t) >= _BIN_MIN and rows and (t[1:] >= t[:-1]).all():
-            k = len(t)
-            pos = t.searchsorted(self.coef[0].reshape(rows, s))
-            pos += np.arange(0, rows * (k + 1), k + 1)[:, None]
-            idx = np.bincount(pos.reshape(-1), minlength=rows * (k + 1)).reshape(rows, k + 1)
-            idx = np.add.accumulate(idx[:, :k], axis=1)
-            idx += np.arange(-1, rows * s - 1, s)[:, None]
-            return idx.reshape(m, d, k)
         tk = t if t.ndim == 1 else t[:, None, None, :]
         idx = np.count_nonzero(self.coef[0][..., None] <= tk, axis=2)          # (M, D, K)
-        idx += np.arange(-1, rows * s - 1, s).reshape(m, d, 1)
+        idx += np.arange(-1, m * d * s - 1, s).reshape(m, d, 1)
         return idx
 
     def _gather(self, t_s):
@@ -62,7 +52,10 @@ class Segments:
     def at(self, t_s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Position, velocity, acceleration (M, K, D) at times ``t_s`` ≥ 0 of shape (K,) or
         (M, K). After the end the final acceleration is held (0 for our targets), exactly like
-        ``Trajectory.at_time``."""
+        ``Trajectory.at_time``. Sorted times (K,) are sampled by the compiled kernel."""
+        t = _sorted_times(t_s)
+        if t is not None:
+            return kernels().sample(self.coef, t, True)
         dt, p0, v0, a0, j = self._gather(t_s)
         acc = a0 + dt * j
         vel = v0 + dt * (a0 + acc) * 0.5
@@ -71,6 +64,9 @@ class Segments:
 
     def positions(self, t_s) -> np.ndarray:
         """Positions only (M, K, D) (see ``at``)."""
+        t = _sorted_times(t_s)
+        if t is not None:
+            return kernels().sample(self.coef, t, False)[0]
         dt, p0, v0, a0, j = self._gather(t_s)
         pos = p0 + dt * (v0 + dt * (a0 * 0.5 + dt * j * (1.0 / 6.0)))
         return pos.transpose(0, 2, 1)
@@ -100,29 +96,20 @@ class Segments:
     def state_at(self, t_s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Position, velocity, acceleration (M, D) of each trajectory at its own time ``t_s``
         (M,) ≥ 0 (see ``at``)."""
-        t = np.asarray(t_s, dtype=float)
-        _, m, d, s = self.coef.shape
-        idx = np.count_nonzero(self.coef[0] <= t[:, None, None], axis=2)            # (M, D)
-        idx += np.arange(-1, m * d * s - 1, s).reshape(m, d)
-        _, p0, v0, a0, j = seg = self.coef.reshape(5, -1).take(idx, axis=1)
-        dt = t[:, None] - seg[0]
-        acc = a0 + dt * j
-        vel = v0 + dt * (a0 + acc) * 0.5
-        pos = p0 + dt * (v0 + dt * (a0 * 0.5 + dt * j * (1.0 / 6.0)))
-        return pos, vel, acc
+        return kernels().state_at(self.coef, np.asarray(t_s, dtype=float))
 
     def peak_speed(self) -> np.ndarray:
         """Upper bound (M,) of the speed |v| over each trajectory (per-axis peaks combined)."""
-        t0, _, v, a, j = self.coef
-        seg_len = np.empty_like(t0)
-        np.subtract(t0[..., 1:], t0[..., :-1], out=seg_len[..., :-1])
-        seg_len[..., -1] = 0.0
-        jerky = j != 0.0
-        tau = -a / np.where(jerky, j, 1.0)
-        tau = np.where(jerky & (tau > 0.0) & (tau < seg_len), tau, 0.0)
-        v_int = v + tau * (a + tau * j * 0.5)
-        peak = np.maximum.reduce(np.maximum(np.abs(v), np.abs(v_int)), axis=-1)
-        return np.sqrt((peak * peak).sum(axis=-1))
+        return kernels().peak_speed(self.coef)
+
+
+def _sorted_times(t_s) -> np.ndarray | None:
+    """``t_s`` as a float array if it is one sorted row of times (K,) (what the kernel
+    samples), else None."""
+    t = np.asarray(t_s, dtype=float)
+    if t.ndim == 1 and (len(t) < 2 or (t[1:] >= t[:-1]).all()):
+        return t
+    return None
 
 
 def concat(parts: list[Segments]) -> Segments:

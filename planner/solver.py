@@ -87,10 +87,15 @@ class RuckigSolver:
         (what ``Trajectory.at_time`` evaluates from). Raises ``ValueError`` naming the row when
         Ruckig rejects an input.
         """
-        p0 = np.asarray(p0, dtype=float)
         m = len(p0)
-        rows = np.concatenate((p0, v0, a0, target, vmax, amax, amin, jmax),
-                              dtype=float).reshape(8, m, self.dofs).tolist()
+        return self.solve_rows(np.concatenate((p0, v0, a0, target, vmax, amax, amin, jmax),
+                                              dtype=float).reshape(8, m, self.dofs),
+                               min_duration)
+
+    def solve_rows(self, inputs: np.ndarray, min_duration=None) -> Segments:
+        """``solve`` with its eight arguments stacked in ``inputs`` (8, M, D)."""
+        m = inputs.shape[1]
+        rows = inputs.tolist()
         mins = None if min_duration is None else np.asarray(min_duration, float).tolist()
         inp, traj, otg = self._inp, self._traj, self._otg
         working = Result.Working

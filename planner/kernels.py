@@ -1,0 +1,305 @@
+"""Compiled (numba) inner loops of the planner tick: the 2-D limit split, sampling of
+constant-jerk segments, speed bounds and the collision check of moving points.
+
+Each kernel does, row by row in compiled code, exactly the arithmetic of the numpy form it
+replaces (same operations in the same order, no fast-math), so the results are equal to the
+last bit; what it saves is the call overhead of the dozens of numpy calls on arrays of 10–40
+rows (docs/planner.md, "Compiled kernels"). Imported lazily (``planner.jit``) so that only a
+process that plans pays numba's import; compiled once and cached on disk (``cache=True``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+_JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
+# explicit signatures of any memory layout ("A"): one compiled version per kernel, loaded from
+# the cache when this module is imported, whatever views the callers pass
+_F1, _F2, _F3, _F4 = "f8[:]", "f8[:, :]", "f8[:, :, :]", "f8[:, :, :, :]"
+
+
+@njit(f"({_F2}, {_F2}, {_F2}, {_F2}, {_F1}, {_F1}, {_F1}, {_F1}, f8, f8)", **_JIT)
+def split_rows(p0, v0, a0, goal, spd, acc, brk, jrk, c_min, c_max):
+    """``planner.limits.split_limits`` for M rows, and the Ruckig inputs in one array.
+
+    Start states ``p0``, ``v0``, ``a0`` and ``goal`` (M, 2); limits (M,) or (1,). Returns
+    (8, M, 2): p0, fitted v0, fitted a0, goal, vmax, amax, amin, jmax (the order of
+    ``RuckigSolver.solve``'s arguments), and the shares (M, 2).
+    """
+    m = p0.shape[0]
+    out = np.empty((8, m, 2))
+    share = np.empty((m, 2))
+    up_l = np.empty(2)
+    down_l = np.empty(2)
+    need = np.empty(2)
+    nv = np.empty(2)
+    for i in range(m):
+        s_ = spd[i if spd.shape[0] > 1 else 0]
+        ac = acc[i if acc.shape[0] > 1 else 0]
+        br = brk[i if brk.shape[0] > 1 else 0]
+        jr = jrk[i if jrk.shape[0] > 1 else 0]
+        d0 = goal[i, 0] - p0[i, 0]
+        d1 = goal[i, 1] - p0[i, 1]
+        for j in range(2):
+            dj = d0 if j == 0 else d1
+            if dj >= 0.0:
+                up_l[j], down_l[j] = ac, br
+            else:
+                up_l[j], down_l[j] = br, ac
+            vj, aj = v0[i, j], a0[i, j]
+            av, aa = abs(vj), abs(aj)
+            nv[j] = av / s_
+            side = up_l[j] if aj >= 0.0 else down_l[j]
+            root = math.sqrt(vj * vj + 2.0 * s_ * aj * aj / jr)
+            lead = (av if aj * vj > 0.0 else -av)
+            need[j] = max(max(aa / side, nv[j]), (lead + root) / (2.0 * s_))
+        c_lo = need[0]
+        c_hi = math.sqrt(max(1.0 - need[1] * need[1], 0.0))
+        ok = (need[1] <= 1.0) and (c_lo <= c_hi)
+        over = False
+        if not ok:
+            vel_ok = nv[0] * nv[0] + nv[1] * nv[1] <= 1.0
+            c_lo = nv[0]
+            c_hi = math.sqrt(max(1.0 - nv[1] * nv[1], 0.0))
+            over = not vel_ok
+        dist = math.hypot(d0, d1)
+        v_abs = math.hypot(v0[i, 0], v0[i, 1])
+        c_vel = abs(v0[i, 0]) / max(v_abs, 1e-12) if v_abs > 1e-9 else math.sqrt(0.5)
+        c_des = abs(d0) / max(dist, 1e-12) if dist > 1e-9 else c_vel
+        c = min(max(c_des, c_lo), max(c_lo, c_hi))
+        if over:
+            c = c_vel
+        sh0 = min(max(c, c_min), c_max)
+        share[i, 0] = sh0
+        share[i, 1] = math.sqrt(1.0 - sh0 * sh0)
+        for j in range(2):
+            f = share[i, j]
+            vj = v0[i, j]
+            av = abs(vj)
+            vmax = s_ * f
+            jmax = jr * f
+            up = up_l[j] * f
+            down = down_l[j] * f
+            a_fit = min(max(a0[i, j], -down), up)
+            if a_fit * vj > 0.0 and not over:
+                a_cap = math.sqrt(2.0 * jmax * max(vmax - av, 0.0))
+                a_fit = min(max(a_fit, -a_cap), a_cap)
+            v_fit = min(max(vj, -vmax), vmax) if av <= vmax * (1.0 + 1e-9) else vj
+            out[0, i, j] = p0[i, j]
+            out[1, i, j] = v_fit
+            out[2, i, j] = a_fit
+            out[3, i, j] = goal[i, j]
+            out[4, i, j] = vmax
+            out[5, i, j] = up
+            out[6, i, j] = -down
+            out[7, i, j] = jmax
+    return out, share
+
+
+@njit("i8(f8[:], f8, i8)", **_JIT)
+def _find(starts, t, s):
+    """Index of the last of ``s`` non-decreasing ``starts`` at or before ``t`` (at least 0)."""
+    idx = 0
+    while idx + 1 < s and starts[idx + 1] <= t:
+        idx += 1
+    return idx
+
+
+@njit(f"({_F4}, {_F1}, b1)", **_JIT)
+def sample(coef, t, derivatives):
+    """Positions (and with ``derivatives`` velocities and accelerations) (M, K, D) of the
+    ``Segments`` ``coef`` (5, M, D, S) at sorted times ``t`` (K,)."""
+    _, m, d, s = coef.shape
+    k = t.shape[0]
+    pos = np.empty((m, k, d))
+    vel = np.empty((m, k, d) if derivatives else (0, 0, 0))
+    acc = np.empty((m, k, d) if derivatives else (0, 0, 0))
+    for i in range(m):
+        for q in range(d):
+            idx = 0
+            for n in range(k):
+                tn = t[n]
+                while idx + 1 < s and coef[0, i, q, idx + 1] <= tn:
+                    idx += 1
+                dt = tn - coef[0, i, q, idx]
+                p0 = coef[1, i, q, idx]
+                v0 = coef[2, i, q, idx]
+                a0 = coef[3, i, q, idx]
+                j = coef[4, i, q, idx]
+                pos[i, n, q] = p0 + dt * (v0 + dt * (a0 * 0.5 + dt * j * (1.0 / 6.0)))
+                if derivatives:
+                    a = a0 + dt * j
+                    acc[i, n, q] = a
+                    vel[i, n, q] = v0 + dt * (a0 + a) * 0.5
+    return pos, vel, acc
+
+
+@njit(f"({_F4}, {_F1})", **_JIT)
+def state_at(coef, t):
+    """Position, velocity, acceleration (M, D) of each trajectory of ``coef`` at its own time
+    ``t`` (M,)."""
+    _, m, d, s = coef.shape
+    pos = np.empty((m, d))
+    vel = np.empty((m, d))
+    acc = np.empty((m, d))
+    for i in range(m):
+        for q in range(d):
+            idx = _find(coef[0, i, q], t[i], s)
+            dt = t[i] - coef[0, i, q, idx]
+            p0 = coef[1, i, q, idx]
+            v0 = coef[2, i, q, idx]
+            a0 = coef[3, i, q, idx]
+            j = coef[4, i, q, idx]
+            a = a0 + dt * j
+            acc[i, q] = a
+            vel[i, q] = v0 + dt * (a0 + a) * 0.5
+            pos[i, q] = p0 + dt * (v0 + dt * (a0 * 0.5 + dt * j * (1.0 / 6.0)))
+    return pos, vel, acc
+
+
+@njit(f"({_F4},)", **_JIT)
+def peak_speed(coef):
+    """``Segments.peak_speed``: per trajectory the per-axis speed peaks combined (M,)."""
+    _, m, d, s = coef.shape
+    out = np.empty(m)
+    for i in range(m):
+        total = 0.0
+        for q in range(d):
+            peak = 0.0
+            for n in range(s):
+                v = coef[2, i, q, n]
+                a = coef[3, i, q, n]
+                j = coef[4, i, q, n]
+                seg_len = coef[0, i, q, n + 1] - coef[0, i, q, n] if n + 1 < s else 0.0
+                tau = 0.0
+                if j != 0.0:
+                    tau = -a / j
+                    if not (tau > 0.0 and tau < seg_len):
+                        tau = 0.0
+                v_int = v + tau * (a + tau * j * 0.5)
+                peak = max(peak, max(abs(v), abs(v_int)))
+            total += peak * peak
+        out[i] = math.sqrt(total)
+    return out
+
+
+@njit(f"i8({_F1}, {_F1}, b1, i8, i8, f8)", **_JIT)
+def _first_hit(gap, grow, has_grow, k, none, tol_m):
+    """The first of ``k`` samples of ``gap`` that counts as a collision (``none`` if none),
+    with the escape rule of ``planner.avoid._hits``: when the first sample is violated, a
+    violation counts only once the robot was clear, or where it gets closer (``gap`` plus
+    its growing part ``grow`` if ``has_grow`` shrinking by more than ``tol_m``)."""
+    if not gap[0] < 0.0:                   # (NaN as numpy's ``gap < 0`` takes it: not violated)
+        for n in range(1, k):
+            if gap[n] < 0.0:
+                return n
+        return none
+    ever_clear = False
+    for n in range(1, k):
+        if not gap[n] < 0.0:
+            ever_clear = True
+            continue
+        now = gap[n] + grow[n] if has_grow else gap[n]
+        before = gap[n - 1] + grow[n - 1] if has_grow else gap[n - 1]
+        if ever_clear or now < before - tol_m:
+            return n
+    return none
+
+
+@njit(f"({_F3}, i8[:], {_F1}, {_F3}, {_F2}, {_F2}, b1, b1[:, :], {_F2}, {_F2}, i8, f8)",
+      **_JIT)
+def track_hits(xy, owner, radius, centres, need, grow, has_grow, mask, lo, hi, none,
+               tol_m):
+    """The moving-point part of ``planner.avoid.first_collision``: for plans ``xy`` (M, 2, K)
+    of robots ``owner`` (M,) with radii ``radius`` (M,), against tracks ``centres`` (Q, 2, Kq)
+    with clearance ``need`` (Q, Kq) (its growing part ``grow``, used if ``has_grow``), for
+    the pairs in ``mask`` (N, Q) whose reach ``lo``/``hi`` (Q, 2) meets the plan's span:
+    the first colliding sample per plan (``none`` if none; the escape rule of
+    ``planner.avoid._hits``) and whether the first sample violates one (M,)."""
+    m = xy.shape[0]
+    q_n, _, kq = centres.shape
+    first = np.full(m, none, np.int64)
+    inside = np.zeros(m, np.bool_)
+    gap = np.empty(kq)
+    for i in range(m):
+        x_lo = x_hi = xy[i, 0, 0]
+        y_lo = y_hi = xy[i, 1, 0]
+        for n in range(1, kq):
+            x_lo = min(x_lo, xy[i, 0, n])
+            x_hi = max(x_hi, xy[i, 0, n])
+            y_lo = min(y_lo, xy[i, 1, n])
+            y_hi = max(y_hi, xy[i, 1, n])
+        row = mask[owner[i]]
+        r = radius[i]
+        for q in range(q_n):
+            if not row[q]:
+                continue
+            if not (x_lo <= hi[q, 0] and x_hi >= lo[q, 0] and y_lo <= hi[q, 1]
+                    and y_hi >= lo[q, 1]):
+                continue
+            for n in range(kq):
+                dx = xy[i, 0, n] - centres[q, 0, n]
+                dy = xy[i, 1, n] - centres[q, 1, n]
+                gap[n] = math.sqrt(dx * dx + dy * dy) - r - need[q, n]
+            hit = _first_hit(gap, grow[q], has_grow, kq, none, tol_m)
+            if gap[0] < 0.0:
+                inside[i] = True
+            if hit < first[i]:
+                first[i] = hit
+    return first, inside
+
+
+@njit(f"({_F3}, i8[:], {_F1}, {_F2}, {_F1}, b1[:, :], i8[:], b1[:], f8)", **_JIT)
+def box_hits(xy, owner, radius, rects, margin, mask, first, inside, tol_m):
+    """``planner.obstacles.Boxes`` in the collision check: plans ``xy`` (M, 2, K) of robots
+    ``owner`` (M,), radii ``radius`` (M,), against keep-out boxes ``rects`` (Q, 4) with
+    ``margin`` (Q,) where ``mask`` (N, Q): lowers ``first`` (M,) to each plan's first
+    colliding sample and marks ``inside`` (M,) the plans whose first sample violates one."""
+    m, _, k = xy.shape
+    gap = np.empty(k)
+    none = np.zeros(1)
+    for i in range(m):
+        row = mask[owner[i]]
+        r = radius[i]
+        for q in range(rects.shape[0]):
+            if not row[q]:
+                continue
+            x0, x1, y0, y1 = rects[q, 0], rects[q, 1], rects[q, 2], rects[q, 3]
+            for n in range(k):
+                x, y = xy[i, 0, n], xy[i, 1, n]
+                ex = max(x0 - x, x - x1)
+                ey = max(y0 - y, y - y1)
+                dx, dy = max(ex, 0.0), max(ey, 0.0)
+                outside = math.sqrt(dx * dx + dy * dy)
+                d = outside if outside > 0.0 else max(ex, ey)
+                gap[n] = d - r - margin[q]
+            hit = _first_hit(gap, none, False, k, k, tol_m)
+            if gap[0] < 0.0:
+                inside[i] = True
+            if hit < first[i]:
+                first[i] = hit
+
+
+@njit(f"({_F3}, i8[:], {_F1}, {_F1}, f8, b1[:, :], i8[:], b1[:], f8)", **_JIT)
+def keep_in_hits(xy, owner, radius, box, margin_m, mask, first, inside, tol_m):
+    """``planner.obstacles.KeepIn`` in the collision check (see ``box_hits``): the distance to
+    the nearest wall of ``box`` (x_min, x_max, y_min, y_max), positive inside."""
+    m, _, k = xy.shape
+    gap = np.empty(k)
+    none = np.zeros(1)
+    for i in range(m):
+        if not mask[owner[i], 0]:
+            continue
+        r = radius[i]
+        for n in range(k):
+            x, y = xy[i, 0, n], xy[i, 1, n]
+            d = min(min(x - box[0], box[1] - x), min(y - box[2], box[3] - y))
+            gap[n] = d - r - margin_m
+        hit = _first_hit(gap, none, False, k, k, tol_m)
+        if gap[0] < 0.0:
+            inside[i] = True
+        if hit < first[i]:
+            first[i] = hit

@@ -303,3 +303,90 @@ def keep_in_hits(xy, owner, radius, box, margin_m, mask, first, inside, tol_m):
             inside[i] = True
         if hit < first[i]:
             first[i] = hit
+
+
+@njit("f8(f8)", **_JIT)
+def _wrap(a):
+    """``core.geometry.wrap_angle`` of one angle: (−π, π]."""
+    return math.pi - (math.pi - a) % (2.0 * math.pi)
+
+
+@njit(f"({_F2}, {_F2}, i8[:], b1[:], {_F3}, {_F3}, b1[:, :], i8, i8, f8, f8, f8, f8)",
+      **_JIT)
+def predict(pose, vel, times, known, u_hist, b_hist, valid, t_state, t_eff, tau_s,
+            reset_mps, reset_radps, ns_per_s):
+    """``planner.predict.LatencyPredictor.predict``: pose (N, 3), field velocity (N, 3) and
+    body velocity (N, 3) at ``t_eff`` from the measured ``pose``/``vel`` at ``t_state``
+    and the command history (``times`` (H,) where ``known``, oldest first; body commands
+    ``u_hist`` and model body velocities ``b_hist`` (H, N, 3), ``valid`` (H, N))."""
+    n = pose.shape[0]
+    h = times.shape[0]
+    p = pose.copy()
+    b = np.empty((n, 3))
+    for i in range(n):
+        c, s = math.cos(p[i, 2]), math.sin(p[i, 2])
+        b[i, 0] = c * vel[i, 0] + s * vel[i, 1]
+        b[i, 1] = -s * vel[i, 0] + c * vel[i, 1]
+        b[i, 2] = vel[i, 2]
+    k0 = -1
+    first_known = -1
+    for k in range(h):
+        if known[k]:
+            if first_known < 0:
+                first_known = k
+            if times[k] <= t_state:
+                k0 = k
+    if k0 >= 0:
+        # the model's velocity at t_state, unless the measurement disagrees
+        dt = (t_state - times[k0]) / ns_per_s
+        e = math.exp(-max(dt, 0.0) / tau_s) if tau_s > 0.0 else 0.0
+        for i in range(n):
+            m0 = u_hist[k0, i, 0] + (b_hist[k0, i, 0] - u_hist[k0, i, 0]) * e
+            m1 = u_hist[k0, i, 1] + (b_hist[k0, i, 1] - u_hist[k0, i, 1]) * e
+            m2 = u_hist[k0, i, 2] + (b_hist[k0, i, 2] - u_hist[k0, i, 2]) * e
+            if (valid[k0, i] and math.hypot(m0 - b[i, 0], m1 - b[i, 1]) <= reset_mps
+                    and abs(m2 - b[i, 2]) <= reset_radps):
+                b[i, 0], b[i, 1], b[i, 2] = m0, m1, m2
+        t_from = t_state
+    else:
+        # no command known at t_state: constant measured velocity until the first one
+        k0 = first_known if first_known >= 0 else h
+        t_from = min(t_eff, times[k0]) if first_known >= 0 else t_eff
+        dt = max(t_from - t_state, 0) / ns_per_s
+        for i in range(n):
+            for q in range(3):
+                p[i, q] += vel[i, q] * dt
+    heading = p[:, 2].copy()
+    for k in range(k0, h):
+        end = times[k + 1] if k + 1 < h and times[k + 1] < t_eff else t_eff
+        begin = times[k] if times[k] > t_from else t_from
+        if end <= begin:
+            continue
+        d = (end - begin) / ns_per_s
+        e = math.exp(-d / tau_s) if tau_s > 0.0 else 0.0
+        lag = tau_s * -math.expm1(-d / max(tau_s, 1e-12))
+        for i in range(n):
+            ok = valid[k, i]
+            u0 = u_hist[k, i, 0] if ok else b[i, 0]
+            u1 = u_hist[k, i, 1] if ok else b[i, 1]
+            u2 = u_hist[k, i, 2] if ok else b[i, 2]
+            d0 = u0 * d + (b[i, 0] - u0) * lag
+            d1 = u1 * d + (b[i, 1] - u1) * lag
+            d2 = u2 * d + (b[i, 2] - u2) * lag
+            b[i, 0] = u0 + (b[i, 0] - u0) * e
+            b[i, 1] = u1 + (b[i, 1] - u1) * e
+            b[i, 2] = u2 + (b[i, 2] - u2) * e
+            mid = heading[i] + d2 / 2
+            heading[i] += d2
+            c, s = math.cos(mid), math.sin(mid)
+            p[i, 0] += c * d0 - s * d1
+            p[i, 1] += s * d0 + c * d1
+            p[i, 2] += d2
+    v = np.empty((n, 3))
+    for i in range(n):
+        p[i, 2] = _wrap(p[i, 2])
+        c, s = math.cos(p[i, 2]), math.sin(p[i, 2])
+        v[i, 0] = c * b[i, 0] - s * b[i, 1]
+        v[i, 1] = s * b[i, 0] + c * b[i, 1]
+        v[i, 2] = b[i, 2]
+    return p, v, b

@@ -4,7 +4,24 @@ from __future__ import annotations
 
 import numpy as np
 
-from core.geometry import wrap_angle
+from planner.config import FeedbackConfig
+from planner.jit import kernels
+
+
+def command_law(ref_pos, ref_vel, ref_acc, pred_pose, fb: FeedbackConfig,
+                cap_mps) -> np.ndarray:
+    """Field-frame command (N, 3): ``feed_forward`` of the reference velocity and acceleration
+    plus a P correction on the pose error ``ref_pos`` − ``pred_pose`` (gains ``kp_pos_per_s``,
+    ``kp_theta_per_s``; θ the short way round; clamped to ``max_correction_mps`` /
+    ``_radps``), the translation then scaled down (direction kept) to at most the larger of
+    ``cap_mps`` (N,) and the feed-forward's own speed (a robot braking from above the cap
+    keeps its braking profile). One compiled call (``planner.kernels.command``)."""
+    f = np.asarray
+    ref_pos = f(ref_pos, float)
+    cap = np.broadcast_to(f(cap_mps, float), (len(ref_pos),))
+    return kernels().command(ref_pos, f(ref_vel, float), f(ref_acc, float), f(pred_pose, float),
+                             fb.actuator_tau_s, fb.kp_pos_per_s, fb.kp_theta_per_s,
+                             fb.max_correction_mps, fb.max_correction_radps, cap)
 
 
 def feed_forward(ref_vel, ref_acc, lead_s: float) -> np.ndarray:
@@ -14,33 +31,9 @@ def feed_forward(ref_vel, ref_acc, lead_s: float) -> np.ndarray:
     With b the body velocity, ḃ = (u_b − b)/τ and v = R(θ)·b, asking v = v_ref gives
     u_b = R(−θ)(v_ref + τ·a_ref) − τ·ω·J·R(−θ)·v_ref; the ω term is the body frame turning under
     the lagging velocity (without it a turning robot drifts sideways by about ω·τ·|v|).
+    (``command_law`` with no pose error and no speed cap.)
     """
     v = np.asarray(ref_vel, float)
-    a = np.asarray(ref_acc, float)
-    w = v[:, 2]
-    out = v + lead_s * a
-    out[:, 0] += lead_s * w * v[:, 1]
-    out[:, 1] -= lead_s * w * v[:, 0]
-    return out
-
-
-def feedback(ref_pos, pred_pose, *, kp_pos: float, kp_theta: float, max_corr_mps: float,
-             max_corr_radps: float) -> np.ndarray:
-    """Clamped P correction (N, 3) on the pose error ``ref_pos`` − ``pred_pose`` (θ the short
-    way round): added to ``feed_forward`` by ``MotionPlanner``."""
-    err = np.asarray(ref_pos, float) - np.asarray(pred_pose, float)
-    out = np.empty_like(err)
-    err_xy = err[:, :2] * kp_pos
-    norm = np.hypot(err_xy[:, 0], err_xy[:, 1])
-    out[:, :2] = err_xy * np.minimum(1.0, max_corr_mps / np.maximum(norm, 1e-12))[:, None]
-    out[:, 2] = np.minimum(np.maximum(kp_theta * wrap_angle(err[:, 2]), -max_corr_radps),
-                           max_corr_radps)
-    return out
-
-
-def clamp_speed(u_field, cap_mps) -> np.ndarray:
-    """Scale translation (N, 3) down to |v| ≤ ``cap_mps`` (N,); rotation untouched."""
-    u = np.array(u_field, float)
-    speed = np.hypot(u[:, 0], u[:, 1])
-    u[:, :2] *= np.minimum(1.0, np.asarray(cap_mps, float) / np.maximum(speed, 1e-12))[:, None]
-    return u
+    zero = np.zeros_like(v)
+    return kernels().command(zero, v, np.asarray(ref_acc, float), zero, lead_s, 1.0, 1.0, 1.0,
+                             1.0, np.full(len(v), np.inf))

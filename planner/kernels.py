@@ -13,15 +13,24 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, types
 
 _JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
-# explicit signatures of any memory layout ("A"): one compiled version per kernel, loaded from
-# the cache when this module is imported, whatever views the callers pass
-_F1, _F2, _F3, _F4 = "f8[:]", "f8[:, :]", "f8[:, :, :]", "f8[:, :, :, :]"
+# explicit signatures of any memory layout ("A"), inputs read-only (writable arrays convert):
+# one compiled version per kernel, loaded from the cache when this module is imported, whatever
+# views the callers pass
+def _array(dtype, ndim: int, readonly: bool = True):
+    return types.Array(dtype, ndim, "A", readonly=readonly)
 
 
-@njit(f"({_F2}, {_F2}, {_F2}, {_F2}, {_F1}, {_F1}, {_F1}, {_F1}, f8, f8)", **_JIT)
+_F1, _F2, _F3, _F4 = (_array(types.float64, d) for d in (1, 2, 3, 4))
+_I1 = _array(types.int64, 1)
+_B1, _B2 = _array(types.boolean, 1), _array(types.boolean, 2)
+_OUT_I1, _OUT_B1 = _array(types.int64, 1, False), _array(types.boolean, 1, False)
+_f8, _i8, _b1 = types.float64, types.int64, types.boolean
+
+
+@njit((_F2, _F2, _F2, _F2, _F1, _F1, _F1, _F1, _f8, _f8), **_JIT)
 def split_rows(p0, v0, a0, goal, spd, acc, brk, jrk, c_min, c_max):
     """``planner.limits.split_limits`` for M rows, and the Ruckig inputs in one array.
 
@@ -99,7 +108,7 @@ def split_rows(p0, v0, a0, goal, spd, acc, brk, jrk, c_min, c_max):
     return out, share
 
 
-@njit("i8(f8[:], f8, i8)", **_JIT)
+@njit(_i8(_F1, _f8, _i8), **_JIT)
 def _find(starts, t, s):
     """Index of the last of ``s`` non-decreasing ``starts`` at or before ``t`` (at least 0)."""
     idx = 0
@@ -108,7 +117,7 @@ def _find(starts, t, s):
     return idx
 
 
-@njit(f"({_F4}, {_F1}, b1)", **_JIT)
+@njit((_F4, _F1, _b1), **_JIT)
 def sample(coef, t, derivatives):
     """Positions (and with ``derivatives`` velocities and accelerations) (M, K, D) of the
     ``Segments`` ``coef`` (5, M, D, S) at sorted times ``t`` (K,)."""
@@ -137,7 +146,7 @@ def sample(coef, t, derivatives):
     return pos, vel, acc
 
 
-@njit(f"({_F4}, {_F1})", **_JIT)
+@njit((_F4, _F1), **_JIT)
 def state_at(coef, t):
     """Position, velocity, acceleration (M, D) of each trajectory of ``coef`` at its own time
     ``t`` (M,)."""
@@ -160,7 +169,7 @@ def state_at(coef, t):
     return pos, vel, acc
 
 
-@njit(f"({_F4},)", **_JIT)
+@njit((_F4,), **_JIT)
 def peak_speed(coef):
     """``Segments.peak_speed``: per trajectory the per-axis speed peaks combined (M,)."""
     _, m, d, s = coef.shape
@@ -186,7 +195,7 @@ def peak_speed(coef):
     return out
 
 
-@njit(f"i8({_F1}, {_F1}, b1, i8, i8, f8)", **_JIT)
+@njit(_i8(_F1, _F1, _b1, _i8, _i8, _f8), **_JIT)
 def _first_hit(gap, grow, has_grow, k, none, tol_m):
     """The first of ``k`` samples of ``gap`` that counts as a collision (``none`` if none),
     with the escape rule of ``planner.avoid._hits``: when the first sample is violated, a
@@ -209,7 +218,7 @@ def _first_hit(gap, grow, has_grow, k, none, tol_m):
     return none
 
 
-@njit(f"({_F3}, i8[:], {_F1}, {_F3}, {_F2}, {_F2}, b1, b1[:, :], {_F2}, {_F2}, i8, f8)",
+@njit((_F3, _I1, _F1, _F3, _F2, _F2, _b1, _B2, _F2, _F2, _i8, _f8),
       **_JIT)
 def track_hits(xy, owner, radius, centres, need, grow, has_grow, mask, lo, hi, none,
                tol_m):
@@ -252,7 +261,7 @@ def track_hits(xy, owner, radius, centres, need, grow, has_grow, mask, lo, hi, n
     return first, inside
 
 
-@njit(f"({_F3}, i8[:], {_F1}, {_F2}, {_F1}, b1[:, :], i8[:], b1[:], f8)", **_JIT)
+@njit((_F3, _I1, _F1, _F2, _F1, _B2, _OUT_I1, _OUT_B1, _f8), **_JIT)
 def box_hits(xy, owner, radius, rects, margin, mask, first, inside, tol_m):
     """``planner.obstacles.Boxes`` in the collision check: plans ``xy`` (M, 2, K) of robots
     ``owner`` (M,), radii ``radius`` (M,), against keep-out boxes ``rects`` (Q, 4) with
@@ -283,7 +292,7 @@ def box_hits(xy, owner, radius, rects, margin, mask, first, inside, tol_m):
                 first[i] = hit
 
 
-@njit(f"({_F3}, i8[:], {_F1}, {_F1}, f8, b1[:, :], i8[:], b1[:], f8)", **_JIT)
+@njit((_F3, _I1, _F1, _F1, _f8, _B2, _OUT_I1, _OUT_B1, _f8), **_JIT)
 def keep_in_hits(xy, owner, radius, box, margin_m, mask, first, inside, tol_m):
     """``planner.obstacles.KeepIn`` in the collision check (see ``box_hits``): the distance to
     the nearest wall of ``box`` (x_min, x_max, y_min, y_max), positive inside."""
@@ -305,13 +314,13 @@ def keep_in_hits(xy, owner, radius, box, margin_m, mask, first, inside, tol_m):
             first[i] = hit
 
 
-@njit("f8(f8)", **_JIT)
+@njit(_f8(_f8), **_JIT)
 def _wrap(a):
     """``core.geometry.wrap_angle`` of one angle: (−π, π]."""
     return math.pi - (math.pi - a) % (2.0 * math.pi)
 
 
-@njit(f"({_F2}, {_F2}, i8[:], b1[:], {_F3}, {_F3}, b1[:, :], i8, i8, f8, f8, f8, f8)",
+@njit((_F2, _F2, _I1, _B1, _F3, _F3, _B2, _i8, _i8, _f8, _f8, _f8, _f8),
       **_JIT)
 def predict(pose, vel, times, known, u_hist, b_hist, valid, t_state, t_eff, tau_s,
             reset_mps, reset_radps, ns_per_s):
@@ -390,3 +399,33 @@ def predict(pose, vel, times, known, u_hist, b_hist, valid, t_state, t_eff, tau_
         v[i, 1] = s * b[i, 0] + c * b[i, 1]
         v[i, 2] = b[i, 2]
     return p, v, b
+
+
+@njit((_F2, _F2, _F2, _F2, _f8, _f8, _f8, _f8, _f8, _F1), **_JIT)
+def command(ref_pos, ref_vel, ref_acc, pred, lead_s, kp_pos, kp_theta, max_corr_mps,
+            max_corr_radps, cap_mps):
+    """``planner.command.command_law`` for N robots: feed-forward, clamped P feedback, and
+    the translation scaled down to the larger of ``cap_mps`` (N,) and the feed-forward's
+    own speed (N, 3)."""
+    n = ref_pos.shape[0]
+    out = np.empty((n, 3))
+    for i in range(n):
+        v0, v1, w = ref_vel[i, 0], ref_vel[i, 1], ref_vel[i, 2]
+        f0 = v0 + lead_s * ref_acc[i, 0]
+        f1 = v1 + lead_s * ref_acc[i, 1]
+        f2 = w + lead_s * ref_acc[i, 2]
+        f0 += lead_s * w * v1
+        f1 -= lead_s * w * v0
+        e0 = (ref_pos[i, 0] - pred[i, 0]) * kp_pos
+        e1 = (ref_pos[i, 1] - pred[i, 1]) * kp_pos
+        scale = min(1.0, max_corr_mps / max(math.hypot(e0, e1), 1e-12))
+        c2 = min(max(kp_theta * _wrap(ref_pos[i, 2] - pred[i, 2]), -max_corr_radps),
+                 max_corr_radps)
+        u0 = f0 + e0 * scale
+        u1 = f1 + e1 * scale
+        cap = max(cap_mps[i], math.hypot(f0, f1))
+        slow = min(1.0, cap / max(math.hypot(u0, u1), 1e-12))
+        out[i, 0] = u0 * slow
+        out[i, 1] = u1 * slow
+        out[i, 2] = f2 + c2
+    return out

@@ -27,7 +27,7 @@ from control.kinematics import TeamWheels, WheelLayout, body_to_world, world_to_
 from core.clock import NS_PER_S
 from core.geometry import FieldGeometry, wrap_angle
 from planner.avoid import Avoider, field_boxes, no_obstacles, push_out
-from planner.command import clamp_speed, feed_forward, feedback
+from planner.command import command_law
 from planner.config import PlannerConfig
 from planner.follow import Reference
 from planner.limits import Limits2D, brake_limits, unwrap_target
@@ -384,11 +384,7 @@ class MotionPlanner:
             ref_vel[following] = follow_ref[following, 1]
             ref_acc[following] = follow_ref[following, 2]
 
-        ff = feed_forward(ref_vel, ref_acc, fb.actuator_tau_s)
-        u = ff + feedback(ref_eff, pred, kp_pos=fb.kp_pos_per_s, kp_theta=fb.kp_theta_per_s,
-                          max_corr_mps=fb.max_correction_mps,
-                          max_corr_radps=fb.max_correction_radps)
-        u = clamp_speed(u, np.maximum(rules.speed_cap_mps, np.hypot(ff[:, 0], ff[:, 1])))
+        u = command_law(ref_eff, ref_vel, ref_acc, pred, fb, rules.speed_cap_mps)
         if rules.halt:
             at_rest = (xy.duration <= hold_s) & (theta.duration <= hold_s)
             u[at_rest] = 0.0

@@ -144,7 +144,7 @@ def first_collision(pos, t_s, owner, obs: Obstacles, k_moving: int | None = None
     m, _, k = xy.shape
     x, y = xy[:, 0], xy[:, 1]                                             # (M, K)
     owner = np.asarray(owner, dtype=np.int64)
-    r = obs.robot_radius_m[owner]
+    r = np.asarray(obs.robot_radius_m, dtype=float)[owner]
     km = k if k_moving is None else k_moving
     others = obs.statics
     tracks = obs.tracks(t_s[:km]) if m else None

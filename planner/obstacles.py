@@ -241,7 +241,8 @@ class Boxes(ObstacleKind):
         return self.margin[q][:, None]
 
     def check(self, xy, owner, radius, first, inside) -> bool:
-        kernels().box_hits(xy, owner, radius, self.rects, self.margin, self.mask, first,
+        kernels().box_hits(xy, owner, radius, np.asarray(self.rects, float),
+                           np.asarray(self.margin, float), np.asarray(self.mask, bool), first,
                            inside, _DEEPER_TOL_M)
         return True
 
@@ -315,8 +316,8 @@ class KeepIn(ObstacleKind):
         return np.full((len(q), 1), self.margin_m)
 
     def check(self, xy, owner, radius, first, inside) -> bool:
-        kernels().keep_in_hits(xy, owner, radius, self.box, self.margin_m, self.mask, first,
-                               inside, _DEEPER_TOL_M)
+        kernels().keep_in_hits(xy, owner, radius, np.asarray(self.box, float), self.margin_m,
+                               np.asarray(self.mask, bool), first, inside, _DEEPER_TOL_M)
         return True
 
     def bounds(self, t_s):
@@ -402,6 +403,7 @@ def _stack_tracks(obs: Obstacles, t_s) -> Tracks | None:
     grow = (None if all(g is None for _, _, g, _ in parts) else np.concatenate(
         [np.zeros(nd.shape) if g is None else g for _, nd, g, _ in parts]))
     reach = np.maximum.reduce(need, axis=1)[:, None] + np.maximum.reduce(obs.robot_radius_m)
-    return Tracks(centres, need, grow, np.concatenate([mk for _, _, _, mk in parts], axis=1),
+    mask = np.concatenate([mk for _, _, _, mk in parts], axis=1).astype(bool, copy=False)
+    return Tracks(centres.astype(float, copy=False), need.astype(float, copy=False), grow, mask,
                   np.minimum.reduce(centres, axis=2) - reach,
                   np.maximum.reduce(centres, axis=2) + reach)

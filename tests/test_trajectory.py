@@ -358,3 +358,21 @@ def test_config_errors_name_the_key():
     with pytest.raises(ConfigError, match=r"avoid\.no_such_key"):
         load(PlannerConfig, overrides=["avoid.no_such_key=1"])
     assert load(PlannerConfig, overrides=["tick_hz=50"]).tick_s == pytest.approx(0.02)
+
+
+def test_read_only_and_integer_inputs_plan_like_writable_floats():
+    """The compiled kernels take any array the planner is given: read-only (e.g. from a
+    buffer) and integer poses plan exactly as the same writable floats."""
+    rules = robot_rules(RefCommand.FORCE_START, "blue", [0, 1], 0, rules=CFG.rules,
+                        limits=CFG.limits)
+    goals = Goals.poses([[1.0, 0.5, 1.0], [-1.0, -0.5, -2.0]])
+    pose = np.array([[0, 0, 0], [1, 1, 0]])
+    vel = np.zeros((2, 3))
+    out = []
+    for p, v in ((pose.astype(float), vel.copy()), (pose, vel)):
+        if p.dtype == int:
+            v.setflags(write=False)
+        planner = MotionPlanner(CFG, dict.fromkeys(range(2), ROBOT))
+        out.append([planner.tick(t, t, p, v, [True, True], goals, rules).body
+                    for t in (0, 10_000_000)])
+    np.testing.assert_array_equal(out[0], out[1])

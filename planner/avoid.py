@@ -25,7 +25,7 @@ from core.geometry import FieldGeometry
 from planner.config import AvoidConfig
 from planner.jit import kernels
 from planner.limits import Limits2D, solve_segments
-from planner.obstacles import _DEEPER_TOL_M, KeepIn, ObstacleKind, Obstacles
+from planner.obstacles import DEEPER_TOL_M, KeepIn, ObstacleKind, Obstacles
 from planner.segments import Plan, Segments, concat_plans
 from planner.solver import RuckigSolver
 
@@ -69,7 +69,7 @@ def _hits(gap: np.ndarray, grow=None) -> np.ndarray:
     ever_clear = np.logical_or.accumulate(~viol, axis=-1)
     dist = gap if grow is None else gap + grow
     deeper = np.zeros_like(viol)
-    deeper[..., 1:] = dist[..., 1:] < dist[..., :-1] - _DEEPER_TOL_M
+    deeper[..., 1:] = dist[..., 1:] < dist[..., :-1] - DEEPER_TOL_M
     return viol & (ever_clear | deeper)
 
 
@@ -154,7 +154,7 @@ def first_collision(pos, t_s, owner, obs: Obstacles, k_moving: int | None = None
         first, inside = kernels().track_hits(
             xy, owner, r, tracks.centres, tracks.need,
             tracks.need if grow is None else grow, grow is not None, tracks.mask, tracks.lo,
-            tracks.hi, k, _DEEPER_TOL_M)
+            tracks.hi, k, DEEPER_TOL_M)
     else:
         first = np.full(m, k)
         inside = np.zeros(m, bool)

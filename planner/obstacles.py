@@ -22,7 +22,8 @@ import numpy as np
 
 from planner.jit import kernels
 
-_DEEPER_TOL_M = 1e-4  # escape rule: a robot inside gets closer when its gap shrinks by more
+DEEPER_TOL_M = 1e-4  # escape rule: a robot inside gets closer once its gap shrinks by more
+# than this
 _STATIC_MPS = 0.3  # circles slower than this are standing: no growing margin, goals pushed off
 _NOW = np.zeros(1)
 
@@ -243,7 +244,7 @@ class Boxes(ObstacleKind):
     def check(self, xy, owner, radius, first, inside) -> bool:
         kernels().box_hits(xy, owner, radius, np.asarray(self.rects, float),
                            np.asarray(self.margin, float), np.asarray(self.mask, bool), first,
-                           inside, _DEEPER_TOL_M)
+                           inside, DEEPER_TOL_M)
         return True
 
     def bounds(self, t_s):
@@ -317,7 +318,7 @@ class KeepIn(ObstacleKind):
 
     def check(self, xy, owner, radius, first, inside) -> bool:
         kernels().keep_in_hits(xy, owner, radius, np.asarray(self.box, float), self.margin_m,
-                               np.asarray(self.mask, bool), first, inside, _DEEPER_TOL_M)
+                               np.asarray(self.mask, bool), first, inside, DEEPER_TOL_M)
         return True
 
     def bounds(self, t_s):

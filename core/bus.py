@@ -1,8 +1,9 @@
 """The Zenoh bus: the only module that imports zenoh.
 
 Sessions are peers with multicast scouting off and explicit loopback endpoints unless a config names
-others. Subscriptions fill inboxes (latest value per key, or a bounded queue) from Zenoh's threads;
-the owning node drains them in its own loop, so stage code never runs on a Zenoh thread.
+others. Subscriptions fill inboxes (latest value per key, or a bounded queue): other sessions'
+samples from Zenoh's threads, this session's own inside the ``put`` that sends them; the owning
+node drains them in its own loop, so stage code never runs on a Zenoh thread.
 
 Puts are reliable, express (no batching delay) and block under congestion instead of dropping:
 Zenoh's default ``put`` drops messages under load, which a wheel-command stream must not do.
@@ -295,15 +296,13 @@ decode_rejects = Rejects("smallsize.bus")
 
 
 class _Inbox:
-    """Common part of inboxes: decoding, counters and the local-delivery count used by settle."""
+    """Common part of inboxes: decoding and counters."""
 
     def __init__(self, kind: type | None) -> None:
         self.kind = kind
         self.received = 0
         self.decode_errors = 0
         self.last_error = ""
-        self.expected_local = 0
-        self.delivered_local = 0
         self._lock = threading.Lock()
 
     def _decode(self, payload: bytes) -> Any:
@@ -311,7 +310,7 @@ class _Inbox:
             return payload
         return decode(self.kind, payload)
 
-    def _offer(self, key: str, payload: bytes, local: bool, cond: threading.Condition) -> None:
+    def _offer(self, key: str, payload: bytes) -> None:
         try:
             value = self._decode(payload)
         except CodecError as exc:
@@ -319,15 +318,10 @@ class _Inbox:
                 self.decode_errors += 1
                 self.last_error = f"{key}: {exc}"
             decode_rejects("decode", self.last_error)
-            value = None
+            return
         with self._lock:
-            if value is not None:
-                self.received += 1
-                self._store(key, value)
-        if local:
-            with cond:
-                self.delivered_local += 1
-                cond.notify_all()
+            self.received += 1
+            self._store(key, value)
 
     def _store(self, key: str, value: Any) -> None:
         raise NotImplementedError
@@ -359,16 +353,12 @@ class Latest(_Inbox, Generic[T]):
             return key in self._keys
         return key in self._values or len(self._values) < MAX_LATEST_KEYS
 
-    def _offer(self, key: str, payload: bytes, local: bool, cond: threading.Condition) -> None:
+    def _offer(self, key: str, payload: bytes) -> None:
         if self._accepts(key):
-            super()._offer(key, payload, local, cond)
+            super()._offer(key, payload)
             return
         with self._lock:
             self.rejected_keys += 1
-        if local:
-            with cond:
-                self.delivered_local += 1
-                cond.notify_all()
 
     def _store(self, key: str, value: Any) -> None:
         if not self._accepts(key):          # the cap filled up while this one was decoded
@@ -506,14 +496,14 @@ class Bus:
         if auth is not None:
             auth["password"] = "<redacted>"
         self.zenoh_config = config
-        self._token = self._session.info.zid().__str__().encode()
         self._publishers: dict[tuple[str, Qos], Any] = {}
         self._inboxes: list[tuple[Any, _Inbox]] = []
-        self._routes: dict[str, list[_Inbox]] = {}
+        self._routes: dict[str, int] = {}     # key → how many local inboxes a put reaches
         self._direct: list[tuple[Any, Callable[[str, bytes], None]]] = []
         self._direct_routes: dict[str, list[Callable[[str, bytes], None]]] = {}
         self._declared: list[Any] = []
         self._cond = threading.Condition()
+        self._undelivered = 0   # local deliveries put but not yet in their inboxes (settle)
         self._closed = False
         with _OPEN_LOCK:
             _OPEN.add(self)
@@ -532,10 +522,13 @@ class Bus:
                 reliability=zenoh.Reliability.RELIABLE,
                 priority=getattr(zenoh.Priority, q.priority.upper()))
             self._publishers[(key, q)] = pub
-        for inbox in self._local_route(key):
+        local = self._routes.get(key)
+        if local is None:
+            local = self._local_route(key)
+        if local:
             with self._cond:
-                inbox.expected_local += 1
-        pub.put(payload, attachment=self._token)
+                self._undelivered += local
+        pub.put(payload)
         direct = self._direct_routes.get(key)
         if direct is None:
             ke = zenoh.KeyExpr(key)
@@ -548,25 +541,36 @@ class Bus:
         """Encode a message with ``core.codec`` and publish it (``qos`` as for ``put``)."""
         self.put(key, encode(msg), qos)
 
-    def _local_route(self, key: str) -> list[_Inbox]:
-        route = self._routes.get(key)
-        if route is None:
-            ke = zenoh.KeyExpr(key)
-            route = [inbox for expr, inbox in self._inboxes if expr.intersects(ke)]
-            self._routes[key] = route
-        return route
+    def _local_route(self, key: str) -> int:
+        ke = zenoh.KeyExpr(key)
+        count = self._routes[key] = sum(expr.intersects(ke) for expr, _ in self._inboxes)
+        return count
 
     # --- subscribing ------------------------------------------------------------------
 
     def _subscribe(self, key: str, inbox: _Inbox) -> None:
-        token = self._token
+        """Two Zenoh subscribers fill ``inbox``: one for other sessions' samples, called on a
+        thread of Zenoh's; one for this session's own, called by Zenoh inside the ``put`` that
+        sends it (``indirect=False``: no thread hand-off, measured 3 to 5 times cheaper in a
+        lock-step game, docs/bus.md), so a stage's output is in the next stage's inbox when its
+        tick returns. ``settle`` still counts the local deliveries and waits for any missing."""
+        def on_remote(sample: Any) -> None:
+            inbox._offer(str(sample.key_expr), sample.payload.to_bytes())
 
-        def on_sample(sample: Any) -> None:
-            att = sample.attachment
-            local = att is not None and att.to_bytes() == token
-            inbox._offer(str(sample.key_expr), sample.payload.to_bytes(), local, self._cond)
+        def on_local(sample: Any) -> None:
+            try:
+                inbox._offer(str(sample.key_expr), sample.payload.to_bytes())
+            finally:
+                with self._cond:
+                    self._undelivered -= 1
+                    if self._undelivered <= 0:
+                        self._cond.notify_all()
 
-        self._declared.append(self._session.declare_subscriber(key, on_sample))
+        self._declared.append(self._session.declare_subscriber(
+            key, on_remote, allowed_origin=zenoh.Locality.REMOTE))
+        self._declared.append(self._session.declare_subscriber(
+            key, zenoh.handlers.Callback(on_local, indirect=False),
+            allowed_origin=zenoh.Locality.SESSION_LOCAL))
         self._inboxes.append((zenoh.KeyExpr(key), inbox))
         self._routes.clear()
 
@@ -617,10 +621,11 @@ class Bus:
         Lock-step simulation uses this after each stage so the next stage sees exactly what was
         sent, whatever Zenoh's delivery threads do.
         """
+        if self._undelivered <= 0:     # the usual case: delivered inside put
+            return
         deadline = time.monotonic() + timeout_s
-        inboxes = [inbox for _, inbox in self._inboxes]
         with self._cond:
-            while any(i.delivered_local < i.expected_local for i in inboxes):
+            while self._undelivered > 0:
                 left = deadline - time.monotonic()
                 if left <= 0:
                     raise BusError(f"bus.settle: local delivery did not finish in {timeout_s} s")

@@ -3,7 +3,6 @@ goals on made-up keys grow nothing, and the planner still follows the goals of i
 
 from __future__ import annotations
 
-import threading
 import time
 import tracemalloc
 
@@ -27,9 +26,8 @@ JUNK = codec.encode(MotionGoal(t_ns=0, robot_id=0, target=StopGoal()))
 
 def _flood(inbox: Latest, n: int, tag: str) -> None:
     """``n`` goals as they arrive from the bus, each on a key of its own."""
-    cond = threading.Condition()
     for i in range(n):
-        inbox._offer(KEYS.goal(f"{tag}{i}"), JUNK, False, cond)
+        inbox._offer(KEYS.goal(f"{tag}{i}"), JUNK)
 
 
 def _rss_mib() -> float:
@@ -46,8 +44,7 @@ def test_300_000_goals_on_distinct_keys_grow_no_store():
     _flood(inbox, 300_000, "junk")
     assert inbox.values() == {} and inbox.rejected_keys == 320_000
     assert _rss_mib() - rss0 < 16.0
-    cond = threading.Condition()
-    inbox._offer(ours[2], JUNK, False, cond)          # a robot on the field still gets through
+    inbox._offer(ours[2], JUNK)          # a robot on the field still gets through
     assert list(inbox.take()) == [ours[2]]
 
 

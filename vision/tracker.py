@@ -245,6 +245,24 @@ def _transition_one(h_s: float, alpha: float, beta: float) -> tuple[np.ndarray, 
     return F, B
 
 
+@functools.lru_cache(maxsize=4096)
+def _jerk_noise(h_s: float, q: tuple[float, ...]) -> np.ndarray:
+    """Q (A, 3, 3) of a white jerk of variance ``q`` (A,) over ``h_s``, read-only."""
+    dt = np.array([h_s])
+    G = np.stack([dt**3 / 6, dt * dt / 2, np.abs(dt)], axis=-1)  # G: how a jerk enters
+    Q = ((G[:, :, None] * G[:, None, :])[:, None] * np.asarray(q)[None, :, None, None])[0]
+    Q.flags.writeable = False
+    return Q
+
+
+def _sandwich(F: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """F P Fᵀ of every covariance P (N, A, 3, 3) with one F (3, 3): two matrix products over
+    all of them at once instead of two per covariance (the same numbers, far fewer calls)."""
+    n, a = P.shape[:2]
+    FP = (F @ P.transpose(2, 0, 1, 3).reshape(3, -1)).reshape(3, n, a, 3).transpose(1, 2, 0, 3)
+    return (FP.reshape(-1, 3) @ F.T).reshape(n, a, 3, 3)
+
+
 def predict(x: np.ndarray, P: np.ndarray | None, dt_s, q: np.ndarray, decay_s: float,
             u: np.ndarray | None = None, has_u: np.ndarray | None = None,
             tau_s: float = 0.0) -> tuple[np.ndarray, np.ndarray | None]:
@@ -257,6 +275,8 @@ def predict(x: np.ndarray, P: np.ndarray | None, dt_s, q: np.ndarray, decay_s: f
     """
     dt = np.asarray(dt_s, float).reshape(-1)
     beta = 1.0 / decay_s if decay_s > 0 else 0.0
+    if len(dt) and (dt == dt[0]).all():
+        return _predict_uniform(x, P, float(dt[0]), q, beta, u, has_u, tau_s)
     F, B = transition(dt, 0.0, beta)  # F: state transition, B: how u enters the state
     if has_u is not None and np.any(has_u):
         F_u, B_u = transition(dt, 1.0 / tau_s if tau_s > 0 else 1e6, beta)
@@ -271,6 +291,34 @@ def predict(x: np.ndarray, P: np.ndarray | None, dt_s, q: np.ndarray, decay_s: f
     G = np.stack([dt**3 / 6, dt * dt / 2, np.abs(dt)], axis=-1)  # G: how a jerk enters
     Q = (G[:, :, None] * G[:, None, :])[:, None] * q[None, :, None, None]  # Q: process noise
     return x_new, F @ P @ F.swapaxes(-1, -2) + Q
+
+
+def _predict_uniform(x: np.ndarray, P: np.ndarray | None, h_s: float, q: np.ndarray,
+                     beta: float, u: np.ndarray | None, has_u: np.ndarray | None,
+                     tau_s: float) -> tuple[np.ndarray, np.ndarray | None]:
+    """``predict`` when every state is predicted over the same ``h_s`` (a frame, a command
+    piece: nearly always): the two transitions (free, commanded) and Q come from caches, and
+    each group of states shares one F."""
+    F, _ = _transition_one(h_s, 0.0, beta)
+    groups: list[tuple[slice | np.ndarray, np.ndarray, np.ndarray | None]]
+    if u is not None and has_u is not None and has_u.any():
+        F_u, B_u = _transition_one(h_s, 1.0 / tau_s if tau_s > 0 else 1e6, beta)
+        groups = ([(slice(None), F_u, B_u)] if has_u.all()
+                  else [(has_u, F_u, B_u), (~has_u, F, None)])
+    else:
+        groups = [(slice(None), F, None)]
+    x_new = np.empty_like(x)
+    P_new = None if P is None else np.empty_like(P)
+    for rows, F_g, B_g in groups:
+        x_g = (F_g @ x[rows][..., None])[..., 0]
+        if B_g is not None:
+            x_g += B_g[None, None, :] * u[rows][..., None]
+        x_new[rows] = x_g
+        if P is not None:
+            P_new[rows] = _sandwich(F_g, P[rows])
+    if P is None:
+        return x_new, None
+    return x_new, P_new + _jerk_noise(h_s, tuple(q.tolist()))
 
 
 def update(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray,
@@ -332,7 +380,8 @@ class Tracker:
         self._cmd_t: dict[tuple, list[int]] = {}
         self._cmd_u: dict[tuple, list[tuple[float, float, float]]] = {}
         self._counts: collections.Counter = collections.Counter()
-        self._coast_cache: dict[int, tuple] = {}  # per bank: (head, t_ns, x, t0_ns)
+        # robots (3 axes) and ball (2): (head, t_ns, x, t0_ns) of the last ``world`` answer
+        self._coast_cache: dict[int, tuple] = {}
 
     @property
     def counts(self) -> dict[str, int]:
@@ -471,7 +520,7 @@ class Tracker:
             conf = np.array([b.confidence for b in balls])
             bank = state.ball
             best = int(np.argmax(conf))
-            if bank.keys:
+            if bank.keys and len(z) > 1:
                 # the candidate nearest the prediction in Mahalanobis distance
                 x, P = self._predicted(bank, [0], t)
                 d2 = mahalanobis2(np.repeat(x, len(z), 0), np.repeat(P, len(z), 0), z,
@@ -504,14 +553,17 @@ class Tracker:
         n = len(keys)
         t0 = np.asarray(t0_ns, np.int64)
         lo = int(t0.min())
+        hold = self._hold_ns
+        history = [(j, self._cmd_t[key], self._cmd_u[key]) for j, key in enumerate(keys)
+                   if key in self._cmd_t]
         cuts = {t1_ns}
-        for key in keys:
-            times = self._cmd_t.get(key, ())
-            for k, t in enumerate(times):
-                if lo < t < t1_ns:
-                    cuts.add(t)
-                expiry = t + self._hold_ns  # the watchdog, unless the next command came first
-                if lo < expiry < t1_ns and (k + 1 == len(times) or times[k + 1] > expiry):
+        for _, times, _ in history:
+            cuts.update(times[bisect.bisect_right(times, lo):bisect.bisect_left(times, t1_ns)])
+            # the watchdog's expiry inside (lo, t1), unless the next command came first
+            for k in range(bisect.bisect_right(times, lo - hold),
+                           bisect.bisect_left(times, t1_ns - hold)):
+                expiry = times[k] + hold
+                if k + 1 == len(times) or times[k + 1] > expiry:
                     cuts.add(expiry)
         edges = [lo, *sorted(cuts)]
         for a, b in itertools.pairwise(edges):
@@ -521,14 +573,14 @@ class Tracker:
                 continue
             u = np.zeros((n, 3))
             has = np.zeros(n, bool)
-            for j, key in enumerate(keys):
-                times = self._cmd_t.get(key)
-                k = bisect.bisect_right(times, int(start[j])) - 1 if times else -1
+            starts = start.tolist()
+            for j, times, us in history:
+                k = bisect.bisect_right(times, starts[j]) - 1
                 if k < 0:
                     continue
                 has[j] = True
-                if int(start[j]) < times[k] + self._hold_ns:
-                    u[j] = self._cmd_u[key][k]
+                if starts[j] < times[k] + hold:
+                    u[j] = us[k]
             yield dur, u, has
 
     def _predicted(self, bank: _Bank, rows, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
@@ -562,18 +614,35 @@ class Tracker:
         The covariance uses the per-axis model (the turn mixes x and y of about equal
         variance, so it changes little).
         """
+        c = self.cfg
         if not has.any():
-            return predict(x, P, dur_s, self._q_robot, self.cfg.robot_accel_decay_s)
-        sel = slice(None) if has.all() else has
-        th0 = x[sel, 2, 0]
+            return predict(x, P, dur_s, self._q_robot, c.robot_accel_decay_s)
+        if has.all():
+            return self._predict_driven(x, P, dur_s, u)
+        # rows are independent: each group on its own gives the same numbers as all together
+        out = np.empty_like(x)
+        P_out = None if P is None else np.empty_like(P)
+        free = ~has
+        out[free], P_free = predict(x[free], None if P is None else P[free], dur_s[free],
+                                    self._q_robot, c.robot_accel_decay_s)
+        out[has], P_has = self._predict_driven(x[has], None if P is None else P[has],
+                                               dur_s[has], u[has])
+        if P_out is not None:
+            P_out[free], P_out[has] = P_free, P_has
+        return out, P_out
+
+    def _predict_driven(self, x: np.ndarray, P: np.ndarray | None, dur_s: np.ndarray,
+                        u: np.ndarray):
+        """``_predict_commanded`` when every robot of ``x`` follows its command ``u``."""
+        th0 = x[:, 2, 0]
         xb = x.copy()
-        xb[sel, :2, 1:] = _turn(x[sel, :2, 1:], -th0)
-        xb[sel, :2, 0] = 0.0
-        out, P = predict(xb, P, dur_s, self._q_robot, self.cfg.robot_accel_decay_s, u, has,
-                         self.cfg.command_tau_s)
-        th1 = out[sel, 2, 0]
-        out[sel, :2, 0] = x[sel, :2, 0] + _turn(out[sel, :2, 0], (th0 + th1) / 2)
-        out[sel, :2, 1:] = _turn(out[sel, :2, 1:], th1)
+        xb[:, :2, 1:] = _turn(x[:, :2, 1:], -th0)
+        xb[:, :2, 0] = 0.0
+        out, P = predict(xb, P, dur_s, self._q_robot, self.cfg.robot_accel_decay_s, u,
+                         np.ones(len(x), bool), self.cfg.command_tau_s)
+        th1 = out[:, 2, 0]
+        out[:, :2, 0] = x[:, :2, 0] + _turn(out[:, :2, 0], (th0 + th1) / 2)
+        out[:, :2, 1:] = _turn(out[:, :2, 1:], th1)
         return out, P
 
     def _measure(self, bank: _Bank, keys: list[tuple], z: np.ndarray, conf: np.ndarray,
@@ -651,7 +720,7 @@ class Tracker:
         previous answer, so an object hidden for a while costs one step per call, not the
         whole way from where it was last seen.
         """
-        key = id(bank)
+        key = bank.axes  # one entry per kind of bank: an older head's answer is no use
         cached = self._coast_cache.get(key)
         if cached is not None and cached[0] is head and cached[1] <= t_ns:
             _, _, x0, t0 = cached

@@ -551,9 +551,9 @@ class Bus:
     def _subscribe(self, key: str, inbox: _Inbox) -> None:
         """Two Zenoh subscribers fill ``inbox``: one for other sessions' samples, called on a
         thread of Zenoh's; one for this session's own, called by Zenoh inside the ``put`` that
-        sends it (``indirect=False``: no thread hand-off, measured 3 to 5 times cheaper in a
-        lock-step game, docs/bus.md), so a stage's output is in the next stage's inbox when its
-        tick returns. ``settle`` still counts the local deliveries and waits for any missing."""
+        sends it (``indirect=False``: no hand-off to a delivery thread, docs/decisions.md), so a
+        stage's output is in the next stage's inbox when its tick returns. ``settle`` still
+        counts the local deliveries and waits for any missing."""
         def on_remote(sample: Any) -> None:
             inbox._offer(str(sample.key_expr), sample.payload.to_bytes())
 

@@ -435,7 +435,8 @@ def ground_truth_detections(truth: SimTruth, camera: CameraModel, frame_number: 
     heights = _heights(robot_height_m)
     robots = truth.robots
     seen_robots: list[DetectedRobot] = []
-    tops: list[tuple[np.ndarray, float]] = []
+    # the robots' tops, which hide the ball: centres (K, 2) and radii (K,) in pixels
+    top_px, top_radius_px = np.zeros((0, 2)), np.zeros(0)
     if robots:
         x = np.array([r.x_m for r in robots])
         y = np.array([r.y_m for r in robots])
@@ -448,18 +449,19 @@ def ground_truth_detections(truth: SimTruth, camera: CameraModel, frame_number: 
         px = camera.field_to_image(np.concatenate([pts.reshape(-1, 3), rim])).reshape(-1, 2)
         dot_px, rim_px = px[:5 * len(robots)].reshape(-1, 5, 2), px[5 * len(robots):]
         inside = camera.contains(dot_px.reshape(-1, 2)).reshape(-1, 5).all(axis=1)
-        for i, r in enumerate(robots):
-            if np.isfinite(rim_px[i]).all():
-                tops.append((dot_px[i, 0], float(np.hypot(*(rim_px[i] - dot_px[i, 0])))))
-            if inside[i]:
+        centre_px = dot_px[:, 0]
+        top = np.isfinite(rim_px).all(axis=1)
+        top_px, top_radius_px = centre_px[top], np.hypot(*(rim_px[top] - centre_px[top]).T)
+        for r, ok, (px_x, px_y), h_m in zip(robots, inside.tolist(), centre_px.tolist(),
+                                             h.tolist(), strict=True):
+            if ok:
                 seen_robots.append(DetectedRobot(
                     team=r.team, robot_id=r.robot_id, x_m=r.x_m, y_m=r.y_m,
-                    theta_rad=r.theta_rad, pixel_x=float(dot_px[i, 0, 0]),
-                    pixel_y=float(dot_px[i, 0, 1]), height_m=float(h[i])))
+                    theta_rad=r.theta_rad, pixel_x=px_x, pixel_y=px_y, height_m=h_m))
     b = truth.ball
     ball_px = camera.field_to_image([[b.x_m, b.y_m, ball_radius_m + b.z_m]])[0]
     balls: tuple[DetectedBall, ...] = ()
-    covered = any(np.hypot(*(ball_px - c)) < rad for c, rad in tops)
+    covered = bool((np.hypot(*(ball_px - top_px).T) < top_radius_px).any())
     if camera.contains(ball_px[None])[0] and not covered:
         balls = (DetectedBall(x_m=b.x_m, y_m=b.y_m, z_m=b.z_m, pixel_x=float(ball_px[0]),
                               pixel_y=float(ball_px[1])),)

@@ -702,10 +702,11 @@ class Tracker:
         alive = head.robots.seen_ns >= t - self._lost_ns
         if alive.any():
             robots = tuple(
-                RobotState(team=key[0], robot_id=key[1], x_m=float(s[0, 0]), y_m=float(s[1, 0]),
-                           theta_rad=float(s[2, 0]), vx_mps=float(s[0, 1]),
-                           vy_mps=float(s[1, 1]), omega_radps=float(s[2, 1]))
-                for key, s, ok in zip(head.robots.keys, x, alive, strict=True) if ok)
+                RobotState(team=key[0], robot_id=key[1], x_m=s[0][0], y_m=s[1][0],
+                           theta_rad=s[2][0], vx_mps=s[0][1], vy_mps=s[1][1],
+                           omega_radps=s[2][1])
+                for key, s, ok in zip(head.robots.keys, x[:, :, :2].tolist(), alive.tolist(),
+                                      strict=True) if ok)
         ball = None
         if head.ball.keys and head.ball.seen_ns[0] >= t - self._lost_ns:
             b = self._coasted(head, head.ball, t)[0]

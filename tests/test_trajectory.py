@@ -14,6 +14,7 @@ from ruckig import InputParameter, Ruckig, Synchronization, Trajectory
 
 from control.config import RobotConfig
 from control.kinematics import WheelLayout, world_to_body
+from core.clock import NS_PER_S
 from core.config import ConfigError, load
 from core.msgs import RefCommand
 from planner.command import feed_forward
@@ -328,7 +329,7 @@ def test_closed_loop_go_to_pose_is_stable_and_arrives(tau_s, model_tau_s, delay_
     goal = np.array([1.5, 0.0, math.radians(90)])
     log = simulate(planner, plant, 300, Goals.poses([goal], avoid=False), rules)
     eta = log["eta_s"][0, 0]
-    t = log["t_ns"] / 1e9
+    t = log["t_ns"] / NS_PER_S
     err = np.hypot(*(log["pose"][:, 0, :2] - goal[:2]).T)
     ang = np.abs(np.angle(np.exp(1j * (log["pose"][:, 0, 2] - goal[2]))))
     inside = (err < 0.01) & (ang < math.radians(1))
@@ -357,3 +358,21 @@ def test_config_errors_name_the_key():
     with pytest.raises(ConfigError, match=r"avoid\.no_such_key"):
         load(PlannerConfig, overrides=["avoid.no_such_key=1"])
     assert load(PlannerConfig, overrides=["tick_hz=50"]).tick_s == pytest.approx(0.02)
+
+
+def test_read_only_and_integer_inputs_plan_like_writable_floats():
+    """The compiled kernels take any array the planner is given: read-only (e.g. from a
+    buffer) and integer poses plan exactly as the same writable floats."""
+    rules = robot_rules(RefCommand.FORCE_START, "blue", [0, 1], 0, rules=CFG.rules,
+                        limits=CFG.limits)
+    goals = Goals.poses([[1.0, 0.5, 1.0], [-1.0, -0.5, -2.0]])
+    pose = np.array([[0, 0, 0], [1, 1, 0]])
+    vel = np.zeros((2, 3))
+    out = []
+    for p, v in ((pose.astype(float), vel.copy()), (pose, vel)):
+        if p.dtype == int:
+            v.setflags(write=False)
+        planner = MotionPlanner(CFG, dict.fromkeys(range(2), ROBOT))
+        out.append([planner.tick(t, t, p, v, [True, True], goals, rules).body
+                    for t in (0, 10_000_000)])
+    np.testing.assert_array_equal(out[0], out[1])

@@ -32,11 +32,19 @@ from core.msgs import (
     OperatorCommand,
     RefCommand,
     RefereeRequest,
+    RefStage,
     ReplayControl,
     ReplayState,
     RobotState,
+    SimControl,
+    SimControlReply,
+    SimTruth,
+    TruthBall,
+    TruthRobot,
     WorldState,
 )
+from sim.referee import GameConfig, GameReferee
+from sim.referee_node import RefereeNode
 from ui.config import UiConfig
 from ui.protocol import Shapes
 from ui.referee import GameRefereeLink, InternalReferee
@@ -63,51 +71,65 @@ def wait_for(cond: Callable[[], object], timeout_s: float, what: str):
     raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
-class FakeReplay:
-    """A replay-control queryable answering as ``smallsize replay`` does (docs/recording.md)."""
+class FakeQueryable:
+    """A control queryable on ``key``: each ``kind`` request is kept in ``seen`` and answered
+    with ``answer(request)``."""
 
-    def __init__(self, bus: Bus) -> None:
-        self.requests = bus.queryable(FIELD.replay_control)
-        self.seen: list[ReplayControl] = []
-        self.state = ReplayState(ok=True, t_ns=2_000_000_000, position_s=1.0, duration_s=10.0,
-                                 paused=False, speed=1.0, source="fake.mcap")
+    def __init__(self, bus: Bus, key: str, kind, answer) -> None:
+        self.requests = bus.queryable(key)
+        self.kind = kind
+        self.answer = answer
+        self.seen: list = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._serve, daemon=True)
         self._thread.start()
 
     def _serve(self) -> None:
-        import msgspec
         while not self._stop.wait(0.005):
             for request in self.requests.drain():
-                cmd = codec.decode(ReplayControl, request.payload)
+                cmd = codec.decode(self.kind, request.payload)
                 self.seen.append(cmd)
-                s = self.state
-                if cmd.op in ("pause", "resume"):
-                    s = msgspec.structs.replace(s, paused=cmd.op == "pause")
-                elif cmd.op == "seek":
-                    s = msgspec.structs.replace(s, position_s=cmd.position_s)
-                elif cmd.op == "speed":
-                    s = msgspec.structs.replace(s, speed=cmd.speed)
-                self.state = s
-                request.reply(codec.encode(s))
+                request.reply(codec.encode(self.answer(cmd)))
 
     def close(self) -> None:
         self._stop.set()
         self._thread.join(2)
 
 
+class FakeReplay(FakeQueryable):
+    """A replay-control queryable answering as ``smallsize replay`` does (docs/recording.md)."""
+
+    def __init__(self, bus: Bus) -> None:
+        self.state = ReplayState(ok=True, t_ns=2_000_000_000, position_s=1.0, duration_s=10.0,
+                                 paused=False, speed=1.0, source="fake.mcap")
+        super().__init__(bus, FIELD.replay_control, ReplayControl, self._answer)
+
+    def _answer(self, cmd: ReplayControl) -> ReplayState:
+        import msgspec
+        s = self.state
+        if cmd.op in ("pause", "resume"):
+            s = msgspec.structs.replace(s, paused=cmd.op == "pause")
+        elif cmd.op == "seek":
+            s = msgspec.structs.replace(s, position_s=cmd.position_s)
+        elif cmd.op == "speed":
+            s = msgspec.structs.replace(s, speed=cmd.speed)
+        self.state = s
+        return s
+
+
 class Rig:
     """A stack bus, a UI server joined to it on its own session, and its URL; a tracker stand-in
     publishes ``world`` every 20 ms (the server subscribes only once a page opens)."""
 
-    def __init__(self, token: str | None = None) -> None:
+    def __init__(self, token: str | None = None, referee: str = "hook") -> None:
         ep = endpoint(free_port())
         self.stack = Bus(BusConfig(listen=(ep,)))
         self.ui_bus = Bus(BusConfig(connect=(ep,)))
         wait_for_peers([self.stack, self.ui_bus], 1)
+        link = (InternalReferee(self.ui_bus, FIELD) if referee == "hook" else
+                GameRefereeLink(self.ui_bus, FIELD))
         self.server = UiServer(self.ui_bus, UiConfig(port=0), field("B"), SHAPES, "blue",
-                               FIELD, KEYS, referee=InternalReferee(self.ui_bus, FIELD),
-                               token=token)
+                               FIELD, KEYS, referee=link, token=token)
         self.thread = UiThread(self.server)
         self.url = self.thread.start()
         self.base = f"http://127.0.0.1:{self.server.port}"
@@ -204,6 +226,60 @@ def test_in_a_game_the_referee_panel_asks_the_games_referee(rig):
         assert not published.drain()           # the game's referee rules, the UI publishes none
     finally:
         rig.server.referee = hook
+
+
+def test_in_a_game_the_uis_reset_starts_the_games_referee_over():
+    """The UI's reset puts the simulator back to the start; the game's referee (a
+    ``RefereeNode`` on the stack's bus) starts the game over with it: score, stage, kick-off.
+    A rig of its own: the referee and the sim stand-in stay off the shared rig's bus."""
+    rig = Rig(referee="game")
+    try:
+        check_reset_restarts_the_referee(rig)
+    finally:
+        rig.close()
+
+
+def check_reset_restarts_the_referee(rig: Rig) -> None:
+    ids = [0, 1, 2]
+    geometry = field("B")
+    node = RefereeNode(rig.stack, GameReferee(GameConfig(), geometry, {"blue": ids,
+                                                                       "yellow": ids},
+                                              SHAPES.robot_radius_m, SHAPES.ball_radius_m),
+                       FIELD, lambda x, y: None)
+    states = rig.stack.latest(FIELD.referee, GameState)
+
+    def rule(t_s: float, ball_x_m: float = 0.0) -> GameState:
+        robots = tuple(TruthRobot(team=t, robot_id=i, x_m=side * (1.0 + 0.5 * i), y_m=1.0,
+                                  theta_rad=0.0, vx_mps=0.0, vy_mps=0.0, omega_radps=0.0)
+                       for t, side in (("blue", -1), ("yellow", 1)) for i in ids)
+        t_ns = round(t_s * 1e9)
+        rig.stack.publish(FIELD.sim_truth, SimTruth(t_ns=t_ns, robots=robots, ball=TruthBall(
+            x_m=ball_x_m, y_m=0.0, z_m=0.0, vx_mps=0.0, vy_mps=0.0)))
+        rig.stack.settle()
+        node.tick(t_ns)
+        rig.stack.settle()
+        return states.get(FIELD.referee)
+
+    assert rule(0.0).command == RefCommand.STOP                    # the game starts
+    node.command(RefCommand.FORCE_START, 100_000_000)
+    scored = rule(0.2, ball_x_m=geometry.half_length_m + 0.1)      # into yellow's goal
+    assert scored.blue.score == 1 and scored.stage == RefStage.NORMAL_FIRST_HALF
+    sim = FakeQueryable(rig.stack, FIELD.sim_control, SimControl, lambda _: SimControlReply(
+        ok=True, t_ns=0, paused=False, speed=1.0))      # does every operation it is asked
+    try:
+        async def script(page: Page, _hello):
+            return await page.act({"type": "sim", "op": "reset"})
+        reply = on_page(ws_url(rig), script)
+    finally:
+        sim.close()
+    assert reply["ok"] and "reset" in [c.op for c in sim.seen]
+    wait_for(lambda: rule(0.3) is not None and node.restarts == 1, 2, "the referee's restart")
+    again = rule(0.4)
+    assert again.blue.score == 0 and again.yellow.score == 0
+    assert again.stage == RefStage.NORMAL_FIRST_HALF_PRE
+    assert again.command == RefCommand.STOP and again.command_counter > scored.command_counter
+    assert node.referee.counts["goals_blue"] == 0
+    assert rule(2.0).command == RefCommand.PREPARE_KICKOFF_BLUE    # the first kick-off again
 
 
 def test_page_actions_reach_the_bus_and_bad_ones_come_back_with_the_reason(rig):

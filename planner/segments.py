@@ -35,11 +35,13 @@ class Segments:
 
     def _index(self, t):
         """Flat index (M, D, K) into ``coef[q].reshape(-1)`` of the segment each time (K,) or
-        (M, K) is in: the last one starting at or before it."""
+        (M, K) is in: the last one starting at or before it, and the first for a time before
+        every start (as the compiled kernels do; without it the index fell into the previous
+        row's +inf padding and the state came out NaN)."""
         _, m, d, s = self.coef.shape
         tk = t if t.ndim == 1 else t[:, None, None, :]
-        idx = np.count_nonzero(self.coef[0][..., None] <= tk, axis=2)          # (M, D, K)
-        idx += np.arange(-1, m * d * s - 1, s).reshape(m, d, 1)
+        idx = np.maximum(np.count_nonzero(self.coef[0][..., None] <= tk, axis=2), 1)
+        idx += np.arange(-1, m * d * s - 1, s).reshape(m, d, 1)                # (M, D, K)
         return idx
 
     def _gather(self, t_s):

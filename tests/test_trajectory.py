@@ -103,6 +103,24 @@ def test_shared_time_grids_per_row_times_and_state_at_sample_the_same_states():
         assert np.array_equal(a, b[np.arange(seg.count), k])
 
 
+def test_a_time_before_the_first_segment_samples_it_alike_on_every_path():
+    """A time a little before a plan's start (a world stamped before the plan, as in a
+    distributed game on the wall clock) is read from the first segment by the per-row path as by
+    the compiled kernels: finite, and the same numbers."""
+    rng = np.random.default_rng(13)
+    p0, v0, a0, goal = _random_states(rng, 12)
+    _, seg = _solve(p0, v0, a0, goal)
+    plan = Plan.direct(seg.padded(20))                       # +inf padding after each row
+    t = np.array([-0.02, -0.001, 0.0, 0.05])
+    shared = plan.at(t)
+    per_row = plan.at(np.broadcast_to(t, (plan.count, len(t))))
+    for a, b in zip(shared, per_row, strict=True):
+        assert np.isfinite(b).all()
+        assert np.array_equal(a, b)
+    for a, b in zip(seg.state_at(np.full(seg.count, -0.02)), per_row, strict=True):
+        assert np.array_equal(a, b[:, 0])
+
+
 def test_two_leg_plans_run_leg_one_then_leg_two_from_its_state_at_the_switch():
     rng = np.random.default_rng(13)
     p0, v0, a0, goal = _random_states(rng, 30)

@@ -49,10 +49,12 @@ def run_planner(args: argparse.Namespace) -> int:
     from host.config import load_stack
     from host.process import StopFlag, bus_line, say, stack_keys
     from host.runtime import run_paced
+    from planner.jit import kernels
     from planner.node import PlannerNode
     from planner.play_node import PlayNode
 
     cfg = load_stack(args.config, args.overrides)
+    kernels()       # the compiled kernels (~1 s) before the loop: its first plan must not stall
     field_keys, team_keys = stack_keys(cfg)
     geometry = field(cfg.field.division)
     robots = cfg.robot_configs()

@@ -50,6 +50,9 @@ BLUE = TeamKeys("blue")
 FAST = ["planner.tick_hz=50", "radio.rate_hz=50", "sim_camera.grid=[1,1]"]
 #: Blue robots carried into yellow's half before the kick-off (blue defends −x).
 OFFSIDE = {1: (1.0, 1.0), 2: (0.8, -0.8), 3: (2.0, 0.4)}
+#: How long the operator's HALT is held once the planner process is up: ≥ 10 referee repeats
+#: and ≥ 50 planner ticks, so the planner acts on it before the game resumes.
+HALT_HOLD_S = 1.0
 LIFETIME_S = 120          # every process stops on its own after this, whatever the test does
 
 
@@ -137,9 +140,15 @@ def test_a_refereed_game_with_one_process_per_stage(procs):
         for stage in ("tracker", "radio", "planner"):
             stack.append(procs([stage, *(["--play"] if stage == "planner" else []), *life,
                                 *client], stage))
-        # the HALT reached the play layer in the planner process: a stop for every robot
+        # the planner process is up: a stop for every robot (its play layer also stops them
+        # before any referee state, so this alone does not say the HALT reached it)
         wait_for(lambda: obs.halted_robots() >= set(cfg.team.robot_ids), 60,
                  "the planner process's play layer to stop every blue robot")
+        # its referee subscription was declared before those goals were sent, so the router
+        # now routes the referee's HALT (repeated every game.repeat_s = 0.1 s) to it; the HALT
+        # is held for HALT_HOLD_S (many repeats and planner ticks) before the game resumes
+        time.sleep(HALT_HOLD_S)
+        assert obs.command() == RefCommand.HALT, obs.states[-1]
         timings["stack_up_s"] = time.monotonic() - t_start
 
         t_stop = time.monotonic_ns()

@@ -22,9 +22,13 @@ $(STAMP): pyproject.toml constraints.txt
 run: $(STAMP)
 	$(VENV)/bin/smallsize match $(RUN_ARGS) --camera-path $(CAMERA_PATH)
 
+# The suite on every core (pytest-xdist): the 2-minute games overlap the rest, the wall-clock
+# stacks (marked `alone`) run with nothing beside them (docs/testing.md). TEST_JOBS=0: one process.
+TEST_JOBS ?= auto
+
 test: $(STAMP) chromium
 	$(VENV)/bin/ruff check .
-	$(VENV)/bin/python -m pytest
+	$(VENV)/bin/python -m pytest -n $(TEST_JOBS) --dist loadgroup --no-loadscope-reorder
 
 # The browser tests drive Debian's Chromium (Playwright cannot download a browser of its own here).
 chromium:

@@ -40,7 +40,7 @@ from sim import scenario as sc
 from sim.checks import evaluate
 from sim.recording import Recording
 
-pytestmark = pytest.mark.timeout(180)
+pytestmark = [pytest.mark.timeout(180), pytest.mark.alone]
 
 TEAM = TeamKeys("blue")
 FIELD = FieldKeys()

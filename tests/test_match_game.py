@@ -12,11 +12,11 @@ from __future__ import annotations
 
 import json
 import math
-import multiprocessing
 import os
 import subprocess
+import sys
+import time
 from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
 
 import msgspec
@@ -28,7 +28,7 @@ from core.clock import NS_PER_S
 from core.geometry import field
 from core.msgs import GameState, RefCommand, SimTruth, WorldState
 from host.config import load_stack
-from host.match_game import internal_referee, play_game
+from host.match_game import internal_referee
 from host.match_stack import Match, build_match, game_spawns
 from host.runtime import Task
 from ui.referee import GameRefereeLink
@@ -193,26 +193,75 @@ FOULS = ("double_touch", "attacker_touch_in_defense_area", "defender_touch_in_de
          "defense_area_entries", "off_field")
 
 
-def game_config():
-    """The test profile on a port of its own."""
-    return load_stack([], [f'bus.listen=["tcp/127.0.0.1:{free_port()}"]', *FAST])
+#: The whole games the tests below read, by the fixture that names them: (teams playing, seed).
+GAMES = {"self_play": [(("blue", "yellow"), seed) for seed in SEEDS],
+         "stand_still": [(("blue",), 0)]}
+#: All of them together, bounded below the module's test timeout so a stuck game is named.
+GAMES_TIMEOUT_S = 1500
+#: One game in a process: its ``play_game`` report as one JSON line on stdout.
+PLAY = ("import json, sys\n"
+        "from host.config import load_stack\n"
+        "from host.match_game import play_game\n"
+        "a = json.loads(sys.argv[1])\n"
+        "cfg = load_stack([], a['overrides'])\n"
+        "print(json.dumps(play_game(cfg, a['playing'], a['half_s'], a['seed'])))\n")
 
 
-def games(playing: Sequence[str], seeds: Sequence[int]) -> list[dict]:
-    """2-minute games, one process per seed (as many at once as there are cores)."""
-    ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=min(len(seeds), os.cpu_count() or 1),
-                             mp_context=ctx) as pool:
-        out = list(pool.map(play_game, [game_config() for _ in seeds], [playing] * len(seeds),
-                            [GAME_S] * len(seeds), seeds))
-    for r in out:
-        print(f"\nseed {r['seed']}, {'+'.join(playing)} playing: {r['score']}, {r['counts']}")
+def play_games(wanted: Sequence[tuple[tuple[str, ...], int]], logs) -> dict:
+    """2-minute games, each in a process of its own on a port of its own, as many at once as
+    there are cores; every process is killed on the way out, whatever happened."""
+    cores = len(os.sched_getaffinity(0))
+    pending, running, out = list(wanted), {}, {}
+    deadline = time.monotonic() + GAMES_TIMEOUT_S
+    try:
+        while pending or running:
+            while pending and len(running) < cores:
+                playing, seed = key = pending.pop(0)
+                args = {"overrides": [f'bus.listen=["tcp/127.0.0.1:{free_port()}"]', *FAST],
+                        "playing": playing, "half_s": GAME_S, "seed": seed}
+                log = logs / f"{'+'.join(playing)}-{seed}"
+                with log.with_suffix(".out").open("w") as o, \
+                        log.with_suffix(".err").open("w") as e:
+                    running[key] = (subprocess.Popen([sys.executable, "-c", PLAY,
+                                                      json.dumps(args)], cwd=REPO, stdout=o,
+                                                     stderr=e), log)
+            for key, (proc, log) in list(running.items()):
+                if proc.poll() is None:
+                    continue
+                del running[key]
+                err = log.with_suffix(".err").read_text()
+                assert proc.returncode == 0, f"game {key} exited {proc.returncode}: {err}"
+                out[key] = json.loads(log.with_suffix(".out").read_text().splitlines()[-1])
+                print(f"\nseed {key[1]}, {'+'.join(key[0])} playing: {out[key]['score']}, "
+                      f"{out[key]['counts']}")
+            if time.monotonic() > deadline:
+                pytest.fail(f"games not over after {GAMES_TIMEOUT_S} s: {sorted(running)}")
+            time.sleep(0.2)
+    finally:
+        for proc, _ in running.values():
+            proc.kill()
+            proc.wait()
     return out
 
 
 @pytest.fixture(scope="module")
-def self_play() -> list[dict]:
-    return games(("blue", "yellow"), SEEDS)
+def played(request, tmp_path_factory) -> dict:
+    """Every game that the selected tests of this module read, played side by side: each is
+    single-threaded, so on two cores the four take the time of two."""
+    names = {n for item in request.session.items if item.path == request.path
+             for n in GAMES if n in item.fixturenames}
+    return play_games([g for n in GAMES if n in names for g in GAMES[n]],
+                      tmp_path_factory.mktemp("games"))
+
+
+@pytest.fixture(scope="module")
+def self_play(played) -> list[dict]:
+    return [played[g] for g in GAMES["self_play"]]
+
+
+@pytest.fixture(scope="module")
+def stand_still(played) -> list[dict]:
+    return [played[g] for g in GAMES["stand_still"]]
 
 
 @pytest.mark.slow
@@ -237,8 +286,8 @@ def test_blue_against_yellow_no_robot_leaves_the_field_and_no_area_or_double_tou
 
 
 @pytest.mark.slow
-def test_our_stack_beats_a_team_standing_still_by_5_goals_in_2_minutes():
-    report, = games(("blue",), (0,))
+def test_our_stack_beats_a_team_standing_still_by_5_goals_in_2_minutes(stand_still):
+    report, = stand_still
     assert report["score"]["blue"] - report["score"]["yellow"] >= 5, report["score"]
     fouls = {k: report["counts"].get(k) for k in FOULS if report["counts"].get(k)}
     assert not fouls, fouls

@@ -41,7 +41,7 @@ from core.msgs import (
 from host.config import load_stack
 from ui.referee import GameRefereeLink
 
-pytestmark = pytest.mark.timeout(150)
+pytestmark = [pytest.mark.timeout(150), pytest.mark.alone]
 
 FIELD = FieldKeys()
 BLUE = TeamKeys("blue")

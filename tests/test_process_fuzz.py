@@ -461,6 +461,7 @@ def goal_bytes() -> st.SearchStrategy[bytes]:
                                                       max_size=3)})
 
 
+@pytest.mark.alone
 def test_match_host_goal_path_survives_fuzzed_goals_and_still_follows_a_goal(procs):
     port = free_port()
     match = procs(["match", "--headless", "--realtime", "--duration", "150",

@@ -146,6 +146,7 @@ sys.exit(main(sys.argv[1:]))
 """
 
 
+@pytest.mark.alone
 def test_real_processes_exit_within_5_s_after_an_error_and_free_their_port():
     """The issue's examples and faults in the loop of the long-running commands, as processes."""
     env = {**os.environ, "PYTHONPATH": str(REPO)}

@@ -31,7 +31,7 @@ from radio.bridge import cobs_decode, cobs_encode
 from radio.node import HALT_REPEATS
 from radio.packet import PacketWriter
 
-pytestmark = pytest.mark.timeout(120)
+pytestmark = [pytest.mark.timeout(120), pytest.mark.alone]
 
 
 

@@ -207,6 +207,7 @@ class GameController:
 
 
 @pytest.mark.slow
+@pytest.mark.alone
 def test_halt_on_loopback_stops_every_robot_within_the_referee_halt_bar():
     scenario = sc.load_scenario("referee_halt")
     quiet = msgspec.structs.replace(scenario, referee=())        # commands come over UDP instead

@@ -32,7 +32,7 @@ from core.msgs import GameState, MotionGoal, OperatorCommand, PoseGoal, RefComma
 from sim.formation import line_up
 from ui.bench import CHROMIUM, Child, Feed, launch_chromium, wait_js
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.alone]
 
 FIELD = FieldKeys()
 KEYS = TeamKeys("blue")

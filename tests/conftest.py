@@ -41,7 +41,7 @@ def procs(tmp_path):
             proc.p.wait()
 
 
-# --- the suite on both cores (`make test` runs pytest -n 2; docs/testing.md) ------------------
+# --- the suite on both cores (`make test` runs pytest -n auto; docs/testing.md) ---------------
 
 
 def pytest_configure(config: pytest.Config) -> None:
@@ -49,28 +49,28 @@ def pytest_configure(config: pytest.Config) -> None:
         config.stash[_MACHINE] = MachineLock(Path(config.option.basetemp).parent)
 
 
-def _module_fixture(item: pytest.Item) -> bool:
-    """Whether the test uses a fixture set up once per module."""
+def _shares_a_fixture(item: pytest.Item) -> bool:
+    """Whether the test uses a fixture set up once for several tests of its module."""
     info = getattr(item, "_fixtureinfo", None)
-    return info is not None and any(d.scope == "module" for defs in
+    return info is not None and any(d.scope in ("class", "module") for defs in
                                     info.name2fixturedefs.values() for d in defs)
 
 
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Under xdist (``--dist loadgroup``): tests that share a module fixture run on one worker
-    (each worker would build it again); the slow ones of them (the 2-minute games) are handed
-    out first and the ``alone`` tests last, so the games overlap the rest of the suite."""
+    """Under xdist (``--dist loadgroup``): tests that share a class or module fixture run on
+    one worker (each worker would build it again); the slow ones of them (the 2-minute games)
+    are handed out first and the ``alone`` tests last, so the games overlap the rest."""
     if not hasattr(config, "workerinput"):
         return
     for item in items:
-        if _module_fixture(item):
+        if _shares_a_fixture(item):
             item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::")[0]))
 
     def rank(item: pytest.Item) -> int:
         if item.get_closest_marker("alone"):
             return 2
-        return 0 if item.get_closest_marker("slow") and _module_fixture(item) else 1
+        return 0 if item.get_closest_marker("slow") and _shares_a_fixture(item) else 1
     items.sort(key=rank)
 
 

@@ -156,9 +156,11 @@ def run(args: argparse.Namespace) -> int:
     """``smallsize match``: the options applied, then the embedded simulator
     (``host.match``) or the real field (``host.field_match``) as ``match.vision`` says."""
     from host.config import load_stack
+    from planner.jit import kernels
 
     apply(args)
     cfg = load_stack(args.config, args.overrides)
+    kernels()       # the compiled kernels (~1 s) before a bus opens: no stall at the first plan
     if cfg.match.vision == "sim":
         from host.match import run_match
         return run_match(args)

@@ -242,3 +242,26 @@ def test_a_bus_left_open_does_not_keep_the_process_alive():
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 1 and "nobody caught" in proc.stderr.read()
+
+
+@pytest.mark.parametrize("argv", [["planner", "--play"], ["match", "--duration", "1"]],
+                         ids=["planner", "match"])
+def test_the_planners_compiled_kernels_load_before_any_bus_opens(argv):
+    """A command that plans loads the compiled kernels (~1 s) before it opens its bus, so the
+    first plan of a wall-clock stack does not stall the loop. Run in a fresh interpreter (this
+    process may have imported them already): the first Bus records whether they were loaded,
+    then refuses to open, which ends the command."""
+    probe = (
+        "import sys\n"
+        "import core.bus\n"
+        "from core.errors import UserError\n"
+        "def opened(*a, **k):\n"
+        "    print('kernels loaded:', 'planner.kernels' in sys.modules, flush=True)\n"
+        "    raise UserError('probe: the bus stays closed')\n"
+        "core.bus.Bus.__init__ = opened\n"
+        "from host.cli import main\n"
+        f"sys.exit(main({argv!r}))\n")
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                          timeout=60, cwd=REPO)
+    assert "kernels loaded: True" in done.stdout, (done.stdout, done.stderr)
+    assert done.returncode == 2, done.stderr        # the probe's refusal, as one error line

@@ -33,8 +33,9 @@ from host.match_stack import Match, build_match, game_spawns
 from host.runtime import Task
 from ui.referee import GameRefereeLink
 
-#: A game costs minutes of CPU (see docs/play.md): the module's tests get 30 minutes each.
-pytestmark = pytest.mark.timeout(1800)
+#: A game costs minutes of CPU (see docs/play.md): the module's tests get 45 minutes each (the
+#: first whole-game test's set-up plays all four games, ten times their time on an idle machine).
+pytestmark = pytest.mark.timeout(2700)
 FAST = ["planner.tick_hz=50", "radio.rate_hz=50", "sim_camera.grid=[1,1]"]
 WATCH_NS = 10_000_000
 GAME_S = 120.0
@@ -197,7 +198,7 @@ FOULS = ("double_touch", "attacker_touch_in_defense_area", "defender_touch_in_de
 GAMES = {"self_play": [(("blue", "yellow"), seed) for seed in SEEDS],
          "stand_still": [(("blue",), 0)]}
 #: All of them together, bounded below the module's test timeout so a stuck game is named.
-GAMES_TIMEOUT_S = 1500
+GAMES_TIMEOUT_S = 2400
 #: One game in a process: its ``play_game`` report as one JSON line on stdout.
 PLAY = ("import json, sys\n"
         "from host.config import load_stack\n"

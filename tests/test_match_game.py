@@ -34,7 +34,8 @@ from host.runtime import Task
 from ui.referee import GameRefereeLink
 
 #: A game costs minutes of CPU (see docs/play.md): the module's tests get 45 minutes each (the
-#: first whole-game test's set-up plays all four games, ten times their time on an idle machine).
+#: first whole-game test's set-up plays all four games, two at a time; on a loaded machine that
+#: took over 25 minutes).
 pytestmark = pytest.mark.timeout(2700)
 FAST = ["planner.tick_hz=50", "radio.rate_hz=50", "sim_camera.grid=[1,1]"]
 WATCH_NS = 10_000_000

@@ -28,7 +28,7 @@ TEST_JOBS ?= auto
 
 test: $(STAMP) chromium
 	$(VENV)/bin/ruff check .
-	$(VENV)/bin/python -m pytest -n $(TEST_JOBS) --dist loadgroup --no-loadscope-reorder
+	$(VENV)/bin/python -m pytest -n $(TEST_JOBS) --dist loadfile --no-loadscope-reorder
 
 # The browser tests drive Debian's Chromium (Playwright cannot download a browser of its own here).
 chromium:

@@ -56,16 +56,12 @@ def _shares_a_fixture(item: pytest.Item) -> bool:
                                     info.name2fixturedefs.values() for d in defs)
 
 
-@pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Under xdist (``--dist loadgroup``): tests that share a class or module fixture run on
-    one worker (each worker would build it again); the slow ones of them (the 2-minute games)
-    are handed out first and the ``alone`` tests last, so the games overlap the rest."""
+    """Under xdist (``--dist loadfile``: a file's tests on one worker, so a module fixture is
+    built once): the files whose slow tests share a fixture (the 2-minute games) are handed out
+    first and the files of ``alone`` tests last, so the games overlap the rest of the suite."""
     if not hasattr(config, "workerinput"):
         return
-    for item in items:
-        if _shares_a_fixture(item):
-            item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::")[0]))
 
     def rank(item: pytest.Item) -> int:
         if item.get_closest_marker("alone"):

@@ -208,6 +208,7 @@ class Modem:
 
 
 @pytest.mark.slow
+@pytest.mark.alone
 def test_a_match_on_footage_sends_wheel_packets_to_the_serial_modem(tmp_path: Path):
     footage = make_footage(45)           # 1.5 s at 30 fps: blue 3 drives across the view
     video = footage.write_video(tmp_path / "field.avi")
@@ -242,6 +243,7 @@ def test_a_match_on_footage_sends_wheel_packets_to_the_serial_modem(tmp_path: Pa
 
 
 @pytest.mark.slow
+@pytest.mark.alone
 def test_a_match_on_ssl_vision_plans_from_league_packets_and_watches_its_loop():
     udp = free_udp_port()
     bus_ep = f"tcp/127.0.0.1:{free_port()}"

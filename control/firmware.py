@@ -112,6 +112,8 @@ class Firmware:
         self.pid: Pid | FixedPid = pid_cls(shape, self.config.pid)
         self.counters: dict[str, list[int]] = {r: [0] * n_robots for r in ("accepted", *REASONS)}
         self._accepted = self.counters["accepted"]
+        self._team_id_byte = np.array([(packet.TEAM_BIT if t == "yellow" else 0) | i
+                                       for t, i in robots], dtype=np.uint8)
         self._wheel_limit_radps = float(self.config.max_wheel_speed_radps)
         # What each robot's last good packet commands, one row per robot: the wheel set points,
         # kick speed, dribbler percent, then the kick_armed, chip, dribbler and halt flags as
@@ -198,26 +200,9 @@ class Firmware:
             return self._count(k, exc.reason)
         if pkt.team != self.teams[k] or pkt.robot_id != self.robot_ids[k]:
             return self._count(k, "address")
-        seq, host_ms = pkt.seq, pkt.host_time_ms
-        if self._have_seq[k]:
-            # Without a key a silent robot (watchdog tripped) resynchronises on any good packet:
-            # the host may have restarted its counter. With a key the host time (monotonic on
-            # the host) must never go back, which rejects recordings whatever their sequence
-            # number, and a silent robot resynchronises only on a strictly newer host time.
-            later_ms = (host_ms - self.last_host_ms[k]) % packet.U32_MOD
-            if key is not None and later_ms >= _HALF_U32:
-                return self._count(k, "stale")
-            resync = t_ns >= self._deadline_ns[k] and (key is None or later_ms > 0)
-            if not resync:
-                last = self.last_seq[k]
-                if seq == last:
-                    return self._count(k, "replay")
-                if not packet.seq_is_newer(seq, last):
-                    return self._count(k, "stale")
-        self.last_seq[k] = seq
-        self.last_host_ms[k] = host_ms
-        self._have_seq[k] = True
-        self._deadline_ns[k] = t_ns + self.watchdog_ns
+        refused = self._sequence(k, pkt.seq, pkt.host_time_ms, t_ns)
+        if refused:
+            return self._count(k, refused)
         wheels = safety_clamp(pkt.wheel_speeds_radps[: self.n_wheels], self._wheel_limit_radps)
         self._changed = True
         if pkt.halt:                           # halted: actuators off
@@ -227,6 +212,92 @@ class Firmware:
                                 pkt.chip, pkt.dribbler, 0.0)
         self._accepted[k] += 1
         return True, "accepted"
+
+    def _sequence(self, k: int, seq: int, host_ms: int, t_ns: int) -> str:
+        """Robot k's check of a packet's sequence number and host time: "stale" or "replay", or
+        "" after taking them as the newest (and restarting its watchdog)."""
+        key = self.keys[k]
+        if self._have_seq[k]:
+            # Without a key a silent robot (watchdog tripped) resynchronises on any good packet:
+            # the host may have restarted its counter. With a key the host time (monotonic on
+            # the host) must never go back, which rejects recordings whatever their sequence
+            # number, and a silent robot resynchronises only on a strictly newer host time.
+            later_ms = (host_ms - self.last_host_ms[k]) % packet.U32_MOD
+            if key is not None and later_ms >= _HALF_U32:
+                return "stale"
+            resync = t_ns >= self._deadline_ns[k] and (key is None or later_ms > 0)
+            if not resync:
+                last = self.last_seq[k]
+                if seq == last:
+                    return "replay"
+                if not packet.seq_is_newer(seq, last):
+                    return "stale"
+        self.last_seq[k] = seq
+        self.last_host_ms[k] = host_ms
+        self._have_seq[k] = True
+        self._deadline_ns[k] = t_ns + self.watchdog_ns
+        return ""
+
+    def receive_all(self, robot_indices: Sequence[int], packets: Sequence[bytes],
+                    t_ns: int) -> list[tuple[bool, str]]:
+        """Offer several payloads at ``t_ns``, ``packets[i]`` to robot ``robot_indices[i]``:
+        the outcomes, counts and state of ``receive`` on each in turn.
+
+        The radio delivers one packet per robot per tick: when the robots are distinct, the
+        unkeyed robots' packets of the wheel-packet size are screened together
+        (``core.packet.screen_wheels``) and the good ones stored with one write; every other
+        packet (a keyed robot's, another size or type, or one the screen does not pass) goes
+        through ``receive``, which names its reason.
+        """
+        if len(robot_indices) != len(packets):
+            raise ValueError(f"firmware.receive_all: {len(robot_indices)} robot indices for "
+                             f"{len(packets)} packets")
+        if len(set(robot_indices)) != len(packets):
+            return [self.receive(k, d, t_ns) for k, d in zip(robot_indices, packets, strict=True)]
+        keys, size = self.keys, packet.WHEEL_SIZE
+        plain = [i for i, (k, d) in enumerate(zip(robot_indices, packets, strict=True))
+                 if keys[k] is None and type(d) in (bytes, bytearray) and len(d) == size]
+        rec, good = packet.screen_wheels([packets[i] for i in plain])
+        rows = np.fromiter((robot_indices[i] for i in plain), np.intp, len(plain))
+        good &= rec["team_id"] == self._team_id_byte[rows]
+        out: list[tuple[bool, str] | None] = [None] * len(packets)
+        fast = {plain[j]: (seq, host_ms) for j, seq, host_ms in zip(
+            np.flatnonzero(good).tolist(), rec["seq"][good].tolist(),
+            rec["host_ms"][good].tolist(), strict=True)}     # packet index → its numbers
+        taken = []
+        for i, (k, data) in enumerate(zip(robot_indices, packets, strict=True)):
+            if i not in fast:
+                out[i] = self.receive(k, data, t_ns)
+                continue
+            refused = self._sequence(k, *fast[i], t_ns)
+            if refused:
+                out[i] = self._count(k, refused)
+                continue
+            self._accepted[k] += 1
+            out[i] = (True, "accepted")
+            taken.append(i)
+        if taken:
+            self._store(rec[np.searchsorted(plain, taken)], np.asarray(robot_indices)[taken])
+        return out  # type: ignore[return-value]
+
+    def _store(self, rec: np.ndarray, rows: np.ndarray) -> None:
+        """Accepted wheel packets (``core.packet.WHEEL_RECORD``) as the commands of robots
+        ``rows``: what ``receive`` stores for each, in one write."""
+        nw, flags = self.n_wheels, rec["flags"]
+        halt = (flags & packet.FLAG_HALT) != 0
+        cmd = np.empty((len(rows), nw + 6))
+        lim = self._wheel_limit_radps
+        np.clip(rec["wheels"][:, :nw] / packet.WHEEL_SPEED_UNITS_PER_RADPS, -lim, lim,
+                out=cmd[:, :nw])                 # safety_clamp, for all at once
+        cmd[:, nw] = rec["kick"] / packet.KICK_SPEED_UNITS_PER_MPS
+        cmd[:, nw + 1] = rec["dribbler_pct"]
+        cmd[:, nw + 2] = (flags & packet.FLAG_KICK_ARMED) != 0
+        cmd[:, nw + 3] = (flags & packet.FLAG_CHIP) != 0
+        cmd[:, nw + 4] = (flags & packet.FLAG_DRIBBLER) != 0
+        cmd[halt, nw:nw + 5] = 0.0               # halted: actuators off
+        cmd[:, nw + 5] = halt
+        self._command[rows] = cmd
+        self._changed = True
 
     def _count(self, k: int, reason: str) -> tuple[bool, str]:
         if reason not in self.counters:

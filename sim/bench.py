@@ -200,7 +200,7 @@ def _ours(scene: Scene, config: SimConfig, parts: bool = False) -> dict:
     if parts:
         fw = world.firmware()
         fw.step = _timed(fw.step, firmware)
-        world.drive.step = _timed(world.drive.step, drive)
+        world.drive.step_bodies = _timed(world.drive.step_bodies, drive)
     keys = world.robot_keys()
     cmd = np.zeros((2 * scene.n, 3))
     host = radio = host_cpu = 0.0
@@ -220,8 +220,8 @@ def _ours(scene: Scene, config: SimConfig, parts: bool = False) -> dict:
                        for j, (t, i) in enumerate(keys)]
             h1 = time.perf_counter()
             host_cpu += time.thread_time() - hc0
-            for (t, i), data in zip(keys, packets, strict=True):
-                world.deliver_packet(t, i, data)
+            world.deliver_packets([(t, i, data) for (t, i), data in zip(keys, packets,
+                                                                         strict=True)])
             radio += time.perf_counter() - h1
             host += h1 - h0
         world.step()

@@ -1,4 +1,4 @@
-"""Wheel-level drive dynamics of many omni-wheel robots, stepped together with numpy.
+"""Wheel-level drive dynamics of many omni-wheel robots, stepped together in one compiled call.
 
 Per wheel i of robot j (rolling direction (−sin α_i, cos α_i) at b·(cos α_i, sin α_i) in the robot
 frame, W row i = (−sin α_i, cos α_i, b)):
@@ -12,7 +12,8 @@ The wheel inertia is tiny next to the stiffness k_s, so the step is implicit (ba
 exceed μ·N is clamped to ±μ·N (it slips) and the system is solved again for the others; the
 slipping set only grows, so at most n passes. For a given slipping set the step is linear in
 (ω, PWM, q, clamped forces), so it is precomputed per robot for all 2^n sets as one matrix, and a
-step is one batched matrix-vector product (plus one per extra pass). The chassis part is
+step is one matrix-vector product per robot (plus one per extra pass), all robots in one compiled
+call (``sim.kernels``). The chassis part is
 integrated by pymunk with the returned wrench; pymunk's semi-implicit Euler reproduces the
 predicted q except where contacts act. Frame rotation within one step is neglected (O(ω·dt)).
 """
@@ -25,6 +26,7 @@ import numpy as np
 
 from control.config import RobotConfig
 from sim.config import SimConfig
+from sim.jit import kernels
 
 
 class WheelDrive:
@@ -59,7 +61,6 @@ class WheelDrive:
         self._r_over_d = r / d
         self._j_over_h = self.j_wheel / h
         self.f_max_n = t.carpet_friction * sim.body.mass_kg * sim.body.gravity_mps2 / k
-        self._f_max = np.asarray(self.f_max_n)        # 0-d: numpy converts no Python float
         mdiag = np.array([self.mass_kg, self.mass_kg, self.inertia_kgm2]) / h
         self._m_over_h = mdiag
         lat = np.column_stack([np.cos(alpha), np.sin(alpha), np.zeros(k)])
@@ -68,35 +69,26 @@ class WheelDrive:
         free_kappa = self._kappa[:, None, :] * ~masks[None]                       # (n, 2^k, k)
         a = (np.diag(mdiag) + self.C)[None, None] + np.einsum(
             "nsi,ia,ib->nsab", free_kappa, self.W, self.W)
-        # Stored transposed, (inputs, outputs): ``np.vecmat(z, T)`` is the fastest batched
-        # product for these small matrices.
+        # Stored transposed, (inputs, outputs), one row per input: the kernel's sums then run
+        # along contiguous memory. Table row of robot j and slipping set s: j·2^k + s (bit i of
+        # s: wheel i slips).
         maps = self._linear_maps(np.linalg.inv(a), masks).swapaxes(-1, -2)
         self._map0 = np.ascontiguousarray(maps[:, 0])        # its F_clamped rows are zero
         self._maps = np.ascontiguousarray(maps.reshape(-1, *maps.shape[2:]))
-        # Slipping flags of the current step, one byte per wheel, then the robot's row j: the
-        # table row of robot j and set s, j·2^k + s, is this times ``_set_weights``.
-        self._slip_code = np.zeros((n_robots, k + 1), dtype=np.uint8)
-        self._slip_code[:, k] = np.arange(n_robots)
-        self._slipping = self._slip_code[:, :k]
-        self._slipping_bool = self._slipping.view(np.bool_)
-        self._set_weights = 1 << np.arange(k + 1)
+        self._kernels = kernels()        # compiled (or loaded from numba's cache) before a step
+        self._slipping_bool = np.zeros((n_robots, k), dtype=bool)
         # The step's input vector per robot, [ω, PWM, q, F_clamped]. PWM also lives in a
-        # contiguous (n, k) array of its own: the firmware's PID writes and reads it several
-        # times per step, and numpy is much faster on contiguous arrays than on strided views.
+        # contiguous (n, k) array of its own, which the firmware's PID writes; the kernel copies
+        # it in.
         self._z = np.zeros((n_robots, 3 * k + 3))
         self.omega_radps = self._z[:, :k]
-        self._z_pwm = self._z[:, k:2 * k]
         self.q_body = self._z[:, 2 * k:2 * k + 3]
-        self._clamped = self._z[:, 2 * k + 3:]
         self.pwm = np.zeros((n_robots, k))
         # The step's outputs [wrench, traction, new ω] per robot; ``step`` returns the wrench
         # columns and ``traction_n`` views the traction columns (both valid until the next step).
         self._y = np.zeros((n_robots, 3 + 2 * k))
-        self._y_force = self._y[:, 3:3 + k]
-        self._y_omega = self._y[:, 3 + k:]
         self.wrench_body = self._y[:, :3]
-        self.traction_n = self._y_force
-        self._abs_force = np.zeros((n_robots, k))
+        self.traction_n = self._y[:, 3:3 + k]
         self._no_slip = np.zeros((n_robots, k), dtype=bool)
         self._no_slip.flags.writeable = False
         self.slipping = self._no_slip
@@ -136,37 +128,28 @@ class WheelDrive:
         """Advance the wheels one step under ``pwm`` (n, k) from the body velocity ``q_body``
         (n, 3, robot frame), both set by the caller; returns the chassis wrench (n, 3): body-frame
         force x, y (N) and torque (N·m), a view valid until the next step."""
-        f_max, z, y, force, size = self._f_max, self._z, self._y, self._y_force, self._abs_force
-        slipping = self._slipping_bool
-        np.copyto(self._z_pwm, self.pwm)
-        np.vecmat(z, self._map0, out=y)
-        np.greater(np.abs(force, out=size), f_max, out=slipping)
-        n_slipping = np.count_nonzero(slipping)
-        if n_slipping:
-            for _ in range(self.n_wheels):
-                # Wheels over the limit are clamped with the sign they went over with; those
-                # already clamped come back as exactly ±μN, so their clamp is unchanged and they
-                # stay in the set (≥); the clamp of a wheel that does not slip has a zero column
-                # in its set's map. The set only grows: it is complete when its count stays.
-                np.copysign(f_max, force, out=self._clamped)
-                rows = self._slip_code @ self._set_weights
-                np.vecmat(z, self._maps.take(rows, axis=0), out=y)
-                np.greater_equal(np.abs(force, out=size), f_max, out=slipping)
-                grown = np.count_nonzero(slipping)
-                if grown == n_slipping:
-                    break
-                n_slipping = grown
-            self.slipping = slipping
-        else:
-            self.slipping = self._no_slip
-        omega = self.omega_radps
-        np.copyto(omega, self._y_omega)
+        self._slipped(self._kernels.drive_step(self._z, self.pwm, self._map0, self._maps,
+                                               self.f_max_n, self._y, self._slipping_bool))
+        return self.wrench_body
+
+    def step_bodies(self, state: np.ndarray, cos: np.ndarray, sin: np.ndarray,
+                    wrench: np.ndarray) -> None:
+        """``step`` from the robots' body state (n, 6: angle, x, y, vx, vy, ω, field frame, as
+        ``sim.batch`` reads it), the wrench written into ``wrench`` (n, 3) in the field frame;
+        cos θ and sin θ of each robot left in ``cos`` and ``sin`` (n,). One compiled call."""
+        self._slipped(self._kernels.drive_step_field(
+            state, self._z, self.pwm, self._map0, self._maps, self.f_max_n, self._y,
+            self._slipping_bool, cos, sin, wrench))
+
+    def _slipped(self, n_slipping: int) -> None:
+        """After a step: the slipping flags (a read-only all-false array when none slips) and the
+        encoder reading."""
+        self.slipping = self._slipping_bool if n_slipping else self._no_slip
         if self._rad_per_count:
-            self._angle_rad = self._angle_rad + omega * self.dt_s
+            self._angle_rad = self._angle_rad + self.omega_radps * self.dt_s
             counts = np.floor(self._angle_rad / self._rad_per_count)
             self._measured = (counts - self._counts) * (self._rad_per_count / self.dt_s)
             self._counts = counts
-        return self.wrench_body
 
     def reset(self, robot_index: int) -> None:
         """Stop the wheels of one robot (teleport): speeds, traction and encoder reading to 0."""

@@ -140,9 +140,11 @@ class SimNode:
                     self.commands_dropped += 1
                     continue
                 self._radio_line.append((now + latency_ns, team, robot_id, data))
+        due = []
         while self._radio_line and self._radio_line[0][0] <= now:
-            _, team, robot_id, data = self._radio_line.popleft()
-            self.world.deliver_packet(team, robot_id, data)
+            due.append(self._radio_line.popleft()[1:])
+        if due:
+            self.world.deliver_packets(due)
 
     def _publish_due(self) -> None:
         now = self.world.t_ns

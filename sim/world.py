@@ -49,6 +49,10 @@ class _Group:
     config: RobotConfig
     drive: WheelDrive
     fw: Firmware
+    state: np.ndarray | None = None     # the group's rows of the batch read buffer and of the
+    wrench: np.ndarray | None = None    # batch write buffer, and its cos θ, sin θ (views)
+    cos: np.ndarray | None = None
+    sin: np.ndarray | None = None
 
 
 class SimWorld:
@@ -180,14 +184,6 @@ class SimWorld:
                                "row layout (robots, then ball) would be wrong")
         self._batch = BodyBatch(space)
         self._wrench = self._batch.wrench
-        self._wrench_xy = self._wrench[:n, 0:2].view(np.complex128)[:, 0]
-        # Body velocities in, body wrenches out: the drive's own arrays when all robots share
-        # one config, else arrays of the world copied to and from each group's drive.
-        if self._single and self._groups:
-            self._q_body, self._wrench_body = self.drive.q_body, self.drive.wrench_body
-        else:
-            self._q_body, self._wrench_body = np.zeros((n, 3)), np.zeros((n, 3))
-        self._q_xy = self._q_body[:, 0:2].view(np.complex128)[:, 0]
         self._st = self._batch.state                        # angle, x, y, vx, vy, ω per body
         # ``_st`` holds pymunk's state as read at generation ``_read_gen``; every change of a
         # body (a space step, a teleport) starts a new generation, so all reads between two
@@ -196,17 +192,12 @@ class SimWorld:
         self._read_gen = -1
         self._dribbler_gen = -1
         self._in_dribbler: list[bool] = [False] * n
-        self._theta = self._st[:n, 0]
         self._pos_xy = self._st[:n, 1:3].view(np.complex128)[:, 0]
-        self._vel_xy = self._st[:n, 3:5].view(np.complex128)[:, 0]
-        self._omega = self._st[:n, 5]
-        self._q_omega = self._q_body[:, 2]
-        self._rot = np.zeros(n, dtype=np.complex128)        # e^{iθ}: robot → field frame
-        self._cos, self._sin = self._rot.real, self._rot.imag
-        wb = self._wrench_body
-        self._wb_xy = wb[:, 0:2].view(np.complex128)[:, 0]
-        self._wb_torque = wb[:, 2]
-        self._wrench_torque = self._wrench[:n, 2]
+        self._cos, self._sin = np.zeros(n), np.zeros(n)     # of each robot's θ, set by a step
+        for group in self._groups:      # each drive reads and writes its rows of the buffers
+            rows = group.rows
+            group.state, group.wrench = self._st[rows], self._wrench[rows]
+            group.cos, group.sin = self._cos[rows], self._sin[rows]
         self._pwm_override = np.zeros((n, self._max_wheels))
         self._override_mask = np.zeros(n, dtype=bool)
         self._overriding = False
@@ -336,6 +327,30 @@ class SimWorld:
             raise KeyError(f"sim: no robot {team} {robot_id} on the field") from None
         return receive(k, data, self._t_ns)
 
+    def deliver_packets(self, packets: Sequence[tuple[str, int, bytes]]
+                        ) -> list[tuple[bool, str]]:
+        """Hand several radio payloads (team, robot_id, data) to their robots' firmware now, in
+        order: the outcomes of ``deliver_packet`` on each, with each firmware bank taking its
+        share in one call (``Firmware.receive_all``). An unknown robot raises KeyError naming it
+        before any packet is delivered."""
+        try:
+            targets = [self._receivers[(team, rid)][1] for team, rid, _ in packets]
+        except KeyError:
+            team, rid = next((t, i) for t, i, _ in packets if (t, i) not in self._receivers)
+            raise KeyError(f"sim: no robot {team} {rid} on the field") from None
+        data = [d for _, _, d in packets]
+        if self._single:
+            return self._groups[0].fw.receive_all(targets, data, self._t_ns) if packets else []
+        out: list[tuple[bool, str]] = [(False, "")] * len(packets)
+        for group in self._groups:
+            mine = [i for i, (t, r, _) in enumerate(packets)
+                    if self._row_group[self._index[(t, r)]][0] is group]
+            results = group.fw.receive_all([targets[i] for i in mine], [data[i] for i in mine],
+                                           self._t_ns)
+            for i, result in zip(mine, results, strict=True):
+                out[i] = result
+        return out
+
     def override_pwm(self, team: str, robot_id: int, pwm: Sequence[float] | None) -> None:
         """Drive one robot's motors with fixed PWM in [-1, 1] instead of its firmware (None ends
         the override). For testing the motor model on its own."""
@@ -416,28 +431,17 @@ class SimWorld:
             self._step()
 
     def _step(self) -> None:
-        # Planar vectors as complex numbers: one division (multiplication) by e^{iθ} rotates
-        # all robots' vectors into (out of) their frames at once.
-        n, wrench, rot = self.n_robots, self._wrench, self._rot
+        n, wrench = self.n_robots, self._wrench
         st = self._state()
-        np.cos(self._theta, out=self._cos)
-        np.sin(self._theta, out=self._sin)
-        np.divide(self._vel_xy, rot, out=self._q_xy)
-        np.copyto(self._q_omega, self._omega)
         t_ns = self._t_ns
         for group in self._groups:
             drive, rows = group.drive, group.rows
-            if not self._single:
-                np.copyto(drive.q_body, self._q_body[rows])
             group.fw.step(t_ns, drive.measured_radps, out=drive.pwm)
             if self._overriding:
                 mask = self._override_mask[rows]
                 drive.pwm[mask] = self._pwm_override[rows][mask, :drive.n_wheels]
-            drive.step()
-            if not self._single:
-                np.copyto(self._wrench_body[rows], drive.wrench_body)
-        np.multiply(self._wb_xy, rot, out=self._wrench_xy)
-        np.copyto(self._wrench_torque, self._wb_torque)
+            # body velocity into the robot frame, the drive, the wrench back: one compiled call
+            drive.step_bodies(group.state, group.cos, group.sin, group.wrench)
         _, bx, by, bvx, bvy, _ = st[n].tolist()
         wrench[n, 0], wrench[n, 1] = self._ball_ground_force(bvx, bvy)
         if (self._ball_near or self._near_unknown) and not self.ball_airborne:

@@ -26,6 +26,7 @@ from control.config import RobotConfig
 from control.pid import SIGNAL_FRAC_BITS, FixedPid, Pid, to_q
 from core import packet
 from core.clock import NS_PER_MS, NS_PER_S
+from core.jit import kernels
 
 Arithmetic = Literal["fixed", "float"]
 
@@ -39,6 +40,10 @@ _NEVER_NS = np.iinfo(np.int64).min  # watchdog deadline of a robot without a goo
 
 
 _HALF_U32 = packet.U32_MOD // 2     # host times this far apart or more count as going back
+_BYTES = (bytes, bytearray)
+_REPLAY, _STALE = 1 + REASONS.index("replay"), 1 + REASONS.index("stale")   # counter rows
+#: ``receive``'s result for each row of the counter table (the last, -1: not yet received).
+_OUTCOMES = ((True, "accepted"), *((False, r) for r in REASONS), None)
 
 
 def safety_clamp(wheels_radps: Sequence[float], limit_radps: float) -> Sequence[float]:
@@ -110,7 +115,11 @@ class Firmware:
         shape = (n_robots, n_wheels)
         pid_cls = FixedPid if arithmetic == "fixed" else Pid
         self.pid: Pid | FixedPid = pid_cls(shape, self.config.pid)
-        self.counters: dict[str, list[int]] = {r: [0] * n_robots for r in ("accepted", *REASONS)}
+        # One row per outcome ("accepted", then REASONS), one column per robot; ``counters``
+        # names the rows (a reason the codec adds later gets an array of its own).
+        self._counter_table = np.zeros((1 + len(REASONS), n_robots), dtype=np.int64)
+        self.counters: dict[str, np.ndarray] = dict(zip(("accepted", *REASONS),
+                                                        self._counter_table, strict=True))
         self._accepted = self.counters["accepted"]
         self._team_id_byte = np.array([(packet.TEAM_BIT if t == "yellow" else 0) | i
                                        for t, i in robots], dtype=np.uint8)
@@ -126,14 +135,14 @@ class Firmware:
         self.dribbler_pct = self._command[:, n_wheels + 1]
         self._measured_radps = np.zeros(shape)     # kept here by the fixed-point path only
         self.watchdog_tripped = np.ones(n_robots, dtype=bool)
-        # Per-robot scalars that ``receive`` reads and writes on every packet are Python lists:
-        # a numpy scalar read or write costs several times a list's.
-        self.last_seq: list[int] = [0] * n_robots
-        self.last_host_ms: list[int] = [0] * n_robots
-        self._have_seq = [False] * n_robots
+        # Per-robot sequence state, arrays so that ``receive_all``'s compiled loop updates them.
+        self.last_seq = np.zeros(n_robots, dtype=np.int64)
+        self.last_host_ms = np.zeros(n_robots, dtype=np.int64)
+        self._have_seq = np.zeros(n_robots, dtype=bool)
         self._nonce_source = nonce_source
         self.boot_nonce = [self._draw_nonce(k) for k in range(n_robots)]
-        self._deadline_ns = [_NEVER_NS] * n_robots    # last good packet + watchdog_s
+        self._deadline_ns = np.full(n_robots, _NEVER_NS, dtype=np.int64)  # last good + watchdog
+        self._unkeyed = all(k is None for k in keys)
         # What the PID tracks (the set point, or 0 while tripped or halted; for the float PID kept
         # in its own set-point row, so its step copies nothing) and the time window in which it
         # stays valid: from the last evaluation to the earliest watchdog deadline, unless a packet
@@ -243,73 +252,46 @@ class Firmware:
         """Offer several payloads at ``t_ns``, ``packets[i]`` to robot ``robot_indices[i]``:
         the outcomes, counts and state of ``receive`` on each in turn.
 
-        The radio delivers one packet per robot per tick: when the robots are distinct, the
-        unkeyed robots' packets of the wheel-packet size are screened together
-        (``core.packet.screen_wheels``) and the good ones stored with one write; every other
-        packet (a keyed robot's, another size or type, or one the screen does not pass) goes
-        through ``receive``, which names its reason.
+        The radio delivers one packet per robot per tick. When the robots are distinct and
+        unkeyed and every payload is a ``bytes`` of the wheel-packet size, one compiled call
+        (``control.kernels.receive_plain``) checks, sequences and stores them all; a packet it
+        does not pass goes through ``receive``, which names the reason. Anything else (a keyed
+        bank, a robot twice, another size or type) is received packet by packet.
         """
         if len(robot_indices) != len(packets):
             raise ValueError(f"firmware.receive_all: {len(robot_indices)} robot indices for "
                              f"{len(packets)} packets")
-        if len(set(robot_indices)) != len(packets):
+        if not self._unkeyed or len(set(robot_indices)) != len(packets):
             return [self.receive(k, d, t_ns) for k, d in zip(robot_indices, packets, strict=True)]
-        keys, size = self.keys, packet.WHEEL_SIZE
-        plain = [i for i, (k, d) in enumerate(zip(robot_indices, packets, strict=True))
-                 if keys[k] is None and type(d) in (bytes, bytearray) and len(d) == size]
-        rec, good = packet.screen_wheels([packets[i] for i in plain])
-        rows = np.fromiter((robot_indices[i] for i in plain), np.intp, len(plain))
-        good &= rec["team_id"] == self._team_id_byte[rows]
-        out: list[tuple[bool, str] | None] = [None] * len(packets)
-        fast = {plain[j]: (seq, host_ms) for j, seq, host_ms in zip(
-            np.flatnonzero(good).tolist(), rec["seq"][good].tolist(),
-            rec["host_ms"][good].tolist(), strict=True)}     # packet index → its numbers
-        taken = []
-        for i, (k, data) in enumerate(zip(robot_indices, packets, strict=True)):
-            if i not in fast:
-                out[i] = self.receive(k, data, t_ns)
-                continue
-            refused = self._sequence(k, *fast[i], t_ns)
-            if refused:
-                out[i] = self._count(k, refused)
-                continue
-            self._accepted[k] += 1
-            out[i] = (True, "accepted")
-            taken.append(i)
-        if taken:
-            self._store(rec[np.searchsorted(plain, taken)], np.asarray(robot_indices)[taken])
-        return out  # type: ignore[return-value]
-
-    def _store(self, rec: np.ndarray, rows: np.ndarray) -> None:
-        """Accepted wheel packets (``core.packet.WHEEL_RECORD``) as the commands of robots
-        ``rows``: what ``receive`` stores for each, in one write."""
-        nw, flags = self.n_wheels, rec["flags"]
-        halt = (flags & packet.FLAG_HALT) != 0
-        cmd = np.empty((len(rows), nw + 6))
-        lim = self._wheel_limit_radps
-        np.clip(rec["wheels"][:, :nw] / packet.WHEEL_SPEED_UNITS_PER_RADPS, -lim, lim,
-                out=cmd[:, :nw])                 # safety_clamp, for all at once
-        cmd[:, nw] = rec["kick"] / packet.KICK_SPEED_UNITS_PER_MPS
-        cmd[:, nw + 1] = rec["dribbler_pct"]
-        cmd[:, nw + 2] = (flags & packet.FLAG_KICK_ARMED) != 0
-        cmd[:, nw + 3] = (flags & packet.FLAG_CHIP) != 0
-        cmd[:, nw + 4] = (flags & packet.FLAG_DRIBBLER) != 0
-        cmd[halt, nw:nw + 5] = 0.0               # halted: actuators off
-        cmd[:, nw + 5] = halt
-        self._command[rows] = cmd
-        self._changed = True
+        size = packet.WHEEL_SIZE
+        if set(map(len, packets)) != {size} or not all(type(d) in _BYTES for d in packets):
+            return [self.receive(k, d, t_ns) for k, d in zip(robot_indices, packets, strict=True)]
+        raw = np.frombuffer(b"".join(packets), dtype=np.uint8).reshape(len(packets), size)
+        crc = np.fromiter([packet.crc16_ccitt_false(d[:packet.CRC_OFFSET]) for d in packets],
+                          np.uint16, len(packets))
+        codes = np.empty(len(packets), dtype=np.int64)
+        if kernels("control.kernels").receive_plain(
+                raw, crc, np.array(robot_indices, dtype=np.intp), t_ns, self._team_id_byte,
+                self.last_seq, self.last_host_ms, self._have_seq, self._deadline_ns,
+                self.watchdog_ns, self._command, self._wheel_limit_radps, self._counter_table,
+                0, _REPLAY, _STALE, codes):
+            self._changed = True
+        out = [_OUTCOMES[c] for c in codes.tolist()]
+        for i in np.flatnonzero(codes < 0).tolist():      # failed a header check: its reason
+            out[i] = self.receive(robot_indices[i], packets[i], t_ns)
+        return out
 
     def _count(self, k: int, reason: str) -> tuple[bool, str]:
         if reason not in self.counters:
-            self.counters[reason] = [0] * self.n_robots
+            self.counters[reason] = np.zeros(self.n_robots, dtype=np.int64)
         self.counters[reason][k] += 1
         return reason == "accepted", reason
 
     def counts(self, robot_index: int | None = None) -> dict[str, int]:
         """Counter values of one robot, or summed over all robots."""
         if robot_index is None:
-            return {r: sum(c) for r, c in self.counters.items()}
-        return {r: c[robot_index] for r, c in self.counters.items()}
+            return {r: int(c.sum()) for r, c in self.counters.items()}
+        return {r: int(c[robot_index]) for r, c in self.counters.items()}
 
     def step(self, t_ns: int, measured_wheel_speeds, out: np.ndarray | None = None) -> np.ndarray:
         """One 1 ms sample: measured wheel speeds (n_robots, n_wheels) rad/s → PWM in
@@ -340,7 +322,7 @@ class Firmware:
     def _evaluate(self, t_ns: int) -> None:
         """Watchdog and halt at ``t_ns``: trip flags, kicker and dribbler off where tripped, the
         set point the PID tracks, and until when all of it holds (the next watchdog deadline)."""
-        deadline_ns = np.array(self._deadline_ns)
+        deadline_ns = self._deadline_ns
         tripped = t_ns >= deadline_ns
         self.watchdog_tripped = tripped
         if np.count_nonzero(tripped):
@@ -372,7 +354,7 @@ class Firmware:
         if len(w) < PACKET_WHEELS:
             w += [0.0] * (PACKET_WHEELS - len(w))
         return packet.encode_telemetry(packet.Telemetry(
-            team=self.teams[k], robot_id=self.robot_ids[k], last_seq=self.last_seq[k],
+            team=self.teams[k], robot_id=self.robot_ids[k], last_seq=int(self.last_seq[k]),
             robot_time_ms=t_ns // NS_PER_MS, wheel_speeds_radps=tuple(w),
             battery_mv=battery_mv, ball_in_dribbler=ball_in_dribbler,
             kicker_charged=kicker_charged, watchdog_tripped=self.watchdog_tripped[k].item(),

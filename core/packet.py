@@ -22,10 +22,8 @@ import binascii
 import hmac
 import operator
 import struct
-from collections.abc import Sequence
 
 import msgspec
-import numpy as np
 
 from core.msgs import Team
 
@@ -372,34 +370,6 @@ def encode_telemetry(t: Telemetry, key: bytes | None = None) -> bytes:
     body += nonce
     body += _CRC.pack(crc16_ccitt_false(body))
     return body + tag8(key, body)
-
-
-#: Bytes 0-21 of an unkeyed (version 1) wheel packet as one numpy record (DESIGN.md layout).
-WHEEL_RECORD = np.dtype([("magic", "u1"), ("version", "u1"), ("team_id", "u1"), ("flags", "u1"),
-                         ("seq", "<u2"), ("host_ms", "<u4"), ("wheels", "<i2", (4,)),
-                         ("kick", "u1"), ("dribbler_pct", "u1"), ("crc", "<u2")])
-_NOT_PLAIN_FLAGS = U8_MAX & ~(FLAG_DRIBBLER | FLAG_KICK_ARMED | FLAG_CHIP | FLAG_HALT)
-_RESERVED_TEAM_ID = U8_MAX & ~(TEAM_BIT | ROBOT_ID_MASK)
-
-
-def screen_wheels(packets: Sequence[bytes | bytearray]) -> tuple[np.ndarray, np.ndarray]:
-    """Many unkeyed wheel packets, each ``WHEEL_SIZE`` bytes, checked at once: their
-    ``WHEEL_RECORD`` rows and, per packet, whether ``decode_wheels(p)`` (no key) accepts it —
-    magic, version 1, CRC, no reserved team/id bits, no tag or reserved flag bits, dribbler_pct
-    ≤ 100. It gives no reason: a packet it does not pass is decoded alone for that. A packet of
-    another length raises ValueError."""
-    if any(len(p) != WHEEL_SIZE for p in packets):
-        raise ValueError(f"screen_wheels: every packet must be {WHEEL_SIZE} bytes")
-    rec = np.frombuffer(b"".join(packets), dtype=WHEEL_RECORD)
-    crc = np.fromiter([crc16_ccitt_false(p[:CRC_OFFSET]) for p in packets], np.uint16,
-                      len(packets))
-    ok = rec["crc"] == crc
-    ok &= rec["magic"] == WHEEL_MAGIC
-    ok &= rec["version"] == VERSION
-    ok &= (rec["team_id"] & _RESERVED_TEAM_ID) == 0
-    ok &= (rec["flags"] & _NOT_PLAIN_FLAGS) == 0          # the tag flag or a reserved bit
-    ok &= rec["dribbler_pct"] <= DRIBBLER_MAX_PCT
-    return rec, ok
 
 
 def decode_telemetry(data: bytes | bytearray | memoryview, key: bytes | None = None, *,

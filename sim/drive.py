@@ -25,8 +25,8 @@ import math
 import numpy as np
 
 from control.config import RobotConfig
+from core.jit import kernels
 from sim.config import SimConfig
-from sim.jit import kernels
 
 
 class WheelDrive:
@@ -73,9 +73,8 @@ class WheelDrive:
         # along contiguous memory. Table row of robot j and slipping set s: j·2^k + s (bit i of
         # s: wheel i slips).
         maps = self._linear_maps(np.linalg.inv(a), masks).swapaxes(-1, -2)
-        self._map0 = np.ascontiguousarray(maps[:, 0])        # its F_clamped rows are zero
         self._maps = np.ascontiguousarray(maps.reshape(-1, *maps.shape[2:]))
-        self._kernels = kernels()        # compiled (or loaded from numba's cache) before a step
+        self._kernels = kernels("sim.kernels")   # compiled, or loaded from numba's cache, now
         self._slipping_bool = np.zeros((n_robots, k), dtype=bool)
         # The step's input vector per robot, [ω, PWM, q, F_clamped]. PWM also lives in a
         # contiguous (n, k) array of its own, which the firmware's PID writes; the kernel copies
@@ -128,18 +127,17 @@ class WheelDrive:
         """Advance the wheels one step under ``pwm`` (n, k) from the body velocity ``q_body``
         (n, 3, robot frame), both set by the caller; returns the chassis wrench (n, 3): body-frame
         force x, y (N) and torque (N·m), a view valid until the next step."""
-        self._slipped(self._kernels.drive_step(self._z, self.pwm, self._map0, self._maps,
-                                               self.f_max_n, self._y, self._slipping_bool))
+        self._slipped(self._kernels.drive_step(self._z, self.pwm, self._maps, self.f_max_n,
+                                               self._y, self._slipping_bool))
         return self.wrench_body
 
-    def step_bodies(self, state: np.ndarray, cos: np.ndarray, sin: np.ndarray,
-                    wrench: np.ndarray) -> None:
+    def step_bodies(self, state: np.ndarray, rot: np.ndarray, wrench: np.ndarray) -> None:
         """``step`` from the robots' body state (n, 6: angle, x, y, vx, vy, ω, field frame, as
         ``sim.batch`` reads it), the wrench written into ``wrench`` (n, 3) in the field frame;
-        cos θ and sin θ of each robot left in ``cos`` and ``sin`` (n,). One compiled call."""
+        cos θ and sin θ of each robot left in ``rot`` (n, 2). One compiled call."""
         self._slipped(self._kernels.drive_step_field(
-            state, self._z, self.pwm, self._map0, self._maps, self.f_max_n, self._y,
-            self._slipping_bool, cos, sin, wrench))
+            state, self._z, self.pwm, self._maps, self.f_max_n, self._y, self._slipping_bool,
+            rot, wrench))
 
     def _slipped(self, n_slipping: int) -> None:
         """After a step: the slipping flags (a read-only all-false array when none slips) and the

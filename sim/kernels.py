@@ -14,28 +14,38 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit, types
 
 _JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
-_F1, _F2, _F3 = (types.Array(types.float64, d, "A") for d in (1, 2, 3))
-_RO_F2, _RO_F3 = (types.Array(types.float64, d, "A", readonly=True) for d in (2, 3))
-_B2 = types.Array(types.boolean, 2, "A")
+_F1, _F2, _F3 = (types.Array(types.float64, d, "C") for d in (1, 2, 3))
+_RO_F2, _RO_F3 = (types.Array(types.float64, d, "C", readonly=True) for d in (2, 3))
+_B2 = types.Array(types.boolean, 2, "C")
 _f8, _i8 = types.float64, types.int64
 
 
-@njit(_i8(_i8, _F2, _RO_F2, _RO_F3, _RO_F3, _f8, _F2, _B2), **_JIT)
-def _robot(j, z, pwm, map0, maps, f_max, y, slipping):
+@njit((_F2, _i8, _RO_F3, _i8, _i8, _F1), **_JIT)
+def _product(z, j, maps, row, n_in, acc):
+    """y = z[j, :n_in] · maps[row, :n_in] into ``acc``: each output the sum over the inputs in
+    their order (all outputs advance together, along the map's contiguous rows)."""
+    acc[:] = 0.0
+    for m in range(n_in):
+        zm = z[j, m]
+        for p in range(acc.size):
+            acc[p] += zm * maps[row, m, p]
+
+
+@njit(_i8(_i8, _F2, _RO_F2, _RO_F3, _f8, _F2, _B2, _F1), **_JIT)
+def _robot(j, z, pwm, maps, f_max, y, slipping, acc):
     """One robot's drive step (row j): z = [ω, PWM, q, F_clamped] in, y = [wrench, traction,
-    new ω] out, ω updated; its number of slipping wheels."""
+    new ω] out, ω updated; its number of slipping wheels. ``acc``: scratch of y's width."""
     k = pwm.shape[1]
     n_in, n_out = z.shape[1], y.shape[1]
     for i in range(k):
         z[j, k + i] = pwm[j, i]
+    _product(z, j, maps, j << k, 2 * k + 3, acc)   # no slip: its clamped-force rows are zero
     for p in range(n_out):
-        acc = 0.0
-        for m in range(2 * k + 3):          # the clamped-force rows of the no-slip map are zero
-            acc += z[j, m] * map0[j, m, p]
-        y[j, p] = acc
+        y[j, p] = acc[p]
     count = 0
     for i in range(k):
         slip = abs(y[j, 3 + i]) > f_max
@@ -51,12 +61,9 @@ def _robot(j, z, pwm, map0, maps, f_max, y, slipping):
                 z[j, 2 * k + 3 + i] = math.copysign(f_max, y[j, 3 + i])
                 if slipping[j, i]:
                     code |= 1 << i
-            row = (j << k) | code
+            _product(z, j, maps, (j << k) | code, n_in, acc)
             for p in range(n_out):
-                acc = 0.0
-                for m in range(n_in):
-                    acc += z[j, m] * maps[row, m, p]
-                y[j, p] = acc
+                y[j, p] = acc[p]
             grown = 0
             for i in range(k):
                 slip = abs(y[j, 3 + i]) >= f_max
@@ -70,31 +77,33 @@ def _robot(j, z, pwm, map0, maps, f_max, y, slipping):
     return count
 
 
-@njit(_i8(_F2, _RO_F2, _RO_F3, _RO_F3, _f8, _F2, _B2), **_JIT)
-def drive_step(z, pwm, map0, maps, f_max, y, slipping):
+@njit(_i8(_F2, _RO_F2, _RO_F3, _f8, _F2, _B2), **_JIT)
+def drive_step(z, pwm, maps, f_max, y, slipping):
     """Every robot's drive step with the body velocities already in z; slipping wheels in all."""
+    acc = np.empty(y.shape[1])
     total = 0
     for j in range(z.shape[0]):
-        total += _robot(j, z, pwm, map0, maps, f_max, y, slipping)
+        total += _robot(j, z, pwm, maps, f_max, y, slipping, acc)
     return total
 
 
-@njit(_i8(_RO_F2, _F2, _RO_F2, _RO_F3, _RO_F3, _f8, _F2, _B2, _F1, _F1, _F2), **_JIT)
-def drive_step_field(state, z, pwm, map0, maps, f_max, y, slipping, cos, sin, wrench):
+@njit(_i8(_RO_F2, _F2, _RO_F2, _RO_F3, _f8, _F2, _B2, _F2, _F2), **_JIT)
+def drive_step_field(state, z, pwm, maps, f_max, y, slipping, rot, wrench):
     """Every robot's drive step from its body state (rows angle, x, y, vx, vy, ω in the field
     frame, as ``sim.batch`` reads them): the velocity rotated into the robot frame, the step,
-    the wrench rotated back into ``wrench`` (fx, fy, torque); cos θ and sin θ left in ``cos``
-    and ``sin``. Slipping wheels in all."""
+    the wrench rotated back into ``wrench`` (fx, fy, torque); cos θ and sin θ left in ``rot``
+    (n, 2). Slipping wheels in all."""
     k = pwm.shape[1]
+    acc = np.empty(y.shape[1])
     total = 0
     for j in range(z.shape[0]):
         c, s = math.cos(state[j, 0]), math.sin(state[j, 0])
-        cos[j], sin[j] = c, s
+        rot[j, 0], rot[j, 1] = c, s
         vx, vy = state[j, 3], state[j, 4]
         z[j, 2 * k] = c * vx + s * vy
         z[j, 2 * k + 1] = c * vy - s * vx
         z[j, 2 * k + 2] = state[j, 5]
-        total += _robot(j, z, pwm, map0, maps, f_max, y, slipping)
+        total += _robot(j, z, pwm, maps, f_max, y, slipping, acc)
         fx, fy = y[j, 0], y[j, 1]
         wrench[j, 0] = c * fx - s * fy
         wrench[j, 1] = s * fx + c * fy

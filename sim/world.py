@@ -49,10 +49,9 @@ class _Group:
     config: RobotConfig
     drive: WheelDrive
     fw: Firmware
-    state: np.ndarray | None = None     # the group's rows of the batch read buffer and of the
-    wrench: np.ndarray | None = None    # batch write buffer, and its cos θ, sin θ (views)
-    cos: np.ndarray | None = None
-    sin: np.ndarray | None = None
+    state: np.ndarray | None = None     # the group's rows of the batch read buffer, of the
+    wrench: np.ndarray | None = None    # batch write buffer and of cos θ, sin θ (views)
+    rot: np.ndarray | None = None
 
 
 class SimWorld:
@@ -193,11 +192,12 @@ class SimWorld:
         self._dribbler_gen = -1
         self._in_dribbler: list[bool] = [False] * n
         self._pos_xy = self._st[:n, 1:3].view(np.complex128)[:, 0]
-        self._cos, self._sin = np.zeros(n), np.zeros(n)     # of each robot's θ, set by a step
+        self._rot = np.zeros((n, 2))                        # cos θ, sin θ, set by a step
+        self._cos, self._sin = self._rot[:, 0], self._rot[:, 1]
         for group in self._groups:      # each drive reads and writes its rows of the buffers
             rows = group.rows
             group.state, group.wrench = self._st[rows], self._wrench[rows]
-            group.cos, group.sin = self._cos[rows], self._sin[rows]
+            group.rot = self._rot[rows]
         self._pwm_override = np.zeros((n, self._max_wheels))
         self._override_mask = np.zeros(n, dtype=bool)
         self._overriding = False
@@ -441,7 +441,7 @@ class SimWorld:
                 mask = self._override_mask[rows]
                 drive.pwm[mask] = self._pwm_override[rows][mask, :drive.n_wheels]
             # body velocity into the robot frame, the drive, the wrench back: one compiled call
-            drive.step_bodies(group.state, group.cos, group.sin, group.wrench)
+            drive.step_bodies(group.state, group.rot, group.wrench)
         _, bx, by, bvx, bvy, _ = st[n].tolist()
         wrench[n, 0], wrench[n, 1] = self._ball_ground_force(bvx, bvy)
         if (self._ball_near or self._near_unknown) and not self.ball_airborne:

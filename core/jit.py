@@ -1,0 +1,15 @@
+"""Lazy access to compiled-kernel modules: numba is imported, and a module's kernels loaded from
+its cache, by the first call that needs them, so a process that imports a package without
+running its kernels (the CLI, most tests) does not pay for it."""
+
+from __future__ import annotations
+
+import importlib
+from functools import cache
+from types import ModuleType
+
+
+@cache
+def kernels(module: str) -> ModuleType:
+    """The kernel module ``module`` (e.g. ``"sim.kernels"``), imported on first use."""
+    return importlib.import_module(module)

@@ -390,3 +390,76 @@ def test_each_accepted_packet_acts_at_the_next_step(arithmetic):
         want = np.zeros((1, 4)) if flags.get("halt") else np.array([speeds])
         u = fw.step(t + MS, y)
         np.testing.assert_array_equal(u, ref.step(want, y))
+
+
+_BANK = (("blue", 3), ("blue", 5), ("yellow", 3), ("yellow", 9))
+_MUTATIONS = ("good",) * 6 + ("crc", "magic", "version", "reserved", "tag_flag", "range",
+                              "address", "halt", "kick", "length", "long", "text")
+
+
+def _mutated(kind: str, team: str, rid: int, seq: int, ms: int, speed: float) -> bytes:
+    """A wheel packet to (team, rid), good or broken in one way."""
+    flags = {"halt": {"halt": True}, "kick": {"kick_armed": True, "chip": True,
+                                              "kick_speed_mps": 3.2, "dribbler": True,
+                                              "dribbler_pct": 55.0}}.get(kind, {})
+    good = packet.encode_wheels(packet.WheelPacket(
+        team=team, robot_id=(rid + 1) % 16 if kind == "address" else rid, seq=seq,
+        host_time_ms=ms, wheel_speeds_radps=(speed, -speed / 2, 300.0, -0.01), **flags))
+    data = bytearray(good)
+    if kind == "crc":
+        data[11] ^= 0x40
+        return bytes(data)
+    if kind == "length":
+        return bytes(data[:-1])
+    if kind == "long":
+        return bytes(data) + b"\0"
+    if kind == "text":
+        return bytearray(good)           # bytes-like, not bytes: received one by one
+    changes = {"magic": (0, 0x5B), "version": (1, 7), "reserved": (2, data[2] | 0x40),
+               "tag_flag": (3, data[3] | packet.FLAG_AUTH_TAG), "range": (19, 101)}
+    if kind in changes:
+        at, value = changes[kind]
+        data[at] = value
+        return recrc(data)
+    return good
+
+
+_TICK = st.lists(st.tuples(st.integers(0, len(_BANK) - 1), st.sampled_from(_MUTATIONS),
+                           st.sampled_from((1, 1, 1, 0, -1, 40000, 3)),
+                           st.floats(-400.0, 400.0, allow_nan=False)),
+                 min_size=0, max_size=5)
+
+
+@settings(max_examples=80, deadline=None, derandomize=True)
+@given(ticks=st.lists(st.tuples(_TICK, st.sampled_from((1, 10, 150))), min_size=1, max_size=8),
+       arithmetic=st.sampled_from(("float", "fixed")))
+def test_receive_all_is_receive_on_each_packet_in_turn(ticks, arithmetic):
+    """The batch path (one compiled call for a tick's packets) gives every packet the outcome,
+    count and stored state that ``receive`` gives it, whatever is broken, repeated or late."""
+    teams, ids = [t for t, _ in _BANK], [i for _, i in _BANK]
+    one, batch = (Firmware(len(_BANK), teams, ids, arithmetic=arithmetic) for _ in range(2))
+    seq = [65530] * len(_BANK)
+    t_ns = 0
+    for tick, gap_ms in ticks:
+        t_ns += gap_ms * MS
+        rows, packets = [], []
+        for k, kind, step, speed in tick:
+            seq[k] = (seq[k] + step) % 65536
+            team, rid = _BANK[k]
+            rows.append(k)
+            packets.append(_mutated(kind, team, rid, seq[k], t_ns // MS, speed))
+        want = [one.receive(k, data, t_ns) for k, data in zip(rows, packets, strict=True)]
+        assert batch.receive_all(rows, packets, t_ns) == want
+        assert batch.counts(None) == one.counts(None)
+        for name in ("_command", "last_seq", "last_host_ms", "_have_seq", "_deadline_ns"):
+            np.testing.assert_array_equal(getattr(batch, name), getattr(one, name), err_msg=name)
+        np.testing.assert_array_equal(batch.step(t_ns, np.zeros((4, 4))),
+                                      one.step(t_ns, np.zeros((4, 4))))
+
+
+def test_receive_all_takes_a_keyed_bank_packet_by_packet():
+    fw = keyed()
+    good = wheel_packet(7, key=KEY)
+    assert fw.receive_all([0, 0], [good, good], 0) == [(True, "accepted"), (False, "replay")]
+    with pytest.raises(ValueError, match="2 robot indices for 1 packets"):
+        fw.receive_all([0, 0], [good], 0)

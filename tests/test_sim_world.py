@@ -195,6 +195,32 @@ def test_implicit_step_satisfies_its_equations(seed):
     np.testing.assert_allclose(np.abs(force[d.slipping]), d.f_max_n)
 
 
+@settings(derandomize=True, max_examples=30, deadline=None)
+@given(st.integers(0, 2 ** 32 - 1))
+def test_drive_step_from_the_body_state_is_the_body_frame_step_rotated(seed):
+    """``step_bodies`` (what the world calls) = the field-frame velocity rotated into the robot
+    frame, ``step``, and the wrench rotated back: two drives built alike agree to rounding."""
+    rng = np.random.default_rng(seed)
+    ours, theirs = (WheelDrive(CFG, RC, 5, np.random.default_rng(seed)) for _ in range(2))
+    state = rng.uniform(-3, 3, (5, 6))                    # angle, x, y, vx, vy, ω
+    for d in (ours, theirs):
+        d.omega_radps[...] = rng.uniform(-150, 150, (5, 4)) if d is ours else ours.omega_radps
+        d.pwm[...] = rng.uniform(-1, 1, (5, 4)) if d is ours else ours.pwm
+    rot, wrench = np.zeros((5, 2)), np.zeros((5, 3))
+    ours.step_bodies(state, rot, wrench)
+    np.testing.assert_allclose(rot, np.column_stack([np.cos(state[:, 0]), np.sin(state[:, 0])]),
+                               rtol=0, atol=1e-15)
+    c, s = rot.T
+    theirs.q_body[...] = np.column_stack([c * state[:, 3] + s * state[:, 4],
+                                          c * state[:, 4] - s * state[:, 3], state[:, 5]])
+    body = theirs.step()
+    field_wrench = np.column_stack([c * body[:, 0] - s * body[:, 1],
+                                    s * body[:, 0] + c * body[:, 1], body[:, 2]])
+    np.testing.assert_allclose(wrench, field_wrench, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(ours.omega_radps, theirs.omega_radps, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(ours.slipping, theirs.slipping)
+
+
 def test_encoder_counts_quantise_the_measured_speed():
     cfg = msgspec.structs.replace(CFG, motor=msgspec.structs.replace(
         CFG.motor, encoder_counts_per_rev=2048))
@@ -520,6 +546,34 @@ def test_interface_time_teleport_telemetry_and_errors():
         msgspec.structs.replace(CFG.ball, wall_restitution=1.5)
     with pytest.raises(ValueError, match="override_pwm"):
         w.override_pwm("blue", 5, [2.0, 0, 0, 0])
+
+
+def test_packets_of_a_tick_delivered_together_act_as_one_by_one():
+    """``deliver_packets`` gives each packet the outcome ``deliver_packet`` gives it (also with
+    two firmware banks), refuses an unknown robot before delivering any, and the worlds stay
+    identical."""
+    spawns = [("blue", 1, -1.0, 0.0, 0.0), ("blue", 2, 1.0, 0.0, 0.0),
+              ("yellow", 4, 0.0, 1.0, 0.0)]
+    three = msgspec.structs.replace(RC, wheel_angles_deg=(60.0, 180.0, 300.0))
+    for robot in (RC, {("blue", 1): RC, ("blue", 2): three, ("yellow", 4): RC}):
+        together, apart = (SimWorld(CFG, GEO, robot, spawns) for _ in range(2))
+        for seq in range(1, 30):
+            batch = [(t, i, encode_wheels(WheelPacket(
+                team=t, robot_id=i, seq=seq // (1 + i % 2), host_time_ms=seq,
+                wheel_speeds_radps=(20.0 * i, -10.0, 15.0, 0.0))))
+                for t, i, *_ in spawns]
+            if seq % 7 == 0:
+                batch[0] = (*batch[0][:2], batch[0][2][:-1] + b"\0")
+            want = [apart.deliver_packet(t, i, d) for t, i, d in batch]
+            assert together.deliver_packets(batch) == want
+            together.step()
+            apart.step()
+        np.testing.assert_array_equal(together.robot_poses(), apart.robot_poses())
+        assert together.packet_counts() == apart.packet_counts()
+        assert together.packet_counts()["replay"] > 0 and together.packet_counts()["crc"] > 0
+    with pytest.raises(KeyError, match="blue 9"):
+        together.deliver_packets([batch[1], ("blue", 9, b"")])
+    assert together.packet_counts() == apart.packet_counts()   # nothing delivered
 
 
 def test_bench_reports_a_real_time_factor_above_its_own_floor():

@@ -1,5 +1,6 @@
-"""Compiled (numba) receive of the firmware: the unkeyed wheel packets of one radio tick,
-checked, sequenced and stored for all robots in one call (``Firmware.receive_all``).
+"""Compiled (numba) loops of the firmware: the receive of the unkeyed wheel packets of one radio
+tick, checked, sequenced and stored for all robots in one call (``Firmware.receive_all``), and
+the float PID's sample for all wheels (``control.pid.Pid.step``).
 
 For each packet, exactly what ``Firmware.receive`` does when ``core.packet.decode_wheels``
 accepts it (DESIGN.md's byte layout, little-endian): magic, version 1, CRC (computed by the
@@ -94,3 +95,28 @@ def receive_plain(raw, crc, rows, t_ns, team_id, last_seq, last_host_ms, have_se
         out[i] = accepted
         taken += 1
     return taken
+
+
+_F1 = types.Array(types.float64, 1, "C")
+_RO_F1 = types.Array(types.float64, 1, "C", readonly=True)
+_RO_F3 = types.Array(types.float64, 3, "C", readonly=True)
+
+
+@njit((_RO_F3, _F2, _RO_F1, _RO_F1, _F1), **_JIT)
+def pid_step(a, z, lo, hi, u):
+    """One sample of ``control.pid.Pid`` for every wheel i: (f⁺, j⁺, y_prev⁺, v) = A[:, :, i] ·
+    z[:, i] (each output the sum over the six state rows in order), u = clip(v, lo, hi) (NaN
+    passes, as ``np.minimum``/``np.maximum``), and w = u − v kept where v was (row 3)."""
+    for i in range(z.shape[1]):
+        z0, z1, z2, z3, z4, z5 = z[0, i], z[1, i], z[2, i], z[3, i], z[4, i], z[5, i]
+        f = a[0, 0, i] * z0 + a[0, 1, i] * z1 + a[0, 2, i] * z2 + a[0, 3, i] * z3 \
+            + a[0, 4, i] * z4 + a[0, 5, i] * z5
+        j = a[1, 0, i] * z0 + a[1, 1, i] * z1 + a[1, 2, i] * z2 + a[1, 3, i] * z3 \
+            + a[1, 4, i] * z4 + a[1, 5, i] * z5
+        y = a[2, 0, i] * z0 + a[2, 1, i] * z1 + a[2, 2, i] * z2 + a[2, 3, i] * z3 \
+            + a[2, 4, i] * z4 + a[2, 5, i] * z5
+        v = a[3, 0, i] * z0 + a[3, 1, i] * z1 + a[3, 2, i] * z2 + a[3, 3, i] * z3 \
+            + a[3, 4, i] * z4 + a[3, 5, i] * z5
+        c = v if v != v else min(max(v, lo[i]), hi[i])
+        z[0, i], z[1, i], z[2, i], z[3, i] = f, j, y, c - v
+        u[i] = c

@@ -31,6 +31,7 @@ import math
 import numpy as np
 
 from control.config import PidConfig
+from core.jit import kernels
 
 # Fixed-point formats (docs/control.md): signals and output Q16.16 in the int32 range, gains and
 # filter coefficients Q7.24 (int32), integral accumulator Q.40 (= signal x gain, no shift needed).
@@ -125,11 +126,11 @@ class Pid:
 
     The state of every wheel is one column of ``_z``, rows (f, j, y_prev, w, r, y) as in ``eq9``.
     ``eq9`` is linear in them, so a sample is one product ``_z[:4] = A @ _z`` giving
-    (f⁺, j⁺, y_prev⁺, v), then u = clip(v) and w = u − v in place: six numpy calls for every
-    wheel of every robot (``np.dot`` into a buffer and a copy back beat ``matmul`` writing over
-    its own input). Column c of A is ``eq9`` applied to the unit vector c, so the product
-    computes eq. 9 and nothing else (to rounding). With gains per wheel A has one (4, 6) block
-    per wheel. State is updated in place, so a step allocates only its output.
+    (f⁺, j⁺, y_prev⁺, v), then u = clip(v) and w = u − v in place, all wheels of all robots in
+    one compiled call (``control.kernels.pid_step``) after the copies of y (and r) in. Column c
+    of A is ``eq9`` applied to the unit vector c, so the product computes eq. 9 and nothing else
+    (to rounding). With gains per wheel A has one (4, 6) block per wheel. State is updated in
+    place, so a step allocates only its output.
     """
 
     _ROWS = ("f", "j", "y_prev", "w", "r", "y")
@@ -141,9 +142,7 @@ class Pid:
         self._z = np.zeros((len(self._ROWS), math.prod(self.shape)))
         self._f, self._j, self._y_prev, self._w, self._r, self._y = (
             row.reshape(self.shape) for row in self._z)
-        self._out = self._z[:4]
-        self._v = self._w                 # the product leaves v where w is kept
-        self._product = np.zeros_like(self._out)     # the product, then copied over the state
+        self._kernels = kernels("control.kernels")    # compiled, or loaded from numba's cache
         self._primed = np.zeros(self.shape, dtype=bool)
         self._all_primed = False
         self._set(self.config.kp, self.config.ti_s, self.config.td_s)
@@ -167,6 +166,13 @@ class Pid:
         umax = gains["umax"]
         self._lo = np.asarray(-umax) if uniform else -self._g["umax"]
         self._hi = np.asarray(umax) if uniform else self._g["umax"]
+        # The same per wheel (A as (4, 6, wheels), limits flat) for the compiled sample.
+        n = self._z.shape[1]
+        self._a_wheels = np.ascontiguousarray(np.broadcast_to(
+            self._a[..., None] if uniform else self._a, (*self._a.shape[:2], n)))
+        self._lo_wheels, self._hi_wheels = (
+            np.ascontiguousarray(np.broadcast_to(x, self.shape)).reshape(-1)
+            for x in (self._lo, self._hi))
 
     @property
     def integral(self) -> np.ndarray:
@@ -194,15 +200,12 @@ class Pid:
             np.copyto(self._y_prev, self._y, where=~self._primed)
             self._primed[...] = True
             self._all_primed = True
-        if self._uniform:
-            np.dot(self._a, self._z, out=self._product)
-        else:
-            np.einsum("ocn,cn->on", self._a, self._z, out=self._product)
-        np.copyto(self._out, self._product)
-        v = self._v
-        u = np.maximum(v, self._lo, out=out)
-        np.minimum(u, self._hi, out=u)
-        np.subtract(u, v, out=self._w)
+        u = out if out is not None and out.flags.c_contiguous else np.empty(self.shape)
+        self._kernels.pid_step(self._a_wheels, self._z, self._lo_wheels, self._hi_wheels,
+                               u.reshape(-1))
+        if u is not out and out is not None:
+            np.copyto(out, u)
+            return out
         return u
 
     def set_gains(self, kp, ti_s, td_s) -> None:

@@ -261,7 +261,8 @@ class Firmware:
         if len(robot_indices) != len(packets):
             raise ValueError(f"firmware.receive_all: {len(robot_indices)} robot indices for "
                              f"{len(packets)} packets")
-        if not self._unkeyed or len(set(robot_indices)) != len(packets):
+        if (not self._unkeyed or not packets or len(set(robot_indices)) != len(packets)
+                or min(robot_indices) < 0 or max(robot_indices) >= self.n_robots):
             return [self.receive(k, d, t_ns) for k, d in zip(robot_indices, packets, strict=True)]
         size = packet.WHEEL_SIZE
         if set(map(len, packets)) != {size} or not all(type(d) in _BYTES for d in packets):

@@ -49,10 +49,16 @@ def receive_plain(raw, crc, rows, t_ns, team_id, last_seq, last_host_ms, have_se
     ``out[i]`` is the counter row it was counted in (``accepted``, ``replay`` or ``stale``), or
     ``RECEIVE`` when it failed a header check and was left alone. Returns the number accepted."""
     n_wheels = command.shape[1] - 6
+    n_robots = team_id.shape[0]
+    if raw.shape[1] != packet.WHEEL_SIZE or crc.shape[0] != raw.shape[0] \
+            or rows.shape[0] != raw.shape[0] or out.shape[0] != raw.shape[0]:
+        raise ValueError("receive_plain: raw (m, 22), crc, rows and out (m,)")
     taken = 0
     for i in range(raw.shape[0]):
         b = raw[i]
         k = rows[i]
+        if k < 0 or k >= n_robots:
+            raise IndexError("receive_plain: robot index out of range")
         if (b[0] != _MAGIC or b[1] != _VERSION or b[2] != team_id[k]
                 or (b[3] & _NOT_PLAIN_FLAGS) != 0 or b[19] > _DRIBBLER_MAX
                 or (b[_CRC_AT] | (b[_CRC_AT + 1] << 8)) != crc[i]):
@@ -107,7 +113,11 @@ def pid_step(a, z, lo, hi, u):
     """One sample of ``control.pid.Pid`` for every wheel i: (f⁺, j⁺, y_prev⁺, v) = A[:, :, i] ·
     z[:, i] (each output the sum over the six state rows in order), u = clip(v, lo, hi) (NaN
     passes, as ``np.minimum``/``np.maximum``), and w = u − v kept where v was (row 3)."""
-    for i in range(z.shape[1]):
+    n = z.shape[1]
+    if z.shape[0] != 6 or a.shape[2] != n or lo.shape[0] != n or hi.shape[0] != n \
+            or u.shape[0] != n:
+        raise ValueError("pid_step: a (4, 6, n), z (6, n), lo, hi and u (n,) for n wheels")
+    for i in range(n):
         z0, z1, z2, z3, z4, z5 = z[0, i], z[1, i], z[2, i], z[3, i], z[4, i], z[5, i]
         f = a[0, 0, i] * z0 + a[0, 1, i] * z1 + a[0, 2, i] * z2 + a[0, 3, i] * z3 \
             + a[0, 4, i] * z4 + a[0, 5, i] * z5

@@ -200,6 +200,9 @@ class Pid:
             np.copyto(self._y_prev, self._y, where=~self._primed)
             self._primed[...] = True
             self._all_primed = True
+        if out is not None and (out.shape != self.shape or out.dtype != np.float64):
+            raise ValueError(f"pid.step: out must be a float64 array of shape {self.shape}, "
+                             f"got {out.dtype} {out.shape}")
         u = out if out is not None and out.flags.c_contiguous else np.empty(self.shape)
         self._kernels.pid_step(self._a_wheels, self._z, self._lo_wheels, self._hi_wheels,
                                u.reshape(-1))

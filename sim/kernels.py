@@ -94,9 +94,13 @@ def drive_step_field(state, z, pwm, maps, f_max, y, slipping, rot, wrench):
     the wrench rotated back into ``wrench`` (fx, fy, torque); cos θ and sin θ left in ``rot``
     (n, 2). Slipping wheels in all."""
     k = pwm.shape[1]
+    n = z.shape[0]
+    if (state.shape[0] != n or state.shape[1] < 6 or rot.shape[0] != n or rot.shape[1] < 2
+            or wrench.shape[0] != n or wrench.shape[1] < 3):
+        raise ValueError("drive_step_field: state (n, 6), rot (n, 2), wrench (n, 3) for n robots")
     acc = np.empty(y.shape[1])
     total = 0
-    for j in range(z.shape[0]):
+    for j in range(n):
         c, s = math.cos(state[j, 0]), math.sin(state[j, 0])
         rot[j, 0], rot[j, 1] = c, s
         vx, vy = state[j, 3], state[j, 4]

@@ -17,6 +17,7 @@ of a step is mostly per call, not per robot); each robot then has its own team a
 from __future__ import annotations
 
 import secrets
+from array import array
 from collections.abc import Callable, Mapping, Sequence
 from typing import Literal
 
@@ -44,6 +45,11 @@ _BYTES = (bytes, bytearray)
 _REPLAY, _STALE = 1 + REASONS.index("replay"), 1 + REASONS.index("stale")   # counter rows
 #: ``receive``'s result for each row of the counter table (the last, -1: not yet received).
 _OUTCOMES = ((True, "accepted"), *((False, r) for r in REASONS), None)
+
+
+def _int64s(n: int, value: int = 0) -> array:
+    """``n`` int64 values in an ``array`` (fixed size: numpy views share its memory)."""
+    return array("q", [value]) * n
 
 
 def safety_clamp(wheels_radps: Sequence[float], limit_radps: float) -> Sequence[float]:
@@ -117,9 +123,13 @@ class Firmware:
         self.pid: Pid | FixedPid = pid_cls(shape, self.config.pid)
         # One row per outcome ("accepted", then REASONS), one column per robot; ``counters``
         # names the rows (a reason the codec adds later gets an array of its own).
-        self._counter_table = np.zeros((1 + len(REASONS), n_robots), dtype=np.int64)
-        self.counters: dict[str, np.ndarray] = dict(zip(("accepted", *REASONS),
-                                                        self._counter_table, strict=True))
+        # One row per outcome ("accepted", then REASONS), one column per robot; ``counters``
+        # names the rows (a reason the codec adds later gets a row of its own).
+        table = _int64s((1 + len(REASONS)) * n_robots)
+        self._counter_table = np.frombuffer(table, dtype=np.int64).reshape(-1, n_robots)
+        rows = memoryview(table)
+        self.counters: dict[str, memoryview] = {
+            r: rows[i * n_robots:(i + 1) * n_robots] for i, r in enumerate(("accepted", *REASONS))}
         self._accepted = self.counters["accepted"]
         self._team_id_byte = np.array([(packet.TEAM_BIT if t == "yellow" else 0) | i
                                        for t, i in robots], dtype=np.uint8)
@@ -135,13 +145,18 @@ class Firmware:
         self.dribbler_pct = self._command[:, n_wheels + 1]
         self._measured_radps = np.zeros(shape)     # kept here by the fixed-point path only
         self.watchdog_tripped = np.ones(n_robots, dtype=bool)
-        # Per-robot sequence state, arrays so that ``receive_all``'s compiled loop updates them.
-        self.last_seq = np.zeros(n_robots, dtype=np.int64)
-        self.last_host_ms = np.zeros(n_robots, dtype=np.int64)
-        self._have_seq = np.zeros(n_robots, dtype=bool)
+        # Per-robot sequence state: ``array`` objects, whose items ``receive`` reads and writes
+        # about as fast as a list's (a numpy scalar costs several times that), with numpy views
+        # of the same memory (``_np``) for the compiled loop of ``receive_all`` and the watchdog.
+        self.last_seq = _int64s(n_robots)
+        self.last_host_ms = _int64s(n_robots)
+        self._have_seq = array("b", bytes(n_robots))
         self._nonce_source = nonce_source
         self.boot_nonce = [self._draw_nonce(k) for k in range(n_robots)]
-        self._deadline_ns = np.full(n_robots, _NEVER_NS, dtype=np.int64)  # last good + watchdog
+        self._deadline_ns = _int64s(n_robots, _NEVER_NS)    # last good packet + watchdog_s
+        self._np = tuple(np.frombuffer(a, dtype=d) for a, d in (
+            (self.last_seq, np.int64), (self.last_host_ms, np.int64), (self._have_seq, np.bool_),
+            (self._deadline_ns, np.int64)))
         self._unkeyed = all(k is None for k in keys)
         # What the PID tracks (the set point, or 0 while tripped or halted; for the float PID kept
         # in its own set-point row, so its step copies nothing) and the time window in which it
@@ -273,9 +288,8 @@ class Firmware:
         codes = np.empty(len(packets), dtype=np.int64)
         if kernels("control.kernels").receive_plain(
                 raw, crc, np.array(robot_indices, dtype=np.intp), t_ns, self._team_id_byte,
-                self.last_seq, self.last_host_ms, self._have_seq, self._deadline_ns,
-                self.watchdog_ns, self._command, self._wheel_limit_radps, self._counter_table,
-                0, _REPLAY, _STALE, codes):
+                *self._np, self.watchdog_ns, self._command, self._wheel_limit_radps,
+                self._counter_table, 0, _REPLAY, _STALE, codes):
             self._changed = True
         out = [_OUTCOMES[c] for c in codes.tolist()]
         for i in np.flatnonzero(codes < 0).tolist():      # failed a header check: its reason
@@ -284,15 +298,15 @@ class Firmware:
 
     def _count(self, k: int, reason: str) -> tuple[bool, str]:
         if reason not in self.counters:
-            self.counters[reason] = np.zeros(self.n_robots, dtype=np.int64)
+            self.counters[reason] = memoryview(_int64s(self.n_robots))
         self.counters[reason][k] += 1
         return reason == "accepted", reason
 
     def counts(self, robot_index: int | None = None) -> dict[str, int]:
         """Counter values of one robot, or summed over all robots."""
         if robot_index is None:
-            return {r: int(c.sum()) for r, c in self.counters.items()}
-        return {r: int(c[robot_index]) for r, c in self.counters.items()}
+            return {r: sum(c) for r, c in self.counters.items()}
+        return {r: c[robot_index] for r, c in self.counters.items()}
 
     def step(self, t_ns: int, measured_wheel_speeds, out: np.ndarray | None = None) -> np.ndarray:
         """One 1 ms sample: measured wheel speeds (n_robots, n_wheels) rad/s → PWM in
@@ -323,7 +337,7 @@ class Firmware:
     def _evaluate(self, t_ns: int) -> None:
         """Watchdog and halt at ``t_ns``: trip flags, kicker and dribbler off where tripped, the
         set point the PID tracks, and until when all of it holds (the next watchdog deadline)."""
-        deadline_ns = self._deadline_ns
+        deadline_ns = self._np[3]
         tripped = t_ns >= deadline_ns
         self.watchdog_tripped = tripped
         if np.count_nonzero(tripped):
@@ -355,7 +369,7 @@ class Firmware:
         if len(w) < PACKET_WHEELS:
             w += [0.0] * (PACKET_WHEELS - len(w))
         return packet.encode_telemetry(packet.Telemetry(
-            team=self.teams[k], robot_id=self.robot_ids[k], last_seq=int(self.last_seq[k]),
+            team=self.teams[k], robot_id=self.robot_ids[k], last_seq=self.last_seq[k],
             robot_time_ms=t_ns // NS_PER_MS, wheel_speeds_radps=tuple(w),
             battery_mv=battery_mv, ball_in_dribbler=ball_in_dribbler,
             kicker_charged=kicker_charged, watchdog_tripped=self.watchdog_tripped[k].item(),

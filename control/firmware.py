@@ -280,7 +280,7 @@ class Firmware:
                 or min(robot_indices) < 0 or max(robot_indices) >= self.n_robots):
             return [self.receive(k, d, t_ns) for k, d in zip(robot_indices, packets, strict=True)]
         size = packet.WHEEL_SIZE
-        if set(map(len, packets)) != {size} or not all(type(d) in _BYTES for d in packets):
+        if not all(type(d) in _BYTES for d in packets) or set(map(len, packets)) != {size}:
             return [self.receive(k, d, t_ns) for k, d in zip(robot_indices, packets, strict=True)]
         raw = np.frombuffer(b"".join(packets), dtype=np.uint8).reshape(len(packets), size)
         crc = np.fromiter([packet.crc16_ccitt_false(d[:packet.CRC_OFFSET]) for d in packets],

@@ -457,9 +457,13 @@ def test_receive_all_is_receive_on_each_packet_in_turn(ticks, arithmetic):
                                       one.step(t_ns, np.zeros((4, 4))))
 
 
-def test_receive_all_takes_a_keyed_bank_packet_by_packet():
+def test_receive_all_takes_a_keyed_bank_and_odd_payloads_packet_by_packet():
     fw = keyed()
     good = wheel_packet(7, key=KEY)
     assert fw.receive_all([0, 0], [good, good], 0) == [(True, "accepted"), (False, "replay")]
+    plain = Firmware(2, "blue", [3, 5])
+    assert plain.receive_all([0, 1], [None, 5], 0) == [(False, "type")] * 2
+    assert plain.receive_all([1, 0], [wheel_packet(1, robot_id=5), wheel_packet(1)], 0) == [
+        (True, "accepted")] * 2
     with pytest.raises(ValueError, match="2 robot indices for 1 packets"):
         fw.receive_all([0, 0], [good], 0)

@@ -158,6 +158,7 @@ class Firmware:
             (self.last_seq, np.int64), (self.last_host_ms, np.int64), (self._have_seq, np.bool_),
             (self._deadline_ns, np.int64)))
         self._unkeyed = all(k is None for k in keys)
+        self._kernels = kernels("control.kernels")   # loaded now, not at the first radio tick
         # What the PID tracks (the set point, or 0 while tripped or halted; for the float PID kept
         # in its own set-point row, so its step copies nothing) and the time window in which it
         # stays valid: from the last evaluation to the earliest watchdog deadline, unless a packet
@@ -286,7 +287,7 @@ class Firmware:
         crc = np.fromiter([packet.crc16_ccitt_false(d[:packet.CRC_OFFSET]) for d in packets],
                           np.uint16, len(packets))
         codes = np.empty(len(packets), dtype=np.int64)
-        if kernels("control.kernels").receive_plain(
+        if self._kernels.receive_plain(
                 raw, crc, np.array(robot_indices, dtype=np.intp), t_ns, self._team_id_byte,
                 *self._np, self.watchdog_ns, self._command, self._wheel_limit_radps,
                 self._counter_table, 0, _REPLAY, _STALE, codes):

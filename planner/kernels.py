@@ -108,6 +108,28 @@ def split_rows(p0, v0, a0, goal, spd, acc, brk, jrk, c_min, c_max):
     return out, share
 
 
+@njit((_F3,), **_JIT)
+def profile_segments(raw):
+    """Segment data (5, M, D, 10) of Ruckig profiles ``raw`` (M, D, 38: per DoF the 7 phase
+    durations, position, velocity, acceleration at the 8 phase boundaries, the 7 jerks),
+    without brake pre-phases (``planner.solver._segments`` adds those): 2 empty brake segments,
+    the 7 phases from their cumulated start times, and a tail holding the end state."""
+    m, d, _ = raw.shape
+    coef = np.zeros((5, m, d, 10))
+    for i in range(m):
+        for q in range(d):
+            t = 0.0
+            for n in range(7):
+                t += raw[i, q, n]
+                coef[0, i, q, 3 + n] = t
+                coef[4, i, q, 2 + n] = raw[i, q, 31 + n]
+            for n in range(8):
+                coef[1, i, q, 2 + n] = raw[i, q, 7 + n]
+                coef[2, i, q, 2 + n] = raw[i, q, 15 + n]
+                coef[3, i, q, 2 + n] = raw[i, q, 23 + n]
+    return coef
+
+
 @njit(_i8(_F1, _f8, _i8), **_JIT)
 def _find(starts, t, s):
     """Index of the last of ``s`` non-decreasing ``starts`` at or before ``t`` (at least 0)."""

@@ -13,20 +13,19 @@ from ruckig import (
     Trajectory,
 )
 
+from planner.jit import kernels
 from planner.segments import Segments
 
 
 def _segments(raw: np.ndarray, brakes, duration) -> Segments:
-    """``Segments`` (S = 10) from Ruckig's profiles (M, D, 38) (``RuckigSolver.solve``'s layout)
-    and the brake pre-phases ``brakes`` [(flat DoF row, brake profile)]. Without a brake its two
-    segments last 0 s and are never evaluated; a one-phase brake leaves Ruckig's second brake
-    state unset, so that segment gets the state it ends in."""
+    """``Segments`` (S = 10) from Ruckig's profiles (M, D, 38) (``RuckigSolver.solve``'s layout,
+    laid out by the compiled ``profile_segments``) and the brake pre-phases ``brakes`` [(flat
+    DoF row, brake profile)]. Without a brake its two segments last 0 s and are never evaluated;
+    a one-phase brake leaves Ruckig's second brake state unset, so that segment gets the state
+    it ends in."""
     m, d, _ = raw.shape
-    coef = np.zeros((5, m, d, 10))
+    coef = kernels().profile_segments(raw)
     flat = coef.reshape(5, m * d, 10)
-    np.add.accumulate(raw[..., 0:7], axis=-1, out=coef[0, ..., 3:])
-    coef[1:4, ..., 2:] = raw[..., 7:31].reshape(m, d, 3, 8).transpose(2, 0, 1, 3)
-    coef[4, ..., 2:9] = raw[..., 31:38]
     for row, b in brakes:
         bt = b.t
         second = bt[1] > 0.0
@@ -115,14 +114,17 @@ class RuckigSolver:
             if not ok:
                 self._fallback(inp, traj, i)
             dur.append(traj.duration)
-            for pr in traj.profiles[0]:
-                b = pr.brake
-                if b.duration > 0.0:
-                    brakes.append((len(buf) // 38, b))
+            p_in, v_in, a_in = args[0], args[1], args[2]
+            for q, pr in enumerate(traj.profiles[0]):
+                pp, pv, pa = pr.p, pr.v, pr.a
+                # a profile starts from the input state unless a brake pre-phase moved it
+                # (reading ``pr.brake`` costs more than the rest of the read-out)
+                if pp[0] != p_in[q] or pv[0] != v_in[q] or pa[0] != a_in[q]:
+                    brakes.append((len(buf) // 38, pr.brake))
                 buf += pr.t
-                buf += pr.p
-                buf += pr.v
-                buf += pr.a
+                buf += pp
+                buf += pv
+                buf += pa
                 buf += pr.j
         self.calls += m
         return _segments(np.fromiter(buf, float, len(buf)).reshape(m, self.dofs, 38), brakes,

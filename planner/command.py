@@ -18,7 +18,9 @@ def command_law(ref_pos, ref_vel, ref_acc, pred_pose, fb: FeedbackConfig,
     keeps its braking profile). One compiled call (``planner.kernels.command``)."""
     f = np.asarray
     ref_pos = f(ref_pos, float)
-    cap = np.broadcast_to(f(cap_mps, float), (len(ref_pos),))
+    cap = f(cap_mps, float)
+    if cap.shape != (len(ref_pos),):
+        cap = np.broadcast_to(cap, (len(ref_pos),))
     return kernels().command(ref_pos, f(ref_vel, float), f(ref_acc, float), f(pred_pose, float),
                              fb.actuator_tau_s, fb.kp_pos_per_s, fb.kp_theta_per_s,
                              fb.max_correction_mps, fb.max_correction_radps, cap)

@@ -139,15 +139,12 @@ def _find(starts, t, s):
     return idx
 
 
-@njit((_F4, _F1, _b1), **_JIT)
-def sample(coef, t, derivatives):
-    """Positions (and with ``derivatives`` velocities and accelerations) (M, K, D) of the
-    ``Segments`` ``coef`` (5, M, D, S) at sorted times ``t`` (K,)."""
+@njit(**_JIT)
+def _sample_into(coef, t, derivatives, pos, vel, acc, q0):
+    """Write the samples of ``coef`` (5, M, D, S) at sorted times ``t`` (K,) into DoFs
+    q0..q0 + D of ``pos`` (and with ``derivatives`` ``vel``, ``acc``) (M, K, ·)."""
     _, m, d, s = coef.shape
     k = t.shape[0]
-    pos = np.empty((m, k, d))
-    vel = np.empty((m, k, d) if derivatives else (0, 0, 0))
-    acc = np.empty((m, k, d) if derivatives else (0, 0, 0))
     for i in range(m):
         for q in range(d):
             idx = 0
@@ -160,11 +157,37 @@ def sample(coef, t, derivatives):
                 v0 = coef[2, i, q, idx]
                 a0 = coef[3, i, q, idx]
                 j = coef[4, i, q, idx]
-                pos[i, n, q] = p0 + dt * (v0 + dt * (a0 * 0.5 + dt * j * (1.0 / 6.0)))
+                pos[i, n, q0 + q] = p0 + dt * (v0 + dt * (a0 * 0.5 + dt * j * (1.0 / 6.0)))
                 if derivatives:
                     a = a0 + dt * j
-                    acc[i, n, q] = a
-                    vel[i, n, q] = v0 + dt * (a0 + a) * 0.5
+                    acc[i, n, q0 + q] = a
+                    vel[i, n, q0 + q] = v0 + dt * (a0 + a) * 0.5
+
+
+@njit((_F4, _F1, _b1), **_JIT)
+def sample(coef, t, derivatives):
+    """Positions (and with ``derivatives`` velocities and accelerations) (M, K, D) of the
+    ``Segments`` ``coef`` (5, M, D, S) at sorted times ``t`` (K,)."""
+    _, m, d, s = coef.shape
+    k = t.shape[0]
+    pos = np.empty((m, k, d))
+    vel = np.empty((m, k, d) if derivatives else (0, 0, 0))
+    acc = np.empty((m, k, d) if derivatives else (0, 0, 0))
+    _sample_into(coef, t, derivatives, pos, vel, acc, 0)
+    return pos, vel, acc
+
+
+@njit((_F4, _F4, _F1), **_JIT)
+def sample_pose(xy, theta, t):
+    """Pose, velocity, acceleration (M, K, 3) of translation plans ``xy`` (5, M, 2, S) and
+    rotation plans ``theta`` (5, M, 1, S') at sorted times ``t`` (K,)."""
+    m = xy.shape[1]
+    k = t.shape[0]
+    pos = np.empty((m, k, 3))
+    vel = np.empty((m, k, 3))
+    acc = np.empty((m, k, 3))
+    _sample_into(xy, t, True, pos, vel, acc, 0)
+    _sample_into(theta, t, True, pos, vel, acc, 2)
     return pos, vel, acc
 
 
@@ -421,6 +444,31 @@ def predict(pose, vel, times, known, u_hist, b_hist, valid, t_state, t_eff, tau_
         v[i, 1] = s * b[i, 0] + c * b[i, 1]
         v[i, 2] = b[i, 2]
     return p, v, b
+
+
+@njit((_array(types.int64, 1, False), _OUT_B1, _array(types.float64, 3, False),
+       _array(types.float64, 3, False), _array(types.boolean, 2, False), _i8, _F2, _F2),
+      **_JIT)
+def record(t_ns, known, u, b, valid, t_eff_ns, u_body, b_start):
+    """``planner.predict.LatencyPredictor.record``: drop the oldest piece of the command
+    history (rows, oldest first) and append the commands ``u_body`` (N, 3) taking effect at
+    ``t_eff_ns`` with the model body velocity ``b_start`` (N, 3) there."""
+    h, n, _ = u.shape
+    for r in range(h - 1):
+        t_ns[r] = t_ns[r + 1]
+        known[r] = known[r + 1]
+        for i in range(n):
+            valid[r, i] = valid[r + 1, i]
+            for q in range(3):
+                u[r, i, q] = u[r + 1, i, q]
+                b[r, i, q] = b[r + 1, i, q]
+    t_ns[h - 1] = t_eff_ns
+    known[h - 1] = True
+    for i in range(n):
+        valid[h - 1, i] = True
+        for q in range(3):
+            u[h - 1, i, q] = u_body[i, q]
+            b[h - 1, i, q] = b_start[i, q]
 
 
 @njit((_F2, _F2, _F2, _F2, _f8, _f8, _f8, _f8, _f8, _F1), **_JIT)

@@ -30,6 +30,7 @@ from planner.avoid import Avoider, field_boxes, no_obstacles, push_out
 from planner.command import command_law
 from planner.config import PlannerConfig
 from planner.follow import Reference
+from planner.jit import kernels
 from planner.limits import Limits2D, brake_limits, unwrap_target
 from planner.obstacles import Boxes, Capsules, Circles, KeepIn, Obstacles
 from planner.predict import LatencyPredictor
@@ -257,7 +258,8 @@ class MotionPlanner:
         if ref.next_ns == t_eff_ns:
             return (*ref.next_state, ref.valid)
         tau = np.array([max((t_eff_ns - ref.t0_ns) / NS_PER_S, 0.0)])
-        p, v, a = (x[:, 0, :] for x in _pose_segments(ref.xy, ref.theta).at(tau))
+        p, v, a = (x[:, 0, :] for x in kernels().sample_pose(ref.xy.seg.coef, ref.theta.coef,
+                                                               tau))
         return p, v, a, ref.valid
 
     def tick(self, t_now_ns: int, t_state_ns: int, pose, vel, visible, goals: Goals,
@@ -374,7 +376,8 @@ class MotionPlanner:
             theta = Segments(coef, dur)
         self._last_theta = target[:, 2].copy()
 
-        pose_s, vel_s, acc_s = _pose_segments(xy, theta).at(self._t_samples)   # (N, 3, 3)
+        pose_s, vel_s, acc_s = kernels().sample_pose(xy.seg.coef, theta.coef,
+                                                     self._t_samples)             # (N, 3, 3)
         ref_eff = pose_s[:, 0].copy()
         ref_vel = vel_s[:, 1]
         ref_acc = acc_s[:, 1]

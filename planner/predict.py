@@ -50,12 +50,9 @@ class LatencyPredictor:
     def record(self, t_eff_ns: int, u_body, b_start) -> None:
         """Remember body-frame commands (N, 3) taking effect at ``t_eff_ns`` and the model body
         velocity (N, 3) at that instant (``predict``'s: this re-anchors the model)."""
-        for arr, new in ((self._t_ns, int(t_eff_ns)), (self._known, True), (self._u, u_body),
-                         (self._b, b_start)):
-            arr[:-1] = arr[1:]
-            arr[-1] = new
-        self._valid[:-1] = self._valid[1:]
-        self._valid[-1] = True
+        kernels().record(self._t_ns, self._known, self._u, self._b, self._valid,
+                         int(t_eff_ns), np.asarray(u_body, dtype=float),
+                         np.asarray(b_start, dtype=float))
 
     def reset(self, which) -> None:
         """Forget the history of robots ``which`` (mask or indices)."""

@@ -168,7 +168,7 @@ def _sample_into(coef, t, derivatives, pos, vel, acc, q0):
 def sample(coef, t, derivatives):
     """Positions (and with ``derivatives`` velocities and accelerations) (M, K, D) of the
     ``Segments`` ``coef`` (5, M, D, S) at sorted times ``t`` (K,)."""
-    _, m, d, s = coef.shape
+    _, m, d, _ = coef.shape
     k = t.shape[0]
     pos = np.empty((m, k, d))
     vel = np.empty((m, k, d) if derivatives else (0, 0, 0))
@@ -363,6 +363,31 @@ def keep_in_hits(xy, owner, radius, box, margin_m, mask, first, inside, tol_m):
 def _wrap(a):
     """``core.geometry.wrap_angle`` of one angle: (−π, π]."""
     return math.pi - (math.pi - a) % (2.0 * math.pi)
+
+
+@njit((_F2, _F2, _F2, _B1, _F2, _F2, _B1, _f8, _f8), **_JIT)
+def start_state(ref_pos, ref_vel, ref_acc, valid, pred, pred_vel, visible, reseed_m,
+                reseed_rad):
+    """The tick's start states (``planner.motion.MotionPlanner.tick``, step 2): which robots
+    continue their reference (valid, visible, the prediction within ``reseed_m`` /
+    ``reseed_rad`` of it) (N,), and the start pose (θ wrapped), velocity and acceleration
+    (N, 3): the reference's, or the prediction with acceleration 0."""
+    n = pred.shape[0]
+    keep = np.empty(n, np.bool_)
+    p0 = np.empty((n, 3))
+    v0 = np.empty((n, 3))
+    a0 = np.empty((n, 3))
+    for i in range(n):
+        k = (valid[i] and visible[i]
+             and math.hypot(ref_pos[i, 0] - pred[i, 0], ref_pos[i, 1] - pred[i, 1]) <= reseed_m
+             and abs(_wrap(ref_pos[i, 2] - pred[i, 2])) <= reseed_rad)
+        keep[i] = k
+        for q in range(3):
+            p0[i, q] = ref_pos[i, q] if k else pred[i, q]
+            v0[i, q] = ref_vel[i, q] if k else pred_vel[i, q]
+            a0[i, q] = ref_acc[i, q] if k else 0.0
+        p0[i, 2] = _wrap(p0[i, 2])
+    return keep, p0, v0, a0
 
 
 @njit((_F2, _F2, _I1, _B1, _F3, _F3, _B2, _i8, _i8, _f8, _f8, _f8, _f8),

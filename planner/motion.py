@@ -294,17 +294,8 @@ class MotionPlanner:
 
         # start state: continue the reference unless the robot is too far from it
         rp, rv, ra, valid = self._reference_state(t_eff)
-        d = rp - pred
-        err_xy = np.hypot(d[:, 0], d[:, 1])
-        keep = valid & (err_xy <= fb.reseed_error_m) & (np.abs(wrap_angle(d[:, 2]))
-                                                         <= fb.reseed_error_rad)
-        if not all_visible:
-            keep &= visible
-        keep_c = keep[:, None]
-        p0 = np.where(keep_c, rp, pred)
-        p0[:, 2] = wrap_angle(p0[:, 2])
-        v0 = np.where(keep_c, rv, pred_vel)
-        a0 = np.where(keep_c, ra, 0.0)
+        keep, p0, v0, a0 = kernels().start_state(rp, rv, ra, valid, pred, pred_vel, visible,
+                                                 fb.reseed_error_m, fb.reseed_error_rad)
         self.last_start = (p0, v0, a0)
 
         # path references: approach the start first, then run the reference

@@ -240,6 +240,61 @@ def peak_speed(coef):
     return out
 
 
+@njit((_F2, _F2, _F1, _f8, _F3, _F1, _f8, _B1, _b1), **_JIT)
+def team_paths(pred, pred_vel, t, predict_s, last_xy, grid, since_s, valid, has_last):
+    """``planner.motion.MotionPlanner._team_paths``: each robot's position (N, 2, K) at times
+    ``t`` (K,) from now: its last plan's samples ``last_xy`` (N, G, 2) at the sample grid
+    ``grid`` (G,), taken ``since_s`` ago (linear between samples, held after the last), where
+    it has one (``has_last``, not NaN, ``valid``); else from the prediction ``pred`` at
+    ``pred_vel`` (N, 3), held after ``predict_s``."""
+    n = pred.shape[0]
+    k = t.shape[0]
+    g = grid.shape[0]
+    out = np.empty((n, 2, k))
+    for i in range(n):
+        known = has_last and valid[i]
+        if known:
+            for c in range(k):
+                when = min(max(since_s + t[c], 0.0), grid[g - 1])
+                j = 0
+                while j + 1 < g and grid[j + 1] <= when:
+                    j += 1
+                j = min(j, g - 2)
+                w = (when - grid[j]) / (grid[j + 1] - grid[j])
+                for q in range(2):
+                    out[i, q, c] = last_xy[i, j, q] * (1.0 - w) + last_xy[i, j + 1, q] * w
+            known = not math.isnan(out[i, 0, 0])
+        if not known:
+            for c in range(k):
+                tk = min(t[c], predict_s)
+                for q in range(2):
+                    out[i, q, c] = pred[i, q] + pred_vel[i, q] * tk
+    return out
+
+
+@njit((_F3, _F2, _f8), **_JIT)
+def track_bounds(centres, need, radius_m):
+    """Reach of tracks ``centres`` (Q, 2, K) with clearances ``need`` (Q, K) for robots of
+    radius up to ``radius_m``: lowest and highest (x, y) (Q, 2)."""
+    q_n, _, k = centres.shape
+    lo = np.empty((q_n, 2))
+    hi = np.empty((q_n, 2))
+    for q in range(q_n):
+        reach = -np.inf
+        for c in range(k):
+            reach = max(reach, need[q, c])
+        reach += radius_m
+        for d in range(2):
+            a = np.inf
+            b = -np.inf
+            for c in range(k):
+                a = min(a, centres[q, d, c])
+                b = max(b, centres[q, d, c])
+            lo[q, d] = a - reach
+            hi[q, d] = b + reach
+    return lo, hi
+
+
 @njit(_i8(_F1, _F1, _b1, _i8, _i8, _f8), **_JIT)
 def _first_hit(gap, grow, has_grow, k, none, tol_m):
     """The first of ``k`` samples of ``gap`` that counts as a collision (``none`` if none),

@@ -196,6 +196,8 @@ class MotionPlanner:
         self.radius_m = np.array([r.radius_m for r in self.robots])
         self._no_obstacles = no_obstacles(self.radius_m, cfg.avoid)
         self._all = np.arange(n_robots)
+        self._no_samples = np.zeros((n_robots, 2, 2))
+        self._all_valid = np.ones(n_robots, bool)
         self._ticks = 0
         self._last_goal: np.ndarray | None = None
         self._last_speed = np.zeros(n_robots)
@@ -446,26 +448,15 @@ class MotionPlanner:
         """Where each of our robots will be at the avoider's sample times (N, K, 2): last tick's
         sampled plan, shifted in time (linear between samples, held after the last), or at its
         predicted velocity where there is none (first tick, robots not planned with avoidance).
-        Laid out (N, 2, K) in memory, as ``first_collision`` reads it."""
+        Laid out (N, 2, K) in memory, as ``first_collision`` reads it. One compiled call
+        (``planner.kernels.team_paths``)."""
         av = self.avoider
-        t = av.t_s[:av.k_moving]
-        paths = pred[:, :2, None] + pred_vel[:, :2, None] * np.minimum(
-            t, self.cfg.avoid.obstacle_predict_s)                                # (N, 2, K)
         last = self._samples
-        if last is not None:
-            grid = av.t_s
-            when = np.minimum(np.maximum((t_eff_ns - last[0]) / NS_PER_S + t, 0.0), grid[-1])
-            k = np.minimum(np.maximum(np.searchsorted(grid, when, side="right") - 1, 0),
-                           len(grid) - 2)
-            w = (when - grid[k]) / (grid[k + 1] - grid[k])
-            sampled = last[1].transpose(0, 2, 1)                                 # (N, 2, K)
-            shifted = sampled[:, :, k] * (1.0 - w) + sampled[:, :, k + 1] * w
-            known = ~np.isnan(shifted[:, 0, 0]) & self._ref.valid
-            if known.all():
-                paths = shifted
-            else:
-                paths[known] = shifted[known]
-        return paths.transpose(0, 2, 1)
+        since_s, last_xy, valid = ((0.0, self._no_samples, self._all_valid) if last is None else
+                                   ((t_eff_ns - last[0]) / NS_PER_S, last[1], self._ref.valid))
+        return kernels().team_paths(pred, pred_vel, av.t_s[:av.k_moving],
+                                    self.cfg.avoid.obstacle_predict_s, last_xy, av.t_s, since_s,
+                                    valid, last is not None).transpose(0, 2, 1)
 
     def _approach_done(self, f: _Follow, start, ref_pose, ref_vel, pred, t_eff_ns: int) -> bool:
         """Whether the drive to a path's start is over: the reference rests at the start and the

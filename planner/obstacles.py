@@ -403,8 +403,7 @@ def _stack_tracks(obs: Obstacles, t_s) -> Tracks | None:
     need = np.concatenate([nd for _, nd, _, _ in parts])                    # (Q, K)
     grow = (None if all(g is None for _, _, g, _ in parts) else np.concatenate(
         [np.zeros(nd.shape) if g is None else g for _, nd, g, _ in parts]))
-    reach = np.maximum.reduce(need, axis=1)[:, None] + np.maximum.reduce(obs.robot_radius_m)
+    centres, need = centres.astype(float, copy=False), need.astype(float, copy=False)
     mask = np.concatenate([mk for _, _, _, mk in parts], axis=1).astype(bool, copy=False)
-    return Tracks(centres.astype(float, copy=False), need.astype(float, copy=False), grow, mask,
-                  np.minimum.reduce(centres, axis=2) - reach,
-                  np.maximum.reduce(centres, axis=2) + reach)
+    lo, hi = kernels().track_bounds(centres, need, float(np.max(obs.robot_radius_m)))
+    return Tracks(centres, need, grow, mask, lo, hi)

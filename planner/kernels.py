@@ -361,6 +361,24 @@ def track_hits(xy, owner, radius, centres, need, grow, has_grow, mask, lo, hi, n
     return first, inside
 
 
+@njit((_F2, _F2, _F2, _I1), **_JIT)
+def box_distance(x, y, rects, q):
+    """``planner.obstacles.Boxes.distance`` without gradient: signed distance (P, K) of points
+    ``x``, ``y`` (P, K) to boxes ``rects[q]`` (P,) (negative inside)."""
+    p_n, k = x.shape
+    out = np.empty((p_n, k))
+    for i in range(p_n):
+        x0, x1, y0, y1 = rects[q[i], 0], rects[q[i], 1], rects[q[i], 2], rects[q[i], 3]
+        for c in range(k):
+            ex = max(x0 - x[i, c], x[i, c] - x1)
+            ey = max(y0 - y[i, c], y[i, c] - y1)
+            dx = max(ex, 0.0)
+            dy = max(ey, 0.0)
+            outside = math.sqrt(dx * dx + dy * dy)
+            out[i, c] = outside if outside > 0.0 else max(ex, ey)
+    return out
+
+
 @njit((_F3, _I1, _F1, _F2, _F1, _B2, _OUT_I1, _OUT_B1, _f8), **_JIT)
 def box_hits(xy, owner, radius, rects, margin, mask, first, inside, tol_m):
     """``planner.obstacles.Boxes`` in the collision check: plans ``xy`` (M, 2, K) of robots

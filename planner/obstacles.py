@@ -223,14 +223,18 @@ class Boxes(ObstacleKind):
     mask: np.ndarray
 
     def distance(self, x, y, q, t_s, grad=False):
+        if not grad:
+            f = np.asarray
+            xk, yk = f(x, float), f(y, float)
+            if xk.shape != yk.shape or xk.ndim != 2:
+                xk, yk = np.broadcast_arrays(xk.reshape(len(q), -1), yk.reshape(len(q), -1))
+            return kernels().box_distance(xk, yk, f(self.rects, float), f(q, np.int64))
         x0, x1, y0, y1 = (self.rects[q, i][:, None] for i in range(4))
         lx, hx, ly, hy = x0 - x, x - x1, y0 - y, y - y1
         ex, ey = np.maximum(lx, hx), np.maximum(ly, hy)
         dx, dy = np.maximum(ex, 0.0), np.maximum(ey, 0.0)
         outside = np.sqrt(dx * dx + dy * dy)
         d = np.where(outside > 0.0, outside, np.maximum(ex, ey))
-        if not grad:
-            return d
         # outside: from the nearest point; inside: the normal of the nearest side
         ox, oy = _unit(np.where(lx > 0, -dx, dx), np.where(ly > 0, -dy, dy), outside)
         inside_x = ex >= ey

@@ -438,6 +438,29 @@ def _wrap(a):
     return math.pi - (math.pi - a) % (2.0 * math.pi)
 
 
+@njit((_F2, _F2, _F2, _F1, _F1, _I1, _f8, _f8), **_JIT)
+def theta_rows(p0, v0, a0, goal_theta, omega_max, rows, alpha, jerk):
+    """The Ruckig inputs (8, M, 1) of the rotations of robots ``rows`` (M,)
+    (``planner.motion.MotionPlanner._theta_plans``): start heading, rate and angular
+    acceleration of the start states (N, 3), the goal heading the short way round from the
+    start (``planner.limits.unwrap_target``), rate limit ``omega_max`` (N,), ±``alpha``,
+    ``jerk``."""
+    m = rows.shape[0]
+    out = np.empty((8, m, 1))
+    for k in range(m):
+        i = rows[k]
+        th0 = p0[i, 2]
+        out[0, k, 0] = th0
+        out[1, k, 0] = v0[i, 2]
+        out[2, k, 0] = a0[i, 2]
+        out[3, k, 0] = th0 + _wrap(goal_theta[i] - th0)
+        out[4, k, 0] = omega_max[i]
+        out[5, k, 0] = alpha
+        out[6, k, 0] = -alpha
+        out[7, k, 0] = jerk
+    return out
+
+
 @njit((_F2, _F2, _F2, _B1, _F2, _F2, _B1, _f8, _f8), **_JIT)
 def start_state(ref_pos, ref_vel, ref_acc, valid, pred, pred_vel, visible, reseed_m,
                 reseed_rad):

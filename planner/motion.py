@@ -31,7 +31,7 @@ from planner.command import command_law
 from planner.config import PlannerConfig
 from planner.follow import Reference
 from planner.jit import kernels
-from planner.limits import Limits2D, brake_limits, unwrap_target
+from planner.limits import Limits2D, brake_limits
 from planner.obstacles import Boxes, Capsules, Circles, KeepIn, Obstacles
 from planner.predict import LatencyPredictor
 from planner.rules import RobotRules
@@ -190,9 +190,6 @@ class MotionPlanner:
         self._accel = np.full(n_robots, lim.max_accel_mps2)
         self._brake = np.full(n_robots, lim.max_brake_mps2)
         self._jerk = np.full(n_robots, lim.max_jerk_mps3)
-        self._theta_limits = [np.full((n_robots, 1), x) for x in
-                              (lim.max_alpha_radps2, -lim.max_alpha_radps2,
-                               lim.max_angular_jerk_radps3)]
         self.radius_m = np.array([r.radius_m for r in self.robots])
         self._no_obstacles = no_obstacles(self.radius_m, cfg.avoid)
         self._all = np.arange(n_robots)
@@ -490,23 +487,18 @@ class MotionPlanner:
     def _theta_plans(self, rows, p0, v0, a0, goal_theta, omega_max, min_duration, brake,
                      any_brake: bool) -> Segments:
         """Rotation plans of robots ``rows`` (1 DoF): short way to the goal heading, or a stop
-        when braking."""
-        alpha, alpha_min, jerk = (x[rows] for x in self._theta_limits)
-        th0 = p0[rows, 2:3]
-        tgt = unwrap_target(th0, goal_theta[rows, None])
-        w0 = v0[rows, 2:3]
-        a0 = a0[rows, 2:3]
-        omega = omega_max[rows, None]
-        brake = brake[rows]
+        when braking (the Ruckig inputs in one compiled call, ``planner.kernels.theta_rows``)."""
+        lim = self.cfg.limits
+        inputs = kernels().theta_rows(p0, v0, a0, goal_theta, omega_max, rows,
+                                      lim.max_alpha_radps2, lim.max_angular_jerk_radps3)
         mins = min_duration[rows]
-        seg = self._theta_solver.solve(th0, w0, a0, tgt, omega, alpha, alpha_min, jerk,
-                                       min_duration=np.where(brake, 0.0, mins)
-                                       if any_brake else mins)
         if not any_brake:
-            return seg
+            return self._theta_solver.solve_rows(inputs, mins)
+        brake = brake[rows]
+        seg = self._theta_solver.solve_rows(inputs, np.where(brake, 0.0, mins))
         idx = np.flatnonzero(brake)
-        stop = self._theta_brake.solve(th0[idx], w0[idx], a0[idx], th0[idx], omega[idx],
-                                       alpha[idx], alpha_min[idx], jerk[idx])
+        th0, w0, acc0, _, omega, alpha, alpha_min, jerk = inputs[:, idx]
+        stop = self._theta_brake.solve(th0, w0, acc0, th0, omega, alpha, alpha_min, jerk)
         coef, dur = seg.coef.copy(), seg.duration.copy()
         coef[:, idx], dur[idx] = stop.coef, stop.duration
         return Segments(coef, dur)

@@ -361,6 +361,29 @@ def track_hits(xy, owner, radius, centres, need, grow, has_grow, mask, lo, hi, n
     return first, inside
 
 
+@njit((_F2, _F2, _F1, _B1, _f8, _f8, _f8, _F1), **_JIT)
+def circle_tracks(pos, vel, radius, fast, margin_m, growth_mps, predict_s, t):
+    """``planner.obstacles.Circles.track``: centres (Q, 2, K) of circles at ``pos`` moving at
+    ``vel`` (Q, 2) (held after ``predict_s``) at times ``t`` (K,), the clearance they demand
+    (Q, K) and its part growing with time (Q, K) (``growth_mps`` × t for the ``fast`` ones)."""
+    q_n = pos.shape[0]
+    k = t.shape[0]
+    centres = np.empty((q_n, 2, k))
+    need = np.empty((q_n, k))
+    grow = np.empty((q_n, k))
+    for q in range(q_n):
+        base = margin_m + radius[q]
+        f = 1.0 if fast[q] else 0.0
+        for c in range(k):
+            tk = min(t[c], predict_s)
+            centres[q, 0, c] = pos[q, 0] + vel[q, 0] * tk
+            centres[q, 1, c] = pos[q, 1] + vel[q, 1] * tk
+            g = growth_mps * t[c] * f
+            grow[q, c] = g
+            need[q, c] = base + g
+    return centres, need, grow
+
+
 @njit((_F2, _F2, _F2, _I1), **_JIT)
 def box_distance(x, y, rects, q):
     """``planner.obstacles.Boxes.distance`` without gradient: signed distance (P, K) of points

@@ -142,10 +142,10 @@ class Circles(_MovingPoints):
         return self.fast[q]
 
     def track(self, t_s):
-        tk = np.minimum(t_s, self.predict_s)
-        centres = self.pos[:, :, None] + self.vel[:, :, None] * tk
-        grow = self.growth_mps * t_s * self.fast[:, None]
-        return centres, (self.margin_m + self.radius)[:, None] + grow, grow
+        f = np.asarray
+        return kernels().circle_tracks(f(self.pos, float), f(self.vel, float),
+                                       f(self.radius, float), self.fast, self.margin_m,
+                                       self.growth_mps, self.predict_s, f(t_s, float))
 
     def need(self, q, t_s):
         base = (self.margin_m + self.radius[q])[:, None]

@@ -273,14 +273,24 @@ class Candidates:
 
     @staticmethod
     def none() -> Candidates:
-        return Candidates(np.zeros(0, int), np.zeros((0, 2)), np.zeros(0), np.zeros(0),
-                          np.zeros(0, int))
+        """No candidates (one shared read-only instance)."""
+        return _NO_CANDIDATES
 
     @staticmethod
     def join(parts: list[Candidates]) -> Candidates:
         """All candidates of ``parts`` in order."""
         return Candidates(*(np.concatenate([getattr(c, f) for c in parts]) for f in
                             ("owner", "point", "switch_frac", "switch_s", "slot")))
+
+
+def _frozen(*arrays) -> list[np.ndarray]:
+    for a in arrays:
+        a.flags.writeable = False
+    return list(arrays)
+
+
+_NO_CANDIDATES = Candidates(*_frozen(np.zeros(0, int), np.zeros((0, 2)), np.zeros(0),
+                                     np.zeros(0), np.zeros(0, int)))
 
 
 @dataclass(frozen=True)

@@ -191,22 +191,15 @@ def push_out(points, owner, obs: Obstacles, extra_m: float, passes: int = 4) -> 
     lo = keep.box[[0, 2]] + lim
     hi = keep.box[[1, 3]] - lim
     zero = np.zeros(1)
-    kinds = [(kind, kind.mask[owner] & kind.resting()[None, :]) for kind in obs.kinds
-             if kind.count and not isinstance(kind, KeepIn)]
+    kinds = [kind for kind in obs.kinds if kind.count and not isinstance(kind, KeepIn)]
     for _ in range(passes):
         inside = np.minimum(np.maximum(p, lo), hi)
         moved = bool((inside != p).any())
         p = inside
-        for kind, mask in kinds:
-            pm, pq = mask.nonzero()
-            if not len(pm):
+        for kind in kinds:
+            depth = kind.rest_depth(p, owner, r, extra_m)
+            if depth is None:
                 continue
-            d = kind.rest_distance(p[pm, 0:1], p[pm, 1:2], pq, grad=False)[:, 0]
-            over = r[pm] + kind.need(pq, zero)[:, 0] + extra_m - d
-            if not (over > 0).any():
-                continue
-            depth = np.full(mask.shape, -np.inf)
-            depth[pm, pq] = over
             j = np.argmax(depth, axis=1)
             rows = (depth[np.arange(len(p)), j] > 0).nonzero()[0]
             q = j[rows]

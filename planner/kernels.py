@@ -384,6 +384,41 @@ def circle_tracks(pos, vel, radius, fast, margin_m, growth_mps, predict_s, t):
     return centres, need, grow
 
 
+@njit((_F2, _I1, _F1, _f8, _F2, _F1, _F2, _B2, _B1), **_JIT)
+def rest_depth(p, owner, radius, extra_m, centres, need, rects, mask, resting):
+    """How far points ``p`` (P, 2) of robots ``owner`` (P,), radii ``radius`` (P,), lie inside
+    the clearance (+ ``extra_m``) of resting obstacles (P, Q): points ``centres`` (Q, 2), or
+    boxes ``rects`` (Q, 4) when ``centres`` has no rows, demanding ``need`` (Q,); −inf where a
+    robot does not avoid an obstacle (``mask`` (N, Q)) or it does not rest (``resting`` (Q,)).
+    Also whether any point lies inside one (``planner.avoid.push_out``)."""
+    p_n = p.shape[0]
+    q_n = need.shape[0]
+    boxes = centres.shape[0] == 0
+    depth = np.full((p_n, q_n), -np.inf)
+    inside = False
+    for i in range(p_n):
+        x, y = p[i, 0], p[i, 1]
+        for q in range(q_n):
+            if not (mask[owner[i], q] and resting[q]):
+                continue
+            if boxes:
+                ex = max(rects[q, 0] - x, x - rects[q, 1])
+                ey = max(rects[q, 2] - y, y - rects[q, 3])
+                dx = max(ex, 0.0)
+                dy = max(ey, 0.0)
+                outside = math.sqrt(dx * dx + dy * dy)
+                d = outside if outside > 0.0 else max(ex, ey)
+            else:
+                dx = x - centres[q, 0]
+                dy = y - centres[q, 1]
+                d = math.sqrt(dx * dx + dy * dy)
+            over = radius[i] + need[q] + extra_m - d
+            depth[i, q] = over
+            if over > 0.0:
+                inside = True
+    return depth, inside
+
+
 @njit((_F2, _F2, _F2, _I1), **_JIT)
 def box_distance(x, y, rects, q):
     """``planner.obstacles.Boxes.distance`` without gradient: signed distance (P, K) of points

@@ -71,6 +71,23 @@ class ObstacleKind:
         rests."""
         return self.distance(x, y, q, _NOW, grad=grad)
 
+    def rest_depth(self, p, owner, radius, extra_m: float):
+        """How far points ``p`` (P, 2) of robots ``owner`` (P,), radii ``radius`` (P,), lie
+        inside the clearance (+ ``extra_m``) of the resting obstacles they avoid (P, Q); −inf
+        where a robot does not avoid an obstacle or it does not rest. None when no point lies
+        inside any (what ``planner.avoid.push_out`` moves goals off)."""
+        mask = self.mask[owner] & self.resting()[None, :]
+        pm, pq = mask.nonzero()
+        if not len(pm):
+            return None
+        d = self.rest_distance(p[pm, 0:1], p[pm, 1:2], pq, grad=False)[:, 0]
+        over = radius[pm] + self.need(pq, _NOW)[:, 0] + extra_m - d
+        if not (over > 0).any():
+            return None
+        depth = np.full(mask.shape, -np.inf)
+        depth[pm, pq] = over
+        return depth
+
     def check(self, xy, owner, radius, first, inside) -> bool:
         """For a static kind with a compiled collision check: lower ``first`` (M,) to the first
         sample of plans ``xy`` (M, 2, K) of robots ``owner`` (M,), radii ``radius`` (M,), that
@@ -100,6 +117,22 @@ def _point_distance(x, y, cx, cy, grad: bool):
     dx, dy = x - cx, y - cy
     d = np.sqrt(dx * dx + dy * dy)
     return (d, *_unit(dx, dy, d)) if grad else d
+
+
+def _compiled_depth(kind: ObstacleKind, p, owner, radius, extra_m, centres, need, rects,
+                    resting):
+    """``ObstacleKind.rest_depth`` in one compiled call (``planner.kernels.rest_depth``) for
+    obstacles that rest at points ``centres`` (Q, 2) (``rects`` then has no rows) or are boxes
+    ``rects`` (Q, 4) (``centres`` has no rows)."""
+    f = np.asarray
+    depth, inside = kernels().rest_depth(f(p, float), f(owner, np.int64), f(radius, float),
+                                         extra_m, f(centres, float), f(need, float),
+                                         f(rects, float), f(kind.mask, bool),
+                                         f(resting, bool))
+    return depth if inside else None
+
+
+_NO_ROWS = np.zeros((0, 4))
 
 
 class _MovingPoints(ObstacleKind):
@@ -163,6 +196,10 @@ class Circles(_MovingPoints):
     def resting(self):
         return ~self.fast
 
+    def rest_depth(self, p, owner, radius, extra_m):
+        return _compiled_depth(self, p, owner, radius, extra_m, self.pos,
+                               self.margin_m + self.radius, _NO_ROWS, ~self.fast)
+
     def without_first(self, count: int) -> Circles:
         """These circles less the first ``count`` (our own robots, when their plans replace
         them)."""
@@ -212,6 +249,10 @@ class Paths(_MovingPoints):
         end = self.pos[q, -1]
         return _point_distance(x, y, end[:, :1], end[:, 1:], grad)
 
+    def rest_depth(self, p, owner, radius, extra_m):
+        return _compiled_depth(self, p, owner, radius, extra_m, self.pos[:, -1],
+                               self.margin_m + self.radius, _NO_ROWS, self.resting())
+
 
 @dataclass(frozen=True)
 class Boxes(ObstacleKind):
@@ -244,6 +285,10 @@ class Boxes(ObstacleKind):
 
     def need(self, q, t_s):
         return self.margin[q][:, None]
+
+    def rest_depth(self, p, owner, radius, extra_m):
+        return _compiled_depth(self, p, owner, radius, extra_m, _NO_ROWS[:, :2], self.margin,
+                               self.rects, np.ones(self.count, bool))
 
     def check(self, xy, owner, radius, first, inside) -> bool:
         kernels().box_hits(xy, owner, radius, np.asarray(self.rects, float),

@@ -173,6 +173,12 @@ def run(ticks: int = 200, seed: int = 7, division: str = "A", n_ours: int = 11,
             result["raw_ruckig_tick_cpu_us_median"] = float(np.median(raw_cpu)) / 1e3
             result["detour_robot_ticks"] = detours
             result["candidates_per_tick_mean"] = candidates / ticks
+            # Ruckig problems the timed ticks solved (direct, candidate legs, rotations,
+            # brakes), against the 2 per robot of the raw Ruckig floor
+            solvers = (planner.avoider.solver, planner._theta_solver, planner._theta_brake,
+                       planner._xy_brake)
+            result["solved_problems_per_tick_mean"] = sum(x.calls for x in solvers) / ticks
+            result["raw_ruckig_problems_per_tick"] = 2 * n_ours
     r = result
     r["avoid_over_free"] = r["avoid_tick_us_median"] / r["free_tick_us_median"]
     r["free_over_raw_ruckig"] = r["free_tick_us_median"] / r["raw_ruckig_tick_us_median"]

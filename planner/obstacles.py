@@ -16,7 +16,7 @@ Adding a kind is one class here (and one line in ``planner.motion.build_obstacle
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 
@@ -163,9 +163,12 @@ class Circles(_MovingPoints):
     predict_s: float
     mask: np.ndarray
 
-    def __post_init__(self) -> None:
+    @cached_property
+    def fast(self) -> np.ndarray:
+        """Which circles (Q,) move at ≥ 0.3 m/s (computed on first use: the circles of our own
+        robots are usually replaced by their plans before anything asks)."""
         v = self.vel
-        object.__setattr__(self, "fast", (v[:, 0] ** 2 + v[:, 1] ** 2) >= _STATIC_MPS**2)
+        return (v[:, 0] ** 2 + v[:, 1] ** 2) >= _STATIC_MPS**2
 
     def _centres(self, q, t_s):
         tk = np.minimum(np.asarray(t_s, float), self.predict_s)
@@ -432,9 +435,8 @@ class Obstacles:
         """Our robots as the paths (N, K, 2) of their plans at times ``t_s`` (K,) instead of
         constant-velocity circles (their circles are dropped): robot i avoids every other
         visible robot j along j's plan."""
-        n = len(paths)
         visible = np.asarray(visible, bool)
-        others = ~np.eye(n, dtype=bool)
+        others = _others(len(paths))
         kinds = [k.without_first(self.team) if isinstance(k, Circles) else k
                  for k in self.kinds]
         kinds.append(Paths(np.asarray(paths, float), np.asarray(t_s, float),
@@ -443,16 +445,37 @@ class Obstacles:
         return Obstacles(self.robot_radius_m, tuple(kinds))
 
 
+@lru_cache(maxsize=8)
+def _others(n: int) -> np.ndarray:
+    """(n, n): True off the diagonal (each robot avoids every other one); read-only, shared."""
+    out = ~np.eye(n, dtype=bool)
+    out.flags.writeable = False
+    return out
+
+
 def _stack_tracks(obs: Obstacles, t_s) -> Tracks | None:
     """``Obstacles.tracks`` computed."""
-    parts = [(*k.track(t_s), k.mask) for k in obs.kinds if k.count and k.moving]
-    if not parts:
+    centres, need, grow, mask = [], [], [], []
+    grows = False
+    for k in obs.kinds:
+        if k.count and k.moving:
+            c, nd, g, mk = (*k.track(t_s), k.mask)
+            centres.append(c)
+            need.append(nd)
+            grow.append(g)
+            mask.append(mk)
+            grows |= g is not None
+    if not centres:
         return None
-    centres = np.concatenate([c for c, _, _, _ in parts])                   # (Q, 2, K)
-    need = np.concatenate([nd for _, nd, _, _ in parts])                    # (Q, K)
-    grow = (None if all(g is None for _, _, g, _ in parts) else np.concatenate(
-        [np.zeros(nd.shape) if g is None else g for _, nd, g, _ in parts]))
+    if len(centres) > 1:
+        grow = (np.concatenate([np.zeros(nd.shape) if g is None else g for nd, g in
+                                zip(need, grow, strict=True)]) if grows else None)
+        centres, need = np.concatenate(centres), np.concatenate(need)        # (Q, 2, K), (Q, K)
+        mask = np.concatenate(mask, axis=1)
+    else:
+        centres, need, mask, grow = centres[0], need[0], mask[0], grow[0]
     centres, need = centres.astype(float, copy=False), need.astype(float, copy=False)
-    mask = np.concatenate([mk for _, _, _, mk in parts], axis=1).astype(bool, copy=False)
-    lo, hi = kernels().track_bounds(centres, need, float(np.max(obs.robot_radius_m)))
+    mask = mask.astype(bool, copy=False)
+    lo, hi = kernels().track_bounds(centres, need,
+                                    float(np.maximum.reduce(obs.robot_radius_m)))
     return Tracks(centres, need, grow, mask, lo, hi)

@@ -519,6 +519,47 @@ def theta_rows(p0, v0, a0, goal_theta, omega_max, rows, alpha, jerk):
     return out
 
 
+@njit((_F2, _F2, _F1, _F1, _f8, _f8, _f8), **_JIT)
+def rotation_budget(row_xy, row_w, limit, speed, headroom_frac, cap, floor):
+    """``planner.wheels.rotation_budget`` for N robots: per robot the least over its wheels
+    (rows ``row_xy``, ``row_w`` (N, n), limits (N,)) of ((1 − h)·limit − ‖J_xy‖·|v|) / |J_ω|
+    at speeds ``speed`` (N,), clipped to [``floor``, ``cap``] (NaN propagates, as in numpy)."""
+    n, k = row_xy.shape
+    out = np.empty(n)
+    for i in range(n):
+        room = (1.0 - headroom_frac) * limit[i]
+        w = np.inf
+        for j in range(k):
+            x = (room - row_xy[i, j] * speed[i]) / row_w[i, j]
+            if math.isnan(x) or x < w:
+                w = x
+            if math.isnan(w):
+                break
+        if not math.isnan(w):
+            w = min(max(w, floor), cap)
+        out[i] = w
+    return out
+
+
+@njit((_B1, _B1, _B1, _B1, _F1, _F1, _B1, _B1, _F2, _F2, _i8, _i8), **_JIT)
+def reusable(keep, planned, last_planned, last_free, speed, last_speed, avoid, last_avoid,
+             goal, last_goal, tick, every):
+    """``planner.motion.MotionPlanner._reusable``'s test per robot (N,): it continues its
+    reference, was and is planned, was free, with the same speed limit, avoid flag and goal,
+    and (tick + i) is not a multiple of ``every``; and whether any robot passes."""
+    n = keep.shape[0]
+    out = np.empty(n, np.bool_)
+    anyone = False
+    for i in range(n):
+        ok = (keep[i] and planned[i] and last_planned[i] and last_free[i]
+              and speed[i] == last_speed[i] and avoid[i] == last_avoid[i]
+              and goal[i, 0] == last_goal[i, 0] and goal[i, 1] == last_goal[i, 1]
+              and (tick + i) % every != 0)
+        out[i] = ok
+        anyone |= ok
+    return out, anyone
+
+
 @njit((_F2, _F2, _F2, _B1, _F2, _F2, _B1, _f8, _f8), **_JIT)
 def start_state(ref_pos, ref_vel, ref_acc, valid, pred, pred_vel, visible, reseed_m,
                 reseed_rad):

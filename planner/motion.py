@@ -409,11 +409,11 @@ class MotionPlanner:
         ticks."""
         if self._last_goal is None or self.cfg.replan_ticks <= 1:
             return None
-        reuse = (keep & planned & self._last_planned & self._last_free
-                 & (speed == self._last_speed) & (avoid == self._last_avoid)
-                 & (goal_xy == self._last_goal).all(axis=1)
-                 & ((self._ticks + self._all) % self.cfg.replan_ticks != 0))
-        return reuse if reuse.any() else None
+        reuse, anyone = kernels().reusable(keep, planned, self._last_planned, self._last_free,
+                                           speed, self._last_speed, avoid, self._last_avoid,
+                                           goal_xy, self._last_goal, self._ticks,
+                                           self.cfg.replan_ticks)
+        return reuse if anyone else None
 
     def _path_references(self, path, goals: Goals, target, following, p0, v0, pred,
                          t_eff: int) -> np.ndarray:

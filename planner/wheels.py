@@ -11,6 +11,7 @@ from functools import lru_cache
 import numpy as np
 
 from control.kinematics import TeamWheels, WheelLayout
+from planner.jit import kernels
 
 
 @lru_cache(maxsize=32)
@@ -33,7 +34,12 @@ def rotation_budget(wheels: WheelLayout | TeamWheels, speed_mps, headroom_frac: 
     budget is min_i ((1 − h)·ω_max − ‖J_i,xy‖·|v|) / |J_i,ω|, clipped to [floor, cap].
     """
     row_xy, row_w, limit = _wheel_rows(wheels)
-    v = np.asarray(speed_mps, dtype=float)[..., None]
+    v = np.asarray(speed_mps, dtype=float)
+    if row_xy.ndim == 2 and v.shape == (len(row_xy),):
+        # a team at one speed per robot: one compiled call
+        return kernels().rotation_budget(row_xy, row_w, limit[:, 0], v, float(headroom_frac),
+                                         float(omega_cap_radps), float(omega_floor_radps))
+    v = v[..., None]
     with np.errstate(divide="ignore"):
         w = np.minimum.reduce(((1.0 - headroom_frac) * limit - row_xy * v) / row_w, axis=-1)
     return np.minimum(np.maximum(w, omega_floor_radps), omega_cap_radps)

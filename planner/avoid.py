@@ -379,7 +379,7 @@ class Avoider:
         every = plans if n_checked == n else plans.take(
             np.concatenate([checked, np.arange(n, n + n_c)]))
         owners = np.concatenate([checked, cand.owner])
-        pos_all = every.positions(self.t_s)
+        pos_all = kernels().sample(every.seg.coef, self.t_s, False)[0]
         hit_all, inside = first_collision(pos_all, self.t_s, owners, obs, self.k_moving,
                                           with_start=True)
         xy_all = pos_all.transpose(0, 2, 1)               # (M, 2, K), contiguous: sampled so
@@ -411,7 +411,7 @@ class Avoider:
             first2 = solve_segments(self.solver, p0[rows], v0[rows], a0[rows],
                                     np.concatenate([goal[bad], more.point]), lim.take(rows))
             plans2, switch2 = self._two_legs(more, first2, nb, goal, lim)
-            pos2 = plans2.positions(self.t_s)
+            pos2 = kernels().sample(plans2.seg.coef, self.t_s, False)[0]
             hit2 = first_collision(pos2, self.t_s, rows, obs, self.k_moving)
             xy2 = pos2.transpose(0, 2, 1)
             if nb:

@@ -1,0 +1,175 @@
+"""The compiled parts of the planner tick against the numpy definitions they replace (same
+numbers, bit for bit where the arithmetic is the same), and the brake read-out law."""
+
+from __future__ import annotations
+
+import numpy as np
+from ruckig import ControlInterface, InputParameter, Result, Ruckig, Synchronization, Trajectory
+
+from control.config import RobotConfig
+from control.kinematics import TeamWheels, WheelLayout
+from core.geometry import wrap_angle
+from planner.jit import kernels
+from planner.obstacles import Boxes, Circles, ObstacleKind, Paths
+from planner.wheels import rotation_budget
+
+
+def _random_problem(rng, inp, dofs: int) -> None:
+    """Random Ruckig inputs, the start often outside the limits (brake pre-phases)."""
+    vmax = rng.uniform(0.1, 3.0, dofs)
+    amax = rng.uniform(0.5, 4.0, dofs)
+    inp.current_position = rng.uniform(-5, 5, dofs).tolist()
+    inp.current_velocity = (rng.uniform(-1.5, 1.5, dofs) * vmax).tolist()
+    inp.current_acceleration = (rng.uniform(-1.5, 1.5, dofs) * amax).tolist()
+    inp.target_position = rng.uniform(-5, 5, dofs).tolist()
+    inp.max_velocity = vmax.tolist()
+    inp.max_acceleration = amax.tolist()
+    inp.min_acceleration = (-amax * rng.uniform(0.8, 1.3, dofs)).tolist()
+    inp.max_jerk = rng.uniform(5, 60, dofs).tolist()
+
+
+def test_a_profile_leaves_its_input_state_exactly_when_it_has_a_brake_pre_phase():
+    """``RuckigSolver`` reads a brake only where a profile does not start from the input state
+    (reading ``Profile.brake`` costs more than the rest): both ways equivalent, position and
+    velocity interface, 1 and 2 DoFs."""
+    rng = np.random.default_rng(5)
+    for dofs in (1, 2):
+        for velocity in (False, True):
+            otg, traj, inp = Ruckig(dofs), Trajectory(dofs), InputParameter(dofs)
+            inp.synchronization = Synchronization.Phase
+            if velocity:
+                inp.control_interface = ControlInterface.Velocity
+                inp.target_velocity = [0.0] * dofs
+            brakes = 0
+            for _ in range(1500):
+                _random_problem(rng, inp, dofs)
+                if otg.calculate(inp, traj) != Result.Working:
+                    continue
+                for q, pr in enumerate(traj.profiles[0]):
+                    moved = (pr.p[0] != inp.current_position[q]
+                             or pr.v[0] != inp.current_velocity[q]
+                             or pr.a[0] != inp.current_acceleration[q])
+                    assert moved == (pr.brake.duration > 0.0)
+                    brakes += moved
+            assert brakes > 100                                   # the law was exercised
+
+
+def _boxes(rng, q: int, n: int) -> Boxes:
+    lo = rng.uniform(-3, 2, (q, 2))
+    size = rng.uniform(0.2, 1.5, (q, 2))
+    rects = np.column_stack([lo[:, 0], lo[:, 0] + size[:, 0], lo[:, 1], lo[:, 1] + size[:, 1]])
+    return Boxes(rects, rng.uniform(0.0, 0.2, q), rng.random((n, q)) < 0.8)
+
+
+def test_compiled_box_distance_is_the_gradient_form_s_distance():
+    rng = np.random.default_rng(6)
+    boxes = _boxes(rng, 5, 3)
+    x, y = rng.uniform(-4, 4, (2, 300, 7))
+    q = rng.integers(0, 5, 300)
+    d, _, _ = boxes.distance(x, y, q, np.zeros(1), grad=True)
+    assert np.array_equal(boxes.distance(x, y, q, np.zeros(1)), d)
+    assert (d < 0).any() and (d > 0).any()                       # points inside and outside
+    # a column of points (the clearance and push-out form) gives the same numbers
+    assert np.array_equal(boxes.distance(x[:, :1], y[:, :1], q, np.zeros(1))[:, 0], d[:, 0])
+
+
+def test_compiled_rest_depth_equals_the_generic_numpy_form():
+    """Circles, teammates' rest places and boxes: how deep each point lies in what rests, the
+    same numbers as ``ObstacleKind.rest_depth`` (the numpy form every other kind uses)."""
+    rng = np.random.default_rng(7)
+    n, k = 6, 9
+    radius = rng.uniform(0.07, 0.1, n)
+    owner = np.arange(n)
+    vel = rng.uniform(-1, 1, (8, 2)) * (rng.random((8, 1)) < 0.5)     # half standing
+    circles = Circles(rng.uniform(-2, 2, (8, 2)), vel, rng.uniform(0.05, 0.6, 8), 0.03, 0.05,
+                      1.5, rng.random((n, 8)) < 0.7)
+    pos = rng.uniform(-2, 2, (n, k, 2))
+    pos[: n // 2, -2] = pos[: n // 2, -1]                              # some come to rest
+    paths = Paths(pos, np.arange(k) * 0.1, radius, 0.03, ~np.eye(n, dtype=bool))
+    kinds = (circles, paths, _boxes(rng, 4, n))
+    inside = 0
+    for _ in range(40):
+        p = rng.uniform(-2.5, 2.5, (n, 2))
+        for kind in kinds:
+            got = kind.rest_depth(p, owner, radius, 0.01)
+            want = ObstacleKind.rest_depth(kind, p, owner, radius, 0.01)
+            assert (got is None) == (want is None)
+            if got is not None:
+                assert np.array_equal(got, want)
+                inside += 1
+    assert inside > 20
+
+
+def test_compiled_team_wheel_budget_equals_the_per_layout_budget():
+    """A mixed team (a three-wheeled robot with slower wheels): the compiled per-robot budget
+    equals each layout's own numpy budget, from rest to above the speed that leaves nothing."""
+    default = RobotConfig()
+    three = RobotConfig(wheel_angles_deg=(60.0, 180.0, 300.0), max_wheel_speed_radps=120.0)
+    layouts = [WheelLayout.from_config(c) for c in (default, three, default, three)]
+    team = TeamWheels(layouts)
+    for v in np.linspace(0.0, 5.0, 11):
+        speed = np.array([v, v * 0.5, v * 1.2, v])
+        got = rotation_budget(team, speed, 0.1, 20.0, 2.0)
+        want = [rotation_budget(lay, s, 0.1, 20.0, 2.0) for lay, s in zip(layouts, speed,
+                                                                         strict=True)]
+        assert np.array_equal(got, np.array(want, float))
+
+
+def test_compiled_circle_tracks_are_the_circles_own_centres_and_clearances():
+    rng = np.random.default_rng(8)
+    vel = rng.uniform(-2, 2, (7, 2)) * (rng.random((7, 1)) < 0.6)
+    c = Circles(rng.uniform(-3, 3, (7, 2)), vel, rng.uniform(0.05, 0.6, 7), 0.03, 0.05, 1.5,
+                np.ones((2, 7), bool))
+    t = np.concatenate([np.arange(0.0, 0.8, 0.05), np.arange(0.9, 2.0, 0.1)])
+    centres, need, grow = c.track(t)
+    q = np.arange(7)
+    assert np.array_equal(centres, c._centres(q, t))
+    assert np.array_equal(need, c.need(q, t))
+    assert np.array_equal(grow, c.grow(q, t))
+
+
+def test_compiled_start_state_equals_its_numpy_definition():
+    rng = np.random.default_rng(9)
+    n = 40
+    ref = [rng.uniform(-1, 1, (n, 3)) for _ in range(3)]
+    ref[0][:, 2] *= 4.0
+    pred = ref[0] + rng.normal(0.0, 0.15, (n, 3)) * (rng.random((n, 1)) < 0.5)
+    pred_vel = rng.uniform(-1, 1, (n, 3))
+    valid, visible = rng.random(n) < 0.8, rng.random(n) < 0.9
+    keep, p0, v0, a0 = kernels().start_state(*ref, valid, pred, pred_vel, visible, 0.15, 0.5)
+    d = ref[0] - pred
+    want = (valid & visible & (np.hypot(d[:, 0], d[:, 1]) <= 0.15)
+            & (np.abs(wrap_angle(d[:, 2])) <= 0.5))
+    assert np.array_equal(keep, want) and want.any() and not want.all()
+    k = want[:, None]
+    p = np.where(k, ref[0], pred)
+    p[:, 2] = wrap_angle(p[:, 2])
+    assert np.array_equal(p0, p)
+    assert np.array_equal(v0, np.where(k, ref[1], pred_vel))
+    assert np.array_equal(a0, np.where(k, ref[2], 0.0))
+
+
+def test_compiled_team_paths_shift_last_samples_or_extrapolate():
+    """Robots with last tick's samples follow them shifted in time (linear between samples,
+    held after the last); the others (no samples, NaN rows, not valid) move at their predicted
+    velocity, held after the prediction horizon."""
+    rng = np.random.default_rng(10)
+    n = 5
+    grid = np.concatenate([np.arange(0.0, 0.8, 0.05), np.arange(0.9, 1.55, 0.1),
+                           np.arange(1.75, 4.55, 0.15)])
+    t = grid[:23]
+    last = rng.uniform(-3, 3, (n, len(grid), 2))
+    last[1] = np.nan
+    valid = np.array([True, True, False, True, True])
+    pred, pred_vel = rng.uniform(-3, 3, (n, 3)), rng.uniform(-1, 1, (n, 3))
+    out = kernels().team_paths(pred, pred_vel, t, 1.0, last, grid, 0.01, valid, True)
+    when = np.minimum(t + 0.01, grid[-1])
+    for i in range(n):
+        if valid[i] and i != 1:
+            want = np.stack([np.interp(when, grid, last[i, :, q]) for q in range(2)])
+            assert np.allclose(out[i], want, rtol=0.0, atol=1e-12)
+        else:
+            want = pred[i, :2, None] + pred_vel[i, :2, None] * np.minimum(t, 1.0)
+            assert np.array_equal(out[i], want)
+    none = kernels().team_paths(pred, pred_vel, t, 1.0, last, grid, 0.01, valid, False)
+    assert np.array_equal(none, pred[:, :2, None] + pred_vel[:, :2, None] * np.minimum(t, 1.0))

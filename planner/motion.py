@@ -300,7 +300,8 @@ class MotionPlanner:
         # path references: approach the start first, then run the reference
         following = np.zeros(n, bool)
         path = (mode == _PATH).nonzero()[0]
-        follow_ref = self._path_references(path, goals, target, following, p0, v0, pred, t_eff)
+        follow_ref = (self._path_references(path, goals, target, following, p0, v0, pred,
+                                            t_eff) if len(path) else None)
         drive = mode == _POSE
         if len(path):
             drive |= (mode == _PATH) & ~following

@@ -2,8 +2,8 @@
 
 ``cv2.findContours(RETR_EXTERNAL, CHAIN_APPROX_SIMPLE)`` on the class mask (measured here 9-25x
 faster than ``connectedComponentsWithStats``), then every blob's moments at once from its contour
-polygon (Green's theorem: the per-vertex terms of all moments in one array, summed per contour by
-a single ``np.add.reduceat``, instead of a ``cv2.moments`` call per blob). The polygon runs
+polygon (Green's theorem, summed vertex by vertex in one compiled loop over all contours,
+``vision.kernels.contour_moments``, instead of a ``cv2.moments`` call per blob). The polygon runs
 through the centres of the boundary pixels; Pick's theorem gives the blob's pixel count from its
 area and boundary, and the same correction on the first moments gives the centroid of the blob's
 pixels (within 0.05 px of ``connectedComponentsWithStats``', where the polygon's own centroid is
@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+
+from vision.jit import kernels
 
 #: Columns of ``Blobs.data``.
 U, V, AREA, ELONGATION, X0, Y0, X1, Y1 = range(8)
@@ -76,53 +78,10 @@ def blobs_from_vertices(vertices: np.ndarray, lengths: np.ndarray, labels: np.nd
                         min_area_px: float = 1.0) -> tuple[Blobs, np.ndarray]:
     """``blobs_from_contours`` for contours given as one flat int32 buffer of their vertices
     (x0, y0, x1, y1, ...; contour after contour) and the vertex count of each."""
-    n = len(lengths)
-    if n == 0:
+    if len(lengths) == 0:
         return EMPTY, np.zeros(0, np.int64)
-    xy = vertices.astype(np.float64)
-    x, y = xy[0::2], xy[1::2]
-    starts = _offsets(lengths)
-    nxt = np.arange(1, len(x) + 1)
-    nxt[starts + lengths - 1] = starts
-    xn, yn = x[nxt], y[nxt]  # each vertex's successor
-    sx, sy = x + xn, y + yn
-    cross = x * yn - xn * y
-    steps = np.maximum(np.abs(xn - x), np.abs(yn - y))
-    red = np.add.reduceat
-    a2 = red(cross, starts)  # twice the signed area
-    boundary = red(steps, starts)
-    count = np.abs(a2) / 2 + boundary / 2 + 1  # Pick: interior + boundary lattice points
-    # the polygon's moments (Green's theorem) times 6, 6, 6, 6, 12
-    mx, my = red(sx * cross, starts), red(sy * cross, starts)
-    mxx = red((sx * sx - x * xn) * cross, starts)
-    myy = red((sy * sy - y * yn) * cross, starts)
-    mxy = red((sx * sy + x * y + xn * yn) * cross, starts)
-    flat = np.abs(a2) < 1e-9
-    safe = np.where(flat, 1.0, a2)
-    # centroid of the blob's pixels: the polygon's first moments, plus half of the boundary
-    # pixels' (and their mean once), the first-moment analogue of Pick's theorem; a single
-    # pixel (no boundary) is its own vertex
-    bx, by = red(steps * sx, starts) / 2, red(steps * sy, starts) / 2
-    sign, nb = np.sign(a2), np.maximum(boundary, 1.0)
-    out = np.empty((n, 8))
-    out[:, U] = (sign * mx / 6 + bx / 2 + bx / nb) / count
-    out[:, V] = (sign * my / 6 + by / 2 + by / nb) / count
-    single = np.flatnonzero(boundary == 0)
-    out[single, U], out[single, V] = x[starts[single]], y[starts[single]]
-    out[:, AREA] = count
-    # central second moments of the polygon, per unit area (none for a flat polygon)
-    pu, pv = mx / (3 * safe), my / (3 * safe)  # the polygon's own centroid
-    mu20 = np.where(flat, 0.0, mxx / (6 * safe) - pu * pu)
-    mu02 = np.where(flat, 0.0, myy / (6 * safe) - pv * pv)
-    mu11 = np.where(flat, 0.0, mxy / (12 * safe) - pu * pv)
-    half_tr = (mu20 + mu02) / 2
-    disc = np.sqrt(np.maximum(half_tr**2 - (mu20 * mu02 - mu11**2), 0.0))
-    # a pixel-centre polygon is half a pixel thinner than the blob each side
-    out[:, ELONGATION] = np.sqrt((half_tr + disc + 1 / 12 + 0.25)
-                                 / (np.maximum(half_tr - disc, 0.0) + 1 / 12 + 0.25))
-    out[:, X0], out[:, X1] = np.minimum.reduceat(x, starts), np.maximum.reduceat(x, starts)
-    out[:, Y0], out[:, Y1] = np.minimum.reduceat(y, starts), np.maximum.reduceat(y, starts)
-    keep = count >= min_area_px
+    out = kernels().contour_moments(vertices, lengths)
+    keep = out[:, AREA] >= min_area_px
     return (Blobs(out), labels) if keep.all() else (Blobs(out[keep]), labels[keep])
 
 
@@ -138,12 +97,6 @@ def find_class_blobs(masks, min_area_px: float = 1.0) -> tuple[Blobs, np.ndarray
     if not contours:
         return EMPTY, np.zeros(0, np.int64)
     return blobs_from_contours(contours, np.repeat(np.arange(len(counts)), counts), min_area_px)
-
-
-def _offsets(lengths: np.ndarray) -> np.ndarray:
-    starts = np.zeros(len(lengths), np.int64)
-    np.cumsum(lengths[:-1], out=starts[1:])
-    return starts
 
 
 def find_bits_blobs(bits: np.ndarray, class_bits, shared, class_of: np.ndarray,
@@ -183,11 +136,8 @@ def find_bits_blobs(bits: np.ndarray, class_bits, shared, class_of: np.ndarray,
     if found:
         n_pts = np.fromiter(map(len, found), np.int64, len(found))
         xy = np.frombuffer(b"".join(found), np.int32)
-        # every outline point's class (flat ``take``s: half the cost of 2-D fancy indexing)
-        cls = class_of.take(bits.ravel().take(xy[1::2] * bits.shape[1] + xy[0::2]))
-        starts = _offsets(n_pts)
-        lo, hi = np.minimum.reduceat(cls, starts), np.maximum.reduceat(cls, starts)
-        pure = (lo == hi) & (lo >= 0)
+        lo = kernels().outline_class(xy, n_pts, bits.ravel(), bits.shape[1], class_of)
+        pure = lo >= 0
         more, more_labels = [], []  # the impure outlines, per class inside them
         if not pure.all():
             for i in np.flatnonzero(~pure).tolist():

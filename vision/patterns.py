@@ -23,15 +23,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from core import patterns
+from vision.jit import kernels
 
 MODEL_M = np.asarray(patterns.ID_DOT_OFFSETS_M)  # (4, 2): FL, FR, BL, BR
 _MODEL_Z = MODEL_M[:, 0] + 1j * MODEL_M[:, 1]
 _SLOT_UNIT = _MODEL_Z / np.abs(_MODEL_Z)
 _INV_SLOT_UNIT = 1 / _SLOT_UNIT
 _ANCHORS = 3
-#: slot s of hypothesis j (4, 1, 1, 4): where slot s lies when slot j is at angle 0
-_HYPOTHESIS_SLOTS = (_MODEL_Z[:, None] * _INV_SLOT_UNIT[None, :])[:, None, None, :]
-_FAR = 1e3 + 0j  # m: where invalid dots are put, beyond any slot tolerance
 
 
 @dataclass(frozen=True)
@@ -80,51 +78,12 @@ def fit_sorted(z: np.ndarray, valid: np.ndarray, reliable: np.ndarray, slot_tol_
     """``fit_patterns`` for candidates already on the ring and sorted nearest the ring first
     (complex ``z`` (C, K) relative to the centre, the valid ones first in each row): the first
     three are the anchors, of four real dots one is enough."""
-    c_n = len(z)
-    if c_n == 0:
+    if len(z) == 0:
         e = np.zeros(0, complex)
         return PatternFit(e, e, np.zeros((0, 4), int), np.zeros(0, int), np.zeros(0))
-    # hypothesis (a, j): anchor dot a sits in slot j -> rotation z_a / |z_a| / slot_j. Arrays
-    # are laid out dot-first and slot-first ((K, 4 slots, C, A, 4 hypotheses)) so that the
-    # reductions over dots and slots run over whole contiguous blocks (numpy's reductions over
-    # a short last axis cost several times more).
-    za = z[:, :_ANCHORS]
-    ra = np.abs(za)
-    unit_a = za / np.where(ra > 0, ra, 1.0)  # (C, A)
-    # the slots of every hypothesis (4 slots, C, A, 4); a slot takes its nearest dot
-    slots = unit_a[:, :, None] * _HYPOTHESIS_SLOTS
-    # invalid dots far off: never within a slot's tolerance
-    far = np.where(valid, z, _FAR).T[:, None, :, None, None]  # (K, 1, C, 1, 1)
-    dist = np.abs(slots - far)  # (K, 4, C, A, 4)
-    dmin = np.minimum.reduce(dist, axis=0)
-    filled = dmin <= slot_tol_m
-    # the most slots filled, then the closest; hypotheses of invalid anchors never win
-    score = np.add.reduce(np.where(filled, 10.0 - dmin / slot_tol_m, 0.0), axis=0)  # (C, A, 4)
-    score[~valid[:, :_ANCHORS]] = -np.inf
-    best = score.reshape(c_n, -1).argmax(axis=1)
-    rows = np.arange(c_n)
-    # the winning hypothesis' dots: the nearest to each of its slots (the first of equals)
-    win = dist.reshape(len(dist), 4, c_n, -1)[:, :, rows, best]  # (K, 4, C)
-    slot_dot = np.where(filled.reshape(4, c_n, -1)[:, rows, best] & valid[:, 0],
-                        win.argmin(axis=0), -1)  # (4, C), slot-first like what follows
-    has = slot_dot >= 0
-    # weighted rigid fit of the model (centre + slots) to the measured points (0 + dots)
-    col = np.maximum(slot_dot, 0)
-    meas = z[rows, col]
-    w = (has & reliable[rows, col]).astype(float)
-    wsum = np.add.reduce(w, axis=0) + centre_weight
-    m_bar = (_MODEL_Z @ w) / wsum
-    p_bar = np.add.reduce(w * meas, axis=0) / wsum
-    corr = np.add.reduce(w * np.conj(_MODEL_Z[:, None] - m_bar) * (meas - p_bar), axis=0) \
-        + centre_weight * np.conj(m_bar) * p_bar
-    size = np.abs(corr)
-    # no reliable dot: the winning hypothesis' rotation
-    unit = np.where(wsum > centre_weight, corr / np.where(size > 0, size, 1.0),
-                    unit_a[rows, best // 4] * _INV_SLOT_UNIT[best % 4])
-    offset = p_bar - unit * m_bar
-    res = np.abs(unit * _MODEL_Z[:, None] + (offset - meas)) ** 2
-    rms = np.sqrt((np.add.reduce(w * res, axis=0) + centre_weight * np.abs(offset) ** 2) / wsum)
-    return PatternFit(unit, offset, slot_dot.T, np.add.reduce(has, axis=0), rms)
+    return PatternFit(*kernels().fit_sorted(np.asarray(z, complex), valid, reliable,
+                                            float(slot_tol_m), float(centre_weight), _MODEL_Z,
+                                            _INV_SLOT_UNIT, _ANCHORS))
 
 
 def slot_positions(theta_rad: np.ndarray, origin_m: np.ndarray) -> np.ndarray:

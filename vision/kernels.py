@@ -1,0 +1,196 @@
+"""Compiled (numba) per-blob loops of the detector: contour moments and outline classes, and
+the pattern fit.
+
+Each kernel computes, contour by contour or centre by centre in compiled code, what the numpy
+form it replaced computed with a few dozen whole-array calls (``docs/vision.md``, "Compiled
+per-blob stage"): with ~100 blobs and ~20 centres a frame those calls cost more in overhead
+than in work. Pixels stay with OpenCV (a per-pixel numba loop measured slower than ``cv2.LUT``
+and ``cv2.multiply``). Imported lazily (``vision.jit``) so that only a process that detects
+pays numba's import; compiled once and cached on disk (``cache=True``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, types
+
+_JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
+
+
+def _array(dtype, ndim: int, readonly: bool = True):
+    # any layout ("A"), read-only inputs (writable arrays convert): one compiled version each
+    return types.Array(dtype, ndim, "A", readonly=readonly)
+
+
+_I4_1, _I8_1 = _array(types.int32, 1), _array(types.int64, 1)
+_U1_1, _U2_1 = _array(types.uint8, 1), _array(types.uint16, 1)
+_C16_2, _B1_2 = _array(types.complex128, 2), _array(types.boolean, 2)
+_f8, _i8 = types.float64, types.int64
+
+
+@njit(types.Array(types.float64, 2, "C")(_I4_1, _I8_1), **_JIT)
+def contour_moments(vertices, lengths):
+    """Per contour (vertices: flat int32 x0, y0, x1, y1, ... contour after contour; ``lengths``
+    its vertex count): centroid of its pixels (u, v), pixel count, elongation and bounding box,
+    the columns of ``vision.blobs.Blobs.data`` (the formulas are ``vision.blobs``')."""
+    n = lengths.shape[0]
+    out = np.empty((n, 8))
+    start = 0
+    for k in range(n):
+        m = lengths[k]
+        a2 = boundary = mx = my = mxx = myy = mxy = bx = by = 0.0
+        x0 = y0 = math.inf
+        x1 = y1 = -math.inf
+        for i in range(m):
+            j = start + i
+            nx = start + i + 1 if i + 1 < m else start
+            x, y = float(vertices[2 * j]), float(vertices[2 * j + 1])
+            xn, yn = float(vertices[2 * nx]), float(vertices[2 * nx + 1])
+            sx, sy = x + xn, y + yn
+            cross = x * yn - xn * y
+            steps = max(abs(xn - x), abs(yn - y))
+            a2 += cross
+            boundary += steps
+            mx += sx * cross
+            my += sy * cross
+            mxx += (sx * sx - x * xn) * cross
+            myy += (sy * sy - y * yn) * cross
+            mxy += (sx * sy + x * y + xn * yn) * cross
+            bx += steps * sx
+            by += steps * sy
+            x0, x1 = min(x0, x), max(x1, x)
+            y0, y1 = min(y0, y), max(y1, y)
+        bx /= 2
+        by /= 2
+        count = abs(a2) / 2 + boundary / 2 + 1  # Pick
+        sign = 1.0 if a2 > 0 else (-1.0 if a2 < 0 else 0.0)
+        nb = max(boundary, 1.0)
+        if boundary == 0:  # a single pixel
+            out[k, 0], out[k, 1] = float(vertices[2 * start]), float(vertices[2 * start + 1])
+        else:
+            out[k, 0] = (sign * mx / 6 + bx / 2 + bx / nb) / count
+            out[k, 1] = (sign * my / 6 + by / 2 + by / nb) / count
+        out[k, 2] = count
+        if abs(a2) < 1e-9:  # a flat polygon: no second moments
+            mu20 = mu02 = mu11 = 0.0
+        else:
+            pu, pv = mx / (3 * a2), my / (3 * a2)
+            mu20 = mxx / (6 * a2) - pu * pu
+            mu02 = myy / (6 * a2) - pv * pv
+            mu11 = mxy / (12 * a2) - pu * pv
+        half_tr = (mu20 + mu02) / 2
+        disc = math.sqrt(max(half_tr * half_tr - (mu20 * mu02 - mu11 * mu11), 0.0))
+        out[k, 3] = math.sqrt((half_tr + disc + 1 / 12 + 0.25)
+                              / (max(half_tr - disc, 0.0) + 1 / 12 + 0.25))
+        out[k, 4], out[k, 5], out[k, 6], out[k, 7] = x0, y0, x1, y1
+        start += m
+    return out
+
+
+@njit([types.Array(types.int64, 1, "C")(_I4_1, _I8_1, bits, _i8, _I8_1)
+       for bits in (_U1_1, _U2_1)], **_JIT)
+def outline_class(vertices, lengths, bits, width, class_of):
+    """Per outline (flat vertices as in ``contour_moments``): the class ``class_of[bits]`` all
+    of its pixels share in the classified image ``bits`` (flat, rows of ``width``), or -1 when
+    they mix classes or one is of several."""
+    n = lengths.shape[0]
+    out = np.empty(n, np.int64)
+    start = 0
+    for k in range(n):
+        c = -2
+        for i in range(start, start + lengths[k]):
+            ci = class_of[bits[vertices[2 * i + 1] * width + vertices[2 * i]]]
+            if c == -2:
+                c = ci
+            elif ci != c:
+                c = -1
+                break
+        out[k] = max(c, -1)
+        start += lengths[k]
+    return out
+
+
+_C16_1 = _array(types.complex128, 1)
+_FIT = types.Tuple((types.Array(types.complex128, 1, "C"), types.Array(types.complex128, 1, "C"),
+                    types.Array(types.int64, 2, "C"), types.Array(types.int64, 1, "C"),
+                    types.Array(types.float64, 1, "C")))
+
+
+@njit(_FIT(_C16_2, _B1_2, _B1_2, _f8, _f8, _C16_1, _C16_1, _i8), **_JIT)
+def fit_sorted(z, valid, reliable, slot_tol_m, centre_weight, model, inv_slot_unit, anchors):
+    """``vision.patterns.fit_sorted`` centre by centre (its docstring says what is fitted):
+    unit, offset, slot dot per slot (C, 4), slots filled, RMS residual."""
+    c_n, k_n = z.shape
+    a_n = min(anchors, k_n)
+    unit = np.empty(c_n, np.complex128)
+    offset = np.empty(c_n, np.complex128)
+    slot_dot = np.empty((c_n, 4), np.int64)
+    n_filled = np.empty(c_n, np.int64)
+    rms = np.empty(c_n)
+    for c in range(c_n):
+        best, best_score, best_unit = 0, -math.inf, 0j
+        for a in range(a_n):
+            ra = abs(z[c, a])
+            unit_a = z[c, a] * (1.0 / (ra if ra > 0 else 1.0))  # numpy's complex / real
+            for j in range(4):
+                score = 0.0
+                for s in range(4):
+                    slot = unit_a * (model[s] * inv_slot_unit[j])
+                    d2 = math.inf  # squared distance to the nearest valid dot
+                    for k in range(k_n):
+                        if valid[c, k]:
+                            dx, dy = slot.real - z[c, k].real, slot.imag - z[c, k].imag
+                            d2 = min(d2, dx * dx + dy * dy)
+                    dmin = math.sqrt(d2)
+                    if dmin <= slot_tol_m:
+                        score += 10.0 - dmin / slot_tol_m
+                if not valid[c, a]:
+                    score = -math.inf
+                if score > best_score or (a == 0 and j == 0):
+                    best, best_score, best_unit = a * 4 + j, score, unit_a
+        # the winning hypothesis' dots: the nearest to each of its slots (the first of equals)
+        ja = best % 4
+        wsum = centre_weight
+        filled = 0
+        m_bar = 0j
+        p_sum = 0j
+        for s in range(4):
+            slot = best_unit * (model[s] * inv_slot_unit[ja])
+            d2, arg = math.inf, 0
+            for k in range(k_n):
+                if valid[c, k]:
+                    dx, dy = slot.real - z[c, k].real, slot.imag - z[c, k].imag
+                    if dx * dx + dy * dy < d2:
+                        d2, arg = dx * dx + dy * dy, k
+            slot_dot[c, s] = arg if (math.sqrt(d2) <= slot_tol_m and valid[c, 0]) else -1
+        for s in range(4):
+            col = max(slot_dot[c, s], 0)
+            w = 1.0 if (slot_dot[c, s] >= 0 and reliable[c, col]) else 0.0
+            filled += slot_dot[c, s] >= 0
+            wsum += w
+            m_bar += model[s] * w
+            p_sum += w * z[c, col]
+        m_bar *= 1.0 / wsum
+        p_bar = p_sum * (1.0 / wsum)
+        corr = 0j
+        for s in range(4):
+            col = max(slot_dot[c, s], 0)
+            w = 1.0 if (slot_dot[c, s] >= 0 and reliable[c, col]) else 0.0
+            corr += w * np.conj(model[s] - m_bar) * (z[c, col] - p_bar)
+        corr += centre_weight * np.conj(m_bar) * p_bar
+        size = abs(corr)
+        if wsum > centre_weight:
+            u = corr * (1.0 / (size if size > 0 else 1.0))
+        else:  # no reliable dot: the winning hypothesis' rotation
+            u = best_unit * inv_slot_unit[ja]
+        off = p_bar - u * m_bar
+        res = 0.0
+        for s in range(4):
+            col = max(slot_dot[c, s], 0)
+            w = 1.0 if (slot_dot[c, s] >= 0 and reliable[c, col]) else 0.0
+            res += w * abs(u * model[s] + (off - z[c, col])) ** 2
+        unit[c], offset[c], n_filled[c] = u, off, filled
+        rms[c] = math.sqrt((res + centre_weight * abs(off) ** 2) / wsum)
+    return unit, offset, slot_dot, n_filled, rms

@@ -66,7 +66,8 @@ from vision.colour import (
     load_profile,
     measure_lighting,
 )
-from vision.patterns import MODEL_M, fit_sorted, read_ids
+from vision.jit import kernels
+from vision.patterns import ANCHORS, INV_SLOT_UNIT, MODEL_M, read_ids
 
 TEAMS = ("blue", "yellow")
 _ORANGE, _BLUE, _YELLOW, _PINK, _GREEN = (BLOB_CLASSES.index(c) for c in (
@@ -482,47 +483,38 @@ class Detector:
             s = scale[ci]
             ratio = ratio_all[ci - t0]
             zc = plane[hp, ci]
-            rel = plane[hp[:, None], di] - zc[:, None]
         else:  # the scale from the centre dot's own size
             s = np.sqrt(area[ci] / math.pi) / _R_CENTRE
             ratio = None
             zc = plane[ci] / s
-            rel = (plane[di] - plane[ci, None]) / s[:, None]
-        dev = np.abs(np.abs(rel) - patterns.ID_DOT_DISTANCE_M)
-        dratio = area[di] / (_DOT_AREA * s * s)[:, None]
-        valid = (dev <= cfg.ring_tol_m) & (dratio >= cfg.dot_area_range[0]) & (
-            dratio <= cfg.dot_area_range[1])
-        # only centres with three dots on their ring can make a robot
-        n_valid = np.add.reduce(valid, axis=1)
-        if not (n_valid >= 3).any():
+        # the id dots on each centre's ring, nearest the ring first, fitted to the pattern
+        most, slot_blob, slot_dist, unit, offset, n_filled, rms = kernels().ring_fit(
+            plane if scale is not None else plane[None], hp if scale is not None
+            else np.zeros(len(ci), np.int64), ci, di, s, scale is None, area, edge,
+            patterns.ID_DOT_DISTANCE_M, cfg.ring_tol_m, _DOT_AREA, *cfg.dot_area_range,
+            cfg.max_candidates, cfg.slot_tol_m, _MODEL_Z, INV_SLOT_UNIT, ANCHORS)
+        if most < 3:  # only centres with three dots on their ring can make a robot
             return _NO_ROBOTS
-        # candidates nearest the ring first (as many columns as the most any centre has)
-        k = min(cfg.max_candidates, int(n_valid.max()))
-        order = np.where(valid, dev, np.inf).argsort(axis=1)[:, :k]  # into di
-        rows = np.arange(len(ci))[:, None]
-        dot_edge = edge[di[order]]
-        fit = fit_sorted(rel[rows, order], valid[rows, order], ~dot_edge, cfg.slot_tol_m)
-        g = ((fit.n_filled >= 3) & (fit.rms_m <= cfg.max_rms_m)).nonzero()[0]
+        g = ((n_filled >= 3) & (rms <= cfg.max_rms_m)).nonzero()[0]
         if len(g) == 0:
             return _NO_ROBOTS
-        slots = fit.slot_dot[g]  # (G, 4) into order's columns
+        slots = slot_blob[g]  # (G, 4) blob in each slot
         has = slots >= 0
-        col = np.maximum(slots, 0)
-        colours = np.where(has, cls[di[order[g[:, None], col]]] - _PINK, -1)
-        unit, origin = fit.unit[g], zc[g] + fit.offset[g]
+        colours = np.where(has, cls[np.maximum(slots, 0)] - _PINK, -1)
+        unit, origin = unit[g], zc[g] + offset[g]
+        n_filled, rms = n_filled[g], rms[g]
         team, hp, ci, s = team[g], hp[g], ci[g], s[g]
         if not has.all():
             colours = self._read_missing(image, colours, unit, origin, zc[g], hp, pix[ci], s)
         ids = read_ids(colours)
         # confidence: 4 dots or 3, the fit residual, and the centre's size
-        conf = np.where(fit.n_filled[g] == 4, 1.0, 0.7) * np.exp(
-            -0.5 * (fit.rms_m[g] / 0.008) ** 2
+        conf = np.where(n_filled == 4, 1.0, 0.7) * np.exp(
+            -0.5 * (rms / 0.008) ** 2
             - (0.0 if ratio is None else 0.25 / math.log(2) * np.log(ratio[g]) ** 2))
         fit_scale = s
         if scale is None:  # refine each robot's scale from its own dot ring
-            used = has & ~dot_edge[g[:, None], col]
-            dist = np.abs(rel[rows[g], order[g[:, None], col]])
-            mean_ring = (dist * used).sum(1) / np.maximum(used.sum(1), 1)
+            used = has & ~edge[np.maximum(slots, 0)]
+            mean_ring = (slot_dist[g] * used).sum(1) / np.maximum(used.sum(1), 1)
             fit_scale = s * np.where(used.any(1), mean_ring / patterns.ID_DOT_DISTANCE_M, 1.0)
         if len(self._tracks):
             unread = np.flatnonzero((ids < 0) & ((colours < 0).sum(axis=1) == 1))
@@ -532,7 +524,7 @@ class Detector:
                 conf[unread] *= np.where(ids[unread] >= 0, 0.5, 1.0)
         if scale is None:
             s_all = float(np.median(fit_scale[ids >= 0])) if (ids >= 0).any() else 1.0
-            origin_px = pix[ci] + s * np.conj(fit.offset[g])
+            origin_px = pix[ci] + s * np.conj(offset[g])
             h, w = image.shape[:2]
             origin = np.conj(origin_px - complex((w - 1) / 2, (h - 1) / 2)) / s_all
             fit_scale = np.full(len(g), s_all)
@@ -540,7 +532,7 @@ class Detector:
                                 cfg.duplicate_distance_m)
         if len(keep) == 0:
             return _NO_ROBOTS
-        ci, hp, offset = ci[keep], hp[keep], fit.offset[g[keep]]
+        ci, hp, offset = ci[keep], hp[keep], offset[g[keep]]
         if scale is not None:  # the origin's pixel: the centre's, moved by the fit offset
             j = self._local_maps()[2].reshape(len(self._planes), -1, 2)[hp, node[ci]]
             origin_px = pix[ci] + j[:, 0] * offset.real + j[:, 1] * offset.imag

@@ -27,6 +27,7 @@ def _array(dtype, ndim: int, readonly: bool = True):
 _I4_1, _I8_1 = _array(types.int32, 1), _array(types.int64, 1)
 _U1_1, _U2_1 = _array(types.uint8, 1), _array(types.uint16, 1)
 _C16_2, _B1_2 = _array(types.complex128, 2), _array(types.boolean, 2)
+_F8_1, _B1_1 = _array(types.float64, 1), _array(types.boolean, 1)
 _f8, _i8 = types.float64, types.int64
 
 
@@ -194,3 +195,77 @@ def fit_sorted(z, valid, reliable, slot_tol_m, centre_weight, model, inv_slot_un
         unit[c], offset[c], n_filled[c] = u, off, filled
         rms[c] = math.sqrt((res + centre_weight * abs(off) ** 2) / wsum)
     return unit, offset, slot_dot, n_filled, rms
+
+
+_RING = types.Tuple((types.int64, types.Array(types.int64, 2, "C"),
+                     types.Array(types.float64, 2, "C"), *_FIT.types[:2], *_FIT.types[3:]))
+
+
+@njit(_RING(_C16_2, _I8_1, _I8_1, _I8_1, _F8_1, types.boolean, _F8_1, _B1_1, _f8, _f8, _f8,
+            _f8, _f8, _i8, _f8, _C16_1, _C16_1, _i8), **_JIT)
+def ring_fit(plane, hp, ci, di, s, divide, area, edge, ring_m, ring_tol_m, dot_area_m2,
+             dot_lo, dot_hi, max_candidates, slot_tol_m, model, inv_slot_unit, anchors):
+    """The id dots of each centre blob ``ci[c]`` among the dot blobs ``di``, fitted
+    (``vision.detector.Detector._robots``' candidate selection, then ``fit_sorted``).
+
+    A dot's position relative to its centre is ``plane[hp[c], dot] - plane[hp[c], ci[c]]``,
+    divided by ``s[c]`` when ``divide`` (pixel mode; else ``s`` is only the scale, px per m);
+    a candidate lies within ``ring_tol_m`` of the ring and has ``dot_lo``..``dot_hi`` times
+    a dot's area at that scale. The ``max_candidates`` nearest the ring enter the fit (as many
+    columns as the most any centre has); those cut by the border (``edge``) keep their colour
+    but take no part in the pose. Returns the most candidates any centre has, and per centre
+    the blob in each slot (-1: none), its distance to the centre, and the fit's unit, offset,
+    slots filled and RMS residual.
+    """
+    c_n, d_n = ci.shape[0], di.shape[0]
+    rel = np.empty((c_n, d_n), np.complex128)
+    dev = np.empty((c_n, d_n))
+    ok = np.zeros((c_n, d_n), np.bool_)
+    n_valid = np.zeros(c_n, np.int64)
+    for c in range(c_n):
+        inv = 1.0 / s[c]
+        zc = plane[hp[c], ci[c]]
+        dot_px = dot_area_m2 * s[c] * s[c]
+        for j in range(d_n):
+            r = plane[hp[c], di[j]] - zc
+            if divide:  # numpy's complex / real
+                r = complex(r.real * inv, r.imag * inv)
+            rel[c, j] = r
+            dev[c, j] = abs(abs(r) - ring_m)
+            ratio = area[di[j]] / dot_px
+            ok[c, j] = (dev[c, j] <= ring_tol_m) & (ratio >= dot_lo) & (ratio <= dot_hi)
+            n_valid[c] += ok[c, j]
+    most = n_valid.max() if c_n else 0
+    k_n = min(max_candidates, most)
+    z = np.zeros((c_n, max(k_n, 1)), np.complex128)
+    valid = np.zeros((c_n, max(k_n, 1)), np.bool_)
+    reliable = np.zeros((c_n, max(k_n, 1)), np.bool_)
+    pick = np.full((c_n, max(k_n, 1)), -1, np.int64)
+    for c in range(c_n):  # the candidates nearest the ring first
+        n = 0
+        for j in range(d_n):
+            if not ok[c, j]:
+                continue
+            p = min(n, k_n)  # insertion among the kept, nearest first (the first of equals)
+            while p > 0 and dev[c, pick[c, p - 1]] > dev[c, j]:
+                if p < k_n:
+                    pick[c, p] = pick[c, p - 1]
+                p -= 1
+            if p < k_n:
+                pick[c, p] = j
+            n += 1
+        for m in range(min(n, k_n)):
+            z[c, m] = rel[c, pick[c, m]]
+            valid[c, m] = True
+            reliable[c, m] = not edge[di[pick[c, m]]]
+    unit, offset, slot_col, n_filled, rms = fit_sorted(z, valid, reliable, slot_tol_m, 1.0,
+                                                       model, inv_slot_unit, anchors)
+    slot_blob = np.full((c_n, 4), -1, np.int64)
+    slot_dist = np.zeros((c_n, 4))
+    for c in range(c_n):
+        for q in range(4):
+            if slot_col[c, q] >= 0:
+                j = pick[c, slot_col[c, q]]
+                slot_blob[c, q] = di[j]
+                slot_dist[c, q] = abs(rel[c, j])
+    return most, slot_blob, slot_dist, unit, offset, n_filled, rms

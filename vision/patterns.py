@@ -28,8 +28,8 @@ from vision.jit import kernels
 MODEL_M = np.asarray(patterns.ID_DOT_OFFSETS_M)  # (4, 2): FL, FR, BL, BR
 _MODEL_Z = MODEL_M[:, 0] + 1j * MODEL_M[:, 1]
 _SLOT_UNIT = _MODEL_Z / np.abs(_MODEL_Z)
-_INV_SLOT_UNIT = 1 / _SLOT_UNIT
-_ANCHORS = 3
+INV_SLOT_UNIT = 1 / _SLOT_UNIT
+ANCHORS = 3
 
 
 @dataclass(frozen=True)
@@ -83,7 +83,7 @@ def fit_sorted(z: np.ndarray, valid: np.ndarray, reliable: np.ndarray, slot_tol_
         return PatternFit(e, e, np.zeros((0, 4), int), np.zeros(0, int), np.zeros(0))
     return PatternFit(*kernels().fit_sorted(np.asarray(z, complex), valid, reliable,
                                             float(slot_tol_m), float(centre_weight), _MODEL_Z,
-                                            _INV_SLOT_UNIT, _ANCHORS))
+                                            INV_SLOT_UNIT, ANCHORS))
 
 
 def slot_positions(theta_rad: np.ndarray, origin_m: np.ndarray) -> np.ndarray:

@@ -222,6 +222,9 @@ def ring_fit(plane, hp, ci, di, s, divide, area, edge, ring_m, ring_tol_m, dot_a
     dev = np.empty((c_n, d_n))
     ok = np.zeros((c_n, d_n), np.bool_)
     n_valid = np.zeros(c_n, np.int64)
+    # a loose test on the squared distance first: only dots near the ring take a square root
+    near_lo = max(ring_m - ring_tol_m - 1e-9, 0.0) ** 2
+    near_hi = (ring_m + ring_tol_m + 1e-9) ** 2
     for c in range(c_n):
         inv = 1.0 / s[c]
         zc = plane[hp[c], ci[c]]
@@ -230,6 +233,9 @@ def ring_fit(plane, hp, ci, di, s, divide, area, edge, ring_m, ring_tol_m, dot_a
             r = plane[hp[c], di[j]] - zc
             if divide:  # numpy's complex / real
                 r = complex(r.real * inv, r.imag * inv)
+            r2 = r.real * r.real + r.imag * r.imag
+            if r2 < near_lo or r2 > near_hi:
+                continue
             rel[c, j] = r
             dev[c, j] = abs(abs(r) - ring_m)
             ratio = area[di[j]] / dot_px

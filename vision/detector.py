@@ -562,51 +562,23 @@ class Detector:
         cfg = self.cfg
         o1 = starts[_BLUE]  # orange blobs come first
         area = d[:o1, AREA]
-        ok = (d[:o1, ELONGATION] <= cfg.ball_max_elongation) & ~edge[:o1]
         if scale is not None:
             s = scale[:o1]
         else:  # pixel mode: the scale of the robots found, else no size prior at all
             s = np.full(o1, float(np.median(robots.scale)) if len(robots.scale) else 0.0)
-        expected = _BALL_AREA * s * s
-        ratio = area / np.maximum(expected, 1e-9)
-        ok &= (s <= 0) | ((ratio >= cfg.ball_area_range[0]) & (ratio <= cfg.ball_area_range[1]))
-        oi = ok.nonzero()[0]
-        if len(oi) == 0 or cfg.max_balls == 0:
+        if cfg.max_balls == 0 or o1 == 0:
             return _Found.of(robots, None, None, None, None)
-        if scale is not None:
-            xy = plane[self._ball_plane, oi]
-            if self._extent_m is not None:  # on the carpet
-                ex, ey = self._extent_m
-                m = cfg.ball_field_margin_m
-                inside = (np.abs(xy.real) <= ex + m) & (np.abs(xy.imag) <= ey + m)
-                oi, xy = oi[inside], xy[inside]
-        else:
-            xy = plane[oi] / np.where(s[oi] > 0, s[oi], 1.0)
-        if len(robots.ids) and len(oi):
-            # off every robot top: the ball pixel seen on each robot's top plane
-            top = (plane[self._team_plane[robots.team][:, None], oi] if scale is not None
-                   else xy[None, :]) - robots.xy[:, None]
-            on = (np.abs(top) < patterns.PATTERN_RADIUS_M) & (
-                (top * np.conj(robots.unit)[:, None]).real < patterns.PATTERN_FRONT_CUT_M)
-            off = ~on.any(axis=0)
-            oi, xy = oi[off], xy[off]
-        # not on a team-colour dot that made no robot (its blended rim reads as orange): no
-        # ball is seen that close to a robot's centre
-        t0, t1 = starts[_BLUE], starts[_PINK]
-        ti = (d[t0:t1, AREA] >= 3).nonzero()[0] + t0
-        if len(ti) and len(oi):
-            if scale is not None:
-                reach = (patterns.PATTERN_RADIUS_M * s[oi])[:, None]
-            else:
-                reach = np.sqrt(d[ti, AREA] / math.pi) * (patterns.PATTERN_RADIUS_M / _R_CENTRE)
-            # a speck of team colour inside a pale ball is no robot
-            near = (np.abs(pix[oi, None] - pix[ti]) < reach) & (
-                d[ti, AREA] >= 0.25 * area[oi, None])
-            off = ~near.any(axis=1)
-            oi, xy = oi[off], xy[off]
+        oi, xy = kernels().ball_candidates(
+            d, edge, o1, starts[_BLUE], starts[_PINK], s,
+            plane if scale is not None else plane[None], scale is not None, self._ball_plane,
+            self._team_plane[robots.team], robots.xy, robots.unit, pix,
+            np.array(self._extent_m if self._extent_m is not None else (), float),
+            cfg.ball_field_margin_m, _BALL_AREA, *cfg.ball_area_range,
+            cfg.ball_max_elongation, patterns.PATTERN_RADIUS_M, patterns.PATTERN_FRONT_CUT_M)
         if len(oi) == 0:
             return _Found.of(robots, None, None, None, None)
-        a, e, so = area[oi], expected[oi], s[oi]
+        a, so = area[oi], s[oi]
+        e = _BALL_AREA * so * so
         # no size prior: larger and rounder blobs first, and lone ones (a coloured marking has
         # other colours around it, a ball on the carpet has not)
         conf = np.where(so > 0, ballmod.size_confidence(a, e),

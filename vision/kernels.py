@@ -16,6 +16,10 @@ import math
 import numpy as np
 from numba import njit, types
 
+from core import patterns
+
+CENTRE_RADIUS_M = patterns.CENTER_DOT_DIAMETER_M / 2
+
 _JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
 
 
@@ -28,6 +32,7 @@ _I4_1, _I8_1 = _array(types.int32, 1), _array(types.int64, 1)
 _U1_1, _U2_1 = _array(types.uint8, 1), _array(types.uint16, 1)
 _C16_2, _B1_2 = _array(types.complex128, 2), _array(types.boolean, 2)
 _F8_1, _B1_1 = _array(types.float64, 1), _array(types.boolean, 1)
+_F8_2 = _array(types.float64, 2)
 _f8, _i8 = types.float64, types.int64
 
 
@@ -275,3 +280,68 @@ def ring_fit(plane, hp, ci, di, s, divide, area, edge, ring_m, ring_tol_m, dot_a
                 slot_blob[c, q] = di[j]
                 slot_dist[c, q] = abs(rel[c, j])
     return most, slot_blob, slot_dist, unit, offset, n_filled, rms
+
+
+_BALLS = types.Tuple((types.Array(types.int64, 1, "C"), types.Array(types.complex128, 1, "C")))
+
+
+@njit(_BALLS(_F8_2, _B1_1, _i8, _i8, _i8, _F8_1, _C16_2, types.boolean, _i8, _I8_1, _C16_1,
+             _C16_1, _C16_1, _F8_1, _f8, _f8, _f8, _f8, _f8, _f8, _f8), **_JIT)
+def ball_candidates(d, edge, o1, t0, t1, s, plane, projected, ball_plane, robot_plane,
+                    robot_xy, robot_unit, pix, extent, margin_m, ball_area_m2, area_lo,
+                    area_hi, max_elongation, pattern_radius_m, front_cut_m):
+    """The orange blobs (rows ``:o1`` of ``d``, ``Blobs.data``) that may be the ball, and their
+    field positions (``vision.detector.Detector._balls``' filters, in its order).
+
+    A ball blob is not cut by the border, not too elongated, of ``area_lo``..``area_hi`` times
+    a ball's area at its scale ``s`` (no size test where ``s`` <= 0), on the carpet (half
+    ``extent`` grown by ``margin_m``; none when ``extent`` is empty), off every robot top (the
+    blob on that robot's plane ``robot_plane``, within the pattern radius and behind the front
+    cut of the robot at ``robot_xy`` facing ``robot_unit``), and no team-colour blob (rows
+    ``t0:t1``) of at least 3 px and a quarter of its area lies within the pattern radius.
+    ``projected``: ``plane`` (planes, N) holds every blob on every plane (camera mode); else
+    ``plane[0]`` is the pixel-mode top view, scaled by ``1 / s`` and sized by the dots.
+    """
+    keep = np.empty(o1, np.int64)
+    xy = np.empty(o1, np.complex128)
+    n = 0
+    for i in range(o1):
+        area = d[i, 2]
+        if d[i, 3] > max_elongation or edge[i]:
+            continue
+        if s[i] > 0:
+            ratio = area / max(ball_area_m2 * s[i] * s[i], 1e-9)
+            if ratio < area_lo or ratio > area_hi:
+                continue
+        if projected:
+            p = plane[ball_plane, i]
+            if extent.shape[0] and (abs(p.real) > extent[0] + margin_m
+                                    or abs(p.imag) > extent[1] + margin_m):
+                continue
+        else:
+            inv = 1.0 / (s[i] if s[i] > 0 else 1.0)  # numpy's complex / real
+            p = complex(plane[0, i].real * inv, plane[0, i].imag * inv)
+        on_top = False
+        for r in range(robot_xy.shape[0]):
+            top = (plane[robot_plane[r], i] if projected else p) - robot_xy[r]
+            if abs(top) < pattern_radius_m and (top * np.conj(robot_unit[r])).real < front_cut_m:
+                on_top = True
+                break
+        if on_top:
+            continue
+        near = False
+        for t in range(t0, t1):
+            if d[t, 2] < 3:
+                continue
+            if projected:
+                reach = pattern_radius_m * s[i]
+            else:
+                reach = math.sqrt(d[t, 2] / math.pi) * (pattern_radius_m / CENTRE_RADIUS_M)
+            if abs(pix[i] - pix[t]) < reach and d[t, 2] >= 0.25 * area:
+                near = True
+                break
+        if near:
+            continue
+        keep[n], xy[n] = i, p
+        n += 1
+    return keep[:n].copy(), xy[:n].copy()

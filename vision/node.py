@@ -35,6 +35,7 @@ from core.ssl_vision import cameras_of
 from core.udp import Rejects
 from vision.colour import ColourProfile, load_profile
 from vision.detector import Detector, DetectorConfig, FrameError, ObjectHeights
+from vision.jit import kernels
 from vision.sources import Frame, FrameSource
 from vision.tracker import Tracker, TrackerConfig
 
@@ -70,6 +71,7 @@ class VisionNode:
         self._detection_keys: dict[int, str] = {}
         self.rejects = Rejects("vision frames")
         self.frames_detected = 0
+        kernels()  # the compiled kernels (~1 s) now: a camera's first frame must not stall
 
     def detector(self, camera_id: int) -> Detector | None:
         """The detector of ``camera_id`` (made on first use; None for an unknown camera)."""

@@ -327,33 +327,13 @@ class Detector:
         dropped, blobs seen by two overlapping windows kept once."""
         table, scratch = self._table, self._scratch
         h, w = image.shape[:2]
-        x0, y0, x1, y1 = windows.T
+        y0, y1 = windows[:, 1], windows[:, 3]
         rows = np.zeros(len(windows), int)
         np.cumsum(y1[:-1] - y0[:-1] + 1, out=rows[1:])
         bands = np.column_stack([rows, rows + y1 - y0])[ball].tolist()
         b, cls = self._class_blobs(table.classify_windows(image, windows, rows, scratch), bands)
-        if len(b) == 0:
-            return b, cls, np.zeros(0, bool)
-        # per window, in mosaic pixels: the sides that cut blobs (none where the image ends),
-        # and the shift of its blobs back to the image
-        info = np.zeros((len(windows), 12))
-        info[:, 0] = np.where(x0 > 0, 0, -np.inf)
-        info[:, 1] = np.where(y0 > 0, rows, -np.inf)
-        info[:, 2] = np.where(x1 < w, x1 - x0 - 1, np.inf)
-        info[:, 3] = np.where(y1 < h, rows + y1 - y0 - 1, np.inf)
-        info[:, 4 + np.array([U, X0, X1])] = x0[:, None]
-        info[:, 4 + np.array([V, Y0, Y1])] = (y0 - rows)[:, None]
-        d = b.data
-        wk = info[np.searchsorted(rows, d[:, V], "right") - 1]
-        keep = np.flatnonzero(~((d[:, X0:Y0 + 1] <= wk[:, 0:2])
-                                | (d[:, X1:Y1 + 1] >= wk[:, 2:4])).any(axis=1))
-        d, cls = d[keep] + wk[keep, 4:], cls[keep]
-        if _overlap(windows):  # a blob inside two overlapping windows appears twice
-            same = (cls[:, None] == cls) & (np.abs(d[:, None, U] - d[:, U]) < 1.0) & (
-                np.abs(d[:, None, V] - d[:, V]) < 1.0)
-            first = np.flatnonzero(~np.triu(same, 1).any(axis=0))
-            d, cls = d[first], cls[first]
-        return Blobs(d), cls, _on_border(d, w, h)
+        d, cls, border = kernels().window_blobs(b.data, cls, windows, rows, w, h)
+        return Blobs(d), cls, border
 
     # --- geometry helpers --------------------------------------------------------------------
 
@@ -680,14 +660,6 @@ def _strongest_apart(xy: np.ndarray, identity: np.ndarray, conf: np.ndarray,
 def _on_border(d: np.ndarray, w: int, h: int) -> np.ndarray:
     """Which blobs (rows of ``Blobs.data``) touch the border of a w x h image."""
     return ((d[:, X0:Y0 + 1] <= 0) | (d[:, X1:Y1 + 1] >= (w - 1, h - 1))).any(axis=1)
-
-
-def _overlap(windows: np.ndarray) -> bool:
-    """Whether any two windows (n, 4: x0, y0, x1, y1, ends excluded) overlap."""
-    x0, y0, x1, y1 = windows.T
-    meet = (x0[:, None] < x1) & (x0 < x1[:, None])
-    meet &= (y0[:, None] < y1) & (y0 < y1[:, None])
-    return int(np.count_nonzero(meet)) > len(windows)
 
 
 # --- tracks ---------------------------------------------------------------------------------

@@ -32,7 +32,7 @@ _I4_1, _I8_1 = _array(types.int32, 1), _array(types.int64, 1)
 _U1_1, _U2_1 = _array(types.uint8, 1), _array(types.uint16, 1)
 _C16_2, _B1_2 = _array(types.complex128, 2), _array(types.boolean, 2)
 _F8_1, _B1_1 = _array(types.float64, 1), _array(types.boolean, 1)
-_F8_2 = _array(types.float64, 2)
+_F8_2, _I8_2 = _array(types.float64, 2), _array(types.int64, 2)
 _f8, _i8 = types.float64, types.int64
 
 
@@ -345,3 +345,67 @@ def ball_candidates(d, edge, o1, t0, t1, s, plane, projected, ball_plane, robot_
         keep[n], xy[n] = i, p
         n += 1
     return keep[:n].copy(), xy[:n].copy()
+
+
+_WINDOW_BLOBS = types.Tuple((types.Array(types.float64, 2, "C"), types.Array(types.int64, 1, "C"),
+                             types.Array(types.boolean, 1, "C")))
+
+
+@njit(_WINDOW_BLOBS(_F8_2, _I8_1, _I8_2, _I8_1, _i8, _i8), **_JIT)
+def window_blobs(d, cls, windows, rows, width, height):
+    """The blobs of a window mosaic (rows of ``Blobs.data``, mosaic pixels; window k of
+    ``windows`` (x0, y0, x1, y1, ends excluded) at mosaic row ``rows[k]``, column 0) in image
+    pixels, without those cut by a window side that is not the image's, each blob seen by two
+    overlapping windows once (the first: same class, centroids within 1 px), and which touch
+    the image border (``vision.detector.Detector._window_blobs``)."""
+    n, n_win = d.shape[0], windows.shape[0]
+    out = np.empty((n, 8))
+    label = np.empty(n, np.int64)
+    m = 0
+    for i in range(n):
+        k = 0  # the last window starting at or above the blob (rows ascend)
+        while k + 1 < n_win and rows[k + 1] <= d[i, 1]:
+            k += 1
+        x0, y0, x1, y1 = windows[k, 0], windows[k, 1], windows[k, 2], windows[k, 3]
+        r = rows[k]
+        if ((x0 > 0 and d[i, 4] <= 0) or (y0 > 0 and d[i, 5] <= r)
+                or (x1 < width and d[i, 6] >= x1 - x0 - 1)
+                or (y1 < height and d[i, 7] >= r + y1 - y0 - 1)):
+            continue
+        for c in range(8):
+            out[m, c] = d[i, c]
+        for c in (0, 4, 6):
+            out[m, c] += x0
+        for c in (1, 5, 7):
+            out[m, c] += y0 - r
+        label[m] = cls[i]
+        m += 1
+    overlap = False
+    for a in range(n_win):
+        for b in range(a + 1, n_win):
+            if (windows[a, 0] < windows[b, 2] and windows[b, 0] < windows[a, 2]
+                    and windows[a, 1] < windows[b, 3] and windows[b, 1] < windows[a, 3]):
+                overlap = True
+    keep = np.ones(m, np.bool_)
+    if overlap:  # a blob inside two overlapping windows appears twice
+        for j in range(m):
+            for i in range(j):
+                if (label[i] == label[j] and abs(out[i, 0] - out[j, 0]) < 1.0
+                        and abs(out[i, 1] - out[j, 1]) < 1.0):
+                    keep[j] = False
+                    break
+    n_out = 0
+    for j in range(m):
+        n_out += keep[j]
+    res = np.empty((n_out, 8))
+    res_label = np.empty(n_out, np.int64)
+    border = np.empty(n_out, np.bool_)
+    q = 0
+    for j in range(m):
+        if keep[j]:
+            res[q] = out[j]
+            res_label[q] = label[j]
+            border[q] = (out[j, 4] <= 0 or out[j, 5] <= 0 or out[j, 6] >= width - 1
+                         or out[j, 7] >= height - 1)
+            q += 1
+    return res, res_label, border

@@ -1,5 +1,5 @@
-"""Compiled (numba) per-blob loops of the detector: contour moments and outline classes, and
-the pattern fit.
+"""Compiled (numba) per-blob loops of the detector: contour moments and outline classes, the
+id dots of each centre and the pattern fit, the ball filters, and the window blobs.
 
 Each kernel computes, contour by contour or centre by centre in compiled code, what the numpy
 form it replaced computed with a few dozen whole-array calls (``docs/vision.md``, "Compiled

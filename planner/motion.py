@@ -311,7 +311,7 @@ class MotionPlanner:
         # limits: rule speed, goal speed, wheel budget, braking
         speed = np.minimum(self.speed_max_mps, rules.plan_speed_mps)
         if goals.max_speed_mps is not None:
-            speed = np.minimum(speed, goals.max_speed_mps)
+            speed = np.minimum(speed, np.asarray(goals.max_speed_mps, float))
         lim2d = Limits2D(speed, self._accel, self._brake, self._jerk)
         goal_xy = target[:, :2].copy()
         if obstacles is None:
@@ -325,7 +325,7 @@ class MotionPlanner:
             goal_xy = moved if drive.all() else np.where(drive[:, None], moved, goal_xy)
         avoid = drive if all_visible else drive & visible
         if goals.avoid is not None:
-            avoid = avoid & goals.avoid
+            avoid = avoid & np.asarray(goals.avoid, bool)
         reuse = self._reusable(keep, drive & ~brake, goal_xy, speed, avoid)
         kept = None
         if reuse is not None:

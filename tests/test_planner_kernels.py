@@ -173,3 +173,30 @@ def test_compiled_team_paths_shift_last_samples_or_extrapolate():
             assert np.array_equal(out[i], want)
     none = kernels().team_paths(pred, pred_vel, t, 1.0, last, grid, 0.01, valid, False)
     assert np.array_equal(none, pred[:, :2, None] + pred_vel[:, :2, None] * np.minimum(t, 1.0))
+
+
+def test_a_tick_takes_goal_flags_and_limits_of_any_numeric_type():
+    """The compiled steps take bool and float arrays: integer avoid flags and integer speed
+    limits of a goal are converted at the tick's edge (not a numba type error), and mean the
+    same as their bool / float forms."""
+    from core.msgs import RefCommand
+    from planner.config import PlannerConfig
+    from planner.motion import Goals, MotionPlanner
+    from planner.rules import robot_rules
+
+    cfg = PlannerConfig()
+    rules = robot_rules(RefCommand.FORCE_START, "blue", np.arange(2), 0, rules=cfg.rules,
+                        limits=cfg.limits)
+    pose = np.array([[0.0, 0.0, 0.0], [-1.0, 0.0, 0.0]])
+    target = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    bodies = []
+    for avoid, speed in ((np.array([1, 0]), np.array([2, 3])),
+                         (np.array([True, False]), np.array([2.0, 3.0]))):
+        planner = MotionPlanner(cfg, {0: RobotConfig(), 1: RobotConfig()})
+        goals = Goals(np.zeros(2, int), target, (None, None), avoid, speed)
+        for t in range(3):
+            out = planner.tick(t * 10_000_000, t * 10_000_000, pose, np.zeros((2, 3)),
+                               np.ones(2, bool), goals, rules)
+        bodies.append(out.body)
+    assert np.abs(bodies[0]).max() > 0.01
+    assert np.array_equal(bodies[0], bodies[1])

@@ -191,6 +191,54 @@ def sample_pose(xy, theta, t):
     return pos, vel, acc
 
 
+@njit(**_JIT)
+def _put_rows(coef, dst, part, src):
+    """Copy segment data ``part``'s rows ``src`` into ``coef``'s rows ``dst`` (both (R,)),
+    padding the segments ``part`` lacks (starting at +inf, zero state)."""
+    _, _, d, s = coef.shape
+    have = part.shape[3]
+    for r in range(dst.shape[0]):
+        i, k = dst[r], src[r]
+        for q in range(d):
+            for n in range(s):
+                if n < have:
+                    for c in range(5):
+                        coef[c, i, q, n] = part[c, k, q, n]
+                else:
+                    coef[0, i, q, n] = np.inf
+                    for c in range(1, 5):
+                        coef[c, i, q, n] = 0.0
+
+
+@njit((_F4, _F1, _F1, _I1, _F4, _F1, _F1, _F4, _F1, _F1), **_JIT)
+def replace_rows(coef, peak, duration, rows, other, other_peak, other_duration, extra,
+                 extra_peak, extra_duration):
+    """``planner.segments.Plan.replaced``: plans (``coef`` (5, M, D, S), speed bounds and
+    durations (M,)) with rows ``rows`` (R,) replaced by ``other``'s (R), followed by
+    ``extra``'s (X, none when it has no rows), in one buffer of the most segments."""
+    _, m, d, s0 = coef.shape
+    x = extra.shape[1]
+    s = max(s0, other.shape[3])
+    if x:
+        s = max(s, extra.shape[3])
+    out = np.empty((5, m + x, d, s))
+    out_peak = np.empty(m + x)
+    out_dur = np.empty(m + x)
+    _put_rows(out, np.arange(m), coef, np.arange(m))
+    out_peak[:m] = peak
+    out_dur[:m] = duration
+    r = rows.shape[0]
+    _put_rows(out, rows, other, np.arange(r))
+    for k in range(r):
+        out_peak[rows[k]] = other_peak[k]
+        out_dur[rows[k]] = other_duration[k]
+    if x:
+        _put_rows(out, np.arange(m, m + x), extra, np.arange(x))
+        out_peak[m:] = extra_peak
+        out_dur[m:] = extra_duration
+    return out, out_peak, out_dur
+
+
 @njit((_F4, _F1), **_JIT)
 def state_at(coef, t):
     """Position, velocity, acceleration (M, D) of each trajectory of ``coef`` at its own time

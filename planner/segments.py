@@ -185,34 +185,21 @@ class Plan:
         return self.peak
 
     def replaced(self, rows, other: Plan, extra: Plan | None = None) -> Plan:
-        """These plans with rows ``rows`` replaced by ``other``'s (one row each), followed by
-        ``extra``'s plans (if any): one copy into a buffer of the most segments."""
-        parts = [self.seg.coef, other.seg.coef] + ([] if extra is None else [extra.seg.coef])
-        s = max(c.shape[3] for c in parts)
-        m, n_x = self.count, 0 if extra is None else extra.count
-        coef = np.empty((5, m + n_x, 2, s))
-        peak = np.empty(m + n_x)
-        duration = np.empty(m + n_x)
-        _put(coef, slice(0, m), self.seg.coef)
-        _put(coef, rows, other.seg.coef)
-        peak[:m], duration[:m] = self.peak, self.seg.duration
-        peak[rows], duration[rows] = other.peak, other.seg.duration
-        if extra is not None:
-            _put(coef, slice(m, None), extra.seg.coef)
-            peak[m:], duration[m:] = extra.peak, extra.seg.duration
+        """These plans with rows ``rows`` (indices) replaced by ``other``'s (one row each),
+        followed by ``extra``'s plans (if any): one copy into a buffer of the most segments
+        (one compiled call, ``planner.kernels.replace_rows``)."""
+        x = _NO_PLAN if extra is None else extra
+        f = np.asarray
+        coef, peak, duration = kernels().replace_rows(
+            self.seg.coef, f(self.peak, float), f(self.seg.duration, float),
+            f(rows, np.int64).reshape(-1), other.seg.coef, f(other.peak, float),
+            f(other.seg.duration, float), x.seg.coef, f(x.peak, float), f(x.seg.duration, float))
         return Plan(Segments(coef, duration), peak)
-
-
-def _put(coef: np.ndarray, rows, part: np.ndarray) -> None:
-    """Write segment data ``part`` (5, R, D, S') into rows ``rows`` of ``coef`` (5, M, D, S ≥
-    S'), the missing segments as padding (starting at +inf)."""
-    have = part.shape[3]
-    coef[:, rows, :, :have] = part
-    if have < coef.shape[3]:
-        coef[1:, rows, :, have:] = 0.0
-        coef[0, rows, :, have:] = np.inf
 
 
 def concat_plans(parts: list[Plan]) -> Plan:
     """One ``Plan`` holding all plans of ``parts`` in order."""
     return Plan(concat([p.seg for p in parts]), np.concatenate([p.peak for p in parts]))
+
+
+_NO_PLAN = Plan(Segments(np.zeros((5, 0, 2, 1)), np.zeros(0)), np.zeros(0))

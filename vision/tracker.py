@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import bisect
 import collections
-import functools
 import itertools
 import math
 from dataclasses import dataclass, field
@@ -42,8 +41,8 @@ from msgspec import Meta
 
 from core.clock import NS_PER_S
 from core.config import Section
-from core.geometry import wrap_angle
 from core.msgs import BallState, DetectionFrame, RobotCommand, RobotState, Team, WorldState
+from vision.jit import kernels
 
 Positive = Annotated[float, Meta(gt=0.0)]
 NonNegative = Annotated[float, Meta(ge=0.0)]
@@ -130,30 +129,20 @@ class _Bank:
         """A new track at measurement ``z`` (A,) of variance ``R`` (A,), velocity unknown."""
         self.index[key] = len(self.keys)
         self.keys.append(key)
-        self.x = np.concatenate([self.x, np.zeros((1, self.axes, 3))])
-        self.P = np.concatenate([self.P, np.zeros((1, self.axes, 3, 3))])
+        x = np.zeros((1, self.axes, 3))
+        x[0, :, 0] = z
+        P = np.zeros((1, self.axes, 3, 3))
+        P[0, :, 0, 0] = R
+        P[0, :, 1, 1] = UNKNOWN_SPEED**2
+        P[0, :, 2, 2] = UNKNOWN_ACCEL**2
+        self.x = np.concatenate([self.x, x])
+        self.P = np.concatenate([self.P, P])
         self.t_ns = np.append(self.t_ns, np.int64(t_ns))
         self.seen_ns = np.append(self.seen_ns, np.int64(t_ns))
         self.confidence = np.append(self.confidence, confidence)
         self.outliers = np.append(self.outliers, np.int64(0))
         self.alt_z = np.concatenate([self.alt_z, z[None]])
         self.alt_ns = np.append(self.alt_ns, np.int64(t_ns))
-        self.restart(len(self.keys) - 1, z, R, t_ns, confidence, None)
-
-    def restart(self, i: int, z: np.ndarray, R: np.ndarray, t_ns: int, confidence: float,
-                v: np.ndarray | None) -> None:
-        """(Re)start track ``i`` at measurement ``z``, with velocity ``v`` if known."""
-        self.x[i] = 0.0
-        self.x[i, :, 0] = z
-        self.P[i] = 0.0
-        self.P[i, :, 0, 0] = R
-        self.P[i, :, 1, 1] = UNKNOWN_SPEED**2 if v is None else UNKNOWN_SPEED**2 / 4
-        if v is not None:
-            self.x[i, :, 1] = v
-        self.P[i, :, 2, 2] = UNKNOWN_ACCEL**2
-        self.t_ns[i] = self.seen_ns[i] = t_ns
-        self.confidence[i] = confidence
-        self.outliers[i] = 0
 
     def keep(self, mask: np.ndarray) -> None:
         """Drop the tracks where ``mask`` is False."""
@@ -161,16 +150,6 @@ class _Bank:
         self.index = {k: i for i, k in enumerate(self.keys)}
         for name in self._ARRAYS:
             setattr(self, name, getattr(self, name)[mask])
-
-
-def _turn(xy: np.ndarray, theta_rad: np.ndarray) -> np.ndarray:
-    """Vectors (N, 2, …) (x, y on axis 1) turned counter-clockwise by ``theta_rad`` (N,)."""
-    shape = (-1,) + (1,) * (xy.ndim - 2)
-    c, s = np.cos(theta_rad).reshape(shape), np.sin(theta_rad).reshape(shape)
-    out = np.empty_like(xy)
-    out[:, 0] = c * xy[:, 0] - s * xy[:, 1]
-    out[:, 1] = s * xy[:, 0] + c * xy[:, 1]
-    return out
 
 
 @dataclass
@@ -187,23 +166,18 @@ class _State:
         return _State(self.robots.copy(), self.ball.copy(), self.t_ns)
 
 
-def _int_exp(c: float, h: np.ndarray) -> np.ndarray:
-    """∫₀ʰ e^(−c·s) ds = (1 − e^(−c·h)) / c (h where c = 0)."""
-    return h.copy() if c == 0 else -np.expm1(-c * h) / c
+def _rate(tau_s: float) -> float:
+    """1/τ of a first-order lag, 0 for τ = 0 (no lag: ``*_accel_decay_s`` = 0 never decays)."""
+    return 1.0 / tau_s if tau_s > 0 else 0.0
 
 
-def _int_s_exp(c: float, h: np.ndarray) -> np.ndarray:
-    """∫₀ʰ s·e^(−c·s) ds = (1 − e^(−c·h)(1 + c·h)) / c², by its series where c·h is small."""
-    ch = c * h
-    series = h * h * (0.5 - ch / 3 + ch * ch / 8)
-    if c == 0:
-        return series
-    return np.where(np.abs(ch) < 1e-3, series, (1 - np.exp(-ch) * (1 + ch)) / (c * c))
+def _drive_rate(tau_s: float) -> float:
+    """α of the commanded drive: 1/τ, and for τ = 0 a lag far below any frame period."""
+    return 1.0 / tau_s if tau_s > 0 else 1e6
 
 
 def transition(h_s: np.ndarray, alpha: float, beta: float) -> tuple[np.ndarray, np.ndarray]:
-    """F (N, 3, 3) and B (N, 3) of the exact discretisation over ``h_s`` (N,) of (first axis 1
-    when all durations are equal)
+    """F (N, 3, 3) and B (N, 3) of the exact discretisation over ``h_s`` (N,) of
 
     p' = v,  v' = a + α·(u − v),  a' = −β·a
 
@@ -211,56 +185,8 @@ def transition(h_s: np.ndarray, alpha: float, beta: float) -> tuple[np.ndarray, 
     command is known and 0 otherwise, β = 1/τ of the unexplained acceleration's decay).
     """
     h = np.asarray(h_s, float).reshape(-1)
-    if len(h) and (h == h[0]).all():
-        # one duration for all (the usual case: a frame, a command piece): cached
-        F1, B1 = _transition_one(float(h[0]), float(alpha), float(beta))
-        return F1[None], B1[None]
-    e_a, e_b = np.exp(-alpha * h), np.exp(-beta * h)
-    i_a = _int_exp(alpha, h)
-    if alpha == beta:
-        f_va = h * e_a  # ∫₀ʰ e^(−α(h−s)) e^(−βs) ds
-        f_pa = _int_s_exp(alpha, h)  # ∫₀ʰ f_va ds
-    else:
-        f_va = (e_b - e_a) / (alpha - beta)
-        f_pa = (_int_exp(beta, h) - i_a) / (alpha - beta)
-    F = np.zeros((len(h), 3, 3))
-    F[:, 0, 0] = 1.0
-    F[:, 0, 1] = i_a
-    F[:, 0, 2] = f_pa
-    F[:, 1, 1] = e_a
-    F[:, 1, 2] = f_va
-    F[:, 2, 2] = e_b
-    B = np.zeros((len(h), 3))
-    B[:, 0] = h - i_a
-    B[:, 1] = 1.0 - e_a
-    return F, B
-
-
-@functools.lru_cache(maxsize=4096)
-def _transition_one(h_s: float, alpha: float, beta: float) -> tuple[np.ndarray, np.ndarray]:
-    """``transition`` for one duration, as read-only arrays (3, 3) and (3,)."""
-    F, B = transition(np.array([h_s, h_s + 1.0]), alpha, beta)  # two values: the array path
-    F, B = F[0].copy(), B[0].copy()
-    F.flags.writeable = B.flags.writeable = False
-    return F, B
-
-
-@functools.lru_cache(maxsize=4096)
-def _jerk_noise(h_s: float, q: tuple[float, ...]) -> np.ndarray:
-    """Q (A, 3, 3) of a white jerk of variance ``q`` (A,) over ``h_s``, read-only."""
-    dt = np.array([h_s])
-    G = np.stack([dt**3 / 6, dt * dt / 2, np.abs(dt)], axis=-1)  # G: how a jerk enters
-    Q = ((G[:, :, None] * G[:, None, :])[:, None] * np.asarray(q)[None, :, None, None])[0]
-    Q.flags.writeable = False
-    return Q
-
-
-def _sandwich(F: np.ndarray, P: np.ndarray) -> np.ndarray:
-    """F P Fᵀ of every covariance P (N, A, 3, 3) with one F (3, 3): two matrix products over
-    all of them at once instead of two per covariance (the same numbers, far fewer calls)."""
-    n, a = P.shape[:2]
-    FP = (F @ P.transpose(2, 0, 1, 3).reshape(3, -1)).reshape(3, n, a, 3).transpose(1, 2, 0, 3)
-    return (FP.reshape(-1, 3) @ F.T).reshape(n, a, 3, 3)
+    F, B = kernels().transition_rows(h, float(alpha), float(beta))
+    return F.reshape(-1, 3, 3), B
 
 
 def predict(x: np.ndarray, P: np.ndarray | None, dt_s, q: np.ndarray, decay_s: float,
@@ -270,82 +196,44 @@ def predict(x: np.ndarray, P: np.ndarray | None, dt_s, q: np.ndarray, decay_s: f
 
     Where ``has_u`` (N,) the velocity follows the control ``u`` (N, A) as a first-order lag of
     ``tau_s``; elsewhere it changes only by the acceleration state, which decays with
-    ``decay_s`` (0: never). ``q`` (A,) is the variance of the white jerk noise. With ``P`` None
-    only the state is predicted.
+    ``decay_s`` (0: never). ``q`` (A,) is the variance of the white jerk noise (x and P times
+    F, P plus Q = G Gᵀ q with G = (dt³/6, dt²/2, dt): a jerk constant over the step). With
+    ``P`` None only the state is predicted.
     """
-    dt = np.asarray(dt_s, float).reshape(-1)
-    beta = 1.0 / decay_s if decay_s > 0 else 0.0
-    if len(dt) and (dt == dt[0]).all():
-        return _predict_uniform(x, P, float(dt[0]), q, beta, u, has_u, tau_s)
-    F, B = transition(dt, 0.0, beta)  # F: state transition, B: how u enters the state
-    if has_u is not None and np.any(has_u):
-        F_u, B_u = transition(dt, 1.0 / tau_s if tau_s > 0 else 1e6, beta)
-        F = np.where(has_u[:, None, None], F_u, F)
-        B = np.where(has_u[:, None], B_u, 0.0)
-    F = F[:, None]
-    x_new = (F @ x[..., None])[..., 0]
-    if u is not None:
-        x_new += B[:, None, :] * u[..., None]  # u: commanded velocity (field frame), (N, A)
-    if P is None:
-        return x_new, None
-    G = np.stack([dt**3 / 6, dt * dt / 2, np.abs(dt)], axis=-1)  # G: how a jerk enters
-    Q = (G[:, :, None] * G[:, None, :])[:, None] * q[None, :, None, None]  # Q: process noise
-    return x_new, F @ P @ F.swapaxes(-1, -2) + Q
-
-
-def _predict_uniform(x: np.ndarray, P: np.ndarray | None, h_s: float, q: np.ndarray,
-                     beta: float, u: np.ndarray | None, has_u: np.ndarray | None,
-                     tau_s: float) -> tuple[np.ndarray, np.ndarray | None]:
-    """``predict`` when every state is predicted over the same ``h_s`` (a frame, a command
-    piece: nearly always): the two transitions (free, commanded) and Q come from caches, and
-    each group of states shares one F."""
-    F, _ = _transition_one(h_s, 0.0, beta)
-    groups: list[tuple[slice | np.ndarray, np.ndarray, np.ndarray | None]]
-    if u is not None and has_u is not None and has_u.any():
-        F_u, B_u = _transition_one(h_s, 1.0 / tau_s if tau_s > 0 else 1e6, beta)
-        groups = ([(slice(None), F_u, B_u)] if has_u.all()
-                  else [(has_u, F_u, B_u), (~has_u, F, None)])
-    else:
-        groups = [(slice(None), F, None)]
-    x_new = np.empty_like(x)
-    P_new = None if P is None else np.empty_like(P)
-    for rows, F_g, B_g in groups:
-        x_g = (F_g @ x[rows][..., None])[..., 0]
-        if B_g is not None:
-            x_g += B_g[None, None, :] * u[rows][..., None]
-        x_new[rows] = x_g
-        if P is not None:
-            P_new[rows] = _sandwich(F_g, P[rows])
-    if P is None:
-        return x_new, None
-    return x_new, P_new + _jerk_noise(h_s, tuple(q.tolist()))
+    x = np.asarray(x, float)
+    n, axes = x.shape[:2]
+    dt = np.broadcast_to(np.asarray(dt_s, float).reshape(-1), (n,))
+    if u is None or has_u is None:
+        u, has_u = np.zeros((n, axes)), np.zeros(n, bool)
+    with_p = P is not None
+    x_new, P_new = kernels().predict_rows(
+        x, np.asarray(P, float) if with_p else _NO_COVARIANCE[axes], with_p, dt,
+        np.asarray(q, float), _rate(decay_s), np.asarray(u, float), np.asarray(has_u, bool),
+        _drive_rate(tau_s))
+    return x_new, (P_new if with_p else None)
 
 
 def update(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray,
-           wrap_axes: tuple[int, ...] = ()) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+           wrap_axis: int = -1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One Kalman update of (N, A, 3) states with position measurements ``z`` (N, A) of
-    variance ``R`` (N, A); returns (x, P, d²) with d² the Mahalanobis distance² (N,) of the
-    innovation. Angles on ``wrap_axes`` use the short way round."""
-    # H = [1, 0, 0]: the camera measures position only
-    innovation = z - x[..., 0]
-    for axis in wrap_axes:
-        innovation[:, axis] = wrap_angle(innovation[:, axis])
-    S = P[..., 0, 0] + R  # S: innovation variance H P Hᵀ + R
-    K = P[..., :, 0] / S[..., None]  # K: Kalman gain P Hᵀ S⁻¹, (N, A, 3)
-    x_new = x + K * innovation[..., None]
-    P_new = P - K[..., :, None] * K[..., None, :] * S[..., None, None]  # P − K S Kᵀ
-    for axis in wrap_axes:
-        x_new[:, axis, 0] = wrap_angle(x_new[:, axis, 0])
-    return x_new, P_new, np.sum(innovation**2 / S, axis=1)
+    variance ``R`` (N, A) (H = [1, 0, 0]: the camera measures position only); returns (x, P,
+    d²) with d² the Mahalanobis distance² (N,) of the innovation. The angle on ``wrap_axis``
+    (−1: none) uses the short way round."""
+    return kernels().update(x, P, z, R, wrap_axis)
 
 
 def mahalanobis2(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray,
-                 wrap_axes: tuple[int, ...] = ()) -> np.ndarray:
+                 wrap_axis: int = -1) -> np.ndarray:
     """d² (N,) of measurements ``z`` (N, A) against predicted states (N, A, 3)."""
-    innovation = z - x[..., 0]
-    for axis in wrap_axes:
-        innovation[:, axis] = wrap_angle(innovation[:, axis])
-    return np.sum(innovation**2 / (P[..., 0, 0] + R), axis=1)
+    return update(x, P, z, R, wrap_axis)[2]
+
+
+#: What stands in for the covariances when only states are predicted, per number of axes.
+_NO_COVARIANCE = {axes: np.zeros((0, axes, 3, 3)) for axes in (2, 3)}
+#: The ball's (empty) command history: offsets, instants, commands.
+_NO_COMMANDS = (np.zeros(1, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)))
+#: The robots' heading axis, wrapped to (−π, π].
+THETA_AXIS = 2
 
 
 #: What the tracker counts (``Tracker.counts``): input refused, and what became of detections.
@@ -376,9 +264,10 @@ class Tracker:
         self._dirty = 0  # first pending frame whose snapshot must be recomputed
         self._seq = 0
         self._newest_ns = -(2**62)
-        # per robot: effect instants (sorted) and body-frame commands (vx, vy, ω)
+        # per robot: effect instants (sorted) and body-frame commands (vx, vy, ω), flat
         self._cmd_t: dict[tuple, list[int]] = {}
-        self._cmd_u: dict[tuple, list[tuple[float, float, float]]] = {}
+        self._cmd_u: dict[tuple, list[float]] = {}
+        self._sched: tuple | None = None  # the history as arrays (``_schedule``), None: stale
         self._counts: collections.Counter = collections.Counter()
         # robots (3 axes) and ball (2): (head, t_ns, x, t0_ns) of the last ``world`` answer
         self._coast_cache: dict[int, tuple] = {}
@@ -414,7 +303,8 @@ class Tracker:
         us = self._cmd_u.setdefault(key, [])
         k = bisect.bisect_right(times, t)
         times.insert(k, t)
-        us.insert(k, (cmd.vx_mps, cmd.vy_mps, cmd.omega_radps))
+        us[3 * k:3 * k] = (cmd.vx_mps, cmd.vy_mps, cmd.omega_radps)
+        self._sched = None
         self._counts["commands"] += 1
         if any(t < cached[1] for cached in self._coast_cache.values()):
             self._coast_cache.clear()  # it changes a prediction already made
@@ -481,9 +371,11 @@ class Tracker:
             k = bisect.bisect_right(times, since) - 1
             if k > 0:
                 del times[:k]
-                del self._cmd_u[key][:k]
+                del self._cmd_u[key][:3 * k]
+                self._sched = None
             if times[-1] + self._hold_ns + self._lost_ns < t_commit_ns:
                 del self._cmd_t[key], self._cmd_u[key]
+                self._sched = None
 
     @property
     def head(self) -> _State:
@@ -512,8 +404,7 @@ class Tracker:
             keys = list(robots)
             z = np.array([robots[k][0] for k in keys])
             conf = np.array([robots[k][1] for k in keys])
-            self._measure(state.robots, keys, z, conf, t, self._r_robot, c.gate_chi2_robot,
-                          (2,), n)
+            self._measure(state.robots, keys, z, conf, t, self._r_robot, c.gate_chi2_robot, n)
         balls = [b for b in frame.balls if not self._refused(b.confidence, b.x_m, b.y_m, n)]
         if balls:
             z = np.array([(b.x_m, b.y_m) for b in balls])
@@ -527,7 +418,7 @@ class Tracker:
                                   self._r_ball / conf[:, None])
                 best = int(np.argmin(d2))
             self._measure(bank, [("ball",)], z[best:best + 1], conf[best:best + 1], t,
-                          self._r_ball, c.gate_chi2_ball, (), n)
+                          self._r_ball, c.gate_chi2_ball, n)
         state.t_ns = t
         return state
 
@@ -543,45 +434,34 @@ class Tracker:
             return True
         return False
 
-    def _controls(self, keys: list[tuple], t0_ns: np.ndarray, t1_ns: int):
-        """The command pieces between each track's ``t0_ns`` and ``t1_ns``.
+    def _schedule(self) -> tuple[dict[tuple, int], np.ndarray, np.ndarray, np.ndarray]:
+        """The command history as the kernels read it: (slot per robot key, offsets (K + 1,),
+        effect instants (M,), body commands (M, 3)); robot k's rows are
+        ``offsets[k]:offsets[k + 1]``. Rebuilt after any change to the history."""
+        if self._sched is None:
+            keys = list(self._cmd_t)
+            off = np.fromiter(itertools.accumulate((len(self._cmd_t[k]) for k in keys),
+                                                   initial=0), np.int64, len(keys) + 1)
+            m = int(off[-1])
+            times = np.fromiter(itertools.chain.from_iterable(self._cmd_t[k] for k in keys),
+                                np.int64, m)
+            us = np.fromiter(itertools.chain.from_iterable(self._cmd_u[k] for k in keys),
+                             float, 3 * m).reshape(m, 3)
+            self._sched = ({k: i for i, k in enumerate(keys)}, off, times, us)
+        return self._sched
 
-        Yields (duration_s (N,), body command (N, 3), has command (N,)) per piece: a robot
-        obeys its last command for ``command_hold_s`` and then brakes (command 0); before any
-        command it is modelled at constant velocity.
-        """
-        n = len(keys)
-        t0 = np.asarray(t0_ns, np.int64)
-        lo = int(t0.min())
-        hold = self._hold_ns
-        history = [(j, self._cmd_t[key], self._cmd_u[key]) for j, key in enumerate(keys)
-                   if key in self._cmd_t]
-        cuts = {t1_ns}
-        for _, times, _ in history:
-            cuts.update(times[bisect.bisect_right(times, lo):bisect.bisect_left(times, t1_ns)])
-            # the watchdog's expiry inside (lo, t1), unless the next command came first
-            for k in range(bisect.bisect_right(times, lo - hold),
-                           bisect.bisect_left(times, t1_ns - hold)):
-                expiry = times[k] + hold
-                if k + 1 == len(times) or times[k + 1] > expiry:
-                    cuts.add(expiry)
-        edges = [lo, *sorted(cuts)]
-        for a, b in itertools.pairwise(edges):
-            start = np.maximum(t0, a)
-            dur = (np.maximum(t0, b) - start) / NS_PER_S
-            if not dur.any():
-                continue
-            u = np.zeros((n, 3))
-            has = np.zeros(n, bool)
-            starts = start.tolist()
-            for j, times, us in history:
-                k = bisect.bisect_right(times, starts[j]) - 1
-                if k < 0:
-                    continue
-                has[j] = True
-                if starts[j] < times[k] + hold:
-                    u[j] = us[k]
-            yield dur, u, has
+    def _model(self, axes: int, keys: list[tuple]) -> tuple:
+        """What the kernels need to predict tracks ``keys`` of a bank with ``axes`` axes: each
+        one's command slot (−1: none), the command history (``_schedule``), the jerk variances,
+        the acceleration's decay rate, the drive's rate and the wrapped axis."""
+        c = self.cfg
+        if axes == 2:
+            return (np.full(len(keys), -1, np.int64), *_NO_COMMANDS, self._hold_ns,
+                    self._q_ball, _rate(c.ball_accel_decay_s), _drive_rate(c.command_tau_s), -1)
+        slot_of, off, times, us = self._schedule()
+        return (np.array([slot_of.get(k, -1) for k in keys], np.int64), off, times, us,
+                self._hold_ns, self._q_robot, _rate(c.robot_accel_decay_s),
+                _drive_rate(c.command_tau_s), THETA_AXIS)
 
     def _predicted(self, bank: _Bank, rows, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
         """States and covariances of tracks ``rows`` predicted to ``t_ns`` (bank unchanged)."""
@@ -591,101 +471,48 @@ class Tracker:
 
     def _propagate(self, axes: int, keys: list[tuple], x: np.ndarray, P: np.ndarray | None,
                    t0_ns: np.ndarray, t_ns: int) -> tuple[np.ndarray, np.ndarray | None]:
-        """States ``x`` (and ``P`` unless None) valid at ``t0_ns`` (N,) predicted to ``t_ns``."""
-        dt_s = (t_ns - t0_ns) / NS_PER_S
-        if axes == 2:
-            return predict(x, P, dt_s, self._q_ball, self.cfg.ball_accel_decay_s)
-        if not any(k in self._cmd_t for k in keys) or (dt_s < 0).any():
-            x, P = predict(x, P, dt_s, self._q_robot, self.cfg.robot_accel_decay_s)
-        else:
-            for dur, u, has in self._controls(keys, t0_ns, t_ns):
-                x, P = self._predict_commanded(x, P, dur, u, has)
-        x[:, 2, 0] = wrap_angle(x[:, 2, 0])
-        return x, P
+        """States ``x`` (and ``P`` unless None) valid at ``t0_ns`` (N,) predicted to ``t_ns``.
 
-    def _predict_commanded(self, x: np.ndarray, P: np.ndarray | None, dur_s: np.ndarray,
-                           u: np.ndarray, has: np.ndarray):
-        """One command piece: robots ``has`` follow their body command ``u`` (N, 3).
-
-        A drive holds the *body* velocity, so while the robot turns its field velocity turns
-        with it: for those robots the translation is predicted in the robot frame (velocity
-        and acceleration turned by −θ at the start, the displacement back by θ mid-piece, the
-        velocity by θ at the end); the heading axis and everyone else stay in the field frame.
-        The covariance uses the per-axis model (the turn mixes x and y of about equal
-        variance, so it changes little).
+        Robots with a command history follow it (``vision.kernels.propagate``: the interval cut
+        at every command and watchdog expiry, commanded robots driven in their own frame, the
+        heading wrapped); the ball and robots without commands coast.
         """
-        c = self.cfg
-        if not has.any():
-            return predict(x, P, dur_s, self._q_robot, c.robot_accel_decay_s)
-        if has.all():
-            return self._predict_driven(x, P, dur_s, u)
-        # rows are independent: each group on its own gives the same numbers as all together
-        out = np.empty_like(x)
-        P_out = None if P is None else np.empty_like(P)
-        free = ~has
-        out[free], P_free = predict(x[free], None if P is None else P[free], dur_s[free],
-                                    self._q_robot, c.robot_accel_decay_s)
-        out[has], P_has = self._predict_driven(x[has], None if P is None else P[has],
-                                               dur_s[has], u[has])
-        if P_out is not None:
-            P_out[free], P_out[has] = P_free, P_has
-        return out, P_out
-
-    def _predict_driven(self, x: np.ndarray, P: np.ndarray | None, dur_s: np.ndarray,
-                        u: np.ndarray):
-        """``_predict_commanded`` when every robot of ``x`` follows its command ``u``."""
-        th0 = x[:, 2, 0]
-        xb = x.copy()
-        xb[:, :2, 1:] = _turn(x[:, :2, 1:], -th0)
-        xb[:, :2, 0] = 0.0
-        out, P = predict(xb, P, dur_s, self._q_robot, self.cfg.robot_accel_decay_s, u,
-                         np.ones(len(x), bool), self.cfg.command_tau_s)
-        th1 = out[:, 2, 0]
-        out[:, :2, 0] = x[:, :2, 0] + _turn(out[:, :2, 0], (th0 + th1) / 2)
-        out[:, :2, 1:] = _turn(out[:, :2, 1:], th1)
-        return out, P
+        with_p = P is not None
+        slots, *model = self._model(axes, keys)
+        x, P = kernels().propagate(
+            x, P if with_p else _NO_COVARIANCE[axes], with_p, np.asarray(t0_ns, np.int64),
+            int(t_ns), slots, *model)
+        return x, (P if with_p else None)
 
     def _measure(self, bank: _Bank, keys: list[tuple], z: np.ndarray, conf: np.ndarray,
-                 t_ns: int, r: np.ndarray, gate: float, wrap_axes: tuple[int, ...],
-                 n: collections.Counter) -> None:
-        """Predict the tracks of ``keys`` to ``t_ns``, gate and fuse ``z``; start new tracks."""
+                 t_ns: int, r: np.ndarray, gate: float, n: collections.Counter) -> None:
+        """Predict the tracks of ``keys`` to ``t_ns``, gate and fuse ``z``; start new tracks.
+
+        The known tracks in one kernel call (``vision.kernels.measure``): a detection whose
+        Mahalanobis distance² exceeds ``gate`` is an outlier, ``reset_after_outliers`` in a row
+        restart the track there, moving as the outliers did.
+        """
         R = r[None, :] / conf[:, None]  # R: measurement variance, larger when less confident
-        known = [(j, bank.index[k]) for j, k in enumerate(keys) if k in bank.index]
+        index = bank.index
+        known = [j for j, k in enumerate(keys) if k in index]
         if known:
-            js = np.array([j for j, _ in known])
-            rows = np.array([i for _, i in known])
-            x, P = self._predicted(bank, rows, t_ns)
-            x_upd, P_upd, d2 = update(x, P, z[js], R[js], wrap_axes)
-            inlier = d2 <= gate
-            x_upd[~inlier] = x[~inlier]
-            P_upd[~inlier] = P[~inlier]
-            bank.x[rows], bank.P[rows] = x_upd, P_upd
-            bank.t_ns[rows] = t_ns
-            bank.seen_ns[rows[inlier]] = t_ns
-            bank.confidence[rows[inlier]] = conf[js[inlier]]
-            bank.outliers[rows[inlier]] = 0
-            n["detections"] += int(inlier.sum())
-            for j, i in zip(js[~inlier], rows[~inlier], strict=True):
-                n["outliers"] += 1
-                bank.outliers[i] += 1
-                if bank.outliers[i] < self.cfg.reset_after_outliers:
-                    bank.alt_z[i] = z[j]
-                    bank.alt_ns[i] = t_ns
-                    continue
-                # the object really is elsewhere: restart there, moving as the outliers did
-                dt_s = (t_ns - bank.alt_ns[i]) / NS_PER_S
-                v = None
-                if bank.outliers[i] > 1 and dt_s > 0:
-                    step = z[j] - bank.alt_z[i]
-                    for axis in wrap_axes:
-                        step[axis] = wrap_angle(step[axis])
-                    v = step / dt_s
-                bank.restart(i, z[j], R[j], t_ns, float(conf[j]), v)
-                n["restarts"] += 1
-        for j, k in enumerate(keys):
-            if k not in bank.index:
-                bank.add(k, z[j].copy(), R[j], t_ns, float(conf[j]))
-                n["detections"] += 1
+            js = np.array(known)
+            slots, *model = self._model(bank.axes, [keys[j] for j in known])
+            outliers, restarts = kernels().measure(
+                bank.x, bank.P, bank.t_ns, bank.seen_ns, bank.confidence, bank.outliers,
+                bank.alt_z, bank.alt_ns, np.array([index[keys[j]] for j in known], np.int64),
+                z[js], R[js], conf[js], int(t_ns), float(gate), self.cfg.reset_after_outliers,
+                slots, *model, UNKNOWN_SPEED, UNKNOWN_ACCEL)
+            n["detections"] += len(known) - outliers
+            if outliers:
+                n["outliers"] += outliers
+            if restarts:
+                n["restarts"] += restarts
+        if len(known) < len(keys):
+            for j, k in enumerate(keys):
+                if k not in index:
+                    bank.add(k, z[j].copy(), R[j], t_ns, float(conf[j]))
+                    n["detections"] += 1
 
     # --- output -----------------------------------------------------------------------
 
@@ -727,7 +554,7 @@ class Tracker:
             _, _, x0, t0 = cached
         else:
             x0, t0 = bank.x, bank.t_ns
-        x, _ = self._propagate(bank.axes, bank.keys, x0.copy(), None, t0, t_ns)
+        x, _ = self._propagate(bank.axes, bank.keys, x0, None, t0, t_ns)
         self._coast_cache[key] = (head, t_ns, x, np.maximum(t0, t_ns))
         return x
 

@@ -214,9 +214,12 @@ def _drive(x, P, with_P, h, q, alpha_u, beta, u, xb, c):
             x[a, k] = xb[a, k]
 
 
-@njit(types.void(_OUT3, _array(types.float64, 4, False), _b1, _I1, _i8, _I1, _I1, _I1, _F2,
+_I2 = _array(types.int64, 2)
+
+
+@njit(types.void(_OUT3, _array(types.float64, 4, False), _b1, _I1, _i8, _I1, _I1, _I2, _F3,
                  _i8, _F1, _f8, _f8, _i8), **_JIT)
-def _propagate_rows(xo, Po, with_P, t0_ns, t1_ns, slot, off, cmd_t, cmd_u, hold_ns, q, beta,
+def _propagate_rows(xo, Po, with_P, t0_ns, t1_ns, slot, cmd_n, cmd_t, cmd_u, hold_ns, q, beta,
                     alpha_u, wrap_axis):
     """``propagate`` in place on ``xo``, ``Po``."""
     n, axes = xo.shape[0], xo.shape[1]
@@ -245,13 +248,13 @@ def _propagate_rows(xo, Po, with_P, t0_ns, t1_ns, slot, off, cmd_t, cmd_u, hold_
             s = slot[i]
             if s < 0:
                 continue
-            a, b = off[s], off[s + 1]
-            for k in range(_bisect_right(cmd_t, a, b, lo), _bisect_left(cmd_t, a, b, t1_ns)):
-                cuts.append(cmd_t[k])
-            for k in range(_bisect_right(cmd_t, a, b, lo - hold_ns),
-                           _bisect_left(cmd_t, a, b, t1_ns - hold_ns)):
-                expiry = cmd_t[k] + hold_ns
-                if k + 1 == b or cmd_t[k + 1] > expiry:
+            times, m = cmd_t[s], cmd_n[s]
+            for k in range(_bisect_right(times, 0, m, lo), _bisect_left(times, 0, m, t1_ns)):
+                cuts.append(times[k])
+            for k in range(_bisect_right(times, 0, m, lo - hold_ns),
+                           _bisect_left(times, 0, m, t1_ns - hold_ns)):
+                expiry = times[k] + hold_ns
+                if k + 1 == m or times[k + 1] > expiry:
                     cuts.append(expiry)
         edges = np.unique(np.array(cuts))
         start = np.empty(n, np.int64)
@@ -271,28 +274,26 @@ def _propagate_rows(xo, Po, with_P, t0_ns, t1_ns, slot, off, cmd_t, cmd_u, hold_
                 s = slot[i]
                 k = -1
                 if s >= 0:
-                    k = _bisect_right(cmd_t, off[s], off[s + 1], start[i]) - 1
-                    if k < off[s]:
-                        k = -1
+                    k = _bisect_right(cmd_t[s], 0, cmd_n[s], start[i]) - 1
                 P_i = Po[i] if with_P else scratch
                 if k < 0:
                     _step(xo[i], P_i, with_P, dur[i], q, 0.0, beta, zero_u, False, c)
                     continue
                 for a in range(u.shape[0]):
-                    u[a] = cmd_u[k, a] if start[i] < cmd_t[k] + hold_ns else 0.0
+                    u[a] = cmd_u[s, k, a] if start[i] < cmd_t[s, k] + hold_ns else 0.0
                 _drive(xo[i], P_i, with_P, dur[i], q, alpha_u, beta, u, xb, c)
     if wrap_axis >= 0:
         for i in range(n):
             xo[i, wrap_axis, 0] = wrap(xo[i, wrap_axis, 0])
 
 
-@njit(_TRACKS(_F3, _F4, _b1, _I1, _i8, _I1, _I1, _I1, _F2, _i8, _F1, _f8, _f8, _i8), **_JIT)
-def propagate(x, P, with_P, t0_ns, t1_ns, slot, off, cmd_t, cmd_u, hold_ns, q, beta, alpha_u,
+@njit(_TRACKS(_F3, _F4, _b1, _I1, _i8, _I1, _I1, _I2, _F3, _i8, _F1, _f8, _f8, _i8), **_JIT)
+def propagate(x, P, with_P, t0_ns, t1_ns, slot, cmd_n, cmd_t, cmd_u, hold_ns, q, beta, alpha_u,
               wrap_axis):
     """Tracks ``x`` (N, A, 3), ``P`` (N, A, 3, 3) valid at ``t0_ns`` (N,) predicted to ``t1_ns``.
 
-    Track i's commands are ``cmd_t``/``cmd_u`` rows ``off[slot[i]]:off[slot[i] + 1]`` (effect
-    instants sorted, body commands (vx, vy, ω)), none where ``slot[i] < 0``. Without any, or
+    Track i's commands are the first ``cmd_n[s]`` of row ``s = slot[i]`` of ``cmd_t`` (effect
+    instants, sorted) and ``cmd_u`` (body commands vx, vy, ω), none where ``s < 0``. Without any, or
     when some track would go back in time, every track takes one uncommanded step. Otherwise
     the interval is cut at every command instant and watchdog expiry of any track and each
     piece is one step for every track: a track with a command known at the piece's start is
@@ -301,7 +302,7 @@ def propagate(x, P, with_P, t0_ns, t1_ns, slot, off, cmd_t, cmd_u, hold_ns, q, b
     """
     xo = x.copy()
     Po = P.copy()
-    _propagate_rows(xo, Po, with_P, t0_ns, t1_ns, slot, off, cmd_t, cmd_u, hold_ns, q, beta,
+    _propagate_rows(xo, Po, with_P, t0_ns, t1_ns, slot, cmd_n, cmd_t, cmd_u, hold_ns, q, beta,
                     alpha_u, wrap_axis)
     return xo, Po
 
@@ -350,9 +351,9 @@ _W1F, _W1I = _array(types.float64, 1, False), _array(types.int64, 1, False)
 
 @njit(types.UniTuple(_i8, 2)(
     _OUT3, _array(types.float64, 4, False), _W1I, _W1I, _W1F, _W1I, _OUT2, _W1I, _I1, _F2, _F2,
-    _F1, _i8, _f8, _i8, _I1, _I1, _I1, _F2, _i8, _F1, _f8, _f8, _i8, _f8, _f8), **_JIT)
+    _F1, _i8, _f8, _i8, _I1, _I1, _I2, _F3, _i8, _F1, _f8, _f8, _i8, _f8, _f8), **_JIT)
 def measure(x, P, t_ns, seen_ns, confidence, outliers, alt_z, alt_ns, rows, z, R, conf, t,
-            gate, reset_after, slot, off, cmd_t, cmd_u, hold_ns, q, beta, alpha_u, wrap_axis,
+            gate, reset_after, slot, cmd_n, cmd_t, cmd_u, hold_ns, q, beta, alpha_u, wrap_axis,
             unknown_speed, unknown_accel):
     """Fuse measurements ``z`` (K, A) of variance ``R`` (K, A) and confidence ``conf`` (K,),
     taken at ``t``, into the bank's tracks ``rows`` (K,), in place (``Tracker._measure``).
@@ -371,7 +372,7 @@ def measure(x, P, t_ns, seen_ns, confidence, outliers, alt_z, alt_ns, rows, z, R
         xr[j] = x[rows[j]]
         Pr[j] = P[rows[j]]
         t0[j] = t_ns[rows[j]]
-    _propagate_rows(xr, Pr, True, t0, t, slot, off, cmd_t, cmd_u, hold_ns, q, beta, alpha_u,
+    _propagate_rows(xr, Pr, True, t0, t, slot, cmd_n, cmd_t, cmd_u, hold_ns, q, beta, alpha_u,
                     wrap_axis)
     xu, Pu, d2 = update(xr, Pr, z, R, wrap_axis)
     n_out = 0

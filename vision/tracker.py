@@ -41,7 +41,15 @@ from msgspec import Meta
 
 from core.clock import NS_PER_S
 from core.config import Section
-from core.msgs import BallState, DetectionFrame, RobotCommand, RobotState, Team, WorldState
+from core.msgs import (
+    BallState,
+    DetectedRobot,
+    DetectionFrame,
+    RobotCommand,
+    RobotState,
+    Team,
+    WorldState,
+)
 from vision.jit import kernels
 
 Positive = Annotated[float, Meta(gt=0.0)]
@@ -51,6 +59,12 @@ UNKNOWN_SPEED = 2.0
 UNKNOWN_ACCEL = 4.0
 #: Headings come in (−π, π]; beyond this a detection is garbage, not a wrapped angle.
 MAX_ABS_ANGLE_RAD = 10.0
+#: Commands no prediction needs any more are dropped once a robot has this many, looked for
+#: every this long (committed time; dropping them sooner would change no prediction, only cost
+#: a look at every robot's history every frame). A robot's whole history goes as soon as its
+#: newest command is ``command_hold_s + lost_after_s`` old (that does change its predictions).
+TRIM_COMMANDS = 16
+TRIM_PERIOD_NS = 250_000_000
 #: Body speeds beyond these are no command a robot could follow (m/s, rad/s): refused.
 MAX_COMMAND_SPEED_MPS = 10.0
 MAX_COMMAND_OMEGA_RADPS = 100.0
@@ -117,7 +131,8 @@ class _Bank:
         self.alt_ns = np.zeros(0, np.int64)
 
     def copy(self) -> _Bank:
-        new = _Bank(self.axes)
+        new = object.__new__(_Bank)  # not __init__: its empty arrays would be thrown away
+        new.axes = self.axes
         new.keys = list(self.keys)
         new.index = dict(self.index)
         for name in self._ARRAYS:
@@ -150,6 +165,73 @@ class _Bank:
         self.index = {k: i for i, k in enumerate(self.keys)}
         for name in self._ARRAYS:
             setattr(self, name, getattr(self, name)[mask])
+
+
+class _Commands:
+    """The sent commands of every robot, stored as the kernels read them: robot ``slot[key]``'s
+    first ``count[slot]`` entries of row ``slot`` of ``t_ns`` (K, cap) (effect instants, sorted)
+    and ``u`` (K, cap, 3) (body commands vx, vy, ω). Commands nearly always arrive in time order,
+    so an insert is an append; rows and capacity grow by doubling."""
+
+    def __init__(self) -> None:
+        self.slot: dict[tuple, int] = {}
+        self.last_ns: dict[tuple, int] = {}  # per robot: its newest effect instant
+        self._free: list[int] = []
+        self.t_ns = np.zeros((0, 8), np.int64)
+        self.u = np.zeros((0, 8, 3))
+        self.count = np.zeros(0, np.int64)
+
+    def insert(self, key: tuple, t_ns: int, u: tuple[float, float, float]) -> None:
+        """Command ``u`` acting from ``t_ns`` (after any equal instant already held)."""
+        s = self.slot.get(key)
+        if s is None:
+            if not self._free:
+                self._grow(rows=True)
+            s = self.slot[key] = self._free.pop()
+        n = int(self.count[s])
+        if n == self.t_ns.shape[1]:
+            self._grow(rows=False)
+        times, us = self.t_ns[s], self.u[s]
+        k = n if n == 0 or t_ns >= times[n - 1] else int(np.searchsorted(times[:n], t_ns, "right"))
+        if k < n:
+            times[k + 1:n + 1] = times[k:n].copy()
+            us[k + 1:n + 1] = us[k:n].copy()
+        times[k] = t_ns
+        us[k] = u
+        self.count[s] = n + 1
+        if k == n:
+            self.last_ns[key] = t_ns
+
+    def times(self, key: tuple) -> np.ndarray:
+        """Robot ``key``'s effect instants (a view)."""
+        s = self.slot[key]
+        return self.t_ns[s, :self.count[s]]
+
+    def drop_first(self, key: tuple, k: int) -> None:
+        """Forget robot ``key``'s first ``k`` commands."""
+        s = self.slot[key]
+        n = int(self.count[s])
+        self.t_ns[s, :n - k] = self.t_ns[s, k:n].copy()
+        self.u[s, :n - k] = self.u[s, k:n].copy()
+        self.count[s] = n - k
+
+    def remove(self, key: tuple) -> None:
+        """Forget robot ``key``'s commands."""
+        s = self.slot.pop(key)
+        del self.last_ns[key]
+        self.count[s] = 0
+        self._free.append(s)
+
+    def _grow(self, rows: bool) -> None:
+        k, cap = self.t_ns.shape
+        new_k, new_cap = (max(2 * k, 8), cap) if rows else (k, 2 * cap)
+        t = np.zeros((new_k, new_cap), np.int64)
+        u = np.zeros((new_k, new_cap, 3))
+        t[:k, :cap], u[:k, :cap] = self.t_ns, self.u
+        self.t_ns, self.u = t, u
+        if rows:
+            self.count = np.concatenate([self.count, np.zeros(new_k - k, np.int64)])
+            self._free.extend(range(new_k - 1, k - 1, -1))
 
 
 @dataclass
@@ -230,8 +312,8 @@ def mahalanobis2(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray,
 
 #: What stands in for the covariances when only states are predicted, per number of axes.
 _NO_COVARIANCE = {axes: np.zeros((0, axes, 3, 3)) for axes in (2, 3)}
-#: The ball's (empty) command history: offsets, instants, commands.
-_NO_COMMANDS = (np.zeros(1, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)))
+#: The ball's (empty) command history: counts, instants, commands.
+_NO_COMMANDS = (np.zeros(0, np.int64), np.zeros((0, 1), np.int64), np.zeros((0, 1, 3)))
 #: The robots' heading axis, wrapped to (−π, π].
 THETA_AXIS = 2
 
@@ -264,10 +346,8 @@ class Tracker:
         self._dirty = 0  # first pending frame whose snapshot must be recomputed
         self._seq = 0
         self._newest_ns = -(2**62)
-        # per robot: effect instants (sorted) and body-frame commands (vx, vy, ω), flat
-        self._cmd_t: dict[tuple, list[int]] = {}
-        self._cmd_u: dict[tuple, list[float]] = {}
-        self._sched: tuple | None = None  # the history as arrays (``_schedule``), None: stale
+        self._commands = _Commands()
+        self._trim_ns = -(2**62)  # the committed instant of the next look for old commands
         self._counts: collections.Counter = collections.Counter()
         # robots (3 axes) and ball (2): (head, t_ns, x, t0_ns) of the last ``world`` answer
         self._coast_cache: dict[int, tuple] = {}
@@ -299,18 +379,14 @@ class Tracker:
         t = cmd.t_ns + self._cmd_delay_ns
         if t < self.committed.t_ns:
             self._counts["commands_late"] += 1  # kept, but committed frames stay as fused
-        times = self._cmd_t.setdefault(key, [])
-        us = self._cmd_u.setdefault(key, [])
-        k = bisect.bisect_right(times, t)
-        times.insert(k, t)
-        us[3 * k:3 * k] = (cmd.vx_mps, cmd.vy_mps, cmd.omega_radps)
-        self._sched = None
+        self._commands.insert(key, t, (cmd.vx_mps, cmd.vy_mps, cmd.omega_radps))
         self._counts["commands"] += 1
         if any(t < cached[1] for cached in self._coast_cache.values()):
             self._coast_cache.clear()  # it changes a prediction already made
         # waiting frames after the effect instant were fused without it: fuse them again
-        first = bisect.bisect_right(self._pending, t, key=lambda p: p[0])
-        self._dirty = min(self._dirty, first)
+        if self._pending and t < self._pending[-1][0]:
+            first = bisect.bisect_right(self._pending, t, key=lambda p: p[0])
+            self._dirty = min(self._dirty, first)
 
     # --- processing -------------------------------------------------------------------
 
@@ -352,30 +428,38 @@ class Tracker:
         """Drop tracks lost before the committed instant and commands nobody needs any more."""
         for name in ("robots", "ball"):
             head = getattr(self.head, name)
-            lost = {k for k, i in head.index.items()
-                    if head.seen_ns[i] < t_commit_ns - self._lost_ns}
-            if not lost:
+            gone = np.flatnonzero(head.seen_ns < t_commit_ns - self._lost_ns)
+            if not len(gone):
                 continue
+            lost = {head.keys[i] for i in gone}
             self._counts["tracks_dropped"] += len(lost)
             for state in (self.committed, *self._snapshots):
                 bank = getattr(state, name)
                 bank.keep(np.array([k not in lost for k in bank.keys], bool))
         robots = self.committed.robots
-        for key in list(self._cmd_t):
-            times = self._cmd_t[key]
-            # keep what acts after the robot's committed instant (its last update, which lies
-            # back when it was last seen): the command in effect then and everything after
-            since = t_commit_ns
-            if key in robots.index:
-                since = min(since, int(robots.t_ns[robots.index[key]]))
-            k = bisect.bisect_right(times, since) - 1
-            if k > 0:
-                del times[:k]
-                del self._cmd_u[key][:3 * k]
-                self._sched = None
-            if times[-1] + self._hold_ns + self._lost_ns < t_commit_ns:
-                del self._cmd_t[key], self._cmd_u[key]
-                self._sched = None
+        commands = self._commands
+        expiry_ns = t_commit_ns - self._hold_ns - self._lost_ns  # newest command before: gone
+        if not commands.slot or (t_commit_ns < self._trim_ns
+                                 and min(commands.last_ns.values()) >= expiry_ns):
+            return
+        self._trim_ns = t_commit_ns + TRIM_PERIOD_NS
+        keys = list(commands.slot)
+        slots = np.fromiter(commands.slot.values(), np.int64, len(keys))
+        # keep what acts after the robot's committed instant (its last update, which lies back
+        # when it was last seen): the command in effect then and everything after
+        index = robots.index
+        rows = np.array([index.get(k, -1) for k in keys])  # −1: the appended commit instant
+        since = np.minimum(np.append(robots.t_ns, t_commit_ns)[rows], t_commit_ns)
+        count = commands.count[slots]
+        times = commands.t_ns[slots]
+        held = np.arange(times.shape[1])[None, :] < count[:, None]
+        first = ((times <= since[:, None]) & held).sum(axis=1) - 1
+        expired = times[np.arange(len(keys)), count - 1] < expiry_ns
+        for j in np.flatnonzero(expired | (first >= TRIM_COMMANDS)).tolist():
+            if expired[j]:
+                commands.remove(keys[j])
+            else:
+                commands.drop_first(keys[j], int(first[j]))
 
     @property
     def head(self) -> _State:
@@ -390,25 +474,30 @@ class Tracker:
         c = self.cfg
         n = state.counts
         n["frames"] += 1
-        robots: dict[tuple, tuple[tuple[float, float, float], float]] = {}
+        robots: dict[tuple, DetectedRobot] = {}
         for r in frame.robots:
             if self._refused(r.confidence, r.x_m, r.y_m, n, r.theta_rad):
                 continue
             key = (r.team, r.robot_id)
             if key in robots:
                 n["duplicates"] += 1
-                if robots[key][1] >= r.confidence:
+                if robots[key].confidence >= r.confidence:
                     continue
-            robots[key] = ((r.x_m, r.y_m, r.theta_rad), r.confidence)
+            robots[key] = r
         if robots:
-            keys = list(robots)
-            z = np.array([robots[k][0] for k in keys])
-            conf = np.array([robots[k][1] for k in keys])
-            self._measure(state.robots, keys, z, conf, t, self._r_robot, c.gate_chi2_robot, n)
+            found = robots.values()
+            # fromiter over flat values: np.array of a list of tuples costs several times more
+            z = np.fromiter(itertools.chain.from_iterable((r.x_m, r.y_m, r.theta_rad)
+                                                          for r in found),
+                            float, 3 * len(found)).reshape(-1, 3)
+            conf = np.fromiter((r.confidence for r in found), float, len(found))
+            self._measure(state.robots, list(robots), z, conf, t, self._r_robot,
+                          c.gate_chi2_robot, n)
         balls = [b for b in frame.balls if not self._refused(b.confidence, b.x_m, b.y_m, n)]
         if balls:
-            z = np.array([(b.x_m, b.y_m) for b in balls])
-            conf = np.array([b.confidence for b in balls])
+            z = np.fromiter(itertools.chain.from_iterable((b.x_m, b.y_m) for b in balls), float,
+                            2 * len(balls)).reshape(-1, 2)
+            conf = np.fromiter((b.confidence for b in balls), float, len(balls))
             bank = state.ball
             best = int(np.argmax(conf))
             if bank.keys and len(z) > 1:
@@ -434,32 +523,17 @@ class Tracker:
             return True
         return False
 
-    def _schedule(self) -> tuple[dict[tuple, int], np.ndarray, np.ndarray, np.ndarray]:
-        """The command history as the kernels read it: (slot per robot key, offsets (K + 1,),
-        effect instants (M,), body commands (M, 3)); robot k's rows are
-        ``offsets[k]:offsets[k + 1]``. Rebuilt after any change to the history."""
-        if self._sched is None:
-            keys = list(self._cmd_t)
-            off = np.fromiter(itertools.accumulate((len(self._cmd_t[k]) for k in keys),
-                                                   initial=0), np.int64, len(keys) + 1)
-            m = int(off[-1])
-            times = np.fromiter(itertools.chain.from_iterable(self._cmd_t[k] for k in keys),
-                                np.int64, m)
-            us = np.fromiter(itertools.chain.from_iterable(self._cmd_u[k] for k in keys),
-                             float, 3 * m).reshape(m, 3)
-            self._sched = ({k: i for i, k in enumerate(keys)}, off, times, us)
-        return self._sched
-
     def _model(self, axes: int, keys: list[tuple]) -> tuple:
         """What the kernels need to predict tracks ``keys`` of a bank with ``axes`` axes: each
-        one's command slot (−1: none), the command history (``_schedule``), the jerk variances,
+        one's command slot (−1: none), the command history (``_Commands``), the jerk variances,
         the acceleration's decay rate, the drive's rate and the wrapped axis."""
         c = self.cfg
         if axes == 2:
             return (np.full(len(keys), -1, np.int64), *_NO_COMMANDS, self._hold_ns,
                     self._q_ball, _rate(c.ball_accel_decay_s), _drive_rate(c.command_tau_s), -1)
-        slot_of, off, times, us = self._schedule()
-        return (np.array([slot_of.get(k, -1) for k in keys], np.int64), off, times, us,
+        cmds = self._commands
+        slot = cmds.slot
+        return (np.array([slot.get(k, -1) for k in keys], np.int64), cmds.count, cmds.t_ns, cmds.u,
                 self._hold_ns, self._q_robot, _rate(c.robot_accel_decay_s),
                 _drive_rate(c.command_tau_s), THETA_AXIS)
 
@@ -494,15 +568,21 @@ class Tracker:
         """
         R = r[None, :] / conf[:, None]  # R: measurement variance, larger when less confident
         index = bank.index
-        known = [j for j, k in enumerate(keys) if k in index]
+        rows = [index.get(k, -1) for k in keys]
+        known = [j for j, i in enumerate(rows) if i >= 0]
         if known:
-            js = np.array(known)
-            slots, *model = self._model(bank.axes, [keys[j] for j in known])
+            if len(known) == len(keys):  # the usual case: every object already tracked
+                z_k, R_k, conf_k, keys_k = z, R, conf, keys
+            else:
+                js = np.array(known)
+                z_k, R_k, conf_k, keys_k = z[js], R[js], conf[js], [keys[j] for j in known]
+                rows = [rows[j] for j in known]
+            slots, *model = self._model(bank.axes, keys_k)
             outliers, restarts = kernels().measure(
                 bank.x, bank.P, bank.t_ns, bank.seen_ns, bank.confidence, bank.outliers,
-                bank.alt_z, bank.alt_ns, np.array([index[keys[j]] for j in known], np.int64),
-                z[js], R[js], conf[js], int(t_ns), float(gate), self.cfg.reset_after_outliers,
-                slots, *model, UNKNOWN_SPEED, UNKNOWN_ACCEL)
+                bank.alt_z, bank.alt_ns, np.array(rows, np.int64), z_k, R_k, conf_k, int(t_ns),
+                float(gate), self.cfg.reset_after_outliers, slots, *model, UNKNOWN_SPEED,
+                UNKNOWN_ACCEL)
             n["detections"] += len(known) - outliers
             if outliers:
                 n["outliers"] += outliers

@@ -52,6 +52,7 @@ from core.camera import Calibration, calibration_toml
 from core.geometry import field
 from core.keys import FieldKeys, TeamKeys
 from core.msgs import CameraFrame, DetectionFrame, MotionGoal, PoseGoal, RobotCommand
+from host.runtime import embedded_ready
 from host.vision_bench import SIZES, moving_scene
 from planner.config import PlannerConfig
 from planner.node import PlannerNode
@@ -155,6 +156,7 @@ def bench_in_process(camera, period_ns: int, truths, images, full_scan_every: in
         for goal in _goals(truths[0]):
             bus.publish(team_keys.goal(goal.robot_id), goal)
         bus.settle()
+        embedded_ready()        # as the embedded stack does before its loop
         loop_ns, floor_ns, stage_ns, full = [], [], {k: [] for k in costs}, []
         loop_cpu, floor_cpu, stage_cpu = [], [], {k: [] for k in costs}
         sent0 = radio.packets_sent

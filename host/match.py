@@ -25,7 +25,7 @@ from host.config import StackConfig, load_stack
 from host.loop_status import watch_embedded
 from host.process import StopFlag, check_duration
 from host.record_cmd import recording
-from host.runtime import Task
+from host.runtime import Task, embedded_ready
 from host.sim_cmd import run_controlled
 from host.stack import build_embedded, stack_robots
 from host.ui_cmd import UiProcess
@@ -107,6 +107,7 @@ def run_match(args: argparse.Namespace) -> int:
               f"{'until Ctrl-C' if duration_s is None else f'{duration_s:g} s'}", flush=True)
         owned.enter_context(recording(args.record, bus, cfg, emb.clock, "sim", "match"))
         end_ns = FOREVER_NS if duration_s is None else round(duration_s * NS_PER_S)
+        embedded_ready()
         if args.headless:
             emb.loop.run(end_ns, speed=1.0 if realtime else 0.0, should_stop=stop)
         else:   # with the UI: the sim's control queryable pauses, steps, resets the loop; its

@@ -28,7 +28,7 @@ from host.match import UI_PACE_NS
 from host.match_stack import Match, build_match, game_spawns, other
 from host.process import StopFlag, check_duration
 from host.record_cmd import recording
-from host.runtime import Task
+from host.runtime import Task, embedded_ready
 from host.sim_cmd import run_controlled
 from host.ui_cmd import UiProcess
 from planner.referee import RefereeReceiver
@@ -86,6 +86,7 @@ def run_game(args: argparse.Namespace, cfg: StackConfig) -> int:
     end_ns = round(duration_s * NS_PER_S) if math.isfinite(duration_s) else 2**62
     status = watch_embedded(match)       # our team's loop and the game's score, line by line
     try:
+        embedded_ready()
         with recording(args.record, bus, cfg, match.clock, "sim", "match"):
             if args.headless:
                 match.loop.run(end_ns, speed=1.0 if realtime else 0.0)

@@ -48,7 +48,7 @@ def run_planner(args: argparse.Namespace) -> int:
     from core.msgs import RobotCommand
     from host.config import load_stack
     from host.process import StopFlag, bus_line, say, stack_keys
-    from host.runtime import run_paced
+    from host.runtime import freeze_heap, run_paced
     from planner.jit import kernels
     from planner.node import PlannerNode
     from planner.play_node import PlayNode
@@ -79,6 +79,7 @@ def run_planner(args: argparse.Namespace) -> int:
         say("planner", f"team {cfg.team.color} robots {node.ids}, {cfg.planner.tick_hz:g} Hz, "
                        f"{'with' if play else 'without'} the play layer, division "
                        f"{geometry.division}; bus {bus_line(bus.config)}")
+        freeze_heap()
         stats = run_paced(tick, node.period_ns, clock, stop)
         commanded = sorted(node.goals)
         now = clock.now_ns()

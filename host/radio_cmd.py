@@ -17,7 +17,7 @@ from core.config import ConfigError
 from host.config import load_stack
 from host.process import StopFlag, say, stack_keys
 from host.process import bus_line as _endpoints
-from host.runtime import run_paced
+from host.runtime import freeze_heap, run_paced
 from radio.node import RadioNode
 
 #: After the final halt packets, how long the session stays open so they leave the machine.
@@ -39,6 +39,7 @@ def run_radio(args: argparse.Namespace) -> int:
         say("radio", f"team {cfg.team.color} robots {node.robot_ids}, keep-alive "
                      f"{cfg.radio.rate_hz:g} Hz, packets {auth}; bus {_endpoints(bus_cfg)}")
         try:
+            freeze_heap()
             stats = run_paced(node.tick, node.period_ns, clock, stop)
         finally:                 # on an error too: the robots brake now, not at their watchdog
             node.stop_all(clock.now_ns())

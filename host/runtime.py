@@ -11,12 +11,35 @@ monotonic clock with ``run_paced``.
 
 from __future__ import annotations
 
+import gc
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
 from core.bus import Bus
 from core.clock import NS_PER_S, Clock, SimClock
+
+
+def freeze_heap() -> None:
+    """Call once set-up is done, just before a process's loop: collect, then move every object
+    alive into the permanent generation (``gc.freeze``), so that the collector's full scans
+    during the loop no longer walk the ~116 k objects of the imported stack (modules, numba,
+    protobuf, Zenoh): one full scan of them was 65 ms CPU here, a stall of several frames each
+    time one came due. Objects made in the loop are collected as before (docs/match.md)."""
+    gc.collect()
+    gc.freeze()
+
+
+def embedded_ready() -> None:
+    """Just before the embedded stack's loop (``smallsize match``, the loop bench): the compiled
+    kernels of the tracker and the planner loaded (loaded by their first frame instead, they
+    stalled it by ~1 s), then the heap frozen (``freeze_heap``)."""
+    from planner.jit import kernels as planner_kernels
+    from vision.jit import kernels as vision_kernels
+
+    planner_kernels()
+    vision_kernels()
+    freeze_heap()
 
 
 @dataclass

@@ -18,16 +18,19 @@ def run_tracker(args: argparse.Namespace) -> int:
     from core.clock import MonotonicClock
     from host.config import load_stack
     from host.process import StopFlag, bus_line, say, stack_keys
-    from host.runtime import run_paced
+    from host.runtime import freeze_heap, run_paced
+    from vision.jit import kernels
     from vision.node import TrackerNode
 
     cfg = load_stack(args.config, args.overrides)
+    kernels()       # the compiled kernels (~0.5 s) before the loop: its first frame must not stall
     field_keys, team_keys = stack_keys(cfg)
     clock = MonotonicClock()
     with StopFlag(args.duration) as stop, Bus(part_config(cfg.bus), identity="tracker") as bus:
         node = TrackerNode(bus, team_keys, cfg.tracker, field_keys)
         say("tracker", f"detections {field_keys.detection('*')} → {team_keys.world}; "
                        f"bus {bus_line(bus.config)}")
+        freeze_heap()
         stats = run_paced(node.tick, TRACKER_PERIOD_NS, clock, stop)
     rejects = dict(node.rejects.counts)
     say("tracker", f"stopped ({stop.signal_name or 'duration'}): {stats.ticks} ticks, "

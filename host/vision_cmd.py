@@ -110,6 +110,7 @@ def run_vision(args: argparse.Namespace) -> int:
     from core.geometry import field
     from host.config import load_stack
     from host.process import StopFlag, say, stack_keys
+    from host.runtime import freeze_heap
     from vision.node import BusCameras, VisionNode
     from vision.sources import BusFrameSource
 
@@ -142,6 +143,7 @@ def run_vision(args: argparse.Namespace) -> int:
                 say("vision", f"source {vc.source}{' ' + vc.path if vc.path else ''}, {mode}"
                               f"{' from ' + follow.key if follow else ''}, publishing "
                               f"{field_keys.detection('*')}")
+                freeze_heap()
                 while not stop() and not source.finished:
                     if follow is not None and follow.poll():
                         node.set_cameras(follow.cameras)

@@ -217,6 +217,21 @@ def _drive(x, P, with_P, h, q, alpha_u, beta, u, xb, c):
 _I2 = _array(types.int64, 2)
 
 
+@njit(_i8(_array(types.int64, 1, False), _i8, _i8), **_JIT)
+def _insert_sorted(values, m, v):
+    """Insert ``v`` into the sorted distinct ``values[:m]`` unless there already; the new m.
+    (A handful of cuts: an insertion beats a sort, and compiles in a fraction of the time.)"""
+    k = m
+    while k > 0 and values[k - 1] > v:
+        k -= 1
+    if k > 0 and values[k - 1] == v:
+        return m
+    for j in range(m, k, -1):
+        values[j] = values[j - 1]
+    values[k] = v
+    return m + 1
+
+
 @njit(types.void(_OUT3, _array(types.float64, 4, False), _b1, _I1, _i8, _I1, _I1, _I2, _F3,
                  _i8, _F1, _f8, _f8, _i8), **_JIT)
 def _propagate_rows(xo, Po, with_P, t0_ns, t1_ns, slot, cmd_n, cmd_t, cmd_u, hold_ns, q, beta,
@@ -243,20 +258,26 @@ def _propagate_rows(xo, Po, with_P, t0_ns, t1_ns, slot, cmd_n, cmd_t, cmd_u, hol
                   q, 0.0, beta, zero_u, False, c)
     elif n:
         # the cuts: every command instant and watchdog expiry inside (lo, t1], and t1
-        cuts = [t1_ns]
+        room = 1
+        for i in range(n):
+            if slot[i] >= 0:
+                room += 2 * cmd_n[slot[i]]
+        cuts = np.empty(room, np.int64)
+        cuts[0] = t1_ns
+        m_cuts = 1
         for i in range(n):
             s = slot[i]
             if s < 0:
                 continue
             times, m = cmd_t[s], cmd_n[s]
             for k in range(_bisect_right(times, 0, m, lo), _bisect_left(times, 0, m, t1_ns)):
-                cuts.append(times[k])
+                m_cuts = _insert_sorted(cuts, m_cuts, times[k])
             for k in range(_bisect_right(times, 0, m, lo - hold_ns),
                            _bisect_left(times, 0, m, t1_ns - hold_ns)):
                 expiry = times[k] + hold_ns
                 if k + 1 == m or times[k + 1] > expiry:
-                    cuts.append(expiry)
-        edges = np.unique(np.array(cuts))
+                    m_cuts = _insert_sorted(cuts, m_cuts, expiry)
+        edges = cuts[:m_cuts]
         start = np.empty(n, np.int64)
         dur = np.empty(n)
         prev = lo

@@ -9,8 +9,10 @@ acceleration is a slowly fading random walk (white jerk), so curved and accelera
 predicted without lag. With the robot's sent body velocity as control input the velocity follows
 the command as a first-order lag in the robot's own frame (a drive holds the body velocity while
 the robot turns), and the acceleration state only carries what the command does not explain, so
-the prediction leads the camera instead of lagging it. All objects of a frame are predicted and
-updated in one numpy step.
+the prediction leads the camera instead of lagging it. All objects of a frame are predicted,
+updated and gated in one call of a compiled kernel (``vision.kernels``, numba), which walks the
+tracks row by row: the numpy form it replaced cost a few dozen calls per command piece on ~22
+rows (docs/vision.md "Tracker speed").
 
 Time order: frames from several cameras arrive late by different amounts, so they wait in capture
 order for ``reorder_window_s`` behind the newest capture. The **committed** state has fused every
@@ -446,7 +448,10 @@ class Tracker:
         keys = list(commands.slot)
         slots = np.fromiter(commands.slot.values(), np.int64, len(keys))
         # keep what acts after the robot's committed instant (its last update, which lies back
-        # when it was last seen): the command in effect then and everything after
+        # when it was last seen): the command in effect then and everything after. Keeping
+        # more changes no prediction: every later prediction starts at or after that instant,
+        # so it reads the command in effect there and later ones, and an older command's
+        # watchdog expiry is never a cut (the command in effect came after it)
         index = robots.index
         rows = np.array([index.get(k, -1) for k in keys])  # −1: the appended commit instant
         since = np.minimum(np.append(robots.t_ns, t_commit_ns)[rows], t_commit_ns)

@@ -157,10 +157,12 @@ def run(args: argparse.Namespace) -> int:
     (``host.match``) or the real field (``host.field_match``) as ``match.vision`` says."""
     from host.config import load_stack
     from planner.jit import kernels
+    from vision.jit import kernels as tracker_kernels
 
     apply(args)
     cfg = load_stack(args.config, args.overrides)
     kernels()       # the compiled kernels (~1 s) before a bus opens: no stall at the first plan
+    tracker_kernels()   # the tracker's likewise, for its first frame
     if cfg.match.vision == "sim":
         from host.match import run_match
         return run_match(args)

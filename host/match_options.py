@@ -157,7 +157,7 @@ def run(args: argparse.Namespace) -> int:
     (``host.match``) or the real field (``host.field_match``) as ``match.vision`` says."""
     from host.config import load_stack
     from planner.jit import kernels
-    from vision.jit import kernels as tracker_kernels
+    from vision.jit import tracker_kernels
 
     apply(args)
     cfg = load_stack(args.config, args.overrides)

@@ -35,10 +35,10 @@ def embedded_ready() -> None:
     kernels of the tracker and the planner loaded (loaded by their first frame instead, they
     stalled it by ~1 s), then the heap frozen (``freeze_heap``)."""
     from planner.jit import kernels as planner_kernels
-    from vision.jit import kernels as vision_kernels
+    from vision.jit import tracker_kernels
 
     planner_kernels()
-    vision_kernels()
+    tracker_kernels()
     freeze_heap()
 
 

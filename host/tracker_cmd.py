@@ -19,11 +19,11 @@ def run_tracker(args: argparse.Namespace) -> int:
     from host.config import load_stack
     from host.process import StopFlag, bus_line, say, stack_keys
     from host.runtime import freeze_heap, run_paced
-    from vision.jit import kernels
+    from vision.jit import tracker_kernels
     from vision.node import TrackerNode
 
     cfg = load_stack(args.config, args.overrides)
-    kernels()       # the compiled kernels (~0.5 s) before the loop: its first frame must not stall
+    tracker_kernels()   # the compiled kernels (~0.5 s) before the loop: no stall at its first frame
     field_keys, team_keys = stack_keys(cfg)
     clock = MonotonicClock()
     with StopFlag(args.duration) as stop, Bus(part_config(cfg.bus), identity="tracker") as bus:

@@ -14,14 +14,14 @@ import vision.tracker as tracker_module
 from core.clock import NS_PER_MS
 from core.geometry import wrap_angle
 from core.msgs import DetectedRobot, DetectionFrame, RobotCommand
-from vision.jit import kernels
+from vision.jit import tracker_kernels
 from vision.tracker import Tracker, _Commands
 
 
 def test_the_compiled_wrap_is_core_geometrys():
     angles = np.concatenate([np.linspace(-50.0, 50.0, 2001),
                              [math.pi, -math.pi, 3 * math.pi, -3 * math.pi, 0.0, 1e-300]])
-    got = np.array([kernels().wrap(a) for a in angles])
+    got = np.array([tracker_kernels().wrap(a) for a in angles])
     np.testing.assert_array_equal(got, wrap_angle(angles))
 
 

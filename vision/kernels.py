@@ -1,12 +1,12 @@
-"""Compiled (numba) inner loops of the tracker: the exact discretisation, the Kalman prediction
-of every track through its command pieces, and the update with its gate.
+"""Compiled (numba) per-blob loops of the detector: contour moments and outline classes, the
+id dots of each centre and the pattern fit, the ball filters, and the window blobs.
 
-Each kernel walks the tracks row by row and does the arithmetic of ``vision.tracker``'s model
-(docs/tracker.md) in scalars: the per-call cost of the few dozen numpy operations per command
-piece on arrays of ~22 rows was most of the tracker's time. No fast-math, the same formulas in
-the same order, so the results agree with the numpy form they replaced to rounding (A/B on
-recorded sequences: ≤ 1e-12, docs/vision.md "Tracker speed"). Imported lazily
-(``vision.jit``), compiled once per checkout and cached on disk (``cache=True``).
+Each kernel computes, contour by contour or centre by centre in compiled code, what the numpy
+form it replaced computed with a few dozen whole-array calls (``docs/vision.md``, "Compiled
+per-blob stage"): with ~100 blobs and ~20 centres a frame those calls cost more in overhead
+than in work. Pixels stay with OpenCV (a per-pixel numba loop measured slower than ``cv2.LUT``
+and ``cv2.multiply``). Imported lazily (``vision.jit``) so that only a process that detects
+pays numba's import; compiled once and cached on disk (``cache=True``).
 """
 
 from __future__ import annotations
@@ -16,428 +16,396 @@ import math
 import numpy as np
 from numba import njit, types
 
-from core.clock import NS_PER_S
+from core import patterns
+
+CENTRE_RADIUS_M = patterns.CENTER_DOT_DIAMETER_M / 2
 
 _JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
 
 
 def _array(dtype, ndim: int, readonly: bool = True):
-    # any memory layout, read-only inputs (writable arrays convert): one compiled version each
+    # any layout ("A"), read-only inputs (writable arrays convert): one compiled version each
     return types.Array(dtype, ndim, "A", readonly=readonly)
 
 
-_F1, _F2, _F3, _F4 = (_array(types.float64, d) for d in (1, 2, 3, 4))
-_I1 = _array(types.int64, 1)
-_B1 = _array(types.boolean, 1)
-_f8, _i8, _b1 = types.float64, types.int64, types.boolean
+_I4_1, _I8_1 = _array(types.int32, 1), _array(types.int64, 1)
+_U1_1, _U2_1 = _array(types.uint8, 1), _array(types.uint16, 1)
+_C16_2, _B1_2 = _array(types.complex128, 2), _array(types.boolean, 2)
+_F8_1, _B1_1 = _array(types.float64, 1), _array(types.boolean, 1)
+_F8_2, _I8_2 = _array(types.float64, 2), _array(types.int64, 2)
+_f8, _i8 = types.float64, types.int64
 
 
-@njit(_f8(_f8, _f8), **_JIT)
-def _int_exp(c, h):
-    """∫₀ʰ e^(−c·s) ds."""
-    return h if c == 0.0 else -math.expm1(-c * h) / c
-
-
-@njit(_f8(_f8, _f8), **_JIT)
-def _int_s_exp(c, h):
-    """∫₀ʰ s·e^(−c·s) ds, by its series where c·h is small."""
-    ch = c * h
-    series = h * h * (0.5 - ch / 3.0 + ch * ch / 8.0)
-    if c == 0.0 or abs(ch) < 1e-3:
-        return series
-    return (1.0 - math.exp(-ch) * (1.0 + ch)) / (c * c)
-
-
-@njit(types.void(_f8, _f8, _f8, _array(types.float64, 1, False)), **_JIT)
-def _transition(h, alpha, beta, out):
-    """F and B of ``vision.tracker.transition`` for one duration into ``out`` (7,):
-    F01, F02, F11, F12, F22, B0, B1 (F00 = 1, the rest 0)."""
-    e_a = math.exp(-alpha * h)
-    e_b = math.exp(-beta * h)
-    i_a = _int_exp(alpha, h)
-    if alpha == beta:
-        f_va = h * e_a
-        f_pa = _int_s_exp(alpha, h)
-    else:
-        f_va = (e_b - e_a) / (alpha - beta)
-        f_pa = (_int_exp(beta, h) - i_a) / (alpha - beta)
-    out[0] = i_a
-    out[1] = f_pa
-    out[2] = e_a
-    out[3] = f_va
-    out[4] = e_b
-    out[5] = h - i_a
-    out[6] = 1.0 - e_a
-
-
-@njit(types.UniTuple(_array(types.float64, 2, False), 2)(_F1, _f8, _f8), **_JIT)
-def transition_rows(h, alpha, beta):
-    """F (N, 3, 3) flattened to (N, 9) and B (N, 3) of ``vision.tracker.transition``."""
-    n = h.shape[0]
-    F = np.zeros((n, 9))
-    B = np.zeros((n, 3))
-    c = np.empty(7)
-    for i in range(n):
-        _transition(h[i], alpha, beta, c)
-        F[i, 0] = 1.0
-        F[i, 1] = c[0]
-        F[i, 2] = c[1]
-        F[i, 4] = c[2]
-        F[i, 5] = c[3]
-        F[i, 8] = c[4]
-        B[i, 0] = c[5]
-        B[i, 1] = c[6]
-    return F, B
-
-
-_OUT2, _OUT3 = _array(types.float64, 2, False), _array(types.float64, 3, False)
-
-
-@njit(types.void(_OUT2, _OUT3, _b1, _f8, _F1, _f8, _f8, _F1, _b1,
-                 _array(types.float64, 1, False)), **_JIT)
-def _step(x, P, with_P, h, q, alpha, beta, u, has_u, c):
-    """One prediction of one track in place: state ``x`` (A, 3), covariance ``P`` (A, 3, 3), over
-    ``h`` seconds; with ``has_u`` the velocity follows ``u`` (A,) (α = ``alpha``), else α = 0.
-    ``c`` (7,) is scratch space for the transition."""
-    _transition(h, alpha if has_u else 0.0, beta, c)
-    f01, f02, f11, f12, f22 = c[0], c[1], c[2], c[3], c[4]
-    for a in range(x.shape[0]):
-        x0, x1, x2 = x[a, 0], x[a, 1], x[a, 2]
-        n0 = x0 + f01 * x1 + f02 * x2
-        n1 = f11 * x1 + f12 * x2
-        n2 = f22 * x2
-        if has_u:
-            n0 += c[5] * u[a]
-            n1 += c[6] * u[a]
-        x[a, 0], x[a, 1], x[a, 2] = n0, n1, n2
-    if not with_P:
-        return
-    g0, g1, g2 = h**3 / 6.0, h * h / 2.0, abs(h)
-    for a in range(P.shape[0]):
-        p = P[a]
-        # F P: rows of F are (1, f01, f02), (0, f11, f12), (0, 0, f22)
-        m00 = p[0, 0] + f01 * p[1, 0] + f02 * p[2, 0]
-        m01 = p[0, 1] + f01 * p[1, 1] + f02 * p[2, 1]
-        m02 = p[0, 2] + f01 * p[1, 2] + f02 * p[2, 2]
-        m10 = f11 * p[1, 0] + f12 * p[2, 0]
-        m11 = f11 * p[1, 1] + f12 * p[2, 1]
-        m12 = f11 * p[1, 2] + f12 * p[2, 2]
-        m20 = f22 * p[2, 0]
-        m21 = f22 * p[2, 1]
-        m22 = f22 * p[2, 2]
-        qa = q[a]
-        # (F P) Fᵀ + Q, Q = G Gᵀ q of the white jerk
-        p[0, 0] = m00 + m01 * f01 + m02 * f02 + g0 * g0 * qa
-        p[0, 1] = m01 * f11 + m02 * f12 + g0 * g1 * qa
-        p[0, 2] = m02 * f22 + g0 * g2 * qa
-        p[1, 0] = m10 + m11 * f01 + m12 * f02 + g1 * g0 * qa
-        p[1, 1] = m11 * f11 + m12 * f12 + g1 * g1 * qa
-        p[1, 2] = m12 * f22 + g1 * g2 * qa
-        p[2, 0] = m20 + m21 * f01 + m22 * f02 + g2 * g0 * qa
-        p[2, 1] = m21 * f11 + m22 * f12 + g2 * g1 * qa
-        p[2, 2] = m22 * f22 + g2 * g2 * qa
-
-
-_TRACKS = types.Tuple((_array(types.float64, 3, False), _array(types.float64, 4, False)))
-
-
-@njit(_TRACKS(_F3, _F4, _b1, _F1, _F1, _f8, _F2, _B1, _f8), **_JIT)
-def predict_rows(x, P, with_P, dt, q, beta, u, has_u, alpha_u):
-    """``vision.tracker.predict`` on (N, A, 3) states and (N, A, 3, 3) covariances (none when
-    not ``with_P``); ``u`` (N, A) applies where ``has_u`` (N,) with α = ``alpha_u``."""
-    xo = x.copy()
-    Po = P.copy()
-    c = np.empty(7)
-    scratch = np.empty((x.shape[1], 3, 3))
-    for i in range(x.shape[0]):
-        _step(xo[i], Po[i] if with_P else scratch, with_P, dt[i], q, alpha_u, beta, u[i],
-              has_u[i], c)
-    return xo, Po
-
-
-@njit(_f8(_f8), **_JIT)
-def wrap(a):
-    """``core.geometry.wrap_angle`` of one angle: (−π, π]."""
-    return math.pi - (math.pi - a) % (2.0 * math.pi)
-
-
-@njit(_i8(_I1, _i8, _i8, _i8), **_JIT)
-def _bisect_right(t, lo, hi, v):
-    while lo < hi:
-        mid = (lo + hi) // 2
-        if v < t[mid]:
-            hi = mid
+@njit(types.Array(types.float64, 2, "C")(_I4_1, _I8_1), **_JIT)
+def contour_moments(vertices, lengths):
+    """Per contour (vertices: flat int32 x0, y0, x1, y1, ... contour after contour; ``lengths``
+    its vertex count): centroid of its pixels (u, v), pixel count, elongation and bounding box,
+    the columns of ``vision.blobs.Blobs.data`` (the formulas are ``vision.blobs``')."""
+    n = lengths.shape[0]
+    out = np.empty((n, 8))
+    start = 0
+    for k in range(n):
+        m = lengths[k]
+        a2 = boundary = mx = my = mxx = myy = mxy = bx = by = 0.0
+        x0 = y0 = math.inf
+        x1 = y1 = -math.inf
+        for i in range(m):
+            j = start + i
+            nx = start + i + 1 if i + 1 < m else start
+            x, y = float(vertices[2 * j]), float(vertices[2 * j + 1])
+            xn, yn = float(vertices[2 * nx]), float(vertices[2 * nx + 1])
+            sx, sy = x + xn, y + yn
+            cross = x * yn - xn * y
+            steps = max(abs(xn - x), abs(yn - y))
+            a2 += cross
+            boundary += steps
+            mx += sx * cross
+            my += sy * cross
+            mxx += (sx * sx - x * xn) * cross
+            myy += (sy * sy - y * yn) * cross
+            mxy += (sx * sy + x * y + xn * yn) * cross
+            bx += steps * sx
+            by += steps * sy
+            x0, x1 = min(x0, x), max(x1, x)
+            y0, y1 = min(y0, y), max(y1, y)
+        bx /= 2
+        by /= 2
+        count = abs(a2) / 2 + boundary / 2 + 1  # Pick
+        sign = 1.0 if a2 > 0 else (-1.0 if a2 < 0 else 0.0)
+        nb = max(boundary, 1.0)
+        if boundary == 0:  # a single pixel
+            out[k, 0], out[k, 1] = float(vertices[2 * start]), float(vertices[2 * start + 1])
         else:
-            lo = mid + 1
-    return lo
-
-
-@njit(_i8(_I1, _i8, _i8, _i8), **_JIT)
-def _bisect_left(t, lo, hi, v):
-    while lo < hi:
-        mid = (lo + hi) // 2
-        if t[mid] < v:
-            lo = mid + 1
+            out[k, 0] = (sign * mx / 6 + bx / 2 + bx / nb) / count
+            out[k, 1] = (sign * my / 6 + by / 2 + by / nb) / count
+        out[k, 2] = count
+        if abs(a2) < 1e-9:  # a flat polygon: no second moments
+            mu20 = mu02 = mu11 = 0.0
         else:
-            hi = mid
-    return lo
+            pu, pv = mx / (3 * a2), my / (3 * a2)
+            mu20 = mxx / (6 * a2) - pu * pu
+            mu02 = myy / (6 * a2) - pv * pv
+            mu11 = mxy / (12 * a2) - pu * pv
+        half_tr = (mu20 + mu02) / 2
+        disc = math.sqrt(max(half_tr * half_tr - (mu20 * mu02 - mu11 * mu11), 0.0))
+        out[k, 3] = math.sqrt((half_tr + disc + 1 / 12 + 0.25)
+                              / (max(half_tr - disc, 0.0) + 1 / 12 + 0.25))
+        out[k, 4], out[k, 5], out[k, 6], out[k, 7] = x0, y0, x1, y1
+        start += m
+    return out
 
 
-@njit(types.void(_OUT2, _OUT3, _b1, _f8, _F1, _f8, _f8, _F1, _OUT2,
-                 _array(types.float64, 1, False)), **_JIT)
-def _drive(x, P, with_P, h, q, alpha_u, beta, u, xb, c):
-    """One commanded piece of one robot in place: the translation predicted in the robot's
-    frame (velocity and acceleration turned by −θ at the start, the displacement back by the
-    mid-piece heading, the velocity by the end heading), the heading axis as it is."""
-    th0 = x[2, 0]
-    cs, sn = math.cos(-th0), math.sin(-th0)
-    for a in range(x.shape[0]):
-        for k in range(3):
-            xb[a, k] = x[a, k]
-    for k in (1, 2):
-        xb[0, k] = cs * x[0, k] - sn * x[1, k]
-        xb[1, k] = sn * x[0, k] + cs * x[1, k]
-    xb[0, 0] = 0.0
-    xb[1, 0] = 0.0
-    _step(xb, P, with_P, h, q, alpha_u, beta, u, True, c)
-    th1 = xb[2, 0]
-    mid = (th0 + th1) / 2.0
-    cs, sn = math.cos(mid), math.sin(mid)
-    x[0, 0] = x[0, 0] + (cs * xb[0, 0] - sn * xb[1, 0])
-    x[1, 0] = x[1, 0] + (sn * xb[0, 0] + cs * xb[1, 0])
-    cs, sn = math.cos(th1), math.sin(th1)
-    for k in (1, 2):
-        x[0, k] = cs * xb[0, k] - sn * xb[1, k]
-        x[1, k] = sn * xb[0, k] + cs * xb[1, k]
-    for a in range(2, x.shape[0]):
-        for k in range(3):
-            x[a, k] = xb[a, k]
+@njit([types.Array(types.int64, 1, "C")(_I4_1, _I8_1, bits, _i8, _I8_1)
+       for bits in (_U1_1, _U2_1)], **_JIT)
+def outline_class(vertices, lengths, bits, width, class_of):
+    """Per outline (flat vertices as in ``contour_moments``): the class ``class_of[bits]`` all
+    of its pixels share in the classified image ``bits`` (flat, rows of ``width``), or -1 when
+    they mix classes or one is of several."""
+    n = lengths.shape[0]
+    out = np.empty(n, np.int64)
+    start = 0
+    for k in range(n):
+        c = -2
+        for i in range(start, start + lengths[k]):
+            ci = class_of[bits[vertices[2 * i + 1] * width + vertices[2 * i]]]
+            if c == -2:
+                c = ci
+            elif ci != c:
+                c = -1
+                break
+        out[k] = max(c, -1)
+        start += lengths[k]
+    return out
 
 
-_I2 = _array(types.int64, 2)
+_C16_1 = _array(types.complex128, 1)
+_FIT = types.Tuple((types.Array(types.complex128, 1, "C"), types.Array(types.complex128, 1, "C"),
+                    types.Array(types.int64, 2, "C"), types.Array(types.int64, 1, "C"),
+                    types.Array(types.float64, 1, "C")))
 
 
-@njit(_i8(_array(types.int64, 1, False), _i8, _i8), **_JIT)
-def _insert_sorted(values, m, v):
-    """Insert ``v`` into the sorted distinct ``values[:m]`` unless there already; the new m.
-    (A handful of cuts: an insertion beats a sort, and compiles in a fraction of the time.)"""
-    k = m
-    while k > 0 and values[k - 1] > v:
-        k -= 1
-    if k > 0 and values[k - 1] == v:
-        return m
-    for j in range(m, k, -1):
-        values[j] = values[j - 1]
-    values[k] = v
-    return m + 1
+@njit(_FIT(_C16_2, _B1_2, _B1_2, _f8, _f8, _C16_1, _C16_1, _i8), **_JIT)
+def fit_sorted(z, valid, reliable, slot_tol_m, centre_weight, model, inv_slot_unit, anchors):
+    """``vision.patterns.fit_sorted`` centre by centre (its docstring says what is fitted):
+    unit, offset, slot dot per slot (C, 4), slots filled, RMS residual."""
+    c_n, k_n = z.shape
+    a_n = min(anchors, k_n)
+    unit = np.empty(c_n, np.complex128)
+    offset = np.empty(c_n, np.complex128)
+    slot_dot = np.empty((c_n, 4), np.int64)
+    n_filled = np.empty(c_n, np.int64)
+    rms = np.empty(c_n)
+    for c in range(c_n):
+        best, best_score, best_unit = 0, -math.inf, 0j
+        for a in range(a_n):
+            ra = abs(z[c, a])
+            unit_a = z[c, a] * (1.0 / (ra if ra > 0 else 1.0))  # numpy's complex / real
+            for j in range(4):
+                score = 0.0
+                for s in range(4):
+                    slot = unit_a * (model[s] * inv_slot_unit[j])
+                    d2 = math.inf  # squared distance to the nearest valid dot
+                    for k in range(k_n):
+                        if valid[c, k]:
+                            dx, dy = slot.real - z[c, k].real, slot.imag - z[c, k].imag
+                            d2 = min(d2, dx * dx + dy * dy)
+                    dmin = math.sqrt(d2)
+                    if dmin <= slot_tol_m:
+                        score += 10.0 - dmin / slot_tol_m
+                if not valid[c, a]:
+                    score = -math.inf
+                if score > best_score or (a == 0 and j == 0):
+                    best, best_score, best_unit = a * 4 + j, score, unit_a
+        # the winning hypothesis' dots: the nearest to each of its slots (the first of equals)
+        ja = best % 4
+        wsum = centre_weight
+        filled = 0
+        m_bar = 0j
+        p_sum = 0j
+        for s in range(4):
+            slot = best_unit * (model[s] * inv_slot_unit[ja])
+            d2, arg = math.inf, 0
+            for k in range(k_n):
+                if valid[c, k]:
+                    dx, dy = slot.real - z[c, k].real, slot.imag - z[c, k].imag
+                    if dx * dx + dy * dy < d2:
+                        d2, arg = dx * dx + dy * dy, k
+            slot_dot[c, s] = arg if (math.sqrt(d2) <= slot_tol_m and valid[c, 0]) else -1
+        for s in range(4):
+            col = max(slot_dot[c, s], 0)
+            w = 1.0 if (slot_dot[c, s] >= 0 and reliable[c, col]) else 0.0
+            filled += slot_dot[c, s] >= 0
+            wsum += w
+            m_bar += model[s] * w
+            p_sum += w * z[c, col]
+        m_bar *= 1.0 / wsum
+        p_bar = p_sum * (1.0 / wsum)
+        corr = 0j
+        for s in range(4):
+            col = max(slot_dot[c, s], 0)
+            w = 1.0 if (slot_dot[c, s] >= 0 and reliable[c, col]) else 0.0
+            corr += w * np.conj(model[s] - m_bar) * (z[c, col] - p_bar)
+        corr += centre_weight * np.conj(m_bar) * p_bar
+        size = abs(corr)
+        if wsum > centre_weight:
+            u = corr * (1.0 / (size if size > 0 else 1.0))
+        else:  # no reliable dot: the winning hypothesis' rotation
+            u = best_unit * inv_slot_unit[ja]
+        off = p_bar - u * m_bar
+        res = 0.0
+        for s in range(4):
+            col = max(slot_dot[c, s], 0)
+            w = 1.0 if (slot_dot[c, s] >= 0 and reliable[c, col]) else 0.0
+            res += w * abs(u * model[s] + (off - z[c, col])) ** 2
+        unit[c], offset[c], n_filled[c] = u, off, filled
+        rms[c] = math.sqrt((res + centre_weight * abs(off) ** 2) / wsum)
+    return unit, offset, slot_dot, n_filled, rms
 
 
-@njit(types.void(_OUT3, _array(types.float64, 4, False), _b1, _I1, _i8, _I1, _I1, _I2, _F3,
-                 _i8, _F1, _f8, _f8, _i8), **_JIT)
-def _propagate_rows(xo, Po, with_P, t0_ns, t1_ns, slot, cmd_n, cmd_t, cmd_u, hold_ns, q, beta,
-                    alpha_u, wrap_axis):
-    """``propagate`` in place on ``xo``, ``Po``."""
-    n, axes = xo.shape[0], xo.shape[1]
-    c = np.empty(7)
-    zero_u = np.zeros(axes)
-    u = np.empty(axes)
-    xb = np.empty((axes, 3))
-    scratch = np.empty((axes, 3, 3))
-    commanded = False
-    backwards = False
-    lo = t1_ns
-    for i in range(n):
-        if slot[i] >= 0:
-            commanded = True
-        if t0_ns[i] > t1_ns:
-            backwards = True
-        lo = min(lo, t0_ns[i])
-    if n and (not commanded or backwards):
-        for i in range(n):
-            _step(xo[i], Po[i] if with_P else scratch, with_P, (t1_ns - t0_ns[i]) / NS_PER_S,
-                  q, 0.0, beta, zero_u, False, c)
-    elif n:
-        # the cuts: every command instant and watchdog expiry inside (lo, t1], and t1
-        room = 1
-        for i in range(n):
-            if slot[i] >= 0:
-                room += 2 * cmd_n[slot[i]]
-        cuts = np.empty(room, np.int64)
-        cuts[0] = t1_ns
-        m_cuts = 1
-        for i in range(n):
-            s = slot[i]
-            if s < 0:
-                continue
-            times, m = cmd_t[s], cmd_n[s]
-            for k in range(_bisect_right(times, 0, m, lo), _bisect_left(times, 0, m, t1_ns)):
-                m_cuts = _insert_sorted(cuts, m_cuts, times[k])
-            for k in range(_bisect_right(times, 0, m, lo - hold_ns),
-                           _bisect_left(times, 0, m, t1_ns - hold_ns)):
-                expiry = times[k] + hold_ns
-                if k + 1 == m or times[k + 1] > expiry:
-                    m_cuts = _insert_sorted(cuts, m_cuts, expiry)
-        edges = cuts[:m_cuts]
-        start = np.empty(n, np.int64)
-        dur = np.empty(n)
-        prev = lo
-        for e in range(edges.shape[0]):
-            nxt = edges[e]
-            moving = False
-            for i in range(n):
-                start[i] = max(t0_ns[i], prev)
-                dur[i] = (max(t0_ns[i], nxt) - start[i]) / NS_PER_S
-                moving = moving or dur[i] != 0.0
-            prev = nxt
-            if not moving:
-                continue
-            for i in range(n):
-                s = slot[i]
-                k = -1
-                if s >= 0:
-                    k = _bisect_right(cmd_t[s], 0, cmd_n[s], start[i]) - 1
-                P_i = Po[i] if with_P else scratch
-                if k < 0:
-                    _step(xo[i], P_i, with_P, dur[i], q, 0.0, beta, zero_u, False, c)
-                    continue
-                for a in range(u.shape[0]):
-                    u[a] = cmd_u[s, k, a] if start[i] < cmd_t[s, k] + hold_ns else 0.0
-                _drive(xo[i], P_i, with_P, dur[i], q, alpha_u, beta, u, xb, c)
-    if wrap_axis >= 0:
-        for i in range(n):
-            xo[i, wrap_axis, 0] = wrap(xo[i, wrap_axis, 0])
+_RING = types.Tuple((types.int64, types.Array(types.int64, 2, "C"),
+                     types.Array(types.float64, 2, "C"), *_FIT.types[:2], *_FIT.types[3:]))
 
 
-@njit(_TRACKS(_F3, _F4, _b1, _I1, _i8, _I1, _I1, _I2, _F3, _i8, _F1, _f8, _f8, _i8), **_JIT)
-def propagate(x, P, with_P, t0_ns, t1_ns, slot, cmd_n, cmd_t, cmd_u, hold_ns, q, beta, alpha_u,
-              wrap_axis):
-    """Tracks ``x`` (N, A, 3), ``P`` (N, A, 3, 3) valid at ``t0_ns`` (N,) predicted to ``t1_ns``.
+@njit(_RING(_C16_2, _I8_1, _I8_1, _I8_1, _F8_1, types.boolean, _F8_1, _B1_1, _f8, _f8, _f8,
+            _f8, _f8, _i8, _f8, _C16_1, _C16_1, _i8), **_JIT)
+def ring_fit(plane, hp, ci, di, s, divide, area, edge, ring_m, ring_tol_m, dot_area_m2,
+             dot_lo, dot_hi, max_candidates, slot_tol_m, model, inv_slot_unit, anchors):
+    """The id dots of each centre blob ``ci[c]`` among the dot blobs ``di``, fitted
+    (``vision.detector.Detector._robots``' candidate selection, then ``fit_sorted``).
 
-    Track i's commands are the first ``cmd_n[s]`` of row ``s = slot[i]`` of ``cmd_t`` (effect
-    instants, sorted) and ``cmd_u`` (body commands vx, vy, ω), none where ``s < 0``. Without any, or
-    when some track would go back in time, every track takes one uncommanded step. Otherwise
-    the interval is cut at every command instant and watchdog expiry of any track and each
-    piece is one step for every track: a track with a command known at the piece's start is
-    driven in its own frame (``_drive``), any other coasts. The angle on ``wrap_axis`` (−1:
-    none) is wrapped at the end. ``P`` is not read unless ``with_P``.
+    A dot's position relative to its centre is ``plane[hp[c], dot] - plane[hp[c], ci[c]]``,
+    divided by ``s[c]`` when ``divide`` (pixel mode; else ``s`` is only the scale, px per m);
+    a candidate lies within ``ring_tol_m`` of the ring and has ``dot_lo``..``dot_hi`` times
+    a dot's area at that scale. The ``max_candidates`` nearest the ring enter the fit (as many
+    columns as the most any centre has); those cut by the border (``edge``) keep their colour
+    but take no part in the pose. Returns the most candidates any centre has, and per centre
+    the blob in each slot (-1: none), its distance to the centre, and the fit's unit, offset,
+    slots filled and RMS residual.
     """
-    xo = x.copy()
-    Po = P.copy()
-    _propagate_rows(xo, Po, with_P, t0_ns, t1_ns, slot, cmd_n, cmd_t, cmd_u, hold_ns, q, beta,
-                    alpha_u, wrap_axis)
-    return xo, Po
+    c_n, d_n = ci.shape[0], di.shape[0]
+    rel = np.empty((c_n, d_n), np.complex128)
+    dev = np.empty((c_n, d_n))
+    ok = np.zeros((c_n, d_n), np.bool_)
+    n_valid = np.zeros(c_n, np.int64)
+    # a loose test on the squared distance first: only dots near the ring take a square root
+    near_lo = max(ring_m - ring_tol_m - 1e-9, 0.0) ** 2
+    near_hi = (ring_m + ring_tol_m + 1e-9) ** 2
+    for c in range(c_n):
+        inv = 1.0 / s[c]
+        zc = plane[hp[c], ci[c]]
+        dot_px = dot_area_m2 * s[c] * s[c]
+        for j in range(d_n):
+            r = plane[hp[c], di[j]] - zc
+            if divide:  # numpy's complex / real
+                r = complex(r.real * inv, r.imag * inv)
+            r2 = r.real * r.real + r.imag * r.imag
+            if r2 < near_lo or r2 > near_hi:
+                continue
+            rel[c, j] = r
+            dev[c, j] = abs(abs(r) - ring_m)
+            ratio = area[di[j]] / dot_px
+            ok[c, j] = (dev[c, j] <= ring_tol_m) & (ratio >= dot_lo) & (ratio <= dot_hi)
+            n_valid[c] += ok[c, j]
+    most = n_valid.max() if c_n else 0
+    k_n = min(max_candidates, most)
+    z = np.zeros((c_n, max(k_n, 1)), np.complex128)
+    valid = np.zeros((c_n, max(k_n, 1)), np.bool_)
+    reliable = np.zeros((c_n, max(k_n, 1)), np.bool_)
+    pick = np.full((c_n, max(k_n, 1)), -1, np.int64)
+    for c in range(c_n):  # the candidates nearest the ring first
+        n = 0
+        for j in range(d_n):
+            if not ok[c, j]:
+                continue
+            p = min(n, k_n)  # insertion among the kept, nearest first (the first of equals)
+            while p > 0 and dev[c, pick[c, p - 1]] > dev[c, j]:
+                if p < k_n:
+                    pick[c, p] = pick[c, p - 1]
+                p -= 1
+            if p < k_n:
+                pick[c, p] = j
+            n += 1
+        for m in range(min(n, k_n)):
+            z[c, m] = rel[c, pick[c, m]]
+            valid[c, m] = True
+            reliable[c, m] = not edge[di[pick[c, m]]]
+    unit, offset, slot_col, n_filled, rms = fit_sorted(z, valid, reliable, slot_tol_m, 1.0,
+                                                       model, inv_slot_unit, anchors)
+    slot_blob = np.full((c_n, 4), -1, np.int64)
+    slot_dist = np.zeros((c_n, 4))
+    for c in range(c_n):
+        for q in range(4):
+            if slot_col[c, q] >= 0:
+                j = pick[c, slot_col[c, q]]
+                slot_blob[c, q] = di[j]
+                slot_dist[c, q] = abs(rel[c, j])
+    return most, slot_blob, slot_dist, unit, offset, n_filled, rms
 
 
-@njit(types.Tuple((_OUT3, _array(types.float64, 4, False), _array(types.float64, 1, False)))(
-    _F3, _F4, _F2, _F2, _i8), **_JIT)
-def update(x, P, z, R, wrap_axis):
-    """``vision.tracker.update``: states (N, A, 3), covariances (N, A, 3, 3), position measurements
-    ``z`` (N, A) of variance ``R`` (N, A); the angle on ``wrap_axis`` (−1: none) the short way.
-    Returns the updated states and covariances and the Mahalanobis distances² (N,)."""
-    n, axes = x.shape[0], x.shape[1]
-    xo = x.copy()
-    Po = P.copy()
-    d2 = np.zeros(n)
-    for i in range(n):
-        total = 0.0
-        for a in range(axes):
-            p = P[i, a]
-            innovation = z[i, a] - x[i, a, 0]
-            if a == wrap_axis:
-                innovation = wrap(innovation)
-            S = p[0, 0] + R[i, a]
-            k0, k1, k2 = p[0, 0] / S, p[1, 0] / S, p[2, 0] / S
-            xo[i, a, 0] = x[i, a, 0] + k0 * innovation
-            xo[i, a, 1] = x[i, a, 1] + k1 * innovation
-            xo[i, a, 2] = x[i, a, 2] + k2 * innovation
-            po = Po[i, a]
-            po[0, 0] = p[0, 0] - k0 * k0 * S
-            po[0, 1] = p[0, 1] - k0 * k1 * S
-            po[0, 2] = p[0, 2] - k0 * k2 * S
-            po[1, 0] = p[1, 0] - k1 * k0 * S
-            po[1, 1] = p[1, 1] - k1 * k1 * S
-            po[1, 2] = p[1, 2] - k1 * k2 * S
-            po[2, 0] = p[2, 0] - k2 * k0 * S
-            po[2, 1] = p[2, 1] - k2 * k1 * S
-            po[2, 2] = p[2, 2] - k2 * k2 * S
-            if a == wrap_axis:
-                xo[i, a, 0] = wrap(xo[i, a, 0])
-            total += innovation * innovation / S
-        d2[i] = total
-    return xo, Po, d2
+_BALLS = types.Tuple((types.Array(types.int64, 1, "C"), types.Array(types.complex128, 1, "C")))
 
 
-_W1F, _W1I = _array(types.float64, 1, False), _array(types.int64, 1, False)
+@njit(_BALLS(_F8_2, _B1_1, _i8, _i8, _i8, _F8_1, _C16_2, types.boolean, _i8, _I8_1, _C16_1,
+             _C16_1, _C16_1, _F8_1, _f8, _f8, _f8, _f8, _f8, _f8, _f8), **_JIT)
+def ball_candidates(d, edge, o1, t0, t1, s, plane, projected, ball_plane, robot_plane,
+                    robot_xy, robot_unit, pix, extent, margin_m, ball_area_m2, area_lo,
+                    area_hi, max_elongation, pattern_radius_m, front_cut_m):
+    """The orange blobs (rows ``:o1`` of ``d``, ``Blobs.data``) that may be the ball, and their
+    field positions (``vision.detector.Detector._balls``' filters, in its order).
 
-
-@njit(types.UniTuple(_i8, 2)(
-    _OUT3, _array(types.float64, 4, False), _W1I, _W1I, _W1F, _W1I, _OUT2, _W1I, _I1, _F2, _F2,
-    _F1, _i8, _f8, _i8, _I1, _I1, _I2, _F3, _i8, _F1, _f8, _f8, _i8, _f8, _f8), **_JIT)
-def measure(x, P, t_ns, seen_ns, confidence, outliers, alt_z, alt_ns, rows, z, R, conf, t,
-            gate, reset_after, slot, cmd_n, cmd_t, cmd_u, hold_ns, q, beta, alpha_u, wrap_axis,
-            unknown_speed, unknown_accel):
-    """Fuse measurements ``z`` (K, A) of variance ``R`` (K, A) and confidence ``conf`` (K,),
-    taken at ``t``, into the bank's tracks ``rows`` (K,), in place (``Tracker._measure``).
-
-    Each track is predicted to ``t`` (``propagate``; ``slot`` its command history), updated, and
-    gated: a Mahalanobis distance² beyond ``gate`` keeps the prediction and counts an outlier;
-    the ``reset_after``-th in a row restarts the track at ``z`` with the velocity between the
-    last two outliers (a new track's velocity and acceleration sigmas ``unknown_speed``,
-    ``unknown_accel``, the speed's halved when it is known). Returns (outliers, restarts).
+    A ball blob is not cut by the border, not too elongated, of ``area_lo``..``area_hi`` times
+    a ball's area at its scale ``s`` (no size test where ``s`` <= 0), on the carpet (half
+    ``extent`` grown by ``margin_m``; none when ``extent`` is empty), off every robot top (the
+    blob on that robot's plane ``robot_plane``, within the pattern radius and behind the front
+    cut of the robot at ``robot_xy`` facing ``robot_unit``), and no team-colour blob (rows
+    ``t0:t1``) of at least 3 px and a quarter of its area lies within the pattern radius.
+    ``projected``: ``plane`` (planes, N) holds every blob on every plane (camera mode); else
+    ``plane[0]`` is the pixel-mode top view, scaled by ``1 / s`` and sized by the dots.
     """
-    k_n, axes = rows.shape[0], x.shape[1]
-    xr = np.empty((k_n, axes, 3))
-    Pr = np.empty((k_n, axes, 3, 3))
-    t0 = np.empty(k_n, np.int64)
-    for j in range(k_n):
-        xr[j] = x[rows[j]]
-        Pr[j] = P[rows[j]]
-        t0[j] = t_ns[rows[j]]
-    _propagate_rows(xr, Pr, True, t0, t, slot, cmd_n, cmd_t, cmd_u, hold_ns, q, beta, alpha_u,
-                    wrap_axis)
-    xu, Pu, d2 = update(xr, Pr, z, R, wrap_axis)
+    keep = np.empty(o1, np.int64)
+    xy = np.empty(o1, np.complex128)
+    n = 0
+    for i in range(o1):
+        area = d[i, 2]
+        if d[i, 3] > max_elongation or edge[i]:
+            continue
+        if s[i] > 0:
+            ratio = area / max(ball_area_m2 * s[i] * s[i], 1e-9)
+            if ratio < area_lo or ratio > area_hi:
+                continue
+        if projected:
+            p = plane[ball_plane, i]
+            if extent.shape[0] and (abs(p.real) > extent[0] + margin_m
+                                    or abs(p.imag) > extent[1] + margin_m):
+                continue
+        else:
+            inv = 1.0 / (s[i] if s[i] > 0 else 1.0)  # numpy's complex / real
+            p = complex(plane[0, i].real * inv, plane[0, i].imag * inv)
+        on_top = False
+        for r in range(robot_xy.shape[0]):
+            top = (plane[robot_plane[r], i] if projected else p) - robot_xy[r]
+            if abs(top) < pattern_radius_m and (top * np.conj(robot_unit[r])).real < front_cut_m:
+                on_top = True
+                break
+        if on_top:
+            continue
+        near = False
+        for t in range(t0, t1):
+            if d[t, 2] < 3:
+                continue
+            if projected:
+                reach = pattern_radius_m * s[i]
+            else:
+                reach = math.sqrt(d[t, 2] / math.pi) * (pattern_radius_m / CENTRE_RADIUS_M)
+            if abs(pix[i] - pix[t]) < reach and d[t, 2] >= 0.25 * area:
+                near = True
+                break
+        if near:
+            continue
+        keep[n], xy[n] = i, p
+        n += 1
+    return keep[:n].copy(), xy[:n].copy()
+
+
+_WINDOW_BLOBS = types.Tuple((types.Array(types.float64, 2, "C"), types.Array(types.int64, 1, "C"),
+                             types.Array(types.boolean, 1, "C")))
+
+
+@njit(_WINDOW_BLOBS(_F8_2, _I8_1, _I8_2, _I8_1, _i8, _i8), **_JIT)
+def window_blobs(d, cls, windows, rows, width, height):
+    """The blobs of a window mosaic (rows of ``Blobs.data``, mosaic pixels; window k of
+    ``windows`` (x0, y0, x1, y1, ends excluded) at mosaic row ``rows[k]``, column 0) in image
+    pixels, without those cut by a window side that is not the image's, each blob seen by two
+    overlapping windows once (the first: same class, centroids within 1 px), and which touch
+    the image border (``vision.detector.Detector._window_blobs``)."""
+    n, n_win = d.shape[0], windows.shape[0]
+    out = np.empty((n, 8))
+    label = np.empty(n, np.int64)
+    m = 0
+    for i in range(n):
+        k = 0  # the last window starting at or above the blob (rows ascend)
+        while k + 1 < n_win and rows[k + 1] <= d[i, 1]:
+            k += 1
+        x0, y0, x1, y1 = windows[k, 0], windows[k, 1], windows[k, 2], windows[k, 3]
+        r = rows[k]
+        if ((x0 > 0 and d[i, 4] <= 0) or (y0 > 0 and d[i, 5] <= r)
+                or (x1 < width and d[i, 6] >= x1 - x0 - 1)
+                or (y1 < height and d[i, 7] >= r + y1 - y0 - 1)):
+            continue
+        for c in range(8):
+            out[m, c] = d[i, c]
+        for c in (0, 4, 6):
+            out[m, c] += x0
+        for c in (1, 5, 7):
+            out[m, c] += y0 - r
+        label[m] = cls[i]
+        m += 1
+    overlap = False
+    for a in range(n_win):
+        for b in range(a + 1, n_win):
+            if (windows[a, 0] < windows[b, 2] and windows[b, 0] < windows[a, 2]
+                    and windows[a, 1] < windows[b, 3] and windows[b, 1] < windows[a, 3]):
+                overlap = True
+    keep = np.ones(m, np.bool_)
+    if overlap:  # a blob inside two overlapping windows appears twice
+        for j in range(m):
+            for i in range(j):
+                if (label[i] == label[j] and abs(out[i, 0] - out[j, 0]) < 1.0
+                        and abs(out[i, 1] - out[j, 1]) < 1.0):
+                    keep[j] = False
+                    break
     n_out = 0
-    n_restart = 0
-    for j in range(k_n):
-        i = rows[j]
-        t_ns[i] = t
-        if d2[j] <= gate:
-            x[i] = xu[j]
-            P[i] = Pu[j]
-            seen_ns[i] = t
-            confidence[i] = conf[j]
-            outliers[i] = 0
-            continue
-        x[i] = xr[j]
-        P[i] = Pr[j]
-        n_out += 1
-        outliers[i] += 1
-        if outliers[i] < reset_after:
-            for a in range(axes):
-                alt_z[i, a] = z[j, a]
-            alt_ns[i] = t
-            continue
-        # the object really is elsewhere: restart there, moving as the outliers did
-        n_restart += 1
-        dt_s = (t - alt_ns[i]) / NS_PER_S
-        moving = outliers[i] > 1 and dt_s > 0
-        for a in range(axes):
-            v = 0.0
-            if moving:
-                step = z[j, a] - alt_z[i, a]
-                if a == wrap_axis:
-                    step = wrap(step)
-                v = step / dt_s
-            for r in range(3):
-                x[i, a, r] = 0.0
-                for cc in range(3):
-                    P[i, a, r, cc] = 0.0
-            x[i, a, 0] = z[j, a]
-            x[i, a, 1] = v
-            P[i, a, 0, 0] = R[j, a]
-            P[i, a, 1, 1] = unknown_speed**2 / 4 if moving else unknown_speed**2
-            P[i, a, 2, 2] = unknown_accel**2
-        seen_ns[i] = t
-        confidence[i] = conf[j]
-        outliers[i] = 0
-    return n_out, n_restart
+    for j in range(m):
+        n_out += keep[j]
+    res = np.empty((n_out, 8))
+    res_label = np.empty(n_out, np.int64)
+    border = np.empty(n_out, np.bool_)
+    q = 0
+    for j in range(m):
+        if keep[j]:
+            res[q] = out[j]
+            res_label[q] = label[j]
+            border[q] = (out[j, 4] <= 0 or out[j, 5] <= 0 or out[j, 6] >= width - 1
+                         or out[j, 7] >= height - 1)
+            q += 1
+    return res, res_label, border

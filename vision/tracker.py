@@ -10,9 +10,9 @@ predicted without lag. With the robot's sent body velocity as control input the 
 the command as a first-order lag in the robot's own frame (a drive holds the body velocity while
 the robot turns), and the acceleration state only carries what the command does not explain, so
 the prediction leads the camera instead of lagging it. All objects of a frame are predicted,
-updated and gated in one call of a compiled kernel (``vision.kernels``, numba), which walks the
-tracks row by row: the numpy form it replaced cost a few dozen calls per command piece on ~22
-rows (docs/vision.md "Tracker speed").
+updated and gated in one call of a compiled kernel (``vision.tracker_kernels``, numba), which
+walks the tracks row by row: the numpy form it replaced cost a few dozen calls per command piece
+on ~22 rows (docs/vision.md "Tracker speed").
 
 Time order: frames from several cameras arrive late by different amounts, so they wait in capture
 order for ``reorder_window_s`` behind the newest capture. The **committed** state has fused every
@@ -52,7 +52,7 @@ from core.msgs import (
     Team,
     WorldState,
 )
-from vision.jit import kernels
+from vision.jit import tracker_kernels
 
 Positive = Annotated[float, Meta(gt=0.0)]
 NonNegative = Annotated[float, Meta(ge=0.0)]
@@ -269,7 +269,7 @@ def transition(h_s: np.ndarray, alpha: float, beta: float) -> tuple[np.ndarray, 
     command is known and 0 otherwise, β = 1/τ of the unexplained acceleration's decay).
     """
     h = np.asarray(h_s, float).reshape(-1)
-    F, B = kernels().transition_rows(h, float(alpha), float(beta))
+    F, B = tracker_kernels().transition_rows(h, float(alpha), float(beta))
     return F.reshape(-1, 3, 3), B
 
 
@@ -290,7 +290,7 @@ def predict(x: np.ndarray, P: np.ndarray | None, dt_s, q: np.ndarray, decay_s: f
     if u is None or has_u is None:
         u, has_u = np.zeros((n, axes)), np.zeros(n, bool)
     with_p = P is not None
-    x_new, P_new = kernels().predict_rows(
+    x_new, P_new = tracker_kernels().predict_rows(
         x, np.asarray(P, float) if with_p else _NO_COVARIANCE[axes], with_p, dt,
         np.asarray(q, float), _rate(decay_s), np.asarray(u, float), np.asarray(has_u, bool),
         _drive_rate(tau_s))
@@ -303,7 +303,7 @@ def update(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray,
     variance ``R`` (N, A) (H = [1, 0, 0]: the camera measures position only); returns (x, P,
     d²) with d² the Mahalanobis distance² (N,) of the innovation. The angle on ``wrap_axis``
     (−1: none) uses the short way round."""
-    return kernels().update(x, P, z, R, wrap_axis)
+    return tracker_kernels().update(x, P, z, R, wrap_axis)
 
 
 def mahalanobis2(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray,
@@ -552,13 +552,13 @@ class Tracker:
                    t0_ns: np.ndarray, t_ns: int) -> tuple[np.ndarray, np.ndarray | None]:
         """States ``x`` (and ``P`` unless None) valid at ``t0_ns`` (N,) predicted to ``t_ns``.
 
-        Robots with a command history follow it (``vision.kernels.propagate``: the interval cut
-        at every command and watchdog expiry, commanded robots driven in their own frame, the
-        heading wrapped); the ball and robots without commands coast.
+        Robots with a command history follow it (``vision.tracker_kernels.propagate``: the
+        interval cut at every command and watchdog expiry, commanded robots driven in their own
+        frame, the heading wrapped); the ball and robots without commands coast.
         """
         with_p = P is not None
         slots, *model = self._model(axes, keys)
-        x, P = kernels().propagate(
+        x, P = tracker_kernels().propagate(
             x, P if with_p else _NO_COVARIANCE[axes], with_p, np.asarray(t0_ns, np.int64),
             int(t_ns), slots, *model)
         return x, (P if with_p else None)
@@ -567,7 +567,7 @@ class Tracker:
                  t_ns: int, r: np.ndarray, gate: float, n: collections.Counter) -> None:
         """Predict the tracks of ``keys`` to ``t_ns``, gate and fuse ``z``; start new tracks.
 
-        The known tracks in one kernel call (``vision.kernels.measure``): a detection whose
+        The known tracks in one kernel call (``vision.tracker_kernels.measure``): a detection whose
         Mahalanobis distance² exceeds ``gate`` is an outlier, ``reset_after_outliers`` in a row
         restart the track there, moving as the outliers did.
         """
@@ -583,7 +583,7 @@ class Tracker:
                 z_k, R_k, conf_k, keys_k = z[js], R[js], conf[js], [keys[j] for j in known]
                 rows = [rows[j] for j in known]
             slots, *model = self._model(bank.axes, keys_k)
-            outliers, restarts = kernels().measure(
+            outliers, restarts = tracker_kernels().measure(
                 bank.x, bank.P, bank.t_ns, bank.seen_ns, bank.confidence, bank.outliers,
                 bank.alt_z, bank.alt_ns, np.array(rows, np.int64), z_k, R_k, conf_k, int(t_ns),
                 float(gate), self.cfg.reset_after_outliers, slots, *model, UNKNOWN_SPEED,

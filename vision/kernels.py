@@ -1,0 +1,411 @@
+"""Compiled (numba) per-blob loops of the detector: contour moments and outline classes, the
+id dots of each centre and the pattern fit, the ball filters, and the window blobs.
+
+Each kernel computes, contour by contour or centre by centre in compiled code, what the numpy
+form it replaced computed with a few dozen whole-array calls (``docs/vision.md``, "Compiled
+per-blob stage"): with ~100 blobs and ~20 centres a frame those calls cost more in overhead
+than in work. Pixels stay with OpenCV (a per-pixel numba loop measured slower than ``cv2.LUT``
+and ``cv2.multiply``). Imported lazily (``vision.jit``) so that only a process that detects
+pays numba's import; compiled once and cached on disk (``cache=True``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, types
+
+from core import patterns
+
+CENTRE_RADIUS_M = patterns.CENTER_DOT_DIAMETER_M / 2
+
+_JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
+
+
+def _array(dtype, ndim: int, readonly: bool = True):
+    # any layout ("A"), read-only inputs (writable arrays convert): one compiled version each
+    return types.Array(dtype, ndim, "A", readonly=readonly)
+
+
+_I4_1, _I8_1 = _array(types.int32, 1), _array(types.int64, 1)
+_U1_1, _U2_1 = _array(types.uint8, 1), _array(types.uint16, 1)
+_C16_2, _B1_2 = _array(types.complex128, 2), _array(types.boolean, 2)
+_F8_1, _B1_1 = _array(types.float64, 1), _array(types.boolean, 1)
+_F8_2, _I8_2 = _array(types.float64, 2), _array(types.int64, 2)
+_f8, _i8 = types.float64, types.int64
+
+
+@njit(types.Array(types.float64, 2, "C")(_I4_1, _I8_1), **_JIT)
+def contour_moments(vertices, lengths):
+    """Per contour (vertices: flat int32 x0, y0, x1, y1, ... contour after contour; ``lengths``
+    its vertex count): centroid of its pixels (u, v), pixel count, elongation and bounding box,
+    the columns of ``vision.blobs.Blobs.data`` (the formulas are ``vision.blobs``')."""
+    n = lengths.shape[0]
+    out = np.empty((n, 8))
+    start = 0
+    for k in range(n):
+        m = lengths[k]
+        a2 = boundary = mx = my = mxx = myy = mxy = bx = by = 0.0
+        x0 = y0 = math.inf
+        x1 = y1 = -math.inf
+        for i in range(m):
+            j = start + i
+            nx = start + i + 1 if i + 1 < m else start
+            x, y = float(vertices[2 * j]), float(vertices[2 * j + 1])
+            xn, yn = float(vertices[2 * nx]), float(vertices[2 * nx + 1])
+            sx, sy = x + xn, y + yn
+            cross = x * yn - xn * y
+            steps = max(abs(xn - x), abs(yn - y))
+            a2 += cross
+            boundary += steps
+            mx += sx * cross
+            my += sy * cross
+            mxx += (sx * sx - x * xn) * cross
+            myy += (sy * sy - y * yn) * cross
+            mxy += (sx * sy + x * y + xn * yn) * cross
+            bx += steps * sx
+            by += steps * sy
+            x0, x1 = min(x0, x), max(x1, x)
+            y0, y1 = min(y0, y), max(y1, y)
+        bx /= 2
+        by /= 2
+        count = abs(a2) / 2 + boundary / 2 + 1  # Pick
+        sign = 1.0 if a2 > 0 else (-1.0 if a2 < 0 else 0.0)
+        nb = max(boundary, 1.0)
+        if boundary == 0:  # a single pixel
+            out[k, 0], out[k, 1] = float(vertices[2 * start]), float(vertices[2 * start + 1])
+        else:
+            out[k, 0] = (sign * mx / 6 + bx / 2 + bx / nb) / count
+            out[k, 1] = (sign * my / 6 + by / 2 + by / nb) / count
+        out[k, 2] = count
+        if abs(a2) < 1e-9:  # a flat polygon: no second moments
+            mu20 = mu02 = mu11 = 0.0
+        else:
+            pu, pv = mx / (3 * a2), my / (3 * a2)
+            mu20 = mxx / (6 * a2) - pu * pu
+            mu02 = myy / (6 * a2) - pv * pv
+            mu11 = mxy / (12 * a2) - pu * pv
+        half_tr = (mu20 + mu02) / 2
+        disc = math.sqrt(max(half_tr * half_tr - (mu20 * mu02 - mu11 * mu11), 0.0))
+        out[k, 3] = math.sqrt((half_tr + disc + 1 / 12 + 0.25)
+                              / (max(half_tr - disc, 0.0) + 1 / 12 + 0.25))
+        out[k, 4], out[k, 5], out[k, 6], out[k, 7] = x0, y0, x1, y1
+        start += m
+    return out
+
+
+@njit([types.Array(types.int64, 1, "C")(_I4_1, _I8_1, bits, _i8, _I8_1)
+       for bits in (_U1_1, _U2_1)], **_JIT)
+def outline_class(vertices, lengths, bits, width, class_of):
+    """Per outline (flat vertices as in ``contour_moments``): the class ``class_of[bits]`` all
+    of its pixels share in the classified image ``bits`` (flat, rows of ``width``), or -1 when
+    they mix classes or one is of several."""
+    n = lengths.shape[0]
+    out = np.empty(n, np.int64)
+    start = 0
+    for k in range(n):
+        c = -2
+        for i in range(start, start + lengths[k]):
+            ci = class_of[bits[vertices[2 * i + 1] * width + vertices[2 * i]]]
+            if c == -2:
+                c = ci
+            elif ci != c:
+                c = -1
+                break
+        out[k] = max(c, -1)
+        start += lengths[k]
+    return out
+
+
+_C16_1 = _array(types.complex128, 1)
+_FIT = types.Tuple((types.Array(types.complex128, 1, "C"), types.Array(types.complex128, 1, "C"),
+                    types.Array(types.int64, 2, "C"), types.Array(types.int64, 1, "C"),
+                    types.Array(types.float64, 1, "C")))
+
+
+@njit(_FIT(_C16_2, _B1_2, _B1_2, _f8, _f8, _C16_1, _C16_1, _i8), **_JIT)
+def fit_sorted(z, valid, reliable, slot_tol_m, centre_weight, model, inv_slot_unit, anchors):
+    """``vision.patterns.fit_sorted`` centre by centre (its docstring says what is fitted):
+    unit, offset, slot dot per slot (C, 4), slots filled, RMS residual."""
+    c_n, k_n = z.shape
+    a_n = min(anchors, k_n)
+    unit = np.empty(c_n, np.complex128)
+    offset = np.empty(c_n, np.complex128)
+    slot_dot = np.empty((c_n, 4), np.int64)
+    n_filled = np.empty(c_n, np.int64)
+    rms = np.empty(c_n)
+    for c in range(c_n):
+        best, best_score, best_unit = 0, -math.inf, 0j
+        for a in range(a_n):
+            ra = abs(z[c, a])
+            unit_a = z[c, a] * (1.0 / (ra if ra > 0 else 1.0))  # numpy's complex / real
+            for j in range(4):
+                score = 0.0
+                for s in range(4):
+                    slot = unit_a * (model[s] * inv_slot_unit[j])
+                    d2 = math.inf  # squared distance to the nearest valid dot
+                    for k in range(k_n):
+                        if valid[c, k]:
+                            dx, dy = slot.real - z[c, k].real, slot.imag - z[c, k].imag
+                            d2 = min(d2, dx * dx + dy * dy)
+                    dmin = math.sqrt(d2)
+                    if dmin <= slot_tol_m:
+                        score += 10.0 - dmin / slot_tol_m
+                if not valid[c, a]:
+                    score = -math.inf
+                if score > best_score or (a == 0 and j == 0):
+                    best, best_score, best_unit = a * 4 + j, score, unit_a
+        # the winning hypothesis' dots: the nearest to each of its slots (the first of equals)
+        ja = best % 4
+        wsum = centre_weight
+        filled = 0
+        m_bar = 0j
+        p_sum = 0j
+        for s in range(4):
+            slot = best_unit * (model[s] * inv_slot_unit[ja])
+            d2, arg = math.inf, 0
+            for k in range(k_n):
+                if valid[c, k]:
+                    dx, dy = slot.real - z[c, k].real, slot.imag - z[c, k].imag
+                    if dx * dx + dy * dy < d2:
+                        d2, arg = dx * dx + dy * dy, k
+            slot_dot[c, s] = arg if (math.sqrt(d2) <= slot_tol_m and valid[c, 0]) else -1
+        for s in range(4):
+            col = max(slot_dot[c, s], 0)
+            w = 1.0 if (slot_dot[c, s] >= 0 and reliable[c, col]) else 0.0
+            filled += slot_dot[c, s] >= 0
+            wsum += w
+            m_bar += model[s] * w
+            p_sum += w * z[c, col]
+        m_bar *= 1.0 / wsum
+        p_bar = p_sum * (1.0 / wsum)
+        corr = 0j
+        for s in range(4):
+            col = max(slot_dot[c, s], 0)
+            w = 1.0 if (slot_dot[c, s] >= 0 and reliable[c, col]) else 0.0
+            corr += w * np.conj(model[s] - m_bar) * (z[c, col] - p_bar)
+        corr += centre_weight * np.conj(m_bar) * p_bar
+        size = abs(corr)
+        if wsum > centre_weight:
+            u = corr * (1.0 / (size if size > 0 else 1.0))
+        else:  # no reliable dot: the winning hypothesis' rotation
+            u = best_unit * inv_slot_unit[ja]
+        off = p_bar - u * m_bar
+        res = 0.0
+        for s in range(4):
+            col = max(slot_dot[c, s], 0)
+            w = 1.0 if (slot_dot[c, s] >= 0 and reliable[c, col]) else 0.0
+            res += w * abs(u * model[s] + (off - z[c, col])) ** 2
+        unit[c], offset[c], n_filled[c] = u, off, filled
+        rms[c] = math.sqrt((res + centre_weight * abs(off) ** 2) / wsum)
+    return unit, offset, slot_dot, n_filled, rms
+
+
+_RING = types.Tuple((types.int64, types.Array(types.int64, 2, "C"),
+                     types.Array(types.float64, 2, "C"), *_FIT.types[:2], *_FIT.types[3:]))
+
+
+@njit(_RING(_C16_2, _I8_1, _I8_1, _I8_1, _F8_1, types.boolean, _F8_1, _B1_1, _f8, _f8, _f8,
+            _f8, _f8, _i8, _f8, _C16_1, _C16_1, _i8), **_JIT)
+def ring_fit(plane, hp, ci, di, s, divide, area, edge, ring_m, ring_tol_m, dot_area_m2,
+             dot_lo, dot_hi, max_candidates, slot_tol_m, model, inv_slot_unit, anchors):
+    """The id dots of each centre blob ``ci[c]`` among the dot blobs ``di``, fitted
+    (``vision.detector.Detector._robots``' candidate selection, then ``fit_sorted``).
+
+    A dot's position relative to its centre is ``plane[hp[c], dot] - plane[hp[c], ci[c]]``,
+    divided by ``s[c]`` when ``divide`` (pixel mode; else ``s`` is only the scale, px per m);
+    a candidate lies within ``ring_tol_m`` of the ring and has ``dot_lo``..``dot_hi`` times
+    a dot's area at that scale. The ``max_candidates`` nearest the ring enter the fit (as many
+    columns as the most any centre has); those cut by the border (``edge``) keep their colour
+    but take no part in the pose. Returns the most candidates any centre has, and per centre
+    the blob in each slot (-1: none), its distance to the centre, and the fit's unit, offset,
+    slots filled and RMS residual.
+    """
+    c_n, d_n = ci.shape[0], di.shape[0]
+    rel = np.empty((c_n, d_n), np.complex128)
+    dev = np.empty((c_n, d_n))
+    ok = np.zeros((c_n, d_n), np.bool_)
+    n_valid = np.zeros(c_n, np.int64)
+    # a loose test on the squared distance first: only dots near the ring take a square root
+    near_lo = max(ring_m - ring_tol_m - 1e-9, 0.0) ** 2
+    near_hi = (ring_m + ring_tol_m + 1e-9) ** 2
+    for c in range(c_n):
+        inv = 1.0 / s[c]
+        zc = plane[hp[c], ci[c]]
+        dot_px = dot_area_m2 * s[c] * s[c]
+        for j in range(d_n):
+            r = plane[hp[c], di[j]] - zc
+            if divide:  # numpy's complex / real
+                r = complex(r.real * inv, r.imag * inv)
+            r2 = r.real * r.real + r.imag * r.imag
+            if r2 < near_lo or r2 > near_hi:
+                continue
+            rel[c, j] = r
+            dev[c, j] = abs(abs(r) - ring_m)
+            ratio = area[di[j]] / dot_px
+            ok[c, j] = (dev[c, j] <= ring_tol_m) & (ratio >= dot_lo) & (ratio <= dot_hi)
+            n_valid[c] += ok[c, j]
+    most = n_valid.max() if c_n else 0
+    k_n = min(max_candidates, most)
+    z = np.zeros((c_n, max(k_n, 1)), np.complex128)
+    valid = np.zeros((c_n, max(k_n, 1)), np.bool_)
+    reliable = np.zeros((c_n, max(k_n, 1)), np.bool_)
+    pick = np.full((c_n, max(k_n, 1)), -1, np.int64)
+    for c in range(c_n):  # the candidates nearest the ring first
+        n = 0
+        for j in range(d_n):
+            if not ok[c, j]:
+                continue
+            p = min(n, k_n)  # insertion among the kept, nearest first (the first of equals)
+            while p > 0 and dev[c, pick[c, p - 1]] > dev[c, j]:
+                if p < k_n:
+                    pick[c, p] = pick[c, p - 1]
+                p -= 1
+            if p < k_n:
+                pick[c, p] = j
+            n += 1
+        for m in range(min(n, k_n)):
+            z[c, m] = rel[c, pick[c, m]]
+            valid[c, m] = True
+            reliable[c, m] = not edge[di[pick[c, m]]]
+    unit, offset, slot_col, n_filled, rms = fit_sorted(z, valid, reliable, slot_tol_m, 1.0,
+                                                       model, inv_slot_unit, anchors)
+    slot_blob = np.full((c_n, 4), -1, np.int64)
+    slot_dist = np.zeros((c_n, 4))
+    for c in range(c_n):
+        for q in range(4):
+            if slot_col[c, q] >= 0:
+                j = pick[c, slot_col[c, q]]
+                slot_blob[c, q] = di[j]
+                slot_dist[c, q] = abs(rel[c, j])
+    return most, slot_blob, slot_dist, unit, offset, n_filled, rms
+
+
+_BALLS = types.Tuple((types.Array(types.int64, 1, "C"), types.Array(types.complex128, 1, "C")))
+
+
+@njit(_BALLS(_F8_2, _B1_1, _i8, _i8, _i8, _F8_1, _C16_2, types.boolean, _i8, _I8_1, _C16_1,
+             _C16_1, _C16_1, _F8_1, _f8, _f8, _f8, _f8, _f8, _f8, _f8), **_JIT)
+def ball_candidates(d, edge, o1, t0, t1, s, plane, projected, ball_plane, robot_plane,
+                    robot_xy, robot_unit, pix, extent, margin_m, ball_area_m2, area_lo,
+                    area_hi, max_elongation, pattern_radius_m, front_cut_m):
+    """The orange blobs (rows ``:o1`` of ``d``, ``Blobs.data``) that may be the ball, and their
+    field positions (``vision.detector.Detector._balls``' filters, in its order).
+
+    A ball blob is not cut by the border, not too elongated, of ``area_lo``..``area_hi`` times
+    a ball's area at its scale ``s`` (no size test where ``s`` <= 0), on the carpet (half
+    ``extent`` grown by ``margin_m``; none when ``extent`` is empty), off every robot top (the
+    blob on that robot's plane ``robot_plane``, within the pattern radius and behind the front
+    cut of the robot at ``robot_xy`` facing ``robot_unit``), and no team-colour blob (rows
+    ``t0:t1``) of at least 3 px and a quarter of its area lies within the pattern radius.
+    ``projected``: ``plane`` (planes, N) holds every blob on every plane (camera mode); else
+    ``plane[0]`` is the pixel-mode top view, scaled by ``1 / s`` and sized by the dots.
+    """
+    keep = np.empty(o1, np.int64)
+    xy = np.empty(o1, np.complex128)
+    n = 0
+    for i in range(o1):
+        area = d[i, 2]
+        if d[i, 3] > max_elongation or edge[i]:
+            continue
+        if s[i] > 0:
+            ratio = area / max(ball_area_m2 * s[i] * s[i], 1e-9)
+            if ratio < area_lo or ratio > area_hi:
+                continue
+        if projected:
+            p = plane[ball_plane, i]
+            if extent.shape[0] and (abs(p.real) > extent[0] + margin_m
+                                    or abs(p.imag) > extent[1] + margin_m):
+                continue
+        else:
+            inv = 1.0 / (s[i] if s[i] > 0 else 1.0)  # numpy's complex / real
+            p = complex(plane[0, i].real * inv, plane[0, i].imag * inv)
+        on_top = False
+        for r in range(robot_xy.shape[0]):
+            top = (plane[robot_plane[r], i] if projected else p) - robot_xy[r]
+            if abs(top) < pattern_radius_m and (top * np.conj(robot_unit[r])).real < front_cut_m:
+                on_top = True
+                break
+        if on_top:
+            continue
+        near = False
+        for t in range(t0, t1):
+            if d[t, 2] < 3:
+                continue
+            if projected:
+                reach = pattern_radius_m * s[i]
+            else:
+                reach = math.sqrt(d[t, 2] / math.pi) * (pattern_radius_m / CENTRE_RADIUS_M)
+            if abs(pix[i] - pix[t]) < reach and d[t, 2] >= 0.25 * area:
+                near = True
+                break
+        if near:
+            continue
+        keep[n], xy[n] = i, p
+        n += 1
+    return keep[:n].copy(), xy[:n].copy()
+
+
+_WINDOW_BLOBS = types.Tuple((types.Array(types.float64, 2, "C"), types.Array(types.int64, 1, "C"),
+                             types.Array(types.boolean, 1, "C")))
+
+
+@njit(_WINDOW_BLOBS(_F8_2, _I8_1, _I8_2, _I8_1, _i8, _i8), **_JIT)
+def window_blobs(d, cls, windows, rows, width, height):
+    """The blobs of a window mosaic (rows of ``Blobs.data``, mosaic pixels; window k of
+    ``windows`` (x0, y0, x1, y1, ends excluded) at mosaic row ``rows[k]``, column 0) in image
+    pixels, without those cut by a window side that is not the image's, each blob seen by two
+    overlapping windows once (the first: same class, centroids within 1 px), and which touch
+    the image border (``vision.detector.Detector._window_blobs``)."""
+    n, n_win = d.shape[0], windows.shape[0]
+    out = np.empty((n, 8))
+    label = np.empty(n, np.int64)
+    m = 0
+    for i in range(n):
+        k = 0  # the last window starting at or above the blob (rows ascend)
+        while k + 1 < n_win and rows[k + 1] <= d[i, 1]:
+            k += 1
+        x0, y0, x1, y1 = windows[k, 0], windows[k, 1], windows[k, 2], windows[k, 3]
+        r = rows[k]
+        if ((x0 > 0 and d[i, 4] <= 0) or (y0 > 0 and d[i, 5] <= r)
+                or (x1 < width and d[i, 6] >= x1 - x0 - 1)
+                or (y1 < height and d[i, 7] >= r + y1 - y0 - 1)):
+            continue
+        for c in range(8):
+            out[m, c] = d[i, c]
+        for c in (0, 4, 6):
+            out[m, c] += x0
+        for c in (1, 5, 7):
+            out[m, c] += y0 - r
+        label[m] = cls[i]
+        m += 1
+    overlap = False
+    for a in range(n_win):
+        for b in range(a + 1, n_win):
+            if (windows[a, 0] < windows[b, 2] and windows[b, 0] < windows[a, 2]
+                    and windows[a, 1] < windows[b, 3] and windows[b, 1] < windows[a, 3]):
+                overlap = True
+    keep = np.ones(m, np.bool_)
+    if overlap:  # a blob inside two overlapping windows appears twice
+        for j in range(m):
+            for i in range(j):
+                if (label[i] == label[j] and abs(out[i, 0] - out[j, 0]) < 1.0
+                        and abs(out[i, 1] - out[j, 1]) < 1.0):
+                    keep[j] = False
+                    break
+    n_out = 0
+    for j in range(m):
+        n_out += keep[j]
+    res = np.empty((n_out, 8))
+    res_label = np.empty(n_out, np.int64)
+    border = np.empty(n_out, np.bool_)
+    q = 0
+    for j in range(m):
+        if keep[j]:
+            res[q] = out[j]
+            res_label[q] = label[j]
+            border[q] = (out[j, 4] <= 0 or out[j, 5] <= 0 or out[j, 6] >= width - 1
+                         or out[j, 7] >= height - 1)
+            q += 1
+    return res, res_label, border

@@ -25,7 +25,7 @@ from core.keys import TeamKeys
 from host.config import load_stack
 from host.process import StopFlag, bus_line, check_duration, say, stack_keys
 from host.record_cmd import recording
-from host.runtime import run_paced
+from host.runtime import freeze_heap, run_paced
 from host.ui_cmd import UiProcess, with_fixed_listen
 from host.wall_clock import WallStampedBus
 from radio.node import load_key
@@ -123,6 +123,7 @@ def serve_sim(args: argparse.Namespace) -> int:
                          f"auth tag required by {signed}; bus {bus_line(bus_cfg)}")
         if not args.headless:
             owned.enter_context(UiProcess(args, bus_cfg, "sim serve"))
+        freeze_heap()   # numba's objects (the sim's compiled kernels) out of the loop's GC scans
         run_paced(tick, PACE_NS, clock, stop)
         fw = {k: v for k, v in world.packet_counts().items() if v}
     say("sim serve", f"stopped ({stop.signal_name or 'duration'}) at sim time "

@@ -145,14 +145,22 @@ class CameraModel(ABC):
         Returns field (x, y) in metres, (N, 2); NaN where the ray points away from the plane.
         """
         px = _as_points(pixels, 2, "pixels")
-        xn = self._pixels_to_normalised(px)
-        rays = np.concatenate([xn, np.ones((len(xn), 1))], axis=1) @ self.rotation
-        origin = self.position_m
-        h = np.broadcast_to(np.asarray(height_m, dtype=float), (len(px),))
+        rot = self.rotation
+        # a few whole-array steps: the detector calls this once a frame for ~100 blobs, where
+        # each numpy call's overhead counts more than its arithmetic
+        rays = self._pixels_to_normalised(px) @ rot[:2]
+        rays += rot[2]
+        origin = -self.translation_m @ rot  # the camera centre, -R^T t
+        h = np.asarray(height_m, dtype=float)
+        if h.ndim:
+            h = np.broadcast_to(h, (len(px),))
         with np.errstate(divide="ignore", invalid="ignore"):
             s = (h - origin[2]) / rays[:, 2]
-        s = np.where(s > 0, s, np.nan)
-        return origin[:2] + s[:, None] * rays[:, :2]
+        s[~(s > 0)] = np.nan
+        out = rays[:, :2]
+        out *= s[:, None]
+        out += origin[:2]
+        return out
 
     def contains(self, pixels, margin_px: float = 0.0) -> np.ndarray:
         """True where pixels (N, 2) lie inside the image shrunk by ``margin_px``."""
@@ -200,8 +208,9 @@ class SslCamera(CameraModel):
 
     def _pixels_to_normalised(self, px: np.ndarray) -> np.ndarray:
         xd = (px - self.principal_point) / self.focal_length
-        r2 = (xd * xd).sum(axis=1)
-        return xd * (1.0 + self.distortion * r2)[:, None]
+        x, y = xd[:, 0], xd[:, 1]
+        xd *= (1.0 + self.distortion * (x * x + y * y))[:, None]
+        return xd
 
     def to_ssl(self) -> dict[str, float | int]:
         """The SSL_GeometryCameraCalibration fields (mm) of this camera."""

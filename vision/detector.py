@@ -36,7 +36,7 @@ import numpy as np
 from msgspec import Meta
 
 from core import patterns
-from core.camera import CameraModel, parse_calibration
+from core.camera import CameraModel, SslCamera, parse_calibration
 from core.config import KeyedError, Section
 from core.errors import UserError
 from core.geometry import FieldGeometry
@@ -46,10 +46,6 @@ from vision.blobs import (
     AREA,
     ELONGATION,
     EMPTY,
-    X0,
-    X1,
-    Y0,
-    Y1,
     Blobs,
     U,
     V,
@@ -176,6 +172,10 @@ class Detector:
             centre = camera.position_m
             self._ray_origin = complex(centre[0], centre[1])
             self._plane_ratio = (self._planes_arr - centre[2]) / (self._planes[0] - centre[2])
+        self._ssl_params = None  # what ``vision.kernels.ssl_image_to_field`` needs, once
+        if isinstance(camera, SslCamera):
+            self._ssl_params = (camera.focal_length, *camera.principal_point.tolist(),
+                                camera.distortion, camera.rotation, camera.position_m)
         team_plane = [self._planes.index(float(robot_h[t])) for t in TEAMS]
         self._team_plane = np.array(team_plane)
         self._ball_plane = self._planes.index(float(self.heights.ball_height_m))
@@ -260,7 +260,7 @@ class Detector:
         """Blobs of every blob class in the whole frame: (blobs, class, cut by the border)."""
         table, scratch = self._table, self._scratch
         b, cls = self._class_blobs(table.classify(image, scratch))
-        return b, cls, _on_border(b.data, image.shape[1], image.shape[0])
+        return b, cls, kernels().on_border(b.data, image.shape[1], image.shape[0])
 
     def _class_blobs(self, bits: np.ndarray, orange_rows=None) -> tuple[Blobs, np.ndarray]:
         """Blobs of every blob class of a classified image, grouped by class; orange only in
@@ -360,6 +360,13 @@ class Detector:
                           np.array([32 / (w - 1), 24 / (h - 1)]))
         return self._maps
 
+    def _image_to_field(self, px: np.ndarray, height_m: float) -> np.ndarray:
+        """``self.camera.image_to_field`` of pixels (N, 2) on one plane; compiled for an
+        ``SslCamera`` (the league's model), whose few parameters a kernel takes directly."""
+        if self._ssl_params is None:
+            return self.camera.image_to_field(px, height_m)
+        return kernels().ssl_image_to_field(px, *self._ssl_params, height_m)
+
     def _grid_index(self, px: np.ndarray) -> np.ndarray:
         """Flat index of the nearest node of the ``_local_maps`` grids of pixels (N, 2) (NaN
         pixels come in finite)."""
@@ -430,13 +437,12 @@ class Detector:
         if self.camera is not None:
             # every blob on every plane: one projection onto the lowest plane, then along each
             # ray to the others (a ray that misses the planes: far off)
-            xy = self.camera.image_to_field(d[:, U:V + 1], self._planes[0])
-            xy[xy != xy] = 1e6
-            origin = self._ray_origin
-            plane = origin + (xy.view(complex)[:, 0] - origin) * self._plane_ratio[:, None]
-            node = self._grid_index(d[:, U:V + 1])
-            scale = self._local_maps()[1].reshape(len(self._planes), -1)[
-                self._class_plane[cls], node]
+            uv = d[:, U:V + 1]
+            maps = self._local_maps()
+            plane, node, scale = kernels().blob_planes(
+                uv, self._image_to_field(uv, self._planes[0]), self._ray_origin,
+                self._plane_ratio, maps[3], cls, self._class_plane,
+                maps[1].reshape(len(self._planes), -1))
         else:
             # pixel mode: a top view, +x along u, +y against v, origin at the image centre
             h, w = image.shape[:2]
@@ -655,11 +661,6 @@ def _strongest_apart(xy: np.ndarray, identity: np.ndarray, conf: np.ndarray,
             kept.append(a)
             blocked |= clash[a]
     return cand[kept]
-
-
-def _on_border(d: np.ndarray, w: int, h: int) -> np.ndarray:
-    """Which blobs (rows of ``Blobs.data``) touch the border of a w x h image."""
-    return ((d[:, X0:Y0 + 1] <= 0) | (d[:, X1:Y1 + 1] >= (w - 1, h - 1))).any(axis=1)
 
 
 # --- tracks ---------------------------------------------------------------------------------

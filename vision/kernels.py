@@ -409,3 +409,66 @@ def window_blobs(d, cls, windows, rows, width, height):
                          or out[j, 7] >= height - 1)
             q += 1
     return res, res_label, border
+
+
+_PLANES = types.Tuple((types.Array(types.complex128, 2, "C"), types.Array(types.int64, 1, "C"),
+                       types.Array(types.float64, 1, "C")))
+
+
+@njit(_PLANES(_F8_2, _F8_2, types.complex128, _F8_1, _F8_1, _I8_1, _I8_1, _F8_2), **_JIT)
+def blob_planes(uv, xy, origin, plane_ratio, grid_inv, cls, class_plane, scales):
+    """Every blob on every plane, its node of the detector's 33 x 25 grids and its image scale
+    (``vision.detector.Detector._interpret``, camera mode).
+
+    ``xy`` (N, 2): the blobs' pixels ``uv`` (N, 2) projected on the lowest plane (NaN: a ray
+    that misses it, put far off at 1e6); blob i on plane k is ``origin + (xy_i - origin) *
+    plane_ratio[k]`` (along its ray). Its node: the grid node nearest its pixel (``grid_inv``:
+    nodes per pixel along u and v); its scale: ``scales[class_plane[cls[i]], node]``.
+    """
+    n, p = uv.shape[0], plane_ratio.shape[0]
+    plane = np.empty((p, n), np.complex128)
+    node = np.empty(n, np.int64)
+    scale = np.empty(n, np.float64)
+    for i in range(n):
+        x, y = xy[i, 0], xy[i, 1]
+        z = complex(x if x == x else 1e6, y if y == y else 1e6) - origin
+        for k in range(p):
+            plane[k, i] = origin + z * complex(plane_ratio[k], 0.0)
+        gu = int(min(max(uv[i, 0] * grid_inv[0] + 0.5, 0.0), 32.0))
+        gv = int(min(max(uv[i, 1] * grid_inv[1] + 0.5, 0.0), 24.0))
+        node[i] = gu + 33 * gv
+        scale[i] = scales[class_plane[cls[i]], node[i]]
+    return plane, node, scale
+
+
+@njit(types.Array(types.boolean, 1, "C")(_F8_2, _f8, _f8), **_JIT)
+def on_border(d, width, height):
+    """Which blobs (rows of ``Blobs.data``) touch the border of a ``width`` x ``height``
+    image."""
+    out = np.empty(d.shape[0], np.bool_)
+    for i in range(d.shape[0]):
+        out[i] = (d[i, 4] <= 0 or d[i, 5] <= 0 or d[i, 6] >= width - 1
+                  or d[i, 7] >= height - 1)
+    return out
+
+
+@njit(types.Array(types.float64, 2, "C")(_F8_2, _f8, _f8, _f8, _f8, _F8_2, _F8_1, _f8), **_JIT)
+def ssl_image_to_field(uv, focal_length, ppx, ppy, distortion, rotation, origin, height_m):
+    """``core.camera.SslCamera.image_to_field`` of pixels ``uv`` (N, 2) on one plane, pixel by
+    pixel (the same arithmetic; NaN where the ray does not reach the plane): for the ~100
+    blobs of a frame the numpy form's dozen whole-array calls cost more than their work."""
+    n = uv.shape[0]
+    out = np.empty((n, 2), np.float64)
+    for i in range(n):
+        x = (uv[i, 0] - ppx) / focal_length
+        y = (uv[i, 1] - ppy) / focal_length
+        c = 1.0 + distortion * (x * x + y * y)
+        x, y = x * c, y * c
+        rz = x * rotation[0, 2] + y * rotation[1, 2] + rotation[2, 2]
+        s = (height_m - origin[2]) / rz if rz != 0.0 else math.nan
+        if not s > 0:
+            out[i, 0] = out[i, 1] = math.nan
+            continue
+        out[i, 0] = origin[0] + s * (x * rotation[0, 0] + y * rotation[1, 0] + rotation[2, 0])
+        out[i, 1] = origin[1] + s * (x * rotation[0, 1] + y * rotation[1, 1] + rotation[2, 1])
+    return out

@@ -371,3 +371,28 @@ def test_detector_config_bounds_name_the_key(item, text):
     from core.config import ConfigError, load
     with pytest.raises(ConfigError, match=text):
         load(DetectorConfig, [], [item])
+
+
+@settings(max_examples=40, deadline=None, derandomize=True)
+@given(st.floats(-0.3, 0.3), st.floats(-0.6, 0.6), st.floats(-3.2, 3.2),
+       st.floats(-2e-6, 2e-6), st.floats(-0.1, 0.4))
+def test_compiled_ssl_projection_is_the_camera_models(tilt_x, tilt_y, yaw, distortion, height_m):
+    """``vision.kernels.ssl_image_to_field`` (the detector's path for an ``SslCamera``) gives
+    ``SslCamera.image_to_field``: same points, same NaN for rays that miss the plane (a camera
+    tilted up to 0.6 rad sees the horizon in a wide image; k < 0 folds the outer pixels)."""
+    from core.camera import SslCamera, matrix_to_quaternion
+    from vision.jit import kernels
+
+    rot = cv2.Rodrigues(np.array([math.pi + tilt_x, tilt_y, 0.0]))[0] @ cv2.Rodrigues(
+        np.array([0.0, 0.0, yaw]))[0]
+    t_mm = -rot @ np.array([0.3, -0.2, 4.0]) * 1000
+    cam = SslCamera(camera_id=0, focal_length=300.0, principal_point_x=390.0,
+                    principal_point_y=290.0, distortion=distortion,
+                    **dict(zip(("q0", "q1", "q2", "q3"), matrix_to_quaternion(rot), strict=True)),
+                    **dict(zip(("tx", "ty", "tz"), t_mm.tolist(), strict=True)))
+    uv = np.random.default_rng(0).uniform(-400, 1200, (300, 2))
+    want = cam.image_to_field(uv, height_m)
+    got = kernels().ssl_image_to_field(uv, cam.focal_length, *cam.principal_point.tolist(),
+                                       cam.distortion, cam.rotation, cam.position_m, height_m)
+    assert np.array_equal(np.isnan(got), np.isnan(want))
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)

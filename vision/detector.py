@@ -379,14 +379,8 @@ class Detector:
 
     def _colour_at(self, image: np.ndarray, px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Normalised BGR (N, 3), the 3 x 3 mean at finite pixels (N, 2), and which lie inside."""
-        h, w = image.shape[:2]
-        ok = (px[:, 0] >= 1) & (px[:, 0] <= w - 2) & (px[:, 1] >= 1) & (px[:, 1] <= h - 2)
-        uv = np.minimum(np.maximum(np.rint(px), 1), (w - 2, h - 2)).astype(int)
-        u, v = uv[:, 0], uv[:, 1]
-        patch = image[v[:, None, None] + _NEIGHBOURS[:, None], u[:, None, None] + _NEIGHBOURS]
-        mean = patch.reshape(len(px), 9, 3).sum(axis=1, dtype=np.float32) / 9
         ty, tx = self._table.tile_index
-        return mean * self._gains[ty[v], tx[u]], ok
+        return kernels().colour_at(image, px, self._gains, ty, tx)
 
     def _sample_id_colour(self, image: np.ndarray, px: np.ndarray) -> np.ndarray:
         """Pink (0) / green (1) / unknown (-1) read at pixels (N, 2) where a dot was not found."""

@@ -472,3 +472,32 @@ def ssl_image_to_field(uv, focal_length, ppx, ppy, distortion, rotation, origin,
         out[i, 0] = origin[0] + s * (x * rotation[0, 0] + y * rotation[1, 0] + rotation[2, 0])
         out[i, 1] = origin[1] + s * (x * rotation[0, 1] + y * rotation[1, 1] + rotation[2, 1])
     return out
+
+
+_COLOUR_AT = types.Tuple((types.Array(types.float32, 2, "C"), types.Array(types.boolean, 1, "C")))
+
+
+@njit(_COLOUR_AT(_array(types.uint8, 3), _F8_2, _array(types.float32, 3), _I8_1, _I8_1),
+      **_JIT)
+def colour_at(image, px, gains, tile_row, tile_col):
+    """``vision.detector.Detector._colour_at``: the 3 x 3 mean BGR (float32) around the
+    nearest pixel of each of ``px`` (N, 2, finite; clamped one pixel inside the image) times
+    its lighting tile's ``gains`` (``tile_row`` of every image row, ``tile_col`` of every
+    column), and which of ``px`` lie at least one pixel inside."""
+    h, w = image.shape[0], image.shape[1]
+    n = px.shape[0]
+    out = np.empty((n, 3), np.float32)
+    ok = np.empty(n, np.bool_)
+    nine = np.float32(9.0)
+    for i in range(n):
+        x, y = px[i, 0], px[i, 1]
+        ok[i] = x >= 1 and x <= w - 2 and y >= 1 and y <= h - 2
+        u = int(min(max(np.rint(x), 1.0), w - 2.0))
+        v = int(min(max(np.rint(y), 1.0), h - 2.0))
+        for c in range(3):
+            total = 0
+            for dv in range(-1, 2):
+                for du in range(-1, 2):
+                    total += image[v + dv, u + du, c]
+            out[i, c] = np.float32(total) / nine * gains[tile_row[v], tile_col[u], c]
+    return out, ok

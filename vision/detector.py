@@ -508,8 +508,8 @@ class Detector:
             h, w = image.shape[:2]
             origin = np.conj(origin_px - complex((w - 1) / 2, (h - 1) / 2)) / s_all
             fit_scale = np.full(len(g), s_all)
-        keep = _strongest_apart(origin, np.where(ids >= 0, team * 16 + ids, -1), conf,
-                                cfg.duplicate_distance_m)
+        keep = kernels().strongest_apart(origin, np.where(ids >= 0, team * 16 + ids, -1),
+                                         conf, cfg.duplicate_distance_m)
         if len(keep) == 0:
             return _NO_ROBOTS
         ci, hp, offset = ci[keep], hp[keep], offset[g[keep]]
@@ -634,27 +634,6 @@ class _Found:
             keys.append(("ball",))
             table[n, [4, 5, 7]] = ball_px[0].real, ball_px[0].imag, ball_scale[0]
         return _Found(msgs, balls, keys, table[:, [4, 5, 7]])
-
-
-def _strongest_apart(xy: np.ndarray, identity: np.ndarray, conf: np.ndarray,
-                     distance_m: float) -> np.ndarray:
-    """Indices of the candidates (positions complex x + iy) kept, best first: a candidate with
-    a valid identity (>= 0) is dropped when a better one kept has the same identity or lies
-    within ``distance_m``."""
-    cand = (identity >= 0).nonzero()[0]
-    cand = cand[(-conf[cand]).argsort(kind="stable")]
-    p = xy[cand]
-    clash = (np.abs(p[:, None] - p) < distance_m) | (identity[cand, None] == identity[cand])
-    np.fill_diagonal(clash, False)
-    if not clash.any():
-        return cand
-    blocked = np.zeros(len(cand), bool)
-    kept = []
-    for a in range(len(cand)):  # greedy, best first; only where some pair clashes
-        if not blocked[a]:
-            kept.append(a)
-            blocked |= clash[a]
-    return cand[kept]
 
 
 # --- tracks ---------------------------------------------------------------------------------

@@ -501,3 +501,23 @@ def colour_at(image, px, gains, tile_row, tile_col):
                     total += image[v + dv, u + du, c]
             out[i, c] = np.float32(total) / nine * gains[tile_row[v], tile_col[u], c]
     return out, ok
+
+
+@njit(types.Array(types.int64, 1, "C")(_C16_1, _I8_1, _F8_1, _f8), **_JIT)
+def strongest_apart(xy, identity, conf, distance_m):
+    """Indices of the candidates (positions complex x + iy) kept, best first: a candidate with
+    a valid identity (>= 0) is dropped when a better one kept has the same identity or lies
+    within ``distance_m`` (greedy, by falling confidence; equal ones in index order)."""
+    cand = np.flatnonzero(identity >= 0)
+    cand = cand[np.argsort(-conf[cand], kind="mergesort")]
+    kept = np.empty(len(cand), np.int64)
+    n = 0
+    for a in cand:
+        for j in range(n):
+            b = kept[j]
+            if abs(xy[a] - xy[b]) < distance_m or identity[a] == identity[b]:
+                break
+        else:
+            kept[n] = a
+            n += 1
+    return kept[:n].copy()

@@ -512,16 +512,13 @@ class Detector:
                                          conf, cfg.duplicate_distance_m)
         if len(keep) == 0:
             return _NO_ROBOTS
-        ci, hp, offset = ci[keep], hp[keep], offset[g[keep]]
-        if scale is not None:  # the origin's pixel: the centre's, moved by the fit offset
-            j = self._local_maps()[2].reshape(len(self._planes), -1, 2)[hp, node[ci]]
-            origin_px = pix[ci] + j[:, 0] * offset.real + j[:, 1] * offset.imag
-        else:
-            origin_px = origin_px[keep]
-        theta = np.angle(unit[keep])
-        return _Robots(team[keep], ids[keep], origin[keep], unit[keep],
-                       np.where(theta > -math.pi, theta, math.pi), np.minimum(conf[keep], 1.0),
-                       origin_px, self._planes_arr[hp], fit_scale[keep])
+        projected = scale is not None
+        table = kernels().robot_table(
+            keep, ci, hp, node if projected else _NO_INDEX, offset[g], pix,
+            self._local_maps()[2].reshape(len(self._planes), -1, 2) if projected else _NO_JAC,
+            unit, origin, conf, fit_scale, self._planes_arr,
+            _NO_PIXELS if projected else origin_px, projected)
+        return _Robots(team[keep], ids[keep], origin[keep], unit[keep], table)
 
     def _read_missing(self, image, colours, unit, origin, zc, hp, centre_px, s) -> np.ndarray:
         """Slot colours with the slots that had no dot read from the image at their pixel."""
@@ -579,23 +576,25 @@ class Detector:
 
 class _Robots(NamedTuple):
     """The robots of one frame, as arrays: team index, id, field position and heading (complex
-    x + iy and unit e^(i theta)), heading (rad), confidence, pattern-origin pixel (u + iv),
-    height and image scale (px per m)."""
+    x + iy and unit e^(i theta)), and their message rows (``vision.kernels.robot_table``:
+    x, y, theta, confidence, pattern-origin pixel u, v, height, image scale in px per m)."""
 
     team: np.ndarray
     ids: np.ndarray
     xy: np.ndarray
     unit: np.ndarray
-    theta: np.ndarray
-    conf: np.ndarray
-    pixel: np.ndarray
-    z: np.ndarray
-    scale: np.ndarray
+    table: np.ndarray
+
+    @property
+    def scale(self) -> np.ndarray:
+        return self.table[:, 7]
 
 
 _NO_ROBOTS = _Robots(np.zeros(0, int), np.zeros(0, int), np.zeros(0, complex),
-                     np.zeros(0, complex), np.zeros(0), np.zeros(0), np.zeros(0, complex),
-                     np.zeros(0), np.zeros(0))
+                     np.zeros(0, complex), np.zeros((0, 8)))
+_NO_INDEX = np.zeros(0, np.int64)
+_NO_JAC = np.zeros((1, 1, 2), complex)
+_NO_PIXELS = np.zeros(0, complex)
 _NO_BLOBS = (EMPTY, np.zeros(0, np.int64), np.zeros(0, bool))
 
 
@@ -614,10 +613,7 @@ class _Found:
         """The messages, built in one pass over plain lists."""
         r = robots
         n = len(r.ids)
-        table = np.empty((n + (ball_xy is not None), 8))
-        for k, column in enumerate((r.xy.real, r.xy.imag, r.theta, r.conf, r.pixel.real,
-                                    r.pixel.imag, r.z, r.scale)):
-            table[:n, k] = column
+        table = r.table if ball_xy is None else np.concatenate([r.table, np.empty((1, 8))])
         teams = [TEAMS[t] for t in r.team.tolist()]
         ids = r.ids.tolist()
         msgs = tuple(DetectedRobot(team=t, robot_id=i, x_m=x, y_m=y, theta_rad=th, confidence=c,

@@ -521,3 +521,35 @@ def strongest_apart(xy, identity, conf, distance_m):
             kept[n] = a
             n += 1
     return kept[:n].copy()
+
+
+@njit(types.Array(types.float64, 2, "C")(
+    _I8_1, _I8_1, _I8_1, _I8_1, _C16_1, _C16_1, _array(types.complex128, 3), _C16_1, _C16_1,
+    _F8_1, _F8_1, _F8_1, _C16_1, types.boolean), **_JIT)
+def robot_table(keep, ci, hp, node, offset, pix, jac, unit, origin, conf, fit_scale, planes,
+                origin_px, projected):
+    """The rows (x, y, theta, confidence, pixel u, v, height, scale) of the robots kept
+    (``keep`` indexes the fitted candidates: centre blob ``ci``, plane ``hp``, heading
+    ``unit``, position ``origin``, fit ``offset`` from the centre, ``conf``, ``fit_scale``).
+
+    The pattern origin's pixel: with a camera (``projected``) the centre's pixel ``pix`` moved
+    by the offset along the local derivatives ``jac[plane, node of the centre]`` (pixels per m
+    along field x and y); in pixel mode ``origin_px`` as given. Headings in (-pi, pi].
+    """
+    out = np.empty((keep.shape[0], 8), np.float64)
+    for r in range(keep.shape[0]):
+        k = keep[r]
+        c, h = ci[k], hp[k]
+        if projected:
+            off = offset[k]
+            j = jac[h, node[c]]
+            px = pix[c] + j[0] * complex(off.real, 0.0) + j[1] * complex(off.imag, 0.0)
+        else:
+            px = origin_px[k]
+        theta = math.atan2(unit[k].imag, unit[k].real)
+        out[r, 0], out[r, 1] = origin[k].real, origin[k].imag
+        out[r, 2] = theta if theta > -math.pi else math.pi
+        out[r, 3] = min(conf[k], 1.0)
+        out[r, 4], out[r, 5] = px.real, px.imag
+        out[r, 6], out[r, 7] = planes[h], fit_scale[k]
+    return out

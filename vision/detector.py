@@ -448,20 +448,16 @@ class Detector:
     def _robots(self, d, cls, edge, starts, pix, plane, scale, node, image) -> _Robots:
         cfg = self.cfg
         t0, t1 = starts[_BLUE], starts[_PINK]  # team colours, then id dots to the end
-        el, area = d[:, ELONGATION], d[:, AREA]
-        ok = (el[t0:t1] <= cfg.max_elongation) & ~edge[t0:t1]
-        if scale is not None:  # a centre dot's size at that place
-            ratio_all = area[t0:t1] / np.maximum(_CENTRE_AREA * scale[t0:t1] ** 2, 1e-9)
-            ok &= (ratio_all >= cfg.centre_area_range[0]) & (ratio_all <= cfg.centre_area_range[1])
-        ci = ok.nonzero()[0] + t0
-        di = (el[t1:] <= cfg.max_elongation).nonzero()[0] + t1
+        area = d[:, AREA]
+        # centres (with a camera: of a centre dot's size at that place) and id dots
+        ci, di, s, ratio = kernels().centres_and_dots(
+            d, edge, t0, t1, scale if scale is not None else _NO_SCALE, cfg.max_elongation,
+            _CENTRE_AREA, *cfg.centre_area_range)
         if len(ci) == 0 or len(di) < 3:
             return _NO_ROBOTS
         team = cls[ci] - _BLUE  # 0 blue, 1 yellow
         hp = self._team_plane[team]
         if scale is not None:
-            s = scale[ci]
-            ratio = ratio_all[ci - t0]
             zc = plane[hp, ci]
         else:  # the scale from the centre dot's own size
             s = np.sqrt(area[ci] / math.pi) / _R_CENTRE
@@ -593,6 +589,7 @@ class _Robots(NamedTuple):
 _NO_ROBOTS = _Robots(np.zeros(0, int), np.zeros(0, int), np.zeros(0, complex),
                      np.zeros(0, complex), np.zeros((0, 8)))
 _NO_INDEX = np.zeros(0, np.int64)
+_NO_SCALE = np.zeros(0)
 _NO_JAC = np.zeros((1, 1, 2), complex)
 _NO_PIXELS = np.zeros(0, complex)
 _NO_BLOBS = (EMPTY, np.zeros(0, np.int64), np.zeros(0, bool))

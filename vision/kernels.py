@@ -553,3 +553,41 @@ def robot_table(keep, ci, hp, node, offset, pix, jac, unit, origin, conf, fit_sc
         out[r, 4], out[r, 5] = px.real, px.imag
         out[r, 6], out[r, 7] = planes[h], fit_scale[k]
     return out
+
+
+_CENTRES = types.Tuple((types.Array(types.int64, 1, "C"), types.Array(types.int64, 1, "C"),
+                        types.Array(types.float64, 1, "C"), types.Array(types.float64, 1, "C")))
+
+
+@njit(_CENTRES(_F8_2, _B1_1, _i8, _i8, _F8_1, _f8, _f8, _f8, _f8), **_JIT)
+def centres_and_dots(d, edge, t0, t1, scale, max_elongation, centre_area_m2, area_lo,
+                     area_hi):
+    """The pattern-centre candidates among the team-colour blobs (rows ``t0:t1`` of ``d``,
+    ``Blobs.data``) and the id-dot candidates (rows ``t1:``): their rows, and per centre its
+    image ``scale`` and area ratio to a centre dot's there.
+
+    A centre is not cut by the border, not too elongated and, where ``scale`` is given (camera
+    mode; empty in pixel mode: scale and ratio 0), of ``area_lo``..``area_hi`` times a centre
+    dot's area ``centre_area_m2`` at its scale; a dot only not too elongated."""
+    ci = np.empty(t1 - t0, np.int64)
+    s = np.zeros(t1 - t0, np.float64)
+    ratio = np.zeros(t1 - t0, np.float64)
+    n = 0
+    sized = scale.shape[0] > 0
+    for i in range(t0, t1):
+        if not d[i, 3] <= max_elongation or edge[i]:
+            continue
+        if sized:
+            r = d[i, 2] / max(centre_area_m2 * (scale[i] * scale[i]), 1e-9)
+            if not (r >= area_lo and r <= area_hi):
+                continue
+            ratio[n], s[n] = r, scale[i]
+        ci[n] = i
+        n += 1
+    di = np.empty(d.shape[0] - t1, np.int64)
+    m = 0
+    for i in range(t1, d.shape[0]):
+        if d[i, 3] <= max_elongation:
+            di[m] = i
+            m += 1
+    return ci[:n].copy(), di[:m].copy(), s[:n].copy(), ratio[:n].copy()

@@ -191,22 +191,15 @@ def push_out(points, owner, obs: Obstacles, extra_m: float, passes: int = 4) -> 
     lo = keep.box[[0, 2]] + lim
     hi = keep.box[[1, 3]] - lim
     zero = np.zeros(1)
-    kinds = [(kind, kind.mask[owner] & kind.resting()[None, :]) for kind in obs.kinds
-             if kind.count and not isinstance(kind, KeepIn)]
+    kinds = [kind for kind in obs.kinds if kind.count and not isinstance(kind, KeepIn)]
     for _ in range(passes):
         inside = np.minimum(np.maximum(p, lo), hi)
         moved = bool((inside != p).any())
         p = inside
-        for kind, mask in kinds:
-            pm, pq = mask.nonzero()
-            if not len(pm):
+        for kind in kinds:
+            depth = kind.rest_depth(p, owner, r, extra_m)
+            if depth is None:
                 continue
-            d = kind.rest_distance(p[pm, 0:1], p[pm, 1:2], pq, grad=False)[:, 0]
-            over = r[pm] + kind.need(pq, zero)[:, 0] + extra_m - d
-            if not (over > 0).any():
-                continue
-            depth = np.full(mask.shape, -np.inf)
-            depth[pm, pq] = over
             j = np.argmax(depth, axis=1)
             rows = (depth[np.arange(len(p)), j] > 0).nonzero()[0]
             q = j[rows]
@@ -273,14 +266,24 @@ class Candidates:
 
     @staticmethod
     def none() -> Candidates:
-        return Candidates(np.zeros(0, int), np.zeros((0, 2)), np.zeros(0), np.zeros(0),
-                          np.zeros(0, int))
+        """No candidates (one shared read-only instance)."""
+        return _NO_CANDIDATES
 
     @staticmethod
     def join(parts: list[Candidates]) -> Candidates:
         """All candidates of ``parts`` in order."""
         return Candidates(*(np.concatenate([getattr(c, f) for c in parts]) for f in
                             ("owner", "point", "switch_frac", "switch_s", "slot")))
+
+
+def _frozen(*arrays) -> list[np.ndarray]:
+    for a in arrays:
+        a.flags.writeable = False
+    return list(arrays)
+
+
+_NO_CANDIDATES = Candidates(*_frozen(np.zeros(0, int), np.zeros((0, 2)), np.zeros(0),
+                                     np.zeros(0), np.zeros(0, int)))
 
 
 @dataclass(frozen=True)
@@ -376,7 +379,7 @@ class Avoider:
         every = plans if n_checked == n else plans.take(
             np.concatenate([checked, np.arange(n, n + n_c)]))
         owners = np.concatenate([checked, cand.owner])
-        pos_all = every.positions(self.t_s)
+        pos_all = kernels().sample(every.seg.coef, self.t_s, False)[0]
         hit_all, inside = first_collision(pos_all, self.t_s, owners, obs, self.k_moving,
                                           with_start=True)
         xy_all = pos_all.transpose(0, 2, 1)               # (M, 2, K), contiguous: sampled so
@@ -408,7 +411,7 @@ class Avoider:
             first2 = solve_segments(self.solver, p0[rows], v0[rows], a0[rows],
                                     np.concatenate([goal[bad], more.point]), lim.take(rows))
             plans2, switch2 = self._two_legs(more, first2, nb, goal, lim)
-            pos2 = plans2.positions(self.t_s)
+            pos2 = kernels().sample(plans2.seg.coef, self.t_s, False)[0]
             hit2 = first_collision(pos2, self.t_s, rows, obs, self.k_moving)
             xy2 = pos2.transpose(0, 2, 1)
             if nb:

@@ -16,7 +16,7 @@ Adding a kind is one class here (and one line in ``planner.motion.build_obstacle
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 
@@ -71,6 +71,23 @@ class ObstacleKind:
         rests."""
         return self.distance(x, y, q, _NOW, grad=grad)
 
+    def rest_depth(self, p, owner, radius, extra_m: float):
+        """How far points ``p`` (P, 2) of robots ``owner`` (P,), radii ``radius`` (P,), lie
+        inside the clearance (+ ``extra_m``) of the resting obstacles they avoid (P, Q); −inf
+        where a robot does not avoid an obstacle or it does not rest. None when no point lies
+        inside any (what ``planner.avoid.push_out`` moves goals off)."""
+        mask = self.mask[owner] & self.resting()[None, :]
+        pm, pq = mask.nonzero()
+        if not len(pm):
+            return None
+        d = self.rest_distance(p[pm, 0:1], p[pm, 1:2], pq, grad=False)[:, 0]
+        over = radius[pm] + self.need(pq, _NOW)[:, 0] + extra_m - d
+        if not (over > 0).any():
+            return None
+        depth = np.full(mask.shape, -np.inf)
+        depth[pm, pq] = over
+        return depth
+
     def check(self, xy, owner, radius, first, inside) -> bool:
         """For a static kind with a compiled collision check: lower ``first`` (M,) to the first
         sample of plans ``xy`` (M, 2, K) of robots ``owner`` (M,), radii ``radius`` (M,), that
@@ -102,6 +119,22 @@ def _point_distance(x, y, cx, cy, grad: bool):
     return (d, *_unit(dx, dy, d)) if grad else d
 
 
+def _compiled_depth(kind: ObstacleKind, p, owner, radius, extra_m, centres, need, rects,
+                    resting):
+    """``ObstacleKind.rest_depth`` in one compiled call (``planner.kernels.rest_depth``) for
+    obstacles that rest at points ``centres`` (Q, 2) (``rects`` then has no rows) or are boxes
+    ``rects`` (Q, 4) (``centres`` has no rows)."""
+    f = np.asarray
+    depth, inside = kernels().rest_depth(f(p, float), f(owner, np.int64), f(radius, float),
+                                         extra_m, f(centres, float), f(need, float),
+                                         f(rects, float), f(kind.mask, bool),
+                                         f(resting, bool))
+    return depth if inside else None
+
+
+_NO_ROWS = np.zeros((0, 4))
+
+
 class _MovingPoints(ObstacleKind):
     """Kinds whose obstacles are points moving over time: distance = |p − centre(t)|."""
 
@@ -130,9 +163,12 @@ class Circles(_MovingPoints):
     predict_s: float
     mask: np.ndarray
 
-    def __post_init__(self) -> None:
+    @cached_property
+    def fast(self) -> np.ndarray:
+        """Which circles (Q,) move at ≥ 0.3 m/s (computed on first use: the circles of our own
+        robots are usually replaced by their plans before anything asks)."""
         v = self.vel
-        object.__setattr__(self, "fast", (v[:, 0] ** 2 + v[:, 1] ** 2) >= _STATIC_MPS**2)
+        return (v[:, 0] ** 2 + v[:, 1] ** 2) >= _STATIC_MPS**2
 
     def _centres(self, q, t_s):
         tk = np.minimum(np.asarray(t_s, float), self.predict_s)
@@ -142,10 +178,10 @@ class Circles(_MovingPoints):
         return self.fast[q]
 
     def track(self, t_s):
-        tk = np.minimum(t_s, self.predict_s)
-        centres = self.pos[:, :, None] + self.vel[:, :, None] * tk
-        grow = self.growth_mps * t_s * self.fast[:, None]
-        return centres, (self.margin_m + self.radius)[:, None] + grow, grow
+        f = np.asarray
+        return kernels().circle_tracks(f(self.pos, float), f(self.vel, float),
+                                       f(self.radius, float), self.fast, self.margin_m,
+                                       self.growth_mps, self.predict_s, f(t_s, float))
 
     def need(self, q, t_s):
         base = (self.margin_m + self.radius[q])[:, None]
@@ -162,6 +198,10 @@ class Circles(_MovingPoints):
 
     def resting(self):
         return ~self.fast
+
+    def rest_depth(self, p, owner, radius, extra_m):
+        return _compiled_depth(self, p, owner, radius, extra_m, self.pos,
+                               self.margin_m + self.radius, _NO_ROWS, ~self.fast)
 
     def without_first(self, count: int) -> Circles:
         """These circles less the first ``count`` (our own robots, when their plans replace
@@ -212,6 +252,10 @@ class Paths(_MovingPoints):
         end = self.pos[q, -1]
         return _point_distance(x, y, end[:, :1], end[:, 1:], grad)
 
+    def rest_depth(self, p, owner, radius, extra_m):
+        return _compiled_depth(self, p, owner, radius, extra_m, self.pos[:, -1],
+                               self.margin_m + self.radius, _NO_ROWS, self.resting())
+
 
 @dataclass(frozen=True)
 class Boxes(ObstacleKind):
@@ -223,14 +267,18 @@ class Boxes(ObstacleKind):
     mask: np.ndarray
 
     def distance(self, x, y, q, t_s, grad=False):
+        if not grad:
+            f = np.asarray
+            xk, yk = f(x, float), f(y, float)
+            if xk.shape != yk.shape or xk.ndim != 2:
+                xk, yk = np.broadcast_arrays(xk.reshape(len(q), -1), yk.reshape(len(q), -1))
+            return kernels().box_distance(xk, yk, f(self.rects, float), f(q, np.int64))
         x0, x1, y0, y1 = (self.rects[q, i][:, None] for i in range(4))
         lx, hx, ly, hy = x0 - x, x - x1, y0 - y, y - y1
         ex, ey = np.maximum(lx, hx), np.maximum(ly, hy)
         dx, dy = np.maximum(ex, 0.0), np.maximum(ey, 0.0)
         outside = np.sqrt(dx * dx + dy * dy)
         d = np.where(outside > 0.0, outside, np.maximum(ex, ey))
-        if not grad:
-            return d
         # outside: from the nearest point; inside: the normal of the nearest side
         ox, oy = _unit(np.where(lx > 0, -dx, dx), np.where(ly > 0, -dy, dy), outside)
         inside_x = ex >= ey
@@ -240,6 +288,10 @@ class Boxes(ObstacleKind):
 
     def need(self, q, t_s):
         return self.margin[q][:, None]
+
+    def rest_depth(self, p, owner, radius, extra_m):
+        return _compiled_depth(self, p, owner, radius, extra_m, _NO_ROWS[:, :2], self.margin,
+                               self.rects, np.ones(self.count, bool))
 
     def check(self, xy, owner, radius, first, inside) -> bool:
         kernels().box_hits(xy, owner, radius, np.asarray(self.rects, float),
@@ -383,9 +435,8 @@ class Obstacles:
         """Our robots as the paths (N, K, 2) of their plans at times ``t_s`` (K,) instead of
         constant-velocity circles (their circles are dropped): robot i avoids every other
         visible robot j along j's plan."""
-        n = len(paths)
         visible = np.asarray(visible, bool)
-        others = ~np.eye(n, dtype=bool)
+        others = _others(len(paths))
         kinds = [k.without_first(self.team) if isinstance(k, Circles) else k
                  for k in self.kinds]
         kinds.append(Paths(np.asarray(paths, float), np.asarray(t_s, float),
@@ -394,17 +445,37 @@ class Obstacles:
         return Obstacles(self.robot_radius_m, tuple(kinds))
 
 
+@lru_cache(maxsize=8)
+def _others(n: int) -> np.ndarray:
+    """(n, n): True off the diagonal (each robot avoids every other one); read-only, shared."""
+    out = ~np.eye(n, dtype=bool)
+    out.flags.writeable = False
+    return out
+
+
 def _stack_tracks(obs: Obstacles, t_s) -> Tracks | None:
     """``Obstacles.tracks`` computed."""
-    parts = [(*k.track(t_s), k.mask) for k in obs.kinds if k.count and k.moving]
-    if not parts:
+    centres, need, grow, mask = [], [], [], []
+    grows = False
+    for k in obs.kinds:
+        if k.count and k.moving:
+            c, nd, g, mk = (*k.track(t_s), k.mask)
+            centres.append(c)
+            need.append(nd)
+            grow.append(g)
+            mask.append(mk)
+            grows |= g is not None
+    if not centres:
         return None
-    centres = np.concatenate([c for c, _, _, _ in parts])                   # (Q, 2, K)
-    need = np.concatenate([nd for _, nd, _, _ in parts])                    # (Q, K)
-    grow = (None if all(g is None for _, _, g, _ in parts) else np.concatenate(
-        [np.zeros(nd.shape) if g is None else g for _, nd, g, _ in parts]))
-    reach = np.maximum.reduce(need, axis=1)[:, None] + np.maximum.reduce(obs.robot_radius_m)
-    mask = np.concatenate([mk for _, _, _, mk in parts], axis=1).astype(bool, copy=False)
-    return Tracks(centres.astype(float, copy=False), need.astype(float, copy=False), grow, mask,
-                  np.minimum.reduce(centres, axis=2) - reach,
-                  np.maximum.reduce(centres, axis=2) + reach)
+    if len(centres) > 1:
+        grow = (np.concatenate([np.zeros(nd.shape) if g is None else g for nd, g in
+                                zip(need, grow, strict=True)]) if grows else None)
+        centres, need = np.concatenate(centres), np.concatenate(need)        # (Q, 2, K), (Q, K)
+        mask = np.concatenate(mask, axis=1)
+    else:
+        centres, need, mask, grow = centres[0], need[0], mask[0], grow[0]
+    centres, need = centres.astype(float, copy=False), need.astype(float, copy=False)
+    mask = mask.astype(bool, copy=False)
+    lo, hi = kernels().track_bounds(centres, need,
+                                    float(np.maximum.reduce(obs.robot_radius_m)))
+    return Tracks(centres, need, grow, mask, lo, hi)

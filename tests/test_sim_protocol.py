@@ -363,12 +363,19 @@ def test_a_client_from_the_field_numbers_drives_sim_serve():
             client.pump(0.1)
         assert client.geometry, f"no SSL-Vision geometry from sim serve: {proc.stderr.read()}"
 
-        client.teleport(1, -2.0, 1.0, 0.785)
-        client.teleport(2, -1.0, -1.5, 0.3)
-        client.teleport(0, 1.0, 1.5, -0.5)
+        placed = {1: (-2.0, 1.0, 0.785), 2: (-1.0, -1.5, 0.3), 0: (1.0, 1.5, -0.5)}
+        for rid, pose in placed.items():
+            client.teleport(rid, *pose)
+
+        def seen_there() -> bool:
+            return all(client.seen.get(rid) and math.hypot(client.seen[rid][-1][1] - x,
+                                                           client.seen[rid][-1][2] - y) <= 0.001
+                       for rid, (x, y, _) in placed.items())
+        deadline = time.monotonic() + 5       # a loaded machine may deliver late; not a bar
         client.pump(0.4)
-        for rid, (x, y, th) in {1: (-2.0, 1.0, 0.785), 2: (-1.0, -1.5, 0.3),
-                                0: (1.0, 1.5, -0.5)}.items():
+        while not seen_there() and time.monotonic() < deadline and proc.poll() is None:
+            client.pump(0.1)
+        for rid, (x, y, th) in placed.items():
             _, mx, my, mth = client.seen[rid][-1]
             print(f"teleport robot {rid}: error {math.hypot(mx - x, my - y) * 1000:.4f} mm")
             assert math.hypot(mx - x, my - y) <= 0.001, (rid, mx, my)

@@ -67,6 +67,17 @@ def test_only_core_bus_imports_zenoh():
     assert "zenoh" in imported_modules(REPO / "core" / "bus.py")
 
 
+def test_every_kernel_module_is_compiled_by_make():
+    """``make`` compiles the modules ``host.kernels`` lists; one that imports numba and is not
+    listed would compile in the first game or test that needs it instead."""
+    from host.kernels import MODULES
+
+    numba_users = {".".join(p.relative_to(REPO).with_suffix("").parts)
+                   for package in PACKAGES for p in sources(package)
+                   if any(n.split(".")[0] == "numba" for n in imported_modules(p))}
+    assert numba_users == set(MODULES)
+
+
 def test_tests_folder_is_not_a_package():
     assert not (REPO / "tests" / "__init__.py").exists()
 

@@ -17,6 +17,7 @@ of a step is mostly per call, not per robot); each robot then has its own team a
 from __future__ import annotations
 
 import secrets
+from array import array
 from collections.abc import Callable, Mapping, Sequence
 from typing import Literal
 
@@ -26,6 +27,7 @@ from control.config import RobotConfig
 from control.pid import SIGNAL_FRAC_BITS, FixedPid, Pid, to_q
 from core import packet
 from core.clock import NS_PER_MS, NS_PER_S
+from core.jit import kernels
 
 Arithmetic = Literal["fixed", "float"]
 
@@ -39,6 +41,15 @@ _NEVER_NS = np.iinfo(np.int64).min  # watchdog deadline of a robot without a goo
 
 
 _HALF_U32 = packet.U32_MOD // 2     # host times this far apart or more count as going back
+_BYTES = (bytes, bytearray)
+_REPLAY, _STALE = 1 + REASONS.index("replay"), 1 + REASONS.index("stale")   # counter rows
+#: ``receive``'s result for each row of the counter table (the last, -1: not yet received).
+_OUTCOMES = ((True, "accepted"), *((False, r) for r in REASONS), None)
+
+
+def _int64s(n: int, value: int = 0) -> array:
+    """``n`` int64 values in an ``array`` (fixed size: numpy views share its memory)."""
+    return array("q", [value]) * n
 
 
 def safety_clamp(wheels_radps: Sequence[float], limit_radps: float) -> Sequence[float]:
@@ -110,8 +121,18 @@ class Firmware:
         shape = (n_robots, n_wheels)
         pid_cls = FixedPid if arithmetic == "fixed" else Pid
         self.pid: Pid | FixedPid = pid_cls(shape, self.config.pid)
-        self.counters: dict[str, list[int]] = {r: [0] * n_robots for r in ("accepted", *REASONS)}
+        # One row per outcome ("accepted", then REASONS), one column per robot; ``counters``
+        # names the rows (a reason the codec adds later gets an array of its own).
+        # One row per outcome ("accepted", then REASONS), one column per robot; ``counters``
+        # names the rows (a reason the codec adds later gets a row of its own).
+        table = _int64s((1 + len(REASONS)) * n_robots)
+        self._counter_table = np.frombuffer(table, dtype=np.int64).reshape(-1, n_robots)
+        rows = memoryview(table)
+        self.counters: dict[str, memoryview] = {
+            r: rows[i * n_robots:(i + 1) * n_robots] for i, r in enumerate(("accepted", *REASONS))}
         self._accepted = self.counters["accepted"]
+        self._team_id_byte = np.array([(packet.TEAM_BIT if t == "yellow" else 0) | i
+                                       for t, i in robots], dtype=np.uint8)
         self._wheel_limit_radps = float(self.config.max_wheel_speed_radps)
         # What each robot's last good packet commands, one row per robot: the wheel set points,
         # kick speed, dribbler percent, then the kick_armed, chip, dribbler and halt flags as
@@ -124,14 +145,20 @@ class Firmware:
         self.dribbler_pct = self._command[:, n_wheels + 1]
         self._measured_radps = np.zeros(shape)     # kept here by the fixed-point path only
         self.watchdog_tripped = np.ones(n_robots, dtype=bool)
-        # Per-robot scalars that ``receive`` reads and writes on every packet are Python lists:
-        # a numpy scalar read or write costs several times a list's.
-        self.last_seq: list[int] = [0] * n_robots
-        self.last_host_ms: list[int] = [0] * n_robots
-        self._have_seq = [False] * n_robots
+        # Per-robot sequence state: ``array`` objects, whose items ``receive`` reads and writes
+        # about as fast as a list's (a numpy scalar costs several times that), with numpy views
+        # of the same memory (``_np``) for the compiled loop of ``receive_all`` and the watchdog.
+        self.last_seq = _int64s(n_robots)
+        self.last_host_ms = _int64s(n_robots)
+        self._have_seq = array("b", bytes(n_robots))
         self._nonce_source = nonce_source
         self.boot_nonce = [self._draw_nonce(k) for k in range(n_robots)]
-        self._deadline_ns = [_NEVER_NS] * n_robots    # last good packet + watchdog_s
+        self._deadline_ns = _int64s(n_robots, _NEVER_NS)    # last good packet + watchdog_s
+        self._np = tuple(np.frombuffer(a, dtype=d) for a, d in (
+            (self.last_seq, np.int64), (self.last_host_ms, np.int64), (self._have_seq, np.bool_),
+            (self._deadline_ns, np.int64)))
+        self._unkeyed = all(k is None for k in keys)
+        self._kernels = kernels("control.kernels")   # loaded now, not at the first radio tick
         # What the PID tracks (the set point, or 0 while tripped or halted; for the float PID kept
         # in its own set-point row, so its step copies nothing) and the time window in which it
         # stays valid: from the last evaluation to the earliest watchdog deadline, unless a packet
@@ -198,26 +225,9 @@ class Firmware:
             return self._count(k, exc.reason)
         if pkt.team != self.teams[k] or pkt.robot_id != self.robot_ids[k]:
             return self._count(k, "address")
-        seq, host_ms = pkt.seq, pkt.host_time_ms
-        if self._have_seq[k]:
-            # Without a key a silent robot (watchdog tripped) resynchronises on any good packet:
-            # the host may have restarted its counter. With a key the host time (monotonic on
-            # the host) must never go back, which rejects recordings whatever their sequence
-            # number, and a silent robot resynchronises only on a strictly newer host time.
-            later_ms = (host_ms - self.last_host_ms[k]) % packet.U32_MOD
-            if key is not None and later_ms >= _HALF_U32:
-                return self._count(k, "stale")
-            resync = t_ns >= self._deadline_ns[k] and (key is None or later_ms > 0)
-            if not resync:
-                last = self.last_seq[k]
-                if seq == last:
-                    return self._count(k, "replay")
-                if not packet.seq_is_newer(seq, last):
-                    return self._count(k, "stale")
-        self.last_seq[k] = seq
-        self.last_host_ms[k] = host_ms
-        self._have_seq[k] = True
-        self._deadline_ns[k] = t_ns + self.watchdog_ns
+        refused = self._sequence(k, pkt.seq, pkt.host_time_ms, t_ns)
+        if refused:
+            return self._count(k, refused)
         wheels = safety_clamp(pkt.wheel_speeds_radps[: self.n_wheels], self._wheel_limit_radps)
         self._changed = True
         if pkt.halt:                           # halted: actuators off
@@ -228,9 +238,68 @@ class Firmware:
         self._accepted[k] += 1
         return True, "accepted"
 
+    def _sequence(self, k: int, seq: int, host_ms: int, t_ns: int) -> str:
+        """Robot k's check of a packet's sequence number and host time: "stale" or "replay", or
+        "" after taking them as the newest (and restarting its watchdog)."""
+        key = self.keys[k]
+        if self._have_seq[k]:
+            # Without a key a silent robot (watchdog tripped) resynchronises on any good packet:
+            # the host may have restarted its counter. With a key the host time (monotonic on
+            # the host) must never go back, which rejects recordings whatever their sequence
+            # number, and a silent robot resynchronises only on a strictly newer host time.
+            later_ms = (host_ms - self.last_host_ms[k]) % packet.U32_MOD
+            if key is not None and later_ms >= _HALF_U32:
+                return "stale"
+            resync = t_ns >= self._deadline_ns[k] and (key is None or later_ms > 0)
+            if not resync:
+                last = self.last_seq[k]
+                if seq == last:
+                    return "replay"
+                if not packet.seq_is_newer(seq, last):
+                    return "stale"
+        self.last_seq[k] = seq
+        self.last_host_ms[k] = host_ms
+        self._have_seq[k] = True
+        self._deadline_ns[k] = t_ns + self.watchdog_ns
+        return ""
+
+    def receive_all(self, robot_indices: Sequence[int], packets: Sequence[bytes],
+                    t_ns: int) -> list[tuple[bool, str]]:
+        """Offer several payloads at ``t_ns``, ``packets[i]`` to robot ``robot_indices[i]``:
+        the outcomes, counts and state of ``receive`` on each in turn.
+
+        The radio delivers one packet per robot per tick. When the robots are distinct and
+        unkeyed and every payload is a ``bytes`` of the wheel-packet size, one compiled call
+        (``control.kernels.receive_plain``) checks, sequences and stores them all; a packet it
+        does not pass goes through ``receive``, which names the reason. Anything else (a keyed
+        bank, a robot twice, another size or type) is received packet by packet.
+        """
+        if len(robot_indices) != len(packets):
+            raise ValueError(f"firmware.receive_all: {len(robot_indices)} robot indices for "
+                             f"{len(packets)} packets")
+        if (not self._unkeyed or not packets or len(set(robot_indices)) != len(packets)
+                or min(robot_indices) < 0 or max(robot_indices) >= self.n_robots):
+            return [self.receive(k, d, t_ns) for k, d in zip(robot_indices, packets, strict=True)]
+        size = packet.WHEEL_SIZE
+        if not all(type(d) in _BYTES for d in packets) or set(map(len, packets)) != {size}:
+            return [self.receive(k, d, t_ns) for k, d in zip(robot_indices, packets, strict=True)]
+        raw = np.frombuffer(b"".join(packets), dtype=np.uint8).reshape(len(packets), size)
+        crc = np.fromiter([packet.crc16_ccitt_false(d[:packet.CRC_OFFSET]) for d in packets],
+                          np.uint16, len(packets))
+        codes = np.empty(len(packets), dtype=np.int64)
+        if self._kernels.receive_plain(
+                raw, crc, np.array(robot_indices, dtype=np.intp), t_ns, self._team_id_byte,
+                *self._np, self.watchdog_ns, self._command, self._wheel_limit_radps,
+                self._counter_table, 0, _REPLAY, _STALE, codes):
+            self._changed = True
+        out = [_OUTCOMES[c] for c in codes.tolist()]
+        for i in np.flatnonzero(codes < 0).tolist():      # failed a header check: its reason
+            out[i] = self.receive(robot_indices[i], packets[i], t_ns)
+        return out
+
     def _count(self, k: int, reason: str) -> tuple[bool, str]:
         if reason not in self.counters:
-            self.counters[reason] = [0] * self.n_robots
+            self.counters[reason] = memoryview(_int64s(self.n_robots))
         self.counters[reason][k] += 1
         return reason == "accepted", reason
 
@@ -269,7 +338,7 @@ class Firmware:
     def _evaluate(self, t_ns: int) -> None:
         """Watchdog and halt at ``t_ns``: trip flags, kicker and dribbler off where tripped, the
         set point the PID tracks, and until when all of it holds (the next watchdog deadline)."""
-        deadline_ns = np.array(self._deadline_ns)
+        deadline_ns = self._np[3]
         tripped = t_ns >= deadline_ns
         self.watchdog_tripped = tripped
         if np.count_nonzero(tripped):

@@ -36,7 +36,7 @@ import numpy as np
 from msgspec import Meta
 
 from core import patterns
-from core.camera import CameraModel, parse_calibration
+from core.camera import CameraModel, SslCamera, parse_calibration
 from core.config import KeyedError, Section
 from core.errors import UserError
 from core.geometry import FieldGeometry
@@ -46,10 +46,6 @@ from vision.blobs import (
     AREA,
     ELONGATION,
     EMPTY,
-    X0,
-    X1,
-    Y0,
-    Y1,
     Blobs,
     U,
     V,
@@ -66,7 +62,8 @@ from vision.colour import (
     load_profile,
     measure_lighting,
 )
-from vision.patterns import MODEL_M, fit_sorted, read_ids
+from vision.jit import kernels
+from vision.patterns import ANCHORS, INV_SLOT_UNIT, MODEL_M, read_ids
 
 TEAMS = ("blue", "yellow")
 _ORANGE, _BLUE, _YELLOW, _PINK, _GREEN = (BLOB_CLASSES.index(c) for c in (
@@ -175,6 +172,10 @@ class Detector:
             centre = camera.position_m
             self._ray_origin = complex(centre[0], centre[1])
             self._plane_ratio = (self._planes_arr - centre[2]) / (self._planes[0] - centre[2])
+        self._ssl_params = None  # what ``vision.kernels.ssl_image_to_field`` needs, once
+        if isinstance(camera, SslCamera):
+            self._ssl_params = (camera.focal_length, *camera.principal_point.tolist(),
+                                camera.distortion, camera.rotation, camera.position_m)
         team_plane = [self._planes.index(float(robot_h[t])) for t in TEAMS]
         self._team_plane = np.array(team_plane)
         self._ball_plane = self._planes.index(float(self.heights.ball_height_m))
@@ -259,7 +260,7 @@ class Detector:
         """Blobs of every blob class in the whole frame: (blobs, class, cut by the border)."""
         table, scratch = self._table, self._scratch
         b, cls = self._class_blobs(table.classify(image, scratch))
-        return b, cls, _on_border(b.data, image.shape[1], image.shape[0])
+        return b, cls, kernels().on_border(b.data, image.shape[1], image.shape[0])
 
     def _class_blobs(self, bits: np.ndarray, orange_rows=None) -> tuple[Blobs, np.ndarray]:
         """Blobs of every blob class of a classified image, grouped by class; orange only in
@@ -326,33 +327,13 @@ class Detector:
         dropped, blobs seen by two overlapping windows kept once."""
         table, scratch = self._table, self._scratch
         h, w = image.shape[:2]
-        x0, y0, x1, y1 = windows.T
+        y0, y1 = windows[:, 1], windows[:, 3]
         rows = np.zeros(len(windows), int)
         np.cumsum(y1[:-1] - y0[:-1] + 1, out=rows[1:])
         bands = np.column_stack([rows, rows + y1 - y0])[ball].tolist()
         b, cls = self._class_blobs(table.classify_windows(image, windows, rows, scratch), bands)
-        if len(b) == 0:
-            return b, cls, np.zeros(0, bool)
-        # per window, in mosaic pixels: the sides that cut blobs (none where the image ends),
-        # and the shift of its blobs back to the image
-        info = np.zeros((len(windows), 12))
-        info[:, 0] = np.where(x0 > 0, 0, -np.inf)
-        info[:, 1] = np.where(y0 > 0, rows, -np.inf)
-        info[:, 2] = np.where(x1 < w, x1 - x0 - 1, np.inf)
-        info[:, 3] = np.where(y1 < h, rows + y1 - y0 - 1, np.inf)
-        info[:, 4 + np.array([U, X0, X1])] = x0[:, None]
-        info[:, 4 + np.array([V, Y0, Y1])] = (y0 - rows)[:, None]
-        d = b.data
-        wk = info[np.searchsorted(rows, d[:, V], "right") - 1]
-        keep = np.flatnonzero(~((d[:, X0:Y0 + 1] <= wk[:, 0:2])
-                                | (d[:, X1:Y1 + 1] >= wk[:, 2:4])).any(axis=1))
-        d, cls = d[keep] + wk[keep, 4:], cls[keep]
-        if _overlap(windows):  # a blob inside two overlapping windows appears twice
-            same = (cls[:, None] == cls) & (np.abs(d[:, None, U] - d[:, U]) < 1.0) & (
-                np.abs(d[:, None, V] - d[:, V]) < 1.0)
-            first = np.flatnonzero(~np.triu(same, 1).any(axis=0))
-            d, cls = d[first], cls[first]
-        return Blobs(d), cls, _on_border(d, w, h)
+        d, cls, border = kernels().window_blobs(b.data, cls, windows, rows, w, h)
+        return Blobs(d), cls, border
 
     # --- geometry helpers --------------------------------------------------------------------
 
@@ -379,6 +360,13 @@ class Detector:
                           np.array([32 / (w - 1), 24 / (h - 1)]))
         return self._maps
 
+    def _image_to_field(self, px: np.ndarray, height_m: float) -> np.ndarray:
+        """``self.camera.image_to_field`` of pixels (N, 2) on one plane; compiled for an
+        ``SslCamera`` (the league's model), whose few parameters a kernel takes directly."""
+        if self._ssl_params is None:
+            return self.camera.image_to_field(px, height_m)
+        return kernels().ssl_image_to_field(px, *self._ssl_params, height_m)
+
     def _grid_index(self, px: np.ndarray) -> np.ndarray:
         """Flat index of the nearest node of the ``_local_maps`` grids of pixels (N, 2) (NaN
         pixels come in finite)."""
@@ -391,14 +379,8 @@ class Detector:
 
     def _colour_at(self, image: np.ndarray, px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Normalised BGR (N, 3), the 3 x 3 mean at finite pixels (N, 2), and which lie inside."""
-        h, w = image.shape[:2]
-        ok = (px[:, 0] >= 1) & (px[:, 0] <= w - 2) & (px[:, 1] >= 1) & (px[:, 1] <= h - 2)
-        uv = np.minimum(np.maximum(np.rint(px), 1), (w - 2, h - 2)).astype(int)
-        u, v = uv[:, 0], uv[:, 1]
-        patch = image[v[:, None, None] + _NEIGHBOURS[:, None], u[:, None, None] + _NEIGHBOURS]
-        mean = patch.reshape(len(px), 9, 3).sum(axis=1, dtype=np.float32) / 9
         ty, tx = self._table.tile_index
-        return mean * self._gains[ty[v], tx[u]], ok
+        return kernels().colour_at(image, px, self._gains, ty, tx)
 
     def _sample_id_colour(self, image: np.ndarray, px: np.ndarray) -> np.ndarray:
         """Pink (0) / green (1) / unknown (-1) read at pixels (N, 2) where a dot was not found."""
@@ -449,13 +431,12 @@ class Detector:
         if self.camera is not None:
             # every blob on every plane: one projection onto the lowest plane, then along each
             # ray to the others (a ray that misses the planes: far off)
-            xy = self.camera.image_to_field(d[:, U:V + 1], self._planes[0])
-            xy[xy != xy] = 1e6
-            origin = self._ray_origin
-            plane = origin + (xy.view(complex)[:, 0] - origin) * self._plane_ratio[:, None]
-            node = self._grid_index(d[:, U:V + 1])
-            scale = self._local_maps()[1].reshape(len(self._planes), -1)[
-                self._class_plane[cls], node]
+            uv = d[:, U:V + 1]
+            maps = self._local_maps()
+            plane, node, scale = kernels().blob_planes(
+                uv, self._image_to_field(uv, self._planes[0]), self._ray_origin,
+                self._plane_ratio, maps[3], cls, self._class_plane,
+                maps[1].reshape(len(self._planes), -1))
         else:
             # pixel mode: a top view, +x along u, +y against v, origin at the image centre
             h, w = image.shape[:2]
@@ -467,62 +448,49 @@ class Detector:
     def _robots(self, d, cls, edge, starts, pix, plane, scale, node, image) -> _Robots:
         cfg = self.cfg
         t0, t1 = starts[_BLUE], starts[_PINK]  # team colours, then id dots to the end
-        el, area = d[:, ELONGATION], d[:, AREA]
-        ok = (el[t0:t1] <= cfg.max_elongation) & ~edge[t0:t1]
-        if scale is not None:  # a centre dot's size at that place
-            ratio_all = area[t0:t1] / np.maximum(_CENTRE_AREA * scale[t0:t1] ** 2, 1e-9)
-            ok &= (ratio_all >= cfg.centre_area_range[0]) & (ratio_all <= cfg.centre_area_range[1])
-        ci = ok.nonzero()[0] + t0
-        di = (el[t1:] <= cfg.max_elongation).nonzero()[0] + t1
+        area = d[:, AREA]
+        # centres (with a camera: of a centre dot's size at that place) and id dots
+        ci, di, s, ratio = kernels().centres_and_dots(
+            d, edge, t0, t1, scale if scale is not None else _NO_SCALE, cfg.max_elongation,
+            _CENTRE_AREA, *cfg.centre_area_range)
         if len(ci) == 0 or len(di) < 3:
             return _NO_ROBOTS
         team = cls[ci] - _BLUE  # 0 blue, 1 yellow
         hp = self._team_plane[team]
         if scale is not None:
-            s = scale[ci]
-            ratio = ratio_all[ci - t0]
             zc = plane[hp, ci]
-            rel = plane[hp[:, None], di] - zc[:, None]
         else:  # the scale from the centre dot's own size
             s = np.sqrt(area[ci] / math.pi) / _R_CENTRE
             ratio = None
             zc = plane[ci] / s
-            rel = (plane[di] - plane[ci, None]) / s[:, None]
-        dev = np.abs(np.abs(rel) - patterns.ID_DOT_DISTANCE_M)
-        dratio = area[di] / (_DOT_AREA * s * s)[:, None]
-        valid = (dev <= cfg.ring_tol_m) & (dratio >= cfg.dot_area_range[0]) & (
-            dratio <= cfg.dot_area_range[1])
-        # only centres with three dots on their ring can make a robot
-        n_valid = np.add.reduce(valid, axis=1)
-        if not (n_valid >= 3).any():
+        # the id dots on each centre's ring, nearest the ring first, fitted to the pattern
+        most, slot_blob, slot_dist, unit, offset, n_filled, rms = kernels().ring_fit(
+            plane if scale is not None else plane[None], hp if scale is not None
+            else np.zeros(len(ci), np.int64), ci, di, s, scale is None, area, edge,
+            patterns.ID_DOT_DISTANCE_M, cfg.ring_tol_m, _DOT_AREA, *cfg.dot_area_range,
+            cfg.max_candidates, cfg.slot_tol_m, _MODEL_Z, INV_SLOT_UNIT, ANCHORS)
+        if most < 3:  # only centres with three dots on their ring can make a robot
             return _NO_ROBOTS
-        # candidates nearest the ring first (as many columns as the most any centre has)
-        k = min(cfg.max_candidates, int(n_valid.max()))
-        order = np.where(valid, dev, np.inf).argsort(axis=1)[:, :k]  # into di
-        rows = np.arange(len(ci))[:, None]
-        dot_edge = edge[di[order]]
-        fit = fit_sorted(rel[rows, order], valid[rows, order], ~dot_edge, cfg.slot_tol_m)
-        g = ((fit.n_filled >= 3) & (fit.rms_m <= cfg.max_rms_m)).nonzero()[0]
+        g = ((n_filled >= 3) & (rms <= cfg.max_rms_m)).nonzero()[0]
         if len(g) == 0:
             return _NO_ROBOTS
-        slots = fit.slot_dot[g]  # (G, 4) into order's columns
+        slots = slot_blob[g]  # (G, 4) blob in each slot
         has = slots >= 0
-        col = np.maximum(slots, 0)
-        colours = np.where(has, cls[di[order[g[:, None], col]]] - _PINK, -1)
-        unit, origin = fit.unit[g], zc[g] + fit.offset[g]
+        colours = np.where(has, cls[np.maximum(slots, 0)] - _PINK, -1)
+        unit, origin = unit[g], zc[g] + offset[g]
+        n_filled, rms = n_filled[g], rms[g]
         team, hp, ci, s = team[g], hp[g], ci[g], s[g]
         if not has.all():
             colours = self._read_missing(image, colours, unit, origin, zc[g], hp, pix[ci], s)
         ids = read_ids(colours)
         # confidence: 4 dots or 3, the fit residual, and the centre's size
-        conf = np.where(fit.n_filled[g] == 4, 1.0, 0.7) * np.exp(
-            -0.5 * (fit.rms_m[g] / 0.008) ** 2
+        conf = np.where(n_filled == 4, 1.0, 0.7) * np.exp(
+            -0.5 * (rms / 0.008) ** 2
             - (0.0 if ratio is None else 0.25 / math.log(2) * np.log(ratio[g]) ** 2))
         fit_scale = s
         if scale is None:  # refine each robot's scale from its own dot ring
-            used = has & ~dot_edge[g[:, None], col]
-            dist = np.abs(rel[rows[g], order[g[:, None], col]])
-            mean_ring = (dist * used).sum(1) / np.maximum(used.sum(1), 1)
+            used = has & ~edge[np.maximum(slots, 0)]
+            mean_ring = (slot_dist[g] * used).sum(1) / np.maximum(used.sum(1), 1)
             fit_scale = s * np.where(used.any(1), mean_ring / patterns.ID_DOT_DISTANCE_M, 1.0)
         if len(self._tracks):
             unread = np.flatnonzero((ids < 0) & ((colours < 0).sum(axis=1) == 1))
@@ -532,24 +500,21 @@ class Detector:
                 conf[unread] *= np.where(ids[unread] >= 0, 0.5, 1.0)
         if scale is None:
             s_all = float(np.median(fit_scale[ids >= 0])) if (ids >= 0).any() else 1.0
-            origin_px = pix[ci] + s * np.conj(fit.offset[g])
+            origin_px = pix[ci] + s * np.conj(offset[g])
             h, w = image.shape[:2]
             origin = np.conj(origin_px - complex((w - 1) / 2, (h - 1) / 2)) / s_all
             fit_scale = np.full(len(g), s_all)
-        keep = _strongest_apart(origin, np.where(ids >= 0, team * 16 + ids, -1), conf,
-                                cfg.duplicate_distance_m)
+        keep = kernels().strongest_apart(origin, np.where(ids >= 0, team * 16 + ids, -1),
+                                         conf, cfg.duplicate_distance_m)
         if len(keep) == 0:
             return _NO_ROBOTS
-        ci, hp, offset = ci[keep], hp[keep], fit.offset[g[keep]]
-        if scale is not None:  # the origin's pixel: the centre's, moved by the fit offset
-            j = self._local_maps()[2].reshape(len(self._planes), -1, 2)[hp, node[ci]]
-            origin_px = pix[ci] + j[:, 0] * offset.real + j[:, 1] * offset.imag
-        else:
-            origin_px = origin_px[keep]
-        theta = np.angle(unit[keep])
-        return _Robots(team[keep], ids[keep], origin[keep], unit[keep],
-                       np.where(theta > -math.pi, theta, math.pi), np.minimum(conf[keep], 1.0),
-                       origin_px, self._planes_arr[hp], fit_scale[keep])
+        projected = scale is not None
+        table = kernels().robot_table(
+            keep, ci, hp, node if projected else _NO_INDEX, offset[g], pix,
+            self._local_maps()[2].reshape(len(self._planes), -1, 2) if projected else _NO_JAC,
+            unit, origin, conf, fit_scale, self._planes_arr,
+            _NO_PIXELS if projected else origin_px, projected)
+        return _Robots(team[keep], ids[keep], origin[keep], unit[keep], table)
 
     def _read_missing(self, image, colours, unit, origin, zc, hp, centre_px, s) -> np.ndarray:
         """Slot colours with the slots that had no dot read from the image at their pixel."""
@@ -570,51 +535,23 @@ class Detector:
         cfg = self.cfg
         o1 = starts[_BLUE]  # orange blobs come first
         area = d[:o1, AREA]
-        ok = (d[:o1, ELONGATION] <= cfg.ball_max_elongation) & ~edge[:o1]
         if scale is not None:
             s = scale[:o1]
         else:  # pixel mode: the scale of the robots found, else no size prior at all
             s = np.full(o1, float(np.median(robots.scale)) if len(robots.scale) else 0.0)
-        expected = _BALL_AREA * s * s
-        ratio = area / np.maximum(expected, 1e-9)
-        ok &= (s <= 0) | ((ratio >= cfg.ball_area_range[0]) & (ratio <= cfg.ball_area_range[1]))
-        oi = ok.nonzero()[0]
-        if len(oi) == 0 or cfg.max_balls == 0:
+        if cfg.max_balls == 0 or o1 == 0:
             return _Found.of(robots, None, None, None, None)
-        if scale is not None:
-            xy = plane[self._ball_plane, oi]
-            if self._extent_m is not None:  # on the carpet
-                ex, ey = self._extent_m
-                m = cfg.ball_field_margin_m
-                inside = (np.abs(xy.real) <= ex + m) & (np.abs(xy.imag) <= ey + m)
-                oi, xy = oi[inside], xy[inside]
-        else:
-            xy = plane[oi] / np.where(s[oi] > 0, s[oi], 1.0)
-        if len(robots.ids) and len(oi):
-            # off every robot top: the ball pixel seen on each robot's top plane
-            top = (plane[self._team_plane[robots.team][:, None], oi] if scale is not None
-                   else xy[None, :]) - robots.xy[:, None]
-            on = (np.abs(top) < patterns.PATTERN_RADIUS_M) & (
-                (top * np.conj(robots.unit)[:, None]).real < patterns.PATTERN_FRONT_CUT_M)
-            off = ~on.any(axis=0)
-            oi, xy = oi[off], xy[off]
-        # not on a team-colour dot that made no robot (its blended rim reads as orange): no
-        # ball is seen that close to a robot's centre
-        t0, t1 = starts[_BLUE], starts[_PINK]
-        ti = (d[t0:t1, AREA] >= 3).nonzero()[0] + t0
-        if len(ti) and len(oi):
-            if scale is not None:
-                reach = (patterns.PATTERN_RADIUS_M * s[oi])[:, None]
-            else:
-                reach = np.sqrt(d[ti, AREA] / math.pi) * (patterns.PATTERN_RADIUS_M / _R_CENTRE)
-            # a speck of team colour inside a pale ball is no robot
-            near = (np.abs(pix[oi, None] - pix[ti]) < reach) & (
-                d[ti, AREA] >= 0.25 * area[oi, None])
-            off = ~near.any(axis=1)
-            oi, xy = oi[off], xy[off]
+        oi, xy = kernels().ball_candidates(
+            d, edge, o1, starts[_BLUE], starts[_PINK], s,
+            plane if scale is not None else plane[None], scale is not None, self._ball_plane,
+            self._team_plane[robots.team], robots.xy, robots.unit, pix,
+            np.array(self._extent_m if self._extent_m is not None else (), float),
+            cfg.ball_field_margin_m, _BALL_AREA, *cfg.ball_area_range,
+            cfg.ball_max_elongation, patterns.PATTERN_RADIUS_M, patterns.PATTERN_FRONT_CUT_M)
         if len(oi) == 0:
             return _Found.of(robots, None, None, None, None)
-        a, e, so = area[oi], expected[oi], s[oi]
+        a, so = area[oi], s[oi]
+        e = _BALL_AREA * so * so
         # no size prior: larger and rounder blobs first, and lone ones (a coloured marking has
         # other colours around it, a ball on the carpet has not)
         conf = np.where(so > 0, ballmod.size_confidence(a, e),
@@ -635,23 +572,26 @@ class Detector:
 
 class _Robots(NamedTuple):
     """The robots of one frame, as arrays: team index, id, field position and heading (complex
-    x + iy and unit e^(i theta)), heading (rad), confidence, pattern-origin pixel (u + iv),
-    height and image scale (px per m)."""
+    x + iy and unit e^(i theta)), and their message rows (``vision.kernels.robot_table``:
+    x, y, theta, confidence, pattern-origin pixel u, v, height, image scale in px per m)."""
 
     team: np.ndarray
     ids: np.ndarray
     xy: np.ndarray
     unit: np.ndarray
-    theta: np.ndarray
-    conf: np.ndarray
-    pixel: np.ndarray
-    z: np.ndarray
-    scale: np.ndarray
+    table: np.ndarray
+
+    @property
+    def scale(self) -> np.ndarray:
+        return self.table[:, 7]
 
 
 _NO_ROBOTS = _Robots(np.zeros(0, int), np.zeros(0, int), np.zeros(0, complex),
-                     np.zeros(0, complex), np.zeros(0), np.zeros(0), np.zeros(0, complex),
-                     np.zeros(0), np.zeros(0))
+                     np.zeros(0, complex), np.zeros((0, 8)))
+_NO_INDEX = np.zeros(0, np.int64)
+_NO_SCALE = np.zeros(0)
+_NO_JAC = np.zeros((1, 1, 2), complex)
+_NO_PIXELS = np.zeros(0, complex)
 _NO_BLOBS = (EMPTY, np.zeros(0, np.int64), np.zeros(0, bool))
 
 
@@ -670,10 +610,7 @@ class _Found:
         """The messages, built in one pass over plain lists."""
         r = robots
         n = len(r.ids)
-        table = np.empty((n + (ball_xy is not None), 8))
-        for k, column in enumerate((r.xy.real, r.xy.imag, r.theta, r.conf, r.pixel.real,
-                                    r.pixel.imag, r.z, r.scale)):
-            table[:n, k] = column
+        table = r.table if ball_xy is None else np.concatenate([r.table, np.empty((1, 8))])
         teams = [TEAMS[t] for t in r.team.tolist()]
         ids = r.ids.tolist()
         msgs = tuple(DetectedRobot(team=t, robot_id=i, x_m=x, y_m=y, theta_rad=th, confidence=c,
@@ -690,40 +627,6 @@ class _Found:
             keys.append(("ball",))
             table[n, [4, 5, 7]] = ball_px[0].real, ball_px[0].imag, ball_scale[0]
         return _Found(msgs, balls, keys, table[:, [4, 5, 7]])
-
-
-def _strongest_apart(xy: np.ndarray, identity: np.ndarray, conf: np.ndarray,
-                     distance_m: float) -> np.ndarray:
-    """Indices of the candidates (positions complex x + iy) kept, best first: a candidate with
-    a valid identity (>= 0) is dropped when a better one kept has the same identity or lies
-    within ``distance_m``."""
-    cand = (identity >= 0).nonzero()[0]
-    cand = cand[(-conf[cand]).argsort(kind="stable")]
-    p = xy[cand]
-    clash = (np.abs(p[:, None] - p) < distance_m) | (identity[cand, None] == identity[cand])
-    np.fill_diagonal(clash, False)
-    if not clash.any():
-        return cand
-    blocked = np.zeros(len(cand), bool)
-    kept = []
-    for a in range(len(cand)):  # greedy, best first; only where some pair clashes
-        if not blocked[a]:
-            kept.append(a)
-            blocked |= clash[a]
-    return cand[kept]
-
-
-def _on_border(d: np.ndarray, w: int, h: int) -> np.ndarray:
-    """Which blobs (rows of ``Blobs.data``) touch the border of a w x h image."""
-    return ((d[:, X0:Y0 + 1] <= 0) | (d[:, X1:Y1 + 1] >= (w - 1, h - 1))).any(axis=1)
-
-
-def _overlap(windows: np.ndarray) -> bool:
-    """Whether any two windows (n, 4: x0, y0, x1, y1, ends excluded) overlap."""
-    x0, y0, x1, y1 = windows.T
-    meet = (x0[:, None] < x1) & (x0 < x1[:, None])
-    meet &= (y0[:, None] < y1) & (y0 < y1[:, None])
-    return int(np.count_nonzero(meet)) > len(windows)
 
 
 # --- tracks ---------------------------------------------------------------------------------

@@ -11,6 +11,7 @@ monotonic clock with ``run_paced``.
 
 from __future__ import annotations
 
+import atexit
 import gc
 import time
 from collections.abc import Callable
@@ -25,9 +26,13 @@ def freeze_heap() -> None:
     alive into the permanent generation (``gc.freeze``), so that the collector's full scans
     during the loop no longer walk the ~116 k objects of the imported stack (modules, numba,
     protobuf, Zenoh): one full scan of them was 65 ms CPU here, a stall of several frames each
-    time one came due. Objects made in the loop are collected as before (docs/match.md)."""
+    time one came due. Objects made in the loop are collected as before (docs/match.md). At
+    exit the heap is unfrozen, so the interpreter's last collection frees the frozen objects too
+    (frozen, Ruckig's nanobind objects were reported as leaked at every exit)."""
     gc.collect()
     gc.freeze()
+    atexit.unregister(gc.unfreeze)      # once, however often a process freezes
+    atexit.register(gc.unfreeze)
 
 
 def embedded_ready() -> None:

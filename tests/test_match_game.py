@@ -324,6 +324,7 @@ def test_match_both_teams_plays_a_refereed_game_and_reports_it_in_json():
                               a for o in FAST for a in ("--set", o))],
                          capture_output=True, text=True, timeout=600, cwd=REPO)
     assert out.returncode == 0, out.stderr
+    assert "leaked" not in out.stderr, out.stderr      # the frozen heap is freed at exit too
     lines = out.stdout.strip().splitlines()
     summary = json.loads(lines[-1])
     assert summary["playing"] == ["blue", "yellow"] and summary["t_s"] == 2.0

@@ -15,8 +15,9 @@ from __future__ import annotations
 from numba import njit, types
 
 from core import packet
+from core.jit import JIT_OPTIONS
 
-_JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
+_JIT = JIT_OPTIONS
 _U1 = types.Array(types.uint8, 1, "C")
 _RO_U1 = types.Array(types.uint8, 1, "C", readonly=True)
 _RO_U2 = types.Array(types.uint8, 2, "C", readonly=True)

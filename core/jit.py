@@ -8,6 +8,10 @@ import importlib
 from functools import cache
 from types import ModuleType
 
+#: The options of every ``@njit`` kernel: compiled once and cached on disk, the GIL released,
+#: and numpy's error model (a division by zero gives inf/nan as in the numpy code it replaced).
+JIT_OPTIONS = {"cache": True, "nogil": True, "error_model": "numpy"}
+
 
 @cache
 def kernels(module: str) -> ModuleType:

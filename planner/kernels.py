@@ -15,7 +15,9 @@ import math
 import numpy as np
 from numba import njit, types
 
-_JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
+from core.jit import JIT_OPTIONS
+
+_JIT = JIT_OPTIONS
 # explicit signatures of any memory layout ("A"), inputs read-only (writable arrays convert):
 # one compiled version per kernel, loaded from the cache when this module is imported, whatever
 # views the callers pass

@@ -17,7 +17,9 @@ import math
 import numpy as np
 from numba import njit, types
 
-_JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
+from core.jit import JIT_OPTIONS
+
+_JIT = JIT_OPTIONS
 _F1, _F2, _F3 = (types.Array(types.float64, d, "C") for d in (1, 2, 3))
 _RO_F2, _RO_F3 = (types.Array(types.float64, d, "C", readonly=True) for d in (2, 3))
 _B2 = types.Array(types.boolean, 2, "C")

@@ -17,10 +17,11 @@ import numpy as np
 from numba import njit, types
 
 from core import patterns
+from core.jit import JIT_OPTIONS
 
 CENTRE_RADIUS_M = patterns.CENTER_DOT_DIAMETER_M / 2
 
-_JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
+_JIT = JIT_OPTIONS
 
 
 def _array(dtype, ndim: int, readonly: bool = True):

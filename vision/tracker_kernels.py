@@ -17,8 +17,9 @@ import numpy as np
 from numba import njit, types
 
 from core.clock import NS_PER_S
+from core.jit import JIT_OPTIONS
 
-_JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
+_JIT = JIT_OPTIONS
 
 
 def _array(dtype, ndim: int, readonly: bool = True):

@@ -10,7 +10,8 @@ Pipeline (``Detector.detect``):
 4. Patterns: each team-colour blob is a centre candidate; id dots around it are fitted to the
    standard pattern (``vision.patterns``) on the plane of that team's robot tops. Id, heading,
    position, a confidence; duplicates suppressed (one robot per team and id, none overlapping).
-5. Ball: orange blobs of a ball's size, off every robot top, on the carpet (``vision.ball``).
+5. Ball: orange blobs of a ball's size, off every robot top, on the carpet
+   (``vision.kernels.ball_candidates``), best by size and redness.
 
 With a ``CameraModel`` positions are field coordinates at the right heights: robot tops at their
 team's height, the ball at its centre's height. Without one (pixel mode) the image is taken as a
@@ -41,10 +42,8 @@ from core.config import KeyedError, Section
 from core.errors import UserError
 from core.geometry import FieldGeometry
 from core.msgs import DetectedBall, DetectedRobot, DetectionFrame
-from vision import ball as ballmod
 from vision.blobs import (
     AREA,
-    ELONGATION,
     EMPTY,
     Blobs,
     U,
@@ -63,7 +62,7 @@ from vision.colour import (
     measure_lighting,
 )
 from vision.jit import kernels
-from vision.patterns import ANCHORS, INV_SLOT_UNIT, MODEL_M, read_ids
+from vision.patterns import ANCHORS, ID_OF_CODE, INV_SLOT_UNIT, MODEL_M, read_ids
 
 TEAMS = ("blue", "yellow")
 _ORANGE, _BLUE, _YELLOW, _PINK, _GREEN = (BLOB_CLASSES.index(c) for c in (
@@ -153,7 +152,8 @@ class Detector:
         self.heights = heights or default_heights()
         self.profile = profile if isinstance(profile, ColourProfile) else load_profile(profile)
         self.geometry = geometry
-        self._extent_m = geometry.outer_extent_m() if geometry is not None else None
+        self._extent_m = np.array(geometry.outer_extent_m() if geometry is not None else (),
+                                  float)
         self.camera_id = camera.camera_id if camera is not None else 0
         self._table: ColourTable | None = None
         self._coarse_table: ColourTable | None = None
@@ -471,28 +471,25 @@ class Detector:
             cfg.max_candidates, cfg.slot_tol_m, _MODEL_Z, INV_SLOT_UNIT, ANCHORS)
         if most < 3:  # only centres with three dots on their ring can make a robot
             return _NO_ROBOTS
-        g = ((n_filled >= 3) & (rms <= cfg.max_rms_m)).nonzero()[0]
+        # the fits that make robots: slot colours, ids, confidence (4 dots or 3, the fit
+        # residual, the centre's size) and position
+        g, colours, ids, conf, origin = kernels().fitted_robots(
+            slot_blob, cls, n_filled, rms, cfg.max_rms_m, zc, offset,
+            _NO_SCALE if ratio is None else ratio, _PINK, ID_OF_CODE)
         if len(g) == 0:
             return _NO_ROBOTS
-        slots = slot_blob[g]  # (G, 4) blob in each slot
-        has = slots >= 0
-        colours = np.where(has, cls[np.maximum(slots, 0)] - _PINK, -1)
-        unit, origin = unit[g], zc[g] + offset[g]
-        n_filled, rms = n_filled[g], rms[g]
-        team, hp, ci, s = team[g], hp[g], ci[g], s[g]
-        if not has.all():
+        unit, team, hp, ci, s = unit[g], team[g], hp[g], ci[g], s[g]
+        unread_slots = (ids < 0).any()  # a slot without a dot
+        if unread_slots:
             colours = self._read_missing(image, colours, unit, origin, zc[g], hp, pix[ci], s)
-        ids = read_ids(colours)
-        # confidence: 4 dots or 3, the fit residual, and the centre's size
-        conf = np.where(n_filled == 4, 1.0, 0.7) * np.exp(
-            -0.5 * (rms / 0.008) ** 2
-            - (0.0 if ratio is None else 0.25 / math.log(2) * np.log(ratio[g]) ** 2))
+            ids = read_ids(colours)
         fit_scale = s
         if scale is None:  # refine each robot's scale from its own dot ring
-            used = has & ~edge[np.maximum(slots, 0)]
+            slots = slot_blob[g]
+            used = (slots >= 0) & ~edge[np.maximum(slots, 0)]
             mean_ring = (slot_dist[g] * used).sum(1) / np.maximum(used.sum(1), 1)
             fit_scale = s * np.where(used.any(1), mean_ring / patterns.ID_DOT_DISTANCE_M, 1.0)
-        if len(self._tracks):
+        if unread_slots and len(self._tracks):
             unread = np.flatnonzero((ids < 0) & ((colours < 0).sum(axis=1) == 1))
             if len(unread):
                 ids[unread] = self._remembered_ids(colours[unread], team[unread], pix[ci[unread]],
@@ -541,23 +538,19 @@ class Detector:
             s = np.full(o1, float(np.median(robots.scale)) if len(robots.scale) else 0.0)
         if cfg.max_balls == 0 or o1 == 0:
             return _Found.of(robots, None, None, None, None)
-        oi, xy = kernels().ball_candidates(
+        oi, xy, conf = kernels().ball_candidates(
             d, edge, o1, starts[_BLUE], starts[_PINK], s,
             plane if scale is not None else plane[None], scale is not None, self._ball_plane,
-            self._team_plane[robots.team], robots.xy, robots.unit, pix,
-            np.array(self._extent_m if self._extent_m is not None else (), float),
+            self._team_plane[robots.team], robots.xy, robots.unit, pix, self._extent_m,
             cfg.ball_field_margin_m, _BALL_AREA, *cfg.ball_area_range,
             cfg.ball_max_elongation, patterns.PATTERN_RADIUS_M, patterns.PATTERN_FRONT_CUT_M)
         if len(oi) == 0:
             return _Found.of(robots, None, None, None, None)
-        a, so = area[oi], s[oi]
-        e = _BALL_AREA * so * so
-        # no size prior: larger and rounder blobs first, and lone ones (a coloured marking has
-        # other colours around it, a ball on the carpet has not)
-        conf = np.where(so > 0, ballmod.size_confidence(a, e),
-                        0.5 * (1 - np.exp(-a / 20)) / d[oi, ELONGATION])
+        so = s[oi]
         conf *= np.minimum(np.maximum(self._redness(image, d[oi, U:V + 1]) / 0.25, 0.0), 1.0)
-        if not (so > 0).all():
+        if not (so > 0).all():  # no size prior: lone blobs first too (a coloured marking has
+            # other colours around it, a ball on the carpet has not)
+            a = area[oi]
             others = np.flatnonzero(d[o1:, AREA] >= 3) + o1
             r = np.sqrt(a / math.pi)[:, None]
             dist = np.abs(pix[oi, None] - pix[others])

@@ -283,7 +283,57 @@ def ring_fit(plane, hp, ci, di, s, divide, area, edge, ring_m, ring_tol_m, dot_a
     return most, slot_blob, slot_dist, unit, offset, n_filled, rms
 
 
-_BALLS = types.Tuple((types.Array(types.int64, 1, "C"), types.Array(types.complex128, 1, "C")))
+_FITTED = types.Tuple((types.Array(types.int64, 1, "C"), types.Array(types.int64, 2, "C"),
+                       types.Array(types.int64, 1, "C"), types.Array(types.float64, 1, "C"),
+                       types.Array(types.complex128, 1, "C")))
+
+
+@njit(_FITTED(_I8_2, _I8_1, _I8_1, _F8_1, _f8, _C16_1, _C16_1, _F8_1, _i8, _I8_1), **_JIT)
+def fitted_robots(slot_blob, cls, n_filled, rms, max_rms_m, zc, offset, ratio, pink,
+                  id_of_code):
+    """The pattern fits of ``ring_fit`` that make robots (3 slots filled or 4, RMS residual
+    within ``max_rms_m``): their indices, slot colours (0 pink, 1 green: the slot blob's class
+    ``cls`` minus ``pink``; -1 no blob), ids (``id_of_code`` of the slot bits, -1 while a slot
+    has no colour), confidences and positions (centre ``zc`` + fit ``offset``).
+
+    Confidence: 1 for 4 dots, 0.7 for 3, times exp(-(rms / 8 mm)^2 / 2 - ln(ratio)^2 / (4 ln 2))
+    with ``ratio`` the centre's area over a centre dot's there (empty in pixel mode: no term).
+    """
+    n = n_filled.shape[0]
+    g = np.empty(n, np.int64)
+    m = 0
+    for c in range(n):
+        if n_filled[c] >= 3 and rms[c] <= max_rms_m:
+            g[m] = c
+            m += 1
+    colours = np.empty((m, 4), np.int64)
+    ids = np.empty(m, np.int64)
+    conf = np.empty(m, np.float64)
+    origin = np.empty(m, np.complex128)
+    size_term = 0.25 / math.log(2)
+    for r in range(m):
+        c = g[r]
+        code = 0
+        for q in range(4):
+            b = slot_blob[c, q]
+            colours[r, q] = cls[b] - pink if b >= 0 else -1
+            if colours[r, q] < 0:
+                code = -1
+            elif code >= 0:
+                code += colours[r, q] << q
+        ids[r] = id_of_code[code] if code >= 0 else -1
+        x = rms[c] / 0.008
+        e = -0.5 * (x * x)
+        if ratio.shape[0]:
+            lr = math.log(ratio[c])
+            e -= size_term * (lr * lr)
+        conf[r] = (1.0 if n_filled[c] == 4 else 0.7) * math.exp(e)
+        origin[r] = zc[c] + offset[c]
+    return g[:m].copy(), colours, ids, conf, origin
+
+
+_BALLS = types.Tuple((types.Array(types.int64, 1, "C"), types.Array(types.complex128, 1, "C"),
+                      types.Array(types.float64, 1, "C")))
 
 
 @njit(_BALLS(_F8_2, _B1_1, _i8, _i8, _i8, _F8_1, _C16_2, types.boolean, _i8, _I8_1, _C16_1,
@@ -302,9 +352,14 @@ def ball_candidates(d, edge, o1, t0, t1, s, plane, projected, ball_plane, robot_
     ``t0:t1``) of at least 3 px and a quarter of its area lies within the pattern radius.
     ``projected``: ``plane`` (planes, N) holds every blob on every plane (camera mode); else
     ``plane[0]`` is the pixel-mode top view, scaled by ``1 / s`` and sized by the dots.
+    Returns the blobs kept, their positions and their size confidence: with a size prior 1 at
+    a ball's area, falling off with the log of the ratio (0.5 at 2x or 0.5x); without one
+    (``s`` <= 0) larger and rounder blobs first.
     """
     keep = np.empty(o1, np.int64)
     xy = np.empty(o1, np.complex128)
+    conf = np.empty(o1, np.float64)
+    ln2 = math.log(2.0)
     n = 0
     for i in range(o1):
         area = d[i, 2]
@@ -344,8 +399,13 @@ def ball_candidates(d, edge, o1, t0, t1, s, plane, projected, ball_plane, robot_
         if near:
             continue
         keep[n], xy[n] = i, p
+        if s[i] > 0:
+            x = math.log(max(area, 1e-9) / max(ball_area_m2 * s[i] * s[i], 1e-9)) / ln2
+            conf[n] = math.exp(-ln2 * (x * x))
+        else:
+            conf[n] = 0.5 * (1 - math.exp(-area / 20)) / d[i, 3]
         n += 1
-    return keep[:n].copy(), xy[:n].copy()
+    return keep[:n].copy(), xy[:n].copy(), conf[:n].copy()
 
 
 _WINDOW_BLOBS = types.Tuple((types.Array(types.float64, 2, "C"), types.Array(types.int64, 1, "C"),

@@ -101,7 +101,8 @@ def _id_table() -> np.ndarray:
     return table
 
 
-_ID_OF_CODE = _id_table()
+#: robot id of each slot code (bit k set: slot k green), for the compiled reader too
+ID_OF_CODE = _id_table()
 _SLOT_BITS = 1 << np.arange(4)
 
 
@@ -111,4 +112,4 @@ def read_ids(slot_colour: np.ndarray) -> np.ndarray:
     The 16 patterns are all 16 pink/green combinations, so every complete reading is an id.
     """
     code = np.maximum(slot_colour, 0) @ _SLOT_BITS
-    return np.where((slot_colour >= 0).all(axis=1), _ID_OF_CODE[code], -1)
+    return np.where((slot_colour >= 0).all(axis=1), ID_OF_CODE[code], -1)

@@ -60,6 +60,7 @@ class Blobs:
 
 
 EMPTY = Blobs(np.zeros((0, 8)))
+_NO_LABELS = np.zeros(0, np.int64)
 
 
 def blobs_from_contours(contours, labels: np.ndarray,
@@ -138,16 +139,20 @@ def find_bits_blobs(bits: np.ndarray, class_bits, shared, class_of: np.ndarray,
         xy = np.frombuffer(b"".join(found), np.int32)
         lo = kernels().outline_class(xy, n_pts, bits.ravel(), bits.shape[1], class_of)
         pure = lo >= 0
+        if pure.all():  # the usual frame: the moments and the grouping in one call
+            data, label = kernels().blobs_by_class(
+                vertices[0], lengths[0], np.concatenate(labels) if labels else _NO_LABELS,
+                xy, n_pts, lo, float(min_area_px), len(class_bits))
+            return Blobs(data), label
         more, more_labels = [], []  # the impure outlines, per class inside them
-        if not pure.all():
-            for i in np.flatnonzero(~pure).tolist():
-                parts, part_labels = _split_outline(bits, found[i], class_bits, shared)
-                more += parts
-                more_labels.append(part_labels)
-            keep = np.flatnonzero(pure)
-            found = [found[i] for i in keep.tolist()]
-            n_pts, lo = n_pts[keep], lo[keep]
-            xy = np.frombuffer(b"".join(found), np.int32)
+        for i in np.flatnonzero(~pure).tolist():
+            parts, part_labels = _split_outline(bits, found[i], class_bits, shared)
+            more += parts
+            more_labels.append(part_labels)
+        keep = np.flatnonzero(pure)
+        found = [found[i] for i in keep.tolist()]
+        n_pts, lo = n_pts[keep], lo[keep]
+        xy = np.frombuffer(b"".join(found), np.int32)
         vertices += [xy, np.frombuffer(b"".join(more), np.int32)]
         lengths += [n_pts, np.fromiter(map(len, more), np.int64, len(more))]
         labels += [lo, *more_labels]

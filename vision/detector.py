@@ -391,11 +391,6 @@ class Detector:
         green = ok & (g > 1.3 * r) & (g > 1.4 * level)
         return np.where(pink, 0, np.where(green, 1, -1))
 
-    def _redness(self, image: np.ndarray, px: np.ndarray) -> np.ndarray:
-        """(R - max(G, B)) / R at pixels: about 0.4-0.6 on a ball, little on smeared edges."""
-        col, _ = self._colour_at(image, px)
-        return (col[:, 2] - np.maximum(col[:, 0], col[:, 1])) / np.maximum(col[:, 2], 1.0)
-
     def _remembered_ids(self, colours: np.ndarray, team: np.ndarray, px: np.ndarray,
                         px_per_m: np.ndarray) -> np.ndarray:
         """Ids of patterns with one slot unreadable (two ids fit), from the robot of that team
@@ -542,11 +537,11 @@ class Detector:
             plane if scale is not None else plane[None], scale is not None, self._ball_plane,
             self._team_plane[robots.team], robots.xy, robots.unit, pix, self._extent_m,
             cfg.ball_field_margin_m, _BALL_AREA, *cfg.ball_area_range,
-            cfg.ball_max_elongation, patterns.PATTERN_RADIUS_M, patterns.PATTERN_FRONT_CUT_M)
+            cfg.ball_max_elongation, patterns.PATTERN_RADIUS_M, patterns.PATTERN_FRONT_CUT_M,
+            image, self._gains, *self._table.tile_index)
         if len(oi) == 0:
             return _Found.of(robots, None, None, None, None)
         so = s[oi]
-        conf *= np.minimum(np.maximum(self._redness(image, d[oi, U:V + 1]) / 0.25, 0.0), 1.0)
         if not (so > 0).all():  # no size prior: lone blobs first too (a coloured marking has
             # other colours around it, a ball on the carpet has not)
             a = area[oi]

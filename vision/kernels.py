@@ -363,15 +363,34 @@ def fitted_robots(slot_blob, cls, n_filled, rms, max_rms_m, zc, offset, ratio, p
     return g[:m].copy(), colours, ids, conf, origin
 
 
+@njit(**_JIT)
+def _lit_mean(image, x, y, gains, tile_row, tile_col, out):
+    """The 3 x 3 mean BGR (float32) into ``out`` (3,) around the nearest pixel of (x, y),
+    clamped one pixel inside the image, times its lighting tile's ``gains`` (``tile_row`` of
+    every image row, ``tile_col`` of every column); whether (x, y) lies one pixel inside."""
+    h, w = image.shape[0], image.shape[1]
+    u = int(min(max(np.rint(x), 1.0), w - 2.0))
+    v = int(min(max(np.rint(y), 1.0), h - 2.0))
+    for c in range(3):
+        total = 0
+        for dv in range(-1, 2):
+            for du in range(-1, 2):
+                total += image[v + dv, u + du, c]
+        out[c] = np.float32(total) / np.float32(9.0) * gains[tile_row[v], tile_col[u], c]
+    return x >= 1 and x <= w - 2 and y >= 1 and y <= h - 2
+
+
 _BALLS = types.Tuple((types.Array(types.int64, 1, "C"), types.Array(types.complex128, 1, "C"),
                       types.Array(types.float64, 1, "C")))
 
 
 @njit(_BALLS(_F8_2, _B1_1, _i8, _i8, _i8, _F8_1, _C16_2, types.boolean, _i8, _I8_1, _C16_1,
-             _C16_1, _C16_1, _F8_1, _f8, _f8, _f8, _f8, _f8, _f8, _f8), **_JIT)
+             _C16_1, _C16_1, _F8_1, _f8, _f8, _f8, _f8, _f8, _f8, _f8, _array(types.uint8, 3),
+             _array(types.float32, 3), _I8_1, _I8_1), **_JIT)
 def ball_candidates(d, edge, o1, t0, t1, s, plane, projected, ball_plane, robot_plane,
                     robot_xy, robot_unit, pix, extent, margin_m, ball_area_m2, area_lo,
-                    area_hi, max_elongation, pattern_radius_m, front_cut_m):
+                    area_hi, max_elongation, pattern_radius_m, front_cut_m, image, gains,
+                    tile_row, tile_col):
     """The orange blobs (rows ``:o1`` of ``d``, ``Blobs.data``) that may be the ball, and their
     field positions (``vision.detector.Detector._balls``' filters, in its order).
 
@@ -383,14 +402,18 @@ def ball_candidates(d, edge, o1, t0, t1, s, plane, projected, ball_plane, robot_
     ``t0:t1``) of at least 3 px and a quarter of its area lies within the pattern radius.
     ``projected``: ``plane`` (planes, N) holds every blob on every plane (camera mode); else
     ``plane[0]`` is the pixel-mode top view, scaled by ``1 / s`` and sized by the dots.
-    Returns the blobs kept, their positions and their size confidence: with a size prior 1 at
-    a ball's area, falling off with the log of the ratio (0.5 at 2x or 0.5x); without one
-    (``s`` <= 0) larger and rounder blobs first.
+    Returns the blobs kept, their positions and their confidence: with a size prior 1 at a
+    ball's area, falling off with the log of the ratio (0.5 at 2x or 0.5x); without one
+    (``s`` <= 0) larger and rounder blobs first; times the redness (R - max(G, B)) / R of
+    the lit 3 x 3 mean at the blob's centre (``_lit_mean``), full weight from 0.25 (a ball is
+    ~0.4-0.6, JPEG-smeared line edges that pass the orange box are hardly red).
     """
     keep = np.empty(o1, np.int64)
     xy = np.empty(o1, np.complex128)
     conf = np.empty(o1, np.float64)
     ln2 = math.log(2.0)
+    bgr = np.empty(3, np.float32)
+    one, full_red, zero = np.float32(1.0), np.float32(0.25), np.float32(0.0)
     n = 0
     for i in range(o1):
         area = d[i, 2]
@@ -435,6 +458,9 @@ def ball_candidates(d, edge, o1, t0, t1, s, plane, projected, ball_plane, robot_
             conf[n] = math.exp(-ln2 * (x * x))
         else:
             conf[n] = 0.5 * (1 - math.exp(-area / 20)) / d[i, 3]
+        _lit_mean(image, d[i, 0], d[i, 1], gains, tile_row, tile_col, bgr)
+        red = (bgr[2] - max(bgr[0], bgr[1])) / max(bgr[2], one)
+        conf[n] *= min(max(red / full_red, zero), one)
         n += 1
     return keep[:n].copy(), xy[:n].copy(), conf[:n].copy()
 
@@ -576,22 +602,11 @@ def colour_at(image, px, gains, tile_row, tile_col):
     nearest pixel of each of ``px`` (N, 2, finite; clamped one pixel inside the image) times
     its lighting tile's ``gains`` (``tile_row`` of every image row, ``tile_col`` of every
     column), and which of ``px`` lie at least one pixel inside."""
-    h, w = image.shape[0], image.shape[1]
     n = px.shape[0]
     out = np.empty((n, 3), np.float32)
     ok = np.empty(n, np.bool_)
-    nine = np.float32(9.0)
     for i in range(n):
-        x, y = px[i, 0], px[i, 1]
-        ok[i] = x >= 1 and x <= w - 2 and y >= 1 and y <= h - 2
-        u = int(min(max(np.rint(x), 1.0), w - 2.0))
-        v = int(min(max(np.rint(y), 1.0), h - 2.0))
-        for c in range(3):
-            total = 0
-            for dv in range(-1, 2):
-                for du in range(-1, 2):
-                    total += image[v + dv, u + du, c]
-            out[i, c] = np.float32(total) / nine * gains[tile_row[v], tile_col[u], c]
+        ok[i] = _lit_mean(image, px[i, 0], px[i, 1], gains, tile_row, tile_col, out[i])
     return out, ok
 
 

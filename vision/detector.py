@@ -590,30 +590,32 @@ class _Found:
     robots: tuple[DetectedRobot, ...]
     balls: tuple[DetectedBall, ...]
     keys: list[tuple]
-    state: np.ndarray  # (n, 3): u, v, px per m
+    state: np.ndarray  # (n, 5): the tracks' rows (``_Tracks``), velocity 0
 
     @staticmethod
     def of(robots: _Robots, ball_xy, ball_conf, ball_px, ball_scale) -> _Found:
         """The messages, built in one pass over plain lists."""
         r = robots
         n = len(r.ids)
-        table = r.table if ball_xy is None else np.concatenate([r.table, np.empty((1, 8))])
         teams = [TEAMS[t] for t in r.team.tolist()]
         ids = r.ids.tolist()
         msgs = tuple(DetectedRobot(team=t, robot_id=i, x_m=x, y_m=y, theta_rad=th, confidence=c,
                                    pixel_x=u, pixel_y=v, height_m=z)
-                     for t, i, (x, y, th, c, u, v, z, _) in zip(teams, ids, table[:n].tolist(),
+                     for t, i, (x, y, th, c, u, v, z, _) in zip(teams, ids, r.table.tolist(),
                                                                 strict=True))
         keys = [("robot", t, i) for t, i in zip(teams, ids, strict=True)]
         balls: tuple[DetectedBall, ...] = ()
+        state = np.zeros((n + (ball_xy is not None), 5))
+        state[:n, _U:_V + 1] = r.table[:, 4:6]
+        state[:n, _SCALE] = r.table[:, 7]
         if ball_xy is not None:
             balls = tuple(DetectedBall(x_m=b.real, y_m=b.imag, z_m=0.0, confidence=c,
                                        pixel_x=p.real, pixel_y=p.imag)
                           for b, c, p in zip(ball_xy.tolist(), ball_conf.tolist(),
                                              ball_px.tolist(), strict=True))
             keys.append(("ball",))
-            table[n, [4, 5, 7]] = ball_px[0].real, ball_px[0].imag, ball_scale[0]
-        return _Found(msgs, balls, keys, table[:, [4, 5, 7]])
+            state[n, [_U, _V, _SCALE]] = ball_px[0].real, ball_px[0].imag, ball_scale[0]
+        return _Found(msgs, balls, keys, state)
 
 
 # --- tracks ---------------------------------------------------------------------------------
@@ -641,11 +643,8 @@ class _Tracks:
     def updated(self, found: _Found, t_ns: int, timeout_s: float) -> _Tracks:
         """The tracks of ``found``; a key also found in this frame within ``timeout_s`` gets
         the pixel velocity between the two."""
-        n = len(found.keys)
-        state = np.zeros((n, 5))
-        state[:, [_U, _V, _SCALE]] = found.state
-        bad = ~(state[:, _SCALE] > 0)
-        state[bad, _SCALE] = 100.0
+        state = found.state
+        state[~(state[:, _SCALE] > 0), _SCALE] = 100.0
         dt_s = (t_ns - self.t_ns) / 1e9
         if len(self.keys) and 0 < dt_s <= timeout_s:
             index = {k: i for i, k in enumerate(self.keys)}
@@ -653,5 +652,4 @@ class _Tracks:
             seen = old >= 0
             state[seen, _VU:_VV + 1] = (state[seen, _U:_V + 1]
                                         - self.state[old[seen], _U:_V + 1]) / dt_s
-        return _Tracks(found.keys, state, t_ns,
-                       np.array([k[0] == "robot" for k in found.keys], bool))
+        return _Tracks(found.keys, state, t_ns, np.arange(len(state)) < len(found.robots))

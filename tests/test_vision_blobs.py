@@ -1,4 +1,5 @@
-"""Blob moments from contours against OpenCV's own pixel counts, and the pattern fit's laws."""
+"""Blob moments from contours against OpenCV's own pixel counts, the pattern fit's laws, and
+the compiled grouping of blobs and reading of fits against their numpy definitions."""
 
 from __future__ import annotations
 
@@ -11,7 +12,8 @@ from hypothesis import strategies as st
 
 from core import patterns
 from vision.blobs import find_bits_blobs, find_class_blobs
-from vision.patterns import fit_patterns, read_ids
+from vision.jit import kernels
+from vision.patterns import ID_OF_CODE, fit_patterns, read_ids
 
 
 @settings(derandomize=True, max_examples=40, deadline=None)
@@ -133,3 +135,56 @@ def test_ids_read_from_slot_colours_cover_the_table():
     assert read_ids(codes).tolist() == list(range(16))
     codes[3, 2] = -1
     assert read_ids(codes)[3] == -1
+
+
+@settings(derandomize=True, max_examples=30, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_blobs_by_class_is_a_stable_sort_of_the_kept_moments(seed):
+    """The one-call moments of a frame's two contour sets: the rows of ``contour_moments`` of
+    set a then set b, those under the minimum area dropped, stably sorted by label."""
+    k = kernels()
+    rng = np.random.default_rng(seed)
+    sets = []
+    for _ in range(2):
+        mask = np.zeros((60, 80), np.uint8)
+        for _ in range(int(rng.integers(0, 12))):
+            cv2.circle(mask, (int(rng.integers(0, 80)), int(rng.integers(0, 60))),
+                       int(rng.integers(0, 5)), 255, -1)
+        found, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        vertices = np.frombuffer(b"".join(found), np.int32)
+        lengths = np.array([len(c) for c in found], np.int64)
+        sets.append((vertices, lengths, rng.integers(0, 5, len(found))))
+    min_area = float(rng.choice([1.0, 5.0, 30.0]))
+    data, labels = k.blobs_by_class(*sets[0], *sets[1], min_area, 5)
+    rows = np.concatenate([k.contour_moments(v, n) for v, n, _ in sets])
+    want_labels = np.concatenate([lab for _, _, lab in sets])
+    keep = rows[:, 2] >= min_area
+    order = np.argsort(want_labels[keep], kind="stable")
+    assert labels.tolist() == want_labels[keep][order].tolist()
+    assert np.array_equal(data, rows[keep][order])
+
+
+@settings(derandomize=True, max_examples=30, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_fitted_robots_reads_ids_and_confidences_like_the_slot_table(seed):
+    """The fits kept (3+ slots, residual in bound), their ids by ``read_ids`` (-1 with a slot
+    empty), and confidence 1 or 0.7 times the residual's and the centre size's factors."""
+    rng = np.random.default_rng(seed)
+    n, pink = int(rng.integers(0, 12)), 3
+    cls = rng.integers(pink, pink + 2, 40)
+    slot_blob = np.where(rng.uniform(size=(n, 4)) < 0.2, -1, rng.integers(0, 40, (n, 4)))
+    n_filled = (slot_blob >= 0).sum(axis=1)
+    rms = rng.uniform(0, 0.02, n)
+    zc, offset = (rng.normal(size=n) + 1j * rng.normal(size=n) for _ in range(2))
+    ratio = rng.uniform(0.4, 2.5, n) if rng.uniform() < 0.7 else np.zeros(0)
+    g, colours, ids, conf, origin = kernels().fitted_robots(
+        slot_blob, cls, n_filled, rms, 0.015, zc, offset, ratio, pink, ID_OF_CODE)
+    want = np.flatnonzero((n_filled >= 3) & (rms <= 0.015))
+    assert g.tolist() == want.tolist()
+    want_colours = np.where(slot_blob[g] >= 0, cls[np.maximum(slot_blob[g], 0)] - pink, -1)
+    assert colours.tolist() == want_colours.tolist()
+    assert ids.tolist() == read_ids(want_colours).tolist()
+    size = np.log(ratio[g]) ** 2 * 0.25 / math.log(2) if len(ratio) else 0.0
+    np.testing.assert_allclose(conf, np.where(n_filled[g] == 4, 1.0, 0.7)
+                               * np.exp(-0.5 * (rms[g] / 0.008) ** 2 - size), rtol=1e-12)
+    np.testing.assert_array_equal(origin, zc[g] + offset[g])

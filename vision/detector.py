@@ -496,15 +496,16 @@ class Detector:
             h, w = image.shape[:2]
             origin = np.conj(origin_px - complex((w - 1) / 2, (h - 1) / 2)) / s_all
             fit_scale = np.full(len(g), s_all)
+        keep = kernels().strongest_apart(origin, np.where(ids >= 0, team * 16 + ids, -1),
+                                         conf, cfg.duplicate_distance_m)
+        if len(keep) == 0:
+            return _NO_ROBOTS
         projected = scale is not None
-        keep, table = kernels().robot_table(
-            ids, team, cfg.duplicate_distance_m, ci, hp, node if projected else _NO_INDEX,
-            offset[g], pix,
+        table = kernels().robot_table(
+            keep, ci, hp, node if projected else _NO_INDEX, offset[g], pix,
             self._local_maps()[2].reshape(len(self._planes), -1, 2) if projected else _NO_JAC,
             unit, origin, conf, fit_scale, self._planes_arr,
             _NO_PIXELS if projected else origin_px, projected)
-        if len(keep) == 0:
-            return _NO_ROBOTS
         return _Robots(team[keep], ids[keep], origin[keep], unit[keep], table)
 
     def _read_missing(self, image, colours, unit, origin, zc, hp, centre_px, s) -> np.ndarray:

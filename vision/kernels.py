@@ -630,26 +630,19 @@ def strongest_apart(xy, identity, conf, distance_m):
     return kept[:n].copy()
 
 
-_ROBOT_TABLE = types.Tuple((types.Array(types.int64, 1, "C"), types.Array(types.float64, 2, "C")))
-
-
-@njit(_ROBOT_TABLE(
-    _I8_1, _I8_1, _f8, _I8_1, _I8_1, _I8_1, _C16_1, _C16_1, _array(types.complex128, 3),
-    _C16_1, _C16_1, _F8_1, _F8_1, _F8_1, _C16_1, types.boolean), **_JIT)
-def robot_table(ids, team, distance_m, ci, hp, node, offset, pix, jac, unit, origin, conf,
-                fit_scale, planes, origin_px, projected):
-    """The robots kept among the fitted candidates (``strongest_apart``: one per ``team`` and
-    id of ``ids``, -1 none, none within ``distance_m`` of a better one) and their rows (x, y,
-    theta, confidence, pixel u, v, height, scale). A candidate has its centre blob ``ci``,
-    plane ``hp``, heading ``unit``, position ``origin``, fit ``offset`` from the centre,
-    ``conf`` and ``fit_scale``.
+@njit(types.Array(types.float64, 2, "C")(
+    _I8_1, _I8_1, _I8_1, _I8_1, _C16_1, _C16_1, _array(types.complex128, 3), _C16_1, _C16_1,
+    _F8_1, _F8_1, _F8_1, _C16_1, types.boolean), **_JIT)
+def robot_table(keep, ci, hp, node, offset, pix, jac, unit, origin, conf, fit_scale, planes,
+                origin_px, projected):
+    """The rows (x, y, theta, confidence, pixel u, v, height, scale) of the robots kept
+    (``keep`` indexes the fitted candidates: centre blob ``ci``, plane ``hp``, heading
+    ``unit``, position ``origin``, fit ``offset`` from the centre, ``conf``, ``fit_scale``).
 
     The pattern origin's pixel: with a camera (``projected``) the centre's pixel ``pix`` moved
     by the offset along the local derivatives ``jac[plane, node of the centre]`` (pixels per m
     along field x and y); in pixel mode ``origin_px`` as given. Headings in (-pi, pi].
     """
-    identity = np.where(ids >= 0, team * 16 + ids, -1)
-    keep = strongest_apart(origin, identity, conf, distance_m)
     out = np.empty((keep.shape[0], 8), np.float64)
     for r in range(keep.shape[0]):
         k = keep[r]
@@ -666,7 +659,7 @@ def robot_table(ids, team, distance_m, ci, hp, node, offset, pix, jac, unit, ori
         out[r, 3] = min(conf[k], 1.0)
         out[r, 4], out[r, 5] = px.real, px.imag
         out[r, 6], out[r, 7] = planes[h], fit_scale[k]
-    return keep, out
+    return out
 
 
 _CENTRES = types.Tuple((types.Array(types.int64, 1, "C"), types.Array(types.int64, 1, "C"),

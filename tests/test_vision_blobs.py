@@ -140,27 +140,23 @@ def test_ids_read_from_slot_colours_cover_the_table():
 @settings(derandomize=True, max_examples=30, deadline=None)
 @given(st.integers(0, 2**32 - 1))
 def test_blobs_by_class_is_a_stable_sort_of_the_kept_moments(seed):
-    """The one-call moments of a frame's two contour sets: the rows of ``contour_moments`` of
-    set a then set b, those under the minimum area dropped, stably sorted by label."""
+    """The grouping of a frame's blobs: the rows of ``contour_moments`` under the minimum
+    area dropped, the rest stably sorted by label."""
     k = kernels()
     rng = np.random.default_rng(seed)
-    sets = []
-    for _ in range(2):
-        mask = np.zeros((60, 80), np.uint8)
-        for _ in range(int(rng.integers(0, 12))):
-            cv2.circle(mask, (int(rng.integers(0, 80)), int(rng.integers(0, 60))),
-                       int(rng.integers(0, 5)), 255, -1)
-        found, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-        vertices = np.frombuffer(b"".join(found), np.int32)
-        lengths = np.array([len(c) for c in found], np.int64)
-        sets.append((vertices, lengths, rng.integers(0, 5, len(found))))
+    mask = np.zeros((60, 80), np.uint8)
+    for _ in range(int(rng.integers(0, 20))):
+        cv2.circle(mask, (int(rng.integers(0, 80)), int(rng.integers(0, 60))),
+                   int(rng.integers(0, 5)), 255, -1)
+    found, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    rows = k.contour_moments(np.frombuffer(b"".join(found), np.int32),
+                             np.array([len(c) for c in found], np.int64))
+    labels = rng.integers(0, 5, len(found))
     min_area = float(rng.choice([1.0, 5.0, 30.0]))
-    data, labels = k.blobs_by_class(*sets[0], *sets[1], min_area, 5)
-    rows = np.concatenate([k.contour_moments(v, n) for v, n, _ in sets])
-    want_labels = np.concatenate([lab for _, _, lab in sets])
+    data, got = k.blobs_by_class(rows, labels, min_area, 5)
     keep = rows[:, 2] >= min_area
-    order = np.argsort(want_labels[keep], kind="stable")
-    assert labels.tolist() == want_labels[keep][order].tolist()
+    order = np.argsort(labels[keep], kind="stable")
+    assert got.tolist() == labels[keep][order].tolist()
     assert np.array_equal(data, rows[keep][order])
 
 

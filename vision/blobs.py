@@ -60,7 +60,6 @@ class Blobs:
 
 
 EMPTY = Blobs(np.zeros((0, 8)))
-_NO_LABELS = np.zeros(0, np.int64)
 
 
 def blobs_from_contours(contours, labels: np.ndarray,
@@ -132,17 +131,21 @@ def find_bits_blobs(bits: np.ndarray, class_bits, shared, class_of: np.ndarray,
             labels.append(np.full(len(found), k, np.int64))
     found, _ = cv2.findContours(_mask(bits, shared_bits, out), cv2.RETR_EXTERNAL,
                                 cv2.CHAIN_APPROX_NONE)
-    vertices = [np.frombuffer(b"".join(contours), np.int32)]
-    lengths = [np.fromiter(map(len, contours), np.int64, len(contours))]
+    # one vertex buffer: the contours traced alone, then the shared outlines
+    every = contours + list(found)
+    all_xy = np.frombuffer(b"".join(every), np.int32)
+    all_n = np.fromiter(map(len, every), np.int64, len(every))
+    n_alone = len(contours)
+    alone_xy = all_xy[:2 * sum(map(len, contours))]
+    vertices, lengths = [alone_xy], [all_n[:n_alone]]
     if found:
-        n_pts = np.fromiter(map(len, found), np.int64, len(found))
-        xy = np.frombuffer(b"".join(found), np.int32)
+        xy, n_pts = all_xy[len(alone_xy):], all_n[n_alone:]
         lo = kernels().outline_class(xy, n_pts, bits.ravel(), bits.shape[1], class_of)
         pure = lo >= 0
-        if pure.all():  # the usual frame: the moments and the grouping in one call
+        if pure.all():  # the usual frame: the moments of the one buffer, grouped by class
             data, label = kernels().blobs_by_class(
-                vertices[0], lengths[0], np.concatenate(labels) if labels else _NO_LABELS,
-                xy, n_pts, lo, float(min_area_px), len(class_bits))
+                kernels().contour_moments(all_xy, all_n),
+                np.concatenate([*labels, lo]), float(min_area_px), len(class_bits))
             return Blobs(data), label
         more, more_labels = [], []  # the impure outlines, per class inside them
         for i in np.flatnonzero(~pure).tolist():

@@ -99,31 +99,26 @@ def contour_moments(vertices, lengths):
 _BY_CLASS = types.Tuple((types.Array(types.float64, 2, "C"), types.Array(types.int64, 1, "C")))
 
 
-@njit(_BY_CLASS(_I4_1, _I8_1, _I8_1, _I4_1, _I8_1, _I8_1, _f8, _i8), **_JIT)
-def blobs_by_class(vertices_a, lengths_a, labels_a, vertices_b, lengths_b, labels_b,
-                   min_area_px, n_labels):
-    """The blobs (``contour_moments`` rows) of two sets of contours (flat vertices, vertex
-    counts, labels 0..``n_labels - 1``) of at least ``min_area_px`` pixels, and their labels,
-    grouped by label: within a label set a's in order, then set b's (a stable sort by label
-    of the kept rows of a then b)."""
-    parts = (contour_moments(vertices_a, lengths_a), contour_moments(vertices_b, lengths_b))
-    labels = (labels_a, labels_b)
+@njit(_BY_CLASS(_F8_2, _I8_1, _f8, _i8), **_JIT)
+def blobs_by_class(rows, labels, min_area_px, n_labels):
+    """The blobs (``contour_moments`` rows, labels 0..``n_labels - 1``) of at least
+    ``min_area_px`` pixels, and their labels, grouped by label: a stable sort by label of
+    the rows kept."""
     start = np.zeros(n_labels + 1, np.int64)
-    for p in range(2):
-        for k in range(parts[p].shape[0]):
-            if parts[p][k, 2] >= min_area_px:
-                start[labels[p][k] + 1] += 1
+    for k in range(rows.shape[0]):
+        if rows[k, 2] >= min_area_px:
+            start[labels[k] + 1] += 1
     for c in range(n_labels):
         start[c + 1] += start[c]
     out = np.empty((start[n_labels], 8))
     out_labels = np.empty(start[n_labels], np.int64)
-    for p in range(2):
-        for k in range(parts[p].shape[0]):
-            if parts[p][k, 2] >= min_area_px:
-                c = labels[p][k]
-                out[start[c]] = parts[p][k]
-                out_labels[start[c]] = c
-                start[c] += 1
+    for k in range(rows.shape[0]):
+        if rows[k, 2] >= min_area_px:
+            c = labels[k]
+            for j in range(8):
+                out[start[c], j] = rows[k, j]
+            out_labels[start[c]] = c
+            start[c] += 1
     return out, out_labels
 
 

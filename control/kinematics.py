@@ -164,7 +164,12 @@ def saturate(body_vel, jacobian, max_wheel_speed_radps) -> np.ndarray:
     if (big > _HUGE).any():
         v = v * (_HUGE / np.maximum(big, _HUGE))
     jac = np.asarray(jacobian, dtype=float)
-    wheels = v @ jac.T if jac.ndim == 2 else np.einsum("...ij,...j->...i", jac, v)
+    if jac.ndim == 2:
+        wheels = v @ jac.T
+    else:
+        # per robot, summed in this order (``planner.kernels.robot_commands`` does the same)
+        vb = v[..., None, :]
+        wheels = jac[..., 0] * vb[..., 0] + jac[..., 1] * vb[..., 1] + jac[..., 2] * vb[..., 2]
     peak = np.abs(wheels).max(axis=-1)
     limit = np.asarray(max_wheel_speed_radps, dtype=float)
     with np.errstate(divide="ignore"):

@@ -741,31 +741,87 @@ def record(t_ns, known, u, b, valid, t_eff_ns, u_body, b_start):
             b[h - 1, i, q] = b_start[i, q]
 
 
+@njit(**_JIT)
+def _command_row(ref_pos, ref_vel, ref_acc, pred, i, lead_s, kp_pos, kp_theta, max_corr_mps,
+                 max_corr_radps, cap_mps):
+    """Robot ``i``'s field-frame command (x, y, ω) of ``command``."""
+    v0, v1, w = ref_vel[i, 0], ref_vel[i, 1], ref_vel[i, 2]
+    f0 = v0 + lead_s * ref_acc[i, 0]
+    f1 = v1 + lead_s * ref_acc[i, 1]
+    f2 = w + lead_s * ref_acc[i, 2]
+    f0 += lead_s * w * v1
+    f1 -= lead_s * w * v0
+    e0 = (ref_pos[i, 0] - pred[i, 0]) * kp_pos
+    e1 = (ref_pos[i, 1] - pred[i, 1]) * kp_pos
+    scale = min(1.0, max_corr_mps / max(math.hypot(e0, e1), 1e-12))
+    c2 = min(max(kp_theta * _wrap(ref_pos[i, 2] - pred[i, 2]), -max_corr_radps),
+             max_corr_radps)
+    u0 = f0 + e0 * scale
+    u1 = f1 + e1 * scale
+    cap = max(cap_mps[i], math.hypot(f0, f1))
+    slow = min(1.0, cap / max(math.hypot(u0, u1), 1e-12))
+    return u0 * slow, u1 * slow, f2 + c2
+
+
 @njit((_F2, _F2, _F2, _F2, _f8, _f8, _f8, _f8, _f8, _F1), **_JIT)
 def command(ref_pos, ref_vel, ref_acc, pred, lead_s, kp_pos, kp_theta, max_corr_mps,
             max_corr_radps, cap_mps):
-    """``planner.command.command_law`` for N robots: feed-forward, clamped P feedback, and
-    the translation scaled down to the larger of ``cap_mps`` (N,) and the feed-forward's
-    own speed (N, 3)."""
+    """The command law for N robots (``planner.command.feed_forward`` and, per robot,
+    ``robot_commands``): feed-forward, clamped P feedback, and the translation scaled down to
+    the larger of ``cap_mps`` (N,) and the feed-forward's own speed (N, 3)."""
     n = ref_pos.shape[0]
     out = np.empty((n, 3))
     for i in range(n):
-        v0, v1, w = ref_vel[i, 0], ref_vel[i, 1], ref_vel[i, 2]
-        f0 = v0 + lead_s * ref_acc[i, 0]
-        f1 = v1 + lead_s * ref_acc[i, 1]
-        f2 = w + lead_s * ref_acc[i, 2]
-        f0 += lead_s * w * v1
-        f1 -= lead_s * w * v0
-        e0 = (ref_pos[i, 0] - pred[i, 0]) * kp_pos
-        e1 = (ref_pos[i, 1] - pred[i, 1]) * kp_pos
-        scale = min(1.0, max_corr_mps / max(math.hypot(e0, e1), 1e-12))
-        c2 = min(max(kp_theta * _wrap(ref_pos[i, 2] - pred[i, 2]), -max_corr_radps),
-                 max_corr_radps)
-        u0 = f0 + e0 * scale
-        u1 = f1 + e1 * scale
-        cap = max(cap_mps[i], math.hypot(f0, f1))
-        slow = min(1.0, cap / max(math.hypot(u0, u1), 1e-12))
-        out[i, 0] = u0 * slow
-        out[i, 1] = u1 * slow
-        out[i, 2] = f2 + c2
+        out[i, 0], out[i, 1], out[i, 2] = _command_row(
+            ref_pos, ref_vel, ref_acc, pred, i, lead_s, kp_pos, kp_theta, max_corr_mps,
+            max_corr_radps, cap_mps)
     return out
+
+
+#: ``control.kinematics._HUGE``: body velocities are scaled down to this before the Jacobian
+_HUGE = 1e150
+
+
+@njit((_F2, _F2, _F2, _F2, _f8, _f8, _f8, _f8, _f8, _F1, _B1, _f8, _F3, _F1), **_JIT)
+def robot_commands(ref_pos, ref_vel, ref_acc, pred, lead_s, kp_pos, kp_theta, max_corr_mps,
+                   max_corr_radps, cap_mps, zero, half_tick_s, jacobian, max_wheel_radps):
+    """``planner.command.robot_commands``: per robot (N) the command law (``command``), zero
+    for robots ``zero``, rotated into the robot frame at the heading mid-tick (predicted θ +
+    reference ω · ``half_tick_s``), scaled by one factor so that no wheel of its Jacobian
+    ``jacobian`` (N, n, 3) exceeds ``max_wheel_radps`` (N,) (``control.kinematics.saturate``,
+    same operations), and rotated back: robot-frame and field-frame commands (N, 3)."""
+    n = ref_pos.shape[0]
+    nw = jacobian.shape[1]
+    body = np.empty((n, 3))
+    field = np.empty((n, 3))
+    for i in range(n):
+        if zero[i]:
+            u0 = u1 = u2 = 0.0
+        else:
+            u0, u1, u2 = _command_row(ref_pos, ref_vel, ref_acc, pred, i, lead_s, kp_pos,
+                                      kp_theta, max_corr_mps, max_corr_radps, cap_mps)
+        mid = pred[i, 2] + ref_vel[i, 2] * half_tick_s
+        c, s = math.cos(mid), math.sin(mid)
+        b0 = c * u0 + s * u1
+        b1 = -s * u0 + c * u1
+        b2 = u2
+        big = max(max(abs(b0), abs(b1)), abs(b2))
+        if big > _HUGE:
+            shrink = _HUGE / big
+            b0, b1, b2 = b0 * shrink, b1 * shrink, b2 * shrink
+        peak = 0.0
+        for j in range(nw):
+            w = abs(jacobian[i, j, 0] * b0 + jacobian[i, j, 1] * b1 + jacobian[i, j, 2] * b2)
+            if w > peak or math.isnan(w):
+                peak = w
+            if math.isnan(peak):
+                break
+        factor = max_wheel_radps[i] / peak
+        if not (factor < 1.0 or math.isnan(factor)):
+            factor = 1.0
+        b0, b1, b2 = b0 * factor, b1 * factor, b2 * factor
+        body[i, 0], body[i, 1], body[i, 2] = b0, b1, b2
+        field[i, 0] = c * b0 - s * b1
+        field[i, 1] = s * b0 + c * b1
+        field[i, 2] = b2
+    return body, field

@@ -23,11 +23,11 @@ from enum import IntEnum
 import numpy as np
 
 from control.config import RobotConfig
-from control.kinematics import TeamWheels, WheelLayout, body_to_world, world_to_body
+from control.kinematics import TeamWheels, WheelLayout
 from core.clock import NS_PER_S
 from core.geometry import FieldGeometry, wrap_angle
 from planner.avoid import Avoider, field_boxes, no_obstacles, push_out
-from planner.command import command_law
+from planner.command import robot_commands
 from planner.config import PlannerConfig
 from planner.follow import Reference
 from planner.jit import kernels
@@ -195,6 +195,7 @@ class MotionPlanner:
         self._all = np.arange(n_robots)
         self._no_samples = np.zeros((n_robots, 2, 2))
         self._all_valid = np.ones(n_robots, bool)
+        self._no_zero = np.zeros(n_robots, bool)
         self._ticks = 0
         self._last_goal: np.ndarray | None = None
         self._last_speed = np.zeros(n_robots)
@@ -376,15 +377,14 @@ class MotionPlanner:
             ref_vel[following] = follow_ref[following, 1]
             ref_acc[following] = follow_ref[following, 2]
 
-        u = command_law(ref_eff, ref_vel, ref_acc, pred, fb, rules.speed_cap_mps)
+        # commands: zero for robots at rest in a halt and for unseen ones
+        zero = self._no_zero
         if rules.halt:
-            at_rest = (xy.duration <= hold_s) & (theta.duration <= hold_s)
-            u[at_rest] = 0.0
+            zero = (xy.duration <= hold_s) & (theta.duration <= hold_s)
         if not all_visible:
-            u[~visible] = 0.0
-        theta_mid = pred[:, 2] + ref_vel[:, 2] * hold_s / 2
-        body = self.wheels.saturate(world_to_body(u, theta_mid))
-        u = body_to_world(body, theta_mid)
+            zero = zero | ~visible
+        body, u = robot_commands(ref_eff, ref_vel, ref_acc, pred, fb, rules.speed_cap_mps,
+                                 zero, hold_s / 2, self.wheels)
         self.predictor.record(t_eff, body, pred_body)
         if not all_visible:
             self.predictor.reset(~visible)

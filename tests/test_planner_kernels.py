@@ -4,11 +4,15 @@ numbers, bit for bit where the arithmetic is the same), and the brake read-out l
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from ruckig import ControlInterface, InputParameter, Result, Ruckig, Synchronization, Trajectory
 
 from control.config import RobotConfig
-from control.kinematics import TeamWheels, WheelLayout
+from control.kinematics import TeamWheels, WheelLayout, body_to_world, world_to_body
 from core.geometry import wrap_angle
+from planner.command import robot_commands
+from planner.config import FeedbackConfig
 from planner.jit import kernels
 from planner.obstacles import Boxes, Circles, ObstacleKind, Paths
 from planner.wheels import rotation_budget
@@ -200,3 +204,35 @@ def test_a_tick_takes_goal_flags_and_limits_of_any_numeric_type():
         bodies.append(out.body)
     assert np.abs(bodies[0]).max() > 0.01
     assert np.array_equal(bodies[0], bodies[1])
+
+
+@settings(derandomize=True, max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from([1.0, 10.0, 1e3, 1e152]))
+def test_compiled_robot_commands_equal_the_law_rotation_and_saturation_they_fuse(seed, scale):
+    """``robot_commands`` (one compiled call) against its readable steps: the command law,
+    zeroed rows, ``world_to_body`` at the mid-tick heading, ``TeamWheels.saturate`` (a mixed
+    team, speeds from slow to near the float maximum) and ``body_to_world``: bit for bit."""
+    rng = np.random.default_rng(seed)
+    n = 7
+    three = RobotConfig(wheel_angles_deg=(60.0, 180.0, 300.0), max_wheel_speed_radps=120.0)
+    wheels = TeamWheels([WheelLayout.from_config(three if i % 3 == 1 else RobotConfig())
+                         for i in range(n)])
+    fb = FeedbackConfig()
+    ref_pos, pred = rng.uniform(-4, 4, (2, n, 3))
+    ref_vel, ref_acc = rng.uniform(-1, 1, (2, n, 3)) * scale
+    cap = rng.choice([0.3, 1.5, np.inf], n)
+    zero = rng.random(n) < 0.3
+    body, field = robot_commands(ref_pos, ref_vel, ref_acc, pred, fb, cap, zero, 0.005, wheels)
+    u = kernels().command(ref_pos, ref_vel, ref_acc, pred, fb.actuator_tau_s, fb.kp_pos_per_s,
+                          fb.kp_theta_per_s, fb.max_correction_mps, fb.max_correction_radps,
+                          cap)
+    u[zero] = 0.0
+    theta_mid = pred[:, 2] + ref_vel[:, 2] * 0.01 / 2
+    want = wheels.saturate(world_to_body(u, theta_mid))
+    assert np.array_equal(body, want)
+    assert np.array_equal(field, body_to_world(want, theta_mid))
+    if scale >= 10.0:                                    # saturation was exercised
+        assert not np.array_equal(want, world_to_body(u, theta_mid))
+    if scale <= 10.0:
+        assert (np.abs(wheels.wheel_speeds(body)).max(axis=1)
+                <= wheels.max_wheel_speed_radps * (1 + 1e-12)).all()

@@ -134,7 +134,7 @@ def first_collision(pos, t_s, owner, obs: Obstacles, k_moving: int | None = None
     violates one: ``clearance`` < 0 there).
 
     ``pos`` (M, K, 2) are the plans' positions, ``owner`` (M,) the robot each plan is for.
-    Moving kinds (circles, team paths: ``Obstacles.tracks``) are checked on the first
+    Moving kinds (circles, team paths: ``ObstacleKind.track``) are checked on the first
     ``k_moving`` samples only (their prediction horizon), the others on all. Distances are
     computed only for plan/obstacle pairs whose bounding boxes meet (the walls only for plans
     that come near them).
@@ -146,18 +146,21 @@ def first_collision(pos, t_s, owner, obs: Obstacles, k_moving: int | None = None
     owner = np.asarray(owner, dtype=np.int64)
     r = np.asarray(obs.robot_radius_m, dtype=float)[owner]
     km = k if k_moving is None else k_moving
+    first = np.full(m, k)
+    inside = np.zeros(m, bool)
+    if m:
+        # every moving point (circles, teammates' paths), kind by kind, in compiled passes
+        r_max = float(np.maximum.reduce(obs.robot_radius_m))
+        for kind in obs.kinds:
+            if not (kind.moving and kind.count):
+                continue
+            centres, need, grow = kind.track(t_s[:km])
+            kernels().track_hits(xy, owner, r, np.asarray(centres, float),
+                                 np.asarray(need, float),
+                                 np.asarray(need if grow is None else grow, float),
+                                 grow is not None, np.asarray(kind.mask, bool), r_max, first,
+                                 inside, DEEPER_TOL_M)
     others = obs.statics
-    tracks = obs.tracks(t_s[:km]) if m else None
-    if tracks is not None:
-        # every moving point (circles, teammates' paths) in one compiled pass
-        grow = tracks.grow
-        first, inside = kernels().track_hits(
-            xy, owner, r, tracks.centres, tracks.need,
-            tracks.need if grow is None else grow, grow is not None, tracks.mask, tracks.lo,
-            tracks.hi, k, DEEPER_TOL_M)
-    else:
-        first = np.full(m, k)
-        inside = np.zeros(m, bool)
     span = None
     for kind, olo, ohi in others:
         if kind.check(xy, owner, r, first, inside):

@@ -368,20 +368,20 @@ def _first_hit(gap, grow, has_grow, k, none, tol_m):
     return none
 
 
-@njit((_F3, _I1, _F1, _F3, _F2, _F2, _b1, _B2, _F2, _F2, _i8, _f8),
-      **_JIT)
-def track_hits(xy, owner, radius, centres, need, grow, has_grow, mask, lo, hi, none,
-               tol_m):
-    """The moving-point part of ``planner.avoid.first_collision``: for plans ``xy`` (M, 2, K)
-    of robots ``owner`` (M,) with radii ``radius`` (M,), against tracks ``centres`` (Q, 2, Kq)
-    with clearance ``need`` (Q, Kq) (its growing part ``grow``, used if ``has_grow``), for
-    the pairs in ``mask`` (N, Q) whose reach ``lo``/``hi`` (Q, 2) meets the plan's span:
-    the first colliding sample per plan (``none`` if none; the escape rule of
-    ``planner.avoid._hits``) and whether the first sample violates one (M,)."""
-    m = xy.shape[0]
+@njit((_F3, _I1, _F1, _F3, _F2, _F2, _b1, _B2, _f8, _OUT_I1, _OUT_B1, _f8), **_JIT)
+def track_hits(xy, owner, radius, centres, need, grow, has_grow, mask, radius_max, first,
+               inside, tol_m):
+    """A moving kind (``planner.obstacles.ObstacleKind.track``) in the collision check of
+    ``planner.avoid.first_collision``: plans ``xy`` (M, 2, K) of robots ``owner`` (M,) with
+    radii ``radius`` (M,) against tracks ``centres`` (Q, 2, Kq) with clearance ``need``
+    (Q, Kq) (its growing part ``grow``, used if ``has_grow``), for the pairs in ``mask``
+    (N, Q) whose reach (``track_bounds`` for robots up to ``radius_max``) meets the plan's
+    span over the first Kq samples: lowers ``first`` (M,) to each plan's first colliding
+    sample (the escape rule of ``planner.avoid._hits``) and marks ``inside`` (M,) the plans
+    whose first sample violates one."""
+    m, _, k = xy.shape
     q_n, _, kq = centres.shape
-    first = np.full(m, none, np.int64)
-    inside = np.zeros(m, np.bool_)
+    lo, hi = track_bounds(centres, need, radius_max)
     gap = np.empty(kq)
     for i in range(m):
         x_lo = x_hi = xy[i, 0, 0]
@@ -403,12 +403,11 @@ def track_hits(xy, owner, radius, centres, need, grow, has_grow, mask, lo, hi, n
                 dx = xy[i, 0, n] - centres[q, 0, n]
                 dy = xy[i, 1, n] - centres[q, 1, n]
                 gap[n] = math.sqrt(dx * dx + dy * dy) - r - need[q, n]
-            hit = _first_hit(gap, grow[q], has_grow, kq, none, tol_m)
+            hit = _first_hit(gap, grow[q], has_grow, kq, k, tol_m)
             if gap[0] < 0.0:
                 inside[i] = True
             if hit < first[i]:
                 first[i] = hit
-    return first, inside
 
 
 @njit((_F2, _F2, _F1, _B1, _f8, _f8, _f8, _F1), **_JIT)

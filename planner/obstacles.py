@@ -62,8 +62,8 @@ class ObstacleKind:
 
     def track(self, t_s):
         """For the ``moving`` kinds (moving points: distance = |p − centre(t)|): centres
-        (Q, 2, K), ``need`` (Q, K) and its growing part (Q, K) or None at ``t_s`` (K,), so the
-        collision check takes every such kind in one batch (``Obstacles.tracks``)."""
+        (Q, 2, K), ``need`` (Q, K) and its growing part (Q, K) or None at ``t_s`` (K,), which
+        the collision check takes in one compiled pass (``planner.kernels.track_hits``)."""
         raise NotImplementedError
 
     def rest_distance(self, x, y, q, grad: bool = True):
@@ -301,7 +301,7 @@ class Boxes(ObstacleKind):
 
     def bounds(self, t_s):
         m = self.margin[:, None]
-        return self.rects[:, [0, 2]] - m, self.rects[:, [1, 3]] + m
+        return self.rects[:, 0::2] - m, self.rects[:, 1::2] + m          # (x, y) min, max
 
     def exit(self, p, q, need, lo, hi):
         """Out through the nearest side whose exit lies inside the walls (a defense area's goal
@@ -384,21 +384,6 @@ class KeepIn(ObstacleKind):
 
 
 @dataclass(frozen=True)
-class Tracks:
-    """Every moving point of an obstacle set (circles, teammates' paths) stacked at the sample
-    times of a check: centres (Q, 2, K), ``need`` (Q, K) and its growing part (Q, K) or None,
-    the mask (N, Q), and each track's reach ``lo``/``hi`` (Q, 2), need and the largest robot
-    radius included (for the pair prefilter)."""
-
-    centres: np.ndarray
-    need: np.ndarray
-    grow: np.ndarray | None
-    mask: np.ndarray
-    lo: np.ndarray
-    hi: np.ndarray
-
-
-@dataclass(frozen=True)
 class Obstacles:
     """Everything N planned robots must keep clear of during one tick: our robots' radii (N,)
     and the obstacle kinds. The first ``team`` circles of ``circles`` are our own robots
@@ -416,16 +401,6 @@ class Obstacles:
     def statics(self) -> tuple[tuple[ObstacleKind, np.ndarray, np.ndarray], ...]:
         """The kinds that do not move, each with its ``bounds`` (the same at every time)."""
         return tuple((k, *k.bounds(_NOW)) for k in self.kinds if k.count and not k.moving)
-
-    def tracks(self, t_s: np.ndarray) -> Tracks | None:
-        """The moving kinds at times ``t_s`` (K,) as one ``Tracks`` (None if there are none);
-        built once per obstacle set and sample times, as every collision check of a tick
-        reuses them."""
-        key = t_s.tobytes()
-        cache = self.__dict__.setdefault("_tracks", {})
-        if key not in cache:
-            cache[key] = _stack_tracks(self, t_s)
-        return cache[key]
 
     def of(self, kind: type) -> list[ObstacleKind]:
         """The kinds of one class."""
@@ -451,31 +426,3 @@ def _others(n: int) -> np.ndarray:
     out = ~np.eye(n, dtype=bool)
     out.flags.writeable = False
     return out
-
-
-def _stack_tracks(obs: Obstacles, t_s) -> Tracks | None:
-    """``Obstacles.tracks`` computed."""
-    centres, need, grow, mask = [], [], [], []
-    grows = False
-    for k in obs.kinds:
-        if k.count and k.moving:
-            c, nd, g, mk = (*k.track(t_s), k.mask)
-            centres.append(c)
-            need.append(nd)
-            grow.append(g)
-            mask.append(mk)
-            grows |= g is not None
-    if not centres:
-        return None
-    if len(centres) > 1:
-        grow = (np.concatenate([np.zeros(nd.shape) if g is None else g for nd, g in
-                                zip(need, grow, strict=True)]) if grows else None)
-        centres, need = np.concatenate(centres), np.concatenate(need)        # (Q, 2, K), (Q, K)
-        mask = np.concatenate(mask, axis=1)
-    else:
-        centres, need, mask, grow = centres[0], need[0], mask[0], grow[0]
-    centres, need = centres.astype(float, copy=False), need.astype(float, copy=False)
-    mask = mask.astype(bool, copy=False)
-    lo, hi = kernels().track_bounds(centres, need,
-                                    float(np.maximum.reduce(obs.robot_radius_m)))
-    return Tracks(centres, need, grow, mask, lo, hi)

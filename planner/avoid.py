@@ -31,6 +31,7 @@ from planner.solver import RuckigSolver
 
 _BIG = 1e9
 _INF = np.array([np.inf])
+_NOW = np.zeros(1)
 _ESCAPES = 8  # escape directions tried when a robot starts inside an obstacle
 
 
@@ -160,14 +161,13 @@ def first_collision(pos, t_s, owner, obs: Obstacles, k_moving: int | None = None
                                  np.asarray(need if grow is None else grow, float),
                                  grow is not None, np.asarray(kind.mask, bool), r_max, first,
                                  inside, DEEPER_TOL_M)
-    others = obs.statics
     span = None
-    for kind, olo, ohi in others:
+    for kind in obs.statics:
         if kind.check(xy, owner, r, first, inside):
             continue
         if span is None:
             span = np.minimum.reduce(xy, axis=2), np.maximum.reduce(xy, axis=2)
-        pm, pq = _pairs(kind, olo, ohi, *span, kind.mask[owner], r)
+        pm, pq = _pairs(kind, *kind.bounds(_NOW), *span, kind.mask[owner], r)
         if not len(pm):
             continue
         g = kind.grow(pq, t_s)

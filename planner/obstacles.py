@@ -398,9 +398,9 @@ class Obstacles:
         return next(k for k in self.kinds if isinstance(k, KeepIn))
 
     @cached_property
-    def statics(self) -> tuple[tuple[ObstacleKind, np.ndarray, np.ndarray], ...]:
-        """The kinds that do not move, each with its ``bounds`` (the same at every time)."""
-        return tuple((k, *k.bounds(_NOW)) for k in self.kinds if k.count and not k.moving)
+    def statics(self) -> tuple[ObstacleKind, ...]:
+        """The kinds that do not move (the collision check takes them one by one)."""
+        return tuple(k for k in self.kinds if k.count and not k.moving)
 
     def of(self, kind: type) -> list[ObstacleKind]:
         """The kinds of one class."""

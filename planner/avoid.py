@@ -191,8 +191,8 @@ def push_out(points, owner, obs: Obstacles, extra_m: float, passes: int = 4) -> 
     r = obs.robot_radius_m[owner]
     keep = obs.keep_in
     lim = (r + keep.margin_m + extra_m)[:, None]
-    lo = keep.box[[0, 2]] + lim
-    hi = keep.box[[1, 3]] - lim
+    lo = keep.box[0::2] + lim
+    hi = keep.box[1::2] - lim
     zero = np.zeros(1)
     kinds = [kind for kind in obs.kinds if kind.count and not isinstance(kind, KeepIn)]
     for _ in range(passes):
@@ -553,7 +553,7 @@ def _keep_in(points, owner, obs: Obstacles) -> np.ndarray:
     robot may rest."""
     keep = obs.keep_in
     lim = (obs.robot_radius_m[owner] + keep.margin_m + 1e-3)[:, None]
-    return np.minimum(np.maximum(points, keep.box[[0, 2]] + lim), keep.box[[1, 3]] - lim,
+    return np.minimum(np.maximum(points, keep.box[0::2] + lim), keep.box[1::2] - lim,
                       out=points)
 
 

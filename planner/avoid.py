@@ -29,7 +29,6 @@ from planner.obstacles import DEEPER_TOL_M, KeepIn, ObstacleKind, Obstacles
 from planner.segments import Plan, Segments, concat_plans
 from planner.solver import RuckigSolver
 
-_BIG = 1e9
 _INF = np.array([np.inf])
 _NOW = np.zeros(1)
 _ESCAPES = 8  # escape directions tried when a robot starts inside an obstacle
@@ -466,38 +465,25 @@ class Avoider:
         sub-destinations for the next tick. ``xy_robot`` (N, 2, K) and ``c_xy`` (C, 2, K) are
         the sampled positions of the direct plans and the candidates."""
         n = self.n
-        c_owner, c_point, c_slot = cand.owner, cand.point, cand.slot
-        width = 2 + _ESCAPES + self.cfg.candidates_per_tick
-        row = np.searchsorted(idx, c_owner)
-        dur = np.full((len(idx), width), np.inf)
-        hit = np.full((len(idx), width), -np.inf)
-        dur[:, 0] = plans.duration[idx]
-        hit[:, 0] = t_hit[idx]
-        dur[row, c_slot] = plans.duration[n:] - np.where(c_slot == 1, self.cfg.hysteresis_s, 0.0)
-        hit[row, c_slot] = c_hit
-        free = hit == np.inf
-        late = np.where(np.isfinite(hit), hit, -_BIG)
-        score = np.where(free, dur, _BIG - late + 1e-3 * np.minimum(dur, _BIG))
-        best = np.argmin(score, axis=1)
-
-        lookup = np.full((len(idx), width), -1)
-        lookup[row, c_slot] = np.arange(len(c_owner))
-        chosen = lookup[np.arange(len(idx)), best]
+        f = np.asarray
+        pick, chosen = kernels().choose(f(idx, np.int64), n, f(plans.duration, float),
+                                        f(t_hit, float), f(cand.owner, np.int64),
+                                        f(cand.slot, np.int64), f(c_hit, float),
+                                        self.cfg.hysteresis_s,
+                                        2 + _ESCAPES + self.cfg.candidates_per_tick)
         won = chosen >= 0
-        pick = np.arange(n)
-        pick[idx[won]] = n + chosen[won]
         out = plans.take(pick)
         hits = np.concatenate([t_hit, c_hit])[pick]
 
         rob, sel = idx[won], chosen[won]
         self._kept[idx] = False
         self._kept[rob] = True
-        self._kept_point[rob] = c_point[sel]
+        self._kept_point[rob] = cand.point[sel]
         self._kept_switch_ns[rob] = t_eff_ns + np.rint(switch[sel] * NS_PER_S).astype(np.int64)
         detour = np.zeros(n, bool)
         detour[rob] = True
         xy_robot[rob] = c_xy[sel]
-        return AvoidResult(out, hits, detour, len(c_owner), xy_robot.transpose(0, 2, 1), held)
+        return AvoidResult(out, hits, detour, len(cand), xy_robot.transpose(0, 2, 1), held)
 
     def _candidates(self, t_eff_ns, idx, p0, goal, obs: Obstacles) -> Candidates:
         """Candidate sub-destinations for robots ``idx``.

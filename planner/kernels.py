@@ -824,3 +824,51 @@ def robot_commands(ref_pos, ref_vel, ref_acc, pred, lead_s, kp_pos, kp_theta, ma
         field[i, 1] = s * b0 + c * b1
         field[i, 2] = b2
     return body, field
+
+
+#: The score of a colliding plan in ``choose`` starts above any free plan's duration (s)
+_BIG = 1e9
+
+
+@njit((_I1, _i8, _F1, _F1, _I1, _I1, _F1, _f8, _i8), **_JIT)
+def choose(idx, n, duration, t_hit, c_owner, c_slot, c_hit, hysteresis_s, width):
+    """``planner.avoid.Avoider._choose``'s choice: for robots ``idx`` (R,) (sorted), the
+    fastest free plan among the direct one (row i of ``duration`` (N + C,) and ``t_hit``
+    (N,), first collision, inf: free) and the candidates (rows N + c; owner, score slot and
+    first collision ``c_owner``, ``c_slot``, ``c_hit`` (C,)), a kept winner (slot 1) less
+    ``hysteresis_s``; if none is free, the one colliding latest (then the shortest). Returns
+    the plan row each robot takes (N,) and the winning candidate of each of ``idx`` (R,; −1:
+    the direct plan)."""
+    m = idx.shape[0]
+    dur = np.full((m, width), np.inf)
+    hit = np.full((m, width), -np.inf)
+    lookup = np.full((m, width), -1, np.int64)
+    for r in range(m):
+        dur[r, 0] = duration[idx[r]]
+        hit[r, 0] = t_hit[idx[r]]
+    for c in range(c_owner.shape[0]):
+        row = np.searchsorted(idx, c_owner[c])
+        slot = c_slot[c]
+        dur[row, slot] = duration[n + c] - (hysteresis_s if slot == 1 else 0.0)
+        hit[row, slot] = c_hit[c]
+        lookup[row, slot] = c
+    pick = np.arange(n)
+    chosen = np.empty(m, np.int64)
+    for r in range(m):
+        best = -1
+        best_score = 0.0
+        for j in range(width):
+            h, d = hit[r, j], dur[r, j]
+            if h == np.inf:
+                score = d
+            else:
+                late = h if math.isfinite(h) else -_BIG
+                score = _BIG - late + 1e-3 * (_BIG if d > _BIG else d)
+            if best < 0 or score < best_score or math.isnan(score):
+                best, best_score = j, score
+                if math.isnan(score):                   # numpy's argmin: the first NaN
+                    break
+        chosen[r] = lookup[r, best]
+        if chosen[r] >= 0:
+            pick[idx[r]] = n + chosen[r]
+    return pick, chosen

@@ -236,3 +236,49 @@ def test_compiled_robot_commands_equal_the_law_rotation_and_saturation_they_fuse
     if scale <= 10.0:
         assert (np.abs(wheels.wheel_speeds(body)).max(axis=1)
                 <= wheels.max_wheel_speed_radps * (1 + 1e-12)).all()
+
+
+def _choose_numpy(idx, n, duration, t_hit, c_owner, c_slot, c_hit, hysteresis_s, width):
+    """The choice of ``Avoider._choose`` as numpy (the readable form ``kernels.choose``
+    replaced): a score table (robot × slot), free plans by duration, colliding ones by how
+    late they collide."""
+    big = 1e9
+    row = np.searchsorted(idx, c_owner)
+    dur = np.full((len(idx), width), np.inf)
+    hit = np.full((len(idx), width), -np.inf)
+    dur[:, 0] = duration[idx]
+    hit[:, 0] = t_hit[idx]
+    dur[row, c_slot] = duration[n:] - np.where(c_slot == 1, hysteresis_s, 0.0)
+    hit[row, c_slot] = c_hit
+    late = np.where(np.isfinite(hit), hit, -big)
+    score = np.where(hit == np.inf, dur, big - late + 1e-3 * np.minimum(dur, big))
+    best = np.argmin(score, axis=1)
+    lookup = np.full((len(idx), width), -1)
+    lookup[row, c_slot] = np.arange(len(c_owner))
+    chosen = lookup[np.arange(len(idx)), best]
+    pick = np.arange(n)
+    pick[idx[chosen >= 0]] = n + chosen[chosen >= 0]
+    return pick, chosen
+
+
+@settings(derandomize=True, max_examples=150, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_compiled_candidate_choice_equals_its_numpy_score_table(seed):
+    """Robots with 0–8 candidates in distinct slots (kept winner, escapes, new draws), free
+    and colliding plans, ties included: the same winner and plan rows as the score table."""
+    rng = np.random.default_rng(seed)
+    n, width = 8, 14
+    idx = np.flatnonzero(rng.random(n) < 0.6)
+    owner, slot = [], []
+    for i in idx:
+        s = rng.choice(np.arange(1, width), rng.integers(0, 9), replace=False)
+        owner += [i] * len(s)
+        slot += list(s)
+    owner, slot = np.array(owner, np.int64), np.array(slot, np.int64)
+    c = len(owner)
+    duration = rng.choice([0.5, 1.0, 1.05, 2.0], n + c) + rng.random(n + c) * (rng.random() < 0.5)
+    t_hit = np.where(rng.random(n) < 0.5, np.inf, rng.choice([0.1, 0.3, 0.3], n))
+    c_hit = np.where(rng.random(c) < 0.5, np.inf, rng.choice([0.1, 0.3, 0.6], c))
+    got = kernels().choose(idx, n, duration, t_hit, owner, slot, c_hit, 0.05, width)
+    want = _choose_numpy(idx, n, duration, t_hit, owner, slot, c_hit, 0.05, width)
+    assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])

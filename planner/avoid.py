@@ -448,14 +448,11 @@ class Avoider:
         """Plans from a solved batch ``first``: its first ``n_direct`` rows as direct plans, the
         rest as the first legs of candidates ``cand``, completed by a second leg from the state
         at the switch to the goal; and the switch times (C,)."""
-        leg1 = first.take(slice(n_direct, None))
-        switch = np.where(np.isnan(cand.switch_frac), np.minimum(cand.switch_s, leg1.duration),
-                          cand.switch_frac * leg1.duration)
-        ps, vs, as_ = leg1.state_at(switch)
+        switch, ps, vs, as_ = kernels().leg_switch(
+            first.coef, first.duration, n_direct, np.asarray(cand.switch_frac, float),
+            np.asarray(cand.switch_s, float))
         leg2 = solve_segments(self.solver, ps, vs, as_, goal[cand.owner], lim.take(cand.owner))
-        peak = first.peak_speed()
-        peak[n_direct:] = np.maximum(peak[n_direct:], leg2.peak_speed())
-        return Plan.two_leg(first, n_direct, switch, leg2, peak), switch
+        return Plan.two_leg(first, n_direct, switch, leg2), switch
 
     def _choose(self, t_eff_ns, idx, plans: Plan, t_hit, cand: Candidates, switch, c_hit,
                 xy_robot,

@@ -290,6 +290,69 @@ def peak_speed(coef):
     return out
 
 
+@njit(_f8(_f8, _f8), **_JIT)
+def _np_min(a, b):
+    """``np.minimum`` of two floats: NaN if either is."""
+    if math.isnan(a) or math.isnan(b):
+        return math.nan
+    return a if a < b else b
+
+
+@njit((_F4, _F1, _i8, _F1, _F1), **_JIT)
+def leg_switch(coef, duration, n_direct, switch_frac, switch_s):
+    """``planner.avoid.Avoider._two_legs``' switch to the goal: the first legs are rows
+    ``n_direct``.. of ``coef`` (5, M, D, S) (durations ``duration`` (M,)); candidate c switches
+    at ``switch_frac`` [c] of its leg's duration, or where that is NaN at ``switch_s`` [c] s
+    (at most the leg's duration). The switch times (C,) and each leg's position, velocity and
+    acceleration there (C, D) (``state_at``)."""
+    c_n = switch_frac.shape[0]
+    switch = np.empty(c_n)
+    for c in range(c_n):
+        d1 = duration[n_direct + c]
+        f = switch_frac[c]
+        switch[c] = _np_min(switch_s[c], d1) if math.isnan(f) else f * d1
+    pos, vel, acc = state_at(coef[:, n_direct:], switch)
+    return switch, pos, vel, acc
+
+
+@njit((_F4, _F1, _i8, _F1, _F4, _F1), **_JIT)
+def two_leg(first, first_duration, n_direct, switch, leg2, leg2_duration):
+    """``planner.segments.Plan.two_leg``: plans of a solved batch ``first`` (5, M, D, S1), its
+    first ``n_direct`` rows direct (padding segments that never start), the others followed
+    until ``switch`` (M − n_direct,) and then ``leg2`` (5, ·, D, S2), laid end to end; their
+    segment data, durations (M,) and speed bounds (M,): ``peak_speed`` of each leg, the larger
+    of the two."""
+    _, m, d, s1 = first.shape
+    s2 = leg2.shape[3]
+    coef = np.zeros((5, m, d, s1 + s2))
+    duration = first_duration.copy()
+    peak = peak_speed(first)
+    peak2 = peak_speed(leg2)
+    for i in range(m):
+        for q in range(d):
+            for n in range(s1):
+                for k in range(5):
+                    coef[k, i, q, n] = first[k, i, q, n]
+            if i < n_direct:
+                for n in range(s1, s1 + s2):
+                    coef[0, i, q, n] = np.inf
+                continue
+            c = i - n_direct
+            sw = switch[c]
+            for n in range(s1):
+                coef[0, i, q, n] = _np_min(coef[0, i, q, n], sw)
+            for n in range(s2):
+                for k in range(5):
+                    coef[k, i, q, s1 + n] = leg2[k, c, q, n]
+                coef[0, i, q, s1 + n] += sw
+        if i >= n_direct:
+            c = i - n_direct
+            duration[i] = switch[c] + leg2_duration[c]
+            a, b = peak[i], peak2[c]
+            peak[i] = math.nan if math.isnan(a) or math.isnan(b) else max(a, b)
+    return coef, duration, peak
+
+
 @njit((_F2, _F2, _F1, _f8, _F3, _F1, _f8, _B1, _b1), **_JIT)
 def team_paths(pred, pred_vel, t, predict_s, last_xy, grid, since_s, valid, has_last):
     """``planner.motion.MotionPlanner._team_paths``: each robot's position (N, 2, K) at times

@@ -137,23 +137,14 @@ class Plan:
         return Plan(seg, seg.peak_speed())
 
     @staticmethod
-    def two_leg(first: Segments, n_direct: int, switch_s, leg2: Segments, peak) -> Plan:
+    def two_leg(first: Segments, n_direct: int, switch_s, leg2: Segments) -> Plan:
         """Plans from a solved batch ``first`` (M): its first ``n_direct`` rows direct, the
         others first legs followed until ``switch_s`` (M − n_direct,), then ``leg2`` (which
-        starts from leg 1's state there); speed bounds ``peak`` (M,). Direct rows get padding
-        segments that never start."""
-        switch = np.asarray(switch_s, dtype=float)
-        s1, s2 = first.coef.shape[3], leg2.coef.shape[3]
-        coef = np.zeros((5, first.count, first.coef.shape[2], s1 + s2))
-        coef[..., :s1] = first.coef
-        coef[0, :n_direct, :, s1:] = np.inf
-        coef[:, n_direct:, :, s1:] = leg2.coef
-        sw = switch[:, None, None]
-        starts = coef[0, n_direct:]
-        np.minimum(starts[..., :s1], sw, out=starts[..., :s1])
-        starts[..., s1:] += sw
-        duration = first.duration.copy()
-        duration[n_direct:] = switch + leg2.duration
+        starts from leg 1's state there). Direct rows get padding segments that never start.
+        One compiled call (``planner.kernels.two_leg``)."""
+        coef, duration, peak = kernels().two_leg(
+            first.coef, np.asarray(first.duration, float), n_direct,
+            np.asarray(switch_s, dtype=float), leg2.coef, np.asarray(leg2.duration, float))
         return Plan(Segments(coef, duration), peak)
 
     @property

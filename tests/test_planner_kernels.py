@@ -15,6 +15,7 @@ from planner.command import robot_commands
 from planner.config import FeedbackConfig
 from planner.jit import kernels
 from planner.obstacles import Boxes, Circles, ObstacleKind, Paths
+from planner.segments import Plan
 from planner.wheels import rotation_budget
 
 
@@ -282,3 +283,55 @@ def test_compiled_candidate_choice_equals_its_numpy_score_table(seed):
     got = kernels().choose(idx, n, duration, t_hit, owner, slot, c_hit, 0.05, width)
     want = _choose_numpy(idx, n, duration, t_hit, owner, slot, c_hit, 0.05, width)
     assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+
+
+def _two_leg_numpy(first, n_direct, switch, leg2):
+    """``Plan.two_leg`` as numpy (the readable form ``kernels.two_leg`` replaced): segment data,
+    durations and speed bounds."""
+    s1, s2 = first.coef.shape[3], leg2.coef.shape[3]
+    coef = np.zeros((5, first.count, first.coef.shape[2], s1 + s2))
+    coef[..., :s1] = first.coef
+    coef[0, :n_direct, :, s1:] = np.inf
+    coef[:, n_direct:, :, s1:] = leg2.coef
+    starts = coef[0, n_direct:]
+    np.minimum(starts[..., :s1], switch[:, None, None], out=starts[..., :s1])
+    starts[..., s1:] += switch[:, None, None]
+    duration = first.duration.copy()
+    duration[n_direct:] = switch + leg2.duration
+    peak = first.peak_speed()
+    peak[n_direct:] = np.maximum(peak[n_direct:], leg2.peak_speed())
+    return coef, duration, peak
+
+
+@settings(derandomize=True, max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(0, 4), st.integers(1, 6))
+def test_compiled_two_leg_plans_equal_their_numpy_construction(seed, n_direct, n_cand):
+    """The switch (a fraction of leg 1, or an absolute time capped at its end), leg 1's state
+    there, and the two legs laid end to end with their speed bound: the numpy forms' numbers,
+    bit for bit, on solved Ruckig problems."""
+    from planner.solver import RuckigSolver
+
+    rng = np.random.default_rng(seed)
+    solver = RuckigSolver(2)
+    m = n_direct + n_cand
+
+    def solve(p0, v0, rows):
+        vmax = np.full((rows, 2), 2.0)
+        amax = np.full((rows, 2), 3.0)
+        return solver.solve(p0, v0, np.zeros((rows, 2)), rng.uniform(-3, 3, (rows, 2)), vmax,
+                            amax, -amax, np.full((rows, 2), 30.0))
+
+    first = solve(rng.uniform(-3, 3, (m, 2)), rng.uniform(-1, 1, (m, 2)), m)
+    frac = np.where(rng.random(n_cand) < 0.5, np.nan, rng.choice([0.4, 0.7, 1.0], n_cand))
+    absolute = rng.uniform(0.0, 3.0, n_cand)
+    switch, *state = kernels().leg_switch(first.coef, first.duration, n_direct, frac, absolute)
+    leg1 = first.take(slice(n_direct, None))
+    want = np.where(np.isnan(frac), np.minimum(absolute, leg1.duration), frac * leg1.duration)
+    assert np.array_equal(switch, want)
+    for got, ref in zip(state, leg1.state_at(want), strict=True):
+        assert np.array_equal(got, ref)
+    leg2 = solve(state[0], state[1], n_cand)
+    plan = Plan.two_leg(first, n_direct, switch, leg2)
+    coef, duration, peak = _two_leg_numpy(first, n_direct, switch, leg2)
+    assert np.array_equal(plan.seg.coef, coef)
+    assert np.array_equal(plan.duration, duration) and np.array_equal(plan.peak, peak)

@@ -130,7 +130,7 @@ def test_two_leg_plans_run_leg_one_then_leg_two_from_its_state_at_the_switch():
     switch = rng.uniform(0.1, 1.0, 20) * leg1.duration
     ps, vs, as_ = leg1.state_at(switch)
     _, leg2 = _solve(ps, vs, as_, rng.uniform(-4, 4, (20, 2)))
-    plan = Plan.two_leg(first, n_direct, switch, leg2, np.zeros(30))
+    plan = Plan.two_leg(first, n_direct, switch, leg2)
     assert np.array_equal(plan.duration[:n_direct], first.duration[:n_direct])
     assert np.allclose(plan.duration[n_direct:], switch + leg2.duration)
     t = np.linspace(0.0, float(plan.duration.max()) + 0.2, 300)

@@ -499,28 +499,15 @@ class Avoider:
         start = p0[idx]
         d = goal[idx] - start
         length = np.hypot(d[:, 0], d[:, 1])
-        base = np.where(length > 1e-6, np.arctan2(d[:, 1], d[:, 0]), 0.0)
-        reach = np.maximum(length, cfg.min_length_m)[:, None] * g[..., 1]
-        ang = base[:, None] + g[..., 0]
-        pts = np.empty((len(idx), n_new, 2))
-        pts[..., 0] = start[:, 0:1] + np.cos(ang) * reach
-        pts[..., 1] = start[:, 1:2] + np.sin(ang) * reach
-        count = len(idx) * n_new
-        owners = [np.repeat(idx, n_new)]
-        points = [pts.reshape(-1, 2)]
-        fracs = [g[..., 2].reshape(-1)]
-        abss = [np.zeros(count)]
-        slots = [np.arange(count) % n_new + first_new]
-        if len(kept):
-            owners.append(kept)
-            points.append(self._kept_point[kept])
-            fracs.append(np.full(len(kept), np.nan))
-            abss.append((self._kept_switch_ns[kept] - t_eff_ns) / NS_PER_S)
-            slots.append(np.ones(len(kept), int))
-        owner = np.concatenate(owners)
-        point = _keep_in(np.concatenate(points), owner, obs)
-        return Candidates(owner, point, np.concatenate(fracs), np.concatenate(abss),
-                          np.concatenate(slots))
+        ang = np.where(length > 1e-6, np.arctan2(d[:, 1], d[:, 0]), 0.0)[:, None] + g[..., 0]
+        # the directions by numpy's trig (the draw stays numpy's to the last bit), the set in
+        # one compiled call
+        keep = obs.keep_in
+        return Candidates(*kernels().candidates(
+            np.asarray(idx, np.int64), np.asarray(kept, np.int64), np.cos(ang), np.sin(ang),
+            g[..., 1], g[..., 2], start, length, cfg.min_length_m, first_new, self._kept_point,
+            self._kept_switch_ns, int(t_eff_ns), NS_PER_S, obs.robot_radius_m,
+            np.asarray(keep.box, float), keep.margin_m))
 
     def _escapes(self, stuck, p0, obs: Obstacles) -> Candidates:
         """Escape candidates for robots ``stuck`` whose start violates an obstacle: the nearest

@@ -298,6 +298,14 @@ def _np_min(a, b):
     return a if a < b else b
 
 
+@njit(_f8(_f8, _f8), **_JIT)
+def _np_max(a, b):
+    """``np.maximum`` of two floats: NaN if either is."""
+    if math.isnan(a) or math.isnan(b):
+        return math.nan
+    return a if a > b else b
+
+
 @njit((_F4, _F1, _i8, _F1, _F1), **_JIT)
 def leg_switch(coef, duration, n_direct, switch_frac, switch_s):
     """``planner.avoid.Avoider._two_legs``' switch to the goal: the first legs are rows
@@ -935,3 +943,52 @@ def choose(idx, n, duration, t_hit, c_owner, c_slot, c_hit, hysteresis_s, width)
         if chosen[r] >= 0:
             pick[idx[r]] = n + chosen[r]
     return pick, chosen
+
+
+@njit((_I1, _I1, _F2, _F2, _F2, _F2, _F2, _F1, _f8, _i8, _F2, _I1, _i8, _i8, _F1, _F1, _f8),
+      **_JIT)
+def candidates(idx, kept, cos, sin, length_factor, switch_frac, start, length, min_length_m,
+               first_slot, kept_point, kept_switch_ns, t_eff_ns, ns_per_s, radius, keep_box,
+               keep_margin_m):
+    """``planner.avoid.Avoider._candidates``' set from its draw: robot ``idx`` [r]'s c-th new
+    sub-destination lies at ``length_factor`` [r, c] × max(``length`` [r], ``min_length_m``)
+    from ``start`` [r] along (``cos``, ``sin``) [r, c] (the draw's directions, numpy's trig),
+    switching at ``switch_frac`` [r, c], score slot ``first_slot`` + c; then each robot of
+    ``kept`` keeps its last winner (``kept_point``, absolute switch ``kept_switch_ns`` − now,
+    slot 1). Every point is moved inside the keep-in box ``keep_box`` less ``radius`` of its
+    robot + ``keep_margin_m`` + 1 mm (``_keep_in``). Owners, points, switch fractions (NaN:
+    absolute), absolute switches (s) and slots (C,)."""
+    r_n, c_n = cos.shape
+    count = r_n * c_n
+    total = count + kept.shape[0]
+    owner = np.empty(total, np.int64)
+    point = np.empty((total, 2))
+    frac = np.empty(total)
+    switch_s = np.zeros(total)
+    slot = np.empty(total, np.int64)
+    for r in range(r_n):
+        reach0 = length[r] if length[r] > min_length_m or math.isnan(length[r]) else min_length_m
+        for c in range(c_n):
+            k = r * c_n + c
+            reach = reach0 * length_factor[r, c]
+            owner[k] = idx[r]
+            point[k, 0] = start[r, 0] + cos[r, c] * reach
+            point[k, 1] = start[r, 1] + sin[r, c] * reach
+            frac[k] = switch_frac[r, c]
+            slot[k] = k % c_n + first_slot
+    for j in range(kept.shape[0]):
+        k = count + j
+        i = kept[j]
+        owner[k] = i
+        point[k, 0] = kept_point[i, 0]
+        point[k, 1] = kept_point[i, 1]
+        frac[k] = math.nan
+        switch_s[k] = (kept_switch_ns[i] - t_eff_ns) / ns_per_s
+        slot[k] = 1
+    for k in range(total):
+        lim = radius[owner[k]] + keep_margin_m + 1e-3
+        for q in range(2):
+            lo = keep_box[2 * q] + lim
+            hi = keep_box[2 * q + 1] - lim
+            point[k, q] = _np_min(_np_max(point[k, q], lo), hi)
+    return owner, point, frac, switch_s, slot

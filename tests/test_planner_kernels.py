@@ -335,3 +335,36 @@ def test_compiled_two_leg_plans_equal_their_numpy_construction(seed, n_direct, n
     coef, duration, peak = _two_leg_numpy(first, n_direct, switch, leg2)
     assert np.array_equal(plan.seg.coef, coef)
     assert np.array_equal(plan.duration, duration) and np.array_equal(plan.peak, peak)
+
+
+@settings(derandomize=True, max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 5))
+def test_compiled_candidate_set_equals_its_numpy_assembly(seed, n_new):
+    """New sub-destinations along the drawn directions, then the kept winners, all moved inside
+    the keep-in box: the numpy assembly ``Avoider._candidates`` had, bit for bit."""
+    rng = np.random.default_rng(seed)
+    n = 8
+    idx = np.flatnonzero(rng.random(n) < 0.7)
+    kept = idx[rng.random(len(idx)) < 0.5]
+    ang = rng.uniform(-4, 4, (len(idx), n_new))
+    g_len, g_frac = rng.choice([0.5, 1.0, 1.5], (2, len(idx), n_new))
+    start = rng.uniform(-6, 6, (len(idx), 2))
+    length = rng.choice([0.0, 0.2, 3.0], len(idx))
+    kept_point, kept_ns = rng.uniform(-7, 7, (n, 2)), rng.integers(10**9, 3 * 10**9, n)
+    radius, box = rng.uniform(0.07, 0.1, n), np.array([-6.2, 6.2, -4.7, 4.7])
+    got = kernels().candidates(idx, kept, np.cos(ang), np.sin(ang), g_len, g_frac, start,
+                               length, 0.4, 10, kept_point, kept_ns, 5 * 10**8, 10**9, radius,
+                               box, 0.05)
+    reach = np.maximum(length, 0.4)[:, None] * g_len
+    pts = np.empty((len(idx), n_new, 2))
+    pts[..., 0] = start[:, 0:1] + np.cos(ang) * reach
+    pts[..., 1] = start[:, 1:2] + np.sin(ang) * reach
+    owner = np.concatenate([np.repeat(idx, n_new), kept])
+    point = np.concatenate([pts.reshape(-1, 2), kept_point[kept]])
+    lim = (radius[owner] + 0.05 + 1e-3)[:, None]
+    point = np.minimum(np.maximum(point, box[0::2] + lim), box[1::2] - lim)
+    want = (owner, point, np.concatenate([g_frac.reshape(-1), np.full(len(kept), np.nan)]),
+            np.concatenate([np.zeros(len(idx) * n_new), (kept_ns[kept] - 5 * 10**8) / 10**9]),
+            np.concatenate([np.arange(len(idx) * n_new) % n_new + 10, np.ones(len(kept), int)]))
+    for a, b in zip(got, want, strict=True):
+        assert np.array_equal(a, b, equal_nan=True)

@@ -148,7 +148,8 @@ class WheelLayout:
         return saturate(self._last_dim(body_vel, 3, "body_vel"), self._jac, self._max)
 
 
-_HUGE = 1e150  # body velocities are scaled down to this first, so J·v cannot overflow
+#: Body velocities above this are scaled down to it first, so J·v cannot overflow
+HUGE_BODY_VEL = 1e150
 
 
 def saturate(body_vel, jacobian, max_wheel_speed_radps) -> np.ndarray:
@@ -161,8 +162,8 @@ def saturate(body_vel, jacobian, max_wheel_speed_radps) -> np.ndarray:
     """
     v = np.asarray(body_vel, dtype=float)
     big = np.abs(v).max(axis=-1, keepdims=True)
-    if (big > _HUGE).any():
-        v = v * (_HUGE / np.maximum(big, _HUGE))
+    if (big > HUGE_BODY_VEL).any():
+        v = v * (HUGE_BODY_VEL / np.maximum(big, HUGE_BODY_VEL))
     jac = np.asarray(jacobian, dtype=float)
     if jac.ndim == 2:
         wheels = v @ jac.T

@@ -15,6 +15,7 @@ import math
 import numpy as np
 from numba import njit, types
 
+from control.kinematics import HUGE_BODY_VEL
 from core.jit import JIT_OPTIONS
 
 _JIT = JIT_OPTIONS
@@ -848,8 +849,6 @@ def command(ref_pos, ref_vel, ref_acc, pred, lead_s, kp_pos, kp_theta, max_corr_
     return out
 
 
-#: ``control.kinematics._HUGE``: body velocities are scaled down to this before the Jacobian
-_HUGE = 1e150
 
 
 @njit((_F2, _F2, _F2, _F2, _f8, _f8, _f8, _f8, _f8, _F1, _B1, _f8, _F3, _F1), **_JIT)
@@ -876,8 +875,8 @@ def robot_commands(ref_pos, ref_vel, ref_acc, pred, lead_s, kp_pos, kp_theta, ma
         b1 = -s * u0 + c * u1
         b2 = u2
         big = max(max(abs(b0), abs(b1)), abs(b2))
-        if big > _HUGE:
-            shrink = _HUGE / big
+        if big > HUGE_BODY_VEL:
+            shrink = HUGE_BODY_VEL / big
             b0, b1, b2 = b0 * shrink, b1 * shrink, b2 * shrink
         peak = 0.0
         for j in range(nw):

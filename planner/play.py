@@ -95,6 +95,7 @@ class _Memory:
     last_situation: Situation | None = None
     last_ours: bool | None = None
     ball: tuple[float, float] | None = None
+    park_sides: dict[int, int] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -157,16 +158,20 @@ class Play:
         self._double_touch(phase, seen)
         if not seen.ours:
             return {}
-        if phase.situation is Situation.HALT:
-            self.roles = dict.fromkeys(seen.ours, "halt")
+        if phase.situation in (Situation.HALT, Situation.TIMEOUT):
+            # a timeout too: people handle the robots, which must stay where they are put
+            self.roles = dict.fromkeys(seen.ours, phase.situation.value)
             return {rid: Action(r.x_m, r.y_m, r.theta_rad, stop=True)
                     for rid, r in seen.ours.items()}
         keeper = phase.keeper if phase.keeper in seen.ours else None
         players, parked = self._on_field(seen, keeper, phase)
         out: dict[int, Action] = {}
         self.roles = {}
+        # each leaves over the touch line it was nearest when sent off, and keeps to it
+        sides = self.mem.park_sides = {rid: self.mem.park_sides.get(
+            rid, 1 if seen.ours[rid].y_m > 0 else -1) for rid in parked}
         for k, rid in enumerate(parked):
-            out[rid] = self._park(k, phase.own_side)
+            out[rid] = self._park(k, phase.own_side, sides[rid])
             self.roles[rid] = "parked"
         out.update(self._players(players, seen, phase))
         if keeper is not None:                 # after the players: a keeper's clearance at our
@@ -240,7 +245,7 @@ class Play:
         ours = bool(phase.ours)
         if s is Situation.PLACEMENT and ours and phase.designated is not None:
             return self._placement(players, seen, phase)
-        if s in (Situation.STOP, Situation.TIMEOUT, Situation.PLACEMENT) or (
+        if s in (Situation.STOP, Situation.PLACEMENT) or (
                 s is Situation.FREE_KICK and not ours):
             return self._formation(players, seen, phase, attacker_action=self._wait_at_ball)
         if s in (Situation.KICKOFF_PREP, Situation.KICKOFF):
@@ -498,7 +503,7 @@ class Play:
 
     def _penalty(self, players: list[int], seen: _Seen, phase: Phase) -> dict[int, Action]:
         """Penalty: our kicker lines up behind the ball and shoots after the start; everyone
-        else stands 1 m behind the ball (on the kicker's side of it)."""
+        else stands over 1 m behind the ball (on the kicker's side of it), until it is in play."""
         g, body = self.geometry, self.body
         ours = bool(phase.ours)
         out: dict[int, Action] = {}
@@ -517,29 +522,34 @@ class Play:
                 out[kicker] = self._attack(kicker, seen, phase)
             self.roles[kicker] = "attacker"
         # "behind the ball" is away from the goal being attacked
-        toward = -phase.own_side if ours else phase.own_side
-        x = seen.ball[0] - toward * (1.0 + body.radius_m + 0.1)
-        lim = g.half_length_m - body.radius_m - 0.1
-        x = float(np.clip(x, -lim, lim))
-        n = len(rest)
-        for k, rid in enumerate(rest):
-            y = (k - (n - 1) / 2) * 0.5
+        behind = phase.own_side if ours else -phase.own_side
+        others = max(len(seen.opponents) - 2, 0)      # their kicker and keeper stand elsewhere
+        spots = roles.penalty_line_spots(seen.ball, g, behind, len(rest), body.radius_m, ours,
+                                         others)
+        assigned = roles.assign({rid: (seen.ours[rid].x_m, seen.ours[rid].y_m) for rid in rest},
+                                spots, self.mem.spots, self.cfg.spot_hysteresis_m)
+        self.mem.spots = assigned
+        for rid, k in assigned.items():
+            x, y = spots[k]
             out[rid] = skills.go_to(x, y, skills.face((x, y), seen.ball))
             self.roles[rid] = "supporter"
         return out
 
     def _keeper(self, seen: _Seen, phase: Phase) -> Action:
         """Between the ball and our goal; clears a slow ball out of our defense area (chip
-        toward the other half); on the goal line before their penalty is taken."""
+        toward the other half); touching our goal line until their penalty is kicked (the
+        rules' place for the keeper then)."""
         cfg, g, body = self.cfg, self.geometry, self.body
         rid = phase.keeper
         r = seen.ours[rid]
         xy = np.array([r.x_m, r.y_m])
         mem = self._memory(rid)
         ball = seen.ball
-        if phase.situation is Situation.PENALTY_PREP and not phase.ours:
-            x = phase.own_side * (g.half_length_m - body.radius_m - 0.02)
-            return skills.go_to(x, 0.0, skills.face((x, 0.0), ball))
+        if phase.situation in (Situation.PENALTY_PREP, Situation.PENALTY) and not phase.ours:
+            x = phase.own_side * (g.half_length_m - body.radius_m + 0.03)   # its back on the line
+            half_mouth = g.goal_width_m / 2 - body.radius_m
+            y = float(np.clip(ball[1], -half_mouth, half_mouth))
+            return skills.go_to(x, y, skills.face((x, y), ball), avoid_ball=False)
         running = phase.situation is Situation.RUNNING or (
             phase.ours and phase.situation is Situation.FREE_KICK)
         slow = math.hypot(*seen.ball_vel) < 0.8
@@ -556,11 +566,12 @@ class Play:
         return skills.keep_goal(xy, ball, seen.ball_vel, g, phase.own_side, body,
                                 cfg.keeper_depth_m)
 
-    def _park(self, k: int, own_side: int) -> Action:
-        """Leave the field: stand outside the touch line next to the half-way line."""
+    def _park(self, k: int, own_side: int, touch_side: int) -> Action:
+        """Leave the field: stand outside the touch line (at ``touch_side`` y) next to the
+        half-way line."""
         g = self.geometry
         x = own_side * (0.3 + 0.3 * k)
-        y = -(g.half_width_m + min(g.boundary_m / 2, 0.15))
+        y = touch_side * (g.half_width_m + min(g.boundary_m / 2, 0.15))
         return skills.go_to(x, y, 0.0)
 
     def _inside(self, rid: int, a: Action) -> Action:

@@ -97,6 +97,31 @@ def supporter_spots(ball_xy, geometry: FieldGeometry, own_side: int, n: int, rad
     return out
 
 
+def penalty_line_spots(ball_xy, geometry: FieldGeometry, behind: int, n: int, radius_m: float,
+                       kicking: bool, others: int = 0) -> list[tuple[float, float]]:
+    """``n`` spots for the robots that keep out of a penalty: on the line more than 1 m behind the
+    ball (``behind``: +1 when behind is toward +x), ``2 radius_m + 0.3`` apart. The kicking
+    team takes the lanes in the middle; the defending team the lanes beyond the ``others``
+    robots of the kicking team there, alternating sides, and a row further back for the lanes
+    that do not fit on the field (so neither team's robots aim at the other's places)."""
+    g = geometry
+    step = 2 * radius_m + 0.3
+    lim_x, lim_y = g.half_length_m - radius_m - 0.1, g.half_width_m - radius_m - 0.1
+    x = float(np.clip(ball_xy[0] + behind * (1.0 + radius_m + 0.1), -lim_x, lim_x))
+    centre = float(np.clip(ball_xy[1], -lim_y, lim_y))
+
+    def row(x_row: float, m: int) -> list[tuple[float, float]]:
+        return [(x_row, float(np.clip(centre + (k - (m - 1) / 2) * step, -lim_y, lim_y)))
+                for k in range(m)]
+    if kicking:
+        return row(x, n)
+    first = ((others - 1) / 2 + 1) * step if others > 0 else 0.0
+    lanes = [centre + sign * (first + k * step) for k in range(n) for sign in (1, -1)]
+    spots = [(x, y) for y in dict.fromkeys(lanes) if abs(y) <= lim_y][:n]
+    back = float(np.clip(x + behind * (2 * radius_m + 0.15), -lim_x, lim_x))
+    return spots + row(back, n - len(spots))
+
+
 @cache
 def _perms(n_robots: int, n_spots: int) -> np.ndarray:
     return np.array(list(itertools.permutations(range(n_robots), n_spots)), dtype=int).reshape(

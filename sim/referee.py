@@ -255,9 +255,7 @@ class GameReferee:
         info = self.teams[team]
         info.fouls += 1
         if self.cfg.fouls_per_yellow and info.fouls % self.cfg.fouls_per_yellow == 0:
-            info.yellow_cards += 1
-            info.card_ends_ns.append(t_ns + round(self.cfg.yellow_card_s * NS_PER_S))
-            self.counts["yellow_cards"] += 1
+            self.yellow_card(team, t_ns)
         other = _other(team)
         if penalty:
             spot = self.penalty_mark(other)
@@ -265,6 +263,16 @@ class GameReferee:
         else:
             self._stop_then(Restart("free_kick", other, self.legal_spot(*ball)), t_ns,
                             f"{why} ({team})")
+
+    def yellow_card(self, team: Team, t_ns: int) -> None:
+        """A yellow card for ``team`` (its fouls, or an operator's): one robot fewer allowed for
+        ``yellow_card_s``."""
+        info = self.teams[team]
+        info.yellow_cards += 1
+        info.card_ends_ns.append(t_ns + round(self.cfg.yellow_card_s * NS_PER_S))
+        self.counts["yellow_cards"] += 1
+        self.events.append((t_ns, f"yellow card for {team}"))
+        self._changed = True
 
     def penalty_mark(self, attacking: Team) -> tuple[float, float]:
         """Where a penalty of ``attacking`` is taken: 2/3 of the field length from the goal it

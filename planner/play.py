@@ -81,6 +81,8 @@ class PlayConfig(Section, kw_only=True):
 
 #: The kick target kept unless another is this much clearer (m).
 TARGET_HYSTERESIS_M = 0.05
+#: A penalty's kicker starts its kick once slower than this (m/s).
+SETTLED_MPS = 0.2
 _OUR_RESTARTS = (Situation.KICKOFF_PREP, Situation.KICKOFF, Situation.FREE_KICK,
                  Situation.PENALTY_PREP, Situation.PENALTY)
 
@@ -346,6 +348,8 @@ class Play:
             if not (heading_away and math.dist(xy, ball) < 0.3):
                 return skills.receive(xy, ball, seen.ball_vel, body, self.motion)
         target, kick_speed, chip = self._kick_choice(rid, seen, phase)
+        if restart:       # the ball lies still until the kick; its tracked speed is noise then
+            seen = replace(seen, ball_vel=np.zeros(2))
         return self._kick(xy, r.theta_rad, seen, target, kick_speed, chip, mem)
 
     def _kick(self, xy, theta, seen: _Seen, target, speed, chip, mem: SkillMemory) -> Action:
@@ -511,12 +515,16 @@ class Play:
         if ours:
             kicker = self._choose_attacker(players, seen, phase)
             rest = [rid for rid in players if rid != kicker]
-            if phase.situation is Situation.PENALTY_PREP:
+            r, mem = seen.ours[kicker], self._memory(kicker)
+            # lined up and at rest before it kicks: a kicker still sliding when it pushes through
+            # loses the line and nudges the ball, which it may then not touch again
+            settling = not mem.pushing and math.hypot(r.vx_mps, r.vy_mps) > SETTLED_MPS
+            if phase.situation is Situation.PENALTY_PREP or settling:
                 attack = -phase.own_side
                 goal = np.array([attack * g.half_length_m, 0.0])
                 d = skills.unit(goal - seen.ball)
                 p = seen.ball - d * (body.contact_m + self.tune.gap_m)
-                self._memory(kicker).pushing = False
+                mem.pushing = False
                 out[kicker] = skills.go_to(p[0], p[1], skills.heading_of(d))
             else:
                 out[kicker] = self._attack(kicker, seen, phase)

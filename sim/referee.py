@@ -514,7 +514,8 @@ class GameReferee:
 
     def _ready(self, truth: SimTruth, ball) -> bool:
         """Kick-off: everyone in their own half, only the kicker inside the centre circle;
-        penalty: everyone but the kicker and the defending keeper 1 m behind the ball."""
+        penalty: everyone but the kicker and the defending keeper (their whole bodies) 1 m behind
+        the ball."""
         restart = self._restart
         if restart is None:
             return True
@@ -533,7 +534,7 @@ class GameReferee:
             attack = -self.side_of(team)                  # direction of the attacked goal
             defending_keeper = (_other(team), self.keepers[_other(team)])
             near = [r for r in truth.robots if (r.team, r.robot_id) != defending_keeper
-                    and (r.x_m - ball[0]) * attack > -1.0]
+                    and (r.x_m - ball[0]) * attack + self.r > -1.0]     # the whole body
             return len(near) <= 1 and all(r.team == team for r in near)
         return True
 

@@ -80,6 +80,14 @@ def speed(r) -> float:
     return math.hypot(r.vx_mps, r.vy_mps)
 
 
+def force_started(match: Match, after_s: float = 1.0) -> None:
+    """Skip the first kick-off (cheaper than ``running_play``): the game force-started as soon as
+    the referee began it, then ``after_s`` of open play."""
+    match.loop.run(NS_PER_S // 50)              # the referee's first truth: the game begins
+    match.referee.command(RefCommand.FORCE_START, match.clock.now_ns())
+    match.loop.run(round(after_s * NS_PER_S))
+
+
 def running_play(match: Match, after_s: float = 1.5) -> None:
     """Run through the first kick-off into open play, ``after_s`` beyond its start."""
     assert run_until(match, lambda: command(match) == RefCommand.NORMAL_START, 10.0)
@@ -187,6 +195,156 @@ def test_our_team_places_the_ball_for_its_free_kick():
         assert ref.counts["placements_failed"] == 0 and ref.counts["placements_by_hand"] == 0
         assert math.dist((ball.x_m, ball.y_m), spot) <= ref.cfg.placement_tolerance_m
     print(f"\nball placement by blue over {math.dist((-1.0, 1.0), spot):.1f} m: {took_s:.1f} s")
+
+#: How near its goal line a keeper's centre must stand to touch the line with its body (the
+#: robot's radius plus this): the tracked pose's noise and the planner's stop short of the goal.
+KEEPER_ON_LINE_M = 0.02
+
+
+def penalty_wrong(truth: SimTruth, kicker_team: str, keeper: int, attack: int,
+                  goal_line_x: float, goal_width_m: float, radius_m: float) -> list[str]:
+    """What breaks the penalty positions in ``truth`` (ball on the mark, not kicked yet): a robot
+    other than the kicker and the defending keeper whose body is not 1 m behind the ball (on the
+    line parallel to the goal line), a second robot of the kicking team there, the keeper not on
+    its goal line between the posts. ``attack``: +1 when the kick goes toward +x."""
+    b = truth.ball
+    wrong = []
+    defending = "yellow" if kicker_team == "blue" else "blue"
+    near = [r for r in truth.robots if (r.team, r.robot_id) != (defending, keeper)
+            and (r.x_m - b.x_m) * attack + radius_m > -1.0]
+    if len(near) > 1 or any(r.team != kicker_team for r in near):
+        wrong += [f"{r.team} {r.robot_id} at x {r.x_m:.2f}, not 1 m behind the ball at "
+                  f"{b.x_m:.2f}" for r in near]
+    k = next(r for r in truth.robots if (r.team, r.robot_id) == (defending, keeper))
+    if abs(k.x_m - goal_line_x) > radius_m + KEEPER_ON_LINE_M or abs(k.y_m) > goal_width_m / 2:
+        wrong.append(f"keeper {defending} {keeper} at ({k.x_m:.3f}, {k.y_m:.2f}), off its goal "
+                     f"line x {goal_line_x}")
+    return wrong
+
+
+@pytest.mark.parametrize("kicker, blue_positive", [("blue", False), ("yellow", True)])
+def test_penalty_positions_are_legal_until_the_kick_and_the_kick_goes_at_the_goal(
+        kicker, blue_positive):
+    with game(overrides=[f"game.blue_on_positive_half={str(blue_positive).lower()}"]) as match:
+        ref, g, radius = match.referee.referee, match.geometry, match.cfg.robot.radius_m
+        defending = "yellow" if kicker == "blue" else "blue"
+        attack = -ref.side_of(kicker)
+        goal_line_x = ref.side_of(defending) * g.half_length_m
+        match.loop.run(NS_PER_S // 50)
+        spot = ref.penalty_mark(kicker)
+        match.world.teleport_ball(*spot)              # on the mark already: no placement
+        ref.award("penalty", kicker, spot, match.clock.now_ns())
+        t_award = match.clock.now_ns()
+        assert run_until(match, lambda: command(match) == RefCommand.NORMAL_START, 10.0)
+        ready_s = (match.clock.now_ns() - t_award) / NS_PER_S
+        assert ref.counts["penalties"] == 1 and ref.counts["not_ready_at_start"] == 0
+        wrong = penalty_wrong(match.world.truth(), kicker, ref.keepers[defending], attack,
+                              goal_line_x, g.goal_width_m, radius)
+        assert not wrong, wrong
+        truth = match.world.truth()
+        ball_xy = (truth.ball.x_m, truth.ball.y_m)
+        kicker_id = min((r for r in truth.robots if r.team == kicker),
+                        key=lambda r: math.dist((r.x_m, r.y_m), ball_xy)).robot_id
+        touches = {(r.team, r.robot_id): r.ball_touches for r in truth.robots}
+        before_kick, kicked = [], []     # every 10 ms until the ball moved: still legal?
+
+        def each(t: int, truth: SimTruth) -> None:
+            b = truth.ball
+            moved = math.dist((b.x_m, b.y_m), spot)
+            if moved < ref.cfg.in_play_distance_m:
+                before_kick.extend(penalty_wrong(truth, kicker, ref.keepers[defending], attack,
+                                                 goal_line_x, g.goal_width_m, radius))
+            elif moved >= 0.5 and not kicked:
+                touched = {(r.team, r.robot_id) for r in truth.robots
+                           if r.ball_touches > touches[(r.team, r.robot_id)]}
+                kicked.append((t, b.x_m, b.y_m, math.hypot(b.vx_mps, b.vy_mps), touched))
+        watch(match, each)
+        t_start = match.clock.now_ns()
+        assert run_until(match, lambda: bool(kicked), 5.0), "the penalty was not kicked"
+        assert not before_kick, sorted(set(before_kick))
+        t, x, y, ball_mps, touched = kicked[0]
+        assert touched == {(kicker, kicker_id)}, f"kicked by {touched}, not {kicker} {kicker_id}"
+        assert ball_mps > 3.0, f"a nudge, not a shot: the ball at {ball_mps:.1f} m/s"
+        assert (x - spot[0]) * attack > 0.4, f"the ball went back to ({x:.2f}, {y:.2f})"
+        # the ball's line from the mark meets the goal line between the posts
+        y_at_goal = spot[1] + (y - spot[1]) * (goal_line_x - spot[0]) / (x - spot[0])
+        assert abs(y_at_goal) < g.goal_width_m / 2, f"aimed at y {y_at_goal:.2f} on the goal line"
+        assert ref.counts["double_touch"] == 0 and ref.counts["restart_timeouts"] == 0
+    print(f"\npenalty {kicker}: legal {ready_s:.1f} s after the award, kicked by {kicker} "
+          f"{kicker_id} {(t - t_start) / NS_PER_S:.2f} s after the start at {ball_mps:.1f} m/s, "
+          f"aimed at y {y_at_goal:.2f}")
+
+
+def test_a_timeout_brakes_every_robot_where_it_is():
+    with game() as match:
+        force_started(match, 1.5)
+        assert max(speed(r) for r in match.world.truth().robots) > 0.5, "nobody was moving"
+        t_timeout = match.clock.now_ns()
+        match.referee.command(RefCommand.TIMEOUT_BLUE, t_timeout)   # blue's, and yellow's view
+        moving_until, rest, moved = [t_timeout], {}, [0.0]
+
+        def each(t: int, truth: SimTruth) -> None:
+            if max(speed(r) for r in truth.robots) > 0.02:
+                moving_until[0] = t
+            if t - t_timeout >= 2 * NS_PER_S:           # from 2 s on: nobody moves
+                for r in truth.robots:
+                    p = rest.setdefault((r.team, r.robot_id), (r.x_m, r.y_m))
+                    moved[0] = max(moved[0], math.dist(p, (r.x_m, r.y_m)))
+        watch(match, each)
+        match.loop.run(4 * NS_PER_S)
+        assert command(match) == RefCommand.TIMEOUT_BLUE
+        stop_s = (moving_until[0] - t_timeout) / NS_PER_S
+        assert all(a.stop for team in match.teams.values() for a in team.play._sent.values())
+    print(f"\ntimeout: every robot below 0.02 m/s {stop_s:.2f} s after the command, then moved "
+          f"{moved[0] * 1000:.1f} mm at most in 2 s")
+    assert stop_s <= 2.0
+    assert moved[0] < 0.01
+
+
+#: The time the rules give a team to take a robot off after a yellow card (s).
+CARD_REMOVE_S = 10.0
+
+
+def test_a_yellow_card_sends_one_robot_off_over_its_nearer_touch_line_and_the_rest_play_on():
+    with game() as match:
+        ref, g, radius = match.referee.referee, match.geometry, match.cfg.robot.radius_m
+        force_started(match, 1.0)
+        ids = sorted(r.robot_id for r in match.world.truth().robots if r.team == "blue")
+        leaving = max(i for i in ids if i != ref.keepers["blue"])    # the highest field player
+        start = {r.robot_id: r for r in match.world.truth().robots if r.team == "blue"}
+        t_card = match.clock.now_ns()
+        ref.yellow_card("blue", t_card)
+        off_at, others_off, on_field = [], set(), [len(ids)]
+
+        def each(t: int, truth: SimTruth) -> None:
+            blue = [r for r in truth.robots if r.team == "blue"]
+            wholly_off = {r.robot_id for r in blue if abs(r.x_m) > g.half_length_m + radius
+                          or abs(r.y_m) > g.half_width_m + radius}
+            others_off.update(wholly_off - {leaving})
+            if leaving in wholly_off and not off_at:
+                off_at.append(t)
+            if off_at:
+                on_field[0] = max(len(blue) - len(wholly_off), 0)
+        watch(match, each)
+        run_until(match, lambda: bool(off_at), CARD_REMOVE_S)
+        match.loop.run(NS_PER_S)               # and it stays off while the others play on
+        truth = match.world.truth()
+        gone = next(r for r in truth.robots if (r.team, r.robot_id) == ("blue", leaving))
+        touches = {r.robot_id: r.ball_touches for r in truth.robots if r.team == "blue"}
+        assert match.referee.state.blue.max_allowed_bots == len(ids) - 1
+    assert off_at, f"blue {leaving} still on the field at ({gone.x_m:.2f}, {gone.y_m:.2f})"
+    off_s = (off_at[0] - t_card) / NS_PER_S
+    print(f"\nyellow card: blue {leaving} wholly off the field {off_s:.1f} s after the card, at "
+          f"({gone.x_m:.2f}, {gone.y_m:.2f}); blue ball touches since: "
+          f"{sum(touches.values()) - sum(r.ball_touches for r in start.values())}")
+    assert off_s <= CARD_REMOVE_S
+    assert gone.y_m * start[leaving].y_m > 0, "not over the touch line it was nearer"
+    assert abs(gone.x_m) <= ref.cfg.substitution_half_width_m   # where robots leave the field
+    assert ref.counts["off_field"] == 0 and not others_off, others_off
+    assert on_field[0] == len(ids) - 1
+    assert sum(touches.values()) > sum(r.ball_touches for r in start.values()), \
+        "blue did not touch the ball after the card"
+
 
 # --- whole games -----------------------------------------------------------------------------
 

@@ -6,10 +6,11 @@ hysteresis) that gets behind the ball and kicks it at the open part of the goal,
 supporter when the shot is blocked, or chips over a blocker close in front; defenders on the
 ball's line to our goal just outside our defense area; supporters spread over the attacking half.
 Every referee situation has its own placement (``planner.game``): kick-off and penalty positions,
-free kicks taken and defended, ball placement by our team with the dribbler, STOP distances,
-timeouts, HALT; robots beyond the referee's ``max_allowed_bots`` (a yellow card) leave the field
-at the half-way line. After a restart the robot that took it keeps off the ball until another
-robot has touched it (the double-touch rule).
+free kicks taken and defended, ball placement by our team with the dribbler, STOP distances;
+HALT and timeouts brake every robot where it is; robots beyond the referee's ``max_allowed_bots``
+(a yellow card) leave the field at the half-way line, over the nearer touch line. After a restart
+the robot that took it keeps off the ball until another robot has touched it (the double-touch
+rule).
 
 Pure: ``Play.tick(t_ns, world, game, geometry)``; the field is whatever geometry the stack was
 given. ``planner/play_node.py`` puts it on the bus.

@@ -1,5 +1,6 @@
 """Games on the embedded simulator, refereed by the internal referee: the referee's commands obeyed
-(HALT, STOP, kick-off and free-kick positions), and whole games — blue against yellow over three
+(HALT, STOP, kick-off, free-kick and penalty positions, ball placement, timeout, a yellow card's
+robot sent off), and whole games — blue against yellow over three
 seeds, and our stack against a team that stands still.
 
 Every run is the detections path (the sim's cameras' detections with the realistic preset's
@@ -222,10 +223,14 @@ def penalty_wrong(truth: SimTruth, kicker_team: str, keeper: int, attack: int,
     return wrong
 
 
-@pytest.mark.parametrize("kicker, blue_positive", [("blue", False), ("yellow", True)])
+@pytest.mark.parametrize("kicker, blue_positive, blue_keeper",
+                         [("blue", False, 0), ("yellow", False, 4), ("blue", True, 0)])
 def test_penalty_positions_are_legal_until_the_kick_and_the_kick_goes_at_the_goal(
-        kicker, blue_positive):
-    with game(overrides=[f"game.blue_on_positive_half={str(blue_positive).lower()}"]) as match:
+        kicker, blue_positive, blue_keeper):
+    """Blue kicks toward +x, then toward −x with the sides swapped; yellow toward −x at blue's
+    keeper 4, who starts in the field (robot 0 starts in goal): the referee names the keeper."""
+    with game(overrides=[f"game.blue_on_positive_half={str(blue_positive).lower()}",
+                         f"game.keeper_blue={blue_keeper}"]) as match:
         ref, g, radius = match.referee.referee, match.geometry, match.cfg.robot.radius_m
         defending = "yellow" if kicker == "blue" else "blue"
         attack = -ref.side_of(kicker)

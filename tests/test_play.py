@@ -174,6 +174,33 @@ def test_assignment_is_the_least_total_travel_over_distinct_spots(robots, spots)
     assert cost <= best + 1e-9
 
 
+@settings(max_examples=60, derandomize=True, deadline=None)
+@given(st.sampled_from(["A", "B"]), st.floats(-1.0, 1.0), st.floats(-0.5, 0.5),
+       st.sampled_from([-1, 1]), st.integers(0, 10), st.integers(0, 10))
+def test_penalty_lines_keep_every_body_1_m_behind_the_ball_and_the_teams_apart(
+        division, x_frac, y, behind, n_kicking, n_defending):
+    g = field(division)
+    r = ROBOT.radius_m
+    ball = (x_frac * g.half_length_m / 2, y)           # about the penalty marks (±1/6 length)
+    kicking = roles.penalty_line_spots(ball, g, behind, n_kicking, r, True)
+    defending = roles.penalty_line_spots(ball, g, behind, n_defending, r, False, n_kicking)
+    spots = kicking + defending
+    assert len(kicking) == n_kicking and len(defending) == n_defending
+    for x, sy in spots:
+        assert (x - ball[0]) * behind - r >= 1.0            # the whole body behind the line
+        assert abs(x) <= g.half_length_m - r and abs(sy) <= g.half_width_m - r
+    for a, b in itertools.combinations(spots, 2):
+        assert math.dist(a, b) >= 2 * r + 0.1, (a, b)        # nobody aims at another's place
+
+
+def test_a_timeout_brakes_every_robot_where_it_is():
+    p = play()
+    p.tick(0, world(ball=(1.0, 0.0)), state(RefCommand.FORCE_START, 1))
+    out = p.tick(S, world(ball=(1.0, 0.0)), state(RefCommand.TIMEOUT_YELLOW, 2))
+    assert set(out) == set(IDS) and all(a.stop for a in out.values())
+    assert set(p.roles.values()) == {"timeout"}
+
+
 # --- the internal referee ----------------------------------------------------------------------
 
 

@@ -349,8 +349,8 @@ class Play:
             if not (heading_away and math.dist(xy, ball) < 0.3):
                 return skills.receive(xy, ball, seen.ball_vel, body, self.motion)
         target, kick_speed, chip = self._kick_choice(rid, seen, phase)
-        if restart:       # the ball lies still until the kick; its tracked speed is noise then
-            seen = replace(seen, ball_vel=np.zeros(2))
+        if phase.situation is Situation.PENALTY:   # the ball lies still until the kick: its
+            seen = replace(seen, ball_vel=np.zeros(2))  # tracked speed is noise then
         return self._kick(xy, r.theta_rad, seen, target, kick_speed, chip, mem)
 
     def _kick(self, xy, theta, seen: _Seen, target, speed, chip, mem: SkillMemory) -> Action:

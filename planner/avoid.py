@@ -29,8 +29,8 @@ from planner.obstacles import DEEPER_TOL_M, KeepIn, ObstacleKind, Obstacles
 from planner.segments import Plan, Segments, concat_plans
 from planner.solver import RuckigSolver
 
-_BIG = 1e9
 _INF = np.array([np.inf])
+_NOW = np.zeros(1)
 _ESCAPES = 8  # escape directions tried when a robot starts inside an obstacle
 
 
@@ -134,7 +134,7 @@ def first_collision(pos, t_s, owner, obs: Obstacles, k_moving: int | None = None
     violates one: ``clearance`` < 0 there).
 
     ``pos`` (M, K, 2) are the plans' positions, ``owner`` (M,) the robot each plan is for.
-    Moving kinds (circles, team paths: ``Obstacles.tracks``) are checked on the first
+    Moving kinds (circles, team paths: ``ObstacleKind.track``) are checked on the first
     ``k_moving`` samples only (their prediction horizon), the others on all. Distances are
     computed only for plan/obstacle pairs whose bounding boxes meet (the walls only for plans
     that come near them).
@@ -146,25 +146,27 @@ def first_collision(pos, t_s, owner, obs: Obstacles, k_moving: int | None = None
     owner = np.asarray(owner, dtype=np.int64)
     r = np.asarray(obs.robot_radius_m, dtype=float)[owner]
     km = k if k_moving is None else k_moving
-    others = obs.statics
-    tracks = obs.tracks(t_s[:km]) if m else None
-    if tracks is not None:
-        # every moving point (circles, teammates' paths) in one compiled pass
-        grow = tracks.grow
-        first, inside = kernels().track_hits(
-            xy, owner, r, tracks.centres, tracks.need,
-            tracks.need if grow is None else grow, grow is not None, tracks.mask, tracks.lo,
-            tracks.hi, k, DEEPER_TOL_M)
-    else:
-        first = np.full(m, k)
-        inside = np.zeros(m, bool)
+    first = np.full(m, k)
+    inside = np.zeros(m, bool)
+    if m:
+        # every moving point (circles, teammates' paths), kind by kind, in compiled passes
+        r_max = float(np.maximum.reduce(obs.robot_radius_m))
+        for kind in obs.kinds:
+            if not (kind.moving and kind.count):
+                continue
+            centres, need, grow = kind.track(t_s[:km])
+            kernels().track_hits(xy, owner, r, np.asarray(centres, float),
+                                 np.asarray(need, float),
+                                 np.asarray(need if grow is None else grow, float),
+                                 grow is not None, np.asarray(kind.mask, bool), r_max, first,
+                                 inside, DEEPER_TOL_M)
     span = None
-    for kind, olo, ohi in others:
+    for kind in obs.statics:
         if kind.check(xy, owner, r, first, inside):
             continue
         if span is None:
             span = np.minimum.reduce(xy, axis=2), np.maximum.reduce(xy, axis=2)
-        pm, pq = _pairs(kind, olo, ohi, *span, kind.mask[owner], r)
+        pm, pq = _pairs(kind, *kind.bounds(_NOW), *span, kind.mask[owner], r)
         if not len(pm):
             continue
         g = kind.grow(pq, t_s)
@@ -188,8 +190,8 @@ def push_out(points, owner, obs: Obstacles, extra_m: float, passes: int = 4) -> 
     r = obs.robot_radius_m[owner]
     keep = obs.keep_in
     lim = (r + keep.margin_m + extra_m)[:, None]
-    lo = keep.box[[0, 2]] + lim
-    hi = keep.box[[1, 3]] - lim
+    lo = keep.box[0::2] + lim
+    hi = keep.box[1::2] - lim
     zero = np.zeros(1)
     kinds = [kind for kind in obs.kinds if kind.count and not isinstance(kind, KeepIn)]
     for _ in range(passes):
@@ -446,14 +448,11 @@ class Avoider:
         """Plans from a solved batch ``first``: its first ``n_direct`` rows as direct plans, the
         rest as the first legs of candidates ``cand``, completed by a second leg from the state
         at the switch to the goal; and the switch times (C,)."""
-        leg1 = first.take(slice(n_direct, None))
-        switch = np.where(np.isnan(cand.switch_frac), np.minimum(cand.switch_s, leg1.duration),
-                          cand.switch_frac * leg1.duration)
-        ps, vs, as_ = leg1.state_at(switch)
+        switch, ps, vs, as_ = kernels().leg_switch(
+            first.coef, first.duration, n_direct, np.asarray(cand.switch_frac, float),
+            np.asarray(cand.switch_s, float))
         leg2 = solve_segments(self.solver, ps, vs, as_, goal[cand.owner], lim.take(cand.owner))
-        peak = first.peak_speed()
-        peak[n_direct:] = np.maximum(peak[n_direct:], leg2.peak_speed())
-        return Plan.two_leg(first, n_direct, switch, leg2, peak), switch
+        return Plan.two_leg(first, n_direct, switch, leg2), switch
 
     def _choose(self, t_eff_ns, idx, plans: Plan, t_hit, cand: Candidates, switch, c_hit,
                 xy_robot,
@@ -463,38 +462,25 @@ class Avoider:
         sub-destinations for the next tick. ``xy_robot`` (N, 2, K) and ``c_xy`` (C, 2, K) are
         the sampled positions of the direct plans and the candidates."""
         n = self.n
-        c_owner, c_point, c_slot = cand.owner, cand.point, cand.slot
-        width = 2 + _ESCAPES + self.cfg.candidates_per_tick
-        row = np.searchsorted(idx, c_owner)
-        dur = np.full((len(idx), width), np.inf)
-        hit = np.full((len(idx), width), -np.inf)
-        dur[:, 0] = plans.duration[idx]
-        hit[:, 0] = t_hit[idx]
-        dur[row, c_slot] = plans.duration[n:] - np.where(c_slot == 1, self.cfg.hysteresis_s, 0.0)
-        hit[row, c_slot] = c_hit
-        free = hit == np.inf
-        late = np.where(np.isfinite(hit), hit, -_BIG)
-        score = np.where(free, dur, _BIG - late + 1e-3 * np.minimum(dur, _BIG))
-        best = np.argmin(score, axis=1)
-
-        lookup = np.full((len(idx), width), -1)
-        lookup[row, c_slot] = np.arange(len(c_owner))
-        chosen = lookup[np.arange(len(idx)), best]
+        f = np.asarray
+        pick, chosen = kernels().choose(f(idx, np.int64), n, f(plans.duration, float),
+                                        f(t_hit, float), f(cand.owner, np.int64),
+                                        f(cand.slot, np.int64), f(c_hit, float),
+                                        self.cfg.hysteresis_s,
+                                        2 + _ESCAPES + self.cfg.candidates_per_tick)
         won = chosen >= 0
-        pick = np.arange(n)
-        pick[idx[won]] = n + chosen[won]
         out = plans.take(pick)
         hits = np.concatenate([t_hit, c_hit])[pick]
 
         rob, sel = idx[won], chosen[won]
         self._kept[idx] = False
         self._kept[rob] = True
-        self._kept_point[rob] = c_point[sel]
+        self._kept_point[rob] = cand.point[sel]
         self._kept_switch_ns[rob] = t_eff_ns + np.rint(switch[sel] * NS_PER_S).astype(np.int64)
         detour = np.zeros(n, bool)
         detour[rob] = True
         xy_robot[rob] = c_xy[sel]
-        return AvoidResult(out, hits, detour, len(c_owner), xy_robot.transpose(0, 2, 1), held)
+        return AvoidResult(out, hits, detour, len(cand), xy_robot.transpose(0, 2, 1), held)
 
     def _candidates(self, t_eff_ns, idx, p0, goal, obs: Obstacles) -> Candidates:
         """Candidate sub-destinations for robots ``idx``.
@@ -513,28 +499,15 @@ class Avoider:
         start = p0[idx]
         d = goal[idx] - start
         length = np.hypot(d[:, 0], d[:, 1])
-        base = np.where(length > 1e-6, np.arctan2(d[:, 1], d[:, 0]), 0.0)
-        reach = np.maximum(length, cfg.min_length_m)[:, None] * g[..., 1]
-        ang = base[:, None] + g[..., 0]
-        pts = np.empty((len(idx), n_new, 2))
-        pts[..., 0] = start[:, 0:1] + np.cos(ang) * reach
-        pts[..., 1] = start[:, 1:2] + np.sin(ang) * reach
-        count = len(idx) * n_new
-        owners = [np.repeat(idx, n_new)]
-        points = [pts.reshape(-1, 2)]
-        fracs = [g[..., 2].reshape(-1)]
-        abss = [np.zeros(count)]
-        slots = [np.arange(count) % n_new + first_new]
-        if len(kept):
-            owners.append(kept)
-            points.append(self._kept_point[kept])
-            fracs.append(np.full(len(kept), np.nan))
-            abss.append((self._kept_switch_ns[kept] - t_eff_ns) / NS_PER_S)
-            slots.append(np.ones(len(kept), int))
-        owner = np.concatenate(owners)
-        point = _keep_in(np.concatenate(points), owner, obs)
-        return Candidates(owner, point, np.concatenate(fracs), np.concatenate(abss),
-                          np.concatenate(slots))
+        ang = np.where(length > 1e-6, np.arctan2(d[:, 1], d[:, 0]), 0.0)[:, None] + g[..., 0]
+        # the directions by numpy's trig (the draw stays numpy's to the last bit), the set in
+        # one compiled call
+        keep = obs.keep_in
+        return Candidates(*kernels().candidates(
+            np.asarray(idx, np.int64), np.asarray(kept, np.int64), np.cos(ang), np.sin(ang),
+            g[..., 1], g[..., 2], start, length, cfg.min_length_m, first_new, self._kept_point,
+            self._kept_switch_ns, int(t_eff_ns), NS_PER_S, obs.robot_radius_m,
+            np.asarray(keep.box, float), keep.margin_m))
 
     def _escapes(self, stuck, p0, obs: Obstacles) -> Candidates:
         """Escape candidates for robots ``stuck`` whose start violates an obstacle: the nearest
@@ -550,7 +523,7 @@ def _keep_in(points, owner, obs: Obstacles) -> np.ndarray:
     robot may rest."""
     keep = obs.keep_in
     lim = (obs.robot_radius_m[owner] + keep.margin_m + 1e-3)[:, None]
-    return np.minimum(np.maximum(points, keep.box[[0, 2]] + lim), keep.box[[1, 3]] - lim,
+    return np.minimum(np.maximum(points, keep.box[0::2] + lim), keep.box[1::2] - lim,
                       out=points)
 
 

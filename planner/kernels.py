@@ -15,6 +15,7 @@ import math
 import numpy as np
 from numba import njit, types
 
+from control.kinematics import HUGE_BODY_VEL
 from core.jit import JIT_OPTIONS
 
 _JIT = JIT_OPTIONS
@@ -290,6 +291,77 @@ def peak_speed(coef):
     return out
 
 
+@njit(_f8(_f8, _f8), **_JIT)
+def _np_min(a, b):
+    """``np.minimum`` of two floats: NaN if either is."""
+    if math.isnan(a) or math.isnan(b):
+        return math.nan
+    return a if a < b else b
+
+
+@njit(_f8(_f8, _f8), **_JIT)
+def _np_max(a, b):
+    """``np.maximum`` of two floats: NaN if either is."""
+    if math.isnan(a) or math.isnan(b):
+        return math.nan
+    return a if a > b else b
+
+
+@njit((_F4, _F1, _i8, _F1, _F1), **_JIT)
+def leg_switch(coef, duration, n_direct, switch_frac, switch_s):
+    """``planner.avoid.Avoider._two_legs``' switch to the goal: the first legs are rows
+    ``n_direct``.. of ``coef`` (5, M, D, S) (durations ``duration`` (M,)); candidate c switches
+    at ``switch_frac`` [c] of its leg's duration, or where that is NaN at ``switch_s`` [c] s
+    (at most the leg's duration). The switch times (C,) and each leg's position, velocity and
+    acceleration there (C, D) (``state_at``)."""
+    c_n = switch_frac.shape[0]
+    switch = np.empty(c_n)
+    for c in range(c_n):
+        d1 = duration[n_direct + c]
+        f = switch_frac[c]
+        switch[c] = _np_min(switch_s[c], d1) if math.isnan(f) else f * d1
+    pos, vel, acc = state_at(coef[:, n_direct:], switch)
+    return switch, pos, vel, acc
+
+
+@njit((_F4, _F1, _i8, _F1, _F4, _F1), **_JIT)
+def two_leg(first, first_duration, n_direct, switch, leg2, leg2_duration):
+    """``planner.segments.Plan.two_leg``: plans of a solved batch ``first`` (5, M, D, S1), its
+    first ``n_direct`` rows direct (padding segments that never start), the others followed
+    until ``switch`` (M − n_direct,) and then ``leg2`` (5, ·, D, S2), laid end to end; their
+    segment data, durations (M,) and speed bounds (M,): ``peak_speed`` of each leg, the larger
+    of the two."""
+    _, m, d, s1 = first.shape
+    s2 = leg2.shape[3]
+    coef = np.zeros((5, m, d, s1 + s2))
+    duration = first_duration.copy()
+    peak = peak_speed(first)
+    peak2 = peak_speed(leg2)
+    for i in range(m):
+        for q in range(d):
+            for n in range(s1):
+                for k in range(5):
+                    coef[k, i, q, n] = first[k, i, q, n]
+            if i < n_direct:
+                for n in range(s1, s1 + s2):
+                    coef[0, i, q, n] = np.inf
+                continue
+            c = i - n_direct
+            sw = switch[c]
+            for n in range(s1):
+                coef[0, i, q, n] = _np_min(coef[0, i, q, n], sw)
+            for n in range(s2):
+                for k in range(5):
+                    coef[k, i, q, s1 + n] = leg2[k, c, q, n]
+                coef[0, i, q, s1 + n] += sw
+        if i >= n_direct:
+            c = i - n_direct
+            duration[i] = switch[c] + leg2_duration[c]
+            a, b = peak[i], peak2[c]
+            peak[i] = math.nan if math.isnan(a) or math.isnan(b) else max(a, b)
+    return coef, duration, peak
+
+
 @njit((_F2, _F2, _F1, _f8, _F3, _F1, _f8, _B1, _b1), **_JIT)
 def team_paths(pred, pred_vel, t, predict_s, last_xy, grid, since_s, valid, has_last):
     """``planner.motion.MotionPlanner._team_paths``: each robot's position (N, 2, K) at times
@@ -368,20 +440,20 @@ def _first_hit(gap, grow, has_grow, k, none, tol_m):
     return none
 
 
-@njit((_F3, _I1, _F1, _F3, _F2, _F2, _b1, _B2, _F2, _F2, _i8, _f8),
-      **_JIT)
-def track_hits(xy, owner, radius, centres, need, grow, has_grow, mask, lo, hi, none,
-               tol_m):
-    """The moving-point part of ``planner.avoid.first_collision``: for plans ``xy`` (M, 2, K)
-    of robots ``owner`` (M,) with radii ``radius`` (M,), against tracks ``centres`` (Q, 2, Kq)
-    with clearance ``need`` (Q, Kq) (its growing part ``grow``, used if ``has_grow``), for
-    the pairs in ``mask`` (N, Q) whose reach ``lo``/``hi`` (Q, 2) meets the plan's span:
-    the first colliding sample per plan (``none`` if none; the escape rule of
-    ``planner.avoid._hits``) and whether the first sample violates one (M,)."""
-    m = xy.shape[0]
+@njit((_F3, _I1, _F1, _F3, _F2, _F2, _b1, _B2, _f8, _OUT_I1, _OUT_B1, _f8), **_JIT)
+def track_hits(xy, owner, radius, centres, need, grow, has_grow, mask, radius_max, first,
+               inside, tol_m):
+    """A moving kind (``planner.obstacles.ObstacleKind.track``) in the collision check of
+    ``planner.avoid.first_collision``: plans ``xy`` (M, 2, K) of robots ``owner`` (M,) with
+    radii ``radius`` (M,) against tracks ``centres`` (Q, 2, Kq) with clearance ``need``
+    (Q, Kq) (its growing part ``grow``, used if ``has_grow``), for the pairs in ``mask``
+    (N, Q) whose reach (``track_bounds`` for robots up to ``radius_max``) meets the plan's
+    span over the first Kq samples: lowers ``first`` (M,) to each plan's first colliding
+    sample (the escape rule of ``planner.avoid._hits``) and marks ``inside`` (M,) the plans
+    whose first sample violates one."""
+    m, _, k = xy.shape
     q_n, _, kq = centres.shape
-    first = np.full(m, none, np.int64)
-    inside = np.zeros(m, np.bool_)
+    lo, hi = track_bounds(centres, need, radius_max)
     gap = np.empty(kq)
     for i in range(m):
         x_lo = x_hi = xy[i, 0, 0]
@@ -403,12 +475,11 @@ def track_hits(xy, owner, radius, centres, need, grow, has_grow, mask, lo, hi, n
                 dx = xy[i, 0, n] - centres[q, 0, n]
                 dy = xy[i, 1, n] - centres[q, 1, n]
                 gap[n] = math.sqrt(dx * dx + dy * dy) - r - need[q, n]
-            hit = _first_hit(gap, grow[q], has_grow, kq, none, tol_m)
+            hit = _first_hit(gap, grow[q], has_grow, kq, k, tol_m)
             if gap[0] < 0.0:
                 inside[i] = True
             if hit < first[i]:
                 first[i] = hit
-    return first, inside
 
 
 @njit((_F2, _F2, _F1, _B1, _f8, _f8, _f8, _F1), **_JIT)
@@ -741,31 +812,182 @@ def record(t_ns, known, u, b, valid, t_eff_ns, u_body, b_start):
             b[h - 1, i, q] = b_start[i, q]
 
 
+@njit(**_JIT)
+def _command_row(ref_pos, ref_vel, ref_acc, pred, i, lead_s, kp_pos, kp_theta, max_corr_mps,
+                 max_corr_radps, cap_mps):
+    """Robot ``i``'s field-frame command (x, y, ω) of ``command``."""
+    v0, v1, w = ref_vel[i, 0], ref_vel[i, 1], ref_vel[i, 2]
+    f0 = v0 + lead_s * ref_acc[i, 0]
+    f1 = v1 + lead_s * ref_acc[i, 1]
+    f2 = w + lead_s * ref_acc[i, 2]
+    f0 += lead_s * w * v1
+    f1 -= lead_s * w * v0
+    e0 = (ref_pos[i, 0] - pred[i, 0]) * kp_pos
+    e1 = (ref_pos[i, 1] - pred[i, 1]) * kp_pos
+    scale = min(1.0, max_corr_mps / max(math.hypot(e0, e1), 1e-12))
+    c2 = min(max(kp_theta * _wrap(ref_pos[i, 2] - pred[i, 2]), -max_corr_radps),
+             max_corr_radps)
+    u0 = f0 + e0 * scale
+    u1 = f1 + e1 * scale
+    cap = max(cap_mps[i], math.hypot(f0, f1))
+    slow = min(1.0, cap / max(math.hypot(u0, u1), 1e-12))
+    return u0 * slow, u1 * slow, f2 + c2
+
+
 @njit((_F2, _F2, _F2, _F2, _f8, _f8, _f8, _f8, _f8, _F1), **_JIT)
 def command(ref_pos, ref_vel, ref_acc, pred, lead_s, kp_pos, kp_theta, max_corr_mps,
             max_corr_radps, cap_mps):
-    """``planner.command.command_law`` for N robots: feed-forward, clamped P feedback, and
-    the translation scaled down to the larger of ``cap_mps`` (N,) and the feed-forward's
-    own speed (N, 3)."""
+    """The command law for N robots (``planner.command.feed_forward`` and, per robot,
+    ``robot_commands``): feed-forward, clamped P feedback, and the translation scaled down to
+    the larger of ``cap_mps`` (N,) and the feed-forward's own speed (N, 3)."""
     n = ref_pos.shape[0]
     out = np.empty((n, 3))
     for i in range(n):
-        v0, v1, w = ref_vel[i, 0], ref_vel[i, 1], ref_vel[i, 2]
-        f0 = v0 + lead_s * ref_acc[i, 0]
-        f1 = v1 + lead_s * ref_acc[i, 1]
-        f2 = w + lead_s * ref_acc[i, 2]
-        f0 += lead_s * w * v1
-        f1 -= lead_s * w * v0
-        e0 = (ref_pos[i, 0] - pred[i, 0]) * kp_pos
-        e1 = (ref_pos[i, 1] - pred[i, 1]) * kp_pos
-        scale = min(1.0, max_corr_mps / max(math.hypot(e0, e1), 1e-12))
-        c2 = min(max(kp_theta * _wrap(ref_pos[i, 2] - pred[i, 2]), -max_corr_radps),
-                 max_corr_radps)
-        u0 = f0 + e0 * scale
-        u1 = f1 + e1 * scale
-        cap = max(cap_mps[i], math.hypot(f0, f1))
-        slow = min(1.0, cap / max(math.hypot(u0, u1), 1e-12))
-        out[i, 0] = u0 * slow
-        out[i, 1] = u1 * slow
-        out[i, 2] = f2 + c2
+        out[i, 0], out[i, 1], out[i, 2] = _command_row(
+            ref_pos, ref_vel, ref_acc, pred, i, lead_s, kp_pos, kp_theta, max_corr_mps,
+            max_corr_radps, cap_mps)
     return out
+
+
+
+
+@njit((_F2, _F2, _F2, _F2, _f8, _f8, _f8, _f8, _f8, _F1, _B1, _f8, _F3, _F1), **_JIT)
+def robot_commands(ref_pos, ref_vel, ref_acc, pred, lead_s, kp_pos, kp_theta, max_corr_mps,
+                   max_corr_radps, cap_mps, zero, half_tick_s, jacobian, max_wheel_radps):
+    """``planner.command.robot_commands``: per robot (N) the command law (``command``), zero
+    for robots ``zero``, rotated into the robot frame at the heading mid-tick (predicted θ +
+    reference ω · ``half_tick_s``), scaled by one factor so that no wheel of its Jacobian
+    ``jacobian`` (N, n, 3) exceeds ``max_wheel_radps`` (N,) (``control.kinematics.saturate``,
+    same operations), and rotated back: robot-frame and field-frame commands (N, 3)."""
+    n = ref_pos.shape[0]
+    nw = jacobian.shape[1]
+    body = np.empty((n, 3))
+    field = np.empty((n, 3))
+    for i in range(n):
+        if zero[i]:
+            u0 = u1 = u2 = 0.0
+        else:
+            u0, u1, u2 = _command_row(ref_pos, ref_vel, ref_acc, pred, i, lead_s, kp_pos,
+                                      kp_theta, max_corr_mps, max_corr_radps, cap_mps)
+        mid = pred[i, 2] + ref_vel[i, 2] * half_tick_s
+        c, s = math.cos(mid), math.sin(mid)
+        b0 = c * u0 + s * u1
+        b1 = -s * u0 + c * u1
+        b2 = u2
+        big = max(max(abs(b0), abs(b1)), abs(b2))
+        if big > HUGE_BODY_VEL:
+            shrink = HUGE_BODY_VEL / big
+            b0, b1, b2 = b0 * shrink, b1 * shrink, b2 * shrink
+        peak = 0.0
+        for j in range(nw):
+            w = abs(jacobian[i, j, 0] * b0 + jacobian[i, j, 1] * b1 + jacobian[i, j, 2] * b2)
+            if w > peak or math.isnan(w):
+                peak = w
+            if math.isnan(peak):
+                break
+        factor = max_wheel_radps[i] / peak
+        if not (factor < 1.0 or math.isnan(factor)):
+            factor = 1.0
+        b0, b1, b2 = b0 * factor, b1 * factor, b2 * factor
+        body[i, 0], body[i, 1], body[i, 2] = b0, b1, b2
+        field[i, 0] = c * b0 - s * b1
+        field[i, 1] = s * b0 + c * b1
+        field[i, 2] = b2
+    return body, field
+
+
+#: The score of a colliding plan in ``choose`` starts above any free plan's duration (s)
+_BIG = 1e9
+
+
+@njit((_I1, _i8, _F1, _F1, _I1, _I1, _F1, _f8, _i8), **_JIT)
+def choose(idx, n, duration, t_hit, c_owner, c_slot, c_hit, hysteresis_s, width):
+    """``planner.avoid.Avoider._choose``'s choice: for robots ``idx`` (R,) (sorted), the
+    fastest free plan among the direct one (row i of ``duration`` (N + C,) and ``t_hit``
+    (N,), first collision, inf: free) and the candidates (rows N + c; owner, score slot and
+    first collision ``c_owner``, ``c_slot``, ``c_hit`` (C,)), a kept winner (slot 1) less
+    ``hysteresis_s``; if none is free, the one colliding latest (then the shortest). Returns
+    the plan row each robot takes (N,) and the winning candidate of each of ``idx`` (R,; −1:
+    the direct plan)."""
+    m = idx.shape[0]
+    dur = np.full((m, width), np.inf)
+    hit = np.full((m, width), -np.inf)
+    lookup = np.full((m, width), -1, np.int64)
+    for r in range(m):
+        dur[r, 0] = duration[idx[r]]
+        hit[r, 0] = t_hit[idx[r]]
+    for c in range(c_owner.shape[0]):
+        row = np.searchsorted(idx, c_owner[c])
+        slot = c_slot[c]
+        dur[row, slot] = duration[n + c] - (hysteresis_s if slot == 1 else 0.0)
+        hit[row, slot] = c_hit[c]
+        lookup[row, slot] = c
+    pick = np.arange(n)
+    chosen = np.empty(m, np.int64)
+    for r in range(m):
+        best = -1
+        best_score = 0.0
+        for j in range(width):
+            h, d = hit[r, j], dur[r, j]
+            if h == np.inf:
+                score = d
+            else:
+                late = h if math.isfinite(h) else -_BIG
+                score = _BIG - late + 1e-3 * (_BIG if d > _BIG else d)
+            if best < 0 or score < best_score or math.isnan(score):
+                best, best_score = j, score
+                if math.isnan(score):                   # numpy's argmin: the first NaN
+                    break
+        chosen[r] = lookup[r, best]
+        if chosen[r] >= 0:
+            pick[idx[r]] = n + chosen[r]
+    return pick, chosen
+
+
+@njit((_I1, _I1, _F2, _F2, _F2, _F2, _F2, _F1, _f8, _i8, _F2, _I1, _i8, _i8, _F1, _F1, _f8),
+      **_JIT)
+def candidates(idx, kept, cos, sin, length_factor, switch_frac, start, length, min_length_m,
+               first_slot, kept_point, kept_switch_ns, t_eff_ns, ns_per_s, radius, keep_box,
+               keep_margin_m):
+    """``planner.avoid.Avoider._candidates``' set from its draw: robot ``idx`` [r]'s c-th new
+    sub-destination lies at ``length_factor`` [r, c] × max(``length`` [r], ``min_length_m``)
+    from ``start`` [r] along (``cos``, ``sin``) [r, c] (the draw's directions, numpy's trig),
+    switching at ``switch_frac`` [r, c], score slot ``first_slot`` + c; then each robot of
+    ``kept`` keeps its last winner (``kept_point``, absolute switch ``kept_switch_ns`` − now,
+    slot 1). Every point is moved inside the keep-in box ``keep_box`` less ``radius`` of its
+    robot + ``keep_margin_m`` + 1 mm (``_keep_in``). Owners, points, switch fractions (NaN:
+    absolute), absolute switches (s) and slots (C,)."""
+    r_n, c_n = cos.shape
+    count = r_n * c_n
+    total = count + kept.shape[0]
+    owner = np.empty(total, np.int64)
+    point = np.empty((total, 2))
+    frac = np.empty(total)
+    switch_s = np.zeros(total)
+    slot = np.empty(total, np.int64)
+    for r in range(r_n):
+        reach0 = length[r] if length[r] > min_length_m or math.isnan(length[r]) else min_length_m
+        for c in range(c_n):
+            k = r * c_n + c
+            reach = reach0 * length_factor[r, c]
+            owner[k] = idx[r]
+            point[k, 0] = start[r, 0] + cos[r, c] * reach
+            point[k, 1] = start[r, 1] + sin[r, c] * reach
+            frac[k] = switch_frac[r, c]
+            slot[k] = k % c_n + first_slot
+    for j in range(kept.shape[0]):
+        k = count + j
+        i = kept[j]
+        owner[k] = i
+        point[k, 0] = kept_point[i, 0]
+        point[k, 1] = kept_point[i, 1]
+        frac[k] = math.nan
+        switch_s[k] = (kept_switch_ns[i] - t_eff_ns) / ns_per_s
+        slot[k] = 1
+    for k in range(total):
+        lim = radius[owner[k]] + keep_margin_m + 1e-3
+        for q in range(2):
+            lo = keep_box[2 * q] + lim
+            hi = keep_box[2 * q + 1] - lim
+            point[k, q] = _np_min(_np_max(point[k, q], lo), hi)
+    return owner, point, frac, switch_s, slot

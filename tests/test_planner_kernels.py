@@ -4,13 +4,18 @@ numbers, bit for bit where the arithmetic is the same), and the brake read-out l
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from ruckig import ControlInterface, InputParameter, Result, Ruckig, Synchronization, Trajectory
 
 from control.config import RobotConfig
-from control.kinematics import TeamWheels, WheelLayout
+from control.kinematics import TeamWheels, WheelLayout, body_to_world, world_to_body
 from core.geometry import wrap_angle
+from planner.command import robot_commands
+from planner.config import FeedbackConfig
 from planner.jit import kernels
 from planner.obstacles import Boxes, Circles, ObstacleKind, Paths
+from planner.segments import Plan
 from planner.wheels import rotation_budget
 
 
@@ -200,3 +205,166 @@ def test_a_tick_takes_goal_flags_and_limits_of_any_numeric_type():
         bodies.append(out.body)
     assert np.abs(bodies[0]).max() > 0.01
     assert np.array_equal(bodies[0], bodies[1])
+
+
+@settings(derandomize=True, max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from([1.0, 10.0, 1e3, 1e152]))
+def test_compiled_robot_commands_equal_the_law_rotation_and_saturation_they_fuse(seed, scale):
+    """``robot_commands`` (one compiled call) against its readable steps: the command law,
+    zeroed rows, ``world_to_body`` at the mid-tick heading, ``TeamWheels.saturate`` (a mixed
+    team, speeds from slow to near the float maximum) and ``body_to_world``: bit for bit."""
+    rng = np.random.default_rng(seed)
+    n = 7
+    three = RobotConfig(wheel_angles_deg=(60.0, 180.0, 300.0), max_wheel_speed_radps=120.0)
+    wheels = TeamWheels([WheelLayout.from_config(three if i % 3 == 1 else RobotConfig())
+                         for i in range(n)])
+    fb = FeedbackConfig()
+    ref_pos, pred = rng.uniform(-4, 4, (2, n, 3))
+    ref_vel, ref_acc = rng.uniform(-1, 1, (2, n, 3)) * scale
+    cap = rng.choice([0.3, 1.5, np.inf], n)
+    zero = rng.random(n) < 0.3
+    body, field = robot_commands(ref_pos, ref_vel, ref_acc, pred, fb, cap, zero, 0.005, wheels)
+    u = kernels().command(ref_pos, ref_vel, ref_acc, pred, fb.actuator_tau_s, fb.kp_pos_per_s,
+                          fb.kp_theta_per_s, fb.max_correction_mps, fb.max_correction_radps,
+                          cap)
+    u[zero] = 0.0
+    theta_mid = pred[:, 2] + ref_vel[:, 2] * 0.01 / 2
+    want = wheels.saturate(world_to_body(u, theta_mid))
+    assert np.array_equal(body, want)
+    assert np.array_equal(field, body_to_world(want, theta_mid))
+    if scale >= 10.0:                                    # saturation was exercised
+        assert not np.array_equal(want, world_to_body(u, theta_mid))
+    if scale <= 10.0:
+        assert (np.abs(wheels.wheel_speeds(body)).max(axis=1)
+                <= wheels.max_wheel_speed_radps * (1 + 1e-12)).all()
+
+
+def _choose_numpy(idx, n, duration, t_hit, c_owner, c_slot, c_hit, hysteresis_s, width):
+    """The choice of ``Avoider._choose`` as numpy (the readable form ``kernels.choose``
+    replaced): a score table (robot × slot), free plans by duration, colliding ones by how
+    late they collide."""
+    big = 1e9
+    row = np.searchsorted(idx, c_owner)
+    dur = np.full((len(idx), width), np.inf)
+    hit = np.full((len(idx), width), -np.inf)
+    dur[:, 0] = duration[idx]
+    hit[:, 0] = t_hit[idx]
+    dur[row, c_slot] = duration[n:] - np.where(c_slot == 1, hysteresis_s, 0.0)
+    hit[row, c_slot] = c_hit
+    late = np.where(np.isfinite(hit), hit, -big)
+    score = np.where(hit == np.inf, dur, big - late + 1e-3 * np.minimum(dur, big))
+    best = np.argmin(score, axis=1)
+    lookup = np.full((len(idx), width), -1)
+    lookup[row, c_slot] = np.arange(len(c_owner))
+    chosen = lookup[np.arange(len(idx)), best]
+    pick = np.arange(n)
+    pick[idx[chosen >= 0]] = n + chosen[chosen >= 0]
+    return pick, chosen
+
+
+@settings(derandomize=True, max_examples=150, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_compiled_candidate_choice_equals_its_numpy_score_table(seed):
+    """Robots with 0–8 candidates in distinct slots (kept winner, escapes, new draws), free
+    and colliding plans, ties included: the same winner and plan rows as the score table."""
+    rng = np.random.default_rng(seed)
+    n, width = 8, 14
+    idx = np.flatnonzero(rng.random(n) < 0.6)
+    owner, slot = [], []
+    for i in idx:
+        s = rng.choice(np.arange(1, width), rng.integers(0, 9), replace=False)
+        owner += [i] * len(s)
+        slot += list(s)
+    owner, slot = np.array(owner, np.int64), np.array(slot, np.int64)
+    c = len(owner)
+    duration = rng.choice([0.5, 1.0, 1.05, 2.0], n + c) + rng.random(n + c) * (rng.random() < 0.5)
+    t_hit = np.where(rng.random(n) < 0.5, np.inf, rng.choice([0.1, 0.3, 0.3], n))
+    c_hit = np.where(rng.random(c) < 0.5, np.inf, rng.choice([0.1, 0.3, 0.6], c))
+    got = kernels().choose(idx, n, duration, t_hit, owner, slot, c_hit, 0.05, width)
+    want = _choose_numpy(idx, n, duration, t_hit, owner, slot, c_hit, 0.05, width)
+    assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+
+
+def _two_leg_numpy(first, n_direct, switch, leg2):
+    """``Plan.two_leg`` as numpy (the readable form ``kernels.two_leg`` replaced): segment data,
+    durations and speed bounds."""
+    s1, s2 = first.coef.shape[3], leg2.coef.shape[3]
+    coef = np.zeros((5, first.count, first.coef.shape[2], s1 + s2))
+    coef[..., :s1] = first.coef
+    coef[0, :n_direct, :, s1:] = np.inf
+    coef[:, n_direct:, :, s1:] = leg2.coef
+    starts = coef[0, n_direct:]
+    np.minimum(starts[..., :s1], switch[:, None, None], out=starts[..., :s1])
+    starts[..., s1:] += switch[:, None, None]
+    duration = first.duration.copy()
+    duration[n_direct:] = switch + leg2.duration
+    peak = first.peak_speed()
+    peak[n_direct:] = np.maximum(peak[n_direct:], leg2.peak_speed())
+    return coef, duration, peak
+
+
+@settings(derandomize=True, max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(0, 4), st.integers(1, 6))
+def test_compiled_two_leg_plans_equal_their_numpy_construction(seed, n_direct, n_cand):
+    """The switch (a fraction of leg 1, or an absolute time capped at its end), leg 1's state
+    there, and the two legs laid end to end with their speed bound: the numpy forms' numbers,
+    bit for bit, on solved Ruckig problems."""
+    from planner.solver import RuckigSolver
+
+    rng = np.random.default_rng(seed)
+    solver = RuckigSolver(2)
+    m = n_direct + n_cand
+
+    def solve(p0, v0, rows):
+        vmax = np.full((rows, 2), 2.0)
+        amax = np.full((rows, 2), 3.0)
+        return solver.solve(p0, v0, np.zeros((rows, 2)), rng.uniform(-3, 3, (rows, 2)), vmax,
+                            amax, -amax, np.full((rows, 2), 30.0))
+
+    first = solve(rng.uniform(-3, 3, (m, 2)), rng.uniform(-1, 1, (m, 2)), m)
+    frac = np.where(rng.random(n_cand) < 0.5, np.nan, rng.choice([0.4, 0.7, 1.0], n_cand))
+    absolute = rng.uniform(0.0, 3.0, n_cand)
+    switch, *state = kernels().leg_switch(first.coef, first.duration, n_direct, frac, absolute)
+    leg1 = first.take(slice(n_direct, None))
+    want = np.where(np.isnan(frac), np.minimum(absolute, leg1.duration), frac * leg1.duration)
+    assert np.array_equal(switch, want)
+    for got, ref in zip(state, leg1.state_at(want), strict=True):
+        assert np.array_equal(got, ref)
+    leg2 = solve(state[0], state[1], n_cand)
+    plan = Plan.two_leg(first, n_direct, switch, leg2)
+    coef, duration, peak = _two_leg_numpy(first, n_direct, switch, leg2)
+    assert np.array_equal(plan.seg.coef, coef)
+    assert np.array_equal(plan.duration, duration) and np.array_equal(plan.peak, peak)
+
+
+@settings(derandomize=True, max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 5))
+def test_compiled_candidate_set_equals_its_numpy_assembly(seed, n_new):
+    """New sub-destinations along the drawn directions, then the kept winners, all moved inside
+    the keep-in box: the numpy assembly ``Avoider._candidates`` had, bit for bit."""
+    rng = np.random.default_rng(seed)
+    n = 8
+    idx = np.flatnonzero(rng.random(n) < 0.7)
+    kept = idx[rng.random(len(idx)) < 0.5]
+    ang = rng.uniform(-4, 4, (len(idx), n_new))
+    g_len, g_frac = rng.choice([0.5, 1.0, 1.5], (2, len(idx), n_new))
+    start = rng.uniform(-6, 6, (len(idx), 2))
+    length = rng.choice([0.0, 0.2, 3.0], len(idx))
+    kept_point, kept_ns = rng.uniform(-7, 7, (n, 2)), rng.integers(10**9, 3 * 10**9, n)
+    radius, box = rng.uniform(0.07, 0.1, n), np.array([-6.2, 6.2, -4.7, 4.7])
+    got = kernels().candidates(idx, kept, np.cos(ang), np.sin(ang), g_len, g_frac, start,
+                               length, 0.4, 10, kept_point, kept_ns, 5 * 10**8, 10**9, radius,
+                               box, 0.05)
+    reach = np.maximum(length, 0.4)[:, None] * g_len
+    pts = np.empty((len(idx), n_new, 2))
+    pts[..., 0] = start[:, 0:1] + np.cos(ang) * reach
+    pts[..., 1] = start[:, 1:2] + np.sin(ang) * reach
+    owner = np.concatenate([np.repeat(idx, n_new), kept])
+    point = np.concatenate([pts.reshape(-1, 2), kept_point[kept]])
+    lim = (radius[owner] + 0.05 + 1e-3)[:, None]
+    point = np.minimum(np.maximum(point, box[0::2] + lim), box[1::2] - lim)
+    want = (owner, point, np.concatenate([g_frac.reshape(-1), np.full(len(kept), np.nan)]),
+            np.concatenate([np.zeros(len(idx) * n_new), (kept_ns[kept] - 5 * 10**8) / 10**9]),
+            np.concatenate([np.arange(len(idx) * n_new) % n_new + 10, np.ones(len(kept), int)]))
+    for a, b in zip(got, want, strict=True):
+        assert np.array_equal(a, b, equal_nan=True)

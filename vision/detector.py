@@ -232,7 +232,7 @@ class Detector:
                                           ~tracks.is_robot)
             if len(windows):
                 found = self._interpret(self._window_blobs(image_bgr, windows, ball), image_bgr)
-                if not set(tracks.keys) <= set(found.keys):
+                if not set(tracks.codes.tolist()) <= set(found.codes.tolist()):
                     found = None  # something tracked was lost: scan the whole frame now
         if found is None:
             step = self.cfg.scan_step_px
@@ -404,10 +404,11 @@ class Detector:
                 c[c < 0] = fill
                 options.add(int(read_ids(c[None])[0]))
             reach = patterns.PATTERN_RADIUS_M * px_per_m[n]
-            for key, (u, v) in zip(tr.keys, tr.state[:, _U:_V + 1].tolist(), strict=True):
-                if (key[0] == "robot" and key[1] == TEAMS[int(team[n])] and key[2] in options
+            for code, (u, v) in zip(tr.codes.tolist(), tr.state[:, _U:_V + 1].tolist(),
+                                    strict=True):
+                if (code < _BALL_CODE and code // 16 == team[n] and code % 16 in options
                         and math.hypot(u - px[n].real, v - px[n].imag) < reach):
-                    out[n] = key[2]
+                    out[n] = code % 16
                     break
         return out
 
@@ -585,12 +586,13 @@ _NO_BLOBS = (EMPTY, np.zeros(0, np.int64), np.zeros(0, bool))
 
 @dataclass(frozen=True)
 class _Found:
-    """One frame's messages and, per found object (``("robot", team, id)`` or ``("ball",)``,
-    the best ball only), its pixel (u, v) and image scale for the tracks."""
+    """One frame's messages and, per found object (the robots, then the best ball only), its
+    track code (``_robot_code``, ``_BALL_CODE``) and its row for the tracks: pixel (u, v) and
+    image scale."""
 
     robots: tuple[DetectedRobot, ...]
     balls: tuple[DetectedBall, ...]
-    keys: list[tuple]
+    codes: np.ndarray  # (n,) int64
     state: np.ndarray  # (n, 5): the tracks' rows (``_Tracks``), velocity 0
 
     @staticmethod
@@ -598,13 +600,11 @@ class _Found:
         """The messages, built in one pass over plain lists."""
         r = robots
         n = len(r.ids)
-        teams = [TEAMS[t] for t in r.team.tolist()]
-        ids = r.ids.tolist()
-        msgs = tuple(DetectedRobot(team=t, robot_id=i, x_m=x, y_m=y, theta_rad=th, confidence=c,
-                                   pixel_x=u, pixel_y=v, height_m=z)
-                     for t, i, (x, y, th, c, u, v, z, _) in zip(teams, ids, r.table.tolist(),
-                                                                strict=True))
-        keys = [("robot", t, i) for t, i in zip(teams, ids, strict=True)]
+        msgs = tuple(DetectedRobot(team=TEAMS[t], robot_id=i, x_m=x, y_m=y, theta_rad=th,
+                                   confidence=c, pixel_x=u, pixel_y=v, height_m=z)
+                     for t, i, (x, y, th, c, u, v, z, _) in zip(r.team.tolist(), r.ids.tolist(),
+                                                                r.table.tolist(), strict=True))
+        codes = _robot_code(r.team, r.ids)
         balls: tuple[DetectedBall, ...] = ()
         state = np.zeros((n + (ball_xy is not None), 5))
         state[:n, _U:_V + 1] = r.table[:, 4:6]
@@ -614,9 +614,17 @@ class _Found:
                                        pixel_x=p.real, pixel_y=p.imag)
                           for b, c, p in zip(ball_xy.tolist(), ball_conf.tolist(),
                                              ball_px.tolist(), strict=True))
-            keys.append(("ball",))
+            codes = np.append(codes, _BALL_CODE)
             state[n, [_U, _V, _SCALE]] = ball_px[0].real, ball_px[0].imag, ball_scale[0]
-        return _Found(msgs, balls, keys, state)
+        return _Found(msgs, balls, codes, state)
+
+
+def _robot_code(team, robot_id):
+    """A robot's track code: team index x 16 + id (0..31)."""
+    return team * 16 + robot_id
+
+
+_BALL_CODE = 32  #: the ball's track code, after every robot's
 
 
 # --- tracks ---------------------------------------------------------------------------------
@@ -626,31 +634,35 @@ _U, _V, _VU, _VV, _SCALE = range(5)
 
 @dataclass(frozen=True)
 class _Tracks:
-    """Objects found in the last frame (at ``t_ns``): key, and per key u, v (px), pixel
-    velocity (px/s) and image scale (px per m) as rows of ``state`` (n, 5)."""
+    """Objects found in the last frame (at ``t_ns``): track code (``_Found``), and per object
+    u, v (px), pixel velocity (px/s) and image scale (px per m) as rows of ``state`` (n, 5)."""
 
-    keys: list[tuple]
+    codes: np.ndarray
     state: np.ndarray
     t_ns: int
-    is_robot: np.ndarray
 
     def __len__(self) -> int:
-        return len(self.keys)
+        return len(self.codes)
+
+    @property
+    def is_robot(self) -> np.ndarray:
+        return self.codes < _BALL_CODE
 
     @staticmethod
     def empty() -> _Tracks:
-        return _Tracks([], np.zeros((0, 5)), 0, np.zeros(0, bool))
+        return _Tracks(np.zeros(0, np.int64), np.zeros((0, 5)), 0)
 
     def updated(self, found: _Found, t_ns: int, timeout_s: float) -> _Tracks:
-        """The tracks of ``found``; a key also found in this frame within ``timeout_s`` gets
-        the pixel velocity between the two."""
+        """The tracks of ``found``; an object also found in this frame within ``timeout_s``
+        gets the pixel velocity between the two."""
         state = found.state
         state[~(state[:, _SCALE] > 0), _SCALE] = 100.0
         dt_s = (t_ns - self.t_ns) / 1e9
-        if len(self.keys) and 0 < dt_s <= timeout_s:
-            index = {k: i for i, k in enumerate(self.keys)}
-            old = np.array([index.get(k, -1) for k in found.keys], int)
+        if len(self.codes) and 0 < dt_s <= timeout_s:
+            row = np.full(_BALL_CODE + 1, -1)  # each code's row in the old tracks, -1: none
+            row[self.codes] = np.arange(len(self.codes))
+            old = row[found.codes]
             seen = old >= 0
             state[seen, _VU:_VV + 1] = (state[seen, _U:_V + 1]
                                         - self.state[old[seen], _U:_V + 1]) / dt_s
-        return _Tracks(found.keys, state, t_ns, np.arange(len(state)) < len(found.robots))
+        return _Tracks(found.codes, state, t_ns)

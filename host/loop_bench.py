@@ -33,6 +33,7 @@ frame in ten is a full scan.
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import subprocess
 import sys
@@ -49,13 +50,27 @@ import numpy as np
 from control.config import RobotConfig
 from core.bus import Bus, BusConfig, free_tcp_port
 from core.camera import Calibration, calibration_toml
+from core.clock import NS_PER_S
 from core.geometry import field
 from core.keys import FieldKeys, TeamKeys
-from core.msgs import CameraFrame, DetectionFrame, MotionGoal, PoseGoal, RobotCommand
+from core.msgs import (
+    CameraFrame,
+    DetectionFrame,
+    MotionGoal,
+    PoseGoal,
+    RefCommand,
+    RobotCommand,
+    SimTruth,
+    TruthBall,
+    TruthRobot,
+)
 from host.runtime import embedded_ready
-from host.vision_bench import SIZES, moving_scene
+from host.vision_bench import SIZES
 from planner.config import PlannerConfig
+from planner.motion import Goals, MotionPlanner, build_obstacles
 from planner.node import PlannerNode
+from planner.plant import KinematicPlant
+from planner.rules import robot_rules
 from radio.config import RadioConfig
 from radio.node import RadioNode
 from sim.camera import CameraRenderer, SimCameraConfig, overhead_rig
@@ -97,27 +112,130 @@ class _Timer:
         return getattr(self._target, name)
 
 
+def _view_box(camera, height_m: float, margin: float) -> np.ndarray:
+    """(x0, x1, y0, y1) m: the field at ``height_m`` that the image shows with ``margin`` of its
+    width and height left off each side (the camera looks straight down)."""
+    w, h = camera.size_px
+    uv = np.array([[margin * w, margin * h], [(1 - margin) * w, (1 - margin) * h]])
+    xy = camera.image_to_field(uv, height_m)
+    return np.array([xy[:, 0].min(), xy[:, 0].max(), xy[:, 1].min(), xy[:, 1].max()])
+
+
+class GameScene:
+    """Both teams' 11 robots playing in one camera's view, made before any timing.
+
+    Every robot drives to goals as a match's play layer gives them: a new one every 1–3 s
+    (``hold_s``, drawn per goal), a random point of the view outside the defense areas at least
+    ``spacing_m`` from every other robot's goal, a random heading. Both teams are driven by the
+    stack's own ``MotionPlanner`` (avoidance on, each team avoiding everyone) on
+    ``planner.plant.KinematicPlant``, ticked at every frame; their field is the camera's view
+    (``view_margin`` of the image left off each side: the boundary the planner keeps inside),
+    so no robot leaves the image. The ball rolls across the view and back at 1 m/s.
+
+    ``truths[k]`` is the state at frame ``k``, ``goals[k]`` the blue goals given just before it
+    (all 11 at frame 0). The loop's own planner gets those goals and plans from what vision and
+    the tracker make of the frames, so it meets what a match gives it: states that its own plans
+    led to, robots standing at their goals, and replans when new goals come.
+    """
+
+    def __init__(self, camera, period_ns: int, frames: int, seed: int, spacing_m: float = 0.5,
+                 hold_s: tuple[float, float] = (1.0, 3.0), view_margin: float = 0.08) -> None:
+        cfg = PlannerConfig()
+        rng = np.random.default_rng(seed)
+        self.box = box = _view_box(camera, ROBOT_HEIGHT_M, view_margin)
+        centre = np.array([box[0] + box[1], box[2] + box[3]]) / 2
+        half = np.array([box[1] - box[0], box[3] - box[2]]) / 2
+        # the planners' field: the view, centred (no boundary beyond it, goals a mere mark)
+        view = msgspec.structs.replace(field("A"), length_m=2 * half[0], width_m=2 * half[1],
+                                       boundary_m=0.0, boundary_behind_goal_m=0.0,
+                                       goal_width_m=0.01, goal_depth_m=0.01,
+                                       defense_width_m=0.01, defense_depth_m=0.01)
+        fields = (field("A"), field("B"))
+        n = ROBOTS
+        inner = RobotConfig().radius_m + cfg.avoid.boundary_margin_m + 0.1
+
+        def draw(others) -> np.ndarray:
+            """A point of the view (field coordinates) clear of defense areas and ``others``."""
+            while True:
+                p = rng.uniform(centre - half + inner, centre + half - inner)
+                if any(g.in_defense_area(p[0], p[1], side, 0.2)
+                       for g in fields for side in (-1, 1)):
+                    continue
+                if all(math.hypot(*(p - q)) >= spacing_m for q in others):
+                    return p
+
+        start: list[np.ndarray] = []
+        for _ in range(2 * n):
+            start.append(draw(start))
+        goal_xy: list[np.ndarray] = []
+        for _ in range(2 * n):
+            goal_xy.append(draw(goal_xy))
+        goal = np.column_stack([goal_xy, rng.uniform(-math.pi, math.pi, 2 * n)])
+        due_ns = np.zeros(2 * n, np.int64)
+        teams = ("blue", "yellow")
+        planners = [MotionPlanner(cfg, dict.fromkeys(range(n), RobotConfig())) for _ in teams]
+        plants = [KinematicPlant(np.column_stack([np.array(start[k * n:(k + 1) * n]) - centre,
+                                                  rng.uniform(-math.pi, math.pi, n)]),
+                                 tau_s=cfg.feedback.actuator_tau_s,
+                                 cmd_delay_s=cfg.latency.radio_latency_s, vision_delay_s=0.0,
+                                 dt_s=0.002) for k in range(2)]
+        rules = robot_rules(RefCommand.FORCE_START, "blue", list(range(n)), 0, rules=cfg.rules,
+                            limits=cfg.limits, defense_margin_m=cfg.avoid.defense_margin_m)
+        span = 2 * half[0] - 2 * inner
+        visible = np.ones(n, bool)
+        self.truths: list[SimTruth] = []
+        self.goals: list[list[MotionGoal]] = []
+        self.goal_changes = 0                   # new blue goals after frame 0
+        for k in range(frames):
+            t = (k + 1) * period_ns
+            for p in plants:
+                p.run_until(t)
+            pose = [p.pose.copy() for p in plants]            # in the view's frame
+            vel = [p.field_velocity() for p in plants]
+            given = []
+            for i in np.flatnonzero(due_ns <= t):
+                if k:
+                    goal[i, :2] = draw([q for j, q in enumerate(goal[:, :2]) if j != i])
+                    goal[i, 2] = rng.uniform(-math.pi, math.pi)
+                due_ns[i] = t + int(rng.uniform(*hold_s) * NS_PER_S)
+                if i < n:
+                    self.goal_changes += k > 0
+                    given.append(MotionGoal(t_ns=t, robot_id=int(i), target=PoseGoal(
+                        x_m=float(goal[i, 0]), y_m=float(goal[i, 1]),
+                        theta_rad=float(goal[i, 2]))))
+            self.goals.append(given)
+            robots = []
+            for team in range(2):
+                other = 1 - team
+                obstacles = build_obstacles(cfg, view, -1 if team == 0 else 1, rules, pose[team],
+                                            vel[team], visible, pose[other][:, :2],
+                                            vel[other][:, :2])
+                rows = goal[team * n:(team + 1) * n] - np.append(centre, 0.0)
+                res = planners[team].tick(t, t, pose[team], vel[team], visible,
+                                          Goals.poses(rows), rules, obstacles)
+                plants[team].send(t, res.body)
+                xy = pose[team][:, :2] + centre
+                robots += [TruthRobot(team=teams[team], robot_id=r, x_m=float(xy[r, 0]),
+                                      y_m=float(xy[r, 1]), theta_rad=float(pose[team][r, 2]),
+                                      vx_mps=float(vel[team][r, 0]),
+                                      vy_mps=float(vel[team][r, 1]),
+                                      omega_radps=float(vel[team][r, 2])) for r in range(n)]
+            s = (t / NS_PER_S) % (2 * span)
+            self.truths.append(SimTruth(t_ns=t, robots=tuple(robots), ball=TruthBall(
+                x_m=float(centre[0] - half[0] + inner + (s if s <= span else 2 * span - s)),
+                y_m=float(centre[1]), z_m=0.0, vx_mps=1.0 if s <= span else -1.0, vy_mps=0.0)))
+
+
 def _scene(width_px: int, height_px: int, frames: int, seed: int):
     geometry = field("B")
     cfg = SimCameraConfig(width_px=width_px, height_px=height_px)
     camera = overhead_rig(geometry, cfg)[0]
     renderer = CameraRenderer(camera, geometry, cfg, robot_height_m=ROBOT_HEIGHT_M, seed=seed)
-    scene = moving_scene(camera, ROBOTS, seed, ROBOT_HEIGHT_M)
     period = cfg.frame_period_ns()
+    scene = GameScene(camera, period, frames, seed)
     rng = np.random.default_rng(seed)
-    truths = [scene((k + 1) * period) for k in range(frames)]
-    images = [renderer.render(t, rng=rng).image for t in truths]
-    return camera, period, truths, images
-
-
-def _goals(truth) -> list[MotionGoal]:
-    """A pose goal 0.5 m ahead of each of our robots (so each is planned every tick)."""
-    out = []
-    for r in truth.robots:
-        if r.team == TEAM:
-            out.append(MotionGoal(t_ns=0, robot_id=r.robot_id, target=PoseGoal(
-                x_m=r.x_m + 0.5, y_m=r.y_m, theta_rad=0.0)))
-    return out
+    images = [renderer.render(t, rng=rng).image for t in scene.truths]
+    return camera, period, scene, images
 
 
 def _pct(values, q: float) -> float | None:
@@ -129,7 +247,8 @@ def _summary(ms: np.ndarray) -> dict:
             "max_ms": float(ms.max()) if len(ms) else None}
 
 
-def bench_in_process(camera, period_ns: int, truths, images, full_scan_every: int) -> dict:
+def bench_in_process(camera, period_ns: int, scene: GameScene, images,
+                     full_scan_every: int) -> dict:
     """The in-process chain on the frames, the floor timed inside it (see the module doc)."""
     geometry_a = field("A")
     field_keys, team_keys = FieldKeys(), TeamKeys(TEAM)
@@ -153,15 +272,15 @@ def bench_in_process(camera, period_ns: int, truths, images, full_scan_every: in
         radio.writer = _Timer(radio.writer, ("pack",), costs["radio"])
         wheels = _Timer(radio, ("_wheels",), costs["radio"])
         radio._wheels = wheels._wheels
-        for goal in _goals(truths[0]):
-            bus.publish(team_keys.goal(goal.robot_id), goal)
-        bus.settle()
         embedded_ready()        # as the embedded stack does before its loop
         loop_ns, floor_ns, stage_ns, full = [], [], {k: [] for k in costs}, []
         loop_cpu, floor_cpu, stage_cpu = [], [], {k: [] for k in costs}
         sent0 = radio.packets_sent
-        for k, (truth, image) in enumerate(zip(truths, images, strict=True)):
+        for k, (truth, image) in enumerate(zip(scene.truths, images, strict=True)):
             t = truth.t_ns
+            for goal in scene.goals[k]:         # the play layer's goals, before the frame
+                bus.publish(team_keys.goal(goal.robot_id), goal)
+            bus.settle()
             scans = detector.full_scans
             for c in costs.values():
                 c[:] = (0, 0)
@@ -205,7 +324,7 @@ def bench_in_process(camera, period_ns: int, truths, images, full_scan_every: in
                    "stages_p50_ms": {k: float(np.median(np.array(v[1:]) / 1e6))
                                      for k, v in stage_cpu.items()},
                    "over_floor_p50": float(np.median(cpu_loop / cpu_floor))},
-           "packets_per_frame": packets / len(truths), "robots_tracked": seen,
+           "packets_per_frame": packets / len(images), "robots_tracked": seen,
            "robots_moving_in_last_plan": planned}
     return out
 
@@ -277,7 +396,8 @@ def _start(args: list[str], env: dict[str, str], log: Path) -> subprocess.Popen:
                                 stderr=subprocess.STDOUT, cwd=REPO, env=env)
 
 
-def bench_processes(camera, period_ns: int, truths, images, timeout_s: float = 60.0) -> dict:
+def bench_processes(camera, period_ns: int, scene: GameScene, images,
+                    timeout_s: float = 60.0) -> dict:
     """The four stages as processes on loopback, one frame in flight (see the module doc)."""
     field_keys, team_keys = FieldKeys(), TeamKeys(TEAM)
     port = free_tcp_port()
@@ -305,10 +425,11 @@ def bench_processes(camera, period_ns: int, truths, images, timeout_s: float = 6
             p = _start([*args, *sets], env, Path(tmp) / f"{name}.log")
             started.append((name, p))
             procs.callback(_stop, p)
-        goals = _goals(truths[0])
         width, height = camera.size_px
 
         def send(k: int) -> int:
+            for goal in scene.goals[k % len(images)]:
+                bus.publish(team_keys.goal(goal.robot_id), goal)
             t = time.monotonic_ns()
             bus.publish(field_keys.camera_frame(0), CameraFrame(
                 camera_id=0, frame_number=k, t_capture_ns=t, width_px=width, height_px=height,
@@ -319,7 +440,7 @@ def bench_processes(camera, period_ns: int, truths, images, timeout_s: float = 6
         deadline = time.monotonic() + timeout_s
         k = 0
         while True:
-            for goal in goals:
+            for goal in scene.goals[0]:
                 bus.publish(team_keys.goal(goal.robot_id), goal)
             t_sent = send(k)
             until = time.monotonic() + 1.0
@@ -376,12 +497,12 @@ def run(frames: int = 200, full_scan_every: int = 10, processes: bool = True,
     for w, h in SIZES:
         name = f"{w}x{h}"
         print(f"bench loop: rendering {frames} frames at {name}", file=sys.stderr, flush=True)
-        camera, period, truths, images = _scene(w, h, frames, seed)
-        res = {"in_process": bench_in_process(camera, period, truths, images, full_scan_every)}
+        camera, period, scene, images = _scene(w, h, frames, seed)
+        res = {"in_process": bench_in_process(camera, period, scene, images, full_scan_every)}
         if processes:
             print(f"bench loop: {name} with each stage in its own process", file=sys.stderr,
                   flush=True)
-            res["processes"] = bench_processes(camera, period, truths, images)
+            res["processes"] = bench_processes(camera, period, scene, images)
         ip = res["in_process"]
         p99 = ip["windowed"]["p99_ms"]
         res["goal_p99_met"] = p99 is not None and p99 <= GOAL[name]["p99_ms"]

@@ -9,6 +9,7 @@ is done, for the sim, the firmware, the radio and the planner alike.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterable, Mapping
 from typing import Annotated, Any
 
@@ -68,12 +69,20 @@ class RobotConfig(Section):
         if not self.front_cut_m < self.radius_m:
             raise KeyedError("front_cut_m", f"must be below radius_m ({self.radius_m} m), got "
                                             f"{self.front_cut_m}")
-        a = np.radians(self.wheel_angles_deg)
-        rolling = np.column_stack([-np.sin(a), np.cos(a), np.ones_like(a)])
-        sv = np.linalg.svd(rolling, compute_uv=False)
-        if np.sum(sv > 1e-9 * sv[0]) < 3:
+        if not _drives_all(self.wheel_angles_deg):
             raise KeyedError("wheel_angles_deg", f"wheels at {list(self.wheel_angles_deg)} deg "
                                                  "cannot drive v_x, v_y and ω independently")
+
+
+@functools.cache
+def _drives_all(wheel_angles_deg: tuple[float, ...]) -> bool:
+    """True if wheels at these angles can drive v_x, v_y and ω independently (the rolling
+    matrix has rank 3). Cached: a ``RobotConfig()`` is built in loops (the planner's tick), and
+    the SVD was most of its cost."""
+    a = np.radians(wheel_angles_deg)
+    rolling = np.column_stack([-np.sin(a), np.cos(a), np.ones_like(a)])
+    sv = np.linalg.svd(rolling, compute_uv=False)
+    return bool(np.sum(sv > 1e-9 * sv[0]) >= 3)
 
 
 #: Per-robot tables: robot id → any ``RobotConfig`` keys (nested ``pid`` table included).

@@ -28,7 +28,7 @@ import numpy as np
 from control.config import RobotConfig
 from core.bus import Bus
 from core.clock import NS_PER_S
-from core.geometry import FieldGeometry
+from core.geometry import FieldGeometry, wrap_angle
 from core.keys import FieldKeys, TeamKeys, key_id
 from core.msgs import (
     CircleGoal,
@@ -216,26 +216,7 @@ class PlannerNode:
             self.rejects.note("world state", f"stamped {(world.t_ns - t_ns) / NS_PER_S:.3g} s "
                                              "from now")
             return
-        n = len(self.ids)
-        pose = np.zeros((n, 3))
-        vel = np.zeros((n, 3))
-        seen = np.zeros(n, bool)
-        opp_xy, opp_vel = [], []
-        for r in world.robots:
-            ours = r.team == self.team
-            if not (_finite_within(MAX_COORD_M, r.x_m, r.y_m)
-                    and _finite_within(MAX_SPEED_MPS, r.vx_mps, r.vy_mps)
-                    and _finite_within(MAX_OMEGA_RADPS, r.omega_radps)):
-                self.rejects.note("robot state", f"{r.team} {r.robot_id} at ({r.x_m}, {r.y_m})")
-                continue
-            if ours and r.robot_id in self.row:
-                k = self.row[r.robot_id]
-                pose[k] = (r.x_m, r.y_m, math.remainder(r.theta_rad, 2 * math.pi))
-                vel[k] = (r.vx_mps, r.vy_mps, r.omega_radps)
-                seen[k] = True
-            elif not ours:
-                opp_xy.append((r.x_m, r.y_m))
-                opp_vel.append((r.vx_mps, r.vy_mps))
+        pose, vel, seen, opp_xy, opp_vel = self._robot_arrays(world)
         game = self._referee.get(self._referee_key)
         command = game.command if game is not None else RefCommand.FORCE_START
         keeper = (0 if game is None else
@@ -256,22 +237,52 @@ class PlannerNode:
         if stopped:
             rules = dataclasses.replace(rules, halt=True)
         obstacles = build_obstacles(self.cfg, self.geometry, self._own_side(game), rules, pose,
-                                    vel, seen, np.asarray(opp_xy).reshape(-1, 2),
-                                    np.asarray(opp_vel).reshape(-1, 2), ball_xy, ball_vel,
+                                    vel, seen, opp_xy, opp_vel, ball_xy, ball_vel,
                                     own_radius_m=self.motion.radius_m)
         res = self.motion.tick(t_ns, world.t_ns, pose, vel, seen, goals, rules, obstacles)
         self.last = res
         may_kick = not stopped and command not in (RefCommand.HALT, RefCommand.STOP)
+        body = res.body.tolist()
         for rid in commanded:
-            vx, vy, om = res.body[self.row[rid]]
+            vx, vy, om = body[self.row[rid]]
             goal = self.goals.get(rid) if may_kick else None
             self.bus.publish(self._command_keys[rid], RobotCommand(
-                t_ns=res.t_eff_ns, robot_id=rid, vx_mps=float(vx), vy_mps=float(vy),
-                omega_radps=float(om),
+                t_ns=res.t_eff_ns, robot_id=rid, vx_mps=vx, vy_mps=vy, omega_radps=om,
                 kick_speed_mps=0.0 if goal is None else goal.kick_speed_mps,
                 chip=goal is not None and goal.chip,
                 dribbler_pct=0.0 if goal is None else goal.dribbler_pct))
         self._publish_plans(t_ns, res.t_eff_ns, commanded)
+
+    def _robot_arrays(self, world: WorldState):
+        """Our robots' pose and field velocity (N, 3) by row, which of them were seen (N,), and
+        the opponents' positions and velocities (M, 2), from ``world``: one array pass over
+        the robots (every frame, 22 of them), robots beyond ``MAX_*`` counted and left out."""
+        n = len(self.ids)
+        pose = np.zeros((n, 3))
+        vel = np.zeros((n, 3))
+        seen = np.zeros(n, bool)
+        robots = world.robots
+        if not robots:
+            return pose, vel, seen, np.zeros((0, 2)), np.zeros((0, 2))
+        state = np.array([(r.x_m, r.y_m, r.theta_rad, r.vx_mps, r.vy_mps, r.omega_radps)
+                          for r in robots], float)
+        ok = ((np.abs(state[:, :2]) <= MAX_COORD_M).all(axis=1)
+              & (np.abs(state[:, 3:5]) <= MAX_SPEED_MPS).all(axis=1)
+              & (np.abs(state[:, 5]) <= MAX_OMEGA_RADPS) & np.isfinite(state).all(axis=1))
+        row = self.row
+        rows = np.array([row.get(r.robot_id, -1) if r.team == self.team else -2
+                         for r in robots])
+        for k in np.flatnonzero(~ok):
+            r = robots[k]
+            self.rejects.note("robot state", f"{r.team} {r.robot_id} at ({r.x_m}, {r.y_m})")
+        mine = ok & (rows >= 0)
+        k = rows[mine]
+        pose[k, :2] = state[mine, :2]
+        pose[k, 2] = wrap_angle(state[mine, 2])
+        vel[k] = state[mine, 3:]
+        seen[k] = True
+        theirs = ok & (rows == -2)
+        return pose, vel, seen, state[theirs, :2], state[theirs, 3:5]
 
     def _publish_plans(self, t_ns: int, t_eff_ns: int, commanded: list[int]) -> None:
         """Each commanded robot's plan to its end (``RobotPlan``: ``plan_samples`` poses, the

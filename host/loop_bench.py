@@ -33,6 +33,7 @@ frame in ten is a full scan.
 from __future__ import annotations
 
 import contextlib
+import gc
 import math
 import os
 import subprocess
@@ -110,6 +111,36 @@ class _Timer:
 
     def __getattr__(self, name: str):
         return getattr(self._target, name)
+
+
+class _Collections:
+    """The garbage collections that fall inside timed frames (``frame`` set): how many of each
+    generation, in how many frames, and their CPU time (``gc.callbacks``)."""
+
+    def __init__(self) -> None:
+        self.frame: int | None = None
+        self.count = [0, 0, 0]
+        self.frames: set[int] = set()
+        self.cpu_ns = 0
+        self._start = 0
+        gc.callbacks.append(self._note)
+
+    def _note(self, phase: str, info: dict) -> None:
+        if self.frame is None:
+            return
+        if phase == "start":
+            self._start = time.thread_time_ns()
+            return
+        self.count[info["generation"]] += 1
+        self.frames.add(self.frame)
+        self.cpu_ns += time.thread_time_ns() - self._start
+
+    def close(self) -> None:
+        gc.callbacks.remove(self._note)
+
+    def summary(self) -> dict:
+        return {"by_generation": list(self.count), "frames_hit": len(self.frames),
+                "cpu_ms": self.cpu_ns / 1e6}
 
 
 def _view_box(camera, height_m: float, margin: float) -> np.ndarray:
@@ -226,6 +257,21 @@ class GameScene:
                 y_m=float(centre[1]), z_m=0.0, vx_mps=1.0 if s <= span else -1.0, vy_mps=0.0)))
 
 
+    def describe(self) -> dict:
+        """What the scene is, with its measured speeds and crowding (for the bench's JSON)."""
+        xy = np.array([[(r.x_m, r.y_m) for r in t.robots] for t in self.truths])
+        v = np.array([[(r.vx_mps, r.vy_mps) for r in t.robots] for t in self.truths])
+        speed = np.hypot(v[..., 0], v[..., 1])
+        gap = np.hypot(*np.moveaxis(xy[:, :, None] - xy[:, None], -1, 0))
+        gap[:, np.arange(gap.shape[1]), np.arange(gap.shape[1])] = np.inf
+        x0, x1, y0, y1 = self.box
+        return {"name": "game: 11 v 11 driving to goals in one camera's view (GameScene)",
+                "view_m": [round(x1 - x0, 2), round(y1 - y0, 2)],
+                "speed_p50_mps": float(np.median(speed)),
+                "speed_p90_mps": float(np.percentile(speed, 90)),
+                "nearest_robot_p50_m": float(np.median(gap.min(axis=2)))}
+
+
 def _scene(width_px: int, height_px: int, frames: int, seed: int):
     geometry = field("B")
     cfg = SimCameraConfig(width_px=width_px, height_px=height_px)
@@ -273,34 +319,40 @@ def bench_in_process(camera, period_ns: int, scene: GameScene, images,
         wheels = _Timer(radio, ("_wheels",), costs["radio"])
         radio._wheels = wheels._wheels
         embedded_ready()        # as the embedded stack does before its loop
-        loop_ns, floor_ns, stage_ns, full = [], [], {k: [] for k in costs}, []
-        loop_cpu, floor_cpu, stage_cpu = [], [], {k: [] for k in costs}
-        sent0 = radio.packets_sent
-        for k, (truth, image) in enumerate(zip(scene.truths, images, strict=True)):
-            t = truth.t_ns
-            for goal in scene.goals[k]:         # the play layer's goals, before the frame
-                bus.publish(team_keys.goal(goal.robot_id), goal)
-            bus.settle()
-            scans = detector.full_scans
-            for c in costs.values():
-                c[:] = (0, 0)
-            frames.push(RenderedFrame(0, k, t, image, f"frame {k}"))
-            c0, t0 = time.process_time_ns(), time.perf_counter_ns()
-            vision.tick(t)
-            bus.settle()
-            tracker.tick(t)
-            bus.settle()
-            planner.tick(t)
-            bus.settle()
-            radio.tick(t)
-            loop_ns.append(time.perf_counter_ns() - t0)
-            loop_cpu.append(time.process_time_ns() - c0)
-            floor_ns.append(sum(c[0] for c in costs.values()))
-            floor_cpu.append(sum(c[1] for c in costs.values()))
-            for name, c in costs.items():
-                stage_ns[name].append(c[0])
-                stage_cpu[name].append(c[1])
-            full.append(detector.full_scans != scans)
+        collections = _Collections()
+        try:
+            loop_ns, floor_ns, stage_ns, full = [], [], {k: [] for k in costs}, []
+            loop_cpu, floor_cpu, stage_cpu = [], [], {k: [] for k in costs}
+            sent0 = radio.packets_sent
+            for k, (truth, image) in enumerate(zip(scene.truths, images, strict=True)):
+                t = truth.t_ns
+                for goal in scene.goals[k]:         # the play layer's goals, before the frame
+                    bus.publish(team_keys.goal(goal.robot_id), goal)
+                bus.settle()
+                scans = detector.full_scans
+                for c in costs.values():
+                    c[:] = (0, 0)
+                frames.push(RenderedFrame(0, k, t, image, f"frame {k}"))
+                collections.frame = k or None      # frame 0 is left out of the figures
+                c0, t0 = time.process_time_ns(), time.perf_counter_ns()
+                vision.tick(t)
+                bus.settle()
+                tracker.tick(t)
+                bus.settle()
+                planner.tick(t)
+                bus.settle()
+                radio.tick(t)
+                loop_ns.append(time.perf_counter_ns() - t0)
+                loop_cpu.append(time.process_time_ns() - c0)
+                collections.frame = None
+                floor_ns.append(sum(c[0] for c in costs.values()))
+                floor_cpu.append(sum(c[1] for c in costs.values()))
+                for name, c in costs.items():
+                    stage_ns[name].append(c[0])
+                    stage_cpu[name].append(c[1])
+                full.append(detector.full_scans != scans)
+        finally:
+            collections.close()
         packets = radio.packets_sent - sent0
         planned = 0 if planner.last is None else int(np.sum(planner.last.body.any(axis=1)))
         seen = len(tracker.tracker.world().robots)
@@ -323,7 +375,12 @@ def bench_in_process(camera, period_ns: int, scene: GameScene, images,
                    "floor_windowed": _summary(cpu_floor[~full_scan]),
                    "stages_p50_ms": {k: float(np.median(np.array(v[1:]) / 1e6))
                                      for k, v in stage_cpu.items()},
+                   "stages_windowed_p99_ms": {
+                       k: _pct(np.array(v[1:])[~full_scan] / 1e6, 99)
+                       for k, v in stage_cpu.items()},
+                   "glue_windowed_ms": _summary((cpu_loop - cpu_floor)[~full_scan]),
                    "over_floor_p50": float(np.median(cpu_loop / cpu_floor))},
+           "gc_in_loop": collections.summary(),
            "packets_per_frame": packets / len(images), "robots_tracked": seen,
            "robots_moving_in_last_plan": planned}
     return out
@@ -498,7 +555,8 @@ def run(frames: int = 200, full_scan_every: int = 10, processes: bool = True,
         name = f"{w}x{h}"
         print(f"bench loop: rendering {frames} frames at {name}", file=sys.stderr, flush=True)
         camera, period, scene, images = _scene(w, h, frames, seed)
-        res = {"in_process": bench_in_process(camera, period, scene, images, full_scan_every)}
+        res = {"scene": {"goal_changes": scene.goal_changes, **scene.describe()},
+               "in_process": bench_in_process(camera, period, scene, images, full_scan_every)}
         if processes:
             print(f"bench loop: {name} with each stage in its own process", file=sys.stderr,
                   flush=True)

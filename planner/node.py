@@ -22,13 +22,14 @@ import logging
 import math
 import time
 from collections.abc import Mapping
+from itertools import chain
 
 import numpy as np
 
 from control.config import RobotConfig
 from core.bus import Bus
 from core.clock import NS_PER_S
-from core.geometry import FieldGeometry, wrap_angle
+from core.geometry import FieldGeometry
 from core.keys import FieldKeys, TeamKeys, key_id
 from core.msgs import (
     CircleGoal,
@@ -64,6 +65,9 @@ MIN_SPEED_MPS = 1e-3
 MAX_REFERENCE_S = 3600.0
 #: A world state stamped further than this from the tick (either way) is not planned from.
 MAX_STATE_AGE_S = 1.0
+#: |x|, |y|, |θ|, |vx|, |vy|, |ω| of a robot state the planner takes (θ is already wrapped).
+_STATE_LIMITS = np.array([MAX_COORD_M, MAX_COORD_M, math.pi, MAX_SPEED_MPS, MAX_SPEED_MPS,
+                          MAX_OMEGA_RADPS])
 
 
 class _Rejects:
@@ -258,31 +262,29 @@ class PlannerNode:
         the opponents' positions and velocities (M, 2), from ``world``: one array pass over
         the robots (every frame, 22 of them), robots beyond ``MAX_*`` counted and left out."""
         n = len(self.ids)
-        pose = np.zeros((n, 3))
-        vel = np.zeros((n, 3))
+        ours = np.zeros((n, 6))
         seen = np.zeros(n, bool)
         robots = world.robots
         if not robots:
-            return pose, vel, seen, np.zeros((0, 2)), np.zeros((0, 2))
-        state = np.array([(r.x_m, r.y_m, r.theta_rad, r.vx_mps, r.vy_mps, r.omega_radps)
-                          for r in robots], float)
-        ok = ((np.abs(state[:, :2]) <= MAX_COORD_M).all(axis=1)
-              & (np.abs(state[:, 3:5]) <= MAX_SPEED_MPS).all(axis=1)
-              & (np.abs(state[:, 5]) <= MAX_OMEGA_RADPS) & np.isfinite(state).all(axis=1))
-        row = self.row
-        rows = np.array([row.get(r.robot_id, -1) if r.team == self.team else -2
-                         for r in robots])
-        for k in np.flatnonzero(~ok):
-            r = robots[k]
-            self.rejects.note("robot state", f"{r.team} {r.robot_id} at ({r.x_m}, {r.y_m})")
+            return ours[:, :3], ours[:, 3:], seen, np.zeros((0, 2)), np.zeros((0, 2))
+        tau, row, team = 2 * math.pi, self.row, self.team
+        m = len(robots)
+        # fromiter over a flat chain: np.array of a list of tuples costs 4 x more
+        state = np.fromiter(chain.from_iterable(
+            (r.x_m, r.y_m, math.remainder(r.theta_rad, tau), r.vx_mps, r.vy_mps, r.omega_radps)
+            for r in robots), float, 6 * m).reshape(m, 6)
+        rows = np.fromiter((row.get(r.robot_id, -1) if r.team == team else -2 for r in robots),
+                           int, m)
+        ok = (np.abs(state) <= _STATE_LIMITS).all(axis=1)
+        if not ok.all():
+            for k in np.flatnonzero(~ok):
+                r = robots[k]
+                self.rejects.note("robot state", f"{r.team} {r.robot_id} at ({r.x_m}, {r.y_m})")
         mine = ok & (rows >= 0)
-        k = rows[mine]
-        pose[k, :2] = state[mine, :2]
-        pose[k, 2] = wrap_angle(state[mine, 2])
-        vel[k] = state[mine, 3:]
-        seen[k] = True
-        theirs = ok & (rows == -2)
-        return pose, vel, seen, state[theirs, :2], state[theirs, 3:5]
+        ours[rows[mine]] = state[mine]
+        seen[rows[mine]] = True
+        theirs = state[ok & (rows == -2)]
+        return ours[:, :3].copy(), ours[:, 3:].copy(), seen, theirs[:, :2], theirs[:, 3:5]
 
     def _publish_plans(self, t_ns: int, t_eff_ns: int, commanded: list[int]) -> None:
         """Each commanded robot's plan to its end (``RobotPlan``: ``plan_samples`` poses, the

@@ -8,8 +8,14 @@ import subprocess
 import sys
 
 import msgspec
+import numpy as np
 import pytest
 from support import REPO
+
+from control.config import RobotConfig
+from core.geometry import field
+from host.loop_bench import ROBOTS, GameScene, _view_box
+from sim.camera import SimCameraConfig, overhead_rig
 
 
 @pytest.mark.slow
@@ -34,3 +40,27 @@ def test_bench_loop_quick_prints_its_figures_as_one_json_object():
         procs = result[size]["processes"]
         assert procs["frames"] >= 6 and procs["p50_ms"] > 0
         assert isinstance(result[size]["goal_p99_met"], bool)
+
+
+def test_game_scene_keeps_every_robot_in_view_apart_and_gives_new_goals():
+    """The loop bench's scene: both teams drive to goals as in open play, inside the camera's
+    view (nothing the detector could lose off the image), never overlapping, with new goals
+    coming while it runs (the replans a match causes)."""
+    cfg = SimCameraConfig(width_px=780, height_px=580)
+    camera = overhead_rig(field("B"), cfg)[0]
+    scene = GameScene(camera, cfg.frame_period_ns(), 45, seed=3, hold_s=(0.2, 0.4))
+    assert len(scene.truths) == len(scene.goals) == 45
+    assert sorted(g.robot_id for g in scene.goals[0]) == list(range(ROBOTS))
+    assert scene.goal_changes >= ROBOTS          # every blue robot re-posted at least once
+    image = _view_box(camera, 0.15, 0.0)
+    xy = np.array([[(r.x_m, r.y_m) for r in t.robots] for t in scene.truths])
+    assert xy.shape == (45, 2 * ROBOTS, 2)
+    assert (xy[..., 0] > image[0]).all() and (xy[..., 0] < image[1]).all()
+    assert (xy[..., 1] > image[2]).all() and (xy[..., 1] < image[3]).all()
+    gap = np.hypot(*np.moveaxis(xy[:, :, None] - xy[:, None], -1, 0))
+    gap[:, np.arange(2 * ROBOTS), np.arange(2 * ROBOTS)] = np.inf
+    assert gap.min() > 2 * RobotConfig().radius_m
+    speed = [np.hypot(r.vx_mps, r.vy_mps) for t in scene.truths[15:] for r in t.robots]
+    assert np.median(speed) > 0.2                 # driving, not standing
+    d = scene.describe()
+    assert d["speed_p90_mps"] >= d["speed_p50_mps"] > 0

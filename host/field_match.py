@@ -20,6 +20,7 @@ bus closes.
 from __future__ import annotations
 
 import argparse
+import functools
 import sys
 import threading
 import time
@@ -150,12 +151,13 @@ def run_field_match(args: argparse.Namespace, cfg: StackConfig) -> int:
                     bus.publish(team_keys.goal(rid), MotionGoal(
                         t_ns=t_ns, robot_id=rid, target=PoseGoal(x_m=x, y_m=y, theta_rad=th)))
 
+        planner_ns = period_ns(cfg.planner.tick_hz, STEP_NS, "planner.tick_hz")
         tasks += [Task("goals", 100 * STEP_NS, send_goals),
                   Task("tracker", STEP_NS, tracker.tick),
-                  Task("planner", period_ns(cfg.planner.tick_hz, STEP_NS, "planner.tick_hz"),
-                       planner.tick),
+                  Task("planner", planner_ns, functools.partial(planner.tick, plans=False)),
                   Task("radio", period_ns(cfg.radio.rate_hz, STEP_NS, "radio.rate_hz"),
-                       radio.tick)]
+                       radio.tick),
+                  Task("planner.plans", planner_ns, planner.publish_plans)]  # after packets
         link = None
         if mc.radio == "serial":
             from radio.bridge import DEFAULT_BAUDRATE, RadioBridge, SerialLink

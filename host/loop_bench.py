@@ -323,6 +323,7 @@ def bench_in_process(camera, period_ns: int, scene: GameScene, images,
         try:
             loop_ns, floor_ns, stage_ns, full = [], [], {k: [] for k in costs}, []
             loop_cpu, floor_cpu, stage_cpu = [], [], {k: [] for k in costs}
+            after_cpu = []
             sent0 = radio.packets_sent
             for k, (truth, image) in enumerate(zip(scene.truths, images, strict=True)):
                 t = truth.t_ns
@@ -339,12 +340,16 @@ def bench_in_process(camera, period_ns: int, scene: GameScene, images,
                 bus.settle()
                 tracker.tick(t)
                 bus.settle()
-                planner.tick(t)
+                planner.tick(t, plans=False)
                 bus.settle()
                 radio.tick(t)
                 loop_ns.append(time.perf_counter_ns() - t0)
                 loop_cpu.append(time.process_time_ns() - c0)
                 collections.frame = None
+                c0 = time.thread_time_ns()
+                planner.publish_plans(t)         # after the packets, as the embedded stack
+                bus.settle()
+                after_cpu.append(time.thread_time_ns() - c0)
                 floor_ns.append(sum(c[0] for c in costs.values()))
                 floor_cpu.append(sum(c[1] for c in costs.values()))
                 for name, c in costs.items():
@@ -379,6 +384,7 @@ def bench_in_process(camera, period_ns: int, scene: GameScene, images,
                        k: _pct(np.array(v[1:])[~full_scan] / 1e6, 99)
                        for k, v in stage_cpu.items()},
                    "glue_windowed_ms": _summary((cpu_loop - cpu_floor)[~full_scan]),
+                   "plans_after_packets_ms": _summary(np.array(after_cpu[1:]) / 1e6),
                    "over_floor_p50": float(np.median(cpu_loop / cpu_floor))},
            "gc_in_loop": collections.summary(),
            "packets_per_frame": packets / len(images), "robots_tracked": seen,

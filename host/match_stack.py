@@ -10,6 +10,7 @@ still (its robots get no packets; their firmware watchdogs keep them braked).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -146,8 +147,11 @@ def build_match(cfg: StackConfig, spawns: Sequence[Spawn], bus: Bus, playing: Se
                                           realism)
         tasks.append(Task(f"{team}.tracker", planner_ns, stack.tracker.tick))
         tasks += [Task(f"{team}.play", planner_ns, stack.play.tick),
-                  Task(f"{team}.planner", planner_ns, stack.planner.tick),
-                  Task(f"{team}.radio", radio_ns, stack.radio.tick)]
+                  Task(f"{team}.planner", planner_ns,
+                       functools.partial(stack.planner.tick, plans=False)),
+                  Task(f"{team}.radio", radio_ns, stack.radio.tick),
+                  # the plans (for viewers) after the packets: not in frame-to-packets
+                  Task(f"{team}.plans", planner_ns, stack.planner.publish_plans)]
     # a game runs for minutes as fast as it can: on a loaded machine Zenoh's delivery threads
     # may wait seconds for a core (a 2 s settle failed a self-play game under load 13)
     loop = Lockstep(bus, clock, step_ns, tasks, settle_timeout_s=GAME_SETTLE_S)

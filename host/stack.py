@@ -11,6 +11,7 @@ build_embedded(..., bus)``): nothing here opens or closes one.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -148,8 +149,9 @@ def build_embedded(cfg: StackConfig, spawns: Sequence[Spawn], bus: Bus,
     tasks = [Task("sim", step_ns, sim.tick), *extra_tasks,
              *([Task("vision", step_ns, vision.tick)] if vision else []),
              Task("tracker", step_ns, tracker.tick),
-             Task("planner", periods[0], planner.tick),
-             Task("radio", periods[1], radio.tick)]
+             Task("planner", periods[0], functools.partial(planner.tick, plans=False)),
+             Task("radio", periods[1], radio.tick),
+             Task("planner.plans", periods[0], planner.publish_plans)]   # after the packets
     loop = Lockstep(bus, clock, step_ns, tasks)
     return Embedded(cfg, bus, clock, world, sim, tracker, vision, planner, radio, loop,
                     field_keys, team_keys, robots)

@@ -156,6 +156,7 @@ class PlannerNode:
         self.rejects = _Rejects()
         self.tick_errors = 0
         self.last: TickResult | None = None
+        self._plans_due: tuple[int, int, list[int]] | None = None   # (tick, t_eff, robots)
 
     @property
     def game(self) -> GameState | None:
@@ -179,17 +180,24 @@ class PlannerNode:
         ours_positive = blue_positive if self.team == "blue" else not blue_positive
         return 1 if ours_positive else -1
 
-    def tick(self, t_ns: int) -> None:
+    def tick(self, t_ns: int, plans: bool = True) -> None:
         """One planning tick at ``t_ns``; an unexpected failure is counted and logged, every
-        robot is sent a stop, and the planner starts afresh next tick."""
+        robot is sent a stop, and the planner starts afresh next tick.
+
+        ``plans`` False leaves the tick's plans (for viewers, at ``plan_rate_hz``) to a later
+        ``publish_plans``: a lock-step stack calls it after the radio's tick, so that building
+        11 plans (≈ 0.5 ms every ``plan_rate_hz``) does not delay the wheel packets."""
         try:
             self._tick(t_ns)
+            if plans:
+                self.publish_plans()
         except Exception:
             self.tick_errors += 1
             log.exception("planner: tick at %d ns failed (%d so far); robots stopped",
                           t_ns, self.tick_errors)
             self.motion.reset()
             self._refs.clear()
+            self._plans_due = None
             for rid in self.goals:
                 self.bus.publish(self._command_keys[rid], RobotCommand(
                     t_ns=t_ns, robot_id=rid, vx_mps=0.0, vy_mps=0.0, omega_radps=0.0))
@@ -255,7 +263,14 @@ class PlannerNode:
                 kick_speed_mps=0.0 if goal is None else goal.kick_speed_mps,
                 chip=goal is not None and goal.chip,
                 dribbler_pct=0.0 if goal is None else goal.dribbler_pct))
-        self._publish_plans(t_ns, res.t_eff_ns, commanded)
+        self._plans_due = (t_ns, res.t_eff_ns, commanded)
+
+    def publish_plans(self, t_ns: int | None = None) -> None:
+        """The last tick's plans, if it left any and they are due (after ``tick(t, plans=
+        False)``); ``t_ns`` is unused (a ``Lockstep`` task passes the step's instant)."""
+        due, self._plans_due = self._plans_due, None
+        if due is not None:
+            self._publish_plans(*due)
 
     def _robot_arrays(self, world: WorldState):
         """Our robots' pose and field velocity (N, 3) by row, which of them were seen (N,), and

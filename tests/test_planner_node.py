@@ -217,6 +217,31 @@ def test_plans_are_published_at_the_plan_rate_and_end_at_the_goal(loop):
     assert dts[-1] - since_s == pytest.approx(float(node.last.eta_s[0]), abs=0.02)
 
 
+def test_plans_left_by_a_tick_go_out_with_publish_plans_after_the_commands(loop):
+    """``tick(t, plans=False)`` (a lock-step stack: plans after the radio's packets) sends the
+    commands and no plan; ``publish_plans`` then sends that tick's plans, once."""
+    keys = TeamKeys("blue")
+    node = loop.teams["blue"][1]
+    plans = loop.bus.queue(keys.plan("*"), RobotPlan)
+    commands = loop.bus.queue(keys.command("*"), RobotCommand)
+    loop.goal("blue", 0, PoseGoal(x_m=0.5, y_m=0.2, theta_rad=0.5))
+    loop.run(1)                                       # a world state on the bus
+    plans.drain()
+    commands.drain()
+    node.tick(loop.t, plans=False)
+    loop.bus.settle()
+    assert [c.robot_id for _, c in commands.drain()] == [0]
+    assert plans.drain() == []
+    node._next_plan_ns = None                         # due now, whatever the last plan time
+    node.publish_plans(loop.t)
+    loop.bus.settle()
+    sent = [p for _, p in plans.drain()]
+    assert [p.robot_id for p in sent] == [0] and sent[0].t_ns == node.last.t_eff_ns
+    node.publish_plans(loop.t)                        # nothing left to send
+    loop.bus.settle()
+    assert plans.drain() == []
+
+
 def test_the_measured_latency_replaces_the_prior_and_absurd_ones_are_clamped(loop):
     node = loop.teams["blue"][1]
     loop.goal("blue", 0, PoseGoal(x_m=0.5, y_m=0.2, theta_rad=0.5))

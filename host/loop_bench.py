@@ -1,9 +1,10 @@
 """``smallsize bench loop``: one camera frame in → every wheel packet of that frame out.
 
-Frames are the vision bench's (``host.vision_bench``: one camera of the default rig 4 m above
-division B, 11 v 11 robots and the ball moving at match speeds, rendered before any timing), at
-780x580 and 1920x1200. Our team is the 11 blue robots (division A's team size), each with a pose
-goal, so every frame the planner plans all 11 and the radio packs 11 wheel packets.
+Frames are rendered before any timing, at 780x580 and 1920x1200, by the vision bench's camera
+(one camera of the default rig 4 m above division B) over a game scene (``GameScene``): 11 v
+11 robots and the ball in its view. Our team is the 11 blue robots (division A's team size),
+each with the pose goals the scene's play gives it, so every frame the planner plans all 11 and
+the radio packs 11 wheel packets.
 
 - ``in_process``: the real nodes on one bus session, as the embedded stack runs them: the vision
   node (detector with tracking windows: a full scan every ``full_scan_every`` frames and whenever
@@ -24,10 +25,19 @@ goal, so every frame the planner plans all 11 and the radio packs 11 wheel packe
   had the frame's world. The planner process ticks at ``planner.tick_hz`` on its own clock, so up
   to one period of waiting is part of that figure (``planner_period_ms``).
 
-Tracking mode: windowed frames and full-scan frames are reported apart (``windowed`` and
-``full_scan``) as well as together; the goal is stated for the windowed frames with the full
-scans spread (one in ``full_scan_every``), which the p99 of all frames cannot show when one
-frame in ten is a full scan.
+Tracking mode: windowed frames and frames with full-frame work are reported apart as well as
+together (``all``): ``full_scan`` (a full scan, one in ``full_scan_every`` and after a loss) and
+``relit_windowed`` (a windowed frame on which the detector re-measured the lighting over the
+whole frame and rebuilt its colour table, every ``relight_every`` frames: 6–9 ms at 780x580,
+so the one in 30 that misses a full scan sets the windowed p99). ``windowed`` is neither;
+``windowed_with_relights`` all frames that were not full scans. The goal is stated for the
+windowed frames with the full-frame work spread, which the p99 of all frames cannot show when
+one frame in ten is a full scan.
+
+Scene (``GameScene``): both teams' 11 robots driving to goals as in open play, with the stack's
+own planner on the kinematic plant, inside one camera's view; see its docstring. The plans the
+planner publishes for viewers go out after the radio's tick, as in the lock-step stacks
+(``cpu.plans_after_packets_ms``, not part of the loop).
 """
 
 from __future__ import annotations
@@ -322,6 +332,7 @@ def bench_in_process(camera, period_ns: int, scene: GameScene, images,
         collections = _Collections()
         try:
             loop_ns, floor_ns, stage_ns, full = [], [], {k: [] for k in costs}, []
+            relit: list[bool] = []
             loop_cpu, floor_cpu, stage_cpu = [], [], {k: [] for k in costs}
             after_cpu = []
             sent0 = radio.packets_sent
@@ -356,6 +367,9 @@ def bench_in_process(camera, period_ns: int, scene: GameScene, images,
                     stage_ns[name].append(c[0])
                     stage_cpu[name].append(c[1])
                 full.append(detector.full_scans != scans)
+                # the lighting measured over the whole frame and the colour table rebuilt
+                # (every ``relight_every`` frames, on whichever frame that falls)
+                relit.append(detector._frames_since_light == 1)
         finally:
             collections.close()
         packets = radio.packets_sent - sent0
@@ -363,13 +377,16 @@ def bench_in_process(camera, period_ns: int, scene: GameScene, images,
         seen = len(tracker.tracker.world().robots)
     loop = np.array(loop_ns[1:]) / 1e6      # the first frame builds tables and plans afresh
     floor = np.array(floor_ns[1:]) / 1e6
-    full_scan = np.array(full[1:])
+    scanned = np.array(full[1:])
+    relights = np.array(relit[1:]) & ~scanned
+    full_scan = scanned | relights          # full-frame work: reported apart from windowed
     ratio = loop / floor
     cpu_loop, cpu_floor = np.array(loop_cpu[1:]) / 1e6, np.array(floor_cpu[1:]) / 1e6
     out = {"all": _summary(loop), "windowed": _summary(loop[~full_scan]),
-           "full_scan": _summary(loop[full_scan]),
+           "full_scan": _summary(loop[scanned]), "relit_windowed": _summary(loop[relights]),
+           "windowed_with_relights": _summary(loop[~scanned]),
            "floor": {"all": _summary(floor), "windowed": _summary(floor[~full_scan]),
-                     "full_scan": _summary(floor[full_scan])},
+                     "full_scan": _summary(floor[scanned])},
            "stages_p50_ms": {k: float(np.median(np.array(v[1:]) / 1e6))
                              for k, v in stage_ns.items()},
            "over_floor_p50": float(np.median(ratio)), "over_floor_p99": _pct(ratio, 99),
@@ -377,6 +394,7 @@ def bench_in_process(camera, period_ns: int, scene: GameScene, images,
            "cpu": {"note": "loop: process CPU time (Zenoh's delivery threads included); floor: "
                            "the stage calls' thread CPU time",
                    "all": _summary(cpu_loop), "windowed": _summary(cpu_loop[~full_scan]),
+                   "windowed_with_relights": _summary(cpu_loop[~scanned]),
                    "floor_windowed": _summary(cpu_floor[~full_scan]),
                    "stages_p50_ms": {k: float(np.median(np.array(v[1:]) / 1e6))
                                      for k, v in stage_cpu.items()},

@@ -197,13 +197,15 @@ class GameScene:
 
         def draw(others) -> np.ndarray:
             """A point of the view (field coordinates) clear of defense areas and ``others``."""
-            while True:
+            for _ in range(100_000):
                 p = rng.uniform(centre - half + inner, centre + half - inner)
                 if any(g.in_defense_area(p[0], p[1], side, 0.2)
                        for g in fields for side in (-1, 1)):
                     continue
                 if all(math.hypot(*(p - q)) >= spacing_m for q in others):
                     return p
+            raise ValueError(f"GameScene: no room in the {2 * half[0]:.1f} x {2 * half[1]:.1f} m "
+                             f"view for {len(others) + 1} goals {spacing_m} m apart")
 
         start: list[np.ndarray] = []
         for _ in range(2 * n):

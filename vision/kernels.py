@@ -96,6 +96,32 @@ def contour_moments(vertices, lengths):
     return out
 
 
+_BY_CLASS = types.Tuple((types.Array(types.float64, 2, "C"), types.Array(types.int64, 1, "C")))
+
+
+@njit(_BY_CLASS(_F8_2, _I8_1, _f8, _i8), **_JIT)
+def blobs_by_class(rows, labels, min_area_px, n_labels):
+    """The blobs (``contour_moments`` rows, labels 0..``n_labels - 1``) of at least
+    ``min_area_px`` pixels, and their labels, grouped by label: a stable sort by label of
+    the rows kept."""
+    start = np.zeros(n_labels + 1, np.int64)
+    for k in range(rows.shape[0]):
+        if rows[k, 2] >= min_area_px:
+            start[labels[k] + 1] += 1
+    for c in range(n_labels):
+        start[c + 1] += start[c]
+    out = np.empty((start[n_labels], 8))
+    out_labels = np.empty(start[n_labels], np.int64)
+    for k in range(rows.shape[0]):
+        if rows[k, 2] >= min_area_px:
+            c = labels[k]
+            for j in range(8):
+                out[start[c], j] = rows[k, j]
+            out_labels[start[c]] = c
+            start[c] += 1
+    return out, out_labels
+
+
 @njit([types.Array(types.int64, 1, "C")(_I4_1, _I8_1, bits, _i8, _I8_1)
        for bits in (_U1_1, _U2_1)], **_JIT)
 def outline_class(vertices, lengths, bits, width, class_of):
@@ -283,14 +309,83 @@ def ring_fit(plane, hp, ci, di, s, divide, area, edge, ring_m, ring_tol_m, dot_a
     return most, slot_blob, slot_dist, unit, offset, n_filled, rms
 
 
-_BALLS = types.Tuple((types.Array(types.int64, 1, "C"), types.Array(types.complex128, 1, "C")))
+_FITTED = types.Tuple((types.Array(types.int64, 1, "C"), types.Array(types.int64, 2, "C"),
+                       types.Array(types.int64, 1, "C"), types.Array(types.float64, 1, "C"),
+                       types.Array(types.complex128, 1, "C")))
+
+
+@njit(_FITTED(_I8_2, _I8_1, _I8_1, _F8_1, _f8, _C16_1, _C16_1, _F8_1, _i8, _I8_1), **_JIT)
+def fitted_robots(slot_blob, cls, n_filled, rms, max_rms_m, zc, offset, ratio, pink,
+                  id_of_code):
+    """The pattern fits of ``ring_fit`` that make robots (3 slots filled or 4, RMS residual
+    within ``max_rms_m``): their indices, slot colours (0 pink, 1 green: the slot blob's class
+    ``cls`` minus ``pink``; -1 no blob), ids (``id_of_code`` of the slot bits, -1 while a slot
+    has no colour), confidences and positions (centre ``zc`` + fit ``offset``).
+
+    Confidence: 1 for 4 dots, 0.7 for 3, times exp(-(rms / 8 mm)^2 / 2 - ln(ratio)^2 / (4 ln 2))
+    with ``ratio`` the centre's area over a centre dot's there (empty in pixel mode: no term).
+    """
+    n = n_filled.shape[0]
+    g = np.empty(n, np.int64)
+    m = 0
+    for c in range(n):
+        if n_filled[c] >= 3 and rms[c] <= max_rms_m:
+            g[m] = c
+            m += 1
+    colours = np.empty((m, 4), np.int64)
+    ids = np.empty(m, np.int64)
+    conf = np.empty(m, np.float64)
+    origin = np.empty(m, np.complex128)
+    size_term = 0.25 / math.log(2)
+    for r in range(m):
+        c = g[r]
+        code = 0
+        for q in range(4):
+            b = slot_blob[c, q]
+            colours[r, q] = cls[b] - pink if b >= 0 else -1
+            if colours[r, q] < 0:
+                code = -1
+            elif code >= 0:
+                code += colours[r, q] << q
+        ids[r] = id_of_code[code] if code >= 0 else -1
+        x = rms[c] / 0.008
+        e = -0.5 * (x * x)
+        if ratio.shape[0]:
+            lr = math.log(ratio[c])
+            e -= size_term * (lr * lr)
+        conf[r] = (1.0 if n_filled[c] == 4 else 0.7) * math.exp(e)
+        origin[r] = zc[c] + offset[c]
+    return g[:m].copy(), colours, ids, conf, origin
+
+
+@njit(**_JIT)
+def _lit_mean(image, x, y, gains, tile_row, tile_col, out):
+    """The 3 x 3 mean BGR (float32) into ``out`` (3,) around the nearest pixel of (x, y),
+    clamped one pixel inside the image, times its lighting tile's ``gains`` (``tile_row`` of
+    every image row, ``tile_col`` of every column); whether (x, y) lies one pixel inside."""
+    h, w = image.shape[0], image.shape[1]
+    u = int(min(max(np.rint(x), 1.0), w - 2.0))
+    v = int(min(max(np.rint(y), 1.0), h - 2.0))
+    for c in range(3):
+        total = 0
+        for dv in range(-1, 2):
+            for du in range(-1, 2):
+                total += image[v + dv, u + du, c]
+        out[c] = np.float32(total) / np.float32(9.0) * gains[tile_row[v], tile_col[u], c]
+    return x >= 1 and x <= w - 2 and y >= 1 and y <= h - 2
+
+
+_BALLS = types.Tuple((types.Array(types.int64, 1, "C"), types.Array(types.complex128, 1, "C"),
+                      types.Array(types.float64, 1, "C")))
 
 
 @njit(_BALLS(_F8_2, _B1_1, _i8, _i8, _i8, _F8_1, _C16_2, types.boolean, _i8, _I8_1, _C16_1,
-             _C16_1, _C16_1, _F8_1, _f8, _f8, _f8, _f8, _f8, _f8, _f8), **_JIT)
+             _C16_1, _C16_1, _F8_1, _f8, _f8, _f8, _f8, _f8, _f8, _f8, _array(types.uint8, 3),
+             _array(types.float32, 3), _I8_1, _I8_1), **_JIT)
 def ball_candidates(d, edge, o1, t0, t1, s, plane, projected, ball_plane, robot_plane,
                     robot_xy, robot_unit, pix, extent, margin_m, ball_area_m2, area_lo,
-                    area_hi, max_elongation, pattern_radius_m, front_cut_m):
+                    area_hi, max_elongation, pattern_radius_m, front_cut_m, image, gains,
+                    tile_row, tile_col):
     """The orange blobs (rows ``:o1`` of ``d``, ``Blobs.data``) that may be the ball, and their
     field positions (``vision.detector.Detector._balls``' filters, in its order).
 
@@ -302,9 +397,18 @@ def ball_candidates(d, edge, o1, t0, t1, s, plane, projected, ball_plane, robot_
     ``t0:t1``) of at least 3 px and a quarter of its area lies within the pattern radius.
     ``projected``: ``plane`` (planes, N) holds every blob on every plane (camera mode); else
     ``plane[0]`` is the pixel-mode top view, scaled by ``1 / s`` and sized by the dots.
+    Returns the blobs kept, their positions and their confidence: with a size prior 1 at a
+    ball's area, falling off with the log of the ratio (0.5 at 2x or 0.5x); without one
+    (``s`` <= 0) larger and rounder blobs first; times the redness (R - max(G, B)) / R of
+    the lit 3 x 3 mean at the blob's centre (``_lit_mean``), full weight from 0.25 (a ball is
+    ~0.4-0.6, JPEG-smeared line edges that pass the orange box are hardly red).
     """
     keep = np.empty(o1, np.int64)
     xy = np.empty(o1, np.complex128)
+    conf = np.empty(o1, np.float64)
+    ln2 = math.log(2.0)
+    bgr = np.empty(3, np.float32)
+    one, full_red, zero = np.float32(1.0), np.float32(0.25), np.float32(0.0)
     n = 0
     for i in range(o1):
         area = d[i, 2]
@@ -344,8 +448,16 @@ def ball_candidates(d, edge, o1, t0, t1, s, plane, projected, ball_plane, robot_
         if near:
             continue
         keep[n], xy[n] = i, p
+        if s[i] > 0:
+            x = math.log(max(area, 1e-9) / max(ball_area_m2 * s[i] * s[i], 1e-9)) / ln2
+            conf[n] = math.exp(-ln2 * (x * x))
+        else:
+            conf[n] = 0.5 * (1 - math.exp(-area / 20)) / d[i, 3]
+        _lit_mean(image, d[i, 0], d[i, 1], gains, tile_row, tile_col, bgr)
+        red = (bgr[2] - max(bgr[0], bgr[1])) / max(bgr[2], one)
+        conf[n] *= min(max(red / full_red, zero), one)
         n += 1
-    return keep[:n].copy(), xy[:n].copy()
+    return keep[:n].copy(), xy[:n].copy(), conf[:n].copy()
 
 
 _WINDOW_BLOBS = types.Tuple((types.Array(types.float64, 2, "C"), types.Array(types.int64, 1, "C"),
@@ -485,22 +597,11 @@ def colour_at(image, px, gains, tile_row, tile_col):
     nearest pixel of each of ``px`` (N, 2, finite; clamped one pixel inside the image) times
     its lighting tile's ``gains`` (``tile_row`` of every image row, ``tile_col`` of every
     column), and which of ``px`` lie at least one pixel inside."""
-    h, w = image.shape[0], image.shape[1]
     n = px.shape[0]
     out = np.empty((n, 3), np.float32)
     ok = np.empty(n, np.bool_)
-    nine = np.float32(9.0)
     for i in range(n):
-        x, y = px[i, 0], px[i, 1]
-        ok[i] = x >= 1 and x <= w - 2 and y >= 1 and y <= h - 2
-        u = int(min(max(np.rint(x), 1.0), w - 2.0))
-        v = int(min(max(np.rint(y), 1.0), h - 2.0))
-        for c in range(3):
-            total = 0
-            for dv in range(-1, 2):
-                for du in range(-1, 2):
-                    total += image[v + dv, u + du, c]
-            out[i, c] = np.float32(total) / nine * gains[tile_row[v], tile_col[u], c]
+        ok[i] = _lit_mean(image, px[i, 0], px[i, 1], gains, tile_row, tile_col, out[i])
     return out, ok
 
 

@@ -22,6 +22,7 @@ import logging
 import math
 import time
 from collections.abc import Mapping
+from itertools import chain
 
 import numpy as np
 
@@ -64,6 +65,9 @@ MIN_SPEED_MPS = 1e-3
 MAX_REFERENCE_S = 3600.0
 #: A world state stamped further than this from the tick (either way) is not planned from.
 MAX_STATE_AGE_S = 1.0
+#: |x|, |y|, |θ|, |vx|, |vy|, |ω| of a robot state the planner takes (θ is already wrapped).
+_STATE_LIMITS = np.array([MAX_COORD_M, MAX_COORD_M, math.pi, MAX_SPEED_MPS, MAX_SPEED_MPS,
+                          MAX_OMEGA_RADPS])
 
 
 class _Rejects:
@@ -152,6 +156,7 @@ class PlannerNode:
         self.rejects = _Rejects()
         self.tick_errors = 0
         self.last: TickResult | None = None
+        self._plans_due: tuple[int, int, list[int]] | None = None   # (tick, t_eff, robots)
 
     @property
     def game(self) -> GameState | None:
@@ -175,17 +180,24 @@ class PlannerNode:
         ours_positive = blue_positive if self.team == "blue" else not blue_positive
         return 1 if ours_positive else -1
 
-    def tick(self, t_ns: int) -> None:
+    def tick(self, t_ns: int, plans: bool = True) -> None:
         """One planning tick at ``t_ns``; an unexpected failure is counted and logged, every
-        robot is sent a stop, and the planner starts afresh next tick."""
+        robot is sent a stop, and the planner starts afresh next tick.
+
+        ``plans`` False leaves the tick's plans (for viewers, at ``plan_rate_hz``) to a later
+        ``publish_plans``: a lock-step stack calls it after the radio's tick, so that building
+        11 plans (≈ 0.5 ms every ``plan_rate_hz``) does not delay the wheel packets."""
         try:
             self._tick(t_ns)
+            if plans:
+                self.publish_plans()
         except Exception:
             self.tick_errors += 1
             log.exception("planner: tick at %d ns failed (%d so far); robots stopped",
                           t_ns, self.tick_errors)
             self.motion.reset()
             self._refs.clear()
+            self._plans_due = None
             for rid in self.goals:
                 self.bus.publish(self._command_keys[rid], RobotCommand(
                     t_ns=t_ns, robot_id=rid, vx_mps=0.0, vy_mps=0.0, omega_radps=0.0))
@@ -216,26 +228,7 @@ class PlannerNode:
             self.rejects.note("world state", f"stamped {(world.t_ns - t_ns) / NS_PER_S:.3g} s "
                                              "from now")
             return
-        n = len(self.ids)
-        pose = np.zeros((n, 3))
-        vel = np.zeros((n, 3))
-        seen = np.zeros(n, bool)
-        opp_xy, opp_vel = [], []
-        for r in world.robots:
-            ours = r.team == self.team
-            if not (_finite_within(MAX_COORD_M, r.x_m, r.y_m)
-                    and _finite_within(MAX_SPEED_MPS, r.vx_mps, r.vy_mps)
-                    and _finite_within(MAX_OMEGA_RADPS, r.omega_radps)):
-                self.rejects.note("robot state", f"{r.team} {r.robot_id} at ({r.x_m}, {r.y_m})")
-                continue
-            if ours and r.robot_id in self.row:
-                k = self.row[r.robot_id]
-                pose[k] = (r.x_m, r.y_m, math.remainder(r.theta_rad, 2 * math.pi))
-                vel[k] = (r.vx_mps, r.vy_mps, r.omega_radps)
-                seen[k] = True
-            elif not ours:
-                opp_xy.append((r.x_m, r.y_m))
-                opp_vel.append((r.vx_mps, r.vy_mps))
+        pose, vel, seen, opp_xy, opp_vel = self._robot_arrays(world)
         game = self._referee.get(self._referee_key)
         command = game.command if game is not None else RefCommand.FORCE_START
         keeper = (0 if game is None else
@@ -256,22 +249,57 @@ class PlannerNode:
         if stopped:
             rules = dataclasses.replace(rules, halt=True)
         obstacles = build_obstacles(self.cfg, self.geometry, self._own_side(game), rules, pose,
-                                    vel, seen, np.asarray(opp_xy).reshape(-1, 2),
-                                    np.asarray(opp_vel).reshape(-1, 2), ball_xy, ball_vel,
+                                    vel, seen, opp_xy, opp_vel, ball_xy, ball_vel,
                                     own_radius_m=self.motion.radius_m)
         res = self.motion.tick(t_ns, world.t_ns, pose, vel, seen, goals, rules, obstacles)
         self.last = res
         may_kick = not stopped and command not in (RefCommand.HALT, RefCommand.STOP)
+        body = res.body.tolist()
         for rid in commanded:
-            vx, vy, om = res.body[self.row[rid]]
+            vx, vy, om = body[self.row[rid]]
             goal = self.goals.get(rid) if may_kick else None
             self.bus.publish(self._command_keys[rid], RobotCommand(
-                t_ns=res.t_eff_ns, robot_id=rid, vx_mps=float(vx), vy_mps=float(vy),
-                omega_radps=float(om),
+                t_ns=res.t_eff_ns, robot_id=rid, vx_mps=vx, vy_mps=vy, omega_radps=om,
                 kick_speed_mps=0.0 if goal is None else goal.kick_speed_mps,
                 chip=goal is not None and goal.chip,
                 dribbler_pct=0.0 if goal is None else goal.dribbler_pct))
-        self._publish_plans(t_ns, res.t_eff_ns, commanded)
+        self._plans_due = (t_ns, res.t_eff_ns, commanded)
+
+    def publish_plans(self, t_ns: int | None = None) -> None:
+        """The last tick's plans, if it left any and they are due (after ``tick(t, plans=
+        False)``); ``t_ns`` is unused (a ``Lockstep`` task passes the step's instant)."""
+        due, self._plans_due = self._plans_due, None
+        if due is not None:
+            self._publish_plans(*due)
+
+    def _robot_arrays(self, world: WorldState):
+        """Our robots' pose and field velocity (N, 3) by row, which of them were seen (N,), and
+        the opponents' positions and velocities (M, 2), from ``world``: one array pass over
+        the robots (every frame, 22 of them), robots beyond ``MAX_*`` counted and left out."""
+        n = len(self.ids)
+        ours = np.zeros((n, 6))
+        seen = np.zeros(n, bool)
+        robots = world.robots
+        if not robots:
+            return ours[:, :3], ours[:, 3:], seen, np.zeros((0, 2)), np.zeros((0, 2))
+        tau, row, team = 2 * math.pi, self.row, self.team
+        m = len(robots)
+        # fromiter over a flat chain: np.array of a list of tuples costs 4 x more
+        state = np.fromiter(chain.from_iterable(
+            (r.x_m, r.y_m, math.remainder(r.theta_rad, tau), r.vx_mps, r.vy_mps, r.omega_radps)
+            for r in robots), float, 6 * m).reshape(m, 6)
+        rows = np.fromiter((row.get(r.robot_id, -1) if r.team == team else -2 for r in robots),
+                           int, m)
+        ok = (np.abs(state) <= _STATE_LIMITS).all(axis=1)
+        if not ok.all():
+            for k in np.flatnonzero(~ok):
+                r = robots[k]
+                self.rejects.note("robot state", f"{r.team} {r.robot_id} at ({r.x_m}, {r.y_m})")
+        mine = ok & (rows >= 0)
+        ours[rows[mine]] = state[mine]
+        seen[rows[mine]] = True
+        theirs = state[ok & (rows == -2)]
+        return ours[:, :3].copy(), ours[:, 3:].copy(), seen, theirs[:, :2], theirs[:, 3:5]
 
     def _publish_plans(self, t_ns: int, t_eff_ns: int, commanded: list[int]) -> None:
         """Each commanded robot's plan to its end (``RobotPlan``: ``plan_samples`` poses, the

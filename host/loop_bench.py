@@ -26,11 +26,9 @@ the radio packs 11 wheel packets.
   to one period of waiting is part of that figure (``planner_period_ms``).
 
 Tracking mode: windowed frames and frames with full-frame work are reported apart as well as
-together (``all``): ``full_scan`` (a full scan, one in ``full_scan_every`` and after a loss) and
-``relit_windowed`` (a windowed frame on which the detector re-measured the lighting over the
-whole frame and rebuilt its colour table, every ``relight_every`` frames: 6–9 ms at 780x580,
-so the one in 30 that misses a full scan sets the windowed p99). ``windowed`` is neither;
-``windowed_with_relights`` all frames that were not full scans. The goal is stated for the
+together (``all``): ``full_scan`` (one in ``full_scan_every`` and after a loss; the detector
+measures the lighting only on a full scan, so no windowed frame carries whole-frame work) and
+``windowed``. The goal is stated for the
 windowed frames with the full-frame work spread, which the p99 of all frames cannot show when
 one frame in ten is a full scan.
 
@@ -334,7 +332,6 @@ def bench_in_process(camera, period_ns: int, scene: GameScene, images,
         collections = _Collections()
         try:
             loop_ns, floor_ns, stage_ns, full = [], [], {k: [] for k in costs}, []
-            relit: list[bool] = []
             loop_cpu, floor_cpu, stage_cpu = [], [], {k: [] for k in costs}
             after_cpu = []
             sent0 = radio.packets_sent
@@ -369,9 +366,6 @@ def bench_in_process(camera, period_ns: int, scene: GameScene, images,
                     stage_ns[name].append(c[0])
                     stage_cpu[name].append(c[1])
                 full.append(detector.full_scans != scans)
-                # the lighting measured over the whole frame and the colour table rebuilt
-                # (every ``relight_every`` frames, on whichever frame that falls)
-                relit.append(detector._frames_since_light == 1)
         finally:
             collections.close()
         packets = radio.packets_sent - sent0
@@ -379,16 +373,13 @@ def bench_in_process(camera, period_ns: int, scene: GameScene, images,
         seen = len(tracker.tracker.world().robots)
     loop = np.array(loop_ns[1:]) / 1e6      # the first frame builds tables and plans afresh
     floor = np.array(floor_ns[1:]) / 1e6
-    scanned = np.array(full[1:])
-    relights = np.array(relit[1:]) & ~scanned
-    full_scan = scanned | relights          # full-frame work: reported apart from windowed
+    full_scan = np.array(full[1:])          # full-frame work: reported apart from windowed
     ratio = loop / floor
     cpu_loop, cpu_floor = np.array(loop_cpu[1:]) / 1e6, np.array(floor_cpu[1:]) / 1e6
     out = {"all": _summary(loop), "windowed": _summary(loop[~full_scan]),
-           "full_scan": _summary(loop[scanned]), "relit_windowed": _summary(loop[relights]),
-           "windowed_with_relights": _summary(loop[~scanned]),
+           "full_scan": _summary(loop[full_scan]), "relights": detector.relights,
            "floor": {"all": _summary(floor), "windowed": _summary(floor[~full_scan]),
-                     "full_scan": _summary(floor[scanned])},
+                     "full_scan": _summary(floor[full_scan])},
            "stages_p50_ms": {k: float(np.median(np.array(v[1:]) / 1e6))
                              for k, v in stage_ns.items()},
            "over_floor_p50": float(np.median(ratio)), "over_floor_p99": _pct(ratio, 99),
@@ -396,7 +387,6 @@ def bench_in_process(camera, period_ns: int, scene: GameScene, images,
            "cpu": {"note": "loop: process CPU time (Zenoh's delivery threads included); floor: "
                            "the stage calls' thread CPU time",
                    "all": _summary(cpu_loop), "windowed": _summary(cpu_loop[~full_scan]),
-                   "windowed_with_relights": _summary(cpu_loop[~scanned]),
                    "floor_windowed": _summary(cpu_floor[~full_scan]),
                    "stages_p50_ms": {k: float(np.median(np.array(v[1:]) / 1e6))
                                      for k, v in stage_cpu.items()},

@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 from other_renderer import OtherRenderer, tilted_camera
 from support import REFERENCE
 
+import vision.detector as detector_module
 from core import patterns
 from core.geometry import field, wrap_angle
 from core.msgs import DetectionFrame, SimTruth, TruthBall, TruthRobot
@@ -315,6 +316,39 @@ def test_tracking_windows_give_the_full_scans_answer(camera_and_renderer):
     frame = windowed.detect(renderer.render(gone, 10 * period, rng).image, 10 * period, 10)
     assert windowed.full_scans == before + 1
     assert len(frame.robots) == 3
+
+
+def test_lighting_is_measured_only_on_full_scans(camera_and_renderer, monkeypatch):
+    """Measuring the lighting reads the whole frame: a tracking-window frame never pays it, and
+    it is still measured once a full scan comes at least ``relight_every`` frames on."""
+    cam, renderer = camera_and_renderer
+    rng = np.random.default_rng(5)
+    robots = tuple(TruthRobot(team="blue", robot_id=i, x_m=float(x), y_m=float(y), theta_rad=0.5,
+                              vx_mps=0.0, vy_mps=0.0, omega_radps=0.0)
+                   for i, (x, y) in enumerate(cam.image_to_field([[250, 200], [500, 380]], 0.15)))
+    ball = TruthBall(x_m=float(cam.position_m[0]), y_m=float(cam.position_m[1]), z_m=0.0,
+                     vx_mps=0.0, vy_mps=0.0)
+    truth = SimTruth(t_ns=0, robots=robots, ball=ball)
+    det = Detector(DetectorConfig(full_scan_every=4, relight_every=3), camera=cam,
+                   heights=OBJECTS)
+    measured_on: list[int] = []        # the full scans made before each measurement
+    measure = detector_module.measure_lighting
+
+    def counted(image, normalise):
+        measured_on.append(det.full_scans)
+        return measure(image, normalise)
+
+    monkeypatch.setattr(detector_module, "measure_lighting", counted)
+    full_at = []
+    for k in range(13):
+        scans = det.full_scans
+        det.detect(renderer.render(truth, k * 16_666_667, rng).image, k * 16_666_667, k)
+        if det.full_scans != scans:
+            full_at.append(k)
+    assert full_at == [0, 4, 8, 12]
+    # frame 0 (first), then the full scans at 4 (3 frames on) and 8 (4 on); 12 too
+    assert det.relights == len(measured_on) == 4
+    assert measured_on == [0, 1, 2, 3]     # each time a full scan is being made
 
 
 # --- errors and odd input -------------------------------------------------------------------

@@ -2,8 +2,11 @@
 
 Pipeline (``Detector.detect``):
 
-1. Lighting: every ``relight_every`` frames the frame's lighting is measured (per tile, from the
-   field and the lines, ``vision.colour``) and folded into the colour lookup tables.
+1. Lighting: on the first full scan at least ``relight_every`` frames after the last measurement
+   (and on the first frame) the frame's lighting is measured (per tile, from the field and the
+   lines, ``vision.colour``) and folded into the colour lookup tables. Measuring reads the whole
+   frame, so it waits for a frame that reads the whole frame anyway: a tracking-window frame never
+   pays it.
 2. Colour: per-channel ``cv2.LUT`` bitmasks and ``bitwise_and`` give every pixel's classes.
 3. Blobs: ``findContours`` per blob class, centroids and shape from the contours
    (``vision.blobs``); elongated blobs (lines, streaks of glare) are dropped.
@@ -185,6 +188,7 @@ class Detector:
                                       self._ball_plane])
         self.full_scans = 0
         self.window_scans = 0
+        self.relights = 0
 
     def reset(self) -> None:
         """Forget the lighting and the tracked objects (next frame is a full scan)."""
@@ -206,14 +210,15 @@ class Detector:
                 raise FrameError(f"camera {cam.camera_id}: frame is {w}x{h} but the calibration "
                                  f"says {cam.width_px}x{cam.height_px}")
 
-    def _lighting(self, image: np.ndarray) -> None:
+    def _lighting(self, image: np.ndarray, full_scan: bool) -> None:
         shape = image.shape[:2]
         if (self._table is None or self._table.shape != shape
-                or self._frames_since_light >= self.cfg.relight_every):
+                or (full_scan and self._frames_since_light >= self.cfg.relight_every)):
             self._gains = measure_lighting(image, self.profile.normalise)
             self._table = compile_table(self.profile, self._gains, shape)
             self._coarse_table = None
             self._frames_since_light = 0
+            self.relights += 1
         self._frames_since_light += 1
 
     def detect(self, image_bgr: np.ndarray, t_capture_ns: int, frame_number: int = 0,
@@ -223,11 +228,12 @@ class Detector:
         ``t_sent_ns`` defaults to ``t_capture_ns``; a node stamps its publication time there.
         """
         self._check(image_bgr)
-        self._lighting(image_bgr)
         found = None
         tracks = self._tracks
-        if (self.cfg.windows and len(tracks)
-                and self._frames_since_full + 1 < self.cfg.full_scan_every):
+        windowed = bool(self.cfg.windows and len(tracks)
+                        and self._frames_since_full + 1 < self.cfg.full_scan_every)
+        self._lighting(image_bgr, full_scan=not windowed)
+        if windowed:
             windows, ball = self._windows(image_bgr.shape[:2], *self._track_reaches(t_capture_ns),
                                           ~tracks.is_robot)
             if len(windows):

@@ -355,6 +355,8 @@ class MotionGoal(Msg, frozen=True):
     ``kick_speed_mps`` > 0 arms the kicker (``chip`` for a chip kick): it fires when the ball
     touches the robot's front. ``dribbler_pct`` spins the dribbler. The planner passes the three
     on in the robot's commands, except while the referee forbids kicking (HALT, STOP).
+    ``keep_on_field``: the planner keeps the robot on the field (its centre within
+    ``avoid.field_overhang_m`` of the field lines), not only inside the boundary walls.
     """
 
     t_ns: int
@@ -365,6 +367,7 @@ class MotionGoal(Msg, frozen=True):
     kick_speed_mps: Annotated[float, Meta(ge=0.0, le=25.0)] = 0.0
     chip: bool = False
     dribbler_pct: Annotated[float, Meta(ge=0.0, le=100.0)] = 0.0
+    keep_on_field: bool = False
 
 
 class RobotCommand(Msg, frozen=True):

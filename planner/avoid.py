@@ -78,7 +78,7 @@ def _pairs(kind: ObstacleKind, olo, ohi, lo, hi, owner_mask, reach):
     (M, 2), widened by their robots' radii ``reach`` (M,), and obstacles' ``bounds`` ``olo``..
     ``ohi``; for the keep-in box, the plans that come within reach of a wall."""
     rr = reach[:, None, None]
-    if isinstance(kind, KeepIn):
+    if kind.keeps_in:
         near = ((lo[:, None, :] < olo + rr) | (hi[:, None, :] > ohi - rr)).any(axis=2)
         return (owner_mask & near).nonzero()
     meet = (lo[:, None, :] <= ohi + rr) & (hi[:, None, :] >= olo - rr)
@@ -179,20 +179,17 @@ def first_collision(pos, t_s, owner, obs: Obstacles, k_moving: int | None = None
 
 def push_out(points, owner, obs: Obstacles, extra_m: float, passes: int = 4) -> np.ndarray:
     """Move points (N, 2) of robots ``owner`` out of what stands still and they lie in, by
-    ``extra_m`` more than the clearance: into the keep-in box, off boxes through the nearest
-    side, along the gradient off circles slower than 0.3 m/s (a moving one will not stay
-    there), capsules and where teammates come to rest. Each pass leaves, kind by kind, the
-    deepest violated obstacle; ``passes`` handles overlapping ones."""
+    ``extra_m`` more than the clearance: into the keep-in boxes (walls, field), off boxes
+    through the nearest side, along the gradient off circles slower than 0.3 m/s (a moving one
+    will not stay there), capsules and where teammates come to rest. Each pass leaves, kind by
+    kind, the deepest violated obstacle; ``passes`` handles overlapping ones."""
     p = np.array(points, dtype=float)
     owner = np.asarray(owner)
     r = obs.robot_radius_m[owner]
-    keep = obs.keep_in
-    lim = (r + keep.margin_m + extra_m)[:, None]
-    lo = keep.box[[0, 2]] + lim
-    hi = keep.box[[1, 3]] - lim
+    lo, hi = obs.stand_limits(owner, extra_m)
     zero = np.zeros(1)
     kinds = [(kind, kind.mask[owner] & kind.resting()[None, :]) for kind in obs.kinds
-             if kind.count and not isinstance(kind, KeepIn)]
+             if kind.count and not kind.keeps_in]
     for _ in range(passes):
         inside = np.minimum(np.maximum(p, lo), hi)
         moved = bool((inside != p).any())
@@ -543,12 +540,10 @@ class Avoider:
 
 
 def _keep_in(points, owner, obs: Obstacles) -> np.ndarray:
-    """Sub-destinations (C, 2) of robots ``owner`` (C,) moved inside the keep-in box, where a
-    robot may rest."""
-    keep = obs.keep_in
-    lim = (obs.robot_radius_m[owner] + keep.margin_m + 1e-3)[:, None]
-    return np.minimum(np.maximum(points, keep.box[[0, 2]] + lim), keep.box[[1, 3]] - lim,
-                      out=points)
+    """Sub-destinations (C, 2) of robots ``owner`` (C,) moved inside their keep-in boxes, where
+    a robot may rest."""
+    lo, hi = obs.stand_limits(owner, 1e-3)
+    return np.minimum(np.maximum(points, lo), hi, out=points)
 
 
 def _union(a, b, n: int) -> np.ndarray:

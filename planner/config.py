@@ -91,12 +91,16 @@ class AvoidConfig(Section):
     up to ``coarse_after_s``, twice that up to ``horizon_s`` (moving obstacles are checked up to
     here) and three times that up to ``static_horizon_s`` (boxes, capsules, walls). Our robots
     count with their own ``RobotConfig.radius_m``, opponents as the league's largest
-    (``core.patterns.ROBOT_RADIUS_M``, ``RobotConfig``'s default).
+    (``core.patterns.ROBOT_RADIUS_M``, ``RobotConfig``'s default). A robot whose goal asks to
+    keep on the field (``MotionGoal.keep_on_field``) keeps its centre within
+    ``field_overhang_m`` of the field lines (0: on the field, half the body may be over; the
+    referee rules a robot off the field once its body is wholly beyond a line).
     """
 
     margin_m: NonNegative = 0.03
     margin_growth_mps: NonNegative = 0.05
     boundary_margin_m: NonNegative = 0.05
+    field_overhang_m: NonNegative = 0.0
     defense_margin_m: NonNegative = 0.02
     goal_margin_m: NonNegative = 0.02
     horizon_s: Positive = 1.5

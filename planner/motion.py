@@ -31,7 +31,7 @@ from planner.command import command_law
 from planner.config import PlannerConfig
 from planner.follow import Reference
 from planner.limits import Limits2D, brake_limits, unwrap_target
-from planner.obstacles import Boxes, Capsules, Circles, KeepIn, Obstacles
+from planner.obstacles import Boxes, Capsules, Circles, FieldKeepIn, KeepIn, Obstacles
 from planner.predict import LatencyPredictor
 from planner.rules import RobotRules
 from planner.segments import Plan, Segments, concat_plans
@@ -111,7 +111,8 @@ class _Reference:
 
 def build_obstacles(cfg: PlannerConfig, geometry: FieldGeometry, own_side: int, rules: RobotRules,
                     own_pose, own_vel, own_visible, opp_xy, opp_vel, ball_xy=None,
-                    ball_vel=None, own_radius_m=None, opp_radius_m=None) -> Obstacles:
+                    ball_vel=None, own_radius_m=None, opp_radius_m=None,
+                    on_field=None) -> Obstacles:
     """The obstacle set of one tick for our N robots (radii ``own_radius_m`` (N,); default, and
     the opponents' ``opp_radius_m``: ``RobotConfig``'s).
 
@@ -119,7 +120,8 @@ def build_obstacles(cfg: PlannerConfig, geometry: FieldGeometry, own_side: int, 
     their plans) and the opponents, moving at their velocity, and the ball when a robot must keep
     clear of it (one circle per distinct clearance). Boxes: our defense area (robots the
     rules keep out), the opponent's (everyone, with the rule margin), both goals. A capsule for
-    an opponent ball placement. Keep-in: inside the boundary walls.
+    an opponent ball placement. Keep-in: inside the boundary walls, and for the robots
+    ``on_field`` (N,) marks, a box of their own at the field lines (``field_keep_in``).
     """
     a = cfg.avoid
     own = np.asarray(own_pose, float)[:, :2]
@@ -155,7 +157,20 @@ def build_obstacles(cfg: PlannerConfig, geometry: FieldGeometry, own_side: int, 
         kinds.append(Capsules(np.array([[*rules.placement, rules.placement_distance_m]]),
                               a.margin_m, np.ones((n, 1), bool)))
     kinds.append(KeepIn(keep_in, a.boundary_margin_m, np.ones((n, 1), bool)))
+    if on_field is not None and np.any(on_field):
+        kinds.append(field_keep_in(geometry, own_r, a.field_overhang_m, on_field))
     return Obstacles(own_r, tuple(kinds), team=n)
+
+
+def field_keep_in(geometry: FieldGeometry, radius_m, overhang_m: float, on_field) -> FieldKeepIn:
+    """Per robot (radii ``radius_m`` (N,)) that ``on_field`` (N,) marks, the field lines grown
+    by its radius and ``overhang_m``: its centre stays within ``overhang_m`` of the field."""
+    on = np.flatnonzero(np.asarray(on_field, bool))
+    r = np.asarray(radius_m, float)[on]
+    hx = geometry.half_length_m + r + overhang_m
+    hy = geometry.half_width_m + r + overhang_m
+    mask = np.eye(len(radius_m), dtype=bool)[:, on]
+    return FieldKeepIn(np.column_stack([-hx, hx, -hy, hy]), mask)
 
 
 class MotionPlanner:

@@ -247,7 +247,7 @@ class PlannerNode:
             ball = None
         ball_xy = None if ball is None else (ball.x_m, ball.y_m)
         ball_vel = None if ball is None else (ball.vx_mps, ball.vy_mps)
-        goals, avoid_ball, commanded = self._goal_arrays(pose, seen, stopped)
+        goals, avoid_ball, on_field, commanded = self._goal_arrays(pose, seen, stopped)
         rules = robot_rules(command, self.team, self.ids, keeper, rules=self.cfg.rules,
                             limits=self.cfg.limits,
                             defense_margin_m=self.cfg.avoid.defense_margin_m,
@@ -258,7 +258,7 @@ class PlannerNode:
         obstacles = build_obstacles(self.cfg, self.geometry, self._own_side(game), rules, pose,
                                     vel, seen, np.asarray(opp_xy).reshape(-1, 2),
                                     np.asarray(opp_vel).reshape(-1, 2), ball_xy, ball_vel,
-                                    own_radius_m=self.motion.radius_m)
+                                    own_radius_m=self.motion.radius_m, on_field=on_field)
         res = self.motion.tick(t_ns, world.t_ns, pose, vel, seen, goals, rules, obstacles)
         self.last = res
         may_kick = not stopped and command not in (RefCommand.HALT, RefCommand.STOP)
@@ -325,14 +325,15 @@ class PlannerNode:
         return ref
 
     def _goal_arrays(self, pose: np.ndarray, seen: np.ndarray, stopped: bool):
-        """MotionPlanner goals, ball-avoid flags and the ids to command, from the goal messages
-        (every seen robot brakes while the operator has stopped the team)."""
+        """MotionPlanner goals, ball-avoid and keep-on-field flags and the ids to command, from
+        the goal messages (every seen robot brakes while the operator has stopped the team)."""
         n = len(self.ids)
         mode = np.full(n, int(Mode.BRAKE))
         target = pose.copy()
         refs: list[Reference | None] = [None] * n
         avoid = np.ones(n, bool)
         avoid_ball = np.zeros(n, bool)
+        on_field = np.zeros(n, bool)
         max_speed = np.full(n, np.inf)
         commanded = []
         ids = self.ids if stopped else self.goals
@@ -345,6 +346,7 @@ class PlannerNode:
             if goal is None or stopped:
                 continue
             avoid_ball[k] = goal.avoid_ball
+            on_field[k] = goal.keep_on_field
             if goal.max_speed_mps is not None:
                 max_speed[k] = max(goal.max_speed_mps, MIN_SPEED_MPS)
             cached = self._refs.get(rid)
@@ -358,4 +360,5 @@ class PlannerNode:
             elif not isinstance(t, StopGoal):
                 mode[k] = Mode.PATH
                 refs[k] = t
-        return Goals(mode, target, tuple(refs), avoid, max_speed), avoid_ball, sorted(commanded)
+        return (Goals(mode, target, tuple(refs), avoid, max_speed), avoid_ball, on_field,
+                sorted(commanded))

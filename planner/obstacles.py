@@ -33,6 +33,7 @@ class ObstacleKind:
     the moving-obstacle horizon; ``grows`` kinds have a margin that widens with time."""
 
     moving = False
+    keeps_in = False  # the free space is inside (its distance is positive inside)
     mask: np.ndarray
 
     @property
@@ -302,6 +303,7 @@ class KeepIn(ObstacleKind):
     box: np.ndarray
     margin_m: float
     mask: np.ndarray
+    keeps_in = True
 
     def distance(self, x, y, q, t_s, grad=False):
         k = self.box
@@ -329,6 +331,65 @@ class KeepIn(ObstacleKind):
 
     def exit(self, p, q, need, lo, hi):
         return np.minimum(np.maximum(p, lo), hi)
+
+    def limits(self, owner, radius) -> tuple[np.ndarray, np.ndarray]:
+        """Lowest and highest centre (P, 2) robots ``owner`` (P,) of radii ``radius`` (P,) may
+        take (±inf where a robot does not keep in)."""
+        on = self.mask[owner, 0][:, None]
+        room = (radius + self.margin_m)[:, None]
+        return (np.where(on, self.box[[0, 2]] + room, -np.inf),
+                np.where(on, self.box[[1, 3]] - room, np.inf))
+
+
+@dataclass(frozen=True)
+class FieldKeepIn(ObstacleKind):
+    """Keep-in boxes (Q, 4) (x_min, x_max, y_min, y_max), one per robot that must stay on the
+    field (``mask`` (N, Q)); like ``KeepIn`` the distance is positive inside and the robot's
+    body must stay inside its box (no extra margin). ``planner.motion.build_obstacles`` grows
+    the field lines by each robot's radius plus the allowed overhang, so the box bounds where
+    the robot's centre may go (docs/planner.md, "Keeping to the field")."""
+
+    boxes: np.ndarray
+    mask: np.ndarray
+    keeps_in = True
+
+    def distance(self, x, y, q, t_s, grad=False):
+        x0, x1, y0, y1 = (self.boxes[q, i][:, None] for i in range(4))
+        sides = (x - x0, x1 - x, y - y0, y1 - y)
+        d = np.minimum(np.minimum(sides[0], sides[1]), np.minimum(sides[2], sides[3]))
+        if not grad:
+            return d
+        gx = np.where(d == sides[0], 1.0, np.where(d == sides[1], -1.0, 0.0))
+        gy = np.where(gx != 0, 0.0, np.where(d == sides[2], 1.0, -1.0))
+        return d, gx, gy
+
+    def need(self, q, t_s):
+        return np.zeros((len(q), 1))
+
+    def check(self, xy, owner, radius, first, inside) -> bool:
+        """The ``KeepIn`` kernel once per distinct box (robots of one radius share it)."""
+        boxes = np.asarray(self.boxes, float)
+        for box in np.unique(boxes, axis=0):
+            same = (boxes == box).all(axis=1)
+            on = np.ascontiguousarray(self.mask[:, same].any(axis=1)[:, None])
+            kernels().keep_in_hits(xy, owner, radius, np.ascontiguousarray(box), 0.0, on,
+                                   first, inside, DEEPER_TOL_M)
+        return True
+
+    def bounds(self, t_s):
+        """Inverted, as ``KeepIn``'s: lo/hi of each free box."""
+        return self.boxes[:, [0, 2]].copy(), self.boxes[:, [1, 3]].copy()
+
+    def exit(self, p, q, need, lo, hi):
+        return np.minimum(np.maximum(p, lo), hi)
+
+    def limits(self, owner, radius) -> tuple[np.ndarray, np.ndarray]:
+        """As ``KeepIn.limits``: inside every box a robot keeps in."""
+        on = self.mask[owner][:, :, None]                                    # (P, Q, 1)
+        r = radius[:, None, None]
+        lo = np.where(on, self.boxes[None, :, [0, 2]] + r, -np.inf).max(axis=1)
+        hi = np.where(on, self.boxes[None, :, [1, 3]] - r, np.inf).min(axis=1)
+        return lo, hi
 
 
 @dataclass(frozen=True)
@@ -359,6 +420,20 @@ class Obstacles:
     @cached_property
     def keep_in(self) -> KeepIn:
         return next(k for k in self.kinds if isinstance(k, KeepIn))
+
+    def stand_limits(self, owner, extra_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """Lowest and highest centre (P, 2) robots ``owner`` (P,) may take with ``extra_m`` to
+        spare: inside every keep-in kind (walls, field) they obey."""
+        owner = np.asarray(owner)
+        r = self.robot_radius_m[owner] + extra_m
+        lo = np.full((len(owner), 2), -np.inf)
+        hi = np.full((len(owner), 2), np.inf)
+        for kind in self.kinds:
+            if kind.keeps_in and kind.count:
+                klo, khi = kind.limits(owner, r)
+                np.maximum(lo, klo, out=lo)
+                np.minimum(hi, khi, out=hi)
+        return lo, hi
 
     @cached_property
     def statics(self) -> tuple[tuple[ObstacleKind, np.ndarray, np.ndarray], ...]:

@@ -565,11 +565,14 @@ class Play:
 
     def _inside(self, rid: int, a: Action) -> Action:
         """Keep every target's robot body on the field, the ball's robots (kicking too) with
-        their centre on it (parked robots and the placer excepted): a robot wholly off the field
-        while the ball is in play is a foul, and collisions and overshoot need the margin."""
+        their centre on it (parked robots and the placer excepted, and only they may leave the
+        field: ``keep_on_field`` for the planner): a robot wholly off the field while the ball
+        is in play is a foul, and collisions and overshoot need the margin."""
         role = self.roles.get(rid)
-        if a.stop or role in ("parked", "placer"):
-            return a                      # the placer fetches the ball from wherever it is
+        if role in ("parked", "placer"):  # the placer fetches the ball from wherever it is
+            return replace(a, keep_on_field=False)
+        if a.stop:
+            return a
         inset = (self._ball_inset if role in ("attacker", "keeper") or a.kick_speed_mps > 0
                  else self._inset)
         x, y = skills.clamp_to_field(a.x_m, a.y_m, self.geometry, inset)

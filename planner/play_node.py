@@ -43,7 +43,7 @@ def goal_of(rid: int, a: Action, t_ns: int) -> MotionGoal:
     target = StopGoal() if a.stop else PoseGoal(x_m=a.x_m, y_m=a.y_m, theta_rad=a.theta_rad)
     return MotionGoal(t_ns=t_ns, robot_id=rid, target=target, avoid_ball=a.avoid_ball,
                       max_speed_mps=a.max_speed_mps, kick_speed_mps=a.kick_speed_mps, chip=a.chip,
-                      dribbler_pct=a.dribbler_pct)
+                      dribbler_pct=a.dribbler_pct, keep_on_field=a.keep_on_field)
 
 
 #: A new action whose target moved less than this is the goal already sent (so the planner keeps
@@ -55,8 +55,10 @@ SAME_RAD = 0.02
 def _same(a: Action, b: Action) -> bool:
     return (math.hypot(a.x_m - b.x_m, a.y_m - b.y_m) < SAME_M
             and abs(math.remainder(a.theta_rad - b.theta_rad, math.tau)) < SAME_RAD
-            and (a.avoid_ball, a.max_speed_mps, a.kick_speed_mps, a.chip, a.dribbler_pct, a.stop)
-            == (b.avoid_ball, b.max_speed_mps, b.kick_speed_mps, b.chip, b.dribbler_pct, b.stop))
+            and (a.avoid_ball, a.max_speed_mps, a.kick_speed_mps, a.chip, a.dribbler_pct, a.stop,
+                 a.keep_on_field)
+            == (b.avoid_ball, b.max_speed_mps, b.kick_speed_mps, b.chip, b.dribbler_pct, b.stop,
+                b.keep_on_field))
 
 
 def _sane(world: WorldState) -> bool:

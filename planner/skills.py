@@ -21,7 +21,9 @@ from core.geometry import FieldGeometry, angle_diff
 class Action:
     """What one robot is told this tick: drive to (x, y, θ) within the limits and avoid flags, with
     the kicker armed at ``kick_speed_mps`` (0: not armed; ``chip`` for a chip kick) and the
-    dribbler at ``dribbler_pct``; ``stop``: brake to rest where it is."""
+    dribbler at ``dribbler_pct``; ``stop``: brake to rest where it is; ``keep_on_field``: the
+    planner keeps the robot on the field (every robot but the ball placer and robots leaving
+    the field)."""
 
     x_m: float
     y_m: float
@@ -32,6 +34,7 @@ class Action:
     chip: bool = False
     dribbler_pct: float = 0.0
     stop: bool = False
+    keep_on_field: bool = True
 
 
 @dataclass(frozen=True)

@@ -32,7 +32,7 @@ from host.runtime import Task
 from host.sim_cmd import run_controlled
 from host.ui_cmd import UiProcess
 from planner.referee import RefereeReceiver
-from sim.referee import GameReferee, config_with_half
+from sim.referee import GameReferee, config_with_half, off_field
 
 WATCH_NS = 10_000_000    # how often ``play_game`` looks for robots off the field
 
@@ -110,19 +110,20 @@ def play_game(cfg: StackConfig, playing: Sequence[Team], duration_s: float, seed
     """A headless game as fast as possible: ``playing`` teams' stacks, the internal referee,
     ``duration_s`` of simulated time from the kick-off formations; ``game_summary`` of it plus
     ``left_field``: robots the sim's truth (sampled every 10 ms, apart from the referee) showed
-    wholly outside the field lines while the ball was in play."""
+    off the field while the ball was in play (the referee's definition, ``sim.referee.off_field``:
+    wholly beyond the field lines, the substitution area excepted)."""
     geometry = field(cfg.field.division)
     ids = list(cfg.team.robot_ids)
     referee = internal_referee(cfg, {t: ids for t in ("blue", "yellow")}, duration_s)
     bus = Bus(host_config(cfg.bus), identity="game")
     left: set[tuple[str, int]] = set()
-    hx, hy = geometry.half_length_m + cfg.robot.radius_m, geometry.half_width_m + cfg.robot.radius_m
+    radius_m, substitution_m = cfg.robot.radius_m, cfg.game.substitution_half_width_m
 
     def watch(t_ns: int) -> None:
         if not referee.in_play():
             return
         for r in match.world.truth().robots:
-            if abs(r.x_m) > hx or abs(r.y_m) > hy:
+            if off_field(r.x_m, r.y_m, geometry, radius_m, substitution_m):
                 left.add((r.team, r.robot_id))
     try:
         match = build_match(cfg, game_spawns(cfg, geometry, ids), bus, playing, seed=seed,

@@ -121,6 +121,17 @@ def _other(team: Team) -> Team:
     return "yellow" if team == "blue" else "blue"
 
 
+def off_field(x_m: float, y_m: float, geometry: FieldGeometry, radius_m: float,
+              substitution_half_width_m: float) -> bool:
+    """Whether a robot centred at (x, y) is off the field: its body wholly beyond a touch line
+    or a goal line (the centre more than ``radius_m`` past the line; the lines belong to the
+    field), and not in the substitution area (beyond the touch line within
+    ``substitution_half_width_m`` of the half-way line, where robots leave and join)."""
+    g = geometry
+    out = abs(x_m) > g.half_length_m + radius_m or abs(y_m) > g.half_width_m + radius_m
+    return out and not (abs(x_m) <= substitution_half_width_m and abs(y_m) > g.half_width_m)
+
+
 class GameReferee:
     """The referee's state machine (see the module docstring).
 
@@ -358,10 +369,7 @@ class GameReferee:
             key = (r.team, r.robot_id)
             own = self.side_of(r.team)
             deep = self._in_area(r.x_m, r.y_m, -own, self.r - self.cfg.area_tolerance_m)
-            out = (abs(r.x_m) > g.half_length_m + self.r or abs(r.y_m) > g.half_width_m + self.r)
-            if out and abs(r.x_m) <= self.cfg.substitution_half_width_m \
-                    and abs(r.y_m) > g.half_width_m:
-                out = False           # leaving or joining at the half-way line
+            out = off_field(r.x_m, r.y_m, g, self.r, self.cfg.substitution_half_width_m)
             was_deep, was_out = self._inside.get(key, (False, False))
             self._inside[key] = (deep, out)
             if deep and not was_deep:

@@ -16,6 +16,7 @@ from planner.config import PlannerConfig
 from planner.motion import Goals, MotionPlanner, build_obstacles
 from planner.plant import KinematicPlant, simulate
 from planner.rules import robot_rules
+from sim.referee import GameConfig, off_field
 
 CFG = PlannerConfig()
 ROBOT = RobotConfig()
@@ -56,10 +57,20 @@ def test_a_goal_off_the_field_is_moved_onto_it_only_for_robots_kept_on_it(goals,
     out = push_out(goals, np.arange(4), obs, extra_m=0.01)
     on = np.array(on)
     assert np.all(_beyond(out[on]) <= CFG.avoid.field_overhang_m - 0.01 + 1e-9)
+    assert not any(off_field(x, y, GEO, ROBOT.radius_m, 0.0) for x, y in out[on])
     assert np.all(clearance(out, np.arange(4), obs, resting_only=True) >= 0.005)
     # robots not kept on the field may stand between the lines and the walls
     free = ~on & (clearance(goals, np.arange(4), obs) >= 0.01)
     assert np.allclose(out[free], goals[free])
+
+
+def test_off_the_field_is_the_body_wholly_beyond_a_line_outside_the_substitution_area():
+    r, sub = ROBOT.radius_m, GameConfig().substitution_half_width_m
+    assert not off_field(HX + r - 0.001, 0.7, GEO, r, sub)               # touching the line
+    assert off_field(HX + r + 0.001, 0.7, GEO, r, sub)
+    assert off_field(2.0, -(HY + r + 0.01), GEO, r, sub)
+    assert not off_field(sub - 0.01, -(HY + r + 0.01), GEO, r, sub)     # substitution area
+    assert off_field(sub + 0.01, -(HY + r + 0.01), GEO, r, sub)
 
 
 def test_only_the_robots_kept_on_the_field_collide_with_its_lines():

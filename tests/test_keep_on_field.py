@@ -10,12 +10,15 @@ from hypothesis import strategies as st
 
 from control.config import RobotConfig
 from core.geometry import field
-from core.msgs import RefCommand
+from core.msgs import BallState, GameState, RefCommand, RobotState, TeamInfo, WorldState
 from planner.avoid import clearance, first_collision, push_out
 from planner.config import PlannerConfig
 from planner.motion import Goals, MotionPlanner, build_obstacles
 from planner.plant import KinematicPlant, simulate
+from planner.play import Play, PlayConfig
+from planner.play_node import goal_of
 from planner.rules import robot_rules
+from sim.config import BallConfig
 from sim.referee import GameConfig, off_field
 
 CFG = PlannerConfig()
@@ -160,3 +163,28 @@ def test_an_opponent_at_the_line_is_gone_round_on_the_field():
     xy = _drive((-2.0, HY - 0.1), (2.0, HY - 0.1), 300, opp=(0.0, HY - 0.05))
     assert _beyond(xy).max() <= CFG.avoid.field_overhang_m + TOL_M
     assert np.hypot(*(xy[-1] - (2.0, HY - 0.1))) < 0.02
+
+
+def _play_tick(game, ball):
+    p = Play(PlayConfig(), "blue", dict.fromkeys(range(6), ROBOT), GEO, BallConfig().radius_m)
+    ours = [(-1.0 - 0.4 * k, 0.5 * k - 1.2) for k in range(6)]
+    world = WorldState(t_ns=0, ball=BallState(x_m=ball[0], y_m=ball[1]), robots=tuple(
+        RobotState(team="blue", robot_id=k, x_m=x, y_m=y, theta_rad=0.0)
+        for k, (x, y) in enumerate(ours)))
+    out = p.tick(0, world, game)
+    return p, {rid: goal_of(rid, a, 0) for rid, a in out.items()}
+
+
+def test_the_play_layer_keeps_every_robot_on_the_field_but_the_placer_and_the_parked():
+    p, goals = _play_tick(GameState(t_ns=0, command=RefCommand.FORCE_START, command_counter=1,
+                                    goalkeeper_blue=5, blue=TeamInfo(max_allowed_bots=4)),
+                          (1.0, 0.0))
+    parked = {rid for rid, role in p.roles.items() if role == "parked"}
+    assert parked and len(goals) == 6
+    assert all(g.keep_on_field == (rid not in parked) for rid, g in goals.items())
+    p, goals = _play_tick(GameState(t_ns=0, command=RefCommand.BALL_PLACEMENT_BLUE,
+                                    command_counter=1, designated_x_m=-1.0,
+                                    designated_y_m=1.0), (-2.0, -HY - 0.1))
+    placer = {rid for rid, role in p.roles.items() if role == "placer"}
+    assert len(placer) == 1
+    assert all(g.keep_on_field == (rid not in placer) for rid, g in goals.items())

@@ -173,7 +173,7 @@ class Play:
             out[keeper] = self._keeper(seen, phase)      # free kick makes it the kicker
             self.roles[keeper] = "keeper"
         self.mem.last_situation, self.mem.last_ours = phase.situation, phase.ours
-        return {rid: self._inside(rid, a) for rid, a in out.items()}
+        return {rid: self._inside(rid, a, seen.ball) for rid, a in out.items()}
 
     def _seen(self, world: WorldState) -> _Seen:
         ours = {r.robot_id: r for r in world.robots
@@ -563,14 +563,19 @@ class Play:
         y = -(g.half_width_m + min(g.boundary_m / 2, 0.15))
         return skills.go_to(x, y, 0.0)
 
-    def _inside(self, rid: int, a: Action) -> Action:
+    def _inside(self, rid: int, a: Action, ball) -> Action:
         """Keep every target's robot body on the field, the ball's robots (kicking too) with
-        their centre on it (parked robots and the placer excepted, and only they may leave the
-        field: ``keep_on_field`` for the planner): a robot wholly off the field while the ball
-        is in play is a foul, and collisions and overshoot need the margin."""
+        their centre on it (parked robots and the placer excepted), and have the planner keep
+        every robot on the field (``keep_on_field``) but the parked ones and a placer while the
+        ball lies off the field or at a line (it fetches the ball from wherever it is): a robot
+        wholly off the field while the ball is in play is a foul, and collisions and overshoot
+        need the margin."""
         role = self.roles.get(rid)
-        if role in ("parked", "placer"):  # the placer fetches the ball from wherever it is
+        if role == "parked" or (role == "placer" and not skills.inside_field(
+                ball[0], ball[1], self.geometry, self.body.radius_m)):
             return replace(a, keep_on_field=False)
+        if role == "placer":
+            return a
         if a.stop:
             return a
         inset = (self._ball_inset if role in ("attacker", "keeper") or a.kick_speed_mps > 0

@@ -175,7 +175,7 @@ def _play_tick(game, ball):
     return p, {rid: goal_of(rid, a, 0) for rid, a in out.items()}
 
 
-def test_the_play_layer_keeps_every_robot_on_the_field_but_the_placer_and_the_parked():
+def test_the_play_layer_keeps_every_robot_on_the_field_but_the_parked_and_a_placer_fetching():
     p, goals = _play_tick(GameState(t_ns=0, command=RefCommand.FORCE_START, command_counter=1,
                                     goalkeeper_blue=5, blue=TeamInfo(max_allowed_bots=4)),
                           (1.0, 0.0))
@@ -188,3 +188,8 @@ def test_the_play_layer_keeps_every_robot_on_the_field_but_the_placer_and_the_pa
     placer = {rid for rid, role in p.roles.items() if role == "placer"}
     assert len(placer) == 1
     assert all(g.keep_on_field == (rid not in placer) for rid, g in goals.items())
+    p, goals = _play_tick(GameState(t_ns=0, command=RefCommand.BALL_PLACEMENT_BLUE,
+                                    command_counter=1, designated_x_m=-1.0,
+                                    designated_y_m=1.0), (-2.0, -HY + 0.3))
+    assert "placer" in p.roles.values()
+    assert all(g.keep_on_field for g in goals.values())      # the ball on the field: all on it

@@ -226,8 +226,6 @@ def test_blue_against_yellow_both_score_and_neither_wins_every_seed(self_play):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="measured 17 Dec: robots wholly off the field 4/2/3 and one body in "
-                          "the opponent's defense area over seeds 0/1/2 (docs/play.md)")
 def test_blue_against_yellow_no_robot_leaves_the_field_and_no_area_or_double_touch_foul(
         self_play):
     for seed, report in zip(SEEDS, self_play, strict=True):

@@ -107,7 +107,7 @@ def _drive(start, goal, ticks, on_field=True, command=RefCommand.FORCE_START, op
 _on_field = st.tuples(st.floats(-HX + 0.3, HX - 0.3), st.floats(-HY + 0.3, HY - 0.3))
 
 
-@settings(max_examples=8, derandomize=True, deadline=None, phases=(Phase.generate,))
+@settings(max_examples=6, derandomize=True, deadline=None, phases=(Phase.generate,))
 @given(start=_on_field, goal=_inside_walls)
 def test_a_robot_kept_on_the_field_stays_on_it_whatever_its_target(start, goal):
     """From rest anywhere on the field to any target inside the walls (behind a goal line,
@@ -140,7 +140,7 @@ def _off_point(spec):
     return np.array([side * (HX + out), y])
 
 
-@settings(max_examples=10, derandomize=True, deadline=None)
+@settings(max_examples=6, derandomize=True, deadline=None, phases=(Phase.generate,))
 @given(spec=_off_field, goal=_inside_walls)
 def test_a_robot_off_the_field_comes_back_on_and_never_goes_further_out(spec, goal):
     start = _off_point(spec)

@@ -108,6 +108,28 @@ def split_rows(p0, v0, a0, goal, spd, acc, brk, jrk, c_min, c_max):
     return out, share
 
 
+@njit((_F3,), **_JIT)
+def profile_segments(raw):
+    """Segment data (5, M, D, 10) of Ruckig profiles ``raw`` (M, D, 38: per DoF the 7 phase
+    durations, position, velocity, acceleration at the 8 phase boundaries, the 7 jerks),
+    without brake pre-phases (``planner.solver._segments`` adds those): 2 empty brake segments,
+    the 7 phases from their cumulated start times, and a tail holding the end state."""
+    m, d, _ = raw.shape
+    coef = np.zeros((5, m, d, 10))
+    for i in range(m):
+        for q in range(d):
+            t = 0.0
+            for n in range(7):
+                t += raw[i, q, n]
+                coef[0, i, q, 3 + n] = t
+                coef[4, i, q, 2 + n] = raw[i, q, 31 + n]
+            for n in range(8):
+                coef[1, i, q, 2 + n] = raw[i, q, 7 + n]
+                coef[2, i, q, 2 + n] = raw[i, q, 15 + n]
+                coef[3, i, q, 2 + n] = raw[i, q, 23 + n]
+    return coef
+
+
 @njit(_i8(_F1, _f8, _i8), **_JIT)
 def _find(starts, t, s):
     """Index of the last of ``s`` non-decreasing ``starts`` at or before ``t`` (at least 0)."""
@@ -117,15 +139,12 @@ def _find(starts, t, s):
     return idx
 
 
-@njit((_F4, _F1, _b1), **_JIT)
-def sample(coef, t, derivatives):
-    """Positions (and with ``derivatives`` velocities and accelerations) (M, K, D) of the
-    ``Segments`` ``coef`` (5, M, D, S) at sorted times ``t`` (K,)."""
+@njit(**_JIT)
+def _sample_into(coef, t, derivatives, pos, vel, acc, q0):
+    """Write the samples of ``coef`` (5, M, D, S) at sorted times ``t`` (K,) into DoFs
+    q0..q0 + D of ``pos`` (and with ``derivatives`` ``vel``, ``acc``) (M, K, ·)."""
     _, m, d, s = coef.shape
     k = t.shape[0]
-    pos = np.empty((m, k, d))
-    vel = np.empty((m, k, d) if derivatives else (0, 0, 0))
-    acc = np.empty((m, k, d) if derivatives else (0, 0, 0))
     for i in range(m):
         for q in range(d):
             idx = 0
@@ -138,12 +157,86 @@ def sample(coef, t, derivatives):
                 v0 = coef[2, i, q, idx]
                 a0 = coef[3, i, q, idx]
                 j = coef[4, i, q, idx]
-                pos[i, n, q] = p0 + dt * (v0 + dt * (a0 * 0.5 + dt * j * (1.0 / 6.0)))
+                pos[i, n, q0 + q] = p0 + dt * (v0 + dt * (a0 * 0.5 + dt * j * (1.0 / 6.0)))
                 if derivatives:
                     a = a0 + dt * j
-                    acc[i, n, q] = a
-                    vel[i, n, q] = v0 + dt * (a0 + a) * 0.5
+                    acc[i, n, q0 + q] = a
+                    vel[i, n, q0 + q] = v0 + dt * (a0 + a) * 0.5
+
+
+@njit((_F4, _F1, _b1), **_JIT)
+def sample(coef, t, derivatives):
+    """Positions (and with ``derivatives`` velocities and accelerations) (M, K, D) of the
+    ``Segments`` ``coef`` (5, M, D, S) at sorted times ``t`` (K,)."""
+    _, m, d, _ = coef.shape
+    k = t.shape[0]
+    pos = np.empty((m, k, d))
+    vel = np.empty((m, k, d) if derivatives else (0, 0, 0))
+    acc = np.empty((m, k, d) if derivatives else (0, 0, 0))
+    _sample_into(coef, t, derivatives, pos, vel, acc, 0)
     return pos, vel, acc
+
+
+@njit((_F4, _F4, _F1), **_JIT)
+def sample_pose(xy, theta, t):
+    """Pose, velocity, acceleration (M, K, 3) of translation plans ``xy`` (5, M, 2, S) and
+    rotation plans ``theta`` (5, M, 1, S') at sorted times ``t`` (K,)."""
+    m = xy.shape[1]
+    k = t.shape[0]
+    pos = np.empty((m, k, 3))
+    vel = np.empty((m, k, 3))
+    acc = np.empty((m, k, 3))
+    _sample_into(xy, t, True, pos, vel, acc, 0)
+    _sample_into(theta, t, True, pos, vel, acc, 2)
+    return pos, vel, acc
+
+
+@njit(**_JIT)
+def _put_rows(coef, dst, part, src):
+    """Copy segment data ``part``'s rows ``src`` into ``coef``'s rows ``dst`` (both (R,)),
+    padding the segments ``part`` lacks (starting at +inf, zero state)."""
+    _, _, d, s = coef.shape
+    have = part.shape[3]
+    for r in range(dst.shape[0]):
+        i, k = dst[r], src[r]
+        for q in range(d):
+            for n in range(s):
+                if n < have:
+                    for c in range(5):
+                        coef[c, i, q, n] = part[c, k, q, n]
+                else:
+                    coef[0, i, q, n] = np.inf
+                    for c in range(1, 5):
+                        coef[c, i, q, n] = 0.0
+
+
+@njit((_F4, _F1, _F1, _I1, _F4, _F1, _F1, _F4, _F1, _F1), **_JIT)
+def replace_rows(coef, peak, duration, rows, other, other_peak, other_duration, extra,
+                 extra_peak, extra_duration):
+    """``planner.segments.Plan.replaced``: plans (``coef`` (5, M, D, S), speed bounds and
+    durations (M,)) with rows ``rows`` (R,) replaced by ``other``'s (R), followed by
+    ``extra``'s (X, none when it has no rows), in one buffer of the most segments."""
+    _, m, d, s0 = coef.shape
+    x = extra.shape[1]
+    s = max(s0, other.shape[3])
+    if x:
+        s = max(s, extra.shape[3])
+    out = np.empty((5, m + x, d, s))
+    out_peak = np.empty(m + x)
+    out_dur = np.empty(m + x)
+    _put_rows(out, np.arange(m), coef, np.arange(m))
+    out_peak[:m] = peak
+    out_dur[:m] = duration
+    r = rows.shape[0]
+    _put_rows(out, rows, other, np.arange(r))
+    for k in range(r):
+        out_peak[rows[k]] = other_peak[k]
+        out_dur[rows[k]] = other_duration[k]
+    if x:
+        _put_rows(out, np.arange(m, m + x), extra, np.arange(x))
+        out_peak[m:] = extra_peak
+        out_dur[m:] = extra_duration
+    return out, out_peak, out_dur
 
 
 @njit((_F4, _F1), **_JIT)
@@ -193,6 +286,61 @@ def peak_speed(coef):
             total += peak * peak
         out[i] = math.sqrt(total)
     return out
+
+
+@njit((_F2, _F2, _F1, _f8, _F3, _F1, _f8, _B1, _b1), **_JIT)
+def team_paths(pred, pred_vel, t, predict_s, last_xy, grid, since_s, valid, has_last):
+    """``planner.motion.MotionPlanner._team_paths``: each robot's position (N, 2, K) at times
+    ``t`` (K,) from now: its last plan's samples ``last_xy`` (N, G, 2) at the sample grid
+    ``grid`` (G,), taken ``since_s`` ago (linear between samples, held after the last), where
+    it has one (``has_last``, not NaN, ``valid``); else from the prediction ``pred`` at
+    ``pred_vel`` (N, 3), held after ``predict_s``."""
+    n = pred.shape[0]
+    k = t.shape[0]
+    g = grid.shape[0]
+    out = np.empty((n, 2, k))
+    for i in range(n):
+        known = has_last and valid[i]
+        if known:
+            for c in range(k):
+                when = min(max(since_s + t[c], 0.0), grid[g - 1])
+                j = 0
+                while j + 1 < g and grid[j + 1] <= when:
+                    j += 1
+                j = min(j, g - 2)
+                w = (when - grid[j]) / (grid[j + 1] - grid[j])
+                for q in range(2):
+                    out[i, q, c] = last_xy[i, j, q] * (1.0 - w) + last_xy[i, j + 1, q] * w
+            known = not math.isnan(out[i, 0, 0])
+        if not known:
+            for c in range(k):
+                tk = min(t[c], predict_s)
+                for q in range(2):
+                    out[i, q, c] = pred[i, q] + pred_vel[i, q] * tk
+    return out
+
+
+@njit((_F3, _F2, _f8), **_JIT)
+def track_bounds(centres, need, radius_m):
+    """Reach of tracks ``centres`` (Q, 2, K) with clearances ``need`` (Q, K) for robots of
+    radius up to ``radius_m``: lowest and highest (x, y) (Q, 2)."""
+    q_n, _, k = centres.shape
+    lo = np.empty((q_n, 2))
+    hi = np.empty((q_n, 2))
+    for q in range(q_n):
+        reach = -np.inf
+        for c in range(k):
+            reach = max(reach, need[q, c])
+        reach += radius_m
+        for d in range(2):
+            a = np.inf
+            b = -np.inf
+            for c in range(k):
+                a = min(a, centres[q, d, c])
+                b = max(b, centres[q, d, c])
+            lo[q, d] = a - reach
+            hi[q, d] = b + reach
+    return lo, hi
 
 
 @njit(_i8(_F1, _F1, _b1, _i8, _i8, _f8), **_JIT)
@@ -261,6 +409,82 @@ def track_hits(xy, owner, radius, centres, need, grow, has_grow, mask, lo, hi, n
     return first, inside
 
 
+@njit((_F2, _F2, _F1, _B1, _f8, _f8, _f8, _F1), **_JIT)
+def circle_tracks(pos, vel, radius, fast, margin_m, growth_mps, predict_s, t):
+    """``planner.obstacles.Circles.track``: centres (Q, 2, K) of circles at ``pos`` moving at
+    ``vel`` (Q, 2) (held after ``predict_s``) at times ``t`` (K,), the clearance they demand
+    (Q, K) and its part growing with time (Q, K) (``growth_mps`` × t for the ``fast`` ones)."""
+    q_n = pos.shape[0]
+    k = t.shape[0]
+    centres = np.empty((q_n, 2, k))
+    need = np.empty((q_n, k))
+    grow = np.empty((q_n, k))
+    for q in range(q_n):
+        base = margin_m + radius[q]
+        f = 1.0 if fast[q] else 0.0
+        for c in range(k):
+            tk = min(t[c], predict_s)
+            centres[q, 0, c] = pos[q, 0] + vel[q, 0] * tk
+            centres[q, 1, c] = pos[q, 1] + vel[q, 1] * tk
+            g = growth_mps * t[c] * f
+            grow[q, c] = g
+            need[q, c] = base + g
+    return centres, need, grow
+
+
+@njit((_F2, _I1, _F1, _f8, _F2, _F1, _F2, _B2, _B1), **_JIT)
+def rest_depth(p, owner, radius, extra_m, centres, need, rects, mask, resting):
+    """How far points ``p`` (P, 2) of robots ``owner`` (P,), radii ``radius`` (P,), lie inside
+    the clearance (+ ``extra_m``) of resting obstacles (P, Q): points ``centres`` (Q, 2), or
+    boxes ``rects`` (Q, 4) when ``centres`` has no rows, demanding ``need`` (Q,); −inf where a
+    robot does not avoid an obstacle (``mask`` (N, Q)) or it does not rest (``resting`` (Q,)).
+    Also whether any point lies inside one (``planner.avoid.push_out``)."""
+    p_n = p.shape[0]
+    q_n = need.shape[0]
+    boxes = centres.shape[0] == 0
+    depth = np.full((p_n, q_n), -np.inf)
+    inside = False
+    for i in range(p_n):
+        x, y = p[i, 0], p[i, 1]
+        for q in range(q_n):
+            if not (mask[owner[i], q] and resting[q]):
+                continue
+            if boxes:
+                ex = max(rects[q, 0] - x, x - rects[q, 1])
+                ey = max(rects[q, 2] - y, y - rects[q, 3])
+                dx = max(ex, 0.0)
+                dy = max(ey, 0.0)
+                outside = math.sqrt(dx * dx + dy * dy)
+                d = outside if outside > 0.0 else max(ex, ey)
+            else:
+                dx = x - centres[q, 0]
+                dy = y - centres[q, 1]
+                d = math.sqrt(dx * dx + dy * dy)
+            over = radius[i] + need[q] + extra_m - d
+            depth[i, q] = over
+            if over > 0.0:
+                inside = True
+    return depth, inside
+
+
+@njit((_F2, _F2, _F2, _I1), **_JIT)
+def box_distance(x, y, rects, q):
+    """``planner.obstacles.Boxes.distance`` without gradient: signed distance (P, K) of points
+    ``x``, ``y`` (P, K) to boxes ``rects[q]`` (P,) (negative inside)."""
+    p_n, k = x.shape
+    out = np.empty((p_n, k))
+    for i in range(p_n):
+        x0, x1, y0, y1 = rects[q[i], 0], rects[q[i], 1], rects[q[i], 2], rects[q[i], 3]
+        for c in range(k):
+            ex = max(x0 - x[i, c], x[i, c] - x1)
+            ey = max(y0 - y[i, c], y[i, c] - y1)
+            dx = max(ex, 0.0)
+            dy = max(ey, 0.0)
+            outside = math.sqrt(dx * dx + dy * dy)
+            out[i, c] = outside if outside > 0.0 else max(ex, ey)
+    return out
+
+
 @njit((_F3, _I1, _F1, _F2, _F1, _B2, _OUT_I1, _OUT_B1, _f8), **_JIT)
 def box_hits(xy, owner, radius, rects, margin, mask, first, inside, tol_m):
     """``planner.obstacles.Boxes`` in the collision check: plans ``xy`` (M, 2, K) of robots
@@ -318,6 +542,95 @@ def keep_in_hits(xy, owner, radius, box, margin_m, mask, first, inside, tol_m):
 def _wrap(a):
     """``core.geometry.wrap_angle`` of one angle: (−π, π]."""
     return math.pi - (math.pi - a) % (2.0 * math.pi)
+
+
+@njit((_F2, _F2, _F2, _F1, _F1, _I1, _f8, _f8), **_JIT)
+def theta_rows(p0, v0, a0, goal_theta, omega_max, rows, alpha, jerk):
+    """The Ruckig inputs (8, M, 1) of the rotations of robots ``rows`` (M,)
+    (``planner.motion.MotionPlanner._theta_plans``): start heading, rate and angular
+    acceleration of the start states (N, 3), the goal heading the short way round from the
+    start (``planner.limits.unwrap_target``), rate limit ``omega_max`` (N,), ±``alpha``,
+    ``jerk``."""
+    m = rows.shape[0]
+    out = np.empty((8, m, 1))
+    for k in range(m):
+        i = rows[k]
+        th0 = p0[i, 2]
+        out[0, k, 0] = th0
+        out[1, k, 0] = v0[i, 2]
+        out[2, k, 0] = a0[i, 2]
+        out[3, k, 0] = th0 + _wrap(goal_theta[i] - th0)
+        out[4, k, 0] = omega_max[i]
+        out[5, k, 0] = alpha
+        out[6, k, 0] = -alpha
+        out[7, k, 0] = jerk
+    return out
+
+
+@njit((_F2, _F2, _F1, _F1, _f8, _f8, _f8), **_JIT)
+def rotation_budget(row_xy, row_w, limit, speed, headroom_frac, cap, floor):
+    """``planner.wheels.rotation_budget`` for N robots: per robot the least over its wheels
+    (rows ``row_xy``, ``row_w`` (N, n), limits (N,)) of ((1 − h)·limit − ‖J_xy‖·|v|) / |J_ω|
+    at speeds ``speed`` (N,), clipped to [``floor``, ``cap``] (NaN propagates, as in numpy)."""
+    n, k = row_xy.shape
+    out = np.empty(n)
+    for i in range(n):
+        room = (1.0 - headroom_frac) * limit[i]
+        w = np.inf
+        for j in range(k):
+            x = (room - row_xy[i, j] * speed[i]) / row_w[i, j]
+            if math.isnan(x) or x < w:
+                w = x
+            if math.isnan(w):
+                break
+        if not math.isnan(w):
+            w = min(max(w, floor), cap)
+        out[i] = w
+    return out
+
+
+@njit((_B1, _B1, _B1, _B1, _F1, _F1, _B1, _B1, _F2, _F2, _i8, _i8), **_JIT)
+def reusable(keep, planned, last_planned, last_free, speed, last_speed, avoid, last_avoid,
+             goal, last_goal, tick, every):
+    """``planner.motion.MotionPlanner._reusable``'s test per robot (N,): it continues its
+    reference, was and is planned, was free, with the same speed limit, avoid flag and goal,
+    and (tick + i) is not a multiple of ``every``; and whether any robot passes."""
+    n = keep.shape[0]
+    out = np.empty(n, np.bool_)
+    anyone = False
+    for i in range(n):
+        ok = (keep[i] and planned[i] and last_planned[i] and last_free[i]
+              and speed[i] == last_speed[i] and avoid[i] == last_avoid[i]
+              and goal[i, 0] == last_goal[i, 0] and goal[i, 1] == last_goal[i, 1]
+              and (tick + i) % every != 0)
+        out[i] = ok
+        anyone |= ok
+    return out, anyone
+
+
+@njit((_F2, _F2, _F2, _B1, _F2, _F2, _B1, _f8, _f8), **_JIT)
+def start_state(ref_pos, ref_vel, ref_acc, valid, pred, pred_vel, visible, reseed_m,
+                reseed_rad):
+    """The tick's start states (``planner.motion.MotionPlanner.tick``, step 2): which robots
+    continue their reference (valid, visible, the prediction within ``reseed_m`` /
+    ``reseed_rad`` of it) (N,), and the start pose (θ wrapped), velocity and acceleration
+    (N, 3): the reference's, or the prediction with acceleration 0."""
+    n = pred.shape[0]
+    keep = np.empty(n, np.bool_)
+    p0 = np.empty((n, 3))
+    v0 = np.empty((n, 3))
+    a0 = np.empty((n, 3))
+    for i in range(n):
+        k = (valid[i] and visible[i]
+             and math.hypot(ref_pos[i, 0] - pred[i, 0], ref_pos[i, 1] - pred[i, 1]) <= reseed_m
+             and abs(_wrap(ref_pos[i, 2] - pred[i, 2])) <= reseed_rad)
+        keep[i] = k
+        for q in range(3):
+            p0[i, q] = ref_pos[i, q] if k else pred[i, q]
+            v0[i, q] = ref_vel[i, q] if k else pred_vel[i, q]
+            a0[i, q] = ref_acc[i, q] if k else 0.0
+        p0[i, 2] = _wrap(p0[i, 2])
+    return keep, p0, v0, a0
 
 
 @njit((_F2, _F2, _I1, _B1, _F3, _F3, _B2, _i8, _i8, _f8, _f8, _f8, _f8),
@@ -399,6 +712,31 @@ def predict(pose, vel, times, known, u_hist, b_hist, valid, t_state, t_eff, tau_
         v[i, 1] = s * b[i, 0] + c * b[i, 1]
         v[i, 2] = b[i, 2]
     return p, v, b
+
+
+@njit((_array(types.int64, 1, False), _OUT_B1, _array(types.float64, 3, False),
+       _array(types.float64, 3, False), _array(types.boolean, 2, False), _i8, _F2, _F2),
+      **_JIT)
+def record(t_ns, known, u, b, valid, t_eff_ns, u_body, b_start):
+    """``planner.predict.LatencyPredictor.record``: drop the oldest piece of the command
+    history (rows, oldest first) and append the commands ``u_body`` (N, 3) taking effect at
+    ``t_eff_ns`` with the model body velocity ``b_start`` (N, 3) there."""
+    h, n, _ = u.shape
+    for r in range(h - 1):
+        t_ns[r] = t_ns[r + 1]
+        known[r] = known[r + 1]
+        for i in range(n):
+            valid[r, i] = valid[r + 1, i]
+            for q in range(3):
+                u[r, i, q] = u[r + 1, i, q]
+                b[r, i, q] = b[r + 1, i, q]
+    t_ns[h - 1] = t_eff_ns
+    known[h - 1] = True
+    for i in range(n):
+        valid[h - 1, i] = True
+        for q in range(3):
+            u[h - 1, i, q] = u_body[i, q]
+            b[h - 1, i, q] = b_start[i, q]
 
 
 @njit((_F2, _F2, _F2, _F2, _f8, _f8, _f8, _f8, _f8, _F1), **_JIT)

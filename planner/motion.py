@@ -30,7 +30,8 @@ from planner.avoid import Avoider, field_boxes, no_obstacles, push_out
 from planner.command import command_law
 from planner.config import PlannerConfig
 from planner.follow import Reference
-from planner.limits import Limits2D, brake_limits, unwrap_target
+from planner.jit import kernels
+from planner.limits import Limits2D, brake_limits
 from planner.obstacles import Boxes, Capsules, Circles, FieldKeepIn, KeepIn, Obstacles
 from planner.predict import LatencyPredictor
 from planner.rules import RobotRules
@@ -204,12 +205,11 @@ class MotionPlanner:
         self._accel = np.full(n_robots, lim.max_accel_mps2)
         self._brake = np.full(n_robots, lim.max_brake_mps2)
         self._jerk = np.full(n_robots, lim.max_jerk_mps3)
-        self._theta_limits = [np.full((n_robots, 1), x) for x in
-                              (lim.max_alpha_radps2, -lim.max_alpha_radps2,
-                               lim.max_angular_jerk_radps3)]
         self.radius_m = np.array([r.radius_m for r in self.robots])
         self._no_obstacles = no_obstacles(self.radius_m, cfg.avoid)
         self._all = np.arange(n_robots)
+        self._no_samples = np.zeros((n_robots, 2, 2))
+        self._all_valid = np.ones(n_robots, bool)
         self._ticks = 0
         self._last_goal: np.ndarray | None = None
         self._last_speed = np.zeros(n_robots)
@@ -272,7 +272,8 @@ class MotionPlanner:
         if ref.next_ns == t_eff_ns:
             return (*ref.next_state, ref.valid)
         tau = np.array([max((t_eff_ns - ref.t0_ns) / NS_PER_S, 0.0)])
-        p, v, a = (x[:, 0, :] for x in _pose_segments(ref.xy, ref.theta).at(tau))
+        p, v, a = (x[:, 0, :] for x in kernels().sample_pose(ref.xy.seg.coef, ref.theta.coef,
+                                                               tau))
         return p, v, a, ref.valid
 
     def tick(self, t_now_ns: int, t_state_ns: int, pose, vel, visible, goals: Goals,
@@ -307,23 +308,15 @@ class MotionPlanner:
 
         # start state: continue the reference unless the robot is too far from it
         rp, rv, ra, valid = self._reference_state(t_eff)
-        d = rp - pred
-        err_xy = np.hypot(d[:, 0], d[:, 1])
-        keep = valid & (err_xy <= fb.reseed_error_m) & (np.abs(wrap_angle(d[:, 2]))
-                                                         <= fb.reseed_error_rad)
-        if not all_visible:
-            keep &= visible
-        keep_c = keep[:, None]
-        p0 = np.where(keep_c, rp, pred)
-        p0[:, 2] = wrap_angle(p0[:, 2])
-        v0 = np.where(keep_c, rv, pred_vel)
-        a0 = np.where(keep_c, ra, 0.0)
+        keep, p0, v0, a0 = kernels().start_state(rp, rv, ra, valid, pred, pred_vel, visible,
+                                                 fb.reseed_error_m, fb.reseed_error_rad)
         self.last_start = (p0, v0, a0)
 
         # path references: approach the start first, then run the reference
         following = np.zeros(n, bool)
         path = (mode == _PATH).nonzero()[0]
-        follow_ref = self._path_references(path, goals, target, following, p0, v0, pred, t_eff)
+        follow_ref = (self._path_references(path, goals, target, following, p0, v0, pred,
+                                            t_eff) if len(path) else None)
         drive = mode == _POSE
         if len(path):
             drive |= (mode == _PATH) & ~following
@@ -333,7 +326,7 @@ class MotionPlanner:
         # limits: rule speed, goal speed, wheel budget, braking
         speed = np.minimum(self.speed_max_mps, rules.plan_speed_mps)
         if goals.max_speed_mps is not None:
-            speed = np.minimum(speed, goals.max_speed_mps)
+            speed = np.minimum(speed, np.asarray(goals.max_speed_mps, float))
         lim2d = Limits2D(speed, self._accel, self._brake, self._jerk)
         goal_xy = target[:, :2].copy()
         if obstacles is None:
@@ -347,7 +340,7 @@ class MotionPlanner:
             goal_xy = moved if drive.all() else np.where(drive[:, None], moved, goal_xy)
         avoid = drive if all_visible else drive & visible
         if goals.avoid is not None:
-            avoid = avoid & goals.avoid
+            avoid = avoid & np.asarray(goals.avoid, bool)
         reuse = self._reusable(keep, drive & ~brake, goal_xy, speed, avoid)
         kept = None
         if reuse is not None:
@@ -383,13 +376,12 @@ class MotionPlanner:
             solve = (~keep_th).nonzero()[0]
             fresh = self._theta_plans(solve, p0, v0, a0, target[:, 2], omega_max, xy.duration,
                                       brake, any_brake and bool(brake[solve].any()))
-            old = self._ref.theta.shifted((t_eff - self._ref.t0_ns) / NS_PER_S)
-            coef, dur = old.coef.copy(), old.duration.copy()
-            coef[:, solve], dur[solve] = fresh.coef, fresh.duration
-            theta = Segments(coef, dur)
+            theta = self._ref.theta.shifted((t_eff - self._ref.t0_ns) / NS_PER_S)  # a copy
+            theta.coef[:, solve], theta.duration[solve] = fresh.coef, fresh.duration
         self._last_theta = target[:, 2].copy()
 
-        pose_s, vel_s, acc_s = _pose_segments(xy, theta).at(self._t_samples)   # (N, 3, 3)
+        pose_s, vel_s, acc_s = kernels().sample_pose(xy.seg.coef, theta.coef,
+                                                     self._t_samples)             # (N, 3, 3)
         ref_eff = pose_s[:, 0].copy()
         ref_vel = vel_s[:, 1]
         ref_acc = acc_s[:, 1]
@@ -431,11 +423,11 @@ class MotionPlanner:
         ticks."""
         if self._last_goal is None or self.cfg.replan_ticks <= 1:
             return None
-        reuse = (keep & planned & self._last_planned & self._last_free
-                 & (speed == self._last_speed) & (avoid == self._last_avoid)
-                 & (goal_xy == self._last_goal).all(axis=1)
-                 & ((self._ticks + self._all) % self.cfg.replan_ticks != 0))
-        return reuse if reuse.any() else None
+        reuse, anyone = kernels().reusable(keep, planned, self._last_planned, self._last_free,
+                                           speed, self._last_speed, avoid, self._last_avoid,
+                                           goal_xy, self._last_goal, self._ticks,
+                                           self.cfg.replan_ticks)
+        return reuse if anyone else None
 
     def _path_references(self, path, goals: Goals, target, following, p0, v0, pred,
                          t_eff: int) -> np.ndarray:
@@ -467,26 +459,15 @@ class MotionPlanner:
         """Where each of our robots will be at the avoider's sample times (N, K, 2): last tick's
         sampled plan, shifted in time (linear between samples, held after the last), or at its
         predicted velocity where there is none (first tick, robots not planned with avoidance).
-        Laid out (N, 2, K) in memory, as ``first_collision`` reads it."""
+        Laid out (N, 2, K) in memory, as ``first_collision`` reads it. One compiled call
+        (``planner.kernels.team_paths``)."""
         av = self.avoider
-        t = av.t_s[:av.k_moving]
-        paths = pred[:, :2, None] + pred_vel[:, :2, None] * np.minimum(
-            t, self.cfg.avoid.obstacle_predict_s)                                # (N, 2, K)
         last = self._samples
-        if last is not None:
-            grid = av.t_s
-            when = np.minimum(np.maximum((t_eff_ns - last[0]) / NS_PER_S + t, 0.0), grid[-1])
-            k = np.minimum(np.maximum(np.searchsorted(grid, when, side="right") - 1, 0),
-                           len(grid) - 2)
-            w = (when - grid[k]) / (grid[k + 1] - grid[k])
-            sampled = last[1].transpose(0, 2, 1)                                 # (N, 2, K)
-            shifted = sampled[:, :, k] * (1.0 - w) + sampled[:, :, k + 1] * w
-            known = ~np.isnan(shifted[:, 0, 0]) & self._ref.valid
-            if known.all():
-                paths = shifted
-            else:
-                paths[known] = shifted[known]
-        return paths.transpose(0, 2, 1)
+        since_s, last_xy, valid = ((0.0, self._no_samples, self._all_valid) if last is None else
+                                   ((t_eff_ns - last[0]) / NS_PER_S, last[1], self._ref.valid))
+        return kernels().team_paths(pred, pred_vel, av.t_s[:av.k_moving],
+                                    self.cfg.avoid.obstacle_predict_s, last_xy, av.t_s, since_s,
+                                    valid, last is not None).transpose(0, 2, 1)
 
     def _approach_done(self, f: _Follow, start, ref_pose, ref_vel, pred, t_eff_ns: int) -> bool:
         """Whether the drive to a path's start is over: the reference rests at the start and the
@@ -520,23 +501,18 @@ class MotionPlanner:
     def _theta_plans(self, rows, p0, v0, a0, goal_theta, omega_max, min_duration, brake,
                      any_brake: bool) -> Segments:
         """Rotation plans of robots ``rows`` (1 DoF): short way to the goal heading, or a stop
-        when braking."""
-        alpha, alpha_min, jerk = (x[rows] for x in self._theta_limits)
-        th0 = p0[rows, 2:3]
-        tgt = unwrap_target(th0, goal_theta[rows, None])
-        w0 = v0[rows, 2:3]
-        a0 = a0[rows, 2:3]
-        omega = omega_max[rows, None]
-        brake = brake[rows]
+        when braking (the Ruckig inputs in one compiled call, ``planner.kernels.theta_rows``)."""
+        lim = self.cfg.limits
+        inputs = kernels().theta_rows(p0, v0, a0, goal_theta, omega_max, rows,
+                                      lim.max_alpha_radps2, lim.max_angular_jerk_radps3)
         mins = min_duration[rows]
-        seg = self._theta_solver.solve(th0, w0, a0, tgt, omega, alpha, alpha_min, jerk,
-                                       min_duration=np.where(brake, 0.0, mins)
-                                       if any_brake else mins)
         if not any_brake:
-            return seg
+            return self._theta_solver.solve_rows(inputs, mins)
+        brake = brake[rows]
+        seg = self._theta_solver.solve_rows(inputs, np.where(brake, 0.0, mins))
         idx = np.flatnonzero(brake)
-        stop = self._theta_brake.solve(th0[idx], w0[idx], a0[idx], th0[idx], omega[idx],
-                                       alpha[idx], alpha_min[idx], jerk[idx])
+        th0, w0, acc0, _, omega, alpha, alpha_min, jerk = inputs[:, idx]
+        stop = self._theta_brake.solve(th0, w0, acc0, th0, omega, alpha, alpha_min, jerk)
         coef, dur = seg.coef.copy(), seg.duration.copy()
         coef[:, idx], dur[idx] = stop.coef, stop.duration
         return Segments(coef, dur)

@@ -66,7 +66,8 @@ from vision.colour import (
     load_profile,
     measure_lighting,
 )
-from vision.patterns import MODEL_M, fit_sorted, read_ids
+from vision.jit import kernels
+from vision.patterns import ANCHORS, INV_SLOT_UNIT, MODEL_M, read_ids
 
 TEAMS = ("blue", "yellow")
 _ORANGE, _BLUE, _YELLOW, _PINK, _GREEN = (BLOB_CLASSES.index(c) for c in (
@@ -326,33 +327,13 @@ class Detector:
         dropped, blobs seen by two overlapping windows kept once."""
         table, scratch = self._table, self._scratch
         h, w = image.shape[:2]
-        x0, y0, x1, y1 = windows.T
+        y0, y1 = windows[:, 1], windows[:, 3]
         rows = np.zeros(len(windows), int)
         np.cumsum(y1[:-1] - y0[:-1] + 1, out=rows[1:])
         bands = np.column_stack([rows, rows + y1 - y0])[ball].tolist()
         b, cls = self._class_blobs(table.classify_windows(image, windows, rows, scratch), bands)
-        if len(b) == 0:
-            return b, cls, np.zeros(0, bool)
-        # per window, in mosaic pixels: the sides that cut blobs (none where the image ends),
-        # and the shift of its blobs back to the image
-        info = np.zeros((len(windows), 12))
-        info[:, 0] = np.where(x0 > 0, 0, -np.inf)
-        info[:, 1] = np.where(y0 > 0, rows, -np.inf)
-        info[:, 2] = np.where(x1 < w, x1 - x0 - 1, np.inf)
-        info[:, 3] = np.where(y1 < h, rows + y1 - y0 - 1, np.inf)
-        info[:, 4 + np.array([U, X0, X1])] = x0[:, None]
-        info[:, 4 + np.array([V, Y0, Y1])] = (y0 - rows)[:, None]
-        d = b.data
-        wk = info[np.searchsorted(rows, d[:, V], "right") - 1]
-        keep = np.flatnonzero(~((d[:, X0:Y0 + 1] <= wk[:, 0:2])
-                                | (d[:, X1:Y1 + 1] >= wk[:, 2:4])).any(axis=1))
-        d, cls = d[keep] + wk[keep, 4:], cls[keep]
-        if _overlap(windows):  # a blob inside two overlapping windows appears twice
-            same = (cls[:, None] == cls) & (np.abs(d[:, None, U] - d[:, U]) < 1.0) & (
-                np.abs(d[:, None, V] - d[:, V]) < 1.0)
-            first = np.flatnonzero(~np.triu(same, 1).any(axis=0))
-            d, cls = d[first], cls[first]
-        return Blobs(d), cls, _on_border(d, w, h)
+        d, cls, border = kernels().window_blobs(b.data, cls, windows, rows, w, h)
+        return Blobs(d), cls, border
 
     # --- geometry helpers --------------------------------------------------------------------
 
@@ -482,47 +463,38 @@ class Detector:
             s = scale[ci]
             ratio = ratio_all[ci - t0]
             zc = plane[hp, ci]
-            rel = plane[hp[:, None], di] - zc[:, None]
         else:  # the scale from the centre dot's own size
             s = np.sqrt(area[ci] / math.pi) / _R_CENTRE
             ratio = None
             zc = plane[ci] / s
-            rel = (plane[di] - plane[ci, None]) / s[:, None]
-        dev = np.abs(np.abs(rel) - patterns.ID_DOT_DISTANCE_M)
-        dratio = area[di] / (_DOT_AREA * s * s)[:, None]
-        valid = (dev <= cfg.ring_tol_m) & (dratio >= cfg.dot_area_range[0]) & (
-            dratio <= cfg.dot_area_range[1])
-        # only centres with three dots on their ring can make a robot
-        n_valid = np.add.reduce(valid, axis=1)
-        if not (n_valid >= 3).any():
+        # the id dots on each centre's ring, nearest the ring first, fitted to the pattern
+        most, slot_blob, slot_dist, unit, offset, n_filled, rms = kernels().ring_fit(
+            plane if scale is not None else plane[None], hp if scale is not None
+            else np.zeros(len(ci), np.int64), ci, di, s, scale is None, area, edge,
+            patterns.ID_DOT_DISTANCE_M, cfg.ring_tol_m, _DOT_AREA, *cfg.dot_area_range,
+            cfg.max_candidates, cfg.slot_tol_m, _MODEL_Z, INV_SLOT_UNIT, ANCHORS)
+        if most < 3:  # only centres with three dots on their ring can make a robot
             return _NO_ROBOTS
-        # candidates nearest the ring first (as many columns as the most any centre has)
-        k = min(cfg.max_candidates, int(n_valid.max()))
-        order = np.where(valid, dev, np.inf).argsort(axis=1)[:, :k]  # into di
-        rows = np.arange(len(ci))[:, None]
-        dot_edge = edge[di[order]]
-        fit = fit_sorted(rel[rows, order], valid[rows, order], ~dot_edge, cfg.slot_tol_m)
-        g = ((fit.n_filled >= 3) & (fit.rms_m <= cfg.max_rms_m)).nonzero()[0]
+        g = ((n_filled >= 3) & (rms <= cfg.max_rms_m)).nonzero()[0]
         if len(g) == 0:
             return _NO_ROBOTS
-        slots = fit.slot_dot[g]  # (G, 4) into order's columns
+        slots = slot_blob[g]  # (G, 4) blob in each slot
         has = slots >= 0
-        col = np.maximum(slots, 0)
-        colours = np.where(has, cls[di[order[g[:, None], col]]] - _PINK, -1)
-        unit, origin = fit.unit[g], zc[g] + fit.offset[g]
+        colours = np.where(has, cls[np.maximum(slots, 0)] - _PINK, -1)
+        unit, origin = unit[g], zc[g] + offset[g]
+        n_filled, rms = n_filled[g], rms[g]
         team, hp, ci, s = team[g], hp[g], ci[g], s[g]
         if not has.all():
             colours = self._read_missing(image, colours, unit, origin, zc[g], hp, pix[ci], s)
         ids = read_ids(colours)
         # confidence: 4 dots or 3, the fit residual, and the centre's size
-        conf = np.where(fit.n_filled[g] == 4, 1.0, 0.7) * np.exp(
-            -0.5 * (fit.rms_m[g] / 0.008) ** 2
+        conf = np.where(n_filled == 4, 1.0, 0.7) * np.exp(
+            -0.5 * (rms / 0.008) ** 2
             - (0.0 if ratio is None else 0.25 / math.log(2) * np.log(ratio[g]) ** 2))
         fit_scale = s
         if scale is None:  # refine each robot's scale from its own dot ring
-            used = has & ~dot_edge[g[:, None], col]
-            dist = np.abs(rel[rows[g], order[g[:, None], col]])
-            mean_ring = (dist * used).sum(1) / np.maximum(used.sum(1), 1)
+            used = has & ~edge[np.maximum(slots, 0)]
+            mean_ring = (slot_dist[g] * used).sum(1) / np.maximum(used.sum(1), 1)
             fit_scale = s * np.where(used.any(1), mean_ring / patterns.ID_DOT_DISTANCE_M, 1.0)
         if len(self._tracks):
             unread = np.flatnonzero((ids < 0) & ((colours < 0).sum(axis=1) == 1))
@@ -532,7 +504,7 @@ class Detector:
                 conf[unread] *= np.where(ids[unread] >= 0, 0.5, 1.0)
         if scale is None:
             s_all = float(np.median(fit_scale[ids >= 0])) if (ids >= 0).any() else 1.0
-            origin_px = pix[ci] + s * np.conj(fit.offset[g])
+            origin_px = pix[ci] + s * np.conj(offset[g])
             h, w = image.shape[:2]
             origin = np.conj(origin_px - complex((w - 1) / 2, (h - 1) / 2)) / s_all
             fit_scale = np.full(len(g), s_all)
@@ -540,7 +512,7 @@ class Detector:
                                 cfg.duplicate_distance_m)
         if len(keep) == 0:
             return _NO_ROBOTS
-        ci, hp, offset = ci[keep], hp[keep], fit.offset[g[keep]]
+        ci, hp, offset = ci[keep], hp[keep], offset[g[keep]]
         if scale is not None:  # the origin's pixel: the centre's, moved by the fit offset
             j = self._local_maps()[2].reshape(len(self._planes), -1, 2)[hp, node[ci]]
             origin_px = pix[ci] + j[:, 0] * offset.real + j[:, 1] * offset.imag
@@ -570,51 +542,23 @@ class Detector:
         cfg = self.cfg
         o1 = starts[_BLUE]  # orange blobs come first
         area = d[:o1, AREA]
-        ok = (d[:o1, ELONGATION] <= cfg.ball_max_elongation) & ~edge[:o1]
         if scale is not None:
             s = scale[:o1]
         else:  # pixel mode: the scale of the robots found, else no size prior at all
             s = np.full(o1, float(np.median(robots.scale)) if len(robots.scale) else 0.0)
-        expected = _BALL_AREA * s * s
-        ratio = area / np.maximum(expected, 1e-9)
-        ok &= (s <= 0) | ((ratio >= cfg.ball_area_range[0]) & (ratio <= cfg.ball_area_range[1]))
-        oi = ok.nonzero()[0]
-        if len(oi) == 0 or cfg.max_balls == 0:
+        if cfg.max_balls == 0 or o1 == 0:
             return _Found.of(robots, None, None, None, None)
-        if scale is not None:
-            xy = plane[self._ball_plane, oi]
-            if self._extent_m is not None:  # on the carpet
-                ex, ey = self._extent_m
-                m = cfg.ball_field_margin_m
-                inside = (np.abs(xy.real) <= ex + m) & (np.abs(xy.imag) <= ey + m)
-                oi, xy = oi[inside], xy[inside]
-        else:
-            xy = plane[oi] / np.where(s[oi] > 0, s[oi], 1.0)
-        if len(robots.ids) and len(oi):
-            # off every robot top: the ball pixel seen on each robot's top plane
-            top = (plane[self._team_plane[robots.team][:, None], oi] if scale is not None
-                   else xy[None, :]) - robots.xy[:, None]
-            on = (np.abs(top) < patterns.PATTERN_RADIUS_M) & (
-                (top * np.conj(robots.unit)[:, None]).real < patterns.PATTERN_FRONT_CUT_M)
-            off = ~on.any(axis=0)
-            oi, xy = oi[off], xy[off]
-        # not on a team-colour dot that made no robot (its blended rim reads as orange): no
-        # ball is seen that close to a robot's centre
-        t0, t1 = starts[_BLUE], starts[_PINK]
-        ti = (d[t0:t1, AREA] >= 3).nonzero()[0] + t0
-        if len(ti) and len(oi):
-            if scale is not None:
-                reach = (patterns.PATTERN_RADIUS_M * s[oi])[:, None]
-            else:
-                reach = np.sqrt(d[ti, AREA] / math.pi) * (patterns.PATTERN_RADIUS_M / _R_CENTRE)
-            # a speck of team colour inside a pale ball is no robot
-            near = (np.abs(pix[oi, None] - pix[ti]) < reach) & (
-                d[ti, AREA] >= 0.25 * area[oi, None])
-            off = ~near.any(axis=1)
-            oi, xy = oi[off], xy[off]
+        oi, xy = kernels().ball_candidates(
+            d, edge, o1, starts[_BLUE], starts[_PINK], s,
+            plane if scale is not None else plane[None], scale is not None, self._ball_plane,
+            self._team_plane[robots.team], robots.xy, robots.unit, pix,
+            np.array(self._extent_m if self._extent_m is not None else (), float),
+            cfg.ball_field_margin_m, _BALL_AREA, *cfg.ball_area_range,
+            cfg.ball_max_elongation, patterns.PATTERN_RADIUS_M, patterns.PATTERN_FRONT_CUT_M)
         if len(oi) == 0:
             return _Found.of(robots, None, None, None, None)
-        a, e, so = area[oi], expected[oi], s[oi]
+        a, so = area[oi], s[oi]
+        e = _BALL_AREA * so * so
         # no size prior: larger and rounder blobs first, and lone ones (a coloured marking has
         # other colours around it, a ball on the carpet has not)
         conf = np.where(so > 0, ballmod.size_confidence(a, e),
@@ -716,14 +660,6 @@ def _strongest_apart(xy: np.ndarray, identity: np.ndarray, conf: np.ndarray,
 def _on_border(d: np.ndarray, w: int, h: int) -> np.ndarray:
     """Which blobs (rows of ``Blobs.data``) touch the border of a w x h image."""
     return ((d[:, X0:Y0 + 1] <= 0) | (d[:, X1:Y1 + 1] >= (w - 1, h - 1))).any(axis=1)
-
-
-def _overlap(windows: np.ndarray) -> bool:
-    """Whether any two windows (n, 4: x0, y0, x1, y1, ends excluded) overlap."""
-    x0, y0, x1, y1 = windows.T
-    meet = (x0[:, None] < x1) & (x0 < x1[:, None])
-    meet &= (y0[:, None] < y1) & (y0 < y1[:, None])
-    return int(np.count_nonzero(meet)) > len(windows)
 
 
 # --- tracks ---------------------------------------------------------------------------------

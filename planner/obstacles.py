@@ -347,6 +347,18 @@ class Capsules(ObstacleKind):
         return lo - reach, hi + reach
 
 
+def _inner_distance(x, y, x0, x1, y0, y1, grad: bool):
+    """Distance of points (x, y) to the nearest side of a box, positive inside (and with
+    ``grad`` its gradient, toward the inside)."""
+    sides = (x - x0, x1 - x, y - y0, y1 - y)
+    d = np.minimum(np.minimum(sides[0], sides[1]), np.minimum(sides[2], sides[3]))
+    if not grad:
+        return d
+    gx = np.where(d == sides[0], 1.0, np.where(d == sides[1], -1.0, 0.0))
+    gy = np.where(gx != 0, 0.0, np.where(d == sides[2], 1.0, -1.0))
+    return d, gx, gy
+
+
 @dataclass(frozen=True)
 class KeepIn(ObstacleKind):
     """The area inside the boundary walls, ``box`` (x_min, x_max, y_min, y_max), with
@@ -358,14 +370,7 @@ class KeepIn(ObstacleKind):
     keeps_in = True
 
     def distance(self, x, y, q, t_s, grad=False):
-        k = self.box
-        sides = (x - k[0], k[1] - x, y - k[2], k[3] - y)
-        d = np.minimum(np.minimum(sides[0], sides[1]), np.minimum(sides[2], sides[3]))
-        if not grad:
-            return d
-        gx = np.where(d == sides[0], 1.0, np.where(d == sides[1], -1.0, 0.0))
-        gy = np.where(gx != 0, 0.0, np.where(d == sides[2], 1.0, -1.0))
-        return d, gx, gy
+        return _inner_distance(x, y, *self.box, grad)
 
     def need(self, q, t_s):
         return np.full((len(q), 1), self.margin_m)
@@ -406,14 +411,7 @@ class FieldKeepIn(ObstacleKind):
     keeps_in = True
 
     def distance(self, x, y, q, t_s, grad=False):
-        x0, x1, y0, y1 = (self.boxes[q, i][:, None] for i in range(4))
-        sides = (x - x0, x1 - x, y - y0, y1 - y)
-        d = np.minimum(np.minimum(sides[0], sides[1]), np.minimum(sides[2], sides[3]))
-        if not grad:
-            return d
-        gx = np.where(d == sides[0], 1.0, np.where(d == sides[1], -1.0, 0.0))
-        gy = np.where(gx != 0, 0.0, np.where(d == sides[2], 1.0, -1.0))
-        return d, gx, gy
+        return _inner_distance(x, y, *(self.boxes[q, i][:, None] for i in range(4)), grad)
 
     def need(self, q, t_s):
         return np.zeros((len(q), 1))

@@ -36,7 +36,7 @@ import numpy as np
 from msgspec import Meta
 
 from core import patterns
-from core.camera import CameraModel, parse_calibration
+from core.camera import CameraModel, SslCamera, parse_calibration
 from core.config import KeyedError, Section
 from core.errors import UserError
 from core.geometry import FieldGeometry
@@ -46,10 +46,6 @@ from vision.blobs import (
     AREA,
     ELONGATION,
     EMPTY,
-    X0,
-    X1,
-    Y0,
-    Y1,
     Blobs,
     U,
     V,
@@ -176,6 +172,10 @@ class Detector:
             centre = camera.position_m
             self._ray_origin = complex(centre[0], centre[1])
             self._plane_ratio = (self._planes_arr - centre[2]) / (self._planes[0] - centre[2])
+        self._ssl_params = None  # what ``vision.kernels.ssl_image_to_field`` needs, once
+        if isinstance(camera, SslCamera):
+            self._ssl_params = (camera.focal_length, *camera.principal_point.tolist(),
+                                camera.distortion, camera.rotation, camera.position_m)
         team_plane = [self._planes.index(float(robot_h[t])) for t in TEAMS]
         self._team_plane = np.array(team_plane)
         self._ball_plane = self._planes.index(float(self.heights.ball_height_m))
@@ -260,7 +260,7 @@ class Detector:
         """Blobs of every blob class in the whole frame: (blobs, class, cut by the border)."""
         table, scratch = self._table, self._scratch
         b, cls = self._class_blobs(table.classify(image, scratch))
-        return b, cls, _on_border(b.data, image.shape[1], image.shape[0])
+        return b, cls, kernels().on_border(b.data, image.shape[1], image.shape[0])
 
     def _class_blobs(self, bits: np.ndarray, orange_rows=None) -> tuple[Blobs, np.ndarray]:
         """Blobs of every blob class of a classified image, grouped by class; orange only in
@@ -360,6 +360,13 @@ class Detector:
                           np.array([32 / (w - 1), 24 / (h - 1)]))
         return self._maps
 
+    def _image_to_field(self, px: np.ndarray, height_m: float) -> np.ndarray:
+        """``self.camera.image_to_field`` of pixels (N, 2) on one plane; compiled for an
+        ``SslCamera`` (the league's model), whose few parameters a kernel takes directly."""
+        if self._ssl_params is None:
+            return self.camera.image_to_field(px, height_m)
+        return kernels().ssl_image_to_field(px, *self._ssl_params, height_m)
+
     def _grid_index(self, px: np.ndarray) -> np.ndarray:
         """Flat index of the nearest node of the ``_local_maps`` grids of pixels (N, 2) (NaN
         pixels come in finite)."""
@@ -372,14 +379,8 @@ class Detector:
 
     def _colour_at(self, image: np.ndarray, px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Normalised BGR (N, 3), the 3 x 3 mean at finite pixels (N, 2), and which lie inside."""
-        h, w = image.shape[:2]
-        ok = (px[:, 0] >= 1) & (px[:, 0] <= w - 2) & (px[:, 1] >= 1) & (px[:, 1] <= h - 2)
-        uv = np.minimum(np.maximum(np.rint(px), 1), (w - 2, h - 2)).astype(int)
-        u, v = uv[:, 0], uv[:, 1]
-        patch = image[v[:, None, None] + _NEIGHBOURS[:, None], u[:, None, None] + _NEIGHBOURS]
-        mean = patch.reshape(len(px), 9, 3).sum(axis=1, dtype=np.float32) / 9
         ty, tx = self._table.tile_index
-        return mean * self._gains[ty[v], tx[u]], ok
+        return kernels().colour_at(image, px, self._gains, ty, tx)
 
     def _sample_id_colour(self, image: np.ndarray, px: np.ndarray) -> np.ndarray:
         """Pink (0) / green (1) / unknown (-1) read at pixels (N, 2) where a dot was not found."""
@@ -430,13 +431,12 @@ class Detector:
         if self.camera is not None:
             # every blob on every plane: one projection onto the lowest plane, then along each
             # ray to the others (a ray that misses the planes: far off)
-            xy = self.camera.image_to_field(d[:, U:V + 1], self._planes[0])
-            xy[xy != xy] = 1e6
-            origin = self._ray_origin
-            plane = origin + (xy.view(complex)[:, 0] - origin) * self._plane_ratio[:, None]
-            node = self._grid_index(d[:, U:V + 1])
-            scale = self._local_maps()[1].reshape(len(self._planes), -1)[
-                self._class_plane[cls], node]
+            uv = d[:, U:V + 1]
+            maps = self._local_maps()
+            plane, node, scale = kernels().blob_planes(
+                uv, self._image_to_field(uv, self._planes[0]), self._ray_origin,
+                self._plane_ratio, maps[3], cls, self._class_plane,
+                maps[1].reshape(len(self._planes), -1))
         else:
             # pixel mode: a top view, +x along u, +y against v, origin at the image centre
             h, w = image.shape[:2]
@@ -448,20 +448,16 @@ class Detector:
     def _robots(self, d, cls, edge, starts, pix, plane, scale, node, image) -> _Robots:
         cfg = self.cfg
         t0, t1 = starts[_BLUE], starts[_PINK]  # team colours, then id dots to the end
-        el, area = d[:, ELONGATION], d[:, AREA]
-        ok = (el[t0:t1] <= cfg.max_elongation) & ~edge[t0:t1]
-        if scale is not None:  # a centre dot's size at that place
-            ratio_all = area[t0:t1] / np.maximum(_CENTRE_AREA * scale[t0:t1] ** 2, 1e-9)
-            ok &= (ratio_all >= cfg.centre_area_range[0]) & (ratio_all <= cfg.centre_area_range[1])
-        ci = ok.nonzero()[0] + t0
-        di = (el[t1:] <= cfg.max_elongation).nonzero()[0] + t1
+        area = d[:, AREA]
+        # centres (with a camera: of a centre dot's size at that place) and id dots
+        ci, di, s, ratio = kernels().centres_and_dots(
+            d, edge, t0, t1, scale if scale is not None else _NO_SCALE, cfg.max_elongation,
+            _CENTRE_AREA, *cfg.centre_area_range)
         if len(ci) == 0 or len(di) < 3:
             return _NO_ROBOTS
         team = cls[ci] - _BLUE  # 0 blue, 1 yellow
         hp = self._team_plane[team]
         if scale is not None:
-            s = scale[ci]
-            ratio = ratio_all[ci - t0]
             zc = plane[hp, ci]
         else:  # the scale from the centre dot's own size
             s = np.sqrt(area[ci] / math.pi) / _R_CENTRE
@@ -508,20 +504,17 @@ class Detector:
             h, w = image.shape[:2]
             origin = np.conj(origin_px - complex((w - 1) / 2, (h - 1) / 2)) / s_all
             fit_scale = np.full(len(g), s_all)
-        keep = _strongest_apart(origin, np.where(ids >= 0, team * 16 + ids, -1), conf,
-                                cfg.duplicate_distance_m)
+        keep = kernels().strongest_apart(origin, np.where(ids >= 0, team * 16 + ids, -1),
+                                         conf, cfg.duplicate_distance_m)
         if len(keep) == 0:
             return _NO_ROBOTS
-        ci, hp, offset = ci[keep], hp[keep], offset[g[keep]]
-        if scale is not None:  # the origin's pixel: the centre's, moved by the fit offset
-            j = self._local_maps()[2].reshape(len(self._planes), -1, 2)[hp, node[ci]]
-            origin_px = pix[ci] + j[:, 0] * offset.real + j[:, 1] * offset.imag
-        else:
-            origin_px = origin_px[keep]
-        theta = np.angle(unit[keep])
-        return _Robots(team[keep], ids[keep], origin[keep], unit[keep],
-                       np.where(theta > -math.pi, theta, math.pi), np.minimum(conf[keep], 1.0),
-                       origin_px, self._planes_arr[hp], fit_scale[keep])
+        projected = scale is not None
+        table = kernels().robot_table(
+            keep, ci, hp, node if projected else _NO_INDEX, offset[g], pix,
+            self._local_maps()[2].reshape(len(self._planes), -1, 2) if projected else _NO_JAC,
+            unit, origin, conf, fit_scale, self._planes_arr,
+            _NO_PIXELS if projected else origin_px, projected)
+        return _Robots(team[keep], ids[keep], origin[keep], unit[keep], table)
 
     def _read_missing(self, image, colours, unit, origin, zc, hp, centre_px, s) -> np.ndarray:
         """Slot colours with the slots that had no dot read from the image at their pixel."""
@@ -579,23 +572,26 @@ class Detector:
 
 class _Robots(NamedTuple):
     """The robots of one frame, as arrays: team index, id, field position and heading (complex
-    x + iy and unit e^(i theta)), heading (rad), confidence, pattern-origin pixel (u + iv),
-    height and image scale (px per m)."""
+    x + iy and unit e^(i theta)), and their message rows (``vision.kernels.robot_table``:
+    x, y, theta, confidence, pattern-origin pixel u, v, height, image scale in px per m)."""
 
     team: np.ndarray
     ids: np.ndarray
     xy: np.ndarray
     unit: np.ndarray
-    theta: np.ndarray
-    conf: np.ndarray
-    pixel: np.ndarray
-    z: np.ndarray
-    scale: np.ndarray
+    table: np.ndarray
+
+    @property
+    def scale(self) -> np.ndarray:
+        return self.table[:, 7]
 
 
 _NO_ROBOTS = _Robots(np.zeros(0, int), np.zeros(0, int), np.zeros(0, complex),
-                     np.zeros(0, complex), np.zeros(0), np.zeros(0), np.zeros(0, complex),
-                     np.zeros(0), np.zeros(0))
+                     np.zeros(0, complex), np.zeros((0, 8)))
+_NO_INDEX = np.zeros(0, np.int64)
+_NO_SCALE = np.zeros(0)
+_NO_JAC = np.zeros((1, 1, 2), complex)
+_NO_PIXELS = np.zeros(0, complex)
 _NO_BLOBS = (EMPTY, np.zeros(0, np.int64), np.zeros(0, bool))
 
 
@@ -614,10 +610,7 @@ class _Found:
         """The messages, built in one pass over plain lists."""
         r = robots
         n = len(r.ids)
-        table = np.empty((n + (ball_xy is not None), 8))
-        for k, column in enumerate((r.xy.real, r.xy.imag, r.theta, r.conf, r.pixel.real,
-                                    r.pixel.imag, r.z, r.scale)):
-            table[:n, k] = column
+        table = r.table if ball_xy is None else np.concatenate([r.table, np.empty((1, 8))])
         teams = [TEAMS[t] for t in r.team.tolist()]
         ids = r.ids.tolist()
         msgs = tuple(DetectedRobot(team=t, robot_id=i, x_m=x, y_m=y, theta_rad=th, confidence=c,
@@ -634,32 +627,6 @@ class _Found:
             keys.append(("ball",))
             table[n, [4, 5, 7]] = ball_px[0].real, ball_px[0].imag, ball_scale[0]
         return _Found(msgs, balls, keys, table[:, [4, 5, 7]])
-
-
-def _strongest_apart(xy: np.ndarray, identity: np.ndarray, conf: np.ndarray,
-                     distance_m: float) -> np.ndarray:
-    """Indices of the candidates (positions complex x + iy) kept, best first: a candidate with
-    a valid identity (>= 0) is dropped when a better one kept has the same identity or lies
-    within ``distance_m``."""
-    cand = (identity >= 0).nonzero()[0]
-    cand = cand[(-conf[cand]).argsort(kind="stable")]
-    p = xy[cand]
-    clash = (np.abs(p[:, None] - p) < distance_m) | (identity[cand, None] == identity[cand])
-    np.fill_diagonal(clash, False)
-    if not clash.any():
-        return cand
-    blocked = np.zeros(len(cand), bool)
-    kept = []
-    for a in range(len(cand)):  # greedy, best first; only where some pair clashes
-        if not blocked[a]:
-            kept.append(a)
-            blocked |= clash[a]
-    return cand[kept]
-
-
-def _on_border(d: np.ndarray, w: int, h: int) -> np.ndarray:
-    """Which blobs (rows of ``Blobs.data``) touch the border of a w x h image."""
-    return ((d[:, X0:Y0 + 1] <= 0) | (d[:, X1:Y1 + 1] >= (w - 1, h - 1))).any(axis=1)
 
 
 # --- tracks ---------------------------------------------------------------------------------

@@ -409,3 +409,185 @@ def window_blobs(d, cls, windows, rows, width, height):
                          or out[j, 7] >= height - 1)
             q += 1
     return res, res_label, border
+
+
+_PLANES = types.Tuple((types.Array(types.complex128, 2, "C"), types.Array(types.int64, 1, "C"),
+                       types.Array(types.float64, 1, "C")))
+
+
+@njit(_PLANES(_F8_2, _F8_2, types.complex128, _F8_1, _F8_1, _I8_1, _I8_1, _F8_2), **_JIT)
+def blob_planes(uv, xy, origin, plane_ratio, grid_inv, cls, class_plane, scales):
+    """Every blob on every plane, its node of the detector's 33 x 25 grids and its image scale
+    (``vision.detector.Detector._interpret``, camera mode).
+
+    ``xy`` (N, 2): the blobs' pixels ``uv`` (N, 2) projected on the lowest plane (NaN: a ray
+    that misses it, put far off at 1e6); blob i on plane k is ``origin + (xy_i - origin) *
+    plane_ratio[k]`` (along its ray). Its node: the grid node nearest its pixel (``grid_inv``:
+    nodes per pixel along u and v); its scale: ``scales[class_plane[cls[i]], node]``.
+    """
+    n, p = uv.shape[0], plane_ratio.shape[0]
+    plane = np.empty((p, n), np.complex128)
+    node = np.empty(n, np.int64)
+    scale = np.empty(n, np.float64)
+    for i in range(n):
+        x, y = xy[i, 0], xy[i, 1]
+        z = complex(x if x == x else 1e6, y if y == y else 1e6) - origin
+        for k in range(p):
+            plane[k, i] = origin + z * complex(plane_ratio[k], 0.0)
+        gu = int(min(max(uv[i, 0] * grid_inv[0] + 0.5, 0.0), 32.0))
+        gv = int(min(max(uv[i, 1] * grid_inv[1] + 0.5, 0.0), 24.0))
+        node[i] = gu + 33 * gv
+        scale[i] = scales[class_plane[cls[i]], node[i]]
+    return plane, node, scale
+
+
+@njit(types.Array(types.boolean, 1, "C")(_F8_2, _f8, _f8), **_JIT)
+def on_border(d, width, height):
+    """Which blobs (rows of ``Blobs.data``) touch the border of a ``width`` x ``height``
+    image."""
+    out = np.empty(d.shape[0], np.bool_)
+    for i in range(d.shape[0]):
+        out[i] = (d[i, 4] <= 0 or d[i, 5] <= 0 or d[i, 6] >= width - 1
+                  or d[i, 7] >= height - 1)
+    return out
+
+
+@njit(types.Array(types.float64, 2, "C")(_F8_2, _f8, _f8, _f8, _f8, _F8_2, _F8_1, _f8), **_JIT)
+def ssl_image_to_field(uv, focal_length, ppx, ppy, distortion, rotation, origin, height_m):
+    """``core.camera.SslCamera.image_to_field`` of pixels ``uv`` (N, 2) on one plane, pixel by
+    pixel (the same arithmetic; NaN where the ray does not reach the plane): for the ~100
+    blobs of a frame the numpy form's dozen whole-array calls cost more than their work."""
+    n = uv.shape[0]
+    out = np.empty((n, 2), np.float64)
+    for i in range(n):
+        x = (uv[i, 0] - ppx) / focal_length
+        y = (uv[i, 1] - ppy) / focal_length
+        c = 1.0 + distortion * (x * x + y * y)
+        x, y = x * c, y * c
+        rz = x * rotation[0, 2] + y * rotation[1, 2] + rotation[2, 2]
+        s = (height_m - origin[2]) / rz if rz != 0.0 else math.nan
+        if not s > 0:
+            out[i, 0] = out[i, 1] = math.nan
+            continue
+        out[i, 0] = origin[0] + s * (x * rotation[0, 0] + y * rotation[1, 0] + rotation[2, 0])
+        out[i, 1] = origin[1] + s * (x * rotation[0, 1] + y * rotation[1, 1] + rotation[2, 1])
+    return out
+
+
+_COLOUR_AT = types.Tuple((types.Array(types.float32, 2, "C"), types.Array(types.boolean, 1, "C")))
+
+
+@njit(_COLOUR_AT(_array(types.uint8, 3), _F8_2, _array(types.float32, 3), _I8_1, _I8_1),
+      **_JIT)
+def colour_at(image, px, gains, tile_row, tile_col):
+    """``vision.detector.Detector._colour_at``: the 3 x 3 mean BGR (float32) around the
+    nearest pixel of each of ``px`` (N, 2, finite; clamped one pixel inside the image) times
+    its lighting tile's ``gains`` (``tile_row`` of every image row, ``tile_col`` of every
+    column), and which of ``px`` lie at least one pixel inside."""
+    h, w = image.shape[0], image.shape[1]
+    n = px.shape[0]
+    out = np.empty((n, 3), np.float32)
+    ok = np.empty(n, np.bool_)
+    nine = np.float32(9.0)
+    for i in range(n):
+        x, y = px[i, 0], px[i, 1]
+        ok[i] = x >= 1 and x <= w - 2 and y >= 1 and y <= h - 2
+        u = int(min(max(np.rint(x), 1.0), w - 2.0))
+        v = int(min(max(np.rint(y), 1.0), h - 2.0))
+        for c in range(3):
+            total = 0
+            for dv in range(-1, 2):
+                for du in range(-1, 2):
+                    total += image[v + dv, u + du, c]
+            out[i, c] = np.float32(total) / nine * gains[tile_row[v], tile_col[u], c]
+    return out, ok
+
+
+@njit(types.Array(types.int64, 1, "C")(_C16_1, _I8_1, _F8_1, _f8), **_JIT)
+def strongest_apart(xy, identity, conf, distance_m):
+    """Indices of the candidates (positions complex x + iy) kept, best first: a candidate with
+    a valid identity (>= 0) is dropped when a better one kept has the same identity or lies
+    within ``distance_m`` (greedy, by falling confidence; equal ones in index order)."""
+    cand = np.flatnonzero(identity >= 0)
+    cand = cand[np.argsort(-conf[cand], kind="mergesort")]
+    kept = np.empty(len(cand), np.int64)
+    n = 0
+    for a in cand:
+        for j in range(n):
+            b = kept[j]
+            if abs(xy[a] - xy[b]) < distance_m or identity[a] == identity[b]:
+                break
+        else:
+            kept[n] = a
+            n += 1
+    return kept[:n].copy()
+
+
+@njit(types.Array(types.float64, 2, "C")(
+    _I8_1, _I8_1, _I8_1, _I8_1, _C16_1, _C16_1, _array(types.complex128, 3), _C16_1, _C16_1,
+    _F8_1, _F8_1, _F8_1, _C16_1, types.boolean), **_JIT)
+def robot_table(keep, ci, hp, node, offset, pix, jac, unit, origin, conf, fit_scale, planes,
+                origin_px, projected):
+    """The rows (x, y, theta, confidence, pixel u, v, height, scale) of the robots kept
+    (``keep`` indexes the fitted candidates: centre blob ``ci``, plane ``hp``, heading
+    ``unit``, position ``origin``, fit ``offset`` from the centre, ``conf``, ``fit_scale``).
+
+    The pattern origin's pixel: with a camera (``projected``) the centre's pixel ``pix`` moved
+    by the offset along the local derivatives ``jac[plane, node of the centre]`` (pixels per m
+    along field x and y); in pixel mode ``origin_px`` as given. Headings in (-pi, pi].
+    """
+    out = np.empty((keep.shape[0], 8), np.float64)
+    for r in range(keep.shape[0]):
+        k = keep[r]
+        c, h = ci[k], hp[k]
+        if projected:
+            off = offset[k]
+            j = jac[h, node[c]]
+            px = pix[c] + j[0] * complex(off.real, 0.0) + j[1] * complex(off.imag, 0.0)
+        else:
+            px = origin_px[k]
+        theta = math.atan2(unit[k].imag, unit[k].real)
+        out[r, 0], out[r, 1] = origin[k].real, origin[k].imag
+        out[r, 2] = theta if theta > -math.pi else math.pi
+        out[r, 3] = min(conf[k], 1.0)
+        out[r, 4], out[r, 5] = px.real, px.imag
+        out[r, 6], out[r, 7] = planes[h], fit_scale[k]
+    return out
+
+
+_CENTRES = types.Tuple((types.Array(types.int64, 1, "C"), types.Array(types.int64, 1, "C"),
+                        types.Array(types.float64, 1, "C"), types.Array(types.float64, 1, "C")))
+
+
+@njit(_CENTRES(_F8_2, _B1_1, _i8, _i8, _F8_1, _f8, _f8, _f8, _f8), **_JIT)
+def centres_and_dots(d, edge, t0, t1, scale, max_elongation, centre_area_m2, area_lo,
+                     area_hi):
+    """The pattern-centre candidates among the team-colour blobs (rows ``t0:t1`` of ``d``,
+    ``Blobs.data``) and the id-dot candidates (rows ``t1:``): their rows, and per centre its
+    image ``scale`` and area ratio to a centre dot's there.
+
+    A centre is not cut by the border, not too elongated and, where ``scale`` is given (camera
+    mode; empty in pixel mode: scale and ratio 0), of ``area_lo``..``area_hi`` times a centre
+    dot's area ``centre_area_m2`` at its scale; a dot only not too elongated."""
+    ci = np.empty(t1 - t0, np.int64)
+    s = np.zeros(t1 - t0, np.float64)
+    ratio = np.zeros(t1 - t0, np.float64)
+    n = 0
+    sized = scale.shape[0] > 0
+    for i in range(t0, t1):
+        if not d[i, 3] <= max_elongation or edge[i]:
+            continue
+        if sized:
+            r = d[i, 2] / max(centre_area_m2 * (scale[i] * scale[i]), 1e-9)
+            if not (r >= area_lo and r <= area_hi):
+                continue
+            ratio[n], s[n] = r, scale[i]
+        ci[n] = i
+        n += 1
+    di = np.empty(d.shape[0] - t1, np.int64)
+    m = 0
+    for i in range(t1, d.shape[0]):
+        if d[i, 3] <= max_elongation:
+            di[m] = i
+            m += 1
+    return ci[:n].copy(), di[:m].copy(), s[:n].copy(), ratio[:n].copy()

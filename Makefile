@@ -17,14 +17,19 @@ $(STAMP): pyproject.toml constraints.txt
 	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/python -m pip install --quiet --upgrade pip
 	$(VENV)/bin/python -m pip install --quiet -c constraints.txt -e '.[dev]'
+	$(VENV)/bin/python -m host.kernels
 	touch $(STAMP)
 
 run: $(STAMP)
 	$(VENV)/bin/smallsize match $(RUN_ARGS) --camera-path $(CAMERA_PATH)
 
+# The suite on every core (pytest-xdist): the 2-minute games overlap the rest, the wall-clock
+# stacks (marked `alone`) run with nothing beside them (docs/testing.md). TEST_JOBS=0: one process.
+TEST_JOBS ?= auto
+
 test: $(STAMP) chromium
 	$(VENV)/bin/ruff check .
-	$(VENV)/bin/python -m pytest
+	$(VENV)/bin/python -m pytest -n $(TEST_JOBS) --dist loadfile --no-loadscope-reorder
 
 # The browser tests drive Debian's Chromium (Playwright cannot download a browser of its own here).
 chromium:

@@ -45,8 +45,11 @@ class PlayConfig(Section, kw_only=True):
     ``defenders``: how many field players defend (−1: from the team size, 1 to 3).
     ``stop_distance_m``: where robots wait from the ball while the rules keep them 0.5 m away
     (the planner enforces the rule; this keeps them out of its way). ``shot_clearance_m``: a shot
-    line closer than this to a robot is blocked. ``ball_decel_mps2``: the rolling ball's
-    deceleration used to predict it (the field's carpet).
+    line closer than this to a robot is blocked. ``min_shot_angle_rad``: the least angle the goal
+    mouth spans from the ball for a shot (from a narrower angle, near the goal line beside the
+    goal, a shot misses or goes out: the ball is passed, or crossed at ``cross_speed_mps`` at
+    most to ``cross_gap_m`` in front of the opponent's defense area). ``ball_decel_mps2``: the
+    rolling ball's deceleration used to predict it (the field's carpet).
     """
 
     shot_speed_mps: Speed = 6.0
@@ -57,6 +60,9 @@ class PlayConfig(Section, kw_only=True):
     max_shot_distance_m: Positive = 7.0
     chip_blocker_within_m: Positive = 1.2
     shot_clearance_m: NonNegative = 0.04
+    min_shot_angle_rad: Annotated[float, Meta(ge=0.0, lt=math.pi)] = 0.15
+    cross_speed_mps: Speed = 2.5
+    cross_gap_m: NonNegative = 0.4
     defenders: Annotated[int, Meta(ge=-1, le=3)] = -1
     keeper_depth_m: Positive = 0.15
     defender_gap_m: NonNegative = 0.12
@@ -361,8 +367,9 @@ class Play:
                            chip=chip, motion=self.motion)
 
     def _kick_choice(self, rid: int, seen: _Seen, phase: Phase):
-        """(target, speed, chip): the open goal if the line is clear and in range, else a pass to
-        a free supporter further up, else a chip over the nearest blocker or a shot anyway."""
+        """(target, speed, chip): the open goal if the line is clear and in range and the mouth
+        not too narrow, else a pass to a free supporter further up, else a cross from beside the
+        goal, else a chip over the nearest blocker or a shot anyway."""
         cfg = self.cfg
         ball = seen.ball
         attack = -phase.own_side
@@ -376,16 +383,35 @@ class Play:
             if clear >= cfg.shot_clearance_m:
                 return target, cfg.kickoff_speed_mps, False
             return target, cfg.chip_speed_mps, True      # over the robots in front
-        if clear >= cfg.shot_clearance_m and dist <= cfg.max_shot_distance_m:
+        penalty = phase.situation is Situation.PENALTY
+        wide = not penalty and self._mouth_angle(ball, attack) < cfg.min_shot_angle_rad
+        if clear >= cfg.shot_clearance_m and dist <= cfg.max_shot_distance_m and not wide:
             return target, cfg.shot_speed_mps, False
-        if phase.situation is not Situation.PENALTY:
+        if not penalty:
             mate = self._pass_target(rid, seen, attack, blockers)
             if mate is not None:
                 return mate, cfg.pass_speed_mps, False
+        if wide:
+            return self._cross(ball, attack)
         near = self._nearest_on_line(ball, target, blockers)
         if near is not None and near < cfg.chip_blocker_within_m and dist > 2.0:
             return target, cfg.chip_speed_mps, True
         return target, cfg.shot_speed_mps, False
+
+    def _mouth_angle(self, ball, attack: int) -> float:
+        """The angle (rad) the opponent's goal mouth spans seen from the ball."""
+        g = self.geometry
+        dx = abs(attack * g.half_length_m - float(ball[0]))
+        half = g.goal_width_m / 2
+        return abs(math.atan2(half - float(ball[1]), dx) - math.atan2(-half - float(ball[1]), dx))
+
+    def _cross(self, ball, attack: int):
+        """(target, speed, chip) of a ball rolled from beside the goal to ``cross_gap_m`` in
+        front of the opponent's defense area, at the speed that stops it there."""
+        cfg, g = self.cfg, self.geometry
+        spot = np.array([attack * (g.half_length_m - g.defense_depth_m - cfg.cross_gap_m), 0.0])
+        need = math.sqrt(2.0 * cfg.ball_decel_mps2 * math.dist(ball, spot))
+        return spot, min(max(need, 1.0), cfg.cross_speed_mps), False
 
     def _best_goal_point(self, ball, attack: int, blockers: np.ndarray,
                          previous=None) -> tuple[np.ndarray, float]:

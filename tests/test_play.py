@@ -150,6 +150,35 @@ def test_the_field_is_the_one_given_not_the_rule_books():
         assert abs(a.x_m) <= small.half_length_m and abs(a.y_m) <= small.half_width_m + 0.2
 
 
+def test_beside_the_goal_the_attacker_crosses_slowly_in_front_of_the_area_not_shoots():
+    """From near the goal line beside the goal the mouth is too narrow to hit: the ball is rolled
+    in front of the defense area (where it stops); from in front of the goal it is shot."""
+    cfg = PlayConfig()
+    spot = np.array([G.half_length_m - G.defense_depth_m - cfg.cross_gap_m, 0.0])
+    for ball, crossed in (((4.3, -1.8), True), ((2.5, 0.4), False)):
+        p = play()
+        ours = [(-3.0, 0.5 * k - 1.2) for k in IDS]
+        lining_up = p.tick(0, world(ball=ball, ours=ours), state(RefCommand.FORCE_START, 1))
+        attacker = next(rid for rid, role in p.roles.items() if role == "attacker")
+        heading = lining_up[attacker].theta_rad
+        to_spot = math.atan2(*(spot - ball)[::-1])
+        assert (abs(math.remainder(heading - to_spot, math.tau)) < 0.05) == crossed, heading
+        d = np.array([math.cos(heading), math.sin(heading)])
+        ours[attacker] = tuple(np.asarray(ball) - d * 0.1)   # behind the ball, facing the aim
+        robots = [RobotState(team="blue", robot_id=k, x_m=x, y_m=y,
+                             theta_rad=heading if k == attacker else 0.0)
+                  for k, (x, y) in enumerate(ours)]
+        w = WorldState(t_ns=S, robots=tuple(robots), ball=BallState(x_m=ball[0], y_m=ball[1]))
+        a = p.tick(S, w, state(RefCommand.FORCE_START, 1))[attacker]
+        assert a.kick_speed_mps > 0, a                      # pushing through, kicker armed
+        if crossed:
+            assert a.kick_speed_mps <= cfg.cross_speed_mps
+            assert a.kick_speed_mps ** 2 / (2 * cfg.ball_decel_mps2) \
+                <= np.hypot(*(spot - ball)) + 0.5           # it stops near the spot
+        else:
+            assert a.kick_speed_mps == cfg.shot_speed_mps
+
+
 def test_roles_stay_put_when_the_ball_jitters():
     p = play()
     rng = np.random.default_rng(3)

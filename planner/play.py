@@ -134,7 +134,9 @@ class Play:
                                heading_tol_rad=cfg.kick_heading_tol_rad,
                                push_speed_mps=cfg.kick_push_speed_mps)
         self._inset = self.body.radius_m + 0.02      # targets keep the body on the field
-        self._ball_inset = 0.0    # at the ball, the centre on the field (half the body may be off)
+        # at the ball, the centre half a radius inside the lines (half the body may be over):
+        # a robot pressed at a line by another is pushed a radius and a half before it is off
+        self._ball_inset = self.body.radius_m / 2
         self.tracker = GameTracker(team, cfg.in_play_distance_m, cfg.kickoff_timeout_s,
                                    cfg.free_kick_timeout_s)
         self.mem = _Memory()
@@ -591,11 +593,11 @@ class Play:
 
     def _inside(self, rid: int, a: Action, ball) -> Action:
         """Keep every target's robot body on the field, the ball's robots (kicking too) with
-        their centre on it (parked robots and the placer excepted), and have the planner keep
-        every robot on the field (``keep_on_field``) but the parked ones and a placer while the
-        ball lies off the field or at a line (it fetches the ball from wherever it is): a robot
-        wholly off the field while the ball is in play is a foul, and collisions and overshoot
-        need the margin."""
+        their centre half a radius inside it (parked robots and the placer excepted), and have
+        the planner keep every robot on the field (``keep_on_field``) but the parked ones and a
+        placer while the ball lies off the field or at a line (it fetches the ball from wherever
+        it is): a robot wholly off the field while the ball is in play is a foul, and
+        collisions, pushes and overshoot need the margin."""
         role = self.roles.get(rid)
         if role == "parked" or (role == "placer" and not skills.inside_field(
                 ball[0], ball[1], self.geometry, self.body.radius_m)):

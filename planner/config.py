@@ -94,14 +94,16 @@ class AvoidConfig(Section):
     (``core.patterns.ROBOT_RADIUS_M``, ``RobotConfig``'s default). A robot whose goal asks to
     keep on the field (``MotionGoal.keep_on_field``) keeps its centre within
     ``field_overhang_m`` of the field lines (0: on the field, half the body may be over; the
-    referee rules a robot off the field once its body is wholly beyond a line).
+    referee rules a robot off the field once its body is wholly beyond a line). Robots keep
+    their body ``defense_margin_m`` off a defense area they must not enter (the referee calls
+    an entry at 2 cm inside: the 7 cm between are for contact and tracking error).
     """
 
     margin_m: NonNegative = 0.03
     margin_growth_mps: NonNegative = 0.05
     boundary_margin_m: NonNegative = 0.05
     field_overhang_m: NonNegative = 0.0
-    defense_margin_m: NonNegative = 0.02
+    defense_margin_m: NonNegative = 0.05
     goal_margin_m: NonNegative = 0.02
     horizon_s: Positive = 1.5
     static_horizon_s: Positive = 4.5

@@ -148,7 +148,8 @@ class WheelLayout:
         return saturate(self._last_dim(body_vel, 3, "body_vel"), self._jac, self._max)
 
 
-_HUGE = 1e150  # body velocities are scaled down to this first, so J·v cannot overflow
+#: Body velocities above this are scaled down to it first, so J·v cannot overflow
+HUGE_BODY_VEL = 1e150
 
 
 def saturate(body_vel, jacobian, max_wheel_speed_radps) -> np.ndarray:
@@ -161,10 +162,15 @@ def saturate(body_vel, jacobian, max_wheel_speed_radps) -> np.ndarray:
     """
     v = np.asarray(body_vel, dtype=float)
     big = np.abs(v).max(axis=-1, keepdims=True)
-    if (big > _HUGE).any():
-        v = v * (_HUGE / np.maximum(big, _HUGE))
+    if (big > HUGE_BODY_VEL).any():
+        v = v * (HUGE_BODY_VEL / np.maximum(big, HUGE_BODY_VEL))
     jac = np.asarray(jacobian, dtype=float)
-    wheels = v @ jac.T if jac.ndim == 2 else np.einsum("...ij,...j->...i", jac, v)
+    if jac.ndim == 2:
+        wheels = v @ jac.T
+    else:
+        # per robot, summed in this order (``planner.kernels.robot_commands`` does the same)
+        vb = v[..., None, :]
+        wheels = jac[..., 0] * vb[..., 0] + jac[..., 1] * vb[..., 1] + jac[..., 2] * vb[..., 2]
     peak = np.abs(wheels).max(axis=-1)
     limit = np.asarray(max_wheel_speed_radps, dtype=float)
     with np.errstate(divide="ignore"):

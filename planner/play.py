@@ -6,10 +6,11 @@ hysteresis) that gets behind the ball and kicks it at the open part of the goal,
 supporter when the shot is blocked, or chips over a blocker close in front; defenders on the
 ball's line to our goal just outside our defense area; supporters spread over the attacking half.
 Every referee situation has its own placement (``planner.game``): kick-off and penalty positions,
-free kicks taken and defended, ball placement by our team with the dribbler, STOP distances,
-timeouts, HALT; robots beyond the referee's ``max_allowed_bots`` (a yellow card) leave the field
-at the half-way line. After a restart the robot that took it keeps off the ball until another
-robot has touched it (the double-touch rule).
+free kicks taken and defended, ball placement by our team with the dribbler, STOP distances;
+HALT and timeouts brake every robot where it is; robots beyond the referee's ``max_allowed_bots``
+(a yellow card) leave the field at the half-way line, over the nearer touch line. After a restart
+the robot that took it keeps off the ball until another robot has touched it (the double-touch
+rule).
 
 Pure: ``Play.tick(t_ns, world, game, geometry)``; the field is whatever geometry the stack was
 given. ``planner/play_node.py`` puts it on the bus.
@@ -87,6 +88,8 @@ class PlayConfig(Section, kw_only=True):
 
 #: The kick target kept unless another is this much clearer (m).
 TARGET_HYSTERESIS_M = 0.05
+#: A penalty's kicker starts its kick once slower than this (m/s).
+SETTLED_MPS = 0.2
 _OUR_RESTARTS = (Situation.KICKOFF_PREP, Situation.KICKOFF, Situation.FREE_KICK,
                  Situation.PENALTY_PREP, Situation.PENALTY)
 
@@ -101,6 +104,7 @@ class _Memory:
     last_situation: Situation | None = None
     last_ours: bool | None = None
     ball: tuple[float, float] | None = None
+    park_sides: dict[int, int] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -165,16 +169,20 @@ class Play:
         self._double_touch(phase, seen)
         if not seen.ours:
             return {}
-        if phase.situation is Situation.HALT:
-            self.roles = dict.fromkeys(seen.ours, "halt")
+        if phase.situation in (Situation.HALT, Situation.TIMEOUT):
+            # a timeout too: people handle the robots, which must stay where they are put
+            self.roles = dict.fromkeys(seen.ours, phase.situation.value)
             return {rid: Action(r.x_m, r.y_m, r.theta_rad, stop=True)
                     for rid, r in seen.ours.items()}
         keeper = phase.keeper if phase.keeper in seen.ours else None
         players, parked = self._on_field(seen, keeper, phase)
         out: dict[int, Action] = {}
         self.roles = {}
+        # each leaves over the touch line it was nearest when sent off, and keeps to it
+        sides = self.mem.park_sides = {rid: self.mem.park_sides.get(
+            rid, 1 if seen.ours[rid].y_m > 0 else -1) for rid in parked}
         for k, rid in enumerate(parked):
-            out[rid] = self._park(k, phase.own_side)
+            out[rid] = self._park(k, phase.own_side, sides[rid])
             self.roles[rid] = "parked"
         out.update(self._players(players, seen, phase))
         if keeper is not None:                 # after the players: a keeper's clearance at our
@@ -248,7 +256,7 @@ class Play:
         ours = bool(phase.ours)
         if s is Situation.PLACEMENT and ours and phase.designated is not None:
             return self._placement(players, seen, phase)
-        if s in (Situation.STOP, Situation.TIMEOUT, Situation.PLACEMENT) or (
+        if s in (Situation.STOP, Situation.PLACEMENT) or (
                 s is Situation.FREE_KICK and not ours):
             return self._formation(players, seen, phase, attacker_action=self._wait_at_ball)
         if s in (Situation.KICKOFF_PREP, Situation.KICKOFF):
@@ -349,6 +357,8 @@ class Play:
             if not (heading_away and math.dist(xy, ball) < 0.3):
                 return skills.receive(xy, ball, seen.ball_vel, body, self.motion)
         target, kick_speed, chip = self._kick_choice(rid, seen, phase)
+        if phase.situation is Situation.PENALTY:   # the ball lies still until the kick: its
+            seen = replace(seen, ball_vel=np.zeros(2))  # tracked speed is noise then
         return self._kick(xy, r.theta_rad, seen, target, kick_speed, chip, mem)
 
     def _kick(self, xy, theta, seen: _Seen, target, speed, chip, mem: SkillMemory) -> Action:
@@ -526,7 +536,7 @@ class Play:
 
     def _penalty(self, players: list[int], seen: _Seen, phase: Phase) -> dict[int, Action]:
         """Penalty: our kicker lines up behind the ball and shoots after the start; everyone
-        else stands 1 m behind the ball (on the kicker's side of it)."""
+        else stands over 1 m behind the ball (on the kicker's side of it), until it is in play."""
         g, body = self.geometry, self.body
         ours = bool(phase.ours)
         out: dict[int, Action] = {}
@@ -534,40 +544,49 @@ class Play:
         if ours:
             kicker = self._choose_attacker(players, seen, phase)
             rest = [rid for rid in players if rid != kicker]
-            if phase.situation is Situation.PENALTY_PREP:
+            r, mem = seen.ours[kicker], self._memory(kicker)
+            # lined up and at rest before it kicks: a kicker still sliding when it pushes through
+            # loses the line and nudges the ball, which it may then not touch again
+            settling = not mem.pushing and math.hypot(r.vx_mps, r.vy_mps) > SETTLED_MPS
+            if phase.situation is Situation.PENALTY_PREP or settling:
                 attack = -phase.own_side
                 goal = np.array([attack * g.half_length_m, 0.0])
                 d = skills.unit(goal - seen.ball)
                 p = seen.ball - d * (body.contact_m + self.tune.gap_m)
-                self._memory(kicker).pushing = False
+                mem.pushing = False
                 out[kicker] = skills.go_to(p[0], p[1], skills.heading_of(d))
             else:
                 out[kicker] = self._attack(kicker, seen, phase)
             self.roles[kicker] = "attacker"
         # "behind the ball" is away from the goal being attacked
-        toward = -phase.own_side if ours else phase.own_side
-        x = seen.ball[0] - toward * (1.0 + body.radius_m + 0.1)
-        lim = g.half_length_m - body.radius_m - 0.1
-        x = float(np.clip(x, -lim, lim))
-        n = len(rest)
-        for k, rid in enumerate(rest):
-            y = (k - (n - 1) / 2) * 0.5
+        behind = phase.own_side if ours else -phase.own_side
+        others = max(len(seen.opponents) - 2, 0)      # their kicker and keeper stand elsewhere
+        spots = roles.penalty_line_spots(seen.ball, g, behind, len(rest), body.radius_m, ours,
+                                         others)
+        assigned = roles.assign({rid: (seen.ours[rid].x_m, seen.ours[rid].y_m) for rid in rest},
+                                spots, self.mem.spots, self.cfg.spot_hysteresis_m)
+        self.mem.spots = assigned
+        for rid, k in assigned.items():
+            x, y = spots[k]
             out[rid] = skills.go_to(x, y, skills.face((x, y), seen.ball))
             self.roles[rid] = "supporter"
         return out
 
     def _keeper(self, seen: _Seen, phase: Phase) -> Action:
         """Between the ball and our goal; clears a slow ball out of our defense area (chip
-        toward the other half); on the goal line before their penalty is taken."""
+        toward the other half); touching our goal line until their penalty is kicked (the
+        rules' place for the keeper then)."""
         cfg, g, body = self.cfg, self.geometry, self.body
         rid = phase.keeper
         r = seen.ours[rid]
         xy = np.array([r.x_m, r.y_m])
         mem = self._memory(rid)
         ball = seen.ball
-        if phase.situation is Situation.PENALTY_PREP and not phase.ours:
-            x = phase.own_side * (g.half_length_m - body.radius_m - 0.02)
-            return skills.go_to(x, 0.0, skills.face((x, 0.0), ball))
+        if phase.situation in (Situation.PENALTY_PREP, Situation.PENALTY) and not phase.ours:
+            x = phase.own_side * (g.half_length_m - body.radius_m + 0.03)   # its back on the line
+            half_mouth = g.goal_width_m / 2 - body.radius_m
+            y = float(np.clip(ball[1], -half_mouth, half_mouth))
+            return skills.go_to(x, y, skills.face((x, y), ball), avoid_ball=False)
         running = phase.situation is Situation.RUNNING or (
             phase.ours and phase.situation is Situation.FREE_KICK)
         slow = math.hypot(*seen.ball_vel) < 0.8
@@ -584,11 +603,12 @@ class Play:
         return skills.keep_goal(xy, ball, seen.ball_vel, g, phase.own_side, body,
                                 cfg.keeper_depth_m)
 
-    def _park(self, k: int, own_side: int) -> Action:
-        """Leave the field: stand outside the touch line next to the half-way line."""
+    def _park(self, k: int, own_side: int, touch_side: int) -> Action:
+        """Leave the field: stand outside the touch line (at ``touch_side`` y) next to the
+        half-way line."""
         g = self.geometry
         x = own_side * (0.3 + 0.3 * k)
-        y = -(g.half_width_m + min(g.boundary_m / 2, 0.15))
+        y = touch_side * (g.half_width_m + min(g.boundary_m / 2, 0.15))
         return skills.go_to(x, y, 0.0)
 
     def _inside(self, rid: int, a: Action, ball) -> Action:

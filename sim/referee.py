@@ -266,9 +266,7 @@ class GameReferee:
         info = self.teams[team]
         info.fouls += 1
         if self.cfg.fouls_per_yellow and info.fouls % self.cfg.fouls_per_yellow == 0:
-            info.yellow_cards += 1
-            info.card_ends_ns.append(t_ns + round(self.cfg.yellow_card_s * NS_PER_S))
-            self.counts["yellow_cards"] += 1
+            self.yellow_card(team, t_ns)
         other = _other(team)
         if penalty:
             spot = self.penalty_mark(other)
@@ -276,6 +274,16 @@ class GameReferee:
         else:
             self._stop_then(Restart("free_kick", other, self.legal_spot(*ball)), t_ns,
                             f"{why} ({team})")
+
+    def yellow_card(self, team: Team, t_ns: int) -> None:
+        """A yellow card for ``team`` (its fouls, or an operator's): one robot fewer allowed for
+        ``yellow_card_s``."""
+        info = self.teams[team]
+        info.yellow_cards += 1
+        info.card_ends_ns.append(t_ns + round(self.cfg.yellow_card_s * NS_PER_S))
+        self.counts["yellow_cards"] += 1
+        self.events.append((t_ns, f"yellow card for {team}"))
+        self._changed = True
 
     def penalty_mark(self, attacking: Team) -> tuple[float, float]:
         """Where a penalty of ``attacking`` is taken: 2/3 of the field length from the goal it
@@ -514,7 +522,8 @@ class GameReferee:
 
     def _ready(self, truth: SimTruth, ball) -> bool:
         """Kick-off: everyone in their own half, only the kicker inside the centre circle;
-        penalty: everyone but the kicker and the defending keeper 1 m behind the ball."""
+        penalty: everyone but the kicker and the defending keeper (their whole bodies) 1 m behind
+        the ball."""
         restart = self._restart
         if restart is None:
             return True
@@ -533,7 +542,7 @@ class GameReferee:
             attack = -self.side_of(team)                  # direction of the attacked goal
             defending_keeper = (_other(team), self.keepers[_other(team)])
             near = [r for r in truth.robots if (r.team, r.robot_id) != defending_keeper
-                    and (r.x_m - ball[0]) * attack > -1.0]
+                    and (r.x_m - ball[0]) * attack + self.r > -1.0]     # the whole body
             return len(near) <= 1 and all(r.team == team for r in near)
         return True
 

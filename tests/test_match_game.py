@@ -440,9 +440,10 @@ def test_blue_against_yellow_both_score_and_neither_wins_every_seed(self_play):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="measured 17 Dec evening with the planner's field keep-in: one robot "
-                          "off the field (seed 1) and one defense-area entry in each of seeds "
-                          "0/1/2 (docs/planner.md, 'Keeping to the field')")
+@pytest.mark.xfail(reason="measured 17 Dec late evening (field keep-in, no shot from a narrow "
+                          "mouth, 5 cm defense margin): one defense-area entry (seed 0), one "
+                          "robot off the field (seed 1); 2 to 6 fouls per three-seed run over "
+                          "four runs (docs/match.md, 'Whole games after the field keep-in')")
 def test_blue_against_yellow_no_robot_leaves_the_field_and_no_area_or_double_touch_foul(
         self_play):
     for seed, report in zip(SEEDS, self_play, strict=True):

@@ -131,23 +131,31 @@ def find_bits_blobs(bits: np.ndarray, class_bits, shared, class_of: np.ndarray,
             labels.append(np.full(len(found), k, np.int64))
     found, _ = cv2.findContours(_mask(bits, shared_bits, out), cv2.RETR_EXTERNAL,
                                 cv2.CHAIN_APPROX_NONE)
-    vertices = [np.frombuffer(b"".join(contours), np.int32)]
-    lengths = [np.fromiter(map(len, contours), np.int64, len(contours))]
+    # one vertex buffer: the contours traced alone, then the shared outlines
+    every = contours + list(found)
+    all_xy = np.frombuffer(b"".join(every), np.int32)
+    all_n = np.fromiter(map(len, every), np.int64, len(every))
+    n_alone = len(contours)
+    alone_xy = all_xy[:2 * sum(map(len, contours))]
+    vertices, lengths = [alone_xy], [all_n[:n_alone]]
     if found:
-        n_pts = np.fromiter(map(len, found), np.int64, len(found))
-        xy = np.frombuffer(b"".join(found), np.int32)
+        xy, n_pts = all_xy[len(alone_xy):], all_n[n_alone:]
         lo = kernels().outline_class(xy, n_pts, bits.ravel(), bits.shape[1], class_of)
         pure = lo >= 0
+        if pure.all():  # the usual frame: the moments of the one buffer, grouped by class
+            data, label = kernels().blobs_by_class(
+                kernels().contour_moments(all_xy, all_n),
+                np.concatenate([*labels, lo]), float(min_area_px), len(class_bits))
+            return Blobs(data), label
         more, more_labels = [], []  # the impure outlines, per class inside them
-        if not pure.all():
-            for i in np.flatnonzero(~pure).tolist():
-                parts, part_labels = _split_outline(bits, found[i], class_bits, shared)
-                more += parts
-                more_labels.append(part_labels)
-            keep = np.flatnonzero(pure)
-            found = [found[i] for i in keep.tolist()]
-            n_pts, lo = n_pts[keep], lo[keep]
-            xy = np.frombuffer(b"".join(found), np.int32)
+        for i in np.flatnonzero(~pure).tolist():
+            parts, part_labels = _split_outline(bits, found[i], class_bits, shared)
+            more += parts
+            more_labels.append(part_labels)
+        keep = np.flatnonzero(pure)
+        found = [found[i] for i in keep.tolist()]
+        n_pts, lo = n_pts[keep], lo[keep]
+        xy = np.frombuffer(b"".join(found), np.int32)
         vertices += [xy, np.frombuffer(b"".join(more), np.int32)]
         lengths += [n_pts, np.fromiter(map(len, more), np.int64, len(more))]
         labels += [lo, *more_labels]

@@ -46,8 +46,11 @@ class PlayConfig(Section, kw_only=True):
     ``defenders``: how many field players defend (−1: from the team size, 1 to 3).
     ``stop_distance_m``: where robots wait from the ball while the rules keep them 0.5 m away
     (the planner enforces the rule; this keeps them out of its way). ``shot_clearance_m``: a shot
-    line closer than this to a robot is blocked. ``ball_decel_mps2``: the rolling ball's
-    deceleration used to predict it (the field's carpet).
+    line closer than this to a robot is blocked. ``min_shot_angle_rad``: the least angle the goal
+    mouth spans from the ball for a shot (from a narrower angle, near the goal line beside the
+    goal, a shot misses or goes out: the ball is passed, or crossed at ``cross_speed_mps`` at
+    most to ``cross_gap_m`` in front of the opponent's defense area). ``ball_decel_mps2``: the
+    rolling ball's deceleration used to predict it (the field's carpet).
     """
 
     shot_speed_mps: Speed = 6.0
@@ -58,6 +61,9 @@ class PlayConfig(Section, kw_only=True):
     max_shot_distance_m: Positive = 7.0
     chip_blocker_within_m: Positive = 1.2
     shot_clearance_m: NonNegative = 0.04
+    min_shot_angle_rad: Annotated[float, Meta(ge=0.0, lt=math.pi)] = 0.15
+    cross_speed_mps: Speed = 2.5
+    cross_gap_m: NonNegative = 0.4
     defenders: Annotated[int, Meta(ge=-1, le=3)] = -1
     keeper_depth_m: Positive = 0.15
     defender_gap_m: NonNegative = 0.12
@@ -132,7 +138,9 @@ class Play:
                                heading_tol_rad=cfg.kick_heading_tol_rad,
                                push_speed_mps=cfg.kick_push_speed_mps)
         self._inset = self.body.radius_m + 0.02      # targets keep the body on the field
-        self._ball_inset = 0.0    # at the ball, the centre on the field (half the body may be off)
+        # at the ball, the centre half a radius inside the lines (half the body may be over):
+        # a robot pressed at a line by another is pushed a radius and a half before it is off
+        self._ball_inset = self.body.radius_m / 2
         self.tracker = GameTracker(team, cfg.in_play_distance_m, cfg.kickoff_timeout_s,
                                    cfg.free_kick_timeout_s)
         self.mem = _Memory()
@@ -181,7 +189,7 @@ class Play:
             out[keeper] = self._keeper(seen, phase)      # free kick makes it the kicker
             self.roles[keeper] = "keeper"
         self.mem.last_situation, self.mem.last_ours = phase.situation, phase.ours
-        return {rid: self._inside(rid, a) for rid, a in out.items()}
+        return {rid: self._inside(rid, a, seen.ball) for rid, a in out.items()}
 
     def _seen(self, world: WorldState) -> _Seen:
         ours = {r.robot_id: r for r in world.robots
@@ -371,8 +379,9 @@ class Play:
                            chip=chip, motion=self.motion)
 
     def _kick_choice(self, rid: int, seen: _Seen, phase: Phase):
-        """(target, speed, chip): the open goal if the line is clear and in range, else a pass to
-        a free supporter further up, else a chip over the nearest blocker or a shot anyway."""
+        """(target, speed, chip): the open goal if the line is clear and in range and the mouth
+        not too narrow, else a pass to a free supporter further up, else a cross from beside the
+        goal, else a chip over the nearest blocker or a shot anyway."""
         cfg = self.cfg
         ball = seen.ball
         attack = -phase.own_side
@@ -386,16 +395,35 @@ class Play:
             if clear >= cfg.shot_clearance_m:
                 return target, cfg.kickoff_speed_mps, False
             return target, cfg.chip_speed_mps, True      # over the robots in front
-        if clear >= cfg.shot_clearance_m and dist <= cfg.max_shot_distance_m:
+        penalty = phase.situation is Situation.PENALTY
+        wide = not penalty and self._mouth_angle(ball, attack) < cfg.min_shot_angle_rad
+        if clear >= cfg.shot_clearance_m and dist <= cfg.max_shot_distance_m and not wide:
             return target, cfg.shot_speed_mps, False
-        if phase.situation is not Situation.PENALTY:
+        if not penalty:
             mate = self._pass_target(rid, seen, attack, blockers)
             if mate is not None:
                 return mate, cfg.pass_speed_mps, False
+        if wide:
+            return self._cross(ball, attack)
         near = self._nearest_on_line(ball, target, blockers)
         if near is not None and near < cfg.chip_blocker_within_m and dist > 2.0:
             return target, cfg.chip_speed_mps, True
         return target, cfg.shot_speed_mps, False
+
+    def _mouth_angle(self, ball, attack: int) -> float:
+        """The angle (rad) the opponent's goal mouth spans seen from the ball."""
+        g = self.geometry
+        dx = abs(attack * g.half_length_m - float(ball[0]))
+        half = g.goal_width_m / 2
+        return abs(math.atan2(half - float(ball[1]), dx) - math.atan2(-half - float(ball[1]), dx))
+
+    def _cross(self, ball, attack: int):
+        """(target, speed, chip) of a ball rolled from beside the goal to ``cross_gap_m`` in
+        front of the opponent's defense area, at the speed that stops it there."""
+        cfg, g = self.cfg, self.geometry
+        spot = np.array([attack * (g.half_length_m - g.defense_depth_m - cfg.cross_gap_m), 0.0])
+        need = math.sqrt(2.0 * cfg.ball_decel_mps2 * math.dist(ball, spot))
+        return spot, min(max(need, 1.0), cfg.cross_speed_mps), False
 
     def _best_goal_point(self, ball, attack: int, blockers: np.ndarray,
                          previous=None) -> tuple[np.ndarray, float]:
@@ -583,13 +611,21 @@ class Play:
         y = touch_side * (g.half_width_m + min(g.boundary_m / 2, 0.15))
         return skills.go_to(x, y, 0.0)
 
-    def _inside(self, rid: int, a: Action) -> Action:
+    def _inside(self, rid: int, a: Action, ball) -> Action:
         """Keep every target's robot body on the field, the ball's robots (kicking too) with
-        their centre on it (parked robots and the placer excepted): a robot wholly off the field
-        while the ball is in play is a foul, and collisions and overshoot need the margin."""
+        their centre half a radius inside it (parked robots and the placer excepted), and have
+        the planner keep every robot on the field (``keep_on_field``) but the parked ones and a
+        placer while the ball lies off the field or at a line (it fetches the ball from wherever
+        it is): a robot wholly off the field while the ball is in play is a foul, and
+        collisions, pushes and overshoot need the margin."""
         role = self.roles.get(rid)
-        if a.stop or role in ("parked", "placer"):
-            return a                      # the placer fetches the ball from wherever it is
+        if role == "parked" or (role == "placer" and not skills.inside_field(
+                ball[0], ball[1], self.geometry, self.body.radius_m)):
+            return replace(a, keep_on_field=False)
+        if role == "placer":
+            return a
+        if a.stop:
+            return a
         inset = (self._ball_inset if role in ("attacker", "keeper") or a.kick_speed_mps > 0
                  else self._inset)
         x, y = skills.clamp_to_field(a.x_m, a.y_m, self.geometry, inset)

@@ -31,6 +31,8 @@ PATTERN_FRONT_CUT_M = 0.055
 BALL_RADIUS_M = 0.0215
 ROBOT_RADIUS_M = 0.09
 ROBOT_HEIGHT_M = 0.15
+#: The fastest the rules let a kicked ball go (m/s): faster is a foul.
+MAX_BALL_SPEED_MPS = 6.5
 
 # Dot order everywhere: front-left, front-right, back-left, back-right.
 DOT_NAMES = ("FL", "FR", "BL", "BR")

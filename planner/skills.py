@@ -15,6 +15,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from core.geometry import FieldGeometry, angle_diff
+from core.patterns import MAX_BALL_SPEED_MPS
 
 
 @dataclass(frozen=True)
@@ -80,7 +81,8 @@ class KickTuning:
     """How the kick skill approaches the ball: it stops ``gap_m`` behind the contact point, pushes
     through once within ``lateral_tol_m`` of the kick line and ``heading_tol_rad`` of its
     direction (twice that to keep pushing), at ``push_speed_mps``, aiming ``through_m`` past the
-    ball centre."""
+    ball centre. The ball leaves at the kick speed plus the robot's own, so the kicker is armed
+    at most ``MAX_BALL_SPEED_MPS − push_speed_mps − ball_speed_margin_mps`` (``kick_speed``)."""
 
     gap_m: float = 0.12
     lateral_tol_m: float = 0.02
@@ -88,6 +90,13 @@ class KickTuning:
     push_speed_mps: float = 1.2
     through_m: float = 0.15
     lead_s: float = 0.1
+    ball_speed_margin_mps: float = 0.1
+
+    def kick_speed(self, wanted_mps: float) -> float:
+        """The speed to arm the kicker at for ``wanted_mps``: never so fast that the ball, which
+        also takes the pushing robot's speed, leaves faster than the rules allow."""
+        return min(wanted_mps, MAX_BALL_SPEED_MPS - self.push_speed_mps
+                   - self.ball_speed_margin_mps)
 
 
 def unit(v) -> np.ndarray:
@@ -199,7 +208,8 @@ def kick(robot_xy, robot_theta: float, ball_xy, ball_vel, target, speed_mps: flo
     if mem.pushing:
         p = b + d * tune.through_m
         return Action(float(p[0]), float(p[1]), want, avoid_ball=False,
-                      max_speed_mps=tune.push_speed_mps, kick_speed_mps=speed_mps, chip=chip)
+                      max_speed_mps=tune.push_speed_mps,
+                      kick_speed_mps=tune.kick_speed(speed_mps), chip=chip)
     p = b - d * (body.contact_m + tune.gap_m)
     # from in front of the ball or off to its side the robot goes round it
     clear = not (along < -body.contact_m and abs(lateral) < body.radius_m)

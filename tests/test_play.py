@@ -33,7 +33,8 @@ from core.msgs import (
     TruthRobot,
     WorldState,
 )
-from planner import roles
+from core.patterns import MAX_BALL_SPEED_MPS
+from planner import roles, skills
 from planner.game import GameTracker, Situation
 from planner.play import Play, PlayConfig
 from planner.play_node import PlayNode
@@ -177,6 +178,27 @@ def test_beside_the_goal_the_attacker_crosses_slowly_in_front_of_the_area_not_sh
                 <= np.hypot(*(spot - ball)) + 0.5           # it stops near the spot
         else:
             assert a.kick_speed_mps == cfg.shot_speed_mps
+
+
+@settings(max_examples=60, derandomize=True, deadline=None)
+@given(st.floats(-4, 4), st.floats(-3, 3), st.floats(-math.pi, math.pi), st.floats(0.5, 10.0),
+       st.floats(0.2, 3.0), st.booleans())
+def test_a_kicked_ball_never_leaves_faster_than_the_rules_allow(bx, by, heading, wanted_mps,
+                                                                push_mps, chip):
+    """The ball leaves at the kick speed plus the pushing robot's: the two together stay under
+    the rules' 6.5 m/s, and a slower kick is armed as asked."""
+    body = skills.Body(radius_m=0.09, front_m=0.075, ball_radius_m=0.0215)
+    tune = skills.KickTuning(push_speed_mps=push_mps)
+    d = np.array([math.cos(heading), math.sin(heading)])
+    ball = np.array([bx, by])
+    robot = ball - d * (body.contact_m + 0.01)       # behind the ball on the kick line
+    a = skills.kick(robot, heading, ball, np.zeros(2), ball + 2.0 * d, wanted_mps, body,
+                    skills.SkillMemory(), tune, chip=chip)
+    assert a.kick_speed_mps > 0 and a.max_speed_mps == push_mps
+    assert a.kick_speed_mps + a.max_speed_mps <= MAX_BALL_SPEED_MPS - tune.ball_speed_margin_mps \
+        + 1e-9
+    room = MAX_BALL_SPEED_MPS - push_mps - tune.ball_speed_margin_mps
+    assert a.kick_speed_mps == pytest.approx(min(wanted_mps, room))
 
 
 def test_roles_stay_put_when_the_ball_jitters():

@@ -50,14 +50,17 @@ class PlayConfig(Section, kw_only=True):
     mouth spans from the ball for a shot (from a narrower angle, near the goal line beside the
     goal, a shot misses or goes out: the ball is passed, or crossed at ``cross_speed_mps`` at
     most to ``cross_gap_m`` in front of the opponent's defense area). ``ball_decel_mps2``: the
-    rolling ball's deceleration used to predict it (the field's carpet).
+    rolling ball's deceleration used to predict it (the field's carpet). Kick speeds are the
+    kicker's; the ball also takes the pushing robot's speed, so the kick skill arms at most
+    6.5 m/s (the rules) minus ``kick_push_speed_mps`` and a margin
+    (``skills.KickTuning.kick_speed``): 5.2 m/s with the defaults.
     """
 
-    shot_speed_mps: Speed = 6.0
+    shot_speed_mps: Speed = 5.2
     pass_speed_mps: Speed = 3.5
     clear_speed_mps: Speed = 4.5
     chip_speed_mps: Speed = 4.0
-    kickoff_speed_mps: Speed = 6.0
+    kickoff_speed_mps: Speed = 5.2
     max_shot_distance_m: Positive = 7.0
     chip_blocker_within_m: Positive = 1.2
     shot_clearance_m: NonNegative = 0.04

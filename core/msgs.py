@@ -548,6 +548,11 @@ class SimControlReply(Msg, frozen=True):
 # --- replay -------------------------------------------------------------------------------
 
 
+#: The slowest and fastest replay pace, × the recording's (a slower pace would stretch a
+#: message's times past any clock).
+REPLAY_SPEEDS = (1e-3, 1000.0)
+
+
 class ReplayControl(Msg, frozen=True):
     """A request to a running replay's ``{field}/replay/control`` queryable.
 
@@ -557,7 +562,7 @@ class ReplayControl(Msg, frozen=True):
 
     op: Literal["pause", "resume", "seek", "speed", "state"]
     position_s: NonNegative = 0.0
-    speed: Annotated[float, Meta(gt=0.0, le=1000.0)] = 1.0
+    speed: Annotated[float, Meta(ge=REPLAY_SPEEDS[0], le=REPLAY_SPEEDS[1])] = 1.0
 
 
 class ReplayState(Msg, frozen=True):

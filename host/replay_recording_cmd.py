@@ -208,7 +208,8 @@ class Replayer:
         """Where the replay stands, in log time since the recording's first message."""
         if self.paused or self.finished:
             return self._pos_ns
-        return self._pos_ns + round((self.clock.now_ns() - self._anchor_ns) * self.speed)
+        return min(self.duration_ns, self._pos_ns
+                   + round((self.clock.now_ns() - self._anchor_ns) * self.speed))
 
     def _seek(self, offset_ns: int) -> None:
         self._pos_ns = max(0, min(offset_ns, self.duration_ns))
@@ -431,7 +432,8 @@ def add_recording_arguments(p: argparse.ArgumentParser) -> None:
     """The options of ``replay`` for recordings (``--out`` is shared with footage replay)."""
     g = p.add_argument_group("recordings (MCAP, SSL log)")
     g.add_argument("--speed", type=float, default=1.0,
-                   help="× the recording's pace (default 1; any speed > 0 up to 1000)")
+                   help=f"× the recording's pace (default 1; from {msgs.REPLAY_SPEEDS[0]:g} to "
+                        f"{msgs.REPLAY_SPEEDS[1]:g})")
     g.add_argument("--topics", default=None, metavar="NAMES",
                    help="republish only these topics, comma-separated (naming goal, command, "
                         f"operator, wheels or telemetry is the only way to republish them); "
@@ -452,8 +454,9 @@ def add_recording_arguments(p: argparse.ArgumentParser) -> None:
 def replay_recording(path: Path, kind: str, args: argparse.Namespace,
                      cfg: StackConfig) -> int:
     field_keys, _ = stack_keys(cfg)
-    if not 0 < args.speed <= 1000:
-        raise ConfigError(f"--speed: must be > 0 and ≤ 1000, got {args.speed}")
+    lo, hi = msgs.REPLAY_SPEEDS
+    if not lo <= args.speed <= hi:
+        raise ConfigError(f"--speed: must be from {lo:g} to {hi:g}, got {args.speed}")
     if not args.start >= 0:
         raise ConfigError(f"--start: must be ≥ 0 seconds, got {args.start}")
     selected = topic_selection(args.topics, args.skip)

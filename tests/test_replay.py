@@ -11,7 +11,7 @@ import time
 
 import msgspec
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from support import SMALLSIZE, base_env, endpoint, free_port, wait_for
 
@@ -261,15 +261,22 @@ control_payloads = st.one_of(
     st.binary(max_size=64),
     st.builds(msgs.ReplayControl, op=st.sampled_from(["pause", "resume", "seek", "speed",
                                                       "state"]),
-              position_s=st.floats(0, 1e12), speed=st.floats(1e-9, 1000)).map(codec.encode),
+              position_s=st.floats(0, 1e12),
+              speed=st.floats(*msgs.REPLAY_SPEEDS)).map(codec.encode),
     st.dictionaries(st.text(max_size=8), st.one_of(st.floats(allow_nan=False), st.text(),
-                                                   st.integers(-2**70, 2**70)),
+                                                   st.integers(-2**63, 2**64 - 1)),
                     max_size=4).map(lambda d: msgspec.msgpack.encode(d)))
 
 
 @settings(max_examples=60, derandomize=True, deadline=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(payloads=st.lists(control_payloads, min_size=1, max_size=8))
+# a speed of 141 × ran the position past the end; a subnormal speed (5e-324 up) made every
+# re-stamped time infinite
+@example(payloads=[b"\x83\xa2op\xa5speed\xaaposition_s\xcb\x00\x00\x00\x00\x00\x00\x00\x00"
+                   b"\xa5speed\xcb@a\xa0\x00\x00\x00\x00\x00", b""])
+@example(payloads=[b"\x83\xa2op\xa5speed\xaaposition_s\xcb\x00\x00\x00\x00\x00\x00\x00\x00"
+                   b"\xa5speed\xcb\x00\x00\x00\x00\x00@a\xa0"])
 def test_control_fuzz_never_breaks_the_replay(recording, payloads):
     requests = _Requests()
     fake_bus = type("FakeBus", (), {"queryable": lambda self, key: requests,

@@ -18,6 +18,7 @@ from msgspec import Meta
 
 from core.geometry import FieldGeometry
 from core.msgs import (
+    REPLAY_SPEEDS,
     GameState,
     LoopStats,
     MotionGoal,
@@ -82,7 +83,7 @@ class ReplayAction(Action, frozen=True, kw_only=True, tag="replay"):
 
     op: Literal["pause", "resume", "seek", "speed"]
     position_s: Annotated[float, Meta(ge=0.0)] = 0.0
-    speed: Annotated[float, Meta(gt=0.0, le=1000.0)] = 1.0
+    speed: Annotated[float, Meta(ge=REPLAY_SPEEDS[0], le=REPLAY_SPEEDS[1])] = 1.0
 
 
 AnyAction = GoalAction | OperatorAction | SimAction | RefereeAction | ReplayAction

@@ -24,6 +24,7 @@ import numpy as np
 
 from control.config import RobotConfig
 from control.kinematics import TeamWheels, WheelLayout
+from core import patterns
 from core.clock import NS_PER_S
 from core.geometry import FieldGeometry, wrap_angle
 from planner.avoid import Avoider, field_boxes, no_obstacles, push_out
@@ -127,7 +128,7 @@ def build_obstacles(cfg: PlannerConfig, geometry: FieldGeometry, own_side: int, 
     a = cfg.avoid
     own = np.asarray(own_pose, float)[:, :2]
     n = len(own)
-    default_r = RobotConfig().radius_m
+    default_r = patterns.ROBOT_RADIUS_M      # RobotConfig's default, without building one a tick
     own_r = np.full(n, default_r) if own_radius_m is None else np.asarray(own_radius_m, float)
     opp = np.asarray(opp_xy, float).reshape(-1, 2)
     centres = [own, opp]

@@ -190,7 +190,7 @@ def push_out(points, owner, obs: Obstacles, extra_m: float, passes: int = 4) -> 
     r = obs.robot_radius_m[owner]
     lo, hi = obs.stand_limits(owner, extra_m)
     zero = np.zeros(1)
-    kinds = [kind for kind in obs.kinds if kind.count and not kind.keeps_in]
+    kinds = obs.avoided
     for _ in range(passes):
         inside = np.minimum(np.maximum(p, lo), hi)
         moved = bool((inside != p).any())

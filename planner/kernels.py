@@ -540,6 +540,46 @@ def rest_depth(p, owner, radius, extra_m, centres, need, rects, mask, resting):
     return depth, inside
 
 
+@njit((_F2, _I1, _F1, _f8, _F3, _F1, _f8, _B2), **_JIT)
+def path_rest_depth(p, owner, radius, extra_m, pos, path_radius, margin_m, mask):
+    """``rest_depth`` of ``planner.obstacles.Paths``: teammates' plans ``pos`` (Q, K, 2) rest
+    at their last sample where they moved less than 1 mm over the last step (``Paths.resting``);
+    the clearance is ``margin_m`` + ``path_radius`` (Q,)."""
+    q_n, k, _ = pos.shape
+    centres = np.empty((q_n, 2))
+    need = np.empty(q_n)
+    resting = np.empty(q_n, np.bool_)
+    for q in range(q_n):
+        centres[q, 0] = pos[q, k - 1, 0]
+        centres[q, 1] = pos[q, k - 1, 1]
+        resting[q] = math.hypot(pos[q, k - 1, 0] - pos[q, k - 2, 0],
+                                pos[q, k - 1, 1] - pos[q, k - 2, 1]) < 1e-3
+        need[q] = margin_m + path_radius[q]
+    return rest_depth(p, owner, radius, extra_m, centres, need, np.empty((0, 4)), mask,
+                      resting)
+
+
+_OUT_F2 = _array(types.float64, 2, False)
+
+
+@njit((_OUT_F2, _OUT_F2, _I1, _F1, _F2, _f8, _B2), **_JIT)
+def keep_in_limits(lo, hi, owner, radius, boxes, margin_m, mask):
+    """``planner.obstacles.Obstacles.stand_limits`` of one keep-in kind, in place: raise
+    ``lo`` and lower ``hi`` (P, 2), the lowest and highest centre robots ``owner`` (P,) of
+    radii ``radius`` (P,) may take, to inside each box ``boxes`` (Q, 4) (x_min, x_max, y_min,
+    y_max) less ``margin_m`` that ``mask`` (N, Q) says the robot keeps in."""
+    for i in range(owner.shape[0]):
+        room = radius[i] + margin_m
+        row = mask[owner[i]]
+        for q in range(boxes.shape[0]):
+            if not row[q]:
+                continue
+            lo[i, 0] = max(lo[i, 0], boxes[q, 0] + room)
+            lo[i, 1] = max(lo[i, 1], boxes[q, 2] + room)
+            hi[i, 0] = min(hi[i, 0], boxes[q, 1] - room)
+            hi[i, 1] = min(hi[i, 1], boxes[q, 3] - room)
+
+
 @njit((_F2, _F2, _F2, _I1), **_JIT)
 def box_distance(x, y, rects, q):
     """``planner.obstacles.Boxes.distance`` without gradient: signed distance (P, K) of points

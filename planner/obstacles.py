@@ -89,6 +89,11 @@ class ObstacleKind:
         depth[pm, pq] = over
         return depth
 
+    def narrow(self, lo, hi, owner, radius) -> None:
+        """For the ``keeps_in`` kinds: raise ``lo`` and lower ``hi`` (P, 2), the lowest and
+        highest centre robots ``owner`` (P,) of radii ``radius`` (P,) may take, to inside."""
+        raise NotImplementedError
+
     def check(self, xy, owner, radius, first, inside) -> bool:
         """For a static kind with a compiled collision check: lower ``first`` (M,) to the first
         sample of plans ``xy`` (M, 2, K) of robots ``owner`` (M,), radii ``radius`` (M,), that
@@ -254,8 +259,12 @@ class Paths(_MovingPoints):
         return _point_distance(x, y, end[:, :1], end[:, 1:], grad)
 
     def rest_depth(self, p, owner, radius, extra_m):
-        return _compiled_depth(self, p, owner, radius, extra_m, self.pos[:, -1],
-                               self.margin_m + self.radius, _NO_ROWS, self.resting())
+        f = np.asarray
+        depth, inside = kernels().path_rest_depth(f(p, float), f(owner, np.int64),
+                                                  f(radius, float), extra_m, f(self.pos, float),
+                                                  f(self.radius, float), self.margin_m,
+                                                  f(self.mask, bool))
+        return depth if inside else None
 
 
 @dataclass(frozen=True)
@@ -389,13 +398,13 @@ class KeepIn(ObstacleKind):
     def exit(self, p, q, need, lo, hi):
         return np.minimum(np.maximum(p, lo), hi)
 
-    def limits(self, owner, radius) -> tuple[np.ndarray, np.ndarray]:
-        """Lowest and highest centre (P, 2) robots ``owner`` (P,) of radii ``radius`` (P,) may
-        take (±inf where a robot does not keep in)."""
-        on = self.mask[owner, 0][:, None]
-        room = (radius + self.margin_m)[:, None]
-        return (np.where(on, self.box[[0, 2]] + room, -np.inf),
-                np.where(on, self.box[[1, 3]] - room, np.inf))
+    def narrow(self, lo, hi, owner, radius) -> None:
+        """Raise ``lo`` and lower ``hi`` (P, 2), the lowest and highest centre robots ``owner``
+        (P,) of radii ``radius`` (P,) may take, to inside the walls (less the margin) for the
+        robots that keep in (one compiled call, ``planner.kernels.keep_in_limits``)."""
+        f = np.asarray
+        kernels().keep_in_limits(lo, hi, owner, radius, f(self.box, float).reshape(1, 4),
+                                 self.margin_m, f(self.mask, bool))
 
 
 @dataclass(frozen=True)
@@ -433,13 +442,10 @@ class FieldKeepIn(ObstacleKind):
     def exit(self, p, q, need, lo, hi):
         return np.minimum(np.maximum(p, lo), hi)
 
-    def limits(self, owner, radius) -> tuple[np.ndarray, np.ndarray]:
-        """As ``KeepIn.limits``: inside every box a robot keeps in."""
-        on = self.mask[owner][:, :, None]                                    # (P, Q, 1)
-        r = radius[:, None, None]
-        lo = np.where(on, self.boxes[None, :, [0, 2]] + r, -np.inf).max(axis=1)
-        hi = np.where(on, self.boxes[None, :, [1, 3]] - r, np.inf).min(axis=1)
-        return lo, hi
+    def narrow(self, lo, hi, owner, radius) -> None:
+        """As ``KeepIn.narrow``: inside every box a robot keeps in (no margin)."""
+        kernels().keep_in_limits(lo, hi, owner, radius, np.asarray(self.boxes, float), 0.0,
+                                 np.asarray(self.mask, bool))
 
 
 @dataclass(frozen=True)
@@ -459,16 +465,23 @@ class Obstacles:
     def stand_limits(self, owner, extra_m: float) -> tuple[np.ndarray, np.ndarray]:
         """Lowest and highest centre (P, 2) robots ``owner`` (P,) may take with ``extra_m`` to
         spare: inside every keep-in kind (walls, field) they obey."""
-        owner = np.asarray(owner)
+        owner = np.asarray(owner, np.int64)
         r = self.robot_radius_m[owner] + extra_m
         lo = np.full((len(owner), 2), -np.inf)
-        hi = np.full((len(owner), 2), np.inf)
-        for kind in self.kinds:
-            if kind.keeps_in and kind.count:
-                klo, khi = kind.limits(owner, r)
-                np.maximum(lo, klo, out=lo)
-                np.minimum(hi, khi, out=hi)
+        hi = -lo
+        for kind in self.keepers:
+            kind.narrow(lo, hi, owner, r)
         return lo, hi
+
+    @cached_property
+    def avoided(self) -> tuple[ObstacleKind, ...]:
+        """The keep-out kinds with obstacles (all but the keep-in ones)."""
+        return tuple(k for k in self.kinds if k.count and not k.keeps_in)
+
+    @cached_property
+    def keepers(self) -> tuple[ObstacleKind, ...]:
+        """The keep-in kinds (walls, field) with obstacles."""
+        return tuple(k for k in self.kinds if k.keeps_in and k.count)
 
     @cached_property
     def statics(self) -> tuple[ObstacleKind, ...]:

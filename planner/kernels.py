@@ -111,25 +111,27 @@ def split_rows(p0, v0, a0, goal, spd, acc, brk, jrk, c_min, c_max):
     return out, share
 
 
-@njit((_F3,), **_JIT)
-def profile_segments(raw):
-    """Segment data (5, M, D, 10) of Ruckig profiles ``raw`` (M, D, 38: per DoF the 7 phase
-    durations, position, velocity, acceleration at the 8 phase boundaries, the 7 jerks),
-    without brake pre-phases (``planner.solver._segments`` adds those): 2 empty brake segments,
-    the 7 phases from their cumulated start times, and a tail holding the end state."""
-    m, d, _ = raw.shape
+@njit((_F2, _i8), **_JIT)
+def profile_segments(raw, d):
+    """Segment data (5, M, D, 10) of Ruckig profiles ``raw`` (M, D·38 + 1: per DoF the 7 phase
+    durations, position, velocity, acceleration at the 8 phase boundaries, the 7 jerks; then
+    the problem's duration), without brake pre-phases (``planner.solver._segments`` adds
+    those): 2 empty brake segments, the 7 phases from their cumulated start times, and a tail
+    holding the end state."""
+    m = raw.shape[0]
     coef = np.zeros((5, m, d, 10))
     for i in range(m):
         for q in range(d):
+            o = 38 * q
             t = 0.0
             for n in range(7):
-                t += raw[i, q, n]
+                t += raw[i, o + n]
                 coef[0, i, q, 3 + n] = t
-                coef[4, i, q, 2 + n] = raw[i, q, 31 + n]
+                coef[4, i, q, 2 + n] = raw[i, o + 31 + n]
             for n in range(8):
-                coef[1, i, q, 2 + n] = raw[i, q, 7 + n]
-                coef[2, i, q, 2 + n] = raw[i, q, 15 + n]
-                coef[3, i, q, 2 + n] = raw[i, q, 23 + n]
+                coef[1, i, q, 2 + n] = raw[i, o + 7 + n]
+                coef[2, i, q, 2 + n] = raw[i, o + 15 + n]
+                coef[3, i, q, 2 + n] = raw[i, o + 23 + n]
     return coef
 
 

@@ -17,25 +17,28 @@ from planner.jit import kernels
 from planner.segments import Segments
 
 
-def _segments(raw: np.ndarray, brakes, duration) -> Segments:
-    """``Segments`` (S = 10) from Ruckig's profiles (M, D, 38) (``RuckigSolver.solve``'s layout,
-    laid out by the compiled ``profile_segments``) and the brake pre-phases ``brakes`` [(flat
-    DoF row, brake profile)]. Without a brake its two segments last 0 s and are never evaluated;
-    a one-phase brake leaves Ruckig's second brake state unset, so that segment gets the state
-    it ends in."""
-    m, d, _ = raw.shape
-    coef = kernels().profile_segments(raw)
-    flat = coef.reshape(5, m * d, 10)
-    for row, b in brakes:
-        bt = b.t
-        second = bt[1] > 0.0
-        flat[0, row, 1] = bt[0]
-        flat[0, row, 2:] += bt[0] + bt[1]
-        for q, vals in ((1, b.p), (2, b.v), (3, b.a)):
-            flat[q, row, 0] = vals[0]
-            flat[q, row, 1] = vals[1] if second else flat[q, row, 2]
-        flat[4, row, :2] = b.j
-    return Segments(coef, duration)
+def _segments(raw: np.ndarray, dofs: int, brakes) -> Segments:
+    """``Segments`` (S = 10) from Ruckig's profiles (M, D·38 + 1) (``RuckigSolver.solve``'s
+    layout, each problem's duration last; laid out by the compiled ``profile_segments``) and
+    the brake pre-phases ``brakes`` [(flat DoF row, brake profile)]. Without a brake its two
+    segments last 0 s and are never evaluated; a one-phase brake leaves Ruckig's second brake
+    state unset, so that segment gets the state it ends in."""
+    coef = kernels().profile_segments(raw, dofs)
+    if brakes:
+        flat = coef.reshape(5, -1, 10)
+        for row, b in brakes:
+            bt = b.t
+            second = bt[1] > 0.0
+            flat[0, row, 1] = bt[0]
+            flat[0, row, 2:] += bt[0] + bt[1]
+            for q, vals in ((1, b.p), (2, b.v), (3, b.a)):
+                flat[q, row, 0] = vals[0]
+                flat[q, row, 1] = vals[1] if second else flat[q, row, 2]
+            flat[4, row, :2] = b.j
+    return Segments(coef, raw[:, -1])
+
+
+_WORKING = Result.Working
 
 
 class RuckigSolver:
@@ -94,38 +97,37 @@ class RuckigSolver:
     def solve_rows(self, inputs: np.ndarray, min_duration=None) -> Segments:
         """``solve`` with its eight arguments stacked in ``inputs`` (8, M, D)."""
         m = inputs.shape[1]
-        rows = inputs.tolist()
+        d = self.dofs
+        rows = inputs.transpose(1, 0, 2).tolist()     # per problem its 8 input vectors
         mins = None if min_duration is None else np.asarray(min_duration, float).tolist()
         inp, traj, otg = self._inp, self._traj, self._otg
-        working = Result.Working
-        buf: list[float] = []        # per DoF: Ruckig's 7 phase durations, p, v, a (8), jerk (7)
+        # per problem: per DoF Ruckig's 7 phase durations, p, v, a (8), jerk (7); the duration
+        buf: list[float] = []
         brakes = []                  # (DoF row, brake profile) of profiles with a brake pre-phase
-        dur: list[float] = []
-        for i, args in enumerate(zip(*rows, strict=True)):
+        for i, args in enumerate(rows):
             (inp.current_position, inp.current_velocity, inp.current_acceleration,
              inp.target_position, inp.max_velocity, inp.max_acceleration, inp.min_acceleration,
              inp.max_jerk) = args
             if mins is not None:
                 inp.minimum_duration = mins[i]
             try:
-                ok = otg.calculate(inp, traj) == working
+                ok = otg.calculate(inp, traj) == _WORKING
             except RuckigError:
                 ok = False
             if not ok:
                 self._fallback(inp, traj, i)
-            dur.append(traj.duration)
             p_in, v_in, a_in = args[0], args[1], args[2]
             for q, pr in enumerate(traj.profiles[0]):
                 pp, pv, pa = pr.p, pr.v, pr.a
                 # a profile starts from the input state unless a brake pre-phase moved it
                 # (reading ``pr.brake`` costs more than the rest of the read-out)
                 if pp[0] != p_in[q] or pv[0] != v_in[q] or pa[0] != a_in[q]:
-                    brakes.append((len(buf) // 38, pr.brake))
+                    brakes.append((i * d + q, pr.brake))
                 buf += pr.t
                 buf += pp
                 buf += pv
                 buf += pa
                 buf += pr.j
+            buf.append(traj.duration)
         self.calls += m
-        return _segments(np.fromiter(buf, float, len(buf)).reshape(m, self.dofs, 38), brakes,
-                         np.array(dur))
+        return _segments(np.fromiter(buf, float, len(buf)).reshape(m, 38 * d + 1), d, brakes)

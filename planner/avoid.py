@@ -142,7 +142,6 @@ def first_collision(pos, t_s, owner, obs: Obstacles, k_moving: int | None = None
     t_s = np.asarray(t_s, dtype=float)
     xy = np.asarray(pos, dtype=float).transpose(0, 2, 1)                  # (M, 2, K)
     m, _, k = xy.shape
-    x, y = xy[:, 0], xy[:, 1]                                             # (M, K)
     owner = np.asarray(owner, dtype=np.int64)
     r = np.asarray(obs.robot_radius_m, dtype=float)[owner]
     km = k if k_moving is None else k_moving
@@ -151,10 +150,11 @@ def first_collision(pos, t_s, owner, obs: Obstacles, k_moving: int | None = None
     if m:
         # every moving point (circles, teammates' paths), kind by kind, in compiled passes
         r_max = float(np.maximum.reduce(obs.robot_radius_m))
-        for kind in obs.kinds:
-            if not (kind.moving and kind.count):
+        t_moving = t_s[:km]
+        for kind in obs.movers:
+            if kind.check_track(xy, owner, r, r_max, t_moving, first, inside):
                 continue
-            centres, need, grow = kind.track(t_s[:km])
+            centres, need, grow = kind.track(t_moving)
             kernels().track_hits(xy, owner, r, np.asarray(centres, float),
                                  np.asarray(need, float),
                                  np.asarray(need if grow is None else grow, float),
@@ -170,7 +170,7 @@ def first_collision(pos, t_s, owner, obs: Obstacles, k_moving: int | None = None
         if not len(pm):
             continue
         g = kind.grow(pq, t_s)
-        gap = kind.distance(x[pm], y[pm], pq, t_s) - r[pm][:, None] - kind.need(pq, t_s)
+        gap = kind.distance(xy[pm, 0], xy[pm, 1], pq, t_s) - r[pm][:, None] - kind.need(pq, t_s)
         hit, start = _first_hits(gap, k, g)
         np.minimum.at(first, pm, hit)
         if start is not None:

@@ -507,6 +507,36 @@ def circle_tracks(pos, vel, radius, fast, margin_m, growth_mps, predict_s, t):
     return centres, need, grow
 
 
+@njit((_F3, _I1, _F1, _F2, _F2, _F1, _B1, _f8, _f8, _f8, _F1, _B2, _f8, _OUT_I1, _OUT_B1,
+       _f8), **_JIT)
+def circle_hits(xy, owner, radius, pos, vel, circle_radius, fast, margin_m, growth_mps,
+                predict_s, t, mask, radius_max, first, inside, tol_m):
+    """``track_hits`` of ``planner.obstacles.Circles`` (their ``circle_tracks`` at ``t``) in
+    one call."""
+    centres, need, grow = circle_tracks(pos, vel, circle_radius, fast, margin_m, growth_mps,
+                                        predict_s, t)
+    track_hits(xy, owner, radius, centres, need, grow, True, mask, radius_max, first, inside,
+               tol_m)
+
+
+@njit((_F3, _I1, _F1, _F3, _F1, _f8, _i8, _B2, _f8, _OUT_I1, _OUT_B1, _f8), **_JIT)
+def path_hits(xy, owner, radius, pos, path_radius, margin_m, kq, mask, radius_max, first,
+              inside, tol_m):
+    """``track_hits`` of ``planner.obstacles.Paths`` over their first ``kq`` samples ``pos``
+    (Q, K, 2), clearance ``margin_m`` + ``path_radius`` (Q,), in one call."""
+    q_n = pos.shape[0]
+    centres = np.empty((q_n, 2, kq))
+    need = np.empty((q_n, kq))
+    for q in range(q_n):
+        base = margin_m + path_radius[q]
+        for n in range(kq):
+            centres[q, 0, n] = pos[q, n, 0]
+            centres[q, 1, n] = pos[q, n, 1]
+            need[q, n] = base
+    track_hits(xy, owner, radius, centres, need, need, False, mask, radius_max, first, inside,
+               tol_m)
+
+
 @njit((_F2, _I1, _F1, _f8, _F2, _F1, _F2, _B2, _B1), **_JIT)
 def rest_depth(p, owner, radius, extra_m, centres, need, rects, mask, resting):
     """How far points ``p`` (P, 2) of robots ``owner`` (P,), radii ``radius`` (P,), lie inside

@@ -67,6 +67,12 @@ class ObstacleKind:
         the collision check takes in one compiled pass (``planner.kernels.track_hits``)."""
         raise NotImplementedError
 
+    def check_track(self, xy, owner, radius, radius_max, t_s, first, inside) -> bool:
+        """For a ``moving`` kind with a compiled collision check that builds its track itself:
+        ``check`` over its track at ``t_s`` (K,) (``planner.kernels.track_hits``, robots up to
+        ``radius_max``), and True. False (the default): the check takes ``track``."""
+        return False
+
     def rest_distance(self, x, y, q, grad: bool = True):
         """Distance (and with ``grad`` its gradient x, y) of points (P, 1) to where obstacle q
         rests."""
@@ -189,6 +195,14 @@ class Circles(_MovingPoints):
                                        f(self.radius, float), self.fast, self.margin_m,
                                        self.growth_mps, self.predict_s, f(t_s, float))
 
+    def check_track(self, xy, owner, radius, radius_max, t_s, first, inside) -> bool:
+        f = np.asarray
+        kernels().circle_hits(xy, owner, radius, f(self.pos, float), f(self.vel, float),
+                              f(self.radius, float), self.fast, self.margin_m, self.growth_mps,
+                              self.predict_s, f(t_s, float), f(self.mask, bool), radius_max,
+                              first, inside, DEEPER_TOL_M)
+        return True
+
     def need(self, q, t_s):
         base = (self.margin_m + self.radius[q])[:, None]
         return base if self.growth_mps == 0 else base + self.grow(q, t_s)
@@ -243,6 +257,16 @@ class Paths(_MovingPoints):
         else:
             c = self.pos[:, :kq].transpose(0, 2, 1)
         return c, np.repeat((self.margin_m + self.radius)[:, None], kq, axis=1), None
+
+    def check_track(self, xy, owner, radius, radius_max, t_s, first, inside) -> bool:
+        kq = len(t_s)
+        if kq > self.pos.shape[1] or (kq and self.t_s[kq - 1] != t_s[-1]):
+            return False                        # not a prefix of the sample grid: ``track``
+        f = np.asarray
+        kernels().path_hits(xy, owner, radius, f(self.pos, float), f(self.radius, float),
+                            self.margin_m, kq, f(self.mask, bool), radius_max, first, inside,
+                            DEEPER_TOL_M)
+        return True
 
     def bounds(self, t_s):
         c = self._centres(np.arange(self.count), t_s)
@@ -472,6 +496,11 @@ class Obstacles:
         for kind in self.keepers:
             kind.narrow(lo, hi, owner, r)
         return lo, hi
+
+    @cached_property
+    def movers(self) -> tuple[ObstacleKind, ...]:
+        """The moving kinds with obstacles (checked on the moving-obstacle horizon)."""
+        return tuple(k for k in self.kinds if k.count and k.moving)
 
     @cached_property
     def avoided(self) -> tuple[ObstacleKind, ...]:

@@ -184,16 +184,15 @@ def sample(coef, t, derivatives):
 
 @njit((_F4, _F4, _F1), **_JIT)
 def sample_pose(xy, theta, t):
-    """Pose, velocity, acceleration (M, K, 3) of translation plans ``xy`` (5, M, 2, S) and
+    """Pose, velocity, acceleration (M, K, 3) (stacked, (3, M, K, 3)) of translation plans ``xy`` (5, M, 2, S) and
     rotation plans ``theta`` (5, M, 1, S') at sorted times ``t`` (K,)."""
     m = xy.shape[1]
     k = t.shape[0]
-    pos = np.empty((m, k, 3))
-    vel = np.empty((m, k, 3))
-    acc = np.empty((m, k, 3))
+    out = np.empty((3, m, k, 3))                       # one array to return
+    pos, vel, acc = out[0], out[1], out[2]
     _sample_into(xy, t, True, pos, vel, acc, 0)
     _sample_into(theta, t, True, pos, vel, acc, 2)
-    return pos, vel, acc
+    return out
 
 
 @njit(**_JIT)
@@ -759,12 +758,11 @@ def start_state(ref_pos, ref_vel, ref_acc, valid, pred, pred_vel, visible, resee
     """The tick's start states (``planner.motion.MotionPlanner.tick``, step 2): which robots
     continue their reference (valid, visible, the prediction within ``reseed_m`` /
     ``reseed_rad`` of it) (N,), and the start pose (θ wrapped), velocity and acceleration
-    (N, 3): the reference's, or the prediction with acceleration 0."""
+    (N, 3), stacked (3, N, 3): the reference's, or the prediction with acceleration 0."""
     n = pred.shape[0]
     keep = np.empty(n, np.bool_)
-    p0 = np.empty((n, 3))
-    v0 = np.empty((n, 3))
-    a0 = np.empty((n, 3))
+    out = np.empty((3, n, 3))                          # p0, v0, a0: one array to return
+    p0, v0, a0 = out[0], out[1], out[2]
     for i in range(n):
         k = (valid[i] and visible[i]
              and math.hypot(ref_pos[i, 0] - pred[i, 0], ref_pos[i, 1] - pred[i, 1]) <= reseed_m
@@ -775,7 +773,7 @@ def start_state(ref_pos, ref_vel, ref_acc, valid, pred, pred_vel, visible, resee
             v0[i, q] = ref_vel[i, q] if k else pred_vel[i, q]
             a0[i, q] = ref_acc[i, q] if k else 0.0
         p0[i, 2] = _wrap(p0[i, 2])
-    return keep, p0, v0, a0
+    return keep, out
 
 
 @njit((_F2, _F2, _I1, _B1, _F3, _F3, _B2, _i8, _i8, _f8, _f8, _f8, _f8),
@@ -783,13 +781,14 @@ def start_state(ref_pos, ref_vel, ref_acc, valid, pred, pred_vel, visible, resee
 def predict(pose, vel, times, known, u_hist, b_hist, valid, t_state, t_eff, tau_s,
             reset_mps, reset_radps, ns_per_s):
     """``planner.predict.LatencyPredictor.predict``: pose (N, 3), field velocity (N, 3) and
-    body velocity (N, 3) at ``t_eff`` from the measured ``pose``/``vel`` at ``t_state``
+    body velocity (N, 3) (stacked, (3, N, 3)) at ``t_eff`` from the measured ``pose``/``vel`` at ``t_state``
     and the command history (``times`` (H,) where ``known``, oldest first; body commands
     ``u_hist`` and model body velocities ``b_hist`` (H, N, 3), ``valid`` (H, N))."""
     n = pose.shape[0]
     h = times.shape[0]
-    p = pose.copy()
-    b = np.empty((n, 3))
+    out = np.empty((3, n, 3))                          # p, v, b: one array to return
+    p, v, b = out[0], out[1], out[2]
+    p[:] = pose
     for i in range(n):
         c, s = math.cos(p[i, 2]), math.sin(p[i, 2])
         b[i, 0] = c * vel[i, 0] + s * vel[i, 1]
@@ -849,14 +848,13 @@ def predict(pose, vel, times, known, u_hist, b_hist, valid, t_state, t_eff, tau_
             p[i, 0] += c * d0 - s * d1
             p[i, 1] += s * d0 + c * d1
             p[i, 2] += d2
-    v = np.empty((n, 3))
     for i in range(n):
         p[i, 2] = _wrap(p[i, 2])
         c, s = math.cos(p[i, 2]), math.sin(p[i, 2])
         v[i, 0] = c * b[i, 0] - s * b[i, 1]
         v[i, 1] = s * b[i, 0] + c * b[i, 1]
         v[i, 2] = b[i, 2]
-    return p, v, b
+    return out
 
 
 @njit((_array(types.int64, 1, False), _OUT_B1, _array(types.float64, 3, False),

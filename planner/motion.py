@@ -310,8 +310,8 @@ class MotionPlanner:
 
         # start state: continue the reference unless the robot is too far from it
         rp, rv, ra, valid = self._reference_state(t_eff)
-        keep, p0, v0, a0 = kernels().start_state(rp, rv, ra, valid, pred, pred_vel, visible,
-                                                 fb.reseed_error_m, fb.reseed_error_rad)
+        keep, (p0, v0, a0) = kernels().start_state(rp, rv, ra, valid, pred, pred_vel, visible,
+                                                   fb.reseed_error_m, fb.reseed_error_rad)
         self.last_start = (p0, v0, a0)
 
         # path references: approach the start first, then run the reference

@@ -141,7 +141,7 @@ def test_compiled_start_state_equals_its_numpy_definition():
     pred = ref[0] + rng.normal(0.0, 0.15, (n, 3)) * (rng.random((n, 1)) < 0.5)
     pred_vel = rng.uniform(-1, 1, (n, 3))
     valid, visible = rng.random(n) < 0.8, rng.random(n) < 0.9
-    keep, p0, v0, a0 = kernels().start_state(*ref, valid, pred, pred_vel, visible, 0.15, 0.5)
+    keep, (p0, v0, a0) = kernels().start_state(*ref, valid, pred, pred_vel, visible, 0.15, 0.5)
     d = ref[0] - pred
     want = (valid & visible & (np.hypot(d[:, 0], d[:, 1]) <= 0.15)
             & (np.abs(wrap_angle(d[:, 2])) <= 0.5))

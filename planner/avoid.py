@@ -331,11 +331,12 @@ class Avoider:
         self._detour[which] = False
 
     def plan(self, t_eff_ns: int, p0, v0, a0, goal, lim: Limits2D, obs: Obstacles,
-             active, reuse=None, kept: Plan | None = None) -> AvoidResult:
+             active, reuse=None, kept: Plan | None = None,
+             kept_shift_s: float = 0.0) -> AvoidResult:
         """Plans (N) from start states (N, 2) to goals (N, 2); ``active`` (N,) robots avoid.
 
-        Robots in ``reuse`` (N,) keep their row of ``kept`` (N: last tick's plans, already
-        shifted to start now) in place of their direct plan: no solve, no candidates,
+        Robots in ``reuse`` (N,) keep their row of ``kept`` (N: last tick's plans, shifted
+        ``kept_shift_s`` into them to start now) in place of their direct plan: no solve, no candidates,
         detour flag and pending search unchanged. A kept plan is checked with the direct plans;
         if it collides, its robot gets a fresh direct plan and its candidates (kept winner
         included) together in the second round.
@@ -368,11 +369,12 @@ class Avoider:
             plans = Plan.direct(solve_segments(self.solver, p0[fresh], v0[fresh], a0[fresh],
                                                goal[fresh], lim.take(fresh)))
         if not n_f and not n_c:
-            plans = kept
+            plans = kept.shifted(kept_shift_s)
         elif len(r):
             # the layout N direct rows (kept ones in place), then the candidates
-            plans = (kept.replaced(fresh, plans.take(slice(0, n_f)), plans.take(slice(n_f, None)))
-                     if n_c else kept.replaced(fresh, plans))
+            plans = (kept.replaced(fresh, plans.take(slice(0, n_f)), plans.take(slice(n_f, None)),
+                                   kept_shift_s)
+                     if n_c else kept.replaced(fresh, plans, shift_s=kept_shift_s))
         checked = active.nonzero()[0]
         n_checked = len(checked)
         every = plans if n_checked == n else plans.take(

@@ -214,23 +214,32 @@ def _put_rows(coef, dst, part, src):
                         coef[c, i, q, n] = 0.0
 
 
-@njit((_F4, _F1, _F1, _I1, _F4, _F1, _F1, _F4, _F1, _F1), **_JIT)
+@njit((_F4, _F1, _F1, _I1, _F4, _F1, _F1, _F4, _F1, _F1, _f8), **_JIT)
 def replace_rows(coef, peak, duration, rows, other, other_peak, other_duration, extra,
-                 extra_peak, extra_duration):
+                 extra_peak, extra_duration, shift_s):
     """``planner.segments.Plan.replaced``: plans (``coef`` (5, M, D, S), speed bounds and
-    durations (M,)) with rows ``rows`` (R,) replaced by ``other``'s (R), followed by
-    ``extra``'s (X, none when it has no rows), in one buffer of the most segments."""
+    durations (M,)), shifted ``shift_s`` into them (``Segments.shifted``; none when 0), with
+    rows ``rows`` (R,) replaced by ``other``'s (R), followed by ``extra``'s (X, none when it
+    has no rows), in one buffer of the most segments; speed bounds and durations stacked
+    (2, M + X)."""
     _, m, d, s0 = coef.shape
     x = extra.shape[1]
     s = max(s0, other.shape[3])
     if x:
         s = max(s, extra.shape[3])
     out = np.empty((5, m + x, d, s))
-    out_peak = np.empty(m + x)
-    out_dur = np.empty(m + x)
+    bounds = np.empty((2, m + x))
+    out_peak, out_dur = bounds[0], bounds[1]
     _put_rows(out, np.arange(m), coef, np.arange(m))
     out_peak[:m] = peak
     out_dur[:m] = duration
+    if shift_s != 0.0:
+        for i in range(m):
+            for q in range(d):
+                for n in range(s0):
+                    out[0, i, q, n] -= shift_s
+            v = out_dur[i] - shift_s
+            out_dur[i] = v if (v >= 0.0 or math.isnan(v)) else 0.0   # np.maximum(v, 0.0)
     r = rows.shape[0]
     _put_rows(out, rows, other, np.arange(r))
     for k in range(r):
@@ -240,7 +249,7 @@ def replace_rows(coef, peak, duration, rows, other, other_peak, other_duration, 
         _put_rows(out, np.arange(m, m + x), extra, np.arange(x))
         out_peak[m:] = extra_peak
         out_dur[m:] = extra_duration
-    return out, out_peak, out_dur
+    return out, bounds
 
 
 @njit((_F4, _F1), **_JIT)

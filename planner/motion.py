@@ -344,11 +344,11 @@ class MotionPlanner:
         if goals.avoid is not None:
             avoid = avoid & np.asarray(goals.avoid, bool)
         reuse = self._reusable(keep, drive & ~brake, goal_xy, speed, avoid)
-        kept = None
+        kept, since_s = None, 0.0
         if reuse is not None:
-            kept = self._ref.xy.shifted((t_eff - self._ref.t0_ns) / NS_PER_S)
+            kept, since_s = self._ref.xy, (t_eff - self._ref.t0_ns) / NS_PER_S
         res = self.avoider.plan(t_eff, p0[:, :2], v0[:, :2], a0[:, :2], goal_xy, lim2d,
-                                obstacles, avoid, reuse, kept)
+                                obstacles, avoid, reuse, kept, since_s)
         self._ticks += 1
         self._last_goal, self._last_speed, self._last_avoid = goal_xy, speed, avoid
         self._last_free = res.t_hit_s == np.inf

@@ -175,17 +175,20 @@ class Plan:
         """Upper bound (M,) of the speed over the plan."""
         return self.peak
 
-    def replaced(self, rows, other: Plan, extra: Plan | None = None) -> Plan:
-        """These plans with rows ``rows`` (indices) replaced by ``other``'s (one row each),
-        followed by ``extra``'s plans (if any): one copy into a buffer of the most segments
-        (one compiled call, ``planner.kernels.replace_rows``)."""
+    def replaced(self, rows, other: Plan, extra: Plan | None = None,
+                 shift_s: float = 0.0) -> Plan:
+        """These plans, shifted ``shift_s`` ≥ 0 into them (``shifted``), with rows ``rows``
+        (indices) replaced by ``other``'s (one row each), followed by ``extra``'s plans (if
+        any): one copy into a buffer of the most segments (one compiled call,
+        ``planner.kernels.replace_rows``)."""
         x = _NO_PLAN if extra is None else extra
         f = np.asarray
-        coef, peak, duration = kernels().replace_rows(
+        coef, bounds = kernels().replace_rows(
             self.seg.coef, f(self.peak, float), f(self.seg.duration, float),
             f(rows, np.int64).reshape(-1), other.seg.coef, f(other.peak, float),
-            f(other.seg.duration, float), x.seg.coef, f(x.peak, float), f(x.seg.duration, float))
-        return Plan(Segments(coef, duration), peak)
+            f(other.seg.duration, float), x.seg.coef, f(x.peak, float), f(x.seg.duration, float),
+            float(shift_s))
+        return Plan(Segments(coef, bounds[1]), bounds[0])
 
 
 def concat_plans(parts: list[Plan]) -> Plan:

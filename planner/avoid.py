@@ -362,12 +362,12 @@ class Avoider:
         switch = None
         if n_c:
             rows = np.concatenate([fresh, cand.owner])
-            first = solve_segments(self.solver, p0[rows], v0[rows], a0[rows],
-                                   np.concatenate([goal[fresh], cand.point]), lim.take(rows))
+            first = solve_segments(self.solver, p0, v0, a0,
+                                   np.concatenate([goal[fresh], cand.point]), lim, rows)
             plans, switch = self._two_legs(cand, first, n_f, goal, lim)
         elif n_f:
-            plans = Plan.direct(solve_segments(self.solver, p0[fresh], v0[fresh], a0[fresh],
-                                               goal[fresh], lim.take(fresh)))
+            plans = Plan.direct(solve_segments(self.solver, p0, v0, a0, goal[fresh], lim,
+                                               fresh))
         if not n_f and not n_c:
             plans = kept.shifted(kept_shift_s)
         elif len(r):
@@ -409,8 +409,8 @@ class Avoider:
             more = Candidates.join(more)
             nb = len(bad)
             rows = np.concatenate([bad, more.owner])
-            first2 = solve_segments(self.solver, p0[rows], v0[rows], a0[rows],
-                                    np.concatenate([goal[bad], more.point]), lim.take(rows))
+            first2 = solve_segments(self.solver, p0, v0, a0,
+                                    np.concatenate([goal[bad], more.point]), lim, rows)
             plans2, switch2 = self._two_legs(more, first2, nb, goal, lim)
             pos2 = kernels().sample(plans2.seg.coef, self.t_s, False)[0]
             hit2 = first_collision(pos2, self.t_s, rows, obs, self.k_moving)

@@ -33,35 +33,37 @@ _OUT_I1, _OUT_B1 = _array(types.int64, 1, False), _array(types.boolean, 1, False
 _f8, _i8, _b1 = types.float64, types.int64, types.boolean
 
 
-@njit((_F2, _F2, _F2, _F2, _F1, _F1, _F1, _F1, _f8, _f8), **_JIT)
-def split_rows(p0, v0, a0, goal, spd, acc, brk, jrk, c_min, c_max):
+@njit((_F2, _F2, _F2, _I1, _F2, _F1, _F1, _F1, _F1, _f8, _f8), **_JIT)
+def split_rows(p0, v0, a0, rows, goal, spd, acc, brk, jrk, c_min, c_max):
     """``planner.limits.split_limits`` for M rows, and the Ruckig inputs in one array.
 
-    Start states ``p0``, ``v0``, ``a0`` and ``goal`` (M, 2); limits (M,) or (1,). Returns
-    (8, M, 2): p0, fitted v0, fitted a0, goal, vmax, amax, amin, jmax (the order of
-    ``RuckigSolver.solve``'s arguments), and the shares (M, 2).
+    Row i starts from the state ``p0``, ``v0``, ``a0`` (N, 2) of robot ``rows[i]`` (M,) and
+    goes to ``goal[i]`` (M, 2) within that robot's limits (N,) (or the one limit, (1,)).
+    Returns (9, M, 2): p0, fitted v0, fitted a0, goal, vmax, amax, amin, jmax (the order of
+    ``RuckigSolver.solve``'s arguments), then the shares.
     """
-    m = p0.shape[0]
-    out = np.empty((8, m, 2))
-    share = np.empty((m, 2))
+    m = rows.shape[0]
+    out = np.empty((9, m, 2))
+    share = out[8]
     up_l = np.empty(2)
     down_l = np.empty(2)
     need = np.empty(2)
     nv = np.empty(2)
     for i in range(m):
-        s_ = spd[i if spd.shape[0] > 1 else 0]
-        ac = acc[i if acc.shape[0] > 1 else 0]
-        br = brk[i if brk.shape[0] > 1 else 0]
-        jr = jrk[i if jrk.shape[0] > 1 else 0]
-        d0 = goal[i, 0] - p0[i, 0]
-        d1 = goal[i, 1] - p0[i, 1]
+        r = rows[i]
+        s_ = spd[r if spd.shape[0] > 1 else 0]
+        ac = acc[r if acc.shape[0] > 1 else 0]
+        br = brk[r if brk.shape[0] > 1 else 0]
+        jr = jrk[r if jrk.shape[0] > 1 else 0]
+        d0 = goal[i, 0] - p0[r, 0]
+        d1 = goal[i, 1] - p0[r, 1]
         for j in range(2):
             dj = d0 if j == 0 else d1
             if dj >= 0.0:
                 up_l[j], down_l[j] = ac, br
             else:
                 up_l[j], down_l[j] = br, ac
-            vj, aj = v0[i, j], a0[i, j]
+            vj, aj = v0[r, j], a0[r, j]
             av, aa = abs(vj), abs(aj)
             nv[j] = av / s_
             side = up_l[j] if aj >= 0.0 else down_l[j]
@@ -78,8 +80,8 @@ def split_rows(p0, v0, a0, goal, spd, acc, brk, jrk, c_min, c_max):
             c_hi = math.sqrt(max(1.0 - nv[1] * nv[1], 0.0))
             over = not vel_ok
         dist = math.hypot(d0, d1)
-        v_abs = math.hypot(v0[i, 0], v0[i, 1])
-        c_vel = abs(v0[i, 0]) / max(v_abs, 1e-12) if v_abs > 1e-9 else math.sqrt(0.5)
+        v_abs = math.hypot(v0[r, 0], v0[r, 1])
+        c_vel = abs(v0[r, 0]) / max(v_abs, 1e-12) if v_abs > 1e-9 else math.sqrt(0.5)
         c_des = abs(d0) / max(dist, 1e-12) if dist > 1e-9 else c_vel
         c = min(max(c_des, c_lo), max(c_lo, c_hi))
         if over:
@@ -89,18 +91,18 @@ def split_rows(p0, v0, a0, goal, spd, acc, brk, jrk, c_min, c_max):
         share[i, 1] = math.sqrt(1.0 - sh0 * sh0)
         for j in range(2):
             f = share[i, j]
-            vj = v0[i, j]
+            vj = v0[r, j]
             av = abs(vj)
             vmax = s_ * f
             jmax = jr * f
             up = up_l[j] * f
             down = down_l[j] * f
-            a_fit = min(max(a0[i, j], -down), up)
+            a_fit = min(max(a0[r, j], -down), up)
             if a_fit * vj > 0.0 and not over:
                 a_cap = math.sqrt(2.0 * jmax * max(vmax - av, 0.0))
                 a_fit = min(max(a_fit, -a_cap), a_cap)
             v_fit = min(max(vj, -vmax), vmax) if av <= vmax * (1.0 + 1e-9) else vj
-            out[0, i, j] = p0[i, j]
+            out[0, i, j] = p0[r, j]
             out[1, i, j] = v_fit
             out[2, i, j] = a_fit
             out[3, i, j] = goal[i, j]
@@ -108,7 +110,7 @@ def split_rows(p0, v0, a0, goal, spd, acc, brk, jrk, c_min, c_max):
             out[5, i, j] = up
             out[6, i, j] = -down
             out[7, i, j] = jmax
-    return out, share
+    return out
 
 
 @njit((_F2, _i8), **_JIT)

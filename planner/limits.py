@@ -53,11 +53,11 @@ def split_limits(disp, v0, a0, speed, accel, brake, jerk) -> AxisLimits:
     spd, acc, brk, jrk = (np.asarray(x, dtype=float).reshape(-1) for x in (speed, accel,
                                                                           brake, jerk))
     disp = np.asarray(disp, dtype=float)
-    rows, share = kernels().split_rows(np.zeros_like(disp), np.asarray(v0, dtype=float),
-                                       np.asarray(a0, dtype=float), disp, spd, acc, brk, jrk,
-                                       _C_MIN, _C_MAX)
+    rows = kernels().split_rows(np.zeros_like(disp), np.asarray(v0, dtype=float),
+                                np.asarray(a0, dtype=float), np.arange(len(disp)), disp, spd,
+                                acc, brk, jrk, _C_MIN, _C_MAX)
     return AxisLimits(v0=rows[1], vmax=rows[4], amax=rows[5], amin=rows[6], jmax=rows[7],
-                      a0=rows[2], share=share)
+                      a0=rows[2], share=rows[8])
 
 
 def brake_limits(v0, a0, decel, jerk):
@@ -96,10 +96,16 @@ class Limits2D:
         return out
 
 
-def solve_segments(solver: RuckigSolver, p0, v0, a0, goal, lim: Limits2D) -> Segments:
-    """Time-optimal direct translations (M) from (p0, v0, a0) to rest at ``goal``, split limits
-    (the split and the Ruckig inputs in one compiled call)."""
+def solve_segments(solver: RuckigSolver, p0, v0, a0, goal, lim: Limits2D,
+                   rows=None) -> Segments:
+    """Time-optimal direct translations (M) from (p0, v0, a0) to rest at ``goal`` (M, 2),
+    split limits (the split and the Ruckig inputs in one compiled call). With ``rows`` (M,)
+    row i starts from robot ``rows[i]``'s state and limits (``p0`` … (N, 2), ``lim`` (N)),
+    else from the i-th."""
     c = lim.columns
-    rows, _ = kernels().split_rows(p0, v0, a0, goal, c[0, :, 0], c[1, :, 0], c[2, :, 0],
-                                   c[3, :, 0], _C_MIN, _C_MAX)
-    return solver.solve_rows(rows)
+    f = np.asarray
+    index = np.arange(len(goal)) if rows is None else f(rows, np.int64)
+    inputs = kernels().split_rows(f(p0, float), f(v0, float), f(a0, float), index,
+                                  f(goal, float), c[0, :, 0], c[1, :, 0], c[2, :, 0],
+                                  c[3, :, 0], _C_MIN, _C_MAX)
+    return solver.solve_rows(inputs[:8])

@@ -379,16 +379,20 @@ class Avoider:
         n_checked = len(checked)
         every = plans if n_checked == n else plans.take(
             np.concatenate([checked, np.arange(n, n + n_c)]))
-        owners = np.concatenate([checked, cand.owner])
+        owners = np.concatenate([checked, cand.owner]) if n_c else checked
         pos_all = kernels().sample(every.seg.coef, self.t_s, False)[0]
         hit_all, inside = first_collision(pos_all, self.t_s, owners, obs, self.k_moving,
                                           with_start=True)
         xy_all = pos_all.transpose(0, 2, 1)               # (M, 2, K), contiguous: sampled so
-        t_hit = np.full(n, np.inf)
-        t_hit[checked] = hit_all[:n_checked]
+        everyone = n_checked == n
+        if everyone:                                      # the robots' rows come first
+            t_hit, stuck = hit_all[:n], inside[:n]
+        else:
+            t_hit = np.full(n, np.inf)
+            t_hit[checked] = hit_all[:n_checked]
+            stuck = np.zeros(n, bool)
+            stuck[checked] = inside[:n_checked]
         c_hit = hit_all[n_checked:]
-        stuck = np.zeros(n, bool)
-        stuck[checked] = inside[:n_checked]
         # a kept plan that collides: its robot is planned afresh at once, direct plan and
         # candidates in one batch (as on its periodic replan tick)
         bad = r[np.isfinite(t_hit[r])] if len(r) else r
@@ -427,8 +431,11 @@ class Avoider:
             switch = switch2 if switch is None else np.concatenate([switch, switch2])
             c_hit = np.concatenate([c_hit, hit2[nb:]])
             idx = _union(idx, urgent, n)
-        xy_robot = np.full((n, 2, len(self.t_s)), np.nan)
-        xy_robot[checked] = xy_all[:n_checked]
+        if everyone:
+            xy_robot = xy_all[:n]
+        else:
+            xy_robot = np.full((n, 2, len(self.t_s)), np.nan)
+            xy_robot[checked] = xy_all[:n_checked]
         need = active & np.isfinite(t_hit)
         need[r] = self._need[r]
         self._need = need

@@ -378,8 +378,7 @@ class MotionPlanner:
             solve = (~keep_th).nonzero()[0]
             fresh = self._theta_plans(solve, p0, v0, a0, target[:, 2], omega_max, xy.duration,
                                       brake, any_brake and bool(brake[solve].any()))
-            theta = self._ref.theta.shifted((t_eff - self._ref.t0_ns) / NS_PER_S)  # a copy
-            theta.coef[:, solve], theta.duration[solve] = fresh.coef, fresh.duration
+            theta = self._ref.theta.replaced(solve, fresh, (t_eff - self._ref.t0_ns) / NS_PER_S)
         self._last_theta = target[:, 2].copy()
 
         pose_s, vel_s, acc_s = kernels().sample_pose(xy.seg.coef, theta.coef,

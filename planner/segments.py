@@ -85,6 +85,18 @@ class Segments:
         coef[0] -= dt_s
         return Segments(coef, np.maximum(self.duration - dt_s, 0.0))
 
+    def replaced(self, rows, other: Segments, shift_s: float = 0.0) -> Segments:
+        """These trajectories shifted ``shift_s`` ≥ 0 into them (``shifted``), with rows
+        ``rows`` (indices) replaced by ``other``'s (one row each): one compiled copy
+        (``planner.kernels.replace_rows``, as ``Plan.replaced``)."""
+        f = np.asarray
+        duration = f(self.duration, float)
+        other_duration = f(other.duration, float)
+        coef, bounds = kernels().replace_rows(
+            self.coef, duration, duration, f(rows, np.int64).reshape(-1), other.coef,
+            other_duration, other_duration, _NO_ROWS, _NO_ROW, _NO_ROW, float(shift_s))
+        return Segments(coef, bounds[1])
+
     def padded(self, s: int) -> Segments:
         """The same trajectories with ``s`` ≥ S segments (the extra ones start at +inf)."""
         have = self.coef.shape[3]
@@ -196,4 +208,5 @@ def concat_plans(parts: list[Plan]) -> Plan:
     return Plan(concat([p.seg for p in parts]), np.concatenate([p.peak for p in parts]))
 
 
+_NO_ROWS, _NO_ROW = np.zeros((5, 0, 1, 1)), np.zeros(0)
 _NO_PLAN = Plan(Segments(np.zeros((5, 0, 2, 1)), np.zeros(0)), np.zeros(0))

@@ -174,14 +174,16 @@ def _sample_into(coef, t, derivatives, pos, vel, acc, q0):
 @njit((_F4, _F1, _b1), **_JIT)
 def sample(coef, t, derivatives):
     """Positions (and with ``derivatives`` velocities and accelerations) (M, K, D) of the
-    ``Segments`` ``coef`` (5, M, D, S) at sorted times ``t`` (K,)."""
+    ``Segments`` ``coef`` (5, M, D, S) at sorted times ``t`` (K,), stacked in one array
+    (1 or 3, M, K, D)."""
     _, m, d, _ = coef.shape
     k = t.shape[0]
-    pos = np.empty((m, k, d))
-    vel = np.empty((m, k, d) if derivatives else (0, 0, 0))
-    acc = np.empty((m, k, d) if derivatives else (0, 0, 0))
+    out = np.empty((3 if derivatives else 1, m, k, d))
+    pos = out[0]
+    vel = out[1] if derivatives else pos
+    acc = out[2] if derivatives else pos
     _sample_into(coef, t, derivatives, pos, vel, acc, 0)
-    return pos, vel, acc
+    return out
 
 
 @njit((_F4, _F4, _F1), **_JIT)
@@ -652,10 +654,22 @@ def box_hits(xy, owner, radius, rects, margin, mask, first, inside, tol_m):
     for i in range(m):
         row = mask[owner[i]]
         r = radius[i]
+        x_lo = x_hi = xy[i, 0, 0]
+        y_lo = y_hi = xy[i, 1, 0]
+        for n in range(1, k):
+            x_lo = min(x_lo, xy[i, 0, n])
+            x_hi = max(x_hi, xy[i, 0, n])
+            y_lo = min(y_lo, xy[i, 1, n])
+            y_hi = max(y_hi, xy[i, 1, n])
         for q in range(rects.shape[0]):
             if not row[q]:
                 continue
             x0, x1, y0, y1 = rects[q, 0], rects[q, 1], rects[q, 2], rects[q, 3]
+            # a plan whose span stays farther than its clearance (and 1 nm) from the box has
+            # every gap > 0: no collision, nothing violated at the start
+            reach = r + margin[q] + 1e-9
+            if x_hi < x0 - reach or x_lo > x1 + reach or y_hi < y0 - reach or y_lo > y1 + reach:
+                continue
             for n in range(k):
                 x, y = xy[i, 0, n], xy[i, 1, n]
                 ex = max(x0 - x, x - x1)

@@ -57,7 +57,8 @@ class Segments:
         ``Trajectory.at_time``. Sorted times (K,) are sampled by the compiled kernel."""
         t = _sorted_times(t_s)
         if t is not None:
-            return kernels().sample(self.coef, t, True)
+            pos, vel, acc = kernels().sample(self.coef, t, True)
+            return pos, vel, acc
         dt, p0, v0, a0, j = self._gather(t_s)
         acc = a0 + dt * j
         vel = v0 + dt * (a0 + acc) * 0.5

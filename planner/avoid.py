@@ -454,7 +454,7 @@ class Avoider:
         """Plans from a solved batch ``first``: its first ``n_direct`` rows as direct plans, the
         rest as the first legs of candidates ``cand``, completed by a second leg from the state
         at the switch to the goal; and the switch times (C,)."""
-        switch, ps, vs, as_ = kernels().leg_switch(
+        switch, (ps, vs, as_) = kernels().leg_switch(
             first.coef, first.duration, n_direct, np.asarray(cand.switch_frac, float),
             np.asarray(cand.switch_s, float))
         leg2 = solve_segments(self.solver, ps, vs, as_, goal[cand.owner], lim.take(cand.owner))
@@ -509,11 +509,12 @@ class Avoider:
         # the directions by numpy's trig (the draw stays numpy's to the last bit), the set in
         # one compiled call
         keep = obs.keep_in
-        return Candidates(*kernels().candidates(
+        ints, floats = kernels().candidates(
             np.asarray(idx, np.int64), np.asarray(kept, np.int64), np.cos(ang), np.sin(ang),
             g[..., 1], g[..., 2], start, length, cfg.min_length_m, first_new, self._kept_point,
             self._kept_switch_ns, int(t_eff_ns), NS_PER_S, obs.robot_radius_m,
-            np.asarray(keep.box, float), keep.margin_m))
+            np.asarray(keep.box, float), keep.margin_m)
+        return Candidates(ints[0], floats[:, :2], floats[:, 2], floats[:, 3], ints[1])
 
     def _escapes(self, stuck, p0, obs: Obstacles) -> Candidates:
         """Escape candidates for robots ``stuck`` whose start violates an obstacle: the nearest

@@ -327,7 +327,7 @@ def leg_switch(coef, duration, n_direct, switch_frac, switch_s):
     ``n_direct``.. of ``coef`` (5, M, D, S) (durations ``duration`` (M,)); candidate c switches
     at ``switch_frac`` [c] of its leg's duration, or where that is NaN at ``switch_s`` [c] s
     (at most the leg's duration). The switch times (C,) and each leg's position, velocity and
-    acceleration there (C, D) (``state_at``)."""
+    acceleration there (``state_at``), stacked (3, C, D)."""
     c_n = switch_frac.shape[0]
     switch = np.empty(c_n)
     for c in range(c_n):
@@ -335,7 +335,11 @@ def leg_switch(coef, duration, n_direct, switch_frac, switch_s):
         f = switch_frac[c]
         switch[c] = _np_min(switch_s[c], d1) if math.isnan(f) else f * d1
     pos, vel, acc = state_at(coef[:, n_direct:], switch)
-    return switch, pos, vel, acc
+    states = np.empty((3, c_n, coef.shape[2]))
+    states[0] = pos
+    states[1] = vel
+    states[2] = acc
+    return switch, states
 
 
 @njit((_F4, _F1, _i8, _F1, _F4, _F1), **_JIT)
@@ -343,13 +347,15 @@ def two_leg(first, first_duration, n_direct, switch, leg2, leg2_duration):
     """``planner.segments.Plan.two_leg``: plans of a solved batch ``first`` (5, M, D, S1), its
     first ``n_direct`` rows direct (padding segments that never start), the others followed
     until ``switch`` (M − n_direct,) and then ``leg2`` (5, ·, D, S2), laid end to end; their
-    segment data, durations (M,) and speed bounds (M,): ``peak_speed`` of each leg, the larger
-    of the two."""
+    segment data, and durations and speed bounds (``peak_speed`` of each leg, the larger of
+    the two) stacked (2, M)."""
     _, m, d, s1 = first.shape
     s2 = leg2.shape[3]
     coef = np.zeros((5, m, d, s1 + s2))
-    duration = first_duration.copy()
-    peak = peak_speed(first)
+    bounds = np.empty((2, m))
+    duration, peak = bounds[0], bounds[1]
+    duration[:] = first_duration
+    peak[:] = peak_speed(first)
     peak2 = peak_speed(leg2)
     for i in range(m):
         for q in range(d):
@@ -373,7 +379,7 @@ def two_leg(first, first_duration, n_direct, switch, leg2, leg2_duration):
             duration[i] = switch[c] + leg2_duration[c]
             a, b = peak[i], peak2[c]
             peak[i] = math.nan if math.isnan(a) or math.isnan(b) else max(a, b)
-    return coef, duration, peak
+    return coef, bounds
 
 
 @njit((_F2, _F2, _F1, _f8, _F3, _F1, _f8, _B1, _b1), **_JIT)
@@ -1050,16 +1056,17 @@ def candidates(idx, kept, cos, sin, length_factor, switch_frac, start, length, m
     switching at ``switch_frac`` [r, c], score slot ``first_slot`` + c; then each robot of
     ``kept`` keeps its last winner (``kept_point``, absolute switch ``kept_switch_ns`` − now,
     slot 1). Every point is moved inside the keep-in box ``keep_box`` less ``radius`` of its
-    robot + ``keep_margin_m`` + 1 mm (``_keep_in``). Owners, points, switch fractions (NaN:
-    absolute), absolute switches (s) and slots (C,)."""
+    robot + ``keep_margin_m`` + 1 mm (``_keep_in``). Owners and slots (2, C), and points,
+    switch fractions (NaN: absolute) and absolute switches (s) (C, 4)."""
     r_n, c_n = cos.shape
     count = r_n * c_n
     total = count + kept.shape[0]
-    owner = np.empty(total, np.int64)
-    point = np.empty((total, 2))
-    frac = np.empty(total)
-    switch_s = np.zeros(total)
-    slot = np.empty(total, np.int64)
+    ints = np.empty((2, total), np.int64)
+    floats = np.zeros((total, 4))
+    owner, slot = ints[0], ints[1]
+    point = floats[:, :2]
+    frac = floats[:, 2]
+    switch_s = floats[:, 3]
     for r in range(r_n):
         reach0 = length[r] if length[r] > min_length_m or math.isnan(length[r]) else min_length_m
         for c in range(c_n):
@@ -1085,4 +1092,4 @@ def candidates(idx, kept, cos, sin, length_factor, switch_frac, start, length, m
             lo = keep_box[2 * q] + lim
             hi = keep_box[2 * q + 1] - lim
             point[k, q] = _np_min(_np_max(point[k, q], lo), hi)
-    return owner, point, frac, switch_s, slot
+    return ints, floats

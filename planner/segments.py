@@ -155,10 +155,10 @@ class Plan:
         others first legs followed until ``switch_s`` (M − n_direct,), then ``leg2`` (which
         starts from leg 1's state there). Direct rows get padding segments that never start.
         One compiled call (``planner.kernels.two_leg``)."""
-        coef, duration, peak = kernels().two_leg(
+        coef, bounds = kernels().two_leg(
             first.coef, np.asarray(first.duration, float), n_direct,
             np.asarray(switch_s, dtype=float), leg2.coef, np.asarray(leg2.duration, float))
-        return Plan(Segments(coef, duration), peak)
+        return Plan(Segments(coef, bounds[0]), bounds[1])
 
     @property
     def count(self) -> int:

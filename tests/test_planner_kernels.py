@@ -324,7 +324,7 @@ def test_compiled_two_leg_plans_equal_their_numpy_construction(seed, n_direct, n
     first = solve(rng.uniform(-3, 3, (m, 2)), rng.uniform(-1, 1, (m, 2)), m)
     frac = np.where(rng.random(n_cand) < 0.5, np.nan, rng.choice([0.4, 0.7, 1.0], n_cand))
     absolute = rng.uniform(0.0, 3.0, n_cand)
-    switch, *state = kernels().leg_switch(first.coef, first.duration, n_direct, frac, absolute)
+    switch, state = kernels().leg_switch(first.coef, first.duration, n_direct, frac, absolute)
     leg1 = first.take(slice(n_direct, None))
     want = np.where(np.isnan(frac), np.minimum(absolute, leg1.duration), frac * leg1.duration)
     assert np.array_equal(switch, want)
@@ -352,9 +352,10 @@ def test_compiled_candidate_set_equals_its_numpy_assembly(seed, n_new):
     length = rng.choice([0.0, 0.2, 3.0], len(idx))
     kept_point, kept_ns = rng.uniform(-7, 7, (n, 2)), rng.integers(10**9, 3 * 10**9, n)
     radius, box = rng.uniform(0.07, 0.1, n), np.array([-6.2, 6.2, -4.7, 4.7])
-    got = kernels().candidates(idx, kept, np.cos(ang), np.sin(ang), g_len, g_frac, start,
-                               length, 0.4, 10, kept_point, kept_ns, 5 * 10**8, 10**9, radius,
-                               box, 0.05)
+    ints, floats = kernels().candidates(idx, kept, np.cos(ang), np.sin(ang), g_len, g_frac,
+                                        start, length, 0.4, 10, kept_point, kept_ns, 5 * 10**8,
+                                        10**9, radius, box, 0.05)
+    got = (ints[0], floats[:, :2], floats[:, 2], floats[:, 3], ints[1])
     reach = np.maximum(length, 0.4)[:, None] * g_len
     pts = np.empty((len(idx), n_new, 2))
     pts[..., 0] = start[:, 0:1] + np.cos(ang) * reach

@@ -336,10 +336,10 @@ class Avoider:
         """Plans (N) from start states (N, 2) to goals (N, 2); ``active`` (N,) robots avoid.
 
         Robots in ``reuse`` (N,) keep their row of ``kept`` (N: last tick's plans, shifted
-        ``kept_shift_s`` into them to start now) in place of their direct plan: no solve, no candidates,
-        detour flag and pending search unchanged. A kept plan is checked with the direct plans;
-        if it collides, its robot gets a fresh direct plan and its candidates (kept winner
-        included) together in the second round.
+        ``kept_shift_s`` into them to start now) in place of their direct plan: no solve, no
+        candidates, detour flag and pending search unchanged. A kept plan is checked with the
+        direct plans; if it collides, its robot gets a fresh direct plan and its candidates
+        (kept winner included) together in the second round.
 
         One batch per tick: the direct plans of all robots and the candidates of the robots whose
         direct plan collided last tick are solved and checked together. A robot whose direct plan

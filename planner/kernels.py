@@ -188,8 +188,9 @@ def sample(coef, t, derivatives):
 
 @njit((_F4, _F4, _F1), **_JIT)
 def sample_pose(xy, theta, t):
-    """Pose, velocity, acceleration (M, K, 3) (stacked, (3, M, K, 3)) of translation plans ``xy`` (5, M, 2, S) and
-    rotation plans ``theta`` (5, M, 1, S') at sorted times ``t`` (K,)."""
+    """Pose, velocity, acceleration (M, K, 3), stacked (3, M, K, 3), of translation plans
+    ``xy`` (5, M, 2, S) and rotation plans ``theta`` (5, M, 1, S') at sorted times ``t``
+    (K,)."""
     m = xy.shape[1]
     k = t.shape[0]
     out = np.empty((3, m, k, 3))                       # one array to return
@@ -812,9 +813,10 @@ def start_state(ref_pos, ref_vel, ref_acc, valid, pred, pred_vel, visible, resee
 def predict(pose, vel, times, known, u_hist, b_hist, valid, t_state, t_eff, tau_s,
             reset_mps, reset_radps, ns_per_s):
     """``planner.predict.LatencyPredictor.predict``: pose (N, 3), field velocity (N, 3) and
-    body velocity (N, 3) (stacked, (3, N, 3)) at ``t_eff`` from the measured ``pose``/``vel`` at ``t_state``
-    and the command history (``times`` (H,) where ``known``, oldest first; body commands
-    ``u_hist`` and model body velocities ``b_hist`` (H, N, 3), ``valid`` (H, N))."""
+    body velocity (N, 3), stacked (3, N, 3), at ``t_eff`` from the measured ``pose``/``vel``
+    at ``t_state`` and the command history (``times`` (H,) where ``known``, oldest first;
+    body commands ``u_hist`` and model body velocities ``b_hist`` (H, N, 3), ``valid``
+    (H, N))."""
     n = pose.shape[0]
     h = times.shape[0]
     out = np.empty((3, n, 3))                          # p, v, b: one array to return

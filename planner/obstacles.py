@@ -15,7 +15,7 @@ Adding a kind is one class here (and one line in ``planner.motion.build_obstacle
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property, lru_cache
 
 import numpy as np
@@ -481,10 +481,27 @@ class Obstacles:
     robot_radius_m: np.ndarray
     kinds: tuple[ObstacleKind, ...]
     team: int = 0
+    # sorted out of ``kinds`` once (every check and the push-out read them): the walls' kind,
+    # and the kinds with obstacles that keep in (walls, field), keep out, do not move, move
+    keep_in: KeepIn | None = field(init=False, repr=False, compare=False)
+    keepers: tuple[ObstacleKind, ...] = field(init=False, repr=False, compare=False)
+    avoided: tuple[ObstacleKind, ...] = field(init=False, repr=False, compare=False)
+    statics: tuple[ObstacleKind, ...] = field(init=False, repr=False, compare=False)
+    movers: tuple[ObstacleKind, ...] = field(init=False, repr=False, compare=False)
 
-    @cached_property
-    def keep_in(self) -> KeepIn:
-        return next(k for k in self.kinds if isinstance(k, KeepIn))
+    def __post_init__(self) -> None:
+        keep_in, keepers, avoided, statics, movers = None, [], [], [], []
+        for k in self.kinds:
+            if keep_in is None and isinstance(k, KeepIn):
+                keep_in = k
+            if not k.mask.shape[1]:
+                continue
+            (keepers if k.keeps_in else avoided).append(k)
+            (movers if k.moving else statics).append(k)
+        for name, value in (("keep_in", keep_in), ("keepers", tuple(keepers)),
+                            ("avoided", tuple(avoided)), ("statics", tuple(statics)),
+                            ("movers", tuple(movers))):
+            object.__setattr__(self, name, value)
 
     def stand_limits(self, owner, extra_m: float) -> tuple[np.ndarray, np.ndarray]:
         """Lowest and highest centre (P, 2) robots ``owner`` (P,) may take with ``extra_m`` to
@@ -497,25 +514,9 @@ class Obstacles:
             kind.narrow(lo, hi, owner, r)
         return lo, hi
 
-    @cached_property
-    def movers(self) -> tuple[ObstacleKind, ...]:
-        """The moving kinds with obstacles (checked on the moving-obstacle horizon)."""
-        return tuple(k for k in self.kinds if k.count and k.moving)
 
-    @cached_property
-    def avoided(self) -> tuple[ObstacleKind, ...]:
-        """The keep-out kinds with obstacles (all but the keep-in ones)."""
-        return tuple(k for k in self.kinds if k.count and not k.keeps_in)
 
-    @cached_property
-    def keepers(self) -> tuple[ObstacleKind, ...]:
-        """The keep-in kinds (walls, field) with obstacles."""
-        return tuple(k for k in self.kinds if k.keeps_in and k.count)
 
-    @cached_property
-    def statics(self) -> tuple[ObstacleKind, ...]:
-        """The kinds that do not move (the collision check takes them one by one)."""
-        return tuple(k for k in self.kinds if k.count and not k.moving)
 
     def of(self, kind: type) -> list[ObstacleKind]:
         """The kinds of one class."""

@@ -404,10 +404,11 @@ class MotionPlanner:
         if not all_visible:
             self.predictor.reset(~visible)
 
-        self._ref = _Reference(xy, theta, t_eff, visible & ~following, t_eff + self._tick_ns,
+        ref_valid = visible & ~following if len(path) else visible.copy()
+        self._ref = _Reference(xy, theta, t_eff, ref_valid, t_eff + self._tick_ns,
                                (pose_s[:, 2], vel_s[:, 2], acc_s[:, 2]))
         eta = np.maximum(xy.duration, theta.duration)
-        for i in following.nonzero()[0]:
+        for i in following.nonzero()[0] if len(path) else ():
             f = self._follow[i]
             eta[i] = max(0.0, goals.refs[i].duration_s - (t_eff - f.t0_ns) / NS_PER_S)
         return TickResult(body, u, ref_eff, pred, eta, res.detour, res.t_hit_s,

@@ -474,18 +474,12 @@ class Avoider:
                                         f(cand.slot, np.int64), f(c_hit, float),
                                         self.cfg.hysteresis_s,
                                         2 + _ESCAPES + self.cfg.candidates_per_tick)
-        won = chosen >= 0
         out = plans.take(pick)
         hits = np.concatenate([t_hit, c_hit])[pick]
-
-        rob, sel = idx[won], chosen[won]
-        self._kept[idx] = False
-        self._kept[rob] = True
-        self._kept_point[rob] = cand.point[sel]
-        self._kept_switch_ns[rob] = t_eff_ns + np.rint(switch[sel] * NS_PER_S).astype(np.int64)
         detour = np.zeros(n, bool)
-        detour[rob] = True
-        xy_robot[rob] = c_xy[sel]
+        kernels().keep_winners(f(idx, np.int64), chosen, int(t_eff_ns), float(NS_PER_S),
+                               f(cand.point, float), f(switch, float), self._kept,
+                               self._kept_point, self._kept_switch_ns, detour, xy_robot, c_xy)
         return AvoidResult(out, hits, detour, len(cand), xy_robot.transpose(0, 2, 1), held)
 
     def _candidates(self, t_eff_ns, idx, p0, goal, obs: Obstacles) -> Candidates:

@@ -1047,6 +1047,30 @@ def choose(idx, n, duration, t_hit, c_owner, c_slot, c_hit, hysteresis_s, width)
     return pick, chosen
 
 
+@njit((_I1, _I1, _i8, _f8, _F2, _F1, _OUT_B1, _array(types.float64, 2, False), _OUT_I1,
+       _OUT_B1, _array(types.float64, 3, False), _F3), **_JIT)
+def keep_winners(idx, chosen, t_eff_ns, ns_per_s, c_point, switch, kept, kept_point,
+                 kept_switch_ns, detour, xy_robot, c_xy):
+    """``planner.avoid.Avoider._choose``'s bookkeeping of ``choose``'s winners ``chosen``
+    (R,; −1: the direct plan) of robots ``idx`` (R,), in place: each winning candidate's
+    sub-destination ``c_point`` (C, 2) and absolute switch (now ``t_eff_ns`` + ``switch``
+    (C,) s, rounded to ns) are kept (``kept``, ``kept_point``, ``kept_switch_ns`` (N,)) and
+    its sampled positions ``c_xy`` (C, 2, K) written into ``xy_robot`` (N, 2, K); ``detour``
+    (N,) marks the winners; a robot whose direct plan won keeps nothing."""
+    for r in range(idx.shape[0]):
+        i = idx[r]
+        c = chosen[r]
+        if c < 0:
+            kept[i] = False
+            continue
+        kept[i] = True
+        kept_point[i, 0] = c_point[c, 0]
+        kept_point[i, 1] = c_point[c, 1]
+        kept_switch_ns[i] = t_eff_ns + np.int64(np.rint(switch[c] * ns_per_s))
+        detour[i] = True
+        xy_robot[i] = c_xy[c]
+
+
 @njit((_I1, _I1, _F2, _F2, _F2, _F2, _F2, _F1, _f8, _i8, _F2, _I1, _i8, _i8, _F1, _F1, _f8),
       **_JIT)
 def candidates(idx, kept, cos, sin, length_factor, switch_frac, start, length, min_length_m,

@@ -369,3 +369,32 @@ def test_compiled_candidate_set_equals_its_numpy_assembly(seed, n_new):
             np.concatenate([np.arange(len(idx) * n_new) % n_new + 10, np.ones(len(kept), int)]))
     for a, b in zip(got, want, strict=True):
         assert np.array_equal(a, b, equal_nan=True)
+
+
+@settings(derandomize=True, max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_compiled_winner_bookkeeping_equals_its_numpy_form(seed):
+    """Kept sub-destinations, absolute switches (rounded to ns), detour flags and the winners'
+    sampled positions: what ``Avoider._choose`` did with numpy, bit for bit; robots outside
+    ``idx`` untouched."""
+    rng = np.random.default_rng(seed)
+    n, c_n, k = 8, 12, 5
+    idx = np.flatnonzero(rng.random(n) < 0.7)
+    chosen = np.where(rng.random(len(idx)) < 0.5, -1, rng.integers(0, c_n, len(idx)))
+    point, switch = rng.uniform(-5, 5, (c_n, 2)), rng.uniform(0.0, 3.0, c_n)
+    c_xy, t_eff = rng.uniform(-5, 5, (c_n, 2, k)), int(rng.integers(0, 10**12))
+    kept0, point0 = rng.random(n) < 0.5, rng.uniform(-5, 5, (n, 2))
+    switch0, xy0 = rng.integers(0, 10**12, n), rng.uniform(-5, 5, (n, 2, k))
+    got = [kept0.copy(), point0.copy(), switch0.copy(), np.zeros(n, bool), xy0.copy()]
+    kernels().keep_winners(idx, chosen, t_eff, 1e9, point, switch, *got[:4], got[4], c_xy)
+    want = [kept0.copy(), point0.copy(), switch0.copy(), np.zeros(n, bool), xy0.copy()]
+    won = chosen >= 0
+    rob, sel = idx[won], chosen[won]
+    want[0][idx] = False
+    want[0][rob] = True
+    want[1][rob] = point[sel]
+    want[2][rob] = t_eff + np.rint(switch[sel] * 10**9).astype(np.int64)
+    want[3][rob] = True
+    want[4][rob] = c_xy[sel]
+    for a, b in zip(got, want, strict=True):
+        assert np.array_equal(a, b)

@@ -270,8 +270,11 @@ class Candidates:
 
     @staticmethod
     def join(parts: list[Candidates]) -> Candidates:
-        """All candidates of ``parts`` in order."""
-        return Candidates(*(np.concatenate([getattr(c, f) for c in parts]) for f in
+        """All candidates of ``parts`` in order (the one part itself when only one has any)."""
+        some = [c for c in parts if len(c)]
+        if len(some) <= 1:
+            return some[0] if some else _NO_CANDIDATES
+        return Candidates(*(np.concatenate([getattr(c, f) for c in some]) for f in
                             ("owner", "point", "switch_frac", "switch_s", "slot")))
 
 

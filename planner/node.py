@@ -50,7 +50,7 @@ from core.msgs import (
 from planner.config import PlannerConfig
 from planner.follow import Reference, reference_from_goal
 from planner.motion import Goals, Mode, MotionPlanner, TickResult, build_obstacles
-from planner.rules import robot_rules
+from planner.rules import RobotRules, robot_rules
 
 log = logging.getLogger(__name__)
 
@@ -157,6 +157,8 @@ class PlannerNode:
         self.tick_errors = 0
         self.last: TickResult | None = None
         self._plans_due: tuple[int, int, list[int]] | None = None   # (tick, t_eff, robots)
+        self._rules_cache: tuple[tuple, RobotRules] | None = None
+        self._goal_cache: tuple | None = None     # (stopped, seen, goals, what they give)
 
     @property
     def game(self) -> GameState | None:
@@ -197,6 +199,7 @@ class PlannerNode:
                           t_ns, self.tick_errors)
             self.motion.reset()
             self._refs.clear()
+            self._rules_cache = self._goal_cache = None
             self._plans_due = None
             for rid in self.goals:
                 self.bus.publish(self._command_keys[rid], RobotCommand(
@@ -241,13 +244,8 @@ class PlannerNode:
         ball_xy = None if ball is None else (ball.x_m, ball.y_m)
         ball_vel = None if ball is None else (ball.vx_mps, ball.vy_mps)
         goals, avoid_ball, on_field, commanded = self._goal_arrays(pose, seen, stopped)
-        rules = robot_rules(command, self.team, self.ids, keeper, rules=self.cfg.rules,
-                            limits=self.cfg.limits,
-                            defense_margin_m=self.cfg.avoid.defense_margin_m,
-                            ball_xy=ball_xy, avoid_ball=avoid_ball,
-                            placement_target=self._placement(game, ball_xy))
-        if stopped:
-            rules = dataclasses.replace(rules, halt=True)
+        rules = self._rules(command, keeper, ball_xy, avoid_ball, self._placement(game, ball_xy),
+                            stopped)
         obstacles = build_obstacles(self.cfg, self.geometry, self._own_side(game), rules, pose,
                                     vel, seen, opp_xy, opp_vel, ball_xy, ball_vel,
                                     own_radius_m=self.motion.radius_m, on_field=on_field)
@@ -264,6 +262,29 @@ class PlannerNode:
                 chip=goal is not None and goal.chip,
                 dribbler_pct=0.0 if goal is None else goal.dribbler_pct))
         self._plans_due = (t_ns, res.t_eff_ns, commanded)
+
+    def _rules(self, command: RefCommand, keeper: int, ball_xy, avoid_ball: np.ndarray,
+               placement, stopped: bool) -> RobotRules:
+        """The tick's ``robot_rules`` (halting every robot while the operator has stopped the
+        team); last tick's, arrays read-only, while nothing they depend on changed (the referee
+        command, the keeper, who keeps clear of the ball, the operator's stop, and the ball's
+        place only for an opponent's placement corridor): they change a few times a game, and
+        building them costs ~20 us a tick."""
+        key = (command, keeper, avoid_ball.tobytes(), stopped, placement,
+               None if placement is None else ball_xy)
+        if self._rules_cache is not None and self._rules_cache[0] == key:
+            return self._rules_cache[1]
+        rules = robot_rules(command, self.team, self.ids, keeper, rules=self.cfg.rules,
+                            limits=self.cfg.limits,
+                            defense_margin_m=self.cfg.avoid.defense_margin_m,
+                            ball_xy=ball_xy, avoid_ball=avoid_ball, placement_target=placement)
+        if stopped:
+            rules = dataclasses.replace(rules, halt=True)
+        for array in (rules.speed_cap_mps, rules.plan_speed_mps, rules.ball_clearance_m,
+                      rules.own_defense):
+            array.flags.writeable = False
+        self._rules_cache = (key, rules)
+        return rules
 
     def publish_plans(self, t_ns: int | None = None) -> None:
         """The last tick's plans, if it left any and they are due (after ``tick(t, plans=
@@ -354,10 +375,27 @@ class PlannerNode:
 
     def _goal_arrays(self, pose: np.ndarray, seen: np.ndarray, stopped: bool):
         """MotionPlanner goals, ball-avoid and keep-on-field flags and the ids to command, from
-        the goal messages (every seen robot brakes while the operator has stopped the team)."""
+        the goal messages (every seen robot brakes while the operator has stopped the team).
+
+        What they give is made again only when a goal message, the robots seen or the stop
+        changed (a goal lasts a second or more, a tick is 10 ms); every tick only the targets
+        of the robots without a pose goal (their own pose) are new."""
+        goals = tuple(self.goals.get(rid) for rid in self.ids)
+        cached = self._goal_cache
+        if (cached is None or cached[0] != stopped or not np.array_equal(cached[1], seen)
+                or any(a is not b for a, b in zip(cached[2], goals, strict=True))):
+            cached = self._goal_cache = (stopped, seen.copy(), goals,
+                                         self._goal_plan(pose, seen, stopped))
+        mode, posed, base, refs, avoid, avoid_ball, on_field, max_speed, commanded = cached[3]
+        target = np.where(posed[:, None], base, pose)
+        return Goals(mode, target, refs, avoid, max_speed), avoid_ball, on_field, commanded
+
+    def _goal_plan(self, pose: np.ndarray, seen: np.ndarray, stopped: bool) -> tuple:
+        """What ``_goal_arrays`` gives, its arrays read-only (kept from tick to tick), with
+        the pose-goal rows ``posed`` and their targets ``base`` in place of ``target``."""
         n = len(self.ids)
         mode = np.full(n, int(Mode.BRAKE))
-        target = pose.copy()
+        base = np.zeros((n, 3))
         refs: list[Reference | None] = [None] * n
         avoid = np.ones(n, bool)
         avoid_ball = np.zeros(n, bool)
@@ -384,9 +422,12 @@ class PlannerNode:
             t = cached[1]
             if isinstance(t, PoseGoal):
                 mode[k] = Mode.POSE
-                target[k] = (t.x_m, t.y_m, math.remainder(t.theta_rad, 2 * math.pi))
+                base[k] = (t.x_m, t.y_m, math.remainder(t.theta_rad, 2 * math.pi))
             elif not isinstance(t, StopGoal):
                 mode[k] = Mode.PATH
                 refs[k] = t
-        return (Goals(mode, target, tuple(refs), avoid, max_speed), avoid_ball, on_field,
+        posed = mode == Mode.POSE
+        for array in (mode, posed, base, avoid, avoid_ball, on_field, max_speed):
+            array.flags.writeable = False
+        return (mode, posed, base, tuple(refs), avoid, avoid_ball, on_field, max_speed,
                 sorted(commanded))

@@ -36,7 +36,7 @@ from host.config import StackConfig
 from host.loop_status import StatusPrinter, watch_lockstep
 from host.process import StopFlag, bus_line, check_duration, stack_keys
 from host.runtime import Lockstep, Task
-from host.stack import period_ns
+from host.stack import after_packets, period_ns
 from planner.formation import formation
 from planner.node import PlannerNode
 from planner.referee import RefereeReceiver
@@ -152,12 +152,12 @@ def run_field_match(args: argparse.Namespace, cfg: StackConfig) -> int:
                         t_ns=t_ns, robot_id=rid, target=PoseGoal(x_m=x, y_m=y, theta_rad=th)))
 
         planner_ns = period_ns(cfg.planner.tick_hz, STEP_NS, "planner.tick_hz")
+        radio_ns = period_ns(cfg.radio.rate_hz, STEP_NS, "radio.rate_hz")
         tasks += [Task("goals", 100 * STEP_NS, send_goals),
-                  Task("tracker", STEP_NS, tracker.tick),
+                  Task("tracker", STEP_NS, functools.partial(tracker.tick, commands=False)),
                   Task("planner", planner_ns, functools.partial(planner.tick, plans=False)),
-                  Task("radio", period_ns(cfg.radio.rate_hz, STEP_NS, "radio.rate_hz"),
-                       radio.tick),
-                  Task("planner.plans", planner_ns, planner.publish_plans)]  # after packets
+                  Task("radio", radio_ns, functools.partial(radio.tick, telemetry=False)),
+                  *after_packets(tracker, planner, radio, STEP_NS, planner_ns, radio_ns)]
         link = None
         if mc.radio == "serial":
             from radio.bridge import DEFAULT_BAUDRATE, RadioBridge, SerialLink

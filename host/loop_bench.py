@@ -18,6 +18,9 @@ the radio packs 11 wheel packets.
   conversion and packet packing (``bench radio``'s codec). They are timed around those calls
   inside the loop's own run, so nothing is computed twice; ``over_floor`` is loop / floor per
   frame (median and p99), the glue's share: messages, bus hops, node bookkeeping.
+- ``tail``: the slowest windowed frames (CPU), each with its stages' CPU, the glue and what the
+  planner's tick did (new goals, detour candidates, plans kept, the avoider's escape search),
+  and the windowed frames with an escape search apart from the others.
 - ``processes``: each stage in its own process on loopback (``smallsize vision --source bus``,
   ``tracker``, ``planner``, ``radio``), frames published as ``CameraFrame`` (raw BGR) on
   ``{field}/camera/0/frame`` by this process, one frame in flight at a time; latency from the
@@ -33,9 +36,10 @@ windowed frames with the full-frame work spread, which the p99 of all frames can
 one frame in ten is a full scan.
 
 Scene (``GameScene``): both teams' 11 robots driving to goals as in open play, with the stack's
-own planner on the kinematic plant, inside one camera's view; see its docstring. The plans the
-planner publishes for viewers go out after the radio's tick, as in the lock-step stacks
-(``cpu.plans_after_packets_ms``, not part of the loop).
+own planner on the kinematic plant, inside one camera's view; see its docstring. What the
+lock-step stacks run after the radio's tick (``host.stack.after_packets``: the plans for viewers,
+the tracker's intake of the commands just sent, the radio's of the telemetry) runs after the
+loop's frame here too (``cpu.after_packets_ms``, not part of the loop).
 """
 
 from __future__ import annotations
@@ -74,6 +78,7 @@ from core.msgs import (
     TruthRobot,
 )
 from host.runtime import embedded_ready
+from host.stack import after_packets
 from host.vision_bench import SIZES
 from planner.config import PlannerConfig
 from planner.motion import Goals, MotionPlanner, build_obstacles
@@ -324,6 +329,10 @@ def bench_in_process(camera, period_ns: int, scene: GameScene, images,
         planner = PlannerNode(bus, PlannerConfig(), robots, TEAM, geometry_a, field_keys,
                               team_keys)
         planner.motion = _Timer(planner.motion, ("tick",), costs["planner"])
+        escape_ns = [0, 0]          # inside the planner's tick: the avoider's escape search
+        avoider = planner.motion.avoider
+        if hasattr(avoider, "_escapes"):
+            avoider._escapes = _Timer(avoider, ("_escapes",), escape_ns)._escapes
         radio = RadioNode(bus, TEAM, robots, RadioConfig(), field_keys, team_keys)
         radio.writer = _Timer(radio.writer, ("pack",), costs["radio"])
         wheels = _Timer(radio, ("_wheels",), costs["radio"])
@@ -334,6 +343,7 @@ def bench_in_process(camera, period_ns: int, scene: GameScene, images,
             loop_ns, floor_ns, stage_ns, full = [], [], {k: [] for k in costs}, []
             loop_cpu, floor_cpu, stage_cpu = [], [], {k: [] for k in costs}
             after_cpu = []
+            ticks: list[dict] = []          # what the planner's tick did, frame by frame
             sent0 = radio.packets_sent
             for k, (truth, image) in enumerate(zip(scene.truths, images, strict=True)):
                 t = truth.t_ns
@@ -341,23 +351,25 @@ def bench_in_process(camera, period_ns: int, scene: GameScene, images,
                     bus.publish(team_keys.goal(goal.robot_id), goal)
                 bus.settle()
                 scans = detector.full_scans
-                for c in costs.values():
+                for c in (*costs.values(), escape_ns):
                     c[:] = (0, 0)
                 frames.push(RenderedFrame(0, k, t, image, f"frame {k}"))
                 collections.frame = k or None      # frame 0 is left out of the figures
                 c0, t0 = time.process_time_ns(), time.perf_counter_ns()
                 vision.tick(t)
                 bus.settle()
-                tracker.tick(t)
+                tracker.tick(t, commands=False)
                 bus.settle()
                 planner.tick(t, plans=False)
                 bus.settle()
-                radio.tick(t)
+                radio.tick(t, telemetry=False)
                 loop_ns.append(time.perf_counter_ns() - t0)
                 loop_cpu.append(time.process_time_ns() - c0)
                 collections.frame = None
                 c0 = time.thread_time_ns()
-                planner.publish_plans(t)         # after the packets, as the embedded stack
+                for task in after_packets(tracker, planner, radio, period_ns, period_ns,
+                                          period_ns):   # after the packets, as the stacks do
+                    task.tick(t)
                 bus.settle()
                 after_cpu.append(time.thread_time_ns() - c0)
                 floor_ns.append(sum(c[0] for c in costs.values()))
@@ -366,6 +378,13 @@ def bench_in_process(camera, period_ns: int, scene: GameScene, images,
                     stage_ns[name].append(c[0])
                     stage_cpu[name].append(c[1])
                 full.append(detector.full_scans != scans)
+                res = planner.last
+                ticks.append({"goals_given": len(scene.goals[k]),
+                              "candidates": 0 if res is None else int(res.candidates),
+                              "plans_kept": 0 if res is None else int(res.held.sum()),
+                              "detours": 0 if res is None else int(res.detour.sum()),
+                              "escape_search_ms": escape_ns[1] / 1e6,
+                              "gc": k in collections.frames})
         finally:
             collections.close()
         packets = radio.packets_sent - sent0
@@ -394,11 +413,32 @@ def bench_in_process(camera, period_ns: int, scene: GameScene, images,
                        k: _pct(np.array(v[1:])[~full_scan] / 1e6, 99)
                        for k, v in stage_cpu.items()},
                    "glue_windowed_ms": _summary((cpu_loop - cpu_floor)[~full_scan]),
-                   "plans_after_packets_ms": _summary(np.array(after_cpu[1:]) / 1e6),
+                   "after_packets_ms": _summary(np.array(after_cpu[1:]) / 1e6),
                    "over_floor_p50": float(np.median(cpu_loop / cpu_floor))},
            "gc_in_loop": collections.summary(),
+           "tail": _tail(cpu_loop, cpu_floor, full_scan,
+                         {k: np.array(v[1:]) / 1e6 for k, v in stage_cpu.items()}, ticks[1:]),
            "packets_per_frame": packets / len(images), "robots_tracked": seen,
            "robots_moving_in_last_plan": planned}
+    return out
+
+
+def _tail(loop, floor, full_scan, stages: dict, ticks: list[dict], slowest: int = 5) -> dict:
+    """Where the windowed tail comes from: the ``slowest`` windowed frames (CPU) with each
+    stage's CPU, the glue, and what the planner's tick did (new goals given before the frame,
+    detour candidates solved, plans kept from the last tick, robots on a detour, the CPU of the
+    avoider's escape search for robots starting inside an obstacle, a collection); and the
+    windowed frames with and without an escape search."""
+    win = np.flatnonzero(~full_scan)
+    order = win[np.argsort(loop[win])[::-1][:slowest]]
+    frames = [{"frame": int(i) + 1, "loop_ms": float(loop[i]),
+               **{f"{k}_ms": float(v[i]) for k, v in stages.items()},
+               "glue_ms": float(loop[i] - floor[i]), **ticks[i]} for i in order]
+    escaped = np.array([t["escape_search_ms"] > 0 for t in ticks], bool)
+    out = {"slowest_windowed_cpu": frames}
+    for name, sel in (("with_escape_search", escaped), ("without_escape_search", ~escaped)):
+        ms = loop[win][sel[win]]
+        out[name] = {**_summary(ms), "planner_p50_ms": _pct(stages["planner"][win][sel[win]], 50)}
     return out
 
 

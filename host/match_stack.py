@@ -25,7 +25,7 @@ from core.keys import FieldKeys, TeamKeys
 from core.msgs import BallState, Team
 from host.config import StackConfig
 from host.runtime import Lockstep, Task
-from host.stack import Spawn, frames_vision, period_ns, team_stages
+from host.stack import Spawn, after_packets, frames_vision, period_ns, team_stages
 from planner.node import PlannerNode
 from planner.play_node import PlayNode
 from planner.roles import kickoff_positions
@@ -145,13 +145,15 @@ def build_match(cfg: StackConfig, spawns: Sequence[Spawn], bus: Bus, playing: Se
         ids = sorted(rid for t, rid, *_ in spawns if t == team)
         stack = teams[team] = team_stack(bus, configs[team], geometry, field_keys, ids,
                                           realism)
-        tasks.append(Task(f"{team}.tracker", planner_ns, stack.tracker.tick))
+        tasks.append(Task(f"{team}.tracker", planner_ns,
+                          functools.partial(stack.tracker.tick, commands=False)))
         tasks += [Task(f"{team}.play", planner_ns, stack.play.tick),
                   Task(f"{team}.planner", planner_ns,
                        functools.partial(stack.planner.tick, plans=False)),
-                  Task(f"{team}.radio", radio_ns, stack.radio.tick),
-                  # the plans (for viewers) after the packets: not in frame-to-packets
-                  Task(f"{team}.plans", planner_ns, stack.planner.publish_plans)]
+                  Task(f"{team}.radio", radio_ns,
+                       functools.partial(stack.radio.tick, telemetry=False)),
+                  *after_packets(stack.tracker, stack.planner, stack.radio, planner_ns,
+                                 planner_ns, radio_ns, team)]
     # a game runs for minutes as fast as it can: on a loaded machine Zenoh's delivery threads
     # may wait seconds for a core (a 2 s settle failed a self-play game under load 13)
     loop = Lockstep(bus, clock, step_ns, tasks, settle_timeout_s=GAME_SETTLE_S)

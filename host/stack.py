@@ -68,6 +68,21 @@ def period_ns(rate_hz: float, step_ns: int, name: str) -> int:
     return period
 
 
+def after_packets(tracker: TrackerNode, planner: PlannerNode, radio: RadioNode, tracker_ns: int,
+                  planner_ns: int, radio_ns: int, team: str = "") -> list[Task]:
+    """The tasks of a lock-step stack that run after its radio's tick, off the path from a frame
+    to its wheel packets (docs/match.md): the plans for viewers, the tracker's intake of the
+    commands just sent and the radio's of the telemetry (named ``planner.plans``,
+    ``tracker.commands``, ``radio.telemetry``, or ``{team}.plans`` ... in a game of two
+    stacks). The stack ticks its tracker with ``commands=False``, its planner with
+    ``plans=False`` and its radio with ``telemetry=False``."""
+    names = (("planner.plans", "tracker.commands", "radio.telemetry") if not team else
+             (f"{team}.plans", f"{team}.commands", f"{team}.telemetry"))
+    return [Task(names[0], planner_ns, planner.publish_plans),
+            Task(names[1], tracker_ns, tracker.take_commands),
+            Task(names[2], radio_ns, radio.fold_telemetry)]
+
+
 def stack_robots(cfg: StackConfig, spawns: Sequence[Spawn]) -> dict[tuple[str, int], RobotConfig]:
     """Each spawned robot's config: our team's with its ``[robots.N]`` table, the other team's
     the plain ``robot`` config."""
@@ -148,10 +163,10 @@ def build_embedded(cfg: StackConfig, spawns: Sequence[Spawn], bus: Bus,
     clock = SimClock(world.t_ns)
     tasks = [Task("sim", step_ns, sim.tick), *extra_tasks,
              *([Task("vision", step_ns, vision.tick)] if vision else []),
-             Task("tracker", step_ns, tracker.tick),
+             Task("tracker", step_ns, functools.partial(tracker.tick, commands=False)),
              Task("planner", periods[0], functools.partial(planner.tick, plans=False)),
-             Task("radio", periods[1], radio.tick),
-             Task("planner.plans", periods[0], planner.publish_plans)]   # after the packets
+             Task("radio", periods[1], functools.partial(radio.tick, telemetry=False)),
+             *after_packets(tracker, planner, radio, step_ns, *periods)]
     loop = Lockstep(bus, clock, step_ns, tasks)
     return Embedded(cfg, bus, clock, world, sim, tracker, vision, planner, radio, loop,
                     field_keys, team_keys, robots)

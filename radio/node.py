@@ -216,8 +216,12 @@ class RadioNode:
             self._send(robot_id, self._wheels([robot_id], [live])[0], live, halt, t_ns)
             self._last_event_ns[robot_id] = t_ns
 
-    def tick(self, t_ns: int) -> None:
-        """Send the period's packets (see the module docstring) and fold in the telemetry."""
+    def tick(self, t_ns: int, telemetry: bool = True) -> None:
+        """Send the period's packets (see the module docstring) and fold in the telemetry.
+
+        ``telemetry`` False leaves the telemetry to ``fold_telemetry``: a lock-step stack runs
+        it after the tick, so that decoding the robots' replies and publishing their status
+        does not come between a frame and the last of its wheel packets."""
         with self._lock:
             if self._commands is not None:
                 # commands on keys of robots not on the field never reach the inbox: count them
@@ -233,7 +237,8 @@ class RadioNode:
             wheels = self._wheels(due, cmds)
             for row, robot_id in enumerate(due):
                 self._send(robot_id, wheels[row], cmds[row], halt, t_ns)
-        self._fold_telemetry(t_ns)
+        if telemetry:
+            self.fold_telemetry(t_ns)
 
     def stop_all(self, t_ns: int) -> None:
         """Send every robot a zero command with the halt flag (``HALT_REPEATS`` times, as radio
@@ -252,7 +257,9 @@ class RadioNode:
         """Real-time mode: note an arriving telemetry packet with its arrival instant."""
         self._telemetry.append((self._clock.now_ns(), key, data))
 
-    def _fold_telemetry(self, t_ns: int) -> None:
+    def fold_telemetry(self, t_ns: int) -> None:
+        """Take the telemetry that arrived: acknowledgements for the loss and latency figures,
+        each robot's newest reply as its ``RobotStatus``; the latency estimate when due."""
         window_start = t_ns - round(self.cfg.loss_window_s * NS_PER_S)
         latest = {}
         if self._telemetry_queue is not None:

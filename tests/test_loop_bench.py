@@ -37,6 +37,11 @@ def test_bench_loop_quick_prints_its_figures_as_one_json_object():
         # the floor is part of the loop: the loop can never cost less
         assert ip["over_floor_p50"] >= 1.0 and ip["cpu"]["over_floor_p50"] >= 1.0
         assert set(ip["stages_p50_ms"]) == {"vision", "tracker", "planner", "radio"}
+        tail = ip["tail"]["slowest_windowed_cpu"]
+        assert tail and tail[0]["loop_ms"] == ip["cpu"]["windowed"]["max_ms"]
+        assert all(f["candidates"] >= 0 and 0 <= f["plans_kept"] <= 11 for f in tail)
+        assert (ip["tail"]["with_escape_search"]["frames"]
+                + ip["tail"]["without_escape_search"]["frames"] == ip["windowed"]["frames"])
         procs = result[size]["processes"]
         assert procs["frames"] >= 6 and procs["p50_ms"] > 0
         assert isinstance(result[size]["goal_p99_met"], bool)

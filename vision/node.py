@@ -183,7 +183,14 @@ class TrackerNode:
         self.frames_in = 0
         self.published = 0
 
-    def tick(self, t_ns: int) -> None:
+    def tick(self, t_ns: int, commands: bool = True) -> None:
+        """Fuse the frames that arrived (with the commands sent since the last tick) and
+        publish the world when a frame did.
+
+        ``commands`` False leaves the sent commands to ``take_commands``: a lock-step stack
+        runs it after the radio's tick, so that queueing the commands the planner has just sent
+        (for the next frame's prediction; the same ones, before the same fusion) is not on the
+        path from a frame to its wheel packets."""
         frames = self._frames.drain()
         for key, frame in frames:
             if key_id(key) != frame.camera_id:
@@ -194,17 +201,24 @@ class TrackerNode:
             else:
                 self.tracker.queue_frame(frame)
                 self.frames_in += 1
-        if self._commands is not None:
-            for key, cmd in self._commands.drain():
-                reason = self._bad_command(key, cmd, t_ns)
-                if reason:
-                    self.rejects(reason, f"{key}: {reason}")
-                else:
-                    self.tracker.queue_command(self.team, cmd)
+        if commands:
+            self.take_commands(t_ns)
         self.tracker.process(t_ns)
         if frames:
             self.bus.publish(self._world_key, self.tracker.world(t_ns))
             self.published += 1
+
+    def take_commands(self, t_ns: int) -> None:
+        """Queue the commands our planner sent since the last call (``tracker.use_commands``);
+        one stamped more than ``MAX_COMMAND_SKEW_NS`` from ``t_ns`` is refused."""
+        if self._commands is None:
+            return
+        for key, cmd in self._commands.drain():
+            reason = self._bad_command(key, cmd, t_ns)
+            if reason:
+                self.rejects(reason, f"{key}: {reason}")
+            else:
+                self.tracker.queue_command(self.team, cmd)
 
     @staticmethod
     def _bad_command(key: str, cmd: RobotCommand, t_ns: int) -> str:

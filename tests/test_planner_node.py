@@ -200,6 +200,32 @@ def test_operator_stop_brakes_our_team_to_rest_until_resume_and_leaves_the_other
     assert np.hypot(*(held[:, :2] - goals).T).min() > 0.3
 
 
+def test_the_node_follows_a_new_goal_at_once_and_the_referee_from_then_on(loop):
+    """What the node keeps from tick to tick (the goal arrays, the rules) follows a new goal in
+    the very next tick and a referee command from its arrival on: the same run with and
+    without a STOP, side by side."""
+    stopped = Loop(teams=("blue", "yellow"))
+    try:
+        for lp in (loop, stopped):
+            lp.goal("blue", 0, PoseGoal(x_m=4.0, y_m=-2.5, theta_rad=0.0))
+            lp.goal("blue", 1, PoseGoal(x_m=4.0, y_m=2.3, theta_rad=0.0))
+            lp.run(120)
+        stopped.bus.publish(FieldKeys().referee,
+                            GameState(t_ns=stopped.t, command=RefCommand.STOP))
+        free, stop = loop.run(150)["blue"], stopped.run(150)["blue"]
+        assert np.hypot(free[:, :, 0], free[:, :, 1]).max() > 1.6
+        # STOP's 1.5 m/s (+ feedback) once braked (the rules give 2 s)
+        assert np.hypot(stop[-50:, :, 0], stop[-50:, :, 1]).max() < 1.55
+    finally:
+        stopped.close()
+    loop.goal("blue", 0, PoseGoal(x_m=-2.0, y_m=2.0, theta_rad=1.0))
+    loop.run(1)
+    node = loop.teams["blue"][1]
+    _, poses = node.motion.planned_poses(node.last.t_eff_ns, 4)
+    np.testing.assert_allclose(poses[0, -1], [-2.0, 2.0, 1.0], atol=1e-6)   # the new goal
+    np.testing.assert_allclose(poses[1, -1, :2], [4.0, 2.3], atol=1e-6)     # the kept one
+
+
 def test_plans_are_published_at_the_plan_rate_and_end_at_the_goal(loop):
     plans = loop.bus.queue(TeamKeys("blue").plan("*"), RobotPlan)
     loop.goal("blue", 0, PoseGoal(x_m=0.5, y_m=0.2, theta_rad=0.5))

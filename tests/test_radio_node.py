@@ -244,6 +244,22 @@ def test_telemetry_becomes_robot_status(rig):
     assert 0.0 <= status.packet_loss <= 1.0
 
 
+def test_a_tick_without_telemetry_sends_first_and_leaves_the_replies_to_fold_telemetry(rig):
+    """The lock-step stacks' order: packets out, then the telemetry (after the packets)."""
+    rig.command(1, vx=0.5)
+    rig.bus.put(rig.keys.telemetry(1), packet.encode_telemetry(packet.Telemetry(
+        team="blue", robot_id=1, last_seq=7, robot_time_ms=1,
+        wheel_speeds_radps=(0.0, 0.0, 0.0, 0.0), battery_mv=16000)))
+    rig.bus.settle()
+    rig.node.tick(10 * MS, telemetry=False)
+    rig.bus.settle()
+    assert len(rig.wheels.drain()) == 3                      # every robot's packet went out
+    assert rig.status.get(rig.keys.status(1)) is None        # the reply is not taken yet
+    rig.node.fold_telemetry(10 * MS)
+    rig.bus.settle()
+    assert rig.status.get(rig.keys.status(1)).last_seq == 7
+
+
 def test_bad_commands_and_telemetry_are_counted_not_fatal(rig):
     rig.command(1, 1.0, 0.0, 0.0, key_id="one")        # non-numeric id in the key
     rig.command(1, 1.0, 0.0, 0.0, key_id=2)            # key and message disagree

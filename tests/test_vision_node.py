@@ -222,6 +222,22 @@ def test_the_tracker_node_publishes_the_world_at_the_tick_and_counts_what_it_ref
     assert counts["commands"] == 1 and counts["frames"] == 1
 
 
+def test_a_tracker_tick_without_commands_leaves_them_to_take_commands(bus):
+    """The lock-step stacks' order: the world goes out first, the commands the planner sent
+    are queued after the packets, before the next fusion."""
+    node = TrackerNode(bus, TEAM, field_keys=FIELD)
+    bus.publish(FIELD.detection(1), _detection(1, 10 * NS_PER_MS))
+    bus.publish(TEAM.command(2), RobotCommand(t_ns=30 * NS_PER_MS, robot_id=2, vx_mps=0.5,
+                                              vy_mps=0.0, omega_radps=0.0))
+    bus.settle()
+    node.tick(20 * NS_PER_MS, commands=False)
+    assert node.published == 1 and node.counts()["commands"] == 0
+    node.take_commands(20 * NS_PER_MS)
+    assert node.counts()["commands"] == 1
+    node.take_commands(20 * NS_PER_MS)                      # each command once
+    assert node.counts()["commands"] == 1
+
+
 KEY_TAILS = st.one_of(st.integers(0, 20).map(str), st.text(
     alphabet=st.characters(categories=("L", "N")), min_size=1, max_size=6))
 FLOATS = st.one_of(st.floats(allow_nan=False, allow_infinity=False),

@@ -16,6 +16,7 @@ from planner.config import FeedbackConfig
 from planner.jit import kernels
 from planner.obstacles import Boxes, Circles, ObstacleKind, Paths
 from planner.segments import Plan
+from planner.solver import RuckigSolver
 from planner.wheels import rotation_budget
 
 
@@ -56,7 +57,39 @@ def test_a_profile_leaves_its_input_state_exactly_when_it_has_a_brake_pre_phase(
                              or pr.a[0] != inp.current_acceleration[q])
                     assert moved == (pr.brake.duration > 0.0)
                     brakes += moved
+                    # ``profile_segments`` reads the states from Ruckig exactly for these: the
+                    # phases (added in order) fall short of the duration by more than 1e-12 of it
+                    phases = 0.0
+                    for t in pr.t:
+                        phases += t
+                    assert moved == (traj.duration - phases > 1e-12 * traj.duration)
             assert brakes > 100                                   # the law was exercised
+
+
+def test_integrated_phase_states_agree_with_ruckig_s_own():
+    """``RuckigSolver`` integrates the states at the phase starts from the input state (and
+    reads them from Ruckig for a brake pre-phase): equal to Ruckig's to 1e-12 (relative to the
+    state's scale), 1 and 2 DoFs, position and velocity interface."""
+    rng = np.random.default_rng(8)
+    for dofs in (1, 2):
+        for velocity in (False, True):
+            solver = RuckigSolver(dofs, brake=velocity)
+            otg, traj, inp = Ruckig(dofs), Trajectory(dofs), solver._inp
+            worst = 0.0
+            for _ in range(400):
+                _random_problem(rng, inp, dofs)
+                if otg.calculate(inp, traj) != Result.Working:
+                    continue
+                args = [inp.current_position, inp.current_velocity, inp.current_acceleration,
+                        inp.target_position, inp.max_velocity, inp.max_acceleration,
+                        inp.min_acceleration, inp.max_jerk]
+                seg = solver.solve_rows(np.array(args, float)[:, None, :])
+                for q, pr in enumerate(traj.profiles[0]):
+                    for k, ruckig in ((1, pr.p), (2, pr.v), (3, pr.a)):
+                        ours = seg.coef[k, 0, q, 2:]
+                        scale = max(1.0, float(np.max(np.abs(ruckig))))
+                        worst = max(worst, float(np.max(np.abs(ours - ruckig))) / scale)
+            assert worst < 1e-12
 
 
 def _boxes(rng, q: int, n: int) -> Boxes:

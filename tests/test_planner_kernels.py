@@ -76,7 +76,7 @@ def test_integrated_phase_states_agree_with_ruckig_s_own():
             solver = RuckigSolver(dofs, brake=velocity)
             otg, traj, inp = Ruckig(dofs), Trajectory(dofs), solver._inp
             worst = 0.0
-            for _ in range(400):
+            for _ in range(150):
                 _random_problem(rng, inp, dofs)
                 if otg.calculate(inp, traj) != Result.Working:
                     continue

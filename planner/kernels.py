@@ -461,6 +461,20 @@ def track_bounds(centres, need, radius_m):
     return lo, hi
 
 
+@njit(**_JIT)
+def _span(xy, i, k):
+    """Lowest and highest x and y (x_lo, x_hi, y_lo, y_hi) of plan ``i`` of ``xy`` (M, 2, K)
+    over its first ``k`` samples."""
+    x_lo = x_hi = xy[i, 0, 0]
+    y_lo = y_hi = xy[i, 1, 0]
+    for n in range(1, k):
+        x_lo = min(x_lo, xy[i, 0, n])
+        x_hi = max(x_hi, xy[i, 0, n])
+        y_lo = min(y_lo, xy[i, 1, n])
+        y_hi = max(y_hi, xy[i, 1, n])
+    return x_lo, x_hi, y_lo, y_hi
+
+
 @njit(_i8(_F1, _F1, _b1, _i8, _i8, _f8), **_JIT)
 def _first_hit(gap, grow, has_grow, k, none, tol_m):
     """The first of ``k`` samples of ``gap`` that counts as a collision (``none`` if none),
@@ -500,13 +514,7 @@ def track_hits(xy, owner, radius, centres, need, grow, has_grow, mask, radius_ma
     lo, hi = track_bounds(centres, need, radius_max)
     gap = np.empty(kq)
     for i in range(m):
-        x_lo = x_hi = xy[i, 0, 0]
-        y_lo = y_hi = xy[i, 1, 0]
-        for n in range(1, kq):
-            x_lo = min(x_lo, xy[i, 0, n])
-            x_hi = max(x_hi, xy[i, 0, n])
-            y_lo = min(y_lo, xy[i, 1, n])
-            y_hi = max(y_hi, xy[i, 1, n])
+        x_lo, x_hi, y_lo, y_hi = _span(xy, i, kq)
         row = mask[owner[i]]
         r = radius[i]
         for q in range(q_n):
@@ -684,13 +692,7 @@ def box_hits(xy, owner, radius, rects, margin, mask, first, inside, tol_m):
     for i in range(m):
         row = mask[owner[i]]
         r = radius[i]
-        x_lo = x_hi = xy[i, 0, 0]
-        y_lo = y_hi = xy[i, 1, 0]
-        for n in range(1, k):
-            x_lo = min(x_lo, xy[i, 0, n])
-            x_hi = max(x_hi, xy[i, 0, n])
-            y_lo = min(y_lo, xy[i, 1, n])
-            y_hi = max(y_hi, xy[i, 1, n])
+        x_lo, x_hi, y_lo, y_hi = _span(xy, i, k)
         for q in range(rects.shape[0]):
             if not row[q]:
                 continue

@@ -30,6 +30,7 @@ _F1, _F2, _F3, _F4 = (_array(types.float64, d) for d in (1, 2, 3, 4))
 _I1 = _array(types.int64, 1)
 _B1, _B2 = _array(types.boolean, 1), _array(types.boolean, 2)
 _OUT_I1, _OUT_B1 = _array(types.int64, 1, False), _array(types.boolean, 1, False)
+_OUT_F1, _OUT_F2, _OUT_F3 = (_array(types.float64, d, False) for d in (1, 2, 3))
 _f8, _i8, _b1 = types.float64, types.int64, types.boolean
 
 
@@ -641,8 +642,6 @@ def path_rest_depth(p, owner, radius, extra_m, pos, path_radius, margin_m, mask)
                       resting)
 
 
-_OUT_F2 = _array(types.float64, 2, False)
-
 
 @njit((_OUT_F2, _OUT_F2, _I1, _F1, _F2, _f8, _B2), **_JIT)
 def keep_in_limits(lo, hi, owner, radius, boxes, margin_m, mask):
@@ -745,27 +744,20 @@ def _wrap(a):
     return math.pi - (math.pi - a) % (2.0 * math.pi)
 
 
-@njit((_F2, _F2, _F2, _F1, _F1, _I1, _f8, _f8), **_JIT)
-def theta_rows(p0, v0, a0, goal_theta, omega_max, rows, alpha, jerk):
-    """The Ruckig inputs (8, M, 1) of the rotations of robots ``rows`` (M,)
-    (``planner.motion.MotionPlanner._theta_plans``): start heading, rate and angular
-    acceleration of the start states (N, 3), the goal heading the short way round from the
-    start (``planner.limits.unwrap_target``), rate limit ``omega_max`` (N,), ±``alpha``,
-    ``jerk``."""
-    m = rows.shape[0]
-    out = np.empty((8, m, 1))
-    for k in range(m):
-        i = rows[k]
-        th0 = p0[i, 2]
-        out[0, k, 0] = th0
-        out[1, k, 0] = v0[i, 2]
-        out[2, k, 0] = a0[i, 2]
-        out[3, k, 0] = th0 + _wrap(goal_theta[i] - th0)
-        out[4, k, 0] = omega_max[i]
-        out[5, k, 0] = alpha
-        out[6, k, 0] = -alpha
-        out[7, k, 0] = jerk
-    return out
+@njit(_f8(_F2, _F2, _F1, _i8, _f8, _f8, _f8, _f8), **_JIT)
+def _budget(row_xy, row_w, limit, i, speed, headroom_frac, cap, floor):
+    """``rotation_budget`` of robot ``i`` at speed ``speed``."""
+    room = (1.0 - headroom_frac) * limit[i]
+    w = np.inf
+    for j in range(row_xy.shape[1]):
+        x = (room - row_xy[i, j] * speed) / row_w[i, j]
+        if math.isnan(x) or x < w:
+            w = x
+        if math.isnan(w):
+            break
+    if not math.isnan(w):
+        w = min(max(w, floor), cap)
+    return w
 
 
 @njit((_F2, _F2, _F1, _F1, _f8, _f8, _f8), **_JIT)
@@ -773,21 +765,50 @@ def rotation_budget(row_xy, row_w, limit, speed, headroom_frac, cap, floor):
     """``planner.wheels.rotation_budget`` for N robots: per robot the least over its wheels
     (rows ``row_xy``, ``row_w`` (N, n), limits (N,)) of ((1 − h)·limit − ‖J_xy‖·|v|) / |J_ω|
     at speeds ``speed`` (N,), clipped to [``floor``, ``cap``] (NaN propagates, as in numpy)."""
-    n, k = row_xy.shape
+    n = row_xy.shape[0]
     out = np.empty(n)
     for i in range(n):
-        room = (1.0 - headroom_frac) * limit[i]
-        w = np.inf
-        for j in range(k):
-            x = (room - row_xy[i, j] * speed[i]) / row_w[i, j]
-            if math.isnan(x) or x < w:
-                w = x
-            if math.isnan(w):
-                break
-        if not math.isnan(w):
-            w = min(max(w, floor), cap)
-        out[i] = w
+        out[i] = _budget(row_xy, row_w, limit, i, speed[i], headroom_frac, cap, floor)
     return out
+
+
+@njit(_i8(_F1, _F1, _F2, _F2, _F1, _f8, _f8, _f8, _B1, _F1, _OUT_F1, _F2, _F2, _F2, _F2, _B1,
+          _F1, _f8, _f8, _OUT_I1, _OUT_F3, _OUT_F1), **_JIT)
+def rotation_rows(peak, speed, row_xy, row_w, limit, headroom_frac, cap, floor, held,
+                  goal_theta, last_theta, p0, v0, a0, ref_pos, brake, duration, alpha, jerk,
+                  rows, inputs, mins):
+    """The rotation step of ``planner.motion.MotionPlanner.tick`` for N robots, the number M
+    of rotations to solve returned. A robot keeps last tick's rotation when it keeps its
+    translation (``held``), its goal heading equals ``last_theta``'s, its start heading
+    ``p0`` is the reference's ``ref_pos`` (within 1e-9) and it does not ``brake``; the
+    others' indices go to ``rows[:M]``, their Ruckig inputs to ``inputs[:, :M]`` (8, ·, 1):
+    start heading, rate and angular acceleration, the goal heading the short way round
+    (``planner.limits.unwrap_target``), the rate limit (``rotation_budget`` at the lesser of
+    the translation's ``peak`` and ``speed``), ±``alpha``, ``jerk``; and their least
+    durations to ``mins[:M]`` (the translation's ``duration``, 0 when braking).
+    ``last_theta`` becomes ``goal_theta``."""
+    m = 0
+    for i in range(peak.shape[0]):
+        goal = goal_theta[i]
+        keep = (held[i] and goal == last_theta[i] and abs(p0[i, 2] - ref_pos[i, 2]) < 1e-9
+                and not brake[i])
+        last_theta[i] = goal
+        if keep:
+            continue
+        rows[m] = i
+        th0 = p0[i, 2]
+        inputs[0, m, 0] = th0
+        inputs[1, m, 0] = v0[i, 2]
+        inputs[2, m, 0] = a0[i, 2]
+        inputs[3, m, 0] = th0 + _wrap(goal - th0)
+        inputs[4, m, 0] = _budget(row_xy, row_w, limit, i, _np_min(peak[i], speed[i]),
+                                  headroom_frac, cap, floor)
+        inputs[5, m, 0] = alpha
+        inputs[6, m, 0] = -alpha
+        inputs[7, m, 0] = jerk
+        mins[m] = 0.0 if brake[i] else duration[i]
+        m += 1
+    return m
 
 
 @njit((_B1, _B1, _B1, _B1, _F1, _F1, _B1, _B1, _F2, _F2, _i8, _i8), **_JIT)

@@ -38,7 +38,7 @@ from planner.predict import LatencyPredictor
 from planner.rules import RobotRules
 from planner.segments import Plan, Segments, concat_plans
 from planner.solver import RuckigSolver
-from planner.wheels import rotation_budget, translation_cap
+from planner.wheels import translation_cap, wheel_rows
 
 
 class Mode(IntEnum):
@@ -218,7 +218,12 @@ class MotionPlanner:
         self._last_avoid = np.zeros(n_robots, bool)
         self._last_planned = np.zeros(n_robots, bool)
         self._last_free = np.zeros(n_robots, bool)
-        self._last_theta = np.full(n_robots, np.nan)
+        self._last_theta = np.full(n_robots, np.nan)   # written by ``rotation_rows``
+        # the rotation step's buffers (``planner.kernels.rotation_rows``)
+        self._wheel_rows = wheel_rows(self.wheels)
+        self._theta_rows = np.zeros(n_robots, np.int64)
+        self._theta_inputs = np.zeros((8, n_robots, 1))
+        self._theta_mins = np.zeros(n_robots)
 
     @property
     def command_latency_s(self) -> float:
@@ -358,28 +363,24 @@ class MotionPlanner:
         if any_brake:
             xy = self._brake_plans(xy, brake, p0, v0, a0, rules)
 
-        # rotation: short way round, spread over the drive, within the wheel budget
-        peak = np.minimum(xy.peak_speed(), speed)
-        omega_max = rotation_budget(self.wheels, peak, lim.wheel_headroom_frac,
-                                    lim.max_omega_radps, lim.min_omega_radps)
-        # a robot keeping its translation, goal heading and unwrapped heading keeps its
-        # rotation (same problem; the wheel budget is unchanged as a kept plan keeps its peak
-        # speed); the others' rotations are solved
-        keep_th = res.held & (target[:, 2] == self._last_theta) & (np.abs(p0[:, 2] - rp[:, 2])
-                                                                    < 1e-9)
-        if any_brake:
-            keep_th &= ~brake
-        if keep_th.all():
+        # rotation: short way round, spread over the drive, within the wheel budget; a robot
+        # keeping its translation, goal heading and unwrapped heading keeps its rotation (same
+        # problem; the wheel budget is unchanged as a kept plan keeps its peak speed); the
+        # others' rotations are solved (their inputs in one compiled call)
+        rows, inputs, mins = self._theta_rows, self._theta_inputs, self._theta_mins
+        m = kernels().rotation_rows(
+            xy.peak_speed(), speed, *self._wheel_rows, lim.wheel_headroom_frac,
+            lim.max_omega_radps, lim.min_omega_radps, res.held, target[:, 2], self._last_theta,
+            p0, v0, a0, rp, brake, xy.duration, lim.max_alpha_radps2,
+            lim.max_angular_jerk_radps3, rows, inputs, mins)
+        if m == 0:
             theta = self._ref.theta.shifted((t_eff - self._ref.t0_ns) / NS_PER_S)
-        elif not keep_th.any():
-            theta = self._theta_plans(self._all, p0, v0, a0, target[:, 2], omega_max,
-                                      xy.duration, brake, any_brake)
         else:
-            solve = (~keep_th).nonzero()[0]
-            fresh = self._theta_plans(solve, p0, v0, a0, target[:, 2], omega_max, xy.duration,
-                                      brake, any_brake and bool(brake[solve].any()))
-            theta = self._ref.theta.replaced(solve, fresh, (t_eff - self._ref.t0_ns) / NS_PER_S)
-        self._last_theta = target[:, 2].copy()
+            solve = rows[:m]
+            fresh = self._theta_plans(solve, inputs[:, :m], mins[:m],
+                                      any_brake and bool(brake[solve].any()), brake)
+            theta = (fresh if m == n else
+                     self._ref.theta.replaced(solve, fresh, (t_eff - self._ref.t0_ns) / NS_PER_S))
 
         pose_s, vel_s, acc_s = kernels().sample_pose(xy.seg.coef, theta.coef,
                                                      self._t_samples)             # (N, 3, 3)
@@ -499,19 +500,14 @@ class MotionPlanner:
         pick[idx] = self.n + np.arange(len(idx))
         return concat_plans([xy, Plan.direct(seg)]).take(pick)
 
-    def _theta_plans(self, rows, p0, v0, a0, goal_theta, omega_max, min_duration, brake,
-                     any_brake: bool) -> Segments:
-        """Rotation plans of robots ``rows`` (1 DoF): short way to the goal heading, or a stop
-        when braking (the Ruckig inputs in one compiled call, ``planner.kernels.theta_rows``)."""
-        lim = self.cfg.limits
-        inputs = kernels().theta_rows(p0, v0, a0, goal_theta, omega_max, rows,
-                                      lim.max_alpha_radps2, lim.max_angular_jerk_radps3)
-        mins = min_duration[rows]
+    def _theta_plans(self, rows, inputs, mins, any_brake: bool, brake) -> Segments:
+        """Rotation plans (1 DoF) of robots ``rows`` from their Ruckig inputs (8, M, 1) and
+        least durations ``mins`` (M,) (``planner.kernels.rotation_rows``): short way to the
+        goal heading, or, for the robots ``brake`` (N,) marks when ``any_brake``, a stop."""
+        seg = self._theta_solver.solve_rows(inputs, mins)
         if not any_brake:
-            return self._theta_solver.solve_rows(inputs, mins)
-        brake = brake[rows]
-        seg = self._theta_solver.solve_rows(inputs, np.where(brake, 0.0, mins))
-        idx = np.flatnonzero(brake)
+            return seg
+        idx = np.flatnonzero(brake[rows])
         th0, w0, acc0, _, omega, alpha, alpha_min, jerk = inputs[:, idx]
         stop = self._theta_brake.solve(th0, w0, acc0, th0, omega, alpha, alpha_min, jerk)
         coef, dur = seg.coef.copy(), seg.duration.copy()

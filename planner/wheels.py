@@ -25,6 +25,13 @@ def _wheel_rows(wheels: WheelLayout | TeamWheels):
     return np.hypot(jac[..., 0], jac[..., 1]), np.abs(jac[..., 2]), limit
 
 
+def wheel_rows(wheels: TeamWheels) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A team's ‖J_i,xy‖ and |J_i,ω| (N, n) and each robot's wheel limit (N,): the wheel rows
+    ``rotation_budget``'s compiled form (and ``planner.kernels.rotation_rows``) read."""
+    row_xy, row_w, limit = _wheel_rows(wheels)
+    return row_xy, row_w, limit[:, 0]
+
+
 def rotation_budget(wheels: WheelLayout | TeamWheels, speed_mps, headroom_frac: float,
                     omega_cap_radps, omega_floor_radps) -> np.ndarray:
     """Largest |ω| (rad/s) that, added to translation at ``speed_mps``, needs no wheel speed above
@@ -37,7 +44,7 @@ def rotation_budget(wheels: WheelLayout | TeamWheels, speed_mps, headroom_frac: 
     v = np.asarray(speed_mps, dtype=float)
     if row_xy.ndim == 2 and v.shape == (len(row_xy),):
         # a team at one speed per robot: one compiled call
-        return kernels().rotation_budget(row_xy, row_w, limit[:, 0], v, float(headroom_frac),
+        return kernels().rotation_budget(*wheel_rows(wheels), v, float(headroom_frac),
                                          float(omega_cap_radps), float(omega_floor_radps))
     v = v[..., None]
     with np.errstate(divide="ignore"):

@@ -17,7 +17,7 @@ from planner.jit import kernels
 from planner.obstacles import Boxes, Circles, ObstacleKind, Paths
 from planner.segments import Plan
 from planner.solver import RuckigSolver
-from planner.wheels import rotation_budget
+from planner.wheels import rotation_budget, wheel_rows
 
 
 def _random_problem(rng, inp, dofs: int) -> None:
@@ -151,6 +151,49 @@ def test_compiled_team_wheel_budget_equals_the_per_layout_budget():
         want = [rotation_budget(lay, s, 0.1, 20.0, 2.0) for lay, s in zip(layouts, speed,
                                                                          strict=True)]
         assert np.array_equal(got, np.array(want, float))
+
+
+def test_compiled_rotation_step_equals_its_numpy_form():
+    """``kernels.rotation_rows`` (one call) against the tick's numpy form it replaced: which
+    robots keep their rotation, the Ruckig inputs (short way round, the wheel budget at the
+    lesser of the plan's peak and the speed limit) and least durations of the others, bit
+    for bit, with braking robots, NaN peaks and headings off by less and more than 1e-9."""
+    rng = np.random.default_rng(11)
+    three = RobotConfig(wheel_angles_deg=(60.0, 180.0, 300.0), max_wheel_speed_radps=120.0)
+    n = 9
+    team = TeamWheels([WheelLayout.from_config(three if i % 3 == 0 else RobotConfig())
+                       for i in range(n)])
+    h, cap, floor, alpha, jerk = 0.1, 20.0, 2.0, 30.0, 300.0
+    k = kernels()
+    for trial in range(60):
+        p0, v0, a0 = (rng.uniform(-4, 4, (n, 3)) for _ in range(3))
+        ref = p0 + rng.choice([0.0, 5e-10, 1e-6], (n, 1)) * rng.uniform(-1, 1, (n, 3))
+        peak, speed, duration = (rng.uniform(0, 4, n) for _ in range(3))
+        peak[rng.random(n) < 0.1] = np.nan
+        held, brake = rng.random(n) < 0.6, rng.random(n) < (0.3 if trial % 2 else 0.0)
+        goal = rng.uniform(-7, 7, n)
+        last = np.where(rng.random(n) < 0.7, goal, goal + 0.1)
+        # the numpy form
+        omega = rotation_budget(team, np.minimum(peak, speed), h, cap, floor)
+        keep = held & (goal == last) & (np.abs(p0[:, 2] - ref[:, 2]) < 1e-9) & ~brake
+        want_rows = (~keep).nonzero()[0]
+        th0 = p0[want_rows, 2]
+        want_inputs = np.stack([th0, v0[want_rows, 2], a0[want_rows, 2],
+                                th0 + wrap_angle(goal[want_rows] - th0), omega[want_rows],
+                                np.full(len(want_rows), alpha), np.full(len(want_rows), -alpha),
+                                np.full(len(want_rows), jerk)])[:, :, None]
+        want_mins = np.where(brake, 0.0, duration)[want_rows]
+        # the compiled step
+        rows, inputs, mins = np.zeros(n, np.int64), np.zeros((8, n, 1)), np.zeros(n)
+        last_theta = last.copy()
+        m = k.rotation_rows(peak, speed, *wheel_rows(team), h, cap, floor, held, goal,
+                            last_theta, p0, v0, a0, ref, brake, duration, alpha, jerk, rows,
+                            inputs, mins)
+        assert m == len(want_rows)
+        assert np.array_equal(rows[:m], want_rows)
+        assert np.array_equal(inputs[:, :m], want_inputs, equal_nan=True)
+        assert np.array_equal(mins[:m], want_mins)
+        assert np.array_equal(last_theta, goal)
 
 
 def test_compiled_circle_tracks_are_the_circles_own_centres_and_clearances():

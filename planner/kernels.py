@@ -811,6 +811,33 @@ def rotation_rows(peak, speed, row_xy, row_w, limit, headroom_frac, cap, floor, 
     return m
 
 
+#: ``tick_modes``' flag bits
+ALL_VISIBLE, FINITE, ANY_PATH, ANY_BRAKE, ALL_POSE = 1, 2, 4, 8, 16
+
+
+@njit(_i8(_F2, _F2, _B1, _I1, _i8, _i8, _i8), **_JIT)
+def tick_modes(pose, vel, visible, mode, pose_mode, path_mode, brake_mode):
+    """The start of ``planner.motion.MotionPlanner.tick`` for N robots as flag bits: every
+    robot ``visible`` (``ALL_VISIBLE``), the poses and velocities (N, 3) of the visible ones
+    all finite (``FINITE``), and whether any robot's ``mode`` is ``path_mode`` (``ANY_PATH``)
+    or ``brake_mode`` (``ANY_BRAKE``), or all are ``pose_mode`` (``ALL_POSE``)."""
+    all_visible = finite = all_pose = True
+    any_path = any_brake = False
+    for i in range(mode.shape[0]):
+        if visible[i]:
+            for q in range(3):
+                if not (math.isfinite(pose[i, q]) and math.isfinite(vel[i, q])):
+                    finite = False
+        else:
+            all_visible = False
+        k = mode[i]
+        any_path |= k == path_mode
+        any_brake |= k == brake_mode
+        all_pose &= k == pose_mode
+    return (ALL_VISIBLE * all_visible + FINITE * finite + ANY_PATH * any_path
+            + ANY_BRAKE * any_brake + ALL_POSE * all_pose)
+
+
 @njit((_B1, _B1, _B1, _B1, _F1, _F1, _B1, _B1, _F2, _F2, _i8, _i8), **_JIT)
 def reusable(keep, planned, last_planned, last_free, speed, last_speed, avoid, last_avoid,
              goal, last_goal, tick, every):

@@ -211,7 +211,9 @@ class MotionPlanner:
         self._all = np.arange(n_robots)
         self._no_samples = np.zeros((n_robots, 2, 2))
         self._all_valid = np.ones(n_robots, bool)
-        self._no_zero = np.zeros(n_robots, bool)
+        self._no_zero = np.zeros(n_robots, bool)      # read only: no robot braking or zeroed
+        self._no_rows = np.zeros(0, np.int64)
+        self._all_brake = np.full(n_robots, _BRAKE)
         self._ticks = 0
         self._last_goal: np.ndarray | None = None
         self._last_speed = np.zeros(n_robots)
@@ -295,19 +297,23 @@ class MotionPlanner:
         if pose.shape != (n, 3) or vel.shape != (n, 3):
             raise ValueError(f"tick: pose and vel must be ({n}, 3), got {pose.shape}, "
                              f"{vel.shape}")
-        all_visible = bool(visible.all())
-        if all_visible:
-            finite = np.isfinite(pose).all() and np.isfinite(vel).all()
-        else:
-            finite = np.isfinite(pose[visible]).all() and np.isfinite(vel[visible]).all()
+        if visible.shape != (n,):
+            visible = np.broadcast_to(visible, (n,))
+        mode = np.asarray(goals.mode, int)
+        if rules.halt:
+            mode = self._all_brake
+        elif mode.shape != (n,):
+            mode = np.broadcast_to(mode, (n,))
+        # visibility, finiteness and the modes present: one compiled pass
+        k = kernels()
+        flags = k.tick_modes(pose, vel, visible, mode, _POSE, _PATH, _BRAKE)
+        if not flags & k.FINITE:
+            raise ValueError("tick: pose and vel of visible robots must be finite")
+        all_visible = bool(flags & k.ALL_VISIBLE)
+        if not all_visible:
             pose = np.where(visible[:, None], pose, 0.0)
             vel = np.where(visible[:, None], vel, 0.0)
-        if not finite:
-            raise ValueError("tick: pose and vel of visible robots must be finite")
-        mode = np.asarray(goals.mode, int)
         target = np.asarray(goals.pose, dtype=float)
-        if rules.halt:
-            mode = np.full(n, _BRAKE)
         hold_s = cfg.tick_s
         t_eff = int(t_now_ns + self._radio_ns)
         t_state = int(t_state_ns - self._vision_ns)
@@ -321,14 +327,16 @@ class MotionPlanner:
 
         # path references: approach the start first, then run the reference
         following = np.zeros(n, bool)
-        path = (mode == _PATH).nonzero()[0]
+        path = (mode == _PATH).nonzero()[0] if flags & k.ANY_PATH else self._no_rows
         follow_ref = (self._path_references(path, goals, target, following, p0, v0, pred,
                                             t_eff) if len(path) else None)
         drive = mode == _POSE
         if len(path):
             drive |= (mode == _PATH) & ~following
-        brake = mode == _BRAKE
-        any_brake = bool(brake.any())
+        any_brake = bool(flags & k.ANY_BRAKE)
+        brake = mode == _BRAKE if any_brake else self._no_zero
+        planned = drive & ~brake if any_brake else drive
+        all_drive = bool(drive.all()) if len(path) else bool(flags & k.ALL_POSE)
 
         # limits: rule speed, goal speed, wheel budget, braking
         speed = np.minimum(self.speed_max_mps, rules.plan_speed_mps)
@@ -344,11 +352,11 @@ class MotionPlanner:
                     self._team_paths(t_eff, pred, pred_vel),
                     self.avoider.t_s[:self.avoider.k_moving], visible, cfg.avoid.margin_m)
             moved = push_out(goal_xy, self._all, obstacles, extra_m=0.01)
-            goal_xy = moved if drive.all() else np.where(drive[:, None], moved, goal_xy)
+            goal_xy = moved if all_drive else np.where(drive[:, None], moved, goal_xy)
         avoid = drive if all_visible else drive & visible
         if goals.avoid is not None:
             avoid = avoid & np.asarray(goals.avoid, bool)
-        reuse = self._reusable(keep, drive & ~brake, goal_xy, speed, avoid)
+        reuse = self._reusable(keep, planned, goal_xy, speed, avoid)
         kept, since_s = None, 0.0
         if reuse is not None:
             kept, since_s = self._ref.xy, (t_eff - self._ref.t0_ns) / NS_PER_S
@@ -357,7 +365,7 @@ class MotionPlanner:
         self._ticks += 1
         self._last_goal, self._last_speed, self._last_avoid = goal_xy, speed, avoid
         self._last_free = res.t_hit_s == np.inf
-        self._last_planned = drive & ~brake
+        self._last_planned = planned
         xy = res.plan
         self._samples = (t_eff, res.positions)
         if any_brake:

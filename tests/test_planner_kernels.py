@@ -196,6 +196,31 @@ def test_compiled_rotation_step_equals_its_numpy_form():
         assert np.array_equal(last_theta, goal)
 
 
+def test_compiled_tick_flags_equal_their_numpy_form():
+    """``kernels.tick_modes``' flags against the numpy tests the tick made before: all
+    visible, the visible robots' states finite (an unseen robot's NaN does not count), any
+    path or brake mode, all pose mode."""
+    rng = np.random.default_rng(12)
+    k = kernels()
+    seen = set()
+    for _ in range(300):
+        n = int(rng.integers(1, 8))
+        pose, vel = rng.uniform(-3, 3, (n, 3)), rng.uniform(-3, 3, (n, 3))
+        for x in (pose, vel):
+            x[rng.random((n, 3)) < 0.03] = rng.choice([np.nan, np.inf, -np.inf])
+        visible = rng.random(n) < 0.85
+        mode = rng.choice(3, n, p=[0.8, 0.1, 0.1]).astype(np.int64)
+        flags = k.tick_modes(pose, vel, visible, mode, 0, 1, 2)
+        want = {k.ALL_VISIBLE: visible.all(),
+                k.FINITE: np.isfinite(pose[visible]).all() and np.isfinite(vel[visible]).all(),
+                k.ANY_PATH: (mode == 1).any(), k.ANY_BRAKE: (mode == 2).any(),
+                k.ALL_POSE: (mode == 0).all()}
+        for bit, value in want.items():
+            assert bool(flags & bit) == bool(value)
+        seen.add(flags)
+    assert len(seen) > 12
+
+
 def test_compiled_circle_tracks_are_the_circles_own_centres_and_clearances():
     rng = np.random.default_rng(8)
     vel = rng.uniform(-2, 2, (7, 2)) * (rng.random((7, 1)) < 0.6)

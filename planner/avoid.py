@@ -355,13 +355,11 @@ class Avoider:
         n = self.n
         active = np.asarray(active, bool)
         held = np.zeros(n, bool) if reuse is None else np.asarray(reuse, bool).copy()
-        r = held.nonzero()[0]
-        idx = (self._need & active & ~held).nonzero()[0]
-        self._kept &= self._need & active
+        k = kernels()
+        sets, n_r, n_f, n_i = k.avoid_rows(self._need, active, held, self._kept)
+        r, fresh, idx = sets[:n_r], sets[n_r:n], sets[n:n + n_i]
         cand = self._candidates(t_eff_ns, idx, p0, goal, obs)
         n_c = len(cand)
-        fresh = (~held).nonzero()[0] if len(r) else np.arange(n)
-        n_f = len(fresh)
         switch = None
         if n_c:
             rows = np.concatenate([fresh, cand.owner])
@@ -398,13 +396,9 @@ class Avoider:
         c_hit = hit_all[n_checked:]
         # a kept plan that collides: its robot is planned afresh at once, direct plan and
         # candidates in one batch (as on its periodic replan tick)
-        bad = r[np.isfinite(t_hit[r])] if len(r) else r
-        if len(bad):
-            held[bad] = False
-            r = held.nonzero()[0]
-        urgent = (active & (t_hit <= self.cfg.urgent_s) & ~self._need).nonzero()[0]
-        if len(bad):
-            urgent = _union(urgent, bad, n)
+        sets, n_b, n_r, n_u = k.avoid_hits(r, t_hit, active, self._need, self.cfg.urgent_s,
+                                           held)
+        bad, r, urgent = sets[:n_b], sets[n:n + n_r], sets[2 * n:2 * n + n_u]
         more = []
         if len(idx) and stuck[idx].any():
             more.append(self._escapes(idx[stuck[idx]], p0, obs))
@@ -439,9 +433,7 @@ class Avoider:
         else:
             xy_robot = np.full((n, 2, len(self.t_s)), np.nan)
             xy_robot[checked] = xy_all[:n_checked]
-        need = active & np.isfinite(t_hit)
-        need[r] = self._need[r]
-        self._need = need
+        self._need = k.avoid_need(active, t_hit, r, self._need)
         if switch is None:
             res = AvoidResult(plans, t_hit, np.zeros(n, bool), 0, xy_robot.transpose(0, 2, 1),
                               held)

@@ -1076,6 +1076,78 @@ def robot_commands(ref_pos, ref_vel, ref_acc, pred, lead_s, kp_pos, kp_theta, ma
 _BIG = 1e9
 
 
+_ROWS = types.Tuple((types.int64[::1], _i8, _i8, _i8))
+
+
+@njit(_ROWS(_B1, _B1, _B1, _OUT_B1), **_JIT)
+def avoid_rows(need, active, held, kept):
+    """``planner.avoid.Avoider.plan``'s robot sets at its start (N robots; ascending, as
+    ``nonzero``): the ``held`` ones (``out[:a]``), the others, planned afresh
+    (``out[a:a + b]``, a + b = N), and those whose search goes on (``need`` and ``active``,
+    not held: ``out[N:N + c]``), returned with a, b, c; ``kept`` &= ``need`` & ``active``."""
+    n = need.shape[0]
+    out = np.empty(2 * n, np.int64)
+    a = c = 0
+    for i in range(n):
+        if held[i]:
+            out[a] = i
+            a += 1
+    b = a
+    for i in range(n):
+        if not held[i]:
+            out[b] = i
+            b += 1
+        if need[i] and active[i] and not held[i]:
+            out[n + c] = i
+            c += 1
+        kept[i] = kept[i] and need[i] and active[i]
+    return out, a, b - a, c
+
+
+@njit(_ROWS(_I1, _F1, _B1, _B1, _f8, _OUT_B1), **_JIT)
+def avoid_hits(held_rows, t_hit, active, need, urgent_s, held):
+    """``planner.avoid.Avoider.plan``'s robot sets after its first check (N robots,
+    ascending): the ``held_rows`` whose kept plan collides (finite ``t_hit``, ``out[:a]``;
+    they are no longer ``held``), the robots still held (``out[N:N + b]``) and those that get
+    candidates now (``out[2N:2N + c]``: ``active``, colliding within ``urgent_s`` and not yet
+    searching (``need``), or just no longer held), returned with a, b, c."""
+    n = t_hit.shape[0]
+    out = np.empty(3 * n, np.int64)
+    a = 0
+    for k in range(held_rows.shape[0]):
+        i = held_rows[k]
+        if math.isfinite(t_hit[i]):
+            held[i] = False
+            out[a] = i
+            a += 1
+    b = c = 0
+    for i in range(n):
+        if held[i]:
+            out[n + b] = i
+            b += 1
+        bad = False
+        for k in range(a):
+            bad |= out[k] == i
+        if (active[i] and t_hit[i] <= urgent_s and not need[i]) or bad:
+            out[2 * n + c] = i
+            c += 1
+    return out, a, b, c
+
+
+@njit(_OUT_B1(_B1, _F1, _I1, _B1), **_JIT)
+def avoid_need(active, t_hit, held_rows, need):
+    """Which robots (N,) search on next tick (``planner.avoid.Avoider.plan``'s end): the
+    ``active`` ones whose plan collides (finite ``t_hit``), but the ``held_rows`` keep their
+    ``need``."""
+    n = t_hit.shape[0]
+    out = np.empty(n, np.bool_)
+    for i in range(n):
+        out[i] = active[i] and math.isfinite(t_hit[i])
+    for k in range(held_rows.shape[0]):
+        out[held_rows[k]] = need[held_rows[k]]
+    return out
+
+
 @njit((_I1, _i8, _F1, _F1, _I1, _I1, _F1, _f8, _i8), **_JIT)
 def choose(idx, n, duration, t_hit, c_owner, c_slot, c_hit, hysteresis_s, width):
     """``planner.avoid.Avoider._choose``'s choice: for robots ``idx`` (R,) (sorted), the

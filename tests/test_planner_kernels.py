@@ -221,6 +221,43 @@ def test_compiled_tick_flags_equal_their_numpy_form():
     assert len(seen) > 12
 
 
+def test_compiled_avoider_robot_sets_equal_their_numpy_form():
+    """``kernels.avoid_rows``, ``avoid_hits`` and ``avoid_need`` against the numpy index
+    bookkeeping of ``Avoider.plan`` they replaced (held, fresh, searching, colliding kept,
+    urgent robots and the next tick's search flags)."""
+    rng = np.random.default_rng(13)
+    k = kernels()
+    for _ in range(300):
+        n = int(rng.integers(1, 12))
+        need, active, held0, kept = (rng.random((4, n)) < [[0.4], [0.8], [0.5], [0.5]])
+        t_hit = np.where(rng.random(n) < 0.6, np.inf, rng.uniform(0, 2, n))
+        t_hit[rng.random(n) < 0.05] = np.nan
+        # numpy form
+        r = held0.nonzero()[0]
+        want_idx = (need & active & ~held0).nonzero()[0]
+        want_fresh = (~held0).nonzero()[0] if len(r) else np.arange(n)
+        want_kept = kept & need & active
+        bad = r[np.isfinite(t_hit[r])]
+        want_held = held0.copy()
+        want_held[bad] = False
+        want_r = want_held.nonzero()[0]
+        urgent = active & (t_hit <= 0.5) & ~need
+        urgent[bad] = True
+        want_need = active & np.isfinite(t_hit)
+        want_need[want_r] = need[want_r]
+        # compiled
+        held = held0.copy()
+        sets, a, b, c = k.avoid_rows(need, active, held, kept)
+        assert np.array_equal(sets[:a], r) and np.array_equal(sets[a:n], want_fresh)
+        assert a + b == n and np.array_equal(sets[n:n + c], want_idx)
+        assert np.array_equal(kept, want_kept)
+        sets, a, b, c = k.avoid_hits(r, t_hit, active, need, 0.5, held)
+        assert np.array_equal(sets[:a], bad) and np.array_equal(held, want_held)
+        assert np.array_equal(sets[n:n + b], want_r)
+        assert np.array_equal(sets[2 * n:2 * n + c], urgent.nonzero()[0])
+        assert np.array_equal(k.avoid_need(active, t_hit, want_r, need), want_need)
+
+
 def test_compiled_circle_tracks_are_the_circles_own_centres_and_clearances():
     rng = np.random.default_rng(8)
     vel = rng.uniform(-2, 2, (7, 2)) * (rng.random((7, 1)) < 0.6)

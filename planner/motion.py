@@ -206,6 +206,8 @@ class MotionPlanner:
         self._accel = np.full(n_robots, lim.max_accel_mps2)
         self._brake = np.full(n_robots, lim.max_brake_mps2)
         self._jerk = np.full(n_robots, lim.max_jerk_mps3)
+        # the tick's translation limits: its speed limits written in each tick
+        self._limits = Limits2D(self.speed_max_mps, self._accel, self._brake, self._jerk)
         self.radius_m = np.array([r.radius_m for r in self.robots])
         self._no_obstacles = no_obstacles(self.radius_m, cfg.avoid)
         self._all = np.arange(n_robots)
@@ -342,7 +344,8 @@ class MotionPlanner:
         speed = np.minimum(self.speed_max_mps, rules.plan_speed_mps)
         if goals.max_speed_mps is not None:
             speed = np.minimum(speed, np.asarray(goals.max_speed_mps, float))
-        lim2d = Limits2D(speed, self._accel, self._brake, self._jerk)
+        lim2d = self._limits                     # read within this tick only
+        lim2d.columns[0, :, 0] = speed
         goal_xy = target[:, :2].copy()
         if obstacles is None:
             obstacles = self._no_obstacles
@@ -350,7 +353,8 @@ class MotionPlanner:
             if obstacles.team:
                 obstacles = obstacles.with_team_paths(
                     self._team_paths(t_eff, pred, pred_vel),
-                    self.avoider.t_s[:self.avoider.k_moving], visible, cfg.avoid.margin_m)
+                    self.avoider.t_s[:self.avoider.k_moving], None if all_visible else visible,
+                    cfg.avoid.margin_m)
             moved = push_out(goal_xy, self._all, obstacles, extra_m=0.01)
             goal_xy = moved if all_drive else np.where(drive[:, None], moved, goal_xy)
         avoid = drive if all_visible else drive & visible

@@ -525,14 +525,15 @@ class Obstacles:
     def with_team_paths(self, paths, t_s, visible, margin_m: float) -> Obstacles:
         """Our robots as the paths (N, K, 2) of their plans at times ``t_s`` (K,) instead of
         constant-velocity circles (their circles are dropped): robot i avoids every other
-        visible robot j along j's plan."""
-        visible = np.asarray(visible, bool)
+        ``visible`` (N,; None: all) robot j along j's plan."""
         others = _others(len(paths))
+        if visible is not None and not (visible := np.asarray(visible, bool)).all():
+            others = others & visible[None, :]
         kinds = [k.without_first(self.team) if isinstance(k, Circles) else k
                  for k in self.kinds]
         kinds.append(Paths(np.asarray(paths, float), np.asarray(t_s, float),
                            np.asarray(self.robot_radius_m, float), margin_m,
-                           others if visible.all() else others & visible[None, :]))
+                           others))
         return Obstacles(self.robot_radius_m, tuple(kinds))
 
 

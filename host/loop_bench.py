@@ -1,10 +1,13 @@
 """``smallsize bench loop``: one camera frame in → every wheel packet of that frame out.
 
-Frames are rendered before any timing, at 780x580 and 1920x1200, by the vision bench's camera
-(one camera of the default rig 4 m above division B) over a game scene (``GameScene``): 11 v
-11 robots and the ball in its view. Our team is the 11 blue robots (division A's team size),
-each with the pose goals the scene's play gives it, so every frame the planner plans all 11 and
-the radio packs 11 wheel packets.
+Frames are rendered at 780x580 and 1920x1200 by the vision bench's camera (one camera of the
+default rig 4 m above division B) over a game scene (``GameScene``): 11 v 11 robots and the ball
+in its view. Our team is the 11 blue robots (division A's team size), each with the pose goals
+the scene's play gives it, so every frame the planner plans all 11 and the radio packs 11 wheel
+packets. The in-process loop is closed: each frame is made and rendered after the previous
+frame's packets, outside the timed span, with our robots moved by those packets (decoded as the
+firmware does, wheels → body velocity, on the planner's kinematic plant with its command-latency
+prior); the opponents are driven by the scene's planner.
 
 - ``in_process``: the real nodes on one bus session, as the embedded stack runs them: the vision
   node (detector with tracking windows: a full scan every ``full_scan_every`` frames and whenever
@@ -22,7 +25,9 @@ the radio packs 11 wheel packets.
   planner's tick did (new goals, detour candidates, plans kept, the avoider's escape search),
   and the windowed frames with an escape search apart from the others.
 - ``processes``: each stage in its own process on loopback (``smallsize vision --source bus``,
-  ``tracker``, ``planner``, ``radio``), frames published as ``CameraFrame`` (raw BGR) on
+  ``tracker``, ``planner``, ``radio``), open loop: the frames the in-process loop saw, replayed
+  (the processes run on their own clocks, so their packets cannot drive the scene's time
+  without a lock-step the layout does not have), published as ``CameraFrame`` (raw BGR) on
   ``{field}/camera/0/frame`` by this process, one frame in flight at a time; latency from the
   publish to the arrival here of the last of the 11 packets sent for the first planner tick that
   had the frame's world. The planner process ticks at ``planner.tick_hz`` on its own clock, so up
@@ -35,8 +40,10 @@ measures the lighting only on a full scan, so no windowed frame carries whole-fr
 windowed frames with the full-frame work spread, which the p99 of all frames cannot show when
 one frame in ten is a full scan.
 
-Scene (``GameScene``): both teams' 11 robots driving to goals as in open play, with the stack's
-own planner on the kinematic plant, inside one camera's view; see its docstring. What the
+Scene (``GameScene``): both teams' 11 robots driving to goals as in open play on the kinematic
+plant, inside one camera's view; see its docstring. ``start_state_cm``: how far the planner's
+start state (its last plan's reference) and the tracker's prediction were from our robots' true
+positions at the planner's effective instant. What the
 lock-step stacks run after the radio's tick (``host.stack.after_packets``: the plans for viewers,
 the tracker's intake of the commands just sent, the radio's of the telemetry) runs after the
 loop's frame here too (``cpu.after_packets_ms``, not part of the loop).
@@ -61,6 +68,7 @@ import msgspec
 import numpy as np
 
 from control.config import RobotConfig
+from control.kinematics import WheelLayout
 from core.bus import Bus, BusConfig, free_tcp_port
 from core.camera import Calibration, calibration_toml
 from core.clock import NS_PER_S
@@ -77,6 +85,7 @@ from core.msgs import (
     TruthBall,
     TruthRobot,
 )
+from core.packet import decode_wheels
 from host.runtime import embedded_ready
 from host.stack import after_packets
 from host.vision_bench import SIZES
@@ -86,7 +95,7 @@ from planner.node import PlannerNode
 from planner.plant import KinematicPlant
 from planner.rules import robot_rules
 from radio.config import RadioConfig
-from radio.node import RadioNode
+from radio.node import RadioNode, load_key
 from sim.camera import CameraRenderer, SimCameraConfig, overhead_rig
 from sim.config import BallConfig
 from sim.frames import LocalFrames, RenderedFrame
@@ -100,6 +109,7 @@ ROBOT_HEIGHT_M = RobotConfig().height_m
 BALL_HEIGHT_M = BallConfig().radius_m     # the ball's centre, one radius above the carpet
 GOAL = {"780x580": {"p99_ms": 5.0}, "1920x1200": {"p99_ms": 12.0}, "over_floor_max": 1.5}
 REPO = Path(__file__).resolve().parents[1]
+_FIELDS = (field("A"), field("B"))      # goals are drawn outside both divisions' defense areas
 
 
 class _Timer:
@@ -166,111 +176,123 @@ def _view_box(camera, height_m: float, margin: float) -> np.ndarray:
 
 
 class GameScene:
-    """Both teams' 11 robots playing in one camera's view, made before any timing.
+    """Both teams' 11 robots playing in one camera's view; our team closes the loop.
 
     Every robot drives to goals as a match's play layer gives them: a new one every 1–3 s
     (``hold_s``, drawn per goal), a random point of the view outside the defense areas at least
-    ``spacing_m`` from every other robot's goal, a random heading. Both teams are driven by the
-    stack's own ``MotionPlanner`` (avoidance on, each team avoiding everyone) on
-    ``planner.plant.KinematicPlant``, ticked at every frame; their field is the camera's view
-    (``view_margin`` of the image left off each side: the boundary the planner keeps inside),
-    so no robot leaves the image. The ball rolls across the view and back at 1 m/s.
+    ``spacing_m`` from every other robot's goal, a random heading. Both teams are
+    ``planner.plant.KinematicPlant`` robots (the planner's actuator lag and command-latency
+    prior, ``feedback.actuator_tau_s`` and ``latency.radio_latency_s``). Our (blue) robots move
+    by the commands the caller sends (``command``: the loop's own wheel packets), so the loop
+    plans from states its own plans led to, as in a match. The opponents are driven by the
+    stack's own ``MotionPlanner`` (avoidance on, avoiding everyone), ticked at every frame, with
+    the camera's view as their field (``view_margin`` of the image left off each side: the
+    boundary that planner keeps inside). The ball rolls across the view and back at 1 m/s.
 
-    ``truths[k]`` is the state at frame ``k``, ``goals[k]`` the blue goals given just before it
-    (all 11 at frame 0). The loop's own planner gets those goals and plans from what vision and
-    the tracker make of the frames, so it meets what a match gives it: states that its own plans
-    led to, robots standing at their goals, and replans when new goals come.
+    ``advance`` makes the next frame: ``truths[k]`` is the state at frame ``k``, ``goals[k]``
+    the blue goals given just before it (all 11 at frame 0). The goals depend on time alone, so
+    a seed gives the same goals whatever our robots do.
     """
 
-    def __init__(self, camera, period_ns: int, frames: int, seed: int, spacing_m: float = 0.5,
+    def __init__(self, camera, period_ns: int, seed: int, spacing_m: float = 0.5,
                  hold_s: tuple[float, float] = (1.0, 3.0), view_margin: float = 0.08) -> None:
-        cfg = PlannerConfig()
-        rng = np.random.default_rng(seed)
+        self.cfg = cfg = PlannerConfig()
+        self.period_ns = period_ns
+        self.spacing_m, self.hold_s = spacing_m, hold_s
+        self._rng = rng = np.random.default_rng(seed)
         self.box = box = _view_box(camera, ROBOT_HEIGHT_M, view_margin)
-        centre = np.array([box[0] + box[1], box[2] + box[3]]) / 2
-        half = np.array([box[1] - box[0], box[3] - box[2]]) / 2
-        # the planners' field: the view, centred (no boundary beyond it, goals a mere mark)
-        view = msgspec.structs.replace(field("A"), length_m=2 * half[0], width_m=2 * half[1],
-                                       boundary_m=0.0, boundary_behind_goal_m=0.0,
-                                       goal_width_m=0.01, goal_depth_m=0.01,
-                                       defense_width_m=0.01, defense_depth_m=0.01)
-        fields = (field("A"), field("B"))
+        self.centre = centre = np.array([box[0] + box[1], box[2] + box[3]]) / 2
+        self.half = half = np.array([box[1] - box[0], box[3] - box[2]]) / 2
+        # the opponents' field: the view, centred (no boundary beyond it, goals a mere mark)
+        self._view = msgspec.structs.replace(field("A"), length_m=2 * half[0],
+                                             width_m=2 * half[1], boundary_m=0.0,
+                                             boundary_behind_goal_m=0.0, goal_width_m=0.01,
+                                             goal_depth_m=0.01, defense_width_m=0.01,
+                                             defense_depth_m=0.01)
+        self._inner = RobotConfig().radius_m + cfg.avoid.boundary_margin_m + 0.1
         n = ROBOTS
-        inner = RobotConfig().radius_m + cfg.avoid.boundary_margin_m + 0.1
-
-        def draw(others) -> np.ndarray:
-            """A point of the view (field coordinates) clear of defense areas and ``others``."""
-            for _ in range(100_000):
-                p = rng.uniform(centre - half + inner, centre + half - inner)
-                if any(g.in_defense_area(p[0], p[1], side, 0.2)
-                       for g in fields for side in (-1, 1)):
-                    continue
-                if all(math.hypot(*(p - q)) >= spacing_m for q in others):
-                    return p
-            raise ValueError(f"GameScene: no room in the {2 * half[0]:.1f} x {2 * half[1]:.1f} m "
-                             f"view for {len(others) + 1} goals {spacing_m} m apart")
-
         start: list[np.ndarray] = []
         for _ in range(2 * n):
-            start.append(draw(start))
+            start.append(self._draw(start))
         goal_xy: list[np.ndarray] = []
         for _ in range(2 * n):
-            goal_xy.append(draw(goal_xy))
-        goal = np.column_stack([goal_xy, rng.uniform(-math.pi, math.pi, 2 * n)])
-        due_ns = np.zeros(2 * n, np.int64)
-        teams = ("blue", "yellow")
-        planners = [MotionPlanner(cfg, dict.fromkeys(range(n), RobotConfig())) for _ in teams]
-        plants = [KinematicPlant(np.column_stack([np.array(start[k * n:(k + 1) * n]) - centre,
-                                                  rng.uniform(-math.pi, math.pi, n)]),
-                                 tau_s=cfg.feedback.actuator_tau_s,
-                                 cmd_delay_s=cfg.latency.radio_latency_s, vision_delay_s=0.0,
-                                 dt_s=0.002) for k in range(2)]
-        rules = robot_rules(RefCommand.FORCE_START, "blue", list(range(n)), 0, rules=cfg.rules,
-                            limits=cfg.limits, defense_margin_m=cfg.avoid.defense_margin_m)
-        span = 2 * half[0] - 2 * inner
-        visible = np.ones(n, bool)
+            goal_xy.append(self._draw(goal_xy))
+        self._goal = np.column_stack([goal_xy, rng.uniform(-math.pi, math.pi, 2 * n)])
+        self._due_ns = np.zeros(2 * n, np.int64)
+        self._opponents = MotionPlanner(cfg, dict.fromkeys(range(n), RobotConfig()))
+        self._plants = [KinematicPlant(np.column_stack([np.array(start[k * n:(k + 1) * n])
+                                                        - centre,
+                                                        rng.uniform(-math.pi, math.pi, n)]),
+                                       tau_s=cfg.feedback.actuator_tau_s,
+                                       cmd_delay_s=cfg.latency.radio_latency_s,
+                                       vision_delay_s=0.0, dt_s=0.002) for k in range(2)]
+        self._rules = robot_rules(RefCommand.FORCE_START, "yellow", list(range(n)), 0,
+                                  rules=cfg.rules, limits=cfg.limits,
+                                  defense_margin_m=cfg.avoid.defense_margin_m)
         self.truths: list[SimTruth] = []
         self.goals: list[list[MotionGoal]] = []
         self.goal_changes = 0                   # new blue goals after frame 0
-        for k in range(frames):
-            t = (k + 1) * period_ns
-            for p in plants:
-                p.run_until(t)
-            pose = [p.pose.copy() for p in plants]            # in the view's frame
-            vel = [p.field_velocity() for p in plants]
-            given = []
-            for i in np.flatnonzero(due_ns <= t):
-                if k:
-                    goal[i, :2] = draw([q for j, q in enumerate(goal[:, :2]) if j != i])
-                    goal[i, 2] = rng.uniform(-math.pi, math.pi)
-                due_ns[i] = t + int(rng.uniform(*hold_s) * NS_PER_S)
-                if i < n:
-                    self.goal_changes += k > 0
-                    given.append(MotionGoal(t_ns=t, robot_id=int(i), target=PoseGoal(
-                        x_m=float(goal[i, 0]), y_m=float(goal[i, 1]),
-                        theta_rad=float(goal[i, 2]))))
-            self.goals.append(given)
-            robots = []
-            for team in range(2):
-                other = 1 - team
-                obstacles = build_obstacles(cfg, view, -1 if team == 0 else 1, rules, pose[team],
-                                            vel[team], visible, pose[other][:, :2],
-                                            vel[other][:, :2])
-                rows = goal[team * n:(team + 1) * n] - np.append(centre, 0.0)
-                res = planners[team].tick(t, t, pose[team], vel[team], visible,
-                                          Goals.poses(rows), rules, obstacles)
-                plants[team].send(t, res.body)
-                xy = pose[team][:, :2] + centre
-                robots += [TruthRobot(team=teams[team], robot_id=r, x_m=float(xy[r, 0]),
-                                      y_m=float(xy[r, 1]), theta_rad=float(pose[team][r, 2]),
-                                      vx_mps=float(vel[team][r, 0]),
-                                      vy_mps=float(vel[team][r, 1]),
-                                      omega_radps=float(vel[team][r, 2])) for r in range(n)]
-            s = (t / NS_PER_S) % (2 * span)
-            self.truths.append(SimTruth(t_ns=t, robots=tuple(robots), ball=TruthBall(
-                x_m=float(centre[0] - half[0] + inner + (s if s <= span else 2 * span - s)),
-                y_m=float(centre[1]), z_m=0.0, vx_mps=1.0 if s <= span else -1.0, vy_mps=0.0)))
 
+    def _draw(self, others) -> np.ndarray:
+        """A point of the view (field coordinates) clear of defense areas and ``others``."""
+        lo, hi = self.centre - self.half + self._inner, self.centre + self.half - self._inner
+        for _ in range(100_000):
+            p = self._rng.uniform(lo, hi)
+            if any(g.in_defense_area(p[0], p[1], side, 0.2)
+                   for g in _FIELDS for side in (-1, 1)):
+                continue
+            if all(math.hypot(*(p - q)) >= self.spacing_m for q in others):
+                return p
+        raise ValueError(f"GameScene: no room in the {2 * self.half[0]:.1f} x "
+                         f"{2 * self.half[1]:.1f} m view for {len(others) + 1} goals "
+                         f"{self.spacing_m} m apart")
+
+    def command(self, t_ns: int, body) -> None:
+        """Our robots' body velocities (11, 3), robot frame, sent at ``t_ns``; each applies one
+        command latency later and holds until the next."""
+        self._plants[0].send(t_ns, body)
+
+    def advance(self) -> SimTruth:
+        """The next frame's state: both plants run to its instant, the play layer's new goals
+        are drawn (``goals``), the opponents' planner ticks on the true state."""
+        k, n, goal = len(self.truths), ROBOTS, self._goal
+        t = (k + 1) * self.period_ns
+        for p in self._plants:
+            p.run_until(t)
+        pose = [p.pose.copy() for p in self._plants]            # in the view's frame
+        vel = [p.field_velocity() for p in self._plants]
+        given = []
+        for i in np.flatnonzero(self._due_ns <= t):
+            if k:
+                goal[i, :2] = self._draw([q for j, q in enumerate(goal[:, :2]) if j != i])
+                goal[i, 2] = self._rng.uniform(-math.pi, math.pi)
+            self._due_ns[i] = t + int(self._rng.uniform(*self.hold_s) * NS_PER_S)
+            if i < n:
+                self.goal_changes += k > 0
+                given.append(MotionGoal(t_ns=t, robot_id=int(i), target=PoseGoal(
+                    x_m=float(goal[i, 0]), y_m=float(goal[i, 1]), theta_rad=float(goal[i, 2]))))
+        self.goals.append(given)
+        obstacles = build_obstacles(self.cfg, self._view, 1, self._rules, pose[1], vel[1],
+                                    np.ones(n, bool), pose[0][:, :2], vel[0][:, :2])
+        res = self._opponents.tick(t, t, pose[1], vel[1], np.ones(n, bool),
+                                   Goals.poses(goal[n:] - np.append(self.centre, 0.0)),
+                                   self._rules, obstacles)
+        self._plants[1].send(t, res.body)
+        robots = []
+        for team, name in enumerate(("blue", "yellow")):
+            xy = pose[team][:, :2] + self.centre
+            robots += [TruthRobot(team=name, robot_id=r, x_m=float(xy[r, 0]),
+                                  y_m=float(xy[r, 1]), theta_rad=float(pose[team][r, 2]),
+                                  vx_mps=float(vel[team][r, 0]), vy_mps=float(vel[team][r, 1]),
+                                  omega_radps=float(vel[team][r, 2])) for r in range(n)]
+        span = 2 * self.half[0] - 2 * self._inner
+        s = (t / NS_PER_S) % (2 * span)
+        x0 = self.centre[0] - self.half[0] + self._inner
+        truth = SimTruth(t_ns=t, robots=tuple(robots), ball=TruthBall(
+            x_m=float(x0 + (s if s <= span else 2 * span - s)), y_m=float(self.centre[1]),
+            z_m=0.0, vx_mps=1.0 if s <= span else -1.0, vy_mps=0.0))
+        self.truths.append(truth)
+        return truth
 
     def describe(self) -> dict:
         """What the scene is, with its measured speeds and crowding (for the bench's JSON)."""
@@ -287,16 +309,17 @@ class GameScene:
                 "nearest_robot_p50_m": float(np.median(gap.min(axis=2)))}
 
 
-def _scene(width_px: int, height_px: int, frames: int, seed: int):
+def _scene(width_px: int, height_px: int, seed: int, **scene_args):
+    """Camera 0 of the rig at this size, its frame period, a ``GameScene`` in its view and the
+    scene's renderer (``render(truth) -> image``, noise drawn from ``seed``)."""
     geometry = field("B")
     cfg = SimCameraConfig(width_px=width_px, height_px=height_px)
     camera = overhead_rig(geometry, cfg)[0]
     renderer = CameraRenderer(camera, geometry, cfg, robot_height_m=ROBOT_HEIGHT_M, seed=seed)
     period = cfg.frame_period_ns()
-    scene = GameScene(camera, period, frames, seed)
     rng = np.random.default_rng(seed)
-    images = [renderer.render(t, rng=rng).image for t in scene.truths]
-    return camera, period, scene, images
+    scene = GameScene(camera, period, seed, **scene_args)
+    return camera, period, scene, lambda truth: renderer.render(truth, rng=rng).image
 
 
 def _pct(values, q: float) -> float | None:
@@ -308,9 +331,10 @@ def _summary(ms: np.ndarray) -> dict:
             "max_ms": float(ms.max()) if len(ms) else None}
 
 
-def bench_in_process(camera, period_ns: int, scene: GameScene, images,
-                     full_scan_every: int) -> dict:
-    """The in-process chain on the frames, the floor timed inside it (see the module doc)."""
+def bench_in_process(camera, period_ns: int, scene: GameScene, render: Callable,
+                     frames_n: int, full_scan_every: int) -> tuple[dict, list[np.ndarray]]:
+    """The in-process chain closed over ``scene`` for ``frames_n`` frames, the floor timed
+    inside it (see the module doc); returns the figures and the frames it saw."""
     geometry_a = field("A")
     field_keys, team_keys = FieldKeys(), TeamKeys(TEAM)
     robots = dict.fromkeys(range(ROBOTS), RobotConfig())
@@ -335,6 +359,19 @@ def bench_in_process(camera, period_ns: int, scene: GameScene, images,
             avoider._escapes = _Timer(avoider, ("_escapes",), escape_ns)._escapes
         radio = RadioNode(bus, TEAM, robots, RadioConfig(), field_keys, team_keys)
         radio.writer = _Timer(radio.writer, ("pack",), costs["radio"])
+        sent: list[tuple[int, bytes]] = []      # this frame's packets, for our robots' motion
+        pack = radio.writer.pack
+
+        def keep(robot_id: int, *args, **kwargs) -> bytes:
+            packet = pack(robot_id, *args, **kwargs)
+            sent.append((robot_id, packet))
+            return packet
+
+        radio.writer.pack = keep
+        key = load_key(RadioConfig(), TEAM)
+        layout = WheelLayout.from_config(RobotConfig())
+        body = np.zeros((ROBOTS, 3))            # what each robot's firmware is following
+        images: list[np.ndarray] = []
         wheels = _Timer(radio, ("_wheels",), costs["radio"])
         radio._wheels = wheels._wheels
         embedded_ready()        # as the embedded stack does before its loop
@@ -343,9 +380,13 @@ def bench_in_process(camera, period_ns: int, scene: GameScene, images,
             loop_ns, floor_ns, stage_ns, full = [], [], {k: [] for k in costs}, []
             loop_cpu, floor_cpu, stage_cpu = [], [], {k: [] for k in costs}
             after_cpu = []
+            starts: list[tuple[int, np.ndarray, np.ndarray]] = []   # planner: t_eff, ref, pred
             ticks: list[dict] = []          # what the planner's tick did, frame by frame
             sent0 = radio.packets_sent
-            for k, (truth, image) in enumerate(zip(scene.truths, images, strict=True)):
+            for k in range(frames_n):
+                truth = scene.advance()             # after the last frame's packets, untimed
+                image = render(truth)
+                images.append(image)
                 t = truth.t_ns
                 for goal in scene.goals[k]:         # the play layer's goals, before the frame
                     bus.publish(team_keys.goal(goal.robot_id), goal)
@@ -372,6 +413,11 @@ def bench_in_process(camera, period_ns: int, scene: GameScene, images,
                     task.tick(t)
                 bus.settle()
                 after_cpu.append(time.thread_time_ns() - c0)
+                for robot_id, packet in sent:       # the firmware: wheels → body velocity
+                    wheels = decode_wheels(packet, key).wheel_speeds_radps
+                    body[robot_id] = layout.body_velocity(wheels[:layout.n_wheels])[0]
+                sent.clear()
+                scene.command(t, body)
                 floor_ns.append(sum(c[0] for c in costs.values()))
                 floor_cpu.append(sum(c[1] for c in costs.values()))
                 for name, c in costs.items():
@@ -379,6 +425,9 @@ def bench_in_process(camera, period_ns: int, scene: GameScene, images,
                     stage_cpu[name].append(c[1])
                 full.append(detector.full_scans != scans)
                 res = planner.last
+                if res is not None:
+                    starts.append((res.t_eff_ns, res.ref_pose[:, :2].copy(),
+                                   res.pred_pose[:, :2].copy()))
                 ticks.append({"goals_given": len(scene.goals[k]),
                               "candidates": 0 if res is None else int(res.candidates),
                               "plans_kept": 0 if res is None else int(res.held.sum()),
@@ -395,7 +444,8 @@ def bench_in_process(camera, period_ns: int, scene: GameScene, images,
     full_scan = np.array(full[1:])          # full-frame work: reported apart from windowed
     ratio = loop / floor
     cpu_loop, cpu_floor = np.array(loop_cpu[1:]) / 1e6, np.array(floor_cpu[1:]) / 1e6
-    out = {"all": _summary(loop), "windowed": _summary(loop[~full_scan]),
+    out = {"scene": "closed loop: our robots move by this loop's wheel packets",
+           "all": _summary(loop), "windowed": _summary(loop[~full_scan]),
            "full_scan": _summary(loop[full_scan]), "relights": detector.relights,
            "floor": {"all": _summary(floor), "windowed": _summary(floor[~full_scan]),
                      "full_scan": _summary(floor[full_scan])},
@@ -418,8 +468,30 @@ def bench_in_process(camera, period_ns: int, scene: GameScene, images,
            "gc_in_loop": collections.summary(),
            "tail": _tail(cpu_loop, cpu_floor, full_scan,
                          {k: np.array(v[1:]) / 1e6 for k, v in stage_cpu.items()}, ticks[1:]),
+           "start_state_cm": _start_errors(scene.truths, starts),
            "packets_per_frame": packets / len(images), "robots_tracked": seen,
            "robots_moving_in_last_plan": planned}
+    return out, images
+
+
+def _start_errors(truths: list[SimTruth], starts: list) -> dict:
+    """How far (cm, p50/p90/p99 over robots and ticks) the planner's start state (its last
+    plan's reference at the effective instant) and the tracker's prediction for that instant
+    were from where our robots really were then (the truth between the two frames around it)."""
+    t = np.array([tr.t_ns for tr in truths], float)
+    xy = np.array([[(r.x_m, r.y_m) for r in tr.robots if r.team == TEAM] for tr in truths])
+    ref, pred = [], []
+    for t_eff, r, p in starts:
+        if not t[0] <= t_eff <= t[-1]:
+            continue
+        true = np.array([[np.interp(t_eff, t, xy[:, i, d]) for d in (0, 1)]
+                         for i in range(ROBOTS)])
+        ref.append(np.hypot(*(r - true).T))
+        pred.append(np.hypot(*(p - true).T))
+    out = {}
+    for name, err in (("reference", ref), ("prediction", pred)):
+        cm = 100 * np.concatenate(err) if err else np.zeros(0)
+        out[name] = {f"p{q}": _pct(cm, q) for q in (50, 90, 99)}
     return out
 
 
@@ -586,7 +658,9 @@ def bench_processes(camera, period_ns: int, scene: GameScene, images,
     ms = np.array(latencies)
     return {**_summary(ms), "lost": lost,
             "planner_period_ms": 1000.0 / planner_cfg.tick_hz,
-            "frame_transport": "CameraFrame bgr8 over Zenoh loopback"}
+            "frame_transport": "CameraFrame bgr8 over Zenoh loopback",
+            "scene": "open loop: the in-process run's frames replayed; these packets move "
+                     "nothing"}
 
 
 def _stop(p: subprocess.Popen) -> None:
@@ -609,10 +683,12 @@ def run(frames: int = 200, full_scan_every: int = 10, processes: bool = True,
                  "opencv_threads": 1, "goal": GOAL}
     for w, h in SIZES:
         name = f"{w}x{h}"
-        print(f"bench loop: rendering {frames} frames at {name}", file=sys.stderr, flush=True)
-        camera, period, scene, images = _scene(w, h, frames, seed)
+        print(f"bench loop: {frames} frames at {name}, in-process", file=sys.stderr, flush=True)
+        camera, period, scene, render = _scene(w, h, seed)
+        in_process, images = bench_in_process(camera, period, scene, render, frames,
+                                              full_scan_every)
         res = {"scene": {"goal_changes": scene.goal_changes, **scene.describe()},
-               "in_process": bench_in_process(camera, period, scene, images, full_scan_every)}
+               "in_process": in_process}
         if processes:
             print(f"bench loop: {name} with each stage in its own process", file=sys.stderr,
                   flush=True)

@@ -13,9 +13,7 @@ import pytest
 from support import REPO
 
 from control.config import RobotConfig
-from core.geometry import field
-from host.loop_bench import ROBOTS, GameScene, _view_box
-from sim.camera import SimCameraConfig, overhead_rig
+from host.loop_bench import ROBOTS, _scene, _view_box, bench_in_process
 
 
 @pytest.mark.slow
@@ -32,6 +30,7 @@ def test_bench_loop_quick_prints_its_figures_as_one_json_object():
         assert ip["packets_per_frame"] == 11.0                # every frame: all 11 packets
         assert ip["robots_tracked"] == 22                     # both teams seen through vision
         assert ip["robots_moving_in_last_plan"] == 11
+        assert ip["start_state_cm"]["reference"]["p50"] >= 0     # closed over our robots
         assert ip["all"]["frames"] == ip["windowed"]["frames"] + ip["full_scan"]["frames"]
         assert ip["full_scan"]["frames"] >= 1                 # one in full_scan_every
         # the floor is part of the loop: the loop can never cost less
@@ -47,25 +46,31 @@ def test_bench_loop_quick_prints_its_figures_as_one_json_object():
         assert isinstance(result[size]["goal_p99_met"], bool)
 
 
-def test_game_scene_keeps_every_robot_in_view_apart_and_gives_new_goals():
-    """The loop bench's scene: both teams drive to goals as in open play, inside the camera's
-    view (nothing the detector could lose off the image), never overlapping, with new goals
-    coming while it runs (the replans a match causes)."""
-    cfg = SimCameraConfig(width_px=780, height_px=580)
-    camera = overhead_rig(field("B"), cfg)[0]
-    scene = GameScene(camera, cfg.frame_period_ns(), 45, seed=3, hold_s=(0.2, 0.4))
-    assert len(scene.truths) == len(scene.goals) == 45
+def test_game_scene_closed_over_the_loop_keeps_every_robot_in_view_apart_with_new_goals():
+    """The loop bench's scene with our robots moved by the loop's own wheel packets: both teams
+    drive to goals as in open play, inside the camera's view (nothing the detector could lose
+    off the image), never overlapping, with new goals coming while it runs (the replans a match
+    causes); the loop plans from where its robots really are."""
+    frames = 45
+    camera, period, scene, render = _scene(780, 580, 3, hold_s=(0.2, 0.4))
+    out, images = bench_in_process(camera, period, scene, render, frames, 10)
+    assert len(images) == len(scene.truths) == len(scene.goals) == frames
+    assert out["packets_per_frame"] == ROBOTS and out["robots_tracked"] == 2 * ROBOTS
     assert sorted(g.robot_id for g in scene.goals[0]) == list(range(ROBOTS))
     assert scene.goal_changes >= ROBOTS          # every blue robot re-posted at least once
-    image = _view_box(camera, 0.15, 0.0)
+    image = _view_box(camera, RobotConfig().height_m, 0.0)
     xy = np.array([[(r.x_m, r.y_m) for r in t.robots] for t in scene.truths])
-    assert xy.shape == (45, 2 * ROBOTS, 2)
+    assert xy.shape == (frames, 2 * ROBOTS, 2)
     assert (xy[..., 0] > image[0]).all() and (xy[..., 0] < image[1]).all()
     assert (xy[..., 1] > image[2]).all() and (xy[..., 1] < image[3]).all()
     gap = np.hypot(*np.moveaxis(xy[:, :, None] - xy[:, None], -1, 0))
     gap[:, np.arange(2 * ROBOTS), np.arange(2 * ROBOTS)] = np.inf
     assert gap.min() > 2 * RobotConfig().radius_m
-    speed = [np.hypot(r.vx_mps, r.vy_mps) for t in scene.truths[15:] for r in t.robots]
-    assert np.median(speed) > 0.2                 # driving, not standing
+    speed = np.array([[np.hypot(r.vx_mps, r.vy_mps) for r in t.robots]
+                      for t in scene.truths[15:]])
+    assert np.median(speed[:, :ROBOTS]) > 0.2     # ours driving by the loop's commands
+    assert np.median(speed[:, ROBOTS:]) > 0.2     # the opponents by the scene's planner
+    # closed loop: the planner's start state is where the robot is (open loop: 7 cm at p50)
+    assert out["start_state_cm"]["reference"]["p90"] < 2.0
     d = scene.describe()
     assert d["speed_p90_mps"] >= d["speed_p50_mps"] > 0

@@ -57,8 +57,8 @@ def record(run) -> list[tuple[int, str, tuple]]:
 def bench_chain(frames: int) -> None:
     from host import loop_bench
 
-    camera, period, scene, images = loop_bench._scene(780, 580, frames, 0)
-    loop_bench.bench_in_process(camera, period, scene, images, 10)
+    camera, period, scene, render = loop_bench._scene(780, 580, 0)
+    loop_bench.bench_in_process(camera, period, scene, render, frames, 10)
 
 
 def game(duration_s: float) -> None:

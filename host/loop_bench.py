@@ -70,7 +70,7 @@ import numpy as np
 from control.config import RobotConfig
 from control.kinematics import WheelLayout
 from core.bus import Bus, BusConfig, free_tcp_port
-from core.camera import Calibration, calibration_toml
+from core.camera import Calibration, SslCamera, calibration_toml
 from core.clock import NS_PER_S
 from core.geometry import field
 from core.keys import FieldKeys, TeamKeys
@@ -109,7 +109,6 @@ ROBOT_HEIGHT_M = RobotConfig().height_m
 BALL_HEIGHT_M = BallConfig().radius_m     # the ball's centre, one radius above the carpet
 GOAL = {"780x580": {"p99_ms": 5.0}, "1920x1200": {"p99_ms": 12.0}, "over_floor_max": 1.5}
 REPO = Path(__file__).resolve().parents[1]
-_FIELDS = (field("A"), field("B"))      # goals are drawn outside both divisions' defense areas
 
 
 class _Timer:
@@ -185,9 +184,11 @@ class GameScene:
     prior, ``feedback.actuator_tau_s`` and ``latency.radio_latency_s``). Our (blue) robots move
     by the commands the caller sends (``command``: the loop's own wheel packets), so the loop
     plans from states its own plans led to, as in a match. The opponents are driven by the
-    stack's own ``MotionPlanner`` (avoidance on, avoiding everyone), ticked at every frame, with
-    the camera's view as their field (``view_margin`` of the image left off each side: the
-    boundary that planner keeps inside). The ball rolls across the view and back at 1 m/s.
+    stack's own ``MotionPlanner`` (avoidance on, avoiding everyone), ticked at every frame. The
+    camera looks down at the field's centre; ``view`` is a field whose lines are its view
+    (``view_margin`` of the image left off each side), the field both teams' planners are
+    given, so that their boundary keeps every robot in the image. The ball rolls across the
+    view and back at 1 m/s.
 
     ``advance`` makes the next frame: ``truths[k]`` is the state at frame ``k``, ``goals[k]``
     the blue goals given just before it (all 11 at frame 0). The goals depend on time alone, so
@@ -200,15 +201,17 @@ class GameScene:
         self.period_ns = period_ns
         self.spacing_m, self.hold_s = spacing_m, hold_s
         self._rng = rng = np.random.default_rng(seed)
-        self.box = box = _view_box(camera, ROBOT_HEIGHT_M, view_margin)
-        self.centre = centre = np.array([box[0] + box[1], box[2] + box[3]]) / 2
-        self.half = half = np.array([box[1] - box[0], box[3] - box[2]]) / 2
-        # the opponents' field: the view, centred (no boundary beyond it, goals a mere mark)
-        self._view = msgspec.structs.replace(field("A"), length_m=2 * half[0],
-                                             width_m=2 * half[1], boundary_m=0.0,
-                                             boundary_behind_goal_m=0.0, goal_width_m=0.01,
-                                             goal_depth_m=0.01, defense_width_m=0.01,
-                                             defense_depth_m=0.01)
+        box = _view_box(camera, ROBOT_HEIGHT_M, view_margin)
+        self.half = half = np.minimum(-box[[0, 2]], box[[1, 3]])   # the view about the centre
+        if not (half > 0).all():
+            raise ValueError("GameScene: the camera does not look at the field's centre")
+        self.box = np.array([-half[0], half[0], -half[1], half[1]])
+        # the planners' field: the view (no boundary beyond it, goals and defense areas marks)
+        self.view = msgspec.structs.replace(field("A"), length_m=2 * half[0],
+                                            width_m=2 * half[1], boundary_m=0.0,
+                                            boundary_behind_goal_m=0.0, goal_width_m=0.01,
+                                            goal_depth_m=0.01, defense_width_m=0.01,
+                                            defense_depth_m=0.01)
         self._inner = RobotConfig().radius_m + cfg.avoid.boundary_margin_m + 0.1
         n = ROBOTS
         start: list[np.ndarray] = []
@@ -220,8 +223,7 @@ class GameScene:
         self._goal = np.column_stack([goal_xy, rng.uniform(-math.pi, math.pi, 2 * n)])
         self._due_ns = np.zeros(2 * n, np.int64)
         self._opponents = MotionPlanner(cfg, dict.fromkeys(range(n), RobotConfig()))
-        self._plants = [KinematicPlant(np.column_stack([np.array(start[k * n:(k + 1) * n])
-                                                        - centre,
+        self._plants = [KinematicPlant(np.column_stack([start[k * n:(k + 1) * n],
                                                         rng.uniform(-math.pi, math.pi, n)]),
                                        tau_s=cfg.feedback.actuator_tau_s,
                                        cmd_delay_s=cfg.latency.radio_latency_s,
@@ -234,13 +236,9 @@ class GameScene:
         self.goal_changes = 0                   # new blue goals after frame 0
 
     def _draw(self, others) -> np.ndarray:
-        """A point of the view (field coordinates) clear of defense areas and ``others``."""
-        lo, hi = self.centre - self.half + self._inner, self.centre + self.half - self._inner
+        """A point of the view at least ``spacing_m`` from each of ``others``."""
         for _ in range(100_000):
-            p = self._rng.uniform(lo, hi)
-            if any(g.in_defense_area(p[0], p[1], side, 0.2)
-                   for g in _FIELDS for side in (-1, 1)):
-                continue
+            p = self._rng.uniform(self._inner - self.half, self.half - self._inner)
             if all(math.hypot(*(p - q)) >= self.spacing_m for q in others):
                 return p
         raise ValueError(f"GameScene: no room in the {2 * self.half[0]:.1f} x "
@@ -259,7 +257,7 @@ class GameScene:
         t = (k + 1) * self.period_ns
         for p in self._plants:
             p.run_until(t)
-        pose = [p.pose.copy() for p in self._plants]            # in the view's frame
+        pose = [p.pose.copy() for p in self._plants]
         vel = [p.field_velocity() for p in self._plants]
         given = []
         for i in np.flatnonzero(self._due_ns <= t):
@@ -272,24 +270,23 @@ class GameScene:
                 given.append(MotionGoal(t_ns=t, robot_id=int(i), target=PoseGoal(
                     x_m=float(goal[i, 0]), y_m=float(goal[i, 1]), theta_rad=float(goal[i, 2]))))
         self.goals.append(given)
-        obstacles = build_obstacles(self.cfg, self._view, 1, self._rules, pose[1], vel[1],
+        obstacles = build_obstacles(self.cfg, self.view, 1, self._rules, pose[1], vel[1],
                                     np.ones(n, bool), pose[0][:, :2], vel[0][:, :2])
         res = self._opponents.tick(t, t, pose[1], vel[1], np.ones(n, bool),
-                                   Goals.poses(goal[n:] - np.append(self.centre, 0.0)),
-                                   self._rules, obstacles)
+                                   Goals.poses(goal[n:]), self._rules, obstacles)
         self._plants[1].send(t, res.body)
         robots = []
         for team, name in enumerate(("blue", "yellow")):
-            xy = pose[team][:, :2] + self.centre
+            xy = pose[team]
             robots += [TruthRobot(team=name, robot_id=r, x_m=float(xy[r, 0]),
-                                  y_m=float(xy[r, 1]), theta_rad=float(pose[team][r, 2]),
+                                  y_m=float(xy[r, 1]), theta_rad=float(xy[r, 2]),
                                   vx_mps=float(vel[team][r, 0]), vy_mps=float(vel[team][r, 1]),
                                   omega_radps=float(vel[team][r, 2])) for r in range(n)]
         span = 2 * self.half[0] - 2 * self._inner
         s = (t / NS_PER_S) % (2 * span)
-        x0 = self.centre[0] - self.half[0] + self._inner
+        x0 = self._inner - self.half[0]
         truth = SimTruth(t_ns=t, robots=tuple(robots), ball=TruthBall(
-            x_m=float(x0 + (s if s <= span else 2 * span - s)), y_m=float(self.centre[1]),
+            x_m=float(x0 + (s if s <= span else 2 * span - s)), y_m=0.0,
             z_m=0.0, vx_mps=1.0 if s <= span else -1.0, vy_mps=0.0))
         self.truths.append(truth)
         return truth
@@ -309,12 +306,20 @@ class GameScene:
                 "nearest_robot_p50_m": float(np.median(gap.min(axis=2)))}
 
 
+def _over_centre(camera: SslCamera) -> SslCamera:
+    """``camera`` moved over the field's centre: same height, lens and yaw."""
+    t = -camera.rotation @ np.array([0.0, 0.0, camera.position_m[2]]) * 1000.0
+    return SslCamera(**{**camera.to_ssl(), **dict(zip(("tx", "ty", "tz"), t.tolist(),
+                                                      strict=True))})
+
+
 def _scene(width_px: int, height_px: int, seed: int, **scene_args):
-    """Camera 0 of the rig at this size, its frame period, a ``GameScene`` in its view and the
-    scene's renderer (``render(truth) -> image``, noise drawn from ``seed``)."""
+    """Camera 0 of the rig at this size moved over the field's centre, its frame period, a
+    ``GameScene`` in its view and the scene's renderer (``render(truth) -> image``, noise drawn
+    from ``seed``)."""
     geometry = field("B")
     cfg = SimCameraConfig(width_px=width_px, height_px=height_px)
-    camera = overhead_rig(geometry, cfg)[0]
+    camera = _over_centre(overhead_rig(geometry, cfg)[0])
     renderer = CameraRenderer(camera, geometry, cfg, robot_height_m=ROBOT_HEIGHT_M, seed=seed)
     period = cfg.frame_period_ns()
     rng = np.random.default_rng(seed)
@@ -335,7 +340,6 @@ def bench_in_process(camera, period_ns: int, scene: GameScene, render: Callable,
                      frames_n: int, full_scan_every: int) -> tuple[dict, list[np.ndarray]]:
     """The in-process chain closed over ``scene`` for ``frames_n`` frames, the floor timed
     inside it (see the module doc); returns the figures and the frames it saw."""
-    geometry_a = field("A")
     field_keys, team_keys = FieldKeys(), TeamKeys(TEAM)
     robots = dict.fromkeys(range(ROBOTS), RobotConfig())
     heights = ObjectHeights({"blue": ROBOT_HEIGHT_M, "yellow": ROBOT_HEIGHT_M}, BALL_HEIGHT_M)
@@ -350,7 +354,7 @@ def bench_in_process(camera, period_ns: int, scene: GameScene, render: Callable,
         tracker = TrackerNode(bus, team_keys, TrackerConfig(), field_keys)
         tracker.tracker = _Timer(tracker.tracker, ("queue_frame", "process", "world"),
                                  costs["tracker"])
-        planner = PlannerNode(bus, PlannerConfig(), robots, TEAM, geometry_a, field_keys,
+        planner = PlannerNode(bus, PlannerConfig(), robots, TEAM, scene.view, field_keys,
                               team_keys)
         planner.motion = _Timer(planner.motion, ("tick",), costs["planner"])
         escape_ns = [0, 0]          # inside the planner's tick: the avoider's escape search

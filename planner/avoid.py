@@ -142,7 +142,6 @@ def first_collision(pos, t_s, owner, obs: Obstacles, k_moving: int | None = None
     t_s = np.asarray(t_s, dtype=float)
     xy = np.asarray(pos, dtype=float).transpose(0, 2, 1)                  # (M, 2, K)
     m, _, k = xy.shape
-    x, y = xy[:, 0], xy[:, 1]                                             # (M, K)
     owner = np.asarray(owner, dtype=np.int64)
     r = np.asarray(obs.robot_radius_m, dtype=float)[owner]
     km = k if k_moving is None else k_moving
@@ -151,10 +150,11 @@ def first_collision(pos, t_s, owner, obs: Obstacles, k_moving: int | None = None
     if m:
         # every moving point (circles, teammates' paths), kind by kind, in compiled passes
         r_max = float(np.maximum.reduce(obs.robot_radius_m))
-        for kind in obs.kinds:
-            if not (kind.moving and kind.count):
+        t_moving = t_s[:km]
+        for kind in obs.movers:
+            if kind.check_track(xy, owner, r, r_max, t_moving, first, inside):
                 continue
-            centres, need, grow = kind.track(t_s[:km])
+            centres, need, grow = kind.track(t_moving)
             kernels().track_hits(xy, owner, r, np.asarray(centres, float),
                                  np.asarray(need, float),
                                  np.asarray(need if grow is None else grow, float),
@@ -170,7 +170,7 @@ def first_collision(pos, t_s, owner, obs: Obstacles, k_moving: int | None = None
         if not len(pm):
             continue
         g = kind.grow(pq, t_s)
-        gap = kind.distance(x[pm], y[pm], pq, t_s) - r[pm][:, None] - kind.need(pq, t_s)
+        gap = kind.distance(xy[pm, 0], xy[pm, 1], pq, t_s) - r[pm][:, None] - kind.need(pq, t_s)
         hit, start = _first_hits(gap, k, g)
         np.minimum.at(first, pm, hit)
         if start is not None:
@@ -190,7 +190,7 @@ def push_out(points, owner, obs: Obstacles, extra_m: float, passes: int = 4) -> 
     r = obs.robot_radius_m[owner]
     lo, hi = obs.stand_limits(owner, extra_m)
     zero = np.zeros(1)
-    kinds = [kind for kind in obs.kinds if kind.count and not kind.keeps_in]
+    kinds = obs.avoided
     for _ in range(passes):
         inside = np.minimum(np.maximum(p, lo), hi)
         moved = bool((inside != p).any())
@@ -270,8 +270,11 @@ class Candidates:
 
     @staticmethod
     def join(parts: list[Candidates]) -> Candidates:
-        """All candidates of ``parts`` in order."""
-        return Candidates(*(np.concatenate([getattr(c, f) for c in parts]) for f in
+        """All candidates of ``parts`` in order (the one part itself when only one has any)."""
+        some = [c for c in parts if len(c)]
+        if len(some) <= 1:
+            return some[0] if some else _NO_CANDIDATES
+        return Candidates(*(np.concatenate([getattr(c, f) for c in some]) for f in
                             ("owner", "point", "switch_frac", "switch_s", "slot")))
 
 
@@ -331,14 +334,15 @@ class Avoider:
         self._detour[which] = False
 
     def plan(self, t_eff_ns: int, p0, v0, a0, goal, lim: Limits2D, obs: Obstacles,
-             active, reuse=None, kept: Plan | None = None) -> AvoidResult:
+             active, reuse=None, kept: Plan | None = None,
+             kept_shift_s: float = 0.0) -> AvoidResult:
         """Plans (N) from start states (N, 2) to goals (N, 2); ``active`` (N,) robots avoid.
 
-        Robots in ``reuse`` (N,) keep their row of ``kept`` (N: last tick's plans, already
-        shifted to start now) in place of their direct plan: no solve, no candidates,
-        detour flag and pending search unchanged. A kept plan is checked with the direct plans;
-        if it collides, its robot gets a fresh direct plan and its candidates (kept winner
-        included) together in the second round.
+        Robots in ``reuse`` (N,) keep their row of ``kept`` (N: last tick's plans, shifted
+        ``kept_shift_s`` into them to start now) in place of their direct plan: no solve, no
+        candidates, detour flag and pending search unchanged. A kept plan is checked with the
+        direct plans; if it collides, its robot gets a fresh direct plan and its candidates
+        (kept winner included) together in the second round.
 
         One batch per tick: the direct plans of all robots and the candidates of the robots whose
         direct plan collided last tick are solved and checked together. A robot whose direct plan
@@ -361,32 +365,37 @@ class Avoider:
         switch = None
         if n_c:
             rows = np.concatenate([fresh, cand.owner])
-            first = solve_segments(self.solver, p0[rows], v0[rows], a0[rows],
-                                   np.concatenate([goal[fresh], cand.point]), lim.take(rows))
+            first = solve_segments(self.solver, p0, v0, a0,
+                                   np.concatenate([goal[fresh], cand.point]), lim, rows)
             plans, switch = self._two_legs(cand, first, n_f, goal, lim)
         elif n_f:
-            plans = Plan.direct(solve_segments(self.solver, p0[fresh], v0[fresh], a0[fresh],
-                                               goal[fresh], lim.take(fresh)))
+            plans = Plan.direct(solve_segments(self.solver, p0, v0, a0, goal[fresh], lim,
+                                               fresh))
         if not n_f and not n_c:
-            plans = kept
+            plans = kept.shifted(kept_shift_s)
         elif len(r):
             # the layout N direct rows (kept ones in place), then the candidates
-            plans = (kept.replaced(fresh, plans.take(slice(0, n_f)), plans.take(slice(n_f, None)))
-                     if n_c else kept.replaced(fresh, plans))
+            plans = (kept.replaced(fresh, plans.take(slice(0, n_f)), plans.take(slice(n_f, None)),
+                                   kept_shift_s)
+                     if n_c else kept.replaced(fresh, plans, shift_s=kept_shift_s))
         checked = active.nonzero()[0]
         n_checked = len(checked)
         every = plans if n_checked == n else plans.take(
             np.concatenate([checked, np.arange(n, n + n_c)]))
-        owners = np.concatenate([checked, cand.owner])
+        owners = np.concatenate([checked, cand.owner]) if n_c else checked
         pos_all = kernels().sample(every.seg.coef, self.t_s, False)[0]
         hit_all, inside = first_collision(pos_all, self.t_s, owners, obs, self.k_moving,
                                           with_start=True)
         xy_all = pos_all.transpose(0, 2, 1)               # (M, 2, K), contiguous: sampled so
-        t_hit = np.full(n, np.inf)
-        t_hit[checked] = hit_all[:n_checked]
+        everyone = n_checked == n
+        if everyone:                                      # the robots' rows come first
+            t_hit, stuck = hit_all[:n], inside[:n]
+        else:
+            t_hit = np.full(n, np.inf)
+            t_hit[checked] = hit_all[:n_checked]
+            stuck = np.zeros(n, bool)
+            stuck[checked] = inside[:n_checked]
         c_hit = hit_all[n_checked:]
-        stuck = np.zeros(n, bool)
-        stuck[checked] = inside[:n_checked]
         # a kept plan that collides: its robot is planned afresh at once, direct plan and
         # candidates in one batch (as on its periodic replan tick)
         bad = r[np.isfinite(t_hit[r])] if len(r) else r
@@ -407,8 +416,8 @@ class Avoider:
             more = Candidates.join(more)
             nb = len(bad)
             rows = np.concatenate([bad, more.owner])
-            first2 = solve_segments(self.solver, p0[rows], v0[rows], a0[rows],
-                                    np.concatenate([goal[bad], more.point]), lim.take(rows))
+            first2 = solve_segments(self.solver, p0, v0, a0,
+                                    np.concatenate([goal[bad], more.point]), lim, rows)
             plans2, switch2 = self._two_legs(more, first2, nb, goal, lim)
             pos2 = kernels().sample(plans2.seg.coef, self.t_s, False)[0]
             hit2 = first_collision(pos2, self.t_s, rows, obs, self.k_moving)
@@ -425,8 +434,11 @@ class Avoider:
             switch = switch2 if switch is None else np.concatenate([switch, switch2])
             c_hit = np.concatenate([c_hit, hit2[nb:]])
             idx = _union(idx, urgent, n)
-        xy_robot = np.full((n, 2, len(self.t_s)), np.nan)
-        xy_robot[checked] = xy_all[:n_checked]
+        if everyone:
+            xy_robot = xy_all[:n]
+        else:
+            xy_robot = np.full((n, 2, len(self.t_s)), np.nan)
+            xy_robot[checked] = xy_all[:n_checked]
         need = active & np.isfinite(t_hit)
         need[r] = self._need[r]
         self._need = need
@@ -445,7 +457,7 @@ class Avoider:
         """Plans from a solved batch ``first``: its first ``n_direct`` rows as direct plans, the
         rest as the first legs of candidates ``cand``, completed by a second leg from the state
         at the switch to the goal; and the switch times (C,)."""
-        switch, ps, vs, as_ = kernels().leg_switch(
+        switch, (ps, vs, as_) = kernels().leg_switch(
             first.coef, first.duration, n_direct, np.asarray(cand.switch_frac, float),
             np.asarray(cand.switch_s, float))
         leg2 = solve_segments(self.solver, ps, vs, as_, goal[cand.owner], lim.take(cand.owner))
@@ -465,18 +477,12 @@ class Avoider:
                                         f(cand.slot, np.int64), f(c_hit, float),
                                         self.cfg.hysteresis_s,
                                         2 + _ESCAPES + self.cfg.candidates_per_tick)
-        won = chosen >= 0
         out = plans.take(pick)
         hits = np.concatenate([t_hit, c_hit])[pick]
-
-        rob, sel = idx[won], chosen[won]
-        self._kept[idx] = False
-        self._kept[rob] = True
-        self._kept_point[rob] = cand.point[sel]
-        self._kept_switch_ns[rob] = t_eff_ns + np.rint(switch[sel] * NS_PER_S).astype(np.int64)
         detour = np.zeros(n, bool)
-        detour[rob] = True
-        xy_robot[rob] = c_xy[sel]
+        kernels().keep_winners(f(idx, np.int64), chosen, int(t_eff_ns), float(NS_PER_S),
+                               f(cand.point, float), f(switch, float), self._kept,
+                               self._kept_point, self._kept_switch_ns, detour, xy_robot, c_xy)
         return AvoidResult(out, hits, detour, len(cand), xy_robot.transpose(0, 2, 1), held)
 
     def _candidates(self, t_eff_ns, idx, p0, goal, obs: Obstacles) -> Candidates:
@@ -500,11 +506,12 @@ class Avoider:
         # the directions by numpy's trig (the draw stays numpy's to the last bit), the set in
         # one compiled call
         keep = obs.keep_in
-        return Candidates(*kernels().candidates(
+        ints, floats = kernels().candidates(
             np.asarray(idx, np.int64), np.asarray(kept, np.int64), np.cos(ang), np.sin(ang),
             g[..., 1], g[..., 2], start, length, cfg.min_length_m, first_new, self._kept_point,
             self._kept_switch_ns, int(t_eff_ns), NS_PER_S, obs.robot_radius_m,
-            np.asarray(keep.box, float), keep.margin_m))
+            np.asarray(keep.box, float), keep.margin_m)
+        return Candidates(ints[0], floats[:, :2], floats[:, 2], floats[:, 3], ints[1])
 
     def _escapes(self, stuck, p0, obs: Obstacles) -> Candidates:
         """Escape candidates for robots ``stuck`` whose start violates an obstacle: the nearest

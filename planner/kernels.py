@@ -33,35 +33,37 @@ _OUT_I1, _OUT_B1 = _array(types.int64, 1, False), _array(types.boolean, 1, False
 _f8, _i8, _b1 = types.float64, types.int64, types.boolean
 
 
-@njit((_F2, _F2, _F2, _F2, _F1, _F1, _F1, _F1, _f8, _f8), **_JIT)
-def split_rows(p0, v0, a0, goal, spd, acc, brk, jrk, c_min, c_max):
+@njit((_F2, _F2, _F2, _I1, _F2, _F1, _F1, _F1, _F1, _f8, _f8), **_JIT)
+def split_rows(p0, v0, a0, rows, goal, spd, acc, brk, jrk, c_min, c_max):
     """``planner.limits.split_limits`` for M rows, and the Ruckig inputs in one array.
 
-    Start states ``p0``, ``v0``, ``a0`` and ``goal`` (M, 2); limits (M,) or (1,). Returns
-    (8, M, 2): p0, fitted v0, fitted a0, goal, vmax, amax, amin, jmax (the order of
-    ``RuckigSolver.solve``'s arguments), and the shares (M, 2).
+    Row i starts from the state ``p0``, ``v0``, ``a0`` (N, 2) of robot ``rows[i]`` (M,) and
+    goes to ``goal[i]`` (M, 2) within that robot's limits (N,) (or the one limit, (1,)).
+    Returns (9, M, 2): p0, fitted v0, fitted a0, goal, vmax, amax, amin, jmax (the order of
+    ``RuckigSolver.solve``'s arguments), then the shares.
     """
-    m = p0.shape[0]
-    out = np.empty((8, m, 2))
-    share = np.empty((m, 2))
+    m = rows.shape[0]
+    out = np.empty((9, m, 2))
+    share = out[8]
     up_l = np.empty(2)
     down_l = np.empty(2)
     need = np.empty(2)
     nv = np.empty(2)
     for i in range(m):
-        s_ = spd[i if spd.shape[0] > 1 else 0]
-        ac = acc[i if acc.shape[0] > 1 else 0]
-        br = brk[i if brk.shape[0] > 1 else 0]
-        jr = jrk[i if jrk.shape[0] > 1 else 0]
-        d0 = goal[i, 0] - p0[i, 0]
-        d1 = goal[i, 1] - p0[i, 1]
+        r = rows[i]
+        s_ = spd[r if spd.shape[0] > 1 else 0]
+        ac = acc[r if acc.shape[0] > 1 else 0]
+        br = brk[r if brk.shape[0] > 1 else 0]
+        jr = jrk[r if jrk.shape[0] > 1 else 0]
+        d0 = goal[i, 0] - p0[r, 0]
+        d1 = goal[i, 1] - p0[r, 1]
         for j in range(2):
             dj = d0 if j == 0 else d1
             if dj >= 0.0:
                 up_l[j], down_l[j] = ac, br
             else:
                 up_l[j], down_l[j] = br, ac
-            vj, aj = v0[i, j], a0[i, j]
+            vj, aj = v0[r, j], a0[r, j]
             av, aa = abs(vj), abs(aj)
             nv[j] = av / s_
             side = up_l[j] if aj >= 0.0 else down_l[j]
@@ -78,8 +80,8 @@ def split_rows(p0, v0, a0, goal, spd, acc, brk, jrk, c_min, c_max):
             c_hi = math.sqrt(max(1.0 - nv[1] * nv[1], 0.0))
             over = not vel_ok
         dist = math.hypot(d0, d1)
-        v_abs = math.hypot(v0[i, 0], v0[i, 1])
-        c_vel = abs(v0[i, 0]) / max(v_abs, 1e-12) if v_abs > 1e-9 else math.sqrt(0.5)
+        v_abs = math.hypot(v0[r, 0], v0[r, 1])
+        c_vel = abs(v0[r, 0]) / max(v_abs, 1e-12) if v_abs > 1e-9 else math.sqrt(0.5)
         c_des = abs(d0) / max(dist, 1e-12) if dist > 1e-9 else c_vel
         c = min(max(c_des, c_lo), max(c_lo, c_hi))
         if over:
@@ -89,18 +91,18 @@ def split_rows(p0, v0, a0, goal, spd, acc, brk, jrk, c_min, c_max):
         share[i, 1] = math.sqrt(1.0 - sh0 * sh0)
         for j in range(2):
             f = share[i, j]
-            vj = v0[i, j]
+            vj = v0[r, j]
             av = abs(vj)
             vmax = s_ * f
             jmax = jr * f
             up = up_l[j] * f
             down = down_l[j] * f
-            a_fit = min(max(a0[i, j], -down), up)
+            a_fit = min(max(a0[r, j], -down), up)
             if a_fit * vj > 0.0 and not over:
                 a_cap = math.sqrt(2.0 * jmax * max(vmax - av, 0.0))
                 a_fit = min(max(a_fit, -a_cap), a_cap)
             v_fit = min(max(vj, -vmax), vmax) if av <= vmax * (1.0 + 1e-9) else vj
-            out[0, i, j] = p0[i, j]
+            out[0, i, j] = p0[r, j]
             out[1, i, j] = v_fit
             out[2, i, j] = a_fit
             out[3, i, j] = goal[i, j]
@@ -108,29 +110,54 @@ def split_rows(p0, v0, a0, goal, spd, acc, brk, jrk, c_min, c_max):
             out[5, i, j] = up
             out[6, i, j] = -down
             out[7, i, j] = jmax
-    return out, share
+    return out
 
 
-@njit((_F3,), **_JIT)
-def profile_segments(raw):
-    """Segment data (5, M, D, 10) of Ruckig profiles ``raw`` (M, D, 38: per DoF the 7 phase
-    durations, position, velocity, acceleration at the 8 phase boundaries, the 7 jerks),
-    without brake pre-phases (``planner.solver._segments`` adds those): 2 empty brake segments,
-    the 7 phases from their cumulated start times, and a tail holding the end state."""
-    m, d, _ = raw.shape
+@njit(types.Tuple((types.float64[:, :, :, ::1], types.int64))(_F2, _i8, _F3, _OUT_B1),
+      **_JIT)
+def profile_segments(raw, d, inputs, exact):
+    """Segment data (5, M, D, 10) of Ruckig profiles ``raw`` (M, D·14 + 1: per DoF the 7 phase
+    durations and the 7 jerks, then the problem's duration) solved from ``inputs`` (8, M, D,
+    ``RuckigSolver.solve``'s order): 2 empty brake segments, the 7 phases from their cumulated
+    start times, and a tail holding the end state; and how many DoFs it marks in ``exact``
+    (M·D,).
+
+    A DoF whose phases add up (in order) to the duration (to 1e-12 of it) has no brake
+    pre-phase, so it starts from its input state: its states at the phase starts are
+    integrated here (Ruckig's ``Profile`` form; Ruckig's own values agree to 1e-13). Without a
+    brake the sum and the duration agree to a few ulps; a brake adds its own duration (≥ 5e-5 s
+    in 18 000 random profiles). The others are marked, and ``planner.solver._segments`` reads
+    their states and brake from Ruckig."""
+    m = raw.shape[0]
     coef = np.zeros((5, m, d, 10))
+    n_exact = 0
     for i in range(m):
+        duration = raw[i, 14 * d]
         for q in range(d):
+            o = 14 * q
             t = 0.0
             for n in range(7):
-                t += raw[i, q, n]
+                t += raw[i, o + n]
                 coef[0, i, q, 3 + n] = t
-                coef[4, i, q, 2 + n] = raw[i, q, 31 + n]
-            for n in range(8):
-                coef[1, i, q, 2 + n] = raw[i, q, 7 + n]
-                coef[2, i, q, 2 + n] = raw[i, q, 15 + n]
-                coef[3, i, q, 2 + n] = raw[i, q, 23 + n]
-    return coef
+                coef[4, i, q, 2 + n] = raw[i, o + 7 + n]
+            if duration - t > 1e-12 * duration:
+                exact[i * d + q] = True
+                n_exact += 1
+                continue
+            exact[i * d + q] = False
+            p, v, a = inputs[0, i, q], inputs[1, i, q], inputs[2, i, q]
+            coef[1, i, q, 2], coef[2, i, q, 2], coef[3, i, q, 2] = p, v, a
+            for n in range(7):
+                tn = raw[i, o + n]
+                jn = raw[i, o + 7 + n]
+                p_next = p + tn * (v + tn * (a / 2 + tn * jn / 6))
+                v_next = v + tn * (a + tn * jn / 2)
+                a = a + tn * jn
+                p, v = p_next, v_next
+                coef[1, i, q, 3 + n] = p
+                coef[2, i, q, 3 + n] = v
+                coef[3, i, q, 3 + n] = a
+    return coef, n_exact
 
 
 @njit(_i8(_F1, _f8, _i8), **_JIT)
@@ -170,28 +197,30 @@ def _sample_into(coef, t, derivatives, pos, vel, acc, q0):
 @njit((_F4, _F1, _b1), **_JIT)
 def sample(coef, t, derivatives):
     """Positions (and with ``derivatives`` velocities and accelerations) (M, K, D) of the
-    ``Segments`` ``coef`` (5, M, D, S) at sorted times ``t`` (K,)."""
+    ``Segments`` ``coef`` (5, M, D, S) at sorted times ``t`` (K,), stacked in one array
+    (1 or 3, M, K, D)."""
     _, m, d, _ = coef.shape
     k = t.shape[0]
-    pos = np.empty((m, k, d))
-    vel = np.empty((m, k, d) if derivatives else (0, 0, 0))
-    acc = np.empty((m, k, d) if derivatives else (0, 0, 0))
+    out = np.empty((3 if derivatives else 1, m, k, d))
+    pos = out[0]
+    vel = out[1] if derivatives else pos
+    acc = out[2] if derivatives else pos
     _sample_into(coef, t, derivatives, pos, vel, acc, 0)
-    return pos, vel, acc
+    return out
 
 
 @njit((_F4, _F4, _F1), **_JIT)
 def sample_pose(xy, theta, t):
-    """Pose, velocity, acceleration (M, K, 3) of translation plans ``xy`` (5, M, 2, S) and
-    rotation plans ``theta`` (5, M, 1, S') at sorted times ``t`` (K,)."""
+    """Pose, velocity, acceleration (M, K, 3), stacked (3, M, K, 3), of translation plans
+    ``xy`` (5, M, 2, S) and rotation plans ``theta`` (5, M, 1, S') at sorted times ``t``
+    (K,)."""
     m = xy.shape[1]
     k = t.shape[0]
-    pos = np.empty((m, k, 3))
-    vel = np.empty((m, k, 3))
-    acc = np.empty((m, k, 3))
+    out = np.empty((3, m, k, 3))                       # one array to return
+    pos, vel, acc = out[0], out[1], out[2]
     _sample_into(xy, t, True, pos, vel, acc, 0)
     _sample_into(theta, t, True, pos, vel, acc, 2)
-    return pos, vel, acc
+    return out
 
 
 @njit(**_JIT)
@@ -213,23 +242,32 @@ def _put_rows(coef, dst, part, src):
                         coef[c, i, q, n] = 0.0
 
 
-@njit((_F4, _F1, _F1, _I1, _F4, _F1, _F1, _F4, _F1, _F1), **_JIT)
+@njit((_F4, _F1, _F1, _I1, _F4, _F1, _F1, _F4, _F1, _F1, _f8), **_JIT)
 def replace_rows(coef, peak, duration, rows, other, other_peak, other_duration, extra,
-                 extra_peak, extra_duration):
+                 extra_peak, extra_duration, shift_s):
     """``planner.segments.Plan.replaced``: plans (``coef`` (5, M, D, S), speed bounds and
-    durations (M,)) with rows ``rows`` (R,) replaced by ``other``'s (R), followed by
-    ``extra``'s (X, none when it has no rows), in one buffer of the most segments."""
+    durations (M,)), shifted ``shift_s`` into them (``Segments.shifted``; none when 0), with
+    rows ``rows`` (R,) replaced by ``other``'s (R), followed by ``extra``'s (X, none when it
+    has no rows), in one buffer of the most segments; speed bounds and durations stacked
+    (2, M + X)."""
     _, m, d, s0 = coef.shape
     x = extra.shape[1]
     s = max(s0, other.shape[3])
     if x:
         s = max(s, extra.shape[3])
     out = np.empty((5, m + x, d, s))
-    out_peak = np.empty(m + x)
-    out_dur = np.empty(m + x)
+    bounds = np.empty((2, m + x))
+    out_peak, out_dur = bounds[0], bounds[1]
     _put_rows(out, np.arange(m), coef, np.arange(m))
     out_peak[:m] = peak
     out_dur[:m] = duration
+    if shift_s != 0.0:
+        for i in range(m):
+            for q in range(d):
+                for n in range(s0):
+                    out[0, i, q, n] -= shift_s
+            v = out_dur[i] - shift_s
+            out_dur[i] = v if (v >= 0.0 or math.isnan(v)) else 0.0   # np.maximum(v, 0.0)
     r = rows.shape[0]
     _put_rows(out, rows, other, np.arange(r))
     for k in range(r):
@@ -239,7 +277,7 @@ def replace_rows(coef, peak, duration, rows, other, other_peak, other_duration, 
         _put_rows(out, np.arange(m, m + x), extra, np.arange(x))
         out_peak[m:] = extra_peak
         out_dur[m:] = extra_duration
-    return out, out_peak, out_dur
+    return out, bounds
 
 
 @njit((_F4, _F1), **_JIT)
@@ -313,7 +351,7 @@ def leg_switch(coef, duration, n_direct, switch_frac, switch_s):
     ``n_direct``.. of ``coef`` (5, M, D, S) (durations ``duration`` (M,)); candidate c switches
     at ``switch_frac`` [c] of its leg's duration, or where that is NaN at ``switch_s`` [c] s
     (at most the leg's duration). The switch times (C,) and each leg's position, velocity and
-    acceleration there (C, D) (``state_at``)."""
+    acceleration there (``state_at``), stacked (3, C, D)."""
     c_n = switch_frac.shape[0]
     switch = np.empty(c_n)
     for c in range(c_n):
@@ -321,7 +359,11 @@ def leg_switch(coef, duration, n_direct, switch_frac, switch_s):
         f = switch_frac[c]
         switch[c] = _np_min(switch_s[c], d1) if math.isnan(f) else f * d1
     pos, vel, acc = state_at(coef[:, n_direct:], switch)
-    return switch, pos, vel, acc
+    states = np.empty((3, c_n, coef.shape[2]))
+    states[0] = pos
+    states[1] = vel
+    states[2] = acc
+    return switch, states
 
 
 @njit((_F4, _F1, _i8, _F1, _F4, _F1), **_JIT)
@@ -329,13 +371,15 @@ def two_leg(first, first_duration, n_direct, switch, leg2, leg2_duration):
     """``planner.segments.Plan.two_leg``: plans of a solved batch ``first`` (5, M, D, S1), its
     first ``n_direct`` rows direct (padding segments that never start), the others followed
     until ``switch`` (M − n_direct,) and then ``leg2`` (5, ·, D, S2), laid end to end; their
-    segment data, durations (M,) and speed bounds (M,): ``peak_speed`` of each leg, the larger
-    of the two."""
+    segment data, and durations and speed bounds (``peak_speed`` of each leg, the larger of
+    the two) stacked (2, M)."""
     _, m, d, s1 = first.shape
     s2 = leg2.shape[3]
     coef = np.zeros((5, m, d, s1 + s2))
-    duration = first_duration.copy()
-    peak = peak_speed(first)
+    bounds = np.empty((2, m))
+    duration, peak = bounds[0], bounds[1]
+    duration[:] = first_duration
+    peak[:] = peak_speed(first)
     peak2 = peak_speed(leg2)
     for i in range(m):
         for q in range(d):
@@ -359,7 +403,7 @@ def two_leg(first, first_duration, n_direct, switch, leg2, leg2_duration):
             duration[i] = switch[c] + leg2_duration[c]
             a, b = peak[i], peak2[c]
             peak[i] = math.nan if math.isnan(a) or math.isnan(b) else max(a, b)
-    return coef, duration, peak
+    return coef, bounds
 
 
 @njit((_F2, _F2, _F1, _f8, _F3, _F1, _f8, _B1, _b1), **_JIT)
@@ -417,6 +461,20 @@ def track_bounds(centres, need, radius_m):
     return lo, hi
 
 
+@njit(**_JIT)
+def _span(xy, i, k):
+    """Lowest and highest x and y (x_lo, x_hi, y_lo, y_hi) of plan ``i`` of ``xy`` (M, 2, K)
+    over its first ``k`` samples."""
+    x_lo = x_hi = xy[i, 0, 0]
+    y_lo = y_hi = xy[i, 1, 0]
+    for n in range(1, k):
+        x_lo = min(x_lo, xy[i, 0, n])
+        x_hi = max(x_hi, xy[i, 0, n])
+        y_lo = min(y_lo, xy[i, 1, n])
+        y_hi = max(y_hi, xy[i, 1, n])
+    return x_lo, x_hi, y_lo, y_hi
+
+
 @njit(_i8(_F1, _F1, _b1, _i8, _i8, _f8), **_JIT)
 def _first_hit(gap, grow, has_grow, k, none, tol_m):
     """The first of ``k`` samples of ``gap`` that counts as a collision (``none`` if none),
@@ -456,13 +514,7 @@ def track_hits(xy, owner, radius, centres, need, grow, has_grow, mask, radius_ma
     lo, hi = track_bounds(centres, need, radius_max)
     gap = np.empty(kq)
     for i in range(m):
-        x_lo = x_hi = xy[i, 0, 0]
-        y_lo = y_hi = xy[i, 1, 0]
-        for n in range(1, kq):
-            x_lo = min(x_lo, xy[i, 0, n])
-            x_hi = max(x_hi, xy[i, 0, n])
-            y_lo = min(y_lo, xy[i, 1, n])
-            y_hi = max(y_hi, xy[i, 1, n])
+        x_lo, x_hi, y_lo, y_hi = _span(xy, i, kq)
         row = mask[owner[i]]
         r = radius[i]
         for q in range(q_n):
@@ -505,6 +557,36 @@ def circle_tracks(pos, vel, radius, fast, margin_m, growth_mps, predict_s, t):
     return centres, need, grow
 
 
+@njit((_F3, _I1, _F1, _F2, _F2, _F1, _B1, _f8, _f8, _f8, _F1, _B2, _f8, _OUT_I1, _OUT_B1,
+       _f8), **_JIT)
+def circle_hits(xy, owner, radius, pos, vel, circle_radius, fast, margin_m, growth_mps,
+                predict_s, t, mask, radius_max, first, inside, tol_m):
+    """``track_hits`` of ``planner.obstacles.Circles`` (their ``circle_tracks`` at ``t``) in
+    one call."""
+    centres, need, grow = circle_tracks(pos, vel, circle_radius, fast, margin_m, growth_mps,
+                                        predict_s, t)
+    track_hits(xy, owner, radius, centres, need, grow, True, mask, radius_max, first, inside,
+               tol_m)
+
+
+@njit((_F3, _I1, _F1, _F3, _F1, _f8, _i8, _B2, _f8, _OUT_I1, _OUT_B1, _f8), **_JIT)
+def path_hits(xy, owner, radius, pos, path_radius, margin_m, kq, mask, radius_max, first,
+              inside, tol_m):
+    """``track_hits`` of ``planner.obstacles.Paths`` over their first ``kq`` samples ``pos``
+    (Q, K, 2), clearance ``margin_m`` + ``path_radius`` (Q,), in one call."""
+    q_n = pos.shape[0]
+    centres = np.empty((q_n, 2, kq))
+    need = np.empty((q_n, kq))
+    for q in range(q_n):
+        base = margin_m + path_radius[q]
+        for n in range(kq):
+            centres[q, 0, n] = pos[q, n, 0]
+            centres[q, 1, n] = pos[q, n, 1]
+            need[q, n] = base
+    track_hits(xy, owner, radius, centres, need, need, False, mask, radius_max, first, inside,
+               tol_m)
+
+
 @njit((_F2, _I1, _F1, _f8, _F2, _F1, _F2, _B2, _B1), **_JIT)
 def rest_depth(p, owner, radius, extra_m, centres, need, rects, mask, resting):
     """How far points ``p`` (P, 2) of robots ``owner`` (P,), radii ``radius`` (P,), lie inside
@@ -540,6 +622,46 @@ def rest_depth(p, owner, radius, extra_m, centres, need, rects, mask, resting):
     return depth, inside
 
 
+@njit((_F2, _I1, _F1, _f8, _F3, _F1, _f8, _B2), **_JIT)
+def path_rest_depth(p, owner, radius, extra_m, pos, path_radius, margin_m, mask):
+    """``rest_depth`` of ``planner.obstacles.Paths``: teammates' plans ``pos`` (Q, K, 2) rest
+    at their last sample where they moved less than 1 mm over the last step (``Paths.resting``);
+    the clearance is ``margin_m`` + ``path_radius`` (Q,)."""
+    q_n, k, _ = pos.shape
+    centres = np.empty((q_n, 2))
+    need = np.empty(q_n)
+    resting = np.empty(q_n, np.bool_)
+    for q in range(q_n):
+        centres[q, 0] = pos[q, k - 1, 0]
+        centres[q, 1] = pos[q, k - 1, 1]
+        resting[q] = math.hypot(pos[q, k - 1, 0] - pos[q, k - 2, 0],
+                                pos[q, k - 1, 1] - pos[q, k - 2, 1]) < 1e-3
+        need[q] = margin_m + path_radius[q]
+    return rest_depth(p, owner, radius, extra_m, centres, need, np.empty((0, 4)), mask,
+                      resting)
+
+
+_OUT_F2 = _array(types.float64, 2, False)
+
+
+@njit((_OUT_F2, _OUT_F2, _I1, _F1, _F2, _f8, _B2), **_JIT)
+def keep_in_limits(lo, hi, owner, radius, boxes, margin_m, mask):
+    """``planner.obstacles.Obstacles.stand_limits`` of one keep-in kind, in place: raise
+    ``lo`` and lower ``hi`` (P, 2), the lowest and highest centre robots ``owner`` (P,) of
+    radii ``radius`` (P,) may take, to inside each box ``boxes`` (Q, 4) (x_min, x_max, y_min,
+    y_max) less ``margin_m`` that ``mask`` (N, Q) says the robot keeps in."""
+    for i in range(owner.shape[0]):
+        room = radius[i] + margin_m
+        row = mask[owner[i]]
+        for q in range(boxes.shape[0]):
+            if not row[q]:
+                continue
+            lo[i, 0] = max(lo[i, 0], boxes[q, 0] + room)
+            lo[i, 1] = max(lo[i, 1], boxes[q, 2] + room)
+            hi[i, 0] = min(hi[i, 0], boxes[q, 1] - room)
+            hi[i, 1] = min(hi[i, 1], boxes[q, 3] - room)
+
+
 @njit((_F2, _F2, _F2, _I1), **_JIT)
 def box_distance(x, y, rects, q):
     """``planner.obstacles.Boxes.distance`` without gradient: signed distance (P, K) of points
@@ -570,10 +692,16 @@ def box_hits(xy, owner, radius, rects, margin, mask, first, inside, tol_m):
     for i in range(m):
         row = mask[owner[i]]
         r = radius[i]
+        x_lo, x_hi, y_lo, y_hi = _span(xy, i, k)
         for q in range(rects.shape[0]):
             if not row[q]:
                 continue
             x0, x1, y0, y1 = rects[q, 0], rects[q, 1], rects[q, 2], rects[q, 3]
+            # a plan whose span stays farther than its clearance (and 1 nm) from the box has
+            # every gap > 0: no collision, nothing violated at the start
+            reach = r + margin[q] + 1e-9
+            if x_hi < x0 - reach or x_lo > x1 + reach or y_hi < y0 - reach or y_lo > y1 + reach:
+                continue
             for n in range(k):
                 x, y = xy[i, 0, n], xy[i, 1, n]
                 ex = max(x0 - x, x - x1)
@@ -687,12 +815,11 @@ def start_state(ref_pos, ref_vel, ref_acc, valid, pred, pred_vel, visible, resee
     """The tick's start states (``planner.motion.MotionPlanner.tick``, step 2): which robots
     continue their reference (valid, visible, the prediction within ``reseed_m`` /
     ``reseed_rad`` of it) (N,), and the start pose (θ wrapped), velocity and acceleration
-    (N, 3): the reference's, or the prediction with acceleration 0."""
+    (N, 3), stacked (3, N, 3): the reference's, or the prediction with acceleration 0."""
     n = pred.shape[0]
     keep = np.empty(n, np.bool_)
-    p0 = np.empty((n, 3))
-    v0 = np.empty((n, 3))
-    a0 = np.empty((n, 3))
+    out = np.empty((3, n, 3))                          # p0, v0, a0: one array to return
+    p0, v0, a0 = out[0], out[1], out[2]
     for i in range(n):
         k = (valid[i] and visible[i]
              and math.hypot(ref_pos[i, 0] - pred[i, 0], ref_pos[i, 1] - pred[i, 1]) <= reseed_m
@@ -703,7 +830,7 @@ def start_state(ref_pos, ref_vel, ref_acc, valid, pred, pred_vel, visible, resee
             v0[i, q] = ref_vel[i, q] if k else pred_vel[i, q]
             a0[i, q] = ref_acc[i, q] if k else 0.0
         p0[i, 2] = _wrap(p0[i, 2])
-    return keep, p0, v0, a0
+    return keep, out
 
 
 @njit((_F2, _F2, _I1, _B1, _F3, _F3, _B2, _i8, _i8, _f8, _f8, _f8, _f8),
@@ -711,13 +838,15 @@ def start_state(ref_pos, ref_vel, ref_acc, valid, pred, pred_vel, visible, resee
 def predict(pose, vel, times, known, u_hist, b_hist, valid, t_state, t_eff, tau_s,
             reset_mps, reset_radps, ns_per_s):
     """``planner.predict.LatencyPredictor.predict``: pose (N, 3), field velocity (N, 3) and
-    body velocity (N, 3) at ``t_eff`` from the measured ``pose``/``vel`` at ``t_state``
-    and the command history (``times`` (H,) where ``known``, oldest first; body commands
-    ``u_hist`` and model body velocities ``b_hist`` (H, N, 3), ``valid`` (H, N))."""
+    body velocity (N, 3), stacked (3, N, 3), at ``t_eff`` from the measured ``pose``/``vel``
+    at ``t_state`` and the command history (``times`` (H,) where ``known``, oldest first;
+    body commands ``u_hist`` and model body velocities ``b_hist`` (H, N, 3), ``valid``
+    (H, N))."""
     n = pose.shape[0]
     h = times.shape[0]
-    p = pose.copy()
-    b = np.empty((n, 3))
+    out = np.empty((3, n, 3))                          # p, v, b: one array to return
+    p, v, b = out[0], out[1], out[2]
+    p[:] = pose
     for i in range(n):
         c, s = math.cos(p[i, 2]), math.sin(p[i, 2])
         b[i, 0] = c * vel[i, 0] + s * vel[i, 1]
@@ -777,14 +906,13 @@ def predict(pose, vel, times, known, u_hist, b_hist, valid, t_state, t_eff, tau_
             p[i, 0] += c * d0 - s * d1
             p[i, 1] += s * d0 + c * d1
             p[i, 2] += d2
-    v = np.empty((n, 3))
     for i in range(n):
         p[i, 2] = _wrap(p[i, 2])
         c, s = math.cos(p[i, 2]), math.sin(p[i, 2])
         v[i, 0] = c * b[i, 0] - s * b[i, 1]
         v[i, 1] = s * b[i, 0] + c * b[i, 1]
         v[i, 2] = b[i, 2]
-    return p, v, b
+    return out
 
 
 @njit((_array(types.int64, 1, False), _OUT_B1, _array(types.float64, 3, False),
@@ -944,6 +1072,30 @@ def choose(idx, n, duration, t_hit, c_owner, c_slot, c_hit, hysteresis_s, width)
     return pick, chosen
 
 
+@njit((_I1, _I1, _i8, _f8, _F2, _F1, _OUT_B1, _array(types.float64, 2, False), _OUT_I1,
+       _OUT_B1, _array(types.float64, 3, False), _F3), **_JIT)
+def keep_winners(idx, chosen, t_eff_ns, ns_per_s, c_point, switch, kept, kept_point,
+                 kept_switch_ns, detour, xy_robot, c_xy):
+    """``planner.avoid.Avoider._choose``'s bookkeeping of ``choose``'s winners ``chosen``
+    (R,; −1: the direct plan) of robots ``idx`` (R,), in place: each winning candidate's
+    sub-destination ``c_point`` (C, 2) and absolute switch (now ``t_eff_ns`` + ``switch``
+    (C,) s, rounded to ns) are kept (``kept``, ``kept_point``, ``kept_switch_ns`` (N,)) and
+    its sampled positions ``c_xy`` (C, 2, K) written into ``xy_robot`` (N, 2, K); ``detour``
+    (N,) marks the winners; a robot whose direct plan won keeps nothing."""
+    for r in range(idx.shape[0]):
+        i = idx[r]
+        c = chosen[r]
+        if c < 0:
+            kept[i] = False
+            continue
+        kept[i] = True
+        kept_point[i, 0] = c_point[c, 0]
+        kept_point[i, 1] = c_point[c, 1]
+        kept_switch_ns[i] = t_eff_ns + np.int64(np.rint(switch[c] * ns_per_s))
+        detour[i] = True
+        xy_robot[i] = c_xy[c]
+
+
 @njit((_I1, _I1, _F2, _F2, _F2, _F2, _F2, _F1, _f8, _i8, _F2, _I1, _i8, _i8, _F1, _F1, _f8),
       **_JIT)
 def candidates(idx, kept, cos, sin, length_factor, switch_frac, start, length, min_length_m,
@@ -955,16 +1107,17 @@ def candidates(idx, kept, cos, sin, length_factor, switch_frac, start, length, m
     switching at ``switch_frac`` [r, c], score slot ``first_slot`` + c; then each robot of
     ``kept`` keeps its last winner (``kept_point``, absolute switch ``kept_switch_ns`` − now,
     slot 1). Every point is moved inside the keep-in box ``keep_box`` less ``radius`` of its
-    robot + ``keep_margin_m`` + 1 mm (``_keep_in``). Owners, points, switch fractions (NaN:
-    absolute), absolute switches (s) and slots (C,)."""
+    robot + ``keep_margin_m`` + 1 mm (``_keep_in``). Owners and slots (2, C), and points,
+    switch fractions (NaN: absolute) and absolute switches (s) (C, 4)."""
     r_n, c_n = cos.shape
     count = r_n * c_n
     total = count + kept.shape[0]
-    owner = np.empty(total, np.int64)
-    point = np.empty((total, 2))
-    frac = np.empty(total)
-    switch_s = np.zeros(total)
-    slot = np.empty(total, np.int64)
+    ints = np.empty((2, total), np.int64)
+    floats = np.zeros((total, 4))
+    owner, slot = ints[0], ints[1]
+    point = floats[:, :2]
+    frac = floats[:, 2]
+    switch_s = floats[:, 3]
     for r in range(r_n):
         reach0 = length[r] if length[r] > min_length_m or math.isnan(length[r]) else min_length_m
         for c in range(c_n):
@@ -990,4 +1143,4 @@ def candidates(idx, kept, cos, sin, length_factor, switch_frac, start, length, m
             lo = keep_box[2 * q] + lim
             hi = keep_box[2 * q + 1] - lim
             point[k, q] = _np_min(_np_max(point[k, q], lo), hi)
-    return owner, point, frac, switch_s, slot
+    return ints, floats

@@ -310,8 +310,8 @@ class MotionPlanner:
 
         # start state: continue the reference unless the robot is too far from it
         rp, rv, ra, valid = self._reference_state(t_eff)
-        keep, p0, v0, a0 = kernels().start_state(rp, rv, ra, valid, pred, pred_vel, visible,
-                                                 fb.reseed_error_m, fb.reseed_error_rad)
+        keep, (p0, v0, a0) = kernels().start_state(rp, rv, ra, valid, pred, pred_vel, visible,
+                                                   fb.reseed_error_m, fb.reseed_error_rad)
         self.last_start = (p0, v0, a0)
 
         # path references: approach the start first, then run the reference
@@ -344,11 +344,11 @@ class MotionPlanner:
         if goals.avoid is not None:
             avoid = avoid & np.asarray(goals.avoid, bool)
         reuse = self._reusable(keep, drive & ~brake, goal_xy, speed, avoid)
-        kept = None
+        kept, since_s = None, 0.0
         if reuse is not None:
-            kept = self._ref.xy.shifted((t_eff - self._ref.t0_ns) / NS_PER_S)
+            kept, since_s = self._ref.xy, (t_eff - self._ref.t0_ns) / NS_PER_S
         res = self.avoider.plan(t_eff, p0[:, :2], v0[:, :2], a0[:, :2], goal_xy, lim2d,
-                                obstacles, avoid, reuse, kept)
+                                obstacles, avoid, reuse, kept, since_s)
         self._ticks += 1
         self._last_goal, self._last_speed, self._last_avoid = goal_xy, speed, avoid
         self._last_free = res.t_hit_s == np.inf
@@ -378,8 +378,7 @@ class MotionPlanner:
             solve = (~keep_th).nonzero()[0]
             fresh = self._theta_plans(solve, p0, v0, a0, target[:, 2], omega_max, xy.duration,
                                       brake, any_brake and bool(brake[solve].any()))
-            theta = self._ref.theta.shifted((t_eff - self._ref.t0_ns) / NS_PER_S)  # a copy
-            theta.coef[:, solve], theta.duration[solve] = fresh.coef, fresh.duration
+            theta = self._ref.theta.replaced(solve, fresh, (t_eff - self._ref.t0_ns) / NS_PER_S)
         self._last_theta = target[:, 2].copy()
 
         pose_s, vel_s, acc_s = kernels().sample_pose(xy.seg.coef, theta.coef,
@@ -405,10 +404,11 @@ class MotionPlanner:
         if not all_visible:
             self.predictor.reset(~visible)
 
-        self._ref = _Reference(xy, theta, t_eff, visible & ~following, t_eff + self._tick_ns,
+        ref_valid = visible & ~following if len(path) else visible.copy()
+        self._ref = _Reference(xy, theta, t_eff, ref_valid, t_eff + self._tick_ns,
                                (pose_s[:, 2], vel_s[:, 2], acc_s[:, 2]))
         eta = np.maximum(xy.duration, theta.duration)
-        for i in following.nonzero()[0]:
+        for i in following.nonzero()[0] if len(path) else ():
             f = self._follow[i]
             eta[i] = max(0.0, goals.refs[i].duration_s - (t_eff - f.t0_ns) / NS_PER_S)
         return TickResult(body, u, ref_eff, pred, eta, res.detour, res.t_hit_s,

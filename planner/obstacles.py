@@ -15,7 +15,7 @@ Adding a kind is one class here (and one line in ``planner.motion.build_obstacle
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property, lru_cache
 
 import numpy as np
@@ -67,6 +67,12 @@ class ObstacleKind:
         the collision check takes in one compiled pass (``planner.kernels.track_hits``)."""
         raise NotImplementedError
 
+    def check_track(self, xy, owner, radius, radius_max, t_s, first, inside) -> bool:
+        """For a ``moving`` kind with a compiled collision check that builds its track itself:
+        ``check`` over its track at ``t_s`` (K,) (``planner.kernels.track_hits``, robots up to
+        ``radius_max``), and True. False (the default): the check takes ``track``."""
+        return False
+
     def rest_distance(self, x, y, q, grad: bool = True):
         """Distance (and with ``grad`` its gradient x, y) of points (P, 1) to where obstacle q
         rests."""
@@ -88,6 +94,11 @@ class ObstacleKind:
         depth = np.full(mask.shape, -np.inf)
         depth[pm, pq] = over
         return depth
+
+    def narrow(self, lo, hi, owner, radius) -> None:
+        """For the ``keeps_in`` kinds: raise ``lo`` and lower ``hi`` (P, 2), the lowest and
+        highest centre robots ``owner`` (P,) of radii ``radius`` (P,) may take, to inside."""
+        raise NotImplementedError
 
     def check(self, xy, owner, radius, first, inside) -> bool:
         """For a static kind with a compiled collision check: lower ``first`` (M,) to the first
@@ -184,6 +195,14 @@ class Circles(_MovingPoints):
                                        f(self.radius, float), self.fast, self.margin_m,
                                        self.growth_mps, self.predict_s, f(t_s, float))
 
+    def check_track(self, xy, owner, radius, radius_max, t_s, first, inside) -> bool:
+        f = np.asarray
+        kernels().circle_hits(xy, owner, radius, f(self.pos, float), f(self.vel, float),
+                              f(self.radius, float), self.fast, self.margin_m, self.growth_mps,
+                              self.predict_s, f(t_s, float), f(self.mask, bool), radius_max,
+                              first, inside, DEEPER_TOL_M)
+        return True
+
     def need(self, q, t_s):
         base = (self.margin_m + self.radius[q])[:, None]
         return base if self.growth_mps == 0 else base + self.grow(q, t_s)
@@ -239,6 +258,16 @@ class Paths(_MovingPoints):
             c = self.pos[:, :kq].transpose(0, 2, 1)
         return c, np.repeat((self.margin_m + self.radius)[:, None], kq, axis=1), None
 
+    def check_track(self, xy, owner, radius, radius_max, t_s, first, inside) -> bool:
+        kq = len(t_s)
+        if kq > self.pos.shape[1] or (kq and self.t_s[kq - 1] != t_s[-1]):
+            return False                        # not a prefix of the sample grid: ``track``
+        f = np.asarray
+        kernels().path_hits(xy, owner, radius, f(self.pos, float), f(self.radius, float),
+                            self.margin_m, kq, f(self.mask, bool), radius_max, first, inside,
+                            DEEPER_TOL_M)
+        return True
+
     def bounds(self, t_s):
         c = self._centres(np.arange(self.count), t_s)
         reach = (self.margin_m + self.radius)[:, None]
@@ -254,8 +283,12 @@ class Paths(_MovingPoints):
         return _point_distance(x, y, end[:, :1], end[:, 1:], grad)
 
     def rest_depth(self, p, owner, radius, extra_m):
-        return _compiled_depth(self, p, owner, radius, extra_m, self.pos[:, -1],
-                               self.margin_m + self.radius, _NO_ROWS, self.resting())
+        f = np.asarray
+        depth, inside = kernels().path_rest_depth(f(p, float), f(owner, np.int64),
+                                                  f(radius, float), extra_m, f(self.pos, float),
+                                                  f(self.radius, float), self.margin_m,
+                                                  f(self.mask, bool))
+        return depth if inside else None
 
 
 @dataclass(frozen=True)
@@ -389,13 +422,13 @@ class KeepIn(ObstacleKind):
     def exit(self, p, q, need, lo, hi):
         return np.minimum(np.maximum(p, lo), hi)
 
-    def limits(self, owner, radius) -> tuple[np.ndarray, np.ndarray]:
-        """Lowest and highest centre (P, 2) robots ``owner`` (P,) of radii ``radius`` (P,) may
-        take (±inf where a robot does not keep in)."""
-        on = self.mask[owner, 0][:, None]
-        room = (radius + self.margin_m)[:, None]
-        return (np.where(on, self.box[[0, 2]] + room, -np.inf),
-                np.where(on, self.box[[1, 3]] - room, np.inf))
+    def narrow(self, lo, hi, owner, radius) -> None:
+        """Raise ``lo`` and lower ``hi`` (P, 2), the lowest and highest centre robots ``owner``
+        (P,) of radii ``radius`` (P,) may take, to inside the walls (less the margin) for the
+        robots that keep in (one compiled call, ``planner.kernels.keep_in_limits``)."""
+        f = np.asarray
+        kernels().keep_in_limits(lo, hi, owner, radius, f(self.box, float).reshape(1, 4),
+                                 self.margin_m, f(self.mask, bool))
 
 
 @dataclass(frozen=True)
@@ -433,13 +466,10 @@ class FieldKeepIn(ObstacleKind):
     def exit(self, p, q, need, lo, hi):
         return np.minimum(np.maximum(p, lo), hi)
 
-    def limits(self, owner, radius) -> tuple[np.ndarray, np.ndarray]:
-        """As ``KeepIn.limits``: inside every box a robot keeps in."""
-        on = self.mask[owner][:, :, None]                                    # (P, Q, 1)
-        r = radius[:, None, None]
-        lo = np.where(on, self.boxes[None, :, [0, 2]] + r, -np.inf).max(axis=1)
-        hi = np.where(on, self.boxes[None, :, [1, 3]] - r, np.inf).min(axis=1)
-        return lo, hi
+    def narrow(self, lo, hi, owner, radius) -> None:
+        """As ``KeepIn.narrow``: inside every box a robot keeps in (no margin)."""
+        kernels().keep_in_limits(lo, hi, owner, radius, np.asarray(self.boxes, float), 0.0,
+                                 np.asarray(self.mask, bool))
 
 
 @dataclass(frozen=True)
@@ -451,29 +481,42 @@ class Obstacles:
     robot_radius_m: np.ndarray
     kinds: tuple[ObstacleKind, ...]
     team: int = 0
+    # sorted out of ``kinds`` once (every check and the push-out read them): the walls' kind,
+    # and the kinds with obstacles that keep in (walls, field), keep out, do not move, move
+    keep_in: KeepIn | None = field(init=False, repr=False, compare=False)
+    keepers: tuple[ObstacleKind, ...] = field(init=False, repr=False, compare=False)
+    avoided: tuple[ObstacleKind, ...] = field(init=False, repr=False, compare=False)
+    statics: tuple[ObstacleKind, ...] = field(init=False, repr=False, compare=False)
+    movers: tuple[ObstacleKind, ...] = field(init=False, repr=False, compare=False)
 
-    @cached_property
-    def keep_in(self) -> KeepIn:
-        return next(k for k in self.kinds if isinstance(k, KeepIn))
+    def __post_init__(self) -> None:
+        keep_in, keepers, avoided, statics, movers = None, [], [], [], []
+        for k in self.kinds:
+            if keep_in is None and isinstance(k, KeepIn):
+                keep_in = k
+            if not k.mask.shape[1]:
+                continue
+            (keepers if k.keeps_in else avoided).append(k)
+            (movers if k.moving else statics).append(k)
+        for name, value in (("keep_in", keep_in), ("keepers", tuple(keepers)),
+                            ("avoided", tuple(avoided)), ("statics", tuple(statics)),
+                            ("movers", tuple(movers))):
+            object.__setattr__(self, name, value)
 
     def stand_limits(self, owner, extra_m: float) -> tuple[np.ndarray, np.ndarray]:
         """Lowest and highest centre (P, 2) robots ``owner`` (P,) may take with ``extra_m`` to
         spare: inside every keep-in kind (walls, field) they obey."""
-        owner = np.asarray(owner)
+        owner = np.asarray(owner, np.int64)
         r = self.robot_radius_m[owner] + extra_m
         lo = np.full((len(owner), 2), -np.inf)
-        hi = np.full((len(owner), 2), np.inf)
-        for kind in self.kinds:
-            if kind.keeps_in and kind.count:
-                klo, khi = kind.limits(owner, r)
-                np.maximum(lo, klo, out=lo)
-                np.minimum(hi, khi, out=hi)
+        hi = -lo
+        for kind in self.keepers:
+            kind.narrow(lo, hi, owner, r)
         return lo, hi
 
-    @cached_property
-    def statics(self) -> tuple[ObstacleKind, ...]:
-        """The kinds that do not move (the collision check takes them one by one)."""
-        return tuple(k for k in self.kinds if k.count and not k.moving)
+
+
+
 
     def of(self, kind: type) -> list[ObstacleKind]:
         """The kinds of one class."""

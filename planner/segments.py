@@ -57,7 +57,8 @@ class Segments:
         ``Trajectory.at_time``. Sorted times (K,) are sampled by the compiled kernel."""
         t = _sorted_times(t_s)
         if t is not None:
-            return kernels().sample(self.coef, t, True)
+            pos, vel, acc = kernels().sample(self.coef, t, True)
+            return pos, vel, acc
         dt, p0, v0, a0, j = self._gather(t_s)
         acc = a0 + dt * j
         vel = v0 + dt * (a0 + acc) * 0.5
@@ -84,6 +85,18 @@ class Segments:
         coef = self.coef.copy()
         coef[0] -= dt_s
         return Segments(coef, np.maximum(self.duration - dt_s, 0.0))
+
+    def replaced(self, rows, other: Segments, shift_s: float = 0.0) -> Segments:
+        """These trajectories shifted ``shift_s`` ≥ 0 into them (``shifted``), with rows
+        ``rows`` (indices) replaced by ``other``'s (one row each): one compiled copy
+        (``planner.kernels.replace_rows``, as ``Plan.replaced``)."""
+        f = np.asarray
+        duration = f(self.duration, float)
+        other_duration = f(other.duration, float)
+        coef, bounds = kernels().replace_rows(
+            self.coef, duration, duration, f(rows, np.int64).reshape(-1), other.coef,
+            other_duration, other_duration, _NO_ROWS, _NO_ROW, _NO_ROW, float(shift_s))
+        return Segments(coef, bounds[1])
 
     def padded(self, s: int) -> Segments:
         """The same trajectories with ``s`` ≥ S segments (the extra ones start at +inf)."""
@@ -142,10 +155,10 @@ class Plan:
         others first legs followed until ``switch_s`` (M − n_direct,), then ``leg2`` (which
         starts from leg 1's state there). Direct rows get padding segments that never start.
         One compiled call (``planner.kernels.two_leg``)."""
-        coef, duration, peak = kernels().two_leg(
+        coef, bounds = kernels().two_leg(
             first.coef, np.asarray(first.duration, float), n_direct,
             np.asarray(switch_s, dtype=float), leg2.coef, np.asarray(leg2.duration, float))
-        return Plan(Segments(coef, duration), peak)
+        return Plan(Segments(coef, bounds[0]), bounds[1])
 
     @property
     def count(self) -> int:
@@ -175,17 +188,20 @@ class Plan:
         """Upper bound (M,) of the speed over the plan."""
         return self.peak
 
-    def replaced(self, rows, other: Plan, extra: Plan | None = None) -> Plan:
-        """These plans with rows ``rows`` (indices) replaced by ``other``'s (one row each),
-        followed by ``extra``'s plans (if any): one copy into a buffer of the most segments
-        (one compiled call, ``planner.kernels.replace_rows``)."""
+    def replaced(self, rows, other: Plan, extra: Plan | None = None,
+                 shift_s: float = 0.0) -> Plan:
+        """These plans, shifted ``shift_s`` ≥ 0 into them (``shifted``), with rows ``rows``
+        (indices) replaced by ``other``'s (one row each), followed by ``extra``'s plans (if
+        any): one copy into a buffer of the most segments (one compiled call,
+        ``planner.kernels.replace_rows``)."""
         x = _NO_PLAN if extra is None else extra
         f = np.asarray
-        coef, peak, duration = kernels().replace_rows(
+        coef, bounds = kernels().replace_rows(
             self.seg.coef, f(self.peak, float), f(self.seg.duration, float),
             f(rows, np.int64).reshape(-1), other.seg.coef, f(other.peak, float),
-            f(other.seg.duration, float), x.seg.coef, f(x.peak, float), f(x.seg.duration, float))
-        return Plan(Segments(coef, duration), peak)
+            f(other.seg.duration, float), x.seg.coef, f(x.peak, float), f(x.seg.duration, float),
+            float(shift_s))
+        return Plan(Segments(coef, bounds[1]), bounds[0])
 
 
 def concat_plans(parts: list[Plan]) -> Plan:
@@ -193,4 +209,5 @@ def concat_plans(parts: list[Plan]) -> Plan:
     return Plan(concat([p.seg for p in parts]), np.concatenate([p.peak for p in parts]))
 
 
+_NO_ROWS, _NO_ROW = np.zeros((5, 0, 1, 1)), np.zeros(0)
 _NO_PLAN = Plan(Segments(np.zeros((5, 0, 2, 1)), np.zeros(0)), np.zeros(0))

@@ -16,6 +16,7 @@ from planner.config import FeedbackConfig
 from planner.jit import kernels
 from planner.obstacles import Boxes, Circles, ObstacleKind, Paths
 from planner.segments import Plan
+from planner.solver import RuckigSolver
 from planner.wheels import rotation_budget
 
 
@@ -56,7 +57,39 @@ def test_a_profile_leaves_its_input_state_exactly_when_it_has_a_brake_pre_phase(
                              or pr.a[0] != inp.current_acceleration[q])
                     assert moved == (pr.brake.duration > 0.0)
                     brakes += moved
+                    # ``profile_segments`` reads the states from Ruckig exactly for these: the
+                    # phases (added in order) fall short of the duration by more than 1e-12 of it
+                    phases = 0.0
+                    for t in pr.t:
+                        phases += t
+                    assert moved == (traj.duration - phases > 1e-12 * traj.duration)
             assert brakes > 100                                   # the law was exercised
+
+
+def test_integrated_phase_states_agree_with_ruckig_s_own():
+    """``RuckigSolver`` integrates the states at the phase starts from the input state (and
+    reads them from Ruckig for a brake pre-phase): equal to Ruckig's to 1e-12 (relative to the
+    state's scale), 1 and 2 DoFs, position and velocity interface."""
+    rng = np.random.default_rng(8)
+    for dofs in (1, 2):
+        for velocity in (False, True):
+            solver = RuckigSolver(dofs, brake=velocity)
+            otg, traj, inp = Ruckig(dofs), Trajectory(dofs), solver._inp
+            worst = 0.0
+            for _ in range(150):
+                _random_problem(rng, inp, dofs)
+                if otg.calculate(inp, traj) != Result.Working:
+                    continue
+                args = [inp.current_position, inp.current_velocity, inp.current_acceleration,
+                        inp.target_position, inp.max_velocity, inp.max_acceleration,
+                        inp.min_acceleration, inp.max_jerk]
+                seg = solver.solve_rows(np.array(args, float)[:, None, :])
+                for q, pr in enumerate(traj.profiles[0]):
+                    for k, ruckig in ((1, pr.p), (2, pr.v), (3, pr.a)):
+                        ours = seg.coef[k, 0, q, 2:]
+                        scale = max(1.0, float(np.max(np.abs(ruckig))))
+                        worst = max(worst, float(np.max(np.abs(ours - ruckig))) / scale)
+            assert worst < 1e-12
 
 
 def _boxes(rng, q: int, n: int) -> Boxes:
@@ -141,7 +174,7 @@ def test_compiled_start_state_equals_its_numpy_definition():
     pred = ref[0] + rng.normal(0.0, 0.15, (n, 3)) * (rng.random((n, 1)) < 0.5)
     pred_vel = rng.uniform(-1, 1, (n, 3))
     valid, visible = rng.random(n) < 0.8, rng.random(n) < 0.9
-    keep, p0, v0, a0 = kernels().start_state(*ref, valid, pred, pred_vel, visible, 0.15, 0.5)
+    keep, (p0, v0, a0) = kernels().start_state(*ref, valid, pred, pred_vel, visible, 0.15, 0.5)
     d = ref[0] - pred
     want = (valid & visible & (np.hypot(d[:, 0], d[:, 1]) <= 0.15)
             & (np.abs(wrap_angle(d[:, 2])) <= 0.5))
@@ -324,7 +357,7 @@ def test_compiled_two_leg_plans_equal_their_numpy_construction(seed, n_direct, n
     first = solve(rng.uniform(-3, 3, (m, 2)), rng.uniform(-1, 1, (m, 2)), m)
     frac = np.where(rng.random(n_cand) < 0.5, np.nan, rng.choice([0.4, 0.7, 1.0], n_cand))
     absolute = rng.uniform(0.0, 3.0, n_cand)
-    switch, *state = kernels().leg_switch(first.coef, first.duration, n_direct, frac, absolute)
+    switch, state = kernels().leg_switch(first.coef, first.duration, n_direct, frac, absolute)
     leg1 = first.take(slice(n_direct, None))
     want = np.where(np.isnan(frac), np.minimum(absolute, leg1.duration), frac * leg1.duration)
     assert np.array_equal(switch, want)
@@ -352,9 +385,10 @@ def test_compiled_candidate_set_equals_its_numpy_assembly(seed, n_new):
     length = rng.choice([0.0, 0.2, 3.0], len(idx))
     kept_point, kept_ns = rng.uniform(-7, 7, (n, 2)), rng.integers(10**9, 3 * 10**9, n)
     radius, box = rng.uniform(0.07, 0.1, n), np.array([-6.2, 6.2, -4.7, 4.7])
-    got = kernels().candidates(idx, kept, np.cos(ang), np.sin(ang), g_len, g_frac, start,
-                               length, 0.4, 10, kept_point, kept_ns, 5 * 10**8, 10**9, radius,
-                               box, 0.05)
+    ints, floats = kernels().candidates(idx, kept, np.cos(ang), np.sin(ang), g_len, g_frac,
+                                        start, length, 0.4, 10, kept_point, kept_ns, 5 * 10**8,
+                                        10**9, radius, box, 0.05)
+    got = (ints[0], floats[:, :2], floats[:, 2], floats[:, 3], ints[1])
     reach = np.maximum(length, 0.4)[:, None] * g_len
     pts = np.empty((len(idx), n_new, 2))
     pts[..., 0] = start[:, 0:1] + np.cos(ang) * reach
@@ -368,3 +402,32 @@ def test_compiled_candidate_set_equals_its_numpy_assembly(seed, n_new):
             np.concatenate([np.arange(len(idx) * n_new) % n_new + 10, np.ones(len(kept), int)]))
     for a, b in zip(got, want, strict=True):
         assert np.array_equal(a, b, equal_nan=True)
+
+
+@settings(derandomize=True, max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_compiled_winner_bookkeeping_equals_its_numpy_form(seed):
+    """Kept sub-destinations, absolute switches (rounded to ns), detour flags and the winners'
+    sampled positions: what ``Avoider._choose`` did with numpy, bit for bit; robots outside
+    ``idx`` untouched."""
+    rng = np.random.default_rng(seed)
+    n, c_n, k = 8, 12, 5
+    idx = np.flatnonzero(rng.random(n) < 0.7)
+    chosen = np.where(rng.random(len(idx)) < 0.5, -1, rng.integers(0, c_n, len(idx)))
+    point, switch = rng.uniform(-5, 5, (c_n, 2)), rng.uniform(0.0, 3.0, c_n)
+    c_xy, t_eff = rng.uniform(-5, 5, (c_n, 2, k)), int(rng.integers(0, 10**12))
+    kept0, point0 = rng.random(n) < 0.5, rng.uniform(-5, 5, (n, 2))
+    switch0, xy0 = rng.integers(0, 10**12, n), rng.uniform(-5, 5, (n, 2, k))
+    got = [kept0.copy(), point0.copy(), switch0.copy(), np.zeros(n, bool), xy0.copy()]
+    kernels().keep_winners(idx, chosen, t_eff, 1e9, point, switch, *got[:4], got[4], c_xy)
+    want = [kept0.copy(), point0.copy(), switch0.copy(), np.zeros(n, bool), xy0.copy()]
+    won = chosen >= 0
+    rob, sel = idx[won], chosen[won]
+    want[0][idx] = False
+    want[0][rob] = True
+    want[1][rob] = point[sel]
+    want[2][rob] = t_eff + np.rint(switch[sel] * 10**9).astype(np.int64)
+    want[3][rob] = True
+    want[4][rob] = c_xy[sel]
+    for a, b in zip(got, want, strict=True):
+        assert np.array_equal(a, b)

@@ -25,7 +25,7 @@ from core.geometry import FieldGeometry
 from planner.config import AvoidConfig
 from planner.jit import kernels
 from planner.limits import Limits2D, solve_segments
-from planner.obstacles import DEEPER_TOL_M, KeepIn, ObstacleKind, Obstacles
+from planner.obstacles import DEEPER_TOL_M, Boxes, Circles, KeepIn, ObstacleKind, Obstacles, Paths
 from planner.segments import Plan, Segments, concat_plans
 from planner.solver import RuckigSolver
 
@@ -184,18 +184,61 @@ def push_out(points, owner, obs: Obstacles, extra_m: float, passes: int = 4) -> 
     ``extra_m`` more than the clearance: into the keep-in boxes (walls, field), off boxes
     through the nearest side, along the gradient off circles slower than 0.3 m/s (a moving one
     will not stay there), capsules and where teammates come to rest. Each pass leaves, kind by
-    kind, the deepest violated obstacle; ``passes`` handles overlapping ones."""
+    kind, the deepest violated obstacle; ``passes`` handles overlapping ones. The passes run
+    in one compiled call (``planner.kernels.push_out``) when the avoided kinds are circles,
+    boxes and teammates' paths (at most one of each), else kind by kind in numpy."""
     p = np.array(points, dtype=float)
-    owner = np.asarray(owner)
+    owner = np.asarray(owner, np.int64)
     r = obs.robot_radius_m[owner]
     lo, hi = obs.stand_limits(owner, extra_m)
+    args = _push_kinds(obs)
+    if args is None:
+        still = _push_passes(p, owner, r, obs, extra_m, passes, lo, hi)
+    else:
+        still = kernels().push_out(p, owner, np.asarray(r, float), extra_m, passes, lo, hi,
+                                   *args)
+    if still:
+        stuck = np.flatnonzero(clearance(p, owner, obs, resting_only=True) < 0.5 * extra_m)
+        if len(stuck):
+            p[stuck] = _ring_search(p[stuck], owner[stuck], obs, extra_m)
+    return p
+
+
+_PUSH_CODES = {Circles: 0, Boxes: 1, Paths: 2}        # ``planner.kernels._CIRCLES`` etc.
+_NONE_F1, _NONE_F2, _NONE_F3 = np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2, 2))
+_NONE_RECTS, _NONE_B1, _NONE_MASK = np.zeros((0, 4)), np.zeros(0, bool), np.zeros((0, 0), bool)
+
+
+def _push_kinds(obs: Obstacles):
+    """The kinds' arguments of ``planner.kernels.push_out`` (kind order, circles, boxes,
+    paths; empty for a kind absent), or None when another kind (capsules), a second kind of
+    one class or paths of fewer than two samples are avoided."""
+    kinds: dict[int, ObstacleKind] = {}
+    for kind in obs.avoided:
+        code = _PUSH_CODES.get(type(kind))
+        if code is None or code in kinds or (code == 2 and kind.pos.shape[1] < 2):
+            return None
+        kinds[code] = kind
+    f = np.asarray
+    c, b, t = kinds.get(0), kinds.get(1), kinds.get(2)
+    return (np.array(list(kinds), np.int64),
+            *((f(c.pos, float), f(c.radius, float), c.fast, c.margin_m, f(c.mask, bool))
+              if c is not None else (_NONE_F2, _NONE_F1, _NONE_B1, 0.0, _NONE_MASK)),
+            *((f(b.rects, float), f(b.margin, float), f(b.mask, bool))
+              if b is not None else (_NONE_RECTS, _NONE_F1, _NONE_MASK)),
+            *((f(t.pos, float), f(t.radius, float), t.margin_m, f(t.mask, bool))
+              if t is not None else (_NONE_F3, _NONE_F1, 0.0, _NONE_MASK)))
+
+
+def _push_passes(p, owner, r, obs: Obstacles, extra_m: float, passes: int, lo, hi) -> bool:
+    """``push_out``'s passes in numpy, in place on ``p``, kind by kind (any kind); True when
+    the last pass still moved something (the compiled form's reference, tested against it)."""
     zero = np.zeros(1)
-    kinds = obs.avoided
     for _ in range(passes):
         inside = np.minimum(np.maximum(p, lo), hi)
         moved = bool((inside != p).any())
-        p = inside
-        for kind in kinds:
+        p[:] = inside
+        for kind in obs.avoided:
             depth = kind.rest_depth(p, owner, r, extra_m)
             if depth is None:
                 continue
@@ -206,11 +249,8 @@ def push_out(points, owner, obs: Obstacles, extra_m: float, passes: int = 4) -> 
                                 lo[rows], hi[rows])
             moved = True
         if not moved:
-            return p
-    stuck = np.flatnonzero(clearance(p, owner, obs, resting_only=True) < 0.5 * extra_m)
-    if len(stuck):
-        p[stuck] = _ring_search(p[stuck], owner[stuck], obs, extra_m)
-    return p
+            return False
+    return True
 
 
 def _ring_search(points, owner, obs: Obstacles, extra_m: float, rings: int = 10,

@@ -643,6 +643,144 @@ def path_rest_depth(p, owner, radius, extra_m, pos, path_radius, margin_m, mask)
 
 
 
+_CIRCLES, _BOXES, _PATHS = 0, 1, 2       # ``push_out`` kind codes (``planner.avoid``)
+
+
+@njit((_OUT_F2, _I1, _F1, _f8, _i8, _F2, _F2, _I1, _F2, _F1, _B1, _f8, _B2, _F2, _F1, _B2,
+       _F3, _F1, _f8, _B2), **_JIT)
+def push_out(p, owner, radius, extra_m, passes, lo, hi, order, c_pos, c_radius, c_fast,
+             c_margin_m, c_mask, rects, b_margin, b_mask, t_pos, t_radius, t_margin_m, t_mask):
+    """``planner.avoid.push_out``'s passes in place on points ``p`` (P, 2) of robots ``owner``
+    (P,), radii ``radius`` (P,), within ``lo``/``hi`` (P, 2), for avoided kinds in ``order``
+    (codes ``_CIRCLES``, ``_BOXES``, ``_PATHS``, each at most once): circles (``c_*``, resting
+    where not fast), boxes (``rects`` (Q, 4), ``b_margin``) and teammates' paths (``t_pos``
+    (Q, K, 2), resting where the last step is under 1 mm). Each pass clamps into the limits,
+    then kind by kind moves every point out of its deepest violated obstacle (the first of
+    equal depths; none if a depth is NaN), as the numpy form does. True when the last pass
+    still moved something (the caller's stuck check then runs)."""
+    p_n = p.shape[0]
+    moved = False
+    for _ in range(passes):
+        moved = False
+        for i in range(p_n):
+            for a in range(2):
+                v = np.minimum(np.maximum(p[i, a], lo[i, a]), hi[i, a])
+                if v != p[i, a]:
+                    moved = True
+                p[i, a] = v
+        for code in order:
+            if code == _BOXES:
+                q_n = rects.shape[0]
+            elif code == _CIRCLES:
+                q_n = c_pos.shape[0]
+            else:
+                q_n = t_pos.shape[0]
+            # the deepest obstacle of every point first (the depths of this kind all read the
+            # points before any of them moves)
+            best_q = np.zeros(p_n, np.int64)
+            best = np.full(p_n, -np.inf)
+            any_in = False
+            for i in range(p_n):
+                x, y = p[i, 0], p[i, 1]
+                for q in range(q_n):
+                    if code == _BOXES:
+                        if not b_mask[owner[i], q]:
+                            continue
+                        ex = max(rects[q, 0] - x, x - rects[q, 1])
+                        ey = max(rects[q, 2] - y, y - rects[q, 3])
+                        dx = max(ex, 0.0)
+                        dy = max(ey, 0.0)
+                        outside = math.sqrt(dx * dx + dy * dy)
+                        d = outside if outside > 0.0 else max(ex, ey)
+                        need = b_margin[q]
+                    elif code == _CIRCLES:
+                        if not c_mask[owner[i], q] or c_fast[q]:
+                            continue
+                        dx = x - c_pos[q, 0]
+                        dy = y - c_pos[q, 1]
+                        d = math.sqrt(dx * dx + dy * dy)
+                        need = c_margin_m + c_radius[q]
+                    else:
+                        k = t_pos.shape[1]
+                        if not t_mask[owner[i], q] or not (
+                                math.hypot(t_pos[q, k - 1, 0] - t_pos[q, k - 2, 0],
+                                           t_pos[q, k - 1, 1] - t_pos[q, k - 2, 1]) < 1e-3):
+                            continue
+                        dx = x - t_pos[q, k - 1, 0]
+                        dy = y - t_pos[q, k - 1, 1]
+                        d = math.sqrt(dx * dx + dy * dy)
+                        need = t_margin_m + t_radius[q]
+                    over = radius[i] + need + extra_m - d
+                    if over > 0.0:
+                        any_in = True
+                    if over != over:                    # numpy's argmax stops at a NaN
+                        best[i] = over
+                        best_q[i] = q
+                        break
+                    if over > best[i]:
+                        best[i] = over
+                        best_q[i] = q
+            if not any_in:
+                continue
+            moved = True
+            for i in range(p_n):
+                if not best[i] > 0.0:
+                    continue
+                q = best_q[i]
+                x, y = p[i, 0], p[i, 1]
+                if code == _BOXES:
+                    need = radius[i] + b_margin[q] + extra_m
+                    box0, box1 = rects[q, 0] - need, rects[q, 1] + need
+                    box2, box3 = rects[q, 2] - need, rects[q, 3] + need
+                    side = 0
+                    low = np.inf
+                    for s in range(4):
+                        if s == 0:
+                            e, blocked = abs(x - box0), box0 < lo[i, 0]
+                        elif s == 1:
+                            e, blocked = abs(box1 - x), box1 > hi[i, 0]
+                        elif s == 2:
+                            e, blocked = abs(y - box2), box2 < lo[i, 1]
+                        else:
+                            e, blocked = abs(box3 - y), box3 > hi[i, 1]
+                        v = np.inf if blocked else e
+                        if v != v:                      # numpy's argmin stops at a NaN
+                            side = s
+                            break
+                        if v < low:
+                            low = v
+                            side = s
+                    if side == 0:
+                        p[i, 0] = box0
+                    elif side == 1:
+                        p[i, 0] = box1
+                    elif side == 2:
+                        p[i, 1] = box2
+                    else:
+                        p[i, 1] = box3
+                    continue
+                if code == _CIRCLES:
+                    cx, cy = c_pos[q, 0], c_pos[q, 1]
+                    need = radius[i] + (c_margin_m + c_radius[q]) + extra_m
+                else:
+                    k = t_pos.shape[1]
+                    cx, cy = t_pos[q, k - 1, 0], t_pos[q, k - 1, 1]
+                    need = radius[i] + (t_margin_m + t_radius[q]) + extra_m
+                dx, dy = x - cx, y - cy
+                d = math.sqrt(dx * dx + dy * dy)
+                if d > 1e-12:
+                    inv = 1.0 / d
+                    gx, gy = dx * inv, dy * inv
+                else:
+                    gx, gy = 1.0, dy * 0.0
+                step = need - d
+                p[i, 0] = x + step * gx
+                p[i, 1] = y + step * gy
+        if not moved:
+            return False
+    return moved
+
+
 @njit((_OUT_F2, _OUT_F2, _I1, _F1, _F2, _f8, _B2), **_JIT)
 def keep_in_limits(lo, hi, owner, radius, boxes, margin_m, mask):
     """``planner.obstacles.Obstacles.stand_limits`` of one keep-in kind, in place: raise

@@ -11,10 +11,11 @@ from ruckig import ControlInterface, InputParameter, Result, Ruckig, Synchroniza
 from control.config import RobotConfig
 from control.kinematics import TeamWheels, WheelLayout, body_to_world, world_to_body
 from core.geometry import wrap_angle
+from planner.avoid import _push_kinds, _push_passes
 from planner.command import robot_commands
 from planner.config import FeedbackConfig
 from planner.jit import kernels
-from planner.obstacles import Boxes, Circles, ObstacleKind, Paths
+from planner.obstacles import Boxes, Circles, KeepIn, ObstacleKind, Obstacles, Paths
 from planner.segments import Plan
 from planner.solver import RuckigSolver
 from planner.wheels import rotation_budget, wheel_rows
@@ -536,3 +537,48 @@ def test_compiled_winner_bookkeeping_equals_its_numpy_form(seed):
     want[4][rob] = c_xy[sel]
     for a, b in zip(got, want, strict=True):
         assert np.array_equal(a, b)
+
+
+@settings(derandomize=True, max_examples=80, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.permutations([0, 1, 2]), st.integers(1, 3))
+def test_compiled_push_out_passes_equal_the_kind_by_kind_numpy_passes(seed, order, n_kinds):
+    """``planner.kernels.push_out`` against ``planner.avoid._push_passes`` bit for bit:
+    circles (some fast), boxes and teammates' paths (some resting) in any order, overlapping,
+    inside the walls' keep-in, points inside several, on a centre, NaN and outside the walls."""
+    rng = np.random.default_rng(seed)
+    n, p_n = 5, 12
+    radius = rng.uniform(0.08, 0.09, n)
+    made = {
+        0: lambda q: Circles(rng.uniform(-2, 2, (q, 2)),
+                             rng.uniform(-0.4, 0.4, (q, 2)) * (rng.random((q, 1)) < 0.5),
+                             rng.uniform(0.05, 0.5, q), 0.05, 0.4, 0.5, rng.random((n, q)) < 0.8),
+        1: lambda q: Boxes(np.sort(rng.uniform(-2.5, 2.5, (q, 2, 2)), axis=2).reshape(q, 4),
+                           rng.uniform(0.0, 0.2, q), rng.random((n, q)) < 0.8),
+        2: lambda q: Paths(_paths(rng, q), np.linspace(0, 1, 6), rng.uniform(0.08, 0.09, q),
+                           0.05, rng.random((n, q)) < 0.8),
+    }
+    kinds = [KeepIn(np.array([-3.0, 3.0, -2.0, 2.0]), 0.1, np.ones((n, 1), bool))]
+    kinds += [made[c](int(rng.integers(1, 6))) for c in order[:n_kinds]]
+    obs = Obstacles(radius, tuple(kinds))
+    owner = rng.integers(0, n, p_n)
+    p = rng.uniform(-3.5, 3.5, (p_n, 2))
+    circles = [k for k in kinds if isinstance(k, Circles)]
+    if circles:
+        p[0] = circles[0].pos[0]                          # on a centre: the (1, 0) exit
+    p[1] = np.nan
+    r = radius[owner]
+    lo, hi = obs.stand_limits(owner, 0.01)
+    for passes in (1, 4):
+        want, got = p.copy(), p.copy()
+        still = _push_passes(want, owner, r, obs, 0.01, passes, lo, hi)
+        assert kernels().push_out(got, owner, r, 0.01, passes, lo, hi, *_push_kinds(obs)) == still
+        np.testing.assert_array_equal(got, want)
+
+
+def _paths(rng, q):
+    """Straight teammates' paths (Q, 6, 2), about half of them at rest over the last step."""
+    start = rng.uniform(-2, 2, (q, 1, 2))
+    step = rng.uniform(-0.3, 0.3, (q, 1, 2)) * (rng.random((q, 1, 1)) < 0.5)
+    pos = start + step * np.arange(6)[None, :, None]
+    pos[:, -1] = np.where(rng.random((q, 1)) < 0.5, pos[:, -2], pos[:, -1])
+    return pos

@@ -17,6 +17,7 @@ must beat the kept winner by ``hysteresis_s``), or, if none is free, the one col
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -25,7 +26,16 @@ from core.geometry import FieldGeometry
 from planner.config import AvoidConfig
 from planner.jit import kernels
 from planner.limits import Limits2D, solve_segments
-from planner.obstacles import DEEPER_TOL_M, Boxes, Circles, KeepIn, ObstacleKind, Obstacles, Paths
+from planner.obstacles import (
+    DEEPER_TOL_M,
+    Boxes,
+    Circles,
+    FieldKeepIn,
+    KeepIn,
+    ObstacleKind,
+    Obstacles,
+    Paths,
+)
 from planner.segments import Plan, Segments, concat_plans
 from planner.solver import RuckigSolver
 
@@ -190,13 +200,11 @@ def push_out(points, owner, obs: Obstacles, extra_m: float, passes: int = 4) -> 
     p = np.array(points, dtype=float)
     owner = np.asarray(owner, np.int64)
     r = obs.robot_radius_m[owner]
-    lo, hi = obs.stand_limits(owner, extra_m)
     args = _push_kinds(obs)
     if args is None:
-        still = _push_passes(p, owner, r, obs, extra_m, passes, lo, hi)
+        still = _push_passes(p, owner, r, obs, extra_m, passes, *obs.stand_limits(owner, extra_m))
     else:
-        still = kernels().push_out(p, owner, np.asarray(r, float), extra_m, passes, lo, hi,
-                                   *args)
+        still = kernels().push_out(p, owner, np.asarray(r, float), extra_m, passes, *args)
     if still:
         stuck = np.flatnonzero(clearance(p, owner, obs, resting_only=True) < 0.5 * extra_m)
         if len(stuck):
@@ -204,15 +212,31 @@ def push_out(points, owner, obs: Obstacles, extra_m: float, passes: int = 4) -> 
     return p
 
 
+# ``planner.kernels.push_out``'s kinds: the keep-ins, and the avoided kinds by their codes
+_KEEP_CODES = {KeepIn: 0, FieldKeepIn: 1}
 _PUSH_CODES = {Circles: 0, Boxes: 1, Paths: 2}        # ``planner.kernels._CIRCLES`` etc.
 _NONE_F1, _NONE_F2, _NONE_F3 = np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2, 2))
-_NONE_RECTS, _NONE_B1, _NONE_MASK = np.zeros((0, 4)), np.zeros(0, bool), np.zeros((0, 0), bool)
+_NONE_RECTS, _NONE_B1 = np.zeros((0, 4)), np.zeros(0, bool)
+
+
+@lru_cache(maxsize=8)
+def _none_mask(n: int) -> np.ndarray:
+    """(n, 0): no robot avoids an absent kind; read-only, shared."""
+    out = np.zeros((n, 0), bool)
+    out.flags.writeable = False
+    return out
 
 
 def _push_kinds(obs: Obstacles):
-    """The kinds' arguments of ``planner.kernels.push_out`` (kind order, circles, boxes,
-    paths; empty for a kind absent), or None when another kind (capsules), a second kind of
-    one class or paths of fewer than two samples are avoided."""
+    """The kinds' arguments of ``planner.kernels.push_out`` (walls, field keep-ins, kind order,
+    circles, boxes, paths; empty for a kind absent), or None when another kind (capsules), a
+    second kind of one class or paths of fewer than two samples are in the set."""
+    keep: dict[int, ObstacleKind] = {}
+    for kind in obs.keepers:
+        code = _KEEP_CODES.get(type(kind))
+        if code is None or code in keep:
+            return None
+        keep[code] = kind
     kinds: dict[int, ObstacleKind] = {}
     for kind in obs.avoided:
         code = _PUSH_CODES.get(type(kind))
@@ -220,14 +244,19 @@ def _push_kinds(obs: Obstacles):
             return None
         kinds[code] = kind
     f = np.asarray
+    none = _none_mask(len(obs.robot_radius_m))
+    w, fk = keep.get(0), keep.get(1)
     c, b, t = kinds.get(0), kinds.get(1), kinds.get(2)
-    return (np.array(list(kinds), np.int64),
+    return (*((f(w.box, float).reshape(1, 4), w.margin_m, f(w.mask, bool))
+              if w is not None else (_NONE_RECTS, 0.0, none)),
+            *((f(fk.boxes, float), f(fk.mask, bool)) if fk is not None else (_NONE_RECTS, none)),
+            np.array(list(kinds), np.int64),
             *((f(c.pos, float), f(c.radius, float), c.fast, c.margin_m, f(c.mask, bool))
-              if c is not None else (_NONE_F2, _NONE_F1, _NONE_B1, 0.0, _NONE_MASK)),
+              if c is not None else (_NONE_F2, _NONE_F1, _NONE_B1, 0.0, none)),
             *((f(b.rects, float), f(b.margin, float), f(b.mask, bool))
-              if b is not None else (_NONE_RECTS, _NONE_F1, _NONE_MASK)),
+              if b is not None else (_NONE_RECTS, _NONE_F1, none)),
             *((f(t.pos, float), f(t.radius, float), t.margin_m, f(t.mask, bool))
-              if t is not None else (_NONE_F3, _NONE_F1, 0.0, _NONE_MASK)))
+              if t is not None else (_NONE_F3, _NONE_F1, 0.0, none)))
 
 
 def _push_passes(p, owner, r, obs: Obstacles, extra_m: float, passes: int, lo, hi) -> bool:

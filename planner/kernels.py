@@ -643,15 +643,36 @@ def path_rest_depth(p, owner, radius, extra_m, pos, path_radius, margin_m, mask)
 
 
 
+@njit((_OUT_F2, _OUT_F2, _I1, _F1, _F2, _f8, _B2), **_JIT)
+def keep_in_limits(lo, hi, owner, radius, boxes, margin_m, mask):
+    """``planner.obstacles.Obstacles.stand_limits`` of one keep-in kind, in place: raise
+    ``lo`` and lower ``hi`` (P, 2), the lowest and highest centre robots ``owner`` (P,) of
+    radii ``radius`` (P,) may take, to inside each box ``boxes`` (Q, 4) (x_min, x_max, y_min,
+    y_max) less ``margin_m`` that ``mask`` (N, Q) says the robot keeps in."""
+    for i in range(owner.shape[0]):
+        room = radius[i] + margin_m
+        row = mask[owner[i]]
+        for q in range(boxes.shape[0]):
+            if not row[q]:
+                continue
+            lo[i, 0] = max(lo[i, 0], boxes[q, 0] + room)
+            lo[i, 1] = max(lo[i, 1], boxes[q, 2] + room)
+            hi[i, 0] = min(hi[i, 0], boxes[q, 1] - room)
+            hi[i, 1] = min(hi[i, 1], boxes[q, 3] - room)
+
+
 _CIRCLES, _BOXES, _PATHS = 0, 1, 2       # ``push_out`` kind codes (``planner.avoid``)
 
 
-@njit((_OUT_F2, _I1, _F1, _f8, _i8, _F2, _F2, _I1, _F2, _F1, _B1, _f8, _B2, _F2, _F1, _B2,
-       _F3, _F1, _f8, _B2), **_JIT)
-def push_out(p, owner, radius, extra_m, passes, lo, hi, order, c_pos, c_radius, c_fast,
-             c_margin_m, c_mask, rects, b_margin, b_mask, t_pos, t_radius, t_margin_m, t_mask):
-    """``planner.avoid.push_out``'s passes in place on points ``p`` (P, 2) of robots ``owner``
-    (P,), radii ``radius`` (P,), within ``lo``/``hi`` (P, 2), for avoided kinds in ``order``
+@njit((_OUT_F2, _I1, _F1, _f8, _i8, _F2, _f8, _B2, _F2, _B2, _I1, _F2, _F1, _B1, _f8, _B2,
+       _F2, _F1, _B2, _F3, _F1, _f8, _B2), **_JIT)
+def push_out(p, owner, radius, extra_m, passes, k_box, k_margin_m, k_mask, f_boxes, f_mask,
+             order, c_pos, c_radius, c_fast, c_margin_m, c_mask, rects, b_margin, b_mask, t_pos,
+             t_radius, t_margin_m, t_mask):
+    """``planner.avoid.push_out`` in place on points ``p`` (P, 2) of robots ``owner`` (P,),
+    radii ``radius`` (P,): the stand limits of the walls (``k_box`` (0 or 1, 4), ``k_margin_m``)
+    and the field keep-ins (``f_boxes`` (Q, 4)) as ``keep_in_limits``, then the passes,
+    ``_push_passes``'s, for avoided kinds in ``order``
     (codes ``_CIRCLES``, ``_BOXES``, ``_PATHS``, each at most once): circles (``c_*``, resting
     where not fast), boxes (``rects`` (Q, 4), ``b_margin``) and teammates' paths (``t_pos``
     (Q, K, 2), resting where the last step is under 1 mm). Each pass clamps into the limits,
@@ -659,6 +680,13 @@ def push_out(p, owner, radius, extra_m, passes, lo, hi, order, c_pos, c_radius, 
     equal depths; none if a depth is NaN), as the numpy form does. True when the last pass
     still moved something (the caller's stuck check then runs)."""
     p_n = p.shape[0]
+    lo = np.full((p_n, 2), -np.inf)
+    hi = np.full((p_n, 2), np.inf)
+    room = np.empty(p_n)
+    for i in range(p_n):
+        room[i] = radius[i] + extra_m
+    keep_in_limits(lo, hi, owner, room, k_box, k_margin_m, k_mask)
+    keep_in_limits(lo, hi, owner, room, f_boxes, 0.0, f_mask)
     moved = False
     for _ in range(passes):
         moved = False
@@ -779,24 +807,6 @@ def push_out(p, owner, radius, extra_m, passes, lo, hi, order, c_pos, c_radius, 
         if not moved:
             return False
     return moved
-
-
-@njit((_OUT_F2, _OUT_F2, _I1, _F1, _F2, _f8, _B2), **_JIT)
-def keep_in_limits(lo, hi, owner, radius, boxes, margin_m, mask):
-    """``planner.obstacles.Obstacles.stand_limits`` of one keep-in kind, in place: raise
-    ``lo`` and lower ``hi`` (P, 2), the lowest and highest centre robots ``owner`` (P,) of
-    radii ``radius`` (P,) may take, to inside each box ``boxes`` (Q, 4) (x_min, x_max, y_min,
-    y_max) less ``margin_m`` that ``mask`` (N, Q) says the robot keeps in."""
-    for i in range(owner.shape[0]):
-        room = radius[i] + margin_m
-        row = mask[owner[i]]
-        for q in range(boxes.shape[0]):
-            if not row[q]:
-                continue
-            lo[i, 0] = max(lo[i, 0], boxes[q, 0] + room)
-            lo[i, 1] = max(lo[i, 1], boxes[q, 2] + room)
-            hi[i, 0] = min(hi[i, 0], boxes[q, 1] - room)
-            hi[i, 1] = min(hi[i, 1], boxes[q, 3] - room)
 
 
 @njit((_F2, _F2, _F2, _I1), **_JIT)

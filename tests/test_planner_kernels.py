@@ -15,7 +15,15 @@ from planner.avoid import _push_kinds, _push_passes
 from planner.command import robot_commands
 from planner.config import FeedbackConfig
 from planner.jit import kernels
-from planner.obstacles import Boxes, Circles, KeepIn, ObstacleKind, Obstacles, Paths
+from planner.obstacles import (
+    Boxes,
+    Circles,
+    FieldKeepIn,
+    KeepIn,
+    ObstacleKind,
+    Obstacles,
+    Paths,
+)
 from planner.segments import Plan
 from planner.solver import RuckigSolver
 from planner.wheels import rotation_budget, wheel_rows
@@ -542,9 +550,10 @@ def test_compiled_winner_bookkeeping_equals_its_numpy_form(seed):
 @settings(derandomize=True, max_examples=80, deadline=None)
 @given(st.integers(0, 2**32 - 1), st.permutations([0, 1, 2]), st.integers(1, 3))
 def test_compiled_push_out_passes_equal_the_kind_by_kind_numpy_passes(seed, order, n_kinds):
-    """``planner.kernels.push_out`` against ``planner.avoid._push_passes`` bit for bit:
-    circles (some fast), boxes and teammates' paths (some resting) in any order, overlapping,
-    inside the walls' keep-in, points inside several, on a centre, NaN and outside the walls."""
+    """``planner.kernels.push_out`` against ``planner.avoid._push_passes`` and
+    ``Obstacles.stand_limits`` bit for bit: the walls and field keep-ins, circles (some fast),
+    boxes and teammates' paths (some resting) in any order, overlapping, points inside several,
+    on a centre, NaN and outside the walls."""
     rng = np.random.default_rng(seed)
     n, p_n = 5, 12
     radius = rng.uniform(0.08, 0.09, n)
@@ -558,6 +567,9 @@ def test_compiled_push_out_passes_equal_the_kind_by_kind_numpy_passes(seed, orde
                            0.05, rng.random((n, q)) < 0.8),
     }
     kinds = [KeepIn(np.array([-3.0, 3.0, -2.0, 2.0]), 0.1, np.ones((n, 1), bool))]
+    if seed % 2:                              # the field keep-in of the robots that keep to it
+        kinds.append(FieldKeepIn(np.array([[-2.9, 2.8, -1.9, 1.7], [-2.7, 2.9, -1.5, 1.9]]),
+                                 rng.random((n, 2)) < 0.6))
     kinds += [made[c](int(rng.integers(1, 6))) for c in order[:n_kinds]]
     obs = Obstacles(radius, tuple(kinds))
     owner = rng.integers(0, n, p_n)
@@ -571,7 +583,7 @@ def test_compiled_push_out_passes_equal_the_kind_by_kind_numpy_passes(seed, orde
     for passes in (1, 4):
         want, got = p.copy(), p.copy()
         still = _push_passes(want, owner, r, obs, 0.01, passes, lo, hi)
-        assert kernels().push_out(got, owner, r, 0.01, passes, lo, hi, *_push_kinds(obs)) == still
+        assert kernels().push_out(got, owner, r, 0.01, passes, *_push_kinds(obs)) == still
         np.testing.assert_array_equal(got, want)
 
 

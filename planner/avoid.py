@@ -26,16 +26,7 @@ from core.geometry import FieldGeometry
 from planner.config import AvoidConfig
 from planner.jit import kernels
 from planner.limits import Limits2D, solve_segments
-from planner.obstacles import (
-    DEEPER_TOL_M,
-    Boxes,
-    Circles,
-    FieldKeepIn,
-    KeepIn,
-    ObstacleKind,
-    Obstacles,
-    Paths,
-)
+from planner.obstacles import DEEPER_TOL_M, KeepIn, ObstacleKind, Obstacles
 from planner.segments import Plan, Segments, concat_plans
 from planner.solver import RuckigSolver
 
@@ -212,9 +203,6 @@ def push_out(points, owner, obs: Obstacles, extra_m: float, passes: int = 4) -> 
     return p
 
 
-# ``planner.kernels.push_out``'s kinds: the keep-ins, and the avoided kinds by their codes
-_KEEP_CODES = {KeepIn: 0, FieldKeepIn: 1}
-_PUSH_CODES = {Circles: 0, Boxes: 1, Paths: 2}        # ``planner.kernels._CIRCLES`` etc.
 _NONE_F1, _NONE_F2, _NONE_F3 = np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2, 2))
 _NONE_RECTS, _NONE_B1 = np.zeros((0, 4)), np.zeros(0, bool)
 
@@ -233,13 +221,13 @@ def _push_kinds(obs: Obstacles):
     second kind of one class or paths of fewer than two samples are in the set."""
     keep: dict[int, ObstacleKind] = {}
     for kind in obs.keepers:
-        code = _KEEP_CODES.get(type(kind))
+        code = kind.push_code
         if code is None or code in keep:
             return None
         keep[code] = kind
     kinds: dict[int, ObstacleKind] = {}
     for kind in obs.avoided:
-        code = _PUSH_CODES.get(type(kind))
+        code = kind.push_code
         if code is None or code in kinds or (code == 2 and kind.pos.shape[1] < 2):
             return None
         kinds[code] = kind

@@ -588,6 +588,18 @@ def path_hits(xy, owner, radius, pos, path_radius, margin_m, kq, mask, radius_ma
                tol_m)
 
 
+@njit(**_JIT)
+def _box_gap(rects, q, x, y):
+    """Signed distance of (x, y) to box ``rects[q]`` (x_min, x_max, y_min, y_max), negative
+    inside (``planner.obstacles.Boxes.distance``)."""
+    ex = max(rects[q, 0] - x, x - rects[q, 1])
+    ey = max(rects[q, 2] - y, y - rects[q, 3])
+    dx = max(ex, 0.0)
+    dy = max(ey, 0.0)
+    outside = math.sqrt(dx * dx + dy * dy)
+    return outside if outside > 0.0 else max(ex, ey)
+
+
 @njit((_F2, _I1, _F1, _f8, _F2, _F1, _F2, _B2, _B1), **_JIT)
 def rest_depth(p, owner, radius, extra_m, centres, need, rects, mask, resting):
     """How far points ``p`` (P, 2) of robots ``owner`` (P,), radii ``radius`` (P,), lie inside
@@ -606,12 +618,7 @@ def rest_depth(p, owner, radius, extra_m, centres, need, rects, mask, resting):
             if not (mask[owner[i], q] and resting[q]):
                 continue
             if boxes:
-                ex = max(rects[q, 0] - x, x - rects[q, 1])
-                ey = max(rects[q, 2] - y, y - rects[q, 3])
-                dx = max(ex, 0.0)
-                dy = max(ey, 0.0)
-                outside = math.sqrt(dx * dx + dy * dy)
-                d = outside if outside > 0.0 else max(ex, ey)
+                d = _box_gap(rects, q, x, y)
             else:
                 dx = x - centres[q, 0]
                 dy = y - centres[q, 1]
@@ -714,12 +721,7 @@ def push_out(p, owner, radius, extra_m, passes, k_box, k_margin_m, k_mask, f_box
                     if code == _BOXES:
                         if not b_mask[owner[i], q]:
                             continue
-                        ex = max(rects[q, 0] - x, x - rects[q, 1])
-                        ey = max(rects[q, 2] - y, y - rects[q, 3])
-                        dx = max(ex, 0.0)
-                        dy = max(ey, 0.0)
-                        outside = math.sqrt(dx * dx + dy * dy)
-                        d = outside if outside > 0.0 else max(ex, ey)
+                        d = _box_gap(rects, q, x, y)
                         need = b_margin[q]
                     elif code == _CIRCLES:
                         if not c_mask[owner[i], q] or c_fast[q]:

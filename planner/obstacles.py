@@ -34,6 +34,10 @@ class ObstacleKind:
 
     moving = False
     keeps_in = False  # the free space is inside (its distance is positive inside)
+    # this kind's code in ``planner.kernels.push_out`` (its avoided kinds or, for ``keeps_in``
+    # kinds, its keep-ins), None: the push-out takes ``rest_depth``/``exit``/``narrow`` (numpy);
+    # a subclass that changes those must set it back to None
+    push_code: int | None = None
     mask: np.ndarray
 
     @property
@@ -167,6 +171,8 @@ class Circles(_MovingPoints):
     ``radius`` (Q,) is the obstacle's size plus any rule distance; the clearance grows by
     ``growth_mps`` × t for circles at ≥ 0.3 m/s (their prediction gets less certain)."""
 
+    push_code = 0  # planner.kernels._CIRCLES
+
     pos: np.ndarray
     vel: np.ndarray
     radius: np.ndarray
@@ -237,6 +243,8 @@ class Paths(_MovingPoints):
     """Our own robots along their plans: positions ``pos`` (Q, K, 2) at the avoider's sample
     times ``t_s`` (K,); known, so no growing margin."""
 
+    push_code = 2  # planner.kernels._PATHS
+
     pos: np.ndarray
     t_s: np.ndarray
     radius: np.ndarray
@@ -295,6 +303,8 @@ class Paths(_MovingPoints):
 class Boxes(ObstacleKind):
     """Keep-out boxes (Q, 4) (x_min, x_max, y_min, y_max) with extra clearance ``margin`` (Q,):
     defense areas and goals."""
+
+    push_code = 1  # planner.kernels._BOXES
 
     rects: np.ndarray
     margin: np.ndarray
@@ -397,6 +407,8 @@ class KeepIn(ObstacleKind):
     """The area inside the boundary walls, ``box`` (x_min, x_max, y_min, y_max), with
     ``margin_m``: its distance is positive inside (one obstacle everyone avoids)."""
 
+    push_code = 0  # the walls
+
     box: np.ndarray
     margin_m: float
     mask: np.ndarray
@@ -438,6 +450,8 @@ class FieldKeepIn(ObstacleKind):
     body must stay inside its box (no extra margin). ``planner.motion.build_obstacles`` grows
     the field lines by each robot's radius plus the allowed overhang, so the box bounds where
     the robot's centre may go (docs/planner.md, "Keeping to the field")."""
+
+    push_code = 1  # the field keep-ins
 
     boxes: np.ndarray
     mask: np.ndarray

@@ -15,15 +15,7 @@ from planner.avoid import _push_kinds, _push_passes
 from planner.command import robot_commands
 from planner.config import FeedbackConfig
 from planner.jit import kernels
-from planner.obstacles import (
-    Boxes,
-    Circles,
-    FieldKeepIn,
-    KeepIn,
-    ObstacleKind,
-    Obstacles,
-    Paths,
-)
+from planner.obstacles import Boxes, Circles, FieldKeepIn, KeepIn, ObstacleKind, Obstacles, Paths
 from planner.segments import Plan
 from planner.solver import RuckigSolver
 from planner.wheels import rotation_budget, wheel_rows

@@ -25,7 +25,15 @@ from core.geometry import FieldGeometry
 from planner.config import AvoidConfig
 from planner.jit import kernels
 from planner.limits import Limits2D, solve_segments
-from planner.obstacles import DEEPER_TOL_M, KeepIn, ObstacleKind, Obstacles
+from planner.obstacles import (
+    DEEPER_TOL_M,
+    Boxes,
+    Capsules,
+    FieldKeepIn,
+    KeepIn,
+    ObstacleKind,
+    Obstacles,
+)
 from planner.segments import Plan, Segments, concat_plans
 from planner.solver import RuckigSolver
 
@@ -233,10 +241,32 @@ def escape_points(points, owner, obs: Obstacles, extra_m: float, dirs: int = 8,
                   reach_m: float = 2.5) -> np.ndarray:
     """For each point (V, 2), the nearest point clear of every obstacle (circles at their current
     place) along each of ``dirs`` directions, up to ``reach_m`` (NaN where none): ways out when
-    a robot starts inside something. Distances grow geometrically from 5 cm (×1.25)."""
+    a robot starts inside something. Distances grow geometrically from 5 cm (×1.25).
+
+    One compiled call marches each ray outward and stops at its first free point
+    (``planner.kernels.escape_rays``); obstacles of a kind it does not know send the search
+    to the numpy form (``_escape_points_numpy``, every point against every obstacle), which
+    gives the same points."""
+    unit, dist = _rays(dirs, reach_m)
+    shapes = _ray_shapes(obs)
+    if shapes is None:
+        return _escape_points_numpy(points, owner, obs, extra_m, unit, dist)
+    f = np.asarray
+    return kernels().escape_rays(f(points, float), f(owner, np.int64),
+                                 f(obs.robot_radius_m, float), unit, dist, float(extra_m),
+                                 *shapes)
+
+
+def _rays(dirs: int, reach_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """The escape search's directions (D, 2) and distances (S,) along them."""
     ang = np.linspace(0.0, 2 * np.pi, dirs, endpoint=False)
-    unit = np.stack([np.cos(ang), np.sin(ang)], axis=-1)                      # (D, 2)
+    unit = np.stack([np.cos(ang), np.sin(ang)], axis=-1)
     dist = 0.05 * 1.25 ** np.arange(int(np.log(reach_m / 0.05) / np.log(1.25)) + 1)
+    return unit, dist
+
+
+def _escape_points_numpy(points, owner, obs: Obstacles, extra_m: float, unit, dist):
+    """``escape_points`` by ``clearance`` of all rays' points at once."""
     cand = points[:, None, None, :] + dist[None, None, :, None] * unit[None, :, None, :]
     v, d, s = cand.shape[:3]
     gap = clearance(cand.reshape(-1, 2), np.repeat(owner, d * s), obs).reshape(v, d, s)
@@ -245,6 +275,44 @@ def escape_points(points, owner, obs: Obstacles, extra_m: float, dirs: int = 8,
     found = np.take_along_axis(ok, first[..., None], axis=2)[..., 0]
     best = np.take_along_axis(cand, first[..., None, None].repeat(2, -1), axis=2)[..., 0, :]
     return np.where(found[..., None], best, np.nan)
+
+
+_POINT, _SEGMENT, _OUT_BOX, _IN_BOX = range(4)  # obstacle shapes of ``kernels.escape_rays``
+
+
+def _ray_shapes(obs: Obstacles):
+    """Every obstacle of ``obs`` where it is now, as ``kernels.escape_rays`` takes them: shape
+    codes (Q,), geometry (Q, 4), clearance beyond the robot radius (Q,) and who avoids which
+    (N, Q); None if a kind is not one of the shapes (a moving kind is a moving point: its
+    centre and need at t = 0 from its ``track``)."""
+    shape, geom, need, mask = [], [], [], []
+    for kind in obs.kinds:
+        q_n = kind.count
+        if not q_n:
+            continue
+        if kind.moving:
+            c, nd, _ = kind.track(_NOW)
+            g = np.column_stack([c[:, 0, 0], c[:, 1, 0], c[:, 0, 0], c[:, 1, 0]])
+            code, nq = _POINT, nd[:, 0]
+        elif isinstance(kind, Boxes):
+            code, g, nq = _OUT_BOX, kind.rects, kind.margin
+        elif isinstance(kind, Capsules):
+            code, g, nq = _SEGMENT, kind.caps[:, :4], kind.margin_m + kind.caps[:, 4]
+        elif isinstance(kind, KeepIn):
+            code, g, nq = _IN_BOX, np.reshape(kind.box, (1, 4)), np.full(1, kind.margin_m)
+        elif isinstance(kind, FieldKeepIn):
+            code, g, nq = _IN_BOX, kind.boxes, np.zeros(q_n)
+        else:
+            return None
+        shape.append(np.full(q_n, code, np.int64))
+        geom.append(np.asarray(g, float).reshape(q_n, 4))
+        need.append(np.broadcast_to(np.asarray(nq, float), (q_n,)))
+        mask.append(np.asarray(kind.mask, bool))
+    if not shape:
+        return (np.zeros(0, np.int64), np.zeros((0, 4)), np.zeros(0),
+                np.zeros((len(obs.robot_radius_m), 0), bool))
+    return (np.concatenate(shape), np.concatenate(geom), np.concatenate(need),
+            np.concatenate(mask, axis=1))
 
 
 @dataclass(frozen=True)

@@ -1144,3 +1144,56 @@ def candidates(idx, kept, cos, sin, length_factor, switch_frac, start, length, m
             hi = keep_box[2 * q + 1] - lim
             point[k, q] = _np_min(_np_max(point[k, q], lo), hi)
     return ints, floats
+
+
+@njit((_F2, _I1, _F1, _F2, _F1, _f8, _I1, _F2, _F1, _B2), **_JIT)
+def escape_rays(points, owner, radius, unit, dist, extra_m, shape, geom, need, mask):
+    """``planner.avoid.escape_points`` marched ray by ray: for each point (V, 2) of robot
+    ``owner`` (V,) and each direction ``unit`` (D, 2), the first of the points at ``dist`` (S,)
+    along it whose gap (distance − robot radius − ``need``) to every obstacle the robot avoids
+    (``mask`` (N, Q)) is at least ``extra_m``, NaN where none is (V, D, 2). Obstacle q is a
+    point (``shape`` 0, ``geom`` x, y), a segment (1: x0, y0, x1, y1), a keep-out box (2: x_min,
+    x_max, y_min, y_max) or a keep-in box (3, distance positive inside); a ray stops at its
+    first free point and a point at its first obstacle too close, the numpy form's arithmetic
+    otherwise."""
+    v_n, d_n, s_n, q_n = points.shape[0], unit.shape[0], dist.shape[0], shape.shape[0]
+    out = np.full((v_n, d_n, 2), np.nan)
+    for v in range(v_n):
+        i = owner[v]
+        r = radius[i]
+        for d in range(d_n):
+            for s in range(s_n):
+                x = points[v, 0] + dist[s] * unit[d, 0]
+                y = points[v, 1] + dist[s] * unit[d, 1]
+                free = True
+                for q in range(q_n):
+                    if not mask[i, q]:
+                        continue
+                    g = geom[q]
+                    k = shape[q]
+                    if k == 0:
+                        dx, dy = x - g[0], y - g[1]
+                        dq = math.sqrt(dx * dx + dy * dy)
+                    elif k == 1:
+                        ex, ey = g[2] - g[0], g[3] - g[1]
+                        den = max(ex * ex + ey * ey, 1e-12)
+                        f = ((x - g[0]) * ex + (y - g[1]) * ey) / den
+                        f = min(max(f, 0.0), 1.0)
+                        dx, dy = x - (g[0] + f * ex), y - (g[1] + f * ey)
+                        dq = math.sqrt(dx * dx + dy * dy)
+                    elif k == 2:
+                        bx = max(g[0] - x, x - g[1])
+                        by = max(g[2] - y, y - g[3])
+                        ox, oy = max(bx, 0.0), max(by, 0.0)
+                        outside = math.sqrt(ox * ox + oy * oy)
+                        dq = outside if outside > 0.0 else max(bx, by)
+                    else:
+                        dq = min(min(x - g[0], g[1] - x), min(y - g[2], g[3] - y))
+                    if not (dq - r - need[q] >= extra_m):
+                        free = False
+                        break
+                if free:
+                    out[v, d, 0] = x
+                    out[v, d, 1] = y
+                    break
+    return out

@@ -292,8 +292,7 @@ def _ray_shapes(obs: Obstacles):
             continue
         if kind.moving:
             c, nd, _ = kind.track(_NOW)
-            g = np.column_stack([c[:, 0, 0], c[:, 1, 0], c[:, 0, 0], c[:, 1, 0]])
-            code, nq = _POINT, nd[:, 0]
+            code, g, nq = _POINT, np.concatenate([c[:, :, 0], c[:, :, 0]], axis=1), nd[:, 0]
         elif isinstance(kind, Boxes):
             code, g, nq = _OUT_BOX, kind.rects, kind.margin
         elif isinstance(kind, Capsules):
@@ -305,14 +304,14 @@ def _ray_shapes(obs: Obstacles):
         else:
             return None
         shape.append(np.full(q_n, code, np.int64))
-        geom.append(np.asarray(g, float).reshape(q_n, 4))
-        need.append(np.broadcast_to(np.asarray(nq, float), (q_n,)))
-        mask.append(np.asarray(kind.mask, bool))
+        geom.append(g)
+        need.append(nq)
+        mask.append(kind.mask)
     if not shape:
         return (np.zeros(0, np.int64), np.zeros((0, 4)), np.zeros(0),
                 np.zeros((len(obs.robot_radius_m), 0), bool))
-    return (np.concatenate(shape), np.concatenate(geom), np.concatenate(need),
-            np.concatenate(mask, axis=1))
+    return (np.concatenate(shape), np.concatenate(geom, dtype=float),
+            np.concatenate(need, dtype=float), np.concatenate(mask, axis=1, dtype=bool))
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,14 @@ from control.config import RobotConfig
 from core.clock import NS_PER_S
 from core.geometry import field
 from core.msgs import RefCommand
-from planner.avoid import clearance, first_collision, push_out
+from planner.avoid import (
+    _escape_points_numpy,
+    _rays,
+    clearance,
+    escape_points,
+    first_collision,
+    push_out,
+)
 from planner.config import PlannerConfig
 from planner.motion import Goals, MotionPlanner, build_obstacles
 from planner.obstacles import Boxes, Capsules, Circles, Paths
@@ -148,6 +155,41 @@ def test_collision_check_tells_which_plans_start_inside_an_obstacle(seed):
     expected = clearance(pos[:, 0], owner, obs) < 0.0
     assert np.array_equal(inside, expected)
     assert inside.any() and not inside.all()
+
+
+@pytest.mark.parametrize("seed", range(9))
+def test_escape_points_compiled_march_matches_the_numpy_form(seed):
+    """The compiled ray march gives, to the last bit, the numpy form's escape points (the
+    nearest free rung on each ray, NaN where none) over every obstacle kind: circles, boxes,
+    the placement capsule, the walls, the field keep-in and our robots' paths; each point it
+    gives is free by ``clearance``."""
+    rng = np.random.default_rng(300 + seed)
+    command = (RefCommand.STOP, RefCommand.FORCE_START, RefCommand.BALL_PLACEMENT_YELLOW)[seed % 3]
+    n = 4
+    own = np.column_stack([rng.uniform(-4.5, 4.5, (n, 2)), np.zeros(n)])
+    rules = _rules(n, command, keeper=0, placement_target=(1.0, 1.0), ball_xy=(0.0, 0.0),
+                   avoid_ball=rng.random(n) < 0.5)
+    opp = rng.uniform(-4, 4, (6, 2))
+    obs = build_obstacles(CFG, GEO, -1, rules, own, rng.uniform(-1, 1, (n, 3)),
+                          np.ones(n, bool), opp, rng.uniform(-1, 1, (6, 2)), ball_xy=(0.2, -0.3),
+                          ball_vel=(0.5, 0.0), on_field=np.arange(n) != 1)
+    t = np.arange(0.0, 2.0, 0.05)
+    if seed % 2:
+        obs = _with_team(rng, obs, t, n)
+    # starts inside opponents, at the ball, the placement corridor, defense areas, off the field
+    near = np.concatenate([opp, [[0.2, -0.3], [0.6, 0.35], [-GEO.half_length_m + 0.3, 0.0],
+                                 [GEO.half_length_m + 0.25, 1.0]]])
+    points = np.concatenate([near + rng.normal(0.0, 0.08, near.shape),
+                             rng.uniform(-5.0, 5.0, (6, 2))])
+    owner = rng.integers(0, n, len(points))
+    for dirs, reach_m in ((8, 2.5), (5, 0.4)):
+        got = escape_points(points, owner, obs, 0.05, dirs, reach_m)
+        want = _escape_points_numpy(points, owner, obs, 0.05, *_rays(dirs, reach_m))
+        assert np.array_equal(got, want, equal_nan=True)
+        found = np.isfinite(got[..., 0])
+        gap = clearance(got[found], np.broadcast_to(owner[:, None], found.shape)[found], obs)
+        assert np.all(gap >= 0.05)
+    assert found.any() and not found.all()                # a short reach leaves some rays
 
 
 def test_goals_inside_obstacles_are_moved_out_to_the_nearest_free_place():

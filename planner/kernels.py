@@ -30,6 +30,7 @@ _F1, _F2, _F3, _F4 = (_array(types.float64, d) for d in (1, 2, 3, 4))
 _I1 = _array(types.int64, 1)
 _B1, _B2 = _array(types.boolean, 1), _array(types.boolean, 2)
 _OUT_I1, _OUT_B1 = _array(types.int64, 1, False), _array(types.boolean, 1, False)
+_OUT_F1, _OUT_F2, _OUT_F3 = (_array(types.float64, d, False) for d in (1, 2, 3))
 _f8, _i8, _b1 = types.float64, types.int64, types.boolean
 
 
@@ -641,8 +642,6 @@ def path_rest_depth(p, owner, radius, extra_m, pos, path_radius, margin_m, mask)
                       resting)
 
 
-_OUT_F2 = _array(types.float64, 2, False)
-
 
 @njit((_OUT_F2, _OUT_F2, _I1, _F1, _F2, _f8, _B2), **_JIT)
 def keep_in_limits(lo, hi, owner, radius, boxes, margin_m, mask):
@@ -745,27 +744,20 @@ def _wrap(a):
     return math.pi - (math.pi - a) % (2.0 * math.pi)
 
 
-@njit((_F2, _F2, _F2, _F1, _F1, _I1, _f8, _f8), **_JIT)
-def theta_rows(p0, v0, a0, goal_theta, omega_max, rows, alpha, jerk):
-    """The Ruckig inputs (8, M, 1) of the rotations of robots ``rows`` (M,)
-    (``planner.motion.MotionPlanner._theta_plans``): start heading, rate and angular
-    acceleration of the start states (N, 3), the goal heading the short way round from the
-    start (``planner.limits.unwrap_target``), rate limit ``omega_max`` (N,), ±``alpha``,
-    ``jerk``."""
-    m = rows.shape[0]
-    out = np.empty((8, m, 1))
-    for k in range(m):
-        i = rows[k]
-        th0 = p0[i, 2]
-        out[0, k, 0] = th0
-        out[1, k, 0] = v0[i, 2]
-        out[2, k, 0] = a0[i, 2]
-        out[3, k, 0] = th0 + _wrap(goal_theta[i] - th0)
-        out[4, k, 0] = omega_max[i]
-        out[5, k, 0] = alpha
-        out[6, k, 0] = -alpha
-        out[7, k, 0] = jerk
-    return out
+@njit(_f8(_F2, _F2, _F1, _i8, _f8, _f8, _f8, _f8), **_JIT)
+def _budget(row_xy, row_w, limit, i, speed, headroom_frac, cap, floor):
+    """``rotation_budget`` of robot ``i`` at speed ``speed``."""
+    room = (1.0 - headroom_frac) * limit[i]
+    w = np.inf
+    for j in range(row_xy.shape[1]):
+        x = (room - row_xy[i, j] * speed) / row_w[i, j]
+        if math.isnan(x) or x < w:
+            w = x
+        if math.isnan(w):
+            break
+    if not math.isnan(w):
+        w = min(max(w, floor), cap)
+    return w
 
 
 @njit((_F2, _F2, _F1, _F1, _f8, _f8, _f8), **_JIT)
@@ -773,21 +765,77 @@ def rotation_budget(row_xy, row_w, limit, speed, headroom_frac, cap, floor):
     """``planner.wheels.rotation_budget`` for N robots: per robot the least over its wheels
     (rows ``row_xy``, ``row_w`` (N, n), limits (N,)) of ((1 − h)·limit − ‖J_xy‖·|v|) / |J_ω|
     at speeds ``speed`` (N,), clipped to [``floor``, ``cap``] (NaN propagates, as in numpy)."""
-    n, k = row_xy.shape
+    n = row_xy.shape[0]
     out = np.empty(n)
     for i in range(n):
-        room = (1.0 - headroom_frac) * limit[i]
-        w = np.inf
-        for j in range(k):
-            x = (room - row_xy[i, j] * speed[i]) / row_w[i, j]
-            if math.isnan(x) or x < w:
-                w = x
-            if math.isnan(w):
-                break
-        if not math.isnan(w):
-            w = min(max(w, floor), cap)
-        out[i] = w
+        out[i] = _budget(row_xy, row_w, limit, i, speed[i], headroom_frac, cap, floor)
     return out
+
+
+@njit(_i8(_F1, _F1, _F2, _F2, _F1, _f8, _f8, _f8, _B1, _F1, _OUT_F1, _F2, _F2, _F2, _F2, _B1,
+          _F1, _f8, _f8, _OUT_I1, _OUT_F3, _OUT_F1), **_JIT)
+def rotation_rows(peak, speed, row_xy, row_w, limit, headroom_frac, cap, floor, held,
+                  goal_theta, last_theta, p0, v0, a0, ref_pos, brake, duration, alpha, jerk,
+                  rows, inputs, mins):
+    """The rotation step of ``planner.motion.MotionPlanner.tick`` for N robots, the number M
+    of rotations to solve returned. A robot keeps last tick's rotation when it keeps its
+    translation (``held``), its goal heading equals ``last_theta``'s, its start heading
+    ``p0`` is the reference's ``ref_pos`` (within 1e-9) and it does not ``brake``; the
+    others' indices go to ``rows[:M]``, their Ruckig inputs to ``inputs[:, :M]`` (8, ·, 1):
+    start heading, rate and angular acceleration, the goal heading the short way round
+    (``planner.limits.unwrap_target``), the rate limit (``rotation_budget`` at the lesser of
+    the translation's ``peak`` and ``speed``), ±``alpha``, ``jerk``; and their least
+    durations to ``mins[:M]`` (the translation's ``duration``, 0 when braking).
+    ``last_theta`` becomes ``goal_theta``."""
+    m = 0
+    for i in range(peak.shape[0]):
+        goal = goal_theta[i]
+        keep = (held[i] and goal == last_theta[i] and abs(p0[i, 2] - ref_pos[i, 2]) < 1e-9
+                and not brake[i])
+        last_theta[i] = goal
+        if keep:
+            continue
+        rows[m] = i
+        th0 = p0[i, 2]
+        inputs[0, m, 0] = th0
+        inputs[1, m, 0] = v0[i, 2]
+        inputs[2, m, 0] = a0[i, 2]
+        inputs[3, m, 0] = th0 + _wrap(goal - th0)
+        inputs[4, m, 0] = _budget(row_xy, row_w, limit, i, _np_min(peak[i], speed[i]),
+                                  headroom_frac, cap, floor)
+        inputs[5, m, 0] = alpha
+        inputs[6, m, 0] = -alpha
+        inputs[7, m, 0] = jerk
+        mins[m] = 0.0 if brake[i] else duration[i]
+        m += 1
+    return m
+
+
+#: ``tick_modes``' flag bits
+ALL_VISIBLE, FINITE, ANY_PATH, ANY_BRAKE, ALL_POSE = 1, 2, 4, 8, 16
+
+
+@njit(_i8(_F2, _F2, _B1, _I1, _i8, _i8, _i8), **_JIT)
+def tick_modes(pose, vel, visible, mode, pose_mode, path_mode, brake_mode):
+    """The start of ``planner.motion.MotionPlanner.tick`` for N robots as flag bits: every
+    robot ``visible`` (``ALL_VISIBLE``), the poses and velocities (N, 3) of the visible ones
+    all finite (``FINITE``), and whether any robot's ``mode`` is ``path_mode`` (``ANY_PATH``)
+    or ``brake_mode`` (``ANY_BRAKE``), or all are ``pose_mode`` (``ALL_POSE``)."""
+    all_visible = finite = all_pose = True
+    any_path = any_brake = False
+    for i in range(mode.shape[0]):
+        if visible[i]:
+            for q in range(3):
+                if not (math.isfinite(pose[i, q]) and math.isfinite(vel[i, q])):
+                    finite = False
+        else:
+            all_visible = False
+        k = mode[i]
+        any_path |= k == path_mode
+        any_brake |= k == brake_mode
+        all_pose &= k == pose_mode
+    return (ALL_VISIBLE * all_visible + FINITE * finite + ANY_PATH * any_path
+            + ANY_BRAKE * any_brake + ALL_POSE * all_pose)
 
 
 @njit((_B1, _B1, _B1, _B1, _F1, _F1, _B1, _B1, _F2, _F2, _i8, _i8), **_JIT)
@@ -1026,6 +1074,78 @@ def robot_commands(ref_pos, ref_vel, ref_acc, pred, lead_s, kp_pos, kp_theta, ma
 
 #: The score of a colliding plan in ``choose`` starts above any free plan's duration (s)
 _BIG = 1e9
+
+
+_ROWS = types.Tuple((types.int64[::1], _i8, _i8, _i8))
+
+
+@njit(_ROWS(_B1, _B1, _B1, _OUT_B1), **_JIT)
+def avoid_rows(need, active, held, kept):
+    """``planner.avoid.Avoider.plan``'s robot sets at its start (N robots; ascending, as
+    ``nonzero``): the ``held`` ones (``out[:a]``), the others, planned afresh
+    (``out[a:a + b]``, a + b = N), and those whose search goes on (``need`` and ``active``,
+    not held: ``out[N:N + c]``), returned with a, b, c; ``kept`` &= ``need`` & ``active``."""
+    n = need.shape[0]
+    out = np.empty(2 * n, np.int64)
+    a = c = 0
+    for i in range(n):
+        if held[i]:
+            out[a] = i
+            a += 1
+    b = a
+    for i in range(n):
+        if not held[i]:
+            out[b] = i
+            b += 1
+        if need[i] and active[i] and not held[i]:
+            out[n + c] = i
+            c += 1
+        kept[i] = kept[i] and need[i] and active[i]
+    return out, a, b - a, c
+
+
+@njit(_ROWS(_I1, _F1, _B1, _B1, _f8, _OUT_B1), **_JIT)
+def avoid_hits(held_rows, t_hit, active, need, urgent_s, held):
+    """``planner.avoid.Avoider.plan``'s robot sets after its first check (N robots,
+    ascending): the ``held_rows`` whose kept plan collides (finite ``t_hit``, ``out[:a]``;
+    they are no longer ``held``), the robots still held (``out[N:N + b]``) and those that get
+    candidates now (``out[2N:2N + c]``: ``active``, colliding within ``urgent_s`` and not yet
+    searching (``need``), or just no longer held), returned with a, b, c."""
+    n = t_hit.shape[0]
+    out = np.empty(3 * n, np.int64)
+    a = 0
+    for k in range(held_rows.shape[0]):
+        i = held_rows[k]
+        if math.isfinite(t_hit[i]):
+            held[i] = False
+            out[a] = i
+            a += 1
+    b = c = 0
+    for i in range(n):
+        if held[i]:
+            out[n + b] = i
+            b += 1
+        bad = False
+        for k in range(a):
+            bad |= out[k] == i
+        if (active[i] and t_hit[i] <= urgent_s and not need[i]) or bad:
+            out[2 * n + c] = i
+            c += 1
+    return out, a, b, c
+
+
+@njit(_OUT_B1(_B1, _F1, _I1, _B1), **_JIT)
+def avoid_need(active, t_hit, held_rows, need):
+    """Which robots (N,) search on next tick (``planner.avoid.Avoider.plan``'s end): the
+    ``active`` ones whose plan collides (finite ``t_hit``), but the ``held_rows`` keep their
+    ``need``."""
+    n = t_hit.shape[0]
+    out = np.empty(n, np.bool_)
+    for i in range(n):
+        out[i] = active[i] and math.isfinite(t_hit[i])
+    for k in range(held_rows.shape[0]):
+        out[held_rows[k]] = need[held_rows[k]]
+    return out
 
 
 @njit((_I1, _i8, _F1, _F1, _I1, _I1, _F1, _f8, _i8), **_JIT)

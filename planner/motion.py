@@ -38,7 +38,7 @@ from planner.predict import LatencyPredictor
 from planner.rules import RobotRules
 from planner.segments import Plan, Segments, concat_plans
 from planner.solver import RuckigSolver
-from planner.wheels import rotation_budget, translation_cap
+from planner.wheels import translation_cap, wheel_rows
 
 
 class Mode(IntEnum):
@@ -206,19 +206,28 @@ class MotionPlanner:
         self._accel = np.full(n_robots, lim.max_accel_mps2)
         self._brake = np.full(n_robots, lim.max_brake_mps2)
         self._jerk = np.full(n_robots, lim.max_jerk_mps3)
+        # the tick's translation limits: its speed limits written in each tick
+        self._limits = Limits2D(self.speed_max_mps, self._accel, self._brake, self._jerk)
         self.radius_m = np.array([r.radius_m for r in self.robots])
         self._no_obstacles = no_obstacles(self.radius_m, cfg.avoid)
         self._all = np.arange(n_robots)
         self._no_samples = np.zeros((n_robots, 2, 2))
         self._all_valid = np.ones(n_robots, bool)
-        self._no_zero = np.zeros(n_robots, bool)
+        self._no_zero = np.zeros(n_robots, bool)      # read only: no robot braking or zeroed
+        self._no_rows = np.zeros(0, np.int64)
+        self._all_brake = np.full(n_robots, _BRAKE)
         self._ticks = 0
         self._last_goal: np.ndarray | None = None
         self._last_speed = np.zeros(n_robots)
         self._last_avoid = np.zeros(n_robots, bool)
         self._last_planned = np.zeros(n_robots, bool)
         self._last_free = np.zeros(n_robots, bool)
-        self._last_theta = np.full(n_robots, np.nan)
+        self._last_theta = np.full(n_robots, np.nan)   # written by ``rotation_rows``
+        # the rotation step's buffers (``planner.kernels.rotation_rows``)
+        self._wheel_rows = wheel_rows(self.wheels)
+        self._theta_rows = np.zeros(n_robots, np.int64)
+        self._theta_inputs = np.zeros((8, n_robots, 1))
+        self._theta_mins = np.zeros(n_robots)
 
     @property
     def command_latency_s(self) -> float:
@@ -290,19 +299,23 @@ class MotionPlanner:
         if pose.shape != (n, 3) or vel.shape != (n, 3):
             raise ValueError(f"tick: pose and vel must be ({n}, 3), got {pose.shape}, "
                              f"{vel.shape}")
-        all_visible = bool(visible.all())
-        if all_visible:
-            finite = np.isfinite(pose).all() and np.isfinite(vel).all()
-        else:
-            finite = np.isfinite(pose[visible]).all() and np.isfinite(vel[visible]).all()
+        if visible.shape != (n,):
+            visible = np.broadcast_to(visible, (n,))
+        mode = np.asarray(goals.mode, int)
+        if rules.halt:
+            mode = self._all_brake
+        elif mode.shape != (n,):
+            mode = np.broadcast_to(mode, (n,))
+        # visibility, finiteness and the modes present: one compiled pass
+        k = kernels()
+        flags = k.tick_modes(pose, vel, visible, mode, _POSE, _PATH, _BRAKE)
+        if not flags & k.FINITE:
+            raise ValueError("tick: pose and vel of visible robots must be finite")
+        all_visible = bool(flags & k.ALL_VISIBLE)
+        if not all_visible:
             pose = np.where(visible[:, None], pose, 0.0)
             vel = np.where(visible[:, None], vel, 0.0)
-        if not finite:
-            raise ValueError("tick: pose and vel of visible robots must be finite")
-        mode = np.asarray(goals.mode, int)
         target = np.asarray(goals.pose, dtype=float)
-        if rules.halt:
-            mode = np.full(n, _BRAKE)
         hold_s = cfg.tick_s
         t_eff = int(t_now_ns + self._radio_ns)
         t_state = int(t_state_ns - self._vision_ns)
@@ -316,20 +329,23 @@ class MotionPlanner:
 
         # path references: approach the start first, then run the reference
         following = np.zeros(n, bool)
-        path = (mode == _PATH).nonzero()[0]
+        path = (mode == _PATH).nonzero()[0] if flags & k.ANY_PATH else self._no_rows
         follow_ref = (self._path_references(path, goals, target, following, p0, v0, pred,
                                             t_eff) if len(path) else None)
         drive = mode == _POSE
         if len(path):
             drive |= (mode == _PATH) & ~following
-        brake = mode == _BRAKE
-        any_brake = bool(brake.any())
+        any_brake = bool(flags & k.ANY_BRAKE)
+        brake = mode == _BRAKE if any_brake else self._no_zero
+        planned = drive & ~brake if any_brake else drive
+        all_drive = bool(drive.all()) if len(path) else bool(flags & k.ALL_POSE)
 
         # limits: rule speed, goal speed, wheel budget, braking
         speed = np.minimum(self.speed_max_mps, rules.plan_speed_mps)
         if goals.max_speed_mps is not None:
             speed = np.minimum(speed, np.asarray(goals.max_speed_mps, float))
-        lim2d = Limits2D(speed, self._accel, self._brake, self._jerk)
+        lim2d = self._limits                     # read within this tick only
+        lim2d.columns[0, :, 0] = speed
         goal_xy = target[:, :2].copy()
         if obstacles is None:
             obstacles = self._no_obstacles
@@ -337,13 +353,14 @@ class MotionPlanner:
             if obstacles.team:
                 obstacles = obstacles.with_team_paths(
                     self._team_paths(t_eff, pred, pred_vel),
-                    self.avoider.t_s[:self.avoider.k_moving], visible, cfg.avoid.margin_m)
+                    self.avoider.t_s[:self.avoider.k_moving], None if all_visible else visible,
+                    cfg.avoid.margin_m)
             moved = push_out(goal_xy, self._all, obstacles, extra_m=0.01)
-            goal_xy = moved if drive.all() else np.where(drive[:, None], moved, goal_xy)
+            goal_xy = moved if all_drive else np.where(drive[:, None], moved, goal_xy)
         avoid = drive if all_visible else drive & visible
         if goals.avoid is not None:
             avoid = avoid & np.asarray(goals.avoid, bool)
-        reuse = self._reusable(keep, drive & ~brake, goal_xy, speed, avoid)
+        reuse = self._reusable(keep, planned, goal_xy, speed, avoid)
         kept, since_s = None, 0.0
         if reuse is not None:
             kept, since_s = self._ref.xy, (t_eff - self._ref.t0_ns) / NS_PER_S
@@ -352,34 +369,30 @@ class MotionPlanner:
         self._ticks += 1
         self._last_goal, self._last_speed, self._last_avoid = goal_xy, speed, avoid
         self._last_free = res.t_hit_s == np.inf
-        self._last_planned = drive & ~brake
+        self._last_planned = planned
         xy = res.plan
         self._samples = (t_eff, res.positions)
         if any_brake:
             xy = self._brake_plans(xy, brake, p0, v0, a0, rules)
 
-        # rotation: short way round, spread over the drive, within the wheel budget
-        peak = np.minimum(xy.peak_speed(), speed)
-        omega_max = rotation_budget(self.wheels, peak, lim.wheel_headroom_frac,
-                                    lim.max_omega_radps, lim.min_omega_radps)
-        # a robot keeping its translation, goal heading and unwrapped heading keeps its
-        # rotation (same problem; the wheel budget is unchanged as a kept plan keeps its peak
-        # speed); the others' rotations are solved
-        keep_th = res.held & (target[:, 2] == self._last_theta) & (np.abs(p0[:, 2] - rp[:, 2])
-                                                                    < 1e-9)
-        if any_brake:
-            keep_th &= ~brake
-        if keep_th.all():
+        # rotation: short way round, spread over the drive, within the wheel budget; a robot
+        # keeping its translation, goal heading and unwrapped heading keeps its rotation (same
+        # problem; the wheel budget is unchanged as a kept plan keeps its peak speed); the
+        # others' rotations are solved (their inputs in one compiled call)
+        rows, inputs, mins = self._theta_rows, self._theta_inputs, self._theta_mins
+        m = kernels().rotation_rows(
+            xy.peak_speed(), speed, *self._wheel_rows, lim.wheel_headroom_frac,
+            lim.max_omega_radps, lim.min_omega_radps, res.held, target[:, 2], self._last_theta,
+            p0, v0, a0, rp, brake, xy.duration, lim.max_alpha_radps2,
+            lim.max_angular_jerk_radps3, rows, inputs, mins)
+        if m == 0:
             theta = self._ref.theta.shifted((t_eff - self._ref.t0_ns) / NS_PER_S)
-        elif not keep_th.any():
-            theta = self._theta_plans(self._all, p0, v0, a0, target[:, 2], omega_max,
-                                      xy.duration, brake, any_brake)
         else:
-            solve = (~keep_th).nonzero()[0]
-            fresh = self._theta_plans(solve, p0, v0, a0, target[:, 2], omega_max, xy.duration,
-                                      brake, any_brake and bool(brake[solve].any()))
-            theta = self._ref.theta.replaced(solve, fresh, (t_eff - self._ref.t0_ns) / NS_PER_S)
-        self._last_theta = target[:, 2].copy()
+            solve = rows[:m]
+            fresh = self._theta_plans(solve, inputs[:, :m], mins[:m],
+                                      any_brake and bool(brake[solve].any()), brake)
+            theta = (fresh if m == n else
+                     self._ref.theta.replaced(solve, fresh, (t_eff - self._ref.t0_ns) / NS_PER_S))
 
         pose_s, vel_s, acc_s = kernels().sample_pose(xy.seg.coef, theta.coef,
                                                      self._t_samples)             # (N, 3, 3)
@@ -499,19 +512,14 @@ class MotionPlanner:
         pick[idx] = self.n + np.arange(len(idx))
         return concat_plans([xy, Plan.direct(seg)]).take(pick)
 
-    def _theta_plans(self, rows, p0, v0, a0, goal_theta, omega_max, min_duration, brake,
-                     any_brake: bool) -> Segments:
-        """Rotation plans of robots ``rows`` (1 DoF): short way to the goal heading, or a stop
-        when braking (the Ruckig inputs in one compiled call, ``planner.kernels.theta_rows``)."""
-        lim = self.cfg.limits
-        inputs = kernels().theta_rows(p0, v0, a0, goal_theta, omega_max, rows,
-                                      lim.max_alpha_radps2, lim.max_angular_jerk_radps3)
-        mins = min_duration[rows]
+    def _theta_plans(self, rows, inputs, mins, any_brake: bool, brake) -> Segments:
+        """Rotation plans (1 DoF) of robots ``rows`` from their Ruckig inputs (8, M, 1) and
+        least durations ``mins`` (M,) (``planner.kernels.rotation_rows``): short way to the
+        goal heading, or, for the robots ``brake`` (N,) marks when ``any_brake``, a stop."""
+        seg = self._theta_solver.solve_rows(inputs, mins)
         if not any_brake:
-            return self._theta_solver.solve_rows(inputs, mins)
-        brake = brake[rows]
-        seg = self._theta_solver.solve_rows(inputs, np.where(brake, 0.0, mins))
-        idx = np.flatnonzero(brake)
+            return seg
+        idx = np.flatnonzero(brake[rows])
         th0, w0, acc0, _, omega, alpha, alpha_min, jerk = inputs[:, idx]
         stop = self._theta_brake.solve(th0, w0, acc0, th0, omega, alpha, alpha_min, jerk)
         coef, dur = seg.coef.copy(), seg.duration.copy()

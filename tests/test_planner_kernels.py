@@ -17,7 +17,7 @@ from planner.jit import kernels
 from planner.obstacles import Boxes, Circles, ObstacleKind, Paths
 from planner.segments import Plan
 from planner.solver import RuckigSolver
-from planner.wheels import rotation_budget
+from planner.wheels import rotation_budget, wheel_rows
 
 
 def _random_problem(rng, inp, dofs: int) -> None:
@@ -151,6 +151,111 @@ def test_compiled_team_wheel_budget_equals_the_per_layout_budget():
         want = [rotation_budget(lay, s, 0.1, 20.0, 2.0) for lay, s in zip(layouts, speed,
                                                                          strict=True)]
         assert np.array_equal(got, np.array(want, float))
+
+
+def test_compiled_rotation_step_equals_its_numpy_form():
+    """``kernels.rotation_rows`` (one call) against the tick's numpy form it replaced: which
+    robots keep their rotation, the Ruckig inputs (short way round, the wheel budget at the
+    lesser of the plan's peak and the speed limit) and least durations of the others, bit
+    for bit, with braking robots, NaN peaks and headings off by less and more than 1e-9."""
+    rng = np.random.default_rng(11)
+    three = RobotConfig(wheel_angles_deg=(60.0, 180.0, 300.0), max_wheel_speed_radps=120.0)
+    n = 9
+    team = TeamWheels([WheelLayout.from_config(three if i % 3 == 0 else RobotConfig())
+                       for i in range(n)])
+    h, cap, floor, alpha, jerk = 0.1, 20.0, 2.0, 30.0, 300.0
+    k = kernels()
+    for trial in range(60):
+        p0, v0, a0 = (rng.uniform(-4, 4, (n, 3)) for _ in range(3))
+        ref = p0 + rng.choice([0.0, 5e-10, 1e-6], (n, 1)) * rng.uniform(-1, 1, (n, 3))
+        peak, speed, duration = (rng.uniform(0, 4, n) for _ in range(3))
+        peak[rng.random(n) < 0.1] = np.nan
+        held, brake = rng.random(n) < 0.6, rng.random(n) < (0.3 if trial % 2 else 0.0)
+        goal = rng.uniform(-7, 7, n)
+        last = np.where(rng.random(n) < 0.7, goal, goal + 0.1)
+        # the numpy form
+        omega = rotation_budget(team, np.minimum(peak, speed), h, cap, floor)
+        keep = held & (goal == last) & (np.abs(p0[:, 2] - ref[:, 2]) < 1e-9) & ~brake
+        want_rows = (~keep).nonzero()[0]
+        th0 = p0[want_rows, 2]
+        want_inputs = np.stack([th0, v0[want_rows, 2], a0[want_rows, 2],
+                                th0 + wrap_angle(goal[want_rows] - th0), omega[want_rows],
+                                np.full(len(want_rows), alpha), np.full(len(want_rows), -alpha),
+                                np.full(len(want_rows), jerk)])[:, :, None]
+        want_mins = np.where(brake, 0.0, duration)[want_rows]
+        # the compiled step
+        rows, inputs, mins = np.zeros(n, np.int64), np.zeros((8, n, 1)), np.zeros(n)
+        last_theta = last.copy()
+        m = k.rotation_rows(peak, speed, *wheel_rows(team), h, cap, floor, held, goal,
+                            last_theta, p0, v0, a0, ref, brake, duration, alpha, jerk, rows,
+                            inputs, mins)
+        assert m == len(want_rows)
+        assert np.array_equal(rows[:m], want_rows)
+        assert np.array_equal(inputs[:, :m], want_inputs, equal_nan=True)
+        assert np.array_equal(mins[:m], want_mins)
+        assert np.array_equal(last_theta, goal)
+
+
+def test_compiled_tick_flags_equal_their_numpy_form():
+    """``kernels.tick_modes``' flags against the numpy tests the tick made before: all
+    visible, the visible robots' states finite (an unseen robot's NaN does not count), any
+    path or brake mode, all pose mode."""
+    rng = np.random.default_rng(12)
+    k = kernels()
+    seen = set()
+    for _ in range(300):
+        n = int(rng.integers(1, 8))
+        pose, vel = rng.uniform(-3, 3, (n, 3)), rng.uniform(-3, 3, (n, 3))
+        for x in (pose, vel):
+            x[rng.random((n, 3)) < 0.03] = rng.choice([np.nan, np.inf, -np.inf])
+        visible = rng.random(n) < 0.85
+        mode = rng.choice(3, n, p=[0.8, 0.1, 0.1]).astype(np.int64)
+        flags = k.tick_modes(pose, vel, visible, mode, 0, 1, 2)
+        want = {k.ALL_VISIBLE: visible.all(),
+                k.FINITE: np.isfinite(pose[visible]).all() and np.isfinite(vel[visible]).all(),
+                k.ANY_PATH: (mode == 1).any(), k.ANY_BRAKE: (mode == 2).any(),
+                k.ALL_POSE: (mode == 0).all()}
+        for bit, value in want.items():
+            assert bool(flags & bit) == bool(value)
+        seen.add(flags)
+    assert len(seen) > 12
+
+
+def test_compiled_avoider_robot_sets_equal_their_numpy_form():
+    """``kernels.avoid_rows``, ``avoid_hits`` and ``avoid_need`` against the numpy index
+    bookkeeping of ``Avoider.plan`` they replaced (held, fresh, searching, colliding kept,
+    urgent robots and the next tick's search flags)."""
+    rng = np.random.default_rng(13)
+    k = kernels()
+    for _ in range(300):
+        n = int(rng.integers(1, 12))
+        need, active, held0, kept = (rng.random((4, n)) < [[0.4], [0.8], [0.5], [0.5]])
+        t_hit = np.where(rng.random(n) < 0.6, np.inf, rng.uniform(0, 2, n))
+        t_hit[rng.random(n) < 0.05] = np.nan
+        # numpy form
+        r = held0.nonzero()[0]
+        want_idx = (need & active & ~held0).nonzero()[0]
+        want_fresh = (~held0).nonzero()[0] if len(r) else np.arange(n)
+        want_kept = kept & need & active
+        bad = r[np.isfinite(t_hit[r])]
+        want_held = held0.copy()
+        want_held[bad] = False
+        want_r = want_held.nonzero()[0]
+        urgent = active & (t_hit <= 0.5) & ~need
+        urgent[bad] = True
+        want_need = active & np.isfinite(t_hit)
+        want_need[want_r] = need[want_r]
+        # compiled
+        held = held0.copy()
+        sets, a, b, c = k.avoid_rows(need, active, held, kept)
+        assert np.array_equal(sets[:a], r) and np.array_equal(sets[a:n], want_fresh)
+        assert a + b == n and np.array_equal(sets[n:n + c], want_idx)
+        assert np.array_equal(kept, want_kept)
+        sets, a, b, c = k.avoid_hits(r, t_hit, active, need, 0.5, held)
+        assert np.array_equal(sets[:a], bad) and np.array_equal(held, want_held)
+        assert np.array_equal(sets[n:n + b], want_r)
+        assert np.array_equal(sets[2 * n:2 * n + c], urgent.nonzero()[0])
+        assert np.array_equal(k.avoid_need(active, t_hit, want_r, need), want_need)
 
 
 def test_compiled_circle_tracks_are_the_circles_own_centres_and_clearances():

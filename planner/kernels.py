@@ -114,51 +114,28 @@ def split_rows(p0, v0, a0, rows, goal, spd, acc, brk, jrk, c_min, c_max):
     return out
 
 
-@njit(types.Tuple((types.float64[:, :, :, ::1], types.int64))(_F2, _i8, _F3, _OUT_B1),
-      **_JIT)
-def profile_segments(raw, d, inputs, exact):
-    """Segment data (5, M, D, 10) of Ruckig profiles ``raw`` (M, D·14 + 1: per DoF the 7 phase
-    durations and the 7 jerks, then the problem's duration) solved from ``inputs`` (8, M, D,
-    ``RuckigSolver.solve``'s order): 2 empty brake segments, the 7 phases from their cumulated
-    start times, and a tail holding the end state; and how many DoFs it marks in ``exact``
-    (M·D,).
-
-    A DoF whose phases add up (in order) to the duration (to 1e-12 of it) has no brake
-    pre-phase, so it starts from its input state: its states at the phase starts are
-    integrated here (Ruckig's ``Profile`` form; Ruckig's own values agree to 1e-13). Without a
-    brake the sum and the duration agree to a few ulps; a brake adds its own duration (≥ 5e-5 s
-    in 18 000 random profiles). The others are marked, and ``planner.solver._segments`` reads
-    their states and brake from Ruckig."""
+@njit((_F2, _i8), **_JIT)
+def profile_segments(raw, d):
+    """Segment data (5, M, D, 10) of Ruckig profiles ``raw`` (M, D·38 + 1: per DoF the 7 phase
+    durations, position, velocity, acceleration at the 8 phase boundaries, the 7 jerks; then
+    the problem's duration), without brake pre-phases (``planner.solver._segments`` adds
+    those): 2 empty brake segments, the 7 phases from their cumulated start times, and a tail
+    holding the end state."""
     m = raw.shape[0]
     coef = np.zeros((5, m, d, 10))
-    n_exact = 0
     for i in range(m):
-        duration = raw[i, 14 * d]
         for q in range(d):
-            o = 14 * q
+            o = 38 * q
             t = 0.0
             for n in range(7):
                 t += raw[i, o + n]
                 coef[0, i, q, 3 + n] = t
-                coef[4, i, q, 2 + n] = raw[i, o + 7 + n]
-            if duration - t > 1e-12 * duration:
-                exact[i * d + q] = True
-                n_exact += 1
-                continue
-            exact[i * d + q] = False
-            p, v, a = inputs[0, i, q], inputs[1, i, q], inputs[2, i, q]
-            coef[1, i, q, 2], coef[2, i, q, 2], coef[3, i, q, 2] = p, v, a
-            for n in range(7):
-                tn = raw[i, o + n]
-                jn = raw[i, o + 7 + n]
-                p_next = p + tn * (v + tn * (a / 2 + tn * jn / 6))
-                v_next = v + tn * (a + tn * jn / 2)
-                a = a + tn * jn
-                p, v = p_next, v_next
-                coef[1, i, q, 3 + n] = p
-                coef[2, i, q, 3 + n] = v
-                coef[3, i, q, 3 + n] = a
-    return coef, n_exact
+                coef[4, i, q, 2 + n] = raw[i, o + 31 + n]
+            for n in range(8):
+                coef[1, i, q, 2 + n] = raw[i, o + 7 + n]
+                coef[2, i, q, 2 + n] = raw[i, o + 15 + n]
+                coef[3, i, q, 2 + n] = raw[i, o + 23 + n]
+    return coef
 
 
 @njit(_i8(_F1, _f8, _i8), **_JIT)

@@ -58,12 +58,6 @@ def test_a_profile_leaves_its_input_state_exactly_when_it_has_a_brake_pre_phase(
                              or pr.a[0] != inp.current_acceleration[q])
                     assert moved == (pr.brake.duration > 0.0)
                     brakes += moved
-                    # ``profile_segments`` reads the states from Ruckig exactly for these: the
-                    # phases (added in order) fall short of the duration by more than 1e-12 of it
-                    phases = 0.0
-                    for t in pr.t:
-                        phases += t
-                    assert moved == (traj.duration - phases > 1e-12 * traj.duration)
             assert brakes > 100                                   # the law was exercised
 
 

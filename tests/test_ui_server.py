@@ -465,7 +465,8 @@ def test_ui_process_joins_the_bus_serves_and_stops_cleanly(loopback_port):
                             lambda p, h: asyncio.wait_for(script(p, h), 15))
             assert frame["world"]["robots"][0]["x_m"] == 0.5
             proc.send_signal(signal.SIGTERM)
-            assert proc.wait(timeout=5) == 0
+            rc = proc.wait(timeout=5)
+            assert rc == 0, f"exit {rc}: {proc.stderr.read()[-3000:]}"   # the tail says why
             assert "stopped (SIGTERM)" in proc.stderr.read()
         finally:
             if proc.poll() is None:

@@ -335,6 +335,59 @@ def test_a_command_arriving_after_frames_it_acts_on_is_fused_as_if_it_had_come_f
     assert not np.allclose(_state(plain)[0][("blue", 4)], _state(first)[0][("blue", 4)])
 
 
+#: How far ahead of its newest frame the planner asks for the world (latency compensation, s).
+LOOK_AHEAD_S = 0.1
+
+
+def _held_robot(cfg: TrackerConfig, heading: float, u: tuple[float, float], held_s: float,
+                then_free_s: float = 0.0, seed: int = 0) -> list[tuple[float, float, float]]:
+    """Blue 2 at (1, 0.5) commanded the body velocity ``u`` every 10 ms (stamped 10 ms ahead,
+    as the planner does) and seen at 60 Hz with 2 mm of noise: held where it is for ``held_s``
+    (against a wall), then following the command for ``then_free_s``. Per frame: (t, error of
+    the pose predicted ``LOOK_AHEAD_S`` ahead against the truth then, whether it moves then)."""
+    tracker = Tracker(cfg)
+    rng = np.random.default_rng(seed)
+    c, s = math.cos(heading), math.sin(heading)
+    v = (c * u[0] - s * u[1], s * u[0] + c * u[1])
+
+    def truth(t: float) -> tuple[float, float]:
+        free = max(t - held_s, 0.0)
+        return 1.0 + v[0] * free, 0.5 + v[1] * free
+    out = []
+    for k in range(round((held_s + then_free_s) * 100)):
+        t = k / 100
+        tracker.queue_command("blue", RobotCommand(t_ns=round((t + 0.01) * NS_PER_S), robot_id=2,
+                                                   vx_mps=u[0], vy_mps=u[1], omega_radps=0.0))
+        if k % 5 == 0 or k % 5 == 2:            # 60 Hz is every 16.7 ms: 10 ms, 20 ms, ...
+            x, y = truth(t) + rng.normal(size=2) * 0.002
+            tracker.queue_frame(_frame(0, t, [("blue", 2, x, y, heading)]))
+            tracker.process(round(t * NS_PER_S))
+            r = tracker.world(round((t + LOOK_AHEAD_S) * NS_PER_S)).robots[0]
+            tx, ty = truth(t + LOOK_AHEAD_S)
+            out.append((t, math.hypot(r.x_m - tx, r.y_m - ty), t + LOOK_AHEAD_S > held_s))
+    return out
+
+
+@settings(max_examples=15, deadline=None, derandomize=True)
+@given(st.floats(-math.pi, math.pi), st.floats(0.5, 3.0), st.floats(-math.pi, math.pi))
+def test_a_robot_held_still_while_commanded_to_move_is_tracked_where_the_camera_sees_it(
+        heading, speed, direction):
+    u = (speed * math.cos(direction), speed * math.sin(direction))
+    run = _held_robot(TrackerConfig(), heading, u, held_s=1.0)
+    late = [err for t, err, moving in run if t >= 0.3 and not moving]
+    assert max(late) <= 0.02, max(late)
+    # the commands alone would put it speed × look-ahead beyond the wall
+    trusting = _held_robot(TrackerConfig(command_trust_s=0.0), heading, u, held_s=1.0)
+    assert min(err for t, err, moving in trusting if t >= 0.3 and not moving) \
+        > 0.5 * speed * LOOK_AHEAD_S
+
+
+def test_a_robot_released_follows_its_commands_again_within_a_fraction_of_a_second():
+    run = _held_robot(TrackerConfig(), 0.4, (1.5, 0.5), held_s=1.0, then_free_s=1.0)
+    free = [err for t, err, _ in run if t >= 1.3]
+    assert max(free) <= 0.01, max(free)
+
+
 def test_the_ball_candidate_nearest_the_prediction_is_taken():
     tracker = Tracker()
     t = _constant_velocity_track(tracker, 0.5, vx=1.0)

@@ -70,6 +70,9 @@ TRIM_PERIOD_NS = 250_000_000
 #: Body speeds beyond these are no command a robot could follow (m/s, rad/s): refused.
 MAX_COMMAND_SPEED_MPS = 10.0
 MAX_COMMAND_OMEGA_RADPS = 100.0
+#: A commanded displacement of this many position sigmas is as much evidence as the prior that
+#: the robot follows its commands (``TrackerConfig.command_trust_s``).
+TRUST_PRIOR_SIGMAS = 2.0
 
 
 class TrackerConfig(Section, kw_only=True):
@@ -105,6 +108,7 @@ class TrackerConfig(Section, kw_only=True):
     command_tau_s: NonNegative = 0.01
     command_delay_s: NonNegative = 0.0
     command_hold_s: Positive = 0.1
+    command_trust_s: NonNegative = 0.1
     max_position_m: Positive = 20.0
 
 
@@ -114,10 +118,13 @@ class _Bank:
     ``x`` (N, A, 3) state (position, velocity, acceleration) and ``P`` (N, A, 3, 3) its
     covariance, both valid at ``t_ns`` (N,);
     ``seen_ns`` the instant of the last fused detection and ``confidence`` its confidence;
-    ``outliers`` rejected detections in a row, the newest at ``alt_z`` / ``alt_ns``.
+    ``outliers`` rejected detections in a row, the newest at ``alt_z`` / ``alt_ns``;
+    ``gain`` (N,) how much of its commanded translation a robot is predicted to make, fitted
+    from ``trust`` (N, 2) (``vision.tracker_kernels.measure``; 1 for a new track).
     """
 
-    _ARRAYS = ("x", "P", "t_ns", "seen_ns", "confidence", "outliers", "alt_z", "alt_ns")
+    _ARRAYS = ("x", "P", "t_ns", "seen_ns", "confidence", "outliers", "alt_z", "alt_ns", "gain",
+               "trust")
 
     def __init__(self, axes: int) -> None:
         self.axes = axes
@@ -131,6 +138,8 @@ class _Bank:
         self.outliers = np.zeros(0, np.int64)
         self.alt_z = np.zeros((0, axes))
         self.alt_ns = np.zeros(0, np.int64)
+        self.gain = np.zeros(0)
+        self.trust = np.zeros((0, 2))
 
     def copy(self) -> _Bank:
         new = object.__new__(_Bank)  # not __init__: its empty arrays would be thrown away
@@ -160,6 +169,8 @@ class _Bank:
         self.outliers = np.append(self.outliers, np.int64(0))
         self.alt_z = np.concatenate([self.alt_z, z[None]])
         self.alt_ns = np.append(self.alt_ns, np.int64(t_ns))
+        self.gain = np.append(self.gain, 1.0)
+        self.trust = np.concatenate([self.trust, np.zeros((1, 2))])
 
     def keep(self, mask: np.ndarray) -> None:
         """Drop the tracks where ``mask`` is False."""
@@ -341,6 +352,9 @@ class Tracker:
         self._lost_ns = round(c.lost_after_s * NS_PER_S)
         self._hold_ns = round(c.command_hold_s * NS_PER_S)
         self._cmd_delay_ns = round(c.command_delay_s * NS_PER_S)
+        self._trust_rate = _rate(c.command_trust_s) if c.use_commands else 0.0
+        #: Σ e·e of a commanded displacement in the noise (2 σ): the fit's prior weight (m²)
+        self._trust_prior = (TRUST_PRIOR_SIGMAS * c.robot_pos_sigma_m) ** 2
         self.committed = _State(_Bank(3), _Bank(2), -(2**62))
         self._inbox: list[DetectionFrame] = []
         self._pending: list[tuple[int, int, int, DetectionFrame]] = []  # (t, cam, seq, frame)
@@ -546,21 +560,23 @@ class Tracker:
         """States and covariances of tracks ``rows`` predicted to ``t_ns`` (bank unchanged)."""
         rows = np.asarray(rows, int)
         return self._propagate(bank.axes, [bank.keys[i] for i in rows], bank.x[rows],
-                               bank.P[rows], bank.t_ns[rows], t_ns)
+                               bank.P[rows], bank.t_ns[rows], t_ns, bank.gain[rows])
 
     def _propagate(self, axes: int, keys: list[tuple], x: np.ndarray, P: np.ndarray | None,
-                   t0_ns: np.ndarray, t_ns: int) -> tuple[np.ndarray, np.ndarray | None]:
+                   t0_ns: np.ndarray, t_ns: int, gain: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray | None]:
         """States ``x`` (and ``P`` unless None) valid at ``t0_ns`` (N,) predicted to ``t_ns``.
 
-        Robots with a command history follow it (``vision.tracker_kernels.propagate``: the
-        interval cut at every command and watchdog expiry, commanded robots driven in their own
-        frame, the heading wrapped); the ball and robots without commands coast.
+        Robots with a command history follow ``gain`` (N,) of its translation
+        (``vision.tracker_kernels.propagate``: the interval cut at every command and watchdog
+        expiry, commanded robots driven in their own frame, the heading wrapped); the ball and
+        robots without commands coast.
         """
         with_p = P is not None
         slots, *model = self._model(axes, keys)
         x, P = tracker_kernels().propagate(
             x, P if with_p else _NO_COVARIANCE[axes], with_p, np.asarray(t0_ns, np.int64),
-            int(t_ns), slots, *model)
+            int(t_ns), slots, gain, *model)
         return x, (P if with_p else None)
 
     def _measure(self, bank: _Bank, keys: list[tuple], z: np.ndarray, conf: np.ndarray,
@@ -585,9 +601,9 @@ class Tracker:
             slots, *model = self._model(bank.axes, keys_k)
             outliers, restarts = tracker_kernels().measure(
                 bank.x, bank.P, bank.t_ns, bank.seen_ns, bank.confidence, bank.outliers,
-                bank.alt_z, bank.alt_ns, np.array(rows, np.int64), z_k, R_k, conf_k, int(t_ns),
-                float(gate), self.cfg.reset_after_outliers, slots, *model, UNKNOWN_SPEED,
-                UNKNOWN_ACCEL)
+                bank.alt_z, bank.alt_ns, bank.gain, bank.trust, np.array(rows, np.int64), z_k,
+                R_k, conf_k, int(t_ns), float(gate), self.cfg.reset_after_outliers, slots,
+                *model, UNKNOWN_SPEED, UNKNOWN_ACCEL, self._trust_rate, self._trust_prior)
             n["detections"] += len(known) - outliers
             if outliers:
                 n["outliers"] += outliers
@@ -639,7 +655,7 @@ class Tracker:
             _, _, x0, t0 = cached
         else:
             x0, t0 = bank.x, bank.t_ns
-        x, _ = self._propagate(bank.axes, bank.keys, x0, None, t0, t_ns)
+        x, _ = self._propagate(bank.axes, bank.keys, x0, None, t0, t_ns, bank.gain)
         self._coast_cache[key] = (head, t_ns, x, np.maximum(t0, t_ns))
         return x
 

@@ -233,10 +233,10 @@ def _insert_sorted(values, m, v):
     return m + 1
 
 
-@njit(types.void(_OUT3, _array(types.float64, 4, False), _b1, _I1, _i8, _I1, _I1, _I2, _F3,
+@njit(types.void(_OUT3, _array(types.float64, 4, False), _b1, _I1, _i8, _I1, _F1, _I1, _I2, _F3,
                  _i8, _F1, _f8, _f8, _i8), **_JIT)
-def _propagate_rows(xo, Po, with_P, t0_ns, t1_ns, slot, cmd_n, cmd_t, cmd_u, hold_ns, q, beta,
-                    alpha_u, wrap_axis):
+def _propagate_rows(xo, Po, with_P, t0_ns, t1_ns, slot, gain, cmd_n, cmd_t, cmd_u, hold_ns, q,
+                    beta, alpha_u, wrap_axis):
     """``propagate`` in place on ``xo``, ``Po``."""
     n, axes = xo.shape[0], xo.shape[1]
     c = np.empty(7)
@@ -303,19 +303,24 @@ def _propagate_rows(xo, Po, with_P, t0_ns, t1_ns, slot, cmd_n, cmd_t, cmd_u, hol
                     continue
                 for a in range(u.shape[0]):
                     u[a] = cmd_u[s, k, a] if start[i] < cmd_t[s, k] + hold_ns else 0.0
+                u[0] *= gain[i]
+                u[1] *= gain[i]
                 _drive(xo[i], P_i, with_P, dur[i], q, alpha_u, beta, u, xb, c)
     if wrap_axis >= 0:
         for i in range(n):
             xo[i, wrap_axis, 0] = wrap(xo[i, wrap_axis, 0])
 
 
-@njit(_TRACKS(_F3, _F4, _b1, _I1, _i8, _I1, _I1, _I2, _F3, _i8, _F1, _f8, _f8, _i8), **_JIT)
-def propagate(x, P, with_P, t0_ns, t1_ns, slot, cmd_n, cmd_t, cmd_u, hold_ns, q, beta, alpha_u,
-              wrap_axis):
+@njit(_TRACKS(_F3, _F4, _b1, _I1, _i8, _I1, _F1, _I1, _I2, _F3, _i8, _F1, _f8, _f8, _i8),
+      **_JIT)
+def propagate(x, P, with_P, t0_ns, t1_ns, slot, gain, cmd_n, cmd_t, cmd_u, hold_ns, q, beta,
+              alpha_u, wrap_axis):
     """Tracks ``x`` (N, A, 3), ``P`` (N, A, 3, 3) valid at ``t0_ns`` (N,) predicted to ``t1_ns``.
 
     Track i's commands are the first ``cmd_n[s]`` of row ``s = slot[i]`` of ``cmd_t`` (effect
-    instants, sorted) and ``cmd_u`` (body commands vx, vy, ω), none where ``s < 0``. Without any, or
+    instants, sorted) and ``cmd_u`` (body commands vx, vy, ω), none where ``s < 0``; the
+    commanded translation is scaled by the track's ``gain[i]`` (its trust in the commands,
+    ``measure``), the turn is not. Without any, or
     when some track would go back in time, every track takes one uncommanded step. Otherwise
     the interval is cut at every command instant and watchdog expiry of any track and each
     piece is one step for every track: a track with a command known at the piece's start is
@@ -324,8 +329,8 @@ def propagate(x, P, with_P, t0_ns, t1_ns, slot, cmd_n, cmd_t, cmd_u, hold_ns, q,
     """
     xo = x.copy()
     Po = P.copy()
-    _propagate_rows(xo, Po, with_P, t0_ns, t1_ns, slot, cmd_n, cmd_t, cmd_u, hold_ns, q, beta,
-                    alpha_u, wrap_axis)
+    _propagate_rows(xo, Po, with_P, t0_ns, t1_ns, slot, gain, cmd_n, cmd_t, cmd_u, hold_ns, q,
+                    beta, alpha_u, wrap_axis)
     return xo, Po
 
 
@@ -371,36 +376,88 @@ def update(x, P, z, R, wrap_axis):
 _W1F, _W1I = _array(types.float64, 1, False), _array(types.int64, 1, False)
 
 
+@njit(types.void(_I1, _I2, _F3, _i8, _i8, _i8, _i8, _f8, _array(types.float64, 1, False)),
+      **_JIT)
+def _commanded_step(cmd_n, cmd_t, cmd_u, hold_ns, s, t0, t1, theta, out):
+    """Into ``out[0:2]``: the world-frame displacement over (t0, t1] that robot slot ``s``'s
+    command in effect at ``t0`` asks for at heading ``theta`` (0: no slot, no command yet, its
+    watchdog expired, or (t0, t1] longer than the watchdog's hold, where one command says little
+    of the path taken)."""
+    out[0] = 0.0
+    out[1] = 0.0
+    if s < 0 or t1 <= t0 or t1 - t0 > hold_ns:
+        return
+    k = _bisect_right(cmd_t[s], 0, cmd_n[s], t0) - 1
+    if k < 0 or t0 >= cmd_t[s, k] + hold_ns:
+        return
+    h = (t1 - t0) / NS_PER_S
+    cs, sn = math.cos(theta), math.sin(theta)
+    ux, uy = cmd_u[s, k, 0], cmd_u[s, k, 1]
+    out[0] = (cs * ux - sn * uy) * h
+    out[1] = (sn * ux + cs * uy) * h
+
+
 @njit(types.UniTuple(_i8, 2)(
-    _OUT3, _array(types.float64, 4, False), _W1I, _W1I, _W1F, _W1I, _OUT2, _W1I, _I1, _F2, _F2,
-    _F1, _i8, _f8, _i8, _I1, _I1, _I2, _F3, _i8, _F1, _f8, _f8, _i8, _f8, _f8), **_JIT)
-def measure(x, P, t_ns, seen_ns, confidence, outliers, alt_z, alt_ns, rows, z, R, conf, t,
-            gate, reset_after, slot, cmd_n, cmd_t, cmd_u, hold_ns, q, beta, alpha_u, wrap_axis,
-            unknown_speed, unknown_accel):
+    _OUT3, _array(types.float64, 4, False), _W1I, _W1I, _W1F, _W1I, _OUT2, _W1I, _W1F, _OUT2,
+    _I1, _F2, _F2, _F1, _i8, _f8, _i8, _I1, _I1, _I2, _F3, _i8, _F1, _f8, _f8, _i8, _f8, _f8,
+    _f8, _f8), **_JIT)
+def measure(x, P, t_ns, seen_ns, confidence, outliers, alt_z, alt_ns, gain, trust, rows, z, R,
+            conf, t, gate, reset_after, slot, cmd_n, cmd_t, cmd_u, hold_ns, q, beta, alpha_u,
+            wrap_axis, unknown_speed, unknown_accel, trust_rate, trust_prior):
     """Fuse measurements ``z`` (K, A) of variance ``R`` (K, A) and confidence ``conf`` (K,),
     taken at ``t``, into the bank's tracks ``rows`` (K,), in place (``Tracker._measure``).
 
-    Each track is predicted to ``t`` (``propagate``; ``slot`` its command history), updated, and
-    gated: a Mahalanobis distance² beyond ``gate`` keeps the prediction and counts an outlier;
-    the ``reset_after``-th in a row restarts the track at ``z`` with the velocity between the
-    last two outliers (a new track's velocity and acceleration sigmas ``unknown_speed``,
-    ``unknown_accel``, the speed's halved when it is known). Returns (outliers, restarts).
+    Each track is predicted to ``t`` (``propagate``; ``slot`` its command history, ``gain`` its
+    trust in it), updated, and gated: a Mahalanobis distance² beyond ``gate`` keeps the
+    prediction and counts an outlier; the ``reset_after``-th in a row restarts the track at
+    ``z`` with the velocity between the last two outliers (a new track's velocity and
+    acceleration sigmas ``unknown_speed``, ``unknown_accel``, the speed's halved when it is
+    known). Returns (outliers, restarts).
+
+    The trust of a commanded track (``trust_rate`` > 0), from every detection, outlier or not
+    (a robot stopped by a wall is an outlier first): with e the displacement its command in
+    effect asked for since its last update and m the one measured (the detection minus the
+    track's position then), the bank's ``trust`` (N, 2) holds Σ m·e and Σ e·e, each term fading
+    with ``trust_rate`` (1/s) and m·e clipped to [−e·e, 2·e·e] (one false detection counts as a
+    step back or two forward at most); ``gain = clip((Σ m·e + prior) / (Σ e·e + prior), 0, 1)``
+    is a least squares fit of how much of the commanded motion the robot makes, ``trust_prior``
+    (m²) holding it at 1 until the commands ask for more motion than the noise hides. A robot
+    held still while commanded to move gets a gain near 0 and is predicted where it is seen; a
+    restart keeps the fit.
     """
     k_n, axes = rows.shape[0], x.shape[1]
     xr = np.empty((k_n, axes, 3))
     Pr = np.empty((k_n, axes, 3, 3))
     t0 = np.empty(k_n, np.int64)
+    g = np.empty(k_n)
+    asked = np.zeros((k_n, 2))
+    step = np.empty(2)
     for j in range(k_n):
-        xr[j] = x[rows[j]]
-        Pr[j] = P[rows[j]]
-        t0[j] = t_ns[rows[j]]
-    _propagate_rows(xr, Pr, True, t0, t, slot, cmd_n, cmd_t, cmd_u, hold_ns, q, beta, alpha_u,
-                    wrap_axis)
+        i = rows[j]
+        xr[j] = x[i]
+        Pr[j] = P[i]
+        t0[j] = t_ns[i]
+        g[j] = gain[i]
+        if trust_rate > 0.0 and axes > 2:
+            _commanded_step(cmd_n, cmd_t, cmd_u, hold_ns, slot[j], t0[j], t, x[i, 2, 0], step)
+            asked[j, 0], asked[j, 1] = step[0], step[1]
+    x_before = xr[:, :, 0].copy()
+    _propagate_rows(xr, Pr, True, t0, t, slot, g, cmd_n, cmd_t, cmd_u, hold_ns, q, beta,
+                    alpha_u, wrap_axis)
     xu, Pu, d2 = update(xr, Pr, z, R, wrap_axis)
     n_out = 0
     n_restart = 0
     for j in range(k_n):
         i = rows[j]
+        ex, ey = asked[j, 0], asked[j, 1]
+        if ex != 0.0 or ey != 0.0:
+            fade = math.exp(-trust_rate * (t - t0[j]) / NS_PER_S)
+            ee = ex * ex + ey * ey
+            me = (z[j, 0] - x_before[j, 0]) * ex + (z[j, 1] - x_before[j, 1]) * ey
+            trust[i, 0] = fade * trust[i, 0] + min(max(me, -ee), 2.0 * ee)
+            trust[i, 1] = fade * trust[i, 1] + ee
+            gain[i] = min(max((trust[i, 0] + trust_prior) / (trust[i, 1] + trust_prior), 0.0),
+                          1.0)
         t_ns[i] = t
         if d2[j] <= gate:
             x[i] = xu[j]

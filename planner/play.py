@@ -110,12 +110,6 @@ class PlayConfig(Section, kw_only=True):
 
 #: The kick target kept unless another is this much clearer (m).
 TARGET_HYSTERESIS_M = 0.05
-#: The kick line taken last is tried first while the ball stays this close to where it lay,
-#: and stays legal with its stand point this much past the limit (m): at a ball 0.2 m from two
-#: lines the legal
-#: line was 5 mm inside the limit, the tracked ball's noise flipped it tick by tick, and the
-#: kicker never lined up (a free kick timed out, then three no-progress restarts).
-LINE_KEEP_M = 0.02
 #: A penalty's kicker starts its kick once slower than this (m/s).
 SETTLED_MPS = 0.2
 _OUR_RESTARTS = (Situation.KICKOFF_PREP, Situation.KICKOFF, Situation.FREE_KICK,
@@ -418,21 +412,12 @@ class Play:
         base = skills.heading_of(np.asarray(target) - ball)
         reach = body.contact_m + self.tune.gap_m
         rel = seen.opponents - ball                               # (M, 2)
-        turns = [0.0, 0.3, -0.3, 0.6, -0.6, 1.0, -1.0, 1.5, -1.5]
-        kept = mem.line_turn
-        if kept is not None and kept[0] in turns and math.dist(kept[1:], ball) < LINE_KEEP_M:
-            turns.remove(kept[0])
-            turns.insert(0, kept[0])          # the line taken last, first while the ball stays
-        else:
-            kept = None
         lines = []                          # (line, its body keeps to the field and our area)
-        for turn in turns:
+        for turn in (0.0, 0.3, -0.3, 0.6, -0.6, 1.0, -1.0, 1.5, -1.5):
             a = base + turn
             u = np.array([math.cos(a), math.sin(a)])
             behind, touch = ball - reach * u, ball - body.contact_m * u
-            # and legal within a slack (hysteresis)
-            slack = LINE_KEEP_M if kept is not None and turn == kept[0] else 0.0
-            if skills.inside_field(behind[0], behind[1], g, self._ball_inset - slack) and (
+            if skills.inside_field(behind[0], behind[1], g, self._ball_inset) and (
                     own_side is None or not any(
                         g.in_defense_area(p[0], p[1], own_side, self._area_clear)
                         for p in (behind, touch))):
@@ -444,7 +429,6 @@ class Play:
                 lines.append((blocked, turn, u))
         if lines:
             _, turn, u = min(lines, key=lambda line: line[0])   # the first free one, if any
-            mem.line_turn = (turn, float(ball[0]), float(ball[1]))
             if turn:
                 target = ball + u
         elif own_side is not None:

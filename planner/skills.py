@@ -79,7 +79,6 @@ class SkillMemory:
     target: tuple[float, float] | None = None        # the kick's target (for hysteresis)
     placed: bool = False         # ball placement done: keep off the ball
     held_since_s: float = 0.0    # when the ball last came onto the dribbler
-    line_turn: tuple[float, float, float] | None = None   # the play's kick-line turn, ball x, y
 
 
 @dataclass(frozen=True)

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import itertools
 import math
-from unittest import mock
 
 import msgspec
 import numpy as np
@@ -37,7 +36,7 @@ from core.msgs import (
 from core.patterns import MAX_BALL_SPEED_MPS
 from planner import roles, skills
 from planner.game import GameTracker, Situation
-from planner.play import LINE_KEEP_M, Play, PlayConfig, _segment_clearance
+from planner.play import Play, PlayConfig, _segment_clearance
 from planner.play_node import PlayNode
 from sim.config import BallConfig
 from sim.referee import GameConfig, GameReferee
@@ -289,8 +288,8 @@ def test_a_ball_against_an_opponent_is_kicked_past_it_not_into_it():
     behind = ball - u * (skills.Body(ROBOT.radius_m, ROBOT.front_cut_m, BALL_R).contact_m
                          + skills.KickTuning().gap_m)
     assert math.dist(behind, opponent) >= 2 * ROBOT.radius_m
-    free = play().tick(S, world(ball=tuple(ball), ours=ours, theirs=[(4.4, 0.0)]),
-                       state(RefCommand.FORCE_START, 1))[2]
+    free = p.tick(S, world(ball=tuple(ball), ours=ours, theirs=[(4.4, 0.0)]),
+                  state(RefCommand.FORCE_START, 1))[2]
     assert abs(free.theta_rad - a.theta_rad) > 0.2                   # no opponent: straight on
 
 
@@ -332,30 +331,6 @@ def test_the_kicker_of_our_restart_keeps_off_the_ball_and_its_way_until_another_
             assert math.dist(xy, ball) >= clear
             assert _segment_clearance(xy, place[None], ball[None])[0] >= clear, (xy, place)
     assert kinds == {"backs off", "its place"}
-
-
-def test_a_kick_line_at_a_ball_in_a_corner_holds_under_the_tracked_balls_noise():
-    """A free kick in our corner, 0.2 m from both lines (self-play seed 1): the one legal kick
-    line stood 5 mm inside the limit, the tracked ball's centimetre of noise flipped the line
-    tick by tick, the kicker never lined up, the free kick timed out and three no-progress
-    restarts followed. The line taken is kept within ``LINE_KEEP_M`` of legal."""
-    ball = np.array([-(G.half_length_m - 0.2), -(G.half_width_m - 0.2)])
-    ours = [(-4.35, 0.0), (-3.9, -2.4), (-1.5, 0.5), (-1.5, -0.5), (-3.3, -0.3), (-3.3, 0.3)]
-    theirs = [(-3.6, -2.0), (2.0, 0.0)]
-    flips = {}
-    for keep in (LINE_KEEP_M, 0.0):
-        p = play()
-        rng = np.random.default_rng(3)
-        headings = []
-        with mock.patch("planner.play.LINE_KEEP_M", keep):
-            for k in range(40):
-                seen = tuple(ball + rng.uniform(-0.006, 0.006, 2))
-                out = p.tick(k * S // 50, world(ball=seen, ours=ours, theirs=theirs,
-                                                t_ns=k * S // 50),
-                             state(RefCommand.DIRECT_FREE_BLUE, 5))
-                headings.append(out[1].theta_rad)
-        flips[keep] = int((np.abs(np.diff(headings)) > 0.2).sum())
-    assert flips[LINE_KEEP_M] == 0 and flips[0.0] > 0, flips
 
 
 def test_a_ball_beside_their_goal_post_behind_the_line_is_placed_from_outside_the_goal():

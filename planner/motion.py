@@ -164,6 +164,42 @@ def build_obstacles(cfg: PlannerConfig, geometry: FieldGeometry, own_side: int, 
     return Obstacles(own_r, tuple(kinds), team=n)
 
 
+#: How fast a robot found inside a goal backs out through its mouth (m/s).
+GOAL_EXIT_SPEED_MPS = 1.0
+
+
+def out_of_goals(goals: Goals, pose, visible, geometry: FieldGeometry, radius_m,
+                 margin_m: float) -> Goals:
+    """``goals`` with each driving robot whose centre lies inside a goal (behind its line,
+    between its side walls) sent straight out through the mouth first: to ``margin_m`` clear
+    of the line, its y kept off the posts, without obstacle avoidance and at most
+    ``GOAL_EXIT_SPEED_MPS``. The goal's inside is no obstacle's free space (the avoider keeps
+    the whole goal out as one box), so a robot pushed in there escaped the box the shortest
+    way, through a side wall, and pressed into it for seconds (self-play: 7 s, then wholly off
+    the field). ``goals`` itself when no robot is in a goal."""
+    p = np.asarray(pose, float)
+    r = np.asarray(radius_m, float)
+    hw = geometry.goal_width_m / 2
+    inside = (np.asarray(visible, bool) & (np.asarray(goals.mode) != _BRAKE)
+              & (np.abs(p[:, 0]) > geometry.half_length_m) & (np.abs(p[:, 1]) < hw))
+    if not inside.any():
+        return goals
+    side = np.sign(p[:, 0])
+    target = np.array(goals.pose, float)
+    target[inside, 0] = (side * (geometry.half_length_m - r - margin_m))[inside]
+    post = np.maximum(hw - r - margin_m, 0.0)
+    target[inside, 1] = np.clip(p[:, 1], -post, post)[inside]
+    target[inside, 2] = p[inside, 2]
+    mode = np.where(inside, _POSE, goals.mode)
+    avoid = np.ones(len(p), bool) if goals.avoid is None else np.array(goals.avoid, bool)
+    avoid[inside] = False
+    speed = (np.full(len(p), np.inf) if goals.max_speed_mps is None
+             else np.array(goals.max_speed_mps, float))
+    speed[inside] = np.minimum(speed[inside], GOAL_EXIT_SPEED_MPS)
+    refs = tuple(None if inside[k] else ref for k, ref in enumerate(goals.refs))
+    return Goals(mode, target, refs, avoid, speed)
+
+
 def field_keep_in(geometry: FieldGeometry, radius_m, overhang_m: float, on_field) -> FieldKeepIn:
     """Per robot (radii ``radius_m`` (N,)) that ``on_field`` (N,) marks, the field lines grown
     by its radius and ``overhang_m``: its centre stays within ``overhang_m`` of the field."""
@@ -356,7 +392,10 @@ class MotionPlanner:
                     self.avoider.t_s[:self.avoider.k_moving], None if all_visible else visible,
                     cfg.avoid.margin_m)
             moved = push_out(goal_xy, self._all, obstacles, extra_m=0.01)
-            goal_xy = moved if all_drive else np.where(drive[:, None], moved, goal_xy)
+            # the targets of robots that avoid nothing stay where they are
+            pushed = drive if goals.avoid is None else drive & np.asarray(goals.avoid, bool)
+            goal_xy = moved if all_drive and goals.avoid is None else np.where(
+                pushed[:, None], moved, goal_xy)
         avoid = drive if all_visible else drive & visible
         if goals.avoid is not None:
             avoid = avoid & np.asarray(goals.avoid, bool)

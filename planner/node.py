@@ -49,7 +49,7 @@ from core.msgs import (
 )
 from planner.config import PlannerConfig
 from planner.follow import Reference, reference_from_goal
-from planner.motion import Goals, Mode, MotionPlanner, TickResult, build_obstacles
+from planner.motion import Goals, Mode, MotionPlanner, TickResult, build_obstacles, out_of_goals
 from planner.rules import RobotRules, robot_rules
 
 log = logging.getLogger(__name__)
@@ -244,6 +244,8 @@ class PlannerNode:
         ball_xy = None if ball is None else (ball.x_m, ball.y_m)
         ball_vel = None if ball is None else (ball.vx_mps, ball.vy_mps)
         goals, avoid_ball, on_field, commanded = self._goal_arrays(pose, seen, stopped)
+        goals = out_of_goals(goals, pose, seen, self.geometry, self.motion.radius_m,
+                             self.cfg.avoid.goal_margin_m + self.cfg.avoid.margin_m)
         rules = self._rules(command, keeper, ball_xy, avoid_ball, self._placement(game, ball_xy),
                             stopped)
         obstacles = build_obstacles(self.cfg, self.geometry, self._own_side(game), rules, pose,

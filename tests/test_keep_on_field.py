@@ -13,7 +13,7 @@ from core.geometry import field
 from core.msgs import BallState, GameState, RefCommand, RobotState, TeamInfo, WorldState
 from planner.avoid import clearance, first_collision, push_out
 from planner.config import PlannerConfig
-from planner.motion import Goals, MotionPlanner, build_obstacles
+from planner.motion import GOAL_EXIT_SPEED_MPS, Goals, MotionPlanner, build_obstacles, out_of_goals
 from planner.plant import KinematicPlant, simulate
 from planner.play import Play, PlayConfig
 from planner.play_node import goal_of
@@ -193,3 +193,39 @@ def test_the_play_layer_keeps_every_robot_on_the_field_but_the_parked_and_a_plac
                                     designated_y_m=1.0), (-2.0, -HY + 0.3))
     assert "placer" in p.roles.values()
     assert all(g.keep_on_field for g in goals.values())      # the ball on the field: all on it
+
+
+def test_a_robot_inside_its_goal_backs_out_through_the_mouth_not_through_a_side_wall():
+    """Pushed into our goal beside a side wall with a target beyond the wall's line: the goal
+    is one box to the avoider, so its shortest way out was through the wall (self-play: 7 s
+    pressed against it, then wholly off the field); ``out_of_goals`` sends it out through the
+    mouth first, never nearer a wall than its radius, and leaves the others' goals alone."""
+    hw, r = GEO.goal_width_m / 2, ROBOT.radius_m
+    start = np.array([[-HX - 0.07, -hw + r + 0.005, 0.0], [0.0, 0.0, 0.0]])
+    goals = Goals.poses(np.array([[-HX + 0.43, -1.17, 0.0], [1.0, 1.0, 0.0]]))
+    out = out_of_goals(goals, start, np.ones(2, bool), GEO, np.full(2, r), 0.05)
+    assert out.pose[0, 0] == -HX + r + 0.05 and abs(out.pose[0, 1]) <= hw - r
+    assert not out.avoid[0] and out.max_speed_mps[0] <= GOAL_EXIT_SPEED_MPS
+    assert np.array_equal(out.pose[1], goals.pose[1]) and out.avoid[1]
+    assert out_of_goals(Goals.poses(start), start[[1, 1]], np.ones(2, bool), GEO,
+                        np.full(2, r), 0.05).pose is not None
+    planner = MotionPlanner(CFG, {0: ROBOT})
+    plant = KinematicPlant(start[:1].copy(), tau_s=CFG.feedback.actuator_tau_s, dt_s=0.005)
+    rules = _rules(1)
+    exit_goal = Goals(out.mode[:1], out.pose[:1], out.refs[:1], out.avoid[:1],
+                      out.max_speed_mps[:1])
+    log = simulate(planner, plant, 100, exit_goal, rules,
+                   lambda t, pose, vel: build_obstacles(CFG, GEO, -1, rules, pose, vel,
+                                                        np.ones(1, bool), np.zeros((0, 2)),
+                                                        np.zeros((0, 2)), on_field=[True]))
+    xy = log["pose"][:, 0, :2]
+    assert np.all(np.abs(xy[:, 1]) <= hw - r + TOL_M)              # clear of the side walls
+    assert xy[-1, 0] > -HX + r                                      # out through the mouth
+    # without it, the avoider's way out of the goal box is through the side wall
+    plain = MotionPlanner(CFG, {0: ROBOT})
+    plant = KinematicPlant(start[:1].copy(), tau_s=CFG.feedback.actuator_tau_s, dt_s=0.005)
+    log = simulate(plain, plant, 100, Goals.poses(goals.pose[:1]), rules,
+                   lambda t, pose, vel: build_obstacles(CFG, GEO, -1, rules, pose, vel,
+                                                        np.ones(1, bool), np.zeros((0, 2)),
+                                                        np.zeros((0, 2)), on_field=[True]))
+    assert np.abs(log["pose"][:, 0, 1]).max() > hw - r + TOL_M

@@ -73,6 +73,10 @@ MAX_COMMAND_OMEGA_RADPS = 100.0
 #: A commanded displacement of this many position sigmas is as much evidence as the prior that
 #: the robot follows its commands (``TrackerConfig.command_trust_s``).
 TRUST_PRIOR_SIGMAS = 2.0
+#: A robot that makes this share of its commanded motion or more is taken to follow its
+#: commands: a drive model 5 ms off fits a share of 0.9-1 on a free robot, and predicting less
+#: than the whole command then doubled the error of the prediction to "now".
+TRUST_FULL = 0.8
 
 
 class TrackerConfig(Section, kw_only=True):
@@ -603,7 +607,8 @@ class Tracker:
                 bank.x, bank.P, bank.t_ns, bank.seen_ns, bank.confidence, bank.outliers,
                 bank.alt_z, bank.alt_ns, bank.gain, bank.trust, np.array(rows, np.int64), z_k,
                 R_k, conf_k, int(t_ns), float(gate), self.cfg.reset_after_outliers, slots,
-                *model, UNKNOWN_SPEED, UNKNOWN_ACCEL, self._trust_rate, self._trust_prior)
+                *model, UNKNOWN_SPEED, UNKNOWN_ACCEL, self._trust_rate, self._trust_prior,
+                TRUST_FULL)
             n["detections"] += len(known) - outliers
             if outliers:
                 n["outliers"] += outliers

@@ -400,10 +400,10 @@ def _commanded_step(cmd_n, cmd_t, cmd_u, hold_ns, s, t0, t1, theta, out):
 @njit(types.UniTuple(_i8, 2)(
     _OUT3, _array(types.float64, 4, False), _W1I, _W1I, _W1F, _W1I, _OUT2, _W1I, _W1F, _OUT2,
     _I1, _F2, _F2, _F1, _i8, _f8, _i8, _I1, _I1, _I2, _F3, _i8, _F1, _f8, _f8, _i8, _f8, _f8,
-    _f8, _f8), **_JIT)
+    _f8, _f8, _f8), **_JIT)
 def measure(x, P, t_ns, seen_ns, confidence, outliers, alt_z, alt_ns, gain, trust, rows, z, R,
             conf, t, gate, reset_after, slot, cmd_n, cmd_t, cmd_u, hold_ns, q, beta, alpha_u,
-            wrap_axis, unknown_speed, unknown_accel, trust_rate, trust_prior):
+            wrap_axis, unknown_speed, unknown_accel, trust_rate, trust_prior, trust_full):
     """Fuse measurements ``z`` (K, A) of variance ``R`` (K, A) and confidence ``conf`` (K,),
     taken at ``t``, into the bank's tracks ``rows`` (K,), in place (``Tracker._measure``).
 
@@ -419,9 +419,11 @@ def measure(x, P, t_ns, seen_ns, confidence, outliers, alt_z, alt_ns, gain, trus
     effect asked for since its last update and m the one measured (the detection minus the
     track's position then), the bank's ``trust`` (N, 2) holds Σ m·e and Σ e·e, each term fading
     with ``trust_rate`` (1/s) and m·e clipped to [−e·e, 2·e·e] (one false detection counts as a
-    step back or two forward at most); ``gain = clip((Σ m·e + prior) / (Σ e·e + prior), 0, 1)``
-    is a least squares fit of how much of the commanded motion the robot makes, ``trust_prior``
-    (m²) holding it at 1 until the commands ask for more motion than the noise hides. A robot
+    step back or two forward at most); the fit ``(Σ m·e + prior) / (Σ e·e + prior)`` is the least
+    squares share of the commanded motion the robot makes, ``trust_prior`` (m²) holding it at 1
+    until the commands ask for more motion than the noise hides, and ``gain = clip(fit /
+    trust_full, 0, 1)``: a robot making ``trust_full`` of it or more follows its commands (the
+    drive model's own error shows as a share a little below 1). A robot
     held still while commanded to move gets a gain near 0 and is predicted where it is seen; a
     restart keeps the fit.
     """
@@ -456,8 +458,8 @@ def measure(x, P, t_ns, seen_ns, confidence, outliers, alt_z, alt_ns, gain, trus
             me = (z[j, 0] - x_before[j, 0]) * ex + (z[j, 1] - x_before[j, 1]) * ey
             trust[i, 0] = fade * trust[i, 0] + min(max(me, -ee), 2.0 * ee)
             trust[i, 1] = fade * trust[i, 1] + ee
-            gain[i] = min(max((trust[i, 0] + trust_prior) / (trust[i, 1] + trust_prior), 0.0),
-                          1.0)
+            fit = (trust[i, 0] + trust_prior) / (trust[i, 1] + trust_prior)
+            gain[i] = min(max(fit / trust_full, 0.0), 1.0)
         t_ns[i] = t
         if d2[j] <= gate:
             x[i] = xu[j]

@@ -6,10 +6,13 @@ outlines through the camera model (``core.camera``) and filling them with ``cv2.
 (antialiased, sub-pixel vertices), then lit by a smooth gain map (vignette and a linear gradient)
 and softened by the optics' blur. Per frame: copy the background; draw the ball and the robots
 (body sides, dark top plate, SSL pattern at the robot's height, ball at its centre height) in
-order of height, each object's colour lit by the gain at its position; objects that move more
+order of height, each object's colour lit by the gain at its position (robots outside the
+camera's view box are left out before any projection); objects that move more
 than ``blur_step_px`` during the exposure are drawn at several sub-exposure instants inside their
 bounding box and averaged there (motion blur); finally sensor noise is added from a pre-drawn
-Gaussian texture at a random offset (drawing fresh full-frame noise costs 8x more).
+Gaussian texture at a random offset (drawing fresh full-frame noise costs 8x more), as a saturating
+add of its positive part and subtract of its negative part (two uint8 passes, 8x faster than one
+add of a signed texture).
 
 Timing: a frame's ``t_capture_ns`` is the middle of its exposure; the sim extrapolates the truth
 it is given to that instant with the truth's velocities. Frames fall at ``phase_s + k / fps``;
@@ -185,12 +188,49 @@ class CameraRenderer:
         self._noise = None
         if self.config.noise_sigma > 0:
             shape = (self.height_px + _NOISE_PAD, self.width_px + _NOISE_PAD, 3)
-            noise = rng.normal(0.0, self.config.noise_sigma, shape)
-            self._noise = np.round(noise).clip(-127, 127).astype(np.int16)
+            noise = np.round(rng.normal(0.0, self.config.noise_sigma, shape)).clip(-127, 127)
+            # a saturating add of the positive part then a saturating subtract of the negative
+            # part is the signed add, in two fast uint8 passes instead of one mixed-type one
+            self._noise = (np.maximum(noise, 0).astype(np.uint8),
+                           np.maximum(-noise, 0).astype(np.uint8))
         self._robot_template = self._make_robot_template()
         self._ball_ring = _ring(self.ball_radius_m, 24)
+        self._view_box = self._floor_view_box(max(self.robot_height_m.values()))
 
     # --- static parts ----------------------------------------------------------------------
+
+    def _floor_view_box(self, top_m: float, samples: int = 64) -> tuple[float, ...]:
+        """(x0, y0, x1, y1): a field box holding every point from the floor to ``top_m`` that
+        the image can show (infinite when a boundary ray misses either plane).
+
+        The image border is traced into the planes z = 0 and z = ``top_m``; a ray's points
+        between them lie between its two hits, so the box of both traces holds them all.
+        """
+        w, h = self.width_px - 0.5, self.height_px - 0.5
+        s = np.linspace(0.0, 1.0, samples)
+        u, v = -0.5 + s * (w + 0.5), -0.5 + s * (h + 0.5)
+        border = np.concatenate([np.column_stack([u, np.full(samples, -0.5)]),
+                                 np.column_stack([u, np.full(samples, h)]),
+                                 np.column_stack([np.full(samples, -0.5), v]),
+                                 np.column_stack([np.full(samples, w), v])])
+        hits = np.concatenate([self.camera.image_to_field(border, z) for z in (0.0, top_m)])
+        if not np.isfinite(hits).all():
+            return (-math.inf, -math.inf, math.inf, math.inf)
+        lo, hi = hits.min(axis=0), hits.max(axis=0)
+        return (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
+
+    def _robot_out_of_view(self, robot: TruthRobot, dt: float) -> bool:
+        """True when no part of ``robot`` during the exposure around ``dt`` can reach the image.
+
+        The reach is the robot's radius, its travel over half the exposure and a 5 cm margin for
+        the box's sampling and the antialiased edge, so a skipped robot would have drawn nothing.
+        """
+        x0, y0, x1, y1 = self._view_box
+        reach = (self.robot.radius_m + 0.05 + math.hypot(robot.vx_mps, robot.vy_mps)
+                 * self.config.exposure_s / 2)
+        x = robot.x_m + robot.vx_mps * dt
+        y = robot.y_m + robot.vy_mps * dt
+        return x + reach < x0 or x - reach > x1 or y + reach < y0 or y - reach > y1
 
     def _gain_map(self) -> np.ndarray:
         cfg = self.config
@@ -392,7 +432,8 @@ class CameraRenderer:
         img = self.background.copy()
         objects: list[tuple[float, object]] = [
             (self.ball_radius_m + truth.ball.z_m, truth.ball)]
-        objects += [(self.robot_height_m[r.team], r) for r in truth.robots]
+        objects += [(self.robot_height_m[r.team], r) for r in truth.robots
+                    if not self._robot_out_of_view(r, dt)]
         for _, obj in sorted(objects, key=lambda item: item[0]):
             if isinstance(obj, TruthBall):
                 self._draw_object(img, self._ball_at(obj, dt), self._draw_ball)
@@ -401,8 +442,9 @@ class CameraRenderer:
                     self._draw_robot, team=obj.team, robot_id=obj.robot_id))
         if self._noise is not None:
             dy, dx = rng.integers(0, _NOISE_PAD, size=2)
-            view = self._noise[dy:dy + self.height_px, dx:dx + self.width_px]
-            img = cv2.add(img, view, dtype=cv2.CV_8U)
+            up, down = (n[dy:dy + self.height_px, dx:dx + self.width_px] for n in self._noise)
+            cv2.add(img, up, dst=img)
+            cv2.subtract(img, down, dst=img)
         return RenderedFrame(camera_id=self.camera.camera_id, t_capture_ns=t_ns, image=img)
 
     def _ball_at(self, ball: TruthBall, dt: float):

@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from support import blob_centres
 
 from core import patterns
@@ -213,6 +215,53 @@ def test_same_rng_same_frame_and_noise_varies():
     assert np.array_equal(a, b)
     diff = a.astype(int) - c.astype(int)
     assert 0.5 * cfg.noise_sigma * math.sqrt(2) < diff.std() < 2 * cfg.noise_sigma * math.sqrt(2)
+
+
+_CULL_RENDERER = CameraRenderer(overhead_rig(GEOMETRY, SimCameraConfig())[1], GEOMETRY,
+                                SimCameraConfig())
+
+
+@settings(max_examples=25, deadline=None, derandomize=True)
+@given(st.lists(st.tuples(st.floats(-1.0, 1.0), st.floats(-1.0, 1.0), st.floats(-math.pi, math.pi),
+                          st.floats(-6.0, 6.0), st.floats(-6.0, 6.0), st.floats(-20.0, 20.0)),
+                min_size=1, max_size=12),
+       st.integers(-8_000_000, 8_000_000))
+def test_robots_left_out_of_view_would_have_drawn_nothing(robots, dt_ns):
+    """Skipping the robots outside a camera's view box changes no pixel, wherever they are."""
+    renderer = _CULL_RENDERER
+    ex, ey = GEOMETRY.outer_extent_m()
+    moving = [TruthRobot(team=("blue", "yellow")[k % 2], robot_id=k // 2, x_m=fx * ex,
+                         y_m=fy * ey, theta_rad=th, vx_mps=vx, vy_mps=vy, omega_radps=w)
+              for k, (fx, fy, th, vx, vy, w) in enumerate(robots)]
+    far = TruthRobot(team="blue", robot_id=15, x_m=-0.9 * ex, y_m=0.9 * ey, theta_rad=0.0,
+                     vx_mps=0.0, vy_mps=0.0, omega_radps=0.0)  # far from this camera
+    truth = SimTruth(t_ns=0, robots=(*moving, far),
+        ball=TruthBall(x_m=9.0, y_m=9.0, z_m=0.0, vx_mps=0.0, vy_mps=0.0))
+    culled = renderer.render(truth, dt_ns, np.random.default_rng(3)).image
+    box = renderer._view_box
+    try:
+        renderer._view_box = (-math.inf, -math.inf, math.inf, math.inf)
+        full = renderer.render(truth, dt_ns, np.random.default_rng(3)).image
+    finally:
+        renderer._view_box = box
+    assert np.array_equal(culled, full)
+    assert renderer._robot_out_of_view(truth.robots[-1], dt_ns / 1e9)
+
+
+def test_sensor_noise_is_a_saturating_signed_add():
+    cfg = SimCameraConfig(noise_sigma=40.0)
+    renderer = CameraRenderer(overhead_rig(GEOMETRY, cfg)[0], GEOMETRY, cfg)
+    truth = scene(renderer.camera, 2, seed=5)
+    noisy = renderer.render(truth, rng=np.random.default_rng(7)).image
+    dy, dx = np.random.default_rng(7).integers(0, 64, size=2)
+    up, down = renderer._noise
+    renderer._noise = None
+    clean = renderer.render(truth, rng=np.random.default_rng(7)).image
+    h, w = clean.shape[:2]
+    signed = up[dy:dy + h, dx:dx + w].astype(int) - down[dy:dy + h, dx:dx + w]
+    expected = np.clip(clean.astype(int) + signed, 0, 255)
+    assert np.array_equal(noisy, expected)
+    assert (expected == 0).any() and (expected == 255).any()  # both saturations exercised
 
 
 def test_lighting_is_uneven_but_smooth():

@@ -5,9 +5,10 @@ VENV := .venv
 STAMP := $(VENV)/.installed
 # a 20 s game: both teams' complete stacks against each other, the internal referee, the UI
 RUN_ARGS ?= --both-teams --duration 20
-# what the simulated cameras give the stack: detections (the sim's noise model) or frames
-# (rendered images through the real detector): make run CAMERA_PATH=frames
-CAMERA_PATH ?= detections
+# what the simulated cameras give the stack: frames (rendered images through our detector: vision
+# in the loop, about half real time on 2 cores) or detections (the sim's noise model, faster than
+# real time): make run CAMERA_PATH=detections
+CAMERA_PATH ?= frames
 
 CHROMIUM := /usr/bin/chromium
 

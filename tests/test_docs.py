@@ -68,6 +68,7 @@ def test_make_run_plays_both_teams_refereed_with_the_ui_and_the_readme_says_so()
             defaults["CAMERA_PATH"]]
     args = build_parser().parse_args(argv)
     assert args.both_teams and not args.headless and args.duration == 20
+    assert args.camera_path == "frames"  # vision in the loop: our detector reads rendered images
     assert "`smallsize match --both-teams --duration 20`" in README
     assert "--both-teams" in re.findall(r'make run RUN_ARGS="([^"]*)"', README)[0]
 

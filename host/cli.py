@@ -201,9 +201,13 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("bench", help="benchmarks; one JSON object on stdout")
     _common(p)
     p.add_argument("name", choices=["control", "sim", "planner", "radio", "record", "ui",
-                                    "vision", "loop"])
+                                    "vision", "loop", "games"])
     p.add_argument("--json", action="store_true", help="print only the JSON object")
     p.add_argument("--quick", action="store_true", help="fewer repeats (for smoke tests)")
+    p.add_argument("--seeds", default=None, metavar="SEEDS",
+                   help="games only: the seeds to play, e.g. 0-9 or 3,5,8 (default 0-5; each "
+                        "seed is a 2-minute self-play game and one against a team standing "
+                        "still)")
     p.set_defaults(func=_bench)
 
     p = sub.add_parser("radio", help="the radio link as its own process: planner commands → "

@@ -13,10 +13,7 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import subprocess
-import sys
-import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 
@@ -29,6 +26,7 @@ from core.clock import NS_PER_S
 from core.geometry import field
 from core.msgs import GameState, RefCommand, SimTruth, WorldState
 from host.config import load_stack
+from host.games_bench import GAME_S, TEST_PROFILE, fouls, play_games
 from host.match_game import internal_referee
 from host.match_stack import Match, build_match, game_spawns
 from host.runtime import Task
@@ -38,9 +36,8 @@ from ui.referee import GameRefereeLink
 #: first whole-game test's set-up plays all four games, two at a time; on a loaded machine that
 #: took over 25 minutes).
 pytestmark = pytest.mark.timeout(2700)
-FAST = ["planner.tick_hz=50", "radio.rate_hz=50", "sim_camera.grid=[1,1]"]
+FAST = list(TEST_PROFILE)
 WATCH_NS = 10_000_000
-GAME_S = 120.0
 SEEDS = (0, 1, 2)
 
 
@@ -353,60 +350,15 @@ def test_a_yellow_card_sends_one_robot_off_over_its_nearer_touch_line_and_the_re
 
 # --- whole games -----------------------------------------------------------------------------
 
-#: The referee's counts that must stay 0 in a clean game.
-FOULS = ("double_touch", "attacker_touch_in_defense_area", "defender_touch_in_defense_area",
-         "defense_area_entries", "off_field")
-
-
 #: The whole games the tests below read, by the fixture that names them: (teams playing, seed).
 GAMES = {"self_play": [(("blue", "yellow"), seed) for seed in SEEDS],
          "stand_still": [(("blue",), 0)]}
 #: All of them together, bounded below the module's test timeout so a stuck game is named.
 GAMES_TIMEOUT_S = 2400
-#: One game in a process: its ``play_game`` report as one JSON line on stdout.
-PLAY = ("import json, sys\n"
-        "from host.config import load_stack\n"
-        "from host.match_game import play_game\n"
-        "a = json.loads(sys.argv[1])\n"
-        "cfg = load_stack([], a['overrides'])\n"
-        "print(json.dumps(play_game(cfg, a['playing'], a['half_s'], a['seed'])))\n")
 
 
-def play_games(wanted: Sequence[tuple[tuple[str, ...], int]], logs) -> dict:
-    """2-minute games, each in a process of its own on a port of its own, as many at once as
-    there are cores; every process is killed on the way out, whatever happened."""
-    cores = len(os.sched_getaffinity(0))
-    pending, running, out = list(wanted), {}, {}
-    deadline = time.monotonic() + GAMES_TIMEOUT_S
-    try:
-        while pending or running:
-            while pending and len(running) < cores:
-                playing, seed = key = pending.pop(0)
-                args = {"overrides": [f'bus.listen=["tcp/127.0.0.1:{free_port()}"]', *FAST],
-                        "playing": playing, "half_s": GAME_S, "seed": seed}
-                log = logs / f"{'+'.join(playing)}-{seed}"
-                with log.with_suffix(".out").open("w") as o, \
-                        log.with_suffix(".err").open("w") as e:
-                    running[key] = (subprocess.Popen([sys.executable, "-c", PLAY,
-                                                      json.dumps(args)], cwd=REPO, stdout=o,
-                                                     stderr=e), log)
-            for key, (proc, log) in list(running.items()):
-                if proc.poll() is None:
-                    continue
-                del running[key]
-                err = log.with_suffix(".err").read_text()
-                assert proc.returncode == 0, f"game {key} exited {proc.returncode}: {err}"
-                out[key] = json.loads(log.with_suffix(".out").read_text().splitlines()[-1])
-                print(f"\nseed {key[1]}, {'+'.join(key[0])} playing: {out[key]['score']}, "
-                      f"{out[key]['counts']}")
-            if time.monotonic() > deadline:
-                pytest.fail(f"games not over after {GAMES_TIMEOUT_S} s: {sorted(running)}")
-            time.sleep(0.2)
-    finally:
-        for proc, _ in running.values():
-            proc.kill()
-            proc.wait()
-    return out
+def _print_game(key, report: dict) -> None:
+    print(f"\nseed {key[1]}, {'+'.join(key[0])} playing: {report['score']}, {report['counts']}")
 
 
 @pytest.fixture(scope="module")
@@ -416,7 +368,8 @@ def played(request, tmp_path_factory) -> dict:
     names = {n for item in request.session.items if item.path == request.path
              for n in GAMES if n in item.fixturenames}
     return play_games([g for n in GAMES if n in names for g in GAMES[n]],
-                      tmp_path_factory.mktemp("games"))
+                      tmp_path_factory.mktemp("games"), duration_s=GAME_S,
+                      timeout_s=GAMES_TIMEOUT_S, progress=_print_game)
 
 
 @pytest.fixture(scope="module")
@@ -443,8 +396,7 @@ def test_blue_against_yellow_both_score_and_neither_wins_every_seed(self_play):
 def test_blue_against_yellow_no_robot_leaves_the_field_and_no_area_or_double_touch_foul(
         self_play):
     for seed, report in zip(SEEDS, self_play, strict=True):
-        fouls = {k: report["counts"].get(k) for k in FOULS if report["counts"].get(k)}
-        assert not fouls, f"seed {seed}: {fouls}"
+        assert not fouls(report), f"seed {seed}: {fouls(report)}"
         assert not report["left_field"], f"seed {seed}: {report['left_field']}"
 
 
@@ -452,8 +404,7 @@ def test_blue_against_yellow_no_robot_leaves_the_field_and_no_area_or_double_tou
 def test_our_stack_beats_a_team_standing_still_by_5_goals_in_2_minutes(stand_still):
     report, = stand_still
     assert report["score"]["blue"] - report["score"]["yellow"] >= 5, report["score"]
-    fouls = {k: report["counts"].get(k) for k in FOULS if report["counts"].get(k)}
-    assert not fouls, fouls
+    assert not fouls(report), fouls(report)
     assert not report["left_field"], report["left_field"]
 
 

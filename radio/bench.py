@@ -27,7 +27,6 @@ import json
 import os
 import platform
 import select
-import socket
 import subprocess
 import sys
 import tempfile
@@ -40,7 +39,7 @@ import numpy as np
 
 from control.config import RobotConfig
 from control.kinematics import WheelLayout
-from core.bus import Bus, BusConfig, Qos
+from core.bus import Bus, BusConfig, Qos, free_tcp_port
 from core.clock import MonotonicClock
 from core.codec import encode
 from core.keys import FieldKeys, TeamKeys
@@ -212,12 +211,6 @@ class _Robot:
 
 # --- process A: planner, radio, raw publisher ---------------------------------------------------
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _paced(rate_hz: float, seconds: float, body) -> tuple[int, int]:
     """Run ``body(j)`` for period j at ``rate_hz`` for ``seconds``; periods more than one behind
     are skipped. Returns (periods run, periods skipped)."""
@@ -370,7 +363,7 @@ def run(quick: bool = False, robot: RobotConfig | None = None) -> dict:
              ("11x100+camera", 11, 100.0, 3.0, True, (default, Qos(priority="data")))]
     if quick:                                   # smoke test: the default QoS, no camera
         cases = [(*case[:5], (default,)) for case in cases[:2]]
-    port = _free_port()
+    port = free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     report: dict = {
         "bench": "radio",

@@ -170,20 +170,18 @@ GOAL_EXIT_SPEED_MPS = 1.0
 
 def out_of_goals(goals: Goals, pose, visible, geometry: FieldGeometry, radius_m,
                  margin_m: float) -> Goals:
-    """``goals`` with each driving robot whose centre lies in a goal (behind its line, within a
-    radius of its side walls' outer faces) sent straight out through the mouth first: to
-    ``margin_m`` clear of the line, its y kept off the posts, without obstacle avoidance and at
-    most ``GOAL_EXIT_SPEED_MPS``. The avoider keeps the whole goal out as one box, so a robot
-    pushed in there escaped the box the shortest way, through a side wall, and pressed into it
-    (self-play: 7 s, then wholly off the field). ``goals`` itself when no robot is in a goal."""
+    """``goals`` with each driving robot whose centre lies inside a goal (behind its line,
+    between its side walls) sent straight out through the mouth first: to ``margin_m`` clear
+    of the line, its y kept off the posts, without obstacle avoidance and at most
+    ``GOAL_EXIT_SPEED_MPS``. The goal's inside is no obstacle's free space (the avoider keeps
+    the whole goal out as one box), so a robot pushed in there escaped the box the shortest
+    way, through a side wall, and pressed into it for seconds (self-play: 7 s, then wholly off
+    the field). ``goals`` itself when no robot is in a goal."""
     p = np.asarray(pose, float)
     r = np.asarray(radius_m, float)
     hw = geometry.goal_width_m / 2
-    # the walls and a radius too: the tracked pose of a robot pressing against a side wall is
-    # predicted along its command, through the wall (seen 0.1-0.3 m beyond it)
-    reach = hw + geometry.goal_wall_thickness_m + r
     inside = (np.asarray(visible, bool) & (np.asarray(goals.mode) != _BRAKE)
-              & (np.abs(p[:, 0]) > geometry.half_length_m) & (np.abs(p[:, 1]) < reach))
+              & (np.abs(p[:, 0]) > geometry.half_length_m) & (np.abs(p[:, 1]) < hw))
     if not inside.any():
         return goals
     side = np.sign(p[:, 0])

@@ -74,9 +74,10 @@ MAX_COMMAND_OMEGA_RADPS = 100.0
 #: the robot follows its commands (``TrackerConfig.command_trust_s``).
 TRUST_PRIOR_SIGMAS = 2.0
 #: A robot that makes this share of its commanded motion or more is taken to follow its
-#: commands: a drive model 5 ms off fits a share of 0.9-1 on a free robot, and predicting less
-#: than the whole command then doubled the error of the prediction to "now".
-TRUST_FULL = 0.8
+#: commands: the drive model's own error fits a free robot less than 1 (0.9-1 with a drive model
+#: 5 ms off on the issue's rig, 0.67 while the simulated robot accelerated to 3 m/s), and a gain
+#: below 1 there only mispredicts a robot that follows its commands; a held robot fits about 0.
+TRUST_FULL = 0.5
 
 
 class TrackerConfig(Section, kw_only=True):

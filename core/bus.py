@@ -295,6 +295,9 @@ def router_config(cfg: BusConfig) -> BusConfig:
 decode_rejects = Rejects("smallsize.bus")
 
 
+_UNDECODED = object()
+
+
 class _Inbox:
     """Common part of inboxes: decoding and counters."""
 
@@ -310,9 +313,23 @@ class _Inbox:
             return payload
         return decode(self.kind, payload)
 
-    def _offer(self, key: str, payload: bytes) -> None:
+    def _offer(self, key: str, payload: bytes, decoded: dict | None = None) -> None:
+        """Decode ``payload`` and store it. ``decoded``: what this payload gave inboxes of each
+        kind it was already offered to (one put delivered to several local inboxes decodes
+        once per message type; a decoded message is immutable, so they can share it)."""
         try:
-            value = self._decode(payload)
+            if decoded is None:
+                value = self._decode(payload)
+            else:
+                value = decoded.get(self.kind, _UNDECODED)
+                if value is _UNDECODED:
+                    try:
+                        value = decoded[self.kind] = self._decode(payload)
+                    except CodecError as exc:
+                        decoded[self.kind] = exc
+                        raise
+                elif isinstance(value, CodecError):
+                    raise value
         except CodecError as exc:
             with self._lock:
                 self.decode_errors += 1
@@ -353,9 +370,9 @@ class Latest(_Inbox, Generic[T]):
             return key in self._keys
         return key in self._values or len(self._values) < MAX_LATEST_KEYS
 
-    def _offer(self, key: str, payload: bytes) -> None:
+    def _offer(self, key: str, payload: bytes, decoded: dict | None = None) -> None:
         if self._accepts(key):
-            super()._offer(key, payload)
+            super()._offer(key, payload, decoded)
             return
         with self._lock:
             self.rejected_keys += 1
@@ -498,12 +515,12 @@ class Bus:
         self.zenoh_config = config
         self._publishers: dict[tuple[str, Qos], Any] = {}
         self._inboxes: list[tuple[Any, _Inbox]] = []
-        self._routes: dict[str, int] = {}     # key → how many local inboxes a put reaches
+        self._routes: dict[str, tuple[_Inbox, ...]] = {}   # key → the local inboxes it reaches
         self._direct: list[tuple[Any, Callable[[str, bytes], None]]] = []
         self._direct_routes: dict[str, list[Callable[[str, bytes], None]]] = {}
         self._declared: list[Any] = []
         self._cond = threading.Condition()
-        self._undelivered = 0   # local deliveries put but not yet in their inboxes (settle)
+        self._undelivered = 0   # local deliveries under way (settle)
         self._closed = False
         with _OPEN_LOCK:
             _OPEN.add(self)
@@ -522,13 +539,12 @@ class Bus:
                 reliability=zenoh.Reliability.RELIABLE,
                 priority=getattr(zenoh.Priority, q.priority.upper()))
             self._publishers[(key, q)] = pub
+        pub.put(payload)            # Zenoh: other sessions' subscribers only
         local = self._routes.get(key)
         if local is None:
             local = self._local_route(key)
         if local:
-            with self._cond:
-                self._undelivered += local
-        pub.put(payload)
+            self._deliver(local, key, payload)
         direct = self._direct_routes.get(key)
         if direct is None:
             ke = zenoh.KeyExpr(key)
@@ -541,36 +557,45 @@ class Bus:
         """Encode a message with ``core.codec`` and publish it (``qos`` as for ``put``)."""
         self.put(key, encode(msg), qos)
 
-    def _local_route(self, key: str) -> int:
+    def _local_route(self, key: str) -> tuple[_Inbox, ...]:
         ke = zenoh.KeyExpr(key)
-        count = self._routes[key] = sum(expr.intersects(ke) for expr, _ in self._inboxes)
-        return count
+        route = self._routes[key] = tuple(inbox for expr, inbox in self._inboxes
+                                          if expr.intersects(ke))
+        return route
+
+    def _deliver(self, inboxes: tuple[_Inbox, ...], key: str, payload: bytes) -> None:
+        """This session's own sample into its inboxes, in the publisher's thread, decoded once
+        per message type. Counted in ``_undelivered`` meanwhile, so that ``settle`` on another
+        thread waits for a delivery under way; an inbox's failure is counted, never raised."""
+        with self._cond:
+            self._undelivered += 1
+        try:
+            decoded: dict = {}
+            for inbox in inboxes:
+                try:
+                    inbox._offer(key, payload, decoded)
+                except Exception as exc:  # a publisher must not see it
+                    self.callback_errors += 1
+                    self.last_callback_error = f"{key}: {type(exc).__name__}: {exc}"
+        finally:
+            with self._cond:
+                self._undelivered -= 1
+                if self._undelivered <= 0:
+                    self._cond.notify_all()
 
     # --- subscribing ------------------------------------------------------------------
 
     def _subscribe(self, key: str, inbox: _Inbox) -> None:
-        """Two Zenoh subscribers fill ``inbox``: one for other sessions' samples, called on a
-        thread of Zenoh's; one for this session's own, called by Zenoh inside the ``put`` that
-        sends it (``indirect=False``: no hand-off to a delivery thread, docs/decisions.md), so a
-        stage's output is in the next stage's inbox when its tick returns. ``settle`` still
-        counts the local deliveries and waits for any missing."""
+        """Other sessions' samples reach ``inbox`` through a Zenoh subscriber, called on a
+        thread of Zenoh's; this session's own are handed to it by the ``put`` that sends them
+        (``_deliver``, in the publisher's thread: no Zenoh callback, no thread hand-off,
+        docs/decisions.md), so a stage's output is in the next stage's inbox when its tick
+        returns."""
         def on_remote(sample: Any) -> None:
             inbox._offer(str(sample.key_expr), sample.payload.to_bytes())
 
-        def on_local(sample: Any) -> None:
-            try:
-                inbox._offer(str(sample.key_expr), sample.payload.to_bytes())
-            finally:
-                with self._cond:
-                    self._undelivered -= 1
-                    if self._undelivered <= 0:
-                        self._cond.notify_all()
-
         self._declared.append(self._session.declare_subscriber(
             key, on_remote, allowed_origin=zenoh.Locality.REMOTE))
-        self._declared.append(self._session.declare_subscriber(
-            key, zenoh.handlers.Callback(on_local, indirect=False),
-            allowed_origin=zenoh.Locality.SESSION_LOCAL))
         self._inboxes.append((zenoh.KeyExpr(key), inbox))
         self._routes.clear()
 

@@ -500,7 +500,7 @@ class Bus:
     def __init__(self, cfg: BusConfig | None = None, qos: Qos | None = None,
                  identity: str = "") -> None:
         self.config = cfg or BusConfig()
-        self.qos = qos or Qos()
+        self._qos = qos or Qos()
         self.callback_errors = 0
         self.last_callback_error = ""
         config = zenoh_config(self.config, identity)
@@ -514,6 +514,7 @@ class Bus:
             auth["password"] = "<redacted>"
         self.zenoh_config = config
         self._publishers: dict[tuple[str, Qos], Any] = {}
+        self._default_pubs: dict[str, Any] = {}     # the publishers of ``qos``, by key
         self._inboxes: list[tuple[Any, _Inbox]] = []
         self._routes: dict[str, tuple[_Inbox, ...]] = {}   # key → the local inboxes it reaches
         self._direct: list[tuple[Any, Callable[[str, bytes], None]]] = []
@@ -525,12 +526,24 @@ class Bus:
         with _OPEN_LOCK:
             _OPEN.add(self)
 
+    @property
+    def qos(self) -> Qos:
+        """How puts that name no qos travel."""
+        return self._qos
+
+    @qos.setter
+    def qos(self, qos: Qos) -> None:
+        self._qos = qos
+        self._default_pubs = {}
+
     # --- publishing -------------------------------------------------------------------
 
     def put(self, key: str, payload: bytes, qos: Qos | None = None) -> None:
         """Publish raw bytes on ``key``, reliable, with ``qos`` (default: the bus's ``qos``)."""
-        q = qos or self.qos
-        pub = self._publishers.get((key, q))
+        q = qos or self._qos
+        # the bus's own qos is looked up by key alone (hashing a Qos costs ~1 us a put)
+        pub = (self._default_pubs.get(key) if q is self._qos
+               else self._publishers.get((key, q)))
         if pub is None:
             pub = self._session.declare_publisher(
                 key, express=q.express,
@@ -539,6 +552,8 @@ class Bus:
                 reliability=zenoh.Reliability.RELIABLE,
                 priority=getattr(zenoh.Priority, q.priority.upper()))
             self._publishers[(key, q)] = pub
+            if q is self._qos:
+                self._default_pubs[key] = pub
         pub.put(payload)            # Zenoh: other sessions' subscribers only
         local = self._routes.get(key)
         if local is None:

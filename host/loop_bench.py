@@ -53,6 +53,7 @@ from __future__ import annotations
 
 import contextlib
 import gc
+import inspect
 import math
 import os
 import subprocess
@@ -132,7 +133,10 @@ class _Timer:
         return run
 
     def __getattr__(self, name: str):
-        return getattr(self._target, name)
+        value = getattr(self._target, name)
+        if inspect.ismethod(value):     # kept: later calls skip this lookup (the bench's own cost)
+            setattr(self, name, value)
+        return value
 
 
 class _Collections:

@@ -16,6 +16,7 @@ with its translation when its goal heading is unchanged.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping
 from dataclasses import dataclass
 from enum import IntEnum
@@ -134,7 +135,7 @@ def build_obstacles(cfg: PlannerConfig, geometry: FieldGeometry, own_side: int, 
     centres = [own, opp]
     vels = [np.asarray(own_vel, float)[:, :2], np.asarray(opp_vel, float).reshape(-1, 2)]
     radius = [own_r, np.full(len(opp), default_r if opp_radius_m is None else opp_radius_m)]
-    own_mask = ~np.eye(n, dtype=bool) & np.asarray(own_visible, bool)[None, :]
+    own_mask = _others(n) & np.asarray(own_visible, bool)[None, :]
     masks = [own_mask, np.ones((n, len(opp)), bool)]
     clear = rules.ball_clearance_m
     if ball_xy is not None:
@@ -144,13 +145,10 @@ def build_obstacles(cfg: PlannerConfig, geometry: FieldGeometry, own_side: int, 
             vels.append(bv.reshape(1, 2))
             radius.append(np.array([c]))
             masks.append((clear == c)[:, None])
-    boxes, keep_in = field_boxes(geometry, own_side, a.goal_margin_m)
-    rects = np.array([boxes["own_defense"], boxes["opp_defense"], boxes["own_goal"],
-                      boxes["opp_goal"]])
-    rect_margin = np.array([a.defense_margin_m, rules.opp_defense_margin_m, a.goal_margin_m,
-                            a.goal_margin_m])
-    rect_mask = np.column_stack([rules.own_defense, np.ones(n, bool), np.ones(n, bool),
-                                 np.ones(n, bool)])
+    rects, rect_margin, keep_in = _field_rects(geometry, own_side, a.goal_margin_m,
+                                               a.defense_margin_m, rules.opp_defense_margin_m)
+    rect_mask = np.ones((n, 4), bool)
+    rect_mask[:, 0] = rules.own_defense
     kinds = [Circles(np.concatenate(centres), np.concatenate(vels), np.concatenate(radius),
                      a.margin_m, a.margin_growth_mps, a.obstacle_predict_s,
                      np.concatenate(masks, axis=1)),
@@ -159,9 +157,33 @@ def build_obstacles(cfg: PlannerConfig, geometry: FieldGeometry, own_side: int, 
         kinds.append(Capsules(np.array([[*rules.placement, rules.placement_distance_m]]),
                               a.margin_m, np.ones((n, 1), bool)))
     kinds.append(KeepIn(keep_in, a.boundary_margin_m, np.ones((n, 1), bool)))
-    if on_field is not None and np.any(on_field):
+    if on_field is not None and np.asarray(on_field).any():
         kinds.append(field_keep_in(geometry, own_r, a.field_overhang_m, on_field))
     return Obstacles(own_r, tuple(kinds), team=n)
+
+
+@functools.cache
+def _others(n: int) -> np.ndarray:
+    """(n, n) True off the diagonal, read-only: each robot's mask of the others (kept: built
+    every tick it cost more than the rest of the circles' masks)."""
+    mask = ~np.eye(n, dtype=bool)
+    mask.flags.writeable = False
+    return mask
+
+
+@functools.lru_cache(maxsize=64)
+def _field_rects(geometry: FieldGeometry, own_side: int, goal_margin_m: float,
+                 defense_margin_m: float, opp_defense_margin_m: float):
+    """The boxes of ``build_obstacles`` (own and opponent defense area, own and opponent goal)
+    with their margins, and the keep-in box, read-only: they change when the field, the side
+    or a rule margin does, a few times a game, not every tick."""
+    boxes, keep_in = field_boxes(geometry, own_side, goal_margin_m)
+    rects = np.array([boxes["own_defense"], boxes["opp_defense"], boxes["own_goal"],
+                      boxes["opp_goal"]])
+    margins = np.array([defense_margin_m, opp_defense_margin_m, goal_margin_m, goal_margin_m])
+    for array in (rects, margins, keep_in):
+        array.flags.writeable = False
+    return rects, margins, keep_in
 
 
 def field_keep_in(geometry: FieldGeometry, radius_m, overhang_m: float, on_field) -> FieldKeepIn:

@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+import operator
 import time
 from collections.abc import Mapping
 from itertools import chain
@@ -68,6 +69,8 @@ MAX_STATE_AGE_S = 1.0
 #: |x|, |y|, |θ|, |vx|, |vy|, |ω| of a robot state the planner takes (θ is already wrapped).
 _STATE_LIMITS = np.array([MAX_COORD_M, MAX_COORD_M, math.pi, MAX_SPEED_MPS, MAX_SPEED_MPS,
                           MAX_OMEGA_RADPS])
+_STATE = operator.attrgetter("x_m", "y_m", "theta_rad", "vx_mps", "vy_mps", "omega_radps")
+_WHO = operator.attrgetter("team", "robot_id")
 
 
 class _Rejects:
@@ -303,13 +306,16 @@ class PlannerNode:
         robots = world.robots
         if not robots:
             return ours[:, :3], ours[:, 3:], seen, np.zeros((0, 2)), np.zeros((0, 2))
-        tau, row, team = 2 * math.pi, self.row, self.team
+        row, team = self.row, self.team
         m = len(robots)
-        # fromiter over a flat chain: np.array of a list of tuples costs 4 x more
-        state = np.fromiter(chain.from_iterable(
-            (r.x_m, r.y_m, math.remainder(r.theta_rad, tau), r.vx_mps, r.vy_mps, r.omega_radps)
-            for r in robots), float, 6 * m).reshape(m, 6)
-        rows = np.fromiter((row.get(r.robot_id, -1) if r.team == team else -2 for r in robots),
+        # fromiter over a flat chain of C-level attribute tuples: np.array of a list of tuples
+        # costs 4 x more, a generator of tuples 2 x more
+        state = np.fromiter(chain.from_iterable(map(_STATE, robots)), float, 6 * m).reshape(m, 6)
+        # θ wrapped to [-π, π] as math.remainder does; it is the identity there (the quotient
+        # rounds to 0), so only the rare θ beyond π is wrapped, one by one, bit for bit
+        for k in np.flatnonzero(np.abs(state[:, 2]) > math.pi):
+            state[k, 2] = math.remainder(state[k, 2], 2 * math.pi)
+        rows = np.fromiter([row.get(i, -1) if t == team else -2 for t, i in map(_WHO, robots)],
                            int, m)
         ok = (np.abs(state) <= _STATE_LIMITS).all(axis=1)
         if not ok.all():

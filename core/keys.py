@@ -6,6 +6,7 @@ once, so a key is never built from a wildcard or an empty chunk.
 
 from __future__ import annotations
 
+import functools
 import re
 from dataclasses import dataclass
 
@@ -38,10 +39,12 @@ def _check_prefix(prefix: str) -> str:
 _ID = re.compile(r"0|[1-9][0-9]{0,8}")   # ASCII decimal, canonical (no sign, no leading zero)
 
 
+@functools.lru_cache(maxsize=4096)
 def key_id(key: str) -> int | None:
     """The robot or camera id at the end of a per-robot or per-camera key, or None unless the last
     chunk is a canonical ASCII decimal (``3``, not ``03``, ``+3``, ``٣`` or ``²``): only the
-    spelling ``core.keys`` builds names an id, so no other key aliases a robot."""
+    spelling ``core.keys`` builds names an id, so no other key aliases a robot. Kept per key (a
+    node parses the same few keys on every message; the cache is bounded whatever arrives)."""
     tail = key.rsplit("/", 1)[-1]
     return int(tail) if _ID.fullmatch(tail) else None
 

@@ -255,12 +255,14 @@ class PlannerNode:
         res = self.motion.tick(t_ns, world.t_ns, pose, vel, seen, goals, rules, obstacles)
         self.last = res
         may_kick = not stopped and command not in (RefCommand.HALT, RefCommand.STOP)
-        body = res.body.tolist()
+        body, row, keys, publish = res.body.tolist(), self.row, self._command_keys, self.bus.publish
+        goals_of = self.goals if may_kick else {}
+        t_eff = res.t_eff_ns
         for rid in commanded:
-            vx, vy, om = body[self.row[rid]]
-            goal = self.goals.get(rid) if may_kick else None
-            self.bus.publish(self._command_keys[rid], RobotCommand(
-                t_ns=res.t_eff_ns, robot_id=rid, vx_mps=vx, vy_mps=vy, omega_radps=om,
+            vx, vy, om = body[row[rid]]
+            goal = goals_of.get(rid)
+            publish(keys[rid], RobotCommand(
+                t_ns=t_eff, robot_id=rid, vx_mps=vx, vy_mps=vy, omega_radps=om,
                 kick_speed_mps=0.0 if goal is None else goal.kick_speed_mps,
                 chip=goal is not None and goal.chip,
                 dribbler_pct=0.0 if goal is None else goal.dribbler_pct))

@@ -181,22 +181,25 @@ class RadioNode:
         out[:, : wheels.shape[1]] = wheels[:, :PACKET_WHEELS]
         return out
 
-    def _send(self, robot_id: int, wheels: np.ndarray, cmd: RobotCommand | None, halt: bool,
-              t_ns: int) -> None:
-        """Pack and publish one packet (caller holds the lock); nothing after ``stop_all``."""
+    def _send(self, robot_ids: list[int], wheels: np.ndarray, cmds: list[RobotCommand | None],
+              halt: bool, t_ns: int) -> None:
+        """Pack and publish one packet per robot of ``robot_ids``, with its row of ``wheels``
+        and its command (caller holds the lock); nothing after ``stop_all``."""
         if self._stopped:
             return
         t_ns = self._last_stamp_ns = max(t_ns, self._last_stamp_ns)
-        kick = cmd.kick_speed_mps if cmd is not None else 0.0
-        dribble = cmd.dribbler_pct if cmd is not None else 0.0
-        seq = self.writer.next_seq(robot_id)
-        packet = self.writer.pack(robot_id, wheels.tolist(), t_ns, kick_speed_mps=kick,
-                                  kick_armed=kick > 0, chip=bool(cmd is not None and cmd.chip),
-                                  dribbler_pct=dribble, dribbler=dribble > 0, halt=halt)
-        self._sent[robot_id].append((t_ns, seq))
-        self.latency.sent(robot_id, seq, t_ns)
-        self.bus.put(self._wheel_keys[robot_id], packet)
-        self.packets_sent += 1
+        writer, put, sent = self.writer, self.bus.put, self.latency.sent
+        for robot_id, speeds, cmd in zip(robot_ids, wheels.tolist(), cmds, strict=True):
+            kick = cmd.kick_speed_mps if cmd is not None else 0.0
+            dribble = cmd.dribbler_pct if cmd is not None else 0.0
+            seq = writer.next_seq(robot_id)
+            packet = writer.pack(robot_id, speeds, t_ns, kick_speed_mps=kick,
+                                 kick_armed=kick > 0, chip=bool(cmd is not None and cmd.chip),
+                                 dribbler_pct=dribble, dribbler=dribble > 0, halt=halt)
+            self._sent[robot_id].append((t_ns, seq))
+            sent(robot_id, seq, t_ns)
+            put(self._wheel_keys[robot_id], packet)
+            self.packets_sent += 1
 
     def _on_command(self, key: str, payload: bytes) -> None:
         """Real-time mode: convert and send one arriving command at once (bus delivery thread)."""
@@ -213,7 +216,7 @@ class RadioNode:
                 return
             halt = self.halted()
             live = None if halt else cmd
-            self._send(robot_id, self._wheels([robot_id], [live])[0], live, halt, t_ns)
+            self._send([robot_id], self._wheels([robot_id], [live]), [live], halt, t_ns)
             self._last_event_ns[robot_id] = t_ns
 
     def tick(self, t_ns: int, telemetry: bool = True) -> None:
@@ -234,9 +237,7 @@ class RadioNode:
             due = [i for i in self.robot_ids
                    if i not in events or t_ns - events[i] >= self.period_ns]
             cmds = [self._live(i, t_ns, halt) for i in due]
-            wheels = self._wheels(due, cmds)
-            for row, robot_id in enumerate(due):
-                self._send(robot_id, wheels[row], cmds[row], halt, t_ns)
+            self._send(due, self._wheels(due, cmds), cmds, halt, t_ns)
         if telemetry:
             self.fold_telemetry(t_ns)
 
@@ -245,10 +246,10 @@ class RadioNode:
         links lose packets), then nothing more: a radio shutting down cleanly lets the robots
         brake now instead of when their watchdog trips."""
         with self._lock:
-            wheels = self._wheels(self.robot_ids, [None] * len(self.robot_ids))
+            none = [None] * len(self.robot_ids)
+            wheels = self._wheels(self.robot_ids, none)
             for _ in range(HALT_REPEATS):
-                for row, robot_id in enumerate(self.robot_ids):
-                    self._send(robot_id, wheels[row], None, True, t_ns)
+                self._send(self.robot_ids, wheels, none, True, t_ns)
             self._stopped = True
 
     # --- telemetry --------------------------------------------------------------------

@@ -35,6 +35,25 @@ def freeze_heap() -> None:
     atexit.register(gc.unfreeze)
 
 
+def collect_due(t_ns: int | None = None) -> int | None:
+    """Run the collection the interpreter has coming, now, once it is half due: the generation
+    it would pick (the oldest whose count is above its threshold; the youngest at least), when
+    the youngest's count of new objects has reached half its threshold; the generation
+    collected, or None. A lock-step stack runs it after its radio's tick (``host.stack.
+    after_packets``), so that the young collections, ~0.1-0.2 ms each, come between frames
+    instead of inside one (in the loop bench they fell in 13 of 199 frames). The interpreter's
+    own schedule is kept (each young collection still counts toward the next older one) except
+    that a full collection comes as soon as its count is due, without CPython's extra wait for a
+    quarter of the long-lived objects to be new: after ``freeze_heap`` it scans only what the
+    loop made. ``t_ns`` is unused (a ``Lockstep`` task passes the step's instant)."""
+    count, threshold = gc.get_count(), gc.get_threshold()
+    if not gc.isenabled() or threshold[0] <= 0 or count[0] < threshold[0] // 2:
+        return None
+    generation = next((g for g in (2, 1) if threshold[g] > 0 and count[g] > threshold[g]), 0)
+    gc.collect(generation)
+    return generation
+
+
 def embedded_ready() -> None:
     """Just before the embedded stack's loop (``smallsize match``, the loop bench): the compiled
     kernels of the tracker and the planner loaded (loaded by their first frame instead, they

@@ -26,7 +26,7 @@ from core.geometry import field
 from core.keys import FieldKeys, TeamKeys
 from core.msgs import BallState
 from host.config import StackConfig
-from host.runtime import Lockstep, Task
+from host.runtime import Lockstep, Task, collect_due
 from planner.node import PlannerNode
 from radio.node import RadioNode, load_key
 from sim.frames import LocalFrames
@@ -72,15 +72,17 @@ def after_packets(tracker: TrackerNode, planner: PlannerNode, radio: RadioNode, 
                   planner_ns: int, radio_ns: int, team: str = "") -> list[Task]:
     """The tasks of a lock-step stack that run after its radio's tick, off the path from a frame
     to its wheel packets (docs/match.md): the plans for viewers, the tracker's intake of the
-    commands just sent and the radio's of the telemetry (named ``planner.plans``,
-    ``tracker.commands``, ``radio.telemetry``, or ``{team}.plans`` ... in a game of two
+    commands just sent, the radio's of the telemetry, and the garbage collection that is
+    coming (``host.runtime.collect_due``) (named ``planner.plans``, ``tracker.commands``,
+    ``radio.telemetry``, ``gc``, or ``{team}.plans`` ... ``{team}.gc`` in a game of two
     stacks). The stack ticks its tracker with ``commands=False``, its planner with
     ``plans=False`` and its radio with ``telemetry=False``."""
-    names = (("planner.plans", "tracker.commands", "radio.telemetry") if not team else
-             (f"{team}.plans", f"{team}.commands", f"{team}.telemetry"))
+    names = (("planner.plans", "tracker.commands", "radio.telemetry", "gc") if not team else
+             (f"{team}.plans", f"{team}.commands", f"{team}.telemetry", f"{team}.gc"))
     return [Task(names[0], planner_ns, planner.publish_plans),
             Task(names[1], tracker_ns, tracker.take_commands),
-            Task(names[2], radio_ns, radio.fold_telemetry)]
+            Task(names[2], radio_ns, radio.fold_telemetry),
+            Task(names[3], radio_ns, collect_due)]
 
 
 def stack_robots(cfg: StackConfig, spawns: Sequence[Spawn]) -> dict[tuple[str, int], RobotConfig]:

@@ -114,7 +114,9 @@ REPO = Path(__file__).resolve().parents[1]
 
 class _Timer:
     """Sums the wall and CPU time (``total[0]``, ``total[1]``) of calls to chosen methods of an
-    object it stands in for."""
+    object it stands in for; ``calls`` counts the timed calls of every ``_Timer``."""
+
+    calls = 0
 
     def __init__(self, target: object, methods: tuple[str, ...], total: list[int]) -> None:
         self._target = target
@@ -124,6 +126,7 @@ class _Timer:
 
     def _timed(self, fn: Callable) -> Callable:
         def run(*args, **kwargs):
+            _Timer.calls += 1
             c0, t0 = time.thread_time_ns(), time.perf_counter_ns()
             try:
                 return fn(*args, **kwargs)
@@ -167,6 +170,23 @@ class _Collections:
     def summary(self) -> dict:
         return {"by_generation": list(self.count), "frames_hit": len(self.frames),
                 "cpu_ms": self.cpu_ns / 1e6}
+
+
+def _timer_cost_us(calls: int = 2000) -> float:
+    """CPU µs that one timed call adds to the loop beyond the call itself (the bench's own
+    instrumentation, measured on a method that does nothing)."""
+    class Nothing:
+        def call(self) -> None:
+            pass
+
+    bare, timed = Nothing(), _Timer(Nothing(), ("call",), [0, 0])
+    out = []
+    for target in (bare, timed):
+        c0 = time.process_time_ns()
+        for _ in range(calls):
+            target.call()
+        out.append(time.process_time_ns() - c0)
+    return max(0.0, (out[1] - out[0]) / calls / 1e3)
 
 
 def _view_box(camera, height_m: float, margin: float) -> np.ndarray:
@@ -390,6 +410,7 @@ def bench_in_process(camera, period_ns: int, scene: GameScene, render: Callable,
             after_cpu = []
             starts: list[tuple[int, np.ndarray, np.ndarray]] = []   # planner: t_eff, ref, pred
             ticks: list[dict] = []          # what the planner's tick did, frame by frame
+            timed_calls = []                # the bench's timed calls inside each frame
             sent0 = radio.packets_sent
             for k in range(frames_n):
                 truth = scene.advance()             # after the last frame's packets, untimed
@@ -404,6 +425,7 @@ def bench_in_process(camera, period_ns: int, scene: GameScene, render: Callable,
                     c[:] = (0, 0)
                 frames.push(RenderedFrame(0, k, t, image, f"frame {k}"))
                 collections.frame = k or None      # frame 0 is left out of the figures
+                calls0 = _Timer.calls
                 c0, t0 = time.process_time_ns(), time.perf_counter_ns()
                 vision.tick(t)
                 bus.settle()
@@ -414,6 +436,7 @@ def bench_in_process(camera, period_ns: int, scene: GameScene, render: Callable,
                 radio.tick(t, telemetry=False)
                 loop_ns.append(time.perf_counter_ns() - t0)
                 loop_cpu.append(time.process_time_ns() - c0)
+                timed_calls.append(_Timer.calls - calls0)
                 collections.frame = None
                 c0 = time.thread_time_ns()
                 for task in after_packets(tracker, planner, radio, period_ns, period_ns,
@@ -444,6 +467,7 @@ def bench_in_process(camera, period_ns: int, scene: GameScene, render: Callable,
                               "gc": k in collections.frames})
         finally:
             collections.close()
+        timer_us = _timer_cost_us()
         packets = radio.packets_sent - sent0
         planned = 0 if planner.last is None else int(np.sum(planner.last.body.any(axis=1)))
         seen = len(tracker.tracker.world().robots)
@@ -472,6 +496,12 @@ def bench_in_process(camera, period_ns: int, scene: GameScene, render: Callable,
                        for k, v in stage_cpu.items()},
                    "glue_windowed_ms": _summary((cpu_loop - cpu_floor)[~full_scan]),
                    "after_packets_ms": _summary(np.array(after_cpu[1:]) / 1e6),
+                   "bench_timers": {
+                       "note": "the bench's own timers around the stage calls, counted in the "
+                               "loop and the glue (a match has none)",
+                       "calls_per_frame_p50": float(np.median(timed_calls[1:])),
+                       "us_per_call": timer_us,
+                       "ms_per_frame_p50": float(np.median(timed_calls[1:])) * timer_us / 1e3},
                    "over_floor_p50": float(np.median(cpu_loop / cpu_floor))},
            "gc_in_loop": collections.summary(),
            "tail": _tail(cpu_loop, cpu_floor, full_scan,

@@ -9,8 +9,9 @@ import pytest
 from support import is_loopback_hex, process_sockets
 
 from core.bus import Bus, BusConfig, BusError, is_loopback_endpoint, wait_for_peers, zenoh_config
+from core.codec import encode
 from core.config import ConfigError, load
-from core.msgs import RobotCommand
+from core.msgs import MotionGoal, RobotCommand
 
 
 def test_default_config_is_loopback_without_multicast():
@@ -73,6 +74,23 @@ def test_settle_waits_for_local_delivery_and_decode_errors_are_counted():
         assert {k: v.t_ns for k, v in fresh.items()} == {f"t/{j}": 195 + j for j in range(5)}
         assert latest.decode_errors == 1 and "t/x" in latest.last_error
         assert latest.take() == {}
+
+
+def test_a_local_put_is_decoded_once_per_message_type_and_reaches_every_inbox():
+    with Bus() as bus:
+        queue = bus.queue("u/*", RobotCommand)
+        latest = bus.latest("u/*", RobotCommand)
+        raw = bus.latest("u/*", None)
+        goals = bus.latest("u/*", MotionGoal)          # the same bytes, another message type
+        cmd = RobotCommand(t_ns=7, robot_id=3, vx_mps=0.5, vy_mps=-0.25, omega_radps=1.0)
+        bus.publish("u/3", cmd)
+        (key, got), = queue.drain()
+        assert key == "u/3" and got == cmd and latest.get("u/3") is got   # one decode, shared
+        assert raw.get("u/3") == encode(cmd)
+        assert goals.get("u/3") is None and goals.decode_errors == 1
+        bus.put("u/4", b"\xc1")                        # undecodable: counted by every inbox
+        assert (queue.decode_errors, latest.decode_errors, goals.decode_errors) == (1, 1, 2)
+        assert queue.drain() == [] and raw.get("u/4") == b"\xc1"
 
 
 def test_query_round_trip_and_timeout():

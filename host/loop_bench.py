@@ -20,7 +20,9 @@ prior); the opponents are driven by the scene's planner.
   ``world``, the planner's ``MotionPlanner.tick`` (``bench planner``), and the radio's wheel
   conversion and packet packing (``bench radio``'s codec). They are timed around those calls
   inside the loop's own run, so nothing is computed twice; ``over_floor`` is loop / floor per
-  frame (median and p99), the glue's share: messages, bus hops, node bookkeeping.
+  frame (median and p99), the glue's share: messages, bus hops, node bookkeeping; the timers
+  around the stage calls are in the glue too (a match has none): ``cpu.bench_timers`` says how
+  much, measured in the run.
 - ``tail``: the slowest windowed frames (CPU), each with its stages' CPU, the glue and what the
   planner's tick did (new goals, detour candidates, plans kept, the avoider's escape search),
   and the windowed frames with an escape search apart from the others.

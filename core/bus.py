@@ -408,6 +408,7 @@ class Queue(_Inbox, Generic[T]):
         super().__init__(kind)
         self._items: collections.deque[tuple[str, Any]] = collections.deque()
         self._arrived = threading.Condition(self._lock)
+        self._waiters = 0       # threads in ``wait`` (a notify without one costs ~1 us a value)
         self.maxlen = maxlen
         self.overflowed = 0
 
@@ -416,12 +417,17 @@ class Queue(_Inbox, Generic[T]):
             self._items.popleft()
             self.overflowed += 1
         self._items.append((key, value))
-        self._arrived.notify_all()
+        if self._waiters:
+            self._arrived.notify_all()
 
     def wait(self, timeout_s: float) -> bool:
         """Block until something is waiting to be drained or ``timeout_s`` passed; whether it is."""
         with self._arrived:
-            return self._arrived.wait_for(lambda: bool(self._items), timeout_s)
+            self._waiters += 1
+            try:
+                return self._arrived.wait_for(lambda: bool(self._items), timeout_s)
+            finally:
+                self._waiters -= 1
 
     def drain(self) -> list[tuple[str, T]]:
         """Everything that arrived since the previous drain, as (key, value) in arrival order."""

@@ -93,6 +93,22 @@ def test_a_local_put_is_decoded_once_per_message_type_and_reaches_every_inbox():
         assert queue.drain() == [] and raw.get("u/4") == b"\xc1"
 
 
+def test_a_queue_wait_wakes_when_another_thread_puts_and_times_out_without():
+    with Bus() as bus:
+        queue = bus.queue("w/*", None)
+        assert queue.wait(0.05) is False
+        woke = []
+        waiter = threading.Thread(target=lambda: woke.append((queue.wait(10.0),
+                                                             time.monotonic())))
+        waiter.start()
+        time.sleep(0.2)                        # the waiter is waiting
+        sent = time.monotonic()
+        bus.put("w/1", b"x")
+        waiter.join(5.0)
+        assert woke and woke[0][0] is True and woke[0][1] - sent < 1.0
+        assert queue.drain() == [("w/1", b"x")] and queue.wait(0.0) is False
+
+
 def test_query_round_trip_and_timeout():
     with Bus() as bus:
         requests = bus.queryable("svc/echo")

@@ -273,10 +273,21 @@ def push_out(points, owner, obs: Obstacles, extra_m: float, passes: int = 4) -> 
     else:
         still = kernels().push_out(p, owner, np.asarray(r, float), extra_m, passes, *args)
     if still:
-        stuck = np.flatnonzero(clearance(p, owner, obs, resting_only=True) < 0.5 * extra_m)
+        stuck = np.flatnonzero(_rest_clearance(p, owner, obs, args) < 0.5 * extra_m)
         if len(stuck):
-            p[stuck] = _ring_search(p[stuck], owner[stuck], obs, extra_m)
+            p[stuck] = _ring_search(p[stuck], owner[stuck], obs, extra_m, args)
     return p
+
+
+def _rest_clearance(points, owner, obs: Obstacles, args) -> np.ndarray:
+    """``clearance(points, owner, obs, resting_only=True)``, in one compiled call
+    (``planner.kernels.rest_gaps``) when ``args``, ``_push_kinds(obs)``, are not None."""
+    if args is None:
+        return clearance(points, owner, obs, resting_only=True)
+    order = 5                                   # the push-out's kind order: not a gap's
+    return kernels().rest_gaps(np.asarray(points, float), np.asarray(owner, np.int64),
+                               np.asarray(obs.robot_radius_m, float)[owner],
+                               *args[:order], *args[order + 1:])
 
 
 _NONE_F1, _NONE_F2, _NONE_F3 = np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2, 2))
@@ -356,16 +367,17 @@ def _push_passes(p, owner, r, obs: Obstacles, extra_m: float, passes: int, lo, h
     return True
 
 
-def _ring_search(points, owner, obs: Obstacles, extra_m: float, rings: int = 10,
+def _ring_search(points, owner, obs: Obstacles, extra_m: float, args=None, rings: int = 10,
                  dirs: int = 16) -> np.ndarray:
     """For points the analytic push-out left inside (squeezed between obstacles or against a
-    wall): the nearest free point on rings of growing radius around each, else the point."""
+    wall): the nearest free point on rings of growing radius around each, else the point
+    (``args``: ``_push_kinds(obs)``, or None)."""
     ang = np.linspace(0.0, 2 * np.pi, dirs, endpoint=False)
     rad = 0.05 * 1.5 ** np.arange(rings)
     ring = (rad[:, None, None] * np.stack([np.cos(ang), np.sin(ang)], -1)[None]).reshape(-1, 2)
     cand = points[:, None, :] + ring[None]                                       # (V, C, 2)
-    gap = clearance(cand.reshape(-1, 2), np.repeat(owner, len(ring)), obs,
-                    resting_only=True).reshape(len(points), -1)
+    gap = _rest_clearance(cand.reshape(-1, 2), np.repeat(owner, len(ring)), obs,
+                          args).reshape(len(points), -1)
     ok = gap >= extra_m
     first = np.argmax(ok, axis=1)
     found = ok[np.arange(len(points)), first]

@@ -844,6 +844,55 @@ def push_out(p, owner, radius, extra_m, passes, k_box, k_margin_m, k_mask, f_box
     return moved
 
 
+@njit(_OUT_F1(_F2, _I1, _F1, _F2, _f8, _B2, _F2, _B2, _F2, _F1, _B1, _f8, _B2, _F2, _F1, _B2,
+              _F3, _F1, _f8, _B2), **_JIT)
+def rest_gaps(p, owner, radius, k_box, k_margin_m, k_mask, f_boxes, f_mask, c_pos, c_radius,
+              c_fast, c_margin_m, c_mask, rects, b_margin, b_mask, t_pos, t_radius, t_margin_m,
+              t_mask):
+    """``planner.avoid.clearance`` with ``resting_only``, for the kinds ``push_out`` takes (its
+    arguments but the passes and the order): the smallest gap (P,) of points ``p`` (P, 2) of
+    robots ``owner`` (P,), radii ``radius`` (P,), to the walls and field keep-ins (distance
+    positive inside), the resting circles (not fast, at their centres), the boxes and the
+    teammates' paths resting at their last sample; each gap distance − radius − need, the
+    numpy form's arithmetic, the minimum NaN if a gap is (``np.minimum``)."""
+    p_n = p.shape[0]
+    out = np.full(p_n, np.inf)
+    k = t_pos.shape[1]
+    for i in range(p_n):
+        x, y = p[i, 0], p[i, 1]
+        o = owner[i]
+        r = radius[i]
+        gap = out[i]
+        for q in range(k_box.shape[0]):
+            if k_mask[o, q]:
+                d = _np_min(_np_min(x - k_box[q, 0], k_box[q, 1] - x),
+                            _np_min(y - k_box[q, 2], k_box[q, 3] - y))
+                gap = _np_min(gap, d - r - k_margin_m)
+        for q in range(f_boxes.shape[0]):
+            if f_mask[o, q]:
+                d = _np_min(_np_min(x - f_boxes[q, 0], f_boxes[q, 1] - x),
+                            _np_min(y - f_boxes[q, 2], f_boxes[q, 3] - y))
+                gap = _np_min(gap, d - r - 0.0)
+        for q in range(c_pos.shape[0]):
+            if c_mask[o, q] and not c_fast[q]:
+                dx = x - c_pos[q, 0]
+                dy = y - c_pos[q, 1]
+                d = math.sqrt(dx * dx + dy * dy)
+                gap = _np_min(gap, d - r - (c_margin_m + c_radius[q]))
+        for q in range(rects.shape[0]):
+            if b_mask[o, q]:
+                gap = _np_min(gap, _box_gap(rects, q, x, y) - r - b_margin[q])
+        for q in range(t_pos.shape[0]):
+            if t_mask[o, q] and (math.hypot(t_pos[q, k - 1, 0] - t_pos[q, k - 2, 0],
+                                            t_pos[q, k - 1, 1] - t_pos[q, k - 2, 1]) < 1e-3):
+                dx = x - t_pos[q, k - 1, 0]
+                dy = y - t_pos[q, k - 1, 1]
+                d = math.sqrt(dx * dx + dy * dy)
+                gap = _np_min(gap, d - r - (t_margin_m + t_radius[q]))
+        out[i] = gap
+    return out
+
+
 @njit((_F2, _F2, _F2, _I1), **_JIT)
 def box_distance(x, y, rects, q):
     """``planner.obstacles.Boxes.distance`` without gradient: signed distance (P, K) of points

@@ -12,7 +12,7 @@ from ruckig import ControlInterface, InputParameter, Result, Ruckig, Synchroniza
 from control.config import RobotConfig
 from control.kinematics import TeamWheels, WheelLayout, body_to_world, world_to_body
 from core.geometry import wrap_angle
-from planner.avoid import _push_kinds, _push_passes
+from planner.avoid import _push_kinds, _push_passes, _rest_clearance, clearance
 from planner.command import robot_commands
 from planner.config import FeedbackConfig
 from planner.jit import kernels
@@ -572,6 +572,43 @@ def test_compiled_push_out_passes_equal_the_kind_by_kind_numpy_passes(seed, orde
         still = _push_passes(want, owner, r, obs, 0.01, passes, lo, hi)
         assert kernels().push_out(got, owner, r, 0.01, passes, *_push_kinds(obs)) == still
         np.testing.assert_array_equal(got, want)
+
+
+@settings(derandomize=True, max_examples=80, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.permutations([0, 1, 2]), st.integers(0, 3))
+def test_compiled_rest_gaps_equal_the_resting_clearance(seed, order, n_kinds):
+    """``planner.kernels.rest_gaps`` (the push-out's stuck check and ring search) against
+    ``planner.avoid.clearance(resting_only=True)`` bit for bit: walls, field keep-ins, circles
+    (some fast, moving), boxes and teammates' paths (some resting), points inside several, on
+    a centre, NaN and outside the walls."""
+    rng = np.random.default_rng(seed)
+    n, p_n = 5, 16
+    radius = rng.uniform(0.08, 0.09, n)
+    made = {
+        0: lambda q: Circles(rng.uniform(-2, 2, (q, 2)),
+                             rng.uniform(-0.6, 0.6, (q, 2)) * (rng.random((q, 1)) < 0.5),
+                             rng.uniform(0.05, 0.5, q), 0.05, 0.4, 0.5, rng.random((n, q)) < 0.8),
+        1: lambda q: Boxes(np.sort(rng.uniform(-2.5, 2.5, (q, 2, 2)), axis=2).reshape(q, 4),
+                           rng.uniform(0.0, 0.2, q), rng.random((n, q)) < 0.8),
+        2: lambda q: Paths(_paths(rng, q), np.linspace(0, 1, 6), rng.uniform(0.08, 0.09, q),
+                           0.05, rng.random((n, q)) < 0.8),
+    }
+    kinds = [KeepIn(np.array([-3.0, 3.0, -2.0, 2.0]), 0.1, np.ones((n, 1), bool))]
+    if seed % 2:
+        kinds.append(FieldKeepIn(np.array([[-2.9, 2.8, -1.9, 1.7], [-2.7, 2.9, -1.5, 1.9]]),
+                                 rng.random((n, 2)) < 0.6))
+    kinds += [made[c](int(rng.integers(1, 6))) for c in order[:n_kinds]]
+    obs = Obstacles(radius, tuple(kinds))
+    owner = rng.integers(0, n, p_n)
+    p = rng.uniform(-3.5, 3.5, (p_n, 2))
+    circles = [k for k in kinds if isinstance(k, Circles)]
+    if circles:
+        p[0] = circles[0].pos[0]
+    p[1] = np.nan
+    with np.errstate(invalid="ignore"):
+        want = clearance(p, owner, obs, resting_only=True)
+    got = _rest_clearance(p, owner, obs, _push_kinds(obs))
+    assert got.tobytes() == want.tobytes()
 
 
 def _paths(rng, q):

@@ -261,6 +261,7 @@ class MotionPlanner:
         self._vision_ns = round(cfg.latency.vision_delay_s * NS_PER_S)
         self._tick_ns = round(cfg.tick_s * NS_PER_S)
         self._t_samples = np.array([0.0, cfg.tick_s / 2, self._tick_ns / NS_PER_S])
+        self._next_gap_ns = self._tick_ns       # when the next tick is expected, after this
         self._accel = np.full(n_robots, lim.max_accel_mps2)
         self._brake = np.full(n_robots, lim.max_brake_mps2)
         self._jerk = np.full(n_robots, lim.max_jerk_mps3)
@@ -330,6 +331,21 @@ class MotionPlanner:
         self._follow = [_Follow() for _ in range(self.n)]
         self.predictor.reset(slice(None))
         self.avoider.forget(slice(None))
+
+    def _next_samples(self, t_eff_ns: int) -> np.ndarray:
+        """The tick's sample times (s after ``t_eff_ns``): the effective instant, half a tick
+        on (the feed-forward) and the next tick's effective instant, expected as far on as this
+        one came after the last (``planner.tick_s`` on the first tick, or when the ticks came
+        closer than half a tick): its reference state, sampled here, is its start
+        (``_reference_state``), the same numbers as sampling it then. A stack ticking the
+        planner at every camera frame instead of at ``tick_hz`` (the loop bench) saves the
+        second sampling."""
+        ref = self._ref
+        gap = self._tick_ns if ref is None else t_eff_ns - ref.t0_ns
+        if gap != self._next_gap_ns and gap / NS_PER_S >= self.cfg.tick_s / 2:
+            self._next_gap_ns = gap
+            self._t_samples = np.array([0.0, self.cfg.tick_s / 2, gap / NS_PER_S])
+        return self._t_samples
 
     def _reference_state(self, t_eff_ns: int):
         """Reference pose, velocity, acceleration (N, 3) at ``t_eff_ns`` and which are valid
@@ -456,7 +472,7 @@ class MotionPlanner:
                      self._ref.theta.replaced(solve, fresh, (t_eff - self._ref.t0_ns) / NS_PER_S))
 
         pose_s, vel_s, acc_s = kernels().sample_pose(xy.seg.coef, theta.coef,
-                                                     self._t_samples)             # (N, 3, 3)
+                                                     self._next_samples(t_eff))   # (N, 3, 3)
         ref_eff = pose_s[:, 0].copy()
         ref_vel = vel_s[:, 1]
         ref_acc = acc_s[:, 1]
@@ -479,7 +495,7 @@ class MotionPlanner:
             self.predictor.reset(~visible)
 
         ref_valid = visible & ~following if len(path) else visible.copy()
-        self._ref = _Reference(xy, theta, t_eff, ref_valid, t_eff + self._tick_ns,
+        self._ref = _Reference(xy, theta, t_eff, ref_valid, t_eff + self._next_gap_ns,
                                (pose_s[:, 2], vel_s[:, 2], acc_s[:, 2]))
         eta = np.maximum(xy.duration, theta.duration)
         for i in following.nonzero()[0] if len(path) else ():

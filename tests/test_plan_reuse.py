@@ -140,3 +140,32 @@ def test_new_collision_forces_a_replan():
     assert list(out.held) == [False, True, True]
     assert out.detour[0] and out.candidates > 0
     assert np.isinf(out.t_hit_s).all()
+
+
+def test_ticks_at_another_period_plan_as_if_each_start_were_sampled_then():
+    """A planner ticked every 13 ms and then every 7 ms (not ``tick_s``) samples each next
+    start state ahead at the interval its ticks came at: commands, references and plans are
+    those of a planner that samples every start state at its tick (a prediction of the wrong
+    instant would make them differ)."""
+    def obstacles(pose, vel):
+        return build_obstacles(CFG, GEO, -1, _rules(), pose, vel, np.ones(3, bool),
+                               np.zeros((0, 2)), np.zeros((0, 2)))
+
+    outs = []
+    for ahead in (True, False):
+        planner, plant = _setup()
+        if not ahead:                       # every start sampled at its own tick
+            planner._next_samples = lambda t_eff_ns, p=planner: p._t_samples
+        got = []
+        t = 0
+        for period in (13_000_000,) * 30 + (7_000_000,) * 30:
+            t_state, pose, vel = plant.observe()
+            out = planner.tick(t, t_state, pose, vel, np.ones(3, bool), Goals.poses(GOAL),
+                               _rules(), obstacles(pose, vel))
+            got.append(np.concatenate([out.body, out.ref_pose, out.eta_s[:, None]], axis=1))
+            plant.send(t, out.body)
+            t += period
+            plant.run_until(t)
+        outs.append(np.array(got))
+        assert (planner._ref.next_ns - planner._ref.t0_ns) == (7_000_000 if ahead else TICK_NS)
+    assert outs[0].tobytes() == outs[1].tobytes()

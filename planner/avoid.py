@@ -25,7 +25,7 @@ from core.clock import NS_PER_S
 from core.geometry import FieldGeometry
 from planner.config import AvoidConfig
 from planner.jit import kernels
-from planner.limits import Limits2D, solve_segments
+from planner.limits import SHARE_MAX, SHARE_MIN, Limits2D
 from planner.obstacles import (
     DEEPER_TOL_M,
     Boxes,
@@ -200,6 +200,22 @@ def first_collision(pos, t_s, owner, obs: Obstacles, k_moving: int | None = None
     times = np.concatenate((t_s, _INF))
     return _collisions(times[np.minimum(first, moving_first)], inside, times[first], with_start,
                        with_static)
+
+
+def _sampled_hits(coef, t_s, owner, obs: Obstacles, k_moving: int):
+    """Positions (M, K, 2) of the plans ``coef`` (5, M, 2, S) at the sample times ``t_s``
+    (K,), and their ``first_collision`` (``with_start``, ``with_static``): sampled and checked
+    in one compiled call (``planner.kernels.sample_hits``) when the kinds are those of
+    ``_hit_args``."""
+    args = _hit_args(obs, t_s[:k_moving])
+    if args is None:
+        pos = kernels().sample(coef, t_s, False)[0]
+        return (pos, *first_collision(pos, t_s, owner, obs, k_moving, with_start=True,
+                                      with_static=True))
+    pos, hits, inside = kernels().sample_hits(coef, t_s, owner,
+                                              np.asarray(obs.robot_radius_m, float), k_moving,
+                                              *args, DEEPER_TOL_M)
+    return pos, hits[0], inside, hits[1]
 
 
 def _collisions(t_hit, inside, t_static, with_start: bool, with_static: bool):
@@ -584,13 +600,10 @@ class Avoider:
         n_c = len(cand)
         switch = None
         if n_c:
-            rows = np.concatenate([fresh, cand.owner])
-            first = solve_segments(self.solver, p0, v0, a0,
-                                   np.concatenate([goal[fresh], cand.point]), lim, rows)
+            first = self._solve(p0, v0, a0, fresh, goal, cand, lim)
             plans, switch = self._two_legs(cand, first, n_f, goal, lim)
         elif n_f:
-            plans = Plan.direct(solve_segments(self.solver, p0, v0, a0, goal[fresh], lim,
-                                               fresh))
+            plans = Plan.direct(self._solve(p0, v0, a0, fresh, goal, _NO_CANDIDATES, lim))
         if not n_f and not n_c:
             plans = kept.shifted(kept_shift_s)
         elif len(r):
@@ -603,10 +616,8 @@ class Avoider:
         every = plans if n_checked == n else plans.take(
             np.concatenate([checked, np.arange(n, n + n_c)]))
         owners = np.concatenate([checked, cand.owner]) if n_c else checked
-        pos_all = kernels().sample(every.seg.coef, self.t_s, False)[0]
-        hit_all, inside, static_all = first_collision(pos_all, self.t_s, owners, obs,
-                                                      self.k_moving, with_start=True,
-                                                      with_static=True)
+        pos_all, hit_all, inside, static_all = _sampled_hits(every.seg.coef, self.t_s, owners,
+                                                             obs, self.k_moving)
         xy_all = pos_all.transpose(0, 2, 1)               # (M, 2, K), contiguous: sampled so
         everyone = n_checked == n
         if everyone:                                      # the robots' rows come first
@@ -638,16 +649,11 @@ class Avoider:
         if more:
             more = Candidates.join(more)
             nb = len(bad)
-            if nb:
-                rows = np.concatenate([bad, more.owner])
-                points = np.concatenate([goal[bad], more.point])
-            else:
-                rows, points = more.owner, more.point
-            first2 = solve_segments(self.solver, p0, v0, a0, points, lim, rows)
+            rows = np.concatenate([bad, more.owner]) if nb else more.owner
+            first2 = self._solve(p0, v0, a0, bad, goal, more, lim)
             plans2, switch2 = self._two_legs(more, first2, nb, goal, lim)
-            pos2 = kernels().sample(plans2.seg.coef, self.t_s, False)[0]
-            hit2, static2 = first_collision(pos2, self.t_s, rows, obs, self.k_moving,
-                                            with_static=True)
+            pos2, hit2, _, static2 = _sampled_hits(plans2.seg.coef, self.t_s, rows, obs,
+                                                   self.k_moving)
             xy2 = pos2.transpose(0, 2, 1)
             if nb:
                 t_hit[bad] = hit2[:nb]
@@ -686,11 +692,22 @@ class Avoider:
         """Plans from a solved batch ``first``: its first ``n_direct`` rows as direct plans, the
         rest as the first legs of candidates ``cand``, completed by a second leg from the state
         at the switch to the goal; and the switch times (C,)."""
-        switch, (ps, vs, as_) = kernels().leg_switch(
+        c = lim.columns
+        switch, inputs = kernels().leg2_inputs(
             first.coef, first.duration, n_direct, np.asarray(cand.switch_frac, float),
-            np.asarray(cand.switch_s, float))
-        leg2 = solve_segments(self.solver, ps, vs, as_, goal[cand.owner], lim.take(cand.owner))
+            np.asarray(cand.switch_s, float), goal, cand.owner, c[0, :, 0], c[1, :, 0],
+            c[2, :, 0], c[3, :, 0], SHARE_MIN, SHARE_MAX)
+        leg2 = self.solver.solve_rows(inputs[:8])
         return Plan.two_leg(first, n_direct, switch, leg2), switch
+
+    def _solve(self, p0, v0, a0, fresh, goal, cand: Candidates, lim: Limits2D) -> Segments:
+        """One batch (``solve_segments``' split and solve): the direct translations of robots
+        ``fresh`` to their ``goal`` rows, then the first legs of candidates ``cand`` (the split
+        of both in one compiled call, ``planner.kernels.split_pairs``)."""
+        c = lim.columns
+        return self.solver.solve_rows(kernels().split_pairs(
+            p0, v0, a0, fresh, goal, cand.owner, cand.point, c[0, :, 0], c[1, :, 0],
+            c[2, :, 0], c[3, :, 0], SHARE_MIN, SHARE_MAX)[:8])
 
     def _choose(self, t_eff_ns, idx, plans: Plan, t_hit, cand: Candidates, switch, c_hit,
                 xy_robot, c_xy, held, t_rank, c_rank) -> AvoidResult:

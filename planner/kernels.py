@@ -42,6 +42,77 @@ _STARVED = 0.5
 _TURN_BLEND = 0.3
 
 
+@njit(**_JIT)
+def _split_row(out, i, p0, v0, a0, r, g0, g1, spd, acc, brk, jrk, lr, c_min, c_max, work):
+    """``split_rows``' row ``i`` of ``out``: from the state ``p0``, ``v0``, ``a0`` [r] to
+    (``g0``, ``g1``) within the limits of robot ``lr`` (``work``: (4, 2) scratch)."""
+    share = out[8]
+    up_l, down_l, need, nv = work[0], work[1], work[2], work[3]
+    s_ = spd[lr if spd.shape[0] > 1 else 0]
+    ac = acc[lr if acc.shape[0] > 1 else 0]
+    br = brk[lr if brk.shape[0] > 1 else 0]
+    jr = jrk[lr if jrk.shape[0] > 1 else 0]
+    d0 = g0 - p0[r, 0]
+    d1 = g1 - p0[r, 1]
+    for j in range(2):
+        dj = d0 if j == 0 else d1
+        if dj >= 0.0:
+            up_l[j], down_l[j] = ac, br
+        else:
+            up_l[j], down_l[j] = br, ac
+        vj, aj = v0[r, j], a0[r, j]
+        av, aa = abs(vj), abs(aj)
+        nv[j] = av / s_
+        side = up_l[j] if aj >= 0.0 else down_l[j]
+        root = math.sqrt(vj * vj + 2.0 * s_ * aj * aj / jr)
+        lead = (av if aj * vj > 0.0 else -av)
+        need[j] = max(max(aa / side, nv[j]), (lead + root) / (2.0 * s_))
+    c_lo = need[0]
+    c_hi = math.sqrt(max(1.0 - need[1] * need[1], 0.0))
+    ok = (need[1] <= 1.0) and (c_lo <= c_hi)
+    over = False
+    if not ok:
+        vel_ok = nv[0] * nv[0] + nv[1] * nv[1] <= 1.0
+        c_lo = nv[0]
+        c_hi = math.sqrt(max(1.0 - nv[1] * nv[1], 0.0))
+        over = not vel_ok
+    dist = math.hypot(d0, d1)
+    v_abs = math.hypot(v0[r, 0], v0[r, 1])
+    c_vel = abs(v0[r, 0]) / max(v_abs, 1e-12) if v_abs > 1e-9 else math.sqrt(0.5)
+    c_des = abs(d0) / max(dist, 1e-12) if dist > 1e-9 else c_vel
+    c = min(max(c_des, c_lo), max(c_lo, c_hi))
+    if over:
+        c = c_vel
+    s_des = math.sqrt(max(1.0 - c_des * c_des, 0.0))
+    starved = (c < _STARVED * c_des) or (math.sqrt(max(1.0 - c * c, 0.0)) < _STARVED * s_des)
+    if starved and _CRUISE_FRAC * s_ <= v_abs <= _CRUISE_OVER * s_:
+        c += _TURN_BLEND * (c_des - c)
+    sh0 = min(max(c, c_min), c_max)
+    share[i, 0] = sh0
+    share[i, 1] = math.sqrt(1.0 - sh0 * sh0)
+    for j in range(2):
+        f = share[i, j]
+        vj = v0[r, j]
+        av = abs(vj)
+        vmax = s_ * f
+        jmax = jr * f
+        up = up_l[j] * f
+        down = down_l[j] * f
+        a_fit = min(max(a0[r, j], -down), up)
+        if a_fit * vj > 0.0 and not over:
+            a_cap = math.sqrt(2.0 * jmax * max(vmax - av, 0.0))
+            a_fit = min(max(a_fit, -a_cap), a_cap)
+        v_fit = min(max(vj, -vmax), vmax) if av <= vmax * (1.0 + 1e-9) else vj
+        out[0, i, j] = p0[r, j]
+        out[1, i, j] = v_fit
+        out[2, i, j] = a_fit
+        out[3, i, j] = g0 if j == 0 else g1
+        out[4, i, j] = vmax
+        out[5, i, j] = up
+        out[6, i, j] = -down
+        out[7, i, j] = jmax
+
+
 @njit((_F2, _F2, _F2, _I1, _F2, _F1, _F1, _F1, _F1, _f8, _f8), **_JIT)
 def split_rows(p0, v0, a0, rows, goal, spd, acc, brk, jrk, c_min, c_max):
     """``planner.limits.split_limits`` for M rows, and the Ruckig inputs in one array.
@@ -63,76 +134,30 @@ def split_rows(p0, v0, a0, rows, goal, spd, acc, brk, jrk, c_min, c_max):
     """
     m = rows.shape[0]
     out = np.empty((9, m, 2))
-    share = out[8]
-    up_l = np.empty(2)
-    down_l = np.empty(2)
-    need = np.empty(2)
-    nv = np.empty(2)
+    work = np.empty((4, 2))
     for i in range(m):
         r = rows[i]
-        s_ = spd[r if spd.shape[0] > 1 else 0]
-        ac = acc[r if acc.shape[0] > 1 else 0]
-        br = brk[r if brk.shape[0] > 1 else 0]
-        jr = jrk[r if jrk.shape[0] > 1 else 0]
-        d0 = goal[i, 0] - p0[r, 0]
-        d1 = goal[i, 1] - p0[r, 1]
-        for j in range(2):
-            dj = d0 if j == 0 else d1
-            if dj >= 0.0:
-                up_l[j], down_l[j] = ac, br
-            else:
-                up_l[j], down_l[j] = br, ac
-            vj, aj = v0[r, j], a0[r, j]
-            av, aa = abs(vj), abs(aj)
-            nv[j] = av / s_
-            side = up_l[j] if aj >= 0.0 else down_l[j]
-            root = math.sqrt(vj * vj + 2.0 * s_ * aj * aj / jr)
-            lead = (av if aj * vj > 0.0 else -av)
-            need[j] = max(max(aa / side, nv[j]), (lead + root) / (2.0 * s_))
-        c_lo = need[0]
-        c_hi = math.sqrt(max(1.0 - need[1] * need[1], 0.0))
-        ok = (need[1] <= 1.0) and (c_lo <= c_hi)
-        over = False
-        if not ok:
-            vel_ok = nv[0] * nv[0] + nv[1] * nv[1] <= 1.0
-            c_lo = nv[0]
-            c_hi = math.sqrt(max(1.0 - nv[1] * nv[1], 0.0))
-            over = not vel_ok
-        dist = math.hypot(d0, d1)
-        v_abs = math.hypot(v0[r, 0], v0[r, 1])
-        c_vel = abs(v0[r, 0]) / max(v_abs, 1e-12) if v_abs > 1e-9 else math.sqrt(0.5)
-        c_des = abs(d0) / max(dist, 1e-12) if dist > 1e-9 else c_vel
-        c = min(max(c_des, c_lo), max(c_lo, c_hi))
-        if over:
-            c = c_vel
-        s_des = math.sqrt(max(1.0 - c_des * c_des, 0.0))
-        starved = (c < _STARVED * c_des) or (math.sqrt(max(1.0 - c * c, 0.0)) < _STARVED * s_des)
-        if starved and _CRUISE_FRAC * s_ <= v_abs <= _CRUISE_OVER * s_:
-            c += _TURN_BLEND * (c_des - c)
-        sh0 = min(max(c, c_min), c_max)
-        share[i, 0] = sh0
-        share[i, 1] = math.sqrt(1.0 - sh0 * sh0)
-        for j in range(2):
-            f = share[i, j]
-            vj = v0[r, j]
-            av = abs(vj)
-            vmax = s_ * f
-            jmax = jr * f
-            up = up_l[j] * f
-            down = down_l[j] * f
-            a_fit = min(max(a0[r, j], -down), up)
-            if a_fit * vj > 0.0 and not over:
-                a_cap = math.sqrt(2.0 * jmax * max(vmax - av, 0.0))
-                a_fit = min(max(a_fit, -a_cap), a_cap)
-            v_fit = min(max(vj, -vmax), vmax) if av <= vmax * (1.0 + 1e-9) else vj
-            out[0, i, j] = p0[r, j]
-            out[1, i, j] = v_fit
-            out[2, i, j] = a_fit
-            out[3, i, j] = goal[i, j]
-            out[4, i, j] = vmax
-            out[5, i, j] = up
-            out[6, i, j] = -down
-            out[7, i, j] = jmax
+        _split_row(out, i, p0, v0, a0, r, goal[i, 0], goal[i, 1], spd, acc, brk, jrk, r,
+                   c_min, c_max, work)
+    return out
+
+
+@njit((_F2, _F2, _F2, _I1, _F2, _I1, _F2, _F1, _F1, _F1, _F1, _f8, _f8), **_JIT)
+def split_pairs(p0, v0, a0, fresh, goal, c_owner, c_point, spd, acc, brk, jrk, c_min, c_max):
+    """``split_rows`` of the avoider's batch: robots ``fresh`` (F,) to their ``goal`` rows
+    (N, 2), then candidates' robots ``c_owner`` (C,) to their sub-destinations ``c_point``
+    (C, 2), each from its robot's state within its limits (9, F + C, 2)."""
+    n_f, c_n = fresh.shape[0], c_owner.shape[0]
+    out = np.empty((9, n_f + c_n, 2))
+    work = np.empty((4, 2))
+    for i in range(n_f):
+        r = fresh[i]
+        _split_row(out, i, p0, v0, a0, r, goal[r, 0], goal[r, 1], spd, acc, brk, jrk, r,
+                   c_min, c_max, work)
+    for c in range(c_n):
+        r = c_owner[c]
+        _split_row(out, n_f + c, p0, v0, a0, r, c_point[c, 0], c_point[c, 1], spd, acc, brk,
+                   jrk, r, c_min, c_max, work)
     return out
 
 
@@ -388,6 +413,24 @@ def leg_switch(coef, duration, n_direct, switch_frac, switch_s):
     states[1] = vel
     states[2] = acc
     return switch, states
+
+
+@njit((_F4, _F1, _i8, _F1, _F1, _F2, _I1, _F1, _F1, _F1, _F1, _f8, _f8), **_JIT)
+def leg2_inputs(coef, duration, n_direct, switch_frac, switch_s, goal, owner, spd, acc, brk,
+                jrk, c_min, c_max):
+    """``leg_switch`` and the second legs' ``split_rows`` in one call: candidate c goes on
+    from its first leg's state at the switch to its robot ``owner`` [c]'s ``goal`` row (N, 2)
+    within that robot's limits. The switch times (C,) and the Ruckig inputs (9, C, 2)."""
+    switch, states = leg_switch(coef, duration, n_direct, switch_frac, switch_s)
+    c_n = owner.shape[0]
+    out = np.empty((9, c_n, 2))
+    work = np.empty((4, 2))
+    pos, vel, acc0 = states[0], states[1], states[2]
+    for c in range(c_n):
+        r = owner[c]
+        _split_row(out, c, pos, vel, acc0, c, goal[r, 0], goal[r, 1], spd, acc, brk, jrk, r,
+                   c_min, c_max, work)
+    return switch, out
 
 
 @njit((_F4, _F1, _i8, _F1, _F4, _F1), **_JIT)
@@ -1016,6 +1059,25 @@ def plan_hits(xy, owner, robot_radius, t, k_moving, has_circles, c_pos, c_vel, c
         j = static[i]
         out[1, i] = t[j] if j < t.shape[0] else np.inf
     return out
+
+
+@njit((_F4, _F1, _I1, _F1, _i8, _b1, _F2, _F2, _F1, _B1, _f8, _f8, _f8, _B2, _b1, _F3, _F1,
+       _f8, _B2, _b1, _F2, _F1, _B2, _b1, _F1, _f8, _B2, _f8), **_JIT)
+def sample_hits(coef, t, owner, robot_radius, k_moving, has_circles, c_pos, c_vel, c_radius,
+                c_fast, c_margin_m, c_growth_mps, c_predict_s, c_mask, has_paths, p_pos,
+                p_radius, p_margin_m, p_mask, has_boxes, b_rects, b_margin, b_mask, has_walls,
+                w_box, w_margin_m, w_mask, tol_m):
+    """``sample`` of plans ``coef`` (5, M, 2, S) at ``t`` (K,) and ``plan_hits`` of those
+    positions in one call: the positions (M, K, 2), the first collision and first static
+    collision times (2, M) and whether each plan starts inside an obstacle (M,)."""
+    pos = sample(coef, t, False)[0]
+    inside = np.zeros(coef.shape[1], np.bool_)
+    hits = plan_hits(pos.transpose(0, 2, 1), owner, robot_radius, t, k_moving, has_circles,
+                     c_pos, c_vel, c_radius, c_fast, c_margin_m, c_growth_mps, c_predict_s,
+                     c_mask, has_paths, p_pos, p_radius, p_margin_m, p_mask, has_boxes,
+                     b_rects, b_margin, b_mask, has_walls, w_box, w_margin_m, w_mask, inside,
+                     tol_m)
+    return pos, hits, inside
 
 
 @njit(_f8(_f8), **_JIT)

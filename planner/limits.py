@@ -21,7 +21,9 @@ from planner.segments import Segments
 from planner.solver import RuckigSolver
 
 _PSI_MIN = 1e-3
-_C_MIN, _C_MAX = math.sin(_PSI_MIN), math.cos(_PSI_MIN)
+#: The smallest and largest share of the speed, accel and jerk limits an axis gets (sin, cos ψ
+#: of the split angle ψ kept from 0 and π/2 by _PSI_MIN).
+SHARE_MIN, SHARE_MAX = math.sin(_PSI_MIN), math.cos(_PSI_MIN)
 
 
 @dataclass(frozen=True)
@@ -55,7 +57,7 @@ def split_limits(disp, v0, a0, speed, accel, brake, jerk) -> AxisLimits:
     disp = np.asarray(disp, dtype=float)
     rows = kernels().split_rows(np.zeros_like(disp), np.asarray(v0, dtype=float),
                                 np.asarray(a0, dtype=float), np.arange(len(disp)), disp, spd,
-                                acc, brk, jrk, _C_MIN, _C_MAX)
+                                acc, brk, jrk, SHARE_MIN, SHARE_MAX)
     return AxisLimits(v0=rows[1], vmax=rows[4], amax=rows[5], amin=rows[6], jmax=rows[7],
                       a0=rows[2], share=rows[8])
 
@@ -105,5 +107,5 @@ def solve_segments(solver: RuckigSolver, p0, v0, a0, goal, lim: Limits2D,
     c = lim.columns
     index = np.arange(len(goal)) if rows is None else np.asarray(rows, np.int64)
     inputs = kernels().split_rows(p0, v0, a0, index, goal, c[0, :, 0], c[1, :, 0], c[2, :, 0],
-                                  c[3, :, 0], _C_MIN, _C_MAX)
+                                  c[3, :, 0], SHARE_MIN, SHARE_MAX)
     return solver.solve_rows(inputs[:8])

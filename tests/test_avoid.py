@@ -389,3 +389,55 @@ def test_crowded_random_fields_have_no_contact():
         assert _min_distance(log, path) >= CONTACT_M, f"contact in field {seed}"
         arrived += np.hypot(*(log["pose"][-1, 0, :2] - goal[:2])) < 0.02
     assert arrived >= 85
+
+
+@pytest.mark.parametrize("seed", range(1, 7))
+def test_fused_batch_steps_equal_the_steps_they_replace(seed):
+    """The avoider's fused steps bit for bit against the steps they replace: the batch's split
+    of direct rows and candidates (``split_pairs`` = ``split_rows`` of the concatenated rows
+    and points), the second legs' inputs (``leg2_inputs`` = ``leg_switch`` + ``split_rows``
+    with the candidates' robots' limits) and sampling with the collision check
+    (``_sampled_hits`` = ``sample`` + ``first_collision``)."""
+    from planner.avoid import _sampled_hits
+    from planner.jit import kernels
+    from planner.limits import SHARE_MAX, SHARE_MIN, Limits2D, solve_segments
+    from planner.segments import Plan
+    from planner.solver import RuckigSolver
+
+    rng = np.random.default_rng(400 + seed)
+    n, c_n = 5, 9
+    p0, goal = rng.uniform(-4, 4, (n, 2)), rng.uniform(-4, 4, (n, 2))
+    v0, a0 = rng.uniform(-2.5, 2.5, (n, 2)), rng.uniform(-3, 3, (n, 2))
+    lim = Limits2D(rng.uniform(1.0, 3.0, n), rng.uniform(2, 4, n), rng.uniform(2, 5, n),
+                   rng.uniform(20, 60, n))
+    c = lim.columns
+    cols = (c[0, :, 0], c[1, :, 0], c[2, :, 0], c[3, :, 0], SHARE_MIN, SHARE_MAX)
+    fresh = np.flatnonzero(rng.random(n) < 0.6)
+    owner = rng.integers(0, n, c_n)
+    point = rng.uniform(-4, 4, (c_n, 2))
+    got = kernels().split_pairs(p0, v0, a0, fresh, goal, owner, point, *cols)
+    want = kernels().split_rows(p0, v0, a0, np.concatenate([fresh, owner]),
+                                np.concatenate([goal[fresh], point]), *cols)
+    assert got.tobytes() == want.tobytes()
+    solver = RuckigSolver(2)
+    first = solver.solve_rows(got[:8])
+    frac = np.where(rng.random(c_n) < 0.3, np.nan, rng.uniform(0.2, 0.9, c_n))
+    absolute = rng.uniform(0.0, 2.0, c_n)
+    switch, inputs = kernels().leg2_inputs(first.coef, first.duration, len(fresh), frac,
+                                           absolute, goal, owner, *cols)
+    switch0, (ps, vs, as_) = kernels().leg_switch(first.coef, first.duration, len(fresh), frac,
+                                                  absolute)
+    assert switch.tobytes() == switch0.tobytes()
+    leg2 = solve_segments(solver, ps, vs, as_, goal[owner], lim.take(owner))
+    assert solver.solve_rows(inputs[:8]).coef.tobytes() == leg2.coef.tobytes()
+    t = np.arange(0.0, 2.0, 0.05)
+    obs = _with_team(rng, _random_obstacles(rng, n, RefCommand.FORCE_START), t, n)
+    plans = Plan.two_leg(first, len(fresh), switch, leg2)
+    rows = np.concatenate([fresh, owner])
+    pos, hit, inside, static = _sampled_hits(plans.seg.coef, t, rows, obs, 25)
+    pos0 = kernels().sample(plans.seg.coef, t, False)[0]
+    want = first_collision(pos0, t, rows, obs, 25, with_start=True, with_static=True)
+    assert pos.tobytes() == pos0.tobytes()
+    for a, b in zip((hit, inside, static), want, strict=True):
+        assert a.tobytes() == b.tobytes()
+    assert np.isfinite(hit).any()

@@ -244,11 +244,13 @@ class Circles(_MovingPoints):
 
     def without_first(self, count: int) -> Circles:
         """These circles less the first ``count`` (our own robots, when their plans replace
-        them)."""
+        them): views of this instance's arrays, already of their dtypes (``_made``)."""
         if not count:
             return self
-        return Circles(self.pos[count:], self.vel[count:], self.radius[count:], self.margin_m,
-                       self.growth_mps, self.predict_s, self.mask[:, count:])
+        return _made(Circles, pos=self.pos[count:], vel=self.vel[count:],
+                     radius=self.radius[count:], margin_m=self.margin_m,
+                     growth_mps=self.growth_mps, predict_s=self.predict_s,
+                     mask=self.mask[:, count:])
 
 
 @dataclass(frozen=True)
@@ -525,17 +527,8 @@ class Obstacles:
     movers: tuple[ObstacleKind, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        keep_in, keepers, avoided, statics, movers = None, [], [], [], []
-        for k in self.kinds:
-            if keep_in is None and isinstance(k, KeepIn):
-                keep_in = k
-            if not k.mask.shape[1]:
-                continue
-            (keepers if k.keeps_in else avoided).append(k)
-            (movers if k.moving else statics).append(k)
         # into the instance's dict at once (fields of a frozen dataclass)
-        self.__dict__.update(keep_in=keep_in, keepers=tuple(keepers), avoided=tuple(avoided),
-                             statics=tuple(statics), movers=tuple(movers))
+        self.__dict__.update(_sorted_kinds(self.kinds))
 
     def stand_limits(self, owner, extra_m: float) -> tuple[np.ndarray, np.ndarray]:
         """Lowest and highest centre (P, 2) robots ``owner`` (P,) may take with ``extra_m`` to
@@ -565,8 +558,38 @@ class Obstacles:
             others = others & visible[None, :]
         kinds = [k.without_first(self.team) if isinstance(k, Circles) else k
                  for k in self.kinds]
-        kinds.append(Paths(paths, t_s, self.robot_radius_m, margin_m, others))
-        return Obstacles(self.robot_radius_m, tuple(kinds))
+        f = np.asarray
+        kinds.append(_made(Paths, pos=f(paths, float), t_s=f(t_s, float),
+                           radius=f(self.robot_radius_m, float), margin_m=margin_m,
+                           mask=f(others, bool)))
+        kinds = tuple(kinds)
+        return _made(Obstacles, robot_radius_m=self.robot_radius_m, kinds=kinds, team=0,
+                     **_sorted_kinds(kinds))
+
+
+def _sorted_kinds(kinds: tuple[ObstacleKind, ...]) -> dict:
+    """``Obstacles``' kinds sorted once: the walls' kind, and the kinds with obstacles that keep
+    in (walls, field), keep out, do not move, move."""
+    keep_in, keepers, avoided, statics, movers = None, [], [], [], []
+    for k in kinds:
+        if keep_in is None and isinstance(k, KeepIn):
+            keep_in = k
+        if not k.mask.shape[1]:
+            continue
+        (keepers if k.keeps_in else avoided).append(k)
+        (movers if k.moving else statics).append(k)
+    return {"keep_in": keep_in, "keepers": tuple(keepers), "avoided": tuple(avoided),
+            "statics": tuple(statics), "movers": tuple(movers)}
+
+
+def _made(cls, **fields):
+    """An instance of the frozen dataclass ``cls`` holding ``fields`` as given, without its
+    ``__init__`` (a frozen setattr per field) and ``__post_init__`` (the dtype conversions):
+    for arrays already of the kind's dtypes, derived from instances that were converted
+    (``with_team_paths``: ~15 us a tick less)."""
+    out = object.__new__(cls)
+    out.__dict__.update(fields)
+    return out
 
 
 @lru_cache(maxsize=8)

@@ -679,10 +679,8 @@ class Avoider:
             res = AvoidResult(plans, t_hit, np.zeros(n, bool), 0, xy_robot.transpose(0, 2, 1),
                               held)
         else:
-            p = self.cfg.static_priority_s
-            res = self._choose(t_eff_ns, idx, plans, t_hit, cand, switch, c_hit, xy_robot,
-                               xy_all[n_checked:], held, np.minimum(t_hit, t_static - p),
-                               np.minimum(c_hit, c_static - p))
+            res = self._choose(t_eff_ns, idx, plans, t_hit, t_static, cand, switch, c_hit,
+                               c_static, xy_robot, xy_all[n_checked:], held)
         res.detour[r] = self._detour[r]
         self._detour = res.detour.copy()
         return res
@@ -709,28 +707,25 @@ class Avoider:
             p0, v0, a0, fresh, goal, cand.owner, cand.point, c[0, :, 0], c[1, :, 0],
             c[2, :, 0], c[3, :, 0], SHARE_MIN, SHARE_MAX)[:8])
 
-    def _choose(self, t_eff_ns, idx, plans: Plan, t_hit, cand: Candidates, switch, c_hit,
-                xy_robot, c_xy, held, t_rank, c_rank) -> AvoidResult:
+    def _choose(self, t_eff_ns, idx, plans: Plan, t_hit, t_static, cand: Candidates, switch,
+                c_hit, c_static, xy_robot, c_xy, held) -> AvoidResult:
         """Per robot in ``idx`` the fastest free plan among its direct plan (``plans`` row i) and
-        candidates (rows N + c), or the one colliding latest by ``t_rank`` / ``c_rank`` (the
-        first collisions ``t_hit`` / ``c_hit``, one with what does not move counted
+        candidates (rows N + c), or the one colliding latest (the first collisions ``t_hit`` /
+        ``c_hit``, one with what does not move, ``t_static`` / ``c_static``, counted
         ``static_priority_s`` earlier); keeps the winning sub-destinations for the next tick.
         ``xy_robot`` (N, 2, K) and ``c_xy`` (C, 2, K) are the sampled positions of the direct
-        plans and the candidates."""
+        plans and the candidates. One compiled call (``planner.kernels.choose_plans``: the
+        ranking, the chosen plans' copy and the winners' bookkeeping)."""
         n = self.n
-        f = np.asarray
-        pick, chosen = kernels().choose(f(idx, np.int64), n, f(plans.duration, float),
-                                        f(t_rank, float), f(cand.owner, np.int64),
-                                        f(cand.slot, np.int64), f(c_rank, float),
-                                        self.cfg.hysteresis_s,
-                                        2 + _ESCAPES + self.cfg.candidates_per_tick)
-        out = plans.take(pick)
-        hits = np.concatenate([t_hit, c_hit])[pick]
         detour = np.zeros(n, bool)
-        kernels().keep_winners(f(idx, np.int64), chosen, int(t_eff_ns), float(NS_PER_S),
-                               f(cand.point, float), f(switch, float), self._kept,
-                               self._kept_point, self._kept_switch_ns, detour, xy_robot, c_xy)
-        return AvoidResult(out, hits, detour, len(cand), xy_robot.transpose(0, 2, 1), held)
+        coef, rows = kernels().choose_plans(
+            idx, n, plans.seg.coef, plans.peak, plans.seg.duration, t_hit, t_static, cand.owner,
+            cand.slot, c_hit, c_static, self.cfg.static_priority_s, self.cfg.hysteresis_s,
+            2 + _ESCAPES + self.cfg.candidates_per_tick, int(t_eff_ns), float(NS_PER_S),
+            cand.point, switch, self._kept, self._kept_point, self._kept_switch_ns, detour,
+            xy_robot, c_xy)
+        return AvoidResult(Plan(Segments(coef, rows[1]), rows[0]), rows[2], detour, len(cand),
+                           xy_robot.transpose(0, 2, 1), held)
 
     def _candidates(self, t_eff_ns, idx, p0, goal, obs: Obstacles) -> Candidates:
         """Candidate sub-destinations for robots ``idx``.

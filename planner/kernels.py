@@ -1558,6 +1558,39 @@ def keep_winners(idx, chosen, t_eff_ns, ns_per_s, c_point, switch, kept, kept_po
         xy_robot[i] = c_xy[c]
 
 
+@njit((_I1, _i8, _F4, _F1, _F1, _F1, _F1, _I1, _I1, _F1, _F1, _f8, _f8, _i8, _i8, _f8, _F2,
+       _F1, _OUT_B1, _array(types.float64, 2, False), _OUT_I1, _OUT_B1,
+       _array(types.float64, 3, False), _F3), **_JIT)
+def choose_plans(idx, n, coef, peak, duration, t_hit, t_static, c_owner, c_slot, c_hit,
+                 c_static, static_priority_s, hysteresis_s, width, t_eff_ns, ns_per_s, c_point,
+                 switch, kept, kept_point, kept_switch_ns, detour, xy_robot, c_xy):
+    """``planner.avoid.Avoider._choose`` in one call: ``choose`` ranked by the first
+    collisions with those with what does not move counted ``static_priority_s`` earlier
+    (``np.minimum(t_hit, t_static - p)``, the candidates' alike), the chosen plans'
+    ``take_rows`` of ``coef``, ``peak``, ``duration`` (N + C rows), ``keep_winners`` in place;
+    the plans' segment data and their speed bounds, durations and first collisions stacked
+    (3, N)."""
+    t_rank = np.empty(n)
+    for i in range(n):
+        t_rank[i] = _np_min(t_hit[i], t_static[i] - static_priority_s)
+    c_n = c_hit.shape[0]
+    c_rank = np.empty(c_n)
+    for c in range(c_n):
+        c_rank[c] = _np_min(c_hit[c], c_static[c] - static_priority_s)
+    pick, chosen = choose(idx, n, duration, t_rank, c_owner, c_slot, c_rank, hysteresis_s,
+                          width)
+    out, bounds = take_rows(coef, peak, duration, pick)
+    rows = np.empty((3, n))
+    for i in range(n):
+        rows[0, i] = bounds[0, i]
+        rows[1, i] = bounds[1, i]
+        j = pick[i]
+        rows[2, i] = t_hit[j] if j < n else c_hit[j - n]
+    keep_winners(idx, chosen, t_eff_ns, ns_per_s, c_point, switch, kept, kept_point,
+                 kept_switch_ns, detour, xy_robot, c_xy)
+    return out, rows
+
+
 @njit(_i8(_I1, _F2, _i8, _F2, _F2, _F2, _B1, _I1, _i8, _OUT_F2, _OUT_F2, _OUT_F2, _OUT_F2,
           _OUT_F1, _OUT_I1), **_JIT)
 def candidate_draw(idx, draw, n_new, grid, p0, goal, kept, kept_switch_ns, t_eff_ns, ang,

@@ -534,6 +534,49 @@ def test_compiled_winner_bookkeeping_equals_its_numpy_form(seed):
         assert np.array_equal(a, b)
 
 
+@settings(derandomize=True, max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_compiled_choice_in_one_call_equals_its_steps(seed):
+    """``choose_plans`` bit for bit against the steps it fuses: ``choose`` on the ranks
+    ``np.minimum(hit, static - p)``, ``take_rows`` of the picks, the picks' first collisions
+    and ``keep_winners`` (free plans, colliding ones, NaN and a kept winner's slot)."""
+    rng = np.random.default_rng(seed)
+    n, c_n, k, width = 6, 10, 4, 8
+    idx = np.flatnonzero(rng.random(n) < 0.7)
+    if not len(idx):
+        idx = np.array([0])
+    owner = np.sort(rng.choice(idx, c_n))
+    slot = rng.integers(1, width, c_n)
+    plans = Plan(Segments(rng.uniform(0, 3, (5, n + c_n, 2, 3)), rng.uniform(0.5, 3, n + c_n)),
+                 rng.uniform(0, 3, n + c_n))
+    def times(m):
+        t = np.where(rng.random(m) < 0.4, np.inf, rng.uniform(0, 2, m))
+        t[rng.random(m) < 0.05] = np.nan
+        return t
+    t_hit, t_static, c_hit, c_static = times(n), times(n), times(c_n), times(c_n)
+    point, switch = rng.uniform(-5, 5, (c_n, 2)), rng.uniform(0.0, 3.0, c_n)
+    c_xy, t_eff = rng.uniform(-5, 5, (c_n, 2, k)), int(rng.integers(0, 10**12))
+    state0 = (rng.random(n) < 0.5, rng.uniform(-5, 5, (n, 2)), rng.integers(0, 10**12, n),
+              np.zeros(n, bool), rng.uniform(-5, 5, (n, 2, k)))
+    got = [a.copy() for a in state0]
+    coef, rows = kernels().choose_plans(idx, n, plans.seg.coef, plans.peak, plans.seg.duration,
+                                        t_hit, t_static, owner, slot, c_hit, c_static, 0.3,
+                                        0.05, width, t_eff, 1e9, point, switch, *got, c_xy)
+    want = [a.copy() for a in state0]
+    with np.errstate(invalid="ignore"):
+        pick, chosen = kernels().choose(idx, n, plans.seg.duration,
+                                        np.minimum(t_hit, t_static - 0.3), owner, slot,
+                                        np.minimum(c_hit, c_static - 0.3), 0.05, width)
+    taken = plans.take(pick)
+    kernels().keep_winners(idx, chosen, t_eff, 1e9, point, switch, *want, c_xy)
+    assert coef.tobytes() == taken.seg.coef.tobytes()
+    assert rows[0].tobytes() == taken.peak.tobytes()
+    assert rows[1].tobytes() == taken.seg.duration.tobytes()
+    assert rows[2].tobytes() == np.concatenate([t_hit, c_hit])[pick].tobytes()
+    for a, b in zip(got, want, strict=True):
+        assert a.tobytes() == b.tobytes()
+
+
 @settings(derandomize=True, max_examples=80, deadline=None)
 @given(st.integers(0, 2**32 - 1), st.permutations([0, 1, 2]), st.integers(1, 3))
 def test_compiled_push_out_passes_equal_the_kind_by_kind_numpy_passes(seed, order, n_kinds):

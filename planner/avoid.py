@@ -608,8 +608,7 @@ class Avoider:
             plans = kept.shifted(kept_shift_s)
         elif len(r):
             # the layout N direct rows (kept ones in place), then the candidates
-            plans = (kept.replaced(fresh, plans.take(slice(0, n_f)), plans.take(slice(n_f, None)),
-                                   kept_shift_s)
+            plans = (kept.replaced_split(fresh, plans, n_f, kept_shift_s)
                      if n_c else kept.replaced(fresh, plans, shift_s=kept_shift_s))
         checked = active.nonzero()[0]
         n_checked = len(checked)
@@ -659,8 +658,7 @@ class Avoider:
                 t_hit[bad] = hit2[:nb]
                 t_static[bad] = static2[:nb]
                 xy_all[checked.searchsorted(bad)] = xy2[:nb]
-                plans = plans.replaced(bad, plans2.take(slice(0, nb)),
-                                       plans2.take(slice(nb, None)))
+                plans = plans.replaced_split(bad, plans2, nb)
             else:
                 plans = concat_plans([plans, plans2])
             xy_all = np.concatenate([xy_all, xy2[nb:]])

@@ -207,6 +207,16 @@ class Plan:
             float(shift_s))
         return Plan(Segments(coef, bounds[1]), bounds[0])
 
+    def replaced_split(self, rows, other: Plan, split: int, shift_s: float = 0.0) -> Plan:
+        """``replaced(rows, other.take(slice(0, split)), other.take(slice(split, None)),
+        shift_s)`` without building the two parts (views into ``other``'s arrays)."""
+        coef, peak, duration = other.seg.coef, other.peak, other.seg.duration
+        out, bounds = kernels().replace_rows(
+            self.seg.coef, self.peak, self.seg.duration, np.asarray(rows, np.int64).reshape(-1),
+            coef[:, :split], peak[:split], duration[:split], coef[:, split:], peak[split:],
+            duration[split:], float(shift_s))
+        return Plan(Segments(out, bounds[1]), bounds[0])
+
 
 def concat_plans(parts: list[Plan]) -> Plan:
     """One ``Plan`` holding all plans of ``parts`` in order (two parts in one compiled copy,

@@ -397,7 +397,8 @@ def test_fused_batch_steps_equal_the_steps_they_replace(seed):
     of direct rows and candidates (``split_pairs`` = ``split_rows`` of the concatenated rows
     and points), the second legs' inputs (``leg2_inputs`` = ``leg_switch`` + ``split_rows``
     with the candidates' robots' limits) and sampling with the collision check
-    (``_sampled_hits`` = ``sample`` + ``first_collision``)."""
+    (``_sampled_hits`` = ``sample`` + ``first_collision``), and a batch written into kept plans
+    (``Plan.replaced_split`` = ``Plan.replaced`` of its two parts)."""
     from planner.avoid import _sampled_hits
     from planner.jit import kernels
     from planner.limits import SHARE_MAX, SHARE_MIN, Limits2D, solve_segments
@@ -433,6 +434,14 @@ def test_fused_batch_steps_equal_the_steps_they_replace(seed):
     t = np.arange(0.0, 2.0, 0.05)
     obs = _with_team(rng, _random_obstacles(rng, n, RefCommand.FORCE_START), t, n)
     plans = Plan.two_leg(first, len(fresh), switch, leg2)
+    kept = Plan.direct(solver.solve_rows(kernels().split_rows(
+        p0, v0, a0, np.arange(n), goal[::-1].copy(), *cols)[:8]))
+    split = kept.replaced_split(fresh, plans, len(fresh), 0.02)
+    joined = kept.replaced(fresh, plans.take(slice(0, len(fresh))),
+                           plans.take(slice(len(fresh), None)), 0.02)
+    for a, b in ((split.seg.coef, joined.seg.coef), (split.peak, joined.peak),
+                 (split.seg.duration, joined.seg.duration)):
+        assert a.tobytes() == b.tobytes()
     rows = np.concatenate([fresh, owner])
     pos, hit, inside, static = _sampled_hits(plans.seg.coef, t, rows, obs, 25)
     pos0 = kernels().sample(plans.seg.coef, t, False)[0]

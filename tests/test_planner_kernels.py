@@ -584,12 +584,42 @@ def test_compiled_push_out_passes_equal_the_kind_by_kind_numpy_passes(seed, orde
     ``Obstacles.stand_limits`` bit for bit: the walls and field keep-ins, circles (some fast),
     boxes and teammates' paths (some resting) in any order, overlapping, points inside several,
     on a centre, NaN and outside the walls."""
+    obs, owner, p = _push_case(seed, order, n_kinds, 12, 0.4)
+    r = obs.robot_radius_m[owner]
+    lo, hi = obs.stand_limits(owner, 0.01)
+    for passes in (1, 4):
+        want, got = p.copy(), p.copy()
+        still = _push_passes(want, owner, r, obs, 0.01, passes, lo, hi)
+        assert kernels().push_out(got, owner, r, 0.01, passes, *_push_kinds(obs)) == still
+        np.testing.assert_array_equal(got, want)
+
+
+@settings(derandomize=True, max_examples=80, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.permutations([0, 1, 2]), st.integers(0, 3))
+def test_compiled_rest_gaps_equal_the_resting_clearance(seed, order, n_kinds):
+    """``planner.kernels.rest_gaps`` (the push-out's stuck check and ring search) against
+    ``planner.avoid.clearance(resting_only=True)`` bit for bit: walls, field keep-ins, circles
+    (some fast, moving), boxes and teammates' paths (some resting), points inside several, on
+    a centre, NaN and outside the walls."""
+    obs, owner, p = _push_case(seed, order, n_kinds, 16, 0.6)
+    with np.errstate(invalid="ignore"):
+        want = clearance(p, owner, obs, resting_only=True)
+    got = _rest_clearance(p, owner, obs, _push_kinds(obs))
+    assert got.tobytes() == want.tobytes()
+
+
+def _push_case(seed: int, order, n_kinds: int, p_n: int, speed_mps: float):
+    """A push-out case of 5 robots: the walls, for odd seeds the field keep-ins, then kinds
+    ``order[:n_kinds]`` (0 circles, some moving up to ``speed_mps`` a side, 1 boxes, 2
+    teammates' paths, some resting), overlapping; ``p_n`` points of random robots, one on a
+    circle's centre (the (1, 0) exit), one NaN, some outside the walls."""
     rng = np.random.default_rng(seed)
-    n, p_n = 5, 12
+    n = 5
     radius = rng.uniform(0.08, 0.09, n)
     made = {
         0: lambda q: Circles(rng.uniform(-2, 2, (q, 2)),
-                             rng.uniform(-0.4, 0.4, (q, 2)) * (rng.random((q, 1)) < 0.5),
+                             rng.uniform(-speed_mps, speed_mps, (q, 2))
+                             * (rng.random((q, 1)) < 0.5),
                              rng.uniform(0.05, 0.5, q), 0.05, 0.4, 0.5, rng.random((n, q)) < 0.8),
         1: lambda q: Boxes(np.sort(rng.uniform(-2.5, 2.5, (q, 2, 2)), axis=2).reshape(q, 4),
                            rng.uniform(0.0, 0.2, q), rng.random((n, q)) < 0.8),
@@ -606,52 +636,9 @@ def test_compiled_push_out_passes_equal_the_kind_by_kind_numpy_passes(seed, orde
     p = rng.uniform(-3.5, 3.5, (p_n, 2))
     circles = [k for k in kinds if isinstance(k, Circles)]
     if circles:
-        p[0] = circles[0].pos[0]                          # on a centre: the (1, 0) exit
-    p[1] = np.nan
-    r = radius[owner]
-    lo, hi = obs.stand_limits(owner, 0.01)
-    for passes in (1, 4):
-        want, got = p.copy(), p.copy()
-        still = _push_passes(want, owner, r, obs, 0.01, passes, lo, hi)
-        assert kernels().push_out(got, owner, r, 0.01, passes, *_push_kinds(obs)) == still
-        np.testing.assert_array_equal(got, want)
-
-
-@settings(derandomize=True, max_examples=80, deadline=None)
-@given(st.integers(0, 2**32 - 1), st.permutations([0, 1, 2]), st.integers(0, 3))
-def test_compiled_rest_gaps_equal_the_resting_clearance(seed, order, n_kinds):
-    """``planner.kernels.rest_gaps`` (the push-out's stuck check and ring search) against
-    ``planner.avoid.clearance(resting_only=True)`` bit for bit: walls, field keep-ins, circles
-    (some fast, moving), boxes and teammates' paths (some resting), points inside several, on
-    a centre, NaN and outside the walls."""
-    rng = np.random.default_rng(seed)
-    n, p_n = 5, 16
-    radius = rng.uniform(0.08, 0.09, n)
-    made = {
-        0: lambda q: Circles(rng.uniform(-2, 2, (q, 2)),
-                             rng.uniform(-0.6, 0.6, (q, 2)) * (rng.random((q, 1)) < 0.5),
-                             rng.uniform(0.05, 0.5, q), 0.05, 0.4, 0.5, rng.random((n, q)) < 0.8),
-        1: lambda q: Boxes(np.sort(rng.uniform(-2.5, 2.5, (q, 2, 2)), axis=2).reshape(q, 4),
-                           rng.uniform(0.0, 0.2, q), rng.random((n, q)) < 0.8),
-        2: lambda q: Paths(_paths(rng, q), np.linspace(0, 1, 6), rng.uniform(0.08, 0.09, q),
-                           0.05, rng.random((n, q)) < 0.8),
-    }
-    kinds = [KeepIn(np.array([-3.0, 3.0, -2.0, 2.0]), 0.1, np.ones((n, 1), bool))]
-    if seed % 2:
-        kinds.append(FieldKeepIn(np.array([[-2.9, 2.8, -1.9, 1.7], [-2.7, 2.9, -1.5, 1.9]]),
-                                 rng.random((n, 2)) < 0.6))
-    kinds += [made[c](int(rng.integers(1, 6))) for c in order[:n_kinds]]
-    obs = Obstacles(radius, tuple(kinds))
-    owner = rng.integers(0, n, p_n)
-    p = rng.uniform(-3.5, 3.5, (p_n, 2))
-    circles = [k for k in kinds if isinstance(k, Circles)]
-    if circles:
         p[0] = circles[0].pos[0]
     p[1] = np.nan
-    with np.errstate(invalid="ignore"):
-        want = clearance(p, owner, obs, resting_only=True)
-    got = _rest_clearance(p, owner, obs, _push_kinds(obs))
-    assert got.tobytes() == want.tobytes()
+    return obs, owner, p
 
 
 def _paths(rng, q):

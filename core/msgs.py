@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import math
 import re
+import sys
+import typing
 from collections.abc import Callable
 from enum import IntEnum
 from functools import cache
@@ -29,17 +31,18 @@ NonNegative = Annotated[float, Meta(ge=0.0)]
 
 class Msg(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """Base of bus messages: immutable, keyword-only, strict, every float finite (nested tuples
-    of floats included), checked on construction and on decoding."""
+    of floats included), checked on construction and on decoding.
 
-    def __post_init__(self) -> None:
-        kind = type(self)
-        check = _FINITE_CHECKS.get(kind) or _finite_check(kind)
-        if check(self):
-            return
-        for name in self.__struct_fields__:
-            value = getattr(self, name)
-            if not _all_finite(value):
-                raise ValueError(f"{kind.__name__}.{name} must be finite, got {value}")
+    The check is each message type's own ``__post_init__``, compiled when the type is defined
+    (``_finite_post_init``): msgspec calls it for every message built or decoded, so it is one
+    ``and`` chain in one Python frame, and a type that holds no float (a detection frame, a
+    world state: their nested messages check themselves) has none to call at all."""
+
+    def __init_subclass__(cls, **kwargs) -> None:
+        super().__init_subclass__(**kwargs)
+        check = _finite_post_init(cls)
+        if check is not None:
+            cls.__post_init__ = check   # msgspec takes it when it finishes making the type
 
 
 def _all_finite(value: object) -> bool:
@@ -49,6 +52,21 @@ def _all_finite(value: object) -> bool:
     if isinstance(value, tuple | list):
         return all(map(_all_finite, value))
     return True
+
+
+def _reject_non_finite(msg: Msg) -> None:
+    """Raise for the first field of ``msg`` that is or holds a non-finite float."""
+    kind = type(msg)
+    for name in kind.__struct_fields__:
+        value = getattr(msg, name)
+        if not _all_finite(value):
+            raise ValueError(f"{kind.__name__}.{name} must be finite, got {value}")
+
+
+def _check_all_fields(msg: Msg) -> None:
+    """The finiteness check of a type whose annotations did not resolve when it was made."""
+    if not all(map(_all_finite, msgspec.structs.astuple(msg))):
+        _reject_non_finite(msg)
 
 
 def _may_hold_float(t: msgspec.inspect.Type) -> bool:
@@ -63,23 +81,33 @@ def _may_hold_float(t: msgspec.inspect.Type) -> bool:
     return False  # ints, strings, enums, nested Msgs (which check themselves)
 
 
-_FINITE_CHECKS: dict[type, Callable[[object], bool]] = {}
-
-
-def _finite_check(kind: type) -> Callable[[object], bool]:
-    """The finiteness test of one message type, made once: ``isfinite`` on each plain float field
-    and ``_all_finite`` on fields that may hold floats inside, as one ``and`` chain (a generated
-    expression: this runs for every message built or decoded, so it must cost next to nothing)."""
+def _finite_post_init(kind: type) -> Callable[[Msg], None] | None:
+    """The ``__post_init__`` of one message type: ``isfinite`` on each plain float field and
+    ``_all_finite`` on fields that may hold floats inside, as one generated ``and`` chain; None
+    for a type without floats. Made from the type's own annotations (a message subclasses
+    ``Msg`` directly), in the namespace of its module as far as it is defined; one that does not
+    resolve yet gets the generic check of every field."""
+    try:
+        hints = typing.get_type_hints(kind, vars(sys.modules[kind.__module__]),
+                                      include_extras=True)
+    except NameError:
+        return _check_all_fields
     terms = []
-    for f in msgspec.inspect.type_info(kind).fields:
-        if isinstance(f.type, msgspec.inspect.FloatType):
-            terms.append(f"_isfinite(m.{f.name})")
-        elif _may_hold_float(f.type):
-            terms.append(f"_all_finite(m.{f.name})")
-    check = eval(f"lambda m: {' and '.join(terms) or 'True'}",
-                 {"_isfinite": math.isfinite, "_all_finite": _all_finite})
-    _FINITE_CHECKS[kind] = check
-    return check
+    for name, hint in hints.items():
+        if name.startswith("__") or typing.get_origin(hint) is typing.ClassVar:
+            continue
+        t = msgspec.inspect.type_info(hint)
+        if isinstance(t, msgspec.inspect.FloatType):
+            terms.append(f"_isfinite(m.{name})")
+        elif _may_hold_float(t):
+            terms.append(f"_all_finite(m.{name})")
+    if not terms:
+        return None
+    scope = {"_isfinite": math.isfinite, "_all_finite": _all_finite,
+             "_reject": _reject_non_finite}
+    exec(f"def __post_init__(m):\n    if not ({' and '.join(terms)}):\n        _reject(m)\n",
+         scope)
+    return scope["__post_init__"]
 
 
 M = TypeVar("M", bound=Msg)

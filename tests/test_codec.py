@@ -116,3 +116,49 @@ def test_finite_nested_and_absent_optional_floats_pass():
     assert goal.points_m == ((0.0, 0.0), (1.0, 2.0))
     assert codec.decode(msgs.GameState, msgspec.msgpack.encode(
         {"t_ns": 0, "command": 0})).designated_x_m is None
+
+
+def _message_types() -> list[type]:
+    from ui import protocol  # noqa: F401  (its messages subclass Msg too)
+
+    kinds, todo = [], [msgs.Msg]
+    while todo:
+        for sub in todo.pop().__subclasses__():
+            kinds.append(sub)
+            todo.append(sub)
+    return kinds
+
+
+def _holding_nan(t: msgspec.inspect.Type):
+    """A value of type ``t`` with a NaN inside (``t`` may hold a float)."""
+    if isinstance(t, msgspec.inspect.UnionType):
+        return _holding_nan(next(u for u in t.types if msgs._may_hold_float(u)))
+    if isinstance(t, msgspec.inspect.VarTupleType | msgspec.inspect.ListType):
+        return (_holding_nan(t.item_type),)
+    if isinstance(t, msgspec.inspect.TupleType):
+        return tuple(_holding_nan(u) if msgs._may_hold_float(u) else 0 for u in t.item_types)
+    return float("nan")
+
+
+@pytest.mark.parametrize("kind", _message_types(), ids=lambda k: k.__name__)
+def test_each_message_type_checks_exactly_the_fields_that_may_hold_a_float(kind):
+    """The ``__post_init__`` compiled for each type when it was made tests every field the
+    finished type (msgspec's view) says may hold a float, and no other: a type without one has
+    none to call."""
+    fields = msgspec.inspect.type_info(kind).fields
+    floats = [f for f in fields if msgs._may_hold_float(f.type)]
+    check = getattr(kind, "__post_init__", None)
+    assert (check is None) == (not floats)
+    fake = type("Fake", (), {"__struct_fields__": tuple(f.name for f in fields)})
+    for field in fields:
+        obj = fake()
+        for f in fields:
+            setattr(obj, f.name, 0.0)
+        if check is not None:
+            check(obj)      # every field finite
+        setattr(obj, field.name, _holding_nan(field.type) if field in floats else float("nan"))
+        if field in floats:
+            with pytest.raises(ValueError, match=f"{field.name} must be finite"):
+                check(obj)
+        elif check is not None:
+            check(obj)      # not a float field: not its business

@@ -29,7 +29,7 @@ import msgspec
 import zenoh
 from msgspec import Meta
 
-from core.codec import CodecError, decode, encode
+from core.codec import CodecError, decoder, encode
 from core.config import KeyedError, Section
 from core.errors import UserError
 from core.keys import writer_patterns
@@ -295,7 +295,9 @@ def router_config(cfg: BusConfig) -> BusConfig:
 decode_rejects = Rejects("smallsize.bus")
 
 
-_UNDECODED = object()
+def _raw(payload: bytes) -> bytes:
+    """What an inbox without a message type keeps: the payload itself."""
+    return payload
 
 
 class _Inbox:
@@ -307,33 +309,26 @@ class _Inbox:
         self.decode_errors = 0
         self.last_error = ""
         self._lock = threading.Lock()
-
-    def _decode(self, payload: bytes) -> Any:
-        if self.kind is None:
-            return payload
-        return decode(self.kind, payload)
+        self._decode: Callable[[bytes], Any] = _raw if kind is None else decoder(kind)
 
     def _offer(self, key: str, payload: bytes, decoded: dict | None = None) -> None:
         """Decode ``payload`` and store it. ``decoded``: what this payload gave inboxes of each
         kind it was already offered to (one put delivered to several local inboxes decodes
         once per message type; a decoded message is immutable, so they can share it)."""
-        try:
-            if decoded is None:
+        kind = self.kind
+        if decoded is not None and kind in decoded:
+            value = decoded[kind]
+        else:
+            try:
                 value = self._decode(payload)
-            else:
-                value = decoded.get(self.kind, _UNDECODED)
-                if value is _UNDECODED:
-                    try:
-                        value = decoded[self.kind] = self._decode(payload)
-                    except CodecError as exc:
-                        decoded[self.kind] = exc
-                        raise
-                elif isinstance(value, CodecError):
-                    raise value
-        except CodecError as exc:
+            except CodecError as exc:
+                value = exc
+            if decoded is not None:
+                decoded[kind] = value
+        if isinstance(value, CodecError):
             with self._lock:
                 self.decode_errors += 1
-                self.last_error = f"{key}: {exc}"
+                self.last_error = f"{key}: {value}"
             decode_rejects("decode", self.last_error)
             return
         with self._lock:
@@ -372,7 +367,7 @@ class Latest(_Inbox, Generic[T]):
 
     def _offer(self, key: str, payload: bytes, decoded: dict | None = None) -> None:
         if self._accepts(key):
-            super()._offer(key, payload, decoded)
+            _Inbox._offer(self, key, payload, decoded)
             return
         with self._lock:
             self.rejected_keys += 1
@@ -526,8 +521,10 @@ class Bus:
         self._direct: list[tuple[Any, Callable[[str, bytes], None]]] = []
         self._direct_routes: dict[str, list[Callable[[str, bytes], None]]] = {}
         self._declared: list[Any] = []
-        self._cond = threading.Condition()
+        self._delivery = threading.Lock()
+        self._cond = threading.Condition(self._delivery)
         self._undelivered = 0   # local deliveries under way (settle)
+        self._settling = 0      # threads in ``settle`` (a notify without one costs ~0.5 us)
         self._closed = False
         with _OPEN_LOCK:
             _OPEN.add(self)
@@ -588,7 +585,8 @@ class Bus:
         """This session's own sample into its inboxes, in the publisher's thread, decoded once
         per message type. Counted in ``_undelivered`` meanwhile, so that ``settle`` on another
         thread waits for a delivery under way; an inbox's failure is counted, never raised."""
-        with self._cond:
+        lock = self._delivery
+        with lock:
             self._undelivered += 1
         try:
             decoded: dict = {}
@@ -599,9 +597,9 @@ class Bus:
                     self.callback_errors += 1
                     self.last_callback_error = f"{key}: {type(exc).__name__}: {exc}"
         finally:
-            with self._cond:
+            with lock:
                 self._undelivered -= 1
-                if self._undelivered <= 0:
+                if self._undelivered <= 0 and self._settling:
                     self._cond.notify_all()
 
     # --- subscribing ------------------------------------------------------------------
@@ -671,11 +669,16 @@ class Bus:
             return
         deadline = time.monotonic() + timeout_s
         with self._cond:
-            while self._undelivered > 0:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise BusError(f"bus.settle: local delivery did not finish in {timeout_s} s")
-                self._cond.wait(left)
+            self._settling += 1
+            try:
+                while self._undelivered > 0:
+                    left = deadline - time.monotonic()
+                    if left <= 0:
+                        raise BusError(
+                            f"bus.settle: local delivery did not finish in {timeout_s} s")
+                    self._cond.wait(left)
+            finally:
+                self._settling -= 1
 
     # --- queries ----------------------------------------------------------------------
 

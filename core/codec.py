@@ -6,6 +6,7 @@ any failure into ``CodecError`` naming the type and the offending field.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from functools import cache
 from typing import Any, TypeVar
 
@@ -40,10 +41,23 @@ def encode(msg: Any) -> bytes:
 
 def decode(kind: type[T], data: bytes | bytearray | memoryview) -> T:
     """msgpack bytes → message of type ``kind``; raises CodecError on any invalid payload."""
-    try:
-        return _msgpack_decoder(kind).decode(data)
-    except (msgspec.DecodeError, msgspec.ValidationError) as exc:
-        raise CodecError(f"cannot decode {kind.__name__}: {exc}") from None
+    return decoder(kind)(data)
+
+
+@cache
+def decoder(kind: type[T]) -> Callable[[bytes | bytearray | memoryview], T]:
+    """``decode`` of one message type as one call (a bus inbox keeps it: it decodes every
+    payload it is offered)."""
+    decode_msgpack = _msgpack_decoder(kind).decode
+    name = kind.__name__
+
+    def decode_kind(data: bytes | bytearray | memoryview) -> T:
+        try:
+            return decode_msgpack(data)
+        except (msgspec.DecodeError, msgspec.ValidationError) as exc:
+            raise CodecError(f"cannot decode {name}: {exc}") from None
+
+    return decode_kind
 
 
 def to_json(msg: Any) -> bytes:

@@ -376,6 +376,11 @@ class Tracker:
         self._counts: collections.Counter = collections.Counter()
         # robots (3 axes) and ball (2): (head, t_ns, x, t0_ns) of the last ``world`` answer
         self._coast_cache: dict[int, tuple] = {}
+        # the kernels' model arguments after the command history (``_model``)
+        self._ball_model = (*_NO_COMMANDS, self._hold_ns, self._q_ball,
+                            _rate(c.ball_accel_decay_s), _drive_rate(c.command_tau_s), -1)
+        self._robot_model = (self._hold_ns, self._q_robot, _rate(c.robot_accel_decay_s),
+                             _drive_rate(c.command_tau_s), THETA_AXIS)
 
     @property
     def counts(self) -> dict[str, int]:
@@ -570,16 +575,14 @@ class Tracker:
     def _model(self, axes: int, keys: list[tuple]) -> tuple:
         """What the kernels need to predict tracks ``keys`` of a bank with ``axes`` axes: each
         one's command slot (−1: none), the command history (``_Commands``), the jerk variances,
-        the acceleration's decay rate, the drive's rate and the wrapped axis."""
-        c = self.cfg
+        the acceleration's decay rate, the drive's rate and the wrapped axis (the constants
+        made once, in ``__init__``)."""
         if axes == 2:
-            return (np.full(len(keys), -1, np.int64), *_NO_COMMANDS, self._hold_ns,
-                    self._q_ball, _rate(c.ball_accel_decay_s), _drive_rate(c.command_tau_s), -1)
+            return (np.full(len(keys), -1, np.int64), *self._ball_model)
         cmds = self._commands
         slot = cmds.slot
         return (np.array([slot.get(k, -1) for k in keys], np.int64), cmds.count, cmds.t_ns, cmds.u,
-                self._hold_ns, self._q_robot, _rate(c.robot_accel_decay_s),
-                _drive_rate(c.command_tau_s), THETA_AXIS)
+                *self._robot_model)
 
     def _predicted(self, bank: _Bank, rows, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
         """States and covariances of tracks ``rows`` predicted to ``t_ns`` (bank unchanged)."""

@@ -133,3 +133,31 @@ def test_bad_mode_is_a_clear_error():
         load(BusConfig, overrides=["mode=broker"])
     with pytest.raises(ConfigError, match=r"'mode'"):       # built in code: the same rule
         BusConfig(mode="broker")
+
+
+def test_settle_waits_for_a_delivery_under_way_on_another_thread_and_is_woken_by_it():
+    """A delivery notifies only while a settle waits: the settle that began during it returns
+    as soon as it ends, not at its time-out."""
+    with Bus() as bus:
+        raw = bus.latest("w/*", None)
+        entered, release, released = threading.Event(), threading.Event(), []
+        store = raw._store
+
+        def slow_store(key, value):
+            entered.set()
+            release.wait(5)
+            released.append(time.monotonic())
+            store(key, value)
+
+        raw._store = slow_store
+        publisher = threading.Thread(target=bus.put, args=("w/1", b"x"))
+        publisher.start()
+        assert entered.wait(5)
+        threading.Timer(0.2, release.set).start()
+        t0 = time.monotonic()
+        bus.settle(timeout_s=5.0)
+        settled = time.monotonic()
+        publisher.join(5)
+        assert released and settled >= released[0]      # it waited for the delivery
+        assert settled - t0 < 2.0                         # and was woken, not timed out
+        assert raw.get("w/1") == b"x"

@@ -36,7 +36,6 @@ import collections
 import itertools
 import math
 from dataclasses import dataclass, field
-from operator import attrgetter
 from typing import Annotated
 
 import numpy as np
@@ -46,6 +45,7 @@ from core.clock import NS_PER_S
 from core.config import Section
 from core.msgs import (
     BallState,
+    DetectedRobot,
     DetectionFrame,
     RobotCommand,
     RobotState,
@@ -61,10 +61,6 @@ UNKNOWN_SPEED = 2.0
 UNKNOWN_ACCEL = 4.0
 #: Headings come in (−π, π]; beyond this a detection is garbage, not a wrapped angle.
 MAX_ABS_ANGLE_RAD = 10.0
-#: What ``Tracker._fuse`` reads of a detected robot, in its array's column order.
-_DETECTION = attrgetter("confidence", "x_m", "y_m", "theta_rad")
-#: A detected robot's track key, (team, robot id).
-_WHO = attrgetter("team", "robot_id")
 #: Commands no prediction needs any more are dropped once a robot has this many, looked for
 #: every this long (committed time; dropping them sooner would change no prediction, only cost
 #: a look at every robot's history every frame). A robot's whole history goes as soon as its
@@ -507,41 +503,25 @@ class Tracker:
         c = self.cfg
         n = state.counts
         n["frames"] += 1
-        found = frame.robots
-        if found:
-            # conf, x, y, θ of every detection in one pass; the refusals as arrays (the same
-            # tests as ``_refused``, counted the same), the duplicates' choice in Python
-            m = len(found)
-            det = np.fromiter(itertools.chain.from_iterable(map(_DETECTION, found)), float,
-                              4 * m).reshape(m, 4)
-            low = det[:, 0] < c.min_confidence
-            lim = c.max_position_m
-            out = ~low & ((np.abs(det[:, 1:3]) > lim).any(axis=1)
-                          | (np.abs(det[:, 3]) > MAX_ABS_ANGLE_RAD))
-            refused = low | out
-            if refused.any():
-                for name, mask in (("low_confidence", low), ("out_of_range", out)):
-                    if mask.any():
-                        n[name] += int(mask.sum())
-            keys = list(map(_WHO, found))
-            if not refused.any() and len(set(keys)) == m:   # the usual frame: fuse them all
-                kept, keys_kept = det, keys
-            else:
-                chosen: dict[tuple, int] = {}   # key → the detection kept (the first most sure)
-                conf_of = det[:, 0].tolist()
-                for j, (key, bad) in enumerate(zip(keys, refused.tolist(), strict=True)):
-                    if bad:
-                        continue
-                    k = chosen.get(key)
-                    if k is not None:
-                        n["duplicates"] += 1
-                        if conf_of[k] >= conf_of[j]:
-                            continue
-                    chosen[key] = j
-                kept, keys_kept = det[list(chosen.values())], list(chosen)
-            if keys_kept:
-                self._measure(state.robots, keys_kept, np.ascontiguousarray(kept[:, 1:]),
-                              kept[:, 0].copy(), t, self._r_robot, c.gate_chi2_robot, n)
+        robots: dict[tuple, DetectedRobot] = {}
+        for r in frame.robots:
+            if self._refused(r.confidence, r.x_m, r.y_m, n, r.theta_rad):
+                continue
+            key = (r.team, r.robot_id)
+            if key in robots:
+                n["duplicates"] += 1
+                if robots[key].confidence >= r.confidence:
+                    continue
+            robots[key] = r
+        if robots:
+            found = robots.values()
+            # fromiter over flat values: np.array of a list of tuples costs several times more
+            z = np.fromiter(itertools.chain.from_iterable((r.x_m, r.y_m, r.theta_rad)
+                                                          for r in found),
+                            float, 3 * len(found)).reshape(-1, 3)
+            conf = np.fromiter((r.confidence for r in found), float, len(found))
+            self._measure(state.robots, list(robots), z, conf, t, self._r_robot,
+                          c.gate_chi2_robot, n)
         balls = [b for b in frame.balls if not self._refused(b.confidence, b.x_m, b.y_m, n)]
         if balls:
             z = np.fromiter(itertools.chain.from_iterable((b.x_m, b.y_m) for b in balls), float,

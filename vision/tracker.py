@@ -638,12 +638,13 @@ class Tracker:
         x = self._coasted(head, head.robots, t)
         alive = head.robots.seen_ns >= t - self._lost_ns
         if alive.any():
+            # each robot's (x, vx, y, vy, θ, ω) as one flat row, unpacked in the loop
+            rows = x[:, :, :2].reshape(len(x), 6).tolist()
             robots = tuple(
-                RobotState(team=key[0], robot_id=key[1], x_m=s[0][0], y_m=s[1][0],
-                           theta_rad=s[2][0], vx_mps=s[0][1], vy_mps=s[1][1],
-                           omega_radps=s[2][1])
-                for key, s, ok in zip(head.robots.keys, x[:, :, :2].tolist(), alive.tolist(),
-                                      strict=True) if ok)
+                RobotState(team=team, robot_id=rid, x_m=px, y_m=py, theta_rad=th, vx_mps=vx,
+                           vy_mps=vy, omega_radps=om)
+                for (team, rid), (px, vx, py, vy, th, om), ok
+                in zip(head.robots.keys, rows, alive.tolist(), strict=True) if ok)
         ball = None
         if head.ball.keys and head.ball.seen_ns[0] >= t - self._lost_ns:
             b = self._coasted(head, head.ball, t)[0]

@@ -100,7 +100,7 @@ def find_class_blobs(masks, min_area_px: float = 1.0) -> tuple[Blobs, np.ndarray
 
 
 def find_bits_blobs(bits: np.ndarray, class_bits, shared, class_of: np.ndarray,
-                    min_area_px: float = 1.0, out: np.ndarray | None = None,
+                    min_area_px: float = 1.0, work: np.ndarray | None = None,
                     alone_rows=None) -> tuple[Blobs, np.ndarray]:
     """Blobs of every class of a classified image (class k: the pixels with ``bits &
     class_bits[k]``), ordered by class like ``find_class_blobs`` over the class masks.
@@ -113,60 +113,75 @@ def find_bits_blobs(bits: np.ndarray, class_bits, shared, class_of: np.ndarray,
     outline mixing classes (colours touching) is traced again per class inside it. The one
     difference from a mask per class: a blob lying wholly inside an outline of another class
     (a speck of one colour in a dot of another) is part of that dot, not a blob of its own.
-    ``out`` is a buffer for the masks (the image's shape, uint8). ``alone_rows``: the bands of
-    rows ``(start, end)`` where the classes not shared are traced (None: the whole image).
+    ``alone_rows``: the bands of rows ``(start, end)`` where the classes not shared are traced
+    (None: the whole image).
+
+    The outlines are ``findContours``' (``RETR_EXTERNAL``), traced by
+    ``vision.kernels.outer_contours``: the same vertices in the same order, in one buffer
+    (``findContours`` costs ~1 us a contour in building one array each). ``work`` is its
+    scratch (uint8, at least ``work_bytes(bits.shape, bits.dtype)``; None: allocated here).
     """
-    contours: list = []  # the classes traced alone, then the impure outlines' parts
-    labels = []
+    h, w = bits.shape
+    if work is None or len(work) < work_bytes(bits.shape, bits.dtype):
+        work = np.empty(work_bytes(bits.shape, bits.dtype), np.uint8)
+    k_ = kernels()
+    vertices, lengths, labels = [], [], []  # the classes traced alone, then the shared outlines
     shared_bits = 0
     for k, (cb, sh) in enumerate(zip(class_bits, shared, strict=True)):
         if sh:
             shared_bits |= cb
             continue
-        for r0, r1 in [(0, len(bits))] if alone_rows is None else alone_rows:
-            band = None if out is None else out[r0:r1]
-            found, _ = cv2.findContours(_mask(bits[r0:r1], cb, band), cv2.RETR_EXTERNAL,
-                                        cv2.CHAIN_APPROX_SIMPLE, offset=(0, int(r0)))
-            contours += found
-            labels.append(np.full(len(found), k, np.int64))
-    found, _ = cv2.findContours(_mask(bits, shared_bits, out), cv2.RETR_EXTERNAL,
-                                cv2.CHAIN_APPROX_NONE)
-    # one vertex buffer: the contours traced alone, then the shared outlines
-    every = contours + list(found)
-    all_xy = np.frombuffer(b"".join(every), np.int32)
-    all_n = np.fromiter(map(len, every), np.int64, len(every))
-    n_alone = len(contours)
-    alone_xy = all_xy[:2 * sum(map(len, contours))]
-    vertices, lengths = [alone_xy], [all_n[:n_alone]]
-    if found:
-        xy, n_pts = all_xy[len(alone_xy):], all_n[n_alone:]
-        lo = kernels().outline_class(xy, n_pts, bits.ravel(), bits.shape[1], class_of)
+        for r0, r1 in [(0, h)] if alone_rows is None else alone_rows:
+            xy, n_pts = _outer_contours(bits[r0:r1], cb, work, int(r0))
+            vertices.append(xy)
+            lengths.append(n_pts)
+            labels.append(np.full(len(n_pts), k, np.int64))
+    xy, n_pts = _outer_contours(bits, shared_bits, work, 0)
+    if len(n_pts):
+        lo = k_.outline_class(xy, n_pts, bits.ravel(), w, class_of)
         pure = lo >= 0
-        if pure.all():  # the usual frame: the moments of the one buffer, grouped by class
-            data, label = kernels().blobs_by_class(
-                kernels().contour_moments(all_xy, all_n),
-                np.concatenate([*labels, lo]), float(min_area_px), len(class_bits))
-            return Blobs(data), label
-        more, more_labels = [], []  # the impure outlines, per class inside them
-        for i in np.flatnonzero(~pure).tolist():
-            parts, part_labels = _split_outline(bits, found[i], class_bits, shared)
-            more += parts
-            more_labels.append(part_labels)
-        keep = np.flatnonzero(pure)
-        found = [found[i] for i in keep.tolist()]
-        n_pts, lo = n_pts[keep], lo[keep]
-        xy = np.frombuffer(b"".join(found), np.int32)
-        vertices += [xy, np.frombuffer(b"".join(more), np.int32)]
-        lengths += [n_pts, np.fromiter(map(len, more), np.int64, len(more))]
-        labels += [lo, *more_labels]
+        if not pure.all():  # the impure outlines, per class inside them
+            more, more_labels = [], []
+            ends = np.cumsum(n_pts)
+            for i in np.flatnonzero(~pure).tolist():
+                outline = xy[2 * (ends[i] - n_pts[i]):2 * ends[i]].reshape(-1, 1, 2)
+                parts, part_labels = _split_outline(bits, outline, class_bits, shared)
+                more += parts
+                more_labels.append(part_labels)
+            keep = np.repeat(pure, n_pts * 2)
+            xy, n_pts, lo = xy[keep], n_pts[pure], lo[pure]
+            vertices += [xy, np.frombuffer(b"".join(more), np.int32)]
+            lengths += [n_pts, np.fromiter(map(len, more), np.int64, len(more))]
+            labels += [lo, *more_labels]
+        else:
+            vertices.append(xy)
+            lengths.append(n_pts)
+            labels.append(lo)
     if not labels:
         return EMPTY, np.zeros(0, np.int64)
-    blobs, label = blobs_from_vertices(np.concatenate(vertices), np.concatenate(lengths),
-                                       np.concatenate(labels), min_area_px)
-    if (label[1:] < label[:-1]).any():  # rows grouped by class (a stable sort of the rows)
-        order = np.argsort(label, kind="stable")
-        blobs, label = Blobs(blobs.data[order]), label[order]
-    return blobs, label
+    blobs, label = k_.blobs_by_class(
+        k_.contour_moments(np.concatenate(vertices), np.concatenate(lengths)),
+        np.concatenate(labels), float(min_area_px), len(class_bits))
+    return Blobs(blobs), label
+
+
+def _outer_contours(bits: np.ndarray, class_bits: int, work: np.ndarray, y_offset: int):
+    """``vision.kernels.outer_contours`` of the pixels of ``bits`` in ``class_bits``: the 0/1
+    mask made by numpy inside ``work``'s frame (two vectorised passes through a contiguous
+    buffer after the frame; OpenCV's scalar ops read an (n, 1) array as one n-channel pixel)."""
+    h, w = bits.shape
+    n = (h + 2) * (w + 2)
+    inner = work[:n].reshape(h + 2, w + 2)[1:-1, 1:-1].view(np.bool_)
+    start = -(-(n + 8) // 8) * 8
+    tmp = work[start:start + bits.nbytes].view(bits.dtype).reshape(h, w)
+    np.not_equal(np.bitwise_and(bits, class_bits, out=tmp), 0, out=inner)
+    return kernels().outer_contours(work, h, w, y_offset)
+
+
+def work_bytes(shape: tuple[int, int], dtype) -> int:
+    """The size of ``find_bits_blobs``' scratch for classified images of ``shape``."""
+    h, w = shape
+    return -(-((h + 2) * (w + 2) + 8) // 8) * 8 + h * w * np.dtype(dtype).itemsize
 
 
 def _mask(bits: np.ndarray, class_bits: int, out: np.ndarray | None) -> np.ndarray:

@@ -53,6 +53,7 @@ from vision.blobs import (
     V,
     find_bits_blobs,
     find_class_blobs,
+    work_bytes,
 )
 from vision.colour import (
     BLOB_CLASSES,
@@ -272,9 +273,9 @@ class Detector:
         """Blobs of every blob class of a classified image, grouped by class; orange only in
         the bands of rows ``orange_rows`` when given."""
         table = self._table
+        work = self._scratch.get("contours", (work_bytes(bits.shape, bits.dtype),), np.uint8)
         return find_bits_blobs(bits, table.blob_bits(), SHARED, table.shared_class_of,
-                               self.cfg.min_blob_px,
-                               self._scratch.get("mask", bits.shape, np.uint8), orange_rows)
+                               self.cfg.min_blob_px, work, orange_rows)
 
     def _track_reaches(self, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
         """Predicted pixels (n, 2) of the tracked objects and the reach (px) around each (the

@@ -693,3 +693,155 @@ def centres_and_dots(d, edge, t0, t1, scale, max_elongation, centre_area_m2, are
             di[m] = i
             m += 1
     return ci[:n].copy(), di[:m].copy(), s[:n].copy(), ratio[:n].copy()
+
+
+# --- pixels of the window mosaic: gathered and traced in compiled loops ----------------------
+#
+# Indices here are unsigned: numba checks every signed index for a negative wrap-around, which
+# keeps LLVM from vectorising a row copy (measured 8x slower than the unsigned loop).
+
+_U0, _U1, _U3, _U7, _U8 = (np.uint64(v) for v in (0, 1, 3, 7, 8))
+_U1_1W = types.Array(types.uint8, 1, "C")
+
+
+@njit(types.void(types.Array(types.uint8, 1, "C", readonly=True), _i8, _i8, _I8_2, _I8_1,
+                 _U1_1W, _i8), **_JIT)
+def gather_windows(image, width, channels, windows, rows, out, out_width):
+    """Window k (x0, y0, x1, y1, ends excluded) of ``windows`` of an image (flat, rows of
+    ``width`` pixels of ``channels`` bytes) copied to column 0, row ``rows[k]`` of the mosaic
+    ``out`` (flat, rows of ``out_width`` pixels); the rest of ``out`` is set to 0."""
+    out[:] = 0
+    for k in range(windows.shape[0]):
+        x0, y0, x1, y1 = windows[k, 0], windows[k, 1], windows[k, 2], windows[k, 3]
+        n = np.uint64((x1 - x0) * channels)
+        for y in range(y0, y1):
+            a = np.uint64((y * width + x0) * channels)
+            o = np.uint64((rows[k] + y - y0) * out_width * channels)
+            for j in range(n):
+                out[o + j] = image[a + j]
+
+
+_CHAIN_DX = np.array([1, 1, 0, -1, -1, -1, 0, 1], np.int64)  # OpenCV's chain codes: E, NE, N..
+_CHAIN_DY = np.array([0, -1, -1, -1, 0, 1, 1, 1], np.int64)
+_NEW, _RIGHT = 2, 130  # OpenCV's marks of a traced border pixel: nbd, nbd | 0x80 (negative)
+_CONTOURS = types.Tuple((types.Array(types.int32, 1, "C"), types.Array(types.int64, 1, "C")))
+
+
+@njit(_CONTOURS(_U1_1W, _i8, _i8, _i8), **_JIT)
+def outer_contours(work, height, width, y_offset):
+    """``cv2.findContours(mask, RETR_EXTERNAL, CHAIN_APPROX_NONE, offset=(0, y_offset))`` of a
+    0/1 ``mask`` (``height`` x ``width``) held in ``work`` inside a one-pixel frame (rows of
+    ``width + 2`` bytes, the frame's contents ignored): the same contours in the same order
+    (the last found first, each from its first pixel in raster order), as one flat int32
+    buffer of their vertices (x0, y0, x1, y1, ...) and the vertex count of each.
+
+    Suzuki and Abe's border following as OpenCV does it in this mode: the rows are scanned in
+    raster order; an unmarked pixel after a 0 starts an outer border unless the last border
+    pixel met on the row before it was marked from the inside (so blobs in the holes of other
+    blobs are skipped), and the border is followed counter-clockwise, each of its pixels marked
+    "right" when its east neighbour was examined and found 0, else "new". ``work`` (at least
+    (height + 2) x (width + 2) + 8 bytes) is overwritten: the frame zeroed, the marks, and a
+    nonzero sentinel after the frame that ends the word-at-a-time skips over the background.
+    """
+    h, stride = height + 2, width + 2
+    ustride = np.uint64(stride)
+    n = h * stride
+    for j in range(stride):
+        work[j] = work[n - stride + j] = 0
+    for y in range(1, h - 1):
+        work[y * stride] = work[y * stride + stride - 1] = 0
+    work[n] = 1
+    words = work[:work.shape[0] - work.shape[0] % 8].view(np.uint64)
+    nbr = np.empty(16, np.uint64)  # neighbour offsets by direction, twice (negative ones wrap)
+    for s in range(16):
+        nbr[s] = np.uint64(_CHAIN_DX[s & 7] + _CHAIN_DY[s & 7] * stride)
+    xy = np.empty(2048, np.int32)
+    starts = np.zeros(64, np.int64)
+    k = m = 0
+    end = np.uint64(h - 1) * ustride
+    i, row, row_end, last = ustride, _U0, ustride, _U0
+    prev = 0
+    while i < end:
+        if prev == 0:  # skip the background, a word at a time up to the sentinel
+            while (i & _U7) != _U0 and work[i] == 0:
+                i += _U1
+            while words[i >> _U3] == _U0:
+                i += _U8
+            while work[i] == 0:
+                i += _U1
+            if i >= end:
+                break
+        p = work[i]
+        if p == prev:
+            i += _U1
+            continue
+        while i >= row_end:  # a new row: no border met on it yet
+            row = row_end
+            row_end += ustride
+            last = row
+        if prev == 0 and p == 1:
+            if work[last] != _NEW:  # none met on the row, or last left through its east
+                i0 = i
+                px = np.int64(i - row) - 1
+                py = np.int64(row // ustride) - 1 + y_offset
+                s = 4  # the first neighbour clockwise from the west (4 again: none)
+                while True:
+                    s = (s - 1) & 7
+                    if work[i0 + nbr[s]] != 0 or s == 4:
+                        break
+                i1 = i0 + nbr[s]
+                i3 = i0
+                while True:
+                    if 2 * m + 2 > xy.shape[0]:
+                        grown = np.empty(2 * xy.shape[0], np.int32)
+                        grown[:2 * m] = xy[:2 * m]
+                        xy = grown
+                    xy[2 * m] = px
+                    xy[2 * m + 1] = py
+                    m += 1
+                    if s == 4 and i3 == i0:  # a single pixel (the trace never enters
+                        # its start from the west, a 0)
+                        work[i0] = _RIGHT
+                        break
+                    s_end = s
+                    while True:  # counter-clockwise from the pixel before
+                        s += 1
+                        i4 = i3 + nbr[s]
+                        if work[i4] != 0:
+                            break
+                    s &= 7
+                    if 1 <= s <= s_end:
+                        work[i3] = _RIGHT
+                    elif work[i3] == 1:
+                        work[i3] = _NEW
+                    px += _CHAIN_DX[s]
+                    py += _CHAIN_DY[s]
+                    if i4 == i0 and i3 == i1:
+                        break
+                    i3 = i4
+                    s = (s + 4) & 7
+                k += 1
+                if k + 1 > starts.shape[0]:
+                    grown_s = np.zeros(2 * starts.shape[0], np.int64)
+                    grown_s[:k] = starts[:k]
+                    starts = grown_s
+                starts[k] = m
+                last = i0
+                prev = work[i0]
+                i += _U1
+                continue
+        elif p == 0 and prev == _NEW:
+            last = i - _U1
+        prev = p
+        if prev >= _NEW:  # a traced border pixel, either mark
+            last = i
+        i += _U1
+    lengths = np.empty(k, np.int64)
+    out = np.empty(2 * m, np.int32)
+    q = 0
+    for c in range(k - 1, -1, -1):
+        lengths[k - 1 - c] = starts[c + 1] - starts[c]
+        for j in range(2 * starts[c], 2 * starts[c + 1]):
+            out[q] = xy[j]
+            q += 1
+    return out, lengths

@@ -30,6 +30,7 @@ from msgspec import Meta
 
 from core.config import read_toml
 from core.errors import UserError
+from vision.jit import kernels
 
 #: Every colour class a profile may define (``green`` is the light green of the id dots).
 CLASSES = ("field", "white", "orange", "blue", "yellow", "pink", "green", "black")
@@ -261,19 +262,20 @@ class ColourTable:
         """Box bits of a mosaic of image windows: window k (x0, y0, x1, y1, ends excluded) of
         ``windows`` (n, 4) is copied to column 0, row ``rows[k]`` of the mosaic and lit like
         the full frame (its part of the gain map copied alike, one multiply for the mosaic);
-        the rest of the mosaic is 0 (rows between windows keep their blobs apart)."""
+        the rest of the mosaic is 0 (rows between windows keep their blobs apart). The copies
+        are one compiled call per image (``vision.kernels.gather_windows``), not a slice
+        assignment per window."""
         x0, y0, x1, y1 = windows.T
         shape = (int((rows + y1 - y0).max()) + 1, int((x1 - x0).max()), 3)
         mosaic = scratch.get("mosaic", shape, np.uint8)
-        mosaic.fill(0)
-        gain = self.gain_map
-        if gain is not None:
+        gather = kernels().gather_windows
+        width = image_bgr.shape[1]
+        gather(np.ascontiguousarray(image_bgr).reshape(-1), width, 3, windows, rows,
+               mosaic.reshape(-1), shape[1])
+        if self.gain_map is not None:
             gain_mosaic = scratch.get("mosaic_gain", shape, np.uint8)
-        for (a, b, c, d), r in zip(windows.tolist(), rows.tolist(), strict=True):
-            mosaic[r:r + d - b, :c - a] = image_bgr[b:d, a:c]
-            if gain is not None:
-                gain_mosaic[r:r + d - b, :c - a] = gain[b:d, a:c]
-        if gain is not None:
+            gather(self.gain_map.reshape(-1), width, 3, windows, rows, gain_mosaic.reshape(-1),
+                   shape[1])
             mosaic = cv2.multiply(mosaic, gain_mosaic, scale=1.0 / GAIN_ONE, dst=mosaic)
         return self._lookup(mosaic, scratch)
 

@@ -9,9 +9,10 @@ pixels, plus one white balance from the bright neutral pixels (the lines), when 
 
 The lighting is never applied to the pixels. It is folded into the tables instead: for each tile
 and channel, ``table[v]`` holds the bits of the boxes whose range contains ``v * gain``, so the
-per-pixel work is one ``cv2.LUT`` per channel and two ``bitwise_and`` (a box is the AND of its
-three channel ranges), whatever the lighting. Bit k of the result is box k; a class is the OR of
-its boxes' bits. Up to 8 boxes give a uint8 image, up to 16 a uint16 one.
+per-pixel work is three table lookups and two ANDs (a box is the AND of its three channel
+ranges), whatever the lighting: one compiled pass, ``vision.kernels.lookup_bits``. Bit k of the
+result is box k; a class is the OR of its boxes' bits. Up to 8 boxes give a uint8 image, up to
+16 a uint16 one.
 """
 
 from __future__ import annotations
@@ -280,14 +281,10 @@ class ColourTable:
         return self._lookup(mosaic, scratch)
 
     def _lookup(self, image_bgr: np.ndarray, scratch: Scratch) -> np.ndarray:
-        shape = image_bgr.shape[:2]
-        planes = cv2.split(image_bgr, [scratch.get(n, shape, np.uint8) for n in "bgr"])
-        outs = planes if self.dtype == np.uint8 else [
-            scratch.get(f"lut{n}", shape, self.dtype) for n in "bgr"]
-        for c in range(3):
-            cv2.LUT(planes[c], self.tables[c], dst=outs[c])
-        bits = cv2.bitwise_and(outs[0], outs[1], dst=outs[0])
-        return cv2.bitwise_and(bits, outs[2], dst=bits)
+        bits = scratch.get("bits", image_bgr.shape[:2], self.dtype)
+        kernels().lookup_bits(np.ascontiguousarray(image_bgr).reshape(-1), self.tables,
+                              bits.reshape(-1))
+        return bits
 
     def mask(self, bits: np.ndarray, name: str, out: np.ndarray | None = None) -> np.ndarray:
         """uint8 mask (non-zero = in class ``name``) of a classified image (into ``out``)."""

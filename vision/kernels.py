@@ -700,7 +700,7 @@ def centres_and_dots(d, edge, t0, t1, scale, max_elongation, centre_area_m2, are
 # Indices here are unsigned: numba checks every signed index for a negative wrap-around, which
 # keeps LLVM from vectorising a row copy (measured 8x slower than the unsigned loop).
 
-_U0, _U1, _U3, _U7, _U8 = (np.uint64(v) for v in (0, 1, 3, 7, 8))
+_U0, _U1, _U2, _U3, _U7, _U8 = (np.uint64(v) for v in (0, 1, 2, 3, 7, 8))
 _U1_1W = types.Array(types.uint8, 1, "C")
 
 
@@ -719,6 +719,20 @@ def gather_windows(image, width, channels, windows, rows, out, out_width):
             o = np.uint64((rows[k] + y - y0) * out_width * channels)
             for j in range(n):
                 out[o + j] = image[a + j]
+
+
+@njit([types.void(types.Array(types.uint8, 1, "C", readonly=True),
+                  types.Array(t, 2, "C", readonly=True), types.Array(t, 1, "C"))
+       for t in (types.uint8, types.uint16)], **_JIT)
+def lookup_bits(bgr, tables, out):
+    """``tables[0][b] & tables[1][g] & tables[2][r]`` of every pixel of a BGR image (flat,
+    three bytes a pixel) into ``out`` (flat, one value a pixel): ``cv2.split``, three
+    ``cv2.LUT`` and two ``bitwise_and`` in one pass (measured 1.6x faster at both frame
+    sizes, the planes never written)."""
+    t0, t1, t2 = tables[0], tables[1], tables[2]
+    for i in range(np.uint64(out.shape[0])):
+        q = np.uint64(3) * i
+        out[i] = t0[bgr[q]] & t1[bgr[q + _U1]] & t2[bgr[q + _U2]]
 
 
 _CHAIN_DX = np.array([1, 1, 0, -1, -1, -1, 0, 1], np.int64)  # OpenCV's chain codes: E, NE, N..

@@ -306,6 +306,18 @@ class ColourTable:
         out[np.sum(hits, axis=0) > 1] = -1
         return out
 
+    @functools.cached_property
+    def trace_groups(self) -> tuple[int, np.ndarray, np.ndarray]:
+        """How ``vision.blobs.find_bits_blobs`` traces the blob classes: the bits of those
+        traced in one mask (``SHARED``), and the bits and ``BLOB_CLASSES`` indices of those
+        traced alone."""
+        shared = 0
+        for c, sh in zip(BLOB_CLASSES, SHARED, strict=True):
+            shared |= self.class_bits[c] if sh else 0
+        alone = [k for k, sh in enumerate(SHARED) if not sh]
+        return (shared, np.array([self.class_bits[BLOB_CLASSES[k]] for k in alone], np.int64),
+                np.array(alone, np.int64))
+
     def blob_bits(self) -> list[int]:
         """The bits of each of ``BLOB_CLASSES``."""
         return [self.class_bits[c] for c in BLOB_CLASSES]

@@ -331,15 +331,23 @@ class Detector:
         row between two), lit and classified like the full frame, traced like it; orange only
         in the ball's windows (``ball``: in a robot's, it is the rim of a yellow dot, or the
         ball, which has a window of its own). Blobs cut by a window side (not the image's) are
-        dropped, blobs seen by two overlapping windows kept once."""
+        dropped, blobs seen by two overlapping windows kept once. The tracing, moments and
+        mapping back run in one compiled call (``vision.kernels.mosaic_blobs``); a mosaic with
+        colours touching inside one outline takes ``find_bits_blobs``' path."""
         table, scratch = self._table, self._scratch
         h, w = image.shape[:2]
         y0, y1 = windows[:, 1], windows[:, 3]
         rows = np.zeros(len(windows), int)
         np.cumsum(y1[:-1] - y0[:-1] + 1, out=rows[1:])
-        bands = np.column_stack([rows, rows + y1 - y0])[ball].tolist()
-        b, cls = self._class_blobs(table.classify_windows(image, windows, rows, scratch), bands)
-        d, cls, border = kernels().window_blobs(b.data, cls, windows, rows, w, h)
+        bits = table.classify_windows(image, windows, rows, scratch)
+        work = scratch.get("contours", (work_bytes(bits.shape, bits.dtype),), np.uint8)
+        d, cls, border, traced = kernels().mosaic_blobs(
+            bits, *table.trace_groups, ball, windows, rows, table.shared_class_of,
+            float(self.cfg.min_blob_px), len(BLOB_CLASSES), w, h, work)
+        if not traced:
+            bands = np.column_stack([rows, rows + y1 - y0])[ball].tolist()
+            b, cls = self._class_blobs(bits, bands)
+            d, cls, border = kernels().window_blobs(b.data, cls, windows, rows, w, h)
         return Blobs(d), cls, border
 
     # --- geometry helpers --------------------------------------------------------------------

@@ -859,3 +859,56 @@ def outer_contours(work, height, width, y_offset):
             out[q] = xy[j]
             q += 1
     return out, lengths
+
+
+@njit
+def _mask_rows(bits, class_bits, r0, r1, work):
+    """Rows ``r0:r1`` of ``bits & class_bits`` as 0/1 inside ``work``'s frame (the layout of
+    ``outer_contours``)."""
+    stride = np.uint64(bits.shape[1] + 2)
+    for y in range(r0, r1):
+        src = bits[y]
+        o = np.uint64(y - r0 + 1) * stride + _U1
+        for x in range(np.uint64(bits.shape[1])):
+            work[o + x] = 1 if src[x] & class_bits else 0
+
+
+_MOSAIC_BLOBS = types.Tuple((*_WINDOW_BLOBS.types, types.boolean))
+
+
+@njit([_MOSAIC_BLOBS(types.Array(t, 2, "C", readonly=True), _i8, _I8_1, _I8_1, _B1_1, _I8_2,
+                     _I8_1, _I8_1, _f8, _i8, _i8, _i8, _U1_1W)
+       for t in (types.uint8, types.uint16)], **_JIT)
+def mosaic_blobs(bits, shared_bits, alone_bits, alone_labels, alone_windows, windows, rows,
+                 class_of, min_area_px, n_labels, width, height, work):
+    """``vision.blobs.find_bits_blobs`` and ``window_blobs`` of a window mosaic in one call
+    (``vision.detector.Detector._window_blobs``): the classes of bits ``alone_bits`` (labels
+    ``alone_labels``) traced in the rows of the windows flagged ``alone_windows``, the shared
+    classes (``shared_bits``) in one mask, the blobs grouped by label, then mapped to the image
+    (``window_blobs``'s rows: data, label, on the image border). The last item is False (and
+    the rest empty) when an outline mixes classes: the caller takes the general path."""
+    hm, wm = bits.shape
+    xy = np.empty(0, np.int32)
+    n_pts = np.empty(0, np.int64)
+    labels = np.empty(0, np.int64)
+    for c in range(alone_bits.shape[0]):
+        for k in range(windows.shape[0]):
+            if not alone_windows[k]:
+                continue
+            r0, r1 = rows[k], rows[k] + windows[k, 3] - windows[k, 1]
+            _mask_rows(bits, alone_bits[c], r0, r1, work)
+            band_xy, band_n = outer_contours(work, r1 - r0, wm, r0)
+            xy = np.concatenate((xy, band_xy))
+            n_pts = np.concatenate((n_pts, band_n))
+            labels = np.concatenate((labels, np.full(band_n.shape[0], alone_labels[c])))
+    _mask_rows(bits, shared_bits, 0, hm, work)
+    shared_xy, shared_n = outer_contours(work, hm, wm, 0)
+    lo = outline_class(shared_xy, shared_n, bits.ravel(), wm, class_of)
+    for i in range(lo.shape[0]):
+        if lo[i] < 0:
+            return np.empty((0, 8)), np.empty(0, np.int64), np.empty(0, np.bool_), False
+    data, label = blobs_by_class(
+        contour_moments(np.concatenate((xy, shared_xy)), np.concatenate((n_pts, shared_n))),
+        np.concatenate((labels, lo)), min_area_px, n_labels)
+    d, cls, border = window_blobs(data, label, windows, rows, width, height)
+    return d, cls, border, True

@@ -279,16 +279,13 @@ class Detector:
 
     def _track_reaches(self, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
         """Predicted pixels (n, 2) of the tracked objects and the reach (px) around each (the
-        ball's windows: ``~self._tracks.is_robot``)."""
+        ball's windows: ``~self._tracks.is_robot``): the pattern radius and margin (the ball
+        window for the ball) at the track's scale, plus half its predicted travel, plus 3 px
+        (``vision.kernels.track_reaches``)."""
         tr = self._tracks
-        dt = (t_ns - tr.t_ns) / 1e9
-        reach = tr.state[:, _SCALE] * np.where(tr.is_robot,
-                                               patterns.PATTERN_RADIUS_M
-                                               + self.cfg.window_margin_m,
-                                               self.cfg.ball_window_m)
-        speed = np.hypot(tr.state[:, _VU], tr.state[:, _VV])
-        return (tr.state[:, _U:_V + 1] + tr.state[:, _VU:_VV + 1] * dt,
-                reach + 0.5 * speed * abs(dt) + 3)
+        return kernels().track_reaches(tr.state, tr.is_robot, (t_ns - tr.t_ns) / 1e9,
+                                       patterns.PATTERN_RADIUS_M + self.cfg.window_margin_m,
+                                       self.cfg.ball_window_m)
 
     def _coarse_reaches(self, image: np.ndarray, step: int
                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -317,14 +314,9 @@ class Detector:
                  ball: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Windows (n, 4: x0, y0, x1, y1, ends excluded) around pixels ``px`` (n, 2) by
         ``reach`` (n,), clipped to the image, and which are the ball's (of ``ball``); those
-        under 3 px a side are dropped."""
+        under 3 px a side are dropped (``vision.kernels.windows_around``)."""
         h, w = shape
-        ok = np.isfinite(px).all(axis=1)
-        px, reach, ball = px[ok], reach[ok], ball[ok]
-        lo = np.maximum((px - reach[:, None]).astype(int), 0)
-        hi = np.minimum((px + reach[:, None]).astype(int) + 2, (w, h))
-        keep = ((hi - lo) >= 3).all(axis=1)
-        return np.concatenate([lo, hi], axis=1)[keep], ball[keep]
+        return kernels().windows_around(px, reach, ball, w, h)
 
     def _window_blobs(self, image: np.ndarray, windows: np.ndarray, ball: np.ndarray):
         """Blobs inside the windows only: the windows stacked in one mosaic (one column, a zero
@@ -674,10 +666,5 @@ class _Tracks:
         state[~(state[:, _SCALE] > 0), _SCALE] = 100.0
         dt_s = (t_ns - self.t_ns) / 1e9
         if len(self.codes) and 0 < dt_s <= timeout_s:
-            row = np.full(_BALL_CODE + 1, -1)  # each code's row in the old tracks, -1: none
-            row[self.codes] = np.arange(len(self.codes))
-            old = row[found.codes]
-            seen = old >= 0
-            state[seen, _VU:_VV + 1] = (state[seen, _U:_V + 1]
-                                        - self.state[old[seen], _U:_V + 1]) / dt_s
+            kernels().track_velocities(state, found.codes, self.state, self.codes, dt_s)
         return _Tracks(found.codes, state, t_ns)

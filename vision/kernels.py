@@ -912,3 +912,59 @@ def mosaic_blobs(bits, shared_bits, alone_bits, alone_labels, alone_windows, win
         np.concatenate((labels, lo)), min_area_px, n_labels)
     d, cls, border = window_blobs(data, label, windows, rows, width, height)
     return d, cls, border, True
+
+
+_WINDOWS = types.Tuple((types.Array(types.int64, 2, "C"), types.Array(types.boolean, 1, "C")))
+
+
+@njit(_WINDOWS(_F8_2, _F8_1, _B1_1, _i8, _i8), **_JIT)
+def windows_around(px, reach, ball, width, height):
+    """``vision.detector.Detector._windows``: windows (x0, y0, x1, y1, ends excluded) around
+    the finite pixels ``px`` (n, 2) by ``reach`` (n,), clipped to the image, and which are the
+    ball's (of ``ball``); those under 3 px a side dropped."""
+    n = px.shape[0]
+    out = np.empty((n, 4), np.int64)
+    is_ball = np.empty(n, np.bool_)
+    m = 0
+    for i in range(n):
+        u, v, r = px[i, 0], px[i, 1], reach[i]
+        if not (math.isfinite(u) and math.isfinite(v)):
+            continue
+        x0, y0 = max(int(u - r), 0), max(int(v - r), 0)
+        x1, y1 = min(int(u + r) + 2, width), min(int(v + r) + 2, height)
+        if x1 - x0 >= 3 and y1 - y0 >= 3:
+            out[m, 0], out[m, 1], out[m, 2], out[m, 3] = x0, y0, x1, y1
+            is_ball[m] = ball[i]
+            m += 1
+    return out[:m].copy(), is_ball[:m].copy()
+
+
+_REACHES = types.Tuple((types.Array(types.float64, 2, "C"), types.Array(types.float64, 1, "C")))
+
+
+@njit(_REACHES(_F8_2, _B1_1, _f8, _f8, _f8), **_JIT)
+def track_reaches(state, is_robot, dt_s, robot_reach_m, ball_reach_m):
+    """``vision.detector.Detector._track_reaches`` of tracks (rows u, v, vu, vv, scale of
+    ``state``) ``dt_s`` after them: predicted pixels and reach (px), the same arithmetic."""
+    n = state.shape[0]
+    px = np.empty((n, 2))
+    reach = np.empty(n)
+    for i in range(n):
+        px[i, 0] = state[i, 0] + state[i, 2] * dt_s
+        px[i, 1] = state[i, 1] + state[i, 3] * dt_s
+        r = state[i, 4] * (robot_reach_m if is_robot[i] else ball_reach_m)
+        reach[i] = r + 0.5 * math.hypot(state[i, 2], state[i, 3]) * abs(dt_s) + 3
+    return px, reach
+
+
+@njit(types.void(_array(types.float64, 2, False), _I8_1, _F8_2, _I8_1, _f8), **_JIT)
+def track_velocities(state, codes, old_state, old_codes, dt_s):
+    """``vision.detector._Tracks.updated``: the pixel velocity (columns 2, 3 of ``state``)
+    of each object (track ``codes``) also in the old tracks (the last row of its code there),
+    from its move over ``dt_s``."""
+    for i in range(state.shape[0]):
+        for j in range(old_codes.shape[0] - 1, -1, -1):
+            if old_codes[j] == codes[i]:
+                state[i, 2] = (state[i, 0] - old_state[j, 0]) / dt_s
+                state[i, 3] = (state[i, 1] - old_state[j, 1]) / dt_s
+                break

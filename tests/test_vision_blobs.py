@@ -11,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from core import patterns
+from vision import blobs as blobs_module
 from vision.blobs import find_bits_blobs, find_class_blobs
 from vision.jit import kernels
 from vision.patterns import ID_OF_CODE, fit_patterns, read_ids
@@ -184,3 +185,87 @@ def test_fitted_robots_reads_ids_and_confidences_like_the_slot_table(seed):
     np.testing.assert_allclose(conf, np.where(n_filled[g] == 4, 1.0, 0.7)
                                * np.exp(-0.5 * (rms[g] / 0.008) ** 2 - size), rtol=1e-12)
     np.testing.assert_array_equal(origin, zc[g] + offset[g])
+
+
+# --- the compiled pixel passes against the OpenCV and numpy calls they replaced ----------------
+
+@settings(derandomize=True, max_examples=300, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 40), st.integers(1, 40),
+       st.floats(0.02, 0.9), st.booleans(), st.integers(0, 9))
+def test_outer_contours_are_findcontours_vertex_for_vertex(seed, h, w, density, blobby,
+                                                           y_offset):
+    """Every vertex, in order, and the contours' order of ``findContours(RETR_EXTERNAL,
+    CHAIN_APPROX_NONE)``: specks, one-pixel lines, rings with islands, blobs at the borders,
+    any spare bytes after the scratch."""
+    rng = np.random.default_rng(seed)
+    mask = (rng.random((h, w)) < density).astype(np.uint8)
+    if blobby:
+        mask = cv2.dilate(mask * (rng.random((h, w)) < 0.15), np.ones((3, 3), np.uint8))
+        mask[rng.random((h, w)) < 0.1] ^= 1
+    work = np.full(blobs_module.work_bytes((h, w), np.uint8) + int(rng.integers(0, 9)), 77,
+                   np.uint8)
+    xy, lengths = blobs_module._outer_contours(mask * 3, 2, work, y_offset)
+    want = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE,
+                            offset=(0, y_offset))[0]
+    assert lengths.tolist() == [len(c) for c in want]
+    assert xy.tolist() == (np.concatenate(want).ravel().tolist() if want else [])
+
+
+@settings(derandomize=True, max_examples=20, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from([np.uint8, np.uint16]))
+def test_lookup_bits_is_split_lut_and(seed, dtype):
+    rng = np.random.default_rng(seed)
+    image = rng.integers(0, 256, (37, 53, 3), dtype=np.uint8)
+    tables = rng.integers(0, np.iinfo(dtype).max + 1, (3, 256)).astype(dtype)
+    out = np.empty((37, 53), dtype)
+    kernels().lookup_bits(image.reshape(-1), tables, out.reshape(-1))
+    b, g, r = cv2.split(image)
+    assert np.array_equal(out, tables[0][b] & tables[1][g] & tables[2][r])
+    if dtype == np.uint8:
+        lut = [cv2.LUT(p, t) for p, t in zip((b, g, r), tables, strict=True)]
+        assert np.array_equal(out, cv2.bitwise_and(cv2.bitwise_and(lut[0], lut[1]), lut[2]))
+
+
+@settings(derandomize=True, max_examples=30, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_gathered_mosaic_is_the_window_slices(seed):
+    rng = np.random.default_rng(seed)
+    image = rng.integers(0, 256, (60, 80, 3), dtype=np.uint8)
+    x0, y0 = rng.integers(0, 70, 6), rng.integers(0, 50, 6)
+    windows = np.stack([x0, y0, np.minimum(x0 + rng.integers(3, 30, 6), 80),
+                        np.minimum(y0 + rng.integers(3, 30, 6), 60)], 1).astype(np.int64)
+    rows = np.concatenate([[0], np.cumsum(windows[:-1, 3] - windows[:-1, 1] + 1)])
+    shape = (int((rows + windows[:, 3] - windows[:, 1]).max()) + 1,
+             int((windows[:, 2] - windows[:, 0]).max()), 3)
+    want = np.zeros(shape, np.uint8)
+    for (a, b, c, d), r in zip(windows.tolist(), rows.tolist(), strict=True):
+        want[r:r + d - b, :c - a] = image[b:d, a:c]
+    got = np.full(shape, 9, np.uint8)
+    kernels().gather_windows(image.reshape(-1), 80, 3, windows, rows, got.reshape(-1), shape[1])
+    assert np.array_equal(got, want)
+
+
+@settings(derandomize=True, max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.floats(-0.05, 0.2))
+def test_window_kernels_are_the_numpy_expressions_they_replaced(seed, dt_s):
+    """Tracking windows: predicted pixels, reaches and windows bit for bit as the numpy code
+    computed them (``np.hypot``, truncating casts, clipping, the 3 px minimum)."""
+    rng = np.random.default_rng(seed)
+    n = 12
+    state = np.column_stack([rng.uniform(-30, 810, n), rng.uniform(-30, 610, n),
+                             rng.normal(0, 400, n), rng.normal(0, 400, n),
+                             rng.uniform(50, 300, n)])
+    state[0, 0] = np.nan
+    is_robot = rng.random(n) < 0.8
+    px, reach = kernels().track_reaches(state, is_robot, dt_s, 0.1, 0.1 * 0.9)
+    want_px = state[:, 0:2] + state[:, 2:4] * dt_s
+    want_reach = (state[:, 4] * np.where(is_robot, 0.1, 0.1 * 0.9)
+                  + 0.5 * np.hypot(state[:, 2], state[:, 3]) * abs(dt_s) + 3)
+    assert np.array_equal(px, want_px, equal_nan=True) and np.array_equal(reach, want_reach)
+    windows, ball = kernels().windows_around(px, reach, ~is_robot, 780, 580)
+    ok = np.isfinite(px).all(axis=1)
+    lo = np.maximum((px[ok] - reach[ok, None]).astype(int), 0)
+    hi = np.minimum((px[ok] + reach[ok, None]).astype(int) + 2, (780, 580))
+    keep = ((hi - lo) >= 3).all(axis=1)
+    assert np.array_equal(windows, np.concatenate([lo, hi], axis=1)[keep])
+    assert np.array_equal(ball, (~is_robot)[ok][keep])

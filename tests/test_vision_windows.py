@@ -165,8 +165,8 @@ def test_windows_match_the_reference_at_edges_overlaps_and_beside_the_ball():
 
 def test_colours_touching_in_one_outline_take_the_general_path(monkeypatch):
     """A green dot painted against a robot's pink dot makes one outline of two classes: the
-    compiled mosaic pass gives it up and the per-class tracing inside it matches the
-    reference."""
+    compiled mosaic pass gives it up, the per-class tracing inside it matches the reference,
+    and the next windowed frames go to that path at once."""
     cfg = SimCameraConfig()
     cam = overhead_rig(GEOMETRY, cfg)[0]
     renderer = CameraRenderer(cam, GEOMETRY, cfg, robot_height_m=HEIGHTS, seed=2)
@@ -192,4 +192,4 @@ def test_colours_touching_in_one_outline_take_the_general_path(monkeypatch):
         image = renderer.render(truth, 0, rng).image
         cv2.circle(image, (round(u) + 5, round(v)), 3, (120, 235, 120), -1)  # light green
         det.detect(image, k * 16_666_667, k)
-    assert len(seen) == 2 and given_up == [True, True]
+    assert len(seen) == 2 and given_up == [True]

@@ -167,6 +167,7 @@ class Detector:
         self._frames_since_full = 0
         self._tracks = _Tracks.empty()
         self._maps: tuple | None = None
+        self._mixed_outlines_wait = 0  # windowed frames left before mosaic_blobs is tried again
         robot_h = self.heights.robot_height_m
         self._planes = sorted({float(robot_h[t]) for t in TEAMS}
                               | {float(self.heights.ball_height_m)})
@@ -325,7 +326,9 @@ class Detector:
         ball, which has a window of its own). Blobs cut by a window side (not the image's) are
         dropped, blobs seen by two overlapping windows kept once. The tracing, moments and
         mapping back run in one compiled call (``vision.kernels.mosaic_blobs``); a mosaic with
-        colours touching inside one outline takes ``find_bits_blobs``' path."""
+        colours touching inside one outline takes ``find_bits_blobs``' path, and so do the
+        next ``_MIXED_OUTLINES_WAIT`` windowed frames (the same blobs either way: the compiled
+        call would only trace them to give up again)."""
         table, scratch = self._table, self._scratch
         h, w = image.shape[:2]
         y0, y1 = windows[:, 1], windows[:, 3]
@@ -333,9 +336,15 @@ class Detector:
         np.cumsum(y1[:-1] - y0[:-1] + 1, out=rows[1:])
         bits = table.classify_windows(image, windows, rows, scratch)
         work = scratch.get("contours", (work_bytes(bits.shape, bits.dtype),), np.uint8)
-        d, cls, border, traced = kernels().mosaic_blobs(
-            bits, *table.trace_groups, ball, windows, rows, table.shared_class_of,
-            float(self.cfg.min_blob_px), len(BLOB_CLASSES), w, h, work)
+        traced = False
+        if self._mixed_outlines_wait == 0:
+            d, cls, border, traced = kernels().mosaic_blobs(
+                bits, *table.trace_groups, ball, windows, rows, table.shared_class_of,
+                float(self.cfg.min_blob_px), len(BLOB_CLASSES), w, h, work)
+            if not traced:  # real images blend colours at dot edges, frame after frame
+                self._mixed_outlines_wait = _MIXED_OUTLINES_WAIT
+        else:
+            self._mixed_outlines_wait -= 1
         if not traced:
             bands = np.column_stack([rows, rows + y1 - y0])[ball].tolist()
             b, cls = self._class_blobs(bits, bands)
@@ -632,6 +641,8 @@ def _robot_code(team, robot_id):
 
 
 _BALL_CODE = 32  #: the ball's track code, after every robot's
+#: windowed frames that take ``find_bits_blobs``' path after one whose outlines mixed colours
+_MIXED_OUTLINES_WAIT = 30
 
 
 # --- tracks ---------------------------------------------------------------------------------

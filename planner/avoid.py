@@ -25,7 +25,7 @@ from core.clock import NS_PER_S
 from core.geometry import FieldGeometry
 from planner.config import AvoidConfig
 from planner.jit import kernels
-from planner.limits import Limits2D, solve_segments
+from planner.limits import SHARE_MAX, SHARE_MIN, Limits2D
 from planner.obstacles import (
     DEEPER_TOL_M,
     Boxes,
@@ -202,6 +202,22 @@ def first_collision(pos, t_s, owner, obs: Obstacles, k_moving: int | None = None
                        with_static)
 
 
+def _sampled_hits(coef, t_s, owner, obs: Obstacles, k_moving: int):
+    """Positions (M, K, 2) of the plans ``coef`` (5, M, 2, S) at the sample times ``t_s``
+    (K,), and their ``first_collision`` (``with_start``, ``with_static``): sampled and checked
+    in one compiled call (``planner.kernels.sample_hits``) when the kinds are those of
+    ``_hit_args``."""
+    args = _hit_args(obs, t_s[:k_moving])
+    if args is None:
+        pos = kernels().sample(coef, t_s, False)[0]
+        return (pos, *first_collision(pos, t_s, owner, obs, k_moving, with_start=True,
+                                      with_static=True))
+    pos, hits, inside = kernels().sample_hits(coef, t_s, owner,
+                                              np.asarray(obs.robot_radius_m, float), k_moving,
+                                              *args, DEEPER_TOL_M)
+    return pos, hits[0], inside, hits[1]
+
+
 def _collisions(t_hit, inside, t_static, with_start: bool, with_static: bool):
     """``first_collision``'s result: ``t_hit``, then ``inside`` and ``t_static`` if asked."""
     out = (t_hit, *((inside,) if with_start else ()), *((t_static,) if with_static else ()))
@@ -273,10 +289,21 @@ def push_out(points, owner, obs: Obstacles, extra_m: float, passes: int = 4) -> 
     else:
         still = kernels().push_out(p, owner, np.asarray(r, float), extra_m, passes, *args)
     if still:
-        stuck = np.flatnonzero(clearance(p, owner, obs, resting_only=True) < 0.5 * extra_m)
+        stuck = np.flatnonzero(_rest_clearance(p, owner, obs, args) < 0.5 * extra_m)
         if len(stuck):
-            p[stuck] = _ring_search(p[stuck], owner[stuck], obs, extra_m)
+            p[stuck] = _ring_search(p[stuck], owner[stuck], obs, extra_m, args)
     return p
+
+
+def _rest_clearance(points, owner, obs: Obstacles, args) -> np.ndarray:
+    """``clearance(points, owner, obs, resting_only=True)``, in one compiled call
+    (``planner.kernels.rest_gaps``) when ``args``, ``_push_kinds(obs)``, are not None."""
+    if args is None:
+        return clearance(points, owner, obs, resting_only=True)
+    order = 5                                   # the push-out's kind order: not a gap's
+    return kernels().rest_gaps(np.asarray(points, float), np.asarray(owner, np.int64),
+                               np.asarray(obs.robot_radius_m, float)[owner],
+                               *args[:order], *args[order + 1:])
 
 
 _NONE_F1, _NONE_F2, _NONE_F3 = np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2, 2))
@@ -356,16 +383,17 @@ def _push_passes(p, owner, r, obs: Obstacles, extra_m: float, passes: int, lo, h
     return True
 
 
-def _ring_search(points, owner, obs: Obstacles, extra_m: float, rings: int = 10,
+def _ring_search(points, owner, obs: Obstacles, extra_m: float, args=None, rings: int = 10,
                  dirs: int = 16) -> np.ndarray:
     """For points the analytic push-out left inside (squeezed between obstacles or against a
-    wall): the nearest free point on rings of growing radius around each, else the point."""
+    wall): the nearest free point on rings of growing radius around each, else the point
+    (``args``: ``_push_kinds(obs)``, or None)."""
     ang = np.linspace(0.0, 2 * np.pi, dirs, endpoint=False)
     rad = 0.05 * 1.5 ** np.arange(rings)
     ring = (rad[:, None, None] * np.stack([np.cos(ang), np.sin(ang)], -1)[None]).reshape(-1, 2)
     cand = points[:, None, :] + ring[None]                                       # (V, C, 2)
-    gap = clearance(cand.reshape(-1, 2), np.repeat(owner, len(ring)), obs,
-                    resting_only=True).reshape(len(points), -1)
+    gap = _rest_clearance(cand.reshape(-1, 2), np.repeat(owner, len(ring)), obs,
+                          args).reshape(len(points), -1)
     ok = gap >= extra_m
     first = np.argmax(ok, axis=1)
     found = ok[np.arange(len(points)), first]
@@ -572,29 +600,23 @@ class Avoider:
         n_c = len(cand)
         switch = None
         if n_c:
-            rows = np.concatenate([fresh, cand.owner])
-            first = solve_segments(self.solver, p0, v0, a0,
-                                   np.concatenate([goal[fresh], cand.point]), lim, rows)
+            first = self._solve(p0, v0, a0, fresh, goal, cand, lim)
             plans, switch = self._two_legs(cand, first, n_f, goal, lim)
         elif n_f:
-            plans = Plan.direct(solve_segments(self.solver, p0, v0, a0, goal[fresh], lim,
-                                               fresh))
+            plans = Plan.direct(self._solve(p0, v0, a0, fresh, goal, _NO_CANDIDATES, lim))
         if not n_f and not n_c:
             plans = kept.shifted(kept_shift_s)
         elif len(r):
             # the layout N direct rows (kept ones in place), then the candidates
-            plans = (kept.replaced(fresh, plans.take(slice(0, n_f)), plans.take(slice(n_f, None)),
-                                   kept_shift_s)
+            plans = (kept.replaced_split(fresh, plans, n_f, kept_shift_s)
                      if n_c else kept.replaced(fresh, plans, shift_s=kept_shift_s))
         checked = active.nonzero()[0]
         n_checked = len(checked)
         every = plans if n_checked == n else plans.take(
             np.concatenate([checked, np.arange(n, n + n_c)]))
         owners = np.concatenate([checked, cand.owner]) if n_c else checked
-        pos_all = kernels().sample(every.seg.coef, self.t_s, False)[0]
-        hit_all, inside, static_all = first_collision(pos_all, self.t_s, owners, obs,
-                                                      self.k_moving, with_start=True,
-                                                      with_static=True)
+        pos_all, hit_all, inside, static_all = _sampled_hits(every.seg.coef, self.t_s, owners,
+                                                             obs, self.k_moving)
         xy_all = pos_all.transpose(0, 2, 1)               # (M, 2, K), contiguous: sampled so
         everyone = n_checked == n
         if everyone:                                      # the robots' rows come first
@@ -626,23 +648,17 @@ class Avoider:
         if more:
             more = Candidates.join(more)
             nb = len(bad)
-            if nb:
-                rows = np.concatenate([bad, more.owner])
-                points = np.concatenate([goal[bad], more.point])
-            else:
-                rows, points = more.owner, more.point
-            first2 = solve_segments(self.solver, p0, v0, a0, points, lim, rows)
+            rows = np.concatenate([bad, more.owner]) if nb else more.owner
+            first2 = self._solve(p0, v0, a0, bad, goal, more, lim)
             plans2, switch2 = self._two_legs(more, first2, nb, goal, lim)
-            pos2 = kernels().sample(plans2.seg.coef, self.t_s, False)[0]
-            hit2, static2 = first_collision(pos2, self.t_s, rows, obs, self.k_moving,
-                                            with_static=True)
+            pos2, hit2, _, static2 = _sampled_hits(plans2.seg.coef, self.t_s, rows, obs,
+                                                   self.k_moving)
             xy2 = pos2.transpose(0, 2, 1)
             if nb:
                 t_hit[bad] = hit2[:nb]
                 t_static[bad] = static2[:nb]
                 xy_all[checked.searchsorted(bad)] = xy2[:nb]
-                plans = plans.replaced(bad, plans2.take(slice(0, nb)),
-                                       plans2.take(slice(nb, None)))
+                plans = plans.replaced_split(bad, plans2, nb)
             else:
                 plans = concat_plans([plans, plans2])
             xy_all = np.concatenate([xy_all, xy2[nb:]])
@@ -661,10 +677,8 @@ class Avoider:
             res = AvoidResult(plans, t_hit, np.zeros(n, bool), 0, xy_robot.transpose(0, 2, 1),
                               held)
         else:
-            p = self.cfg.static_priority_s
-            res = self._choose(t_eff_ns, idx, plans, t_hit, cand, switch, c_hit, xy_robot,
-                               xy_all[n_checked:], held, np.minimum(t_hit, t_static - p),
-                               np.minimum(c_hit, c_static - p))
+            res = self._choose(t_eff_ns, idx, plans, t_hit, t_static, cand, switch, c_hit,
+                               c_static, xy_robot, xy_all[n_checked:], held)
         res.detour[r] = self._detour[r]
         self._detour = res.detour.copy()
         return res
@@ -674,34 +688,42 @@ class Avoider:
         """Plans from a solved batch ``first``: its first ``n_direct`` rows as direct plans, the
         rest as the first legs of candidates ``cand``, completed by a second leg from the state
         at the switch to the goal; and the switch times (C,)."""
-        switch, (ps, vs, as_) = kernels().leg_switch(
+        c = lim.columns
+        switch, inputs = kernels().leg2_inputs(
             first.coef, first.duration, n_direct, np.asarray(cand.switch_frac, float),
-            np.asarray(cand.switch_s, float))
-        leg2 = solve_segments(self.solver, ps, vs, as_, goal[cand.owner], lim.take(cand.owner))
+            np.asarray(cand.switch_s, float), goal, cand.owner, c[0, :, 0], c[1, :, 0],
+            c[2, :, 0], c[3, :, 0], SHARE_MIN, SHARE_MAX)
+        leg2 = self.solver.solve_rows(inputs[:8])
         return Plan.two_leg(first, n_direct, switch, leg2), switch
 
-    def _choose(self, t_eff_ns, idx, plans: Plan, t_hit, cand: Candidates, switch, c_hit,
-                xy_robot, c_xy, held, t_rank, c_rank) -> AvoidResult:
+    def _solve(self, p0, v0, a0, fresh, goal, cand: Candidates, lim: Limits2D) -> Segments:
+        """One batch (``solve_segments``' split and solve): the direct translations of robots
+        ``fresh`` to their ``goal`` rows, then the first legs of candidates ``cand`` (the split
+        of both in one compiled call, ``planner.kernels.split_pairs``)."""
+        c = lim.columns
+        return self.solver.solve_rows(kernels().split_pairs(
+            p0, v0, a0, fresh, goal, cand.owner, cand.point, c[0, :, 0], c[1, :, 0],
+            c[2, :, 0], c[3, :, 0], SHARE_MIN, SHARE_MAX)[:8])
+
+    def _choose(self, t_eff_ns, idx, plans: Plan, t_hit, t_static, cand: Candidates, switch,
+                c_hit, c_static, xy_robot, c_xy, held) -> AvoidResult:
         """Per robot in ``idx`` the fastest free plan among its direct plan (``plans`` row i) and
-        candidates (rows N + c), or the one colliding latest by ``t_rank`` / ``c_rank`` (the
-        first collisions ``t_hit`` / ``c_hit``, one with what does not move counted
+        candidates (rows N + c), or the one colliding latest (the first collisions ``t_hit`` /
+        ``c_hit``, one with what does not move, ``t_static`` / ``c_static``, counted
         ``static_priority_s`` earlier); keeps the winning sub-destinations for the next tick.
         ``xy_robot`` (N, 2, K) and ``c_xy`` (C, 2, K) are the sampled positions of the direct
-        plans and the candidates."""
+        plans and the candidates. One compiled call (``planner.kernels.choose_plans``: the
+        ranking, the chosen plans' copy and the winners' bookkeeping)."""
         n = self.n
-        f = np.asarray
-        pick, chosen = kernels().choose(f(idx, np.int64), n, f(plans.duration, float),
-                                        f(t_rank, float), f(cand.owner, np.int64),
-                                        f(cand.slot, np.int64), f(c_rank, float),
-                                        self.cfg.hysteresis_s,
-                                        2 + _ESCAPES + self.cfg.candidates_per_tick)
-        out = plans.take(pick)
-        hits = np.concatenate([t_hit, c_hit])[pick]
         detour = np.zeros(n, bool)
-        kernels().keep_winners(f(idx, np.int64), chosen, int(t_eff_ns), float(NS_PER_S),
-                               f(cand.point, float), f(switch, float), self._kept,
-                               self._kept_point, self._kept_switch_ns, detour, xy_robot, c_xy)
-        return AvoidResult(out, hits, detour, len(cand), xy_robot.transpose(0, 2, 1), held)
+        coef, rows = kernels().choose_plans(
+            idx, n, plans.seg.coef, plans.peak, plans.seg.duration, t_hit, t_static, cand.owner,
+            cand.slot, c_hit, c_static, self.cfg.static_priority_s, self.cfg.hysteresis_s,
+            2 + _ESCAPES + self.cfg.candidates_per_tick, int(t_eff_ns), float(NS_PER_S),
+            cand.point, switch, self._kept, self._kept_point, self._kept_switch_ns, detour,
+            xy_robot, c_xy)
+        return AvoidResult(Plan(Segments(coef, rows[1]), rows[0]), rows[2], detour, len(cand),
+                           xy_robot.transpose(0, 2, 1), held)
 
     def _candidates(self, t_eff_ns, idx, p0, goal, obs: Obstacles) -> Candidates:
         """Candidate sub-destinations for robots ``idx``.

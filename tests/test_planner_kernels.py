@@ -12,7 +12,7 @@ from ruckig import ControlInterface, InputParameter, Result, Ruckig, Synchroniza
 from control.config import RobotConfig
 from control.kinematics import TeamWheels, WheelLayout, body_to_world, world_to_body
 from core.geometry import wrap_angle
-from planner.avoid import _push_kinds, _push_passes
+from planner.avoid import _push_kinds, _push_passes, _rest_clearance, clearance
 from planner.command import robot_commands
 from planner.config import FeedbackConfig
 from planner.jit import kernels
@@ -534,6 +534,49 @@ def test_compiled_winner_bookkeeping_equals_its_numpy_form(seed):
         assert np.array_equal(a, b)
 
 
+@settings(derandomize=True, max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_compiled_choice_in_one_call_equals_its_steps(seed):
+    """``choose_plans`` bit for bit against the steps it fuses: ``choose`` on the ranks
+    ``np.minimum(hit, static - p)``, ``take_rows`` of the picks, the picks' first collisions
+    and ``keep_winners`` (free plans, colliding ones, NaN and a kept winner's slot)."""
+    rng = np.random.default_rng(seed)
+    n, c_n, k, width = 6, 10, 4, 8
+    idx = np.flatnonzero(rng.random(n) < 0.7)
+    if not len(idx):
+        idx = np.array([0])
+    owner = np.sort(rng.choice(idx, c_n))
+    slot = rng.integers(1, width, c_n)
+    plans = Plan(Segments(rng.uniform(0, 3, (5, n + c_n, 2, 3)), rng.uniform(0.5, 3, n + c_n)),
+                 rng.uniform(0, 3, n + c_n))
+    def times(m):
+        t = np.where(rng.random(m) < 0.4, np.inf, rng.uniform(0, 2, m))
+        t[rng.random(m) < 0.05] = np.nan
+        return t
+    t_hit, t_static, c_hit, c_static = times(n), times(n), times(c_n), times(c_n)
+    point, switch = rng.uniform(-5, 5, (c_n, 2)), rng.uniform(0.0, 3.0, c_n)
+    c_xy, t_eff = rng.uniform(-5, 5, (c_n, 2, k)), int(rng.integers(0, 10**12))
+    state0 = (rng.random(n) < 0.5, rng.uniform(-5, 5, (n, 2)), rng.integers(0, 10**12, n),
+              np.zeros(n, bool), rng.uniform(-5, 5, (n, 2, k)))
+    got = [a.copy() for a in state0]
+    coef, rows = kernels().choose_plans(idx, n, plans.seg.coef, plans.peak, plans.seg.duration,
+                                        t_hit, t_static, owner, slot, c_hit, c_static, 0.3,
+                                        0.05, width, t_eff, 1e9, point, switch, *got, c_xy)
+    want = [a.copy() for a in state0]
+    with np.errstate(invalid="ignore"):
+        pick, chosen = kernels().choose(idx, n, plans.seg.duration,
+                                        np.minimum(t_hit, t_static - 0.3), owner, slot,
+                                        np.minimum(c_hit, c_static - 0.3), 0.05, width)
+    taken = plans.take(pick)
+    kernels().keep_winners(idx, chosen, t_eff, 1e9, point, switch, *want, c_xy)
+    assert coef.tobytes() == taken.seg.coef.tobytes()
+    assert rows[0].tobytes() == taken.peak.tobytes()
+    assert rows[1].tobytes() == taken.seg.duration.tobytes()
+    assert rows[2].tobytes() == np.concatenate([t_hit, c_hit])[pick].tobytes()
+    for a, b in zip(got, want, strict=True):
+        assert a.tobytes() == b.tobytes()
+
+
 @settings(derandomize=True, max_examples=80, deadline=None)
 @given(st.integers(0, 2**32 - 1), st.permutations([0, 1, 2]), st.integers(1, 3))
 def test_compiled_push_out_passes_equal_the_kind_by_kind_numpy_passes(seed, order, n_kinds):
@@ -541,12 +584,42 @@ def test_compiled_push_out_passes_equal_the_kind_by_kind_numpy_passes(seed, orde
     ``Obstacles.stand_limits`` bit for bit: the walls and field keep-ins, circles (some fast),
     boxes and teammates' paths (some resting) in any order, overlapping, points inside several,
     on a centre, NaN and outside the walls."""
+    obs, owner, p = _push_case(seed, order, n_kinds, 12, 0.4)
+    r = obs.robot_radius_m[owner]
+    lo, hi = obs.stand_limits(owner, 0.01)
+    for passes in (1, 4):
+        want, got = p.copy(), p.copy()
+        still = _push_passes(want, owner, r, obs, 0.01, passes, lo, hi)
+        assert kernels().push_out(got, owner, r, 0.01, passes, *_push_kinds(obs)) == still
+        np.testing.assert_array_equal(got, want)
+
+
+@settings(derandomize=True, max_examples=80, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.permutations([0, 1, 2]), st.integers(0, 3))
+def test_compiled_rest_gaps_equal_the_resting_clearance(seed, order, n_kinds):
+    """``planner.kernels.rest_gaps`` (the push-out's stuck check and ring search) against
+    ``planner.avoid.clearance(resting_only=True)`` bit for bit: walls, field keep-ins, circles
+    (some fast, moving), boxes and teammates' paths (some resting), points inside several, on
+    a centre, NaN and outside the walls."""
+    obs, owner, p = _push_case(seed, order, n_kinds, 16, 0.6)
+    with np.errstate(invalid="ignore"):
+        want = clearance(p, owner, obs, resting_only=True)
+    got = _rest_clearance(p, owner, obs, _push_kinds(obs))
+    assert got.tobytes() == want.tobytes()
+
+
+def _push_case(seed: int, order, n_kinds: int, p_n: int, speed_mps: float):
+    """A push-out case of 5 robots: the walls, for odd seeds the field keep-ins, then kinds
+    ``order[:n_kinds]`` (0 circles, some moving up to ``speed_mps`` a side, 1 boxes, 2
+    teammates' paths, some resting), overlapping; ``p_n`` points of random robots, one on a
+    circle's centre (the (1, 0) exit), one NaN, some outside the walls."""
     rng = np.random.default_rng(seed)
-    n, p_n = 5, 12
+    n = 5
     radius = rng.uniform(0.08, 0.09, n)
     made = {
         0: lambda q: Circles(rng.uniform(-2, 2, (q, 2)),
-                             rng.uniform(-0.4, 0.4, (q, 2)) * (rng.random((q, 1)) < 0.5),
+                             rng.uniform(-speed_mps, speed_mps, (q, 2))
+                             * (rng.random((q, 1)) < 0.5),
                              rng.uniform(0.05, 0.5, q), 0.05, 0.4, 0.5, rng.random((n, q)) < 0.8),
         1: lambda q: Boxes(np.sort(rng.uniform(-2.5, 2.5, (q, 2, 2)), axis=2).reshape(q, 4),
                            rng.uniform(0.0, 0.2, q), rng.random((n, q)) < 0.8),
@@ -563,15 +636,9 @@ def test_compiled_push_out_passes_equal_the_kind_by_kind_numpy_passes(seed, orde
     p = rng.uniform(-3.5, 3.5, (p_n, 2))
     circles = [k for k in kinds if isinstance(k, Circles)]
     if circles:
-        p[0] = circles[0].pos[0]                          # on a centre: the (1, 0) exit
+        p[0] = circles[0].pos[0]
     p[1] = np.nan
-    r = radius[owner]
-    lo, hi = obs.stand_limits(owner, 0.01)
-    for passes in (1, 4):
-        want, got = p.copy(), p.copy()
-        still = _push_passes(want, owner, r, obs, 0.01, passes, lo, hi)
-        assert kernels().push_out(got, owner, r, 0.01, passes, *_push_kinds(obs)) == still
-        np.testing.assert_array_equal(got, want)
+    return obs, owner, p
 
 
 def _paths(rng, q):

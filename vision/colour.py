@@ -9,9 +9,10 @@ pixels, plus one white balance from the bright neutral pixels (the lines), when 
 
 The lighting is never applied to the pixels. It is folded into the tables instead: for each tile
 and channel, ``table[v]`` holds the bits of the boxes whose range contains ``v * gain``, so the
-per-pixel work is one ``cv2.LUT`` per channel and two ``bitwise_and`` (a box is the AND of its
-three channel ranges), whatever the lighting. Bit k of the result is box k; a class is the OR of
-its boxes' bits. Up to 8 boxes give a uint8 image, up to 16 a uint16 one.
+per-pixel work is three table lookups and two ANDs (a box is the AND of its three channel
+ranges), whatever the lighting: one compiled pass, ``vision.kernels.lookup_bits``. Bit k of the
+result is box k; a class is the OR of its boxes' bits. Up to 8 boxes give a uint8 image, up to
+16 a uint16 one.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from msgspec import Meta
 
 from core.config import read_toml
 from core.errors import UserError
+from vision.jit import kernels
 
 #: Every colour class a profile may define (``green`` is the light green of the id dots).
 CLASSES = ("field", "white", "orange", "blue", "yellow", "pink", "green", "black")
@@ -261,31 +263,28 @@ class ColourTable:
         """Box bits of a mosaic of image windows: window k (x0, y0, x1, y1, ends excluded) of
         ``windows`` (n, 4) is copied to column 0, row ``rows[k]`` of the mosaic and lit like
         the full frame (its part of the gain map copied alike, one multiply for the mosaic);
-        the rest of the mosaic is 0 (rows between windows keep their blobs apart)."""
+        the rest of the mosaic is 0 (rows between windows keep their blobs apart). The copies
+        are one compiled call per image (``vision.kernels.gather_windows``), not a slice
+        assignment per window."""
         x0, y0, x1, y1 = windows.T
         shape = (int((rows + y1 - y0).max()) + 1, int((x1 - x0).max()), 3)
         mosaic = scratch.get("mosaic", shape, np.uint8)
-        mosaic.fill(0)
-        gain = self.gain_map
-        if gain is not None:
+        gather = kernels().gather_windows
+        width = image_bgr.shape[1]
+        gather(np.ascontiguousarray(image_bgr).reshape(-1), width, 3, windows, rows,
+               mosaic.reshape(-1), shape[1])
+        if self.gain_map is not None:
             gain_mosaic = scratch.get("mosaic_gain", shape, np.uint8)
-        for (a, b, c, d), r in zip(windows.tolist(), rows.tolist(), strict=True):
-            mosaic[r:r + d - b, :c - a] = image_bgr[b:d, a:c]
-            if gain is not None:
-                gain_mosaic[r:r + d - b, :c - a] = gain[b:d, a:c]
-        if gain is not None:
+            gather(self.gain_map.reshape(-1), width, 3, windows, rows, gain_mosaic.reshape(-1),
+                   shape[1])
             mosaic = cv2.multiply(mosaic, gain_mosaic, scale=1.0 / GAIN_ONE, dst=mosaic)
         return self._lookup(mosaic, scratch)
 
     def _lookup(self, image_bgr: np.ndarray, scratch: Scratch) -> np.ndarray:
-        shape = image_bgr.shape[:2]
-        planes = cv2.split(image_bgr, [scratch.get(n, shape, np.uint8) for n in "bgr"])
-        outs = planes if self.dtype == np.uint8 else [
-            scratch.get(f"lut{n}", shape, self.dtype) for n in "bgr"]
-        for c in range(3):
-            cv2.LUT(planes[c], self.tables[c], dst=outs[c])
-        bits = cv2.bitwise_and(outs[0], outs[1], dst=outs[0])
-        return cv2.bitwise_and(bits, outs[2], dst=bits)
+        bits = scratch.get("bits", image_bgr.shape[:2], self.dtype)
+        kernels().lookup_bits(np.ascontiguousarray(image_bgr).reshape(-1), self.tables,
+                              bits.reshape(-1))
+        return bits
 
     def mask(self, bits: np.ndarray, name: str, out: np.ndarray | None = None) -> np.ndarray:
         """uint8 mask (non-zero = in class ``name``) of a classified image (into ``out``)."""
@@ -306,6 +305,18 @@ class ColourTable:
             out[hit] = k
         out[np.sum(hits, axis=0) > 1] = -1
         return out
+
+    @functools.cached_property
+    def trace_groups(self) -> tuple[int, np.ndarray, np.ndarray]:
+        """How ``vision.blobs.find_bits_blobs`` traces the blob classes: the bits of those
+        traced in one mask (``SHARED``), and the bits and ``BLOB_CLASSES`` indices of those
+        traced alone."""
+        shared = 0
+        for c, sh in zip(BLOB_CLASSES, SHARED, strict=True):
+            shared |= self.class_bits[c] if sh else 0
+        alone = [k for k, sh in enumerate(SHARED) if not sh]
+        return (shared, np.array([self.class_bits[BLOB_CLASSES[k]] for k in alone], np.int64),
+                np.array(alone, np.int64))
 
     def blob_bits(self) -> list[int]:
         """The bits of each of ``BLOB_CLASSES``."""

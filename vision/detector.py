@@ -53,6 +53,7 @@ from vision.blobs import (
     V,
     find_bits_blobs,
     find_class_blobs,
+    work_bytes,
 )
 from vision.colour import (
     BLOB_CLASSES,
@@ -166,6 +167,7 @@ class Detector:
         self._frames_since_full = 0
         self._tracks = _Tracks.empty()
         self._maps: tuple | None = None
+        self._mixed_outlines_wait = 0  # windowed frames left before mosaic_blobs is tried again
         robot_h = self.heights.robot_height_m
         self._planes = sorted({float(robot_h[t]) for t in TEAMS}
                               | {float(self.heights.ball_height_m)})
@@ -272,22 +274,19 @@ class Detector:
         """Blobs of every blob class of a classified image, grouped by class; orange only in
         the bands of rows ``orange_rows`` when given."""
         table = self._table
+        work = self._scratch.get("contours", (work_bytes(bits.shape, bits.dtype),), np.uint8)
         return find_bits_blobs(bits, table.blob_bits(), SHARED, table.shared_class_of,
-                               self.cfg.min_blob_px,
-                               self._scratch.get("mask", bits.shape, np.uint8), orange_rows)
+                               self.cfg.min_blob_px, work, orange_rows)
 
     def _track_reaches(self, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
         """Predicted pixels (n, 2) of the tracked objects and the reach (px) around each (the
-        ball's windows: ``~self._tracks.is_robot``)."""
+        ball's windows: ``~self._tracks.is_robot``): the pattern radius and margin (the ball
+        window for the ball) at the track's scale, plus half its predicted travel, plus 3 px
+        (``vision.kernels.track_reaches``)."""
         tr = self._tracks
-        dt = (t_ns - tr.t_ns) / 1e9
-        reach = tr.state[:, _SCALE] * np.where(tr.is_robot,
-                                               patterns.PATTERN_RADIUS_M
-                                               + self.cfg.window_margin_m,
-                                               self.cfg.ball_window_m)
-        speed = np.hypot(tr.state[:, _VU], tr.state[:, _VV])
-        return (tr.state[:, _U:_V + 1] + tr.state[:, _VU:_VV + 1] * dt,
-                reach + 0.5 * speed * abs(dt) + 3)
+        return kernels().track_reaches(tr.state, tr.is_robot, (t_ns - tr.t_ns) / 1e9,
+                                       patterns.PATTERN_RADIUS_M + self.cfg.window_margin_m,
+                                       self.cfg.ball_window_m)
 
     def _coarse_reaches(self, image: np.ndarray, step: int
                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -316,29 +315,40 @@ class Detector:
                  ball: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Windows (n, 4: x0, y0, x1, y1, ends excluded) around pixels ``px`` (n, 2) by
         ``reach`` (n,), clipped to the image, and which are the ball's (of ``ball``); those
-        under 3 px a side are dropped."""
+        under 3 px a side are dropped (``vision.kernels.windows_around``)."""
         h, w = shape
-        ok = np.isfinite(px).all(axis=1)
-        px, reach, ball = px[ok], reach[ok], ball[ok]
-        lo = np.maximum((px - reach[:, None]).astype(int), 0)
-        hi = np.minimum((px + reach[:, None]).astype(int) + 2, (w, h))
-        keep = ((hi - lo) >= 3).all(axis=1)
-        return np.concatenate([lo, hi], axis=1)[keep], ball[keep]
+        return kernels().windows_around(px, reach, ball, w, h)
 
     def _window_blobs(self, image: np.ndarray, windows: np.ndarray, ball: np.ndarray):
         """Blobs inside the windows only: the windows stacked in one mosaic (one column, a zero
         row between two), lit and classified like the full frame, traced like it; orange only
         in the ball's windows (``ball``: in a robot's, it is the rim of a yellow dot, or the
         ball, which has a window of its own). Blobs cut by a window side (not the image's) are
-        dropped, blobs seen by two overlapping windows kept once."""
+        dropped, blobs seen by two overlapping windows kept once. The tracing, moments and
+        mapping back run in one compiled call (``vision.kernels.mosaic_blobs``); a mosaic with
+        colours touching inside one outline takes ``find_bits_blobs``' path, and so do the
+        next ``_MIXED_OUTLINES_WAIT`` windowed frames (the same blobs either way: the compiled
+        call would only trace them to give up again)."""
         table, scratch = self._table, self._scratch
         h, w = image.shape[:2]
         y0, y1 = windows[:, 1], windows[:, 3]
         rows = np.zeros(len(windows), int)
         np.cumsum(y1[:-1] - y0[:-1] + 1, out=rows[1:])
-        bands = np.column_stack([rows, rows + y1 - y0])[ball].tolist()
-        b, cls = self._class_blobs(table.classify_windows(image, windows, rows, scratch), bands)
-        d, cls, border = kernels().window_blobs(b.data, cls, windows, rows, w, h)
+        bits = table.classify_windows(image, windows, rows, scratch)
+        work = scratch.get("contours", (work_bytes(bits.shape, bits.dtype),), np.uint8)
+        traced = False
+        if self._mixed_outlines_wait == 0:
+            d, cls, border, traced = kernels().mosaic_blobs(
+                bits, *table.trace_groups, ball, windows, rows, table.shared_class_of,
+                float(self.cfg.min_blob_px), len(BLOB_CLASSES), w, h, work)
+            if not traced:  # real images blend colours at dot edges, frame after frame
+                self._mixed_outlines_wait = _MIXED_OUTLINES_WAIT
+        else:
+            self._mixed_outlines_wait -= 1
+        if not traced:
+            bands = np.column_stack([rows, rows + y1 - y0])[ball].tolist()
+            b, cls = self._class_blobs(bits, bands)
+            d, cls, border = kernels().window_blobs(b.data, cls, windows, rows, w, h)
         return Blobs(d), cls, border
 
     # --- geometry helpers --------------------------------------------------------------------
@@ -631,6 +641,8 @@ def _robot_code(team, robot_id):
 
 
 _BALL_CODE = 32  #: the ball's track code, after every robot's
+#: windowed frames that take ``find_bits_blobs``' path after one whose outlines mixed colours
+_MIXED_OUTLINES_WAIT = 30
 
 
 # --- tracks ---------------------------------------------------------------------------------
@@ -665,10 +677,5 @@ class _Tracks:
         state[~(state[:, _SCALE] > 0), _SCALE] = 100.0
         dt_s = (t_ns - self.t_ns) / 1e9
         if len(self.codes) and 0 < dt_s <= timeout_s:
-            row = np.full(_BALL_CODE + 1, -1)  # each code's row in the old tracks, -1: none
-            row[self.codes] = np.arange(len(self.codes))
-            old = row[found.codes]
-            seen = old >= 0
-            state[seen, _VU:_VV + 1] = (state[seen, _U:_V + 1]
-                                        - self.state[old[seen], _U:_V + 1]) / dt_s
+            kernels().track_velocities(state, found.codes, self.state, self.codes, dt_s)
         return _Tracks(found.codes, state, t_ns)

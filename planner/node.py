@@ -315,22 +315,32 @@ class PlannerNode:
         # fromiter over a flat chain of C-level attribute tuples: np.array of a list of tuples
         # costs 4 x more, a generator of tuples 2 x more
         state = np.fromiter(chain.from_iterable(map(_STATE, robots)), float, 6 * m).reshape(m, 6)
-        # θ wrapped to [-π, π] as math.remainder does; it is the identity there (the quotient
-        # rounds to 0), so only the rare θ beyond π is wrapped, one by one, bit for bit
-        for k in np.flatnonzero(np.abs(state[:, 2]) > math.pi):
-            state[k, 2] = math.remainder(state[k, 2], 2 * math.pi)
-        rows = np.fromiter([row.get(i, -1) if t == team else -2 for t, i in map(_WHO, robots)],
-                           int, m)
-        ok = (np.abs(state) <= _STATE_LIMITS).all(axis=1)
-        if not ok.all():
-            for k in np.flatnonzero(~ok):
+        ok = None                       # all within the limits: the usual world, no mask
+        if not (np.abs(state) <= _STATE_LIMITS).all():
+            # θ wrapped to [-π, π] as math.remainder does; it is the identity there (the quotient
+            # rounds to 0), so only the rare θ beyond π is wrapped, one by one, bit for bit
+            for k in np.flatnonzero(np.abs(state[:, 2]) > math.pi):
+                state[k, 2] = math.remainder(state[k, 2], 2 * math.pi)
+            within = (np.abs(state) <= _STATE_LIMITS).all(axis=1)
+            for k in np.flatnonzero(~within):
                 r = robots[k]
                 self.rejects.note("robot state", f"{r.team} {r.robot_id} at ({r.x_m}, {r.y_m})")
-        mine = ok & (rows >= 0)
-        ours[rows[mine]] = state[mine]
-        seen[rows[mine]] = True
-        theirs = state[ok & (rows == -2)]
-        return ours[:, :3].copy(), ours[:, 3:].copy(), seen, theirs[:, :2], theirs[:, 3:5]
+            ok = within.tolist()
+        # which are ours (by row) and which theirs, in one Python pass: numpy masks over 22
+        # robots cost more than the loop (each call ~2 us here)
+        mine, mine_rows, theirs = [], [], []
+        for k, (t, i) in enumerate(map(_WHO, robots)):
+            if ok is not None and not ok[k]:
+                continue
+            if t != team:
+                theirs.append(k)
+            elif (r := row.get(i)) is not None:
+                mine.append(k)
+                mine_rows.append(r)
+        ours[mine_rows] = state[mine]
+        seen[mine_rows] = True
+        their = state[theirs]
+        return ours[:, :3].copy(), ours[:, 3:].copy(), seen, their[:, :2], their[:, 3:5]
 
     def _publish_plans(self, t_ns: int, t_eff_ns: int, commanded: list[int]) -> None:
         """Each commanded robot's plan to its end (``RobotPlan``: ``plan_samples`` poses, the

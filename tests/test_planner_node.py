@@ -409,3 +409,29 @@ def test_fuzz_every_message_and_key_the_planner_listens_to():
         assert node.rejects.total > 0                # the fuzz did reach the checks
     finally:
         lp.close()
+
+
+def test_the_world_pass_wraps_a_heading_beyond_pi_and_counts_states_beyond_the_limits():
+    """``_robot_arrays``: ours by row (an id we do not field left out), theirs in world order,
+    a θ beyond π wrapped bit for bit, a robot beyond ``MAX_*`` counted and left out."""
+    with Bus() as bus:
+        node = PlannerNode(bus, CFG, {3: RobotConfig(), 5: RobotConfig()}, "blue", GEO)
+        theta = 3.5
+        world = WorldState(t_ns=0, robots=(
+            RobotState(team="yellow", robot_id=1, x_m=1.0, y_m=2.0, theta_rad=0.1, vx_mps=0.5),
+            RobotState(team="blue", robot_id=5, x_m=-1.0, y_m=0.5, theta_rad=theta,
+                       omega_radps=2.0),
+            RobotState(team="blue", robot_id=9, x_m=0.0, y_m=0.0, theta_rad=0.0),
+            RobotState(team="yellow", robot_id=2, x_m=500.0, y_m=0.0, theta_rad=0.0),
+            RobotState(team="blue", robot_id=3, x_m=0.25, y_m=-0.5, theta_rad=-0.2,
+                       vy_mps=1.5)))
+        pose, vel, seen, opp_xy, opp_vel = node._robot_arrays(world)
+        assert seen.tolist() == [True, True]
+        wrapped = math.remainder(theta, 2 * math.pi)
+        assert pose.tolist() == [[0.25, -0.5, -0.2], [-1.0, 0.5, wrapped]]
+        assert vel.tolist() == [[0.0, 1.5, 0.0], [0.0, 0.0, 2.0]]
+        assert opp_xy.tolist() == [[1.0, 2.0]] and opp_vel.tolist() == [[0.5, 0.0]]
+        assert node.rejects.counts == {"robot state": 1}
+        pose, vel, seen, opp_xy, _ = node._robot_arrays(WorldState(t_ns=0, robots=(
+            RobotState(team="yellow", robot_id=1, x_m=1.0, y_m=2.0, theta_rad=0.1),)))
+        assert seen.tolist() == [False, False] and opp_xy.tolist() == [[1.0, 2.0]]

@@ -161,7 +161,7 @@ class PlannerNode:
         self.last: TickResult | None = None
         self._plans_due: tuple[int, int, list[int]] | None = None   # (tick, t_eff, robots)
         self._rules_cache: tuple[tuple, RobotRules] | None = None
-        self._goal_cache: tuple | None = None     # (stopped, seen, goals, what they give)
+        self._goal_cache: tuple | None = None     # (stopped, seen.tobytes(), goals, what they give)
 
     @property
     def game(self) -> GameState | None:
@@ -402,9 +402,10 @@ class PlannerNode:
         of the robots without a pose goal (their own pose) are new."""
         goals = tuple(self.goals.get(rid) for rid in self.ids)
         cached = self._goal_cache
-        if (cached is None or cached[0] != stopped or not np.array_equal(cached[1], seen)
+        seen_now = seen.tobytes()   # (N,) bools: equal bytes, equal arrays (array_equal ~4 us)
+        if (cached is None or cached[0] != stopped or cached[1] != seen_now
                 or any(a is not b for a, b in zip(cached[2], goals, strict=True))):
-            cached = self._goal_cache = (stopped, seen.copy(), goals,
+            cached = self._goal_cache = (stopped, seen_now, goals,
                                          self._goal_plan(pose, seen, stopped))
         mode, posed, base, refs, avoid, avoid_ball, on_field, max_speed, commanded = cached[3]
         target = np.where(posed[:, None], base, pose)

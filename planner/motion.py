@@ -24,13 +24,14 @@ from enum import IntEnum
 import numpy as np
 
 from control.config import RobotConfig
-from control.kinematics import TeamWheels, WheelLayout
+from control.kinematics import TeamWheels, WheelLayout, body_to_world, world_to_body
 from core import patterns
 from core.clock import NS_PER_S
 from core.geometry import FieldGeometry, wrap_angle
 from planner.avoid import Avoider, field_boxes, no_obstacles, push_out
 from planner.command import robot_commands
 from planner.config import PlannerConfig
+from planner.contact import closing_limited
 from planner.follow import Reference
 from planner.jit import kernels
 from planner.limits import Limits2D, brake_limits
@@ -346,9 +347,12 @@ class MotionPlanner:
         return p, v, a, ref.valid
 
     def tick(self, t_now_ns: int, t_state_ns: int, pose, vel, visible, goals: Goals,
-             rules: RobotRules, obstacles: Obstacles | None = None) -> TickResult:
+             rules: RobotRules, obstacles: Obstacles | None = None,
+             opponents=None) -> TickResult:
         """Commands for the instant ``t_now_ns`` + radio latency from the state (N, 3) valid at
-        ``t_state_ns`` (field frame: pose x, y, θ; velocity vx, vy, ω)."""
+        ``t_state_ns`` (field frame: pose x, y, θ; velocity vx, vy, ω). ``opponents``: their
+        positions and velocities (M, 2) at ``t_state_ns``; no command drives into one faster
+        than the robot can stop at the touch (``planner.contact``)."""
         cfg, lim, fb = self.cfg, self.cfg.limits, self.cfg.feedback
         n = self.n
         pose = np.asarray(pose, dtype=float)
@@ -474,6 +478,9 @@ class MotionPlanner:
             zero = zero | ~visible
         body, u = robot_commands(ref_eff, ref_vel, ref_acc, pred, fb, rules.speed_cap_mps,
                                  zero, hold_s / 2, self.wheels)
+        if opponents is not None and len(opponents[0]):
+            body, u = self._closing_limited(body, u, pred, ref_vel[:, 2] * (hold_s / 2),
+                                            opponents, (t_eff - t_state) / NS_PER_S)
         self.predictor.record(t_eff, body, pred_body)
         if not all_visible:
             self.predictor.reset(~visible)
@@ -487,6 +494,27 @@ class MotionPlanner:
             eta[i] = max(0.0, goals.refs[i].duration_s - (t_eff - f.t0_ns) / NS_PER_S)
         return TickResult(body, u, ref_eff, pred, eta, res.detour, res.t_hit_s,
                           res.candidates, t_eff, res.held)
+
+    def _closing_limited(self, body, u, pred, turn_rad, opponents, ahead_s: float):
+        """``body`` and ``u`` (the robot- and field-frame commands) with the translation of each
+        robot on course to hit an opponent cut to what stops at the touch
+        (``planner.contact.closing_limited``; the opponents moved on ``ahead_s`` along their
+        velocity, to the commands' instant), turned into the robot frame at the heading
+        ``robot_commands`` used (predicted θ + ``turn_rad``) and wheel-saturated; the other
+        rows as they were."""
+        opp_xy, opp_vel = (np.asarray(a, float).reshape(-1, 2) for a in opponents)
+        v = closing_limited(u[:, :2], pred[:, :2], opp_xy + opp_vel * ahead_s, opp_vel,
+                            self.radius_m, patterns.ROBOT_RADIUS_M, self.cfg.limits.max_brake_mps2)
+        cut = (v != u[:, :2]).any(axis=1)
+        if not cut.any():
+            return body, u
+        u, body = u.copy(), body.copy()
+        u[cut, :2] = v[cut]
+        theta = pred[cut, 2] + turn_rad[cut]
+        body[cut] = world_to_body(u[cut], theta)
+        body[cut] = self.wheels.saturate(body)[cut]
+        u[cut] = body_to_world(body[cut], theta)
+        return body, u
 
     def _reusable(self, keep, planned, goal_xy, speed, avoid) -> np.ndarray | None:
         """Robots (N,) whose translation plan of last tick may be kept (None if none): they

@@ -254,7 +254,8 @@ class PlannerNode:
         obstacles = build_obstacles(self.cfg, self.geometry, self._own_side(game), rules, pose,
                                     vel, seen, opp_xy, opp_vel, ball_xy, ball_vel,
                                     own_radius_m=self.motion.radius_m, on_field=on_field)
-        res = self.motion.tick(t_ns, world.t_ns, pose, vel, seen, goals, rules, obstacles)
+        res = self.motion.tick(t_ns, world.t_ns, pose, vel, seen, goals, rules, obstacles,
+                               opponents=(opp_xy, opp_vel))
         self.last = res
         may_kick = not stopped and command not in (RefCommand.HALT, RefCommand.STOP)
         body, row, keys, publish = res.body.tolist(), self.row, self._command_keys, self.bus.publish

@@ -100,7 +100,9 @@ class AvoidConfig(Section):
     plan is free, the one colliding latest wins, a collision with what does not move (a field
     line, a defense area, a goal, the placement corridor, the walls) counted
     ``static_priority_s`` earlier than it comes: crossing a line the rules draw is worse than
-    coming close to a robot, and momentum toward a line cannot be undone later.
+    coming close to a robot, and momentum toward a line cannot be undone later. Whatever the
+    plan, no command drives into an opponent faster than the robot brakes to a stop
+    ``contact_margin_m`` short of its body (``planner.contact``): a robot never presses one.
     """
 
     margin_m: NonNegative = 0.03
@@ -123,6 +125,7 @@ class AvoidConfig(Section):
     hysteresis_s: NonNegative = 0.05
     urgent_s: NonNegative = 0.3
     static_priority_s: NonNegative = 1.0
+    contact_margin_m: NonNegative = 0.02
     seed: int = 0
 
 

@@ -11,10 +11,12 @@ opponent off the field.
 
 So for each of our robots and each opponent it is on course to hit (the relative motion's line
 passes within the two bodies' reach), the command's speed toward the opponent is cut to what
-still stops at the touch: the opponent's own speed away from us (never less than 0) plus
-√(2·a·gap), ``a`` the planner's braking limit, gap the distance between the bodies. A robot in
-contact therefore does not press at all, and the part of its command along the opponent's side
-(going round it) is kept. Pure numpy over the (N, M) pairs.
+still stops ``margin_m`` short of the touch: √(2·a·gap), ``a`` the planner's braking limit, gap
+the distance between the bodies less the margin (the tracker sees a pushed robot a few cm
+behind where it is). A robot in contact therefore does not press at all, and the part of its
+command along the opponent's side (going round it) is kept. The opponent's own speed away is
+not added: a robot pushed away moves away, and following it at that speed kept pushing it
+(seed 4 again, at 0.2–0.3 m/s for 0.5 s until it was off). Pure numpy over the (N, M) pairs.
 """
 
 from __future__ import annotations
@@ -23,11 +25,12 @@ import numpy as np
 
 
 def closing_limited(vel, pos, opp_pos, opp_vel, radius_m, opp_radius_m, brake_mps2: float,
-                    passes: int = 2) -> np.ndarray:
+                    margin_m: float = 0.0, passes: int = 2) -> np.ndarray:
     """Field-frame velocities ``vel`` (N, 2) of our robots at ``pos`` (N, 2), radii
     ``radius_m`` (N,), with the speed toward each opponent (``opp_pos``, ``opp_vel`` (M, 2),
     radius ``opp_radius_m``) they are on course to hit cut to what stops at the touch (module
-    docstring); rows not on course to hit anyone are returned unchanged. ``passes``: rounds
+    docstring, ``margin_m`` short of the touch); rows not on course to hit anyone are returned
+    unchanged. ``passes``: rounds
     over the pairs (a cut for one opponent may turn the robot onto another)."""
     v = np.array(vel, dtype=float).reshape(-1, 2)
     p = np.asarray(pos, float).reshape(-1, 2)
@@ -39,9 +42,8 @@ def closing_limited(vel, pos, opp_pos, opp_vel, radius_m, opp_radius_m, brake_mp
     dist = np.maximum(np.hypot(d[..., 0], d[..., 1]), 1e-9)
     n = d / dist[..., None]
     reach = np.asarray(radius_m, float).reshape(-1, 1) + opp_radius_m    # (N, 1)
-    gap = np.maximum(dist - reach, 0.0)
-    away = np.maximum((w[None, :, :] * n).sum(axis=2), 0.0)             # opponent leaving us
-    allowed = away + np.sqrt(2.0 * brake_mps2 * gap)                     # (N, M)
+    gap = np.maximum(dist - reach - margin_m, 0.0)
+    allowed = np.sqrt(2.0 * brake_mps2 * gap)                            # (N, M)
     for _ in range(passes):
         hit, toward = _hits(v, w, d, n, gap, reach, allowed)
         if not hit.any():

@@ -264,10 +264,13 @@ def carry(robot_xy, robot_theta: float, ball_xy, ball_vel, target, body: Body,
         mem.placed = False                    # it rolled off: fetch it again
     if mem.placed or (math.dist(b, t) <= done_m and at_rest):
         mem.placed, mem.holding, mem.pushing, mem.carry_dir = True, False, False, None
-        away = unit(r - b) if dist > 1e-6 else -facing
-        p = b + away * (body.contact_m + 0.25)
-        return Action(float(p[0]), float(p[1]), heading_of(-away), avoid_ball=True,
-                      max_speed_mps=speed_mps)
+        back = body.contact_m + 0.25       # away from the ball, by a way it can go
+        d = _reachable_line(b, -(unit(r - b) if dist > 1e-6 else -facing), back, reachable)
+        p = b - d * back
+        return _reachable_target(no_sweep(Action(float(p[0]), float(p[1]), heading_of(d),
+                                                 avoid_ball=True, max_speed_mps=speed_mps),
+                                          r, robot_theta, b, body, tune.heading_tol_rad),
+                                 r, reachable)
     if sensor is not None:
         mem.holding = sensor         # vision often loses a ball under the robot's top
     else:
@@ -288,7 +291,41 @@ def carry(robot_xy, robot_theta: float, ball_xy, ball_vel, target, body: Body,
     # creep until the front just touches the ball; the dribbler pulls it in
     onto = replace(tune, through_m=-body.contact_m + 0.005, push_speed_mps=0.15)
     a = kick(r, robot_theta, b, (0.0, 0.0), b + d, 0.0, body, mem, onto)
-    return replace(a, dribbler_pct=dribbler_pct if mem.pushing else 0.0)
+    if not mem.pushing:
+        a = no_sweep(a, r, robot_theta, b, body, tune.heading_tol_rad)
+    return _reachable_target(replace(a, dribbler_pct=dribbler_pct if mem.pushing else 0.0), r,
+                             reachable)
+
+
+#: How much room beyond the body's reach of the ball a robot keeps before it turns (m).
+SWEEP_CLEAR_M = 0.02
+
+
+def no_sweep(a: Action, robot_xy, robot_theta: float, ball_xy, body: Body,
+             tol_rad: float) -> Action:
+    """``a`` without its turn while the ball lies within the robot's reach (its radius, the
+    ball's and ``SWEEP_CLEAR_M``): turning in place, the body's rim sweeps a ball beside or at
+    the front away (a placer turning beside the ball knocked it 5 m). A turn of more than
+    ``tol_rad`` waits, the heading kept, until the translation has taken the robot clear."""
+    reach = body.radius_m + body.ball_radius_m + SWEEP_CLEAR_M
+    if math.dist(robot_xy, ball_xy) >= reach or \
+            abs(float(angle_diff(a.theta_rad, robot_theta))) <= tol_rad:
+        return a
+    return replace(a, theta_rad=float(robot_theta))
+
+
+def _reachable_target(a: Action, robot_xy, reachable, steps: int = 8) -> Action:
+    """``a`` with a target ``reachable`` rejects (beyond a boundary wall, in a goal's frame)
+    moved back along the way from the robot to the first point it accepts (the robot's own
+    place at worst): a placer sent beyond the wall pressed into it and turned there."""
+    if reachable is None or reachable(a.x_m, a.y_m):
+        return a
+    p, r = np.array([a.x_m, a.y_m]), np.asarray(robot_xy, float)
+    for k in range(1, steps + 1):
+        q = p + (r - p) * (k / steps)
+        if reachable(float(q[0]), float(q[1])):
+            return replace(a, x_m=float(q[0]), y_m=float(q[1]))
+    return a
 
 
 def _reachable_line(ball, ideal, back_m: float, reachable) -> np.ndarray:

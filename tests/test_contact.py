@@ -21,6 +21,7 @@ from planner.rules import robot_rules
 
 R = RobotConfig().radius_m
 BRAKE = PlannerConfig().limits.max_brake_mps2
+MARGIN = PlannerConfig().avoid.contact_margin_m
 GEO = field("B")
 
 coord = st.floats(-1.5, 1.5)
@@ -35,17 +36,18 @@ def _toward(v, p, q) -> float:
 @settings(max_examples=300, deadline=None, derandomize=True)
 @given(st.tuples(speed, speed), st.tuples(coord, coord), st.tuples(speed, speed))
 def test_speed_toward_an_opponent_on_course_stops_at_the_touch(vel, opp, opp_vel):
-    """The law, one opponent: on course to hit it, the speed toward it is at most its own speed
-    away (never below 0) plus √(2·a·gap); never faster than asked; off course, unchanged."""
+    """The law, one opponent: on course to hit it, the speed toward it is at most √(2·a·gap),
+    the gap between the bodies less the margin (whatever the opponent does: one pushed away
+    moves away); never faster than asked; off course, unchanged."""
     p = np.zeros(2)
     if math.hypot(*opp) < 1e-3:
         return
-    v = closing_limited([vel], [p], [opp], [opp_vel], [R], R, BRAKE)[0]
+    v = closing_limited([vel], [p], [opp], [opp_vel], [R], R, BRAKE, MARGIN)[0]
     d = np.asarray(opp)
     dist = math.hypot(*d)
     n = d / dist
-    gap = max(dist - 2 * R, 0.0)
-    allowed = max(float(np.asarray(opp_vel) @ n), 0.0) + math.sqrt(2 * BRAKE * gap)
+    gap = max(dist - 2 * R - MARGIN, 0.0)
+    allowed = math.sqrt(2 * BRAKE * gap)
     assert math.hypot(*v) <= math.hypot(*vel) + 1e-12
     assert float(v @ n) <= max(allowed, float(np.asarray(vel) @ n)) + 1e-9
     rel = np.asarray(vel) - np.asarray(opp_vel)
@@ -72,7 +74,7 @@ def test_never_presses_an_opponent_pinned_in_a_corner(corner, swap):
     inward /= np.hypot(*inward)
     ours = pinned + inward * 0.17
     vel = -inward * 1.1 + np.array([-inward[1], inward[0]]) * 0.3     # at it, and along its side
-    v = closing_limited([vel], [ours], [pinned], [[0.0, 0.0]], [R], R, BRAKE)[0]
+    v = closing_limited([vel], [ours], [pinned], [[0.0, 0.0]], [R], R, BRAKE, MARGIN)[0]
     assert _toward(v, ours, pinned) <= 1e-12
     side = np.array([-inward[1], inward[0]])
     assert math.isclose(float(v @ side), 0.3, abs_tol=1e-9)
@@ -83,7 +85,7 @@ def test_between_two_opponents_every_limit_holds():
     presses neither."""
     ours = np.zeros(2)
     opps = np.array([[0.17, 0.04], [-0.04, 0.17]])      # both touching it
-    v = closing_limited([[0.8, 0.8]], [ours], opps, np.zeros((2, 2)), [R], R, BRAKE)[0]
+    v = closing_limited([[0.8, 0.8]], [ours], opps, np.zeros((2, 2)), [R], R, BRAKE, MARGIN)[0]
     for q in opps:
         assert _toward(v, ours, q) <= 1e-9
 
@@ -92,7 +94,8 @@ def test_opponents_far_or_behind_leave_the_command_alone():
     v = np.array([[2.0, 0.5], [-1.0, 0.0]])
     pos = np.array([[0.0, 0.0], [1.0, 1.0]])
     opp = np.array([[-1.0, 0.0], [1.0, -1.0]])    # behind the first, beside the second's way
-    assert np.array_equal(closing_limited(v, pos, opp, np.zeros((2, 2)), [R, R], R, BRAKE), v)
+    assert np.array_equal(closing_limited(v, pos, opp, np.zeros((2, 2)), [R, R], R, BRAKE,
+                                          MARGIN), v)
 
 
 def test_planner_tick_cuts_the_command_into_a_touching_opponent():

@@ -18,7 +18,7 @@ from support import free_port
 from control.config import RobotConfig
 from core import codec
 from core.bus import Bus, BusConfig
-from core.geometry import field
+from core.geometry import angle_diff, field
 from core.keys import FieldKeys, TeamKeys
 from core.msgs import (
     BallState,
@@ -643,3 +643,74 @@ def test_referee_node_survives_any_truth_and_still_referees(bus, payloads):
     bus.settle()
     assert states.get(fk.referee) is not None
     assert all(math.isfinite(x) and math.isfinite(y) for x, y in placed)
+
+
+# --- ball placement: skills.carry ----------------------------------------------------------------
+
+
+def _carry(p: Play, robot, theta, ball, target, mem=None):
+    mem = mem or skills.SkillMemory()
+    a = skills.carry(robot, theta, ball, (0.0, 0.0), target, p.body, mem, p.tune,
+                     sensor=False, reachable=p._reachable)
+    return a, mem
+
+
+@settings(max_examples=200, deadline=None, derandomize=True)
+@given(st.floats(-math.pi, math.pi), st.floats(0.0, 0.99), st.floats(-math.pi, math.pi),
+       st.sampled_from([(-1, -1), (-1, 1), (1, -1), (1, 1)]))
+def test_a_placer_beside_the_ball_does_not_turn_until_clear_of_it(bearing, depth, theta, corner):
+    """Turning in place, the body's rim sweeps a ball beside it or at its front away (a placer
+    turning beside the ball knocked it 5 m, self-play): within reach of the ball, a placer not
+    yet creeping onto it keeps its heading, whatever its line to the ball, anywhere on the
+    field (balls in the four corners' run-off, near the walls)."""
+    p = play()
+    sx, sy = corner
+    ex, _ = G.outer_extent_m()
+    ball = np.array([sx * (ex - 0.12), sy * (G.half_width_m + 0.15)])
+    reach = p.body.radius_m + p.body.ball_radius_m + skills.SWEEP_CLEAR_M
+    robot = ball + (p.body.contact_m + depth * (reach - p.body.contact_m)) * np.array(
+        [math.cos(bearing), math.sin(bearing)])
+    a, mem = _carry(p, robot, theta, ball, (sx * 3.0, sy * 1.5))
+    if not mem.pushing:
+        assert abs(float(angle_diff(a.theta_rad, theta))) <= p.tune.heading_tol_rad, (a, theta)
+
+
+@settings(max_examples=200, deadline=None, derandomize=True)
+@given(st.floats(-1.0, 1.0), st.floats(-1.0, 1.0), st.floats(-math.pi, math.pi),
+       st.floats(0.1, 0.6), st.floats(-math.pi, math.pi), st.booleans())
+def test_every_point_a_placer_is_sent_to_is_reachable(u, v, bearing, dist, theta, placed):
+    """A placer sent beyond the boundary wall pressed into it (self-play): for a ball anywhere
+    up to the walls (outside the goals) and the placer anywhere it can stand near it, lining
+    up, creeping, or backing off after the placement, its target is a place it can stand."""
+    p = play()
+    ex, ey = G.outer_extent_m()
+    ball = np.array([u * (ex - 0.03), v * (ey - 0.03)])
+    robot = ball + dist * np.array([math.cos(bearing), math.sin(bearing)])
+    in_goal = (abs(ball[0]) > G.half_length_m
+               and abs(ball[1]) < G.goal_width_m / 2 + G.goal_wall_thickness_m)
+    if in_goal or not p._reachable(*robot):
+        return
+    target = (0.0, 0.0)
+    mem = skills.SkillMemory(placed=placed)
+    if placed:
+        target = tuple(ball)
+    a, _ = _carry(p, robot, theta, ball, target, mem)
+    assert p._reachable(a.x_m, a.y_m), (ball, robot, a)
+
+
+@pytest.mark.parametrize("side", [(0, 1), (0, -1), (1, 0), (-1, 0)])
+def test_a_placer_between_the_ball_and_a_wall_backs_off_along_the_field(side):
+    """Placement done with the placer between the ball and a boundary wall: it backed off
+    straight away from the ball, which sent it beyond the wall (self-play). It backs off as
+    far, by a way it can go, on every side of the field."""
+    p = play()
+    ex, ey = G.outer_extent_m()
+    room = p.body.radius_m + 0.08
+    n = np.array(side, float)
+    at_wall = np.array([ex - room, ey - room]) * np.abs(n) + np.array([0.5, -1.0]) * (1 - np.abs(n))
+    robot = at_wall * np.where(n != 0, n, 1.0)
+    ball = robot - n * (p.body.contact_m + 0.005)
+    a, _ = _carry(p, robot, math.atan2(-n[1], -n[0]), ball, tuple(ball),
+                  skills.SkillMemory(placed=True))
+    assert p._reachable(a.x_m, a.y_m), (side, a)
+    assert math.dist((a.x_m, a.y_m), ball) >= p.body.contact_m + 0.25 - 1e-9, (side, a)

@@ -16,12 +16,16 @@ the distance between the bodies less the margin (the tracker sees a pushed robot
 behind where it is). A robot in contact therefore does not press at all, and the part of its
 command along the opponent's side (going round it) is kept. The opponent's own speed away is
 not added: a robot pushed away moves away, and following it at that speed kept pushing it
-(seed 4 again, at 0.2–0.3 m/s for 0.5 s until it was off). Pure numpy over the (N, M) pairs.
+(seed 4 again, at 0.2–0.3 m/s for 0.5 s until it was off). One compiled call over the (N, M)
+pairs (``planner.kernels.closing_limited``: in numpy it cost 100–200 µs a tick, a third of the
+rest of the tick); ``_closing_limited_numpy`` is its reference, equal to the last bit.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+from planner.jit import kernels
 
 
 def closing_limited(vel, pos, opp_pos, opp_vel, radius_m, opp_radius_m, brake_mps2: float,
@@ -30,8 +34,28 @@ def closing_limited(vel, pos, opp_pos, opp_vel, radius_m, opp_radius_m, brake_mp
     ``radius_m`` (N,), with the speed toward each opponent (``opp_pos``, ``opp_vel`` (M, 2),
     radius ``opp_radius_m``) they are on course to hit cut to what stops at the touch (module
     docstring, ``margin_m`` short of the touch); rows not on course to hit anyone are returned
-    unchanged. ``passes``: rounds
-    over the pairs (a cut for one opponent may turn the robot onto another)."""
+    unchanged. ``passes``: rounds over the pairs (a cut for one opponent may turn the robot
+    onto another), after which a robot still too fast toward one is slowed, its direction
+    kept, until it meets every limit (at rest it meets them all). (``MotionPlanner.tick``
+    calls the kernel itself, its arrays already of the kernel's types.)"""
+    f = np.asarray
+    v = f(vel, float).reshape(-1, 2)
+    radius = np.broadcast_to(f(radius_m, float).reshape(-1), (len(v),))
+    return kernels().closing_limited(v, f(pos, float).reshape(-1, 2),
+                                     f(opp_pos, float).reshape(-1, 2),
+                                     f(opp_vel, float).reshape(-1, 2), radius,
+                                     float(opp_radius_m), float(brake_mps2), float(margin_m),
+                                     0.0, int(passes))[0]
+
+
+def _closing_limited_numpy(vel, pos, opp_pos, opp_vel, radius_m, opp_radius_m, brake_mps2: float,
+                    margin_m: float = 0.0, passes: int = 2) -> np.ndarray:
+    """Field-frame velocities ``vel`` (N, 2) of our robots at ``pos`` (N, 2), radii
+    ``radius_m`` (N,), with the speed toward each opponent (``opp_pos``, ``opp_vel`` (M, 2),
+    radius ``opp_radius_m``) they are on course to hit cut to what stops at the touch (module
+    docstring, ``margin_m`` short of the touch); rows not on course to hit anyone are returned
+    unchanged. ``passes``: rounds over the pairs (a cut for one opponent may turn the robot
+    onto another). ``closing_limited``'s reference in numpy."""
     v = np.array(vel, dtype=float).reshape(-1, 2)
     p = np.asarray(pos, float).reshape(-1, 2)
     q = np.asarray(opp_pos, float).reshape(-1, 2)
@@ -49,7 +73,7 @@ def closing_limited(vel, pos, opp_pos, opp_vel, radius_m, opp_radius_m, brake_mp
         if not hit.any():
             return v
         for i, j in zip(*np.nonzero(hit), strict=True):
-            cut = float(v[i] @ n[i, j]) - allowed[i, j]
+            cut = (v[i, 0] * n[i, j, 0] + v[i, 1] * n[i, j, 1]) - allowed[i, j]
             if cut > 0.0:
                 v[i] -= cut * n[i, j]
     # a robot between opponents, its cut for one turning it onto another: slowed, the direction

@@ -1589,3 +1589,80 @@ def escape_rays(points, owner, radius, unit, dist, extra_m, shape, geom, need, m
                     out[v, d, 1] = y
                     break
     return out
+
+
+@njit(**_JIT)
+def _closing_hits(v, w, dx, dy, nx, ny, gap, radius, opp_radius, allowed, hit, toward):
+    """``planner.contact._hits`` into ``hit`` and ``toward`` (N, M); whether any pair hits."""
+    anyone = False
+    for i in range(v.shape[0]):
+        reach = radius[i] + opp_radius
+        for j in range(w.shape[0]):
+            rx, ry = v[i, 0] - w[j, 0], v[i, 1] - w[j, 1]
+            closing = rx * nx[i, j] + ry * ny[i, j]
+            speed = max(math.hypot(rx, ry), 1e-9)
+            lateral = abs(rx * dy[i, j] - ry * dx[i, j]) / speed
+            toward[i, j] = v[i, 0] * nx[i, j] + v[i, 1] * ny[i, j]
+            h = (closing > 0.0 and (lateral < reach or gap[i, j] <= 0.0)
+                 and toward[i, j] > allowed[i, j])
+            hit[i, j] = h
+            anyone = anyone or h
+    return anyone
+
+
+@njit((_F2, _F2, _F2, _F2, _F1, _f8, _f8, _f8, _f8, _i8), **_JIT)
+def closing_limited(vel, pos, opp_pos, opp_vel, radius, opp_radius, brake, margin, ahead_s,
+                    passes):
+    """``planner.contact.closing_limited`` (its numpy form, ``_closing_limited_numpy``, is the
+    reference: the same arithmetic pair by pair, so equal to the last bit): the velocities
+    ``vel`` (N, 2) with the speed toward each opponent they are on course to hit cut to
+    √(2·``brake``·gap), the gap between the bodies less ``margin``, the opponents moved on
+    ``ahead_s`` along their velocity; ``passes`` rounds, then a robot still too fast toward one
+    slowed along its direction. Returns the velocities and which rows were cut (N,)."""
+    n_r, m_o = vel.shape[0], opp_pos.shape[0]
+    v = vel.copy()
+    cut_rows = np.zeros(n_r, np.bool_)
+    if n_r == 0 or m_o == 0:
+        return v, cut_rows
+    dx = np.empty((n_r, m_o))
+    dy = np.empty((n_r, m_o))
+    nx = np.empty((n_r, m_o))
+    ny = np.empty((n_r, m_o))
+    gap = np.empty((n_r, m_o))
+    allowed = np.empty((n_r, m_o))
+    for i in range(n_r):
+        reach = radius[i] + opp_radius
+        for j in range(m_o):
+            ddx = (opp_pos[j, 0] + opp_vel[j, 0] * ahead_s) - pos[i, 0]
+            ddy = (opp_pos[j, 1] + opp_vel[j, 1] * ahead_s) - pos[i, 1]
+            dist = max(math.hypot(ddx, ddy), 1e-9)
+            dx[i, j], dy[i, j] = ddx, ddy
+            nx[i, j], ny[i, j] = ddx / dist, ddy / dist
+            gap[i, j] = max(dist - reach - margin, 0.0)
+            allowed[i, j] = math.sqrt(2.0 * brake * gap[i, j])
+    hit = np.zeros((n_r, m_o), np.bool_)
+    toward = np.empty((n_r, m_o))
+    for _ in range(passes):
+        if not _closing_hits(v, opp_vel, dx, dy, nx, ny, gap, radius, opp_radius, allowed, hit,
+                             toward):
+            return v, cut_rows
+        for i in range(n_r):
+            for j in range(m_o):
+                if hit[i, j]:
+                    cut = (v[i, 0] * nx[i, j] + v[i, 1] * ny[i, j]) - allowed[i, j]
+                    if cut > 0.0:
+                        v[i, 0] -= cut * nx[i, j]
+                        v[i, 1] -= cut * ny[i, j]
+                        cut_rows[i] = True
+    if _closing_hits(v, opp_vel, dx, dy, nx, ny, gap, radius, opp_radius, allowed, hit, toward):
+        for i in range(n_r):
+            scale = np.inf
+            for j in range(m_o):
+                s = allowed[i, j] / max(toward[i, j], 1e-12) if hit[i, j] else 1.0
+                scale = min(scale, s)
+            scale = min(scale, 1.0)
+            v[i, 0] *= scale
+            v[i, 1] *= scale
+            cut_rows[i] = cut_rows[i] or scale < 1.0
+    return v, cut_rows
+

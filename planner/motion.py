@@ -31,7 +31,6 @@ from core.geometry import FieldGeometry, wrap_angle
 from planner.avoid import Avoider, field_boxes, no_obstacles, push_out
 from planner.command import robot_commands
 from planner.config import PlannerConfig
-from planner.contact import closing_limited
 from planner.follow import Reference
 from planner.jit import kernels
 from planner.limits import Limits2D, brake_limits
@@ -498,15 +497,15 @@ class MotionPlanner:
     def _closing_limited(self, body, u, pred, turn_rad, opponents, ahead_s: float):
         """``body`` and ``u`` (the robot- and field-frame commands) with the translation of each
         robot on course to hit an opponent cut to what stops at the touch
-        (``planner.contact.closing_limited``, ``avoid.contact_margin_m`` short of it; the
-        opponents moved on ``ahead_s`` along their velocity, to the commands' instant), turned
+        (``planner.contact``, ``avoid.contact_margin_m`` short of it; the opponents moved on
+        ``ahead_s`` along their velocity, to the commands' instant; one compiled call), turned
         into the robot frame at the heading ``robot_commands`` used (predicted θ +
         ``turn_rad``) and wheel-saturated; the other rows as they were."""
-        opp_xy, opp_vel = (np.asarray(a, float).reshape(-1, 2) for a in opponents)
-        v = closing_limited(u[:, :2], pred[:, :2], opp_xy + opp_vel * ahead_s, opp_vel,
-                            self.radius_m, patterns.ROBOT_RADIUS_M, self.cfg.limits.max_brake_mps2,
-                            self.cfg.avoid.contact_margin_m)
-        cut = (v != u[:, :2]).any(axis=1)
+        opp_xy, opp_vel = opponents
+        v, cut = kernels().closing_limited(
+            u[:, :2], pred[:, :2], np.asarray(opp_xy, float), np.asarray(opp_vel, float),
+            self.radius_m, patterns.ROBOT_RADIUS_M, self.cfg.limits.max_brake_mps2,
+            self.cfg.avoid.contact_margin_m, ahead_s, 2)
         if not cut.any():
             return body, u
         u, body = u.copy(), body.copy()

@@ -15,7 +15,7 @@ from core.clock import NS_PER_S
 from core.geometry import field
 from core.msgs import RefCommand
 from planner.config import PlannerConfig
-from planner.contact import closing_limited
+from planner.contact import _closing_limited_numpy, closing_limited
 from planner.motion import Goals, MotionPlanner
 from planner.rules import robot_rules
 
@@ -126,3 +126,18 @@ def test_planner_tick_cuts_the_command_into_a_touching_opponent():
     theta = cut.pred_pose[0, 2] + cut.field[0, 2] * cfg.tick_s / 2
     assert np.allclose(cut.body[0], world_to_body(cut.field[0], theta), atol=1e-9)
     assert np.array_equal(cut.body[1], out["none"].body[1])
+
+
+pairs = st.lists(st.tuples(st.floats(-1.0, 1.0), st.floats(-1.0, 1.0), speed, speed),
+                 min_size=0, max_size=6)
+
+
+@settings(max_examples=300, deadline=None, derandomize=True)
+@given(pairs, pairs)
+def test_the_compiled_form_is_the_numpy_one_to_the_last_bit(ours, theirs):
+    """``closing_limited`` (one compiled call) equals its numpy reference bit for bit, robots
+    and opponents crowded into 2 m × 2 m so that every kind of pair occurs (touching, on
+    course, between two)."""
+    a, b = (np.array(x, float).reshape(-1, 4) for x in (ours, theirs))
+    args = (a[:, 2:], a[:, :2], b[:, :2], b[:, 2:], np.full(len(a), R), R, BRAKE, MARGIN)
+    assert np.array_equal(closing_limited(*args), _closing_limited_numpy(*args))

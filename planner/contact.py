@@ -49,13 +49,8 @@ def closing_limited(vel, pos, opp_pos, opp_vel, radius_m, opp_radius_m, brake_mp
 
 
 def _closing_limited_numpy(vel, pos, opp_pos, opp_vel, radius_m, opp_radius_m, brake_mps2: float,
-                    margin_m: float = 0.0, passes: int = 2) -> np.ndarray:
-    """Field-frame velocities ``vel`` (N, 2) of our robots at ``pos`` (N, 2), radii
-    ``radius_m`` (N,), with the speed toward each opponent (``opp_pos``, ``opp_vel`` (M, 2),
-    radius ``opp_radius_m``) they are on course to hit cut to what stops at the touch (module
-    docstring, ``margin_m`` short of the touch); rows not on course to hit anyone are returned
-    unchanged. ``passes``: rounds over the pairs (a cut for one opponent may turn the robot
-    onto another). ``closing_limited``'s reference in numpy."""
+                           margin_m: float = 0.0, passes: int = 2) -> np.ndarray:
+    """``closing_limited``'s reference in numpy (the kernel's arithmetic, pair by pair)."""
     v = np.array(vel, dtype=float).reshape(-1, 2)
     p = np.asarray(pos, float).reshape(-1, 2)
     q = np.asarray(opp_pos, float).reshape(-1, 2)

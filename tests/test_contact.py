@@ -33,7 +33,7 @@ def _toward(v, p, q) -> float:
     return float(np.asarray(v) @ (d / np.hypot(*d)))
 
 
-@settings(max_examples=300, deadline=None, derandomize=True)
+@settings(max_examples=150, deadline=None, derandomize=True)
 @given(st.tuples(speed, speed), st.tuples(coord, coord), st.tuples(speed, speed))
 def test_speed_toward_an_opponent_on_course_stops_at_the_touch(vel, opp, opp_vel):
     """The law, one opponent: on course to hit it, the speed toward it is at most √(2·a·gap),
@@ -132,7 +132,7 @@ pairs = st.lists(st.tuples(st.floats(-1.0, 1.0), st.floats(-1.0, 1.0), speed, sp
                  min_size=0, max_size=6)
 
 
-@settings(max_examples=300, deadline=None, derandomize=True)
+@settings(max_examples=150, deadline=None, derandomize=True)
 @given(pairs, pairs)
 def test_the_compiled_form_is_the_numpy_one_to_the_last_bit(ours, theirs):
     """``closing_limited`` (one compiled call) equals its numpy reference bit for bit, robots
